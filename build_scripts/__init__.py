@@ -1,0 +1,1 @@
+"""Build the FMUs (CMake), package .fmu archives, build and validate the .ssp."""

@@ -1,0 +1,1 @@
+"""The five-bar robot model: parameters, kinematics, dynamics, pinocchio model, reference simulation."""
