@@ -1,0 +1,337 @@
+"""The project's co-simulation master: the plant and controller FMUs (FMI 2.0 CS) through FMPy.
+
+Timing (design section 7): the controller samples its inputs at t_k and holds tau_k over [t_k, t_k+1).
+- ``gauss-seidel`` (default): controller first, then the plant with the tau_k just computed, so tau_k drives the
+  plant over the same step, as on the real robot where the drive applies a torque right after it is computed.
+- ``jacobi``: both FMUs are stepped on the values exchanged at t_k, so the plant sees tau_(k-1): one step of
+  delay, as in libcosim and ``fmpy.ssp.simulate_ssp``.
+
+Values are moved through the FMUs' raw ``fmi2GetReal``/``fmi2SetReal`` with preallocated ctypes arrays: the
+FMPy convenience wrappers build new arrays on every call, which would cost more than the models themselves.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import shutil
+import time as _time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterable, Mapping
+
+import numpy as np
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2CallbackAllocateMemoryTYPE, \
+    fmi2CallbackFreeMemoryTYPE, calloc, free
+
+from ssp import system
+
+MASTERS = ("gauss-seidel", "jacobi")
+_STATUS = ["OK", "Warning", "Discard", "Error", "Fatal", "Pending"]
+
+
+class CoSimulationError(RuntimeError):
+    """An FMU call failed; the message carries the FMU's own log line."""
+
+
+@dataclass
+class Component:
+    """One FMU instance with its variables by name and a log of its messages."""
+
+    name: str
+    fmu_path: Path
+    log: list[tuple[str, str, str]] = field(default_factory=list)  # (status, category, message)
+
+    def __post_init__(self) -> None:
+        self.fmu_path = Path(self.fmu_path)
+        if not self.fmu_path.is_file():
+            raise FileNotFoundError(f"{self.name}: FMU {self.fmu_path} not found (run `fivebar build`)")
+        self.md = read_model_description(str(self.fmu_path), validate=False)
+        if self.md.fmiVersion != "2.0" or self.md.coSimulation is None:
+            raise CoSimulationError(f"{self.fmu_path}: the master runs FMI 2.0 co-simulation FMUs")
+        self.variables = {v.name: v for v in self.md.modelVariables}
+        self._unzip = extract(str(self.fmu_path))
+        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self._unzip,
+                             modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=self.name)
+        self._callbacks = self._make_callbacks()
+        self.fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
+        self.outputs = [v.name for v in self.md.modelVariables
+                        if v.causality == "output" and v.type == "Real"]
+        self._out_vr = (ctypes.c_uint * len(self.outputs))(*[self.variables[n].valueReference for n in self.outputs])
+        self._out_val = (ctypes.c_double * len(self.outputs))()
+
+    def _make_callbacks(self) -> fmi2CallbackFunctions:
+        def logger(_env, _instance, status, category, message):
+            self.log.append((_STATUS[status] if 0 <= status < len(_STATUS) else str(status),
+                             category.decode(errors="replace") if category else "",
+                             message.decode(errors="replace") if message else ""))
+
+        cb = fmi2CallbackFunctions()
+        self._logger = logger
+        cb.logger = fmi2CallbackLoggerTYPE(logger)
+        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        try:  # formats the printf-style message before it reaches Python
+            from fmpy.logging import addLoggerProxy
+            addLoggerProxy(ctypes.byref(cb))
+        except Exception:  # pragma: no cover - the proxy ships with fmpy's binaries
+            pass
+        return cb
+
+    def last_error(self) -> str:
+        bad = [m for s, _, m in self.log if s in ("Error", "Fatal", "Discard", "Warning")]
+        return bad[-1] if bad else "(the FMU logged nothing)"
+
+    def call(self, what: str, fn: Callable, *args):
+        try:
+            return fn(*args)
+        except Exception as exc:
+            raise CoSimulationError(f"{self.name}: {what} failed: {self.last_error()}") from exc
+
+    def set(self, values: Mapping[str, object]) -> None:
+        """Set variables by name, each with the setter of its type."""
+        for name, value in values.items():
+            v = self.variables.get(name)
+            if v is None:
+                raise KeyError(f"{self.name} ({self.fmu_path.name}) has no variable '{name}'")
+            vr = [v.valueReference]
+            if v.type == "Real":
+                self.call(f"setReal {name}={value}", self.fmu.setReal, vr, [float(value)])
+            elif v.type in ("Integer", "Enumeration"):
+                self.call(f"setInteger {name}={value}", self.fmu.setInteger, vr, [int(value)])
+            elif v.type == "Boolean":
+                self.call(f"setBoolean {name}={value}", self.fmu.setBoolean, vr, [bool(value)])
+            else:
+                self.call(f"setString {name}={value}", self.fmu.setString, vr, [str(value)])
+
+    def get(self, name: str):
+        v = self.variables[name]
+        getter = {"Real": self.fmu.getReal, "Integer": self.fmu.getInteger, "Enumeration": self.fmu.getInteger,
+                  "Boolean": self.fmu.getBoolean, "String": self.fmu.getString}[v.type]
+        return self.call(f"get {name}", getter, [v.valueReference])[0]
+
+    def initialize(self, parameters: Mapping[str, object], start: float, stop: float | None) -> None:
+        self.call("setupExperiment", self.fmu.setupExperiment, None, start, stop)
+        self.set(parameters)
+        self.call("enterInitializationMode", self.fmu.enterInitializationMode)
+        self.call("exitInitializationMode", self.fmu.exitInitializationMode)
+
+    def read_outputs(self) -> np.ndarray:
+        st = self.fmu.fmi2GetReal(self.fmu.component, self._out_vr, len(self.outputs), self._out_val)
+        if st > 1:
+            raise CoSimulationError(f"{self.name}: fmi2GetReal failed: {self.last_error()}")
+        return np.frombuffer(self._out_val, dtype=np.float64).copy()
+
+    def reset(self) -> None:
+        self.call("reset", self.fmu.reset)
+        self.log.clear()
+
+    def close(self) -> None:
+        try:
+            self.fmu.terminate()
+        except Exception:
+            pass
+        try:
+            self.fmu.freeInstance()
+        finally:
+            shutil.rmtree(self._unzip, ignore_errors=True)
+
+
+class _Link:
+    """A fixed set of real connections from one component's outputs to another's inputs."""
+
+    def __init__(self, src: Component, dst: Component, pairs: Iterable[tuple[str, str]]):
+        pairs = list(pairs)
+        self.src, self.dst = src, dst
+        self.names = pairs
+        self.src_vr = (ctypes.c_uint * len(pairs))(*[src.variables[a].valueReference for a, _ in pairs])
+        self.dst_vr = (ctypes.c_uint * len(pairs))(*[dst.variables[b].valueReference for _, b in pairs])
+        self.buf = (ctypes.c_double * len(pairs))()
+
+    def read(self) -> None:
+        st = self.src.fmu.fmi2GetReal(self.src.fmu.component, self.src_vr, len(self.names), self.buf)
+        if st > 1:
+            raise CoSimulationError(f"{self.src.name}: fmi2GetReal failed: {self.src.last_error()}")
+
+    def write(self) -> None:
+        st = self.dst.fmu.fmi2SetReal(self.dst.fmu.component, self.dst_vr, len(self.names), self.buf)
+        if st > 1:
+            raise CoSimulationError(f"{self.dst.name}: fmi2SetReal failed: {self.dst.last_error()}")
+
+
+@dataclass
+class RunResult:
+    """Time series of every real output of both components, with units."""
+
+    time: np.ndarray
+    signals: dict[str, np.ndarray]
+    units: dict[str, str]
+    wall_time: float
+    master: str
+    step: float
+
+    @property
+    def real_time_factor(self) -> float:
+        """Simulated time per wall-clock time (> 1: faster than real time)."""
+        return float(self.time[-1] - self.time[0]) / self.wall_time if self.wall_time > 0 else float("inf")
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.signals[name]
+
+    def save_csv(self, path: str | Path) -> Path:
+        """CSV with a header 'name [unit]'."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        names = list(self.signals)
+        header = ",".join(["time [s]"] + [f"{n} [{self.units.get(n, '')}]" for n in names])
+        data = np.column_stack([self.time] + [self.signals[n] for n in names])
+        np.savetxt(path, data, delimiter=",", header=header, comments="", fmt="%.12g")
+        return path
+
+    def save_npz(self, path: str | Path) -> Path:
+        """NPZ with one array per signal plus 'time' and a 'units' table."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        units = np.array([[n, self.units.get(n, "")] for n in self.signals], dtype=str)
+        np.savez_compressed(path, time=self.time, units=units, **self.signals)
+        return path
+
+
+def _units(comp: Component) -> dict[str, str]:
+    out = {}
+    for v in comp.md.modelVariables:
+        declared = getattr(v, "declaredType", None)
+        out[v.name] = getattr(v, "unit", None) or (getattr(declared, "unit", None) if declared else None) or ""
+    return out
+
+
+class CoSimulation:
+    """Plant + controller, wired as in `ssp.system.CONNECTIONS` (or as an SSD says), stepped by this master."""
+
+    def __init__(self, plant_fmu: str | Path | None = None, controller_fmu: str | Path | None = None,
+                 parameters: Mapping[str, Mapping[str, object]] | None = None,
+                 connections: Iterable[tuple[str, str, str, str]] = system.CONNECTIONS,
+                 master: str = "gauss-seidel"):
+        if master not in MASTERS:
+            raise ValueError(f"master '{master}' must be one of {', '.join(MASTERS)}")
+        self.master = master
+        self.parameters = {k: dict(v) for k, v in (parameters or {}).items()}
+        self.plant = Component(system.PLANT, Path(plant_fmu or system.fmu_path(system.PLANT)))
+        try:
+            self.controller = Component(system.CONTROLLER, Path(controller_fmu or system.fmu_path(system.CONTROLLER)))
+        except Exception:
+            self.plant.close()
+            raise
+        comps = {system.PLANT: self.plant, system.CONTROLLER: self.controller}
+        conns = list(connections)
+        self.to_controller = _Link(self.plant, self.controller,
+                                   [(a, b) for s, a, d, b in conns if s == system.PLANT and d == system.CONTROLLER])
+        self.to_plant = _Link(self.controller, self.plant,
+                              [(a, b) for s, a, d, b in conns if s == system.CONTROLLER and d == system.PLANT])
+        if len(self.to_controller.names) + len(self.to_plant.names) != len(conns):
+            raise ValueError("connections must join the plant and the controller")
+        self._comps = comps
+        self._initialized = False
+
+    @classmethod
+    def from_ssp(cls, ssp_path: str | Path = system.SSP_PATH, master: str = "gauss-seidel",
+                 overrides: Mapping[str, object] | None = None) -> "CoSimulation":
+        """Load the FMUs, connections and the bound parameter set from an .ssp.
+
+        FMPy does not apply SSD parameter bindings; this reads the SSV each component binds and applies it.
+        """
+        from ssp.ssp_builder import read_ssp
+        spec = read_ssp(ssp_path)
+        params = spec.parameters
+        if overrides:
+            for comp, vals in system.split_overrides(dict(overrides)).items():
+                params.setdefault(comp, {}).update(vals)
+        sim = cls(spec.fmus[system.PLANT], spec.fmus[system.CONTROLLER], params, spec.connections, master)
+        sim._tmp = spec.tmpdir
+        return sim
+
+    def _initialize(self, t0: float, t_end: float) -> None:
+        for name, comp in self._comps.items():
+            comp.initialize(self.parameters.get(name, {}), t0, t_end)
+        self._initialized = True
+
+    def reset(self, parameters: Mapping[str, Mapping[str, object]] | None = None) -> None:
+        """fmi2Reset both FMUs (the instances are kept) and optionally replace the parameters."""
+        for comp in self._comps.values():
+            comp.reset()
+        if parameters is not None:
+            self.parameters = {k: dict(v) for k, v in parameters.items()}
+        self._initialized = False
+
+    def run(self, t_end: float, step: float = 1e-3, t0: float = 0.0, progress: bool = False) -> RunResult:
+        """Co-simulate from t0 to t_end with a fixed communication step; record every real output."""
+        if not (step > 0 and t_end > t0):
+            raise ValueError(f"need step > 0 and t_end > t0 (got step={step}, t0={t0}, t_end={t_end})")
+        if self._initialized:
+            self.reset()
+        n = int(round((t_end - t0) / step))
+        self._initialize(t0, t0 + n * step)
+        P, C = self.plant, self.controller
+        rec_p = np.empty((n + 1, len(P.outputs)))
+        rec_c = np.empty((n + 1, len(C.outputs)))
+        # Before the first step the controller sees the plant's initial outputs (both masters).
+        self.to_controller.read()
+        self.to_controller.write()
+        self.to_plant.read()
+        self.to_plant.write()
+        rec_p[0], rec_c[0] = P.read_outputs(), C.read_outputs()
+        bar = None
+        if progress:
+            from tqdm import tqdm
+            bar = tqdm(total=n, unit="step", desc="co-simulation", leave=False)
+        pdo, cdo = P.fmu.fmi2DoStep, C.fmu.fmi2DoStep
+        pc, cc = P.fmu.component, C.fmu.component
+        gauss = self.master == "gauss-seidel"
+        start = _time.perf_counter()
+        for k in range(n):
+            t = t0 + k * step
+            if gauss:
+                if cdo(cc, t, step, 1) > 1:
+                    raise CoSimulationError(f"controller: doStep at t={t:g} failed: {C.last_error()}")
+                self.to_plant.read()
+                self.to_plant.write()
+                if pdo(pc, t, step, 1) > 1:
+                    raise CoSimulationError(f"plant: doStep at t={t:g} failed: {P.last_error()}")
+                self.to_controller.read()
+                self.to_controller.write()
+            else:
+                if cdo(cc, t, step, 1) > 1:
+                    raise CoSimulationError(f"controller: doStep at t={t:g} failed: {C.last_error()}")
+                if pdo(pc, t, step, 1) > 1:
+                    raise CoSimulationError(f"plant: doStep at t={t:g} failed: {P.last_error()}")
+                self.to_plant.read()
+                self.to_controller.read()
+                self.to_plant.write()
+                self.to_controller.write()
+            rec_p[k + 1], rec_c[k + 1] = P.read_outputs(), C.read_outputs()
+            if bar is not None and k % 100 == 0:
+                bar.update(min(100, n - k))
+        wall = _time.perf_counter() - start
+        if bar is not None:
+            bar.close()
+        signals = {f"{system.PLANT}.{name}": rec_p[:, i] for i, name in enumerate(P.outputs)}
+        signals.update({f"{system.CONTROLLER}.{name}": rec_c[:, i] for i, name in enumerate(C.outputs)})
+        units = {f"{system.PLANT}.{k}": v for k, v in _units(P).items()}
+        units.update({f"{system.CONTROLLER}.{k}": v for k, v in _units(C).items()})
+        return RunResult(t0 + step * np.arange(n + 1), signals, units, wall, self.master, step)
+
+    def close(self) -> None:
+        for comp in self._comps.values():
+            comp.close()
+        tmp = getattr(self, "_tmp", None)
+        if tmp:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+    def __enter__(self) -> "CoSimulation":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+__all__ = ["CoSimulation", "CoSimulationError", "RunResult", "MASTERS"]

@@ -1,0 +1,196 @@
+"""Build and read `FiveBarCrossing.ssp` (SSP 1.0): both FMI 2.0 FMUs, every connection, one parameter set
+(.ssv) bound to both components, and a default experiment.
+
+The SSV carries the shared model parameters (the same names exist in both FMUs) plus each side's own settings
+(encoder, initial pose and solver for the plant; gains and law for the controller). A binding applies what
+matches: libcosim applies each parameter the component has and warns about the others, as SSP allows;
+FMPy's `simulate_ssp` ignores bindings altogether, so `read_ssp` reads the SSV and the runner applies it.
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+from xml.sax.saxutils import quoteattr
+
+from fmpy import read_model_description
+
+from ssp import system
+
+NS = {
+    "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
+    "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
+    "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
+    "osp": "http://opensimulationplatform.com/SSP/OSPAnnotations",
+}
+SSV_NAME = "FiveBarCrossing.ssv"
+_XML_TYPE = {"Real": "Real", "Integer": "Integer", "Enumeration": "Integer", "Boolean": "Boolean", "String": "String"}
+
+
+@dataclass
+class SSPSpec:
+    """What an .ssp holds, extracted to a temporary folder."""
+
+    fmus: dict[str, Path]
+    connections: list[tuple[str, str, str, str]]
+    parameters: dict[str, dict[str, object]]  # per component, only the names that component has
+    start_time: float
+    stop_time: float | None
+    step: float | None
+    tmpdir: str
+
+
+def _fmt(value: object, vtype: str) -> str:
+    if vtype == "Real":
+        return repr(float(value))
+    if vtype in ("Integer", "Enumeration"):
+        return str(int(value))
+    if vtype == "Boolean":
+        return "true" if value else "false"
+    return str(value)
+
+
+def system_parameters(set_name: str = "dextar_like", scenario: dict[str, object] | None = None) -> dict[str, object]:
+    """Every parameter the system sets: the parameter set's model, sensor, control and solver values plus the
+    scenario (initial pose and working modes of the default trajectory)."""
+    from plant import params as parameters
+    ps = parameters.load(set_name)
+    values: dict[str, object] = dict(ps.flat())
+    values.pop("ctrl.period", None)  # the communication step, not an FMU parameter
+    values.update(scenario or {})
+    return values
+
+
+def build_ssp(out: str | Path = system.SSP_PATH, plant_fmu: str | Path | None = None,
+              controller_fmu: str | Path | None = None, values: dict[str, object] | None = None,
+              stop_time: float = 5.0, step: float = 1e-3) -> Path:
+    """Write the .ssp; every parameter in `values` must exist in at least one FMU."""
+    out = Path(out)
+    fmus = {system.PLANT: Path(plant_fmu or system.fmu_path(system.PLANT)),
+            system.CONTROLLER: Path(controller_fmu or system.fmu_path(system.CONTROLLER))}
+    mds = {name: read_model_description(str(path), validate=False) for name, path in fmus.items()}
+    variables = {name: {v.name: v for v in md.modelVariables} for name, md in mds.items()}
+    values = dict(values if values is not None else system_parameters())
+
+    types: dict[str, str] = {}
+    for name, value in values.items():
+        owners = [c for c in variables if name in variables[c]]
+        if not owners:
+            raise KeyError(f"parameter '{name}' exists in neither FMU")
+        v = variables[owners[0]][name]
+        if v.causality != "parameter":
+            raise KeyError(f"'{name}' is a {v.causality} of {owners[0]}, not a parameter")
+        types[name] = _XML_TYPE[v.type]
+
+    ssv = ['<?xml version="1.0" encoding="UTF-8"?>',
+           f'<ssv:ParameterSet xmlns:ssv="{NS["ssv"]}" version="1.0" name="FiveBarCrossing">',
+           "  <ssv:Parameters>"]
+    for name, value in values.items():
+        ssv.append(f"    <ssv:Parameter name={quoteattr(name)}><ssv:{types[name]} "
+                   f"value={quoteattr(_fmt(value, types[name]))}/></ssv:Parameter>")
+    ssv += ["  </ssv:Parameters>", "</ssv:ParameterSet>", ""]
+
+    conn_names = {c: {"input": set(), "output": set()} for c in fmus}
+    for s, a, d, b in system.CONNECTIONS:
+        conn_names[s]["output"].add(a)
+        conn_names[d]["input"].add(b)
+
+    ssd = ['<?xml version="1.0" encoding="UTF-8"?>',
+           f'<ssd:SystemStructureDescription xmlns:ssc="{NS["ssc"]}" xmlns:ssd="{NS["ssd"]}" '
+           f'xmlns:osp="{NS["osp"]}" version="1.0" name="FiveBarCrossing">',
+           '  <ssd:System name="FiveBarCrossing" description="Five-bar plant and Cartesian CTC crossing a Type 2 '
+           'singularity">',
+           "    <ssd:Elements>"]
+    for comp, path in fmus.items():
+        ssd.append(f'      <ssd:Component name="{comp}" type="application/x-fmu-sharedlibrary" '
+                   f'source="resources/{path.name}">')
+        ssd.append("        <ssd:Connectors>")
+        for kind in ("input", "output"):
+            for cname in sorted(conn_names[comp][kind]):
+                if cname not in variables[comp]:
+                    raise KeyError(f"connection endpoint {comp}.{cname} is not a variable of {path.name}")
+                ssd.append(f'          <ssd:Connector name="{cname}" kind="{kind}"><ssc:Real/></ssd:Connector>')
+        ssd.append("        </ssd:Connectors>")
+        ssd.append("        <ssd:ParameterBindings>")
+        ssd.append(f'          <ssd:ParameterBinding source="resources/{SSV_NAME}"/>')
+        ssd.append("        </ssd:ParameterBindings>")
+        ssd.append("      </ssd:Component>")
+    ssd.append("    </ssd:Elements>")
+    ssd.append("    <ssd:Connections>")
+    for s, a, d, b in system.CONNECTIONS:
+        ssd.append(f'      <ssd:Connection startElement="{s}" startConnector="{a}" endElement="{d}" '
+                   f'endConnector="{b}"/>')
+    ssd += ["    </ssd:Connections>", "  </ssd:System>",
+            f'  <ssd:DefaultExperiment startTime="0.0" stopTime="{stop_time!r}">',
+            "    <ssd:Annotations>",
+            '      <ssc:Annotation type="com.opensimulationplatform">',
+            f'        <osp:Algorithm><osp:FixedStepAlgorithm baseStepSize="{step!r}"/></osp:Algorithm>',
+            "      </ssc:Annotation>",
+            "    </ssd:Annotations>",
+            "  </ssd:DefaultExperiment>",
+            "</ssd:SystemStructureDescription>", ""]
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_suffix(".ssp.tmp")
+    with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zf:
+        zf.writestr("SystemStructure.ssd", "\n".join(ssd))
+        zf.writestr(f"resources/{SSV_NAME}", "\n".join(ssv))
+        for path in fmus.values():
+            zf.write(path, f"resources/{path.name}")
+    tmp.replace(out)
+    return out
+
+
+def read_ssp(path: str | Path = system.SSP_PATH) -> SSPSpec:
+    """Extract an .ssp and read its components, connections, bound parameters and default experiment."""
+    from fmpy.ssp.ssd import read_ssd, read_ssv
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} not found (run `fivebar build`)")
+    tmp = tempfile.mkdtemp(prefix="fivebar-ssp-")
+    try:
+        with zipfile.ZipFile(path) as zf:
+            zf.extractall(tmp)
+        ssd = read_ssd(str(path))  # validates against the SSP 1.0 schema
+        fmus, params = {}, {}
+        for comp in ssd.system.elements:
+            fmus[comp.name] = Path(tmp) / comp.source
+            md = read_model_description(str(fmus[comp.name]), validate=False)
+            known = {v.name: v for v in md.modelVariables}
+            values: dict[str, object] = {}
+            for binding in comp.parameterBindings:
+                if binding.source is None:
+                    continue
+                pset = read_ssv(str(Path(tmp) / binding.source))
+                for p in pset.parameters:
+                    v = known.get(p.name)
+                    if v is None or v.causality != "parameter":
+                        continue  # the other component's parameter
+                    values[p.name] = _parse(p.value, v.type)
+            params[comp.name] = values
+        conns = [(c.startElement, c.startConnector, c.endElement, c.endConnector) for c in ssd.system.connections]
+        exp = ssd.defaultExperiment
+        step = None
+        with zipfile.ZipFile(path) as zf:
+            text = zf.read("SystemStructure.ssd").decode()
+        marker = 'baseStepSize="'
+        if marker in text:
+            step = float(text.split(marker, 1)[1].split('"', 1)[0])
+        return SSPSpec(fmus, conns, params, float(exp.startTime or 0.0) if exp else 0.0,
+                       float(exp.stopTime) if exp and exp.stopTime else None, step, tmp)
+    except Exception:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def _parse(text: str, vtype: str) -> object:
+    if vtype == "Real":
+        return float(text)
+    if vtype in ("Integer", "Enumeration"):
+        return int(text)
+    if vtype == "Boolean":
+        return text.strip().lower() in ("true", "1")
+    return text
