@@ -44,10 +44,10 @@ DEFAULT_WORKING_MODES: tuple[int, int] = (-1, 1)  # "elbows out" for dextar_like
 CRITERIA = ("ts", "wd", "none")
 
 # Default A -> B -> A of the shipped demonstration (dextar_like, working modes (-1, +1)): A outside the
-# Type 2 loop (assembly mode +1), B inside it (-1); the straight line A-B meets the locus at x ~ 0.01 m,
+# Type 2 loop (assembly mode +1), B inside it (-1); the straight line A-B meets the locus at x ~ 0.02 m,
 # away from the loop's symmetry axis x = 0, so the criterion is not met by symmetry.
-DEFAULT_START = (0.03, 0.125)
-DEFAULT_GOAL = (-0.015, 0.035)
+DEFAULT_START = (0.05, 0.125)
+DEFAULT_GOAL = (-0.01, 0.035)
 
 
 class PlanningError(ValueError):
@@ -63,7 +63,7 @@ class PlanOptions:
     rest_start: float = 0.2  # s at A before the first move
     rest_mid: float = 0.5  # s at B between the moves of a return trip
     rest_end: float = 0.6  # s at the end, for the controller to settle
-    speed_bounds: tuple[float, float] = (0.03, 0.15)  # m/s, crossing speed |x'(t*)|
+    speed_bounds: tuple[float, float] = (0.04, 0.10)  # m/s, crossing speed |x'(t*)| (design section 9: ~0.08)
     speed_guess: float = 0.08  # m/s
     max_angle: float = math.radians(55.0)  # bound on the angle between x'(t*) and the locus normal
     min_ts_cos: float = 0.3  # |cos| of the angle between x'(t*) and t_s must exceed this
