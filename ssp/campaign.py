@@ -1,0 +1,285 @@
+"""Monte-Carlo campaigns: N randomized co-simulations on dask.distributed (a LocalCluster by default, or an
+existing scheduler), or serially. Every run's draws come from its own seed, so a campaign is deterministic for
+a given seed whatever the number of workers or the order runs finish in.
+
+Each worker process keeps one CoSimulation (two FMU instances) and resets it between runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from ssp.scenario import ESTIMATORS, LAWS, Scenario
+
+PERTURBATIONS = ("inertia", "lengths", "payload", "encoder", "offset", "delay")
+INERTIA_KEYS = tuple(f"leg{i}.{k}" for i in (1, 2) for k in ("prox.m", "prox.Izz", "dist.m", "dist.Izz", "Ia")) + ("ee.m",)
+LENGTH_KEYS = ("base.d", "leg1.lp", "leg1.ld", "leg2.lp", "leg2.ld")
+ENCODER_COUNTS = 2 ** 17
+ENCODER_NOISE = 0.5 * 2 * math.pi / ENCODER_COUNTS  # rad: half a count, one sigma
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    index: int
+    seed: int
+    law: str
+    estimator: str
+    perturb: tuple[str, ...]
+    trajectory: str
+
+
+def draw(seed: int, index: int, perturb: Sequence[str], base: Scenario) -> tuple[dict, dict, dict, str]:
+    """(draws, plant overrides, controller overrides, master) for run `index` of a campaign seeded `seed`."""
+    rng = np.random.default_rng([seed, index])
+    model = base.parameters()
+    plant0, ctrl0 = model["plant"], model["controller"]
+    draws: dict[str, float] = {}
+    plant: dict[str, object] = {}
+    ctrl: dict[str, object] = {}
+    # Draw every perturbation whether it is on or not, so turning one on does not change the others' draws.
+    inertia = rng.uniform(0.9, 1.1, len(INERTIA_KEYS))
+    lengths = rng.uniform(-1e-4, 1e-4, len(LENGTH_KEYS))
+    payload = rng.uniform(0.0, 0.05)
+    noise_seed = int(rng.integers(1, 2 ** 31 - 1))
+    r, phi = 1e-3 * math.sqrt(rng.uniform()), rng.uniform(0, 2 * math.pi)
+    if "inertia" in perturb:
+        for k, f in zip(INERTIA_KEYS, inertia):
+            ctrl[k] = float(ctrl0[k]) * float(f)
+            draws[f"ctrl_scale.{k}"] = float(f)
+    if "lengths" in perturb:
+        for k, dl in zip(LENGTH_KEYS, lengths):
+            ctrl[k] = float(ctrl0[k]) + float(dl)
+            draws[f"ctrl_dl.{k}"] = float(dl)
+    if "payload" in perturb:
+        plant["ee.m"] = float(plant0["ee.m"]) + payload
+        draws["payload"] = payload
+    if "encoder" in perturb:
+        plant["encoder.counts_per_rev"] = ENCODER_COUNTS
+        plant["encoder.noise_std"] = ENCODER_NOISE
+        plant["seed"] = noise_seed
+        draws["noise_seed"] = noise_seed
+    if "offset" in perturb:
+        plant["init.x"] = float(plant0["init.x"]) + r * math.cos(phi)
+        plant["init.y"] = float(plant0["init.y"]) + r * math.sin(phi)
+        draws["offset_x"], draws["offset_y"] = r * math.cos(phi), r * math.sin(phi)
+    master = "jacobi" if "delay" in perturb else "gauss-seidel"
+    draws["delay_steps"] = 1 if "delay" in perturb else 0
+    return draws, plant, ctrl, master
+
+
+_WORKER_SIM = None  # one CoSimulation per worker process, reset between runs
+
+
+def run_one(spec: RunSpec) -> dict:
+    """Run one campaign member; returns its result row."""
+    global _WORKER_SIM
+    from ssp.master import CoSimulation
+    from ssp.run import run_scenario
+    base = Scenario(trajectory=Path(spec.trajectory), law=spec.law, estimator=spec.estimator)
+    draws, plant, ctrl, master = draw(spec.seed, spec.index, spec.perturb, base)
+    sc = base.with_(plant_overrides=plant, controller_overrides=ctrl, master=master)
+    if _WORKER_SIM is None:
+        _WORKER_SIM = CoSimulation(parameters=sc.parameters(), master=master)
+    t0 = time.perf_counter()
+    row = {"run": spec.index, "seed": spec.seed, "law": spec.law, "estimator": spec.estimator}
+    try:
+        m = run_scenario(sc, _WORKER_SIM).metrics
+        row.update(crossed=m.crossed, reason=m.reason, peak_error_mm=m.peak_error * 1e3,
+                   rms_error_mm=m.rms_error * 1e3, final_error_mm=m.final_error * 1e3, peak_tau=m.peak_tau,
+                   estimate_peak_error_mm=m.estimate_peak_error * 1e3, error="")
+    except Exception as exc:  # a failed run is a result (not crossed), not a crashed campaign
+        row.update(crossed=False, reason="simulation error", peak_error_mm=float("nan"),
+                   rms_error_mm=float("nan"), final_error_mm=float("nan"), peak_tau=float("nan"),
+                   estimate_peak_error_mm=float("nan"), error=str(exc).splitlines()[0][:200])
+    row["wall_s"] = time.perf_counter() - t0
+    row.update(draws)
+    return row
+
+
+def make_specs(n: int, seed: int, laws: Iterable[str], estimators: Iterable[str], perturb: Sequence[str],
+               trajectory: str | Path) -> list[RunSpec]:
+    """n runs per law x estimator; run i of every group shares its draws (paired comparison)."""
+    specs = []
+    for law in laws:
+        for est in estimators:
+            for i in range(n):
+                specs.append(RunSpec(i, seed, law, est, tuple(perturb), str(trajectory)))
+    return specs
+
+
+def run_campaign(specs: list[RunSpec], workers: int = 2, scheduler: str | None = None,
+                 serial: bool = False, progress: bool = False) -> tuple[list[dict], float]:
+    """Run all specs; returns rows (in spec order) and the wall time."""
+    t0 = time.perf_counter()
+    if serial:
+        rows = []
+        it = specs
+        if progress:
+            from tqdm import tqdm
+            it = tqdm(specs, unit="run")
+        for s in it:
+            rows.append(run_one(s))
+        return rows, time.perf_counter() - t0
+    from dask.distributed import Client, LocalCluster, as_completed
+    cluster = None
+    if scheduler:
+        client = Client(scheduler)
+    else:
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
+        client = Client(cluster)
+    try:
+        t0 = time.perf_counter()  # throughput excludes the cluster's start-up
+        futures = client.map(run_one, specs, pure=False)
+        it = as_completed(futures)
+        if progress:
+            from tqdm import tqdm
+            it = tqdm(it, total=len(futures), unit="run")
+        for _ in it:
+            pass
+        rows = client.gather(futures)
+        wall = time.perf_counter() - t0
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    return rows, wall
+
+
+def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """95 % Wilson score interval of a success rate."""
+    if n == 0:
+        return (float("nan"), float("nan"))
+    p = k / n
+    d = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / d
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return (max(0.0, c - h), min(1.0, c + h))
+
+
+def summarize(rows: list[dict]) -> list[dict]:
+    """Per law x estimator: success rate with its 95 % interval, error and torque percentiles."""
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for r in rows:
+        groups.setdefault((r["law"], r["estimator"]), []).append(r)
+    out = []
+    for (law, est), rs in groups.items():
+        k = sum(bool(r["crossed"]) for r in rs)
+        lo, hi = wilson(k, len(rs))
+        err = np.array([r["peak_error_mm"] for r in rs], dtype=float)
+        tau = np.array([r["peak_tau"] for r in rs], dtype=float)
+        pct = lambda a, q: float(np.nanpercentile(a, q)) if np.isfinite(a).any() else float("nan")
+        out.append({"law": law, "estimator": est, "runs": len(rs), "crossed": k, "rate": k / len(rs),
+                    "ci95_low": lo, "ci95_high": hi,
+                    "peak_error_mm_p50": pct(err, 50), "peak_error_mm_p95": pct(err, 95),
+                    "peak_tau_p50": pct(tau, 50), "peak_tau_p95": pct(tau, 95)})
+    return out
+
+
+def write_outputs(rows: list[dict], summary: list[dict], out: Path) -> dict[str, Path]:
+    out.mkdir(parents=True, exist_ok=True)
+    keys: list[str] = []
+    for r in rows:
+        keys += [k for k in r if k not in keys]
+    runs_csv = out / "runs.csv"
+    with runs_csv.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys)
+        w.writeheader()
+        w.writerows(rows)
+    summary_csv = out / "summary.csv"
+    with summary_csv.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(summary[0]))
+        w.writeheader()
+        w.writerows(summary)
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for s in summary:
+        sel = [r for r in rows if r["law"] == s["law"] and r["estimator"] == s["estimator"]]
+        err = np.array([r["peak_error_mm"] for r in sel], dtype=float)
+        tau = np.array([r["peak_tau"] for r in sel], dtype=float)
+        label = f'{s["law"]}/{s["estimator"]} ({s["crossed"]}/{s["runs"]})'
+        axes[0].hist(err[np.isfinite(err)], bins=30, alpha=0.6, label=label)
+        axes[1].hist(tau[np.isfinite(tau)], bins=30, alpha=0.6, label=label)
+    axes[0].set_xlabel("peak Cartesian tracking error [mm]")
+    axes[1].set_xlabel("peak |tau| [N m]")
+    for ax in axes:
+        ax.set_ylabel("runs")
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    hist = out / "histogram.png"
+    fig.savefig(hist, dpi=110)
+    plt.close(fig)
+    return {"runs": runs_csv, "summary": summary_csv, "histogram": hist}
+
+
+def format_summary(summary: list[dict], wall: float, n_runs: int) -> str:
+    lines = [f"{'law':<11}{'estimator':<10}{'crossed':>12}{'95% CI':>16}{'err p50':>10}{'err p95':>10}"
+             f"{'tau p50':>9}{'tau p95':>9}",
+             f"{'':<21}{'':>12}{'':>16}{'[mm]':>10}{'[mm]':>10}{'[N m]':>9}{'[N m]':>9}"]
+    for s in summary:
+        lines.append(f"{s['law']:<11}{s['estimator']:<10}{s['crossed']:>5}/{s['runs']:<4}{s['rate'] * 100:>5.1f}%"
+                     f"  [{s['ci95_low'] * 100:5.1f},{s['ci95_high'] * 100:5.1f}]%"
+                     f"{s['peak_error_mm_p50']:>10.3f}{s['peak_error_mm_p95']:>10.3f}"
+                     f"{s['peak_tau_p50']:>9.3f}{s['peak_tau_p95']:>9.3f}")
+    lines.append(f"{n_runs} runs in {wall:.1f} s ({n_runs / wall:.2f} runs/s)")
+    return "\n".join(lines)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--runs", type=int, default=20, help="runs per law x estimator (default 20)")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--laws", default="paper", help=f"comma list of {', '.join(LAWS)}")
+    p.add_argument("--estimators", default="ours", help=f"comma list of {', '.join(ESTIMATORS)}")
+    p.add_argument("--perturb", default="all", help=f"'all', 'none' or a comma list of {', '.join(PERTURBATIONS)}")
+    p.add_argument("--trajectory", default=str(Scenario().trajectory))
+    p.add_argument("--workers", type=int, default=2, help="LocalCluster workers (default 2)")
+    p.add_argument("--scheduler", default=None, help="address of an existing dask scheduler")
+    p.add_argument("--serial", action="store_true", help="run in this process, without dask")
+    p.add_argument("--out", default="results/campaign")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+
+
+def parse_perturb(text: str) -> tuple[str, ...]:
+    if text == "all":
+        return PERTURBATIONS
+    if text in ("", "none"):
+        return ()
+    items = tuple(t.strip() for t in text.split(","))
+    bad = [t for t in items if t not in PERTURBATIONS]
+    if bad:
+        raise ValueError(f"unknown perturbation {', '.join(bad)} (known: {', '.join(PERTURBATIONS)})")
+    return items
+
+
+def run(args: argparse.Namespace) -> int:
+    from ssp.fmus import ensure_built
+    ensure_built()
+    laws = [s.strip() for s in args.laws.split(",")]
+    ests = [s.strip() for s in args.estimators.split(",")]
+    for law in laws:
+        if law not in LAWS:
+            raise ValueError(f"unknown law '{law}' (known: {', '.join(LAWS)})")
+    for e in ests:
+        if e not in ESTIMATORS:
+            raise ValueError(f"unknown estimator '{e}' (known: {', '.join(ESTIMATORS)})")
+    specs = make_specs(args.runs, args.seed, laws, ests, parse_perturb(args.perturb), args.trajectory)
+    rows, wall = run_campaign(specs, args.workers, args.scheduler, args.serial, progress=not args.json)
+    summary = summarize(rows)
+    files = write_outputs(rows, summary, Path(args.out))
+    if args.json:
+        print(json.dumps({"summary": summary, "wall_s": wall, "files": {k: str(v) for k, v in files.items()}},
+                         indent=2))
+    else:
+        print(format_summary(summary, wall, len(rows)))
+        print(f"wrote {files['runs']}, {files['summary']}, {files['histogram']}")
+    return 0

@@ -1,0 +1,93 @@
+"""`fivebar demo`, the main job: build what is missing, co-simulate the default A -> B -> A crossing with the
+paper's law, the classic law and the multimodel law, print one table, and write the plots and an HTML page
+to results/."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from ssp.run import ScenarioRun, run_scenario
+from ssp.scenario import WD_TRAJECTORY, Scenario
+
+
+def demo_scenarios(base: Scenario | None = None) -> list[Scenario]:
+    """The demo's runs: the three laws with our estimator, the paper's own DGM estimator, and the multimodel
+    law on the trajectory planned for it (w_d = 0)."""
+    base = base or Scenario()
+    return [base.with_(law="paper", estimator="ours"),
+            base.with_(law="classic", estimator="ours"),
+            base.with_(law="multimodel", estimator="ours"),
+            base.with_(law="paper", estimator="dgm"),
+            base.with_(law="multimodel", estimator="ours", trajectory=WD_TRAJECTORY)]
+
+
+def row_label(sc: Scenario) -> str:
+    traj = "w_d=0 traj" if Path(sc.trajectory).stem.endswith("_wd") else "t_s traj"
+    return f"{sc.law} / {sc.estimator} / {traj}"
+
+
+def format_table(runs: list[ScenarioRun]) -> str:
+    head = (f"{'law / pose estimate / trajectory':<36}{'crossed':>8}{'peak err':>10}{'RMS err':>9}{'peak|tau|':>10}"
+            f"{'est err':>9}{'wall':>7}{'RT x':>7}")
+    units = f"{'':<36}{'':>8}{'[mm]':>10}{'[mm]':>9}{'[N m]':>10}{'[mm]':>9}{'[s]':>7}{'':>7}"
+    lines = [head, units]
+    for r in runs:
+        m = r.metrics
+        lines.append(f"{row_label(r.scenario):<36}{'yes' if m.crossed else 'NO':>8}{m.peak_error * 1e3:>10.3f}"
+                     f"{m.rms_error * 1e3:>9.3f}{m.peak_tau:>10.3f}{m.estimate_peak_error * 1e3:>9.3f}"
+                     f"{r.result.wall_time:>7.2f}{r.result.real_time_factor:>7.0f}")
+    for r in runs:
+        if not r.metrics.crossed:
+            lines.append(f"  {row_label(r.scenario)}: {r.metrics.reason}")
+    lines.append("crossed = planned assembly-mode changes happened, |tau| not at the limit > 5 ms, settled within "
+                 "0.1 mm; errors vs the true plant pose")
+    return "\n".join(lines)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", default="results", help="folder for the table, plots and HTML (default results/)")
+    p.add_argument("--set", action="append", default=[], metavar="COMPONENT.NAME=VALUE",
+                   help="parameter override for every run, e.g. plant.ee.m=0.08 (repeatable)")
+    p.add_argument("--json", action="store_true", help="print the metrics as JSON instead of the table")
+    p.add_argument("--no-plots", action="store_true")
+
+
+def run(args: argparse.Namespace) -> int:
+    from ssp.fmus import ensure_built
+    from ssp.simulate import parse_sets
+    ensure_built()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    base = Scenario()
+    overrides = parse_sets(args.set)
+    if overrides:
+        base = base.with_(plant_overrides=overrides["plant"], controller_overrides=overrides["controller"])
+    if not args.json:
+        from plant import summary
+        print(summary.format_summary(summary.model_summary(base.set_name)))
+        print()
+    runs = [run_scenario(sc, progress=not args.json) for sc in demo_scenarios(base)]
+    table = format_table(runs)
+    (out / "demo_table.txt").write_text(table + "\n")
+    if args.json:
+        print(json.dumps([{"run": row_label(r.scenario), **r.metrics.as_dict(), "wall_s": r.result.wall_time,
+                           "real_time_factor": r.result.real_time_factor} for r in runs], indent=2))
+    else:
+        print(table)
+    for r in runs:
+        stem = row_label(r.scenario).replace(" / ", "_").replace(" ", "_").replace("=", "")
+        r.result.save_npz(out / "runs" / f"{stem}.npz")
+    if not args.no_plots:
+        from ssp import report
+        from plant import plots
+        figs = [plots.write_workspace_plot(out / "workspace.png", base.set_name,
+                                           tuple(base.meta["working_modes"]))]
+        figs.append(report.plot_paths(runs, out))
+        figs.append(report.plot_fig4(runs[:3], out))
+        figs.append(report.plot_fig4(runs[3:], out, name="fig4_estimator_and_wd"))
+        page = report.write_html(table, figs, out)
+        if not args.json:
+            print(f"wrote {', '.join(str(f) for f in figs)}, {page}")
+    return 0

@@ -1,0 +1,106 @@
+"""The demo's figures (the paper's Fig. 4 for every law) and one HTML page that shows them together."""
+
+from __future__ import annotations
+
+import html
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from ssp.run import ScenarioRun
+
+
+def _plt():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def _crossing_times(run: ScenarioRun) -> list[float]:
+    return [float(c["t"]) for c in run.scenario.meta["crossings"]]
+
+
+def plot_paths(runs: Sequence[ScenarioRun], out: Path) -> Path:
+    """The path of every law over the workspace, with the Type 2 locus and the planned crossing points."""
+    plt = _plt()
+    from plant import params as parameters
+    meta = runs[0].scenario.meta
+    p = parameters.load(runs[0].scenario.set_name).model
+    wm = tuple(int(w) for w in meta["working_modes"])
+    fig, ax = plt.subplots(figsize=(7, 6))
+    try:
+        from plant.plots import draw_workspace
+        draw_workspace(ax, p, wm)
+    except ImportError:  # the workspace drawing is optional for the path plot
+        pass
+    from controller.trajectory import load as load_traj
+    ref = load_traj(runs[0].scenario.trajectory)
+    ax.plot(ref.x[:, 0] * 1e3, ref.x[:, 1] * 1e3, "k--", lw=1, label="planned")
+    for r in runs:
+        s = r.result.signals
+        ax.plot(s["plant.x"] * 1e3, s["plant.y"] * 1e3, lw=1.2, label=r.scenario.label)
+    for c in meta["crossings"]:
+        ax.plot(c["x"] * 1e3, c["y"] * 1e3, "r*", ms=12)
+    ax.set_xlabel("x [mm]")
+    ax.set_ylabel("y [mm]")
+    ax.set_title("End-effector paths; red stars: planned Type 2 crossings")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.legend(fontsize=8, loc="best")
+    fig.tight_layout()
+    path = out / "paths.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_fig4(runs: Sequence[ScenarioRun], out: Path, name: str = "fig4_all_laws") -> Path:
+    """The paper's Fig. 4 (b) for every law: torques and tracking/estimation errors, crossings as lines."""
+    plt = _plt()
+    fig, axes = plt.subplots(3, len(runs), figsize=(4.2 * len(runs), 8), sharex=True, squeeze=False)
+    for j, r in enumerate(runs):
+        s, t = r.result.signals, r.result.time
+        tc = _crossing_times(r)
+        a0, a1, a2 = axes[0, j], axes[1, j], axes[2, j]
+        a0.plot(t, s["controller.tau1"], label="tau1")
+        a0.plot(t, s["controller.tau2"], label="tau2")
+        a0.set_ylabel("torque [N m]")
+        a0.set_title(f"{r.scenario.label}: {'crossed' if r.metrics.crossed else 'FAILED'}")
+        err = np.hypot(s["plant.x"] - s["controller.x_des"], s["plant.y"] - s["controller.y_des"])
+        est = np.hypot(s["plant.x"] - s["controller.x_est"], s["plant.y"] - s["controller.y_est"])
+        a1.semilogy(t, np.maximum(err * 1e3, 1e-6), label="tracking |x - x_d|")
+        a1.semilogy(t, np.maximum(est * 1e3, 1e-6), label="estimate |x_est - x|", alpha=0.8)
+        a1.set_ylabel("error [mm]")
+        a2.plot(t, s["plant.kappa"], label="kappa (plant)")
+        if "controller.kappa_est" in s:
+            a2.plot(t, s["controller.kappa_est"], "--", label="kappa_est")
+        a2.axhline(0, color="k", lw=0.5)
+        a2.set_ylabel("kappa")
+        a2.set_xlabel("t [s]")
+        for ax in (a0, a1, a2):
+            for tt in tc:
+                ax.axvline(tt, color="r", lw=0.8, ls=":")
+            ax.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    path = out / f"{name}.png"
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def write_html(table: str, figures: Sequence[Path], out: Path, title: str = "fivebar-fmi demo") -> Path:
+    """One page with the result table and every figure."""
+    parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>",
+             "<style>body{font-family:sans-serif;margin:2em;max-width:1400px} pre{background:#f4f4f4;padding:1em}"
+             " img{max-width:100%;border:1px solid #ddd;margin:1em 0}</style></head><body>",
+             f"<h1>{html.escape(title)}</h1>",
+             "<p>Five-bar robot crossing a Type 2 singularity twice (A &rarr; B &rarr; A), co-simulated with the "
+             "plant and controller FMUs through FMPy. Red lines and stars: the planned crossings.</p>",
+             f"<pre>{html.escape(table)}</pre>"]
+    for f in figures:
+        parts.append(f"<h2>{html.escape(f.stem.replace('_', ' '))}</h2><img src='{html.escape(f.name)}'>")
+    parts.append("</body></html>")
+    path = out / "index.html"
+    path.write_text("\n".join(parts))
+    return path

@@ -1,0 +1,83 @@
+"""`fivebar simulate`: one co-simulation through the project's FMPy master, from the .ssp or the two FMUs,
+with parameter overrides; results as CSV and NPZ with units, the section 11 verdict on stdout."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from ssp import system
+from ssp.scenario import ESTIMATORS, LAWS, Scenario
+
+
+def parse_sets(items: list[str]) -> dict[str, dict[str, object]]:
+    """['plant.ee.m=0.08', 'controller.ctrl.Kp=400'] -> per-component dicts (numbers parsed)."""
+    raw: dict[str, object] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ValueError(f"--set {item!r}: expected COMPONENT.NAME=VALUE")
+        v: object = value
+        for conv in (int, float):
+            try:
+                v = conv(value)
+                break
+            except ValueError:
+                continue
+        raw[key.strip()] = v
+    return system.split_overrides(raw)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--ssp", default=None, help="run this .ssp (default: the two FMUs in build/fmu)")
+    p.add_argument("--plant", default=None, help="plant FMU (FMI 2.0)")
+    p.add_argument("--controller", default=None, help="controller FMU (FMI 2.0)")
+    p.add_argument("--trajectory", default=str(Scenario().trajectory), help="trajectory CSV (with its .json)")
+    p.add_argument("--law", default="paper", choices=list(LAWS))
+    p.add_argument("--estimator", default="ours", choices=list(ESTIMATORS))
+    p.add_argument("--master", default="gauss-seidel", choices=["gauss-seidel", "jacobi"])
+    p.add_argument("--set", action="append", default=[], metavar="COMPONENT.NAME=VALUE",
+                   help="parameter override, e.g. plant.ee.m=0.08 (repeatable)")
+    p.add_argument("--t-end", type=float, default=None, help="stop time [s] (default: trajectory + 0.5 s)")
+    p.add_argument("--step", type=float, default=1e-3, help="communication step [s]")
+    p.add_argument("--out", default="results/simulate", help="output stem: writes STEM.csv and STEM.npz")
+    p.add_argument("--json", action="store_true")
+
+
+def run(args: argparse.Namespace) -> int:
+    from ssp.fmus import ensure_built
+    from ssp.master import CoSimulation
+    from ssp.run import judge
+    overrides = parse_sets(args.set)
+    sc = Scenario(trajectory=Path(args.trajectory), law=args.law, estimator=args.estimator,
+                  plant_overrides=overrides[system.PLANT], controller_overrides=overrides[system.CONTROLLER],
+                  master=args.master, step=args.step)
+    if args.ssp:
+        sim = CoSimulation.from_ssp(args.ssp, master=args.master)
+        # the scenario's law, estimator and overrides on top of the SSV's values
+        for comp, values in sc.parameters().items():
+            extra = {k: v for k, v in values.items()
+                     if k in overrides[comp] or k in ("ctrl.law", "est.method", "est.pose_source", "ref.file")}
+            sim.parameters.setdefault(comp, {}).update(extra)
+    else:
+        if not (args.plant and args.controller):
+            ensure_built()
+        sim = CoSimulation(args.plant, args.controller, sc.parameters(), master=args.master)
+    try:
+        res = sim.run(args.t_end or sc.t_end, args.step, progress=not args.json)
+    finally:
+        sim.close()
+    m = judge(res, sc)
+    csv_path = res.save_csv(Path(args.out).with_suffix(".csv"))
+    npz_path = res.save_npz(Path(args.out).with_suffix(".npz"))
+    if args.json:
+        print(json.dumps({**m.as_dict(), "wall_s": res.wall_time, "real_time_factor": res.real_time_factor,
+                          "csv": str(csv_path), "npz": str(npz_path)}, indent=2))
+    else:
+        print(f"{sc.label} ({args.master}): {'crossed' if m.crossed else 'did not cross: ' + m.reason}")
+        print(f"  peak error {m.peak_error * 1e3:.3f} mm, RMS {m.rms_error * 1e3:.3f} mm, "
+              f"peak |tau| {m.peak_tau:.3f} N m, estimate error {m.estimate_peak_error * 1e3:.3f} mm")
+        print(f"  {res.time[-1]:.2f} s simulated in {res.wall_time:.2f} s ({res.real_time_factor:.0f}x real time)")
+        print(f"  wrote {csv_path}, {npz_path}")
+    return 0 if m.crossed else 2
