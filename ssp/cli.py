@@ -15,21 +15,31 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "build": ("build_scripts.build", "build the FMUs (FMI 2.0 and 3.0) into build/fmu/"),
     "plot": ("plant.plots", "plot the workspace, the Type 1 boundary and the Type 2 locus"),
     "summary": ("plant.summary", "print the model summary of a parameter set"),
+    "demo": ("ssp.demo", "the main job: build, co-simulate the crossing with every law, table, plots"),
+    "simulate": ("ssp.simulate", "one co-simulation through the FMPy master (CSV + NPZ results)"),
+    "campaign": ("ssp.campaign", "Monte-Carlo campaign of randomized co-simulations on dask"),
 }
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="fivebar", description=__doc__.splitlines()[0])
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The parser; only `command`'s module is imported (all of them when None), so `fivebar build` does not
+    pay for pinocchio or dask."""
+    parser = argparse.ArgumentParser(prog="fivebar", description="fivebar-fmi: five-bar Type 2 crossing, "
+                                     "FMUs, co-simulation and HIL")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks")
     sub = parser.add_subparsers(dest="command", required=True)
     for name, (module, helptext) in COMMANDS.items():
         sp = sub.add_parser(name, help=helptext, description=helptext)
         sp.set_defaults(_module=module)
-        importlib.import_module(module).add_arguments(sp)
+        if command is None or name == command:
+            importlib.import_module(module).add_arguments(sp)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    command = next((a for a in argv if not a.startswith("-")), None)
+    args = build_parser(command if command in COMMANDS else None).parse_args(argv)
     try:
         return int(importlib.import_module(args._module).run(args) or 0)
     except KeyboardInterrupt:
