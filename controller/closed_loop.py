@@ -1,0 +1,209 @@
+"""Pure-Python closed loop: the reference plant (plant.simulation.Plant) under the Python controller.
+
+Master: Gauss-Seidel, controller first (design section 7). At each communication point t_k = k H:
+
+    y_k   = plant outputs at t_k (encoders quantised by the plant; x, y true pose = the "external" input)
+    tau_k = controller.do_step(t_k, H) with y_k as inputs
+    plant.step(tau_k, H)                         delay = 0 (the project's FMPy master)
+    plant.step(tau_{k-1}, H)                     delay = 1 (one step of feedback delay, a Jacobi master)
+
+The runner is pluggable: ``run(scenario, controller_factory, plant_factory)``; a factory returns an object
+with the small interfaces below, so the same scenarios later run on the FMUs.
+
+    controller: set_inputs(**inputs), do_step(t, H) -> status, outputs() -> dict (design section 6 names)
+    plant:      outputs() -> dict (q11, q21, dq11, dq21, x, y, vx, vy, kappa, ...), step((tau1, tau2), H)
+
+Metrics (design section 11): ``crossed`` = the true assembly-mode sequence equals the planned one, and the
+controller saturated for no more than 5 ms in a row, and the end effector settled within 0.1 mm of the goal;
+beside it peak/RMS Cartesian tracking error |x - x_d|, peak |tau|, the estimate's peak error |x_est - x|.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Callable, Mapping
+
+import numpy as np
+
+from controller.python_controller import DEFAULT_REF_FILE, PythonController
+from controller.reference_player import ReferencePlayer
+from plant import kinematics as kin
+from plant.params import FiveBarParams, load
+
+Vec = np.ndarray
+
+MODE_DEADBAND = 1e-3  # |kappa| below which a sample does not count in the assembly-mode sequence
+SETTLE_TOL = 1e-4  # m
+SAT_MAX_RUN = 5e-3  # s
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One closed-loop run: law, estimator, sensors, timing and the plant/controller mismatch."""
+
+    law: int = 0  # ctrl.law
+    method: int = 1  # est.method
+    pose_source: int = 0  # est.pose_source
+    ref_file: str = DEFAULT_REF_FILE
+    counts_per_rev: float = 2 ** 17  # plant encoders and the controller's parameter
+    delay: int = 0  # 0 Gauss-Seidel (controller first), 1 one step of feedback delay
+    mismatch: Mapping[str, float] = field(default_factory=dict)  # controller-side model overrides
+    plant_overrides: Mapping[str, float] = field(default_factory=dict)  # plant-side model overrides
+    payload: float = 0.0  # kg added to the plant's ee.m (the controller does not know it)
+    init_offset: tuple[float, float] = (0.0, 0.0)  # m, plant start minus the reference's start
+    h_max: float = 1e-4  # plant internal step
+    H: float = 1e-3  # communication step
+    settle_time: float = 0.5  # s simulated after the reference ends
+    t_end: float | None = None  # override of the run length
+    controller_params: Mapping[str, Any] = field(default_factory=dict)
+    parameter_set: str = "dextar_like"
+    name: str = ""
+
+    def with_(self, **kw: Any) -> "Scenario":
+        return replace(self, **kw)
+
+
+def python_controller_factory(params: Mapping[str, Any], log: Callable[[str], None] | None = None):
+    """The Python reference controller, initialized."""
+    c = PythonController(params, log=log)
+    c.initialize()
+    return c
+
+
+def python_plant_factory(model: FiveBarParams, x0: Vec, working_modes: tuple[int, int], counts_per_rev: float,
+                         h_max: float):
+    """plant.simulation.Plant started at rest at x0."""
+    from plant.simulation import Plant
+    return Plant(model, float(x0[0]), float(x0[1]), tuple(working_modes), (0.0, 0.0), h_max, counts_per_rev)
+
+
+@dataclass
+class RunResult:
+    scenario: Scenario
+    series: dict[str, Vec]
+    metrics: dict[str, Any]
+    log: list[str]
+
+
+def _mode_sequence(kappa: Vec, deadband: float = MODE_DEADBAND) -> list[int]:
+    seq: list[int] = []
+    for k in kappa:
+        if abs(k) < deadband:
+            continue
+        m = 1 if k > 0 else -1
+        if not seq or seq[-1] != m:
+            seq.append(m)
+    return seq
+
+
+def _longest_run(flags: Vec) -> int:
+    best = cur = 0
+    for f in flags:
+        cur = cur + 1 if f else 0
+        best = max(best, cur)
+    return best
+
+
+def planned_modes(player: ReferencePlayer, model: FiveBarParams, wm: tuple[int, int]) -> list[int]:
+    """The planned assembly-mode sequence: from the sidecar, else from kappa along the reference."""
+    meta = player.meta
+    if meta.get("crossings") is not None and "initial_assembly_mode" in meta:
+        seq = [int(meta["initial_assembly_mode"])]
+        for c in meta["crossings"]:
+            seq.append(int(c["assembly_mode_after"]))
+        return seq
+    ks = []
+    for t in np.arange(0.0, player.duration + 1e-12, 1e-3):
+        x, _, _ = player.sample(t)
+        ks.append(kin.kappa(model, kin.igm(model, x, wm), x))
+    return _mode_sequence(np.array(ks))
+
+
+def run(scenario: Scenario, controller_factory: Callable[..., Any] = python_controller_factory,
+        plant_factory: Callable[..., Any] = python_plant_factory) -> RunResult:
+    """Run one scenario closed loop; time series at the communication points and the section-11 metrics."""
+    sc = scenario
+    pset = load(sc.parameter_set)
+    model = pset.model
+    plant_model = model.replace(**dict(sc.plant_overrides)) if sc.plant_overrides else model
+    if sc.payload:
+        plant_model = plant_model.replace(**{"ee.m": plant_model.m_e + sc.payload})
+    ctrl_params: dict[str, Any] = dict(model.to_dict())
+    ctrl_params.update(sc.mismatch)
+    ctrl_params.update({"ctrl.law": sc.law, "est.method": sc.method, "est.pose_source": sc.pose_source,
+                        "ref.source": 0, "ref.file": str(sc.ref_file), "encoder.counts_per_rev": sc.counts_per_rev})
+    ctrl_params.update(sc.controller_params)
+    player = ReferencePlayer(sc.ref_file)
+    wm = tuple(player.meta.get("working_modes", (-1, 1)))
+    x_start, _, _ = player.first()
+    x_goal, _, _ = player.last()
+    x0 = x_start + np.asarray(sc.init_offset, dtype=float)
+    plant = plant_factory(plant_model, x0, wm, sc.counts_per_rev, sc.h_max)
+    log: list[str] = []
+    ctrl = controller_factory(ctrl_params, log=log.append)
+    t_end = sc.t_end if sc.t_end is not None else player.duration + sc.settle_time
+    n = int(math.ceil(t_end / sc.H - 1e-9))
+    keys = ("t", "x", "y", "x_d", "y_d", "x_est", "y_est", "vx", "vy", "vx_est", "vy_est", "tau1", "tau2",
+            "tau1_raw", "tau2_raw", "kappa", "kappa_est", "mode", "mode_est", "criterion", "projecting",
+            "saturated", "status")
+    S = {k: np.zeros(n) for k in keys}
+    tau_prev = (0.0, 0.0)
+    for k in range(n):
+        t = k * sc.H
+        y = plant.outputs()
+        ctrl.set_inputs(q11_meas=y["q11"], q21_meas=y["q21"], dq11_meas=y["dq11"], dq21_meas=y["dq21"],
+                        x_meas=y["x"], y_meas=y["y"])
+        ctrl.do_step(t, sc.H)
+        o = ctrl.outputs()
+        tau = (o["tau1"], o["tau2"])
+        raw = getattr(ctrl, "tau_raw", tau) if o["status"] == 0 else (0.0, 0.0)
+        applied = tau if sc.delay == 0 else tau_prev
+        tau_prev = tau
+        row = (t, y["x"], y["y"], o["x_des"], o["y_des"], o["x_est"], o["y_est"], y["vx"], y["vy"], o["vx_est"],
+               o["vy_est"], tau[0], tau[1], raw[0], raw[1], y["kappa"], o["kappa_est"], y["assembly_mode"],
+               o["assembly_mode_est"], o["criterion"], o["projecting"], o["saturated"], o["status"])
+        for key, v in zip(keys, row):
+            S[key][k] = v
+        plant.step(applied, sc.H)
+    metrics = compute_metrics(S, player, model, wm, x_goal, sc.H)
+    return RunResult(sc, S, metrics, log)
+
+
+def compute_metrics(S: dict[str, Vec], player: ReferencePlayer, model: FiveBarParams, wm: tuple[int, int],
+                    x_goal: Vec, H: float) -> dict[str, Any]:
+    """The section-11 verdict and the numbers reported beside it."""
+    err = np.hypot(S["x"] - S["x_d"], S["y"] - S["y_d"])
+    est_err = np.hypot(S["x_est"] - S["x"], S["y_est"] - S["y"])
+    planned = planned_modes(player, model, wm)
+    actual = _mode_sequence(S["kappa"])
+    sat_run = _longest_run(S["saturated"] > 0.5) * H
+    final_err = float(math.hypot(S["x"][-1] - x_goal[0], S["y"][-1] - x_goal[1]))
+    modes_ok = actual == planned
+    settled = final_err < SETTLE_TOL
+    crossings = [float(c["t"]) for c in player.meta.get("crossings", [])]
+    near = np.zeros_like(S["t"], dtype=bool)
+    for tc in crossings:
+        near |= np.abs(S["t"] - tc) < 0.05
+    raw = np.maximum(np.abs(S["tau1_raw"]), np.abs(S["tau2_raw"]))
+    ok = S["status"] == 0
+    return {
+        "crossed": bool(modes_ok and sat_run <= SAT_MAX_RUN + 1e-12 and settled and ok.all()),
+        "modes_as_planned": bool(modes_ok),
+        "planned_modes": planned,
+        "actual_modes": actual,
+        "longest_saturation_s": sat_run,
+        "settled": bool(settled),
+        "final_error_mm": final_err * 1e3,
+        "peak_error_mm": float(err.max() * 1e3),
+        "rms_error_mm": float(np.sqrt(np.mean(err ** 2)) * 1e3),
+        "peak_tau": float(np.max(np.maximum(np.abs(S["tau1"]), np.abs(S["tau2"])))),
+        "peak_tau_raw_near_crossing": float(raw[near].max()) if near.any() else float(raw.max()),
+        "peak_est_error_mm": float(est_err.max() * 1e3),
+        "final_status": int(S["status"][-1]),
+    }
+
+
+__all__ = ["Scenario", "RunResult", "run", "compute_metrics", "python_controller_factory",
+           "python_plant_factory", "planned_modes"]

@@ -1,0 +1,334 @@
+"""Pose estimators of the controller FMU: one small interface, chosen by (``est.method``, ``est.pose_source``).
+
+Every estimator works in three calls per communication step, in this order (design section 7):
+
+    update(meas)        measurements sampled at t_k  -> estimate (x, x') at t_k, kappa, assembly mode
+    ... the law computes tau_k from the estimate ...
+    predict(tau_k, H)   tau_k held over [t_k, t_k + H) -> prior for t_k + H (model-based estimators)
+
+Implementations
+---------------
+``DGMEstimator`` (est.method = 0, est.pose_source = 0) -- the paper's section 4.2:
+    both DGM branches x+, x- = dgm(q_meas, +-1) (circle intersection, discriminant clamped at 0);
+    branch: outside the band (|kappa_prev| >= est.eps) the branch nearest the previous estimate x_{k-1};
+    inside it (the paper's "precaution") the branch nearest the predicted pose x_{k-1} + H v_{k-1};
+    velocity: v_k = v_{k-1} + alpha ((x_k - x_{k-1}) / H - v_{k-1}), alpha = 1 - exp(-2 pi est.fc H)
+    (first-order low-pass of the finite difference of the DGM pose; the joint rates are not used, because
+    x' = J_inv^-1 qa' is exactly what is singular at kappa = 0). At 2^17 counts/rev the DGM pose itself is
+    the problem near kappa = 0: h = sqrt(l_d^2 - a^2) turns a joint error dq into a pose error
+    ~ sqrt(l_d l_p dq) along t_s (0.6 mm for one count), which no filter on x repairs.
+
+``EKFEstimator`` (est.method = 1) -- ours: an extended Kalman filter on X = (x, y, vx, vy):
+    predict:  a = x''(X, tau) from the model's forward dynamics in full coordinates (the index-1 DAE of
+              design section 4, regular through Type 2) with the torque actually commanded (after saturation);
+              X <- (x + H v + H^2/2 a, v + H a);  F = [[I, H I], [0, I]];
+              P <- F P F^T + Q,  Q = sa^2 [[H^4/4 I, H^3/2 I], [H^3/2 I, H^2 I]]  (white acceleration error,
+              sa = est.accel_std: model error, friction, payload);
+    update (pose_source 0): z = q_meas, h(X) = IGM(x) (the fixed working modes), Hm = [J_inv(x), 0] (2x4),
+              R = (D^2/12 + encoder.noise_std^2) I, D = 2 pi / encoder.counts_per_rev;
+    update (pose_source 1): z = (x_meas, y_meas), Hm = [I, 0], R = est.pose_std^2 I;
+              r = z - h(X) (angles wrapped to (-pi, pi]), S = Hm P Hm^T + R (2x2, closed-form inverse),
+              K = P Hm^T S^-1, X <- X + K r, P <- (I - K Hm) P (I - K Hm)^T + K R K^T (Joseph form),
+              then P symmetrised.
+    Why it crosses: at kappa = 0, J_inv t_s = 0, so the encoders say nothing about the motion along t_s
+    (q = IGM(x) is the same for both assembly modes to first order). The filter's gain along t_s then
+    drops by itself (Hm P Hm^T has no t_s part) and the model's prediction carries the estimate through;
+    as soon as the robot leaves the locus the measurement regains authority. No branch is ever chosen
+    from the measurement: the branch is where the model put the estimate, which is what a real crossing
+    does. The assembly-mode decision is explicit: assembly_mode_est = sign(kappa(x_est)) with hysteresis
+    est.hysteresis, and every change is logged with its time.
+
+``FiniteDifferencePose`` (est.method = 0, est.pose_source = 1): x = x_meas; velocity as the DGM estimator.
+
+Fault codes returned in ``Estimate.status`` (the controller's status, see python_controller):
+    STATUS_OUT_OF_RANGE (2), STATUS_NO_ASSEMBLY (3), STATUS_DIVERGED (4).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from plant import dynamics as dyn
+from plant import kinematics as kin
+from plant.params import FiveBarParams
+
+Vec = np.ndarray
+
+STATUS_OK, STATUS_NONFINITE, STATUS_OUT_OF_RANGE, STATUS_NO_ASSEMBLY, STATUS_DIVERGED = 0, 1, 2, 3, 4
+
+# EKF divergence: the normalised innovation squared r^T S^-1 r above NIS_LIMIT for NIS_COUNT steps in a row.
+# (chi^2 with 2 dof: P(> 100) ~ 2e-22 for a consistent filter.)
+NIS_LIMIT = 100.0
+NIS_COUNT = 20
+
+METHOD_NAMES = {0: "paper-dgm", 1: "ekf"}
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """The controller's sensor inputs at one sample: encoders (q, q') and the external pose."""
+
+    q: Vec  # (q11_meas, q21_meas) [rad]
+    dq: Vec  # (dq11_meas, dq21_meas) [rad/s] (not used by the estimators here, see module doc)
+    x_ext: Vec  # (x_meas, y_meas) [m]
+
+
+@dataclass(frozen=True)
+class Estimate:
+    x: Vec
+    v: Vec
+    kappa: float
+    assembly_mode: int
+    status: int = STATUS_OK
+    message: str = ""
+
+
+def _wrap(a: float) -> float:
+    """Angle to (-pi, pi]."""
+    return a - 2.0 * math.pi * math.floor((a + math.pi) / (2.0 * math.pi))
+
+
+def pose_kappa(p: FiveBarParams, x: Vec, wm: tuple[int, int]) -> tuple[Vec, float]:
+    """(qa, kappa) of pose x in working modes wm (IGM, then kappa = det(A_r)/(l1d l2d))."""
+    qa = kin.igm(p, x, wm)
+    return qa, kin.kappa(p, qa, x)
+
+
+def accel_from_torque(p: FiveBarParams, x: Vec, v: Vec, tau: Vec, wm: tuple[int, int]) -> Vec:
+    """x'' of the model from (x, x') and tau: full coordinates by IGM + passive map, then the DAE's q''.
+
+    x'' = l1p (n(q11) q11'' - u(q11) q11'^2) + l1d (n(p1) p1'' - u(p1) p1'^2) (leg 1's tip).
+    """
+    s = dyn.State.from_pose(p, x, v, wm)
+    q, dq = s.full(p)
+    ddq, _ = dyn.forward_dynamics(p, q, dq, tau)
+    l1p, l1d = p.leg1.lp, p.leg1.ld
+    a, b = q[0], q[1]
+    return (l1p * (kin.n(a) * ddq[0] - kin.u(a) * dq[0] ** 2)
+            + l1d * (kin.n(b) * ddq[1] - kin.u(b) * dq[1] ** 2))
+
+
+class PoseEstimator:
+    """Interface: ``initialize`` at the first sample, then ``update`` / ``predict`` each step."""
+
+    name = "base"
+
+    def __init__(self, p: FiveBarParams, working_modes: tuple[int, int], hysteresis: float = 0.01,
+                 log: Callable[[str], None] | None = None):
+        self.p = p
+        self.wm = (int(working_modes[0]), int(working_modes[1]))
+        self.hysteresis = hysteresis
+        self.log = log or (lambda msg: None)
+        self.mode = 0
+        self.t = 0.0
+
+    def initialize(self, t: float, meas: Measurement, v0: Vec, assembly_mode: int) -> Estimate:
+        raise NotImplementedError
+
+    def update(self, t: float, meas: Measurement) -> Estimate:
+        raise NotImplementedError
+
+    def predict(self, tau: Vec, H: float) -> None:
+        raise NotImplementedError
+
+    def _decide_mode(self, t: float, kappa: float) -> int:
+        """Assembly-mode decision: sign(kappa_est), changed only once |kappa_est| > hysteresis; logged."""
+        if self.mode == 0:
+            self.mode = 1 if kappa >= 0.0 else -1
+        elif kappa * self.mode < -self.hysteresis:
+            old, self.mode = self.mode, -self.mode
+            self.log(f"t = {t:.4f} s: {self.name}: assembly mode {old:+d} -> {self.mode:+d} "
+                     f"(kappa_est = {kappa:+.4f})")
+        return self.mode
+
+
+def _initial_pose(p: FiveBarParams, meas: Measurement, assembly_mode: int, use_ext: bool) -> tuple[Vec, int, str]:
+    if use_ext:
+        return np.array(meas.x_ext, dtype=float), STATUS_OK, ""
+    try:
+        return kin.dgm(p, meas.q, assembly_mode).x, STATUS_OK, ""
+    except kin.KinematicsError as exc:
+        return np.zeros(2), STATUS_NO_ASSEMBLY, str(exc)
+
+
+class DGMEstimator(PoseEstimator):
+    """est.method = 0: the paper's DGM estimate with branch continuity and filtered finite differences."""
+
+    name = "paper-dgm"
+
+    def __init__(self, p: FiveBarParams, working_modes: tuple[int, int], eps: float = 0.05, fc: float = 50.0,
+                 hysteresis: float = 0.0, log: Callable[[str], None] | None = None, use_external: bool = False):
+        super().__init__(p, working_modes, hysteresis, log)
+        self.eps, self.fc, self.use_external = eps, fc, use_external
+        if use_external:
+            self.name = "external-fd"
+        self.x = np.zeros(2)
+        self.v = np.zeros(2)
+        self.x_pred = np.zeros(2)
+        self.kappa = 0.0
+        self.H = 0.0
+
+    def initialize(self, t: float, meas: Measurement, v0: Vec, assembly_mode: int) -> Estimate:
+        x, st, msg = _initial_pose(self.p, meas, assembly_mode, self.use_external)
+        if st:
+            return Estimate(x, np.zeros(2), 0.0, assembly_mode, st, msg)
+        self.x, self.v, self.x_pred = x, np.array(v0, dtype=float), x.copy()
+        self.mode = assembly_mode
+        return self._finish(t)
+
+    def _finish(self, t: float) -> Estimate:
+        try:
+            _, self.kappa = pose_kappa(self.p, self.x, self.wm)
+        except kin.KinematicsError as exc:
+            return Estimate(self.x, self.v, self.kappa, self.mode, STATUS_OUT_OF_RANGE, str(exc))
+        mode = self._decide_mode(t, self.kappa) if self.use_external else self.mode
+        return Estimate(self.x.copy(), self.v.copy(), self.kappa, mode)
+
+    def update(self, t: float, meas: Measurement) -> Estimate:
+        if self.use_external:
+            x = np.array(meas.x_ext, dtype=float)
+        else:
+            try:
+                xp = kin.dgm(self.p, meas.q, 1).x
+                xm = kin.dgm(self.p, meas.q, -1).x
+            except kin.KinematicsError as exc:
+                return Estimate(self.x, self.v, self.kappa, self.mode, STATUS_NO_ASSEMBLY, str(exc))
+            # branch by continuity; in the band (the paper's precaution) nearest the predicted pose
+            ref = self.x_pred if abs(self.kappa) < self.eps else self.x
+            dp, dm = float(np.sum((xp - ref) ** 2)), float(np.sum((xm - ref) ** 2))
+            new_mode = 1 if dp <= dm else -1
+            x = xp if new_mode == 1 else xm
+            if new_mode != self.mode:
+                self.log(f"t = {t:.4f} s: {self.name}: DGM branch {self.mode:+d} -> {new_mode:+d}")
+                self.mode = new_mode
+        if self.H > 0.0:
+            alpha = 1.0 - math.exp(-2.0 * math.pi * self.fc * self.H)
+            vraw = (x - self.x) / self.H
+            self.v = self.v + alpha * (vraw - self.v)
+        self.x = x
+        return self._finish(t)
+
+    def predict(self, tau: Vec, H: float) -> None:
+        self.H = H
+        self.x_pred = self.x + H * self.v
+
+
+class EKFEstimator(PoseEstimator):
+    """est.method = 1: EKF on (x, x') with the model's forward dynamics from the commanded torque."""
+
+    name = "ekf"
+
+    def __init__(self, p: FiveBarParams, working_modes: tuple[int, int], counts_per_rev: float = 2 ** 17,
+                 noise_std: float = 0.0, accel_std: float = 0.2, pose_std: float = 1e-6,
+                 hysteresis: float = 0.01, log: Callable[[str], None] | None = None, use_external: bool = False,
+                 p0_pos: float = 1e-4, p0_vel: float = 1e-3):
+        super().__init__(p, working_modes, hysteresis, log)
+        self.use_external = use_external
+        if use_external:
+            self.name = "external-ekf"
+            r = max(pose_std, 1e-9) ** 2
+        else:
+            D = 2.0 * math.pi / counts_per_rev if counts_per_rev > 0 else 0.0
+            # quantisation (uniform, D^2/12) + noise; a floor of 1e-9 rad keeps S invertible when ideal
+            r = D * D / 12.0 + noise_std ** 2 + 1e-18
+        self.R = r
+        self.accel_std = accel_std
+        self.p0_pos, self.p0_vel = p0_pos, p0_vel
+        self.X = np.zeros(4)
+        self.P = np.zeros((4, 4))
+        self.kappa = 0.0
+        self.nis = 0.0
+        self.nis_run = 0
+
+    def initialize(self, t: float, meas: Measurement, v0: Vec, assembly_mode: int) -> Estimate:
+        x, st, msg = _initial_pose(self.p, meas, assembly_mode, self.use_external)
+        if st:
+            return Estimate(x, np.zeros(2), 0.0, assembly_mode, st, msg)
+        self.X = np.array([x[0], x[1], v0[0], v0[1]], dtype=float)
+        self.P = np.diag([self.p0_pos ** 2, self.p0_pos ** 2, self.p0_vel ** 2, self.p0_vel ** 2])
+        self.mode = assembly_mode
+        return self.update(t, meas)
+
+    def update(self, t: float, meas: Measurement) -> Estimate:
+        x = self.X[:2]
+        Hm = np.zeros((2, 4))
+        if self.use_external:
+            r = np.asarray(meas.x_ext, dtype=float) - x
+            Hm[0, 0] = Hm[1, 1] = 1.0
+        else:
+            try:
+                qa = kin.igm(self.p, x, self.wm)
+            except kin.KinematicsError as exc:
+                return self._est(STATUS_DIVERGED, f"estimate left the workspace: {exc}")
+            r = np.array([_wrap(meas.q[0] - qa[0]), _wrap(meas.q[1] - qa[1])])
+            Hm[:, :2] = kin.J_inv(self.p, qa, x)
+        # S = Hm P Hm^T + R (2x2), inverse in closed form
+        PHt = self.P @ Hm.T  # 4x2
+        S = Hm @ PHt
+        S[0, 0] += self.R
+        S[1, 1] += self.R
+        det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
+        Sinv = np.array([[S[1, 1], -S[0, 1]], [-S[1, 0], S[0, 0]]]) / det
+        self.nis = float(r @ Sinv @ r)
+        self.nis_run = self.nis_run + 1 if self.nis > NIS_LIMIT else 0
+        K = PHt @ Sinv  # 4x2
+        self.X = self.X + K @ r
+        IKH = np.eye(4) - K @ Hm
+        P = IKH @ self.P @ IKH.T + self.R * (K @ K.T)
+        self.P = 0.5 * (P + P.T)
+        self.t = t
+        if self.nis_run >= NIS_COUNT:
+            return self._est(STATUS_DIVERGED, f"innovation r^T S^-1 r = {self.nis:.3g} > {NIS_LIMIT:g} "
+                                              f"for {NIS_COUNT} steps")
+        return self._est(STATUS_OK, "")
+
+    def _est(self, status: int, msg: str) -> Estimate:
+        x = self.X[:2].copy()
+        if status == STATUS_OK:
+            try:
+                _, self.kappa = pose_kappa(self.p, x, self.wm)
+            except kin.KinematicsError as exc:
+                status, msg = STATUS_DIVERGED, f"estimate left the workspace: {exc}"
+        mode = self._decide_mode(self.t, self.kappa) if status == STATUS_OK else self.mode
+        return Estimate(x, self.X[2:].copy(), self.kappa, mode, status, msg)
+
+    def predict(self, tau: Vec, H: float) -> None:
+        x, v = self.X[:2], self.X[2:]
+        try:
+            a = accel_from_torque(self.p, x, v, tau, self.wm)
+        except kin.KinematicsError:
+            a = np.zeros(2)  # the next update reports the divergence
+        self.X = np.concatenate((x + H * v + 0.5 * H * H * a, v + H * a))
+        F = np.eye(4)
+        F[0, 2] = F[1, 3] = H
+        q = self.accel_std ** 2
+        Q = np.zeros((4, 4))
+        for i in (0, 1):
+            Q[i, i] = q * H ** 4 / 4.0
+            Q[i, i + 2] = Q[i + 2, i] = q * H ** 3 / 2.0
+            Q[i + 2, i + 2] = q * H * H
+        self.P = F @ self.P @ F.T + Q
+
+
+def make_estimator(method: int, pose_source: int, p: FiveBarParams, working_modes: tuple[int, int],
+                   settings: dict[str, float], log: Callable[[str], None] | None = None) -> PoseEstimator:
+    """The estimator of (est.method, est.pose_source), configured from the controller's parameters."""
+    ext = pose_source == 1
+    if method == 0:
+        return DGMEstimator(p, working_modes, eps=settings["est.eps"], fc=settings["est.fc"],
+                            hysteresis=settings["est.hysteresis"], log=log, use_external=ext)
+    if method == 1:
+        return EKFEstimator(p, working_modes, counts_per_rev=settings["encoder.counts_per_rev"],
+                            noise_std=settings["encoder.noise_std"], accel_std=settings["est.accel_std"],
+                            pose_std=settings["est.pose_std"], hysteresis=settings["est.hysteresis"], log=log,
+                            use_external=ext)
+    raise ValueError(f"est.method = {method}: must be 0 (paper-dgm) or 1 (ekf)")
+
+
+__all__ = ["Measurement", "Estimate", "PoseEstimator", "DGMEstimator", "EKFEstimator", "make_estimator",
+           "accel_from_torque", "pose_kappa", "STATUS_OK", "STATUS_NONFINITE", "STATUS_OUT_OF_RANGE",
+           "STATUS_NO_ASSEMBLY", "STATUS_DIVERGED", "METHOD_NAMES"]

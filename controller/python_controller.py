@@ -1,0 +1,334 @@
+"""Python reference of FiveBarController.fmu (design sections 6 and 7): estimator -> Cartesian CTC -> limit.
+
+The C port mirrors ``PythonController.do_step`` line by line. One step, at communication point t with step H
+(inputs set before the call are the measurements at t; tau is held over [t, t + H)):
+
+  0. latched fault (status != 0): tau = 0, nothing else is computed (reset with ``reset()``).
+  1. check inputs: any non-finite one used by the configuration -> status 1; |q_i| > Q_MAX, |dq_i| > DQ_MAX,
+     or (est.pose_source = 1) a pose out of the legs' reach -> status 2. Fault: tau = 0, status latched, logged.
+  2. reference: ref.source = 0 -> ReferencePlayer.sample(t) (linear interpolation, last row held);
+     ref.source = 1 -> the *_ref inputs.
+  3. first step only: working modes and assembly mode (see "Initialization"), estimator.initialize;
+     otherwise estimator.update(measurements at t) (controller.estimators; its fault codes 2/3/4 latch).
+  4. consistent estimated state: qa = IGM(x_est), qa' = J_inv(x_est) v_est (State.from_pose).
+  5. outer loop: e = x_d - x_est, u = x_d'' + Kd (x_d' - v_est) + Kp e + Ki xi.
+  6. law ctrl.law (controller.laws): w_b = Wb u + wb0, w_u = Wd u + wd0 (wbd_affine, eq. 10 + 12), then
+     0 paper (eq. 9 with the blended projection of w_u into Im(A_r^T)), 1 classic (eq. 4, guarded),
+     2 multimodel (w_d = 0 in the band). criterion = t_s^T w_u before projection; projecting = s(kappa) > 0.
+  7. non-finite tau -> status 5 (latched, tau = 0).
+  8. limit: each component clipped to [-ctrl.tau_max, ctrl.tau_max]; saturated = any clipped.
+  9. anti-windup: xi += H (e - s (t_s^T e) t_s) unless saturated (laws.integrate_error).
+ 10. estimator.predict(tau_sat, H): the prior for t + H from the model and the torque actually applied.
+ 11. outputs.
+
+Initialization (first do_step): the working modes are ``init.working_mode1/2`` (same names as the plant)
+when +-1; 0 (the default) takes the sidecar's ``working_modes`` (ref.source = 0), else the pair whose
+IGM of the first reference pose is nearest q_meas. The assembly mode is ``init.assembly_mode`` when +-1;
+0 (default) takes the DGM branch nearest the first reference pose (pose_source 0), or sign(kappa(x_meas))
+(pose_source 1). Every decision is logged. v_est starts at the reference velocity.
+
+Status codes: 0 ok; 1 non-finite measurement; 2 out-of-range measurement; 3 no consistent assembly (the DGM
+circles miss); 4 estimator divergence (EKF innovation or estimate out of the workspace); 5 non-finite torque.
+Every fault gives zero torque, is logged once and latches until ``reset()``.
+
+Parameter errors (negative gain, unknown law, ...) raise ControllerError at ``initialize()`` naming the
+parameter and value, like the FMU's fmi2ExitInitializationMode.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Callable, Mapping
+
+import numpy as np
+
+from controller import estimators as est
+from controller import laws
+from controller.reference_player import ReferencePlayer
+from plant import dynamics as dyn
+from plant import kinematics as kin
+from plant.params import MODEL_KEYS, FiveBarParams, ParameterError, load
+
+Vec = np.ndarray
+
+STATUS_OK = 0
+STATUS_NONFINITE = 1
+STATUS_OUT_OF_RANGE = 2
+STATUS_NO_ASSEMBLY = 3
+STATUS_DIVERGED = 4
+STATUS_BAD_TORQUE = 5
+STATUS_TEXT = {0: "ok", 1: "non-finite measurement", 2: "out-of-range measurement",
+               3: "no consistent assembly (DGM circles miss)", 4: "estimator divergence", 5: "non-finite torque"}
+
+Q_MAX = 4.0 * math.pi  # rad: an encoder reading beyond two turns is not a five-bar's
+DQ_MAX = 1.0e3  # rad/s
+
+DEFAULT_REF_FILE = str(Path(__file__).resolve().parent / "data" / "default_crossing.csv")
+
+INPUTS: tuple[str, ...] = ("q11_meas", "q21_meas", "dq11_meas", "dq21_meas", "x_meas", "y_meas",
+                           "x_ref", "y_ref", "vx_ref", "vy_ref", "ax_ref", "ay_ref")
+OUTPUTS: tuple[str, ...] = ("tau1", "tau2", "x_est", "y_est", "vx_est", "vy_est", "x_des", "y_des", "err",
+                            "kappa_est", "assembly_mode_est", "criterion", "projecting", "saturated", "status")
+
+# Controller parameters beyond the model (defaults; the data file's [control]/[sensors] override these).
+CONTROL_DEFAULTS: dict[str, float | str] = {
+    "ctrl.law": 0,  # 0 paper, 1 classic, 2 multimodel
+    "ctrl.Kp": 900.0,  # 1/s^2
+    "ctrl.Kd": 60.0,  # 1/s
+    "ctrl.Ki": 0.0,  # 1/s^3
+    "ctrl.tau_max": 4.0,  # N m
+    "ctrl.eps_sing": 0.05,  # singular band half-width in |kappa|
+    "est.method": 1,  # 0 the paper's DGM, 1 ours (EKF)
+    "est.pose_source": 0,  # 0 encoders, 1 external pose input
+    "est.accel_std": 0.2,  # m/s^2, EKF process noise (model error as white acceleration)
+    "est.pose_std": 1e-6,  # m, external pose sensor noise (EKF measurement noise)
+    "est.fc": 50.0,  # Hz, cutoff of the finite-difference velocity filter (est.method 0)
+    "est.eps": 0.05,  # |kappa| band of the paper's DGM precaution (branch nearest the predicted pose)
+    "est.hysteresis": 0.01,  # |kappa| hysteresis of the logged assembly-mode decision
+    "encoder.counts_per_rev": 131072.0,  # same name as the plant; 0 = ideal
+    "encoder.noise_std": 0.0,  # rad
+    "ref.source": 0,  # 0 trajectory table, 1 reference inputs
+    "ref.file": DEFAULT_REF_FILE,
+    "init.working_mode1": 0,  # +-1, or 0: from the sidecar / the first measurement
+    "init.working_mode2": 0,
+    "init.assembly_mode": 0,  # +-1, or 0: the DGM branch nearest the first reference pose
+}
+_INT_PARAMS = ("ctrl.law", "est.method", "est.pose_source", "ref.source", "init.working_mode1",
+               "init.working_mode2", "init.assembly_mode")
+
+
+class ControllerError(ValueError):
+    """A controller parameter that makes no sense; the message names it and its value."""
+
+
+class PythonController:
+    """FiveBarController.fmu in Python: ``set`` parameters, ``initialize``, then ``set_inputs``/``do_step``."""
+
+    def __init__(self, params: Mapping[str, float | str] | None = None, parameter_set: str = "dextar_like",
+                 log: Callable[[str], None] | None = None):
+        pset = load(parameter_set)
+        self.parameters: dict[str, float | str] = {**pset.model.to_dict(), **CONTROL_DEFAULTS}
+        for k, v in {**pset.sensors, **pset.control}.items():
+            if k in self.parameters:
+                self.parameters[k] = v
+        self.inputs: dict[str, float] = {name: 0.0 for name in INPUTS}
+        if params:
+            for k, v in params.items():
+                self.set(k, v)
+        self.log_messages: list[str] = []
+        self._log_cb = log
+        self.initialized = False
+        self._out = {name: 0.0 for name in OUTPUTS}
+
+    # ------------------------------------------------------------------ FMU-like variable access
+    def set(self, name: str, value: float | str) -> None:
+        """Set a parameter or an input by its FMU name (parameters take effect at ``initialize``)."""
+        if name in self.inputs:
+            self.inputs[name] = float(value)
+        elif name in self.parameters:
+            self.parameters[name] = value
+        else:
+            raise ControllerError(f"set: unknown variable {name}")
+
+    def get(self, name: str) -> float | str:
+        if name in self._out:
+            return self._out[name]
+        if name in self.inputs:
+            return self.inputs[name]
+        return self.parameters[name]
+
+    def set_inputs(self, **values: float) -> None:
+        for k, v in values.items():
+            if k not in self.inputs:
+                raise ControllerError(f"set_inputs: unknown input {k}")
+            self.inputs[k] = float(v)
+
+    def outputs(self) -> dict[str, float]:
+        return dict(self._out)
+
+    def log(self, msg: str) -> None:
+        self.log_messages.append(msg)
+        if self._log_cb:
+            self._log_cb(msg)
+
+    # ------------------------------------------------------------------ initialization
+    def initialize(self) -> None:
+        """Validate the parameters and load the reference (fmi2ExitInitializationMode)."""
+        P = self.parameters
+        try:
+            self.model: FiveBarParams = FiveBarParams.from_dict({k: float(P[k]) for k in MODEL_KEYS},
+                                                                "controller")
+        except ParameterError as exc:
+            raise ControllerError(str(exc)) from None
+        for k in _INT_PARAMS:
+            v = float(P[k])
+            if v != int(v):
+                raise ControllerError(f"{k} = {v:g} must be an integer")
+            P[k] = int(v)
+        num = {k: float(v) for k, v in P.items() if k != "ref.file"}
+        for k, v in num.items():
+            if not math.isfinite(v):
+                raise ControllerError(f"{k} = {v} must be finite")
+        for k in ("ctrl.Kp", "ctrl.Kd", "ctrl.Ki", "est.accel_std", "est.pose_std", "est.fc", "est.eps",
+                  "est.hysteresis", "encoder.counts_per_rev", "encoder.noise_std", "ctrl.eps_sing"):
+            if num[k] < 0:
+                raise ControllerError(f"{k} = {num[k]:g} must be >= 0")
+        if not num["ctrl.tau_max"] > 0:
+            raise ControllerError(f"ctrl.tau_max = {num['ctrl.tau_max']:g} must be > 0")
+        if not num["ctrl.eps_sing"] < 1:
+            raise ControllerError(f"ctrl.eps_sing = {num['ctrl.eps_sing']:g} must be < 1 (a band in |kappa|)")
+        if P["ctrl.law"] not in laws.LAW_NAMES:
+            raise ControllerError(f"ctrl.law = {P['ctrl.law']} must be 0 (paper), 1 (classic) or 2 (multimodel)")
+        checks = (("est.method", (0, 1)), ("est.pose_source", (0, 1)), ("ref.source", (0, 1)),
+                  ("init.working_mode1", (-1, 0, 1)), ("init.working_mode2", (-1, 0, 1)),
+                  ("init.assembly_mode", (-1, 0, 1)))
+        for k, allowed in checks:
+            if P[k] not in allowed:
+                raise ControllerError(f"{k} = {P[k]} must be one of {', '.join(map(str, allowed))}")
+        self.num = num
+        self.law = int(P["ctrl.law"])
+        self.player = ReferencePlayer(str(P["ref.file"])) if P["ref.source"] == 0 else None
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to the state after initialize(): the next do_step re-initializes the estimator."""
+        self.status = STATUS_OK
+        self.started = False
+        self.xi = np.zeros(2)
+        self.estimator: est.PoseEstimator | None = None
+        self.initialized = True
+        self._out = {name: 0.0 for name in OUTPUTS}
+
+    def _reference(self, t: float) -> tuple[Vec, Vec, Vec]:
+        if self.player is not None:
+            return self.player.sample(t)
+        i = self.inputs
+        return (np.array([i["x_ref"], i["y_ref"]]), np.array([i["vx_ref"], i["vy_ref"]]),
+                np.array([i["ax_ref"], i["ay_ref"]]))
+
+    def _start(self, t: float, meas: est.Measurement, x_d: Vec, v_d: Vec) -> est.Estimate:
+        P, p = self.parameters, self.model
+        wm = (P["init.working_mode1"], P["init.working_mode2"])
+        if 0 in wm:
+            side = self.player.meta.get("working_modes") if self.player is not None else None
+            if side:
+                wm, why = (int(side[0]), int(side[1])), f"from {self.player.path.name}'s sidecar"
+            else:
+                best = None
+                for cand in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
+                    try:
+                        qa = kin.igm(p, x_d, cand)
+                    except kin.KinematicsError:
+                        continue
+                    dist = abs(est._wrap(qa[0] - meas.q[0])) + abs(est._wrap(qa[1] - meas.q[1]))
+                    if best is None or dist < best[0]:
+                        best = (dist, cand)
+                if best is None:
+                    raise ControllerError(f"initialization: reference pose ({x_d[0]:g}, {x_d[1]:g}) is out of reach")
+                wm, why = best[1], "nearest the first reference pose"
+        else:
+            why = "from init.working_mode1/2"
+        self.wm = (int(wm[0]), int(wm[1]))
+        self.log(f"t = {t:.4f} s: working modes {self.wm} ({why})")
+        mode = int(P["init.assembly_mode"])
+        if mode == 0:
+            if P["est.pose_source"] == 1:
+                _, k = est.pose_kappa(p, meas.x_ext, self.wm)
+                mode, why = (1 if k >= 0 else -1), "sign(kappa) of the external pose"
+            else:
+                cands = []
+                for m in (1, -1):
+                    try:
+                        cands.append((float(np.sum((kin.dgm(p, meas.q, m).x - x_d) ** 2)), m))
+                    except kin.KinematicsError:
+                        pass
+                mode = min(cands)[1] if cands else 1
+                why = "DGM branch nearest the first reference pose"
+        else:
+            why = "from init.assembly_mode"
+        self.log(f"t = {t:.4f} s: initial assembly mode {mode:+d} ({why})")
+        n = self.num
+        self.estimator = est.make_estimator(int(P["est.method"]), int(P["est.pose_source"]), p, self.wm, n,
+                                            log=self.log)
+        self.log(f"t = {t:.4f} s: estimator {self.estimator.name}, law {laws.LAW_NAMES[self.law]}")
+        self.started = True
+        return self.estimator.initialize(t, meas, v_d, mode)
+
+    # ------------------------------------------------------------------ the step
+    def _fault(self, t: float, code: int, msg: str) -> int:
+        if self.status == STATUS_OK:
+            self.log(f"t = {t:.4f} s: status {code} ({STATUS_TEXT[code]}): {msg}; torque set to zero")
+        self.status = code
+        self._out.update(tau1=0.0, tau2=0.0, status=float(code), saturated=0.0, projecting=0.0)
+        return code
+
+    def _check_inputs(self, t: float) -> tuple[int, str]:
+        i = self.inputs
+        names = ["q11_meas", "q21_meas", "dq11_meas", "dq21_meas"]
+        if self.parameters["est.pose_source"] == 1:
+            names += ["x_meas", "y_meas"]
+        if self.parameters["ref.source"] == 1:
+            names += ["x_ref", "y_ref", "vx_ref", "vy_ref", "ax_ref", "ay_ref"]
+        for k in names:
+            if not math.isfinite(i[k]):
+                return STATUS_NONFINITE, f"input {k} = {i[k]}"
+        for k in ("q11_meas", "q21_meas"):
+            if abs(i[k]) > Q_MAX:
+                return STATUS_OUT_OF_RANGE, f"input {k} = {i[k]:g} rad beyond +-{Q_MAX:g}"
+        for k in ("dq11_meas", "dq21_meas"):
+            if abs(i[k]) > DQ_MAX:
+                return STATUS_OUT_OF_RANGE, f"input {k} = {i[k]:g} rad/s beyond +-{DQ_MAX:g}"
+        if self.parameters["est.pose_source"] == 1:
+            x = np.array([i["x_meas"], i["y_meas"]])
+            for j, (a, leg) in enumerate(zip(kin.base_points(self.model), self.model.legs)):
+                rho = float(np.hypot(*(x - a)))
+                if not abs(leg.lp - leg.ld) <= rho <= leg.lp + leg.ld:
+                    return STATUS_OUT_OF_RANGE, (f"external pose ({x[0]:g}, {x[1]:g}) out of reach of leg {j + 1}")
+        return STATUS_OK, ""
+
+    def do_step(self, t: float, H: float) -> int:
+        """One communication step: tau_k from the measurements at t, held over [t, t + H). Returns status."""
+        if not self.initialized:
+            raise ControllerError("do_step before initialize()")
+        if self.status != STATUS_OK:
+            return self._fault(t, self.status, "")
+        code, msg = self._check_inputs(t)
+        if code:
+            return self._fault(t, code, msg)
+        i = self.inputs
+        meas = est.Measurement(np.array([i["q11_meas"], i["q21_meas"]]), np.array([i["dq11_meas"], i["dq21_meas"]]),
+                               np.array([i["x_meas"], i["y_meas"]]))
+        x_d, v_d, a_d = self._reference(t)
+        e_hat = self._start(t, meas, x_d, v_d) if not self.started else self.estimator.update(t, meas)
+        if e_hat.status:
+            return self._fault(t, e_hat.status, e_hat.message)
+        n, p = self.num, self.model
+        try:
+            s = dyn.State.from_pose(p, e_hat.x, e_hat.v, self.wm)
+        except kin.KinematicsError as exc:
+            return self._fault(t, STATUS_DIVERGED, f"estimate out of the workspace: {exc}")
+        u, e, _ = laws.auxiliary_control(x_d, v_d, a_d, e_hat.x, e_hat.v, self.xi, n["ctrl.Kp"], n["ctrl.Kd"],
+                                         n["ctrl.Ki"])
+        res = laws.computed_torque(p, self.law, s, u, n["ctrl.eps_sing"])
+        if not (math.isfinite(res.tau[0]) and math.isfinite(res.tau[1])):
+            return self._fault(t, STATUS_BAD_TORQUE, f"tau = ({res.tau[0]}, {res.tau[1]})")
+        tau, sat = laws.saturate(res.tau, n["ctrl.tau_max"])
+        self.xi = laws.integrate_error(self.xi, e, res, H, sat)
+        self.estimator.predict(tau, H)
+        self.tau_raw = res.tau
+        self._out = {
+            "tau1": float(tau[0]), "tau2": float(tau[1]),
+            "x_est": float(e_hat.x[0]), "y_est": float(e_hat.x[1]),
+            "vx_est": float(e_hat.v[0]), "vy_est": float(e_hat.v[1]),
+            "x_des": float(x_d[0]), "y_des": float(x_d[1]), "err": float(math.hypot(e[0], e[1])),
+            "kappa_est": float(res.kappa), "assembly_mode_est": float(e_hat.assembly_mode),
+            "criterion": float(res.criterion), "projecting": float(res.weight > 0.0),
+            "saturated": float(sat), "status": float(STATUS_OK),
+        }
+        return STATUS_OK
+
+
+__all__ = ["PythonController", "ControllerError", "INPUTS", "OUTPUTS", "CONTROL_DEFAULTS", "STATUS_TEXT",
+           "STATUS_OK", "STATUS_NONFINITE", "STATUS_OUT_OF_RANGE", "STATUS_NO_ASSEMBLY", "STATUS_DIVERGED",
+           "STATUS_BAD_TORQUE"]
