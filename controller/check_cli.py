@@ -1,0 +1,36 @@
+"""`fivebar check FILE`: the checker's report on a trajectory CSV (with its JSON sidecar when present)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from controller import checker
+from controller import trajectory as tf
+from controller.plan_cli import parse_working_modes
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("file", type=Path, help="trajectory CSV (t,x,y,vx,vy,ax,ay)")
+    parser.add_argument("--params", help="parameter set (default: the sidecar's, else dextar_like)")
+    parser.add_argument("--working-modes", type=parse_working_modes,
+                        help="working modes (default: the sidecar's, else -1,+1)")
+    parser.add_argument("--json", action="store_true", help="print the report as JSON")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Exit 0 when the trajectory passes, 1 when it does not (or cannot be read)."""
+    try:
+        table = tf.load(args.file)
+    except tf.TrajectoryFileError as exc:
+        print(f"fivebar check: {exc}", file=sys.stderr)
+        return 1
+    report = checker.check(table, args.params, args.working_modes)
+    if args.json:
+        print(json.dumps(report.to_dict(), indent=2))
+    else:
+        print(checker.format_report(report))
+    return 0 if report.ok else 1
