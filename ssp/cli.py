@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("ssp.demo", "the main job: build, co-simulate the crossing with every law, table, plots"),
     "simulate": ("ssp.simulate", "one co-simulation through the FMPy master (CSV + NPZ results)"),
     "campaign": ("ssp.campaign", "Monte-Carlo campaign of randomized co-simulations on dask"),
+    "study": ("controller.study", "compare control laws x pose estimators on the closed loop (table)"),
 }
 
 
