@@ -1,0 +1,195 @@
+"""The single variable table of the FMUs: names, value references, causality, variability, units, start
+values and descriptions. ``generate.py`` turns it into both modelDescription.xml files, the C header of value
+references and start values (``model_variables.h/.c``) and ``documentation/index.html``, so XML and C cannot
+drift.
+
+Model-parameter start values come from the one parameter data file (``plant/data/dextar_like.toml``, read
+through ``plant.params.load``); so do the sensor and solver defaults. Value references are assigned densely
+in table order, 0 being ``time``.
+
+Adding an FMU: write ``<name>_variables(pset) -> list[Var]`` and register an ``FmuSpec`` in ``FMUS``
+(``FiveBarController`` will reuse ``model_parameters``, so a parameter set feeds both FMUs).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import uuid
+from dataclasses import dataclass, field
+from typing import Callable
+
+from plant.params import MODEL_KEYS, ParameterSet, load
+
+# unit -> SI base-unit exponents (FMI UnitDefinitions)
+UNITS: dict[str, dict[str, int]] = {
+    "s": {"s": 1},
+    "m": {"m": 1},
+    "kg": {"kg": 1},
+    "kg.m2": {"kg": 1, "m": 2},
+    "rad": {"rad": 1},
+    "rad/s": {"rad": 1, "s": -1},
+    "m/s": {"m": 1, "s": -1},
+    "m/s2": {"m": 1, "s": -2},
+    "N.m": {"kg": 1, "m": 2, "s": -2},
+    "N.m.s/rad": {"kg": 1, "m": 2, "s": -1, "rad": -1},
+    "J": {"kg": 1, "m": 2, "s": -2},
+}
+
+
+@dataclass(frozen=True)
+class Var:
+    """One scalar variable of an FMU."""
+
+    name: str
+    type: str  # "Float64" | "Int32" | "Boolean" | "String"
+    causality: str  # parameter | calculatedParameter | input | output | local | independent
+    variability: str  # constant | fixed | tunable | discrete | continuous
+    description: str
+    unit: str | None = None
+    start: float | int | None = None
+    min: float | None = None  # checked by the FMU on every set (inclusive unless min_exclusive)
+    max: float | None = None
+    min_exclusive: bool = False
+    vr: int = -1  # assigned by FmuSpec
+
+    @property
+    def c_name(self) -> str:
+        return self.name.replace(".", "_")
+
+
+@dataclass(frozen=True)
+class FmuSpec:
+    """One FMU: identity, variables, model source file and default experiment."""
+
+    model_identifier: str
+    description: str
+    model_source: str  # path under fmu_src/
+    variables_of: Callable[[ParameterSet], list[Var]]
+    default_experiment: dict[str, float] = field(default_factory=dict)
+
+    def variables(self, pset: ParameterSet | None = None) -> list[Var]:
+        """The table with value references assigned (dense, in order)."""
+        pset = pset or load()
+        out = []
+        for i, v in enumerate(self.variables_of(pset)):
+            out.append(Var(**{**v.__dict__, "vr": i}))
+        names = [v.name for v in out]
+        dup = {n for n in names if names.count(n) > 1}
+        if dup:
+            raise ValueError(f"{self.model_identifier}: duplicate variable names {sorted(dup)}")
+        return out
+
+    def token(self, pset: ParameterSet | None = None) -> str:
+        """Instantiation token (FMI 2 guid): a hash of the table, so a stale binary is rejected."""
+        h = hashlib.sha256(self.model_identifier.encode())
+        for v in self.variables(pset):
+            h.update(repr(sorted(v.__dict__.items())).encode())
+        return "{" + str(uuid.UUID(bytes=h.digest()[:16], version=4)) + "}"
+
+
+# ---------------------------------------------------------------------------------------------- shared blocks
+
+_MODEL_PARAM_META: dict[str, tuple[str, str, dict]] = {
+    "base.d": ("m", "distance between the base joints A11 and A21", {"min": 0.0, "min_exclusive": True}),
+    "lp": ("m", "proximal link length A_i1-A_i2", {"min": 0.0, "min_exclusive": True}),
+    "ld": ("m", "distal link length A_i2-A13", {"min": 0.0, "min_exclusive": True}),
+    "prox.m": ("kg", "proximal link mass", {"min": 0.0, "min_exclusive": True}),
+    "prox.c": ("m", "proximal CoM distance from the base joint, along the link", {"min": 0.0}),
+    "prox.Izz": ("kg.m2", "proximal link inertia about its CoM", {"min": 0.0}),
+    "dist.m": ("kg", "distal link mass", {"min": 0.0, "min_exclusive": True}),
+    "dist.c": ("m", "distal CoM distance from the elbow, along the link", {"min": 0.0}),
+    "dist.Izz": ("kg.m2", "distal link inertia about its CoM", {"min": 0.0}),
+    "Ia": ("kg.m2", "rotor inertia on the actuated joint", {"min": 0.0}),
+    "fv": ("N.m.s/rad", "viscous friction on the actuated joint", {"min": 0.0}),
+    "fc": ("N.m", "Coulomb friction on the actuated joint (smoothed: fc tanh(dq / 0.01 rad/s))", {"min": 0.0}),
+    "ee.m": ("kg", "end-effector point mass at A13 (end effector + payload)", {"min": 0.0}),
+    "gravity.x": ("m/s2", "in-plane gravity, x component", {}),
+    "gravity.y": ("m/s2", "in-plane gravity, y component", {}),
+}
+
+
+def model_parameters(pset: ParameterSet) -> list[Var]:
+    """The five-bar model parameters (design section 6), start values from the parameter data file."""
+    values = pset.model.to_dict()
+    out = []
+    for key in MODEL_KEYS:
+        suffix = key.split(".", 1)[1] if key.startswith("leg") else key
+        unit, desc, rng = _MODEL_PARAM_META[suffix]
+        if key.startswith("leg"):
+            desc = f"leg {key[3]}: {desc}"
+        out.append(Var(key, "Float64", "parameter", "fixed", desc, unit, float(values[key]), **rng))
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- FiveBarPlant
+
+# Default initial pose: a regular point well inside the workspace, elbows outward (the DexTAR's usual
+# posture): working modes (-1, +1) at (0, 0.12) m give q = (105.8, 74.2) deg, kappa = 0.69.
+PLANT_INIT = {"init.x": 0.0, "init.y": 0.12, "init.working_mode1": -1, "init.working_mode2": 1}
+
+
+def plant_variables(pset: ParameterSet) -> list[Var]:
+    s, solver = pset.sensors, pset.solver
+    F, I = "Float64", "Int32"
+    v = [Var("time", F, "independent", "continuous", "simulation time", "s")]
+    v += model_parameters(pset)
+    v += [
+        Var("encoder.counts_per_rev", I, "parameter", "fixed",
+            "encoder resolution of the actuated joints, counts per revolution (0 = ideal)", None,
+            int(s.get("encoder.counts_per_rev", 0)), min=0),
+        Var("encoder.noise_std", F, "parameter", "fixed",
+            "standard deviation of the Gaussian noise added to the encoder readings", "rad",
+            float(s.get("encoder.noise_std", 0.0)), min=0.0),
+        Var("seed", I, "parameter", "fixed",
+            "seed of the instance's noise generator (same seed, same noise)", None, 1),
+        Var("init.x", F, "parameter", "fixed", "initial end-effector position x", "m", PLANT_INIT["init.x"]),
+        Var("init.y", F, "parameter", "fixed", "initial end-effector position y", "m", PLANT_INIT["init.y"]),
+        Var("init.vx", F, "parameter", "fixed",
+            "initial end-effector velocity x (addition to design section 6: launches a free coast)", "m/s", 0.0),
+        Var("init.vy", F, "parameter", "fixed",
+            "initial end-effector velocity y (addition to design section 6: launches a free coast)", "m/s", 0.0),
+        Var("init.working_mode1", I, "parameter", "fixed",
+            "initial working mode of leg 1, sign(sin(p1 - q11)): +1 or -1", None,
+            PLANT_INIT["init.working_mode1"], min=-1, max=1),
+        Var("init.working_mode2", I, "parameter", "fixed",
+            "initial working mode of leg 2, sign(sin(p2 - q21)): +1 or -1", None,
+            PLANT_INIT["init.working_mode2"], min=-1, max=1),
+        Var("solver.h_max", F, "parameter", "fixed",
+            "largest internal step (RK4 + projection); each communication step is split into equal substeps",
+            "s", float(solver.get("solver.h_max", 1e-4)), min=0.0, min_exclusive=True),
+        Var("tau1", F, "input", "continuous", "motor torque on q11, held over the communication step", "N.m", 0.0),
+        Var("tau2", F, "input", "continuous", "motor torque on q21, held over the communication step", "N.m", 0.0),
+        Var("q11", F, "output", "continuous",
+            "actuated angle of leg 1 as the encoder reads it (quantized, plus noise), absolute from the x axis", "rad"),
+        Var("q21", F, "output", "continuous",
+            "actuated angle of leg 2 as the encoder reads it (quantized, plus noise), absolute from the x axis", "rad"),
+        Var("dq11", F, "output", "continuous", "true rate of q11", "rad/s"),
+        Var("dq21", F, "output", "continuous", "true rate of q21", "rad/s"),
+        Var("x", F, "output", "continuous", "true end-effector position x (A13)", "m"),
+        Var("y", F, "output", "continuous", "true end-effector position y (A13)", "m"),
+        Var("vx", F, "output", "continuous", "true end-effector velocity x", "m/s"),
+        Var("vy", F, "output", "continuous", "true end-effector velocity y", "m/s"),
+        Var("p1", F, "output", "continuous", "passive angle of distal link A12->A13, absolute (not wrapped)", "rad"),
+        Var("p2", F, "output", "continuous", "passive angle of distal link A22->A13, absolute (not wrapped)", "rad"),
+        Var("kappa", F, "output", "continuous",
+            "normalised Type 2 measure det(A_r)/(l1d l2d) = sin(p2 - p1); 0 at a Type 2 singularity"),
+        Var("assembly_mode", I, "output", "discrete", "sign(kappa): +1, -1 (0 exactly at kappa = 0)"),
+        Var("constraint_error", F, "output", "continuous",
+            "loop-closure error |Phi(q)| = |A13 via leg 1 - A13 via leg 2|", "m"),
+        Var("energy", F, "output", "continuous",
+            "kinetic (links, rotors, end effector) plus potential energy of in-plane gravity", "J"),
+    ]
+    return v
+
+
+FMUS: dict[str, FmuSpec] = {
+    "FiveBarPlant": FmuSpec(
+        "FiveBarPlant",
+        "Five-bar parallel robot (DexTAR-like): full-coordinate DAE, valid through Type 2 singularities",
+        "plant/plant_model.c",
+        plant_variables,
+        {"startTime": 0.0, "stopTime": 1.0, "stepSize": 1e-3},
+    ),
+}
+
+__all__ = ["Var", "FmuSpec", "FMUS", "UNITS", "model_parameters", "plant_variables"]

@@ -1,0 +1,34 @@
+/* variable.h - the variable descriptor the generated table (model_variables.c) is made of.
+ * Layer: generic FMI (knows nothing about robots). */
+#ifndef FMU_VARIABLE_H
+#define FMU_VARIABLE_H
+
+#include <stdint.h>
+
+typedef enum { FMU_FLOAT64 = 0, FMU_INT32 = 1, FMU_BOOLEAN = 2, FMU_STRING = 3 } FmuType;
+
+typedef enum {
+    FMU_PARAMETER = 0, FMU_CALCULATED_PARAMETER = 1, FMU_INPUT = 2, FMU_OUTPUT = 3, FMU_LOCAL = 4,
+    FMU_INDEPENDENT = 5
+} FmuCausality;
+
+typedef enum { FMU_CONSTANT = 0, FMU_FIXED = 1, FMU_TUNABLE = 2, FMU_DISCRETE = 3, FMU_CONTINUOUS = 4 } FmuVariability;
+
+typedef struct {
+    uint32_t vr;              /* value reference */
+    FmuType type;
+    FmuCausality causality;
+    FmuVariability variability;
+    uint32_t index;           /* position in the model's array of values of this type */
+    const char *name;
+    double start_float64;     /* start value (FMU_FLOAT64) */
+    int32_t start_int32;      /* start value (FMU_INT32, FMU_BOOLEAN) */
+    unsigned range;           /* FMU_HAS_MIN | FMU_HAS_MAX | FMU_MIN_EXCLUSIVE */
+    double min, max;          /* checked by the FMI layer on every set */
+} FmuVariable;
+
+#define FMU_HAS_MIN 1u
+#define FMU_HAS_MAX 2u
+#define FMU_MIN_EXCLUSIVE 4u
+
+#endif /* FMU_VARIABLE_H */
