@@ -147,7 +147,7 @@ def run(scenario: Scenario, controller_factory: Callable[..., Any] = python_cont
     n = int(math.ceil(t_end / sc.H - 1e-9))
     keys = ("t", "x", "y", "x_d", "y_d", "x_est", "y_est", "vx", "vy", "vx_est", "vy_est", "tau1", "tau2",
             "tau1_raw", "tau2_raw", "kappa", "kappa_est", "mode", "mode_est", "criterion", "projecting",
-            "saturated", "status")
+            "saturated", "status", "q11_meas", "q21_meas")
     S = {k: np.zeros(n) for k in keys}
     tau_prev = (0.0, 0.0)
     for k in range(n):
@@ -163,7 +163,7 @@ def run(scenario: Scenario, controller_factory: Callable[..., Any] = python_cont
         tau_prev = tau
         row = (t, y["x"], y["y"], o["x_des"], o["y_des"], o["x_est"], o["y_est"], y["vx"], y["vy"], o["vx_est"],
                o["vy_est"], tau[0], tau[1], raw[0], raw[1], y["kappa"], o["kappa_est"], y["assembly_mode"],
-               o["assembly_mode_est"], o["criterion"], o["projecting"], o["saturated"], o["status"])
+               o["assembly_mode_est"], o["criterion"], o["projecting"], o["saturated"], o["status"], y["q11"], y["q21"])
         for key, v in zip(keys, row):
             S[key][k] = v
         plant.step(applied, sc.H)

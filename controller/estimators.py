@@ -38,7 +38,10 @@ Implementations
     does. The assembly-mode decision is explicit: assembly_mode_est = sign(kappa(x_est)) with hysteresis
     est.hysteresis, and every change is logged with its time.
 
-``FiniteDifferencePose`` (est.method = 0, est.pose_source = 1): x = x_meas; velocity as the DGM estimator.
+``DGMEstimator(use_external=True)`` (est.method = 0, est.pose_source = 1, "external-fd"): x = x_meas;
+    velocity by the same filtered finite difference; assembly mode = sign(kappa(x_meas)) with hysteresis.
+``EKFEstimator(use_external=True)`` (est.method = 1, est.pose_source = 1, "external-ekf"): the EKF above with
+    the pose as its measurement (model-based velocity).
 
 Fault codes returned in ``Estimate.status`` (the controller's status, see python_controller):
     STATUS_OUT_OF_RANGE (2), STATUS_NO_ASSEMBLY (3), STATUS_DIVERGED (4).
