@@ -1,0 +1,109 @@
+"""controller.estimators: the EKF carries the pose through kappa = 0 where the paper's DGM amplifies quantization.
+
+The data: a closed-loop run on the default trajectory, controlled from the exact pose (so the estimators
+under test do not influence the motion), up to just after the first crossing. The 2^17-count encoder
+readings and the applied torque are then replayed into each estimator offline.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from controller import closed_loop as cl
+from controller import estimators as est
+from controller.reference_player import ReferencePlayer
+from plant import dynamics as dyn
+from plant.params import dextar_like
+from plant.simulation import Plant
+
+P = dextar_like()
+H = 1e-3
+
+
+@pytest.fixture(scope="module")
+def exact_pose_run():
+    r = cl.run(cl.Scenario(law=0, method=1, pose_source=1, t_end=1.15))
+    player = ReferencePlayer(r.scenario.ref_file)
+    return r, player.meta
+
+
+def _replay(estimator: est.PoseEstimator, S: dict, mode0: int) -> tuple[np.ndarray, np.ndarray]:
+    n = len(S["t"])
+    X = np.zeros((n, 2))
+    status = np.zeros(n, dtype=int)
+    for k in range(n):
+        m = est.Measurement(np.array([S["q11_meas"][k], S["q21_meas"][k]]), np.zeros(2), np.zeros(2))
+        e = (estimator.initialize(0.0, m, np.zeros(2), mode0) if k == 0 else estimator.update(S["t"][k], m))
+        X[k], status[k] = e.x, e.status
+        estimator.predict(np.array([S["tau1"][k], S["tau2"][k]]), H)
+    return X, status
+
+
+def test_ekf_carries_the_pose_through_the_crossing_where_the_dgm_amplifies_quantization(exact_pose_run):
+    r, meta = exact_pose_run
+    S = r.series
+    t_star = meta["crossings"][0]["t"]
+    logs: list[str] = []
+    ekf = est.EKFEstimator(P, (-1, 1), counts_per_rev=2 ** 17, log=logs.append)
+    X_ekf, st_ekf = _replay(ekf, S, 1)
+    dgm = est.DGMEstimator(P, (-1, 1), eps=0.05, fc=50.0)
+    X_dgm, st_dgm = _replay(dgm, S, 1)
+    true = np.column_stack((S["x"], S["y"]))
+    err_ekf = np.hypot(*(X_ekf - true).T)
+    err_dgm = np.hypot(*(X_dgm - true).T)
+    near = np.abs(S["t"] - t_star) < 0.02
+    assert (st_ekf == 0).all() and (st_dgm == 0).all()
+    assert err_ekf.max() < 0.1e-3  # 0.1 mm through the whole crossing
+    # one count (48 urad) becomes ~sqrt(l_d l_p dq) ~ 0.6 mm along t_s at kappa = 0 in the DGM
+    assert err_dgm[near].max() > 0.2e-3
+    assert err_dgm[near].max() > 5 * err_ekf[near].max()
+    # the explicit branch decision: one logged change, +1 -> -1, just after t*
+    changes = [m for m in logs if "assembly mode +1 -> -1" in m]
+    assert len(changes) == 1 and len(logs) == 1
+    t_change = float(changes[0].split()[2])
+    assert t_star < t_change < t_star + 0.02
+
+
+def test_model_acceleration_from_torque_matches_the_plant():
+    plant = Plant(P, 0.0, 0.09, (-1, 1), (0.05, -0.08), 1e-5, 0)
+    y0 = plant.outputs()
+    tau = np.array([0.03, -0.02])
+    a = est.accel_from_torque(P, np.array([y0["x"], y0["y"]]), np.array([y0["vx"], y0["vy"]]), tau, (-1, 1))
+    h = 1e-5
+    plant.step(tau, h)
+    y1 = plant.outputs()
+    fd = (np.array([y1["vx"], y1["vy"]]) - np.array([y0["vx"], y0["vy"]])) / h
+    assert np.allclose(a, fd, rtol=1e-3, atol=1e-4)
+
+
+def test_ekf_reports_divergence_when_the_encoders_disagree_for_long():
+    x0 = np.array([0.0, 0.11])
+    s = dyn.State.from_pose(P, x0, np.zeros(2), (-1, 1))
+    ekf = est.EKFEstimator(P, (-1, 1), counts_per_rev=2 ** 17)
+    m = est.Measurement(s.qa, np.zeros(2), np.zeros(2))
+    assert ekf.initialize(0.0, m, np.zeros(2), 1).status == 0
+    bad = est.Measurement(s.qa + np.array([0.2, -0.2]), np.zeros(2), np.zeros(2))
+    codes = []
+    for k in range(1, 60):
+        ekf.predict(np.zeros(2), H)
+        codes.append(ekf.update(k * H, bad).status)
+    assert est.STATUS_DIVERGED in codes
+
+
+def test_dgm_reports_no_assembly_when_the_circles_miss():
+    dgm = est.DGMEstimator(P, (-1, 1))
+    m = est.Measurement(np.array([math.pi, 0.0]), np.zeros(2), np.zeros(2))  # elbows 0.298 m apart
+    e = dgm.initialize(0.0, m, np.zeros(2), 1)
+    assert e.status == est.STATUS_NO_ASSEMBLY and "cannot meet" in e.message
+
+
+def test_make_estimator_chooses_by_method_and_pose_source():
+    settings = {"est.eps": 0.05, "est.fc": 50.0, "est.hysteresis": 0.01, "encoder.counts_per_rev": 2 ** 17,
+                "encoder.noise_std": 0.0, "est.accel_std": 0.2, "est.pose_std": 1e-6}
+    names = {(m, ps): est.make_estimator(m, ps, P, (-1, 1), settings).name for m in (0, 1) for ps in (0, 1)}
+    assert names == {(0, 0): "paper-dgm", (1, 0): "ekf", (0, 1): "external-fd", (1, 1): "external-ekf"}
+    with pytest.raises(ValueError, match="est.method = 7"):
+        est.make_estimator(7, 0, P, (-1, 1), settings)
