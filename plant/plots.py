@@ -43,39 +43,44 @@ def parse_working_modes(text: str) -> tuple[int, int]:
 
 
 def draw_workspace(ax, p: FiveBarParams, working_modes: tuple[int, int] = (1, 1), grid: int = 400,
-                   legend: bool = True, show_robot: bool = True) -> dict:
-    """Draw the workspace of working modes wm on ax; returns the traced loci (type2 curves, degenerate sets)."""
+                   legend: bool = True, show_robot: bool = True, scale: float = 1.0) -> dict:
+    """Draw the workspace of working modes wm on ax; returns the traced loci (type2 curves, degenerate sets).
+
+    Coordinates are drawn multiplied by ``scale`` (1: metres, 1e3: millimetres); the returned curves stay in m.
+    """
     (xmin, xmax), (ymin, ymax) = ws.bounding_box(p)
     pad = 0.05 * max(xmax - xmin, ymax - ymin)
     X, Y = np.meshgrid(np.linspace(xmin - pad, xmax + pad, grid), np.linspace(ymin - pad, ymax + pad, grid))
     K = ws.kappa_grid(p, X, Y, working_modes)
     S = np.where(np.isnan(K), np.nan, np.sign(K))
-    ax.pcolormesh(X, Y, np.ma.masked_invalid(S), cmap=ListedColormap([COLOR_KAPPA_NEG, COLOR_KAPPA_POS]),
+    k = scale
+    ax.pcolormesh(k * X, k * Y, np.ma.masked_invalid(S), cmap=ListedColormap([COLOR_KAPPA_NEG, COLOR_KAPPA_POS]),
                   vmin=-1, vmax=1, shading="auto", rasterized=True, zorder=0)
     # |kappa| iso-lines: how close to the Type 2 locus
-    ax.contour(X, Y, np.abs(np.nan_to_num(K, nan=1.0)), levels=[0.05, 0.2, 0.5], colors="k", linewidths=0.4,
+    ax.contour(k * X, k * Y, np.abs(np.nan_to_num(K, nan=1.0)), levels=[0.05, 0.2, 0.5], colors="k", linewidths=0.4,
                alpha=0.35, zorder=1)
     for a, rin, rout in ws.annuli(p):
         for r in (rin, rout):
             if r > 0:
-                ax.add_patch(Circle(a, r, fill=False, color=COLOR_TYPE1, lw=1.0, ls="--", zorder=2))
+                ax.add_patch(Circle(k * a, k * r, fill=False, color=COLOR_TYPE1, lw=1.0, ls="--", zorder=2))
     curves = ws.type2_locus(p, working_modes)
     for c in curves:
-        ax.plot(c[:, 0], c[:, 1], color=COLOR_TYPE2, lw=2.0, zorder=3)
+        ax.plot(k * c[:, 0], k * c[:, 1], color=COLOR_TYPE2, lw=2.0, zorder=3)
     degen = ws.degenerate_configurations(p, working_modes)
     for dset in degen:
         for arc in dset.arcs:
-            ax.plot(arc[:, 0], arc[:, 1], color=COLOR_DEGENERATE, lw=2.0, ls=(0, (2, 1.5)), zorder=3)
-        ax.plot(*dset.elbow, marker="X", color=COLOR_DEGENERATE, ms=9, zorder=4, ls="none")
+            ax.plot(k * arc[:, 0], k * arc[:, 1], color=COLOR_DEGENERATE, lw=2.0, ls=(0, (2, 1.5)), zorder=3)
+        ax.plot(*(k * dset.elbow), marker="X", color=COLOR_DEGENERATE, ms=9, zorder=4, ls="none")
     a11, a21 = p.base
-    ax.plot([a11[0], a21[0]], [a11[1], a21[1]], "ks-", ms=6, lw=2.5, zorder=5)
+    ax.plot([k * a11[0], k * a21[0]], [k * a11[1], k * a21[1]], "ks-", ms=6, lw=2.5, zorder=5)
     if show_robot:
-        _draw_sample_robot(ax, p, working_modes)
+        _draw_sample_robot(ax, p, working_modes, k)
     ax.set_aspect("equal")
-    ax.set_xlim(xmin - pad, xmax + pad)
-    ax.set_ylim(ymin - pad, ymax + pad)
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
+    ax.set_xlim(k * (xmin - pad), k * (xmax + pad))
+    ax.set_ylim(k * (ymin - pad), k * (ymax + pad))
+    unit = {1.0: "m", 1e3: "mm", 1e2: "cm"}.get(float(scale), f"m x {scale:g}")
+    ax.set_xlabel(f"x [{unit}]")
+    ax.set_ylabel(f"y [{unit}]")
     ax.set_title(f"{p.name}: working modes ({working_modes[0]:+d}, {working_modes[1]:+d})")
     handles = [Patch(color=COLOR_KAPPA_POS, label="assembly mode +1 (kappa > 0)"),
                    Patch(color=COLOR_KAPPA_NEG, label="assembly mode -1 (kappa < 0)"),
@@ -90,7 +95,7 @@ def draw_workspace(ax, p: FiveBarParams, working_modes: tuple[int, int] = (1, 1)
     return {"type2": curves, "degenerate": degen, "handles": handles}
 
 
-def _draw_sample_robot(ax, p: FiveBarParams, working_modes: tuple[int, int]) -> None:
+def _draw_sample_robot(ax, p: FiveBarParams, working_modes: tuple[int, int], k: float = 1.0) -> None:
     """The robot at a reachable pose well inside the workspace, for scale."""
     from plant import kinematics as kin
     (xmin, xmax), (ymin, ymax) = ws.bounding_box(p)
@@ -99,17 +104,18 @@ def _draw_sample_robot(ax, p: FiveBarParams, working_modes: tuple[int, int]) -> 
         x = np.array([0.5 * (xmin + xmax), y])
         if ws.type1_margin(p, x) > 0:
             qa = kin.igm(p, x, working_modes)
-            k = abs(kin.kappa(p, qa, x))
-            if best is None or k > best[0]:
-                best = (k, x, qa)
+            kap = abs(kin.kappa(p, qa, x))
+            if best is None or kap > best[0]:
+                best = (kap, x, qa)
     if best is None:
         return
     _, x, qa = best
     e1, e2 = kin.elbows(p, qa)
     a11, a21 = kin.base_points(p)
     for a, e in ((a11, e1), (a21, e2)):
-        ax.plot([a[0], e[0], x[0]], [a[1], e[1], x[1]], "-o", color="#333333", lw=1.5, ms=3, zorder=6)
-    ax.plot(*x, "o", color="k", ms=5, zorder=7)
+        ax.plot([k * a[0], k * e[0], k * x[0]], [k * a[1], k * e[1], k * x[1]], "-o", color="#333333", lw=1.5,
+                ms=3, zorder=6)
+    ax.plot(k * x[0], k * x[1], "o", color="k", ms=5, zorder=7)
 
 
 def plot_workspace(p: FiveBarParams, working_modes: tuple[int, int] | None, out: Path) -> Path:

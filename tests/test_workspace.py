@@ -159,3 +159,15 @@ def test_summary_json_reports_area_locus_and_sample(capsys):
     assert s["sample"]["configuration"] == "regular" and s["sample"]["cond_M_full"] > 1
     assert summary.run(_parse(summary, [])) == 0
     assert "reachable area" in capsys.readouterr().out
+
+
+def test_draw_workspace_scales_to_millimetres_for_paths_in_mm():
+    import matplotlib.pyplot as plt
+    fig, (a1, a2) = plt.subplots(1, 2)
+    loci = plots.draw_workspace(a1, P, (-1, 1), grid=60, legend=False)
+    plots.draw_workspace(a2, P, (-1, 1), grid=60, legend=False, scale=1e3)
+    np.testing.assert_allclose(np.array(a2.get_xlim()), 1e3 * np.array(a1.get_xlim()))
+    assert a2.get_xlabel() == "x [mm]"
+    red = [ln for ln in a2.get_lines() if ln.get_color() == plots.COLOR_TYPE2]
+    np.testing.assert_allclose(red[0].get_xydata(), 1e3 * loci["type2"][0])
+    plt.close(fig)
