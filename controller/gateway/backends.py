@@ -1,0 +1,278 @@
+"""What sits behind the bus: the controller the gateway steps (``ControllerAdapter``) and the plant the simulated
+drives move (``PlantBackend``), each chosen by name.
+
+Controllers: ``fmu`` (FiveBarController.fmu through fmpy's FMU2Slave), ``python`` (the Python reference,
+``controller.python_controller.PythonController``, same variable names). Plants: ``fmu`` (FiveBarPlant.fmu),
+``python`` (``plant.simulation.Plant``, the plant FMU's behaviour in Python).
+Both FMU adapters speak the names of design section 6 only, so any FMU with that interface plugs in.
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+from abc import ABC, abstractmethod
+from pathlib import Path
+from typing import Any, Mapping
+
+REPO = Path(__file__).resolve().parents[2]
+DEFAULT_PLANT_FMU = REPO / "build" / "fmu" / "FiveBarPlant.fmu"
+DEFAULT_CONTROLLER_FMU = REPO / "build" / "fmu" / "FiveBarController.fmu"
+
+
+class BackendError(RuntimeError):
+    """A backend that cannot be built or stepped; the message names it."""
+
+
+# --- FMI 2.0 co-simulation through fmpy --------------------------------------------------------------------
+class _Fmu2:
+    """A thin FMU2Slave wrapper: variables by name, parameters before initialization."""
+
+    def __init__(self, path: str | Path, instance: str, start: Mapping[str, Any], t0: float = 0.0) -> None:
+        from fmpy import extract, read_model_description
+        from fmpy.fmi2 import FMU2Slave
+
+        path = Path(path)
+        if not path.is_file():
+            raise BackendError(f"{instance}: FMU {path} not found (build it with `fivebar build`)")
+        self.md = read_model_description(str(path))
+        self.vars = {v.name: v for v in self.md.modelVariables}
+        self.unzipdir = extract(str(path))
+        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzipdir,
+                             modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=instance)
+        self.fmu.instantiate()
+        self.fmu.setupExperiment(startTime=t0)
+        self.fmu.enterInitializationMode()
+        for name, value in start.items():
+            self.set(name, value)
+        self.fmu.exitInitializationMode()
+
+    def vr(self, name: str) -> int:
+        try:
+            return self.vars[name].valueReference
+        except KeyError:
+            raise BackendError(f"{self.md.modelName}: no variable {name}") from None
+
+    def set(self, name: str, value: Any) -> None:
+        v = self.vars.get(name)
+        if v is None:
+            raise BackendError(f"{self.md.modelName}: no variable {name}")
+        if v.type == "Real":
+            self.fmu.setReal([v.valueReference], [float(value)])
+        elif v.type in ("Integer", "Enumeration"):
+            self.fmu.setInteger([v.valueReference], [int(value)])
+        elif v.type == "Boolean":
+            self.fmu.setBoolean([v.valueReference], [bool(value)])
+        else:
+            self.fmu.setString([v.valueReference], [str(value).encode()])
+
+    def get_reals(self, names: tuple[str, ...]) -> list[float]:
+        reals = [n for n in names if self.vars[n].type == "Real"]
+        vals = dict(zip(reals, self.fmu.getReal([self.vr(n) for n in reals]))) if reals else {}
+        for n in names:
+            if n not in vals:
+                vals[n] = float(self.fmu.getInteger([self.vr(n)])[0])
+        return [vals[n] for n in names]
+
+    def close(self) -> None:
+        try:
+            self.fmu.terminate()
+            self.fmu.freeInstance()
+        finally:
+            shutil.rmtree(self.unzipdir, ignore_errors=True)
+
+
+# --- controllers -------------------------------------------------------------------------------------------
+class ControllerAdapter(ABC):
+    """The controller as the gateway sees it: measurements in, one step, torques and status out."""
+
+    @abstractmethod
+    def set_measurements(self, q11: float, q21: float, dq11: float, dq21: float) -> None: ...
+
+    @abstractmethod
+    def do_step(self, t: float, H: float) -> int:
+        """One step; returns the controller's status (0 ok). Raises on an FMI error."""
+
+    @abstractmethod
+    def torques(self) -> tuple[float, float]: ...
+
+    def outputs(self) -> dict[str, float]:
+        return {}
+
+    def close(self) -> None:
+        pass
+
+
+class FmuController(ControllerAdapter):
+    OUT = ("tau1", "tau2", "status", "x_est", "y_est", "kappa_est")
+
+    def __init__(self, path: str | Path = DEFAULT_CONTROLLER_FMU, params: Mapping[str, Any] | None = None) -> None:
+        self.f = _Fmu2(path, "controller", params or {})
+        self._in = [self.f.vr(n) for n in ("q11_meas", "q21_meas", "dq11_meas", "dq21_meas")]
+        self._out: dict[str, float] = {}
+
+    def set_measurements(self, q11: float, q21: float, dq11: float, dq21: float) -> None:
+        self.f.fmu.setReal(self._in, [q11, q21, dq11, dq21])
+
+    def do_step(self, t: float, H: float) -> int:
+        self.f.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=H)
+        self._out = dict(zip(self.OUT, self.f.get_reals(self.OUT)))
+        return int(self._out["status"])
+
+    def torques(self) -> tuple[float, float]:
+        return self._out["tau1"], self._out["tau2"]
+
+    def outputs(self) -> dict[str, float]:
+        return dict(self._out)
+
+    def close(self) -> None:
+        self.f.close()
+
+
+class PythonReferenceController(ControllerAdapter):
+    def __init__(self, params: Mapping[str, Any] | None = None) -> None:
+        from controller.python_controller import PythonController
+
+        self.c = PythonController(dict(params or {}))
+        self.c.initialize()
+        self._out: dict[str, float] = {}
+
+    def set_measurements(self, q11: float, q21: float, dq11: float, dq21: float) -> None:
+        self.c.set_inputs(q11_meas=q11, q21_meas=q21, dq11_meas=dq11, dq21_meas=dq21)
+
+    def do_step(self, t: float, H: float) -> int:
+        status = self.c.do_step(t, H)
+        self._out = self.c.outputs()
+        return int(status)
+
+    def torques(self) -> tuple[float, float]:
+        return self._out["tau1"], self._out["tau2"]
+
+    def outputs(self) -> dict[str, float]:
+        return dict(self._out)
+
+
+# --- plants ------------------------------------------------------------------------------------------------
+class PlantBackend(ABC):
+    """The robot the simulated drives move: torques in, one step, encoder readings and the truth out."""
+
+    @abstractmethod
+    def set_torques(self, tau1: float, tau2: float) -> None: ...
+
+    @abstractmethod
+    def do_step(self, t: float, H: float) -> None: ...
+
+    @abstractmethod
+    def joints(self) -> tuple[float, float, float, float]:
+        """(q11, q21, dq11, dq21): angles as the encoders read them, velocities."""
+
+    @abstractmethod
+    def truth(self) -> dict[str, float]:
+        """x, y, kappa, assembly_mode of the true state."""
+
+    def close(self) -> None:
+        pass
+
+
+class FmuPlant(PlantBackend):
+    JOINTS = ("q11", "q21", "dq11", "dq21")
+    TRUTH = ("x", "y", "kappa", "assembly_mode")
+
+    def __init__(self, path: str | Path = DEFAULT_PLANT_FMU, params: Mapping[str, Any] | None = None) -> None:
+        self.f = _Fmu2(path, "plant", params or {})
+        self._tau = [self.f.vr("tau1"), self.f.vr("tau2")]
+        self._j = [self.f.vr(n) for n in self.JOINTS]
+
+    def set_torques(self, tau1: float, tau2: float) -> None:
+        self.f.fmu.setReal(self._tau, [tau1, tau2])
+
+    def do_step(self, t: float, H: float) -> None:
+        self.f.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=H)
+
+    def joints(self) -> tuple[float, float, float, float]:
+        return tuple(self.f.fmu.getReal(self._j))  # type: ignore[return-value]
+
+    def truth(self) -> dict[str, float]:
+        return dict(zip(self.TRUTH, self.f.get_reals(self.TRUTH)))
+
+    def close(self) -> None:
+        self.f.close()
+
+
+class PythonPlant(PlantBackend):
+    def __init__(self, params: Mapping[str, Any] | None = None) -> None:
+        from plant.params import load
+        from plant.simulation import Plant
+
+        p = dict(params or {})
+        pset = load(str(p.pop("parameter_set", "dextar_like")))
+        model = pset.model.replace(**{k: v for k, v in p.items() if k in pset.model.to_dict()}) if p else pset.model
+        cpr = float(p.get("encoder.counts_per_rev", pset.sensors.get("encoder.counts_per_rev", 0.0)))
+        self.p = Plant(model, float(p.get("init.x", 0.0)), float(p.get("init.y", 0.12)),
+                       (int(p.get("init.working_mode1", 1)), int(p.get("init.working_mode2", 1))), (0.0, 0.0),
+                       float(p.get("solver.h_max", pset.solver.get("solver.h_max", 1e-4))), cpr)
+        self._tau = (0.0, 0.0)
+        self._y = self.p.outputs()
+
+    def set_torques(self, tau1: float, tau2: float) -> None:
+        self._tau = (tau1, tau2)
+
+    def do_step(self, t: float, H: float) -> None:
+        self.p.step(self._tau, H)
+        self._y = self.p.outputs()
+
+    def joints(self) -> tuple[float, float, float, float]:
+        y = self._y
+        return y["q11"], y["q21"], y["dq11"], y["dq21"]
+
+    def truth(self) -> dict[str, float]:
+        y = self._y
+        return {"x": y["x"], "y": y["y"], "kappa": y["kappa"], "assembly_mode": y["assembly_mode"]}
+
+
+CONTROLLERS = {"fmu": FmuController, "python": PythonReferenceController}
+PLANTS = {"fmu": FmuPlant, "python": PythonPlant}
+
+
+def scenario_defaults(ref_file: str | None = None) -> dict[str, Any]:
+    """Start pose and working modes of the plant from the controller's reference (its first sample and its
+    sidecar), as the plain co-simulation does: the plant starts at rest where the trajectory starts."""
+    from controller.python_controller import DEFAULT_REF_FILE
+    from controller.reference_player import ReferencePlayer
+
+    player = ReferencePlayer(ref_file or DEFAULT_REF_FILE)
+    x0, _, _ = player.first()
+    wm = tuple(player.meta.get("working_modes", (-1, 1)))
+    return {"init.x": float(x0[0]), "init.y": float(x0[1]), "init.working_mode1": int(wm[0]),
+            "init.working_mode2": int(wm[1]), "duration": player.duration}
+
+
+def make_controller(spec: Mapping[str, Any]) -> ControllerAdapter:
+    """A controller by name: ``{"backend": "fmu"|"python", "fmu": path, "params": {...}}``."""
+    name = spec.get("backend", "fmu")
+    if name not in CONTROLLERS:
+        raise BackendError(f"controller backend {name!r} unknown (known: {', '.join(CONTROLLERS)})")
+    params = dict(spec.get("params", {}))
+    if name == "fmu":
+        return FmuController(spec.get("fmu", DEFAULT_CONTROLLER_FMU), params)
+    return PythonReferenceController(params)
+
+
+def make_plant(spec: Mapping[str, Any]) -> PlantBackend:
+    """A plant by name: ``{"backend": "fmu"|"python", "fmu": path, "params": {...}}``; the start pose defaults
+    to the controller reference's first sample."""
+    name = spec.get("backend", "fmu")
+    if name not in PLANTS:
+        raise BackendError(f"plant backend {name!r} unknown (known: {', '.join(PLANTS)})")
+    params = dict(spec.get("params", {}))
+    if "init.x" not in params:
+        d = scenario_defaults(spec.get("ref_file"))
+        for k in ("init.x", "init.y", "init.working_mode1", "init.working_mode2"):
+            params.setdefault(k, d[k])
+    if name == "fmu":
+        return FmuPlant(spec.get("fmu", DEFAULT_PLANT_FMU), params)
+    return PythonPlant(params)
+
+
+def finite(*v: float) -> bool:
+    return all(math.isfinite(x) for x in v)

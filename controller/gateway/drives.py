@@ -1,0 +1,425 @@
+"""The master side of the drive protocols, behind one interface (``DriveProtocol``), chosen by name.
+
+``cia402``: cyclic synchronous torque through ``canopen``: NMT, SDO configuration of the mode, heartbeat and
+PDOs (RPDO1 = controlword + target torque, TPDO1 = statusword + position + torque actual, TPDO2 = velocity +
+error code, all on SYNC), the 402 state machine stepped one transition per cycle up to Operation Enabled, SYNC
+from the gateway every cycle, heartbeat and EMCY consumers, quick stop and fault reset.
+
+``odrive``: the ODrive CAN Simple protocol: Clear_Errors, Set_Controller_Mode(torque, passthrough),
+Set_Axis_State(closed loop); Set_Input_Torque every cycle; cyclic encoder estimates and heartbeats from the drive.
+
+Frames are handled by ``dispatch`` as they arrive (the loop drains the bus, never waits on one reply).
+Malformed frames (wrong length on a known id) and unknown ids in a drive's id range are counted and ignored;
+a drive that keeps sending them trips the feedback watchdog, so persistent garbage ends in a fault.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import struct
+from abc import ABC, abstractmethod
+
+import can
+import canopen
+
+from controller.gateway import cia402, odrive
+from controller.gateway.bus import GatewayBus
+from controller.gateway.cia402 import State
+from controller.gateway.config import GatewayConfig
+from controller.gateway.supervisor import AxisFeedback, Fault, Supervisor
+
+log = logging.getLogger(__name__)
+
+
+class StartupError(RuntimeError):
+    """The drives did not reach torque mode; the message names the axis and its state."""
+
+
+class DriveProtocol(ABC):
+    """One protocol's master: bring the two drives to torque mode, exchange one cycle, stop them safely."""
+
+    name = ""
+
+    def __init__(self, cfg: GatewayConfig, bus: GatewayBus, sup: Supervisor) -> None:
+        self.cfg = cfg
+        self.bus = bus
+        self.sup = sup
+        self.axes = cfg.axes
+        self.now = lambda: 0.0  # set by the loop: the clock's time, for heartbeat supervision
+        self.cyclic = False  # True once both drives are enabled: state checks apply from then on
+
+    @abstractmethod
+    def dispatch(self, msg: can.Message) -> None:
+        """Handle one received frame."""
+
+    @abstractmethod
+    def configure(self) -> None:
+        """One-off configuration before the enable sequence (may exchange frames: SDO)."""
+
+    @abstractmethod
+    def enable_step(self) -> bool:
+        """Send one cycle of the enable sequence; True when both drives are in torque mode."""
+
+    def begin_cycle(self) -> None:
+        """Start a cycle (CiA 402: SYNC). Default: nothing (the drive sends its feedback by itself)."""
+
+    @abstractmethod
+    def take_feedback(self) -> list[AxisFeedback]:
+        """This cycle's feedback per axis (fresh = arrived since the last call), in joint units; trips the
+        supervisor on drive state, error and reboot conditions."""
+
+    @abstractmethod
+    def send_torques(self, tau: tuple[float, float]) -> tuple[int | float, int | float]:
+        """Command joint torques; return the payload values sent (per-mille or float32 N m)."""
+
+    @abstractmethod
+    def quick_stop(self, first: bool) -> None:
+        """While faulted, every cycle: zero torque and the protocol's quick stop (``first``: the latch cycle)."""
+
+    @abstractmethod
+    def fault_reset(self) -> None:
+        """Clear drive faults and restart the enable sequence (after ``Supervisor.reset``)."""
+
+    @abstractmethod
+    def safe_stop(self) -> None:
+        """Best-effort stop on exit: zero torque, then disable; never raises."""
+
+    def _count_malformed(self, what: str, msg: can.Message) -> None:
+        self.sup.counters.malformed_frames += 1
+        log.debug("malformed %s: id 0x%03X, %d bytes", what, msg.arbitration_id, len(msg.data))
+
+
+# --- CiA 402 -----------------------------------------------------------------------------------------------
+_TPDO1 = struct.Struct("<HiH")  # statusword, position actual, torque actual (raw int16 via signed below)
+_TPDO1S = struct.Struct("<Hih")
+_TPDO2 = struct.Struct("<iH")  # velocity actual, error code
+_RPDO1 = struct.Struct("<Hh")  # controlword, target torque
+
+
+class Cia402Master(DriveProtocol):
+    name = "cia402"
+
+    # The transmission type of RPDO1: 255 (event-driven) applies the torque on reception, which reproduces the
+    # project's Gauss-Seidel master (design section 7); 1 (synchronous) applies it at the next SYNC: one period
+    # of delay, i.e. Jacobi.
+    rpdo_trans_type = 255
+
+    def __init__(self, cfg: GatewayConfig, bus: GatewayBus, sup: Supervisor) -> None:
+        super().__init__(cfg, bus, sup)
+        self.network = canopen.Network(bus)
+        self.network.sync.cob_id = cfg.sync_id
+        self.nodes = []
+        for i, ax in enumerate(self.axes):
+            node = canopen.RemoteNode(ax.node_id, canopen.import_od(str(cfg.eds), ax.node_id))
+            self.network.add_node(node)
+            self.nodes.append(node)
+            nid = ax.node_id
+            self.network.subscribe(0x180 + nid, self._on_tpdo1(i))
+            self.network.subscribe(0x280 + nid, self._on_tpdo2(i))
+            self.network.subscribe(0x700 + nid, self._on_heartbeat(i))
+            self.network.subscribe(0x80 + nid, self._on_emcy(i))
+        self._known = {}
+        for i, ax in enumerate(self.axes):
+            for base in (0x80, 0x180, 0x280, 0x580, 0x700):
+                self._known[base + ax.node_id] = i
+        self._own_range = {base + ax.node_id for ax in self.axes for base in range(0x80, 0x780, 0x80)}
+        self.sw = [0, 0]
+        self.cw = [0, 0]
+        self.pos = [0, 0]
+        self.vel = [0, 0]
+        self.err = [0, 0]
+        self.got1 = [False, False]
+        self.got2 = [False, False]
+        self.tq_actual = [0, 0]
+        self._stopped_sent = False
+
+    # -- receive ------------------------------------------------------------------------------------------
+    def dispatch(self, msg: can.Message) -> None:
+        if msg.is_error_frame or msg.is_remote_frame:
+            return
+        cid = msg.arbitration_id
+        if cid not in self._known and cid in self._own_range:
+            self.sup.counters.unknown_frames += 1  # e.g. a TPDO3 we never configured: ignored
+            return
+        self.network.notify(cid, msg.data, msg.timestamp)
+
+    def _on_tpdo1(self, i: int):
+        def cb(can_id: int, data: bytearray, ts: float) -> None:
+            if len(data) != _TPDO1.size:
+                return self._count_malformed("TPDO1", can.Message(arbitration_id=can_id, data=data))
+            self.sw[i], self.pos[i], self.tq_actual[i] = _TPDO1S.unpack(bytes(data))
+            self.got1[i] = True
+        return cb
+
+    def _on_tpdo2(self, i: int):
+        def cb(can_id: int, data: bytearray, ts: float) -> None:
+            if len(data) != _TPDO2.size:
+                return self._count_malformed("TPDO2", can.Message(arbitration_id=can_id, data=data))
+            self.vel[i], self.err[i] = _TPDO2.unpack(bytes(data))
+            self.got2[i] = True
+        return cb
+
+    def _on_heartbeat(self, i: int):
+        def cb(can_id: int, data: bytearray, ts: float) -> None:
+            if len(data) != 1:
+                return self._count_malformed("heartbeat", can.Message(arbitration_id=can_id, data=data))
+            state = data[0] & 0x7F
+            if state == 0:  # boot-up: the drive restarted and lost its configuration
+                if self.cyclic or self.sup.faulted:
+                    self.sup.trip(Fault.DRIVE_REBOOT, i, f"{self.axes[i].name}: boot-up message (node restarted)")
+                return
+            self.sup.heartbeat(i, self.now())
+            if self.cyclic and state != 5:
+                self.sup.trip(Fault.DRIVE_STATE, i, f"{self.axes[i].name}: NMT state "
+                                                    f"{canopen.nmt.NMT_STATES.get(state, state)}")
+        return cb
+
+    def _on_emcy(self, i: int):
+        def cb(can_id: int, data: bytearray, ts: float) -> None:
+            if len(data) != 8:
+                return self._count_malformed("EMCY", can.Message(arbitration_id=can_id, data=data))
+            code, reg = struct.unpack_from("<HB", bytes(data))
+            self.sup.counters.emcy_frames += 1
+            if code != 0:  # 0x0000 = "error reset or no error"
+                self.sup.trip(Fault.EMCY, i, f"{self.axes[i].name}: EMCY 0x{code:04X}, error register 0x{reg:02X}")
+        return cb
+
+    # -- configure and enable ----------------------------------------------------------------------------
+    def configure(self) -> None:
+        hb_ms = int(round(self.cfg.safety.heartbeat_period * 1000))
+        for node, ax in zip(self.nodes, self.axes):
+            node.nmt.send_command(0x80)  # enter PRE-OPERATIONAL
+            node.sdo[cia402.MODES_OF_OPERATION].raw = cia402.MODE_CST
+            node.sdo[cia402.TARGET_TORQUE].raw = 0
+            rated = node.sdo[cia402.RATED_TORQUE].raw / 1000.0
+            if abs(rated - ax.rated_torque) > 5e-4:
+                raise StartupError(f"{ax.name}: drive {ax.node_id} reports rated torque 0x6076 = {rated:g} N m, "
+                                   f"the configuration says {ax.rated_torque:g} N m")
+            max_pm = cia402.torque_to_permille(ax.tau_max / ax.gear_ratio, ax.rated_torque)
+            node.sdo[cia402.MAX_TORQUE].raw = min(0xFFFF, abs(max_pm))
+            node.sdo[0x1017].raw = hb_ms
+            nid = ax.node_id
+            self._map(node.rpdo[1], 0x200 + nid, self.rpdo_trans_type, [cia402.CONTROLWORD, cia402.TARGET_TORQUE])
+            self._map(node.tpdo[1], 0x180 + nid, 1, [cia402.STATUSWORD, cia402.POSITION_ACTUAL,
+                                                     cia402.TORQUE_ACTUAL])
+            self._map(node.tpdo[2], 0x280 + nid, 1, [cia402.VELOCITY_ACTUAL, cia402.ERROR_CODE])
+            for n in (3, 4):  # a real drive may ship more TPDOs enabled: silence them
+                if 0x1800 + n - 1 in node.object_dictionary:
+                    node.tpdo[n].read()
+                    node.tpdo[n].enabled = False
+                    node.tpdo[n].save()
+            node.nmt.send_command(0x01)  # start: OPERATIONAL
+            if (mode := node.sdo[cia402.MODES_DISPLAY].raw) != cia402.MODE_CST:
+                raise StartupError(f"{ax.name}: drive {nid} shows mode 0x6061 = {mode}, not CST (10)")
+
+    def _map(self, pdo, cob_id: int, trans_type: int, objects: list[int]) -> None:
+        pdo.clear()
+        for index in objects:
+            pdo.add_variable(index)
+        pdo.cob_id = cob_id
+        pdo.trans_type = trans_type
+        pdo.enabled = True
+        pdo.save()
+        # we decode the frames ourselves (length-checked, fast); canopen's own decoder is not needed
+        self.network.unsubscribe(cob_id, pdo.on_message)
+
+    def begin_cycle(self) -> None:
+        self.got1 = [False, False]
+        self.got2 = [False, False]
+        self.network.sync.transmit()
+
+    def enable_step(self) -> bool:
+        states = [self._state(i) for i in range(2)]
+        if all(s is State.OPERATION_ENABLED for s in states) and all(self.got1):
+            self.cyclic = True
+            return True
+        for i, s in enumerate(states):
+            cw = cia402.command_towards_operation_enabled(s, self.cw[i])
+            self._send_rpdo(i, cw, 0)
+        return False
+
+    def _state(self, i: int) -> State | None:
+        if not self.got1[i]:
+            return State.NOT_READY_TO_SWITCH_ON
+        try:
+            return cia402.decode_statusword(self.sw[i])
+        except ValueError:
+            return None
+
+    def _send_rpdo(self, i: int, cw: int, torque_pm: int) -> None:
+        self.cw[i] = cw
+        self.network.send_message(0x200 + self.axes[i].node_id, _RPDO1.pack(cw, torque_pm))
+
+    # -- cycle --------------------------------------------------------------------------------------------
+    def take_feedback(self) -> list[AxisFeedback]:
+        out = []
+        for i, ax in enumerate(self.axes):
+            fresh = self.got1[i] and self.got2[i]
+            f = AxisFeedback(fresh=fresh)
+            if fresh:
+                f.raw_position = self.pos[i]
+                f.q = ax.joint_angle(cia402.counts_to_rad(self.pos[i], ax.counts_per_rev))
+                f.dq = ax.joint_velocity(cia402.counts_to_rad(self.vel[i], ax.counts_per_rev) * ax.velocity_unit)
+                state = self._state(i)
+                f.state = state.value if state else f"0x{self.sw[i]:04X}"
+                if self.cyclic:
+                    if state in (State.FAULT, State.FAULT_REACTION_ACTIVE):
+                        self.sup.trip(Fault.DRIVE_FAULT, i, f"{ax.name}: drive in {state.value}, error code "
+                                                            f"0x{self.err[i]:04X}")
+                    elif state is not State.OPERATION_ENABLED and not self.sup.faulted:
+                        self.sup.trip(Fault.DRIVE_STATE, i, f"{ax.name}: drive left operation enabled "
+                                                            f"(statusword 0x{self.sw[i]:04X})")
+            out.append(f)
+        return out
+
+    def send_torques(self, tau: tuple[float, float]) -> tuple[int, int]:
+        pm = tuple(cia402.torque_to_permille(ax.motor_torque(t), ax.rated_torque) for ax, t in zip(self.axes, tau))
+        for i in range(2):
+            self._send_rpdo(i, cia402.CONTROLWORD_OF[cia402.Command.ENABLE_OPERATION], pm[i])
+        return pm
+
+    def quick_stop(self, first: bool) -> None:
+        for i in range(2):
+            self._send_rpdo(i, cia402.CONTROLWORD_OF[cia402.Command.QUICK_STOP], 0)
+
+    def fault_reset(self) -> None:
+        self.cyclic = False
+        for i in range(2):
+            self._send_rpdo(i, 0x0000, 0)
+
+    def torque_of_payload(self, i: int, pm: int) -> float:
+        """The joint torque a per-mille payload commands (for the record)."""
+        ax = self.axes[i]
+        return ax.joint_torque(cia402.permille_to_torque(pm, ax.rated_torque))
+
+    def safe_stop(self) -> None:
+        for i in range(2):
+            for cw in (cia402.CONTROLWORD_OF[cia402.Command.QUICK_STOP],
+                       cia402.CONTROLWORD_OF[cia402.Command.DISABLE_VOLTAGE]):
+                try:
+                    self._send_rpdo(i, cw, 0)
+                except Exception as exc:  # best effort: the bus may be gone
+                    log.warning("safe stop of %s: %s", self.axes[i].name, exc)
+
+
+# --- ODrive ------------------------------------------------------------------------------------------------
+class OdriveMaster(DriveProtocol):
+    name = "odrive"
+
+    def __init__(self, cfg: GatewayConfig, bus: GatewayBus, sup: Supervisor) -> None:
+        super().__init__(cfg, bus, sup)
+        self.index = {ax.node_id: i for i, ax in enumerate(self.axes)}
+        self.pos = [0.0, 0.0]
+        self.vel = [0.0, 0.0]
+        self.got = [False, False]
+        self.hb: list[odrive.Heartbeat | None] = [None, None]
+        self._enable_sent = False
+        self._drive_sends = {odrive.Cmd.HEARTBEAT, odrive.Cmd.GET_ENCODER_ESTIMATES, odrive.Cmd.GET_ERROR,
+                             odrive.Cmd.GET_IQ, odrive.Cmd.GET_BUS_VOLTAGE_CURRENT, odrive.Cmd.GET_VERSION}
+
+    def dispatch(self, msg: can.Message) -> None:
+        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
+            return
+        node, cmd = odrive.split_id(msg.arbitration_id)
+        i = self.index.get(node)
+        if i is None:
+            return  # another device's frame
+        if cmd not in self._drive_sends:
+            self.sup.counters.unknown_frames += 1
+            return
+        n = odrive.PAYLOAD_LEN.get(cmd, 8)
+        if len(msg.data) != n:
+            return self._count_malformed(odrive.Cmd(cmd).name, msg)
+        if cmd == odrive.Cmd.GET_ENCODER_ESTIMATES:
+            self.pos[i], self.vel[i] = odrive.decode_encoder_estimates(msg.data)
+            self.got[i] = True
+        elif cmd == odrive.Cmd.HEARTBEAT:
+            hb = odrive.decode_heartbeat(msg.data)
+            self.hb[i] = hb
+            self.sup.heartbeat(i, self.now())
+            ax = self.axes[i]
+            if self.cyclic and hb.axis_error:
+                self.sup.trip(Fault.DRIVE_FAULT, i, f"{ax.name}: ODrive axis error 0x{hb.axis_error:08X}")
+            elif self.cyclic and hb.axis_state != odrive.AxisState.CLOSED_LOOP_CONTROL and not self.sup.faulted:
+                self.sup.trip(Fault.DRIVE_STATE, i, f"{ax.name}: ODrive left closed-loop control (state "
+                                                    f"{hb.axis_state}: rebooted or disarmed)")
+
+    def configure(self) -> None:
+        self._enable_sent = False
+
+    def enable_step(self) -> bool:
+        if not self._enable_sent:
+            for ax in self.axes:
+                nid = ax.node_id
+                for m in (odrive.clear_errors(nid),
+                          odrive.set_controller_mode(nid, odrive.ControlMode.TORQUE_CONTROL,
+                                                     odrive.InputMode.PASSTHROUGH),
+                          odrive.set_input_torque(nid, 0.0),
+                          odrive.set_axis_state(nid, odrive.AxisState.CLOSED_LOOP_CONTROL)):
+                    self.bus.send(m)
+            self._enable_sent = True
+            return False
+        ok = all(hb is not None and hb.axis_state == odrive.AxisState.CLOSED_LOOP_CONTROL and not hb.axis_error
+                 for hb in self.hb) and all(self.got)
+        for ax in self.axes:
+            self.bus.send(odrive.set_input_torque(ax.node_id, 0.0))
+        if ok:
+            self.cyclic = True
+        self.got = [False, False]
+        return ok
+
+    def take_feedback(self) -> list[AxisFeedback]:
+        out = []
+        for i, ax in enumerate(self.axes):
+            f = AxisFeedback(fresh=self.got[i])
+            if self.got[i]:
+                f.raw_position = self.pos[i]
+                f.q = ax.joint_angle(self.pos[i] * 2 * math.pi)
+                f.dq = ax.joint_velocity(self.vel[i] * 2 * math.pi)
+                hb = self.hb[i]
+                f.state = str(hb.axis_state) if hb else ""
+            out.append(f)
+        self.got = [False, False]
+        return out
+
+    def send_torques(self, tau: tuple[float, float]) -> tuple[float, float]:
+        vals = []
+        for ax, t in zip(self.axes, tau):
+            tm = odrive.float32(ax.motor_torque(t))
+            self.bus.send(odrive.set_input_torque(ax.node_id, tm))
+            vals.append(tm)
+        return vals[0], vals[1]
+
+    def quick_stop(self, first: bool) -> None:
+        # ODrive has no quick stop ramp over CAN Simple: zero torque every cycle, and on the latch cycle
+        # request IDLE (the power stage disarms; the joint coasts against its friction).
+        for ax in self.axes:
+            self.bus.send(odrive.set_input_torque(ax.node_id, 0.0))
+            if first:
+                self.bus.send(odrive.set_axis_state(ax.node_id, odrive.AxisState.IDLE))
+
+    def fault_reset(self) -> None:
+        self.cyclic = False
+        self._enable_sent = False
+        self.hb = [None, None]
+
+    def torque_of_payload(self, i: int, tm: float) -> float:
+        return self.axes[i].joint_torque(tm)
+
+    def safe_stop(self) -> None:
+        for ax in self.axes:
+            for m in (odrive.set_input_torque(ax.node_id, 0.0), odrive.set_axis_state(ax.node_id,
+                                                                                      odrive.AxisState.IDLE)):
+                try:
+                    self.bus.send(m)
+                except Exception as exc:
+                    log.warning("safe stop of %s: %s", ax.name, exc)
+
+
+PROTOCOLS: dict[str, type[DriveProtocol]] = {"cia402": Cia402Master, "odrive": OdriveMaster}
+
+
+def make_protocol(cfg: GatewayConfig, bus: GatewayBus, sup: Supervisor) -> DriveProtocol:
+    """The master of ``cfg.protocol``."""
+    return PROTOCOLS[cfg.protocol](cfg, bus, sup)

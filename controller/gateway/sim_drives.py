@@ -1,0 +1,516 @@
+"""Simulated drives on python-can's virtual bus, backed by one plant (``backends.PlantBackend``), answering as
+the real protocols do, with injectable faults.
+
+* ``SimCia402Drive``: a ``canopen.LocalNode`` with the shipped EDS (``data/fivebar_cst_drive.eds``): SDO server,
+  NMT slave, heartbeat producer, EMCY producer, the 402 state machine run on every controlword write, PDOs
+  decoded and encoded from the mapping objects the master wrote (0x1400/0x1600/0x1800/0x1A00), TPDOs sent on
+  SYNC by this code (LocalNode does not), synchronous RPDOs applied at the next SYNC, event RPDOs at once.
+* ``SimOdrive``: the ODrive CAN Simple protocol: axis state machine (IDLE / CLOSED_LOOP_CONTROL), controller
+  mode, Set_Input_Torque, cyclic encoder estimates (every cycle) and heartbeats (every 100 ms), RTR requests,
+  Clear_Errors, Estop, Reboot.
+
+``SimWorld`` owns the plant and the drives. In lock-step nothing runs in a thread: ``pump()`` lets every drive
+handle the frames waiting on its bus (the gateway bus calls it after each send), ``advance_to(t)`` moves the
+plant to t with the torques the drives apply and lets them send what is due (heartbeats, ODrive estimates).
+The plant starts moving when the gateway starts its cyclic phase (``start_plant``); before that, during NMT,
+SDO configuration and the enable sequence, it rests where it was put.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import struct
+from dataclasses import dataclass
+from typing import Sequence
+
+import can
+import canopen
+from canopen.nmt import NmtSlave
+
+from controller.gateway import cia402, odrive
+from controller.gateway.backends import PlantBackend
+from controller.gateway.cia402 import State
+from controller.gateway.config import Axis, GatewayConfig
+
+SIM_FAULTS = ("drop", "drop_burst", "frozen", "nan", "range", "drive_fault", "emcy", "heartbeat_loss", "reboot",
+              "malformed", "unknown_id")
+GATEWAY_FAULTS = ("send_fail", "bus_off", "controller_error")
+FAULTS = SIM_FAULTS + GATEWAY_FAULTS
+
+
+@dataclass(frozen=True)
+class Injection:
+    """One injected fault: ``kind`` from FAULTS, from cyclic time ``t`` [s], on ``axis`` (0 or 1), with ``arg``
+    (drop: probability; drop_burst, malformed, unknown_id: number of frames)."""
+
+    kind: str
+    t: float = 0.0
+    axis: int = 0
+    arg: float | None = None
+
+    @staticmethod
+    def parse(text: str) -> "Injection":
+        """``KIND[@T][:ARG][/AXIS]``, e.g. ``drop:0.1``, ``drop_burst@0.5:5``, ``reboot@1.0/2``."""
+        s, axis = text, 0
+        if "/" in s:
+            s, a = s.rsplit("/", 1)
+            axis = int(a) - 1
+        arg = None
+        if ":" in s:
+            s, a = s.split(":", 1)
+            arg = float(a)
+        t = 0.0
+        if "@" in s:
+            s, a = s.split("@", 1)
+            t = float(a)
+        if s not in FAULTS:
+            raise ValueError(f"--inject {text}: unknown fault {s!r} (known: {', '.join(FAULTS)})")
+        if axis not in (0, 1):
+            raise ValueError(f"--inject {text}: axis must be 1 or 2")
+        return Injection(s, t, axis, arg)
+
+
+class _Faults:
+    """The injections that apply to one simulated drive, evaluated against the plant time."""
+
+    def __init__(self, injections: Sequence[Injection], axis: int, seed: int) -> None:
+        self.inj = [i for i in injections if i.axis == axis and i.kind in SIM_FAULTS]
+        self.rng = random.Random(seed * 1000 + axis)
+        self.counts: dict[str, int] = {}
+        self.fired: set[str] = set()
+
+    def active(self, kind: str, t: float | None) -> Injection | None:
+        if t is None:
+            return None
+        for i in self.inj:
+            if i.kind == kind and t >= i.t - 1e-12:
+                return i
+        return None
+
+    def once(self, kind: str, t: float | None) -> bool:
+        """True the first time ``kind`` is active."""
+        if kind not in self.fired and self.active(kind, t):
+            self.fired.add(kind)
+            return True
+        return False
+
+    def budget(self, kind: str, t: float | None, default: int) -> bool:
+        """True for the first ``arg`` (or ``default``) calls while ``kind`` is active."""
+        i = self.active(kind, t)
+        if i is None:
+            return False
+        n = self.counts.get(kind, 0)
+        if n >= int(i.arg if i.arg is not None else default):
+            return False
+        self.counts[kind] = n + 1
+        return True
+
+    def drop(self, t: float | None) -> bool:
+        i = self.active("drop", t)
+        dropped = i is not None and self.rng.random() < (i.arg if i.arg is not None else 0.1)
+        return dropped or self.budget("drop_burst", t, 5)
+
+
+class _LockStepNmtSlave(NmtSlave):
+    """LocalNode's NMT slave without its heartbeat thread: the drive sends heartbeats on simulated time."""
+
+    def start_heartbeat(self, heartbeat_time_ms: int) -> None:
+        self._heartbeat_time_ms = heartbeat_time_ms
+
+    def stop_heartbeat(self) -> None:
+        pass
+
+    def update_heartbeat(self) -> None:
+        pass
+
+
+class SimCia402Drive:
+    """A CiA 402 servo drive in cyclic synchronous torque, as a canopen.LocalNode on its own virtual bus."""
+
+    def __init__(self, axis: Axis, index: int, cfg: GatewayConfig, world: "SimWorld", faults: _Faults) -> None:
+        self.axis, self.index, self.cfg, self.world, self.faults = axis, index, cfg, world, faults
+        self.bus = can.Bus(interface="virtual", channel=cfg.channel, preserve_timestamps=True)
+        self.network = canopen.Network(self.bus)
+        self.od = canopen.import_od(str(cfg.eds), axis.node_id)
+        self.rated_mnm = int(round(axis.rated_torque * 1000))
+        self._boot(send=False)
+
+    # -- life cycle ---------------------------------------------------------------------------------------
+    def _boot(self, send: bool = True) -> None:
+        """Power-on / reset node: object dictionary back to the EDS defaults, 402 state Switch On Disabled."""
+        if getattr(self, "node", None) is not None:
+            self.node.remove_network()
+            self.network.nodes.pop(self.axis.node_id, None)
+            self.network.subscribers.clear()
+        node = canopen.LocalNode(self.axis.node_id, self.od)
+        node._write_callbacks.remove(node.nmt.on_write)
+        node.nmt = _LockStepNmtSlave(self.axis.node_id, node)
+        self.network.add_node(node)
+        node.nmt.network = self.network
+        self.network.subscribe(0, self._on_nmt)
+        self.network.subscribe(self.cfg.sync_id, self._on_sync)
+        node.add_write_callback(self._on_write)
+        node.add_read_callback(self._on_read)
+        self.node = node
+        node.data_store.setdefault(cia402.RATED_TORQUE, {})[0] = struct.pack("<I", self.rated_mnm)
+        self.state = State.SWITCH_ON_DISABLED  # transitions 0 and 1 are automatic after power-on
+        self.cw = 0
+        self.mode = 0
+        self.error_code = 0
+        self.hb_ms = 0
+        self.next_hb: float | None = None
+        self.sync_rpdo: list[tuple[int, bytes]] = []
+        self._pdo_cache: dict | None = None
+        self.frozen: tuple[int, int] | None = None
+        self.silent_hb = False
+        node.nmt._state = 127  # boot-up, then PRE-OPERATIONAL
+        if send:
+            self.network.send_message(0x700 + self.axis.node_id, b"\x00")
+
+    def _on_nmt(self, can_id: int, data: bytearray, ts: float) -> None:
+        if len(data) == 2 and data[1] in (0, self.axis.node_id) and data[0] in (0x81, 0x82):
+            self._boot()
+
+    # -- object dictionary hooks --------------------------------------------------------------------------
+    def _on_write(self, index: int, subindex: int, od, data: bytes) -> None:
+        if 0x1400 <= index < 0x1C00:
+            self._pdo_cache = None
+        if index == cia402.CONTROLWORD:
+            cw = struct.unpack("<H", bytes(data))[0]
+            qso = struct.unpack("<h", self.node.get_data(cia402.QUICK_STOP_OPTION, 0))[0]
+            self.state, _ = cia402.transition(self.state, cw, self.cw, qso)
+            self.cw = cw
+        elif index == cia402.MODES_OF_OPERATION:
+            self.mode = struct.unpack("<b", bytes(data))[0]
+        elif index == 0x1017:
+            self.hb_ms = struct.unpack("<H", bytes(data))[0]
+            self.next_hb = self.world.t_abs if self.hb_ms else None
+
+    def _on_read(self, index: int, subindex: int, od):
+        if index == cia402.STATUSWORD:
+            return cia402.encode_statusword(self.state)
+        if index == cia402.MODES_DISPLAY:
+            return self.mode
+        if index == cia402.POSITION_ACTUAL:
+            return self._encoder()[0]
+        if index == cia402.VELOCITY_ACTUAL:
+            return self._encoder()[1]
+        if index == cia402.TORQUE_ACTUAL:
+            return cia402.torque_to_permille(self.applied_motor_torque(), self.axis.rated_torque)
+        if index == cia402.ERROR_CODE:
+            return self.error_code
+        if index == 0x1001:
+            return 0x01 if self.error_code else 0
+        return None
+
+    def _encoder(self) -> tuple[int, int]:
+        """0x6064 counts and 0x606C velocity units from the plant, with the injected sensor faults."""
+        ax, t = self.axis, self.world.plant_time
+        q, dq = self.world.joint(self.index)
+        counts = cia402.rad_to_counts(ax.motor_angle(q), ax.counts_per_rev)
+        vel = ax.motor_velocity(dq) * ax.counts_per_rev / (2 * math.pi) / ax.velocity_unit
+        vel = max(cia402.INT32_MIN, min(cia402.INT32_MAX, round(vel)))
+        if self.faults.active("frozen", t):
+            if self.frozen is None:
+                self.frozen = (counts, vel)
+            counts, vel = self.frozen
+        if self.faults.active("nan", t):
+            counts = cia402.INT32_MIN  # an integer encoder cannot say NaN; drives send a sentinel
+        if self.faults.active("range", t):
+            counts = cia402.rad_to_counts(ax.motor_angle(ax.q_max + 0.1), ax.counts_per_rev)
+        return counts, vel
+
+    def applied_motor_torque(self) -> float:
+        """The torque the power stage produces: target torque in Operation Enabled and CST, else zero."""
+        if self.state is not State.OPERATION_ENABLED or self.mode != cia402.MODE_CST:
+            return 0.0
+        target = struct.unpack("<h", self.node.get_data(cia402.TARGET_TORQUE, 0))[0]
+        limit = struct.unpack("<H", self.node.get_data(cia402.MAX_TORQUE, 0))[0]
+        target = max(-limit, min(limit, target))
+        return cia402.permille_to_torque(target, self.axis.rated_torque)
+
+    def applied_joint_torque(self) -> float:
+        return self.axis.joint_torque(self.applied_motor_torque())
+
+    # -- PDOs ---------------------------------------------------------------------------------------------
+    def _u32(self, index: int, sub: int) -> int:
+        return struct.unpack("<I", self.node.get_data(index, sub))[0]
+
+    def _u8(self, index: int, sub: int) -> int:
+        return self.node.get_data(index, sub)[0]
+
+    def _pdos(self) -> dict:
+        """{'rpdo': {cob: (trans_type, [(index, sub, bytes)])}, 'tpdo': [(cob, trans_type, [...])]} from the OD."""
+        if self._pdo_cache is None:
+            def mapping(base: int) -> list[tuple[int, int, int]]:
+                out = []
+                for s in range(1, self._u8(base, 0) + 1):
+                    v = self._u32(base, s)
+                    out.append((v >> 16, (v >> 8) & 0xFF, (v & 0xFF) // 8))
+                return out
+            rpdo, tpdo = {}, []
+            for n in range(2):
+                cob = self._u32(0x1400 + n, 1)
+                if not cob & 0x80000000:
+                    rpdo[cob & 0x7FF] = (self._u8(0x1400 + n, 2), mapping(0x1600 + n))
+                cob = self._u32(0x1800 + n, 1)
+                if not cob & 0x80000000:
+                    tpdo.append((cob & 0x7FF, self._u8(0x1800 + n, 2), mapping(0x1A00 + n)))
+            self._pdo_cache = {"rpdo": rpdo, "tpdo": tpdo}
+        return self._pdo_cache
+
+    def _apply_rpdo(self, mapping, data: bytes) -> None:
+        off = 0
+        for index, sub, n in mapping:
+            self.node.set_data(index, sub, data[off:off + n])
+            off += n
+
+    def handle(self, msg: can.Message) -> None:
+        """One frame from the bus."""
+        if msg.is_error_frame or msg.is_remote_frame:
+            return
+        if self.node.nmt._state == 5:
+            r = self._pdos()["rpdo"].get(msg.arbitration_id)
+            if r is not None:
+                tt, mapping = r
+                if len(msg.data) != sum(n for _, _, n in mapping):
+                    return  # a real drive ignores an RPDO of the wrong length (and may send EMCY 0x8210)
+                if tt <= 240:
+                    self.sync_rpdo.append((msg.arbitration_id, bytes(msg.data)))
+                else:
+                    self._apply_rpdo(mapping, bytes(msg.data))
+                return
+        self.network.notify(msg.arbitration_id, msg.data, msg.timestamp)
+
+    def _on_sync(self, can_id: int, data: bytearray, ts: float) -> None:
+        if self.node.nmt._state != 5:
+            return
+        pdos = self._pdos()
+        for cob, data_ in self.sync_rpdo:  # synchronous RPDOs take effect at the SYNC after reception
+            self._apply_rpdo(pdos["rpdo"][cob][1], data_)
+        self.sync_rpdo = []
+        # automatic transitions: fault reaction done (14), quick stop done (12, option codes 1-3)
+        if self.state is State.FAULT_REACTION_ACTIVE:
+            self.state = State.FAULT
+        elif self.state is State.QUICK_STOP_ACTIVE:
+            qso = struct.unpack("<h", self.node.get_data(cia402.QUICK_STOP_OPTION, 0))[0]
+            if qso <= 3:
+                self.state = State.SWITCH_ON_DISABLED
+        t = self.world.plant_time
+        if self.faults.drop(t):
+            return
+        nid = self.axis.node_id
+        for cob, tt, mapping in pdos["tpdo"]:
+            if not 1 <= tt <= 240:
+                continue
+            payload = b"".join(self.node.get_data(i, s)[:n] for i, s, n in mapping)
+            if cob == 0x180 + nid and self.faults.budget("malformed", t, 3):
+                payload = payload[:5]
+            self.network.send_message(cob, payload)
+        if self.faults.budget("unknown_id", t, 3):
+            self.network.send_message(0x380 + nid, b"\x01\x02\x03")  # a TPDO3 nobody configured
+
+    # -- time ---------------------------------------------------------------------------------------------
+    def on_time(self, t_abs: float) -> None:
+        t = self.world.plant_time
+        f = self.faults
+        nid = self.axis.node_id
+        if f.once("drive_fault", t):
+            self.state = State.FAULT_REACTION_ACTIVE
+            self.error_code = 0x2310  # continuous over-current
+            self.network.send_message(0x80 + nid, struct.pack("<HB5s", 0x2310, 0x03, b"\x00" * 5))
+        if f.once("emcy", t):
+            self.network.send_message(0x80 + nid, struct.pack("<HB5s", 0x4210, 0x09, b"\x00" * 5))
+        if f.once("reboot", t):
+            self._boot()
+            return
+        if f.active("heartbeat_loss", t):
+            self.silent_hb = True
+        if self.next_hb is not None and t_abs >= self.next_hb - 1e-9:
+            if not self.silent_hb:
+                self.network.send_message(0x700 + nid, bytes([self.node.nmt._state]))
+            self.next_hb += self.hb_ms / 1000.0
+
+
+class SimOdrive:
+    """An ODrive axis speaking CAN Simple, on its own virtual bus."""
+
+    HEARTBEAT_PERIOD = 0.1  # s (heartbeat_msg_rate_ms = 100, the firmware default)
+    ERROR_DRV_FAULT = 0x20  # ODriveError.DRV_FAULT (0.6)
+    ERROR_ESTOP = 0x4000  # AxisError ESTOP_REQUESTED
+
+    def __init__(self, axis: Axis, index: int, cfg: GatewayConfig, world: "SimWorld", faults: _Faults) -> None:
+        self.axis, self.index, self.cfg, self.world, self.faults = axis, index, cfg, world, faults
+        self.bus = can.Bus(interface="virtual", channel=cfg.channel, preserve_timestamps=True)
+        self.frozen: tuple[float, float] | None = None
+        self._boot()
+
+    def _boot(self) -> None:
+        self.state = odrive.AxisState.IDLE
+        self.error = 0
+        self.control_mode = odrive.ControlMode.POSITION_CONTROL  # the firmware default
+        self.input_mode = odrive.InputMode.PASSTHROUGH
+        self.input_torque = 0.0
+        self.next_hb: float | None = None
+        self.silent_until = -1.0
+
+    def _send(self, msg: can.Message) -> None:
+        msg.timestamp = self.world.t_abs
+        self.bus.send(msg)
+
+    def applied_joint_torque(self) -> float:
+        if self.state != odrive.AxisState.CLOSED_LOOP_CONTROL or self.control_mode != odrive.ControlMode.TORQUE_CONTROL:
+            return 0.0
+        return self.axis.joint_torque(self.input_torque)
+
+    def handle(self, msg: can.Message) -> None:
+        if msg.is_error_frame or msg.is_extended_id:
+            return
+        node, cmd = odrive.split_id(msg.arbitration_id)
+        if node != self.axis.node_id:
+            return
+        nid = node
+        if msg.is_remote_frame:
+            if cmd == odrive.Cmd.GET_ENCODER_ESTIMATES:
+                self._send(self._estimates())
+            elif cmd == odrive.Cmd.GET_ERROR:
+                self._send(odrive.error_frame(nid, self.error, self.error))
+            return
+        d = bytes(msg.data)
+        if cmd == odrive.Cmd.SET_INPUT_TORQUE and len(d) == 4:
+            self.input_torque = max(-self.axis.tau_max, min(self.axis.tau_max, odrive.decode_f32(d)))
+        elif cmd == odrive.Cmd.SET_AXIS_STATE and len(d) >= 4:
+            req = odrive.decode_u32(d)
+            if req == odrive.AxisState.CLOSED_LOOP_CONTROL:
+                if not self.error:
+                    self.state = odrive.AxisState.CLOSED_LOOP_CONTROL
+            elif req == odrive.AxisState.IDLE:
+                self.state = odrive.AxisState.IDLE
+        elif cmd == odrive.Cmd.SET_CONTROLLER_MODE and len(d) == 8:
+            cm, im = odrive.decode_2u32(d)
+            self.control_mode, self.input_mode = odrive.ControlMode(cm), odrive.InputMode(im)
+        elif cmd == odrive.Cmd.CLEAR_ERRORS:
+            self.error = 0
+        elif cmd == odrive.Cmd.ESTOP:
+            self.error |= self.ERROR_ESTOP
+            self.state = odrive.AxisState.IDLE
+        elif cmd == odrive.Cmd.REBOOT:
+            self._reboot()
+
+    def _reboot(self) -> None:
+        self._boot()
+        self.silent_until = self.world.t_abs + 0.05  # the firmware takes a while to come back
+
+    def _estimates(self) -> can.Message:
+        ax, t = self.axis, self.world.plant_time
+        q, dq = self.world.joint(self.index)
+        pos = ax.motor_angle(q) / (2 * math.pi)
+        vel = ax.motor_velocity(dq) / (2 * math.pi)
+        if self.faults.active("frozen", t):
+            if self.frozen is None:
+                self.frozen = (pos, vel)
+            pos, vel = self.frozen
+        if self.faults.active("nan", t):
+            pos = float("nan")
+        if self.faults.active("range", t):
+            pos = ax.motor_angle(ax.q_max + 0.1) / (2 * math.pi)
+        return odrive.encoder_estimates(ax.node_id, pos, vel)
+
+    def on_time(self, t_abs: float) -> None:
+        t = self.world.plant_time
+        f = self.faults
+        nid = self.axis.node_id
+        if f.once("drive_fault", t) or f.once("emcy", t):  # ODrive has no EMCY: both are an axis error
+            self.error |= self.ERROR_DRV_FAULT
+            self.state = odrive.AxisState.IDLE
+        if f.once("reboot", t):
+            self._reboot()
+        if t_abs < self.silent_until:
+            return
+        if self.next_hb is None:
+            self.next_hb = t_abs
+        if self.world.plant_started and not f.drop(t):
+            m = self._estimates()
+            if f.budget("malformed", t, 3):
+                m = can.Message(arbitration_id=m.arbitration_id, data=m.data[:5], is_extended_id=False)
+            self._send(m)
+        elif not self.world.plant_started:
+            self._send(self._estimates())
+        if f.budget("unknown_id", t, 3):
+            self._send(can.Message(arbitration_id=odrive.arbitration_id(nid, 0x1F), data=b"\x00", is_extended_id=False))
+        if t_abs >= self.next_hb - 1e-9:
+            if not f.active("heartbeat_loss", t):
+                self._send(odrive.heartbeat(nid, odrive.Heartbeat(self.error, int(self.state), 0, False)))
+            self.next_hb += self.HEARTBEAT_PERIOD
+
+
+class SimWorld:
+    """The plant and the simulated drives of both axes, advanced in lock-step."""
+
+    def __init__(self, cfg: GatewayConfig, plant: PlantBackend, injections: Sequence[Injection] = (),
+                 seed: int = 0) -> None:
+        self.cfg = cfg
+        self.plant = plant
+        self.H = cfg.period
+        self.t_abs = 0.0
+        self.k_start: int | None = None
+        self.k_plant = 0
+        self._joints = plant.joints()
+        cls = SimCia402Drive if cfg.protocol == "cia402" else SimOdrive
+        self.drives = [cls(ax, i, cfg, self, _Faults(injections, i, seed)) for i, ax in enumerate(cfg.axes)]
+        self.truth: list[tuple[float, float, float, float, float, float, float]] = []
+        self._record()
+
+    @property
+    def plant_started(self) -> bool:
+        return self.k_start is not None
+
+    @property
+    def plant_time(self) -> float | None:
+        return self.k_plant * self.H if self.k_start is not None else None
+
+    def joint(self, i: int) -> tuple[float, float]:
+        q11, q21, dq11, dq21 = self._joints
+        return (q11, dq11) if i == 0 else (q21, dq21)
+
+    def start_plant(self, t_abs: float) -> None:
+        """The gateway starts its cyclic phase: plant time 0 is now."""
+        self.k_start = round(t_abs / self.H)
+
+    def _record(self) -> None:
+        tr = self.plant.truth()
+        tau = [d.applied_joint_torque() for d in self.drives] if hasattr(self, "drives") else [0.0, 0.0]
+        self.truth.append((self.k_plant * self.H, tr["x"], tr["y"], tr["kappa"], tr["assembly_mode"], *tau))
+
+    def pump(self) -> None:
+        """Every drive handles every frame waiting on its bus (and what they send in reply, until quiet)."""
+        busy = True
+        while busy:
+            busy = False
+            for d in self.drives:
+                while (msg := d.bus.recv(0.0)) is not None:
+                    busy = True
+                    d.handle(msg)
+
+    def advance_to(self, t_abs: float) -> None:
+        """Move the plant to t_abs with the torques the drives apply, then let the drives send what is due."""
+        self.pump()
+        self.t_abs = t_abs
+        if self.k_start is not None:
+            target = round(t_abs / self.H) - self.k_start
+            while self.k_plant < target:
+                self.truth[-1] = self.truth[-1][:5] + tuple(d.applied_joint_torque() for d in self.drives)
+                tau = [d.applied_joint_torque() for d in self.drives]
+                self.plant.set_torques(tau[0], tau[1])
+                self.plant.do_step(self.k_plant * self.H, self.H)
+                self.k_plant += 1
+                self._joints = self.plant.joints()
+                self._record()
+        for d in self.drives:
+            d.on_time(t_abs)
+
+    def close(self) -> None:
+        for d in self.drives:
+            d.bus.shutdown()
+        self.plant.close()

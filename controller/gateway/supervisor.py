@@ -1,0 +1,186 @@
+"""Safety supervisor: plausibility and range checks on the feedback, torque clamp and slew limit, feedback and
+heartbeat watchdogs, and a fault latch that only an explicit ``reset()`` clears.
+
+Every fault, from any source, latches; while latched the commanded torque is zero and the protocol sends its
+quick stop (CiA 402 controlword 0x0002, ODrive zero torque + IDLE) in the same cycle it is detected.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import Enum
+
+from controller.gateway.config import Axis, Safety
+
+
+class Fault(str, Enum):
+    FEEDBACK_LOST = "feedback_lost"  # feedback_timeout_cycles consecutive cycles without fresh feedback
+    FROZEN_ENCODER = "frozen_encoder"  # position bit-identical while the velocity says the joint moves
+    ENCODER_NAN = "encoder_nan"  # not a finite number (ODrive float32)
+    ENCODER_RANGE = "encoder_range"  # outside [q_min, q_max]
+    ENCODER_JUMP = "encoder_jump"  # a step implying more than max_joint_speed
+    DRIVE_FAULT = "drive_fault"  # CiA 402 Fault / Fault Reaction Active, ODrive axis error
+    EMCY = "emcy"  # an EMCY frame with a non-zero error code
+    DRIVE_STATE = "drive_state"  # the drive left Operation Enabled / closed-loop control by itself
+    HEARTBEAT_LOST = "heartbeat_lost"
+    DRIVE_REBOOT = "drive_reboot"  # boot-up message (CiA 301) or a rebooted ODrive
+    SEND_FAILED = "send_failed"
+    BUS_OFF = "bus_off"
+    CONTROLLER_ERROR = "controller_error"  # the controller FMU returned an error or a non-finite torque
+    OVERRUN = "overrun"  # real-time clock: a cycle later than one period
+
+
+@dataclass(frozen=True)
+class FaultEvent:
+    cycle: int
+    t: float
+    fault: Fault
+    axis: int | None  # 0, 1 or None for the whole gateway
+    detail: str
+
+    def to_dict(self) -> dict:
+        return {"cycle": self.cycle, "t": self.t, "fault": self.fault.value, "axis": self.axis,
+                "detail": self.detail}
+
+
+@dataclass
+class AxisFeedback:
+    """What one drive reported in one cycle, in joint units."""
+
+    fresh: bool = False
+    q: float = 0.0
+    dq: float = 0.0
+    raw_position: int | float = 0  # the payload value (counts or turns), for the log
+    state: str = ""
+
+
+@dataclass
+class _AxisWatch:
+    missed: int = 0
+    same: int = 0
+    last_raw: int | float | None = None
+    last_q: float | None = None
+    q: float = 0.0
+    dq: float = 0.0
+    tau: float = 0.0
+    last_heartbeat: float | None = None
+
+
+@dataclass
+class Counters:
+    dropped_feedback: int = 0
+    malformed_frames: int = 0
+    unknown_frames: int = 0
+    emcy_frames: int = 0
+
+
+class Supervisor:
+    """Checks every cycle's feedback, limits every torque, latches faults."""
+
+    def __init__(self, axes: tuple[Axis, Axis], safety: Safety, period: float) -> None:
+        self.axes = axes
+        self.safety = safety
+        self.period = period
+        self.watch = [_AxisWatch(), _AxisWatch()]
+        self.counters = Counters()
+        self.faults: list[FaultEvent] = []  # every fault ever detected (the record)
+        self.latched: FaultEvent | None = None  # the first fault since the last reset
+        self.cycle = 0
+        self.t = 0.0
+
+    @property
+    def faulted(self) -> bool:
+        return self.latched is not None
+
+    def trip(self, fault: Fault, axis: int | None, detail: str) -> None:
+        """Record a fault and latch it (the first one since the last reset stays the latched one)."""
+        ev = FaultEvent(self.cycle, self.t, fault, axis, detail)
+        if not any(f.fault is fault and f.axis == axis for f in self._since_reset()):
+            self.faults.append(ev)
+        if self.latched is None:
+            self.latched = ev
+
+    def _since_reset(self) -> list[FaultEvent]:
+        return [f for f in self.faults if self.latched is not None and f.cycle >= self.latched.cycle]
+
+    def reset(self) -> None:
+        """Explicit reset: clear the latch and the watchdogs' counts (the fault record is kept)."""
+        self.latched = None
+        for w in self.watch:
+            w.missed = 0
+            w.same = 0
+            w.last_raw = None
+            w.last_q = None
+
+    def heartbeat(self, axis: int, t: float) -> None:
+        self.watch[axis].last_heartbeat = t
+
+    def begin(self, cycle: int, t: float) -> None:
+        self.cycle, self.t = cycle, t
+
+    def check_feedback(self, fb: list[AxisFeedback]) -> list[tuple[float, float]]:
+        """Check one cycle's feedback; return the (q, dq) per joint that the controller gets (the last good
+        value where this cycle's is missing: the controller holds its input)."""
+        s = self.safety
+        out = []
+        for i, (f, ax, w) in enumerate(zip(fb, self.axes, self.watch)):
+            if not f.fresh:
+                w.missed += 1
+                self.counters.dropped_feedback += 1
+                if w.missed >= s.feedback_timeout_cycles:
+                    self.trip(Fault.FEEDBACK_LOST, i, f"{ax.name}: no feedback for {w.missed} cycles")
+                out.append((w.q, w.dq))
+                continue
+            w.missed = 0
+            if not (math.isfinite(f.q) and math.isfinite(f.dq)):
+                self.trip(Fault.ENCODER_NAN, i, f"{ax.name}: q = {f.q}, dq = {f.dq}")
+                out.append((w.q, w.dq))
+                continue
+            if not ax.q_min <= f.q <= ax.q_max:
+                self.trip(Fault.ENCODER_RANGE, i,
+                          f"{ax.name}: q = {f.q:.6g} rad outside [{ax.q_min:.6g}, {ax.q_max:.6g}]")
+                out.append((w.q, w.dq))
+                continue
+            if w.last_q is not None and abs(f.q - w.last_q) > s.max_joint_speed * self.period * (1 + w.missed):
+                self.trip(Fault.ENCODER_JUMP, i, f"{ax.name}: q jumped {f.q - w.last_q:.6g} rad in one cycle")
+                out.append((w.q, w.dq))
+                continue
+            # Frozen: the same raw position for frozen_cycles cycles while the reported velocity says the joint
+            # should have moved by more than two encoder counts over that window.
+            w.same = w.same + 1 if f.raw_position == w.last_raw else 0
+            count = 2 * math.pi / (ax.counts_per_rev * ax.gear_ratio)
+            if w.same >= s.frozen_cycles and abs(f.dq) * s.frozen_cycles * self.period > 2 * count:
+                self.trip(Fault.FROZEN_ENCODER, i, f"{ax.name}: position frozen for {w.same} cycles at "
+                                                   f"dq = {f.dq:.4g} rad/s")
+            w.last_raw, w.last_q, w.q, w.dq = f.raw_position, f.q, f.q, f.dq
+            out.append((f.q, f.dq))
+        for i, (ax, w) in enumerate(zip(self.axes, self.watch)):
+            if w.last_heartbeat is not None and self.t - w.last_heartbeat > s.heartbeat_timeout:
+                self.trip(Fault.HEARTBEAT_LOST, i, f"{ax.name}: no heartbeat for {self.t - w.last_heartbeat:.3f} s")
+        return out
+
+    def limit(self, tau: tuple[float, float]) -> tuple[float, float]:
+        """The torque to command: zero when faulted; else clamped to tau_max and slew-limited to tau_rate_max."""
+        out = []
+        for i, (ax, w) in enumerate(zip(self.axes, self.watch)):
+            if self.faulted:
+                v = 0.0  # zero at once: a fault does not wait for the slew limit
+            else:
+                v = float(tau[i])
+                if not math.isfinite(v):
+                    self.trip(Fault.CONTROLLER_ERROR, i, f"{ax.name}: controller torque {v}")
+                    v = 0.0
+                else:
+                    v = max(-ax.tau_max, min(ax.tau_max, v))
+                    step = ax.tau_rate_max * self.period
+                    v = max(w.tau - step, min(w.tau + step, v))
+            w.tau = v
+            out.append(v)
+        return out[0], out[1]
+
+    def summary(self) -> dict:
+        c = self.counters
+        return {"faults": [f.to_dict() for f in self.faults], "latched": self.latched.to_dict() if self.latched
+                else None, "dropped_feedback": c.dropped_feedback, "malformed_frames": c.malformed_frames,
+                "unknown_frames": c.unknown_frames, "emcy_frames": c.emcy_frames}
