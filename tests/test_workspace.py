@@ -171,3 +171,24 @@ def test_draw_workspace_scales_to_millimetres_for_paths_in_mm():
     red = [ln for ln in a2.get_lines() if ln.get_color() == plots.COLOR_TYPE2]
     np.testing.assert_allclose(red[0].get_xydata(), 1e3 * loci["type2"][0])
     plt.close(fig)
+
+
+@pytest.mark.parametrize("wm", ws.WORKING_MODES)
+def test_traced_curves_are_the_whole_zero_set_of_kappa_on_a_grid(wm):
+    """Every grid edge across which kappa changes sign lies next to a traced curve (unequal distal lengths:
+    no degenerate arcs, so kappa = 0 only on the Type 2 locus)."""
+    (xmin, xmax), (ymin, ymax) = ws.bounding_box(P_UNEQUAL)
+    xs, ys = np.linspace(xmin, xmax, 121), np.linspace(ymin, ymax, 181)
+    h = max(xs[1] - xs[0], ys[1] - ys[0])
+    X, Y = np.meshgrid(xs, ys)
+    K = ws.kappa_grid(P_UNEQUAL, X, Y, wm)
+    curves = ws.type2_locus(P_UNEQUAL, wm)
+    crossings = 0
+    for ka, kb, xa, ya, xb, yb in ((K[:, :-1], K[:, 1:], X[:, :-1], Y[:, :-1], X[:, 1:], Y[:, 1:]),
+                                   (K[:-1], K[1:], X[:-1], Y[:-1], X[1:], Y[1:])):
+        sel = np.nonzero(ka * kb < 0)
+        for i, j in zip(*sel):
+            mid = np.array([0.5 * (xa[i, j] + xb[i, j]), 0.5 * (ya[i, j] + yb[i, j])])
+            assert ws.distance_to_curves(mid, curves) < h, mid
+            crossings += 1
+    assert crossings > 100
