@@ -1,0 +1,207 @@
+"""Shared pytest fixtures.
+
+FMU fixtures (owner: the FMU build): the FMUs are built once per session by running `fivebar build`'s function
+in-process; ``plant_fmu`` opens instances of the FMI 2 or FMI 3 plant with a logger that records every message.
+Other fixture groups may be appended below their own heading.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterable
+
+import numpy as np
+import pytest
+
+# ---------------------------------------------------------------------------------------------- FMU fixtures
+
+
+@pytest.fixture(scope="session")
+def fmu_build():
+    """Build (incrementally) every FMU, the core library and the bench driver; returns the BuildResult."""
+    from build_scripts.build import build
+
+    return build()
+
+
+@pytest.fixture(scope="session")
+def plant_fmu2(fmu_build) -> Path:
+    return fmu_build.fmus["FiveBarPlant"]
+
+
+@pytest.fixture(scope="session")
+def plant_fmu3(fmu_build) -> Path:
+    return fmu_build.fmus["fmi3/FiveBarPlant"]
+
+
+@pytest.fixture(scope="session")
+def core_lib(fmu_build) -> Path:
+    return fmu_build.core_library
+
+
+@dataclass
+class PlantInstance:
+    """One instance of the plant FMU (FMI 2 or 3) driven through fmpy, with its log recorded."""
+
+    version: int
+    fmu: object
+    vrs: dict[str, int]
+    types: dict[str, str]
+    messages: list[tuple[int, str, str]] = field(default_factory=list)  # (status, category, message)
+    _keep: list = field(default_factory=list)
+    t: float = 0.0
+
+    def set(self, **values: float) -> None:
+        """Set variables by name (dots in names: pass a dict through set_values)."""
+        self.set_values(values)
+
+    def set_values(self, values: dict[str, float]) -> None:
+        for name, v in values.items():
+            vr, ty = [self.vrs[name]], self.types[name]
+            if ty == "Float64":
+                (self.fmu.setReal if self.version == 2 else self.fmu.setFloat64)(vr, [float(v)])
+            else:
+                (self.fmu.setInteger if self.version == 2 else self.fmu.setInt32)(vr, [int(v)])
+
+    def get(self, names: Iterable[str]) -> list[float]:
+        out = []
+        for name in names:
+            vr, ty = [self.vrs[name]], self.types[name]
+            if ty == "Float64":
+                out.append((self.fmu.getReal if self.version == 2 else self.fmu.getFloat64)(vr)[0])
+            else:
+                out.append(float((self.fmu.getInteger if self.version == 2 else self.fmu.getInt32)(vr)[0]))
+        return out
+
+    def initialize(self, start_values: dict[str, float] | None = None, start_time: float = 0.0) -> None:
+        if self.version == 2:
+            self.fmu.setupExperiment(startTime=start_time)
+            self.set_values(start_values or {})
+            self.fmu.enterInitializationMode()
+        else:
+            self.set_values(start_values or {})
+            self.fmu.enterInitializationMode(startTime=start_time)
+        self.fmu.exitInitializationMode()
+        self.t = start_time
+
+    def step(self, h: float) -> None:
+        self.fmu.doStep(self.t, h)
+        self.t += h
+
+    def errors(self) -> list[str]:
+        return [m for s, _, m in self.messages if s >= 3]
+
+    def free(self) -> None:
+        self.fmu.freeInstance()
+
+
+class PlantFactory:
+    """Opens instances of an extracted plant FMU; closes them at teardown."""
+
+    def __init__(self, unzipdirs: dict[int, Path]):
+        from fmpy import read_model_description
+
+        self.unzipdirs = unzipdirs
+        self.md = {v: read_model_description(d) for v, d in unzipdirs.items()}
+        self.instances: list[PlantInstance] = []
+
+    def __call__(self, version: int = 2, logging_on: bool = False, name: str = "plant") -> PlantInstance:
+        md = self.md[version]
+        vrs = {v.name: v.valueReference for v in md.modelVariables}
+        types = {v.name: ("Float64" if v.type in ("Real", "Float64") else "Int32") for v in md.modelVariables}
+        if version == 2:
+            from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                                   fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+            from fmpy.fmi1 import calloc, free
+
+            fmu = FMU2Slave(guid=md.guid, unzipDirectory=str(self.unzipdirs[2]),
+                            modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+            inst = PlantInstance(2, fmu, vrs, types)
+
+            def log2(env, iname, status, category, message):
+                inst.messages.append((status, category.decode(), message.decode()))
+
+            cb = fmi2CallbackFunctions()
+            cb.logger = fmi2CallbackLoggerTYPE(log2)
+            cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+            cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+            inst._keep += [cb, log2]
+            fmu.instantiate(callbacks=cb, loggingOn=logging_on)
+        else:
+            from fmpy.fmi3 import FMU3Slave
+
+            fmu = FMU3Slave(guid=md.guid, unzipDirectory=str(self.unzipdirs[3]),
+                            modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+            inst = PlantInstance(3, fmu, vrs, types)
+
+            def log3(env, status, category, message):
+                inst.messages.append((status, category.decode(), message.decode()))
+
+            inst._keep.append(log3)
+            fmu.instantiate(loggingOn=logging_on, logMessage=log3)
+        self.instances.append(inst)
+        return inst
+
+
+@pytest.fixture(scope="session")
+def plant_unzipdirs(plant_fmu2, plant_fmu3, tmp_path_factory) -> dict[int, Path]:
+    from fmpy import extract
+
+    return {2: Path(extract(str(plant_fmu2), str(tmp_path_factory.mktemp("plant2")))),
+            3: Path(extract(str(plant_fmu3), str(tmp_path_factory.mktemp("plant3"))))}
+
+
+@pytest.fixture
+def plant_fmu(plant_unzipdirs):
+    """Factory: ``plant_fmu(version=2, logging_on=False) -> PlantInstance``; instances are freed at teardown."""
+    factory = PlantFactory(plant_unzipdirs)
+    yield factory
+    for inst in factory.instances:
+        try:
+            inst.fmu.freeInstance()
+        except Exception:  # already freed by the test
+            pass
+
+
+PLANT_OUTPUTS = ("q11", "q21", "dq11", "dq21", "x", "y", "vx", "vy", "p1", "p2", "kappa", "assembly_mode",
+                 "constraint_error", "energy")
+
+
+def run_plant(inst: PlantInstance, start_values: dict[str, float], t_end: float, comm_step: float,
+              tau_of_t: Callable[[float], tuple[float, float]] | None = None,
+              outputs: Iterable[str] = PLANT_OUTPUTS) -> dict[str, np.ndarray]:
+    """Initialize, then step to t_end; tau_of_t sampled at each step's start and held (as the reference)."""
+    outputs = tuple(outputs)
+    inst.initialize(start_values)
+    rows = {k: [] for k in ("time",) + outputs}
+
+    def record():
+        rows["time"].append(inst.t)
+        for k, v in zip(outputs, inst.get(outputs)):
+            rows[k].append(v)
+
+    record()
+    n = max(0, math.ceil(t_end / comm_step - 1e-9))
+    for k in range(n):
+        t = k * comm_step
+        if tau_of_t is not None:
+            inst.set(tau1=tau_of_t(t)[0], tau2=tau_of_t(t)[1])
+        inst.fmu.doStep(t, comm_step)
+        inst.t = (k + 1) * comm_step
+        record()
+    return {k: np.asarray(v) for k, v in rows.items()}
+
+
+@pytest.fixture(scope="session")
+def fivebar_core(core_lib):
+    """The C core (build/lib/libfivebar_core.so) through ctypes."""
+    return ctypes.CDLL(str(core_lib))
+
+
+@pytest.fixture(scope="session")
+def run_plant_fn():
+    """``run_plant(inst, start_values, t_end, comm_step, tau_of_t=None, outputs=PLANT_OUTPUTS)``."""
+    return run_plant
