@@ -135,6 +135,13 @@ def plot_workspace(p: FiveBarParams, working_modes: tuple[int, int] | None, out:
     return out
 
 
+def write_workspace_plot(out: Path | str, params: FiveBarParams | str = params_mod.DEFAULT_SET,
+                         working_modes: tuple[int, int] | None = None) -> Path:
+    """plot_workspace() for a parameter set given by name/path or as a model (what `fivebar demo` calls)."""
+    p = params if isinstance(params, FiveBarParams) else params_mod.load(params).model
+    return plot_workspace(p, tuple(working_modes) if working_modes is not None else None, Path(out))
+
+
 # ---------------------------------------------------------------------------------------------- CLI
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -158,4 +165,4 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-__all__ = ["draw_workspace", "plot_workspace", "parse_working_modes", "add_arguments", "run"]
+__all__ = ["draw_workspace", "plot_workspace", "write_workspace_plot", "parse_working_modes", "add_arguments", "run"]

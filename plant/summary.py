@@ -120,6 +120,16 @@ def format_text(s: dict) -> str:
     return "\n".join(lines)
 
 
+def model_summary(name_or_set: str | params_mod.ParameterSet = params_mod.DEFAULT_SET,
+                  working_modes: tuple[int, int] = (-1, 1)) -> dict:
+    """summarize() of a parameter set given by name, path or loaded set (what `fivebar demo` prints)."""
+    pset = name_or_set if isinstance(name_or_set, params_mod.ParameterSet) else params_mod.load(name_or_set)
+    return summarize(pset, working_modes)
+
+
+format_summary = format_text
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--params", default=params_mod.DEFAULT_SET, help="parameter set name or TOML path")
     parser.add_argument("--working-modes", default="-1,+1",
@@ -138,4 +148,4 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-__all__ = ["summarize", "format_text", "unit_of", "add_arguments", "run"]
+__all__ = ["summarize", "model_summary", "format_text", "format_summary", "unit_of", "add_arguments", "run"]

@@ -192,3 +192,10 @@ def test_traced_curves_are_the_whole_zero_set_of_kappa_on_a_grid(wm):
             assert ws.distance_to_curves(mid, curves) < h, mid
             crossings += 1
     assert crossings > 100
+
+
+def test_demo_entry_points_write_the_plot_and_the_summary(tmp_path):
+    out = plots.write_workspace_plot(tmp_path / "ws.png", "dextar_like", (-1, 1))
+    assert out.stat().st_size > 20_000
+    text = summary.format_summary(summary.model_summary("dextar_like"))
+    assert "reachable area" in text and "(-1,+1)" in text
