@@ -148,7 +148,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("what", choices=["workspace"], help="what to plot")
     parser.add_argument("--params", default=params_mod.DEFAULT_SET, help="parameter set name or TOML path")
     parser.add_argument("--working-modes", type=parse_working_modes, default=None,
-                        help="working modes of legs 1,2, e.g. +1,-1 (default: all four)")
+                        help="working modes of legs 1,2, e.g. +1,-1 or --working-modes=-1,+1 (default: all four)")
     parser.add_argument("--out", type=Path, default=Path("results/workspace.png"), help="PNG to write")
     parser.add_argument("--json", action="store_true", help="print what was written as JSON")
 

@@ -133,7 +133,8 @@ format_summary = format_text
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--params", default=params_mod.DEFAULT_SET, help="parameter set name or TOML path")
     parser.add_argument("--working-modes", default="-1,+1",
-                        help="working modes of the sample configuration (default -1,+1: elbows out)")
+                        help="working modes of the sample configuration, e.g. --working-modes=+1,+1 "
+                             "(default -1,+1: elbows out)")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
 
 
