@@ -53,6 +53,7 @@ class PlantInstance:
     messages: list[tuple[int, str, str]] = field(default_factory=list)  # (status, category, message)
     _keep: list = field(default_factory=list)
     t: float = 0.0
+    freed: bool = False
 
     def set(self, **values: float) -> None:
         """Set variables by name (dots in names: pass a dict through set_values)."""
@@ -95,7 +96,9 @@ class PlantInstance:
         return [m for s, _, m in self.messages if s >= 3]
 
     def free(self) -> None:
-        self.fmu.freeInstance()
+        if not self.freed:
+            self.freed = True
+            self.fmu.freeInstance()
 
 
 class PlantFactory:
@@ -160,10 +163,7 @@ def plant_fmu(plant_unzipdirs):
     factory = PlantFactory(plant_unzipdirs)
     yield factory
     for inst in factory.instances:
-        try:
-            inst.fmu.freeInstance()
-        except Exception:  # already freed by the test
-            pass
+        inst.free()
 
 
 PLANT_OUTPUTS = ("q11", "q21", "dq11", "dq21", "x", "y", "vx", "vy", "p1", "p2", "kappa", "assembly_mode",
