@@ -110,6 +110,33 @@ class PinFiveBar:
         """Phi_q (2x4) in full coordinates, from the frames' Jacobians."""
         return self._tip_kinematics(q, np.zeros(4))[1]
 
+    def complete_from_actuated(self, q: Vec, dqa: Vec, ddqa: Vec) -> tuple[Vec, Vec]:
+        """(q', q'') in full coordinates from the actuated rates, the passive ones from the loop closure.
+
+        Phi_q q' = 0 and Phi_q q'' = -d(Phi_q) q' (pinocchio's frame Jacobians and classical accelerations),
+        solved for (p1', p2') and (p1'', p2''): independent of plant.dynamics.passive_map.
+        """
+        act, pas = [0, 2], [1, 3]
+        _, Pq, _ = self._tip_kinematics(q, np.zeros(4))
+        dq = np.zeros(4)
+        dq[act] = dqa
+        dq[pas] = -np.linalg.solve(Pq[:, pas], Pq[:, act] @ np.asarray(dqa, dtype=float))
+        _, Pq, drift = self._tip_kinematics(q, dq)
+        ddq = np.zeros(4)
+        ddq[act] = ddqa
+        ddq[pas] = np.linalg.solve(Pq[:, pas], -drift - Pq[:, act] @ np.asarray(ddqa, dtype=float))
+        return dq, ddq
+
+    def end_effector_motion(self, q: Vec, dq: Vec, ddq: Vec) -> tuple[Vec, Vec, Vec]:
+        """x, x', x'' of frame tip1 (in the plane)."""
+        m, d = self.model, self.data
+        pin.forwardKinematics(m, d, self.to_pin(q), self.to_pin(dq), self.to_pin(ddq))
+        pin.updateFramePlacements(m, d)
+        ref = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        return (d.oMf[self.tip1].translation[:2].copy(),
+                pin.getFrameVelocity(m, d, self.tip1, ref).linear[:2].copy(),
+                pin.getFrameClassicalAcceleration(m, d, self.tip1, ref).linear[:2].copy())
+
     def forward_dynamics(self, q: Vec, dq: Vec, tau: Vec, with_friction: bool = True) -> tuple[Vec, Vec]:
         """q'' (full coordinates) and multipliers mu of the closed chain, 2-row planar constraint, own KKT."""
         M = self.mass_matrix(q)

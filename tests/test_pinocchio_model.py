@@ -101,12 +101,26 @@ def test_full_inverse_dynamics_matches_pinocchio_rnea(case):
     assert worst < RTOL, worst
 
 
+def test_passive_map_and_eq12_match_pinocchio_loop_closure(case):
+    """The passive rates and accelerations of plant.dynamics.passive_map, with qa'' from eq. (12), are the
+    ones pinocchio's loop closure gives, and the tip frame then moves with the commanded x', x''."""
+    p, model, states = case
+    for s, q, dq, ddx, ddq, _ in states:
+        ddqa = np.array([ddq[0], ddq[2]])
+        dq_pin, ddq_pin = model.complete_from_actuated(q, s.dqa, ddqa)
+        assert rel(dq, dq_pin) < RTOL and rel(ddq, ddq_pin) < RTOL
+        x, dx, ddx_pin = model.end_effector_motion(q, dq_pin, ddq_pin)
+        assert rel(x, s.x) < 1e-14 and rel(dx, s.dx) < RTOL and rel(ddx_pin, ddx) < RTOL
+
+
 def test_paper_idm_eq4_in_z_coordinates_matches_pinocchio_inverse_dynamics(case):
-    """tau = w_b - B^T A_r^-T w_d with w_b, w_d from M_z, c_z equals RNEA + loop closure for the same motion."""
+    """tau = w_b - B^T A_r^-T w_d with w_b, w_d from M_z, c_z equals RNEA + loop closure for the same motion
+    (the motion built on the pinocchio side from qa', qa'' of eq. 12 and pinocchio's loop closure)."""
     p, model, states = case
     worst = worst9 = 0.0
-    for s, q, dq, ddx, ddq, _ in states:
-        tau_ref, _ = model.inverse_dynamics(q, dq, ddq)
+    for s, q, _, ddx, ddq, _ in states:
+        dq_pin, ddq_pin = model.complete_from_actuated(q, s.dqa, np.array([ddq[0], ddq[2]]))
+        tau_ref, _ = model.inverse_dynamics(q, dq_pin, ddq_pin)
         worst = max(worst, rel(dyn.idm_eq4(p, s, ddx), tau_ref))
         # away from the band eq. (9) is eq. (4)
         worst9 = max(worst9, rel(dyn.idm_eq9(p, s, ddx, eps_sing=0.05).tau, tau_ref))
