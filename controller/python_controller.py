@@ -329,6 +329,22 @@ class PythonController:
         return STATUS_OK
 
 
-__all__ = ["PythonController", "ControllerError", "INPUTS", "OUTPUTS", "CONTROL_DEFAULTS", "STATUS_TEXT",
+__all__ = ["PythonController", "ControllerError", "replay", "INPUTS", "OUTPUTS", "CONTROL_DEFAULTS", "STATUS_TEXT",
            "STATUS_OK", "STATUS_NONFINITE", "STATUS_OUT_OF_RANGE", "STATUS_NO_ASSEMBLY", "STATUS_DIVERGED",
            "STATUS_BAD_TORQUE"]
+
+
+def replay(params: Mapping[str, float | str], t: Vec, inputs: Mapping[str, Vec], H: float) -> dict[str, Vec]:
+    """Feed logged inputs (arrays keyed by input name, sampled at t) to a fresh controller; outputs per sample.
+
+    This is the comparison harness for the C port: the FMU fed the same log must give the same outputs.
+    """
+    c = PythonController(params)
+    c.initialize()
+    out = {name: np.zeros(len(t)) for name in OUTPUTS}
+    for k, tk in enumerate(t):
+        c.set_inputs(**{name: float(inputs[name][k]) for name in inputs})
+        c.do_step(float(tk), H)
+        for name, v in c.outputs().items():
+            out[name][k] = v
+    return out

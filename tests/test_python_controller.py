@@ -153,3 +153,13 @@ def test_same_inputs_give_bitwise_identical_outputs():
             seq.append(c.outputs())
         outs.append(seq)
     assert outs[0] == outs[1]
+
+
+def test_replay_of_a_logged_closed_loop_reproduces_its_torques_exactly():
+    from controller import closed_loop as cl
+    r = cl.run(cl.Scenario(t_end=0.3, h_max=5e-4))
+    S = r.series
+    inp = {"q11_meas": S["q11_meas"], "q21_meas": S["q21_meas"], "x_meas": S["x"], "y_meas": S["y"]}
+    out = pc.replay({"ctrl.law": 0, "est.method": 1}, S["t"], inp, 1e-3)
+    assert np.array_equal(out["tau1"], S["tau1"]) and np.array_equal(out["tau2"], S["tau2"])
+    assert np.array_equal(out["x_est"], S["x_est"])
