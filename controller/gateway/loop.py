@@ -49,7 +49,7 @@ class RunSummary:
     planned_modes: list[int] | None = None
     final_error_mm: float | None = None
     wall_time_s: float = 0.0
-    cycle_cost_us: float | None = None  # gateway + controller + simulated world per cycle (wall time)
+    cycle_cost_us: float | None = None  # median wall time of a cycle: gateway + controller + simulated world
     frame_log: str | None = None
     cycle_log: str | None = None
     extra: dict[str, Any] = field(default_factory=dict)
@@ -98,7 +98,7 @@ class Gateway:
             self.clock = RealTimeClock(H, cfg.spin, advance)
         inner = inner_bus or open_bus(cfg.interface, cfg.channel, cfg.bitrate)
         self.bus = GatewayBus(inner, self.clock.now if cfg.clock == "lockstep" else None)
-        if world is not None and cfg.clock == "lockstep":
+        if world is not None:  # simulated drives answer inside each send (one thread, in order)
             self.bus.after_send = self._pump
         self.recorder = Recorder(out_dir / cfg.cycle_log if out_dir else None,
                                  out_dir / cfg.frame_log if out_dir else None)
@@ -174,8 +174,9 @@ class Gateway:
         cfg, sup = self.cfg, self.sup
         k = self.k_abs - self.k0
         t = k * cfg.period
-        self._tick()
         c0 = time.perf_counter()
+        p0 = self.world.step_time if self.world is not None else 0.0
+        self._tick()
         sup.begin(k, t)
         for inj in self.injections:
             if t >= inj.t - 1e-12:
@@ -195,10 +196,13 @@ class Gateway:
         fb = self.proto.take_feedback()
         meas = sup.check_feedback(fb)
         tau_ctrl, status = (0.0, 0.0), -1
+        ctrl_time = 0.0
         if not sup.faulted:
             try:
                 self.controller.set_measurements(meas[0][0], meas[1][0], meas[0][1], meas[1][1])
+                s0 = time.perf_counter()
                 status = self.controller.do_step(t, cfg.period)
+                ctrl_time = time.perf_counter() - s0
                 tau_ctrl = self.controller.torques()
                 if status != 0:
                     sup.trip(Fault.CONTROLLER_ERROR, None, f"controller status {status}")
@@ -221,7 +225,9 @@ class Gateway:
                              int(fb[1].fresh), float(tau_ctrl[0]), float(tau_ctrl[1]), tau_cmd[0], tau_cmd[1],
                              payload[0], payload[1], fb[0].state, fb[1].state, status, int(sup.faulted),
                              lf.fault.value if lf else ""))
-        self.cost.append(time.perf_counter() - c0)
+        total = time.perf_counter() - c0
+        plant_time = (self.world.step_time - p0) if self.world is not None else 0.0
+        self.cost.append((total, ctrl_time, plant_time))
         self.cycles += 1
         self.k_abs += 1
 
@@ -275,7 +281,7 @@ class Gateway:
                          startup_cycles=self.k0 or 0, faults=s["faults"], latched=s["latched"],
                          counters={k: s[k] for k in ("dropped_feedback", "malformed_frames", "unknown_frames",
                                                       "emcy_frames")},
-                         wall_time_s=wall, cycle_cost_us=float(np.median(self.cost) * 1e6) if self.cost else None,
+                         wall_time_s=wall, cycle_cost_us=float(np.median([c[0] for c in self.cost]) * 1e6) if self.cost else None,
                          frame_log=str(self.recorder.frame_log) if self.recorder.frame_log else None,
                          cycle_log=str(self.recorder.cycle_log) if self.recorder.cycle_log else None)
         if self.world is not None:

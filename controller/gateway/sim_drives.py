@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 import random
 import struct
+import time
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -130,7 +131,7 @@ class SimCia402Drive:
 
     def __init__(self, axis: Axis, index: int, cfg: GatewayConfig, world: "SimWorld", faults: _Faults) -> None:
         self.axis, self.index, self.cfg, self.world, self.faults = axis, index, cfg, world, faults
-        self.bus = can.Bus(interface="virtual", channel=cfg.channel, preserve_timestamps=True)
+        self.bus = world.bus
         self.network = canopen.Network(self.bus)
         self.od = canopen.import_od(str(cfg.eds), axis.node_id)
         self.rated_mnm = int(round(axis.rated_torque * 1000))
@@ -157,6 +158,9 @@ class SimCia402Drive:
         self.state = State.SWITCH_ON_DISABLED  # transitions 0 and 1 are automatic after power-on
         self.cw = 0
         self.mode = 0
+        self.qso = self.od[cia402.QUICK_STOP_OPTION].default
+        self.target = 0
+        self.max_torque = self.od[cia402.MAX_TORQUE].default
         self.error_code = 0
         self.hb_ms = 0
         self.next_hb: float | None = None
@@ -178,9 +182,14 @@ class SimCia402Drive:
             self._pdo_cache = None
         if index == cia402.CONTROLWORD:
             cw = struct.unpack("<H", bytes(data))[0]
-            qso = struct.unpack("<h", self.node.get_data(cia402.QUICK_STOP_OPTION, 0))[0]
-            self.state, _ = cia402.transition(self.state, cw, self.cw, qso)
+            self.state, _ = cia402.transition(self.state, cw, self.cw, self.qso)
             self.cw = cw
+        elif index == cia402.TARGET_TORQUE:
+            self.target = struct.unpack("<h", bytes(data))[0]
+        elif index == cia402.MAX_TORQUE:
+            self.max_torque = struct.unpack("<H", bytes(data))[0]
+        elif index == cia402.QUICK_STOP_OPTION:
+            self.qso = struct.unpack("<h", bytes(data))[0]
         elif index == cia402.MODES_OF_OPERATION:
             self.mode = struct.unpack("<b", bytes(data))[0]
         elif index == 0x1017:
@@ -204,6 +213,21 @@ class SimCia402Drive:
             return 0x01 if self.error_code else 0
         return None
 
+    _FAST = {cia402.STATUSWORD: struct.Struct("<H"), cia402.POSITION_ACTUAL: struct.Struct("<i"),
+             cia402.VELOCITY_ACTUAL: struct.Struct("<i"), cia402.TORQUE_ACTUAL: struct.Struct("<h"),
+             cia402.ERROR_CODE: struct.Struct("<H")}
+
+    def _object_bytes(self, index: int, sub: int, n: int) -> bytes:
+        """A mapped object's bytes for a TPDO (the drive's live values packed directly; the rest via the OD)."""
+        st = self._FAST.get(index)
+        if st is not None and sub == 0 and st.size == n:
+            if index == cia402.POSITION_ACTUAL:
+                return st.pack(self._encoder()[0])
+            if index == cia402.VELOCITY_ACTUAL:
+                return st.pack(self._encoder()[1])
+            return st.pack(self._on_read(index, sub, None))
+        return self.node.get_data(index, sub)[:n]
+
     def _encoder(self) -> tuple[int, int]:
         """0x6064 counts and 0x606C velocity units from the plant, with the injected sensor faults."""
         ax, t = self.axis, self.world.plant_time
@@ -225,9 +249,7 @@ class SimCia402Drive:
         """The torque the power stage produces: target torque in Operation Enabled and CST, else zero."""
         if self.state is not State.OPERATION_ENABLED or self.mode != cia402.MODE_CST:
             return 0.0
-        target = struct.unpack("<h", self.node.get_data(cia402.TARGET_TORQUE, 0))[0]
-        limit = struct.unpack("<H", self.node.get_data(cia402.MAX_TORQUE, 0))[0]
-        target = max(-limit, min(limit, target))
+        target = max(-self.max_torque, min(self.max_torque, self.target))
         return cia402.permille_to_torque(target, self.axis.rated_torque)
 
     def applied_joint_torque(self) -> float:
@@ -294,8 +316,7 @@ class SimCia402Drive:
         if self.state is State.FAULT_REACTION_ACTIVE:
             self.state = State.FAULT
         elif self.state is State.QUICK_STOP_ACTIVE:
-            qso = struct.unpack("<h", self.node.get_data(cia402.QUICK_STOP_OPTION, 0))[0]
-            if qso <= 3:
+            if self.qso <= 3:
                 self.state = State.SWITCH_ON_DISABLED
         t = self.world.plant_time
         if self.faults.drop(t):
@@ -304,7 +325,7 @@ class SimCia402Drive:
         for cob, tt, mapping in pdos["tpdo"]:
             if not 1 <= tt <= 240:
                 continue
-            payload = b"".join(self.node.get_data(i, s)[:n] for i, s, n in mapping)
+            payload = b"".join(self._object_bytes(i, s, n) for i, s, n in mapping)
             if cob == 0x180 + nid and self.faults.budget("malformed", t, 3):
                 payload = payload[:5]
             self.network.send_message(cob, payload)
@@ -342,7 +363,7 @@ class SimOdrive:
 
     def __init__(self, axis: Axis, index: int, cfg: GatewayConfig, world: "SimWorld", faults: _Faults) -> None:
         self.axis, self.index, self.cfg, self.world, self.faults = axis, index, cfg, world, faults
-        self.bus = can.Bus(interface="virtual", channel=cfg.channel, preserve_timestamps=True)
+        self.bus = world.bus
         self.frozen: tuple[float, float] | None = None
         self._boot()
 
@@ -456,7 +477,11 @@ class SimWorld:
         self.t_abs = 0.0
         self.k_start: int | None = None
         self.k_plant = 0
+        self.step_time = 0.0  # wall time spent in the plant backend (benchmarks)
         self._joints = plant.joints()
+        # one virtual-bus endpoint for all simulated drives (a drive never needs another drive's frames; one
+        # endpoint halves the copies the virtual bus makes)
+        self.bus = can.Bus(interface="virtual", channel=cfg.channel, preserve_timestamps=True)
         cls = SimCia402Drive if cfg.protocol == "cia402" else SimOdrive
         self.drives = [cls(ax, i, cfg, self, _Faults(injections, i, seed)) for i, ax in enumerate(cfg.axes)]
         self.truth: list[tuple[float, float, float, float, float, float, float]] = []
@@ -488,9 +513,9 @@ class SimWorld:
         busy = True
         while busy:
             busy = False
-            for d in self.drives:
-                while (msg := d.bus.recv(0.0)) is not None:
-                    busy = True
+            while (msg := self.bus.recv(0.0)) is not None:
+                busy = True
+                for d in self.drives:
                     d.handle(msg)
 
     def advance_to(self, t_abs: float) -> None:
@@ -502,8 +527,10 @@ class SimWorld:
             while self.k_plant < target:
                 self.truth[-1] = self.truth[-1][:5] + tuple(d.applied_joint_torque() for d in self.drives)
                 tau = [d.applied_joint_torque() for d in self.drives]
+                s0 = time.perf_counter()
                 self.plant.set_torques(tau[0], tau[1])
                 self.plant.do_step(self.k_plant * self.H, self.H)
+                self.step_time += time.perf_counter() - s0
                 self.k_plant += 1
                 self._joints = self.plant.joints()
                 self._record()
@@ -511,6 +538,5 @@ class SimWorld:
             d.on_time(t_abs)
 
     def close(self) -> None:
-        for d in self.drives:
-            d.bus.shutdown()
+        self.bus.shutdown()
         self.plant.close()
