@@ -76,7 +76,7 @@ def write_csv(path: str | Path, t: np.ndarray, x: np.ndarray, v: np.ndarray, a: 
     return path
 
 
-def save(traj, path: str | Path, dt: float = DEFAULT_DT, pset=None, feedforward: dict | None = None) -> tuple[Path, Path]:
+def save(traj, path: str | Path, dt: float = DEFAULT_DT, feedforward: dict | None = None) -> tuple[Path, Path]:
     """Write a planner.Trajectory as <path>.csv + <path>.json; returns both paths."""
     path = Path(path)
     if path.suffix != ".csv":
