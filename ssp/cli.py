@@ -15,6 +15,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "build": ("build_scripts.build", "build the FMUs (FMI 2.0 and 3.0) into build/fmu/"),
     "plot": ("plant.plots", "plot the workspace, the Type 1 boundary and the Type 2 locus"),
     "summary": ("plant.summary", "print the model summary of a parameter set"),
+    "hil": ("controller.gateway.cli", "run the controller through the CAN gateway (real or simulated drives)"),
     "plan": ("controller.plan_cli", "plan a trajectory crossing the Type 2 locus under the criterion (CSV + JSON + PNG)"),
     "check": ("controller.check_cli", "check a trajectory: crossings, criterion residual, Type 1 margin, feed-forward torque"),
     "demo": ("ssp.demo", "the main job: build, co-simulate the crossing with every law, table, plots"),

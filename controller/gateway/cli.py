@@ -1,0 +1,73 @@
+"""``fivebar hil``: run the controller through the CAN gateway, against real drives or simulated ones.
+
+    fivebar hil --config controller/gateway/examples/cia402_sim.toml --sim cia402 --duration 4.8
+    fivebar hil --config odrive_sim --sim odrive --inject drop_burst@1.0:5 --json
+
+Exit status: 0 when the run ended without a fault, 3 when a fault latched (the summary names it), 1 on errors.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from controller.gateway import config as gwconfig
+from controller.gateway import loop
+from controller.gateway.sim_drives import FAULTS, Injection
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", required=True,
+                        help="gateway TOML file, or a shipped example name (cia402_sim, odrive_sim)")
+    parser.add_argument("--sim", choices=gwconfig.PROTOCOLS,
+                        help="simulated drives of this protocol on the virtual bus, in lock-step")
+    parser.add_argument("--duration", type=float, help="seconds of control (default: the config's loop.duration)")
+    parser.add_argument("--inject", action="append", default=[], metavar="FAULT",
+                        help=f"KIND[@T][:ARG][/AXIS], KIND one of {', '.join(FAULTS)} (repeatable)")
+    parser.add_argument("--controller", choices=("fmu", "python"), help="override controller.backend")
+    parser.add_argument("--plant", choices=("fmu", "python"), help="override plant.backend (with --sim)")
+    parser.add_argument("--realtime", action="store_true", help="real-time clock even with --sim")
+    parser.add_argument("--out", default="results/hil", help="directory of the cycle CSV and the frame log")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the random fault injections")
+    parser.add_argument("--json", action="store_true", help="print the summary as JSON")
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = gwconfig.load(args.config)
+    if args.sim and args.sim != cfg.protocol:
+        raise gwconfig.ConfigError(f"{cfg.path}: protocol is {cfg.protocol}, --sim asks for {args.sim}; "
+                                   f"use a {args.sim} configuration (e.g. --config {args.sim}_sim)")
+    if args.controller:
+        cfg = cfg.with_(controller={**cfg.controller, "backend": args.controller})
+    if args.plant:
+        cfg = cfg.with_(plant={**cfg.plant, "backend": args.plant})
+    if args.realtime:
+        cfg = cfg.with_(clock="realtime")
+    if not args.sim and cfg.clock == "lockstep":
+        cfg = cfg.with_(clock="realtime")  # real drives run on the wall clock
+    injections = [Injection.parse(s) for s in args.inject]
+    if injections and not args.sim and any(i.kind not in ("send_fail", "bus_off", "controller_error")
+                                           for i in injections):
+        raise ValueError("drive-side faults can only be injected into simulated drives (--sim)")
+    summary, _ = loop.run(cfg, sim=bool(args.sim), duration=args.duration, injections=injections,
+                          out_dir=Path(args.out), seed=args.seed)
+    d = summary.to_dict()
+    if args.json:
+        print(json.dumps(d, indent=2))
+    else:
+        c = d["clock"]
+        print(f"fivebar hil: {d['protocol']}{' (simulated drives)' if args.sim else ''}, {d['cycles']} cycles "
+              f"after {d['startup_cycles']} startup cycles, {c.get('overruns', 0)} overruns")
+        if c.get("clock") == "realtime":
+            print(f"  lateness p50 {c['lateness_p50_us']:.0f} us, p99 {c['lateness_p99_us']:.0f} us")
+        k = d["counters"]
+        print(f"  dropped feedback {k['dropped_feedback']}, malformed frames {k['malformed_frames']}, "
+              f"unknown frames {k['unknown_frames']}, EMCY {k['emcy_frames']}")
+        for f in d["faults"]:
+            print(f"  FAULT t={f['t']:.3f} s cycle {f['cycle']}: {f['fault']} ({f['detail']})")
+        if d["crossed"] is not None:
+            print(f"  assembly modes {d['modes']} (planned {d['planned_modes']}), final error "
+                  f"{d['final_error_mm']:.4f} mm: {'crossed' if d['crossed'] else 'NOT crossed'}")
+        print(f"  median cycle {d['cycle_cost_us']:.0f} us; logs {d['cycle_log']}, {d['frame_log']}")
+    return 3 if d["latched"] else 0
