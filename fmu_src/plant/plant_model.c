@@ -9,7 +9,7 @@
 #include "fmi/model.h"
 
 #define TWO_PI 6.283185307179586476925286766559
-#define MAX_SUBSTEPS 100000000.0 /* per communication step: beyond this a step is refused */
+#define MAX_SUBSTEPS 10000000.0 /* per communication step: beyond this a step is refused */
 
 struct ModelState {
     double f64[MODEL_N_FLOAT64]; /* every Float64 variable, by F64_* index */

@@ -1,0 +1,80 @@
+"""AddressSanitizer + UndefinedBehaviorSanitizer (+ LeakSanitizer): a harness (tests/c/fuzz_fmi.c) drives every
+FMI 2 and FMI 3 function with valid and invalid calls in random sequences, then 1,000 instantiate/free cycles;
+no report, no leak."""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from build_scripts import generate as gen
+from build_scripts.build import FMU_SRC, fmi_include_dir
+from build_scripts.variables import FMUS
+
+HERE = Path(__file__).resolve().parent
+SAN = ["-fsanitize=address,undefined", "-fno-sanitize-recover=undefined", "-fno-omit-frame-pointer", "-g", "-O1"]
+ENV = {**os.environ, "ASAN_OPTIONS": "detect_leaks=1:abort_on_error=0:exitcode=23",
+       "UBSAN_OPTIONS": "print_stacktrace=1:halt_on_error=1:exitcode=24"}
+
+
+def _cc() -> str:
+    cc = shutil.which("gcc") or shutil.which("cc")
+    if not cc:
+        pytest.skip("no C compiler on PATH")
+    return cc
+
+
+def _compile(cc: str, sources: list[Path], out: Path, gen_dir: Path | None = None) -> None:
+    inc = ["-I", str(FMU_SRC), "-isystem", str(fmi_include_dir())]
+    if gen_dir is not None:
+        inc += ["-I", str(gen_dir)]
+    cmd = [cc, "-std=c99", "-Wall", "-Wextra", "-Werror", *SAN, *inc, *map(str, sources), "-lm", "-o", str(out)]
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    if res.returncode != 0 and "sanitize" in res.stderr and "cannot find" in res.stderr:
+        pytest.skip(f"the sanitizer runtimes are not installed: {res.stderr.strip()[:200]}")
+    assert res.returncode == 0, res.stderr
+
+
+@pytest.fixture(scope="module")
+def harness(fmu_build, tmp_path_factory) -> Path:
+    cc = _cc()
+    gen_dir = fmu_build.build_dir / "gen" / "FiveBarPlant"
+    spec = FMUS["FiveBarPlant"]
+    srcs = [HERE / "c" / "fuzz_fmi.c", FMU_SRC / "fmi" / "fmi2.c", FMU_SRC / "fmi" / "fmi3.c"]
+    srcs += [FMU_SRC / s for s in gen.COMMON_SOURCES + [spec.model_source]]
+    srcs += [gen_dir / s for s in gen.GENERATED_SOURCES]
+    out = tmp_path_factory.mktemp("asan") / "fuzz_fmi"
+    _compile(cc, srcs, out, gen_dir)
+    return out
+
+
+def test_leak_sanitizer_is_active(tmp_path):
+    """Guard: the leak check below would pass vacuously if LeakSanitizer were not running."""
+    src = tmp_path / "leak.c"
+    src.write_text("#include <stdlib.h>\nvoid *volatile keep;\nint main(void) { keep = malloc(64); keep = 0; "
+                   "return 0; }\n")
+    _compile(_cc(), [src], tmp_path / "leak")
+    res = subprocess.run([str(tmp_path / "leak")], capture_output=True, text=True, env=ENV)
+    if "LeakSanitizer does not work" in res.stderr or "ptrace" in res.stderr:
+        pytest.skip(f"LeakSanitizer cannot run here: {res.stderr.strip()[:200]}")
+    assert res.returncode == 23 and "detected memory leaks" in res.stderr
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_random_fmi_call_sequences_and_1000_instantiate_free_cycles_are_clean(harness, seed):
+    res = subprocess.run([str(harness), "12000", "1000", str(seed)], capture_output=True, text=True, env=ENV,
+                         timeout=300)
+    assert res.returncode == 0, res.stderr[-4000:]
+    assert "Sanitizer" not in res.stderr and "runtime error" not in res.stderr, res.stderr[-4000:]
+    m = re.search(r"calls=(\d+) cycles=(\d+) messages=(\d+) steps_ok=(\d+) restores_ok=(\d+)", res.stdout)
+    assert m, res.stdout
+    calls, cycles, messages, steps_ok, restores_ok = map(int, m.groups())
+    assert calls - 18 * cycles >= 10000  # random calls, beyond the cycles
+    assert cycles == 1000
+    # the random walk reached step mode and state restores, and the invalid calls were reported
+    assert steps_ok > 1000 and restores_ok > 10 and messages > 1000
