@@ -176,8 +176,8 @@ class Gateway:
         t = k * cfg.period
         c0 = time.perf_counter()
         p0 = self.world.step_time if self.world is not None else 0.0
+        sup.begin(k, t)  # before the clock tick: frames drained in it belong to this cycle
         self._tick()
-        sup.begin(k, t)
         for inj in self.injections:
             if t >= inj.t - 1e-12:
                 if inj.kind == "send_fail":

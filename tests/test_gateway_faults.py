@@ -1,0 +1,215 @@
+"""Fault injection on the virtual bus, lock-step: every fault is detected, recorded, and answered with zero
+torque and the protocol's quick stop in the cycle it is detected; what is only counted keeps running."""
+
+import itertools
+
+import pytest
+
+from controller.gateway import config, loop
+from controller.gateway.backends import scenario_defaults
+from controller.gateway.sim_drives import Injection
+from controller.gateway.supervisor import Fault
+
+_channel = itertools.count()
+START = scenario_defaults()
+T_INJ = 0.1  # s of cyclic time at which the faults start
+
+
+def make_cfg(proto):
+    # The plant starts 1 mm beside the reference's start, so the controller commands a clearly non-zero torque
+    # from the first cycle on (a zero torque after the fault is then the gateway's doing, not the trajectory's).
+    plant = {"backend": "python", "params": {"init.x": START["init.x"] + 1e-3, "init.y": START["init.y"],
+                                             "init.working_mode1": START["init.working_mode1"],
+                                             "init.working_mode2": START["init.working_mode2"]}}
+    return config.load(f"{proto}_sim").with_(controller={"backend": "python"}, plant=plant,
+                                             channel=f"faults-{next(_channel)}")
+
+
+def run(proto, inject, duration=0.25, seed=0):
+    injections = [Injection.parse(s) for s in ([inject] if isinstance(inject, str) else inject)]
+    summary, gw = loop.run(make_cfg(proto), sim=True, duration=duration, injections=injections, seed=seed)
+    return summary, gw
+
+
+def torque_frames(gw, proto, cycle):
+    """The torque commands on the bus in a cycle: {node: (payload, controlword or None)}."""
+    import struct
+
+    t = (gw.k0 + cycle) * gw.cfg.period
+    out = {}
+    for ts, cid, data, is_rx in gw.recorder.frames:
+        if ts != t or is_rx:
+            continue
+        for ax in gw.cfg.axes:
+            if proto == "cia402" and cid == 0x200 + ax.node_id:
+                cw, pm = struct.unpack("<Hh", data)
+                out[ax.node_id] = (pm, cw)
+            if proto == "odrive" and cid == (ax.node_id << 5 | 0x0E):
+                out[ax.node_id] = (struct.unpack("<f", data)[0], None)
+            if proto == "odrive" and cid == (ax.node_id << 5 | 0x07):
+                out[("state", ax.node_id)] = struct.unpack("<I", data)[0]
+    return out
+
+
+def assert_stopped_in_detection_cycle(gw, proto, summary, fault, can_send=True):
+    """The fault is recorded; from its cycle on the commanded torque is zero and the quick stop is on the bus."""
+    kinds = [f["fault"] for f in summary.faults]
+    assert fault.value in kinds, kinds
+    k = summary.latched["cycle"]
+    rows = {r[0]: r for r in gw.recorder.rows}
+    assert any(abs(rows[c][10]) + abs(rows[c][11]) > 2e-3 for c in range(max(0, k - 20), k)), \
+        "the controller was commanding torque before the fault"
+    for c in range(k, max(rows) + 1):
+        r = rows[c]
+        assert r[10] == 0.0 and r[11] == 0.0 and r[17] == 1, (c, r)
+    if not can_send:
+        assert all(torque_frames(gw, proto, c) == {} for c in range(k, max(rows) + 1))
+        return
+    frames = torque_frames(gw, proto, k)
+    for ax in gw.cfg.axes:
+        payload, cw = frames[ax.node_id]
+        assert payload == 0
+        if proto == "cia402":
+            assert cw == 0x0002  # quick stop
+        else:
+            assert frames[("state", ax.node_id)] == 1  # Set_Axis_State(IDLE)
+
+
+PROTOS = ["cia402", "odrive"]
+
+
+@pytest.mark.parametrize("proto", PROTOS)
+def test_ten_percent_dropped_feedback_is_counted_and_the_loop_keeps_running(proto):
+    summary, gw = run(proto, "drop:0.1", duration=0.5)
+    assert summary.faults == [] and summary.cycles == 500
+    dropped = summary.counters["dropped_feedback"]
+    assert 30 <= dropped <= 80  # axis 1: 500 cycles x 10 %
+    # the controller held its last input on the cycles without feedback
+    held = [r for r in gw.recorder.rows if not r[6]]
+    assert held and all(r[2] == prev[2] for r, prev in zip(gw.recorder.rows[1:], gw.recorder.rows) if not r[6])
+
+
+@pytest.mark.parametrize("proto", PROTOS)
+def test_five_dropped_in_a_row_is_a_fault_four_is_not(proto):
+    summary, _ = run(proto, f"drop_burst@{T_INJ}:4")
+    assert summary.faults == [] and summary.counters["dropped_feedback"] == 4
+    summary, gw = run(proto, f"drop_burst@{T_INJ}:5")
+    assert summary.latched["fault"] == Fault.FEEDBACK_LOST.value
+    assert summary.latched["cycle"] == round(T_INJ / gw.cfg.period) + 4  # the fifth missing cycle
+    assert_stopped_in_detection_cycle(gw, proto, summary, Fault.FEEDBACK_LOST)
+
+
+@pytest.mark.parametrize("proto", PROTOS)
+def test_frozen_encoder_is_a_fault(proto):
+    summary, gw = run(proto, f"frozen@{T_INJ}")
+    assert summary.latched["fault"] == Fault.FROZEN_ENCODER.value
+    assert_stopped_in_detection_cycle(gw, proto, summary, Fault.FROZEN_ENCODER)
+
+
+@pytest.mark.parametrize("proto,expected", [("cia402", Fault.ENCODER_RANGE), ("odrive", Fault.ENCODER_NAN)])
+def test_nan_encoder_is_a_fault(proto, expected):
+    # ODrive sends a float32 NaN; a CiA 402 INTEGER32 cannot, its drives send the INT32_MIN sentinel
+    summary, gw = run(proto, f"nan@{T_INJ}")
+    assert summary.latched["fault"] == expected.value
+    assert summary.latched["cycle"] == round(T_INJ / gw.cfg.period)
+    assert_stopped_in_detection_cycle(gw, proto, summary, expected)
+
+
+@pytest.mark.parametrize("proto", PROTOS)
+def test_out_of_range_encoder_is_a_fault(proto):
+    summary, gw = run(proto, f"range@{T_INJ}")
+    assert summary.latched["fault"] == Fault.ENCODER_RANGE.value
+    assert summary.latched["cycle"] == round(T_INJ / gw.cfg.period)
+    assert_stopped_in_detection_cycle(gw, proto, summary, Fault.ENCODER_RANGE)
+
+
+@pytest.mark.parametrize("proto", PROTOS)
+def test_drive_fault_is_a_fault(proto):
+    summary, gw = run(proto, f"drive_fault@{T_INJ}")
+    kinds = {f["fault"] for f in summary.faults}
+    if proto == "cia402":  # the EMCY arrives before the statusword shows Fault Reaction Active
+        assert summary.latched["fault"] == Fault.EMCY.value and Fault.DRIVE_FAULT.value in kinds
+    else:
+        assert summary.latched["fault"] == Fault.DRIVE_FAULT.value
+    assert_stopped_in_detection_cycle(gw, proto, summary, Fault(summary.latched["fault"]))
+
+
+def test_cia402_emcy_alone_is_a_fault():
+    summary, gw = run("cia402", f"emcy@{T_INJ}")
+    assert summary.latched["fault"] == Fault.EMCY.value and summary.counters["emcy_frames"] == 1
+    assert "0x4210" in summary.latched["detail"]
+    assert_stopped_in_detection_cycle(gw, "cia402", summary, Fault.EMCY)
+
+
+@pytest.mark.parametrize("proto", PROTOS)
+def test_heartbeat_loss_is_a_fault(proto):
+    summary, gw = run(proto, f"heartbeat_loss@{T_INJ}", duration=0.6)
+    assert summary.latched["fault"] == Fault.HEARTBEAT_LOST.value
+    # the last heartbeat came at most one heartbeat period before the loss, the timeout is 0.35 s
+    assert T_INJ + 0.35 - 0.1 <= summary.latched["t"] <= T_INJ + 0.35 + 2e-3
+    assert_stopped_in_detection_cycle(gw, proto, summary, Fault.HEARTBEAT_LOST)
+
+
+@pytest.mark.parametrize("proto,expected", [("cia402", Fault.DRIVE_REBOOT), ("odrive", Fault.FEEDBACK_LOST)])
+def test_drive_reboot_is_a_fault(proto, expected):
+    # CiA 402: the boot-up message is the evidence; an ODrive goes silent while it restarts
+    summary, gw = run(proto, f"reboot@{T_INJ}")
+    assert summary.latched["fault"] == expected.value
+    assert_stopped_in_detection_cycle(gw, proto, summary, expected)
+
+
+@pytest.mark.parametrize("proto", PROTOS)
+@pytest.mark.parametrize("kind,fault", [("send_fail", Fault.SEND_FAILED), ("bus_off", Fault.BUS_OFF)])
+def test_send_failure_and_bus_off_are_faults(proto, kind, fault):
+    summary, gw = run(proto, f"{kind}@{T_INJ}")
+    assert summary.latched["fault"] == fault.value
+    assert summary.latched["cycle"] == round(T_INJ / gw.cfg.period)
+    # nothing can be sent any more: the record shows zero torque, and no torque frame left after the fault
+    assert_stopped_in_detection_cycle(gw, proto, summary, fault, can_send=False)
+
+
+@pytest.mark.parametrize("proto", PROTOS)
+def test_controller_error_is_a_fault(proto):
+    summary, gw = run(proto, f"controller_error@{T_INJ}")
+    assert summary.latched["fault"] == Fault.CONTROLLER_ERROR.value
+    assert "fmi2Error" in summary.latched["detail"]
+    assert_stopped_in_detection_cycle(gw, proto, summary, Fault.CONTROLLER_ERROR)
+
+
+@pytest.mark.parametrize("proto", PROTOS)
+def test_malformed_frames_are_counted_and_ignored_until_the_watchdog_trips(proto):
+    summary, _ = run(proto, f"malformed@{T_INJ}:3")
+    assert summary.faults == [] and summary.counters["malformed_frames"] == 3
+    summary, gw = run(proto, f"malformed@{T_INJ}:6")
+    assert summary.counters["malformed_frames"] >= 5
+    assert summary.latched["fault"] == Fault.FEEDBACK_LOST.value
+    assert_stopped_in_detection_cycle(gw, proto, summary, Fault.FEEDBACK_LOST)
+
+
+@pytest.mark.parametrize("proto", PROTOS)
+def test_unknown_ids_in_the_drive_range_are_counted_and_ignored(proto):
+    summary, gw = run(proto, f"unknown_id@{T_INJ}:3")
+    assert summary.faults == [] and summary.counters["unknown_frames"] == 3
+    assert summary.cycles == 250
+
+
+@pytest.mark.parametrize("proto", PROTOS)
+def test_fault_latches_until_an_explicit_reset_then_torque_resumes(proto):
+    gw = loop.build(make_cfg(proto), sim=True, injections=[Injection.parse(f"drop_burst@{T_INJ}:5")])
+    try:
+        gw.start()
+        for _ in range(200):
+            gw.cycle()
+        assert gw.sup.faulted
+        latched_at = gw.sup.latched.cycle
+        # still latched long after the feedback came back
+        assert all(r[17] == 1 and r[10] == 0.0 for r in gw.recorder.rows if r[0] >= latched_at)
+        gw.reset_faults()
+        for _ in range(50):
+            gw.cycle()
+        assert not gw.sup.faulted
+        tail = gw.recorder.rows[-20:]
+        assert all(r[17] == 0 for r in tail) and any(r[10] != 0.0 for r in tail)
+    finally:
+        gw.safe_stop()
+        gw.close()
