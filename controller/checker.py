@@ -188,7 +188,7 @@ def check(trajectory: pl.Trajectory | TrajectoryTable, pset: ParameterSet | Five
     peak9 = float(np.nanmax(np.abs(tau9))) if idx.size else float("nan")
     peak4 = float(np.nanmax(np.abs(tau4))) if idx.size else float("nan")
     step = float(t[1] - t[0])
-    over = float(np.count_nonzero(np.nanmax(np.abs(tau9), axis=1) > tau_max) * step)
+    over = float(np.count_nonzero(np.max(np.abs(tau9[idx]), axis=1) > tau_max) * step) if idx.size else 0.0
     if over > 0:
         problems.append(f"feed-forward torque by eq. (9) exceeds tau_max = {tau_max:g} N m for {over * 1e3:.3g} ms "
                         f"(peak {peak9:.3g} N m)")
