@@ -55,7 +55,7 @@ foreach(v 2 3)
   if(WIN32)
     # self-contained DLL: no libgcc / winpthread DLLs needed next to it
     if(NOT MSVC)
-      target_link_options(${t} PRIVATE -static-libgcc -static)
+      target_link_options(${t} PRIVATE -static-libgcc -static -s)
     endif()
   else()
     target_link_libraries(${t} PRIVATE m)

@@ -205,3 +205,12 @@ def fivebar_core(core_lib):
 def run_plant_fn():
     """``run_plant(inst, start_values, t_end, comm_step, tau_of_t=None, outputs=PLANT_OUTPUTS)``."""
     return run_plant
+
+
+def pytest_report_header(config):
+    """Say up front whether the FMUs' Windows binaries are built (and so checked) on this machine."""
+    from build_scripts.build import MINGW_CC, mingw_available
+
+    if mingw_available():
+        return f"FMU Windows binaries: built with {MINGW_CC}"
+    return f"FMU Windows binaries: not built ({MINGW_CC} not on PATH); tests/test_fmu_windows.py is skipped"
