@@ -97,8 +97,12 @@ def model_description_fmi2(spec: FmuSpec, pset: ParameterSet) -> str:
                                            stepSize=_fmt(de["stepSize"])) + "/>",
             "  <ModelVariables>"]
     type2 = {"Float64": "Real", "Int32": "Integer", "Boolean": "Boolean", "String": "String"}
+    # FMI 2 needs no independent variable, and FMI Library (libcosim, OMSimulator) rejects one without a start
+    # value: `time` is declared in FMI 3 only (its value reference stays reserved).
+    vars_ = [v for v in vars_ if v.causality != "independent"]
+    index = {v.name: i + 1 for i, v in enumerate(vars_)}
     for v in vars_:
-        out.append(f"    <!-- index {v.vr + 1} -->")
+        out.append(f"    <!-- index {index[v.name]} -->")
         out.append("    <ScalarVariable" + _attr(name=v.name, valueReference=v.vr, description=v.description,
                                                   causality=v.causality, variability=v.variability) + ">")
         out.append(f"      <{type2[v.type]}" + _attr(unit=v.unit if v.type == "Float64" else None,
@@ -107,9 +111,9 @@ def model_description_fmi2(spec: FmuSpec, pset: ParameterSet) -> str:
     out.append("  </ModelVariables>")
     outputs = [v for v in vars_ if v.causality == "output"]
     out += ["  <ModelStructure>", "    <Outputs>"]
-    out += [f'      <Unknown index="{v.vr + 1}" dependencies=""/>' for v in outputs]
+    out += [f'      <Unknown index="{index[v.name]}" dependencies=""/>' for v in outputs]
     out += ["    </Outputs>", "    <InitialUnknowns>"]
-    out += [f'      <Unknown index="{v.vr + 1}"/>' for v in outputs]
+    out += [f'      <Unknown index="{index[v.name]}"/>' for v in outputs]
     out += ["    </InitialUnknowns>", "  </ModelStructure>", "</fmiModelDescription>", ""]
     return "\n".join(out)
 
