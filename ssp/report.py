@@ -32,7 +32,7 @@ def plot_paths(runs: Sequence[ScenarioRun], out: Path) -> Path:
     fig, ax = plt.subplots(figsize=(7, 6))
     try:
         from plant.plots import draw_workspace
-        draw_workspace(ax, p, wm)
+        draw_workspace(ax, p, wm, scale=1e3)
     except ImportError:  # the workspace drawing is optional for the path plot
         pass
     from controller.trajectory import load as load_traj
