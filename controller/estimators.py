@@ -43,6 +43,9 @@ Implementations
 ``EKFEstimator(use_external=True)`` (est.method = 1, est.pose_source = 1, "external-ekf"): the EKF above with
     the pose as its measurement (model-based velocity).
 
+The EKF also checks every encoder sample for consistency (``joints_inconsistency``: the DGM circles must
+meet within kinematics.DGM_CLAMP_TOL), so a broken encoder is a fault at once, not after NIS_COUNT steps.
+
 Fault codes returned in ``Estimate.status`` (the controller's status, see python_controller):
     STATUS_OUT_OF_RANGE (2), STATUS_NO_ASSEMBLY (3), STATUS_DIVERGED (4).
 """
@@ -113,6 +116,23 @@ def accel_from_torque(p: FiveBarParams, x: Vec, v: Vec, tau: Vec, wm: tuple[int,
     a, b = q[0], q[1]
     return (l1p * (kin.n(a) * ddq[0] - kin.u(a) * dq[0] ** 2)
             + l1d * (kin.n(b) * ddq[1] - kin.u(b) * dq[1] ** 2))
+
+
+def joints_inconsistency(p: FiveBarParams, q: Vec) -> str:
+    """Why the joint readings q fit no assembly ('' when they do): the DGM circles miss, or the elbows coincide.
+
+    Same tolerances as kinematics.dgm: a miss up to DGM_CLAMP_TOL l_d is quantization, not a fault.
+    """
+    e1, e2 = kin.elbows(p, q)
+    l1, l2 = p.leg1.ld, p.leg2.ld
+    e = math.hypot(e2[0] - e1[0], e2[1] - e1[1])
+    if e < kin.DEGENERATE_TOL * min(l1, l2):
+        return f"q = ({q[0]:g}, {q[1]:g}): the elbows coincide"
+    miss = max(e - (l1 + l2), abs(l1 - l2) - e)
+    if miss > kin.DGM_CLAMP_TOL * min(l1, l2):
+        return (f"q = ({q[0]:g}, {q[1]:g}) puts the elbows {e:g} m apart: the distal links ({l1:g}, {l2:g} m) "
+                "cannot meet")
+    return ""
 
 
 class PoseEstimator:
@@ -263,6 +283,9 @@ class EKFEstimator(PoseEstimator):
             r = np.asarray(meas.x_ext, dtype=float) - x
             Hm[0, 0] = Hm[1, 1] = 1.0
         else:
+            why = joints_inconsistency(self.p, meas.q)
+            if why:
+                return self._est(STATUS_NO_ASSEMBLY, why)
             try:
                 qa = kin.igm(self.p, x, self.wm)
             except kin.KinematicsError as exc:
@@ -333,5 +356,5 @@ def make_estimator(method: int, pose_source: int, p: FiveBarParams, working_mode
 
 
 __all__ = ["Measurement", "Estimate", "PoseEstimator", "DGMEstimator", "EKFEstimator", "make_estimator",
-           "accel_from_torque", "pose_kappa", "STATUS_OK", "STATUS_NONFINITE", "STATUS_OUT_OF_RANGE",
+           "accel_from_torque", "pose_kappa", "joints_inconsistency", "STATUS_OK", "STATUS_NONFINITE", "STATUS_OUT_OF_RANGE",
            "STATUS_NO_ASSEMBLY", "STATUS_DIVERGED", "METHOD_NAMES"]

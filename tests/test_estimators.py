@@ -85,7 +85,7 @@ def test_ekf_reports_divergence_when_the_encoders_disagree_for_long():
     ekf = est.EKFEstimator(P, (-1, 1), counts_per_rev=2 ** 17)
     m = est.Measurement(s.qa, np.zeros(2), np.zeros(2))
     assert ekf.initialize(0.0, m, np.zeros(2), 1).status == 0
-    bad = est.Measurement(s.qa + np.array([0.2, -0.2]), np.zeros(2), np.zeros(2))
+    bad = est.Measurement(s.qa + np.array([0.03, -0.03]), np.zeros(2), np.zeros(2))
     codes = []
     for k in range(1, 60):
         ekf.predict(np.zeros(2), H)
@@ -107,3 +107,13 @@ def test_make_estimator_chooses_by_method_and_pose_source():
     assert names == {(0, 0): "paper-dgm", (1, 0): "ekf", (0, 1): "external-fd", (1, 1): "external-ekf"}
     with pytest.raises(ValueError, match="est.method = 7"):
         est.make_estimator(7, 0, P, (-1, 1), settings)
+
+
+def test_ekf_flags_joint_readings_that_fit_no_assembly_at_once():
+    x0 = np.array([0.0, 0.11])
+    s = dyn.State.from_pose(P, x0, np.zeros(2), (-1, 1))
+    ekf = est.EKFEstimator(P, (-1, 1))
+    ekf.initialize(0.0, est.Measurement(s.qa, np.zeros(2), np.zeros(2)), np.zeros(2), 1)
+    ekf.predict(np.zeros(2), H)
+    e = ekf.update(H, est.Measurement(np.array([math.pi, 0.0]), np.zeros(2), np.zeros(2)))
+    assert e.status == est.STATUS_NO_ASSEMBLY and "cannot meet" in e.message
