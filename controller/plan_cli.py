@@ -44,12 +44,16 @@ def parse_working_modes(text: str) -> tuple[int, int]:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--start", type=parse_point, help="start A as X,Y [m] (default: the demo's A)")
-    parser.add_argument("--goal", type=parse_point, help="goal B as X,Y [m] (default: the demo's B)")
+    parser.add_argument("--goal", type=parse_point,
+                        help="goal B as X,Y [m] (default: the demo's B); write --goal=-0.01,0.035 when X < 0")
     parser.add_argument("--via", type=parse_point, action="append",
                         help="a crossing point on the Type 2 locus, X,Y [m]; repeat for several crossings "
                              "(default: where the line A-B meets the locus)")
     parser.add_argument("--return", dest="return_trip", action="store_true",
                         help="return trip A -> B -> A (the crossings again, in reverse order)")
+    parser.add_argument("--via-back", type=parse_point, action="append",
+                        help="with --return: a crossing point of the way back (default: the --via points "
+                             "in reverse order); repeat for several")
     parser.add_argument("--criterion", choices=pl.CRITERIA, default="ts",
                         help="ts: t_s^T w_d = 0 (eq. 5, default); wd: w_d = 0 (Pagis et al. 2015, the "
                              "multimodel baseline); none: no criterion (demonstration of eq. 4's degeneracy)")
@@ -114,7 +118,8 @@ def plot_plan(pset: ParameterSet, traj: pl.Trajectory, t: np.ndarray, tau9: np.n
     ax = fig.add_subplot(gs[:, 0])
     try:
         from plant.plots import draw_workspace
-        draw_workspace(ax, p, traj.working_modes, grid=250, legend=True, show_robot=False)
+        handles = draw_workspace(ax, p, traj.working_modes, grid=250, legend=False, show_robot=False)["handles"]
+        ax.legend(handles=handles[:4], loc="upper left", fontsize=7, framealpha=0.9)
     except ImportError:  # plant.plots is optional here: draw kappa's sign ourselves
         _draw_kappa(ax, p, traj.working_modes)
     ax.plot(x[:, 0], x[:, 1], "k-", lw=1.6, zorder=8, label="path")
@@ -190,6 +195,7 @@ def run(args: argparse.Namespace) -> int:
     goal = args.goal or pl.DEFAULT_GOAL
     try:
         traj = pl.plan(pset, start, goal, args.working_modes, via=args.via, return_trip=args.return_trip,
+                       via_back=args.via_back,
                        criterion=args.criterion, move_time=args.move_time, optimise=not args.no_optimise)
     except pl.PlanningError as exc:
         if args.debug:

@@ -536,8 +536,11 @@ def _simplex(x0: Vec, lo: Vec, hi: Vec) -> Vec:
 
 def plan(pset: ParameterSet | FiveBarParams | str, start: Sequence[float], goal: Sequence[float],
          working_modes: tuple[int, int] = DEFAULT_WORKING_MODES, via: Iterable[Sequence[float]] | None = None,
-         return_trip: bool = False, options: PlanOptions | None = None, **overrides) -> Trajectory:
+         return_trip: bool = False, options: PlanOptions | None = None,
+         via_back: Iterable[Sequence[float]] | None = None, **overrides) -> Trajectory:
     """Plan start -> goal (-> start) crossing the Type 2 locus at the via points (or where the line meets it).
+
+    The way back crosses at ``via_back`` if given, else at the same points in reverse order.
 
     The criterion of ``options.criterion`` holds exactly at every crossing; the crossing times, speeds and
     directions minimise the peak eq. (9) torque. PlanningError says which request cannot be met and why.
@@ -568,6 +571,15 @@ def plan(pset: ParameterSet | FiveBarParams | str, start: Sequence[float], goal:
             f"at the goal: each crossing changes the assembly mode, so the number must be "
             f"{'odd' if mode_a != mode_b else 'even'}")
     modes = [mode_a * (-1) ** k for k in range(len(points))]
+    back_points = points[::-1]
+    if via_back:
+        if not return_trip:
+            raise PlanningError("via_back (crossing points of the way back) needs a return trip")
+        back_points = [_via_point(p, s, wm, opts) for s in via_back]
+        if mode_b * (-1) ** len(back_points) != mode_a:
+            raise PlanningError(
+                f"{len(back_points)} crossing(s) on the way back cannot lead from assembly mode {mode_b:+d} at "
+                f"the goal to {mode_a:+d} at the start: the number must be {'odd' if mode_a != mode_b else 'even'}")
 
     segments: list[Segment] = []
     crossings: list[Crossing] = []
@@ -577,8 +589,8 @@ def plan(pset: ParameterSet | FiveBarParams | str, start: Sequence[float], goal:
         t += opts.rest_start
     moves = [(a, b, points, modes)]
     if return_trip:
-        back_modes = [mode_b * (-1) ** k for k in range(len(points))]
-        moves.append((b, a, points[::-1], back_modes))
+        back_modes = [mode_b * (-1) ** k for k in range(len(back_points))]
+        moves.append((b, a, back_points, back_modes))
     for j, (ma, mb, pts, mds) in enumerate(moves):
         mp = _MovePlan(ma, mb, t, opts.move_time, list(pts), list(mds))
         seg, specs, info = _plan_move(p, mp, opts.criterion, wm, opts, tau_max, eps)

@@ -19,19 +19,24 @@ S_LEFT = pl.project_to_locus(P, np.array([-0.035, 0.078]), WM)
 S_RIGHT = pl.project_to_locus(P, np.array([0.04, 0.07]), WM)
 
 CASES = {
-    # name: (start, goal, via, return_trip)
-    "default_return": (pl.DEFAULT_START, pl.DEFAULT_GOAL, None, True),
-    "left_line_return": ((-0.04, 0.13), (0.03, 0.03), None, True),
-    "via_right_one_way": ((0.07, 0.11), (-0.01, 0.035), [S_RIGHT], False),
+    # name: (start, goal, via, return_trip, via_back)
+    "default_return": (pl.DEFAULT_START, pl.DEFAULT_GOAL, None, True, None),
+    "left_line_return": ((-0.04, 0.13), (0.03, 0.03), None, True, None),
+    "via_right_one_way": ((0.07, 0.11), (-0.01, 0.035), [S_RIGHT], False, None),
     "two_crossings_out_and_back_in": ((0.05, 0.125), (-0.05, 0.12),
-                                      [pl.project_to_locus(P, np.array([0.021, 0.0816]), WM), S_LEFT], False),
+                                      [pl.project_to_locus(P, np.array([0.021, 0.0816]), WM), S_LEFT], False,
+                                      None),
+    "return_crossing_elsewhere": (pl.DEFAULT_START, pl.DEFAULT_GOAL, [S_RIGHT], True, [S_LEFT]),
 }
 
 
 @pytest.fixture(scope="module", params=sorted(CASES))
 def planned(request):
-    start, goal, via, ret = CASES[request.param]
-    return pl.plan(PSET, start, goal, WM, via=via, return_trip=ret)
+    start, goal, via, ret, back = CASES[request.param]
+    traj = pl.plan(PSET, start, goal, WM, via=via, return_trip=ret, via_back=back)
+    for c, s in zip(traj.crossings, (via or []) + (back or [])):
+        assert np.allclose(c.x, s, atol=1e-12)  # crosses where asked
+    return traj
 
 
 def _wd_at(traj, c):
