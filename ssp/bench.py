@@ -1,0 +1,140 @@
+"""`fivebar bench`: what one step costs. Each section measures one component and returns a dict; the plant
+section times one 1 ms plant doStep (solver.h_max = 1e-4 s, 10 RK4 substeps + projection) through FMPy and
+through a small C driver (fmu_src/tools/bench_driver.c, built by `fivebar build`), and reports the median.
+
+Later sections (controller, closed loop, gateway) register in SECTIONS with the same signature:
+``section(quick: bool, build: BuildResult) -> dict``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import subprocess
+import time
+from pathlib import Path
+from typing import Callable
+
+PLANT_TARGET_US = 20.0  # issue 4: at most 20 us per 1 ms step in C
+
+
+def _machine() -> dict[str, str | int]:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"cpu": cpu, "cores": os.cpu_count() or 0, "system": platform.platform(),
+            "python": platform.python_version()}
+
+
+def _plant_vrs(fmu: Path) -> dict[str, int]:
+    from fmpy import read_model_description
+
+    return {v.name: v.valueReference for v in read_model_description(str(fmu)).modelVariables}
+
+
+def plant_fmpy(fmu: Path, n_steps: int, step: float = 1e-3, h_max: float = 1e-4) -> dict[str, float]:
+    """Median wall time of fmi2DoStep through FMPy's FMU2Slave (ctypes call overhead included)."""
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+    import math
+    import shutil
+
+    md = read_model_description(str(fmu))
+    unzip = extract(str(fmu))
+    vrs = {v.name: v.valueReference for v in md.modelVariables}
+    slave = FMU2Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier=md.coSimulation.modelIdentifier,
+                      instanceName="bench")
+    try:
+        slave.instantiate()
+        slave.setupExperiment(startTime=0.0)
+        slave.setReal([vrs["solver.h_max"]], [h_max])
+        slave.enterInitializationMode()
+        slave.exitInitializationMode()
+        tau_vr = [vrs["tau1"], vrs["tau2"]]
+        dts = []
+        t = 0.0
+        for _ in range(n_steps):
+            slave.setReal(tau_vr, [0.02 * math.sin(2 * math.pi * t), -0.02 * math.cos(2 * math.pi * t)])
+            t0 = time.perf_counter_ns()
+            slave.doStep(t, step)
+            dts.append(time.perf_counter_ns() - t0)
+            t += step
+        slave.terminate()
+        slave.freeInstance()
+    finally:
+        shutil.rmtree(unzip, ignore_errors=True)
+    return {"median_us": statistics.median(dts) / 1e3, "mean_us": statistics.fmean(dts) / 1e3,
+            "n_steps": n_steps, "step": step, "h_max": h_max}
+
+
+def plant_c(driver: Path, fmu_so: Path, guid: str, vrs: dict[str, int], n_steps: int, step: float = 1e-3,
+            h_max: float = 1e-4) -> dict[str, float]:
+    """Median wall time of fmi2DoStep called from C (bench_driver dlopen-ing the FMU's binary)."""
+    env = {**os.environ, "FIVEBAR_BENCH_VRS": f"{vrs['tau1']},{vrs['tau2']},{vrs['solver.h_max']}"}
+    res = subprocess.run([str(driver), str(fmu_so), guid, repr(step), str(n_steps), repr(h_max)],
+                         capture_output=True, text=True, env=env, timeout=600)
+    if res.returncode != 0:
+        raise RuntimeError(f"bench_driver failed ({res.returncode}): {res.stderr.strip()}")
+    return {**json.loads(res.stdout), "h_max": h_max}
+
+
+def section_plant(quick: bool, build) -> dict:
+    """One 1 ms plant doStep with h_max = 1e-4 s: FMPy and C."""
+    import zipfile
+    from fmpy import read_model_description
+
+    fmu = build.fmus["FiveBarPlant"]
+    n_py, n_c = (300, 2000) if quick else (3000, 20000)
+    md = read_model_description(str(fmu))
+    so = build.build_dir / "bench" / "FiveBarPlant.so"
+    so.parent.mkdir(parents=True, exist_ok=True)
+    with zipfile.ZipFile(fmu) as zf:
+        so.write_bytes(zf.read("binaries/linux64/FiveBarPlant.so"))
+    out = {"fmpy": plant_fmpy(fmu, n_py)}
+    if build.bench_driver is not None:
+        out["c"] = plant_c(build.bench_driver, so, md.guid, _plant_vrs(fmu), n_c)
+        out["c"]["target_us"] = PLANT_TARGET_US
+        out["c"]["within_target"] = out["c"]["median_us"] <= PLANT_TARGET_US
+    return out
+
+
+SECTIONS: dict[str, Callable[[bool, object], dict]] = {
+    "plant": section_plant,
+}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--json", type=Path, default=None, help="also write the results to this JSON file")
+    parser.add_argument("--quick", action="store_true", help="fewer steps (a smoke run, noisier numbers)")
+    parser.add_argument("--section", action="append", choices=sorted(SECTIONS), default=None,
+                        help="run only this section (repeatable; default: all)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from build_scripts.build import build
+
+    b = build()
+    results = {"machine": _machine(), "quick": bool(args.quick)}
+    for name in args.section or list(SECTIONS):
+        results[name] = SECTIONS[name](bool(args.quick), b)
+    plant = results.get("plant")
+    if plant:
+        print(f"plant doStep (1 ms, h_max 1e-4 s): FMPy median {plant['fmpy']['median_us']:.1f} us"
+              + (f", C median {plant['c']['median_us']:.2f} us (target <= {PLANT_TARGET_US:g} us)"
+                 if "c" in plant else ", C driver not built"))
+    print(f"machine: {results['machine']['cpu']} ({results['machine']['cores']} cores)")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(results, indent=2) + "\n")
+    return 0
+
+
+__all__ = ["SECTIONS", "section_plant", "plant_fmpy", "plant_c", "add_arguments", "run"]
