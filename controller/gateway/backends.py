@@ -41,10 +41,10 @@ class _Fmu2:
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzipdir,
                              modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=instance)
         self.fmu.instantiate()
+        for name, value in start.items():  # parameters are "fixed": set them before initialization
+            self.set(name, value)
         self.fmu.setupExperiment(startTime=t0)
         self.fmu.enterInitializationMode()
-        for name, value in start.items():
-            self.set(name, value)
         self.fmu.exitInitializationMode()
 
     def vr(self, name: str) -> int:

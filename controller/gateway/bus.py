@@ -56,7 +56,10 @@ class GatewayBus(can.BusABC):
 
     def pending(self) -> Iterator[can.Message]:
         """Every frame already received, without waiting."""
+        q = getattr(self.inner, "queue", None)  # the virtual bus: skip the costly empty poll
         while True:
+            if q is not None and q.empty():
+                return
             msg = self.recv(0.0)
             if msg is None:
                 return

@@ -120,6 +120,28 @@ def decode_controlword(cw: int, previous: int = 0) -> Command | None:
     return None
 
 
+_S = State
+# (state, command) -> (next state, transition number) of the device control state machine
+_TRANSITIONS: dict[tuple[State, Command], tuple[State, int]] = {
+    (_S.SWITCH_ON_DISABLED, Command.SHUTDOWN): (_S.READY_TO_SWITCH_ON, 2),
+    (_S.READY_TO_SWITCH_ON, Command.SWITCH_ON): (_S.SWITCHED_ON, 3),
+    # "switch on + enable operation" from Ready to Switch On passes through Switched On (3 then 4)
+    (_S.READY_TO_SWITCH_ON, Command.ENABLE_OPERATION): (_S.SWITCHED_ON, 3),
+    (_S.SWITCHED_ON, Command.ENABLE_OPERATION): (_S.OPERATION_ENABLED, 4),
+    (_S.OPERATION_ENABLED, Command.SWITCH_ON): (_S.SWITCHED_ON, 5),
+    (_S.SWITCHED_ON, Command.SHUTDOWN): (_S.READY_TO_SWITCH_ON, 6),
+    (_S.READY_TO_SWITCH_ON, Command.DISABLE_VOLTAGE): (_S.SWITCH_ON_DISABLED, 7),
+    (_S.READY_TO_SWITCH_ON, Command.QUICK_STOP): (_S.SWITCH_ON_DISABLED, 7),
+    (_S.OPERATION_ENABLED, Command.SHUTDOWN): (_S.READY_TO_SWITCH_ON, 8),
+    (_S.OPERATION_ENABLED, Command.DISABLE_VOLTAGE): (_S.SWITCH_ON_DISABLED, 9),
+    (_S.SWITCHED_ON, Command.DISABLE_VOLTAGE): (_S.SWITCH_ON_DISABLED, 10),
+    (_S.SWITCHED_ON, Command.QUICK_STOP): (_S.SWITCH_ON_DISABLED, 10),
+    (_S.OPERATION_ENABLED, Command.QUICK_STOP): (_S.QUICK_STOP_ACTIVE, 11),
+    (_S.QUICK_STOP_ACTIVE, Command.DISABLE_VOLTAGE): (_S.SWITCH_ON_DISABLED, 12),
+    (_S.FAULT, Command.FAULT_RESET): (_S.SWITCH_ON_DISABLED, 15),
+}
+
+
 def transition(state: State, cw: int, previous_cw: int = 0, quick_stop_option: int = 2) -> tuple[State, int | None]:
     """The drive's next state and the transition number (2-12, 15, 16) for controlword ``cw``; (state, None) if
     the command does not apply in this state. Automatic transitions (0, 1, 13, 14) are the drive's own."""
@@ -127,27 +149,9 @@ def transition(state: State, cw: int, previous_cw: int = 0, quick_stop_option: i
     S = State
     if cmd is None:
         return state, None
-    table: dict[tuple[State, Command], tuple[State, int]] = {
-        (S.SWITCH_ON_DISABLED, Command.SHUTDOWN): (S.READY_TO_SWITCH_ON, 2),
-        (S.READY_TO_SWITCH_ON, Command.SWITCH_ON): (S.SWITCHED_ON, 3),
-        # "switch on + enable operation" from Ready to Switch On passes through Switched On (3 then 4)
-        (S.READY_TO_SWITCH_ON, Command.ENABLE_OPERATION): (S.SWITCHED_ON, 3),
-        (S.SWITCHED_ON, Command.ENABLE_OPERATION): (S.OPERATION_ENABLED, 4),
-        (S.OPERATION_ENABLED, Command.SWITCH_ON): (S.SWITCHED_ON, 5),
-        (S.SWITCHED_ON, Command.SHUTDOWN): (S.READY_TO_SWITCH_ON, 6),
-        (S.READY_TO_SWITCH_ON, Command.DISABLE_VOLTAGE): (S.SWITCH_ON_DISABLED, 7),
-        (S.READY_TO_SWITCH_ON, Command.QUICK_STOP): (S.SWITCH_ON_DISABLED, 7),
-        (S.OPERATION_ENABLED, Command.SHUTDOWN): (S.READY_TO_SWITCH_ON, 8),
-        (S.OPERATION_ENABLED, Command.DISABLE_VOLTAGE): (S.SWITCH_ON_DISABLED, 9),
-        (S.SWITCHED_ON, Command.DISABLE_VOLTAGE): (S.SWITCH_ON_DISABLED, 10),
-        (S.SWITCHED_ON, Command.QUICK_STOP): (S.SWITCH_ON_DISABLED, 10),
-        (S.OPERATION_ENABLED, Command.QUICK_STOP): (S.QUICK_STOP_ACTIVE, 11),
-        (S.QUICK_STOP_ACTIVE, Command.DISABLE_VOLTAGE): (S.SWITCH_ON_DISABLED, 12),
-        (S.FAULT, Command.FAULT_RESET): (S.SWITCH_ON_DISABLED, 15),
-    }
     if state is S.QUICK_STOP_ACTIVE and cmd is Command.ENABLE_OPERATION and quick_stop_option >= 5:
         return S.OPERATION_ENABLED, 16  # only when the quick stop option code keeps the drive in QSA
-    return table.get((state, cmd), (state, None))
+    return _TRANSITIONS.get((state, cmd), (state, None))
 
 
 def command_towards_operation_enabled(state: State, last_cw: int) -> int:

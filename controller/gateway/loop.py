@@ -160,6 +160,7 @@ class Gateway:
             self.proto.begin_cycle()
             self._drain()
             if self.proto.enable_step():
+                self.k_abs += 1  # the next tick is cyclic time 0
                 self.k0 = self.k_abs
                 if self.world is not None:
                     self.world.start_plant(self.k_abs * self.cfg.period)
@@ -243,6 +244,7 @@ class Gateway:
             self.proto.begin_cycle()
             self._drain()
             if self.proto.enable_step():
+                self.k_abs += 1
                 for i in range(2):
                     self.sup.heartbeat(i, self.clock.now())
                 return n + 1
@@ -258,8 +260,10 @@ class Gateway:
             self.safe_stop()
 
     def safe_stop(self) -> None:
-        """Best effort: zero torque and disable the drives; never raises."""
+        """Best effort, in the cycle after the last one: zero torque and disable the drives; never raises."""
         try:
+            self.clock.wait_until(self.k_abs * self.cfg.period)
+            self.k_abs += 1
             self.proto.safe_stop()
         except Exception as exc:
             log.warning("safe stop: %s", exc)

@@ -511,9 +511,10 @@ class SimWorld:
     def pump(self) -> None:
         """Every drive handles every frame waiting on its bus (and what they send in reply, until quiet)."""
         busy = True
+        q = self.bus.queue
         while busy:
             busy = False
-            while (msg := self.bus.recv(0.0)) is not None:
+            while not q.empty() and (msg := self.bus.recv(0.0)) is not None:
                 busy = True
                 for d in self.drives:
                     d.handle(msg)

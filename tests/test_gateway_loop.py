@@ -1,0 +1,157 @@
+"""The gateway end to end on the virtual bus, lock-step: the default A -> B -> A crossing through simulated
+CiA 402 drives and simulated ODrives matches the plain co-simulation of the same scenario within the bound the
+payload resolution allows (controller.gateway.resolution), runs are bit-reproducible, and the frame log holds
+every torque command the cycle log says was sent."""
+
+import json
+import math
+import struct
+
+import can
+import numpy as np
+import pytest
+
+from controller.gateway import backends, cia402, config, loop, odrive, resolution
+from controller.gateway.sim_drives import Injection
+
+CONTROLLER = "fmu" if backends.DEFAULT_CONTROLLER_FMU.is_file() else "python"
+PLANT = "fmu" if backends.DEFAULT_PLANT_FMU.is_file() else "python"
+
+
+def cfg_for(proto, channel, **kw):
+    return config.load(f"{proto}_sim").with_(controller={"backend": kw.get("controller", CONTROLLER)},
+                                             plant={"backend": kw.get("plant", PLANT)}, channel=channel)
+
+
+def plain_cosim(cfg, n):
+    """The same scenario without CAN: controller before plant each step (Gauss-Seidel, design section 7)."""
+    c = backends.make_controller(cfg.controller)
+    p = backends.make_plant(cfg.plant)
+    H = cfg.period
+    truth, taus = [p.truth()], []
+    try:
+        for k in range(n):
+            q11, q21, dq11, dq21 = p.joints()
+            c.set_measurements(q11, q21, dq11, dq21)
+            assert c.do_step(k * H, H) == 0
+            tau = c.torques()
+            taus.append(tau)
+            p.set_torques(*tau)
+            p.do_step(k * H, H)
+            truth.append(p.truth())
+    finally:
+        c.close()
+        p.close()
+    return np.array([[d["x"], d["y"], d["kappa"]] for d in truth]), np.array(taus)
+
+
+@pytest.fixture(scope="module")
+def cosim():
+    cfg = cfg_for("cia402", "cosim")
+    return plain_cosim(cfg, round(cfg.duration / cfg.period))
+
+
+@pytest.mark.parametrize("proto", ["cia402", "odrive"])
+def test_crossing_through_simulated_drives_matches_the_plain_cosimulation(proto, cosim):
+    xs_ref, tau_ref = cosim
+    cfg = cfg_for(proto, f"cross-{proto}")
+    summary, gw = loop.run(cfg, sim=True)
+    assert summary.faults == [] and summary.cycles == len(tau_ref)
+    assert summary.crossed, summary.to_dict()
+    assert summary.modes == summary.planned_modes == [1, -1, 1]  # crossed twice, as planned
+    tr = np.array(gw.world.truth)  # the plant after 0 .. n steps (the safe stop's tick applies the last torque)
+    n = len(tr)
+    assert n == len(xs_ref)
+    dev = float(np.max(np.hypot(tr[:, 1] - xs_ref[:n, 0], tr[:, 2] - xs_ref[:n, 1])))
+    bound = resolution.deviation_bound(cfg, tau_peak=float(np.max(np.abs(tau_ref))))
+    assert dev <= bound, (dev, bound)
+    if proto == "cia402":
+        # the torque payload is what separates the runs: 1 mN m per-mille steps leave a visible trace
+        assert dev > 1e-3 * bound
+        assert bound < 1e-4  # < 0.1 mm: within the crossing tolerance of design section 11
+
+
+def _run_to(tmp_path, proto, name, frame_log="frames.blf", duration=0.3, inject=("drop:0.1",)):
+    cfg = cfg_for(proto, "repro", plant="python", controller="python").with_(frame_log=frame_log)
+    out = tmp_path / name
+    summary, gw = loop.run(cfg, sim=True, duration=duration, out_dir=out,
+                           injections=[Injection.parse(s) for s in inject])
+    return summary, gw, out
+
+
+@pytest.mark.parametrize("proto", ["cia402", "odrive"])
+@pytest.mark.parametrize("frame_log", ["frames.blf", "frames.log"])
+def test_two_identical_lockstep_runs_write_identical_logs(tmp_path, proto, frame_log):
+    _, _, a = _run_to(tmp_path, proto, "a", frame_log)
+    _, _, b = _run_to(tmp_path, proto, "b", frame_log)
+    assert (a / "cycles.csv").read_bytes() == (b / "cycles.csv").read_bytes()
+    assert (a / frame_log).read_bytes() == (b / frame_log).read_bytes()
+    assert len((a / frame_log).read_bytes()) > 1000
+
+
+@pytest.mark.parametrize("proto", ["cia402", "odrive"])
+def test_every_torque_command_is_in_the_frame_log_and_agrees_with_the_cycle_log(tmp_path, proto):
+    summary, gw, out = _run_to(tmp_path, proto, "log", inject=())
+    H, k0 = gw.cfg.period, summary.startup_cycles
+    axes = gw.cfg.axes
+    frames = list(can.LogReader(str(out / "frames.blf")))
+    assert len(frames) == len(gw.recorder.frames)
+    cmd_ids = {(0x200 + ax.node_id) if proto == "cia402" else odrive.arbitration_id(ax.node_id, 0x0E): i
+               for i, ax in enumerate(axes)}
+    logged: dict[tuple[int, int], object] = {}
+    stop: list[can.Message] = []
+    for m in frames:
+        if m.arbitration_id in cmd_ids and not m.is_rx:
+            k = round(m.timestamp / H) - k0
+            if k >= summary.cycles:
+                stop.append(m)  # the safe stop on exit, in the tick after the last cycle
+            elif k >= 0:
+                i = cmd_ids[m.arbitration_id]
+                assert (k, i) not in logged
+                logged[(k, i)] = (struct.unpack("<Hh", m.data)[1] if proto == "cia402"
+                                  else struct.unpack("<f", m.data)[0])
+    rows = [line.split(",") for line in (out / "cycles.csv").read_text().splitlines()]
+    header, rows = rows[0], rows[1:]
+    col = {name: j for j, name in enumerate(header)}
+    assert len(rows) == summary.cycles == 300
+    assert len(logged) == 2 * len(rows)  # every cycle's two torque commands are in the frame log
+    for r in rows:
+        k = int(r[col["cycle"]])
+        for i in range(2):
+            payload = logged[(k, i)]
+            assert float(r[col[f"payload{i + 1}"]]) == payload
+            tau = float(r[col[f"tau_cmd{i + 1}"]])
+            if proto == "cia402":
+                assert payload == cia402.torque_to_permille(axes[i].motor_torque(tau), axes[i].rated_torque)
+            else:
+                assert payload == odrive.float32(axes[i].motor_torque(tau))
+    assert any(float(r[col["tau_cmd1"]]) != 0.0 for r in rows)
+    # safe stop on exit: zero torque to both drives (CiA 402: quick stop, then disable voltage)
+    assert {cmd_ids[m.arbitration_id] for m in stop} == {0, 1}
+    if proto == "cia402":
+        assert all(struct.unpack("<Hh", m.data)[1] == 0 for m in stop)
+        assert [struct.unpack("<Hh", m.data)[0] for m in stop][:2] == [0x0002, 0x0000]
+    else:
+        assert all(struct.unpack("<f", m.data)[0] == 0.0 for m in stop)
+
+
+def test_cli_hil_prints_a_json_summary_and_exits_3_on_a_fault(tmp_path, capsys):
+    from ssp.cli import main
+
+    args = ["hil", "--config", "odrive_sim", "--sim", "odrive", "--controller", "python", "--plant", "python",
+            "--duration", "0.1", "--out", str(tmp_path), "--json"]
+    assert main(args) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["cycles"] == 100 and d["faults"] == [] and d["crossed"] is False and d["protocol"] == "odrive"
+    assert (tmp_path / "cycles.csv").is_file() and (tmp_path / "frames.blf").is_file()
+    assert main(args + ["--inject", "controller_error@0.05"]) == 3
+    d = json.loads(capsys.readouterr().out)
+    assert d["latched"]["fault"] == "controller_error" and math.isclose(d["latched"]["t"], 0.05)
+
+
+def test_cli_refuses_a_protocol_mismatch_with_one_line(capsys):
+    from ssp.cli import main
+
+    assert main(["hil", "--config", "cia402_sim", "--sim", "odrive"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--sim asks for odrive" in err[0]
