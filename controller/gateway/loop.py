@@ -107,6 +107,7 @@ class Gateway:
         self.sup = Supervisor(cfg.axes, cfg.safety, H)
         self.proto: DriveProtocol = make_protocol(cfg, self.bus, self.sup)
         self.proto.now = self.clock.now
+        self.sup.now = self.clock.now
         for inj in self.injections:
             if inj.kind == "controller_error":
                 controller = _FailingController(controller, inj.t)

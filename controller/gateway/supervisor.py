@@ -88,6 +88,7 @@ class Supervisor:
         self.latched: FaultEvent | None = None  # the first fault since the last reset
         self.cycle = 0
         self.t = 0.0
+        self.now = lambda: self.t  # the clock heartbeats are stamped with (the gateway sets its clock's now)
 
     @property
     def faulted(self) -> bool:
@@ -156,8 +157,9 @@ class Supervisor:
             w.last_raw, w.last_q, w.q, w.dq = f.raw_position, f.q, f.q, f.dq
             out.append((f.q, f.dq))
         for i, (ax, w) in enumerate(zip(self.axes, self.watch)):
-            if w.last_heartbeat is not None and self.t - w.last_heartbeat > s.heartbeat_timeout:
-                self.trip(Fault.HEARTBEAT_LOST, i, f"{ax.name}: no heartbeat for {self.t - w.last_heartbeat:.3f} s")
+            silence = self.now() - w.last_heartbeat if w.last_heartbeat is not None else 0.0
+            if silence > s.heartbeat_timeout:
+                self.trip(Fault.HEARTBEAT_LOST, i, f"{ax.name}: no heartbeat for {silence:.3f} s")
         return out
 
     def limit(self, tau: tuple[float, float]) -> tuple[float, float]:
