@@ -65,6 +65,8 @@ def _start(v: Var) -> str | None:
         return _fmt(v.start)
     if v.type == "Boolean":
         return "true" if v.start else "false"
+    if v.type == "String":
+        return str(v.start)
     return str(int(v.start))
 
 
@@ -203,6 +205,15 @@ def c_header(spec: FmuSpec, pset: ParameterSet) -> str:
     return "\n".join(lines)
 
 
+def _c_string(text: str) -> str:
+    """A C string literal (ASCII; anything else escaped in octal)."""
+    out = []
+    for ch in text.encode("utf-8"):
+        c = chr(ch)
+        out.append(c if 32 <= ch < 127 and c not in '"\\?' else f"\\{ch:03o}")
+    return '"' + "".join(out) + '"'
+
+
 def c_table(spec: FmuSpec, pset: ParameterSet) -> str:
     vars_ = spec.variables(pset)
     idx = _indices(vars_)
@@ -219,9 +230,11 @@ def c_table(spec: FmuSpec, pset: ParameterSet) -> str:
         if v.min_exclusive:
             flags.append("FMU_MIN_EXCLUSIVE")
         rng = " | ".join(flags) or "0u"
+        sstart = "NULL" if v.type != "String" or v.start is None else _c_string(str(v.start))
         lines.append(f'    {{{v.vr}u, {_C_TYPE[v.type]}, {_C_CAUS[v.causality]}, {_C_VAR[v.variability]}, '
                      f'{idx[v.name]}u, "{v.name}", {f64}, {i32}, {rng}, '
-                     f'{_fmt(v.min if v.min is not None else 0.0)}, {_fmt(v.max if v.max is not None else 0.0)}}},')
+                     f'{_fmt(v.min if v.min is not None else 0.0)}, {_fmt(v.max if v.max is not None else 0.0)}, '
+                     f'{sstart}}},')
     lines += ["};", ""]
     return "\n".join(lines)
 

@@ -3,6 +3,7 @@
 #ifndef FMU_VARIABLE_H
 #define FMU_VARIABLE_H
 
+#include <stddef.h>
 #include <stdint.h>
 
 typedef enum { FMU_FLOAT64 = 0, FMU_INT32 = 1, FMU_BOOLEAN = 2, FMU_STRING = 3 } FmuType;
@@ -25,6 +26,7 @@ typedef struct {
     int32_t start_int32;      /* start value (FMU_INT32, FMU_BOOLEAN) */
     unsigned range;           /* FMU_HAS_MIN | FMU_HAS_MAX | FMU_MIN_EXCLUSIVE */
     double min, max;          /* checked by the FMI layer on every set */
+    const char *start_string; /* start value (FMU_STRING), else NULL */
 } FmuVariable;
 
 #define FMU_HAS_MIN 1u
