@@ -22,10 +22,13 @@ The C port mirrors ``PythonController.do_step`` line by line. One step, at commu
  11. outputs.
 
 Initialization (first do_step): the working modes are ``init.working_mode1/2`` (same names as the plant)
-when +-1; 0 (the default) takes the sidecar's ``working_modes`` (ref.source = 0), else the pair whose
-IGM of the first reference pose is nearest q_meas. The assembly mode is ``init.assembly_mode`` when +-1;
-0 (default) takes the DGM branch nearest the first reference pose (pose_source 0), or sign(kappa(x_meas))
-(pose_source 1). Every decision is logged. v_est starts at the reference velocity.
+when +-1; 0 (the default) takes the pair, in the order (1,1), (1,-1), (-1,1), (-1,-1), whose IGM of the first
+reference pose is nearest q_meas (sum of wrapped angle differences); the trajectory sidecar's
+``working_modes`` is only cross-checked (a warning is logged), so the C port needs no JSON. The assembly mode
+is ``init.assembly_mode`` when +-1; 0 (default) takes the DGM branch nearest the first reference pose
+(pose_source 0), or sign(kappa(x_meas)) (pose_source 1). Encoders cannot tell the assembly mode of a robot at
+rest (both DGM branches fit q): the default assumes the robot starts in the plan's mode near the plan's
+start; set init.assembly_mode otherwise. Every decision is logged. v_est starts at the reference velocity.
 
 Status codes: 0 ok; 1 non-finite measurement; 2 out-of-range measurement; 3 no consistent assembly (the DGM
 circles miss); 4 estimator divergence (EKF innovation or estimate out of the workspace); 5 non-finite torque.
@@ -211,24 +214,26 @@ class PythonController:
         P, p = self.parameters, self.model
         wm = (P["init.working_mode1"], P["init.working_mode2"])
         if 0 in wm:
-            side = self.player.meta.get("working_modes") if self.player is not None else None
-            if side:
-                wm, why = (int(side[0]), int(side[1])), f"from {self.player.path.name}'s sidecar"
-            else:
-                best = None
-                for cand in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
-                    try:
-                        qa = kin.igm(p, x_d, cand)
-                    except kin.KinematicsError:
-                        continue
-                    dist = abs(est._wrap(qa[0] - meas.q[0])) + abs(est._wrap(qa[1] - meas.q[1]))
-                    if best is None or dist < best[0]:
-                        best = (dist, cand)
-                if best is None:
-                    raise ControllerError(f"initialization: reference pose ({x_d[0]:g}, {x_d[1]:g}) is out of reach")
-                wm, why = best[1], "nearest the first reference pose"
+            # The pair whose IGM of the first reference pose is nearest the encoders (ties: first listed).
+            # Deliberately not read from the sidecar, so the C port needs no JSON: the sidecar is only
+            # cross-checked below.
+            best = None
+            for cand in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
+                try:
+                    qa = kin.igm(p, x_d, cand)
+                except kin.KinematicsError:
+                    continue
+                dist = abs(est._wrap(qa[0] - meas.q[0])) + abs(est._wrap(qa[1] - meas.q[1]))
+                if best is None or dist < best[0]:
+                    best = (dist, cand)
+            if best is None:
+                raise ControllerError(f"initialization: reference pose ({x_d[0]:g}, {x_d[1]:g}) is out of reach")
+            wm, why = best[1], "IGM of the first reference pose nearest the encoders"
         else:
             why = "from init.working_mode1/2"
+        side = self.player.meta.get("working_modes") if self.player is not None else None
+        if side and tuple(int(w) for w in side) != tuple(int(w) for w in wm):
+            self.log(f"t = {t:.4f} s: warning: working modes {tuple(wm)} differ from the sidecar's {tuple(side)}")
         self.wm = (int(wm[0]), int(wm[1]))
         self.log(f"t = {t:.4f} s: working modes {self.wm} ({why})")
         mode = int(P["init.assembly_mode"])

@@ -46,7 +46,7 @@ def test_interface_names_are_the_design_contract():
         c.set("ctrl.kp", 1.0)
 
 
-def test_first_step_initializes_from_the_sidecar_and_the_nearest_dgm_branch():
+def test_first_step_picks_the_modes_nearest_the_first_reference_pose():
     c = _controller()
     c.set_inputs(**_start_inputs(c))
     assert c.do_step(0.0, 1e-3) == 0
@@ -56,6 +56,7 @@ def test_first_step_initializes_from_the_sidecar_and_the_nearest_dgm_branch():
     assert o["assembly_mode_est"] == c.player.meta["initial_assembly_mode"]
     assert o["status"] == 0 and abs(o["tau1"]) < 0.1
     assert any("working modes (-1, 1)" in m for m in c.log_messages)
+    assert tuple(c.player.meta["working_modes"]) == (-1, 1) and not any("warning" in m for m in c.log_messages)
     assert any("initial assembly mode +1" in m for m in c.log_messages)
 
 
