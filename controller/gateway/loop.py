@@ -178,6 +178,7 @@ class Gateway:
         t = k * cfg.period
         c0 = time.perf_counter()
         p0 = self.world.step_time if self.world is not None else 0.0
+        d0 = self.world.sim_time if self.world is not None else 0.0
         sup.begin(k, t)  # before the clock tick: frames drained in it belong to this cycle
         self._tick()
         for inj in self.injections:
@@ -229,7 +230,8 @@ class Gateway:
                              lf.fault.value if lf else ""))
         total = time.perf_counter() - c0
         plant_time = (self.world.step_time - p0) if self.world is not None else 0.0
-        self.cost.append((total, ctrl_time, plant_time))
+        sim_time = (self.world.sim_time - d0) if self.world is not None else 0.0
+        self.cost.append((total, ctrl_time, plant_time, sim_time))
         self.cycles += 1
         self.k_abs += 1
 

@@ -478,6 +478,7 @@ class SimWorld:
         self.k_start: int | None = None
         self.k_plant = 0
         self.step_time = 0.0  # wall time spent in the plant backend (benchmarks)
+        self.sim_time = 0.0  # wall time spent in the simulated drives (benchmarks)
         self._joints = plant.joints()
         # one virtual-bus endpoint for all simulated drives (a drive never needs another drive's frames; one
         # endpoint halves the copies the virtual bus makes)
@@ -510,6 +511,11 @@ class SimWorld:
 
     def pump(self) -> None:
         """Every drive handles every frame waiting on its bus (and what they send in reply, until quiet)."""
+        s0 = time.perf_counter()
+        self._pump()
+        self.sim_time += time.perf_counter() - s0
+
+    def _pump(self) -> None:
         busy = True
         q = self.bus.queue
         while busy:
@@ -535,8 +541,10 @@ class SimWorld:
                 self.k_plant += 1
                 self._joints = self.plant.joints()
                 self._record()
+        s0 = time.perf_counter()
         for d in self.drives:
             d.on_time(t_abs)
+        self.sim_time += time.perf_counter() - s0
 
     def close(self) -> None:
         self.bus.shutdown()
