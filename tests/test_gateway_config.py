@@ -1,0 +1,72 @@
+"""Gateway configuration: the shipped examples load for both protocols; bad values fail with a message that
+names the key and the value."""
+
+import math
+
+import pytest
+
+from controller.gateway import config
+from controller.gateway.config import ConfigError
+
+
+def raw(proto="cia402"):
+    return {"protocol": {"name": proto},
+            "axis": [{"name": "q11", "node_id": 1}, {"name": "q21", "node_id": 2}]}
+
+
+@pytest.mark.parametrize("name,proto", [("cia402_sim", "cia402"), ("odrive_sim", "odrive")])
+def test_shipped_examples_load(name, proto):
+    cfg = config.load(name)
+    assert cfg.protocol == proto and cfg.period == 0.001 and len(cfg.axes) == 2
+    assert cfg.axes[0].counts_per_rev == 2 ** 17 and cfg.axes[0].tau_max == 4.0
+    assert cfg.safety.feedback_timeout_cycles == 5
+    assert config.load(config.EXAMPLES_DIR / f"{name}.toml") == cfg
+    assert cfg.eds.is_file() and cfg.eds.suffix == ".eds"
+
+
+def test_defaults_and_units_from_a_minimal_file():
+    cfg = config.from_dict(raw())
+    assert cfg.interface == "virtual" and cfg.clock == "lockstep"
+    assert cfg.axes[1].q_min == -math.pi and cfg.axes[1].sign == 1
+
+
+@pytest.mark.parametrize("change,words", [
+    (lambda r: r["protocol"].update(name="ethercat"), "protocol.name = 'ethercat'"),
+    (lambda r: r["axis"].pop(), "exactly two [[axis]]"),
+    (lambda r: r["axis"][1].update(node_id=1), "both axes have node_id 1"),
+    (lambda r: r["axis"][0].update(node_id=200), "node_id = 200 must be in 1..127"),
+    (lambda r: r["axis"][0].update(sign=0), "sign = 0 must be +1 or -1"),
+    (lambda r: r["axis"][0].update(gear_ratio=-2.0), "gear_ratio = -2.0 must be > 0"),
+    (lambda r: r["axis"][0].update(rated_torque="big"), "rated_torque = 'big' is not a number"),
+    (lambda r: r["axis"][0].update(q_min=1.0, q_max=0.0), "q_min = 1.0 must be < q_max = 0.0"),
+    (lambda r: r["axis"][0].update(rated_torque=0.1), "beyond the int16 per-mille range"),
+    (lambda r: r["axis"][0].update(colour="red"), "unknown key colour"),
+    (lambda r: r.update(loop={"period": 0}), "loop.period = 0 must be > 0"),
+    (lambda r: r.update(loop={"clock": "fast"}), "loop.clock = 'fast'"),
+    (lambda r: r.update(safety={"heartbeat_timeout": 0.05}), "heartbeat_timeout = 0.05 must exceed"),
+    (lambda r: r.update(safety={"feedback_timeout_cycles": 2.5}), "feedback_timeout_cycles = 2.5 must be an integer"),
+])
+def test_bad_values_name_the_key_and_the_value(change, words):
+    r = raw()
+    change(r)
+    with pytest.raises(ConfigError) as e:
+        config.from_dict(r)
+    assert words in str(e.value)
+
+
+def test_odrive_node_ids_are_six_bits_and_may_be_zero():
+    r = raw("odrive")
+    r["axis"][0]["node_id"] = 0
+    assert config.from_dict(r).axes[0].node_id == 0
+    r["axis"][0]["node_id"] = 64
+    with pytest.raises(ConfigError, match="node_id = 64 must be in 0..63"):
+        config.from_dict(r)
+
+
+def test_missing_file_and_bad_toml(tmp_path):
+    with pytest.raises(ConfigError, match="not found"):
+        config.load(tmp_path / "nope.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[bus\n")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        config.load(bad)
