@@ -159,6 +159,13 @@ class PythonController:
     def initialize(self) -> None:
         """Validate the parameters and load the reference (fmi2ExitInitializationMode)."""
         P = self.parameters
+        for k, v in P.items():
+            if k == "ref.file":
+                continue
+            try:
+                float(v)
+            except (TypeError, ValueError):
+                raise ControllerError(f"{k} = {v!r} is not a number") from None
         try:
             self.model: FiveBarParams = FiveBarParams.from_dict({k: float(P[k]) for k in MODEL_KEYS},
                                                                 "controller")
