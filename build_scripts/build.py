@@ -80,7 +80,8 @@ def _run(cmd: list[str], quiet: bool) -> None:
 
 def _cmake_build(cmake: str, build_dir: Path, model: str, gen_dir: Path, tools: bool, toolchain: Path | None,
                  jobs: int, quiet: bool) -> None:
-    args = [f"-DFMU_MODEL={model}", f"-DFMU_MODEL_SOURCE={FMUS[model].model_source}",
+    model_sources = ";".join((FMUS[model].model_source, *FMUS[model].extra_sources))
+    args = [f"-DFMU_MODEL={model}", f"-DFMU_MODEL_SOURCES={model_sources}",
             f"-DFMU_GEN_DIR={gen_dir.as_posix()}", f"-DFMI_INCLUDE_DIR={fmi_include_dir().as_posix()}",
             f"-DFMU_BUILD_TOOLS={'ON' if tools else 'OFF'}", "-DCMAKE_BUILD_TYPE=Release"]
     if toolchain:
@@ -130,8 +131,10 @@ def package(model: str, fmi_version: int, gen_dir: Path, linux_bin: Path, window
     for rel in gen.sources(spec, fmi_version):
         src = gen_dir / rel if rel in gen.GENERATED_SOURCES else FMU_SRC / rel
         files[f"sources/{rel}"] = src.read_bytes()
-    for rel in gen.HEADERS:
+    for rel in (*gen.HEADERS, *spec.extra_headers):
         files[f"sources/{rel}"] = (FMU_SRC / rel).read_bytes()
+    for rel in spec.resources:
+        files[f"resources/{Path(rel).name}"] = (ROOT / rel).read_bytes()
     for rel in gen.GENERATED_HEADERS:
         files[f"sources/{rel}"] = (gen_dir / rel).read_bytes()
     if fmi_version == 3:

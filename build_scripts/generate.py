@@ -31,7 +31,7 @@ GENERATED_HEADERS = ["model_variables.h"]
 
 def sources(spec: FmuSpec, fmi_version: int) -> list[str]:
     """The C files to compile for one FMU and FMI version, relative to sources/."""
-    return [f"fmi/fmi{fmi_version}.c", *COMMON_SOURCES, spec.model_source, *GENERATED_SOURCES]
+    return [f"fmi/fmi{fmi_version}.c", *COMMON_SOURCES, spec.model_source, *spec.extra_sources, *GENERATED_SOURCES]
 
 
 def _fmt(x: float) -> str:

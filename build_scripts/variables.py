@@ -66,6 +66,9 @@ class FmuSpec:
     model_source: str  # path under fmu_src/
     variables_of: Callable[[ParameterSet], list[Var]]
     default_experiment: dict[str, float] = field(default_factory=dict)
+    extra_sources: tuple[str, ...] = ()  # more C files of this model, under fmu_src/
+    extra_headers: tuple[str, ...] = ()  # its headers, under fmu_src/ (shipped in sources/)
+    resources: tuple[str, ...] = ()  # files (relative to the repository root) shipped in resources/
 
     def variables(self, pset: ParameterSet | None = None) -> list[Var]:
         """The table with value references assigned (dense, in order)."""

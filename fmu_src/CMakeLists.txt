@@ -5,13 +5,13 @@ cmake_minimum_required(VERSION 3.16)
 project(fivebar_fmu C)
 
 set(FMU_MODEL "" CACHE STRING "model identifier, e.g. FiveBarPlant")
-set(FMU_MODEL_SOURCE "" CACHE STRING "model file relative to fmu_src/, e.g. plant/plant_model.c")
+set(FMU_MODEL_SOURCES "" CACHE STRING "the model's C files relative to fmu_src/, e.g. plant/plant_model.c")
 set(FMU_GEN_DIR "" CACHE PATH "directory with the generated model_variables.h/.c")
 set(FMI_INCLUDE_DIR "" CACHE PATH "FMI 2/3 headers (the installed fmpy's c-code directory)")
 option(FMU_BUILD_TOOLS "also build libfivebar_core and the benchmark driver" OFF)
 option(FMU_WARNINGS_AS_ERRORS "treat compiler warnings as errors" ON)
 
-foreach(var FMU_MODEL FMU_MODEL_SOURCE FMU_GEN_DIR FMI_INCLUDE_DIR)
+foreach(var FMU_MODEL FMU_MODEL_SOURCES FMU_GEN_DIR FMI_INCLUDE_DIR)
   if(NOT ${var})
     message(FATAL_ERROR "${var} is not set")
   endif()
@@ -39,8 +39,9 @@ else()
 endif()
 
 set(SRC ${CMAKE_CURRENT_SOURCE_DIR})
-set(COMMON_SOURCES ${SRC}/fmi/instance.c ${SRC}/core/fivebar.c ${SRC}/${FMU_MODEL_SOURCE}
-                   ${FMU_GEN_DIR}/model_variables.c)
+set(MODEL_SOURCES ${FMU_MODEL_SOURCES})
+list(TRANSFORM MODEL_SOURCES PREPEND ${SRC}/)
+set(COMMON_SOURCES ${SRC}/fmi/instance.c ${SRC}/core/fivebar.c ${MODEL_SOURCES} ${FMU_GEN_DIR}/model_variables.c)
 
 foreach(v 2 3)
   set(t ${FMU_MODEL}_fmi${v})

@@ -46,7 +46,7 @@ def harness(fmu_build, tmp_path_factory) -> Path:
     gen_dir = fmu_build.build_dir / "gen" / "FiveBarPlant"
     spec = FMUS["FiveBarPlant"]
     srcs = [HERE / "c" / "fuzz_fmi.c", FMU_SRC / "fmi" / "fmi2.c", FMU_SRC / "fmi" / "fmi3.c"]
-    srcs += [FMU_SRC / s for s in gen.COMMON_SOURCES + [spec.model_source]]
+    srcs += [FMU_SRC / s for s in [*gen.COMMON_SOURCES, spec.model_source, *spec.extra_sources]]
     srcs += [gen_dir / s for s in gen.GENERATED_SOURCES]
     out = tmp_path_factory.mktemp("asan") / "fuzz_fmi"
     _compile(cc, srcs, out, gen_dir)

@@ -48,7 +48,6 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
                               fmi2Boolean visible, fmi2Boolean loggingOn)
 {
     FmuInstance *inst;
-    (void)fmuResourceLocation;
     (void)visible;
     if (!functions) return NULL;
     inst = fmu_instance_new(2, instanceName, (FmuCallocFn)functions->allocateMemory,
@@ -61,7 +60,9 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
         return NULL;
     }
     inst->fn = "fmi2Instantiate";
-    if (!instanceName || !instanceName[0]) {
+    if (!fmu_set_resource_location(inst, fmuResourceLocation, 1)) {
+        fmu_error(inst, "out of memory");
+    } else if (!instanceName || !instanceName[0]) {
         fmu_error(inst, "instanceName must be a non-empty string");
     } else if (fmuType != fmi2CoSimulation) {
         fmu_error(inst, "fmuType = %d is not supported: %s is a co-simulation FMU only", (int)fmuType,

@@ -81,7 +81,7 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String ins
                                          fmi3IntermediateUpdateCallback intermediateUpdate)
 {
     FmuInstance *inst;
-    (void)resourcePath; (void)visible; (void)earlyReturnAllowed; (void)requiredIntermediateVariables;
+    (void)visible; (void)earlyReturnAllowed; (void)requiredIntermediateVariables;
     (void)intermediateUpdate;
     inst = fmu_instance_new(3, instanceName, NULL, NULL, emit3, (FmuGenericFn)logMessage, instanceEnvironment,
                             loggingOn);
@@ -91,7 +91,9 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String ins
         return NULL;
     }
     inst->fn = "fmi3InstantiateCoSimulation";
-    if (!instanceName || !instanceName[0]) {
+    if (!fmu_set_resource_location(inst, resourcePath, 0)) {
+        fmu_error(inst, "out of memory");
+    } else if (!instanceName || !instanceName[0]) {
         fmu_error(inst, "instanceName must be a non-empty string");
     } else if (!instantiationToken || strcmp(instantiationToken, MODEL_INSTANTIATION_TOKEN) != 0) {
         fmu_error(inst, "instantiationToken = %.100s does not match this binary's %s",

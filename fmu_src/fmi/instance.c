@@ -59,8 +59,48 @@ void fmu_instance_free(FmuInstance *inst)
     inst->magic = 0;
     inst_free(inst, inst->name);
     inst_free(inst, inst->message);
+    inst_free(inst, inst->resource_dir);
     inst_free(inst, inst->model);
     inst_free(inst, inst);
+}
+
+static int hex_digit(char c)
+{
+    if (c >= '0' && c <= '9') return c - '0';
+    if (c >= 'a' && c <= 'f') return c - 'a' + 10;
+    if (c >= 'A' && c <= 'F') return c - 'A' + 10;
+    return -1;
+}
+
+int fmu_set_resource_location(FmuInstance *inst, const char *location, int is_uri)
+{
+    const char *src = location ? location : "";
+    size_t len, i, j = 0;
+    char *dst;
+    if (is_uri) {
+        if (strncmp(src, "file:///", 8) == 0) src += 7;     /* file:///p -> /p */
+        else if (strncmp(src, "file://", 7) == 0) src += 5; /* file://host/p -> //host/p (UNC) */
+        else if (strncmp(src, "file:/", 6) == 0) src += 5;  /* file:/p -> /p */
+#if defined(_WIN32)
+        if (src[0] == '/' && src[1] && src[2] == ':') src += 1; /* /C:/... -> C:/... */
+#endif
+    }
+    len = strlen(src);
+    dst = (char *)inst_calloc(inst, len + 2, 1);
+    if (!dst) return 0;
+    for (i = 0; i < len; i++) {
+        if (is_uri && src[i] == '%' && i + 2 < len && hex_digit(src[i + 1]) >= 0 && hex_digit(src[i + 2]) >= 0) {
+            dst[j++] = (char)(hex_digit(src[i + 1]) * 16 + hex_digit(src[i + 2]));
+            i += 2;
+        } else {
+            dst[j++] = src[i];
+        }
+    }
+    if (j > 0 && dst[j - 1] != '/' && dst[j - 1] != '\\') dst[j++] = '/';
+    dst[j] = '\0';
+    inst_free(inst, inst->resource_dir);
+    inst->resource_dir = dst;
+    return 1;
 }
 
 void fmu_instance_reset(FmuInstance *inst)

@@ -68,6 +68,8 @@ struct FmuInstance {
     void *environment;
     FmuCallocFn alloc;
     FmuFreeFn free_fn;
+    /* resources/ of the unzipped FMU as a file system path ending in a separator ("" when unknown) */
+    char *resource_dir;
     /* the model */
     ModelState *model;
 };
@@ -76,6 +78,9 @@ struct FmuInstance {
 FmuInstance *fmu_instance_new(int fmi_version, const char *name, FmuCallocFn alloc, FmuFreeFn free_fn,
                               FmuEmitFn emit, FmuGenericFn logger, void *environment, int logging_on);
 void fmu_instance_free(FmuInstance *inst);
+/* Record the resources location: FMI 3 passes a path, FMI 2 a file:// URI (decoded here). Returns 0 when out
+ * of memory. */
+int fmu_set_resource_location(FmuInstance *inst, const char *location, int is_uri);
 /* Back to the instantiated state with start values (logging settings kept). */
 void fmu_instance_reset(FmuInstance *inst);
 
