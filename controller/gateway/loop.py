@@ -117,6 +117,7 @@ class Gateway:
         self.cycles = 0
         self._was_faulted = False
         self._pumping = False
+        self._stopped = False
         self.cost: list[float] = []
 
     # -- lock-step plumbing ---------------------------------------------------------------------------------
@@ -237,6 +238,7 @@ class Gateway:
 
     def reset_faults(self) -> int:
         """Explicit reset: clear the latch, reset the drives, run the enable sequence again."""
+        self._stopped = False
         self.sup.reset()
         self._was_faulted = False
         self.proto.fault_reset()
@@ -264,6 +266,9 @@ class Gateway:
 
     def safe_stop(self) -> None:
         """Best effort, in the cycle after the last one: zero torque and disable the drives; never raises."""
+        if self._stopped:
+            return
+        self._stopped = True
         try:
             self.clock.wait_until(self.k_abs * self.cfg.period)
             self.k_abs += 1
@@ -354,5 +359,6 @@ def run(cfg: GatewayConfig, *, sim: bool, duration: float | None = None, injecti
         gw.start()
         gw.run(duration if duration is not None else cfg.duration)
     finally:
+        gw.safe_stop()  # also when the start failed half-way (no-op if run() already stopped)
         gw.close()
     return gw.summary(time.perf_counter() - t0), gw
