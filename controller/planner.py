@@ -26,6 +26,7 @@ planner keeps away from.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field, replace
 from typing import Iterable, Sequence
@@ -629,8 +630,9 @@ def _raise_if_bad(info: dict, mp: _MovePlan, wm, opts: PlanOptions, tau_max: flo
                             f"{tau_max:g} N m; lengthen move_time")
 
 
+@functools.lru_cache(maxsize=4)
 def default_trajectory(criterion: str = "ts") -> Trajectory:
-    """The shipped demonstration: dextar_like, elbows out, A -> B -> A crossing the locus twice."""
+    """The shipped demonstration: dextar_like, elbows out, A -> B -> A crossing the locus twice (cached)."""
     return plan("dextar_like", DEFAULT_START, DEFAULT_GOAL, DEFAULT_WORKING_MODES, return_trip=True,
                 criterion=criterion)
 
