@@ -198,3 +198,40 @@ def test_rest_pose_on_the_locus_is_refused():
 
 def test_unknown_criterion_is_refused():
     assert "criterion 'foo' unknown" in _err(criterion="foo")
+
+
+def test_same_path_retimed_by_a_plain_polynomial_time_law_makes_eq4_unbounded():
+    """The planned geometric path, re-timed by sigma(t) = t0 + T phi(u), phi(u) = u + u^3 (1 - u)^3:
+    rest to rest still, but x''(t*) no longer satisfies the criterion and eq. (4) ~ 1/|t - t*|."""
+    traj = pl.default_trajectory()
+    seg, c = traj.segments[1], traj.crossings[0]
+
+    def retimed(tq):
+        u = (tq - seg.t0) / seg.T
+        phi = u + u**3 * (1 - u)**3
+        dphi = 1 + 3 * u**2 * (1 - u)**3 - 3 * u**3 * (1 - u)**2
+        ddphi = (6 * u * (1 - u)**3 - 18 * u**2 * (1 - u)**2 + 6 * u**3 * (1 - u)) / seg.T
+        s = seg.t0 + seg.T * phi
+        x, v, a = (seg.eval(s, k) for k in range(3))
+        return x, v * dphi[:, None], a * dphi[:, None] ** 2 + v * ddphi[:, None]
+
+    from scipy.optimize import brentq
+    t_star = brentq(lambda tq: seg.t0 + seg.T * ((tq - seg.t0) / seg.T + ((tq - seg.t0) / seg.T) ** 3
+                                                 * (1 - (tq - seg.t0) / seg.T) ** 3) - c.t, seg.t0, seg.t0 + seg.T)
+    x, v, a = retimed(np.array([t_star]))
+    assert np.allclose(x[0], c.x, atol=1e-12)  # same path, same crossing point
+    aff = dyn.wbd_affine(P, dyn.State.from_pose(P, x[0], v[0], WM))
+    assert abs(kin.t_s(aff.Ar) @ aff.w_d(a[0])) / np.linalg.norm(aff.w_d(a[0])) > 1e-2
+
+    def peak_eq4(h, law):
+        tq = np.array([t_star - h, t_star + h]) if law is retimed else np.array([c.t - h, c.t + h])
+        xs, vs, as_ = law(tq)
+        return np.max(np.abs(pl.feedforward_eq4(P, xs, vs, as_, WM)))
+
+    planned = lambda tq: traj.sample(tq)  # noqa: E731
+    hs = [1e-3, 1e-4, 1e-5, 1e-6]
+    t_re = [peak_eq4(h, retimed) for h in hs]
+    for lo, hi in zip(t_re[:-1], t_re[1:]):
+        assert hi > 5 * lo
+    assert t_re[-1] > TAU_MAX
+    assert max(peak_eq4(h, planned) for h in hs) < 0.1
