@@ -202,3 +202,27 @@ def test_wrong_instantiation_token_is_refused_with_a_message(plant_unzipdirs, ve
             fmu.instantiate(logMessage=lambda env, s, c, m: msgs.append(m.decode()))
     fmu.freeLibrary()
     assert any("{00000000-0000-0000-0000-000000000000} does not match" in m for m in msgs), msgs
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_step_that_cannot_be_integrated_is_discarded_and_the_state_kept(plant_fmu, version):
+    """A finite but absurd torque overflows the integration: Discard (FMI: the step could not be completed),
+    the state stays at the step's start, and the FMU says the simulation should stop."""
+    inst = plant_fmu(version)
+    inst.initialize({})
+    inst.step(1e-3)
+    before = inst.get(["x", "y", "kappa"])
+    inst.set(tau1=1e300, tau2=-1e300)
+    with pytest.raises(FMICallException) as e:
+        inst.fmu.doStep(inst.t, 1e-3)
+    assert e.value.status == 2  # Discard
+    assert any("integration from t = 0.001" in m and "state kept at t" in m for s, _, m in inst.messages if s == 2)
+    assert inst.get(["x", "y", "kappa"]) == before
+    if version == 2:
+        from fmpy.fmi2 import fmi2Terminated, fmi2LastSuccessfulTime
+
+        assert inst.fmu.getBooleanStatus(fmi2Terminated) == 1
+        assert inst.fmu.getRealStatus(fmi2LastSuccessfulTime) == pytest.approx(1e-3)
+    with pytest.raises(FMICallException):  # no further steps after a discarded one
+        inst.fmu.doStep(inst.t, 1e-3)
+    _logged(inst, "DoStep", "not allowed in state StepFailed")
