@@ -4,6 +4,7 @@ gives the same results as the shipped binary."""
 
 from __future__ import annotations
 
+import os
 import shutil
 import zipfile
 from pathlib import Path
@@ -21,10 +22,14 @@ def _simulate(path: Path) -> np.ndarray:
 
 
 @pytest.mark.parametrize("which", ["plant_fmu2", "plant_fmu3"])
-def test_source_fmu_without_binaries_compiles_with_fmpy_and_gives_the_same_results(request, which, tmp_path):
-    if shutil.which("cmake") is None:
-        pytest.skip("fmpy's build calls `cmake` from PATH; none here")
+def test_source_fmu_without_binaries_compiles_with_fmpy_and_gives_the_same_results(request, which, tmp_path,
+                                                                                   monkeypatch):
     from fmpy.build import build_platform_binary
+
+    from build_scripts.build import cmake_executable
+
+    if shutil.which("cmake") is None:  # fmpy runs `cmake` from PATH: offer the registry's cmake package
+        monkeypatch.setenv("PATH", str(Path(cmake_executable()).parent) + os.pathsep + os.environ["PATH"])
 
     fmu = request.getfixturevalue(which)
     unzip = tmp_path / "fmu"
