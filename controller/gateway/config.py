@@ -83,6 +83,7 @@ class GatewayConfig:
     duration: float = 5.0
     clock: str = "lockstep"  # "lockstep" (simulation) or "realtime" (hardware)
     spin: float = 0.0003  # realtime: busy-wait this long before each deadline, sleep before that
+    feedback_window: float = 0.0005  # realtime: wait at most this long after the cycle start for the feedback
     eds: Path = DEFAULT_EDS
     sync_id: int = 0x80
     safety: Safety = field(default_factory=Safety)
@@ -164,9 +165,9 @@ def from_dict(raw: dict[str, Any], path: Path | None = None) -> GatewayConfig:
         kw["channel"] = str(bus["channel"])
     if "bitrate" in bus:
         kw["bitrate"] = _num(where, "bus.bitrate", bus["bitrate"], positive=True, integer=True)
-    for key in ("period", "duration", "spin"):
+    for key in ("period", "duration", "spin", "feedback_window"):
         if key in loop:
-            kw[key] = _num(where, f"loop.{key}", loop[key], positive=key != "spin")
+            kw[key] = _num(where, f"loop.{key}", loop[key], positive=key not in ("spin", "feedback_window"))
     if "clock" in loop:
         if loop["clock"] not in ("lockstep", "realtime"):
             raise ConfigError(f"{where}: loop.clock = {loop['clock']!r} must be lockstep or realtime")

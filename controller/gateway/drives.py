@@ -65,6 +65,10 @@ class DriveProtocol(ABC):
         """Start a cycle (CiA 402: SYNC). Default: nothing (the drive sends its feedback by itself)."""
 
     @abstractmethod
+    def feedback_complete(self) -> bool:
+        """Every axis's feedback of this cycle has arrived (the real-time loop waits for it, up to a window)."""
+
+    @abstractmethod
     def take_feedback(self) -> list[AxisFeedback]:
         """This cycle's feedback per axis (fresh = arrived since the last call), in joint units; trips the
         supervisor on drive state, error and reboot conditions."""
@@ -252,6 +256,9 @@ class Cia402Master(DriveProtocol):
         self.network.send_message(0x200 + self.axes[i].node_id, _RPDO1.pack(cw, torque_pm))
 
     # -- cycle --------------------------------------------------------------------------------------------
+    def feedback_complete(self) -> bool:
+        return all(self.got1) and all(self.got2)
+
     def take_feedback(self) -> list[AxisFeedback]:
         out = []
         for i, ax in enumerate(self.axes):
@@ -368,6 +375,9 @@ class OdriveMaster(DriveProtocol):
             self.cyclic = True
         self.got = [False, False]
         return ok
+
+    def feedback_complete(self) -> bool:
+        return all(self.got)
 
     def take_feedback(self) -> list[AxisFeedback]:
         out = []

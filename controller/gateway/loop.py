@@ -16,6 +16,7 @@ project's Gauss-Seidel co-simulation (design section 7).
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -136,6 +137,21 @@ class Gateway:
         for msg in self.bus.pending():
             self.proto.dispatch(msg)
 
+    def _collect(self, t_cycle: float) -> None:
+        """Dispatch what has arrived; in real time, wait for the rest of this cycle's feedback until the window
+        closes (lock-step: the simulated drives have already answered)."""
+        self._drain()
+        if not self.clock.realtime or self.world is not None:
+            return
+        deadline = t_cycle + self.cfg.feedback_window
+        while not self.proto.feedback_complete():
+            remaining = deadline - self.clock.now()
+            if remaining <= 0:
+                return
+            msg = self.bus.recv(remaining)
+            if msg is not None:
+                self.proto.dispatch(msg)
+
     def _tick(self) -> float:
         t = self.k_abs * self.cfg.period
         self.clock.wait_until(t)
@@ -155,12 +171,14 @@ class Gateway:
         finally:
             if notifier is not None:
                 notifier.stop()
+        if self.clock.realtime:  # the SDO exchange took wall time: re-phase, never burst to catch up
+            self.k_abs = max(self.k_abs, math.ceil(self.clock.now() / self.cfg.period))
         n_max = max(1, round(self.cfg.safety.startup_timeout / self.cfg.period))
         for n in range(n_max):
             self.k_abs += 1
-            self._tick()
+            t = self._tick()
             self.proto.begin_cycle()
-            self._drain()
+            self._collect(t)
             if self.proto.enable_step():
                 self.k_abs += 1  # the next tick is cyclic time 0
                 self.k0 = self.k_abs
@@ -194,7 +212,7 @@ class Gateway:
             sup.trip(Fault.OVERRUN, None, f"cycle {k} started {self.clock.lateness[-1] * 1e3:.2f} ms late")
         try:
             self.proto.begin_cycle()
-            self._drain()
+            self._collect(self.k_abs * cfg.period)
         except can.CanError as exc:
             sup.trip(Fault.SEND_FAILED, None, f"SYNC: {exc}")
         fb = self.proto.take_feedback()
@@ -245,9 +263,9 @@ class Gateway:
         n_max = max(1, round(self.cfg.safety.startup_timeout / self.cfg.period))
         for n in range(n_max):
             self.k_abs += 1
-            self._tick()
+            t = self._tick()
             self.proto.begin_cycle()
-            self._drain()
+            self._collect(t)
             if self.proto.enable_step():
                 self.k_abs += 1
                 for i in range(2):
