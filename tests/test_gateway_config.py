@@ -70,3 +70,15 @@ def test_missing_file_and_bad_toml(tmp_path):
     bad.write_text("[bus\n")
     with pytest.raises(ConfigError, match="not valid TOML"):
         config.load(bad)
+
+
+def test_fault_injection_spec_parses_kind_time_argument_and_axis():
+    from controller.gateway.sim_drives import Injection
+
+    assert Injection.parse("drop:0.1") == Injection("drop", 0.0, 0, 0.1)
+    assert Injection.parse("drop_burst@1.5:5/2") == Injection("drop_burst", 1.5, 1, 5.0)
+    assert Injection.parse("reboot@0.2") == Injection("reboot", 0.2, 0, None)
+    with pytest.raises(ValueError, match="unknown fault 'melt'"):
+        Injection.parse("melt@1")
+    with pytest.raises(ValueError, match="axis must be 1 or 2"):
+        Injection.parse("frozen/3")

@@ -213,3 +213,24 @@ def test_fault_latches_until_an_explicit_reset_then_torque_resumes(proto):
     finally:
         gw.safe_stop()
         gw.close()
+
+
+def test_a_drive_whose_rated_torque_differs_from_the_configuration_is_refused():
+    # per-mille torque would be scaled wrongly: the gateway reads 0x6076 back and stops before enabling
+    from dataclasses import replace
+
+    from controller.gateway import backends
+    from controller.gateway.drives import StartupError
+    from controller.gateway.loop import Gateway
+    from controller.gateway.sim_drives import SimWorld
+
+    cfg = make_cfg("cia402")
+    drive_cfg = cfg.with_(axes=(replace(cfg.axes[0], rated_torque=2.0), cfg.axes[1]))
+    world = SimWorld(drive_cfg, backends.make_plant(cfg.plant))
+    gw = Gateway(cfg, backends.make_controller(cfg.controller), world=world)
+    try:
+        with pytest.raises(StartupError, match="0x6076 = 2 N m, the configuration says 1 N m"):
+            gw.start()
+    finally:
+        gw.safe_stop()
+        gw.close()

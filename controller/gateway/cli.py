@@ -51,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
                                            for i in injections):
         raise ValueError("drive-side faults can only be injected into simulated drives (--sim)")
     summary, _ = loop.run(cfg, sim=bool(args.sim), duration=args.duration, injections=injections,
-                          out_dir=Path(args.out), seed=args.seed)
+                          out_dir=Path(args.out), seed=args.seed, keep_in_memory=False)
     d = summary.to_dict()
     if args.json:
         print(json.dumps(d, indent=2))

@@ -85,7 +85,7 @@ class Gateway:
 
     def __init__(self, cfg: GatewayConfig, controller: backends.ControllerAdapter, *, world: SimWorld | None = None,
                  injections: Sequence[Injection] = (), out_dir: Path | None = None,
-                 inner_bus: can.BusABC | None = None) -> None:
+                 inner_bus: can.BusABC | None = None, keep_in_memory: bool = True) -> None:
         self.cfg = cfg
         self.world = world
         self.injections = list(injections)
@@ -102,7 +102,7 @@ class Gateway:
         if world is not None:  # simulated drives answer inside each send (one thread, in order)
             self.bus.after_send = self._pump
         self.recorder = Recorder(out_dir / cfg.cycle_log if out_dir else None,
-                                 out_dir / cfg.frame_log if out_dir else None)
+                                 out_dir / cfg.frame_log if out_dir else None, keep_in_memory)
         self.bus.on_tx.append(self.recorder.on_frame)
         self.bus.on_rx.append(self.recorder.on_frame)
         self.sup = Supervisor(cfg.axes, cfg.safety, H)
@@ -355,7 +355,7 @@ def assembly_modes(kappa: Sequence[float], deadband: float = 1e-3) -> list[int]:
 
 
 def build(cfg: GatewayConfig, sim: bool, injections: Sequence[Injection] = (), out_dir: Path | None = None,
-          seed: int = 0) -> Gateway:
+          seed: int = 0, keep_in_memory: bool = True) -> Gateway:
     """A gateway from a configuration: controller by name, simulated drives on the virtual bus if ``sim``."""
     controller = backends.make_controller(cfg.controller)
     world = None
@@ -364,14 +364,15 @@ def build(cfg: GatewayConfig, sim: bool, injections: Sequence[Injection] = (), o
             cfg = cfg.with_(interface="virtual")
         plant = backends.make_plant({**cfg.plant, "ref_file": cfg.controller.get("params", {}).get("ref.file")})
         world = SimWorld(cfg, plant, injections, seed)
-    return Gateway(cfg, controller, world=world, injections=injections, out_dir=out_dir)
+    return Gateway(cfg, controller, world=world, injections=injections, out_dir=out_dir,
+                   keep_in_memory=keep_in_memory)
 
 
 def run(cfg: GatewayConfig, *, sim: bool, duration: float | None = None, injections: Sequence[Injection] = (),
-        out_dir: Path | None = None, seed: int = 0) -> tuple[RunSummary, Gateway]:
+        out_dir: Path | None = None, seed: int = 0, keep_in_memory: bool = True) -> tuple[RunSummary, Gateway]:
     """Build, start, run for ``duration`` (default: the configuration's), close; the summary and the gateway
-    (its recorder keeps the rows and frames in memory)."""
-    gw = build(cfg, sim, injections, out_dir, seed)
+    (its recorder keeps the rows and frames in memory unless ``keep_in_memory`` is False)."""
+    gw = build(cfg, sim, injections, out_dir, seed, keep_in_memory)
     t0 = time.perf_counter()
     try:
         gw.start()
