@@ -1,6 +1,6 @@
 """``fivebar hil``: run the controller through the CAN gateway, against real drives or simulated ones.
 
-    fivebar hil --config controller/gateway/examples/cia402_sim.toml --sim cia402 --duration 4.8
+    fivebar hil --config controller/gateway/data/cia402_sim.toml --sim cia402 --duration 4.8
     fivebar hil --config odrive_sim --sim odrive --inject drop_burst@1.0:5 --json
 
 Exit status: 0 when the run ended without a fault, 3 when a fault latched (the summary names it), 1 on errors.

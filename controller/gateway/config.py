@@ -1,6 +1,6 @@
 """Gateway configuration: one TOML file, loaded and validated here, in one place.
 
-See ``controller/gateway/examples/*.toml`` for commented examples of both protocols. Joint quantities are
+See ``controller/gateway/data/*_sim.toml`` for commented examples of both protocols. Joint quantities are
 those of the five-bar (design section 3: q11, q21 absolute from the x axis, torques at the joints); the
 drive sees the motor side: ``motor = sign * gear_ratio * (joint - offset)`` for angles and
 ``tau_motor = sign * tau_joint / gear_ratio`` for torques.
@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 DATA_DIR = Path(__file__).resolve().parent / "data"
-EXAMPLES_DIR = Path(__file__).resolve().parent / "examples"
+EXAMPLES_DIR = DATA_DIR  # shipped with the package (pyproject package-data: gateway/data/*)
 DEFAULT_EDS = DATA_DIR / "fivebar_cst_drive.eds"
 PROTOCOLS = ("cia402", "odrive")
 

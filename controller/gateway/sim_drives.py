@@ -532,8 +532,8 @@ class SimWorld:
         if self.k_start is not None:
             target = round(t_abs / self.H) - self.k_start
             while self.k_plant < target:
-                self.truth[-1] = self.truth[-1][:5] + tuple(d.applied_joint_torque() for d in self.drives)
                 tau = [d.applied_joint_torque() for d in self.drives]
+                self.truth[-1] = self.truth[-1][:5] + tuple(tau)  # the torque held over the coming step
                 s0 = time.perf_counter()
                 self.plant.set_torques(tau[0], tau[1])
                 self.plant.do_step(self.k_plant * self.H, self.H)
