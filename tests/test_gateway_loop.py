@@ -72,7 +72,7 @@ def test_crossing_through_simulated_drives_matches_the_plain_cosimulation(proto,
 
 
 def _run_to(tmp_path, proto, name, frame_log="frames.blf", duration=0.3, inject=("drop:0.1",)):
-    cfg = cfg_for(proto, "repro", plant="python", controller="python").with_(frame_log=frame_log)
+    cfg = cfg_for(proto, "repro").with_(frame_log=frame_log)
     out = tmp_path / name
     summary, gw = loop.run(cfg, sim=True, duration=duration, out_dir=out,
                            injections=[Injection.parse(s) for s in inject])
