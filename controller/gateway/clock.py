@@ -23,6 +23,9 @@ class LockStepClock:
     def now(self) -> float:
         return self.t
 
+    def deadline(self, t: float) -> float:
+        return t
+
     def wait_until(self, t: float) -> None:
         self.t = t
         if self.advance is not None:
@@ -35,7 +38,9 @@ class LockStepClock:
 class RealTimeClock:
     """Wall time from ``time.perf_counter``: sleep until ``spin`` seconds before a deadline, then busy-wait.
 
-    A cycle whose deadline has already passed by more than one period when it is reached counts as an overrun.
+    A cycle that starts more than one period after its deadline is an overrun; the schedule then slips by the
+    lateness (the missed deadlines are skipped, never caught up with a burst of back-to-back cycles, which
+    would put a burst of SYNCs on the bus). Cycle times stay k H: the cycle count, not the wall clock.
     """
 
     realtime = True
@@ -46,22 +51,29 @@ class RealTimeClock:
         self.advance = advance
         self.t0 = time.perf_counter()
         self.t = 0.0
+        self.slip = 0.0  # s the schedule has slipped through overruns
         self.lateness: list[float] = []
         self.overruns = 0
 
     def now(self) -> float:
         return time.perf_counter() - self.t0
 
+    def deadline(self, t: float) -> float:
+        """The wall time (on ``now``'s scale) at which cycle time t is due."""
+        return t + self.slip
+
     def wait_until(self, t: float) -> None:
-        remaining = t - self.now()
+        target = t + self.slip
+        remaining = target - self.now()
         if remaining > self.spin:
             time.sleep(remaining - self.spin)
-        while self.now() < t:
+        while self.now() < target:
             pass
-        late = self.now() - t
+        late = self.now() - target
         self.lateness.append(late)
         if late > self.period:
             self.overruns += 1
+            self.slip += late
         self.t = t
         if self.advance is not None:
             self.advance(t)

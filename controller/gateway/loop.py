@@ -143,7 +143,7 @@ class Gateway:
         self._drain()
         if not self.clock.realtime or self.world is not None:
             return
-        deadline = t_cycle + self.cfg.feedback_window
+        deadline = self.clock.deadline(t_cycle) + self.cfg.feedback_window
         while not self.proto.feedback_complete():
             remaining = deadline - self.clock.now()
             if remaining <= 0:
@@ -172,7 +172,7 @@ class Gateway:
             if notifier is not None:
                 notifier.stop()
         if self.clock.realtime:  # the SDO exchange took wall time: re-phase, never burst to catch up
-            self.k_abs = max(self.k_abs, math.ceil(self.clock.now() / self.cfg.period))
+            self.k_abs = max(self.k_abs, math.ceil((self.clock.now() - self.clock.slip) / self.cfg.period))
         n_max = max(1, round(self.cfg.safety.startup_timeout / self.cfg.period))
         for n in range(n_max):
             self.k_abs += 1
