@@ -155,3 +155,24 @@ def test_cli_refuses_a_protocol_mismatch_with_one_line(capsys):
     assert main(["hil", "--config", "cia402_sim", "--sim", "odrive"]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--sim asks for odrive" in err[0]
+
+
+@pytest.mark.parametrize("trans_type,delay", [(255, 0), (1, 1)])
+def test_event_rpdo_applies_the_torque_in_its_cycle_a_sync_rpdo_one_cycle_later(trans_type, delay):
+    # 255: Gauss-Seidel, tau_k drives the plant over [t_k, t_k+1); 1 (synchronous): the drive waits for the next
+    # SYNC, so tau_k acts over [t_k+1, t_k+2): one step of delay, the Jacobi master of design section 7
+    cfg = cfg_for("cia402", f"rpdo-{trans_type}")
+    gw = loop.build(cfg, sim=True)
+    gw.proto.rpdo_trans_type = trans_type
+    try:
+        gw.start()
+        gw.run(0.3)
+    finally:
+        gw.close()
+    rated = cfg.axes[0].rated_torque
+    applied = [row[5] for row in gw.world.truth]  # joint 1 torque held over each plant step
+    sent = [r[12] * rated / 1000.0 for r in gw.recorder.rows]  # payload of cycle k, in N m
+    assert any(s != 0.0 for s in sent)
+    for k in range(delay, len(sent)):
+        assert applied[k] == sent[k - delay]
+    assert all(a == 0.0 for a in applied[:delay])
