@@ -116,3 +116,13 @@ def test_unreachable_samples_are_reported(tmp_path):
 def test_report_text_lists_every_crossing(three_plans):
     text = ck.format_report(ck.check(three_plans["ts"]))
     assert "crossing 1: t = " in text and "crossing 2: t = " in text and "criterion ts" in text
+
+
+def test_cli_check_exits_nonzero_on_a_trajectory_without_the_criterion(tmp_path, capsys):
+    from ssp.cli import main as fivebar
+    out = tmp_path / "none.csv"
+    assert fivebar(["plan", "--criterion", "none", "--no-optimise", "--no-plot", "--out", str(out)]) == 0
+    capsys.readouterr()
+    assert fivebar(["check", str(out)]) == 1
+    text = capsys.readouterr().out
+    assert text.startswith("NOT OK") and "criterion none" in text
