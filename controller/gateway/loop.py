@@ -255,7 +255,11 @@ class Gateway:
         self.k_abs += 1
 
     def reset_faults(self) -> int:
-        """Explicit reset: clear the latch, reset the drives, run the enable sequence again."""
+        """Explicit reset: clear the latch, reset the drives, run the enable sequence again.
+
+        The controller is not stepped while faulted and resumes at the current cyclic time: the Python
+        reference accepts the gap; an FMU that insists on contiguous communication points must be
+        re-instantiated by the caller before resuming (not automated)."""
         self._stopped = False
         self.sup.reset()
         self._was_faulted = False
