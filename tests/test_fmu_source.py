@@ -1,18 +1,19 @@
-"""The source FMU, with its binaries removed, compiles with fmpy's build (what `fmpy compile` runs: CMake on
-sources/ as modelDescription <SourceFiles> (FMI 2) or sources/buildDescription.xml (FMI 3) lists them) and
+"""The source FMU, with its binaries removed, compiles with `fmpy compile` (CMake on sources/ as the FMI 2
+<SourceFiles> or the FMI 3 sources/buildDescription.xml list them; all warnings on, warnings as errors) and
 gives the same results as the shipped binary."""
 
 from __future__ import annotations
 
 import os
 import shutil
+import subprocess
+import sys
 import zipfile
 from pathlib import Path
 
 import numpy as np
 import pytest
 from fmpy import simulate_fmu
-from fmpy.util import create_zip_archive
 
 
 def _simulate(path: Path) -> np.ndarray:
@@ -22,28 +23,26 @@ def _simulate(path: Path) -> np.ndarray:
 
 
 @pytest.mark.parametrize("which", ["plant_fmu2", "plant_fmu3"])
-def test_source_fmu_without_binaries_compiles_with_fmpy_and_gives_the_same_results(request, which, tmp_path,
-                                                                                   monkeypatch):
-    from fmpy.build import build_platform_binary
-
+def test_source_fmu_without_binaries_compiles_with_fmpy_compile_and_gives_the_same_results(request, which,
+                                                                                          tmp_path):
     from build_scripts.build import cmake_executable
 
+    env = dict(os.environ)
     if shutil.which("cmake") is None:  # fmpy runs `cmake` from PATH: offer the registry's cmake package
-        monkeypatch.setenv("PATH", str(Path(cmake_executable()).parent) + os.pathsep + os.environ["PATH"])
-
+        env["PATH"] = str(Path(cmake_executable()).parent) + os.pathsep + env.get("PATH", "")
     fmu = request.getfixturevalue(which)
-    unzip = tmp_path / "fmu"
-    with zipfile.ZipFile(fmu) as zf:
-        zf.extractall(unzip)
-    shutil.rmtree(unzip / "binaries")
-    build_dir = tmp_path / "build"
-    build_dir.mkdir()
-    build_platform_binary(unzip, build_dir=build_dir, cmake_options={"CMAKE_COMPILE_WARNING_AS_ERROR:BOOL": "ON"},
-                          all_warnings=True)
-    assert list((unzip / "binaries").rglob("FiveBarPlant.so")), "no binary built"
-    rebuilt = tmp_path / "rebuilt.fmu"
-    create_zip_archive(str(rebuilt), str(unzip))
-    a, b = _simulate(fmu), _simulate(rebuilt)
+    source_fmu = tmp_path / "FiveBarPlant.fmu"
+    with zipfile.ZipFile(fmu) as zin, zipfile.ZipFile(source_fmu, "w", zipfile.ZIP_DEFLATED) as zout:
+        for item in zin.infolist():
+            if not item.filename.startswith("binaries/"):
+                zout.writestr(item, zin.read(item))
+    res = subprocess.run([sys.executable, "-m", "fmpy", "compile", "--all-warnings", "--warning-as-error",
+                          str(source_fmu)], capture_output=True, text=True, env=env, timeout=300)
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    assert "warning" not in res.stdout.lower() + res.stderr.lower()
+    with zipfile.ZipFile(source_fmu) as zf:
+        assert any(n.startswith("binaries/") and n.endswith("FiveBarPlant.so") for n in zf.namelist())
+    a, b = _simulate(fmu), _simulate(source_fmu)
     assert np.hypot(a["x"][-1] - a["x"][0], a["y"][-1] - a["y"][0]) > 1e-3
     for key in ("x", "y", "kappa", "q11", "energy"):
         assert np.abs(a[key] - b[key]).max() < 1e-12, key

@@ -98,3 +98,11 @@ def test_second_build_rewrites_nothing(fmu_build):
     for k, p in again.fmus.items():
         assert p.stat().st_mtime_ns == before[k][0], k
         assert p.read_bytes() == before[k][1]
+
+
+def test_fivebar_build_command_reports_both_fmus(fmu_build, capsys):
+    from ssp.cli import main
+
+    assert main(["build"]) == 0
+    out = capsys.readouterr().out
+    assert "build/fmu/FiveBarPlant.fmu" in out and "build/fmu/fmi3/FiveBarPlant.fmu" in out
