@@ -194,7 +194,7 @@ class SimCia402Drive:
             self.mode = struct.unpack("<b", bytes(data))[0]
         elif index == 0x1017:
             self.hb_ms = struct.unpack("<H", bytes(data))[0]
-            self.next_hb = self.world.t_abs if self.hb_ms else None
+            self.next_hb = self.world.tick() if self.hb_ms else None
 
     def _on_read(self, index: int, subindex: int, od):
         if index == cia402.STATUSWORD:
@@ -348,10 +348,10 @@ class SimCia402Drive:
             return
         if f.active("heartbeat_loss", t):
             self.silent_hb = True
-        if self.next_hb is not None and t_abs >= self.next_hb - 1e-9:
+        if self.next_hb is not None and self.world.tick() >= self.next_hb:
             if not self.silent_hb:
                 self.network.send_message(0x700 + nid, bytes([self.node.nmt._state]))
-            self.next_hb += self.hb_ms / 1000.0
+            self.next_hb = self.world.tick() + max(1, round(self.hb_ms / 1000.0 / self.world.H))  # tick grid
 
 
 class SimOdrive:
@@ -421,7 +421,7 @@ class SimOdrive:
 
     def _reboot(self) -> None:
         self._boot()
-        self.silent_until = self.world.t_abs + 0.05  # the firmware takes a while to come back
+        self.silent_until = self.world.t_abs + 0.05 - 1e-9  # the firmware takes a while to come back
 
     def _estimates(self) -> can.Message:
         ax, t = self.axis, self.world.plant_time
@@ -450,7 +450,7 @@ class SimOdrive:
         if t_abs < self.silent_until:
             return
         if self.next_hb is None:
-            self.next_hb = t_abs
+            self.next_hb = self.world.tick()
         if self.world.plant_started and not f.drop(t):
             m = self._estimates()
             if f.budget("malformed", t, 3):
@@ -460,10 +460,10 @@ class SimOdrive:
             self._send(self._estimates())
         if f.budget("unknown_id", t, 3):
             self._send(can.Message(arbitration_id=odrive.arbitration_id(nid, 0x1F), data=b"\x00", is_extended_id=False))
-        if t_abs >= self.next_hb - 1e-9:
+        if self.world.tick() >= self.next_hb:
             if not f.active("heartbeat_loss", t):
                 self._send(odrive.heartbeat(nid, odrive.Heartbeat(self.error, int(self.state), 0, False)))
-            self.next_hb += self.HEARTBEAT_PERIOD
+            self.next_hb = self.world.tick() + max(1, round(self.HEARTBEAT_PERIOD / self.world.H))
 
 
 class SimWorld:
@@ -495,6 +495,10 @@ class SimWorld:
     @property
     def plant_time(self) -> float | None:
         return self.k_plant * self.H if self.k_start is not None else None
+
+    def tick(self) -> int:
+        """The current tick index (t_abs / H): timers count ticks, so they never drift."""
+        return round(self.t_abs / self.H)
 
     def joint(self, i: int) -> tuple[float, float]:
         q11, q21, dq11, dq21 = self._joints

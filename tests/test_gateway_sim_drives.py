@@ -1,0 +1,135 @@
+"""The simulated drives answer as the real protocols do: the CiA 402 drive is a canopen LocalNode with the
+shipped EDS (SDO, NMT, heartbeat, PDO mapping written by the master, TPDOs only when operational and only on
+SYNC); the simulated ODrive follows the CAN Simple axis state machine, answers RTR requests and latches
+errors until Clear_Errors."""
+
+import itertools
+import struct
+
+import canopen
+import pytest
+
+from controller.gateway import cia402, config, loop, odrive
+from controller.gateway.cia402 import State
+
+_channel = itertools.count()
+
+
+def gateway(proto):
+    cfg = config.load(f"{proto}_sim").with_(controller={"backend": "python"}, plant={"backend": "python"},
+                                            channel=f"simdrv-{next(_channel)}")
+    return loop.build(cfg, sim=True)
+
+
+def test_shipped_eds_is_a_cst_servo_drive():
+    od = canopen.import_od(str(config.DEFAULT_EDS), 5)
+    assert od[0x1000].default == 0x00020192  # CiA 402 device profile, servo
+    assert od[0x6502].default & (1 << 9)  # supports cyclic synchronous torque
+    assert od[0x1800][1].default == 0x185 and od[0x1400][1].default == 0x205  # $NODEID-relative COB-IDs
+    for index in (0x6040, 0x6041, 0x6060, 0x6061, 0x6064, 0x606C, 0x6071, 0x6076, 0x6077, 0x603F, 0x1017):
+        assert index in od
+    assert od[0x6071].data_type == canopen.objectdictionary.INTEGER16
+    assert od[0x6064].data_type == canopen.objectdictionary.INTEGER32
+
+
+def test_master_configuration_is_stored_in_the_drive_and_reads_back_over_sdo():
+    gw = gateway("cia402")
+    try:
+        gw.start()
+        node = gw.proto.nodes[0]
+        assert node.sdo[cia402.MODES_DISPLAY].raw == cia402.MODE_CST
+        assert node.sdo[0x1017].raw == 100
+        assert node.sdo[0x1A00][0].raw == 3
+        assert [node.sdo[0x1A00][s].raw for s in (1, 2, 3)] == [0x60410010, 0x60640020, 0x60770010]
+        assert [node.sdo[0x1A01][s].raw for s in (1, 2)] == [0x606C0020, 0x603F0010]
+        assert node.sdo[0x1400][2].raw == 255 and node.sdo[0x1800][2].raw == 1
+        assert cia402.decode_statusword(node.sdo[cia402.STATUSWORD].raw) is State.OPERATION_ENABLED
+        with pytest.raises(canopen.SdoAbortedError):  # read-only object
+            node.sdo[cia402.STATUSWORD].raw = 0
+    finally:
+        gw.close()
+
+
+def test_tpdos_only_on_sync_and_only_when_operational_and_reset_node_restores_the_eds():
+    gw = gateway("cia402")
+    try:
+        gw.start()
+        frames = gw.recorder.frames
+        drive = gw.world.drives[0]
+        n0 = len(frames)
+        gw.world.advance_to(gw.clock.now())  # time passes, no SYNC: no PDO
+        assert not any(cid == 0x181 for _, cid, _, _ in frames[n0:])
+        gw.proto.network.sync.transmit()
+        assert sum(cid in (0x181, 0x281) for _, cid, _, _ in frames[n0:]) == 2
+        gw.proto.nodes[0].nmt.send_command(0x80)  # PRE-OPERATIONAL: PDOs stop, SDO still answers
+        n1 = len(frames)
+        gw.proto.network.sync.transmit()
+        assert not any(cid in (0x181, 0x281) for _, cid, _, _ in frames[n1:])
+        gw.proto.nodes[0].nmt.send_command(0x81)  # reset node: boot-up, EDS defaults, Switch On Disabled
+        assert any(cid == 0x701 and data == b"\x00" for _, cid, data, _ in frames[n1:])
+        assert drive.state is State.SWITCH_ON_DISABLED
+        assert gw.proto.nodes[0].sdo[0x1017].raw == 0 and gw.proto.nodes[0].sdo[0x1A01][0].raw == 0
+        assert gw.proto.nodes[0].sdo[cia402.RATED_TORQUE].raw == 1000  # motor data survive the reset
+    finally:
+        gw.close()
+
+
+def test_heartbeat_every_100_ms_of_simulated_time_with_the_nmt_state():
+    gw = gateway("cia402")
+    try:
+        gw.start()
+        gw.run(0.5)
+    finally:
+        gw.close()
+    beats = [(t, data) for t, cid, data, _ in gw.recorder.frames if cid == 0x701]
+    assert len(beats) >= 5 and all(d == b"\x05" for _, d in beats[1:])
+    gaps = {round(b[0] - a[0], 9) for a, b in zip(beats, beats[1:])}
+    assert gaps == {0.1}
+
+
+def test_target_torque_acts_only_in_operation_enabled_and_cst():
+    gw = gateway("cia402")
+    try:
+        gw.start()
+        d = gw.world.drives[0]
+        d.target = 250
+        assert d.applied_motor_torque() == pytest.approx(0.25)
+        d.state = State.SWITCHED_ON
+        assert d.applied_motor_torque() == 0.0
+        d.state, d.mode = State.OPERATION_ENABLED, 9
+        assert d.applied_motor_torque() == 0.0
+        d.mode, d.target, d.max_torque = cia402.MODE_CST, 5000, 4000
+        assert d.applied_motor_torque() == pytest.approx(4.0)  # 0x6072 limits the target
+    finally:
+        gw.close()
+
+
+def send(gw, msg):
+    gw.bus.send(msg)
+
+
+def test_odrive_axis_state_machine_rtr_and_error_latch():
+    gw = gateway("odrive")
+    try:
+        gw.start()
+        d = gw.world.drives[1]
+        nid = d.axis.node_id
+        assert d.state == odrive.AxisState.CLOSED_LOOP_CONTROL
+        assert d.control_mode == odrive.ControlMode.TORQUE_CONTROL
+        n0 = len(gw.recorder.frames)
+        send(gw, odrive.request(nid, odrive.Cmd.GET_ENCODER_ESTIMATES))
+        replies = [data for _, cid, data, rx in gw.recorder.frames[n0:] if rx and cid == (nid << 5 | 0x09)]
+        assert len(replies) == 1 and len(replies[0]) == 8
+        send(gw, odrive.set_input_torque(nid, 0.5))
+        assert d.applied_joint_torque() == pytest.approx(0.5)
+        send(gw, odrive.estop(nid))
+        assert d.state == odrive.AxisState.IDLE and d.error and d.applied_joint_torque() == 0.0
+        send(gw, odrive.set_axis_state(nid, odrive.AxisState.CLOSED_LOOP_CONTROL))
+        assert d.state == odrive.AxisState.IDLE  # refused while an error is active
+        send(gw, odrive.clear_errors(nid))
+        send(gw, odrive.set_axis_state(nid, odrive.AxisState.CLOSED_LOOP_CONTROL))
+        assert d.state == odrive.AxisState.CLOSED_LOOP_CONTROL and d.error == 0
+        send(gw, odrive.set_input_torque(nid + 7, 1.0))  # another node's frame is not for this drive
+        assert d.applied_joint_torque() == pytest.approx(0.5)
+    finally:
+        gw.close()
