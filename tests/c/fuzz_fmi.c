@@ -85,6 +85,7 @@ typedef struct {
 
 static Slot s2[SLOTS], s3[SLOTS];
 static const char *CATS[] = {"logEvents", "logStatusError", "logAll", "noSuchCategory"};
+static const char *URIS[] = {"file:///tmp/a%20b/", "file://host/share", "file:/x", "%", "%4", "plain", "", NULL};
 
 static fmi2CallbackFunctions callbacks2(void)
 {
@@ -136,7 +137,7 @@ static void call2(Slot *s)
         if (c) { n_calls--; free_slot2(s); break; }
         cb = callbacks2();
         s->inst = fmi2Instantiate(pick(8) ? "fuzz" : (pick(2) ? "" : NULL), pick(8) ? fmi2CoSimulation : fmi2ModelExchange,
-                                  pick(8) ? MODEL_INSTANTIATION_TOKEN : "{bad}", "file:///tmp", pick(20) ? &cb : NULL,
+                                  pick(8) ? MODEL_INSTANTIATION_TOKEN : "{bad}", URIS[pick(8)], pick(20) ? &cb : NULL,
                                   fmi2False, (fmi2Boolean)pick(2));
         s->t = 0.0;
         break;
@@ -235,7 +236,7 @@ static void call3(Slot *s)
         case 0: s->inst = fmi3InstantiateModelExchange("fuzz", MODEL_INSTANTIATION_TOKEN, NULL, 0, 0, NULL, logger3); break;
         case 1: s->inst = fmi3InstantiateScheduledExecution("fuzz", MODEL_INSTANTIATION_TOKEN, NULL, 0, 0, NULL, logger3, NULL, NULL, NULL); break;
         default:
-            s->inst = fmi3InstantiateCoSimulation(pick(8) ? "fuzz" : NULL, pick(8) ? MODEL_INSTANTIATION_TOKEN : "{bad}", NULL,
+            s->inst = fmi3InstantiateCoSimulation(pick(8) ? "fuzz" : NULL, pick(8) ? MODEL_INSTANTIATION_TOKEN : "{bad}", URIS[pick(8)],
                                                   fmi3False, (fmi3Boolean)pick(2), pick(10) == 0, fmi3False, NULL, 0, NULL,
                                                   pick(10) ? logger3 : NULL, NULL);
         }
