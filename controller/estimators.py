@@ -19,6 +19,8 @@ Implementations
     ~ sqrt(l_d l_p dq) along t_s (0.6 mm for one count), which no filter on x repairs.
 
 ``EKFEstimator`` (est.method = 1) -- ours: an extended Kalman filter on X = (x, y, vx, vy):
+    init:     X = (DGM(q_meas, mode0) [or x_meas], v_ref(t0)), P = diag(1e-4^2, 1e-4^2, 1e-3^2, 1e-3^2)
+              (m, m/s), then one update with the first sample;
     predict:  a = x''(X, tau) from the model's forward dynamics in full coordinates (the index-1 DAE of
               design section 4, regular through Type 2) with the torque actually commanded (after saturation);
               X <- (x + H v + H^2/2 a, v + H a);  F = [[I, H I], [0, I]];
@@ -29,7 +31,9 @@ Implementations
     update (pose_source 1): z = (x_meas, y_meas), Hm = [I, 0], R = est.pose_std^2 I;
               r = z - h(X) (angles wrapped to (-pi, pi]), S = Hm P Hm^T + R (2x2, closed-form inverse),
               K = P Hm^T S^-1, X <- X + K r, P <- (I - K Hm) P (I - K Hm)^T + K R K^T (Joseph form),
-              then P symmetrised.
+              then P symmetrised; R gets a floor of 1e-18 rad^2 (ideal encoders) / (1e-9 m)^2 (exact pose).
+    divergence: r^T S^-1 r (before the correction) > NIS_LIMIT for NIS_COUNT steps in a row -> status 4;
+              an estimate outside the legs' reach (IGM fails) -> status 4.
     Why it crosses: at kappa = 0, J_inv t_s = 0, so the encoders say nothing about the motion along t_s
     (q = IGM(x) is the same for both assembly modes to first order). The filter's gain along t_s then
     drops by itself (Hm P Hm^T has no t_s part) and the model's prediction carries the estimate through;
