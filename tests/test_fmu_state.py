@@ -105,3 +105,24 @@ def test_noise_is_deterministic_per_seed_and_has_the_declared_std(plant_fmu):
     d = runs["a"] - runs["c"]
     assert np.std(d) == pytest.approx(math.sqrt(2) * 1e-3, rel=0.1)
     assert abs(np.mean(d)) < 2e-4
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_corrupted_or_foreign_serialized_state_is_refused(plant_fmu, version):
+    from fmpy.fmi1 import FMICallException
+
+    inst = plant_fmu(version)
+    inst.initialize(NOISY)
+    get, _, free, ser, deser = _api(inst)
+    state = get()
+    blob = bytearray(ser(state))
+    free(state)
+    blob[len(blob) // 2] ^= 0x40
+    fresh = plant_fmu(version, name="fresh")
+    with pytest.raises(FMICallException):
+        _api(fresh)[4](bytes(blob))
+    assert any("corrupted" in m for m in fresh.errors())
+    other = plant_fmu(version, name="other")
+    with pytest.raises(FMICallException):
+        _api(other)[4](bytes(blob[:-8]))
+    assert any("bytes, a state of this FMU has" in m for m in other.errors())

@@ -429,7 +429,7 @@ typedef struct {
     int32_t machine_state;
     int32_t stop_time_defined;
     int32_t terminated_by_model;
-    int32_t reserved;
+    uint32_t checksum; /* FNV-1a of the model bytes (set when serialized) */
     double time, start_time, stop_time, last_successful_time;
 } FmuStateHeader;
 
@@ -446,6 +446,14 @@ static uint32_t token_hash(void)
     const char *s = MODEL_INSTANTIATION_TOKEN;
     uint32_t hsh = 2166136261u;
     while (*s) { hsh ^= (uint8_t)*s++; hsh *= 16777619u; }
+    return hsh;
+}
+
+static uint32_t fnv1a(const unsigned char *p, size_t n)
+{
+    uint32_t hsh = 2166136261u;
+    size_t i;
+    for (i = 0; i < n; i++) { hsh ^= p[i]; hsh *= 16777619u; }
     return hsh;
 }
 
@@ -550,7 +558,11 @@ FmuStatus fmu_serialize(FmuInstance *inst, const FmuSavedState *s, uint8_t *byte
                   (unsigned long)fmu_serialized_size());
         return FMU_ERROR;
     }
-    memcpy(bytes, &s->h, sizeof(FmuStateHeader));
+    {
+        FmuStateHeader h = s->h;
+        h.checksum = fnv1a(s->model, model_state_size());
+        memcpy(bytes, &h, sizeof h);
+    }
     memcpy(bytes + sizeof(FmuStateHeader), s->model, model_state_size());
     return FMU_OK;
 }
@@ -571,6 +583,10 @@ FmuStatus fmu_deserialize(FmuInstance *inst, const uint8_t *bytes, size_t size, 
     memcpy(&h, bytes, sizeof h);
     if (!header_valid(&h)) {
         fmu_error(inst, "serializedState is not a state of this FMU (wrong header or instantiation token)");
+        return FMU_ERROR;
+    }
+    if (h.checksum != fnv1a(bytes + sizeof(FmuStateHeader), model_state_size())) {
+        fmu_error(inst, "serializedState is corrupted (checksum mismatch)");
         return FMU_ERROR;
     }
     s = *state;
