@@ -232,3 +232,38 @@ def test_integrator_step_matches_the_reference_plant(lib):
         phi = arr(None, 2)
         lib.fb_constraint(C.byref(cp), q, phi)
         assert math.hypot(*np_(phi)) < 1e-14
+
+
+def test_error_cases_and_dgm_clamp_agree_with_plant_kinematics(lib):
+    p = params.dextar_like()
+    cp = c_params(p)
+    out, leg, clamped = arr(None, 2), C.c_int(), C.c_int()
+    # out of reach: both report it, C names the leg
+    x = np.array([0.0, 0.3])
+    with pytest.raises(kin.UnreachableError):
+        kin.igm(p, x, (1, 1))
+    assert lib.fb_igm(C.byref(cp), arr(x), (C.c_int * 2)(1, 1), out, C.byref(leg)) == 3 and leg.value == 1
+    # on a base joint
+    assert lib.fb_igm(C.byref(cp), arr([-p.d / 2, 0.0]), (C.c_int * 2)(1, 1), out, C.byref(leg)) == 2
+    # coincident elbows: the DGM has no unique answer
+    h = math.sqrt(p.leg1.lp ** 2 - (p.d / 2) ** 2)
+    qa = np.array([math.atan2(h, p.d / 2), math.atan2(h, -p.d / 2)])
+    with pytest.raises(kin.DegenerateError):
+        kin.dgm(p, qa, 1)
+    assert lib.fb_dgm(C.byref(cp), arr(qa), 1, out, C.byref(clamped)) == 4
+    # circles that miss by a hair (noise at a Type 2 pose): clamped, same point as Python
+    qa = np.array([math.pi - 0.3, 0.3])  # elbows far apart
+    e1, e2 = kin.elbows(p, qa)
+    gap = np.hypot(*(e2 - e1)) - (p.leg1.ld + p.leg2.ld)
+    qa_c = qa.copy()
+    for _ in range(60):  # bisect the elbow spread to sit just beyond l1d + l2d
+        e1, e2 = kin.elbows(p, qa_c)
+        gap = np.hypot(*(e2 - e1)) - (p.leg1.ld + p.leg2.ld)
+        if 0 < gap < 1e-6:
+            break
+        qa_c = qa_c + np.array([1, -1]) * (0.5 * gap / p.leg1.lp)
+    assert 0 < gap < 1e-4
+    ref = kin.dgm(p, qa_c, 1)
+    assert ref.clamped
+    assert lib.fb_dgm(C.byref(cp), arr(qa_c), 1, out, C.byref(clamped)) == 0 and clamped.value == 1
+    assert np.allclose(np_(out), ref.x, atol=1e-13)
