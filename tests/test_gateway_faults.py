@@ -234,3 +234,28 @@ def test_a_drive_whose_rated_torque_differs_from_the_configuration_is_refused():
     finally:
         gw.safe_stop()
         gw.close()
+
+
+@pytest.mark.parametrize("proto", PROTOS)
+def test_garbage_on_every_drive_id_is_counted_and_never_crashes_the_loop(proto):
+    import can
+
+    gw = loop.build(make_cfg(proto), sim=True)
+    try:
+        gw.start()
+        nid = gw.cfg.axes[0].node_id
+        if proto == "cia402":  # short EMCY, empty heartbeat, short SDO reply, short TPDOs, unknown function code
+            junk = [(0x80 + nid, b"\x10"), (0x700 + nid, b""), (0x580 + nid, b"\x43"), (0x180 + nid, b"\x00\x01"),
+                    (0x280 + nid, b"\x00"), (0x480 + nid, b"\x00")]
+        else:  # short heartbeat and estimates, an unknown command id
+            junk = [(nid << 5 | 0x01, b"\x00"), (nid << 5 | 0x09, b"\x00\x00"), (nid << 5 | 0x1E, b"")]
+        for cid, data in junk:
+            gw.world.bus.send(can.Message(arbitration_id=cid, data=data, is_extended_id=False))
+        for _ in range(20):
+            gw.cycle()
+    finally:
+        gw.safe_stop()
+        gw.close()
+    c = gw.sup.counters
+    assert c.malformed_frames + c.unknown_frames == len(junk)
+    assert gw.cycles == 20 and not gw.sup.faulted

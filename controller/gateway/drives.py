@@ -128,6 +128,10 @@ class Cia402Master(DriveProtocol):
             for base in (0x80, 0x180, 0x280, 0x580, 0x700):
                 self._known[base + ax.node_id] = i
         self._own_range = {base + ax.node_id for ax in self.axes for base in range(0x80, 0x780, 0x80)}
+        self._length = {}
+        for ax in self.axes:
+            self._length.update({0x80 + ax.node_id: 8, 0x700 + ax.node_id: 1, 0x580 + ax.node_id: 8,
+                                 0x180 + ax.node_id: _TPDO1.size, 0x280 + ax.node_id: _TPDO2.size})
         self.sw = [0, 0]
         self.cw = [0, 0]
         self.pos = [0, 0]
@@ -146,7 +150,15 @@ class Cia402Master(DriveProtocol):
         if cid not in self._known and cid in self._own_range:
             self.sup.counters.unknown_frames += 1  # e.g. a TPDO3 we never configured: ignored
             return
-        self.network.notify(cid, msg.data, msg.timestamp)
+        need = self._length.get(cid)
+        if need is not None and len(msg.data) != need:
+            # canopen's own EMCY/heartbeat consumers would raise on a short frame: never let them see it
+            return self._count_malformed(f"0x{cid:03X}", msg)
+        try:
+            self.network.notify(cid, msg.data, msg.timestamp)
+        except Exception as exc:  # a library callback failing on a strange frame must not end the loop
+            log.debug("frame 0x%03X: %s", cid, exc)
+            self.sup.counters.malformed_frames += 1
 
     def _on_tpdo1(self, i: int):
         def cb(can_id: int, data: bytearray, ts: float) -> None:

@@ -340,9 +340,9 @@ class SimCia402Drive:
         if f.once("drive_fault", t):
             self.state = State.FAULT_REACTION_ACTIVE
             self.error_code = 0x2310  # continuous over-current
-            self.network.send_message(0x80 + nid, struct.pack("<HB5s", 0x2310, 0x03, b"\x00" * 5))
+            self.node.emcy.send(0x2310, 0x03)  # canopen's EMCY producer (COB-ID 0x80 + node)
         if f.once("emcy", t):
-            self.network.send_message(0x80 + nid, struct.pack("<HB5s", 0x4210, 0x09, b"\x00" * 5))
+            self.node.emcy.send(0x4210, 0x09)
         if f.once("reboot", t):
             self._boot()
             return
