@@ -176,3 +176,32 @@ def test_event_rpdo_applies_the_torque_in_its_cycle_a_sync_rpdo_one_cycle_later(
     for k in range(delay, len(sent)):
         assert applied[k] == sent[k - delay]
     assert all(a == 0.0 for a in applied[:delay])
+
+
+@pytest.mark.skipif(not (backends.DEFAULT_CONTROLLER_FMU.is_file() and backends.DEFAULT_PLANT_FMU.is_file()),
+                    reason="needs both FMUs (fivebar build)")
+@pytest.mark.parametrize("proto", ["cia402", "odrive"])
+def test_crossing_with_both_fmus_matches_the_project_fmpy_master(proto):
+    """The same scenario through ssp.master.CoSimulation (Gauss-Seidel) and through the gateway."""
+    from ssp.master import CoSimulation
+    from ssp.scenario import Scenario
+
+    sc = Scenario()
+    params = sc.parameters()
+    sim = CoSimulation(parameters=params, master="gauss-seidel")
+    try:
+        ref = sim.run(sc.t_end, sc.step)
+    finally:
+        sim.close()
+    cfg = config.load(f"{proto}_sim").with_(
+        controller={"backend": "fmu", "params": params["controller"]},
+        plant={"backend": "fmu", "params": params["plant"]}, channel=f"fmus-{proto}", period=sc.step)
+    summary, gw = loop.run(cfg, sim=True, duration=sc.t_end)
+    assert summary.faults == [] and summary.crossed, summary.to_dict()
+    tr = np.array(gw.world.truth)
+    x_ref, y_ref = ref["plant.x"], ref["plant.y"]
+    assert len(tr) == len(x_ref)
+    dev = float(np.max(np.hypot(tr[:, 1] - x_ref, tr[:, 2] - y_ref)))
+    tau_peak = float(np.max(np.abs(np.column_stack((ref["controller.tau1"], ref["controller.tau2"])))))
+    bound = resolution.deviation_bound(cfg, tau_peak=tau_peak, ref_file=params["controller"]["ref.file"])
+    assert dev <= bound, (dev, bound)
