@@ -56,10 +56,14 @@ foreach(v 2 3)
   if(WIN32)
     # self-contained DLL: no libgcc / winpthread DLLs needed next to it
     if(NOT MSVC)
-      target_link_options(${t} PRIVATE -static-libgcc -static -s)
+      target_link_options(${t} PRIVATE -static-libgcc -static -s -Wl,--no-insert-timestamp)
     endif()
   else()
     target_link_libraries(${t} PRIVATE m)
+    # stripped: smaller, and no build paths inside, so the same sources give the same archive anywhere
+    if(NOT APPLE)
+      target_link_options(${t} PRIVATE -s)
+    endif()
   endif()
 endforeach()
 

@@ -106,3 +106,12 @@ def test_fivebar_build_command_reports_both_fmus(fmu_build, capsys):
     assert main(["build"]) == 0
     out = capsys.readouterr().out
     assert "build/fmu/FiveBarPlant.fmu" in out and "build/fmu/fmi3/FiveBarPlant.fmu" in out
+
+
+def test_build_is_reproducible_in_another_directory(fmu_build, tmp_path):
+    """Same sources, another build tree: byte-identical archives (stripped binaries, no timestamps)."""
+    from build_scripts.build import build
+
+    other = build(build_dir=tmp_path / "build", windows=fmu_build.windows)
+    for key, path in fmu_build.fmus.items():
+        assert other.fmus[key].read_bytes() == path.read_bytes(), key
