@@ -50,9 +50,13 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     FmuInstance *inst;
     (void)visible;
     if (!functions) return NULL;
-    inst = fmu_instance_new(2, instanceName, (FmuCallocFn)functions->allocateMemory,
-                            (FmuFreeFn)functions->freeMemory, emit2, (FmuGenericFn)functions->logger,
-                            functions->componentEnvironment, loggingOn);
+    {
+        /* the importer's memory functions, as a pair (calloc/free when either is missing) */
+        const int both = functions->allocateMemory && functions->freeMemory;
+        inst = fmu_instance_new(2, instanceName, both ? (FmuCallocFn)functions->allocateMemory : NULL,
+                                both ? (FmuFreeFn)functions->freeMemory : NULL, emit2,
+                                (FmuGenericFn)functions->logger, functions->componentEnvironment, loggingOn);
+    }
     if (!inst) {
         if (functions->logger)
             functions->logger(functions->componentEnvironment, instanceName ? instanceName : "", fmi2Error,
