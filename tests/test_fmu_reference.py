@@ -95,3 +95,35 @@ def test_substeps_follow_the_ceil_rule_for_non_multiple_steps(plant_fmu, run_pla
                              h_max=1e-4)
     out = run_plant_fn(plant_fmu(2), _start(v0=V0), 0.1, 2.5e-4, tau)
     assert np.hypot(out["x"] - ref["x"], out["y"] - ref["y"]).max() < 1e-9
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_start_time_shifts_nothing_but_time_and_stop_time_is_enforced(plant_fmu, version):
+    """The plant is time-invariant: starting at t0 = 2.5 s gives the run started at 0; stepping past a declared
+    stopTime is refused."""
+    from fmpy.fmi1 import FMICallException
+
+    runs = []
+    for t0 in (0.0, 2.5):
+        inst = plant_fmu(version, name=f"t{t0}")
+        inst.initialize(_start(v0=V0), start_time=t0)
+        rows = []
+        for _ in range(50):
+            inst.step(1e-3)
+            rows.append(inst.get(["x", "y", "time"] if version == 3 else ["x", "y"]))
+        runs.append(np.array(rows))
+    assert np.allclose(runs[0][:, :2], runs[1][:, :2], rtol=0, atol=1e-15)
+    if version == 3:
+        assert runs[1][-1, 2] == pytest.approx(2.55, abs=1e-12)
+    inst = plant_fmu(version, name="stop")
+    if version == 2:
+        inst.fmu.setupExperiment(startTime=0.0, stopTime=0.002)
+        inst.fmu.enterInitializationMode()
+    else:
+        inst.fmu.enterInitializationMode(startTime=0.0, stopTime=0.002)
+    inst.fmu.exitInitializationMode()
+    inst.step(1e-3)
+    inst.step(1e-3)
+    with pytest.raises(FMICallException):
+        inst.step(1e-3)
+    assert any("goes past stopTime = 0.002" in m for m in inst.errors())
