@@ -23,7 +23,8 @@ def test_shipped_default_equals_a_fresh_plan_within_float_formatting(shipped_and
     assert len(t) == len(table.t)
     assert np.allclose(table.t, t, rtol=0, atol=1e-12)
     for got, want in ((table.x, x), (table.v, v), (table.a, a)):
-        assert np.allclose(got, want, rtol=1e-13, atol=1e-15)
+        assert np.allclose(got, want, rtol=1e-13, atol=1e-15), \
+            "shipped trajectory is stale: regenerate it with `fivebar plan --write-defaults`"
     meta = table.meta
     assert meta["criterion"] == crit
     assert len(meta["crossings"]) == len(fresh.crossings) == 2
