@@ -428,28 +428,114 @@ static void aat_2x4(const double A[8], double S[4])
     S[2] = S[1];
 }
 
+/* Phi(q) and Phi_q(q) from one sin/cos per angle. */
+static void constraint_and_jacobian(const FbParams *p, const double q[4], double phi[2], double Pq[8])
+{
+    const double len[4] = {p->leg[0].lp, p->leg[0].ld, -p->leg[1].lp, -p->leg[1].ld};
+    int j;
+    phi[0] = -p->d;
+    phi[1] = 0.0;
+    for (j = 0; j < 4; j++) {
+        const double c = cos(q[j]), sn = sin(q[j]);
+        phi[0] += len[j] * c;
+        phi[1] += len[j] * sn;
+        Pq[j] = -len[j] * sn;
+        Pq[4 + j] = len[j] * c;
+    }
+}
+
 int fb_project(const FbParams *p, double q[4], double dq[4])
 {
     double phi[2], Pq[8], S[4], y[2], v[2];
-    int it, j, st;
+    int it, j, st, fresh = 0;
     for (it = 0; it < FB_PROJECTION_ITER; it++) {
-        fb_constraint(p, q, phi);
+        constraint_and_jacobian(p, q, phi, Pq);
+        fresh = 1;
         if (hypot(phi[0], phi[1]) < FB_PROJECTION_TOL) break;
         /* q <- q - Phi_q^T (Phi_q Phi_q^T)^-1 Phi(q) */
-        fb_constraint_jacobian(p, q, Pq);
         aat_2x4(Pq, S);
         st = solve2(S, phi, y);
         if (st != FB_OK) return st;
         for (j = 0; j < 4; j++) q[j] -= Pq[j] * y[0] + Pq[4 + j] * y[1];
+        fresh = 0;
     }
-    /* dq <- dq - Phi_q^T (Phi_q Phi_q^T)^-1 Phi_q dq */
-    fb_constraint_jacobian(p, q, Pq);
+    /* dq <- dq - Phi_q^T (Phi_q Phi_q^T)^-1 Phi_q dq, with Phi_q at the final q */
+    if (!fresh) constraint_and_jacobian(p, q, phi, Pq);
     aat_2x4(Pq, S);
     v[0] = v[1] = 0.0;
     for (j = 0; j < 4; j++) { v[0] += Pq[j] * dq[j]; v[1] += Pq[4 + j] * dq[j]; }
     st = solve2(S, v, y);
     if (st != FB_OK) return st;
     for (j = 0; j < 4; j++) dq[j] -= Pq[j] * y[0] + Pq[4 + j] * y[1];
+    return FB_OK;
+}
+
+/* q'' of the index-1 DAE by the Schur complement on the block-diagonal M (each leg's 2x2 block), sharing
+ * one sin/cos per angle: the same equations as fb_forward_dynamics (and plant.simulation's inner loop), about
+ * four times cheaper. Falls back to the 6x6 solve when a leg block is not positive definite. */
+static int accel_fast(const FbParams *p, const double q[4], const double dq[4], const double tau[2],
+                      double ddq[4])
+{
+    double cq[4], sq[4], F[4], Minv[2][3], G[4][2], Y[4][2], u0[4], S[4], r[2], mu[2];
+    int i, j;
+    for (j = 0; j < 4; j++) { cq[j] = cos(q[j]); sq[j] = sin(q[j]); }
+    for (i = 0; i < 2; i++) {
+        double maa, mbb, k, det, m12, fa, fb;
+        const int a = 2 * i, b = 2 * i + 1;
+        const double c = cq[a] * cq[b] + sq[a] * sq[b]; /* cos(a - b) */
+        const double sn = sq[a] * cq[b] - cq[a] * sq[b]; /* sin(a - b) */
+        const FbLeg *L = &p->leg[i];
+        const double me = i == 0 ? p->m_e : 0.0;
+        leg_terms(p, i, &maa, &mbb, &k);
+        fa = tau[i] - L->fv * dq[a] - L->fc * tanh(dq[a] / FB_FRICTION_V_EPS) - k * sn * dq[b] * dq[b];
+        fb = k * sn * dq[a] * dq[a];
+        if (p->gx != 0.0 || p->gy != 0.0) {
+            fa -= -(L->m_p * L->c_p + (L->m_d + me) * L->lp) * (-p->gx * sq[a] + p->gy * cq[a]);
+            fb -= -(L->m_d * L->c_d + me * L->ld) * (-p->gx * sq[b] + p->gy * cq[b]);
+        }
+        F[a] = fa;
+        F[b] = fb;
+        m12 = k * c;
+        det = maa * mbb - m12 * m12;
+        if (!(det > 0.0) || !(maa > 0.0) || !isfinite(det)) return fb_forward_dynamics(p, q, dq, tau, 1, ddq, NULL);
+        Minv[i][0] = mbb / det;
+        Minv[i][1] = -m12 / det;
+        Minv[i][2] = maa / det;
+    }
+    /* Phi_q columns: lp1 n(a1), ld1 n(b1), -lp2 n(a2), -ld2 n(b2) */
+    {
+        const double len[4] = {p->leg[0].lp, p->leg[0].ld, -p->leg[1].lp, -p->leg[1].ld};
+        for (j = 0; j < 4; j++) { G[j][0] = -len[j] * sq[j]; G[j][1] = len[j] * cq[j]; }
+        /* Y = M^-1 Phi_q^T, u0 = M^-1 F */
+        for (i = 0; i < 2; i++) {
+            const int a = 2 * i, b = 2 * i + 1;
+            const double i11 = Minv[i][0], i12 = Minv[i][1], i22 = Minv[i][2];
+            Y[a][0] = i11 * G[a][0] + i12 * G[b][0];
+            Y[a][1] = i11 * G[a][1] + i12 * G[b][1];
+            Y[b][0] = i12 * G[a][0] + i22 * G[b][0];
+            Y[b][1] = i12 * G[a][1] + i22 * G[b][1];
+            u0[a] = i11 * F[a] + i12 * F[b];
+            u0[b] = i12 * F[a] + i22 * F[b];
+        }
+        /* gamma, then S mu = gamma - Phi_q u0 with S = Phi_q M^-1 Phi_q^T */
+        r[0] = r[1] = 0.0;
+        for (j = 0; j < 4; j++) {
+            const double w = len[j] * dq[j] * dq[j];
+            r[0] += w * cq[j];
+            r[1] += w * sq[j];
+        }
+        S[0] = S[1] = S[2] = S[3] = 0.0;
+        for (j = 0; j < 4; j++) {
+            S[0] += G[j][0] * Y[j][0];
+            S[1] += G[j][0] * Y[j][1];
+            S[2] += G[j][1] * Y[j][0];
+            S[3] += G[j][1] * Y[j][1];
+            r[0] -= G[j][0] * u0[j];
+            r[1] -= G[j][1] * u0[j];
+        }
+    }
+    if (solve2(S, r, mu) != FB_OK) return FB_ERR_SINGULAR;
+    for (j = 0; j < 4; j++) ddq[j] = u0[j] + Y[j][0] * mu[0] + Y[j][1] * mu[1];
     return FB_OK;
 }
 
@@ -461,17 +547,16 @@ int fb_integrate(const FbParams *p, double q[4], double dq[4], const double tau[
     long s;
     int j, st;
     for (s = 0; s < nsub; s++) {
-        double k1q[4], k1v[4], k2q[4], k2v[4], k3q[4], k3v[4], k4q[4], k4v[4], yq[4], yv[4];
-        if ((st = fb_forward_dynamics(p, q, dq, tau, 1, k1v, NULL)) != FB_OK) return st;
-        for (j = 0; j < 4; j++) { k1q[j] = dq[j]; yq[j] = q[j] + 0.5 * h * k1q[j]; yv[j] = dq[j] + 0.5 * h * k1v[j]; }
-        if ((st = fb_forward_dynamics(p, yq, yv, tau, 1, k2v, NULL)) != FB_OK) return st;
-        for (j = 0; j < 4; j++) { k2q[j] = yv[j]; yq[j] = q[j] + 0.5 * h * k2q[j]; yv[j] = dq[j] + 0.5 * h * k2v[j]; }
-        if ((st = fb_forward_dynamics(p, yq, yv, tau, 1, k3v, NULL)) != FB_OK) return st;
-        for (j = 0; j < 4; j++) { k3q[j] = yv[j]; yq[j] = q[j] + h * k3q[j]; yv[j] = dq[j] + h * k3v[j]; }
-        if ((st = fb_forward_dynamics(p, yq, yv, tau, 1, k4v, NULL)) != FB_OK) return st;
+        double k1v[4], k2v[4], k3v[4], k4v[4], yq[4], yv2[4], yv3[4], yv4[4];
+        if ((st = accel_fast(p, q, dq, tau, k1v)) != FB_OK) return st;
+        for (j = 0; j < 4; j++) { yq[j] = q[j] + 0.5 * h * dq[j]; yv2[j] = dq[j] + 0.5 * h * k1v[j]; }
+        if ((st = accel_fast(p, yq, yv2, tau, k2v)) != FB_OK) return st;
+        for (j = 0; j < 4; j++) { yq[j] = q[j] + 0.5 * h * yv2[j]; yv3[j] = dq[j] + 0.5 * h * k2v[j]; }
+        if ((st = accel_fast(p, yq, yv3, tau, k3v)) != FB_OK) return st;
+        for (j = 0; j < 4; j++) { yq[j] = q[j] + h * yv3[j]; yv4[j] = dq[j] + h * k3v[j]; }
+        if ((st = accel_fast(p, yq, yv4, tau, k4v)) != FB_OK) return st;
         for (j = 0; j < 4; j++) {
-            k4q[j] = yv[j];
-            q[j] += h / 6.0 * (k1q[j] + 2.0 * k2q[j] + 2.0 * k3q[j] + k4q[j]);
+            q[j] += h / 6.0 * (dq[j] + 2.0 * yv2[j] + 2.0 * yv3[j] + yv4[j]);
             dq[j] += h / 6.0 * (k1v[j] + 2.0 * k2v[j] + 2.0 * k3v[j] + k4v[j]);
         }
         if ((st = fb_project(p, q, dq)) != FB_OK) return st;
