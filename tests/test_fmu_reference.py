@@ -73,10 +73,11 @@ def test_frictionless_coast_through_type2_flips_assembly_mode_conserves_energy_a
 
 
 def test_results_do_not_depend_on_communication_step(plant_fmu, run_plant_fn):
-    """1 ms, 0.1 ms and 0.7 ms steps (constant torque, friction on, a coast through Type 2)."""
+    """1 ms, 0.1 ms and 0.7 ms steps (all give 1e-4 s substeps) and 0.25 ms (substeps of 83 us: differs by
+    the RK4 error only), constant torque, friction on, a coast through Type 2."""
     start = _start(v0=V0, tau1=0.01, tau2=-0.005)
     t_end = 0.21  # a multiple of 1, 0.1 and 0.7 ms
-    runs = {H: run_plant_fn(plant_fmu(2, name=f"H{H}"), start, t_end, H) for H in (1e-3, 1e-4, 7e-4)}
+    runs = {H: run_plant_fn(plant_fmu(2, name=f"H{H}"), start, t_end, H) for H in (1e-3, 1e-4, 7e-4, 2.5e-4)}
     ref = runs[1e-3]
     assert np.any(np.diff(np.sign(ref["kappa"])) != 0)
     for H, r in runs.items():
