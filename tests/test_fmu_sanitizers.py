@@ -35,7 +35,8 @@ def _compile(cc: str, sources: list[Path], out: Path, gen_dir: Path | None = Non
         inc += ["-I", str(gen_dir)]
     cmd = [cc, "-std=c99", "-Wall", "-Wextra", "-Werror", *SAN, *inc, *map(str, sources), "-lm", "-o", str(out)]
     res = subprocess.run(cmd, capture_output=True, text=True)
-    if res.returncode != 0 and "sanitize" in res.stderr and "cannot find" in res.stderr:
+    missing_runtime = "cannot find" in res.stderr and any(k in res.stderr for k in ("asan", "ubsan", "sanitize"))
+    if res.returncode != 0 and missing_runtime:
         pytest.skip(f"the sanitizer runtimes are not installed: {res.stderr.strip()[:200]}")
     assert res.returncode == 0, res.stderr
 
