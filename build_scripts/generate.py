@@ -274,8 +274,10 @@ standard deviation encoder.noise_std from a generator seeded by <code>seed</code
 order, a mismatching communication point or a non-positive step return Error and log one sentence that names the
 function, the variable and the value. Errors are always reported through the logger; other categories follow
 SetDebugLogging. Log categories: {", ".join(n for n, _ in LOG_CATEGORIES)}.</p>
-<p>Timing: tau sampled at the start of the communication step and held; outputs are taken at communication
-points. Default experiment: start {de['startTime']:g} s, stop {de['stopTime']:g} s, step {de['stepSize']:g} s.</p>
+<p>Timing (design section 7): the inputs are sampled at the start of a communication step and held over it;
+outputs are the state at communication points (no direct feedthrough). With a Gauss-Seidel master that steps the
+controller first, the torque computed at t_k drives the plant over [t_k, t_k+1); a Jacobi master (libcosim,
+fmpy.ssp) adds one step of delay. Default experiment: start {de['startTime']:g} s, stop {de['stopTime']:g} s, step {de['stepSize']:g} s.</p>
 <h2>Variables</h2>
 <table><tr><th>vr</th><th>name</th><th>type</th><th>causality</th><th>variability</th><th>unit</th><th>start</th>
 <th>range</th><th>description</th></tr>
