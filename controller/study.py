@@ -2,6 +2,8 @@
 
     fivebar study estimators [--json] [--quick] [--jobs N]   law x estimator on the default trajectories
     fivebar study robustness [--json] [--quick]              our estimator under mismatch, delay, payload, offset
+    fivebar study speeds [--json] [--quick]                  slow (0.025 m/s) and fast (0.25 m/s) crossings,
+                                                             planned on the fly (about 40 s of planning)
 
 The runner is pluggable: ``run_rows(rows, controller_factory, plant_factory)`` takes the factories of
 controller.closed_loop, so the same table runs on the Python reference now and on the FMUs later.
@@ -71,6 +73,34 @@ def robustness_rows(quick: bool = False) -> list[Row]:
     return rows
 
 
+# crossing-speed variants of the default A -> B -> A (planner options)
+SPEED_CASES: dict[str, dict[str, Any]] = {
+    "slow 0.025 m/s": {"speed_bounds": (0.015, 0.025), "speed_guess": 0.02, "move_time": 2.5},
+    "fast 0.25 m/s": {"speed_bounds": (0.2, 0.3), "speed_guess": 0.25, "move_time": 0.7},
+}
+
+
+def speed_rows(quick: bool = False, workdir: str | None = None) -> list[Row]:
+    """Paper and classic laws x ours and the paper's DGM on slower and faster planned crossings."""
+    import tempfile
+    from pathlib import Path
+
+    from controller import planner
+    out = Path(workdir or tempfile.mkdtemp(prefix="fivebar-study-"))
+    base = cl.Scenario(h_max=5e-4 if quick else 1e-4, settle_time=0.3 if quick else 0.5)
+    rows = []
+    for i, (cname, opts) in enumerate(SPEED_CASES.items()):
+        tr = planner.plan("dextar_like", planner.DEFAULT_START, planner.DEFAULT_GOAL,
+                          planner.DEFAULT_WORKING_MODES, return_trip=True, **opts)
+        csv, _ = trj.save(tr, out / f"speed_case_{i}.csv")
+        for law in (laws.LAW_PAPER, laws.LAW_CLASSIC):
+            for ename in ("ours-ekf", "paper-dgm"):
+                m, ps = ESTIMATORS[ename]
+                rows.append(Row({"law": laws.LAW_NAMES[law], "estimator": ename, "case": cname},
+                                base.with_(law=law, method=m, pose_source=ps, ref_file=str(csv))))
+    return rows
+
+
 def _run_one(args: tuple[Row, Callable[..., Any], Callable[..., Any]]) -> dict[str, Any]:
     row, cf, pf = args
     r = cl.run(row.scenario, cf, pf)
@@ -110,7 +140,7 @@ def format_table(results: list[dict[str, Any]], keys: tuple[str, ...]) -> str:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("which", choices=("estimators", "robustness"), help="which comparison to run")
+    parser.add_argument("which", choices=("estimators", "robustness", "speeds"), help="which comparison to run")
     parser.add_argument("--json", action="store_true", help="print the rows as JSON")
     parser.add_argument("--quick", action="store_true", help="plant at h_max = 5e-4 s, shorter settling")
     parser.add_argument("--jobs", type=int, default=1, help="parallel runs (processes)")
@@ -119,8 +149,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     if args.which == "estimators":
         rows, keys = estimator_rows(args.quick), ("law", "estimator", "trajectory")
-    else:
+    elif args.which == "robustness":
         rows, keys = robustness_rows(args.quick), ("law", "estimator", "case")
+    else:
+        rows, keys = speed_rows(args.quick), ("law", "estimator", "case")
     results = run_rows(rows, jobs=max(1, args.jobs))
     if args.json:
         print(json.dumps(results, indent=1))
@@ -131,5 +163,5 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-__all__ = ["ESTIMATORS", "Row", "estimator_rows", "robustness_rows", "run_rows", "format_table",
+__all__ = ["ESTIMATORS", "SPEED_CASES", "Row", "estimator_rows", "robustness_rows", "speed_rows", "run_rows", "format_table",
            "add_arguments", "run", "mass_mismatch"]
