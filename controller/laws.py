@@ -17,7 +17,10 @@ then the torque limit: each component clipped to [-tau_max, tau_max] (see ``satu
 Port notes (C99): every formula here is closed-form 2x2 algebra; the SVD of A_r^T that solve_eq9 takes
 with numpy is replaced by the closed-form eigen-decomposition of the symmetric G = A_r^T A_r
 (``_sym2_eig``), and lambda is formed without the SVD's sign-ambiguous factors.
-The only model call is wbd_affine (the shared five-bar core). No iteration, no tolerance-dependent branch
+The only model call is wbd_affine (the shared five-bar core, fb_wbd_affine). The core's fb_solve_eq9 is
+the same mathematics as ``solve_projected`` (agreement ~1e-15 relative), so the C port may call it for the
+paper law and, with w_d scaled by (1 - s), for the multimodel law; the classic law needs the det(A_r)
+guard below (DET_MIN_REL), which fb_idm_eq4 does not have. No iteration, no tolerance-dependent branch
 other than the documented guards.
 """
 
