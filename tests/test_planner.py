@@ -33,7 +33,11 @@ CASES = {
 @pytest.fixture(scope="module", params=sorted(CASES))
 def planned(request):
     start, goal, via, ret, back = CASES[request.param]
-    traj = pl.plan(PSET, start, goal, WM, via=via, return_trip=ret, via_back=back)
+    if request.param == "default_return":
+        traj = pl.default_trajectory()  # the shipped plan (cached: test_trajectory compares it with the file)
+    else:
+        # a shorter search: the properties below hold for any parameters the optimiser tries and accepts
+        traj = pl.plan(PSET, start, goal, WM, via=via, return_trip=ret, via_back=back, max_iter=60)
     for c, s in zip(traj.crossings, (via or []) + (back or [])):
         assert np.allclose(c.x, s, atol=1e-12)  # crosses where asked
     return traj
