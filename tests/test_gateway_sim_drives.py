@@ -133,3 +133,29 @@ def test_odrive_axis_state_machine_rtr_and_error_latch():
         assert d.applied_joint_torque() == pytest.approx(0.5)
     finally:
         gw.close()
+
+
+@pytest.mark.parametrize("proto", ["cia402", "odrive"])
+def test_drives_switch_their_torque_off_when_the_gateway_goes_silent(proto):
+    # a hung or killed gateway sends neither SYNC nor commands: the drives' own guards remove the torque
+    gw = gateway(proto)
+    try:
+        gw.start()
+        for _ in range(50):
+            gw.cycle()
+        if proto == "cia402":
+            assert all(d.state is State.OPERATION_ENABLED for d in gw.world.drives)
+            for d in gw.world.drives:
+                d.target = 100  # the last command before the gateway hung: 0.1 N m
+        assert all(d.applied_joint_torque() != 0.0 for d in gw.world.drives)
+        k = gw.k_abs
+        for j in range(30):  # 30 ms of simulated time with a silent master
+            gw.world.advance_to((k + j) * gw.cfg.period)
+        for d in gw.world.drives:
+            assert d.applied_joint_torque() == 0.0
+            if proto == "cia402":
+                assert d.state is State.FAULT and d.error_code == 0x8130
+            else:
+                assert d.state == odrive.AxisState.IDLE and d.error & d.ERROR_WATCHDOG
+    finally:
+        gw.close()

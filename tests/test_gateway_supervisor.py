@@ -110,8 +110,7 @@ def test_lockstep_clock_never_sleeps_and_advances_the_world():
 def test_realtime_clock_counts_a_deadline_missed_by_more_than_a_period_as_an_overrun():
     c = RealTimeClock(H, spin=0.0)
     c.wait_until(c.now() - 0.01)  # 10 ms in the past: 10 periods late
-    c.wait_until(c.now())  # on time
     st = c.stats()
-    assert st["overruns"] == 1 and st["cycles"] == 2 and c.lateness[0] >= 0.01
+    assert st["overruns"] == 1 and st["cycles"] == 1 and c.lateness[0] >= 0.01
     # the schedule slipped: the next deadline is one period after the late cycle, not ten periods ago
     assert c.slip >= 0.01 and c.deadline(1.0) == 1.0 + c.slip

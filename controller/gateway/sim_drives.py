@@ -127,7 +127,9 @@ class _LockStepNmtSlave(NmtSlave):
 
 
 class SimCia402Drive:
-    """A CiA 402 servo drive in cyclic synchronous torque, as a canopen.LocalNode on its own virtual bus."""
+    """A CiA 402 servo drive in cyclic synchronous torque, as a canopen.LocalNode on the virtual bus."""
+
+    SYNC_WATCHDOG_CYCLES = 10  # no SYNC for this many cycles in Operation Enabled: fault (torque off)
 
     def __init__(self, axis: Axis, index: int, cfg: GatewayConfig, world: "SimWorld", faults: _Faults) -> None:
         self.axis, self.index, self.cfg, self.world, self.faults = axis, index, cfg, world, faults
@@ -165,6 +167,7 @@ class SimCia402Drive:
         self.hb_ms = 0
         self.next_hb: float | None = None
         self.sync_rpdo: list[tuple[int, bytes]] = []
+        self.last_sync: int | None = None
         self._pdo_cache: dict | None = None
         self.frozen: tuple[int, int] | None = None
         self.silent_hb = False
@@ -306,6 +309,7 @@ class SimCia402Drive:
         self.network.notify(msg.arbitration_id, msg.data, msg.timestamp)
 
     def _on_sync(self, can_id: int, data: bytearray, ts: float) -> None:
+        self.last_sync = self.world.tick()
         if self.node.nmt._state != 5:
             return
         pdos = self._pdos()
@@ -313,9 +317,7 @@ class SimCia402Drive:
             self._apply_rpdo(pdos["rpdo"][cob][1], data_)
         self.sync_rpdo = []
         # automatic transitions: fault reaction done (14), quick stop done (12, option codes 1-3)
-        if self.state is State.FAULT_REACTION_ACTIVE:
-            self.state = State.FAULT
-        elif self.state is State.QUICK_STOP_ACTIVE:
+        if self.state is State.QUICK_STOP_ACTIVE:
             if self.qso <= 3:
                 self.state = State.SWITCH_ON_DISABLED
         t = self.world.plant_time
@@ -337,6 +339,8 @@ class SimCia402Drive:
         t = self.world.plant_time
         f = self.faults
         nid = self.axis.node_id
+        if self.state is State.FAULT_REACTION_ACTIVE:  # transition 14: the fault reaction has finished
+            self.state = State.FAULT
         if f.once("drive_fault", t):
             self.state = State.FAULT_REACTION_ACTIVE
             self.error_code = 0x2310  # continuous over-current
@@ -346,6 +350,12 @@ class SimCia402Drive:
         if f.once("reboot", t):
             self._boot()
             return
+        # the drive's own guard: SYNC lost while it produces torque (a hung or dead master) -> fault reaction
+        if (self.state is State.OPERATION_ENABLED and self.last_sync is not None
+                and self.world.tick() - self.last_sync > self.SYNC_WATCHDOG_CYCLES):
+            self.state = State.FAULT_REACTION_ACTIVE
+            self.error_code = 0x8130  # life guard / heartbeat error (communication lost)
+            self.node.emcy.send(0x8130, 0x11)
         if f.active("heartbeat_loss", t):
             self.silent_hb = True
         if self.next_hb is not None and self.world.tick() >= self.next_hb:
@@ -360,6 +370,8 @@ class SimOdrive:
     HEARTBEAT_PERIOD = 0.1  # s (heartbeat_msg_rate_ms = 100, the firmware default)
     ERROR_DRV_FAULT = 0x20  # ODriveError.DRV_FAULT (0.6)
     ERROR_ESTOP = 0x4000  # AxisError ESTOP_REQUESTED
+    ERROR_WATCHDOG = 0x800  # AxisError WATCHDOG_TIMER_EXPIRED
+    WATCHDOG_TIMEOUT = 0.01  # s: axis.config.watchdog_timeout, fed by every command frame to the axis
 
     def __init__(self, axis: Axis, index: int, cfg: GatewayConfig, world: "SimWorld", faults: _Faults) -> None:
         self.axis, self.index, self.cfg, self.world, self.faults = axis, index, cfg, world, faults
@@ -375,6 +387,7 @@ class SimOdrive:
         self.input_torque = 0.0
         self.next_hb: float | None = None
         self.silent_until = -1.0
+        self.last_fed: int | None = None
 
     def _send(self, msg: can.Message) -> None:
         msg.timestamp = self.world.t_abs
@@ -399,6 +412,7 @@ class SimOdrive:
                 self._send(odrive.error_frame(nid, self.error, self.error))
             return
         d = bytes(msg.data)
+        self.last_fed = self.world.tick()
         if cmd == odrive.Cmd.SET_INPUT_TORQUE and len(d) == 4:
             self.input_torque = max(-self.axis.tau_max, min(self.axis.tau_max, odrive.decode_f32(d)))
         elif cmd == odrive.Cmd.SET_AXIS_STATE and len(d) >= 4:
@@ -447,6 +461,10 @@ class SimOdrive:
             self.state = odrive.AxisState.IDLE
         if f.once("reboot", t):
             self._reboot()
+        if (self.state == odrive.AxisState.CLOSED_LOOP_CONTROL and self.last_fed is not None
+                and (self.world.tick() - self.last_fed) * self.world.H > self.WATCHDOG_TIMEOUT + 1e-9):
+            self.error |= self.ERROR_WATCHDOG  # the master went quiet: disarm
+            self.state = odrive.AxisState.IDLE
         if t_abs < self.silent_until:
             return
         if self.next_hb is None:
