@@ -1,7 +1,9 @@
 """The claims of issue 5 on the shipped default A -> B -> A trajectory, pure-Python closed loop.
 
 dextar_like, matched model, 2^17 counts/rev, controller at 1 kHz, plant RK4 at h_max = 1e-4 s, Gauss-Seidel.
-Each run simulates the 4.3 s trajectory plus 0.5 s of settling (about 3 s of wall time).
+Each run simulates the 4.3 s trajectory plus 0.5 s of settling (about 3 s of wall time). The perturbed
+runs (mass mismatch, delay, payload, offset) use h_max = 5e-4 s to save time; `fivebar study robustness`
+shows the same verdicts at 1e-4 s.
 """
 
 from __future__ import annotations
@@ -66,15 +68,15 @@ def test_paper_dgm_estimator_at_2_17_counts_errs_along_t_s_and_breaks_under_mass
     # with every mass 10 % off in the controller it ends in the wrong assembly mode, ~0.1 m off;
     # ours crosses the same run
     mm = study.mass_mismatch(1.1)
-    bad = run(law=0, method=0, mismatch=mm).metrics
+    bad = run(law=0, method=0, mismatch=mm, h_max=5e-4).metrics
     assert not bad["crossed"] and bad["actual_modes"] != bad["planned_modes"] and bad["final_error_mm"] > 10
-    good = run(law=0, method=1, mismatch=mm).metrics
+    good = run(law=0, method=1, mismatch=mm, h_max=5e-4).metrics
     assert good["crossed"]
 
 
 def test_our_estimator_crosses_with_mismatch_delay_payload_and_offset_together():
     m = run(law=0, method=1, mismatch=study.mass_mismatch(1.1), delay=1, payload=0.05,
-            init_offset=(1e-3, 0.0)).metrics
+            init_offset=(1e-3, 0.0), h_max=5e-4).metrics
     assert m["crossed"] and m["final_error_mm"] < 0.1 and m["peak_est_error_mm"] < 0.38
 
 
