@@ -8,8 +8,9 @@ The C port mirrors ``PythonController.do_step`` line by line. One step, at commu
      or (est.pose_source = 1) a pose out of the legs' reach -> status 2. Fault: tau = 0, status latched, logged.
   2. reference: ref.source = 0 -> ReferencePlayer.sample(t) (linear interpolation, last row held);
      ref.source = 1 -> the *_ref inputs.
-  3. first step only: working modes and assembly mode (see "Initialization"), estimator.initialize;
-     otherwise estimator.update(measurements at t) (controller.estimators; its fault codes 2/3/4 latch).
+  3. first step only: working modes and assembly mode (see "Initialization"), the start check (status 6,
+     not latched: retried next step), estimator.initialize; otherwise estimator.update(measurements at t)
+     (controller.estimators; its fault codes 2/3/4 latch).
   4. consistent estimated state: qa = IGM(x_est), qa' = J_inv(x_est) v_est (State.from_pose).
   5. outer loop: e = x_d - x_est, u = x_d'' + Kd (x_d' - v_est) + Kp e + Ki xi.
   6. law ctrl.law (controller.laws): w_b = Wb u + wb0, w_u = Wd u + wd0 (wbd_affine, eq. 10 + 12), then
@@ -30,9 +31,22 @@ is ``init.assembly_mode`` when +-1; 0 (default) takes the DGM branch nearest the
 rest (both DGM branches fit q): the default assumes the robot starts in the plan's mode near the plan's
 start; set init.assembly_mode otherwise. Every decision is logged. v_est starts at the reference velocity.
 
+Start check (status 6): a master may step the controller before any plant output reached it (FMPy's
+``fmpy.ssp.simulate_ssp`` starts every connector at 0.0 and exchanges nothing before the first step), so the
+first measurement can be q = (0, 0): valid-looking but wrong. At the initialization step the initial pose
+(the DGM branch nearest the reference pose, whatever init.assembly_mode says, or x_meas for
+est.pose_source = 1) must lie within ``est.init_tol`` (default 5 mm) of the reference pose x_d(t) of that step.
+Otherwise: zero torque, status 6 ("waiting for a measurement consistent with the reference start"), logged once,
+NOT latched; nothing is initialized (no estimator, no integral) and the whole initialization (working modes,
+assembly mode, check) is retried at the next step. A DGM that fails at that step is status 3 as before.
+
 Status codes: 0 ok; 1 non-finite measurement; 2 out-of-range measurement; 3 no consistent assembly (the DGM
-circles miss); 4 estimator divergence (EKF innovation or estimate out of the workspace); 5 non-finite torque.
-Every fault gives zero torque, is logged once and latches until ``reset()``.
+circles miss); 4 estimator divergence (EKF innovation or estimate out of the workspace); 5 non-finite torque;
+6 waiting for a measurement consistent with the reference start (see "Start check"; not latched).
+Faults 1-5 give zero torque, are logged once and latch until ``reset()``.
+
+``ref.file`` empty means the shipped default trajectory (data/default_crossing.csv; in the FMU the copy in its
+resources/).
 
 Parameter errors (negative gain, unknown law, ...) raise ControllerError at ``initialize()`` naming the
 parameter and value, like the FMU's fmi2ExitInitializationMode.
@@ -61,8 +75,10 @@ STATUS_OUT_OF_RANGE = 2
 STATUS_NO_ASSEMBLY = 3
 STATUS_DIVERGED = 4
 STATUS_BAD_TORQUE = 5
+STATUS_WAITING = 6  # not a fault: not latched (see "Start check")
 STATUS_TEXT = {0: "ok", 1: "non-finite measurement", 2: "out-of-range measurement",
-               3: "no consistent assembly (DGM circles miss)", 4: "estimator divergence", 5: "non-finite torque"}
+               3: "no consistent assembly (DGM circles miss)", 4: "estimator divergence", 5: "non-finite torque",
+               6: "waiting for a measurement consistent with the reference start"}
 
 Q_MAX = 4.0 * math.pi  # rad: an encoder reading beyond two turns is not a five-bar's
 DQ_MAX = 1.0e3  # rad/s
@@ -89,6 +105,7 @@ CONTROL_DEFAULTS: dict[str, float | str] = {
     "est.fc": 50.0,  # Hz, cutoff of the finite-difference velocity filter (est.method 0)
     "est.eps": 0.05,  # |kappa| band of the paper's DGM precaution (branch nearest the predicted pose)
     "est.hysteresis": 0.01,  # |kappa| hysteresis of the logged assembly-mode decision
+    "est.init_tol": 5e-3,  # m, start check: initial pose within this of the reference pose (else status 6)
     "encoder.counts_per_rev": 131072.0,  # same name as the plant; 0 = ideal
     "encoder.noise_std": 0.0,  # rad
     "ref.source": 0,  # 0 trajectory table, 1 reference inputs
@@ -184,6 +201,8 @@ class PythonController:
                   "est.hysteresis", "encoder.counts_per_rev", "encoder.noise_std", "ctrl.eps_sing"):
             if num[k] < 0:
                 raise ControllerError(f"{k} = {num[k]:g} must be >= 0")
+        if not num["est.init_tol"] > 0:
+            raise ControllerError(f"est.init_tol = {num['est.init_tol']:g} must be > 0")
         if not num["ctrl.tau_max"] > 0:
             raise ControllerError(f"ctrl.tau_max = {num['ctrl.tau_max']:g} must be > 0")
         if not num["ctrl.eps_sing"] < 1:
@@ -198,13 +217,15 @@ class PythonController:
                 raise ControllerError(f"{k} = {P[k]} must be one of {', '.join(map(str, allowed))}")
         self.num = num
         self.law = int(P["ctrl.law"])
-        self.player = ReferencePlayer(str(P["ref.file"])) if P["ref.source"] == 0 else None
+        ref_file = str(P["ref.file"]) or DEFAULT_REF_FILE
+        self.player = ReferencePlayer(ref_file) if P["ref.source"] == 0 else None
         self.reset()
 
     def reset(self) -> None:
         """Back to the state after initialize(): the next do_step re-initializes the estimator."""
         self.status = STATUS_OK
         self.started = False
+        self.waiting_logged = False
         self.xi = np.zeros(2)
         self.estimator: est.PoseEstimator | None = None
         self.initialized = True
@@ -242,7 +263,7 @@ class PythonController:
         if side and tuple(int(w) for w in side) != tuple(int(w) for w in wm):
             self.log(f"t = {t:.4f} s: warning: working modes {tuple(wm)} differ from the sidecar's {tuple(side)}")
         self.wm = (int(wm[0]), int(wm[1]))
-        self.log(f"t = {t:.4f} s: working modes {self.wm} ({why})")
+        why_wm = why
         mode = int(P["init.assembly_mode"])
         if mode == 0:
             if P["est.pose_source"] == 1:
@@ -259,6 +280,27 @@ class PythonController:
                 why = "DGM branch nearest the first reference pose"
         else:
             why = "from init.assembly_mode"
+        # start check (status 6, not latched): the initial pose must be near the reference pose
+        x0 = None
+        if P["est.pose_source"] == 1:
+            x0 = np.array(meas.x_ext, dtype=float)
+        else:
+            best_d = math.inf
+            for m in (1, -1):  # the DGM branch nearest the reference pose, whatever init.assembly_mode says
+                try:
+                    xm = kin.dgm(p, meas.q, m).x
+                except kin.KinematicsError:
+                    continue  # no branch at all: the estimator's initialize reports status 3
+                dm = float(np.sum((xm - x_d) ** 2))
+                if dm < best_d:
+                    best_d, x0 = dm, xm
+        if x0 is not None:
+            dist = math.hypot(x0[0] - x_d[0], x0[1] - x_d[1])
+            if dist > self.num["est.init_tol"]:
+                return est.Estimate(x0, np.zeros(2), 0.0, mode, STATUS_WAITING,
+                                    f"initial pose ({x0[0]:g}, {x0[1]:g}) is {dist:g} m from the reference pose "
+                                    f"({x_d[0]:g}, {x_d[1]:g}) (est.init_tol = {self.num['est.init_tol']:g} m)")
+        self.log(f"t = {t:.4f} s: working modes {self.wm} ({why_wm})")
         self.log(f"t = {t:.4f} s: initial assembly mode {mode:+d} ({why})")
         n = self.num
         self.estimator = est.make_estimator(int(P["est.method"]), int(P["est.pose_source"]), p, self.wm, n,
@@ -274,6 +316,14 @@ class PythonController:
         self.status = code
         self._out.update(tau1=0.0, tau2=0.0, status=float(code), saturated=0.0, projecting=0.0)
         return code
+
+    def _wait(self, t: float, msg: str) -> int:
+        # status 6: zero torque, logged once, not latched (the initialization is retried next step)
+        if not self.waiting_logged:
+            self.log(f"t = {t:.4f} s: status 6 ({STATUS_TEXT[6]}): {msg}; torque set to zero, retrying each step")
+            self.waiting_logged = True
+        self._out.update(tau1=0.0, tau2=0.0, status=float(STATUS_WAITING), saturated=0.0, projecting=0.0)
+        return STATUS_WAITING
 
     def _check_inputs(self, t: float) -> tuple[int, str]:
         i = self.inputs
@@ -313,6 +363,8 @@ class PythonController:
                                np.array([i["x_meas"], i["y_meas"]]))
         x_d, v_d, a_d = self._reference(t)
         e_hat = self._start(t, meas, x_d, v_d) if not self.started else self.estimator.update(t, meas)
+        if e_hat.status == STATUS_WAITING:
+            return self._wait(t, e_hat.message)
         if e_hat.status:
             return self._fault(t, e_hat.status, e_hat.message)
         n, p = self.num, self.model
@@ -343,7 +395,7 @@ class PythonController:
 
 __all__ = ["PythonController", "ControllerError", "replay", "INPUTS", "OUTPUTS", "CONTROL_DEFAULTS", "STATUS_TEXT",
            "STATUS_OK", "STATUS_NONFINITE", "STATUS_OUT_OF_RANGE", "STATUS_NO_ASSEMBLY", "STATUS_DIVERGED",
-           "STATUS_BAD_TORQUE"]
+           "STATUS_BAD_TORQUE", "STATUS_WAITING"]
 
 
 def replay(params: Mapping[str, float | str], t: Vec, inputs: Mapping[str, Vec], H: float) -> dict[str, Vec]:
