@@ -164,3 +164,14 @@ def test_replay_of_a_logged_closed_loop_reproduces_its_torques_exactly():
     out = pc.replay({"ctrl.law": 0, "est.method": 1}, S["t"], inp, 1e-3)
     assert np.array_equal(out["tau1"], S["tau1"]) and np.array_equal(out["tau2"], S["tau2"])
     assert np.array_equal(out["x_est"], S["x_est"])
+
+
+def test_a_first_sample_far_from_the_reference_start_waits_without_latching():
+    c = _controller()
+    good = _start_inputs(c)
+    c.set_inputs(**{**good, "q11_meas": 0.0, "q21_meas": 0.0})  # a master that exchanged nothing yet
+    assert c.do_step(0.0, 1e-3) == pc.STATUS_WAITING
+    assert c.outputs()["tau1"] == 0.0 and c.outputs()["tau2"] == 0.0
+    c.set_inputs(**good)
+    assert c.do_step(1e-3, 1e-3) == pc.STATUS_OK
+    assert c.outputs()["assembly_mode_est"] == 1
