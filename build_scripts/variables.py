@@ -33,6 +33,7 @@ UNITS: dict[str, dict[str, int]] = {
     "N.m": {"kg": 1, "m": 2, "s": -2},
     "N.m.s/rad": {"kg": 1, "m": 2, "s": -1, "rad": -1},
     "J": {"kg": 1, "m": 2, "s": -2},
+    "N": {"kg": 1, "m": 1, "s": -2},
 }
 
 
@@ -185,6 +186,109 @@ def plant_variables(pset: ParameterSet) -> list[Var]:
     return v
 
 
+# ---------------------------------------------------------------------------------------------- FiveBarController
+
+# Trajectories shipped in the controller FMU's resources/ (ref.file = "" plays the first).
+CONTROLLER_RESOURCES = ("controller/data/default_crossing.csv", "controller/data/default_crossing.json",
+                        "controller/data/default_crossing_wd.csv", "controller/data/default_crossing_wd.json")
+
+
+def controller_variables(pset: ParameterSet) -> list[Var]:
+    """FiveBarController (design section 6): the model parameters, the controller's, inputs and outputs.
+
+    Start values of the controller parameters: controller.python_controller.CONTROL_DEFAULTS, overridden by the
+    data file's [sensors] and [control] (exactly as the Python reference builds its defaults).
+    """
+    from controller.python_controller import CONTROL_DEFAULTS
+
+    d = dict(CONTROL_DEFAULTS)
+    for k, val in {**pset.sensors, **pset.control}.items():
+        if k in d:
+            d[k] = val
+    F, I, B, S = "Float64", "Int32", "Boolean", "String"
+    par = "parameter"
+
+    def pf(name, desc, unit=None, **rng):
+        return Var(name, F, par, "fixed", desc, unit, float(d[name]), **rng)
+
+    def pi(name, desc, lo, hi):
+        return Var(name, I, par, "fixed", desc, None, int(d[name]), min=lo, max=hi)
+
+    v = [Var("time", F, "independent", "continuous", "simulation time", "s")]
+    v += model_parameters(pset)
+    v += [
+        pi("ctrl.law", "control law: 0 the paper's (eq. 9 with the projection of w_u into Im(A_r^T)), "
+           "1 classic (eq. 4 everywhere), 2 multimodel (w_d = 0 near the singularity)", 0, 2),
+        pf("ctrl.Kp", "outer-loop position gain of u = x_d'' + Kd e' + Kp e + Ki int e", None, min=0.0),
+        pf("ctrl.Kd", "outer-loop velocity gain", None, min=0.0),
+        pf("ctrl.Ki", "outer-loop integral gain (anti-windup: not integrated while saturated or along t_s)", None,
+           min=0.0),
+        pf("ctrl.tau_max", "torque limit of each actuator; each component is clipped to +-tau_max", "N.m",
+           min=0.0, min_exclusive=True),
+        pf("ctrl.eps_sing", "singular band in |kappa|: projection weight 1 below eps/2, C1 blend to 0 at eps "
+           "(must be < 1)", None, min=0.0),
+        pi("est.method", "pose estimator: 0 the paper's DGM (branch continuity, filtered finite differences), "
+           "1 ours (EKF on (x, x') with the model's forward dynamics)", 0, 1),
+        pi("est.pose_source", "pose measurement: 0 the encoders (q11_meas, q21_meas), 1 the external pose "
+           "(x_meas, y_meas)", 0, 1),
+        pf("est.accel_std", "EKF process noise: white acceleration error (model error, friction, payload)", "m/s2",
+           min=0.0),
+        pf("est.pose_std", "EKF measurement noise of the external pose (est.pose_source = 1)", "m", min=0.0),
+        pf("est.fc", "cutoff of the finite-difference velocity filter (est.method = 0)", None, min=0.0),
+        pf("est.eps", "|kappa| band of the paper's DGM precaution (branch nearest the predicted pose)", None,
+           min=0.0),
+        pf("est.hysteresis", "|kappa| hysteresis of the assembly-mode decision assembly_mode_est", None, min=0.0),
+        pf("est.init_tol", "start check: the initial pose must be within this of the reference pose, else zero "
+           "torque and status 6 (retried every step)", "m", min=0.0, min_exclusive=True),
+        Var("encoder.counts_per_rev", I, par, "fixed",
+            "encoder resolution the estimator assumes (same name as the plant's); 0 = ideal", None,
+            int(d["encoder.counts_per_rev"]), min=0),
+        pf("encoder.noise_std", "encoder noise the estimator assumes (same name as the plant's)", "rad", min=0.0),
+        pi("ref.source", "reference: 0 the trajectory table ref.file, 1 the inputs x_ref ... ay_ref", 0, 1),
+        Var("ref.file", S, par, "fixed",
+            "trajectory CSV (t,x,y,vx,vy,ax,ay on a uniform grid); empty = the default shipped in resources/; "
+            "a relative path is looked up in resources/ first, then in the working directory", None, ""),
+        pi("init.working_mode1", "working mode of leg 1 (+1, -1) or 0: the pair whose IGM of the first reference "
+           "pose is nearest the encoders", -1, 1),
+        pi("init.working_mode2", "working mode of leg 2 (+1, -1) or 0: chosen with init.working_mode1", -1, 1),
+        pi("init.assembly_mode", "initial assembly mode (+1, -1) or 0: the DGM branch nearest the first reference "
+           "pose (est.pose_source = 0), sign(kappa(x_meas)) (est.pose_source = 1)", -1, 1),
+    ]
+    for name, desc, unit in (("q11_meas", "encoder reading of q11", "rad"), ("q21_meas", "encoder reading of q21", "rad"),
+                             ("dq11_meas", "rate of q11 (not used by the estimators; range-checked)", "rad/s"),
+                             ("dq21_meas", "rate of q21 (not used by the estimators; range-checked)", "rad/s"),
+                             ("x_meas", "external end-effector pose x (est.pose_source = 1)", "m"),
+                             ("y_meas", "external end-effector pose y (est.pose_source = 1)", "m"),
+                             ("x_ref", "reference x (ref.source = 1)", "m"), ("y_ref", "reference y (ref.source = 1)", "m"),
+                             ("vx_ref", "reference velocity x (ref.source = 1)", "m/s"),
+                             ("vy_ref", "reference velocity y (ref.source = 1)", "m/s"),
+                             ("ax_ref", "reference acceleration x (ref.source = 1)", "m/s2"),
+                             ("ay_ref", "reference acceleration y (ref.source = 1)", "m/s2")):
+        v.append(Var(name, F, "input", "continuous", f"{desc}, sampled at the start of the step", unit, 0.0))
+    out = "output"
+    v += [
+        Var("tau1", F, out, "discrete", "torque command on q11, held over [t, t + H) (after the limit)", "N.m"),
+        Var("tau2", F, out, "discrete", "torque command on q21, held over [t, t + H) (after the limit)", "N.m"),
+        Var("x_est", F, out, "discrete", "estimated end-effector position x at t", "m"),
+        Var("y_est", F, out, "discrete", "estimated end-effector position y at t", "m"),
+        Var("vx_est", F, out, "discrete", "estimated end-effector velocity x at t", "m/s"),
+        Var("vy_est", F, out, "discrete", "estimated end-effector velocity y at t", "m/s"),
+        Var("x_des", F, out, "discrete", "reference position x at t", "m"),
+        Var("y_des", F, out, "discrete", "reference position y at t", "m"),
+        Var("err", F, out, "discrete", "|x_des - x_est| at t", "m"),
+        Var("kappa_est", F, out, "discrete", "kappa = det(A_r)/(l1d l2d) at the estimated pose"),
+        Var("assembly_mode_est", I, out, "discrete", "estimated assembly mode (+1, -1)"),
+        Var("criterion", F, out, "discrete", "t_s^T w_u before the projection (eq. 5): must vanish at kappa = 0",
+            "N"),
+        Var("projecting", B, out, "discrete", "the projection weight s(kappa_est) is > 0 (inside the band)"),
+        Var("saturated", B, out, "discrete", "a torque component was clipped to +-ctrl.tau_max"),
+        Var("status", I, out, "discrete", "0 ok; faults (zero torque, latched until reset): 1 non-finite "
+            "measurement, 2 out-of-range measurement, 3 no consistent assembly, 4 estimator divergence, "
+            "5 non-finite torque; 6 waiting for a measurement consistent with the reference start (not latched)"),
+    ]
+    return v
+
+
 FMUS: dict[str, FmuSpec] = {
     "FiveBarPlant": FmuSpec(
         "FiveBarPlant",
@@ -193,6 +297,17 @@ FMUS: dict[str, FmuSpec] = {
         plant_variables,
         {"startTime": 0.0, "stopTime": 1.0, "stepSize": 1e-3},
     ),
+    "FiveBarController": FmuSpec(
+        "FiveBarController",
+        "Cartesian computed-torque controller of the five-bar through Type 2 singularities (Six et al. 2016): "
+        "pose estimator, control law, trajectory player",
+        "controller/controller_model.c",
+        controller_variables,
+        {"startTime": 0.0, "stopTime": 4.8, "stepSize": 1e-3},
+        extra_sources=("controller/reference.c", "controller/estimators.c", "controller/laws.c"),
+        extra_headers=("controller/reference.h", "controller/estimators.h", "controller/laws.h"),
+        resources=CONTROLLER_RESOURCES,
+    ),
 }
 
-__all__ = ["Var", "FmuSpec", "FMUS", "UNITS", "model_parameters", "plant_variables"]
+__all__ = ["Var", "FmuSpec", "FMUS", "UNITS", "model_parameters", "plant_variables", "controller_variables"]

@@ -254,8 +254,9 @@ class PythonController:
                 dist = abs(est._wrap(qa[0] - meas.q[0])) + abs(est._wrap(qa[1] - meas.q[1]))
                 if best is None or dist < best[0]:
                     best = (dist, cand)
-            if best is None:
-                raise ControllerError(f"initialization: reference pose ({x_d[0]:g}, {x_d[1]:g}) is out of reach")
+            if best is None:  # a fault like any other at run time (the C port cannot raise)
+                return est.Estimate(np.zeros(2), np.zeros(2), 0.0, 0, STATUS_OUT_OF_RANGE,
+                                    f"reference pose ({x_d[0]:g}, {x_d[1]:g}) is out of reach in every working mode")
             wm, why = best[1], "IGM of the first reference pose nearest the encoders"
         else:
             why = "from init.working_mode1/2"

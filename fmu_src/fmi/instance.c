@@ -53,9 +53,14 @@ FmuInstance *fmu_instance_new(int fmi_version, const char *name, FmuCallocFn all
     return inst;
 }
 
+void *fmu_calloc(const FmuInstance *inst, size_t n, size_t size) { return inst_calloc(inst, n, size); }
+
+void fmu_free(const FmuInstance *inst, void *p) { inst_free(inst, p); }
+
 void fmu_instance_free(FmuInstance *inst)
 {
     if (!inst) return;
+    if (inst->model) model_free_data(inst);
     inst->magic = 0;
     inst_free(inst, inst->name);
     inst_free(inst, inst->message);
@@ -524,7 +529,7 @@ FmuStatus fmu_set_state(FmuInstance *inst, const FmuSavedState *s)
     inst->stop_time = s->h.stop_time;
     inst->last_successful_time = s->h.last_successful_time;
     memcpy(inst->model, s->model, model_state_size());
-    return FMU_OK;
+    return model_state_restored(inst);
 }
 
 FmuStatus fmu_free_state(FmuInstance *inst, FmuSavedState **state)

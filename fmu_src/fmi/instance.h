@@ -72,12 +72,16 @@ struct FmuInstance {
     char *resource_dir;
     /* the model */
     ModelState *model;
+    void *model_data; /* owned by the model (model_free_data), not part of FMU states */
 };
 
 /* Create with all buffers; NULL when memory runs out. alloc/free_fn may be NULL (calloc/free). */
 FmuInstance *fmu_instance_new(int fmi_version, const char *name, FmuCallocFn alloc, FmuFreeFn free_fn,
                               FmuEmitFn emit, FmuGenericFn logger, void *environment, int logging_on);
 void fmu_instance_free(FmuInstance *inst);
+/* The importer's allocator when it gave one (as a pair), else calloc/free. */
+void *fmu_calloc(const FmuInstance *inst, size_t n, size_t size);
+void fmu_free(const FmuInstance *inst, void *p);
 /* Record the resources location: FMI 3 passes a path, FMI 2 a file:// URI (decoded here). Returns 0 when out
  * of memory. */
 int fmu_set_resource_location(FmuInstance *inst, const char *location, int is_uri);

@@ -38,5 +38,12 @@ FmuStatus model_enter_initialization(struct FmuInstance *inst);
 FmuStatus model_exit_initialization(struct FmuInstance *inst);
 /* Advance from t to t + h. On failure return FMU_DISCARD (state left at t) or FMU_ERROR. */
 FmuStatus model_do_step(struct FmuInstance *inst, double t, double h);
+/* Data a model allocates outside its ModelState (e.g. a table read at exitInitializationMode): the model keeps
+ * it in inst->model_data (allocate with fmu_calloc, never in doStep) and frees it here; called when the
+ * instance is freed. It is not part of FMU states. */
+void model_free_data(struct FmuInstance *inst);
+/* Called after an FMU state was copied into inst->model (fmi2SetFMUstate / fmi3SetFMUState), so a model can
+ * rebuild its model_data from the restored parameters (e.g. in a fresh instance). */
+FmuStatus model_state_restored(struct FmuInstance *inst);
 
 #endif /* FMU_MODEL_H */

@@ -296,6 +296,15 @@ FmuStatus model_get_string(FmuInstance *inst, const FmuVariable *v, const char *
 
 /* ------------------------------------------------------------------ stepping */
 
+/* The plant keeps everything in its ModelState. */
+void model_free_data(FmuInstance *inst) { (void)inst; }
+
+FmuStatus model_state_restored(FmuInstance *inst)
+{
+    (void)inst;
+    return FMU_OK;
+}
+
 FmuStatus model_do_step(FmuInstance *inst, double t, double h)
 {
     ModelState *s = inst->model;

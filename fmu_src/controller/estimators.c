@@ -1,0 +1,371 @@
+/* estimators.c - the paper's DGM estimator and our EKF, a line-by-line port of controller/estimators.py.
+ * Layer: model (FiveBarController). */
+#include <stddef.h>
+
+#include "controller/estimators.h"
+
+#include <math.h>
+#include <stdio.h>
+#include <string.h>
+
+#define PI 3.14159265358979323846264338327950288
+#define TWO_PI 6.283185307179586476925286766559
+
+double ctrl_wrap(double a) { return a - TWO_PI * floor((a + PI) / TWO_PI); }
+
+static void set_est(CtrlEstimate *o, const double x[2], const double v[2], double kappa, int mode, int status)
+{
+    o->x[0] = x[0]; o->x[1] = x[1];
+    o->v[0] = v[0]; o->v[1] = v[1];
+    o->kappa = kappa;
+    o->assembly_mode = mode;
+    o->status = status;
+    if (status == CTRL_STATUS_OK) o->message[0] = '\0';
+}
+
+/* (qa, kappa) of pose x in working modes wm (estimators.pose_kappa): IGM then det(A_r)/(l1d l2d). */
+static int pose_kappa(const FbParams *p, const double x[2], const int32_t wm32[2], double *kappa)
+{
+    const int wm[2] = {wm32[0], wm32[1]};
+    double qa[2];
+    int leg;
+    const int st = fb_igm(p, x, wm, qa, &leg);
+    if (st != FB_OK) return st;
+    *kappa = fb_kappa(p, qa, x);
+    return FB_OK;
+}
+
+int ctrl_joints_inconsistent(const FbParams *p, const double q[2], char *msg, size_t size)
+{
+    double e1[2], e2[2], e, miss, m1, m2;
+    const double l1 = p->leg[0].ld, l2 = p->leg[1].ld, lmin = l1 < l2 ? l1 : l2;
+    fb_elbows(p, q, e1, e2);
+    e = hypot(e2[0] - e1[0], e2[1] - e1[1]);
+    if (e < FB_DEGENERATE_TOL * lmin) {
+        snprintf(msg, size, "q = (%g, %g): the elbows coincide", q[0], q[1]);
+        return 1;
+    }
+    m1 = e - (l1 + l2);
+    m2 = fabs(l1 - l2) - e;
+    miss = m1 > m2 ? m1 : m2;
+    if (miss > FB_DGM_CLAMP_TOL * lmin) {
+        snprintf(msg, size, "q = (%g, %g) puts the elbows %g m apart: the distal links (%g, %g m) cannot meet", q[0],
+                 q[1], e, l1, l2);
+        return 1;
+    }
+    return 0;
+}
+
+void ctrl_est_configure(CtrlEstimator *e, int method, int pose_source, const int wm[2], double eps, double fc,
+                        double hysteresis, double counts_per_rev, double noise_std, double accel_std,
+                        double pose_std)
+{
+    memset(e, 0, sizeof *e);
+    e->method = method;
+    e->use_external = pose_source == 1;
+    e->wm[0] = wm[0];
+    e->wm[1] = wm[1];
+    e->hysteresis = hysteresis;
+    e->eps = eps;
+    e->fc = fc;
+    e->accel_std = accel_std;
+    if (e->use_external) {
+        const double ps = pose_std > 1e-9 ? pose_std : 1e-9;
+        e->R = ps * ps;
+    } else {
+        const double D = counts_per_rev > 0.0 ? TWO_PI / counts_per_rev : 0.0;
+        /* quantisation (uniform, D^2/12) + noise; a floor keeps S invertible when ideal */
+        e->R = D * D / 12.0 + noise_std * noise_std + 1e-18;
+    }
+}
+
+/* Assembly-mode decision: sign(kappa_est), changed only once |kappa_est| > hysteresis; logged. */
+static int decide_mode(CtrlEstimator *e, double t, double kappa, CtrlEstLogFn log, void *ctx)
+{
+    if (e->mode == 0) {
+        e->mode = kappa >= 0.0 ? 1 : -1;
+    } else if (kappa * e->mode < -e->hysteresis) {
+        const int old = e->mode;
+        e->mode = -e->mode;
+        if (log) log(ctx, t, "assembly mode", old, e->mode, kappa);
+    }
+    return e->mode;
+}
+
+/* ------------------------------------------------------------------ the paper's DGM (est.method 0) */
+
+static void dgm_finish(CtrlEstimator *e, const FbParams *p, double t, CtrlEstimate *o, CtrlEstLogFn log, void *ctx)
+{
+    double k;
+    int mode;
+    if (pose_kappa(p, e->x, e->wm, &k) != FB_OK) {
+        snprintf(o->message, sizeof o->message, "estimate (%g, %g) out of reach in working modes (%d, %d)", e->x[0],
+                 e->x[1], (int)e->wm[0], (int)e->wm[1]);
+        set_est(o, e->x, e->v, e->kappa, e->mode, CTRL_STATUS_OUT_OF_RANGE);
+        return;
+    }
+    e->kappa = k;
+    mode = e->use_external ? decide_mode(e, t, e->kappa, log, ctx) : e->mode;
+    set_est(o, e->x, e->v, e->kappa, mode, CTRL_STATUS_OK);
+}
+
+static void dgm_update(CtrlEstimator *e, const FbParams *p, double t, const CtrlMeasurement *m, CtrlEstimate *o,
+                       CtrlEstLogFn log, void *ctx)
+{
+    double x[2];
+    if (e->use_external) {
+        x[0] = m->x_ext[0];
+        x[1] = m->x_ext[1];
+    } else {
+        double xp[2], xm[2], dp, dm;
+        const double *ref;
+        int new_mode;
+        if (fb_dgm(p, m->q, 1, xp, NULL) != FB_OK || fb_dgm(p, m->q, -1, xm, NULL) != FB_OK) {
+            snprintf(o->message, sizeof o->message, "DGM: q = (%g, %g) fits no assembly", m->q[0], m->q[1]);
+            set_est(o, e->x, e->v, e->kappa, e->mode, CTRL_STATUS_NO_ASSEMBLY);
+            return;
+        }
+        /* branch by continuity; in the band (the paper's precaution) nearest the predicted pose */
+        ref = fabs(e->kappa) < e->eps ? e->x_pred : e->x;
+        dp = (xp[0] - ref[0]) * (xp[0] - ref[0]) + (xp[1] - ref[1]) * (xp[1] - ref[1]);
+        dm = (xm[0] - ref[0]) * (xm[0] - ref[0]) + (xm[1] - ref[1]) * (xm[1] - ref[1]);
+        new_mode = dp <= dm ? 1 : -1;
+        x[0] = new_mode == 1 ? xp[0] : xm[0];
+        x[1] = new_mode == 1 ? xp[1] : xm[1];
+        if (new_mode != e->mode) {
+            if (log) log(ctx, t, "DGM branch", e->mode, new_mode, e->kappa);
+            e->mode = new_mode;
+        }
+    }
+    if (e->H > 0.0) {
+        const double alpha = 1.0 - exp(-2.0 * PI * e->fc * e->H);
+        int k;
+        for (k = 0; k < 2; k++) {
+            const double vraw = (x[k] - e->x[k]) / e->H;
+            e->v[k] = e->v[k] + alpha * (vraw - e->v[k]);
+        }
+    }
+    e->x[0] = x[0];
+    e->x[1] = x[1];
+    dgm_finish(e, p, t, o, log, ctx);
+}
+
+/* ------------------------------------------------------------------ our EKF (est.method 1) */
+
+static void ekf_est(CtrlEstimator *e, const FbParams *p, int status, CtrlEstimate *o, CtrlEstLogFn log, void *ctx)
+{
+    const double x[2] = {e->X[0], e->X[1]};
+    const double v[2] = {e->X[2], e->X[3]};
+    int mode;
+    if (status == CTRL_STATUS_OK) {
+        double k;
+        if (pose_kappa(p, x, e->wm, &k) != FB_OK) {
+            status = CTRL_STATUS_DIVERGED;
+            snprintf(o->message, sizeof o->message, "estimate left the workspace: (%g, %g) out of reach", x[0], x[1]);
+        } else {
+            e->kappa = k;
+        }
+    }
+    mode = status == CTRL_STATUS_OK ? decide_mode(e, e->t, e->kappa, log, ctx) : e->mode;
+    set_est(o, x, v, e->kappa, mode, status);
+}
+
+static void ekf_update(CtrlEstimator *e, const FbParams *p, double t, const CtrlMeasurement *m, CtrlEstimate *o,
+                       CtrlEstLogFn log, void *ctx)
+{
+    const double x[2] = {e->X[0], e->X[1]};
+    double Hm[8] = {0.0}, r[2], PHt[8], S[4], det, Sinv[4], K[8], IKH[16], T1[16], Pn[16];
+    int i, j, k;
+    if (e->use_external) {
+        r[0] = m->x_ext[0] - x[0];
+        r[1] = m->x_ext[1] - x[1];
+        Hm[0] = 1.0;
+        Hm[5] = 1.0;
+    } else {
+        double qa[2], Ji[4];
+        int leg;
+        const int wm[2] = {e->wm[0], e->wm[1]};
+        if (ctrl_joints_inconsistent(p, m->q, o->message, sizeof o->message)) {
+            ekf_est(e, p, CTRL_STATUS_NO_ASSEMBLY, o, log, ctx);
+            return;
+        }
+        if (fb_igm(p, x, wm, qa, &leg) != FB_OK) {
+            snprintf(o->message, sizeof o->message, "estimate left the workspace: (%g, %g) out of reach of leg %d",
+                     x[0], x[1], leg);
+            ekf_est(e, p, CTRL_STATUS_DIVERGED, o, log, ctx);
+            return;
+        }
+        r[0] = ctrl_wrap(m->q[0] - qa[0]);
+        r[1] = ctrl_wrap(m->q[1] - qa[1]);
+        (void)fb_J_inv(p, qa, x, Ji); /* B regular wherever the IGM succeeds off Type 1 */
+        Hm[0] = Ji[0]; Hm[1] = Ji[1];
+        Hm[4] = Ji[2]; Hm[5] = Ji[3];
+    }
+    /* PHt = P Hm^T (4x2); S = Hm PHt + R I (2x2) */
+    for (i = 0; i < 4; i++)
+        for (j = 0; j < 2; j++) {
+            double acc = 0.0;
+            for (k = 0; k < 4; k++) acc += e->P[i * 4 + k] * Hm[j * 4 + k];
+            PHt[i * 2 + j] = acc;
+        }
+    for (i = 0; i < 2; i++)
+        for (j = 0; j < 2; j++) {
+            double acc = 0.0;
+            for (k = 0; k < 4; k++) acc += Hm[i * 4 + k] * PHt[k * 2 + j];
+            S[i * 2 + j] = acc;
+        }
+    S[0] += e->R;
+    S[3] += e->R;
+    det = S[0] * S[3] - S[1] * S[2];
+    Sinv[0] = S[3] / det; Sinv[1] = -S[1] / det;
+    Sinv[2] = -S[2] / det; Sinv[3] = S[0] / det;
+    e->nis = (r[0] * Sinv[0] + r[1] * Sinv[2]) * r[0] + (r[0] * Sinv[1] + r[1] * Sinv[3]) * r[1];
+    e->nis_run = e->nis > CTRL_NIS_LIMIT ? e->nis_run + 1 : 0;
+    /* K = PHt Sinv (4x2); X += K r */
+    for (i = 0; i < 4; i++) {
+        K[i * 2 + 0] = PHt[i * 2 + 0] * Sinv[0] + PHt[i * 2 + 1] * Sinv[2];
+        K[i * 2 + 1] = PHt[i * 2 + 0] * Sinv[1] + PHt[i * 2 + 1] * Sinv[3];
+    }
+    for (i = 0; i < 4; i++) e->X[i] = e->X[i] + (K[i * 2 + 0] * r[0] + K[i * 2 + 1] * r[1]);
+    /* Joseph form: P = (I - K Hm) P (I - K Hm)^T + R K K^T, then symmetrised */
+    for (i = 0; i < 4; i++)
+        for (j = 0; j < 4; j++)
+            IKH[i * 4 + j] = (i == j ? 1.0 : 0.0) - (K[i * 2 + 0] * Hm[j] + K[i * 2 + 1] * Hm[4 + j]);
+    for (i = 0; i < 4; i++)
+        for (j = 0; j < 4; j++) {
+            double acc = 0.0;
+            for (k = 0; k < 4; k++) acc += IKH[i * 4 + k] * e->P[k * 4 + j];
+            T1[i * 4 + j] = acc;
+        }
+    for (i = 0; i < 4; i++)
+        for (j = 0; j < 4; j++) {
+            double acc = 0.0;
+            for (k = 0; k < 4; k++) acc += T1[i * 4 + k] * IKH[j * 4 + k];
+            Pn[i * 4 + j] = acc + e->R * (K[i * 2 + 0] * K[j * 2 + 0] + K[i * 2 + 1] * K[j * 2 + 1]);
+        }
+    for (i = 0; i < 4; i++)
+        for (j = 0; j < 4; j++) e->P[i * 4 + j] = 0.5 * (Pn[i * 4 + j] + Pn[j * 4 + i]);
+    e->t = t;
+    if (e->nis_run >= CTRL_NIS_COUNT) {
+        snprintf(o->message, sizeof o->message, "innovation r^T S^-1 r = %.3g > %g for %d steps", e->nis,
+                 CTRL_NIS_LIMIT, CTRL_NIS_COUNT);
+        ekf_est(e, p, CTRL_STATUS_DIVERGED, o, log, ctx);
+        return;
+    }
+    ekf_est(e, p, CTRL_STATUS_OK, o, log, ctx);
+}
+
+/* x'' of the model from (x, x') and tau (estimators.accel_from_torque): full coordinates by IGM and the
+ * passive map, q'' from the index-1 DAE, x'' = l1p (n(q11) q11'' - u(q11) q11'^2) + l1d (n(p1) p1'' - ...). */
+static int accel_from_torque(const FbParams *p, const double x[2], const double v[2], const double tau[2],
+                             const int32_t wm32[2], double a[2])
+{
+    const int wm[2] = {wm32[0], wm32[1]};
+    FbZState s;
+    double Ji[4], q[4], dq[4], Jz[16], vp[4], dz[4], ddq[4], mu[2];
+    int leg, i, k;
+    if (fb_igm(p, x, wm, s.qa, &leg) != FB_OK) return FB_ERR_UNREACHABLE;
+    if (fb_J_inv(p, s.qa, x, Ji) != FB_OK) return FB_ERR_SINGULAR;
+    s.x[0] = x[0]; s.x[1] = x[1];
+    s.dx[0] = v[0]; s.dx[1] = v[1];
+    s.dqa[0] = Ji[0] * v[0] + Ji[1] * v[1];
+    s.dqa[1] = Ji[2] * v[0] + Ji[3] * v[1];
+    fb_full_coordinates(p, s.qa, s.x, q);
+    fb_passive_map(p, &s, Jz, vp);
+    dz[0] = s.dqa[0]; dz[1] = s.dqa[1]; dz[2] = s.dx[0]; dz[3] = s.dx[1];
+    for (i = 0; i < 4; i++) {
+        double acc = 0.0;
+        for (k = 0; k < 4; k++) acc += Jz[i * 4 + k] * dz[k];
+        dq[i] = acc;
+    }
+    if (fb_forward_dynamics(p, q, dq, tau, 1, ddq, mu) != FB_OK) return FB_ERR_SINGULAR;
+    {
+        const double l1p = p->leg[0].lp, l1d = p->leg[0].ld, qa = q[0], pb = q[1];
+        const double da2 = dq[0] * dq[0], db2 = dq[1] * dq[1];
+        a[0] = l1p * (-sin(qa) * ddq[0] - cos(qa) * da2) + l1d * (-sin(pb) * ddq[1] - cos(pb) * db2);
+        a[1] = l1p * (cos(qa) * ddq[0] - sin(qa) * da2) + l1d * (cos(pb) * ddq[1] - sin(pb) * db2);
+    }
+    return FB_OK;
+}
+
+static void ekf_predict(CtrlEstimator *e, const FbParams *p, const double tau[2], double H)
+{
+    const double x[2] = {e->X[0], e->X[1]}, v[2] = {e->X[2], e->X[3]};
+    double a[2], F[16] = {0.0}, T1[16], q, Q[16] = {0.0};
+    int i, j, k;
+    if (accel_from_torque(p, x, v, tau, e->wm, a) != FB_OK) a[0] = a[1] = 0.0; /* the next update reports it */
+    for (i = 0; i < 2; i++) {
+        e->X[i] = x[i] + H * v[i] + 0.5 * H * H * a[i];
+        e->X[i + 2] = v[i] + H * a[i];
+    }
+    for (i = 0; i < 4; i++) F[i * 4 + i] = 1.0;
+    F[0 * 4 + 2] = F[1 * 4 + 3] = H;
+    q = e->accel_std * e->accel_std;
+    for (i = 0; i < 2; i++) {
+        Q[i * 4 + i] = q * pow(H, 4) / 4.0;
+        Q[i * 4 + i + 2] = Q[(i + 2) * 4 + i] = q * pow(H, 3) / 2.0;
+        Q[(i + 2) * 4 + i + 2] = q * H * H;
+    }
+    for (i = 0; i < 4; i++)
+        for (j = 0; j < 4; j++) {
+            double acc = 0.0;
+            for (k = 0; k < 4; k++) acc += F[i * 4 + k] * e->P[k * 4 + j];
+            T1[i * 4 + j] = acc;
+        }
+    for (i = 0; i < 4; i++)
+        for (j = 0; j < 4; j++) {
+            double acc = 0.0;
+            for (k = 0; k < 4; k++) acc += T1[i * 4 + k] * F[j * 4 + k];
+            e->P[i * 4 + j] = acc + Q[i * 4 + j];
+        }
+}
+
+/* ------------------------------------------------------------------ the interface */
+
+void ctrl_est_initialize(CtrlEstimator *e, const FbParams *p, double t, const CtrlMeasurement *m, const double v0[2],
+                         int assembly_mode, CtrlEstimate *out, CtrlEstLogFn log, void *ctx)
+{
+    double x[2];
+    static const double zero[2] = {0.0, 0.0};
+    if (e->use_external) {
+        x[0] = m->x_ext[0];
+        x[1] = m->x_ext[1];
+    } else if (fb_dgm(p, m->q, assembly_mode, x, NULL) != FB_OK) {
+        snprintf(out->message, sizeof out->message, "DGM: q = (%g, %g) fits no assembly in mode %+d", m->q[0], m->q[1],
+                 assembly_mode);
+        set_est(out, zero, zero, 0.0, assembly_mode, CTRL_STATUS_NO_ASSEMBLY);
+        return;
+    }
+    e->mode = assembly_mode;
+    if (e->method == 0) {
+        e->x[0] = x[0]; e->x[1] = x[1];
+        e->v[0] = v0[0]; e->v[1] = v0[1];
+        e->x_pred[0] = x[0]; e->x_pred[1] = x[1];
+        dgm_finish(e, p, t, out, log, ctx);
+    } else {
+        int i;
+        e->X[0] = x[0]; e->X[1] = x[1]; e->X[2] = v0[0]; e->X[3] = v0[1];
+        for (i = 0; i < 16; i++) e->P[i] = 0.0;
+        e->P[0] = e->P[5] = CTRL_EKF_P0_POS * CTRL_EKF_P0_POS;
+        e->P[10] = e->P[15] = CTRL_EKF_P0_VEL * CTRL_EKF_P0_VEL;
+        ekf_update(e, p, t, m, out, log, ctx);
+    }
+}
+
+void ctrl_est_update(CtrlEstimator *e, const FbParams *p, double t, const CtrlMeasurement *m, CtrlEstimate *out,
+                     CtrlEstLogFn log, void *ctx)
+{
+    if (e->method == 0) dgm_update(e, p, t, m, out, log, ctx);
+    else ekf_update(e, p, t, m, out, log, ctx);
+}
+
+void ctrl_est_predict(CtrlEstimator *e, const FbParams *p, const double tau[2], double H)
+{
+    if (e->method == 0) {
+        e->H = H;
+        e->x_pred[0] = e->x[0] + H * e->v[0];
+        e->x_pred[1] = e->x[1] + H * e->v[1];
+    } else {
+        ekf_predict(e, p, tau, H);
+    }
+}

@@ -1,0 +1,81 @@
+/* estimators.h - the pose estimators of FiveBarController (controller/estimators.py), chosen by
+ * (est.method, est.pose_source). Layer: model (FiveBarController), on the five-bar core.
+ *
+ * Three calls per communication step, in this order (design section 7):
+ *   ctrl_est_update(meas at t_k)  -> estimate (x, x') at t_k, kappa, assembly mode
+ *   ... the law computes tau_k from the estimate ...
+ *   ctrl_est_predict(tau_k, H)    -> prior for t_k + H (EKF: the model's forward dynamics)
+ * est.method 0: the paper's DGM (both branches, continuity; in |kappa| < est.eps the branch nearest the
+ * predicted pose; velocity by a first-order low-pass of the finite difference, alpha = 1 - exp(-2 pi fc H)).
+ * est.method 1: EKF on X = (x, y, vx, vy); measurement q = IGM(x) (pose_source 0) or x (pose_source 1),
+ * Joseph-form update, divergence after NIS_COUNT innovations r^T S^-1 r > NIS_LIMIT in a row.
+ * The struct is plain values (part of the FMU state). */
+#ifndef CTRL_ESTIMATORS_H
+#define CTRL_ESTIMATORS_H
+
+#include <stdint.h>
+
+#include "core/fivebar.h"
+
+#define CTRL_NIS_LIMIT 100.0 /* = estimators.NIS_LIMIT */
+#define CTRL_NIS_COUNT 20    /* = estimators.NIS_COUNT */
+#define CTRL_EKF_P0_POS 1e-4 /* m, initial position std */
+#define CTRL_EKF_P0_VEL 1e-3 /* m/s, initial velocity std */
+
+/* status codes of the controller (python_controller) the estimators return */
+#define CTRL_STATUS_OK 0
+#define CTRL_STATUS_NONFINITE 1
+#define CTRL_STATUS_OUT_OF_RANGE 2
+#define CTRL_STATUS_NO_ASSEMBLY 3
+#define CTRL_STATUS_DIVERGED 4
+#define CTRL_STATUS_BAD_TORQUE 5
+#define CTRL_STATUS_WAITING 6
+
+/* An event to log (assembly mode / DGM branch change), reported to the caller instead of logged here. */
+typedef void (*CtrlEstLogFn)(void *ctx, double t, const char *what, int old_mode, int new_mode, double kappa);
+
+typedef struct {
+    int32_t method;       /* 0 paper DGM, 1 EKF */
+    int32_t use_external; /* est.pose_source = 1 */
+    int32_t wm[2];        /* working modes */
+    int32_t mode;         /* assembly mode (0 = undecided) */
+    int32_t nis_run;
+    double hysteresis, t;
+    double kappa;
+    /* DGM */
+    double eps, fc, H;
+    double x[2], v[2], x_pred[2];
+    /* EKF */
+    double R, accel_std;
+    double X[4], P[16];
+    double nis;
+} CtrlEstimator;
+
+typedef struct {
+    double q[2];     /* q11_meas, q21_meas */
+    double x_ext[2]; /* x_meas, y_meas */
+} CtrlMeasurement;
+
+typedef struct {
+    double x[2], v[2], kappa;
+    int32_t assembly_mode;
+    int32_t status;
+    char message[256];
+} CtrlEstimate;
+
+/* Configure (make_estimator); settings as the controller's parameters. */
+void ctrl_est_configure(CtrlEstimator *e, int method, int pose_source, const int wm[2], double eps, double fc,
+                        double hysteresis, double counts_per_rev, double noise_std, double accel_std,
+                        double pose_std);
+void ctrl_est_initialize(CtrlEstimator *e, const FbParams *p, double t, const CtrlMeasurement *m, const double v0[2],
+                         int assembly_mode, CtrlEstimate *out, CtrlEstLogFn log, void *ctx);
+void ctrl_est_update(CtrlEstimator *e, const FbParams *p, double t, const CtrlMeasurement *m, CtrlEstimate *out,
+                     CtrlEstLogFn log, void *ctx);
+void ctrl_est_predict(CtrlEstimator *e, const FbParams *p, const double tau[2], double H);
+
+/* Angle to (-pi, pi] (estimators._wrap). */
+double ctrl_wrap(double a);
+/* Why the joint readings fit no assembly (estimators.joints_inconsistency); 0 and msg untouched when they do. */
+int ctrl_joints_inconsistent(const FbParams *p, const double q[2], char *msg, size_t size);
+
+#endif /* CTRL_ESTIMATORS_H */

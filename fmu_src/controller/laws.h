@@ -1,0 +1,45 @@
+/* laws.h - the Cartesian computed-torque laws of FiveBarController (controller/laws.py, Six et al. 2016
+ * section 3), closed-form 2x2 algebra only. Layer: model (FiveBarController), on the core's fb_wbd_affine.
+ *
+ *   u   = x_d'' + Kd (x_d' - x') + Kp (x_d - x) + Ki xi                       (CTC outer loop, Fig. 2)
+ *   w_b = Wb u + wb0,  w_u = Wd u + wd0                                       (eq. 10 with eq. 12)
+ *   0 paper      tau = w_b - B^T lambda, A_r^T lambda = w_u - s(kappa) (t_s^T w_u) t_s   (eq. 6, 9, 14)
+ *   1 classic    tau = w_b - B^T A_r^-T w_u  (eq. 4; |det A_r| floored at 1e-12 l1d l2d: huge, never NaN)
+ *   2 multimodel the paper's with w_u -> (1 - s) w_u  (Pagis et al. 2015: w_d = 0 near the singularity) */
+#ifndef CTRL_LAWS_H
+#define CTRL_LAWS_H
+
+#include "core/fivebar.h"
+
+#define CTRL_LAW_PAPER 0
+#define CTRL_LAW_CLASSIC 1
+#define CTRL_LAW_MULTIMODEL 2
+#define CTRL_DET_MIN_REL 1e-12 /* = laws.DET_MIN_REL */
+
+typedef struct {
+    double tau[2];    /* before saturation [N m] */
+    double lam[2];    /* Lagrange multipliers of eq. (1) */
+    double criterion; /* t_s^T w_u before projection (eq. 5) [N] */
+    double weight;    /* projection weight s(kappa) in [0, 1] */
+    double t_s[2];    /* unit near-kernel direction of A_r */
+    double kappa;
+} CtrlLawResult;
+
+/* t_s from the closed-form eigen-decomposition of G = A_r^T A_r, oriented along +n(p1); *sig1sq = lmax(G). */
+void ctrl_t_s_closed_form(const double Ar[4], double ts[2], double *sig1sq);
+/* Eq. (9) with w_d projected into Im(A_r^T) over the band; criterion of crit_of (NULL: of w_d). */
+void ctrl_solve_projected(const double Ar[4], const double B[2], const double w_b[2], const double w_d[2],
+                          double kappa, double eps_sing, const double *crit_of, CtrlLawResult *r);
+/* u, e, e' of the outer loop. */
+void ctrl_auxiliary_control(const double x_d[2], const double v_d[2], const double a_d[2], const double x[2],
+                            const double v[2], const double xi[2], double Kp, double Kd, double Ki, double u[2],
+                            double e[2]);
+/* tau of law `law` for u at the state s, before saturation; returns an FbStatus of fb_wbd_affine. */
+int ctrl_computed_torque(const FbParams *p, int law, const FbZState *s, const double u[2], double eps_sing,
+                         CtrlLawResult *r);
+/* Clip each component to [-tau_max, tau_max]; returns 1 when any was clipped. */
+int ctrl_saturate(const double tau[2], double tau_max, double out[2]);
+/* Anti-windup: xi += H (e - s (t_s^T e) t_s) unless saturated. */
+void ctrl_integrate_error(double xi[2], const double e[2], const CtrlLawResult *r, double H, int saturated);
+
+#endif /* CTRL_LAWS_H */

@@ -1,0 +1,242 @@
+/* reference.c - trajectory table parser and player of FiveBarController (controller/reference_player.py,
+ * controller/trajectory.py). Layer: model. */
+#include "controller/reference.h"
+
+#include <ctype.h>
+#include <errno.h>
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#define LINE_MAX_CHARS 1024
+#define N_COLUMNS 7
+#define DT_TOL 1e-9      /* = trajectory.load_csv dt_tol: grid tolerance [s] */
+#define DT_MAX (1e-3 + 1e-12) /* a table coarser than the 1 ms control period is refused */
+
+static const char *const COLUMNS[N_COLUMNS] = {"t", "x", "y", "vx", "vy", "ax", "ay"};
+
+/* fgets with the line ending removed; 0 at end of file, -1 when the line does not fit. */
+static int read_line(FILE *f, char *buf, size_t size)
+{
+    size_t len;
+    if (!fgets(buf, (int)size, f)) return 0;
+    len = strlen(buf);
+    if (len == size - 1 && buf[len - 1] != '\n' && !feof(f)) return -1;
+    while (len > 0 && (buf[len - 1] == '\n' || buf[len - 1] == '\r')) buf[--len] = '\0';
+    return 1;
+}
+
+static int blank(const char *s)
+{
+    while (*s) {
+        if (!isspace((unsigned char)*s)) return 0;
+        s++;
+    }
+    return 1;
+}
+
+/* Split a line at commas in place; returns the number of cells (up to max, then max + 1 = too many). */
+static int split(char *line, char *cells[], int max)
+{
+    int n = 0;
+    char *c = line;
+    for (;;) {
+        char *comma = strchr(c, ',');
+        if (n == max) return max + 1;
+        cells[n++] = c;
+        if (!comma) break;
+        *comma = '\0';
+        c = comma + 1;
+    }
+    return n;
+}
+
+/* A whole cell as a number (surrounding blanks allowed, as Python's float()). */
+static int parse_number(const char *cell, double *out)
+{
+    char *end;
+    errno = 0;
+    *out = strtod(cell, &end);
+    if (end == cell) return 0;
+    while (*end && isspace((unsigned char)*end)) end++;
+    if (*end) return 0;
+    while (*cell && isspace((unsigned char)*cell)) cell++;
+    return *cell != '\0';
+}
+
+static void strip(char *s)
+{
+    size_t len = strlen(s), i = 0;
+    while (len > 0 && isspace((unsigned char)s[len - 1])) s[--len] = '\0';
+    while (s[i] && isspace((unsigned char)s[i])) i++;
+    if (i) memmove(s, s + i, len - i + 1);
+}
+
+CtrlTable *ctrl_table_load(const char *path, CtrlCallocFn alloc, CtrlFreeFn free_fn, void *ctx, char *err,
+                           size_t err_size)
+{
+    char line[LINE_MAX_CHARS], copy[LINE_MAX_CHARS];
+    char *cells[N_COLUMNS + 1];
+    FILE *f;
+    CtrlTable *tb = NULL;
+    long rows = 0, lineno;
+    int r, k, n;
+    double dt = 0.0;
+    if (strlen(path) >= CTRL_PATH_MAX) {
+        snprintf(err, err_size, "%.200s...: path longer than %d characters", path, CTRL_PATH_MAX - 1);
+        return NULL;
+    }
+    f = fopen(path, "rb");
+    if (!f) {
+        snprintf(err, err_size, "%s: no such file (or not readable)", path);
+        return NULL;
+    }
+    /* pass 1: header and the number of rows */
+    r = read_line(f, line, sizeof line);
+    if (r == 0) {
+        snprintf(err, err_size, "%s: empty file", path);
+        goto fail;
+    }
+    if (r < 0) {
+        snprintf(err, err_size, "%s:1: line longer than %d characters", path, LINE_MAX_CHARS - 2);
+        goto fail;
+    }
+    memcpy(copy, line, sizeof line);
+    n = split(copy, cells, N_COLUMNS);
+    for (k = 0; k < n && n == N_COLUMNS; k++) {
+        strip(cells[k]);
+        if (strcmp(cells[k], COLUMNS[k]) != 0) break;
+    }
+    if (n != N_COLUMNS || k != N_COLUMNS) {
+        snprintf(err, err_size, "%s:1: header is '%.200s', expected 't,x,y,vx,vy,ax,ay'", path, line);
+        goto fail;
+    }
+    for (lineno = 2; (r = read_line(f, line, sizeof line)) != 0; lineno++) {
+        if (r < 0) {
+            snprintf(err, err_size, "%s:%ld: line longer than %d characters", path, lineno, LINE_MAX_CHARS - 2);
+            goto fail;
+        }
+        rows++;
+    }
+    if (rows < 2) {
+        snprintf(err, err_size, "%s: %ld data row(s); at least 2 are needed", path, rows);
+        goto fail;
+    }
+    if (rows > 100000000L) {
+        snprintf(err, err_size, "%s: %ld rows is too many", path, rows);
+        goto fail;
+    }
+    tb = (CtrlTable *)alloc(ctx, 1, sizeof(CtrlTable));
+    if (!tb) {
+        snprintf(err, err_size, "%s: out of memory", path);
+        goto fail;
+    }
+    tb->rows = (double *)alloc(ctx, (size_t)rows * CTRL_REF_COLS, sizeof(double));
+    if (!tb->rows) {
+        snprintf(err, err_size, "%s: out of memory for %ld rows", path, rows);
+        goto fail;
+    }
+    strcpy(tb->path, path);
+    tb->n = (int32_t)rows;
+    /* pass 2: the numbers */
+    rewind(f);
+    (void)read_line(f, line, sizeof line);
+    for (lineno = 2; lineno < rows + 2; lineno++) {
+        double vals[N_COLUMNS], t_expected, off;
+        const long i = lineno - 2;
+        if (read_line(f, line, sizeof line) <= 0) {
+            snprintf(err, err_size, "%s:%ld: the file changed while it was read", path, lineno);
+            goto fail;
+        }
+        if (blank(line)) {
+            snprintf(err, err_size, "%s:%ld: blank line", path, lineno);
+            goto fail;
+        }
+        memcpy(copy, line, sizeof line);
+        n = split(copy, cells, N_COLUMNS);
+        if (n != N_COLUMNS) {
+            if (n > N_COLUMNS) snprintf(err, err_size, "%s:%ld: more than 7 values, expected 7 (t,x,y,vx,vy,ax,ay)",
+                                        path, lineno);
+            else snprintf(err, err_size, "%s:%ld: %d values, expected 7 (t,x,y,vx,vy,ax,ay)", path, lineno, n);
+            goto fail;
+        }
+        for (k = 0; k < N_COLUMNS; k++)
+            if (!parse_number(cells[k], &vals[k])) {
+                snprintf(err, err_size, "%s:%ld: not a number in '%.200s'", path, lineno, line);
+                goto fail;
+            }
+        for (k = 0; k < N_COLUMNS; k++)
+            if (!isfinite(vals[k])) {
+                snprintf(err, err_size, "%s:%ld: %s not finite", path, lineno, COLUMNS[k]);
+                goto fail;
+            }
+        if (i == 0 && vals[0] != 0.0) {
+            snprintf(err, err_size, "%s:2: t = %g, the grid must start at 0", path, vals[0]);
+            goto fail;
+        }
+        if (i == 1) {
+            dt = vals[0] - 0.0;
+            if (!(dt > 0.0)) {
+                snprintf(err, err_size, "%s:3: t = %g does not increase", path, vals[0]);
+                goto fail;
+            }
+        }
+        if (i >= 1) {
+            t_expected = (double)i * dt;
+            off = fabs(vals[0] - t_expected);
+            if (off > DT_TOL + 1e-12 * fabs(vals[0])) {
+                snprintf(err, err_size, "%s:%ld: t = %.12g is off the uniform grid k dt = %.12g (dt = %g s from "
+                                        "the first two rows)", path, lineno, vals[0], t_expected, dt);
+                goto fail;
+            }
+        }
+        for (k = 0; k < CTRL_REF_COLS; k++) tb->rows[i * CTRL_REF_COLS + k] = vals[k + 1];
+    }
+    if (dt > DT_MAX) {
+        snprintf(err, err_size, "%s: dt = %g s is coarser than the 1 ms control period", path, dt);
+        goto fail;
+    }
+    tb->t0 = 0.0;
+    tb->dt = dt;
+    fclose(f);
+    return tb;
+fail:
+    fclose(f);
+    ctrl_table_free(tb, free_fn, ctx);
+    return NULL;
+}
+
+void ctrl_table_free(CtrlTable *tb, CtrlFreeFn free_fn, void *ctx)
+{
+    if (!tb) return;
+    if (tb->rows) free_fn(ctx, tb->rows);
+    free_fn(ctx, tb);
+}
+
+void ctrl_table_sample(const CtrlTable *tb, double t, double x[2], double v[2], double a[2])
+{
+    const double s = (t - tb->t0) / tb->dt;
+    const double fl = floor(s);
+    const double *r0, *r1;
+    double w, out[CTRL_REF_COLS];
+    int32_t i;
+    int k;
+    if (fl < 0.0) {
+        i = 0;
+        w = 0.0;
+    } else if (fl > (double)(tb->n - 2)) {
+        i = tb->n - 2;
+        w = 1.0;
+    } else {
+        i = (int32_t)fl;
+        w = s - (double)i;
+        w = w < 0.0 ? 0.0 : (w > 1.0 ? 1.0 : w);
+    }
+    r0 = tb->rows + (size_t)i * CTRL_REF_COLS;
+    r1 = r0 + CTRL_REF_COLS;
+    for (k = 0; k < CTRL_REF_COLS; k++) out[k] = (1.0 - w) * r0[k] + w * r1[k];
+    x[0] = out[0]; x[1] = out[1];
+    v[0] = out[2]; v[1] = out[3];
+    a[0] = out[4]; a[1] = out[5];
+}

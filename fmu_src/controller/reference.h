@@ -1,0 +1,35 @@
+/* reference.h - the controller's trajectory table (ref.file) and its player (controller/reference_player.py,
+ * file format of controller/trajectory.py). Layer: model (FiveBarController).
+ *
+ * File: one header line "t,x,y,vx,vy,ax,ay", then rows of 7 finite numbers, no blank lines, on a uniform grid
+ * t_k = k dt from 0 with dt <= 1 ms. Parsed once, at exitInitializationMode, into one allocation that the
+ * instance owns (inst->model_data); playing it back allocates nothing. */
+#ifndef CTRL_REFERENCE_H
+#define CTRL_REFERENCE_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#define CTRL_PATH_MAX 2048 /* ref.file and resolved paths, with the terminating NUL */
+#define CTRL_REF_COLS 6    /* x, y, vx, vy, ax, ay */
+
+typedef void *(*CtrlCallocFn)(void *ctx, size_t n, size_t size);
+typedef void (*CtrlFreeFn)(void *ctx, void *p);
+
+typedef struct {
+    char path[CTRL_PATH_MAX]; /* the file it was read from */
+    double t0, dt;
+    int32_t n;     /* rows (>= 2) */
+    double *rows;  /* n x CTRL_REF_COLS, row-major */
+} CtrlTable;
+
+/* Read and validate path (same checks and tolerances as controller.trajectory.load_csv). On failure returns
+ * NULL and writes "<path>:<line>: <what>" (or "<path>: <what>") into err. */
+CtrlTable *ctrl_table_load(const char *path, CtrlCallocFn alloc, CtrlFreeFn free_fn, void *ctx, char *err,
+                           size_t err_size);
+void ctrl_table_free(CtrlTable *tb, CtrlFreeFn free_fn, void *ctx);
+
+/* (x_d, x_d', x_d'') at t: linear interpolation on the grid, the first row before t0, the last held after. */
+void ctrl_table_sample(const CtrlTable *tb, double t, double x[2], double v[2], double a[2]);
+
+#endif /* CTRL_REFERENCE_H */
