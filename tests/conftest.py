@@ -214,3 +214,111 @@ def pytest_report_header(config):
     if mingw_available():
         return f"FMU Windows binaries: built with {MINGW_CC}"
     return f"FMU Windows binaries: not built ({MINGW_CC} not on PATH); tests/test_fmu_windows.py is skipped"
+
+
+# ---------------------------------------------------------------------------------------------- controller FMU fixtures
+# (owner: the controller FMU) ``controller_fmu`` opens instances of the FMI 2 or 3 FiveBarController; replay helpers.
+
+
+@pytest.fixture(scope="session")
+def controller_fmu2(fmu_build) -> Path:
+    return fmu_build.fmus["FiveBarController"]
+
+
+@pytest.fixture(scope="session")
+def controller_fmu3(fmu_build) -> Path:
+    return fmu_build.fmus["fmi3/FiveBarController"]
+
+
+@dataclass
+class ControllerInstance(PlantInstance):
+    """One FiveBarController instance (FMI 2 or 3) through fmpy: Float64, Int32, Boolean and String by name."""
+
+    def set_values(self, values: dict[str, object]) -> None:
+        f, v2 = self.fmu, self.version == 2
+        for name, v in values.items():
+            vr, ty = [self.vrs[name]], self.types[name]
+            if ty == "Float64":
+                (f.setReal if v2 else f.setFloat64)(vr, [float(v)])
+            elif ty == "Int32":
+                (f.setInteger if v2 else f.setInt32)(vr, [int(v)])
+            elif ty == "Boolean":
+                f.setBoolean(vr, [bool(v)])
+            else:
+                f.setString(vr, [str(v)])
+
+    def get(self, names: Iterable[str]) -> list:
+        f, v2 = self.fmu, self.version == 2
+        out = []
+        for name in names:
+            vr, ty = [self.vrs[name]], self.types[name]
+            if ty == "Float64":
+                out.append((f.getReal if v2 else f.getFloat64)(vr)[0])
+            elif ty == "Int32":
+                out.append(float((f.getInteger if v2 else f.getInt32)(vr)[0]))
+            elif ty == "Boolean":
+                out.append(float(f.getBoolean(vr)[0]))
+            else:
+                out.append(f.getString(vr)[0])
+        return out
+
+
+_TYPES = {"Real": "Float64", "Float64": "Float64", "Integer": "Int32", "Int32": "Int32", "Boolean": "Boolean",
+          "String": "String"}
+
+
+class ControllerFactory(PlantFactory):
+    """Opens instances of an extracted controller FMU (same callbacks as the plant's); closes them at teardown."""
+
+    def __call__(self, version: int = 2, logging_on: bool = False, name: str = "controller") -> ControllerInstance:
+        inst = super().__call__(version, logging_on, name)
+        md = self.md[version]
+        c = ControllerInstance(inst.version, inst.fmu, inst.vrs, {v.name: _TYPES[v.type] for v in md.modelVariables},
+                               inst.messages, inst._keep)
+        # the plant factory's logger appends to inst.messages, which c shares
+        self.instances[-1] = c
+        return c
+
+
+@pytest.fixture(scope="session")
+def controller_unzipdirs(controller_fmu2, controller_fmu3, tmp_path_factory) -> dict[int, Path]:
+    from fmpy import extract
+
+    return {2: Path(extract(str(controller_fmu2), str(tmp_path_factory.mktemp("controller2")))),
+            3: Path(extract(str(controller_fmu3), str(tmp_path_factory.mktemp("controller3"))))}
+
+
+@pytest.fixture
+def controller_fmu(controller_unzipdirs):
+    """Factory: ``controller_fmu(version=2, logging_on=False) -> ControllerInstance``; freed at teardown."""
+    factory = ControllerFactory(controller_unzipdirs)
+    yield factory
+    for inst in factory.instances:
+        inst.free()
+
+
+CONTROLLER_INPUTS = ("q11_meas", "q21_meas", "dq11_meas", "dq21_meas", "x_meas", "y_meas", "x_ref", "y_ref",
+                     "vx_ref", "vy_ref", "ax_ref", "ay_ref")
+CONTROLLER_OUTPUTS = ("tau1", "tau2", "x_est", "y_est", "vx_est", "vy_est", "x_des", "y_des", "err", "kappa_est",
+                      "assembly_mode_est", "criterion", "projecting", "saturated", "status")
+
+
+def replay_fmu(inst: ControllerInstance, params: dict[str, object], t: np.ndarray, inputs: dict[str, np.ndarray],
+               H: float) -> dict[str, np.ndarray]:
+    """The FMU twin of controller.python_controller.replay: initialize with params, feed the logged inputs
+    (arrays by input name, sampled at t), doStep(t_k, H), read every output after each step."""
+    inst.initialize(params, start_time=float(t[0]))
+    out = {k: np.zeros(len(t)) for k in CONTROLLER_OUTPUTS}
+    names = [k for k in CONTROLLER_INPUTS if k in inputs]
+    for k, tk in enumerate(t):
+        inst.set_values({n: float(inputs[n][k]) for n in names})
+        inst.fmu.doStep(float(tk), H)
+        for n, v in zip(CONTROLLER_OUTPUTS, inst.get(CONTROLLER_OUTPUTS)):
+            out[n][k] = v
+    return out
+
+
+@pytest.fixture(scope="session")
+def replay_fmu_fn():
+    """``replay_fmu(inst, params, t, inputs, H) -> outputs by name`` (see replay_fmu)."""
+    return replay_fmu

@@ -1,0 +1,111 @@
+"""The C controller FMU is the Python reference controller: the same logged inputs give the same outputs.
+
+A Python closed loop (controller.closed_loop, plant.simulation at h_max = 0.5 ms, 2^17 encoders) is run once per
+law x estimator; the controller's inputs at every step are logged; the same inputs are fed to
+controller.python_controller.replay and to the FMU (FMI 2 and 3), and every output must agree within 1e-9
+(absolute; Booleans and Integers exactly). Windows: the start (initialization decisions) through the first
+crossing (t* = 0.90 s) for every combination; the whole default trajectory (4.8 s) for the paper law + our EKF."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from controller import closed_loop as cl
+from controller import trajectory as trj
+from controller.python_controller import INPUTS, OUTPUTS, PythonController, replay
+from controller.reference_player import ReferencePlayer
+
+TOL = 1e-9
+ESTIMATORS = {"paper-dgm": (0, 0), "ours-ekf": (1, 0), "external-fd": (0, 1), "external-ekf": (1, 1)}
+LAWS = {"paper": 0, "classic": 1, "multimodel": 2}
+
+
+class _Recorder(PythonController):
+    """The Python controller of the closed loop, logging its inputs at every do_step."""
+
+    log_rows: list
+
+    def do_step(self, t: float, H: float) -> int:
+        self.log_rows.append((t, dict(self.inputs)))
+        return super().do_step(t, H)
+
+
+def _logged_run(law: int, method: int, source: int, t_end: float | None, ref_file: str | None = None):
+    rows: list = []
+
+    def factory(params, log=None):
+        c = _Recorder(params, log=log)
+        c.log_rows = rows
+        c.initialize()
+        return c
+
+    sc = cl.Scenario(law=law, method=method, pose_source=source, h_max=5e-4, t_end=t_end, settle_time=0.3,
+                     **({"ref_file": ref_file} if ref_file else {}))
+    res = cl.run(sc, controller_factory=factory)
+    t = np.array([r[0] for r in rows])
+    inputs = {k: np.array([r[1][k] for r in rows]) for k in INPUTS}
+    params = {"ctrl.law": law, "est.method": method, "est.pose_source": source, "ref.file": str(sc.ref_file),
+              "encoder.counts_per_rev": int(sc.counts_per_rev)}
+    return t, inputs, params, sc.H, res
+
+
+def _compare(a: dict, b: dict) -> dict[str, float]:
+    return {k: float(np.max(np.abs(np.asarray(a[k]) - np.asarray(b[k])))) for k in OUTPUTS}
+
+
+_CASES = [(lname, ename) for lname in LAWS for ename in ESTIMATORS]
+
+
+@pytest.mark.parametrize("lname,ename", _CASES)
+def test_fmu_outputs_equal_the_python_reference_from_the_start_through_the_first_crossing(
+        controller_fmu, replay_fmu_fn, lname, ename):
+    m, ps = ESTIMATORS[ename]
+    t, inputs, params, H, run = _logged_run(LAWS[lname], m, ps, t_end=1.0)
+    py = replay(params, t, inputs, H)
+    for version in (2, 3):
+        c = replay_fmu_fn(controller_fmu(version), params, t, inputs, H)
+        diff = _compare(py, c)
+        assert max(diff.values()) <= TOL, (version, {k: v for k, v in diff.items() if v > TOL})
+    # the window is not trivial: the controller ran (ok or a fault, identically) and the robot got to t*
+    assert np.abs(py["tau1"]).max() > 0 or py["status"].max() > 0
+    if lname == "paper" and ename != "paper-dgm":
+        assert py["status"].max() == 0 and py["projecting"].max() == 1.0  # it went through the singular band
+        assert run.metrics["actual_modes"][:2] == [1, -1]
+
+
+def test_fmu_equals_the_python_reference_over_the_whole_default_trajectory_paper_law_ekf(controller_fmu,
+                                                                                         replay_fmu_fn):
+    t, inputs, params, H, run = _logged_run(0, 1, 0, t_end=None)
+    assert run.metrics["crossed"]
+    py = replay(params, t, inputs, H)
+    for version in (2, 3):
+        diff = _compare(py, replay_fmu_fn(controller_fmu(version), params, t, inputs, H))
+        assert max(diff.values()) <= TOL, (version, diff)
+    assert np.unique(py["assembly_mode_est"]).tolist() == [-1.0, 1.0]
+    assert len(t) > 4500
+
+
+def test_reference_inputs_mode_equals_the_python_reference(controller_fmu, replay_fmu_fn):
+    """ref.source = 1: the reference comes through x_ref ... ay_ref (here: the table, sampled by the player)."""
+    t, inputs, params, H, _ = _logged_run(0, 1, 0, t_end=1.0)
+    player = ReferencePlayer(trj.default_path("ts"))
+    for k, tk in enumerate(t):
+        x, v, a = player.sample(float(tk))
+        for name, val in zip(("x_ref", "y_ref", "vx_ref", "vy_ref", "ax_ref", "ay_ref"), (*x, *v, *a)):
+            inputs[name][k] = val
+    params = {**params, "ref.source": 1}
+    py = replay(params, t, inputs, H)
+    table = replay(params | {"ref.source": 0}, t, inputs, H)
+    assert max(_compare(py, table).values()) < 1e-12  # same reference, same result
+    diff = _compare(py, replay_fmu_fn(controller_fmu(2), params, t, inputs, H))
+    assert max(diff.values()) <= TOL, diff
+
+
+def test_the_wd_trajectory_shipped_in_resources_is_found_by_name(controller_fmu, replay_fmu_fn):
+    """ref.file = a bare file name plays the copy in the FMU's resources/ (same result as the repository's)."""
+    wd = str(trj.default_path("wd"))
+    t, inputs, params, H, _ = _logged_run(2, 1, 0, t_end=0.3, ref_file=wd)
+    py = replay(params, t, inputs, H)
+    c = replay_fmu_fn(controller_fmu(2), params | {"ref.file": "default_crossing_wd.csv"}, t, inputs, H)
+    assert max(_compare(py, c).values()) <= TOL
