@@ -272,14 +272,15 @@ class CoSimulation:
         n = int(round((t_end - t0) / step))
         self._initialize(t0, t0 + n * step)
         P, C = self.plant, self.controller
-        rec_p = np.empty((n + 1, len(P.outputs)))
-        rec_c = np.empty((n + 1, len(C.outputs)))
+        # Row k holds the plant's outputs at t_k and the controller's outputs computed at t_k from them (the
+        # torque it holds over [t_k, t_k+1)), so tracking errors compare quantities of the same instant.
+        rec_p = np.empty((n, len(P.outputs)))
+        rec_c = np.empty((n, len(C.outputs)))
         # Before the first step the controller sees the plant's initial outputs (both masters).
         self.to_controller.read()
         self.to_controller.write()
         self.to_plant.read()
         self.to_plant.write()
-        rec_p[0], rec_c[0] = P.read_outputs(), C.read_outputs()
         bar = None
         if progress:
             from tqdm import tqdm
@@ -290,9 +291,11 @@ class CoSimulation:
         start = _time.perf_counter()
         for k in range(n):
             t = t0 + k * step
+            rec_p[k] = P.read_outputs()
+            if cdo(cc, t, step, 1) > 1:
+                raise CoSimulationError(f"controller: doStep at t={t:g} failed: {C.last_error()}")
+            rec_c[k] = C.read_outputs()
             if gauss:
-                if cdo(cc, t, step, 1) > 1:
-                    raise CoSimulationError(f"controller: doStep at t={t:g} failed: {C.last_error()}")
                 self.to_plant.read()
                 self.to_plant.write()
                 if pdo(pc, t, step, 1) > 1:
@@ -300,25 +303,23 @@ class CoSimulation:
                 self.to_controller.read()
                 self.to_controller.write()
             else:
-                if cdo(cc, t, step, 1) > 1:
-                    raise CoSimulationError(f"controller: doStep at t={t:g} failed: {C.last_error()}")
                 if pdo(pc, t, step, 1) > 1:
                     raise CoSimulationError(f"plant: doStep at t={t:g} failed: {P.last_error()}")
                 self.to_plant.read()
                 self.to_controller.read()
                 self.to_plant.write()
                 self.to_controller.write()
-            rec_p[k + 1], rec_c[k + 1] = P.read_outputs(), C.read_outputs()
             if bar is not None and k % 100 == 0:
                 bar.update(min(100, n - k))
         wall = _time.perf_counter() - start
         if bar is not None:
             bar.close()
+        self.final_plant_outputs = dict(zip(P.outputs, P.read_outputs()))  # the state at t_n
         signals = {f"{system.PLANT}.{name}": rec_p[:, i] for i, name in enumerate(P.outputs)}
         signals.update({f"{system.CONTROLLER}.{name}": rec_c[:, i] for i, name in enumerate(C.outputs)})
         units = {f"{system.PLANT}.{k}": v for k, v in _units(P).items()}
         units.update({f"{system.CONTROLLER}.{k}": v for k, v in _units(C).items()})
-        return RunResult(t0 + step * np.arange(n + 1), signals, units, wall, self.master, step)
+        return RunResult(t0 + step * np.arange(n), signals, units, wall, self.master, step)
 
     def close(self) -> None:
         for comp in self._comps.values():
