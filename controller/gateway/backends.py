@@ -64,7 +64,7 @@ class _Fmu2:
         elif v.type == "Boolean":
             self.fmu.setBoolean([v.valueReference], [bool(value)])
         else:
-            self.fmu.setString([v.valueReference], [str(value).encode()])
+            self.fmu.setString([v.valueReference], [str(value)])  # fmpy encodes to UTF-8
 
     def get_reals(self, names: tuple[str, ...]) -> list[float]:
         reals = [n for n in names if self.vars[n].type == "Real"]

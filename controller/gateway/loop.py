@@ -35,6 +35,10 @@ from controller.gateway.supervisor import Fault, Supervisor
 
 log = logging.getLogger(__name__)
 
+# The controller's status 6: "waiting for a measurement consistent with the reference start" (zero torque, not
+# latched, retried each step; controller.python_controller.STATUS_WAITING). Every other non-zero status is a fault.
+CONTROLLER_WAITING = 6
+
 
 @dataclass
 class RunSummary:
@@ -226,7 +230,9 @@ class Gateway:
                 status = self.controller.do_step(t, cfg.period)
                 ctrl_time = time.perf_counter() - s0
                 tau_ctrl = self.controller.torques()
-                if status != 0:
+                if status == CONTROLLER_WAITING:
+                    sup.counters.controller_waiting += 1  # not started yet: zero torque, not a fault
+                elif status != 0:
                     sup.trip(Fault.CONTROLLER_ERROR, None, f"controller status {status}")
             except Exception as exc:  # an FMU error must not end the loop: it is a fault like any other
                 sup.trip(Fault.CONTROLLER_ERROR, None, f"{type(exc).__name__}: {exc}")
@@ -314,7 +320,7 @@ class Gateway:
         out = RunSummary(protocol=self.cfg.protocol, clock=self.clock.stats(), cycles=self.cycles,
                          startup_cycles=self.k0 or 0, faults=s["faults"], latched=s["latched"],
                          counters={k: s[k] for k in ("dropped_feedback", "malformed_frames", "unknown_frames",
-                                                      "emcy_frames")},
+                                                      "emcy_frames", "controller_waiting")},
                          wall_time_s=wall, cycle_cost_us=float(np.median([c[0] for c in self.cost]) * 1e6) if self.cost else None,
                          frame_log=str(self.recorder.frame_log) if self.recorder.frame_log else None,
                          cycle_log=str(self.recorder.cycle_log) if self.recorder.cycle_log else None)

@@ -73,6 +73,7 @@ class Counters:
     malformed_frames: int = 0
     unknown_frames: int = 0
     emcy_frames: int = 0
+    controller_waiting: int = 0  # cycles the controller reported status 6 (not started: zero torque)
 
 
 class Supervisor:
@@ -185,4 +186,5 @@ class Supervisor:
         c = self.counters
         return {"faults": [f.to_dict() for f in self.faults], "latched": self.latched.to_dict() if self.latched
                 else None, "dropped_feedback": c.dropped_feedback, "malformed_frames": c.malformed_frames,
-                "unknown_frames": c.unknown_frames, "emcy_frames": c.emcy_frames}
+                "unknown_frames": c.unknown_frames, "emcy_frames": c.emcy_frames,
+                "controller_waiting": c.controller_waiting}
