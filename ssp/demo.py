@@ -68,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
         from plant import summary
         print(summary.format_summary(summary.model_summary(base.set_name)))
         print()
-    runs = [run_scenario(sc, progress=not args.json) for sc in demo_scenarios(base)]
+    runs = [run_scenario(sc) for sc in demo_scenarios(base)]
     table = format_table(runs)
     (out / "demo_table.txt").write_text(table + "\n")
     if args.json:

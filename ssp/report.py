@@ -18,6 +18,10 @@ def _plt():
     return plt
 
 
+def _label(run: ScenarioRun) -> str:
+    return f"{run.scenario.label} ({Path(run.scenario.trajectory).stem})"
+
+
 def _crossing_times(run: ScenarioRun) -> list[float]:
     return [float(c["t"]) for c in run.scenario.meta["crossings"]]
 
@@ -40,13 +44,16 @@ def plot_paths(runs: Sequence[ScenarioRun], out: Path) -> Path:
     ax.plot(ref.x[:, 0] * 1e3, ref.x[:, 1] * 1e3, "k--", lw=1, label="planned")
     for r in runs:
         s = r.result.signals
-        ax.plot(s["plant.x"] * 1e3, s["plant.y"] * 1e3, lw=1.2, label=r.scenario.label)
+        ax.plot(s["plant.x"] * 1e3, s["plant.y"] * 1e3, lw=1.2, label=_label(r))
     for c in meta["crossings"]:
         ax.plot(c["x"] * 1e3, c["y"] * 1e3, "r*", ms=12)
+    lo, hi = ref.x.min(axis=0) * 1e3 - 25, ref.x.max(axis=0) * 1e3 + 25  # zoom on the motion
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
     ax.set_xlabel("x [mm]")
     ax.set_ylabel("y [mm]")
     ax.set_title("End-effector paths; red stars: planned Type 2 crossings")
-    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_aspect("equal", adjustable="box")
     ax.legend(fontsize=8, loc="best")
     fig.tight_layout()
     path = out / "paths.png"
@@ -66,7 +73,7 @@ def plot_fig4(runs: Sequence[ScenarioRun], out: Path, name: str = "fig4_all_laws
         a0.plot(t, s["controller.tau1"], label="tau1")
         a0.plot(t, s["controller.tau2"], label="tau2")
         a0.set_ylabel("torque [N m]")
-        a0.set_title(f"{r.scenario.label}: {'crossed' if r.metrics.crossed else 'FAILED'}")
+        a0.set_title(f"{_label(r)}: {'crossed' if r.metrics.crossed else 'FAILED'}", fontsize=10)
         err = np.hypot(s["plant.x"] - s["controller.x_des"], s["plant.y"] - s["controller.y_des"])
         est = np.hypot(s["plant.x"] - s["controller.x_est"], s["plant.y"] - s["controller.y_est"])
         a1.semilogy(t, np.maximum(err * 1e3, 1e-6), label="tracking |x - x_d|")
