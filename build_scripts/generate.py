@@ -236,6 +236,8 @@ def c_table(spec: FmuSpec, pset: ParameterSet) -> str:
             flags.append("FMU_HAS_MAX")
         if v.min_exclusive:
             flags.append("FMU_MIN_EXCLUSIVE")
+        if v.accept_nonfinite:
+            flags.append("FMU_ACCEPT_NONFINITE")
         rng = " | ".join(flags) or "0u"
         sstart = "NULL" if v.type != "String" or v.start is None else _c_string(str(v.start))
         lines.append(f'    {{{v.vr}u, {_C_TYPE[v.type]}, {_C_CAUS[v.causality]}, {_C_VAR[v.variability]}, '

@@ -51,6 +51,7 @@ class Var:
     min: float | None = None  # checked by the FMU on every set (inclusive unless min_exclusive)
     max: float | None = None
     min_exclusive: bool = False
+    accept_nonfinite: bool = False  # NaN/Inf are set and left to the model (else an FMI error)
     vr: int = -1  # assigned by FmuSpec
 
     @property
@@ -264,7 +265,9 @@ def controller_variables(pset: ParameterSet) -> list[Var]:
                              ("vy_ref", "reference velocity y (ref.source = 1)", "m/s"),
                              ("ax_ref", "reference acceleration x (ref.source = 1)", "m/s2"),
                              ("ay_ref", "reference acceleration y (ref.source = 1)", "m/s2")):
-        v.append(Var(name, F, "input", "continuous", f"{desc}, sampled at the start of the step", unit, 0.0))
+        # non-finite values are accepted: a run-time fault (status 1, zero torque) at the next doStep
+        v.append(Var(name, F, "input", "continuous", f"{desc}, sampled at the start of the step", unit, 0.0,
+                     accept_nonfinite=True))
     out = "output"
     v += [
         Var("tau1", F, out, "discrete", "torque command on q11, held over [t, t + H) (after the limit)", "N.m"),

@@ -291,6 +291,7 @@ FmuStatus fmu_get_float64(FmuInstance *inst, uint32_t vr, double *value)
 static FmuStatus check_range(FmuInstance *inst, const FmuVariable *v, double value)
 {
     if (!isfinite(value)) {
+        if (v->range & FMU_ACCEPT_NONFINITE) return FMU_OK;
         fmu_error(inst, "%s = %g is not finite", v->name, value);
         return FMU_ERROR;
     }

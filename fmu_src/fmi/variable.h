@@ -24,7 +24,7 @@ typedef struct {
     const char *name;
     double start_float64;     /* start value (FMU_FLOAT64) */
     int32_t start_int32;      /* start value (FMU_INT32, FMU_BOOLEAN) */
-    unsigned range;           /* FMU_HAS_MIN | FMU_HAS_MAX | FMU_MIN_EXCLUSIVE */
+    unsigned range;           /* FMU_HAS_MIN | FMU_HAS_MAX | FMU_MIN_EXCLUSIVE | FMU_ACCEPT_NONFINITE */
     double min, max;          /* checked by the FMI layer on every set */
     const char *start_string; /* start value (FMU_STRING), else NULL */
 } FmuVariable;
@@ -32,5 +32,8 @@ typedef struct {
 #define FMU_HAS_MIN 1u
 #define FMU_HAS_MAX 2u
 #define FMU_MIN_EXCLUSIVE 4u
+/* NaN and +-Inf are accepted and left to the model (a controller's measurement inputs: a broken sensor is a
+ * run-time fault with zero torque, not an FMI error that stops the master with the last torque applied). */
+#define FMU_ACCEPT_NONFINITE 8u
 
 #endif /* FMU_VARIABLE_H */
