@@ -347,7 +347,8 @@ class PythonController:
             for j, (a, leg) in enumerate(zip(kin.base_points(self.model), self.model.legs)):
                 rho = float(np.hypot(*(x - a)))
                 if not abs(leg.lp - leg.ld) <= rho <= leg.lp + leg.ld:
-                    return STATUS_OUT_OF_RANGE, (f"external pose ({x[0]:g}, {x[1]:g}) out of reach of leg {j + 1}")
+                    return STATUS_OUT_OF_RANGE, (f"external pose (x_meas, y_meas) = ({x[0]:g}, {x[1]:g}) out of reach "
+                                                 f"of leg {j + 1}")
         return STATUS_OK, ""
 
     def do_step(self, t: float, H: float) -> int:

@@ -414,8 +414,8 @@ static int check_inputs(const ModelState *s, char *msg, size_t size)
             const FbLeg *L = &s->p.leg[k];
             const double rho = hypot(f[F64_x_meas] - base[k][0], f[F64_y_meas] - base[k][1]);
             if (!(fabs(L->lp - L->ld) <= rho && rho <= L->lp + L->ld)) {
-                snprintf(msg, size, "external pose (%g, %g) out of reach of leg %d", f[F64_x_meas], f[F64_y_meas],
-                         k + 1);
+                snprintf(msg, size, "external pose (x_meas, y_meas) = (%g, %g) out of reach of leg %d",
+                         f[F64_x_meas], f[F64_y_meas], k + 1);
                 return CTRL_STATUS_OUT_OF_RANGE;
             }
         }
