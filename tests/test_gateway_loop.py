@@ -198,10 +198,11 @@ def test_crossing_with_both_fmus_matches_the_project_fmpy_master(proto):
         plant={"backend": "fmu", "params": params["plant"]}, channel=f"fmus-{proto}", period=sc.step)
     summary, gw = loop.run(cfg, sim=True, duration=sc.t_end)
     assert summary.faults == [] and summary.crossed, summary.to_dict()
-    tr = np.array(gw.world.truth)
-    x_ref, y_ref = ref["plant.x"], ref["plant.y"]
-    assert len(tr) == len(x_ref)
-    dev = float(np.max(np.hypot(tr[:, 1] - x_ref, tr[:, 2] - y_ref)))
+    tr = np.array(gw.world.truth)  # the plant at t_0 .. t_n
+    x_ref, y_ref = ref["plant.x"], ref["plant.y"]  # row k: the plant at t_k (t_0 .. t_n-1; older masters: t_n too)
+    n = min(len(tr), len(x_ref))
+    assert n >= len(tr) - 1
+    dev = float(np.max(np.hypot(tr[:n, 1] - x_ref[:n], tr[:n, 2] - y_ref[:n])))
     tau_peak = float(np.max(np.abs(np.column_stack((ref["controller.tau1"], ref["controller.tau2"])))))
     bound = resolution.deviation_bound(cfg, tau_peak=tau_peak, ref_file=params["controller"]["ref.file"])
     assert dev <= bound, (dev, bound)
