@@ -13,6 +13,8 @@ Adding an FMU: write ``<name>_variables(pset) -> list[Var]`` and register an ``F
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import hashlib
 import uuid
 from dataclasses import dataclass, field
@@ -128,9 +130,19 @@ def model_parameters(pset: ParameterSet) -> list[Var]:
 
 # ---------------------------------------------------------------------------------------------- FiveBarPlant
 
-# Default initial pose: a regular point well inside the workspace, elbows outward (the DexTAR's usual
-# posture): working modes (-1, +1) at (0, 0.12) m give q = (105.8, 74.2) deg, kappa = 0.69.
-PLANT_INIT = {"init.x": 0.0, "init.y": 0.12, "init.working_mode1": -1, "init.working_mode2": 1}
+# Default initial pose: the start of the shipped default trajectory (elbows outward, the DexTAR's usual
+# posture), so that both FMUs with their start values alone form the default scenario: a tool that ignores
+# the SSP's parameter bindings (FMPy's simulate_ssp) still runs the A -> B -> A crossing.
+def _default_init() -> dict[str, float | int]:
+    import json
+    meta = json.loads((Path(__file__).resolve().parent.parent / "controller" / "data"
+                       / "default_crossing.json").read_text())
+    wm = meta["working_modes"]
+    return {"init.x": float(meta["start"][0]), "init.y": float(meta["start"][1]),
+            "init.working_mode1": int(wm[0]), "init.working_mode2": int(wm[1])}
+
+
+PLANT_INIT = _default_init()
 
 
 def plant_variables(pset: ParameterSet) -> list[Var]:

@@ -172,18 +172,23 @@ def read_ssp(path: str | Path = system.SSP_PATH) -> SSPSpec:
                     values[p.name] = _parse(p.value, v.type)
             params[comp.name] = values
         conns = [(c.startElement, c.startConnector, c.endElement, c.endConnector) for c in ssd.system.connections]
-        exp = ssd.defaultExperiment
-        step = None
-        with zipfile.ZipFile(path) as zf:
-            text = zf.read("SystemStructure.ssd").decode()
-        marker = 'baseStepSize="'
-        if marker in text:
-            step = float(text.split(marker, 1)[1].split('"', 1)[0])
-        return SSPSpec(fmus, conns, params, float(exp.startTime or 0.0) if exp else 0.0,
-                       float(exp.stopTime) if exp and exp.stopTime else None, step, tmp)
+        start, stop, step = _default_experiment(Path(tmp) / "SystemStructure.ssd")
+        return SSPSpec(fmus, conns, params, start, stop, step, tmp)
     except Exception:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+def _default_experiment(ssd_path: Path) -> tuple[float, float | None, float | None]:
+    """(startTime, stopTime, OSP baseStepSize) of the SSD's DefaultExperiment (FMPy's reader drops them)."""
+    import xml.etree.ElementTree as ET
+    exp = ET.parse(ssd_path).getroot().find(f"{{{NS['ssd']}}}DefaultExperiment")
+    if exp is None:
+        return 0.0, None, None
+    algo = exp.find(f".//{{{NS['osp']}}}FixedStepAlgorithm")
+    stop = exp.get("stopTime")
+    return (float(exp.get("startTime", 0.0)), float(stop) if stop else None,
+            float(algo.get("baseStepSize")) if algo is not None else None)
 
 
 def _parse(text: str, vtype: str) -> object:

@@ -1,0 +1,120 @@
+"""FiveBarCrossing.ssp: valid SSP 1.0, self-contained, and it runs unchanged in fmpy.ssp.simulate_ssp and in
+libcosim with results that agree with the project's master in Jacobi mode.
+
+Tolerance, and why: both tools step the two FMUs on values exchanged at t_k (Jacobi), as our master does with
+--master jacobi. fmpy.ssp differs in one documented way: it starts every connector at 0.0 and exchanges no
+outputs before the first step, so the controller's first doStep sees q_meas = (0, 0), answers status 6
+(waiting, zero torque) and starts one step (1 ms) later. That start-up shift moves the end effector by at most a
+few micrometres through the crossings: we require 2e-5 m (the tracking error itself is ~3e-5 m). libcosim does
+exchange initial outputs, so it must agree to round-off (1e-9 m).
+"""
+
+from __future__ import annotations
+
+import tempfile
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ssp import system
+from ssp.master import CoSimulation
+from ssp.run import judge
+from ssp.scenario import Scenario
+
+T_END = Scenario().t_end
+
+
+@pytest.fixture(scope="session")
+def ssp_file(fmu_build, tmp_path_factory) -> Path:
+    from ssp.fmus import build_system_ssp
+    return build_system_ssp(tmp_path_factory.mktemp("ssp") / "FiveBarCrossing.ssp")
+
+
+@pytest.fixture(scope="session")
+def jacobi_run(ssp_file):
+    sim = CoSimulation.from_ssp(ssp_file, master="jacobi")
+    try:
+        return sim.run(T_END, 1e-3)
+    finally:
+        sim.close()
+
+
+def test_ssd_and_ssv_validate_against_the_ssp_1_0_schemas(ssp_file, tmp_path):
+    from fmpy.ssp.ssd import read_ssd, read_ssv
+    ssd = read_ssd(str(ssp_file))  # raises on schema violations
+    with zipfile.ZipFile(ssp_file) as zf:
+        zf.extractall(tmp_path)
+        names = set(zf.namelist())
+    assert {"SystemStructure.ssd", "resources/FiveBarPlant.fmu", "resources/FiveBarController.fmu",
+            "resources/FiveBarCrossing.ssv"} <= names
+    read_ssv(str(tmp_path / "resources" / "FiveBarCrossing.ssv"), validate=True)
+    conns = {(c.startElement, c.startConnector, c.endElement, c.endConnector) for c in ssd.system.connections}
+    assert conns == set(system.CONNECTIONS)
+    for comp in ssd.system.elements:
+        assert [b.source for b in comp.parameterBindings] == ["resources/FiveBarCrossing.ssv"]
+
+
+def test_one_parameter_set_feeds_both_components(ssp_file):
+    from ssp.ssp_builder import read_ssp
+    spec = read_ssp(ssp_file)
+    try:
+        plant, ctrl = spec.parameters[system.PLANT], spec.parameters[system.CONTROLLER]
+        from plant.params import MODEL_KEYS
+        for k in MODEL_KEYS:  # the shared model, identical on both sides
+            assert plant[k] == ctrl[k]
+        assert plant["encoder.counts_per_rev"] == 2 ** 17 and "init.x" in plant and "ctrl.Kp" in ctrl
+        assert spec.step == 1e-3 and spec.stop_time == pytest.approx(T_END)
+    finally:
+        import shutil
+        shutil.rmtree(spec.tmpdir)
+
+
+def test_the_ssp_run_by_our_master_crosses(jacobi_run):
+    m = judge(jacobi_run, Scenario(master="jacobi"))
+    assert m.crossed, m.reason
+
+
+def test_fmpy_simulate_ssp_runs_it_unchanged_and_agrees_with_our_jacobi_master(ssp_file, jacobi_run):
+    from fmpy.ssp.simulation import simulate_ssp
+    res = simulate_ssp(str(ssp_file), stop_time=T_END, step_size=1e-3)
+    # fmpy row i holds the values after the step from t_i: the plant at t_(i+1); our row k the plant at t_k.
+    n = min(len(res) - 1, len(jacobi_run.time) - 1)
+    for name in ("x", "y"):
+        ours = jacobi_run[f"plant.{name}"][1:n + 1]
+        theirs = res[f"plant.{name}"][:n]
+        assert np.abs(ours - theirs).max() < 2e-5, name
+    from plant import kinematics as kin
+    from plant.params import dextar_like
+    p = dextar_like()
+    kappa = [kin.kappa(p, np.array([r["plant.q11"], r["plant.q21"]]), np.array([r["plant.x"], r["plant.y"]]))
+             for r in res]
+    assert np.count_nonzero(np.diff(np.sign(kappa))) == 2  # fmpy's own run crosses twice
+
+
+def test_libcosim_runs_it_unchanged_and_agrees_with_our_jacobi_master(ssp_file, jacobi_run):
+    from libcosimpy.CosimEnums import CosimVariableType
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimObserver import CosimObserver
+    log_output_level(CosimLogLevel.ERROR)  # it warns, as SSP allows, about the other component's parameters
+    with tempfile.TemporaryDirectory() as d:
+        zipfile.ZipFile(ssp_file).extractall(d)
+        ex = CosimExecution.from_ssp_file(ssp_path=d)  # step size from the SSD's default experiment
+        idx = {i.name.decode(): i.index for i in ex.slave_infos()}
+        vrs = {v.name.decode(): v.reference for v in ex.slave_variables(idx[system.PLANT])}
+        obs = CosimObserver.create_time_series()
+        ex.add_observer(observer=obs)
+        for name in ("x", "y"):
+            obs.start_time_series(idx[system.PLANT], vrs[name], CosimVariableType.REAL)
+        n = len(jacobi_run.time)
+        assert ex.simulate_until(target_time=int(round(T_END * 1e9)))
+        for name in ("x", "y"):
+            times, steps, values = obs.time_series_real_samples(idx[system.PLANT], vrs[name], from_step=0,
+                                                                sample_count=n + 1)
+            values, times = np.asarray(values), np.asarray(times) * 1e-9
+            k = np.rint(times / 1e-3).astype(int)
+            sel = k < n
+            assert sel.sum() > n - 5
+            assert np.abs(values[sel] - jacobi_run[f"plant.{name}"][k[sel]]).max() < 1e-9, name
