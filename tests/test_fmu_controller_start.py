@@ -1,0 +1,75 @@
+"""Start check (status 6), identical in the Python reference and the FMU: a master that steps the controller
+before any plant output reached it (fmpy.ssp.simulate_ssp starts every connector at 0.0) gives q_meas = (0, 0),
+a valid-looking but wrong measurement. At the initialization step an initial pose farther than est.init_tol from
+the reference pose gives zero torque and status 6, logged once, not latched; the initialization is retried every
+step until the measurement is consistent."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from controller.python_controller import OUTPUTS, PythonController, replay
+from plant import kinematics as kin
+from plant import params
+
+P = params.dextar_like()
+START = np.array([0.05, 0.125])
+Q0 = kin.igm(P, START, (-1, 1))
+
+
+def _series(n_zero: int, n_good: int, source: int = 0):
+    n = n_zero + n_good
+    t = np.arange(n) * 1e-3
+    zeros = np.zeros(n)
+    inputs = {"q11_meas": zeros.copy(), "q21_meas": zeros.copy(), "x_meas": zeros.copy(), "y_meas": zeros.copy()}
+    inputs["q11_meas"][n_zero:] = Q0[0]
+    inputs["q21_meas"][n_zero:] = Q0[1]
+    inputs["x_meas"][n_zero:] = START[0]
+    inputs["y_meas"][n_zero:] = START[1]
+    return t, inputs
+
+
+@pytest.mark.parametrize("source", [0, 1])
+@pytest.mark.parametrize("version", [2, 3])
+def test_zero_measurement_before_the_first_exchange_waits_then_starts_identically(controller_fmu, replay_fmu_fn,
+                                                                                 version, source):
+    t, inputs = _series(3, 40)
+    prm = {"est.pose_source": source}
+    py = replay(prm, t, inputs, 1e-3)
+    inst = controller_fmu(version, logging_on=True)
+    c = replay_fmu_fn(inst, prm, t, inputs, 1e-3)
+    for k in OUTPUTS:
+        assert np.max(np.abs(py[k] - c[k])) <= 1e-12, k
+    assert py["status"][:3].tolist() == [6.0] * 3 and (py["status"][3:] == 0).all()
+    assert (py["tau1"][:3] == 0).all() and (py["tau2"][:3] == 0).all()
+    # after the wait the estimator starts from the consistent measurement, on the reference
+    assert np.hypot(py["x_est"][3] - START[0], py["y_est"][3] - START[1]) < 1e-4
+    waits = [m for _, _, m in inst.messages if "status 6" in m]
+    assert len(waits) == 1 and "est.init_tol" in waits[0]
+    assert any("initial assembly mode +1" in m and "t = 0.0030 s" in m for _, _, m in inst.messages)
+
+
+def test_python_reference_logs_the_wait_once_and_a_fault_after_it_still_latches():
+    c = PythonController()
+    c.initialize()
+    for k in range(4):
+        c.set_inputs(q11_meas=0.0, q21_meas=0.0)
+        assert c.do_step(k * 1e-3, 1e-3) == 6
+    assert sum("status 6" in m for m in c.log_messages) == 1
+    c.set_inputs(q11_meas=float("nan"))
+    assert c.do_step(4e-3, 1e-3) == 1  # a fault while waiting is a fault (latched)
+    c.set_inputs(q11_meas=Q0[0], q21_meas=Q0[1])
+    assert c.do_step(5e-3, 1e-3) == 1
+
+
+@pytest.mark.parametrize("tol,expect", [(5e-3, 0), (1e-4, 6)])
+def test_init_tol_is_the_threshold(tol, expect, controller_fmu, replay_fmu_fn):
+    """A 1 mm start offset passes the default 5 mm tolerance, not a 0.1 mm one (Python and FMU alike)."""
+    t = np.arange(5) * 1e-3
+    q = kin.igm(P, START + np.array([1e-3, 0.0]), (-1, 1))
+    inputs = {"q11_meas": np.full(5, q[0]), "q21_meas": np.full(5, q[1])}
+    prm = {"est.init_tol": tol}
+    py = replay(prm, t, inputs, 1e-3)
+    c = replay_fmu_fn(controller_fmu(2), prm, t, inputs, 1e-3)
+    assert (py["status"] == expect).all() and (c["status"] == expect).all()
