@@ -5,23 +5,25 @@ import itertools
 
 import pytest
 
-from controller.gateway import config, loop
+from controller.gateway import backends, config, loop
 from controller.gateway.backends import scenario_defaults
 from controller.gateway.sim_drives import Injection
 from controller.gateway.supervisor import Fault
 
 _channel = itertools.count()
 START = scenario_defaults()
+CONTROLLER = "fmu" if backends.DEFAULT_CONTROLLER_FMU.is_file() else "python"
+PLANT = "fmu" if backends.DEFAULT_PLANT_FMU.is_file() else "python"
 T_INJ = 0.1  # s of cyclic time at which the faults start
 
 
 def make_cfg(proto):
     # The plant starts 1 mm beside the reference's start, so the controller commands a clearly non-zero torque
     # from the first cycle on (a zero torque after the fault is then the gateway's doing, not the trajectory's).
-    plant = {"backend": "python", "params": {"init.x": START["init.x"] + 1e-3, "init.y": START["init.y"],
+    plant = {"backend": PLANT, "params": {"init.x": START["init.x"] + 1e-3, "init.y": START["init.y"],
                                              "init.working_mode1": START["init.working_mode1"],
-                                             "init.working_mode2": START["init.working_mode2"]}}
-    return config.load(f"{proto}_sim").with_(controller={"backend": "python"}, plant=plant,
+                                           "init.working_mode2": START["init.working_mode2"]}}
+    return config.load(f"{proto}_sim").with_(controller={"backend": CONTROLLER}, plant=plant,
                                              channel=f"faults-{next(_channel)}")
 
 

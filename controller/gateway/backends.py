@@ -38,14 +38,33 @@ class _Fmu2:
         self.md = read_model_description(str(path))
         self.vars = {v.name: v for v in self.md.modelVariables}
         self.unzipdir = extract(str(path))
-        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzipdir,
-                             modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=instance)
+        self.instance, self.start = instance, dict(start)
+        self._slave = FMU2Slave
+        self.fmu = None
+        self.instantiate(t0)
+
+    def instantiate(self, t0: float) -> None:
+        """A fresh instance from the extracted FMU, parameters set, initialized at t0 (also after an error)."""
+        if self.fmu is not None:
+            self._free()
+        self.fmu = self._slave(guid=self.md.guid, unzipDirectory=self.unzipdir,
+                               modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=self.instance)
         self.fmu.instantiate()
-        for name, value in start.items():  # parameters are "fixed": set them before initialization
+        for name, value in self.start.items():  # parameters are "fixed": set them before initialization
             self.set(name, value)
         self.fmu.setupExperiment(startTime=t0)
         self.fmu.enterInitializationMode()
         self.fmu.exitInitializationMode()
+
+    def _free(self) -> None:
+        try:
+            self.fmu.terminate()
+        except Exception:  # an instance in the error state may refuse fmi2Terminate; free it anyway
+            pass
+        try:
+            self.fmu.freeInstance()
+        except Exception:
+            pass
 
     def vr(self, name: str) -> int:
         try:
@@ -76,8 +95,7 @@ class _Fmu2:
 
     def close(self) -> None:
         try:
-            self.fmu.terminate()
-            self.fmu.freeInstance()
+            self._free()
         finally:
             shutil.rmtree(self.unzipdir, ignore_errors=True)
 
@@ -98,6 +116,10 @@ class ControllerAdapter(ABC):
 
     def outputs(self) -> dict[str, float]:
         return {}
+
+    @abstractmethod
+    def restart(self, t: float) -> None:
+        """A fresh controller that starts at time t (after a fault reset: estimator and latches cleared)."""
 
     def close(self) -> None:
         pass
@@ -125,15 +147,23 @@ class FmuController(ControllerAdapter):
     def outputs(self) -> dict[str, float]:
         return dict(self._out)
 
+    def restart(self, t: float) -> None:
+        self.f.instantiate(t)
+        self._out = {}
+
     def close(self) -> None:
         self.f.close()
 
 
 class PythonReferenceController(ControllerAdapter):
     def __init__(self, params: Mapping[str, Any] | None = None) -> None:
+        self.params = dict(params or {})
+        self.restart(0.0)
+
+    def restart(self, t: float) -> None:
         from controller.python_controller import PythonController
 
-        self.c = PythonController(dict(params or {}))
+        self.c = PythonController(dict(self.params))
         self.c.initialize()
         self._out: dict[str, float] = {}
 

@@ -80,6 +80,9 @@ class _FailingController(backends.ControllerAdapter):
     def torques(self) -> tuple[float, float]:
         return self.inner.torques()
 
+    def restart(self, t: float) -> None:
+        self.inner.restart(t)
+
     def close(self) -> None:
         self.inner.close()
 
@@ -261,11 +264,9 @@ class Gateway:
         self.k_abs += 1
 
     def reset_faults(self) -> int:
-        """Explicit reset: clear the latch, reset the drives, run the enable sequence again.
-
-        The controller is not stepped while faulted and resumes at the current cyclic time: the Python
-        reference accepts the gap; an FMU that insists on contiguous communication points must be
-        re-instantiated by the caller before resuming (not automated)."""
+        """Explicit reset: clear the latch, reset the drives, run the enable sequence again, and restart the
+        controller at the next cycle's time (a fresh instance: its estimator starts from the measurements, its
+        latches are clear, and its communication points are contiguous again; its reference time goes on)."""
         self._stopped = False
         self.sup.reset()
         self._was_faulted = False
@@ -280,6 +281,7 @@ class Gateway:
                 self.k_abs += 1
                 for i in range(2):
                     self.sup.heartbeat(i, self.clock.now())
+                self.controller.restart((self.k_abs - self.k0) * self.cfg.period)
                 return n + 1
         raise StartupError("drives did not re-enable after the fault reset")
 
