@@ -6,5 +6,6 @@ Modules, one concept each:
 fault-injectable bus wrapper), ``drives`` (the master side of both protocols behind one interface),
 ``sim_drives`` (simulated drives that answer as the real protocols do), ``backends`` (plant and controller
 adapters chosen by name), ``supervisor`` (safety), ``clock`` (lock-step and real-time), ``recorder`` (cycle
-CSV + frame log), ``loop`` (the cycle), ``cli`` (``fivebar hil``), ``bench`` (numbers for ``fivebar bench``).
+CSV + frame log), ``loop`` (the cycle), ``cli`` (``fivebar hil``), ``resolution`` (the payload-resolution
+bound), ``bench`` (numbers for ``fivebar bench``). See README.md.
 """
