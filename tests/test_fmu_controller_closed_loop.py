@@ -1,0 +1,96 @@
+"""Closed loop with both FMUs through the project's FMPy master (ssp.master.CoSimulation, ssp.scenario.Scenario,
+ssp.run.run_scenario/judge = design section 11): plant dextar_like, 2^17 encoders, 1 kHz, the default
+A -> B -> A crossing trajectory (t* = 0.90 s and 3.02 s).
+
+Measured (this build, Gauss-Seidel; peak error / peak |tau| / estimate's peak error):
+  paper + ours (EKF)        crosses twice, 0.021 mm, 0.050 N m, 0.041 mm
+  paper + exact pose        crosses twice, 0.007 mm, 0.043 N m
+  classic + ours            crosses, 0.021 mm, but 0.77 N m near t* (15x the paper law's 0.05 N m)
+  multimodel + ours (t_s)   crosses, 0.025 mm (tracking penalty +0.004 mm over the paper law)
+  multimodel + ours (w_d=0) crosses, 0.012 mm
+  paper + paper's DGM       crosses at this speed (0.10 m/s), 0.12 mm, estimate error 0.37 mm (the Python loop
+                            agrees; it fails the slow 0.025 m/s crossing, see `fivebar study speeds`)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from controller import closed_loop as cl
+from ssp.run import run_scenario
+from ssp.scenario import WD_TRAJECTORY, Scenario
+
+TAU_MAX = 4.0
+
+
+@pytest.fixture(scope="module")
+def runs(fmu_build):
+    cases = {"paper/ours": Scenario(), "paper/exact": Scenario(estimator="exact"),
+             "classic/ours": Scenario(law="classic"), "multimodel/ours": Scenario(law="multimodel"),
+             "multimodel/ours/wd": Scenario(law="multimodel", trajectory=WD_TRAJECTORY),
+             "paper/dgm": Scenario(estimator="dgm"), "paper/ours/jacobi": Scenario(master="jacobi")}
+    return {k: run_scenario(sc) for k, sc in cases.items()}
+
+
+def _peak_tau_near_crossings(run, window=0.05) -> float:
+    s, t = run.result.signals, run.result.time
+    near = np.zeros_like(t, dtype=bool)
+    for c in run.scenario.meta["crossings"]:
+        near |= np.abs(t - c["t"]) < window
+    return float(np.max(np.maximum(np.abs(s["controller.tau1"]), np.abs(s["controller.tau2"]))[near]))
+
+
+def test_paper_law_with_our_estimator_crosses_twice_within_1mm_and_settles(runs):
+    m = runs["paper/ours"].metrics
+    assert m.crossed, m.reason
+    assert m.mode_sequence == (1, -1, 1) and len(m.flip_times) == 2
+    assert m.peak_error <= 1e-3 and m.settled and m.final_error < 1e-4
+    assert m.peak_tau < TAU_MAX and m.torque_ok
+    # the flips happen at the planned times
+    planned = [c["t"] for c in runs["paper/ours"].scenario.meta["crossings"]]
+    assert np.allclose(m.flip_times, planned, atol=0.02)
+
+
+def test_one_step_of_delay_jacobi_master_still_crosses(runs):
+    m = runs["paper/ours/jacobi"].metrics
+    assert m.crossed, m.reason
+    assert m.peak_error <= 1e-3
+
+
+def test_paper_law_with_the_exact_pose_crosses(runs):
+    m = runs["paper/exact"].metrics
+    assert m.crossed, m.reason
+    assert m.estimate_peak_error < 1e-6
+
+
+def test_classic_law_needs_at_least_ten_times_the_paper_torque_near_the_crossings(runs):
+    """It crosses (the planned trajectory satisfies the criterion, so eq. 4 stays bounded), but the torque near
+    t* is the price: which of the two outcomes of the brief happens is asserted here."""
+    m = runs["classic/ours"].metrics
+    paper = _peak_tau_near_crossings(runs["paper/ours"])
+    classic = _peak_tau_near_crossings(runs["classic/ours"])
+    assert m.crossed, m.reason
+    assert classic >= 10 * paper, (classic, paper)
+
+
+def test_multimodel_tracking_penalty_on_the_ts_trajectory_and_crossing_on_the_wd_one(runs):
+    ts, wd, paper = runs["multimodel/ours"].metrics, runs["multimodel/ours/wd"].metrics, runs["paper/ours"].metrics
+    penalty = ts.peak_error - paper.peak_error
+    print(f"multimodel on the t_s trajectory: peak error {ts.peak_error * 1e3:.4f} mm vs the paper law's "
+          f"{paper.peak_error * 1e3:.4f} mm (penalty {penalty * 1e3:+.4f} mm); crossed={ts.crossed}")
+    assert penalty >= 0.0  # imposing w_d = 0 where the plan only zeroed t_s^T w_d costs tracking
+    assert wd.crossed, wd.reason
+    assert wd.mode_sequence == (1, -1, 1)
+
+
+def test_papers_dgm_estimator_at_2e17_gives_the_python_loops_verdict(runs):
+    """Report what happens, and that the FMUs and the pure-Python loop agree on it."""
+    m = runs["paper/dgm"].metrics
+    py = cl.run(cl.Scenario(law=0, method=0, pose_source=0, h_max=1e-4)).metrics
+    print(f"paper's DGM at 2^17: crossed={m.crossed} modes={m.mode_sequence} peak {m.peak_error * 1e3:.3f} mm, "
+          f"estimate {m.estimate_peak_error * 1e3:.3f} mm; Python loop: crossed={py['crossed']} "
+          f"peak {py['peak_error_mm']:.3f} mm")
+    assert m.crossed == py["crossed"]
+    assert tuple(py["actual_modes"]) == m.mode_sequence
+    assert m.estimate_peak_error > 5 * runs["paper/ours"].metrics.estimate_peak_error  # the DGM is the noisy one
+    assert abs(m.peak_error * 1e3 - py["peak_error_mm"]) < 0.05
