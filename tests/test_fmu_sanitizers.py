@@ -1,6 +1,7 @@
 """AddressSanitizer + UndefinedBehaviorSanitizer (+ LeakSanitizer): a harness (tests/c/fuzz_fmi.c) drives every
 FMI 2 and FMI 3 function with valid and invalid calls in random sequences, then 1,000 instantiate/free cycles;
-no report, no leak."""
+no report, no leak. Both FMUs: the plant, and the controller (-DFUZZ_CONTROLLER: it reads the default trajectory
+at every initialization, so the table's allocation and release are checked too)."""
 
 from __future__ import annotations
 
@@ -29,11 +30,13 @@ def _cc() -> str:
     return cc
 
 
-def _compile(cc: str, sources: list[Path], out: Path, gen_dir: Path | None = None) -> None:
+def _compile(cc: str, sources: list[Path], out: Path, gen_dir: Path | None = None,
+             defines: tuple[str, ...] = ()) -> None:
     inc = ["-I", str(FMU_SRC), "-isystem", str(fmi_include_dir())]
     if gen_dir is not None:
         inc += ["-I", str(gen_dir)]
-    cmd = [cc, "-std=c99", "-Wall", "-Wextra", "-Werror", *SAN, *inc, *map(str, sources), "-lm", "-o", str(out)]
+    cmd = [cc, "-std=c99", "-Wall", "-Wextra", "-Werror", *SAN, *defines, *inc, *map(str, sources), "-lm", "-o",
+           str(out)]
     res = subprocess.run(cmd, capture_output=True, text=True)
     missing_runtime = "cannot find" in res.stderr and any(k in res.stderr for k in ("asan", "ubsan", "sanitize"))
     if res.returncode != 0 and missing_runtime:
@@ -41,17 +44,25 @@ def _compile(cc: str, sources: list[Path], out: Path, gen_dir: Path | None = Non
     assert res.returncode == 0, res.stderr
 
 
-@pytest.fixture(scope="module")
-def harness(fmu_build, tmp_path_factory) -> Path:
+@pytest.fixture(scope="module", params=["FiveBarPlant", "FiveBarController"])
+def harness(fmu_build, tmp_path_factory, request) -> list[str]:
+    """The harness binary of one FMU and its extra arguments."""
     cc = _cc()
-    gen_dir = fmu_build.build_dir / "gen" / "FiveBarPlant"
-    spec = FMUS["FiveBarPlant"]
+    model = request.param
+    gen_dir = fmu_build.build_dir / "gen" / model
+    spec = FMUS[model]
     srcs = [HERE / "c" / "fuzz_fmi.c", FMU_SRC / "fmi" / "fmi2.c", FMU_SRC / "fmi" / "fmi3.c"]
     srcs += [FMU_SRC / s for s in [*gen.COMMON_SOURCES, spec.model_source, *spec.extra_sources]]
     srcs += [gen_dir / s for s in gen.GENERATED_SOURCES]
-    out = tmp_path_factory.mktemp("asan") / "fuzz_fmi"
-    _compile(cc, srcs, out, gen_dir)
-    return out
+    out = tmp_path_factory.mktemp("asan") / f"fuzz_{model}"
+    controller = model == "FiveBarController"
+    _compile(cc, srcs, out, gen_dir, ("-DFUZZ_CONTROLLER",) if controller else ())
+    extra = []
+    if controller:  # a short table at the default start (the shipped 8601 rows would make 2000 reads slow)
+        csv = out.parent / "short.csv"
+        csv.write_text("t,x,y,vx,vy,ax,ay\n" + "".join(f"{k * 5e-4:g},0.05,0.125,0,0,0,0\n" for k in range(21)))
+        extra = [str(csv)]
+    return [str(out), *extra]
 
 
 def test_leak_sanitizer_is_active(tmp_path):
@@ -68,8 +79,8 @@ def test_leak_sanitizer_is_active(tmp_path):
 
 @pytest.mark.parametrize("seed", [1, 2])
 def test_random_fmi_call_sequences_and_1000_instantiate_free_cycles_are_clean(harness, seed):
-    res = subprocess.run([str(harness), "12000", "1000", str(seed)], capture_output=True, text=True, env=ENV,
-                         timeout=300)
+    res = subprocess.run([harness[0], "12000", "1000", str(seed), *harness[1:]], capture_output=True, text=True,
+                         env=ENV, timeout=300)
     assert res.returncode == 0, res.stderr[-4000:]
     assert "Sanitizer" not in res.stderr and "runtime error" not in res.stderr, res.stderr[-4000:]
     m = re.search(r"calls=(\d+) cycles=(\d+) messages=(\d+) steps_ok=(\d+) restores_ok=(\d+)", res.stdout)

@@ -2,7 +2,10 @@
  * sequences (fixed seed), then runs instantiate/free cycles; built with AddressSanitizer and
  * UndefinedBehaviorSanitizer by tests/test_fmu_sanitizers.py (LeakSanitizer reports leaks at exit).
  * The FMU sources are linked in statically: fmi2.c and fmi3.c together, one model.
- * usage: fuzz_fmi <n_random_calls> <n_cycles> <seed>; prints "calls=<n> cycles=<n> messages=<n>". */
+ * usage: fuzz_fmi <n_random_calls> <n_cycles> <seed> [<ref.file>]; prints "calls=<n> cycles=<n> messages=<n>".
+ * Built with -DFUZZ_CONTROLLER for FiveBarController: the progressing calls set ref.file (argv[4]) after
+ * entering initialization and feed encoder readings near the default trajectory's start (sometimes NaN or
+ * (0, 0): the run-time faults and the start check), instead of the plant's torques. */
 #include <math.h>
 #include <stdarg.h>
 #include <stdio.h>
@@ -28,6 +31,52 @@ static unsigned long long next_u64(void)
 }
 
 static unsigned pick(unsigned n) { return (unsigned)(next_u64() % n); }
+
+#ifdef FUZZ_CONTROLLER
+static const char *fuzz_ref_file = "";
+/* q11, q21 at the default trajectory's start (0.05, 0.125) m, working modes (-1, +1) */
+#define STEP_VR0 VR_q11_meas
+#define STEP_VR1 VR_q21_meas
+static void step_values(double v[2])
+{
+    const unsigned r = pick(64);
+    v[0] = 1.2528347069781338 + 1e-5 * ((double)pick(1000) / 1000.0 - 0.5);
+    v[1] = 0.8420248554340922;
+    if (r == 0) v[0] = NAN;
+    else if (r == 1) v[0] = v[1] = 0.0;
+}
+#else
+#define STEP_VR0 VR_tau1
+#define STEP_VR1 VR_tau2
+static void step_values(double v[2])
+{
+    v[0] = 0.2 * ((double)pick(1000) / 1000.0 - 0.5);
+    v[1] = 0.1;
+}
+#endif
+
+/* after entering initialization: what the model needs to initialize (nothing for the plant) */
+static void setup2(fmi2Component c)
+{
+#ifdef FUZZ_CONTROLLER
+    const fmi2ValueReference vr = VR_ref_file;
+    fmi2SetString(c, &vr, 1, &fuzz_ref_file);
+    n_calls++;
+#else
+    (void)c;
+#endif
+}
+
+static void setup3(fmi3Instance c)
+{
+#ifdef FUZZ_CONTROLLER
+    const fmi3ValueReference vr = VR_ref_file;
+    fmi3SetString(c, &vr, 1, &fuzz_ref_file, 1);
+    n_calls++;
+#else
+    (void)c;
+#endif
+}
 
 static void check_message(const char *category, const char *message)
 {
@@ -336,11 +385,12 @@ static void progress2(Slot *s)
     }
     switch (s->phase) {
     case 0: st = fmi2SetupExperiment(s->inst, 0, 0.0, 0.0, 0, 0.0); break;
-    case 1: st = fmi2EnterInitializationMode(s->inst); break;
+    case 1: st = fmi2EnterInitializationMode(s->inst); setup2(s->inst); break;
     case 2: st = fmi2ExitInitializationMode(s->inst); s->t = 0.0; break;
     default: {
-        const fmi2ValueReference vr[2] = {VR_tau1, VR_tau2};
-        const fmi2Real tau[2] = {0.2 * ((double)pick(1000) / 1000.0 - 0.5), 0.1};
+        const fmi2ValueReference vr[2] = {STEP_VR0, STEP_VR1};
+        fmi2Real tau[2];
+        step_values(tau);
         fmi2SetReal(s->inst, vr, 2, tau);
         n_calls++;
         st = fmi2DoStep(s->inst, s->t, 1e-3, 1);
@@ -373,13 +423,14 @@ static void progress3(Slot *s)
         return;
     }
     switch (s->phase) {
-    case 0: case 1: st = fmi3EnterInitializationMode(s->inst, 0, 0.0, 0.0, 0, 0.0); s->phase = 1; break;
+    case 0: case 1: st = fmi3EnterInitializationMode(s->inst, 0, 0.0, 0.0, 0, 0.0); setup3(s->inst); s->phase = 1; break;
     case 2: st = fmi3ExitInitializationMode(s->inst); s->t = 0.0; break;
     default: {
-        const fmi3ValueReference vr[2] = {VR_tau1, VR_tau2};
-        const fmi3Float64 tau[2] = {0.2 * ((double)pick(1000) / 1000.0 - 0.5), 0.1};
+        const fmi3ValueReference vr[2] = {STEP_VR0, STEP_VR1};
+        fmi3Float64 tau[2];
         fmi3Boolean a, b, e;
         fmi3Float64 last;
+        step_values(tau);
         fmi3SetFloat64(s->inst, vr, 2, tau, 2);
         n_calls++;
         st = fmi3DoStep(s->inst, s->t, pick(3) ? 1e-3 : 7e-4, 1, &a, &b, &e, &last);
@@ -406,12 +457,14 @@ static void cycles(long n)
         if (!c || !d) { fprintf(stderr, "fuzz: instantiation failed in cycle %ld\n", i); exit(3); }
         fmi2SetupExperiment(c, 0, 0.0, 0.0, 0, 0.0);
         fmi2EnterInitializationMode(c);
+        setup2(c);
         fmi2ExitInitializationMode(c);
         fmi2DoStep(c, 0.0, 1e-3, 1);
         fmi2GetFMUstate(c, &st);
         fmi2FreeFMUstate(c, &st);
         fmi2FreeInstance(c);
         fmi3EnterInitializationMode(d, 0, 0.0, 0.0, 0, 0.0);
+        setup3(d);
         fmi3ExitInitializationMode(d);
         fmi3DoStep(d, 0.0, 1e-3, 1, &a, &b, &e, &last);
         fmi3GetFMUState(d, &st3);
@@ -426,6 +479,9 @@ int main(int argc, char **argv)
     long n = argc > 1 ? atol(argv[1]) : 10000, ncyc = argc > 2 ? atol(argv[2]) : 1000, i;
     int k;
     rng_state = argc > 3 ? strtoull(argv[3], NULL, 10) : 1;
+#ifdef FUZZ_CONTROLLER
+    if (argc > 4) fuzz_ref_file = argv[4];
+#endif
     for (i = 0; n_calls < (unsigned long)n; i++) {
         const unsigned slot = pick(SLOTS);
         const int deep = pick(3) != 0; /* 2 in 3 calls make progress, 1 in 3 is random */
