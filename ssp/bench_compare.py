@@ -92,6 +92,14 @@ def format_table(rows: list[dict[str, str]]) -> str:
 
 
 # ----------------------------------------------------------------------------------------------- the reference run
+def _final_pose(sim, res) -> tuple[float, float, float]:
+    """The plant's (x, y, kappa) after the last step."""
+    fin = getattr(sim, "final_plant_outputs", None)
+    if fin is None:  # a master that records the state after each step
+        return (float(res["plant.x"][-1]), float(res["plant.y"][-1]), float(res["plant.kappa"][-1]))
+    return (float(fin["x"]), float(fin["y"]), float(fin["kappa"]))
+
+
 @lru_cache(maxsize=1)
 def reference_run() -> dict[str, Any]:
     """One FMPy run of the demo scenario: the controller's inputs and the plant's torques at each step."""
@@ -101,16 +109,15 @@ def reference_run() -> dict[str, Any]:
     sc = Scenario()
     with CoSimulation(parameters=sc.parameters(), master=sc.master) as sim:
         res = sim.run(sc.t_end, sc.step)
+        final = _final_pose(sim, res)
     s = res.signals
-    n = len(res.time) - 1
-    # the controller at step k sees the plant's outputs at t_k (Gauss-Seidel, controller first)
-    ctrl_in = np.column_stack([s[f"{system.PLANT}.{a}"][:n] for _, a, d, _ in system.CONNECTIONS
+    # row k: the plant's outputs at t_k (what the controller sees at step k) and the controller's tau_k (what
+    # drives the plant over [t_k, t_k+1), Gauss-Seidel)
+    ctrl_in = np.column_stack([s[f"{system.PLANT}.{a}"] for _, a, d, _ in system.CONNECTIONS
                                if d == system.CONTROLLER])
-    # the plant at step k is driven by tau_k, recorded after the step at index k + 1
-    tau = np.column_stack([s[f"{system.CONTROLLER}.{a}"][1:] for _, a, d, _ in system.CONNECTIONS
+    tau = np.column_stack([s[f"{system.CONTROLLER}.{a}"] for _, a, d, _ in system.CONNECTIONS
                            if d == system.PLANT])
-    return {"scenario": sc, "t": res.time[:n].copy(), "controller_inputs": ctrl_in, "tau": tau,
-            "final": (float(s["plant.x"][-1]), float(s["plant.y"][-1]), float(s["plant.kappa"][-1])),
+    return {"scenario": sc, "t": res.time.copy(), "controller_inputs": ctrl_in, "tau": tau, "final": final,
             "step": sc.step, "t_end": sc.t_end}
 
 
@@ -445,13 +452,13 @@ def section_closed_loop(quick: bool, build) -> dict:
         for _ in range(pairs):
             r = sim.run(t_end, step)
             fmpy_rtf.append(sim_t / r.wall_time)
-            final_fmpy = (float(r["plant.x"][-1]), float(r["plant.y"][-1]), float(r["plant.kappa"][-1]))
+            final_fmpy = _final_pose(sim, r)
             if cd is not None:
                 c = cd.run(1)
                 c_rtf.append(sim_t / c["wall_s"][0])
         for _ in range(py_pairs):  # same horizon for both: the whole scenario (full) or its start (quick)
             r = sim.run(py_t, step)
-            fmpy_short.append((len(r.time) - 1) * step / r.wall_time)
+            fmpy_short.append(round(py_t / step) * step / r.wall_time)
             wall, final_py = _pure_python_loop(sc, py_t)
             py_rtf.append(final_py["t"] / wall)
         out["fmpy"] = {"rtf": stats(fmpy_rtf), "final": final_fmpy, "runs": pairs}
