@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Callable
 
 PLANT_TARGET_US = 20.0  # issue 4: at most 20 us per 1 ms step in C
+CONTROLLER_TARGET_US = 5.0  # the controller's doStep in C (paper law + EKF)
 
 
 def _machine() -> dict[str, str | int]:
@@ -106,8 +107,100 @@ def section_plant(quick: bool, build) -> dict:
     return out
 
 
+def controller_inputs(path: Path, counts_per_rev: int = 2 ** 17, H: float = 1e-3) -> int:
+    """Encoder readings of a robot on the default trajectory (IGM of x_d(t_k), quantized): rows "q11 q21"."""
+    import math
+
+    import numpy as np
+
+    from controller import trajectory as trj
+    from controller.reference_player import ReferencePlayer
+    from plant import kinematics as kin
+    from plant.params import load
+
+    model = load().model
+    player = ReferencePlayer(trj.default_path("ts"))
+    wm = tuple(player.meta["working_modes"])
+    D = 2 * math.pi / counts_per_rev
+    rows = []
+    for k in range(int(round(player.duration / H)) + 1):
+        q = kin.igm(model, player.sample(k * H)[0], wm)
+        rows.append(D * np.round(q / D))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savetxt(path, np.array(rows), fmt="%.17g")
+    return len(rows)
+
+
+def controller_fmpy(fmu: Path, inputs: Path, n_steps: int, step: float = 1e-3) -> dict[str, float]:
+    """Median wall time of the controller's fmi2DoStep through FMPy's FMU2Slave (inputs set outside the timing)."""
+    import shutil
+
+    import numpy as np
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    md = read_model_description(str(fmu))
+    unzip = extract(str(fmu))
+    vrs = {v.name: v.valueReference for v in md.modelVariables}
+    q = np.loadtxt(inputs)
+    slave = FMU2Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier=md.coSimulation.modelIdentifier,
+                      instanceName="bench")
+    try:
+        slave.instantiate()
+        slave.setupExperiment(startTime=0.0)
+        slave.enterInitializationMode()
+        slave.exitInitializationMode()
+        vr_q = [vrs["q11_meas"], vrs["q21_meas"]]
+        dts = []
+        t = 0.0
+        for k in range(min(n_steps, len(q))):
+            slave.setReal(vr_q, [float(q[k, 0]), float(q[k, 1])])
+            t0 = time.perf_counter_ns()
+            slave.doStep(t, step)
+            dts.append(time.perf_counter_ns() - t0)
+            t += step
+        status = slave.getInteger([vrs["status"]])[0]
+        slave.terminate()
+        slave.freeInstance()
+    finally:
+        shutil.rmtree(unzip, ignore_errors=True)
+    return {"median_us": statistics.median(dts) / 1e3, "mean_us": statistics.fmean(dts) / 1e3,
+            "n_steps": len(dts), "step": step, "final_status": int(status)}
+
+
+def section_controller(quick: bool, build) -> dict:
+    """One controller doStep (paper law, EKF on 2^17 encoders, default trajectory): FMPy and C."""
+    import shutil
+
+    from fmpy import extract, read_model_description
+
+    fmu = build.fmus["FiveBarController"]
+    inputs = build.build_dir / "bench" / "controller_inputs.txt"
+    n_rows = controller_inputs(inputs)
+    out = {"fmpy": controller_fmpy(fmu, inputs, 1000 if quick else n_rows), "law": "paper", "estimator": "ekf"}
+    if build.bench_driver is not None:
+        md = read_model_description(str(fmu))
+        vrs = {v.name: v.valueReference for v in md.modelVariables}
+        unzip = Path(extract(str(fmu)))
+        try:
+            so = unzip / "binaries" / "linux64" / "FiveBarController.so"
+            env = {**os.environ, "FIVEBAR_BENCH_VRS": f"{vrs['q11_meas']},{vrs['q21_meas']},0",
+                   "FIVEBAR_BENCH_INPUTS": str(inputs), "FIVEBAR_BENCH_RESOURCES": (unzip / "resources").as_uri()}
+            res = subprocess.run([str(build.bench_driver), str(so), md.guid, "0.001", str(n_rows)],
+                                 capture_output=True, text=True, env=env, timeout=600)
+            if res.returncode != 0:
+                raise RuntimeError(f"bench_driver (controller) failed ({res.returncode}): {res.stderr.strip()}")
+            out["c"] = json.loads(res.stdout)
+        finally:
+            shutil.rmtree(unzip, ignore_errors=True)
+        out["c"]["target_us"] = CONTROLLER_TARGET_US
+        out["c"]["within_target"] = out["c"]["median_us"] <= CONTROLLER_TARGET_US
+    return out
+
+
 SECTIONS: dict[str, Callable[[bool, object], dict]] = {
     "plant": section_plant,
+    "controller": section_controller,
 }
 
 
@@ -130,6 +223,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"plant doStep (1 ms, h_max 1e-4 s): FMPy median {plant['fmpy']['median_us']:.1f} us"
               + (f", C median {plant['c']['median_us']:.2f} us (target <= {PLANT_TARGET_US:g} us)"
                  if "c" in plant else ", C driver not built"))
+    ctrl = results.get("controller")
+    if ctrl:
+        print(f"controller doStep (paper law, EKF, 2^17): FMPy median {ctrl['fmpy']['median_us']:.1f} us"
+              + (f", C median {ctrl['c']['median_us']:.2f} us (target <= {CONTROLLER_TARGET_US:g} us)"
+                 if "c" in ctrl else ", C driver not built"))
     print(f"machine: {results['machine']['cpu']} ({results['machine']['cores']} cores)")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
@@ -137,4 +235,5 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-__all__ = ["SECTIONS", "section_plant", "plant_fmpy", "plant_c", "add_arguments", "run"]
+__all__ = ["SECTIONS", "section_plant", "section_controller", "plant_fmpy", "plant_c", "controller_fmpy",
+           "controller_inputs", "add_arguments", "run"]

@@ -4,7 +4,7 @@ A Python closed loop (controller.closed_loop, plant.simulation at h_max = 0.5 ms
 law x estimator; the controller's inputs at every step are logged; the same inputs are fed to
 controller.python_controller.replay and to the FMU (FMI 2 and 3), and every output must agree within 1e-9
 (absolute; Booleans and Integers exactly). Windows: the start (initialization decisions) through the first
-crossing (t* = 0.90 s) for every combination; the whole default trajectory (4.8 s) for the paper law + our EKF."""
+crossing (t* = 0.90 s) for every combination; the whole default trajectory (4.3 s + 0.3 s at rest) for the paper law + our EKF."""
 
 from __future__ import annotations
 

@@ -1,6 +1,10 @@
 /* bench_driver.c - the C side of `fivebar bench`: dlopen an FMI 2.0 co-simulation binary, run doStep
  * calls of a fixed size and print the median and mean wall time of one call as JSON.
- * usage: bench_driver <FMU .so> <guid> <step [s]> <n_steps> [h_max [s]] */
+ * usage: bench_driver <FMU .so> <guid> <step [s]> <n_steps> [h_max [s]]
+ * FIVEBAR_BENCH_VRS="vr_in1,vr_in2,vr_hmax": the two inputs set before each step (the plant's torques) and
+ * solver.h_max (set when h_max > 0). For the controller: FIVEBAR_BENCH_INPUTS names a text file of rows
+ * "in1 in2" (the encoder readings; step k uses row k mod rows) and FIVEBAR_BENCH_RESOURCES the file:// URI of
+ * the unzipped FMU's resources/ (its default trajectory). */
 #include <dlfcn.h>
 #include <math.h>
 #include <stdio.h>
@@ -47,7 +51,9 @@ int main(int argc, char **argv)
     double step, *dt, t = 0.0, sum = 0.0, h_max = 0.0;
     long n, k;
     fmi2ValueReference vr_tau[2] = {0, 0}, vr_hmax = 0;
-    const char *vr_env;
+    const char *vr_env, *in_env = getenv("FIVEBAR_BENCH_INPUTS"), *res_env = getenv("FIVEBAR_BENCH_RESOURCES");
+    double *in_rows = NULL;
+    long n_in = 0;
     if (argc < 5) {
         fprintf(stderr, "usage: bench_driver <FMU .so> <guid> <step> <n_steps> [h_max]\n");
         return 2;
@@ -62,6 +68,26 @@ int main(int argc, char **argv)
         return 2;
     }
     if (n < 1 || !(step > 0.0)) return 2;
+    if (in_env && in_env[0]) {
+        FILE *f = fopen(in_env, "r");
+        double a, b;
+        long cap = 0;
+        if (!f) { fprintf(stderr, "bench_driver: cannot read %s\n", in_env); return 2; }
+        while (fscanf(f, "%lf %lf", &a, &b) == 2) {
+            if (n_in == cap) {
+                double *grown;
+                cap = cap ? 2 * cap : 1024;
+                grown = (double *)realloc(in_rows, (size_t)cap * 2 * sizeof(double));
+                if (!grown) { fclose(f); free(in_rows); return 3; }
+                in_rows = grown;
+            }
+            in_rows[2 * n_in] = a;
+            in_rows[2 * n_in + 1] = b;
+            n_in++;
+        }
+        fclose(f);
+        if (n_in == 0) { fprintf(stderr, "bench_driver: no rows in %s\n", in_env); free(in_rows); return 2; }
+    }
     lib = dlopen(argv[1], RTLD_NOW | RTLD_LOCAL);
     if (!lib) {
         fprintf(stderr, "bench_driver: %s\n", dlerror());
@@ -75,7 +101,7 @@ int main(int argc, char **argv)
         cb.logger = logger;
         cb.allocateMemory = calloc;
         cb.freeMemory = free;
-        c = fmi2Instantiate("bench", fmi2CoSimulation, argv[2], "", &cb, fmi2False, fmi2False);
+        c = fmi2Instantiate("bench", fmi2CoSimulation, argv[2], res_env ? res_env : "", &cb, fmi2False, fmi2False);
         if (!c) return 3;
         if (h_max > 0.0 && fmi2SetReal(c, &vr_hmax, 1, &h_max) != fmi2OK) return 3;
         if (fmi2SetupExperiment(c, fmi2False, 0.0, 0.0, fmi2False, 0.0) != fmi2OK) return 3;
@@ -83,11 +109,15 @@ int main(int argc, char **argv)
         dt = (double *)malloc((size_t)n * sizeof(double));
         if (!dt) return 3;
         for (k = 0; k < n; k++) {
-            const double tau[2] = {0.02 * sin(6.283185307179586 * t), -0.02 * cos(6.283185307179586 * t)};
+            double tau[2] = {0.02 * sin(6.283185307179586 * t), -0.02 * cos(6.283185307179586 * t)};
             double t0;
+            if (n_in > 0) {
+                tau[0] = in_rows[2 * (k % n_in)];
+                tau[1] = in_rows[2 * (k % n_in) + 1];
+            }
             fmi2SetReal(c, vr_tau, 2, tau);
             t0 = now_s();
-            if (fmi2DoStep(c, t, step, fmi2True) != fmi2OK) return 4;
+            if (fmi2DoStep(c, t, step, fmi2True) > fmi2Warning) return 4;
             dt[k] = now_s() - t0;
             sum += dt[k];
             t += step;
@@ -99,6 +129,7 @@ int main(int argc, char **argv)
     printf("{\"median_us\": %.4f, \"mean_us\": %.4f, \"min_us\": %.4f, \"n_steps\": %ld, \"step\": %g}\n",
            1e6 * dt[n / 2], 1e6 * sum / (double)n, 1e6 * dt[0], n, step);
     free(dt);
+    free(in_rows);
     dlclose(lib);
     return 0;
 }
