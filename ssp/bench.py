@@ -18,6 +18,8 @@ import time
 from pathlib import Path
 from typing import Callable
 
+from ssp import bench_compare as _compare  # issue 8: the side-by-side sections and the table
+
 PLANT_TARGET_US = 20.0  # issue 4: at most 20 us per 1 ms step in C
 CONTROLLER_TARGET_US = 5.0  # the controller's doStep in C (paper law + EKF)
 
@@ -202,6 +204,7 @@ SECTIONS: dict[str, Callable[[bool, object], dict]] = {
     "plant": section_plant,
     "controller": section_controller,
 }
+SECTIONS.update(_compare.SECTIONS)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -228,6 +231,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"controller doStep (paper law, EKF, 2^17): FMPy median {ctrl['fmpy']['median_us']:.1f} us"
               + (f", C median {ctrl['c']['median_us']:.2f} us (target <= {CONTROLLER_TARGET_US:g} us)"
                  if "c" in ctrl else ", C driver not built"))
+    rows = _compare.table_rows(results)
+    if rows:
+        print(_compare.format_table(rows))
     print(f"machine: {results['machine']['cpu']} ({results['machine']['cores']} cores)")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

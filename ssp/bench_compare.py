@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import ctypes
 import json
+import logging
 import math
 import os
 import shutil
@@ -500,20 +501,36 @@ def section_closed_loop(quick: bool, build) -> dict:
 
 
 def section_campaign(quick: bool, build) -> dict:
-    """ssp.campaign throughput on a dask LocalCluster: runs/s with 1 and 2 workers (start-up excluded)."""
+    """ssp.campaign throughput on dask LocalClusters of 1 and 2 workers: runs/s once the workers are warm."""
+    from dask.distributed import LocalCluster
+
     from ssp.campaign import PERTURBATIONS, make_specs, run_campaign
 
     sc = reference_run()["scenario"]
-    runs, reps = (4, 1) if quick else (8, 2)
+    runs, reps = (4, 2) if quick else (8, 3)
     tput: dict[int, list[float]] = {1: [], 2: []}
     run_walls: dict[int, list[float]] = {1: [], 2: []}
-    for _ in range(reps):
-        for w in (1, 2):
-            specs = make_specs(runs * w, 1, ["paper"], ["ours"], PERTURBATIONS, sc.trajectory)
-            rows, wall = run_campaign(specs, workers=w)
-            tput[w].append(len(rows) / wall)
-            run_walls[w] += [r["wall_s"] for r in rows]
+    quiet = logging.getLogger("distributed")
+    level = quiet.level
+    quiet.setLevel(logging.WARNING)  # the scheduler's and nannies' INFO lines would bury the table
+    clusters = {w: LocalCluster(n_workers=w, threads_per_worker=1, processes=True, dashboard_address=None,
+                                silence_logs=logging.WARNING) for w in (1, 2)}
+    try:
+        for w, cl in clusters.items():  # warm-up: imports and each worker's CoSimulation
+            run_campaign(make_specs(2 * w, 99, ["paper"], ["ours"], PERTURBATIONS, sc.trajectory),
+                         scheduler=cl.scheduler_address)
+        for rep in range(reps):  # 1 and 2 workers alternated, the same draws (seed) in both
+            for w, cl in clusters.items():
+                specs = make_specs(runs * w, 1 + rep, ["paper"], ["ours"], PERTURBATIONS, sc.trajectory)
+                rows, wall = run_campaign(specs, scheduler=cl.scheduler_address)
+                tput[w].append(len(rows) / wall)
+                run_walls[w] += [r["wall_s"] for r in rows]
+    finally:
+        for cl in clusters.values():
+            cl.close()
+        quiet.setLevel(level)
     out = {"runs_per_worker": runs, "repetitions": reps, "perturb": list(PERTURBATIONS),
+           "what": "demo scenario with every perturbation, workers warm, cluster start-up excluded",
            "runs_per_s_1": stats(tput[1]), "runs_per_s_2": stats(tput[2]),
            "run_wall_s_1": stats(run_walls[1]), "run_wall_s_2": stats(run_walls[2]),
            "speedup_2_vs_1": paired_ratio(tput[2], tput[1]), "cores": os.cpu_count()}
@@ -550,6 +567,28 @@ def section_gateway(quick: bool, build) -> dict:
     return out
 
 
+def table_rows(results: dict) -> list[dict[str, str]]:
+    """The table: the C-driver rows of ssp.bench's own sections (plant, controller), then every section's rows."""
+    rows = []
+    plant = results.get("plant")
+    if isinstance(plant, dict) and isinstance(plant.get("c"), dict):
+        c = plant["c"]
+        rows.append(row("plant doStep 1 ms in C (bench_driver, synthetic tau) [us]", f"{c['median_us']:.3g} us",
+                        f"FMPy {plant['fmpy']['median_us']:.3g} us", "-", f"<= {PLANT_C_TARGET_US:g} us",
+                        c["median_us"] <= PLANT_C_TARGET_US))
+    ctrl = results.get("controller")
+    if isinstance(ctrl, dict) and isinstance(ctrl.get("c"), dict) and "median_us" in ctrl["c"]:
+        c = ctrl["c"]
+        rows.append(row("controller doStep in C (bench_driver) [us]", f"{c['median_us']:.3g} us",
+                        f"FMPy {ctrl['fmpy']['median_us']:.3g} us" if "fmpy" in ctrl else "-", "-",
+                        f"<= {CONTROLLER_C_TARGET_US:g} us", c["median_us"] <= CONTROLLER_C_TARGET_US))
+    for name in SECTIONS:
+        sec = results.get(name)
+        if isinstance(sec, dict):
+            rows.extend(sec.get("rows", []))
+    return rows
+
+
 SECTIONS: dict[str, Callable[[bool, object], dict]] = {
     "controller_step": section_controller_step,
     "plant_step": section_plant_step,
@@ -558,6 +597,6 @@ SECTIONS: dict[str, Callable[[bool, object], dict]] = {
     "gateway": section_gateway,
 }
 
-__all__ = ["SECTIONS", "stats", "paired_ratio", "row", "format_table", "reference_run", "pythonfmu_fmu",
+__all__ = ["SECTIONS", "table_rows", "stats", "paired_ratio", "row", "format_table", "reference_run", "pythonfmu_fmu",
            "CDriver", "section_controller_step", "section_plant_step", "section_closed_loop", "section_campaign",
            "section_gateway"]
