@@ -513,7 +513,7 @@ def section_campaign(quick: bool, build) -> dict:
     quiet = logging.getLogger("distributed")
     level = quiet.level
     quiet.setLevel(logging.WARNING)  # the scheduler's and nannies' INFO lines would bury the table
-    clusters = {w: LocalCluster(n_workers=w, threads_per_worker=1, processes=True, dashboard_address=None,
+    clusters = {w: LocalCluster(n_workers=w, threads_per_worker=1, processes=True, dashboard_address=":0",
                                 silence_logs=logging.WARNING) for w in (1, 2)}
     try:
         for w, cl in clusters.items():  # warm-up: imports and each worker's CoSimulation
@@ -534,9 +534,32 @@ def section_campaign(quick: bool, build) -> dict:
            "runs_per_s_1": stats(tput[1]), "runs_per_s_2": stats(tput[2]),
            "run_wall_s_1": stats(run_walls[1]), "run_wall_s_2": stats(run_walls[2]),
            "speedup_2_vs_1": paired_ratio(tput[2], tput[1]), "cores": os.cpu_count()}
+    out["cpu_parallel_speedup"] = cpu_parallel_speedup(3 if quick else 5)
     out["rows"] = [row("campaign throughput, 2 workers (alt: 1) [runs/s]", _fmt(out["runs_per_s_2"], "/s"),
-                       _fmt(out["runs_per_s_1"], "/s"), _fmt(out["speedup_2_vs_1"], "x"))]
+                       _fmt(out["runs_per_s_1"], "/s"), _fmt(out["speedup_2_vs_1"], "x")),
+                   row("machine: 2 CPU-bound processes vs 1 (what 2 workers can give)", "-", "-",
+                       _fmt(out["cpu_parallel_speedup"], "x"))]
     return out
+
+
+_SPIN = "import time\nt=time.perf_counter()\ns=0\nfor i in range(3_000_000): s+=i*i\nprint(time.perf_counter()-t)"
+
+
+def cpu_parallel_speedup(pairs: int) -> dict[str, float]:
+    """Throughput of 2 concurrent CPU-bound Python processes over 1 (2.0 on two free cores), paired."""
+    import sys
+
+    def spin(k: int) -> list[float]:
+        procs = [subprocess.Popen([sys.executable, "-c", _SPIN], stdout=subprocess.PIPE, text=True)
+                 for _ in range(k)]
+        return [float(p.communicate()[0]) for p in procs]
+
+    ratios = []
+    for _ in range(pairs):
+        one = spin(1)[0]
+        two = max(spin(2))
+        ratios.append(2.0 * one / two)
+    return stats(ratios)
 
 
 def section_gateway(quick: bool, build) -> dict:
