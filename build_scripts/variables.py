@@ -246,6 +246,8 @@ def controller_variables(pset: ParameterSet) -> list[Var]:
            "(x_meas, y_meas)", 0, 1),
         pf("est.accel_std", "EKF process noise: white acceleration error (model error, friction, payload)", "m/s2",
            min=0.0),
+        pf("est.model_std", "EKF: joint-space uncertainty of the controller's kinematic model (calibration), "
+           "added to the encoder noise; near kappa = 0 it lets the model carry the estimate", "rad", min=0.0),
         pf("est.pose_std", "EKF measurement noise of the external pose (est.pose_source = 1)", "m", min=0.0),
         pf("est.fc", "cutoff of the finite-difference velocity filter (est.method = 0)", None, min=0.0),
         pf("est.eps", "|kappa| band of the paper's DGM precaution (branch nearest the predicted pose)", None,

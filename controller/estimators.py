@@ -27,7 +27,12 @@ Implementations
               P <- F P F^T + Q,  Q = sa^2 [[H^4/4 I, H^3/2 I], [H^3/2 I, H^2 I]]  (white acceleration error,
               sa = est.accel_std: model error, friction, payload);
     update (pose_source 0): z = q_meas, h(X) = IGM(x) (the fixed working modes), Hm = [J_inv(x), 0] (2x4),
-              R = (D^2/12 + encoder.noise_std^2) I, D = 2 pi / encoder.counts_per_rev;
+              R = (D^2/12 + encoder.noise_std^2 + est.model_std^2) I, D = 2 pi / encoder.counts_per_rev;
+              est.model_std is the joint-space uncertainty of the controller's own kinematic model
+              (calibration: 0.1 mm on a 90 mm link is 1.1e-3 rad). Near kappa = 0 the IGM of a slightly wrong
+              model cannot reproduce the readings, and with quantisation alone in R the filter would follow
+              that bias along t_s, amplified like 1/kappa (the paper's section 4.2); with it, the model's
+              prediction carries the estimate there;
     update (pose_source 1): z = (x_meas, y_meas), Hm = [I, 0], R = est.pose_std^2 I;
               r = z - h(X) (angles wrapped to (-pi, pi]), S = Hm P Hm^T + R (2x2, closed-form inverse),
               K = P Hm^T S^-1, X <- X + K r, P <- (I - K Hm) P (I - K Hm)^T + K R K^T (Joseph form),
@@ -122,18 +127,22 @@ def accel_from_torque(p: FiveBarParams, x: Vec, v: Vec, tau: Vec, wm: tuple[int,
             + l1d * (kin.n(b) * ddq[1] - kin.u(b) * dq[1] ** 2))
 
 
-def joints_inconsistency(p: FiveBarParams, q: Vec) -> str:
-    """Why the joint readings q fit no assembly ('' when they do): the DGM circles miss, or the elbows coincide.
+# A miss of the DGM circles up to this is calibration, not a fault: 0.1 mm errors on the five lengths make the
+# circles of a slightly wrong model miss by a few tenths of a millimetre near kappa = 0 (where they are tangent).
+# An encoder that really slipped puts the elbows millimetres off.
+ASSEMBLY_MISS_TOL = 1e-3  # m
 
-    Same tolerances as kinematics.dgm: a miss up to DGM_CLAMP_TOL l_d is quantization, not a fault.
-    """
+
+def joints_inconsistency(p: FiveBarParams, q: Vec) -> str:
+    """Why the joint readings q fit no assembly ('' when they do): the DGM circles miss by more than
+    max(DGM_CLAMP_TOL l_d, ASSEMBLY_MISS_TOL), or the elbows coincide."""
     e1, e2 = kin.elbows(p, q)
     l1, l2 = p.leg1.ld, p.leg2.ld
     e = math.hypot(e2[0] - e1[0], e2[1] - e1[1])
     if e < kin.DEGENERATE_TOL * min(l1, l2):
         return f"q = ({q[0]:g}, {q[1]:g}): the elbows coincide"
     miss = max(e - (l1 + l2), abs(l1 - l2) - e)
-    if miss > kin.DGM_CLAMP_TOL * min(l1, l2):
+    if miss > max(kin.DGM_CLAMP_TOL * min(l1, l2), ASSEMBLY_MISS_TOL):
         return (f"q = ({q[0]:g}, {q[1]:g}) puts the elbows {e:g} m apart: the distal links ({l1:g}, {l2:g} m) "
                 "cannot meet")
     return ""
@@ -250,7 +259,7 @@ class EKFEstimator(PoseEstimator):
     name = "ekf"
 
     def __init__(self, p: FiveBarParams, working_modes: tuple[int, int], counts_per_rev: float = 2 ** 17,
-                 noise_std: float = 0.0, accel_std: float = 0.2, pose_std: float = 1e-6,
+                 noise_std: float = 0.0, accel_std: float = 0.2, pose_std: float = 1e-6, model_std: float = 0.0,
                  hysteresis: float = 0.01, log: Callable[[str], None] | None = None, use_external: bool = False,
                  p0_pos: float = 1e-4, p0_vel: float = 1e-3):
         super().__init__(p, working_modes, hysteresis, log)
@@ -261,7 +270,7 @@ class EKFEstimator(PoseEstimator):
         else:
             D = 2.0 * math.pi / counts_per_rev if counts_per_rev > 0 else 0.0
             # quantisation (uniform, D^2/12) + noise; a floor of 1e-9 rad keeps S invertible when ideal
-            r = D * D / 12.0 + noise_std ** 2 + 1e-18
+            r = D * D / 12.0 + noise_std ** 2 + model_std ** 2 + 1e-18
         self.R = r
         self.accel_std = accel_std
         self.p0_pos, self.p0_vel = p0_pos, p0_vel
@@ -354,8 +363,8 @@ def make_estimator(method: int, pose_source: int, p: FiveBarParams, working_mode
     if method == 1:
         return EKFEstimator(p, working_modes, counts_per_rev=settings["encoder.counts_per_rev"],
                             noise_std=settings["encoder.noise_std"], accel_std=settings["est.accel_std"],
-                            pose_std=settings["est.pose_std"], hysteresis=settings["est.hysteresis"], log=log,
-                            use_external=ext)
+                            pose_std=settings["est.pose_std"], model_std=settings.get("est.model_std", 0.0),
+                            hysteresis=settings["est.hysteresis"], log=log, use_external=ext)
     raise ValueError(f"est.method = {method}: must be 0 (paper-dgm) or 1 (ekf)")
 
 

@@ -101,6 +101,7 @@ CONTROL_DEFAULTS: dict[str, float | str] = {
     "est.method": 1,  # 0 the paper's DGM, 1 ours (EKF)
     "est.pose_source": 0,  # 0 encoders, 1 external pose input
     "est.accel_std": 0.2,  # m/s^2, EKF process noise (model error as white acceleration)
+    "est.model_std": 0.0,  # rad, EKF: joint-space uncertainty of the kinematic model (calibration; 0 = exact)
     "est.pose_std": 1e-6,  # m, external pose sensor noise (EKF measurement noise)
     "est.fc": 50.0,  # Hz, cutoff of the finite-difference velocity filter (est.method 0)
     "est.eps": 0.05,  # |kappa| band of the paper's DGM precaution (branch nearest the predicted pose)
@@ -197,7 +198,7 @@ class PythonController:
         for k, v in num.items():
             if not math.isfinite(v):
                 raise ControllerError(f"{k} = {v} must be finite")
-        for k in ("ctrl.Kp", "ctrl.Kd", "ctrl.Ki", "est.accel_std", "est.pose_std", "est.fc", "est.eps",
+        for k in ("ctrl.Kp", "ctrl.Kd", "ctrl.Ki", "est.accel_std", "est.model_std", "est.pose_std", "est.fc", "est.eps",
                   "est.hysteresis", "encoder.counts_per_rev", "encoder.noise_std", "ctrl.eps_sing"):
             if num[k] < 0:
                 raise ControllerError(f"{k} = {num[k]:g} must be >= 0")

@@ -23,6 +23,7 @@ from ssp.scenario import ESTIMATORS, LAWS, Scenario
 PERTURBATIONS = ("inertia", "lengths", "payload", "encoder", "offset", "delay")
 INERTIA_KEYS = tuple(f"leg{i}.{k}" for i in (1, 2) for k in ("prox.m", "prox.Izz", "dist.m", "dist.Izz", "Ia")) + ("ee.m",)
 LENGTH_KEYS = ("base.d", "leg1.lp", "leg1.ld", "leg2.lp", "leg2.ld")
+LENGTH_TOL = 1e-4  # m, the +- range of the length perturbation
 ENCODER_COUNTS = 2 ** 17
 ENCODER_NOISE = 0.5 * 2 * math.pi / ENCODER_COUNTS  # rad: half a count, one sigma
 
@@ -47,7 +48,7 @@ def draw(seed: int, index: int, perturb: Sequence[str], base: Scenario) -> tuple
     ctrl: dict[str, object] = {}
     # Draw every perturbation whether it is on or not, so turning one on does not change the others' draws.
     inertia = rng.uniform(0.9, 1.1, len(INERTIA_KEYS))
-    lengths = rng.uniform(-1e-4, 1e-4, len(LENGTH_KEYS))
+    lengths = rng.uniform(-LENGTH_TOL, LENGTH_TOL, len(LENGTH_KEYS))
     payload = rng.uniform(0.0, 0.05)
     noise_seed = int(rng.integers(1, 2 ** 31 - 1))
     r, phi = 1e-3 * math.sqrt(rng.uniform()), rng.uniform(0, 2 * math.pi)
@@ -59,6 +60,9 @@ def draw(seed: int, index: int, perturb: Sequence[str], base: Scenario) -> tuple
         for k, dl in zip(LENGTH_KEYS, lengths):
             ctrl[k] = float(ctrl0[k]) + float(dl)
             draws[f"ctrl_dl.{k}"] = float(dl)
+        # The controller is told the calibration tolerance (not the errors): 0.1 mm on a 90 mm link, in joint
+        # angle. Without it the EKF follows the biased IGM along t_s near kappa = 0 (see est.model_std).
+        ctrl["est.model_std"] = LENGTH_TOL / 0.09
     if "payload" in perturb:
         plant["ee.m"] = float(plant0["ee.m"]) + payload
         draws["payload"] = payload

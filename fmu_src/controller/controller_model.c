@@ -541,7 +541,7 @@ static void start(FmuInstance *inst, double t, const CtrlMeasurement *m, const d
     fmu_log(inst, FMU_OK, FMU_LOG_EVENTS, "t = %.4f s: initial assembly mode %+d (%s)", t, mode, why_mode);
     ctrl_est_configure(&s->est, s->i32[I32_est_method], s->i32[I32_est_pose_source], wm, f[F64_est_eps],
                        f[F64_est_fc], f[F64_est_hysteresis], (double)s->i32[I32_encoder_counts_per_rev],
-                       f[F64_encoder_noise_std], f[F64_est_accel_std], f[F64_est_pose_std]);
+                       f[F64_encoder_noise_std], f[F64_est_accel_std], f[F64_est_pose_std], f[F64_est_model_std]);
     fmu_log(inst, FMU_OK, FMU_LOG_EVENTS, "t = %.4f s: estimator %s, law %s", t,
             s->i32[I32_est_method] == 0 ? (ext ? "external-fd" : "paper-dgm") : (ext ? "external-ekf" : "ekf"),
             s->i32[I32_ctrl_law] == 0 ? "paper" : (s->i32[I32_ctrl_law] == 1 ? "classic" : "multimodel"));

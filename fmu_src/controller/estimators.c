@@ -48,7 +48,7 @@ int ctrl_joints_inconsistent(const FbParams *p, const double q[2], char *msg, si
     m1 = e - (l1 + l2);
     m2 = fabs(l1 - l2) - e;
     miss = m1 > m2 ? m1 : m2;
-    if (miss > FB_DGM_CLAMP_TOL * lmin) {
+    if (miss > FB_DGM_CLAMP_TOL * lmin && miss > CTRL_ASSEMBLY_MISS_TOL) {
         snprintf(msg, size, "q = (%g, %g) puts the elbows %g m apart: the distal links (%g, %g m) cannot meet", q[0],
                  q[1], e, l1, l2);
         return 1;
@@ -58,7 +58,7 @@ int ctrl_joints_inconsistent(const FbParams *p, const double q[2], char *msg, si
 
 void ctrl_est_configure(CtrlEstimator *e, int method, int pose_source, const int wm[2], double eps, double fc,
                         double hysteresis, double counts_per_rev, double noise_std, double accel_std,
-                        double pose_std)
+                        double pose_std, double model_std)
 {
     memset(e, 0, sizeof *e);
     e->method = method;
@@ -75,7 +75,8 @@ void ctrl_est_configure(CtrlEstimator *e, int method, int pose_source, const int
     } else {
         const double D = counts_per_rev > 0.0 ? TWO_PI / counts_per_rev : 0.0;
         /* quantisation (uniform, D^2/12) + noise; a floor keeps S invertible when ideal */
-        e->R = D * D / 12.0 + noise_std * noise_std + 1e-18;
+        /* + the kinematic model's own uncertainty (calibration), see est.model_std in estimators.py */
+        e->R = D * D / 12.0 + noise_std * noise_std + model_std * model_std + 1e-18;
     }
 }
 

@@ -66,7 +66,7 @@ typedef struct {
 /* Configure (make_estimator); settings as the controller's parameters. */
 void ctrl_est_configure(CtrlEstimator *e, int method, int pose_source, const int wm[2], double eps, double fc,
                         double hysteresis, double counts_per_rev, double noise_std, double accel_std,
-                        double pose_std);
+                        double pose_std, double model_std);
 void ctrl_est_initialize(CtrlEstimator *e, const FbParams *p, double t, const CtrlMeasurement *m, const double v0[2],
                          int assembly_mode, CtrlEstimate *out, CtrlEstLogFn log, void *ctx);
 void ctrl_est_update(CtrlEstimator *e, const FbParams *p, double t, const CtrlMeasurement *m, CtrlEstimate *out,
@@ -76,6 +76,8 @@ void ctrl_est_predict(CtrlEstimator *e, const FbParams *p, const double tau[2], 
 /* Angle to (-pi, pi] (estimators._wrap). */
 double ctrl_wrap(double a);
 /* Why the joint readings fit no assembly (estimators.joints_inconsistency); 0 and msg untouched when they do. */
+/* A DGM-circle miss up to this is calibration, not a fault (controller/estimators.py ASSEMBLY_MISS_TOL). */
+#define CTRL_ASSEMBLY_MISS_TOL 1e-3
 int ctrl_joints_inconsistent(const FbParams *p, const double q[2], char *msg, size_t size);
 
 #endif /* CTRL_ESTIMATORS_H */
