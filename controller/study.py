@@ -4,9 +4,12 @@
     fivebar study robustness [--json] [--quick]              our estimator under mismatch, delay, payload, offset
     fivebar study speeds [--json] [--quick]                  slow (0.025 m/s) and fast (0.25 m/s) crossings,
                                                              planned on the fly (about 40 s of planning)
+    ... --backend fmu                                        the same table on the FMUs (FiveBarController +
+                                                             FiveBarPlant, FMI 2, through FMPy; `fivebar build`)
 
 The runner is pluggable: ``run_rows(rows, controller_factory, plant_factory)`` takes the factories of
-controller.closed_loop, so the same table runs on the Python reference now and on the FMUs later.
+controller.closed_loop; ``fmu_controller_factory`` / ``fmu_plant_factory`` are the FMU ones (same loop, same
+Gauss-Seidel timing and metrics; the FMU has no raw-torque output, so "raw |tau| @t*" is the limited torque there).
 """
 
 from __future__ import annotations
@@ -112,6 +115,121 @@ def _run_one(args: tuple[Row, Callable[..., Any], Callable[..., Any]]) -> dict[s
             "longest_saturation_s": m["longest_saturation_s"], "peak_est_error_mm": m["peak_est_error_mm"]}
 
 
+class _FmuInstance:
+    """One FMI 2 co-simulation instance through FMPy, variables by name; freed when garbage collected."""
+
+    _unzipped: dict[str, str] = {}  # per process: FMU path -> extracted directory
+
+    def __init__(self, fmu: str, log: Callable[[str], None] | None = None):
+        import atexit
+        import shutil
+        import weakref
+
+        from fmpy import extract, read_model_description
+        from fmpy.fmi2 import FMU2Slave
+
+        if fmu not in self._unzipped:
+            self._unzipped[fmu] = extract(fmu)
+            atexit.register(shutil.rmtree, self._unzipped[fmu], True)
+        md = read_model_description(fmu, validate=False)
+        self.vars = {v.name: v for v in md.modelVariables}
+        self.slave = FMU2Slave(guid=md.guid, unzipDirectory=self._unzipped[fmu],
+                               modelIdentifier=md.coSimulation.modelIdentifier, instanceName="study")
+        self.slave.instantiate(loggingOn=False)  # errors are still reported (raised by fmpy)
+        self._fin = weakref.finalize(self, self.slave.freeInstance)
+        self.t = 0.0
+
+    def set(self, values: dict[str, Any]) -> None:
+        s = self.slave
+        for name, value in values.items():
+            v = self.vars[name]
+            if v.type == "Real":
+                s.setReal([v.valueReference], [float(value)])
+            elif v.type == "Integer":
+                s.setInteger([v.valueReference], [int(value)])
+            elif v.type == "Boolean":
+                s.setBoolean([v.valueReference], [bool(value)])
+            else:
+                s.setString([v.valueReference], [str(value)])
+
+    def initialize(self, values: dict[str, Any]) -> None:
+        self.slave.setupExperiment(startTime=0.0)
+        self.slave.enterInitializationMode()
+        self.set(values)
+        self.slave.exitInitializationMode()
+
+    def get_all(self, names: tuple[str, ...]) -> dict[str, float]:
+        s, out = self.slave, {}
+        by = {"Real": [], "Integer": [], "Boolean": []}
+        for n in names:
+            by[self.vars[n].type].append(n)
+        for ty, getter in (("Real", s.getReal), ("Integer", s.getInteger), ("Boolean", s.getBoolean)):
+            if by[ty]:
+                for n, val in zip(by[ty], getter([self.vars[n].valueReference for n in by[ty]])):
+                    out[n] = float(val)
+        return out
+
+
+_CTRL_OUT = ("tau1", "tau2", "x_est", "y_est", "vx_est", "vy_est", "x_des", "y_des", "err", "kappa_est",
+             "assembly_mode_est", "criterion", "projecting", "saturated", "status")
+_PLANT_OUT = ("q11", "q21", "dq11", "dq21", "x", "y", "vx", "vy", "kappa", "assembly_mode")
+
+
+class FmuController(_FmuInstance):
+    """FiveBarController.fmu with the closed loop's controller interface (set_inputs, do_step, outputs)."""
+
+    def __init__(self, params: dict[str, Any], fmu: str | None = None, log: Callable[[str], None] | None = None):
+        from ssp import system
+        super().__init__(str(fmu or system.fmu_path(system.CONTROLLER)), log)
+        self.initialize({k: v for k, v in params.items() if k in self.vars})
+
+    def set_inputs(self, **values: float) -> None:
+        self.set(values)
+
+    def do_step(self, t: float, H: float) -> int:
+        self.slave.doStep(t, H)
+        self._out = self.get_all(_CTRL_OUT)
+        return int(self._out["status"])
+
+    def outputs(self) -> dict[str, float]:
+        return dict(self._out)
+
+
+class FmuPlant(_FmuInstance):
+    """FiveBarPlant.fmu with the closed loop's plant interface (outputs, step)."""
+
+    def __init__(self, model, x0, working_modes, counts_per_rev: float, h_max: float, fmu: str | None = None):
+        from ssp import system
+        super().__init__(str(fmu or system.fmu_path(system.PLANT)))
+        self.initialize({**model.to_dict(), "init.x": float(x0[0]), "init.y": float(x0[1]),
+                         "init.working_mode1": int(working_modes[0]), "init.working_mode2": int(working_modes[1]),
+                         "encoder.counts_per_rev": int(counts_per_rev), "solver.h_max": float(h_max)})
+
+    def outputs(self) -> dict[str, float]:
+        return self.get_all(_PLANT_OUT)
+
+    def step(self, tau, H: float) -> None:
+        self.set({"tau1": float(tau[0]), "tau2": float(tau[1])})
+        self.slave.doStep(self.t, H)
+        self.t += H
+
+
+def fmu_controller_factory(params: dict[str, Any], log: Callable[[str], None] | None = None) -> FmuController:
+    """The controller FMU (build/fmu/FiveBarController.fmu), initialized with params."""
+    return FmuController(dict(params), log=log)
+
+
+def fmu_plant_factory(model, x0, working_modes, counts_per_rev: float, h_max: float) -> FmuPlant:
+    """The plant FMU (build/fmu/FiveBarPlant.fmu) at rest at x0."""
+    return FmuPlant(model, x0, working_modes, counts_per_rev, h_max)
+
+
+BACKENDS: dict[str, tuple[Callable[..., Any], Callable[..., Any]]] = {
+    "python": (cl.python_controller_factory, cl.python_plant_factory),
+    "fmu": (fmu_controller_factory, fmu_plant_factory),
+}
+
+
 def run_rows(rows: list[Row], controller_factory: Callable[..., Any] = cl.python_controller_factory,
              plant_factory: Callable[..., Any] = cl.python_plant_factory, jobs: int = 1) -> list[dict[str, Any]]:
     """Run every row's scenario with the given factories; one result dict per row, in order."""
@@ -144,6 +262,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print the rows as JSON")
     parser.add_argument("--quick", action="store_true", help="plant at h_max = 5e-4 s, shorter settling")
     parser.add_argument("--jobs", type=int, default=1, help="parallel runs (processes)")
+    parser.add_argument("--backend", choices=sorted(BACKENDS), default="python",
+                        help="python: the reference controller and plant; fmu: the two FMUs (fivebar build)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -153,15 +273,21 @@ def run(args: argparse.Namespace) -> int:
         rows, keys = robustness_rows(args.quick), ("law", "estimator", "case")
     else:
         rows, keys = speed_rows(args.quick), ("law", "estimator", "case")
-    results = run_rows(rows, jobs=max(1, args.jobs))
+    backend = getattr(args, "backend", "python")
+    if backend == "fmu":
+        from ssp.fmus import ensure_built
+        ensure_built()
+    cf, pf = BACKENDS[backend]
+    results = run_rows(rows, cf, pf, jobs=max(1, args.jobs))
     if args.json:
         print(json.dumps(results, indent=1))
     else:
         print(format_table(results, keys))
         print("crossed = true assembly modes as planned, saturated <= 5 ms in a row, settled within 0.1 mm "
-              "(design section 11); 2^17 counts/rev, 1 kHz, dextar_like.")
+              f"(design section 11); 2^17 counts/rev, 1 kHz, dextar_like; backend: {backend}.")
     return 0
 
 
-__all__ = ["ESTIMATORS", "SPEED_CASES", "Row", "estimator_rows", "robustness_rows", "speed_rows", "run_rows", "format_table",
+__all__ = ["ESTIMATORS", "SPEED_CASES", "Row", "BACKENDS", "FmuController", "FmuPlant", "fmu_controller_factory",
+           "fmu_plant_factory", "estimator_rows", "robustness_rows", "speed_rows", "run_rows", "format_table",
            "add_arguments", "run", "mass_mismatch"]

@@ -1,0 +1,37 @@
+"""`fivebar study --backend fmu` runs the study's closed loop on the two FMUs (controller.study.fmu_*_factory in
+controller.closed_loop's loop): the same rows give the same verdicts and numbers as the Python reference
+(controller bit-equivalent, plant FMU vs plant.simulation: the same DAE and integrator)."""
+
+from __future__ import annotations
+
+import pytest
+
+from controller import study
+
+
+@pytest.fixture(scope="module")
+def rows():
+    picked = {("paper", "ours-ekf", "ts"), ("classic", "paper-dgm", "ts"), ("multimodel", "ours-ekf", "wd")}
+    return [r for r in study.estimator_rows(quick=True)
+            if (r.label["law"], r.label["estimator"], r.label["trajectory"]) in picked]
+
+
+def test_fmu_backend_gives_the_python_backends_verdicts_and_numbers(fmu_build, rows):
+    assert len(rows) == 3
+    py = study.run_rows(rows, *study.BACKENDS["python"])
+    fmu = study.run_rows(rows, *study.BACKENDS["fmu"])
+    for a, b in zip(py, fmu):
+        assert (a["law"], a["estimator"]) == (b["law"], b["estimator"])
+        assert a["crossed"] == b["crossed"] and a["modes"] == b["modes"], (a, b)
+        for k in ("peak_error_mm", "final_error_mm", "peak_tau", "peak_est_error_mm"):
+            assert b[k] == pytest.approx(a[k], rel=1e-3, abs=1e-3), (k, a, b)
+    assert [r["crossed"] for r in fmu] == [True, False, True]  # classic + the paper's DGM fails
+
+
+def test_study_command_runs_on_the_fmus(fmu_build, monkeypatch, capsys, rows):
+    monkeypatch.setattr(study, "estimator_rows", lambda quick=False: rows[:1])
+    from ssp.cli import main
+
+    assert main(["study", "estimators", "--quick", "--backend", "fmu"]) == 0
+    out = capsys.readouterr().out
+    assert "backend: fmu" in out and "ours-ekf" in out and "yes" in out
