@@ -97,11 +97,11 @@ def run_one(spec: RunSpec) -> dict:
     row = {"run": spec.index, "seed": spec.seed, "law": spec.law, "estimator": spec.estimator}
     try:
         m = run_scenario(sc, _WORKER_SIM).metrics
-        row.update(crossed=m.crossed, reason=m.reason, peak_error_mm=m.peak_error * 1e3,
+        row.update(crossed=m.crossed, modes_ok=m.modes_ok, reason=m.reason, peak_error_mm=m.peak_error * 1e3,
                    rms_error_mm=m.rms_error * 1e3, final_error_mm=m.final_error * 1e3, peak_tau=m.peak_tau,
                    estimate_peak_error_mm=m.estimate_peak_error * 1e3, error="")
     except Exception as exc:  # a failed run is a result (not crossed), not a crashed campaign
-        row.update(crossed=False, reason="simulation error", peak_error_mm=float("nan"),
+        row.update(crossed=False, modes_ok=False, reason="simulation error", peak_error_mm=float("nan"),
                    rms_error_mm=float("nan"), final_error_mm=float("nan"), peak_tau=float("nan"),
                    estimate_peak_error_mm=float("nan"), error=str(exc).splitlines()[0][:200])
     row["wall_s"] = time.perf_counter() - t0
@@ -183,6 +183,9 @@ def summarize(rows: list[dict]) -> list[dict]:
         pct = lambda a, q: float(np.nanpercentile(a, q)) if np.isfinite(a).any() else float("nan")
         out.append({"law": law, "estimator": est, "runs": len(rs), "crossed": k, "rate": k / len(rs),
                     "ci95_low": lo, "ci95_high": hi,
+                    # assembly modes as planned, whatever the settling: tells a crossing lost from an end pose
+                    # biased by calibration errors (the paper's section 4.2)
+                    "modes_ok": sum(bool(r.get("modes_ok")) for r in rs),
                     "peak_error_mm_p50": pct(err, 50), "peak_error_mm_p95": pct(err, 95),
                     "peak_tau_p50": pct(tau, 50), "peak_tau_p95": pct(tau, 95)})
     return out
@@ -227,15 +230,16 @@ def write_outputs(rows: list[dict], summary: list[dict], out: Path) -> dict[str,
 
 
 def format_summary(summary: list[dict], wall: float, n_runs: int) -> str:
-    lines = [f"{'law':<11}{'estimator':<10}{'crossed':>12}{'95% CI':>16}{'err p50':>10}{'err p95':>10}"
+    lines = [f"{'law':<11}{'estimator':<10}{'crossed':>12}{'95% CI':>16}{'modes ok':>10}{'err p50':>10}{'err p95':>10}"
              f"{'tau p50':>9}{'tau p95':>9}",
-             f"{'':<21}{'':>12}{'':>16}{'[mm]':>10}{'[mm]':>10}{'[N m]':>9}{'[N m]':>9}"]
+             f"{'':<21}{'':>12}{'':>16}{'':>10}{'[mm]':>10}{'[mm]':>10}{'[N m]':>9}{'[N m]':>9}"]
     for s in summary:
         lines.append(f"{s['law']:<11}{s['estimator']:<10}{s['crossed']:>5}/{s['runs']:<4}{s['rate'] * 100:>5.1f}%"
-                     f"  [{s['ci95_low'] * 100:5.1f},{s['ci95_high'] * 100:5.1f}]%"
+                     f"  [{s['ci95_low'] * 100:5.1f},{s['ci95_high'] * 100:5.1f}]%{s['modes_ok']:>6}/{s['runs']:<4}"
                      f"{s['peak_error_mm_p50']:>10.3f}{s['peak_error_mm_p95']:>10.3f}"
                      f"{s['peak_tau_p50']:>9.3f}{s['peak_tau_p95']:>9.3f}")
-    lines.append(f"{n_runs} runs in {wall:.1f} s ({n_runs / wall:.2f} runs/s)")
+    lines.append(f"{n_runs} runs in {wall:.1f} s ({n_runs / wall:.2f} runs/s); crossed = section 11 (modes as "
+                 "planned, torque, settled within 0.1 mm); modes ok = assembly modes as planned")
     return "\n".join(lines)
 
 
