@@ -193,7 +193,11 @@ def run(args: argparse.Namespace) -> int:
     res = build(args.build_dir, args.windows, args.jobs, quiet=not args.verbose)
     if not res.windows:
         print(f"note: {MINGW_CC} not found; the FMUs carry no Windows binary", file=sys.stderr)
-    for name, path in res.fmus.items():
+    artifacts = dict(res.fmus)
+    if "FiveBarController" in res.fmus and args.build_dir is None:
+        from ssp.fmus import build_system_ssp  # the system file needs both FMI 2.0 FMUs
+        artifacts["ssp"] = build_system_ssp()
+    for name, path in artifacts.items():
         digest = hashlib.sha256(path.read_bytes()).hexdigest()[:12]
         print(f"{name}: {path} ({path.stat().st_size // 1024} KiB, sha256 {digest})")
     return 0
