@@ -135,11 +135,16 @@ def build_ssp(out: str | Path = system.SSP_PATH, plant_fmu: str | Path | None = 
 
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_suffix(".ssp.tmp")
-    with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zf:
-        zf.writestr("SystemStructure.ssd", "\n".join(ssd))
-        zf.writestr(f"resources/{SSV_NAME}", "\n".join(ssv))
+    def entry(name: str) -> zipfile.ZipInfo:  # fixed dates: the same inputs give the same bytes
+        info = zipfile.ZipInfo(name, date_time=(2020, 1, 1, 0, 0, 0))
+        info.compress_type = zipfile.ZIP_DEFLATED
+        return info
+
+    with zipfile.ZipFile(tmp, "w") as zf:
+        zf.writestr(entry("SystemStructure.ssd"), "\n".join(ssd))
+        zf.writestr(entry(f"resources/{SSV_NAME}"), "\n".join(ssv))
         for path in fmus.values():
-            zf.write(path, f"resources/{path.name}")
+            zf.writestr(entry(f"resources/{path.name}"), path.read_bytes())
     tmp.replace(out)
     return out
 
