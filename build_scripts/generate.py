@@ -262,14 +262,8 @@ def documentation(spec: FmuSpec, pset: ParameterSet) -> str:
             v.vr, f"<code>{html.escape(v.name)}</code>", v.type, v.causality, v.variability,
             html.escape(v.unit or ""), start, html.escape(rng), html.escape(v.description))) + "</tr>")
     de = spec.default_experiment
-    return f"""<!DOCTYPE html>
-<html lang="en"><head><meta charset="utf-8"><title>{spec.model_identifier}</title>
-<style>body{{font-family:sans-serif;max-width:70em;margin:2em auto}}td,th{{border:1px solid #ccc;padding:2px 6px;
-font-size:90%}}table{{border-collapse:collapse}}</style></head><body>
-<h1>{spec.model_identifier}</h1>
-<p>{html.escape(spec.description)}. FMI 2.0 and FMI 3.0 co-simulation, one C99 model source
-(fivebar-fmi {VERSION}). Start values of the model parameters: parameter set <code>{html.escape(pset.model.name)}</code>.</p>
-<h2>Model</h2>
+    model_html = spec.doc_html.format(de=de, log_categories=", ".join(n for n, _ in LOG_CATEGORIES)) \
+        if spec.doc_html else f"""<h2>Model</h2>
 <p>Full coordinates q = (q11, p1, q21, p2) (absolute angles): base joints A11 = (-d/2, 0), A21 = (d/2, 0);
 elbows A_i2 = A_i1 + l_ip u(q_i1); end effector A13 = A_i2 + l_id u(p_i). The index-1 DAE
 [M -Phi_q^T; Phi_q 0][q''; mu] = [S tau + tau_f - c; gamma] stays regular at Type 2 singularities (kappa = 0),
@@ -286,7 +280,15 @@ SetDebugLogging. Log categories: {", ".join(n for n, _ in LOG_CATEGORIES)}.</p>
 <p>Timing (design section 7): the inputs are sampled at the start of a communication step and held over it;
 outputs are the state at communication points (no direct feedthrough). With a Gauss-Seidel master that steps the
 controller first, the torque computed at t_k drives the plant over [t_k, t_k+1); a Jacobi master (libcosim,
-fmpy.ssp) adds one step of delay. Default experiment: start {de['startTime']:g} s, stop {de['stopTime']:g} s, step {de['stepSize']:g} s.</p>
+fmpy.ssp) adds one step of delay. Default experiment: start {de['startTime']:g} s, stop {de['stopTime']:g} s, step {de['stepSize']:g} s.</p>"""
+    return f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>{spec.model_identifier}</title>
+<style>body{{font-family:sans-serif;max-width:70em;margin:2em auto}}td,th{{border:1px solid #ccc;padding:2px 6px;
+font-size:90%}}table{{border-collapse:collapse}}</style></head><body>
+<h1>{spec.model_identifier}</h1>
+<p>{html.escape(spec.description)}. FMI 2.0 and FMI 3.0 co-simulation, one C99 model source
+(fivebar-fmi {VERSION}). Start values of the model parameters: parameter set <code>{html.escape(pset.model.name)}</code>.</p>
+{model_html}
 <h2>Variables</h2>
 <table><tr><th>vr</th><th>name</th><th>type</th><th>causality</th><th>variability</th><th>unit</th><th>start</th>
 <th>range</th><th>description</th></tr>

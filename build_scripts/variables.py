@@ -73,6 +73,7 @@ class FmuSpec:
     extra_sources: tuple[str, ...] = ()  # more C files of this model, under fmu_src/
     extra_headers: tuple[str, ...] = ()  # its headers, under fmu_src/ (shipped in sources/)
     resources: tuple[str, ...] = ()  # files (relative to the repository root) shipped in resources/
+    doc_html: str = ""  # the documentation page's model section (str.format: {de}, {log_categories}); "" = plant's
 
     def variables(self, pset: ParameterSet | None = None) -> list[Var]:
         """The table with value references assigned (dense, in order)."""
@@ -306,6 +307,38 @@ def controller_variables(pset: ParameterSet) -> list[Var]:
     return v
 
 
+CONTROLLER_DOC = """<h2>Model</h2>
+<p>One step (the Python reference <code>controller/python_controller.py</code> is the specification; the FMU
+equals it to 1e-9 on logged inputs): check the inputs; the reference (the table <code>ref.file</code>, linear
+interpolation on its grid, last row held; or the <code>*_ref</code> inputs); the pose estimate
+(<code>est.method</code> 0: the paper's DGM with branch continuity and filtered finite differences; 1: an EKF on
+(x, x') driven by the model's forward dynamics with the torque actually commanded); the outer loop
+u = x_d'' + Kd (x_d' - x') + Kp (x_d - x) + Ki int e; the law (<code>ctrl.law</code> 0: eq. 9 with the projection
+of w_u into Im(A_r^T) blended over |kappa| &lt; ctrl.eps_sing; 1: eq. 4; 2: w_d = 0 near the singularity); each
+torque clipped to +-ctrl.tau_max; the estimator's prediction for the next step.</p>
+<p>Initialization (first step): working modes <code>init.working_mode1/2</code>, or (0) the pair whose IGM of the
+reference pose is nearest the encoders; assembly mode <code>init.assembly_mode</code>, or (0) the DGM branch
+nearest the reference pose / sign(kappa(x_meas)). The trajectory's JSON sidecar is not read (decisions come from
+the measurements). Start check: an initial pose farther than <code>est.init_tol</code> from the reference pose
+(e.g. q_meas = (0, 0) from a master that steps before exchanging any output, as fmpy.ssp.simulate_ssp does) gives
+zero torque and status 6, logged once, retried every step.</p>
+<p><code>ref.file</code>: empty = resources/default_crossing.csv; a bare name is looked up in resources/ first
+(default_crossing_wd.csv ships too), then in the working directory; read once at exitInitializationMode (a missing
+or malformed file is an error naming file and line). The table is owned by the instance and not part of the FMU
+state; setFMUstate reads the state's table again when the instance holds another one or none.</p>
+<p>Status: 0 ok; 1 non-finite measurement; 2 out-of-range measurement; 3 no consistent assembly; 4 estimator
+divergence; 5 non-finite torque (zero torque, logged once as a warning, latched until reset); 6 waiting for a
+measurement consistent with the reference start (not latched). Measurement and reference inputs accept NaN/Inf
+(a run-time fault, never an FMI error that would leave the last torque applied). Parameter errors, wrong call
+order and bad files return Error with one sentence naming function, variable and value. Log categories:
+{log_categories}.</p>
+<p>Timing (design section 7): doStep(t, H) samples the inputs set before it and computes tau held over [t, t + H);
+the outputs after the doStep are those of time t. With the project's Gauss-Seidel master (controller first) tau_k
+drives the plant over [t_k, t_k+1); a Jacobi master (libcosim, fmpy.ssp) adds one step of delay. Nothing is
+allocated in doStep. Default experiment: start {de[startTime]:g} s, stop {de[stopTime]:g} s, step
+{de[stepSize]:g} s.</p>"""
+
+
 FMUS: dict[str, FmuSpec] = {
     "FiveBarPlant": FmuSpec(
         "FiveBarPlant",
@@ -324,6 +357,7 @@ FMUS: dict[str, FmuSpec] = {
         extra_sources=("controller/reference.c", "controller/estimators.c", "controller/laws.c"),
         extra_headers=("controller/reference.h", "controller/estimators.h", "controller/laws.h"),
         resources=CONTROLLER_RESOURCES,
+        doc_html=CONTROLLER_DOC,
     ),
 }
 

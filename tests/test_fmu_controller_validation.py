@@ -85,6 +85,7 @@ def test_archive_has_binary_sources_resources_and_documentation(request, which, 
         doc = zf.read("documentation/index.html").decode()
     for x in FMUS["FiveBarController"].variables():
         assert f"<code>{x.name}</code>" in doc and html.escape(x.description) in doc, x.name
+    assert "status 6" in doc and "Gauss-Seidel" in doc and "Full coordinates" not in doc  # its own model text
 
 
 def test_controller_and_plant_run_together_in_libcosim(controller_fmu2, plant_fmu2):
