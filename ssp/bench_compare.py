@@ -462,12 +462,15 @@ def section_closed_loop(quick: bool, build) -> dict:
             fmpy_short.append(round(py_t / step) * step / r.wall_time)
             wall, final_py = _pure_python_loop(sc, py_t)
             py_rtf.append(final_py["t"] / wall)
+            # both record the plant at t_k before step k: compare their last rows (the same instant)
+            py_dx = math.hypot(final_py["x"] - float(r["plant.x"][-1]), final_py["y"] - float(r["plant.y"][-1]))
         out["fmpy"] = {"rtf": stats(fmpy_rtf), "final": final_fmpy, "runs": pairs}
         rows.append(row(f"closed loop, FMPy master, RTF ({sim_t:g} s demo)", _fmt(out["fmpy"]["rtf"], "x"),
                         "-", "-", f">= {LOOP_RTF_TARGET:g}x real time",
                         out["fmpy"]["rtf"]["median"] >= LOOP_RTF_TARGET))
         out["pure_python"] = {"rtf": stats(py_rtf), "fmpy_rtf_same_horizon": stats(fmpy_short),
-                              "horizon_s": py_t, "runs": py_pairs, "final": final_py,
+                              "horizon_s": py_t, "runs": py_pairs, "last_sample": final_py,
+                              "last_sample_vs_fmpy_m": py_dx,
                               "fmpy_vs_python": paired_ratio(fmpy_short, py_rtf)}
         out["pure_python"]["fmpy_vs_python"]["target"] = LOOP_VS_PYTHON_TARGET
         rows.append(row(f"closed loop RTF vs pure Python (pinocchio + Python ctrl), {py_t:g} s",
@@ -475,6 +478,8 @@ def section_closed_loop(quick: bool, build) -> dict:
                         _fmt(out["pure_python"]["rtf"], "x"), _fmt(out["pure_python"]["fmpy_vs_python"], "x"),
                         f">= {LOOP_VS_PYTHON_TARGET:g}x faster",
                         out["pure_python"]["fmpy_vs_python"]["median"] >= LOOP_VS_PYTHON_TARGET))
+        rows.append(row("pure Python loop vs FMPy master, last sample [m]", f"{py_dx:.2g}", "-", "-",
+                        "same scenario (< 1e-6 m)", py_dx < 1e-6))
         if cd is None:
             out["c_driver"] = "not built (fivebar build builds cosim_driver on POSIX)"
             rows.append(row("closed loop, C driver, RTF", "not built", "-", "-", f">= {C_DRIVER_RTF_TARGET:g}x"))
