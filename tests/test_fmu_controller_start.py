@@ -73,3 +73,42 @@ def test_init_tol_is_the_threshold(tol, expect, controller_fmu, replay_fmu_fn):
     py = replay(prm, t, inputs, 1e-3)
     c = replay_fmu_fn(controller_fmu(2), prm, t, inputs, 1e-3)
     assert (py["status"] == expect).all() and (c["status"] == expect).all()
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_without_the_check_a_zero_first_sample_gives_a_wrong_torque_then_a_latched_divergence(
+        controller_fmu, replay_fmu_fn, version):
+    """The ablation: est.init_tol = 1 m lets q = (0, 0) initialize the EKF 70 mm off; the first torque is wrong
+    (0.29 N m for a robot at rest) and the next, consistent, samples are a divergence (status 4, latched)."""
+    n = 50
+    t = np.arange(n) * 1e-3
+    inputs = {"q11_meas": np.full(n, Q0[0]), "q21_meas": np.full(n, Q0[1])}
+    inputs["q11_meas"][0] = inputs["q21_meas"][0] = 0.0
+    for tol, first, rest in ((5e-3, 6.0, 0.0), (1.0, 0.0, 4.0)):
+        py = replay({"est.init_tol": tol}, t, inputs, 1e-3)
+        c = replay_fmu_fn(controller_fmu(version, name=f"c{tol}"), {"est.init_tol": tol}, t, inputs, 1e-3)
+        for k in OUTPUTS:
+            assert np.max(np.abs(py[k] - c[k])) <= 1e-12, (tol, k)
+        assert c["status"][0] == first and (c["status"][1:] == rest).all()
+        if tol == 1.0:
+            assert abs(c["tau1"][0]) > 0.1  # the wrong torque the check prevents
+
+
+def test_fmpy_simulate_ssp_zero_connectors_first_step_waits_and_the_robot_then_tracks(fmu_build, tmp_path):
+    """fmpy.ssp.simulate_ssp (Jacobi, connectors start at 0.0, nothing exchanged before the first step): the
+    controller's first doStep sees q = (0, 0); with the start check it outputs zero torque once, then tracks."""
+    from fmpy.ssp.simulation import simulate_ssp
+
+    from controller import trajectory as trj
+    from controller.reference_player import ReferencePlayer
+    from ssp.fmus import build_system_ssp
+
+    ssp_path = build_system_ssp(tmp_path / "FiveBarCrossing.ssp")  # from this session's FMUs
+    res = simulate_ssp(str(ssp_path), stop_time=0.6, step_size=1e-3)
+    # row 0 holds the values after the first step and exchange: the first torque was zero (status 6) ...
+    assert res["controller.tau1"][0] == 0.0 and res["controller.tau2"][0] == 0.0
+    assert res["controller.tau1"][1] != 0.0
+    # ... and the robot then follows the reference (one step of Jacobi delay, one step of waiting)
+    x_d = ReferencePlayer(trj.default_path("ts")).sample(float(res["time"][-1]))[0]
+    assert np.hypot(res["plant.x"][-1] - x_d[0], res["plant.y"][-1] - x_d[1]) < 5e-4
+    assert np.hypot(res["plant.x"][-1] - START[0], res["plant.y"][-1] - START[1]) > 1e-3  # it did move
