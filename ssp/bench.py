@@ -2,8 +2,10 @@
 section times one 1 ms plant doStep (solver.h_max = 1e-4 s, 10 RK4 substeps + projection) through FMPy and
 through a small C driver (fmu_src/tools/bench_driver.c, built by `fivebar build`), and reports the median.
 
-Later sections (controller, closed loop, gateway) register in SECTIONS with the same signature:
-``section(quick: bool, build: BuildResult) -> dict``.
+Every section registers in SECTIONS with the same signature: ``section(quick: bool, build: BuildResult) -> dict``.
+The side-by-side sections (issue 8: our FMUs against pythonfmu3, the Python reference, pinocchio, the C floor,
+campaigns, the gateway) live in ``ssp.bench_compare``; a section's ``rows`` go into the one table printed at the
+end (docs/performance.md explains each figure).
 """
 
 from __future__ import annotations
