@@ -4,6 +4,8 @@ again (the table is owned by the instance, not part of the state); fmi2Reset rep
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -129,4 +131,38 @@ def test_reset_returns_to_start_values_and_reproduces_the_run(controller_fmu, lo
     inst.fmu.exitInitializationMode()
     inst.t = 0.0
     b = _steps(inst, logged, 0, 300)
+    assert np.array_equal(a, b)
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_state_saved_by_an_instance_unzipped_elsewhere_restores_with_this_instances_resources(
+        controller_fmu, controller_fmu2, controller_fmu3, logged, version, tmp_path):
+    """The state names the saving instance's resources/ path; when that is gone (another process, another
+    unzip), the restoring instance resolves ref.file in its own resources/."""
+    import shutil
+
+    from fmpy import extract
+
+    from conftest import ControllerFactory
+
+    other = Path(extract(str(controller_fmu2 if version == 2 else controller_fmu3), str(tmp_path / "other")))
+    f = ControllerFactory({version: other})
+    a_inst = f(version, name="elsewhere")
+    a_inst.initialize({})
+    _steps(a_inst, logged, 0, 400)
+    get, _, free, ser, _ = _api(a_inst)
+    st = get()
+    blob = bytes(ser(st))
+    free(st)
+    t0 = a_inst.t
+    a = _steps(a_inst, logged, 400, 600)
+    a_inst.free()
+    shutil.rmtree(other)
+    fresh = controller_fmu(version, name="here")
+    _, set2, free2, _, deser = _api(fresh)
+    st2 = deser(blob)
+    set2(st2)
+    free2(st2)
+    fresh.t = t0
+    b = _steps(fresh, logged, 400, 600)
     assert np.array_equal(a, b)

@@ -320,10 +320,20 @@ FmuStatus model_state_restored(FmuInstance *inst)
 {
     ModelState *s = inst->model;
     const CtrlTable *tb = table_of(inst);
+    char path[CTRL_PATH_MAX];
     if (!s->initialized || s->i32[I32_ref_source] != 0) return FMU_OK;
     if (tb && strcmp(tb->path, s->ref_path) == 0) return FMU_OK;
-    /* a fresh instance, or one that plays another table: read the state's table (not in doStep) */
-    return load_table(inst, s->ref_path);
+    /* a fresh instance, or one that plays another table: read the state's table (not in doStep); a state saved
+     * by an instance unzipped elsewhere names that instance's resources/: ref.file is resolved here again */
+    if (file_readable(s->ref_path)) return load_table(inst, s->ref_path);
+    if (resolve_ref_path(inst, path) != FMU_OK) return FMU_ERROR;
+    if (tb && strcmp(tb->path, path) == 0) {
+        strcpy(s->ref_path, path);
+        return FMU_OK;
+    }
+    if (load_table(inst, path) != FMU_OK) return FMU_ERROR;
+    strcpy(s->ref_path, path);
+    return FMU_OK;
 }
 
 /* ------------------------------------------------------------------ the step */
