@@ -1,0 +1,79 @@
+"""Real-time safety: the controller FMU allocates nothing in doStep (the FMI 2 importer's allocator is counted over
+a run through both crossings, a fault and the start check); the trajectory table is allocated once at
+exitInitializationMode and released with the instance (every allocation has its free)."""
+
+from __future__ import annotations
+
+import ctypes
+
+import numpy as np
+
+from controller import closed_loop as cl
+from controller.python_controller import INPUTS, PythonController
+
+
+def test_do_step_allocates_nothing_and_every_allocation_is_freed(controller_fmu2, controller_unzipdirs):
+    from fmpy import read_model_description
+    from fmpy.fmi1 import calloc, free
+    from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                           fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+
+    rows = []
+
+    class Rec(PythonController):
+        def do_step(self, t, H):
+            rows.append(dict(self.inputs))
+            return super().do_step(t, H)
+
+    def factory(params, log=None):
+        c = Rec(params, log=log)
+        c.initialize()
+        return c
+
+    cl.run(cl.Scenario(h_max=5e-4, t_end=3.2), controller_factory=factory)  # both crossings
+    counts = {"alloc": 0, "free": 0}
+    live: set[int] = set()
+
+    def my_calloc(n, size):
+        counts["alloc"] += 1
+        p = calloc(n, size)
+        live.add(p)
+        return p
+
+    def my_free(p):
+        if p:
+            counts["free"] += 1
+            live.discard(p)
+        free(p)
+
+    md = read_model_description(str(controller_fmu2))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    cb = fmi2CallbackFunctions()
+    cb.logger = fmi2CallbackLoggerTYPE(lambda *a: None)
+    cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(my_calloc)
+    cb.freeMemory = fmi2CallbackFreeMemoryTYPE(my_free)
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=str(controller_unzipdirs[2]), modelIdentifier="FiveBarController",
+                    instanceName="mem")
+    fmu.instantiate(callbacks=cb)
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+    after_init = counts["alloc"]
+    assert after_init >= 5  # instance, name, message, model state, table (+ rows)
+    in_vr = [vr[n] for n in INPUTS]
+    buf = (ctypes.c_double * len(INPUTS))()
+    vr_arr = (ctypes.c_uint * len(INPUTS))(*in_vr)
+    status = []
+    for k, r in enumerate(rows):
+        for i, n in enumerate(INPUTS):
+            buf[i] = r[n]
+        if k == len(rows) - 1:
+            buf[0] = float("nan")  # a fault in the last step: its logging allocates nothing either
+        fmu.fmi2SetReal(fmu.component, vr_arr, len(INPUTS), buf)
+        fmu.doStep(k * 1e-3, 1e-3)
+        status.append(fmu.getInteger([vr["status"]])[0])
+    assert counts["alloc"] == after_init, "doStep allocated"
+    assert status[-1] == 1 and max(status[:-1]) == 0 and len(rows) > 3000
+    fmu.terminate()
+    fmu.freeInstance()
+    assert counts["free"] == counts["alloc"] and not live
