@@ -291,6 +291,13 @@ def section_controller_step(quick: bool, build) -> dict:
                     s.close()
             for k, v in dts.items():
                 samples.setdefault(k, []).extend(v)
+    # ours alone (no Python steps in between to evict its caches): not paired, for the reader's reference
+    alone = _Fmi2Stepper("controller", build.fmus["FiveBarController"], params, CONTROLLER_INPUTS, ref["t_end"])
+    try:
+        dts = _alternate({"c_fmu": alone}, ref["controller_inputs"][:n], ref["t"][:n], ref["step"], warmup)
+    finally:
+        alone.close()
+    out["c_fmu_alone_us"] = stats(dts["c_fmu"], 1e6)
     c = samples["c_fmu"]
     out["c_fmu_us"] = stats(c, 1e6)
     out["python_us"] = stats(samples["python"], 1e6)
@@ -307,6 +314,8 @@ def section_controller_step(quick: bool, build) -> dict:
     else:
         rows.append(row("controller step, pythonfmu3 FMU (FMI 3) [us]", _fmt(out["c_fmu_us"], " us"),
                         out["pythonfmu3"], "-", f">= {PYTHONFMU_TARGET:g}x slower"))
+    rows.append(row("controller step, our C FMU via FMPy alone (no Python between) [us]",
+                    _fmt(out["c_fmu_alone_us"], " us")))
     out["rows"] = rows
     return out
 
