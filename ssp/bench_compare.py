@@ -140,8 +140,8 @@ class _Fmi2Stepper:
         self._get, self.out_vr, self.out_val = f.fmi2GetReal, self.comp._out_vr, self.comp._out_val
         self.n_out = len(self.comp.outputs)
 
-    def step(self, values: Sequence[float], t: float, h: float) -> int:
-        """Inputs, doStep, every real output: one communication step as the master sees it; timed by the caller."""
+    def step(self, t: float, h: float) -> int:
+        """The loaded inputs, doStep, every real output: one step as the master sees it (timed by the caller)."""
         st = self._set(self._c, self.in_vr, self.n_in, self.in_val)
         st = max(st, self._do(self._c, t, h, 1))
         return max(st, self._get(self._c, self.out_vr, self.n_out, self.out_val))
@@ -199,7 +199,7 @@ class _PythonFmuStepper:
         for i, v in enumerate(values):
             self.in_val[i] = v
 
-    def step(self, values: Sequence[float], t: float, h: float) -> int:
+    def step(self, t: float, h: float) -> int:
         st = self._set(self._c, self.in_vr, self.n_in, self.in_val, self.n_in)
         st = max(st, self._do(self._c, t, h, self._true, *self._refs))
         return max(st, self._get(self._c, self.out_vr, self.n_out, self.out_val, self.n_out))
@@ -226,7 +226,7 @@ class _PythonControllerStepper:
     def load(self, values: Sequence[float]) -> None:
         self.values = dict(zip(self.names, (float(v) for v in values)))
 
-    def step(self, values: Sequence[float], t: float, h: float) -> int:
+    def step(self, t: float, h: float) -> int:
         self.c.set_inputs(**self.values)
         st = self.c.do_step(t, h)
         self.c.outputs()
@@ -249,7 +249,7 @@ def _alternate(steppers: dict[str, Any], inputs: np.ndarray, times: np.ndarray, 
             s = steppers[name]
             s.load(vals)
             t0 = clock()
-            st = s.step(vals, t, h)
+            st = s.step(t, h)
             dt = clock() - t0
             if st > 1:
                 raise RuntimeError(f"{name}: step at t = {t:g} failed (status {st})")
@@ -335,7 +335,7 @@ class _PinocchioStepper:
     def load(self, values: Sequence[float]) -> None:
         self.tau = (float(values[0]), float(values[1]))
 
-    def step(self, values: Sequence[float], t: float, h: float) -> int:
+    def step(self, t: float, h: float) -> int:
         self.p.step(self.tau, h)
         self.p.outputs()
         return 0

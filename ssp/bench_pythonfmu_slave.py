@@ -4,6 +4,9 @@ pythonfmu3 (`fivebar bench` builds it into build/bench/; it is not shipped).
 Same inputs and outputs as FiveBarController (design section 6); the parameters come from one JSON file
 (``params_file``, the controller's parameters by FMU name, as ``ssp.scenario.Scenario.parameters()`` gives
 them), read when the FMU leaves initialization mode. Empty: the Python controller's defaults.
+
+The archive carries only this script (and pythonfmu3's own files): ``controller`` is imported from the host
+interpreter's path, which is the case the bench measures (FMPy loads the FMU in the bench's own process).
 """
 
 from __future__ import annotations

@@ -22,7 +22,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("ssp.simulate", "one co-simulation through the FMPy master (CSV + NPZ results)"),
     "campaign": ("ssp.campaign", "Monte-Carlo campaign of randomized co-simulations on dask"),
     "study": ("controller.study", "compare control laws x pose estimators on the closed loop (table)"),
-    "bench": ("ssp.bench", "median cost of one FMU doStep through FMPy and a C driver (--json)"),
+    "bench": ("ssp.bench", "our FMUs side by side with pythonfmu3, pinocchio, pure Python and C (--json, --quick)"),
 }
 
 

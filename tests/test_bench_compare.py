@@ -67,7 +67,7 @@ def test_pythonfmu3_controller_gives_the_python_reference_torques(fmu_build, tmp
             vals, t = ref["controller_inputs"][k], float(ref["t"][k])
             for s in (a, b):
                 s.load(vals)
-                assert s.step(vals, t, ref["step"]) <= 1
+                assert s.step(t, ref["step"]) <= 1
             tau_a = [a.out_val[i] for i in idx]
             tau_b = [b.c.outputs()["tau1"], b.c.outputs()["tau2"]]
             worst = max(worst, max(abs(x - y) for x, y in zip(tau_a, tau_b)))
