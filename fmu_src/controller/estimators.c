@@ -198,7 +198,12 @@ static void ekf_update(CtrlEstimator *e, const FbParams *p, double t, const Ctrl
         }
         r[0] = ctrl_wrap(m->q[0] - qa[0]);
         r[1] = ctrl_wrap(m->q[1] - qa[1]);
-        (void)fb_J_inv(p, qa, x, Ji); /* B regular wherever the IGM succeeds off Type 1 */
+        if (fb_J_inv(p, qa, x, Ji) != FB_OK) { /* B singular: the estimate sits on a Type 1 singularity */
+            snprintf(o->message, sizeof o->message, "estimate (%g, %g) at a Type 1 singularity (B singular)", x[0],
+                     x[1]);
+            ekf_est(e, p, CTRL_STATUS_DIVERGED, o, log, ctx);
+            return;
+        }
         Hm[0] = Ji[0]; Hm[1] = Ji[1];
         Hm[4] = Ji[2]; Hm[5] = Ji[3];
     }
