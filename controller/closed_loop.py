@@ -27,6 +27,7 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
+from controller import metrics
 from controller.python_controller import DEFAULT_REF_FILE, PythonController
 from controller.reference_player import ReferencePlayer
 from plant import kinematics as kin
@@ -34,9 +35,7 @@ from plant.params import FiveBarParams, load
 
 Vec = np.ndarray
 
-MODE_DEADBAND = 1e-3  # |kappa| below which a sample does not count in the assembly-mode sequence
-SETTLE_TOL = 1e-4  # m
-SAT_MAX_RUN = 5e-3  # s
+# What "crossed" means lives in controller.metrics (design section 11), shared with every other runner.
 
 
 @dataclass(frozen=True)
@@ -87,23 +86,8 @@ class RunResult:
     log: list[str]
 
 
-def _mode_sequence(kappa: Vec, deadband: float = MODE_DEADBAND) -> list[int]:
-    seq: list[int] = []
-    for k in kappa:
-        if abs(k) < deadband:
-            continue
-        m = 1 if k > 0 else -1
-        if not seq or seq[-1] != m:
-            seq.append(m)
-    return seq
-
-
-def _longest_run(flags: Vec) -> int:
-    best = cur = 0
-    for f in flags:
-        cur = cur + 1 if f else 0
-        best = max(best, cur)
-    return best
+def _mode_sequence(kappa: Vec) -> list[int]:
+    return list(metrics.mode_sequence(kappa)[0])
 
 
 def planned_modes(player: ReferencePlayer, model: FiveBarParams, wm: tuple[int, int]) -> list[int]:
@@ -178,10 +162,10 @@ def compute_metrics(S: dict[str, Vec], player: ReferencePlayer, model: FiveBarPa
     est_err = np.hypot(S["x_est"] - S["x"], S["y_est"] - S["y"])
     planned = planned_modes(player, model, wm)
     actual = _mode_sequence(S["kappa"])
-    sat_run = _longest_run(S["saturated"] > 0.5) * H
+    sat_run = metrics.longest_run(S["saturated"] > 0.5, H)
     final_err = float(math.hypot(S["x"][-1] - x_goal[0], S["y"][-1] - x_goal[1]))
     modes_ok = actual == planned
-    settled = final_err < SETTLE_TOL
+    settled = metrics.settled(S["t"], np.column_stack((S["x"], S["y"])), x_goal)
     crossings = [float(c["t"]) for c in player.meta.get("crossings", [])]
     near = np.zeros_like(S["t"], dtype=bool)
     for tc in crossings:
@@ -189,7 +173,7 @@ def compute_metrics(S: dict[str, Vec], player: ReferencePlayer, model: FiveBarPa
     raw = np.maximum(np.abs(S["tau1_raw"]), np.abs(S["tau2_raw"]))
     ok = S["status"] == 0
     return {
-        "crossed": bool(modes_ok and sat_run <= SAT_MAX_RUN + 1e-12 and settled and ok.all()),
+        "crossed": bool(modes_ok and sat_run <= metrics.SATURATION_WINDOW + 1e-12 and settled and ok.all()),
         "modes_as_planned": bool(modes_ok),
         "planned_modes": planned,
         "actual_modes": actual,

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ssp import metrics as metrics_mod
+from controller import metrics as metrics_mod
 from ssp.master import CoSimulation, RunResult
 from ssp.scenario import Scenario
 
@@ -25,7 +25,7 @@ def judge(result: RunResult, sc: Scenario) -> metrics_mod.Metrics:
     x_des = np.column_stack((s["controller.x_des"], s["controller.y_des"]))
     tau = np.column_stack((s["controller.tau1"], s["controller.tau2"]))
     x_est = np.column_stack((s["controller.x_est"], s["controller.y_est"]))
-    return metrics_mod.evaluate(result.time, x, x_des, tau, np.sign(s["plant.kappa"]), sc.planned_modes,
+    return metrics_mod.evaluate(result.time, x, x_des, tau, s["plant.kappa"], sc.planned_modes,
                                 sc.goal, sc.tau_max, x_est)
 
 

@@ -1,5 +1,5 @@
 """A closed-loop scenario: a planned trajectory, a parameter set, a law and a pose source, turned into each
-component's parameters and into what `ssp.metrics` needs to judge the run."""
+component's parameters and into what `controller.metrics` needs to judge the run."""
 
 from __future__ import annotations
 

@@ -1,8 +1,8 @@
-"""ssp.metrics: the section 11 verdict on synthetic runs whose answer is known."""
+"""controller.metrics: the section 11 verdict on synthetic runs whose answer is known."""
 
 import numpy as np
 
-from ssp import metrics
+from controller import metrics
 
 T = np.arange(0.0, 2.0 + 1e-9, 1e-3)
 GOAL = np.array([0.01, 0.1])

@@ -23,7 +23,9 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import can
+import numpy as np
 
+from controller import metrics
 from controller.gateway import backends
 from controller.gateway.bus import GatewayBus, open_bus
 from controller.gateway.clock import LockStepClock, RealTimeClock
@@ -354,16 +356,9 @@ class _Dispatch(can.Listener):
         self.proto.dispatch(msg)
 
 
-def assembly_modes(kappa: Sequence[float], deadband: float = 1e-3) -> list[int]:
-    """The sequence of assembly modes sign(kappa) visited (samples within the deadband do not count)."""
-    seq: list[int] = []
-    for k in kappa:
-        if abs(k) < deadband:
-            continue
-        m = 1 if k > 0 else -1
-        if not seq or seq[-1] != m:
-            seq.append(m)
-    return seq
+def assembly_modes(kappa: Sequence[float]) -> list[int]:
+    """The sequence of assembly modes sign(kappa) visited (controller.metrics.mode_sequence)."""
+    return list(metrics.mode_sequence(np.asarray(kappa, dtype=float))[0])
 
 
 def build(cfg: GatewayConfig, sim: bool, injections: Sequence[Injection] = (), out_dir: Path | None = None,
