@@ -7,6 +7,7 @@
 #include "core/fivebar.h"
 #include "fmi/instance.h"
 #include "fmi/model.h"
+#include "core/fivebar_model_params.h" /* after model.h: uses the generated F64_* */
 
 #define TWO_PI 6.283185307179586476925286766559
 #define MAX_SUBSTEPS 10000000.0 /* per communication step: beyond this a step is refused */
@@ -97,21 +98,7 @@ static void update_outputs(ModelState *s)
 
 static void assemble_params(const ModelState *s, FbParams *p)
 {
-    const double *f = s->f64;
-    memset(p, 0, sizeof *p);
-    p->d = f[F64_base_d];
-#define LEG(i, L)                                                                            \
-    p->leg[i].lp = f[F64_##L##_lp]; p->leg[i].ld = f[F64_##L##_ld];                          \
-    p->leg[i].m_p = f[F64_##L##_prox_m]; p->leg[i].c_p = f[F64_##L##_prox_c];                \
-    p->leg[i].I_p = f[F64_##L##_prox_Izz]; p->leg[i].m_d = f[F64_##L##_dist_m];              \
-    p->leg[i].c_d = f[F64_##L##_dist_c]; p->leg[i].I_d = f[F64_##L##_dist_Izz];              \
-    p->leg[i].Ia = f[F64_##L##_Ia]; p->leg[i].fv = f[F64_##L##_fv]; p->leg[i].fc = f[F64_##L##_fc]
-    LEG(0, leg1);
-    LEG(1, leg2);
-#undef LEG
-    p->m_e = f[F64_ee_m];
-    p->gx = f[F64_gravity_x];
-    p->gy = f[F64_gravity_y];
+    fb_params_from_f64(s->f64, p);
 }
 
 /* Cross-parameter checks (plant.params.validate) and the initial state; logs and returns FMU_ERROR on the
@@ -128,26 +115,12 @@ static FmuStatus compute_initial_state(FmuInstance *inst)
     int i, leg, st, cfg;
     s->initialized = 0;
     assemble_params(s, p);
-    for (i = 0; i < 2; i++) {
-        const FbLeg *L = &p->leg[i];
-        if (L->c_p > L->lp) {
-            fmu_error(inst, "leg%d.prox.c = %g must lie on the link, in [0, leg%d.lp = %g]", i + 1, L->c_p, i + 1, L->lp);
+    {
+        char msg[256];
+        if (fb_check_geometry(p, reach, msg, sizeof msg)) {
+            fmu_error(inst, "%s", msg);
             return FMU_ERROR;
         }
-        if (L->c_d > L->ld) {
-            fmu_error(inst, "leg%d.dist.c = %g must lie on the link, in [0, leg%d.ld = %g]", i + 1, L->c_d, i + 1, L->ld);
-            return FMU_ERROR;
-        }
-        reach[i][0] = fabs(L->lp - L->ld);
-        reach[i][1] = L->lp + L->ld;
-    }
-    if (p->d >= reach[0][1] + reach[1][1]) {
-        fmu_error(inst, "base.d = %g is too wide: the legs reach at most %g together", p->d, reach[0][1] + reach[1][1]);
-        return FMU_ERROR;
-    }
-    if (p->d + reach[0][1] <= reach[1][0] || p->d + reach[1][1] <= reach[0][0]) {
-        fmu_error(inst, "base.d = %g leaves no reachable point: one leg's reach lies inside the other's hole", p->d);
-        return FMU_ERROR;
     }
     for (i = 0; i < 2; i++)
         if (wm[i] != 1 && wm[i] != -1) {
