@@ -109,3 +109,20 @@ def test_the_wd_trajectory_shipped_in_resources_is_found_by_name(controller_fmu,
     py = replay(params, t, inputs, H)
     c = replay_fmu_fn(controller_fmu(2), params | {"ref.file": "default_crossing_wd.csv"}, t, inputs, H)
     assert max(_compare(py, c).values()) <= TOL
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_outputs_after_do_step_t_are_those_of_time_t(controller_fmu, version):
+    """Design section 7: doStep(t, H) samples the inputs set before it; x_des after it is x_d(t), not x_d(t + H);
+    a step size that does not divide the table's grid changes nothing (interpolation at t)."""
+    player = ReferencePlayer(trj.default_path("ts"))
+    inst = controller_fmu(version)
+    inst.initialize({"est.pose_source": 1})
+    t = 0.0
+    for k, H in enumerate([1e-3] * 400 + [7.3e-4] * 50):
+        x, _, _ = player.sample(t)
+        inst.set_values({"x_meas": x[0], "y_meas": x[1]})
+        inst.fmu.doStep(t, H)
+        xd, yd, st = inst.get(["x_des", "y_des", "status"])
+        assert (xd, yd) == (x[0], x[1]) and st == 0, k
+        t += H
