@@ -16,7 +16,8 @@
  * pair whose IGM of the reference pose is nearest the encoders; assembly mode init.assembly_mode, or (0) the
  * DGM branch nearest the reference pose (est.pose_source 0) / sign(kappa(x_meas)) (1). The trajectory's JSON
  * sidecar is not read: the reference decides from the measurements, not from the plan's promise, so the C
- * port needs no JSON parser (the Python reference only cross-checks the sidecar and logs a warning).
+ * port needs no JSON parser (the Python reference only cross-checks the sidecar and logs a warning). The one
+ * difference this leaves: a malformed sidecar is refused by the Python player (and `fivebar check`), ignored here.
  *
  * Memory: the trajectory table is read at exitInitializationMode into inst->model_data (one allocation pair,
  * the instance owns it, freed by model_free_data); doStep allocates nothing. The FMU state (ModelState) holds
