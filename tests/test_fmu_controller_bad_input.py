@@ -193,3 +193,24 @@ def test_bad_measurement_at_run_time_gives_zero_torque_and_a_latched_status_logg
     inst.set_values(_good_inputs())
     inst.step(1e-3)
     assert inst.get(["status"])[0] == 0
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_table_with_crlf_and_blanks_around_numbers_is_read_like_the_python_player(controller_fmu, replay_fmu_fn,
+                                                                                    tmp_path, version):
+    """What load_csv accepts, the FMU accepts, with the same values: CRLF line ends, spaces around cells."""
+    from controller.python_controller import replay
+
+    rows = ["t, x, y, vx, vy, ax, ay"] + [f"{k * 5e-4:g}, {0.05 + 1e-4 * k:.6f} ,0.125,0.2,0,0,0" for k in range(40)]
+    path = tmp_path / "crlf.csv"
+    path.write_bytes(("\r\n".join(rows) + "\r\n").encode())
+    table = trj.load_csv(path)
+    assert len(table.t) == 40
+    t = np.arange(25) * 1e-3
+    q = kin.igm(P, START, WM)
+    inputs = {"q11_meas": np.full(25, q[0]), "q21_meas": np.full(25, q[1])}
+    prm = {"ref.file": str(path)}
+    py = replay(prm, t, inputs, 1e-3)
+    c = replay_fmu_fn(controller_fmu(version), prm, t, inputs, 1e-3)
+    assert np.array_equal(py["x_des"], c["x_des"]) and py["x_des"][10] == pytest.approx(0.05 + 1e-4 * 20)
+    assert np.abs(py["tau1"] - c["tau1"]).max() <= 1e-12
