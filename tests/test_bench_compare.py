@@ -50,7 +50,7 @@ def test_c_driver_reproduces_the_fmpy_master_bit_for_bit(fmu_build, tmp_path):
 
 
 def test_pythonfmu3_controller_gives_the_python_reference_torques(fmu_build, tmp_path):
-    pytest.importorskip("pythonfmu3")
+    import pythonfmu3  # noqa: F401  (a test dependency: fail, do not skip, when it is missing)
     ref = bc.reference_run()
     params = ref["scenario"].parameters()["controller"]
     pfile = tmp_path / "params.json"

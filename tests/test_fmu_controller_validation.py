@@ -89,7 +89,6 @@ def test_archive_has_binary_sources_resources_and_documentation(request, which, 
 
 
 def test_controller_and_plant_run_together_in_libcosim(controller_fmu2, plant_fmu2):
-    libcosimpy = pytest.importorskip("libcosimpy", reason="libcosimpy is not installed")  # noqa: F841
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
     from libcosimpy.CosimObserver import CosimObserver
@@ -121,7 +120,6 @@ def test_controller_and_plant_run_together_in_libcosim(controller_fmu2, plant_fm
 
 
 def test_fmi_library_accepts_the_controller_model_description_without_complaint(controller_fmu2, capfd):
-    pytest.importorskip("libcosimpy", reason="libcosimpy is not installed")
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
     from libcosimpy.CosimSlave import CosimLocalSlave

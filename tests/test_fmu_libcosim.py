@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-libcosimpy = pytest.importorskip("libcosimpy", reason="libcosimpy is not installed")
+# libcosimpy is a test dependency (pyproject [test]): a missing one fails here rather than skipping.
+import libcosimpy  # noqa: F401
 
 
 def test_plant_fmu_runs_in_libcosim_like_in_fmpy(plant_fmu2, plant_fmu, run_plant_fn):
