@@ -18,6 +18,7 @@ import numpy as np
 from controller import planner as pl
 from controller import trajectory as tf
 from plant.params import ParameterSet, load
+from plant.plots import parse_working_modes  # one parser of "+1,-1" for every command
 
 
 def parse_point(text: str) -> tuple[float, float]:
@@ -28,17 +29,6 @@ def parse_point(text: str) -> tuple[float, float]:
         parts = ()
     if len(parts) != 2:
         raise argparse.ArgumentTypeError(f"point '{text}' must be X,Y in metres, e.g. 0.02,0.12")
-    return parts  # type: ignore[return-value]
-
-
-def parse_working_modes(text: str) -> tuple[int, int]:
-    """'-1,+1' -> (-1, 1)."""
-    try:
-        parts = tuple(int(v) for v in text.replace(" ", "").split(","))
-    except ValueError:
-        parts = ()
-    if len(parts) != 2 or any(v not in (1, -1) for v in parts):
-        raise argparse.ArgumentTypeError(f"working modes '{text}' must be two of +1/-1, e.g. -1,+1")
     return parts  # type: ignore[return-value]
 
 
