@@ -87,6 +87,7 @@ def run(args: argparse.Namespace) -> int:
         figs.append(report.plot_paths(runs, out))
         figs.append(report.plot_fig4(runs[:3], out))
         figs.append(report.plot_fig4(runs[3:], out, name="fig4_estimator_and_wd"))
+        figs.append(report.animate_crossing(runs[0], out))
         page = report.write_html(table, figs, out)
         if not args.json:
             print(f"wrote {', '.join(str(f) for f in figs)}, {page}")

@@ -106,8 +106,55 @@ def write_html(table: str, figures: Sequence[Path], out: Path, title: str = "fiv
              "plant and controller FMUs through FMPy. Red lines and stars: the planned crossings.</p>",
              f"<pre>{html.escape(table)}</pre>"]
     for f in figures:
-        parts.append(f"<h2>{html.escape(f.stem.replace('_', ' '))}</h2><img src='{html.escape(f.name)}'>")
+        parts.append(f"<h2>{html.escape(f.stem.replace('_', ' '))}</h2><img src='{html.escape(f.name)}' "
+                     f"alt='{html.escape(f.stem)}'>")
     parts.append("</body></html>")
     path = out / "index.html"
     path.write_text("\n".join(parts))
+    return path
+
+
+def animate_crossing(run: ScenarioRun, out: Path, frames: int = 90, name: str = "crossing.gif") -> Path:
+    """A GIF of the mechanism (true plant pose) through the whole run, over the Type 2 locus."""
+    plt = _plt()
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    from plant import kinematics as kin
+    from plant import params as parameters
+    from plant import workspace as ws
+    p = parameters.load(run.scenario.set_name).model
+    wm = tuple(int(w) for w in run.scenario.meta["working_modes"])
+    s, t = run.result.signals, run.result.time
+    a11, a21 = kin.base_points(p)
+    fig, ax = plt.subplots(figsize=(5, 5))
+    for curve in ws.type2_locus(p, wm):
+        ax.plot(curve[:, 0] * 1e3, curve[:, 1] * 1e3, color="#d62728", lw=1.5)
+    ax.plot(s["plant.x"] * 1e3, s["plant.y"] * 1e3, color="0.7", lw=0.8)
+    legs, = ax.plot([], [], "o-", color="k", lw=2.5, ms=5)
+    trace, = ax.plot([], [], color="#1f77b4", lw=1.5)
+    label = ax.text(0.02, 0.97, "", transform=ax.transAxes, va="top", fontsize=9)
+    ax.set_xlim(-125, 125)
+    ax.set_ylim(-25, 185)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [mm]")
+    ax.set_ylabel("y [mm]")
+    ax.set_title(f"{_label(run)}; red: Type 2 locus", fontsize=9)
+    idx = np.linspace(0, len(t) - 1, frames).astype(int)
+
+    def draw(i):
+        k = idx[i]
+        e1 = a11 + p.leg1.lp * kin.u(s["plant.q11"][k])
+        e2 = a21 + p.leg2.lp * kin.u(s["plant.q21"][k])
+        x = np.array([s["plant.x"][k], s["plant.y"][k]])
+        pts = np.array([a11, e1, x, e2, a21]) * 1e3
+        legs.set_data(pts[:, 0], pts[:, 1])
+        trace.set_data(s["plant.x"][:k + 1] * 1e3, s["plant.y"][:k + 1] * 1e3)
+        kap = s["plant.kappa"][k]
+        label.set_text(f"t = {t[k]:.2f} s   kappa = {kap:+.3f}   assembly mode {'+1' if kap > 0 else '-1'}")
+        return legs, trace, label
+
+    anim = FuncAnimation(fig, draw, frames=frames, blit=True)
+    path = out / name
+    anim.save(path, writer=PillowWriter(fps=15))
+    plt.close(fig)
     return path

@@ -26,8 +26,8 @@ def test_demo_writes_table_plots_and_page(fmu_build, tmp_path, capsys):
     assert cli.main(["demo", "--out", str(tmp_path), "--set", "plant.ee.m=0.06"]) == 0
     out = capsys.readouterr().out
     assert "paper / ours / t_s traj" in out and "multimodel / ours / w_d=0 traj" in out
-    for name in ("workspace.png", "paths.png", "fig4_all_laws.png", "fig4_estimator_and_wd.png", "index.html",
-                 "demo_table.txt"):
+    for name in ("workspace.png", "paths.png", "fig4_all_laws.png", "fig4_estimator_and_wd.png", "crossing.gif",
+                 "index.html", "demo_table.txt"):
         assert (tmp_path / name).stat().st_size > 1000 or name == "demo_table.txt"
     page = (tmp_path / "index.html").read_text()
     assert "fig4_all_laws.png" in page and "paper / ours" in page
