@@ -601,6 +601,19 @@ def section_gateway(quick: bool, build) -> dict:
                        _fmt(out["fmu_cycle_us"], " us"), _fmt(out["python_cycle_us"], " us"),
                        _fmt(out["python_vs_fmu"], "x"), f"<= {gw.TARGET_US:g} us",
                        out["fmu_cycle_us"]["median"] <= gw.TARGET_US)]
+    # A short run against the wall clock (1 kHz, simulated drives on the virtual bus): what the host gives.
+    seconds = 0.5 if quick else 2.0
+    out["realtime"] = {}
+    for proto in ("cia402", "odrive"):
+        try:
+            rt = gw.realtime_run(proto, seconds)
+        except Exception as exc:
+            out["rows"].append(row(f"gateway real-time 1 kHz, {proto}", f"not available: {exc}"))
+            continue
+        out["realtime"][proto] = rt
+        out["rows"].append(row(f"gateway real-time 1 kHz {seconds:g} s, {proto}: lateness p50 / p99, overruns",
+                               f"{rt['lateness_p50_us']:.3g} / {rt['lateness_p99_us']:.3g} us",
+                               f"overruns {rt['overrun_rate'] * 100:.2f} % ({rt['overruns']} of {rt['cycles']})"))
     return out
 
 
