@@ -141,10 +141,10 @@ def model_description_fmi3(spec: FmuSpec, pset: ParameterSet) -> str:
            "  <ModelVariables>"]
     for v in vars_:
         if v.type == "String":  # FMI 3: a String's start value is a <Start value=".."/> child element
-            out.append(f"    <String" + _attr(name=v.name, valueReference=v.vr, description=v.description,
+            out.append("    <String" + _attr(name=v.name, valueReference=v.vr, description=v.description,
                                              causality=v.causality, variability=v.variability) + ">")
             if v.start is not None:
-                out.append(f"      <Start" + _attr(value=_start(v)) + "/>")
+                out.append("      <Start" + _attr(value=_start(v)) + "/>")
             out.append("    </String>")
             continue
         out.append(f"    <{v.type}" + _attr(name=v.name, valueReference=v.vr, description=v.description,

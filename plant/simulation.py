@@ -25,7 +25,6 @@ from typing import Callable, Mapping
 import numpy as np
 
 from plant import dynamics as dyn
-from plant import kinematics as kin
 from plant.params import FiveBarParams, ParameterSet, load
 
 Vec = np.ndarray

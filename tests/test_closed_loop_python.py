@@ -8,8 +8,6 @@ shows the same verdicts at 1e-4 s.
 
 from __future__ import annotations
 
-import numpy as np
-import pytest
 
 from controller import closed_loop as cl
 from controller import laws, study
@@ -54,8 +52,7 @@ def test_multimodel_pays_a_tracking_penalty_on_the_ts_trajectory_and_crosses_on_
     assert mm["crossed"]
     assert mm["peak_error_mm"] > paper["peak_error_mm"] and mm["rms_error_mm"] > paper["rms_error_mm"]
     wd = trj.default_path("wd")
-    if not wd.is_file():
-        pytest.skip(f"{wd} not shipped")
+    assert wd.is_file(), f"{wd} must ship with the project"
     mwd = run(law=2, method=1, ref_file=str(wd)).metrics
     assert mwd["crossed"] and mwd["peak_error_mm"] < 1.0
 

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import ctypes
 
-import numpy as np
 
 from controller import closed_loop as cl
 from controller.python_controller import INPUTS, PythonController

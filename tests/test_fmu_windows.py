@@ -6,7 +6,6 @@ from __future__ import annotations
 import re
 import struct
 import zipfile
-from pathlib import Path
 
 import pytest
 

@@ -4,7 +4,6 @@ SYNC); the simulated ODrive follows the CAN Simple axis state machine, answers R
 errors until Clear_Errors."""
 
 import itertools
-import struct
 
 import canopen
 import pytest

@@ -8,7 +8,7 @@ quick stop (CiA 402 controlword 0x0002, ODrive zero torque + IDLE) in the same c
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import Enum
 
 from controller.gateway.config import Axis, Safety
