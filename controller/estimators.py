@@ -62,6 +62,7 @@ Fault codes returned in ``Estimate.status`` (the controller's status, see python
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Callable
 
@@ -148,7 +149,7 @@ def joints_inconsistency(p: FiveBarParams, q: Vec) -> str:
     return ""
 
 
-class PoseEstimator:
+class PoseEstimator(ABC):
     """Interface: ``initialize`` at the first sample, then ``update`` / ``predict`` each step."""
 
     name = "base"
@@ -162,14 +163,17 @@ class PoseEstimator:
         self.mode = 0
         self.t = 0.0
 
+    @abstractmethod
     def initialize(self, t: float, meas: Measurement, v0: Vec, assembly_mode: int) -> Estimate:
-        raise NotImplementedError
+        """The first estimate, from the first sample."""
 
+    @abstractmethod
     def update(self, t: float, meas: Measurement) -> Estimate:
-        raise NotImplementedError
+        """Correct with the sample at t."""
 
+    @abstractmethod
     def predict(self, tau: Vec, H: float) -> None:
-        raise NotImplementedError
+        """The prior for t + H from the torque actually applied."""
 
     def _decide_mode(self, t: float, kappa: float) -> int:
         """Assembly-mode decision: sign(kappa_est), changed only once |kappa_est| > hysteresis; logged."""
