@@ -21,26 +21,40 @@ from typing import Callable, Iterable, Mapping
 
 import numpy as np
 from fmpy import extract, read_model_description
-from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2CallbackAllocateMemoryTYPE, \
-    fmi2CallbackFreeMemoryTYPE, calloc, free
+from fmpy.fmi2 import FMU2Slave
 
 from ssp import system
+from ssp.fmu_log import FmuLog
 
 MASTERS = ("gauss-seidel", "jacobi")
-_STATUS = ["OK", "Warning", "Discard", "Error", "Fatal", "Pending"]
 
 
 class CoSimulationError(RuntimeError):
     """An FMU call failed; the message carries the FMU's own log line."""
 
 
+class ParameterRefused(CoSimulationError):
+    """The FMU refused a value set by name; ``reason`` is the FMU's own message."""
+
+    def __init__(self, component: str, name: str, value: object, reason: str):
+        super().__init__(f"{component}.{name}={value}: the FMU refused it: {reason}")
+        self.component, self.name, self.value, self.reason = component, name, value, reason
+
+
+class UnknownVariable(CoSimulationError, KeyError):
+    """A variable name the FMU does not have; the message suggests the closest names."""
+
+    def __str__(self) -> str:  # KeyError would quote the message
+        return str(self.args[0]) if self.args else ""
+
+
 @dataclass
 class Component:
-    """One FMU instance with its variables by name and a log of its messages."""
+    """One FMU instance with its variables by name and the FMU's error and warning messages (``ssp.fmu_log``)."""
 
     name: str
     fmu_path: Path
-    log: list[tuple[str, str, str]] = field(default_factory=list)  # (status, category, message)
+    debug: bool = False  # keep every message (all log categories), not only warnings and errors
 
     def __post_init__(self) -> None:
         self.fmu_path = Path(self.fmu_path)
@@ -53,34 +67,30 @@ class Component:
         self._unzip = extract(str(self.fmu_path))
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self._unzip,
                              modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=self.name)
-        self._callbacks = self._make_callbacks()
-        self.fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
+        self.log = FmuLog(self.name, debug=self.debug)
+        try:
+            self.fmu.instantiate(callbacks=self.log.fmi2_callbacks(), loggingOn=True)
+        except Exception as exc:
+            shutil.rmtree(self._unzip, ignore_errors=True)
+            raise CoSimulationError(f"{self.name}: fmi2Instantiate failed: {self.log.reason()}") from exc
+        self.log.filter_categories(self.fmu, self.md)
         self.outputs = [v.name for v in self.md.modelVariables
                         if v.causality == "output" and v.type == "Real"]
         self._out_vr = (ctypes.c_uint * len(self.outputs))(*[self.variables[n].valueReference for n in self.outputs])
         self._out_val = (ctypes.c_double * len(self.outputs))()
 
-    def _make_callbacks(self) -> fmi2CallbackFunctions:
-        def logger(_env, _instance, status, category, message):
-            self.log.append((_STATUS[status] if 0 <= status < len(_STATUS) else str(status),
-                             category.decode(errors="replace") if category else "",
-                             message.decode(errors="replace") if message else ""))
-
-        cb = fmi2CallbackFunctions()
-        self._logger = logger
-        cb.logger = fmi2CallbackLoggerTYPE(logger)
-        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        try:  # formats the printf-style message before it reaches Python
-            from fmpy.logging import addLoggerProxy
-            addLoggerProxy(ctypes.byref(cb))
-        except Exception:  # pragma: no cover - the proxy ships with fmpy's binaries
-            pass
-        return cb
-
     def last_error(self) -> str:
-        bad = [m for s, _, m in self.log if s in ("Error", "Fatal", "Discard", "Warning")]
-        return bad[-1] if bad else "(the FMU logged nothing)"
+        return self.log.reason()
+
+    def variable(self, name: str):
+        """The model variable called ``name``; UnknownVariable names the closest ones."""
+        v = self.variables.get(name)
+        if v is None:
+            import difflib
+            close = difflib.get_close_matches(name, list(self.variables), n=3, cutoff=0.6)
+            hint = f"; did you mean {', '.join(close)}?" if close else ""
+            raise UnknownVariable(f"{self.name} ({self.fmu_path.name}) has no variable '{name}'{hint}")
+        return v
 
     def call(self, what: str, fn: Callable, *args):
         try:
@@ -91,21 +101,22 @@ class Component:
     def set(self, values: Mapping[str, object]) -> None:
         """Set variables by name, each with the setter of its type."""
         for name, value in values.items():
-            v = self.variables.get(name)
-            if v is None:
-                raise KeyError(f"{self.name} ({self.fmu_path.name}) has no variable '{name}'")
+            v = self.variable(name)
             vr = [v.valueReference]
-            if v.type == "Real":
-                self.call(f"setReal {name}={value}", self.fmu.setReal, vr, [float(value)])
-            elif v.type in ("Integer", "Enumeration"):
-                self.call(f"setInteger {name}={value}", self.fmu.setInteger, vr, [int(value)])
-            elif v.type == "Boolean":
-                self.call(f"setBoolean {name}={value}", self.fmu.setBoolean, vr, [bool(value)])
-            else:
-                self.call(f"setString {name}={value}", self.fmu.setString, vr, [str(value)])
+            setter, conv = {"Real": (self.fmu.setReal, float), "Integer": (self.fmu.setInteger, int),
+                            "Enumeration": (self.fmu.setInteger, int), "Boolean": (self.fmu.setBoolean, bool)
+                            }.get(v.type, (self.fmu.setString, str))
+            try:
+                converted = conv(value)
+            except (TypeError, ValueError):
+                raise ParameterRefused(self.name, name, value, f"not a {v.type} value") from None
+            try:
+                setter(vr, [converted])
+            except Exception as exc:
+                raise ParameterRefused(self.name, name, value, self.log.reason()) from exc
 
     def get(self, name: str):
-        v = self.variables[name]
+        v = self.variable(name)
         getter = {"Real": self.fmu.getReal, "Integer": self.fmu.getInteger, "Enumeration": self.fmu.getInteger,
                   "Boolean": self.fmu.getBoolean, "String": self.fmu.getString}[v.type]
         return self.call(f"get {name}", getter, [v.valueReference])[0]
@@ -211,14 +222,15 @@ class CoSimulation:
     def __init__(self, plant_fmu: str | Path | None = None, controller_fmu: str | Path | None = None,
                  parameters: Mapping[str, Mapping[str, object]] | None = None,
                  connections: Iterable[tuple[str, str, str, str]] = system.CONNECTIONS,
-                 master: str = "gauss-seidel"):
+                 master: str = "gauss-seidel", debug: bool = False):
         if master not in MASTERS:
             raise ValueError(f"master '{master}' must be one of {', '.join(MASTERS)}")
         self.master = master
         self.parameters = {k: dict(v) for k, v in (parameters or {}).items()}
-        self.plant = Component(system.PLANT, Path(plant_fmu or system.fmu_path(system.PLANT)))
+        self.plant = Component(system.PLANT, Path(plant_fmu or system.fmu_path(system.PLANT)), debug)
         try:
-            self.controller = Component(system.CONTROLLER, Path(controller_fmu or system.fmu_path(system.CONTROLLER)))
+            self.controller = Component(system.CONTROLLER, Path(controller_fmu or system.fmu_path(system.CONTROLLER)),
+                                        debug)
         except Exception:
             self.plant.close()
             raise
@@ -335,4 +347,4 @@ class CoSimulation:
         self.close()
 
 
-__all__ = ["CoSimulation", "CoSimulationError", "RunResult", "MASTERS"]
+__all__ = ["CoSimulation", "CoSimulationError", "ParameterRefused", "UnknownVariable", "RunResult", "MASTERS"]

@@ -47,14 +47,25 @@ class _Fmu2:
         """A fresh instance from the extracted FMU, parameters set, initialized at t0 (also after an error)."""
         if self.fmu is not None:
             self._free()
+        from ssp.fmu_log import FmuLog
+
         self.fmu = self._slave(guid=self.md.guid, unzipDirectory=self.unzipdir,
                                modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=self.instance)
-        self.fmu.instantiate()
+        self.log = FmuLog(self.instance)  # the FMU's warnings and errors, for the fault detail
+        self.call("fmi2Instantiate", self.fmu.instantiate, callbacks=self.log.fmi2_callbacks(), loggingOn=True)
+        self.log.filter_categories(self.fmu, self.md)
         for name, value in self.start.items():  # parameters are "fixed": set them before initialization
             self.set(name, value)
-        self.fmu.setupExperiment(startTime=t0)
-        self.fmu.enterInitializationMode()
-        self.fmu.exitInitializationMode()
+        self.call("fmi2SetupExperiment", self.fmu.setupExperiment, startTime=t0)
+        self.call("fmi2EnterInitializationMode", self.fmu.enterInitializationMode)
+        self.call("fmi2ExitInitializationMode", self.fmu.exitInitializationMode)
+
+    def call(self, what: str, fn, *args, **kwargs):
+        """fn(*args), an FMI error raised as BackendError in the FMU's own words."""
+        try:
+            return fn(*args, **kwargs)
+        except Exception as exc:
+            raise BackendError(f"{self.instance}: {what} failed: {self.log.reason()}") from exc
 
     def _free(self) -> None:
         try:
@@ -76,14 +87,15 @@ class _Fmu2:
         v = self.vars.get(name)
         if v is None:
             raise BackendError(f"{self.md.modelName}: no variable {name}")
+        what = f"set {name}={value}"
         if v.type == "Real":
-            self.fmu.setReal([v.valueReference], [float(value)])
+            self.call(what, self.fmu.setReal, [v.valueReference], [float(value)])
         elif v.type in ("Integer", "Enumeration"):
-            self.fmu.setInteger([v.valueReference], [int(value)])
+            self.call(what, self.fmu.setInteger, [v.valueReference], [int(value)])
         elif v.type == "Boolean":
-            self.fmu.setBoolean([v.valueReference], [bool(value)])
+            self.call(what, self.fmu.setBoolean, [v.valueReference], [bool(value)])
         else:
-            self.fmu.setString([v.valueReference], [str(value)])  # fmpy encodes to UTF-8
+            self.call(what, self.fmu.setString, [v.valueReference], [str(value)])  # fmpy encodes to UTF-8
 
     def get_reals(self, names: tuple[str, ...]) -> list[float]:
         reals = [n for n in names if self.vars[n].type == "Real"]
@@ -134,10 +146,11 @@ class FmuController(ControllerAdapter):
         self._out: dict[str, float] = {}
 
     def set_measurements(self, q11: float, q21: float, dq11: float, dq21: float) -> None:
-        self.f.fmu.setReal(self._in, [q11, q21, dq11, dq21])
+        self.f.call("fmi2SetReal", self.f.fmu.setReal, self._in, [q11, q21, dq11, dq21])
 
     def do_step(self, t: float, H: float) -> int:
-        self.f.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=H)
+        self.f.call(f"fmi2DoStep at t={t:g}", self.f.fmu.doStep, currentCommunicationPoint=t,
+                    communicationStepSize=H)
         self._out = dict(zip(self.OUT, self.f.get_reals(self.OUT)))
         return int(self._out["status"])
 
@@ -214,10 +227,11 @@ class FmuPlant(PlantBackend):
         self._j = [self.f.vr(n) for n in self.JOINTS]
 
     def set_torques(self, tau1: float, tau2: float) -> None:
-        self.f.fmu.setReal(self._tau, [tau1, tau2])
+        self.f.call("fmi2SetReal", self.f.fmu.setReal, self._tau, [tau1, tau2])
 
     def do_step(self, t: float, H: float) -> None:
-        self.f.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=H)
+        self.f.call(f"fmi2DoStep at t={t:g}", self.f.fmu.doStep, currentCommunicationPoint=t,
+                    communicationStepSize=H)
 
     def joints(self) -> tuple[float, float, float, float]:
         return tuple(self.f.fmu.getReal(self._j))  # type: ignore[return-value]
