@@ -179,12 +179,13 @@ def build(build_dir: Path | None = None, windows: bool | None = None, jobs: int 
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--build-dir", type=Path, default=None, help="build tree (default: build/)")
+    from ssp import cli_args as ca
+    parser.add_argument("--build-dir", type=ca.output_dir, default=None, help="build tree (default: build/)")
     win = parser.add_mutually_exclusive_group()
     win.add_argument("--windows", dest="windows", action="store_true", default=None,
                      help=f"require the Windows binaries ({MINGW_CC}); default: build them when it is present")
     win.add_argument("--no-windows", dest="windows", action="store_false", help="skip the Windows binaries")
-    parser.add_argument("-j", "--jobs", type=int, default=None, help="parallel compile jobs")
+    parser.add_argument("-j", "--jobs", type=ca.WORKERS, default=None, help="parallel compile jobs")
     parser.add_argument("-v", "--verbose", action="store_true", help="show the CMake output")
     parser.add_argument("--debug", action="store_true", help="show a traceback on failure")
 

@@ -13,8 +13,10 @@ from controller.plan_cli import parse_working_modes
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("file", type=Path, help="trajectory CSV (t,x,y,vx,vy,ax,ay)")
-    parser.add_argument("--params", help="parameter set (default: the sidecar's, else dextar_like)")
+    from ssp import cli_args as ca
+    parser.add_argument("file", type=ca.input_file(".csv", what="trajectory CSV"),
+                        help="trajectory CSV (t,x,y,vx,vy,ax,ay)")
+    parser.add_argument("--params", type=ca.PARAM_SET, help="parameter set (default: the sidecar's, else dextar_like)")
     parser.add_argument("--working-modes", type=parse_working_modes,
                         help="working modes (default: the sidecar's, else -1,+1)")
     parser.add_argument("--json", action="store_true", help="print the report as JSON")

@@ -27,12 +27,13 @@ def parse_point(text: str) -> tuple[float, float]:
         parts = tuple(float(v) for v in text.replace(" ", "").split(","))
     except ValueError:
         parts = ()
-    if len(parts) != 2:
+    if len(parts) != 2 or not all(np.isfinite(parts)):
         raise argparse.ArgumentTypeError(f"point '{text}' must be X,Y in metres, e.g. 0.02,0.12")
     return parts  # type: ignore[return-value]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from ssp import cli_args as ca
     parser.add_argument("--start", type=parse_point, help="start A as X,Y [m] (default: the demo's A)")
     parser.add_argument("--goal", type=parse_point,
                         help="goal B as X,Y [m] (default: the demo's B); write --goal=-0.01,0.035 when X < 0")
@@ -47,14 +48,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--criterion", choices=pl.CRITERIA, default="ts",
                         help="ts: t_s^T w_d = 0 (eq. 5, default); wd: w_d = 0 (Pagis et al. 2015, the "
                              "multimodel baseline); none: no criterion (demonstration of eq. 4's degeneracy)")
-    parser.add_argument("--params", default="dextar_like", help="parameter set name or TOML path")
+    parser.add_argument("--params", type=ca.PARAM_SET, default="dextar_like", help="parameter set name or TOML path")
     parser.add_argument("--working-modes", type=parse_working_modes, default=pl.DEFAULT_WORKING_MODES,
                         help="working modes of legs 1, 2 (default -1,+1: elbows out)")
-    parser.add_argument("--move-time", type=float, default=pl.PlanOptions.move_time, help="s per move")
-    parser.add_argument("--dt", type=float, default=tf.DEFAULT_DT, help="grid step of the CSV [s] (<= 1e-3)")
+    parser.add_argument("--move-time", type=ca.TIME, default=pl.PlanOptions.move_time, help="s per move")
+    parser.add_argument("--dt", type=ca.real(0.0, 1e-3, lo_open=True, what="a grid step", unit="s (1 kHz playback)"),
+                        default=tf.DEFAULT_DT, help="grid step of the CSV [s] (<= 1e-3)")
     parser.add_argument("--no-optimise", action="store_true",
                         help="keep the initial crossing time, speed (0.08 m/s) and direction (locus normal)")
-    parser.add_argument("--out", type=Path, help="output CSV (the .json sidecar and .png go beside it)")
+    parser.add_argument("--out", type=ca.output_file(), help="output CSV (the .json sidecar and .png go beside it)")
     parser.add_argument("--no-plot", action="store_true", help="do not write the PNG")
     parser.add_argument("--write-defaults", action="store_true",
                         help="regenerate the shipped default trajectories in controller/data/")
@@ -176,9 +178,6 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if args.out is None:
         print("fivebar plan: --out FILE is required (or --write-defaults)", file=sys.stderr)
-        return 2
-    if not 0 < args.dt <= 1e-3:
-        print(f"fivebar plan: --dt {args.dt:g} must be in (0, 1e-3] s for 1 kHz playback", file=sys.stderr)
         return 2
     pset = load(args.params)
     start = args.start or pl.DEFAULT_START

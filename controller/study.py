@@ -261,7 +261,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("which", choices=("estimators", "robustness", "speeds"), help="which comparison to run")
     parser.add_argument("--json", action="store_true", help="print the rows as JSON")
     parser.add_argument("--quick", action="store_true", help="plant at h_max = 5e-4 s, shorter settling")
-    parser.add_argument("--jobs", type=int, default=1, help="parallel runs (processes)")
+    from ssp import cli_args as ca
+    parser.add_argument("--jobs", type=ca.WORKERS, default=1, help="parallel runs (processes)")
     parser.add_argument("--backend", choices=sorted(BACKENDS), default="python",
                         help="python: the reference controller and plant; fmu: the two FMUs (fivebar build)")
 
@@ -278,7 +279,7 @@ def run(args: argparse.Namespace) -> int:
         from ssp.fmus import ensure_built
         ensure_built()
     cf, pf = BACKENDS[backend]
-    results = run_rows(rows, cf, pf, jobs=max(1, args.jobs))
+    results = run_rows(rows, cf, pf, jobs=args.jobs)
     if args.json:
         print(json.dumps(results, indent=1))
     else:

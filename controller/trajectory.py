@@ -41,6 +41,8 @@ DATA_DIR = Path(__file__).resolve().parent / "data"
 class TrajectoryFileError(ValueError):
     """A trajectory file that cannot be played back; the message names the file and the line."""
 
+    exit_status = 2  # bad input: `fivebar` exits with status 2 and this message
+
 
 @dataclass
 class TrajectoryTable:

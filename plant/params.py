@@ -19,6 +19,8 @@ DEFAULT_SET = "dextar_like"
 class ParameterError(ValueError):
     """A parameter set that cannot describe a five-bar robot; the message names the value."""
 
+    exit_status = 2  # bad input: `fivebar` exits with status 2 and this message
+
 
 @dataclass(frozen=True)
 class Leg:

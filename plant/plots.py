@@ -145,11 +145,14 @@ def write_workspace_plot(out: Path | str, params: FiveBarParams | str = params_m
 # ---------------------------------------------------------------------------------------------- CLI
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from ssp import cli_args as ca
     parser.add_argument("what", choices=["workspace"], help="what to plot")
-    parser.add_argument("--params", default=params_mod.DEFAULT_SET, help="parameter set name or TOML path")
+    parser.add_argument("--params", type=ca.PARAM_SET, default=params_mod.DEFAULT_SET,
+                        help="parameter set name or TOML path")
     parser.add_argument("--working-modes", type=parse_working_modes, default=None,
                         help="working modes of legs 1,2, e.g. +1,-1 or --working-modes=-1,+1 (default: all four)")
-    parser.add_argument("--out", type=Path, default=Path("results/workspace.png"), help="PNG to write")
+    parser.add_argument("--out", type=ca.output_file(".png"), default=Path("results/workspace.png"),
+                        help="PNG to write")
     parser.add_argument("--json", action="store_true", help="print what was written as JSON")
 
 

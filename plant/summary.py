@@ -131,17 +131,19 @@ format_summary = format_text
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--params", default=params_mod.DEFAULT_SET, help="parameter set name or TOML path")
-    parser.add_argument("--working-modes", default="-1,+1",
+    from plant.plots import parse_working_modes
+    from ssp import cli_args as ca
+    parser.add_argument("--params", type=ca.PARAM_SET, default=params_mod.DEFAULT_SET,
+                        help="parameter set name or TOML path")
+    parser.add_argument("--working-modes", type=parse_working_modes, default=(-1, 1),
                         help="working modes of the sample configuration, e.g. --working-modes=+1,+1 "
                              "(default -1,+1: elbows out)")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
 
 
 def run(args: argparse.Namespace) -> int:
-    from plant.plots import parse_working_modes
     pset = params_mod.load(args.params)
-    s = summarize(pset, parse_working_modes(args.working_modes))
+    s = summarize(pset, args.working_modes)
     if args.json:
         print(json.dumps(s, indent=2))
     else:

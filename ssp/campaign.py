@@ -244,43 +244,37 @@ def format_summary(summary: list[dict], wall: float, n_runs: int) -> str:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--runs", type=int, default=20, help="runs per law x estimator (default 20)")
-    p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--laws", default="paper", help=f"comma list of {', '.join(LAWS)}")
-    p.add_argument("--estimators", default="ours", help=f"comma list of {', '.join(ESTIMATORS)}")
-    p.add_argument("--perturb", default="all", help=f"'all', 'none' or a comma list of {', '.join(PERTURBATIONS)}")
-    p.add_argument("--trajectory", default=str(Scenario().trajectory))
-    p.add_argument("--workers", type=int, default=2, help="LocalCluster workers (default 2)")
-    p.add_argument("--scheduler", default=None, help="address of an existing dask scheduler")
+    from ssp import cli_args as ca
+    p.add_argument("--runs", type=ca.COUNT, default=20, help="runs per law x estimator (default 20)")
+    p.add_argument("--seed", type=ca.SEED, default=1)
+    p.add_argument("--laws", type=ca.names(LAWS, "laws"), default="paper", help=f"comma list of {', '.join(LAWS)}")
+    p.add_argument("--estimators", type=ca.names(ESTIMATORS, "estimators"), default="ours",
+                   help=f"comma list of {', '.join(ESTIMATORS)}")
+    p.add_argument("--perturb", type=parse_perturb, default="all",
+                   help=f"'all', 'none' or a comma list of {', '.join(PERTURBATIONS)}")
+    p.add_argument("--trajectory", type=ca.TRAJECTORY, default=str(Scenario().trajectory))
+    p.add_argument("--workers", type=ca.WORKERS, default=2, help="LocalCluster workers (default 2)")
+    p.add_argument("--scheduler", type=ca.address, default=None,
+                   help="address of an existing dask scheduler (tcp://HOST:PORT)")
     p.add_argument("--serial", action="store_true", help="run in this process, without dask")
-    p.add_argument("--out", default="results/campaign")
+    p.add_argument("--out", type=ca.output_dir, default="results/campaign")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
 
 
 def parse_perturb(text: str) -> tuple[str, ...]:
+    """'all', 'none' (or '') or a comma list of PERTURBATIONS."""
+    from ssp.cli_args import names
     if text == "all":
         return PERTURBATIONS
     if text in ("", "none"):
         return ()
-    items = tuple(t.strip() for t in text.split(","))
-    bad = [t for t in items if t not in PERTURBATIONS]
-    if bad:
-        raise ValueError(f"unknown perturbation {', '.join(bad)} (known: {', '.join(PERTURBATIONS)})")
-    return items
+    return names(PERTURBATIONS, "perturbations", special=("all", "none"))(text)
 
 
 def run(args: argparse.Namespace) -> int:
     from ssp.fmus import ensure_built
     ensure_built()
-    laws = [s.strip() for s in args.laws.split(",")]
-    ests = [s.strip() for s in args.estimators.split(",")]
-    for law in laws:
-        if law not in LAWS:
-            raise ValueError(f"unknown law '{law}' (known: {', '.join(LAWS)})")
-    for e in ests:
-        if e not in ESTIMATORS:
-            raise ValueError(f"unknown estimator '{e}' (known: {', '.join(ESTIMATORS)})")
-    specs = make_specs(args.runs, args.seed, laws, ests, parse_perturb(args.perturb), args.trajectory)
+    specs = make_specs(args.runs, args.seed, args.laws, args.estimators, args.perturb, args.trajectory)
     rows, wall = run_campaign(specs, args.workers, args.scheduler, args.serial, progress=not args.json)
     summary = summarize(rows)
     files = write_outputs(rows, summary, Path(args.out))

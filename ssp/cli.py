@@ -1,7 +1,9 @@
 """The `fivebar` command line: thin. Each command lives in its own module, which exposes
 ``add_arguments(parser)`` and ``run(args) -> int``; this file only dispatches.
 
-Failures exit non-zero with one clear line on stderr.
+Failures exit non-zero with one clear line on stderr, no traceback unless --debug: a bad argument (checked by
+the ``type=`` validators of ``ssp.cli_args`` before any work) or any error whose class has ``exit_status = 2``
+(a refused FMU parameter, an invalid parameter set or configuration) with status 2, other failures with 1.
 """
 
 from __future__ import annotations
@@ -9,6 +11,8 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+
+from ssp.cli_args import Parser
 
 # name -> (module, one-line help). A module is imported only when its command runs.
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -29,7 +33,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """The parser; only `command`'s module is imported (all of them when None), so `fivebar build` does not
     pay for pinocchio or dask."""
-    parser = argparse.ArgumentParser(prog="fivebar", description="fivebar-fmi: five-bar Type 2 crossing, "
+    parser = Parser(prog="fivebar", description="fivebar-fmi: five-bar Type 2 crossing, "
                                      "FMUs, co-simulation and HIL")
     parser.add_argument("--debug", action="store_true", help="show tracebacks")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -41,10 +45,19 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     return parser
 
 
+def one_line(exc: BaseException) -> str:
+    """The exception's message on one line, without its class name (a KeyError's quotes removed)."""
+    text = exc.args[0] if isinstance(exc, KeyError) and len(exc.args) == 1 else exc
+    return " ".join(str(text).split()) or type(exc).__name__
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     command = next((a for a in argv if not a.startswith("-")), None)
-    args = build_parser(command if command in COMMANDS else None).parse_args(argv)
+    try:
+        args = build_parser(command if command in COMMANDS else None).parse_args(argv)
+    except SystemExit as exc:  # argparse: --help (0) or a refused argument (2, its line already printed)
+        return exc.code if isinstance(exc.code, int) else 2
     try:
         return int(importlib.import_module(args._module).run(args) or 0)
     except KeyboardInterrupt:
@@ -53,8 +66,8 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # one clear line, not a traceback, for the user
         if getattr(args, "debug", False):
             raise
-        print(f"fivebar {args.command}: {type(exc).__name__}: {exc}", file=sys.stderr)
-        return 1
+        print(f"fivebar {args.command}: {one_line(exc)}", file=sys.stderr)
+        return int(getattr(exc, "exit_status", 1))
 
 
 if __name__ == "__main__":

@@ -47,8 +47,10 @@ def format_table(runs: list[ScenarioRun]) -> str:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", default="results", help="folder for the table, plots and HTML (default results/)")
-    p.add_argument("--set", action="append", default=[], metavar="COMPONENT.NAME=VALUE",
+    from ssp import cli_args as ca
+    p.add_argument("--out", type=ca.output_dir, default="results",
+                   help="folder for the table, plots and HTML (default results/)")
+    p.add_argument("--set", type=ca.ASSIGNMENT, action="append", default=[], metavar="COMPONENT.NAME=VALUE",
                    help="parameter override for every run, e.g. plant.ee.m=0.08 (repeatable)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON instead of the table")
     p.add_argument("--no-plots", action="store_true")

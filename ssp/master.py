@@ -36,6 +36,8 @@ class CoSimulationError(RuntimeError):
 class ParameterRefused(CoSimulationError):
     """The FMU refused a value set by name; ``reason`` is the FMU's own message."""
 
+    exit_status = 2  # bad input for `fivebar`
+
     def __init__(self, component: str, name: str, value: object, reason: str):
         super().__init__(f"{component}.{name}={value}: the FMU refused it: {reason}")
         self.component, self.name, self.value, self.reason = component, name, value, reason
@@ -43,6 +45,8 @@ class ParameterRefused(CoSimulationError):
 
 class UnknownVariable(CoSimulationError, KeyError):
     """A variable name the FMU does not have; the message suggests the closest names."""
+
+    exit_status = 2
 
     def __str__(self) -> str:  # KeyError would quote the message
         return str(self.args[0]) if self.args else ""

@@ -11,37 +11,30 @@ from ssp import system
 from ssp.scenario import ESTIMATORS, LAWS, Scenario
 
 
-def parse_sets(items: list[str]) -> dict[str, dict[str, object]]:
-    """['plant.ee.m=0.08', 'controller.ctrl.Kp=400'] -> per-component dicts (numbers parsed)."""
-    raw: dict[str, object] = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise ValueError(f"--set {item!r}: expected COMPONENT.NAME=VALUE")
-        v: object = value
-        for conv in (int, float):
-            try:
-                v = conv(value)
-                break
-            except ValueError:
-                continue
-        raw[key.strip()] = v
-    return system.split_overrides(raw)
+def parse_sets(items: list) -> dict[str, dict[str, object]]:
+    """['plant.ee.m=0.08', 'controller.ctrl.Kp=400'] (or the (key, value) pairs `--set` parsed) -> per-component
+    dicts, each value of its variable's type (ssp.cli_args.assignment)."""
+    from ssp.cli_args import assignment
+    return system.split_overrides(dict(assignment(i) if isinstance(i, str) else i for i in items))
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--ssp", default=None, help="run this .ssp (default: the two FMUs in build/fmu)")
-    p.add_argument("--plant", default=None, help="plant FMU (FMI 2.0)")
-    p.add_argument("--controller", default=None, help="controller FMU (FMI 2.0)")
-    p.add_argument("--trajectory", default=str(Scenario().trajectory), help="trajectory CSV (with its .json)")
+    from ssp import cli_args as ca
+    p.add_argument("--ssp", type=ca.input_file(".ssp", what="SSP file"), default=None,
+                   help="run this .ssp (default: the two FMUs in build/fmu)")
+    p.add_argument("--plant", type=ca.input_file(".fmu", what="FMU"), default=None, help="plant FMU (FMI 2.0)")
+    p.add_argument("--controller", type=ca.input_file(".fmu", what="FMU"), default=None,
+                   help="controller FMU (FMI 2.0)")
+    p.add_argument("--trajectory", type=ca.TRAJECTORY, default=str(Scenario().trajectory),
+                   help="trajectory CSV (with its .json)")
     p.add_argument("--law", default="paper", choices=list(LAWS))
     p.add_argument("--estimator", default="ours", choices=list(ESTIMATORS))
     p.add_argument("--master", default="gauss-seidel", choices=["gauss-seidel", "jacobi"])
-    p.add_argument("--set", action="append", default=[], metavar="COMPONENT.NAME=VALUE",
+    p.add_argument("--set", type=ca.ASSIGNMENT, action="append", default=[], metavar="COMPONENT.NAME=VALUE",
                    help="parameter override, e.g. plant.ee.m=0.08 (repeatable)")
-    p.add_argument("--t-end", type=float, default=None, help="stop time [s] (default: trajectory + 0.5 s)")
-    p.add_argument("--step", type=float, default=1e-3, help="communication step [s]")
-    p.add_argument("--out", default="results/simulate", help="output stem: writes STEM.csv and STEM.npz")
+    p.add_argument("--t-end", type=ca.TIME, default=None, help="stop time [s] (default: trajectory + 0.5 s)")
+    p.add_argument("--step", type=ca.TIME, default=1e-3, help="communication step [s]")
+    p.add_argument("--out", type=ca.output_stem, default="results/simulate", help="output stem: writes STEM.csv and STEM.npz")
     p.add_argument("--json", action="store_true")
 
 
@@ -49,7 +42,12 @@ def run(args: argparse.Namespace) -> int:
     from ssp.fmus import ensure_built
     from ssp.master import CoSimulation
     from ssp.run import judge
+    from ssp.cli_args import UsageError
     overrides = parse_sets(args.set)
+    if args.t_end is not None and args.step > args.t_end:
+        raise UsageError(f"--step {args.step:g} s is longer than --t-end {args.t_end:g} s")
+    if bool(args.plant) != bool(args.controller):
+        raise UsageError("--plant and --controller go together (or give neither: the FMUs in build/fmu)")
     sc = Scenario(trajectory=Path(args.trajectory), law=args.law, estimator=args.estimator,
                   plant_overrides=overrides[system.PLANT], controller_overrides=overrides[system.CONTROLLER],
                   master=args.master, step=args.step)
@@ -61,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
                      if k in overrides[comp] or k in ("ctrl.law", "est.method", "est.pose_source", "ref.file")}
             sim.parameters.setdefault(comp, {}).update(extra)
     else:
-        if not (args.plant and args.controller):
+        if not args.plant:
             ensure_built()
         sim = CoSimulation(args.plant, args.controller, sc.parameters(), master=args.master)
     try:

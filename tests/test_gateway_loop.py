@@ -152,7 +152,7 @@ def test_cli_hil_prints_a_json_summary_and_exits_3_on_a_fault(tmp_path, capsys):
 def test_cli_refuses_a_protocol_mismatch_with_one_line(capsys):
     from ssp.cli import main
 
-    assert main(["hil", "--config", "cia402_sim", "--sim", "odrive"]) == 1
+    assert main(["hil", "--config", "cia402_sim", "--sim", "odrive"]) == 2  # bad arguments: status 2 (issue 16)
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--sim asks for odrive" in err[0]
 

@@ -123,5 +123,5 @@ def test_cli_plan_bad_request_fails_with_one_line(tmp_path, capsys):
     assert fivebar(["plan", "--start", "0.3,0.3", "--out", str(tmp_path / "x.csv")]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "start (0.3, 0.3) is unreachable" in err[0]
-    assert fivebar(["check", str(tmp_path / "missing.csv")]) == 1
+    assert fivebar(["check", str(tmp_path / "missing.csv")]) == 2  # a bad argument: status 2 (issue 16)
     assert "no such file" in capsys.readouterr().err

@@ -10,31 +10,60 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from pathlib import Path
 
 from controller.gateway import config as gwconfig
 from controller.gateway import loop
 from controller.gateway.sim_drives import FAULTS, Injection
+from ssp.cli_args import UsageError
+
+
+def config_arg(text: str) -> gwconfig.GatewayConfig:
+    """--config: a gateway TOML file or a shipped example name, loaded and validated before the run."""
+    from ssp.cli_args import BadValue, closest
+    try:
+        return gwconfig.load(text)
+    except gwconfig.ConfigError as exc:
+        known = sorted(p.stem for p in gwconfig.EXAMPLES_DIR.glob("*.toml"))
+        hint = closest(text, known) if "not found" in str(exc) else ""
+        raise BadValue(f"got {text!r}: {' '.join(str(exc).split())}"
+                       + (f" (shipped examples: {', '.join(known)}){hint}" if "not found" in str(exc) else ""))
+
+
+def injection_arg(text: str) -> Injection:
+    """--inject KIND[@T][:ARG][/AXIS], its time and argument finite and the time >= 0."""
+    from ssp.cli_args import BadValue
+    form = "KIND[@T][:ARG][/AXIS], e.g. drop_burst@1.0:5"
+    try:
+        inj = Injection.parse(text)
+    except ValueError as exc:
+        msg = str(exc).removeprefix(f"--inject {text}: ")
+        raise BadValue(f"got {text!r}: {msg if 'unknown fault' in msg or 'axis' in msg else 'expected ' + form}")
+    if not (math.isfinite(inj.t) and inj.t >= 0) or (inj.arg is not None and not math.isfinite(inj.arg)):
+        raise BadValue(f"got {text!r}: the time must be finite and >= 0 s and the argument finite ({form})")
+    return inj
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", required=True,
+    from ssp import cli_args as ca
+    parser.add_argument("--config", required=True, type=config_arg,
                         help="gateway TOML file, or a shipped example name (cia402_sim, odrive_sim)")
     parser.add_argument("--sim", choices=gwconfig.PROTOCOLS,
                         help="simulated drives of this protocol on the virtual bus, in lock-step")
-    parser.add_argument("--duration", type=float, help="seconds of control (default: the config's loop.duration)")
-    parser.add_argument("--inject", action="append", default=[], metavar="FAULT",
+    parser.add_argument("--duration", type=ca.TIME, help="seconds of control (default: the config's loop.duration)")
+    parser.add_argument("--inject", type=injection_arg, action="append", default=[], metavar="FAULT",
                         help=f"KIND[@T][:ARG][/AXIS], KIND one of {', '.join(FAULTS)} (repeatable)")
     parser.add_argument("--controller", choices=("fmu", "python"), help="override controller.backend")
     parser.add_argument("--plant", choices=("fmu", "python"), help="override plant.backend (with --sim)")
     parser.add_argument("--realtime", action="store_true", help="real-time clock even with --sim")
-    parser.add_argument("--out", default="results/hil", help="directory of the cycle CSV and the frame log")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the random fault injections")
+    parser.add_argument("--out", type=ca.output_dir, default="results/hil", help="directory of the cycle CSV and the frame log")
+    parser.add_argument("--seed", type=ca.SEED, default=0, help="seed of the random fault injections")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
 
 
 def run(args: argparse.Namespace) -> int:
-    cfg = gwconfig.load(args.config)
+    cfg = args.config  # loaded and validated by config_arg
     if args.sim and args.sim != cfg.protocol:
         raise gwconfig.ConfigError(f"{cfg.path}: protocol is {cfg.protocol}, --sim asks for {args.sim}; "
                                    f"use a {args.sim} configuration (e.g. --config {args.sim}_sim)")
@@ -46,10 +75,10 @@ def run(args: argparse.Namespace) -> int:
         cfg = cfg.with_(clock="realtime")
     if not args.sim and cfg.clock == "lockstep":
         cfg = cfg.with_(clock="realtime")  # real drives run on the wall clock
-    injections = [Injection.parse(s) for s in args.inject]
+    injections = list(args.inject)
     if injections and not args.sim and any(i.kind not in ("send_fail", "bus_off", "controller_error")
                                            for i in injections):
-        raise ValueError("drive-side faults can only be injected into simulated drives (--sim)")
+        raise UsageError("drive-side faults can only be injected into simulated drives (--sim)")
     summary, _ = loop.run(cfg, sim=bool(args.sim), duration=args.duration, injections=injections,
                           out_dir=Path(args.out), seed=args.seed, keep_in_memory=False)
     d = summary.to_dict()

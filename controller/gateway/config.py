@@ -23,6 +23,8 @@ PROTOCOLS = ("cia402", "odrive")
 class ConfigError(ValueError):
     """A configuration that cannot run; the message names the key and the value."""
 
+    exit_status = 2  # bad input: `fivebar` exits with status 2 and this message
+
 
 @dataclass(frozen=True)
 class Axis:

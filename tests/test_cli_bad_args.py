@@ -1,0 +1,219 @@
+"""Every `fivebar` command answers bad input with status 2 and one line naming the argument and the value, no
+traceback (issue 16); a parameter the FMU refuses is reported in the FMU's own words."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from ssp import cli
+from ssp.scenario import DEFAULT_TRAJECTORY
+
+REPO = Path(__file__).resolve().parent.parent
+TRAJ = str(DEFAULT_TRAJECTORY)
+
+# (command line, fragment naming the argument, the offending value as it must appear in the message)
+# {file}: an existing text file, {dir}: an existing directory, {missing}: a path that does not exist,
+# {toml}: a file that is not TOML.
+BAD = [
+    (["build", "-j", "0"], "--jobs", "'0'"),
+    (["build", "--jobs", "many"], "--jobs", "'many'"),
+    (["build", "--build-dir", "{file}"], "--build-dir", "{file}"),
+    (["plot", "workspace", "--params", "no_such_set"], "--params", "no_such_set"),
+    (["plot", "workspace", "--working-modes", "2,1"], "--working-modes", "'2,1'"),
+    (["plot", "workspace", "--out", "{dir}/ws.txt"], "--out", "ws.txt"),
+    (["plot", "volume"], "what", "'volume'"),
+    (["summary", "--params", "{toml}"], "--params", "not valid TOML"),
+    (["summary", "--params", "dextar_lik"], "--params", "dextar_lik"),
+    (["summary", "--working-modes", "1,0"], "--working-modes", "'1,0'"),
+    (["hil", "--config", "nope_sim"], "--config", "nope_sim"),
+    (["hil", "--config", "cia402_sim", "--duration", "-1"], "--duration", "'-1'"),
+    (["hil", "--config", "cia402_sim", "--seed", "-5"], "--seed", "'-5'"),
+    (["hil", "--config", "cia402_sim", "--inject", "wobble@1"], "--inject", "'wobble'"),
+    (["hil", "--config", "cia402_sim", "--inject", "drop@nan"], "--inject", "drop@nan"),
+    (["plan", "--dt", "0.01", "--out", "{dir}/p.csv"], "--dt", "'0.01'"),
+    (["plan", "--move-time", "0", "--out", "{dir}/p.csv"], "--move-time", "'0'"),
+    (["plan", "--start", "0.1", "--out", "{dir}/p.csv"], "--start", "'0.1'"),
+    (["plan", "--goal", "nan,0.1", "--out", "{dir}/p.csv"], "--goal", "'nan,0.1'"),
+    (["check", "{missing}.csv"], "file", "{missing}.csv"),
+    (["check", "{file}"], "file", "{file}"),
+    (["check", TRAJ, "--working-modes", "3,3"], "--working-modes", "'3,3'"),
+    (["check", TRAJ, "--params", "no_such_set"], "--params", "no_such_set"),
+    (["demo", "--set", "plant.ee.mm=1"], "--set", "plant.ee.mm=1"),
+    (["demo", "--set", "plant.ee.m=abc"], "--set", "'abc'"),
+    (["demo", "--set", "noequals"], "--set", "'noequals'"),
+    (["demo", "--out", "{file}"], "--out", "{file}"),
+    (["simulate", "--step", "0"], "--step", "'0'"),
+    (["simulate", "--t-end", "-1"], "--t-end", "'-1'"),
+    (["simulate", "--t-end", "inf"], "--t-end", "'inf'"),
+    (["simulate", "--set", "plant.nonexistent=3"], "--set", "nonexistent"),
+    (["simulate", "--set", "ctrl.Kp=3"], "--set", "ctrl.Kp"),
+    (["simulate", "--set", "plant.seed=1.5"], "--set", "'1.5'"),
+    (["simulate", "--set", "plant.x=0.1"], "--set", "plant.x"),
+    (["simulate", "--trajectory", "{missing}.csv"], "--trajectory", "{missing}.csv"),
+    (["simulate", "--plant", "{file}", "--controller", "{file}"], "--plant", "{file}"),
+    (["simulate", "--step", "0.5", "--t-end", "0.1"], "--step", "0.5"),
+    (["campaign", "--runs", "0"], "--runs", "'0'"),
+    (["campaign", "--workers", "0"], "--workers", "'0'"),
+    (["campaign", "--seed", "-1"], "--seed", "'-1'"),
+    (["campaign", "--laws", "paperx"], "--laws", "'paperx'"),
+    (["campaign", "--perturb", "payload,wobble"], "--perturb", "'wobble'"),
+    (["campaign", "--scheduler", "localhost"], "--scheduler", "'localhost'"),
+    (["campaign", "--trajectory", "{missing}.csv"], "--trajectory", "{missing}.csv"),
+    (["study", "speeds", "--jobs", "0"], "--jobs", "'0'"),
+    (["study", "estimators", "--jobs", "two"], "--jobs", "'two'"),
+    (["study", "everything"], "which", "'everything'"),
+    (["study", "estimators", "--backend", "c"], "--backend", "'c'"),
+    (["bench", "--section", "gpu"], "--section", "'gpu'"),
+    (["bench", "--json", "{dir}"], "--json", "{dir}"),
+    (["bench", "--json", "{dir}/bench.txt"], "--json", "bench.txt"),
+]
+
+CLASS_NAME = re.compile(r"\b\w*(Error|Exception|Refused|Variable)\b:")
+
+
+@pytest.fixture
+def places(tmp_path):
+    f = tmp_path / "notes.txt"
+    f.write_text("not a trajectory\n")
+    toml = tmp_path / "broken.toml"
+    toml.write_text("[model\nbase.d = \n")
+    return {"file": str(f), "dir": str(tmp_path), "missing": str(tmp_path / "missing"), "toml": str(toml)}
+
+
+def _fill(items, places):
+    return [s.format(**places) for s in items]
+
+
+def _one_line_error(capsys) -> str:
+    err = capsys.readouterr().err.strip()
+    lines = err.splitlines()
+    assert len(lines) == 1, err
+    assert "Traceback" not in err and not CLASS_NAME.search(err), err
+    return lines[0]
+
+
+def test_every_command_has_at_least_three_bad_argument_cases():
+    per = {name: sum(1 for argv, _, _ in BAD if argv[0] == name) for name in cli.COMMANDS}
+    assert all(n >= 3 for n in per.values()), per
+
+
+@pytest.mark.parametrize("argv,argument,value", BAD, ids=[" ".join(a) for a, _, _ in BAD])
+def test_bad_argument_exits_2_with_one_line_naming_argument_and_value(argv, argument, value, places, capsys):
+    argv = _fill(argv, places)
+    assert cli.main(argv) == 2
+    line = _one_line_error(capsys)
+    assert line.startswith(f"fivebar {argv[0]}: "), line
+    assert argument in line and value.format(**places) in line, line
+
+
+def test_a_misspelled_variable_gets_the_closest_names(capsys):
+    assert cli.main(["simulate", "--set", "plant.ee.mm=1"]) == 2
+    assert "did you mean ee.m" in _one_line_error(capsys)
+    assert cli.main(["simulate", "--set", "controller.ctrl.kp=1"]) == 2
+    assert "did you mean ctrl.Kp" in _one_line_error(capsys)
+    assert cli.main(["campaign", "--estimators", "our"]) == 2
+    assert "did you mean ours" in _one_line_error(capsys)
+
+
+def test_set_values_get_their_variables_types():
+    from ssp.simulate import parse_sets
+
+    o = parse_sets(["plant.ee.m=0.08", "plant.seed=7", "controller.ref.file=x.csv", "base.d=0.1"])
+    assert o["plant"] == {"ee.m": 0.08, "seed": 7, "base.d": 0.1}
+    assert o["controller"] == {"ref.file": "x.csv", "base.d": 0.1}
+    assert type(o["plant"]["ee.m"]) is float and type(o["plant"]["seed"]) is int
+
+
+def test_debug_shows_the_traceback():
+    from ssp.cli_args import UsageError
+
+    with pytest.raises(UsageError, match="--step 0.5"):
+        cli.main(["--debug", "simulate", "--step", "0.5", "--t-end", "0.1"])
+
+
+def test_refused_fmu_parameter_is_reported_in_the_fmus_words(fmu_build, tmp_path, capsys):
+    rc = cli.main(["simulate", "--set", "plant.ee.m=-1", "--t-end", "0.01", "--json", "--out", str(tmp_path / "r")])
+    assert rc == 2
+    line = _one_line_error(capsys)
+    assert "plant.ee.m=-1" in line and "ee.m = -1 must be >= 0" in line, line
+    assert not (tmp_path / "r.csv").exists()
+
+
+def test_master_files_each_message_under_its_own_instance(fmu_build):
+    """fmpy's global logger proxy filed the plant's error under the controller (the last instantiated)."""
+    from ssp import system
+    from ssp.master import Component, ParameterRefused, UnknownVariable
+
+    plant = Component(system.PLANT, system.fmu_path(system.PLANT))
+    ctrl = Component(system.CONTROLLER, system.fmu_path(system.CONTROLLER))
+    try:
+        with pytest.raises(ParameterRefused, match="leg1.lp = -0.09 must be > 0"):
+            plant.set({"leg1.lp": -0.09})
+        assert ctrl.log.errors() == []
+        with pytest.raises(ParameterRefused, match="ctrl.tau_max = -1"):
+            ctrl.set({"ctrl.tau_max": -1.0})
+        assert not any("tau_max" in m for m in plant.log.errors())
+        with pytest.raises(UnknownVariable, match="did you mean leg1.lp"):
+            plant.set({"leg1.lpp": 0.1})
+    finally:
+        plant.close()
+        ctrl.close()
+
+
+def test_log_keeps_warnings_and_errors_bounded_and_the_rest_only_in_debug():
+    from ssp.fmu_log import FmuLog
+
+    log = FmuLog("x", maxlen=3)
+    assert log.reason() == "(the FMU logged nothing)"
+    log.record(0, "logAll", "called in state Instantiated")
+    log.record(1, "logStatusWarning", "w")
+    for i in range(4):
+        log.record(3, "logStatusError", f"e{i}")
+    assert log.errors() == ["e1", "e2", "e3"] and log.reason() == "e3"
+    dbg = FmuLog("y", debug=True)
+    dbg.record(0, "logAll", "called")
+    assert list(dbg.messages) == [("OK", "logAll", "called")] and dbg.errors() == []
+
+
+def test_only_problem_categories_reach_python_unless_debug(fmu_build):
+    """The master enables the warning/error categories only: no callback per call in a normal run."""
+    from ssp import system
+    from ssp.master import CoSimulation
+    from ssp.scenario import Scenario
+
+    sc = Scenario()
+    counts = {}
+    for debug in (False, True):
+        with CoSimulation(parameters=sc.parameters(), debug=debug) as sim:
+            calls = []
+            rec = sim.plant.log.record
+            sim.plant.log.record = lambda *a: (calls.append(a), rec(*a))
+            sim.run(0.01, 1e-3)
+            counts[debug] = len(calls)
+    assert counts[False] == 0 and counts[True] > 10, counts
+
+
+def test_gateway_fmu_controller_reports_the_fmus_reason(fmu_build):
+    from controller.gateway.backends import BackendError, FmuController
+    from ssp import system
+
+    with pytest.raises(BackendError, match="ee.m = -2 must be >= 0"):
+        FmuController(system.fmu_path(system.CONTROLLER), {"ee.m": -2.0})
+
+
+@pytest.mark.parametrize("argv,fragment", [
+    (["campaign", "--runs", "0"], "argument --runs: got '0', expected a count >= 1"),
+    (["simulate", "--set", "plant.ee.m=-1", "--t-end", "0.01", "--json", "--out", "{dir}/r"],
+     "ee.m = -1 must be >= 0"),
+])
+def test_console_prints_one_line_and_exits_2(argv, fragment, places, fmu_build):
+    p = subprocess.run([sys.executable, "-m", "ssp.cli", *_fill(argv, places)], cwd=REPO, capture_output=True,
+                       text=True, timeout=120)
+    assert p.returncode == 2, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and fragment in lines[0] and "Traceback" not in p.stderr, p.stderr
