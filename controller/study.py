@@ -135,7 +135,10 @@ class _FmuInstance:
         self.vars = {v.name: v for v in md.modelVariables}
         self.slave = FMU2Slave(guid=md.guid, unzipDirectory=self._unzipped[fmu],
                                modelIdentifier=md.coSimulation.modelIdentifier, instanceName="study")
-        self.slave.instantiate(loggingOn=False)  # errors are still reported (raised by fmpy)
+        from ssp.fmu_log import FmuLog
+        self.log = FmuLog("study")  # the FMU's warnings and errors, for the exception's message
+        self.slave.instantiate(callbacks=self.log.fmi2_callbacks(), loggingOn=True)
+        self.log.filter_categories(self.slave, md)
         self._fin = weakref.finalize(self, self.slave.freeInstance)
         self.t = 0.0
 
@@ -143,14 +146,17 @@ class _FmuInstance:
         s = self.slave
         for name, value in values.items():
             v = self.vars[name]
-            if v.type == "Real":
-                s.setReal([v.valueReference], [float(value)])
-            elif v.type == "Integer":
-                s.setInteger([v.valueReference], [int(value)])
-            elif v.type == "Boolean":
-                s.setBoolean([v.valueReference], [bool(value)])
-            else:
-                s.setString([v.valueReference], [str(value)])
+            try:
+                if v.type == "Real":
+                    s.setReal([v.valueReference], [float(value)])
+                elif v.type == "Integer":
+                    s.setInteger([v.valueReference], [int(value)])
+                elif v.type == "Boolean":
+                    s.setBoolean([v.valueReference], [bool(value)])
+                else:
+                    s.setString([v.valueReference], [str(value)])
+            except Exception as exc:
+                raise RuntimeError(f"set {name}={value} failed: {self.log.reason()}") from exc
 
     def initialize(self, values: dict[str, Any]) -> None:
         self.slave.setupExperiment(startTime=0.0)

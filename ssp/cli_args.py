@@ -130,7 +130,7 @@ def input_file(*suffixes: str, what: str = "file") -> Callable[[str], Path]:
         if suffixes and path.suffix.lower() not in suffixes:
             raise BadValue(f"{_got(text)}, expected a {_suffix_text(suffixes)} {what}")
         if path.is_dir():
-            raise BadValue(f"{_got(text)}: is a directory, expected a {_suffix_text(suffixes)} {what}".replace("  ", " "))
+            raise BadValue(f"{_got(text)}: is a directory, expected a {what}")
         if not path.is_file():
             raise BadValue(f"{_got(text)}: no such file, expected an existing {what}")
         return path

@@ -90,10 +90,9 @@ class Component:
         """The model variable called ``name``; UnknownVariable names the closest ones."""
         v = self.variables.get(name)
         if v is None:
-            import difflib
-            close = difflib.get_close_matches(name, list(self.variables), n=3, cutoff=0.6)
-            hint = f"; did you mean {', '.join(close)}?" if close else ""
-            raise UnknownVariable(f"{self.name} ({self.fmu_path.name}) has no variable '{name}'{hint}")
+            from ssp.cli_args import closest
+            raise UnknownVariable(f"{self.name} ({self.fmu_path.name}) has no variable '{name}'"
+                                  f"{closest(name, self.variables)}")
         return v
 
     def call(self, what: str, fn: Callable, *args):

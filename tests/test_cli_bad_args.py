@@ -217,3 +217,25 @@ def test_console_prints_one_line_and_exits_2(argv, fragment, places, fmu_build):
     assert p.returncode == 2, p.stderr
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and fragment in lines[0] and "Traceback" not in p.stderr, p.stderr
+
+
+def test_campaign_worker_row_carries_the_fmus_reason_and_the_worker_goes_on(fmu_build, monkeypatch):
+    from ssp import campaign
+
+    real_draw = campaign.draw
+
+    def draw(seed, index, perturb, base):
+        draws, plant, ctrl, master = real_draw(seed, index, perturb, base)
+        if index == 0:
+            plant["ee.m"] = -3.0
+        return draws, plant, ctrl, master
+
+    monkeypatch.setattr(campaign, "draw", draw)
+    monkeypatch.setattr(campaign, "_WORKER_SIM", None)
+    try:
+        bad, good = (campaign.run_one(s) for s in campaign.make_specs(2, 1, ["paper"], ["ours"], (), TRAJ))
+    finally:
+        if campaign._WORKER_SIM is not None:
+            campaign._WORKER_SIM.close()
+    assert "ee.m = -3 must be >= 0" in bad["error"] and not bad["crossed"]
+    assert good["error"] == "" and good["crossed"]
