@@ -123,8 +123,11 @@ def _suffix_text(suffixes: Sequence[str]) -> str:
     return "/".join(suffixes)
 
 
+ZIP_SUFFIXES = (".fmu", ".ssp")  # archives: checked to be zip files
+
+
 def input_file(*suffixes: str, what: str = "file") -> Callable[[str], Path]:
-    """An existing file (with one of the suffixes, when given)."""
+    """An existing file (with one of the suffixes, when given; an .fmu or .ssp must be a zip archive)."""
     def parse(text: str) -> Path:
         path = Path(text)
         if suffixes and path.suffix.lower() not in suffixes:
@@ -133,6 +136,10 @@ def input_file(*suffixes: str, what: str = "file") -> Callable[[str], Path]:
             raise BadValue(f"{_got(text)}: is a directory, expected a {what}")
         if not path.is_file():
             raise BadValue(f"{_got(text)}: no such file, expected an existing {what}")
+        if path.suffix.lower() in ZIP_SUFFIXES:
+            import zipfile
+            if not zipfile.is_zipfile(path):
+                raise BadValue(f"{_got(text)}: not a zip archive, so not an {path.suffix.lower()[1:].upper()} file")
         return path
 
     parse.__name__ = what

@@ -33,6 +33,12 @@ class CoSimulationError(RuntimeError):
     """An FMU call failed; the message carries the FMU's own log line."""
 
 
+class UnsupportedFmu(CoSimulationError):
+    """An FMU the master cannot run (not FMI 2.0 co-simulation)."""
+
+    exit_status = 2  # bad input for `fivebar`
+
+
 class ParameterRefused(CoSimulationError):
     """The FMU refused a value set by name; ``reason`` is the FMU's own message."""
 
@@ -66,7 +72,9 @@ class Component:
             raise FileNotFoundError(f"{self.name}: FMU {self.fmu_path} not found (run `fivebar build`)")
         self.md = read_model_description(str(self.fmu_path), validate=False)
         if self.md.fmiVersion != "2.0" or self.md.coSimulation is None:
-            raise CoSimulationError(f"{self.fmu_path}: the master runs FMI 2.0 co-simulation FMUs")
+            raise UnsupportedFmu(f"{self.fmu_path}: FMI {self.md.fmiVersion}"
+                                 f"{'' if self.md.coSimulation else ' without co-simulation'}; the master runs "
+                                 "FMI 2.0 co-simulation FMUs")
         self.variables = {v.name: v for v in self.md.modelVariables}
         self._unzip = extract(str(self.fmu_path))
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self._unzip,

@@ -18,7 +18,7 @@ TRAJ = str(DEFAULT_TRAJECTORY)
 
 # (command line, fragment naming the argument, the offending value as it must appear in the message)
 # {file}: an existing text file, {dir}: an existing directory, {missing}: a path that does not exist,
-# {toml}: a file that is not TOML.
+# {toml}: a file that is not TOML, {fmi3}: an FMI 3.0 FMU.
 BAD = [
     (["build", "-j", "0"], "--jobs", "'0'"),
     (["build", "--jobs", "many"], "--jobs", "'many'"),
@@ -56,6 +56,8 @@ BAD = [
     (["simulate", "--set", "plant.x=0.1"], "--set", "plant.x"),
     (["simulate", "--trajectory", "{missing}.csv"], "--trajectory", "{missing}.csv"),
     (["simulate", "--plant", "{file}", "--controller", "{file}"], "--plant", "{file}"),
+    (["simulate", "--ssp", "{dir}/fake.ssp"], "--ssp", "fake.ssp"),
+    (["simulate", "--plant", "{fmi3}", "--controller", "{fmi3}", "--t-end", "0.01"], "FMI 3.0", "{fmi3}"),
     (["simulate", "--step", "0.5", "--t-end", "0.1"], "--step", "0.5"),
     (["campaign", "--runs", "0"], "--runs", "'0'"),
     (["campaign", "--workers", "0"], "--workers", "'0'"),
@@ -77,12 +79,13 @@ CLASS_NAME = re.compile(r"\b\w*(Error|Exception|Refused|Variable)\b:")
 
 
 @pytest.fixture
-def places(tmp_path):
+def places(tmp_path, fmu_build):
     f = tmp_path / "notes.txt"
     f.write_text("not a trajectory\n")
     toml = tmp_path / "broken.toml"
     toml.write_text("[model\nbase.d = \n")
-    return {"file": str(f), "dir": str(tmp_path), "missing": str(tmp_path / "missing"), "toml": str(toml)}
+    (tmp_path / "fake.ssp").write_text("not a zip\n")
+    return {"fmi3": str(fmu_build.fmus["fmi3/FiveBarPlant"]), "file": str(f), "dir": str(tmp_path), "missing": str(tmp_path / "missing"), "toml": str(toml)}
 
 
 def _fill(items, places):
@@ -239,3 +242,11 @@ def test_campaign_worker_row_carries_the_fmus_reason_and_the_worker_goes_on(fmu_
             campaign._WORKER_SIM.close()
     assert "ee.m = -3 must be >= 0" in bad["error"] and not bad["crossed"]
     assert good["error"] == "" and good["crossed"]
+
+
+def test_bench_fmu_log_section_compares_the_filtered_and_the_full_log(fmu_build):
+    from ssp import bench_compare as bc
+
+    out = bc.section_fmu_log(True, fmu_build)
+    assert out["filtered_ms_per_s"]["n"] == out["all_ms_per_s"]["n"] == 3
+    assert out["ratio"]["median"] > 0 and "warnings/errors only" in out["rows"][0]["figure"]
