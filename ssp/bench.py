@@ -211,7 +211,8 @@ SECTIONS.update(_compare.SECTIONS)
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from ssp import cli_args as ca
-    parser.add_argument("--json", type=ca.output_file(".json"), default=None, help="also write the results to this JSON file")
+    parser.add_argument("--json", type=ca.output_file(".json"), default=None,
+                        help="also write the results to this JSON file")
     parser.add_argument("--quick", action="store_true", help="fewer steps (a smoke run, noisier numbers)")
     parser.add_argument("--section", action="append", choices=sorted(SECTIONS), default=None,
                         help="run only this section (repeatable; default: all)")

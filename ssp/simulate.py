@@ -34,7 +34,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="parameter override, e.g. plant.ee.m=0.08 (repeatable)")
     p.add_argument("--t-end", type=ca.TIME, default=None, help="stop time [s] (default: trajectory + 0.5 s)")
     p.add_argument("--step", type=ca.TIME, default=1e-3, help="communication step [s]")
-    p.add_argument("--out", type=ca.output_stem, default="results/simulate", help="output stem: writes STEM.csv and STEM.npz")
+    p.add_argument("--out", type=ca.output_stem, default="results/simulate",
+                   help="output stem: writes STEM.csv and STEM.npz")
     p.add_argument("--json", action="store_true")
 
 
@@ -46,8 +47,6 @@ def run(args: argparse.Namespace) -> int:
     overrides = parse_sets(args.set)
     if args.t_end is not None and args.step > args.t_end:
         raise UsageError(f"--step {args.step:g} s is longer than --t-end {args.t_end:g} s")
-    if bool(args.plant) != bool(args.controller):
-        raise UsageError("--plant and --controller go together (or give neither: the FMUs in build/fmu)")
     sc = Scenario(trajectory=Path(args.trajectory), law=args.law, estimator=args.estimator,
                   plant_overrides=overrides[system.PLANT], controller_overrides=overrides[system.CONTROLLER],
                   master=args.master, step=args.step)
@@ -59,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
                      if k in overrides[comp] or k in ("ctrl.law", "est.method", "est.pose_source", "ref.file")}
             sim.parameters.setdefault(comp, {}).update(extra)
     else:
-        if not args.plant:
+        if not (args.plant and args.controller):
             ensure_built()
         sim = CoSimulation(args.plant, args.controller, sc.parameters(), master=args.master)
     try:

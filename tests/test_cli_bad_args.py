@@ -85,7 +85,8 @@ def places(tmp_path, fmu_build):
     toml = tmp_path / "broken.toml"
     toml.write_text("[model\nbase.d = \n")
     (tmp_path / "fake.ssp").write_text("not a zip\n")
-    return {"fmi3": str(fmu_build.fmus["fmi3/FiveBarPlant"]), "file": str(f), "dir": str(tmp_path), "missing": str(tmp_path / "missing"), "toml": str(toml)}
+    return {"fmi3": str(fmu_build.fmus["fmi3/FiveBarPlant"]), "file": str(f), "dir": str(tmp_path),
+            "missing": str(tmp_path / "missing"), "toml": str(toml)}
 
 
 def _fill(items, places):

@@ -57,7 +57,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--controller", choices=("fmu", "python"), help="override controller.backend")
     parser.add_argument("--plant", choices=("fmu", "python"), help="override plant.backend (with --sim)")
     parser.add_argument("--realtime", action="store_true", help="real-time clock even with --sim")
-    parser.add_argument("--out", type=ca.output_dir, default="results/hil", help="directory of the cycle CSV and the frame log")
+    parser.add_argument("--out", type=ca.output_dir, default="results/hil",
+                        help="directory of the cycle CSV and the frame log")
     parser.add_argument("--seed", type=ca.SEED, default=0, help="seed of the random fault injections")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
 
