@@ -15,7 +15,7 @@ from __future__ import annotations
 import ctypes
 import shutil
 import time as _time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterable, Mapping
 
@@ -293,6 +293,8 @@ class CoSimulation:
         if self._initialized:
             self.reset()
         n = int(round((t_end - t0) / step))
+        if n < 1:
+            raise ValueError(f"t_end - t0 = {t_end - t0:g} s is shorter than one step of {step:g} s")
         self._initialize(t0, t0 + n * step)
         P, C = self.plant, self.controller
         # Row k holds the plant's outputs at t_k and the controller's outputs computed at t_k from them (the

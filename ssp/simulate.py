@@ -45,11 +45,13 @@ def run(args: argparse.Namespace) -> int:
     from ssp.run import judge
     from ssp.cli_args import UsageError
     overrides = parse_sets(args.set)
-    if args.t_end is not None and args.step > args.t_end:
-        raise UsageError(f"--step {args.step:g} s is longer than --t-end {args.t_end:g} s")
     sc = Scenario(trajectory=Path(args.trajectory), law=args.law, estimator=args.estimator,
                   plant_overrides=overrides[system.PLANT], controller_overrides=overrides[system.CONTROLLER],
                   master=args.master, step=args.step)
+    t_end = args.t_end or sc.t_end
+    if args.step > t_end:
+        raise UsageError(f"--step {args.step:g} s is longer than the stop time {t_end:g} s"
+                         f"{' (--t-end)' if args.t_end else ' (the trajectory + settling; set --t-end)'}")
     if args.ssp:
         sim = CoSimulation.from_ssp(args.ssp, master=args.master)
         # the scenario's law, estimator and overrides on top of the SSV's values
@@ -62,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
             ensure_built()
         sim = CoSimulation(args.plant, args.controller, sc.parameters(), master=args.master)
     try:
-        res = sim.run(args.t_end or sc.t_end, args.step, progress=not args.json)
+        res = sim.run(t_end, args.step, progress=not args.json)
     finally:
         sim.close()
     m = judge(res, sc)

@@ -59,6 +59,7 @@ BAD = [
     (["simulate", "--ssp", "{dir}/fake.ssp"], "--ssp", "fake.ssp"),
     (["simulate", "--plant", "{fmi3}", "--controller", "{fmi3}", "--t-end", "0.01"], "FMI 3.0", "{fmi3}"),
     (["simulate", "--step", "0.5", "--t-end", "0.1"], "--step", "0.5"),
+    (["simulate", "--step", "60"], "--step", "60"),
     (["campaign", "--runs", "0"], "--runs", "'0'"),
     (["campaign", "--workers", "0"], "--workers", "'0'"),
     (["campaign", "--seed", "-1"], "--seed", "'-1'"),
