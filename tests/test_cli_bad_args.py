@@ -252,3 +252,11 @@ def test_bench_fmu_log_section_compares_the_filtered_and_the_full_log(fmu_build)
     out = bc.section_fmu_log(True, fmu_build)
     assert out["filtered_ms_per_s"]["n"] == out["all_ms_per_s"]["n"] == 3
     assert out["ratio"]["median"] > 0 and "warnings/errors only" in out["rows"][0]["figure"]
+
+
+@pytest.mark.parametrize("argv,value", [(["frobnicate"], "'frobnicate'"), ([], "command"),
+                                        (["campaign", "--bogus"], "--bogus"),
+                                        (["simulate", "--set", "plnt.ee.m=1"], "did you mean plant.ee.m")])
+def test_unknown_command_option_or_component_is_one_line(argv, value, capsys):
+    assert cli.main(argv) == 2
+    assert value in _one_line_error(capsys)
