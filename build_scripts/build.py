@@ -35,6 +35,7 @@ class BuildResult:
     fmus: dict[str, Path]  # "FiveBarPlant", "fmi3/FiveBarPlant" -> .fmu path
     core_library: Path
     bench_driver: Path | None
+    cosim_library: Path | None  # the C co-simulation engine (ssp/cengine.py); POSIX only
     windows: bool  # Windows binaries included
     build_dir: Path
 
@@ -175,7 +176,11 @@ def build(build_dir: Path | None = None, windows: bool | None = None, jobs: int 
     lib_dir.mkdir(parents=True, exist_ok=True)
     _write_if_changed(lib_dir / core.name, core.read_bytes())
     bench = tools_dir / "bin" / "bench_driver"
-    return BuildResult(fmus, lib_dir / core.name, bench if bench.is_file() else None, windows, build_dir)
+    cosim = tools_dir / "lib" / core.name.replace("fivebar_core", "fivebar_cosim")
+    if cosim.is_file():
+        _write_if_changed(lib_dir / cosim.name, cosim.read_bytes())
+    return BuildResult(fmus, lib_dir / core.name, bench if bench.is_file() else None,
+                       lib_dir / cosim.name if cosim.is_file() else None, windows, build_dir)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

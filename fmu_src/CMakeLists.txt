@@ -1,6 +1,7 @@
 # Builds one FMU's binaries (FMI 2.0 and FMI 3.0 shared libraries) from the generic FMI layer, the five-bar
 # core and the FMU's model file; with FMU_BUILD_TOOLS also the core as a plain shared library (for the ctypes
-# cross-checks) and the C benchmark driver. Driven by build_scripts/build.py (`fivebar build`).
+# cross-checks), the C benchmark driver and the C co-simulation engine libfivebar_cosim. Driven by
+# build_scripts/build.py (`fivebar build`).
 cmake_minimum_required(VERSION 3.16)
 project(fivebar_fmu C)
 
@@ -82,12 +83,13 @@ if(FMU_BUILD_TOOLS)
     target_compile_definitions(bench_driver PRIVATE _POSIX_C_SOURCE=200809L)
     target_link_libraries(bench_driver PRIVATE ${CMAKE_DL_LIBS} m)
     set_target_properties(bench_driver PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
-    # the closed loop of both FMUs without Python (`fivebar bench`)
-    add_executable(cosim_driver ${SRC}/tools/cosim_driver.c)
-    target_include_directories(cosim_driver SYSTEM PRIVATE ${FMI_INCLUDE_DIR})
-    target_compile_options(cosim_driver PRIVATE ${FMU_WARN})
-    target_compile_definitions(cosim_driver PRIVATE _POSIX_C_SOURCE=200809L)
-    target_link_libraries(cosim_driver PRIVATE ${CMAKE_DL_LIBS} m)
-    set_target_properties(cosim_driver PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
+    # the C co-simulation engine: both FMUs' binaries stepped without Python, called by ssp/cengine.py
+    add_library(fivebar_cosim SHARED ${SRC}/tools/cosim_driver.c)
+    target_include_directories(fivebar_cosim PRIVATE ${SRC})
+    target_include_directories(fivebar_cosim SYSTEM PRIVATE ${FMI_INCLUDE_DIR})
+    target_compile_options(fivebar_cosim PRIVATE ${FMU_WARN})
+    target_compile_definitions(fivebar_cosim PRIVATE _POSIX_C_SOURCE=200809L)
+    target_link_libraries(fivebar_cosim PRIVATE ${CMAKE_DL_LIBS} m)
+    set_target_properties(fivebar_cosim PROPERTIES LIBRARY_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/lib)
   endif()
 endif()

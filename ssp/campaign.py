@@ -2,7 +2,8 @@
 existing scheduler), or serially. Every run's draws come from its own seed, so a campaign is deterministic for
 a given seed whatever the number of workers or the order runs finish in.
 
-Each worker process keeps one CoSimulation (two FMU instances) and resets it between runs.
+Each worker process keeps one engine (ssp.cengine.CEngine by default, or the FMPy master with engine="fmpy":
+the same results) and reuses it between runs.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ class RunSpec:
     estimator: str
     perturb: tuple[str, ...]
     trajectory: str
+    engine: str = "c"  # ssp.cengine.ENGINES
 
 
 def draw(seed: int, index: int, perturb: Sequence[str], base: Scenario) -> tuple[dict, dict, dict, str]:
@@ -80,23 +82,22 @@ def draw(seed: int, index: int, perturb: Sequence[str], base: Scenario) -> tuple
     return draws, plant, ctrl, master
 
 
-_WORKER_SIM = None  # one CoSimulation per worker process, reset between runs
+_WORKER_SIM: dict = {}  # one engine per worker process and engine kind, reused between runs
 
 
 def run_one(spec: RunSpec) -> dict:
     """Run one campaign member; returns its result row."""
-    global _WORKER_SIM
-    from ssp.master import CoSimulation
+    from ssp.cengine import open_engine
     from ssp.run import run_scenario
     base = Scenario(trajectory=Path(spec.trajectory), law=spec.law, estimator=spec.estimator)
     draws, plant, ctrl, master = draw(spec.seed, spec.index, spec.perturb, base)
     sc = base.with_(plant_overrides=plant, controller_overrides=ctrl, master=master)
-    if _WORKER_SIM is None:
-        _WORKER_SIM = CoSimulation(parameters=sc.parameters(), master=master)
     t0 = time.perf_counter()
     row = {"run": spec.index, "seed": spec.seed, "law": spec.law, "estimator": spec.estimator}
     try:
-        m = run_scenario(sc, _WORKER_SIM).metrics
+        if spec.engine not in _WORKER_SIM:
+            _WORKER_SIM[spec.engine] = open_engine(spec.engine, parameters=sc.parameters(), master=master)
+        m = run_scenario(sc, _WORKER_SIM[spec.engine]).metrics
         row.update(crossed=m.crossed, modes_ok=m.modes_ok, reason=m.reason, peak_error_mm=m.peak_error * 1e3,
                    rms_error_mm=m.rms_error * 1e3, final_error_mm=m.final_error * 1e3, peak_tau=m.peak_tau,
                    estimate_peak_error_mm=m.estimate_peak_error * 1e3, error="")
@@ -110,13 +111,13 @@ def run_one(spec: RunSpec) -> dict:
 
 
 def make_specs(n: int, seed: int, laws: Iterable[str], estimators: Iterable[str], perturb: Sequence[str],
-               trajectory: str | Path) -> list[RunSpec]:
+               trajectory: str | Path, engine: str = "c") -> list[RunSpec]:
     """n runs per law x estimator; run i of every group shares its draws (paired comparison)."""
     specs = []
     for law in laws:
         for est in estimators:
             for i in range(n):
-                specs.append(RunSpec(i, seed, law, est, tuple(perturb), str(trajectory)))
+                specs.append(RunSpec(i, seed, law, est, tuple(perturb), str(trajectory), engine))
     return specs
 
 
@@ -257,6 +258,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scheduler", type=ca.address, default=None,
                    help="address of an existing dask scheduler (tcp://HOST:PORT)")
     p.add_argument("--serial", action="store_true", help="run in this process, without dask")
+    p.add_argument("--engine", default="c", choices=["c", "fmpy"],
+                   help="c: the C co-simulation engine (default); fmpy: the FMPy master (same results)")
     p.add_argument("--out", type=ca.output_dir, default="results/campaign")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
 
@@ -274,7 +277,7 @@ def parse_perturb(text: str) -> tuple[str, ...]:
 def run(args: argparse.Namespace) -> int:
     from ssp.fmus import ensure_built
     ensure_built()
-    specs = make_specs(args.runs, args.seed, args.laws, args.estimators, args.perturb, args.trajectory)
+    specs = make_specs(args.runs, args.seed, args.laws, args.estimators, args.perturb, args.trajectory, args.engine)
     rows, wall = run_campaign(specs, args.workers, args.scheduler, args.serial, progress=not args.json)
     summary = summarize(rows)
     files = write_outputs(rows, summary, Path(args.out))

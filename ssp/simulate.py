@@ -1,5 +1,6 @@
-"""`fivebar simulate`: one co-simulation through the project's FMPy master, from the .ssp or the two FMUs,
-with parameter overrides; results as CSV and NPZ with units, the section 11 verdict on stdout."""
+"""`fivebar simulate`: one co-simulation through the C engine (ssp/cengine.py, default) or the project's FMPy
+master (``--engine fmpy``; both give the same numbers), from the .ssp or the two FMUs, with parameter overrides;
+results as CSV and NPZ with units, the section 11 verdict on stdout."""
 
 from __future__ import annotations
 
@@ -30,6 +31,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--law", default="paper", choices=list(LAWS))
     p.add_argument("--estimator", default="ours", choices=list(ESTIMATORS))
     p.add_argument("--master", default="gauss-seidel", choices=["gauss-seidel", "jacobi"])
+    p.add_argument("--engine", default="c", choices=["c", "fmpy"],
+                   help="c: the C co-simulation engine (default); fmpy: the FMPy master (same results)")
     p.add_argument("--set", type=ca.ASSIGNMENT, action="append", default=[], metavar="COMPONENT.NAME=VALUE",
                    help="parameter override, e.g. plant.ee.m=0.08 (repeatable)")
     p.add_argument("--t-end", type=ca.TIME, default=None, help="stop time [s] (default: trajectory + 0.5 s)")
@@ -41,7 +44,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ssp.fmus import ensure_built
-    from ssp.master import CoSimulation
+    from ssp.cengine import open_engine
     from ssp.run import judge
     from ssp.cli_args import UsageError
     overrides = parse_sets(args.set)
@@ -53,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--step {args.step:g} s is longer than the stop time {t_end:g} s"
                          f"{' (--t-end)' if args.t_end else ' (the trajectory + settling; set --t-end)'}")
     if args.ssp:
-        sim = CoSimulation.from_ssp(args.ssp, master=args.master)
+        sim = open_engine(args.engine, master=args.master, ssp=args.ssp)
         # the scenario's law, estimator and overrides on top of the SSV's values
         for comp, values in sc.parameters().items():
             extra = {k: v for k, v in values.items()
@@ -62,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         if not (args.plant and args.controller):
             ensure_built()
-        sim = CoSimulation(args.plant, args.controller, sc.parameters(), master=args.master)
+        sim = open_engine(args.engine, args.plant, args.controller, sc.parameters(), master=args.master)
     try:
         res = sim.run(t_end, args.step, progress=not args.json)
     finally:
@@ -71,10 +74,11 @@ def run(args: argparse.Namespace) -> int:
     csv_path = res.save_csv(Path(args.out).with_suffix(".csv"))
     npz_path = res.save_npz(Path(args.out).with_suffix(".npz"))
     if args.json:
-        print(json.dumps({**m.as_dict(), "wall_s": res.wall_time, "real_time_factor": res.real_time_factor,
-                          "csv": str(csv_path), "npz": str(npz_path)}, indent=2))
+        print(json.dumps({**m.as_dict(), "engine": args.engine, "wall_s": res.wall_time,
+                          "real_time_factor": res.real_time_factor, "csv": str(csv_path), "npz": str(npz_path)}, indent=2))
     else:
-        print(f"{sc.label} ({args.master}): {'crossed' if m.crossed else 'did not cross: ' + m.reason}")
+        verdict = "crossed" if m.crossed else "did not cross: " + m.reason
+        print(f"{sc.label} ({args.master}, {args.engine} engine): {verdict}")
         print(f"  peak error {m.peak_error * 1e3:.3f} mm, RMS {m.rms_error * 1e3:.3f} mm, "
               f"peak |tau| {m.peak_tau:.3f} N m, estimate error {m.estimate_peak_error * 1e3:.3f} mm")
         print(f"  {res.time[-1]:.2f} s simulated in {res.wall_time:.2f} s ({res.real_time_factor:.0f}x real time)")

@@ -1,36 +1,33 @@
-/* cosim_driver.c - the closed loop of `fivebar bench` without Python: dlopen the plant and controller FMI 2.0
- * co-simulation binaries, wire them as ssp/system.py CONNECTIONS and step them as the project's FMPy master
- * does (ssp/master.py, Gauss-Seidel: controller first, then the plant with the tau_k just computed), so the
- * wall time is the floor that the Python master's calling overhead sits on.
+/* cosim_driver.c - the project's C co-simulation engine, a shared library (libfivebar_cosim) that
+ * ssp/cengine.py calls through ctypes: dlopen the plant and controller FMI 2.0 co-simulation binaries, set
+ * the parameters, wire them as ssp/system.py CONNECTIONS and step them exactly as ssp/master.py does
+ * (Gauss-Seidel: controller first, then the plant with the tau_k just computed; Jacobi: both on the values
+ * of t_k), recording every requested output at every step into the caller's arrays.
  *
- * usage: cosim_driver <config file>; the config (written by ssp/bench_compare.py) has one item per line:
- *   plant <binary .so> <guid> <resource URI>
- *   controller <binary .so> <guid> <resource URI>
- *   param <P|C> <R|I|B|S> <value reference> <value: the rest of the line>
- *   link <P2C|C2P> <source value reference> <destination value reference>
- *   out <value reference of plant.x> <plant.y> <plant.kappa>
- *   run <t_end [s]> <step [s]> <repeats>
- * Each repeat instantiates both FMUs, sets the parameters, initializes, exchanges the initial outputs and runs
- * round(t_end / step) communication steps. Prints one JSON object: the wall time of each repeat's stepping
- * loop, the median / p10 / p90 of each FMU's doStep over all repeats, and the final pose of the last repeat. */
+ * Row k of the records holds the plant's outputs at t_k (before step k) and the controller's outputs
+ * computed at t_k; `final_p` receives the plant's outputs at t_n. The FMUs' error and warning messages of
+ * the last call are collected in the engine's log (fbc_log), so a failure can be reported with the FMU's
+ * own words. No global state: everything lives in the FbcEngine the caller holds. */
 #include <dlfcn.h>
 #include <math.h>
+#include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 #include <time.h>
 
 #include "fmi2FunctionTypes.h"
+#include "tools/cosim_driver.h"
 
-#define MAX_PARAMS 256
-#define MAX_LINKS 32
-#define MAX_STRING 1024
+#define FBC_LOG_SIZE 16384
+#define FBC_PATH 4096
 
 typedef struct {
     void *lib;
     fmi2Component c;
-    char path[MAX_STRING], guid[128], resources[MAX_STRING];
+    char name[32], guid[128], resources[FBC_PATH];
     fmi2InstantiateTYPE *instantiate;
+    fmi2SetDebugLoggingTYPE *setDebugLogging;
     fmi2SetupExperimentTYPE *setupExperiment;
     fmi2EnterInitializationModeTYPE *enterInitializationMode;
     fmi2ExitInitializationModeTYPE *exitInitializationMode;
@@ -44,30 +41,172 @@ typedef struct {
     fmi2FreeInstanceTYPE *freeInstance;
 } Fmu;
 
-typedef struct {
-    int comp; /* 0 plant, 1 controller */
-    char type;
-    fmi2ValueReference vr;
-    char value[MAX_STRING];
-} Param;
+struct FbcEngine {
+    Fmu fmu[2]; /* 0 plant, 1 controller */
+    fmi2CallbackFunctions cb;
+    char log[FBC_LOG_SIZE];
+    size_t log_len;
+};
 
-typedef struct {
-    fmi2ValueReference src[MAX_LINKS], dst[MAX_LINKS];
-    size_t n;
-    fmi2Real buf[MAX_LINKS];
-} Link;
+/* ------------------------------------------------------------------ log */
 
+static void log_append(FbcEngine *e, const char *text)
+{
+    size_t n = strlen(text);
+    if (n + 2 > FBC_LOG_SIZE) n = FBC_LOG_SIZE - 2;
+    if (e->log_len + n + 2 > FBC_LOG_SIZE) { /* keep the newest messages: drop the oldest */
+        const size_t drop = e->log_len + n + 2 - FBC_LOG_SIZE;
+        memmove(e->log, e->log + drop, e->log_len - drop);
+        e->log_len -= drop;
+    }
+    memcpy(e->log + e->log_len, text, n);
+    e->log_len += n;
+    e->log[e->log_len++] = '\n';
+    e->log[e->log_len] = '\0';
+}
+
+static void log_printf(FbcEngine *e, const char *fmt, ...)
+{
+    char buf[2 * FBC_PATH];
+    va_list ap;
+    va_start(ap, fmt);
+    vsnprintf(buf, sizeof buf, fmt, ap);
+    va_end(ap);
+    log_append(e, buf);
+}
+
+static const char *status_name(fmi2Status st)
+{
+    static const char *const names[] = {"OK", "Warning", "Discard", "Error", "Fatal", "Pending"};
+    return (int)st >= 0 && (int)st <= 5 ? names[st] : "?";
+}
+
+/* The FMUs' logger: every message of status Warning or worse goes into the engine's log. */
 static void logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status, fmi2String category,
                    fmi2String message, ...)
 {
-    (void)env;
-    if (status > fmi2OK) fprintf(stderr, "[%s] %d %s: %s\n", name, (int)status, category, message);
+    FbcEngine *e = (FbcEngine *)env;
+    char text[2048];
+    va_list ap;
+    if (!e || status < fmi2Warning) return;
+    va_start(ap, message);
+    vsnprintf(text, sizeof text, message ? message : "", ap);
+    va_end(ap);
+    log_printf(e, "[%s] %s %s: %s", name ? name : "", status_name(status), category ? category : "", text);
 }
 
-static int cmp_double(const void *a, const void *b)
+/* ------------------------------------------------------------------ loading */
+
+/* memcpy from the object pointer dlsym returns: ISO C has no cast between object and function pointers */
+static int load_sym(FbcEngine *e, Fmu *f, const char *name, void *fn, size_t size)
 {
-    const double x = *(const double *)a, y = *(const double *)b;
-    return (x > y) - (x < y);
+    void *sym = dlsym(f->lib, name);
+    if (!sym) {
+        log_printf(e, "cosim: %s: %s is not exported by the binary", f->name, name);
+        return 1;
+    }
+    memcpy(fn, &sym, size);
+    return 0;
+}
+
+#define LOAD(f, field, name) load_sym(e, (f), name, &(f)->field, sizeof (f)->field)
+
+static int open_fmu(FbcEngine *e, Fmu *f, const char *name, const char *path, const char *guid,
+                    const char *resources)
+{
+    strncpy(f->name, name, sizeof f->name - 1);
+    strncpy(f->guid, guid ? guid : "", sizeof f->guid - 1);
+    strncpy(f->resources, resources ? resources : "", sizeof f->resources - 1);
+    f->lib = dlopen(path, RTLD_NOW | RTLD_LOCAL);
+    if (!f->lib) {
+        log_printf(e, "cosim: %s: cannot load %s: %s", name, path, dlerror());
+        return 1;
+    }
+    return LOAD(f, instantiate, "fmi2Instantiate") | LOAD(f, setDebugLogging, "fmi2SetDebugLogging")
+        | LOAD(f, setupExperiment, "fmi2SetupExperiment")
+        | LOAD(f, enterInitializationMode, "fmi2EnterInitializationMode")
+        | LOAD(f, exitInitializationMode, "fmi2ExitInitializationMode") | LOAD(f, doStep, "fmi2DoStep")
+        | LOAD(f, setReal, "fmi2SetReal") | LOAD(f, setInteger, "fmi2SetInteger")
+        | LOAD(f, setBoolean, "fmi2SetBoolean") | LOAD(f, setString, "fmi2SetString")
+        | LOAD(f, getReal, "fmi2GetReal") | LOAD(f, terminate, "fmi2Terminate")
+        | LOAD(f, freeInstance, "fmi2FreeInstance");
+}
+
+FBC_API const char *fbc_log(const FbcEngine *e) { return e ? e->log : ""; }
+
+FBC_API void fbc_close(FbcEngine *e)
+{
+    int f;
+    if (!e) return;
+    for (f = 0; f < 2; f++)
+        if (e->fmu[f].lib) dlclose(e->fmu[f].lib);
+    free(e);
+}
+
+FBC_API FbcEngine *fbc_open(const char *plant_so, const char *plant_guid, const char *plant_resources,
+                            const char *ctrl_so, const char *ctrl_guid, const char *ctrl_resources, char *err,
+                            size_t err_size)
+{
+    FbcEngine *e = (FbcEngine *)calloc(1, sizeof(FbcEngine));
+    if (!e) {
+        if (err && err_size) snprintf(err, err_size, "cosim: out of memory");
+        return NULL;
+    }
+    if (open_fmu(e, &e->fmu[0], "plant", plant_so, plant_guid, plant_resources)
+        || open_fmu(e, &e->fmu[1], "controller", ctrl_so, ctrl_guid, ctrl_resources)) {
+        if (err && err_size) snprintf(err, err_size, "%s", e->log);
+        fbc_close(e);
+        return NULL;
+    }
+    e->cb.logger = logger;
+    e->cb.allocateMemory = calloc;
+    e->cb.freeMemory = free;
+    e->cb.componentEnvironment = e;
+    return e;
+}
+
+/* ------------------------------------------------------------------ running */
+
+static int set_param(FbcEngine *e, Fmu *f, const FbcParam *p)
+{
+    fmi2Status st;
+    const fmi2ValueReference vr = p->vr;
+    if (p->type == 'R') {
+        const fmi2Real v = p->real;
+        st = f->setReal(f->c, &vr, 1, &v);
+    } else if (p->type == 'I') {
+        const fmi2Integer v = p->integer;
+        st = f->setInteger(f->c, &vr, 1, &v);
+    } else if (p->type == 'B') {
+        const fmi2Boolean v = p->integer != 0;
+        st = f->setBoolean(f->c, &vr, 1, &v);
+    } else if (p->type == 'S') {
+        const fmi2String v = p->string ? p->string : "";
+        st = f->setString(f->c, &vr, 1, &v);
+    } else {
+        log_printf(e, "cosim: %s: parameter vr %u has an unknown type '%c'", f->name, vr, p->type);
+        return 1;
+    }
+    if (st > fmi2Warning) {
+        log_printf(e, "cosim: %s: setting parameter vr %u failed (%s)", f->name, vr, status_name(st));
+        return 1;
+    }
+    return 0;
+}
+
+static int exchange(FbcEngine *e, Fmu *src, Fmu *dst, const unsigned *svr, const unsigned *dvr, size_t n,
+                    double *buf, int read, int write)
+{
+    if (n == 0) return 0;
+    if (read && src->getReal(src->c, svr, n, buf) > fmi2Warning) {
+        log_printf(e, "cosim: %s: fmi2GetReal of the connected outputs failed", src->name);
+        return 1;
+    }
+    if (write && dst->setReal(dst->c, dvr, n, buf) > fmi2Warning) {
+        log_printf(e, "cosim: %s: fmi2SetReal of the connected inputs failed", dst->name);
+        return 1;
+    }
+    return 0;
 }
 
 static double now_s(void)
@@ -77,220 +216,114 @@ static double now_s(void)
     return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
 }
 
-/* memcpy from the object pointer dlsym returns: ISO C has no cast between object and function pointers */
-static int load_sym(void *lib, const char *name, void *fn, size_t size)
+static int instantiate(FbcEngine *e, Fmu *m, const FbcScenario *s, int comp)
 {
-    void *sym = dlsym(lib, name);
-    if (!sym) {
-        fprintf(stderr, "cosim_driver: %s not exported\n", name);
+    static const fmi2String categories[] = {"logStatusWarning"};
+    size_t i;
+    m->c = m->instantiate(m->name, fmi2CoSimulation, m->guid, m->resources, &e->cb, fmi2False, fmi2False);
+    if (!m->c) {
+        log_printf(e, "cosim: %s: fmi2Instantiate failed", m->name);
         return 1;
     }
-    memcpy(fn, &sym, size);
+    /* errors and discards are always reported; warnings once their category is on (ignored if unknown) */
+    m->setDebugLogging(m->c, fmi2True, 1, categories);
+    if (m->setupExperiment(m->c, fmi2False, 0.0, s->t0, fmi2True, s->t0 + (double)s->n_steps * s->step)
+        > fmi2Warning) {
+        log_printf(e, "cosim: %s: fmi2SetupExperiment failed", m->name);
+        return 1;
+    }
+    for (i = 0; i < s->n_params; i++)
+        if (s->params[i].comp == comp && set_param(e, m, &s->params[i])) return 1;
+    if (m->enterInitializationMode(m->c) > fmi2Warning || m->exitInitializationMode(m->c) > fmi2Warning) {
+        log_printf(e, "cosim: %s: initialization failed", m->name);
+        return 1;
+    }
     return 0;
 }
 
-#define LOAD(f, field, name) load_sym((f)->lib, name, &(f)->field, sizeof (f)->field)
-
-static int open_fmu(Fmu *f)
+FBC_API int fbc_run(FbcEngine *e, const FbcScenario *s, double *rec_p, double *rec_c, double *final_p,
+                    double *step_s, double *wall_s)
 {
-    f->lib = dlopen(f->path, RTLD_NOW | RTLD_LOCAL);
-    if (!f->lib) {
-        fprintf(stderr, "cosim_driver: %s\n", dlerror());
+    Fmu *P, *C;
+    double *buf_pc = NULL, *buf_cp = NULL, t0;
+    long k;
+    int f, rc = 1;
+    if (!e) return 1;
+    e->log_len = 0;
+    e->log[0] = '\0';
+    P = &e->fmu[0];
+    C = &e->fmu[1];
+    P->c = C->c = NULL;
+    if (!s || !(s->step > 0.0) || s->n_steps < 1 || !rec_p || !rec_c || !final_p || !isfinite(s->t0)) {
+        log_printf(e, "cosim: need step > 0, n_steps >= 1 and the record arrays");
         return 1;
     }
-    return LOAD(f, instantiate, "fmi2Instantiate") | LOAD(f, setupExperiment, "fmi2SetupExperiment")
-        | LOAD(f, enterInitializationMode, "fmi2EnterInitializationMode")
-        | LOAD(f, exitInitializationMode, "fmi2ExitInitializationMode") | LOAD(f, doStep, "fmi2DoStep")
-        | LOAD(f, setReal, "fmi2SetReal") | LOAD(f, setInteger, "fmi2SetInteger")
-        | LOAD(f, setBoolean, "fmi2SetBoolean") | LOAD(f, setString, "fmi2SetString")
-        | LOAD(f, getReal, "fmi2GetReal") | LOAD(f, terminate, "fmi2Terminate")
-        | LOAD(f, freeInstance, "fmi2FreeInstance");
-}
-
-static int set_param(Fmu *f, const Param *p)
-{
-    fmi2Status st;
-    if (p->type == 'R') {
-        const fmi2Real v = atof(p->value);
-        st = f->setReal(f->c, &p->vr, 1, &v);
-    } else if (p->type == 'I') {
-        const fmi2Integer v = atoi(p->value);
-        st = f->setInteger(f->c, &p->vr, 1, &v);
-    } else if (p->type == 'B') {
-        const fmi2Boolean v = atoi(p->value) != 0;
-        st = f->setBoolean(f->c, &p->vr, 1, &v);
-    } else {
-        const fmi2String v = p->value;
-        st = f->setString(f->c, &p->vr, 1, &v);
+    buf_pc = (double *)calloc(s->n_p2c + 1, sizeof(double));
+    buf_cp = (double *)calloc(s->n_c2p + 1, sizeof(double));
+    if (!buf_pc || !buf_cp) {
+        log_printf(e, "cosim: out of memory");
+        goto done;
     }
-    if (st > fmi2Warning) fprintf(stderr, "cosim_driver: setting vr %u = %s failed\n", p->vr, p->value);
-    return st > fmi2Warning;
-}
-
-static int exchange(Fmu *src, Fmu *dst, Link *l)
-{
-    if (src->getReal(src->c, l->src, l->n, l->buf) > fmi2Warning) return 1;
-    return dst->setReal(dst->c, l->dst, l->n, l->buf) > fmi2Warning;
-}
-
-static double pct(const double *sorted, long n, double q)
-{
-    long i = (long)(q * (double)(n - 1) + 0.5);
-    return sorted[i < 0 ? 0 : (i >= n ? n - 1 : i)];
-}
-
-int main(int argc, char **argv)
-{
-    static Param params[MAX_PARAMS];
-    Fmu fmu[2];
-    Link p2c, c2p;
-    fmi2CallbackFunctions cb;
-    fmi2ValueReference vr_out[3] = {0, 0, 0};
-    fmi2Real final[3] = {0.0, 0.0, 0.0};
-    size_t n_params = 0;
-    double t_end = 0.0, step = 0.0, *dt_c, *dt_p, *wall;
-    long n = 0, repeats = 1, r, k, total;
-    char line[2 * MAX_STRING], kw[32];
-    FILE *cfg;
-    const int debug = getenv("COSIM_DRIVER_DEBUG") != NULL;
-    if (argc != 2) {
-        fprintf(stderr, "usage: cosim_driver <config file>\n");
-        return 2;
-    }
-    cfg = fopen(argv[1], "r");
-    if (!cfg) {
-        fprintf(stderr, "cosim_driver: cannot open %s\n", argv[1]);
-        return 2;
-    }
-    memset(fmu, 0, sizeof fmu);
-    memset(&p2c, 0, sizeof p2c);
-    memset(&c2p, 0, sizeof c2p);
-    while (fgets(line, sizeof line, cfg)) {
-        int off = 0;
-        line[strcspn(line, "\r\n")] = '\0';
-        if (sscanf(line, "%31s%n", kw, &off) != 1) continue;
-        if (!strcmp(kw, "plant") || !strcmp(kw, "controller")) {
-            Fmu *f = &fmu[kw[0] == 'c'];
-            if (sscanf(line + off, "%1023s %127s %1023s", f->path, f->guid, f->resources) != 3) goto bad;
-        } else if (!strcmp(kw, "param")) {
-            Param *p = &params[n_params];
-            char comp, type;
-            int voff = 0;
-            if (n_params >= MAX_PARAMS) goto bad;
-            if (sscanf(line + off, " %c %c %u %n", &comp, &type, &p->vr, &voff) != 3 || !strchr("RIBS", type))
-                goto bad;
-            p->comp = comp == 'C';
-            p->type = type;
-            strncpy(p->value, line + off + voff, MAX_STRING - 1);
-            n_params++;
-        } else if (!strcmp(kw, "link")) {
-            char dir[8];
-            unsigned a, b;
-            Link *l;
-            if (sscanf(line + off, "%7s %u %u", dir, &a, &b) != 3) goto bad;
-            l = !strcmp(dir, "P2C") ? &p2c : &c2p;
-            if (l->n >= MAX_LINKS) goto bad;
-            l->src[l->n] = a;
-            l->dst[l->n++] = b;
-        } else if (!strcmp(kw, "out")) {
-            if (sscanf(line + off, "%u %u %u", &vr_out[0], &vr_out[1], &vr_out[2]) != 3) goto bad;
-        } else if (!strcmp(kw, "run")) {
-            if (sscanf(line + off, "%lf %lf %ld", &t_end, &step, &repeats) != 3) goto bad;
-        } else {
-            goto bad;
+    for (f = 0; f < 2; f++)
+        if (instantiate(e, &e->fmu[f], s, f)) goto done;
+    /* before the first step the controller sees the plant's initial outputs (as ssp/master.py) */
+    if (exchange(e, P, C, s->p2c_src, s->p2c_dst, s->n_p2c, buf_pc, 1, 1)
+        || exchange(e, C, P, s->c2p_src, s->c2p_dst, s->n_c2p, buf_cp, 1, 1))
+        goto done;
+    t0 = now_s();
+    for (k = 0; k < s->n_steps; k++) {
+        const double t = s->t0 + (double)k * s->step;
+        double a = 0.0, b = 0.0;
+        fmi2Status st;
+        if (P->getReal(P->c, s->out_p, s->n_out_p, rec_p + (size_t)k * s->n_out_p) > fmi2Warning) {
+            log_printf(e, "cosim: plant: fmi2GetReal of the outputs at t = %g failed", t);
+            goto done;
         }
-        continue;
-    bad:
-        fprintf(stderr, "cosim_driver: bad config line: %s\n", line);
-        fclose(cfg);
-        return 2;
-    }
-    fclose(cfg);
-    if (!(step > 0.0) || !(t_end > 0.0) || repeats < 1 || !fmu[0].path[0] || !fmu[1].path[0]) {
-        fprintf(stderr, "cosim_driver: need plant, controller and run lines with t_end > 0, step > 0\n");
-        return 2;
-    }
-    n = (long)floor(t_end / step + 0.5);
-    if (open_fmu(&fmu[0]) || open_fmu(&fmu[1])) return 2;
-    total = n * repeats;
-    dt_c = (double *)malloc((size_t)total * sizeof(double));
-    dt_p = (double *)malloc((size_t)total * sizeof(double));
-    wall = (double *)malloc((size_t)repeats * sizeof(double));
-    if (!dt_c || !dt_p || !wall) return 3;
-    memset(&cb, 0, sizeof cb);
-    cb.logger = logger;
-    cb.allocateMemory = calloc;
-    cb.freeMemory = free;
-    for (r = 0; r < repeats; r++) {
-        Fmu *P = &fmu[0], *C = &fmu[1];
-        size_t i;
-        double t0;
-        int f;
-        for (f = 0; f < 2; f++) {
-            Fmu *m = &fmu[f];
-            m->c = m->instantiate(f ? "controller" : "plant", fmi2CoSimulation, m->guid, m->resources, &cb,
-                                  fmi2False, fmi2False);
-            if (!m->c) {
-                fprintf(stderr, "cosim_driver: fmi2Instantiate of %s failed\n", m->path);
-                return 3;
-            }
-            if (m->setupExperiment(m->c, fmi2False, 0.0, 0.0, fmi2True, (double)n * step) > fmi2Warning) return 3;
-            for (i = 0; i < n_params; i++)
-                if (params[i].comp == f && set_param(m, &params[i])) return 3;
-            if (m->enterInitializationMode(m->c) > fmi2Warning || m->exitInitializationMode(m->c) > fmi2Warning) {
-                fprintf(stderr, "cosim_driver: initialization of %s failed\n", m->path);
-                return 3;
-            }
+        if (step_s) a = now_s();
+        st = C->doStep(C->c, t, s->step, fmi2True);
+        if (step_s) step_s[2 * k] = now_s() - a;
+        if (st > fmi2Warning) {
+            log_printf(e, "cosim: controller: doStep at t = %g failed (%s)", t, status_name(st));
+            goto done;
         }
-        /* before the first step the controller sees the plant's initial outputs (as ssp/master.py) */
-        if (exchange(P, C, &p2c) || exchange(C, P, &c2p)) return 4;
-        t0 = now_s();
-        for (k = 0; k < n; k++) {
-            const double t = (double)k * step;
-            double a = now_s(), b;
-            if (C->doStep(C->c, t, step, fmi2True) > fmi2Warning) {
-                fprintf(stderr, "cosim_driver: controller doStep at t = %g failed\n", t);
-                return 4;
-            }
-            b = now_s();
-            dt_c[r * n + k] = b - a;
-            if (exchange(C, P, &c2p)) return 4;
-            if (debug && k < 2) {
-                size_t j;
-                fprintf(stderr, "k=%ld p2c:", k);
-                for (j = 0; j < p2c.n; j++) fprintf(stderr, " %.17g", p2c.buf[j]);
-                fprintf(stderr, " c2p:");
-                for (j = 0; j < c2p.n; j++) fprintf(stderr, " %.17g", c2p.buf[j]);
-                fprintf(stderr, "\n");
-            }
-            a = now_s();
-            if (P->doStep(P->c, t, step, fmi2True) > fmi2Warning) {
-                fprintf(stderr, "cosim_driver: plant doStep at t = %g failed\n", t);
-                return 4;
-            }
-            dt_p[r * n + k] = now_s() - a;
-            if (exchange(P, C, &p2c)) return 4;
+        if (C->getReal(C->c, s->out_c, s->n_out_c, rec_c + (size_t)k * s->n_out_c) > fmi2Warning) {
+            log_printf(e, "cosim: controller: fmi2GetReal of the outputs at t = %g failed", t);
+            goto done;
         }
-        wall[r] = now_s() - t0;
-        if (P->getReal(P->c, vr_out, 3, final) > fmi2Warning) return 4;
-        for (f = 0; f < 2; f++) {
-            fmu[f].terminate(fmu[f].c);
-            fmu[f].freeInstance(fmu[f].c);
+        if (!s->jacobi && exchange(e, C, P, s->c2p_src, s->c2p_dst, s->n_c2p, buf_cp, 1, 1)) goto done;
+        if (step_s) b = now_s();
+        st = P->doStep(P->c, t, s->step, fmi2True);
+        if (step_s) step_s[2 * k + 1] = now_s() - b;
+        if (st > fmi2Warning) {
+            log_printf(e, "cosim: plant: doStep at t = %g failed (%s)", t, status_name(st));
+            goto done;
+        }
+        if (s->jacobi) { /* both read on the values of t_k + step, then both written */
+            if (exchange(e, C, P, s->c2p_src, s->c2p_dst, s->n_c2p, buf_cp, 1, 0)
+                || exchange(e, P, C, s->p2c_src, s->p2c_dst, s->n_p2c, buf_pc, 1, 0)
+                || exchange(e, C, P, s->c2p_src, s->c2p_dst, s->n_c2p, buf_cp, 0, 1)
+                || exchange(e, P, C, s->p2c_src, s->p2c_dst, s->n_p2c, buf_pc, 0, 1))
+                goto done;
+        } else if (exchange(e, P, C, s->p2c_src, s->p2c_dst, s->n_p2c, buf_pc, 1, 1)) {
+            goto done;
         }
     }
-    qsort(dt_c, (size_t)total, sizeof(double), cmp_double);
-    qsort(dt_p, (size_t)total, sizeof(double), cmp_double);
-    printf("{\"repeats\": %ld, \"n_steps\": %ld, \"step\": %.17g, \"wall_s\": [", repeats, n, step);
-    for (r = 0; r < repeats; r++) printf("%s%.9f", r ? ", " : "", wall[r]);
-    printf("], \"controller_step_us\": {\"median\": %.4f, \"p10\": %.4f, \"p90\": %.4f}",
-           1e6 * pct(dt_c, total, 0.5), 1e6 * pct(dt_c, total, 0.1), 1e6 * pct(dt_c, total, 0.9));
-    printf(", \"plant_step_us\": {\"median\": %.4f, \"p10\": %.4f, \"p90\": %.4f}",
-           1e6 * pct(dt_p, total, 0.5), 1e6 * pct(dt_p, total, 0.1), 1e6 * pct(dt_p, total, 0.9));
-    printf(", \"final\": {\"x\": %.17g, \"y\": %.17g, \"kappa\": %.17g}}\n", final[0], final[1], final[2]);
-    free(dt_c);
-    free(dt_p);
-    free(wall);
-    dlclose(fmu[0].lib);
-    dlclose(fmu[1].lib);
-    return 0;
+    if (wall_s) *wall_s = now_s() - t0;
+    if (P->getReal(P->c, s->out_p, s->n_out_p, final_p) > fmi2Warning) {
+        log_printf(e, "cosim: plant: fmi2GetReal of the final outputs failed");
+        goto done;
+    }
+    rc = 0;
+done:
+    for (f = 0; f < 2; f++) {
+        Fmu *m = &e->fmu[f];
+        if (m->c) {
+            if (rc == 0) m->terminate(m->c); /* after an error FMI 2 allows only fmi2FreeInstance */
+            m->freeInstance(m->c);
+            m->c = NULL;
+        }
+    }
+    free(buf_pc);
+    free(buf_cp);
+    return rc;
 }

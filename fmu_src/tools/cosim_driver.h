@@ -1,0 +1,51 @@
+/* cosim_driver.h - the C co-simulation engine's API (libfivebar_cosim), mirrored by ssp/cengine.py's ctypes
+ * structures: open both FMI 2.0 co-simulation binaries once, run scenarios, read the FMUs' messages. */
+#ifndef COSIM_DRIVER_H
+#define COSIM_DRIVER_H
+
+#include <stddef.h>
+
+#define FBC_API __attribute__((visibility("default")))
+
+typedef struct FbcEngine FbcEngine;
+
+/* One parameter: comp 0 plant / 1 controller; type 'R', 'I', 'B' (integer != 0) or 'S'. */
+typedef struct {
+    int comp;
+    int type;
+    unsigned vr;
+    double real;
+    int integer;
+    const char *string;
+} FbcParam;
+
+/* One run: parameters, connections, recorded outputs and the time grid t0 + k step, k < n_steps. */
+typedef struct {
+    const FbcParam *params;
+    size_t n_params;
+    const unsigned *p2c_src, *p2c_dst; /* plant output -> controller input */
+    size_t n_p2c;
+    const unsigned *c2p_src, *c2p_dst; /* controller output -> plant input */
+    size_t n_c2p;
+    const unsigned *out_p, *out_c; /* recorded outputs */
+    size_t n_out_p, n_out_c;
+    double t0, step;
+    long n_steps;
+    int jacobi; /* 0 Gauss-Seidel, 1 Jacobi */
+} FbcScenario;
+
+/* Load both binaries; NULL on failure with the reason in err (err_size bytes). */
+FBC_API FbcEngine *fbc_open(const char *plant_so, const char *plant_guid, const char *plant_resources,
+                            const char *ctrl_so, const char *ctrl_guid, const char *ctrl_resources, char *err,
+                            size_t err_size);
+/* Instantiate both FMUs, set the parameters, initialize, step, free. rec_p: n_steps x n_out_p, rec_c:
+ * n_steps x n_out_c (row-major), final_p: n_out_p (the plant at t_n); step_s (n_steps x 2: controller and
+ * plant doStep wall time [s]) may be NULL; *wall_s (may be NULL): the stepping loop's wall time. Returns 0,
+ * or 1 with the reason and the FMUs' messages in fbc_log(). */
+FBC_API int fbc_run(FbcEngine *e, const FbcScenario *s, double *rec_p, double *rec_c, double *final_p,
+                    double *step_s, double *wall_s);
+/* The FMUs' warning and error messages and the engine's own of the last fbc_run ("" when none). */
+FBC_API const char *fbc_log(const FbcEngine *e);
+FBC_API void fbc_close(FbcEngine *e);
+
+#endif /* COSIM_DRIVER_H */

@@ -1,0 +1,263 @@
+"""The C co-simulation engine: ``libfivebar_cosim`` (fmu_src/tools/cosim_driver.c) called through ctypes.
+
+Same interface and same results as the FMPy master (``ssp.master.CoSimulation``): the plant and controller
+FMUs' binaries, their parameters by name, the wiring of ``ssp.system.CONNECTIONS`` (or an SSD's), Gauss-Seidel
+or Jacobi, and a ``RunResult`` with every real output of both components at every step. The stepping loop runs
+in C (no Python call per step), which is what campaigns use by default.
+
+The FMUs' warning and error messages are collected by the engine and raised in a ``CoSimulationError``.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import shutil
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Iterable, Mapping
+
+import numpy as np
+
+from ssp import system
+from ssp.master import MASTERS, CoSimulation, CoSimulationError, RunResult, _units
+
+ENGINES = ("c", "fmpy")
+LIB_NAME = "libfivebar_cosim.dylib" if sys.platform == "darwin" else "libfivebar_cosim.so"
+
+
+class _Param(ctypes.Structure):
+    _fields_ = [("comp", ctypes.c_int), ("type", ctypes.c_int), ("vr", ctypes.c_uint), ("real", ctypes.c_double),
+                ("integer", ctypes.c_int), ("string", ctypes.c_char_p)]
+
+
+class _Scenario(ctypes.Structure):
+    _P = ctypes.POINTER(ctypes.c_uint)
+    _fields_ = [("params", ctypes.POINTER(_Param)), ("n_params", ctypes.c_size_t),
+                ("p2c_src", _P), ("p2c_dst", _P), ("n_p2c", ctypes.c_size_t),
+                ("c2p_src", _P), ("c2p_dst", _P), ("n_c2p", ctypes.c_size_t),
+                ("out_p", _P), ("out_c", _P), ("n_out_p", ctypes.c_size_t), ("n_out_c", ctypes.c_size_t),
+                ("t0", ctypes.c_double), ("step", ctypes.c_double), ("n_steps", ctypes.c_long),
+                ("jacobi", ctypes.c_int)]
+
+
+def library_path() -> Path:
+    return system.BUILD / "lib" / LIB_NAME
+
+
+_LIB = None
+
+
+def _library() -> ctypes.CDLL:
+    global _LIB
+    if _LIB is None:
+        path = library_path()
+        if not path.is_file():
+            raise CoSimulationError(f"the C engine {path} is not built (run `fivebar build`; POSIX only), "
+                                    "or use the FMPy master (--engine fmpy)")
+        lib = ctypes.CDLL(str(path))
+        lib.fbc_open.restype = ctypes.c_void_p
+        lib.fbc_open.argtypes = [ctypes.c_char_p] * 6 + [ctypes.c_char_p, ctypes.c_size_t]
+        dp = ctypes.POINTER(ctypes.c_double)
+        lib.fbc_run.restype = ctypes.c_int
+        lib.fbc_run.argtypes = [ctypes.c_void_p, ctypes.POINTER(_Scenario), dp, dp, dp, dp, dp]
+        lib.fbc_log.restype = ctypes.c_char_p
+        lib.fbc_log.argtypes = [ctypes.c_void_p]
+        lib.fbc_close.restype = None
+        lib.fbc_close.argtypes = [ctypes.c_void_p]
+        _LIB = lib
+    return _LIB
+
+
+def _uints(values: Iterable[int]) -> ctypes.Array:
+    values = list(values)
+    return (ctypes.c_uint * max(1, len(values)))(*values)
+
+
+def _dptr(a: np.ndarray | None):
+    return None if a is None else a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+
+
+class _Fmu:
+    """One FMU unzipped, with its model description and variables by name."""
+
+    def __init__(self, name: str, fmu_path: Path):
+        from fmpy import extract, platform, read_model_description, sharedLibraryExtension
+
+        self.name, self.fmu_path = name, Path(fmu_path)
+        if not self.fmu_path.is_file():
+            raise FileNotFoundError(f"{name}: FMU {self.fmu_path} not found (run `fivebar build`)")
+        self.md = read_model_description(str(self.fmu_path), validate=False)
+        if self.md.fmiVersion != "2.0" or self.md.coSimulation is None:
+            raise CoSimulationError(f"{self.fmu_path}: the C engine runs FMI 2.0 co-simulation FMUs")
+        self.variables = {v.name: v for v in self.md.modelVariables}
+        self.outputs = [v.name for v in self.md.modelVariables if v.causality == "output" and v.type == "Real"]
+        self.unzip = Path(extract(str(self.fmu_path)))
+        ident = self.md.coSimulation.modelIdentifier
+        self.binary = self.unzip / "binaries" / platform / (ident + sharedLibraryExtension)
+        if not self.binary.is_file():
+            shutil.rmtree(self.unzip, ignore_errors=True)
+            raise CoSimulationError(f"{self.fmu_path} has no binary for {platform}")
+        self.resources = (self.unzip / "resources").as_uri()  # as FMPy's FMU2Slave passes it
+
+    def param(self, comp: int, name: str, value: object, keep: list) -> _Param:
+        v = self.variables.get(name)
+        if v is None:
+            raise KeyError(f"{self.name} ({self.fmu_path.name}) has no variable '{name}'")
+        p = _Param(comp=comp, vr=v.valueReference)
+        if v.type == "Real":
+            p.type, p.real = ord("R"), float(value)
+        elif v.type in ("Integer", "Enumeration"):
+            p.type, p.integer = ord("I"), int(value)
+        elif v.type == "Boolean":
+            p.type, p.integer = ord("B"), int(bool(value))
+        else:
+            s = str(value).encode()
+            keep.append(s)
+            p.type, p.string = ord("S"), s
+        return p
+
+
+class CEngine:
+    """Plant + controller stepped by the C engine; the interface of ``ssp.master.CoSimulation``."""
+
+    def __init__(self, plant_fmu: str | Path | None = None, controller_fmu: str | Path | None = None,
+                 parameters: Mapping[str, Mapping[str, object]] | None = None,
+                 connections: Iterable[tuple[str, str, str, str]] = system.CONNECTIONS,
+                 master: str = "gauss-seidel"):
+        if master not in MASTERS:
+            raise ValueError(f"master '{master}' must be one of {', '.join(MASTERS)}")
+        self.master = master
+        self.parameters = {k: dict(v) for k, v in (parameters or {}).items()}
+        self._lib = lib = _library()
+        self._handle = None
+        self.plant = _Fmu(system.PLANT, Path(plant_fmu or system.fmu_path(system.PLANT)))
+        try:
+            self.controller = _Fmu(system.CONTROLLER, Path(controller_fmu or system.fmu_path(system.CONTROLLER)))
+        except Exception:
+            shutil.rmtree(self.plant.unzip, ignore_errors=True)
+            raise
+        try:
+            conns = list(connections)
+            P, C = self.plant, self.controller
+            p2c = [(a, b) for s, a, d, b in conns if s == system.PLANT and d == system.CONTROLLER]
+            c2p = [(a, b) for s, a, d, b in conns if s == system.CONTROLLER and d == system.PLANT]
+            if len(p2c) + len(c2p) != len(conns):
+                raise ValueError("connections must join the plant and the controller")
+            self._links = (_uints(P.variables[a].valueReference for a, _ in p2c),
+                           _uints(C.variables[b].valueReference for _, b in p2c),
+                           _uints(C.variables[a].valueReference for a, _ in c2p),
+                           _uints(P.variables[b].valueReference for _, b in c2p))
+            self._n_links = (len(p2c), len(c2p))
+            self._out = (_uints(P.variables[n].valueReference for n in P.outputs),
+                         _uints(C.variables[n].valueReference for n in C.outputs))
+            err = ctypes.create_string_buffer(4096)
+            h = lib.fbc_open(str(P.binary).encode(), P.md.guid.encode(), P.resources.encode(),
+                             str(C.binary).encode(), C.md.guid.encode(), C.resources.encode(), err, len(err))
+            if not h:
+                raise CoSimulationError(err.value.decode(errors="replace").strip())
+            self._handle = h
+        except Exception:
+            self.close()
+            raise
+        self.last_log = ""
+        self.step_times: np.ndarray | None = None
+
+    @classmethod
+    def from_ssp(cls, ssp_path: str | Path = system.SSP_PATH, master: str = "gauss-seidel",
+                 overrides: Mapping[str, object] | None = None) -> "CEngine":
+        """The FMUs, connections and bound parameter set of an .ssp (as ``CoSimulation.from_ssp``)."""
+        from ssp.ssp_builder import read_ssp
+        spec = read_ssp(ssp_path)
+        params = spec.parameters
+        if overrides:
+            for comp, vals in system.split_overrides(dict(overrides)).items():
+                params.setdefault(comp, {}).update(vals)
+        try:
+            eng = cls(spec.fmus[system.PLANT], spec.fmus[system.CONTROLLER], params, spec.connections, master)
+        except Exception:
+            shutil.rmtree(spec.tmpdir, ignore_errors=True)
+            raise
+        eng._tmp = spec.tmpdir
+        return eng
+
+    def reset(self, parameters: Mapping[str, Mapping[str, object]] | None = None) -> None:
+        """Replace the parameters (each run instantiates the FMUs afresh)."""
+        if parameters is not None:
+            self.parameters = {k: dict(v) for k, v in parameters.items()}
+
+    def _params(self, keep: list) -> ctypes.Array:
+        items = []
+        for comp, fmu in ((0, self.plant), (1, self.controller)):
+            for name, value in self.parameters.get(fmu.name, {}).items():
+                items.append(fmu.param(comp, name, value, keep))
+        return (_Param * max(1, len(items)))(*items), len(items)
+
+    def run(self, t_end: float, step: float = 1e-3, t0: float = 0.0, progress: bool = False,
+            timing: bool = False) -> RunResult:
+        """Co-simulate from t0 to t_end with a fixed communication step; record every real output.
+
+        timing: also record each FMU's doStep wall time per step in ``self.step_times`` (n x 2, s)."""
+        del progress  # the C loop takes milliseconds; nothing to show
+        if self._handle is None:
+            raise CoSimulationError("the C engine is closed")
+        if not (step > 0 and t_end > t0):
+            raise ValueError(f"need step > 0 and t_end > t0 (got step={step}, t0={t0}, t_end={t_end})")
+        n = int(round((t_end - t0) / step))
+        P, C = self.plant, self.controller
+        keep: list = []
+        params, n_params = self._params(keep)
+        sc = _Scenario(params=params, n_params=n_params, p2c_src=self._links[0], p2c_dst=self._links[1],
+                       n_p2c=self._n_links[0], c2p_src=self._links[2], c2p_dst=self._links[3],
+                       n_c2p=self._n_links[1], out_p=self._out[0], out_c=self._out[1], n_out_p=len(P.outputs),
+                       n_out_c=len(C.outputs), t0=float(t0), step=float(step), n_steps=n,
+                       jacobi=int(self.master == "jacobi"))
+        rec_p = np.empty((n, len(P.outputs)))
+        rec_c = np.empty((n, len(C.outputs)))
+        final = np.empty(len(P.outputs))
+        steps = np.empty((n, 2)) if timing else None
+        wall = ctypes.c_double(0.0)
+        rc = self._lib.fbc_run(self._handle, ctypes.byref(sc), _dptr(rec_p), _dptr(rec_c), _dptr(final),
+                               _dptr(steps), ctypes.byref(wall))
+        self.last_log = (self._lib.fbc_log(self._handle) or b"").decode(errors="replace")
+        if rc != 0:
+            raise CoSimulationError(self.last_log.strip() or "the C engine failed (no message)")
+        self.step_times = steps
+        self.final_plant_outputs = dict(zip(P.outputs, final.tolist()))  # the state at t_n
+        signals = {f"{system.PLANT}.{name}": rec_p[:, i] for i, name in enumerate(P.outputs)}
+        signals.update({f"{system.CONTROLLER}.{name}": rec_c[:, i] for i, name in enumerate(C.outputs)})
+        units = {f"{system.PLANT}.{k}": v for k, v in _units(SimpleNamespace(md=P.md)).items()}
+        units.update({f"{system.CONTROLLER}.{k}": v for k, v in _units(SimpleNamespace(md=C.md)).items()})
+        return RunResult(t0 + step * np.arange(n), signals, units, wall.value, self.master, step)
+
+    def close(self) -> None:
+        if getattr(self, "_handle", None):
+            self._lib.fbc_close(self._handle)
+            self._handle = None
+        for f in (getattr(self, "plant", None), getattr(self, "controller", None)):
+            if f is not None:
+                shutil.rmtree(f.unzip, ignore_errors=True)
+        tmp = getattr(self, "_tmp", None)
+        if tmp:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+    def __enter__(self) -> "CEngine":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def open_engine(engine: str = "c", plant_fmu: str | Path | None = None, controller_fmu: str | Path | None = None,
+                parameters: Mapping[str, Mapping[str, object]] | None = None, master: str = "gauss-seidel",
+                ssp: str | Path | None = None):
+    """A CEngine ("c") or the FMPy master ("fmpy"), from the two FMUs or an .ssp."""
+    if engine not in ENGINES:
+        raise ValueError(f"engine '{engine}' must be one of {', '.join(ENGINES)}")
+    cls = CEngine if engine == "c" else CoSimulation
+    if ssp is not None:
+        return cls.from_ssp(ssp, master=master)
+    return cls(plant_fmu, controller_fmu, parameters, master=master)
+
+
+__all__ = ["CEngine", "ENGINES", "open_engine", "library_path"]
