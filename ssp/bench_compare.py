@@ -10,11 +10,14 @@ numbers and ``rows`` for the table (figure, ours, alternative, ratio, target, me
   step (order rotated), so each step k gives one paired ratio.
 - ``plant_step``: one 1 ms plant step (h_max = 1e-4 s) for the plant FMU through FMPy and for
   ``plant.pinocchio_sim.PinocchioPlant`` (pinocchio's forward dynamics), replaying that run's torques.
-- ``closed_loop``: the demo scenario (``ssp.scenario.Scenario()``) through the FMPy master, through the C driver
-  ``cosim_driver`` (both FMUs without Python), and as a pure Python loop (``controller.closed_loop.run`` with the
-  pinocchio plant and the Python controller); real-time factors, paired per repetition. The C driver also gives
-  each FMU's doStep cost inside the loop (the C targets) and a final pose that must match the FMPy master's.
-- ``campaign``: ``ssp.campaign`` throughput (runs/s) on a dask LocalCluster with 1 and 2 workers.
+- ``closed_loop``: the shipped .ssp (one scenario, Jacobi) in every tool a user would pick: our C engine
+  (``ssp.cengine``), our FMPy master, libcosim, ``fmpy.ssp.simulate_ssp`` and OMSimulator (when
+  ``../shared/tools/bin/OMSimulator`` runs it; otherwise a row with its reason), each timed from the file to the
+  results, with the largest deviation from our FMPy master over the whole run; the pure-Python loop on the
+  project's fastest Python plant (``plant.simulation.Plant``, numpy) with the Python controller, judged the
+  same way; each FMU's doStep cost inside the C engine's loop.
+- ``campaign``: ``ssp.campaign`` throughput (runs/s) on a dask LocalCluster with 1 and 2 workers (C engine) and
+  with 2 workers on the FMPy master.
 - ``gateway``: the CAN gateway's lock-step cycle (``controller.gateway.bench.lockstep_cost``) with our FMUs and
   with the Python reference backends, when the gateway is importable.
 
@@ -44,9 +47,11 @@ from ssp import system
 BENCH_EXTRA = "pip install '.[bench]'"
 CONTROLLER_C_TARGET_US = 5.0
 PLANT_C_TARGET_US = 20.0
-LOOP_VS_PYTHON_TARGET = 10.0  # our FMPy closed loop at least 10x faster than the pure-Python pinocchio loop
+LOOP_VS_PYTHON_TARGET = 10.0  # our FMPy closed loop at least 10x faster than the pure-Python (numpy plant) loop
 LOOP_RTF_TARGET = 20.0  # ... and at least 20x faster than real time
 C_DRIVER_RTF_TARGET = 500.0
+CAMPAIGN_VS_FMPY_TARGET = 5.0  # campaign runs/s per worker: the C engine at least 5x the FMPy master
+C_VS_LIBCOSIM_TARGET = 5.0  # one scenario on the shipped .ssp: our C engine at least 5x faster than libcosim
 PYTHONFMU_TARGET = 10.0  # the pythonfmu3 controller step at least 10x slower than ours
 CONTROLLER_INPUTS = tuple(b for s, _, d, b in system.CONNECTIONS if d == system.CONTROLLER)
 PLANT_INPUTS = tuple(b for s, _, d, b in system.CONNECTIONS if d == system.PLANT)
@@ -367,190 +372,309 @@ def section_plant_step(quick: bool, build) -> dict:
     return out
 
 
-def _driver_config(path: Path, sc, unzip: dict[str, Path], mds: dict, t_end: float, step: float,
-                   repeats: int) -> None:
-    """The cosim_driver's config: binaries, parameters by value reference, CONNECTIONS, outputs, run."""
-    kinds = {"Real": "R", "Integer": "I", "Enumeration": "I", "Boolean": "B", "String": "S"}
-    lines = []
-    for comp in (system.PLANT, system.CONTROLLER):
-        md = mds[comp]
-        ident = md.coSimulation.modelIdentifier
-        so = unzip[comp] / "binaries" / "linux64" / f"{ident}.so"
-        lines.append(f"{comp} {so} {md.guid} {(unzip[comp] / 'resources').as_uri()}")
-    params = sc.parameters()
-    for comp, tag in ((system.PLANT, "P"), (system.CONTROLLER, "C")):
-        v = {x.name: x for x in mds[comp].modelVariables}
-        for name, value in params[comp].items():
-            var = v[name]
-            kind = kinds[var.type]
-            text = str(int(value)) if kind in "IB" else (repr(float(value)) if kind == "R" else str(value))
-            lines.append(f"param {tag} {kind} {var.valueReference} {text}")
-    vp = {x.name: x.valueReference for x in mds[system.PLANT].modelVariables}
-    vc = {x.name: x.valueReference for x in mds[system.CONTROLLER].modelVariables}
-    for s, a, d, b in system.CONNECTIONS:
-        if s == system.PLANT:
-            lines.append(f"link P2C {vp[a]} {vc[b]}")
-        else:
-            lines.append(f"link C2P {vc[a]} {vp[b]}")
-    lines.append(f"out {vp['x']} {vp['y']} {vp['kappa']}")
-    lines.append(f"run {t_end!r} {step!r} {repeats}")
-    path.write_text("\n".join(lines) + "\n")
+# ----------------------------------------------------------------------------------- one scenario, every tool
+def _tools_bin() -> Path:
+    """../shared/tools/bin relative to the repository, or $FIVEBAR_TOOLS_BIN (tests/conftest.py's convention)."""
+    return Path(os.environ.get("FIVEBAR_TOOLS_BIN", system.ROOT.parent / "shared" / "tools" / "bin"))
 
 
-class CDriver:
-    """The demo scenario in cosim_driver (both FMUs' binaries, no Python in the loop)."""
-
-    def __init__(self, driver: Path, build, sc, tmp: Path):
-        from fmpy import extract, read_model_description
-
-        self.driver, self.sc, self.tmp = driver, sc, tmp
-        self.mds, self.unzip = {}, {}
-        for comp in (system.PLANT, system.CONTROLLER):
-            fmu = build.fmus[system.COMPONENTS[comp]]
-            self.mds[comp] = read_model_description(str(fmu))
-            self.unzip[comp] = Path(extract(str(fmu), unzipdir=str(tmp / comp)))
-
-    def run(self, repeats: int = 1, t_end: float | None = None) -> dict:
-        cfg = self.tmp / f"cosim_{repeats}.txt"
-        _driver_config(cfg, self.sc, self.unzip, self.mds, t_end or self.sc.t_end, self.sc.step, repeats)
-        res = subprocess.run([str(self.driver), str(cfg)], capture_output=True, text=True, timeout=600)
-        if res.returncode != 0:
-            raise RuntimeError(f"cosim_driver failed ({res.returncode}): {res.stderr.strip()[-500:]}")
-        return json.loads(res.stdout)
+def _xy_grid(n: int) -> np.ndarray:
+    return np.full((n, 2), np.nan)
 
 
-def _pure_python_loop(sc, t_end: float) -> tuple[float, dict]:
-    """The same scenario as a pure Python loop (pinocchio plant + Python controller); (wall s, final outputs)."""
+def _run_engine(cls, ssp: Path, t_end: float, step: float, master: str) -> tuple[float, float, np.ndarray]:
+    """Our C engine or FMPy master on the .ssp: (wall s from the file to the arrays, stepping-loop s, x/y at t_k)."""
+    t0 = time.perf_counter()
+    with cls.from_ssp(ssp, master=master) as sim:
+        r = sim.run(t_end, step)
+    wall = time.perf_counter() - t0
+    return wall, r.wall_time, np.column_stack((r["plant.x"], r["plant.y"]))
+
+
+def _run_libcosim(ssp: Path, t_end: float, step: float) -> tuple[float, float, np.ndarray]:
+    """libcosim (libcosimpy) on the unzipped .ssp, x and y observed at every step (Jacobi, as it steps)."""
+    from libcosimpy.CosimEnums import CosimVariableType
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimObserver import CosimObserver
+    import zipfile
+
+    log_output_level(CosimLogLevel.ERROR)  # it warns, as SSP allows, about the other component's parameters
+    n = int(round(t_end / step))
+    with tempfile.TemporaryDirectory(prefix="fivebar-libcosim-") as d:
+        t0 = time.perf_counter()
+        zipfile.ZipFile(ssp).extractall(d)
+        ex = CosimExecution.from_ssp_file(ssp_path=d)
+        idx = {i.name.decode(): i.index for i in ex.slave_infos()}
+        vrs = {v.name.decode(): v.reference for v in ex.slave_variables(idx[system.PLANT])}
+        obs = CosimObserver.create_time_series()
+        ex.add_observer(observer=obs)
+        for name in ("x", "y"):
+            obs.start_time_series(idx[system.PLANT], vrs[name], CosimVariableType.REAL)
+        t1 = time.perf_counter()
+        if not ex.simulate_until(target_time=int(round(n * step * 1e9))):
+            raise RuntimeError("libcosim: simulate_until failed")
+        run = time.perf_counter() - t1
+        xy = _xy_grid(n)
+        for j, name in enumerate(("x", "y")):
+            times, _, values = obs.time_series_real_samples(idx[system.PLANT], vrs[name], from_step=0,
+                                                            sample_count=n + 1)
+            k = np.rint(np.asarray(times) * 1e-9 / step).astype(int)
+            sel = (k >= 0) & (k < n)
+            xy[k[sel], j] = np.asarray(values)[sel]
+        wall = time.perf_counter() - t0
+    return wall, run, xy
+
+
+def _run_fmpy_ssp(ssp: Path, t_end: float, step: float) -> tuple[float, float, np.ndarray]:
+    """fmpy.ssp.simulate_ssp on the .ssp; its row i holds the plant after the step from t_i, i.e. at t_(i+1)."""
+    from fmpy.ssp.simulation import simulate_ssp
+
+    n = int(round(t_end / step))
+    t0 = time.perf_counter()
+    res = simulate_ssp(str(ssp), stop_time=n * step, step_size=step)
+    wall = time.perf_counter() - t0
+    xy = _xy_grid(n)
+    m = min(len(res), n - 1)
+    xy[1:m + 1, 0], xy[1:m + 1, 1] = res["plant.x"][:m], res["plant.y"][:m]
+    return wall, wall, xy
+
+
+def _run_omsimulator(ssp: Path, t_end: float, step: float) -> tuple[float, float, np.ndarray]:
+    """OMSimulator's command line on the .ssp, results read back from its CSV; RuntimeError with its first error."""
+    exe = _tools_bin() / "OMSimulator"
+    if not exe.is_file():
+        raise FileNotFoundError(f"{exe} not found")
+    n = int(round(t_end / step))
+    with tempfile.TemporaryDirectory(prefix="fivebar-oms-") as d:
+        out = Path(d) / "result.csv"
+        t0 = time.perf_counter()
+        res = subprocess.run([str(exe), f"--stopTime={n * step!r}", f"--stepSize={step!r}", f"--intervals={n}",
+                              f"--resultFile={out}", f"--tempDir={d}", "--stripRoot=true", str(ssp)],
+                             capture_output=True, text=True, cwd=d, timeout=600)
+        wall = time.perf_counter() - t0
+        text = res.stdout + res.stderr
+        errors = [ln.strip() for ln in text.splitlines() if ln.lower().startswith(("error", "terminate"))]
+        if res.returncode != 0 or errors or not out.is_file():
+            raise RuntimeError(errors[0] if errors else f"exit {res.returncode}, no result file")
+        import csv
+        with out.open() as f:
+            rows = list(csv.DictReader(f))
+    t = np.array([float(r["time"]) for r in rows])
+    cols = {name: next((c for c in rows[0] if c.endswith(f"plant.{name}")), None) for name in ("x", "y")}
+    xy = _xy_grid(n)
+    k = np.rint(t / step).astype(int)
+    sel = (k >= 0) & (k < n)
+    for j, name in enumerate(("x", "y")):
+        if cols[name] is None:
+            raise RuntimeError(f"OMSimulator's result has no plant.{name}")
+        xy[k[sel], j] = np.array([float(r[cols[name]]) for r in rows])[sel]
+    return wall, wall, xy
+
+
+def _pure_python_loop(sc, t_end: float, delay: int) -> tuple[float, np.ndarray]:
+    """The scenario as a pure Python loop on the project's fastest Python plant (plant.simulation.Plant, numpy)
+    and the Python controller; (wall s, x/y at t_k)."""
     from controller import closed_loop
-    from plant.pinocchio_sim import pinocchio_plant_factory
 
     ctrl = dict(sc.parameters()[system.CONTROLLER])
     plant = sc.parameters()[system.PLANT]
     cl = closed_loop.Scenario(ref_file=str(sc.trajectory), counts_per_rev=float(plant["encoder.counts_per_rev"]),
                               h_max=float(plant["solver.h_max"]), H=sc.step, t_end=t_end, controller_params=ctrl,
-                              parameter_set=sc.set_name)
+                              parameter_set=sc.set_name, delay=delay)
     t0 = time.perf_counter()
-    res = closed_loop.run(cl, plant_factory=pinocchio_plant_factory)
+    res = closed_loop.run(cl)  # plant_factory default: closed_loop.python_plant_factory
     wall = time.perf_counter() - t0
-    S = res.series
-    return wall, {"x": float(S["x"][-1]), "y": float(S["y"][-1]), "t": float(S["t"][-1]) + sc.step}
+    return wall, np.column_stack((res.series["x"], res.series["y"]))
 
 
-def section_closed_loop(quick: bool, build) -> dict:
-    """The demo scenario: FMPy master, the C driver, the pure Python loop; real-time factors, paired."""
+def max_deviation(xy: np.ndarray, ref: np.ndarray) -> tuple[float, int]:
+    """Largest |x - x_ref| (Euclidean, m) over every instant both have, and how many instants that is."""
+    n = min(len(xy), len(ref))
+    d = np.hypot(xy[:n, 0] - ref[:n, 0], xy[:n, 1] - ref[:n, 1])
+    ok = np.isfinite(d)
+    return (float(d[ok].max()) if ok.any() else float("nan")), int(ok.sum())
+
+
+TOOLS: dict[str, tuple[str, Callable]] = {
+    "libcosim": ("libcosim (libcosimpy, from the unzipped .ssp)", _run_libcosim),
+    "fmpy_ssp": ("fmpy.ssp.simulate_ssp", _run_fmpy_ssp),
+    "omsimulator": ("OMSimulator (../shared/tools/bin)", _run_omsimulator),
+}
+
+
+def c_engine_step_costs(sc, repeats: int) -> dict:
+    """Each FMU's doStep inside the C engine's loop (median/p10/p90 over `repeats` runs of the scenario)."""
+    from ssp.cengine import CEngine
+
+    ctrl, plant = [], []
+    with CEngine(parameters=sc.parameters(), master=sc.master) as e:
+        for _ in range(repeats):
+            e.run(sc.t_end, sc.step, timing=True)
+            ctrl.append(e.step_times[:, 0])
+            plant.append(e.step_times[:, 1])
+    return {"controller_step_us": stats(np.concatenate(ctrl), 1e6), "plant_step_us": stats(np.concatenate(plant), 1e6),
+            "repeats": repeats}
+
+
+def section_closed_loop(quick: bool, build, t_end: float | None = None) -> dict:
+    """The shipped .ssp, one scenario, every tool side by side: wall time from the file to the results, the
+    stepping loop's real-time factor, and the largest deviation over the whole run from our FMPy master.
+    t_end: a shorter horizon than the scenario's (tests)."""
+    from ssp.cengine import CEngine
+    from ssp.fmus import build_system_ssp
     from ssp.master import CoSimulation
+    from ssp.scenario import Scenario
 
-    ref = reference_run()
-    sc = ref["scenario"]
-    t_end, step = sc.t_end, sc.step
+    ssp = build_system_ssp()
+    sc = Scenario(master="jacobi")  # the .ssp's scenario; every tool steps it Jacobi (as libcosim and fmpy.ssp)
+    t_end, step = t_end or sc.t_end, sc.step
     n = int(round(t_end / step))
     sim_t = n * step
-    pairs = 5 if quick else 15
-    py_pairs, py_t = (2, 0.3) if quick else (3, sim_t)
-    out: dict[str, Any] = {"scenario": {"t_end": sim_t, "step": step, "law": sc.law, "estimator": sc.estimator,
-                                        "master": sc.master}}
+    reps = 2 if quick else 7
+    out: dict[str, Any] = {"ssp": str(ssp), "scenario": {"t_end": sim_t, "step": step, "master": "jacobi"},
+                           "repetitions": reps, "tools": {}}
+    walls: dict[str, list[float]] = {"c_engine": [], "fmpy_master": []}
+    loops: dict[str, list[float]] = {"c_engine": [], "fmpy_master": []}
+    xy: dict[str, np.ndarray] = {}
+    skipped: dict[str, str] = {}
+    _run_engine(CEngine, ssp, t_end, step, "jacobi")  # warm-up (imports, page cache)
+    _run_engine(CoSimulation, ssp, t_end, step, "jacobi")
+    for name in TOOLS:
+        walls[name], loops[name] = [], []
+    for _ in range(reps):  # every tool once per repetition, alternated
+        for name, cls in (("c_engine", CEngine), ("fmpy_master", CoSimulation)):
+            w, lp, xy[name] = _run_engine(cls, ssp, t_end, step, "jacobi")
+            walls[name].append(w)
+            loops[name].append(lp)
+        for name, (_, fn) in TOOLS.items():
+            if name in skipped:
+                continue
+            try:
+                w, lp, xy[name] = fn(ssp, t_end, step)
+            except Exception as exc:  # a tool that cannot run this .ssp is a row with the reason, not a crash
+                skipped[name] = f"{type(exc).__name__}: {str(exc).strip()[:160]}"
+                continue
+            walls[name].append(w)
+            loops[name].append(lp)
+    ref = xy["fmpy_master"]
     rows = []
-    driver = build.bench_driver.parent / "cosim_driver" if build.bench_driver is not None else None
-    fmpy_rtf, c_rtf, fmpy_short, py_rtf = [], [], [], []
-    with tempfile.TemporaryDirectory(prefix="fivebar-bench-") as tmp, \
-            CoSimulation(parameters=sc.parameters(), master=sc.master) as sim:
-        cd = CDriver(driver, build, sc, Path(tmp)) if driver is not None and driver.is_file() else None
-        sim.run(t_end, step)  # warm-up
-        if cd is not None:
-            cd.run(1)
-        final_fmpy = None
-        for _ in range(pairs):
-            r = sim.run(t_end, step)
-            fmpy_rtf.append(sim_t / r.wall_time)
-            final_fmpy = _final_pose(sim, r)
-            if cd is not None:
-                c = cd.run(1)
-                c_rtf.append(sim_t / c["wall_s"][0])
-        for _ in range(py_pairs):  # same horizon for both: the whole scenario (full) or its start (quick)
-            r = sim.run(py_t, step)
-            fmpy_short.append(round(py_t / step) * step / r.wall_time)
-            wall, final_py = _pure_python_loop(sc, py_t)
-            py_rtf.append(final_py["t"] / wall)
-            # both record the plant at t_k before step k: compare their last rows (the same instant)
-            py_dx = math.hypot(final_py["x"] - float(r["plant.x"][-1]), final_py["y"] - float(r["plant.y"][-1]))
-        out["fmpy"] = {"rtf": stats(fmpy_rtf), "final": final_fmpy, "runs": pairs}
-        rows.append(row(f"closed loop, FMPy master, RTF ({sim_t:g} s demo)", _fmt(out["fmpy"]["rtf"], "x"),
-                        "-", "-", f">= {LOOP_RTF_TARGET:g}x real time",
-                        out["fmpy"]["rtf"]["median"] >= LOOP_RTF_TARGET))
-        out["pure_python"] = {"rtf": stats(py_rtf), "fmpy_rtf_same_horizon": stats(fmpy_short),
-                              "horizon_s": py_t, "runs": py_pairs, "last_sample": final_py,
-                              "last_sample_vs_fmpy_m": py_dx,
-                              "fmpy_vs_python": paired_ratio(fmpy_short, py_rtf)}
-        out["pure_python"]["fmpy_vs_python"]["target"] = LOOP_VS_PYTHON_TARGET
-        rows.append(row(f"closed loop RTF vs pure Python (pinocchio + Python ctrl), {py_t:g} s",
-                        _fmt(out["pure_python"]["fmpy_rtf_same_horizon"], "x"),
-                        _fmt(out["pure_python"]["rtf"], "x"), _fmt(out["pure_python"]["fmpy_vs_python"], "x"),
-                        f">= {LOOP_VS_PYTHON_TARGET:g}x faster",
-                        out["pure_python"]["fmpy_vs_python"]["median"] >= LOOP_VS_PYTHON_TARGET))
-        rows.append(row("pure Python loop vs FMPy master, last sample [m]", f"{py_dx:.2g}", "-", "-",
-                        "same scenario (< 1e-6 m)", py_dx < 1e-6))
-        if cd is None:
-            out["c_driver"] = "not built (fivebar build builds cosim_driver on POSIX)"
-            rows.append(row("closed loop, C driver, RTF", "not built", "-", "-", f">= {C_DRIVER_RTF_TARGET:g}x"))
-        else:
-            steps = cd.run(3 if quick else 10)
-            dx = math.hypot(steps["final"]["x"] - final_fmpy[0], steps["final"]["y"] - final_fmpy[1])
-            out["c_driver"] = {"rtf": stats(c_rtf), "fmpy_vs_c": paired_ratio(c_rtf, fmpy_rtf),
-                               "controller_step_us": steps["controller_step_us"],
-                               "plant_step_us": steps["plant_step_us"], "final": steps["final"],
-                               "final_vs_fmpy_m": dx, "repeats_for_steps": steps["repeats"]}
-            out["c_driver"]["fmpy_vs_c"]["what"] = "C driver RTF / FMPy master RTF, paired"
-            rows.append(row("closed loop RTF, C driver (alt: FMPy master)", _fmt(out["c_driver"]["rtf"], "x"),
-                            _fmt(out["fmpy"]["rtf"], "x"), _fmt(out["c_driver"]["fmpy_vs_c"], "x"),
-                            f">= {C_DRIVER_RTF_TARGET:g}x real time",
-                            out["c_driver"]["rtf"]["median"] >= C_DRIVER_RTF_TARGET))
-            cs, ps = steps["controller_step_us"], steps["plant_step_us"]
-            rows.append(row("controller doStep in C (in the loop) [us]", _fmt(cs, " us"), "-", "-",
-                            f"<= {CONTROLLER_C_TARGET_US:g} us", cs["median"] <= CONTROLLER_C_TARGET_US))
-            rows.append(row("plant doStep 1 ms in C (in the loop) [us]", _fmt(ps, " us"), "-", "-",
-                            f"<= {PLANT_C_TARGET_US:g} us", ps["median"] <= PLANT_C_TARGET_US))
-            rows.append(row("C driver final pose vs FMPy master [m]", f"{dx:.2g}", "-", "-", "same run", dx < 1e-9))
+    labels = {"c_engine": "our C engine (ssp.cengine)", "fmpy_master": "our FMPy master (ssp.master)",
+              **{k: v[0] for k, v in TOOLS.items()}}
+    for name in ("c_engine", "fmpy_master", *TOOLS):
+        if name in skipped:
+            out["tools"][name] = {"skipped": skipped[name]}
+            print(f"closed_loop: {labels[name]} skipped: {skipped[name]}")
+            rows.append(row(f".ssp {sim_t:g} s, {labels[name]}: wall [s]", "-", f"skipped: {skipped[name]}"))
+            continue
+        dev, m = max_deviation(xy[name], ref)
+        out["tools"][name] = {"wall_s": stats(walls[name]), "loop_rtf": stats([sim_t / w for w in loops[name]]),
+                              "max_deviation_m": dev, "instants_compared": m}
+        if name != "c_engine":
+            out["tools"][name]["vs_c_engine"] = paired_ratio(walls[name], walls["c_engine"])
+        rows.append(row(f".ssp {sim_t:g} s, {labels[name]}: wall file->results [s], max dev vs FMPy master",
+                        _fmt(stats(walls["c_engine"]), " s"),
+                        f"{_fmt(stats(walls[name]), ' s')}; dev {dev:.2g} m ({m} instants)",
+                        _fmt(out["tools"][name].get("vs_c_engine"), "x")))
+    lib = out["tools"].get("libcosim", {})
+    if "vs_c_engine" in lib:
+        rows.append(row("one .ssp scenario: C engine vs libcosim (wall, paired)", _fmt(stats(walls["c_engine"]), " s"),
+                        _fmt(lib["wall_s"], " s"), _fmt(lib["vs_c_engine"], "x"),
+                        f">= {C_VS_LIBCOSIM_TARGET:g}x faster",
+                        lib["vs_c_engine"]["median"] >= C_VS_LIBCOSIM_TARGET))
+    c_rtf = out["tools"]["c_engine"]["loop_rtf"]
+    rows.append(row("closed loop RTF, C engine stepping loop (alt: FMPy master)", _fmt(c_rtf, "x"),
+                    _fmt(out["tools"]["fmpy_master"]["loop_rtf"], "x"),
+                    _fmt(paired_ratio(loops["fmpy_master"], loops["c_engine"]), "x"),
+                    f">= {C_DRIVER_RTF_TARGET:g}x real time", c_rtf["median"] >= C_DRIVER_RTF_TARGET))
+    f_rtf = out["tools"]["fmpy_master"]["loop_rtf"]
+    rows.append(row("closed loop RTF, FMPy master stepping loop", _fmt(f_rtf, "x"), "-", "-",
+                    f">= {LOOP_RTF_TARGET:g}x real time", f_rtf["median"] >= LOOP_RTF_TARGET))
+    # the pure-Python loop: the fastest Python plant (numpy) + the Python controller, same scenario
+    py_t = min(1.0, sim_t) if quick else sim_t
+    py_n = int(round(py_t / step))
+    py_walls, fm_walls = [], []
+    py_xy = None
+    with CoSimulation.from_ssp(ssp, master="jacobi") as sim:
+        for _ in range(1 if quick else 2):
+            r = sim.run(py_n * step, step)
+            fm_walls.append(r.wall_time)
+            w, py_xy = _pure_python_loop(sc, py_n * step, delay=1)
+            py_walls.append(w)
+    py_dev, py_m = max_deviation(py_xy, ref[:py_n])
+    out["pure_python"] = {"plant": "plant.simulation.Plant (numpy)", "horizon_s": py_n * step,
+                          "rtf": stats([py_n * step / w for w in py_walls]),
+                          "fmpy_master_rtf": stats([py_n * step / w for w in fm_walls]),
+                          "fmpy_vs_python": paired_ratio(py_walls, fm_walls), "max_deviation_m": py_dev,
+                          "instants_compared": py_m}
+    rows.append(row(f"closed loop RTF vs pure Python (numpy plant + Python ctrl), {py_n * step:g} s",
+                    _fmt(out["pure_python"]["fmpy_master_rtf"], "x"), _fmt(out["pure_python"]["rtf"], "x"),
+                    _fmt(out["pure_python"]["fmpy_vs_python"], "x"), f">= {LOOP_VS_PYTHON_TARGET:g}x faster",
+                    out["pure_python"]["fmpy_vs_python"]["median"] >= LOOP_VS_PYTHON_TARGET))
+    rows.append(row("pure Python loop vs FMPy master, max deviation over the run [m]", f"{py_dev:.2g}",
+                    f"{py_m} instants", "-", "same scenario (< 1e-6 m)", py_dev < 1e-6))
+    steps = c_engine_step_costs(Scenario(), 2 if quick else 5)  # the default (Gauss-Seidel) scenario
+    out["c_engine_steps"] = steps
+    cs, ps = steps["controller_step_us"], steps["plant_step_us"]
+    rows.append(row("controller doStep in C (in the C engine's loop) [us]", _fmt(cs, " us"), "-", "-",
+                    f"<= {CONTROLLER_C_TARGET_US:g} us", cs["median"] <= CONTROLLER_C_TARGET_US))
+    rows.append(row("plant doStep 1 ms in C (in the C engine's loop) [us]", _fmt(ps, " us"), "-", "-",
+                    f"<= {PLANT_C_TARGET_US:g} us", ps["median"] <= PLANT_C_TARGET_US))
     out["rows"] = rows
     return out
 
 
 def section_campaign(quick: bool, build) -> dict:
-    """ssp.campaign throughput on dask LocalClusters of 1 and 2 workers: runs/s once the workers are warm."""
+    """ssp.campaign throughput on dask LocalClusters of 1 and 2 workers with the C engine (the default), and on 2
+    workers with the FMPy master (what campaigns ran on before): runs/s once the workers are warm."""
     from dask.distributed import LocalCluster
 
     from ssp.campaign import PERTURBATIONS, make_specs, run_campaign
 
     sc = reference_run()["scenario"]
     runs, reps = (4, 2) if quick else (8, 3)
-    tput: dict[int, list[float]] = {1: [], 2: []}
-    run_walls: dict[int, list[float]] = {1: [], 2: []}
+    fmpy_runs = 2 if quick else 4  # per worker: the FMPy master is several times slower
+    tput: dict[str, list[float]] = {"c1": [], "c2": [], "fmpy2": []}
+    run_walls: dict[str, list[float]] = {k: [] for k in tput}
     quiet = logging.getLogger("distributed")
     level = quiet.level
     quiet.setLevel(logging.WARNING)  # the scheduler's and nannies' INFO lines would bury the table
     clusters = {w: LocalCluster(n_workers=w, threads_per_worker=1, processes=True, dashboard_address=":0",
                                 silence_logs=logging.WARNING) for w in (1, 2)}
+    plan = (("c1", 1, "c", runs), ("c2", 2, "c", runs), ("fmpy2", 2, "fmpy", fmpy_runs))
     try:
-        for w, cl in clusters.items():  # warm-up: imports and each worker's CoSimulation
-            run_campaign(make_specs(2 * w, 99, ["paper"], ["ours"], PERTURBATIONS, sc.trajectory),
-                         scheduler=cl.scheduler_address)
-        for rep in range(reps):  # 1 and 2 workers alternated, the same draws (seed) in both
-            for w, cl in clusters.items():
-                specs = make_specs(runs * w, 1 + rep, ["paper"], ["ours"], PERTURBATIONS, sc.trajectory)
-                rows, wall = run_campaign(specs, scheduler=cl.scheduler_address)
-                tput[w].append(len(rows) / wall)
-                run_walls[w] += [r["wall_s"] for r in rows]
+        for _, w, engine, _ in plan:  # warm-up: imports and each worker's engine
+            run_campaign(make_specs(2 * w, 99, ["paper"], ["ours"], PERTURBATIONS, sc.trajectory, engine),
+                         scheduler=clusters[w].scheduler_address)
+        for rep in range(reps):  # alternated, the same draws (seed) in each
+            for key, w, engine, per in plan:
+                specs = make_specs(per * w, 1 + rep, ["paper"], ["ours"], PERTURBATIONS, sc.trajectory, engine)
+                rows, wall = run_campaign(specs, scheduler=clusters[w].scheduler_address)
+                bad = [r["error"] for r in rows if r["error"]]
+                if bad:
+                    raise RuntimeError(f"campaign ({engine}) run failed: {bad[0]}")
+                tput[key].append(len(rows) / wall)
+                run_walls[key] += [r["wall_s"] for r in rows]
     finally:
         for cl in clusters.values():
             cl.close()
         quiet.setLevel(level)
-    out = {"runs_per_worker": runs, "repetitions": reps, "perturb": list(PERTURBATIONS),
+    out = {"runs_per_worker": runs, "fmpy_runs_per_worker": fmpy_runs, "repetitions": reps,
+           "perturb": list(PERTURBATIONS),
            "what": "demo scenario with every perturbation, workers warm, cluster start-up excluded",
-           "runs_per_s_1": stats(tput[1]), "runs_per_s_2": stats(tput[2]),
-           "run_wall_s_1": stats(run_walls[1]), "run_wall_s_2": stats(run_walls[2]),
-           "speedup_2_vs_1": paired_ratio(tput[2], tput[1]), "cores": os.cpu_count()}
+           "runs_per_s_1": stats(tput["c1"]), "runs_per_s_2": stats(tput["c2"]),
+           "runs_per_s_2_fmpy": stats(tput["fmpy2"]),
+           "run_wall_s_1": stats(run_walls["c1"]), "run_wall_s_2": stats(run_walls["c2"]),
+           "run_wall_s_2_fmpy": stats(run_walls["fmpy2"]),
+           "speedup_2_vs_1": paired_ratio(tput["c2"], tput["c1"]),
+           "c_vs_fmpy_2": paired_ratio(tput["c2"], tput["fmpy2"]), "cores": os.cpu_count()}
     out["cpu_parallel_speedup"] = cpu_parallel_speedup(3 if quick else 5)
-    out["rows"] = [row("campaign throughput, 2 workers (alt: 1) [runs/s]", _fmt(out["runs_per_s_2"], "/s"),
+    out["rows"] = [row("campaign throughput, C engine, 2 workers (alt: 1) [runs/s]", _fmt(out["runs_per_s_2"], "/s"),
                        _fmt(out["runs_per_s_1"], "/s"), _fmt(out["speedup_2_vs_1"], "x")),
+                   row("campaign throughput, 2 workers: C engine (alt: FMPy master) [runs/s]",
+                       _fmt(out["runs_per_s_2"], "/s"), _fmt(out["runs_per_s_2_fmpy"], "/s"),
+                       _fmt(out["c_vs_fmpy_2"], "x"), ">= 5x per worker",
+                       out["c_vs_fmpy_2"]["median"] >= CAMPAIGN_VS_FMPY_TARGET),
                    row("machine: 2 CPU-bound processes vs 1 (what 2 workers can give)", "-", "-",
                        _fmt(out["cpu_parallel_speedup"], "x"))]
     return out
@@ -673,5 +797,6 @@ SECTIONS: dict[str, Callable[[bool, object], dict]] = {
 }
 
 __all__ = ["SECTIONS", "table_rows", "stats", "paired_ratio", "row", "format_table", "reference_run", "pythonfmu_fmu",
-           "CDriver", "section_controller_step", "section_plant_step", "section_closed_loop", "section_campaign",
+           "max_deviation", "c_engine_step_costs", "TOOLS", "section_controller_step", "section_plant_step",
+           "section_closed_loop", "section_campaign",
            "section_gateway"]

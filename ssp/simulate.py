@@ -75,7 +75,8 @@ def run(args: argparse.Namespace) -> int:
     npz_path = res.save_npz(Path(args.out).with_suffix(".npz"))
     if args.json:
         print(json.dumps({**m.as_dict(), "engine": args.engine, "wall_s": res.wall_time,
-                          "real_time_factor": res.real_time_factor, "csv": str(csv_path), "npz": str(npz_path)}, indent=2))
+                          "real_time_factor": res.real_time_factor, "csv": str(csv_path),
+                          "npz": str(npz_path)}, indent=2))
     else:
         verdict = "crossed" if m.crossed else "did not cross: " + m.reason
         print(f"{sc.label} ({args.master}, {args.engine} engine): {verdict}")

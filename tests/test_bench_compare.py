@@ -4,8 +4,6 @@ pythonfmu3 baseline and the table. Smoke tests only: no timing asserts (speed be
 from __future__ import annotations
 
 import json
-import math
-
 import numpy as np
 import pytest
 
@@ -31,22 +29,31 @@ def test_table_has_the_issue_columns_and_one_line_per_row():
     assert lines[2].endswith("yes") and lines[3].endswith("NO")
 
 
-def test_c_driver_reproduces_the_fmpy_master_bit_for_bit(fmu_build, tmp_path):
-    from ssp.master import CoSimulation
-    from ssp.scenario import Scenario
+def test_max_deviation_is_over_every_common_instant_not_the_last_sample():
+    ref = np.zeros((5, 2))
+    xy = np.zeros((5, 2))
+    xy[2] = (3e-6, 4e-6)  # a deviation in the middle of the run, both ends equal
+    xy[0] = np.nan  # an instant the tool does not have
+    assert bc.max_deviation(xy, ref) == (pytest.approx(5e-6), 4)
 
-    driver = fmu_build.bench_driver.parent / "cosim_driver" if fmu_build.bench_driver else None
-    if driver is None or not driver.is_file():
-        pytest.skip("cosim_driver is not built on this platform")
-    sc = Scenario()
-    with CoSimulation(parameters=sc.parameters(), master=sc.master) as sim:
-        res = sim.run(1.0, sc.step)
-        fin = bc._final_pose(sim, res)
-    out = bc.CDriver(driver, fmu_build, sc, tmp_path).run(2, t_end=1.0)
-    assert out["n_steps"] == 1000 and len(out["wall_s"]) == 2
-    assert math.hypot(fin[0] - 0.05, fin[1] - 0.125) > 1e-6, "the robot must have moved for this to show anything"
-    assert (out["final"]["x"], out["final"]["y"], out["final"]["kappa"]) == fin
-    assert out["controller_step_us"]["median"] > 0 and out["plant_step_us"]["median"] > 0
+
+def test_closed_loop_section_runs_every_tool_on_the_ssp_and_reports_a_failing_one(fmu_build, monkeypatch):
+    def broken(*_):
+        raise RuntimeError("error: cannot load this")
+
+    monkeypatch.setitem(bc.TOOLS, "omsimulator", ("a tool that fails", broken))
+    out = bc.section_closed_loop(True, fmu_build, t_end=0.3)
+    tools = out["tools"]
+    assert tools["omsimulator"] == {"skipped": "RuntimeError: error: cannot load this"}
+    assert tools["c_engine"]["max_deviation_m"] == 0.0 and tools["c_engine"]["instants_compared"] == 300
+    assert tools["libcosim"]["max_deviation_m"] < 1e-9 and tools["libcosim"]["instants_compared"] >= 295
+    # fmpy.ssp starts one step late (no initial exchange, tests/test_ssp.py): micrometres, not round-off
+    assert 0 < tools["fmpy_ssp"]["max_deviation_m"] < 2e-5
+    assert out["pure_python"]["max_deviation_m"] < 1e-9 and out["pure_python"]["instants_compared"] == 300
+    assert out["pure_python"]["plant"].startswith("plant.simulation")
+    assert out["c_engine_steps"]["plant_step_us"]["median"] > 0
+    assert any("skipped: RuntimeError" in r["alternative"] for r in out["rows"])
+    assert any(r["target"] == ">= 5x faster" and "libcosim" in r["figure"] for r in out["rows"])
 
 
 def test_pythonfmu3_controller_gives_the_python_reference_torques(fmu_build, tmp_path):
