@@ -269,7 +269,9 @@ elbows A_i2 = A_i1 + l_ip u(q_i1); end effector A13 = A_i2 + l_id u(p_i). The in
 [M -Phi_q^T; Phi_q 0][q''; mu] = [S tau + tau_f - c; gamma] stays regular at Type 2 singularities (kappa = 0),
 so the FMU simulates through them and the assembly mode can change. Each communication step of size H is
 split into n = ceil(H / solver.h_max) equal RK4 substeps (any H, not only multiples of h_max), each followed by a
-projection of positions and velocities onto the constraint manifold. The torques are held over the step.
+projection of positions and velocities onto the constraint manifold; with solver.tol &gt; 0, Dormand-Prince 5(4)
+steps of at most solver.h_max instead, each accepted when its embedded error is within tol (1 + |y|), then
+projected (the step size is carried from one communication step to the next). The torques are held over the step.
 Friction at the actuated joints: -fv dq - fc tanh(dq / 0.01 rad/s) (smooth: no chatter at zero speed).
 Encoders: q_meas = D round(q / D) with D = 2 pi / encoder.counts_per_rev (when &gt; 0), plus Gaussian noise of
 standard deviation encoder.noise_std from a generator seeded by <code>seed</code> (per instance; deterministic).</p>

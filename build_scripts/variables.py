@@ -175,6 +175,10 @@ def plant_variables(pset: ParameterSet) -> list[Var]:
         Var("solver.h_max", F, "parameter", "fixed",
             "largest internal step (RK4 + projection); each communication step is split into equal substeps",
             "s", float(solver.get("solver.h_max", 1e-4)), min=0.0, min_exclusive=True),
+        Var("solver.tol", F, "parameter", "fixed",
+            "0: fixed RK4 substeps of at most solver.h_max; > 0 (>= 1e-13): Dormand-Prince 5(4) with error control, "
+            "steps of at most solver.h_max, error <= tol (1 + |y|) per step (addition to design section 6)",
+            None, float(solver.get("solver.tol", 0.0)), min=0.0),
         Var("tau1", F, "input", "continuous", "motor torque on q11, held over the communication step", "N.m", 0.0),
         Var("tau2", F, "input", "continuous", "motor torque on q21, held over the communication step", "N.m", 0.0),
         Var("q11", F, "output", "continuous",

@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 from typing import Callable
 
+from ssp import bench_accuracy as _accuracy
 from ssp import bench_compare as _compare  # issue 8: the side-by-side sections and the table
 
 PLANT_TARGET_US = 20.0  # issue 4: at most 20 us per 1 ms step in C
@@ -207,6 +208,7 @@ SECTIONS: dict[str, Callable[[bool, object], dict]] = {
     "controller": section_controller,
 }
 SECTIONS.update(_compare.SECTIONS)
+SECTIONS["plant-accuracy"] = _accuracy.section_plant_accuracy  # issue 15: the plant's work-precision study
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

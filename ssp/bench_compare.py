@@ -756,7 +756,7 @@ def table_rows(results: dict) -> list[dict[str, str]]:
         rows.append(row("controller doStep in C (bench_driver) [us]", f"{c['median_us']:.3g} us",
                         f"FMPy {ctrl['fmpy']['median_us']:.3g} us" if "fmpy" in ctrl else "-", "-",
                         f"<= {CONTROLLER_C_TARGET_US:g} us", c["median_us"] <= CONTROLLER_C_TARGET_US))
-    for name in SECTIONS:
+    for name in (*SECTIONS, "plant-accuracy"):
         sec = results.get(name)
         if isinstance(sec, dict):
             rows.extend(sec.get("rows", []))

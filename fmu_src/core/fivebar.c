@@ -566,6 +566,93 @@ int fb_integrate(const FbParams *p, double q[4], double dq[4], const double tau[
     return FB_OK;
 }
 
+/* y' = f(y) for y = (q, dq): (dq, q''). */
+static int deriv8(const FbParams *p, const double y[8], const double tau[2], double k[8])
+{
+    int j;
+    for (j = 0; j < 4; j++) k[j] = y[4 + j];
+    return accel_fast(p, y, y + 4, tau, k + 4);
+}
+
+int fb_integrate_dp54(const FbParams *p, double q[4], double dq[4], const double tau[2], double H, double h_max,
+                      double tol, double *h_next, long *n_steps)
+{
+    /* Dormand-Prince 5(4) tableau; the step advances with the 5th-order weights (local extrapolation) */
+    static const double c[7] = {0.0, 0.2, 0.3, 0.8, 8.0 / 9.0, 1.0, 1.0};
+    static const double a[7][6] = {
+        {0, 0, 0, 0, 0, 0},
+        {0.2, 0, 0, 0, 0, 0},
+        {3.0 / 40.0, 9.0 / 40.0, 0, 0, 0, 0},
+        {44.0 / 45.0, -56.0 / 15.0, 32.0 / 9.0, 0, 0, 0},
+        {19372.0 / 6561.0, -25360.0 / 2187.0, 64448.0 / 6561.0, -212.0 / 729.0, 0, 0},
+        {9017.0 / 3168.0, -355.0 / 33.0, 46732.0 / 5247.0, 49.0 / 176.0, -5103.0 / 18656.0, 0},
+        {35.0 / 384.0, 0.0, 500.0 / 1113.0, 125.0 / 192.0, -2187.0 / 6784.0, 11.0 / 84.0}};
+    static const double e[7] = {71.0 / 57600.0, 0.0, -71.0 / 16695.0, 71.0 / 1920.0, -17253.0 / 339200.0,
+                                22.0 / 525.0, -1.0 / 40.0};
+    double y[8], k[7][8], yt[8], t = 0.0, h;
+    int i, j, st, fresh = 0;
+    long steps = 0, rejects = 0;
+    (void)c;
+    for (j = 0; j < 4; j++) { y[j] = q[j]; y[4 + j] = dq[j]; }
+    h = (h_next && *h_next > 0.0) ? *h_next : h_max;
+    if (h > h_max) h = h_max;
+    while (t < H) {
+        double err = 0.0, rem = H - t, hs = h;
+        const int last = hs >= rem * (1.0 - 1e-12);
+        if (last) hs = rem;
+        if (!fresh && (st = deriv8(p, y, tau, k[0])) != FB_OK) return st;
+        for (i = 1; i < 7; i++) {
+            for (j = 0; j < 8; j++) {
+                double acc = y[j];
+                int m;
+                for (m = 0; m < i; m++) acc += hs * a[i][m] * k[m][j];
+                yt[j] = acc;
+            }
+            if ((st = deriv8(p, yt, tau, k[i])) != FB_OK) return st;
+        }
+        /* yt is the 5th-order solution (row 7 = b); the error is h sum e_i k_i, scaled by tol (1 + |y|) */
+        for (j = 0; j < 8; j++) {
+            double d = 0.0;
+            int m;
+            for (m = 0; m < 7; m++) d += e[m] * k[m][j];
+            d = fabs(hs * d) / (tol * (1.0 + fabs(yt[j])));
+            if (!(d <= err)) err = d; /* NaN propagates */
+        }
+        if (!isfinite(err)) return FB_ERR_NONFINITE;
+        if (err <= 1.0) {
+            double pq[4], pv[4];
+            for (j = 0; j < 4; j++) { pq[j] = yt[j]; pv[j] = yt[4 + j]; }
+            if ((st = fb_project(p, pq, pv)) != FB_OK) return st;
+            for (j = 0; j < 4; j++) { y[j] = pq[j]; y[4 + j] = pv[j]; }
+            /* first same as last: k7 = f(yt) is the next step's k1 (the projection moved y by ~1e-14) */
+            for (j = 0; j < 8; j++) k[0][j] = k[6][j];
+            fresh = 1;
+            t = last ? H : t + hs;
+            steps++;
+        } else {
+            rejects++;
+            fresh = 1; /* k[0] still holds f(y) */
+            if (rejects > 1000000L) return FB_ERR_NONFINITE;
+        }
+        /* next step: 0.9 err^(-1/5), within [0.2, 5] times the step just tried, at most h_max */
+        {
+            double f = err > 0.0 ? 0.9 * pow(err, -0.2) : 5.0;
+            f = f < 0.2 ? 0.2 : (f > 5.0 ? 5.0 : f);
+            if (!last || err > 1.0) h = hs * f;
+            else if (hs * f < h) h = hs * f; /* a short final piece does not shrink the step carried over */
+            if (h > h_max) h = h_max;
+        }
+    }
+    for (j = 0; j < 4; j++) {
+        q[j] = y[j];
+        dq[j] = y[4 + j];
+        if (!isfinite(q[j]) || !isfinite(dq[j])) return FB_ERR_NONFINITE;
+    }
+    if (h_next) *h_next = h;
+    if (n_steps) *n_steps = steps + rejects;
+    return FB_OK;
+}
+
 /* ------------------------------------------------------------------ the paper's z = (qa, x) */
 
 void fb_passive_map(const FbParams *p, const FbZState *s, double Jz[16], double vp[4])

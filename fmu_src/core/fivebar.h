@@ -109,6 +109,12 @@ FB_API int fb_project(const FbParams *p, double q[4], double dq[4]);
  * followed by fb_project. */
 FB_API int fb_integrate(const FbParams *p, double q[4], double dq[4], const double tau[2], double H,
                         double h_max);
+/* One communication step of size H by Dormand-Prince 5(4) with error control: steps of at most h_max,
+ * accepted when the embedded error is <= tol (1 + |y_i|) in every component of y = (q, dq), each followed
+ * by fb_project. *h_next (in/out, may be NULL; <= 0: start at h_max) carries the step size over to the next
+ * call; *n_steps (may be NULL) receives the number of steps tried, rejected ones included. */
+FB_API int fb_integrate_dp54(const FbParams *p, double q[4], double dq[4], const double tau[2], double H,
+                             double h_max, double tol, double *h_next, long *n_steps);
 
 /* ---- the paper's z = (qa, x) quantities (plant/dynamics.py) ---- */
 FB_API void fb_passive_map(const FbParams *p, const FbZState *s, double Jz[16], double vp[4]);

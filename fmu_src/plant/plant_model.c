@@ -1,5 +1,5 @@
 /* plant_model.c - the FiveBarPlant model: the five-bar's full-coordinate DAE stepped with fixed RK4
- * substeps and projection (core/fivebar.c), encoder quantization and seeded noise, initial pose from
+ * substeps and projection, or error-controlled Dormand-Prince 5(4) when solver.tol > 0 (core/fivebar.c), encoder quantization and seeded noise, initial pose from
  * the IGM. Layer: model (plugs into the FMI layer through fmi/model.h). */
 #include <math.h>
 #include <string.h>
@@ -11,6 +11,7 @@
 
 #define TWO_PI 6.283185307179586476925286766559
 #define MAX_SUBSTEPS 10000000.0 /* per communication step: beyond this a step is refused */
+#define MIN_TOL 1e-13           /* solver.tol below this (and > 0) cannot be met in double precision */
 
 struct ModelState {
     double f64[MODEL_N_FLOAT64]; /* every Float64 variable, by F64_* index */
@@ -18,6 +19,7 @@ struct ModelState {
     FbParams p;                  /* assembled from the parameters at initialization */
     double q[4], dq[4];          /* full coordinates (q11, p1, q21, p2) and rates */
     uint64_t rng;                /* splitmix64 state of the encoder noise */
+    double h_next;               /* Dormand-Prince: the step size carried to the next communication step */
     int32_t initialized;         /* q, dq and the outputs are valid */
     int32_t reserved;
 };
@@ -122,6 +124,11 @@ static FmuStatus compute_initial_state(FmuInstance *inst)
             return FMU_ERROR;
         }
     }
+    if (s->f64[F64_solver_tol] > 0.0 && s->f64[F64_solver_tol] < MIN_TOL) {
+        fmu_error(inst, "solver.tol = %g must be 0 (fixed-step RK4) or >= %g (Dormand-Prince 5(4))",
+                  s->f64[F64_solver_tol], MIN_TOL);
+        return FMU_ERROR;
+    }
     for (i = 0; i < 2; i++)
         if (wm[i] != 1 && wm[i] != -1) {
             fmu_error(inst, "init.working_mode%d = %d must be +1 or -1", i + 1, (int)wm[i]);
@@ -176,6 +183,7 @@ static FmuStatus compute_initial_state(FmuInstance *inst)
         return FMU_ERROR;
     }
     s->rng = (uint64_t)(int64_t)s->i32[I32_seed];
+    s->h_next = 0.0;
     update_outputs(s);
     s->initialized = 1;
     return FMU_OK;
@@ -296,7 +304,9 @@ FmuStatus model_do_step(FmuInstance *inst, double t, double h)
     }
     memcpy(q, s->q, sizeof q);
     memcpy(dq, s->dq, sizeof dq);
-    st = fb_integrate(&s->p, q, dq, tau, h, h_max);
+    st = s->f64[F64_solver_tol] > 0.0
+        ? fb_integrate_dp54(&s->p, q, dq, tau, h, h_max, s->f64[F64_solver_tol], &s->h_next, NULL)
+        : fb_integrate(&s->p, q, dq, tau, h, h_max);
     if (st != FB_OK) {
         /* the state stays at t: the master may retry with a smaller step or stop */
         fmu_log(inst, FMU_DISCARD, FMU_LOG_DISCARD, "integration from t = %g over %g s failed (%s); state kept at t",
