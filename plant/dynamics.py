@@ -113,15 +113,99 @@ def generalized_input(p: FiveBarParams, dq: Vec, tau: Vec, with_friction: bool =
     return np.array([tau[0] + f[0], 0.0, tau[1] + f[1], 0.0])
 
 
+class ForwardDynamics:
+    """q'' and mu of the index-1 DAE [M -Phi_q^T; Phi_q 0][q''; mu] = [S tau + tau_f - c; gamma], scalar Python on
+    the constants unpacked once: the Schur complement on the block-diagonal M (each leg's 2x2 block). The one
+    forward dynamics of the Python layer (the plant stepper, the estimator, ``forward_dynamics``); pinocchio
+    (plant.pinocchio_model) is its reference and the C core's fb_forward_dynamics its port."""
+
+    def __init__(self, p: FiveBarParams, with_friction: bool):
+        self.p = p
+        self.xa1, self.xa2 = -p.d / 2.0, p.d / 2.0
+        self.maa, self.mbb, self.k, self.ga, self.gb = [], [], [], [], []
+        for i in (0, 1):
+            leg = p.legs[i]
+            me = p.m_e if i == 0 else 0.0
+            maa, mbb, k = _leg_terms(p, i)
+            self.maa.append(maa)
+            self.mbb.append(mbb)
+            self.k.append(k)
+            # gravity load dV/da = ga (gx sin a - gy cos a), dV/db = gb (gx sin b - gy cos b)
+            self.ga.append(leg.m_p * leg.c_p + (leg.m_d + me) * leg.lp)
+            self.gb.append(leg.m_d * leg.c_d + me * leg.ld)
+        self.lp1, self.ld1, self.lp2, self.ld2 = p.leg1.lp, p.leg1.ld, p.leg2.lp, p.leg2.ld
+        self.gx, self.gy = p.gx, p.gy
+        self.fv = (p.leg1.fv, p.leg2.fv) if with_friction else (0.0, 0.0)
+        self.fc = (p.leg1.fc, p.leg2.fc) if with_friction else (0.0, 0.0)
+
+    def accel(self, q: list[float], dq: list[float], tau1: float, tau2: float) -> list[float]:
+        """q''."""
+        return self.solve(q, dq, tau1, tau2)[0]
+
+    def solve(self, q: list[float], dq: list[float], tau1: float, tau2: float) -> tuple[list[float], tuple]:
+        """(q'', mu): M q'' = F + Phi_q^T mu with F = S tau + tau_f - c, and Phi_q q'' = gamma."""
+        a1, b1, a2, b2 = q
+        da1, db1, da2, db2 = dq
+        ca1, sa1, cb1, sb1 = math.cos(a1), math.sin(a1), math.cos(b1), math.sin(b1)
+        ca2, sa2, cb2, sb2 = math.cos(a2), math.sin(a2), math.cos(b2), math.sin(b2)
+        gx, gy = self.gx, self.gy
+        # generalized forces F = S tau + tau_f - c, per leg (a, b)
+        fv, fc, V = self.fv, self.fc, FRICTION_V_EPS
+        F = []
+        Minv = []
+        for i, (ca, sa, cb, sb, da, db, tau) in enumerate(((ca1, sa1, cb1, sb1, da1, db1, tau1),
+                                                           (ca2, sa2, cb2, sb2, da2, db2, tau2))):
+            c = ca * cb + sa * sb  # cos(a - b)
+            s = sa * cb - ca * sb  # sin(a - b)
+            k = self.k[i]
+            fa = tau - fv[i] * da - fc[i] * math.tanh(da / V) - k * s * db * db
+            fb = k * s * da * da
+            if gx != 0.0 or gy != 0.0:
+                fa -= self.ga[i] * (gx * sa - gy * ca)
+                fb -= self.gb[i] * (gx * sb - gy * cb)
+            F.append((fa, fb))
+            m12 = k * c
+            det = self.maa[i] * self.mbb[i] - m12 * m12
+            Minv.append((self.mbb[i] / det, -m12 / det, self.maa[i] / det))
+        # Phi_q columns g_j (2-vectors): lp1 n(a1), ld1 n(b1), -lp2 n(a2), -ld2 n(b2)
+        g = ((-self.lp1 * sa1, self.lp1 * ca1), (-self.ld1 * sb1, self.ld1 * cb1),
+             (self.lp2 * sa2, -self.lp2 * ca2), (self.ld2 * sb2, -self.ld2 * cb2))
+        # Y = M^-1 G^T (rows j = 0..3, 2 columns), u0 = M^-1 F
+        Y = []
+        u0 = []
+        for i in (0, 1):
+            i11, i12, i22 = Minv[i]
+            ga_, gb_ = g[2 * i], g[2 * i + 1]
+            Y.append((i11 * ga_[0] + i12 * gb_[0], i11 * ga_[1] + i12 * gb_[1]))
+            Y.append((i12 * ga_[0] + i22 * gb_[0], i12 * ga_[1] + i22 * gb_[1]))
+            fa, fb = F[i]
+            u0.append(i11 * fa + i12 * fb)
+            u0.append(i12 * fa + i22 * fb)
+        # gamma = lp1 u(a1) da1^2 + ld1 u(b1) db1^2 - lp2 u(a2) da2^2 - ld2 u(b2) db2^2
+        w1, w2, w3, w4 = self.lp1 * da1 * da1, self.ld1 * db1 * db1, self.lp2 * da2 * da2, self.ld2 * db2 * db2
+        gam0 = w1 * ca1 + w2 * cb1 - w3 * ca2 - w4 * cb2
+        gam1 = w1 * sa1 + w2 * sb1 - w3 * sa2 - w4 * sb2
+        # S = G Y (2x2), r = gamma - G u0; S mu = r
+        s00 = s01 = s10 = s11 = 0.0
+        r0, r1 = gam0, gam1
+        for j in range(4):
+            gj, yj = g[j], Y[j]
+            s00 += gj[0] * yj[0]
+            s01 += gj[0] * yj[1]
+            s10 += gj[1] * yj[0]
+            s11 += gj[1] * yj[1]
+            r0 -= gj[0] * u0[j]
+            r1 -= gj[1] * u0[j]
+        det = s00 * s11 - s01 * s10
+        mu0 = (s11 * r0 - s01 * r1) / det
+        mu1 = (s00 * r1 - s10 * r0) / det
+        return [u0[j] + Y[j][0] * mu0 + Y[j][1] * mu1 for j in range(4)], (mu0, mu1)
+
 def forward_dynamics(p: FiveBarParams, q: Vec, dq: Vec, tau: Vec, with_friction: bool = True) -> tuple[Vec, Vec]:
-    """q'' and the loop-closure multipliers mu from the index-1 DAE of design section 4."""
-    M = mass_matrix(p, q)
-    Pq = constraint_jacobian(p, q)
-    K = np.zeros((6, 6))
-    K[:4, :4], K[:4, 4:], K[4:, :4] = M, -Pq.T, Pq
-    rhs = np.concatenate((generalized_input(p, dq, tau, with_friction) - bias(p, q, dq), gamma(p, q, dq)))
-    sol = np.linalg.solve(K, rhs)
-    return sol[:4], sol[4:]
+    """q'' and the loop-closure multipliers mu from the index-1 DAE of design section 4 (ForwardDynamics)."""
+    ddq, mu = ForwardDynamics(p, with_friction).solve([float(v) for v in q], [float(v) for v in dq],
+                                                      float(tau[0]), float(tau[1]))
+    return np.array(ddq), np.array(mu)
 
 
 def full_inverse_dynamics(p: FiveBarParams, q: Vec, dq: Vec, ddq: Vec, with_friction: bool = True) -> Vec:
@@ -293,28 +377,95 @@ class IDMResult:
     kappa: float
 
 
-def solve_eq9(Ar: Vec, Bm: Vec, w_b: Vec, w_d: Vec, kappa: float, eps_sing: float) -> IDMResult:
-    """Eq. (9) with the projection of w_d into Im(A_r^T), blended over the singular band.
+# Cramer guard of A_r^T lambda = w: |det(A_r)| floored at DET_MIN_REL * l1d * l2d (|kappa| >= 1e-12), sign kept.
+DET_MIN_REL = 1e-12
+
+
+def _sym2_eig(a: float, b: float, c: float) -> tuple[float, float, Vec]:
+    """Eigenvalues (lmax, lmin) of [[a, b], [b, c]] and the unit eigenvector of lmin (closed form).
+
+    Of the two candidate vectors (b, lmin - a) and (lmin - c, b) the longer one is taken (both are exact,
+    the longer one is the better conditioned). At isotropy (b = 0, a = c) the direction is arbitrary: (0, 1).
+    """
+    m = 0.5 * (a + c)
+    r = math.hypot(0.5 * (a - c), b)
+    lmax, lmin = m + r, m - r
+    v1x, v1y = b, lmin - a
+    v2x, v2y = lmin - c, b
+    n1, n2 = math.hypot(v1x, v1y), math.hypot(v2x, v2y)
+    if n1 >= n2 and n1 > 0.0:
+        v = np.array([v1x / n1, v1y / n1])
+    elif n2 > 0.0:
+        v = np.array([v2x / n2, v2y / n2])
+    else:
+        v = np.array([0.0, 1.0])
+    return lmax, lmin, v
+
+
+def t_s_closed_form(Ar: Vec) -> tuple[Vec, float]:
+    """t_s (unit right singular vector of A_r of least singular value, sign as kinematics.t_s) and sigma_1^2.
+
+    G = A_r^T A_r; t_s = eigenvector of G's least eigenvalue, oriented along +n(p1) = (-Ar[0,1], Ar[0,0]).
+    """
+    a = Ar[0, 0] * Ar[0, 0] + Ar[1, 0] * Ar[1, 0]
+    b = Ar[0, 0] * Ar[0, 1] + Ar[1, 0] * Ar[1, 1]
+    c = Ar[0, 1] * Ar[0, 1] + Ar[1, 1] * Ar[1, 1]
+    lmax, _, ts = _sym2_eig(a, b, c)
+    if ts[0] * (-Ar[0, 1]) + ts[1] * Ar[0, 0] < 0.0:
+        ts = -ts
+    return ts, lmax
+
+
+def ld_product(Ar: Vec) -> float:
+    """|row 0| |row 1| of A_r = l1d l2d: normalises det(A_r) into kappa."""
+    return math.hypot(Ar[0, 0], Ar[0, 1]) * math.hypot(Ar[1, 0], Ar[1, 1])
+
+
+def solve_ArT(Ar: Vec, w: Vec, det_min: float) -> Vec:
+    """lambda with A_r^T lambda = w by Cramer's rule, |det| floored at det_min (sign kept, + at 0)."""
+    det = Ar[0, 0] * Ar[1, 1] - Ar[0, 1] * Ar[1, 0]
+    if abs(det) < det_min:
+        det = det_min if det >= 0.0 else -det_min
+    # A_r^T = [[a00, a10], [a01, a11]]; inverse = [[a11, -a10], [-a01, a00]] / det
+    return np.array([(Ar[1, 1] * w[0] - Ar[1, 0] * w[1]) / det,
+                     (-Ar[0, 1] * w[0] + Ar[0, 0] * w[1]) / det])
+
+
+def solve_eq9(Ar: Vec, Bm: Vec, w_b: Vec, w_d: Vec, kappa: float, eps_sing: float,
+              criterion_of: Vec | None = None) -> IDMResult:
+    """Eq. (9) with the projection of w_d into Im(A_r^T), blended over the singular band (closed form).
 
     J_inv^T tau = J_inv^T w_b + w_d (eq. 8) has a solution iff t_s^T w_d = 0 (eq. 5). In the band the
     component of w_d along t_s is removed with weight s(kappa) and lambda solves A_r^T lambda = w_d by the
     truncated pseudo-inverse, so tau = w_b - B^T lambda stays bounded and continuous; outside the band this
     is eq. (4) exactly. The w_b part is carried whole: truncating the pseudo-inverse of J_inv^T itself would
     drop w_b's component along the singular direction and make tau jump at kappa = 0.
+
+    s = singular_weight(kappa, eps)                    (1 on |kappa| <= eps/2, C1 smoothstep to 0 at eps)
+    crit = t_s^T w_d (of criterion_of when given)      (eq. 5; reported as ``criterion``)
+    w_p  = w_d - s (t_s^T w_d) t_s                     (eq. 6: the part of w_d in Im(A_r^T) when s = 1)
+    s < 1:  lambda = A_r^-T w_p                        (|kappa| > eps/2: A_r regular; eq. 4 when s = 0)
+    s = 1:  lambda = (u1^T w_p / sigma1^2) A_r u1      (truncated pseudo-inverse: A_r^T = U S V^T,
+                                                        u1 = t_s rotated +90 deg, sigma1^2 = lmax(A_r^T A_r))
+    tau  = w_b - B^T lambda                            (eq. 1; B diagonal)
+
+    The one eq. (9) solver of the Python layer (the controller's laws call it); its C port is
+    ctrl_solve_projected in fmu_src/controller/laws.c.
     """
-    U, S, Vt = np.linalg.svd(Ar.T)  # A_r^T = U S V^T; U[:, 1] is the near-kernel direction of A_r
-    ts = kin.t_s(Ar)
-    crit = float(ts @ w_d)
+    ts, sig1sq = t_s_closed_form(Ar)
+    cw = w_d if criterion_of is None else criterion_of
+    crit = float(ts[0] * cw[0] + ts[1] * cw[1])
     s = singular_weight(kappa, eps_sing)
-    wd = w_d - s * crit * ts
-    coeffs = U.T @ wd
-    inv = np.zeros(2)
-    inv[0] = 1.0 / S[0]
-    # (1 - s) vanishes on the inner band, so the 1/sigma_2 term is never taken where sigma_2 -> 0.
+    c_p = float(ts[0] * w_d[0] + ts[1] * w_d[1])
+    wp = np.array([w_d[0] - s * c_p * ts[0], w_d[1] - s * c_p * ts[1]])
     if s < 1.0:
-        inv[1] = 1.0 / S[1]
-    lam = Vt.T @ (inv * coeffs)
-    return IDMResult(w_b - Bm.T @ lam, lam, crit, s, ts, kappa)
+        lam = solve_ArT(Ar, wp, DET_MIN_REL * ld_product(Ar))  # guard inert: |kappa| > eps/2 here
+    else:
+        u1 = np.array([-ts[1], ts[0]])
+        k = (u1[0] * wp[0] + u1[1] * wp[1]) / sig1sq
+        lam = np.array([k * (Ar[0, 0] * u1[0] + Ar[0, 1] * u1[1]), k * (Ar[1, 0] * u1[0] + Ar[1, 1] * u1[1])])
+    tau = np.array([w_b[0] - Bm[0, 0] * lam[0], w_b[1] - Bm[1, 1] * lam[1]])
+    return IDMResult(tau, lam, crit, s, ts, kappa)
 
 
 def idm_eq9(p: FiveBarParams, s: State, ddx: Vec, eps_sing: float = 0.05) -> IDMResult:
@@ -336,5 +487,6 @@ def idm_multimodel(p: FiveBarParams, s: State, ddx: Vec, eps_sing: float = 0.05)
     a = wbd_affine(p, s)
     k = kin.kappa(p, s.qa, s.x)
     w = singular_weight(k, eps_sing)
-    res = solve_eq9(a.Ar, a.B, a.w_b(ddx), (1.0 - w) * a.w_d(ddx), k, eps_sing)
-    return IDMResult(res.tau, res.lam, float(res.t_s @ a.w_d(ddx)), w, res.t_s, k)
+    wd = a.w_d(ddx)
+    res = solve_eq9(a.Ar, a.B, a.w_b(ddx), (1.0 - w) * wd, k, eps_sing, criterion_of=wd)
+    return IDMResult(res.tau, res.lam, res.criterion, w, res.t_s, k)

@@ -5,7 +5,7 @@ The algorithm is the one the C plant FMU implements, so the two agree to 1e-6 m:
 - state (q, q') in full coordinates q = (q11, p1, q21, p2), absolute angles;
 - per communication step H: n = ceil(H / h_max - 1e-12) substeps of h = H / n, tau held over the step;
 - each substep: classic RK4 on (q, q'), q'' from the index-1 DAE
-  [M -Phi_q^T; Phi_q 0][q''; mu] = [S tau + tau_f - c; gamma] (``plant.dynamics.forward_dynamics``);
+  [M -Phi_q^T; Phi_q 0][q''; mu] = [S tau + tau_f - c; gamma] (``plant.dynamics.ForwardDynamics``);
 - after each substep: positions by Newton, q <- q - Phi_q^T (Phi_q Phi_q^T)^-1 Phi(q), at most 3 iterations,
   stopping once |Phi| < 1e-14 m; then velocities, q' <- q' - Phi_q^T (Phi_q Phi_q^T)^-1 Phi_q q';
 - initial state from a pose: qa = IGM(x0, working modes), p_i = atan2(x0 - A_i2), qa' = J_inv v0 and the
@@ -13,8 +13,8 @@ The algorithm is the one the C plant FMU implements, so the two agree to 1e-6 m:
 - encoder outputs q_meas = D round(q / D), D = 2 pi / counts_per_rev when counts_per_rev > 0 (no noise here);
   round() is half away from zero, as C's round().
 
-The inner loop is scalar Python on precomputed constants (the same formulas as ``plant.dynamics``, which the
-tests check against it), so a 2 s run at h = 1e-4 s takes about a second.
+The inner loop is scalar Python on precomputed constants (``plant.dynamics.ForwardDynamics``, the one forward
+dynamics of the Python layer, checked against pinocchio), so a 2 s run at h = 1e-4 s takes about a second.
 """
 
 from __future__ import annotations
@@ -50,86 +50,8 @@ def _round_half_away(v: float) -> float:
     return math.floor(v + 0.5) if v >= 0.0 else -math.floor(-v + 0.5)
 
 
-class _Model:
-    """The constants of the full-coordinate equations, unpacked once (plant.dynamics' formulas, scalar)."""
-
-    def __init__(self, p: FiveBarParams, with_friction: bool):
-        self.p = p
-        self.xa1, self.xa2 = -p.d / 2.0, p.d / 2.0
-        self.maa, self.mbb, self.k, self.ga, self.gb = [], [], [], [], []
-        for i in (0, 1):
-            leg = p.legs[i]
-            me = p.m_e if i == 0 else 0.0
-            maa, mbb, k = dyn._leg_terms(p, i)
-            self.maa.append(maa)
-            self.mbb.append(mbb)
-            self.k.append(k)
-            # gravity load dV/da = ga (gx sin a - gy cos a), dV/db = gb (gx sin b - gy cos b)
-            self.ga.append(leg.m_p * leg.c_p + (leg.m_d + me) * leg.lp)
-            self.gb.append(leg.m_d * leg.c_d + me * leg.ld)
-        self.lp1, self.ld1, self.lp2, self.ld2 = p.leg1.lp, p.leg1.ld, p.leg2.lp, p.leg2.ld
-        self.gx, self.gy = p.gx, p.gy
-        self.fv = (p.leg1.fv, p.leg2.fv) if with_friction else (0.0, 0.0)
-        self.fc = (p.leg1.fc, p.leg2.fc) if with_friction else (0.0, 0.0)
-
-    def accel(self, q: list[float], dq: list[float], tau1: float, tau2: float) -> list[float]:
-        """q'' of the index-1 DAE, by the Schur complement on the block-diagonal M (same as forward_dynamics)."""
-        a1, b1, a2, b2 = q
-        da1, db1, da2, db2 = dq
-        ca1, sa1, cb1, sb1 = math.cos(a1), math.sin(a1), math.cos(b1), math.sin(b1)
-        ca2, sa2, cb2, sb2 = math.cos(a2), math.sin(a2), math.cos(b2), math.sin(b2)
-        gx, gy = self.gx, self.gy
-        # generalized forces F = S tau + tau_f - c, per leg (a, b)
-        fv, fc, V = self.fv, self.fc, dyn.FRICTION_V_EPS
-        F = []
-        Minv = []
-        for i, (ca, sa, cb, sb, da, db, tau) in enumerate(((ca1, sa1, cb1, sb1, da1, db1, tau1),
-                                                           (ca2, sa2, cb2, sb2, da2, db2, tau2))):
-            c = ca * cb + sa * sb  # cos(a - b)
-            s = sa * cb - ca * sb  # sin(a - b)
-            k = self.k[i]
-            fa = tau - fv[i] * da - fc[i] * math.tanh(da / V) - k * s * db * db
-            fb = k * s * da * da
-            if gx != 0.0 or gy != 0.0:
-                fa -= self.ga[i] * (gx * sa - gy * ca)
-                fb -= self.gb[i] * (gx * sb - gy * cb)
-            F.append((fa, fb))
-            m12 = k * c
-            det = self.maa[i] * self.mbb[i] - m12 * m12
-            Minv.append((self.mbb[i] / det, -m12 / det, self.maa[i] / det))
-        # Phi_q columns g_j (2-vectors): lp1 n(a1), ld1 n(b1), -lp2 n(a2), -ld2 n(b2)
-        g = ((-self.lp1 * sa1, self.lp1 * ca1), (-self.ld1 * sb1, self.ld1 * cb1),
-             (self.lp2 * sa2, -self.lp2 * ca2), (self.ld2 * sb2, -self.ld2 * cb2))
-        # Y = M^-1 G^T (rows j = 0..3, 2 columns), u0 = M^-1 F
-        Y = []
-        u0 = []
-        for i in (0, 1):
-            i11, i12, i22 = Minv[i]
-            ga_, gb_ = g[2 * i], g[2 * i + 1]
-            Y.append((i11 * ga_[0] + i12 * gb_[0], i11 * ga_[1] + i12 * gb_[1]))
-            Y.append((i12 * ga_[0] + i22 * gb_[0], i12 * ga_[1] + i22 * gb_[1]))
-            fa, fb = F[i]
-            u0.append(i11 * fa + i12 * fb)
-            u0.append(i12 * fa + i22 * fb)
-        # gamma = lp1 u(a1) da1^2 + ld1 u(b1) db1^2 - lp2 u(a2) da2^2 - ld2 u(b2) db2^2
-        w1, w2, w3, w4 = self.lp1 * da1 * da1, self.ld1 * db1 * db1, self.lp2 * da2 * da2, self.ld2 * db2 * db2
-        gam0 = w1 * ca1 + w2 * cb1 - w3 * ca2 - w4 * cb2
-        gam1 = w1 * sa1 + w2 * sb1 - w3 * sa2 - w4 * sb2
-        # S = G Y (2x2), r = gamma - G u0; S mu = r
-        s00 = s01 = s10 = s11 = 0.0
-        r0, r1 = gam0, gam1
-        for j in range(4):
-            gj, yj = g[j], Y[j]
-            s00 += gj[0] * yj[0]
-            s01 += gj[0] * yj[1]
-            s10 += gj[1] * yj[0]
-            s11 += gj[1] * yj[1]
-            r0 -= gj[0] * u0[j]
-            r1 -= gj[1] * u0[j]
-        det = s00 * s11 - s01 * s10
-        mu0 = (s11 * r0 - s01 * r1) / det
-        mu1 = (s00 * r1 - s10 * r0) / det
-        return [u0[j] + Y[j][0] * mu0 + Y[j][1] * mu1 for j in range(4)]
+class _Model(dyn.ForwardDynamics):
+    """plant.dynamics.ForwardDynamics (q'' of the DAE) plus the constraint, its projection and the RK4 step."""
 
     def phi(self, q: list[float]) -> tuple[float, float]:
         a1, b1, a2, b2 = q

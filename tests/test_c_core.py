@@ -197,20 +197,7 @@ def test_z_coordinate_quantities_and_idm_match_plant_dynamics(lib):
         tau = arr(None, 2)
         assert lib.fb_idm_eq4(C.byref(cp), C.byref(cs), arr(ddx), tau) == 0
         assert np.allclose(np_(tau), dyn.idm_eq4(p, s, ddx), rtol=1e-9, atol=1e-12)
-        for eps in (0.05, 2.0 * abs(kin.kappa(p, qa, x)) * 0.8, 10.0):  # outside, inside the band, inner band
-            lam, ts = arr(None, 2), arr(None, 2)
-            crit, w = D(), D()
-            assert lib.fb_idm_eq9(C.byref(cp), C.byref(cs), arr(ddx), D(eps), tau, lam, C.byref(crit), C.byref(w),
-                                  ts) == 0
-            ref = dyn.idm_eq9(p, s, ddx, eps)
-            assert np.allclose(np_(tau), ref.tau, rtol=1e-9, atol=1e-12), eps
-            assert crit.value == pytest.approx(ref.criterion, rel=1e-9, abs=1e-12)
-            assert w.value == pytest.approx(ref.weight, abs=1e-12)
-            assert lib.fb_idm_multimodel(C.byref(cp), C.byref(cs), arr(ddx), D(eps), tau, lam, C.byref(crit),
-                                         C.byref(w), ts) == 0
-            ref = dyn.idm_multimodel(p, s, ddx, eps)
-            assert np.allclose(np_(tau), ref.tau, rtol=1e-9, atol=1e-12), eps
-            assert crit.value == pytest.approx(ref.criterion, rel=1e-9, abs=1e-12)
+        # eq. (9) in C is the controller's (laws.c): tests/test_fmu_controller_replay.py checks it against Python
     for k, eps in ((0.0, 0.05), (0.02, 0.05), (0.03, 0.05), (0.0499, 0.05), (0.2, 0.05), (0.1, 0.0)):
         assert lib.fb_singular_weight(D(k), D(eps)) == pytest.approx(dyn.singular_weight(k, eps), abs=1e-15)
 

@@ -40,16 +40,34 @@ def _locus_point() -> np.ndarray:
     return np.array([0.01, 0.5 * (lo + hi)])
 
 
-def test_closed_form_laws_equal_plant_dynamics_reference():
+def _eq9_svd(Ar, Bm, w_b, w_d, kappa, eps):
+    """Eq. (9) by numpy's SVD of A_r^T (the truncated pseudo-inverse written out): an independent oracle of the
+    closed form in plant.dynamics.solve_eq9."""
+    U, S, Vt = np.linalg.svd(Ar.T)
+    ts = kin.t_s(Ar)
+    s = dyn.singular_weight(kappa, eps)
+    wd = w_d - s * float(ts @ w_d) * ts
+    inv = np.array([1.0 / S[0], 1.0 / S[1] if s < 1.0 else 0.0])
+    lam = Vt.T @ (inv * (U.T @ wd))
+    return w_b - Bm.T @ lam
+
+
+def test_closed_form_laws_equal_the_svd_reference_and_plant_dynamics():
     worst = 0.0
     for s, u in _random_states(300):
         a = dyn.wbd_affine(P, s)
-        for code, ref in ((laws.LAW_PAPER, dyn.idm_eq9(P, s, u, EPS).tau),
-                          (laws.LAW_MULTIMODEL, dyn.idm_multimodel(P, s, u, EPS).tau),
+        kap = kin.kappa(P, s.qa, s.x)
+        wb, wd = a.w_b(u), a.w_d(u)
+        w = dyn.singular_weight(kap, EPS)
+        for code, ref in ((laws.LAW_PAPER, _eq9_svd(a.Ar, a.B, wb, wd, kap, EPS)),
+                          (laws.LAW_MULTIMODEL, _eq9_svd(a.Ar, a.B, wb, (1.0 - w) * wd, kap, EPS)),
                           (laws.LAW_CLASSIC, dyn.idm_eq4(P, s, u))):
             tau = laws.computed_torque(P, code, s, u, EPS).tau
             worst = max(worst, float(np.max(np.abs(tau - ref)) / (1e-12 + np.max(np.abs(ref)))))
-        ts, _ = laws.t_s_closed_form(a.Ar)
+        # plant.dynamics' eq. (9) is the controller's (kappa from kinematics there, from det(A_r) here)
+        np.testing.assert_allclose(dyn.idm_eq9(P, s, u, EPS).tau, laws.computed_torque(P, laws.LAW_PAPER, s, u, EPS).tau,
+                                   rtol=1e-9, atol=1e-12)
+        ts, _ = dyn.t_s_closed_form(a.Ar)
         assert np.allclose(ts, kin.t_s(a.Ar), atol=1e-12)
     assert worst < 1e-10
 
@@ -107,7 +125,7 @@ def test_paper_torque_is_continuous_across_the_band_edges(edge):
     xs = _locus_point()
     s = dyn.State.from_pose(P, xs + np.array([0.0, off - d]), np.array([0.0, 0.08]), WM)
     a = dyn.wbd_affine(P, s)
-    r_hard = laws.solve_projected(a.Ar, a.B, a.Wb @ u + a.wb0, a.Wd @ u + a.wd0, 0.0, EPS)  # weight 1
+    r_hard = dyn.solve_eq9(a.Ar, a.B, a.Wb @ u + a.wb0, a.Wd @ u + a.wd0, 0.0, EPS)  # weight 1
     t_eq4, _ = _tau_along_normal(off + d, u, laws.law_classic)
     hard_jump = float(np.max(np.abs(t_eq4 - r_hard.tau)))
     assert hard_jump > 1e-3

@@ -94,16 +94,25 @@ def test_outputs_are_consistent_with_the_kinematics(coast):
         assert np.isfinite(dq).all()
 
 
-def test_fast_inner_loop_is_plant_dynamics_forward_dynamics():
+def test_forward_dynamics_solves_the_kkt_system_of_the_full_coordinate_terms():
+    """The one Python forward dynamics (Schur complement, scalar) against the 6x6 KKT system assembled from
+    plant.dynamics' mass matrix, bias, friction, constraint Jacobian and gamma, solved by numpy."""
     rng = np.random.default_rng(21)
     for p in (P, P_GRAVITY.replace(**{"gravity.x": 3.0, "leg2.ld": 0.07, "leg2.dist.c": 0.03})):
         for friction in (True, False):
             m = _Model(p, friction)
             for _ in range(100):
                 q, dq, tau = rng.uniform(-3, 3, 4), rng.normal(0, 2, 4), rng.normal(0, 0.5, 2)
-                ref, _ = dyn.forward_dynamics(p, q, dq, tau, with_friction=friction)
-                got = np.array(m.accel(list(q), list(dq), *tau))
-                assert np.abs(got - ref).max() <= 1e-12 * np.abs(ref).max()
+                Pq = dyn.constraint_jacobian(p, q)
+                K = np.zeros((6, 6))
+                K[:4, :4], K[:4, 4:], K[4:, :4] = dyn.mass_matrix(p, q), -Pq.T, Pq
+                rhs = np.concatenate((dyn.generalized_input(p, dq, tau, friction) - dyn.bias(p, q, dq),
+                                      dyn.gamma(p, q, dq)))
+                sol = np.linalg.solve(K, rhs)
+                ddq, mu = dyn.forward_dynamics(p, q, dq, tau, with_friction=friction)
+                assert np.abs(ddq - sol[:4]).max() <= 1e-12 * np.abs(sol[:4]).max()
+                assert np.abs(mu - sol[4:]).max() <= 1e-10 * max(1.0, np.abs(sol[4:]).max())
+                assert m.accel(list(q), list(dq), *tau) == list(ddq)  # the plant stepper uses it
 
 
 def _torque(t):

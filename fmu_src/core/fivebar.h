@@ -126,15 +126,8 @@ FB_API int fb_wbd_affine(const FbParams *p, const FbZState *s, double Wb[4], dou
 /* Classical IDM eq. (4): tau = w_b - B^T A_r^-T w_d. */
 FB_API int fb_idm_eq4(const FbParams *p, const FbZState *s, const double ddx[2], double tau[2]);
 FB_API double fb_singular_weight(double kappa, double eps_sing);
-/* Eq. (9) with projection of w_d into Im(A_r^T) blended by fb_singular_weight. */
-FB_API void fb_solve_eq9(const double Ar[4], const double B[2], const double w_b[2], const double w_d[2],
-                         double kappa, double eps_sing, double tau[2], double lam[2], double *criterion,
-                         double *weight, double ts[2]);
-FB_API int fb_idm_eq9(const FbParams *p, const FbZState *s, const double ddx[2], double eps_sing,
-                      double tau[2], double lam[2], double *criterion, double *weight, double ts[2]);
-/* Pagis et al. 2015: near the singularity impose w_d = 0; *criterion = t_s^T w_d (unscaled). */
-FB_API int fb_idm_multimodel(const FbParams *p, const FbZState *s, const double ddx[2], double eps_sing,
-                             double tau[2], double lam[2], double *criterion, double *weight, double ts[2]);
+/* Eq. (9) itself is the controller's (ctrl_solve_projected, fmu_src/controller/laws.c): the plant does not
+ * need it. */
 
 #ifdef __cplusplus
 }
