@@ -91,7 +91,8 @@ def study(quick: bool = False) -> dict[str, Any]:
     cases = [("rk4", {"solver.h_max": h, "solver.tol": 0.0}) for h in RK4_STEPS]
     cases += [("dp54", {"solver.h_max": DP54_H_MAX, "solver.tol": tol}) for tol in DP54_TOLS]
     if quick:
-        cases = [c for c in cases if c[1]["solver.h_max"] in (1e-4, 2e-4, 5e-4) or c[1]["solver.tol"] in (1e-9,)]
+        cases = [c for c in cases if c[0] == "rk4" and c[1]["solver.h_max"] in (1e-4, 2e-4, 5e-4)
+                 or c[0] == "dp54" and c[1]["solver.tol"] in (1e-8, 1e-9)]
     table = []
     for method, settings in cases:
         xy, dt, _ = _closed(sc, settings, 2 if quick else 4)
