@@ -50,6 +50,8 @@ PLANT_C_TARGET_US = 20.0
 LOOP_VS_PYTHON_TARGET = 10.0  # our FMPy closed loop at least 10x faster than the pure-Python (numpy plant) loop
 LOOP_RTF_TARGET = 20.0  # ... and at least 20x faster than real time
 C_DRIVER_RTF_TARGET = 500.0
+# the plant setting of the work-precision study (ssp/bench_accuracy.py): <= 1e-9 m over the scenario
+DP54_SETTINGS = {"solver.tol": 1e-8, "solver.h_max": 1e-3}
 CAMPAIGN_VS_FMPY_TARGET = 5.0  # campaign runs/s per worker: the C engine at least 5x the FMPy master
 C_VS_LIBCOSIM_TARGET = 5.0  # one scenario on the shipped .ssp: our C engine at least 5x faster than libcosim
 PYTHONFMU_TARGET = 10.0  # the pythonfmu3 controller step at least 10x slower than ours
@@ -382,10 +384,11 @@ def _xy_grid(n: int) -> np.ndarray:
     return np.full((n, 2), np.nan)
 
 
-def _run_engine(cls, ssp: Path, t_end: float, step: float, master: str) -> tuple[float, float, np.ndarray]:
+def _run_engine(cls, ssp: Path, t_end: float, step: float, master: str,
+                overrides: dict | None = None) -> tuple[float, float, np.ndarray]:
     """Our C engine or FMPy master on the .ssp: (wall s from the file to the arrays, stepping-loop s, x/y at t_k)."""
     t0 = time.perf_counter()
-    with cls.from_ssp(ssp, master=master) as sim:
+    with cls.from_ssp(ssp, master=master, overrides=overrides) as sim:
         r = sim.run(t_end, step)
     wall = time.perf_counter() - t0
     return wall, r.wall_time, np.column_stack((r["plant.x"], r["plant.y"]))
@@ -534,8 +537,9 @@ def section_closed_loop(quick: bool, build, t_end: float | None = None) -> dict:
     reps = 2 if quick else 7
     out: dict[str, Any] = {"ssp": str(ssp), "scenario": {"t_end": sim_t, "step": step, "master": "jacobi"},
                            "repetitions": reps, "tools": {}}
-    walls: dict[str, list[float]] = {"c_engine": [], "fmpy_master": []}
-    loops: dict[str, list[float]] = {"c_engine": [], "fmpy_master": []}
+    walls: dict[str, list[float]] = {"c_engine": [], "fmpy_master": [], "c_engine_dp54": []}
+    loops: dict[str, list[float]] = {"c_engine": [], "fmpy_master": [], "c_engine_dp54": []}
+    dp54 = {f"{system.PLANT}.{k}": v for k, v in DP54_SETTINGS.items()}
     xy: dict[str, np.ndarray] = {}
     skipped: dict[str, str] = {}
     _run_engine(CEngine, ssp, t_end, step, "jacobi")  # warm-up (imports, page cache)
@@ -543,8 +547,9 @@ def section_closed_loop(quick: bool, build, t_end: float | None = None) -> dict:
     for name in TOOLS:
         walls[name], loops[name] = [], []
     for _ in range(reps):  # every tool once per repetition, alternated
-        for name, cls in (("c_engine", CEngine), ("fmpy_master", CoSimulation)):
-            w, lp, xy[name] = _run_engine(cls, ssp, t_end, step, "jacobi")
+        for name, cls, over in (("c_engine", CEngine, None), ("fmpy_master", CoSimulation, None),
+                                ("c_engine_dp54", CEngine, dp54)):
+            w, lp, xy[name] = _run_engine(cls, ssp, t_end, step, "jacobi", over)
             walls[name].append(w)
             loops[name].append(lp)
         for name, (_, fn) in TOOLS.items():
@@ -560,8 +565,9 @@ def section_closed_loop(quick: bool, build, t_end: float | None = None) -> dict:
     ref = xy["fmpy_master"]
     rows = []
     labels = {"c_engine": "our C engine (ssp.cengine)", "fmpy_master": "our FMPy master (ssp.master)",
+              "c_engine_dp54": "our C engine, plant " + ", ".join(f"{k} {v:g}" for k, v in DP54_SETTINGS.items()),
               **{k: v[0] for k, v in TOOLS.items()}}
-    for name in ("c_engine", "fmpy_master", *TOOLS):
+    for name in ("c_engine", "fmpy_master", "c_engine_dp54", *TOOLS):
         if name in skipped:
             out["tools"][name] = {"skipped": skipped[name]}
             print(f"closed_loop: {labels[name]} skipped: {skipped[name]}")
@@ -582,6 +588,11 @@ def section_closed_loop(quick: bool, build, t_end: float | None = None) -> dict:
                         _fmt(lib["wall_s"], " s"), _fmt(lib["vs_c_engine"], "x"),
                         f">= {C_VS_LIBCOSIM_TARGET:g}x faster",
                         lib["vs_c_engine"]["median"] >= C_VS_LIBCOSIM_TARGET))
+        lib_dp = paired_ratio(walls["libcosim"], walls["c_engine_dp54"])
+        out["tools"]["libcosim"]["vs_c_engine_dp54"] = lib_dp
+        rows.append(row("one .ssp scenario: C engine with the plant's Dormand-Prince setting vs libcosim (as shipped)",
+                        _fmt(stats(walls["c_engine_dp54"]), " s"), _fmt(lib["wall_s"], " s"), _fmt(lib_dp, "x"),
+                        f">= {C_VS_LIBCOSIM_TARGET:g}x faster", lib_dp["median"] >= C_VS_LIBCOSIM_TARGET))
     c_rtf = out["tools"]["c_engine"]["loop_rtf"]
     rows.append(row("closed loop RTF, C engine stepping loop (alt: FMPy master)", _fmt(c_rtf, "x"),
                     _fmt(out["tools"]["fmpy_master"]["loop_rtf"], "x"),
@@ -634,21 +645,24 @@ def section_campaign(quick: bool, build) -> dict:
     sc = reference_run()["scenario"]
     runs, reps = (4, 2) if quick else (8, 3)
     fmpy_runs = 2 if quick else 4  # per worker: the FMPy master is several times slower
-    tput: dict[str, list[float]] = {"c1": [], "c2": [], "fmpy2": []}
+    tput: dict[str, list[float]] = {"c1": [], "c2": [], "fmpy2": [], "c2_dp54": []}
     run_walls: dict[str, list[float]] = {k: [] for k in tput}
     quiet = logging.getLogger("distributed")
     level = quiet.level
     quiet.setLevel(logging.WARNING)  # the scheduler's and nannies' INFO lines would bury the table
     clusters = {w: LocalCluster(n_workers=w, threads_per_worker=1, processes=True, dashboard_address=":0",
                                 silence_logs=logging.WARNING) for w in (1, 2)}
-    plan = (("c1", 1, "c", runs), ("c2", 2, "c", runs), ("fmpy2", 2, "fmpy", fmpy_runs))
+    dp54 = {"plant": dict(DP54_SETTINGS)}
+    plan = (("c1", 1, "c", runs, None), ("c2", 2, "c", runs, None), ("fmpy2", 2, "fmpy", fmpy_runs, None),
+            ("c2_dp54", 2, "c", runs, dp54))
     try:
-        for _, w, engine, _ in plan:  # warm-up: imports and each worker's engine
-            run_campaign(make_specs(2 * w, 99, ["paper"], ["ours"], PERTURBATIONS, sc.trajectory, engine),
+        for _, w, engine, _, over in plan:  # warm-up: imports and each worker's engine
+            run_campaign(make_specs(2 * w, 99, ["paper"], ["ours"], PERTURBATIONS, sc.trajectory, engine, over),
                          scheduler=clusters[w].scheduler_address)
         for rep in range(reps):  # alternated, the same draws (seed) in each
-            for key, w, engine, per in plan:
-                specs = make_specs(per * w, 1 + rep, ["paper"], ["ours"], PERTURBATIONS, sc.trajectory, engine)
+            for key, w, engine, per, over in plan:
+                specs = make_specs(per * w, 1 + rep, ["paper"], ["ours"], PERTURBATIONS, sc.trajectory, engine,
+                                   over)
                 rows, wall = run_campaign(specs, scheduler=clusters[w].scheduler_address)
                 bad = [r["error"] for r in rows if r["error"]]
                 if bad:
@@ -667,7 +681,9 @@ def section_campaign(quick: bool, build) -> dict:
            "run_wall_s_1": stats(run_walls["c1"]), "run_wall_s_2": stats(run_walls["c2"]),
            "run_wall_s_2_fmpy": stats(run_walls["fmpy2"]),
            "speedup_2_vs_1": paired_ratio(tput["c2"], tput["c1"]),
-           "c_vs_fmpy_2": paired_ratio(tput["c2"], tput["fmpy2"]), "cores": os.cpu_count()}
+           "c_vs_fmpy_2": paired_ratio(tput["c2"], tput["fmpy2"]),
+           "runs_per_s_2_dp54": stats(tput["c2_dp54"]), "dp54_settings": dict(DP54_SETTINGS),
+           "c_dp54_vs_fmpy_2": paired_ratio(tput["c2_dp54"], tput["fmpy2"]), "cores": os.cpu_count()}
     out["cpu_parallel_speedup"] = cpu_parallel_speedup(3 if quick else 5)
     out["rows"] = [row("campaign throughput, C engine, 2 workers (alt: 1) [runs/s]", _fmt(out["runs_per_s_2"], "/s"),
                        _fmt(out["runs_per_s_1"], "/s"), _fmt(out["speedup_2_vs_1"], "x")),
@@ -675,6 +691,11 @@ def section_campaign(quick: bool, build) -> dict:
                        _fmt(out["runs_per_s_2"], "/s"), _fmt(out["runs_per_s_2_fmpy"], "/s"),
                        _fmt(out["c_vs_fmpy_2"], "x"), ">= 5x per worker",
                        out["c_vs_fmpy_2"]["median"] >= CAMPAIGN_VS_FMPY_TARGET),
+                   row("campaign throughput, 2 workers: C engine + plant Dormand-Prince setting (alt: FMPy master, "
+                       "as shipped) [runs/s]", _fmt(out["runs_per_s_2_dp54"], "/s"),
+                       _fmt(out["runs_per_s_2_fmpy"], "/s"),
+                       _fmt(out["c_dp54_vs_fmpy_2"], "x"), ">= 5x per worker",
+                       out["c_dp54_vs_fmpy_2"]["median"] >= CAMPAIGN_VS_FMPY_TARGET),
                    row("machine: 2 CPU-bound processes vs 1 (what 2 workers can give)", "-", "-",
                        _fmt(out["cpu_parallel_speedup"], "x"))]
     return out

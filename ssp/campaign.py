@@ -38,6 +38,8 @@ class RunSpec:
     perturb: tuple[str, ...]
     trajectory: str
     engine: str = "c"  # ssp.cengine.ENGINES
+    # fixed overrides of every run before its draws, ((component, name, value), ...), e.g. the plant's integrator
+    overrides: tuple[tuple[str, str, object], ...] = ()
 
 
 def draw(seed: int, index: int, perturb: Sequence[str], base: Scenario) -> tuple[dict, dict, dict, str]:
@@ -89,9 +91,14 @@ def run_one(spec: RunSpec) -> dict:
     """Run one campaign member; returns its result row."""
     from ssp.cengine import open_engine
     from ssp.run import run_scenario
-    base = Scenario(trajectory=Path(spec.trajectory), law=spec.law, estimator=spec.estimator)
+    fixed = {"plant": {}, "controller": {}}
+    for comp, name, value in spec.overrides:
+        fixed[comp][name] = value
+    base = Scenario(trajectory=Path(spec.trajectory), law=spec.law, estimator=spec.estimator,
+                    plant_overrides=fixed["plant"], controller_overrides=fixed["controller"])
     draws, plant, ctrl, master = draw(spec.seed, spec.index, spec.perturb, base)
-    sc = base.with_(plant_overrides=plant, controller_overrides=ctrl, master=master)
+    sc = base.with_(plant_overrides={**fixed["plant"], **plant}, controller_overrides={**fixed["controller"], **ctrl},
+                    master=master)
     t0 = time.perf_counter()
     row = {"run": spec.index, "seed": spec.seed, "law": spec.law, "estimator": spec.estimator}
     try:
@@ -111,13 +118,16 @@ def run_one(spec: RunSpec) -> dict:
 
 
 def make_specs(n: int, seed: int, laws: Iterable[str], estimators: Iterable[str], perturb: Sequence[str],
-               trajectory: str | Path, engine: str = "c") -> list[RunSpec]:
-    """n runs per law x estimator; run i of every group shares its draws (paired comparison)."""
+               trajectory: str | Path, engine: str = "c",
+               overrides: dict[str, dict[str, object]] | None = None) -> list[RunSpec]:
+    """n runs per law x estimator; run i of every group shares its draws (paired comparison). overrides:
+    {"plant": {...}, "controller": {...}} applied to every run before its draws (``--set``)."""
+    fixed = tuple((comp, k, v) for comp, vals in (overrides or {}).items() for k, v in sorted(vals.items()))
     specs = []
     for law in laws:
         for est in estimators:
             for i in range(n):
-                specs.append(RunSpec(i, seed, law, est, tuple(perturb), str(trajectory), engine))
+                specs.append(RunSpec(i, seed, law, est, tuple(perturb), str(trajectory), engine, fixed))
     return specs
 
 
@@ -260,6 +270,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--serial", action="store_true", help="run in this process, without dask")
     p.add_argument("--engine", default="c", choices=["c", "fmpy"],
                    help="c: the C co-simulation engine (default); fmpy: the FMPy master (same results)")
+    p.add_argument("--set", type=ca.ASSIGNMENT, action="append", default=[], metavar="COMPONENT.NAME=VALUE",
+                   help="override for every run before its draws, e.g. plant.solver.tol=1e-8 (repeatable)")
     p.add_argument("--out", type=ca.output_dir, default="results/campaign")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
 
@@ -277,7 +289,9 @@ def parse_perturb(text: str) -> tuple[str, ...]:
 def run(args: argparse.Namespace) -> int:
     from ssp.fmus import ensure_built
     ensure_built()
-    specs = make_specs(args.runs, args.seed, args.laws, args.estimators, args.perturb, args.trajectory, args.engine)
+    from ssp.simulate import parse_sets
+    specs = make_specs(args.runs, args.seed, args.laws, args.estimators, args.perturb, args.trajectory, args.engine,
+                       parse_sets(args.set))
     rows, wall = run_campaign(specs, args.workers, args.scheduler, args.serial, progress=not args.json)
     summary = summarize(rows)
     files = write_outputs(rows, summary, Path(args.out))

@@ -134,3 +134,18 @@ def test_simulate_engine_option_gives_the_same_files(fmu_build, tmp_path, capsys
     b = np.load(tmp_path / "fmpy.npz")
     assert max(float(np.max(np.abs(a[k] - b[k]))) for k in (f"{system.PLANT}.x", f"{system.PLANT}.y")) <= TOL
     assert out["c"]["peak_error"] == out["fmpy"]["peak_error"]
+
+
+def test_campaign_set_overrides_reach_every_run_before_its_draws(fmu_build):
+    traj = Scenario().trajectory
+    bad = campaign.make_specs(1, 7, ["paper"], ["ours"], ("payload",), traj,
+                              overrides={"plant": {"solver.tol": 1e-20}, "controller": {}})
+    assert bad[0].overrides == (("plant", "solver.tol", 1e-20),)
+    row = campaign.run_campaign(bad, serial=True)[0][0]
+    assert "solver.tol = 1e-20" in row["error"] and row["crossed"] is False
+    # a valid override (Dormand-Prince) runs, the draws still apply (payload), and the result is close to RK4's
+    specs = {k: campaign.make_specs(1, 7, ["paper"], ["ours"], ("payload",), traj, overrides=o)
+             for k, o in (("rk4", None), ("dp54", {"plant": {"solver.tol": 1e-8, "solver.h_max": 1e-3}}))}
+    rows = {k: campaign.run_campaign(v, serial=True)[0][0] for k, v in specs.items()}
+    assert rows["rk4"]["payload"] == rows["dp54"]["payload"] > 0
+    assert rows["dp54"]["crossed"] and abs(rows["dp54"]["peak_error_mm"] - rows["rk4"]["peak_error_mm"]) < 1e-2
