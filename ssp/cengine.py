@@ -13,6 +13,7 @@ from __future__ import annotations
 import ctypes
 import shutil
 import sys
+import tempfile
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Iterable, Mapping
@@ -24,6 +25,7 @@ from ssp.master import MASTERS, CoSimulation, CoSimulationError, RunResult, _uni
 
 ENGINES = ("c", "fmpy")
 LIB_NAME = "libfivebar_cosim.dylib" if sys.platform == "darwin" else "libfivebar_cosim.so"
+_RAM_DIR = Path("/dev/shm")
 
 
 class _Param(ctypes.Structure):
@@ -82,22 +84,35 @@ class _Fmu:
     """One FMU unzipped, with its model description and variables by name."""
 
     def __init__(self, name: str, fmu_path: Path):
-        from fmpy import extract, platform, read_model_description, sharedLibraryExtension
+        import zipfile
+
+        from fmpy import platform, read_model_description, sharedLibraryExtension
 
         self.name, self.fmu_path = name, Path(fmu_path)
         if not self.fmu_path.is_file():
             raise FileNotFoundError(f"{name}: FMU {self.fmu_path} not found (run `fivebar build`)")
-        self.md = read_model_description(str(self.fmu_path), validate=False)
-        if self.md.fmiVersion != "2.0" or self.md.coSimulation is None:
-            raise CoSimulationError(f"{self.fmu_path}: the C engine runs FMI 2.0 co-simulation FMUs")
+        # only what running it needs (its description, this platform's binary, resources/), on a RAM disk when
+        # there is one: unzipping and deleting the sources and other platforms' binaries would cost more than
+        # the run
+        self.unzip = Path(tempfile.mkdtemp(prefix="fivebar-cengine-", dir=_RAM_DIR if _RAM_DIR.is_dir() else None))
+        try:
+            with zipfile.ZipFile(self.fmu_path) as zf:
+                names = [n for n in zf.namelist() if n == "modelDescription.xml"
+                         or n.startswith((f"binaries/{platform}/", "resources/"))]
+                zf.extractall(self.unzip, names)
+            self.md = read_model_description(str(self.unzip / "modelDescription.xml"), validate=False)
+            if self.md.fmiVersion != "2.0" or self.md.coSimulation is None:
+                raise CoSimulationError(f"{self.fmu_path}: the C engine runs FMI 2.0 co-simulation FMUs")
+            ident = self.md.coSimulation.modelIdentifier
+            self.binary = self.unzip / "binaries" / platform / (ident + sharedLibraryExtension)
+            if not self.binary.is_file():
+                raise CoSimulationError(f"{self.fmu_path} has no binary for {platform}")
+        except Exception:
+            shutil.rmtree(self.unzip, ignore_errors=True)
+            raise
         self.variables = {v.name: v for v in self.md.modelVariables}
         self.outputs = [v.name for v in self.md.modelVariables if v.causality == "output" and v.type == "Real"]
-        self.unzip = Path(extract(str(self.fmu_path)))
-        ident = self.md.coSimulation.modelIdentifier
-        self.binary = self.unzip / "binaries" / platform / (ident + sharedLibraryExtension)
-        if not self.binary.is_file():
-            shutil.rmtree(self.unzip, ignore_errors=True)
-            raise CoSimulationError(f"{self.fmu_path} has no binary for {platform}")
+        (self.unzip / "resources").mkdir(exist_ok=True)
         self.resources = (self.unzip / "resources").as_uri()  # as FMPy's FMU2Slave passes it
 
     def param(self, comp: int, name: str, value: object, keep: list) -> _Param:
