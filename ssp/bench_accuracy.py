@@ -129,12 +129,13 @@ def format_study(res: dict[str, Any]) -> str:
 
 def section_plant_accuracy(quick: bool, build) -> dict:
     """The bench section: the study, printed, with its best settings as table rows."""
-    from ssp.bench_compare import row
+    from ssp.bench_compare import DP54_SETTINGS, row
 
     res = study(quick)
     print(format_study(res))
     for e in res["table"]:
-        if e["method"] == "rk4" and e["solver.h_max"] == 1e-4 or e["method"] == "dp54" and e["solver.tol"] == 1e-9:
+        if e["method"] == "rk4" and e["solver.h_max"] == 1e-4 or e["method"] == "dp54" and all(
+                e[k] == v for k, v in DP54_SETTINGS.items()):
             label = (f"plant RK4 h_max {e['solver.h_max']:g} s" if e["method"] == "rk4" else
                      f"plant Dormand-Prince 5(4) tol {e['solver.tol']:g}, h_max {e['solver.h_max']:g} s")
             res["rows"].append(row(f"{label}: error over the scenario (replay) / plant doStep mean in C",

@@ -592,6 +592,7 @@ int fb_integrate_dp54(const FbParams *p, double q[4], double dq[4], const double
     double y[8], k[7][8], yt[8], t = 0.0, h;
     int i, j, st, fresh = 0;
     long steps = 0, rejects = 0;
+    double err_old = 1e-4;
     (void)c;
     for (j = 0; j < 4; j++) { y[j] = q[j]; y[4 + j] = dq[j]; }
     h = (h_next && *h_next > 0.0) ? *h_next : h_max;
@@ -634,12 +635,22 @@ int fb_integrate_dp54(const FbParams *p, double q[4], double dq[4], const double
             fresh = 1; /* k[0] still holds f(y) */
             if (rejects > 1000000L) return FB_ERR_NONFINITE;
         }
-        /* next step: 0.9 err^(-1/5), within [0.2, 5] times the step just tried, at most h_max */
+        /* next step (Hairer & Wanner's DOPRI5 controller): accepted, h err^-0.17 errold^0.04 / 0.9 (PI: no
+         * see-saw where the friction's stiffness bounds the step); rejected, h err^-0.17 / 0.9, never larger;
+         * within [0.2, 10] times the step just tried, at most h_max */
         {
-            double f = err > 0.0 ? 0.9 * pow(err, -0.2) : 5.0;
-            f = f < 0.2 ? 0.2 : (f > 5.0 ? 5.0 : f);
-            if (!last || err > 1.0) h = hs * f;
-            else if (hs * f < h) h = hs * f; /* a short final piece does not shrink the step carried over */
+            const double fac11 = pow(err, 0.17);
+            double r;
+            if (err <= 1.0) {
+                r = 0.9 / (fac11 / pow(err_old, 0.04));
+                err_old = err > 1e-4 ? err : 1e-4;
+            } else {
+                r = 0.9 / fac11;
+                if (r > 1.0) r = 1.0;
+            }
+            r = r < 0.2 ? 0.2 : (r > 10.0 ? 10.0 : r);
+            if (!last || err > 1.0) h = hs * r;
+            else if (hs * r < h) h = hs * r; /* a short final piece does not shrink the step carried over */
             if (h > h_max) h = h_max;
         }
     }
