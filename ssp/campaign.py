@@ -84,12 +84,14 @@ def draw(seed: int, index: int, perturb: Sequence[str], base: Scenario) -> tuple
     return draws, plant, ctrl, master
 
 
-_WORKER_SIM: dict = {}  # one engine per worker process and engine kind, reused between runs
+_WORKER_SIM = None  # one engine per worker process (of the kind the runs ask for), reused between runs
 
 
 def run_one(spec: RunSpec) -> dict:
     """Run one campaign member; returns its result row."""
-    from ssp.cengine import open_engine
+    global _WORKER_SIM
+    from ssp.cengine import CEngine, open_engine
+    from ssp.master import CoSimulation
     from ssp.run import run_scenario
     fixed = {"plant": {}, "controller": {}}
     for comp, name, value in spec.overrides:
@@ -97,14 +99,18 @@ def run_one(spec: RunSpec) -> dict:
     base = Scenario(trajectory=Path(spec.trajectory), law=spec.law, estimator=spec.estimator,
                     plant_overrides=fixed["plant"], controller_overrides=fixed["controller"])
     draws, plant, ctrl, master = draw(spec.seed, spec.index, spec.perturb, base)
-    sc = base.with_(plant_overrides={**fixed["plant"], **plant}, controller_overrides={**fixed["controller"], **ctrl},
-                    master=master)
+    sc = base.with_(plant_overrides={**fixed["plant"], **plant},
+                    controller_overrides={**fixed["controller"], **ctrl}, master=master)
     t0 = time.perf_counter()
     row = {"run": spec.index, "seed": spec.seed, "law": spec.law, "estimator": spec.estimator}
     try:
-        if spec.engine not in _WORKER_SIM:
-            _WORKER_SIM[spec.engine] = open_engine(spec.engine, parameters=sc.parameters(), master=master)
-        m = run_scenario(sc, _WORKER_SIM[spec.engine]).metrics
+        kind = CEngine if spec.engine == "c" else CoSimulation
+        if not isinstance(_WORKER_SIM, kind):
+            if _WORKER_SIM is not None:
+                _WORKER_SIM.close()
+            _WORKER_SIM = None
+            _WORKER_SIM = open_engine(spec.engine, parameters=sc.parameters(), master=master)
+        m = run_scenario(sc, _WORKER_SIM).metrics
         row.update(crossed=m.crossed, modes_ok=m.modes_ok, reason=m.reason, peak_error_mm=m.peak_error * 1e3,
                    rms_error_mm=m.rms_error * 1e3, final_error_mm=m.final_error * 1e3, peak_tau=m.peak_tau,
                    estimate_peak_error_mm=m.estimate_peak_error * 1e3, error="")

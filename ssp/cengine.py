@@ -21,7 +21,8 @@ from typing import Iterable, Mapping
 import numpy as np
 
 from ssp import system
-from ssp.master import MASTERS, CoSimulation, CoSimulationError, RunResult, _units
+from ssp.master import (MASTERS, CoSimulation, CoSimulationError, ParameterRefused, RunResult, UnknownVariable,
+                        UnsupportedFmu, _units)
 
 ENGINES = ("c", "fmpy")
 LIB_NAME = "libfivebar_cosim.dylib" if sys.platform == "darwin" else "libfivebar_cosim.so"
@@ -65,6 +66,8 @@ def _library() -> ctypes.CDLL:
         lib.fbc_run.argtypes = [ctypes.c_void_p, ctypes.POINTER(_Scenario), dp, dp, dp, dp, dp]
         lib.fbc_log.restype = ctypes.c_char_p
         lib.fbc_log.argtypes = [ctypes.c_void_p]
+        lib.fbc_failed_param.restype = ctypes.c_long
+        lib.fbc_failed_param.argtypes = [ctypes.c_void_p]
         lib.fbc_close.restype = None
         lib.fbc_close.argtypes = [ctypes.c_void_p]
         _LIB = lib
@@ -102,7 +105,9 @@ class _Fmu:
                 zf.extractall(self.unzip, names)
             self.md = read_model_description(str(self.unzip / "modelDescription.xml"), validate=False)
             if self.md.fmiVersion != "2.0" or self.md.coSimulation is None:
-                raise CoSimulationError(f"{self.fmu_path}: the C engine runs FMI 2.0 co-simulation FMUs")
+                raise UnsupportedFmu(f"{self.fmu_path}: FMI {self.md.fmiVersion}"
+                                     f"{'' if self.md.coSimulation else ' without co-simulation'}; the C engine "
+                                     "runs FMI 2.0 co-simulation FMUs")
             ident = self.md.coSimulation.modelIdentifier
             self.binary = self.unzip / "binaries" / platform / (ident + sharedLibraryExtension)
             if not self.binary.is_file():
@@ -116,20 +121,26 @@ class _Fmu:
         self.resources = (self.unzip / "resources").as_uri()  # as FMPy's FMU2Slave passes it
 
     def param(self, comp: int, name: str, value: object, keep: list) -> _Param:
+        """The parameter for the C side; the errors of ssp.master.Component.set (same names, same messages)."""
         v = self.variables.get(name)
         if v is None:
-            raise KeyError(f"{self.name} ({self.fmu_path.name}) has no variable '{name}'")
+            from ssp.cli_args import closest
+            raise UnknownVariable(f"{self.name} ({self.fmu_path.name}) has no variable '{name}'"
+                                  f"{closest(name, self.variables)}")
         p = _Param(comp=comp, vr=v.valueReference)
-        if v.type == "Real":
-            p.type, p.real = ord("R"), float(value)
-        elif v.type in ("Integer", "Enumeration"):
-            p.type, p.integer = ord("I"), int(value)
-        elif v.type == "Boolean":
-            p.type, p.integer = ord("B"), int(bool(value))
-        else:
-            s = str(value).encode()
-            keep.append(s)
-            p.type, p.string = ord("S"), s
+        try:
+            if v.type == "Real":
+                p.type, p.real = ord("R"), float(value)
+            elif v.type in ("Integer", "Enumeration"):
+                p.type, p.integer = ord("I"), int(value)
+            elif v.type == "Boolean":
+                p.type, p.integer = ord("B"), int(bool(value))
+            else:
+                s = str(value).encode()
+                keep.append(s)
+                p.type, p.string = ord("S"), s
+        except (TypeError, ValueError):
+            raise ParameterRefused(self.name, name, value, f"not a {v.type} value") from None
         return p
 
 
@@ -201,12 +212,13 @@ class CEngine:
         if parameters is not None:
             self.parameters = {k: dict(v) for k, v in parameters.items()}
 
-    def _params(self, keep: list) -> ctypes.Array:
-        items = []
+    def _params(self, keep: list) -> tuple[ctypes.Array, list[tuple[str, str, object]]]:
+        items, names = [], []
         for comp, fmu in ((0, self.plant), (1, self.controller)):
             for name, value in self.parameters.get(fmu.name, {}).items():
                 items.append(fmu.param(comp, name, value, keep))
-        return (_Param * max(1, len(items)))(*items), len(items)
+                names.append((fmu.name, name, value))
+        return (_Param * max(1, len(items)))(*items), names
 
     def run(self, t_end: float, step: float = 1e-3, t0: float = 0.0, progress: bool = False,
             timing: bool = False) -> RunResult:
@@ -219,9 +231,12 @@ class CEngine:
         if not (step > 0 and t_end > t0):
             raise ValueError(f"need step > 0 and t_end > t0 (got step={step}, t0={t0}, t_end={t_end})")
         n = int(round((t_end - t0) / step))
+        if n < 1:
+            raise ValueError(f"t_end - t0 = {t_end - t0:g} s is shorter than one step of {step:g} s")
         P, C = self.plant, self.controller
         keep: list = []
-        params, n_params = self._params(keep)
+        params, names = self._params(keep)
+        n_params = len(names)
         sc = _Scenario(params=params, n_params=n_params, p2c_src=self._links[0], p2c_dst=self._links[1],
                        n_p2c=self._n_links[0], c2p_src=self._links[2], c2p_dst=self._links[3],
                        n_c2p=self._n_links[1], out_p=self._out[0], out_c=self._out[1], n_out_p=len(P.outputs),
@@ -236,6 +251,12 @@ class CEngine:
                                _dptr(steps), ctypes.byref(wall))
         self.last_log = (self._lib.fbc_log(self._handle) or b"").decode(errors="replace")
         if rc != 0:
+            bad = self._lib.fbc_failed_param(self._handle)
+            if 0 <= bad < n_params:  # as the FMPy master: the FMU's own reason for the value it refused
+                comp, name, value = names[bad]
+                fmu_lines = [ln for ln in self.last_log.splitlines() if ln.startswith(f"[{comp}]")]
+                reason = fmu_lines[-1].split(": ", 1)[-1] if fmu_lines else "(the FMU logged nothing)"
+                raise ParameterRefused(comp, name, value, reason)
             raise CoSimulationError(self.last_log.strip() or "the C engine failed (no message)")
         self.step_times = steps
         self.final_plant_outputs = dict(zip(P.outputs, final.tolist()))  # the state at t_n

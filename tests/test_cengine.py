@@ -149,3 +149,16 @@ def test_campaign_set_overrides_reach_every_run_before_its_draws(fmu_build):
     rows = {k: campaign.run_campaign(v, serial=True)[0][0] for k, v in specs.items()}
     assert rows["rk4"]["payload"] == rows["dp54"]["payload"] > 0
     assert rows["dp54"]["crossed"] and abs(rows["dp54"]["peak_error_mm"] - rows["rk4"]["peak_error_mm"]) < 1e-2
+
+
+def test_a_refused_parameter_is_parameter_refused_in_the_fmus_words_as_in_the_fmpy_master(fmu_build):
+    from ssp.master import ParameterRefused
+    sc = Scenario(plant_overrides={"ee.m": -1.0})
+    msgs = {}
+    for cls in (CEngine, CoSimulation):
+        with cls(parameters=sc.parameters()) as e:
+            with pytest.raises(ParameterRefused) as ex:
+                e.run(0.01, 1e-3)
+        assert ex.value.component == "plant" and ex.value.name == "ee.m"
+        msgs[cls] = ex.value.reason
+    assert "ee.m = -1 must be >= 0" in msgs[CEngine] and "ee.m = -1 must be >= 0" in msgs[CoSimulation]

@@ -46,6 +46,7 @@ struct FbcEngine {
     fmi2CallbackFunctions cb;
     char log[FBC_LOG_SIZE];
     size_t log_len;
+    long failed_param; /* index into FbcScenario.params of the value an FMU refused in the last run, or -1 */
 };
 
 /* ------------------------------------------------------------------ log */
@@ -133,6 +134,8 @@ static int open_fmu(FbcEngine *e, Fmu *f, const char *name, const char *path, co
 }
 
 FBC_API const char *fbc_log(const FbcEngine *e) { return e ? e->log : ""; }
+
+FBC_API long fbc_failed_param(const FbcEngine *e) { return e ? e->failed_param : -1; }
 
 FBC_API void fbc_close(FbcEngine *e)
 {
@@ -233,7 +236,10 @@ static int instantiate(FbcEngine *e, Fmu *m, const FbcScenario *s, int comp)
         return 1;
     }
     for (i = 0; i < s->n_params; i++)
-        if (s->params[i].comp == comp && set_param(e, m, &s->params[i])) return 1;
+        if (s->params[i].comp == comp && set_param(e, m, &s->params[i])) {
+            e->failed_param = (long)i;
+            return 1;
+        }
     if (m->enterInitializationMode(m->c) > fmi2Warning || m->exitInitializationMode(m->c) > fmi2Warning) {
         log_printf(e, "cosim: %s: initialization failed", m->name);
         return 1;
@@ -251,6 +257,7 @@ FBC_API int fbc_run(FbcEngine *e, const FbcScenario *s, double *rec_p, double *r
     if (!e) return 1;
     e->log_len = 0;
     e->log[0] = '\0';
+    e->failed_param = -1;
     P = &e->fmu[0];
     C = &e->fmu[1];
     P->c = C->c = NULL;

@@ -46,6 +46,8 @@ FBC_API int fbc_run(FbcEngine *e, const FbcScenario *s, double *rec_p, double *r
                     double *step_s, double *wall_s);
 /* The FMUs' warning and error messages and the engine's own of the last fbc_run ("" when none). */
 FBC_API const char *fbc_log(const FbcEngine *e);
+/* The index into FbcScenario.params of the value an FMU refused in the last fbc_run, or -1. */
+FBC_API long fbc_failed_param(const FbcEngine *e);
 FBC_API void fbc_close(FbcEngine *e);
 
 #endif /* COSIM_DRIVER_H */
