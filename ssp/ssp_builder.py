@@ -1,10 +1,16 @@
 """Build and read `FiveBarCrossing.ssp` (SSP 1.0): both FMI 2.0 FMUs, every connection, one parameter set
-(.ssv) bound to both components, and a default experiment.
+(.ssv) per component, and a default experiment.
 
-The SSV carries the shared model parameters (the same names exist in both FMUs) plus each side's own settings
-(encoder, initial pose and solver for the plant; gains and law for the controller). A binding applies what
-matches: libcosim applies each parameter the component has and warns about the others, as SSP allows;
-FMPy's `simulate_ssp` ignores bindings altogether, so `read_ssp` reads the SSV and the runner applies it.
+The values come from one place (the parameter data file through `system_parameters`, plus the scenario); each
+component's SSV holds exactly the names that component has as parameters: the shared model parameters appear in
+both, the plant's initial pose and solver only in the plant's, the gains only in the controller's. No set names a
+variable its component lacks, because OMSimulator applies a set only up to the first unknown name (libcosim
+would warn about each). FMPy's `simulate_ssp` ignores bindings altogether, so `read_ssp` reads the SSVs and the
+runner applies them.
+
+Tool annotations (other tools ignore foreign annotations, as SSP requires): the OSP one on the default experiment
+(libcosim's step) and OpenModelica's inside `ssd:System` (`oms:SimulationInformation` with a `FixedStepMaster`),
+without which OMSimulator cannot import the system.
 """
 
 from __future__ import annotations
@@ -25,8 +31,15 @@ NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
     "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
     "osp": "http://opensimulationplatform.com/SSP/OSPAnnotations",
+    "oms": "https://raw.githubusercontent.com/OpenModelica/OMSimulator/master/schema/oms.xsd",
 }
-SSV_NAME = "FiveBarCrossing.ssv"
+
+
+def ssv_name(component: str) -> str:
+    """The parameter set bound to one component, under resources/ (FiveBarPlant.ssv, FiveBarController.ssv)."""
+    return f"{system.COMPONENTS[component]}.ssv"
+
+
 _XML_TYPE = {"Real": "Real", "Integer": "Integer", "Enumeration": "Integer", "Boolean": "Boolean", "String": "String"}
 
 
@@ -75,23 +88,27 @@ def build_ssp(out: str | Path = system.SSP_PATH, plant_fmu: str | Path | None = 
     variables = {name: {v.name: v for v in md.modelVariables} for name, md in mds.items()}
     values = dict(values if values is not None else system_parameters())
 
-    types: dict[str, str] = {}
-    for name, value in values.items():
+    per_comp: dict[str, dict[str, str]] = {c: {} for c in fmus}  # component -> name -> SSV type
+    for name in values:
         owners = [c for c in variables if name in variables[c]]
         if not owners:
             raise KeyError(f"parameter '{name}' exists in neither FMU")
-        v = variables[owners[0]][name]
-        if v.causality != "parameter":
-            raise KeyError(f"'{name}' is a {v.causality} of {owners[0]}, not a parameter")
-        types[name] = _XML_TYPE[v.type]
+        for c in owners:
+            v = variables[c][name]
+            if v.causality != "parameter":
+                raise KeyError(f"'{name}' is a {v.causality} of {c}, not a parameter")
+            per_comp[c][name] = _XML_TYPE[v.type]
 
-    ssv = ['<?xml version="1.0" encoding="UTF-8"?>',
-           f'<ssv:ParameterSet xmlns:ssv="{NS["ssv"]}" version="1.0" name="FiveBarCrossing">',
-           "  <ssv:Parameters>"]
-    for name, value in values.items():
-        ssv.append(f"    <ssv:Parameter name={quoteattr(name)}><ssv:{types[name]} "
-                   f"value={quoteattr(_fmt(value, types[name]))}/></ssv:Parameter>")
-    ssv += ["  </ssv:Parameters>", "</ssv:ParameterSet>", ""]
+    ssvs = {}
+    for comp, names in per_comp.items():
+        ssv = ['<?xml version="1.0" encoding="UTF-8"?>',
+               f'<ssv:ParameterSet xmlns:ssv="{NS["ssv"]}" version="1.0" name="{system.COMPONENTS[comp]}">',
+               "  <ssv:Parameters>"]
+        for name, vtype in names.items():
+            ssv.append(f"    <ssv:Parameter name={quoteattr(name)}><ssv:{vtype} "
+                       f"value={quoteattr(_fmt(values[name], vtype))}/></ssv:Parameter>")
+        ssv += ["  </ssv:Parameters>", "</ssv:ParameterSet>", ""]
+        ssvs[comp] = ssv
 
     conn_names = {c: {"input": set(), "output": set()} for c in fmus}
     for s, a, d, b in system.CONNECTIONS:
@@ -100,7 +117,7 @@ def build_ssp(out: str | Path = system.SSP_PATH, plant_fmu: str | Path | None = 
 
     ssd = ['<?xml version="1.0" encoding="UTF-8"?>',
            f'<ssd:SystemStructureDescription xmlns:ssc="{NS["ssc"]}" xmlns:ssd="{NS["ssd"]}" '
-           f'xmlns:osp="{NS["osp"]}" version="1.0" name="FiveBarCrossing">',
+           f'xmlns:osp="{NS["osp"]}" xmlns:oms="{NS["oms"]}" version="1.0" name="FiveBarCrossing">',
            '  <ssd:System name="FiveBarCrossing" description="Five-bar plant and Cartesian CTC crossing a Type 2 '
            'singularity">',
            "    <ssd:Elements>"]
@@ -115,7 +132,7 @@ def build_ssp(out: str | Path = system.SSP_PATH, plant_fmu: str | Path | None = 
                 ssd.append(f'          <ssd:Connector name="{cname}" kind="{kind}"><ssc:Real/></ssd:Connector>')
         ssd.append("        </ssd:Connectors>")
         ssd.append("        <ssd:ParameterBindings>")
-        ssd.append(f'          <ssd:ParameterBinding source="resources/{SSV_NAME}"/>')
+        ssd.append(f'          <ssd:ParameterBinding source="resources/{ssv_name(comp)}"/>')
         ssd.append("        </ssd:ParameterBindings>")
         ssd.append("      </ssd:Component>")
     ssd.append("    </ssd:Elements>")
@@ -123,7 +140,17 @@ def build_ssp(out: str | Path = system.SSP_PATH, plant_fmu: str | Path | None = 
     for s, a, d, b in system.CONNECTIONS:
         ssd.append(f'      <ssd:Connection startElement="{s}" startConnector="{a}" endElement="{d}" '
                    f'endConnector="{b}"/>')
-    ssd += ["    </ssd:Connections>", "  </ssd:System>",
+    ssd += ["    </ssd:Connections>",
+            "    <ssd:Annotations>",
+            '      <ssc:Annotation type="org.openmodelica">',
+            "        <oms:Annotations>",
+            "          <oms:SimulationInformation>",
+            f'            <oms:FixedStepMaster description="oms-ma" stepSize="{step!r}"/>',
+            "          </oms:SimulationInformation>",
+            "        </oms:Annotations>",
+            "      </ssc:Annotation>",
+            "    </ssd:Annotations>",
+            "  </ssd:System>",
             f'  <ssd:DefaultExperiment startTime="0.0" stopTime="{stop_time!r}">',
             "    <ssd:Annotations>",
             '      <ssc:Annotation type="com.opensimulationplatform">',
@@ -142,7 +169,8 @@ def build_ssp(out: str | Path = system.SSP_PATH, plant_fmu: str | Path | None = 
 
     with zipfile.ZipFile(tmp, "w") as zf:
         zf.writestr(entry("SystemStructure.ssd"), "\n".join(ssd))
-        zf.writestr(entry(f"resources/{SSV_NAME}"), "\n".join(ssv))
+        for comp, ssv in ssvs.items():
+            zf.writestr(entry(f"resources/{ssv_name(comp)}"), "\n".join(ssv))
         for path in fmus.values():
             zf.writestr(entry(f"resources/{path.name}"), path.read_bytes())
     tmp.replace(out)
@@ -173,7 +201,9 @@ def read_ssp(path: str | Path = system.SSP_PATH) -> SSPSpec:
                 for p in pset.parameters:
                     v = known.get(p.name)
                     if v is None or v.causality != "parameter":
-                        continue  # the other component's parameter
+                        # OMSimulator would stop applying the set here, libcosim warn: refuse it outright
+                        raise ValueError(f"{binding.source} bound to {comp.name} sets '{p.name}', which is not a "
+                                         f"parameter of {comp.source}")
                     values[p.name] = _parse(p.value, v.type)
             params[comp.name] = values
         conns = [(c.startElement, c.startConnector, c.endElement, c.endConnector) for c in ssd.system.connections]

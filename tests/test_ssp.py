@@ -43,20 +43,55 @@ def jacobi_run(ssp_file):
 
 def test_ssd_and_ssv_validate_against_the_ssp_1_0_schemas(ssp_file, tmp_path):
     from fmpy.ssp.ssd import read_ssd, read_ssv
+    from ssp.ssp_builder import ssv_name
     ssd = read_ssd(str(ssp_file))  # raises on schema violations
     with zipfile.ZipFile(ssp_file) as zf:
         zf.extractall(tmp_path)
         names = set(zf.namelist())
     assert {"SystemStructure.ssd", "resources/FiveBarPlant.fmu", "resources/FiveBarController.fmu",
-            "resources/FiveBarCrossing.ssv"} <= names
-    read_ssv(str(tmp_path / "resources" / "FiveBarCrossing.ssv"), validate=True)
+            "resources/FiveBarPlant.ssv", "resources/FiveBarController.ssv"} <= names
+    for comp in (system.PLANT, system.CONTROLLER):
+        read_ssv(str(tmp_path / "resources" / ssv_name(comp)), validate=True)
     conns = {(c.startElement, c.startConnector, c.endElement, c.endConnector) for c in ssd.system.connections}
     assert conns == set(system.CONNECTIONS)
     for comp in ssd.system.elements:
-        assert [b.source for b in comp.parameterBindings] == ["resources/FiveBarCrossing.ssv"]
+        assert [b.source for b in comp.parameterBindings] == [f"resources/{ssv_name(comp.name)}"]
 
 
-def test_one_parameter_set_feeds_both_components(ssp_file):
+def test_each_parameter_set_holds_only_its_components_parameters_and_together_every_value(ssp_file, tmp_path):
+    """OMSimulator applies a set only up to the first name its component lacks: no set may name one."""
+    import xml.etree.ElementTree as ET
+    from fmpy import read_model_description
+    from ssp.scenario import Scenario
+    from ssp.ssp_builder import NS, ssv_name, system_parameters
+    zipfile.ZipFile(ssp_file).extractall(tmp_path)
+    sc = Scenario()
+    expected = system_parameters(sc.set_name, {k: sc.parameters()[system.PLANT][k] for k in (
+        "init.x", "init.y", "init.working_mode1", "init.working_mode2")})
+    seen: set[str] = set()
+    for comp in (system.PLANT, system.CONTROLLER):
+        md = read_model_description(str(tmp_path / "resources" / f"{system.COMPONENTS[comp]}.fmu"))
+        params = {v.name for v in md.modelVariables if v.causality == "parameter"}
+        root = ET.parse(tmp_path / "resources" / ssv_name(comp)).getroot()
+        names = [p.get("name") for p in root.iter(f"{{{NS['ssv']}}}Parameter")]
+        assert names and set(names) <= params, set(names) - params
+        assert set(names) == {k for k in expected if k in params}  # every value the component has
+        seen |= set(names)
+    assert seen == set(expected)
+
+
+def test_the_openmodelica_annotation_sits_in_the_system(ssp_file):
+    import xml.etree.ElementTree as ET
+    from ssp.ssp_builder import NS
+    root = ET.fromstring(zipfile.ZipFile(ssp_file).read("SystemStructure.ssd"))
+    sysel = root.find(f"{{{NS['ssd']}}}System")
+    ann = sysel.find(f"{{{NS['ssd']}}}Annotations/{{{NS['ssc']}}}Annotation")
+    assert ann.get("type") == "org.openmodelica"
+    master = ann.find(f".//{{{NS['oms']}}}SimulationInformation/{{{NS['oms']}}}FixedStepMaster")
+    assert float(master.get("stepSize")) == 1e-3
+
+
+def test_one_parameter_file_feeds_both_components(ssp_file):
     from ssp.ssp_builder import read_ssp
     spec = read_ssp(ssp_file)
     try:
@@ -65,10 +100,25 @@ def test_one_parameter_set_feeds_both_components(ssp_file):
         for k in MODEL_KEYS:  # the shared model, identical on both sides
             assert plant[k] == ctrl[k]
         assert plant["encoder.counts_per_rev"] == 2 ** 17 and "init.x" in plant and "ctrl.Kp" in ctrl
+        assert "ctrl.Kp" not in plant and "solver.h_max" not in ctrl
         assert spec.step == 1e-3 and spec.stop_time == pytest.approx(T_END)
     finally:
         import shutil
         shutil.rmtree(spec.tmpdir)
+
+
+def test_read_ssp_refuses_a_set_naming_what_its_component_lacks(ssp_file, tmp_path):
+    from ssp.ssp_builder import read_ssp, ssv_name
+    bad = tmp_path / "bad.ssp"
+    with zipfile.ZipFile(ssp_file) as zin, zipfile.ZipFile(bad, "w") as zout:
+        for item in zin.infolist():
+            data = zin.read(item)
+            if item.filename == f"resources/{ssv_name(system.PLANT)}":
+                data = data.replace(b"</ssv:Parameters>", b'<ssv:Parameter name="ctrl.Kp"><ssv:Real value="1.0"/>'
+                                    b"</ssv:Parameter></ssv:Parameters>")
+            zout.writestr(item, data)
+    with pytest.raises(ValueError, match="ctrl.Kp.*not a parameter of"):
+        read_ssp(bad)
 
 
 def test_the_ssp_run_by_our_master_crosses(jacobi_run):
