@@ -146,6 +146,14 @@ def _default_init() -> dict[str, float | int]:
 PLANT_INIT = _default_init()
 
 
+def _default_experiment() -> dict[str, float]:
+    """Both FMUs' DefaultExperiment: the default scenario's (ssp.scenario.Scenario: the shipped trajectory plus
+    the settling time, its communication step), so a tool that runs an FMU alone runs the scenario's span."""
+    from ssp.scenario import Scenario
+    sc = Scenario()
+    return {"startTime": 0.0, "stopTime": sc.t_end, "stepSize": sc.step}
+
+
 def plant_variables(pset: ParameterSet) -> list[Var]:
     s, solver = pset.sensors, pset.solver
     F, I = "Float64", "Int32"
@@ -269,6 +277,10 @@ def controller_variables(pset: ParameterSet) -> list[Var]:
         pi("init.working_mode2", "working mode of leg 2 (+1, -1) or 0: chosen with init.working_mode1", -1, 1),
         pi("init.assembly_mode", "initial assembly mode (+1, -1) or 0: the DGM branch nearest the first reference "
            "pose (est.pose_source = 0), sign(kappa(x_meas)) (est.pose_source = 1)", -1, 1),
+        Var("ctrl.warn_on_fault", B, par, "fixed",
+            "the doStep where a fault (status 1-5) appears returns Warning (true) or OK (false, for importers that "
+            "stop at any Warning: fmusim, OMSimulator); the fault is logged and zeroes the torque either way", None,
+            True),
     ]
     for name, desc, unit in (("q11_meas", "encoder reading of q11", "rad"), ("q21_meas", "encoder reading of q21", "rad"),
                              ("dq11_meas", "rate of q11 (not used by the estimators; range-checked)", "rad/s"),
@@ -327,8 +339,13 @@ zero torque and status 6, logged once, retried every step.</p>
 or malformed file is an error naming file and line). The table is owned by the instance and not part of the FMU
 state; setFMUstate reads the state's table again when the instance holds another one or none.</p>
 <p>Status: 0 ok; 1 non-finite measurement; 2 out-of-range measurement; 3 no consistent assembly; 4 estimator
-divergence; 5 non-finite torque (zero torque, logged once as a warning, latched until reset); 6 waiting for a
-measurement consistent with the reference start (not latched). Measurement and reference inputs accept NaN/Inf
+divergence; 5 non-finite torque (zero torque, logged once, latched until reset; that doStep returns Warning, or OK
+with <code>ctrl.warn_on_fault</code> = false for importers that stop at any Warning: fmusim and OMSimulator stop,
+FMUChecker and FMPy carry on); 6 waiting for a measurement consistent with the reference start (not latched;
+doStep returns OK and logs it once as an event: waiting is normal operation).
+After exitInitializationMode the outputs hold the reference at the start time (x_des, y_des), the pose of the
+current measurement when it is consistent with it, else the reference pose (x_est, y_est), kappa_est there and
+assembly_mode_est (init.assembly_mode, or the first step's decision); torque 0, status 0. Measurement and reference inputs accept NaN/Inf
 (a run-time fault, never an FMI error that would leave the last torque applied). Parameter errors, wrong call
 order and bad files return Error with one sentence naming function, variable and value. Log categories:
 {log_categories}.</p>
@@ -345,7 +362,7 @@ FMUS: dict[str, FmuSpec] = {
         "Five-bar parallel robot (DexTAR-like): full-coordinate DAE, valid through Type 2 singularities",
         "plant/plant_model.c",
         plant_variables,
-        {"startTime": 0.0, "stopTime": 1.0, "stepSize": 1e-3},
+        _default_experiment(),
     ),
     "FiveBarController": FmuSpec(
         "FiveBarController",
@@ -353,7 +370,7 @@ FMUS: dict[str, FmuSpec] = {
         "pose estimator, control law, trajectory player",
         "controller/controller_model.c",
         controller_variables,
-        {"startTime": 0.0, "stopTime": 4.8, "stepSize": 1e-3},
+        _default_experiment(),
         extra_sources=("controller/reference.c", "controller/estimators.c", "controller/laws.c"),
         extra_headers=("controller/reference.h", "controller/estimators.h", "controller/laws.h"),
         resources=CONTROLLER_RESOURCES,

@@ -45,6 +45,12 @@ circles miss); 4 estimator divergence (EKF innovation or estimate out of the wor
 6 waiting for a measurement consistent with the reference start (see "Start check"; not latched).
 Faults 1-5 give zero torque, are logged once and latch until ``reset()``.
 
+Outputs after ``initialize()`` (the FMU's exitInitializationMode), before the first step: x_des, y_des the
+reference at the start time; x_est, y_est the pose of the current measurement (the DGM branch nearest the
+reference pose, or x_meas) when the inputs are valid and within est.init_tol of it, else the reference pose;
+kappa_est there (working modes as the first step decides them); assembly_mode_est init.assembly_mode, or the
+first step's decision, or sign(kappa_est); err = |x_des - x_est|; torque, velocities, criterion and status 0.
+
 ``ref.file`` empty means the shipped default trajectory (data/default_crossing.csv; in the FMU the copy in its
 resources/).
 
@@ -174,8 +180,9 @@ class PythonController:
             self._log_cb(msg)
 
     # ------------------------------------------------------------------ initialization
-    def initialize(self) -> None:
+    def initialize(self, start_time: float = 0.0) -> None:
         """Validate the parameters and load the reference (fmi2ExitInitializationMode)."""
+        self.start_time = float(start_time)
         P = self.parameters
         for k, v in P.items():
             if k == "ref.file":
@@ -231,6 +238,61 @@ class PythonController:
         self.estimator: est.PoseEstimator | None = None
         self.initialized = True
         self._out = {name: 0.0 for name in OUTPUTS}
+        self._out.update(self._initial_outputs())
+
+    def _initial_outputs(self) -> dict[str, float]:
+        """The outputs after initialization (module docstring): the first step's decisions, no side effects."""
+        P, p, i = self.parameters, self.model, self.inputs
+        x_d, _, _ = self._reference(getattr(self, "start_time", 0.0))
+        q = np.array([i["q11_meas"], i["q21_meas"]])
+        wm = (int(P["init.working_mode1"]), int(P["init.working_mode2"]))
+        if 0 in wm:
+            best = None
+            for cand in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
+                try:
+                    qa = kin.igm(p, x_d, cand)
+                except kin.KinematicsError:
+                    continue
+                dist = (abs(est._wrap(qa[0] - q[0])) + abs(est._wrap(qa[1] - q[1]))
+                        if np.all(np.isfinite(q)) else 0.0)
+                if best is None or dist < best[0]:
+                    best = (dist, cand)
+            wm = best[1] if best is not None else (1, 1)
+        mode = int(P["init.assembly_mode"])
+        x0 = None
+        if self._check_inputs(0.0)[0] == STATUS_OK:
+            if P["est.pose_source"] == 1:
+                x0 = np.array([i["x_meas"], i["y_meas"]])
+                if mode == 0:
+                    try:
+                        mode = 1 if est.pose_kappa(p, x0, wm)[1] >= 0 else -1
+                    except kin.KinematicsError:
+                        pass
+            else:
+                cands = []
+                for m in (1, -1):
+                    try:
+                        xm = kin.dgm(p, q, m).x
+                    except kin.KinematicsError:
+                        continue
+                    cands.append((float(np.sum((xm - x_d) ** 2)), m, xm))
+                if cands:
+                    _, m0, x0 = min(cands, key=lambda c: (c[0], c[1]))
+                    if mode == 0:
+                        mode = m0
+            if x0 is not None and math.hypot(x0[0] - x_d[0], x0[1] - x_d[1]) > self.num["est.init_tol"]:
+                x0 = None
+        if x0 is None:
+            x0 = np.array(x_d, dtype=float)
+        try:
+            kappa = float(est.pose_kappa(p, x0, wm)[1])
+        except kin.KinematicsError:
+            kappa = 0.0
+        if mode == 0:
+            mode = 1 if kappa >= 0 else -1
+        return {"x_des": float(x_d[0]), "y_des": float(x_d[1]), "x_est": float(x0[0]), "y_est": float(x0[1]),
+                "err": float(math.hypot(x0[0] - x_d[0], x0[1] - x_d[1])), "kappa_est": kappa,
+                "assembly_mode_est": float(mode)}
 
     def _reference(self, t: float) -> tuple[Vec, Vec, Vec]:
         if self.player is not None:
@@ -407,7 +469,7 @@ def replay(params: Mapping[str, float | str], t: Vec, inputs: Mapping[str, Vec],
     This is the comparison harness for the C port: the FMU fed the same log must give the same outputs.
     """
     c = PythonController(params)
-    c.initialize()
+    c.initialize(float(t[0]) if len(t) else 0.0)
     out = {name: np.zeros(len(t)) for name in OUTPUTS}
     for k, tk in enumerate(t):
         c.set_inputs(**{name: float(inputs[name][k]) for name in inputs})

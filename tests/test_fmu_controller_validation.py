@@ -66,6 +66,8 @@ def test_c_table_start_values_equal_the_xml(controller_fmu2, controller_fmu):
             got = inst.get([x.name])[0]
             if x.type == "String":
                 assert got in (b"", ""), x.name
+            elif x.type == "Boolean":
+                assert got == float(str(x.start).lower() in ("true", "1")), x.name
             else:
                 assert got == float(x.start), x.name
 

@@ -8,9 +8,16 @@
  * [t, t + H): the outputs after doStep(t, H) are those of time t.
  *
  * Status output: 0 ok; faults 1 non-finite measurement, 2 out-of-range measurement, 3 no consistent assembly,
- * 4 estimator divergence, 5 non-finite torque: zero torque, logged once (a warning; that doStep returns
- * Warning), latched until reset; 6 waiting for a measurement consistent with the reference start (zero
- * torque, logged once, not latched: the initialization is retried at the next step).
+ * 4 estimator divergence, 5 non-finite torque: zero torque, logged once, latched until reset; the doStep where
+ * the fault appears returns Warning (ctrl.warn_on_fault = true, the default) or OK (false: for importers that
+ * stop at any Warning, such as fmusim and OMSimulator); 6 waiting for a measurement consistent with the
+ * reference start (zero torque, logged once as an event, doStep returns OK: waiting is normal operation, not
+ * latched: the initialization is retried at the next step).
+ *
+ * Outputs after exitInitializationMode (before the first doStep): x_des, y_des the reference at the start
+ * time; x_est, y_est the pose of the current measurement when it is consistent with the reference start (else
+ * the reference pose), kappa_est there, assembly_mode_est from init.assembly_mode or the same decision as the
+ * first step; err their distance; zero torque, velocities and criterion; status 0.
  *
  * Initialization decisions (as the Python reference): working modes init.working_mode1/2, or (either 0) the
  * pair whose IGM of the reference pose is nearest the encoders; assembly mode init.assembly_mode, or (0) the
@@ -123,9 +130,9 @@ FmuStatus model_set_int32(FmuInstance *inst, const FmuVariable *v, int32_t value
 
 FmuStatus model_set_boolean(FmuInstance *inst, const FmuVariable *v, int value)
 {
-    (void)value;
-    fmu_error(inst, "%s is an output and cannot be set", v->name);
-    return FMU_ERROR;
+    (void)inst;
+    inst->model->b[v->index] = value ? 1 : 0; /* the layer lets only parameters through (ctrl.warn_on_fault) */
+    return FMU_OK;
 }
 
 FmuStatus model_set_string(FmuInstance *inst, const FmuVariable *v, const char *value)
@@ -267,6 +274,71 @@ FmuStatus model_enter_initialization(FmuInstance *inst)
     return FMU_OK;
 }
 
+static void reference(FmuInstance *inst, double t, double x_d[2], double v_d[2], double a_d[2]);
+static int check_inputs(const ModelState *s, char *msg, size_t size);
+
+/* The outputs after exitInitializationMode (see the header): the reference at the start time and the first
+ * step's decisions on the current inputs, without the first step's side effects (nothing is latched, logged
+ * or configured). */
+static void initial_outputs(FmuInstance *inst)
+{
+    static const int CANDS[4][2] = {{1, 1}, {1, -1}, {-1, 1}, {-1, -1}};
+    ModelState *s = inst->model;
+    const FbParams *p = &s->p;
+    double *f = s->f64;
+    const int ext = s->i32[I32_est_pose_source] == 1;
+    const double q[2] = {f[F64_q11_meas], f[F64_q21_meas]};
+    int wm[2] = {s->i32[I32_init_working_mode1], s->i32[I32_init_working_mode2]};
+    int mode = s->i32[I32_init_assembly_mode], k, leg, have = 0;
+    double x_d[2], v_d[2], a_d[2], x0[2], qa[2], best = 0.0;
+    char msg[256];
+    reference(inst, inst->start_time, x_d, v_d, a_d);
+    f[F64_x_des] = x_d[0];
+    f[F64_y_des] = x_d[1];
+    if (wm[0] == 0 || wm[1] == 0) { /* as the first step: the pair whose IGM of x_d is nearest the encoders */
+        int found = -1;
+        for (k = 0; k < 4; k++) {
+            double d;
+            if (fb_igm(p, x_d, CANDS[k], qa, &leg) != FB_OK) continue;
+            d = isfinite(q[0]) && isfinite(q[1]) ? fabs(ctrl_wrap(qa[0] - q[0])) + fabs(ctrl_wrap(qa[1] - q[1])) : 0.0;
+            if (found < 0 || d < best) { best = d; found = k; }
+        }
+        wm[0] = found < 0 ? 1 : CANDS[found][0];
+        wm[1] = found < 0 ? 1 : CANDS[found][1];
+    }
+    /* the measured pose when the inputs are valid and near the reference start (the start check) */
+    if (check_inputs(s, msg, sizeof msg) == CTRL_STATUS_OK) {
+        if (ext) {
+            x0[0] = f[F64_x_meas];
+            x0[1] = f[F64_y_meas];
+            have = 1;
+            if (mode == 0 && fb_igm(p, x0, wm, qa, &leg) == FB_OK) mode = fb_kappa(p, qa, x0) >= 0.0 ? 1 : -1;
+        } else {
+            int m0 = 0;
+            for (k = 0; k < 2; k++) {
+                const int cand = k == 0 ? 1 : -1;
+                double xm[2], d2;
+                if (fb_dgm(p, q, cand, xm, NULL) != FB_OK) continue;
+                d2 = (xm[0] - x_d[0]) * (xm[0] - x_d[0]) + (xm[1] - x_d[1]) * (xm[1] - x_d[1]);
+                if (!have || d2 < best || (d2 == best && cand < m0)) { best = d2; m0 = cand; x0[0] = xm[0]; x0[1] = xm[1]; have = 1; }
+            }
+            if (have && mode == 0) mode = m0;
+        }
+        if (have && hypot(x0[0] - x_d[0], x0[1] - x_d[1]) > f[F64_est_init_tol]) have = 0;
+    }
+    if (!have) { /* no consistent measurement yet: the reference pose */
+        x0[0] = x_d[0];
+        x0[1] = x_d[1];
+    }
+    f[F64_x_est] = x0[0];
+    f[F64_y_est] = x0[1];
+    f[F64_err] = hypot(x0[0] - x_d[0], x0[1] - x_d[1]);
+    f[F64_kappa_est] = 0.0;
+    if (fb_igm(p, x0, wm, qa, &leg) == FB_OK) f[F64_kappa_est] = fb_kappa(p, qa, x0);
+    if (mode == 0) mode = f[F64_kappa_est] >= 0.0 ? 1 : -1;
+    s->i32[I32_assembly_mode_est] = mode;
+}
+
 FmuStatus model_exit_initialization(FmuInstance *inst)
 {
     ModelState *s = inst->model;
@@ -285,6 +357,7 @@ FmuStatus model_exit_initialization(FmuInstance *inst)
         }
     }
     reset_controller(s);
+    initial_outputs(inst);
     s->initialized = 1;
     return FMU_OK;
 }
@@ -317,15 +390,16 @@ static void est_log(void *ctx, double t, const char *what, int old_mode, int new
             old_mode, new_mode, kappa);
 }
 
-/* A fault: zero torque, the code latched, logged once (PythonController._fault). */
+/* A fault: zero torque, the code latched, logged once (PythonController._fault); that doStep returns Warning,
+ * or OK when ctrl.warn_on_fault = false. */
 static FmuStatus fault(FmuInstance *inst, double t, int code, const char *msg)
 {
     ModelState *s = inst->model;
     FmuStatus ret = FMU_OK;
     if (s->status == CTRL_STATUS_OK) {
-        fmu_log(inst, FMU_WARNING, FMU_LOG_WARNING, "t = %.4f s: status %d (%s): %s; torque set to zero", t, code,
+        ret = s->b[BOOL_ctrl_warn_on_fault] ? FMU_WARNING : FMU_OK;
+        fmu_log(inst, ret, FMU_LOG_WARNING, "t = %.4f s: status %d (%s): %s; torque set to zero", t, code,
                 STATUS_TEXT[code], msg);
-        ret = FMU_WARNING;
     }
     s->status = code;
     s->f64[F64_tau1] = s->f64[F64_tau2] = 0.0;
@@ -334,21 +408,20 @@ static FmuStatus fault(FmuInstance *inst, double t, int code, const char *msg)
     return ret;
 }
 
-/* Status 6: zero torque, logged once, not latched (PythonController._wait). */
+/* Status 6: zero torque, logged once as an event, not latched (PythonController._wait); doStep returns OK:
+ * waiting for the first consistent measurement is normal operation. */
 static FmuStatus waiting(FmuInstance *inst, double t, const char *msg)
 {
     ModelState *s = inst->model;
-    FmuStatus ret = FMU_OK;
     if (!s->waiting_logged) {
-        fmu_log(inst, FMU_WARNING, FMU_LOG_WARNING, "t = %.4f s: status 6 (%s): %s; torque set to zero, retrying "
+        fmu_log(inst, FMU_OK, FMU_LOG_EVENTS, "t = %.4f s: status 6 (%s): %s; torque set to zero, retrying "
                 "each step", t, STATUS_TEXT[CTRL_STATUS_WAITING], msg);
         s->waiting_logged = 1;
-        ret = FMU_WARNING;
     }
     s->f64[F64_tau1] = s->f64[F64_tau2] = 0.0;
     s->i32[I32_status] = CTRL_STATUS_WAITING;
     s->b[BOOL_saturated] = s->b[BOOL_projecting] = 0;
-    return ret;
+    return FMU_OK;
 }
 
 static int check_inputs(const ModelState *s, char *msg, size_t size)
