@@ -78,6 +78,20 @@ def _range(v: Var) -> dict[str, str | None]:
     return {}
 
 
+def initial_dependencies(v: Var, vars_: list[Var]) -> list[Var]:
+    """The knowns an output's initial value depends on, as the table says: the inputs it names (``init_inputs``)
+    and, unless it is a constant start value (``init_from_parameters``), every parameter (as a group: they set the
+    initial state and the reference, and are never connected, so they cannot close a loop). An output with no
+    input there breaks what would otherwise be an algebraic loop at initialization."""
+    return [k for k in vars_ if (k.causality == "parameter" and v.init_from_parameters) or k.name in v.init_inputs]
+
+
+def _deps(v: Var, vars_: list[Var], index: dict[str, int] | None = None) -> str:
+    """The dependencies attribute: FMI 2 model-variable indices, FMI 3 value references, ascending."""
+    keys = sorted(index[k.name] if index else k.vr for k in initial_dependencies(v, vars_))
+    return " ".join(map(str, keys))
+
+
 def model_description_fmi2(spec: FmuSpec, pset: ParameterSet) -> str:
     vars_ = spec.variables(pset)
     de = spec.default_experiment
@@ -115,7 +129,7 @@ def model_description_fmi2(spec: FmuSpec, pset: ParameterSet) -> str:
     out += ["  <ModelStructure>", "    <Outputs>"]
     out += [f'      <Unknown index="{index[v.name]}" dependencies=""/>' for v in outputs]
     out += ["    </Outputs>", "    <InitialUnknowns>"]
-    out += [f'      <Unknown index="{index[v.name]}"/>' for v in outputs]
+    out += [f'      <Unknown index="{index[v.name]}" dependencies="{_deps(v, vars_, index)}"/>' for v in outputs]
     out += ["    </InitialUnknowns>", "  </ModelStructure>", "</fmiModelDescription>", ""]
     return "\n".join(out)
 
@@ -155,7 +169,7 @@ def model_description_fmi3(spec: FmuSpec, pset: ParameterSet) -> str:
     outputs = [v for v in vars_ if v.causality == "output"]
     out += ["  <ModelStructure>"]
     out += [f'    <Output valueReference="{v.vr}" dependencies=""/>' for v in outputs]
-    out += [f'    <InitialUnknown valueReference="{v.vr}"/>' for v in outputs]
+    out += [f'    <InitialUnknown valueReference="{v.vr}" dependencies="{_deps(v, vars_)}"/>' for v in outputs]
     out += ["  </ModelStructure>", "</fmiModelDescription>", ""]
     return "\n".join(out)
 

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import hashlib
 import uuid
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable
 
 from plant.params import MODEL_KEYS, ParameterSet, load
@@ -54,6 +54,11 @@ class Var:
     max: float | None = None
     min_exclusive: bool = False
     accept_nonfinite: bool = False  # NaN/Inf are set and left to the model (else an FMI error)
+    # outputs, at initialization (ModelStructure/InitialUnknowns, generate.py): the inputs whose values set in
+    # initialization mode the output's value after it depends on, and whether it depends on the parameters
+    # (False: a constant start value, e.g. a torque that is 0 until the first doStep)
+    init_inputs: tuple[str, ...] = ()
+    init_from_parameters: bool = True
     vr: int = -1  # assigned by FmuSpec
 
     @property
@@ -85,6 +90,11 @@ class FmuSpec:
         dup = {n for n in names if names.count(n) > 1}
         if dup:
             raise ValueError(f"{self.model_identifier}: duplicate variable names {sorted(dup)}")
+        inputs = {v.name for v in out if v.causality == "input"}
+        for v in out:
+            if v.init_inputs and v.causality != "output" or set(v.init_inputs) - inputs:
+                raise ValueError(f"{self.model_identifier}: {v.name}.init_inputs {v.init_inputs} must name inputs "
+                                 "of an output")
         return out
 
     def token(self, pset: ParameterSet | None = None) -> str:
@@ -316,7 +326,15 @@ def controller_variables(pset: ParameterSet) -> list[Var]:
             "measurement, 2 out-of-range measurement, 3 no consistent assembly, 4 estimator divergence, "
             "5 non-finite torque; 6 waiting for a measurement consistent with the reference start (not latched)"),
     ]
-    return v
+    # After exitInitializationMode (controller_model.c, initial_outputs): x_des, y_des are the reference at the
+    # start time (the *_ref inputs when ref.source = 1); the pose, kappa and assembly mode come from the
+    # measurement inputs and are compared with that reference; the rest is 0 until the first doStep.
+    ref = ("x_ref", "y_ref")
+    pose = ("q11_meas", "q21_meas", "x_meas", "y_meas", "x_ref", "y_ref")
+    deps = {"x_des": ref, "y_des": ref, "x_est": pose, "y_est": pose, "err": pose, "kappa_est": pose,
+            "assembly_mode_est": pose}
+    return [replace(x, init_inputs=deps[x.name]) if x.name in deps
+            else replace(x, init_from_parameters=False) if x.causality == "output" else x for x in v]
 
 
 CONTROLLER_DOC = """<h2>Model</h2>

@@ -207,7 +207,7 @@ def test_wrong_instantiation_token_is_refused_with_a_message(plant_unzipdirs, ve
 @pytest.mark.parametrize("version", [2, 3])
 def test_step_that_cannot_be_integrated_is_discarded_and_the_state_kept(plant_fmu, version):
     """A finite but absurd torque overflows the integration: Discard (FMI: the step could not be completed),
-    the state stays at the step's start, and the FMU says the simulation should stop."""
+    the state stays at the step's start, and the instance stays usable (the retry itself: test_fmu_conformance)."""
     inst = plant_fmu(version)
     inst.initialize({})
     inst.step(1e-3)
@@ -221,8 +221,8 @@ def test_step_that_cannot_be_integrated_is_discarded_and_the_state_kept(plant_fm
     if version == 2:
         from fmpy.fmi2 import fmi2Terminated, fmi2LastSuccessfulTime
 
-        assert inst.fmu.getBooleanStatus(fmi2Terminated) == 1
+        assert inst.fmu.getBooleanStatus(fmi2Terminated) == 0  # the FMU does not ask to stop
         assert inst.fmu.getRealStatus(fmi2LastSuccessfulTime) == pytest.approx(1e-3)
-    with pytest.raises(FMICallException):  # no further steps after a discarded one
-        inst.fmu.doStep(inst.t, 1e-3)
-    _logged(inst, "DoStep", "not allowed in state StepFailed")
+    inst.set(tau1=0.0, tau2=0.0)
+    inst.fmu.doStep(inst.t, 1e-3)  # still at t = 1 ms: a sane step goes on from there
+    assert inst.get(["x", "y"]) == pytest.approx(before[:2], abs=1e-6)

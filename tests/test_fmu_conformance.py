@@ -78,3 +78,78 @@ def test_the_plants_default_experiment_is_the_scenarios(plant_fmu2, plant_fmu3, 
     for path in (plant_fmu2, plant_fmu3, controller_fmu2, controller_fmu3):
         de = read_model_description(str(path)).defaultExperiment
         assert float(de.stopTime) == pytest.approx(SC.t_end) and float(de.stepSize) == SC.step, path
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_a_discarded_step_is_retried_with_a_smaller_step(plant_fmu, version):
+    """1e5 N m over 1 ms drives the plant into a singular KKT matrix (Discard); over 0.1 ms it integrates. After
+    the Discard the instance stays at t in step mode (FMI 3: terminateSimulation = false, lastSuccessfulTime = t),
+    so a master halving its step goes on without restoring a state."""
+    import ctypes
+    inst = plant_fmu(version, logging_on=True)
+    inst.initialize({})
+    inst.step(1e-3)
+    before = inst.get(["x", "y", "kappa"])
+    inst.set(tau1=1e5, tau2=-1e5)
+    f = inst.fmu
+    from fmpy.fmi1 import FMICallException
+    with pytest.raises(FMICallException) as e:
+        if version == 2:
+            f.fmi2DoStep(f.component, 1e-3, 1e-3, 1)
+        else:
+            from fmpy.fmi3 import fmi3Boolean, fmi3Float64
+            ev, term, early, last = fmi3Boolean(), fmi3Boolean(True), fmi3Boolean(), fmi3Float64()
+            f.fmi3DoStep(f.component, 1e-3, 1e-3, fmi3Boolean(True), ctypes.byref(ev), ctypes.byref(term),
+                         ctypes.byref(early), ctypes.byref(last))
+    assert e.value.status == 2  # Discard
+    if version == 3:
+        assert not term.value and last.value == pytest.approx(1e-3)
+    assert inst.get(["x", "y", "kappa"]) == before
+    assert _status(inst, 1e-3, 1e-4) == 0  # the retry, from the same t
+    after = inst.get(["x", "y"])
+    assert after != before[:2] and all(math.isfinite(v) for v in after)
+    inst.set(tau1=0.0, tau2=0.0)
+    assert _status(inst, 1.1e-3, 1e-3) == 0  # and the run goes on
+    assert not inst.errors()
+
+
+@pytest.mark.parametrize("which", ["plant_fmu2", "plant_fmu3", "controller_fmu2", "controller_fmu3"])
+def test_initial_unknowns_declare_the_dependencies_of_the_variable_table(request, which):
+    from build_scripts.generate import initial_dependencies
+    from build_scripts.variables import FMUS
+    md = read_model_description(str(request.getfixturevalue(which)))
+    table = FMUS[md.coSimulation.modelIdentifier].variables()
+    by_name = {v.name: v for v in table}
+    unknowns = {u.variable.name: u for u in md.initialUnknowns}
+    assert set(unknowns) == {v.name for v in table if v.causality == "output"}
+    for name, u in unknowns.items():
+        assert u.dependencies is not None, name  # declared, so no importer assumes full dependency
+        assert {d.name for d in u.dependencies} == {k.name for k in initial_dependencies(by_name[name], table)}, name
+        assert all(d.causality in ("input", "parameter") for d in u.dependencies)
+    ins = lambda n: {d.name for d in unknowns[n].dependencies if d.causality == "input"}  # noqa: E731
+    if "tau1" in unknowns:  # controller: torque depends on nothing at initialization (this breaks the loop)
+        assert ins("tau1") == ins("tau2") == set() and ins("x_des") == {"x_ref", "y_ref"}
+        assert {"q11_meas", "q21_meas", "x_meas", "y_meas"} <= ins("kappa_est")
+    else:  # plant: no output depends on the torque inputs at initialization
+        assert all(ins(n) == set() for n in unknowns)
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_controller_initial_outputs_depend_on_no_input_the_table_leaves_out(controller_fmu, version):
+    """Perturb each input before exitInitializationMode: only outputs that declare it may move."""
+    from build_scripts.variables import FMUS
+    table = {v.name: v for v in FMUS["FiveBarController"].variables()}
+    outputs = [n for n, v in table.items() if v.causality == "output"]
+    base_inputs = {"q11_meas": Q0[0], "q21_meas": Q0[1], "x_meas": START[0], "y_meas": START[1]}
+    inst = controller_fmu(version, name="base")
+    inst.initialize(base_inputs)
+    base = dict(zip(outputs, inst.get(outputs)))
+    moved_any = set()
+    for k, name in enumerate(v.name for v in table.values() if v.causality == "input"):
+        other = controller_fmu(version, name=f"p{k}")
+        other.initialize({**base_inputs, name: base_inputs.get(name, 0.0) + 1e-4})
+        moved = {o for o, val in zip(outputs, other.get(outputs)) if val != base[o]}
+        assert all(name in table[o].init_inputs for o in moved), (name, moved)
+        moved_any |= moved
+        other.free()
+    assert {"x_est", "y_est", "kappa_est"} <= moved_any  # the declared dependencies are real

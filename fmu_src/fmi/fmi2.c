@@ -126,7 +126,7 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component c)
 
 fmi2Status fmi2Terminate(fmi2Component c)
 {
-    BEGIN("fmi2Terminate", FMU_STATE_STEP | FMU_STATE_STEP_FAILED);
+    BEGIN("fmi2Terminate", FMU_STATE_STEP);
     inst->state = FMU_STATE_TERMINATED;
     END(FMU_OK);
 }
@@ -416,7 +416,7 @@ fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boo
 {
     STATUS_BEGIN("fmi2GetBooleanStatus");
     if (s == fmi2Terminated && (inst->state & GETTABLE)) {
-        *value = inst->terminated_by_model ? fmi2True : fmi2False;
+        *value = fmi2False; /* the FMU never asks to end the simulation: a Discard may be retried */
         return fmi2OK;
     }
     return fmi2Discard;

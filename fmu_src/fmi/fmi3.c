@@ -137,7 +137,7 @@ fmi3Status fmi3ExitInitializationMode(fmi3Instance instance)
 
 fmi3Status fmi3Terminate(fmi3Instance instance)
 {
-    BEGIN("fmi3Terminate", FMU_STATE_STEP | FMU_STATE_STEP_FAILED);
+    BEGIN("fmi3Terminate", FMU_STATE_STEP);
     inst->state = FMU_STATE_TERMINATED;
     END(FMU_OK);
 }
@@ -604,7 +604,7 @@ fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 currentCommunicationPoi
     status_ = fmu_do_step(inst, currentCommunicationPoint, communicationStepSize);
     *eventHandlingNeeded = fmi3False;
     *earlyReturn = fmi3False;
-    *terminateSimulation = status_ == FMU_DISCARD ? fmi3True : fmi3False;
+    *terminateSimulation = fmi3False; /* after a Discard the instance stays at t: the importer may retry */
     *lastSuccessfulTime = inst->last_successful_time;
     END(status_);
 }

@@ -116,7 +116,6 @@ void fmu_instance_reset(FmuInstance *inst)
     inst->stop_time = 0.0;
     inst->stop_time_defined = 0;
     inst->last_successful_time = 0.0;
-    inst->terminated_by_model = 0;
     memset(inst->model, 0, model_state_size());
     model_defaults(inst);
 }
@@ -190,7 +189,6 @@ const char *fmu_state_name(FmuMachineState s)
     case FMU_STATE_INSTANTIATED: return "Instantiated";
     case FMU_STATE_INIT: return "InitializationMode";
     case FMU_STATE_STEP: return "StepMode";
-    case FMU_STATE_STEP_FAILED: return "StepFailed (after a discarded doStep)";
     case FMU_STATE_TERMINATED: return "Terminated";
     case FMU_STATE_ERROR: return "Error";
     case FMU_STATE_FATAL: return "Fatal";
@@ -419,9 +417,9 @@ FmuStatus fmu_do_step(FmuInstance *inst, double t, double h)
         inst->time = t + h;
         inst->last_successful_time = inst->time;
     } else if (st == FMU_DISCARD) {
+        /* the model kept its state at t: the instance stays in step mode at t, so the master may retry the step
+         * (e.g. smaller, canHandleVariableCommunicationStepSize) or restore an earlier FMU state */
         inst->last_successful_time = t;
-        inst->terminated_by_model = 1;
-        inst->state = FMU_STATE_STEP_FAILED;
     }
     return st;
 }
@@ -434,7 +432,6 @@ typedef struct {
     uint32_t model_size;
     int32_t machine_state;
     int32_t stop_time_defined;
-    int32_t terminated_by_model;
     uint32_t checksum; /* FNV-1a of the model bytes (set when serialized) */
     double time, start_time, stop_time, last_successful_time;
 } FmuStateHeader;
@@ -476,7 +473,6 @@ static void fill_header(const FmuInstance *inst, FmuStateHeader *h)
     h->model_size = (uint32_t)model_state_size();
     h->machine_state = (int32_t)inst->state;
     h->stop_time_defined = inst->stop_time_defined;
-    h->terminated_by_model = inst->terminated_by_model;
     h->time = inst->time;
     h->start_time = inst->start_time;
     h->stop_time = inst->stop_time;
@@ -524,7 +520,6 @@ FmuStatus fmu_set_state(FmuInstance *inst, const FmuSavedState *s)
     }
     inst->state = (FmuMachineState)s->h.machine_state;
     inst->stop_time_defined = s->h.stop_time_defined;
-    inst->terminated_by_model = s->h.terminated_by_model;
     inst->time = s->h.time;
     inst->start_time = s->h.start_time;
     inst->stop_time = s->h.stop_time;

@@ -14,16 +14,16 @@
 typedef enum {
     FMU_STATE_INSTANTIATED = 1u << 0,
     FMU_STATE_INIT = 1u << 1,        /* initialization mode */
-    FMU_STATE_STEP = 1u << 2,        /* step mode (FMI 2: slaveInitialized, step complete) */
-    FMU_STATE_STEP_FAILED = 1u << 3, /* a doStep returned Discard */
-    FMU_STATE_TERMINATED = 1u << 4,
-    FMU_STATE_ERROR = 1u << 5,
-    FMU_STATE_FATAL = 1u << 6
+    FMU_STATE_STEP = 1u << 2,        /* step mode (FMI 2: slaveInitialized, step complete); a discarded doStep
+                                      * leaves the instance here, at the step's start, so a master can retry */
+    FMU_STATE_TERMINATED = 1u << 3,
+    FMU_STATE_ERROR = 1u << 4,
+    FMU_STATE_FATAL = 1u << 5
 } FmuMachineState;
 
-#define FMU_STATES_ALL 0x7fu
+#define FMU_STATES_ALL 0x3fu
 #define FMU_STATES_NOT_FATAL (FMU_STATES_ALL & ~(unsigned)FMU_STATE_FATAL)
-#define FMU_STATES_GET (FMU_STATE_INIT | FMU_STATE_STEP | FMU_STATE_STEP_FAILED | FMU_STATE_TERMINATED | FMU_STATE_ERROR)
+#define FMU_STATES_GET (FMU_STATE_INIT | FMU_STATE_STEP | FMU_STATE_TERMINATED | FMU_STATE_ERROR)
 
 /* Log categories (the names declared in the model description). */
 typedef enum {
@@ -57,7 +57,6 @@ struct FmuInstance {
     double start_time, stop_time;
     int stop_time_defined;
     double last_successful_time;
-    int terminated_by_model;
     /* logging */
     int logging_on;
     unsigned log_categories;

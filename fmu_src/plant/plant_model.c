@@ -299,7 +299,8 @@ FmuStatus model_do_step(FmuInstance *inst, double t, double h)
     st = fb_integrate(&s->p, q, dq, tau, h, h_max);
     if (st != FB_OK) {
         /* the state stays at t: the master may retry with a smaller step or stop */
-        fmu_log(inst, FMU_DISCARD, FMU_LOG_DISCARD, "integration from t = %g over %g s failed (%s); state kept at t",
+        fmu_log(inst, FMU_DISCARD, FMU_LOG_DISCARD,
+                "integration from t = %g over %g s failed (%s); state kept at t, retry with a smaller step",
                 t, h, st == FB_ERR_SINGULAR ? "singular KKT matrix" : "non-finite state");
         return FMU_DISCARD;
     }
