@@ -212,8 +212,13 @@ def pytest_report_header(config):
     from build_scripts.build import MINGW_CC, mingw_available
 
     if mingw_available():
-        return f"FMU Windows binaries: built with {MINGW_CC}"
-    return f"FMU Windows binaries: not built ({MINGW_CC} not on PATH); tests/test_fmu_windows.py is skipped"
+        lines = [f"FMU Windows binaries: built with {MINGW_CC}"]
+    else:
+        lines = [f"FMU Windows binaries: not built ({MINGW_CC} not on PATH); tests/test_fmu_windows.py is skipped"]
+    for name in FOREIGN_TOOLS:
+        path = foreign_tool_path(name)
+        lines.append(f"foreign tool {name}: {path}" + ("" if path.is_file() else " MISSING: its tests are skipped"))
+    return lines
 
 
 # ---------------------------------------------------------------------------------------------- controller FMU fixtures
@@ -322,3 +327,42 @@ def replay_fmu(inst: ControllerInstance, params: dict[str, object], t: np.ndarra
 def replay_fmu_fn():
     """``replay_fmu(inst, params, t, inputs, H) -> outputs by name`` (see replay_fmu)."""
     return replay_fmu
+
+
+# ---------------------------------------------------------------------------------------------- foreign tools
+# (owner: foreign-tool conformance, issue 12) FMUChecker, fmusim and OMSimulator, built from their public sources
+# (../shared/tools/README.md). Each path: its own environment variable, else $FIVEBAR_TOOLS_BIN/<binary>, else
+# <repo>/../shared/tools/bin/<binary>. A missing tool skips its tests with the path and the variables to set
+# (.ci/run sets FIVEBAR_TOOLS_BIN, so CI never skips them).
+
+FOREIGN_TOOLS = {  # name -> (environment variable, binary)
+    "fmuCheck": ("FIVEBAR_FMUCHECK", "fmuCheck.linux64"),
+    "fmusim": ("FIVEBAR_FMUSIM", "fmusim"),
+    "OMSimulator": ("FIVEBAR_OMSIMULATOR", "OMSimulator"),
+}
+
+
+def foreign_tool_path(name: str) -> Path:
+    """Where the tool is looked for (it may not exist)."""
+    import os
+    env, binary = FOREIGN_TOOLS[name]
+    if os.environ.get(env):
+        return Path(os.environ[env])
+    root = Path(__file__).resolve().parent.parent
+    return Path(os.environ.get("FIVEBAR_TOOLS_BIN") or root.parent / "shared" / "tools" / "bin") / binary
+
+
+def foreign_tool(name: str) -> Path:
+    """The tool's path, or skip the calling test saying where it was looked for."""
+    import os
+    path = foreign_tool_path(name)
+    if not (path.is_file() and os.access(path, os.X_OK)):
+        env = FOREIGN_TOOLS[name][0]
+        pytest.skip(f"{name} not found at {path} (set {env} or FIVEBAR_TOOLS_BIN; .ci/run does)")
+    return path
+
+
+@pytest.fixture(scope="session")
+def foreign_tool_fn():
+    """``foreign_tool(name) -> Path`` for name in fmuCheck, fmusim, OMSimulator (skips when absent)."""
+    return foreign_tool
