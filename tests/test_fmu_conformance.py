@@ -153,3 +153,25 @@ def test_controller_initial_outputs_depend_on_no_input_the_table_leaves_out(cont
         moved_any |= moved
         other.free()
     assert {"x_est", "y_est", "kappa_est"} <= moved_any  # the declared dependencies are real
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_initial_unknowns_are_computed_in_initialization_mode_from_what_is_set(controller_fmu, version):
+    """An importer reads the initial unknowns in initialization mode, sets the other FMU's inputs, and reads
+    again: the controller's outputs follow the inputs set so far, and equal the values after exit."""
+    outs = ["x_des", "y_des", "x_est", "y_est", "kappa_est", "assembly_mode_est", "tau1", "status"]
+    inst = controller_fmu(version, logging_on=True)
+    f = inst.fmu
+    if version == 2:
+        f.setupExperiment(startTime=0.0)
+        f.enterInitializationMode()
+    else:
+        f.enterInitializationMode(startTime=0.0)
+    unmeasured = inst.get(outs)
+    assert unmeasured[:4] == pytest.approx([*START, *START], abs=1e-12)  # no measurement: the reference pose
+    inst.set_values({"q11_meas": Q0[0] + 1e-3, "q21_meas": Q0[1]})  # a consistent, slightly offset measurement
+    measured = inst.get(outs)
+    assert measured[:2] == unmeasured[:2] and measured[2:4] != unmeasured[2:4]
+    f.exitInitializationMode()
+    assert inst.get(outs) == measured
+    assert sum("ref.file:" in m for _, _, m in inst.messages) == 1  # the table is read once

@@ -145,22 +145,33 @@ FmuStatus model_set_string(FmuInstance *inst, const FmuVariable *v, const char *
     return FMU_OK;
 }
 
+static FmuStatus prepare(FmuInstance *inst);
+
+/* In initialization mode an output (an initial unknown) is computed from what has been set so far. */
+static FmuStatus ensure_outputs(FmuInstance *inst, const FmuVariable *v)
+{
+    return v->causality == FMU_OUTPUT && inst->state == FMU_STATE_INIT ? prepare(inst) : FMU_OK;
+}
+
 FmuStatus model_get_float64(FmuInstance *inst, const FmuVariable *v, double *value)
 {
+    const FmuStatus st = ensure_outputs(inst, v);
     *value = inst->model->f64[v->index];
-    return FMU_OK;
+    return st;
 }
 
 FmuStatus model_get_int32(FmuInstance *inst, const FmuVariable *v, int32_t *value)
 {
+    const FmuStatus st = ensure_outputs(inst, v);
     *value = inst->model->i32[v->index];
-    return FMU_OK;
+    return st;
 }
 
 FmuStatus model_get_boolean(FmuInstance *inst, const FmuVariable *v, int *value)
 {
+    const FmuStatus st = ensure_outputs(inst, v);
     *value = inst->model->b[v->index];
-    return FMU_OK;
+    return st;
 }
 
 FmuStatus model_get_string(FmuInstance *inst, const FmuVariable *v, const char **value)
@@ -271,6 +282,7 @@ static void reset_controller(ModelState *s)
 FmuStatus model_enter_initialization(FmuInstance *inst)
 {
     inst->model->initialized = 0;
+    model_free_data(inst); /* each initialization reads ref.file once, at its first need (prepare) */
     return FMU_OK;
 }
 
@@ -339,9 +351,13 @@ static void initial_outputs(FmuInstance *inst)
     s->i32[I32_assembly_mode_est] = mode;
 }
 
-FmuStatus model_exit_initialization(FmuInstance *inst)
+/* Parameters checked, table read (once per initialization, again only when ref.file changed), controller reset, outputs
+ * as after initialization: at exitInitializationMode, and for an output read in initialization mode (the
+ * initial unknowns, from the parameters and inputs set so far). */
+static FmuStatus prepare(FmuInstance *inst)
 {
     ModelState *s = inst->model;
+    const CtrlTable *tb;
     FmuStatus st;
     s->initialized = 0;
     assemble_params(s, &s->p);
@@ -350,7 +366,8 @@ FmuStatus model_exit_initialization(FmuInstance *inst)
     s->ref_path[0] = '\0';
     if (s->i32[I32_ref_source] == 0) {
         st = resolve_ref_path(inst, s->ref_path);
-        if (st == FMU_OK) st = load_table(inst, s->ref_path);
+        tb = table_of(inst);
+        if (st == FMU_OK && !(tb && strcmp(tb->path, s->ref_path) == 0)) st = load_table(inst, s->ref_path);
         if (st != FMU_OK) {
             s->ref_path[0] = '\0';
             return st;
@@ -358,8 +375,14 @@ FmuStatus model_exit_initialization(FmuInstance *inst)
     }
     reset_controller(s);
     initial_outputs(inst);
-    s->initialized = 1;
     return FMU_OK;
+}
+
+FmuStatus model_exit_initialization(FmuInstance *inst)
+{
+    const FmuStatus st = prepare(inst);
+    if (st == FMU_OK) inst->model->initialized = 1;
+    return st;
 }
 
 FmuStatus model_state_restored(FmuInstance *inst)
