@@ -17,7 +17,8 @@
  * Outputs after exitInitializationMode (before the first doStep): x_des, y_des the reference at the start
  * time; x_est, y_est the pose of the current measurement when it is consistent with the reference start (else
  * the reference pose), kappa_est there, assembly_mode_est from init.assembly_mode or the same decision as the
- * first step; err their distance; zero torque, velocities and criterion; status 0.
+ * first step; err their distance; zero torque, velocities and criterion; status 0. The same values are the
+ * initial unknowns read in initialization mode, from the parameters and inputs set so far.
  *
  * Initialization decisions (as the Python reference): working modes init.working_mode1/2, or (either 0) the
  * pair whose IGM of the reference pose is nearest the encoders; assembly mode init.assembly_mode, or (0) the
