@@ -143,15 +143,18 @@ def test_fmpy_simulate_ssp_runs_it_unchanged_and_agrees_with_our_jacobi_master(s
     assert np.count_nonzero(np.diff(np.sign(kappa))) == 2  # fmpy's own run crosses twice
 
 
-def test_libcosim_runs_it_unchanged_and_agrees_with_our_jacobi_master(ssp_file, jacobi_run):
+def test_libcosim_runs_it_unchanged_and_agrees_with_our_jacobi_master(ssp_file, jacobi_run, capfd):
     from libcosimpy.CosimEnums import CosimVariableType
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
     from libcosimpy.CosimObserver import CosimObserver
-    log_output_level(CosimLogLevel.ERROR)  # it warns, as SSP allows, about the other component's parameters
+    log_output_level(CosimLogLevel.WARNING)
     with tempfile.TemporaryDirectory() as d:
         zipfile.ZipFile(ssp_file).extractall(d)
         ex = CosimExecution.from_ssp_file(ssp_path=d)  # step size from the SSD's default experiment
+        out, err = capfd.readouterr()  # each set names only its component's parameters: nothing to warn about
+        assert "[warning]" not in out + err and "[error]" not in out + err, out + err
+        log_output_level(CosimLogLevel.ERROR)
         idx = {i.name.decode(): i.index for i in ex.slave_infos()}
         vrs = {v.name.decode(): v.reference for v in ex.slave_variables(idx[system.PLANT])}
         obs = CosimObserver.create_time_series()
