@@ -234,3 +234,17 @@ def test_a_missing_tool_skips_with_its_path_and_the_variable_to_set(monkeypatch,
     monkeypatch.setenv("FIVEBAR_FMUSIM", str(tmp_path / "nowhere" / "fmusim"))
     with pytest.raises(pytest.skip.Exception, match=r"fmusim not found at .*nowhere/fmusim \(set FIVEBAR_FMUSIM"):
         foreign_tool("fmusim")
+
+
+@pytest.mark.parametrize("key", ["FiveBarPlant", "FiveBarController", "fmi3/FiveBarPlant", "fmi3/FiveBarController"])
+def test_omsimulator_runs_each_fmu_alone_to_the_end(key, fmu_build, foreign_tool_fn, tmp_path):
+    """Alone, the controller has no measurement: it waits (status 6) the whole run, which does not stop
+    OMSimulator (it used to: the waiting doStep returned Warning, "fmi2_doStep failed")."""
+    exe = foreign_tool_fn("OMSimulator")
+    fmu = fmu_build.fmus[key]
+    _omsimulator(exe, fmu, tmp_path / "alone.csv", T_END)
+    got = _read_csv(tmp_path / "alone.csv")
+    assert got["time"][-1] == pytest.approx(T_END)
+    status = [v for k, v in got.items() if k.split(".")[-1] == "status"]
+    if "Controller" in key:
+        assert len(status) == 1 and (status[0][1:] == 6).all()
