@@ -8,6 +8,8 @@ from typing import Callable
 
 import numpy as np
 
+from controller.gateway.ring import Ring
+
 
 class LockStepClock:
     """Simulated time: ``wait_until(t)`` sets the time and lets the simulated world advance to it."""
@@ -36,24 +38,33 @@ class LockStepClock:
 
 
 class RealTimeClock:
-    """Wall time from ``time.perf_counter``: sleep until ``spin`` seconds before a deadline, then busy-wait.
+    """Wall time from ``time.perf_counter``: absolute deadlines t0 + t + slip; sleep until ``spin`` seconds before
+    one, then busy-wait the rest (the sleep's wake-up jitter is absorbed by the spin).
 
-    A cycle that starts more than one period after its deadline is an overrun; the schedule then slips by the
+    A cycle that starts more than one period after its deadline is late; the schedule then slips by the
     lateness (the missed deadlines are skipped, never caught up with a burst of back-to-back cycles, which
     would put a burst of SYNCs on the bus). Cycle times stay k H: the cycle count, not the wall clock.
+    Lateness is kept in a fixed-size ring (``capacity`` cycles) for the statistics of the cyclic phase only;
+    start-up cycles (``cyclic`` False: SDO configuration, enable sequence) are counted apart.
     """
 
     realtime = True
 
-    def __init__(self, period: float, spin: float = 0.0003, advance: Callable[[float], None] | None = None) -> None:
+    def __init__(self, period: float, spin: float = 0.0003, advance: Callable[[float], None] | None = None,
+                 capacity: int = 1 << 16) -> None:
         self.period = period
         self.spin = spin
         self.advance = advance
         self.t0 = time.perf_counter()
         self.t = 0.0
-        self.slip = 0.0  # s the schedule has slipped through overruns
-        self.lateness: list[float] = []
-        self.overruns = 0
+        self.slip = 0.0  # s the schedule has slipped through late cycles
+        self.lateness = Ring(capacity)  # cyclic phase
+        self.last_late = 0.0
+        self.late = 0  # cyclic cycles that started more than one period late
+        self.cyclic = True  # the gateway clears it for its start-up phase
+        self.startup_cycles = 0
+        self.startup_late = 0
+        self.startup_max = 0.0
 
     def now(self) -> float:
         return time.perf_counter() - self.t0
@@ -67,21 +78,37 @@ class RealTimeClock:
         remaining = target - self.now()
         if remaining > self.spin:
             time.sleep(remaining - self.spin)
-        while self.now() < target:
-            pass
-        late = self.now() - target
-        self.lateness.append(late)
+        now = self.now()
+        while now < target:
+            now = self.now()
+        late = now - target
+        self.last_late = late
+        if self.cyclic:
+            self.lateness.append(late)
+        else:
+            self.startup_cycles += 1
+            self.startup_max = max(self.startup_max, late)
         if late > self.period:
-            self.overruns += 1
+            if self.cyclic:
+                self.late += 1
+            else:
+                self.startup_late += 1
             self.slip += late
         self.t = t
         if self.advance is not None:
             self.advance(t)
 
+    @property
+    def overruns(self) -> int:
+        return self.late
+
     def stats(self) -> dict[str, float]:
-        lat = np.asarray(self.lateness) if self.lateness else np.zeros(1)
-        return {"clock": "realtime", "overruns": self.overruns, "cycles": len(self.lateness),
-                "overrun_rate": self.overruns / max(1, len(self.lateness)),
+        lat = self.lateness.column() if len(self.lateness) else np.zeros(1)
+        n = self.lateness.count
+        return {"clock": "realtime", "overruns": self.late, "cycles": n,
+                "overrun_rate": self.late / max(1, n),
                 "lateness_p50_us": float(np.percentile(lat, 50) * 1e6),
                 "lateness_p99_us": float(np.percentile(lat, 99) * 1e6),
-                "lateness_max_us": float(lat.max() * 1e6)}
+                "lateness_max_us": float(max(self.lateness.max[0], 0.0) * 1e6) if n else 0.0,
+                "startup_cycles": self.startup_cycles, "startup_late": self.startup_late,
+                "startup_lateness_max_us": self.startup_max * 1e6}

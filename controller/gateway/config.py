@@ -8,6 +8,7 @@ drive sees the motor side: ``motor = sign * gear_ratio * (joint - offset)`` for 
 
 from __future__ import annotations
 
+import difflib
 import math
 import tomllib
 from dataclasses import dataclass, field, replace
@@ -72,6 +73,23 @@ class Safety:
     frozen_cycles: int = 20  # position bit-identical this many cycles while velocity says it moves: fault
     max_joint_speed: float = 40.0  # rad/s: a position step implying more is implausible
     startup_timeout: float = 0.5  # s (simulated or real) to reach Operation Enabled / closed loop
+    # The drives' own watchdog: a CiA 402 drive's SYNC/RPDO timeout, an ODrive's axis.config.watchdog_timeout.
+    # Past it without a frame from the gateway the drive switches its torque off by itself; the simulated
+    # drives use this value.
+    drive_watchdog: float = 0.01  # s
+    # Real-time lateness budget (cyclic phase only): a cycle that starts more than one period late is late; the
+    # drive held the last torque meanwhile, and so does the gateway in that cycle (counted, logged). A cycle
+    # later than max_late, or more than max_consecutive_late late cycles in a row, is an overrun fault.
+    # Defaults (None) derive from drive_watchdog: half of it, so the gap the drive sees stays within its watchdog.
+    max_late: float | None = None  # s; default drive_watchdog / 2
+    max_consecutive_late: int | None = None  # default floor(drive_watchdog / (2 period)), at least 1
+
+    def late_budget(self, period: float) -> tuple[float, int]:
+        """(max_late [s], max_consecutive_late) at this period, the defaults derived from drive_watchdog."""
+        ml = self.max_late if self.max_late is not None else self.drive_watchdog / 2
+        mc = (self.max_consecutive_late if self.max_consecutive_late is not None
+              else max(1, math.floor(self.drive_watchdog / (2 * period) + 1e-9)))
+        return ml, mc
 
 
 @dataclass(frozen=True)
@@ -86,6 +104,9 @@ class GatewayConfig:
     clock: str = "lockstep"  # "lockstep" (simulation) or "realtime" (hardware)
     spin: float = 0.0003  # realtime: busy-wait this long before each deadline, sleep before that
     feedback_window: float = 0.0005  # realtime: wait at most this long after the cycle start for the feedback
+    rt_priority: int = 50  # realtime: SCHED_FIFO priority asked for (0: do not ask)
+    cpu: int | None = -1  # realtime: pin the gateway to this CPU (-1: the last one allowed; None: do not pin)
+    lock_memory: bool = True  # realtime: mlockall (no page faults in the cycle)
     eds: Path = DEFAULT_EDS
     sync_id: int = 0x80
     safety: Safety = field(default_factory=Safety)
@@ -111,11 +132,32 @@ def _num(where: str, key: str, v: Any, *, positive: bool = False, integer: bool 
     return int(v) if integer else float(v)
 
 
+# The keys each table accepts (one list, checked for every table: a misspelt key is an error, never a silently
+# used default).
+TABLES: dict[str, tuple[str, ...]] = {
+    "bus": ("interface", "channel", "bitrate"),
+    "loop": ("period", "duration", "clock", "spin", "feedback_window", "rt_priority", "cpu", "lock_memory"),
+    "protocol": ("name", "eds"),
+    "safety": tuple(Safety.__dataclass_fields__),
+    "controller": ("backend", "fmu", "params"),
+    "plant": ("backend", "fmu", "params"),
+    "record": ("frame_log", "cycle_log"),
+    "axis": tuple(f for f in Axis.__dataclass_fields__),
+}
+
+
+def check_keys(where: str, table: str, raw: dict[str, Any], valid: tuple[str, ...] | list[str]) -> None:
+    """An unknown key is an error naming it and the closest valid key (difflib)."""
+    for key in raw:
+        if key not in valid:
+            close = difflib.get_close_matches(key, valid, n=1, cutoff=0.0)
+            prefix = f"{table}." if table else ""
+            hint = f" (did you mean {prefix}{close[0]}?)" if close else ""
+            raise ConfigError(f"{where}: unknown key {prefix}{key}{hint}; valid keys: {', '.join(valid)}")
+
+
 def _axis(where: str, raw: dict[str, Any], protocol: str) -> Axis:
-    known = set(Axis.__dataclass_fields__)
-    unknown = set(raw) - known
-    if unknown:
-        raise ConfigError(f"{where}: unknown key {', '.join(sorted(unknown))}")
+    check_keys(where, "", raw, TABLES["axis"])
     if "name" not in raw or "node_id" not in raw:
         raise ConfigError(f"{where}: needs name and node_id")
     vals: dict[str, Any] = {"name": str(raw["name"])}
@@ -149,6 +191,15 @@ def _axis(where: str, raw: dict[str, Any], protocol: str) -> Axis:
 def from_dict(raw: dict[str, Any], path: Path | None = None) -> GatewayConfig:
     """Build and validate a configuration from the parsed TOML tables."""
     where = str(path) if path else "gateway config"
+    check_keys(where, "", raw, tuple(TABLES))
+    for table, valid in TABLES.items():
+        if table != "axis":
+            t = raw.get(table, {})
+            if not isinstance(t, dict):
+                raise ConfigError(f"{where}: {table} must be a table ([{table}]), not {t!r}")
+            check_keys(where, table, t, valid)
+    if not isinstance(raw.get("axis", []), list):
+        raise ConfigError(f"{where}: axis must be an array of tables ([[axis]])")
     proto = raw.get("protocol", {}).get("name")
     if proto not in PROTOCOLS:
         raise ConfigError(f"{where}: protocol.name = {proto!r} must be one of {', '.join(PROTOCOLS)}")
@@ -170,6 +221,18 @@ def from_dict(raw: dict[str, Any], path: Path | None = None) -> GatewayConfig:
     for key in ("period", "duration", "spin", "feedback_window"):
         if key in loop:
             kw[key] = _num(where, f"loop.{key}", loop[key], positive=key not in ("spin", "feedback_window"))
+    if "rt_priority" in loop:
+        kw["rt_priority"] = _num(where, "loop.rt_priority", loop["rt_priority"], integer=True)
+        if not 0 <= kw["rt_priority"] <= 99:
+            raise ConfigError(f"{where}: loop.rt_priority = {kw['rt_priority']} must be in 0..99 (0: do not ask)")
+    if "cpu" in loop:
+        kw["cpu"] = _num(where, "loop.cpu", loop["cpu"], integer=True)
+        if kw["cpu"] < -1:
+            raise ConfigError(f"{where}: loop.cpu = {kw['cpu']} must be a CPU number or -1 (the last one)")
+    if "lock_memory" in loop:
+        if not isinstance(loop["lock_memory"], bool):
+            raise ConfigError(f"{where}: loop.lock_memory = {loop['lock_memory']!r} must be true or false")
+        kw["lock_memory"] = loop["lock_memory"]
     if "clock" in loop:
         if loop["clock"] not in ("lockstep", "realtime"):
             raise ConfigError(f"{where}: loop.clock = {loop['clock']!r} must be lockstep or realtime")
@@ -183,10 +246,8 @@ def from_dict(raw: dict[str, Any], path: Path | None = None) -> GatewayConfig:
             raise ConfigError(f"{where}: protocol.eds = {p['eds']} not found")
         kw["eds"] = eds
     s = raw.get("safety", {})
-    unknown = set(s) - set(Safety.__dataclass_fields__)
-    if unknown:
-        raise ConfigError(f"{where}: unknown key safety.{', safety.'.join(sorted(unknown))}")
-    sv = {k: _num(where, f"safety.{k}", v, positive=True, integer=k.endswith("_cycles")) for k, v in s.items()}
+    sv = {k: _num(where, f"safety.{k}", v, positive=True, integer=k.endswith("_cycles") or k.endswith("_late")
+                  and k.startswith("max_consecutive")) for k, v in s.items()}
     kw["safety"] = Safety(**sv)
     kw["controller"] = dict(raw.get("controller", {}))
     kw["plant"] = dict(raw.get("plant", {}))

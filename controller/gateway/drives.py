@@ -18,6 +18,7 @@ from __future__ import annotations
 import logging
 import math
 import struct
+import time
 from abc import ABC, abstractmethod
 
 import can
@@ -118,6 +119,7 @@ class Cia402Master(DriveProtocol):
             node = canopen.RemoteNode(ax.node_id, canopen.import_od(str(cfg.eds), ax.node_id))
             self.network.add_node(node)
             self.nodes.append(node)
+            node.sdo.read_response = self._pumped_read_response(node.sdo)
             nid = ax.node_id
             self.network.subscribe(0x180 + nid, self._on_tpdo1(i))
             self.network.subscribe(0x280 + nid, self._on_tpdo2(i))
@@ -141,6 +143,23 @@ class Cia402Master(DriveProtocol):
         self.got2 = [False, False]
         self.tq_actual = [0, 0]
         self._stopped_sent = False
+
+    def _pumped_read_response(self, sdo):
+        """canopen's SDO client waits on a queue that a notifier thread would fill; here the waiting thread
+        reads the bus itself and dispatches every frame until the reply is there: one thread owns the bus."""
+        inner = sdo.read_response
+
+        def read_response():
+            end = time.perf_counter() + sdo.RESPONSE_TIMEOUT
+            while sdo.responses.empty():
+                remaining = end - time.perf_counter()
+                if remaining <= 0:
+                    raise canopen.SdoCommunicationError("No SDO response received")
+                msg = self.bus.recv(remaining)
+                if msg is not None:
+                    self.dispatch(msg)
+            return inner()
+        return read_response
 
     # -- receive ------------------------------------------------------------------------------------------
     def dispatch(self, msg: can.Message) -> None:

@@ -15,12 +15,15 @@ project's Gauss-Seidel co-simulation (design section 7).
 
 from __future__ import annotations
 
+import collections
+import contextlib
 import logging
 import math
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import can
 import numpy as np
@@ -31,8 +34,10 @@ from controller.gateway.bus import GatewayBus, open_bus
 from controller.gateway.clock import LockStepClock, RealTimeClock
 from controller.gateway.config import GatewayConfig
 from controller.gateway.drives import DriveProtocol, StartupError, make_protocol
+from controller.gateway import rt
 from controller.gateway.recorder import Recorder
-from controller.gateway.sim_drives import Injection, SimWorld
+from controller.gateway.ring import Ring
+from controller.gateway.sim_drives import SIM_FAULTS, Injection, SimWorld
 from controller.gateway.supervisor import Fault, Supervisor
 
 log = logging.getLogger(__name__)
@@ -57,6 +62,10 @@ class RunSummary:
     final_error_mm: float | None = None
     wall_time_s: float = 0.0
     cycle_cost_us: float | None = None  # median wall time of a cycle: gateway + controller + simulated world
+    metrics: dict | None = None  # controller.metrics.evaluate of the plant's truth (simulated drives only)
+    late: dict[str, Any] = field(default_factory=dict)  # real time: late cycles held, budget, longest run
+    realtime: dict[str, str] = field(default_factory=dict)  # what the OS granted (SCHED_FIFO, affinity, mlockall)
+    drives: str = ""  # "in process (lock-step)", "out of process over udp_loopback ...", "real"
     frame_log: str | None = None
     cycle_log: str | None = None
     extra: dict[str, Any] = field(default_factory=dict)
@@ -94,7 +103,8 @@ class Gateway:
 
     def __init__(self, cfg: GatewayConfig, controller: backends.ControllerAdapter, *, world: SimWorld | None = None,
                  injections: Sequence[Injection] = (), out_dir: Path | None = None,
-                 inner_bus: can.BusABC | None = None, keep_in_memory: bool = True) -> None:
+                 inner_bus: can.BusABC | None = None, keep_in_memory: bool = True,
+                 stats_capacity: int = 1 << 16, late_log: int = 256) -> None:
         self.cfg = cfg
         self.world = world
         self.injections = list(injections)
@@ -105,7 +115,7 @@ class Gateway:
                 raise ValueError("a lock-step clock needs simulated drives (--sim)")
             self.clock: LockStepClock | RealTimeClock = LockStepClock(H, advance)
         else:
-            self.clock = RealTimeClock(H, cfg.spin, advance)
+            self.clock = RealTimeClock(H, cfg.spin, advance, capacity=stats_capacity)
         inner = inner_bus or open_bus(cfg.interface, cfg.channel, cfg.bitrate)
         self.bus = GatewayBus(inner, self.clock.now if cfg.clock == "lockstep" else None)
         if world is not None:  # simulated drives answer inside each send (one thread, in order)
@@ -128,7 +138,18 @@ class Gateway:
         self._was_faulted = False
         self._pumping = False
         self._stopped = False
-        self.cost: list[float] = []
+        # per cycle: wall total, controller, plant, simulated drives, waiting for feedback [s]; a fixed-size ring
+        self.cost = Ring(stats_capacity, 5)
+        self._wait = 0.0
+        # the lateness policy (real time, cyclic phase): held late cycles, the current and longest run of them
+        self.max_late, self.max_consecutive_late = cfg.safety.late_budget(H)
+        self.late_held = 0
+        self.late_run = 0
+        self.late_run_max = 0
+        self.late_log: collections.deque = collections.deque(maxlen=late_log)  # (cycle, lateness s), the last ones
+        self._last_cmd = (0.0, 0.0)
+        self.granted: dict[str, str] = {}
+        self.truth: np.ndarray | None = None  # the plant's record (simulated drives), set by run()
 
     # -- lock-step plumbing ---------------------------------------------------------------------------------
     def _pump(self) -> None:
@@ -153,13 +174,17 @@ class Gateway:
         if not self.clock.realtime or self.world is not None:
             return
         deadline = self.clock.deadline(t_cycle) + self.cfg.feedback_window
-        while not self.proto.feedback_complete():
-            remaining = deadline - self.clock.now()
-            if remaining <= 0:
-                return
-            msg = self.bus.recv(remaining)
-            if msg is not None:
-                self.proto.dispatch(msg)
+        w0 = time.perf_counter()
+        try:
+            while not self.proto.feedback_complete():
+                remaining = deadline - self.clock.now()
+                if remaining <= 0:
+                    return
+                msg = self.bus.recv(remaining)
+                if msg is not None:
+                    self.proto.dispatch(msg)
+        finally:
+            self._wait += time.perf_counter() - w0
 
     def _tick(self) -> float:
         t = self.k_abs * self.cfg.period
@@ -169,17 +194,13 @@ class Gateway:
 
     # -- phases ---------------------------------------------------------------------------------------------
     def start(self) -> int:
-        """Configure the drives and run the enable sequence cycle by cycle; returns the cycles it took."""
-        notifier = None
-        if self.cfg.clock == "realtime" and self.world is None:
-            # real drives answer SDO requests asynchronously: let a notifier thread feed canopen meanwhile
-            notifier = can.Notifier(self.bus, [_Dispatch(self.proto)], timeout=0.01)
-        try:
-            self._tick()
-            self.proto.configure()
-        finally:
-            if notifier is not None:
-                notifier.stop()
+        """Configure the drives and run the enable sequence cycle by cycle; returns the cycles it took. Start-up
+        cycles are outside the lateness policy (the clock counts them apart). One thread owns the bus: SDO
+        replies are read by the waiting SDO client itself (``DriveProtocol`` pumps the bus), no notifier."""
+        if self.clock.realtime:
+            self.clock.cyclic = False
+        self._tick()
+        self.proto.configure()
         if self.clock.realtime:  # the SDO exchange took wall time: re-phase, never burst to catch up
             self.k_abs = max(self.k_abs, math.ceil((self.clock.now() - self.clock.slip) / self.cfg.period))
         n_max = max(1, round(self.cfg.safety.startup_timeout / self.cfg.period))
@@ -195,6 +216,8 @@ class Gateway:
                     self.world.start_plant(self.k_abs * self.cfg.period)
                 for i in range(2):
                     self.sup.heartbeat(i, self.clock.now())
+                if self.clock.realtime:
+                    self.clock.cyclic = True
                 return n + 1
         raise StartupError(f"{self.cfg.protocol}: drives not in torque mode after "
                            f"{self.cfg.safety.startup_timeout:g} s")
@@ -204,11 +227,15 @@ class Gateway:
         cfg, sup = self.cfg, self.sup
         k = self.k_abs - self.k0
         t = k * cfg.period
+        sup.begin(k, t)  # before the clock tick: frames drained in it belong to this cycle
+        if self.clock.realtime:
+            self._tick()  # the gateway's work is timed from the deadline on (not the sleep before it)
         c0 = time.perf_counter()
+        self._wait = 0.0
         p0 = self.world.step_time if self.world is not None else 0.0
         d0 = self.world.sim_time if self.world is not None else 0.0
-        sup.begin(k, t)  # before the clock tick: frames drained in it belong to this cycle
-        self._tick()
+        if not self.clock.realtime:
+            self._tick()  # lock-step: the tick moves the simulated world, which is part of the cycle's cost
         for inj in self.injections:
             if t >= inj.t - 1e-12:
                 if inj.kind == "send_fail":
@@ -217,8 +244,7 @@ class Gateway:
                     self.bus.bus_off = True
         if self.bus.state == can.BusState.ERROR:
             sup.trip(Fault.BUS_OFF, None, "CAN controller is bus-off")
-        if self.clock.realtime and self.clock.lateness and self.clock.lateness[-1] > cfg.period:
-            sup.trip(Fault.OVERRUN, None, f"cycle {k} started {self.clock.lateness[-1] * 1e3:.2f} ms late")
+        hold = self.clock.realtime and self._lateness_policy(k)
         try:
             self.proto.begin_cycle()
             self._collect(self.k_abs * cfg.period)
@@ -241,7 +267,8 @@ class Gateway:
                     sup.trip(Fault.CONTROLLER_ERROR, None, f"controller status {status}")
             except Exception as exc:  # an FMU error must not end the loop: it is a fault like any other
                 sup.trip(Fault.CONTROLLER_ERROR, None, f"{type(exc).__name__}: {exc}")
-        tau_cmd = sup.limit(tau_ctrl)
+        # a late cycle within budget holds the last torque, as the drive did while it waited
+        tau_cmd = sup.limit(self._last_cmd if hold and not sup.faulted else tau_ctrl)
         payload: tuple = ("", "")
         try:
             if sup.faulted:
@@ -253,6 +280,7 @@ class Gateway:
             sup.trip(Fault.SEND_FAILED, None, f"torque command: {exc}")
             tau_cmd = sup.limit(tau_cmd)
         self._was_faulted = sup.faulted
+        self._last_cmd = tau_cmd
         lf = sup.latched
         self.recorder.cycle((k, t, meas[0][0], meas[1][0], meas[0][1], meas[1][1], int(fb[0].fresh),
                              int(fb[1].fresh), float(tau_ctrl[0]), float(tau_ctrl[1]), tau_cmd[0], tau_cmd[1],
@@ -261,9 +289,37 @@ class Gateway:
         total = time.perf_counter() - c0
         plant_time = (self.world.step_time - p0) if self.world is not None else 0.0
         sim_time = (self.world.sim_time - d0) if self.world is not None else 0.0
-        self.cost.append((total, ctrl_time, plant_time, sim_time))
+        self.cost.append(total, ctrl_time, plant_time, sim_time, self._wait)
         self.cycles += 1
         self.k_abs += 1
+
+    def _lateness_policy(self, k: int) -> bool:
+        """Real time, after this cycle's tick: True when the cycle is late (more than one period after its
+        deadline) but within budget: hold the last torque, count it, log it. Beyond budget (later than
+        ``max_late``, or more than ``max_consecutive_late`` late cycles in a row): the overrun fault latches."""
+        late = self.clock.last_late
+        if late <= self.cfg.period:
+            self.late_run = 0
+            return False
+        self.late_run += 1
+        self.late_run_max = max(self.late_run_max, self.late_run)
+        self.late_log.append((k, late))
+        if late > self.max_late:
+            self.sup.trip(Fault.OVERRUN, None, f"cycle {k} started {late * 1e3:.2f} ms late (budget "
+                                               f"safety.max_late = {self.max_late * 1e3:.2f} ms)")
+            return False
+        if self.late_run > self.max_consecutive_late:
+            self.sup.trip(Fault.OVERRUN, None, f"cycle {k}: {self.late_run} late cycles in a row (budget "
+                                               f"safety.max_consecutive_late = {self.max_consecutive_late})")
+            return False
+        self.late_held += 1
+        log.info("cycle %d started %.2f ms late: torque held (%d late in a row)", k, late * 1e3, self.late_run)
+        return True
+
+    def late_stats(self) -> dict[str, Any]:
+        return {"held": self.late_held, "longest_run": self.late_run_max, "max_late_s": self.max_late,
+                "max_consecutive_late": self.max_consecutive_late,
+                "last": [(int(c), float(v)) for c, v in list(self.late_log)[-10:]]}
 
     def reset_faults(self) -> int:
         """Explicit reset: clear the latch, reset the drives, run the enable sequence again, and restart the
@@ -318,42 +374,43 @@ class Gateway:
                 self.world.close()
 
     def summary(self, wall: float = 0.0) -> RunSummary:
-        import numpy as np
-
         s = self.sup.summary()
         out = RunSummary(protocol=self.cfg.protocol, clock=self.clock.stats(), cycles=self.cycles,
                          startup_cycles=self.k0 or 0, faults=s["faults"], latched=s["latched"],
                          counters={k: s[k] for k in ("dropped_feedback", "malformed_frames", "unknown_frames",
                                                       "emcy_frames", "controller_waiting")},
-                         wall_time_s=wall, cycle_cost_us=float(np.median([c[0] for c in self.cost]) * 1e6) if self.cost else None,
+                         wall_time_s=wall, cycle_cost_us=float(np.median(self.cost.column(0)) * 1e6) if len(self.cost) else None,
                          frame_log=str(self.recorder.frame_log) if self.recorder.frame_log else None,
                          cycle_log=str(self.recorder.cycle_log) if self.recorder.cycle_log else None)
-        if self.world is not None:
-            out.modes = assembly_modes([row[3] for row in self.world.truth])
-            tr = self.world.truth[-1]
+        out.late = self.late_stats() if self.clock.realtime else {}
+        out.realtime = dict(self.granted)
+        truth = self.truth
+        if truth is None and self.world is not None:
+            truth = np.asarray(self.world.truth, dtype=float)
+        if truth is not None and len(truth):
+            # the run's own span: after the safe stop the drives are off and the plant coasts
+            truth = truth[truth[:, 0] <= self.cycles * self.cfg.period + 1e-9]
+            out.modes = assembly_modes(truth[:, 3])
             ref = self.cfg.controller.get("params", {}).get("ref.file")
             try:
-                from controller.reference_player import ReferencePlayer
                 from controller.python_controller import DEFAULT_REF_FILE
+                from controller.reference_player import ReferencePlayer
 
                 player = ReferencePlayer(ref or DEFAULT_REF_FILE)
                 goal, _, _ = player.last()
-                out.final_error_mm = float(np.hypot(tr[1] - goal[0], tr[2] - goal[1]) * 1e3)
+                out.final_error_mm = float(np.hypot(truth[-1, 1] - goal[0], truth[-1, 2] - goal[1]) * 1e3)
                 planned = [int(player.meta["initial_assembly_mode"])] + [
                     int(c["assembly_mode_after"]) for c in player.meta.get("crossings", [])]
                 out.planned_modes = planned
-                out.crossed = (out.modes == planned and out.final_error_mm < 0.1 and not self.sup.faults)
+                x_des = np.array([player.sample(t)[0] for t in truth[:, 0]])
+                m = metrics.evaluate(truth[:, 0], truth[:, 1:3], x_des, truth[:, 5:7], truth[:, 3], planned,
+                                     np.asarray(goal), min(ax.tau_max for ax in self.cfg.axes))
+                out.metrics = m.as_dict()
+                # the run's verdict: the project's one definition (controller.metrics) and no fault on the way
+                out.crossed = bool(m.crossed and not self.sup.faults)
             except (KeyError, FileNotFoundError) as exc:
                 out.extra["crossed_unknown"] = str(exc)
         return out
-
-
-class _Dispatch(can.Listener):
-    def __init__(self, proto: DriveProtocol) -> None:
-        self.proto = proto
-
-    def on_message_received(self, msg: can.Message) -> None:
-        self.proto.dispatch(msg)
 
 
 def assembly_modes(kappa: Sequence[float]) -> list[int]:
@@ -362,29 +419,76 @@ def assembly_modes(kappa: Sequence[float]) -> list[int]:
 
 
 def build(cfg: GatewayConfig, sim: bool, injections: Sequence[Injection] = (), out_dir: Path | None = None,
-          seed: int = 0, keep_in_memory: bool = True) -> Gateway:
-    """A gateway from a configuration: controller by name, simulated drives on the virtual bus if ``sim``."""
+          seed: int = 0, keep_in_memory: bool = True, **kw: Any) -> Gateway:
+    """A gateway from a configuration: controller by name; with ``sim`` on the lock-step clock, simulated drives
+    in this process on the virtual bus (without ``sim``, or on the real-time clock, the drives are elsewhere:
+    real ones, or ``drive_sim.DriveSimProcess``)."""
     controller = backends.make_controller(cfg.controller)
     world = None
-    if sim:
+    if sim and cfg.clock == "lockstep":
         if cfg.interface != "virtual":
             cfg = cfg.with_(interface="virtual")
         plant = backends.make_plant({**cfg.plant, "ref_file": cfg.controller.get("params", {}).get("ref.file")})
         world = SimWorld(cfg, plant, injections, seed)
     return Gateway(cfg, controller, world=world, injections=injections, out_dir=out_dir,
-                   keep_in_memory=keep_in_memory)
+                   keep_in_memory=keep_in_memory, **kw)
 
 
 def run(cfg: GatewayConfig, *, sim: bool, duration: float | None = None, injections: Sequence[Injection] = (),
-        out_dir: Path | None = None, seed: int = 0, keep_in_memory: bool = True) -> tuple[RunSummary, Gateway]:
+        out_dir: Path | None = None, seed: int = 0, keep_in_memory: bool = True,
+        announce: Callable[[str], None] | None = None, **kw: Any) -> tuple[RunSummary, Gateway]:
     """Build, start, run for ``duration`` (default: the configuration's), close; the summary and the gateway
-    (its recorder keeps the rows and frames in memory unless ``keep_in_memory`` is False)."""
-    gw = build(cfg, sim, injections, out_dir, seed, keep_in_memory)
-    t0 = time.perf_counter()
+    (its recorder keeps the rows and frames in memory unless ``keep_in_memory`` is False).
+
+    Real time with ``sim``: the simulated drives run in their own process (``drive_sim``) behind a bus that
+    crosses processes; the gateway asks for SCHED_FIFO, its CPU and mlockall (``loop.rt_priority``, ``loop.cpu``,
+    ``loop.lock_memory``; what was granted goes to ``announce`` and into the summary) and gives them back after."""
+    from controller.gateway import drive_sim
+
+    sim_proc = None
+    chan_dir = None
+    drives = "real drives" if not sim else "simulated, in process (lock-step, virtual bus)"
+    if sim and cfg.clock == "realtime":
+        import tempfile
+
+        chan_dir = tempfile.TemporaryDirectory(prefix="fivebar-bus-")
+        cfg = drive_sim.cross_process_bus(cfg, chan_dir.name)
+        cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else [0]
+        sim_proc = drive_sim.DriveSimProcess(cfg, [i for i in injections if i.kind in SIM_FAULTS], seed,
+                                             cpu=cpus[0] if cfg.cpu is not None and len(cpus) > 1 else None)
+        sim_proc.start()
+        drives = f"simulated, out of process (pid {sim_proc.pid}) over {cfg.interface} {cfg.channel}"
+        if announce:
+            announce(f"drives: {drives}; {sim_proc.ready_line}")
+    granted: dict[str, str] = {}
     try:
-        gw.start()
-        gw.run(duration if duration is not None else cfg.duration)
+        gw = build(cfg, sim, [i for i in injections if sim_proc is None or i.kind not in SIM_FAULTS], out_dir,
+                   seed, keep_in_memory, **kw)
+        if cfg.clock == "realtime":
+            granted = rt.acquire(cfg.rt_priority, cfg.cpu, cfg.lock_memory)
+            gw.granted = granted
+            if announce:
+                announce(rt.describe(granted))
+        t0 = time.perf_counter()
+        try:
+            # the collector off from before the start: a collection of this process's heap takes tens of ms
+            with rt.no_gc() if cfg.clock == "realtime" else contextlib.nullcontext():
+                gw.start()
+                gw.run(duration if duration is not None else cfg.duration)
+        finally:
+            gw.safe_stop()  # also when the start failed half-way (no-op if run() already stopped)
+            wall = time.perf_counter() - t0
+            rt.release(granted)
+            gw.close()
     finally:
-        gw.safe_stop()  # also when the start failed half-way (no-op if run() already stopped)
-        gw.close()
-    return gw.summary(time.perf_counter() - t0), gw
+        if sim_proc is not None:
+            truth = sim_proc.stop()
+            log.info("drive simulator: %s", sim_proc.stderr.strip()[-2000:])
+            sim_proc.tmp.cleanup()
+            if truth is not None and "gw" in locals():
+                gw.truth = truth
+        if chan_dir is not None:
+            chan_dir.cleanup()
+    summary = gw.summary(wall)
+    summary.drives = drives
+    return summary, gw

@@ -129,10 +129,11 @@ class _LockStepNmtSlave(NmtSlave):
 class SimCia402Drive:
     """A CiA 402 servo drive in cyclic synchronous torque, as a canopen.LocalNode on the virtual bus."""
 
-    SYNC_WATCHDOG_CYCLES = 10  # no SYNC for this many cycles in Operation Enabled: fault (torque off)
-
     def __init__(self, axis: Axis, index: int, cfg: GatewayConfig, world: "SimWorld", faults: _Faults) -> None:
         self.axis, self.index, self.cfg, self.world, self.faults = axis, index, cfg, world, faults
+        # the drive's SYNC watchdog (safety.drive_watchdog): no SYNC for this many periods in Operation Enabled:
+        # fault reaction, torque off
+        self.sync_watchdog_cycles = max(1, round(cfg.safety.drive_watchdog / cfg.period))
         self.bus = world.bus
         self.network = canopen.Network(self.bus)
         self.od = canopen.import_od(str(cfg.eds), axis.node_id)
@@ -258,6 +259,10 @@ class SimCia402Drive:
     def applied_joint_torque(self) -> float:
         return self.axis.joint_torque(self.applied_motor_torque())
 
+    def power_on(self) -> bool:
+        """The power stage follows the torque target (Operation Enabled in CST)."""
+        return self.state is State.OPERATION_ENABLED and self.mode == cia402.MODE_CST
+
     # -- PDOs ---------------------------------------------------------------------------------------------
     def _u32(self, index: int, sub: int) -> int:
         return struct.unpack("<I", self.node.get_data(index, sub))[0]
@@ -352,7 +357,7 @@ class SimCia402Drive:
             return
         # the drive's own guard: SYNC lost while it produces torque (a hung or dead master) -> fault reaction
         if (self.state is State.OPERATION_ENABLED and self.last_sync is not None
-                and self.world.tick() - self.last_sync > self.SYNC_WATCHDOG_CYCLES):
+                and self.world.tick() - self.last_sync > self.sync_watchdog_cycles):
             self.state = State.FAULT_REACTION_ACTIVE
             self.error_code = 0x8130  # life guard / heartbeat error (communication lost)
             self.node.emcy.send(0x8130, 0x11)
@@ -371,10 +376,10 @@ class SimOdrive:
     ERROR_DRV_FAULT = 0x20  # ODriveError.DRV_FAULT (0.6)
     ERROR_ESTOP = 0x4000  # AxisError ESTOP_REQUESTED
     ERROR_WATCHDOG = 0x800  # AxisError WATCHDOG_TIMER_EXPIRED
-    WATCHDOG_TIMEOUT = 0.01  # s: axis.config.watchdog_timeout, fed by every command frame to the axis
-
     def __init__(self, axis: Axis, index: int, cfg: GatewayConfig, world: "SimWorld", faults: _Faults) -> None:
         self.axis, self.index, self.cfg, self.world, self.faults = axis, index, cfg, world, faults
+        # axis.config.watchdog_timeout (safety.drive_watchdog), fed by every command frame to the axis
+        self.watchdog_timeout = cfg.safety.drive_watchdog
         self.bus = world.bus
         self.frozen: tuple[float, float] | None = None
         self._boot()
@@ -393,8 +398,12 @@ class SimOdrive:
         msg.timestamp = self.world.t_abs
         self.bus.send(msg)
 
+    def power_on(self) -> bool:
+        return (self.state == odrive.AxisState.CLOSED_LOOP_CONTROL
+                and self.control_mode == odrive.ControlMode.TORQUE_CONTROL)
+
     def applied_joint_torque(self) -> float:
-        if self.state != odrive.AxisState.CLOSED_LOOP_CONTROL or self.control_mode != odrive.ControlMode.TORQUE_CONTROL:
+        if not self.power_on():
             return 0.0
         return self.axis.joint_torque(self.input_torque)
 
@@ -462,7 +471,7 @@ class SimOdrive:
         if f.once("reboot", t):
             self._reboot()
         if (self.state == odrive.AxisState.CLOSED_LOOP_CONTROL and self.last_fed is not None
-                and (self.world.tick() - self.last_fed) * self.world.H > self.WATCHDOG_TIMEOUT + 1e-9):
+                and (self.world.tick() - self.last_fed) * self.world.H > self.watchdog_timeout + 1e-9):
             self.error |= self.ERROR_WATCHDOG  # the master went quiet: disarm
             self.state = odrive.AxisState.IDLE
         if t_abs < self.silent_until:
@@ -488,7 +497,7 @@ class SimWorld:
     """The plant and the simulated drives of both axes, advanced in lock-step."""
 
     def __init__(self, cfg: GatewayConfig, plant: PlantBackend, injections: Sequence[Injection] = (),
-                 seed: int = 0) -> None:
+                 seed: int = 0, bus: can.BusABC | None = None, auto_start: bool = False) -> None:
         self.cfg = cfg
         self.plant = plant
         self.H = cfg.period
@@ -498,9 +507,12 @@ class SimWorld:
         self.step_time = 0.0  # wall time spent in the plant backend (benchmarks)
         self.sim_time = 0.0  # wall time spent in the simulated drives (benchmarks)
         self._joints = plant.joints()
-        # one virtual-bus endpoint for all simulated drives (a drive never needs another drive's frames; one
-        # endpoint halves the copies the virtual bus makes)
-        self.bus = can.Bus(interface="virtual", channel=cfg.channel, preserve_timestamps=True)
+        # one bus endpoint for all simulated drives (a drive never needs another drive's frames; one endpoint
+        # halves the copies the virtual bus makes). Out of process (drive_sim) the bus is the cross-process one
+        # and the plant starts by itself when both power stages are on (``auto_start``): nobody else knows when.
+        self.bus = bus if bus is not None else can.Bus(interface="virtual", channel=cfg.channel,
+                                                       preserve_timestamps=True)
+        self.auto_start = auto_start
         cls = SimCia402Drive if cfg.protocol == "cia402" else SimOdrive
         self.drives = [cls(ax, i, cfg, self, _Faults(injections, i, seed)) for i, ax in enumerate(cfg.axes)]
         self.truth: list[tuple[float, float, float, float, float, float, float]] = []
@@ -539,18 +551,24 @@ class SimWorld:
 
     def _pump(self) -> None:
         busy = True
-        q = self.bus.queue
+        q = getattr(self.bus, "queue", None)  # the virtual bus: skip the costly empty poll
         while busy:
             busy = False
-            while not q.empty() and (msg := self.bus.recv(0.0)) is not None:
+            while (q is None or not q.empty()) and (msg := self.bus.recv(0.0)) is not None:
                 busy = True
-                for d in self.drives:
-                    d.handle(msg)
+                self.handle(msg)
+
+    def handle(self, msg: can.Message) -> None:
+        """One frame from the bus, to every drive."""
+        for d in self.drives:
+            d.handle(msg)
 
     def advance_to(self, t_abs: float) -> None:
         """Move the plant to t_abs with the torques the drives apply, then let the drives send what is due."""
         self.pump()
         self.t_abs = t_abs
+        if self.k_start is None and self.auto_start and all(d.power_on() for d in self.drives):
+            self.start_plant(t_abs)
         if self.k_start is not None:
             target = round(t_abs / self.H) - self.k_start
             while self.k_plant < target:

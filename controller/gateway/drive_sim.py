@@ -1,0 +1,205 @@
+"""The simulated drives in their own process, as real drives are: ``SimWorld`` (plant + two drives of one
+protocol) on its own wall clock, reached only over a CAN bus that crosses processes (SocketCAN vcan where the
+kernel has it, else ``udp_loopback``, this package's python-can interface over 127.0.0.1).
+
+The process answers frames as they arrive (SDO, NMT, SYNC -> TPDOs, RPDOs, ODrive commands) and, every
+period of its own clock, moves the plant with the torques its drives apply and sends what is due (heartbeats,
+ODrive estimates). Its plant starts when both power stages are on; the drives' own watchdogs
+(``safety.drive_watchdog``) switch the torque off when the gateway goes silent. On SIGTERM it writes the
+plant's truth (time, x, y, kappa, mode, applied joint torques) to ``--truth`` and exits.
+
+``DriveSimProcess`` starts one from the gateway side:
+
+    with DriveSimProcess(cfg, injections) as sim:       # cfg.interface / channel: the shared bus
+        ... run a gateway on cfg ...
+    truth = sim.truth                                   # after the context: the plant's record
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import os
+import pickle
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from controller.gateway import rt
+from controller.gateway.config import GatewayConfig
+from controller.gateway.sim_drives import Injection, SimWorld
+
+READY = "drive_sim ready"
+
+
+def vcan_available(channel: str = "vcan0") -> bool:
+    """A SocketCAN vcan interface of that name exists (then it is the cross-process bus)."""
+    return Path(f"/sys/class/net/{channel}").exists() and sys.platform.startswith("linux")
+
+
+def cross_process_bus(cfg: GatewayConfig, channel_dir: str | Path) -> GatewayConfig:
+    """The configuration with a bus that both processes reach: socketcan vcan0 if present, else udp_loopback."""
+    if vcan_available():
+        return cfg.with_(interface="socketcan", channel="vcan0")
+    return cfg.with_(interface="udp_loopback", channel=str(channel_dir))
+
+
+def serve(cfg: GatewayConfig, injections: Sequence[Injection], seed: int, truth_path: Path | None,
+          cpu: int | None, priority: int, poll: float = 0.0004) -> int:
+    """The simulator's loop, until SIGTERM (or its parent dies)."""
+    import can
+
+    from controller.gateway import backends
+
+    stop = False
+
+    def on_term(signum, frame):  # noqa: ARG001
+        nonlocal stop
+        stop = True
+
+    signal.signal(signal.SIGTERM, on_term)
+    signal.signal(signal.SIGINT, on_term)
+    granted = rt.acquire(priority, cpu, lock_memory=False)
+    plant = backends.make_plant({**cfg.plant, "ref_file": cfg.controller.get("params", {}).get("ref.file")})
+    kw = {"bitrate": cfg.bitrate} if cfg.interface == "socketcan" else {}
+    bus = can.Bus(interface=cfg.interface, channel=cfg.channel, **kw)
+    world = SimWorld(cfg, plant, injections, seed, bus=bus, auto_start=True)
+    parent = os.getppid()
+    print(f"{READY} ({rt.describe(granted)})", flush=True)
+    H = cfg.period
+    t0 = time.perf_counter()
+    k = 0
+    next_check = 0
+    poll_until = 0.0
+    stats = {"handle_max": 0.0, "syncs": 0, "last_sync": 0.0, "sync_gaps": 0, "sync_gap_max": 0.0}
+    gc.collect()
+    gc.freeze()
+    gc.disable()  # a collection of this heap stalls the drives for tens of ms: reference counting only
+    try:
+        while not stop:
+            now = time.perf_counter() - t0
+            due = k * H
+            if now >= due:
+                world.advance_to(due)  # the plant catches up tick by tick if this process was held up
+                k = max(k + 1, int(now / H))
+                if k >= next_check:
+                    next_check = k + int(round(1.0 / H))
+                    if os.getppid() != parent:  # orphaned: the gateway is gone (its drives stay watchdogged)
+                        break
+                continue
+            # after a frame, poll (do not sleep) for ``poll`` s: the gateway's next frames of this cycle (the
+            # RPDOs after a SYNC) then find this process awake. Waking a sleeping receiver costs its sender
+            # ~30-40 us in the kernel on this host; a drive's CAN controller never sleeps.
+            msg = bus.recv(0.0 if now < poll_until else due - now)
+            if msg is not None:
+                r0 = time.perf_counter()
+                world.handle(msg)
+                r1 = time.perf_counter()
+                poll_until = r1 - t0 + poll
+                if r1 - r0 > stats["handle_max"]:
+                    stats["handle_max"] = r1 - r0
+                if msg.arbitration_id == cfg.sync_id:
+                    gap = r0 - t0 - stats["last_sync"]
+                    stats["last_sync"] = r0 - t0
+                    if gap > 2 * H and stats["syncs"]:
+                        stats["sync_gaps"] += 1
+                        stats["sync_gap_max"] = max(stats["sync_gap_max"], gap)
+                    stats["syncs"] += 1
+    finally:
+        if truth_path is not None:
+            tmp = truth_path.with_suffix(".tmp.npy")
+            np.save(tmp, np.asarray(world.truth, dtype=float))
+            os.replace(tmp, truth_path)
+        print(f"drive_sim stats {stats}", file=sys.stderr, flush=True)
+        world.close()
+    return 0
+
+
+class DriveSimProcess:
+    """A drive-simulator process for ``cfg`` (its bus must cross processes: ``cross_process_bus``)."""
+
+    def __init__(self, cfg: GatewayConfig, injections: Sequence[Injection] = (), seed: int = 0,
+                 cpu: int | None = 0, priority: int | None = None, start_timeout: float = 30.0) -> None:
+        self.cfg, self.injections, self.seed = cfg, list(injections), seed
+        self.cpu = cpu
+        self.priority = cfg.rt_priority if priority is None else priority
+        self.start_timeout = start_timeout
+        self.tmp = tempfile.TemporaryDirectory(prefix="fivebar-drive-sim-")
+        self.truth_path = Path(self.tmp.name) / "truth.npy"
+        self.proc: subprocess.Popen | None = None
+        self.truth: np.ndarray | None = None
+        self.ready_line = ""
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def start(self) -> "DriveSimProcess":
+        spec = Path(self.tmp.name) / "spec.pickle"
+        spec.write_bytes(pickle.dumps({"cfg": self.cfg, "injections": self.injections, "seed": self.seed}))
+        cmd = [sys.executable, "-m", "controller.gateway.drive_sim", "--spec", str(spec), "--truth",
+               str(self.truth_path), "--priority", str(self.priority)]
+        if self.cpu is not None:
+            cmd += ["--cpu", str(self.cpu)]
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        # the first line says the bus is bound; anything else (a traceback) is an error
+        t_end = time.monotonic() + self.start_timeout
+        line = ""
+        while time.monotonic() < t_end:
+            line = self.proc.stdout.readline()
+            if line or self.proc.poll() is not None:
+                break
+        if not line.startswith(READY):
+            err = self.proc.stderr.read() if self.proc.poll() is not None else ""
+            self.stop()
+            raise RuntimeError(f"drive simulator did not start: {line.strip()} {err.strip()[-2000:]}")
+        self.ready_line = line.strip()
+        return self
+
+    def stop(self, timeout: float = 10.0) -> np.ndarray | None:
+        """SIGTERM, wait, read the truth (None if the process left none)."""
+        if self.proc is None:
+            return None
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self.stderr = self.proc.stderr.read() if self.proc.stderr is not None else ""
+        for f in (self.proc.stdout, self.proc.stderr):
+            if f is not None:
+                f.close()
+        if self.truth is None and self.truth_path.is_file():
+            self.truth = np.load(self.truth_path)
+        return self.truth
+
+    def __enter__(self) -> "DriveSimProcess":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+        self.tmp.cleanup()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m controller.gateway.drive_sim", description=__doc__.split("\n")[0])
+    ap.add_argument("--spec", required=True, help="pickle of {cfg, injections, seed} (written by DriveSimProcess)")
+    ap.add_argument("--truth", help="where to write the plant's truth (.npy) on exit")
+    ap.add_argument("--cpu", type=int, help="pin to this CPU")
+    ap.add_argument("--priority", type=int, default=0, help="SCHED_FIFO priority (0: normal scheduler)")
+    a = ap.parse_args(argv)
+    spec = pickle.loads(Path(a.spec).read_bytes())
+    return serve(spec["cfg"], spec["injections"], spec["seed"], Path(a.truth) if a.truth else None, a.cpu,
+                 a.priority)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
