@@ -1,72 +1,282 @@
-"""The hardware code path (real-time clock, no lock-step pump, SDO answered asynchronously through a notifier
-thread) against simulated drives that run in their own thread on the virtual bus, as real drives would.
+"""The hardware code path: real-time clock, drives out of process (``drive_sim``) behind a bus that crosses
+processes (``udp_loopback``, or vcan where the kernel has it), one thread owning the bus.
 
-Marked slow: it runs on the wall clock (no timing is asserted, but a stalled host can make the drives miss an
-SDO timeout). Run with ``pytest -m slow``."""
+No timing is asserted (a loaded host may make any cycle late): the runs must complete, and the supervisor's
+verdicts must agree with its own lateness statistics. The full 4.8 s crossings are marked slow.
+"""
 
-import itertools
+import os
+import signal
+import subprocess
 import sys
+import textwrap
 import threading
 import time
 
+import can
+import numpy as np
 import pytest
 
-from controller.gateway import backends, config
-from controller.gateway.loop import Gateway
-from controller.gateway.sim_drives import SimWorld
-
-pytestmark = pytest.mark.slow
-_channel = itertools.count()
+from controller.gateway import config, drive_sim, loop, rt
+from controller.gateway.sim_drives import Injection
+from controller.gateway.supervisor import Fault
 
 
-class DrivesThread(threading.Thread):
-    """Simulated drives on their own clock: every period, advance the plant and answer the bus."""
-
-    def __init__(self, world: SimWorld, period: float):
-        super().__init__(daemon=True)
-        self.world, self.period, self.stop_flag = world, period, False
-
-    def run(self):
-        t0 = time.perf_counter()
-        self.world.start_plant(0.0)
-        k = 0
-        while not self.stop_flag:
-            t = k * self.period
-            while time.perf_counter() - t0 < t:
-                self.world.pump()
-                time.sleep(0.0001)
-            self.world.advance_to(t)
-            k += 1
+def rt_cfg(proto, **kw):
+    return config.load(f"{proto}_sim").with_(clock="realtime", **kw)
 
 
-@pytest.mark.parametrize("proto", ["cia402", "odrive"])
-def test_realtime_gateway_configures_enables_and_commands_drives_on_their_own_thread(proto):
-    # 5 ms: the drives, the plant and the controller share one Python process (and its GIL) here; the code
-    # path, not the speed, is under test
-    cfg = config.load(f"{proto}_sim").with_(controller={"backend": "python"}, plant={"backend": "python"},
-                                            clock="realtime", period=0.005, feedback_window=0.002,
-                                            channel=f"rt-{next(_channel)}")
-    world = SimWorld(cfg, backends.make_plant({**cfg.plant}))
-    drives = DrivesThread(world, cfg.period)
-    # one process stands in for two machines: let the drives' thread take the GIL promptly
-    switch = sys.getswitchinterval()
-    sys.setswitchinterval(5e-5)
-    drives.start()
-    gw = Gateway(cfg, backends.make_controller(cfg.controller), world=None)
+def assert_verdict_agrees_with_lateness(summary, gw):
+    """An overrun fault latched if and only if the lateness statistics exceed the budget."""
+    st = gw.clock.stats()
+    max_late, max_run = gw.cfg.safety.late_budget(gw.cfg.period)
+    beyond = st["lateness_max_us"] > max_late * 1e6 or summary.late["longest_run"] > max_run
+    overrun = [f for f in summary.faults if f["fault"] == Fault.OVERRUN.value]
+    assert bool(overrun) == beyond, (st, summary.late, overrun)
+    # every late cycle is held (within budget) or beyond it (then the overrun latched)
+    assert summary.late["held"] <= st["overruns"]
+    if not overrun:
+        assert summary.late["held"] == st["overruns"]
+    assert st["cycles"] == summary.cycles + 1  # + the safe-stop tick; start-up cycles are counted apart
+
+
+# --- the cross-process bus ------------------------------------------------------------------------------------
+ECHO = textwrap.dedent("""
+    import can, sys
+    bus = can.Bus(interface="udp_loopback", channel=sys.argv[1])
+    print("up", flush=True)
+    while True:
+        m = bus.recv(5.0)
+        if m is None or m.arbitration_id == 0x7FF:
+            break
+        m.arbitration_id += 1
+        bus.send(m)
+    bus.shutdown()
+""")
+
+
+def test_udp_loopback_bus_carries_frames_between_processes_and_forgets_dead_endpoints(tmp_path):
+    chan = tmp_path / "bus"
+    bus = can.Bus(interface="udp_loopback", channel=str(chan))
+    echo = subprocess.Popen([sys.executable, "-c", ECHO, str(chan)], stdout=subprocess.PIPE, text=True)
     try:
-        gw.start()
-        for _ in range(100):
+        assert echo.stdout.readline().strip() == "up"
+        sent = [can.Message(arbitration_id=0x180, data=b"\x01\x02\x03", is_extended_id=False),
+                can.Message(arbitration_id=0x1ABCDE0, data=bytes(range(8)), is_extended_id=True),
+                can.Message(arbitration_id=0x60, is_remote_frame=True, dlc=8, is_extended_id=False),
+                can.Message(arbitration_id=0x100, data=bytes(range(12)), is_fd=True, bitrate_switch=True,
+                            is_extended_id=False)]
+        for m in sent:
+            bus.send(m)
+        got = [bus.recv(5.0) for _ in sent]
+        for a, b in zip(sent, got):
+            assert b is not None and b.arbitration_id == a.arbitration_id + 1
+            assert (b.is_extended_id, b.is_remote_frame, b.is_fd, b.dlc) == (a.is_extended_id, a.is_remote_frame,
+                                                                             a.is_fd, a.dlc)
+            assert bytes(b.data) == bytes(a.data)
+        assert bus.recv(0.0) is None  # a sender does not hear itself
+        bus.send(can.Message(arbitration_id=0x7FF, is_extended_id=False))
+        echo.wait(10)
+    finally:
+        if echo.poll() is None:
+            echo.kill()
+    # a killed process leaves its endpoint file behind: the next send drops it
+    killed = subprocess.Popen([sys.executable, "-c", ECHO, str(chan)], stdout=subprocess.PIPE, text=True)
+    assert killed.stdout.readline().strip() == "up"
+    killed.kill()
+    killed.wait()
+    assert any(p.name.startswith(f"{killed.pid}-") for p in chan.iterdir())
+    os.utime(chan)  # the directory's mtime is what makes a sender rescan
+    bus.send(can.Message(arbitration_id=0x1, is_extended_id=False))
+    assert not any(p.name.startswith(f"{killed.pid}-") for p in chan.iterdir())
+    bus.shutdown()
+    assert not list(chan.iterdir())
+
+
+def test_a_stray_datagram_is_not_a_frame(tmp_path):
+    import socket
+
+    bus = can.Bus(interface="udp_loopback", channel=str(tmp_path))
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.sendto(b"\x01", ("127.0.0.1", bus.port))  # too short
+    s.sendto(b"\x00\x01\x00\x00\x00\x09" + bytes(9), ("127.0.0.1", bus.port))  # 9 data bytes, not FD
+    assert bus.recv(0.2) is None
+    s.close()
+    bus.shutdown()
+
+
+# --- the real-time run at small size, drives out of process -------------------------------------------------
+@pytest.mark.parametrize("proto", ["cia402", "odrive"])
+def test_one_second_at_1khz_with_the_drives_out_of_process(proto):
+    lines = []
+    summary, gw = loop.run(rt_cfg(proto), sim=True, duration=1.0, announce=lines.append)
+    assert summary.cycles == 1000 and "out of process" in summary.drives
+    assert gw.world is None and gw.truth is not None and len(gw.truth) > 900  # the plant ran in the other process
+    assert any(line.startswith("real-time: SCHED_FIFO") for line in lines)
+    assert set(summary.realtime) == {"SCHED_FIFO", "affinity", "mlockall"}
+    assert_verdict_agrees_with_lateness(summary, gw)
+    # the controller commanded torque through the other process: the plant's applied torques are not all zero
+    assert np.abs(gw.truth[:, 5:7]).max() > 0
+    # the verdict is controller.metrics' (a 1 s run ends mid-crossing: evaluated, not crossed)
+    assert summary.metrics is not None and summary.crossed is False
+
+
+def test_one_thread_owns_the_bus_in_real_time(monkeypatch):
+    """Every frame is received and every frame is sent by the thread that runs the loop, and no notifier
+    thread exists (canopen's SDO client reads the bus itself while it waits)."""
+    from controller.gateway import bus as gwbus
+
+    idents = set()
+    for name in ("send", "_recv_internal"):
+        orig = getattr(gwbus.GatewayBus, name)
+
+        def wrapped(self, *a, _orig=orig, **k):
+            idents.add(threading.get_ident())
+            return _orig(self, *a, **k)
+        monkeypatch.setattr(gwbus.GatewayBus, name, wrapped)
+    monkeypatch.setattr(can, "Notifier", None)  # any use would raise
+    before = threading.active_count()
+    summary, gw = loop.run(rt_cfg("cia402"), sim=True, duration=0.2)
+    assert idents == {threading.get_ident()} and threading.active_count() == before
+    assert summary.cycles == 200
+
+
+@pytest.mark.parametrize("proto,inject,fault", [
+    ("cia402", "emcy@0.15", Fault.EMCY),
+    ("odrive", "drop_burst@0.15:8", Fault.FEEDBACK_LOST),
+    ("cia402", "frozen@0.15", Fault.FROZEN_ENCODER),
+    ("odrive", "heartbeat_loss@0.15", Fault.HEARTBEAT_LOST),
+    ("cia402", "bus_off@0.15", Fault.BUS_OFF),
+])
+def test_fault_injection_works_out_of_process(proto, inject, fault):
+    from test_gateway_faults import make_cfg  # the plant 1 mm off the reference start: it moves at once
+
+    cfg = make_cfg(proto).with_(clock="realtime")
+    summary, gw = loop.run(cfg, sim=True, duration=0.8, injections=[Injection.parse(inject)])
+    kinds = [f["fault"] for f in summary.faults]
+    assert fault.value in kinds, kinds
+    assert summary.latched is not None and summary.crossed is False
+    k = next(f["cycle"] for f in summary.faults if f["fault"] == fault.value)
+    # from the latch on, zero torque is commanded
+    assert all(r[10] == 0.0 and r[11] == 0.0 for r in gw.recorder.rows[max(k, summary.latched["cycle"]):])
+
+
+def test_killing_the_gateway_switches_the_simulated_drives_off_by_their_watchdog(tmp_path):
+    """The gateway process dies mid-run (SIGKILL: no safe stop): the drives stop producing torque within their
+    own watchdog (safety.drive_watchdog after the last SYNC), by themselves."""
+    chan = str(tmp_path / "bus")
+    script = tmp_path / "gw.py"
+    script.write_text(textwrap.dedent(f"""
+        from controller.gateway import config, loop
+        cfg = config.load("cia402_sim").with_(clock="realtime", interface="udp_loopback", channel={chan!r})
+        loop.run(cfg, sim=False, duration=60.0, announce=lambda line: print(line, flush=True))
+    """))
+    cfg = config.load("cia402_sim").with_(clock="realtime", interface="udp_loopback", channel=chan)
+    with drive_sim.DriveSimProcess(cfg) as sim:
+        gwp = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
+        try:
+            assert gwp.stdout.readline().startswith("real-time: ")
+            time.sleep(0.8)  # configuration, enable sequence, then cyclic
+            gwp.send_signal(signal.SIGKILL)
+            gwp.wait()
+            time.sleep(0.3)
+        finally:
+            if gwp.poll() is None:
+                gwp.kill()
+        truth = sim.stop()
+        st = sim.stats
+    tau = np.abs(truth[:, 5:7]).max(axis=1)
+    on = np.nonzero(tau > 0)[0]
+    assert len(on) > 50  # it produced torque under the gateway's control
+    # the last SYNC on the plant's time scale; torque off within the watchdog after it (+ one plant step)
+    t_last_sync = st["last_sync_tick"] * cfg.period - st["plant_start_t"]
+    assert truth[on[-1], 0] <= t_last_sync + cfg.safety.drive_watchdog + 2 * cfg.period
+    assert truth[-1, 0] - truth[on[-1], 0] > 0.2  # and stayed off
+    assert st["faults"] == ["0x8130", "0x8130"]  # both drives: EMCY 0x8130, communication lost
+
+
+def test_lateness_budget_defaults_derive_from_the_drive_watchdog():
+    s = config.Safety()
+    assert s.late_budget(0.001) == (0.005, 5)
+    assert config.Safety(drive_watchdog=0.02).late_budget(0.001) == (0.01, 10)
+    assert config.Safety(drive_watchdog=0.02).late_budget(0.002) == (0.01, 5)
+    assert config.Safety(max_late=0.002, max_consecutive_late=2).late_budget(0.001) == (0.002, 2)
+
+
+def _forced_realtime_gateway(proto="cia402"):
+    """A lock-step gateway whose clock reports the lateness the test sets (the policy, not the host, under
+    test)."""
+    from test_gateway_faults import make_cfg
+
+    gw = loop.build(make_cfg(proto), sim=True)
+    gw.start()
+    gw.clock.realtime = True
+    gw.clock.last_late = 0.0
+    return gw
+
+
+def test_a_late_cycle_within_budget_holds_the_last_torque_and_is_counted():
+    gw = _forced_realtime_gateway()
+    try:
+        for _ in range(20):
             gw.cycle()
+        before = gw.recorder.rows[-1]
+        gw.clock.last_late = 0.003  # 3 ms late: within max_late = 5 ms
+        gw.cycle()
+        held = gw.recorder.rows[-1]
+        assert not gw.sup.faulted and gw.late_held == 1 and gw.late_run == 1
+        assert (held[10], held[11]) == (before[10], before[11])  # the last torque, not the controller's new one
+        assert list(gw.late_log) == [(20, 0.003)]
+        gw.clock.last_late = 0.0
+        gw.cycle()
+        assert gw.late_run == 0 and not gw.sup.faulted
     finally:
         gw.safe_stop()
-        drives.stop_flag = True
-        drives.join(2.0)
         gw.close()
-        world.close()
-        sys.setswitchinterval(switch)
-    rows = gw.recorder.rows
-    assert len(rows) == 100
-    # feedback arrived through the real-time collection window (on a loaded host, not in every cycle: the
-    # drives' thread competes for the CPU and the GIL; a latched overrun or feedback_lost is then expected)
-    assert sum(r[6] for r in rows) > 10
-    assert any(r[10] != 0.0 for r in rows[:50])  # torques were commanded
+
+
+@pytest.mark.parametrize("lates,words", [
+    ([0.006], "started 6.00 ms late (budget safety.max_late = 5.00 ms)"),
+    ([0.002] * 6, "6 late cycles in a row (budget safety.max_consecutive_late = 5)"),
+])
+def test_beyond_the_budget_is_an_overrun_fault_with_quick_stop(lates, words):
+    gw = _forced_realtime_gateway()
+    try:
+        for _ in range(5):
+            gw.cycle()
+        for late in lates:
+            gw.clock.last_late = late
+            gw.cycle()
+        assert gw.sup.faulted and gw.sup.latched.fault is Fault.OVERRUN and words in gw.sup.latched.detail
+        row = gw.recorder.rows[-1]
+        assert row[10] == 0.0 and row[11] == 0.0 and row[12] == 0  # zero torque, quick stop (per-mille 0)
+    finally:
+        gw.safe_stop()
+        gw.close()
+
+
+def test_realtime_grants_are_reported_and_given_back():
+    was = os.sched_getscheduler(0), os.sched_getaffinity(0)
+    granted = rt.acquire(10, -1, lock_memory=False)
+    try:
+        assert set(granted) == {"SCHED_FIFO", "affinity", "mlockall"}
+        assert granted["mlockall"] == "not requested"
+        for k in ("SCHED_FIFO", "affinity"):
+            assert granted[k].startswith(("granted", "refused"))
+        if granted["SCHED_FIFO"].startswith("granted"):
+            assert os.sched_getscheduler(0) == os.SCHED_FIFO
+        assert rt.describe(granted).startswith("real-time: SCHED_FIFO ")
+    finally:
+        rt.release(granted)
+    assert (os.sched_getscheduler(0), os.sched_getaffinity(0)) == was
+
+
+# --- full crossings on the wall clock ------------------------------------------------------------------------
+@pytest.mark.slow
+@pytest.mark.parametrize("proto", ["cia402", "odrive"])
+def test_full_realtime_crossing_out_of_process(proto):
+    summary, gw = loop.run(rt_cfg(proto), sim=True)
+    assert summary.cycles == 4800
+    assert_verdict_agrees_with_lateness(summary, gw)
+    if not summary.faults:
+        assert summary.crossed, summary.metrics["reason"]

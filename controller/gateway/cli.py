@@ -50,7 +50,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", required=True, type=config_arg,
                         help="gateway TOML file, or a shipped example name (cia402_sim, odrive_sim)")
     parser.add_argument("--sim", choices=gwconfig.PROTOCOLS,
-                        help="simulated drives of this protocol on the virtual bus, in lock-step")
+                        help="simulated drives of this protocol: in this process on the virtual bus in lock-step; "
+                             "with --realtime in their own process, over a bus that crosses processes")
     parser.add_argument("--duration", type=ca.TIME, help="seconds of control (default: the config's loop.duration)")
     parser.add_argument("--inject", type=injection_arg, action="append", default=[], metavar="FAULT",
                         help=f"KIND[@T][:ARG][/AXIS], KIND one of {', '.join(FAULTS)} (repeatable)")
@@ -80,8 +81,11 @@ def run(args: argparse.Namespace) -> int:
     if injections and not args.sim and any(i.kind not in ("send_fail", "bus_off", "controller_error")
                                            for i in injections):
         raise UsageError("drive-side faults can only be injected into simulated drives (--sim)")
+    import sys
+
+    announce = (lambda line: print(line, file=sys.stderr)) if args.json else print
     summary, _ = loop.run(cfg, sim=bool(args.sim), duration=args.duration, injections=injections,
-                          out_dir=Path(args.out), seed=args.seed, keep_in_memory=False)
+                          out_dir=Path(args.out), seed=args.seed, keep_in_memory=False, announce=announce)
     d = summary.to_dict()
     if args.json:
         print(json.dumps(d, indent=2))
@@ -90,7 +94,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"fivebar hil: {d['protocol']}{' (simulated drives)' if args.sim else ''}, {d['cycles']} cycles "
               f"after {d['startup_cycles']} startup cycles, {c.get('overruns', 0)} overruns")
         if c.get("clock") == "realtime":
-            print(f"  lateness p50 {c['lateness_p50_us']:.0f} us, p99 {c['lateness_p99_us']:.0f} us")
+            late = d["late"]
+            print(f"  lateness p50 {c['lateness_p50_us']:.0f} us, p99 {c['lateness_p99_us']:.0f} us, max "
+                  f"{c['lateness_max_us']:.0f} us; {late['held']} late cycles held the last torque (budget "
+                  f"{late['max_late_s'] * 1e3:g} ms, {late['max_consecutive_late']} in a row; longest run "
+                  f"{late['longest_run']})")
         k = d["counters"]
         print(f"  dropped feedback {k['dropped_feedback']}, malformed frames {k['malformed_frames']}, "
               f"unknown frames {k['unknown_frames']}, EMCY {k['emcy_frames']}")

@@ -103,7 +103,7 @@ class GatewayConfig:
     duration: float = 5.0
     clock: str = "lockstep"  # "lockstep" (simulation) or "realtime" (hardware)
     spin: float = 0.0003  # realtime: busy-wait this long before each deadline, sleep before that
-    feedback_window: float = 0.0005  # realtime: wait at most this long after the cycle start for the feedback
+    feedback_window: float = 0.0007  # realtime: wait at most this long after the cycle start for the feedback
     rt_priority: int = 50  # realtime: SCHED_FIFO priority asked for (0: do not ask)
     cpu: int | None = -1  # realtime: pin the gateway to this CPU (-1: the last one allowed; None: do not pin)
     lock_memory: bool = True  # realtime: mlockall (no page faults in the cycle)

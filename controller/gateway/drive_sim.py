@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import gc
+import json
 import os
 import pickle
 import signal
@@ -36,6 +37,7 @@ from controller.gateway.config import GatewayConfig
 from controller.gateway.sim_drives import Injection, SimWorld
 
 READY = "drive_sim ready"
+STATS = "drive_sim stats "
 
 
 def vcan_available(channel: str = "vcan0") -> bool:
@@ -116,7 +118,11 @@ def serve(cfg: GatewayConfig, injections: Sequence[Injection], seed: int, truth_
             tmp = truth_path.with_suffix(".tmp.npy")
             np.save(tmp, np.asarray(world.truth, dtype=float))
             os.replace(tmp, truth_path)
-        print(f"drive_sim stats {stats}", file=sys.stderr, flush=True)
+        stats["plant_start_t"] = world.k_start * H if world.k_start is not None else None
+        stats["last_sync_tick"] = max((getattr(d, "last_sync", None) or 0) for d in world.drives)
+        stats["faults"] = [f"0x{code:04X}" for d in world.drives
+                           if (code := getattr(d, "error_code", None) or getattr(d, "error", 0))]
+        print(STATS + json.dumps(stats), file=sys.stderr, flush=True)
         world.close()
     return 0
 
@@ -135,6 +141,9 @@ class DriveSimProcess:
         self.proc: subprocess.Popen | None = None
         self.truth: np.ndarray | None = None
         self.ready_line = ""
+        self.stderr = ""
+        self._stopped = False
+        self.stats: dict = {}  # what the simulator reported on exit (SYNC gaps, last SYNC, drive error codes)
 
     @property
     def pid(self) -> int:
@@ -147,7 +156,10 @@ class DriveSimProcess:
                str(self.truth_path), "--priority", str(self.priority)]
         if self.cpu is not None:
             cmd += ["--cpu", str(self.cpu)]
-        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        # stderr to a file, never a pipe: a chatty simulator must not block on a full pipe mid-run
+        self._err_path = Path(self.tmp.name) / "stderr.txt"
+        self._err = open(self._err_path, "w")
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=self._err, text=True)
         # the first line says the bus is bound; anything else (a traceback) is an error
         t_end = time.monotonic() + self.start_timeout
         line = ""
@@ -156,16 +168,17 @@ class DriveSimProcess:
             if line or self.proc.poll() is not None:
                 break
         if not line.startswith(READY):
-            err = self.proc.stderr.read() if self.proc.poll() is not None else ""
             self.stop()
+            err = self.stderr
             raise RuntimeError(f"drive simulator did not start: {line.strip()} {err.strip()[-2000:]}")
         self.ready_line = line.strip()
         return self
 
     def stop(self, timeout: float = 10.0) -> np.ndarray | None:
         """SIGTERM, wait, read the truth (None if the process left none)."""
-        if self.proc is None:
-            return None
+        if self.proc is None or self._stopped:
+            return self.truth
+        self._stopped = True
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGTERM)
             try:
@@ -173,10 +186,13 @@ class DriveSimProcess:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait()
-        self.stderr = self.proc.stderr.read() if self.proc.stderr is not None else ""
-        for f in (self.proc.stdout, self.proc.stderr):
-            if f is not None:
-                f.close()
+        self._err.close()
+        self.stderr = self._err_path.read_text()
+        for line in self.stderr.splitlines():
+            if line.startswith(STATS):
+                self.stats = json.loads(line[len(STATS):])
+        if self.proc.stdout is not None:
+            self.proc.stdout.close()
         if self.truth is None and self.truth_path.is_file():
             self.truth = np.load(self.truth_path)
         return self.truth

@@ -176,11 +176,12 @@ class Gateway:
         deadline = self.clock.deadline(t_cycle) + self.cfg.feedback_window
         w0 = time.perf_counter()
         try:
+            # poll, never sleep, inside the window: the drives' replies find this process awake (waking a
+            # sleeping receiver costs the sender tens of us in the kernel) and are handled the moment they land
             while not self.proto.feedback_complete():
-                remaining = deadline - self.clock.now()
-                if remaining <= 0:
+                if self.clock.now() >= deadline:
                     return
-                msg = self.bus.recv(remaining)
+                msg = self.bus.recv(0.0)
                 if msg is not None:
                     self.proto.dispatch(msg)
         finally:
