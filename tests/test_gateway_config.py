@@ -82,3 +82,45 @@ def test_fault_injection_spec_parses_kind_time_argument_and_axis():
         Injection.parse("melt@1")
     with pytest.raises(ValueError, match="axis must be 1 or 2"):
         Injection.parse("frozen/3")
+
+
+@pytest.mark.parametrize("table,key,closest", [
+    ("loop", "perod", "loop.period"), ("bus", "bitrat", "bus.bitrate"), ("loop", "clok", "loop.clock"),
+    ("safety", "max_lat", "safety.max_late"), ("protocol", "nmae", "protocol.name"),
+    ("controller", "backnd", "controller.backend"), ("plant", "parms", "plant.params"),
+    ("record", "frame_logs", "record.frame_log"),
+])
+def test_an_unknown_key_in_any_table_names_the_key_and_the_closest_valid_one(table, key, closest):
+    r = raw()
+    r.setdefault(table, {})[key] = 1
+    with pytest.raises(ConfigError) as e:
+        config.from_dict(r)
+    msg = str(e.value)
+    assert f"unknown key {table}.{key} (did you mean {closest}?)" in msg
+
+
+def test_an_unknown_table_or_axis_key_names_the_closest_valid_one():
+    r = raw()
+    r["sefety"] = {}
+    with pytest.raises(ConfigError, match=r"unknown key sefety \(did you mean safety\?\)"):
+        config.from_dict(r)
+    r = raw()
+    r["axis"][1]["gear_ration"] = 2.0
+    with pytest.raises(ConfigError, match=r"\[\[axis\]\] 2: unknown key gear_ration \(did you mean gear_ratio\?\)"):
+        config.from_dict(r)
+
+
+def test_the_realtime_loop_options_are_checked():
+    r = raw()
+    r["loop"] = {"rt_priority": 120}
+    with pytest.raises(ConfigError, match="loop.rt_priority = 120 must be in 0..99"):
+        config.from_dict(r)
+    r["loop"] = {"lock_memory": "yes"}
+    with pytest.raises(ConfigError, match="loop.lock_memory = 'yes' must be true or false"):
+        config.from_dict(r)
+    r["loop"] = {"cpu": 0, "rt_priority": 0, "lock_memory": False}
+    cfg = config.from_dict(r)
+    assert (cfg.cpu, cfg.rt_priority, cfg.lock_memory) == (0, 0, False)
+    r["safety"] = {"max_consecutive_late": 1.5}
+    with pytest.raises(ConfigError, match="max_consecutive_late = 1.5 must be an integer"):
+        config.from_dict(r)

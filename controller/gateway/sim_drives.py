@@ -513,6 +513,7 @@ class SimWorld:
         self.bus = bus if bus is not None else can.Bus(interface="virtual", channel=cfg.channel,
                                                        preserve_timestamps=True)
         self.auto_start = auto_start
+        self.record = True  # keep the plant's truth, one row per step (the verdict needs the whole run)
         cls = SimCia402Drive if cfg.protocol == "cia402" else SimOdrive
         self.drives = [cls(ax, i, cfg, self, _Faults(injections, i, seed)) for i, ax in enumerate(cfg.axes)]
         self.truth: list[tuple[float, float, float, float, float, float, float]] = []
@@ -539,6 +540,8 @@ class SimWorld:
         self.k_start = round(t_abs / self.H)
 
     def _record(self) -> None:
+        if not self.record:
+            return
         tr = self.plant.truth()
         tau = [d.applied_joint_torque() for d in self.drives] if hasattr(self, "drives") else [0.0, 0.0]
         self.truth.append((self.k_plant * self.H, tr["x"], tr["y"], tr["kappa"], tr["assembly_mode"], *tau))
@@ -573,7 +576,8 @@ class SimWorld:
             target = round(t_abs / self.H) - self.k_start
             while self.k_plant < target:
                 tau = [d.applied_joint_torque() for d in self.drives]
-                self.truth[-1] = self.truth[-1][:5] + tuple(tau)  # the torque held over the coming step
+                if self.record:
+                    self.truth[-1] = self.truth[-1][:5] + tuple(tau)  # the torque held over the coming step
                 s0 = time.perf_counter()
                 self.plant.set_torques(tau[0], tau[1])
                 self.plant.do_step(self.k_plant * self.H, self.H)

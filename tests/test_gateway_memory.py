@@ -1,0 +1,63 @@
+"""The gateway's memory stays flat over a long session: per-cycle statistics live in fixed-size rings, nothing
+else grows per cycle (tracemalloc over a long lock-step run, the recorder writing files, not keeping rows)."""
+
+import tracemalloc
+
+import numpy as np
+import pytest
+
+from controller.gateway import config, loop
+from controller.gateway.clock import RealTimeClock
+from controller.gateway.ring import Ring
+
+
+def test_ring_keeps_the_last_rows_and_the_all_time_maximum():
+    r = Ring(4, 2)
+    for k in range(10):
+        r.append(float(k), -float(k))
+    assert r.count == 10 and len(r) == 4
+    assert r.values().tolist() == [[6, -6], [7, -7], [8, -8], [9, -9]]
+    assert r[0][0] == 6 and r[-1][0] == 9 and r.last(1) == -9
+    assert r.max.tolist() == [9.0, 0.0]
+    with pytest.raises(IndexError):
+        r[4]
+
+
+def test_realtime_clock_lateness_is_a_ring():
+    c = RealTimeClock(1e-3, capacity=8)
+    for k in range(20):
+        c.wait_until(c.now() - c.slip - (0.002 if k == 3 else 0.0))  # cycle 3 is 2 ms late
+    st = c.stats()
+    assert st["cycles"] == 20 and len(c.lateness) == 8 and st["overruns"] >= 1
+    assert st["lateness_max_us"] >= 2000  # the maximum outlives the ring's window
+
+
+def test_memory_is_flat_over_a_long_lockstep_run(tmp_path):
+    cfg = config.load("odrive_sim").with_(duration=1e9)
+    gw = loop.build(cfg, sim=True, out_dir=tmp_path, keep_in_memory=False)
+    gw.start()
+    try:
+        for _ in range(500):  # warm: caches, first-time allocations
+            gw.cycle()
+        gw.world.record = False  # the simulated world's truth (for the verdict) is not the gateway's memory
+        tracemalloc.start()
+        try:
+            for _ in range(500):
+                gw.cycle()
+            first = tracemalloc.take_snapshot()
+            for _ in range(2500):
+                gw.cycle()
+            second = tracemalloc.take_snapshot()
+        finally:
+            tracemalloc.stop()
+    finally:
+        gw.safe_stop()
+        gw.close()
+    keep = [tracemalloc.Filter(False, tracemalloc.__file__)]
+    diff = second.filter_traces(keep).compare_to(first.filter_traces(keep), "filename")
+    growth = sum(max(d.size_diff, 0) for d in diff)  # what grew (a freed buffer elsewhere must not hide it)
+    # 2500 cycles: a list growing by one float tuple per cycle would be ~ 2500 * 100 B = 250 kB (measured here:
+    # ~26 kB, one-off: fmpy's buffers, the frame log's block; over 5000 cycles the same)
+    assert growth < 50_000, (growth, [str(d) for d in diff if d.size_diff > 0][:6])
+    assert gw.cost.count == 3500 and len(gw.cost) == 3500  # the ring counted every cycle
+    assert np.isfinite(gw.cost.values()).all()
