@@ -601,19 +601,30 @@ def section_gateway(quick: bool, build) -> dict:
                        _fmt(out["fmu_cycle_us"], " us"), _fmt(out["python_cycle_us"], " us"),
                        _fmt(out["python_vs_fmu"], "x"), f"<= {gw.TARGET_US:g} us",
                        out["fmu_cycle_us"]["median"] <= gw.TARGET_US)]
-    # A short run against the wall clock (1 kHz, simulated drives on the virtual bus): what the host gives.
-    seconds = 0.5 if quick else 2.0
-    out["realtime"] = {}
+    # Against the wall clock (1 kHz), the drives in their own process (drive_sim over udp_loopback): the gateway's
+    # own work per cycle, and N real-time 4.8 s crossings. The machine is shared: the load average is reported.
+    seconds, runs = (0.5, 2) if quick else (2.0, 10)
+    out["realtime"], out["crossings"] = {}, {}
     for proto in ("cia402", "odrive"):
         try:
             rt = gw.realtime_run(proto, seconds)
+            cr = gw.realtime_crossings(proto, runs)
         except Exception as exc:
             out["rows"].append(row(f"gateway real-time 1 kHz, {proto}", f"not available: {exc}"))
             continue
-        out["realtime"][proto] = rt
-        out["rows"].append(row(f"gateway real-time 1 kHz {seconds:g} s, {proto}: lateness p50 / p99, overruns",
-                               f"{rt['lateness_p50_us']:.3g} / {rt['lateness_p99_us']:.3g} us",
-                               f"overruns {rt['overrun_rate'] * 100:.2f} % ({rt['overruns']} of {rt['cycles']})"))
+        out["realtime"][proto], out["crossings"][proto] = rt, cr
+        load = cr["load_average"][0][0]
+        out["rows"].append(row(f"gateway work per real-time cycle, drives out of process, {proto}: median / p99",
+                               f"{rt['work_median_us']:.0f} / {rt['work_p99_us']:.0f} us",
+                               f"controller {rt['controller_median_us']:.0f} us, load {load:g}",
+                               target=f"<= {gw.WORK_TARGET_US:g} us median",
+                               met=rt["work_median_us"] <= gw.WORK_TARGET_US))
+        out["rows"].append(row(f"gateway real-time 4.8 s crossings, {proto}: crossed of {runs}; lateness p50/p99/max",
+                               f"{cr['crossed']} of {runs}",
+                               f"{cr['lateness_p50_us']:.3g} / {cr['lateness_p99_us']:.3g} / "
+                               f"{cr['lateness_max_us']:.4g} us, load {load:g}",
+                               target=f">= {gw.CROSSINGS_TARGET} of 10",
+                               met=cr["crossed"] >= gw.CROSSINGS_TARGET * runs / 10))
     return out
 
 

@@ -1,14 +1,15 @@
 """Numbers for ``fivebar bench``: the gateway's cost per lock-step cycle and a short real-time 1 kHz run.
 
-``section_gateway(quick, build)`` has the signature of ``ssp.bench.SECTIONS`` entries; register it there as
-``"gateway": section_gateway``. Both measurements use simulated drives on the virtual bus (this machine has
-no CAN hardware and no vcan), so "gateway" includes the simulated drives' work: a bench with real drives pays
-less (the drives run on their own CPUs) plus the adapter's driver latency.
+The lock-step cost uses simulated drives in this process on the virtual bus, so its "gateway" includes the
+simulated drives' work. The real-time rows run the drives out of process (``drive_sim``, over ``udp_loopback``:
+this machine has no CAN hardware and no vcan): the gateway's work is then its own, plus the kernel's cost of
+the loopback sends (a real adapter's driver pays instead).
 """
 
 from __future__ import annotations
 
 import itertools
+import os
 import statistics
 from typing import Any
 
@@ -17,6 +18,8 @@ import numpy as np
 from controller.gateway import backends, config, loop
 
 TARGET_US = 300.0  # per lock-step cycle with both FMUs: 1 kHz fits with room for the OS
+WORK_TARGET_US = 100.0  # the gateway's own work per real-time cycle, drives out of process (issue 13)
+CROSSINGS_TARGET = 9  # of 10 real-time 4.8 s crossings
 _channel = itertools.count()
 
 
@@ -36,7 +39,7 @@ def lockstep_cost(protocol: str, cycles: int = 2000, controller: str | None = No
     cfg = config.load(f"{protocol}_sim").with_(controller={"backend": controller}, plant={"backend": plant},
                                                channel=f"bench-{next(_channel)}")
     summary, gw = loop.run(cfg, sim=True, duration=cycles * cfg.period)
-    cost = np.array(gw.cost)
+    cost = gw.cost.values()
     total, ctrl, pl, sim = cost[:, 0], cost[:, 1], cost[:, 2], cost[:, 3]
     gateway = total - ctrl - pl
     master = gateway - sim
@@ -49,28 +52,72 @@ def lockstep_cost(protocol: str, cycles: int = 2000, controller: str | None = No
             "within_target": bool(np.median(total) * 1e6 <= TARGET_US), "faults": len(summary.faults)}
 
 
+def _rt_cfg(protocol: str, controller: str | None, plant: str | None) -> config.GatewayConfig:
+    c_default, p_default = _backends()
+    return config.load(f"{protocol}_sim").with_(controller={"backend": controller or c_default},
+                                               plant={"backend": plant or p_default}, clock="realtime")
+
+
+def load_average() -> list[float]:
+    """The 1, 5, 15 min load averages (this machine is shared: the numbers below are what it gave)."""
+    return [round(v, 2) for v in os.getloadavg()]
+
+
 def realtime_run(protocol: str, seconds: float = 2.0, controller: str | None = None,
                  plant: str | None = None) -> dict[str, Any]:
-    """A real-time 1 kHz run with simulated drives: lateness p50/p99 and overrun rate on this machine."""
-    c_default, p_default = _backends()
-    controller, plant = controller or c_default, plant or p_default
-    cfg = config.load(f"{protocol}_sim").with_(controller={"backend": controller}, plant={"backend": plant},
-                                               clock="realtime", channel=f"bench-rt-{next(_channel)}")
+    """A real-time 1 kHz run with the drives out of process: the gateway's own work per cycle (the cycle's wall
+    time minus the time spent waiting for the drives' feedback) median / p99, lateness p50 / p99 / max,
+    late cycles, faults, and what the OS granted."""
+    cfg = _rt_cfg(protocol, controller, plant)
+    load0 = load_average()
     summary, gw = loop.run(cfg, sim=True, duration=seconds)
     st = gw.clock.stats()
-    return {"protocol": protocol, "controller": controller, "plant": plant, "seconds": seconds,
-            "cycles": summary.cycles, "lateness_p50_us": st["lateness_p50_us"],
+    c = gw.cost.values()
+    work = (c[:, 0] - c[:, 4]) * 1e6
+    return {"protocol": protocol, "controller": cfg.controller["backend"], "plant": cfg.plant["backend"],
+            "seconds": seconds, "cycles": summary.cycles, "drives": summary.drives,
+            "work_median_us": float(np.median(work)), "work_p99_us": float(np.percentile(work, 99)),
+            "controller_median_us": float(np.median(c[:, 1]) * 1e6),
+            "feedback_wait_median_us": float(np.median(c[:, 4]) * 1e6),
+            "work_target_us": WORK_TARGET_US, "lateness_p50_us": st["lateness_p50_us"],
             "lateness_p99_us": st["lateness_p99_us"], "lateness_max_us": st["lateness_max_us"],
-            "overruns": st["overruns"], "overrun_rate": st["overrun_rate"],
-            "faults": [f["fault"] for f in summary.faults]}
+            "overruns": st["overruns"], "overrun_rate": st["overrun_rate"], "late": summary.late,
+            "faults": [f["fault"] for f in summary.faults], "realtime": summary.realtime,
+            "load_average": [load0, load_average()]}
+
+
+def realtime_crossings(protocol: str, runs: int = 10, controller: str | None = None,
+                       plant: str | None = None) -> dict[str, Any]:
+    """``runs`` real-time 4.8 s crossings with the drives out of process: how many crossed (the verdict of
+    controller.metrics, no fault), the lateness pooled over every cycle (p50 / p99 / max), why the others failed."""
+    cfg = _rt_cfg(protocol, controller, plant)
+    lat, crossed, why, work = [], 0, [], []
+    load0 = load_average()
+    for _ in range(runs):
+        summary, gw = loop.run(cfg, sim=True)
+        lat.append(gw.clock.lateness.column())
+        c = gw.cost.values()
+        work.append((c[:, 0] - c[:, 4]) * 1e6)
+        if summary.crossed:
+            crossed += 1
+        else:
+            why.append(summary.faults[0]["fault"] if summary.faults else (summary.metrics or {}).get("reason", "?"))
+    lat_all = np.concatenate(lat) * 1e6
+    w = np.concatenate(work)
+    return {"protocol": protocol, "runs": runs, "crossed": crossed, "target": CROSSINGS_TARGET,
+            "lateness_p50_us": float(np.percentile(lat_all, 50)), "lateness_p99_us": float(np.percentile(lat_all, 99)),
+            "lateness_max_us": float(lat_all.max()), "work_median_us": float(np.median(w)),
+            "work_p99_us": float(np.percentile(w, 99)), "failures": why,
+            "load_average": [load0, load_average()]}
 
 
 def section_gateway(quick: bool, build: object = None) -> dict[str, Any]:
-    """Both protocols: lock-step cost per cycle, and a short real-time 1 kHz run."""
-    n, secs = (500, 0.5) if quick else (3000, 2.0)
+    """Both protocols: lock-step cost per cycle, a short real-time 1 kHz run, and real-time crossings."""
+    n, secs, runs = (500, 0.5, 2) if quick else (3000, 2.0, 10)
     out: dict[str, Any] = {}
     for proto in ("cia402", "odrive"):
-        out[proto] = {"lockstep": lockstep_cost(proto, n), "realtime": realtime_run(proto, secs)}
+        out[proto] = {"lockstep": lockstep_cost(proto, n), "realtime": realtime_run(proto, secs),
+                      "crossings": realtime_crossings(proto, runs)}
     out["median_cycle_us"] = statistics.median(out[p]["lockstep"]["median_cycle_us"] for p in ("cia402", "odrive"))
     return out
 
