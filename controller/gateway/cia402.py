@@ -23,6 +23,10 @@ MAX_TORQUE = 0x6072
 RATED_TORQUE = 0x6076
 TORQUE_ACTUAL = 0x6077
 ERROR_CODE = 0x603F
+COMM_CYCLE_PERIOD = 0x1006  # CiA 301: SYNC period [us]
+CONSUMER_HEARTBEAT = 0x1016  # CiA 301: sub n = (producer node id << 16) | consumer time [ms]
+ABORT_CONNECTION = 0x6007  # CiA 402: reaction to a lost connection (heartbeat): 1 fault, 2 disable voltage, 3 quick stop
+MASTER_NODE_ID = 0x7F  # the gateway's own node id: its heartbeat is 0x77F
 MODE_CST = 10
 
 

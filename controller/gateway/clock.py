@@ -3,6 +3,7 @@ time for hardware (sleep until close to the deadline, then spin; lateness and ov
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Callable
 
@@ -41,9 +42,9 @@ class RealTimeClock:
     """Wall time from ``time.perf_counter``: absolute deadlines t0 + t + slip; sleep until ``spin`` seconds before
     one, then busy-wait the rest (the sleep's wake-up jitter is absorbed by the spin).
 
-    A cycle that starts more than one period after its deadline is late; the schedule then slips by the
-    lateness (the missed deadlines are skipped, never caught up with a burst of back-to-back cycles, which
-    would put a burst of SYNCs on the bus). Cycle times stay k H: the cycle count, not the wall clock.
+    A cycle that starts more than one period after its deadline is late; the schedule then slips by the whole
+    periods it missed (they are skipped, never caught up with a burst of back-to-back cycles, which would put a
+    burst of SYNCs on the bus; the grid keeps its phase). Cycle times stay k H: the cycle count, not the wall clock.
     Lateness is kept in a fixed-size ring (``capacity`` cycles) for the statistics of the cyclic phase only;
     start-up cycles (``cyclic`` False: SDO configuration, enable sequence) are counted apart.
     """
@@ -93,7 +94,9 @@ class RealTimeClock:
                 self.late += 1
             else:
                 self.startup_late += 1
-            self.slip += late
+            # skip the missed deadlines, whole periods only: the grid keeps its phase (the SYNC stays regular,
+            # drives that send on their own clock keep landing at the same point of the cycle)
+            self.slip += math.floor(late / self.period) * self.period
         self.t = t
         if self.advance is not None:
             self.advance(t)

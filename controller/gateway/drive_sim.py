@@ -3,8 +3,9 @@ protocol) on its own wall clock, reached only over a CAN bus that crosses proces
 kernel has it, else ``udp_loopback``, this package's python-can interface over 127.0.0.1).
 
 The process answers frames as they arrive (SDO, NMT, SYNC -> TPDOs, RPDOs, ODrive commands) and, every
-period of its own clock, moves the plant with the torques its drives apply and sends what is due (heartbeats,
-ODrive estimates). Its plant starts when both power stages are on; the drives' own watchdogs
+period of its own clock, sends what is due (heartbeats, ODrive estimates). The plant follows the wall clock
+exactly (``SimWorld.advance_wall``): it is stepped up to the present before every frame is handled and at every
+tick, so a torque acts from the moment its frame lands and a position is the plant's at the moment it is sent. Its plant starts when both power stages are on; the drives' own watchdogs
 (``safety.drive_watchdog``) switch the torque off when the gateway goes silent. On SIGTERM it writes the
 plant's truth (time, x, y, kappa, mode, applied joint torques) to ``--truth`` and exits.
 
@@ -79,7 +80,8 @@ def serve(cfg: GatewayConfig, injections: Sequence[Injection], seed: int, truth_
     k = 0
     next_check = 0
     poll_until = 0.0
-    stats = {"handle_max": 0.0, "syncs": 0, "last_sync": 0.0, "sync_gaps": 0, "sync_gap_max": 0.0}
+    stats = {"handle_max": 0.0, "syncs": 0, "last_sync": 0.0, "sync_gaps": 0, "sync_gap_max": 0.0,
+             "tick_pairs": 0, "last_tick": 0.0}
     gc.collect()
     gc.freeze()
     gc.disable()  # a collection of this heap stalls the drives for tens of ms: reference counting only
@@ -88,7 +90,10 @@ def serve(cfg: GatewayConfig, injections: Sequence[Injection], seed: int, truth_
             now = time.perf_counter() - t0
             due = k * H
             if now >= due:
-                world.advance_to(due)  # the plant catches up tick by tick if this process was held up
+                world.on_time(now)  # the plant follows the wall clock; heartbeats, estimates, watchdogs
+                if now - stats["last_tick"] < 0.5 * H:
+                    stats["tick_pairs"] += 1  # a tick right after another: this process was held up
+                stats["last_tick"] = now
                 k = max(k + 1, int(now / H))
                 if k >= next_check:
                     next_check = k + int(round(1.0 / H))
@@ -101,6 +106,7 @@ def serve(cfg: GatewayConfig, injections: Sequence[Injection], seed: int, truth_
             msg = bus.recv(0.0 if now < poll_until else due - now)
             if msg is not None:
                 r0 = time.perf_counter()
+                world.advance_wall(r0 - t0)  # the torques so far act until this frame lands
                 world.handle(msg)
                 r1 = time.perf_counter()
                 poll_until = r1 - t0 + poll

@@ -109,6 +109,8 @@ class Cia402Master(DriveProtocol):
     # project's Gauss-Seidel master (design section 7); 1 (synchronous) applies it at the next SYNC: one period
     # of delay, i.e. Jacobi.
     rpdo_trans_type = 255
+    # 0x6007 when the gateway's heartbeat stops: 3 = quick stop (the drive ramps its torque down and disables)
+    ABORT_CONNECTION_OPTION = 3
 
     def __init__(self, cfg: GatewayConfig, bus: GatewayBus, sup: Supervisor) -> None:
         super().__init__(cfg, bus, sup)
@@ -143,6 +145,7 @@ class Cia402Master(DriveProtocol):
         self.got2 = [False, False]
         self.tq_actual = [0, 0]
         self._stopped_sent = False
+        self._next_hb: float | None = None
 
     def _pumped_read_response(self, sdo):
         """canopen's SDO client waits on a queue that a notifier thread would fill; here the waiting thread
@@ -223,6 +226,7 @@ class Cia402Master(DriveProtocol):
     # -- configure and enable ----------------------------------------------------------------------------
     def configure(self) -> None:
         hb_ms = int(round(self.cfg.safety.heartbeat_period * 1000))
+        consumer_ms = int(round(self.cfg.safety.heartbeat_timeout * 1000))
         for node, ax in zip(self.nodes, self.axes):
             node.nmt.send_command(0x80)  # enter PRE-OPERATIONAL
             node.sdo[cia402.MODES_OF_OPERATION].raw = cia402.MODE_CST
@@ -234,6 +238,11 @@ class Cia402Master(DriveProtocol):
             max_pm = cia402.torque_to_permille(ax.tau_max / ax.gear_ratio, ax.rated_torque)
             node.sdo[cia402.MAX_TORQUE].raw = min(0xFFFF, abs(max_pm))
             node.sdo[0x1017].raw = hb_ms
+            # master supervision: the drive consumes the gateway's heartbeat (0x1016) and, when it stops,
+            # reacts by 0x6007 (the gateway's death must switch a real drive off); 0x1006 = the SYNC period
+            node.sdo[cia402.COMM_CYCLE_PERIOD].raw = int(round(self.cfg.period * 1e6))
+            node.sdo[cia402.CONSUMER_HEARTBEAT][1].raw = (cia402.MASTER_NODE_ID << 16) | consumer_ms
+            node.sdo[cia402.ABORT_CONNECTION].raw = self.ABORT_CONNECTION_OPTION
             nid = ax.node_id
             self._map(node.rpdo[1], 0x200 + nid, self.rpdo_trans_type, [cia402.CONTROLWORD, cia402.TARGET_TORQUE])
             self._map(node.tpdo[1], 0x180 + nid, 1, [cia402.STATUSWORD, cia402.POSITION_ACTUAL,
@@ -263,6 +272,14 @@ class Cia402Master(DriveProtocol):
         self.got1 = [False, False]
         self.got2 = [False, False]
         self.network.sync.transmit()
+        self._heartbeat()
+
+    def _heartbeat(self) -> None:
+        """The gateway's own heartbeat (NMT state operational), every safety.heartbeat_period, from the loop."""
+        now = self.now()
+        if self._next_hb is None or now >= self._next_hb:
+            self.network.send_message(0x700 + cia402.MASTER_NODE_ID, b"\x05")
+            self._next_hb = now + self.cfg.safety.heartbeat_period - 1e-9
 
     def enable_step(self) -> bool:
         states = [self._state(i) for i in range(2)]

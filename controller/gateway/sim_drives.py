@@ -172,6 +172,9 @@ class SimCia402Drive:
         self._pdo_cache: dict | None = None
         self.frozen: tuple[int, int] | None = None
         self.silent_hb = False
+        self.consumer: tuple[int, int] | None = None  # 0x1016 sub 1: (producer id, time ms)
+        self.master_hb: int | None = None  # tick of the master's last heartbeat
+        self.abort_option = self.od[cia402.ABORT_CONNECTION].default
         node.nmt._state = 127  # boot-up, then PRE-OPERATIONAL
         if send:
             self.network.send_message(0x700 + self.axis.node_id, b"\x00")
@@ -196,9 +199,19 @@ class SimCia402Drive:
             self.qso = struct.unpack("<h", bytes(data))[0]
         elif index == cia402.MODES_OF_OPERATION:
             self.mode = struct.unpack("<b", bytes(data))[0]
+        elif index == cia402.CONSUMER_HEARTBEAT and subindex == 1:
+            v = struct.unpack("<I", bytes(data))[0]
+            self.consumer = ((v >> 16) & 0x7F, v & 0xFFFF)  # (producer node id, consumer time ms)
+            self.master_hb = None  # monitoring starts at the first heartbeat received (CiA 301)
+            self.network.subscribe(0x700 + self.consumer[0], self._on_master_heartbeat)
+        elif index == cia402.ABORT_CONNECTION:
+            self.abort_option = struct.unpack("<h", bytes(data))[0]
         elif index == 0x1017:
             self.hb_ms = struct.unpack("<H", bytes(data))[0]
             self.next_hb = self.world.tick() if self.hb_ms else None
+
+    def _on_master_heartbeat(self, can_id: int, data: bytearray, ts: float) -> None:
+        self.master_hb = self.world.tick()
 
     def _on_read(self, index: int, subindex: int, od):
         if index == cia402.STATUSWORD:
@@ -361,6 +374,21 @@ class SimCia402Drive:
             self.state = State.FAULT_REACTION_ACTIVE
             self.error_code = 0x8130  # life guard / heartbeat error (communication lost)
             self.node.emcy.send(0x8130, 0x11)
+        # heartbeat consumer: the master's heartbeat stopped for longer than the consumer time -> EMCY 0x8130 and
+        # the 0x6007 reaction (1 fault, 2 disable voltage, 3 quick stop)
+        if (self.consumer is not None and self.consumer[1] and self.master_hb is not None
+                and (self.world.tick() - self.master_hb) * self.world.H * 1000 > self.consumer[1]):
+            self.master_hb = None  # one event per loss; monitoring resumes with the next heartbeat
+            self.error_code = 0x8130
+            self.node.emcy.send(0x8130, 0x11)
+            if self.state in (State.OPERATION_ENABLED, State.SWITCHED_ON, State.READY_TO_SWITCH_ON):
+                if self.abort_option == 1:
+                    self.state = State.FAULT_REACTION_ACTIVE
+                elif self.abort_option == 2:
+                    self.state = State.SWITCH_ON_DISABLED
+                elif self.abort_option == 3:
+                    self.state = State.QUICK_STOP_ACTIVE if self.state is State.OPERATION_ENABLED else \
+                        State.SWITCH_ON_DISABLED
         if f.active("heartbeat_loss", t):
             self.silent_hb = True
         if self.next_hb is not None and self.world.tick() >= self.next_hb:
@@ -504,6 +532,8 @@ class SimWorld:
         self.t_abs = 0.0
         self.k_start: int | None = None
         self.k_plant = 0
+        self.t_start: float | None = None  # wall-clock mode (advance_wall): the wall time of plant time 0
+        self.t_plant = 0.0
         self.step_time = 0.0  # wall time spent in the plant backend (benchmarks)
         self.sim_time = 0.0  # wall time spent in the simulated drives (benchmarks)
         self._joints = plant.joints()
@@ -525,7 +555,9 @@ class SimWorld:
 
     @property
     def plant_time(self) -> float | None:
-        return self.k_plant * self.H if self.k_start is not None else None
+        if self.k_start is None:
+            return None
+        return self.t_plant if self.t_start is not None else self.k_plant * self.H
 
     def tick(self) -> int:
         """The current tick index (t_abs / H): timers count ticks, so they never drift."""
@@ -544,7 +576,7 @@ class SimWorld:
             return
         tr = self.plant.truth()
         tau = [d.applied_joint_torque() for d in self.drives] if hasattr(self, "drives") else [0.0, 0.0]
-        self.truth.append((self.k_plant * self.H, tr["x"], tr["y"], tr["kappa"], tr["assembly_mode"], *tau))
+        self.truth.append((self.plant_time or 0.0, tr["x"], tr["y"], tr["kappa"], tr["assembly_mode"], *tau))
 
     def pump(self) -> None:
         """Every drive handles every frame waiting on its bus (and what they send in reply, until quiet)."""
@@ -589,6 +621,36 @@ class SimWorld:
         for d in self.drives:
             d.on_time(t_abs)
         self.sim_time += time.perf_counter() - s0
+
+    def advance_wall(self, t_abs: float) -> None:
+        """Out of process, on the wall clock: the plant follows time exactly, from where it is to t_abs with the
+        torques in force now (called before every frame is handled and at every tick of the drives' clock: a
+        torque takes effect the moment its frame lands, a position is sampled the moment it is sent)."""
+        self.t_abs = t_abs
+        if self.k_start is None and self.auto_start and all(d.power_on() for d in self.drives):
+            self.start_plant(t_abs)
+            self.t_start = t_abs
+        if self.t_start is None:
+            return
+        dt = t_abs - self.t_start - self.t_plant
+        if dt <= 1e-7:
+            return
+        tau = [d.applied_joint_torque() for d in self.drives]
+        if self.record:
+            self.truth[-1] = self.truth[-1][:5] + tuple(tau)
+        s0 = time.perf_counter()
+        self.plant.set_torques(tau[0], tau[1])
+        self.plant.do_step(self.t_plant, dt)
+        self.step_time += time.perf_counter() - s0
+        self.t_plant += dt
+        self._joints = self.plant.joints()
+        self._record()
+
+    def on_time(self, t_abs: float) -> None:
+        """The drives' clock ticked: heartbeats, estimates, watchdogs (wall-clock mode)."""
+        self.advance_wall(t_abs)
+        for d in self.drives:
+            d.on_time(t_abs)
 
     def close(self) -> None:
         self.bus.shutdown()

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import errno
 import os
+import select
 import socket
 import struct
 import time
@@ -72,6 +73,7 @@ class UdpLoopbackBus(can.BusABC):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         self.sock.bind((HOST, 0))
+        self.sock.setblocking(False)
         self.port = self.sock.getsockname()[1]
         self.receive_own = receive_own_messages
         self.entry = self.dir / f"{os.getpid()}-{self.port}"
@@ -81,7 +83,6 @@ class UdpLoopbackBus(can.BusABC):
         self.tx_errors = 0
         self.channel_info = f"udp_loopback {self.dir} port {self.port}"
         self._channel = str(self.dir)
-        self._timeout: float | None = -1.0
         super().__init__(channel=str(self.dir), **kwargs)
 
     def _refresh(self) -> None:
@@ -121,18 +122,24 @@ class UdpLoopbackBus(can.BusABC):
                 self.tx_errors += 1
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        if timeout != self._timeout:
-            self.sock.settimeout(timeout)
-            self._timeout = timeout
+        # select(), not a socket timeout: CPython turns a socket timeout into poll() milliseconds, rounded up,
+        # so a 0.3 ms wait would last 1 ms; select takes microseconds
+        end = None if timeout is None else time.perf_counter() + timeout
         while True:
             try:
                 buf = self.sock.recv(128)
-            except (socket.timeout, BlockingIOError):
-                return None, False
+            except BlockingIOError:
+                if end is None:
+                    select.select([self.sock], [], [])
+                    continue
+                remaining = end - time.perf_counter()
+                if remaining <= 0 or not select.select([self.sock], [], [], remaining)[0]:
+                    return None, False
+                continue
             msg = decode(buf, time.time(), self._channel)
             if msg is not None:
                 return msg, False
-            # not a frame: ignore it and wait again (a stray datagram must not look like a timeout)
+            # not a frame: ignore it and wait on (a stray datagram must not look like a timeout)
 
     def fileno(self) -> int:
         return self.sock.fileno()
