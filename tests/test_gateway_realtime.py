@@ -161,17 +161,23 @@ def test_fault_injection_works_out_of_process(proto, inject, fault):
     assert all(r[10] == 0.0 and r[11] == 0.0 for r in gw.recorder.rows[max(k, summary.latched["cycle"]):])
 
 
-def test_killing_the_gateway_switches_the_simulated_drives_off_by_their_watchdog(tmp_path):
-    """The gateway process dies mid-run (SIGKILL: no safe stop): the drives stop producing torque within their
-    own watchdog (safety.drive_watchdog after the last SYNC), by themselves."""
+@pytest.mark.parametrize("guard", ["sync_watchdog", "heartbeat_consumer"])
+def test_killing_the_gateway_switches_the_simulated_drives_off_by_themselves(tmp_path, guard):
+    """The gateway process dies mid-run (SIGKILL: no safe stop). The drives stop producing torque by
+    themselves: by their SYNC watchdog (safety.drive_watchdog, 10 ms), or, with that watchdog out of the way
+    (2 s), by their heartbeat consumer (0x1016, which the gateway configured: 0.35 s) with the 0x6007 reaction
+    (quick stop)."""
     chan = str(tmp_path / "bus")
+    wd = 0.01 if guard == "sync_watchdog" else 2.0
     script = tmp_path / "gw.py"
     script.write_text(textwrap.dedent(f"""
         from controller.gateway import config, loop
-        cfg = config.load("cia402_sim").with_(clock="realtime", interface="udp_loopback", channel={chan!r})
+        cfg = config.load("cia402_sim").with_(clock="realtime", interface="udp_loopback", channel={chan!r},
+                                              safety=config.Safety(drive_watchdog={wd!r}))
         loop.run(cfg, sim=False, duration=60.0, announce=lambda line: print(line, flush=True))
     """))
-    cfg = config.load("cia402_sim").with_(clock="realtime", interface="udp_loopback", channel=chan)
+    cfg = config.load("cia402_sim").with_(clock="realtime", interface="udp_loopback", channel=chan,
+                                          safety=config.Safety(drive_watchdog=wd))
     with drive_sim.DriveSimProcess(cfg) as sim:
         gwp = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
         try:
@@ -179,7 +185,7 @@ def test_killing_the_gateway_switches_the_simulated_drives_off_by_their_watchdog
             time.sleep(0.8)  # configuration, enable sequence, then cyclic
             gwp.send_signal(signal.SIGKILL)
             gwp.wait()
-            time.sleep(0.3)
+            time.sleep(0.7)
         finally:
             if gwp.poll() is None:
                 gwp.kill()
@@ -188,11 +194,15 @@ def test_killing_the_gateway_switches_the_simulated_drives_off_by_their_watchdog
     tau = np.abs(truth[:, 5:7]).max(axis=1)
     on = np.nonzero(tau > 0)[0]
     assert len(on) > 50  # it produced torque under the gateway's control
-    # the last SYNC on the plant's time scale; torque off within the watchdog after it (+ one plant step)
+    # the last SYNC on the plant's time scale; torque off within the guard's time after it
     t_last_sync = st["last_sync_tick"] * cfg.period - st["plant_start_t"]
-    assert truth[on[-1], 0] <= t_last_sync + cfg.safety.drive_watchdog + 2 * cfg.period
-    assert truth[-1, 0] - truth[on[-1], 0] > 0.2  # and stayed off
+    t_off = truth[on[-1], 0] - t_last_sync
+    assert truth[-1, 0] - truth[on[-1], 0] > 0.1  # and stayed off
     assert st["faults"] == ["0x8130", "0x8130"]  # both drives: EMCY 0x8130, communication lost
+    if guard == "sync_watchdog":
+        assert t_off <= wd + 2 * cfg.period and st["states"] == ["fault", "fault"]
+    else:
+        assert 0.2 < t_off <= 0.35 + 0.1 + 0.01 and st["states"] == ["quick_stop_active"] * 2
 
 
 def test_lateness_budget_defaults_derive_from_the_drive_watchdog():

@@ -158,3 +158,52 @@ def test_drives_switch_their_torque_off_when_the_gateway_goes_silent(proto):
                 assert d.state == odrive.AxisState.IDLE and d.error & d.ERROR_WATCHDOG
     finally:
         gw.close()
+
+
+def test_master_supervision_is_configured_and_fed_on_every_drive():
+    """The gateway writes the drive's heartbeat consumer (0x1016: its own node id, the heartbeat timeout), the
+    abort connection option (0x6007 = quick stop) and the SYNC period (0x1006), and sends its own heartbeat."""
+    gw = gateway("cia402")
+    try:
+        gw.start()
+        for _ in range(250):
+            gw.cycle()
+        for node in gw.proto.nodes:
+            assert node.sdo[cia402.CONSUMER_HEARTBEAT][1].raw == (cia402.MASTER_NODE_ID << 16) | 350
+            assert node.sdo[cia402.ABORT_CONNECTION].raw == 3
+            assert node.sdo[cia402.COMM_CYCLE_PERIOD].raw == 1000
+        hb = [ts for ts, cid, data, rx in gw.recorder.frames if cid == 0x700 + cia402.MASTER_NODE_ID]
+        assert all(not rx for ts, cid, data, rx in gw.recorder.frames if cid == 0x77F)
+        gaps = [round(b - a, 6) for a, b in zip(hb, hb[1:])]
+        assert len(hb) >= 3 and set(gaps) == {0.1}  # every heartbeat_period, on the cycle grid
+        assert all(d.master_hb is not None for d in gw.world.drives)  # the drives consume it
+    finally:
+        gw.close()
+
+
+def test_a_drive_whose_master_heartbeat_stops_quick_stops_with_emcy_8130():
+    """With its SYNC watchdog out of the way (drive_watchdog 2 s), only the heartbeat consumer can notice a
+    silent master: after the consumer time (0.35 s) the drive reacts by 0x6007 (quick stop) and sends EMCY."""
+    cfg = config.load("cia402_sim").with_(controller={"backend": "python"}, plant={"backend": "python"},
+                                          channel=f"simdrv-{next(_channel)}",
+                                          safety=config.Safety(drive_watchdog=2.0))
+    gw = loop.build(cfg, sim=True)
+    try:
+        gw.start()
+        for _ in range(50):
+            gw.cycle()
+        for d in gw.world.drives:
+            d.target = 100
+        assert all(d.applied_joint_torque() != 0.0 for d in gw.world.drives)
+        k = gw.k_abs
+        silent = []
+        for j in range(600):  # the master goes silent for 0.6 s
+            gw.world.advance_to((k + j) * cfg.period)
+            silent.append(all(d.applied_joint_torque() == 0.0 for d in gw.world.drives))
+        first_off = silent.index(True) * cfg.period
+        assert 0.25 < first_off <= 0.35 + 0.1 + 2 * cfg.period  # consumer time after the last heartbeat
+        assert all(silent[silent.index(True):])
+        for d in gw.world.drives:
+            assert d.state is State.QUICK_STOP_ACTIVE and d.error_code == 0x8130
+    finally:
+        gw.close()

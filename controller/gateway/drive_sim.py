@@ -54,7 +54,7 @@ def cross_process_bus(cfg: GatewayConfig, channel_dir: str | Path) -> GatewayCon
 
 
 def serve(cfg: GatewayConfig, injections: Sequence[Injection], seed: int, truth_path: Path | None,
-          cpu: int | None, priority: int, poll: float = 0.0004) -> int:
+          cpu: int | None, priority: int, poll: float = 0.0) -> int:
     """The simulator's loop, until SIGTERM (or its parent dies)."""
     import can
 
@@ -101,8 +101,9 @@ def serve(cfg: GatewayConfig, injections: Sequence[Injection], seed: int, truth_
                         break
                 continue
             # after a frame, poll (do not sleep) for ``poll`` s: the gateway's next frames of this cycle (the
-            # RPDOs after a SYNC) then find this process awake. Waking a sleeping receiver costs its sender
-            # ~30-40 us in the kernel on this host; a drive's CAN controller never sleeps.
+            # RPDOs after a SYNC) then find this process awake (waking a sleeping receiver costs its sender
+            # ~30-40 us in the kernel on this host). Off by default: a SCHED_FIFO process that spins most of
+            # its period is throttled by the kernel (sched_rt_runtime_us), a stall of up to 50 ms.
             msg = bus.recv(0.0 if now < poll_until else due - now)
             if msg is not None:
                 r0 = time.perf_counter()
@@ -128,6 +129,7 @@ def serve(cfg: GatewayConfig, injections: Sequence[Injection], seed: int, truth_
         stats["last_sync_tick"] = max((getattr(d, "last_sync", None) or 0) for d in world.drives)
         stats["faults"] = [f"0x{code:04X}" for d in world.drives
                            if (code := getattr(d, "error_code", None) or getattr(d, "error", 0))]
+        stats["states"] = [str(getattr(d.state, "value", d.state)) for d in world.drives]
         print(STATS + json.dumps(stats), file=sys.stderr, flush=True)
         world.close()
     return 0

@@ -176,12 +176,13 @@ class Gateway:
         deadline = self.clock.deadline(t_cycle) + self.cfg.feedback_window
         w0 = time.perf_counter()
         try:
-            # poll, never sleep, inside the window: the drives' replies find this process awake (waking a
-            # sleeping receiver costs the sender tens of us in the kernel) and are handled the moment they land
+            # block (select, microseconds), do not spin: a loop that spins most of its period gets throttled by
+            # the kernel (sched_rt_runtime_us: SCHED_FIFO may take 95 % of a CPU), a stall of tens of ms
             while not self.proto.feedback_complete():
-                if self.clock.now() >= deadline:
+                remaining = deadline - self.clock.now()
+                if remaining <= 0:
                     return
-                msg = self.bus.recv(0.0)
+                msg = self.bus.recv(remaining)
                 if msg is not None:
                     self.proto.dispatch(msg)
         finally:
