@@ -59,9 +59,12 @@ def test_crossing_through_simulated_drives_matches_the_plain_cosimulation(proto,
     assert summary.faults == [] and summary.cycles == len(tau_ref)
     assert summary.crossed, summary.to_dict()
     assert summary.modes == summary.planned_modes == [1, -1, 1]  # crossed twice, as planned
-    tr = np.array(gw.world.truth)  # the plant after 0 .. n steps (the safe stop's tick applies the last torque)
+    # the plant after 0 .. n steps (the safe stop's first tick applies the last torque; its quick-stop ticks
+    # follow, after the co-simulation's end)
+    tr = np.array(gw.world.truth)
+    assert len(tr) >= len(xs_ref)
+    tr = tr[: len(xs_ref)]
     n = len(tr)
-    assert n == len(xs_ref)
     dev = float(np.max(np.hypot(tr[:, 1] - xs_ref[:n, 0], tr[:, 2] - xs_ref[:n, 1])))
     bound = resolution.deviation_bound(cfg, tau_peak=float(np.max(np.abs(tau_ref))))
     assert dev <= bound, (dev, bound)
@@ -126,11 +129,13 @@ def test_every_torque_command_is_in_the_frame_log_and_agrees_with_the_cycle_log(
             else:
                 assert payload == odrive.float32(axes[i].motor_torque(tau))
     assert any(float(r[col["tau_cmd1"]]) != 0.0 for r in rows)
-    # safe stop on exit: zero torque to both drives (CiA 402: quick stop, then disable voltage)
+    # safe stop on exit: zero torque to both drives (CiA 402: quick stop; disable voltage only in a later tick,
+    # once the drives report their quick-stop reaction finished: the ramp is not cut)
     assert {cmd_ids[m.arbitration_id] for m in stop} == {0, 1}
     if proto == "cia402":
         assert all(struct.unpack("<Hh", m.data)[1] == 0 for m in stop)
-        assert [struct.unpack("<Hh", m.data)[0] for m in stop][:2] == [0x0002, 0x0000]
+        assert [struct.unpack("<Hh", m.data)[0] for m in stop] == [0x0002, 0x0002, 0x0000, 0x0000]
+        assert stop[2].timestamp > stop[1].timestamp
     else:
         assert all(struct.unpack("<f", m.data)[0] == 0.0 for m in stop)
 
@@ -198,7 +203,7 @@ def test_crossing_with_both_fmus_matches_the_project_fmpy_master(proto):
         plant={"backend": "fmu", "params": params["plant"]}, channel=f"fmus-{proto}", period=sc.step)
     summary, gw = loop.run(cfg, sim=True, duration=sc.t_end)
     assert summary.faults == [] and summary.crossed, summary.to_dict()
-    tr = np.array(gw.world.truth)  # the plant at t_0 .. t_n
+    tr = np.array(gw.world.truth)[: summary.cycles + 1]  # the plant at t_0 .. t_n (the safe stop's ticks follow)
     x_ref, y_ref = ref["plant.x"], ref["plant.y"]  # row k: the plant at t_k (t_0 .. t_n-1; older masters: t_n too)
     n = min(len(tr), len(x_ref))
     assert n >= len(tr) - 1

@@ -37,7 +37,7 @@ def assert_verdict_agrees_with_lateness(summary, gw):
     assert summary.late["held"] <= st["overruns"]
     if not overrun:
         assert summary.late["held"] == st["overruns"]
-    assert st["cycles"] == summary.cycles + 1  # + the safe-stop tick; start-up cycles are counted apart
+    assert st["cycles"] == summary.cycles  # start-up and safe-stop ticks are counted apart
 
 
 # --- the cross-process bus ------------------------------------------------------------------------------------
@@ -152,7 +152,11 @@ def test_fault_injection_works_out_of_process(proto, inject, fault):
     from test_gateway_faults import make_cfg  # the plant 1 mm off the reference start: it moves at once
 
     cfg = make_cfg(proto).with_(clock="realtime")
-    summary, gw = loop.run(cfg, sim=True, duration=0.8, injections=[Injection.parse(inject)])
+    inj = Injection.parse(inject)
+    for _ in range(3):  # a host stall may latch another fault before the injection: that run judges nothing
+        summary, gw = loop.run(cfg, sim=True, duration=0.8, injections=[inj])
+        if not (summary.latched and summary.latched["t"] < inj.t and summary.latched["fault"] != fault.value):
+            break
     kinds = [f["fault"] for f in summary.faults]
     assert fault.value in kinds, kinds
     assert summary.latched is not None and summary.crossed is False

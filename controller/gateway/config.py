@@ -73,6 +73,7 @@ class Safety:
     frozen_cycles: int = 20  # position bit-identical this many cycles while velocity says it moves: fault
     max_joint_speed: float = 40.0  # rad/s: a position step implying more is implausible
     startup_timeout: float = 0.5  # s (simulated or real) to reach Operation Enabled / closed loop
+    stop_timeout: float = 0.1  # s: the safe stop waits this long at most for the drives' quick-stop reaction
     # The drives' own watchdog: a CiA 402 drive's SYNC/RPDO timeout, an ODrive's axis.config.watchdog_timeout.
     # Past it without a frame from the gateway the drive switches its torque off by itself; the simulated
     # drives use this value.

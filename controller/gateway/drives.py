@@ -88,7 +88,14 @@ class DriveProtocol(ABC):
 
     @abstractmethod
     def safe_stop(self) -> None:
-        """Best-effort stop on exit: zero torque, then disable; never raises."""
+        """Best-effort stop on exit, first tick: zero torque / quick stop; never raises."""
+
+    def stop_done(self) -> bool:
+        """The drives finished their stop reaction (the loop then sends ``disable``). Default: at once."""
+        return True
+
+    def disable(self) -> None:
+        """After the stop reaction (or its timeout): power stages off. Default: nothing more to send."""
 
     def _count_malformed(self, what: str, msg: can.Message) -> None:
         self.sup.counters.malformed_frames += 1
@@ -349,13 +356,27 @@ class Cia402Master(DriveProtocol):
         return ax.joint_torque(cia402.permille_to_torque(pm, ax.rated_torque))
 
     def safe_stop(self) -> None:
+        """Quick stop (controlword 0x0002, zero torque) and nothing else yet: the drive's quick-stop reaction
+        (0x605A, its ramp) must run; ``disable`` follows once ``stop_done`` or after a timeout."""
+        self._send_all(cia402.CONTROLWORD_OF[cia402.Command.QUICK_STOP])
+
+    def stop_done(self) -> bool:
+        """Both drives left Operation Enabled / Quick Stop Active (the quick-stop reaction has finished)."""
+        done = []
         for i in range(2):
-            for cw in (cia402.CONTROLWORD_OF[cia402.Command.QUICK_STOP],
-                       cia402.CONTROLWORD_OF[cia402.Command.DISABLE_VOLTAGE]):
-                try:
-                    self._send_rpdo(i, cw, 0)
-                except Exception as exc:  # best effort: the bus may be gone
-                    log.warning("safe stop of %s: %s", self.axes[i].name, exc)
+            s = self._state(i) if self.got1[i] else None
+            done.append(s is not None and s not in (State.OPERATION_ENABLED, State.QUICK_STOP_ACTIVE))
+        return all(done)
+
+    def disable(self) -> None:
+        self._send_all(cia402.CONTROLWORD_OF[cia402.Command.DISABLE_VOLTAGE])
+
+    def _send_all(self, cw: int) -> None:
+        for i in range(2):
+            try:
+                self._send_rpdo(i, cw, 0)
+            except Exception as exc:  # best effort: the bus may be gone
+                log.warning("safe stop of %s: %s", self.axes[i].name, exc)
 
 
 # --- ODrive ------------------------------------------------------------------------------------------------

@@ -355,14 +355,26 @@ class Gateway:
             self.safe_stop()
 
     def safe_stop(self) -> None:
-        """Best effort, in the cycle after the last one: zero torque and disable the drives; never raises."""
+        """Best effort, from the cycle after the last one: zero torque and the protocol's quick stop; then, cycle
+        by cycle (SYNC, feedback), wait for the drives' stop reaction to finish (their quick-stop ramp runs) for
+        at most ``safety.stop_timeout``, and disable them. Never raises."""
         if self._stopped:
             return
         self._stopped = True
+        if self.clock.realtime:
+            self.clock.cyclic = False  # the stop's ticks are outside the lateness policy and statistics
         try:
             self.clock.wait_until(self.k_abs * self.cfg.period)
             self.k_abs += 1
             self.proto.safe_stop()
+            for _ in range(max(1, round(self.cfg.safety.stop_timeout / self.cfg.period))):
+                if self.proto.stop_done():
+                    break
+                t = self._tick()
+                self.k_abs += 1
+                self.proto.begin_cycle()
+                self._collect(t)
+            self.proto.disable()
         except Exception as exc:
             log.warning("safe stop: %s", exc)
 
