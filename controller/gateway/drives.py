@@ -18,6 +18,7 @@ from __future__ import annotations
 import logging
 import math
 import struct
+import time
 from abc import ABC, abstractmethod
 
 import can
@@ -87,7 +88,14 @@ class DriveProtocol(ABC):
 
     @abstractmethod
     def safe_stop(self) -> None:
-        """Best-effort stop on exit: zero torque, then disable; never raises."""
+        """Best-effort stop on exit, first tick: zero torque / quick stop; never raises."""
+
+    def stop_done(self) -> bool:
+        """The drives finished their stop reaction (the loop then sends ``disable``). Default: at once."""
+        return True
+
+    def disable(self) -> None:
+        """After the stop reaction (or its timeout): power stages off. Default: nothing more to send."""
 
     def _count_malformed(self, what: str, msg: can.Message) -> None:
         self.sup.counters.malformed_frames += 1
@@ -108,6 +116,8 @@ class Cia402Master(DriveProtocol):
     # project's Gauss-Seidel master (design section 7); 1 (synchronous) applies it at the next SYNC: one period
     # of delay, i.e. Jacobi.
     rpdo_trans_type = 255
+    # 0x6007 when the gateway's heartbeat stops: 3 = quick stop (the drive ramps its torque down and disables)
+    ABORT_CONNECTION_OPTION = 3
 
     def __init__(self, cfg: GatewayConfig, bus: GatewayBus, sup: Supervisor) -> None:
         super().__init__(cfg, bus, sup)
@@ -118,6 +128,7 @@ class Cia402Master(DriveProtocol):
             node = canopen.RemoteNode(ax.node_id, canopen.import_od(str(cfg.eds), ax.node_id))
             self.network.add_node(node)
             self.nodes.append(node)
+            node.sdo.read_response = self._pumped_read_response(node.sdo)
             nid = ax.node_id
             self.network.subscribe(0x180 + nid, self._on_tpdo1(i))
             self.network.subscribe(0x280 + nid, self._on_tpdo2(i))
@@ -141,6 +152,24 @@ class Cia402Master(DriveProtocol):
         self.got2 = [False, False]
         self.tq_actual = [0, 0]
         self._stopped_sent = False
+        self._next_hb: float | None = None
+
+    def _pumped_read_response(self, sdo):
+        """canopen's SDO client waits on a queue that a notifier thread would fill; here the waiting thread
+        reads the bus itself and dispatches every frame until the reply is there: one thread owns the bus."""
+        inner = sdo.read_response
+
+        def read_response():
+            end = time.perf_counter() + sdo.RESPONSE_TIMEOUT
+            while sdo.responses.empty():
+                remaining = end - time.perf_counter()
+                if remaining <= 0:
+                    raise canopen.SdoCommunicationError("No SDO response received")
+                msg = self.bus.recv(remaining)
+                if msg is not None:
+                    self.dispatch(msg)
+            return inner()
+        return read_response
 
     # -- receive ------------------------------------------------------------------------------------------
     def dispatch(self, msg: can.Message) -> None:
@@ -204,6 +233,7 @@ class Cia402Master(DriveProtocol):
     # -- configure and enable ----------------------------------------------------------------------------
     def configure(self) -> None:
         hb_ms = int(round(self.cfg.safety.heartbeat_period * 1000))
+        consumer_ms = int(round(self.cfg.safety.heartbeat_timeout * 1000))
         for node, ax in zip(self.nodes, self.axes):
             node.nmt.send_command(0x80)  # enter PRE-OPERATIONAL
             node.sdo[cia402.MODES_OF_OPERATION].raw = cia402.MODE_CST
@@ -215,6 +245,11 @@ class Cia402Master(DriveProtocol):
             max_pm = cia402.torque_to_permille(ax.tau_max / ax.gear_ratio, ax.rated_torque)
             node.sdo[cia402.MAX_TORQUE].raw = min(0xFFFF, abs(max_pm))
             node.sdo[0x1017].raw = hb_ms
+            # master supervision: the drive consumes the gateway's heartbeat (0x1016) and, when it stops,
+            # reacts by 0x6007 (the gateway's death must switch a real drive off); 0x1006 = the SYNC period
+            node.sdo[cia402.COMM_CYCLE_PERIOD].raw = int(round(self.cfg.period * 1e6))
+            node.sdo[cia402.CONSUMER_HEARTBEAT][1].raw = (cia402.MASTER_NODE_ID << 16) | consumer_ms
+            node.sdo[cia402.ABORT_CONNECTION].raw = self.ABORT_CONNECTION_OPTION
             nid = ax.node_id
             self._map(node.rpdo[1], 0x200 + nid, self.rpdo_trans_type, [cia402.CONTROLWORD, cia402.TARGET_TORQUE])
             self._map(node.tpdo[1], 0x180 + nid, 1, [cia402.STATUSWORD, cia402.POSITION_ACTUAL,
@@ -244,6 +279,14 @@ class Cia402Master(DriveProtocol):
         self.got1 = [False, False]
         self.got2 = [False, False]
         self.network.sync.transmit()
+        self._heartbeat()
+
+    def _heartbeat(self) -> None:
+        """The gateway's own heartbeat (NMT state operational), every safety.heartbeat_period, from the loop."""
+        now = self.now()
+        if self._next_hb is None or now >= self._next_hb:
+            self.network.send_message(0x700 + cia402.MASTER_NODE_ID, b"\x05")
+            self._next_hb = now + self.cfg.safety.heartbeat_period - 1e-9
 
     def enable_step(self) -> bool:
         states = [self._state(i) for i in range(2)]
@@ -313,13 +356,27 @@ class Cia402Master(DriveProtocol):
         return ax.joint_torque(cia402.permille_to_torque(pm, ax.rated_torque))
 
     def safe_stop(self) -> None:
+        """Quick stop (controlword 0x0002, zero torque) and nothing else yet: the drive's quick-stop reaction
+        (0x605A, its ramp) must run; ``disable`` follows once ``stop_done`` or after a timeout."""
+        self._send_all(cia402.CONTROLWORD_OF[cia402.Command.QUICK_STOP])
+
+    def stop_done(self) -> bool:
+        """Both drives left Operation Enabled / Quick Stop Active (the quick-stop reaction has finished)."""
+        done = []
         for i in range(2):
-            for cw in (cia402.CONTROLWORD_OF[cia402.Command.QUICK_STOP],
-                       cia402.CONTROLWORD_OF[cia402.Command.DISABLE_VOLTAGE]):
-                try:
-                    self._send_rpdo(i, cw, 0)
-                except Exception as exc:  # best effort: the bus may be gone
-                    log.warning("safe stop of %s: %s", self.axes[i].name, exc)
+            s = self._state(i) if self.got1[i] else None
+            done.append(s is not None and s not in (State.OPERATION_ENABLED, State.QUICK_STOP_ACTIVE))
+        return all(done)
+
+    def disable(self) -> None:
+        self._send_all(cia402.CONTROLWORD_OF[cia402.Command.DISABLE_VOLTAGE])
+
+    def _send_all(self, cw: int) -> None:
+        for i in range(2):
+            try:
+                self._send_rpdo(i, cw, 0)
+            except Exception as exc:  # best effort: the bus may be gone
+                log.warning("safe stop of %s: %s", self.axes[i].name, exc)
 
 
 # --- ODrive ------------------------------------------------------------------------------------------------

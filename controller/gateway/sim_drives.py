@@ -129,10 +129,11 @@ class _LockStepNmtSlave(NmtSlave):
 class SimCia402Drive:
     """A CiA 402 servo drive in cyclic synchronous torque, as a canopen.LocalNode on the virtual bus."""
 
-    SYNC_WATCHDOG_CYCLES = 10  # no SYNC for this many cycles in Operation Enabled: fault (torque off)
-
     def __init__(self, axis: Axis, index: int, cfg: GatewayConfig, world: "SimWorld", faults: _Faults) -> None:
         self.axis, self.index, self.cfg, self.world, self.faults = axis, index, cfg, world, faults
+        # the drive's SYNC watchdog (safety.drive_watchdog): no SYNC for this many periods in Operation Enabled:
+        # fault reaction, torque off
+        self.sync_watchdog_cycles = max(1, round(cfg.safety.drive_watchdog / cfg.period))
         self.bus = world.bus
         self.network = canopen.Network(self.bus)
         self.od = canopen.import_od(str(cfg.eds), axis.node_id)
@@ -171,6 +172,9 @@ class SimCia402Drive:
         self._pdo_cache: dict | None = None
         self.frozen: tuple[int, int] | None = None
         self.silent_hb = False
+        self.consumer: tuple[int, int] | None = None  # 0x1016 sub 1: (producer id, time ms)
+        self.master_hb: int | None = None  # tick of the master's last heartbeat
+        self.abort_option = self.od[cia402.ABORT_CONNECTION].default
         node.nmt._state = 127  # boot-up, then PRE-OPERATIONAL
         if send:
             self.network.send_message(0x700 + self.axis.node_id, b"\x00")
@@ -195,9 +199,19 @@ class SimCia402Drive:
             self.qso = struct.unpack("<h", bytes(data))[0]
         elif index == cia402.MODES_OF_OPERATION:
             self.mode = struct.unpack("<b", bytes(data))[0]
+        elif index == cia402.CONSUMER_HEARTBEAT and subindex == 1:
+            v = struct.unpack("<I", bytes(data))[0]
+            self.consumer = ((v >> 16) & 0x7F, v & 0xFFFF)  # (producer node id, consumer time ms)
+            self.master_hb = None  # monitoring starts at the first heartbeat received (CiA 301)
+            self.network.subscribe(0x700 + self.consumer[0], self._on_master_heartbeat)
+        elif index == cia402.ABORT_CONNECTION:
+            self.abort_option = struct.unpack("<h", bytes(data))[0]
         elif index == 0x1017:
             self.hb_ms = struct.unpack("<H", bytes(data))[0]
             self.next_hb = self.world.tick() if self.hb_ms else None
+
+    def _on_master_heartbeat(self, can_id: int, data: bytearray, ts: float) -> None:
+        self.master_hb = self.world.tick()
 
     def _on_read(self, index: int, subindex: int, od):
         if index == cia402.STATUSWORD:
@@ -257,6 +271,10 @@ class SimCia402Drive:
 
     def applied_joint_torque(self) -> float:
         return self.axis.joint_torque(self.applied_motor_torque())
+
+    def power_on(self) -> bool:
+        """The power stage follows the torque target (Operation Enabled in CST)."""
+        return self.state is State.OPERATION_ENABLED and self.mode == cia402.MODE_CST
 
     # -- PDOs ---------------------------------------------------------------------------------------------
     def _u32(self, index: int, sub: int) -> int:
@@ -352,10 +370,25 @@ class SimCia402Drive:
             return
         # the drive's own guard: SYNC lost while it produces torque (a hung or dead master) -> fault reaction
         if (self.state is State.OPERATION_ENABLED and self.last_sync is not None
-                and self.world.tick() - self.last_sync > self.SYNC_WATCHDOG_CYCLES):
+                and self.world.tick() - self.last_sync > self.sync_watchdog_cycles):
             self.state = State.FAULT_REACTION_ACTIVE
             self.error_code = 0x8130  # life guard / heartbeat error (communication lost)
             self.node.emcy.send(0x8130, 0x11)
+        # heartbeat consumer: the master's heartbeat stopped for longer than the consumer time -> EMCY 0x8130 and
+        # the 0x6007 reaction (1 fault, 2 disable voltage, 3 quick stop)
+        if (self.consumer is not None and self.consumer[1] and self.master_hb is not None
+                and (self.world.tick() - self.master_hb) * self.world.H * 1000 > self.consumer[1]):
+            self.master_hb = None  # one event per loss; monitoring resumes with the next heartbeat
+            self.error_code = 0x8130
+            self.node.emcy.send(0x8130, 0x11)
+            if self.state in (State.OPERATION_ENABLED, State.SWITCHED_ON, State.READY_TO_SWITCH_ON):
+                if self.abort_option == 1:
+                    self.state = State.FAULT_REACTION_ACTIVE
+                elif self.abort_option == 2:
+                    self.state = State.SWITCH_ON_DISABLED
+                elif self.abort_option == 3:
+                    self.state = State.QUICK_STOP_ACTIVE if self.state is State.OPERATION_ENABLED else \
+                        State.SWITCH_ON_DISABLED
         if f.active("heartbeat_loss", t):
             self.silent_hb = True
         if self.next_hb is not None and self.world.tick() >= self.next_hb:
@@ -371,10 +404,10 @@ class SimOdrive:
     ERROR_DRV_FAULT = 0x20  # ODriveError.DRV_FAULT (0.6)
     ERROR_ESTOP = 0x4000  # AxisError ESTOP_REQUESTED
     ERROR_WATCHDOG = 0x800  # AxisError WATCHDOG_TIMER_EXPIRED
-    WATCHDOG_TIMEOUT = 0.01  # s: axis.config.watchdog_timeout, fed by every command frame to the axis
-
     def __init__(self, axis: Axis, index: int, cfg: GatewayConfig, world: "SimWorld", faults: _Faults) -> None:
         self.axis, self.index, self.cfg, self.world, self.faults = axis, index, cfg, world, faults
+        # axis.config.watchdog_timeout (safety.drive_watchdog), fed by every command frame to the axis
+        self.watchdog_timeout = cfg.safety.drive_watchdog
         self.bus = world.bus
         self.frozen: tuple[float, float] | None = None
         self._boot()
@@ -393,8 +426,12 @@ class SimOdrive:
         msg.timestamp = self.world.t_abs
         self.bus.send(msg)
 
+    def power_on(self) -> bool:
+        return (self.state == odrive.AxisState.CLOSED_LOOP_CONTROL
+                and self.control_mode == odrive.ControlMode.TORQUE_CONTROL)
+
     def applied_joint_torque(self) -> float:
-        if self.state != odrive.AxisState.CLOSED_LOOP_CONTROL or self.control_mode != odrive.ControlMode.TORQUE_CONTROL:
+        if not self.power_on():
             return 0.0
         return self.axis.joint_torque(self.input_torque)
 
@@ -462,7 +499,7 @@ class SimOdrive:
         if f.once("reboot", t):
             self._reboot()
         if (self.state == odrive.AxisState.CLOSED_LOOP_CONTROL and self.last_fed is not None
-                and (self.world.tick() - self.last_fed) * self.world.H > self.WATCHDOG_TIMEOUT + 1e-9):
+                and (self.world.tick() - self.last_fed) * self.world.H > self.watchdog_timeout + 1e-9):
             self.error |= self.ERROR_WATCHDOG  # the master went quiet: disarm
             self.state = odrive.AxisState.IDLE
         if t_abs < self.silent_until:
@@ -488,19 +525,25 @@ class SimWorld:
     """The plant and the simulated drives of both axes, advanced in lock-step."""
 
     def __init__(self, cfg: GatewayConfig, plant: PlantBackend, injections: Sequence[Injection] = (),
-                 seed: int = 0) -> None:
+                 seed: int = 0, bus: can.BusABC | None = None, auto_start: bool = False) -> None:
         self.cfg = cfg
         self.plant = plant
         self.H = cfg.period
         self.t_abs = 0.0
         self.k_start: int | None = None
         self.k_plant = 0
+        self.t_start: float | None = None  # wall-clock mode (advance_wall): the wall time of plant time 0
+        self.t_plant = 0.0
         self.step_time = 0.0  # wall time spent in the plant backend (benchmarks)
         self.sim_time = 0.0  # wall time spent in the simulated drives (benchmarks)
         self._joints = plant.joints()
-        # one virtual-bus endpoint for all simulated drives (a drive never needs another drive's frames; one
-        # endpoint halves the copies the virtual bus makes)
-        self.bus = can.Bus(interface="virtual", channel=cfg.channel, preserve_timestamps=True)
+        # one bus endpoint for all simulated drives (a drive never needs another drive's frames; one endpoint
+        # halves the copies the virtual bus makes). Out of process (drive_sim) the bus is the cross-process one
+        # and the plant starts by itself when both power stages are on (``auto_start``): nobody else knows when.
+        self.bus = bus if bus is not None else can.Bus(interface="virtual", channel=cfg.channel,
+                                                       preserve_timestamps=True)
+        self.auto_start = auto_start
+        self.record = True  # keep the plant's truth, one row per step (the verdict needs the whole run)
         cls = SimCia402Drive if cfg.protocol == "cia402" else SimOdrive
         self.drives = [cls(ax, i, cfg, self, _Faults(injections, i, seed)) for i, ax in enumerate(cfg.axes)]
         self.truth: list[tuple[float, float, float, float, float, float, float]] = []
@@ -512,7 +555,9 @@ class SimWorld:
 
     @property
     def plant_time(self) -> float | None:
-        return self.k_plant * self.H if self.k_start is not None else None
+        if self.k_start is None:
+            return None
+        return self.t_plant if self.t_start is not None else self.k_plant * self.H
 
     def tick(self) -> int:
         """The current tick index (t_abs / H): timers count ticks, so they never drift."""
@@ -527,9 +572,11 @@ class SimWorld:
         self.k_start = round(t_abs / self.H)
 
     def _record(self) -> None:
+        if not self.record:
+            return
         tr = self.plant.truth()
         tau = [d.applied_joint_torque() for d in self.drives] if hasattr(self, "drives") else [0.0, 0.0]
-        self.truth.append((self.k_plant * self.H, tr["x"], tr["y"], tr["kappa"], tr["assembly_mode"], *tau))
+        self.truth.append((self.plant_time or 0.0, tr["x"], tr["y"], tr["kappa"], tr["assembly_mode"], *tau))
 
     def pump(self) -> None:
         """Every drive handles every frame waiting on its bus (and what they send in reply, until quiet)."""
@@ -539,23 +586,30 @@ class SimWorld:
 
     def _pump(self) -> None:
         busy = True
-        q = self.bus.queue
+        q = getattr(self.bus, "queue", None)  # the virtual bus: skip the costly empty poll
         while busy:
             busy = False
-            while not q.empty() and (msg := self.bus.recv(0.0)) is not None:
+            while (q is None or not q.empty()) and (msg := self.bus.recv(0.0)) is not None:
                 busy = True
-                for d in self.drives:
-                    d.handle(msg)
+                self.handle(msg)
+
+    def handle(self, msg: can.Message) -> None:
+        """One frame from the bus, to every drive."""
+        for d in self.drives:
+            d.handle(msg)
 
     def advance_to(self, t_abs: float) -> None:
         """Move the plant to t_abs with the torques the drives apply, then let the drives send what is due."""
         self.pump()
         self.t_abs = t_abs
+        if self.k_start is None and self.auto_start and all(d.power_on() for d in self.drives):
+            self.start_plant(t_abs)
         if self.k_start is not None:
             target = round(t_abs / self.H) - self.k_start
             while self.k_plant < target:
                 tau = [d.applied_joint_torque() for d in self.drives]
-                self.truth[-1] = self.truth[-1][:5] + tuple(tau)  # the torque held over the coming step
+                if self.record:
+                    self.truth[-1] = self.truth[-1][:5] + tuple(tau)  # the torque held over the coming step
                 s0 = time.perf_counter()
                 self.plant.set_torques(tau[0], tau[1])
                 self.plant.do_step(self.k_plant * self.H, self.H)
@@ -567,6 +621,36 @@ class SimWorld:
         for d in self.drives:
             d.on_time(t_abs)
         self.sim_time += time.perf_counter() - s0
+
+    def advance_wall(self, t_abs: float) -> None:
+        """Out of process, on the wall clock: the plant follows time exactly, from where it is to t_abs with the
+        torques in force now (called before every frame is handled and at every tick of the drives' clock: a
+        torque takes effect the moment its frame lands, a position is sampled the moment it is sent)."""
+        self.t_abs = t_abs
+        if self.k_start is None and self.auto_start and all(d.power_on() for d in self.drives):
+            self.start_plant(t_abs)
+            self.t_start = t_abs
+        if self.t_start is None:
+            return
+        dt = t_abs - self.t_start - self.t_plant
+        if dt <= 1e-7:
+            return
+        tau = [d.applied_joint_torque() for d in self.drives]
+        if self.record:
+            self.truth[-1] = self.truth[-1][:5] + tuple(tau)
+        s0 = time.perf_counter()
+        self.plant.set_torques(tau[0], tau[1])
+        self.plant.do_step(self.t_plant, dt)
+        self.step_time += time.perf_counter() - s0
+        self.t_plant += dt
+        self._joints = self.plant.joints()
+        self._record()
+
+    def on_time(self, t_abs: float) -> None:
+        """The drives' clock ticked: heartbeats, estimates, watchdogs (wall-clock mode)."""
+        self.advance_wall(t_abs)
+        for d in self.drives:
+            d.on_time(t_abs)
 
     def close(self) -> None:
         self.bus.shutdown()
