@@ -2,8 +2,9 @@
 sidecar, the controller FMU's format) and a PNG: the path over the workspace with the locus and the crossings,
 and the feed-forward torques with vertical lines at the planned crossings (the paper's Fig. 4 style).
 
-Without --start/--goal it plans the default A -> B of the shipped demonstration; ``--write-defaults``
-regenerates the shipped files ``controller/data/default_crossing{,_wd}.{csv,json}``.
+Without --start/--goal it plans the default A -> B of the parameter set's shipped demonstration;
+``--write-defaults`` regenerates the shipped files (``controller/data/default_crossing{,_wd}.{csv,json}`` for
+dextar_like, ``vertical_like_crossing.{csv,json}`` for vertical_like).
 """
 
 from __future__ import annotations
@@ -34,28 +35,32 @@ def parse_point(text: str) -> tuple[float, float]:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from ssp import cli_args as ca
-    parser.add_argument("--start", type=parse_point, help="start A as X,Y [m] (default: the demo's A)")
+    parser.add_argument("--start", type=parse_point, help="start A as X,Y [m] (default: the set's demo A)")
     parser.add_argument("--goal", type=parse_point,
                         help="goal B as X,Y [m] (default: the demo's B); write --goal=-0.01,0.035 when X < 0")
     parser.add_argument("--via", type=parse_point, action="append",
                         help="a crossing point on the Type 2 locus, X,Y [m]; repeat for several crossings "
-                             "(default: where the line A-B meets the locus)")
+                             "(default: the optimiser chooses the point on the locus)")
     parser.add_argument("--return", dest="return_trip", action="store_true",
-                        help="return trip A -> B -> A (the crossings again, in reverse order)")
+                        help="return trip A -> B -> A (through the --via points again, in reverse order)")
     parser.add_argument("--via-back", type=parse_point, action="append",
                         help="with --return: a crossing point of the way back (default: the --via points "
                              "in reverse order); repeat for several")
     parser.add_argument("--criterion", choices=pl.CRITERIA, default="ts",
                         help="ts: t_s^T w_d = 0 (eq. 5, default); wd: w_d = 0 (Pagis et al. 2015, the "
                              "multimodel baseline); none: no criterion (demonstration of eq. 4's degeneracy)")
+    parser.add_argument("--objective", choices=pl.OBJECTIVES, default=pl.PlanOptions.objective,
+                        help="what the optimiser minimises: jerk (integral of the squared jerk, default), "
+                             "effort (integral of |tau|^2) or time (each move's duration, at most --move-time)")
     parser.add_argument("--params", type=ca.PARAM_SET, default="dextar_like", help="parameter set name or TOML path")
     parser.add_argument("--working-modes", type=parse_working_modes, default=pl.DEFAULT_WORKING_MODES,
                         help="working modes of legs 1, 2 (default -1,+1: elbows out)")
-    parser.add_argument("--move-time", type=ca.TIME, default=pl.PlanOptions.move_time, help="s per move")
+    parser.add_argument("--move-time", type=ca.TIME, default=pl.PlanOptions.move_time,
+                        help="s per move (the upper bound with --objective time)")
     parser.add_argument("--dt", type=ca.real(0.0, 1e-3, lo_open=True, what="a grid step", unit="s (1 kHz playback)"),
                         default=tf.DEFAULT_DT, help="grid step of the CSV [s] (<= 1e-3)")
     parser.add_argument("--no-optimise", action="store_true",
-                        help="keep the initial crossing time, speed (0.08 m/s) and direction (locus normal)")
+                        help="keep the crossing instants of the initial guess (one solve instead of two)")
     parser.add_argument("--out", type=ca.output_file(), help="output CSV (the .json sidecar and .png go beside it)")
     parser.add_argument("--no-plot", action="store_true", help="do not write the PNG")
     parser.add_argument("--write-defaults", action="store_true",
@@ -90,10 +95,14 @@ def write(traj: pl.Trajectory, pset: ParameterSet, out: Path, dt: float = tf.DEF
     return summary
 
 
+# (parameter set, criterion) of the shipped trajectories
+DEFAULTS = (("dextar_like", "ts"), ("dextar_like", "wd"), ("vertical_like", "ts"))
+
+
 def write_defaults(plot: bool = False) -> list[dict]:
-    """Regenerate controller/data/default_crossing.{csv,json} (ts) and default_crossing_wd.{csv,json}."""
-    pset = load("dextar_like")
-    return [write(pl.default_trajectory(c), pset, tf.default_path(c), plot=plot) for c in ("ts", "wd")]
+    """Regenerate the shipped trajectories of DEFAULTS in controller/data/."""
+    return [write(pl.default_trajectory(c, name), load(name), tf.default_path(c, name), plot=plot)
+            for name, c in DEFAULTS]
 
 
 def plot_plan(pset: ParameterSet, traj: pl.Trajectory, t: np.ndarray, tau9: np.ndarray, tau4: np.ndarray,
@@ -180,12 +189,13 @@ def run(args: argparse.Namespace) -> int:
         print("fivebar plan: --out FILE is required (or --write-defaults)", file=sys.stderr)
         return 2
     pset = load(args.params)
-    start = args.start or pl.DEFAULT_START
-    goal = args.goal or pl.DEFAULT_GOAL
+    d_start, d_goal = pl.default_request(pset.model.name)
+    start = args.start or d_start
+    goal = args.goal or d_goal
     try:
         traj = pl.plan(pset, start, goal, args.working_modes, via=args.via, return_trip=args.return_trip,
-                       via_back=args.via_back,
-                       criterion=args.criterion, move_time=args.move_time, optimise=not args.no_optimise)
+                       via_back=args.via_back, criterion=args.criterion, objective=args.objective,
+                       move_time=args.move_time, optimise=not args.no_optimise, grid_dt=args.dt)
     except pl.PlanningError as exc:
         if args.debug:
             raise
@@ -203,6 +213,7 @@ def _print(summaries: list[dict], as_json: bool) -> None:
     for s in summaries:
         print(f"wrote {', '.join(s['files'])}")
         print(f"  {s['params']}, working modes {tuple(s['working_modes'])}, criterion {s['criterion']}, "
+              f"objective {s.get('objective', '-')}, "
               f"duration {s['duration']:g} s, dt {s['dt'] * 1e3:g} ms, {s['rows']} rows")
         for i, c in enumerate(s["crossings"]):
             print(f"  crossing {i + 1}: t = {c['t']:.4f} s at ({c['x'] * 1e3:.3f}, {c['y'] * 1e3:.3f}) mm, "

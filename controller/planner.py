@@ -1,27 +1,35 @@
-"""Trajectories that cross a Type 2 singularity under the dynamic criterion (design section 8).
+"""Trajectories that cross a Type 2 singularity under the dynamic criterion (design section 8): a trajectory
+optimiser.
 
-A move from A to B (rest to rest) is one polynomial per coordinate, x(t) = sum_k c_k P_k(tau), in the
-Legendre basis of the normalised time tau = 2 (t - t0) / T - 1. Every requirement is a linear equation on
-the coefficients:
+A move from A to B (rest to rest) is transcribed directly: the platform's x, x', x'' at the nodes of a grid,
+a constant jerk on each interval between nodes (so x is a C2 piecewise cubic, rest to rest with zero velocity
+and acceleration at both ends), and the loop-closure multipliers lambda at each node. The move is split into
+phases at its planned crossings; each crossing is a node, the phase durations are decision variables (so the
+crossing instants are), and on the node
 
-- rest to rest: position, velocity, acceleration and jerk at both ends (so moves and rests join C3);
-- at each planned crossing k: x(t_k*) = S_k on the Type 2 locus, x'(t_k*) = v_k* (transversal, non-zero along
-  t_s), and the criterion on x''(t_k*), which is linear once x and x' are fixed because w_d = W_d x'' + w_d0:
-  ``ts``: t_s^T (W_d x'' + w_d0) = 0 (eq. 5, one equation); ``wd``: W_d x'' + w_d0 = 0 (Pagis et al. 2015,
-  two equations); ``none``: no equation (for demonstrations of the degeneracy of eq. 4).
+- x(t*) is on the Type 2 locus (kappa = 0; or x(t*) = S when the user gave the point with --via);
+- the criterion holds exactly: ``ts``: t_s^T w_d = 0 (eq. 5); ``wd``: w_d = 0 (Pagis et al. 2015); ``none``:
+  nothing (for demonstrations of the degeneracy of eq. 4);
+- the crossing is transversal (the velocity crosses the locus from the current assembly mode, with a speed in
+  ``speed_bounds`` and |t_s^T x'| >= ``min_ts_cos`` |x'|).
 
-Among the polynomials that satisfy them we take the one of least integrated squared jerk (an equality
-constrained quadratic programme, solved exactly by its KKT system), so the criterion holds to rounding.
-The free parameters (t_k*, the crossing speed |v_k*| and the direction of v_k* relative to the locus normal)
-are then chosen by scipy (bounded Nelder-Mead) for the smallest peak feed-forward torque of eq. (9), with
-penalties that keep the path away from Type 1 singularities and the degenerate (coincident elbows) case and
-forbid any crossing of the locus other than the planned ones.
+On every node the torques tau = w_b - B^T lambda with w_d = A_r^T lambda (eq. 1; on a crossing node only the
+component of that equation that does not duplicate the criterion, and lambda of least norm as eq. 9 takes it)
+stay within (1 - ``tau_margin``) tau_max; the path keeps ``type1_margin`` from Type 1 singularities and
+``degenerate_margin`` from the degenerate (coincident elbows) case, and stays on its side of the locus between
+crossings. The objective is ``effort`` (integral of |tau|^2), ``jerk`` (integral of |x'''|^2) or ``time`` (the
+move's duration, bounded by ``move_time``).
 
-Working modes: for ``dextar_like`` the default is (-1, +1), "elbows out" (leg 1's elbow to the left of
-A11->A13, leg 2's to the right; working mode i = sign(sin(p_i - q_i1)), design section 3). In that posture
-the Type 2 locus is a closed curve in front of the robot (its upper arc at y ~ 0.08 m); inside it the
-assembly mode is -1, outside +1; its lower part is the degenerate (folded, coincident-elbow) case, which the
-planner keeps away from.
+The dynamics are the project's one model (plant.kinematics, plant.dynamics) evaluated on CasADi symbols; IPOPT
+solves the programme with exact derivatives. After the solve the crossing instants are rounded onto the output
+grid (so the CSV has a sample at each t*) and the programme solved again with them fixed; then the trajectory
+is checked with the numeric model (eq. 9 torque on a grid ten times finer than the nodes, the sign of kappa,
+the margins), and a request that cannot be met ends in PlanningError naming the binding constraint and its
+numbers.
+
+Working modes: for ``dextar_like`` the default is (-1, +1), "elbows out" (working mode i = sign(sin(p_i -
+q_i1)), design section 3). In that posture the Type 2 locus is a closed curve in front of the robot; inside it
+the assembly mode is -1, outside +1; its lower part is the degenerate (folded) case, which the planner avoids.
 """
 
 from __future__ import annotations
@@ -32,8 +40,7 @@ from dataclasses import dataclass, replace
 from typing import Iterable, Sequence
 
 import numpy as np
-from numpy.polynomial import legendre as L
-from scipy import optimize
+from scipy import interpolate, optimize
 
 from plant import dynamics as dyn
 from plant import kinematics as kin
@@ -43,37 +50,48 @@ Vec = np.ndarray
 
 DEFAULT_WORKING_MODES: tuple[int, int] = (-1, 1)  # "elbows out" for dextar_like
 CRITERIA = ("ts", "wd", "none")
+OBJECTIVES = ("effort", "jerk", "time")
 
 # Default A -> B -> A of the shipped demonstration (dextar_like, working modes (-1, +1)): A outside the
 # Type 2 loop (assembly mode +1), B inside it (-1); the straight line A-B meets the locus at x ~ 0.02 m,
 # away from the loop's symmetry axis x = 0, so the criterion is not met by symmetry.
 DEFAULT_START = (0.05, 0.125)
 DEFAULT_GOAL = (-0.01, 0.035)
+# Per parameter set: its default request (start, goal); sets not listed use DEFAULT_START/GOAL.
+DEFAULT_REQUESTS: dict[str, tuple[tuple[float, float], tuple[float, float]]] = {
+    "dextar_like": (DEFAULT_START, DEFAULT_GOAL),
+    "vertical_like": (DEFAULT_START, DEFAULT_GOAL),
+}
 
 
 class PlanningError(ValueError):
-    """A request the planner cannot satisfy; the message says which part and why."""
+    """A request the planner cannot satisfy; the message says which constraint and by how much."""
 
 
 @dataclass(frozen=True)
 class PlanOptions:
-    """Timing, limits and margins of a plan."""
+    """Timing, limits, margins and the objective of a plan."""
 
     criterion: str = "ts"
-    move_time: float = 1.5  # s, each move A -> B (and B -> A)
+    objective: str = "jerk"
+    move_time: float = 1.5  # s, each move A -> B (and B -> A); the upper bound for objective "time"
+    min_move_time: float = 0.3  # s, lower bound of a move for objective "time"
     rest_start: float = 0.2  # s at A before the first move
     rest_mid: float = 0.5  # s at B between the moves of a return trip
     rest_end: float = 0.6  # s at the end, for the controller to settle
     speed_bounds: tuple[float, float] = (0.04, 0.10)  # m/s, crossing speed |x'(t*)| (design section 9: ~0.08)
-    speed_guess: float = 0.08  # m/s
-    max_angle: float = math.radians(55.0)  # bound on the angle between x'(t*) and the locus normal
-    min_ts_cos: float = 0.3  # |cos| of the angle between x'(t*) and t_s must exceed this
+    min_ts_cos: float = 0.3  # |t_s^T x'(t*)| >= min_ts_cos |x'(t*)|
+    min_normal_speed: float = 0.01  # m/s, speed across the locus (along its normal) at t*
     type1_margin: float = 0.2  # min |sin(p_i - q_i1)| along the path
     degenerate_margin: float = 0.3  # min |A12 A22| / l_d along the path
     end_kappa_margin: float = 0.05  # |kappa| at start and goal
-    optimise: bool = True
-    max_iter: int = 250
-    n_samples: int = 160  # samples per move in the optimiser's cost
+    kappa_margin: float = 1e-4  # |kappa| on every node that is not a crossing
+    tau_margin: float = 0.05  # the nodes' torques stay within (1 - tau_margin) tau_max
+    nodes_per_phase: int = 30  # intervals per phase (a phase: from a rest or crossing to the next)
+    grid_dt: float = 5e-4  # s, crossing instants and durations are multiples of this (the CSV's dt)
+    check_refine: int = 4  # the numeric check samples each interval this many times
+    max_iter: int = 500  # IPOPT iterations per solve
+    optimise: bool = True  # False: keep the phase durations of the initial guess (one solve)
     eps_sing: float | None = None  # eq. (9) band; None: ctrl.eps_sing of the parameter set
     tau_max: float | None = None  # None: ctrl.tau_max of the parameter set
 
@@ -124,6 +142,7 @@ def crossings_on_segment(p: FiveBarParams, a: Vec, b: Vec, working_modes: tuple[
                          n: int = 400) -> list[Vec]:
     """Points where the straight segment a-b meets kappa = 0 (Type 2 or degenerate), in order from a."""
     a, b = np.asarray(a, float), np.asarray(b, float)
+
     def k(s: float) -> float:
         return pose_kappa(p, a + s * (b - a), working_modes)
     ss = np.linspace(0.0, 1.0, n + 1)
@@ -139,24 +158,6 @@ def crossings_on_segment(p: FiveBarParams, a: Vec, b: Vec, working_modes: tuple[
 
 
 # ---------------------------------------------------------------------------------------------- trajectory
-
-@dataclass(frozen=True)
-class Segment:
-    """x(t) on [t0, t0 + T]: a polynomial per coordinate in the Legendre basis of tau = 2 (t - t0)/T - 1."""
-
-    t0: float
-    T: float
-    coef: Vec  # (2, n): Legendre coefficients of x and y
-
-    def eval(self, t: Vec, order: int = 0) -> Vec:
-        """d^order x / dt^order at times t (array), shape (len(t), 2)."""
-        tau = 2.0 * (np.asarray(t, float) - self.t0) / self.T - 1.0
-        out = np.empty((tau.size, 2))
-        for i in range(2):
-            c = L.legder(self.coef[i], order) if order else self.coef[i]
-            out[:, i] = L.legval(tau, c) * (2.0 / self.T) ** order if len(c) else 0.0
-        return out
-
 
 @dataclass(frozen=True)
 class Crossing:
@@ -181,9 +182,13 @@ class Crossing:
 
 @dataclass(frozen=True)
 class Trajectory:
-    """A piecewise-polynomial x(t) with its planned crossings and the data of the plan."""
+    """x(t) piecewise cubic: x, x', x'' at the knots and a constant jerk on each interval; rest after the end."""
 
-    segments: tuple[Segment, ...]
+    knots: Vec  # (K,) s, increasing, from 0
+    x: Vec  # (K, 2)
+    v: Vec  # (K, 2)
+    a: Vec  # (K, 2)
+    jerk: Vec  # (K - 1, 2)
     crossings: tuple[Crossing, ...]
     params_name: str
     working_modes: tuple[int, int]
@@ -192,22 +197,22 @@ class Trajectory:
     goal: Vec
     initial_mode: int
     return_trip: bool = False
+    objective: str = "jerk"
+    nodes: Vec | None = None  # the optimiser's node times (the knots inside the moves)
 
     @property
     def duration(self) -> float:
-        s = self.segments[-1]
-        return s.t0 + s.T
+        return float(self.knots[-1])
 
     def sample(self, t: Vec) -> tuple[Vec, Vec, Vec]:
         """x, x', x'' at times t (array; clipped to [0, duration]), each of shape (len(t), 2)."""
         t = np.clip(np.atleast_1d(np.asarray(t, float)), 0.0, self.duration)
-        x, v, a = (np.empty((t.size, 2)) for _ in range(3))
-        starts = np.array([s.t0 for s in self.segments])
-        idx = np.clip(np.searchsorted(starts, t, side="right") - 1, 0, len(self.segments) - 1)
-        for j, seg in enumerate(self.segments):
-            m = idx == j
-            if m.any():
-                x[m], v[m], a[m] = seg.eval(t[m], 0), seg.eval(t[m], 1), seg.eval(t[m], 2)
+        i = np.clip(np.searchsorted(self.knots, t, side="right") - 1, 0, len(self.knots) - 2)
+        s = (t - self.knots[i])[:, None]
+        j = self.jerk[i]
+        a = self.a[i] + s * j
+        v = self.v[i] + s * (self.a[i] + 0.5 * s * j)
+        x = self.x[i] + s * (self.v[i] + s * (0.5 * self.a[i] + s * j / 6.0))
         return x, v, a
 
     def grid(self, dt: float) -> tuple[Vec, Vec, Vec, Vec]:
@@ -215,101 +220,6 @@ class Trajectory:
         n = int(round(self.duration / dt))
         t = np.arange(n + 1) * dt
         return (t, *self.sample(t))
-
-
-# ---------------------------------------------------------------------------------------------- one move
-
-def _basis_rows(seg_t0: float, T: float, n: int, t: float, order: int) -> Vec:
-    """Row r with d^order/dt^order sum_k c_k P_k(tau(t)) = r @ c."""
-    tau = 2.0 * (t - seg_t0) / T - 1.0
-    r = np.empty(n)
-    for k in range(n):
-        e = np.zeros(n)
-        e[k] = 1.0
-        c = L.legder(e, order) if order else e
-        r[k] = L.legval(tau, c) if len(c) else 0.0
-    return r * (2.0 / T) ** order
-
-
-def _jerk_gram(T: float, n: int) -> Vec:
-    """H with c^T H c = int_0^T (x''')^2 dt for one coordinate."""
-    tau, w = L.leggauss(n + 2)
-    V = np.empty((tau.size, n))
-    for k in range(n):
-        e = np.zeros(n)
-        e[k] = 1.0
-        V[:, k] = L.legval(tau, L.legder(e, 3)) if n > 3 else 0.0
-    s = (2.0 / T) ** 3
-    return (V.T * w) @ V * s * s * (T / 2.0)
-
-
-@dataclass(frozen=True)
-class CrossingSpec:
-    """Where and how a move crosses: time t (absolute), point S, velocity v."""
-
-    t: float
-    x: Vec
-    v: Vec
-
-
-def solve_move(p: FiveBarParams, a: Vec, b: Vec, t0: float, T: float, specs: Sequence[CrossingSpec],
-               criterion: str, working_modes: tuple[int, int], degree: int | None = None) -> Segment:
-    """The least-jerk polynomial move a -> b (rest to rest, C3 ends) through the crossings, criterion exact."""
-    if criterion not in CRITERIA:
-        raise PlanningError(f"criterion '{criterion}' unknown (choose one of {', '.join(CRITERIA)})")
-    m = len(specs)
-    n = (degree if degree is not None else 11 + 3 * m) + 1
-    rows: list[Vec] = []
-    rhs: list[float] = []
-    z = np.zeros(n)
-
-    def add(rx: Vec, ry: Vec, value: float) -> None:
-        rows.append(np.concatenate((rx, ry)))
-        rhs.append(value)
-
-    for t, pos in ((t0, a), (t0 + T, b)):
-        for order in range(4):
-            r = _basis_rows(t0, T, n, t, order)
-            add(r, z, pos[0] if order == 0 else 0.0)
-            add(z, r, pos[1] if order == 0 else 0.0)
-    for sp in specs:
-        r0, r1, r2 = (_basis_rows(t0, T, n, sp.t, k) for k in range(3))
-        add(r0, z, sp.x[0]); add(z, r0, sp.x[1])
-        add(r1, z, sp.v[0]); add(z, r1, sp.v[1])
-        if criterion == "none":
-            continue
-        aff = dyn.wbd_affine(p, dyn.State.from_pose(p, sp.x, sp.v, working_modes))
-        ts = kin.t_s(aff.Ar)
-        # w_d = W_d x'' + w_d0 with x'' = (r2 @ cx, r2 @ cy)
-        eqs = [ts] if criterion == "ts" else [np.array([1.0, 0.0]), np.array([0.0, 1.0])]
-        for e in eqs:
-            g = e @ aff.Wd
-            scale = float(np.hypot(*g))
-            if scale < 1e-12:
-                raise PlanningError("criterion: t_s^T W_d vanishes at the crossing; the acceleration "
-                                    "cannot enforce it")
-            add(g[0] * r2 / scale, g[1] * r2 / scale, -float(e @ aff.wd0) / scale)
-    C = np.array(rows)
-    d = np.array(rhs)
-    H1 = _jerk_gram(T, n)
-    H = np.zeros((2 * n, 2 * n))
-    H[:n, :n] = H[n:, n:] = H1
-    # KKT of min c^T H c subject to C c = d
-    k = C.shape[0]
-    K = np.zeros((2 * n + k, 2 * n + k))
-    K[:2 * n, :2 * n] = 2 * H
-    K[:2 * n, 2 * n:] = C.T
-    K[2 * n:, :2 * n] = C
-    sol = np.linalg.solve(K, np.concatenate((np.zeros(2 * n), d)))
-    c = sol[:2 * n]
-    # one refinement step on the constraints, so they hold to rounding
-    c = c + np.linalg.lstsq(C, d - C @ c, rcond=None)[0]
-    return Segment(t0, T, np.vstack((c[:n], c[n:])))
-
-
-def rest(x: Vec, t0: float, T: float) -> Segment:
-    """Standing still at x for T seconds."""
-    return Segment(t0, T, np.array([[x[0]], [x[1]]], dtype=float))
 
 
 # ---------------------------------------------------------------------------------------------- evaluation
@@ -353,7 +263,103 @@ def sign_changes(k: Vec) -> int:
     return int(np.count_nonzero(s[1:] != s[:-1]))
 
 
-# ---------------------------------------------------------------------------------------------- planning
+# ---------------------------------------------------------------------------------------------- the symbolic model
+
+def _casadi():
+    import casadi as ca
+    try:
+        ca.GlobalOptions.setNumpyMode(-1)  # numpy on casadi values: the legacy behaviour, silently
+    except AttributeError:
+        pass
+    return ca
+
+
+class _Sym:
+    """A CasADi scalar as an element of numpy object arrays, so plant.kinematics/dynamics run on symbols
+    (numpy's ufuncs on object arrays call these methods: np.cos(a) -> a.cos())."""
+
+    __slots__ = ("x",)
+
+    def __init__(self, x):
+        self.x = x
+
+    @staticmethod
+    def v(o):
+        return o.x if isinstance(o, _Sym) else o
+
+    def __add__(self, o): return _Sym(self.x + _Sym.v(o))  # noqa: E704
+    def __radd__(self, o): return _Sym(_Sym.v(o) + self.x)  # noqa: E704
+    def __sub__(self, o): return _Sym(self.x - _Sym.v(o))  # noqa: E704
+    def __rsub__(self, o): return _Sym(_Sym.v(o) - self.x)  # noqa: E704
+    def __mul__(self, o): return _Sym(self.x * _Sym.v(o))  # noqa: E704
+    def __rmul__(self, o): return _Sym(_Sym.v(o) * self.x)  # noqa: E704
+    def __truediv__(self, o): return _Sym(self.x / _Sym.v(o))  # noqa: E704
+    def __rtruediv__(self, o): return _Sym(_Sym.v(o) / self.x)  # noqa: E704
+    def __pow__(self, o): return _Sym(self.x ** _Sym.v(o))  # noqa: E704
+    def __neg__(self): return _Sym(-self.x)  # noqa: E704
+    def __pos__(self): return self  # noqa: E704
+
+    def cos(self): return _Sym(_casadi().cos(self.x))  # noqa: E704
+    def sin(self): return _Sym(_casadi().sin(self.x))  # noqa: E704
+    def tanh(self): return _Sym(_casadi().tanh(self.x))  # noqa: E704
+    def sqrt(self): return _Sym(_casadi().sqrt(self.x))  # noqa: E704
+    def arccos(self): return _Sym(_casadi().acos(self.x))  # noqa: E704
+    def arctan2(self, o): return _Sym(_casadi().atan2(self.x, _Sym.v(o)))  # noqa: E704
+
+
+IPOPT_OPTIONS = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-9,
+                 "ipopt.constr_viol_tol": 1e-10, "ipopt.acceptable_tol": 1e-7, "ipopt.mu_strategy": "adaptive",
+                 "error_on_fail": False, "show_eval_warnings": False}
+
+SYMBOLS = "SX"  # SX: the whole programme expanded (builds in ~1 s, iterations ~5x cheaper than MX)
+
+NODE_OUTPUTS = ("tau", "dyn", "kappa", "type1", "degenerate", "crit_ts", "w_d", "dyn_along", "lam_null",
+                "grad_kappa", "t_s")
+
+
+@functools.lru_cache(maxsize=32)
+def node_function(p: FiveBarParams, working_modes: tuple[int, int]):
+    """CasADi function (x, v, a, lambda) -> the node quantities of NODE_OUTPUTS, built by running
+    plant.kinematics and plant.dynamics on symbols (the one model; tests compare it with the numbers):
+
+    tau = w_b - B^T lambda; dyn = A_r^T lambda - w_d; kappa; type1 = working mode_i sin(p_i - q_i1);
+    degenerate = |A12 A22|^2 / min l_d^2; crit_ts = n(p1)^T w_d (t_s^T w_d on the locus, where t_s = n(p1));
+    w_d; dyn_along = u(p1)^T dyn (its component that does not repeat the criterion on the locus);
+    lam_null = lambda . z with A_r^T z = 0 on the locus (zero for eq. 9's least-norm lambda); grad kappa; t_s.
+    """
+    ca = _casadi()
+    X, V, A, L = (ca.SX.sym(n, 2) for n in "xval")
+
+    def w(S):
+        return np.array([_Sym(S[0]), _Sym(S[1])], dtype=object)
+
+    def un(arr):
+        return ca.vertcat(*[_Sym.v(e) for e in np.ravel(arr)])
+    s = dyn.State.from_pose(p, w(X), w(V), working_modes)
+    aff = dyn.wbd_affine(p, s)
+    lam = w(L)
+    wb = aff.Wb @ w(A) + aff.wb0
+    wd = aff.Wd @ w(A) + aff.wd0
+    tau = wb - aff.B.T @ lam
+    res = aff.Ar.T @ lam - wd
+    k = kin.kappa(p, s.qa, s.x)
+    s1, s2 = kin.leg_type1_measures(p, s.qa, s.x)
+    e1, e2 = kin.elbows(p, s.qa)
+    de = e2 - e1
+    ld = min(p.leg1.ld, p.leg2.ld)
+    r1, r2 = aff.Ar[0], aff.Ar[1]
+    n1 = np.array([-r1[1], r1[0]]) / p.leg1.ld  # n(p1)
+    u1 = r1 / p.leg1.ld
+    z = np.array([r1 @ r2, -(r1 @ r1)])
+    kap = _Sym.v(k)
+    gk = ca.gradient(kap, X)
+    outs = [un(tau), un(res), kap, ca.vertcat(working_modes[0] * _Sym.v(s1), working_modes[1] * _Sym.v(s2)),
+            _Sym.v((de @ de) / (ld * ld)), _Sym.v(n1 @ wd), un(wd), _Sym.v(u1 @ res),
+            _Sym.v(lam @ z) / p.leg1.ld ** 2, gk, un(n1)]
+    return ca.Function("fivebar_node", [X, V, A, L], outs, ["x", "v", "a", "lam"], list(NODE_OUTPUTS))
+
+
+# ---------------------------------------------------------------------------------------------- requests
 
 def _resolve(pset: ParameterSet | FiveBarParams | str, opts: PlanOptions) -> tuple[FiveBarParams, float, float, str]:
     if isinstance(pset, str):
@@ -411,144 +417,421 @@ def _via_point(p: FiveBarParams, s: Vec, wm: tuple[int, int], opts: PlanOptions,
 
 
 def _choose_crossing(p: FiveBarParams, a: Vec, b: Vec, wm: tuple[int, int], opts: PlanOptions) -> Vec:
-    """The crossing point of the straight line a-b with the Type 2 locus."""
-    try:
-        pts = crossings_on_segment(p, a, b, wm)
-    except kin.UnreachableError:
+    """The initial crossing point (the optimiser moves it along the locus): among the points of the Type 2
+    locus with twice the margins, those from which the segments to a and b stay in the workspace, each on
+    its side of the locus, the one of least detour (|a S| + |S b|) / |a b| + |t_s . g| / 9.81 m/s^2 (with
+    gravity the criterion asks for an acceleration ~ t_s . g along t_s: where t_s is level it asks little)."""
+    from plant import workspace
+    curves = workspace.type2_locus(p, wm, n=400)
+    pts = np.vstack(curves) if curves else np.zeros((0, 2))
+    if len(pts) > 400:
+        pts = pts[:: len(pts) // 400 + 1]
+    mode_a = int(np.sign(pose_kappa(p, a, wm)))
+    s = np.linspace(0.0, 1.0, 41)[1:-1, None]
+    g = np.array([p.gx, p.gy])
+    best, best_cost = None, np.inf
+    for S in pts:
+        try:
+            _, t1, dg = pose_margins(p, S, wm)
+        except kin.KinematicsError:
+            continue
+        if t1 < 2 * opts.type1_margin or dg < 2 * opts.degenerate_margin:
+            continue
+        seg1, seg2 = a + s * (S - a), S + s * (b - S)
+        k1 = workspace.kappa_grid(p, seg1[:, 0], seg1[:, 1], wm)
+        k2 = workspace.kappa_grid(p, seg2[:, 0], seg2[:, 1], wm)
+        if not (np.all(np.sign(k1) == mode_a) and np.all(np.sign(k2) == -mode_a)):
+            continue
+        ts = kin.t_s(kin.A_r(p, kin.igm(p, S, wm), S))
+        cost = (np.hypot(*(S - a)) + np.hypot(*(b - S))) / np.hypot(*(b - a)) + abs(float(ts @ g)) / 9.81
+        if cost < best_cost:
+            best, best_cost = S, cost
+    if best is None:
         raise PlanningError(f"no crossing possible between ({a[0]:g}, {a[1]:g}) and ({b[0]:g}, {b[1]:g}) in "
-                            f"working modes {wm}: the straight line between them leaves the workspace; "
-                            "give a --via point on the Type 2 locus") from None
-    good = []
-    for s in pts:
-        _, t1, dg = pose_margins(p, s, wm)
-        if dg >= opts.degenerate_margin and t1 >= opts.type1_margin:
-            good.append(s)
-    if len(pts) != 1 or len(good) != 1:
-        raise PlanningError(f"no crossing possible between ({a[0]:g}, {a[1]:g}) and ({b[0]:g}, {b[1]:g}) in "
-                            f"working modes {wm}: the straight line meets kappa = 0 {len(pts)} times, "
-                            f"{len(good)} of them a usable Type 2 point (away from the degenerate case and "
-                            "Type 1); give a --via point on the Type 2 locus")
-    return good[0]
+                            f"working modes {wm}: no point of the Type 2 locus {2 * opts.type1_margin:g} from "
+                            f"Type 1 and {2 * opts.degenerate_margin:g} l_d from the degenerate case is joined "
+                            "to both by straight lines in the workspace; give a --via point on the locus")
+    return project_to_locus(p, best, wm)
 
+
+# ---------------------------------------------------------------------------------------------- one move
 
 @dataclass
-class _MovePlan:
+class _Move:
     a: Vec
     b: Vec
     t0: float
-    T: float
-    points: list[Vec]
-    modes: list[int]  # assembly mode before each crossing (and after the last: modes[-1] * -1)
+    points: list[Vec]  # initial crossing points (on the locus)
+    fixed: bool  # the points are the user's (--via): x(t*) = S; else only kappa(x(t*)) = 0
+    modes: list[int]  # assembly mode before each crossing
 
 
-def _move_from_params(p, mp: _MovePlan, theta: Vec, criterion: str, wm, opts: PlanOptions,
-                      ) -> tuple[Segment, list[CrossingSpec]]:
-    m = len(mp.points)
-    th = theta.reshape(m, 3)
-    specs = []
-    for k, (S, mode) in enumerate(zip(mp.points, mp.modes)):
-        frac, speed, ang = th[k]
-        nrm = locus_normal(p, S, wm)
-        nrm = nrm / float(np.hypot(*nrm))
-        d_in = -mode * nrm  # from mode `mode` towards the other: kappa goes from sign(mode) to -sign(mode)
-        perp = np.array([-d_in[1], d_in[0]])
-        v = speed * (math.cos(ang) * d_in + math.sin(ang) * perp)
-        specs.append(CrossingSpec(mp.t0 + frac * mp.T, S, v))
-    return solve_move(p, mp.a, mp.b, mp.t0, mp.T, specs, criterion, wm), specs
+@dataclass
+class _MoveResult:
+    t: Vec  # node times (absolute)
+    x: Vec
+    v: Vec
+    a: Vec
+    jerk: Vec
+    lam: Vec
+    cross_idx: list[int]
 
 
-def _move_cost(p, mp: _MovePlan, seg: Segment, specs, wm, opts: PlanOptions, tau_max: float, eps: float,
-               n_samples: int) -> tuple[float, dict]:
-    """Peak eq. (9) torque / tau_max plus penalties; and the measures behind it."""
-    t = np.linspace(mp.t0, mp.t0 + mp.T, n_samples)
-    x, v, a = seg.eval(t, 0), seg.eval(t, 1), seg.eval(t, 2)
+def _initial_guess(mv: _Move, N: int, T: float) -> tuple[Vec, Vec, Vec, Vec, Vec]:
+    """Node times, x, x', x'' of a smooth path through the points with a rest-to-rest quintic time law, and
+    the phase durations that put the crossings on nodes."""
+    pts = np.array([mv.a, *mv.points, mv.b])
+    chord = np.concatenate(([0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))))
+    L_ = chord[-1]
+    path = interpolate.CubicSpline(chord / L_, pts, bc_type="natural") if len(pts) > 2 else None
+    m = len(mv.points)
+    law = lambda u: 10 * u**3 - 15 * u**4 + 6 * u**5  # noqa: E731
+    fr = [optimize.brentq(lambda u, f=f: law(u) - f, 0.0, 1.0) for f in chord[1:-1] / L_]
+    bounds = np.concatenate(([0.0], fr, [1.0]))
+    Tj = np.diff(bounds) * T
+    u = np.concatenate([np.linspace(bounds[j], bounds[j + 1], N + 1)[:-1] for j in range(m + 1)] + [[1.0]])
+    s = law(u)
+    ds = (30 * u**2 - 60 * u**3 + 30 * u**4) / T
+    dds = (60 * u - 180 * u**2 + 120 * u**3) / T**2
+    if path is None:
+        d = (pts[-1] - pts[0])
+        x = pts[0] + s[:, None] * d
+        x1, x2 = np.tile(d, (len(u), 1)), np.zeros((len(u), 2))
+    else:
+        x, x1, x2 = path(s), path(s, 1), path(s, 2)
+    v = x1 * ds[:, None]
+    a = x2 * ds[:, None] ** 2 + x1 * dds[:, None]
+    return u * T, x, v, a, Tj
+
+
+def _bend_towards_criterion(p: FiveBarParams, wm, criterion: str, t: Vec, x: Vec, v: Vec, a: Vec,
+                            cross_idx: list[int], Tphase: Vec) -> None:
+    """Give the initial guess, at each crossing, the least change of acceleration that meets the criterion
+    (with gravity it can be ~g), spread over a bump that leaves x and x' at t* as they are (in place)."""
+    for j, ci in enumerate(cross_idx):
+        aff = dyn.wbd_affine(p, dyn.State.from_pose(p, x[ci], v[ci], wm))
+        if criterion == "ts":
+            ts = kin.t_s(aff.Ar)
+            gv = aff.Wd.T @ ts
+            da = -gv * float(ts @ aff.w_d(a[ci])) / float(gv @ gv)
+        else:
+            da = np.linalg.solve(aff.Wd, -aff.wd0) - a[ci]
+        sig = min(0.05, 0.2 * float(min(Tphase[j], Tphase[j + 1])))
+        u = (t - t[ci]) / sig
+        e = np.exp(-u * u)
+        x += (sig * sig * 0.5 * u * u * e)[:, None] * da
+        v += (sig * (u - u ** 3) * e)[:, None] * da
+        a += ((1 - 5 * u * u + 2 * u ** 4) * e)[:, None] * da
+
+
+@dataclass
+class _Programme:
+    """A move's nonlinear programme, built once per robot, working modes, number of crossings and options."""
+
+    solver: object
+    K: int
+    N: int
+    P: int
+    cross_idx: list[int]
+    sizes: list[int]
+    lbg: Vec
+    ubg: Vec
+    names: list[str]
+    duration_row: int  # index of the row sum(T)
+
+
+@functools.lru_cache(maxsize=16)
+def _programme(p: FiveBarParams, wm: tuple[int, int], m: int, opts: PlanOptions, tau_max: float) -> _Programme:
+    ca = _casadi()
+    F = node_function(p, wm)
+    P = m + 1
+    N = opts.nodes_per_phase
+    K = P * N + 1
+    S = getattr(ca, SYMBOLS)
+    Xs, Vs, As, Ls = (S.sym(n, 2, K) for n in "xval")
+    Js = S.sym("j", 2, K - 1)
+    Ts = S.sym("T", P)
+    w_syms = [ca.vec(Xs), ca.vec(Vs), ca.vec(As), ca.vec(Js), ca.vec(Ls), Ts]
+    # parameters: the assembly mode on each node's side, the mode before each crossing, t_s's side
+    Pmode = S.sym("mode", K)
+    Pcross = S.sym("cmode", max(m, 1))
+    Psgn = S.sym("sgn", max(m, 1))
+    inf = np.inf
+    g, lbg, ubg, names = [], [], [], []
+
+    def add(expr, lo, hi, name):
+        expr = ca.vec(expr)
+        n_ = expr.numel()
+        g.append(expr)
+        lbg.extend(np.broadcast_to(lo, (n_,)).tolist())
+        ubg.extend(np.broadcast_to(hi, (n_,)).tolist())
+        names.extend([name] * n_)
+
+    h = ca.vertcat(*[Ts[j] / N for j in range(P) for _ in range(N)]).T  # 1 x (K-1)
+    hh = ca.repmat(h, 2, 1)
+    x0, v0, a0, j0 = Xs[:, :-1], Vs[:, :-1], As[:, :-1], Js
+    add(Xs[:, 1:] - (x0 + hh * (v0 + hh * (a0 / 2 + hh * j0 / 6))), 0.0, 0.0, "continuity")
+    add(Vs[:, 1:] - (v0 + hh * (a0 + hh * j0 / 2)), 0.0, 0.0, "continuity")
+    add(As[:, 1:] - (a0 + hh * j0), 0.0, 0.0, "continuity")
+    duration_row = len(lbg)
+    add(ca.sum1(Ts), -inf, inf, "duration")  # bounds set per solve
+
+    o = dict(zip(NODE_OUTPUTS, F.map(K)(Xs, Vs, As, Ls)))
+    tau_lim = (1.0 - opts.tau_margin) * tau_max
+    cross_idx = [(j + 1) * N for j in range(m)]
+    regular = [k for k in range(K) if k not in cross_idx]
+    no_dyn_at_cross = opts.criterion == "none"
+    add(o["dyn"][:, regular], 0.0, 0.0, "dynamics")
+    tau_nodes = [k for k in range(K) if not (no_dyn_at_cross and k in cross_idx)]
+    add(o["tau"][:, tau_nodes], -tau_lim, tau_lim, "torque limit")
+    add(o["type1"], opts.type1_margin, inf, "Type 1 margin")
+    add(o["degenerate"], opts.degenerate_margin ** 2, inf, "degenerate margin")
+    # the same margins and side at the middle of each interval (x of the cubic there)
+    hm = hh / 2
+    xm = x0 + hm * (v0 + hm * (a0 / 2 + hm * j0 / 6))
+    z2 = ca.DM.zeros(2, K - 1)
+    om = dict(zip(NODE_OUTPUTS, F.map(K - 1)(xm, z2, z2, z2)))
+    add(om["type1"], opts.type1_margin, inf, "Type 1 margin")
+    add(om["degenerate"], opts.degenerate_margin ** 2, inf, "degenerate margin")
+    add(ca.vec(om["kappa"]) * Pmode[:-1], opts.kappa_margin, inf, "side of the locus")
+    add(ca.vec(o["kappa"][0, regular]) * Pmode[regular], opts.kappa_margin, inf, "side of the locus")
+    for j, ci in enumerate(cross_idx):
+        add(o["kappa"][ci], 0.0, 0.0, "crossing on the locus")
+        if opts.criterion == "ts":
+            add(o["crit_ts"][ci], 0.0, 0.0, "criterion")
+        elif opts.criterion == "wd":
+            add(o["w_d"][:, ci], 0.0, 0.0, "criterion")
+        if not no_dyn_at_cross:
+            add(o["dyn_along"][ci], 0.0, 0.0, "dynamics")
+            add(o["lam_null"][ci], 0.0, 0.0, "dynamics")
+        vc = Vs[:, ci]
+        gk = o["grad_kappa"][:, ci]
+        add(Pcross[j] * ca.dot(gk, vc) / ca.norm_2(gk), -inf, -opts.min_normal_speed, "transversality")
+        sp2 = ca.dot(vc, vc)
+        add(sp2, opts.speed_bounds[0] ** 2, opts.speed_bounds[1] ** 2, "crossing speed")
+        add(Psgn[j] * ca.dot(o["t_s"][:, ci], vc) - opts.min_ts_cos * ca.sqrt(sp2 + 1e-12), 0.0, inf,
+            "speed along t_s")
+
+    hk = ca.horzcat(h, 0) + ca.horzcat(0, h)  # trapezoidal node weights
+    jerk_term = ca.sum2(ca.sum1(Js ** 2) * h)
+    if opts.objective == "effort":
+        # |tau|^2 without the Coulomb term: fc tanh(q'/v_eps) squared is ~fc^2 whenever a joint moves,
+        # whatever the path, and its steep tanh at joint reversals leaves IPOPT crawling for nothing;
+        # the torque limits above take the whole torque.
+        p0 = replace(p, leg1=replace(p.leg1, fc=0.0), leg2=replace(p.leg2, fc=0.0))
+        tau0 = node_function(p0, wm).map(K)(Xs, Vs, As, Ls)[0]
+        wts = np.ones(K)
+        if no_dyn_at_cross:
+            wts[cross_idx] = 0.0
+        J = 0.5 * ca.sum2(ca.sum1(tau0 ** 2) * hk * ca.DM(wts).T) / tau_max ** 2 * 1e4 + 1e-6 * jerk_term
+    elif opts.objective == "jerk":
+        J = jerk_term
+    else:
+        J = ca.sum1(Ts) + 1e-7 * jerk_term
+    nlp = {"x": ca.vertcat(*w_syms), "p": ca.vertcat(Pmode, Pcross, Psgn), "f": J, "g": ca.vertcat(*g)}
+    solver = ca.nlpsol("plan", "ipopt", nlp, {**IPOPT_OPTIONS, "ipopt.max_iter": opts.max_iter})
+    return _Programme(solver, K, N, P, cross_idx, [s.numel() for s in w_syms], np.array(lbg), np.array(ubg),
+                      names, duration_row)
+
+
+def _solve_move(p: FiveBarParams, mv: _Move, wm: tuple[int, int], opts: PlanOptions, tau_max: float,
+                T_fixed: Vec | None = None, warm: dict | None = None) -> tuple[_MoveResult, dict, Vec, dict]:
+    """One IPOPT solve of a move; returns the nodes, the solver's stats, the phase durations and the
+    solution (for a warm start)."""
+    m = len(mv.points)
+    prog = _programme(p, wm, m, opts, tau_max)
+    F = node_function(p, wm)
+    K, N, P, cross_idx = prog.K, prog.N, prog.P, prog.cross_idx
+    T_total = opts.move_time
+    t_guess, xg, vg, ag, Tg = _initial_guess(mv, N, T_total)
+    if warm is None and opts.criterion != "none":
+        _bend_towards_criterion(p, wm, opts.criterion, t_guess, xg, vg, ag, cross_idx, Tg)
+    inf = np.inf
+    keys = "xvajlT"
+    lbx = {n: np.full(sz, -inf) for n, sz in zip(keys, prog.sizes)}
+    ubx = {n: np.full(sz, inf) for n, sz in zip(keys, prog.sizes)}
+    for n_, val, idx in (("x", mv.a, 0), ("x", mv.b, K - 1), ("v", (0, 0), 0), ("v", (0, 0), K - 1),
+                         ("a", (0, 0), 0), ("a", (0, 0), K - 1)):
+        lbx[n_][2 * idx:2 * idx + 2] = val
+        ubx[n_][2 * idx:2 * idx + 2] = val
+    if mv.fixed:
+        for ci, S in zip(cross_idx, mv.points):
+            lbx["x"][2 * ci:2 * ci + 2] = S
+            ubx["x"][2 * ci:2 * ci + 2] = S
+    lbg, ubg = prog.lbg.copy(), prog.ubg.copy()
+    if T_fixed is not None:
+        lbx["T"][:] = ubx["T"][:] = T_fixed
+    else:
+        lbx["T"][:] = 0.08 * T_total
+        ubx["T"][:] = T_total
+        lbg[prog.duration_row] = opts.min_move_time if opts.objective == "time" else T_total
+        ubg[prog.duration_row] = T_total
+    if opts.criterion == "none":  # without the criterion lambda is unbounded at t*: it is not used there
+        for ci in cross_idx:
+            lbx["l"][2 * ci:2 * ci + 2] = ubx["l"][2 * ci:2 * ci + 2] = 0.0
+    phase_of = np.minimum(np.arange(K) // N, P - 1)
+    mode_of = np.array([mv.modes[j] if j < m else -mv.modes[-1] for j in phase_of], dtype=float)
+    Fm = F.map(K)
+    vals = dict(zip(NODE_OUTPUTS, (np.array(v) for v in Fm(xg.T, vg.T, ag.T, np.zeros((2, K))))))
+    ts_g = vals["t_s"]
+    sgn = [1.0 if ts_g[:, ci] @ vg[ci] >= 0 else -1.0 for ci in cross_idx]  # the initial guess's side of t_s
+    pv = np.concatenate((mode_of, mv.modes or [1.0], sgn or [1.0]))
+    if warm is not None:
+        x_init = warm["x"]
+    else:
+        T_init = T_fixed if T_fixed is not None else Tg
+        jg = np.diff(ag, axis=0) / np.diff(t_guess)[:, None]
+        wd = -vals["dyn"]  # dyn = A_r^T 0 - w_d
+        lam0 = np.zeros((2, K))
+        for k in range(K):  # least squares of A_r^T lambda = w_d at each node
+            Ar = kin.A_r(p, kin.igm(p, xg[k], wm), xg[k])
+            lam0[:, k] = np.linalg.lstsq(Ar.T, wd[:, k], rcond=1e-3)[0]
+        x_init = np.concatenate([xg.ravel(), vg.ravel(), ag.ravel(), jg.ravel(), lam0.ravel(order="F"), T_init])
+    lb = np.concatenate([lbx[n] for n in keys])
+    ub = np.concatenate([ubx[n] for n in keys])
+    x_init = np.clip(x_init, lb, ub)
+    sol = prog.solver(x0=x_init, lbx=lb, ubx=ub, lbg=lbg, ubg=ubg, p=pv,
+                      **({"lam_x0": warm["lam_x"], "lam_g0": warm["lam_g"]} if warm else {}))
+    stats = prog.solver.stats()
+    wsol = np.array(sol["x"]).ravel()
+    gval = np.array(sol["g"]).ravel()
+    parts = np.split(wsol, np.cumsum(prog.sizes)[:-1])
+    Xn, Vn, An = (parts[i].reshape(K, 2) for i in range(3))
+    Jn = parts[3].reshape(K - 1, 2)
+    Ln = parts[4].reshape(K, 2)
+    Tn = parts[5]
+    tn = mv.t0 + np.concatenate(([0.0], np.cumsum(np.repeat(Tn / N, N))))
+    viol = _violations(gval, lbg, ubg, prog.names)
+    tau = np.array(Fm(Xn.T, Vn.T, An.T, Ln.T)[0]).T
+    info = {"violations": viol, "tau": tau, "success": bool(stats.get("success")),
+            "status": stats.get("return_status"), "iterations": stats.get("iter_count")}
+    res = _MoveResult(tn, Xn, Vn, An, Jn, Ln, cross_idx)
+    return res, info, Tn, {"x": wsol, "lam_x": np.array(sol["lam_x"]).ravel(),
+                           "lam_g": np.array(sol["lam_g"]).ravel()}
+
+
+def _violations(g: Vec, lo: Vec, hi: Vec, names: list[str]) -> dict[str, float]:
+    """Largest violation per constraint group."""
+    v = np.maximum(lo - g, 0.0) + np.maximum(g - hi, 0.0)
+    out: dict[str, float] = {}
+    for n_, e in zip(names, v):
+        out[n_] = max(out.get(n_, 0.0), float(e))
+    return out
+
+
+def _round_durations(T: Vec, dt: float, up: bool) -> Vec:
+    """Phase durations as multiples of dt (keeping their sum's multiple when the sum is fixed)."""
+    if up:
+        return np.ceil(T / dt - 1e-9) * dt
+    c = np.round(np.cumsum(T) / dt)
+    return np.diff(np.concatenate(([0.0], c))) * dt
+
+
+def _plan_move(p, mv: _Move, wm, opts: PlanOptions, tau_max: float, eps: float) -> _MoveResult:
+    """Two solves: the phase durations free, then rounded onto the output grid and fixed (warm start)."""
+    where = f"move ({mv.a[0]:g}, {mv.a[1]:g}) -> ({mv.b[0]:g}, {mv.b[1]:g})"
+    T_fixed = None
+    if not opts.optimise:
+        _, _, _, _, Tg = _initial_guess(mv, opts.nodes_per_phase, opts.move_time)
+        T_fixed = _round_durations(Tg, opts.grid_dt, up=False)
+    res, info, Tn, warm = _solve_move(p, mv, wm, opts, tau_max, T_fixed=T_fixed)
+    if info["success"]:
+        T2 = T_fixed if T_fixed is not None else _round_durations(Tn, opts.grid_dt, up=opts.objective == "time")
+        res, info, Tn, _ = _solve_move(p, mv, wm, opts, tau_max, T_fixed=T2, warm=warm)
+    if not info["success"]:
+        raise PlanningError(f"{where}: {_binding(info, res, opts, tau_max)}")
+    _check_move(p, res, mv, wm, opts, tau_max, eps, where)
+    return res
+
+
+def _binding(info: dict, res: _MoveResult, opts: PlanOptions, tau_max: float) -> str:
+    """The constraint the solver could not meet, with its numbers."""
+    viol = {k: v for k, v in info["violations"].items() if v > 1e-6}
+    status = info["status"]
+    if not viol:
+        return f"the optimiser stopped without converging ({status}, {info['iterations']} iterations)"
+    name = max(viol, key=lambda k: viol[k] / _scale_of(k, tau_max))
+    if name == "torque limit":
+        tau = np.abs(info["tau"])
+        k = int(np.argmax(tau.max(axis=1)))
+        where = " at the crossing" if k in res.cross_idx else f" at t = {res.t[k]:.3f} s"
+        return (f"torque limit{where}: needs {tau[k].max():.3g} N m, tau_max {tau_max:g} N m "
+                f"(with margin {opts.tau_margin:g}); lengthen move_time or lighten the payload ({status})")
+    return (f"constraint '{name}' cannot be met: violated by {viol[name]:.3g} at the optimiser's best point "
+            f"({status}); {_hint(name, opts)}")
+
+
+def _scale_of(name: str, tau_max: float) -> float:
+    return {"torque limit": tau_max, "crossing speed": 1e-2, "criterion": 1.0}.get(name, 1.0)
+
+
+def _hint(name: str, opts: PlanOptions) -> str:
+    return {"Type 1 margin": f"margin |sin(p_i - q_i1)| >= {opts.type1_margin:g}; move the points away from "
+                             "the workspace boundary",
+            "degenerate margin": f"elbows must stay {opts.degenerate_margin:g} l_d apart",
+            "side of the locus": "the path would cross the Type 2 locus elsewhere; choose other crossing points",
+            "crossing speed": f"crossing speed must be in {opts.speed_bounds} m/s",
+            "duration": f"move duration bounds [{opts.min_move_time:g}, {opts.move_time:g}] s",
+            }.get(name, "choose other points or a longer move_time")
+
+
+def _check_move(p, res: _MoveResult, mv: _Move, wm, opts: PlanOptions, tau_max: float, eps: float,
+                where: str) -> None:
+    """The numeric model's check of the solved move (eq. 9 torque, kappa's sign, margins) on a grid
+    ``check_refine`` times finer than the nodes."""
+    r = opts.check_refine
+    tt = np.concatenate([np.linspace(res.t[i], res.t[i + 1], r + 1)[:-1] for i in range(len(res.t) - 1)]
+                        + [res.t[-1:]])
+    seg = Trajectory(res.t - res.t[0], res.x, res.v, res.a, res.jerk, (), p.name, wm, opts.criterion,
+                     mv.a, mv.b, 1)
+    x, v, a = seg.sample(tt - res.t[0])
     k, t1, dg = path_measures(p, x, wm)
-    info = {"unreachable": int(np.count_nonzero(~np.isfinite(k)))}
-    if info["unreachable"]:
-        return 1e3 + info["unreachable"], info
-    info["sign_changes"] = sign_changes(k)
-    info["type1"] = float(np.min(t1))
-    info["degenerate"] = float(np.min(dg))
-    # the crossings' own transversality along t_s
-    cos_ts = []
-    for sp in specs:
-        ts = kin.t_s(kin.A_r(p, kin.igm(p, sp.x, wm), sp.x))
-        cos_ts.append(abs(float(ts @ sp.v)) / float(np.hypot(*sp.v)))
-    info["cos_ts"] = min(cos_ts) if cos_ts else 1.0
+    if not np.all(np.isfinite(k)):
+        bad = tt[~np.isfinite(k)][0]
+        raise PlanningError(f"{where}: the path leaves the workspace of working modes {wm} at t = {bad:.3f} s")
+    n = sign_changes(k)
+    if n != len(mv.points):
+        raise PlanningError(f"{where}: the optimised path crosses the Type 2 locus {n} times instead of "
+                            f"{len(mv.points)} between the nodes; raise nodes_per_phase")
+    if np.min(t1) < 0.9 * opts.type1_margin:
+        raise PlanningError(f"{where}: Type 1 margin between the nodes: |sin(p_i - q_i1)| = {np.min(t1):.3g} "
+                            f"(margin {opts.type1_margin:g})")
+    if np.min(dg) < 0.9 * opts.degenerate_margin:
+        raise PlanningError(f"{where}: degenerate margin between the nodes: elbows {np.min(dg):.3g} l_d apart "
+                            f"(margin {opts.degenerate_margin:g})")
     tau = feedforward_eq9(p, x, v, a, wm, eps)
-    info["peak_tau"] = float(np.max(np.abs(tau)))
-    cost = info["peak_tau"] / tau_max
-    pen = 0.0
-    if info["sign_changes"] != len(mp.points):
-        pen += 10.0 + abs(info["sign_changes"] - len(mp.points))
-    pen += 10.0 * max(0.0, opts.type1_margin - info["type1"]) / opts.type1_margin
-    pen += 10.0 * max(0.0, opts.degenerate_margin - info["degenerate"]) / opts.degenerate_margin
-    pen += 10.0 * max(0.0, opts.min_ts_cos - info["cos_ts"])
-    info["penalty"] = pen
-    return cost + pen, info
+    peak = np.abs(tau).max(axis=1)
+    i = int(np.argmax(peak))
+    if peak[i] > tau_max:
+        raise PlanningError(f"{where}: torque limit at t = {tt[i]:.3f} s: eq. (9) needs {peak[i]:.3g} N m, "
+                            f"tau_max {tau_max:g} N m; lengthen move_time or lighten the payload")
 
 
-def _plan_move(p, mp: _MovePlan, criterion: str, wm, opts: PlanOptions, tau_max: float, eps: float
-               ) -> tuple[Segment, list[CrossingSpec], dict]:
-    m = len(mp.points)
-    # initial crossing times: proportional to the distance along the polyline a -> S_1 -> ... -> b
-    pts = [mp.a, *mp.points, mp.b]
-    dist = np.cumsum([0.0] + [float(np.hypot(*(pts[i + 1] - pts[i]))) for i in range(len(pts) - 1)])
-    fr = dist[1:-1] / dist[-1]
-    # a rest-to-rest min-jerk profile covers distance fraction s in time fraction tau with
-    # s = 10 tau^3 - 15 tau^4 + 6 tau^5; invert for the initial guess
-    fr = np.array([optimize.brentq(lambda u, f=f: 10 * u**3 - 15 * u**4 + 6 * u**5 - f, 0, 1) for f in fr])
-    x0 = np.column_stack((fr, np.full(m, opts.speed_guess), np.zeros(m))).ravel()
-    lo = np.tile([0.1, opts.speed_bounds[0], -opts.max_angle], m)
-    hi = np.tile([0.9, opts.speed_bounds[1], opts.max_angle], m)
-
-    def cost(theta: Vec) -> float:
-        th = np.clip(theta, lo, hi)
-        fr_ = th.reshape(m, 3)[:, 0]
-        if m > 1 and np.any(np.diff(fr_) < 0.05):
-            return 1e3
-        try:
-            seg, specs = _move_from_params(p, mp, th, criterion, wm, opts)
-            return _move_cost(p, mp, seg, specs, wm, opts, tau_max, eps, opts.n_samples)[0]
-        except (kin.KinematicsError, np.linalg.LinAlgError, PlanningError):
-            return 1e3
-
-    theta = x0
-    if opts.optimise:
-        res = optimize.minimize(cost, x0, method="Nelder-Mead", bounds=list(zip(lo, hi)),
-                                options={"maxiter": opts.max_iter, "xatol": 1e-4, "fatol": 1e-5,
-                                         "initial_simplex": _simplex(x0, lo, hi)})
-        if res.fun <= cost(x0):
-            theta = np.clip(res.x, lo, hi)
-    seg, specs = _move_from_params(p, mp, theta, criterion, wm, opts)
-    _, info = _move_cost(p, mp, seg, specs, wm, opts, tau_max, eps, 4 * opts.n_samples)
-    return seg, specs, info
-
-
-def _simplex(x0: Vec, lo: Vec, hi: Vec) -> Vec:
-    """A Nelder-Mead start simplex with steps of a fifth of each bound's width."""
-    n = x0.size
-    S = np.tile(x0, (n + 1, 1))
-    for i in range(n):
-        step = 0.2 * (hi[i] - lo[i])
-        S[i + 1, i] = x0[i] + step if x0[i] + step <= hi[i] else x0[i] - step
-    return S
-
+# ---------------------------------------------------------------------------------------------- planning
 
 def plan(pset: ParameterSet | FiveBarParams | str, start: Sequence[float], goal: Sequence[float],
          working_modes: tuple[int, int] = DEFAULT_WORKING_MODES, via: Iterable[Sequence[float]] | None = None,
          return_trip: bool = False, options: PlanOptions | None = None,
          via_back: Iterable[Sequence[float]] | None = None, **overrides) -> Trajectory:
-    """Plan start -> goal (-> start) crossing the Type 2 locus at the via points (or where the line meets it).
+    """Plan start -> goal (-> start) crossing the Type 2 locus (at the via points if given; else where the
+    optimiser chooses, starting from where the line meets the locus).
 
-    The way back crosses at ``via_back`` if given, else at the same points in reverse order.
-
-    The criterion of ``options.criterion`` holds exactly at every crossing; the crossing times, speeds and
-    directions minimise the peak eq. (9) torque. PlanningError says which request cannot be met and why.
+    The way back crosses at ``via_back`` if given, else at the same points in reverse order (or, without via
+    points, wherever the optimiser chooses). The criterion of ``options.criterion`` holds exactly at every
+    crossing. PlanningError says which request cannot be met and why.
     """
     opts = replace(options or PlanOptions(), **overrides)
     if opts.criterion not in CRITERIA:
         raise PlanningError(f"criterion '{opts.criterion}' unknown (choose one of {', '.join(CRITERIA)})")
+    if opts.objective not in OBJECTIVES:
+        raise PlanningError(f"objective '{opts.objective}' unknown (choose one of {', '.join(OBJECTIVES)})")
+    for name in ("move_time", "rest_start", "rest_mid", "rest_end"):
+        val = getattr(opts, name)
+        if not (math.isfinite(val) and val >= 0) or abs(val / opts.grid_dt - round(val / opts.grid_dt)) > 1e-6:
+            raise PlanningError(f"{name} = {val:g} s must be a non-negative multiple of the grid step "
+                                f"{opts.grid_dt:g} s")
+    if opts.move_time <= 0:
+        raise PlanningError(f"move_time = {opts.move_time:g} s must be positive")
     p, tau_max, eps, name = _resolve(pset, opts)
     wm = tuple(int(w) for w in working_modes)
     if any(w not in (1, -1) for w in wm):
@@ -557,6 +840,7 @@ def plan(pset: ParameterSet | FiveBarParams | str, start: Sequence[float], goal:
     b = np.asarray(goal, float)
     mode_a = _check_pose(p, a, wm, "start", opts)
     mode_b = _check_pose(p, b, wm, "goal", opts)
+    via = [tuple(s) for s in via] if via else []
     if via:
         points = [_via_point(p, s, wm, opts) for s in via]
     else:
@@ -572,72 +856,76 @@ def plan(pset: ParameterSet | FiveBarParams | str, start: Sequence[float], goal:
             f"at the goal: each crossing changes the assembly mode, so the number must be "
             f"{'odd' if mode_a != mode_b else 'even'}")
     modes = [mode_a * (-1) ** k for k in range(len(points))]
-    back_points = points[::-1]
+    back_points, back_fixed = points[::-1], bool(via)
     if via_back:
         if not return_trip:
             raise PlanningError("via_back (crossing points of the way back) needs a return trip")
-        back_points = [_via_point(p, s, wm, opts) for s in via_back]
+        back_points, back_fixed = [_via_point(p, s, wm, opts) for s in via_back], True
         if mode_b * (-1) ** len(back_points) != mode_a:
             raise PlanningError(
                 f"{len(back_points)} crossing(s) on the way back cannot lead from assembly mode {mode_b:+d} at "
                 f"the goal to {mode_a:+d} at the start: the number must be {'odd' if mode_a != mode_b else 'even'}")
 
-    segments: list[Segment] = []
-    crossings: list[Crossing] = []
-    t = 0.0
-    if opts.rest_start > 0:
-        segments.append(rest(a, t, opts.rest_start))
-        t += opts.rest_start
-    moves = [(a, b, points, modes)]
+    moves = [(a, b, points, modes, bool(via))]
     if return_trip:
-        back_modes = [mode_b * (-1) ** k for k in range(len(back_points))]
-        moves.append((b, a, back_points, back_modes))
-    for j, (ma, mb, pts, mds) in enumerate(moves):
-        mp = _MovePlan(ma, mb, t, opts.move_time, list(pts), list(mds))
-        seg, specs, info = _plan_move(p, mp, opts.criterion, wm, opts, tau_max, eps)
-        _raise_if_bad(info, mp, wm, opts, tau_max)
-        segments.append(seg)
-        for sp, md in zip(specs, mds):
-            ar = kin.A_r(p, kin.igm(p, sp.x, wm), sp.x)
-            nrm = locus_normal(p, sp.x, wm)
-            crossings.append(Crossing(sp.t, sp.x, sp.v, kin.t_s(ar), nrm / float(np.hypot(*nrm)), md, -md))
-        t += opts.move_time
-        rest_T = opts.rest_mid if (return_trip and j == 0) else opts.rest_end
-        if rest_T > 0:
-            segments.append(rest(mb, t, rest_T))
-            t += rest_T
-    return Trajectory(tuple(segments), tuple(crossings), name, wm, opts.criterion, a, b, mode_a, return_trip)
+        moves.append((b, a, back_points, [mode_b * (-1) ** k for k in range(len(back_points))], back_fixed))
+    knots = [np.array([0.0])]
+    X, V, A, Jk = [a[None, :]], [np.zeros((1, 2))], [np.zeros((1, 2))], []
+    crossings: list[Crossing] = []
+    nodes = []
+    t = 0.0
+
+    def rest(x, T):
+        nonlocal t
+        if T <= 0:
+            return
+        t += T
+        knots.append(np.array([t]))
+        X.append(np.asarray(x)[None, :])
+        V.append(np.zeros((1, 2)))
+        A.append(np.zeros((1, 2)))
+        Jk.append(np.zeros((1, 2)))
+
+    rest(a, opts.rest_start)
+    for j, (ma, mb, pts, mds, fixed) in enumerate(moves):
+        mv = _Move(ma, mb, t, list(pts), fixed, list(mds))
+        res = _plan_move(p, mv, wm, opts, tau_max, eps)
+        knots.append(res.t[1:])
+        X.append(res.x[1:])
+        V.append(res.v[1:])
+        A.append(res.a[1:])
+        Jk.append(res.jerk)
+        nodes.append(res.t)
+        F = node_function(p, wm)
+        for ci, md in zip(res.cross_idx, mds):
+            xs, vs = res.x[ci], res.v[ci]
+            ar = kin.A_r(p, kin.igm(p, xs, wm), xs)
+            nrm = np.array(F(xs, vs, res.a[ci], res.lam[ci])[NODE_OUTPUTS.index("grad_kappa")]).ravel()
+            crossings.append(Crossing(float(res.t[ci]), xs.copy(), vs.copy(), kin.t_s(ar),
+                                      nrm / float(np.hypot(*nrm)), md, -md))
+        t = float(res.t[-1])
+        rest(mb, opts.rest_mid if (return_trip and j == 0) else opts.rest_end)
+    kn = np.concatenate(knots)
+    # durations are multiples of grid_dt: remove the rounding noise of the sums
+    kn = np.where(np.abs(kn / opts.grid_dt - np.round(kn / opts.grid_dt)) < 1e-6,
+                  np.round(kn / opts.grid_dt) * opts.grid_dt, kn)
+    return Trajectory(kn, np.vstack(X), np.vstack(V), np.vstack(A), np.vstack(Jk), tuple(crossings), name, wm,
+                      opts.criterion, a, b, mode_a, return_trip, opts.objective, np.concatenate(nodes))
 
 
-def _raise_if_bad(info: dict, mp: _MovePlan, wm, opts: PlanOptions, tau_max: float) -> None:
-    where = f"move ({mp.a[0]:g}, {mp.a[1]:g}) -> ({mp.b[0]:g}, {mp.b[1]:g})"
-    if info.get("unreachable"):
-        raise PlanningError(f"{where}: no path through the crossing point(s) stays in the workspace of "
-                            f"working modes {wm}")
-    if info["sign_changes"] != len(mp.points):
-        raise PlanningError(f"{where}: the best path found crosses the Type 2 locus {info['sign_changes']} "
-                            f"times instead of {len(mp.points)}; choose other crossing points")
-    if info["type1"] < opts.type1_margin:
-        raise PlanningError(f"{where}: the path comes within |sin(p_i - q_i1)| = {info['type1']:.3g} of a "
-                            f"Type 1 singularity (margin {opts.type1_margin:g})")
-    if info["degenerate"] < opts.degenerate_margin:
-        raise PlanningError(f"{where}: the path comes within {info['degenerate']:.3g} l_d of the degenerate "
-                            f"case (margin {opts.degenerate_margin:g})")
-    if info["cos_ts"] < opts.min_ts_cos:
-        raise PlanningError(f"{where}: the crossing velocity is nearly orthogonal to t_s")
-    if info["peak_tau"] > tau_max:
-        raise PlanningError(f"{where}: peak feed-forward torque {info['peak_tau']:.3g} N m exceeds tau_max = "
-                            f"{tau_max:g} N m; lengthen move_time")
+def default_request(set_name: str) -> tuple[tuple[float, float], tuple[float, float]]:
+    """(start, goal) of a parameter set's default crossing."""
+    return DEFAULT_REQUESTS.get(set_name, (DEFAULT_START, DEFAULT_GOAL))
 
 
-@functools.lru_cache(maxsize=4)
-def default_trajectory(criterion: str = "ts") -> Trajectory:
-    """The shipped demonstration: dextar_like, elbows out, A -> B -> A crossing the locus twice (cached)."""
-    return plan("dextar_like", DEFAULT_START, DEFAULT_GOAL, DEFAULT_WORKING_MODES, return_trip=True,
-                criterion=criterion)
+@functools.lru_cache(maxsize=8)
+def default_trajectory(criterion: str = "ts", set_name: str = "dextar_like") -> Trajectory:
+    """The shipped demonstration of a parameter set: elbows out, A -> B -> A crossing the locus twice (cached)."""
+    start, goal = default_request(set_name)
+    return plan(set_name, start, goal, DEFAULT_WORKING_MODES, return_trip=True, criterion=criterion)
 
 
-__all__ = ["PlanningError", "PlanOptions", "Segment", "Crossing", "Trajectory", "CrossingSpec", "plan",
-           "solve_move", "default_trajectory", "feedforward_eq9", "feedforward_eq4", "path_measures",
+__all__ = ["PlanningError", "PlanOptions", "Crossing", "Trajectory", "plan", "default_trajectory",
+           "default_request", "node_function", "feedforward_eq9", "feedforward_eq4", "path_measures",
            "pose_kappa", "pose_margins", "locus_normal", "project_to_locus", "crossings_on_segment",
-           "sign_changes", "DEFAULT_WORKING_MODES", "DEFAULT_START", "DEFAULT_GOAL", "CRITERIA"]
+           "sign_changes", "DEFAULT_WORKING_MODES", "DEFAULT_START", "DEFAULT_GOAL", "CRITERIA", "OBJECTIVES"]

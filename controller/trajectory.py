@@ -9,6 +9,7 @@ the robot stays there afterwards.
 
     {"format": "fivebar-trajectory", "version": 1, "csv": "<name>.csv", "columns": [...], "units": {...},
      "params": "dextar_like", "working_modes": [-1, 1], "criterion": "ts" | "wd" | "none",
+     "objective": "jerk" | "effort" | "time" (what the planner minimised),
      "duration": s, "dt": s, "rows": N, "start": [x, y], "goal": [x, y], "return_trip": bool,
      "initial_assembly_mode": +1 | -1, "final_assembly_mode": +1 | -1,
      "crossings": [{"t", "x", "y", "vx", "vy", "speed", "speed_along_ts", "t_s": [..],
@@ -108,6 +109,7 @@ def metadata(traj, dt: float, csv_name: str, rows: int) -> dict:
         "params": traj.params_name,
         "working_modes": list(traj.working_modes),
         "criterion": traj.criterion,
+        "objective": getattr(traj, "objective", None),
         "duration": traj.duration,
         "dt": dt,
         "rows": rows,
@@ -212,9 +214,11 @@ def load(path: str | Path) -> TrajectoryTable:
     return table
 
 
-def default_path(criterion: str = "ts") -> Path:
-    """The shipped default trajectory's CSV (``ts``) or its w_d = 0 variant (``wd``)."""
-    return DATA_DIR / ("default_crossing.csv" if criterion == "ts" else f"default_crossing_{criterion}.csv")
+def default_path(criterion: str = "ts", set_name: str = "dextar_like") -> Path:
+    """The shipped default trajectory's CSV (``ts``) or its w_d = 0 variant (``wd``); for another parameter
+    set than dextar_like, ``<set>_crossing[_wd].csv``."""
+    stem = "default_crossing" if set_name == "dextar_like" else f"{set_name}_crossing"
+    return DATA_DIR / (f"{stem}.csv" if criterion == "ts" else f"{stem}_{criterion}.csv")
 
 
 __all__ = ["COLUMNS", "HEADER", "TrajectoryTable", "TrajectoryFileError", "save", "load", "load_csv",

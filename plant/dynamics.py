@@ -32,6 +32,12 @@ FRICTION_V_EPS = 0.01
 
 # ---------------------------------------------------------------------------------------------- full coordinates
 
+def _zeros(shape, *like) -> Vec:
+    """np.zeros(shape), or an object array of zeros when any of ``like`` holds symbols (kinematics.num)."""
+    sym = any(np.asarray(v).dtype == object for v in like)
+    return np.zeros(shape, dtype=object if sym else float)
+
+
 def _leg_terms(p: FiveBarParams, i: int) -> tuple[float, float, float]:
     """(M_aa, M_bb, k) of leg i in full coordinates; M_ab = k cos(a - b)."""
     leg = p.legs[i]
@@ -44,20 +50,20 @@ def _leg_terms(p: FiveBarParams, i: int) -> tuple[float, float, float]:
 
 def mass_matrix(p: FiveBarParams, q: Vec) -> Vec:
     """M(q), 4x4, in full coordinates (rotor inertia included)."""
-    M = np.zeros((4, 4))
+    M = _zeros((4, 4), q)
     for i in (0, 1):
         maa, mbb, k = _leg_terms(p, i)
         a, b = q[2 * i], q[2 * i + 1]
         j = 2 * i
         M[j, j], M[j + 1, j + 1] = maa, mbb
-        M[j, j + 1] = M[j + 1, j] = k * math.cos(a - b)
+        M[j, j + 1] = M[j + 1, j] = k * kin._cos(a - b)
     return M
 
 
 def gravity_force(p: FiveBarParams, q: Vec) -> Vec:
     """dV/dq with V = -sum m g . r (the generalized gravity load on the left-hand side)."""
     g = np.array([p.gx, p.gy])
-    out = np.zeros(4)
+    out = _zeros(4, q)
     if not g.any():
         return out
     for i in (0, 1):
@@ -65,19 +71,19 @@ def gravity_force(p: FiveBarParams, q: Vec) -> Vec:
         me = p.m_e if i == 0 else 0.0
         a, b = q[2 * i], q[2 * i + 1]
         # r_prox' = c_p n(a) a'; r_dist' = lp n(a) a' + c_d n(b) b'; r_ee' = lp n(a) a' + ld n(b) b'
-        out[2 * i] = -(leg.m_p * leg.c_p + (leg.m_d + me) * leg.lp) * float(g @ kin.n(a))
-        out[2 * i + 1] = -(leg.m_d * leg.c_d + me * leg.ld) * float(g @ kin.n(b))
+        out[2 * i] = -(leg.m_p * leg.c_p + (leg.m_d + me) * leg.lp) * kin.num(g @ kin.n(a))
+        out[2 * i + 1] = -(leg.m_d * leg.c_d + me * leg.ld) * kin.num(g @ kin.n(b))
     return out
 
 
 def bias(p: FiveBarParams, q: Vec, dq: Vec) -> Vec:
     """c(q, q'): centrifugal and Coriolis terms plus gravity, full coordinates."""
-    c = np.zeros(4)
+    c = _zeros(4, q, dq)
     for i in (0, 1):
         _, _, k = _leg_terms(p, i)
         a, b = q[2 * i], q[2 * i + 1]
         da, db = dq[2 * i], dq[2 * i + 1]
-        s = math.sin(a - b)
+        s = kin._sin(a - b)
         c[2 * i] = k * s * db * db
         c[2 * i + 1] = -k * s * da * da
     return c + gravity_force(p, q)
@@ -85,7 +91,7 @@ def bias(p: FiveBarParams, q: Vec, dq: Vec) -> Vec:
 
 def friction(p: FiveBarParams, dqa: Vec) -> Vec:
     """Friction torque on the actuated joints (viscous + smooth Coulomb), as it acts on the robot."""
-    return np.array([-leg.fv * v - leg.fc * math.tanh(v / FRICTION_V_EPS) for leg, v in zip(p.legs, dqa)])
+    return np.array([-leg.fv * v - leg.fc * kin.tanh(v / FRICTION_V_EPS) for leg, v in zip(p.legs, dqa)])
 
 
 def constraint(p: FiveBarParams, q: Vec) -> Vec:
@@ -254,8 +260,8 @@ class State:
     @staticmethod
     def from_pose(p: FiveBarParams, x: Vec, dx: Vec, working_modes: tuple[int, int] = (1, 1)) -> "State":
         """State from an end-effector pose and velocity (IGM, then qa' = J_inv x')."""
-        x = np.asarray(x, dtype=float)
-        dx = np.asarray(dx, dtype=float)
+        x = kin.as_vector(x)
+        dx = kin.as_vector(dx)
         qa = kin.igm(p, x, working_modes)
         return State(qa, x, kin.J_inv(p, qa, x) @ dx, dx)
 
@@ -276,21 +282,21 @@ class State:
 def passive_map(p: FiveBarParams, s: State) -> tuple[Vec, Vec]:
     """J_z = dq/dz (4x4) and the velocity-product term Jz' z' (q'' = J_z z'' + Jz' z')."""
     q = kin.full_coordinates(p, s.qa, s.x)
-    Jz = np.zeros((4, 4))
+    Jz = _zeros((4, 4), q, s.dx)
     Jz[0, 0] = 1.0
     Jz[2, 1] = 1.0
-    vp = np.zeros(4)
+    vp = _zeros(4, q, s.dx, s.dqa)
     dz_qa = s.dqa
     for i, leg in enumerate(p.legs):
         a, b = q[2 * i], q[2 * i + 1]
         nb = kin.n(b)
         # p_i = atan2(x - A_i2): dp_i = n(p_i).(dx - lp n(a) da) / ld
-        Jz[2 * i + 1, i] = -leg.lp * float(nb @ kin.n(a)) / leg.ld
+        Jz[2 * i + 1, i] = -leg.lp * kin.num(nb @ kin.n(a)) / leg.ld
         Jz[2 * i + 1, 2:] = nb / leg.ld
         dr = s.dx - leg.lp * kin.n(a) * dz_qa[i]  # (x - A_i2)'
-        db = float(nb @ dr) / leg.ld
+        db = kin.num(nb @ dr) / leg.ld
         # p_i'' = (n(p_i).r'' - p_i' u(p_i).r') / ld, with r'' = x'' - lp (n(a) a'' - u(a) a'^2)
-        vp[2 * i + 1] = (leg.lp * float(nb @ kin.u(a)) * dz_qa[i] ** 2 - db * float(kin.u(b) @ dr)) / leg.ld
+        vp[2 * i + 1] = (leg.lp * kin.num(nb @ kin.u(a)) * dz_qa[i] ** 2 - db * kin.num(kin.u(b) @ dr)) / leg.ld
     return Jz, vp
 
 

@@ -44,12 +44,58 @@ class Configuration(str, Enum):
     DEGENERATE = "degenerate"
 
 
+# ---------------------------------------------------------------------------------------------- scalars
+# The functions on the planner's path (u, n, igm, passive_angles, A_r, B, J_inv, b_vec, kappa, the Type 1
+# measures and the dynamics built on them) take numbers or CasADi symbols (numpy object arrays of them): with
+# numbers they compute exactly as before (math.*, float); with symbols they build the expression the
+# trajectory optimiser differentiates (controller/planner.py), so the model exists once.
+
+def is_number(a) -> bool:
+    """A plain number (float, int, numpy scalar), not a symbol."""
+    return isinstance(a, (float, int, np.floating, np.integer))
+
+
+def num(a):
+    """float(a) for a number; a symbol as it is."""
+    return float(a) if is_number(a) else a
+
+
+def _cos(a):
+    return math.cos(a) if is_number(a) else np.cos(a)
+
+
+def _sin(a):
+    return math.sin(a) if is_number(a) else np.sin(a)
+
+
+def _atan2(y, x):
+    return math.atan2(y, x) if is_number(y) and is_number(x) else np.arctan2(y, x)
+
+
+def _acos(a):
+    return math.acos(a) if is_number(a) else np.arccos(a)
+
+
+def _sqrt(a):
+    return math.sqrt(a) if is_number(a) else np.sqrt(a)
+
+
+def tanh(a):
+    return math.tanh(a) if is_number(a) else np.tanh(a)
+
+
+def as_vector(x) -> Vec:
+    """np.asarray(x, float) for numbers; an object array for symbols."""
+    x = np.asarray(x)
+    return x if x.dtype == object else np.asarray(x, dtype=float)
+
+
 def u(a: float) -> Vec:
-    return np.array([math.cos(a), math.sin(a)])
+    return np.array([_cos(a), _sin(a)])
 
 
 def n(a: float) -> Vec:
-    return np.array([-math.sin(a), math.cos(a)])
+    return np.array([-_sin(a), _cos(a)])
 
 
 def cross(a: Vec, b: Vec) -> float:
@@ -72,12 +118,17 @@ def igm(p: FiveBarParams, x: Vec, working_modes: tuple[int, int] = (1, 1)) -> Ve
 
     Working mode of leg i is sign(sin(p_i - q_i1)) (design section 3).
     """
-    x = np.asarray(x, dtype=float)
-    out = np.empty(2)
+    x = as_vector(x)
+    out = []
     for i, (a, leg, mode) in enumerate(zip(base_points(p), p.legs, working_modes)):
         if mode not in (1, -1):
             raise KinematicsError(f"igm: working mode of leg {i + 1} = {mode} must be +1 or -1")
         r = x - a
+        if x.dtype == object:  # symbols: no checks (the optimiser's constraints keep the poses reachable)
+            rho = _sqrt(r[0] * r[0] + r[1] * r[1])
+            cb = (rho * rho + leg.lp ** 2 - leg.ld ** 2) / (2.0 * leg.lp * rho)
+            out.append(_atan2(r[1], r[0]) - mode * _acos(cb))
+            continue
         rho = float(np.hypot(*r))
         if rho == 0.0:
             raise UnreachableError(f"igm: pose ({x[0]:g}, {x[1]:g}) is on base joint A{i + 1}1")
@@ -87,15 +138,15 @@ def igm(p: FiveBarParams, x: Vec, working_modes: tuple[int, int] = (1, 1)) -> Ve
                 f"igm: pose ({x[0]:g}, {x[1]:g}) is out of reach of leg {i + 1} "
                 f"(distance {rho:g} m from A{i + 1}1, reach [{abs(leg.lp - leg.ld):g}, {leg.lp + leg.ld:g}] m)")
         # sin(p_i - q_i1) has the sign of cross(u(q), r) = rho sin(phi - q): q = phi - mode * beta.
-        out[i] = math.atan2(r[1], r[0]) - mode * math.acos(cb)
-    return out
+        out.append(math.atan2(r[1], r[0]) - mode * math.acos(cb))
+    return np.array(out)
 
 
 def passive_angles(p: FiveBarParams, qa: Vec, x: Vec) -> tuple[float, float]:
     """p1, p2: absolute angles of the distal links A12->A13, A22->A13."""
     e1, e2 = elbows(p, qa)
     r1, r2 = np.asarray(x) - e1, np.asarray(x) - e2
-    return math.atan2(r1[1], r1[0]), math.atan2(r2[1], r2[0])
+    return _atan2(r1[1], r1[0]), _atan2(r2[1], r2[0])
 
 
 @dataclass(frozen=True)
@@ -143,29 +194,35 @@ def B(p: FiveBarParams, qa: Vec, x: Vec) -> Vec:
     """B = -diag(l1p (x - A12).n(q11), l2p (x - A22).n(q21)) (eq. 2)."""
     e1, e2 = elbows(p, qa)
     x = np.asarray(x)
-    return -np.diag([p.leg1.lp * float((x - e1) @ n(qa[0])), p.leg2.lp * float((x - e2) @ n(qa[1]))])
+    return -np.diag([p.leg1.lp * num((x - e1) @ n(qa[0])), p.leg2.lp * num((x - e2) @ n(qa[1]))])
 
 
 def J_inv(p: FiveBarParams, qa: Vec, x: Vec) -> Vec:
     """J_inv = -B^-1 A_r: qa' = J_inv x' (eq. 8)."""
-    return -np.linalg.solve(B(p, qa, x), A_r(p, qa, x))
+    Bm, Ar = B(p, qa, x), A_r(p, qa, x)
+    if Ar.dtype == object or Bm.dtype == object:  # B is diagonal
+        return -Ar / np.diag(Bm)[:, None]
+    return -np.linalg.solve(Bm, Ar)
 
 
 def b_vec(p: FiveBarParams, qa: Vec, x: Vec, dqa: Vec, dx: Vec) -> Vec:
     """b = A_r' x' + B' qa' of eq. (11): A_r x'' + B qa'' + b = 0."""
     e1, e2 = elbows(p, qa)
-    out = np.empty(2)
+    out = []
     for i, (e, leg) in enumerate(((e1, p.leg1), (e2, p.leg2))):
         r = np.asarray(x) - e
         de = leg.lp * n(qa[i]) * dqa[i]
         dr = np.asarray(dx) - de
-        out[i] = leg.lp * float(r @ u(qa[i])) * dqa[i] ** 2 + float(dr @ dr)
-    return out
+        out.append(leg.lp * num(r @ u(qa[i])) * dqa[i] ** 2 + num(dr @ dr))
+    return np.array(out)
 
 
 def kappa(p: FiveBarParams, qa: Vec, x: Vec) -> float:
     """kappa = det(A_r) / (l1d l2d) = sin(p2 - p1): the normalised Type 2 measure."""
-    return float(np.linalg.det(A_r(p, qa, x))) / (p.leg1.ld * p.leg2.ld)
+    Ar = A_r(p, qa, x)
+    if Ar.dtype == object:
+        return (Ar[0, 0] * Ar[1, 1] - Ar[0, 1] * Ar[1, 0]) / (p.leg1.ld * p.leg2.ld)
+    return float(np.linalg.det(Ar)) / (p.leg1.ld * p.leg2.ld)
 
 
 def t_s(Ar: Vec) -> Vec:
@@ -188,7 +245,7 @@ def assembly_mode(p: FiveBarParams, qa: Vec, x: Vec) -> int:
 def leg_type1_measures(p: FiveBarParams, qa: Vec, x: Vec) -> tuple[float, float]:
     """sin(p_i - q_i1) for each leg: 0 where the leg is stretched or folded (Type 1)."""
     p1, p2 = passive_angles(p, qa, x)
-    return math.sin(p1 - qa[0]), math.sin(p2 - qa[1])
+    return _sin(p1 - qa[0]), _sin(p2 - qa[1])
 
 
 def working_modes(p: FiveBarParams, qa: Vec, x: Vec) -> tuple[int, int]:
