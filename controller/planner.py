@@ -11,7 +11,9 @@ crossing instants are), and on the node
 - the criterion holds exactly: ``ts``: t_s^T w_d = 0 (eq. 5); ``wd``: w_d = 0 (Pagis et al. 2015); ``none``:
   nothing (for demonstrations of the degeneracy of eq. 4);
 - the crossing is transversal (the velocity crosses the locus from the current assembly mode, with a speed in
-  ``speed_bounds`` and |t_s^T x'| >= ``min_ts_cos`` |x'|).
+  ``speed_bounds`` and |t_s^T x'| >= ``min_ts_cos`` |x'|);
+- the jerk is continuous (elsewhere it jumps from interval to interval), so the torque's limit at t* is the
+  same from both sides.
 
 On every node the torques tau = w_b - B^T lambda with w_d = A_r^T lambda (eq. 1; on a crossing node only the
 component of that equation that does not duplicate the criterion, and lambda of least norm as eq. 9 takes it)
@@ -58,9 +60,12 @@ OBJECTIVES = ("effort", "jerk", "time")
 DEFAULT_START = (0.05, 0.125)
 DEFAULT_GOAL = (-0.01, 0.035)
 # Per parameter set: its default request (start, goal); sets not listed use DEFAULT_START/GOAL.
+# vertical_like (standing, gravity -y): on this locus t_s is nearly vertical everywhere, so the criterion asks
+# for an acceleration of ~g along t_s at t*; the optimiser crosses on the loop's right flank (x ~ 67 mm)
+# moving nearly level, with that acceleration turning the path (A right of the loop, B inside it).
 DEFAULT_REQUESTS: dict[str, tuple[tuple[float, float], tuple[float, float]]] = {
     "dextar_like": (DEFAULT_START, DEFAULT_GOAL),
-    "vertical_like": (DEFAULT_START, DEFAULT_GOAL),
+    "vertical_like": ((0.095, 0.05), (0.03, 0.045)),
 }
 
 
@@ -597,6 +602,9 @@ def _programme(p: FiveBarParams, wm: tuple[int, int], m: int, opts: PlanOptions,
     add(ca.vec(o["kappa"][0, regular]) * Pmode[regular], opts.kappa_margin, inf, "side of the locus")
     for j, ci in enumerate(cross_idx):
         add(o["kappa"][ci], 0.0, 0.0, "crossing on the locus")
+        # the jerk continuous through t*: lambda -> (t_s^T w_d)' / det(A_r)' has the same limit from both
+        # sides, so the torque of eq. (4)/(9) does not jump at the crossing
+        add(Js[:, ci] - Js[:, ci - 1], 0.0, 0.0, "continuity")
         if opts.criterion == "ts":
             add(o["crit_ts"][ci], 0.0, 0.0, "criterion")
         elif opts.criterion == "wd":
@@ -739,6 +747,16 @@ def _plan_move(p, mv: _Move, wm, opts: PlanOptions, tau_max: float, eps: float) 
         T2 = T_fixed if T_fixed is not None else _round_durations(Tn, opts.grid_dt, up=opts.objective == "time")
         res, info, Tn, _ = _solve_move(p, mv, wm, opts, tau_max, T_fixed=T2, warm=warm)
     if not info["success"]:
+        if "torque limit" not in info["violations"] or info["violations"]["torque limit"] <= 1e-6:
+            # is it the actuators? the same request without the torque limit
+            r2, i2, _, _ = _solve_move(p, mv, wm, opts, 1e6 * tau_max, T_fixed=T_fixed)
+            peak = float(np.max(np.abs(i2["tau"])))
+            if i2["success"] and peak > (1.0 - opts.tau_margin) * tau_max:
+                k = int(np.argmax(np.abs(i2["tau"]).max(axis=1)))
+                at = " at the crossing" if k in r2.cross_idx else f" at t = {r2.t[k]:.3f} s"
+                raise PlanningError(f"{where}: torque limit{at}: needs {peak:.3g} N m, tau_max {tau_max:g} N m "
+                                    f"(with margin {opts.tau_margin:g}; the path planned without the limit); "
+                                    "lengthen move_time or lighten the payload")
         raise PlanningError(f"{where}: {_binding(info, res, opts, tau_max)}")
     _check_move(p, res, mv, wm, opts, tau_max, eps, where)
     return res
@@ -750,7 +768,9 @@ def _binding(info: dict, res: _MoveResult, opts: PlanOptions, tau_max: float) ->
     status = info["status"]
     if not viol:
         return f"the optimiser stopped without converging ({status}, {info['iterations']} iterations)"
-    name = max(viol, key=lambda k: viol[k] / _scale_of(k, tau_max))
+    # the torque first: when the actuators cannot do it, the other constraints give way in the solver's
+    # best point and would be blamed instead
+    name = "torque limit" if "torque limit" in viol else max(viol, key=lambda k: viol[k] / _scale_of(k, tau_max))
     if name == "torque limit":
         tau = np.abs(info["tau"])
         k = int(np.argmax(tau.max(axis=1)))

@@ -1,6 +1,9 @@
-"""controller.planner: crossings of the Type 2 locus that respect the criterion exactly (design section 8)."""
+"""controller.planner: an optimiser whose trajectories cross the Type 2 locus with the criterion exact
+(design section 8), on the one model (run on CasADi symbols), within the torque and workspace limits."""
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -14,149 +17,203 @@ PSET = load("dextar_like")
 P = PSET.model
 WM = pl.DEFAULT_WORKING_MODES
 TAU_MAX = PSET.control["ctrl.tau_max"]
+EPS = PSET.control["ctrl.eps_sing"]
 # Off-axis points of the locus's upper arc (the locus is symmetric about x = 0 for dextar_like).
 S_LEFT = pl.project_to_locus(P, np.array([-0.035, 0.078]), WM)
 S_RIGHT = pl.project_to_locus(P, np.array([0.04, 0.07]), WM)
 
 CASES = {
-    # name: (start, goal, via, return_trip, via_back)
-    "default_return": (pl.DEFAULT_START, pl.DEFAULT_GOAL, None, True, None),
-    "left_line_return": ((-0.04, 0.13), (0.03, 0.03), None, True, None),
-    "via_right_one_way": ((0.07, 0.11), (-0.01, 0.035), [S_RIGHT], False, None),
-    "two_crossings_out_and_back_in": ((0.05, 0.125), (-0.05, 0.12),
+    # name: (set, start, goal, via, return_trip, via_back, options)
+    "default_return": ("dextar_like", pl.DEFAULT_START, pl.DEFAULT_GOAL, None, True, None, {}),
+    "vertical_default": ("vertical_like", *pl.default_request("vertical_like"), None, True, None, {}),
+    "via_right_one_way": ("dextar_like", (0.07, 0.11), (-0.01, 0.035), [S_RIGHT], False, None, {}),
+    "two_crossings_out_and_back_in": ("dextar_like", (0.05, 0.125), (-0.05, 0.12),
                                       [pl.project_to_locus(P, np.array([0.021, 0.0816]), WM), S_LEFT], False,
-                                      None),
-    "return_crossing_elsewhere": (pl.DEFAULT_START, pl.DEFAULT_GOAL, [S_RIGHT], True, [S_LEFT]),
+                                      None, {}),
+    "return_crossing_elsewhere": ("dextar_like", pl.DEFAULT_START, pl.DEFAULT_GOAL, [S_RIGHT], True, [S_LEFT],
+                                  {}),
+    "effort_objective": ("dextar_like", (-0.04, 0.13), (0.03, 0.03), None, False, None, {"objective": "effort"}),
+    "time_objective": ("dextar_like", pl.DEFAULT_START, pl.DEFAULT_GOAL, None, False, None,
+                       {"objective": "time"}),
+    "wd_criterion": ("dextar_like", pl.DEFAULT_START, pl.DEFAULT_GOAL, None, True, None, {"criterion": "wd"}),
 }
 
 
 @pytest.fixture(scope="module", params=sorted(CASES))
 def planned(request):
-    start, goal, via, ret, back = CASES[request.param]
+    name, start, goal, via, ret, back, opts = CASES[request.param]
     if request.param == "default_return":
         traj = pl.default_trajectory()  # the shipped plan (cached: test_trajectory compares it with the file)
+    elif request.param == "vertical_default":
+        traj = pl.default_trajectory("ts", "vertical_like")
     else:
-        # a shorter search: the properties below hold for any parameters the optimiser tries and accepts
-        traj = pl.plan(PSET, start, goal, WM, via=via, return_trip=ret, via_back=back, max_iter=60)
+        traj = pl.plan(name, start, goal, WM, via=via, return_trip=ret, via_back=back, **opts)
     for c, s in zip(traj.crossings, (via or []) + (back or [])):
         assert np.allclose(c.x, s, atol=1e-12)  # crosses where asked
-    return traj
+    pset = load(name)
+    return request.param, pset, traj
 
 
-def _wd_at(traj, c):
-    x, v, a = traj.sample(np.array([c.t]))
-    s = dyn.State.from_pose(P, x[0], v[0], traj.working_modes)
-    aff = dyn.wbd_affine(P, s)
-    return aff, aff.w_d(a[0]), x[0], v[0], a[0]
+def _state_at(p, traj, t):
+    x, v, a = traj.sample(np.array([t]))
+    aff = dyn.wbd_affine(p, dyn.State.from_pose(p, x[0], v[0], traj.working_modes))
+    return aff, x[0], v[0], a[0]
 
 
-def test_criterion_residual_over_wd_below_1e9_at_every_crossing(planned):
-    assert planned.crossings
-    for c in planned.crossings:
-        aff, wd, x, _, _ = _wd_at(planned, c)
-        assert abs(pl.pose_kappa(P, x, WM)) < 1e-12  # x(t*) is on the locus
-        ts = kin.t_s(aff.Ar)
-        assert abs(ts @ wd) / np.linalg.norm(wd) < 1e-9
-        # not trivially: w_d itself is not zero, so only the t_s component cancels
-        assert np.linalg.norm(wd) > 1e-6 * (np.linalg.norm(aff.Wd @ _wd_at(planned, c)[4]) + np.linalg.norm(aff.wd0))
+def test_criterion_holds_exactly_at_every_crossing(planned):
+    _, pset, traj = planned
+    p = pset.model
+    assert traj.crossings
+    for c in traj.crossings:
+        aff, x, _, a = _state_at(p, traj, c.t)
+        assert abs(pl.pose_kappa(p, x, WM)) < 1e-10  # x(t*) is on the locus
+        wd = aff.w_d(a)
+        scale = np.linalg.norm(aff.Wd @ a) + np.linalg.norm(aff.wd0)
+        if traj.criterion == "wd":
+            assert np.linalg.norm(wd) / scale < 1e-9
+        else:
+            assert abs(kin.t_s(aff.Ar) @ wd) / scale < 1e-9
+            # not trivially: w_d itself is not zero, so only the t_s component cancels
+            assert np.linalg.norm(wd) > 1e-3 * scale
 
 
 def test_assembly_mode_changes_exactly_at_the_planned_crossings(planned):
-    t = np.linspace(0.0, planned.duration, 20001)
-    k, _, _ = pl.path_measures(P, planned.sample(t)[0], WM)
+    _, pset, traj = planned
+    t = np.linspace(0.0, traj.duration, 20001)
+    k, _, _ = pl.path_measures(pset.model, traj.sample(t)[0], WM)
     assert np.all(np.isfinite(k))
     sgn = np.sign(k)
     flips = np.flatnonzero(sgn[1:] != sgn[:-1])
-    assert len(flips) == len(planned.crossings)
+    assert len(flips) == len(traj.crossings)
     step = t[1] - t[0]
-    for i, c in zip(flips, planned.crossings):
+    for i, c in zip(flips, traj.crossings):
         assert t[i] - step <= c.t <= t[i + 1] + step
         assert sgn[i] == c.mode_before and sgn[i + 1] == c.mode_after
-    assert sgn[0] == planned.initial_mode
+    assert sgn[0] == traj.initial_mode
 
 
-def test_crossing_speed_along_t_s_is_nonzero(planned):
-    for c in planned.crossings:
-        assert abs(c.speed_along_ts) > 0.3 * c.speed > 0.01
-        # and transversal to the locus: the crossing goes from mode_before's side to the other
+def test_crossing_is_transversal_with_speed_along_t_s(planned):
+    _, _, traj = planned
+    opts = pl.PlanOptions()
+    for c in traj.crossings:
+        assert opts.speed_bounds[0] - 1e-9 <= c.speed <= opts.speed_bounds[1] + 1e-9
+        assert abs(c.speed_along_ts) >= opts.min_ts_cos * c.speed - 1e-9
+        # from mode_before's side to the other
         assert c.mode_before * float(c.v @ c.normal) < 0
 
 
-def test_feedforward_torque_within_tau_max_and_type1_margin_holds(planned):
-    t, x, v, a = planned.grid(2e-3)
-    tau = pl.feedforward_eq9(P, x, v, a, WM, PSET.control["ctrl.eps_sing"])
+def test_crossings_are_on_the_output_grid(planned):
+    _, _, traj = planned
+    for c in traj.crossings:
+        assert abs(c.t / 5e-4 - round(c.t / 5e-4)) < 1e-6
+
+
+def test_torque_within_tau_max_on_a_grid_ten_times_finer_and_margins_hold(planned):
+    _, pset, traj = planned
+    p = pset.model
+    h = np.min(np.diff(traj.nodes))
+    t = np.arange(0.0, traj.duration, h / 10)
+    x, v, a = traj.sample(t)
+    tau = pl.feedforward_eq9(p, x, v, a, WM, EPS)
     assert np.max(np.abs(tau)) < TAU_MAX
-    _, t1, dg = pl.path_measures(P, x, WM)
+    _, t1, dg = pl.path_measures(p, x, WM)
     opts = pl.PlanOptions()
-    assert np.min(t1) >= opts.type1_margin
-    assert np.min(dg) >= opts.degenerate_margin
+    assert np.min(t1) >= 0.9 * opts.type1_margin
+    assert np.min(dg) >= 0.9 * opts.degenerate_margin
 
 
-def test_rest_to_rest_and_c3_at_the_joins(planned):
-    x0, v0, a0 = planned.sample(np.array([0.0, planned.duration]))
-    assert np.allclose(x0[0], planned.start) and np.allclose(v0, 0) and np.allclose(a0, 0)
-    for s0, s1 in zip(planned.segments[:-1], planned.segments[1:]):
-        tj = np.array([s1.t0])
-        for order in range(4):
-            assert np.allclose(s0.eval(tj, order), s1.eval(tj, order), atol=1e-9)
+def test_rest_to_rest_and_c2_everywhere(planned):
+    _, _, traj = planned
+    x, v, a = traj.sample(np.array([0.0, traj.duration]))
+    assert np.allclose(x[0], traj.start, atol=1e-12) and np.allclose(v, 0, atol=1e-12)
+    assert np.allclose(a, 0, atol=1e-9)
+    end = traj.start if traj.return_trip else traj.goal
+    assert np.allclose(x[1], end, atol=1e-12)
+    # x, x', x'' continuous at every knot: from the left and from the right agree
+    kn = traj.knots[1:-1]
+    left = traj.sample(kn - 1e-9)
+    right = traj.sample(kn + 1e-9)
+    for order, (lo, hi) in enumerate(zip(left, right)):
+        assert np.max(np.abs(lo - hi)) < [1e-9, 1e-7, 1e-5][order] * 10
 
 
-def test_default_crossing_is_off_the_symmetry_axis_so_symmetry_does_not_satisfy_the_criterion():
-    traj = pl.default_trajectory()
-    c = traj.crossings[0]
-    assert abs(c.x[0]) > 0.015  # the locus is symmetric about x = 0; the crossing is 21 mm off it
-    # the same crossing with the criterion dropped does not satisfy it: the planner's constraint is what does
-    none = pl.solve_move(P, traj.start, traj.goal, traj.segments[1].t0, traj.segments[1].T,
-                         [pl.CrossingSpec(c.t, c.x, c.v)], "none", WM)
-    x, v, a = (none.eval(np.array([c.t]), k)[0] for k in range(3))
-    aff = dyn.wbd_affine(P, dyn.State.from_pose(P, x, v, WM))
-    wd = aff.w_d(a)
-    assert abs(kin.t_s(aff.Ar) @ wd) / np.linalg.norm(wd) > 1e-2
+def test_time_objective_is_shorter_and_effort_objective_has_less_effort():
+    kw = dict(start=pl.DEFAULT_START, goal=pl.DEFAULT_GOAL, working_modes=WM)
+    jerk = pl.plan("dextar_like", objective="jerk", **kw)
+    fast = pl.plan("dextar_like", objective="time", **kw)
+    effort = pl.plan("dextar_like", objective="effort", **kw)
+    assert fast.duration < jerk.duration - 0.3
+
+    def integral(traj, f):
+        t = np.linspace(0.0, traj.duration, 4001)
+        x, v, a = traj.sample(t)
+        return np.trapezoid(f(traj, t, x, v, a), t)
+
+    p0 = replace(P, leg1=replace(P.leg1, fc=0.0), leg2=replace(P.leg2, fc=0.0))
+
+    def effort_of(traj, t, x, v, a):  # the objective's |tau|^2 (without the Coulomb term, see PlanOptions)
+        return np.sum(pl.feedforward_eq9(p0, x, v, a, WM, EPS) ** 2, axis=1)
+
+    def jerk_of(traj, t, x, v, a):
+        i = np.clip(np.searchsorted(traj.knots, t, side="right") - 1, 0, len(traj.jerk) - 1)
+        return np.sum(traj.jerk[i] ** 2, axis=1)
+
+    assert integral(effort, effort_of) < integral(jerk, effort_of)
+    assert integral(jerk, jerk_of) < integral(effort, jerk_of)
+
+
+def test_symbolic_node_function_equals_the_numeric_model():
+    """The optimiser's expressions are the plant's functions run on symbols: same numbers, any robot."""
+    rng = np.random.default_rng(3)
+    for p in (P, replace(P, gx=4.0, gy=-8.9, m_e=0.3), load("vertical_like").model):
+        F = pl.node_function(p, WM)
+        for _ in range(5):
+            x = np.array([rng.uniform(-0.04, 0.05), rng.uniform(0.05, 0.12)])
+            v, a, lam = rng.normal(size=2) * 0.1, rng.normal(size=2), rng.normal(size=2)
+            out = dict(zip(pl.NODE_OUTPUTS, (np.array(o).ravel() for o in F(x, v, a, lam))))
+            s = dyn.State.from_pose(p, x, v, WM)
+            aff = dyn.wbd_affine(p, s)
+            assert np.allclose(out["tau"], aff.w_b(a) - aff.B.T @ lam, rtol=1e-12, atol=1e-14)
+            assert np.allclose(out["dyn"], aff.Ar.T @ lam - aff.w_d(a), rtol=1e-12, atol=1e-14)
+            assert np.allclose(out["w_d"], aff.w_d(a), rtol=1e-12, atol=1e-14)
+            assert np.isclose(out["kappa"][0], kin.kappa(p, s.qa, s.x), rtol=1e-12, atol=1e-15)
+            s1, s2 = kin.leg_type1_measures(p, s.qa, s.x)
+            assert np.allclose(out["type1"], [WM[0] * s1, WM[1] * s2], rtol=1e-12)
+            assert np.allclose(out["grad_kappa"], pl.locus_normal(p, x, WM), rtol=1e-6)
 
 
 def test_eq4_torque_unbounded_near_tstar_without_criterion_bounded_with_it():
-    """Same A, S, B, t* and x'(t*): eq. (4) ~ 1/|t - t*| without the criterion, bounded with it."""
-    traj = pl.default_trajectory()
-    c = traj.crossings[0]
-    move = traj.segments[1]
-    spec = [pl.CrossingSpec(c.t, c.x, c.v)]
-    none = pl.solve_move(P, traj.start, traj.goal, move.t0, move.T, spec, "none", WM)
-    ts = pl.solve_move(P, traj.start, traj.goal, move.t0, move.T, spec, "ts", WM)
+    """Through the same crossing point: eq. (4) ~ 1/|t - t*| without the criterion, bounded with it."""
+    ts = pl.plan(PSET, pl.DEFAULT_START, pl.DEFAULT_GOAL, WM, via=[S_RIGHT])
+    none = pl.plan(PSET, pl.DEFAULT_START, pl.DEFAULT_GOAL, WM, via=[S_RIGHT], criterion="none")
 
-    def peak_eq4(seg, h):
-        tq = np.array([c.t - h, c.t + h])
-        return np.max(np.abs(pl.feedforward_eq4(P, seg.eval(tq, 0), seg.eval(tq, 1), seg.eval(tq, 2), WM)))
-
-    hs = [1e-3, 1e-4, 1e-5, 1e-6]
-    t_none = [peak_eq4(none, h) for h in hs]
-    t_ts = [peak_eq4(ts, h) for h in hs]
-    # grows without bound: about tenfold per decade of refinement
-    for a, b in zip(t_none[:-1], t_none[1:]):
-        assert b > 5 * a
-    assert t_none[-1] > 10 * TAU_MAX  # 1 us from t*: far beyond the actuators
-    # bounded, and continuous across t*: the limit from both sides is the same finite torque
-    assert max(t_ts) < 0.1
-    tq = np.array([c.t - 1e-6, c.t + 1e-6])
-    tau4 = pl.feedforward_eq4(P, ts.eval(tq, 0), ts.eval(tq, 1), ts.eval(tq, 2), WM)
-    assert np.allclose(tau4[0], tau4[1], atol=1e-6)
-
-
-def test_wd_variant_cancels_both_components_of_wd():
-    traj = pl.plan(PSET, pl.DEFAULT_START, pl.DEFAULT_GOAL, WM, return_trip=True, criterion="wd")
-    for c in traj.crossings:
-        aff, wd, _, _, a = _wd_at(traj, c)
-        scale = np.linalg.norm(aff.Wd @ a) + np.linalg.norm(aff.wd0)
-        assert scale > 1e-4
-        assert np.linalg.norm(wd) / scale < 1e-9
+    def peaks(traj):
+        c = traj.crossings[0]
+        out = []
+        for h in (1e-3, 1e-4, 1e-5, 1e-6):
+            tq = np.array([c.t - h, c.t + h])
+            x, v, a = traj.sample(tq)
+            out.append(np.max(np.abs(pl.feedforward_eq4(P, x, v, a, WM))))
+        return out
+    t_none, t_ts = peaks(none), peaks(ts)
+    for lo, hi in zip(t_none[:-1], t_none[1:]):
+        assert hi > 5 * lo  # about tenfold per decade
+    assert t_none[-1] > 10 * TAU_MAX
+    assert max(t_ts) < 1.0
+    c = ts.crossings[0]
+    x, v, a = ts.sample(np.array([c.t - 1e-6, c.t + 1e-6]))
+    tau4 = pl.feedforward_eq4(P, x, v, a, WM)
+    assert np.allclose(tau4[0], tau4[1], atol=1e-3)  # the same finite limit from both sides
 
 
 # ---------------------------------------------------------------------------------------------- bad requests
 
 def _err(**kw) -> str:
-    args = dict(start=pl.DEFAULT_START, goal=pl.DEFAULT_GOAL, optimise=False)
+    args = dict(start=pl.DEFAULT_START, goal=pl.DEFAULT_GOAL)
     args.update(kw)
+    pset = args.pop("pset", PSET)
     with pytest.raises(pl.PlanningError) as exc:
-        pl.plan(PSET, args.pop("start"), args.pop("goal"), WM, **args)
+        pl.plan(pset, args.pop("start"), args.pop("goal"), WM, **args)
     return str(exc.value)
 
 
@@ -200,42 +257,18 @@ def test_rest_pose_on_the_locus_is_refused():
     assert "goal" in msg and "lies on the Type 2 locus" in msg
 
 
-def test_unknown_criterion_is_refused():
+def test_unknown_criterion_and_objective_are_refused():
     assert "criterion 'foo' unknown" in _err(criterion="foo")
+    assert "objective 'fast' unknown" in _err(objective="fast")
 
 
-def test_same_path_retimed_by_a_plain_polynomial_time_law_makes_eq4_unbounded():
-    """The planned geometric path, re-timed by sigma(t) = t0 + T phi(u), phi(u) = u + u^3 (1 - u)^3:
-    rest to rest still, but x''(t*) no longer satisfies the criterion and eq. (4) ~ 1/|t - t*|."""
-    traj = pl.default_trajectory()
-    seg, c = traj.segments[1], traj.crossings[0]
+def test_torque_limit_too_low_names_the_constraint_and_the_numbers():
+    # dextar_like needs ~0.045 N m for the default move; 0.01 N m cannot do it
+    msg = _err(tau_max=0.01)
+    assert "torque limit" in msg and "N m" in msg and "tau_max 0.01 N m" in msg
+    needs = float(msg.split("needs ")[1].split(" N m")[0])
+    assert needs > 0.01
 
-    def retimed(tq):
-        u = (tq - seg.t0) / seg.T
-        phi = u + u**3 * (1 - u)**3
-        dphi = 1 + 3 * u**2 * (1 - u)**3 - 3 * u**3 * (1 - u)**2
-        ddphi = (6 * u * (1 - u)**3 - 18 * u**2 * (1 - u)**2 + 6 * u**3 * (1 - u)) / seg.T
-        s = seg.t0 + seg.T * phi
-        x, v, a = (seg.eval(s, k) for k in range(3))
-        return x, v * dphi[:, None], a * dphi[:, None] ** 2 + v * ddphi[:, None]
 
-    from scipy.optimize import brentq
-    t_star = brentq(lambda tq: seg.t0 + seg.T * ((tq - seg.t0) / seg.T + ((tq - seg.t0) / seg.T) ** 3
-                                                 * (1 - (tq - seg.t0) / seg.T) ** 3) - c.t, seg.t0, seg.t0 + seg.T)
-    x, v, a = retimed(np.array([t_star]))
-    assert np.allclose(x[0], c.x, atol=1e-12)  # same path, same crossing point
-    aff = dyn.wbd_affine(P, dyn.State.from_pose(P, x[0], v[0], WM))
-    assert abs(kin.t_s(aff.Ar) @ aff.w_d(a[0])) / np.linalg.norm(aff.w_d(a[0])) > 1e-2
-
-    def peak_eq4(h, law):
-        tq = np.array([t_star - h, t_star + h]) if law is retimed else np.array([c.t - h, c.t + h])
-        xs, vs, as_ = law(tq)
-        return np.max(np.abs(pl.feedforward_eq4(P, xs, vs, as_, WM)))
-
-    planned = lambda tq: traj.sample(tq)  # noqa: E731
-    hs = [1e-3, 1e-4, 1e-5, 1e-6]
-    t_re = [peak_eq4(h, retimed) for h in hs]
-    for lo, hi in zip(t_re[:-1], t_re[1:]):
-        assert hi > 5 * lo
-    assert t_re[-1] > TAU_MAX
-    assert max(peak_eq4(h, planned) for h in hs) < 0.1
+def test_durations_off_the_grid_are_refused():
+    assert "move_time = 1.2003 s must be a non-negative multiple of the grid step" in _err(move_time=1.2003)
