@@ -78,8 +78,8 @@ def robustness_rows(quick: bool = False) -> list[Row]:
 
 # crossing-speed variants of the default A -> B -> A (planner options)
 SPEED_CASES: dict[str, dict[str, Any]] = {
-    "slow 0.025 m/s": {"speed_bounds": (0.015, 0.025), "speed_guess": 0.02, "move_time": 2.5},
-    "fast 0.25 m/s": {"speed_bounds": (0.2, 0.3), "speed_guess": 0.25, "move_time": 0.7},
+    "slow 0.025 m/s": {"speed_bounds": (0.015, 0.025), "move_time": 2.5},
+    "fast 0.25 m/s": {"speed_bounds": (0.2, 0.3), "move_time": 0.7},
 }
 
 

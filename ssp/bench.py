@@ -211,6 +211,15 @@ SECTIONS.update(_compare.SECTIONS)
 SECTIONS["plant-accuracy"] = _accuracy.section_plant_accuracy  # issue 15: the plant's work-precision study
 
 
+def section_planner(quick: bool, build) -> dict:
+    """Planning time, default request and sweep robots (issue 11; controller.plan_bench)."""
+    from controller import plan_bench
+    return plan_bench.section_planner(quick, build)
+
+
+SECTIONS["planner"] = section_planner
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from ssp import cli_args as ca
     parser.add_argument("--json", type=ca.output_file(".json"), default=None,
@@ -237,7 +246,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"controller doStep (paper law, EKF, 2^17): FMPy median {ctrl['fmpy']['median_us']:.1f} us"
               + (f", C median {ctrl['c']['median_us']:.2f} us (target <= {CONTROLLER_TARGET_US:g} us)"
                  if "c" in ctrl else ", C driver not built"))
-    rows = _compare.table_rows(results)
+    rows = _compare.table_rows(results) + results.get("planner", {}).get("rows", [])
     if rows:
         print(_compare.format_table(rows))
     print(f"machine: {results['machine']['cpu']} ({results['machine']['cores']} cores)")

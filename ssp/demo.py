@@ -1,6 +1,6 @@
 """`fivebar demo`, the main job: build what is missing, co-simulate the default A -> B -> A crossing with the
-paper's law, the classic law and the multimodel law, print one table, and write the plots and an HTML page
-to results/."""
+paper's law, the classic law and the multimodel law (and the standing robot vertical_like's own crossing with
+the paper's law), print one table, and write the plots and an HTML page to results/."""
 
 from __future__ import annotations
 
@@ -9,33 +9,36 @@ import json
 from pathlib import Path
 
 from ssp.run import ScenarioRun, run_scenario
-from ssp.scenario import WD_TRAJECTORY, Scenario
+from ssp.scenario import VERTICAL_TRAJECTORY, WD_TRAJECTORY, Scenario
 
 
 def demo_scenarios(base: Scenario | None = None) -> list[Scenario]:
     """The demo's runs: the three laws with our estimator, the paper's own DGM estimator, and the multimodel
-    law on the trajectory planned for it (w_d = 0)."""
+    law on the trajectory planned for it (w_d = 0); last, vertical_like (dextar_like standing, gravity -y) on
+    its own crossing with the paper's law and our estimator."""
     base = base or Scenario()
     return [base.with_(law="paper", estimator="ours"),
             base.with_(law="classic", estimator="ours"),
             base.with_(law="multimodel", estimator="ours"),
             base.with_(law="paper", estimator="dgm"),
-            base.with_(law="multimodel", estimator="ours", trajectory=WD_TRAJECTORY)]
+            base.with_(law="multimodel", estimator="ours", trajectory=WD_TRAJECTORY),
+            base.with_(law="paper", estimator="ours", trajectory=VERTICAL_TRAJECTORY, set_name="vertical_like")]
 
 
 def row_label(sc: Scenario) -> str:
     traj = "w_d=0 traj" if Path(sc.trajectory).stem.endswith("_wd") else "t_s traj"
-    return f"{sc.law} / {sc.estimator} / {traj}"
+    robot = "" if sc.set_name == "dextar_like" else f" ({sc.set_name})"
+    return f"{sc.law} / {sc.estimator} / {traj}{robot}"
 
 
 def format_table(runs: list[ScenarioRun]) -> str:
-    head = (f"{'law / pose estimate / trajectory':<36}{'crossed':>8}{'peak err':>10}{'RMS err':>9}{'peak|tau|':>10}"
+    head = (f"{'law / pose estimate / trajectory':<52}{'crossed':>8}{'peak err':>10}{'RMS err':>9}{'peak|tau|':>10}"
             f"{'est err':>9}{'wall':>7}{'RT x':>7}")
-    units = f"{'':<36}{'':>8}{'[mm]':>10}{'[mm]':>9}{'[N m]':>10}{'[mm]':>9}{'[s]':>7}{'':>7}"
+    units = f"{'':<52}{'':>8}{'[mm]':>10}{'[mm]':>9}{'[N m]':>10}{'[mm]':>9}{'[s]':>7}{'':>7}"
     lines = [head, units]
     for r in runs:
         m = r.metrics
-        lines.append(f"{row_label(r.scenario):<36}{'yes' if m.crossed else 'NO':>8}{m.peak_error * 1e3:>10.3f}"
+        lines.append(f"{row_label(r.scenario):<52}{'yes' if m.crossed else 'NO':>8}{m.peak_error * 1e3:>10.3f}"
                      f"{m.rms_error * 1e3:>9.3f}{m.peak_tau:>10.3f}{m.estimate_peak_error * 1e3:>9.3f}"
                      f"{r.result.wall_time:>7.2f}{r.result.real_time_factor:>7.0f}")
     for r in runs:
@@ -86,9 +89,9 @@ def run(args: argparse.Namespace) -> int:
         from plant import plots
         figs = [plots.write_workspace_plot(out / "workspace.png", base.set_name,
                                            tuple(base.meta["working_modes"]))]
-        figs.append(report.plot_paths(runs, out))
+        figs.append(report.plot_paths(runs[:5], out))  # the dextar_like runs (one workspace)
         figs.append(report.plot_fig4(runs[:3], out))
-        figs.append(report.plot_fig4(runs[3:], out, name="fig4_estimator_and_wd"))
+        figs.append(report.plot_fig4(runs[3:5], out, name="fig4_estimator_and_wd"))
         figs.append(report.animate_crossing(runs[0], out))
         page = report.write_html(table, figs, out)
         if not args.json:

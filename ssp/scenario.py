@@ -18,6 +18,7 @@ ESTIMATORS = {"dgm": (0, 0), "ours": (1, 0), "exact": (1, 1)}
 SETTLE_TIME = 0.5  # s simulated after the trajectory ends, for the settling check
 DEFAULT_TRAJECTORY = Path(__file__).resolve().parent.parent / "controller" / "data" / "default_crossing.csv"
 WD_TRAJECTORY = DEFAULT_TRAJECTORY.with_name("default_crossing_wd.csv")
+VERTICAL_TRAJECTORY = DEFAULT_TRAJECTORY.with_name("vertical_like_crossing.csv")  # for the vertical_like set
 
 
 @dataclass(frozen=True)

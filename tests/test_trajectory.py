@@ -12,9 +12,11 @@ from controller import trajectory as tf
 from ssp.cli import main as fivebar
 
 
-@pytest.fixture(scope="module", params=["ts", "wd"])
+@pytest.fixture(scope="module", params=[("ts", "dextar_like"), ("wd", "dextar_like"), ("ts", "vertical_like")],
+                ids=["ts", "wd", "vertical_like"])
 def shipped_and_fresh(request):
-    return request.param, tf.load(tf.default_path(request.param)), pl.default_trajectory(request.param)
+    crit, name = request.param
+    return crit, tf.load(tf.default_path(crit, name)), pl.default_trajectory(crit, name)
 
 
 def test_shipped_default_equals_a_fresh_plan_within_float_formatting(shipped_and_fresh):
@@ -34,10 +36,11 @@ def test_shipped_default_equals_a_fresh_plan_within_float_formatting(shipped_and
         assert (q["assembly_mode_before"], q["assembly_mode_after"]) == (c.mode_before, c.mode_after)
 
 
-def test_shipped_default_is_a_return_trip_crossing_twice_for_dextar_like(shipped_and_fresh):
-    _, table, _ = shipped_and_fresh
+def test_shipped_default_is_a_return_trip_crossing_twice_for_its_set(shipped_and_fresh):
+    _, table, fresh = shipped_and_fresh
     m = table.meta
-    assert m["params"] == "dextar_like" and m["working_modes"] == list(pl.DEFAULT_WORKING_MODES)
+    assert m["params"] == fresh.params_name and m["working_modes"] == list(pl.DEFAULT_WORKING_MODES)
+    assert tf.default_path(m["criterion"], m["params"]) == table.path
     assert m["return_trip"] and m["initial_assembly_mode"] == m["final_assembly_mode"] == 1
     assert [c["assembly_mode_after"] for c in m["crossings"]] == [-1, 1]
     assert np.allclose(table.x[0], m["start"]) and np.allclose(table.x[-1], m["start"])
