@@ -15,8 +15,8 @@ crossing instants are), and on the node
 - the jerk is continuous (elsewhere it jumps from interval to interval), so the torque's limit at t* is the
   same from both sides.
 
-On every node the torques tau = w_b - B^T lambda with w_d = A_r^T lambda (eq. 1; on a crossing node only the
-component of that equation that does not duplicate the criterion, and lambda of least norm as eq. 9 takes it)
+On every node the torques tau = w_b - B^T lambda with w_d = A_r^T lambda (eq. 1; on a crossing node the
+component of that equation that does not duplicate the criterion, and lambda the limit of A_r^-T w_d at t*)
 stay within (1 - ``tau_margin``) tau_max; the path keeps ``type1_margin`` from Type 1 singularities and
 ``degenerate_margin`` from the degenerate (coincident elbows) case, and stays on its side of the locus between
 crossings. The objective is ``effort`` (integral of |tau|^2), ``jerk`` (integral of |x'''|^2) or ``time`` (the
@@ -90,8 +90,11 @@ class PlanOptions:
     type1_margin: float = 0.2  # min |sin(p_i - q_i1)| along the path
     degenerate_margin: float = 0.3  # min |A12 A22| / l_d along the path
     end_kappa_margin: float = 0.05  # |kappa| at start and goal
-    kappa_margin: float = 1e-4  # |kappa| on every node that is not a crossing
-    tau_margin: float = 0.05  # the nodes' torques stay within (1 - tau_margin) tau_max
+    # |kappa| on the nodes and quarter points more than two intervals from a crossing (elsewhere > 0): the
+    # closed loop's tracking error must not carry the robot across the locus where no crossing is planned
+    kappa_margin: float = 0.03
+    kappa_rate: float = 0.2  # 1/s, |kappa| >= kappa_rate |t - t*| within two intervals of a crossing
+    tau_margin: float = 0.5  # the nodes' torques stay within (1 - tau_margin) tau_max: headroom for the feedback
     nodes_per_phase: int = 30  # intervals per phase (a phase: from a rest or crossing to the next)
     grid_dt: float = 5e-4  # s, crossing instants and durations are multiples of this (the CSV's dt)
     check_refine: int = 4  # the numeric check samples each interval this many times
@@ -240,10 +243,14 @@ def feedforward_eq9(p: FiveBarParams, x: Vec, v: Vec, a: Vec, working_modes: tup
 
 
 def feedforward_eq4(p: FiveBarParams, x: Vec, v: Vec, a: Vec, working_modes: tuple[int, int]) -> Vec:
-    """Feed-forward torque of eq. (4), tau = w_b - B^T A_r^-T w_d (nan where A_r is exactly singular)."""
+    """Feed-forward torque of eq. (4), tau = w_b - B^T A_r^-T w_d (nan where A_r is singular to rounding,
+    |kappa| < 1e-9: there eq. 4 is rounding noise over rounding noise)."""
     out = np.empty((len(x), 2))
     for i in range(len(x)):
         s = dyn.State.from_pose(p, x[i], v[i], working_modes)
+        if abs(kin.kappa(p, s.qa, s.x)) < 1e-9:
+            out[i] = np.nan
+            continue
         try:
             out[i] = dyn.idm_eq4(p, s, a[i])
         except np.linalg.LinAlgError:
@@ -362,6 +369,23 @@ def node_function(p: FiveBarParams, working_modes: tuple[int, int]):
             _Sym.v((de @ de) / (ld * ld)), _Sym.v(n1 @ wd), un(wd), _Sym.v(u1 @ res),
             _Sym.v(lam @ z) / p.leg1.ld ** 2, gk, un(n1)]
     return ca.Function("fivebar_node", [X, V, A, L], outs, ["x", "v", "a", "lam"], list(NODE_OUTPUTS))
+
+
+@functools.lru_cache(maxsize=32)
+def limit_function(p: FiveBarParams, working_modes: tuple[int, int]):
+    """CasADi function (x, v, a, jerk, lambda) -> n(p1)^T (d/dt(A_r)^T lambda - d/dt w_d).
+
+    On the locus n(p1)^T A_r^T = 0, so differentiating n(p1)^T (A_r^T lambda - w_d) = 0 (which holds on both
+    sides of t*) along the motion leaves this: zero for the lambda that is the limit of A_r^-T w_d at t*,
+    i.e. the multipliers (and torque) the robot really needs there, not an arbitrary solution of the
+    singular system."""
+    ca = _casadi()
+    F = node_function(p, working_modes)
+    X, V, A, Jk, L = (ca.SX.sym(n, 2) for n in ("x", "v", "a", "j", "l"))
+    o = dict(zip(NODE_OUTPUTS, F(X, V, A, L)))
+    res = o["dyn"]  # A_r^T lambda - w_d
+    dres = ca.jtimes(res, X, V) + ca.jtimes(res, V, A) + ca.jtimes(res, A, Jk)  # lambda held
+    return ca.Function("fivebar_limit", [X, V, A, Jk, L], [ca.dot(o["t_s"], dres)])
 
 
 # ---------------------------------------------------------------------------------------------- requests
@@ -552,6 +576,10 @@ def _programme(p: FiveBarParams, wm: tuple[int, int], m: int, opts: PlanOptions,
     P = m + 1
     N = opts.nodes_per_phase
     K = P * N + 1
+    cross_idx_set = set((j + 1) * N for j in range(m))
+    # nodes within two intervals of a crossing: kappa ~ kappa' (t - t*), only its sign is asked there
+    near = {k for c in cross_idx_set for k in range(c - 2, c + 3)} - cross_idx_set
+    small = 1e-5
     S = getattr(ca, SYMBOLS)
     Xs, Vs, As, Ls = (S.sym(n, 2, K) for n in "xval")
     Js = S.sym("j", 2, K - 1)
@@ -582,6 +610,7 @@ def _programme(p: FiveBarParams, wm: tuple[int, int], m: int, opts: PlanOptions,
     add(ca.sum1(Ts), -inf, inf, "duration")  # bounds set per solve
 
     o = dict(zip(NODE_OUTPUTS, F.map(K)(Xs, Vs, As, Ls)))
+    Flim = limit_function(p, wm)
     tau_lim = (1.0 - opts.tau_margin) * tau_max
     cross_idx = [(j + 1) * N for j in range(m)]
     regular = [k for k in range(K) if k not in cross_idx]
@@ -591,15 +620,25 @@ def _programme(p: FiveBarParams, wm: tuple[int, int], m: int, opts: PlanOptions,
     add(o["tau"][:, tau_nodes], -tau_lim, tau_lim, "torque limit")
     add(o["type1"], opts.type1_margin, inf, "Type 1 margin")
     add(o["degenerate"], opts.degenerate_margin ** 2, inf, "degenerate margin")
-    # the same margins and side at the middle of each interval (x of the cubic there)
-    hm = hh / 2
-    xm = x0 + hm * (v0 + hm * (a0 / 2 + hm * j0 / 6))
+    # the same margins and side at the quarter points of each interval (x of the cubic there)
     z2 = ca.DM.zeros(2, K - 1)
-    om = dict(zip(NODE_OUTPUTS, F.map(K - 1)(xm, z2, z2, z2)))
-    add(om["type1"], opts.type1_margin, inf, "Type 1 margin")
-    add(om["degenerate"], opts.degenerate_margin ** 2, inf, "degenerate margin")
-    add(ca.vec(om["kappa"]) * Pmode[:-1], opts.kappa_margin, inf, "side of the locus")
-    add(ca.vec(o["kappa"][0, regular]) * Pmode[regular], opts.kappa_margin, inf, "side of the locus")
+    for frac in (0.25, 0.5, 0.75):
+        hm = hh * frac
+        xm = x0 + hm * (v0 + hm * (a0 / 2 + hm * j0 / 6))
+        om = dict(zip(NODE_OUTPUTS, F.map(K - 1)(xm, z2, z2, z2)))
+        if frac == 0.5:
+            add(om["type1"], opts.type1_margin, inf, "Type 1 margin")
+            add(om["degenerate"], opts.degenerate_margin ** 2, inf, "degenerate margin")
+        win = [i in near or i + 1 in near for i in range(K - 1)]
+        off = np.array([min(abs(i + frac - c) for c in cross_idx_set) if w else 0.0 for i, w in enumerate(win)])
+        lo = np.where(win, small, opts.kappa_margin)
+        # in the window kappa grows at least at kappa_rate from t* (no grazing of the locus there)
+        add(ca.vec(om["kappa"]) * Pmode[:-1] - opts.kappa_rate * ca.DM(off) * ca.vec(h), lo, inf,
+            "side of the locus")
+    offn = np.array([min(abs(k - c) for c in cross_idx_set) if k in near else 0.0 for k in regular])
+    hn = ca.vec(ca.horzcat(h, h[-1]))  # a node's interval length (its own, the last node: the one before)
+    add(ca.vec(o["kappa"][0, regular]) * Pmode[regular] - opts.kappa_rate * ca.DM(offn) * hn[regular],
+        np.array([small if k in near else opts.kappa_margin for k in regular]), inf, "side of the locus")
     for j, ci in enumerate(cross_idx):
         add(o["kappa"][ci], 0.0, 0.0, "crossing on the locus")
         # the jerk continuous through t*: lambda -> (t_s^T w_d)' / det(A_r)' has the same limit from both
@@ -611,7 +650,7 @@ def _programme(p: FiveBarParams, wm: tuple[int, int], m: int, opts: PlanOptions,
             add(o["w_d"][:, ci], 0.0, 0.0, "criterion")
         if not no_dyn_at_cross:
             add(o["dyn_along"][ci], 0.0, 0.0, "dynamics")
-            add(o["lam_null"][ci], 0.0, 0.0, "dynamics")
+            add(Flim(Xs[:, ci], Vs[:, ci], As[:, ci], Js[:, ci], Ls[:, ci]), 0.0, 0.0, "dynamics")
         vc = Vs[:, ci]
         gk = o["grad_kappa"][:, ci]
         add(Pcross[j] * ca.dot(gk, vc) / ca.norm_2(gk), -inf, -opts.min_normal_speed, "transversality")
@@ -809,7 +848,10 @@ def _check_move(p, res: _MoveResult, mv: _Move, wm, opts: PlanOptions, tau_max: 
     if not np.all(np.isfinite(k)):
         bad = tt[~np.isfinite(k)][0]
         raise PlanningError(f"{where}: the path leaves the workspace of working modes {wm} at t = {bad:.3f} s")
-    n = sign_changes(k)
+    from plant import workspace
+    tk = np.linspace(res.t[0], res.t[-1], 50 * (len(res.t) - 1) + 1)  # kappa's sign, 50 per interval
+    xk = seg.sample(tk - res.t[0])[0]
+    n = sign_changes(workspace.kappa_grid(p, xk[:, 0], xk[:, 1], wm))
     if n != len(mv.points):
         raise PlanningError(f"{where}: the optimised path crosses the Type 2 locus {n} times instead of "
                             f"{len(mv.points)} between the nodes; raise nodes_per_phase")
