@@ -786,16 +786,15 @@ def _plan_move(p, mv: _Move, wm, opts: PlanOptions, tau_max: float, eps: float) 
         T2 = T_fixed if T_fixed is not None else _round_durations(Tn, opts.grid_dt, up=opts.objective == "time")
         res, info, Tn, _ = _solve_move(p, mv, wm, opts, tau_max, T_fixed=T2, warm=warm)
     if not info["success"]:
-        if "torque limit" not in info["violations"] or info["violations"]["torque limit"] <= 1e-6:
-            # is it the actuators? the same request without the torque limit
-            r2, i2, _, _ = _solve_move(p, mv, wm, opts, 1e6 * tau_max, T_fixed=T_fixed)
-            peak = float(np.max(np.abs(i2["tau"])))
-            if i2["success"] and peak > (1.0 - opts.tau_margin) * tau_max:
-                k = int(np.argmax(np.abs(i2["tau"]).max(axis=1)))
-                at = " at the crossing" if k in r2.cross_idx else f" at t = {r2.t[k]:.3f} s"
-                raise PlanningError(f"{where}: torque limit{at}: needs {peak:.3g} N m, tau_max {tau_max:g} N m "
-                                    f"(with margin {opts.tau_margin:g}; the path planned without the limit); "
-                                    "lengthen move_time or lighten the payload")
+        # is it the actuators? the same request without the torque limit says what it needs
+        r2, i2, _, _ = _solve_move(p, mv, wm, opts, 1e6 * tau_max, T_fixed=T_fixed)
+        peak = float(np.max(np.abs(i2["tau"])))
+        if i2["success"] and peak > (1.0 - opts.tau_margin) * tau_max:
+            k = int(np.argmax(np.abs(i2["tau"]).max(axis=1)))
+            at = " at the crossing" if k in r2.cross_idx else f" at t = {r2.t[k]:.3f} s"
+            raise PlanningError(f"{where}: torque limit{at}: needs {peak:.3g} N m, tau_max {tau_max:g} N m "
+                                f"(planned within {1 - opts.tau_margin:g} tau_max, headroom for the feedback; "
+                                "the path planned without the limit); lengthen move_time or lighten the payload")
         raise PlanningError(f"{where}: {_binding(info, res, opts, tau_max)}")
     _check_move(p, res, mv, wm, opts, tau_max, eps, where)
     return res
