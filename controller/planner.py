@@ -85,6 +85,7 @@ class PlanOptions:
     rest_mid: float = 0.5  # s at B between the moves of a return trip
     rest_end: float = 0.6  # s at the end, for the controller to settle
     speed_bounds: tuple[float, float] = (0.04, 0.10)  # m/s, crossing speed |x'(t*)| (design section 9: ~0.08)
+    max_speed: float = 0.3  # m/s, |x'| along the whole path (the closed loop tracks it within the torque)
     min_ts_cos: float = 0.3  # |t_s^T x'(t*)| >= min_ts_cos |x'(t*)|
     min_normal_speed: float = 0.01  # m/s, speed across the locus (along its normal) at t*
     type1_margin: float = 0.2  # min |sin(p_i - q_i1)| along the path
@@ -619,6 +620,7 @@ def _programme(p: FiveBarParams, wm: tuple[int, int], m: int, opts: PlanOptions,
     tau_nodes = [k for k in range(K) if not (no_dyn_at_cross and k in cross_idx)]
     add(o["tau"][:, tau_nodes], -tau_lim, tau_lim, "torque limit")
     add(o["type1"], opts.type1_margin, inf, "Type 1 margin")
+    add(ca.sum1(Vs ** 2), 0.0, opts.max_speed ** 2, "path speed")
     add(o["degenerate"], opts.degenerate_margin ** 2, inf, "degenerate margin")
     # the same margins and side at the quarter points of each interval (x of the cubic there)
     z2 = ca.DM.zeros(2, K - 1)
