@@ -768,8 +768,11 @@ def _violations(g: Vec, lo: Vec, hi: Vec, names: list[str]) -> dict[str, float]:
     return out
 
 
-def _round_durations(T: Vec, dt: float, up: bool) -> Vec:
-    """Phase durations as multiples of dt (keeping their sum's multiple when the sum is fixed)."""
+def _round_durations(T: Vec, dt: float, up: bool, criterion: str = "ts") -> Vec:
+    """Phase durations as multiples of dt (keeping their sum's multiple when the sum is fixed). Without a
+    criterion (``none``) the crossing instants stay where they are (nothing to sample exactly there)."""
+    if criterion == "none" and not up:
+        return T * (round(float(np.sum(T)) / dt) * dt / float(np.sum(T)))
     if up:
         return np.ceil(T / dt - 1e-9) * dt
     c = np.round(np.cumsum(T) / dt)
@@ -782,10 +785,11 @@ def _plan_move(p, mv: _Move, wm, opts: PlanOptions, tau_max: float, eps: float) 
     T_fixed = None
     if not opts.optimise:
         _, _, _, _, Tg = _initial_guess(mv, opts.nodes_per_phase, opts.move_time)
-        T_fixed = _round_durations(Tg, opts.grid_dt, up=False)
+        T_fixed = _round_durations(Tg, opts.grid_dt, up=False, criterion=opts.criterion)
     res, info, Tn, warm = _solve_move(p, mv, wm, opts, tau_max, T_fixed=T_fixed)
     if info["success"]:
-        T2 = T_fixed if T_fixed is not None else _round_durations(Tn, opts.grid_dt, up=opts.objective == "time")
+        T2 = T_fixed if T_fixed is not None else _round_durations(Tn, opts.grid_dt, up=opts.objective == "time",
+                                                                 criterion=opts.criterion)
         res, info, Tn, _ = _solve_move(p, mv, wm, opts, tau_max, T_fixed=T2, warm=warm)
     if not info["success"]:
         # is it the actuators? the same request without the torque limit says what it needs

@@ -45,7 +45,14 @@ def test_checker_tells_ts_wd_and_none_apart(three_plans):
     assert max(cr.residual_rel_wd for cr in reps["ts"].crossings) < 1e-9
     # eq. (4) near the crossing: bounded with the criterion, far larger without it on the same grid
     assert max(cr.tau_eq4_near for cr in reps["ts"].crossings) < 0.1
-    assert min(cr.tau_eq4_near for cr in reps["none"].crossings) > 5 * reps["ts"].peak_tau_eq9
+    # (the CSV rows sit where they sit: the new planner puts t* on a row, so eq. 4's 1/|t - t*| growth is
+    # judged 10 us from the crossings the checker found, on the exact trajectory)
+    def eq4_at(c, tr, h=1e-5):
+        x, v, a = tr.sample(np.array([c.t - h, c.t + h]))
+        return float(np.nanmax(np.abs(pl.feedforward_eq4(ck.load("dextar_like").model, x, v, a,
+                                                         tr.working_modes))))
+    assert min(eq4_at(c, three_plans["none"]) for c in reps["none"].crossings) > 5 * reps["ts"].peak_tau_eq9
+    assert max(eq4_at(c, three_plans["ts"]) for c in reps["ts"].crossings) < 0.1
 
 
 def test_checker_on_the_shipped_csvs_finds_both_planned_crossings():
