@@ -37,20 +37,23 @@ def test_paper_law_with_the_exact_external_pose_crosses():
     assert m["crossed"] and m["peak_est_error_mm"] == 0.0
 
 
-def test_classic_law_crosses_but_needs_over_ten_times_the_paper_torque_near_the_crossings():
+def test_classic_law_crosses_but_needs_over_five_times_the_paper_torque_near_the_crossings():
     paper = run(law=0, method=1).metrics
     classic = run(law=1, method=1).metrics
     # measured: it crosses (the planned trajectory respects the criterion, the errors stay small) but the
-    # eq. (4) torque near t* is ~15x the paper law's
+    # eq. (4) torque near t* is 6.3x the paper law's (0.33 vs 0.052 N m) on the optimiser's trajectory, whose
+    # jerk is continuous through t* (15x on the previous planner's, which was not)
     assert classic["crossed"]
-    assert classic["peak_tau_raw_near_crossing"] >= 10 * paper["peak_tau_raw_near_crossing"]
+    assert classic["peak_tau_raw_near_crossing"] >= 5 * paper["peak_tau_raw_near_crossing"]
 
 
 def test_multimodel_pays_a_tracking_penalty_on_the_ts_trajectory_and_crosses_on_the_wd_one():
     paper = run(law=0, method=1).metrics
     mm = run(law=2, method=1).metrics
     assert mm["crossed"]
-    assert mm["peak_error_mm"] > paper["peak_error_mm"] and mm["rms_error_mm"] > paper["rms_error_mm"]
+    # measured on the optimiser's t_s trajectory: RMS 0.0036 vs 0.0034 mm (w_d = 0 imposed near t* drops the
+    # part of w_d the trajectory asks for); its peak error is not larger there (0.012 vs 0.014 mm)
+    assert mm["rms_error_mm"] > 1.03 * paper["rms_error_mm"]
     wd = trj.default_path("wd")
     assert wd.is_file(), f"{wd} must ship with the project"
     mwd = run(law=2, method=1, ref_file=str(wd)).metrics

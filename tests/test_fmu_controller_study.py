@@ -11,9 +11,14 @@ from controller import study
 
 @pytest.fixture(scope="module")
 def rows():
-    picked = {("paper", "ours-ekf", "ts"), ("classic", "paper-dgm", "ts"), ("multimodel", "ours-ekf", "wd")}
-    return [r for r in study.estimator_rows(quick=True)
+    picked = {("paper", "ours-ekf", "ts"), ("multimodel", "ours-ekf", "wd")}
+    rows = [r for r in study.estimator_rows(quick=True)
             if (r.label["law"], r.label["estimator"], r.label["trajectory"]) in picked]
+    # a row that fails, so that the backends are shown to agree on a failure too: the paper's DGM with every
+    # mass 10 % off in the controller ends in the wrong assembly mode (test_closed_loop_python)
+    rows.insert(1, next(r for r in study.robustness_rows(quick=True)
+                        if r.label["estimator"] == "paper-dgm" and r.label["case"] == "masses +10 %"))
+    return rows
 
 
 def test_fmu_backend_gives_the_python_backends_verdicts_and_numbers(fmu_build, rows):
@@ -25,7 +30,7 @@ def test_fmu_backend_gives_the_python_backends_verdicts_and_numbers(fmu_build, r
         assert a["crossed"] == b["crossed"] and a["modes"] == b["modes"], (a, b)
         for k in ("peak_error_mm", "final_error_mm", "peak_tau", "peak_est_error_mm"):
             assert b[k] == pytest.approx(a[k], rel=1e-3, abs=1e-3), (k, a, b)
-    assert [r["crossed"] for r in fmu] == [True, False, True]  # classic + the paper's DGM fails
+    assert [r["crossed"] for r in fmu] == [True, False, True]  # the paper's DGM with masses 10 % off fails
 
 
 def test_study_command_runs_on_the_fmus(fmu_build, monkeypatch, capsys, rows):
