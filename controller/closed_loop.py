@@ -13,9 +13,9 @@ with the small interfaces below, so the same scenarios later run on the FMUs.
     controller: set_inputs(**inputs), do_step(t, H) -> status, outputs() -> dict (design section 6 names)
     plant:      outputs() -> dict (q11, q21, dq11, dq21, x, y, vx, vy, kappa, ...), step((tau1, tau2), H)
 
-Metrics (design section 11): ``crossed`` = the true assembly-mode sequence equals the planned one, and the
-controller saturated for no more than 5 ms in a row, and the end effector settled within 0.1 mm of the goal;
-beside it peak/RMS Cartesian tracking error |x - x_d|, peak |tau|, the estimate's peak error |x_est - x|.
+Metrics: the verdict is controller.metrics.evaluate (design section 11), the same function every runner calls,
+against the trajectory's plan (its JSON sidecar); beside it peak/RMS Cartesian tracking error |x - x_d|, the
+error around the crossings, peak |tau|, the estimate's peak error |x_est - x|.
 """
 
 from __future__ import annotations
@@ -27,14 +27,11 @@ from typing import Any, Callable, Mapping
 import numpy as np
 
 from controller import metrics
-from controller.python_controller import DEFAULT_REF_FILE, PythonController
+from controller.python_controller import CONTROL_DEFAULTS, DEFAULT_REF_FILE, PythonController
 from controller.reference_player import ReferencePlayer
-from plant import kinematics as kin
 from plant.params import FiveBarParams, load
 
 Vec = np.ndarray
-
-# What "crossed" means lives in controller.metrics (design section 11), shared with every other runner.
 
 
 @dataclass(frozen=True)
@@ -85,25 +82,6 @@ class RunResult:
     log: list[str]
 
 
-def _mode_sequence(kappa: Vec) -> list[int]:
-    return list(metrics.mode_sequence(kappa)[0])
-
-
-def planned_modes(player: ReferencePlayer, model: FiveBarParams, wm: tuple[int, int]) -> list[int]:
-    """The planned assembly-mode sequence: from the sidecar, else from kappa along the reference."""
-    meta = player.meta
-    if meta.get("crossings") is not None and "initial_assembly_mode" in meta:
-        seq = [int(meta["initial_assembly_mode"])]
-        for c in meta["crossings"]:
-            seq.append(int(c["assembly_mode_after"]))
-        return seq
-    ks = []
-    for t in np.arange(0.0, player.duration + 1e-12, 1e-3):
-        x, _, _ = player.sample(t)
-        ks.append(kin.kappa(model, kin.igm(model, x, wm), x))
-    return _mode_sequence(np.array(ks))
-
-
 def run(scenario: Scenario, controller_factory: Callable[..., Any] = python_controller_factory,
         plant_factory: Callable[..., Any] = python_plant_factory) -> RunResult:
     """Run one scenario closed loop; time series at the communication points and the section-11 metrics."""
@@ -121,7 +99,6 @@ def run(scenario: Scenario, controller_factory: Callable[..., Any] = python_cont
     player = ReferencePlayer(sc.ref_file)
     wm = tuple(player.meta.get("working_modes", (-1, 1)))
     x_start, _, _ = player.first()
-    x_goal, _, _ = player.last()
     x0 = x_start + np.asarray(sc.init_offset, dtype=float)
     plant = plant_factory(plant_model, x0, wm, sc.counts_per_rev, sc.h_max)
     log: list[str] = []
@@ -150,43 +127,38 @@ def run(scenario: Scenario, controller_factory: Callable[..., Any] = python_cont
         for key, v in zip(keys, row):
             S[key][k] = v
         plant.step(applied, sc.H)
-    metrics = compute_metrics(S, player, model, wm, x_goal, sc.H)
-    return RunResult(sc, S, metrics, log)
+    plan = metrics.Plan.from_meta(player.meta)
+    tau_max = float(ctrl_params.get("ctrl.tau_max", CONTROL_DEFAULTS["ctrl.tau_max"]))
+    return RunResult(sc, S, compute_metrics(S, plan, tau_max), log)
 
 
-def compute_metrics(S: dict[str, Vec], player: ReferencePlayer, model: FiveBarParams, wm: tuple[int, int],
-                    x_goal: Vec, H: float) -> dict[str, Any]:
-    """The section-11 verdict and the numbers reported beside it."""
-    err = np.hypot(S["x"] - S["x_d"], S["y"] - S["y_d"])
-    est_err = np.hypot(S["x_est"] - S["x"], S["y_est"] - S["y"])
-    planned = planned_modes(player, model, wm)
-    actual = _mode_sequence(S["kappa"])
-    sat_run = metrics.longest_run(S["saturated"] > 0.5, H)
-    final_err = float(math.hypot(S["x"][-1] - x_goal[0], S["y"][-1] - x_goal[1]))
-    modes_ok = actual == planned
-    settled = metrics.settled(S["t"], np.column_stack((S["x"], S["y"])), x_goal)
-    crossings = [float(c["t"]) for c in player.meta.get("crossings", [])]
-    near = np.zeros_like(S["t"], dtype=bool)
-    for tc in crossings:
-        near |= np.abs(S["t"] - tc) < 0.05
+def compute_metrics(S: dict[str, Vec], plan: metrics.Plan, tau_max: float) -> dict[str, Any]:
+    """The section-11 verdict (controller.metrics.evaluate) in this loop's units, and the numbers beside it."""
+    m = metrics.evaluate(S["t"], np.column_stack((S["x"], S["y"])), np.column_stack((S["x_d"], S["y_d"])),
+                         np.column_stack((S["tau1"], S["tau2"])), S["kappa"], plan, tau_max, S["status"],
+                         np.column_stack((S["x_est"], S["y_est"])))
+    near = metrics.crossing_mask(S["t"], plan.crossing_times)
     raw = np.maximum(np.abs(S["tau1_raw"]), np.abs(S["tau2_raw"]))
-    ok = S["status"] == 0
     return {
-        "crossed": bool(modes_ok and sat_run <= metrics.SATURATION_WINDOW + 1e-12 and settled and ok.all()),
-        "modes_as_planned": bool(modes_ok),
-        "planned_modes": planned,
-        "actual_modes": actual,
-        "longest_saturation_s": sat_run,
-        "settled": bool(settled),
-        "final_error_mm": final_err * 1e3,
-        "peak_error_mm": float(err.max() * 1e3),
-        "rms_error_mm": float(np.sqrt(np.mean(err ** 2)) * 1e3),
-        "peak_tau": float(np.max(np.maximum(np.abs(S["tau1"]), np.abs(S["tau2"])))),
+        "crossed": m.crossed,
+        "reason": m.reason,
+        "modes_as_planned": m.modes_ok,
+        "controller_ok": m.controller_ok,
+        "crossing_ok": m.crossing_ok,
+        "planned_modes": list(plan.modes),
+        "actual_modes": list(m.mode_sequence),
+        "longest_saturation_s": m.longest_saturation,
+        "settled": m.settled,
+        "final_error_mm": m.final_error * 1e3,
+        "peak_error_mm": m.peak_error * 1e3,
+        "rms_error_mm": m.rms_error * 1e3,
+        "crossing_error_mm": m.crossing_error * 1e3,
+        "peak_tau": m.peak_tau,
         "peak_tau_raw_near_crossing": float(raw[near].max()) if near.any() else float(raw.max()),
-        "peak_est_error_mm": float(est_err.max() * 1e3),
+        "peak_est_error_mm": m.estimate_peak_error * 1e3,
         "final_status": int(S["status"][-1]),
     }
 
 
 __all__ = ["Scenario", "RunResult", "run", "compute_metrics", "python_controller_factory",
-           "python_plant_factory", "planned_modes"]
+           "python_plant_factory"]

@@ -49,7 +49,7 @@ Implementations
 
 ``DGMEstimator(use_external=True)`` (est.method = 0, est.pose_source = 1, "external-fd"): x = x_meas;
     velocity by the same filtered finite difference; assembly mode = sign(kappa(x_meas)) with hysteresis.
-``EKFEstimator(use_external=True)`` (est.method = 1, est.pose_source = 1, "external-ekf"): the EKF above with
+``EKFEstimator(use_external=True)`` (est.method = 1, est.pose_source = 1, "external"): the EKF above with
     the pose as its measurement (model-based velocity).
 
 The EKF also checks every encoder sample for consistency (``joints_inconsistency``: the DGM circles must
@@ -81,7 +81,6 @@ STATUS_OK, STATUS_NONFINITE, STATUS_OUT_OF_RANGE, STATUS_NO_ASSEMBLY, STATUS_DIV
 NIS_LIMIT = 100.0
 NIS_COUNT = 20
 
-METHOD_NAMES = {0: "paper-dgm", 1: "ekf"}
 
 
 @dataclass(frozen=True)
@@ -198,7 +197,7 @@ def _initial_pose(p: FiveBarParams, meas: Measurement, assembly_mode: int, use_e
 class DGMEstimator(PoseEstimator):
     """est.method = 0: the paper's DGM estimate with branch continuity and filtered finite differences."""
 
-    name = "paper-dgm"
+    name = "dgm"  # the pose-source names of controller.pose_sources
 
     def __init__(self, p: FiveBarParams, working_modes: tuple[int, int], eps: float = 0.05, fc: float = 50.0,
                  hysteresis: float = 0.0, log: Callable[[str], None] | None = None, use_external: bool = False):
@@ -269,7 +268,7 @@ class EKFEstimator(PoseEstimator):
         super().__init__(p, working_modes, hysteresis, log)
         self.use_external = use_external
         if use_external:
-            self.name = "external-ekf"
+            self.name = "external"
             r = max(pose_std, 1e-9) ** 2
         else:
             D = 2.0 * math.pi / counts_per_rev if counts_per_rev > 0 else 0.0
@@ -369,9 +368,9 @@ def make_estimator(method: int, pose_source: int, p: FiveBarParams, working_mode
                             noise_std=settings["encoder.noise_std"], accel_std=settings["est.accel_std"],
                             pose_std=settings["est.pose_std"], model_std=settings.get("est.model_std", 0.0),
                             hysteresis=settings["est.hysteresis"], log=log, use_external=ext)
-    raise ValueError(f"est.method = {method}: must be 0 (paper-dgm) or 1 (ekf)")
+    raise ValueError(f"est.method = {method}: must be 0 (dgm) or 1 (ekf)")
 
 
 __all__ = ["Measurement", "Estimate", "PoseEstimator", "DGMEstimator", "EKFEstimator", "make_estimator",
            "accel_from_torque", "pose_kappa", "joints_inconsistency", "STATUS_OK", "STATUS_NONFINITE", "STATUS_OUT_OF_RANGE",
-           "STATUS_NO_ASSEMBLY", "STATUS_DIVERGED", "METHOD_NAMES"]
+           "STATUS_NO_ASSEMBLY", "STATUS_DIVERGED"]

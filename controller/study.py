@@ -21,16 +21,11 @@ from dataclasses import dataclass
 from typing import Any, Callable
 
 from controller import closed_loop as cl
-from controller import laws
+from controller import laws, pose_sources
 from controller import trajectory as trj
 
-# estimator column -> (est.method, est.pose_source)
-ESTIMATORS: dict[str, tuple[int, int]] = {
-    "paper-dgm": (0, 0),  # the paper's DGM from the 2^17 encoders
-    "ours-ekf": (1, 0),  # our EKF from the same encoders
-    "external-fd": (0, 1),  # exact pose input, filtered finite-difference velocity
-    "external-ekf": (1, 1),  # exact pose input, model-based (EKF) velocity
-}
+# estimator column: the pose-source names (controller.pose_sources) -> (est.method, est.pose_source)
+ESTIMATORS: dict[str, tuple[int, int]] = {name: pose_sources.codes(name) for name in pose_sources.NAMES}
 
 
 @dataclass(frozen=True)
@@ -50,7 +45,7 @@ def estimator_rows(quick: bool = False) -> list[Row]:
     wd = trj.default_path("wd")
     if wd.is_file():
         for law, lname in laws.LAW_NAMES.items():
-            rows.append(Row({"law": lname, "estimator": "ours-ekf", "trajectory": "wd"},
+            rows.append(Row({"law": lname, "estimator": "ekf", "trajectory": "wd"},
                             base.with_(law=law, method=1, pose_source=0, ref_file=str(wd))))
     return rows
 
@@ -68,7 +63,7 @@ def robustness_rows(quick: bool = False) -> list[Row]:
              "50 g payload": {"payload": 0.05}, "1 mm initial offset": {"init_offset": (1e-3, 0.0)},
              "all four": {"mismatch": mass_mismatch(), "delay": 1, "payload": 0.05, "init_offset": (1e-3, 0.0)}}
     rows = []
-    for ename in ("ours-ekf", "paper-dgm"):
+    for ename in ("ekf", "dgm"):
         m, ps = ESTIMATORS[ename]
         for cname, kw in cases.items():
             rows.append(Row({"law": "paper", "estimator": ename, "case": cname},
@@ -97,7 +92,7 @@ def speed_rows(quick: bool = False, workdir: str | None = None) -> list[Row]:
                           planner.DEFAULT_WORKING_MODES, return_trip=True, **opts)
         csv, _ = trj.save(tr, out / f"speed_case_{i}.csv")
         for law in (laws.LAW_PAPER, laws.LAW_CLASSIC):
-            for ename in ("ours-ekf", "paper-dgm"):
+            for ename in ("ekf", "dgm"):
                 m, ps = ESTIMATORS[ename]
                 rows.append(Row({"law": laws.LAW_NAMES[law], "estimator": ename, "case": cname},
                                 base.with_(law=law, method=m, pose_source=ps, ref_file=str(csv))))
@@ -108,8 +103,9 @@ def _run_one(args: tuple[Row, Callable[..., Any], Callable[..., Any]]) -> dict[s
     row, cf, pf = args
     r = cl.run(row.scenario, cf, pf)
     m = r.metrics
-    return {**row.label, "crossed": m["crossed"], "modes": m["actual_modes"], "planned": m["planned_modes"],
-            "peak_error_mm": m["peak_error_mm"], "rms_error_mm": m["rms_error_mm"],
+    return {**row.label, "crossed": m["crossed"], "reason": m["reason"], "modes": m["actual_modes"],
+            "planned": m["planned_modes"], "peak_error_mm": m["peak_error_mm"], "rms_error_mm": m["rms_error_mm"],
+            "crossing_error_mm": m["crossing_error_mm"],
             "final_error_mm": m["final_error_mm"], "peak_tau": m["peak_tau"],
             "peak_tau_raw_near_crossing": m["peak_tau_raw_near_crossing"],
             "longest_saturation_s": m["longest_saturation_s"], "peak_est_error_mm": m["peak_est_error_mm"]}
@@ -290,8 +286,9 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(results, indent=1))
     else:
         print(format_table(results, keys))
-        print("crossed = true assembly modes as planned, saturated <= 5 ms in a row, settled within 0.1 mm "
-              f"(design section 11); 2^17 counts/rev, 1 kHz, dextar_like; backend: {backend}.")
+        print("crossed = controller.metrics (design section 11): assembly modes as planned, no controller fault, "
+              "torque at the limit <= 5 ms in a row, tracking error < 5 mm within 50 ms of each crossing, settled "
+              f"within 0.1 mm; 2^17 counts/rev, 1 kHz, dextar_like; backend: {backend}.")
     return 0
 
 

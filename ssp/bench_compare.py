@@ -657,11 +657,11 @@ def section_campaign(quick: bool, build) -> dict:
             ("c2_dp54", 2, "c", runs, dp54))
     try:
         for _, w, engine, _, over in plan:  # warm-up: imports and each worker's engine
-            run_campaign(make_specs(2 * w, 99, ["paper"], ["ours"], PERTURBATIONS, sc.trajectory, engine, over),
+            run_campaign(make_specs(2 * w, 99, ["paper"], ["ekf"], PERTURBATIONS, sc.trajectory, engine, over),
                          scheduler=clusters[w].scheduler_address)
         for rep in range(reps):  # alternated, the same draws (seed) in each
             for key, w, engine, per, over in plan:
-                specs = make_specs(per * w, 1 + rep, ["paper"], ["ours"], PERTURBATIONS, sc.trajectory, engine,
+                specs = make_specs(per * w, 1 + rep, ["paper"], ["ekf"], PERTURBATIONS, sc.trajectory, engine,
                                    over)
                 rows, wall = run_campaign(specs, scheduler=clusters[w].scheduler_address)
                 bad = [r["error"] for r in rows if r["error"]]

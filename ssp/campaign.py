@@ -19,6 +19,7 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
+from controller import pose_sources
 from ssp.scenario import ESTIMATORS, LAWS, Scenario
 
 PERTURBATIONS = ("inertia", "lengths", "payload", "encoder", "offset", "delay")
@@ -112,12 +113,15 @@ def run_one(spec: RunSpec) -> dict:
             _WORKER_SIM = open_engine(spec.engine, parameters=sc.parameters(), master=master)
         m = run_scenario(sc, _WORKER_SIM).metrics
         row.update(crossed=m.crossed, modes_ok=m.modes_ok, reason=m.reason, peak_error_mm=m.peak_error * 1e3,
-                   rms_error_mm=m.rms_error * 1e3, final_error_mm=m.final_error * 1e3, peak_tau=m.peak_tau,
+                   rms_error_mm=m.rms_error * 1e3, crossing_error_mm=m.crossing_error * 1e3,
+                   final_error_mm=m.final_error * 1e3, peak_tau=m.peak_tau,
                    estimate_peak_error_mm=m.estimate_peak_error * 1e3, error="")
-    except Exception as exc:  # a failed run is a result (not crossed), not a crashed campaign
-        row.update(crossed=False, modes_ok=False, reason="simulation error", peak_error_mm=float("nan"),
-                   rms_error_mm=float("nan"), final_error_mm=float("nan"), peak_tau=float("nan"),
-                   estimate_peak_error_mm=float("nan"), error=str(exc).splitlines()[0][:200])
+    except Exception as exc:  # a run that raised is an error, counted apart: never judged, never "not crossed"
+        _WORKER_SIM = None  # the instances may be unusable: the next run makes a fresh pair
+        row.update(crossed=None, modes_ok=None, reason="", peak_error_mm=float("nan"), rms_error_mm=float("nan"),
+                   crossing_error_mm=float("nan"), final_error_mm=float("nan"), peak_tau=float("nan"),
+                   estimate_peak_error_mm=float("nan"),
+                   error=f"{type(exc).__name__}: {str(exc).splitlines()[0][:200] if str(exc) else ''}")
     row["wall_s"] = time.perf_counter() - t0
     row.update(draws)
     return row
@@ -146,7 +150,7 @@ def run_campaign(specs: list[RunSpec], workers: int = 2, scheduler: str | None =
         it = specs
         if progress:
             from tqdm import tqdm
-            it = tqdm(specs, unit="run")
+            it = tqdm(specs, unit="run", disable=None)  # None: only on a terminal
         for s in it:
             rows.append(run_one(s))
         return rows, time.perf_counter() - t0
@@ -163,7 +167,7 @@ def run_campaign(specs: list[RunSpec], workers: int = 2, scheduler: str | None =
         it = as_completed(futures)
         if progress:
             from tqdm import tqdm
-            it = tqdm(it, total=len(futures), unit="run")
+            it = tqdm(it, total=len(futures), unit="run", disable=None)  # only on a terminal
         for _ in it:
             pass
         rows = client.gather(futures)
@@ -193,16 +197,19 @@ def summarize(rows: list[dict]) -> list[dict]:
         groups.setdefault((r["law"], r["estimator"]), []).append(r)
     out = []
     for (law, est), rs in groups.items():
-        k = sum(bool(r["crossed"]) for r in rs)
-        lo, hi = wilson(k, len(rs))
+        errors = [r for r in rs if r.get("error")]
+        judged = [r for r in rs if not r.get("error")]
+        k = sum(bool(r["crossed"]) for r in judged)
+        lo, hi = wilson(k, len(judged))
         err = np.array([r["peak_error_mm"] for r in rs], dtype=float)
         tau = np.array([r["peak_tau"] for r in rs], dtype=float)
         pct = lambda a, q: float(np.nanpercentile(a, q)) if np.isfinite(a).any() else float("nan")
-        out.append({"law": law, "estimator": est, "runs": len(rs), "crossed": k, "rate": k / len(rs),
+        out.append({"law": law, "estimator": est, "runs": len(rs), "errors": len(errors), "judged": len(judged),
+                    "crossed": k, "rate": k / len(judged) if judged else float("nan"),
                     "ci95_low": lo, "ci95_high": hi,
                     # assembly modes as planned, whatever the settling: tells a crossing lost from an end pose
                     # biased by calibration errors (the paper's section 4.2)
-                    "modes_ok": sum(bool(r.get("modes_ok")) for r in rs),
+                    "modes_ok": sum(bool(r.get("modes_ok")) for r in judged),
                     "peak_error_mm_p50": pct(err, 50), "peak_error_mm_p95": pct(err, 95),
                     "peak_tau_p50": pct(tau, 50), "peak_tau_p95": pct(tau, 95)})
     return out
@@ -247,17 +254,30 @@ def write_outputs(rows: list[dict], summary: list[dict], out: Path) -> dict[str,
 
 
 def format_summary(summary: list[dict], wall: float, n_runs: int) -> str:
-    lines = [f"{'law':<11}{'estimator':<10}{'crossed':>12}{'95% CI':>16}{'modes ok':>10}{'err p50':>10}{'err p95':>10}"
-             f"{'tau p50':>9}{'tau p95':>9}",
-             f"{'':<21}{'':>12}{'':>16}{'':>10}{'[mm]':>10}{'[mm]':>10}{'[N m]':>9}{'[N m]':>9}"]
+    lines = [f"{'law':<11}{'estimator':<10}{'crossed':>12}{'95% CI':>16}{'modes ok':>10}{'errors':>8}"
+             f"{'err p50':>10}{'err p95':>10}{'tau p50':>9}{'tau p95':>9}",
+             f"{'':<21}{'':>12}{'':>16}{'':>10}{'':>8}{'[mm]':>10}{'[mm]':>10}{'[N m]':>9}{'[N m]':>9}"]
     for s in summary:
-        lines.append(f"{s['law']:<11}{s['estimator']:<10}{s['crossed']:>5}/{s['runs']:<4}{s['rate'] * 100:>5.1f}%"
-                     f"  [{s['ci95_low'] * 100:5.1f},{s['ci95_high'] * 100:5.1f}]%{s['modes_ok']:>6}/{s['runs']:<4}"
-                     f"{s['peak_error_mm_p50']:>10.3f}{s['peak_error_mm_p95']:>10.3f}"
+        lines.append(f"{s['law']:<11}{s['estimator']:<10}{s['crossed']:>5}/{s['judged']:<4}{s['rate'] * 100:>5.1f}%"
+                     f"  [{s['ci95_low'] * 100:5.1f},{s['ci95_high'] * 100:5.1f}]%{s['modes_ok']:>6}/{s['judged']:<4}"
+                     f"{s['errors']:>8}{s['peak_error_mm_p50']:>10.3f}{s['peak_error_mm_p95']:>10.3f}"
                      f"{s['peak_tau_p50']:>9.3f}{s['peak_tau_p95']:>9.3f}")
-    lines.append(f"{n_runs} runs in {wall:.1f} s ({n_runs / wall:.2f} runs/s); crossed = section 11 (modes as "
-                 "planned, torque, settled within 0.1 mm); modes ok = assembly modes as planned")
+    lines.append(f"{n_runs} runs in {wall:.1f} s ({n_runs / wall:.2f} runs/s); crossed = controller.metrics (design "
+                 "section 11) out of the runs judged; errors = runs that raised (not judged, listed in runs.csv); "
+                 "modes ok = assembly modes as planned")
     return "\n".join(lines)
+
+
+def _pose_source_list(parse):
+    """The comma-list parser, with the former names answered by their successors (controller.pose_sources)."""
+    def wrapped(text: str) -> tuple[str, ...]:
+        from ssp import cli_args as ca
+        for t in str(text).split(","):
+            if t.strip() in pose_sources.RENAMED:
+                raise ca.UnknownName(f"'{t.strip()}' is now called '{pose_sources.RENAMED[t.strip()]}'")
+        return parse(text)
+    wrapped.__name__ = parse.__name__
+    return wrapped
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -265,8 +285,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--runs", type=ca.COUNT, default=20, help="runs per law x estimator (default 20)")
     p.add_argument("--seed", type=ca.SEED, default=1)
     p.add_argument("--laws", type=ca.names(LAWS, "laws"), default="paper", help=f"comma list of {', '.join(LAWS)}")
-    p.add_argument("--estimators", type=ca.names(ESTIMATORS, "estimators"), default="ours",
-                   help=f"comma list of {', '.join(ESTIMATORS)}")
+    p.add_argument("--estimators", type=_pose_source_list(ca.names(ESTIMATORS, "estimators")), default="ekf",
+                   help=f"comma list of pose sources: {', '.join(ESTIMATORS)}")
     p.add_argument("--perturb", type=parse_perturb, default="all",
                    help=f"'all', 'none' or a comma list of {', '.join(PERTURBATIONS)}")
     p.add_argument("--trajectory", type=ca.TRAJECTORY, default=str(Scenario().trajectory))
@@ -306,5 +326,7 @@ def run(args: argparse.Namespace) -> int:
                          indent=2))
     else:
         print(format_summary(summary, wall, len(rows)))
+        for r in [r for r in rows if r.get("error")][:10]:
+            print(f"error in run {r['run']} ({r['law']}/{r['estimator']}): {r['error']}")
         print(f"wrote {files['runs']}, {files['summary']}, {files['histogram']}")
     return 0

@@ -16,11 +16,11 @@ def demo_scenarios(base: Scenario | None = None) -> list[Scenario]:
     """The demo's runs: the three laws with our estimator, the paper's own DGM estimator, and the multimodel
     law on the trajectory planned for it (w_d = 0)."""
     base = base or Scenario()
-    return [base.with_(law="paper", estimator="ours"),
-            base.with_(law="classic", estimator="ours"),
-            base.with_(law="multimodel", estimator="ours"),
+    return [base.with_(law="paper", estimator="ekf"),
+            base.with_(law="classic", estimator="ekf"),
+            base.with_(law="multimodel", estimator="ekf"),
             base.with_(law="paper", estimator="dgm"),
-            base.with_(law="multimodel", estimator="ours", trajectory=WD_TRAJECTORY)]
+            base.with_(law="multimodel", estimator="ekf", trajectory=WD_TRAJECTORY)]
 
 
 def row_label(sc: Scenario) -> str:
@@ -41,8 +41,9 @@ def format_table(runs: list[ScenarioRun]) -> str:
     for r in runs:
         if not r.metrics.crossed:
             lines.append(f"  {row_label(r.scenario)}: {r.metrics.reason}")
-    lines.append("crossed = planned assembly-mode changes happened, |tau| not at the limit > 5 ms, settled within "
-                 "0.1 mm; errors vs the true plant pose")
+    lines.append("crossed = controller.metrics (design section 11): modes as planned, no controller fault, |tau| not "
+                 "at the limit > 5 ms, error < 5 mm around each crossing, settled within 0.1 mm; errors vs the true "
+                 "plant pose")
     return "\n".join(lines)
 
 

@@ -90,6 +90,12 @@ class Component:
                         if v.causality == "output" and v.type == "Real"]
         self._out_vr = (ctypes.c_uint * len(self.outputs))(*[self.variables[n].valueReference for n in self.outputs])
         self._out_val = (ctypes.c_double * len(self.outputs))()
+        # Integer outputs (the controller's status, assembly modes) are recorded too: the verdict needs status.
+        self.int_outputs = [v.name for v in self.md.modelVariables
+                            if v.causality == "output" and v.type in ("Integer", "Enumeration")]
+        self._iout_vr = (ctypes.c_uint * len(self.int_outputs))(
+            *[self.variables[n].valueReference for n in self.int_outputs])
+        self._iout_val = (ctypes.c_int * len(self.int_outputs))()
 
     def last_error(self) -> str:
         return self.log.reason()
@@ -142,7 +148,13 @@ class Component:
         st = self.fmu.fmi2GetReal(self.fmu.component, self._out_vr, len(self.outputs), self._out_val)
         if st > 1:
             raise CoSimulationError(f"{self.name}: fmi2GetReal failed: {self.last_error()}")
-        return np.frombuffer(self._out_val, dtype=np.float64).copy()
+        vals = np.frombuffer(self._out_val, dtype=np.float64).copy()
+        if self.int_outputs:
+            st = self.fmu.fmi2GetInteger(self.fmu.component, self._iout_vr, len(self.int_outputs), self._iout_val)
+            if st > 1:
+                raise CoSimulationError(f"{self.name}: fmi2GetInteger failed: {self.last_error()}")
+            vals = np.concatenate((vals, np.frombuffer(self._iout_val, dtype=np.int32)))
+        return vals
 
     def reset(self) -> None:
         self.call("reset", self.fmu.reset)
@@ -183,7 +195,7 @@ class _Link:
 
 @dataclass
 class RunResult:
-    """Time series of every real output of both components, with units."""
+    """Time series of every Real and Integer output of both components (integers as floats), with units."""
 
     time: np.ndarray
     signals: dict[str, np.ndarray]
@@ -287,7 +299,7 @@ class CoSimulation:
         self._initialized = False
 
     def run(self, t_end: float, step: float = 1e-3, t0: float = 0.0, progress: bool = False) -> RunResult:
-        """Co-simulate from t0 to t_end with a fixed communication step; record every real output."""
+        """Co-simulate from t0 to t_end with a fixed communication step; record every Real and Integer output."""
         if not (step > 0 and t_end > t0):
             raise ValueError(f"need step > 0 and t_end > t0 (got step={step}, t0={t0}, t_end={t_end})")
         if self._initialized:
@@ -299,8 +311,8 @@ class CoSimulation:
         P, C = self.plant, self.controller
         # Row k holds the plant's outputs at t_k and the controller's outputs computed at t_k from them (the
         # torque it holds over [t_k, t_k+1)), so tracking errors compare quantities of the same instant.
-        rec_p = np.empty((n, len(P.outputs)))
-        rec_c = np.empty((n, len(C.outputs)))
+        rec_p = np.empty((n, len(P.outputs) + len(P.int_outputs)))
+        rec_c = np.empty((n, len(C.outputs) + len(C.int_outputs)))
         # Before the first step the controller sees the plant's initial outputs (both masters).
         self.to_controller.read()
         self.to_controller.write()
@@ -309,7 +321,7 @@ class CoSimulation:
         bar = None
         if progress:
             from tqdm import tqdm
-            bar = tqdm(total=n, unit="step", desc="co-simulation", leave=False)
+            bar = tqdm(total=n, unit="step", desc="co-simulation", leave=False, disable=None)  # only on a terminal
         pdo, cdo = P.fmu.fmi2DoStep, C.fmu.fmi2DoStep
         pc, cc = P.fmu.component, C.fmu.component
         gauss = self.master == "gauss-seidel"
@@ -339,9 +351,10 @@ class CoSimulation:
         wall = _time.perf_counter() - start
         if bar is not None:
             bar.close()
-        self.final_plant_outputs = dict(zip(P.outputs, P.read_outputs()))  # the state at t_n
-        signals = {f"{system.PLANT}.{name}": rec_p[:, i] for i, name in enumerate(P.outputs)}
-        signals.update({f"{system.CONTROLLER}.{name}": rec_c[:, i] for i, name in enumerate(C.outputs)})
+        self.final_plant_outputs = dict(zip(P.outputs + P.int_outputs, P.read_outputs()))  # the state at t_n
+        signals = {f"{system.PLANT}.{name}": rec_p[:, i] for i, name in enumerate(P.outputs + P.int_outputs)}
+        signals.update({f"{system.CONTROLLER}.{name}": rec_c[:, i]
+                        for i, name in enumerate(C.outputs + C.int_outputs)})
         units = {f"{system.PLANT}.{k}": v for k, v in _units(P).items()}
         units.update({f"{system.CONTROLLER}.{k}": v for k, v in _units(C).items()})
         return RunResult(t0 + step * np.arange(n), signals, units, wall, self.master, step)

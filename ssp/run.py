@@ -25,8 +25,8 @@ def judge(result: RunResult, sc: Scenario) -> metrics_mod.Metrics:
     x_des = np.column_stack((s["controller.x_des"], s["controller.y_des"]))
     tau = np.column_stack((s["controller.tau1"], s["controller.tau2"]))
     x_est = np.column_stack((s["controller.x_est"], s["controller.y_est"]))
-    return metrics_mod.evaluate(result.time, x, x_des, tau, s["plant.kappa"], sc.planned_modes,
-                                sc.goal, sc.tau_max, x_est)
+    return metrics_mod.evaluate(result.time, x, x_des, tau, s["plant.kappa"], sc.plan, sc.tau_max,
+                                s["controller.status"], x_est)
 
 
 def run_scenario(sc: Scenario, sim: CoSimulation | None = None, progress: bool = False) -> ScenarioRun:

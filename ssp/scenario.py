@@ -9,12 +9,13 @@ from pathlib import Path
 
 import numpy as np
 
+from controller import metrics, pose_sources
 from plant import params as parameters
 from ssp import system
 
 LAWS = {"paper": 0, "classic": 1, "multimodel": 2}
-# name -> (est.method, est.pose_source)
-ESTIMATORS = {"dgm": (0, 0), "ours": (1, 0), "exact": (1, 1)}
+# pose-source name -> (est.method, est.pose_source): the one vocabulary (controller.pose_sources)
+ESTIMATORS = {name: pose_sources.codes(name) for name in pose_sources.NAMES}
 SETTLE_TIME = 0.5  # s simulated after the trajectory ends, for the settling check
 DEFAULT_TRAJECTORY = Path(__file__).resolve().parent.parent / "controller" / "data" / "default_crossing.csv"
 WD_TRAJECTORY = DEFAULT_TRAJECTORY.with_name("default_crossing_wd.csv")
@@ -25,7 +26,7 @@ class Scenario:
     trajectory: Path = DEFAULT_TRAJECTORY
     set_name: str = parameters.DEFAULT_SET
     law: str = "paper"
-    estimator: str = "ours"
+    estimator: str = "ekf"  # a pose-source name (controller.pose_sources)
     counts_per_rev: int | None = None  # None: the parameter set's encoder
     step: float = 1e-3
     settle: float = SETTLE_TIME
@@ -36,8 +37,7 @@ class Scenario:
     def __post_init__(self) -> None:
         if self.law not in LAWS:
             raise ValueError(f"law '{self.law}' must be one of {', '.join(LAWS)}")
-        if self.estimator not in ESTIMATORS:
-            raise ValueError(f"estimator '{self.estimator}' must be one of {', '.join(ESTIMATORS)}")
+        pose_sources.get(self.estimator)  # a clear error for an unknown name
 
     def with_(self, **changes) -> "Scenario":
         return replace(self, **changes)
@@ -58,15 +58,18 @@ class Scenario:
         return float(self.meta["duration"]) + self.settle
 
     @property
+    def plan(self) -> metrics.Plan:
+        """What the trajectory promises (modes, crossing times, goal): what controller.metrics judges against."""
+        return metrics.Plan.from_meta(self.meta)
+
+    @property
     def goal(self) -> np.ndarray:
         """Where the robot must settle: the trajectory's last point."""
-        m = self.meta
-        return np.asarray(m["start"] if m.get("return_trip") else m["goal"], dtype=float)
+        return np.asarray(self.plan.goal, dtype=float)
 
     @property
     def planned_modes(self) -> tuple[int, ...]:
-        m = self.meta
-        return (int(m["initial_assembly_mode"]),) + tuple(int(c["assembly_mode_after"]) for c in m["crossings"])
+        return self.plan.modes
 
     @property
     def tau_max(self) -> float:

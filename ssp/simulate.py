@@ -29,7 +29,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--trajectory", type=ca.TRAJECTORY, default=str(Scenario().trajectory),
                    help="trajectory CSV (with its .json)")
     p.add_argument("--law", default="paper", choices=list(LAWS))
-    p.add_argument("--estimator", default="ours", choices=list(ESTIMATORS))
+    p.add_argument("--estimator", default="ekf", choices=list(ESTIMATORS), help="pose source")
     p.add_argument("--master", default="gauss-seidel", choices=["gauss-seidel", "jacobi"])
     p.add_argument("--engine", default="c", choices=["c", "fmpy"],
                    help="c: the C co-simulation engine (default); fmpy: the FMPy master (same results)")

@@ -15,7 +15,7 @@ RESULT_KEYS = ("crossed", "modes_ok", "reason", "peak_error_mm", "rms_error_mm",
 
 @pytest.fixture(scope="module")
 def specs():
-    return campaign.make_specs(10, 3, ["paper"], ["ours", "dgm"], campaign.PERTURBATIONS,
+    return campaign.make_specs(10, 3, ["paper"], ["ekf", "dgm"], campaign.PERTURBATIONS,
                                campaign.Scenario().trajectory)
 
 

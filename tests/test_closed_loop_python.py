@@ -84,8 +84,8 @@ def test_study_runner_is_pluggable_and_prints_one_row_per_scenario():
         calls.append(params["ctrl.law"])
         return cl.python_controller_factory(params, log)
 
-    rows = [study.Row({"law": "paper", "estimator": "ours-ekf"}, cl.Scenario(t_end=0.05, h_max=5e-4)),
-            study.Row({"law": "classic", "estimator": "ours-ekf"}, cl.Scenario(law=1, t_end=0.05, h_max=5e-4))]
+    rows = [study.Row({"law": "paper", "estimator": "ekf"}, cl.Scenario(t_end=0.05, h_max=5e-4)),
+            study.Row({"law": "classic", "estimator": "ekf"}, cl.Scenario(law=1, t_end=0.05, h_max=5e-4))]
     res = study.run_rows(rows, controller_factory=controller_factory)
     assert calls == [0, 1] and len(res) == 2
     table = study.format_table(res, ("law", "estimator"))

@@ -18,19 +18,19 @@ def test_demo_table_changes_when_a_parameter_changes(fmu_build):
     t0, t1 = demo.format_table([base]), demo.format_table([heavy])
     assert t0 != t1
     assert heavy.metrics.peak_error > 3 * base.metrics.peak_error
-    row = [line for line in t0.splitlines() if line.startswith("paper / ours")][0]
+    row = [line for line in t0.splitlines() if line.startswith("paper / ekf")][0]
     assert f"{base.metrics.peak_error * 1e3:.3f}" in row and f"{base.metrics.peak_tau:.3f}" in row
 
 
 def test_demo_writes_table_plots_and_page(fmu_build, tmp_path, capsys):
     assert cli.main(["demo", "--out", str(tmp_path), "--set", "plant.ee.m=0.06"]) == 0
     out = capsys.readouterr().out
-    assert "paper / ours / t_s traj" in out and "multimodel / ours / w_d=0 traj" in out
+    assert "paper / ekf / t_s traj" in out and "multimodel / ekf / w_d=0 traj" in out
     for name in ("workspace.png", "paths.png", "fig4_all_laws.png", "fig4_estimator_and_wd.png", "crossing.gif",
                  "index.html", "demo_table.txt"):
         assert (tmp_path / name).stat().st_size > 1000 or name == "demo_table.txt"
     page = (tmp_path / "index.html").read_text()
-    assert "fig4_all_laws.png" in page and "paper / ours" in page
+    assert "fig4_all_laws.png" in page and "paper / ekf" in page
 
 
 def test_simulate_writes_csv_and_npz_with_units_and_applies_overrides(fmu_build, tmp_path, capsys):

@@ -104,7 +104,7 @@ def test_make_estimator_chooses_by_method_and_pose_source():
     settings = {"est.eps": 0.05, "est.fc": 50.0, "est.hysteresis": 0.01, "encoder.counts_per_rev": 2 ** 17,
                 "encoder.noise_std": 0.0, "est.accel_std": 0.2, "est.pose_std": 1e-6}
     names = {(m, ps): est.make_estimator(m, ps, P, (-1, 1), settings).name for m in (0, 1) for ps in (0, 1)}
-    assert names == {(0, 0): "paper-dgm", (1, 0): "ekf", (0, 1): "external-fd", (1, 1): "external-ekf"}
+    assert names == {(0, 0): "dgm", (1, 0): "ekf", (0, 1): "external-fd", (1, 1): "external"}
     with pytest.raises(ValueError, match="est.method = 7"):
         est.make_estimator(7, 0, P, (-1, 1), settings)
 

@@ -25,10 +25,10 @@ TAU_MAX = 4.0
 
 @pytest.fixture(scope="module")
 def runs(fmu_build):
-    cases = {"paper/ours": Scenario(), "paper/exact": Scenario(estimator="exact"),
-             "classic/ours": Scenario(law="classic"), "multimodel/ours": Scenario(law="multimodel"),
-             "multimodel/ours/wd": Scenario(law="multimodel", trajectory=WD_TRAJECTORY),
-             "paper/dgm": Scenario(estimator="dgm"), "paper/ours/jacobi": Scenario(master="jacobi")}
+    cases = {"paper/ekf": Scenario(), "paper/external": Scenario(estimator="external"),
+             "classic/ekf": Scenario(law="classic"), "multimodel/ekf": Scenario(law="multimodel"),
+             "multimodel/ekf/wd": Scenario(law="multimodel", trajectory=WD_TRAJECTORY),
+             "paper/dgm": Scenario(estimator="dgm"), "paper/ekf/jacobi": Scenario(master="jacobi")}
     return {k: run_scenario(sc) for k, sc in cases.items()}
 
 
@@ -41,24 +41,24 @@ def _peak_tau_near_crossings(run, window=0.05) -> float:
 
 
 def test_paper_law_with_our_estimator_crosses_twice_within_1mm_and_settles(runs):
-    m = runs["paper/ours"].metrics
+    m = runs["paper/ekf"].metrics
     assert m.crossed, m.reason
     assert m.mode_sequence == (1, -1, 1) and len(m.flip_times) == 2
     assert m.peak_error <= 1e-3 and m.settled and m.final_error < 1e-4
     assert m.peak_tau < TAU_MAX and m.torque_ok
     # the flips happen at the planned times
-    planned = [c["t"] for c in runs["paper/ours"].scenario.meta["crossings"]]
+    planned = [c["t"] for c in runs["paper/ekf"].scenario.meta["crossings"]]
     assert np.allclose(m.flip_times, planned, atol=0.02)
 
 
 def test_one_step_of_delay_jacobi_master_still_crosses(runs):
-    m = runs["paper/ours/jacobi"].metrics
+    m = runs["paper/ekf/jacobi"].metrics
     assert m.crossed, m.reason
     assert m.peak_error <= 1e-3
 
 
 def test_paper_law_with_the_exact_pose_crosses(runs):
-    m = runs["paper/exact"].metrics
+    m = runs["paper/external"].metrics
     assert m.crossed, m.reason
     assert m.estimate_peak_error < 1e-6
 
@@ -66,15 +66,15 @@ def test_paper_law_with_the_exact_pose_crosses(runs):
 def test_classic_law_needs_at_least_ten_times_the_paper_torque_near_the_crossings(runs):
     """It crosses (the planned trajectory satisfies the criterion, so eq. 4 stays bounded), but the torque near
     t* is the price: which of the two outcomes of the brief happens is asserted here."""
-    m = runs["classic/ours"].metrics
-    paper = _peak_tau_near_crossings(runs["paper/ours"])
-    classic = _peak_tau_near_crossings(runs["classic/ours"])
+    m = runs["classic/ekf"].metrics
+    paper = _peak_tau_near_crossings(runs["paper/ekf"])
+    classic = _peak_tau_near_crossings(runs["classic/ekf"])
     assert m.crossed, m.reason
     assert classic >= 10 * paper, (classic, paper)
 
 
 def test_multimodel_tracking_penalty_on_the_ts_trajectory_and_crossing_on_the_wd_one(runs):
-    ts, wd, paper = runs["multimodel/ours"].metrics, runs["multimodel/ours/wd"].metrics, runs["paper/ours"].metrics
+    ts, wd, paper = runs["multimodel/ekf"].metrics, runs["multimodel/ekf/wd"].metrics, runs["paper/ekf"].metrics
     penalty = ts.peak_error - paper.peak_error
     print(f"multimodel on the t_s trajectory: peak error {ts.peak_error * 1e3:.4f} mm vs the paper law's "
           f"{paper.peak_error * 1e3:.4f} mm (penalty {penalty * 1e3:+.4f} mm); crossed={ts.crossed}")
@@ -92,5 +92,5 @@ def test_papers_dgm_estimator_at_2e17_gives_the_python_loops_verdict(runs):
           f"peak {py['peak_error_mm']:.3f} mm")
     assert m.crossed == py["crossed"]
     assert tuple(py["actual_modes"]) == m.mode_sequence
-    assert m.estimate_peak_error > 5 * runs["paper/ours"].metrics.estimate_peak_error  # the DGM is the noisy one
+    assert m.estimate_peak_error > 5 * runs["paper/ekf"].metrics.estimate_peak_error  # the DGM is the noisy one
     assert abs(m.peak_error * 1e3 - py["peak_error_mm"]) < 0.05

@@ -13,11 +13,11 @@ import pytest
 
 from controller import closed_loop as cl
 from controller import trajectory as trj
+from controller.study import ESTIMATORS  # the pose-source vocabulary
 from controller.python_controller import INPUTS, OUTPUTS, PythonController, replay
 from controller.reference_player import ReferencePlayer
 
 TOL = 1e-9
-ESTIMATORS = {"paper-dgm": (0, 0), "ours-ekf": (1, 0), "external-fd": (0, 1), "external-ekf": (1, 1)}
 LAWS = {"paper": 0, "classic": 1, "multimodel": 2}
 
 
@@ -69,7 +69,7 @@ def test_fmu_outputs_equal_the_python_reference_from_the_start_through_the_first
         assert max(diff.values()) <= TOL, (version, {k: v for k, v in diff.items() if v > TOL})
     # the window is not trivial: the controller ran (ok or a fault, identically) and the robot got to t*
     assert np.abs(py["tau1"]).max() > 0 or py["status"].max() > 0
-    if lname == "paper" and ename != "paper-dgm":
+    if lname == "paper" and ename != "dgm":
         assert py["status"].max() == 0 and py["projecting"].max() == 1.0  # it went through the singular band
         assert run.metrics["actual_modes"][:2] == [1, -1]
 

@@ -11,7 +11,7 @@ from controller import study
 
 @pytest.fixture(scope="module")
 def rows():
-    picked = {("paper", "ours-ekf", "ts"), ("classic", "paper-dgm", "ts"), ("multimodel", "ours-ekf", "wd")}
+    picked = {("paper", "ekf", "ts"), ("classic", "dgm", "ts"), ("multimodel", "ekf", "wd")}
     return [r for r in study.estimator_rows(quick=True)
             if (r.label["law"], r.label["estimator"], r.label["trajectory"]) in picked]
 
@@ -34,4 +34,4 @@ def test_study_command_runs_on_the_fmus(fmu_build, monkeypatch, capsys, rows):
 
     assert main(["study", "estimators", "--quick", "--backend", "fmu"]) == 0
     out = capsys.readouterr().out
-    assert "backend: fmu" in out and "ours-ekf" in out and "yes" in out
+    assert "backend: fmu" in out and "ekf" in out and "yes" in out

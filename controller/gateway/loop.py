@@ -150,6 +150,7 @@ class Gateway:
         self._last_cmd = (0.0, 0.0)
         self.granted: dict[str, str] = {}
         self.truth: np.ndarray | None = None  # the plant's record (simulated drives), set by run()
+        self.judged: list[tuple[float, float, float, int]] = []  # (t, tau_ctrl1, tau_ctrl2, status): the verdict
 
     # -- lock-step plumbing ---------------------------------------------------------------------------------
     def _pump(self) -> None:
@@ -288,6 +289,7 @@ class Gateway:
                              int(fb[1].fresh), float(tau_ctrl[0]), float(tau_ctrl[1]), tau_cmd[0], tau_cmd[1],
                              payload[0], payload[1], fb[0].state, fb[1].state, status, int(sup.faulted),
                              lf.fault.value if lf else ""))
+        self.judged.append((t, float(tau_ctrl[0]), float(tau_ctrl[1]), status))  # what the verdict needs
         total = time.perf_counter() - c0
         plant_time = (self.world.step_time - p0) if self.world is not None else 0.0
         sim_time = (self.world.sim_time - d0) if self.world is not None else 0.0
@@ -413,18 +415,36 @@ class Gateway:
                 player = ReferencePlayer(ref or DEFAULT_REF_FILE)
                 goal, _, _ = player.last()
                 out.final_error_mm = float(np.hypot(truth[-1, 1] - goal[0], truth[-1, 2] - goal[1]) * 1e3)
-                planned = [int(player.meta["initial_assembly_mode"])] + [
-                    int(c["assembly_mode_after"]) for c in player.meta.get("crossings", [])]
-                out.planned_modes = planned
-                x_des = np.array([player.sample(t)[0] for t in truth[:, 0]])
-                m = metrics.evaluate(truth[:, 0], truth[:, 1:3], x_des, truth[:, 5:7], truth[:, 3], planned,
-                                     np.asarray(goal), min(ax.tau_max for ax in self.cfg.axes))
+                m = self.judge(truth, ref)
+                out.planned_modes = list(self._plan.modes)
                 out.metrics = m.as_dict()
-                # the run's verdict: the project's one definition (controller.metrics) and no fault on the way
+                # the run's verdict: the project's one definition (controller.metrics) and no gateway fault
                 out.crossed = bool(m.crossed and not self.sup.faults)
-            except (KeyError, FileNotFoundError) as exc:
+            except (KeyError, FileNotFoundError, ValueError) as exc:
                 out.extra["crossed_unknown"] = str(exc)
         return out
+
+    def judge(self, truth: np.ndarray, ref_file: str | None = None) -> metrics.Metrics:
+        """controller.metrics' verdict on a simulated-drive run: the plant's truth (pose, kappa) at every plant step,
+        the controller's commanded torque and status of the cycle at that time, the reference pose x_d(t)."""
+        from controller.python_controller import CONTROL_DEFAULTS, DEFAULT_REF_FILE
+        from controller.reference_player import ReferencePlayer
+
+        player = ReferencePlayer(ref_file or DEFAULT_REF_FILE)
+        self._plan = metrics.Plan.from_meta(player.meta)
+        tr = np.asarray(truth, dtype=float)
+        H = self.cfg.period
+        rows = {int(round(r[0] / H)): r for r in self.judged}  # cycle at t = k H
+        tau = np.zeros((len(tr), 2))
+        status = np.zeros(len(tr))
+        for j, t in enumerate(tr[:, 0]):
+            r = rows.get(int(round(t / H)))
+            if r is not None:
+                tau[j] = (r[1], r[2])
+                status[j] = r[3]
+        x_des = np.array([player.sample(float(t))[0] for t in tr[:, 0]])
+        tau_max = float(self.cfg.controller.get("params", {}).get("ctrl.tau_max", CONTROL_DEFAULTS["ctrl.tau_max"]))
+        return metrics.evaluate(tr[:, 0], tr[:, 1:3], x_des, tau, tr[:, 3], self._plan, tau_max, status)
 
 
 def assembly_modes(kappa: Sequence[float]) -> list[int]:

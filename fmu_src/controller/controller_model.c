@@ -623,7 +623,8 @@ static void start(FmuInstance *inst, double t, const CtrlMeasurement *m, const d
                        f[F64_est_fc], f[F64_est_hysteresis], (double)s->i32[I32_encoder_counts_per_rev],
                        f[F64_encoder_noise_std], f[F64_est_accel_std], f[F64_est_pose_std], f[F64_est_model_std]);
     fmu_log(inst, FMU_OK, FMU_LOG_EVENTS, "t = %.4f s: estimator %s, law %s", t,
-            s->i32[I32_est_method] == 0 ? (ext ? "external-fd" : "paper-dgm") : (ext ? "external-ekf" : "ekf"),
+            /* the pose-source names of controller/pose_sources.py (tests/test_pose_sources.py checks them) */
+            s->i32[I32_est_method] == 0 ? (ext ? "external-fd" : "dgm") : (ext ? "external" : "ekf"),
             s->i32[I32_ctrl_law] == 0 ? "paper" : (s->i32[I32_ctrl_law] == 1 ? "classic" : "multimodel"));
     s->started = 1;
     ctrl_est_initialize(&s->est, p, t, m, v_d, mode, out, est_log, inst);
