@@ -25,6 +25,7 @@ from plant.params import MODEL_KEYS, ParameterSet, load
 # unit -> SI base-unit exponents (FMI UnitDefinitions)
 UNITS: dict[str, dict[str, int]] = {
     "s": {"s": 1},
+    "Hz": {"s": -1},
     "m": {"m": 1},
     "kg": {"kg": 1},
     "kg.m2": {"kg": 1, "m": 2},
@@ -219,7 +220,49 @@ def plant_variables(pset: ParameterSet) -> list[Var]:
         Var("energy", F, "output", "continuous",
             "kinetic (links, rotors, end effector) plus potential energy of in-plane gravity", "J"),
     ]
+    v += external_sensor_variables()
     return v
+
+
+# The external pose sensor (a camera or a laser tracker), appended so the value references before it keep theirs.
+CAM_DEFAULTS = {"cam.enabled": 0, "cam.rate": 200.0, "cam.latency": 5e-3, "cam.noise_std": 2e-5,
+                "cam.dropout": 0.0, "cam.seed": 2}
+CAM_QUEUE = 64  # measurements in flight (taken, not yet delivered): cam.latency * cam.rate must stay below it
+
+
+def external_sensor_variables() -> list[Var]:
+    """The plant's external pose sensor: parameters and outputs (off by default)."""
+    F, I = "Float64", "Int32"
+    d = CAM_DEFAULTS
+    return [
+        Var("cam.enabled", I, "parameter", "fixed",
+            "external pose sensor: 1 on, 0 off (x_cam, y_cam hold 0, cam_valid = 0)", None, d["cam.enabled"],
+            min=0, max=1),
+        Var("cam.rate", F, "parameter", "fixed",
+            "external sensor sample rate: the true pose is sampled at start + j / cam.rate", "Hz", d["cam.rate"],
+            min=0.0, min_exclusive=True),
+        Var("cam.latency", F, "parameter", "fixed",
+            "external sensor latency: a sample taken at t_j is output from t_j + cam.latency on "
+            f"(cam.latency * cam.rate < {CAM_QUEUE - 2})", "s", d["cam.latency"], min=0.0),
+        Var("cam.noise_std", F, "parameter", "fixed",
+            "standard deviation of the Gaussian noise on each coordinate of a sample", "m", d["cam.noise_std"],
+            min=0.0),
+        Var("cam.dropout", F, "parameter", "fixed",
+            "probability that a sample is lost (never output; the previous one is held and ages)", None,
+            d["cam.dropout"], min=0.0, max=1.0),
+        Var("cam.seed", I, "parameter", "fixed",
+            "seed of the external sensor's noise and dropouts (its own generator: the encoders' draws do not "
+            "change when the sensor is switched on)", None, d["cam.seed"]),
+        Var("x_cam", F, "output", "discrete", "external sensor: the latest delivered sample of x (0 before the "
+            "first)", "m"),
+        Var("y_cam", F, "output", "discrete", "external sensor: the latest delivered sample of y (0 before the "
+            "first)", "m"),
+        Var("cam_valid", I, "output", "discrete",
+            "1 when x_cam, y_cam hold a delivered sample, 0 before the first one or with cam.enabled = 0"),
+        Var("cam_age", F, "output", "discrete",
+            "age of the sample in x_cam, y_cam: t - t_j (>= cam.latency; grows through dropouts; 0 when "
+            "cam_valid = 0)", "s"),
+    ]
 
 
 # ---------------------------------------------------------------------------------------------- FiveBarController
@@ -235,6 +278,7 @@ def controller_variables(pset: ParameterSet) -> list[Var]:
     Start values of the controller parameters: controller.python_controller.CONTROL_DEFAULTS, overridden by the
     data file's [sensors] and [control] (exactly as the Python reference builds its defaults).
     """
+    from controller import pose_sources
     from controller.python_controller import CONTROL_DEFAULTS
 
     d = dict(CONTROL_DEFAULTS)
@@ -263,10 +307,8 @@ def controller_variables(pset: ParameterSet) -> list[Var]:
            min=0.0, min_exclusive=True),
         pf("ctrl.eps_sing", "singular band in |kappa|: projection weight 1 below eps/2, C1 blend to 0 at eps "
            "(must be < 1)", None, min=0.0),
-        pi("est.method", "pose estimator: 0 the paper's DGM (branch continuity, filtered finite differences), "
-           "1 ours (EKF on (x, x') with the model's forward dynamics)", 0, 1),
-        pi("est.pose_source", "pose measurement: 0 the encoders (q11_meas, q21_meas), 1 the external pose "
-           "(x_meas, y_meas)", 0, 1),
+        pi("est.method", pose_sources.fmu_doc("est.method"), 0, 1),
+        pi("est.pose_source", pose_sources.fmu_doc("est.pose_source"), 0, 1),
         pf("est.accel_std", "EKF process noise: white acceleration error (model error, friction, payload)", "m/s2",
            min=0.0),
         pf("est.model_std", "EKF: joint-space uncertainty of the controller's kinematic model (calibration), "

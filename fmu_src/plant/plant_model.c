@@ -1,6 +1,7 @@
 /* plant_model.c - the FiveBarPlant model: the five-bar's full-coordinate DAE stepped with fixed RK4
- * substeps and projection, or error-controlled Dormand-Prince 5(4) when solver.tol > 0 (core/fivebar.c), encoder quantization and seeded noise, initial pose from
- * the IGM. Layer: model (plugs into the FMI layer through fmi/model.h). */
+ * substeps and projection, or error-controlled Dormand-Prince 5(4) when solver.tol > 0 (core/fivebar.c),
+ * encoder quantization and seeded noise, an external pose sensor (sampled, delayed, noisy, with dropouts),
+ * initial pose from the IGM. Layer: model (plugs into the FMI layer through fmi/model.h). */
 #include <math.h>
 #include <string.h>
 
@@ -12,6 +13,12 @@
 #define TWO_PI 6.283185307179586476925286766559
 #define MAX_SUBSTEPS 10000000.0 /* per communication step: beyond this a step is refused */
 #define MIN_TOL 1e-13           /* solver.tol below this (and > 0) cannot be met in double precision */
+#define CAM_QUEUE 64             /* external-sensor samples in flight (build_scripts/variables.py CAM_QUEUE) */
+
+/* One external-sensor sample: taken at t (the true pose plus noise), output from t + cam.latency. */
+typedef struct {
+    double t, x, y;
+} CamSample;
 
 struct ModelState {
     double f64[MODEL_N_FLOAT64]; /* every Float64 variable, by F64_* index */
@@ -22,6 +29,15 @@ struct ModelState {
     double h_next;               /* Dormand-Prince: the step size carried to the next communication step */
     int32_t initialized;         /* q, dq and the outputs are valid */
     int32_t reserved;
+    /* external pose sensor: sample j is taken at cam_t0 + j / cam.rate; taken samples wait in a ring */
+    uint64_t cam_rng;            /* splitmix64 state of the sensor's noise and dropouts (seed cam.seed) */
+    double cam_t0;               /* start time */
+    int64_t cam_j;               /* index of the next sample to take */
+    CamSample cam_q[CAM_QUEUE];  /* taken, not yet delivered: cam_q[(cam_head + i) % CAM_QUEUE], i < cam_n */
+    int32_t cam_head, cam_n;
+    CamSample cam_out;           /* the latest delivered sample */
+    int32_t cam_have;            /* cam_out is valid */
+    int32_t cam_reserved;
 };
 
 size_t model_state_size(void) { return sizeof(ModelState); }
@@ -94,6 +110,61 @@ static void update_outputs(ModelState *s)
     s->i32[I32_assembly_mode] = (s->f64[F64_kappa] > 0.0) - (s->f64[F64_kappa] < 0.0);
     s->f64[F64_constraint_error] = hypot(phi[0], phi[1]);
     s->f64[F64_energy] = fb_energy(p, s->q, s->dq);
+}
+
+/* ------------------------------------------------------------------ external pose sensor */
+
+static double cam_sample_time(const ModelState *s, int64_t j)
+{
+    return s->cam_t0 + (double)j / s->f64[F64_cam_rate];
+}
+
+/* Take sample cam_j of the pose of q at time t: noise and the dropout draw (always both, so the
+ * sequence of draws does not depend on the dropout probability), queued unless dropped. */
+static void cam_take(ModelState *s, const double q[4], double t)
+{
+    double x[2], n[2];
+    double u;
+    gauss_pair(&s->cam_rng, n);
+    u = (double)(splitmix64(&s->cam_rng) >> 11) * (1.0 / 9007199254740992.0); /* [0, 1) */
+    s->cam_j++;
+    if (u < s->f64[F64_cam_dropout]) return;
+    fb_end_effector(&s->p, q, x);
+    if (s->cam_n < CAM_QUEUE) { /* the initialization check keeps the queue from filling */
+        CamSample *c = &s->cam_q[(s->cam_head + s->cam_n) % CAM_QUEUE];
+        c->t = t;
+        c->x = x[0] + s->f64[F64_cam_noise_std] * n[0];
+        c->y = x[1] + s->f64[F64_cam_noise_std] * n[1];
+        s->cam_n++;
+    }
+}
+
+/* Deliver every queued sample whose latency has passed by time t, then write the outputs of time t. */
+static void cam_outputs(ModelState *s, double t)
+{
+    const double eps = 1e-9 / s->f64[F64_cam_rate];
+    while (s->cam_n > 0 && s->cam_q[s->cam_head].t + s->f64[F64_cam_latency] <= t + eps) {
+        s->cam_out = s->cam_q[s->cam_head];
+        s->cam_have = 1;
+        s->cam_head = (s->cam_head + 1) % CAM_QUEUE;
+        s->cam_n--;
+    }
+    s->f64[F64_x_cam] = s->cam_have ? s->cam_out.x : 0.0;
+    s->f64[F64_y_cam] = s->cam_have ? s->cam_out.y : 0.0;
+    s->f64[F64_cam_age] = s->cam_have ? t - s->cam_out.t : 0.0;
+    s->i32[I32_cam_valid] = s->cam_have;
+}
+
+static void cam_start(ModelState *s, double t0)
+{
+    s->cam_rng = (uint64_t)(int64_t)s->i32[I32_cam_seed] ^ 0xCA3E5A3E5ull; /* not the encoders' sequence */
+    s->cam_t0 = t0;
+    s->cam_j = 0;
+    s->cam_head = s->cam_n = 0;
+    s->cam_have = 0;
+    memset(&s->cam_out, 0, sizeof s->cam_out);
+    if (s->i32[I32_cam_enabled]) cam_take(s, s->q, t0);
+    cam_outputs(s, t0);
 }
 
 /* ------------------------------------------------------------------ initialization */
@@ -182,9 +253,16 @@ static FmuStatus compute_initial_state(FmuInstance *inst)
         fmu_error(inst, "the mass matrix with these inertias is singular at init.x = %g, init.y = %g", x0[0], x0[1]);
         return FMU_ERROR;
     }
+    if (s->i32[I32_cam_enabled] && s->f64[F64_cam_latency] * s->f64[F64_cam_rate] >= CAM_QUEUE - 2) {
+        fmu_error(inst, "cam.latency = %g s at cam.rate = %g Hz keeps %g samples in flight (at most %d)",
+                  s->f64[F64_cam_latency], s->f64[F64_cam_rate], s->f64[F64_cam_latency] * s->f64[F64_cam_rate],
+                  CAM_QUEUE - 2);
+        return FMU_ERROR;
+    }
     s->rng = (uint64_t)(int64_t)s->i32[I32_seed];
     s->h_next = 0.0;
     update_outputs(s);
+    cam_start(s, inst->start_time);
     s->initialized = 1;
     return FMU_OK;
 }
@@ -286,6 +364,14 @@ FmuStatus model_state_restored(FmuInstance *inst)
     return FMU_OK;
 }
 
+/* Over `span` from (q, dq): fixed RK4 substeps, or Dormand-Prince 5(4) when solver.tol > 0. */
+static int integrate(ModelState *s, double q[4], double dq[4], const double tau[2], double span, double h_max)
+{
+    return s->f64[F64_solver_tol] > 0.0
+        ? fb_integrate_dp54(&s->p, q, dq, tau, span, h_max, s->f64[F64_solver_tol], &s->h_next, NULL)
+        : fb_integrate(&s->p, q, dq, tau, span, h_max);
+}
+
 FmuStatus model_do_step(FmuInstance *inst, double t, double h)
 {
     ModelState *s = inst->model;
@@ -304,9 +390,33 @@ FmuStatus model_do_step(FmuInstance *inst, double t, double h)
     }
     memcpy(q, s->q, sizeof q);
     memcpy(dq, s->dq, sizeof dq);
-    st = s->f64[F64_solver_tol] > 0.0
-        ? fb_integrate_dp54(&s->p, q, dq, tau, h, h_max, s->f64[F64_solver_tol], &s->h_next, NULL)
-        : fb_integrate(&s->p, q, dq, tau, h, h_max);
+    if (s->i32[I32_cam_enabled]) {
+        /* integrate piecewise to each sample time inside the step (none when the samples fall on the
+         * communication points, so the sensor does not change the trajectory's numerics there) */
+        const double eps = 1e-9 * h;
+        const uint64_t rng0 = s->cam_rng;
+        const int64_t j0 = s->cam_j;
+        const int32_t n0 = s->cam_n; /* samples are only appended: restoring cam_n forgets the new ones */
+        double done = 0.0, ts;       /* offsets from t: a sample at the step's end integrates exactly h */
+        st = FB_OK;
+        while ((ts = cam_sample_time(s, s->cam_j)) - t <= h + eps) {
+            const double to = ts - t >= h - eps ? h : ts - t;
+            if (to > done + eps) {
+                st = integrate(s, q, dq, tau, to - done, h_max);
+                if (st != FB_OK) break;
+                done = to;
+            }
+            cam_take(s, q, ts);
+        }
+        if (st == FB_OK && h > done + eps) st = integrate(s, q, dq, tau, h - done, h_max);
+        if (st != FB_OK) { /* the sensor back at t too: a retried step draws the same samples */
+            s->cam_rng = rng0;
+            s->cam_j = j0;
+            s->cam_n = n0;
+        }
+    } else {
+        st = integrate(s, q, dq, tau, h, h_max);
+    }
     if (st != FB_OK) {
         /* the state stays at t: the master may retry with a smaller step or stop */
         fmu_log(inst, FMU_DISCARD, FMU_LOG_DISCARD,
@@ -317,5 +427,6 @@ FmuStatus model_do_step(FmuInstance *inst, double t, double h)
     memcpy(s->q, q, sizeof q);
     memcpy(s->dq, dq, sizeof dq);
     update_outputs(s);
+    cam_outputs(s, t + h);
     return FMU_OK;
 }
