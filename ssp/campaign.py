@@ -41,6 +41,7 @@ class RunSpec:
     engine: str = "c"  # ssp.cengine.ENGINES
     # fixed overrides of every run before its draws, ((component, name, value), ...), e.g. the plant's integrator
     overrides: tuple[tuple[str, str, object], ...] = ()
+    calibrated: bool = False  # the controller is first calibrated from its own excitation run (fivebar calibrate)
 
 
 def draw(seed: int, index: int, perturb: Sequence[str], base: Scenario) -> tuple[dict, dict, dict, str]:
@@ -85,12 +86,13 @@ def draw(seed: int, index: int, perturb: Sequence[str], base: Scenario) -> tuple
     return draws, plant, ctrl, master
 
 
+_CAL_SIM = None  # the calibration runs' CoSimulation of a worker (campaign --calibrate)
 _WORKER_SIM = None  # one engine per worker process (of the kind the runs ask for), reused between runs
 
 
 def run_one(spec: RunSpec) -> dict:
     """Run one campaign member; returns its result row."""
-    global _WORKER_SIM
+    global _WORKER_SIM, _CAL_SIM
     from ssp.cengine import CEngine, open_engine
     from ssp.master import CoSimulation
     from ssp.run import run_scenario
@@ -103,7 +105,8 @@ def run_one(spec: RunSpec) -> dict:
     sc = base.with_(plant_overrides={**fixed["plant"], **plant},
                     controller_overrides={**fixed["controller"], **ctrl}, master=master)
     t0 = time.perf_counter()
-    row = {"run": spec.index, "seed": spec.seed, "law": spec.law, "estimator": spec.estimator}
+    row = {"run": spec.index, "seed": spec.seed, "law": spec.law, "estimator": spec.estimator,
+           "calibrated": spec.calibrated}
     try:
         kind = CEngine if spec.engine == "c" else CoSimulation
         if not isinstance(_WORKER_SIM, kind):
@@ -111,13 +114,31 @@ def run_one(spec: RunSpec) -> dict:
                 _WORKER_SIM.close()
             _WORKER_SIM = None
             _WORKER_SIM = open_engine(spec.engine, parameters=sc.parameters(), master=master)
+        if spec.calibrated:
+            # the controller's model is replaced by what its calibration run identifies on this very plant
+            # (through the FMPy master: it records the plant's sensor outputs; one instance pair per worker)
+            from controller import calibration
+            if _CAL_SIM is None:
+                _CAL_SIM = CoSimulation(parameters=base.parameters(), master=master)
+            c = calibration.calibrate(plant, ctrl, sim=_CAL_SIM, master=master)
+            ctrl = {**ctrl, **c.controller_parameters()}
+            model = base.parameters()["plant"]
+            row["calibration_error_um"] = max(abs(c.values[k] - float(plant.get(k, model[k]))) * 1e6
+                                              for k in calibration.LENGTHS)
+            sc = sc.with_(controller_overrides={**fixed["controller"], **ctrl})
         m = run_scenario(sc, _WORKER_SIM).metrics
         row.update(crossed=m.crossed, modes_ok=m.modes_ok, reason=m.reason, peak_error_mm=m.peak_error * 1e3,
                    rms_error_mm=m.rms_error * 1e3, crossing_error_mm=m.crossing_error * 1e3,
                    final_error_mm=m.final_error * 1e3, peak_tau=m.peak_tau,
                    estimate_peak_error_mm=m.estimate_peak_error * 1e3, error="")
     except Exception as exc:  # a run that raised is an error, counted apart: never judged, never "not crossed"
-        _WORKER_SIM = None  # the instances may be unusable: the next run makes a fresh pair
+        for held in (_WORKER_SIM, _CAL_SIM):  # the instances may be unusable: the next run makes fresh ones
+            try:
+                if held is not None:
+                    held.close()
+            except Exception:
+                pass
+        _WORKER_SIM = _CAL_SIM = None
         row.update(crossed=None, modes_ok=None, reason="", peak_error_mm=float("nan"), rms_error_mm=float("nan"),
                    crossing_error_mm=float("nan"), final_error_mm=float("nan"), peak_tau=float("nan"),
                    estimate_peak_error_mm=float("nan"),
@@ -129,7 +150,7 @@ def run_one(spec: RunSpec) -> dict:
 
 def make_specs(n: int, seed: int, laws: Iterable[str], estimators: Iterable[str], perturb: Sequence[str],
                trajectory: str | Path, engine: str = "c",
-               overrides: dict[str, dict[str, object]] | None = None) -> list[RunSpec]:
+               overrides: dict[str, dict[str, object]] | None = None, calibrated: bool = False) -> list[RunSpec]:
     """n runs per law x estimator; run i of every group shares its draws (paired comparison). overrides:
     {"plant": {...}, "controller": {...}} applied to every run before its draws (``--set``)."""
     fixed = tuple((comp, k, v) for comp, vals in (overrides or {}).items() for k, v in sorted(vals.items()))
@@ -137,7 +158,7 @@ def make_specs(n: int, seed: int, laws: Iterable[str], estimators: Iterable[str]
     for law in laws:
         for est in estimators:
             for i in range(n):
-                specs.append(RunSpec(i, seed, law, est, tuple(perturb), str(trajectory), engine, fixed))
+                specs.append(RunSpec(i, seed, law, est, tuple(perturb), str(trajectory), engine, fixed, calibrated))
     return specs
 
 
@@ -192,11 +213,11 @@ def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
 
 def summarize(rows: list[dict]) -> list[dict]:
     """Per law x estimator: success rate with its 95 % interval, error and torque percentiles."""
-    groups: dict[tuple[str, str], list[dict]] = {}
+    groups: dict[tuple[str, str, bool], list[dict]] = {}
     for r in rows:
-        groups.setdefault((r["law"], r["estimator"]), []).append(r)
+        groups.setdefault((r["law"], r["estimator"], bool(r.get("calibrated"))), []).append(r)
     out = []
-    for (law, est), rs in groups.items():
+    for (law, est, calibrated), rs in groups.items():
         errors = [r for r in rs if r.get("error")]
         judged = [r for r in rs if not r.get("error")]
         k = sum(bool(r["crossed"]) for r in judged)
@@ -204,7 +225,8 @@ def summarize(rows: list[dict]) -> list[dict]:
         err = np.array([r["peak_error_mm"] for r in rs], dtype=float)
         tau = np.array([r["peak_tau"] for r in rs], dtype=float)
         pct = lambda a, q: float(np.nanpercentile(a, q)) if np.isfinite(a).any() else float("nan")
-        out.append({"law": law, "estimator": est, "runs": len(rs), "errors": len(errors), "judged": len(judged),
+        out.append({"law": law, "estimator": est, "calibrated": calibrated, "runs": len(rs), "errors": len(errors),
+                    "judged": len(judged),
                     "crossed": k, "rate": k / len(judged) if judged else float("nan"),
                     "ci95_low": lo, "ci95_high": hi,
                     # assembly modes as planned, whatever the settling: tells a crossing lost from an end pose
@@ -235,10 +257,11 @@ def write_outputs(rows: list[dict], summary: list[dict], out: Path) -> dict[str,
     import matplotlib.pyplot as plt
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     for s in summary:
-        sel = [r for r in rows if r["law"] == s["law"] and r["estimator"] == s["estimator"]]
+        sel = [r for r in rows if r["law"] == s["law"] and r["estimator"] == s["estimator"]
+               and bool(r.get("calibrated")) == s["calibrated"]]
         err = np.array([r["peak_error_mm"] for r in sel], dtype=float)
         tau = np.array([r["peak_tau"] for r in sel], dtype=float)
-        label = f'{s["law"]}/{s["estimator"]} ({s["crossed"]}/{s["runs"]})'
+        label = f'{s["law"]}/{s["estimator"]}{"+cal" if s["calibrated"] else ""} ({s["crossed"]}/{s["judged"]})'
         axes[0].hist(err[np.isfinite(err)], bins=30, alpha=0.6, label=label)
         axes[1].hist(tau[np.isfinite(tau)], bins=30, alpha=0.6, label=label)
     axes[0].set_xlabel("peak Cartesian tracking error [mm]")
@@ -258,7 +281,8 @@ def format_summary(summary: list[dict], wall: float, n_runs: int) -> str:
              f"{'err p50':>10}{'err p95':>10}{'tau p50':>9}{'tau p95':>9}",
              f"{'':<21}{'':>12}{'':>16}{'':>10}{'':>8}{'[mm]':>10}{'[mm]':>10}{'[N m]':>9}{'[N m]':>9}"]
     for s in summary:
-        lines.append(f"{s['law']:<11}{s['estimator']:<10}{s['crossed']:>5}/{s['judged']:<4}{s['rate'] * 100:>5.1f}%"
+        est = s["estimator"] + ("+cal" if s.get("calibrated") else "")
+        lines.append(f"{s['law']:<11}{est:<10}{s['crossed']:>5}/{s['judged']:<4}{s['rate'] * 100:>5.1f}%"
                      f"  [{s['ci95_low'] * 100:5.1f},{s['ci95_high'] * 100:5.1f}]%{s['modes_ok']:>6}/{s['judged']:<4}"
                      f"{s['errors']:>8}{s['peak_error_mm_p50']:>10.3f}{s['peak_error_mm_p95']:>10.3f}"
                      f"{s['peak_tau_p50']:>9.3f}{s['peak_tau_p95']:>9.3f}")
@@ -299,6 +323,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", type=ca.ASSIGNMENT, action="append", default=[], metavar="COMPONENT.NAME=VALUE",
                    help="override for every run before its draws, e.g. plant.solver.tol=1e-8 (repeatable)")
     p.add_argument("--out", type=ca.output_dir, default="results/campaign")
+    p.add_argument("--calibrate", action="store_true",
+                   help="calibrate each run's controller first from its own excitation run (fivebar calibrate)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
 
 
@@ -317,7 +343,7 @@ def run(args: argparse.Namespace) -> int:
     ensure_built()
     from ssp.simulate import parse_sets
     specs = make_specs(args.runs, args.seed, args.laws, args.estimators, args.perturb, args.trajectory, args.engine,
-                       parse_sets(args.set))
+                       parse_sets(args.set), calibrated=getattr(args, "calibrate", False))
     rows, wall = run_campaign(specs, args.workers, args.scheduler, args.serial, progress=not args.json)
     summary = summarize(rows)
     files = write_outputs(rows, summary, Path(args.out))

@@ -21,6 +21,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "summary": ("plant.summary", "print the model summary of a parameter set"),
     "hil": ("controller.gateway.cli", "run the controller through the CAN gateway (real or simulated drives)"),
     "plan": ("controller.plan_cli", "plan a trajectory crossing the Type 2 locus under the criterion (CSV + JSON + PNG)"),
+    "calibrate": ("controller.calibrate_cli", "identify base.d, link lengths and encoder offsets from an excitation "
+                  "run with the external pose sensor (calibrated parameter file)"),
     "check": ("controller.check_cli", "check a trajectory: crossings, criterion residual, Type 1 margin, feed-forward torque"),
     "demo": ("ssp.demo", "the main job: build, co-simulate the crossing with every law, table, plots"),
     "simulate": ("ssp.simulate", "one co-simulation through the FMPy master (CSV + NPZ results)"),

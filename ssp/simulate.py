@@ -39,6 +39,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--step", type=ca.TIME, default=1e-3, help="communication step [s]")
     p.add_argument("--out", type=ca.output_stem, default="results/simulate",
                    help="output stem: writes STEM.csv and STEM.npz")
+    p.add_argument("--calibration", type=ca.input_file(".json", what="calibrated parameter file"), default=None,
+                   metavar="FILE.json",
+                   help="a calibrated parameter file (fivebar calibrate): the controller's lengths from it")
     p.add_argument("--json", action="store_true")
 
 
@@ -48,6 +51,9 @@ def run(args: argparse.Namespace) -> int:
     from ssp.run import judge
     from ssp.cli_args import UsageError
     overrides = parse_sets(args.set)
+    if getattr(args, "calibration", None):
+        from controller.calibration import load_overrides
+        overrides[system.CONTROLLER] = {**load_overrides(args.calibration), **overrides[system.CONTROLLER]}
     sc = Scenario(trajectory=Path(args.trajectory), law=args.law, estimator=args.estimator,
                   plant_overrides=overrides[system.PLANT], controller_overrides=overrides[system.CONTROLLER],
                   master=args.master, step=args.step)

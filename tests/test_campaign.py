@@ -47,3 +47,41 @@ def test_summary_and_files(fmu_build, specs, tmp_path):
     assert files["histogram"].stat().st_size > 1000
     text = campaign.format_summary(summary, wall, len(rows))
     assert "paper" in text and "runs/s" in text
+
+
+def test_a_run_that_raises_is_an_error_counted_apart_never_a_failed_crossing(fmu_build, specs, monkeypatch):
+    import ssp.run
+    real = ssp.run.run_scenario
+    calls = []
+
+    def flaky(sc, sim=None, progress=False):
+        calls.append(1)
+        if len(calls) == 2:
+            raise RuntimeError("worker lost its FMU")
+        return real(sc, sim, progress)
+
+    monkeypatch.setattr(ssp.run, "run_scenario", flaky)
+    rows, wall = campaign.run_campaign(specs[:3], serial=True)
+    assert [bool(r["error"]) for r in rows] == [False, True, False]
+    assert rows[1]["crossed"] is None and "worker lost its FMU" in rows[1]["error"]
+    s = campaign.summarize(rows)[0]
+    assert s["runs"] == 3 and s["errors"] == 1 and s["judged"] == 2
+    assert s["crossed"] == sum(bool(r["crossed"]) for r in (rows[0], rows[2]))
+    assert s["rate"] == s["crossed"] / 2  # the error is not in the denominator
+    assert "errors" in campaign.format_summary([s], wall, 3)
+
+
+def test_calibrated_runs_identify_the_plant_then_cross(fmu_build):
+    specs = campaign.make_specs(1, 7, ["paper"], ["ekf"], campaign.PERTURBATIONS, campaign.Scenario().trajectory,
+                                calibrated=True)
+    rows, _ = campaign.run_campaign(specs, serial=True)
+    r = rows[0]
+    assert not r["error"] and r["calibrated"] is True
+    assert r["calibration_error_um"] < 10.0  # every identified length within 0.01 mm of the plant's
+    assert r["crossed"], r["reason"]
+    assert campaign.summarize(rows)[0]["calibrated"] is True
+
+
+def test_progress_bar_writes_nothing_into_a_log(fmu_build, specs, capsys):
+    campaign.run_campaign(specs[:1], serial=True, progress=True)
+    assert capsys.readouterr().err == ""  # pytest's capture is not a terminal

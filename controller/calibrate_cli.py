@@ -1,0 +1,74 @@
+"""``fivebar calibrate``: identify base.d, the link lengths and the encoder offsets from an excitation run.
+
+    fivebar calibrate [--run RUN.npz] [--set plant.leg1.lp=0.0901 ...] [--out calibrated.json] [--json]
+    fivebar calibrate --excitation PATH.csv        write the excitation trajectory (CSV + sidecar) and stop
+
+Without --run, the excitation is co-simulated (the plant FMU with its external sensor at 1 kHz; --set changes
+the simulated robot, e.g. to the lengths of a real one) and recorded first. With --run, a recorded run is used:
+an NPZ as ``fivebar simulate`` writes it, with plant.q11, plant.q21, plant.x_cam, plant.y_cam, plant.cam_valid,
+plant.cam_age. The calibrated parameter file is read by ``fivebar simulate --calibration FILE`` and by the
+campaign's calibrated runs (controller.calibration.load_overrides).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from controller import calibration as cal
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--run", default=None, help="a recorded excitation run (NPZ); default: co-simulate one")
+    p.add_argument("--set", action="append", default=[], metavar="plant.NAME=VALUE",
+                   help="the simulated robot's parameters (repeatable; only without --run)")
+    p.add_argument("--params", default="dextar_like", help="the nominal parameter set (the starting model)")
+    p.add_argument("--excitation", default=None, metavar="PATH.csv",
+                   help="write the excitation trajectory (CSV + JSON sidecar) and stop")
+    p.add_argument("--out", default="results/calibrated.json", help="the calibrated parameter file (JSON)")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+
+
+def format_table(c: cal.Calibration) -> str:
+    lines = [f"{'parameter':<18}{'nominal':>14}{'identified':>14}{'std error':>12}{'change':>12}",
+             f"{'':<18}{'[m | rad]':>14}{'[m | rad]':>14}{'[um | urad]':>12}{'[um | urad]':>12}"]
+    for k in cal.UNKNOWNS:
+        lines.append(f"{k:<18}{c.nominal[k]:>14.7f}{c.values[k]:>14.7f}{c.std_errors[k] * 1e6:>12.2f}"
+                     f"{(c.values[k] - c.nominal[k]) * 1e6:>12.2f}")
+    lines.append(f"{c.samples} sensor samples, residual RMS {c.residual_rms * 1e6:.2f} um")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    from plant.params import load
+    if args.excitation:
+        csv, side = cal.excitation(args.excitation, set_name=args.params)
+        print(f"wrote {csv}, {side}")
+        return 0
+    if args.run:
+        if args.set:
+            raise ValueError("--set changes the simulated robot: it has no effect with --run")
+        with np.load(args.run) as data:
+            q, z = cal.samples_from_result({k: data[k] for k in data.files if k != "units"})
+    else:
+        from ssp.fmus import ensure_built
+        from ssp.simulate import parse_sets
+        ensure_built()
+        sets = parse_sets(args.set)
+        res = cal.record(plant_overrides=sets["plant"], controller_overrides=sets["controller"])
+        q, z = cal.samples_from_result(res)
+    c = cal.identify(q, z, load(args.params).model)
+    path = cal.write(c, args.out)
+    significant = [k for k in cal.OFFSETS if abs(c.values[k]) > 3 * c.std_errors[k]]
+    if args.json:
+        print(json.dumps({**c.as_dict(), "file": str(path)}, indent=2))
+    else:
+        print(format_table(c))
+        print(f"wrote {path} (the controller's base.d and link lengths)")
+    for k in significant:
+        print(f"warning: {k} = {c.values[k]:.3g} rad is significant (> 3 standard errors) but the controller FMU "
+              "has no offset parameter: correct the encoder zero on the drive", file=__import__("sys").stderr)
+    return 0

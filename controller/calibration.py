@@ -1,0 +1,258 @@
+"""Kinematic calibration (``fivebar calibrate``): the robot's base distance, link lengths and encoder offsets
+identified from a recorded excitation run, the joint readings beside an external pose sensor's samples.
+
+The model (design section 3): A11 = (-d/2, 0), A21 = (d/2, 0), elbow A_i2 = A_i1 + lp_i u(q_i1 - o_i), and
+the loop closure |A13 - A_i2| = ld_i, where q_i1 is the encoder reading and o_i its offset (reading minus true
+angle). For every sensor sample z (the measured A13, in the base frame) and the encoder readings q at the
+sample's instant, the residuals are
+
+    r_i(theta) = |z - A_i2(q, theta)| - ld_i,   i = 1, 2,   theta = (d, l1p, l1d, l2p, l2d, o1, o2),
+
+which need no branch choice (no DGM). scipy.optimize.least_squares minimises sum r^2; the standard errors
+are sqrt(diag((J^T J)^-1) s^2), s^2 = sum r^2 / (m - 7) at the solution. The external sensor's frame is taken
+to be the robot's base frame (registered beforehand, as a laser tracker is).
+
+The excitation (``excitation``) loops about the start pose of the default trajectory, at rest at both ends, kept away from Type 2 (|kappa| >= KAPPA_MIN) and Type 1 singularities so that every sample is well
+conditioned and the joints sweep a wide range (which separates lp_i from o_i).
+
+The calibrated parameter file is JSON: ``{"controller": {"base.d": ..., "leg1.lp": ..., ...}, ...}`` with the
+controller FMU's own parameter names (design section 6), applied like any override (``load_overrides``). The
+encoder offsets are identified and reported; the controller FMU has no offset parameter, so the file carries
+them under "identified" only, and ``calibrate`` says so when one is significant (> 3 standard errors).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Mapping
+
+import numpy as np
+
+from plant import kinematics as kin
+from plant.params import FiveBarParams, load
+
+LENGTHS = ("base.d", "leg1.lp", "leg1.ld", "leg2.lp", "leg2.ld")
+OFFSETS = ("encoder.offset1", "encoder.offset2")  # rad: reading minus true angle
+UNKNOWNS = LENGTHS + OFFSETS
+KAPPA_MIN = 0.3  # the excitation keeps |kappa| above this (away from Type 2)
+TYPE1_MIN = 0.2  # and |sin(p_i - q_i1)| above this (away from Type 1)
+# The calibration run samples the sensor at 1 kHz (a laser tracker's rate; latency and noise at the defaults,
+# 5 ms and 0.02 mm): 16 s of excitation then give standard errors of 1-3 um on the lengths (at 200 Hz: 2.2x more).
+CAM_SETTINGS = {"cam.enabled": 1, "cam.rate": 1000.0}
+
+
+@dataclass(frozen=True)
+class Calibration:
+    values: dict[str, float]  # UNKNOWNS -> identified value (m, rad)
+    std_errors: dict[str, float]
+    nominal: dict[str, float]  # the starting point (the model the controller had)
+    residual_rms: float  # m
+    samples: int
+
+    def controller_parameters(self) -> dict[str, float]:
+        """The identified lengths under the controller FMU's names."""
+        return {k: self.values[k] for k in LENGTHS}
+
+    def as_dict(self) -> dict:
+        return {"controller": self.controller_parameters(),
+                "identified": {k: {"value": self.values[k], "std_error": self.std_errors[k],
+                                   "nominal": self.nominal[k]} for k in UNKNOWNS},
+                "residual_rms_m": self.residual_rms, "samples": self.samples,
+                "note": "encoder offsets are identified but not applied (the controller FMU has no offset "
+                        "parameter)"}
+
+
+# ---------------------------------------------------------------------------------------------- excitation
+
+def excitation(path: str | Path, set_name: str = "dextar_like", start: tuple[float, float] = (0.05, 0.125),
+               working_modes: tuple[int, int] = (-1, 1), loops: int = 8, duration: float = 16.0,
+               half_width: float = 0.05, a: float = 0.016, b: float = 0.009, ratio: float = 2.5,
+               dt: float = 5e-4) -> tuple[Path, Path]:
+    """Write the excitation trajectory (CSV + sidecar): loops through `start`, at rest at both ends.
+
+    x = c + (w cos phi, a sin phi + b sin(ratio phi)), c = start - (w, 0), phi(t) = 2 pi loops s(t / T), s the
+    quintic 0 -> 1 with zero rate and acceleration at both ends; ratio * loops is an integer, so the path
+    ends where it starts, and each loop visits other heights (the joints sweep a band, not a line). Raises
+    ValueError if a pose comes within KAPPA_MIN of Type 2 or TYPE1_MIN of Type 1, or is out of reach.
+    """
+    from controller import trajectory as trj
+    if abs(ratio * loops - round(ratio * loops)) > 1e-12:
+        raise ValueError(f"excitation: ratio * loops = {ratio * loops:g} must be an integer (closed path)")
+    p = load(set_name).model
+    n = int(round(duration / dt))
+    t = np.arange(n + 1) * dt
+    tau = t / duration
+    s = 10 * tau ** 3 - 15 * tau ** 4 + 6 * tau ** 5
+    ds = (30 * tau ** 2 - 60 * tau ** 3 + 30 * tau ** 4) / duration
+    dds = (60 * tau - 180 * tau ** 2 + 120 * tau ** 3) / duration ** 2
+    k = 2 * math.pi * loops
+    phi, dphi, ddphi = k * s, k * ds, k * dds
+    w, r = half_width, ratio
+    c = np.array(start, dtype=float) - np.array([w, 0.0])
+    f = a * np.sin(phi) + b * np.sin(r * phi)
+    df = a * np.cos(phi) + b * r * np.cos(r * phi)
+    ddf = -a * np.sin(phi) - b * r * r * np.sin(r * phi)
+    x = np.column_stack((c[0] + w * np.cos(phi), c[1] + f))
+    v = np.column_stack((-w * np.sin(phi) * dphi, df * dphi))
+    acc = np.column_stack((-w * (np.cos(phi) * dphi ** 2 + np.sin(phi) * ddphi), ddf * dphi ** 2 + df * ddphi))
+    kap = []
+    for xi in x[::10]:
+        qa = kin.igm(p, xi, working_modes)  # raises when out of reach
+        kap.append(kin.kappa(p, qa, xi))
+        t1 = min(abs(m) for m in kin.leg_type1_measures(p, qa, xi))
+        if abs(kap[-1]) < KAPPA_MIN or t1 < TYPE1_MIN:
+            raise ValueError(f"excitation: pose ({xi[0]:.4f}, {xi[1]:.4f}) has kappa = {kap[-1]:.3f}, "
+                             f"min |sin(p_i - q_i1)| = {t1:.3f} (need |kappa| >= {KAPPA_MIN}, >= {TYPE1_MIN})")
+    path = Path(path).with_suffix(".csv")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    trj.write_csv(path, t, x, v, acc)
+    mode = 1 if kap[0] > 0 else -1
+    meta = {"format": trj.FORMAT, "version": trj.VERSION, "csv": path.name, "columns": list(trj.COLUMNS),
+            "units": trj.UNITS, "params": set_name, "working_modes": list(working_modes), "criterion": "none",
+            "duration": float(t[-1]), "dt": dt, "rows": len(t), "start": [float(v) for v in start],
+            "goal": [float(v) for v in start], "return_trip": True, "initial_assembly_mode": mode,
+            "final_assembly_mode": mode, "crossings": [], "purpose": "calibration excitation (fivebar calibrate)"}
+    side = trj.sidecar_path(path)
+    side.write_text(json.dumps(meta, indent=2) + "\n")
+    return path, side
+
+
+# ---------------------------------------------------------------------------------------------- samples
+
+def samples(time: np.ndarray, q: np.ndarray, z: np.ndarray, valid: np.ndarray, age: np.ndarray
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """(q at each sensor sample's instant, the sample) from a run's series: one pair per delivered sample.
+
+    time (N,), q (N, 2) encoder readings at the communication points; z (N, 2), valid (N,), age (N,) the
+    sensor's outputs. The readings at the sample instant t - age are interpolated linearly between the
+    communication points (exact when the sample falls on one, as at 200 Hz with a 1 ms step).
+    """
+    time, q, z = np.asarray(time, float), np.asarray(q, float), np.asarray(z, float)
+    ok = np.asarray(valid) > 0.5
+    ts = (time - np.asarray(age, float))[ok]
+    zs = z[ok]
+    keep = np.r_[True, np.abs(np.diff(ts)) > 1e-12]  # one row per sample (it is held until the next)
+    ts, zs = ts[keep], zs[keep]
+    inside = (ts >= time[0]) & (ts <= time[-1])
+    ts, zs = ts[inside], zs[inside]
+    qs = np.column_stack([np.interp(ts, time, q[:, i]) for i in (0, 1)])
+    return qs, zs
+
+
+def samples_from_result(result) -> tuple[np.ndarray, np.ndarray]:
+    """The (q, z) pairs of an ssp.master.RunResult (or a mapping with the same 'plant.*' series)."""
+    s = result.signals if hasattr(result, "signals") else result
+    time = result.time if hasattr(result, "time") else s["time"]
+    missing = [n for n in ("plant.q11", "plant.q21", "plant.x_cam", "plant.y_cam", "plant.cam_valid",
+                           "plant.cam_age") if n not in s]
+    if missing:
+        raise KeyError(f"the run has no {', '.join(missing)}: record it with the plant's external sensor on "
+                       "(cam.enabled = 1)")
+    return samples(time, np.column_stack((s["plant.q11"], s["plant.q21"])),
+                   np.column_stack((s["plant.x_cam"], s["plant.y_cam"])), s["plant.cam_valid"], s["plant.cam_age"])
+
+
+# ---------------------------------------------------------------------------------------------- identification
+
+def residuals(theta: np.ndarray, q: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """Loop-closure residuals |z - A_i2| - ld_i of every sample, legs stacked: (2 m,) [m]."""
+    d, l1p, l1d, l2p, l2d, o1, o2 = theta
+    e1 = np.column_stack((-0.5 * d + l1p * np.cos(q[:, 0] - o1), l1p * np.sin(q[:, 0] - o1)))
+    e2 = np.column_stack((0.5 * d + l2p * np.cos(q[:, 1] - o2), l2p * np.sin(q[:, 1] - o2)))
+    return np.concatenate((np.hypot(*(z - e1).T) - l1d, np.hypot(*(z - e2).T) - l2d))
+
+
+def identify(q: np.ndarray, z: np.ndarray, model: FiveBarParams) -> Calibration:
+    """Least-squares identification of UNKNOWNS from the (q, z) pairs, starting from `model`."""
+    from scipy.optimize import least_squares
+    q, z = np.asarray(q, float), np.asarray(z, float)
+    if len(q) < 20 or not (np.all(np.isfinite(q)) and np.all(np.isfinite(z))):
+        raise ValueError(f"calibration needs at least 20 finite samples (got {len(q)})")
+    m = model.to_dict()
+    x0 = np.array([float(m[k]) for k in LENGTHS] + [0.0, 0.0])
+    scale = np.array([1e-3] * 5 + [1e-3] * 2)  # m, rad: the size of what is sought
+    sol = least_squares(residuals, x0, args=(q, z), x_scale=scale, method="lm", xtol=1e-14, ftol=1e-14)
+    if not sol.success:
+        raise RuntimeError(f"least squares did not converge: {sol.message}")
+    r = sol.fun
+    dof = len(r) - len(x0)
+    s2 = float(r @ r) / dof
+    J = sol.jac
+    try:
+        cov = np.linalg.inv(J.T @ J) * s2
+    except np.linalg.LinAlgError as exc:
+        raise RuntimeError("the excitation does not identify every parameter (J^T J is singular)") from exc
+    se = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    return Calibration(dict(zip(UNKNOWNS, map(float, sol.x))), dict(zip(UNKNOWNS, map(float, se))),
+                       dict(zip(UNKNOWNS, map(float, x0))), float(np.sqrt(np.mean(r ** 2))), len(q))
+
+
+def write(cal: Calibration, path: str | Path) -> Path:
+    """The calibrated parameter file (JSON)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(cal.as_dict(), indent=2) + "\n")
+    return path
+
+
+def load_overrides(path: str | Path) -> dict[str, float]:
+    """The controller parameters of a calibrated parameter file (names as in the controller FMU)."""
+    data = json.loads(Path(path).read_text())
+    ctrl = data.get("controller")
+    if not isinstance(ctrl, Mapping) or set(ctrl) != set(LENGTHS):
+        raise ValueError(f"{path}: not a calibrated parameter file (needs a 'controller' table of "
+                         f"{', '.join(LENGTHS)})")
+    out = {k: float(v) for k, v in ctrl.items()}
+    bad = [k for k, v in out.items() if not (math.isfinite(v) and v > 0)]
+    if bad:
+        raise ValueError(f"{path}: {', '.join(bad)} must be finite and > 0")
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- recording
+
+def record(plant_overrides: Mapping[str, object] | None = None, controller_overrides: Mapping[str, object] | None = None,
+           workdir: str | Path | None = None, sim=None, master: str = "gauss-seidel"):
+    """Co-simulate the excitation with the plant's sensor on: the run ``identify`` needs (an ssp RunResult).
+
+    `sim`: an ssp.master.CoSimulation to reuse (reset between runs), as the campaign workers do.
+    """
+    import tempfile
+
+    from ssp.scenario import Scenario
+    from ssp.master import CoSimulation
+    wd = Path(workdir or tempfile.mkdtemp(prefix="fivebar-calibrate-"))
+    csv, _ = excitation(wd / "excitation.csv")
+    sc = Scenario(trajectory=csv, plant_overrides={**(plant_overrides or {}), **CAM_SETTINGS},
+                  controller_overrides=dict(controller_overrides or {}), settle=0.1, master=master)
+    own = sim is None
+    if own:
+        sim = CoSimulation(parameters=sc.parameters(), master=master)
+    else:
+        sim.reset(sc.parameters())
+        sim.master = master
+    try:
+        return sim.run(sc.t_end, sc.step)
+    finally:
+        if own:
+            sim.close()
+
+
+def calibrate(plant_overrides: Mapping[str, object] | None = None,
+              controller_overrides: Mapping[str, object] | None = None, sim=None, master: str = "gauss-seidel",
+              set_name: str = "dextar_like") -> Calibration:
+    """Record the excitation and identify, starting from the controller's own model."""
+    res = record(plant_overrides, controller_overrides, sim=sim, master=master)
+    q, z = samples_from_result(res)
+    model = load(set_name).model
+    ctrl_lengths = {k: float(v) for k, v in (controller_overrides or {}).items() if k in LENGTHS}
+    if ctrl_lengths:
+        model = model.replace(**ctrl_lengths)
+    return identify(q, z, model)
+
+
+__all__ = ["Calibration", "LENGTHS", "OFFSETS", "UNKNOWNS", "excitation", "samples", "samples_from_result",
+           "residuals", "identify", "write", "load_overrides", "record", "calibrate", "KAPPA_MIN", "TYPE1_MIN"]

@@ -1,0 +1,120 @@
+"""controller.calibration and `fivebar calibrate`: base.d, the link lengths and the encoder offsets identified
+from an excitation run (encoders beside the plant FMU's external pose sensor) by nonlinear least squares."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from controller import calibration as cal
+from plant import kinematics as kin
+from plant.params import load
+from ssp import campaign
+
+P = load().model
+NOMINAL = P.to_dict()
+
+
+def _synthetic(theta: dict, n: int = 4000, noise_z: float = 2e-5, noise_q: float = 2.4e-5, seed: int = 0):
+    """Poses along the excitation, the joint readings of a robot with `theta` (lengths and offsets)."""
+    csv, _ = cal.excitation(f"/tmp/fivebar-cal-test-{seed}.csv")
+    from controller import trajectory as trj
+    x = np.asarray(trj.load_csv(csv).x)[:: max(1, 32001 // n)]
+    robot = P.replace(**{k: theta[k] for k in cal.LENGTHS})
+    q = np.array([kin.igm(robot, xi, (-1, 1)) for xi in x])
+    q = q + np.array([theta["encoder.offset1"], theta["encoder.offset2"]])  # reading = true angle + offset
+    rng = np.random.default_rng(seed)
+    return q + rng.normal(0, noise_q, q.shape), x + rng.normal(0, noise_z, x.shape)
+
+
+def test_least_squares_recovers_lengths_and_encoder_offsets_within_their_standard_errors():
+    rng = np.random.default_rng(4)
+    theta = {k: NOMINAL[k] + rng.uniform(-1e-4, 1e-4) for k in cal.LENGTHS}
+    theta.update({"encoder.offset1": 4e-4, "encoder.offset2": -3e-4})
+    q, z = _synthetic(theta)
+    c = cal.identify(q, z, P)
+    for k in cal.UNKNOWNS:
+        assert abs(c.values[k] - theta[k]) < 4 * c.std_errors[k], (k, c.values[k] - theta[k], c.std_errors[k])
+    assert max(c.std_errors[k] for k in cal.LENGTHS) < 1e-5 and max(c.std_errors[k] for k in cal.OFFSETS) < 1e-4
+    assert c.residual_rms == pytest.approx(2e-5, rel=0.15)  # the sensor's noise: the model fits
+    # without the offsets in the model the lengths would absorb them: the fit is worse
+    assert np.sqrt(np.mean(cal.residuals(np.r_[[theta[k] for k in cal.LENGTHS], 0.0, 0.0], q, z) ** 2)) > \
+        1.5 * c.residual_rms
+
+
+def test_the_excitation_stays_away_from_singularities_and_starts_and_ends_at_rest(tmp_path):
+    csv, side = cal.excitation(tmp_path / "exc.csv")
+    from controller import trajectory as trj
+    tb = trj.load_csv(csv)
+    x, v = np.asarray(tb.x), np.asarray(tb.v)
+    assert np.allclose(x[0], (0.05, 0.125)) and np.allclose(x[-1], x[0], atol=1e-12)
+    assert np.abs(v[[0, -1]]).max() < 1e-12
+    kap = [kin.kappa(P, kin.igm(P, xi, (-1, 1)), xi) for xi in x[::50]]
+    assert min(abs(k) for k in kap) >= cal.KAPPA_MIN
+    meta = json.loads(side.read_text())
+    assert meta["crossings"] == [] and meta["initial_assembly_mode"] == 1
+    with pytest.raises(ValueError, match="kappa"):
+        cal.excitation(tmp_path / "bad.csv", a=0.03)  # reaches down to the Type 2 locus
+
+
+@pytest.fixture(scope="module")
+def recorded(fmu_build, tmp_path_factory):
+    """One recorded excitation on a robot whose lengths are a campaign's draw (run 0, seed 7), with the
+    campaign's encoders (2^17, half a count of noise)."""
+    draws, _, ctrl, _ = campaign.draw(7, 0, ("lengths", "encoder"), campaign.Scenario())
+    robot = {k: NOMINAL[k] + draws[f"ctrl_dl.{k}"] for k in cal.LENGTHS}
+    plant = {**robot, "encoder.counts_per_rev": campaign.ENCODER_COUNTS, "encoder.noise_std": campaign.ENCODER_NOISE,
+             "seed": 3}
+    res = cal.record(plant_overrides=plant)
+    npz = res.save_npz(tmp_path_factory.mktemp("cal") / "excitation.npz")
+    return robot, res, npz
+
+
+def test_the_campaigns_length_perturbations_are_identified_within_a_hundredth_of_a_mm(recorded):
+    robot, res, _ = recorded
+    assert res["controller.status"].max() == 0  # the excitation ran unfaulted
+    q, z = cal.samples_from_result(res)
+    c = cal.identify(q, z, P)
+    for k in cal.LENGTHS:
+        assert abs(c.values[k] - robot[k]) < 1e-5, (k, (c.values[k] - robot[k]) * 1e6)
+    # the draw is a real perturbation (uniform in +-0.1 mm): the nominal model would be off by more than 0.01 mm
+    assert max(abs(robot[k] - NOMINAL[k]) for k in cal.LENGTHS) > 4e-5
+
+
+def test_calibrate_command_writes_a_file_the_controller_takes(recorded, tmp_path, capsys):
+    from ssp import cli
+    robot, _, npz = recorded
+    out = tmp_path / "calibrated.json"
+    assert cli.main(["calibrate", "--run", str(npz), "--out", str(out), "--json"]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    ctrl = cal.load_overrides(out)
+    assert set(ctrl) == set(cal.LENGTHS) and ctrl == printed["controller"]
+    assert all(abs(ctrl[k] - robot[k]) < 1e-5 for k in cal.LENGTHS)
+    assert all(printed["identified"][k]["std_error"] > 0 for k in cal.UNKNOWNS)
+    # `fivebar simulate --calibration` gives the controller these lengths
+    from ssp.scenario import Scenario
+    from ssp import simulate
+    import argparse
+    p = argparse.ArgumentParser()
+    simulate.add_arguments(p)
+    args = p.parse_args(["--calibration", str(out), "--t-end", "0.01", "--out", str(tmp_path / "sim"), "--json"])
+    assert simulate.run(args) in (0, 2)
+    capsys.readouterr()
+    assert Scenario(controller_overrides=ctrl).parameters()["controller"]["leg1.lp"] == ctrl["leg1.lp"]
+
+
+def test_a_malformed_calibration_file_or_a_run_without_the_sensor_is_a_clear_error(tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"controller": {"base.d": 0.118}}))
+    with pytest.raises(ValueError, match="not a calibrated parameter file"):
+        cal.load_overrides(bad)
+    bad.write_text(json.dumps({"controller": {k: (math.nan if k == "leg1.lp" else 0.09) for k in cal.LENGTHS}}))
+    with pytest.raises(ValueError, match="leg1.lp"):
+        cal.load_overrides(bad)
+    with pytest.raises(KeyError, match="cam.enabled"):
+        cal.samples_from_result({"time": np.zeros(3), "plant.q11": np.zeros(3), "plant.q21": np.zeros(3)})
+    with pytest.raises(ValueError, match="at least 20"):
+        cal.identify(np.zeros((5, 2)), np.zeros((5, 2)), P)
