@@ -18,9 +18,9 @@ P = load().model
 NOMINAL = P.to_dict()
 
 
-def _synthetic(theta: dict, n: int = 4000, noise_z: float = 2e-5, noise_q: float = 2.4e-5, seed: int = 0):
+def _synthetic(theta: dict, where, n: int = 4000, noise_z: float = 2e-5, noise_q: float = 2.4e-5, seed: int = 0):
     """Poses along the excitation, the joint readings of a robot with `theta` (lengths and offsets)."""
-    csv, _ = cal.excitation(f"/tmp/fivebar-cal-test-{seed}.csv")
+    csv, _ = cal.excitation(where / "excitation.csv")
     from controller import trajectory as trj
     x = np.asarray(trj.load_csv(csv).x)[:: max(1, 32001 // n)]
     robot = P.replace(**{k: theta[k] for k in cal.LENGTHS})
@@ -30,11 +30,11 @@ def _synthetic(theta: dict, n: int = 4000, noise_z: float = 2e-5, noise_q: float
     return q + rng.normal(0, noise_q, q.shape), x + rng.normal(0, noise_z, x.shape)
 
 
-def test_least_squares_recovers_lengths_and_encoder_offsets_within_their_standard_errors():
+def test_least_squares_recovers_lengths_and_encoder_offsets_within_their_standard_errors(tmp_path):
     rng = np.random.default_rng(4)
     theta = {k: NOMINAL[k] + rng.uniform(-1e-4, 1e-4) for k in cal.LENGTHS}
     theta.update({"encoder.offset1": 4e-4, "encoder.offset2": -3e-4})
-    q, z = _synthetic(theta)
+    q, z = _synthetic(theta, tmp_path)
     c = cal.identify(q, z, P)
     for k in cal.UNKNOWNS:
         assert abs(c.values[k] - theta[k]) < 4 * c.std_errors[k], (k, c.values[k] - theta[k], c.std_errors[k])
