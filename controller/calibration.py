@@ -224,21 +224,21 @@ def record(plant_overrides: Mapping[str, object] | None = None, controller_overr
 
     from ssp.scenario import Scenario
     from ssp.master import CoSimulation
-    wd = Path(workdir or tempfile.mkdtemp(prefix="fivebar-calibrate-"))
-    csv, _ = excitation(wd / "excitation.csv")
-    sc = Scenario(trajectory=csv, plant_overrides={**(plant_overrides or {}), **CAM_SETTINGS},
-                  controller_overrides=dict(controller_overrides or {}), settle=0.1, master=master)
-    own = sim is None
-    if own:
-        sim = CoSimulation(parameters=sc.parameters(), master=master)
-    else:
-        sim.reset(sc.parameters())
-        sim.master = master
-    try:
-        return sim.run(sc.t_end, sc.step)
-    finally:
+    with tempfile.TemporaryDirectory(prefix="fivebar-calibrate-") as tmp:
+        csv, _ = excitation(Path(workdir or tmp) / "excitation.csv")  # read once, at initialization
+        sc = Scenario(trajectory=csv, plant_overrides={**(plant_overrides or {}), **CAM_SETTINGS},
+                      controller_overrides=dict(controller_overrides or {}), settle=0.1, master=master)
+        own = sim is None
         if own:
-            sim.close()
+            sim = CoSimulation(parameters=sc.parameters(), master=master)
+        else:
+            sim.reset(sc.parameters())
+            sim.master = master
+        try:
+            return sim.run(sc.t_end, sc.step)
+        finally:
+            if own:
+                sim.close()
 
 
 def calibrate(plant_overrides: Mapping[str, object] | None = None,

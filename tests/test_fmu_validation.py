@@ -38,17 +38,19 @@ def test_model_description_declares_the_interface_of_design_section_6(plant_fmu2
         names = {v.name: v for v in md.modelVariables}
         for n in params.MODEL_KEYS + ("encoder.counts_per_rev", "encoder.noise_std", "seed", "init.x", "init.y",
                                       "init.vx", "init.vy", "init.working_mode1", "init.working_mode2",
-                                      "solver.h_max"):
+                                      "solver.h_max", "cam.enabled", "cam.rate", "cam.latency", "cam.noise_std",
+                                      "cam.dropout", "cam.seed"):
             assert names[n].causality == "parameter", n
             assert names[n].start is not None, n
         for n in ("tau1", "tau2"):
             assert names[n].causality == "input" and names[n].unit == "N.m"
         outputs = ["q11", "q21", "dq11", "dq21", "x", "y", "vx", "vy", "p1", "p2", "kappa", "assembly_mode",
-                   "constraint_error", "energy"]
+                   "constraint_error", "energy", "x_cam", "y_cam", "cam_valid", "cam_age"]  # + the external sensor
         for n in outputs:
             assert names[n].causality == "output", n
         assert names["constraint_error"].unit == "m" and names["energy"].unit == "J"
         assert names["leg1.lp"].unit == "m" and names["q11"].unit == "rad"
+        assert names["cam.rate"].unit == "Hz" and names["x_cam"].unit == "m" and names["cam_age"].unit == "s"
         assert {v.variable.name for v in md.outputs} == set(outputs)
         assert {v.variable.name for v in md.initialUnknowns} >= set(outputs)
         de = md.defaultExperiment

@@ -1,0 +1,25 @@
+"""The slow study of issue 14 (`pytest -m slow`): 200 runs with every perturbation at once, the paper law with
+the encoder EKF, the controller first calibrated from its own excitation run (`fivebar campaign --runs 200
+--seed 7 --laws paper --estimators ekf --perturb all --calibrate`), against the same 200 draws uncalibrated.
+The default run covers the same code at small size (tests/test_campaign.py, tests/test_calibration.py)."""
+
+from __future__ import annotations
+
+import pytest
+
+from ssp import campaign
+
+
+@pytest.mark.slow
+def test_two_hundred_calibrated_runs_cross_at_least_995_per_mille(fmu_build):
+    traj = campaign.Scenario().trajectory
+    cal_rows, wall = campaign.run_campaign(campaign.make_specs(200, 7, ["paper"], ["ekf"], campaign.PERTURBATIONS,
+                                                               traj, calibrated=True), workers=2)
+    raw_rows, _ = campaign.run_campaign(campaign.make_specs(200, 7, ["paper"], ["ekf"], campaign.PERTURBATIONS,
+                                                            traj), workers=2)
+    cal_s, raw_s = campaign.summarize(cal_rows)[0], campaign.summarize(raw_rows)[0]
+    print(campaign.format_summary([raw_s, cal_s], wall, 400))
+    assert cal_s["errors"] == 0 and cal_s["judged"] == 200
+    assert cal_s["rate"] >= 0.995, [r["reason"] for r in cal_rows if not r["crossed"]]
+    assert max(r["calibration_error_um"] for r in cal_rows) < 10.0
+    assert raw_s["rate"] < cal_s["rate"]  # the calibration, not luck, removes the failures
