@@ -22,13 +22,17 @@ from controller import calibration as cal
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--run", default=None, help="a recorded excitation run (NPZ); default: co-simulate one")
-    p.add_argument("--set", action="append", default=[], metavar="plant.NAME=VALUE",
+    from ssp import cli_args as ca
+    p.add_argument("--run", type=ca.input_file(".npz", what="recorded run"), default=None,
+                   help="a recorded excitation run (NPZ); default: co-simulate one")
+    p.add_argument("--set", type=ca.ASSIGNMENT, action="append", default=[], metavar="plant.NAME=VALUE",
                    help="the simulated robot's parameters (repeatable; only without --run)")
-    p.add_argument("--params", default="dextar_like", help="the nominal parameter set (the starting model)")
-    p.add_argument("--excitation", default=None, metavar="PATH.csv",
-                   help="write the excitation trajectory (CSV + JSON sidecar) and stop")
-    p.add_argument("--out", default="results/calibrated.json", help="the calibrated parameter file (JSON)")
+    p.add_argument("--params", type=ca.PARAM_SET, default="dextar_like",
+                   help="the nominal parameter set (the starting model)")
+    p.add_argument("--excitation", type=ca.output_file(".csv", what="trajectory"), default=None,
+                   metavar="PATH.csv", help="write the excitation trajectory (CSV + JSON sidecar) and stop")
+    p.add_argument("--out", type=ca.output_file(".json", what="calibrated parameter file"),
+                   default="results/calibrated.json", help="the calibrated parameter file (JSON)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
 
 
@@ -50,7 +54,8 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if args.run:
         if args.set:
-            raise ValueError("--set changes the simulated robot: it has no effect with --run")
+            from ssp.cli_args import UsageError
+            raise UsageError("--set changes the simulated robot: it has no effect with --run")
         with np.load(args.run) as data:
             q, z = cal.samples_from_result({k: data[k] for k in data.files if k != "units"})
     else:

@@ -71,6 +71,10 @@ BAD = [
     (["study", "estimators", "--jobs", "two"], "--jobs", "'two'"),
     (["study", "everything"], "which", "'everything'"),
     (["study", "estimators", "--backend", "c"], "--backend", "'c'"),
+    (["calibrate", "--run", "{missing}.npz"], "--run", "{missing}.npz"),
+    (["calibrate", "--params", "no_such_set"], "--params", "no_such_set"),
+    (["calibrate", "--set", "plnt.leg1.lp=0.09"], "--set", "plnt.leg1.lp"),
+    (["calibrate", "--out", "{dir}/cal.txt"], "--out", "cal.txt"),
     (["bench", "--section", "gpu"], "--section", "'gpu'"),
     (["bench", "--json", "{dir}"], "--json", "{dir}"),
     (["bench", "--json", "{dir}/bench.txt"], "--json", "bench.txt"),
@@ -121,8 +125,10 @@ def test_a_misspelled_variable_gets_the_closest_names(capsys):
     assert "did you mean ee.m" in _one_line_error(capsys)
     assert cli.main(["simulate", "--set", "controller.ctrl.kp=1"]) == 2
     assert "did you mean ctrl.Kp" in _one_line_error(capsys)
-    assert cli.main(["campaign", "--estimators", "our"]) == 2
-    assert "did you mean ours" in _one_line_error(capsys)
+    assert cli.main(["campaign", "--estimators", "ekff"]) == 2
+    assert "did you mean ekf" in _one_line_error(capsys)
+    assert cli.main(["campaign", "--estimators", "ours"]) == 2  # a former name: its successor (pose_sources)
+    assert "now called 'ekf'" in _one_line_error(capsys)
 
 
 def test_set_values_get_their_variables_types():
@@ -238,7 +244,7 @@ def test_campaign_worker_row_carries_the_fmus_reason_and_the_worker_goes_on(fmu_
     monkeypatch.setattr(campaign, "draw", draw)
     monkeypatch.setattr(campaign, "_WORKER_SIM", None)
     try:
-        bad, good = (campaign.run_one(s) for s in campaign.make_specs(2, 1, ["paper"], ["ours"], (), TRAJ))
+        bad, good = (campaign.run_one(s) for s in campaign.make_specs(2, 1, ["paper"], ["ekf"], (), TRAJ))
     finally:
         if campaign._WORKER_SIM is not None:
             campaign._WORKER_SIM.close()
