@@ -41,7 +41,9 @@ class _Scenario(ctypes.Structure):
                 ("c2p_src", _P), ("c2p_dst", _P), ("n_c2p", ctypes.c_size_t),
                 ("out_p", _P), ("out_c", _P), ("n_out_p", ctypes.c_size_t), ("n_out_c", ctypes.c_size_t),
                 ("t0", ctypes.c_double), ("step", ctypes.c_double), ("n_steps", ctypes.c_long),
-                ("jacobi", ctypes.c_int)]
+                ("jacobi", ctypes.c_int), ("out_pi", _P), ("out_ci", _P), ("n_out_pi", ctypes.c_size_t),
+                ("n_out_ci", ctypes.c_size_t), ("rec_pi", ctypes.POINTER(ctypes.c_int)),
+                ("rec_ci", ctypes.POINTER(ctypes.c_int))]
 
 
 def library_path() -> Path:
@@ -117,6 +119,8 @@ class _Fmu:
             raise
         self.variables = {v.name: v for v in self.md.modelVariables}
         self.outputs = [v.name for v in self.md.modelVariables if v.causality == "output" and v.type == "Real"]
+        self.int_outputs = [v.name for v in self.md.modelVariables
+                            if v.causality == "output" and v.type in ("Integer", "Enumeration")]
         (self.unzip / "resources").mkdir(exist_ok=True)
         self.resources = (self.unzip / "resources").as_uri()  # as FMPy's FMU2Slave passes it
 
@@ -242,6 +246,14 @@ class CEngine:
                        n_c2p=self._n_links[1], out_p=self._out[0], out_c=self._out[1], n_out_p=len(P.outputs),
                        n_out_c=len(C.outputs), t0=float(t0), step=float(step), n_steps=n,
                        jacobi=int(self.master == "jacobi"))
+        # the Integer outputs too (the controller's status, the assembly modes, the sensor's cam_valid)
+        rec_pi = np.zeros((n, len(P.int_outputs)), dtype=np.int32)
+        rec_ci = np.zeros((n, len(C.int_outputs)), dtype=np.int32)
+        out_pi = _uints(P.variables[x].valueReference for x in P.int_outputs)
+        out_ci = _uints(C.variables[x].valueReference for x in C.int_outputs)
+        sc.out_pi, sc.n_out_pi, sc.out_ci, sc.n_out_ci = out_pi, len(P.int_outputs), out_ci, len(C.int_outputs)
+        as_int = lambda a: a.ctypes.data_as(ctypes.POINTER(ctypes.c_int)) if a.shape[1] else None  # noqa: E731
+        sc.rec_pi, sc.rec_ci = as_int(rec_pi), as_int(rec_ci)
         rec_p = np.empty((n, len(P.outputs)))
         rec_c = np.empty((n, len(C.outputs)))
         final = np.empty(len(P.outputs))
@@ -261,7 +273,10 @@ class CEngine:
         self.step_times = steps
         self.final_plant_outputs = dict(zip(P.outputs, final.tolist()))  # the state at t_n
         signals = {f"{system.PLANT}.{name}": rec_p[:, i] for i, name in enumerate(P.outputs)}
+        signals.update({f"{system.PLANT}.{name}": rec_pi[:, i].astype(float) for i, name in enumerate(P.int_outputs)})
         signals.update({f"{system.CONTROLLER}.{name}": rec_c[:, i] for i, name in enumerate(C.outputs)})
+        signals.update({f"{system.CONTROLLER}.{name}": rec_ci[:, i].astype(float)
+                        for i, name in enumerate(C.int_outputs)})
         units = {f"{system.PLANT}.{k}": v for k, v in _units(SimpleNamespace(md=P.md)).items()}
         units.update({f"{system.CONTROLLER}.{k}": v for k, v in _units(SimpleNamespace(md=C.md)).items()})
         return RunResult(t0 + step * np.arange(n), signals, units, wall.value, self.master, step)

@@ -351,7 +351,7 @@ class CoSimulation:
         wall = _time.perf_counter() - start
         if bar is not None:
             bar.close()
-        self.final_plant_outputs = dict(zip(P.outputs + P.int_outputs, P.read_outputs()))  # the state at t_n
+        self.final_plant_outputs = dict(zip(P.outputs, P.read_outputs()))  # the state at t_n (Real outputs)
         signals = {f"{system.PLANT}.{name}": rec_p[:, i] for i, name in enumerate(P.outputs + P.int_outputs)}
         signals.update({f"{system.CONTROLLER}.{name}": rec_c[:, i]
                         for i, name in enumerate(C.outputs + C.int_outputs)})

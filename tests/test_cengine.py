@@ -112,10 +112,10 @@ def test_engine_from_the_shipped_ssp_equals_the_fmpy_master_from_it(fmu_build):
 
 def test_campaign_rows_are_the_same_on_both_engines(fmu_build):
     traj = Scenario().trajectory
-    rows = {e: campaign.run_campaign(campaign.make_specs(2, 7, ["paper"], ["ours"], campaign.PERTURBATIONS,
+    rows = {e: campaign.run_campaign(campaign.make_specs(2, 7, ["paper"], ["ekf"], campaign.PERTURBATIONS,
                                                          traj, engine=e), serial=True)[0]
             for e in ("c", "fmpy")}
-    assert campaign.make_specs(1, 1, ["paper"], ["ours"], (), traj)[0].engine == "c"  # the default
+    assert campaign.make_specs(1, 1, ["paper"], ["ekf"], (), traj)[0].engine == "c"  # the default
     for a, b in zip(rows["c"], rows["fmpy"]):
         assert not a["error"] and not b["error"]
         for k in ("crossed", "peak_error_mm", "rms_error_mm", "final_error_mm", "peak_tau"):
@@ -138,13 +138,13 @@ def test_simulate_engine_option_gives_the_same_files(fmu_build, tmp_path, capsys
 
 def test_campaign_set_overrides_reach_every_run_before_its_draws(fmu_build):
     traj = Scenario().trajectory
-    bad = campaign.make_specs(1, 7, ["paper"], ["ours"], ("payload",), traj,
+    bad = campaign.make_specs(1, 7, ["paper"], ["ekf"], ("payload",), traj,
                               overrides={"plant": {"solver.tol": 1e-20}, "controller": {}})
     assert bad[0].overrides == (("plant", "solver.tol", 1e-20),)
     row = campaign.run_campaign(bad, serial=True)[0][0]
-    assert "solver.tol = 1e-20" in row["error"] and row["crossed"] is False
+    assert "solver.tol = 1e-20" in row["error"] and row["crossed"] is None  # an error, not judged (issue 14)
     # a valid override (Dormand-Prince) runs, the draws still apply (payload), and the result is close to RK4's
-    specs = {k: campaign.make_specs(1, 7, ["paper"], ["ours"], ("payload",), traj, overrides=o)
+    specs = {k: campaign.make_specs(1, 7, ["paper"], ["ekf"], ("payload",), traj, overrides=o)
              for k, o in (("rk4", None), ("dp54", {"plant": {"solver.tol": 1e-8, "solver.h_max": 1e-3}}))}
     rows = {k: campaign.run_campaign(v, serial=True)[0][0] for k, v in specs.items()}
     assert rows["rk4"]["payload"] == rows["dp54"]["payload"] > 0

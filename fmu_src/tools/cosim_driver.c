@@ -37,6 +37,7 @@ typedef struct {
     fmi2SetBooleanTYPE *setBoolean;
     fmi2SetStringTYPE *setString;
     fmi2GetRealTYPE *getReal;
+    fmi2GetIntegerTYPE *getInteger;
     fmi2TerminateTYPE *terminate;
     fmi2FreeInstanceTYPE *freeInstance;
 } Fmu;
@@ -129,7 +130,7 @@ static int open_fmu(FbcEngine *e, Fmu *f, const char *name, const char *path, co
         | LOAD(f, exitInitializationMode, "fmi2ExitInitializationMode") | LOAD(f, doStep, "fmi2DoStep")
         | LOAD(f, setReal, "fmi2SetReal") | LOAD(f, setInteger, "fmi2SetInteger")
         | LOAD(f, setBoolean, "fmi2SetBoolean") | LOAD(f, setString, "fmi2SetString")
-        | LOAD(f, getReal, "fmi2GetReal") | LOAD(f, terminate, "fmi2Terminate")
+        | LOAD(f, getReal, "fmi2GetReal") | LOAD(f, getInteger, "fmi2GetInteger") | LOAD(f, terminate, "fmi2Terminate")
         | LOAD(f, freeInstance, "fmi2FreeInstance");
 }
 
@@ -286,6 +287,11 @@ FBC_API int fbc_run(FbcEngine *e, const FbcScenario *s, double *rec_p, double *r
             log_printf(e, "cosim: plant: fmi2GetReal of the outputs at t = %g failed", t);
             goto done;
         }
+        if (s->n_out_pi > 0 && (!s->rec_pi || P->getInteger(P->c, s->out_pi, s->n_out_pi,
+                                                            s->rec_pi + (size_t)k * s->n_out_pi) > fmi2Warning)) {
+            log_printf(e, "cosim: plant: fmi2GetInteger of the outputs at t = %g failed", t);
+            goto done;
+        }
         if (step_s) a = now_s();
         st = C->doStep(C->c, t, s->step, fmi2True);
         if (step_s) step_s[2 * k] = now_s() - a;
@@ -295,6 +301,11 @@ FBC_API int fbc_run(FbcEngine *e, const FbcScenario *s, double *rec_p, double *r
         }
         if (C->getReal(C->c, s->out_c, s->n_out_c, rec_c + (size_t)k * s->n_out_c) > fmi2Warning) {
             log_printf(e, "cosim: controller: fmi2GetReal of the outputs at t = %g failed", t);
+            goto done;
+        }
+        if (s->n_out_ci > 0 && (!s->rec_ci || C->getInteger(C->c, s->out_ci, s->n_out_ci,
+                                                            s->rec_ci + (size_t)k * s->n_out_ci) > fmi2Warning)) {
+            log_printf(e, "cosim: controller: fmi2GetInteger of the outputs at t = %g failed", t);
             goto done;
         }
         if (!s->jacobi && exchange(e, C, P, s->c2p_src, s->c2p_dst, s->n_c2p, buf_cp, 1, 1)) goto done;

@@ -32,6 +32,10 @@ typedef struct {
     double t0, step;
     long n_steps;
     int jacobi; /* 0 Gauss-Seidel, 1 Jacobi */
+    /* the Integer outputs recorded per step too (the controller's status: controller.metrics needs it) */
+    const unsigned *out_pi, *out_ci;
+    size_t n_out_pi, n_out_ci;
+    int *rec_pi, *rec_ci; /* n_steps x n_out_pi / n_out_ci (NULL when that count is 0) */
 } FbcScenario;
 
 /* Load both binaries; NULL on failure with the reason in err (err_size bytes). */
