@@ -150,7 +150,7 @@ class Gateway:
         self._last_cmd = (0.0, 0.0)
         self.granted: dict[str, str] = {}
         self.truth: np.ndarray | None = None  # the plant's record (simulated drives), set by run()
-        self.judged: list[tuple[float, float, float, int]] = []  # (t, tau_ctrl1, tau_ctrl2, status): the verdict
+        self.judged = Ring(stats_capacity, 4)  # (t, tau_ctrl1, tau_ctrl2, status) per cycle: what the verdict needs
 
     # -- lock-step plumbing ---------------------------------------------------------------------------------
     def _pump(self) -> None:
@@ -289,7 +289,7 @@ class Gateway:
                              int(fb[1].fresh), float(tau_ctrl[0]), float(tau_ctrl[1]), tau_cmd[0], tau_cmd[1],
                              payload[0], payload[1], fb[0].state, fb[1].state, status, int(sup.faulted),
                              lf.fault.value if lf else ""))
-        self.judged.append((t, float(tau_ctrl[0]), float(tau_ctrl[1]), status))  # what the verdict needs
+        self.judged.append(t, float(tau_ctrl[0]), float(tau_ctrl[1]), float(status))
         total = time.perf_counter() - c0
         plant_time = (self.world.step_time - p0) if self.world is not None else 0.0
         sim_time = (self.world.sim_time - d0) if self.world is not None else 0.0
@@ -434,7 +434,10 @@ class Gateway:
         self._plan = metrics.Plan.from_meta(player.meta)
         tr = np.asarray(truth, dtype=float)
         H = self.cfg.period
-        rows = {int(round(r[0] / H)): r for r in self.judged}  # cycle at t = k H
+        if self.judged.count > self.judged.capacity:
+            raise ValueError(f"the verdict needs every cycle's status: the run is longer than the "
+                             f"{self.judged.capacity} cycles kept")
+        rows = {int(round(r[0] / H)): r for r in self.judged.values()}  # cycle at t = k H
         tau = np.zeros((len(tr), 2))
         status = np.zeros(len(tr))
         for j, t in enumerate(tr[:, 0]):
