@@ -11,13 +11,13 @@ from controller import study
 
 @pytest.fixture(scope="module")
 def rows():
-    picked = {("paper", "ours-ekf", "ts"), ("multimodel", "ours-ekf", "wd")}
+    picked = {("paper", "ekf", "ts"), ("multimodel", "ekf", "wd")}
     rows = [r for r in study.estimator_rows(quick=True)
             if (r.label["law"], r.label["estimator"], r.label["trajectory"]) in picked]
     # a row that fails, so that the backends are shown to agree on a failure too: the paper's DGM with every
     # mass 10 % off in the controller ends in the wrong assembly mode (test_closed_loop_python)
     rows.insert(1, next(r for r in study.robustness_rows(quick=True)
-                        if r.label["estimator"] == "paper-dgm" and r.label["case"] == "masses +10 %"))
+                        if r.label["estimator"] == "dgm" and r.label["case"] == "masses +10 %"))
     return rows
 
 
@@ -39,4 +39,4 @@ def test_study_command_runs_on_the_fmus(fmu_build, monkeypatch, capsys, rows):
 
     assert main(["study", "estimators", "--quick", "--backend", "fmu"]) == 0
     out = capsys.readouterr().out
-    assert "backend: fmu" in out and "ours-ekf" in out and "yes" in out
+    assert "backend: fmu" in out and "ekf" in out and "yes" in out
