@@ -115,7 +115,7 @@ def test_vertical_like_default_crossing_crosses_in_the_demo_with_both_fmus(fmus)
     from ssp import demo
     from ssp.run import run_scenario
     sc = demo.demo_scenarios()[-1]
-    assert sc.set_name == "vertical_like" and sc.law == "paper" and sc.estimator == "ours"
+    assert sc.set_name == "vertical_like" and sc.law == "paper" and sc.estimator == "ekf"
     meta = sc.meta
     assert meta["params"] == "vertical_like" and len(meta["crossings"]) == 2
     assert load("vertical_like").model.gy == -9.81
