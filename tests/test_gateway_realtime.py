@@ -181,7 +181,8 @@ def test_killing_the_gateway_switches_the_simulated_drives_off_by_themselves(tmp
     script.write_text(textwrap.dedent(f"""
         from controller.gateway import config, loop
         cfg = config.load("cia402_sim").with_(clock="realtime", interface="udp_loopback", channel={chan!r},
-                                              safety=config.Safety(drive_watchdog={wd!r}))
+                                              safety=config.Safety(drive_watchdog={wd!r}, startup_timeout=2.0,
+                                                                   feedback_timeout_cycles=50))
         loop.run(cfg, sim=False, duration=60.0, announce=lambda line: print(line, flush=True))
     """))
     cfg = config.load("cia402_sim").with_(clock="realtime", interface="udp_loopback", channel=chan,
@@ -191,7 +192,7 @@ def test_killing_the_gateway_switches_the_simulated_drives_off_by_themselves(tmp
             gwp = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
             try:
                 assert gwp.stdout.readline().startswith("real-time: ")
-                time.sleep(0.8)  # configuration, enable sequence, then cyclic
+                time.sleep(1.2)  # configuration, enable sequence, then cyclic
                 gwp.send_signal(signal.SIGKILL)
                 gwp.wait()
                 time.sleep(0.7)
@@ -203,7 +204,8 @@ def test_killing_the_gateway_switches_the_simulated_drives_off_by_themselves(tmp
 
     # A host stall can make the gateway latch a fault and switch the drives off itself before the kill (its
     # torque then stops before its last SYNC): that run says nothing about the drives' own guard, run again.
-    for _ in range(3):
+    # The gateway's own start-up and feedback timeouts are relaxed for the same reason: they are not under test.
+    for _ in range(5):
         truth, st = one_run()
         tau = np.abs(truth[:, 5:7]).max(axis=1)
         on = np.nonzero(tau > 0)[0]
