@@ -220,7 +220,12 @@ def test_killing_the_gateway_switches_the_simulated_drives_off_by_themselves(tmp
     if guard == "sync_watchdog":
         assert t_off <= wd + 2 * cfg.period and st["states"] == ["fault", "fault"]
     else:
-        assert 0.2 < t_off <= 0.35 + 0.1 + 0.01 and st["states"] == ["quick_stop_active"] * 2
+        # the consumer time after the last heartbeat: quick stop (0x6007 = 3), a braking ramp until standstill,
+        # then the 0x605A = 2 reaction (Switch On Disabled)
+        for t_qs in st["quick_stop_started"]:
+            assert 0.2 < t_qs - st["last_sync_tick"] * cfg.period <= 0.35 + 0.1 + 0.01
+            assert t_off >= t_qs - st["last_sync_tick"] * cfg.period - 0.01
+        assert st["states"] == ["switch_on_disabled"] * 2
 
 
 def test_lateness_budget_defaults_derive_from_the_drive_watchdog():

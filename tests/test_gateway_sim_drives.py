@@ -23,7 +23,8 @@ def gateway(proto):
 def test_shipped_eds_is_a_cst_servo_drive():
     od = canopen.import_od(str(config.DEFAULT_EDS), 5)
     assert od[0x1000].default == 0x00020192  # CiA 402 device profile, servo
-    assert od[0x6502].default & (1 << 9)  # supports cyclic synchronous torque
+    assert od[0x6502].default == 1 << 9  # cyclic synchronous torque, the only mode it implements
+    assert od[cia402.QUICK_STOP_DECELERATION].default > 0 and od[cia402.QUICK_STOP_OPTION].default == 2
     assert od[0x1800][1].default == 0x185 and od[0x1400][1].default == 0x205  # $NODEID-relative COB-IDs
     for index in (0x6040, 0x6041, 0x6060, 0x6061, 0x6064, 0x606C, 0x6071, 0x6076, 0x6077, 0x603F, 0x1017):
         assert index in od
@@ -196,14 +197,23 @@ def test_a_drive_whose_master_heartbeat_stops_quick_stops_with_emcy_8130():
             d.target = 100
         assert all(d.applied_joint_torque() != 0.0 for d in gw.world.drives)
         k = gw.k_abs
-        silent = []
-        for j in range(600):  # the master goes silent for 0.6 s
+        rows = []  # per tick and drive: (state, motor velocity, motor torque)
+        for j in range(1000):  # the master goes silent for 1 s
             gw.world.advance_to((k + j) * cfg.period)
-            silent.append(all(d.applied_joint_torque() == 0.0 for d in gw.world.drives))
-        first_off = silent.index(True) * cfg.period
-        assert 0.25 < first_off <= 0.35 + 0.1 + 2 * cfg.period  # consumer time after the last heartbeat
-        assert all(silent[silent.index(True):])
-        for d in gw.world.drives:
-            assert d.state is State.QUICK_STOP_ACTIVE and d.error_code == 0x8130
+            rows.append([(d.state, d._motor_velocity(), d.applied_motor_torque()) for d in gw.world.drives])
+        for i, d in enumerate(gw.world.drives):
+            states = [r[i][0] for r in rows]
+            j0 = states.index(State.QUICK_STOP_ACTIVE)
+            assert 0.25 < j0 * cfg.period <= 0.35 + 0.1 + 2 * cfg.period  # consumer time after the last heartbeat
+            j1 = states.index(State.SWITCH_ON_DISABLED)
+            assert set(states[j0:j1]) == {State.QUICK_STOP_ACTIVE} and set(states[j1:]) == {State.SWITCH_ON_DISABLED}
+            assert j1 - j0 > 5  # quick stop active lasts until standstill, not zero periods
+            v0 = rows[j0][i][1]
+            assert abs(v0) > 10 * d.QS_STANDSTILL  # it was moving
+            braking = [r[i] for r in rows[j0:j1]]
+            assert all(tau * v <= 1e-12 for _, v, tau in braking)  # the torque opposes the motion
+            assert abs(rows[j1][i][1]) < d.QS_STANDSTILL  # the reaction (0x605A = 2) follows standstill
+            assert all(r[i][2] == 0.0 for r in rows[j1:])  # then the power stage is off
+            assert d.error_code == 0x8130 and d.error_reg == 0x11
     finally:
         gw.close()

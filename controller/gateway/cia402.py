@@ -27,6 +27,9 @@ COMM_CYCLE_PERIOD = 0x1006  # CiA 301: SYNC period [us]
 CONSUMER_HEARTBEAT = 0x1016  # CiA 301: sub n = (producer node id << 16) | consumer time [ms]
 ABORT_CONNECTION = 0x6007  # CiA 402: reaction to a lost connection (heartbeat): 1 fault, 2 disable voltage, 3 quick stop
 MASTER_NODE_ID = 0x7F  # the gateway's own node id: its heartbeat is 0x77F
+QUICK_STOP_DECELERATION = 0x6085  # velocity units (0x606C) per second
+SUPPORTED_DRIVE_MODES = 0x6502  # bit (mode - 1) per supported mode
+ERROR_REGISTER = 0x1001
 MODE_CST = 10
 
 
@@ -56,6 +59,7 @@ SW_VOLTAGE_ENABLED = 0x0010
 SW_WARNING = 0x0080
 SW_REMOTE = 0x0200
 SW_TARGET_REACHED = 0x0400
+SW_FOLLOWING = 0x1000  # cyclic synchronous modes, bit 12: the drive follows the target value
 
 # The statusword a drive reports in each state (bit 4 voltage enabled once the power stage is on; bit 9 remote).
 _SW_ENCODE: dict[State, int] = {
@@ -79,9 +83,10 @@ def decode_statusword(sw: int) -> State:
     raise ValueError(f"decode_statusword: 0x{sw:04X} codes no CiA 402 state")
 
 
-def encode_statusword(state: State, remote: bool = True, warning: bool = False) -> int:
-    """The statusword a drive sends in ``state``."""
-    return _SW_ENCODE[state] | (SW_REMOTE if remote else 0) | (SW_WARNING if warning else 0)
+def encode_statusword(state: State, remote: bool = True, warning: bool = False, following: bool = False) -> int:
+    """The statusword a drive sends in ``state`` (``following``: bit 12 of a cyclic synchronous mode)."""
+    return (_SW_ENCODE[state] | (SW_REMOTE if remote else 0) | (SW_WARNING if warning else 0)
+            | (SW_FOLLOWING if following else 0))
 
 
 class Command(str, Enum):
@@ -129,8 +134,8 @@ _S = State
 _TRANSITIONS: dict[tuple[State, Command], tuple[State, int]] = {
     (_S.SWITCH_ON_DISABLED, Command.SHUTDOWN): (_S.READY_TO_SWITCH_ON, 2),
     (_S.READY_TO_SWITCH_ON, Command.SWITCH_ON): (_S.SWITCHED_ON, 3),
-    # "switch on + enable operation" from Ready to Switch On passes through Switched On (3 then 4)
-    (_S.READY_TO_SWITCH_ON, Command.ENABLE_OPERATION): (_S.SWITCHED_ON, 3),
+    # "switch on + enable operation" (0x0F) from Ready to Switch On: transitions 3 then 4 at once
+    (_S.READY_TO_SWITCH_ON, Command.ENABLE_OPERATION): (_S.OPERATION_ENABLED, 4),
     (_S.SWITCHED_ON, Command.ENABLE_OPERATION): (_S.OPERATION_ENABLED, 4),
     (_S.OPERATION_ENABLED, Command.SWITCH_ON): (_S.SWITCHED_ON, 5),
     (_S.SWITCHED_ON, Command.SHUTDOWN): (_S.READY_TO_SWITCH_ON, 6),

@@ -138,7 +138,7 @@ class SimCia402Drive:
         self.network = canopen.Network(self.bus)
         self.od = canopen.import_od(str(cfg.eds), axis.node_id)
         self.rated_mnm = int(round(axis.rated_torque * 1000))
-        self._boot(send=False)
+        self._boot()  # power-on: boot-up message, then PRE-OPERATIONAL (CiA 301)
 
     # -- life cycle ---------------------------------------------------------------------------------------
     def _boot(self, send: bool = True) -> None:
@@ -175,6 +175,10 @@ class SimCia402Drive:
         self.consumer: tuple[int, int] | None = None  # 0x1016 sub 1: (producer id, time ms)
         self.master_hb: int | None = None  # tick of the master's last heartbeat
         self.abort_option = self.od[cia402.ABORT_CONNECTION].default
+        self.error_reg = 0  # 0x1001, the register every EMCY of this drive carries
+        self.qs_dec = self.od[cia402.QUICK_STOP_DECELERATION].default
+        self.qs: tuple[float, float] | None = None  # the running quick stop: (start time, start motor velocity)
+        self.quick_stop_started: float | None = None  # t_abs of the last quick stop's start
         node.nmt._state = 127  # boot-up, then PRE-OPERATIONAL
         if send:
             self.network.send_message(0x700 + self.axis.node_id, b"\x00")
@@ -185,12 +189,18 @@ class SimCia402Drive:
 
     # -- object dictionary hooks --------------------------------------------------------------------------
     def _on_write(self, index: int, subindex: int, od, data: bytes) -> None:
+        # raising SdoAbortedError here aborts the SDO download before the value is stored (LocalNode)
         if 0x1400 <= index < 0x1C00:
             self._pdo_cache = None
         if index == cia402.CONTROLWORD:
             cw = struct.unpack("<H", bytes(data))[0]
+            before = self.state
             self.state, _ = cia402.transition(self.state, cw, self.cw, self.qso)
             self.cw = cw
+            if before is State.FAULT and self.state is not State.FAULT:
+                self._clear_errors()
+            elif before is State.OPERATION_ENABLED and self.state is State.QUICK_STOP_ACTIVE:
+                self._start_quick_stop()
         elif index == cia402.TARGET_TORQUE:
             self.target = struct.unpack("<h", bytes(data))[0]
         elif index == cia402.MAX_TORQUE:
@@ -198,7 +208,15 @@ class SimCia402Drive:
         elif index == cia402.QUICK_STOP_OPTION:
             self.qso = struct.unpack("<h", bytes(data))[0]
         elif index == cia402.MODES_OF_OPERATION:
-            self.mode = struct.unpack("<b", bytes(data))[0]
+            mode = struct.unpack("<b", bytes(data))[0]
+            if mode not in (0, cia402.MODE_CST):  # 0: no mode; cyclic synchronous torque is the only one
+                raise canopen.SdoAbortedError(0x06090030)  # value range of parameter exceeded
+            self.mode = mode
+        elif index == cia402.QUICK_STOP_DECELERATION:
+            dec = struct.unpack("<I", bytes(data))[0]
+            if dec == 0:
+                raise canopen.SdoAbortedError(0x06090032)  # value of parameter written too low
+            self.qs_dec = dec
         elif index == cia402.CONSUMER_HEARTBEAT and subindex == 1:
             v = struct.unpack("<I", bytes(data))[0]
             self.consumer = ((v >> 16) & 0x7F, v & 0xFFFF)  # (producer node id, consumer time ms)
@@ -215,7 +233,7 @@ class SimCia402Drive:
 
     def _on_read(self, index: int, subindex: int, od):
         if index == cia402.STATUSWORD:
-            return cia402.encode_statusword(self.state)
+            return cia402.encode_statusword(self.state, following=self.power_on())
         if index == cia402.MODES_DISPLAY:
             return self.mode
         if index == cia402.POSITION_ACTUAL:
@@ -226,8 +244,8 @@ class SimCia402Drive:
             return cia402.torque_to_permille(self.applied_motor_torque(), self.axis.rated_torque)
         if index == cia402.ERROR_CODE:
             return self.error_code
-        if index == 0x1001:
-            return 0x01 if self.error_code else 0
+        if index == cia402.ERROR_REGISTER:
+            return self.error_reg
         return None
 
     _FAST = {cia402.STATUSWORD: struct.Struct("<H"), cia402.POSITION_ACTUAL: struct.Struct("<i"),
@@ -263,7 +281,10 @@ class SimCia402Drive:
         return counts, vel
 
     def applied_motor_torque(self) -> float:
-        """The torque the power stage produces: target torque in Operation Enabled and CST, else zero."""
+        """The torque the power stage produces: target torque in Operation Enabled and CST, the quick-stop
+        braking torque in Quick Stop Active, else zero."""
+        if self.state is State.QUICK_STOP_ACTIVE and self.qs is not None:
+            return self._quick_stop_torque()
         if self.state is not State.OPERATION_ENABLED or self.mode != cia402.MODE_CST:
             return 0.0
         target = max(-self.max_torque, min(self.max_torque, self.target))
@@ -271,6 +292,60 @@ class SimCia402Drive:
 
     def applied_joint_torque(self) -> float:
         return self.axis.joint_torque(self.applied_motor_torque())
+
+    # -- quick stop and errors -----------------------------------------------------------------------------
+    # The quick stop of a torque-mode drive: its velocity loop brakes the motor along a velocity ramp that falls
+    # at 0x6085 (option codes 1, 2, 5, 6; 3 and 7 brake at the torque limit 0x6072 at once); Quick Stop Active
+    # lasts until standstill, then 0x605A decides: 1-3 Switch On Disabled, 5-7 stay in Quick Stop Active
+    # (holding zero velocity); the loop only brakes, it never drives the motor on; 0 disables the drive function at once (coasting).
+    QS_GAIN = 0.5  # N m per rad/s of motor velocity error: the drive's velocity loop while it quick-stops
+    QS_STANDSTILL = 0.05  # rad/s at the motor: standstill window
+
+    def _motor_velocity(self) -> float:
+        return self.axis.motor_velocity(self.world.joint(self.index)[1])
+
+    def _start_quick_stop(self) -> None:
+        if self.qso == 0:
+            self.state, self.qs = State.SWITCH_ON_DISABLED, None
+            return
+        self.qs = (self.world.t_abs, self._motor_velocity())
+        self.quick_stop_started = self.world.t_abs
+
+    def _quick_stop_velocity(self) -> float:
+        """The velocity the quick-stop ramp demands now [rad/s, motor]."""
+        t0, v0 = self.qs
+        if self.qso in (3, 7):
+            return 0.0
+        dec = self.qs_dec * self.axis.velocity_unit * 2 * math.pi / self.axis.counts_per_rev  # rad/s^2
+        left = max(0.0, abs(v0) - dec * max(0.0, self.world.t_abs - t0))
+        return math.copysign(left, v0)
+
+    def _quick_stop_torque(self) -> float:
+        limit = cia402.permille_to_torque(self.max_torque, self.axis.rated_torque)
+        v = self._motor_velocity()
+        tau = -self.QS_GAIN * (v - self._quick_stop_velocity())
+        if tau * v > 0.0:
+            return 0.0  # slower than the ramp already: a quick stop brakes, it never drives the motor on
+        return max(-limit, min(limit, tau))
+
+    def _quick_stop_progress(self) -> None:
+        """At standstill the quick stop is over: the 0x605A reaction."""
+        if self.state is not State.QUICK_STOP_ACTIVE or self.qs is None or self.qso >= 5:
+            return
+        if self._quick_stop_velocity() == 0.0 and abs(self._motor_velocity()) < self.QS_STANDSTILL:
+            self.state, self.qs = State.SWITCH_ON_DISABLED, None
+
+    def _emcy(self, code: int, register: int) -> None:
+        """An error: 0x603F, 0x1001 and the EMCY frame (canopen's producer, COB-ID 0x80 + node) agree."""
+        self.error_code = code
+        self.error_reg = register
+        self.node.emcy.send(code, register)
+
+    def _clear_errors(self) -> None:
+        """Fault reset: 0x603F and 0x1001 cleared, EMCY 0x0000 (error reset) so a consumer's active list clears."""
+        self.error_code = 0
+        self.error_reg = 0
+        self.node.emcy.send(0x0000, 0x00)
 
     def power_on(self) -> bool:
         """The power stage follows the torque target (Operation Enabled in CST)."""
@@ -313,6 +388,8 @@ class SimCia402Drive:
         """One frame from the bus."""
         if msg.is_error_frame or msg.is_remote_frame:
             return
+        if self.node.nmt._state == 4 and msg.arbitration_id == 0x600 + self.axis.node_id:
+            return  # STOPPED: no SDO (CiA 301), only NMT and heartbeat
         if self.node.nmt._state == 5:
             r = self._pdos()["rpdo"].get(msg.arbitration_id)
             if r is not None:
@@ -334,10 +411,6 @@ class SimCia402Drive:
         for cob, data_ in self.sync_rpdo:  # synchronous RPDOs take effect at the SYNC after reception
             self._apply_rpdo(pdos["rpdo"][cob][1], data_)
         self.sync_rpdo = []
-        # automatic transitions: fault reaction done (14), quick stop done (12, option codes 1-3)
-        if self.state is State.QUICK_STOP_ACTIVE:
-            if self.qso <= 3:
-                self.state = State.SWITCH_ON_DISABLED
         t = self.world.plant_time
         if self.faults.drop(t):
             return
@@ -361,10 +434,9 @@ class SimCia402Drive:
             self.state = State.FAULT
         if f.once("drive_fault", t):
             self.state = State.FAULT_REACTION_ACTIVE
-            self.error_code = 0x2310  # continuous over-current
-            self.node.emcy.send(0x2310, 0x03)  # canopen's EMCY producer (COB-ID 0x80 + node)
+            self._emcy(0x2310, 0x03)  # continuous over-current: generic + current
         if f.once("emcy", t):
-            self.node.emcy.send(0x4210, 0x09)
+            self._emcy(0x4210, 0x09)  # excess temperature (device): generic + temperature
         if f.once("reboot", t):
             self._boot()
             return
@@ -372,23 +444,25 @@ class SimCia402Drive:
         if (self.state is State.OPERATION_ENABLED and self.last_sync is not None
                 and self.world.tick() - self.last_sync > self.sync_watchdog_cycles):
             self.state = State.FAULT_REACTION_ACTIVE
-            self.error_code = 0x8130  # life guard / heartbeat error (communication lost)
-            self.node.emcy.send(0x8130, 0x11)
+            self._emcy(0x8130, 0x11)  # life guard / heartbeat error (communication lost): generic + communication
         # heartbeat consumer: the master's heartbeat stopped for longer than the consumer time -> EMCY 0x8130 and
         # the 0x6007 reaction (1 fault, 2 disable voltage, 3 quick stop)
         if (self.consumer is not None and self.consumer[1] and self.master_hb is not None
                 and (self.world.tick() - self.master_hb) * self.world.H * 1000 > self.consumer[1]):
             self.master_hb = None  # one event per loss; monitoring resumes with the next heartbeat
-            self.error_code = 0x8130
-            self.node.emcy.send(0x8130, 0x11)
+            self._emcy(0x8130, 0x11)
             if self.state in (State.OPERATION_ENABLED, State.SWITCHED_ON, State.READY_TO_SWITCH_ON):
                 if self.abort_option == 1:
                     self.state = State.FAULT_REACTION_ACTIVE
                 elif self.abort_option == 2:
                     self.state = State.SWITCH_ON_DISABLED
                 elif self.abort_option == 3:
-                    self.state = State.QUICK_STOP_ACTIVE if self.state is State.OPERATION_ENABLED else \
-                        State.SWITCH_ON_DISABLED
+                    if self.state is State.OPERATION_ENABLED:
+                        self.state = State.QUICK_STOP_ACTIVE
+                        self._start_quick_stop()
+                    else:
+                        self.state = State.SWITCH_ON_DISABLED
+        self._quick_stop_progress()
         if f.active("heartbeat_loss", t):
             self.silent_hb = True
         if self.next_hb is not None and self.world.tick() >= self.next_hb:
