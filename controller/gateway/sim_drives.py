@@ -179,6 +179,7 @@ class SimCia402Drive:
         self.qs_dec = self.od[cia402.QUICK_STOP_DECELERATION].default
         self.qs: tuple[float, float] | None = None  # the running quick stop: (start time, start motor velocity)
         self.quick_stop_started: float | None = None  # t_abs of the last quick stop's start
+        self.quick_stop_finished: tuple[float, float] | None = None  # its end: (t_abs, motor velocity [rad/s])
         node.nmt._state = 127  # boot-up, then PRE-OPERATIONAL
         if send:
             self.network.send_message(0x700 + self.axis.node_id, b"\x00")
@@ -332,8 +333,10 @@ class SimCia402Drive:
         """At standstill the quick stop is over: the 0x605A reaction."""
         if self.state is not State.QUICK_STOP_ACTIVE or self.qs is None or self.qso >= 5:
             return
-        if self._quick_stop_velocity() == 0.0 and abs(self._motor_velocity()) < self.QS_STANDSTILL:
+        v = self._motor_velocity()
+        if self._quick_stop_velocity() == 0.0 and abs(v) < self.QS_STANDSTILL:
             self.state, self.qs = State.SWITCH_ON_DISABLED, None
+            self.quick_stop_finished = (self.world.t_abs, v)
 
     def _emcy(self, code: int, register: int) -> None:
         """An error: 0x603F, 0x1001 and the EMCY frame (canopen's producer, COB-ID 0x80 + node) agree."""
