@@ -217,3 +217,72 @@ def test_a_drive_whose_master_heartbeat_stops_quick_stops_with_emcy_8130():
             assert d.error_code == 0x8130 and d.error_reg == 0x11
     finally:
         gw.close()
+
+
+def test_pdo_mapping_checks_abort_what_a_real_drive_refuses():
+    """CiA 301: an entry must name an existing, mappable object (RPDO: writable, TPDO: readable) at its length,
+    and the entries in use must fit in 8 bytes; else the SDO download is aborted and nothing is stored."""
+    gw = gateway("cia402")
+    try:
+        gw.start()
+        node = gw.proto.nodes[0]
+        node.nmt.send_command(0x80)
+        node.sdo[0x1A01][0].raw = 0
+        cases = [(0x1A01, 0x605A0010), (0x1A01, 0x12340010), (0x1A01, 0x60640010), (0x1601, 0x60410010)]
+        for index, entry in cases:  # not mappable, absent, wrong length, read-only object in an RPDO
+            with pytest.raises(canopen.SdoAbortedError) as e:
+                node.sdo[index][1].raw = entry
+            assert e.value.code == 0x06040041
+            assert node.sdo[index][1].raw != entry
+        for s in (1, 2, 3):
+            node.sdo[0x1A01][s].raw = 0x60640020  # 3 x 32 bits: each entry is fine ...
+        node.sdo[0x1A01][0].raw = 2
+        with pytest.raises(canopen.SdoAbortedError) as e:  # ... but 96 bits do not fit in a PDO
+            node.sdo[0x1A01][0].raw = 3
+        assert e.value.code == 0x06040042 and node.sdo[0x1A01][0].raw == 2
+        with pytest.raises(canopen.SdoAbortedError):
+            node.sdo[0x1A01][0].raw = 9
+        assert gw.world.drives[0]._pdos()["tpdo"][1][2] == [(0x6064, 0, 4), (0x6064, 0, 4)]
+    finally:
+        gw.close()
+
+
+def test_tpdo_transmission_types_sync_every_nth_on_change_and_event_timer():
+    gw = gateway("cia402")
+    try:
+        gw.start()
+        node, frames = gw.proto.nodes[0], gw.recorder.frames
+        k = gw.k_abs
+
+        def ticks(n, sync):
+            """n ticks of the drives' clock, a SYNC on each if ``sync``; the TPDO2 (0x281) frames they sent."""
+            nonlocal k
+            n0 = len(frames)
+            for _ in range(n):
+                k += 1
+                gw.world.advance_to(k * gw.cfg.period)
+                if sync:
+                    gw.proto.network.sync.transmit()
+                for msg in gw.bus.pending():  # the gateway reads what arrived (the recorder logs it)
+                    gw.proto.dispatch(msg)
+            return [data for _, cid, data, rx in frames[n0:] if cid == 0x281]
+
+        # the gateway's drives stay in Operation Enabled, torque 0: TPDO2 (velocity, error code) does not change
+        # unless the plant moves; at rest here (the plant has not started)
+        node.sdo[0x1801][2].raw = 3
+        assert len(ticks(12, sync=True)) == 4  # every 3rd SYNC
+        node.sdo[0x1801][2].raw = 0
+        assert len(ticks(10, sync=True)) <= 1  # synchronous acyclic: only when changed (the first may differ)
+        assert ticks(10, sync=True) == []
+        gw.world.drives[0].error_code = 0x1234  # the data change: one frame at the next SYNC
+        assert ticks(1, sync=False) == [] and len(ticks(3, sync=True)) == 1
+        node.sdo[0x1801][2].raw = 255
+        assert ticks(10, sync=True) == []  # event-driven: never on SYNC, and nothing changed
+        gw.world.drives[0].error_code = 0x2345
+        assert len(ticks(1, sync=False)) == 1  # a change: sent at once, no SYNC needed
+        node.sdo[0x1801][5].raw = 5  # event timer 5 ms
+        assert len(ticks(20, sync=False)) == 4
+        node.sdo[0x1801][3].raw = 200  # inhibit time 20 ms wins over the 5 ms event timer
+        assert len(ticks(40, sync=False)) == 2
+    finally:
+        gw.close()

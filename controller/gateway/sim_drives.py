@@ -3,8 +3,12 @@ the real protocols do, with injectable faults.
 
 * ``SimCia402Drive``: a ``canopen.LocalNode`` with the shipped EDS (``data/fivebar_cst_drive.eds``): SDO server,
   NMT slave, heartbeat producer, EMCY producer, the 402 state machine run on every controlword write, PDOs
-  decoded and encoded from the mapping objects the master wrote (0x1400/0x1600/0x1800/0x1A00), TPDOs sent on
-  SYNC by this code (LocalNode does not), synchronous RPDOs applied at the next SYNC, event RPDOs at once.
+  decoded and encoded from the mapping objects the master wrote (0x1400/0x1600/0x1800/0x1A00) after the CiA 301
+  mapping checks, TPDOs sent by this code (LocalNode does not) by their transmission type (0 on a SYNC when
+  changed, 1-240 every n-th SYNC, 254/255 on change and on the event timer, within the inhibit time),
+  synchronous RPDOs applied at the next SYNC, event RPDOs at once. The 402 side: boot-up at power-on, CST the
+  only mode (others aborted), a quick stop that brakes along 0x6085 until standstill, then the 0x605A reaction,
+  0x603F / 0x1001 / EMCY in agreement, cleared on fault reset with EMCY 0x0000.
 * ``SimOdrive``: the ODrive CAN Simple protocol: axis state machine (IDLE / CLOSED_LOOP_CONTROL), controller
   mode, Set_Input_Torque, cyclic encoder estimates (every cycle) and heartbeats (every 100 ms), RTR requests,
   Clear_Errors, Estop, Reboot.
@@ -169,6 +173,8 @@ class SimCia402Drive:
         self.next_hb: float | None = None
         self.sync_rpdo: list[tuple[int, bytes]] = []
         self.last_sync: int | None = None
+        self.sync_count = 0  # SYNCs received in OPERATIONAL (transmission types 1-240: every n-th)
+        self.tpdo_sent: dict[int, tuple[bytes, float]] = {}  # TPDO COB-ID -> (last payload, t_abs sent)
         self._pdo_cache: dict | None = None
         self.frozen: tuple[int, int] | None = None
         self.silent_hb = False
@@ -193,6 +199,8 @@ class SimCia402Drive:
         # raising SdoAbortedError here aborts the SDO download before the value is stored (LocalNode)
         if 0x1400 <= index < 0x1C00:
             self._pdo_cache = None
+            if 0x1600 <= index < 0x1800 or 0x1A00 <= index < 0x1C00:
+                self._check_mapping(index, subindex, bytes(data))
         if index == cia402.CONTROLWORD:
             cw = struct.unpack("<H", bytes(data))[0]
             before = self.state
@@ -362,7 +370,8 @@ class SimCia402Drive:
         return self.node.get_data(index, sub)[0]
 
     def _pdos(self) -> dict:
-        """{'rpdo': {cob: (trans_type, [(index, sub, bytes)])}, 'tpdo': [(cob, trans_type, [...])]} from the OD."""
+        """{'rpdo': {cob: (trans_type, [(index, sub, bytes)])}, 'tpdo': [(cob, trans_type, [...], inhibit time [s],
+        event timer [s])]} from the OD."""
         if self._pdo_cache is None:
             def mapping(base: int) -> list[tuple[int, int, int]]:
                 out = []
@@ -377,9 +386,31 @@ class SimCia402Drive:
                     rpdo[cob & 0x7FF] = (self._u8(0x1400 + n, 2), mapping(0x1600 + n))
                 cob = self._u32(0x1800 + n, 1)
                 if not cob & 0x80000000:
-                    tpdo.append((cob & 0x7FF, self._u8(0x1800 + n, 2), mapping(0x1A00 + n)))
-            self._pdo_cache = {"rpdo": rpdo, "tpdo": tpdo}
+                    inhibit = struct.unpack("<H", self.node.get_data(0x1800 + n, 3))[0] * 100e-6  # 100 us
+                    event = struct.unpack("<H", self.node.get_data(0x1800 + n, 5))[0] * 1e-3  # ms
+                    tpdo.append((cob & 0x7FF, self._u8(0x1800 + n, 2), mapping(0x1A00 + n), inhibit, event))
+            self._pdo_cache = {"rpdo": rpdo, "tpdo": tpdo, "event": any(p[1] >= 254 for p in tpdo)}
         return self._pdo_cache
+
+    def _check_mapping(self, index: int, sub: int, data: bytes) -> None:
+        """CiA 301 mapping checks, before a mapping entry or the number of entries is stored: an entry names an
+        existing object that may be mapped (RPDO: writable, TPDO: readable) at its own length; the entries in
+        use fit in 8 bytes."""
+        v = struct.unpack("<I", data)[0] if len(data) == 4 else data[0]
+        if sub == 0:
+            if v > 8:
+                raise canopen.SdoAbortedError(0x06090031)  # value of parameter written too high
+            bits = sum(self._u32(index, s) & 0xFF for s in range(1, v + 1))
+            if bits > 64:
+                raise canopen.SdoAbortedError(0x06040042)  # the mapping would exceed the PDO length
+            return
+        if v == 0:
+            return  # an unused entry
+        var = self.od.get_variable(v >> 16, (v >> 8) & 0xFF)
+        receive = index < 0x1800
+        if (var is None or not var.pdo_mappable or len(var) != v & 0xFF
+                or not (var.writable if receive else var.readable)):
+            raise canopen.SdoAbortedError(0x06040041)  # object cannot be mapped to the PDO
 
     def _apply_rpdo(self, mapping, data: bytes) -> None:
         off = 0
@@ -415,24 +446,46 @@ class SimCia402Drive:
             self._apply_rpdo(pdos["rpdo"][cob][1], data_)
         self.sync_rpdo = []
         t = self.world.plant_time
+        self.sync_count += 1
         if self.faults.drop(t):
             return
         nid = self.axis.node_id
-        for cob, tt, mapping in pdos["tpdo"]:
-            if not 1 <= tt <= 240:
+        for cob, tt, mapping, _, _ in pdos["tpdo"]:
+            # 0: synchronous acyclic (at a SYNC, when the data changed); 1-240: every tt-th SYNC; 252-255: not on
+            # SYNC (RTR-only types are not implemented: such a TPDO stays silent)
+            if tt > 240 or (tt and self.sync_count % tt):
                 continue
             payload = b"".join(self._object_bytes(i, s, n) for i, s, n in mapping)
+            if tt == 0 and self.tpdo_sent.get(cob, (None,))[0] == payload:
+                continue
+            self.tpdo_sent[cob] = (payload, self.world.t_abs)
             if cob == 0x180 + nid and self.faults.budget("malformed", t, 3):
                 payload = payload[:5]
             self.network.send_message(cob, payload)
         if self.faults.budget("unknown_id", t, 3):
             self.network.send_message(0x380 + nid, b"\x01\x02\x03")  # a TPDO3 nobody configured
 
+    def _event_tpdos(self) -> None:
+        """Event-driven TPDOs (254/255): sent when their data change, at least every event timer (0x180n sub 5)
+        if set, never sooner than the inhibit time (sub 3) after the last one."""
+        now = self.world.t_abs
+        for cob, tt, mapping, inhibit, event in self._pdos()["tpdo"]:
+            if tt < 254:
+                continue
+            payload = b"".join(self._object_bytes(i, s, n) for i, s, n in mapping)
+            last, t_last = self.tpdo_sent.get(cob, (None, -math.inf))
+            due = payload != last or (event > 0 and now - t_last >= event - 1e-9)
+            if due and now - t_last >= inhibit - 1e-9:
+                self.tpdo_sent[cob] = (payload, now)
+                self.network.send_message(cob, payload)
+
     # -- time ---------------------------------------------------------------------------------------------
     def on_time(self, t_abs: float) -> None:
         t = self.world.plant_time
         f = self.faults
         nid = self.axis.node_id
+        if self.node.nmt._state == 5 and self._pdos()["event"]:
+            self._event_tpdos()
         if self.state is State.FAULT_REACTION_ACTIVE:  # transition 14: the fault reaction has finished
             self.state = State.FAULT
         if f.once("drive_fault", t):
