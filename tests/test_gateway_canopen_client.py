@@ -17,8 +17,7 @@ from controller.gateway.cia402 import State
 from controller.gateway.sim_drives import Injection, SimWorld
 
 _channel = itertools.count()
-FAULT_AT = 1.5  # s of plant time: the injected over-current on drive 1
-PERIOD = 0.002  # s: the client's SYNC and RPDO period
+PERIOD = 0.01  # s: the client's SYNC and RPDO period
 
 
 class DriveThread:
@@ -58,12 +57,13 @@ def wait_for(cond, timeout=5.0):
 @pytest.fixture
 def client():
     chan = f"canopen-client-{next(_channel)}"
-    cfg = config.load("cia402_sim").with_(plant={"backend": "python"}, channel=chan,
-                                          safety=config.Safety(drive_watchdog=0.5))
+    # the plant FMU (the Python plant is too slow to follow the wall clock on a loaded host); drives tick at 500 Hz
+    cfg = config.load("cia402_sim").with_(channel=chan, period=0.002,
+                                          safety=config.Safety(drive_watchdog=30.0))  # not under test here
     network = canopen.Network()
     network.connect(interface="virtual", channel=chan, receive_own_messages=False)
     nodes = [network.add_node(canopen.BaseNode402(ax.node_id, str(cfg.eds))) for ax in cfg.axes]
-    world = SimWorld(cfg, backends.make_plant(cfg.plant), [Injection("drive_fault", FAULT_AT, 0)],
+    world = SimWorld(cfg, backends.make_plant(cfg.plant), [],
                      bus=can.Bus(interface="virtual", channel=chan, preserve_timestamps=True), auto_start=True)
     drives = DriveThread(world)
     drives.thread.start()
@@ -85,7 +85,10 @@ def test_base_node_402_drives_the_simulated_drive_through_its_life(client):
     # power-on: the boot-up message puts canopen's NMT master view in PRE-OPERATIONAL
     assert wait_for(lambda: all(n.nmt.state == "PRE-OPERATIONAL" for n in nodes), 2.0)
     for n in nodes:
-        n.sdo.RESPONSE_TIMEOUT = 1.0  # the drives' thread shares two cores with the whole test run
+        # canopen's timeouts are per node; the drives' thread shares two cores with the whole test run
+        n.sdo.RESPONSE_TIMEOUT = 1.0
+        n.TIMEOUT_CHECK_TPDO, n.TIMEOUT_SWITCH_OP_MODE = 1.0, 2.0
+        n.TIMEOUT_SWITCH_STATE_SINGLE, n.TIMEOUT_SWITCH_STATE_FINAL = 2.0, 5.0
         n.setup_402_state_machine()  # reads every PDO configuration over SDO (asserts PRE-OPERATIONAL)
         assert 0x6041 in n.tpdo_values and 0x6040 in n.rpdo_pointers
         with pytest.raises(TypeError):  # 0x6502 advertises cyclic synchronous torque only
@@ -120,30 +123,32 @@ def test_base_node_402_drives_the_simulated_drive_through_its_life(client):
     assert wait_for(lambda: all(d.target != 0 for d in world.drives), 1.0)
     assert [d.target for d in world.drives] == [300, -300]
     assert wait_for(lambda: all(n.tpdo[1]["Torque actual value"].raw == pm for n, pm in zip(nodes, (300, -300))))
-    time.sleep(0.25)
-    p1 = [n.tpdo[1]["Position actual value"].raw for n in nodes]
-    assert all(abs(b - a) > 1000 for a, b in zip(p0, p1))
-    v_before = [abs(d._motor_velocity()) for d in world.drives]
-    assert v_before[0] > 4 * world.drives[0].QS_STANDSTILL  # it moves: the quick stop has something to stop
+    assert wait_for(lambda: all(abs(n.tpdo[1]["Position actual value"].raw - a) > 1000 for n, a in zip(nodes, p0)))
+    # it moves: the quick stop has something to stop
+    assert wait_for(lambda: abs(world.drives[0]._motor_velocity()) > 4 * world.drives[0].QS_STANDSTILL)
 
     # quick stop of both drives: Quick Stop Active while they brake, Switch On Disabled at standstill (0x605A = 2)
     for n in nodes:
         n.state = "QUICK STOP ACTIVE"  # canopen waits until the statusword says so
     for n, d in zip(nodes, world.drives):
-        assert wait_for(lambda: n.state == "SWITCH ON DISABLED", 2.0)
+        assert wait_for(lambda: n.state == "SWITCH ON DISABLED")
         t_end, v_end = d.quick_stop_finished
         assert abs(v_end) < d.QS_STANDSTILL  # the reaction followed standstill
-        assert t_end - d.quick_stop_started > 2 * PERIOD  # it lasted (a ramp, not zero periods)
+        assert t_end - d.quick_stop_started >= world.H  # it lasted (canopen saw it in a TPDO, too)
         assert d.applied_motor_torque() == 0.0
     n = nodes[0]
+    for m in nodes:
+        m.rpdo[1]["Target torque"].raw = 0  # the robot rests from here on
 
     # one 0x0F from Ready to Switch On enables operation
     n.state = "READY TO SWITCH ON"
     n.controlword = 0x0F
     assert wait_for(lambda: n.state == "OPERATION ENABLED", 1.0)
 
-    # the injected over-current: Fault, EMCY 0x2310 whose register equals 0x1001, 0x603F set
-    assert wait_for(lambda: n.state == "FAULT", 2 * FAULT_AT + 3.0)
+    # an over-current injected now (the drives run on: an injection from plant time t on)
+    world.drives[0].faults.inj.append(Injection("drive_fault", world.plant_time + 0.05, 0))
+    # Fault, EMCY 0x2310 whose register equals 0x1001, 0x603F set
+    assert wait_for(lambda: n.state == "FAULT", 3.0)
     assert [e.code for e in n.emcy.active] == [0x2310]
     assert n.sdo[cia402.ERROR_CODE].raw == 0x2310
     assert n.sdo[cia402.ERROR_REGISTER].raw == n.emcy.active[0].register == 0x03

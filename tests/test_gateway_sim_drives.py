@@ -286,3 +286,22 @@ def test_tpdo_transmission_types_sync_every_nth_on_change_and_event_timer():
         assert len(ticks(40, sync=False)) == 2
     finally:
         gw.close()
+
+
+def test_reset_communication_resets_only_the_communication_objects():
+    gw = gateway("cia402")
+    try:
+        gw.start()
+        node, drive, frames = gw.proto.nodes[0], gw.world.drives[0], gw.recorder.frames
+        node.sdo[cia402.QUICK_STOP_OPTION].raw = 6
+        n0 = len(frames)
+        node.nmt.send_command(0x82)
+        assert any(cid == 0x701 and data == b"\x00" for _, cid, data, _ in frames[n0:])  # boot-up
+        assert node.sdo[0x1017].raw == 0 and node.sdo[0x1A01][0].raw == 0  # communication: power-on values
+        assert node.sdo[cia402.MODES_OF_OPERATION].raw == cia402.MODE_CST  # application: kept
+        assert node.sdo[cia402.QUICK_STOP_OPTION].raw == 6 and drive.qso == 6
+        assert drive.state is State.OPERATION_ENABLED and drive.mode == cia402.MODE_CST
+        node.nmt.send_command(0x81)  # reset node: the application too
+        assert node.sdo[cia402.MODES_OF_OPERATION].raw == 0 and drive.state is State.SWITCH_ON_DISABLED
+    finally:
+        gw.close()

@@ -190,9 +190,22 @@ class SimCia402Drive:
         if send:
             self.network.send_message(0x700 + self.axis.node_id, b"\x00")
 
+    # what reset communication keeps (CiA 301: only the communication objects 0x1000-0x1FFF return to their
+    # power-on values; the application, its objects and the 402 state machine run on)
+    _APPLICATION = ("state", "cw", "mode", "qso", "target", "max_torque", "error_code", "error_reg", "qs_dec",
+                    "qs", "quick_stop_started", "quick_stop_finished", "abort_option", "frozen")
+
     def _on_nmt(self, can_id: int, data: bytearray, ts: float) -> None:
-        if len(data) == 2 and data[1] in (0, self.axis.node_id) and data[0] in (0x81, 0x82):
-            self._boot()
+        if len(data) == 2 and data[1] in (0, self.axis.node_id):
+            if data[0] == 0x81:  # reset node: everything back to power-on
+                self._boot()
+            elif data[0] == 0x82:  # reset communication
+                app = {k: getattr(self, k) for k in self._APPLICATION}
+                objects = {i: v for i, v in self.node.data_store.items() if i >= 0x2000}
+                self._boot()
+                self.node.data_store.update(objects)
+                for k, v in app.items():
+                    setattr(self, k, v)
 
     # -- object dictionary hooks --------------------------------------------------------------------------
     def _on_write(self, index: int, subindex: int, od, data: bytes) -> None:
@@ -763,18 +776,22 @@ class SimWorld:
         if self.t_start is None:
             return
         dt = t_abs - self.t_start - self.t_plant
-        if dt <= 1e-7:
-            return
-        tau = [d.applied_joint_torque() for d in self.drives]
-        if self.record:
-            self.truth[-1] = self.truth[-1][:5] + tuple(tau)
-        s0 = time.perf_counter()
-        self.plant.set_torques(tau[0], tau[1])
-        self.plant.do_step(self.t_plant, dt)
-        self.step_time += time.perf_counter() - s0
-        self.t_plant += dt
-        self._joints = self.plant.joints()
-        self._record()
+        while dt > 1e-7:
+            # a drive that quick-stops closes its own velocity loop at its own rate, whatever this process's
+            # latency: then the plant goes in steps of at most one period, each with the braking torque of its
+            # start (else the torques in force hold over the whole interval, as a real drive holds its target)
+            h = min(dt, self.H) if any(getattr(d, "qs", None) is not None for d in self.drives) else dt
+            tau = [d.applied_joint_torque() for d in self.drives]
+            if self.record:
+                self.truth[-1] = self.truth[-1][:5] + tuple(tau)
+            s0 = time.perf_counter()
+            self.plant.set_torques(tau[0], tau[1])
+            self.plant.do_step(self.t_plant, h)
+            self.step_time += time.perf_counter() - s0
+            self.t_plant += h
+            dt -= h
+            self._joints = self.plant.joints()
+            self._record()
 
     def on_time(self, t_abs: float) -> None:
         """The drives' clock ticked: heartbeats, estimates, watchdogs (wall-clock mode)."""
