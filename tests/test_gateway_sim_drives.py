@@ -23,7 +23,8 @@ def gateway(proto):
 def test_shipped_eds_is_a_cst_servo_drive():
     od = canopen.import_od(str(config.DEFAULT_EDS), 5)
     assert od[0x1000].default == 0x00020192  # CiA 402 device profile, servo
-    assert od[0x6502].default & (1 << 9)  # supports cyclic synchronous torque
+    assert od[0x6502].default == 1 << 9  # cyclic synchronous torque, the only mode it implements
+    assert od[cia402.QUICK_STOP_DECELERATION].default > 0 and od[cia402.QUICK_STOP_OPTION].default == 2
     assert od[0x1800][1].default == 0x185 and od[0x1400][1].default == 0x205  # $NODEID-relative COB-IDs
     for index in (0x6040, 0x6041, 0x6060, 0x6061, 0x6064, 0x606C, 0x6071, 0x6076, 0x6077, 0x603F, 0x1017):
         assert index in od
@@ -196,14 +197,111 @@ def test_a_drive_whose_master_heartbeat_stops_quick_stops_with_emcy_8130():
             d.target = 100
         assert all(d.applied_joint_torque() != 0.0 for d in gw.world.drives)
         k = gw.k_abs
-        silent = []
-        for j in range(600):  # the master goes silent for 0.6 s
+        rows = []  # per tick and drive: (state, motor velocity, motor torque)
+        for j in range(1000):  # the master goes silent for 1 s
             gw.world.advance_to((k + j) * cfg.period)
-            silent.append(all(d.applied_joint_torque() == 0.0 for d in gw.world.drives))
-        first_off = silent.index(True) * cfg.period
-        assert 0.25 < first_off <= 0.35 + 0.1 + 2 * cfg.period  # consumer time after the last heartbeat
-        assert all(silent[silent.index(True):])
-        for d in gw.world.drives:
-            assert d.state is State.QUICK_STOP_ACTIVE and d.error_code == 0x8130
+            rows.append([(d.state, d._motor_velocity(), d.applied_motor_torque()) for d in gw.world.drives])
+        for i, d in enumerate(gw.world.drives):
+            states = [r[i][0] for r in rows]
+            j0 = states.index(State.QUICK_STOP_ACTIVE)
+            assert 0.25 < j0 * cfg.period <= 0.35 + 0.1 + 2 * cfg.period  # consumer time after the last heartbeat
+            j1 = states.index(State.SWITCH_ON_DISABLED)
+            assert set(states[j0:j1]) == {State.QUICK_STOP_ACTIVE} and set(states[j1:]) == {State.SWITCH_ON_DISABLED}
+            assert j1 - j0 > 5  # quick stop active lasts until standstill, not zero periods
+            v0 = rows[j0][i][1]
+            assert abs(v0) > 10 * d.QS_STANDSTILL  # it was moving
+            braking = [r[i] for r in rows[j0:j1]]
+            assert all(tau * v <= 1e-12 for _, v, tau in braking)  # the torque opposes the motion
+            assert abs(rows[j1][i][1]) < d.QS_STANDSTILL  # the reaction (0x605A = 2) follows standstill
+            assert all(r[i][2] == 0.0 for r in rows[j1:])  # then the power stage is off
+            assert d.error_code == 0x8130 and d.error_reg == 0x11
+    finally:
+        gw.close()
+
+
+def test_pdo_mapping_checks_abort_what_a_real_drive_refuses():
+    """CiA 301: an entry must name an existing, mappable object (RPDO: writable, TPDO: readable) at its length,
+    and the entries in use must fit in 8 bytes; else the SDO download is aborted and nothing is stored."""
+    gw = gateway("cia402")
+    try:
+        gw.start()
+        node = gw.proto.nodes[0]
+        node.nmt.send_command(0x80)
+        node.sdo[0x1A01][0].raw = 0
+        cases = [(0x1A01, 0x605A0010), (0x1A01, 0x12340010), (0x1A01, 0x60640010), (0x1601, 0x60410010)]
+        for index, entry in cases:  # not mappable, absent, wrong length, read-only object in an RPDO
+            with pytest.raises(canopen.SdoAbortedError) as e:
+                node.sdo[index][1].raw = entry
+            assert e.value.code == 0x06040041
+            assert node.sdo[index][1].raw != entry
+        for s in (1, 2, 3):
+            node.sdo[0x1A01][s].raw = 0x60640020  # 3 x 32 bits: each entry is fine ...
+        node.sdo[0x1A01][0].raw = 2
+        with pytest.raises(canopen.SdoAbortedError) as e:  # ... but 96 bits do not fit in a PDO
+            node.sdo[0x1A01][0].raw = 3
+        assert e.value.code == 0x06040042 and node.sdo[0x1A01][0].raw == 2
+        with pytest.raises(canopen.SdoAbortedError):
+            node.sdo[0x1A01][0].raw = 9
+        assert gw.world.drives[0]._pdos()["tpdo"][1][2] == [(0x6064, 0, 4), (0x6064, 0, 4)]
+    finally:
+        gw.close()
+
+
+def test_tpdo_transmission_types_sync_every_nth_on_change_and_event_timer():
+    gw = gateway("cia402")
+    try:
+        gw.start()
+        node, frames = gw.proto.nodes[0], gw.recorder.frames
+        k = gw.k_abs
+
+        def ticks(n, sync):
+            """n ticks of the drives' clock, a SYNC on each if ``sync``; the TPDO2 (0x281) frames they sent."""
+            nonlocal k
+            n0 = len(frames)
+            for _ in range(n):
+                k += 1
+                gw.world.advance_to(k * gw.cfg.period)
+                if sync:
+                    gw.proto.network.sync.transmit()
+                for msg in gw.bus.pending():  # the gateway reads what arrived (the recorder logs it)
+                    gw.proto.dispatch(msg)
+            return [data for _, cid, data, rx in frames[n0:] if cid == 0x281]
+
+        # the gateway's drives stay in Operation Enabled, torque 0: TPDO2 (velocity, error code) does not change
+        # unless the plant moves; at rest here (the plant has not started)
+        node.sdo[0x1801][2].raw = 3
+        assert len(ticks(12, sync=True)) == 4  # every 3rd SYNC
+        node.sdo[0x1801][2].raw = 0
+        assert len(ticks(10, sync=True)) <= 1  # synchronous acyclic: only when changed (the first may differ)
+        assert ticks(10, sync=True) == []
+        gw.world.drives[0].error_code = 0x1234  # the data change: one frame at the next SYNC
+        assert ticks(1, sync=False) == [] and len(ticks(3, sync=True)) == 1
+        node.sdo[0x1801][2].raw = 255
+        assert ticks(10, sync=True) == []  # event-driven: never on SYNC, and nothing changed
+        gw.world.drives[0].error_code = 0x2345
+        assert len(ticks(1, sync=False)) == 1  # a change: sent at once, no SYNC needed
+        node.sdo[0x1801][5].raw = 5  # event timer 5 ms
+        assert len(ticks(20, sync=False)) == 4
+        node.sdo[0x1801][3].raw = 200  # inhibit time 20 ms wins over the 5 ms event timer
+        assert len(ticks(40, sync=False)) == 2
+    finally:
+        gw.close()
+
+
+def test_reset_communication_resets_only_the_communication_objects():
+    gw = gateway("cia402")
+    try:
+        gw.start()
+        node, drive, frames = gw.proto.nodes[0], gw.world.drives[0], gw.recorder.frames
+        node.sdo[cia402.QUICK_STOP_OPTION].raw = 6
+        n0 = len(frames)
+        node.nmt.send_command(0x82)
+        assert any(cid == 0x701 and data == b"\x00" for _, cid, data, _ in frames[n0:])  # boot-up
+        assert node.sdo[0x1017].raw == 0 and node.sdo[0x1A01][0].raw == 0  # communication: power-on values
+        assert node.sdo[cia402.MODES_OF_OPERATION].raw == cia402.MODE_CST  # application: kept
+        assert node.sdo[cia402.QUICK_STOP_OPTION].raw == 6 and drive.qso == 6
+        assert drive.state is State.OPERATION_ENABLED and drive.mode == cia402.MODE_CST
+        node.nmt.send_command(0x81)  # reset node: the application too
+        assert node.sdo[cia402.MODES_OF_OPERATION].raw == 0 and drive.state is State.SWITCH_ON_DISABLED
     finally:
         gw.close()

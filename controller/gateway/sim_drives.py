@@ -3,8 +3,12 @@ the real protocols do, with injectable faults.
 
 * ``SimCia402Drive``: a ``canopen.LocalNode`` with the shipped EDS (``data/fivebar_cst_drive.eds``): SDO server,
   NMT slave, heartbeat producer, EMCY producer, the 402 state machine run on every controlword write, PDOs
-  decoded and encoded from the mapping objects the master wrote (0x1400/0x1600/0x1800/0x1A00), TPDOs sent on
-  SYNC by this code (LocalNode does not), synchronous RPDOs applied at the next SYNC, event RPDOs at once.
+  decoded and encoded from the mapping objects the master wrote (0x1400/0x1600/0x1800/0x1A00) after the CiA 301
+  mapping checks, TPDOs sent by this code (LocalNode does not) by their transmission type (0 on a SYNC when
+  changed, 1-240 every n-th SYNC, 254/255 on change and on the event timer, within the inhibit time),
+  synchronous RPDOs applied at the next SYNC, event RPDOs at once. The 402 side: boot-up at power-on, CST the
+  only mode (others aborted), a quick stop that brakes along 0x6085 until standstill, then the 0x605A reaction,
+  0x603F / 0x1001 / EMCY in agreement, cleared on fault reset with EMCY 0x0000.
 * ``SimOdrive``: the ODrive CAN Simple protocol: axis state machine (IDLE / CLOSED_LOOP_CONTROL), controller
   mode, Set_Input_Torque, cyclic encoder estimates (every cycle) and heartbeats (every 100 ms), RTR requests,
   Clear_Errors, Estop, Reboot.
@@ -138,7 +142,7 @@ class SimCia402Drive:
         self.network = canopen.Network(self.bus)
         self.od = canopen.import_od(str(cfg.eds), axis.node_id)
         self.rated_mnm = int(round(axis.rated_torque * 1000))
-        self._boot(send=False)
+        self._boot()  # power-on: boot-up message, then PRE-OPERATIONAL (CiA 301)
 
     # -- life cycle ---------------------------------------------------------------------------------------
     def _boot(self, send: bool = True) -> None:
@@ -169,28 +173,56 @@ class SimCia402Drive:
         self.next_hb: float | None = None
         self.sync_rpdo: list[tuple[int, bytes]] = []
         self.last_sync: int | None = None
+        self.sync_count = 0  # SYNCs received in OPERATIONAL (transmission types 1-240: every n-th)
+        self.tpdo_sent: dict[int, tuple[bytes, float]] = {}  # TPDO COB-ID -> (last payload, t_abs sent)
         self._pdo_cache: dict | None = None
         self.frozen: tuple[int, int] | None = None
         self.silent_hb = False
         self.consumer: tuple[int, int] | None = None  # 0x1016 sub 1: (producer id, time ms)
         self.master_hb: int | None = None  # tick of the master's last heartbeat
         self.abort_option = self.od[cia402.ABORT_CONNECTION].default
+        self.error_reg = 0  # 0x1001, the register every EMCY of this drive carries
+        self.qs_dec = self.od[cia402.QUICK_STOP_DECELERATION].default
+        self.qs: tuple[float, float] | None = None  # the running quick stop: (start time, start motor velocity)
+        self.quick_stop_started: float | None = None  # t_abs of the last quick stop's start
+        self.quick_stop_finished: tuple[float, float] | None = None  # its end: (t_abs, motor velocity [rad/s])
         node.nmt._state = 127  # boot-up, then PRE-OPERATIONAL
         if send:
             self.network.send_message(0x700 + self.axis.node_id, b"\x00")
 
+    # what reset communication keeps (CiA 301: only the communication objects 0x1000-0x1FFF return to their
+    # power-on values; the application, its objects and the 402 state machine run on)
+    _APPLICATION = ("state", "cw", "mode", "qso", "target", "max_torque", "error_code", "error_reg", "qs_dec",
+                    "qs", "quick_stop_started", "quick_stop_finished", "abort_option", "frozen")
+
     def _on_nmt(self, can_id: int, data: bytearray, ts: float) -> None:
-        if len(data) == 2 and data[1] in (0, self.axis.node_id) and data[0] in (0x81, 0x82):
-            self._boot()
+        if len(data) == 2 and data[1] in (0, self.axis.node_id):
+            if data[0] == 0x81:  # reset node: everything back to power-on
+                self._boot()
+            elif data[0] == 0x82:  # reset communication
+                app = {k: getattr(self, k) for k in self._APPLICATION}
+                objects = {i: v for i, v in self.node.data_store.items() if i >= 0x2000}
+                self._boot()
+                self.node.data_store.update(objects)
+                for k, v in app.items():
+                    setattr(self, k, v)
 
     # -- object dictionary hooks --------------------------------------------------------------------------
     def _on_write(self, index: int, subindex: int, od, data: bytes) -> None:
+        # raising SdoAbortedError here aborts the SDO download before the value is stored (LocalNode)
         if 0x1400 <= index < 0x1C00:
             self._pdo_cache = None
+            if 0x1600 <= index < 0x1800 or 0x1A00 <= index < 0x1C00:
+                self._check_mapping(index, subindex, bytes(data))
         if index == cia402.CONTROLWORD:
             cw = struct.unpack("<H", bytes(data))[0]
+            before = self.state
             self.state, _ = cia402.transition(self.state, cw, self.cw, self.qso)
             self.cw = cw
+            if before is State.FAULT and self.state is not State.FAULT:
+                self._clear_errors()
+            elif before is State.OPERATION_ENABLED and self.state is State.QUICK_STOP_ACTIVE:
+                self._start_quick_stop()
         elif index == cia402.TARGET_TORQUE:
             self.target = struct.unpack("<h", bytes(data))[0]
         elif index == cia402.MAX_TORQUE:
@@ -198,7 +230,15 @@ class SimCia402Drive:
         elif index == cia402.QUICK_STOP_OPTION:
             self.qso = struct.unpack("<h", bytes(data))[0]
         elif index == cia402.MODES_OF_OPERATION:
-            self.mode = struct.unpack("<b", bytes(data))[0]
+            mode = struct.unpack("<b", bytes(data))[0]
+            if mode not in (0, cia402.MODE_CST):  # 0: no mode; cyclic synchronous torque is the only one
+                raise canopen.SdoAbortedError(0x06090030)  # value range of parameter exceeded
+            self.mode = mode
+        elif index == cia402.QUICK_STOP_DECELERATION:
+            dec = struct.unpack("<I", bytes(data))[0]
+            if dec == 0:
+                raise canopen.SdoAbortedError(0x06090032)  # value of parameter written too low
+            self.qs_dec = dec
         elif index == cia402.CONSUMER_HEARTBEAT and subindex == 1:
             v = struct.unpack("<I", bytes(data))[0]
             self.consumer = ((v >> 16) & 0x7F, v & 0xFFFF)  # (producer node id, consumer time ms)
@@ -215,7 +255,7 @@ class SimCia402Drive:
 
     def _on_read(self, index: int, subindex: int, od):
         if index == cia402.STATUSWORD:
-            return cia402.encode_statusword(self.state)
+            return cia402.encode_statusword(self.state, following=self.power_on())
         if index == cia402.MODES_DISPLAY:
             return self.mode
         if index == cia402.POSITION_ACTUAL:
@@ -226,8 +266,8 @@ class SimCia402Drive:
             return cia402.torque_to_permille(self.applied_motor_torque(), self.axis.rated_torque)
         if index == cia402.ERROR_CODE:
             return self.error_code
-        if index == 0x1001:
-            return 0x01 if self.error_code else 0
+        if index == cia402.ERROR_REGISTER:
+            return self.error_reg
         return None
 
     _FAST = {cia402.STATUSWORD: struct.Struct("<H"), cia402.POSITION_ACTUAL: struct.Struct("<i"),
@@ -263,7 +303,10 @@ class SimCia402Drive:
         return counts, vel
 
     def applied_motor_torque(self) -> float:
-        """The torque the power stage produces: target torque in Operation Enabled and CST, else zero."""
+        """The torque the power stage produces: target torque in Operation Enabled and CST, the quick-stop
+        braking torque in Quick Stop Active, else zero."""
+        if self.state is State.QUICK_STOP_ACTIVE and self.qs is not None:
+            return self._quick_stop_torque()
         if self.state is not State.OPERATION_ENABLED or self.mode != cia402.MODE_CST:
             return 0.0
         target = max(-self.max_torque, min(self.max_torque, self.target))
@@ -271,6 +314,62 @@ class SimCia402Drive:
 
     def applied_joint_torque(self) -> float:
         return self.axis.joint_torque(self.applied_motor_torque())
+
+    # -- quick stop and errors -----------------------------------------------------------------------------
+    # The quick stop of a torque-mode drive: its velocity loop brakes the motor along a velocity ramp that falls
+    # at 0x6085 (option codes 1, 2, 5, 6; 3 and 7 brake at the torque limit 0x6072 at once); Quick Stop Active
+    # lasts until standstill, then 0x605A decides: 1-3 Switch On Disabled, 5-7 stay in Quick Stop Active
+    # (holding zero velocity); the loop only brakes, it never drives the motor on; 0 disables the drive function at once (coasting).
+    QS_GAIN = 0.5  # N m per rad/s of motor velocity error: the drive's velocity loop while it quick-stops
+    QS_STANDSTILL = 0.05  # rad/s at the motor: standstill window
+
+    def _motor_velocity(self) -> float:
+        return self.axis.motor_velocity(self.world.joint(self.index)[1])
+
+    def _start_quick_stop(self) -> None:
+        if self.qso == 0:
+            self.state, self.qs = State.SWITCH_ON_DISABLED, None
+            return
+        self.qs = (self.world.t_abs, self._motor_velocity())
+        self.quick_stop_started = self.world.t_abs
+
+    def _quick_stop_velocity(self) -> float:
+        """The velocity the quick-stop ramp demands now [rad/s, motor]."""
+        t0, v0 = self.qs
+        if self.qso in (3, 7):
+            return 0.0
+        dec = self.qs_dec * self.axis.velocity_unit * 2 * math.pi / self.axis.counts_per_rev  # rad/s^2
+        left = max(0.0, abs(v0) - dec * max(0.0, self.world.t_abs - t0))
+        return math.copysign(left, v0)
+
+    def _quick_stop_torque(self) -> float:
+        limit = cia402.permille_to_torque(self.max_torque, self.axis.rated_torque)
+        v = self._motor_velocity()
+        tau = -self.QS_GAIN * (v - self._quick_stop_velocity())
+        if tau * v > 0.0:
+            return 0.0  # slower than the ramp already: a quick stop brakes, it never drives the motor on
+        return max(-limit, min(limit, tau))
+
+    def _quick_stop_progress(self) -> None:
+        """At standstill the quick stop is over: the 0x605A reaction."""
+        if self.state is not State.QUICK_STOP_ACTIVE or self.qs is None or self.qso >= 5:
+            return
+        v = self._motor_velocity()
+        if self._quick_stop_velocity() == 0.0 and abs(v) < self.QS_STANDSTILL:
+            self.state, self.qs = State.SWITCH_ON_DISABLED, None
+            self.quick_stop_finished = (self.world.t_abs, v)
+
+    def _emcy(self, code: int, register: int) -> None:
+        """An error: 0x603F, 0x1001 and the EMCY frame (canopen's producer, COB-ID 0x80 + node) agree."""
+        self.error_code = code
+        self.error_reg = register
+        self.node.emcy.send(code, register)
+
+    def _clear_errors(self) -> None:
+        """Fault reset: 0x603F and 0x1001 cleared, EMCY 0x0000 (error reset) so a consumer's active list clears."""
+        self.error_code = 0
+        self.error_reg = 0
+        self.node.emcy.send(0x0000, 0x00)
 
     def power_on(self) -> bool:
         """The power stage follows the torque target (Operation Enabled in CST)."""
@@ -284,7 +383,8 @@ class SimCia402Drive:
         return self.node.get_data(index, sub)[0]
 
     def _pdos(self) -> dict:
-        """{'rpdo': {cob: (trans_type, [(index, sub, bytes)])}, 'tpdo': [(cob, trans_type, [...])]} from the OD."""
+        """{'rpdo': {cob: (trans_type, [(index, sub, bytes)])}, 'tpdo': [(cob, trans_type, [...], inhibit time [s],
+        event timer [s])]} from the OD."""
         if self._pdo_cache is None:
             def mapping(base: int) -> list[tuple[int, int, int]]:
                 out = []
@@ -299,9 +399,31 @@ class SimCia402Drive:
                     rpdo[cob & 0x7FF] = (self._u8(0x1400 + n, 2), mapping(0x1600 + n))
                 cob = self._u32(0x1800 + n, 1)
                 if not cob & 0x80000000:
-                    tpdo.append((cob & 0x7FF, self._u8(0x1800 + n, 2), mapping(0x1A00 + n)))
-            self._pdo_cache = {"rpdo": rpdo, "tpdo": tpdo}
+                    inhibit = struct.unpack("<H", self.node.get_data(0x1800 + n, 3))[0] * 100e-6  # 100 us
+                    event = struct.unpack("<H", self.node.get_data(0x1800 + n, 5))[0] * 1e-3  # ms
+                    tpdo.append((cob & 0x7FF, self._u8(0x1800 + n, 2), mapping(0x1A00 + n), inhibit, event))
+            self._pdo_cache = {"rpdo": rpdo, "tpdo": tpdo, "event": any(p[1] >= 254 for p in tpdo)}
         return self._pdo_cache
+
+    def _check_mapping(self, index: int, sub: int, data: bytes) -> None:
+        """CiA 301 mapping checks, before a mapping entry or the number of entries is stored: an entry names an
+        existing object that may be mapped (RPDO: writable, TPDO: readable) at its own length; the entries in
+        use fit in 8 bytes."""
+        v = struct.unpack("<I", data)[0] if len(data) == 4 else data[0]
+        if sub == 0:
+            if v > 8:
+                raise canopen.SdoAbortedError(0x06090031)  # value of parameter written too high
+            bits = sum(self._u32(index, s) & 0xFF for s in range(1, v + 1))
+            if bits > 64:
+                raise canopen.SdoAbortedError(0x06040042)  # the mapping would exceed the PDO length
+            return
+        if v == 0:
+            return  # an unused entry
+        var = self.od.get_variable(v >> 16, (v >> 8) & 0xFF)
+        receive = index < 0x1800
+        if (var is None or not var.pdo_mappable or len(var) != v & 0xFF
+                or not (var.writable if receive else var.readable)):
+            raise canopen.SdoAbortedError(0x06040041)  # object cannot be mapped to the PDO
 
     def _apply_rpdo(self, mapping, data: bytes) -> None:
         off = 0
@@ -313,6 +435,8 @@ class SimCia402Drive:
         """One frame from the bus."""
         if msg.is_error_frame or msg.is_remote_frame:
             return
+        if self.node.nmt._state == 4 and msg.arbitration_id == 0x600 + self.axis.node_id:
+            return  # STOPPED: no SDO (CiA 301), only NMT and heartbeat
         if self.node.nmt._state == 5:
             r = self._pdos()["rpdo"].get(msg.arbitration_id)
             if r is not None:
@@ -334,37 +458,54 @@ class SimCia402Drive:
         for cob, data_ in self.sync_rpdo:  # synchronous RPDOs take effect at the SYNC after reception
             self._apply_rpdo(pdos["rpdo"][cob][1], data_)
         self.sync_rpdo = []
-        # automatic transitions: fault reaction done (14), quick stop done (12, option codes 1-3)
-        if self.state is State.QUICK_STOP_ACTIVE:
-            if self.qso <= 3:
-                self.state = State.SWITCH_ON_DISABLED
         t = self.world.plant_time
+        self.sync_count += 1
         if self.faults.drop(t):
             return
         nid = self.axis.node_id
-        for cob, tt, mapping in pdos["tpdo"]:
-            if not 1 <= tt <= 240:
+        for cob, tt, mapping, _, _ in pdos["tpdo"]:
+            # 0: synchronous acyclic (at a SYNC, when the data changed); 1-240: every tt-th SYNC; 252-255: not on
+            # SYNC (RTR-only types are not implemented: such a TPDO stays silent)
+            if tt > 240 or (tt and self.sync_count % tt):
                 continue
             payload = b"".join(self._object_bytes(i, s, n) for i, s, n in mapping)
+            if tt == 0 and self.tpdo_sent.get(cob, (None,))[0] == payload:
+                continue
+            self.tpdo_sent[cob] = (payload, self.world.t_abs)
             if cob == 0x180 + nid and self.faults.budget("malformed", t, 3):
                 payload = payload[:5]
             self.network.send_message(cob, payload)
         if self.faults.budget("unknown_id", t, 3):
             self.network.send_message(0x380 + nid, b"\x01\x02\x03")  # a TPDO3 nobody configured
 
+    def _event_tpdos(self) -> None:
+        """Event-driven TPDOs (254/255): sent when their data change, at least every event timer (0x180n sub 5)
+        if set, never sooner than the inhibit time (sub 3) after the last one."""
+        now = self.world.t_abs
+        for cob, tt, mapping, inhibit, event in self._pdos()["tpdo"]:
+            if tt < 254:
+                continue
+            payload = b"".join(self._object_bytes(i, s, n) for i, s, n in mapping)
+            last, t_last = self.tpdo_sent.get(cob, (None, -math.inf))
+            due = payload != last or (event > 0 and now - t_last >= event - 1e-9)
+            if due and now - t_last >= inhibit - 1e-9:
+                self.tpdo_sent[cob] = (payload, now)
+                self.network.send_message(cob, payload)
+
     # -- time ---------------------------------------------------------------------------------------------
     def on_time(self, t_abs: float) -> None:
         t = self.world.plant_time
         f = self.faults
         nid = self.axis.node_id
+        if self.node.nmt._state == 5 and self._pdos()["event"]:
+            self._event_tpdos()
         if self.state is State.FAULT_REACTION_ACTIVE:  # transition 14: the fault reaction has finished
             self.state = State.FAULT
         if f.once("drive_fault", t):
             self.state = State.FAULT_REACTION_ACTIVE
-            self.error_code = 0x2310  # continuous over-current
-            self.node.emcy.send(0x2310, 0x03)  # canopen's EMCY producer (COB-ID 0x80 + node)
+            self._emcy(0x2310, 0x03)  # continuous over-current: generic + current
         if f.once("emcy", t):
-            self.node.emcy.send(0x4210, 0x09)
+            self._emcy(0x4210, 0x09)  # excess temperature (device): generic + temperature
         if f.once("reboot", t):
             self._boot()
             return
@@ -372,23 +513,25 @@ class SimCia402Drive:
         if (self.state is State.OPERATION_ENABLED and self.last_sync is not None
                 and self.world.tick() - self.last_sync > self.sync_watchdog_cycles):
             self.state = State.FAULT_REACTION_ACTIVE
-            self.error_code = 0x8130  # life guard / heartbeat error (communication lost)
-            self.node.emcy.send(0x8130, 0x11)
+            self._emcy(0x8130, 0x11)  # life guard / heartbeat error (communication lost): generic + communication
         # heartbeat consumer: the master's heartbeat stopped for longer than the consumer time -> EMCY 0x8130 and
         # the 0x6007 reaction (1 fault, 2 disable voltage, 3 quick stop)
         if (self.consumer is not None and self.consumer[1] and self.master_hb is not None
                 and (self.world.tick() - self.master_hb) * self.world.H * 1000 > self.consumer[1]):
             self.master_hb = None  # one event per loss; monitoring resumes with the next heartbeat
-            self.error_code = 0x8130
-            self.node.emcy.send(0x8130, 0x11)
+            self._emcy(0x8130, 0x11)
             if self.state in (State.OPERATION_ENABLED, State.SWITCHED_ON, State.READY_TO_SWITCH_ON):
                 if self.abort_option == 1:
                     self.state = State.FAULT_REACTION_ACTIVE
                 elif self.abort_option == 2:
                     self.state = State.SWITCH_ON_DISABLED
                 elif self.abort_option == 3:
-                    self.state = State.QUICK_STOP_ACTIVE if self.state is State.OPERATION_ENABLED else \
-                        State.SWITCH_ON_DISABLED
+                    if self.state is State.OPERATION_ENABLED:
+                        self.state = State.QUICK_STOP_ACTIVE
+                        self._start_quick_stop()
+                    else:
+                        self.state = State.SWITCH_ON_DISABLED
+        self._quick_stop_progress()
         if f.active("heartbeat_loss", t):
             self.silent_hb = True
         if self.next_hb is not None and self.world.tick() >= self.next_hb:
@@ -633,18 +776,22 @@ class SimWorld:
         if self.t_start is None:
             return
         dt = t_abs - self.t_start - self.t_plant
-        if dt <= 1e-7:
-            return
-        tau = [d.applied_joint_torque() for d in self.drives]
-        if self.record:
-            self.truth[-1] = self.truth[-1][:5] + tuple(tau)
-        s0 = time.perf_counter()
-        self.plant.set_torques(tau[0], tau[1])
-        self.plant.do_step(self.t_plant, dt)
-        self.step_time += time.perf_counter() - s0
-        self.t_plant += dt
-        self._joints = self.plant.joints()
-        self._record()
+        while dt > 1e-7:
+            # a drive that quick-stops closes its own velocity loop at its own rate, whatever this process's
+            # latency: then the plant goes in steps of at most one period, each with the braking torque of its
+            # start (else the torques in force hold over the whole interval, as a real drive holds its target)
+            h = min(dt, self.H) if any(getattr(d, "qs", None) is not None for d in self.drives) else dt
+            tau = [d.applied_joint_torque() for d in self.drives]
+            if self.record:
+                self.truth[-1] = self.truth[-1][:5] + tuple(tau)
+            s0 = time.perf_counter()
+            self.plant.set_torques(tau[0], tau[1])
+            self.plant.do_step(self.t_plant, h)
+            self.step_time += time.perf_counter() - s0
+            self.t_plant += h
+            dt -= h
+            self._joints = self.plant.joints()
+            self._record()
 
     def on_time(self, t_abs: float) -> None:
         """The drives' clock ticked: heartbeats, estimates, watchdogs (wall-clock mode)."""
