@@ -125,6 +125,22 @@ _INT_PARAMS = ("ctrl.law", "est.method", "est.pose_source", "ref.source", "init.
                "init.working_mode2", "init.assembly_mode")
 
 
+
+def _nearest_working_modes(p, x_d, q) -> tuple[int, int] | None:
+    """The working-mode pair whose IGM of x_d is nearest the encoder angles q (ties: first listed; any pair
+    when q is not finite yet), or None when x_d is out of reach in every pair."""
+    best = None
+    for cand in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
+        try:
+            qa = kin.igm(p, x_d, cand)
+        except kin.KinematicsError:
+            continue
+        dist = (abs(est._wrap(qa[0] - q[0])) + abs(est._wrap(qa[1] - q[1]))
+                if np.all(np.isfinite(q)) else 0.0)
+        if best is None or dist < best[0]:
+            best = (dist, cand)
+    return None if best is None else best[1]
+
 class ControllerError(ValueError):
     """A controller parameter that makes no sense; the message names it and its value."""
 
@@ -247,17 +263,7 @@ class PythonController:
         q = np.array([i["q11_meas"], i["q21_meas"]])
         wm = (int(P["init.working_mode1"]), int(P["init.working_mode2"]))
         if 0 in wm:
-            best = None
-            for cand in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
-                try:
-                    qa = kin.igm(p, x_d, cand)
-                except kin.KinematicsError:
-                    continue
-                dist = (abs(est._wrap(qa[0] - q[0])) + abs(est._wrap(qa[1] - q[1]))
-                        if np.all(np.isfinite(q)) else 0.0)
-                if best is None or dist < best[0]:
-                    best = (dist, cand)
-            wm = best[1] if best is not None else (1, 1)
+            wm = _nearest_working_modes(p, x_d, q) or (1, 1)
         mode = int(P["init.assembly_mode"])
         x0 = None
         if self._check_inputs(0.0)[0] == STATUS_OK:
@@ -308,19 +314,11 @@ class PythonController:
             # The pair whose IGM of the first reference pose is nearest the encoders (ties: first listed).
             # Deliberately not read from the sidecar, so the C port needs no JSON: the sidecar is only
             # cross-checked below.
-            best = None
-            for cand in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
-                try:
-                    qa = kin.igm(p, x_d, cand)
-                except kin.KinematicsError:
-                    continue
-                dist = abs(est._wrap(qa[0] - meas.q[0])) + abs(est._wrap(qa[1] - meas.q[1]))
-                if best is None or dist < best[0]:
-                    best = (dist, cand)
+            best = _nearest_working_modes(p, x_d, meas.q)
             if best is None:  # a fault like any other at run time (the C port cannot raise)
                 return est.Estimate(np.zeros(2), np.zeros(2), 0.0, 0, STATUS_OUT_OF_RANGE,
                                     f"reference pose ({x_d[0]:g}, {x_d[1]:g}) is out of reach in every working mode")
-            wm, why = best[1], "IGM of the first reference pose nearest the encoders"
+            wm, why = best, "IGM of the first reference pose nearest the encoders"
         else:
             why = "from init.working_mode1/2"
         side = self.player.meta.get("working_modes") if self.player is not None else None
