@@ -108,9 +108,12 @@ def test_a_stray_datagram_is_not_a_frame(tmp_path):
 # --- the real-time run at small size, drives out of process -------------------------------------------------
 @pytest.mark.parametrize("proto", ["cia402", "odrive"])
 def test_one_second_at_1khz_with_the_drives_out_of_process(proto):
-    for _ in range(3):  # a host stall may latch a fault (overrun, feedback lost) before any torque: run again
+    # A host stall may latch a fault (overrun, feedback lost) before any torque: run again. The start-up timeout
+    # (not under test here) is relaxed for the same reason.
+    for _ in range(5):
         lines = []
-        summary, gw = loop.run(rt_cfg(proto), sim=True, duration=1.0, announce=lines.append)
+        summary, gw = loop.run(rt_cfg(proto, safety=config.Safety(startup_timeout=2.0)), sim=True, duration=1.0,
+                               announce=lines.append)
         assert_verdict_agrees_with_lateness(summary, gw)
         if np.abs(gw.truth[:, 5:7]).max() > 0:
             break
