@@ -308,12 +308,16 @@ def controller_variables(pset: ParameterSet) -> list[Var]:
         pf("ctrl.eps_sing", "singular band in |kappa|: projection weight 1 below eps/2, C1 blend to 0 at eps "
            "(must be < 1)", None, min=0.0),
         pi("est.method", pose_sources.fmu_doc("est.method"), 0, 1),
-        pi("est.pose_source", pose_sources.fmu_doc("est.pose_source"), 0, 1),
+        pi("est.pose_source", pose_sources.fmu_doc("est.pose_source"), 0, 2),
         pf("est.accel_std", "EKF process noise: white acceleration error (model error, friction, payload)", "m/s2",
            min=0.0),
         pf("est.model_std", "EKF: joint-space uncertainty of the controller's kinematic model (calibration), "
            "added to the encoder noise; near kappa = 0 it lets the model carry the estimate", "rad", min=0.0),
         pf("est.pose_std", "EKF measurement noise of the external pose (est.pose_source = 1)", "m", min=0.0),
+        pf("est.cam_std", "fused (est.pose_source = 2): noise std of each coordinate of the delayed external "
+           "sensor's samples (x_cam, y_cam)", "m", min=0.0),
+        pf("est.cam_gate", "fused: Mahalanobis gate; a sensor sample with r^T S^-1 r above it is rejected as an outlier "
+           "(counted in cam_rejected, logged)", None, min=0.0, min_exclusive=True),
         pf("est.fc", "cutoff of the finite-difference velocity filter (est.method = 0)", None, min=0.0),
         pf("est.eps", "|kappa| band of the paper's DGM precaution (branch nearest the predicted pose)", None,
            min=0.0),
@@ -351,6 +355,17 @@ def controller_variables(pset: ParameterSet) -> list[Var]:
         # non-finite values are accepted: a run-time fault (status 1, zero torque) at the next doStep
         v.append(Var(name, F, "input", "continuous", f"{desc}, sampled at the start of the step", unit, 0.0,
                      accept_nonfinite=True))
+    # The delayed external sensor (est.pose_source = 2, fused), named as the plant's outputs they are wired to
+    # (ssp.system.CONNECTIONS). A malformed sample (non-finite, negative age, cam_valid not 0/1) is not a fault:
+    # the estimator rejects it (cam_rejected, logged) and carries the pose on the encoders.
+    v += [Var("x_cam", F, "input", "discrete", "delayed external sensor: the latest sample of x (fused)", "m", 0.0,
+              accept_nonfinite=True),
+          Var("y_cam", F, "input", "discrete", "delayed external sensor: the latest sample of y (fused)", "m", 0.0,
+              accept_nonfinite=True),
+          Var("cam_valid", I, "input", "discrete", "delayed external sensor: 1 when x_cam, y_cam hold a sample, "
+              "0 when none (fused)", None, 0),
+          Var("cam_age", F, "input", "discrete", "delayed external sensor: the age of the sample, t - t_sample "
+              "(fused)", "s", 0.0, accept_nonfinite=True)]
     out = "output"
     v += [
         Var("tau1", F, out, "discrete", "torque command on q11, held over [t, t + H) (after the limit)", "N.m"),
@@ -371,6 +386,10 @@ def controller_variables(pset: ParameterSet) -> list[Var]:
         Var("status", I, out, "discrete", "0 ok; faults (zero torque, latched until reset): 1 non-finite "
             "measurement, 2 out-of-range measurement, 3 no consistent assembly, 4 estimator divergence, "
             "5 non-finite torque; 6 waiting for a measurement consistent with the reference start (not latched)"),
+        Var("cam_used", I, out, "discrete", "fused: external sensor samples used so far (0 for the other pose "
+            "sources)"),
+        Var("cam_rejected", I, out, "discrete", "fused: external sensor samples rejected so far (Mahalanobis gate "
+            "est.cam_gate, or malformed); each is logged (the first 20)"),
     ]
     # After exitInitializationMode (controller_model.c, initial_outputs): x_des, y_des are the reference at the
     # start time (the *_ref inputs when ref.source = 1); the pose, kappa and assembly mode come from the

@@ -90,6 +90,9 @@ class Measurement:
     q: Vec  # (q11_meas, q21_meas) [rad]
     dq: Vec  # (dq11_meas, dq21_meas) [rad/s] (not used by the estimators here, see module doc)
     x_ext: Vec  # (x_meas, y_meas) [m]
+    z_cam: Vec = (0.0, 0.0)  # (x_cam, y_cam) [m]: the delayed external sensor's latest sample (fused)
+    cam_valid: int = 0  # 1: z_cam holds a sample, taken cam_age ago
+    cam_age: float = 0.0  # s
 
 
 @dataclass(frozen=True)
@@ -146,6 +149,28 @@ def joints_inconsistency(p: FiveBarParams, q: Vec) -> str:
         return (f"q = ({q[0]:g}, {q[1]:g}) puts the elbows {e:g} m apart: the distal links ({l1:g}, {l2:g} m) "
                 "cannot meet")
     return ""
+
+
+def innovation_nis(P: np.ndarray, r: Vec, Hm: np.ndarray, R: float) -> tuple[float, np.ndarray, np.ndarray]:
+    """(r^T S^-1 r, S^-1, P Hm^T) with S = Hm P Hm^T + R I (2x2, inverse in closed form)."""
+    PHt = P @ Hm.T  # 4x2
+    S = Hm @ PHt
+    S[0, 0] += R
+    S[1, 1] += R
+    det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
+    Sinv = np.array([[S[1, 1], -S[0, 1]], [-S[1, 0], S[0, 0]]]) / det
+    return float(r @ Sinv @ r), Sinv, PHt
+
+
+def correct(X: Vec, P: np.ndarray, r: Vec, Hm: np.ndarray, R: float) -> tuple[Vec, np.ndarray, float]:
+    """The EKF correction (Joseph form, symmetrised) of (X, P) by the innovation r = z - h(X), Hm = dh/dX,
+    measurement noise R I; returns (X+, P+, r^T S^-1 r before the correction)."""
+    nis, Sinv, PHt = innovation_nis(P, r, Hm, R)
+    K = PHt @ Sinv  # 4x2
+    Xn = X + K @ r
+    IKH = np.eye(4) - K @ Hm
+    Pn = IKH @ P @ IKH.T + R * (K @ K.T)
+    return Xn, 0.5 * (Pn + Pn.T), nis
 
 
 class PoseEstimator(ABC):
@@ -293,40 +318,37 @@ class EKFEstimator(PoseEstimator):
         return self.update(t, meas)
 
     def update(self, t: float, meas: Measurement) -> Estimate:
-        x = self.X[:2]
+        return self._est(*self._encoder_step(t, meas))
+
+    def _innovation(self, X: Vec, meas: Measurement) -> tuple[Vec, np.ndarray]:
+        """(r, Hm) of the sample: z - h(X) and dh/dX (raises kin.KinematicsError when x is out of reach)."""
+        x = X[:2]
         Hm = np.zeros((2, 4))
         if self.use_external:
             r = np.asarray(meas.x_ext, dtype=float) - x
             Hm[0, 0] = Hm[1, 1] = 1.0
         else:
-            why = joints_inconsistency(self.p, meas.q)
-            if why:
-                return self._est(STATUS_NO_ASSEMBLY, why)
-            try:
-                qa = kin.igm(self.p, x, self.wm)
-            except kin.KinematicsError as exc:
-                return self._est(STATUS_DIVERGED, f"estimate left the workspace: {exc}")
+            qa = kin.igm(self.p, x, self.wm)
             r = np.array([_wrap(meas.q[0] - qa[0]), _wrap(meas.q[1] - qa[1])])
             Hm[:, :2] = kin.J_inv(self.p, qa, x)
-        # S = Hm P Hm^T + R (2x2), inverse in closed form
-        PHt = self.P @ Hm.T  # 4x2
-        S = Hm @ PHt
-        S[0, 0] += self.R
-        S[1, 1] += self.R
-        det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
-        Sinv = np.array([[S[1, 1], -S[0, 1]], [-S[1, 0], S[0, 0]]]) / det
-        self.nis = float(r @ Sinv @ r)
+        return r, Hm
+
+    def _encoder_step(self, t: float, meas: Measurement) -> tuple[int, str]:
+        """The correction with the sample at t (encoders, or the external pose); (status, message)."""
+        if not self.use_external:
+            why = joints_inconsistency(self.p, meas.q)
+            if why:
+                return STATUS_NO_ASSEMBLY, why
+        try:
+            r, Hm = self._innovation(self.X, meas)
+        except kin.KinematicsError as exc:
+            return STATUS_DIVERGED, f"estimate left the workspace: {exc}"
+        self.X, self.P, self.nis = correct(self.X, self.P, r, Hm, self.R)
         self.nis_run = self.nis_run + 1 if self.nis > NIS_LIMIT else 0
-        K = PHt @ Sinv  # 4x2
-        self.X = self.X + K @ r
-        IKH = np.eye(4) - K @ Hm
-        P = IKH @ self.P @ IKH.T + self.R * (K @ K.T)
-        self.P = 0.5 * (P + P.T)
         self.t = t
         if self.nis_run >= NIS_COUNT:
-            return self._est(STATUS_DIVERGED, f"innovation r^T S^-1 r = {self.nis:.3g} > {NIS_LIMIT:g} "
-                                              f"for {NIS_COUNT} steps")
-        return self._est(STATUS_OK, "")
+            return STATUS_DIVERGED, f"innovation r^T S^-1 r = {self.nis:.3g} > {NIS_LIMIT:g} for {NIS_COUNT} steps"
+        return STATUS_OK, ""
 
     def _est(self, status: int, msg: str) -> Estimate:
         x = self.X[:2].copy()
@@ -339,12 +361,16 @@ class EKFEstimator(PoseEstimator):
         return Estimate(x, self.X[2:].copy(), self.kappa, mode, status, msg)
 
     def predict(self, tau: Vec, H: float) -> None:
-        x, v = self.X[:2], self.X[2:]
+        self.X, self.P = self._propagate(self.X, self.P, tau, H)
+
+    def _propagate(self, X: Vec, P: np.ndarray, tau: Vec, H: float) -> tuple[Vec, np.ndarray]:
+        """The prior for t + H from (X, P) at t and the torque tau held over the step."""
+        x, v = X[:2], X[2:]
         try:
             a = accel_from_torque(self.p, x, v, tau, self.wm)
         except kin.KinematicsError:
             a = np.zeros(2)  # the next update reports the divergence
-        self.X = np.concatenate((x + H * v + 0.5 * H * H * a, v + H * a))
+        Xn = np.concatenate((x + H * v + 0.5 * H * H * a, v + H * a))
         F = np.eye(4)
         F[0, 2] = F[1, 3] = H
         q = self.accel_std ** 2
@@ -353,7 +379,133 @@ class EKFEstimator(PoseEstimator):
             Q[i, i] = q * H ** 4 / 4.0
             Q[i, i + 2] = Q[i + 2, i] = q * H ** 3 / 2.0
             Q[i + 2, i + 2] = q * H * H
-        self.P = F @ self.P @ F.T + Q
+        return Xn, F @ P @ F.T + Q
+
+
+# The fused estimator (est.pose_source = 2): history of the last FUSED_HISTORY steps for re-propagation.
+FUSED_HISTORY = 64  # steps (64 ms at 1 kHz): a sample older than that is dropped, counted as stale
+CAM_LOG_MAX = 20  # rejected or stale samples logged one by one; further ones are only counted
+CAM_TIME_EPS = 1e-9  # s: sample times closer than this are the same sample (the sensor holds it between samples)
+
+
+class FusedEstimator(EKFEstimator):
+    """est.method = 1, est.pose_source = 2: the encoder EKF that also takes the delayed, low-rate external sensor.
+
+    Every step: the encoder correction at t_k (as ``EKFEstimator``), then the posterior (X_k, P_k), the reading
+    q_k and, at ``predict``, the torque tau_k and step H_k are stored in a ring of FUSED_HISTORY entries. A new
+    sensor sample z = (x_cam, y_cam) (cam_valid = 1 and a sample time t_m = t_k - cam_age not used before) was
+    taken at t_m, before now: it corrects the entry j with the latest t_j <= t_m, with the measurement
+    h(X_j) = x_j + (t_m - t_j) v_j (Hm = [I, (t_m - t_j) I], R = est.cam_std^2 I), and the steps j -> k are then
+    propagated again (the model's prediction with the stored tau_i, H_i, and the encoder correction with the
+    stored q_(i+1)), each entry overwritten; the result is the estimate at t_k. So a sample 5 ms old moves the
+    pose of 5 ms ago, and the encoders of the 5 ms since carry that correction to now.
+
+    Mahalanobis gate: a sample with r^T S^-1 r > est.cam_gate (chi^2, 2 dof) is rejected (an outlier: a
+    reflection, a wrong marker), counted in ``cam_rejected`` and logged (the first CAM_LOG_MAX). A malformed
+    sample (cam_valid neither 0 nor 1, a non-finite value, a negative age) is rejected the same way; one older
+    than the history is counted in ``cam_stale``. Between samples, through dropouts (the held sample ages, its
+    sample time does not change: it is not used again) and through the crossing, the encoders and the model
+    carry the pose, as in ``EKFEstimator``.
+    """
+
+    name = "fused"
+
+    def __init__(self, p: FiveBarParams, working_modes: tuple[int, int], counts_per_rev: float = 2 ** 17,
+                 noise_std: float = 0.0, accel_std: float = 0.2, model_std: float = 0.0, cam_std: float = 2e-5,
+                 cam_gate: float = 25.0, hysteresis: float = 0.01, log: Callable[[str], None] | None = None):
+        super().__init__(p, working_modes, counts_per_rev=counts_per_rev, noise_std=noise_std, accel_std=accel_std,
+                         model_std=model_std, hysteresis=hysteresis, log=log, use_external=False)
+        self.R_cam = max(cam_std, 1e-9) ** 2
+        self.gate = cam_gate
+        N = FUSED_HISTORY
+        self.h_t = np.zeros(N)
+        self.h_X = np.zeros((N, 4))
+        self.h_P = np.zeros((N, 4, 4))
+        self.h_q = np.zeros((N, 2))
+        self.h_tau = np.zeros((N, 2))
+        self.h_H = np.zeros(N)
+        self.h_newest, self.h_count = -1, 0
+        self.cam_t_last = -math.inf
+        self.cam_used = self.cam_rejected = self.cam_stale = 0
+        self.cam_logged = 0
+        self.cam_nis = 0.0
+
+    def update(self, t: float, meas: Measurement) -> Estimate:
+        status, msg = self._encoder_step(t, meas)
+        if status == STATUS_OK:
+            self._push(t, meas.q)
+            self._camera(t, meas)
+        return self._est(status, msg)
+
+    def predict(self, tau: Vec, H: float) -> None:
+        if self.h_count:
+            self.h_tau[self.h_newest] = tau
+            self.h_H[self.h_newest] = H
+        super().predict(tau, H)
+
+    def _push(self, t: float, q: Vec) -> None:
+        self.h_newest = (self.h_newest + 1) % FUSED_HISTORY
+        self.h_count = min(self.h_count + 1, FUSED_HISTORY)
+        i = self.h_newest
+        self.h_t[i] = t
+        self.h_X[i] = self.X
+        self.h_P[i] = self.P
+        self.h_q[i] = q
+
+    def _log_sample(self, t: float, what: str) -> None:
+        self.cam_logged += 1
+        if self.cam_logged <= CAM_LOG_MAX:
+            self.log(f"t = {t:.4f} s: fused: {what}"
+                     + ("; further rejected samples are counted, not logged" if self.cam_logged == CAM_LOG_MAX else ""))
+
+    def _camera(self, t: float, meas: Measurement) -> None:
+        valid, z, age = int(meas.cam_valid), np.asarray(meas.z_cam, dtype=float), float(meas.cam_age)
+        if valid == 0:
+            return
+        if valid != 1 or not (math.isfinite(z[0]) and math.isfinite(z[1]) and math.isfinite(age)) or age < 0.0:
+            self.cam_rejected += 1
+            self._log_sample(t, f"external sample rejected: malformed (cam_valid = {valid}, x_cam = {z[0]:g}, "
+                                f"y_cam = {z[1]:g}, cam_age = {age:g})")
+            return
+        t_m = t - age
+        if t_m <= self.cam_t_last + CAM_TIME_EPS:
+            return  # the sample already used, held by the sensor (between samples, or through a dropout)
+        self.cam_t_last = t_m
+        N = FUSED_HISTORY
+        m = 0  # entries back from the newest
+        while m < self.h_count and self.h_t[(self.h_newest - m) % N] > t_m + CAM_TIME_EPS:
+            m += 1
+        if m == self.h_count:
+            self.cam_stale += 1
+            self._log_sample(t, f"external sample of t = {t_m:.4f} s is older than the history "
+                                f"({self.h_count} steps): dropped")
+            return
+        j = (self.h_newest - m) % N
+        dt = max(t_m - self.h_t[j], 0.0)
+        X, P = self.h_X[j], self.h_P[j]
+        Hm = np.array([[1.0, 0.0, dt, 0.0], [0.0, 1.0, 0.0, dt]])
+        r = z - (X[:2] + dt * X[2:])
+        nis, _, _ = innovation_nis(P, r, Hm, self.R_cam)
+        self.cam_nis = nis
+        if nis > self.gate:
+            self.cam_rejected += 1
+            self._log_sample(t, f"external sample of t = {t_m:.4f} s rejected: r^T S^-1 r = {nis:.3g} > est.cam_gate "
+                                f"= {self.gate:g} (|r| = {float(np.hypot(*r)) * 1e3:.3f} mm)")
+            return
+        X, P, _ = correct(X, P, r, Hm, self.R_cam)
+        self.h_X[j], self.h_P[j] = X, P
+        self.cam_used += 1
+        # re-propagation j -> now: the stored torques and steps, the stored encoder readings
+        for mm in range(m, 0, -1):
+            i, nxt = (self.h_newest - mm) % N, (self.h_newest - mm + 1) % N
+            X, P = self._propagate(X, P, self.h_tau[i], self.h_H[i])
+            try:
+                r, Hm = self._innovation(X, Measurement(self.h_q[nxt], np.zeros(2), np.zeros(2)))
+                X, P, _ = correct(X, P, r, Hm, self.R)
+            except kin.KinematicsError:
+                pass  # out of reach: the prior stands; the next regular update reports it
+            self.h_X[nxt], self.h_P[nxt] = X, P
+        self.X, self.P = X.copy(), P.copy()
 
 
 def make_estimator(method: int, pose_source: int, p: FiveBarParams, working_modes: tuple[int, int],
@@ -363,6 +515,13 @@ def make_estimator(method: int, pose_source: int, p: FiveBarParams, working_mode
     if method == 0:
         return DGMEstimator(p, working_modes, eps=settings["est.eps"], fc=settings["est.fc"],
                             hysteresis=settings["est.hysteresis"], log=log, use_external=ext)
+    if method == 1 and pose_source == 2:
+        return FusedEstimator(p, working_modes, counts_per_rev=settings["encoder.counts_per_rev"],
+                              noise_std=settings["encoder.noise_std"], accel_std=settings["est.accel_std"],
+                              model_std=settings.get("est.model_std", 0.0), cam_std=settings.get("est.cam_std", 2e-5),
+                              cam_gate=settings.get("est.cam_gate", 25.0), hysteresis=settings["est.hysteresis"], log=log)
+    if method == 0 and pose_source == 2:
+        raise ValueError("est.pose_source = 2 (fused) needs est.method = 1 (the EKF)")
     if method == 1:
         return EKFEstimator(p, working_modes, counts_per_rev=settings["encoder.counts_per_rev"],
                             noise_std=settings["encoder.noise_std"], accel_std=settings["est.accel_std"],
@@ -371,6 +530,7 @@ def make_estimator(method: int, pose_source: int, p: FiveBarParams, working_mode
     raise ValueError(f"est.method = {method}: must be 0 (dgm) or 1 (ekf)")
 
 
-__all__ = ["Measurement", "Estimate", "PoseEstimator", "DGMEstimator", "EKFEstimator", "make_estimator",
+__all__ = ["Measurement", "Estimate", "PoseEstimator", "DGMEstimator", "EKFEstimator", "FusedEstimator", "make_estimator",
+           "correct", "innovation_nis", "FUSED_HISTORY",
            "accel_from_torque", "pose_kappa", "joints_inconsistency", "STATUS_OK", "STATUS_NONFINITE", "STATUS_OUT_OF_RANGE",
            "STATUS_NO_ASSEMBLY", "STATUS_DIVERGED"]

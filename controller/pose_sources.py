@@ -11,9 +11,13 @@ table's descriptions, the estimators' log lines) reads this table.
     ekf           1           0                the EKF on (x, x') from the encoders (the model's dynamics)
     external      1           1                the EKF on the external pose input (x_meas, y_meas)
     external-fd   0           1                the external pose input as it is, filtered finite differences
+    fused         1           2                the EKF on the encoders that also takes the delayed, low-rate
+                                               external sensor (x_cam, y_cam, cam_valid, cam_age) with a
+                                               state history and re-propagation (estimators.FusedEstimator)
 
-In the project's system (ssp.system.CONNECTIONS) the external pose input is wired to the plant's true pose:
-an ideal external sensor.
+In the project's system (ssp.system.CONNECTIONS) the external pose input (x_meas, y_meas) is wired to the plant's
+true pose: an ideal external sensor; the sensor inputs (x_cam, y_cam, cam_valid, cam_age) to the plant's camera,
+which the scenarios switch on (cam.enabled = 1) for ``fused`` only (CAMERA_ON).
 """
 
 from __future__ import annotations
@@ -23,12 +27,13 @@ from dataclasses import dataclass
 # est.method codes
 METHOD_DGM, METHOD_EKF = 0, 1
 # est.pose_source codes
-FROM_ENCODERS, FROM_EXTERNAL = 0, 1
+FROM_ENCODERS, FROM_EXTERNAL, FROM_FUSED = 0, 1, 2
 
 METHOD_CODES = {METHOD_DGM: "the paper's DGM (branch continuity, filtered finite differences)",
                 METHOD_EKF: "EKF on (x, x') with the model's forward dynamics"}
 POSE_SOURCE_CODES = {FROM_ENCODERS: "the encoders (q11_meas, q21_meas)",
-                     FROM_EXTERNAL: "the external pose input (x_meas, y_meas)"}
+                     FROM_EXTERNAL: "the external pose input (x_meas, y_meas)",
+                     FROM_FUSED: "the encoders and the delayed external sensor (x_cam, y_cam, cam_valid, cam_age)"}
 
 # Names this vocabulary replaced: an error message points from them to the current name.
 RENAMED = {"ours": "ekf", "exact": "external", "paper-dgm": "dgm", "ours-ekf": "ekf", "external-ekf": "external"}
@@ -47,8 +52,11 @@ POSE_SOURCES: dict[str, PoseSource] = {p.name: p for p in (
     PoseSource("ekf", METHOD_EKF, FROM_ENCODERS, "EKF from the encoders"),
     PoseSource("external", METHOD_EKF, FROM_EXTERNAL, "EKF on the external pose input"),
     PoseSource("external-fd", METHOD_DGM, FROM_EXTERNAL, "the external pose input, finite-difference velocity"),
+    PoseSource("fused", METHOD_EKF, FROM_FUSED, "EKF on the encoders and the delayed external sensor"),
 )}
 NAMES = tuple(POSE_SOURCES)
+# The pose sources that need the plant's external sensor: a scenario switches it on (cam.enabled = 1) for them.
+CAMERA_ON = frozenset({"fused"})
 
 
 def get(name: str) -> PoseSource:
@@ -90,4 +98,4 @@ def fmu_doc(parameter: str) -> str:
 
 
 __all__ = ["PoseSource", "POSE_SOURCES", "NAMES", "get", "codes", "name_of", "fmu_doc", "METHOD_DGM", "METHOD_EKF",
-           "FROM_ENCODERS", "FROM_EXTERNAL", "RENAMED"]
+           "FROM_ENCODERS", "FROM_EXTERNAL", "FROM_FUSED", "RENAMED", "CAMERA_ON"]

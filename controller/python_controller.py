@@ -92,9 +92,11 @@ DQ_MAX = 1.0e3  # rad/s
 DEFAULT_REF_FILE = str(Path(__file__).resolve().parent / "data" / "default_crossing.csv")
 
 INPUTS: tuple[str, ...] = ("q11_meas", "q21_meas", "dq11_meas", "dq21_meas", "x_meas", "y_meas",
-                           "x_ref", "y_ref", "vx_ref", "vy_ref", "ax_ref", "ay_ref")
+                           "x_ref", "y_ref", "vx_ref", "vy_ref", "ax_ref", "ay_ref",
+                           "x_cam", "y_cam", "cam_valid", "cam_age")  # the delayed external sensor (fused)
 OUTPUTS: tuple[str, ...] = ("tau1", "tau2", "x_est", "y_est", "vx_est", "vy_est", "x_des", "y_des", "err",
-                            "kappa_est", "assembly_mode_est", "criterion", "projecting", "saturated", "status")
+                            "kappa_est", "assembly_mode_est", "criterion", "projecting", "saturated", "status",
+                            "cam_used", "cam_rejected")
 
 # Controller parameters beyond the model (defaults; the data file's [control]/[sensors] override these).
 CONTROL_DEFAULTS: dict[str, float | str] = {
@@ -109,6 +111,8 @@ CONTROL_DEFAULTS: dict[str, float | str] = {
     "est.accel_std": 0.2,  # m/s^2, EKF process noise (model error as white acceleration)
     "est.model_std": 0.0,  # rad, EKF: joint-space uncertainty of the kinematic model (calibration; 0 = exact)
     "est.pose_std": 1e-6,  # m, external pose sensor noise (EKF measurement noise)
+    "est.cam_std": 2e-5,  # m, the delayed external sensor's noise (fused; the plant's cam.noise_std default)
+    "est.cam_gate": 25.0,  # Mahalanobis gate r^T S^-1 r of a sensor sample (fused; chi^2 2 dof: P(> 25) = 4e-6)
     "est.fc": 50.0,  # Hz, cutoff of the finite-difference velocity filter (est.method 0)
     "est.eps": 0.05,  # |kappa| band of the paper's DGM precaution (branch nearest the predicted pose)
     "est.hysteresis": 0.01,  # |kappa| hysteresis of the logged assembly-mode decision
@@ -221,24 +225,28 @@ class PythonController:
         for k, v in num.items():
             if not math.isfinite(v):
                 raise ControllerError(f"{k} = {v} must be finite")
-        for k in ("ctrl.Kp", "ctrl.Kd", "ctrl.Ki", "est.accel_std", "est.model_std", "est.pose_std", "est.fc", "est.eps",
-                  "est.hysteresis", "encoder.counts_per_rev", "encoder.noise_std", "ctrl.eps_sing"):
+        for k in ("ctrl.Kp", "ctrl.Kd", "ctrl.Ki", "est.accel_std", "est.model_std", "est.pose_std", "est.cam_std", "est.fc",
+                  "est.eps", "est.hysteresis", "encoder.counts_per_rev", "encoder.noise_std", "ctrl.eps_sing"):
             if num[k] < 0:
                 raise ControllerError(f"{k} = {num[k]:g} must be >= 0")
         if not num["est.init_tol"] > 0:
             raise ControllerError(f"est.init_tol = {num['est.init_tol']:g} must be > 0")
+        if not num["est.cam_gate"] > 0:
+            raise ControllerError(f"est.cam_gate = {num['est.cam_gate']:g} must be > 0")
         if not num["ctrl.tau_max"] > 0:
             raise ControllerError(f"ctrl.tau_max = {num['ctrl.tau_max']:g} must be > 0")
         if not num["ctrl.eps_sing"] < 1:
             raise ControllerError(f"ctrl.eps_sing = {num['ctrl.eps_sing']:g} must be < 1 (a band in |kappa|)")
         if P["ctrl.law"] not in laws.LAW_NAMES:
             raise ControllerError(f"ctrl.law = {P['ctrl.law']} must be 0 (paper), 1 (classic) or 2 (multimodel)")
-        checks = (("est.method", (0, 1)), ("est.pose_source", (0, 1)), ("ref.source", (0, 1)),
+        checks = (("est.method", (0, 1)), ("est.pose_source", (0, 1, 2)), ("ref.source", (0, 1)),
                   ("init.working_mode1", (-1, 0, 1)), ("init.working_mode2", (-1, 0, 1)),
                   ("init.assembly_mode", (-1, 0, 1)))
         for k, allowed in checks:
             if P[k] not in allowed:
                 raise ControllerError(f"{k} = {P[k]} must be one of {', '.join(map(str, allowed))}")
+        if P["est.pose_source"] == 2 and P["est.method"] != 1:
+            raise ControllerError(f"est.pose_source = 2 (fused) needs est.method = 1 (the EKF), not {P['est.method']}")
         self.num = num
         self.law = int(P["ctrl.law"])
         ref_file = str(P["ref.file"]) or DEFAULT_REF_FILE
@@ -423,7 +431,8 @@ class PythonController:
             return self._fault(t, code, msg)
         i = self.inputs
         meas = est.Measurement(np.array([i["q11_meas"], i["q21_meas"]]), np.array([i["dq11_meas"], i["dq21_meas"]]),
-                               np.array([i["x_meas"], i["y_meas"]]))
+                               np.array([i["x_meas"], i["y_meas"]]), np.array([i["x_cam"], i["y_cam"]]),
+                               int(i["cam_valid"]) if math.isfinite(i["cam_valid"]) else -1, i["cam_age"])
         x_d, v_d, a_d = self._reference(t)
         e_hat = self._start(t, meas, x_d, v_d) if not self.started else self.estimator.update(t, meas)
         if e_hat.status == STATUS_WAITING:
@@ -452,6 +461,8 @@ class PythonController:
             "kappa_est": float(res.kappa), "assembly_mode_est": float(e_hat.assembly_mode),
             "criterion": float(res.criterion), "projecting": float(res.weight > 0.0),
             "saturated": float(sat), "status": float(STATUS_OK),
+            "cam_used": float(getattr(self.estimator, "cam_used", 0)),
+            "cam_rejected": float(getattr(self.estimator, "cam_rejected", 0)),
         }
         return STATUS_OK
 

@@ -22,7 +22,7 @@ import numpy as np
 
 from ssp import system
 from ssp.master import (MASTERS, CoSimulation, CoSimulationError, ParameterRefused, RunResult, UnknownVariable,
-                        UnsupportedFmu, _units)
+                        UnsupportedFmu, _units, connection_type)
 
 ENGINES = ("c", "fmpy")
 LIB_NAME = "libfivebar_cosim.dylib" if sys.platform == "darwin" else "libfivebar_cosim.so"
@@ -43,7 +43,9 @@ class _Scenario(ctypes.Structure):
                 ("t0", ctypes.c_double), ("step", ctypes.c_double), ("n_steps", ctypes.c_long),
                 ("jacobi", ctypes.c_int), ("out_pi", _P), ("out_ci", _P), ("n_out_pi", ctypes.c_size_t),
                 ("n_out_ci", ctypes.c_size_t), ("rec_pi", ctypes.POINTER(ctypes.c_int)),
-                ("rec_ci", ctypes.POINTER(ctypes.c_int))]
+                ("rec_ci", ctypes.POINTER(ctypes.c_int)),
+                ("p2c_isrc", _P), ("p2c_idst", _P), ("n_p2ci", ctypes.c_size_t),
+                ("c2p_isrc", _P), ("c2p_idst", _P), ("n_c2pi", ctypes.c_size_t)]
 
 
 def library_path() -> Path:
@@ -174,11 +176,21 @@ class CEngine:
             c2p = [(a, b) for s, a, d, b in conns if s == system.CONTROLLER and d == system.PLANT]
             if len(p2c) + len(c2p) != len(conns):
                 raise ValueError("connections must join the plant and the controller")
-            self._links = (_uints(P.variables[a].valueReference for a, _ in p2c),
-                           _uints(C.variables[b].valueReference for _, b in p2c),
-                           _uints(C.variables[a].valueReference for a, _ in c2p),
-                           _uints(P.variables[b].valueReference for _, b in c2p))
-            self._n_links = (len(p2c), len(c2p))
+            def typed(src: _Fmu, dst: _Fmu, pairs: list, kind: str) -> list:
+                for a, b in pairs:
+                    for f, n in ((src, a), (dst, b)):
+                        if n not in f.variables:
+                            raise UnknownVariable(f"connection {src.name}.{a} -> {dst.name}.{b}: {f.name} has no "
+                                                  f"variable '{n}'")
+                return [(a, b) for a, b in pairs if connection_type(src.variables[a], dst.variables[b],
+                                                                    f"{src.name}.{a} -> {dst.name}.{b}") == kind]
+            links = {}
+            for key, src, dst, pairs in (("p2c", P, C, p2c), ("c2p", C, P, c2p)):
+                for kind in ("Real", "Integer"):
+                    sel = typed(src, dst, pairs, kind)
+                    links[key, kind] = (_uints(src.variables[a].valueReference for a, _ in sel),
+                                        _uints(dst.variables[b].valueReference for _, b in sel), len(sel))
+            self._links = links
             self._out = (_uints(P.variables[n].valueReference for n in P.outputs),
                          _uints(C.variables[n].valueReference for n in C.outputs))
             err = ctypes.create_string_buffer(4096)
@@ -241,9 +253,13 @@ class CEngine:
         keep: list = []
         params, names = self._params(keep)
         n_params = len(names)
-        sc = _Scenario(params=params, n_params=n_params, p2c_src=self._links[0], p2c_dst=self._links[1],
-                       n_p2c=self._n_links[0], c2p_src=self._links[2], c2p_dst=self._links[3],
-                       n_c2p=self._n_links[1], out_p=self._out[0], out_c=self._out[1], n_out_p=len(P.outputs),
+        L = self._links
+        sc = _Scenario(params=params, n_params=n_params, p2c_src=L["p2c", "Real"][0], p2c_dst=L["p2c", "Real"][1],
+                       n_p2c=L["p2c", "Real"][2], c2p_src=L["c2p", "Real"][0], c2p_dst=L["c2p", "Real"][1],
+                       n_c2p=L["c2p", "Real"][2], p2c_isrc=L["p2c", "Integer"][0], p2c_idst=L["p2c", "Integer"][1],
+                       n_p2ci=L["p2c", "Integer"][2], c2p_isrc=L["c2p", "Integer"][0],
+                       c2p_idst=L["c2p", "Integer"][1], n_c2pi=L["c2p", "Integer"][2],
+                       out_p=self._out[0], out_c=self._out[1], n_out_p=len(P.outputs),
                        n_out_c=len(C.outputs), t0=float(t0), step=float(step), n_steps=n,
                        jacobi=int(self.master == "jacobi"))
         # the Integer outputs too (the controller's status, the assembly modes, the sensor's cam_valid)

@@ -171,26 +171,52 @@ class Component:
             shutil.rmtree(self._unzip, ignore_errors=True)
 
 
+_LINK_TYPES = {"Real": "Real", "Integer": "Integer", "Enumeration": "Integer"}
+
+
+def connection_type(src_var, dst_var, where: str) -> str:
+    """'Real' or 'Integer': the type a connection carries (both ends must agree; Booleans and Strings are not
+    connected in this system)."""
+    a, b = _LINK_TYPES.get(src_var.type), _LINK_TYPES.get(dst_var.type)
+    if a is None or a != b:
+        raise ValueError(f"connection {where}: {src_var.name} is {src_var.type}, {dst_var.name} is {dst_var.type} "
+                         "(a connection joins two Reals or two Integers)")
+    return a
+
+
 class _Link:
-    """A fixed set of real connections from one component's outputs to another's inputs."""
+    """A fixed set of connections from one component's outputs to another's inputs, Reals and Integers each
+    moved with their own FMI call."""
 
     def __init__(self, src: Component, dst: Component, pairs: Iterable[tuple[str, str]]):
         pairs = list(pairs)
         self.src, self.dst = src, dst
         self.names = pairs
-        self.src_vr = (ctypes.c_uint * len(pairs))(*[src.variables[a].valueReference for a, _ in pairs])
-        self.dst_vr = (ctypes.c_uint * len(pairs))(*[dst.variables[b].valueReference for _, b in pairs])
-        self.buf = (ctypes.c_double * len(pairs))()
+        kinds = [connection_type(src.variable(a), dst.variable(b), f"{src.name}.{a} -> {dst.name}.{b}")
+                 for a, b in pairs]
+        real = [p for p, k in zip(pairs, kinds) if k == "Real"]
+        ints = [p for p, k in zip(pairs, kinds) if k == "Integer"]
+        self.n_real, self.n_int = len(real), len(ints)
+        self.src_vr = (ctypes.c_uint * len(real))(*[src.variables[a].valueReference for a, _ in real])
+        self.dst_vr = (ctypes.c_uint * len(real))(*[dst.variables[b].valueReference for _, b in real])
+        self.buf = (ctypes.c_double * len(real))()
+        self.src_ivr = (ctypes.c_uint * len(ints))(*[src.variables[a].valueReference for a, _ in ints])
+        self.dst_ivr = (ctypes.c_uint * len(ints))(*[dst.variables[b].valueReference for _, b in ints])
+        self.ibuf = (ctypes.c_int * len(ints))()
 
     def read(self) -> None:
-        st = self.src.fmu.fmi2GetReal(self.src.fmu.component, self.src_vr, len(self.names), self.buf)
-        if st > 1:
+        f = self.src.fmu
+        if self.n_real and f.fmi2GetReal(f.component, self.src_vr, self.n_real, self.buf) > 1:
             raise CoSimulationError(f"{self.src.name}: fmi2GetReal failed: {self.src.last_error()}")
+        if self.n_int and f.fmi2GetInteger(f.component, self.src_ivr, self.n_int, self.ibuf) > 1:
+            raise CoSimulationError(f"{self.src.name}: fmi2GetInteger failed: {self.src.last_error()}")
 
     def write(self) -> None:
-        st = self.dst.fmu.fmi2SetReal(self.dst.fmu.component, self.dst_vr, len(self.names), self.buf)
-        if st > 1:
+        f = self.dst.fmu
+        if self.n_real and f.fmi2SetReal(f.component, self.dst_vr, self.n_real, self.buf) > 1:
             raise CoSimulationError(f"{self.dst.name}: fmi2SetReal failed: {self.dst.last_error()}")
+        if self.n_int and f.fmi2SetInteger(f.component, self.dst_ivr, self.n_int, self.ibuf) > 1:
+            raise CoSimulationError(f"{self.dst.name}: fmi2SetInteger failed: {self.dst.last_error()}")
 
 
 @dataclass
@@ -373,4 +399,4 @@ class CoSimulation:
         self.close()
 
 
-__all__ = ["CoSimulation", "CoSimulationError", "ParameterRefused", "UnknownVariable", "RunResult", "MASTERS"]
+__all__ = ["connection_type", "CoSimulation", "CoSimulationError", "ParameterRefused", "UnknownVariable", "RunResult", "MASTERS"]

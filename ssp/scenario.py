@@ -77,7 +77,8 @@ class Scenario:
         return float(self.parameters()[system.CONTROLLER].get("ctrl.tau_max", 4.0))
 
     def parameters(self) -> dict[str, dict[str, object]]:
-        """Per-component parameters: the set's values, the scenario's initial pose, law and estimator."""
+        """Per-component parameters: the set's values, the scenario's initial pose, law and estimator (``fused``
+        also switches the plant's external sensor on: cam.enabled = 1)."""
         ps = parameters.load(self.set_name)
         m = self.meta
         model = ps.model.to_dict()
@@ -87,6 +88,10 @@ class Scenario:
                  "init.working_mode1": wm[0], "init.working_mode2": wm[1]}
         if self.counts_per_rev is not None:
             plant["encoder.counts_per_rev"] = int(self.counts_per_rev)
+        if self.estimator in pose_sources.CAMERA_ON:
+            # the fused estimator's delayed external sensor, at its defaults (rate, latency, noise); every other
+            # pose source leaves it off (the plant's default)
+            plant["cam.enabled"] = 1
         plant["encoder.counts_per_rev"] = int(plant.get("encoder.counts_per_rev", 0))
         method, source = ESTIMATORS[self.estimator]
         ctrl = {**model, **{k: v for k, v in ps.control.items() if k != "ctrl.period"},

@@ -66,7 +66,8 @@ def run(args: argparse.Namespace) -> int:
         # the scenario's law, estimator and overrides on top of the SSV's values
         for comp, values in sc.parameters().items():
             extra = {k: v for k, v in values.items()
-                     if k in overrides[comp] or k in ("ctrl.law", "est.method", "est.pose_source", "ref.file")}
+                     if k in overrides[comp] or k in ("ctrl.law", "est.method", "est.pose_source", "ref.file",
+                                                      "cam.enabled")}
             sim.parameters.setdefault(comp, {}).update(extra)
     else:
         if not (args.plant and args.controller):

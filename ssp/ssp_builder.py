@@ -129,7 +129,8 @@ def build_ssp(out: str | Path = system.SSP_PATH, plant_fmu: str | Path | None = 
             for cname in sorted(conn_names[comp][kind]):
                 if cname not in variables[comp]:
                     raise KeyError(f"connection endpoint {comp}.{cname} is not a variable of {path.name}")
-                ssd.append(f'          <ssd:Connector name="{cname}" kind="{kind}"><ssc:Real/></ssd:Connector>')
+                ctype = _XML_TYPE[variables[comp][cname].type]  # Real, or Integer (cam_valid)
+                ssd.append(f'          <ssd:Connector name="{cname}" kind="{kind}"><ssc:{ctype}/></ssd:Connector>')
         ssd.append("        </ssd:Connectors>")
         ssd.append("        <ssd:ParameterBindings>")
         ssd.append(f'          <ssd:ParameterBinding source="resources/{ssv_name(comp)}"/>')

@@ -18,7 +18,8 @@ PLANT = "plant"
 CONTROLLER = "controller"
 COMPONENTS = {PLANT: "FiveBarPlant", CONTROLLER: "FiveBarController"}
 
-# (start component, start connector, end component, end connector); all Real.
+# (start component, start connector, end component, end connector). Each connection has its variables' type
+# (Real, or Integer: cam_valid), as the FMUs declare it; the SSD, the FMPy master and the C engine carry both.
 CONNECTIONS: tuple[tuple[str, str, str, str], ...] = (
     (PLANT, "q11", CONTROLLER, "q11_meas"),
     (PLANT, "q21", CONTROLLER, "q21_meas"),
@@ -26,6 +27,11 @@ CONNECTIONS: tuple[tuple[str, str, str, str], ...] = (
     (PLANT, "dq21", CONTROLLER, "dq21_meas"),
     (PLANT, "x", CONTROLLER, "x_meas"),
     (PLANT, "y", CONTROLLER, "y_meas"),
+    # the plant's delayed external sensor (off unless cam.enabled = 1) -> the fused estimator's inputs
+    (PLANT, "x_cam", CONTROLLER, "x_cam"),
+    (PLANT, "y_cam", CONTROLLER, "y_cam"),
+    (PLANT, "cam_valid", CONTROLLER, "cam_valid"),
+    (PLANT, "cam_age", CONTROLLER, "cam_age"),
     (CONTROLLER, "tau1", PLANT, "tau1"),
     (CONTROLLER, "tau2", PLANT, "tau2"),
 )

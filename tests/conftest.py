@@ -302,10 +302,8 @@ def controller_fmu(controller_unzipdirs):
         inst.free()
 
 
-CONTROLLER_INPUTS = ("q11_meas", "q21_meas", "dq11_meas", "dq21_meas", "x_meas", "y_meas", "x_ref", "y_ref",
-                     "vx_ref", "vy_ref", "ax_ref", "ay_ref")
-CONTROLLER_OUTPUTS = ("tau1", "tau2", "x_est", "y_est", "vx_est", "vy_est", "x_des", "y_des", "err", "kappa_est",
-                      "assembly_mode_est", "criterion", "projecting", "saturated", "status")
+# the controller's inputs and outputs as the Python reference names them (one list)
+from controller.python_controller import INPUTS as CONTROLLER_INPUTS, OUTPUTS as CONTROLLER_OUTPUTS  # noqa: E402
 
 
 def replay_fmu(inst: ControllerInstance, params: dict[str, object], t: np.ndarray, inputs: dict[str, np.ndarray],

@@ -91,6 +91,8 @@ static void zero_outputs(ModelState *s)
     for (k = 0; k < sizeof f / sizeof f[0]; k++) s->f64[f[k]] = 0.0;
     s->i32[I32_assembly_mode_est] = 0;
     s->i32[I32_status] = 0;
+    s->i32[I32_cam_used] = 0;
+    s->i32[I32_cam_rejected] = 0;
     s->b[BOOL_projecting] = 0;
     s->b[BOOL_saturated] = 0;
 }
@@ -202,6 +204,11 @@ static FmuStatus validate(FmuInstance *inst)
             fmu_error(inst, "%s", msg);
             return FMU_ERROR;
         }
+    }
+    if (s->i32[I32_est_pose_source] == 2 && s->i32[I32_est_method] != 1) {
+        fmu_error(inst, "est.pose_source = 2 (fused) needs est.method = 1 (the EKF), not %d",
+                  (int)s->i32[I32_est_method]);
+        return FMU_ERROR;
     }
     if (!(s->f64[F64_ctrl_eps_sing] < 1.0)) {
         fmu_error(inst, "ctrl.eps_sing = %g must be < 1 (a band in |kappa|)", s->f64[F64_ctrl_eps_sing]);
@@ -516,6 +523,13 @@ static void reference(FmuInstance *inst, double t, double x_d[2], double v_d[2],
     a_d[0] = f[F64_ax_ref]; a_d[1] = f[F64_ay_ref];
 }
 
+/* The pose-source names of controller/pose_sources.py (tests/test_pose_sources.py checks them). */
+static const char *ctrl_pose_source_name(int method, int pose_source)
+{
+    static const char *const NAMES[2][3] = {{"dgm", "external-fd", "?"}, {"ekf", "external", "fused"}};
+    return method >= 0 && method <= 1 && pose_source >= 0 && pose_source <= 2 ? NAMES[method][pose_source] : "?";
+}
+
 /* The first step (PythonController._start): working modes, assembly mode, start check, estimator. */
 static void start(FmuInstance *inst, double t, const CtrlMeasurement *m, const double x_d[2], const double v_d[2],
                   CtrlEstimate *out)
@@ -621,10 +635,11 @@ static void start(FmuInstance *inst, double t, const CtrlMeasurement *m, const d
     fmu_log(inst, FMU_OK, FMU_LOG_EVENTS, "t = %.4f s: initial assembly mode %+d (%s)", t, mode, why_mode);
     ctrl_est_configure(&s->est, s->i32[I32_est_method], s->i32[I32_est_pose_source], wm, f[F64_est_eps],
                        f[F64_est_fc], f[F64_est_hysteresis], (double)s->i32[I32_encoder_counts_per_rev],
-                       f[F64_encoder_noise_std], f[F64_est_accel_std], f[F64_est_pose_std], f[F64_est_model_std]);
+                       f[F64_encoder_noise_std], f[F64_est_accel_std], f[F64_est_pose_std], f[F64_est_model_std],
+                       f[F64_est_cam_std], f[F64_est_cam_gate]);
     fmu_log(inst, FMU_OK, FMU_LOG_EVENTS, "t = %.4f s: estimator %s, law %s", t,
             /* the pose-source names of controller/pose_sources.py (tests/test_pose_sources.py checks them) */
-            s->i32[I32_est_method] == 0 ? (ext ? "external-fd" : "dgm") : (ext ? "external" : "ekf"),
+            ctrl_pose_source_name(s->i32[I32_est_method], s->i32[I32_est_pose_source]),
             s->i32[I32_ctrl_law] == 0 ? "paper" : (s->i32[I32_ctrl_law] == 1 ? "classic" : "multimodel"));
     s->started = 1;
     ctrl_est_initialize(&s->est, p, t, m, v_d, mode, out, est_log, inst);
@@ -652,9 +667,15 @@ FmuStatus model_do_step(FmuInstance *inst, double t, double H)
     m.q[1] = f[F64_q21_meas];
     m.x_ext[0] = f[F64_x_meas];
     m.x_ext[1] = f[F64_y_meas];
+    m.z_cam[0] = f[F64_x_cam];
+    m.z_cam[1] = f[F64_y_cam];
+    m.cam_valid = s->i32[I32_cam_valid];
+    m.cam_age = f[F64_cam_age];
+    e.note[0] = '\0';
     reference(inst, t, x_d, v_d, a_d);
     if (!s->started) start(inst, t, &m, x_d, v_d, &e);
     else ctrl_est_update(&s->est, &s->p, t, &m, &e, est_log, inst);
+    if (e.note[0]) fmu_log(inst, FMU_OK, FMU_LOG_EVENTS, "%s", e.note);
     if (e.status == CTRL_STATUS_WAITING) return waiting(inst, t, e.message);
     if (e.status) return fault(inst, t, e.status, e.message);
     /* consistent estimated state: qa = IGM(x_est), qa' = J_inv(x_est) v_est (State.from_pose) */
@@ -697,5 +718,7 @@ FmuStatus model_do_step(FmuInstance *inst, double t, double H)
     s->b[BOOL_projecting] = res.weight > 0.0;
     s->b[BOOL_saturated] = sat;
     s->i32[I32_status] = CTRL_STATUS_OK;
+    s->i32[I32_cam_used] = s->est.cam_used;
+    s->i32[I32_cam_rejected] = s->est.cam_rejected;
     return FMU_OK;
 }

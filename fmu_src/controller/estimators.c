@@ -5,6 +5,7 @@
 #include "controller/estimators.h"
 
 #include <math.h>
+#include <stdarg.h>
 #include <stdio.h>
 #include <string.h>
 
@@ -58,11 +59,19 @@ int ctrl_joints_inconsistent(const FbParams *p, const double q[2], char *msg, si
 
 void ctrl_est_configure(CtrlEstimator *e, int method, int pose_source, const int wm[2], double eps, double fc,
                         double hysteresis, double counts_per_rev, double noise_std, double accel_std,
-                        double pose_std, double model_std)
+                        double pose_std, double model_std, double cam_std, double cam_gate)
 {
     memset(e, 0, sizeof *e);
     e->method = method;
     e->use_external = pose_source == 1;
+    e->fused = method == 1 && pose_source == 2;
+    e->h_newest = -1;
+    e->cam_t_last = -HUGE_VAL;
+    {
+        const double cs = cam_std > 1e-9 ? cam_std : 1e-9;
+        e->R_cam = cs * cs;
+    }
+    e->gate = cam_gate;
     e->wm[0] = wm[0];
     e->wm[1] = wm[1];
     e->hysteresis = hysteresis;
@@ -171,47 +180,16 @@ static void ekf_est(CtrlEstimator *e, const FbParams *p, int status, CtrlEstimat
     set_est(o, x, v, e->kappa, mode, status);
 }
 
-static void ekf_update(CtrlEstimator *e, const FbParams *p, double t, const CtrlMeasurement *m, CtrlEstimate *o,
-                       CtrlEstLogFn log, void *ctx)
+/* (r^T S^-1 r, S^-1, P Hm^T) with S = Hm P Hm^T + R I (estimators.innovation_nis). */
+static double ekf_nis(const double P[16], const double r[2], const double Hm[8], double R, double Sinv[4], double PHt[8])
 {
-    const double x[2] = {e->X[0], e->X[1]};
-    double Hm[8] = {0.0}, r[2], PHt[8], S[4], det, Sinv[4], K[8], IKH[16], T1[16], Pn[16];
+    double S[4], det;
     int i, j, k;
-    if (e->use_external) {
-        r[0] = m->x_ext[0] - x[0];
-        r[1] = m->x_ext[1] - x[1];
-        Hm[0] = 1.0;
-        Hm[5] = 1.0;
-    } else {
-        double qa[2], Ji[4];
-        int leg;
-        const int wm[2] = {e->wm[0], e->wm[1]};
-        if (ctrl_joints_inconsistent(p, m->q, o->message, sizeof o->message)) {
-            ekf_est(e, p, CTRL_STATUS_NO_ASSEMBLY, o, log, ctx);
-            return;
-        }
-        if (fb_igm(p, x, wm, qa, &leg) != FB_OK) {
-            snprintf(o->message, sizeof o->message, "estimate left the workspace: (%g, %g) out of reach of leg %d",
-                     x[0], x[1], leg);
-            ekf_est(e, p, CTRL_STATUS_DIVERGED, o, log, ctx);
-            return;
-        }
-        r[0] = ctrl_wrap(m->q[0] - qa[0]);
-        r[1] = ctrl_wrap(m->q[1] - qa[1]);
-        if (fb_J_inv(p, qa, x, Ji) != FB_OK) { /* B singular: the estimate sits on a Type 1 singularity */
-            snprintf(o->message, sizeof o->message, "estimate (%g, %g) at a Type 1 singularity (B singular)", x[0],
-                     x[1]);
-            ekf_est(e, p, CTRL_STATUS_DIVERGED, o, log, ctx);
-            return;
-        }
-        Hm[0] = Ji[0]; Hm[1] = Ji[1];
-        Hm[4] = Ji[2]; Hm[5] = Ji[3];
-    }
     /* PHt = P Hm^T (4x2); S = Hm PHt + R I (2x2) */
     for (i = 0; i < 4; i++)
         for (j = 0; j < 2; j++) {
             double acc = 0.0;
-            for (k = 0; k < 4; k++) acc += e->P[i * 4 + k] * Hm[j * 4 + k];
+            for (k = 0; k < 4; k++) acc += P[i * 4 + k] * Hm[j * 4 + k];
             PHt[i * 2 + j] = acc;
         }
     for (i = 0; i < 2; i++)
@@ -220,19 +198,27 @@ static void ekf_update(CtrlEstimator *e, const FbParams *p, double t, const Ctrl
             for (k = 0; k < 4; k++) acc += Hm[i * 4 + k] * PHt[k * 2 + j];
             S[i * 2 + j] = acc;
         }
-    S[0] += e->R;
-    S[3] += e->R;
+    S[0] += R;
+    S[3] += R;
     det = S[0] * S[3] - S[1] * S[2];
     Sinv[0] = S[3] / det; Sinv[1] = -S[1] / det;
     Sinv[2] = -S[2] / det; Sinv[3] = S[0] / det;
-    e->nis = (r[0] * Sinv[0] + r[1] * Sinv[2]) * r[0] + (r[0] * Sinv[1] + r[1] * Sinv[3]) * r[1];
-    e->nis_run = e->nis > CTRL_NIS_LIMIT ? e->nis_run + 1 : 0;
+    return (r[0] * Sinv[0] + r[1] * Sinv[2]) * r[0] + (r[0] * Sinv[1] + r[1] * Sinv[3]) * r[1];
+}
+
+/* The EKF correction of (X, P) by r = z - h(X), Hm = dh/dX, noise R I, Joseph form, symmetrised
+ * (estimators.correct); returns r^T S^-1 r before the correction. */
+static double ekf_correct(double X[4], double P[16], const double r[2], const double Hm[8], double R)
+{
+    double PHt[8], Sinv[4], K[8], IKH[16], T1[16], Pn[16];
+    const double nis = ekf_nis(P, r, Hm, R, Sinv, PHt);
+    int i, j, k;
     /* K = PHt Sinv (4x2); X += K r */
     for (i = 0; i < 4; i++) {
         K[i * 2 + 0] = PHt[i * 2 + 0] * Sinv[0] + PHt[i * 2 + 1] * Sinv[2];
         K[i * 2 + 1] = PHt[i * 2 + 0] * Sinv[1] + PHt[i * 2 + 1] * Sinv[3];
     }
-    for (i = 0; i < 4; i++) e->X[i] = e->X[i] + (K[i * 2 + 0] * r[0] + K[i * 2 + 1] * r[1]);
+    for (i = 0; i < 4; i++) X[i] = X[i] + (K[i * 2 + 0] * r[0] + K[i * 2 + 1] * r[1]);
     /* Joseph form: P = (I - K Hm) P (I - K Hm)^T + R K K^T, then symmetrised */
     for (i = 0; i < 4; i++)
         for (j = 0; j < 4; j++)
@@ -240,25 +226,86 @@ static void ekf_update(CtrlEstimator *e, const FbParams *p, double t, const Ctrl
     for (i = 0; i < 4; i++)
         for (j = 0; j < 4; j++) {
             double acc = 0.0;
-            for (k = 0; k < 4; k++) acc += IKH[i * 4 + k] * e->P[k * 4 + j];
+            for (k = 0; k < 4; k++) acc += IKH[i * 4 + k] * P[k * 4 + j];
             T1[i * 4 + j] = acc;
         }
     for (i = 0; i < 4; i++)
         for (j = 0; j < 4; j++) {
             double acc = 0.0;
             for (k = 0; k < 4; k++) acc += T1[i * 4 + k] * IKH[j * 4 + k];
-            Pn[i * 4 + j] = acc + e->R * (K[i * 2 + 0] * K[j * 2 + 0] + K[i * 2 + 1] * K[j * 2 + 1]);
+            Pn[i * 4 + j] = acc + R * (K[i * 2 + 0] * K[j * 2 + 0] + K[i * 2 + 1] * K[j * 2 + 1]);
         }
     for (i = 0; i < 4; i++)
-        for (j = 0; j < 4; j++) e->P[i * 4 + j] = 0.5 * (Pn[i * 4 + j] + Pn[j * 4 + i]);
+        for (j = 0; j < 4; j++) P[i * 4 + j] = 0.5 * (Pn[i * 4 + j] + Pn[j * 4 + i]);
+    return nis;
+}
+
+/* (r, Hm) of the sample at X (EKFEstimator._innovation): the external pose, or q = IGM(x), Hm = [J_inv, 0];
+ * CTRL_STATUS_DIVERGED with the reason in msg when x is out of reach or on a Type 1 singularity. */
+static int ekf_innovation(const CtrlEstimator *e, const FbParams *p, const double X[4], const double q[2],
+                          const double x_ext[2], double r[2], double Hm[8], char *msg, size_t size)
+{
+    const double x[2] = {X[0], X[1]};
+    int i;
+    for (i = 0; i < 8; i++) Hm[i] = 0.0;
+    if (e->use_external) {
+        r[0] = x_ext[0] - x[0];
+        r[1] = x_ext[1] - x[1];
+        Hm[0] = 1.0;
+        Hm[5] = 1.0;
+    } else {
+        double qa[2], Ji[4];
+        int leg;
+        const int wm[2] = {e->wm[0], e->wm[1]};
+        if (fb_igm(p, x, wm, qa, &leg) != FB_OK) {
+            if (msg) snprintf(msg, size, "estimate left the workspace: (%g, %g) out of reach of leg %d", x[0], x[1], leg);
+            return CTRL_STATUS_DIVERGED;
+        }
+        r[0] = ctrl_wrap(q[0] - qa[0]);
+        r[1] = ctrl_wrap(q[1] - qa[1]);
+        if (fb_J_inv(p, qa, x, Ji) != FB_OK) { /* B singular: the estimate sits on a Type 1 singularity */
+            if (msg) snprintf(msg, size, "estimate (%g, %g) at a Type 1 singularity (B singular)", x[0], x[1]);
+            return CTRL_STATUS_DIVERGED;
+        }
+        Hm[0] = Ji[0]; Hm[1] = Ji[1];
+        Hm[4] = Ji[2]; Hm[5] = Ji[3];
+    }
+    return CTRL_STATUS_OK;
+}
+
+/* The correction with the sample at t (EKFEstimator._encoder_step); the status, the reason in o->message. */
+static int ekf_encoder_step(CtrlEstimator *e, const FbParams *p, double t, const CtrlMeasurement *m, CtrlEstimate *o)
+{
+    double Hm[8], r[2];
+    int st;
+    if (!e->use_external && ctrl_joints_inconsistent(p, m->q, o->message, sizeof o->message))
+        return CTRL_STATUS_NO_ASSEMBLY;
+    st = ekf_innovation(e, p, e->X, m->q, m->x_ext, r, Hm, o->message, sizeof o->message);
+    if (st != CTRL_STATUS_OK) return st;
+    e->nis = ekf_correct(e->X, e->P, r, Hm, e->R);
+    e->nis_run = e->nis > CTRL_NIS_LIMIT ? e->nis_run + 1 : 0;
     e->t = t;
     if (e->nis_run >= CTRL_NIS_COUNT) {
         snprintf(o->message, sizeof o->message, "innovation r^T S^-1 r = %.3g > %g for %d steps", e->nis,
                  CTRL_NIS_LIMIT, CTRL_NIS_COUNT);
-        ekf_est(e, p, CTRL_STATUS_DIVERGED, o, log, ctx);
-        return;
+        return CTRL_STATUS_DIVERGED;
     }
-    ekf_est(e, p, CTRL_STATUS_OK, o, log, ctx);
+    return CTRL_STATUS_OK;
+}
+
+static void fused_push(CtrlEstimator *e, double t, const double q[2]);
+static void fused_camera(CtrlEstimator *e, const FbParams *p, double t, const CtrlMeasurement *m, CtrlEstimate *o);
+
+static void ekf_update(CtrlEstimator *e, const FbParams *p, double t, const CtrlMeasurement *m, CtrlEstimate *o,
+                       CtrlEstLogFn log, void *ctx)
+{
+    const int st = ekf_encoder_step(e, p, t, m, o);
+    o->note[0] = '\0';
+    if (st == CTRL_STATUS_OK && e->fused) {
+        fused_push(e, t, m->q);
+        fused_camera(e, p, t, m, o);
+    }
+    ekf_est(e, p, st, o, log, ctx);
 }
 
 /* x'' of the model from (x, x') and tau (estimators.accel_from_torque): full coordinates by IGM and the
@@ -294,15 +341,18 @@ static int accel_from_torque(const FbParams *p, const double x[2], const double 
     return FB_OK;
 }
 
-static void ekf_predict(CtrlEstimator *e, const FbParams *p, const double tau[2], double H)
+/* The prior for t + H from (X, P) at t and the torque tau held over the step, in place
+ * (EKFEstimator._propagate). */
+static void ekf_propagate(const CtrlEstimator *e, const FbParams *p, const double tau[2], double H, double X[4],
+                          double P[16])
 {
-    const double x[2] = {e->X[0], e->X[1]}, v[2] = {e->X[2], e->X[3]};
+    const double x[2] = {X[0], X[1]}, v[2] = {X[2], X[3]};
     double a[2], F[16] = {0.0}, T1[16], q, Q[16] = {0.0};
     int i, j, k;
     if (accel_from_torque(p, x, v, tau, e->wm, a) != FB_OK) a[0] = a[1] = 0.0; /* the next update reports it */
     for (i = 0; i < 2; i++) {
-        e->X[i] = x[i] + H * v[i] + 0.5 * H * H * a[i];
-        e->X[i + 2] = v[i] + H * a[i];
+        X[i] = x[i] + H * v[i] + 0.5 * H * H * a[i];
+        X[i + 2] = v[i] + H * a[i];
     }
     for (i = 0; i < 4; i++) F[i * 4 + i] = 1.0;
     F[0 * 4 + 2] = F[1 * 4 + 3] = H;
@@ -315,15 +365,124 @@ static void ekf_predict(CtrlEstimator *e, const FbParams *p, const double tau[2]
     for (i = 0; i < 4; i++)
         for (j = 0; j < 4; j++) {
             double acc = 0.0;
-            for (k = 0; k < 4; k++) acc += F[i * 4 + k] * e->P[k * 4 + j];
+            for (k = 0; k < 4; k++) acc += F[i * 4 + k] * P[k * 4 + j];
             T1[i * 4 + j] = acc;
         }
     for (i = 0; i < 4; i++)
         for (j = 0; j < 4; j++) {
             double acc = 0.0;
             for (k = 0; k < 4; k++) acc += T1[i * 4 + k] * F[j * 4 + k];
-            e->P[i * 4 + j] = acc + Q[i * 4 + j];
+            P[i * 4 + j] = acc + Q[i * 4 + j];
         }
+}
+
+/* ------------------------------------------------------------------ fused (est.pose_source 2) */
+
+static void fused_push(CtrlEstimator *e, double t, const double q[2])
+{
+    CtrlHistEntry *h;
+    e->h_newest = (e->h_newest + 1) % CTRL_FUSED_HISTORY;
+    e->h_count = e->h_count + 1 < CTRL_FUSED_HISTORY ? e->h_count + 1 : CTRL_FUSED_HISTORY;
+    h = &e->hist[e->h_newest];
+    h->t = t;
+    memcpy(h->X, e->X, sizeof h->X);
+    memcpy(h->P, e->P, sizeof h->P);
+    h->q[0] = q[0];
+    h->q[1] = q[1];
+}
+
+static int hist_index(const CtrlEstimator *e, int back)
+{
+    return ((e->h_newest - back) % CTRL_FUSED_HISTORY + CTRL_FUSED_HISTORY) % CTRL_FUSED_HISTORY;
+}
+
+/* A rejected or dropped sample: counted by the caller, its sentence ("t = ... s: fused: " + fmt) in o->note for
+ * the first CTRL_CAM_LOG_MAX. */
+static void fused_note(CtrlEstimator *e, double t, CtrlEstimate *o, const char *fmt, ...)
+{
+    static const char more[] = "; further rejected samples are counted, not logged";
+    va_list ap;
+    size_t n;
+    e->cam_logged++;
+    if (e->cam_logged > CTRL_CAM_LOG_MAX) return;
+    snprintf(o->note, sizeof o->note, "t = %.4f s: fused: ", t);
+    n = strlen(o->note);
+    va_start(ap, fmt);
+    vsnprintf(o->note + n, sizeof o->note - n, fmt, ap);
+    va_end(ap);
+    n = strlen(o->note);
+    if (e->cam_logged == CTRL_CAM_LOG_MAX && n + sizeof more <= sizeof o->note) memcpy(o->note + n, more, sizeof more);
+}
+
+/* FusedEstimator._camera: a new sample corrects the history entry of its time, then re-propagation to now. */
+static void fused_camera(CtrlEstimator *e, const FbParams *p, double t, const CtrlMeasurement *m, CtrlEstimate *o)
+{
+    const int valid = m->cam_valid;
+    const double *z = m->z_cam, age = m->cam_age;
+    double t_m, dt, X[4], P[16], Hm[8] = {0.0}, r[2], Sinv[4], PHt[8], nis;
+    int back = 0, j, mm;
+    if (valid == 0) return;
+    if (valid != 1 || !(isfinite(z[0]) && isfinite(z[1]) && isfinite(age)) || age < 0.0) {
+        e->cam_rejected++;
+        fused_note(e, t, o, "external sample rejected: malformed (cam_valid = %d, x_cam = %g, y_cam = %g, "
+                   "cam_age = %g)", valid, z[0], z[1], age);
+        return;
+    }
+    t_m = t - age;
+    if (t_m <= e->cam_t_last + CTRL_CAM_TIME_EPS) return; /* the sample already used, held by the sensor */
+    e->cam_t_last = t_m;
+    while (back < e->h_count && e->hist[hist_index(e, back)].t > t_m + CTRL_CAM_TIME_EPS) back++;
+    if (back == e->h_count) {
+        e->cam_stale++;
+        fused_note(e, t, o, "external sample of t = %.4f s is older than the history (%d steps): dropped", t_m,
+                   (int)e->h_count);
+        return;
+    }
+    j = hist_index(e, back);
+    dt = t_m - e->hist[j].t;
+    if (dt < 0.0) dt = 0.0;
+    memcpy(X, e->hist[j].X, sizeof X);
+    memcpy(P, e->hist[j].P, sizeof P);
+    Hm[0] = 1.0; Hm[2] = dt;
+    Hm[5] = 1.0; Hm[7] = dt;
+    r[0] = z[0] - (X[0] + dt * X[2]);
+    r[1] = z[1] - (X[1] + dt * X[3]);
+    nis = ekf_nis(P, r, Hm, e->R_cam, Sinv, PHt);
+    e->cam_nis = nis;
+    if (nis > e->gate) {
+        e->cam_rejected++;
+        fused_note(e, t, o, "external sample of t = %.4f s rejected: r^T S^-1 r = %.3g > est.cam_gate = %g "
+                   "(|r| = %.3f mm)", t_m, nis, e->gate, hypot(r[0], r[1]) * 1e3);
+        return;
+    }
+    ekf_correct(X, P, r, Hm, e->R_cam);
+    memcpy(e->hist[j].X, X, sizeof X);
+    memcpy(e->hist[j].P, P, sizeof P);
+    e->cam_used++;
+    /* re-propagation j -> now: the stored torques and steps, the stored encoder readings */
+    for (mm = back; mm > 0; mm--) {
+        const int i = hist_index(e, mm), nxt = hist_index(e, mm - 1);
+        static const double none[2] = {0.0, 0.0};
+        double Hq[8], rq[2];
+        ekf_propagate(e, p, e->hist[i].tau, e->hist[i].H, X, P);
+        if (ekf_innovation(e, p, X, e->hist[nxt].q, none, rq, Hq, NULL, 0) == CTRL_STATUS_OK)
+            ekf_correct(X, P, rq, Hq, e->R); /* else the prior stands; the next regular update reports it */
+        memcpy(e->hist[nxt].X, X, sizeof X);
+        memcpy(e->hist[nxt].P, P, sizeof P);
+    }
+    memcpy(e->X, X, sizeof X);
+    memcpy(e->P, P, sizeof P);
+}
+
+static void ekf_predict(CtrlEstimator *e, const FbParams *p, const double tau[2], double H)
+{
+    if (e->fused && e->h_count) {
+        CtrlHistEntry *h = &e->hist[e->h_newest];
+        h->tau[0] = tau[0];
+        h->tau[1] = tau[1];
+        h->H = H;
+    }
+    ekf_propagate(e, p, tau, H, e->X, e->P);
 }
 
 /* ------------------------------------------------------------------ the interface */
@@ -333,6 +492,7 @@ void ctrl_est_initialize(CtrlEstimator *e, const FbParams *p, double t, const Ct
 {
     double x[2];
     static const double zero[2] = {0.0, 0.0};
+    out->note[0] = '\0';
     if (e->use_external) {
         x[0] = m->x_ext[0];
         x[1] = m->x_ext[1];
@@ -361,6 +521,7 @@ void ctrl_est_initialize(CtrlEstimator *e, const FbParams *p, double t, const Ct
 void ctrl_est_update(CtrlEstimator *e, const FbParams *p, double t, const CtrlMeasurement *m, CtrlEstimate *out,
                      CtrlEstLogFn log, void *ctx)
 {
+    out->note[0] = '\0';
     if (e->method == 0) dgm_update(e, p, t, m, out, log, ctx);
     else ekf_update(e, p, t, m, out, log, ctx);
 }

@@ -9,7 +9,12 @@
  * predicted pose; velocity by a first-order low-pass of the finite difference, alpha = 1 - exp(-2 pi fc H)).
  * est.method 1: EKF on X = (x, y, vx, vy); measurement q = IGM(x) (pose_source 0) or x (pose_source 1),
  * Joseph-form update, divergence after NIS_COUNT innovations r^T S^-1 r > NIS_LIMIT in a row.
- * The struct is plain values (part of the FMU state). */
+ * est.method 1, est.pose_source 2 (fused, estimators.FusedEstimator): the encoder EKF plus the delayed external
+ * sensor: a ring of the last CTRL_FUSED_HISTORY steps (posterior X, P, reading q, torque tau, step H); a new
+ * sample taken at t_m = t - cam_age corrects the entry with the latest t_j <= t_m (h = x_j + (t_m - t_j) v_j),
+ * then the steps since are propagated again with their stored torques and readings; a Mahalanobis gate
+ * (est.cam_gate) rejects outliers (counted, logged).
+ * The struct is plain values (part of the FMU state); the history lives in it: nothing is allocated. */
 #ifndef CTRL_ESTIMATORS_H
 #define CTRL_ESTIMATORS_H
 
@@ -21,6 +26,9 @@
 #define CTRL_NIS_COUNT 20    /* = estimators.NIS_COUNT */
 #define CTRL_EKF_P0_POS 1e-4 /* m, initial position std */
 #define CTRL_EKF_P0_VEL 1e-3 /* m/s, initial velocity std */
+#define CTRL_FUSED_HISTORY 64 /* = estimators.FUSED_HISTORY (steps) */
+#define CTRL_CAM_LOG_MAX 20   /* = estimators.CAM_LOG_MAX */
+#define CTRL_CAM_TIME_EPS 1e-9 /* = estimators.CAM_TIME_EPS (s) */
 
 /* status codes of the controller (python_controller) the estimators return */
 #define CTRL_STATUS_OK 0
@@ -33,6 +41,11 @@
 
 /* An event to log (assembly mode / DGM branch change), reported to the caller instead of logged here. */
 typedef void (*CtrlEstLogFn)(void *ctx, double t, const char *what, int old_mode, int new_mode, double kappa);
+
+/* One step of the fused estimator's history: the posterior at t, the reading there, the torque and step after. */
+typedef struct {
+    double t, X[4], P[16], q[2], tau[2], H;
+} CtrlHistEntry;
 
 typedef struct {
     int32_t method;       /* 0 paper DGM, 1 EKF */
@@ -49,11 +62,20 @@ typedef struct {
     double R, accel_std;
     double X[4], P[16];
     double nis;
+    /* fused (est.pose_source 2) */
+    int32_t fused;
+    int32_t h_newest, h_count;
+    int32_t cam_used, cam_rejected, cam_stale, cam_logged;
+    double R_cam, gate, cam_t_last, cam_nis;
+    CtrlHistEntry hist[CTRL_FUSED_HISTORY];
 } CtrlEstimator;
 
 typedef struct {
     double q[2];     /* q11_meas, q21_meas */
     double x_ext[2]; /* x_meas, y_meas */
+    double z_cam[2]; /* x_cam, y_cam: the delayed external sensor's latest sample (fused) */
+    int32_t cam_valid;
+    double cam_age;
 } CtrlMeasurement;
 
 typedef struct {
@@ -61,12 +83,13 @@ typedef struct {
     int32_t assembly_mode;
     int32_t status;
     char message[256];
+    char note[256]; /* a sensor sample rejected or dropped, to log ("" none; fused) */
 } CtrlEstimate;
 
 /* Configure (make_estimator); settings as the controller's parameters. */
 void ctrl_est_configure(CtrlEstimator *e, int method, int pose_source, const int wm[2], double eps, double fc,
                         double hysteresis, double counts_per_rev, double noise_std, double accel_std,
-                        double pose_std, double model_std);
+                        double pose_std, double model_std, double cam_std, double cam_gate);
 void ctrl_est_initialize(CtrlEstimator *e, const FbParams *p, double t, const CtrlMeasurement *m, const double v0[2],
                          int assembly_mode, CtrlEstimate *out, CtrlEstLogFn log, void *ctx);
 void ctrl_est_update(CtrlEstimator *e, const FbParams *p, double t, const CtrlMeasurement *m, CtrlEstimate *out,

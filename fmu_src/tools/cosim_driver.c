@@ -198,9 +198,31 @@ static int set_param(FbcEngine *e, Fmu *f, const FbcParam *p)
     return 0;
 }
 
-static int exchange(FbcEngine *e, Fmu *src, Fmu *dst, const unsigned *svr, const unsigned *dvr, size_t n,
-                    double *buf, int read, int write)
+static int exchange_int(FbcEngine *e, Fmu *src, Fmu *dst, const unsigned *svr, const unsigned *dvr, size_t n,
+                        int *buf, int read, int write)
 {
+    if (n == 0) return 0;
+    if (read && src->getInteger(src->c, svr, n, buf) > fmi2Warning) {
+        log_printf(e, "cosim: %s: fmi2GetInteger of the connected outputs failed", src->name);
+        return 1;
+    }
+    if (write && dst->setInteger(dst->c, dvr, n, buf) > fmi2Warning) {
+        log_printf(e, "cosim: %s: fmi2SetInteger of the connected inputs failed", dst->name);
+        return 1;
+    }
+    return 0;
+}
+
+/* The connections from src to dst (plant -> controller when to_ctrl, else controller -> plant): the Reals into
+ * buf, the Integers into ibuf (the engine's buffers, allocated once per run). */
+static int exchange(FbcEngine *e, const FbcScenario *s, int to_ctrl, double *buf, int *ibuf, int read, int write)
+{
+    Fmu *src = &e->fmu[to_ctrl ? 0 : 1], *dst = &e->fmu[to_ctrl ? 1 : 0];
+    const unsigned *svr = to_ctrl ? s->p2c_src : s->c2p_src, *dvr = to_ctrl ? s->p2c_dst : s->c2p_dst;
+    const size_t n = to_ctrl ? s->n_p2c : s->n_c2p;
+    if (exchange_int(e, src, dst, to_ctrl ? s->p2c_isrc : s->c2p_isrc, to_ctrl ? s->p2c_idst : s->c2p_idst,
+                     to_ctrl ? s->n_p2ci : s->n_c2pi, ibuf, read, write))
+        return 1;
     if (n == 0) return 0;
     if (read && src->getReal(src->c, svr, n, buf) > fmi2Warning) {
         log_printf(e, "cosim: %s: fmi2GetReal of the connected outputs failed", src->name);
@@ -253,6 +275,7 @@ FBC_API int fbc_run(FbcEngine *e, const FbcScenario *s, double *rec_p, double *r
 {
     Fmu *P, *C;
     double *buf_pc = NULL, *buf_cp = NULL, t0;
+    int *ibuf_pc = NULL, *ibuf_cp = NULL;
     long k;
     int f, rc = 1;
     if (!e) return 1;
@@ -268,15 +291,17 @@ FBC_API int fbc_run(FbcEngine *e, const FbcScenario *s, double *rec_p, double *r
     }
     buf_pc = (double *)calloc(s->n_p2c + 1, sizeof(double));
     buf_cp = (double *)calloc(s->n_c2p + 1, sizeof(double));
-    if (!buf_pc || !buf_cp) {
+    ibuf_pc = (int *)calloc(s->n_p2ci + 1, sizeof(int));
+    ibuf_cp = (int *)calloc(s->n_c2pi + 1, sizeof(int));
+    if (!buf_pc || !buf_cp || !ibuf_pc || !ibuf_cp) {
         log_printf(e, "cosim: out of memory");
         goto done;
     }
     for (f = 0; f < 2; f++)
         if (instantiate(e, &e->fmu[f], s, f)) goto done;
     /* before the first step the controller sees the plant's initial outputs (as ssp/master.py) */
-    if (exchange(e, P, C, s->p2c_src, s->p2c_dst, s->n_p2c, buf_pc, 1, 1)
-        || exchange(e, C, P, s->c2p_src, s->c2p_dst, s->n_c2p, buf_cp, 1, 1))
+    if (exchange(e, s, 1, buf_pc, ibuf_pc, 1, 1)
+        || exchange(e, s, 0, buf_cp, ibuf_cp, 1, 1))
         goto done;
     t0 = now_s();
     for (k = 0; k < s->n_steps; k++) {
@@ -308,7 +333,7 @@ FBC_API int fbc_run(FbcEngine *e, const FbcScenario *s, double *rec_p, double *r
             log_printf(e, "cosim: controller: fmi2GetInteger of the outputs at t = %g failed", t);
             goto done;
         }
-        if (!s->jacobi && exchange(e, C, P, s->c2p_src, s->c2p_dst, s->n_c2p, buf_cp, 1, 1)) goto done;
+        if (!s->jacobi && exchange(e, s, 0, buf_cp, ibuf_cp, 1, 1)) goto done;
         if (step_s) b = now_s();
         st = P->doStep(P->c, t, s->step, fmi2True);
         if (step_s) step_s[2 * k + 1] = now_s() - b;
@@ -317,12 +342,12 @@ FBC_API int fbc_run(FbcEngine *e, const FbcScenario *s, double *rec_p, double *r
             goto done;
         }
         if (s->jacobi) { /* both read on the values of t_k + step, then both written */
-            if (exchange(e, C, P, s->c2p_src, s->c2p_dst, s->n_c2p, buf_cp, 1, 0)
-                || exchange(e, P, C, s->p2c_src, s->p2c_dst, s->n_p2c, buf_pc, 1, 0)
-                || exchange(e, C, P, s->c2p_src, s->c2p_dst, s->n_c2p, buf_cp, 0, 1)
-                || exchange(e, P, C, s->p2c_src, s->p2c_dst, s->n_p2c, buf_pc, 0, 1))
+            if (exchange(e, s, 0, buf_cp, ibuf_cp, 1, 0)
+                || exchange(e, s, 1, buf_pc, ibuf_pc, 1, 0)
+                || exchange(e, s, 0, buf_cp, ibuf_cp, 0, 1)
+                || exchange(e, s, 1, buf_pc, ibuf_pc, 0, 1))
                 goto done;
-        } else if (exchange(e, P, C, s->p2c_src, s->p2c_dst, s->n_p2c, buf_pc, 1, 1)) {
+        } else if (exchange(e, s, 1, buf_pc, ibuf_pc, 1, 1)) {
             goto done;
         }
     }
@@ -343,5 +368,7 @@ done:
     }
     free(buf_pc);
     free(buf_cp);
+    free(ibuf_pc);
+    free(ibuf_cp);
     return rc;
 }

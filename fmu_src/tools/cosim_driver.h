@@ -36,6 +36,11 @@ typedef struct {
     const unsigned *out_pi, *out_ci;
     size_t n_out_pi, n_out_ci;
     int *rec_pi, *rec_ci; /* n_steps x n_out_pi / n_out_ci (NULL when that count is 0) */
+    /* the Integer connections (the plant's cam_valid -> the controller's), moved with fmi2Get/SetInteger */
+    const unsigned *p2c_isrc, *p2c_idst;
+    size_t n_p2ci;
+    const unsigned *c2p_isrc, *c2p_idst;
+    size_t n_c2pi;
 } FbcScenario;
 
 /* Load both binaries; NULL on failure with the reason in err (err_size bytes). */
