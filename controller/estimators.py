@@ -168,7 +168,7 @@ def correct(X: Vec, P: np.ndarray, r: Vec, Hm: np.ndarray, R: float) -> tuple[Ve
     nis, Sinv, PHt = innovation_nis(P, r, Hm, R)
     K = PHt @ Sinv  # 4x2
     Xn = X + K @ r
-    IKH = np.eye(4) - K @ Hm
+    IKH = np.eye(len(X)) - K @ Hm
     Pn = IKH @ P @ IKH.T + R * (K @ K.T)
     return Xn, 0.5 * (Pn + Pn.T), nis
 
@@ -302,6 +302,9 @@ class EKFEstimator(PoseEstimator):
         self.R = r
         self.accel_std = accel_std
         self.p0_pos, self.p0_vel = p0_pos, p0_vel
+        # the state's size: (x, y, vx, vy), plus the fused estimator's joint-space model bias (b1, b2)
+        self.n = 4
+        self.model_std = model_std
         self.X = np.zeros(4)
         self.P = np.zeros((4, 4))
         self.kappa = 0.0
@@ -312,8 +315,12 @@ class EKFEstimator(PoseEstimator):
         x, st, msg = _initial_pose(self.p, meas, assembly_mode, self.use_external)
         if st:
             return Estimate(x, np.zeros(2), 0.0, assembly_mode, st, msg)
-        self.X = np.array([x[0], x[1], v0[0], v0[1]], dtype=float)
-        self.P = np.diag([self.p0_pos ** 2, self.p0_pos ** 2, self.p0_vel ** 2, self.p0_vel ** 2])
+        self.X = np.zeros(self.n)
+        self.X[:4] = (x[0], x[1], v0[0], v0[1])
+        self.P = np.zeros((self.n, self.n))
+        self.P[:4, :4] = np.diag([self.p0_pos ** 2, self.p0_pos ** 2, self.p0_vel ** 2, self.p0_vel ** 2])
+        if self.n == 6:  # the bias starts at 0 with the model's uncertainty est.model_std
+            self.P[4, 4] = self.P[5, 5] = self.model_std ** 2
         self.mode = assembly_mode
         return self.update(t, meas)
 
@@ -323,10 +330,15 @@ class EKFEstimator(PoseEstimator):
     def _innovation(self, X: Vec, meas: Measurement) -> tuple[Vec, np.ndarray]:
         """(r, Hm) of the sample: z - h(X) and dh/dX (raises kin.KinematicsError when x is out of reach)."""
         x = X[:2]
-        Hm = np.zeros((2, 4))
+        Hm = np.zeros((2, self.n))
         if self.use_external:
             r = np.asarray(meas.x_ext, dtype=float) - x
             Hm[0, 0] = Hm[1, 1] = 1.0
+        elif self.n == 6:  # fused: q = IGM(x) + b
+            qa = kin.igm(self.p, x, self.wm)
+            r = np.array([_wrap(meas.q[0] - qa[0] - X[4]), _wrap(meas.q[1] - qa[1] - X[5])])
+            Hm[:, :2] = kin.J_inv(self.p, qa, x)
+            Hm[0, 4] = Hm[1, 5] = 1.0
         else:
             qa = kin.igm(self.p, x, self.wm)
             r = np.array([_wrap(meas.q[0] - qa[0]), _wrap(meas.q[1] - qa[1])])
@@ -358,31 +370,35 @@ class EKFEstimator(PoseEstimator):
             except kin.KinematicsError as exc:
                 status, msg = STATUS_DIVERGED, f"estimate left the workspace: {exc}"
         mode = self._decide_mode(self.t, self.kappa) if status == STATUS_OK else self.mode
-        return Estimate(x, self.X[2:].copy(), self.kappa, mode, status, msg)
+        return Estimate(x, self.X[2:4].copy(), self.kappa, mode, status, msg)
 
     def predict(self, tau: Vec, H: float) -> None:
         self.X, self.P = self._propagate(self.X, self.P, tau, H)
 
     def _propagate(self, X: Vec, P: np.ndarray, tau: Vec, H: float) -> tuple[Vec, np.ndarray]:
         """The prior for t + H from (X, P) at t and the torque tau held over the step."""
-        x, v = X[:2], X[2:]
+        n = self.n
+        x, v = X[:2], X[2:4]
         try:
             a = accel_from_torque(self.p, x, v, tau, self.wm)
         except kin.KinematicsError:
             a = np.zeros(2)  # the next update reports the divergence
-        Xn = np.concatenate((x + H * v + 0.5 * H * H * a, v + H * a))
-        F = np.eye(4)
+        Xn = np.concatenate((x + H * v + 0.5 * H * H * a, v + H * a, X[4:]))
+        F = np.eye(n)
         F[0, 2] = F[1, 3] = H
         q = self.accel_std ** 2
-        Q = np.zeros((4, 4))
+        Q = np.zeros((n, n))
         for i in (0, 1):
             Q[i, i] = q * H ** 4 / 4.0
             Q[i, i + 2] = Q[i + 2, i] = q * H ** 3 / 2.0
             Q[i + 2, i + 2] = q * H * H
+        if n == 6:  # the bias drifts: a random walk of est.model_std per sqrt(FUSED_BIAS_TIME)
+            Q[4, 4] = Q[5, 5] = self.model_std ** 2 / FUSED_BIAS_TIME * H
         return Xn, F @ P @ F.T + Q
 
 
 # The fused estimator (est.pose_source = 2): history of the last FUSED_HISTORY steps for re-propagation.
+FUSED_BIAS_TIME = 1.0  # s: the joint-space model bias b drifts by est.model_std in this time (a random walk)
 FUSED_HISTORY = 64  # steps (64 ms at 1 kHz): a sample older than that is dropped, counted as stale
 CAM_LOG_MAX = 20  # rejected or stale samples logged one by one; further ones are only counted
 CAM_TIME_EPS = 1e-9  # s: sample times closer than this are the same sample (the sensor holds it between samples)
@@ -390,6 +406,13 @@ CAM_TIME_EPS = 1e-9  # s: sample times closer than this are the same sample (the
 
 class FusedEstimator(EKFEstimator):
     """est.method = 1, est.pose_source = 2: the encoder EKF that also takes the delayed, low-rate external sensor.
+
+    State X = (x, y, vx, vy, b1, b2): the EKF's, plus the joint-space bias b of the controller's kinematic model
+    (the encoder measurement is q = IGM(x) + b, Hm = [J_inv, 0, I]). A model with 0.1 mm length errors reads
+    the encoders ~1e-3 rad off, smoothly over the workspace: no encoder-only filter can tell that from a pose
+    error, the external sensor can. b starts at 0 with std est.model_std and drifts as a random walk of
+    est.model_std per sqrt(FUSED_BIAS_TIME); with est.model_std = 0 (an exact model) b stays 0. While the
+    sensor delivers, b is learnt; through dropouts the encoders carry the pose with the bias last learnt.
 
     Every step: the encoder correction at t_k (as ``EKFEstimator``), then the posterior (X_k, P_k), the reading
     q_k and, at ``predict``, the torque tau_k and step H_k are stored in a ring of FUSED_HISTORY entries. A new
@@ -415,12 +438,15 @@ class FusedEstimator(EKFEstimator):
                  cam_gate: float = 25.0, hysteresis: float = 0.01, log: Callable[[str], None] | None = None):
         super().__init__(p, working_modes, counts_per_rev=counts_per_rev, noise_std=noise_std, accel_std=accel_std,
                          model_std=model_std, hysteresis=hysteresis, log=log, use_external=False)
+        self.n = 6
+        self.X = np.zeros(6)
+        self.P = np.zeros((6, 6))
         self.R_cam = max(cam_std, 1e-9) ** 2
         self.gate = cam_gate
         N = FUSED_HISTORY
         self.h_t = np.zeros(N)
-        self.h_X = np.zeros((N, 4))
-        self.h_P = np.zeros((N, 4, 4))
+        self.h_X = np.zeros((N, 6))
+        self.h_P = np.zeros((N, 6, 6))
         self.h_q = np.zeros((N, 2))
         self.h_tau = np.zeros((N, 2))
         self.h_H = np.zeros(N)
@@ -483,8 +509,10 @@ class FusedEstimator(EKFEstimator):
         j = (self.h_newest - m) % N
         dt = max(t_m - self.h_t[j], 0.0)
         X, P = self.h_X[j], self.h_P[j]
-        Hm = np.array([[1.0, 0.0, dt, 0.0], [0.0, 1.0, 0.0, dt]])
-        r = z - (X[:2] + dt * X[2:])
+        Hm = np.zeros((2, 6))
+        Hm[0, 0] = Hm[1, 1] = 1.0
+        Hm[0, 2] = Hm[1, 3] = dt
+        r = z - (X[:2] + dt * X[2:4])
         nis, _, _ = innovation_nis(P, r, Hm, self.R_cam)
         self.cam_nis = nis
         if nis > self.gate:

@@ -65,6 +65,8 @@ void ctrl_est_configure(CtrlEstimator *e, int method, int pose_source, const int
     e->method = method;
     e->use_external = pose_source == 1;
     e->fused = method == 1 && pose_source == 2;
+    e->n = e->fused ? 6 : 4;
+    e->model_std = model_std;
     e->h_newest = -1;
     e->cam_t_last = -HUGE_VAL;
     {
@@ -181,21 +183,23 @@ static void ekf_est(CtrlEstimator *e, const FbParams *p, int status, CtrlEstimat
 }
 
 /* (r^T S^-1 r, S^-1, P Hm^T) with S = Hm P Hm^T + R I (estimators.innovation_nis). */
-static double ekf_nis(const double P[16], const double r[2], const double Hm[8], double R, double Sinv[4], double PHt[8])
+/* n: the state size; P n x n, Hm 2 x n, PHt n x 2, all row-major. */
+static double ekf_nis(int n, const double *P, const double r[2], const double *Hm, double R, double Sinv[4],
+                      double *PHt)
 {
     double S[4], det;
     int i, j, k;
-    /* PHt = P Hm^T (4x2); S = Hm PHt + R I (2x2) */
-    for (i = 0; i < 4; i++)
+    /* PHt = P Hm^T (n x 2); S = Hm PHt + R I (2x2) */
+    for (i = 0; i < n; i++)
         for (j = 0; j < 2; j++) {
             double acc = 0.0;
-            for (k = 0; k < 4; k++) acc += P[i * 4 + k] * Hm[j * 4 + k];
+            for (k = 0; k < n; k++) acc += P[i * n + k] * Hm[j * n + k];
             PHt[i * 2 + j] = acc;
         }
     for (i = 0; i < 2; i++)
         for (j = 0; j < 2; j++) {
             double acc = 0.0;
-            for (k = 0; k < 4; k++) acc += Hm[i * 4 + k] * PHt[k * 2 + j];
+            for (k = 0; k < n; k++) acc += Hm[i * n + k] * PHt[k * 2 + j];
             S[i * 2 + j] = acc;
         }
     S[0] += R;
@@ -208,51 +212,53 @@ static double ekf_nis(const double P[16], const double r[2], const double Hm[8],
 
 /* The EKF correction of (X, P) by r = z - h(X), Hm = dh/dX, noise R I, Joseph form, symmetrised
  * (estimators.correct); returns r^T S^-1 r before the correction. */
-static double ekf_correct(double X[4], double P[16], const double r[2], const double Hm[8], double R)
+static double ekf_correct(int n, double *X, double *P, const double r[2], const double *Hm, double R)
 {
-    double PHt[8], Sinv[4], K[8], IKH[16], T1[16], Pn[16];
-    const double nis = ekf_nis(P, r, Hm, R, Sinv, PHt);
+    enum { N = CTRL_EKF_NMAX };
+    double PHt[2 * N], Sinv[4], K[2 * N], IKH[N * N], T1[N * N], Pn[N * N];
+    const double nis = ekf_nis(n, P, r, Hm, R, Sinv, PHt);
     int i, j, k;
-    /* K = PHt Sinv (4x2); X += K r */
-    for (i = 0; i < 4; i++) {
+    /* K = PHt Sinv (n x 2); X += K r */
+    for (i = 0; i < n; i++) {
         K[i * 2 + 0] = PHt[i * 2 + 0] * Sinv[0] + PHt[i * 2 + 1] * Sinv[2];
         K[i * 2 + 1] = PHt[i * 2 + 0] * Sinv[1] + PHt[i * 2 + 1] * Sinv[3];
     }
-    for (i = 0; i < 4; i++) X[i] = X[i] + (K[i * 2 + 0] * r[0] + K[i * 2 + 1] * r[1]);
+    for (i = 0; i < n; i++) X[i] = X[i] + (K[i * 2 + 0] * r[0] + K[i * 2 + 1] * r[1]);
     /* Joseph form: P = (I - K Hm) P (I - K Hm)^T + R K K^T, then symmetrised */
-    for (i = 0; i < 4; i++)
-        for (j = 0; j < 4; j++)
-            IKH[i * 4 + j] = (i == j ? 1.0 : 0.0) - (K[i * 2 + 0] * Hm[j] + K[i * 2 + 1] * Hm[4 + j]);
-    for (i = 0; i < 4; i++)
-        for (j = 0; j < 4; j++) {
+    for (i = 0; i < n; i++)
+        for (j = 0; j < n; j++)
+            IKH[i * n + j] = (i == j ? 1.0 : 0.0) - (K[i * 2 + 0] * Hm[j] + K[i * 2 + 1] * Hm[n + j]);
+    for (i = 0; i < n; i++)
+        for (j = 0; j < n; j++) {
             double acc = 0.0;
-            for (k = 0; k < 4; k++) acc += IKH[i * 4 + k] * P[k * 4 + j];
-            T1[i * 4 + j] = acc;
+            for (k = 0; k < n; k++) acc += IKH[i * n + k] * P[k * n + j];
+            T1[i * n + j] = acc;
         }
-    for (i = 0; i < 4; i++)
-        for (j = 0; j < 4; j++) {
+    for (i = 0; i < n; i++)
+        for (j = 0; j < n; j++) {
             double acc = 0.0;
-            for (k = 0; k < 4; k++) acc += T1[i * 4 + k] * IKH[j * 4 + k];
-            Pn[i * 4 + j] = acc + R * (K[i * 2 + 0] * K[j * 2 + 0] + K[i * 2 + 1] * K[j * 2 + 1]);
+            for (k = 0; k < n; k++) acc += T1[i * n + k] * IKH[j * n + k];
+            Pn[i * n + j] = acc + R * (K[i * 2 + 0] * K[j * 2 + 0] + K[i * 2 + 1] * K[j * 2 + 1]);
         }
-    for (i = 0; i < 4; i++)
-        for (j = 0; j < 4; j++) P[i * 4 + j] = 0.5 * (Pn[i * 4 + j] + Pn[j * 4 + i]);
+    for (i = 0; i < n; i++)
+        for (j = 0; j < n; j++) P[i * n + j] = 0.5 * (Pn[i * n + j] + Pn[j * n + i]);
     return nis;
 }
 
 /* (r, Hm) of the sample at X (EKFEstimator._innovation): the external pose, or q = IGM(x), Hm = [J_inv, 0];
  * CTRL_STATUS_DIVERGED with the reason in msg when x is out of reach or on a Type 1 singularity. */
-static int ekf_innovation(const CtrlEstimator *e, const FbParams *p, const double X[4], const double q[2],
-                          const double x_ext[2], double r[2], double Hm[8], char *msg, size_t size)
+static int ekf_innovation(const CtrlEstimator *e, const FbParams *p, const double *X, const double q[2],
+                          const double x_ext[2], double r[2], double *Hm, char *msg, size_t size)
 {
     const double x[2] = {X[0], X[1]};
+    const int n = e->n;
     int i;
-    for (i = 0; i < 8; i++) Hm[i] = 0.0;
+    for (i = 0; i < 2 * n; i++) Hm[i] = 0.0;
     if (e->use_external) {
         r[0] = x_ext[0] - x[0];
         r[1] = x_ext[1] - x[1];
         Hm[0] = 1.0;
-        Hm[5] = 1.0;
+        Hm[n + 1] = 1.0;
     } else {
         double qa[2], Ji[4];
         int leg;
@@ -261,14 +267,21 @@ static int ekf_innovation(const CtrlEstimator *e, const FbParams *p, const doubl
             if (msg) snprintf(msg, size, "estimate left the workspace: (%g, %g) out of reach of leg %d", x[0], x[1], leg);
             return CTRL_STATUS_DIVERGED;
         }
-        r[0] = ctrl_wrap(q[0] - qa[0]);
-        r[1] = ctrl_wrap(q[1] - qa[1]);
+        if (n == 6) { /* fused: q = IGM(x) + b */
+            r[0] = ctrl_wrap(q[0] - qa[0] - X[4]);
+            r[1] = ctrl_wrap(q[1] - qa[1] - X[5]);
+            Hm[4] = 1.0;
+            Hm[n + 5] = 1.0;
+        } else {
+            r[0] = ctrl_wrap(q[0] - qa[0]);
+            r[1] = ctrl_wrap(q[1] - qa[1]);
+        }
         if (fb_J_inv(p, qa, x, Ji) != FB_OK) { /* B singular: the estimate sits on a Type 1 singularity */
             if (msg) snprintf(msg, size, "estimate (%g, %g) at a Type 1 singularity (B singular)", x[0], x[1]);
             return CTRL_STATUS_DIVERGED;
         }
         Hm[0] = Ji[0]; Hm[1] = Ji[1];
-        Hm[4] = Ji[2]; Hm[5] = Ji[3];
+        Hm[n] = Ji[2]; Hm[n + 1] = Ji[3];
     }
     return CTRL_STATUS_OK;
 }
@@ -276,13 +289,13 @@ static int ekf_innovation(const CtrlEstimator *e, const FbParams *p, const doubl
 /* The correction with the sample at t (EKFEstimator._encoder_step); the status, the reason in o->message. */
 static int ekf_encoder_step(CtrlEstimator *e, const FbParams *p, double t, const CtrlMeasurement *m, CtrlEstimate *o)
 {
-    double Hm[8], r[2];
+    double Hm[2 * CTRL_EKF_NMAX], r[2];
     int st;
     if (!e->use_external && ctrl_joints_inconsistent(p, m->q, o->message, sizeof o->message))
         return CTRL_STATUS_NO_ASSEMBLY;
     st = ekf_innovation(e, p, e->X, m->q, m->x_ext, r, Hm, o->message, sizeof o->message);
     if (st != CTRL_STATUS_OK) return st;
-    e->nis = ekf_correct(e->X, e->P, r, Hm, e->R);
+    e->nis = ekf_correct(e->n, e->X, e->P, r, Hm, e->R);
     e->nis_run = e->nis > CTRL_NIS_LIMIT ? e->nis_run + 1 : 0;
     e->t = t;
     if (e->nis_run >= CTRL_NIS_COUNT) {
@@ -343,36 +356,40 @@ static int accel_from_torque(const FbParams *p, const double x[2], const double 
 
 /* The prior for t + H from (X, P) at t and the torque tau held over the step, in place
  * (EKFEstimator._propagate). */
-static void ekf_propagate(const CtrlEstimator *e, const FbParams *p, const double tau[2], double H, double X[4],
-                          double P[16])
+static void ekf_propagate(const CtrlEstimator *e, const FbParams *p, const double tau[2], double H, double *X,
+                          double *P)
 {
+    enum { N = CTRL_EKF_NMAX };
     const double x[2] = {X[0], X[1]}, v[2] = {X[2], X[3]};
-    double a[2], F[16] = {0.0}, T1[16], q, Q[16] = {0.0};
+    const int n = e->n;
+    double a[2], F[N * N] = {0.0}, T1[N * N], q, Q[N * N] = {0.0};
     int i, j, k;
     if (accel_from_torque(p, x, v, tau, e->wm, a) != FB_OK) a[0] = a[1] = 0.0; /* the next update reports it */
     for (i = 0; i < 2; i++) {
         X[i] = x[i] + H * v[i] + 0.5 * H * H * a[i];
         X[i + 2] = v[i] + H * a[i];
     }
-    for (i = 0; i < 4; i++) F[i * 4 + i] = 1.0;
-    F[0 * 4 + 2] = F[1 * 4 + 3] = H;
+    for (i = 0; i < n; i++) F[i * n + i] = 1.0;
+    F[0 * n + 2] = F[1 * n + 3] = H;
     q = e->accel_std * e->accel_std;
     for (i = 0; i < 2; i++) {
-        Q[i * 4 + i] = q * pow(H, 4) / 4.0;
-        Q[i * 4 + i + 2] = Q[(i + 2) * 4 + i] = q * pow(H, 3) / 2.0;
-        Q[(i + 2) * 4 + i + 2] = q * H * H;
+        Q[i * n + i] = q * pow(H, 4) / 4.0;
+        Q[i * n + i + 2] = Q[(i + 2) * n + i] = q * pow(H, 3) / 2.0;
+        Q[(i + 2) * n + i + 2] = q * H * H;
     }
-    for (i = 0; i < 4; i++)
-        for (j = 0; j < 4; j++) {
+    if (n == 6) /* the bias drifts: a random walk of est.model_std per sqrt(CTRL_FUSED_BIAS_TIME) */
+        Q[4 * n + 4] = Q[5 * n + 5] = e->model_std * e->model_std / CTRL_FUSED_BIAS_TIME * H;
+    for (i = 0; i < n; i++)
+        for (j = 0; j < n; j++) {
             double acc = 0.0;
-            for (k = 0; k < 4; k++) acc += F[i * 4 + k] * P[k * 4 + j];
-            T1[i * 4 + j] = acc;
+            for (k = 0; k < n; k++) acc += F[i * n + k] * P[k * n + j];
+            T1[i * n + j] = acc;
         }
-    for (i = 0; i < 4; i++)
-        for (j = 0; j < 4; j++) {
+    for (i = 0; i < n; i++)
+        for (j = 0; j < n; j++) {
             double acc = 0.0;
-            for (k = 0; k < 4; k++) acc += T1[i * 4 + k] * F[j * 4 + k];
-            P[i * 4 + j] = acc + Q[i * 4 + j];
+            for (k = 0; k < n; k++) acc += T1[i * n + k] * F[j * n + k];
+            P[i * n + j] = acc + Q[i * n + j];
         }
 }
 
@@ -419,7 +436,8 @@ static void fused_camera(CtrlEstimator *e, const FbParams *p, double t, const Ct
 {
     const int valid = m->cam_valid;
     const double *z = m->z_cam, age = m->cam_age;
-    double t_m, dt, X[4], P[16], Hm[8] = {0.0}, r[2], Sinv[4], PHt[8], nis;
+    enum { N = CTRL_EKF_NMAX };
+    double t_m, dt, X[N], P[N * N], Hm[2 * N] = {0.0}, r[2], Sinv[4], PHt[2 * N], nis;
     int back = 0, j, mm;
     if (valid == 0) return;
     if (valid != 1 || !(isfinite(z[0]) && isfinite(z[1]) && isfinite(age)) || age < 0.0) {
@@ -443,11 +461,11 @@ static void fused_camera(CtrlEstimator *e, const FbParams *p, double t, const Ct
     if (dt < 0.0) dt = 0.0;
     memcpy(X, e->hist[j].X, sizeof X);
     memcpy(P, e->hist[j].P, sizeof P);
-    Hm[0] = 1.0; Hm[2] = dt;
-    Hm[5] = 1.0; Hm[7] = dt;
+    Hm[0] = 1.0; Hm[2] = dt;         /* h = x + dt v: row 0 */
+    Hm[N + 1] = 1.0; Hm[N + 3] = dt; /* row 1 (stride 6: the fused state) */
     r[0] = z[0] - (X[0] + dt * X[2]);
     r[1] = z[1] - (X[1] + dt * X[3]);
-    nis = ekf_nis(P, r, Hm, e->R_cam, Sinv, PHt);
+    nis = ekf_nis(N, P, r, Hm, e->R_cam, Sinv, PHt);
     e->cam_nis = nis;
     if (nis > e->gate) {
         e->cam_rejected++;
@@ -455,7 +473,7 @@ static void fused_camera(CtrlEstimator *e, const FbParams *p, double t, const Ct
                    "(|r| = %.3f mm)", t_m, nis, e->gate, hypot(r[0], r[1]) * 1e3);
         return;
     }
-    ekf_correct(X, P, r, Hm, e->R_cam);
+    ekf_correct(N, X, P, r, Hm, e->R_cam);
     memcpy(e->hist[j].X, X, sizeof X);
     memcpy(e->hist[j].P, P, sizeof P);
     e->cam_used++;
@@ -463,10 +481,10 @@ static void fused_camera(CtrlEstimator *e, const FbParams *p, double t, const Ct
     for (mm = back; mm > 0; mm--) {
         const int i = hist_index(e, mm), nxt = hist_index(e, mm - 1);
         static const double none[2] = {0.0, 0.0};
-        double Hq[8], rq[2];
+        double Hq[2 * N], rq[2];
         ekf_propagate(e, p, e->hist[i].tau, e->hist[i].H, X, P);
         if (ekf_innovation(e, p, X, e->hist[nxt].q, none, rq, Hq, NULL, 0) == CTRL_STATUS_OK)
-            ekf_correct(X, P, rq, Hq, e->R); /* else the prior stands; the next regular update reports it */
+            ekf_correct(N, X, P, rq, Hq, e->R); /* else the prior stands; the next regular update reports it */
         memcpy(e->hist[nxt].X, X, sizeof X);
         memcpy(e->hist[nxt].P, P, sizeof P);
     }
@@ -510,10 +528,13 @@ void ctrl_est_initialize(CtrlEstimator *e, const FbParams *p, double t, const Ct
         dgm_finish(e, p, t, out, log, ctx);
     } else {
         int i;
+        const int n = e->n;
+        for (i = 0; i < n; i++) e->X[i] = 0.0;
         e->X[0] = x[0]; e->X[1] = x[1]; e->X[2] = v0[0]; e->X[3] = v0[1];
-        for (i = 0; i < 16; i++) e->P[i] = 0.0;
-        e->P[0] = e->P[5] = CTRL_EKF_P0_POS * CTRL_EKF_P0_POS;
-        e->P[10] = e->P[15] = CTRL_EKF_P0_VEL * CTRL_EKF_P0_VEL;
+        for (i = 0; i < n * n; i++) e->P[i] = 0.0;
+        e->P[0] = e->P[n + 1] = CTRL_EKF_P0_POS * CTRL_EKF_P0_POS;
+        e->P[2 * n + 2] = e->P[3 * n + 3] = CTRL_EKF_P0_VEL * CTRL_EKF_P0_VEL;
+        if (n == 6) e->P[4 * n + 4] = e->P[5 * n + 5] = e->model_std * e->model_std; /* the bias: 0 +- est.model_std */
         ekf_update(e, p, t, m, out, log, ctx);
     }
 }

@@ -26,6 +26,8 @@
 #define CTRL_NIS_COUNT 20    /* = estimators.NIS_COUNT */
 #define CTRL_EKF_P0_POS 1e-4 /* m, initial position std */
 #define CTRL_EKF_P0_VEL 1e-3 /* m/s, initial velocity std */
+#define CTRL_EKF_NMAX 6         /* state size: 4 (x, y, vx, vy), 6 fused (+ the joint-space model bias b1, b2) */
+#define CTRL_FUSED_BIAS_TIME 1.0 /* = estimators.FUSED_BIAS_TIME (s) */
 #define CTRL_FUSED_HISTORY 64 /* = estimators.FUSED_HISTORY (steps) */
 #define CTRL_CAM_LOG_MAX 20   /* = estimators.CAM_LOG_MAX */
 #define CTRL_CAM_TIME_EPS 1e-9 /* = estimators.CAM_TIME_EPS (s) */
@@ -44,7 +46,7 @@ typedef void (*CtrlEstLogFn)(void *ctx, double t, const char *what, int old_mode
 
 /* One step of the fused estimator's history: the posterior at t, the reading there, the torque and step after. */
 typedef struct {
-    double t, X[4], P[16], q[2], tau[2], H;
+    double t, X[CTRL_EKF_NMAX], P[CTRL_EKF_NMAX * CTRL_EKF_NMAX], q[2], tau[2], H;
 } CtrlHistEntry;
 
 typedef struct {
@@ -60,7 +62,9 @@ typedef struct {
     double x[2], v[2], x_pred[2];
     /* EKF */
     double R, accel_std;
-    double X[4], P[16];
+    int32_t n;            /* EKF state size: 4, or 6 (fused) */
+    double model_std;
+    double X[CTRL_EKF_NMAX], P[CTRL_EKF_NMAX * CTRL_EKF_NMAX]; /* P row-major with stride n */
     double nis;
     /* fused (est.pose_source 2) */
     int32_t fused;
