@@ -426,7 +426,7 @@ class FusedEstimator(EKFEstimator):
     Mahalanobis gate: a sample with r^T S^-1 r > est.cam_gate (chi^2, 2 dof) is rejected (an outlier: a
     reflection, a wrong marker), counted in ``cam_rejected`` and logged (the first CAM_LOG_MAX). A malformed
     sample (cam_valid neither 0 nor 1, a non-finite value, a negative age) is rejected the same way; one older
-    than the history is counted in ``cam_stale``. Between samples, through dropouts (the held sample ages, its
+    than the history, or than the last sample used (out of order), is dropped and counted in ``cam_stale``. Between samples, through dropouts (the held sample ages, its
     sample time does not change: it is not used again) and through the crossing, the encoders and the model
     carry the pose, as in ``EKFEstimator``.
     """
@@ -494,8 +494,13 @@ class FusedEstimator(EKFEstimator):
                                 f"y_cam = {z[1]:g}, cam_age = {age:g})")
             return
         t_m = t - age
-        if t_m <= self.cam_t_last + CAM_TIME_EPS:
+        if abs(t_m - self.cam_t_last) <= CAM_TIME_EPS:
             return  # the sample already used, held by the sensor (between samples, or through a dropout)
+        if t_m < self.cam_t_last:
+            self.cam_stale += 1
+            self._log_sample(t, f"external sample of t = {t_m:.4f} s is older than the last one used "
+                                f"(t = {self.cam_t_last:.4f} s): out of order, dropped")
+            return
         self.cam_t_last = t_m
         N = FUSED_HISTORY
         m = 0  # entries back from the newest

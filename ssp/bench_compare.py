@@ -55,7 +55,9 @@ DP54_SETTINGS = {"solver.tol": 1e-8, "solver.h_max": 1e-3}
 CAMPAIGN_VS_FMPY_TARGET = 5.0  # campaign runs/s per worker: the C engine at least 5x the FMPy master
 C_VS_LIBCOSIM_TARGET = 5.0  # one scenario on the shipped .ssp: our C engine at least 5x faster than libcosim
 PYTHONFMU_TARGET = 10.0  # the pythonfmu3 controller step at least 10x slower than ours
-CONTROLLER_INPUTS = tuple(b for s, _, d, b in system.CONNECTIONS if d == system.CONTROLLER)
+# the Real inputs (the steppers move Float64 values; the Integer cam_valid stays at its start, 0: sensor off)
+CONTROLLER_LINKS = tuple((a, b) for _, a, d, b in system.CONNECTIONS if d == system.CONTROLLER and b != "cam_valid")
+CONTROLLER_INPUTS = tuple(b for _, b in CONTROLLER_LINKS)
 PLANT_INPUTS = tuple(b for s, _, d, b in system.CONNECTIONS if d == system.PLANT)
 
 
@@ -121,8 +123,7 @@ def reference_run() -> dict[str, Any]:
     s = res.signals
     # row k: the plant's outputs at t_k (what the controller sees at step k) and the controller's tau_k (what
     # drives the plant over [t_k, t_k+1), Gauss-Seidel)
-    ctrl_in = np.column_stack([s[f"{system.PLANT}.{a}"] for _, a, d, _ in system.CONNECTIONS
-                               if d == system.CONTROLLER])
+    ctrl_in = np.column_stack([s[f"{system.PLANT}.{a}"] for a, _ in CONTROLLER_LINKS])
     tau = np.column_stack([s[f"{system.CONTROLLER}.{a}"] for _, a, d, _ in system.CONNECTIONS
                            if d == system.PLANT])
     return {"scenario": sc, "t": res.time.copy(), "controller_inputs": ctrl_in, "tau": tau, "final": final,

@@ -15,10 +15,11 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def test_names_and_codes_invert_each_other():
-    assert ps.NAMES == ("dgm", "ekf", "external", "external-fd")
+    assert ps.NAMES == ("dgm", "ekf", "external", "external-fd", "fused")
     for name in ps.NAMES:
         assert ps.name_of(*ps.codes(name)) == name
     assert ps.codes("dgm") == (0, 0) and ps.codes("ekf") == (1, 0) and ps.codes("external") == (1, 1)
+    assert ps.codes("fused") == (1, 2) and ps.CAMERA_ON == {"fused"}
     with pytest.raises(ValueError, match="no pose source"):
         ps.name_of(7, 0)
 
@@ -56,11 +57,11 @@ def test_the_fmu_documents_the_codes_with_the_names():
 
 def test_the_c_controller_logs_the_same_names():
     src = (ROOT / "fmu_src" / "controller" / "controller_model.c").read_text()
-    line = re.search(r'I32_est_method\] == 0 \? \(ext \? "([^"]+)" : "([^"]+)"\) : \(ext \? "([^"]+)" : "([^"]+)"\)',
-                     src)
-    assert line, "the estimator log line moved: update this test"
-    assert (line[1], line[2], line[3], line[4]) == (ps.name_of(0, 1), ps.name_of(0, 0), ps.name_of(1, 1),
-                                                    ps.name_of(1, 0))
+    table = re.search(r'NAMES\[2\]\[3\] = \{\{"([^"]+)", "([^"]+)", "\?"\}, \{"([^"]+)", "([^"]+)", "([^"]+)"\}\}', src)
+    assert table, "the estimator name table (ctrl_pose_source_name) moved: update this test"
+    assert table.groups() == (ps.name_of(0, 0), ps.name_of(0, 1), ps.name_of(1, 0), ps.name_of(1, 1),
+                              ps.name_of(1, 2))
+    assert "ctrl_pose_source_name(s->i32[I32_est_method], s->i32[I32_est_pose_source])" in src
 
 
 def test_progress_bars_write_nothing_when_the_output_is_not_a_terminal():

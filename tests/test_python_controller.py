@@ -34,9 +34,11 @@ def _controller(**params) -> pc.PythonController:
 
 def test_interface_names_are_the_design_contract():
     assert pc.INPUTS == ("q11_meas", "q21_meas", "dq11_meas", "dq21_meas", "x_meas", "y_meas", "x_ref", "y_ref",
-                         "vx_ref", "vy_ref", "ax_ref", "ay_ref")
+                         "vx_ref", "vy_ref", "ax_ref", "ay_ref",
+                         "x_cam", "y_cam", "cam_valid", "cam_age")  # issue 14: the fused pose source's sensor
     assert pc.OUTPUTS == ("tau1", "tau2", "x_est", "y_est", "vx_est", "vy_est", "x_des", "y_des", "err",
-                          "kappa_est", "assembly_mode_est", "criterion", "projecting", "saturated", "status")
+                          "kappa_est", "assembly_mode_est", "criterion", "projecting", "saturated", "status",
+                          "cam_used", "cam_rejected")
     c = pc.PythonController()
     for name in ("leg1.lp", "base.d", "ee.m", "ctrl.law", "ctrl.Kp", "ctrl.Kd", "ctrl.Ki", "ctrl.tau_max",
                  "ctrl.eps_sing", "est.method", "est.pose_source", "ref.source", "ref.file",

@@ -447,7 +447,13 @@ static void fused_camera(CtrlEstimator *e, const FbParams *p, double t, const Ct
         return;
     }
     t_m = t - age;
-    if (t_m <= e->cam_t_last + CTRL_CAM_TIME_EPS) return; /* the sample already used, held by the sensor */
+    if (fabs(t_m - e->cam_t_last) <= CTRL_CAM_TIME_EPS) return; /* the sample already used, held by the sensor */
+    if (t_m < e->cam_t_last) {
+        e->cam_stale++;
+        fused_note(e, t, o, "external sample of t = %.4f s is older than the last one used (t = %.4f s): out of "
+                   "order, dropped", t_m, e->cam_t_last);
+        return;
+    }
     e->cam_t_last = t_m;
     while (back < e->h_count && e->hist[hist_index(e, back)].t > t_m + CTRL_CAM_TIME_EPS) back++;
     if (back == e->h_count) {
