@@ -407,7 +407,10 @@ CONTROLLER_DOC = """<h2>Model</h2>
 equals it to 1e-9 on logged inputs): check the inputs; the reference (the table <code>ref.file</code>, linear
 interpolation on its grid, last row held; or the <code>*_ref</code> inputs); the pose estimate
 (<code>est.method</code> 0: the paper's DGM with branch continuity and filtered finite differences; 1: an EKF on
-(x, x') driven by the model's forward dynamics with the torque actually commanded); the outer loop
+(x, x') driven by the model's forward dynamics with the torque actually commanded; with
+<code>est.pose_source</code> = 2, "fused", that EKF also takes the delayed external sensor x_cam, y_cam, cam_valid,
+cam_age at the time each sample was taken, from a history of the last 64 steps re-propagated to now, with a
+Mahalanobis gate <code>est.cam_gate</code> and the kinematic model's joint-space bias in its state); the outer loop
 u = x_d'' + Kd (x_d' - x') + Kp (x_d - x) + Ki int e; the law (<code>ctrl.law</code> 0: eq. 9 with the projection
 of w_u into Im(A_r^T) blended over |kappa| &lt; ctrl.eps_sing; 1: eq. 4; 2: w_d = 0 near the singularity); each
 torque clipped to +-ctrl.tau_max; the estimator's prediction for the next step.</p>
@@ -429,7 +432,9 @@ doStep returns OK and logs it once as an event: waiting is normal operation).
 After exitInitializationMode the outputs hold the reference at the start time (x_des, y_des), the pose of the
 current measurement when it is consistent with it, else the reference pose (x_est, y_est), kappa_est there and
 assembly_mode_est (init.assembly_mode, or the first step's decision); torque 0, status 0. Measurement and reference inputs accept NaN/Inf
-(a run-time fault, never an FMI error that would leave the last torque applied). Parameter errors, wrong call
+(a run-time fault, never an FMI error that would leave the last torque applied); a malformed sensor sample
+(x_cam, y_cam, cam_age non-finite, cam_age &lt; 0, cam_valid not 0 or 1) is rejected by the fused estimator
+(cam_rejected, logged), not a fault. Parameter errors, wrong call
 order and bad files return Error with one sentence naming function, variable and value. Log categories:
 {log_categories}.</p>
 <p>Timing (design section 7): doStep(t, H) samples the inputs set before it and computes tau held over [t, t + H);

@@ -23,3 +23,16 @@ def test_two_hundred_calibrated_runs_cross_at_least_995_per_mille(fmu_build):
     assert cal_s["rate"] >= 0.995, [r["reason"] for r in cal_rows if not r["crossed"]]
     assert max(r["calibration_error_um"] for r in cal_rows) < 10.0
     assert raw_s["rate"] < cal_s["rate"]  # the calibration, not luck, removes the failures
+
+
+@pytest.mark.slow
+def test_two_hundred_fused_runs_cross_at_least_995_per_mille(fmu_build):
+    """Campaign (b) of issue 14: `fivebar campaign --runs 200 --seed 7 --laws paper --estimators fused --perturb
+    all` (the plant's camera on at its defaults); measured 200/200 (95 % interval 98.1-100 %), final error
+    <= 0.026 mm."""
+    specs = campaign.make_specs(200, 7, ["paper"], ["fused"], campaign.PERTURBATIONS, campaign.Scenario().trajectory)
+    rows, wall = campaign.run_campaign(specs, serial=True)
+    s = campaign.summarize(rows)[0]
+    print(campaign.format_summary([s], wall, 200))
+    assert s["errors"] == 0 and s["judged"] == 200
+    assert s["rate"] >= 0.995, [r["reason"] for r in rows if not r["crossed"]]

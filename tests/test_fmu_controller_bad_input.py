@@ -45,7 +45,7 @@ def _logged(inst, *fragments):
     ("ctrl.law", 3, "ctrl.law = 3 must be <= 2"),
     ("ctrl.law", -1, "ctrl.law = -1 must be >= 0"),
     ("est.method", 2, "est.method = 2 must be <= 1"),
-    ("est.pose_source", 5, "est.pose_source = 5 must be <= 1"),
+    ("est.pose_source", 5, "est.pose_source = 5 must be <= 2"),  # 2: fused (issue 14)
     ("est.init_tol", 0.0, "est.init_tol = 0 must be > 0"),
     ("est.accel_std", -0.1, "est.accel_std = -0.1 must be >= 0"),
     ("init.assembly_mode", 2, "init.assembly_mode = 2 must be <= 1"),

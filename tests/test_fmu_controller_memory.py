@@ -7,11 +7,18 @@ from __future__ import annotations
 import ctypes
 
 
+import pytest
+
 from controller import closed_loop as cl
 from controller.python_controller import INPUTS, PythonController
 
+REAL_INPUTS = tuple(n for n in INPUTS if n != "cam_valid")  # cam_valid is an Integer
 
-def test_do_step_allocates_nothing_and_every_allocation_is_freed(controller_fmu2, controller_unzipdirs):
+
+@pytest.mark.parametrize("pose_source", [0, 2])
+def test_do_step_allocates_nothing_and_every_allocation_is_freed(controller_fmu2, controller_unzipdirs, pose_source):
+    """pose_source 2 (fused): the camera inputs are the true pose of 5 steps before, a new sample every 5 steps,
+    so the history is written and re-propagated every 5 steps."""
     from fmpy import read_model_description
     from fmpy.fmi1 import calloc, free
     from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
@@ -55,24 +62,32 @@ def test_do_step_allocates_nothing_and_every_allocation_is_freed(controller_fmu2
                     instanceName="mem")
     fmu.instantiate(callbacks=cb)
     fmu.setupExperiment(startTime=0.0)
+    fmu.setInteger([vr["est.pose_source"]], [pose_source])
     fmu.enterInitializationMode()
     fmu.exitInitializationMode()
+    if pose_source == 2:
+        for k, r in enumerate(rows):
+            j = max(0, (k // 5) * 5 - 5)  # the sample of t_j, 5 ms old at least
+            r.update(x_cam=rows[j]["x_meas"], y_cam=rows[j]["y_meas"], cam_valid=1, cam_age=(k - j) * 1e-3)
     after_init = counts["alloc"]
     assert after_init >= 5  # instance, name, message, model state, table (+ rows)
-    in_vr = [vr[n] for n in INPUTS]
-    buf = (ctypes.c_double * len(INPUTS))()
-    vr_arr = (ctypes.c_uint * len(INPUTS))(*in_vr)
+    in_vr = [vr[n] for n in REAL_INPUTS]
+    buf = (ctypes.c_double * len(REAL_INPUTS))()
+    vr_arr = (ctypes.c_uint * len(REAL_INPUTS))(*in_vr)
     status = []
     for k, r in enumerate(rows):
-        for i, n in enumerate(INPUTS):
+        for i, n in enumerate(REAL_INPUTS):
             buf[i] = r[n]
         if k == len(rows) - 1:
             buf[0] = float("nan")  # a fault in the last step: its logging allocates nothing either
-        fmu.fmi2SetReal(fmu.component, vr_arr, len(INPUTS), buf)
+        fmu.fmi2SetReal(fmu.component, vr_arr, len(REAL_INPUTS), buf)
+        fmu.setInteger([vr["cam_valid"]], [int(r["cam_valid"])])
         fmu.doStep(k * 1e-3, 1e-3)
         status.append(fmu.getInteger([vr["status"]])[0])
     assert counts["alloc"] == after_init, "doStep allocated"
     assert status[-1] == 1 and max(status[:-1]) == 0 and len(rows) > 3000
+    if pose_source == 2:
+        assert fmu.getInteger([vr["cam_used"]])[0] > 500
     fmu.terminate()
     fmu.freeInstance()
     assert counts["free"] == counts["alloc"] and not live

@@ -289,19 +289,9 @@ def test_fused_needs_the_ekf_a_clear_error_in_python_and_in_the_fmu(fmu_build):
 
 
 def test_a_small_fused_campaign_with_every_perturbation_crosses():
-    """Campaign (b) at small size (the 200 runs: test_fused_campaign_200_runs, slow)."""
+    """Campaign (b) at small size (the 200 runs: tests/test_campaign_study.py, slow)."""
     specs = campaign.make_specs(6, 7, ["paper"], ["fused"], campaign.PERTURBATIONS, Scenario().trajectory)
     rows, _ = campaign.run_campaign(specs, serial=True)
     summary = campaign.summarize(rows)[0]
     assert summary["errors"] == 0 and summary["crossed"] == 6, [r["reason"] for r in rows]
     assert max(r["final_error_mm"] for r in rows) < 0.05
-
-
-@pytest.mark.slow
-def test_fused_campaign_200_runs():
-    """Campaign (b): `fivebar campaign --runs 200 --seed 7 --laws paper --estimators fused --perturb all`;
-    measured 200/200 (95 % interval 98.1-100 %)."""
-    specs = campaign.make_specs(200, 7, ["paper"], ["fused"], campaign.PERTURBATIONS, Scenario().trajectory)
-    rows, _ = campaign.run_campaign(specs, serial=True)
-    s = campaign.summarize(rows)[0]
-    assert s["errors"] == 0 and s["rate"] >= 0.995, s
