@@ -221,7 +221,19 @@ def plant_variables(pset: ParameterSet) -> list[Var]:
             "kinetic (links, rotors, end effector) plus potential energy of in-plane gravity", "J"),
     ]
     v += external_sensor_variables()
+    v += encoder_offset_variables("plant")
     return v
+
+
+def encoder_offset_variables(side: str) -> list[Var]:
+    """encoder.offset1/2: the plant's constant encoder offsets, or the ones the controller assumes (a
+    calibration's, subtracted from q11_meas/q21_meas); same names on both sides (controller.calibration.OFFSETS)."""
+    what = ("constant offset of the {q} encoder: reading minus true angle (the encoder's zero off the kinematic "
+            "zero), added before quantization" if side == "plant" else
+            "offset of the {q} encoder the controller assumes (same name as the plant's; a calibration's, `fivebar "
+            "calibrate`): subtracted from {q}_meas before estimation")
+    return [Var(f"encoder.offset{i}", "Float64", "parameter", "fixed", what.format(q=q), "rad", 0.0,
+                min=-0.1, max=0.1) for i, q in ((1, "q11"), (2, "q21"))]
 
 
 # The external pose sensor (a camera or a laser tracker), appended so the value references before it keep theirs.
@@ -328,6 +340,7 @@ def controller_variables(pset: ParameterSet) -> list[Var]:
             "encoder resolution the estimator assumes (same name as the plant's); 0 = ideal", None,
             int(d["encoder.counts_per_rev"]), min=0),
         pf("encoder.noise_std", "encoder noise the estimator assumes (same name as the plant's)", "rad", min=0.0),
+        *encoder_offset_variables("controller"),
         pi("ref.source", "reference: 0 the trajectory table ref.file, 1 the inputs x_ref ... ay_ref", 0, 1),
         Var("ref.file", S, par, "fixed",
             "trajectory CSV (t,x,y,vx,vy,ax,ay on a uniform grid); empty = the default shipped in resources/; "

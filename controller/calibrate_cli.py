@@ -67,13 +67,9 @@ def run(args: argparse.Namespace) -> int:
         q, z = cal.samples_from_result(res)
     c = cal.identify(q, z, load(args.params).model)
     path = cal.write(c, args.out)
-    significant = [k for k in cal.OFFSETS if abs(c.values[k]) > 3 * c.std_errors[k]]
     if args.json:
         print(json.dumps({**c.as_dict(), "file": str(path)}, indent=2))
     else:
         print(format_table(c))
-        print(f"wrote {path} (the controller's base.d and link lengths)")
-    for k in significant:
-        print(f"warning: {k} = {c.values[k]:.3g} rad is significant (> 3 standard errors) but the controller FMU "
-              "has no offset parameter: correct the encoder zero on the drive", file=__import__("sys").stderr)
+        print(f"wrote {path} (the controller's base.d, link lengths and encoder offsets)")
     return 0

@@ -15,10 +15,10 @@ to be the robot's base frame (registered beforehand, as a laser tracker is).
 The excitation (``excitation``) loops about the start pose of the default trajectory, at rest at both ends, kept away from Type 2 (|kappa| >= KAPPA_MIN) and Type 1 singularities so that every sample is well
 conditioned and the joints sweep a wide range (which separates lp_i from o_i).
 
-The calibrated parameter file is JSON: ``{"controller": {"base.d": ..., "leg1.lp": ..., ...}, ...}`` with the
-controller FMU's own parameter names (design section 6), applied like any override (``load_overrides``). The
-encoder offsets are identified and reported; the controller FMU has no offset parameter, so the file carries
-them under "identified" only, and ``calibrate`` says so when one is significant (> 3 standard errors).
+The calibrated parameter file is JSON: ``{"controller": {"base.d": ..., "leg1.lp": ..., ..., "encoder.offset1":
+..., "encoder.offset2": ...}, ...}`` with the controller FMU's own parameter names (design section 6), applied like
+any override (``load_overrides``): the lengths replace the controller's model, the offsets are subtracted from its
+encoder readings (the plant FMU's encoder.offset1/2 are the same quantity: reading minus true angle).
 """
 
 from __future__ import annotations
@@ -53,16 +53,14 @@ class Calibration:
     samples: int
 
     def controller_parameters(self) -> dict[str, float]:
-        """The identified lengths under the controller FMU's names."""
-        return {k: self.values[k] for k in LENGTHS}
+        """The identified lengths and encoder offsets under the controller FMU's names."""
+        return {k: self.values[k] for k in UNKNOWNS}
 
     def as_dict(self) -> dict:
         return {"controller": self.controller_parameters(),
                 "identified": {k: {"value": self.values[k], "std_error": self.std_errors[k],
                                    "nominal": self.nominal[k]} for k in UNKNOWNS},
-                "residual_rms_m": self.residual_rms, "samples": self.samples,
-                "note": "encoder offsets are identified but not applied (the controller FMU has no offset "
-                        "parameter)"}
+                "residual_rms_m": self.residual_rms, "samples": self.samples}
 
 
 # ---------------------------------------------------------------------------------------------- excitation
@@ -202,13 +200,15 @@ def load_overrides(path: str | Path) -> dict[str, float]:
     """The controller parameters of a calibrated parameter file (names as in the controller FMU)."""
     data = json.loads(Path(path).read_text())
     ctrl = data.get("controller")
-    if not isinstance(ctrl, Mapping) or set(ctrl) != set(LENGTHS):
+    # a file of the lengths alone (before the controller took encoder offsets) is still read
+    if not isinstance(ctrl, Mapping) or not set(LENGTHS) <= set(ctrl) <= set(UNKNOWNS):
         raise ValueError(f"{path}: not a calibrated parameter file (needs a 'controller' table of "
-                         f"{', '.join(LENGTHS)})")
+                         f"{', '.join(LENGTHS)} and optionally {', '.join(OFFSETS)})")
     out = {k: float(v) for k, v in ctrl.items()}
-    bad = [k for k, v in out.items() if not (math.isfinite(v) and v > 0)]
+    bad = [k for k in LENGTHS if not (math.isfinite(out[k]) and out[k] > 0)]
+    bad += [k for k in OFFSETS if k in out and not (math.isfinite(out[k]) and abs(out[k]) <= 0.1)]
     if bad:
-        raise ValueError(f"{path}: {', '.join(bad)} must be finite and > 0")
+        raise ValueError(f"{path}: {', '.join(bad)} must be finite, > 0 (lengths) or within +-0.1 rad (offsets)")
     return out
 
 

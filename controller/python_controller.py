@@ -119,6 +119,8 @@ CONTROL_DEFAULTS: dict[str, float | str] = {
     "est.init_tol": 5e-3,  # m, start check: initial pose within this of the reference pose (else status 6)
     "encoder.counts_per_rev": 131072.0,  # same name as the plant; 0 = ideal
     "encoder.noise_std": 0.0,  # rad
+    "encoder.offset1": 0.0,  # rad, encoder offset of q11 (reading minus true angle, a calibration's): subtracted
+    "encoder.offset2": 0.0,  # rad, the same for q21
     "ref.source": 0,  # 0 trajectory table, 1 reference inputs
     "ref.file": DEFAULT_REF_FILE,
     "init.working_mode1": 0,  # +-1, or 0: from the sidecar / the first measurement
@@ -231,6 +233,9 @@ class PythonController:
                 raise ControllerError(f"{k} = {num[k]:g} must be >= 0")
         if not num["est.init_tol"] > 0:
             raise ControllerError(f"est.init_tol = {num['est.init_tol']:g} must be > 0")
+        for k in ("encoder.offset1", "encoder.offset2"):
+            if not -0.1 <= num[k] <= 0.1:
+                raise ControllerError(f"{k} = {num[k]:g} must be within +-0.1 rad")
         if not num["est.cam_gate"] > 0:
             raise ControllerError(f"est.cam_gate = {num['est.cam_gate']:g} must be > 0")
         if not num["ctrl.tau_max"] > 0:
@@ -268,7 +273,7 @@ class PythonController:
         """The outputs after initialization (module docstring): the first step's decisions, no side effects."""
         P, p, i = self.parameters, self.model, self.inputs
         x_d, _, _ = self._reference(getattr(self, "start_time", 0.0))
-        q = np.array([i["q11_meas"], i["q21_meas"]])
+        q = np.array([i["q11_meas"] - self.num["encoder.offset1"], i["q21_meas"] - self.num["encoder.offset2"]])
         wm = (int(P["init.working_mode1"]), int(P["init.working_mode2"]))
         if 0 in wm:
             wm = _nearest_working_modes(p, x_d, q) or (1, 1)
@@ -430,7 +435,9 @@ class PythonController:
         if code:
             return self._fault(t, code, msg)
         i = self.inputs
-        meas = est.Measurement(np.array([i["q11_meas"], i["q21_meas"]]), np.array([i["dq11_meas"], i["dq21_meas"]]),
+        # the encoder offsets the controller knows (a calibration's) come off the readings before anything else
+        q = np.array([i["q11_meas"] - self.num["encoder.offset1"], i["q21_meas"] - self.num["encoder.offset2"]])
+        meas = est.Measurement(q, np.array([i["dq11_meas"], i["dq21_meas"]]),
                                np.array([i["x_meas"], i["y_meas"]]), np.array([i["x_cam"], i["y_cam"]]),
                                int(i["cam_valid"]) if math.isfinite(i["cam_valid"]) else -1, i["cam_age"])
         x_d, v_d, a_d = self._reference(t)

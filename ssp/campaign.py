@@ -22,12 +22,16 @@ import numpy as np
 from controller import pose_sources
 from ssp.scenario import ESTIMATORS, LAWS, Scenario
 
-PERTURBATIONS = ("inertia", "lengths", "payload", "encoder", "offset", "delay")
+# "offset" is the initial pose offset; "encoder_offset" a constant offset on each encoder (its zero off the
+# kinematic zero), which `fivebar calibrate` identifies
+PERTURBATIONS = ("inertia", "lengths", "payload", "encoder", "offset", "delay", "encoder_offset")
 INERTIA_KEYS = tuple(f"leg{i}.{k}" for i in (1, 2) for k in ("prox.m", "prox.Izz", "dist.m", "dist.Izz", "Ia")) + ("ee.m",)
 LENGTH_KEYS = ("base.d", "leg1.lp", "leg1.ld", "leg2.lp", "leg2.ld")
 LENGTH_TOL = 1e-4  # m, the +- range of the length perturbation
 ENCODER_COUNTS = 2 ** 17
 ENCODER_NOISE = 0.5 * 2 * math.pi / ENCODER_COUNTS  # rad: half a count, one sigma
+ENCODER_OFFSET_TOL = 1e-3  # rad, the +- range of the encoder offsets (0.09 mm at the end of a 90 mm link)
+OFFSET_KEYS = ("encoder.offset1", "encoder.offset2")
 
 
 @dataclass(frozen=True)
@@ -58,6 +62,10 @@ def draw(seed: int, index: int, perturb: Sequence[str], base: Scenario) -> tuple
     payload = rng.uniform(0.0, 0.05)
     noise_seed = int(rng.integers(1, 2 ** 31 - 1))
     r, phi = 1e-3 * math.sqrt(rng.uniform()), rng.uniform(0, 2 * math.pi)
+    # drawn after the others, so adding them changed none of the draws before
+    cam_seed = int(rng.integers(1, 2 ** 31 - 1))
+    enc_offsets = rng.uniform(-ENCODER_OFFSET_TOL, ENCODER_OFFSET_TOL, 2)
+    model_std2 = 0.0  # the controller's est.model_std^2: the tolerances it is told (not the errors)
     if "inertia" in perturb:
         for k, f in zip(INERTIA_KEYS, inertia):
             ctrl[k] = float(ctrl0[k]) * float(f)
@@ -68,7 +76,7 @@ def draw(seed: int, index: int, perturb: Sequence[str], base: Scenario) -> tuple
             draws[f"ctrl_dl.{k}"] = float(dl)
         # The controller is told the calibration tolerance (not the errors): 0.1 mm on a 90 mm link, in joint
         # angle. Without it the EKF follows the biased IGM along t_s near kappa = 0 (see est.model_std).
-        ctrl["est.model_std"] = LENGTH_TOL / 0.09
+        model_std2 += (LENGTH_TOL / 0.09) ** 2
     if "payload" in perturb:
         plant["ee.m"] = float(plant0["ee.m"]) + payload
         draws["payload"] = payload
@@ -77,10 +85,19 @@ def draw(seed: int, index: int, perturb: Sequence[str], base: Scenario) -> tuple
         plant["encoder.noise_std"] = ENCODER_NOISE
         plant["seed"] = noise_seed
         draws["noise_seed"] = noise_seed
+        plant["cam.seed"] = cam_seed  # the external sensor's noise and dropouts (used by the fused runs)
+        draws["cam_seed"] = cam_seed
     if "offset" in perturb:
         plant["init.x"] = float(plant0["init.x"]) + r * math.cos(phi)
         plant["init.y"] = float(plant0["init.y"]) + r * math.sin(phi)
         draws["offset_x"], draws["offset_y"] = r * math.cos(phi), r * math.sin(phi)
+    if "encoder_offset" in perturb:
+        for k, o in zip(OFFSET_KEYS, enc_offsets):
+            plant[k] = float(o)
+            draws[k] = float(o)
+        model_std2 += ENCODER_OFFSET_TOL ** 2  # the controller is told the tolerance, not the offsets
+    if model_std2 > 0.0:
+        ctrl["est.model_std"] = math.sqrt(model_std2)
     master = "jacobi" if "delay" in perturb else "gauss-seidel"
     draws["delay_steps"] = 1 if "delay" in perturb else 0
     return draws, plant, ctrl, master
@@ -115,16 +132,21 @@ def run_one(spec: RunSpec) -> dict:
             _WORKER_SIM = None
             _WORKER_SIM = open_engine(spec.engine, parameters=sc.parameters(), master=master)
         if spec.calibrated:
-            # the controller's model is replaced by what its calibration run identifies on this very plant
-            # (through the FMPy master: it records the plant's sensor outputs; one instance pair per worker)
+            # the controller's model (lengths, encoder offsets) is replaced by what its calibration run identifies
+            # on this very plant (the run's engine records the plant's sensor outputs; one instance per worker)
             from controller import calibration
-            if _CAL_SIM is None:
-                _CAL_SIM = CoSimulation(parameters=base.parameters(), master=master)
+            if not isinstance(_CAL_SIM, kind):
+                if _CAL_SIM is not None:
+                    _CAL_SIM.close()
+                _CAL_SIM = None
+                _CAL_SIM = open_engine(spec.engine, parameters=base.parameters(), master=master)
             c = calibration.calibrate(plant, ctrl, sim=_CAL_SIM, master=master)
             ctrl = {**ctrl, **c.controller_parameters()}
             model = base.parameters()["plant"]
             row["calibration_error_um"] = max(abs(c.values[k] - float(plant.get(k, model[k]))) * 1e6
                                               for k in calibration.LENGTHS)
+            row["offset_error_urad"] = max(abs(c.values[k] - float(plant.get(k, 0.0))) * 1e6
+                                           for k in calibration.OFFSETS)
             sc = sc.with_(controller_overrides={**fixed["controller"], **ctrl})
         m = run_scenario(sc, _WORKER_SIM).metrics
         row.update(crossed=m.crossed, modes_ok=m.modes_ok, reason=m.reason, peak_error_mm=m.peak_error * 1e3,

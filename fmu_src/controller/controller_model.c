@@ -307,7 +307,7 @@ static void initial_outputs(FmuInstance *inst)
     const FbParams *p = &s->p;
     double *f = s->f64;
     const int ext = s->i32[I32_est_pose_source] == 1;
-    const double q[2] = {f[F64_q11_meas], f[F64_q21_meas]};
+    const double q[2] = {f[F64_q11_meas] - f[F64_encoder_offset1], f[F64_q21_meas] - f[F64_encoder_offset2]};
     int wm[2] = {s->i32[I32_init_working_mode1], s->i32[I32_init_working_mode2]};
     int mode = s->i32[I32_init_assembly_mode], k, leg, have = 0;
     double x_d[2], v_d[2], a_d[2], x0[2], qa[2], best = 0.0;
@@ -663,8 +663,9 @@ FmuStatus model_do_step(FmuInstance *inst, double t, double H)
     if (s->status != CTRL_STATUS_OK) return fault(inst, t, s->status, "");
     code = check_inputs(s, msg, sizeof msg);
     if (code) return fault(inst, t, code, msg);
-    m.q[0] = f[F64_q11_meas];
-    m.q[1] = f[F64_q21_meas];
+    /* the encoder offsets the controller knows (a calibration's) come off the readings before anything else */
+    m.q[0] = f[F64_q11_meas] - f[F64_encoder_offset1];
+    m.q[1] = f[F64_q21_meas] - f[F64_encoder_offset2];
     m.x_ext[0] = f[F64_x_meas];
     m.x_ext[1] = f[F64_y_meas];
     m.z_cam[0] = f[F64_x_cam];

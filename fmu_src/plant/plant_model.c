@@ -96,8 +96,9 @@ static void update_outputs(ModelState *s)
     fb_end_effector(p, s->q, x);
     fb_end_effector_velocity(p, s->q, s->dq, dx);
     fb_constraint(p, s->q, phi);
-    s->f64[F64_q11] = encoder(s, s->q[0], noise[0]);
-    s->f64[F64_q21] = encoder(s, s->q[2], noise[1]);
+    /* a constant offset per joint (the encoder's zero off the kinematic zero: reading minus true angle) */
+    s->f64[F64_q11] = encoder(s, s->q[0] + s->f64[F64_encoder_offset1], noise[0]);
+    s->f64[F64_q21] = encoder(s, s->q[2] + s->f64[F64_encoder_offset2], noise[1]);
     s->f64[F64_dq11] = s->dq[0];
     s->f64[F64_dq21] = s->dq[2];
     s->f64[F64_x] = x[0];
