@@ -41,7 +41,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="output stem: writes STEM.csv and STEM.npz")
     p.add_argument("--calibration", type=ca.input_file(".json", what="calibrated parameter file"), default=None,
                    metavar="FILE.json",
-                   help="a calibrated parameter file (fivebar calibrate): the controller's lengths from it")
+                   help="a calibrated parameter file (fivebar calibrate): the controller's lengths and encoder offsets from it")
     p.add_argument("--json", action="store_true")
 
 
