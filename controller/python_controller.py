@@ -6,6 +6,9 @@ The C port mirrors ``PythonController.do_step`` line by line. One step, at commu
   0. latched fault (status != 0): tau = 0, nothing else is computed (reset with ``reset()``).
   1. check inputs: any non-finite one used by the configuration -> status 1; |q_i| > Q_MAX, |dq_i| > DQ_MAX,
      or (est.pose_source = 1) a pose out of the legs' reach -> status 2. Fault: tau = 0, status latched, logged.
+     (The fused estimator's sensor inputs x_cam, y_cam, cam_valid, cam_age are no fault: a malformed sample
+     is rejected, counted in cam_rejected and logged, and the encoders carry on.) Then the encoder offsets
+     encoder.offset1/2 are subtracted from q11_meas, q21_meas.
   2. reference: ref.source = 0 -> ReferencePlayer.sample(t) (linear interpolation, last row held);
      ref.source = 1 -> the *_ref inputs.
   3. first step only: working modes and assembly mode (see "Initialization"), the start check (status 6,
@@ -27,7 +30,7 @@ when +-1; 0 (the default) takes the pair, in the order (1,1), (1,-1), (-1,1), (-
 reference pose is nearest q_meas (sum of wrapped angle differences); the trajectory sidecar's
 ``working_modes`` is only cross-checked (a warning is logged), so the C port needs no JSON. The assembly mode
 is ``init.assembly_mode`` when +-1; 0 (default) takes the DGM branch nearest the first reference pose
-(pose_source 0), or sign(kappa(x_meas)) (pose_source 1). Encoders cannot tell the assembly mode of a robot at
+(pose_source 0, and 2: fused starts from the encoders), or sign(kappa(x_meas)) (pose_source 1). Encoders cannot tell the assembly mode of a robot at
 rest (both DGM branches fit q): the default assumes the robot starts in the plan's mode near the plan's
 start; set init.assembly_mode otherwise. Every decision is logged. v_est starts at the reference velocity.
 

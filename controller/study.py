@@ -26,6 +26,9 @@ from controller import trajectory as trj
 
 # estimator column: the pose-source names (controller.pose_sources) -> (est.method, est.pose_source)
 ESTIMATORS: dict[str, tuple[int, int]] = {name: pose_sources.codes(name) for name in pose_sources.NAMES}
+# what the Python closed loop can run: its plant (plant.simulation) has no external sensor, so the pose sources
+# that need one (fused) are compared in the co-simulation campaigns (ssp.campaign), not here
+LOOP_ESTIMATORS: dict[str, tuple[int, int]] = {n: c for n, c in ESTIMATORS.items() if n not in pose_sources.CAMERA_ON}
 
 
 @dataclass(frozen=True)
@@ -39,7 +42,7 @@ def estimator_rows(quick: bool = False) -> list[Row]:
     base = cl.Scenario(h_max=5e-4 if quick else 1e-4, settle_time=0.3 if quick else 0.5)
     rows = []
     for law, lname in laws.LAW_NAMES.items():
-        for ename, (m, ps) in ESTIMATORS.items():
+        for ename, (m, ps) in LOOP_ESTIMATORS.items():
             rows.append(Row({"law": lname, "estimator": ename, "trajectory": "ts"},
                             base.with_(law=law, method=m, pose_source=ps, ref_file=str(trj.default_path("ts")))))
     wd = trj.default_path("wd")
@@ -292,6 +295,6 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-__all__ = ["ESTIMATORS", "SPEED_CASES", "Row", "BACKENDS", "FmuController", "FmuPlant", "fmu_controller_factory",
+__all__ = ["ESTIMATORS", "LOOP_ESTIMATORS", "SPEED_CASES", "Row", "BACKENDS", "FmuController", "FmuPlant", "fmu_controller_factory",
            "fmu_plant_factory", "estimator_rows", "robustness_rows", "speed_rows", "run_rows", "format_table",
            "add_arguments", "run", "mass_mismatch"]

@@ -93,7 +93,7 @@ def test_study_runner_is_pluggable_and_prints_one_row_per_scenario():
     assert calls == [0, 1] and len(res) == 2
     table = study.format_table(res, ("law", "estimator"))
     assert len(table.splitlines()) == 4 and "classic" in table
-    assert len(study.estimator_rows()) >= len(laws.LAW_NAMES) * len(study.ESTIMATORS)
+    assert len(study.estimator_rows()) >= len(laws.LAW_NAMES) * len(study.LOOP_ESTIMATORS)
 
 
 def test_cli_registers_the_study_command():
