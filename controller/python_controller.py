@@ -30,9 +30,9 @@ when +-1; 0 (the default) takes the pair, in the order (1,1), (1,-1), (-1,1), (-
 reference pose is nearest q_meas (sum of wrapped angle differences); the trajectory sidecar's
 ``working_modes`` is only cross-checked (a warning is logged), so the C port needs no JSON. The assembly mode
 is ``init.assembly_mode`` when +-1; 0 (default) takes the DGM branch nearest the first reference pose
-(pose_source 0, and 2: fused starts from the encoders), or sign(kappa(x_meas)) (pose_source 1). Encoders cannot tell the assembly mode of a robot at
-rest (both DGM branches fit q): the default assumes the robot starts in the plan's mode near the plan's
-start; set init.assembly_mode otherwise. Every decision is logged. v_est starts at the reference velocity.
+(pose_source 0, and 2: fused starts from the encoders), or sign(kappa(x_meas)) (pose_source 1). Encoders
+cannot tell the assembly mode of a robot at rest (both DGM branches fit q): the default assumes the robot
+starts in the plan's mode near the plan's start; set init.assembly_mode otherwise. Every decision is logged. v_est starts at the reference velocity.
 
 Start check (status 6): a master may step the controller before any plant output reached it (FMPy's
 ``fmpy.ssp.simulate_ssp`` starts every connector at 0.0 and exchanges nothing before the first step), so the
