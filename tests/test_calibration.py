@@ -91,10 +91,11 @@ def test_calibrate_command_writes_a_file_the_controller_takes(recorded, tmp_path
     assert cli.main(["calibrate", "--run", str(npz), "--out", str(out), "--json"]) == 0
     printed = json.loads(capsys.readouterr().out)
     ctrl = cal.load_overrides(out)
-    assert set(ctrl) == set(cal.LENGTHS) and ctrl == printed["controller"]
+    assert set(ctrl) == set(cal.UNKNOWNS) and ctrl == printed["controller"]  # lengths and encoder offsets
     assert all(abs(ctrl[k] - robot[k]) < 1e-5 for k in cal.LENGTHS)
+    assert all(abs(ctrl[k] - robot.get(k, 0.0)) < 1e-4 for k in cal.OFFSETS)
     assert all(printed["identified"][k]["std_error"] > 0 for k in cal.UNKNOWNS)
-    # `fivebar simulate --calibration` gives the controller these lengths
+    # `fivebar simulate --calibration` gives the controller these lengths (and offsets)
     from ssp.scenario import Scenario
     from ssp import simulate
     import argparse

@@ -74,6 +74,33 @@ def test_the_fmu_equals_the_python_reference_on_the_replayed_fused_run(logged, c
     assert py["cam_used"][-1] > 200 and py["projecting"].max() == 1.0  # samples used, through the singular band
 
 
+def test_the_fmu_equals_the_python_reference_over_the_whole_fused_run(fmu_build, controller_fmu, replay_fmu_fn):
+    """The whole run (4.8 s, both crossings, the rests at B and at A). With the model's Coulomb friction off in
+    the controller the two agree to 1e-12 everywhere. With it (checked through the rest at B, the first 2.6 s;
+    the start through the first crossing at 1e-9: the test above), at rest at B (t = 1.6-2.4 s) the friction's
+    fc tanh(dq / 0.01 rad/s) makes the prediction stiff (gain fc / 0.01 over the rotor inertia: H k ~ 15 for
+    H = 1 ms), and the fused filter, which propagates every step again after each sample, carries the last-bit
+    differences of the two languages' linear algebra (LAPACK in Python, the core's elimination in C) up to
+    measured 1.1e-8 m/s in v_est and 4.5e-7 N m in tau (8e-11 m in the pose), which then decay again."""
+    sc = _perturbed()
+    with CEngine(parameters=sc.parameters()) as eng:
+        run = run_scenario(sc, eng)
+    s = run.result.signals
+    inputs = {k: s[f"plant.{v}"] for k, v in PLANT_OF_INPUT.items()}
+    t = run.result.time
+    params = sc.parameters()[system.CONTROLLER]
+    for extra, n, tol_pose, tol in (({"leg1.fc": 0.0, "leg2.fc": 0.0}, len(t), 1e-12, 1e-12), ({}, 2600, 1e-9, 1e-5)):
+        pp = {**params, **extra}
+        win = {k: v[:n] for k, v in inputs.items()}
+        py = replay(pp, t[:n], win, sc.step)
+        c = replay_fmu_fn(controller_fmu(2), pp, t[:n], win, sc.step)
+        diff = {k: float(np.max(np.abs(py[k] - c[k]))) for k in py}
+        assert max(diff[k] for k in ("x_est", "y_est", "err")) <= tol_pose, diff
+        assert max(diff.values()) <= tol, diff
+        assert diff["cam_used"] == diff["cam_rejected"] == diff["assembly_mode_est"] == diff["status"] == 0.0
+        assert py["cam_used"][-1] > 500
+
+
 def test_the_delay_is_handled_a_latency_ignored_gives_a_much_worse_estimate(logged):
     """The same samples, once at their time t - cam_age (the history and re-propagation), once as if taken now
     (cam_age = 0: what a filter without the history does). Measured: RMS estimate error 16 um against 406 um
