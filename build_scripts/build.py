@@ -179,6 +179,9 @@ def build(build_dir: Path | None = None, windows: bool | None = None, jobs: int 
     cosim = tools_dir / "lib" / core.name.replace("fivebar_core", "fivebar_cosim")
     if cosim.is_file():
         _write_if_changed(lib_dir / cosim.name, cosim.read_bytes())
+    gwcycle = tools_dir / "lib" / core.name.replace("fivebar_core", "fivebar_gwcycle")  # the gateway's C cycle
+    if gwcycle.is_file():
+        _write_if_changed(lib_dir / gwcycle.name, gwcycle.read_bytes())
     return BuildResult(fmus, lib_dir / core.name, bench if bench.is_file() else None,
                        lib_dir / cosim.name if cosim.is_file() else None, windows, build_dir)
 

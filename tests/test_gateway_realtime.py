@@ -5,6 +5,7 @@ No timing is asserted (a loaded host may make any cycle late): the runs must com
 verdicts must agree with its own lateness statistics. The full 4.8 s crossings are marked slow.
 """
 
+import ctypes
 import os
 import signal
 import subprocess
@@ -38,6 +39,11 @@ def assert_verdict_agrees_with_lateness(summary, gw):
     if not overrun:
         assert summary.late["held"] == st["overruns"]
     assert st["cycles"] == summary.cycles  # start-up and safe-stop ticks are counted apart
+    # a late cycle within the budget sent the last command again (the drive held it meanwhile)
+    rows = gw.recorder.rows
+    for k, late in gw.late_log:
+        if 0 < k < len(rows) and late <= max_late and not rows[k][17]:
+            assert (rows[k][10], rows[k][11]) == (rows[k - 1][10], rows[k - 1][11]), (k, late)
 
 
 # --- the cross-process bus ------------------------------------------------------------------------------------
@@ -241,56 +247,112 @@ def test_lateness_budget_defaults_derive_from_the_drive_watchdog():
     assert config.Safety(max_late=0.002, max_consecutive_late=2).late_budget(0.001) == (0.002, 2)
 
 
-def _forced_realtime_gateway(proto="cia402"):
-    """A lock-step gateway whose clock reports the lateness the test sets (the policy, not the host, under
-    test)."""
+def _policy(period=0.001, **safety):
+    """A C cycle structure with the lateness budget of these safety settings (the policy alone, no bus)."""
+    from controller.gateway import ccycle
+
+    c = ccycle.Cycle()
+    c.period = period
+    c.max_late, c.max_consecutive_late = config.Safety(**safety).late_budget(period)
+    c.faults, c.fault_cap = ctypes.cast((ccycle.FaultRec * 8)(), ctypes.POINTER(ccycle.FaultRec)), 8
+    return c
+
+
+def test_the_c_lateness_policy_holds_within_budget_and_counts():
+    from controller.gateway import ccycle
+
+    c = _policy()
+    assert ccycle.late_policy(c, 0.0004) == (0, 0) and c.late_held == 0
+    assert ccycle.late_policy(c, 0.003) == (1, 0)  # 3 ms late: within max_late = 5 ms, held
+    assert c.late_held == 1 and c.late_run == 1 and not c.latched
+    assert ccycle.late_policy(c, 0.0) == (0, 0) and c.late_run == 0 and c.late_run_max == 1
+
+
+@pytest.mark.parametrize("lates,why,words", [
+    ([0.006], 1, "started 6.00 ms late (budget safety.max_late = 5.00 ms)"),
+    ([0.002] * 6, 2, "6 late cycles in a row (budget safety.max_consecutive_late = 5)"),
+])
+def test_the_c_lateness_policy_beyond_the_budget_is_an_overrun(lates, why, words):
+    from controller.gateway import ccycle
+
+    c = _policy()
+    out = [ccycle.late_policy(c, late) for late in lates]
+    assert out[-1] == (2, why) and all(o == (1, 0) for o in out[:-1])
+    assert ccycle.FAULTS[c.latched] is Fault.OVERRUN and c.fault_count == 1
+
+    class _Gw:  # what fault_detail reads
+        cfg = config.load("cia402_sim")
+        controller = None
+    assert words in ccycle.fault_detail(_Gw, c.faults[0], [])
+
+
+def _slow_controller(monkeypatch, t_slow, seconds):
+    """The controller (the FMU, called back through Python) stalls ``seconds`` in its step at cyclic time
+    ``t_slow``: the next cycle starts late by about that much minus one period."""
+    from controller.gateway import backends
+
+    make = backends.make_controller
+
+    class Slow(backends.ControllerAdapter):
+        def __init__(self, inner):
+            self.inner = inner
+
+        def set_measurements(self, *a):
+            self.inner.set_measurements(*a)
+
+        def do_step(self, t, H):
+            if abs(t - t_slow) < 1e-9:
+                end = time.perf_counter() + seconds
+                while time.perf_counter() < end:
+                    pass
+            return self.inner.do_step(t, H)
+
+        def torques(self):
+            return self.inner.torques()
+
+        def restart(self, t):
+            self.inner.restart(t)
+
+        def close(self):
+            self.inner.close()
+    monkeypatch.setattr(backends, "make_controller", lambda spec: Slow(make(spec)))
+
+
+def test_a_late_cycle_within_budget_holds_the_last_torque_in_the_c_cycle(monkeypatch):
+    """A 2.5 ms stall of the controller at t = 0.1 s: cycle 101 starts about 1.5 ms late, within the 5 ms budget:
+    the gateway sends the last torque again, counts and logs it, and no overrun latches (unless the host added
+    more than the budget: then the run says nothing about holding and is run again)."""
     from test_gateway_faults import make_cfg
 
-    gw = loop.build(make_cfg(proto), sim=True)
-    gw.start()
-    gw.clock.realtime = True
-    gw.clock.last_late = 0.0
-    return gw
+    _slow_controller(monkeypatch, 0.1, 0.0025)
+    for _ in range(4):
+        summary, gw = loop.run(make_cfg("cia402").with_(clock="realtime"), sim=True, duration=0.3)
+        assert_verdict_agrees_with_lateness(summary, gw)
+        if not summary.faults:
+            break
+    assert not summary.faults, (summary.faults, summary.extra.get("drive_sim"))
+    late = dict(gw.late_log)
+    assert 101 in late and 0.001 < late[101] < 0.005, late
+    rows = gw.recorder.rows
+    assert (rows[101][10], rows[101][11]) == (rows[100][10], rows[100][11])  # the last command, held
+    assert summary.late["held"] >= 1
 
 
-def test_a_late_cycle_within_budget_holds_the_last_torque_and_is_counted():
-    gw = _forced_realtime_gateway()
-    try:
-        for _ in range(20):
-            gw.cycle()
-        before = gw.recorder.rows[-1]
-        gw.clock.last_late = 0.003  # 3 ms late: within max_late = 5 ms
-        gw.cycle()
-        held = gw.recorder.rows[-1]
-        assert not gw.sup.faulted and gw.late_held == 1 and gw.late_run == 1
-        assert (held[10], held[11]) == (before[10], before[11])  # the last torque, not the controller's new one
-        assert list(gw.late_log) == [(20, 0.003)]
-        gw.clock.last_late = 0.0
-        gw.cycle()
-        assert gw.late_run == 0 and not gw.sup.faulted
-    finally:
-        gw.safe_stop()
-        gw.close()
+def test_beyond_the_budget_the_c_cycle_latches_an_overrun_with_quick_stop(monkeypatch):
+    from test_gateway_faults import make_cfg
 
-
-@pytest.mark.parametrize("lates,words", [
-    ([0.006], "started 6.00 ms late (budget safety.max_late = 5.00 ms)"),
-    ([0.002] * 6, "6 late cycles in a row (budget safety.max_consecutive_late = 5)"),
-])
-def test_beyond_the_budget_is_an_overrun_fault_with_quick_stop(lates, words):
-    gw = _forced_realtime_gateway()
-    try:
-        for _ in range(5):
-            gw.cycle()
-        for late in lates:
-            gw.clock.last_late = late
-            gw.cycle()
-        assert gw.sup.faulted and gw.sup.latched.fault is Fault.OVERRUN and words in gw.sup.latched.detail
-        row = gw.recorder.rows[-1]
+    _slow_controller(monkeypatch, 0.1, 0.008)
+    for _ in range(4):  # a host stall that latched another fault before t = 0.1 s stops the controller: again
+        summary, gw = loop.run(make_cfg("cia402").with_(clock="realtime"), sim=True, duration=0.3)
+        assert_verdict_agrees_with_lateness(summary, gw)
+        if not (summary.latched and summary.latched["t"] < 0.1):
+            break
+    overrun = [f for f in summary.faults if f["fault"] == Fault.OVERRUN.value]
+    assert overrun and "ms late (budget safety.max_late = 5.00 ms)" in overrun[0]["detail"], summary.faults
+    k = overrun[0]["cycle"]
+    assert k <= 101
+    for row in gw.recorder.rows[k:]:
         assert row[10] == 0.0 and row[11] == 0.0 and row[12] == 0  # zero torque, quick stop (per-mille 0)
-    finally:
-        gw.safe_stop()
-        gw.close()
 
 
 def test_realtime_grants_are_reported_and_given_back():

@@ -5,6 +5,7 @@ every send lets the simulated drives answer before the call returns (one thread,
 
 from __future__ import annotations
 
+import time
 from typing import Callable, Iterator
 
 import can
@@ -33,8 +34,7 @@ class GatewayBus(can.BusABC):
             raise can.CanOperationError("bus-off: the CAN controller does not transmit")
         if self.fail_sends:
             raise can.CanOperationError("send failed (injected)")
-        if self.time_source is not None:
-            msg.timestamp = self.time_source()
+        msg.timestamp = self.time_source() if self.time_source is not None else time.time()
         msg.is_rx = False
         self.inner.send(msg, timeout)
         self.tx_count += 1

@@ -108,6 +108,7 @@ class GatewayConfig:
     rt_priority: int = 50  # realtime: SCHED_FIFO priority asked for (0: do not ask)
     cpu: int | None = -1  # realtime: pin the gateway to this CPU (-1: the last one allowed; None: do not pin)
     lock_memory: bool = True  # realtime: mlockall (no page faults in the cycle)
+    busy_poll: bool = False  # realtime: poll the socket for the feedback instead of sleeping until it arrives
     eds: Path = DEFAULT_EDS
     sync_id: int = 0x80
     safety: Safety = field(default_factory=Safety)
@@ -137,7 +138,8 @@ def _num(where: str, key: str, v: Any, *, positive: bool = False, integer: bool 
 # used default).
 TABLES: dict[str, tuple[str, ...]] = {
     "bus": ("interface", "channel", "bitrate"),
-    "loop": ("period", "duration", "clock", "spin", "feedback_window", "rt_priority", "cpu", "lock_memory"),
+    "loop": ("period", "duration", "clock", "spin", "feedback_window", "rt_priority", "cpu", "lock_memory",
+             "busy_poll"),
     "protocol": ("name", "eds"),
     "safety": tuple(Safety.__dataclass_fields__),
     "controller": ("backend", "fmu", "params"),
@@ -230,10 +232,11 @@ def from_dict(raw: dict[str, Any], path: Path | None = None) -> GatewayConfig:
         kw["cpu"] = _num(where, "loop.cpu", loop["cpu"], integer=True)
         if kw["cpu"] < -1:
             raise ConfigError(f"{where}: loop.cpu = {kw['cpu']} must be a CPU number or -1 (the last one)")
-    if "lock_memory" in loop:
-        if not isinstance(loop["lock_memory"], bool):
-            raise ConfigError(f"{where}: loop.lock_memory = {loop['lock_memory']!r} must be true or false")
-        kw["lock_memory"] = loop["lock_memory"]
+    for key in ("lock_memory", "busy_poll"):
+        if key in loop:
+            if not isinstance(loop[key], bool):
+                raise ConfigError(f"{where}: loop.{key} = {loop[key]!r} must be true or false")
+            kw[key] = loop[key]
     if "clock" in loop:
         if loop["clock"] not in ("lockstep", "realtime"):
             raise ConfigError(f"{where}: loop.clock = {loop['clock']!r} must be lockstep or realtime")

@@ -289,12 +289,18 @@ class Cia402Master(DriveProtocol):
             self._next_hb = now + self.cfg.safety.heartbeat_period - 1e-9
 
     def enable_step(self) -> bool:
+        """One transition per cycle, decided on this cycle's statusword. Without a fresh TPDO1 (a late drive) the
+        last controlword is repeated, never a guess: a "shutdown" sent to a drive whose state was not seen could take
+        it out of Operation Enabled after the gateway had counted it enabled. Enabled when both drives report
+        Operation Enabled in this cycle and the last command to each was enable operation (none still in flight)."""
+        enable = cia402.CONTROLWORD_OF[cia402.Command.ENABLE_OPERATION]
         states = [self._state(i) for i in range(2)]
-        if all(s is State.OPERATION_ENABLED for s in states) and all(self.got1):
+        if (all(s is State.OPERATION_ENABLED for s in states) and all(self.got1)
+                and all(cw == enable for cw in self.cw)):
             self.cyclic = True
             return True
         for i, s in enumerate(states):
-            cw = cia402.command_towards_operation_enabled(s, self.cw[i])
+            cw = cia402.command_towards_operation_enabled(s, self.cw[i]) if self.got1[i] else self.cw[i]
             self._send_rpdo(i, cw, 0)
         return False
 

@@ -29,7 +29,7 @@ import can
 import numpy as np
 
 from controller import metrics
-from controller.gateway import backends
+from controller.gateway import backends, ccycle
 from controller.gateway.bus import GatewayBus, open_bus
 from controller.gateway.clock import LockStepClock, RealTimeClock
 from controller.gateway.config import GatewayConfig
@@ -148,9 +148,13 @@ class Gateway:
         self.late_run_max = 0
         self.late_log: collections.deque = collections.deque(maxlen=late_log)  # (cycle, lateness s), the last ones
         self._last_cmd = (0.0, 0.0)
+        self.frames_lost = 0  # real time: frames beyond the C cycle's frame log (a session longer than it holds)
+        self.tx_errors = 0  # real time: frames the transport dropped (a full socket buffer)
         self.granted: dict[str, str] = {}
         self.truth: np.ndarray | None = None  # the plant's record (simulated drives), set by run()
         self.judged = Ring(stats_capacity, 4)  # (t, tau_ctrl1, tau_ctrl2, status) per cycle: what the verdict needs
+        # real time: the C cycle and its records, allocated now (not between the enable sequence and cycle 0)
+        self.c_cycle = ccycle.Prepared(self, stats_capacity) if cfg.clock == "realtime" and world is None else None
 
     # -- lock-step plumbing ---------------------------------------------------------------------------------
     def _pump(self) -> None:
@@ -226,19 +230,19 @@ class Gateway:
                            f"{self.cfg.safety.startup_timeout:g} s")
 
     def cycle(self) -> None:
-        """One control cycle at cyclic time t = (k_abs - k0) H."""
+        """One lock-step control cycle at cyclic time t = (k_abs - k0) H (the real-time cyclic phase is the C
+        cycle's: ``ccycle``, same steps, same checks)."""
         cfg, sup = self.cfg, self.sup
+        if self.clock.realtime:
+            raise RuntimeError("Gateway.cycle is the lock-step cycle; the real-time one runs in C (Gateway.run)")
         k = self.k_abs - self.k0
         t = k * cfg.period
         sup.begin(k, t)  # before the clock tick: frames drained in it belong to this cycle
-        if self.clock.realtime:
-            self._tick()  # the gateway's work is timed from the deadline on (not the sleep before it)
         c0 = time.perf_counter()
         self._wait = 0.0
         p0 = self.world.step_time if self.world is not None else 0.0
         d0 = self.world.sim_time if self.world is not None else 0.0
-        if not self.clock.realtime:
-            self._tick()  # lock-step: the tick moves the simulated world, which is part of the cycle's cost
+        self._tick()  # the tick moves the simulated world, which is part of the cycle's cost
         for inj in self.injections:
             if t >= inj.t - 1e-12:
                 if inj.kind == "send_fail":
@@ -247,7 +251,6 @@ class Gateway:
                     self.bus.bus_off = True
         if self.bus.state == can.BusState.ERROR:
             sup.trip(Fault.BUS_OFF, None, "CAN controller is bus-off")
-        hold = self.clock.realtime and self._lateness_policy(k)
         try:
             self.proto.begin_cycle()
             self._collect(self.k_abs * cfg.period)
@@ -270,8 +273,7 @@ class Gateway:
                     sup.trip(Fault.CONTROLLER_ERROR, None, f"controller status {status}")
             except Exception as exc:  # an FMU error must not end the loop: it is a fault like any other
                 sup.trip(Fault.CONTROLLER_ERROR, None, f"{type(exc).__name__}: {exc}")
-        # a late cycle within budget holds the last torque, as the drive did while it waited
-        tau_cmd = sup.limit(self._last_cmd if hold and not sup.faulted else tau_ctrl)
+        tau_cmd = sup.limit(tau_ctrl)
         payload: tuple = ("", "")
         try:
             if sup.faulted:
@@ -296,29 +298,6 @@ class Gateway:
         self.cost.append(total, ctrl_time, plant_time, sim_time, self._wait)
         self.cycles += 1
         self.k_abs += 1
-
-    def _lateness_policy(self, k: int) -> bool:
-        """Real time, after this cycle's tick: True when the cycle is late (more than one period after its
-        deadline) but within budget: hold the last torque, count it, log it. Beyond budget (later than
-        ``max_late``, or more than ``max_consecutive_late`` late cycles in a row): the overrun fault latches."""
-        late = self.clock.last_late
-        if late <= self.cfg.period:
-            self.late_run = 0
-            return False
-        self.late_run += 1
-        self.late_run_max = max(self.late_run_max, self.late_run)
-        self.late_log.append((k, late))
-        if late > self.max_late:
-            self.sup.trip(Fault.OVERRUN, None, f"cycle {k} started {late * 1e3:.2f} ms late (budget "
-                                               f"safety.max_late = {self.max_late * 1e3:.2f} ms)")
-            return False
-        if self.late_run > self.max_consecutive_late:
-            self.sup.trip(Fault.OVERRUN, None, f"cycle {k}: {self.late_run} late cycles in a row (budget "
-                                               f"safety.max_consecutive_late = {self.max_consecutive_late})")
-            return False
-        self.late_held += 1
-        log.info("cycle %d started %.2f ms late: torque held (%d late in a row)", k, late * 1e3, self.late_run)
-        return True
 
     def late_stats(self) -> dict[str, Any]:
         return {"held": self.late_held, "longest_run": self.late_run_max, "max_late_s": self.max_late,
@@ -351,10 +330,16 @@ class Gateway:
         """Cycles until ``duration`` of cyclic time; a safe stop on the way out, whatever happens."""
         n = int(round(duration / self.cfg.period))
         try:
-            for _ in range(n):
-                self.cycle()
+            if self.c_cycle is not None:
+                # the cyclic phase in C: deadlines, SYNC, feedback, supervision, the controller FMU, torques, the
+                # lateness budget (a late cycle within it holds the last torque, beyond it the overrun latches)
+                ccycle.run(self, n)
+            else:
+                for _ in range(n):
+                    self.cycle()
         finally:
             self.safe_stop()
+            ccycle.absorb(self)  # the C records into rings, recorder and faults: after the drives are stopped
 
     def safe_stop(self) -> None:
         """Best effort, from the cycle after the last one: zero torque and the protocol's quick stop; then, cycle
@@ -528,4 +513,6 @@ def run(cfg: GatewayConfig, *, sim: bool, duration: float | None = None, injecti
             chan_dir.cleanup()
     summary = gw.summary(wall)
     summary.drives = drives
+    if sim_proc is not None:
+        summary.extra["drive_sim"] = sim_proc.stats  # the simulator's own view: SYNC gaps, its handling times
     return summary, gw

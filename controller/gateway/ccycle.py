@@ -1,0 +1,534 @@
+"""The real-time cyclic phase in C: ``libfivebar_gwcycle`` (fmu_src/gateway/gw_cycle.c) called through ctypes.
+
+Python keeps what is not periodic: the configuration, the SDO/NMT start-up and the enable sequence (``Gateway.start``),
+the safe stop, and the words of every fault. This module computes the frame descriptor table from the configuration
+and the PDO mapping the master wrote (COB-IDs, byte offsets and types from the EDS objects, scales and signs of the
+axes), hands the C cycle the bus's socket (``udp_loopback`` or a SocketCAN raw socket) and the controller FMU's
+instance (its own fmi2 functions, no Python per step; the Python reference controller is called back), runs the
+cycles, and turns the C records (one row per cycle, every frame, the faults) into the gateway's rings, recorder rows,
+frame log and supervisor faults afterwards: the frame log (BLF compression) and the CSV are written outside the cycle.
+
+Why C: the Python cycle measured 145-170 us of work per cycle (target <= 100 us): ~10 us of python-can / canopen
+per frame (7 frames a cycle), 20-40 us for the controller FMU through fmpy, ~25 us of decoding and supervision.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+import os
+import signal
+import sys
+import threading
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import can
+import numpy as np
+
+from controller.gateway import cia402, odrive
+from controller.gateway.supervisor import FaultEvent, Fault
+
+if TYPE_CHECKING:
+    from controller.gateway.loop import Gateway
+
+LIB_NAME = "libfivebar_gwcycle.dylib" if sys.platform == "darwin" else "libfivebar_gwcycle.so"
+REPO = Path(__file__).resolve().parents[2]
+TRANSPORTS = {"udp_loopback": 0, "socketcan": 1}
+NEVER = 1e300
+CALLBACK_ERROR = -1000
+# field types of gw_cycle.h by canopen data type
+_I8, _U8, _I16, _U16, _I32, _U32, _F32 = range(7)
+_CANOPEN_TYPES = {0x2: _I8, 0x5: _U8, 0x3: _I16, 0x6: _U16, 0x4: _I32, 0x7: _U32, 0x8: _F32}
+# the fault codes of gw_cycle.h, in its order
+FAULTS = [None, Fault.FEEDBACK_LOST, Fault.FROZEN_ENCODER, Fault.ENCODER_NAN, Fault.ENCODER_RANGE,
+          Fault.ENCODER_JUMP, Fault.DRIVE_FAULT, Fault.EMCY, Fault.DRIVE_STATE, Fault.HEARTBEAT_LOST,
+          Fault.DRIVE_REBOOT, Fault.SEND_FAILED, Fault.BUS_OFF, Fault.CONTROLLER_ERROR, Fault.OVERRUN]
+REC_COLS = ("k", "t", "q1", "q2", "dq1", "dq2", "fresh1", "fresh2", "tau_ctrl1", "tau_ctrl2", "tau_cmd1", "tau_cmd2",
+            "payload1", "payload2", "state1", "state2", "status", "faulted", "fault", "late", "total", "ctrl",
+            "wait", "held")
+R = {name: i for i, name in enumerate(REC_COLS)}
+
+
+class CycleError(RuntimeError):
+    """The C cycle cannot run this configuration (transport, library); the message says why."""
+
+
+class Field(ctypes.Structure):
+    _fields_ = [("offset", ctypes.c_int), ("type", ctypes.c_int), ("mul", ctypes.c_double),
+                ("div", ctypes.c_double), ("post", ctypes.c_double)]
+
+
+class Axis(ctypes.Structure):
+    _fields_ = [("fb_id", ctypes.c_uint * 2), ("fb_len", ctypes.c_int * 2), ("hb_id", ctypes.c_uint),
+                ("emcy_id", ctypes.c_uint), ("cmd_id", ctypes.c_uint), ("state_cmd_id", ctypes.c_uint),
+                ("hb_len", ctypes.c_int), ("emcy_len", ctypes.c_int), ("cmd_len", ctypes.c_int),
+                ("own_lo", ctypes.c_uint), ("own_hi", ctypes.c_uint), ("own_step", ctypes.c_uint),
+                ("extra_id", ctypes.c_uint * 4), ("extra_len", ctypes.c_int * 4),
+                ("pos", Field), ("vel", Field), ("status", Field), ("err", Field), ("vel_frame", ctypes.c_int),
+                ("sign", ctypes.c_double), ("gear", ctypes.c_double), ("offset", ctypes.c_double),
+                ("q_min", ctypes.c_double), ("q_max", ctypes.c_double), ("tau_max", ctypes.c_double),
+                ("tau_rate_max", ctypes.c_double), ("rated_torque", ctypes.c_double),
+                ("count_rad", ctypes.c_double), ("torque_permille", ctypes.c_int),
+                ("missed", ctypes.c_int), ("same", ctypes.c_int),
+                ("last_raw", ctypes.c_double), ("last_q", ctypes.c_double), ("q", ctypes.c_double),
+                ("dq", ctypes.c_double), ("tau", ctypes.c_double), ("last_heartbeat", ctypes.c_double),
+                ("has_last_raw", ctypes.c_int), ("has_last_q", ctypes.c_int),
+                ("got", ctypes.c_int * 2), ("fresh_state", ctypes.c_int),
+                ("raw_pos", ctypes.c_double), ("raw_vel", ctypes.c_double),
+                ("sw", ctypes.c_long), ("errcode", ctypes.c_long), ("hb_state", ctypes.c_long),
+                ("hb_error", ctypes.c_long)]
+
+
+class Frame(ctypes.Structure):
+    _fields_ = [("t", ctypes.c_double), ("id", ctypes.c_uint), ("dlc", ctypes.c_ubyte), ("rx", ctypes.c_ubyte),
+                ("pad", ctypes.c_ubyte * 2), ("data", ctypes.c_ubyte * 8)]
+
+
+class FaultRec(ctypes.Structure):
+    _fields_ = [("cycle", ctypes.c_long), ("t", ctypes.c_double), ("fault", ctypes.c_int), ("axis", ctypes.c_int),
+                ("a", ctypes.c_double), ("b", ctypes.c_double)]
+
+
+STEP_CALLBACK = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_double, ctypes.c_double, ctypes.POINTER(ctypes.c_double),
+                                 ctypes.POINTER(ctypes.c_double))
+_L, _D, _I, _P = ctypes.c_long, ctypes.c_double, ctypes.c_int, ctypes.c_void_p
+
+
+class Cycle(ctypes.Structure):
+    _fields_ = [("transport", _I), ("fd", _I), ("n_peers", _I), ("peer_port", ctypes.c_ushort * 8),
+                ("busy_poll", _I), ("protocol", _I), ("sync_id", ctypes.c_uint), ("master_hb_id", ctypes.c_uint),
+                ("hb_period", _D), ("next_hb", _D), ("axis", Axis * 2),
+                ("t0", _D), ("period", _D), ("spin", _D), ("feedback_window", _D), ("slip", _D),
+                ("k_abs", _L), ("k0", _L), ("n_cycles", _L), ("max_late", _D), ("max_consecutive_late", _I),
+                ("feedback_timeout_cycles", _I), ("frozen_cycles", _I), ("heartbeat_timeout", _D),
+                ("max_joint_speed", _D), ("component", _P), ("do_step", _P), ("set_real", _P), ("get_real", _P),
+                ("get_integer", _P), ("vr_meas", ctypes.c_uint * 4), ("vr_tau", ctypes.c_uint * 2),
+                ("vr_status", ctypes.c_uint), ("callback", STEP_CALLBACK),
+                ("t_send_fail", _D), ("t_bus_off", _D), ("t_ctrl_fail", _D),
+                ("rec", ctypes.POINTER(ctypes.c_double)), ("rec_cap", _L), ("rec_count", _L),
+                ("frames", ctypes.POINTER(Frame)), ("frame_cap", _L), ("frame_count", _L),
+                ("faults", ctypes.POINTER(FaultRec)), ("fault_cap", _L), ("fault_count", _L),
+                ("latched", _I), ("was_faulted", _I), ("late_run", _I), ("late_run_max", _I), ("stop_fd", _I),
+                ("latched_cycle", _L), ("late_held", _L), ("late_count", _L), ("dropped_feedback", _L),
+                ("malformed", _L), ("unknown", _L), ("emcy_frames", _L), ("waiting", _L), ("tx_errors", _L),
+                ("cycles", _L), ("late_max", _D), ("last_cmd", _D * 2)]
+
+
+def library_path() -> Path:
+    return REPO / "build" / "lib" / LIB_NAME
+
+
+_LIB = None
+
+
+def library() -> ctypes.CDLL:
+    global _LIB
+    if _LIB is None:
+        path = library_path()
+        if not path.is_file():
+            raise CycleError(f"the gateway's C cycle {path} is not built (run `fivebar build`; POSIX only)")
+        lib = ctypes.CDLL(str(path))
+        lib.gw_run.argtypes = [ctypes.POINTER(Cycle)]
+        lib.gw_run.restype = ctypes.c_int
+        lib.gw_late_policy.argtypes = [ctypes.POINTER(Cycle), ctypes.c_double, ctypes.POINTER(ctypes.c_int)]
+        lib.gw_late_policy.restype = ctypes.c_int
+        lib.gw_struct_size.restype = ctypes.c_int
+        if lib.gw_struct_size() != ctypes.sizeof(Cycle):
+            raise CycleError(f"{path}: GwCycle is {lib.gw_struct_size()} bytes, ccycle.Cycle "
+                             f"{ctypes.sizeof(Cycle)}: rebuild (`fivebar build`)")
+        _LIB = lib
+    return _LIB
+
+
+def _fn(cfunc) -> int:
+    return ctypes.cast(cfunc, ctypes.c_void_p).value
+
+
+# --- the descriptor table -----------------------------------------------------------------------------------
+def _pdo_fields(pdo) -> dict[int, tuple[int, int]]:
+    """{object index: (byte offset, field type)} of a PDO mapping (canopen's map after the master's save())."""
+    out = {}
+    for var in pdo.map:
+        if var.offset % 8 or var.length % 8:
+            raise CycleError(f"PDO 0x{pdo.cob_id:03X}: object 0x{var.index:04X} is not byte-aligned")
+        out[var.index] = (var.offset // 8, _CANOPEN_TYPES[var.od.data_type])
+    return out
+
+
+def describe_axes(gw: "Gateway", c: Cycle) -> None:
+    """Fill both axes' descriptors from the configuration and (CiA 402) the PDO mapping the master wrote."""
+    cfg, proto = gw.cfg, gw.proto
+    two_pi = 2.0 * math.pi
+    for i, ax in enumerate(cfg.axes):
+        a = c.axis[i]
+        nid = ax.node_id
+        a.sign, a.gear, a.offset = float(ax.sign), ax.gear_ratio, ax.offset
+        a.q_min, a.q_max, a.tau_max, a.tau_rate_max = ax.q_min, ax.q_max, ax.tau_max, ax.tau_rate_max
+        a.rated_torque = ax.rated_torque
+        a.count_rad = two_pi / (ax.counts_per_rev * ax.gear_ratio)
+        if cfg.protocol == "cia402":
+            node = proto.nodes[i]
+            t1, t2 = _pdo_fields(node.tpdo[1]), _pdo_fields(node.tpdo[2])
+            a.fb_id[0], a.fb_id[1] = 0x180 + nid, 0x280 + nid
+            a.fb_len[0], a.fb_len[1] = node.tpdo[1].length // 8, node.tpdo[2].length // 8
+            a.pos = Field(*t1[cia402.POSITION_ACTUAL], two_pi, float(ax.counts_per_rev), 1.0)
+            a.status = Field(*t1[cia402.STATUSWORD], 1.0, 1.0, 1.0)
+            a.vel = Field(*t2[cia402.VELOCITY_ACTUAL], two_pi, float(ax.counts_per_rev), ax.velocity_unit)
+            a.err = Field(*t2[cia402.ERROR_CODE], 1.0, 1.0, 1.0)
+            a.vel_frame = 1
+            a.hb_id, a.hb_len = 0x700 + nid, 1
+            a.emcy_id, a.emcy_len = 0x80 + nid, 8
+            a.cmd_id, a.cmd_len, a.torque_permille = 0x200 + nid, 4, 1
+            a.own_lo, a.own_hi, a.own_step = 0x80 + nid, 0x700 + nid, 0x80
+            a.extra_id[0], a.extra_len[0] = 0x580 + nid, 8  # SDO replies: known, not used in the cycle
+        else:
+            a.fb_id[0], a.fb_len[0] = odrive.arbitration_id(nid, odrive.Cmd.GET_ENCODER_ESTIMATES), 8
+            a.fb_len[1] = 0
+            a.pos = Field(0, _F32, two_pi, 1.0, 1.0)
+            a.vel = Field(4, _F32, two_pi, 1.0, 1.0)
+            a.vel_frame = 0
+            a.hb_id, a.hb_len = odrive.arbitration_id(nid, odrive.Cmd.HEARTBEAT), 8
+            a.emcy_len = 0
+            a.cmd_id, a.cmd_len, a.torque_permille = odrive.arbitration_id(nid, odrive.Cmd.SET_INPUT_TORQUE), 4, 0
+            a.state_cmd_id = odrive.arbitration_id(nid, odrive.Cmd.SET_AXIS_STATE)
+            a.own_lo, a.own_hi, a.own_step = nid << 5, (nid << 5) | 0x1F, 1
+            for j, cmd in enumerate((odrive.Cmd.GET_ERROR, odrive.Cmd.GET_IQ, odrive.Cmd.GET_BUS_VOLTAGE_CURRENT,
+                                     odrive.Cmd.GET_VERSION)):
+                a.extra_id[j], a.extra_len[j] = odrive.arbitration_id(nid, cmd), odrive.PAYLOAD_LEN.get(cmd, 8)
+            hb = proto.hb[i]
+            a.hb_state, a.hb_error = (hb.axis_state, hb.axis_error) if hb else (-1, 0)
+        w = gw.sup.watch[i]
+        if w.last_q is None:  # nothing checked yet: the value held while feedback is missing is the enable's last
+            w.q, w.dq = _startup_feedback(gw, i)
+        a.missed, a.same = w.missed, w.same
+        a.has_last_raw, a.last_raw = int(w.last_raw is not None), float(w.last_raw or 0.0)
+        a.has_last_q, a.last_q = int(w.last_q is not None), float(w.last_q or 0.0)
+        a.q, a.dq, a.tau = w.q, w.dq, w.tau
+        a.last_heartbeat = w.last_heartbeat if w.last_heartbeat is not None else gw.clock.now()
+
+
+def _startup_feedback(gw: "Gateway", i: int) -> tuple[float, float]:
+    """The joint (q, dq) of axis i in the drive's last feedback of the enable sequence."""
+    ax, p = gw.cfg.axes[i], gw.proto
+    if gw.cfg.protocol == "cia402":
+        return (ax.joint_angle(cia402.counts_to_rad(p.pos[i], ax.counts_per_rev)),
+                ax.joint_velocity(cia402.counts_to_rad(p.vel[i], ax.counts_per_rev) * ax.velocity_unit))
+    return ax.joint_angle(p.pos[i] * 2 * math.pi), ax.joint_velocity(p.vel[i] * 2 * math.pi)
+
+
+def _transport(gw: "Gateway", c: Cycle) -> None:
+    cfg = gw.cfg
+    if cfg.interface not in TRANSPORTS:
+        raise CycleError(f"the real-time cycle speaks {' and '.join(TRANSPORTS)}, not bus.interface = "
+                         f"{cfg.interface!r}")
+    inner = gw.bus.inner
+    c.transport = TRANSPORTS[cfg.interface]
+    if cfg.interface == "udp_loopback":
+        inner._refresh()
+        peers = [port for _, port in inner._peers][:8]
+        c.fd, c.n_peers = inner.sock.fileno(), len(peers)
+        for j, port in enumerate(peers):
+            c.peer_port[j] = port
+    else:
+        c.fd = inner.socket.fileno()
+
+
+def _controller(gw: "Gateway", c: Cycle, keep: list) -> None:
+    """The controller FMU's own functions and instance, or a callback into the Python controller."""
+    from controller.gateway import backends
+    from controller.gateway.loop import _FailingController
+
+    ctrl = gw.controller
+    c.t_ctrl_fail = NEVER
+    if isinstance(ctrl, _FailingController):
+        c.t_ctrl_fail = ctrl.t_fail
+        ctrl = ctrl.inner
+    if isinstance(ctrl, backends.FmuController):
+        fmu = ctrl.f.fmu
+        c.component = fmu.component
+        c.do_step, c.set_real = _fn(fmu.dll.fmi2DoStep), _fn(fmu.dll.fmi2SetReal)
+        c.get_real, c.get_integer = _fn(fmu.dll.fmi2GetReal), _fn(fmu.dll.fmi2GetInteger)
+        for j, vr in enumerate(ctrl._in):
+            c.vr_meas[j] = vr
+        c.vr_tau[0], c.vr_tau[1] = ctrl.f.vr("tau1"), ctrl.f.vr("tau2")
+        c.vr_status = ctrl.f.vr("status")
+        return
+    errors = keep[0]
+
+    def step(t, h, meas, tau):
+        try:
+            ctrl.set_measurements(meas[0], meas[1], meas[2], meas[3])
+            st = ctrl.do_step(t, h)
+            tau[0], tau[1] = ctrl.torques()
+            return int(st)
+        except Exception as exc:  # noqa: BLE001 - an error of the controller is a fault, worded below
+            errors.append(f"{type(exc).__name__}: {exc}")
+            return CALLBACK_ERROR
+    cb = STEP_CALLBACK(step)
+    keep.append(cb)
+    c.callback = cb
+
+
+FRAME_CAPACITY = 1 << 18  # frames held (~30 s of a CiA 402 session); beyond, the oldest are dropped and counted
+
+
+class Prepared:
+    """The C cycle's structure and its fixed-size records, allocated once before the enable sequence ends (a
+    hand-over that allocates would leave the drives without SYNC past their watchdog)."""
+
+    def __init__(self, gw: "Gateway", capacity: int, frame_capacity: int = FRAME_CAPACITY) -> None:
+        library()
+        self.c = Cycle()
+        self.rec = np.zeros((capacity, len(REC_COLS)))
+        self.frames = (Frame * frame_capacity)()
+        self.faults = (FaultRec * 256)()
+        self.keep: list = []
+        self.errors: list[str] = []
+        self.absorbed = True
+        c = self.c
+        c.rec, c.rec_cap = self.rec.ctypes.data_as(ctypes.POINTER(ctypes.c_double)), capacity
+        c.frames, c.frame_cap = ctypes.cast(self.frames, ctypes.POINTER(Frame)), frame_capacity
+        c.faults, c.fault_cap = ctypes.cast(self.faults, ctypes.POINTER(FaultRec)), len(self.faults)
+        c.stop_fd = -1
+
+    def fill(self, gw: "Gateway", n: int) -> Cycle:
+        """This run's state: the descriptor table, the clock, the supervisor's state, the controller."""
+        cfg, clock, c = gw.cfg, gw.clock, self.c
+        _transport(gw, c)
+        c.protocol = 0 if cfg.protocol == "cia402" else 1
+        c.sync_id, c.master_hb_id = cfg.sync_id, 0x700 + cia402.MASTER_NODE_ID
+        c.hb_period = cfg.safety.heartbeat_period
+        nh = getattr(gw.proto, "_next_hb", None)
+        c.next_hb = nh if nh is not None else 0.0
+        describe_axes(gw, c)
+        c.t0, c.period, c.spin, c.feedback_window = clock.t0, cfg.period, cfg.spin, cfg.feedback_window
+        c.slip = clock.slip
+        c.k_abs, c.k0, c.n_cycles = gw.k_abs, gw.k0, n
+        c.max_late, c.max_consecutive_late = gw.max_late, gw.max_consecutive_late
+        s = cfg.safety
+        c.feedback_timeout_cycles, c.frozen_cycles = s.feedback_timeout_cycles, s.frozen_cycles
+        c.heartbeat_timeout, c.max_joint_speed = s.heartbeat_timeout, s.max_joint_speed
+        c.busy_poll = int(cfg.busy_poll)
+        self.keep = [self.errors]
+        _controller(gw, c, self.keep)
+        c.t_send_fail = c.t_bus_off = NEVER
+        for inj in gw.injections:
+            if inj.kind == "send_fail":
+                c.t_send_fail = min(c.t_send_fail, inj.t)
+            elif inj.kind == "bus_off":
+                c.t_bus_off = min(c.t_bus_off, inj.t)
+        for name in ("rec_count", "frame_count", "fault_count", "latched", "was_faulted", "late_run", "late_run_max",
+                     "latched_cycle", "late_held", "late_count", "dropped_feedback", "malformed", "unknown",
+                     "emcy_frames", "waiting", "tx_errors", "cycles"):
+            setattr(c, name, 0)
+        c.late_max = 0.0
+        c.latched = FAULTS.index(gw.sup.latched.fault) if gw.sup.latched else 0
+        c.was_faulted = int(gw._was_faulted)
+        c.last_cmd[0], c.last_cmd[1] = gw._last_cmd
+        return c
+
+
+def late_policy(c: Cycle, late: float) -> tuple[int, int]:
+    """The C lateness policy on one lateness (0 on time, 1 held, 2 overrun; why 1 max_late, 2 in a row)."""
+    why = ctypes.c_int(0)
+    return library().gw_late_policy(ctypes.byref(c), late, ctypes.byref(why)), why.value
+
+
+def run(gw: "Gateway", n: int) -> None:
+    """``n`` cyclic cycles in C. On the way out the clock and the cycle count are handed back at once (the safe
+    stop follows from the next tick); the records are read by ``absorb`` after the safe stop."""
+    lib = library()
+    p = gw.c_cycle
+    c = p.fill(gw, n)
+    p.absorbed = False
+    rfd = wfd = -1
+    old_fd = None
+    if threading.current_thread() is threading.main_thread():  # Ctrl-C ends the C loop after its cycle
+        rfd, wfd = os.pipe()
+        os.set_blocking(rfd, False)
+        os.set_blocking(wfd, False)
+        old_fd = signal.set_wakeup_fd(wfd, warn_on_full_buffer=False)
+        c.stop_fd = rfd
+    # cycle 0's deadline was set when the enable sequence ended; if the hand-over took longer, skip whole periods
+    # (start-up time, counted apart as the clock counts start-up ticks): the first cyclic cycle is never "late"
+    late = gw.clock.now() - (c.k_abs * c.period + c.slip)
+    if late > -0.5 * c.period:
+        skip = math.floor(late / c.period) + 1
+        c.k_abs += skip
+        c.k0 += skip
+        gw.k0 = c.k0
+        gw.clock.startup_cycles += skip
+        gw.clock.startup_max = max(gw.clock.startup_max, late)
+    try:
+        if lib.gw_run(ctypes.byref(c)) != 0:
+            raise CycleError("gw_run refused its arguments (no socket or no controller)")
+    finally:
+        if rfd >= 0:
+            signal.set_wakeup_fd(old_fd)
+            os.close(rfd)
+            os.close(wfd)
+        c.stop_fd = -1
+        gw.k_abs = c.k_abs
+        gw.clock.slip = c.slip
+        gw.sup.latched = gw.sup.latched or (FaultEvent(int(c.latched_cycle), c.latched_cycle * c.period,
+                                                       FAULTS[c.latched], None, "") if c.latched else None)
+        if hasattr(gw.proto, "_next_hb"):
+            gw.proto._next_hb = c.next_hb
+
+
+def _state_text(proto: str, v: float) -> str:
+    if v < 0:
+        return ""
+    if proto == "odrive":
+        return str(int(v))
+    try:
+        return cia402.decode_statusword(int(v)).value
+    except ValueError:
+        return f"0x{int(v):04X}"
+
+
+def fault_detail(gw: "Gateway", r: FaultRec, errors: list[str]) -> str:
+    """The words of a fault the C cycle reported as numbers (the Python supervisor's words)."""
+    f = FAULTS[r.fault]
+    name = gw.cfg.axes[r.axis].name if r.axis >= 0 else ""
+    a, b = r.a, r.b
+    if f is Fault.FEEDBACK_LOST:
+        return f"{name}: no feedback for {int(a)} cycles"
+    if f is Fault.ENCODER_NAN:
+        return f"{name}: q = {a}, dq = {b}"
+    if f is Fault.ENCODER_RANGE:
+        ax = gw.cfg.axes[r.axis]
+        return f"{name}: q = {a:.6g} rad outside [{ax.q_min:.6g}, {ax.q_max:.6g}]"
+    if f is Fault.ENCODER_JUMP:
+        return f"{name}: q jumped {a:.6g} rad in one cycle"
+    if f is Fault.FROZEN_ENCODER:
+        return f"{name}: position frozen for {int(a)} cycles at dq = {b:.4g} rad/s"
+    if f is Fault.HEARTBEAT_LOST:
+        return f"{name}: no heartbeat for {a:.3f} s"
+    if f is Fault.DRIVE_FAULT:
+        if gw.cfg.protocol == "odrive":
+            return f"{name}: ODrive axis error 0x{int(a):08X}"
+        return f"{name}: drive in {_state_text('cia402', a)}, error code 0x{int(b):04X}"
+    if f is Fault.DRIVE_STATE:
+        if gw.cfg.protocol == "odrive":
+            return f"{name}: ODrive left closed-loop control (state {int(a)}: rebooted or disarmed)"
+        if b == 1:
+            import canopen
+
+            return f"{name}: NMT state {canopen.nmt.NMT_STATES.get(int(a), int(a))}"
+        return f"{name}: drive left operation enabled (statusword 0x{int(a):04X})"
+    if f is Fault.DRIVE_REBOOT:
+        return f"{name}: boot-up message (node restarted)"
+    if f is Fault.EMCY:
+        return f"{name}: EMCY 0x{int(a):04X}, error register 0x{int(b):02X}"
+    if f is Fault.SEND_FAILED:
+        what = "SYNC" if a == 1 else "torque command"
+        why = {1: "send failed (injected)", 2: "bus-off: the CAN controller does not transmit"}.get(
+            int(b), "the operating system refused the frame")
+        return f"{what}: {why}"
+    if f is Fault.BUS_OFF:
+        return "CAN controller is bus-off"
+    if f is Fault.CONTROLLER_ERROR:
+        kind = int(a)
+        if kind == 0:
+            return f"controller status {int(b)}"
+        if kind == 3:
+            return errors.pop(0) if errors else "the controller raised"
+        if kind == 4:
+            return f"RuntimeError: fmi2DoStep returned fmi2Error at t = {b:g} (injected)"
+        if kind == 5:
+            return f"{name}: controller torque {b}"
+        reason = getattr(getattr(getattr(gw.controller, "f", None), "log", None), "reason", lambda: "")()
+        call = {1: "fmi2SetReal", 2: "fmi2DoStep", 6: "fmi2GetReal/fmi2GetInteger"}.get(kind, "an FMI call")
+        return f"BackendError: controller: {call} at t={r.t:g} failed (status {int(b)}): {reason}"
+    if f is Fault.OVERRUN:
+        if b > 0:
+            return (f"cycle {r.cycle} started {a * 1e3:.2f} ms late (budget safety.max_late = "
+                    f"{b * 1e3:.2f} ms)")
+        return (f"cycle {r.cycle}: {int(a)} late cycles in a row (budget safety.max_consecutive_late = "
+                f"{int(-b)})")
+    return f"fault {r.fault}"
+
+
+def absorb(gw: "Gateway") -> None:
+    """The C run's records into the gateway: clock, rings, late-cycle log, recorder rows and frames, faults."""
+    p = gw.c_cycle
+    if p is None or p.absorbed:
+        return
+    p.absorbed = True
+    c = p.c
+    arrays = {"rec": p.rec, "frames": p.frames, "faults": p.faults, "errors": p.errors}
+    provisional = gw.sup.latched if gw.sup.latched is not None and gw.sup.latched.detail == "" else None
+    if provisional is not None:
+        gw.sup.latched = None  # the worded event below replaces the one handed over for the safe stop
+    n_rows = c.rec_count
+    rec = arrays["rec"]
+    cap = len(rec)
+    rows = rec[:n_rows] if n_rows <= cap else np.concatenate((rec[n_rows % cap:], rec[:n_rows % cap]))
+    clock, sup = gw.clock, gw.sup
+    proto = gw.cfg.protocol
+    # frames first (a fault's words may need them; the recorder keeps them in time order with the rows)
+    frames = arrays["frames"]
+    nf = c.frame_count
+    fcap = len(frames)
+    if nf > fcap:
+        gw.frames_lost += nf - fcap
+    for j in range(max(0, nf - fcap), nf):
+        fr = frames[j % fcap]
+        ext, rtr = bool(fr.id & 0x80000000), bool(fr.id & 0x40000000)
+        msg = can.Message(timestamp=fr.t, arbitration_id=fr.id & 0x1FFFFFFF, is_extended_id=ext,
+                          is_remote_frame=rtr, dlc=fr.dlc, data=None if rtr else bytes(fr.data[:min(8, fr.dlc)]),
+                          is_rx=bool(fr.rx), check=False)
+        gw.recorder.on_frame(msg)
+    for r in rows:
+        late = float(r[R["late"]])
+        k = int(r[R["k"]])
+        clock.lateness.append(late)
+        clock.last_late = late
+        if late > gw.cfg.period:
+            gw.late_log.append((k, late))
+        gw.cost.append(float(r[R["total"]]), float(r[R["ctrl"]]), 0.0, 0.0, float(r[R["wait"]]))
+        gw.judged.append(float(r[R["t"]]), float(r[R["tau_ctrl1"]]), float(r[R["tau_ctrl2"]]), float(r[R["status"]]))
+        pay = [("" if math.isnan(p) else (int(p) if proto == "cia402" else float(p)))
+               for p in (r[R["payload1"]], r[R["payload2"]])]
+        fault = FAULTS[int(r[R["fault"]])]
+        gw.recorder.cycle((k, float(r[R["t"]]), float(r[R["q1"]]), float(r[R["q2"]]), float(r[R["dq1"]]),
+                           float(r[R["dq2"]]), int(r[R["fresh1"]]), int(r[R["fresh2"]]), float(r[R["tau_ctrl1"]]),
+                           float(r[R["tau_ctrl2"]]), float(r[R["tau_cmd1"]]), float(r[R["tau_cmd2"]]), pay[0], pay[1],
+                           _state_text(proto, r[R["state1"]]), _state_text(proto, r[R["state2"]]),
+                           int(r[R["status"]]), int(r[R["faulted"]]), fault.value if fault else ""))
+    if n_rows > cap:  # the ring kept the newest rows; counts and maxima are the whole run's
+        clock.lateness.count += n_rows - cap
+    if n_rows:
+        clock.lateness.max[0] = max(clock.lateness.max[0], c.late_max)
+    clock.late += c.late_count
+    gw.cycles += c.cycles
+    gw.late_held += c.late_held
+    gw.late_run, gw.late_run_max = c.late_run, max(gw.late_run_max, c.late_run_max)
+    gw._last_cmd = (c.last_cmd[0], c.last_cmd[1])
+    gw._was_faulted = bool(c.latched)
+    cnt = sup.counters
+    cnt.dropped_feedback += c.dropped_feedback
+    cnt.malformed_frames += c.malformed
+    cnt.unknown_frames += c.unknown
+    cnt.emcy_frames += c.emcy_frames
+    cnt.controller_waiting += c.waiting
+    gw.tx_errors += c.tx_errors
+    for i in range(2):
+        a, w = c.axis[i], sup.watch[i]
+        w.missed, w.same, w.q, w.dq, w.tau, w.last_heartbeat = a.missed, a.same, a.q, a.dq, a.tau, a.last_heartbeat
+        w.last_raw = a.last_raw if a.has_last_raw else None
+        w.last_q = a.last_q if a.has_last_q else None
+    errors = arrays["errors"]
+    fr = arrays["faults"]
+    for j in range(max(0, c.fault_count - len(fr)), c.fault_count):
+        r = fr[j % len(fr)]
+        ev = FaultEvent(int(r.cycle), float(r.t), FAULTS[r.fault], r.axis if r.axis >= 0 else None,
+                        fault_detail(gw, r, errors))
+        sup.faults.append(ev)
+        if sup.latched is None:
+            sup.latched = ev
+    sup.faults.sort(key=lambda ev: ev.cycle)  # a fault of the safe stop (Python) after the cycle's (C)
+    if rows.size:
+        sup.cycle, sup.t = int(rows[-1, R["k"]]), float(rows[-1, R["t"]])

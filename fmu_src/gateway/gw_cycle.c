@@ -1,0 +1,672 @@
+/* gw_cycle.c - the gateway's real-time cycle (see gw_cycle.h): one cycle k at its absolute deadline
+ *   1. sleep (clock_nanosleep, absolute) until `spin` before the deadline, then spin to it; the lateness policy
+ *   2. dispatch what arrived; CiA 402: SYNC (and the gateway's heartbeat when due)
+ *   3. receive the drives' feedback until it is complete or the window closes (poll() or busy poll)
+ *   4. supervise: drive state, missing / non-finite / out-of-range / jumping / frozen feedback, heartbeats
+ *   5. the controller's step (the FMU's fmi2DoStep through its own binary, or a callback)
+ *   6. clamp + slew, zero on any fault; encode and send (quick stop while faulted)
+ *   7. one row of the record, every frame in the frame log
+ * The same checks, in the same order, as the Python lock-step cycle (controller/gateway/loop.py,
+ * supervisor.py, drives.py): the faults are reported as numbers and worded by ccycle.py. No global state. */
+#include <errno.h>
+#include <math.h>
+#include <netinet/in.h>
+#include <arpa/inet.h>
+#include <stdint.h>
+#include <string.h>
+#include <sys/select.h>
+#include <sys/socket.h>
+#include <time.h>
+#include <unistd.h>
+
+#include "gateway/gw_cycle.h"
+
+#define CAN_EFF_FLAG_ 0x80000000U
+#define CAN_RTR_FLAG_ 0x40000000U
+#define CAN_ERR_FLAG_ 0x20000000U
+
+enum { UDP_EXT = 1, UDP_RTR = 2, UDP_ERR = 4, UDP_FD = 8 };
+
+/* one frame as the cycle sees it */
+typedef struct {
+    unsigned id;
+    int ext, rtr, err, len;
+    unsigned char data[64];
+} Frame;
+
+/* SocketCAN's struct can_frame, spelled out (no kernel header needed to build) */
+typedef struct {
+    uint32_t can_id;
+    uint8_t len, pad, res0, len8_dlc;
+    uint8_t data[8];
+} CanFrame;
+
+static double mono(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+static double wall(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_REALTIME, &ts);
+    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+static double now(const GwCycle *g) { return mono() - g->t0; }
+
+static void publish(long *counter, long value) { __atomic_store_n(counter, value, __ATOMIC_RELEASE); }
+
+/* ------------------------------------------------------------------ log and faults */
+
+static void log_frame(GwCycle *g, const Frame *f, int rx)
+{
+    GwFrame *r;
+    int n = f->len > 8 ? 8 : f->len;
+    if (!g->frames || g->frame_cap <= 0) return;
+    r = &g->frames[g->frame_count % g->frame_cap];
+    r->t = wall();
+    r->id = f->id | (f->ext ? CAN_EFF_FLAG_ : 0) | (f->rtr ? CAN_RTR_FLAG_ : 0);
+    r->dlc = (unsigned char)f->len;
+    r->rx = (unsigned char)rx;
+    memset(r->data, 0, sizeof r->data);
+    if (!f->rtr) memcpy(r->data, f->data, (size_t)n);
+    publish(&g->frame_count, g->frame_count + 1);
+}
+
+/* Record a fault and latch it; the same fault on the same axis is recorded once per latch (supervisor.trip). */
+static void trip(GwCycle *g, int fault, int axis, double a, double b)
+{
+    long i, first = g->fault_count > g->fault_cap ? g->fault_count - g->fault_cap : 0;
+    int seen = 0;
+    if (g->latched)
+        for (i = first; i < g->fault_count; i++) {
+            const GwFaultEvent *e = &g->faults[i % g->fault_cap];
+            if (e->cycle >= g->latched_cycle && e->fault == fault && e->axis == axis) seen = 1;
+        }
+    if (!seen && g->faults && g->fault_cap > 0) {
+        GwFaultEvent *e = &g->faults[g->fault_count % g->fault_cap];
+        e->cycle = g->k_abs - g->k0;
+        e->t = (double)(g->k_abs - g->k0) * g->period;
+        e->fault = fault;
+        e->axis = axis;
+        e->a = a;
+        e->b = b;
+        publish(&g->fault_count, g->fault_count + 1);
+    }
+    if (!g->latched) {
+        g->latched = fault;
+        g->latched_cycle = g->k_abs - g->k0;
+    }
+}
+
+/* ------------------------------------------------------------------ transport */
+
+/* 0 sent (or dropped as a full socket drops it), 1 failed (the reason in *why: 1 injected, 2 bus-off, 3 OS) */
+static int send_frame(GwCycle *g, unsigned id, const unsigned char *data, int len, int *why)
+{
+    const double t = (double)(g->k_abs - g->k0) * g->period;
+    Frame f;
+    int p;
+    if (t >= g->t_bus_off - 1e-12) {
+        *why = 2;
+        return 1;
+    }
+    if (t >= g->t_send_fail - 1e-12) {
+        *why = 1;
+        return 1;
+    }
+    memset(&f, 0, sizeof f);
+    f.id = id;
+    f.len = len;
+    if (len) memcpy(f.data, data, (size_t)len);
+    if (g->transport == GW_UDP) {
+        unsigned char buf[6 + 8];
+        buf[0] = (unsigned char)(id & 0xFF);
+        buf[1] = (unsigned char)((id >> 8) & 0xFF);
+        buf[2] = (unsigned char)((id >> 16) & 0xFF);
+        buf[3] = (unsigned char)((id >> 24) & 0xFF);
+        buf[4] = 0; /* standard id, data frame */
+        buf[5] = (unsigned char)len;
+        if (len) memcpy(buf + 6, data, (size_t)len);
+        for (p = 0; p < g->n_peers; p++) {
+            struct sockaddr_in to;
+            memset(&to, 0, sizeof to);
+            to.sin_family = AF_INET;
+            to.sin_port = htons(g->peer_port[p]);
+            to.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+            if (sendto(g->fd, buf, (size_t)(6 + len), MSG_DONTWAIT, (const struct sockaddr *)&to, sizeof to) < 0) {
+                if (errno == ECONNREFUSED || errno == ENOBUFS || errno == EAGAIN || errno == EWOULDBLOCK) {
+                    g->tx_errors++;
+                } else {
+                    *why = 3;
+                    return 1;
+                }
+            }
+        }
+    } else {
+        CanFrame cf;
+        memset(&cf, 0, sizeof cf);
+        cf.can_id = id;
+        cf.len = (uint8_t)len;
+        if (len) memcpy(cf.data, data, (size_t)len);
+        if (write(g->fd, &cf, sizeof cf) != (ssize_t)sizeof cf) {
+            if (errno == ENOBUFS || errno == EAGAIN || errno == EWOULDBLOCK) {
+                g->tx_errors++;
+            } else {
+                *why = 3;
+                return 1;
+            }
+        }
+    }
+    log_frame(g, &f, 0);
+    return 0;
+}
+
+/* 1 a frame, 0 nothing waiting; datagrams that are not frames are skipped */
+static int recv_frame(GwCycle *g, Frame *f)
+{
+    for (;;) {
+        memset(f, 0, sizeof *f);
+        if (g->transport == GW_UDP) {
+            unsigned char buf[128];
+            ssize_t n = recv(g->fd, buf, sizeof buf, MSG_DONTWAIT);
+            unsigned flags;
+            if (n < 0) return 0;
+            if (n < 6) continue;
+            f->id = (unsigned)buf[0] | ((unsigned)buf[1] << 8) | ((unsigned)buf[2] << 16) | ((unsigned)buf[3] << 24);
+            flags = buf[4];
+            f->len = (int)(n - 6);
+            if (f->len > 64 || (!(flags & UDP_FD) && f->len > 8) || f->id > 0x1FFFFFFFU) continue;
+            f->ext = (flags & UDP_EXT) != 0;
+            f->rtr = (flags & UDP_RTR) != 0;
+            f->err = (flags & UDP_ERR) != 0;
+            if (f->rtr) f->len = buf[5];
+            else memcpy(f->data, buf + 6, (size_t)f->len);
+        } else {
+            CanFrame cf;
+            ssize_t n = recv(g->fd, &cf, sizeof cf, MSG_DONTWAIT);
+            if (n < 0) return 0;
+            if (n != (ssize_t)sizeof cf) continue;
+            f->ext = (cf.can_id & CAN_EFF_FLAG_) != 0;
+            f->rtr = (cf.can_id & CAN_RTR_FLAG_) != 0;
+            f->err = (cf.can_id & CAN_ERR_FLAG_) != 0;
+            f->id = cf.can_id & (f->ext ? 0x1FFFFFFFU : 0x7FFU);
+            f->len = cf.len > 8 ? 8 : cf.len;
+            if (!f->rtr) memcpy(f->data, cf.data, (size_t)f->len);
+        }
+        log_frame(g, f, 1);
+        return 1;
+    }
+}
+
+/* wait until the socket is readable or `until` (clock scale) passes; busy poll: return at once */
+static void wait_readable(GwCycle *g, double until)
+{
+    fd_set rd;
+    struct timeval tv;
+    double dt = until - now(g);
+    if (g->busy_poll || dt <= 0) return;
+    FD_ZERO(&rd);
+    FD_SET(g->fd, &rd);
+    tv.tv_sec = (time_t)dt;
+    tv.tv_usec = (suseconds_t)((dt - (double)tv.tv_sec) * 1e6);
+    (void)select(g->fd + 1, &rd, NULL, NULL, &tv);
+}
+
+/* ------------------------------------------------------------------ decoding */
+
+static double field(const Frame *f, const GwField *d)
+{
+    const unsigned char *p = f->data + d->offset;
+    uint32_t u;
+    float x;
+    double raw;
+    switch (d->type) {
+    case GW_F_I8: raw = (double)(int8_t)p[0]; break;
+    case GW_F_U8: raw = (double)p[0]; break;
+    case GW_F_I16: raw = (double)(int16_t)(uint16_t)(p[0] | (p[1] << 8)); break;
+    case GW_F_U16: raw = (double)(uint16_t)(p[0] | (p[1] << 8)); break;
+    case GW_F_I32:
+        u = (uint32_t)p[0] | ((uint32_t)p[1] << 8) | ((uint32_t)p[2] << 16) | ((uint32_t)p[3] << 24);
+        raw = (double)(int32_t)u;
+        break;
+    case GW_F_U32:
+        u = (uint32_t)p[0] | ((uint32_t)p[1] << 8) | ((uint32_t)p[2] << 16) | ((uint32_t)p[3] << 24);
+        raw = (double)u;
+        break;
+    default:
+        u = (uint32_t)p[0] | ((uint32_t)p[1] << 8) | ((uint32_t)p[2] << 16) | ((uint32_t)p[3] << 24);
+        memcpy(&x, &u, sizeof x);
+        raw = (double)x;
+        break;
+    }
+    return raw;
+}
+
+static double scaled(double raw, const GwField *d) { return raw * d->mul / d->div * d->post; }
+
+/* CiA 402 statusword -> 0 Operation Enabled, 1 Fault / Fault Reaction Active, 2 any other state (cia402.py) */
+static int sw_class(long sw)
+{
+    if ((sw & 0x6F) == 0x27) return 0;
+    if ((sw & 0x4F) == 0x0F || (sw & 0x4F) == 0x08) return 1;
+    return 2;
+}
+
+static void dispatch(GwCycle *g, const Frame *f)
+{
+    int i, j;
+    if (f->err || f->rtr) return;
+    if (g->protocol == GW_ODRIVE && f->ext) return;
+    for (i = 0; i < 2; i++) {
+        GwAxis *a = &g->axis[i];
+        int known = 0;
+        if (f->id < a->own_lo || f->id > a->own_hi || (f->id - a->own_lo) % a->own_step) continue;
+        for (j = 0; j < 2; j++)
+            if (a->fb_len[j] > 0 && f->id == a->fb_id[j]) {
+                if (f->len != a->fb_len[j]) {
+                    g->malformed++;
+                    return;
+                }
+                if (j == 0) {
+                    a->raw_pos = field(f, &a->pos);
+                    if (g->protocol == GW_CIA402) a->sw = (long)field(f, &a->status);
+                }
+                if (j == a->vel_frame) {
+                    a->raw_vel = field(f, &a->vel);
+                    if (g->protocol == GW_CIA402) a->errcode = (long)field(f, &a->err);
+                }
+                a->got[j] = 1;
+                return;
+            }
+        if (f->id == a->hb_id) {
+            if (f->len != a->hb_len) {
+                g->malformed++;
+                return;
+            }
+            if (g->protocol == GW_CIA402) {
+                const int state = f->data[0] & 0x7F;
+                if (state == 0) { /* boot-up: the drive restarted and lost its configuration */
+                    trip(g, GW_DRIVE_REBOOT, i, 0, 0);
+                    return;
+                }
+                a->last_heartbeat = now(g);
+                if (state != 5) trip(g, GW_DRIVE_STATE, i, (double)state, 1); /* b = 1: the NMT state */
+            } else {
+                Frame h = *f;
+                const GwField ferr = {0, GW_F_U32, 1, 1, 1}, fst = {4, GW_F_U8, 1, 1, 1};
+                a->hb_error = (long)field(&h, &ferr);
+                a->hb_state = (long)field(&h, &fst);
+                a->last_heartbeat = now(g);
+                if (a->hb_error) trip(g, GW_DRIVE_FAULT, i, (double)a->hb_error, 0);
+                else if (a->hb_state != 8 && !g->latched) trip(g, GW_DRIVE_STATE, i, (double)a->hb_state, 0);
+            }
+            return;
+        }
+        if (a->emcy_len > 0 && f->id == a->emcy_id) {
+            if (f->len != a->emcy_len) {
+                g->malformed++;
+                return;
+            }
+            g->emcy_frames++;
+            {
+                const long code = f->data[0] | (f->data[1] << 8);
+                if (code != 0) trip(g, GW_EMCY, i, (double)code, (double)f->data[2]);
+            }
+            return;
+        }
+        for (j = 0; j < 4; j++)
+            if (a->extra_len[j] > 0 && f->id == a->extra_id[j]) known = a->extra_len[j];
+        if (!known) g->unknown++;
+        else if (f->len != known) g->malformed++;
+        return;
+    }
+}
+
+static void drain(GwCycle *g)
+{
+    Frame f;
+    while (recv_frame(g, &f)) dispatch(g, &f);
+}
+
+static int feedback_complete(const GwCycle *g)
+{
+    int i, j;
+    for (i = 0; i < 2; i++)
+        for (j = 0; j < 2; j++)
+            if (g->axis[i].fb_len[j] > 0 && !g->axis[i].got[j]) return 0;
+    return 1;
+}
+
+/* ------------------------------------------------------------------ supervision */
+
+/* the feedback checks of supervisor.check_feedback; meas receives q1 q2 dq1 dq2 (held where not fresh) */
+static void check_feedback(GwCycle *g, const int fresh[2], double meas[4])
+{
+    int i;
+    for (i = 0; i < 2; i++) {
+        GwAxis *a = &g->axis[i];
+        double q, dq;
+        meas[i] = a->q;
+        meas[2 + i] = a->dq;
+        if (!fresh[i]) {
+            a->missed++;
+            g->dropped_feedback++;
+            if (a->missed >= g->feedback_timeout_cycles) trip(g, GW_FEEDBACK_LOST, i, (double)a->missed, 0);
+            continue;
+        }
+        a->missed = 0;
+        q = a->sign * scaled(a->raw_pos, &a->pos) / a->gear + a->offset;
+        dq = a->sign * scaled(a->raw_vel, &a->vel) / a->gear;
+        if (!isfinite(q) || !isfinite(dq)) {
+            trip(g, GW_ENCODER_NAN, i, q, dq);
+            continue;
+        }
+        if (!(a->q_min <= q && q <= a->q_max)) {
+            trip(g, GW_ENCODER_RANGE, i, q, 0);
+            continue;
+        }
+        if (a->has_last_q && fabs(q - a->last_q) > g->max_joint_speed * g->period * (1 + a->missed)) {
+            trip(g, GW_ENCODER_JUMP, i, q - a->last_q, 0);
+            continue;
+        }
+        a->same = (a->has_last_raw && a->raw_pos == a->last_raw) ? a->same + 1 : 0;
+        if (a->same >= g->frozen_cycles && fabs(dq) * g->frozen_cycles * g->period > 2 * a->count_rad)
+            trip(g, GW_FROZEN_ENCODER, i, (double)a->same, dq);
+        a->last_raw = a->raw_pos;
+        a->has_last_raw = 1;
+        a->last_q = a->q = q;
+        a->has_last_q = 1;
+        a->dq = dq;
+        meas[i] = q;
+        meas[2 + i] = dq;
+    }
+    for (i = 0; i < 2; i++) {
+        const double silence = now(g) - g->axis[i].last_heartbeat;
+        if (silence > g->heartbeat_timeout) trip(g, GW_HEARTBEAT_LOST, i, silence, 0);
+    }
+}
+
+/* supervisor.limit: zero when faulted, else clamp and slew */
+static void limit(GwCycle *g, const double in[2], double out[2])
+{
+    int i;
+    for (i = 0; i < 2; i++) {
+        GwAxis *a = &g->axis[i];
+        double v;
+        if (g->latched) {
+            v = 0.0;
+        } else if (!isfinite(in[i])) {
+            trip(g, GW_CONTROLLER_ERROR, i, 5, in[i]);
+            v = 0.0;
+        } else {
+            const double step = a->tau_rate_max * g->period;
+            v = in[i] < -a->tau_max ? -a->tau_max : (in[i] > a->tau_max ? a->tau_max : in[i]);
+            v = v < a->tau - step ? a->tau - step : (v > a->tau + step ? a->tau + step : v);
+        }
+        a->tau = v;
+        out[i] = v;
+    }
+}
+
+GW_API int gw_late_policy(GwCycle *g, double late, int *why)
+{
+    *why = 0;
+    if (late <= g->period) {
+        g->late_run = 0;
+        return 0;
+    }
+    g->late_run++;
+    if (g->late_run > g->late_run_max) g->late_run_max = g->late_run;
+    if (late > g->max_late) {
+        *why = 1;
+        trip(g, GW_OVERRUN, -1, late, g->max_late);
+        return 2;
+    }
+    if (g->late_run > g->max_consecutive_late) {
+        *why = 2; /* b < 0: the count budget (b > 0: max_late) */
+        trip(g, GW_OVERRUN, -1, (double)g->late_run, -(double)g->max_consecutive_late);
+        return 2;
+    }
+    g->late_held++;
+    return 1;
+}
+
+/* ------------------------------------------------------------------ the controller */
+
+/* the status, or GW_CALLBACK_ERROR after a failed call (a fault is tripped with the call's number) */
+static int controller_step(GwCycle *g, double t, const double meas[4], double tau[2])
+{
+    if (t >= g->t_ctrl_fail - 1e-12) {
+        trip(g, GW_CONTROLLER_ERROR, -1, 4, t);
+        return GW_CALLBACK_ERROR;
+    }
+    if (g->callback) {
+        const int st = g->callback(t, g->period, meas, tau);
+        if (st == GW_CALLBACK_ERROR) trip(g, GW_CONTROLLER_ERROR, -1, 3, t);
+        return st;
+    } else {
+        int status = 0, st;
+        if ((st = g->set_real(g->component, g->vr_meas, 4, meas)) > 1) {
+            trip(g, GW_CONTROLLER_ERROR, -1, 1, (double)st);
+            return GW_CALLBACK_ERROR;
+        }
+        if ((st = g->do_step(g->component, t, g->period, 1)) > 1) {
+            trip(g, GW_CONTROLLER_ERROR, -1, 2, (double)st);
+            return GW_CALLBACK_ERROR;
+        }
+        if (g->get_real(g->component, g->vr_tau, 2, tau) > 1 || g->get_integer(g->component, &g->vr_status, 1, &status) > 1) {
+            trip(g, GW_CONTROLLER_ERROR, -1, 6, t);
+            return GW_CALLBACK_ERROR;
+        }
+        return status;
+    }
+}
+
+/* ------------------------------------------------------------------ sending */
+
+static void put_u16(unsigned char *p, unsigned v)
+{
+    p[0] = (unsigned char)(v & 0xFF);
+    p[1] = (unsigned char)((v >> 8) & 0xFF);
+}
+
+/* 1 when a send failed (tripped: SEND_FAILED, what = 1 SYNC / 2 torque command) */
+static int send_checked(GwCycle *g, unsigned id, const unsigned char *data, int len, int what)
+{
+    int why = 0;
+    if (send_frame(g, id, data, len, &why)) {
+        trip(g, GW_SEND_FAILED, -1, what, why);
+        return 1;
+    }
+    return 0;
+}
+
+/* the torque (payload values into pay), or the quick stop while faulted; 1 when a send failed */
+static int send_command(GwCycle *g, const double tau[2], double pay[2])
+{
+    int i;
+    unsigned char d[8];
+    for (i = 0; i < 2; i++) {
+        GwAxis *a = &g->axis[i];
+        const double motor = a->sign * tau[i] / a->gear;
+        if (g->protocol == GW_CIA402) {
+            double pm = g->latched ? 0.0 : nearbyint(1000.0 * motor / a->rated_torque); /* ties to even: round() */
+            if (pm < -32768) pm = -32768;
+            if (pm > 32767) pm = 32767;
+            put_u16(d, g->latched ? 0x0002 : 0x000F);
+            put_u16(d + 2, (unsigned)(uint16_t)(int16_t)pm);
+            if (send_checked(g, a->cmd_id, d, 4, 2)) return 1;
+            pay[i] = pm;
+        } else {
+            const float x = g->latched ? 0.0f : (float)motor;
+            uint32_t u;
+            memcpy(&u, &x, sizeof u);
+            d[0] = (unsigned char)(u & 0xFF);
+            d[1] = (unsigned char)((u >> 8) & 0xFF);
+            d[2] = (unsigned char)((u >> 16) & 0xFF);
+            d[3] = (unsigned char)((u >> 24) & 0xFF);
+            if (send_checked(g, a->cmd_id, d, 4, 2)) return 1;
+            if (g->latched && !g->was_faulted) { /* the latch cycle: IDLE (CAN Simple has no quick-stop ramp) */
+                memset(d, 0, 4);
+                d[0] = 1;
+                if (send_checked(g, a->state_cmd_id, d, 4, 2)) return 1;
+            }
+            pay[i] = (double)x;
+        }
+    }
+    return 0;
+}
+
+/* ------------------------------------------------------------------ the cycle */
+
+static void sleep_until(const GwCycle *g, double target)
+{
+    const double t = g->t0 + target;
+    struct timespec ts;
+    ts.tv_sec = (time_t)t;
+    ts.tv_nsec = (long)((t - (double)ts.tv_sec) * 1e9);
+    if (ts.tv_nsec >= 1000000000L) {
+        ts.tv_sec++;
+        ts.tv_nsec -= 1000000000L;
+    }
+    while (clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &ts, NULL) == EINTR) {
+    }
+}
+
+static int stop_requested(const GwCycle *g)
+{
+    char buf[16];
+    return g->stop_fd >= 0 && read(g->stop_fd, buf, sizeof buf) > 0;
+}
+
+static void one_cycle(GwCycle *g)
+{
+    const long k = g->k_abs - g->k0;
+    const double t = (double)k * g->period, target = (double)g->k_abs * g->period + g->slip;
+    double late, c0, w0, wait = 0.0, ctrl = 0.0, meas[4], tau_ctrl[2] = {0.0, 0.0}, tau_cmd[2], pay[2];
+    double *row;
+    int i, hold, why, status = -1, fresh[2], failed;
+    /* 1. the deadline */
+    if (target - now(g) > g->spin) sleep_until(g, target - g->spin);
+    while (now(g) < target) {
+    }
+    late = now(g) - target;
+    c0 = now(g);
+    if (late > g->late_max) g->late_max = late;
+    if (late > g->period) {
+        g->late_count++;
+        g->slip += floor(late / g->period) * g->period; /* skip whole missed periods: the grid keeps its phase */
+    }
+    if (t >= g->t_bus_off - 1e-12) trip(g, GW_BUS_OFF, -1, 0, 0);
+    hold = gw_late_policy(g, late, &why) == 1;
+    /* 2. what arrived, then SYNC and the heartbeat */
+    drain(g);
+    for (i = 0; i < 2; i++) g->axis[i].got[0] = g->axis[i].got[1] = 0;
+    if (g->protocol == GW_CIA402) {
+        if (!send_checked(g, g->sync_id, NULL, 0, 1) && now(g) >= g->next_hb) {
+            const unsigned char op = 0x05;
+            g->next_hb = now(g) + g->hb_period - 1e-9;
+            send_checked(g, g->master_hb_id, &op, 1, 1);
+        }
+    }
+    /* 3. the feedback, until complete or the window closes */
+    w0 = now(g);
+    {
+        const double until = target + g->feedback_window;
+        Frame f;
+        while (!feedback_complete(g)) {
+            if (recv_frame(g, &f)) {
+                dispatch(g, &f);
+                continue;
+            }
+            if (now(g) >= until) break;
+            wait_readable(g, until);
+        }
+    }
+    wait = now(g) - w0;
+    /* 4. supervision */
+    for (i = 0; i < 2; i++) {
+        GwAxis *a = &g->axis[i];
+        fresh[i] = a->got[0] && (a->fb_len[1] <= 0 || a->got[1]);
+        a->fresh_state = -1;
+        if (!fresh[i]) continue;
+        if (g->protocol == GW_CIA402) {
+            const int c = sw_class(a->sw);
+            a->fresh_state = (int)a->sw;
+            if (c == 1) trip(g, GW_DRIVE_FAULT, i, (double)a->sw, (double)a->errcode);
+            else if (c == 2 && !g->latched) trip(g, GW_DRIVE_STATE, i, (double)a->sw, 0);
+        } else {
+            a->fresh_state = a->hb_state >= 0 ? (int)a->hb_state : -1;
+        }
+    }
+    check_feedback(g, fresh, meas);
+    /* 5. the controller */
+    if (!g->latched) {
+        const double s0 = now(g);
+        status = controller_step(g, t, meas, tau_ctrl);
+        ctrl = now(g) - s0;
+        if (status == GW_CALLBACK_ERROR) {
+            tau_ctrl[0] = tau_ctrl[1] = 0.0;
+        } else if (status == 6) {
+            g->waiting++; /* not started yet: zero torque, not a fault */
+        } else if (status != 0) {
+            trip(g, GW_CONTROLLER_ERROR, -1, 0, (double)status);
+        }
+    }
+    /* 6. limit, send */
+    limit(g, hold && !g->latched ? g->last_cmd : tau_ctrl, tau_cmd);
+    pay[0] = pay[1] = NAN;
+    failed = send_command(g, tau_cmd, pay);
+    if (failed) {
+        pay[0] = pay[1] = NAN;
+        limit(g, tau_cmd, tau_cmd);
+    } else if (g->latched) {
+        pay[0] = pay[1] = 0.0;
+    }
+    g->was_faulted = g->latched != 0;
+    g->last_cmd[0] = tau_cmd[0];
+    g->last_cmd[1] = tau_cmd[1];
+    /* 7. the record */
+    row = g->rec + (g->rec_count % g->rec_cap) * GW_REC_COLS;
+    row[GW_R_K] = (double)k;
+    row[GW_R_T] = t;
+    for (i = 0; i < 2; i++) {
+        row[GW_R_Q1 + i] = meas[i];
+        row[GW_R_DQ1 + i] = meas[2 + i];
+        row[GW_R_FRESH1 + i] = fresh[i];
+        row[GW_R_TAUC1 + i] = tau_ctrl[i];
+        row[GW_R_TAU1 + i] = tau_cmd[i];
+        row[GW_R_PAY1 + i] = pay[i];
+        row[GW_R_STATE1 + i] = g->axis[i].fresh_state;
+    }
+    row[GW_R_STATUS] = status;
+    row[GW_R_FAULTED] = g->latched != 0;
+    row[GW_R_FAULT] = g->latched;
+    row[GW_R_LATE] = late;
+    row[GW_R_CTRL] = ctrl;
+    row[GW_R_WAIT] = wait;
+    row[GW_R_HELD] = hold;
+    row[GW_R_TOTAL] = now(g) - c0;
+    publish(&g->rec_count, g->rec_count + 1);
+    g->cycles++;
+    g->k_abs++;
+}
+
+GW_API int gw_run(GwCycle *g)
+{
+    long n;
+    if (!g || !(g->period > 0) || !g->rec || g->rec_cap < 1 || g->fault_cap < 1 || !g->faults || g->fd < 0
+        || (!g->callback && (!g->component || !g->do_step || !g->set_real || !g->get_real || !g->get_integer)))
+        return -1;
+    for (n = 0; n < g->n_cycles; n++) {
+        one_cycle(g);
+        if (stop_requested(g)) break;
+    }
+    return 0;
+}
+
+GW_API int gw_struct_size(void) { return (int)sizeof(GwCycle); }

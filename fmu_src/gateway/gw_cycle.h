@@ -1,0 +1,144 @@
+/* gw_cycle.h - the gateway's real-time cycle in C (libfivebar_gwcycle), mirrored by controller/gateway/ccycle.py.
+ *
+ * Python keeps the configuration, the SDO/NMT start-up, the enable sequence and the safe stop; it computes
+ * the frame descriptor table (COB-IDs, byte offsets, scales, signs: from the configuration and the EDS) and
+ * hands this library the bus's socket and the controller FMU's instance. gw_run executes the cyclic phase:
+ * absolute deadlines with a final spin, SYNC and the gateway's heartbeat, the drives' feedback received with a
+ * deadline, decoded by descriptor and supervised, the controller FMU's doStep, the torque clamped, slew-limited,
+ * encoded and sent, the lateness budget, and fixed-size records (one row per cycle, every frame, the faults)
+ * that Python reads afterwards (or while the cycle runs, from another thread: the counters are published with
+ * release stores). No allocation and no system call other than the bus's and the clock's inside the cycle. */
+#ifndef GW_CYCLE_H
+#define GW_CYCLE_H
+
+#define GW_API __attribute__((visibility("default")))
+
+enum { GW_UDP = 0, GW_SOCKETCAN = 1 };                 /* transport */
+enum { GW_CIA402 = 0, GW_ODRIVE = 1 };                 /* protocol */
+enum { GW_F_I8, GW_F_U8, GW_F_I16, GW_F_U16, GW_F_I32, GW_F_U32, GW_F_F32 }; /* field types */
+
+/* Faults, in the order of controller.gateway.supervisor.Fault (ccycle.py maps them by name). */
+enum {
+    GW_FEEDBACK_LOST = 1, GW_FROZEN_ENCODER, GW_ENCODER_NAN, GW_ENCODER_RANGE, GW_ENCODER_JUMP, GW_DRIVE_FAULT,
+    GW_EMCY, GW_DRIVE_STATE, GW_HEARTBEAT_LOST, GW_DRIVE_REBOOT, GW_SEND_FAILED, GW_BUS_OFF, GW_CONTROLLER_ERROR,
+    GW_OVERRUN
+};
+
+/* One field of a received frame: where it is and how raw units become motor units (raw * mul / div * post). */
+typedef struct {
+    int offset, type;
+    double mul, div, post;
+} GwField;
+
+/* One axis: its frames (ids, lengths), its fields, its joint transform and limits, and the supervisor's state. */
+typedef struct {
+    /* descriptor (Python) */
+    unsigned fb_id[2];      /* CiA 402: TPDO1, TPDO2; ODrive: encoder estimates, (unused) */
+    int fb_len[2];
+    unsigned hb_id, emcy_id, cmd_id, state_cmd_id; /* heartbeat, EMCY (CiA 402), torque command, ODrive axis state */
+    int hb_len, emcy_len, cmd_len;
+    unsigned own_lo, own_hi, own_step; /* CiA 402: own ids own_lo + n own_step <= own_hi (unknown ids counted) */
+    unsigned extra_id[4];   /* ids of this drive that are known but not used in the cycle (SDO replies) */
+    int extra_len[4];
+    GwField pos, vel, status, err; /* position (frame 0), velocity (frame 0 or 1), statusword / heartbeat */
+    int vel_frame;
+    double sign, gear, offset, q_min, q_max, tau_max, tau_rate_max, rated_torque, count_rad;
+    /* count_rad: one encoder count at the joint [rad] (the frozen-encoder check) */
+    int torque_permille;    /* 1: 0x6071 INTEGER16 per-mille of rated_torque at cmd offset 2 after the controlword;
+                               0: float32 N m at offset 0 (ODrive) */
+    /* supervisor state (Python sets it from its Supervisor at the start; gw_run carries it on) */
+    int missed, same;
+    double last_raw, last_q, q, dq, tau, last_heartbeat;
+    int has_last_raw, has_last_q;
+    /* this cycle (gw_run's working values) */
+    int got[2], fresh_state;
+    double raw_pos, raw_vel;
+    long sw, errcode, hb_state, hb_error;
+} GwAxis;
+
+typedef int (*GwFmi2DoStep)(void *c, double t, double h, int no_prior);
+typedef int (*GwFmi2SetReal)(void *c, const unsigned *vr, unsigned long n, const double *v);
+typedef int (*GwFmi2GetReal)(void *c, const unsigned *vr, unsigned long n, double *v);
+typedef int (*GwFmi2GetInteger)(void *c, const unsigned *vr, unsigned long n, int *v);
+/* A controller that is not an FMU (the Python reference): meas q1 q2 dq1 dq2 in, tau out; the status, or
+ * GW_CALLBACK_ERROR when it raised. */
+typedef int (*GwStepCallback)(double t, double h, const double *meas, double *tau);
+#define GW_CALLBACK_ERROR (-1000)
+
+#define GW_REC_COLS 24
+/* cycle record columns */
+enum {
+    GW_R_K, GW_R_T, GW_R_Q1, GW_R_Q2, GW_R_DQ1, GW_R_DQ2, GW_R_FRESH1, GW_R_FRESH2, GW_R_TAUC1, GW_R_TAUC2,
+    GW_R_TAU1, GW_R_TAU2, GW_R_PAY1, GW_R_PAY2, GW_R_STATE1, GW_R_STATE2, GW_R_STATUS, GW_R_FAULTED, GW_R_FAULT,
+    GW_R_LATE, GW_R_TOTAL, GW_R_CTRL, GW_R_WAIT, GW_R_HELD
+};
+
+/* one frame of the log: wall time (CLOCK_REALTIME), id with flags, length, data, direction */
+typedef struct {
+    double t;
+    unsigned id; /* bit 31: extended, bit 30: remote */
+    unsigned char dlc, rx, pad[2];
+    unsigned char data[8];
+} GwFrame;
+
+typedef struct {
+    long cycle;
+    double t;
+    int fault, axis;
+    double a, b; /* the numbers of the detail (ccycle.py words them as the Python supervisor does) */
+} GwFaultEvent;
+
+typedef struct {
+    /* transport */
+    int transport, fd, n_peers;
+    unsigned short peer_port[8]; /* udp_loopback: the other endpoints on 127.0.0.1 */
+    int busy_poll;               /* 1: poll the socket for the feedback instead of sleeping in poll() */
+    /* protocol */
+    int protocol;
+    unsigned sync_id, master_hb_id;
+    double hb_period, next_hb;   /* the gateway's heartbeat (CiA 402); next_hb on the clock's scale, carried on */
+    GwAxis axis[2];
+    /* clock: now = CLOCK_MONOTONIC - t0 (= time.perf_counter() - RealTimeClock.t0); cycle k_abs is due at
+       k_abs period + slip */
+    double t0, period, spin, feedback_window, slip;
+    long k_abs, k0, n_cycles;
+    double max_late;
+    int max_consecutive_late;
+    /* safety */
+    int feedback_timeout_cycles, frozen_cycles;
+    double heartbeat_timeout, max_joint_speed;
+    /* controller: an FMU instance (fmi2 functions of its binary) or a callback */
+    void *component;
+    GwFmi2DoStep do_step;
+    GwFmi2SetReal set_real;
+    GwFmi2GetReal get_real;
+    GwFmi2GetInteger get_integer;
+    unsigned vr_meas[4], vr_tau[2], vr_status;
+    GwStepCallback callback;
+    /* injected gateway faults: from this cyclic time on (a large number: never) */
+    double t_send_fail, t_bus_off, t_ctrl_fail;
+    /* records (Python's arrays) */
+    double *rec;                 /* rec_cap x GW_REC_COLS, a ring */
+    long rec_cap, rec_count;
+    GwFrame *frames;
+    long frame_cap, frame_count;
+    GwFaultEvent *faults;
+    long fault_cap, fault_count;
+    /* results and running state */
+    int latched, was_faulted, late_run, late_run_max, stop_fd; /* stop_fd: readable = stop (Python's wakeup fd) */
+    long latched_cycle, late_held, late_count, dropped_feedback, malformed, unknown, emcy_frames, waiting,
+        tx_errors, cycles;
+    double late_max, last_cmd[2];
+} GwCycle;
+
+/* The cyclic phase: n_cycles cycles from k_abs (cyclic cycle k = k_abs - k0). Returns 0, or -1 on bad
+   arguments. A byte on stop_fd (signal.set_wakeup_fd: Ctrl-C) ends it after the current cycle. */
+GW_API int gw_run(GwCycle *g);
+
+/* The lateness policy alone (gw_run applies it every cycle): 0 on time, 1 late within budget (hold the last
+   torque), 2 beyond budget (overrun: *why 1 = later than max_late, 2 = too many in a row). */
+GW_API int gw_late_policy(GwCycle *g, double late, int *why);
+
+GW_API int gw_struct_size(void);
+
+#endif
