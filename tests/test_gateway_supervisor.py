@@ -84,6 +84,17 @@ def test_frozen_position_trips_only_while_the_velocity_says_it_moves():
     assert s.latched.fault is Fault.FROZEN_ENCODER
 
 
+def test_a_joint_that_reverses_within_one_count_is_not_frozen():
+    """At a velocity reversal the position rightly stays within one count while the velocity passes through
+    zero: the motion the velocity implies (its integral) is under a count, though the last velocity times the
+    window is not (a real crossing tripped on that at 0.54 s)."""
+    s = sup()
+    for k in range(41):  # dq from -0.01 to +0.01 rad/s: the implied motion sums to 0
+        s.check_feedback([fb(0.5, -0.01 + 0.0005 * k, raw=100), fb()])
+    assert not s.faulted
+    assert 0.01 * s.safety.frozen_cycles * s.period > 2 * 2 * math.pi / 131072  # the old rule would have tripped
+
+
 def test_heartbeat_watchdog_uses_the_clock_the_heartbeats_carry():
     s = sup()
     now = [10.0]

@@ -73,7 +73,7 @@ class Axis(ctypes.Structure):
                 ("missed", ctypes.c_int), ("same", ctypes.c_int),
                 ("last_raw", ctypes.c_double), ("last_q", ctypes.c_double), ("q", ctypes.c_double),
                 ("dq", ctypes.c_double), ("tau", ctypes.c_double), ("last_heartbeat", ctypes.c_double),
-                ("has_last_raw", ctypes.c_int), ("has_last_q", ctypes.c_int),
+                ("implied", ctypes.c_double), ("has_last_raw", ctypes.c_int), ("has_last_q", ctypes.c_int),
                 ("got", ctypes.c_int * 2), ("fresh_state", ctypes.c_int),
                 ("raw_pos", ctypes.c_double), ("raw_vel", ctypes.c_double),
                 ("sw", ctypes.c_long), ("errcode", ctypes.c_long), ("hb_state", ctypes.c_long),
@@ -201,7 +201,7 @@ def describe_axes(gw: "Gateway", c: Cycle) -> None:
         w = gw.sup.watch[i]
         if w.last_q is None:  # nothing checked yet: the value held while feedback is missing is the enable's last
             w.q, w.dq = _startup_feedback(gw, i)
-        a.missed, a.same = w.missed, w.same
+        a.missed, a.same, a.implied = w.missed, w.same, w.implied
         a.has_last_raw, a.last_raw = int(w.last_raw is not None), float(w.last_raw or 0.0)
         a.has_last_q, a.last_q = int(w.last_q is not None), float(w.last_q or 0.0)
         a.q, a.dq, a.tau = w.q, w.dq, w.tau
@@ -518,6 +518,7 @@ def absorb(gw: "Gateway") -> None:
     for i in range(2):
         a, w = c.axis[i], sup.watch[i]
         w.missed, w.same, w.q, w.dq, w.tau, w.last_heartbeat = a.missed, a.same, a.q, a.dq, a.tau, a.last_heartbeat
+        w.implied = a.implied
         w.last_raw = a.last_raw if a.has_last_raw else None
         w.last_q = a.last_q if a.has_last_q else None
     errors = arrays["errors"]

@@ -59,6 +59,7 @@ class AxisFeedback:
 class _AxisWatch:
     missed: int = 0
     same: int = 0
+    implied: float = 0.0  # motion [rad] the reported velocity implies while the raw position stayed the same
     last_raw: int | float | None = None
     last_q: float | None = None
     q: float = 0.0
@@ -112,6 +113,7 @@ class Supervisor:
         for w in self.watch:
             w.missed = 0
             w.same = 0
+            w.implied = 0.0
             w.last_raw = None
             w.last_q = None
 
@@ -148,11 +150,16 @@ class Supervisor:
                 self.trip(Fault.ENCODER_JUMP, i, f"{ax.name}: q jumped {f.q - w.last_q:.6g} rad in one cycle")
                 out.append((w.q, w.dq))
                 continue
-            # Frozen: the same raw position for frozen_cycles cycles while the reported velocity says the joint
-            # should have moved by more than two encoder counts over that window.
-            w.same = w.same + 1 if f.raw_position == w.last_raw else 0
+            # Frozen: the same raw position for frozen_cycles cycles while the reported velocity, integrated over
+            # those cycles, says the joint should have moved by more than two encoder counts (the integral, not
+            # the last velocity times the window: at a velocity reversal a joint rightly stays within a count).
+            if f.raw_position == w.last_raw:
+                w.same += 1
+                w.implied += f.dq * self.period
+            else:
+                w.same, w.implied = 0, 0.0
             count = 2 * math.pi / (ax.counts_per_rev * ax.gear_ratio)
-            if w.same >= s.frozen_cycles and abs(f.dq) * s.frozen_cycles * self.period > 2 * count:
+            if w.same >= s.frozen_cycles and abs(w.implied) > 2 * count:
                 self.trip(Fault.FROZEN_ENCODER, i, f"{ax.name}: position frozen for {w.same} cycles at "
                                                    f"dq = {f.dq:.4g} rad/s")
             w.last_raw, w.last_q, w.q, w.dq = f.raw_position, f.q, f.q, f.dq

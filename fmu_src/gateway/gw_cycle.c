@@ -373,8 +373,14 @@ static void check_feedback(GwCycle *g, const int fresh[2], double meas[4])
             trip(g, GW_ENCODER_JUMP, i, q - a->last_q, 0);
             continue;
         }
-        a->same = (a->has_last_raw && a->raw_pos == a->last_raw) ? a->same + 1 : 0;
-        if (a->same >= g->frozen_cycles && fabs(dq) * g->frozen_cycles * g->period > 2 * a->count_rad)
+        if (a->has_last_raw && a->raw_pos == a->last_raw) { /* the motion the velocity implies meanwhile */
+            a->same++;
+            a->implied += dq * g->period;
+        } else {
+            a->same = 0;
+            a->implied = 0.0;
+        }
+        if (a->same >= g->frozen_cycles && fabs(a->implied) > 2 * a->count_rad)
             trip(g, GW_FROZEN_ENCODER, i, (double)a->same, dq);
         a->last_raw = a->raw_pos;
         a->has_last_raw = 1;

@@ -48,7 +48,7 @@ typedef struct {
                                0: float32 N m at offset 0 (ODrive) */
     /* supervisor state (Python sets it from its Supervisor at the start; gw_run carries it on) */
     int missed, same;
-    double last_raw, last_q, q, dq, tau, last_heartbeat;
+    double last_raw, last_q, q, dq, tau, last_heartbeat, implied;
     int has_last_raw, has_last_q;
     /* this cycle (gw_run's working values) */
     int got[2], fresh_state;
