@@ -305,3 +305,44 @@ def test_reset_communication_resets_only_the_communication_objects():
         assert node.sdo[cia402.MODES_OF_OPERATION].raw == 0 and drive.state is State.SWITCH_ON_DISABLED
     finally:
         gw.close()
+
+
+def test_rtr_answers_a_tpdo_by_its_transmission_type_and_sync_follows_0x1005():
+    """CiA 301: a remote request for a TPDO whose COB-ID has bit 30 clear is answered (type 252 with the data
+    sampled at the last SYNC, others with the present values), never with bit 30 set; SYNC is consumed on the
+    COB-ID of 0x1005, which the master writes."""
+    import can
+
+    gw = gateway("cia402")
+    try:
+        gw.start()
+        node, frames, drive = gw.proto.nodes[0], gw.recorder.frames, gw.world.drives[0]
+        assert node.sdo[0x1005].raw == gw.cfg.sync_id
+
+        def rtr(cob):
+            n0 = len(frames)
+            gw.bus.send(can.Message(arbitration_id=cob, is_remote_frame=True, dlc=6, is_extended_id=False))
+            return [data for _, cid, data, rx in frames[n0:] if cid == cob and rx]
+
+        assert len(rtr(0x281)) == 1  # type 1, RTR allowed (bit 30 clear, the EDS default)
+        node.sdo[0x1801][1].raw = 0x281 | 0x40000000  # no RTR allowed
+        assert rtr(0x281) == []
+        node.sdo[0x1801][1].raw = 0x281
+        node.sdo[0x1801][2].raw = 252  # synchronous, RTR only: sampled at SYNC, not sent on it
+        drive.error_code = 0x1111
+        assert rtr(0x281) == []  # nothing sampled yet
+        n0 = len(frames)
+        gw.proto.network.sync.transmit()
+        assert not any(cid == 0x281 for _, cid, _, _ in frames[n0:])
+        drive.error_code = 0x2222  # after the SYNC: the answer still carries the sampled value
+        got = rtr(0x281)
+        assert len(got) == 1 and got[0][4:6] == (0x1111).to_bytes(2, "little")
+        node.sdo[0x1801][2].raw = 1
+        node.sdo[0x1005].raw = 0x0FF  # SYNC moves: the old id no longer triggers TPDOs, the new one does
+        n0 = len(frames)
+        gw.bus.send(can.Message(arbitration_id=0x080, is_extended_id=False))
+        assert not any(cid == 0x281 for _, cid, _, _ in frames[n0:])
+        gw.bus.send(can.Message(arbitration_id=0x0FF, is_extended_id=False))
+        assert any(cid == 0x281 for _, cid, _, _ in frames[n0:])
+    finally:
+        gw.close()

@@ -245,6 +245,7 @@ class Cia402Master(DriveProtocol):
             max_pm = cia402.torque_to_permille(ax.tau_max / ax.gear_ratio, ax.rated_torque)
             node.sdo[cia402.MAX_TORQUE].raw = min(0xFFFF, abs(max_pm))
             node.sdo[0x1017].raw = hb_ms
+            node.sdo[0x1005].raw = self.cfg.sync_id  # the drive consumes SYNC on the gateway's COB-ID
             # master supervision: the drive consumes the gateway's heartbeat (0x1016) and, when it stops,
             # reacts by 0x6007 (the gateway's death must switch a real drive off); 0x1006 = the SYNC period
             node.sdo[cia402.COMM_CYCLE_PERIOD].raw = int(round(self.cfg.period * 1e6))

@@ -157,7 +157,10 @@ class SimCia402Drive:
         self.network.add_node(node)
         node.nmt.network = self.network
         self.network.subscribe(0, self._on_nmt)
-        self.network.subscribe(self.cfg.sync_id, self._on_sync)
+        # SYNC is consumed on the COB-ID of 0x1005 (CiA 301; the master writes it), the EDS default until then
+        self.sync_cob = self.od[0x1005].default & 0x7FF
+        self.network.subscribe(self.sync_cob, self._on_sync)
+        self.rtr_sample: dict[int, bytes] = {}  # transmission type 252: the data sampled at the last SYNC
         node.add_write_callback(self._on_write)
         node.add_read_callback(self._on_read)
         self.node = node
@@ -244,6 +247,11 @@ class SimCia402Drive:
             self.consumer = ((v >> 16) & 0x7F, v & 0xFFFF)  # (producer node id, consumer time ms)
             self.master_hb = None  # monitoring starts at the first heartbeat received (CiA 301)
             self.network.subscribe(0x700 + self.consumer[0], self._on_master_heartbeat)
+        elif index == 0x1005:  # COB-ID SYNC: consume SYNC on the new id from now on
+            cob = struct.unpack("<I", bytes(data))[0] & 0x7FF
+            self.network.unsubscribe(self.sync_cob, self._on_sync)
+            self.sync_cob = cob
+            self.network.subscribe(cob, self._on_sync)
         elif index == cia402.ABORT_CONNECTION:
             self.abort_option = struct.unpack("<h", bytes(data))[0]
         elif index == 0x1017:
@@ -392,7 +400,7 @@ class SimCia402Drive:
                     v = self._u32(base, s)
                     out.append((v >> 16, (v >> 8) & 0xFF, (v & 0xFF) // 8))
                 return out
-            rpdo, tpdo = {}, []
+            rpdo, tpdo, rtr = {}, [], {}
             for n in range(2):
                 cob = self._u32(0x1400 + n, 1)
                 if not cob & 0x80000000:
@@ -402,7 +410,9 @@ class SimCia402Drive:
                     inhibit = struct.unpack("<H", self.node.get_data(0x1800 + n, 3))[0] * 100e-6  # 100 us
                     event = struct.unpack("<H", self.node.get_data(0x1800 + n, 5))[0] * 1e-3  # ms
                     tpdo.append((cob & 0x7FF, self._u8(0x1800 + n, 2), mapping(0x1A00 + n), inhibit, event))
-            self._pdo_cache = {"rpdo": rpdo, "tpdo": tpdo, "event": any(p[1] >= 254 for p in tpdo)}
+                    if not cob & 0x40000000:  # bit 30 clear: a remote request (RTR) for this TPDO is answered
+                        rtr[cob & 0x7FF] = (self._u8(0x1800 + n, 2), mapping(0x1A00 + n))
+            self._pdo_cache = {"rpdo": rpdo, "tpdo": tpdo, "rtr": rtr, "event": any(p[1] >= 254 for p in tpdo)}
         return self._pdo_cache
 
     def _check_mapping(self, index: int, sub: int, data: bytes) -> None:
@@ -431,10 +441,27 @@ class SimCia402Drive:
             self.node.set_data(index, sub, data[off:off + n])
             off += n
 
+    def _on_rtr(self, cob: int) -> None:
+        """A remote request for one of this drive's TPDOs (CiA 301, operational only, COB-ID bit 30 clear):
+        type 252 answers with the data sampled at the last SYNC, every other type with the present values."""
+        r = self._pdos()["rtr"].get(cob)
+        if r is None or self.node.nmt._state != 5:
+            return
+        tt, mapping = r
+        if tt == 252:
+            payload = self.rtr_sample.get(cob)
+            if payload is None:
+                return  # no SYNC since: nothing sampled yet
+        else:
+            payload = b"".join(self._object_bytes(i, s, n) for i, s, n in mapping)
+        self.network.send_message(cob, payload)
+
     def handle(self, msg: can.Message) -> None:
         """One frame from the bus."""
-        if msg.is_error_frame or msg.is_remote_frame:
+        if msg.is_error_frame:
             return
+        if msg.is_remote_frame:
+            return self._on_rtr(msg.arbitration_id)
         if self.node.nmt._state == 4 and msg.arbitration_id == 0x600 + self.axis.node_id:
             return  # STOPPED: no SDO (CiA 301), only NMT and heartbeat
         if self.node.nmt._state == 5:
@@ -464,8 +491,11 @@ class SimCia402Drive:
             return
         nid = self.axis.node_id
         for cob, tt, mapping, _, _ in pdos["tpdo"]:
-            # 0: synchronous acyclic (at a SYNC, when the data changed); 1-240: every tt-th SYNC; 252-255: not on
-            # SYNC (RTR-only types are not implemented: such a TPDO stays silent)
+            # 0: synchronous acyclic (at a SYNC, when the data changed); 1-240: every tt-th SYNC; 252: sampled at
+            # the SYNC, sent on RTR only; 253-255: not on SYNC (253 on RTR only)
+            if tt == 252:
+                self.rtr_sample[cob] = b"".join(self._object_bytes(i, s, n) for i, s, n in mapping)
+                continue
             if tt > 240 or (tt and self.sync_count % tt):
                 continue
             payload = b"".join(self._object_bytes(i, s, n) for i, s, n in mapping)
