@@ -70,7 +70,7 @@ def test_crossing_through_simulated_drives_matches_the_plain_cosimulation(proto,
     assert summary.modes == summary.planned_modes == [1, -1, 1]  # crossed twice, as planned
     # the plant after 0 .. n steps (the safe stop's first tick applies the last torque; its quick-stop ticks
     # follow, after the co-simulation's end)
-    tr = np.array(gw.world.truth)
+    tr = gw.world.truth.values()
     assert len(tr) >= len(xs_ref)
     tr = tr[: len(xs_ref)]
     n = len(tr)
@@ -184,7 +184,7 @@ def test_event_rpdo_applies_the_torque_in_its_cycle_a_sync_rpdo_one_cycle_later(
     finally:
         gw.close()
     rated = cfg.axes[0].rated_torque
-    applied = [row[5] for row in gw.world.truth]  # joint 1 torque held over each plant step
+    applied = list(gw.world.truth.column(5))  # joint 1 torque held over each plant step
     sent = [r[12] * rated / 1000.0 for r in gw.recorder.rows]  # payload of cycle k, in N m
     assert any(s != 0.0 for s in sent)
     for k in range(delay, len(sent)):
@@ -212,7 +212,7 @@ def test_crossing_with_both_fmus_matches_the_project_fmpy_master(proto):
         plant={"backend": "fmu", "params": params["plant"]}, channel=f"fmus-{proto}", period=sc.step)
     summary, gw = loop.run(cfg, sim=True, duration=sc.t_end)
     assert summary.faults == [] and summary.crossed, summary.to_dict()
-    tr = np.array(gw.world.truth)[: summary.cycles + 1]  # the plant at t_0 .. t_n (the safe stop's ticks follow)
+    tr = gw.world.truth.values()[: summary.cycles + 1]  # the plant at t_0 .. t_n (the safe stop's ticks follow)
     x_ref, y_ref = ref["plant.x"], ref["plant.y"]  # row k: the plant at t_k (t_0 .. t_n-1; older masters: t_n too)
     n = min(len(tr), len(x_ref))
     assert n >= len(tr) - 1

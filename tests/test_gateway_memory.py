@@ -61,3 +61,20 @@ def test_memory_is_flat_over_a_long_lockstep_run(tmp_path):
     assert growth < 50_000, (growth, [str(d) for d in diff if d.size_diff > 0][:6])
     assert gw.cost.count == 3500 and len(gw.cost) == 3500  # the ring counted every cycle
     assert np.isfinite(gw.cost.values()).all()
+
+
+def test_the_plant_record_is_a_ring_and_a_run_longer_than_it_gets_no_verdict():
+    """The simulated world's truth (what the verdict needs) has a fixed size too; a run that outgrew it is not
+    judged on the part it kept."""
+    cfg = config.load("odrive_sim").with_(plant={"backend": "python"}, controller={"backend": "python"})
+    gw = loop.build(cfg, sim=True)
+    try:
+        gw.world.truth = Ring(300, 7)  # a small record: the 0.5 s run below outgrows it
+        gw.world._record()
+        gw.start()
+        gw.run(0.5)
+        s = gw.summary()
+    finally:
+        gw.close()
+    assert gw.world.truth.count > 300 and len(gw.world.truth) == 300 and gw.world.truth.dropped > 0
+    assert s.crossed is None and "dropped" in s.extra["crossed_unknown"]

@@ -123,8 +123,9 @@ def serve(cfg: GatewayConfig, injections: Sequence[Injection], seed: int, truth_
     finally:
         if truth_path is not None:
             tmp = truth_path.with_suffix(".tmp.npy")
-            np.save(tmp, np.asarray(world.truth, dtype=float))
+            np.save(tmp, world.truth.values())
             os.replace(tmp, truth_path)
+        stats["truth_dropped"] = world.truth.dropped
         stats["plant_start_t"] = world.k_start * H if world.k_start is not None else None
         stats["last_sync_tick"] = max((getattr(d, "last_sync", None) or 0) for d in world.drives)
         stats["faults"] = [f"0x{code:04X}" for d in world.drives

@@ -152,6 +152,7 @@ class Gateway:
         self.tx_errors = 0  # real time: frames the transport dropped (a full socket buffer)
         self.granted: dict[str, str] = {}
         self.truth: np.ndarray | None = None  # the plant's record (simulated drives), set by run()
+        self.truth_dropped = 0  # steps the plant's record dropped (a run longer than it holds: no verdict)
         self.judged = Ring(stats_capacity, 4)  # (t, tau_ctrl1, tau_ctrl2, status) per cycle: what the verdict needs
         # real time: the C cycle and its records, allocated now (not between the enable sequence and cycle 0)
         self.c_cycle = ccycle.Prepared(self, stats_capacity) if cfg.clock == "realtime" and world is None else None
@@ -387,8 +388,12 @@ class Gateway:
         out.realtime = dict(self.granted)
         truth = self.truth
         if truth is None and self.world is not None:
-            truth = np.asarray(self.world.truth, dtype=float)
-        if truth is not None and len(truth):
+            truth = self.world.truth.values()
+            self.truth_dropped = self.world.truth.dropped
+        if self.truth_dropped:
+            out.extra["crossed_unknown"] = (f"the plant's record kept the last {len(truth)} steps of the run, "
+                                            f"{self.truth_dropped} were dropped: no verdict")
+        elif truth is not None and len(truth):
             # the run's own span: after the safe stop the drives are off and the plant coasts
             truth = truth[truth[:, 0] <= self.cycles * self.cfg.period + 1e-9]
             out.modes = assembly_modes(truth[:, 3])
@@ -509,6 +514,7 @@ def run(cfg: GatewayConfig, *, sim: bool, duration: float | None = None, injecti
             sim_proc.tmp.cleanup()
             if truth is not None and "gw" in locals():
                 gw.truth = truth
+                gw.truth_dropped = int(sim_proc.stats.get("truth_dropped", 0))
         if chan_dir is not None:
             chan_dir.cleanup()
     summary = gw.summary(wall)

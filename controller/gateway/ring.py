@@ -29,6 +29,19 @@ class Ring:
                 self.max[j] = v
         self.count += 1
 
+    def set_last(self, j: int, v: float) -> None:
+        """Overwrite column j of the newest row (its maximum kept)."""
+        if not self.count:
+            raise IndexError("empty ring")
+        self.buf[(self.count - 1) % self.capacity, j] = v
+        if v > self.max[j]:
+            self.max[j] = v
+
+    @property
+    def dropped(self) -> int:
+        """Rows overwritten (appended beyond the capacity)."""
+        return max(0, self.count - self.capacity)
+
     def __len__(self) -> int:
         return min(self.count, self.capacity)
 

@@ -37,6 +37,7 @@ from controller.gateway import cia402, odrive
 from controller.gateway.backends import PlantBackend
 from controller.gateway.cia402 import State
 from controller.gateway.config import Axis, GatewayConfig
+from controller.gateway.ring import Ring
 
 SIM_FAULTS = ("drop", "drop_burst", "frozen", "nan", "range", "drive_fault", "emcy", "heartbeat_loss", "reboot",
               "malformed", "unknown_id")
@@ -698,7 +699,8 @@ class SimWorld:
     """The plant and the simulated drives of both axes, advanced in lock-step."""
 
     def __init__(self, cfg: GatewayConfig, plant: PlantBackend, injections: Sequence[Injection] = (),
-                 seed: int = 0, bus: can.BusABC | None = None, auto_start: bool = False) -> None:
+                 seed: int = 0, bus: can.BusABC | None = None, auto_start: bool = False,
+                 truth_capacity: int = 1 << 18) -> None:
         self.cfg = cfg
         self.plant = plant
         self.H = cfg.period
@@ -719,7 +721,9 @@ class SimWorld:
         self.record = True  # keep the plant's truth, one row per step (the verdict needs the whole run)
         cls = SimCia402Drive if cfg.protocol == "cia402" else SimOdrive
         self.drives = [cls(ax, i, cfg, self, _Faults(injections, i, seed)) for i, ax in enumerate(cfg.axes)]
-        self.truth: list[tuple[float, float, float, float, float, float, float]] = []
+        # (t, x, y, kappa, assembly mode, tau1, tau2) per plant step, in a fixed-size ring: memory stays flat over
+        # a session of any length; a verdict on a run longer than it holds is refused (``truth.dropped``)
+        self.truth = Ring(truth_capacity, 7)
         self._record()
 
     @property
@@ -749,7 +753,11 @@ class SimWorld:
             return
         tr = self.plant.truth()
         tau = [d.applied_joint_torque() for d in self.drives] if hasattr(self, "drives") else [0.0, 0.0]
-        self.truth.append((self.plant_time or 0.0, tr["x"], tr["y"], tr["kappa"], tr["assembly_mode"], *tau))
+        self.truth.append(self.plant_time or 0.0, tr["x"], tr["y"], tr["kappa"], tr["assembly_mode"], *tau)
+
+    def _hold_torque(self, tau) -> None:
+        self.truth.set_last(5, tau[0])
+        self.truth.set_last(6, tau[1])
 
     def pump(self) -> None:
         """Every drive handles every frame waiting on its bus (and what they send in reply, until quiet)."""
@@ -782,7 +790,7 @@ class SimWorld:
             while self.k_plant < target:
                 tau = [d.applied_joint_torque() for d in self.drives]
                 if self.record:
-                    self.truth[-1] = self.truth[-1][:5] + tuple(tau)  # the torque held over the coming step
+                    self._hold_torque(tau)  # the torque held over the coming step
                 s0 = time.perf_counter()
                 self.plant.set_torques(tau[0], tau[1])
                 self.plant.do_step(self.k_plant * self.H, self.H)
@@ -813,7 +821,7 @@ class SimWorld:
             h = min(dt, self.H) if any(getattr(d, "qs", None) is not None for d in self.drives) else dt
             tau = [d.applied_joint_torque() for d in self.drives]
             if self.record:
-                self.truth[-1] = self.truth[-1][:5] + tuple(tau)
+                self._hold_torque(tau)
             s0 = time.perf_counter()
             self.plant.set_torques(tau[0], tau[1])
             self.plant.do_step(self.t_plant, h)
