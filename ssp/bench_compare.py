@@ -771,6 +771,18 @@ def section_gateway(quick: bool, build) -> dict:
                                f"{cr['lateness_max_us']:.4g} us, load {load:g}",
                                target=f">= {gw.CROSSINGS_TARGET} of 10",
                                met=cr["crossed"] >= gw.CROSSINGS_TARGET * runs / 10))
+    try:  # the host alone (a C loop of the same clock, no bus, no work): the bound of the crossings rows
+        hb = gw.host_baseline(runs)
+    except Exception as exc:
+        out["rows"].append(row("host alone, the cycle's clock in C", f"not available: {exc}"))
+        return out
+    out["host_baseline"] = hb
+    cpus = " / ".join(f"{k}: max {v['lateness_max_us']:.4g} us, {v['stalls_beyond_budget']} beyond"
+                      for k, v in hb.items() if k.startswith("cpu"))
+    out["rows"].append(row(f"host alone (C clock loop, no bus, SCHED_FIFO on both CPUs): 4.8 s windows without a "
+                           f"stall beyond the budget, of {runs}", f"{hb['crossings_possible']} of {runs}",
+                           f"{cpus}, load {hb['load_average'][0][0]:g}", target="(the bound of the row above)",
+                           met=hb["crossings_possible"] >= gw.CROSSINGS_TARGET * runs / 10))
     return out
 
 

@@ -22,6 +22,14 @@ def test_realtime_rows_report_the_gateways_own_work_and_the_crossings():
     assert set(r["realtime"]) == {"SCHED_FIFO", "affinity", "mlockall"} and len(r["load_average"]) == 2
 
 
+def test_host_baseline_probes_both_cpus_and_bounds_the_crossings():
+    r = bench.host_baseline(runs=2, seconds=0.1)
+    cpus = [k for k in r if k.startswith("cpu")]
+    assert cpus and all(r[k]["lateness_p50_us"] <= r[k]["lateness_p99_us"] <= r[k]["lateness_max_us"] for k in cpus)
+    assert 0 <= r["windows_stalled"] <= 2 and r["crossings_possible"] == 2 - r["windows_stalled"]
+    assert r["max_late_us"] == 5000.0 and len(r["load_average"]) == 2
+
+
 @pytest.mark.slow
 def test_realtime_crossings_row_counts_runs_and_pools_the_lateness():
     r = bench.realtime_crossings("cia402", runs=1)

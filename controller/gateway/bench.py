@@ -101,7 +101,14 @@ def realtime_crossings(protocol: str, runs: int = 10, controller: str | None = N
         if summary.crossed:
             crossed += 1
         else:
-            why.append(summary.faults[0]["fault"] if summary.faults else (summary.metrics or {}).get("reason", "?"))
+            # why, and what the drive simulator saw of it (its longest gap between SYNCs: it was held up itself)
+            ds = summary.extra.get("drive_sim", {})
+            why.append({"why": summary.faults[0]["fault"] if summary.faults else
+                        (summary.metrics or {}).get("reason", "?"),
+                        "at_cycle": summary.faults[0]["cycle"] if summary.faults else None,
+                        "gateway_lateness_max_us": float(gw.clock.lateness.max[0] * 1e6),
+                        "drive_sim_sync_gap_max_ms": round(ds.get("sync_gap_max", 0.0) * 1e3, 2),
+                        "drive_sim_handle_max_ms": round(ds.get("handle_max", 0.0) * 1e3, 2)})
     lat_all = np.concatenate(lat) * 1e6
     w = np.concatenate(work)
     return {"protocol": protocol, "runs": runs, "crossed": crossed, "target": CROSSINGS_TARGET,
@@ -111,6 +118,53 @@ def realtime_crossings(protocol: str, runs: int = 10, controller: str | None = N
             "load_average": [load0, load_average()]}
 
 
+def host_baseline(runs: int = 10, seconds: float = 4.8, protocol: str = "cia402") -> dict[str, Any]:
+    """The host alone: the cycle's clock in C (``ccycle.probe_host``: sleep, spin, no bus, no work) under SCHED_FIFO
+    on each CPU at once (the gateway's and the drive simulator's), ``runs`` windows of ``seconds``. A window in which
+    either CPU was held past the lateness budget (``safety.max_late``) or past the feedback timeout (the drive
+    process held that long is silent that long) is one no gateway could have crossed on this host: the upper bound
+    of the crossings row, measured beside it."""
+    import threading
+
+    from controller.gateway import ccycle, rt
+
+    cfg = config.load(f"{protocol}_sim")
+    max_late, _ = cfg.safety.late_budget(cfg.period)
+    silent = cfg.safety.feedback_timeout_cycles * cfg.period
+    cpus = sorted(os.sched_getaffinity(0))[-2:] if hasattr(os, "sched_getaffinity") else [0]
+    out: dict[int, np.ndarray] = {}
+    grants: dict[int, dict] = {}
+
+    def probe(cpu: int) -> None:
+        grants[cpu] = rt.acquire(cfg.rt_priority, cpu, lock_memory=False)
+        try:
+            out[cpu] = ccycle.probe_host(runs * seconds, cfg.period, cfg.spin)
+        finally:
+            rt.release(grants[cpu])
+    load0 = load_average()
+    threads = [threading.Thread(target=probe, args=(c,)) for c in cpus]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    per = int(round(seconds / cfg.period))
+    bad = set()
+    res: dict[str, Any] = {"runs": runs, "seconds": seconds, "max_late_us": max_late * 1e6,
+                           "feedback_timeout_us": silent * 1e6, "granted": {str(c): rt.describe(g) for c, g in
+                                                                            grants.items()}}
+    for cpu, late in out.items():
+        stalled = np.nonzero(late > min(max_late, silent - cfg.period))[0]
+        bad.update(int(k // per) for k in stalled)
+        res[f"cpu{cpu}"] = {"lateness_p50_us": float(np.percentile(late, 50) * 1e6),
+                            "lateness_p99_us": float(np.percentile(late, 99) * 1e6),
+                            "lateness_max_us": float(late.max() * 1e6),
+                            "late_cycles": int((late > cfg.period).sum()), "stalls_beyond_budget": int(len(stalled))}
+    res["windows_stalled"] = len(bad)
+    res["crossings_possible"] = runs - len(bad)
+    res["load_average"] = [load0, load_average()]
+    return res
+
+
 def section_gateway(quick: bool, build: object = None) -> dict[str, Any]:
     """Both protocols: lock-step cost per cycle, a short real-time 1 kHz run, and real-time crossings."""
     n, secs, runs = (500, 0.5, 2) if quick else (3000, 2.0, 10)
@@ -118,6 +172,7 @@ def section_gateway(quick: bool, build: object = None) -> dict[str, Any]:
     for proto in ("cia402", "odrive"):
         out[proto] = {"lockstep": lockstep_cost(proto, n), "realtime": realtime_run(proto, secs),
                       "crossings": realtime_crossings(proto, runs)}
+    out["host"] = host_baseline(runs)
     out["median_cycle_us"] = statistics.median(out[p]["lockstep"]["median_cycle_us"] for p in ("cia402", "odrive"))
     return out
 

@@ -134,6 +134,9 @@ def library() -> ctypes.CDLL:
         lib.gw_late_policy.argtypes = [ctypes.POINTER(Cycle), ctypes.c_double, ctypes.POINTER(ctypes.c_int)]
         lib.gw_late_policy.restype = ctypes.c_int
         lib.gw_struct_size.restype = ctypes.c_int
+        lib.gw_probe.argtypes = [ctypes.c_double, ctypes.c_double, ctypes.c_double, ctypes.POINTER(ctypes.c_double),
+                                 ctypes.c_long]
+        lib.gw_probe.restype = ctypes.c_long
         if lib.gw_struct_size() != ctypes.sizeof(Cycle):
             raise CycleError(f"{path}: GwCycle is {lib.gw_struct_size()} bytes, ccycle.Cycle "
                              f"{ctypes.sizeof(Cycle)}: rebuild (`fivebar build`)")
@@ -327,6 +330,15 @@ class Prepared:
         c.was_faulted = int(gw._was_faulted)
         c.last_cmd[0], c.last_cmd[1] = gw._last_cmd
         return c
+
+
+def probe_host(seconds: float, period: float = 0.001, spin: float = 0.0003) -> np.ndarray:
+    """The host alone (``gw_probe``): the lateness [s] of every cycle of the cycle's clock with no bus and no work,
+    in the calling thread with its scheduling (``rt.acquire`` first for the real-time baseline)."""
+    cap = int(seconds / period) + 16
+    late = np.zeros(cap)
+    n = library().gw_probe(seconds, period, spin, late.ctypes.data_as(ctypes.POINTER(ctypes.c_double)), cap)
+    return late[:min(n, cap)]
 
 
 def late_policy(c: Cycle, late: float) -> tuple[int, int]:

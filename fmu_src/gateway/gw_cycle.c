@@ -676,3 +676,30 @@ GW_API int gw_run(GwCycle *g)
 }
 
 GW_API int gw_struct_size(void) { return (int)sizeof(GwCycle); }
+
+/* The host alone: the cycle's clock (sleep to `spin` before each deadline, spin to it, skip whole missed
+   periods) with no bus and no work, for `seconds`; the lateness of every cycle into late[k % cap]. What this
+   sees late, no cycle on this host can be on time for: the baseline of `fivebar bench`. */
+GW_API long gw_probe(double seconds, double period, double spin, double *late, long cap)
+{
+    GwCycle g;
+    long k = 0, n = 0;
+    double end;
+    if (!(period > 0) || !late || cap < 1) return -1;
+    memset(&g, 0, sizeof g);
+    g.t0 = mono();
+    end = seconds;
+    while ((double)k * period + g.slip < end) {
+        const double target = (double)k * period + g.slip;
+        double l;
+        if (target - now(&g) > spin) sleep_until(&g, target - spin);
+        while (now(&g) < target) {
+        }
+        l = now(&g) - target;
+        late[n % cap] = l;
+        n++;
+        if (l > period) g.slip += floor(l / period) * period;
+        k++;
+    }
+    return n;
+}

@@ -139,6 +139,9 @@ GW_API int gw_run(GwCycle *g);
    torque), 2 beyond budget (overrun: *why 1 = later than max_late, 2 = too many in a row). */
 GW_API int gw_late_policy(GwCycle *g, double late, int *why);
 
+/* The cycle's clock alone, no bus, no work: the host's own lateness (the benchmark's baseline); cycles run. */
+GW_API long gw_probe(double seconds, double period, double spin, double *late, long cap);
+
 GW_API int gw_struct_size(void);
 
 #endif
