@@ -33,7 +33,8 @@ def assert_verdict_agrees_with_lateness(summary, gw):
     max_late, max_run = gw.cfg.safety.late_budget(gw.cfg.period)
     beyond = st["lateness_max_us"] > max_late * 1e6 or summary.late["longest_run"] > max_run
     overrun = [f for f in summary.faults if f["fault"] == Fault.OVERRUN.value]
-    assert bool(overrun) == beyond, (st, summary.late, overrun)
+    assert bool(overrun) == beyond, ("the overrun verdict disagrees with the lateness statistics", st, summary.late,
+                                     overrun)
     # every late cycle is held (within budget) or beyond it (then the overrun latched)
     assert summary.late["held"] <= st["overruns"]
     if not overrun:
@@ -129,7 +130,9 @@ def test_one_second_at_1khz_with_the_drives_out_of_process(proto):
     assert set(summary.realtime) == {"SCHED_FIFO", "affinity", "mlockall"}
     assert_verdict_agrees_with_lateness(summary, gw)
     # the controller commanded torque through the other process: the plant's applied torques are not all zero
-    assert np.abs(gw.truth[:, 5:7]).max() > 0
+    assert np.abs(gw.truth[:, 5:7]).max() > 0, ("5 runs, no torque reached the plant: each latched a fault first "
+                                                "(the last run's faults and the drive simulator's view)",
+                                                summary.faults, summary.extra.get("drive_sim"))
     # the verdict is controller.metrics' (a 1 s run ends mid-crossing: evaluated, not crossed)
     assert summary.metrics is not None and summary.crossed is False
 
@@ -171,7 +174,7 @@ def test_fault_injection_works_out_of_process(proto, inject, fault):
         if not (summary.latched and summary.latched["t"] < inj.t and summary.latched["fault"] != fault.value):
             break
     kinds = [f["fault"] for f in summary.faults]
-    assert fault.value in kinds, kinds
+    assert fault.value in kinds, (kinds, summary.faults, summary.extra.get("drive_sim"))
     assert summary.latched is not None and summary.crossed is False
     k = next(f["cycle"] for f in summary.faults if f["fault"] == fault.value)
     # from the latch on, zero torque is commanded
@@ -225,18 +228,22 @@ def test_killing_the_gateway_switches_the_simulated_drives_off_by_themselves(tmp
         t_off = truth[on[-1], 0] - t_last_sync
         if t_off >= 0:
             break
-    assert len(on) > 50  # it produced torque under the gateway's control
-    assert truth[-1, 0] - truth[on[-1], 0] > 0.1  # and stayed off
-    assert st["faults"] == ["0x8130", "0x8130"]  # both drives: EMCY 0x8130, communication lost
+    assert len(on) > 50, ("5 runs: the gateway never produced torque before the kill (the drive simulator's view)",
+                          st)  # it produced torque under the gateway's control
+    assert truth[-1, 0] - truth[on[-1], 0] > 0.1, st  # and stayed off
+    assert st["faults"] == ["0x8130", "0x8130"], st  # both drives: EMCY 0x8130, communication lost
     if guard == "sync_watchdog":
-        assert t_off <= wd + 2 * cfg.period and st["states"] == ["fault", "fault"]
+        # within the watchdog of the last SYNC, plus how late the simulator's own watchdog check ran (its process
+        # held up by the host: a drive's watchdog is hardware, the simulator's is not; it measures that delay)
+        delay = max(d or 0.0 for d in st["watchdog_delay"])
+        assert t_off <= wd + 2 * cfg.period + delay and st["states"] == ["fault", "fault"], (t_off, delay, st)
     else:
         # the consumer time after the last heartbeat: quick stop (0x6007 = 3), a braking ramp until standstill,
         # then the 0x605A = 2 reaction (Switch On Disabled)
         for t_qs in st["quick_stop_started"]:
-            assert 0.2 < t_qs - st["last_sync_tick"] * cfg.period <= 0.35 + 0.1 + 0.01
-            assert t_off >= t_qs - st["last_sync_tick"] * cfg.period - 0.01
-        assert st["states"] == ["switch_on_disabled"] * 2
+            assert 0.2 < t_qs - st["last_sync_tick"] * cfg.period <= 0.35 + 0.1 + 0.01, (t_qs, st)
+            assert t_off >= t_qs - st["last_sync_tick"] * cfg.period - 0.01, (t_off, t_qs, st)
+        assert st["states"] == ["switch_on_disabled"] * 2, st
 
 
 def test_lateness_budget_defaults_derive_from_the_drive_watchdog():

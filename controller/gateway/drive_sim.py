@@ -130,6 +130,7 @@ def serve(cfg: GatewayConfig, injections: Sequence[Injection], seed: int, truth_
         stats["last_sync_tick"] = max((getattr(d, "last_sync", None) or 0) for d in world.drives)
         stats["faults"] = [f"0x{code:04X}" for d in world.drives
                            if (code := getattr(d, "error_code", None) or getattr(d, "error", 0))]
+        stats["watchdog_delay"] = [getattr(d, "watchdog_delay", None) for d in world.drives]
         stats["quick_stop_started"] = [getattr(d, "quick_stop_started", None) for d in world.drives]
         stats["states"] = [str(getattr(d.state, "value", d.state)) for d in world.drives]
         print(STATS + json.dumps(stats), file=sys.stderr, flush=True)

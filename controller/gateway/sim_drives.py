@@ -139,6 +139,7 @@ class SimCia402Drive:
         # the drive's SYNC watchdog (safety.drive_watchdog): no SYNC for this many periods in Operation Enabled:
         # fault reaction, torque off
         self.sync_watchdog_cycles = max(1, round(cfg.safety.drive_watchdog / cfg.period))
+        self.watchdog_delay: float | None = None  # s the SYNC watchdog fired after it was due (None: never fired)
         self.bus = world.bus
         self.network = canopen.Network(self.bus)
         self.od = canopen.import_od(str(cfg.eds), axis.node_id)
@@ -545,6 +546,9 @@ class SimCia402Drive:
                 and self.world.tick() - self.last_sync > self.sync_watchdog_cycles):
             self.state = State.FAULT_REACTION_ACTIVE
             self._emcy(0x8130, 0x11)  # life guard / heartbeat error (communication lost): generic + communication
+            # how much later than due it fired: out of process, the simulator's own stall (a drive's watchdog
+            # is hardware; this process is not): the kill test accounts for it
+            self.watchdog_delay = (self.world.tick() - self.last_sync - self.sync_watchdog_cycles - 1) * self.world.H
         # heartbeat consumer: the master's heartbeat stopped for longer than the consumer time -> EMCY 0x8130 and
         # the 0x6007 reaction (1 fault, 2 disable voltage, 3 quick stop)
         if (self.consumer is not None and self.consumer[1] and self.master_hb is not None
