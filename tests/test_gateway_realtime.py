@@ -18,7 +18,7 @@ import can
 import numpy as np
 import pytest
 
-from controller.gateway import config, drive_sim, loop, rt
+from controller.gateway import cia402, config, drive_sim, loop, odrive, rt
 from controller.gateway.sim_drives import Injection
 from controller.gateway.supervisor import Fault
 
@@ -135,6 +135,25 @@ def test_one_second_at_1khz_with_the_drives_out_of_process(proto):
                                                 summary.faults, summary.extra.get("drive_sim"))
     # the verdict is controller.metrics' (a 1 s run ends mid-crossing: evaluated, not crossed)
     assert summary.metrics is not None and summary.crossed is False
+    # the C cycle decodes by the descriptor table exactly as the Python codec does (every fresh position it fed
+    # the controller is the Python decoding of a frame on the bus) and encodes the torque as the Python codec does
+    ax = gw.cfg.axes
+    if proto == "cia402":
+        decoded = {cia402.counts_to_rad(int.from_bytes(d[2:6], "little", signed=True), ax[0].counts_per_rev)
+                   for _, cid, d, rx in gw.recorder.frames if rx and cid == 0x180 + ax[0].node_id}
+        encode = lambda i, tau: cia402.torque_to_permille(ax[i].motor_torque(tau), ax[i].rated_torque)  # noqa: E731
+    else:
+        nid = odrive.arbitration_id(ax[0].node_id, odrive.Cmd.GET_ENCODER_ESTIMATES)
+        decoded = {odrive.decode_encoder_estimates(d)[0] * 2 * np.pi for _, cid, d, rx in gw.recorder.frames
+                   if rx and cid == nid}
+        encode = lambda i, tau: odrive.float32(ax[i].motor_torque(tau))  # noqa: E731
+    fresh = [r for r in gw.recorder.rows if r[6]]
+    assert fresh
+    joint = {ax[0].joint_angle(v) for v in decoded}
+    assert all(r[2] in joint for r in fresh), [r[2] for r in fresh if r[2] not in joint][:3]
+    for r in gw.recorder.rows:
+        if not r[17] and r[12] != "":
+            assert (r[12], r[13]) == (encode(0, r[10]), encode(1, r[11])), r
 
 
 def test_one_thread_owns_the_bus_in_real_time(monkeypatch):
@@ -163,6 +182,8 @@ def test_one_thread_owns_the_bus_in_real_time(monkeypatch):
     ("cia402", "frozen@0.15", Fault.FROZEN_ENCODER),
     ("odrive", "heartbeat_loss@0.15", Fault.HEARTBEAT_LOST),
     ("cia402", "bus_off@0.15", Fault.BUS_OFF),
+    ("cia402", "range@0.15/1", Fault.ENCODER_RANGE),
+    ("odrive", "controller_error@0.15", Fault.CONTROLLER_ERROR),
 ])
 def test_fault_injection_works_out_of_process(proto, inject, fault):
     from test_gateway_faults import make_cfg  # the plant 1 mm off the reference start: it moves at once
@@ -387,3 +408,15 @@ def test_full_realtime_crossing_out_of_process(proto):
     assert_verdict_agrees_with_lateness(summary, gw)
     if not summary.faults:
         assert summary.crossed, summary.metrics["reason"]
+
+
+def test_the_real_time_cycle_refuses_a_transport_it_does_not_speak():
+    from controller.gateway import ccycle
+
+    cfg = config.load("cia402_sim").with_(clock="realtime", interface="virtual", channel="rt-refused")
+    gw = loop.build(cfg, sim=False)
+    try:
+        with pytest.raises(ccycle.CycleError, match="speaks udp_loopback and socketcan, not bus.interface = 'virtual'"):
+            gw.c_cycle.fill(gw, 1)
+    finally:
+        gw.close()
