@@ -201,6 +201,7 @@ def describe_axes(gw: "Gateway", c: Cycle) -> None:
                 a.extra_id[j], a.extra_len[j] = odrive.arbitration_id(nid, cmd), odrive.PAYLOAD_LEN.get(cmd, 8)
             hb = proto.hb[i]
             a.hb_state, a.hb_error = (hb.axis_state, hb.axis_error) if hb else (-1, 0)
+        a.got[0] = a.got[1] = 0
         w = gw.sup.watch[i]
         if w.last_q is None:  # nothing checked yet: the value held while feedback is missing is the enable's last
             w.q, w.dq = _startup_feedback(gw, i)

@@ -571,7 +571,8 @@ static void one_cycle(GwCycle *g)
     hold = gw_late_policy(g, late, &why) == 1;
     /* 2. what arrived, then SYNC and the heartbeat */
     drain(g);
-    for (i = 0; i < 2; i++) g->axis[i].got[0] = g->axis[i].got[1] = 0;
+    if (g->protocol == GW_CIA402) /* a TPDO that came in since belongs to the previous SYNC: stale */
+        for (i = 0; i < 2; i++) g->axis[i].got[0] = g->axis[i].got[1] = 0;
     if (g->protocol == GW_CIA402) {
         if (!send_checked(g, g->sync_id, NULL, 0, 1) && now(g) >= g->next_hb) {
             const unsigned char op = 0x05;
@@ -610,6 +611,8 @@ static void one_cycle(GwCycle *g)
         }
     }
     check_feedback(g, fresh, meas);
+    if (g->protocol == GW_ODRIVE) /* the drive sends on its own clock: what arrives from now on is the next cycle's */
+        for (i = 0; i < 2; i++) g->axis[i].got[0] = g->axis[i].got[1] = 0;
     /* 5. the controller */
     if (!g->latched) {
         const double s0 = now(g);
