@@ -156,6 +156,24 @@ def test_one_second_at_1khz_with_the_drives_out_of_process(proto):
             assert (r[12], r[13]) == (encode(0, r[10]), encode(1, r[11])), r
 
 
+def test_a_session_longer_than_the_c_records_is_logged_whole_by_the_drainer(monkeypatch):
+    """The C cycle's rings hold 256 rows and 2048 frames here, the 1 s run has 1000 rows and ~7000 frames: the
+    drainer thread reads them while the cycle runs, so every row and every frame reaches the recorder, in time
+    order (the safe stop's frames after the cycle's), and nothing is counted lost."""
+    from controller.gateway import ccycle
+
+    monkeypatch.setattr(ccycle, "FRAME_CAPACITY", 2048)
+    before = threading.active_count()
+    summary, gw = loop.run(rt_cfg("cia402"), sim=True, duration=1.0, stats_capacity=256)
+    assert threading.active_count() == before  # the drainer was joined
+    assert gw.c_cycle.c.frame_count > 2048 and gw.c_cycle.c.rec_count == 1000
+    assert gw.rows_lost == 0 and gw.frames_lost == 0
+    assert [r[0] for r in gw.recorder.rows] == list(range(1000))
+    t = [f[0] for f in gw.recorder.frames]
+    assert all(a <= b for a, b in zip(t, t[1:])), "frames out of time order"
+    assert len(gw.cost) == 256 and gw.cost.count == 1000  # the statistics rings keep their size
+
+
 def test_one_thread_owns_the_bus_in_real_time(monkeypatch):
     """Every frame is received and every frame is sent by the thread that runs the loop, and no notifier
     thread exists (canopen's SDO client reads the bus itself while it waits)."""

@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import can
+import logging
 import numpy as np
 
 from controller.gateway import cia402, odrive
@@ -32,6 +33,7 @@ from controller.gateway.supervisor import FaultEvent, Fault
 if TYPE_CHECKING:
     from controller.gateway.loop import Gateway
 
+log = logging.getLogger(__name__)
 LIB_NAME = "libfivebar_gwcycle.dylib" if sys.platform == "darwin" else "libfivebar_gwcycle.so"
 REPO = Path(__file__).resolve().parents[2]
 TRANSPORTS = {"udp_loopback": 0, "socketcan": 1}
@@ -281,8 +283,9 @@ class Prepared:
     """The C cycle's structure and its fixed-size records, allocated once before the enable sequence ends (a
     hand-over that allocates would leave the drives without SYNC past their watchdog)."""
 
-    def __init__(self, gw: "Gateway", capacity: int, frame_capacity: int = FRAME_CAPACITY) -> None:
+    def __init__(self, gw: "Gateway", capacity: int, frame_capacity: int | None = None) -> None:
         library()
+        frame_capacity = frame_capacity or FRAME_CAPACITY
         self.c = Cycle()
         self.rec = np.zeros((capacity, len(REC_COLS)))
         self.frames = (Frame * frame_capacity)()
@@ -290,6 +293,8 @@ class Prepared:
         self.keep: list = []
         self.errors: list[str] = []
         self.absorbed = True
+        self.rows_done = self.frames_done = 0
+        self.last_row: tuple[int, float] | None = None
         c = self.c
         c.rec, c.rec_cap = self.rec.ctypes.data_as(ctypes.POINTER(ctypes.c_double)), capacity
         c.frames, c.frame_cap = ctypes.cast(self.frames, ctypes.POINTER(Frame)), frame_capacity
@@ -327,6 +332,8 @@ class Prepared:
                      "emcy_frames", "waiting", "tx_errors", "cycles"):
             setattr(c, name, 0)
         c.late_max = 0.0
+        self.rows_done = self.frames_done = 0
+        self.last_row = None
         c.latched = FAULTS.index(gw.sup.latched.fault) if gw.sup.latched else 0
         c.was_faulted = int(gw._was_faulted)
         c.last_cmd[0], c.last_cmd[1] = gw._last_cmd
@@ -373,10 +380,20 @@ def run(gw: "Gateway", n: int) -> None:
         gw.k0 = c.k0
         gw.clock.startup_cycles += skip
         gw.clock.startup_max = max(gw.clock.startup_max, late)
+    # the records are read while the cycle runs, unless the controller is called back (it needs the GIL that the
+    # drainer would hold): then after the run, the rings sized for 65536 cycles and 2^18 frames
+    drainer = Drainer(gw) if not c.callback else None
+    if drainer is not None:
+        drainer.start()
     try:
         if lib.gw_run(ctypes.byref(c)) != 0:
             raise CycleError("gw_run refused its arguments (no socket or no controller)")
     finally:
+        if drainer is not None:
+            drainer.done.set()
+            drainer.join()
+            if drainer.error is not None:
+                log.warning("the records' drainer failed: %s", drainer.error)
         if rfd >= 0:
             signal.set_wakeup_fd(old_fd)
             os.close(rfd)
@@ -464,37 +481,33 @@ def fault_detail(gw: "Gateway", r: FaultRec, errors: list[str]) -> str:
     return f"fault {r.fault}"
 
 
-def absorb(gw: "Gateway") -> None:
-    """The C run's records into the gateway: clock, rings, late-cycle log, recorder rows and frames, faults."""
+def drain(gw: "Gateway") -> None:
+    """The rows and frames the C cycle has published so far into the gateway's rings, recorder rows and frame log
+    (from the drainer thread while the cycle runs, and once more after the safe stop). What the C rings overwrote
+    before it was read (a drainer more than the ring's length behind) is counted, never silently skipped."""
     p = gw.c_cycle
-    if p is None or p.absorbed:
-        return
-    p.absorbed = True
     c = p.c
-    arrays = {"rec": p.rec, "frames": p.frames, "faults": p.faults, "errors": p.errors}
-    provisional = gw.sup.latched if gw.sup.latched is not None and gw.sup.latched.detail == "" else None
-    if provisional is not None:
-        gw.sup.latched = None  # the worded event below replaces the one handed over for the safe stop
-    n_rows = c.rec_count
-    rec = arrays["rec"]
-    cap = len(rec)
-    rows = rec[:n_rows] if n_rows <= cap else np.concatenate((rec[n_rows % cap:], rec[:n_rows % cap]))
-    clock, sup = gw.clock, gw.sup
-    proto = gw.cfg.protocol
-    # frames first (a fault's words may need them; the recorder keeps them in time order with the rows)
-    frames = arrays["frames"]
-    nf = c.frame_count
-    fcap = len(frames)
-    if nf > fcap:
-        gw.frames_lost += nf - fcap
-    for j in range(max(0, nf - fcap), nf):
+    clock, proto = gw.clock, gw.cfg.protocol
+    frames, fcap = p.frames, len(p.frames)
+    nf = c.frame_count  # published with a release store after the frame was written
+    first = max(p.frames_done, nf - fcap)
+    gw.frames_lost += first - p.frames_done
+    for j in range(first, nf):
         fr = frames[j % fcap]
         ext, rtr = bool(fr.id & 0x80000000), bool(fr.id & 0x40000000)
         msg = can.Message(timestamp=fr.t, arbitration_id=fr.id & 0x1FFFFFFF, is_extended_id=ext,
                           is_remote_frame=rtr, dlc=fr.dlc, data=None if rtr else bytes(fr.data[:min(8, fr.dlc)]),
                           is_rx=bool(fr.rx), check=False)
         gw.recorder.on_frame(msg)
-    for r in rows:
+    p.frames_done = nf
+    rec, cap = p.rec, len(p.rec)
+    n_rows = c.rec_count
+    first = max(p.rows_done, n_rows - cap)
+    if first > p.rows_done:  # overwritten before read: counted (the lateness ring's count, the lost rows)
+        clock.lateness.count += first - p.rows_done
+        gw.rows_lost += first - p.rows_done
+    for j in range(first, n_rows):
+        r = rec[j % cap]
         late = float(r[R["late"]])
         k = int(r[R["k"]])
         clock.lateness.append(late)
@@ -503,16 +516,55 @@ def absorb(gw: "Gateway") -> None:
             gw.late_log.append((k, late))
         gw.cost.append(float(r[R["total"]]), float(r[R["ctrl"]]), 0.0, 0.0, float(r[R["wait"]]))
         gw.judged.append(float(r[R["t"]]), float(r[R["tau_ctrl1"]]), float(r[R["tau_ctrl2"]]), float(r[R["status"]]))
-        pay = [("" if math.isnan(p) else (int(p) if proto == "cia402" else float(p)))
-               for p in (r[R["payload1"]], r[R["payload2"]])]
+        pay = [("" if math.isnan(v) else (int(v) if proto == "cia402" else float(v)))
+               for v in (r[R["payload1"]], r[R["payload2"]])]
         fault = FAULTS[int(r[R["fault"]])]
         gw.recorder.cycle((k, float(r[R["t"]]), float(r[R["q1"]]), float(r[R["q2"]]), float(r[R["dq1"]]),
                            float(r[R["dq2"]]), int(r[R["fresh1"]]), int(r[R["fresh2"]]), float(r[R["tau_ctrl1"]]),
                            float(r[R["tau_ctrl2"]]), float(r[R["tau_cmd1"]]), float(r[R["tau_cmd2"]]), pay[0], pay[1],
                            _state_text(proto, r[R["state1"]]), _state_text(proto, r[R["state2"]]),
                            int(r[R["status"]]), int(r[R["faulted"]]), fault.value if fault else ""))
-    if n_rows > cap:  # the ring kept the newest rows; counts and maxima are the whole run's
-        clock.lateness.count += n_rows - cap
+        p.last_row = (k, float(r[R["t"]]))
+    p.rows_done = n_rows
+
+
+class Drainer(threading.Thread):
+    """Reads the C cycle's records while it runs (long sessions: the CSV and the frame log are written as they go,
+    the C rings never overflow). The normal scheduler on every CPU: the real-time thread preempts it at once."""
+
+    def __init__(self, gw: "Gateway", every: float = 0.05) -> None:
+        super().__init__(name="gateway-records", daemon=True)
+        self.gw, self.every = gw, every
+        self.done = threading.Event()
+        self.error: BaseException | None = None
+
+    def run(self) -> None:
+        try:  # this thread inherited the loop's SCHED_FIFO and CPU: give both back (Linux: per thread)
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+            os.sched_setaffinity(0, range(os.cpu_count() or 1))
+        except (OSError, AttributeError):
+            pass
+        try:
+            while not self.done.wait(self.every):
+                drain(self.gw)
+        except BaseException as exc:  # noqa: BLE001 - reported by the loop after the run
+            self.error = exc
+
+
+def absorb(gw: "Gateway") -> None:
+    """The rest of the C run's records (``drain``), then its totals: clock, late cycles, counters, faults."""
+    p = gw.c_cycle
+    if p is None or p.absorbed:
+        return
+    p.absorbed = True
+    c = p.c
+    arrays = {"faults": p.faults, "errors": p.errors}
+    provisional = gw.sup.latched if gw.sup.latched is not None and gw.sup.latched.detail == "" else None
+    if provisional is not None:
+        gw.sup.latched = None  # the worded event below replaces the one handed over for the safe stop
+    clock, sup = gw.clock, gw.sup
+    drain(gw)
+    n_rows = c.rec_count
     if n_rows:
         clock.lateness.max[0] = max(clock.lateness.max[0], c.late_max)
     clock.late += c.late_count
@@ -544,5 +596,5 @@ def absorb(gw: "Gateway") -> None:
         if sup.latched is None:
             sup.latched = ev
     sup.faults.sort(key=lambda ev: ev.cycle)  # a fault of the safe stop (Python) after the cycle's (C)
-    if rows.size:
-        sup.cycle, sup.t = int(rows[-1, R["k"]]), float(rows[-1, R["t"]])
+    if p.last_row is not None:
+        sup.cycle, sup.t = p.last_row

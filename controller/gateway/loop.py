@@ -148,7 +148,8 @@ class Gateway:
         self.late_run_max = 0
         self.late_log: collections.deque = collections.deque(maxlen=late_log)  # (cycle, lateness s), the last ones
         self._last_cmd = (0.0, 0.0)
-        self.frames_lost = 0  # real time: frames beyond the C cycle's frame log (a session longer than it holds)
+        self.frames_lost = 0  # real time: frames the C cycle's frame log overwrote before they were read
+        self.rows_lost = 0  # real time: cycle rows its record overwrote before they were read
         self.tx_errors = 0  # real time: frames the transport dropped (a full socket buffer)
         self.granted: dict[str, str] = {}
         self.truth: np.ndarray | None = None  # the plant's record (simulated drives), set by run()
@@ -339,8 +340,13 @@ class Gateway:
                 for _ in range(n):
                     self.cycle()
         finally:
+            if self.c_cycle is not None:
+                self.recorder.hold()  # the safe stop's frames go to the log after the cycle's last ones
             self.safe_stop()
-            ccycle.absorb(self)  # the C records into rings, recorder and faults: after the drives are stopped
+            held = self.recorder.release()
+            ccycle.absorb(self)  # the rest of the C records into rings, recorder and faults: after the stop
+            for msg in held:
+                self.recorder.on_frame(msg)
 
     def safe_stop(self) -> None:
         """Best effort, from the cycle after the last one: zero torque and the protocol's quick stop; then, cycle

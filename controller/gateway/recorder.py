@@ -24,6 +24,7 @@ class Recorder:
         self.rows: list[tuple] = []
         self.frames: list[tuple[float, int, bytes, bool]] = []  # (t, id, data, is_rx)
         self.keep = keep_in_memory
+        self._held: list[can.Message] | None = None
         self._csv = None
         self._writer = None
         if cycle_log is not None:
@@ -35,7 +36,20 @@ class Recorder:
             self._writer = can.Logger(str(frame_log))
         self.cycle_log, self.frame_log = cycle_log, frame_log
 
+    def hold(self) -> None:
+        """Keep the frames of the next calls aside until ``release`` (the frame log stays in time order while
+        frames recorded elsewhere, the C cycle's, are still coming in)."""
+        self._held = []
+
+    def release(self) -> list[can.Message]:
+        """Stop holding; the frames held (the caller records them, ``on_frame``, when their turn comes)."""
+        held, self._held = self._held, None
+        return held or []
+
     def on_frame(self, msg: can.Message) -> None:
+        if self._held is not None:
+            self._held.append(msg)
+            return
         if self.keep:
             self.frames.append((msg.timestamp, msg.arbitration_id, bytes(msg.data), bool(msg.is_rx)))
         if self._writer is not None:
