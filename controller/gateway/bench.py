@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from controller.gateway import backends, config, loop
+from controller.gateway.drives import StartupError
 
 TARGET_US = 300.0  # per lock-step cycle with both FMUs: 1 kHz fits with room for the OS
 WORK_TARGET_US = 100.0  # the gateway's own work per real-time cycle, drives out of process (issue 13)
@@ -63,6 +64,24 @@ def load_average() -> list[float]:
     return [round(v, 2) for v in os.getloadavg()]
 
 
+def _work(cost: np.ndarray) -> np.ndarray:
+    """The gateway's own work per cycle [us] (the cycle's wall time minus the time blocked waiting for the
+    drives' feedback), over the cycles in operation (the controller stepped; a latched fault's cycles do less)."""
+    w = (cost[:, 0] - cost[:, 4]) * 1e6
+    on = cost[:, 1] > 0
+    return w[on] if on.any() else w
+
+
+def _run(cfg: config.GatewayConfig, seconds: float | None = None, tries: int = 3):
+    """loop.run, again after a start-up that timed out (the host held a process past safety.startup_timeout)."""
+    for k in range(tries):
+        try:
+            return loop.run(cfg, sim=True, duration=seconds)
+        except StartupError:
+            if k == tries - 1:
+                raise
+
+
 def realtime_run(protocol: str, seconds: float = 2.0, controller: str | None = None,
                  plant: str | None = None) -> dict[str, Any]:
     """A real-time 1 kHz run with the drives out of process: the gateway's own work per cycle (the cycle's wall
@@ -70,14 +89,15 @@ def realtime_run(protocol: str, seconds: float = 2.0, controller: str | None = N
     late cycles, faults, and what the OS granted."""
     cfg = _rt_cfg(protocol, controller, plant)
     load0 = load_average()
-    summary, gw = loop.run(cfg, sim=True, duration=seconds)
+    summary, gw = _run(cfg, seconds)
     st = gw.clock.stats()
     c = gw.cost.values()
-    work = (c[:, 0] - c[:, 4]) * 1e6
+    work = _work(c)
     return {"protocol": protocol, "controller": cfg.controller["backend"], "plant": cfg.plant["backend"],
             "seconds": seconds, "cycles": summary.cycles, "drives": summary.drives,
             "work_median_us": float(np.median(work)), "work_p99_us": float(np.percentile(work, 99)),
-            "controller_median_us": float(np.median(c[:, 1]) * 1e6),
+            "controller_median_us": float(np.median(c[c[:, 1] > 0, 1]) * 1e6) if (c[:, 1] > 0).any() else 0.0,
+            "cycles_in_operation": int((c[:, 1] > 0).sum()),
             "feedback_wait_median_us": float(np.median(c[:, 4]) * 1e6),
             "work_target_us": WORK_TARGET_US, "lateness_p50_us": st["lateness_p50_us"],
             "lateness_p99_us": st["lateness_p99_us"], "lateness_max_us": st["lateness_max_us"],
@@ -94,10 +114,13 @@ def realtime_crossings(protocol: str, runs: int = 10, controller: str | None = N
     lat, crossed, why, work = [], 0, [], []
     load0 = load_average()
     for _ in range(runs):
-        summary, gw = loop.run(cfg, sim=True)
+        try:
+            summary, gw = loop.run(cfg, sim=True)
+        except StartupError as exc:  # a failed run, counted with its reason (never the whole row lost)
+            why.append({"why": f"start-up: {exc}"})
+            continue
         lat.append(gw.clock.lateness.column())
-        c = gw.cost.values()
-        work.append((c[:, 0] - c[:, 4]) * 1e6)
+        work.append(_work(gw.cost.values()))
         if summary.crossed:
             crossed += 1
         else:
@@ -109,8 +132,8 @@ def realtime_crossings(protocol: str, runs: int = 10, controller: str | None = N
                         "gateway_lateness_max_us": float(gw.clock.lateness.max[0] * 1e6),
                         "drive_sim_sync_gap_max_ms": round(ds.get("sync_gap_max", 0.0) * 1e3, 2),
                         "drive_sim_handle_max_ms": round(ds.get("handle_max", 0.0) * 1e3, 2)})
-    lat_all = np.concatenate(lat) * 1e6
-    w = np.concatenate(work)
+    lat_all = np.concatenate(lat) * 1e6 if lat else np.zeros(1)
+    w = np.concatenate(work) if work else np.zeros(1)
     return {"protocol": protocol, "runs": runs, "crossed": crossed, "target": CROSSINGS_TARGET,
             "lateness_p50_us": float(np.percentile(lat_all, 50)), "lateness_p99_us": float(np.percentile(lat_all, 99)),
             "lateness_max_us": float(lat_all.max()), "work_median_us": float(np.median(w)),
