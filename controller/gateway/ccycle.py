@@ -232,7 +232,10 @@ def _transport(gw: "Gateway", c: Cycle) -> None:
     c.transport = TRANSPORTS[cfg.interface]
     if cfg.interface == "udp_loopback":
         inner._refresh()
-        peers = [port for _, port in inner._peers][:8]
+        peers = [port for _, port in inner._peers]
+        if len(peers) > len(c.peer_port):
+            raise CycleError(f"udp_loopback {inner.dir}: {len(peers)} other endpoints, the real-time cycle sends "
+                             f"to at most {len(c.peer_port)}")
         c.fd, c.n_peers = inner.sock.fileno(), len(peers)
         for j, port in enumerate(peers):
             c.peer_port[j] = port

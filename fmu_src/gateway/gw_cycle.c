@@ -208,7 +208,7 @@ static void wait_readable(GwCycle *g, double until)
     fd_set rd;
     struct timeval tv;
     double dt = until - now(g);
-    if (g->busy_poll || dt <= 0) return;
+    if (g->busy_poll || dt <= 0 || g->fd >= FD_SETSIZE) return; /* beyond select's set: poll instead */
     FD_ZERO(&rd);
     FD_SET(g->fd, &rd);
     tv.tv_sec = (time_t)dt;
