@@ -90,11 +90,13 @@ class PlanOptions:
     min_normal_speed: float = 0.01  # m/s, speed across the locus (along its normal) at t*
     type1_margin: float = 0.2  # min |sin(p_i - q_i1)| along the path
     degenerate_margin: float = 0.3  # min |A12 A22| / l_d along the path
-    end_kappa_margin: float = 0.05  # |kappa| at start and goal
-    # |kappa| on the nodes and quarter points more than two intervals from a crossing (elsewhere > 0): the
-    # closed loop's tracking error must not carry the robot across the locus where no crossing is planned
-    kappa_margin: float = 0.03
-    kappa_rate: float = 0.2  # 1/s, |kappa| >= kappa_rate |t - t*| within two intervals of a crossing
+    # |kappa| >= band_margin eps_sing along the path away from the crossings, and at the rest poses: out of
+    # the paper law's singular band (ctrl.eps_sing), where the projection (eq. 6) removes the wrench along t_s
+    # and with it the law's authority there (with gravity along t_s the robot then falls across the locus)
+    band_margin: float = 1.2
+    # 1/s: near a crossing |kappa| >= band tanh(kappa_rate |t - t*| / band), band = band_margin eps_sing: the
+    # path leaves the band at once (measured: a path grazing it re-crossed in closed loop)
+    kappa_rate: float = 2.0
     tau_margin: float = 0.5  # the nodes' torques stay within (1 - tau_margin) tau_max: headroom for the feedback
     nodes_per_phase: int = 30  # intervals per phase (a phase: from a rest or crossing to the next)
     grid_dt: float = 5e-4  # s, crossing instants and durations are multiples of this (the CSV's dt)
@@ -405,7 +407,7 @@ def _resolve(pset: ParameterSet | FiveBarParams | str, opts: PlanOptions) -> tup
     return p, float(tau_max), float(eps), p.name
 
 
-def _check_pose(p: FiveBarParams, x: Vec, wm: tuple[int, int], what: str, opts: PlanOptions) -> int:
+def _check_pose(p: FiveBarParams, x: Vec, wm: tuple[int, int], what: str, opts: PlanOptions, eps: float) -> int:
     """Assembly mode at a rest pose; PlanningError naming the pose if it is unusable."""
     try:
         k, t1, dg = pose_margins(p, x, wm)
@@ -417,9 +419,10 @@ def _check_pose(p: FiveBarParams, x: Vec, wm: tuple[int, int], what: str, opts: 
     if dg < opts.degenerate_margin:
         raise PlanningError(f"{what} ({x[0]:g}, {x[1]:g}) is too close to the degenerate case (elbows "
                             f"{dg:.3g} l_d apart < margin {opts.degenerate_margin:g})")
-    if abs(k) < opts.end_kappa_margin:
-        raise PlanningError(f"{what} ({x[0]:g}, {x[1]:g}) lies on the Type 2 locus (kappa = {k:.3g}); "
-                            "a rest pose must be away from it")
+    if abs(k) < opts.band_margin * eps:
+        raise PlanningError(f"{what} ({x[0]:g}, {x[1]:g}) lies on the Type 2 locus or in the law's singular band (|kappa| = "
+                            f"{abs(k):.3g} < {opts.band_margin:g} ctrl.eps_sing = {opts.band_margin * eps:.3g}): "
+                            "a rest pose must be out of the law's singular band")
     return int(np.sign(k))
 
 
@@ -571,16 +574,14 @@ class _Programme:
 
 
 @functools.lru_cache(maxsize=16)
-def _programme(p: FiveBarParams, wm: tuple[int, int], m: int, opts: PlanOptions, tau_max: float) -> _Programme:
+def _programme(p: FiveBarParams, wm: tuple[int, int], m: int, opts: PlanOptions, tau_max: float,
+               band: float) -> _Programme:
     ca = _casadi()
     F = node_function(p, wm)
     P = m + 1
     N = opts.nodes_per_phase
     K = P * N + 1
     cross_idx_set = set((j + 1) * N for j in range(m))
-    # nodes within two intervals of a crossing: kappa ~ kappa' (t - t*), only its sign is asked there
-    near = {k for c in cross_idx_set for k in range(c - 2, c + 3)} - cross_idx_set
-    small = 1e-5
     S = getattr(ca, SYMBOLS)
     Xs, Vs, As, Ls = (S.sym(n, 2, K) for n in "xval")
     Js = S.sym("j", 2, K - 1)
@@ -622,8 +623,13 @@ def _programme(p: FiveBarParams, wm: tuple[int, int], m: int, opts: PlanOptions,
     add(o["type1"], opts.type1_margin, inf, "Type 1 margin")
     add(ca.sum1(Vs ** 2), 0.0, opts.max_speed ** 2, "path speed")
     add(o["degenerate"], opts.degenerate_margin ** 2, inf, "degenerate margin")
-    # the same margins and side at the quarter points of each interval (x of the cubic there)
+    # the side of the locus, on the nodes and at the quarter points of each interval (x of the cubic there):
+    # kappa mode >= band tanh(kappa_rate |t - t*| / band), t* the nearest crossing. Away from the crossings
+    # that is the law's singular band (with margin): inside it the paper's law removes the wrench along t_s
+    # (eq. 6), its authority there, so a path that lingers in the band (with gravity along t_s) is dropped
+    # across the locus by the closed loop; near t* it asks kappa to leave the locus at kappa_rate at least.
     z2 = ca.DM.zeros(2, K - 1)
+    rate = opts.kappa_rate / band
     for frac in (0.25, 0.5, 0.75):
         hm = hh * frac
         xm = x0 + hm * (v0 + hm * (a0 / 2 + hm * j0 / 6))
@@ -631,16 +637,13 @@ def _programme(p: FiveBarParams, wm: tuple[int, int], m: int, opts: PlanOptions,
         if frac == 0.5:
             add(om["type1"], opts.type1_margin, inf, "Type 1 margin")
             add(om["degenerate"], opts.degenerate_margin ** 2, inf, "degenerate margin")
-        win = [i in near or i + 1 in near for i in range(K - 1)]
-        off = np.array([min(abs(i + frac - c) for c in cross_idx_set) if w else 0.0 for i, w in enumerate(win)])
-        lo = np.where(win, small, opts.kappa_margin)
-        # in the window kappa grows at least at kappa_rate from t* (no grazing of the locus there)
-        add(ca.vec(om["kappa"]) * Pmode[:-1] - opts.kappa_rate * ca.DM(off) * ca.vec(h), lo, inf,
+        off = np.array([min(abs(i + frac - c) for c in cross_idx_set) for i in range(K - 1)])
+        add(ca.vec(om["kappa"]) * Pmode[:-1] - band * ca.tanh(rate * ca.DM(off) * ca.vec(h)), 0.0, inf,
             "side of the locus")
-    offn = np.array([min(abs(k - c) for c in cross_idx_set) if k in near else 0.0 for k in regular])
+    offn = np.array([min(abs(k - c) for c in cross_idx_set) for k in regular])
     hn = ca.vec(ca.horzcat(h, h[-1]))  # a node's interval length (its own, the last node: the one before)
-    add(ca.vec(o["kappa"][0, regular]) * Pmode[regular] - opts.kappa_rate * ca.DM(offn) * hn[regular],
-        np.array([small if k in near else opts.kappa_margin for k in regular]), inf, "side of the locus")
+    add(ca.vec(o["kappa"][0, regular]) * Pmode[regular] - band * ca.tanh(rate * ca.DM(offn) * hn[regular]),
+        0.0, inf, "side of the locus")
     for j, ci in enumerate(cross_idx):
         add(o["kappa"][ci], 0.0, 0.0, "crossing on the locus")
         # the jerk continuous through t*: lambda -> (t_s^T w_d)' / det(A_r)' has the same limit from both
@@ -683,12 +686,12 @@ def _programme(p: FiveBarParams, wm: tuple[int, int], m: int, opts: PlanOptions,
                       names, duration_row)
 
 
-def _solve_move(p: FiveBarParams, mv: _Move, wm: tuple[int, int], opts: PlanOptions, tau_max: float,
+def _solve_move(p: FiveBarParams, mv: _Move, wm: tuple[int, int], opts: PlanOptions, tau_max: float, band: float,
                 T_fixed: Vec | None = None, warm: dict | None = None) -> tuple[_MoveResult, dict, Vec, dict]:
     """One IPOPT solve of a move; returns the nodes, the solver's stats, the phase durations and the
     solution (for a warm start)."""
     m = len(mv.points)
-    prog = _programme(p, wm, m, opts, tau_max)
+    prog = _programme(p, wm, m, opts, tau_max, band)
     F = node_function(p, wm)
     K, N, P, cross_idx = prog.K, prog.N, prog.P, prog.cross_idx
     T_total = opts.move_time
@@ -786,14 +789,15 @@ def _plan_move(p, mv: _Move, wm, opts: PlanOptions, tau_max: float, eps: float) 
     if not opts.optimise:
         _, _, _, _, Tg = _initial_guess(mv, opts.nodes_per_phase, opts.move_time)
         T_fixed = _round_durations(Tg, opts.grid_dt, up=False, criterion=opts.criterion)
-    res, info, Tn, warm = _solve_move(p, mv, wm, opts, tau_max, T_fixed=T_fixed)
+    band = opts.band_margin * eps
+    res, info, Tn, warm = _solve_move(p, mv, wm, opts, tau_max, band, T_fixed=T_fixed)
     if info["success"]:
         T2 = T_fixed if T_fixed is not None else _round_durations(Tn, opts.grid_dt, up=opts.objective == "time",
                                                                  criterion=opts.criterion)
-        res, info, Tn, _ = _solve_move(p, mv, wm, opts, tau_max, T_fixed=T2, warm=warm)
+        res, info, Tn, _ = _solve_move(p, mv, wm, opts, tau_max, band, T_fixed=T2, warm=warm)
     if not info["success"]:
         # is it the actuators? the same request without the torque limit says what it needs
-        r2, i2, _, _ = _solve_move(p, mv, wm, opts, 1e6 * tau_max, T_fixed=T_fixed)
+        r2, i2, _, _ = _solve_move(p, mv, wm, opts, 1e6 * tau_max, band, T_fixed=T_fixed)
         peak = float(np.max(np.abs(i2["tau"])))
         if i2["success"] and peak > (1.0 - opts.tau_margin) * tau_max:
             k = int(np.argmax(np.abs(i2["tau"]).max(axis=1)))
@@ -905,8 +909,8 @@ def plan(pset: ParameterSet | FiveBarParams | str, start: Sequence[float], goal:
         raise PlanningError(f"working modes {wm} must be +1 or -1 each")
     a = np.asarray(start, float)
     b = np.asarray(goal, float)
-    mode_a = _check_pose(p, a, wm, "start", opts)
-    mode_b = _check_pose(p, b, wm, "goal", opts)
+    mode_a = _check_pose(p, a, wm, "start", opts, eps)
+    mode_b = _check_pose(p, b, wm, "goal", opts, eps)
     via = [tuple(s) for s in via] if via else []
     if via:
         points = [_via_point(p, s, wm, opts) for s in via]

@@ -122,6 +122,25 @@ def test_torque_within_tau_max_on_a_grid_ten_times_finer_and_margins_hold(planne
     assert np.min(dg) >= 0.9 * opts.degenerate_margin
 
 
+def test_path_is_out_of_the_laws_singular_band_except_just_around_each_crossing(planned):
+    # inside |kappa| < ctrl.eps_sing the paper's law drops the wrench along t_s (eq. 6): a path lingering
+    # there is carried across the locus by the closed loop (measured on gravity robots of the sweep)
+    name, pset, traj = planned
+    if traj.criterion == "none":
+        pytest.skip("no criterion: nothing is tracked through the band")
+    opts = pl.PlanOptions()
+    eps = pset.control["ctrl.eps_sing"]
+    band = opts.band_margin * eps
+    t = np.arange(0.0, traj.duration, 1e-3)
+    k, _, _ = pl.path_measures(pset.model, traj.sample(t)[0], WM)
+    tc = np.array([c.t for c in traj.crossings])
+    near = np.min(np.abs(t[:, None] - tc[None, :]), axis=1)
+    # the planner's bound: |kappa| >= band tanh(kappa_rate |t - t*| / band) (on nodes and quarter points)
+    in_band = np.abs(k) < eps
+    assert np.all(near[in_band] < np.arctanh(eps / band) * band / opts.kappa_rate + 0.01), name
+    assert np.all(np.abs(k[near > 0.2]) > eps)
+
+
 def test_rest_to_rest_and_c2_everywhere(planned):
     _, _, traj = planned
     x, v, a = traj.sample(np.array([0.0, traj.duration]))

@@ -82,13 +82,9 @@ def test_sweep_robots_are_what_the_issue_asks():
     assert {r.gravity for r in rs} == {0.0, 9.81}
 
 
-# Measured (issue 11 report): 24/24 planned, 21/24 cross; robots 1, 6 and 21 (all with gravity) are carried
-# back across the locus by the closed loop after their planned crossing. Robot 1 is in the default run.
-NOT_CROSSING = {1: "gravity robot: the closed loop re-crosses after the planned crossing (measured 21/24)"}
-
-
-@pytest.mark.parametrize("i", [pytest.param(i, marks=pytest.mark.xfail(strict=True, reason=NOT_CROSSING[i]))
-                               if i in NOT_CROSSING else i for i in range(DEFAULT_RUN)])
+# Robot 1 (gravity along t_s) is in the default run: before the planner kept its paths out of the law's
+# singular band (PlanOptions.band_margin, kappa_rate) the closed loop carried it back across the locus.
+@pytest.mark.parametrize("i", range(DEFAULT_RUN))
 def test_a_few_sweep_robots_plan_check_and_cross_with_both_fmus(i, fmus, tmp_path):
     out = evaluate(sweep()[i], tmp_path)
     assert out.planned, out.why
