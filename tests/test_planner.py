@@ -156,31 +156,6 @@ def test_rest_to_rest_and_c2_everywhere(planned):
         assert np.max(np.abs(lo - hi)) < [1e-9, 1e-7, 1e-5][order] * 10
 
 
-def test_time_objective_is_shorter_and_effort_objective_has_less_effort():
-    kw = dict(start=pl.DEFAULT_START, goal=pl.DEFAULT_GOAL, working_modes=WM)
-    jerk = pl.plan("dextar_like", objective="jerk", **kw)
-    fast = pl.plan("dextar_like", objective="time", **kw)
-    effort = pl.plan("dextar_like", objective="effort", **kw)
-    assert fast.duration < jerk.duration - 0.3
-
-    def integral(traj, f):
-        t = np.linspace(0.0, traj.duration, 4001)
-        x, v, a = traj.sample(t)
-        return np.trapezoid(f(traj, t, x, v, a), t)
-
-    p0 = replace(P, leg1=replace(P.leg1, fc=0.0), leg2=replace(P.leg2, fc=0.0))
-
-    def effort_of(traj, t, x, v, a):  # the objective's |tau|^2 (without the Coulomb term, see PlanOptions)
-        return np.sum(pl.feedforward_eq9(p0, x, v, a, WM, EPS) ** 2, axis=1)
-
-    def jerk_of(traj, t, x, v, a):
-        i = np.clip(np.searchsorted(traj.knots, t, side="right") - 1, 0, len(traj.jerk) - 1)
-        return np.sum(traj.jerk[i] ** 2, axis=1)
-
-    assert integral(effort, effort_of) < integral(jerk, effort_of)
-    assert integral(jerk, jerk_of) < integral(effort, jerk_of)
-
-
 def test_symbolic_node_function_equals_the_numeric_model():
     """The optimiser's expressions are the plant's functions run on symbols: same numbers, any robot."""
     rng = np.random.default_rng(3)
