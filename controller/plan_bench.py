@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import subprocess
 import sys
 from dataclasses import dataclass, replace
@@ -110,30 +111,41 @@ def time_plan(request: dict) -> dict:
 
 
 def section_planner(quick: bool, build=None) -> dict:
-    """Median planning time of the default request and per sweep robot (the old planner's number beside)."""
+    """Median planning time of the default request and each sweep robot's time, with the load average (the
+    machine may be shared: the numbers are only comparable at a similar load)."""
     from ssp.bench_compare import row, stats
+    load0 = os.getloadavg()
     start, goal = pl.default_request("dextar_like")
     default = [time_plan({"name": "dextar_like", "start": list(start), "goal": list(goal), "return_trip": True})
                for _ in range(1 if quick else 3)]
-    robots = sweep()[: 3 if quick else 8]
-    per_robot = [time_plan({"name": r.p.name, "model": r.p.to_dict(), "start": r.start.tolist(),
-                            "goal": r.goal.tolist(), "return_trip": False}) for r in robots]
+    robots = sweep()[: 3 if quick else SWEEP_SIZE]
+    per_robot = []
+    for r in robots:
+        res = time_plan({"name": r.p.name, "model": r.p.to_dict(), "start": r.start.tolist(),
+                         "goal": r.goal.tolist(), "return_trip": False})
+        per_robot.append(res)
+        print(f"planner: sweep robot {r.index:2d} (g = {r.gravity:g} m/s^2): {res['s']:.2f} s"
+              f"{'' if res['ok'] else ' (not planned)'}")
+    load1 = os.getloadavg()
     d = stats([x["s"] for x in default])
     s = stats([x["s"] for x in per_robot])
-    out = {"default_s": d, "sweep_s": s, "sweep_planned": sum(x["ok"] for x in per_robot),
-           "sweep_n": len(per_robot), "old_default_s": OLD_PLANNER_DEFAULT_S}
+    worst = max(x["s"] for x in per_robot)
+    out = {"default_s": d, "sweep_s": s, "sweep_max_s": worst, "sweep_each_s": [x["s"] for x in per_robot],
+           "sweep_planned": sum(x["ok"] for x in per_robot), "sweep_n": len(per_robot),
+           "old_default_s": OLD_PLANNER_DEFAULT_S, "loadavg_before": load0, "loadavg_after": load1}
     out["rows"] = [
         row("planner, default request (return trip) [s]", f"{d['median']:.3g} s",
             f"old planner {OLD_PLANNER_DEFAULT_S:g} s (measured once, removed)",
             f"{OLD_PLANNER_DEFAULT_S / d['median']:.3g}x", f"<= {DEFAULT_TARGET_S:g} s",
             d["median"] <= DEFAULT_TARGET_S),
         row(f"planner, sweep robot (one way; {out['sweep_planned']}/{len(per_robot)} planned) [s]",
-            f"{s['median']:.3g} s [{s['p10']:.3g}, {s['p90']:.3g}]", "old planner: fails with gravity", "-",
-            f"<= {SWEEP_TARGET_S:g} s", s["median"] <= SWEEP_TARGET_S),
+            f"median {s['median']:.3g} s, max {worst:.3g} s", "old planner: fails with gravity", "-",
+            f"each <= {SWEEP_TARGET_S:g} s", worst <= SWEEP_TARGET_S),
     ]
-    print(f"planner: default request median {d['median']:.2f} s (old planner {OLD_PLANNER_DEFAULT_S:g} s), "
-          f"sweep robot median {s['median']:.2f} s over {len(per_robot)} robots "
-          f"({out['sweep_planned']} planned)")
+    print(f"planner: default request median {d['median']:.2f} s over {len(default)} (old planner "
+          f"{OLD_PLANNER_DEFAULT_S:g} s), sweep robots median {s['median']:.2f} s, max {worst:.2f} s over "
+          f"{len(per_robot)} ({out['sweep_planned']} planned); load average {load0[0]:.2f} before, "
+          f"{load1[0]:.2f} after ({os.cpu_count()} cores)")
     return out
 
 
