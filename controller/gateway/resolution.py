@@ -11,13 +11,33 @@ What the payloads change, per protocol (design decision, see ``config``):
   ``d_tau = gear * rated_torque / 1000`` (1 mN m for rated 1 N m), an error of at most d_tau / 2 per joint.
   ODrive float32 N m: at most ``|tau| 2^-24`` per joint.
 
-Bound. The torque error is a disturbance of at most ``e_tau`` per joint. Through the plant it is an end-effector
-acceleration ``delta_a = G(q) delta_tau`` with ``G = d(x'')/d(tau)`` (finite through Type 2: the full-coordinate
-DAE stays regular), so ``|delta_a| <= g_max sqrt(2) e_tau`` with ``g_max = max ||G||_2`` along the path. The
-Cartesian CTC closes ``e'' + Kd e' + Kp e = delta_a``; with the critically damped gains (Kd^2 = 4 Kp, the
-project's 60 / 900) its impulse response ``t exp(-Kd t / 2)`` is non-negative, so its L1 norm is its DC gain
-``1 / Kp`` and ``|delta_x| <= g_max sqrt(2) e_tau / Kp`` at every instant (for any e_tau history). This is a
-linearized bound: it holds while both runs stay close, which they do when it is small.
+Bound: two terms, each linearized about the planned path (the runs stay close, which they do when it is small).
+
+1. Torque. The torque error is a disturbance of at most ``e_tau`` per joint. Through the plant it is an
+   end-effector acceleration ``delta_a = G(q) delta_tau`` with ``G = d(x'')/d(tau)`` (finite through Type 2: the
+   full-coordinate DAE stays regular), so ``|delta_a| <= g_max sqrt(2) e_tau`` with ``g_max = max ||G||_2`` along
+   the path. Where the controller sees the deviation, the Cartesian CTC closes ``e'' + Kd e' + Kp e = delta_a``;
+   with the critically damped gains (Kd^2 = 4 Kp, the project's 60 / 900) its impulse response
+   ``t exp(-Kd t / 2)`` is non-negative, so its L1 norm is its DC gain ``1 / Kp``: ``g_max sqrt(2) e_tau / Kp``.
+
+2. Encoder cell. The controller does not see the true joints but the plant's encoder counts (``Dq = 2 pi /
+   encoder.counts_per_rev`` per joint; the payloads carry them exactly, see above). Two runs whose joints differ
+   by less than one count read the same counts wherever neither sits on a count edge, so their controllers act
+   alike and nothing pulls the runs together: a deviation inside one cell is not corrected (measured: the ODrive
+   run's deviation stays frozen at rest, 1e-9 m here and 2.6e-7 m on an earlier trajectory, where term 1 alone
+   was 3.2e-10 m; the torque rounding moves the joints within the cell, Coulomb friction and the stalled loop
+   keep them there). Where a count edge falls between the two runs, their readings differ by one count, which
+   the estimate passes on and the loop follows with the DC gain 1 of ``Kp / (s^2 + Kd s + Kp)`` (non-negative
+   impulse response, as above; the estimate assumed to follow the measurement without overshoot). Either way
+   the deviation in joint space is at most one cell per joint, ``sqrt(2) Dq``, in Cartesian space
+   ``j_max sqrt(2) Dq`` with ``j_max = max ||dx/dq_a||_2 = max ||A_r^-1 B||_2`` along the path.
+
+What it covers: every instant of the run where the planned pose is out of the controller's singular band
+(|kappa| >= ctrl.eps_sing). Inside the band (the few tens of ms around each crossing) ``A_r^-1 B`` is unbounded
+along t_s: one count there is no bound on the pose, and the EKF carries the estimate along t_s with its model
+(design section 9); the bound claims nothing there, and whether both runs cross alike is the verdict's to judge
+(controller.metrics). Not covered: a run that leaves the linear regime (a fault, a lost crossing); an ideal
+encoder (counts_per_rev 0) with the ODrive's float32 position (relative 2^-24 of the turns, not counted).
 """
 
 from __future__ import annotations
@@ -36,20 +56,26 @@ def torque_error(cfg: GatewayConfig, tau_peak: float) -> float:
     return max(ax.gear_ratio * 2.0 ** -24 * tau_peak / ax.gear_ratio for ax in cfg.axes)
 
 
-def max_gain(ref_file: str | None = None, parameter_set: str = "dextar_like", dt: float = 0.01) -> float:
-    """g_max = max ||d(x'')/d(tau)||_2 along the reference path [m/s^2 per N m] (plant without friction)."""
+def _path_poses(ref_file: str | None, dt: float):
+    """The reference player's poses every dt along the path, and its working modes."""
     from controller.python_controller import DEFAULT_REF_FILE
     from controller.reference_player import ReferencePlayer
+
+    player = ReferencePlayer(ref_file or DEFAULT_REF_FILE)
+    wm = tuple(player.meta.get("working_modes", (-1, 1)))
+    return [player.sample(t)[0] for t in np.arange(0.0, player.duration + 1e-9, dt)], wm
+
+
+def max_gain(ref_file: str | None = None, parameter_set: str = "dextar_like", dt: float = 0.01) -> float:
+    """g_max = max ||d(x'')/d(tau)||_2 along the reference path [m/s^2 per N m] (plant without friction)."""
     from plant.params import load
     from plant.simulation import _Model, initial_state
 
     p = load(parameter_set).model
     m = _Model(p, False)
-    player = ReferencePlayer(ref_file or DEFAULT_REF_FILE)
-    wm = tuple(player.meta.get("working_modes", (-1, 1)))
+    poses, wm = _path_poses(ref_file, dt)
     g = 0.0
-    for t in np.arange(0.0, player.duration + 1e-9, dt):
-        x, _, _ = player.sample(t)
+    for x in poses:
         q, _ = initial_state(p, x, wm)
         q = [float(v) for v in q]
         z = [0.0] * 4
@@ -65,6 +91,44 @@ def max_gain(ref_file: str | None = None, parameter_set: str = "dextar_like", dt
     return g
 
 
-def deviation_bound(cfg: GatewayConfig, tau_peak: float, Kp: float = 900.0, ref_file: str | None = None) -> float:
-    """|x_gateway - x_cosim| bound [m]: g_max sqrt(2) e_tau / Kp (see the module docstring)."""
+def max_pose_gain(ref_file: str | None = None, parameter_set: str = "dextar_like", dt: float = 0.001) -> float:
+    """j_max = max ||dx/dq_a||_2 = ||A_r^-1 B||_2 [m/rad] along the reference path, where the planned pose is
+    out of the singular band (|kappa| >= ctrl.eps_sing; inside it the DGM's gain is unbounded along t_s)."""
+    from plant import kinematics as kin
+    from plant.params import load
+
+    pset = load(parameter_set)
+    p = pset.model
+    eps = float(pset.control.get("ctrl.eps_sing", 0.05))
+    poses, wm = _path_poses(ref_file, dt)
+    j = 0.0
+    for x in poses:
+        qa = kin.igm(p, x, wm)
+        if abs(kin.kappa(p, qa, x)) < eps:
+            continue
+        j = max(j, float(np.linalg.norm(np.linalg.solve(kin.A_r(p, qa, x), kin.B(p, qa, x)), 2)))
+    return j
+
+
+def encoder_cell(parameter_set: str = "dextar_like") -> float:
+    """Dq = 2 pi / encoder.counts_per_rev [rad]: one count of the plant's encoders (0 for an ideal encoder)."""
+    from plant.params import load
+
+    n = float(load(parameter_set).sensors.get("encoder.counts_per_rev", 0))
+    return 2.0 * math.pi / n if n > 0 else 0.0
+
+
+def torque_bound(cfg: GatewayConfig, tau_peak: float, Kp: float = 900.0, ref_file: str | None = None) -> float:
+    """Term 1 [m]: g_max sqrt(2) e_tau / Kp, what the command payload's torque resolution can move the pose."""
     return max_gain(ref_file) * math.sqrt(2.0) * torque_error(cfg, tau_peak) / Kp
+
+
+def cell_bound(ref_file: str | None = None) -> float:
+    """Term 2 [m]: j_max sqrt(2) Dq, one encoder count per joint through the pose's gain out of the band."""
+    return max_pose_gain(ref_file) * math.sqrt(2.0) * encoder_cell()
+
+
+def deviation_bound(cfg: GatewayConfig, tau_peak: float, Kp: float = 900.0, ref_file: str | None = None) -> float:
+    """|x_gateway - x_cosim| bound [m] out of the singular band: g_max sqrt(2) e_tau / Kp + j_max sqrt(2) Dq
+    (torque payload + encoder cell; see the module docstring for what it covers)."""
+    return torque_bound(cfg, tau_peak, Kp, ref_file) + cell_bound(ref_file)
