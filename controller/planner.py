@@ -19,8 +19,14 @@ On every node the torques tau = w_b - B^T lambda with w_d = A_r^T lambda (eq. 1;
 component of that equation that does not duplicate the criterion, and lambda the limit of A_r^-T w_d at t*)
 stay within (1 - ``tau_margin``) tau_max; the path keeps ``type1_margin`` from Type 1 singularities and
 ``degenerate_margin`` from the degenerate (coincident elbows) case, and stays on its side of the locus between
-crossings. The objective is ``effort`` (integral of |tau|^2), ``jerk`` (integral of |x'''|^2) or ``time`` (the
-move's duration, bounded by ``move_time``).
+crossings, out of the controller's singular band: |kappa| >= band tanh(``kappa_rate`` |t - t*| / band) with band
+= ``band_margin`` ctrl.eps_sing (t* the nearest crossing), so it leaves the band within tens of ms of each
+crossing and never grazes it elsewhere. In the band the paper's law projects the wrench along t_s away (eq. 6):
+measured on the sweep's gravity robots, a path lingering there (|kappa| 0.03-0.06 for 50-300 ms) was dropped
+back across the locus by the closed loop, while the EKF's estimate stayed within 0.03 mm of the truth.
+
+The objective is ``effort`` (integral of |tau|^2), ``jerk`` (integral of |x'''|^2) or ``time`` (the move's
+duration, bounded by ``move_time``).
 
 The dynamics are the project's one model (plant.kinematics, plant.dynamics) evaluated on CasADi symbols; IPOPT
 solves the programme with exact derivatives. After the solve the crossing instants are rounded onto the output

@@ -251,6 +251,16 @@ def test_rest_pose_on_the_locus_is_refused():
     assert "goal" in msg and "lies on the Type 2 locus" in msg
 
 
+def test_rest_pose_in_the_laws_singular_band_is_refused():
+    # off the locus but inside |kappa| < band_margin ctrl.eps_sing: the law would hold it without authority
+    # along t_s
+    g = pl.locus_normal(P, S_RIGHT, WM)
+    goal = S_RIGHT - 0.03 * g / float(g @ g)  # kappa ~ -0.03: the goal's side (-1), in the band
+    assert -0.04 < pl.pose_kappa(P, goal, WM) < -0.02
+    msg = _err(goal=tuple(goal))
+    assert "goal" in msg and "singular band" in msg and f"{pl.PlanOptions().band_margin * EPS:.3g}" in msg
+
+
 def test_unknown_criterion_and_objective_are_refused():
     assert "criterion 'foo' unknown" in _err(criterion="foo")
     assert "objective 'fast' unknown" in _err(objective="fast")
