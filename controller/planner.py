@@ -739,6 +739,11 @@ def _solve_move(p: FiveBarParams, mv: _Move, wm: tuple[int, int], opts: PlanOpti
     else:
         T_init = T_fixed if T_fixed is not None else Tg
         jg = np.diff(ag, axis=0) / np.diff(t_guess)[:, None]
+        # the jerk continuous at t*, as the programme asks: the bend's finite differences jump there by
+        # ~1e3 m/s^3 with gravity, which cost IPOPT hundreds of iterations in restoration (measured: sweep
+        # robots 12 and 15, 406 and 444 iterations; 195 and 167 with the mean)
+        for ci in cross_idx:
+            jg[ci - 1] = jg[ci] = 0.5 * (jg[ci - 1] + jg[ci])
         wd = -vals["dyn"]  # dyn = A_r^T 0 - w_d
         lam0 = np.zeros((2, K))
         for k in range(K):  # least squares of A_r^T lambda = w_d at each node
