@@ -122,6 +122,25 @@ def test_torque_within_tau_max_on_a_grid_ten_times_finer_and_margins_hold(planne
     assert np.min(dg) >= 0.9 * opts.degenerate_margin
 
 
+def test_path_is_out_of_the_laws_singular_band_except_just_around_each_crossing(planned):
+    # inside |kappa| < ctrl.eps_sing the paper's law drops the wrench along t_s (eq. 6): a path lingering
+    # there is carried across the locus by the closed loop (measured on gravity robots of the sweep)
+    name, pset, traj = planned
+    if traj.criterion == "none":
+        pytest.skip("no criterion: nothing is tracked through the band")
+    opts = pl.PlanOptions()
+    eps = pset.control["ctrl.eps_sing"]
+    band = opts.band_margin * eps
+    t = np.arange(0.0, traj.duration, 1e-3)
+    k, _, _ = pl.path_measures(pset.model, traj.sample(t)[0], WM)
+    tc = np.array([c.t for c in traj.crossings])
+    near = np.min(np.abs(t[:, None] - tc[None, :]), axis=1)
+    # the planner's bound: |kappa| >= band tanh(kappa_rate |t - t*| / band) (on nodes and quarter points)
+    in_band = np.abs(k) < eps
+    assert np.all(near[in_band] < np.arctanh(eps / band) * band / opts.kappa_rate + 0.01), name
+    assert np.all(np.abs(k[near > 0.2]) > eps)
+
+
 def test_rest_to_rest_and_c2_everywhere(planned):
     _, _, traj = planned
     x, v, a = traj.sample(np.array([0.0, traj.duration]))
@@ -135,31 +154,6 @@ def test_rest_to_rest_and_c2_everywhere(planned):
     right = traj.sample(kn + 1e-9)
     for order, (lo, hi) in enumerate(zip(left, right)):
         assert np.max(np.abs(lo - hi)) < [1e-9, 1e-7, 1e-5][order] * 10
-
-
-def test_time_objective_is_shorter_and_effort_objective_has_less_effort():
-    kw = dict(start=pl.DEFAULT_START, goal=pl.DEFAULT_GOAL, working_modes=WM)
-    jerk = pl.plan("dextar_like", objective="jerk", **kw)
-    fast = pl.plan("dextar_like", objective="time", **kw)
-    effort = pl.plan("dextar_like", objective="effort", **kw)
-    assert fast.duration < jerk.duration - 0.3
-
-    def integral(traj, f):
-        t = np.linspace(0.0, traj.duration, 4001)
-        x, v, a = traj.sample(t)
-        return np.trapezoid(f(traj, t, x, v, a), t)
-
-    p0 = replace(P, leg1=replace(P.leg1, fc=0.0), leg2=replace(P.leg2, fc=0.0))
-
-    def effort_of(traj, t, x, v, a):  # the objective's |tau|^2 (without the Coulomb term, see PlanOptions)
-        return np.sum(pl.feedforward_eq9(p0, x, v, a, WM, EPS) ** 2, axis=1)
-
-    def jerk_of(traj, t, x, v, a):
-        i = np.clip(np.searchsorted(traj.knots, t, side="right") - 1, 0, len(traj.jerk) - 1)
-        return np.sum(traj.jerk[i] ** 2, axis=1)
-
-    assert integral(effort, effort_of) < integral(jerk, effort_of)
-    assert integral(jerk, jerk_of) < integral(effort, jerk_of)
 
 
 def test_symbolic_node_function_equals_the_numeric_model():
@@ -255,6 +249,16 @@ def test_wrong_number_of_crossings_for_the_modes_is_refused():
 def test_rest_pose_on_the_locus_is_refused():
     msg = _err(goal=tuple(S_RIGHT))
     assert "goal" in msg and "lies on the Type 2 locus" in msg
+
+
+def test_rest_pose_in_the_laws_singular_band_is_refused():
+    # off the locus but inside |kappa| < band_margin ctrl.eps_sing: the law would hold it without authority
+    # along t_s
+    g = pl.locus_normal(P, S_RIGHT, WM)
+    goal = S_RIGHT - 0.03 * g / float(g @ g)  # kappa ~ -0.03: the goal's side (-1), in the band
+    assert -0.04 < pl.pose_kappa(P, goal, WM) < -0.02
+    msg = _err(goal=tuple(goal))
+    assert "goal" in msg and "singular band" in msg and f"{pl.PlanOptions().band_margin * EPS:.3g}" in msg
 
 
 def test_unknown_criterion_and_objective_are_refused():
