@@ -28,7 +28,7 @@ import logging
 import numpy as np
 
 from controller.gateway import cia402, odrive
-from controller.gateway.supervisor import FaultEvent, Fault
+from controller.gateway.supervisor import FaultEvent, Fault, fault_text
 
 if TYPE_CHECKING:
     from controller.gateway.loop import Gateway
@@ -422,39 +422,14 @@ def _state_text(proto: str, v: float) -> str:
 
 
 def fault_detail(gw: "Gateway", r: FaultRec, errors: list[str]) -> str:
-    """The words of a fault the C cycle reported as numbers (the Python supervisor's words)."""
+    """The words of a fault the C cycle reported as numbers (supervisor.fault_text's words, the Python cycle's)."""
     f = FAULTS[r.fault]
-    name = gw.cfg.axes[r.axis].name if r.axis >= 0 else ""
+    ax = gw.cfg.axes[r.axis] if r.axis >= 0 else None
+    name = ax.name if ax is not None else ""
     a, b = r.a, r.b
-    if f is Fault.FEEDBACK_LOST:
-        return f"{name}: no feedback for {int(a)} cycles"
-    if f is Fault.ENCODER_NAN:
-        return f"{name}: q = {a}, dq = {b}"
-    if f is Fault.ENCODER_RANGE:
-        ax = gw.cfg.axes[r.axis]
-        return f"{name}: q = {a:.6g} rad outside [{ax.q_min:.6g}, {ax.q_max:.6g}]"
-    if f is Fault.ENCODER_JUMP:
-        return f"{name}: q jumped {a:.6g} rad in one cycle"
-    if f is Fault.FROZEN_ENCODER:
-        return f"{name}: position frozen for {int(a)} cycles at dq = {b:.4g} rad/s"
-    if f is Fault.HEARTBEAT_LOST:
-        return f"{name}: no heartbeat for {a:.3f} s"
-    if f is Fault.DRIVE_FAULT:
-        if gw.cfg.protocol == "odrive":
-            return f"{name}: ODrive axis error 0x{int(a):08X}"
-        return f"{name}: drive in {_state_text('cia402', a)}, error code 0x{int(b):04X}"
-    if f is Fault.DRIVE_STATE:
-        if gw.cfg.protocol == "odrive":
-            return f"{name}: ODrive left closed-loop control (state {int(a)}: rebooted or disarmed)"
-        if b == 1:
-            import canopen
-
-            return f"{name}: NMT state {canopen.nmt.NMT_STATES.get(int(a), int(a))}"
-        return f"{name}: drive left operation enabled (statusword 0x{int(a):04X})"
-    if f is Fault.DRIVE_REBOOT:
-        return f"{name}: boot-up message (node restarted)"
-    if f is Fault.EMCY:
-        return f"{name}: EMCY 0x{int(a):04X}, error register 0x{int(b):02X}"
+    if f in (Fault.FEEDBACK_LOST, Fault.ENCODER_NAN, Fault.ENCODER_RANGE, Fault.ENCODER_JUMP, Fault.FROZEN_ENCODER,
+             Fault.HEARTBEAT_LOST, Fault.DRIVE_FAULT, Fault.DRIVE_STATE, Fault.DRIVE_REBOOT, Fault.EMCY):
+        return fault_text(f, ax, a, b, gw.cfg.protocol)
     if f is Fault.SEND_FAILED:
         what = "SYNC" if a == 1 else "torque command"
         why = {1: "send failed (injected)", 2: "bus-off: the CAN controller does not transmit"}.get(
@@ -471,7 +446,7 @@ def fault_detail(gw: "Gateway", r: FaultRec, errors: list[str]) -> str:
         if kind == 4:
             return f"RuntimeError: fmi2DoStep returned fmi2Error at t = {b:g} (injected)"
         if kind == 5:
-            return f"{name}: controller torque {b}"
+            return fault_text(Fault.CONTROLLER_ERROR, ax, b)
         reason = getattr(getattr(getattr(gw.controller, "f", None), "log", None), "reason", lambda: "")()
         call = {1: "fmi2SetReal", 2: "fmi2DoStep", 6: "fmi2GetReal/fmi2GetInteger"}.get(kind, "an FMI call")
         return f"BackendError: controller: {call} at t={r.t:g} failed (status {int(b)}): {reason}"

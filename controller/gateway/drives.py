@@ -28,7 +28,7 @@ from controller.gateway import cia402, odrive
 from controller.gateway.bus import GatewayBus
 from controller.gateway.cia402 import State
 from controller.gateway.config import GatewayConfig
-from controller.gateway.supervisor import AxisFeedback, Fault, Supervisor
+from controller.gateway.supervisor import AxisFeedback, Fault, Supervisor, fault_text
 
 log = logging.getLogger(__name__)
 
@@ -212,12 +212,11 @@ class Cia402Master(DriveProtocol):
             state = data[0] & 0x7F
             if state == 0:  # boot-up: the drive restarted and lost its configuration
                 if self.cyclic or self.sup.faulted:
-                    self.sup.trip(Fault.DRIVE_REBOOT, i, f"{self.axes[i].name}: boot-up message (node restarted)")
+                    self.sup.trip(Fault.DRIVE_REBOOT, i, fault_text(Fault.DRIVE_REBOOT, self.axes[i]))
                 return
             self.sup.heartbeat(i, self.now())
             if self.cyclic and state != 5:
-                self.sup.trip(Fault.DRIVE_STATE, i, f"{self.axes[i].name}: NMT state "
-                                                    f"{canopen.nmt.NMT_STATES.get(state, state)}")
+                self.sup.trip(Fault.DRIVE_STATE, i, fault_text(Fault.DRIVE_STATE, self.axes[i], state, 1))
         return cb
 
     def _on_emcy(self, i: int):
@@ -227,7 +226,7 @@ class Cia402Master(DriveProtocol):
             code, reg = struct.unpack_from("<HB", bytes(data))
             self.sup.counters.emcy_frames += 1
             if code != 0:  # 0x0000 = "error reset or no error"
-                self.sup.trip(Fault.EMCY, i, f"{self.axes[i].name}: EMCY 0x{code:04X}, error register 0x{reg:02X}")
+                self.sup.trip(Fault.EMCY, i, fault_text(Fault.EMCY, self.axes[i], code, reg))
         return cb
 
     # -- configure and enable ----------------------------------------------------------------------------
@@ -334,11 +333,9 @@ class Cia402Master(DriveProtocol):
                 f.state = state.value if state else f"0x{self.sw[i]:04X}"
                 if self.cyclic:
                     if state in (State.FAULT, State.FAULT_REACTION_ACTIVE):
-                        self.sup.trip(Fault.DRIVE_FAULT, i, f"{ax.name}: drive in {state.value}, error code "
-                                                            f"0x{self.err[i]:04X}")
+                        self.sup.trip(Fault.DRIVE_FAULT, i, fault_text(Fault.DRIVE_FAULT, ax, self.sw[i], self.err[i]))
                     elif state is not State.OPERATION_ENABLED and not self.sup.faulted:
-                        self.sup.trip(Fault.DRIVE_STATE, i, f"{ax.name}: drive left operation enabled "
-                                                            f"(statusword 0x{self.sw[i]:04X})")
+                        self.sup.trip(Fault.DRIVE_STATE, i, fault_text(Fault.DRIVE_STATE, ax, self.sw[i]))
             out.append(f)
         return out
 
@@ -423,10 +420,9 @@ class OdriveMaster(DriveProtocol):
             self.sup.heartbeat(i, self.now())
             ax = self.axes[i]
             if self.cyclic and hb.axis_error:
-                self.sup.trip(Fault.DRIVE_FAULT, i, f"{ax.name}: ODrive axis error 0x{hb.axis_error:08X}")
+                self.sup.trip(Fault.DRIVE_FAULT, i, fault_text(Fault.DRIVE_FAULT, ax, hb.axis_error, protocol="odrive"))
             elif self.cyclic and hb.axis_state != odrive.AxisState.CLOSED_LOOP_CONTROL and not self.sup.faulted:
-                self.sup.trip(Fault.DRIVE_STATE, i, f"{ax.name}: ODrive left closed-loop control (state "
-                                                    f"{hb.axis_state}: rebooted or disarmed)")
+                self.sup.trip(Fault.DRIVE_STATE, i, fault_text(Fault.DRIVE_STATE, ax, hb.axis_state, protocol="odrive"))
 
     def configure(self) -> None:
         self._enable_sent = False

@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass
 from enum import Enum
 
+from controller.gateway import cia402
 from controller.gateway.config import Axis, Safety
 
 
@@ -29,6 +30,56 @@ class Fault(str, Enum):
     BUS_OFF = "bus_off"
     CONTROLLER_ERROR = "controller_error"  # the controller FMU returned an error or a non-finite torque
     OVERRUN = "overrun"  # real-time clock: a cycle later than one period
+
+
+def fault_text(fault: Fault, ax: Axis | None, a: float = 0.0, b: float = 0.0, protocol: str = "cia402") -> str:
+    """The words of a per-axis fault from its numbers (a, b): the one wording of the Python supervisor and drive
+    masters (lock-step) and of the C cycle's numeric fault records (real time).
+
+    a, b by fault: FEEDBACK_LOST cycles missed; ENCODER_NAN / ENCODER_RANGE q, dq; ENCODER_JUMP the jump;
+    FROZEN_ENCODER cycles, dq; HEARTBEAT_LOST the silence [s]; CONTROLLER_ERROR the torque; EMCY code, register;
+    DRIVE_FAULT the statusword, error code (ODrive: the axis error); DRIVE_STATE the statusword (b = 1: the NMT
+    state; ODrive: the axis state)."""
+    n = ax.name if ax is not None else ""
+    odrv = protocol == "odrive"
+    if fault is Fault.FEEDBACK_LOST:
+        return f"{n}: no feedback for {int(a)} cycles"
+    if fault is Fault.ENCODER_NAN:
+        return f"{n}: q = {a}, dq = {b}"
+    if fault is Fault.ENCODER_RANGE:
+        return f"{n}: q = {a:.6g} rad outside [{ax.q_min:.6g}, {ax.q_max:.6g}]"
+    if fault is Fault.ENCODER_JUMP:
+        return f"{n}: q jumped {a:.6g} rad in one cycle"
+    if fault is Fault.FROZEN_ENCODER:
+        return f"{n}: position frozen for {int(a)} cycles at dq = {b:.4g} rad/s"
+    if fault is Fault.HEARTBEAT_LOST:
+        return f"{n}: no heartbeat for {a:.3f} s"
+    if fault is Fault.CONTROLLER_ERROR:
+        return f"{n}: controller torque {a}"
+    if fault is Fault.DRIVE_REBOOT:
+        return f"{n}: boot-up message (node restarted)"
+    if fault is Fault.EMCY:
+        return f"{n}: EMCY 0x{int(a):04X}, error register 0x{int(b):02X}"
+    if fault is Fault.DRIVE_FAULT:
+        if odrv:
+            return f"{n}: ODrive axis error 0x{int(a):08X}"
+        return f"{n}: drive in {_statusword_text(a)}, error code 0x{int(b):04X}"
+    if fault is Fault.DRIVE_STATE:
+        if odrv:
+            return f"{n}: ODrive left closed-loop control (state {int(a)}: rebooted or disarmed)"
+        if b == 1:
+            import canopen
+
+            return f"{n}: NMT state {canopen.nmt.NMT_STATES.get(int(a), int(a))}"
+        return f"{n}: drive left operation enabled (statusword 0x{int(a):04X})"
+    return f"{n}: {fault.value}"
+
+
+def _statusword_text(sw: float) -> str:
+    try:
+        return cia402.decode_statusword(int(sw)).value
+    except ValueError:
+        return f"0x{int(sw):04X}"
 
 
 @dataclass(frozen=True)
@@ -133,21 +184,20 @@ class Supervisor:
                 w.missed += 1
                 self.counters.dropped_feedback += 1
                 if w.missed >= s.feedback_timeout_cycles:
-                    self.trip(Fault.FEEDBACK_LOST, i, f"{ax.name}: no feedback for {w.missed} cycles")
+                    self.trip(Fault.FEEDBACK_LOST, i, fault_text(Fault.FEEDBACK_LOST, ax, w.missed))
                 out.append((w.q, w.dq))
                 continue
             w.missed = 0
             if not (math.isfinite(f.q) and math.isfinite(f.dq)):
-                self.trip(Fault.ENCODER_NAN, i, f"{ax.name}: q = {f.q}, dq = {f.dq}")
+                self.trip(Fault.ENCODER_NAN, i, fault_text(Fault.ENCODER_NAN, ax, f.q, f.dq))
                 out.append((w.q, w.dq))
                 continue
             if not ax.q_min <= f.q <= ax.q_max:
-                self.trip(Fault.ENCODER_RANGE, i,
-                          f"{ax.name}: q = {f.q:.6g} rad outside [{ax.q_min:.6g}, {ax.q_max:.6g}]")
+                self.trip(Fault.ENCODER_RANGE, i, fault_text(Fault.ENCODER_RANGE, ax, f.q, f.dq))
                 out.append((w.q, w.dq))
                 continue
             if w.last_q is not None and abs(f.q - w.last_q) > s.max_joint_speed * self.period * (1 + w.missed):
-                self.trip(Fault.ENCODER_JUMP, i, f"{ax.name}: q jumped {f.q - w.last_q:.6g} rad in one cycle")
+                self.trip(Fault.ENCODER_JUMP, i, fault_text(Fault.ENCODER_JUMP, ax, f.q - w.last_q))
                 out.append((w.q, w.dq))
                 continue
             # Frozen: the same raw position for frozen_cycles cycles while the reported velocity, integrated over
@@ -160,14 +210,13 @@ class Supervisor:
                 w.same, w.implied = 0, 0.0
             count = 2 * math.pi / (ax.counts_per_rev * ax.gear_ratio)
             if w.same >= s.frozen_cycles and abs(w.implied) > 2 * count:
-                self.trip(Fault.FROZEN_ENCODER, i, f"{ax.name}: position frozen for {w.same} cycles at "
-                                                   f"dq = {f.dq:.4g} rad/s")
+                self.trip(Fault.FROZEN_ENCODER, i, fault_text(Fault.FROZEN_ENCODER, ax, w.same, f.dq))
             w.last_raw, w.last_q, w.q, w.dq = f.raw_position, f.q, f.q, f.dq
             out.append((f.q, f.dq))
         for i, (ax, w) in enumerate(zip(self.axes, self.watch)):
             silence = self.now() - w.last_heartbeat if w.last_heartbeat is not None else 0.0
             if silence > s.heartbeat_timeout:
-                self.trip(Fault.HEARTBEAT_LOST, i, f"{ax.name}: no heartbeat for {silence:.3f} s")
+                self.trip(Fault.HEARTBEAT_LOST, i, fault_text(Fault.HEARTBEAT_LOST, ax, silence))
         return out
 
     def limit(self, tau: tuple[float, float]) -> tuple[float, float]:
@@ -179,7 +228,7 @@ class Supervisor:
             else:
                 v = float(tau[i])
                 if not math.isfinite(v):
-                    self.trip(Fault.CONTROLLER_ERROR, i, f"{ax.name}: controller torque {v}")
+                    self.trip(Fault.CONTROLLER_ERROR, i, fault_text(Fault.CONTROLLER_ERROR, ax, v))
                     v = 0.0
                 else:
                     v = max(-ax.tau_max, min(ax.tau_max, v))
