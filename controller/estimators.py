@@ -128,13 +128,34 @@ def accel_from_torque(p: FiveBarParams, x: Vec, v: Vec, tau: Vec, wm: tuple[int,
 
     x'' = l1p (n(q11) q11'' - u(q11) q11'^2) + l1d (n(p1) p1'' - u(p1) p1'^2) (leg 1's tip).
     """
+    return accel_and_friction_rate(p, x, v, tau, wm)[0]
+
+
+def accel_and_friction_rate(p: FiveBarParams, x: Vec, v: Vec, tau: Vec, wm: tuple[int, int]) -> tuple[Vec, np.ndarray]:
+    """(x'', A_f): the model's x'' from (x, x') and tau (full coordinates by IGM + passive map, then the DAE's
+    q'', x'' = l1p (n(q11) q11'' - u(q11) q11'^2) + l1d (n(p1) p1'' - u(p1) p1'^2), leg 1's tip) and A_f = d x''/d x' of its actuated-joint friction
+    alone, A_f = G D J_inv: x'' is affine in the actuated torques, G = d x''/d tau (each column the difference
+    of x'' for tau + e_i and tau, exact up to rounding); D = diag(-(fv_i + fc_i / V sech^2(qa_i' / V))) the
+    slope of friction(qa') (plant.dynamics, V = FRICTION_V_EPS); J_inv the joint rates of x' (eq. 8)."""
     s = dyn.State.from_pose(p, x, v, wm)
     q, dq = s.full(p)
-    ddq, _ = dyn.forward_dynamics(p, q, dq, tau)
+    fd = dyn.ForwardDynamics(p, True)
+    qq, dqq = [float(c) for c in q], [float(c) for c in dq]
     l1p, l1d = p.leg1.lp, p.leg1.ld
-    a, b = q[0], q[1]
-    return (l1p * (kin.n(a) * ddq[0] - kin.u(a) * dq[0] ** 2)
-            + l1d * (kin.n(b) * ddq[1] - kin.u(b) * dq[1] ** 2))
+    n0, u0, n1, u1 = kin.n(q[0]), kin.u(q[0]), kin.n(q[1]), kin.u(q[1])
+
+    def tip(t1: float, t2: float) -> Vec:  # x'' = l1p (n(q11) q11'' - u(q11) q11'^2) + l1d (n(p1) p1'' - ...)
+        ddq = fd.accel(qq, dqq, t1, t2)
+        return l1p * (n0 * ddq[0] - u0 * dq[0] ** 2) + l1d * (n1 * ddq[1] - u1 * dq[1] ** 2)
+
+    t1, t2 = float(tau[0]), float(tau[1])
+    a = tip(t1, t2)
+    G = np.column_stack((tip(t1 + 1.0, t2) - a, tip(t1, t2 + 1.0) - a))
+    V = dyn.FRICTION_V_EPS
+    D = [-(leg.fv + leg.fc / V * (1.0 - math.tanh(w / V) * math.tanh(w / V))) for leg, w in zip(p.legs, s.dqa)]
+    Ji = kin.J_inv(p, s.qa, x)
+    A = np.array([[G[i, 0] * D[0] * Ji[0, j] + G[i, 1] * D[1] * Ji[1, j] for j in (0, 1)] for i in (0, 1)])
+    return a, A
 
 
 # A miss of the DGM circles up to this is calibration, not a fault: 0.1 mm errors on the five lengths make the
@@ -383,16 +404,30 @@ class EKFEstimator(PoseEstimator):
         self.X, self.P = self._propagate(self.X, self.P, tau, H)
 
     def _propagate(self, X: Vec, P: np.ndarray, tau: Vec, H: float) -> tuple[Vec, np.ndarray]:
-        """The prior for t + H from (X, P) at t and the torque tau held over the step."""
+        """The prior for t + H from (X, P) at t and the torque tau held over the step.
+
+        The model's friction fc tanh(qa' / V) is stiff at rest (slope fc / V: H k ~ 15 for H = 1 ms), so its
+        part of x'' is taken linearly implicit (Rosenbrock-Euler): dv = (I - H A_f)^-1 H x''(x, v, tau),
+        v+ = v + dv, x+ = x + H v + H/2 dv (with A_f = 0 the explicit step x + H v + H^2/2 x''); F has
+        dv+/dv = M = (I - H A_f)^-1 and dx+/dv = H I + H/2 (M - I) (A_f frozen over the step)."""
         n = self.n
         x, v = X[:2], X[2:4]
         try:
-            a = accel_from_torque(self.p, x, v, tau, self.wm)
+            a, A = accel_and_friction_rate(self.p, x, v, tau, self.wm)
         except kin.KinematicsError:
-            a = np.zeros(2)  # the next update reports the divergence
-        Xn = np.concatenate((x + H * v + 0.5 * H * H * a, v + H * a, X[4:]))
+            a, A = np.zeros(2), np.zeros((2, 2))  # the next update reports the divergence
+        # M = (I - H A_f)^-1, 2x2 in closed form (as the C port)
+        m00, m01, m10, m11 = 1.0 - H * A[0, 0], -H * A[0, 1], -H * A[1, 0], 1.0 - H * A[1, 1]
+        det = m00 * m11 - m01 * m10
+        M = np.array([[m11 / det, -m01 / det], [-m10 / det, m00 / det]])
+        ha0, ha1 = H * a[0], H * a[1]
+        dv = np.array([M[0, 0] * ha0 + M[0, 1] * ha1, M[1, 0] * ha0 + M[1, 1] * ha1])
+        Xn = np.concatenate((x + H * v + 0.5 * H * dv, v + dv, X[4:]))
         F = np.eye(n)
-        F[0, 2] = F[1, 3] = H
+        F[2:4, 2:4] = M
+        for i in (0, 1):
+            for j in (0, 1):
+                F[i, j + 2] = 0.5 * H * (M[i, j] - (1.0 if i == j else 0.0)) + (H if i == j else 0.0)
         q = self.accel_std ** 2
         Q = np.zeros((n, n))
         for i in (0, 1):

@@ -75,13 +75,11 @@ def test_the_fmu_equals_the_python_reference_on_the_replayed_fused_run(logged, c
 
 
 def test_the_fmu_equals_the_python_reference_over_the_whole_fused_run(fmu_build, controller_fmu, replay_fmu_fn):
-    """The whole run (4.8 s, both crossings, the rests at B and at A). With the model's Coulomb friction off in
-    the controller the two agree to 1e-12 everywhere. With it (checked through the rest at B, the first 2.6 s;
-    the start through the first crossing at 1e-9: the test above), at rest at B (t = 1.6-2.4 s) the friction's
-    fc tanh(dq / 0.01 rad/s) makes the prediction stiff (gain fc / 0.01 over the rotor inertia: H k ~ 15 for
-    H = 1 ms), and the fused filter, which propagates every step again after each sample, carries the last-bit
-    differences of the two languages' linear algebra (LAPACK in Python, the core's elimination in C) up to
-    measured 1.1e-8 m/s in v_est and 4.5e-7 N m in tau (8e-11 m in the pose), which then decay again."""
+    """The whole run (4.8 s, both crossings, the rests at B and at A), with the model's Coulomb friction on and
+    off: 1e-9 everywhere. At rest the friction fc tanh(qa' / 0.01 rad/s) is stiff (H times its rate ~ -2 to -3
+    in x-space at H = 1 ms): an explicit prediction step amplified each step's last-bit differences of the two
+    languages (measured 4.5e-7 N m in tau at B, with the fused filter's re-propagation after every sample); the
+    prediction takes that term linearly implicit (EKFEstimator._propagate), so they decay (measured 6e-15)."""
     sc = _perturbed()
     with CEngine(parameters=sc.parameters()) as eng:
         run = run_scenario(sc, eng)
@@ -89,16 +87,49 @@ def test_the_fmu_equals_the_python_reference_over_the_whole_fused_run(fmu_build,
     inputs = {k: s[f"plant.{v}"] for k, v in PLANT_OF_INPUT.items()}
     t = run.result.time
     params = sc.parameters()[system.CONTROLLER]
-    for extra, n, tol_pose, tol in (({"leg1.fc": 0.0, "leg2.fc": 0.0}, len(t), 1e-12, 1e-12), ({}, 2600, 1e-9, 1e-5)):
+    assert params.get("leg1.fc", 0.0) > 0.0 and t[-1] > 4.5  # the friction on, the whole run
+    for extra in ({}, {"leg1.fc": 0.0, "leg2.fc": 0.0}):
         pp = {**params, **extra}
-        win = {k: v[:n] for k, v in inputs.items()}
-        py = replay(pp, t[:n], win, sc.step)
-        c = replay_fmu_fn(controller_fmu(2), pp, t[:n], win, sc.step)
+        py = replay(pp, t, inputs, sc.step)
+        c = replay_fmu_fn(controller_fmu(2), pp, t, inputs, sc.step)
         diff = {k: float(np.max(np.abs(py[k] - c[k]))) for k in py}
-        assert max(diff[k] for k in ("x_est", "y_est", "err")) <= tol_pose, diff
-        assert max(diff.values()) <= tol, diff
+        assert max(diff.values()) <= 1e-9, {k: v for k, v in diff.items() if v > 1e-9}
         assert diff["cam_used"] == diff["cam_rejected"] == diff["assembly_mode_est"] == diff["status"] == 0.0
         assert py["cam_used"][-1] > 500
+
+
+def test_the_prediction_is_stable_in_the_stiff_friction_at_rest():
+    """EKFEstimator._propagate at rest (v = 0, tau = 0 at B): the explicit step's factor on a velocity error,
+    1 + H eig(A_f), is beyond -1 (the friction's rate A_f = d x''/d x' makes H eig(A_f) ~ -2 to -3 at H = 1 ms:
+    a velocity error grows and flips sign each step); the linearly implicit step's, 1 / (1 - H eig(A_f)), is in
+    (0, 1): it decays without flipping. F's velocity block is that step's (I - H A_f)^-1."""
+    from controller.estimators import EKFEstimator, accel_and_friction_rate
+    sc = _perturbed("ekf")
+    c = PythonController(sc.parameters()[system.CONTROLLER])
+    c.initialize(0.0)
+    p, wm, H = c.model, (1, 1), 1e-3
+    x = np.array([-0.01, 0.035])  # B
+    _, A = accel_and_friction_rate(p, x, np.zeros(2), np.zeros(2), wm)
+    lam = np.linalg.eigvals(H * A).real
+    assert np.all(1.0 + lam < -1.0)  # explicit Euler: unstable here
+    e = EKFEstimator(p, wm)
+    e.X = np.array([x[0], x[1], 1e-4, -1e-4])
+    e.P = np.eye(4) * 1e-8
+    v = [e.X[2:4].copy()]
+    for _ in range(5):
+        e.predict(np.zeros(2), H)
+        v.append(e.X[2:4].copy())
+    v = np.array(v)
+    # the velocity error decays monotonically, no sign flip, by at most 1 / (1 - H eig) per step
+    assert np.all(np.sign(v[1:]) == np.sign(v[:-1]))
+    assert np.all(np.linalg.norm(v[1:], axis=1) < np.linalg.norm(v[:-1], axis=1))
+    e2 = EKFEstimator(p, wm)
+    e2.X, e2.P = np.array([x[0], x[1], 0.0, 0.0]), np.eye(4)
+    _, P1 = e2._propagate(e2.X, np.eye(4), np.zeros(2), H)
+    # with P = I, F F^T + Q: the velocity block is M M^T + Q_vv, M = (I - H A_f)^-1
+    M = np.linalg.inv(np.eye(2) - H * A)
+    Qvv = e2.accel_std ** 2 * H * H
+    assert np.allclose(P1[2:4, 2:4], M @ M.T + Qvv * np.eye(2), rtol=0, atol=1e-12)
 
 
 def test_the_delay_is_handled_a_latency_ignored_gives_a_much_worse_estimate(logged):

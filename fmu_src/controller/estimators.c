@@ -321,14 +321,17 @@ static void ekf_update(CtrlEstimator *e, const FbParams *p, double t, const Ctrl
     ekf_est(e, p, st, o, log, ctx);
 }
 
-/* x'' of the model from (x, x') and tau (estimators.accel_from_torque): full coordinates by IGM and the
- * passive map, q'' from the index-1 DAE, x'' = l1p (n(q11) q11'' - u(q11) q11'^2) + l1d (n(p1) p1'' - ...). */
-static int accel_from_torque(const FbParams *p, const double x[2], const double v[2], const double tau[2],
-                             const int32_t wm32[2], double a[2])
+/* x'' of the model from (x, x') and tau, and A_f = d x''/d x' of its actuated-joint friction alone
+ * (estimators.accel_and_friction_rate): full coordinates by IGM and the passive map, q'' from the index-1 DAE,
+ * x'' = l1p (n(q11) q11'' - u(q11) q11'^2) + l1d (n(p1) p1'' - ...); x'' is affine in tau, so
+ * G = d x''/d tau column by column as x''(tau + e_i) - x''(tau); A_f = G D J_inv with
+ * D = diag(-(fv_i + fc_i / V sech^2(qa_i' / V))), V = FB_FRICTION_V_EPS. */
+static int accel_and_friction_rate(const FbParams *p, const double x[2], const double v[2], const double tau[2],
+                                   const int32_t wm32[2], double a[2], double A[4])
 {
     const int wm[2] = {wm32[0], wm32[1]};
     FbZState s;
-    double Ji[4], q[4], dq[4], Jz[16], vp[4], dz[4], ddq[4], mu[2];
+    double Ji[4], q[4], dq[4], Jz[16], vp[4], dz[4], ddq[4], mu[2], G[4], D[2], tip[3][2];
     int leg, i, k;
     if (fb_igm(p, x, wm, s.qa, &leg) != FB_OK) return FB_ERR_UNREACHABLE;
     if (fb_J_inv(p, s.qa, x, Ji) != FB_OK) return FB_ERR_SINGULAR;
@@ -344,33 +347,61 @@ static int accel_from_torque(const FbParams *p, const double x[2], const double 
         for (k = 0; k < 4; k++) acc += Jz[i * 4 + k] * dz[k];
         dq[i] = acc;
     }
-    if (fb_forward_dynamics(p, q, dq, tau, 1, ddq, mu) != FB_OK) return FB_ERR_SINGULAR;
-    {
+    for (k = 0; k < 3; k++) { /* tau, tau + e_1, tau + e_2 */
+        const double tk[2] = {tau[0] + (k == 1 ? 1.0 : 0.0), tau[1] + (k == 2 ? 1.0 : 0.0)};
         const double l1p = p->leg[0].lp, l1d = p->leg[0].ld, qa = q[0], pb = q[1];
         const double da2 = dq[0] * dq[0], db2 = dq[1] * dq[1];
-        a[0] = l1p * (-sin(qa) * ddq[0] - cos(qa) * da2) + l1d * (-sin(pb) * ddq[1] - cos(pb) * db2);
-        a[1] = l1p * (cos(qa) * ddq[0] - sin(qa) * da2) + l1d * (cos(pb) * ddq[1] - sin(pb) * db2);
+        if (fb_forward_dynamics(p, q, dq, k == 0 ? tau : tk, 1, ddq, mu) != FB_OK) return FB_ERR_SINGULAR;
+        tip[k][0] = l1p * (-sin(qa) * ddq[0] - cos(qa) * da2) + l1d * (-sin(pb) * ddq[1] - cos(pb) * db2);
+        tip[k][1] = l1p * (cos(qa) * ddq[0] - sin(qa) * da2) + l1d * (cos(pb) * ddq[1] - sin(pb) * db2);
     }
+    a[0] = tip[0][0];
+    a[1] = tip[0][1];
+    G[0] = tip[1][0] - a[0]; G[1] = tip[2][0] - a[0];
+    G[2] = tip[1][1] - a[1]; G[3] = tip[2][1] - a[1];
+    for (i = 0; i < 2; i++) {
+        const double th = tanh(s.dqa[i] / FB_FRICTION_V_EPS);
+        D[i] = -(p->leg[i].fv + p->leg[i].fc / FB_FRICTION_V_EPS * (1.0 - th * th));
+    }
+    for (i = 0; i < 2; i++)
+        for (k = 0; k < 2; k++) A[i * 2 + k] = G[i * 2 + 0] * D[0] * Ji[0 * 2 + k] + G[i * 2 + 1] * D[1] * Ji[1 * 2 + k];
     return FB_OK;
 }
 
 /* The prior for t + H from (X, P) at t and the torque tau held over the step, in place
- * (EKFEstimator._propagate). */
+ * (EKFEstimator._propagate): the friction's part of x'' linearly implicit (Rosenbrock-Euler, stable where the
+ * friction is stiff, at rest): dv = (I - H A_f)^-1 H x'', v+ = v + dv, x+ = x + H v + H/2 dv;
+ * F: dv+/dv = M = (I - H A_f)^-1, dx+/dv = H I + H/2 (M - I). */
 static void ekf_propagate(const CtrlEstimator *e, const FbParams *p, const double tau[2], double H, double *X,
                           double *P)
 {
     enum { N = CTRL_EKF_NMAX };
     const double x[2] = {X[0], X[1]}, v[2] = {X[2], X[3]};
     const int n = e->n;
-    double a[2], F[N * N] = {0.0}, T1[N * N], q, Q[N * N] = {0.0};
+    double a[2], A[4], M[4], dv[2], F[N * N] = {0.0}, T1[N * N], q, Q[N * N] = {0.0};
     int i, j, k;
-    if (accel_from_torque(p, x, v, tau, e->wm, a) != FB_OK) a[0] = a[1] = 0.0; /* the next update reports it */
+    if (accel_and_friction_rate(p, x, v, tau, e->wm, a, A) != FB_OK) { /* the next update reports it */
+        a[0] = a[1] = 0.0;
+        A[0] = A[1] = A[2] = A[3] = 0.0;
+    }
+    {
+        const double m00 = 1.0 - H * A[0], m01 = -H * A[1], m10 = -H * A[2], m11 = 1.0 - H * A[3];
+        const double det = m00 * m11 - m01 * m10, ha0 = H * a[0], ha1 = H * a[1];
+        M[0] = m11 / det; M[1] = -m01 / det;
+        M[2] = -m10 / det; M[3] = m00 / det;
+        dv[0] = M[0] * ha0 + M[1] * ha1;
+        dv[1] = M[2] * ha0 + M[3] * ha1;
+    }
     for (i = 0; i < 2; i++) {
-        X[i] = x[i] + H * v[i] + 0.5 * H * H * a[i];
-        X[i + 2] = v[i] + H * a[i];
+        X[i] = x[i] + H * v[i] + 0.5 * H * dv[i];
+        X[i + 2] = v[i] + dv[i];
     }
     for (i = 0; i < n; i++) F[i * n + i] = 1.0;
-    F[0 * n + 2] = F[1 * n + 3] = H;
+    for (i = 0; i < 2; i++)
+        for (j = 0; j < 2; j++) {
+            F[(i + 2) * n + j + 2] = M[i * 2 + j];
+            F[i * n + j + 2] = 0.5 * H * (M[i * 2 + j] - (i == j ? 1.0 : 0.0)) + (i == j ? H : 0.0);
+        }
     q = e->accel_std * e->accel_std;
     for (i = 0; i < 2; i++) {
         Q[i * n + i] = q * pow(H, 4) / 4.0;
