@@ -23,7 +23,11 @@ Implementations
               (m, m/s), then one update with the first sample;
     predict:  a = x''(X, tau) from the model's forward dynamics in full coordinates (the index-1 DAE of
               design section 4, regular through Type 2) with the torque actually commanded (after saturation);
-              X <- (x + H v + H^2/2 a, v + H a);  F = [[I, H I], [0, I]];
+              the actuated joints' friction f(qa') (stiff at rest: H eig(df/dv) ~ -1.7 to -3.0 at H = 1 ms,
+              where one explicit step is unstable) sub-stepped: N explicit velocity sub-steps h = H/N with
+              |h A_f| <= 0.5, the rest of a frozen, x by the trapezoid rule, F the sub-steps' product
+              (``EKFEstimator._propagate``; without friction X <- (x + H v + H^2/2 a, v + H a),
+              F = [[I, H I], [0, I]]);
               P <- F P F^T + Q,  Q = sa^2 [[H^4/4 I, H^3/2 I], [H^3/2 I, H^2 I]]  (white acceleration error,
               sa = est.accel_std: model error, friction, payload);
     update (pose_source 0): z = q_meas, h(X) = IGM(x) (the fixed working modes), Hm = [J_inv(x), 0] (2x4),
@@ -128,15 +132,16 @@ def accel_from_torque(p: FiveBarParams, x: Vec, v: Vec, tau: Vec, wm: tuple[int,
 
     x'' = l1p (n(q11) q11'' - u(q11) q11'^2) + l1d (n(p1) p1'' - u(p1) p1'^2) (leg 1's tip).
     """
-    return accel_and_friction_rate(p, x, v, tau, wm)[0]
+    return accel_and_torque_gain(p, x, v, tau, wm)[0]
 
 
-def accel_and_friction_rate(p: FiveBarParams, x: Vec, v: Vec, tau: Vec, wm: tuple[int, int]) -> tuple[Vec, np.ndarray]:
-    """(x'', A_f): the model's x'' from (x, x') and tau (full coordinates by IGM + passive map, then the DAE's
-    q'', x'' = l1p (n(q11) q11'' - u(q11) q11'^2) + l1d (n(p1) p1'' - u(p1) p1'^2), leg 1's tip) and A_f = d x''/d x' of its actuated-joint friction
-    alone, A_f = G D J_inv: x'' is affine in the actuated torques, G = d x''/d tau (each column the difference
-    of x'' for tau + e_i and tau, exact up to rounding); D = diag(-(fv_i + fc_i / V sech^2(qa_i' / V))) the
-    slope of friction(qa') (plant.dynamics, V = FRICTION_V_EPS); J_inv the joint rates of x' (eq. 8)."""
+def accel_and_torque_gain(p: FiveBarParams, x: Vec, v: Vec, tau: Vec,
+                          wm: tuple[int, int]) -> tuple[Vec, np.ndarray, np.ndarray]:
+    """(x'', G, J_inv): the model's x'' (``accel_from_torque``), G = d x''/d tau and J_inv at x (qa' = J_inv x').
+
+    x'' is affine in the actuated torques (the friction torques enter beside them), so each column of G is the
+    difference of x'' for tau + e_i and tau, exact up to rounding.
+    """
     s = dyn.State.from_pose(p, x, v, wm)
     q, dq = s.full(p)
     fd = dyn.ForwardDynamics(p, True)
@@ -144,18 +149,21 @@ def accel_and_friction_rate(p: FiveBarParams, x: Vec, v: Vec, tau: Vec, wm: tupl
     l1p, l1d = p.leg1.lp, p.leg1.ld
     n0, u0, n1, u1 = kin.n(q[0]), kin.u(q[0]), kin.n(q[1]), kin.u(q[1])
 
-    def tip(t1: float, t2: float) -> Vec:  # x'' = l1p (n(q11) q11'' - u(q11) q11'^2) + l1d (n(p1) p1'' - ...)
+    def tip(t1: float, t2: float) -> Vec:
         ddq = fd.accel(qq, dqq, t1, t2)
         return l1p * (n0 * ddq[0] - u0 * dq[0] ** 2) + l1d * (n1 * ddq[1] - u1 * dq[1] ** 2)
 
     t1, t2 = float(tau[0]), float(tau[1])
     a = tip(t1, t2)
     G = np.column_stack((tip(t1 + 1.0, t2) - a, tip(t1, t2 + 1.0) - a))
-    V = dyn.FRICTION_V_EPS
-    D = [-(leg.fv + leg.fc / V * (1.0 - math.tanh(w / V) * math.tanh(w / V))) for leg, w in zip(p.legs, s.dqa)]
-    Ji = kin.J_inv(p, s.qa, x)
-    A = np.array([[G[i, 0] * D[0] * Ji[0, j] + G[i, 1] * D[1] * Ji[1, j] for j in (0, 1)] for i in (0, 1)])
-    return a, A
+    return a, G, kin.J_inv(p, s.qa, x)
+
+
+# The EKF's prediction sub-steps the model's friction (EKFEstimator._propagate): N = ceil(|H A_max| / this),
+# A_max = G D_max J_inv the friction's largest rate (sech^2 = 1, at rest; |.| the row-sum norm), at most
+# FRICTION_SUBSTEPS_MAX: each sub-step's explicit factor 1 + h eig(A_f) stays in [0.5, 1] (no sign flip).
+FRICTION_SUBSTEP_BOUND = 0.5
+FRICTION_SUBSTEPS_MAX = 64
 
 
 # A miss of the DGM circles up to this is calibration, not a fault: 0.1 mm errors on the five lengths make the
@@ -404,30 +412,9 @@ class EKFEstimator(PoseEstimator):
         self.X, self.P = self._propagate(self.X, self.P, tau, H)
 
     def _propagate(self, X: Vec, P: np.ndarray, tau: Vec, H: float) -> tuple[Vec, np.ndarray]:
-        """The prior for t + H from (X, P) at t and the torque tau held over the step.
-
-        The model's friction fc tanh(qa' / V) is stiff at rest (slope fc / V: H k ~ 15 for H = 1 ms), so its
-        part of x'' is taken linearly implicit (Rosenbrock-Euler): dv = (I - H A_f)^-1 H x''(x, v, tau),
-        v+ = v + dv, x+ = x + H v + H/2 dv (with A_f = 0 the explicit step x + H v + H^2/2 x''); F has
-        dv+/dv = M = (I - H A_f)^-1 and dx+/dv = H I + H/2 (M - I) (A_f frozen over the step)."""
+        """The prior for t + H from (X, P) at t and the torque tau held over the step: X+ and F P F^T + Q."""
         n = self.n
-        x, v = X[:2], X[2:4]
-        try:
-            a, A = accel_and_friction_rate(self.p, x, v, tau, self.wm)
-        except kin.KinematicsError:
-            a, A = np.zeros(2), np.zeros((2, 2))  # the next update reports the divergence
-        # M = (I - H A_f)^-1, 2x2 in closed form (as the C port)
-        m00, m01, m10, m11 = 1.0 - H * A[0, 0], -H * A[0, 1], -H * A[1, 0], 1.0 - H * A[1, 1]
-        det = m00 * m11 - m01 * m10
-        M = np.array([[m11 / det, -m01 / det], [-m10 / det, m00 / det]])
-        ha0, ha1 = H * a[0], H * a[1]
-        dv = np.array([M[0, 0] * ha0 + M[0, 1] * ha1, M[1, 0] * ha0 + M[1, 1] * ha1])
-        Xn = np.concatenate((x + H * v + 0.5 * H * dv, v + dv, X[4:]))
-        F = np.eye(n)
-        F[2:4, 2:4] = M
-        for i in (0, 1):
-            for j in (0, 1):
-                F[i, j + 2] = 0.5 * H * (M[i, j] - (1.0 if i == j else 0.0)) + (H if i == j else 0.0)
+        Xn, F = self.transition(X, tau, H)
         q = self.accel_std ** 2
         Q = np.zeros((n, n))
         for i in (0, 1):
@@ -437,6 +424,65 @@ class EKFEstimator(PoseEstimator):
         if n == 6:  # the bias drifts: a random walk of est.model_std per sqrt(FUSED_BIAS_TIME)
             Q[4, 4] = Q[5, 5] = self.model_std ** 2 / FUSED_BIAS_TIME * H
         return Xn, F @ P @ F.T + Q
+
+    def transition(self, X: Vec, tau: Vec, H: float) -> tuple[Vec, np.ndarray]:
+        """(X+, F): the model's prediction of X over the step and its Jacobian F = dX+/dX.
+
+        x'' = b + G f(J_inv x'): the model's actuated-joint friction f(qa') = -fv qa' - fc tanh(qa' / V) apart,
+        b = x''(x, v, tau) - G f(J_inv v) and G, J_inv frozen over the step. f is stiff at rest (H eig(A_f) ~
+        -1.7 to -3.0 for H = 1 ms, A_f = G D J_inv, D = f'(qa')): one explicit step is unstable there (a
+        velocity error flips and grows each step). So the step is N explicit sub-steps h = H / N of the
+        velocity (``FRICTION_SUBSTEP_BOUND``; N = 1 without friction), the position by the trapezoid rule:
+            v_(j+1) = v_j + h (b + G f(J_inv v_j)),  x_(j+1) = x_j + h/2 (v_j + v_(j+1)),
+        and F is that discretisation's: Phi_(j+1) = (I + h A_f(v_j)) Phi_j, dv+/dv = Phi_N,
+        dx+/dv = sum_j h/2 (Phi_j + Phi_(j+1)) (b, G, J_inv frozen; without friction F = [[I, H I], [0, I]])."""
+        n = self.n
+        p = self.p
+        x, v = X[:2], X[2:4]
+        try:
+            a, G, Ji = accel_and_torque_gain(p, x, v, tau, self.wm)
+        except kin.KinematicsError:  # the next update reports the divergence
+            a, G, Ji = np.zeros(2), np.zeros((2, 2)), np.zeros((2, 2))
+        V = dyn.FRICTION_V_EPS
+        fv, fc = (p.leg1.fv, p.leg2.fv), (p.leg1.fc, p.leg2.fc)
+
+        def rate(d0: float, d1: float, i: int, k: int) -> float:  # (G diag(d) J_inv)[i, k]
+            return G[i, 0] * d0 * Ji[0, k] + G[i, 1] * d1 * Ji[1, k]
+
+        dmax = (-(fv[0] + fc[0] / V), -(fv[1] + fc[1] / V))
+        bound = max(abs(H * rate(*dmax, i, 0)) + abs(H * rate(*dmax, i, 1)) for i in (0, 1))
+        N = min(FRICTION_SUBSTEPS_MAX, max(1, math.ceil(bound / FRICTION_SUBSTEP_BOUND)))
+        h = H / N
+
+        def fric(vx: float, vy: float) -> tuple[float, float, float, float]:  # f(J_inv v) and f' there
+            out = []
+            for k in (0, 1):
+                w = Ji[k, 0] * vx + Ji[k, 1] * vy
+                th = math.tanh(w / V)
+                out.append((-fv[k] * w - fc[k] * th, -(fv[k] + fc[k] / V * (1.0 - th * th))))
+            return out[0][0], out[1][0], out[0][1], out[1][1]
+
+        f0, f1, _, _ = fric(float(v[0]), float(v[1]))
+        b = (float(a[0]) - (G[0, 0] * f0 + G[0, 1] * f1), float(a[1]) - (G[1, 0] * f0 + G[1, 1] * f1))
+        vj = [float(v[0]), float(v[1])]
+        xj = [float(x[0]), float(x[1])]
+        Phi = [[1.0, 0.0], [0.0, 1.0]]
+        Sx = [[0.0, 0.0], [0.0, 0.0]]  # dx+/dv
+        for _ in range(N):
+            f0, f1, d0, d1 = fric(vj[0], vj[1])
+            vn = [vj[i] + h * (b[i] + (G[i, 0] * f0 + G[i, 1] * f1)) for i in (0, 1)]
+            B = [[h * rate(d0, d1, i, k) for k in (0, 1)] for i in (0, 1)]
+            Pn = [[Phi[i][j] + (B[i][0] * Phi[0][j] + B[i][1] * Phi[1][j]) for j in (0, 1)] for i in (0, 1)]
+            for i in (0, 1):
+                xj[i] = xj[i] + 0.5 * h * (vj[i] + vn[i])
+                for j in (0, 1):
+                    Sx[i][j] = Sx[i][j] + 0.5 * h * (Phi[i][j] + Pn[i][j])
+            vj, Phi = vn, Pn
+        Xn = np.concatenate((xj, vj, X[4:]))
+        F = np.eye(n)
+        F[0:2, 2:4] = Sx
+        F[2:4, 2:4] = Phi
+        return Xn, F
 
 
 # The fused estimator (est.pose_source = 2): history of the last FUSED_HISTORY steps for re-propagation.
@@ -607,5 +653,5 @@ def make_estimator(method: int, pose_source: int, p: FiveBarParams, working_mode
 
 __all__ = ["Measurement", "Estimate", "PoseEstimator", "DGMEstimator", "EKFEstimator", "FusedEstimator", "make_estimator",
            "correct", "innovation_nis", "FUSED_HISTORY",
-           "accel_from_torque", "pose_kappa", "joints_inconsistency", "STATUS_OK", "STATUS_NONFINITE", "STATUS_OUT_OF_RANGE",
+           "accel_from_torque", "accel_and_torque_gain", "pose_kappa", "joints_inconsistency", "STATUS_OK", "STATUS_NONFINITE", "STATUS_OUT_OF_RANGE",
            "STATUS_NO_ASSEMBLY", "STATUS_DIVERGED"]

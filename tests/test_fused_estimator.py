@@ -98,44 +98,47 @@ def test_the_fmu_equals_the_python_reference_over_the_whole_fused_run(fmu_build,
         assert py["cam_used"][-1] > 500
 
 
-def test_the_prediction_is_stable_in_the_stiff_friction_at_rest():
-    """EKFEstimator._propagate at rest (v = 0, tau = 0 at B): the explicit step's factor on a velocity error,
-    1 + H eig(A_f), is beyond -1 (the friction's rate A_f = d x''/d x' makes H eig(A_f) ~ -2 to -3 at H = 1 ms:
-    a velocity error grows and flips sign each step); the linearly implicit step's, 1 / (1 - H eig(A_f)), is in
-    (0, 1): it decays without flipping. F's velocity block is that step's (I - H A_f)^-1."""
-    from controller.estimators import EKFEstimator, accel_and_friction_rate
+def test_the_prediction_is_stable_in_the_stiff_friction_at_rest_and_f_is_its_jacobian():
+    """EKFEstimator.transition at rest at B (tau = 0): the friction's rate A_f = d x''/d x' = G D J_inv makes one
+    explicit step's factor on a velocity error, 1 + H eig(A_f), beyond -1 at H = 1 ms (a velocity error flips
+    sign and grows each step); the sub-stepped prediction lets it decay without a flip, and its F is the
+    derivative of its own mean (central differences in x')."""
+    from plant import dynamics as dyn
+    from controller.estimators import EKFEstimator, accel_and_torque_gain
     sc = _perturbed("ekf")
     c = PythonController(sc.parameters()[system.CONTROLLER])
     c.initialize(0.0)
-    p, wm, H = c.model, (1, 1), 1e-3
+    p, wm, H = c.model, (-1, 1), 1e-3  # the default trajectory's working modes
     x = np.array([-0.01, 0.035])  # B
-    _, A = accel_and_friction_rate(p, x, np.zeros(2), np.zeros(2), wm)
-    lam = np.linalg.eigvals(H * A).real
-    assert np.all(1.0 + lam < -1.0)  # explicit Euler: unstable here
+    _, G, Ji = accel_and_torque_gain(p, x, np.zeros(2), np.zeros(2), wm)
+    D = np.diag([-(leg.fv + leg.fc / dyn.FRICTION_V_EPS) for leg in p.legs])
+    lam = np.linalg.eigvals(H * G @ D @ Ji).real
+    assert np.all(1.0 + lam < -1.0)  # one explicit step: unstable here
     e = EKFEstimator(p, wm)
-    e.X = np.array([x[0], x[1], 1e-4, -1e-4])
-    e.P = np.eye(4) * 1e-8
-    v = [e.X[2:4].copy()]
-    for _ in range(5):
-        e.predict(np.zeros(2), H)
-        v.append(e.X[2:4].copy())
+    X = np.array([x[0], x[1], 1e-4, -1e-4])
+    v = [X[2:4]]
+    for _ in range(3):  # down to 1e-9 of it (below, gravity's and rounding's own part of x'' shows)
+        X, _ = e.transition(X, np.zeros(2), H)
+        v.append(X[2:4])
     v = np.array(v)
-    # the velocity error decays monotonically, no sign flip, by at most 1 / (1 - H eig) per step
-    assert np.all(np.sign(v[1:]) == np.sign(v[:-1]))
-    assert np.all(np.linalg.norm(v[1:], axis=1) < np.linalg.norm(v[:-1], axis=1))
-    e2 = EKFEstimator(p, wm)
-    e2.X, e2.P = np.array([x[0], x[1], 0.0, 0.0]), np.eye(4)
-    _, P1 = e2._propagate(e2.X, np.eye(4), np.zeros(2), H)
-    # with P = I, F F^T + Q: the velocity block is M M^T + Q_vv, M = (I - H A_f)^-1
-    M = np.linalg.inv(np.eye(2) - H * A)
-    Qvv = e2.accel_std ** 2 * H * H
-    assert np.allclose(P1[2:4, 2:4], M @ M.T + Qvv * np.eye(2), rtol=0, atol=1e-12)
+    assert np.all(np.sign(v[1:]) == np.sign(v[:-1]))  # measured: a factor ~1/50 per step
+    assert np.all(np.linalg.norm(v[1:], axis=1) < 0.1 * np.linalg.norm(v[:-1], axis=1))
+    # F = dX+/dX in the velocity columns, where the friction acts (at rest and at 2.5 V of joint speed)
+    for v0 in (np.zeros(2), np.array([0.003, 0.002])):
+        X0 = np.array([x[0], x[1], *v0])
+        _, F = e.transition(X0, np.zeros(2), H)
+        for k in (2, 3):
+            dX = np.zeros(4)
+            dX[k] = 1e-7
+            num = (e.transition(X0 + dX, np.zeros(2), H)[0] - e.transition(X0 - dX, np.zeros(2), H)[0]) / 2e-7
+            assert np.allclose(F[:, k], num, rtol=0, atol=2e-3 * np.abs(F[2:, k]).max()), (v0, k, F[:, k], num)
+        assert abs(F[2, 2] - 1.0) > 0.3  # the friction is in F (the explicit step's F had 1 here)
 
 
 def test_the_delay_is_handled_a_latency_ignored_gives_a_much_worse_estimate(logged):
     """The same samples, once at their time t - cam_age (the history and re-propagation), once as if taken now
-    (cam_age = 0: what a filter without the history does). Measured: RMS estimate error 16 um against 406 um
-    (the pose moves ~0.5 mm in 5 ms at the crossing speed); the encoder-only EKF: 219 um."""
+    (cam_age = 0: what a filter without the history does). Measured: RMS estimate error 15 um against 406 um
+    (the pose moves ~0.5 mm in 5 ms at the crossing speed); the encoder-only EKF: 213 um."""
     sc, run, t, inputs = logged
     params = sc.parameters()[system.CONTROLLER]
     handled = _est_error(replay(params, t, inputs, sc.step), run)[100:]

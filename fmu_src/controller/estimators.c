@@ -321,17 +321,16 @@ static void ekf_update(CtrlEstimator *e, const FbParams *p, double t, const Ctrl
     ekf_est(e, p, st, o, log, ctx);
 }
 
-/* x'' of the model from (x, x') and tau, and A_f = d x''/d x' of its actuated-joint friction alone
- * (estimators.accel_and_friction_rate): full coordinates by IGM and the passive map, q'' from the index-1 DAE,
- * x'' = l1p (n(q11) q11'' - u(q11) q11'^2) + l1d (n(p1) p1'' - ...); x'' is affine in tau, so
- * G = d x''/d tau column by column as x''(tau + e_i) - x''(tau); A_f = G D J_inv with
- * D = diag(-(fv_i + fc_i / V sech^2(qa_i' / V))), V = FB_FRICTION_V_EPS. */
-static int accel_and_friction_rate(const FbParams *p, const double x[2], const double v[2], const double tau[2],
-                                   const int32_t wm32[2], double a[2], double A[4])
+/* x'' of the model from (x, x') and tau, G = d x''/d tau and J_inv at x (estimators.accel_and_torque_gain):
+ * full coordinates by IGM and the passive map, q'' from the index-1 DAE,
+ * x'' = l1p (n(q11) q11'' - u(q11) q11'^2) + l1d (n(p1) p1'' - ...); x'' is affine in tau, so each column of G
+ * is x''(tau + e_i) - x''(tau). G, Ji row-major 2x2. */
+static int accel_and_torque_gain(const FbParams *p, const double x[2], const double v[2], const double tau[2],
+                                 const int32_t wm32[2], double a[2], double G[4], double Ji[4])
 {
     const int wm[2] = {wm32[0], wm32[1]};
     FbZState s;
-    double Ji[4], q[4], dq[4], Jz[16], vp[4], dz[4], ddq[4], mu[2], G[4], D[2], tip[3][2];
+    double q[4], dq[4], Jz[16], vp[4], dz[4], ddq[4], mu[2], tip[3][2];
     int leg, i, k;
     if (fb_igm(p, x, wm, s.qa, &leg) != FB_OK) return FB_ERR_UNREACHABLE;
     if (fb_J_inv(p, s.qa, x, Ji) != FB_OK) return FB_ERR_SINGULAR;
@@ -359,48 +358,88 @@ static int accel_and_friction_rate(const FbParams *p, const double x[2], const d
     a[1] = tip[0][1];
     G[0] = tip[1][0] - a[0]; G[1] = tip[2][0] - a[0];
     G[2] = tip[1][1] - a[1]; G[3] = tip[2][1] - a[1];
-    for (i = 0; i < 2; i++) {
-        const double th = tanh(s.dqa[i] / FB_FRICTION_V_EPS);
-        D[i] = -(p->leg[i].fv + p->leg[i].fc / FB_FRICTION_V_EPS * (1.0 - th * th));
-    }
-    for (i = 0; i < 2; i++)
-        for (k = 0; k < 2; k++) A[i * 2 + k] = G[i * 2 + 0] * D[0] * Ji[0 * 2 + k] + G[i * 2 + 1] * D[1] * Ji[1 * 2 + k];
     return FB_OK;
 }
 
+/* (G diag(d0, d1) J_inv)[i][k] */
+static double fric_rate(const double G[4], const double Ji[4], double d0, double d1, int i, int k)
+{
+    return G[i * 2 + 0] * d0 * Ji[0 * 2 + k] + G[i * 2 + 1] * d1 * Ji[1 * 2 + k];
+}
+
+/* f(J_inv v) = -fv w - fc tanh(w / V) at w = J_inv v, and its slope f'(w), per actuated joint. */
+static void fric_at(const FbParams *p, const double Ji[4], const double v[2], double f[2], double d[2])
+{
+    int k;
+    for (k = 0; k < 2; k++) {
+        const double w = Ji[k * 2 + 0] * v[0] + Ji[k * 2 + 1] * v[1];
+        const double th = tanh(w / FB_FRICTION_V_EPS);
+        f[k] = -p->leg[k].fv * w - p->leg[k].fc * th;
+        d[k] = -(p->leg[k].fv + p->leg[k].fc / FB_FRICTION_V_EPS * (1.0 - th * th));
+    }
+}
+
 /* The prior for t + H from (X, P) at t and the torque tau held over the step, in place
- * (EKFEstimator._propagate): the friction's part of x'' linearly implicit (Rosenbrock-Euler, stable where the
- * friction is stiff, at rest): dv = (I - H A_f)^-1 H x'', v+ = v + dv, x+ = x + H v + H/2 dv;
- * F: dv+/dv = M = (I - H A_f)^-1, dx+/dv = H I + H/2 (M - I). */
+ * (EKFEstimator._propagate): x'' = b + G f(J_inv x'), b = x''(x, v, tau) - G f(J_inv v), b, G, J_inv frozen;
+ * the friction f is stiff at rest, so N explicit velocity sub-steps h = H / N, N = ceil(|H A_max| /
+ * CTRL_FRICTION_SUBSTEP_BOUND) (at most CTRL_FRICTION_SUBSTEPS_MAX), the position by the trapezoid rule, and F
+ * the sub-steps' product: Phi_(j+1) = (I + h A_f(v_j)) Phi_j, dx+/dv = sum h/2 (Phi_j + Phi_(j+1)). */
 static void ekf_propagate(const CtrlEstimator *e, const FbParams *p, const double tau[2], double H, double *X,
                           double *P)
 {
     enum { N = CTRL_EKF_NMAX };
     const double x[2] = {X[0], X[1]}, v[2] = {X[2], X[3]};
     const int n = e->n;
-    double a[2], A[4], M[4], dv[2], F[N * N] = {0.0}, T1[N * N], q, Q[N * N] = {0.0};
-    int i, j, k;
-    if (accel_and_friction_rate(p, x, v, tau, e->wm, a, A) != FB_OK) { /* the next update reports it */
+    double a[2], G[4], Ji[4], F[N * N] = {0.0}, T1[N * N], q, Q[N * N] = {0.0};
+    double f[2], d[2], b[2], vj[2], xj[2], Phi[4] = {1.0, 0.0, 0.0, 1.0}, Sx[4] = {0.0, 0.0, 0.0, 0.0};
+    double bound = 0.0, h;
+    int i, j, k, ns, sub;
+    if (accel_and_torque_gain(p, x, v, tau, e->wm, a, G, Ji) != FB_OK) { /* the next update reports it */
+        for (i = 0; i < 4; i++) G[i] = Ji[i] = 0.0;
         a[0] = a[1] = 0.0;
-        A[0] = A[1] = A[2] = A[3] = 0.0;
     }
     {
-        const double m00 = 1.0 - H * A[0], m01 = -H * A[1], m10 = -H * A[2], m11 = 1.0 - H * A[3];
-        const double det = m00 * m11 - m01 * m10, ha0 = H * a[0], ha1 = H * a[1];
-        M[0] = m11 / det; M[1] = -m01 / det;
-        M[2] = -m10 / det; M[3] = m00 / det;
-        dv[0] = M[0] * ha0 + M[1] * ha1;
-        dv[1] = M[2] * ha0 + M[3] * ha1;
+        const double dm0 = -(p->leg[0].fv + p->leg[0].fc / FB_FRICTION_V_EPS);
+        const double dm1 = -(p->leg[1].fv + p->leg[1].fc / FB_FRICTION_V_EPS);
+        for (i = 0; i < 2; i++) {
+            const double r = fabs(H * fric_rate(G, Ji, dm0, dm1, i, 0)) + fabs(H * fric_rate(G, Ji, dm0, dm1, i, 1));
+            if (r > bound) bound = r;
+        }
+        {
+            const double c = ceil(bound / CTRL_FRICTION_SUBSTEP_BOUND);
+            ns = c < 1.0 ? 1 : (c > CTRL_FRICTION_SUBSTEPS_MAX ? CTRL_FRICTION_SUBSTEPS_MAX : (int)c);
+        }
+    }
+    h = H / ns;
+    fric_at(p, Ji, v, f, d);
+    b[0] = a[0] - (G[0] * f[0] + G[1] * f[1]);
+    b[1] = a[1] - (G[2] * f[0] + G[3] * f[1]);
+    vj[0] = v[0]; vj[1] = v[1];
+    xj[0] = x[0]; xj[1] = x[1];
+    for (sub = 0; sub < ns; sub++) {
+        double vn[2], B[4], Pn[4];
+        fric_at(p, Ji, vj, f, d);
+        for (i = 0; i < 2; i++) vn[i] = vj[i] + h * (b[i] + (G[i * 2 + 0] * f[0] + G[i * 2 + 1] * f[1]));
+        for (i = 0; i < 2; i++)
+            for (k = 0; k < 2; k++) B[i * 2 + k] = h * fric_rate(G, Ji, d[0], d[1], i, k);
+        for (i = 0; i < 2; i++)
+            for (j = 0; j < 2; j++) Pn[i * 2 + j] = Phi[i * 2 + j] + (B[i * 2 + 0] * Phi[j] + B[i * 2 + 1] * Phi[2 + j]);
+        for (i = 0; i < 2; i++) {
+            xj[i] = xj[i] + 0.5 * h * (vj[i] + vn[i]);
+            for (j = 0; j < 2; j++) Sx[i * 2 + j] = Sx[i * 2 + j] + 0.5 * h * (Phi[i * 2 + j] + Pn[i * 2 + j]);
+        }
+        vj[0] = vn[0]; vj[1] = vn[1];
+        memcpy(Phi, Pn, sizeof Phi);
     }
     for (i = 0; i < 2; i++) {
-        X[i] = x[i] + H * v[i] + 0.5 * H * dv[i];
-        X[i + 2] = v[i] + dv[i];
+        X[i] = xj[i];
+        X[i + 2] = vj[i];
     }
     for (i = 0; i < n; i++) F[i * n + i] = 1.0;
     for (i = 0; i < 2; i++)
         for (j = 0; j < 2; j++) {
-            F[(i + 2) * n + j + 2] = M[i * 2 + j];
-            F[i * n + j + 2] = 0.5 * H * (M[i * 2 + j] - (i == j ? 1.0 : 0.0)) + (i == j ? H : 0.0);
+            F[i * n + j + 2] = Sx[i * 2 + j];
+            F[(i + 2) * n + j + 2] = Phi[i * 2 + j];
         }
     q = e->accel_std * e->accel_std;
     for (i = 0; i < 2; i++) {

@@ -7,7 +7,8 @@
  *   ctrl_est_predict(tau_k, H)    -> prior for t_k + H (EKF: the model's forward dynamics)
  * est.method 0: the paper's DGM (both branches, continuity; in |kappa| < est.eps the branch nearest the
  * predicted pose; velocity by a first-order low-pass of the finite difference, alpha = 1 - exp(-2 pi fc H)).
- * est.method 1: EKF on X = (x, y, vx, vy); measurement q = IGM(x) (pose_source 0) or x (pose_source 1),
+ * est.method 1: EKF on X = (x, y, vx, vy); prediction with the model's friction sub-stepped (stable where it
+ * is stiff, at rest), F of that discretisation; measurement q = IGM(x) (pose_source 0) or x (pose_source 1),
  * Joseph-form update, divergence after NIS_COUNT innovations r^T S^-1 r > NIS_LIMIT in a row.
  * est.method 1, est.pose_source 2 (fused, estimators.FusedEstimator): the encoder EKF plus the delayed external
  * sensor: a ring of the last CTRL_FUSED_HISTORY steps (posterior X, P, reading q, torque tau, step H); a new
@@ -31,6 +32,8 @@
 #define CTRL_FUSED_HISTORY 64 /* = estimators.FUSED_HISTORY (steps) */
 #define CTRL_CAM_LOG_MAX 20   /* = estimators.CAM_LOG_MAX */
 #define CTRL_CAM_TIME_EPS 1e-9 /* = estimators.CAM_TIME_EPS (s) */
+#define CTRL_FRICTION_SUBSTEP_BOUND 0.5 /* = estimators.FRICTION_SUBSTEP_BOUND */
+#define CTRL_FRICTION_SUBSTEPS_MAX 64   /* = estimators.FRICTION_SUBSTEPS_MAX */
 
 /* status codes of the controller (python_controller) the estimators return */
 #define CTRL_STATUS_OK 0
