@@ -142,7 +142,10 @@ def accel_and_torque_gain(p: FiveBarParams, x: Vec, v: Vec, tau: Vec,
     x'' is affine in the actuated torques (the friction torques enter beside them), so each column of G is the
     difference of x'' for tau + e_i and tau, exact up to rounding.
     """
-    s = dyn.State.from_pose(p, x, v, wm)
+    x, v = kin.as_vector(x), kin.as_vector(v)
+    qa = kin.igm(p, x, wm)
+    Ji = kin.J_inv(p, qa, x)
+    s = dyn.State(qa, x, Ji @ v, v)  # = dyn.State.from_pose, J_inv kept
     q, dq = s.full(p)
     fd = dyn.ForwardDynamics(p, True)
     qq, dqq = [float(c) for c in q], [float(c) for c in dq]
@@ -156,7 +159,7 @@ def accel_and_torque_gain(p: FiveBarParams, x: Vec, v: Vec, tau: Vec,
     t1, t2 = float(tau[0]), float(tau[1])
     a = tip(t1, t2)
     G = np.column_stack((tip(t1 + 1.0, t2) - a, tip(t1, t2 + 1.0) - a))
-    return a, G, kin.J_inv(p, s.qa, x)
+    return a, G, Ji
 
 
 # The EKF's prediction sub-steps the model's friction (EKFEstimator._propagate): N = ceil(|H A_max| / this),
@@ -440,14 +443,15 @@ class EKFEstimator(PoseEstimator):
         p = self.p
         x, v = X[:2], X[2:4]
         try:
-            a, G, Ji = accel_and_torque_gain(p, x, v, tau, self.wm)
+            a, Gm, Jm = accel_and_torque_gain(p, x, v, tau, self.wm)
         except kin.KinematicsError:  # the next update reports the divergence
-            a, G, Ji = np.zeros(2), np.zeros((2, 2)), np.zeros((2, 2))
+            a, Gm, Jm = np.zeros(2), np.zeros((2, 2)), np.zeros((2, 2))
+        G, Ji = Gm.tolist(), Jm.tolist()  # Python floats: the sub-steps are scalar arithmetic
         V = dyn.FRICTION_V_EPS
         fv, fc = (p.leg1.fv, p.leg2.fv), (p.leg1.fc, p.leg2.fc)
 
         def rate(d0: float, d1: float, i: int, k: int) -> float:  # (G diag(d) J_inv)[i, k]
-            return G[i, 0] * d0 * Ji[0, k] + G[i, 1] * d1 * Ji[1, k]
+            return G[i][0] * d0 * Ji[0][k] + G[i][1] * d1 * Ji[1][k]
 
         dmax = (-(fv[0] + fc[0] / V), -(fv[1] + fc[1] / V))
         bound = max(abs(H * rate(*dmax, i, 0)) + abs(H * rate(*dmax, i, 1)) for i in (0, 1))
@@ -457,20 +461,20 @@ class EKFEstimator(PoseEstimator):
         def fric(vx: float, vy: float) -> tuple[float, float, float, float]:  # f(J_inv v) and f' there
             out = []
             for k in (0, 1):
-                w = Ji[k, 0] * vx + Ji[k, 1] * vy
+                w = Ji[k][0] * vx + Ji[k][1] * vy
                 th = math.tanh(w / V)
                 out.append((-fv[k] * w - fc[k] * th, -(fv[k] + fc[k] / V * (1.0 - th * th))))
             return out[0][0], out[1][0], out[0][1], out[1][1]
 
         f0, f1, _, _ = fric(float(v[0]), float(v[1]))
-        b = (float(a[0]) - (G[0, 0] * f0 + G[0, 1] * f1), float(a[1]) - (G[1, 0] * f0 + G[1, 1] * f1))
+        b = (float(a[0]) - (G[0][0] * f0 + G[0][1] * f1), float(a[1]) - (G[1][0] * f0 + G[1][1] * f1))
         vj = [float(v[0]), float(v[1])]
         xj = [float(x[0]), float(x[1])]
         Phi = [[1.0, 0.0], [0.0, 1.0]]
         Sx = [[0.0, 0.0], [0.0, 0.0]]  # dx+/dv
         for _ in range(N):
             f0, f1, d0, d1 = fric(vj[0], vj[1])
-            vn = [vj[i] + h * (b[i] + (G[i, 0] * f0 + G[i, 1] * f1)) for i in (0, 1)]
+            vn = [vj[i] + h * (b[i] + (G[i][0] * f0 + G[i][1] * f1)) for i in (0, 1)]
             B = [[h * rate(d0, d1, i, k) for k in (0, 1)] for i in (0, 1)]
             Pn = [[Phi[i][j] + (B[i][0] * Phi[0][j] + B[i][1] * Phi[1][j]) for j in (0, 1)] for i in (0, 1)]
             for i in (0, 1):
