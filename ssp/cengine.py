@@ -11,6 +11,7 @@ The FMUs' warning and error messages are collected by the engine and raised in a
 from __future__ import annotations
 
 import ctypes
+import re
 import shutil
 import sys
 import tempfile
@@ -21,12 +22,16 @@ from typing import Iterable, Mapping
 import numpy as np
 
 from ssp import system
-from ssp.master import (MASTERS, CoSimulation, CoSimulationError, ParameterRefused, RunResult, UnknownVariable,
-                        UnsupportedFmu, _units, connection_type)
+from ssp.fmu_log import debug_setting
+from ssp.master import (MASTERS, CoSimulation, CoSimulationError, InitializationRefused, ParameterRefused, RunResult,
+                        UnknownVariable, UnsupportedFmu, _units, connection_type)
 
 ENGINES = ("c", "fmpy")
 LIB_NAME = "libfivebar_cosim.dylib" if sys.platform == "darwin" else "libfivebar_cosim.so"
 _RAM_DIR = Path("/dev/shm")
+_ECHO = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_char_p)  # FbcEchoFn
+# the engine's last line when an FMU refused its initialization (fmu_src/tools/cosim_driver.c instantiate)
+_INIT_FAILED = re.compile(r"^cosim: (\w+): ((?:enter|exit)InitializationMode) failed$")
 
 
 class _Param(ctypes.Structure):
@@ -72,6 +77,8 @@ def _library() -> ctypes.CDLL:
         lib.fbc_log.argtypes = [ctypes.c_void_p]
         lib.fbc_failed_param.restype = ctypes.c_long
         lib.fbc_failed_param.argtypes = [ctypes.c_void_p]
+        lib.fbc_set_debug.restype = None
+        lib.fbc_set_debug.argtypes = [ctypes.c_void_p, ctypes.c_int, _ECHO, ctypes.c_void_p]
         lib.fbc_close.restype = None
         lib.fbc_close.argtypes = [ctypes.c_void_p]
         _LIB = lib
@@ -156,11 +163,12 @@ class CEngine:
     def __init__(self, plant_fmu: str | Path | None = None, controller_fmu: str | Path | None = None,
                  parameters: Mapping[str, Mapping[str, object]] | None = None,
                  connections: Iterable[tuple[str, str, str, str]] = system.CONNECTIONS,
-                 master: str = "gauss-seidel"):
+                 master: str = "gauss-seidel", debug: bool | None = None):
         if master not in MASTERS:
             raise ValueError(f"master '{master}' must be one of {', '.join(MASTERS)}")
         self.master = master
         self.parameters = {k: dict(v) for k, v in (parameters or {}).items()}
+        self.debug, echo = debug_setting(debug)  # None: the process's (`fivebar --debug`), as ssp.fmu_log
         self._lib = lib = _library()
         self._handle = None
         self.plant = _Fmu(system.PLANT, Path(plant_fmu or system.fmu_path(system.PLANT)))
@@ -199,6 +207,10 @@ class CEngine:
             if not h:
                 raise CoSimulationError(err.value.decode(errors="replace").strip())
             self._handle = h
+            if self.debug:  # every category, every message echoed (print when no echo is set)
+                out = echo or (lambda line: print(line, file=sys.stderr))
+                self._echo = _ECHO(lambda _ctx, line: out((line or b"").decode(errors="replace")))
+                lib.fbc_set_debug(h, 1, self._echo, None)
         except Exception:
             self.close()
             raise
@@ -282,9 +294,12 @@ class CEngine:
             bad = self._lib.fbc_failed_param(self._handle)
             if 0 <= bad < n_params:  # as the FMPy master: the FMU's own reason for the value it refused
                 comp, name, value = names[bad]
-                fmu_lines = [ln for ln in self.last_log.splitlines() if ln.startswith(f"[{comp}]")]
-                reason = fmu_lines[-1].split(": ", 1)[-1] if fmu_lines else "(the FMU logged nothing)"
-                raise ParameterRefused(comp, name, value, reason)
+                raise ParameterRefused(comp, name, value, self._reason(comp))
+            lines = self.last_log.strip().splitlines()
+            init = _INIT_FAILED.match(lines[-1]) if lines else None
+            if init:  # as the FMPy master: the component, the call and the FMU's own reason
+                comp, call = init.groups()
+                raise InitializationRefused(comp, call, self._reason(comp))
             raise CoSimulationError(self.last_log.strip() or "the C engine failed (no message)")
         self.step_times = steps
         self.final_plant_outputs = dict(zip(P.outputs, final.tolist()))  # the state at t_n
@@ -296,6 +311,11 @@ class CEngine:
         units = {f"{system.PLANT}.{k}": v for k, v in _units(SimpleNamespace(md=P.md)).items()}
         units.update({f"{system.CONTROLLER}.{k}": v for k, v in _units(SimpleNamespace(md=C.md)).items()})
         return RunResult(t0 + step * np.arange(n), signals, units, wall.value, self.master, step)
+
+    def _reason(self, comp: str) -> str:
+        """The last warning or error message component ``comp`` logged in the last run (ssp.fmu_log's reason)."""
+        fmu_lines = [ln for ln in self.last_log.splitlines() if ln.startswith(f"[{comp}]")]
+        return fmu_lines[-1].split(": ", 1)[-1] if fmu_lines else "(the FMU logged nothing)"
 
     def close(self) -> None:
         if getattr(self, "_handle", None):

@@ -4,6 +4,7 @@
 Failures exit non-zero with one clear line on stderr, no traceback unless --debug: a bad argument (checked by
 the ``type=`` validators of ``ssp.cli_args`` before any work) or any error whose class has ``exit_status = 2``
 (a refused FMU parameter, an invalid parameter set or configuration) with status 2, other failures with 1.
+With --debug the FMUs of every runner log every category they declare, each message echoed on stderr.
 """
 
 from __future__ import annotations
@@ -37,7 +38,8 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     pay for pinocchio or dask."""
     parser = Parser(prog="fivebar", description="fivebar-fmi: five-bar Type 2 crossing, "
                                      "FMUs, co-simulation and HIL")
-    parser.add_argument("--debug", action="store_true", help="show tracebacks")
+    parser.add_argument("--debug", action="store_true",
+                        help="show tracebacks; the FMUs log every category, their messages echoed on stderr")
     sub = parser.add_subparsers(dest="command", required=True)
     for name, (module, helptext) in COMMANDS.items():
         sp = sub.add_parser(name, help=helptext, description=helptext)
@@ -60,6 +62,10 @@ def main(argv: list[str] | None = None) -> int:
         args = build_parser(command if command in COMMANDS else None).parse_args(argv)
     except SystemExit as exc:  # argparse: --help (0) or a refused argument (2, its line already printed)
         return exc.code if isinstance(exc.code, int) else 2
+    debug = bool(getattr(args, "debug", False))
+    if debug:  # every FMU this command runs logs every category, each message echoed on stderr (ssp.fmu_log)
+        from ssp import fmu_log
+        fmu_log.set_debug(True, lambda line: print(line, file=sys.stderr, flush=True))
     try:
         return int(importlib.import_module(args._module).run(args) or 0)
     except KeyboardInterrupt:
@@ -70,6 +76,10 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"fivebar {args.command}: {one_line(exc)}", file=sys.stderr)
         return int(getattr(exc, "exit_status", 1))
+    finally:
+        if debug:
+            from ssp import fmu_log
+            fmu_log.set_debug(False)
 
 
 if __name__ == "__main__":

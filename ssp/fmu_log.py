@@ -11,6 +11,10 @@ Use::
     ...
     raise SomeError(f"plant: setReal failed: {log.reason()}")
 
+``fivebar --debug`` calls ``set_debug(True, echo)`` once: every log created afterwards without an explicit
+``debug`` (the master's components, the C engine, the gateway's FMU wrapper) enables every category the FMU
+declares and echoes each message as one line ``[instance] Status category: message``.
+
 An engine that calls ``fmi2Instantiate`` itself passes ``log.fmi2_callbacks()`` (a ``fmi2CallbackFunctions``) or
 wraps ``log.record(status, category, message)`` in its own callback type.
 
@@ -31,15 +35,31 @@ WARNING = 1  # fmi2Warning = fmi3Warning; everything >= this is kept whatever th
 # specification and the Reference FMUs, which our FMUs use in FMI 2 as well.
 PROBLEM_CATEGORIES = ("logStatusWarning", "logStatusDiscard", "logStatusError", "logStatusFatal")
 
+# The process's debug setting (``set_debug``): the default of every log that is not told otherwise.
+_DEBUG: dict[str, object] = {"on": False, "echo": None}
+
+
+def set_debug(on: bool, echo: Callable[[str], None] | None = None) -> None:
+    """Switch the default of the logs created from now on: every category and every message (echoed with
+    ``echo``, e.g. a print to stderr) when on; warnings and errors only when off."""
+    _DEBUG["on"], _DEBUG["echo"] = bool(on), (echo if on else None)
+
+
+def debug_setting(debug: bool | None = None) -> tuple[bool, Callable[[str], None] | None]:
+    """(debug, echo) for a log or engine: the explicit ``debug`` when given (no echo), else the process's."""
+    if debug is None:
+        return bool(_DEBUG["on"]), _DEBUG["echo"]  # type: ignore[return-value]
+    return bool(debug), None
+
 
 class FmuLog:
     """The messages of one FMU instance: warnings and errors always (the last ``maxlen``), the rest in debug."""
 
-    def __init__(self, name: str = "", debug: bool = False, maxlen: int = 100,
+    def __init__(self, name: str = "", debug: bool | None = None, maxlen: int = 100,
                  echo: Callable[[str], None] | None = None) -> None:
         self.name = name
-        self.debug = debug
-        self.echo = echo  # called with each kept message formatted as one line (e.g. print in --debug)
+        self.debug, default_echo = debug_setting(debug)  # None: the process's setting (``set_debug``)
+        self.echo = echo or default_echo  # called with each kept message as one line (e.g. print in --debug)
         self.messages: deque[tuple[str, str, str]] = deque(maxlen=maxlen)  # (status, category, message)
         self._keep = []  # ctypes callback objects: alive as long as the log
 
@@ -97,11 +117,12 @@ class FmuLog:
         return log_message
 
     def filter_categories(self, fmu, md=None) -> None:
-        """Enable only the warning/error categories the FMU declares (all of them in debug), so the normal run
-        does not pay for a message per call. An FMU that declares none of them keeps its own default."""
+        """Enable only the warning/error categories the FMU declares (every category it declares in debug), so
+        the normal run does not pay for a message per call. An FMU that declares none of them keeps its own
+        default (in debug: all, nCategories = 0)."""
         declared = [c.name for c in (getattr(md, "logCategories", None) or [])]
         if self.debug:
-            fmu.setDebugLogging(True, [])
+            fmu.setDebugLogging(True, declared)
             return
         wanted = [c for c in declared if c in PROBLEM_CATEGORIES]
         if wanted:
@@ -114,4 +135,4 @@ def _text(b) -> str:
     return b.decode(errors="replace") if isinstance(b, bytes) else str(b)
 
 
-__all__ = ["FmuLog", "STATUS", "PROBLEM_CATEGORIES"]
+__all__ = ["FmuLog", "STATUS", "PROBLEM_CATEGORIES", "set_debug", "debug_setting"]

@@ -49,6 +49,17 @@ class ParameterRefused(CoSimulationError):
         self.component, self.name, self.value, self.reason = component, name, value, reason
 
 
+class InitializationRefused(CoSimulationError):
+    """An FMU refused its parameters at enterInitializationMode or exitInitializationMode (a value each setter
+    accepted but the set does not: the FMU's own message names it)."""
+
+    exit_status = 2  # bad input for `fivebar`
+
+    def __init__(self, component: str, call: str, reason: str):
+        super().__init__(f"{component}: {call} failed: {reason}")
+        self.component, self.call, self.reason = component, call, reason
+
+
 class UnknownVariable(CoSimulationError, KeyError):
     """A variable name the FMU does not have; the message suggests the closest names."""
 
@@ -64,7 +75,7 @@ class Component:
 
     name: str
     fmu_path: Path
-    debug: bool = False  # keep every message (all log categories), not only warnings and errors
+    debug: bool | None = None  # every log category and message; None: the process's (`fivebar --debug`)
 
     def __post_init__(self) -> None:
         self.fmu_path = Path(self.fmu_path)
@@ -141,8 +152,12 @@ class Component:
     def initialize(self, parameters: Mapping[str, object], start: float, stop: float | None) -> None:
         self.call("setupExperiment", self.fmu.setupExperiment, None, start, stop)
         self.set(parameters)
-        self.call("enterInitializationMode", self.fmu.enterInitializationMode)
-        self.call("exitInitializationMode", self.fmu.exitInitializationMode)
+        for what, fn in (("enterInitializationMode", self.fmu.enterInitializationMode),
+                         ("exitInitializationMode", self.fmu.exitInitializationMode)):
+            try:
+                fn()
+            except Exception as exc:
+                raise InitializationRefused(self.name, what, self.last_error()) from exc
 
     def read_outputs(self) -> np.ndarray:
         st = self.fmu.fmi2GetReal(self.fmu.component, self._out_vr, len(self.outputs), self._out_val)
@@ -271,7 +286,7 @@ class CoSimulation:
     def __init__(self, plant_fmu: str | Path | None = None, controller_fmu: str | Path | None = None,
                  parameters: Mapping[str, Mapping[str, object]] | None = None,
                  connections: Iterable[tuple[str, str, str, str]] = system.CONNECTIONS,
-                 master: str = "gauss-seidel", debug: bool = False):
+                 master: str = "gauss-seidel", debug: bool | None = None):
         if master not in MASTERS:
             raise ValueError(f"master '{master}' must be one of {', '.join(MASTERS)}")
         self.master = master
@@ -399,4 +414,4 @@ class CoSimulation:
         self.close()
 
 
-__all__ = ["connection_type", "CoSimulation", "CoSimulationError", "ParameterRefused", "UnknownVariable", "RunResult", "MASTERS"]
+__all__ = ["connection_type", "CoSimulation", "CoSimulationError", "InitializationRefused", "ParameterRefused", "UnknownVariable", "RunResult", "MASTERS"]

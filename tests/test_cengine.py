@@ -74,7 +74,7 @@ def test_a_failing_initialization_raises_the_plants_own_message(fmu_build):
         with pytest.raises(CoSimulationError) as ex:
             c.run(0.1, sc.step)
         assert "out of reach" in str(ex.value) and "init.x = 5" in str(ex.value)
-        assert "plant" in str(ex.value) and "initialization failed" in str(ex.value)
+        assert str(ex.value).startswith("plant: exitInitializationMode failed: fmi2ExitInitializationMode: init.x = 5")
         # the engine is still usable after a failed run
         c.reset(Scenario().parameters())
         assert len(c.run(0.01, sc.step).time) == 10

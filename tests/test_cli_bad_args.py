@@ -35,6 +35,17 @@ BAD = [
     (["hil", "--config", "cia402_sim", "--seed", "-5"], "--seed", "'-5'"),
     (["hil", "--config", "cia402_sim", "--inject", "wobble@1"], "--inject", "'wobble'"),
     (["hil", "--config", "cia402_sim", "--inject", "drop@nan"], "--inject", "drop@nan"),
+    # values the gateway's configuration validation accepts but a backend or the FMU refuses
+    (["hil", "--config", "{hil_backend}", "--sim", "cia402", "--duration", "0.01", "--out", "{dir}/h"],
+     "controller.backend", "'tcp'"),
+    (["hil", "--config", "{hil_var}", "--sim", "cia402", "--duration", "0.01", "--out", "{dir}/h"],
+     "controller.params", "'ee.mm'; did you mean ee.m"),
+    (["hil", "--config", "{hil_value}", "--sim", "cia402", "--duration", "0.01", "--out", "{dir}/h"],
+     "controller.params", "ee.m = -1 must be >= 0"),
+    (["hil", "--config", "{hil_init}", "--sim", "cia402", "--duration", "0.01", "--out", "{dir}/h"],
+     "controller.params", "ctrl.eps_sing = 1.5 must be < 1"),
+    (["hil", "--config", "{hil_plant}", "--sim", "cia402", "--duration", "0.01", "--out", "{dir}/h"],
+     "plant.params", "init.x = 0.5"),
     (["plan", "--dt", "0.01", "--out", "{dir}/p.csv"], "--dt", "'0.01'"),
     (["plan", "--move-time", "0", "--out", "{dir}/p.csv"], "--move-time", "'0'"),
     (["plan", "--start", "0.1", "--out", "{dir}/p.csv"], "--start", "'0.1'"),
@@ -90,8 +101,20 @@ def places(tmp_path, fmu_build):
     toml = tmp_path / "broken.toml"
     toml.write_text("[model\nbase.d = \n")
     (tmp_path / "fake.ssp").write_text("not a zip\n")
-    return {"fmi3": str(fmu_build.fmus["fmi3/FiveBarPlant"]), "file": str(f), "dir": str(tmp_path),
-            "missing": str(tmp_path / "missing"), "toml": str(toml)}
+    out = {"fmi3": str(fmu_build.fmus["fmi3/FiveBarPlant"]), "file": str(f), "dir": str(tmp_path),
+           "missing": str(tmp_path / "missing"), "toml": str(toml)}
+    # gateway configurations, each valid for the configuration's own checks but with one refused value
+    hil = (REPO / "controller" / "gateway" / "data" / "cia402_sim.toml").read_text()
+    params = re.compile(r"^\[controller\.params\].*$", re.M)
+    for key, text in (("hil_backend", re.sub(r'^backend = "fmu".*$', 'backend = "tcp"', hil, count=1, flags=re.M)),
+                      ("hil_var", params.sub('[controller.params]\n"ee.mm" = 1', hil)),
+                      ("hil_value", params.sub('[controller.params]\n"ee.m" = -1', hil)),
+                      ("hil_init", params.sub('[controller.params]\n"ctrl.eps_sing" = 1.5', hil)),
+                      ("hil_plant", hil.replace("[record]", 'params = {"init.x" = 0.5}\n\n[record]'))):
+        assert text != hil
+        (tmp_path / f"{key}.toml").write_text(text)
+        out[key] = str(tmp_path / f"{key}.toml")
+    return out
 
 
 def _fill(items, places):
@@ -266,3 +289,57 @@ def test_bench_fmu_log_section_compares_the_filtered_and_the_full_log(fmu_build)
 def test_unknown_command_option_or_component_is_one_line(argv, value, capsys):
     assert cli.main(argv) == 2
     assert value in _one_line_error(capsys)
+
+
+# --- FMU log through every runner: --debug, and the messages of initialization (issue 16's leftovers) ---------
+# a debug-category (logEvents, status OK) message the controller logs at exitInitializationMode
+CTRL_DEBUG = "[controller] OK logEvents: fmi2ExitInitializationMode: ref.file: "
+
+
+@pytest.mark.parametrize("engine", ["c", "fmpy"])
+def test_debug_logs_every_category_and_echoes_the_fmus_messages(engine, fmu_build, tmp_path, capsys):
+    import json
+
+    from ssp.fmu_log import FmuLog
+
+    argv = ["simulate", "--engine", engine, "--t-end", "0.01", "--json", "--out", str(tmp_path / "r")]
+    for debug in (False, True):
+        cli.main((["--debug"] if debug else []) + argv)
+        out = capsys.readouterr()
+        assert "crossed" in json.loads(out.out)  # the run itself went through
+        if not debug:
+            assert CTRL_DEBUG not in out.err + out.out and "logAll" not in out.err, out.err[:2000]
+            continue
+        lines = out.err.splitlines()
+        assert any(ln.startswith(CTRL_DEBUG) and "rows, dt = 0.0005 s" in ln for ln in lines), out.err[:2000]
+        # every category: the per-call logAll messages of both FMUs, and the plant's own initialization event
+        assert any(ln.startswith("[plant] OK logAll: ") for ln in lines)
+        assert "[plant] OK logEvents: fmi2ExitInitializationMode: initialized at t = 0" in lines
+    assert FmuLog().debug is False  # the setting ends with the command
+
+
+def test_hil_debug_echoes_the_controller_fmus_messages(fmu_build, tmp_path, capsys):
+    argv = ["hil", "--config", "cia402_sim", "--sim", "cia402", "--duration", "0.01", "--out", str(tmp_path / "h")]
+    assert cli.main(argv) == 0
+    assert CTRL_DEBUG not in capsys.readouterr().err
+    assert cli.main(["--debug"] + argv) == 0
+    err = capsys.readouterr().err
+    assert CTRL_DEBUG in err and "[controller] OK logAll: " in err, err[:2000]
+
+
+@pytest.mark.parametrize("engine", ["c", "fmpy"])
+@pytest.mark.parametrize("setting,reason", [
+    # accepted by the setter, refused only by the cross-parameter check at exitInitializationMode
+    ("controller.ctrl.eps_sing=1.5", "controller: exitInitializationMode failed: fmi2ExitInitializationMode: "
+                                     "ctrl.eps_sing = 1.5 must be < 1 (a band in |kappa|)"),
+    ("plant.init.x=0.5", "plant: exitInitializationMode failed: fmi2ExitInitializationMode: init.x = 0.5, "
+                         "init.y = 0.125 is out of reach of leg 1"),
+])
+def test_a_value_refused_at_exit_initialization_shows_the_fmus_reason(engine, setting, reason, fmu_build, tmp_path,
+                                                                      capsys):
+    rc = cli.main(["simulate", "--engine", engine, "--set", setting, "--t-end", "0.01", "--json",
+                   "--out", str(tmp_path / "r")])
+    assert rc == 2
+    line = _one_line_error(capsys)
+    assert line.startswith(f"fivebar simulate: {reason}"), line
+    assert not (tmp_path / "r.csv").exists()

@@ -24,6 +24,14 @@ class BackendError(RuntimeError):
     """A backend that cannot be built or stepped; the message names it."""
 
 
+class BackendRefused(BackendError):
+    """A backend its configuration cannot build: an unknown backend name or variable, or a parameter value the
+    FMU refused (when set, or at initialization); the message names the key and the value. Bad input: `fivebar
+    hil` exits 2."""
+
+    exit_status = 2
+
+
 # --- FMI 2.0 co-simulation through fmpy --------------------------------------------------------------------
 class _Fmu2:
     """A thin FMU2Slave wrapper: variables by name, parameters before initialization."""
@@ -57,15 +65,20 @@ class _Fmu2:
         for name, value in self.start.items():  # parameters are "fixed": set them before initialization
             self.set(name, value)
         self.call("fmi2SetupExperiment", self.fmu.setupExperiment, startTime=t0)
-        self.call("fmi2EnterInitializationMode", self.fmu.enterInitializationMode)
-        self.call("fmi2ExitInitializationMode", self.fmu.exitInitializationMode)
+        for what, fn in (("fmi2EnterInitializationMode", self.fmu.enterInitializationMode),
+                         ("fmi2ExitInitializationMode", self.fmu.exitInitializationMode)):
+            try:
+                fn()
+            except Exception as exc:  # the FMU refused its parameters as a set: its message names the value
+                raise BackendRefused(f"{self.instance}.params refused by the FMU at {what}: "
+                                     f"{self.log.reason()}") from exc
 
-    def call(self, what: str, fn, *args, **kwargs):
-        """fn(*args), an FMI error raised as BackendError in the FMU's own words."""
+    def call(self, what: str, fn, *args, error: type[BackendError] = BackendError, **kwargs):
+        """fn(*args), an FMI error raised as ``error`` in the FMU's own words."""
         try:
             return fn(*args, **kwargs)
         except Exception as exc:
-            raise BackendError(f"{self.instance}: {what} failed: {self.log.reason()}") from exc
+            raise error(f"{self.instance}: {what} failed: {self.log.reason()}") from exc
 
     def _free(self) -> None:
         try:
@@ -84,18 +97,25 @@ class _Fmu2:
             raise BackendError(f"{self.md.modelName}: no variable {name}") from None
 
     def set(self, name: str, value: Any) -> None:
+        """A parameter of the configuration (``<instance>.params``): an unknown name, a value of the wrong type
+        or one the FMU refuses is a BackendRefused naming it."""
         v = self.vars.get(name)
         if v is None:
-            raise BackendError(f"{self.md.modelName}: no variable {name}")
-        what = f"set {name}={value}"
-        if v.type == "Real":
-            self.call(what, self.fmu.setReal, [v.valueReference], [float(value)])
-        elif v.type in ("Integer", "Enumeration"):
-            self.call(what, self.fmu.setInteger, [v.valueReference], [int(value)])
-        elif v.type == "Boolean":
-            self.call(what, self.fmu.setBoolean, [v.valueReference], [bool(value)])
-        else:
-            self.call(what, self.fmu.setString, [v.valueReference], [str(value)])  # fmpy encodes to UTF-8
+            from ssp.cli_args import closest
+            raise BackendRefused(f"{self.instance}.params: {self.md.modelName} has no variable {name!r}"
+                                 f"{closest(name, self.vars)}")
+        where = f"{self.instance}.params: {name} = {value!r}"
+        setter, conv = {"Real": (self.fmu.setReal, float), "Integer": (self.fmu.setInteger, int),
+                        "Enumeration": (self.fmu.setInteger, int), "Boolean": (self.fmu.setBoolean, bool)
+                        }.get(v.type, (self.fmu.setString, str))  # fmpy encodes strings to UTF-8
+        try:
+            converted = conv(value)
+        except (TypeError, ValueError):
+            raise BackendRefused(f"{where} is not a {v.type} value") from None
+        try:
+            setter([v.valueReference], [converted])
+        except Exception as exc:
+            raise BackendRefused(f"{where} refused by the FMU: {self.log.reason()}") from exc
 
     def get_reals(self, names: tuple[str, ...]) -> list[float]:
         reals = [n for n in names if self.vars[n].type == "Real"]
@@ -295,7 +315,7 @@ def make_controller(spec: Mapping[str, Any]) -> ControllerAdapter:
     """A controller by name: ``{"backend": "fmu"|"python", "fmu": path, "params": {...}}``."""
     name = spec.get("backend", "fmu")
     if name not in CONTROLLERS:
-        raise BackendError(f"controller backend {name!r} unknown (known: {', '.join(CONTROLLERS)})")
+        raise BackendRefused(f"controller.backend = {name!r} unknown (known: {', '.join(CONTROLLERS)})")
     params = dict(spec.get("params", {}))
     if name == "fmu":
         return FmuController(spec.get("fmu", DEFAULT_CONTROLLER_FMU), params)
@@ -307,7 +327,7 @@ def make_plant(spec: Mapping[str, Any]) -> PlantBackend:
     to the controller reference's first sample."""
     name = spec.get("backend", "fmu")
     if name not in PLANTS:
-        raise BackendError(f"plant backend {name!r} unknown (known: {', '.join(PLANTS)})")
+        raise BackendRefused(f"plant.backend = {name!r} unknown (known: {', '.join(PLANTS)})")
     params = dict(spec.get("params", {}))
     if "init.x" not in params:
         d = scenario_defaults(spec.get("ref_file"))

@@ -3,7 +3,8 @@
     fivebar hil --config controller/gateway/data/cia402_sim.toml --sim cia402 --duration 4.8
     fivebar hil --config odrive_sim --sim odrive --inject drop_burst@1.0:5 --json
 
-Exit status: 0 when the run ended without a fault, 3 when a fault latched (the summary names it), 1 on errors.
+Exit status: 0 when the run ended without a fault, 3 when a fault latched (the summary names it), 2 on bad input
+(an argument, or a configuration value that the validation, a backend or the FMU refuses), 1 on other errors.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from pathlib import Path
 
 from controller.gateway import config as gwconfig
 from controller.gateway import loop
+from controller.gateway.backends import BackendRefused
 from controller.gateway.sim_drives import FAULTS, Injection
 from ssp.cli_args import UsageError
 
@@ -84,8 +86,11 @@ def run(args: argparse.Namespace) -> int:
     import sys
 
     announce = (lambda line: print(line, file=sys.stderr)) if args.json else print
-    summary, _ = loop.run(cfg, sim=bool(args.sim), duration=args.duration, injections=injections,
-                          out_dir=Path(args.out), seed=args.seed, keep_in_memory=False, announce=announce)
+    try:
+        summary, _ = loop.run(cfg, sim=bool(args.sim), duration=args.duration, injections=injections,
+                              out_dir=Path(args.out), seed=args.seed, keep_in_memory=False, announce=announce)
+    except BackendRefused as exc:  # a value of the configuration that the backend refused: bad input (status 2)
+        raise gwconfig.ConfigError(f"argument --config: {cfg.path}: {exc}") from exc
     d = summary.to_dict()
     if args.json:
         print(json.dumps(d, indent=2))

@@ -48,6 +48,9 @@ struct FbcEngine {
     char log[FBC_LOG_SIZE];
     size_t log_len;
     long failed_param; /* index into FbcScenario.params of the value an FMU refused in the last run, or -1 */
+    int debug;         /* every category on, every message to echo (fbc_set_debug) */
+    FbcEchoFn echo;
+    void *echo_ctx;
 };
 
 /* ------------------------------------------------------------------ log */
@@ -83,18 +86,22 @@ static const char *status_name(fmi2Status st)
     return (int)st >= 0 && (int)st <= 5 ? names[st] : "?";
 }
 
-/* The FMUs' logger: every message of status Warning or worse goes into the engine's log. */
+/* The FMUs' logger: every message of status Warning or worse goes into the engine's log; in debug every
+ * message goes to the echo callback as well. */
 static void logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status, fmi2String category,
                    fmi2String message, ...)
 {
     FbcEngine *e = (FbcEngine *)env;
-    char text[2048];
+    char text[2048], line[2048 + 128];
     va_list ap;
-    if (!e || status < fmi2Warning) return;
+    if (!e || (status < fmi2Warning && !e->debug)) return;
     va_start(ap, message);
     vsnprintf(text, sizeof text, message ? message : "", ap);
     va_end(ap);
-    log_printf(e, "[%s] %s %s: %s", name ? name : "", status_name(status), category ? category : "", text);
+    snprintf(line, sizeof line, "[%s] %s %s: %s", name ? name : "", status_name(status), category ? category : "",
+             text);
+    if (status >= fmi2Warning) log_append(e, line);
+    if (e->debug && e->echo) e->echo(e->echo_ctx, line);
 }
 
 /* ------------------------------------------------------------------ loading */
@@ -137,6 +144,14 @@ static int open_fmu(FbcEngine *e, Fmu *f, const char *name, const char *path, co
 FBC_API const char *fbc_log(const FbcEngine *e) { return e ? e->log : ""; }
 
 FBC_API long fbc_failed_param(const FbcEngine *e) { return e ? e->failed_param : -1; }
+
+FBC_API void fbc_set_debug(FbcEngine *e, int debug, FbcEchoFn echo, void *ctx)
+{
+    if (!e) return;
+    e->debug = debug != 0;
+    e->echo = echo;
+    e->echo_ctx = ctx;
+}
 
 FBC_API void fbc_close(FbcEngine *e)
 {
@@ -246,13 +261,16 @@ static int instantiate(FbcEngine *e, Fmu *m, const FbcScenario *s, int comp)
 {
     static const fmi2String categories[] = {"logStatusWarning"};
     size_t i;
-    m->c = m->instantiate(m->name, fmi2CoSimulation, m->guid, m->resources, &e->cb, fmi2False, fmi2False);
+    m->c = m->instantiate(m->name, fmi2CoSimulation, m->guid, m->resources, &e->cb, fmi2False,
+                          e->debug ? fmi2True : fmi2False);
     if (!m->c) {
         log_printf(e, "cosim: %s: fmi2Instantiate failed", m->name);
         return 1;
     }
-    /* errors and discards are always reported; warnings once their category is on (ignored if unknown) */
-    m->setDebugLogging(m->c, fmi2True, 1, categories);
+    /* errors and discards are always reported; warnings once their category is on (ignored if unknown); in
+     * debug every category (nCategories = 0: all, FMI 2.0.4 section 2.1.5) */
+    if (e->debug) m->setDebugLogging(m->c, fmi2True, 0, NULL);
+    else m->setDebugLogging(m->c, fmi2True, 1, categories);
     if (m->setupExperiment(m->c, fmi2False, 0.0, s->t0, fmi2True, s->t0 + (double)s->n_steps * s->step)
         > fmi2Warning) {
         log_printf(e, "cosim: %s: fmi2SetupExperiment failed", m->name);
@@ -263,8 +281,13 @@ static int instantiate(FbcEngine *e, Fmu *m, const FbcScenario *s, int comp)
             e->failed_param = (long)i;
             return 1;
         }
-    if (m->enterInitializationMode(m->c) > fmi2Warning || m->exitInitializationMode(m->c) > fmi2Warning) {
-        log_printf(e, "cosim: %s: initialization failed", m->name);
+    /* the last line names the call (ssp/cengine.py reports it as the FMPy master does, with the FMU's reason) */
+    if (m->enterInitializationMode(m->c) > fmi2Warning) {
+        log_printf(e, "cosim: %s: enterInitializationMode failed", m->name);
+        return 1;
+    }
+    if (m->exitInitializationMode(m->c) > fmi2Warning) {
+        log_printf(e, "cosim: %s: exitInitializationMode failed", m->name);
         return 1;
     }
     return 0;

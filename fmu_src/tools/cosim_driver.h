@@ -57,6 +57,11 @@ FBC_API int fbc_run(FbcEngine *e, const FbcScenario *s, double *rec_p, double *r
 FBC_API const char *fbc_log(const FbcEngine *e);
 /* The index into FbcScenario.params of the value an FMU refused in the last fbc_run, or -1. */
 FBC_API long fbc_failed_param(const FbcEngine *e);
+/* Debug logging (fivebar --debug): when debug != 0 the FMUs are instantiated with logging on and every log
+ * category enabled, and each of their messages, whatever its status, is passed to echo(ctx, line) as one line
+ * "[instance] Status category: message" (the warnings and errors still go to fbc_log too). Off by default. */
+typedef void (*FbcEchoFn)(void *ctx, const char *line);
+FBC_API void fbc_set_debug(FbcEngine *e, int debug, FbcEchoFn echo, void *ctx);
 FBC_API void fbc_close(FbcEngine *e);
 
 #endif /* COSIM_DRIVER_H */
