@@ -261,3 +261,49 @@ def test_garbage_on_every_drive_id_is_counted_and_never_crashes_the_loop(proto):
     c = gw.sup.counters
     assert c.malformed_frames + c.unknown_frames == len(junk)
     assert gw.cycles == 20 and not gw.sup.faulted
+
+
+def test_an_odrive_that_disarms_on_its_watchdog_during_start_up_is_armed_again_and_the_run_goes_on(caplog):
+    # A host stall longer than safety.drive_watchdog while the gateway brings the drives up (20 cycles without a
+    # command, the drives' watchdog is 10 ms) disarms them with AXIS_ERROR_WATCHDOG_TIMER_EXPIRED; the start-up,
+    # still at zero torque, arms them again instead of timing out with the drives idle.
+    import logging
+
+    from controller.gateway import odrive
+    from controller.gateway.loop import Gateway
+    from controller.gateway.sim_drives import SimWorld
+
+    cfg = make_cfg("odrive")
+    assert cfg.safety.drive_watchdog <= 0.01
+    world = SimWorld(cfg, backends.make_plant(cfg.plant))
+    gw = Gateway(cfg, backends.make_controller(cfg.controller), world=world)
+    enable = gw.proto.enable_step
+    calls = {"n": 0}
+
+    def stalled_enable_step():
+        calls["n"] += 1
+        if 3 <= calls["n"] < 23:
+            return False  # the gateway is held up: nothing reaches the drives
+        return enable()
+
+    gw.proto.enable_step = stalled_enable_step
+    seen = []
+    dispatch = gw.proto.dispatch
+
+    def watching_dispatch(msg):
+        dispatch(msg)
+        seen.extend(hb.axis_error for hb in gw.proto.hb if hb is not None)
+
+    gw.proto.dispatch = watching_dispatch
+    try:
+        with caplog.at_level(logging.WARNING, logger="controller.gateway.drives"):
+            n = gw.start()
+        assert odrive.AXIS_ERROR_WATCHDOG_TIMER_EXPIRED in seen  # the stall did disarm the drives
+        assert gw.proto.rearms >= 1 and "disarmed on its watchdog" in caplog.text
+        assert gw.proto.cyclic and n * cfg.period < cfg.safety.startup_timeout
+        for _ in range(50):
+            gw.cycle()
+        assert not gw.sup.faulted, gw.sup.latched
+    finally:
+        gw.safe_stop()
+        gw.close()

@@ -126,8 +126,7 @@ def test_path_is_out_of_the_laws_singular_band_except_just_around_each_crossing(
     # inside |kappa| < ctrl.eps_sing the paper's law drops the wrench along t_s (eq. 6): a path lingering
     # there is carried across the locus by the closed loop (measured on gravity robots of the sweep)
     name, pset, traj = planned
-    if traj.criterion == "none":
-        pytest.skip("no criterion: nothing is tracked through the band")
+    assert traj.criterion in ("ts", "wd")  # every case here tracks a criterion through the band
     opts = pl.PlanOptions()
     eps = pset.control["ctrl.eps_sing"]
     band = opts.band_margin * eps

@@ -62,6 +62,10 @@ class DriveProtocol(ABC):
     def enable_step(self) -> bool:
         """Send one cycle of the enable sequence; True when both drives are in torque mode."""
 
+    def startup_state(self) -> str:
+        """What the drives last reported, for a start-up that timed out (default: nothing known)."""
+        return ""
+
     def begin_cycle(self) -> None:
         """Start a cycle (CiA 402: SYNC). Default: nothing (the drive sends its feedback by itself)."""
 
@@ -395,6 +399,7 @@ class OdriveMaster(DriveProtocol):
         self.got = [False, False]
         self.hb: list[odrive.Heartbeat | None] = [None, None]
         self._enable_sent = False
+        self.rearms = 0
         self._drive_sends = {odrive.Cmd.HEARTBEAT, odrive.Cmd.GET_ENCODER_ESTIMATES, odrive.Cmd.GET_ERROR,
                              odrive.Cmd.GET_IQ, odrive.Cmd.GET_BUS_VOLTAGE_CURRENT, odrive.Cmd.GET_VERSION}
 
@@ -426,18 +431,43 @@ class OdriveMaster(DriveProtocol):
 
     def configure(self) -> None:
         self._enable_sent = False
+        self.rearms = 0  # start-up re-arms after a watchdog expiry (logged)
+
+    def startup_state(self) -> str:
+        return "; ".join(f"{ax.name}: " + (f"axis state {int(hb.axis_state)}, axis error 0x{hb.axis_error:08X}"
+                                           if hb is not None else "no heartbeat since the last request")
+                         for ax, hb in zip(self.axes, self.hb))
+
+    def _arm(self, axes: list[int]) -> None:
+        for i in axes:
+            nid = self.axes[i].node_id
+            for m in (odrive.clear_errors(nid),
+                      odrive.set_controller_mode(nid, odrive.ControlMode.TORQUE_CONTROL,
+                                                 odrive.InputMode.PASSTHROUGH),
+                      odrive.set_input_torque(nid, 0.0),
+                      odrive.set_axis_state(nid, odrive.AxisState.CLOSED_LOOP_CONTROL)):
+                self.bus.send(m)
+            self.hb[i] = None  # judge the axis by a heartbeat sent after this request
+
+    def _watchdog_expired(self) -> list[int]:
+        """Axes that disarmed during start-up on their watchdog alone: the gateway was held up longer than
+        safety.drive_watchdog between two zero-torque commands (a host stall). Arming them again is what the
+        start-up would do from scratch; any other axis error is not cleared here and fails the start-up."""
+        return [i for i, hb in enumerate(self.hb)
+                if hb is not None and hb.axis_error == odrive.AXIS_ERROR_WATCHDOG_TIMER_EXPIRED]
 
     def enable_step(self) -> bool:
         if not self._enable_sent:
-            for ax in self.axes:
-                nid = ax.node_id
-                for m in (odrive.clear_errors(nid),
-                          odrive.set_controller_mode(nid, odrive.ControlMode.TORQUE_CONTROL,
-                                                     odrive.InputMode.PASSTHROUGH),
-                          odrive.set_input_torque(nid, 0.0),
-                          odrive.set_axis_state(nid, odrive.AxisState.CLOSED_LOOP_CONTROL)):
-                    self.bus.send(m)
+            self._arm([0, 1])
             self._enable_sent = True
+            return False
+        again = self._watchdog_expired()
+        if again:
+            self.rearms += 1
+            log.warning("odrive start-up: %s disarmed on its watchdog (no command within safety.drive_watchdog "
+                        "= %g s): armed again", ", ".join(self.axes[i].name for i in again),
+                        self.cfg.safety.drive_watchdog)
+            self._arm(again)
             return False
         ok = all(hb is not None and hb.axis_state == odrive.AxisState.CLOSED_LOOP_CONTROL and not hb.axis_error
                  for hb in self.hb) and all(self.got)

@@ -228,8 +228,9 @@ class Gateway:
                 if self.clock.realtime:
                     self.clock.cyclic = True
                 return n + 1
+        state = self.proto.startup_state()
         raise StartupError(f"{self.cfg.protocol}: drives not in torque mode after "
-                           f"{self.cfg.safety.startup_timeout:g} s")
+                           f"{self.cfg.safety.startup_timeout:g} s" + (f" ({state})" if state else ""))
 
     def cycle(self) -> None:
         """One lock-step control cycle at cyclic time t = (k_abs - k0) H (the real-time cyclic phase is the C

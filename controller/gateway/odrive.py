@@ -41,6 +41,11 @@ class AxisState(IntEnum):
     CLOSED_LOOP_CONTROL = 8
 
 
+# AxisError WATCHDOG_TIMER_EXPIRED: the axis disarmed because no command reached it within
+# axis.config.watchdog_timeout (ODrive firmware 0.5/0.6)
+AXIS_ERROR_WATCHDOG_TIMER_EXPIRED = 0x800
+
+
 class ControlMode(IntEnum):
     VOLTAGE_CONTROL = 0
     TORQUE_CONTROL = 1

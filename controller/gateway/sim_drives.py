@@ -581,7 +581,7 @@ class SimOdrive:
     HEARTBEAT_PERIOD = 0.1  # s (heartbeat_msg_rate_ms = 100, the firmware default)
     ERROR_DRV_FAULT = 0x20  # ODriveError.DRV_FAULT (0.6)
     ERROR_ESTOP = 0x4000  # AxisError ESTOP_REQUESTED
-    ERROR_WATCHDOG = 0x800  # AxisError WATCHDOG_TIMER_EXPIRED
+    ERROR_WATCHDOG = odrive.AXIS_ERROR_WATCHDOG_TIMER_EXPIRED
     def __init__(self, axis: Axis, index: int, cfg: GatewayConfig, world: "SimWorld", faults: _Faults) -> None:
         self.axis, self.index, self.cfg, self.world, self.faults = axis, index, cfg, world, faults
         # axis.config.watchdog_timeout (safety.drive_watchdog), fed by every command frame to the axis
