@@ -10,9 +10,8 @@ A run crosses when, all at once:
 4. the Cartesian tracking error |x - x_d| stays below CROSSING_ERROR_MAX (5 mm) within CROSSING_WINDOW
    (50 ms) of every planned crossing time. The bound is the path the planned crossing covers in the window
    (0.1 m/s x 50 ms): an error below it means the robot crosses the locus where and when planned, within the
-   window; beyond it the crossing is no longer the planned one. Measured (`fivebar campaign --perturb all`,
-   seed 7, README): ideal external pose 0.007-0.07 mm; encoder EKF 0.6-2.7 mm (the calibration bias near
-   kappa = 0); the paper's DGM when it loses the crossing 3.4-5.9 mm;
+   window; beyond it the crossing is no longer the planned one. What the campaigns measure against it is in
+   the README's campaign section (`fivebar campaign` prints it per run: crossing_error_mm);
 5. the end effector settles within SETTLE_TOL (0.1 mm) of the goal over the last SETTLE_WINDOW of the run.
 
 A run that raises (an FMU error, a crashed worker) is not judged: it is an error, counted apart by the

@@ -28,7 +28,7 @@ import logging
 import numpy as np
 
 from controller.gateway import cia402, odrive
-from controller.gateway.supervisor import FaultEvent, Fault, fault_text
+from controller.gateway.supervisor import FaultEvent, Fault, fault_text, statusword_text
 
 if TYPE_CHECKING:
     from controller.gateway.loop import Gateway
@@ -413,12 +413,7 @@ def run(gw: "Gateway", n: int) -> None:
 def _state_text(proto: str, v: float) -> str:
     if v < 0:
         return ""
-    if proto == "odrive":
-        return str(int(v))
-    try:
-        return cia402.decode_statusword(int(v)).value
-    except ValueError:
-        return f"0x{int(v):04X}"
+    return str(int(v)) if proto == "odrive" else statusword_text(v)
 
 
 def fault_detail(gw: "Gateway", r: FaultRec, errors: list[str]) -> str:

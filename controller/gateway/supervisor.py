@@ -63,7 +63,7 @@ def fault_text(fault: Fault, ax: Axis | None, a: float = 0.0, b: float = 0.0, pr
     if fault is Fault.DRIVE_FAULT:
         if odrv:
             return f"{n}: ODrive axis error 0x{int(a):08X}"
-        return f"{n}: drive in {_statusword_text(a)}, error code 0x{int(b):04X}"
+        return f"{n}: drive in {statusword_text(a)}, error code 0x{int(b):04X}"
     if fault is Fault.DRIVE_STATE:
         if odrv:
             return f"{n}: ODrive left closed-loop control (state {int(a)}: rebooted or disarmed)"
@@ -75,7 +75,8 @@ def fault_text(fault: Fault, ax: Axis | None, a: float = 0.0, b: float = 0.0, pr
     return f"{n}: {fault.value}"
 
 
-def _statusword_text(sw: float) -> str:
+def statusword_text(sw: float) -> str:
+    """A CiA 402 statusword as its state's name (the hex value when it decodes to no state)."""
     try:
         return cia402.decode_statusword(int(sw)).value
     except ValueError:
