@@ -27,7 +27,9 @@ def test_host_baseline_probes_both_cpus_and_bounds_the_crossings():
     cpus = [k for k in r if k.startswith("cpu")]
     assert cpus and all(r[k]["lateness_p50_us"] <= r[k]["lateness_p99_us"] <= r[k]["lateness_max_us"] for k in cpus)
     assert 0 <= r["windows_stalled"] <= 2 and r["crossings_possible"] == 2 - r["windows_stalled"]
-    assert r["max_late_us"] == 5000.0 and len(r["load_average"]) == 2
+    cfg = bench.config.load("cia402_sim")  # the budgets the probe judges by: the shipped configuration's
+    assert r["max_late_us"] == cfg.safety.late_budget(cfg.period)[0] * 1e6 and len(r["load_average"]) == 2
+    assert r["feedback_timeout_us"] == cfg.safety.feedback_timeout(cfg.period) * cfg.period * 1e6
 
 
 @pytest.mark.slow

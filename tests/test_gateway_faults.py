@@ -1,6 +1,7 @@
 """Fault injection on the virtual bus, lock-step: every fault is detected, recorded, and answered with zero
 torque and the protocol's quick stop in the cycle it is detected; what is only counted keeps running."""
 
+import dataclasses
 import itertools
 
 import pytest
@@ -23,8 +24,11 @@ def make_cfg(proto):
     plant = {"backend": PLANT, "params": {"init.x": START["init.x"] + 1e-3, "init.y": START["init.y"],
                                              "init.working_mode1": START["init.working_mode1"],
                                            "init.working_mode2": START["init.working_mode2"]}}
-    return config.load(f"{proto}_sim").with_(controller={"backend": CONTROLLER}, plant=plant,
-                                             channel=f"faults-{next(_channel)}")
+    # The budgets of a 10 ms drive watchdog (5 cycles, 5 ms: a bench's), not the shipped 30 ms of this host: the
+    # counts below are those of the rules, whatever the shipped files choose.
+    cfg = config.load(f"{proto}_sim")
+    return cfg.with_(controller={"backend": CONTROLLER}, plant=plant, channel=f"faults-{next(_channel)}",
+                     safety=dataclasses.replace(cfg.safety, drive_watchdog=0.01))
 
 
 def run(proto, inject, duration=0.25, seed=0):

@@ -396,7 +396,8 @@ def test_beyond_the_budget_the_c_cycle_latches_an_overrun_with_quick_stop(monkey
     overrun = [f for f in summary.faults if f["fault"] == Fault.OVERRUN.value]
     assert overrun and "ms late (budget safety.max_late = 5.00 ms)" in overrun[0]["detail"], summary.faults
     k = overrun[0]["cycle"]
-    assert k <= 101
+    # the cycle after the stalled step, on the cyclic clock: the 8 ms the stall took are in its time
+    assert 0.1 + 0.005 < gw.recorder.rows[k][1] <= 0.1 + 0.008 + 0.003, (k, gw.recorder.rows[k][1])
     for row in gw.recorder.rows[k:]:
         assert row[10] == 0.0 and row[11] == 0.0 and row[12] == 0  # zero torque, quick stop (per-mille 0)
 

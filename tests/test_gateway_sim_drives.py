@@ -3,6 +3,7 @@ shipped EDS (SDO, NMT, heartbeat, PDO mapping written by the master, TPDOs only 
 SYNC); the simulated ODrive follows the CAN Simple axis state machine, answers RTR requests and latches
 errors until Clear_Errors."""
 
+import dataclasses
 import itertools
 
 import canopen
@@ -15,8 +16,9 @@ _channel = itertools.count()
 
 
 def gateway(proto):
-    cfg = config.load(f"{proto}_sim").with_(controller={"backend": "python"}, plant={"backend": "python"},
-                                            channel=f"simdrv-{next(_channel)}")
+    cfg = config.load(f"{proto}_sim")  # a 10 ms drive watchdog: the silences below are counted against it
+    cfg = cfg.with_(controller={"backend": "python"}, plant={"backend": "python"}, channel=f"simdrv-{next(_channel)}",
+                    safety=dataclasses.replace(cfg.safety, drive_watchdog=0.01))
     return loop.build(cfg, sim=True)
 
 

@@ -45,6 +45,7 @@ class _Fmu2:
             raise BackendError(f"{instance}: FMU {path} not found (build it with `fivebar build`)")
         self.md = read_model_description(str(path))
         self.vars = {v.name: v for v in self.md.modelVariables}
+        self.can_get_and_set_state = bool(self.md.coSimulation.canGetAndSetFMUstate)
         self.unzipdir = extract(str(path))
         self.instance, self.start = instance, dict(start)
         self._slave = FMU2Slave

@@ -153,7 +153,7 @@ def host_baseline(runs: int = 10, seconds: float = 4.8, protocol: str = "cia402"
 
     cfg = config.load(f"{protocol}_sim")
     max_late, _ = cfg.safety.late_budget(cfg.period)
-    silent = cfg.safety.feedback_timeout_cycles * cfg.period
+    silent = cfg.safety.feedback_timeout(cfg.period) * cfg.period
     cpus = sorted(os.sched_getaffinity(0))[-2:] if hasattr(os, "sched_getaffinity") else [0]
     out: dict[int, np.ndarray] = {}
     grants: dict[int, dict] = {}

@@ -106,7 +106,10 @@ class Cycle(ctypes.Structure):
                 ("feedback_timeout_cycles", _I), ("frozen_cycles", _I), ("heartbeat_timeout", _D),
                 ("max_joint_speed", _D), ("component", _P), ("do_step", _P), ("set_real", _P), ("get_real", _P),
                 ("get_integer", _P), ("vr_meas", ctypes.c_uint * 4), ("vr_tau", ctypes.c_uint * 2),
-                ("vr_status", ctypes.c_uint), ("callback", STEP_CALLBACK),
+                ("vr_status", ctypes.c_uint), ("callback", STEP_CALLBACK), ("get_state", _P), ("set_state", _P),
+                ("saved", _P), ("ctrl_t", _D), ("ctrl_t_last", _D), ("meas_last", _D * 4), ("t_origin", _D),
+                ("redone", _L), ("stretched", _L), ("fb_held", _L), ("gap_max", _D), ("last_status", _I),
+                ("last_tau_ctrl", _D * 2),
                 ("t_send_fail", _D), ("t_bus_off", _D), ("t_ctrl_fail", _D),
                 ("rec", ctypes.POINTER(ctypes.c_double)), ("rec_cap", _L), ("rec_count", _L),
                 ("frames", ctypes.POINTER(Frame)), ("frame_cap", _L), ("frame_count", _L),
@@ -262,6 +265,11 @@ def _controller(gw: "Gateway", c: Cycle, keep: list) -> None:
             c.vr_meas[j] = vr
         c.vr_tau[0], c.vr_tau[1] = ctrl.f.vr("tau1"), ctrl.f.vr("tau2")
         c.vr_status = ctrl.f.vr("status")
+        if ctrl.f.can_get_and_set_state:  # the step after held cycles is redone over the real gap (gw_cycle.h)
+            c.get_state, c.set_state = _fn(fmu.dll.fmi2GetFMUstate), _fn(fmu.dll.fmi2SetFMUstate)
+            state = fmu.getFMUstate()  # allocated here, reused by every step of the cycle, freed after it
+            c.saved = state.value
+            gw.c_cycle.release = lambda: fmu.freeFMUstate(state)
         return
     errors = keep[0]
 
@@ -294,6 +302,7 @@ class Prepared:
         self.frames = (Frame * frame_capacity)()
         self.faults = (FaultRec * 256)()
         self.keep: list = []
+        self.release = None  # frees the FMU state the cycle saves into (allocated by fill)
         self.errors: list[str] = []
         self.absorbed = True
         self.rows_done = self.frames_done = 0
@@ -319,11 +328,15 @@ class Prepared:
         c.k_abs, c.k0, c.n_cycles = gw.k_abs, gw.k0, n
         c.max_late, c.max_consecutive_late = gw.max_late, gw.max_consecutive_late
         s = cfg.safety
-        c.feedback_timeout_cycles, c.frozen_cycles = s.feedback_timeout_cycles, s.frozen_cycles
+        c.feedback_timeout_cycles, c.frozen_cycles = s.feedback_timeout(cfg.period), s.frozen_cycles
         c.heartbeat_timeout, c.max_joint_speed = s.heartbeat_timeout, s.max_joint_speed
         c.busy_poll = int(cfg.busy_poll)
         self.keep = [self.errors]
+        c.get_state = c.set_state = c.saved = None
         _controller(gw, c, self.keep)
+        c.ctrl_t = gw.ctrl_t if gw.ctrl_t is not None else math.nan
+        c.ctrl_t_last = math.nan  # no step saved yet: a gap before the first step is covered by a longer one
+        c.last_status, c.last_tau_ctrl[0], c.last_tau_ctrl[1] = -1, 0.0, 0.0
         c.t_send_fail = c.t_bus_off = NEVER
         for inj in gw.injections:
             if inj.kind == "send_fail":
@@ -332,9 +345,9 @@ class Prepared:
                 c.t_bus_off = min(c.t_bus_off, inj.t)
         for name in ("rec_count", "frame_count", "fault_count", "latched", "was_faulted", "late_run", "late_run_max",
                      "latched_cycle", "late_held", "late_count", "dropped_feedback", "malformed", "unknown",
-                     "emcy_frames", "waiting", "tx_errors", "cycles"):
+                     "emcy_frames", "waiting", "tx_errors", "cycles", "redone", "stretched", "fb_held"):
             setattr(c, name, 0)
-        c.late_max = 0.0
+        c.late_max = c.gap_max = 0.0
         self.rows_done = self.frames_done = 0
         self.last_row = None
         c.latched = FAULTS.index(gw.sup.latched.fault) if gw.sup.latched else 0
@@ -373,8 +386,14 @@ def run(gw: "Gateway", n: int) -> None:
         os.set_blocking(wfd, False)
         old_fd = signal.set_wakeup_fd(wfd, warn_on_full_buffer=False)
         c.stop_fd = rfd
-    # cycle 0's deadline was set when the enable sequence ended; if the hand-over took longer, skip whole periods
-    # (start-up time, counted apart as the clock counts start-up ticks): the first cyclic cycle is never "late"
+    # the records are read while the cycle runs, unless the controller is called back (it needs the GIL that the
+    # drainer would hold): then after the run, the rings sized for 65536 cycles and 2^18 frames
+    drainer = Drainer(gw) if not c.callback else None
+    if drainer is not None:
+        drainer.start()
+    # cycle 0's deadline was set when the enable sequence ended; if the hand-over (the drainer's start included)
+    # took longer, skip whole periods (start-up time, counted apart as the clock counts start-up ticks): the first
+    # cyclic cycle is never "late"
     late = gw.clock.now() - (c.k_abs * c.period + c.slip)
     if late > -0.5 * c.period:
         skip = math.floor(late / c.period) + 1
@@ -383,11 +402,9 @@ def run(gw: "Gateway", n: int) -> None:
         gw.k0 = c.k0
         gw.clock.startup_cycles += skip
         gw.clock.startup_max = max(gw.clock.startup_max, late)
-    # the records are read while the cycle runs, unless the controller is called back (it needs the GIL that the
-    # drainer would hold): then after the run, the rings sized for 65536 cycles and 2^18 frames
-    drainer = Drainer(gw) if not c.callback else None
-    if drainer is not None:
-        drainer.start()
+    if gw.slip_origin is None:  # cyclic time 0: the first cyclic cycle's deadline
+        gw.slip_origin = c.slip
+    c.t_origin = gw.slip_origin
     try:
         if lib.gw_run(ctypes.byref(c)) != 0:
             raise CycleError("gw_run refused its arguments (no socket or no controller)")
@@ -402,6 +419,11 @@ def run(gw: "Gateway", n: int) -> None:
             os.close(rfd)
             os.close(wfd)
         c.stop_fd = -1
+        if p.release is not None:
+            p.release()
+            p.release = None
+        c.saved = None
+        gw.ctrl_t = c.ctrl_t if math.isfinite(c.ctrl_t) else None
         gw.k_abs = c.k_abs
         gw.clock.slip = c.slip
         gw.sup.latched = gw.sup.latched or (FaultEvent(int(c.latched_cycle), c.latched_cycle * c.period,
@@ -543,6 +565,9 @@ def absorb(gw: "Gateway") -> None:
     clock.late += c.late_count
     gw.cycles += c.cycles
     gw.late_held += c.late_held
+    gw.fb_held += c.fb_held
+    gw.gaps = {"redone": gw.gaps["redone"] + c.redone, "stretched": gw.gaps["stretched"] + c.stretched,
+               "longest_s": max(gw.gaps["longest_s"], c.gap_max)}
     gw.late_run, gw.late_run_max = c.late_run, max(gw.late_run_max, c.late_run_max)
     gw._last_cmd = (c.last_cmd[0], c.last_cmd[1])
     gw._was_faulted = bool(c.latched)

@@ -67,7 +67,10 @@ class Axis:
 
 @dataclass(frozen=True)
 class Safety:
-    feedback_timeout_cycles: int = 5  # this many consecutive cycles without fresh feedback: fault
+    # this many consecutive cycles without fresh feedback: fault. Each of them holds the last torque, as a late
+    # cycle does (the controller is not stepped on a held reading), so the default is the same budget:
+    # floor(drive_watchdog / (2 period)), at least 1
+    feedback_timeout_cycles: int | None = None
     heartbeat_timeout: float = 0.35  # s without a heartbeat: fault
     heartbeat_period: float = 0.1  # s, the heartbeat the drives are asked to produce
     frozen_cycles: int = 20  # position bit-identical this many cycles while velocity says it moves: fault
@@ -91,6 +94,12 @@ class Safety:
         mc = (self.max_consecutive_late if self.max_consecutive_late is not None
               else max(1, math.floor(self.drive_watchdog / (2 * period) + 1e-9)))
         return ml, mc
+
+    def feedback_timeout(self, period: float) -> int:
+        """feedback_timeout_cycles at this period, the default derived from drive_watchdog (as late_budget's)."""
+        if self.feedback_timeout_cycles is not None:
+            return self.feedback_timeout_cycles
+        return max(1, math.floor(self.drive_watchdog / (2 * period) + 1e-9))
 
 
 @dataclass(frozen=True)

@@ -127,6 +127,9 @@ def serve(cfg: GatewayConfig, injections: Sequence[Injection], seed: int, truth_
             os.replace(tmp, truth_path)
         stats["truth_dropped"] = world.truth.dropped
         stats["plant_start_t"] = world.k_start * H if world.k_start is not None else None
+        # plant time 0 on CLOCK_MONOTONIC (time.perf_counter: one clock for every process of this machine), for
+        # the verdict to put the plant's record on the gateway's cyclic time
+        stats["plant_origin"] = t0 + world.t_start if world.t_start is not None else None
         stats["last_sync_tick"] = max((getattr(d, "last_sync", None) or 0) for d in world.drives)
         stats["faults"] = [f"0x{code:04X}" for d in world.drives
                            if (code := getattr(d, "error_code", None) or getattr(d, "error", 0))]

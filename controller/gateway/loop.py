@@ -148,12 +148,23 @@ class Gateway:
         self.late_run_max = 0
         self.late_log: collections.deque = collections.deque(maxlen=late_log)  # (cycle, lateness s), the last ones
         self._last_cmd = (0.0, 0.0)
+        # the controller's time: where its next step begins (None before the first); cycles without fresh feedback
+        # of both axes hold the last torque and do not step it, and the step after them covers the gap
+        self.ctrl_t: float | None = 0.0  # the controller starts at cyclic time 0
+        self._last_ctrl: tuple[tuple[float, float], int] = ((0.0, 0.0), -1)
+        self.fb_held = 0  # cycles held for want of feedback
+        self.gaps = {"redone": 0, "stretched": 0, "longest_s": 0.0}  # steps that covered such a gap
+        self.slip_origin: float | None = None  # real time: the clock's slip when the cyclic phase began
         self.frames_lost = 0  # real time: frames the C cycle's frame log overwrote before they were read
         self.rows_lost = 0  # real time: cycle rows its record overwrote before they were read
         self.tx_errors = 0  # real time: frames the transport dropped (a full socket buffer)
         self.granted: dict[str, str] = {}
         self.truth: np.ndarray | None = None  # the plant's record (simulated drives), set by run()
         self.truth_dropped = 0  # steps the plant's record dropped (a run longer than it holds: no verdict)
+        # the plant's time minus the cyclic time at one instant: out of process the plant starts when both power
+        # stages are on, the cyclic phase when the gateway has seen it and handed over (ODrive: up to a
+        # heartbeat period later); the verdict compares pose and reference at the same instant
+        self.truth_shift = 0.0
         self.judged = Ring(stats_capacity, 4)  # (t, tau_ctrl1, tau_ctrl2, status) per cycle: what the verdict needs
         # real time: the C cycle and its records, allocated now (not between the enable sequence and cycle 0)
         self.c_cycle = ccycle.Prepared(self, stats_capacity) if cfg.clock == "realtime" and world is None else None
@@ -263,11 +274,23 @@ class Gateway:
         meas = sup.check_feedback(fb)
         tau_ctrl, status = (0.0, 0.0), -1
         ctrl_time = 0.0
-        if not sup.faulted:
+        hold = not sup.faulted and not (fb[0].fresh and fb[1].fresh)
+        if hold:  # the C cycle's rule (gw_cycle.c, step 5): never a step on a held reading
+            self.fb_held += 1
+            tau_ctrl, status = self._last_ctrl
+        elif not sup.faulted:
+            t_step, h = t, cfg.period
+            if self.ctrl_t is not None:  # contiguous communication points: a step after held cycles is longer
+                t_step = self.ctrl_t
+                if t - self.ctrl_t > 0.5 * cfg.period:
+                    h += t - self.ctrl_t
+                    self.gaps["stretched"] += 1
+                    self.gaps["longest_s"] = max(self.gaps["longest_s"], t - self.ctrl_t)
+            self.ctrl_t = t_step + h
             try:
                 self.controller.set_measurements(meas[0][0], meas[1][0], meas[0][1], meas[1][1])
                 s0 = time.perf_counter()
-                status = self.controller.do_step(t, cfg.period)
+                status = self.controller.do_step(t_step, h)
                 ctrl_time = time.perf_counter() - s0
                 tau_ctrl = self.controller.torques()
                 if status == CONTROLLER_WAITING:
@@ -276,7 +299,8 @@ class Gateway:
                     sup.trip(Fault.CONTROLLER_ERROR, None, f"controller status {status}")
             except Exception as exc:  # an FMU error must not end the loop: it is a fault like any other
                 sup.trip(Fault.CONTROLLER_ERROR, None, f"{type(exc).__name__}: {exc}")
-        tau_cmd = sup.limit(tau_ctrl)
+            self._last_ctrl = (tau_ctrl, status)
+        tau_cmd = sup.limit(self._last_cmd if hold else tau_ctrl)
         payload: tuple = ("", "")
         try:
             if sup.faulted:
@@ -326,6 +350,7 @@ class Gateway:
                 for i in range(2):
                     self.sup.heartbeat(i, self.clock.now())
                 self.controller.restart((self.k_abs - self.k0) * self.cfg.period)
+                self.ctrl_t = (self.k_abs - self.k0) * self.cfg.period
                 return n + 1
         raise StartupError("drives did not re-enable after the fault reset")
 
@@ -391,6 +416,8 @@ class Gateway:
                          wall_time_s=wall, cycle_cost_us=float(np.median(self.cost.column(0)) * 1e6) if len(self.cost) else None,
                          frame_log=str(self.recorder.frame_log) if self.recorder.frame_log else None,
                          cycle_log=str(self.recorder.cycle_log) if self.recorder.cycle_log else None)
+        out.counters["feedback_held"] = self.fb_held
+        out.extra["controller_gaps"] = dict(self.gaps)
         out.late = self.late_stats() if self.clock.realtime else {}
         out.realtime = dict(self.granted)
         truth = self.truth
@@ -401,8 +428,13 @@ class Gateway:
             out.extra["crossed_unknown"] = (f"the plant's record kept the last {len(truth)} steps of the run, "
                                             f"{self.truth_dropped} were dropped: no verdict")
         elif truth is not None and len(truth):
-            # the run's own span: after the safe stop the drives are off and the plant coasts
-            truth = truth[truth[:, 0] <= self.cycles * self.cfg.period + 1e-9]
+            truth = np.array(truth, dtype=float)
+            truth[:, 0] -= self.truth_shift
+            # the run's own span, on cyclic time: before it the controller had not started; after the safe stop
+            # the drives are off and the plant coasts
+            end = self.cycles * self.cfg.period + (self.clock.slip - self.slip_origin if self.slip_origin is not None
+                                                   else 0.0)
+            truth = truth[(truth[:, 0] >= -1e-9) & (truth[:, 0] <= end + 1e-9)]
             out.modes = assembly_modes(truth[:, 3])
             ref = self.cfg.controller.get("params", {}).get("ref.file")
             try:
@@ -522,6 +554,9 @@ def run(cfg: GatewayConfig, *, sim: bool, duration: float | None = None, injecti
             if truth is not None and "gw" in locals():
                 gw.truth = truth
                 gw.truth_dropped = int(sim_proc.stats.get("truth_dropped", 0))
+                origin = sim_proc.stats.get("plant_origin")
+                if origin is not None and gw.k0 is not None and gw.slip_origin is not None:
+                    gw.truth_shift = gw.clock.t0 + gw.k0 * cfg.period + gw.slip_origin - origin
         if chan_dir is not None:
             chan_dir.cleanup()
     summary = gw.summary(wall)

@@ -16,7 +16,7 @@ from controller.gateway.config import Axis, Safety
 
 
 class Fault(str, Enum):
-    FEEDBACK_LOST = "feedback_lost"  # feedback_timeout_cycles consecutive cycles without fresh feedback
+    FEEDBACK_LOST = "feedback_lost"  # safety.feedback_timeout(period) consecutive cycles without fresh feedback
     FROZEN_ENCODER = "frozen_encoder"  # position bit-identical while the velocity says the joint moves
     ENCODER_NAN = "encoder_nan"  # not a finite number (ODrive float32)
     ENCODER_RANGE = "encoder_range"  # outside [q_min, q_max]
@@ -184,7 +184,7 @@ class Supervisor:
             if not f.fresh:
                 w.missed += 1
                 self.counters.dropped_feedback += 1
-                if w.missed >= s.feedback_timeout_cycles:
+                if w.missed >= s.feedback_timeout(self.period):
                     self.trip(Fault.FEEDBACK_LOST, i, fault_text(Fault.FEEDBACK_LOST, ax, w.missed))
                 out.append((w.q, w.dq))
                 continue

@@ -57,6 +57,10 @@ static double wall(void)
 
 static double now(const GwCycle *g) { return mono() - g->t0; }
 
+/* the cyclic time of the current cycle: its deadline on the cyclic phase's clock (whole missed periods included:
+   the plant and the reference went on meanwhile) */
+static double cyc_time(const GwCycle *g) { return (double)(g->k_abs - g->k0) * g->period + g->slip - g->t_origin; }
+
 static void publish(long *counter, long value) { __atomic_store_n(counter, value, __ATOMIC_RELEASE); }
 
 /* ------------------------------------------------------------------ log and faults */
@@ -89,7 +93,7 @@ static void trip(GwCycle *g, int fault, int axis, double a, double b)
     if (!seen && g->faults && g->fault_cap > 0) {
         GwFaultEvent *e = &g->faults[g->fault_count % g->fault_cap];
         e->cycle = g->k_abs - g->k0;
-        e->t = (double)(g->k_abs - g->k0) * g->period;
+        e->t = cyc_time(g);
         e->fault = fault;
         e->axis = axis;
         e->a = a;
@@ -107,7 +111,7 @@ static void trip(GwCycle *g, int fault, int axis, double a, double b)
 /* 0 sent (or dropped as a full socket drops it), 1 failed (the reason in *why: 1 injected, 2 bus-off, 3 OS) */
 static int send_frame(GwCycle *g, unsigned id, const unsigned char *data, int len, int *why)
 {
-    const double t = (double)(g->k_abs - g->k0) * g->period;
+    const double t = cyc_time(g);
     Frame f;
     int p;
     if (t >= g->t_bus_off - 1e-12) {
@@ -443,15 +447,12 @@ GW_API int gw_late_policy(GwCycle *g, double late, int *why)
 
 /* ------------------------------------------------------------------ the controller */
 
-/* the status, or GW_CALLBACK_ERROR after a failed call (a fault is tripped with the call's number) */
-static int controller_step(GwCycle *g, double t, const double meas[4], double tau[2])
+/* one call of the controller at (t, h): the status, or GW_CALLBACK_ERROR after a failed call (a fault is tripped
+   with the call's number) */
+static int controller_call(GwCycle *g, double t, double h, const double meas[4], double tau[2])
 {
-    if (t >= g->t_ctrl_fail - 1e-12) {
-        trip(g, GW_CONTROLLER_ERROR, -1, 4, t);
-        return GW_CALLBACK_ERROR;
-    }
     if (g->callback) {
-        const int st = g->callback(t, g->period, meas, tau);
+        const int st = g->callback(t, h, meas, tau);
         if (st == GW_CALLBACK_ERROR) trip(g, GW_CONTROLLER_ERROR, -1, 3, t);
         return st;
     } else {
@@ -460,7 +461,7 @@ static int controller_step(GwCycle *g, double t, const double meas[4], double ta
             trip(g, GW_CONTROLLER_ERROR, -1, 1, (double)st);
             return GW_CALLBACK_ERROR;
         }
-        if ((st = g->do_step(g->component, t, g->period, 1)) > 1) {
+        if ((st = g->do_step(g->component, t, h, 1)) > 1) {
             trip(g, GW_CONTROLLER_ERROR, -1, 2, (double)st);
             return GW_CALLBACK_ERROR;
         }
@@ -470,6 +471,54 @@ static int controller_step(GwCycle *g, double t, const double meas[4], double ta
         }
         return status;
     }
+}
+
+/* The controller's step for the cycle at cyclic time tc. Its communication points are contiguous (ctrl_t), the
+   cycle's are not after held cycles (late, or without feedback: the drives held the last torque through them).
+   Such a gap is covered, so that the controller's time, its reference and its estimator's prediction stay on the
+   plant's clock: by redoing the last step over the time its torque was really held (the state saved before it,
+   the same inputs: the same torque) when the FMU can set its state, else by a step longer by the gap. */
+static int controller_step(GwCycle *g, double tc, const double meas[4], double tau[2])
+{
+    double t = tc, h = g->period;
+    int i;
+    if (tc >= g->t_ctrl_fail - 1e-12) {
+        trip(g, GW_CONTROLLER_ERROR, -1, 4, tc);
+        return GW_CALLBACK_ERROR;
+    }
+    if (isfinite(g->ctrl_t)) { /* NAN: the controller's time is the cycle's */
+        const double gap = tc - g->ctrl_t;
+        t = g->ctrl_t;
+        if (gap > 0.5 * g->period) {
+            double redo_tau[2];
+            int st;
+            if (gap > g->gap_max) g->gap_max = gap;
+            if (g->saved && isfinite(g->ctrl_t_last)) {
+                if ((st = g->set_state(g->component, g->saved)) > 1) {
+                    trip(g, GW_CONTROLLER_ERROR, -1, 7, (double)st);
+                    return GW_CALLBACK_ERROR;
+                }
+                st = controller_call(g, g->ctrl_t_last, tc - g->ctrl_t_last, g->meas_last, redo_tau);
+                if (st == GW_CALLBACK_ERROR || (st != 0 && st != 6)) return st;
+                g->redone++;
+                t = tc;
+            } else {
+                h += gap;
+                g->stretched++;
+            }
+        }
+    }
+    if (g->saved) {
+        int st;
+        if ((st = g->get_state(g->component, &g->saved)) > 1) {
+            trip(g, GW_CONTROLLER_ERROR, -1, 7, (double)st);
+            return GW_CALLBACK_ERROR;
+        }
+        g->ctrl_t_last = t;
+        for (i = 0; i < 4; i++) g->meas_last[i] = meas[i];
+    }
+    g->ctrl_t = t + h;
+    return controller_call(g, t, h, meas, tau);
 }
 
 /* ------------------------------------------------------------------ sending */
@@ -552,8 +601,8 @@ static int stop_requested(const GwCycle *g)
 static void one_cycle(GwCycle *g)
 {
     const long k = g->k_abs - g->k0;
-    const double t = (double)k * g->period, target = (double)g->k_abs * g->period + g->slip;
-    double late, c0, w0, wait = 0.0, ctrl = 0.0, meas[4], tau_ctrl[2] = {0.0, 0.0}, tau_cmd[2], pay[2];
+    const double target = (double)g->k_abs * g->period + g->slip;
+    double t, late, c0, w0, wait = 0.0, ctrl = 0.0, meas[4], tau_ctrl[2] = {0.0, 0.0}, tau_cmd[2], pay[2];
     double *row;
     int i, hold, why, status = -1, fresh[2], failed;
     /* 1. the deadline */
@@ -567,6 +616,7 @@ static void one_cycle(GwCycle *g)
         g->late_count++;
         g->slip += floor(late / g->period) * g->period; /* skip whole missed periods: the grid keeps its phase */
     }
+    t = cyc_time(g);
     if (t >= g->t_bus_off - 1e-12) trip(g, GW_BUS_OFF, -1, 0, 0);
     hold = gw_late_policy(g, late, &why) == 1;
     /* 2. what arrived, then SYNC and the heartbeat */
@@ -613,8 +663,14 @@ static void one_cycle(GwCycle *g)
     check_feedback(g, fresh, meas);
     if (g->protocol == GW_ODRIVE) /* the drive sends on its own clock: what arrives from now on is the next cycle's */
         for (i = 0; i < 2; i++) g->axis[i].got[0] = g->axis[i].got[1] = 0;
-    /* 5. the controller */
-    if (!g->latched) {
+    /* 5. the controller: stepped on fresh feedback of both axes in a cycle on time; otherwise the cycle holds
+       the last torque, as the drives did meanwhile (never a step on a held reading: the estimator would take it
+       for a measurement), and the next step covers the gap (controller_step) */
+    if (!g->latched && !hold && !(fresh[0] && fresh[1])) {
+        hold = 2;
+        g->fb_held++;
+    }
+    if (!g->latched && !hold) {
         const double s0 = now(g);
         status = controller_step(g, t, meas, tau_ctrl);
         ctrl = now(g) - s0;
@@ -625,6 +681,13 @@ static void one_cycle(GwCycle *g)
         } else if (status != 0) {
             trip(g, GW_CONTROLLER_ERROR, -1, 0, (double)status);
         }
+        g->last_status = status;
+        g->last_tau_ctrl[0] = tau_ctrl[0];
+        g->last_tau_ctrl[1] = tau_ctrl[1];
+    } else if (!g->latched) { /* held: the record shows the controller's last output and status */
+        status = g->last_status;
+        tau_ctrl[0] = g->last_tau_ctrl[0];
+        tau_ctrl[1] = g->last_tau_ctrl[1];
     }
     /* 6. limit, send */
     limit(g, hold && !g->latched ? g->last_cmd : tau_ctrl, tau_cmd);

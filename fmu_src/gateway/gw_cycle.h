@@ -60,6 +60,8 @@ typedef int (*GwFmi2DoStep)(void *c, double t, double h, int no_prior);
 typedef int (*GwFmi2SetReal)(void *c, const unsigned *vr, unsigned long n, const double *v);
 typedef int (*GwFmi2GetReal)(void *c, const unsigned *vr, unsigned long n, double *v);
 typedef int (*GwFmi2GetInteger)(void *c, const unsigned *vr, unsigned long n, int *v);
+typedef int (*GwFmi2GetFMUstate)(void *c, void **state);
+typedef int (*GwFmi2SetFMUstate)(void *c, void *state);
 /* A controller that is not an FMU (the Python reference): meas q1 q2 dq1 dq2 in, tau out; the status, or
  * GW_CALLBACK_ERROR when it raised. */
 typedef int (*GwStepCallback)(double t, double h, const double *meas, double *tau);
@@ -115,6 +117,18 @@ typedef struct {
     GwFmi2GetInteger get_integer;
     unsigned vr_meas[4], vr_tau[2], vr_status;
     GwStepCallback callback;
+    /* the controller's time: its communication points are contiguous (ctrl_t: where its next step begins, NAN
+       before the first). A step after held cycles covers the gap: with get/set_state (canGetAndSetFMUstate) the
+       last step is redone over the time its torque was really held, from the state saved before it; without,
+       the step after the gap is longer by the gap (canHandleVariableCommunicationStepSize). */
+    GwFmi2GetFMUstate get_state;
+    GwFmi2SetFMUstate set_state;
+    void *saved;                 /* the FMU state before the last step (allocated by the FMU before the run) */
+    double ctrl_t, ctrl_t_last, meas_last[4], t_origin; /* t_origin: the slip when the cyclic phase began */
+    long redone, stretched, fb_held;
+    double gap_max;
+    int last_status;
+    double last_tau_ctrl[2];
     /* injected gateway faults: from this cyclic time on (a large number: never) */
     double t_send_fail, t_bus_off, t_ctrl_fail;
     /* records (Python's arrays) */
