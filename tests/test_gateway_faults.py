@@ -106,6 +106,51 @@ def test_five_dropped_in_a_row_is_a_fault_four_is_not(proto):
 
 
 @pytest.mark.parametrize("proto", PROTOS)
+def test_cycles_without_feedback_hold_the_torque_and_the_next_step_covers_the_gap(proto):
+    """Four cycles without feedback (within the budget): each holds the last torque and leaves the controller
+    alone (a step on a held reading would tell its estimator the robot stood still); the step after them begins
+    at the controller's last communication point and lasts 5 periods, so the controller is back on the cycle's
+    time at the next cycle (the lock-step cycle's way; the C cycle redoes the step before the gap instead when
+    the FMU can set its state)."""
+    steps = []
+    make = backends.make_controller
+
+    class Spy(backends.ControllerAdapter):
+        def __init__(self, inner):
+            self.inner = inner
+
+        def set_measurements(self, *a):
+            self.inner.set_measurements(*a)
+
+        def do_step(self, t, H):
+            steps.append((t, H))
+            return self.inner.do_step(t, H)
+
+        def torques(self):
+            return self.inner.torques()
+
+        def restart(self, t):
+            self.inner.restart(t)
+
+    import unittest.mock
+    with unittest.mock.patch.object(backends, "make_controller", lambda spec: Spy(make(spec))):
+        summary, gw = run(proto, f"drop_burst@{T_INJ}:4")
+    assert summary.faults == [] and summary.counters["feedback_held"] == 4
+    k0 = round(T_INJ / gw.cfg.period)
+    rows = gw.recorder.rows
+    for k in range(k0, k0 + 4):
+        assert rows[k][6] == 0  # the first axis had no feedback (the other had: the pair is what counts)
+        assert (rows[k][10], rows[k][11]) == (rows[k0 - 1][10], rows[k0 - 1][11])  # the last command, held
+    assert (rows[k0 + 4][10], rows[k0 + 4][11]) != (rows[k0 - 1][10], rows[k0 - 1][11])  # stepped again
+    H = gw.cfg.period
+    assert len(steps) == summary.cycles - 4
+    assert all(abs(t1 - (t0 + h0)) < 1e-12 for (t0, h0), (t1, _) in zip(steps, steps[1:]))  # contiguous
+    long = [(t, h) for t, h in steps if h > 1.5 * H]
+    assert len(long) == 1 and long[0][0] == pytest.approx(k0 * H) and long[0][1] == pytest.approx(5 * H)
+    assert summary.extra["controller_gaps"]["stretched"] == 1
+
+
+@pytest.mark.parametrize("proto", PROTOS)
 def test_frozen_encoder_is_a_fault(proto):
     summary, gw = run(proto, f"frozen@{T_INJ}")
     assert summary.latched["fault"] == Fault.FROZEN_ENCODER.value

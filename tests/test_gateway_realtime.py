@@ -45,6 +45,10 @@ def assert_verdict_agrees_with_lateness(summary, gw):
     for k, late in gw.late_log:
         if 0 < k < len(rows) and late <= max_late and not rows[k][17]:
             assert (rows[k][10], rows[k][11]) == (rows[k - 1][10], rows[k - 1][11]), (k, late)
+    # and so did a cycle without the feedback of both axes (the controller is not stepped on a held reading)
+    for k in range(1, len(rows)):
+        if not rows[k][17] and not (rows[k][6] and rows[k][7]):
+            assert (rows[k][10], rows[k][11]) == (rows[k - 1][10], rows[k - 1][11]), (k, rows[k])
 
 
 # --- the cross-process bus ------------------------------------------------------------------------------------
@@ -135,6 +139,12 @@ def test_one_second_at_1khz_with_the_drives_out_of_process(proto):
                                                 summary.faults, summary.extra.get("drive_sim"))
     # the verdict is controller.metrics' (a 1 s run ends mid-crossing: evaluated, not crossed)
     assert summary.metrics is not None and summary.crossed is False
+    # on the cyclic time: the plant started when both power stages were on, the cyclic phase once the gateway had
+    # seen it (7-60 ms later here); compared at the same instant, pose and reference agree within 0.5 mm (on the
+    # plant's own time the same run reads 0.7-2.8 mm: the speed times that shift)
+    assert 0.0 <= gw.truth_shift < 2.0
+    if not summary.faults:
+        assert summary.metrics["peak_error"] < 0.5e-3, (summary.metrics, gw.truth_shift)
     # the C cycle decodes by the descriptor table exactly as the Python codec does (every fresh position it fed
     # the controller is the Python decoding of a frame on the bus) and encodes the torque as the Python codec does
     ax = gw.cfg.axes
@@ -400,6 +410,77 @@ def test_beyond_the_budget_the_c_cycle_latches_an_overrun_with_quick_stop(monkey
     assert 0.1 + 0.005 < gw.recorder.rows[k][1] <= 0.1 + 0.008 + 0.003, (k, gw.recorder.rows[k][1])
     for row in gw.recorder.rows[k:]:
         assert row[10] == 0.0 and row[11] == 0.0 and row[12] == 0  # zero torque, quick stop (per-mille 0)
+
+
+def test_the_c_cycle_redoes_the_step_before_cycles_without_feedback():
+    """Three cycles without the first drive's feedback (its simulator drops them, within the 5-cycle budget):
+    they hold the last torque, and the controller FMU (canGetAndSetFMUstate) has its step before them redone over
+    the real gap from the state saved before it; never a step longer than one period instead."""
+    from test_gateway_faults import CONTROLLER, make_cfg
+
+    assert CONTROLLER == "fmu"  # the redo is the FMU path's (the Python reference is called back)
+    inj = Injection.parse("drop_burst@0.15:3")
+    for _ in range(3):  # a host stall may latch a fault first: that run judges nothing
+        summary, gw = loop.run(make_cfg("cia402").with_(clock="realtime"), sim=True, duration=0.3,
+                               injections=[inj])
+        if not summary.faults:
+            break
+    assert not summary.faults, (summary.faults, summary.extra.get("drive_sim"))
+    assert_verdict_agrees_with_lateness(summary, gw)  # held cycles repeat the command
+    gaps = summary.extra["controller_gaps"]
+    assert gaps["redone"] >= 1 and gaps["stretched"] == 0 and gaps["longest_s"] >= 0.003 - 1e-9, gaps
+    assert summary.counters["feedback_held"] >= 3
+    missing = [r[0] for r in gw.recorder.rows if not r[6]]
+    assert any(missing[j:j + 3] == list(range(missing[j], missing[j] + 3)) for j in range(len(missing))), missing
+
+
+def test_a_redone_step_is_the_step_the_gap_would_have_been():
+    """What the C cycle's redo relies on: from the FMU state saved before a step, the same inputs give the same
+    torque whatever the step size (the torque is the sample's, the step size only carries the prediction on),
+    and the redone step leaves the controller exactly where one step over the whole gap would have."""
+    from controller.gateway import backends
+
+    H = 0.001
+    a, b = backends.FmuController(), backends.FmuController()
+    plant = backends.make_plant({"backend": "fmu"})
+    t = 0.0
+    for _ in range(300):  # under way: the estimator, the integrator and the reference carry state
+        q = plant.joints()
+        for c in (a, b):
+            c.set_measurements(*q)
+            assert c.do_step(t, H) == 0
+        assert a.torques() == b.torques()
+        plant.set_torques(*a.torques())
+        plant.do_step(t, H)
+        t += H
+    q = plant.joints()
+    saved = a.f.fmu.getFMUstate()
+    a.set_measurements(*q)
+    a.do_step(t, H)
+    first = a.torques()
+    a.f.fmu.setFMUstate(saved)  # the gap: the torque was held 4 periods, not one
+    a.set_measurements(*q)
+    a.do_step(t, 4 * H)
+    assert a.torques() == first
+    a.f.fmu.freeFMUstate(saved)
+    b.set_measurements(*q)
+    b.do_step(t, 4 * H)
+    for j in range(4):
+        plant.set_torques(*first)
+        plant.do_step(t + j * H, H)
+    t += 4 * H
+    for _ in range(3):
+        q = plant.joints()
+        for c in (a, b):
+            c.set_measurements(*q)
+            assert c.do_step(t, H) == 0
+        assert a._out == b._out  # torque, status, estimate: bit for bit
+        plant.set_torques(*a.torques())
+        plant.do_step(t, H)
+        t += H
+    a.close()
+    b.close()
+    plant.close()
 
 
 def test_realtime_grants_are_reported_and_given_back():

@@ -105,8 +105,13 @@ def run(args: argparse.Namespace) -> int:
                   f"{late['max_late_s'] * 1e3:g} ms, {late['max_consecutive_late']} in a row; longest run "
                   f"{late['longest_run']})")
         k = d["counters"]
-        print(f"  dropped feedback {k['dropped_feedback']}, malformed frames {k['malformed_frames']}, "
-              f"unknown frames {k['unknown_frames']}, EMCY {k['emcy_frames']}")
+        print(f"  dropped feedback {k['dropped_feedback']} ({k['feedback_held']} cycles held the last torque for "
+              f"it), malformed frames {k['malformed_frames']}, unknown frames {k['unknown_frames']}, "
+              f"EMCY {k['emcy_frames']}")
+        g = d["extra"].get("controller_gaps")
+        if g and (g["redone"] or g["stretched"]):
+            print(f"  controller steps covering held cycles: {g['redone']} redone from the saved FMU state, "
+                  f"{g['stretched']} lengthened; longest gap {g['longest_s'] * 1e3:.0f} ms")
         for f in d["faults"]:
             print(f"  FAULT t={f['t']:.3f} s cycle {f['cycle']}: {f['fault']} ({f['detail']})")
         if d["crossed"] is not None:
