@@ -19,9 +19,9 @@ def test_shipped_examples_load(name, proto):
     cfg = config.load(name)
     assert cfg.protocol == proto and cfg.period == 0.001 and len(cfg.axes) == 2
     assert cfg.axes[0].counts_per_rev == 2 ** 17 and cfg.axes[0].tau_max == 4.0
-    # the budgets derive from the drives' watchdog: 30 ms on this kind of host, half of it in each budget
-    assert cfg.safety.drive_watchdog == 0.03 and cfg.safety.feedback_timeout_cycles is None
-    assert cfg.safety.feedback_timeout(cfg.period) == 15 and cfg.safety.late_budget(cfg.period) == (0.015, 15)
+    # the budgets derive from the drives' watchdog: 50 ms on this kind of host, half of it in each budget
+    assert cfg.safety.drive_watchdog == 0.05 and cfg.safety.feedback_timeout_cycles is None
+    assert cfg.safety.feedback_timeout(cfg.period) == 25 and cfg.safety.late_budget(cfg.period) == (0.025, 25)
     assert config.load(config.EXAMPLES_DIR / f"{name}.toml") == cfg
     assert cfg.eds.is_file() and cfg.eds.suffix == ".eds"
 

@@ -24,7 +24,7 @@ def make_cfg(proto):
     plant = {"backend": PLANT, "params": {"init.x": START["init.x"] + 1e-3, "init.y": START["init.y"],
                                              "init.working_mode1": START["init.working_mode1"],
                                            "init.working_mode2": START["init.working_mode2"]}}
-    # The budgets of a 10 ms drive watchdog (5 cycles, 5 ms: a bench's), not the shipped 30 ms of this host: the
+    # The budgets of a 10 ms drive watchdog (5 cycles, 5 ms: a bench's), not the shipped 50 ms of this host: the
     # counts below are those of the rules, whatever the shipped files choose.
     cfg = config.load(f"{proto}_sim")
     return cfg.with_(controller={"backend": CONTROLLER}, plant=plant, channel=f"faults-{next(_channel)}",

@@ -1,6 +1,7 @@
 """The gateway's memory stays flat over a long session: per-cycle statistics live in fixed-size rings, nothing
 else grows per cycle (tracemalloc over a long lock-step run, the recorder writing files, not keeping rows)."""
 
+import gc
 import tracemalloc
 
 import numpy as np
@@ -33,7 +34,8 @@ def test_realtime_clock_lateness_is_a_ring():
 
 
 def test_memory_is_flat_over_a_long_lockstep_run(tmp_path):
-    cfg = config.load("odrive_sim").with_(duration=1e9)
+    # its own channel: a virtual bus another test left open on the default one would queue a copy of every frame
+    cfg = config.load("odrive_sim").with_(duration=1e9, channel="memory-flat")
     gw = loop.build(cfg, sim=True, out_dir=tmp_path, keep_in_memory=False)
     gw.start()
     try:
@@ -44,21 +46,32 @@ def test_memory_is_flat_over_a_long_lockstep_run(tmp_path):
         try:
             for _ in range(500):
                 gw.cycle()
+            gc.collect()  # cyclic garbage (python-can's deepcopy of every frame) waits for a collection: not growth
             first = tracemalloc.take_snapshot()
+            w, blf_peak = gw.recorder._writer, 0
             for _ in range(2500):
                 gw.cycle()
+                blf_peak = max(blf_peak, w._buffer_size)
+            gc.collect()
             second = tracemalloc.take_snapshot()
         finally:
             tracemalloc.stop()
     finally:
         gw.safe_stop()
         gw.close()
-    keep = [tracemalloc.Filter(False, tracemalloc.__file__)]
+    # python-can's BLF writer fills a container of max_container_size bytes and writes it out when full: bounded,
+    # but wherever its fill stands at the two snapshots (the start-up's frames set the phase) it reads as up to
+    # 128 KiB of growth. It is checked against its bound below instead.
+    import can.io.blf
+
+    keep = [tracemalloc.Filter(False, tracemalloc.__file__), tracemalloc.Filter(False, can.io.blf.__file__)]
     diff = second.filter_traces(keep).compare_to(first.filter_traces(keep), "filename")
     growth = sum(max(d.size_diff, 0) for d in diff)  # what grew (a freed buffer elsewhere must not hide it)
     # 2500 cycles: a list growing by one float tuple per cycle would be ~ 2500 * 100 B = 250 kB (measured here:
     # ~26 kB, one-off: fmpy's buffers, the frame log's block; over 5000 cycles the same)
     assert growth < 50_000, (growth, [str(d) for d in diff if d.size_diff > 0][:6])
+    # the BLF container filled and was written out (2500 cycles of ODrive frames are ~4 containers), never more
+    assert isinstance(w, can.io.blf.BLFWriter) and 0 < blf_peak <= w.max_container_size
     assert gw.cost.count == 3500 and len(gw.cost) == 3500  # the ring counted every cycle
     assert np.isfinite(gw.cost.values()).all()
 

@@ -375,7 +375,7 @@ def _slow_controller(monkeypatch, t_slow, seconds):
 
 
 def test_a_late_cycle_within_budget_holds_the_last_torque_in_the_c_cycle(monkeypatch):
-    """A 2.5 ms stall of the controller at t = 0.1 s: cycle 101 starts about 1.5 ms late, within the 5 ms budget:
+    """A 2.5 ms stall of the controller at t = 0.1 s: the next cycle starts about 1.5 ms late, within the 5 ms budget:
     the gateway sends the last torque again, counts and logs it, and no overrun latches (unless the host added
     more than the budget: then the run says nothing about holding and is run again)."""
     from test_gateway_faults import make_cfg
@@ -388,9 +388,13 @@ def test_a_late_cycle_within_budget_holds_the_last_torque_in_the_c_cycle(monkeyp
             break
     assert not summary.faults, (summary.faults, summary.extra.get("drive_sim"))
     late = dict(gw.late_log)
-    assert 101 in late and 0.001 < late[101] < 0.005, late
     rows = gw.recorder.rows
-    assert (rows[101][10], rows[101][11]) == (rows[100][10], rows[100][11])  # the last command, held
+    # the cycle after the one that stepped the controller at t = 0.1 (cycle 100 unless the host made an earlier
+    # cycle late: cyclic time is the deadline's, so it reaches 0.1 s a cycle sooner per period skipped)
+    after = [k for k, v in late.items() if 0.001 < v < 0.005 and 0 < k < len(rows) and 0.1 - 1e-9 <= rows[k - 1][1] < 0.11]
+    assert len(after) == 1, (late, [rows[k - 1][1] for k in late if 0 < k < len(rows)])
+    k = after[0]
+    assert (rows[k][10], rows[k][11]) == (rows[k - 1][10], rows[k - 1][11])  # the last command, held
     assert summary.late["held"] >= 1
 
 
