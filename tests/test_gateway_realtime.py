@@ -230,6 +230,62 @@ def test_fault_injection_works_out_of_process(proto, inject, fault):
     assert all(r[10] == 0.0 and r[11] == 0.0 for r in gw.recorder.rows[max(k, summary.latched["cycle"]):])
 
 
+def _stalled_run(proto, inject, duration=1.0):
+    """A real-time run of the shipped configuration (budgets 25 ms, 25 cycles) with one injected stall; again when
+    the host latched a fault before it (that run judges nothing)."""
+    inj = Injection.parse(inject)
+    for _ in range(3):
+        summary, gw = loop.run(rt_cfg(proto), sim=True, duration=duration, injections=[inj])
+        assert_verdict_agrees_with_lateness(summary, gw)
+        if not (summary.latched and summary.latched["t"] < inj.t):
+            break
+    return summary, gw
+
+
+def test_a_gateway_stall_within_the_budget_is_ridden_through():
+    """The gateway's cycle held up 20 ms at t = 0.3 s (as a host that deschedules it): the next cycle starts
+    ~20 ms late, holds the last torque, and the controller's step before the stall is redone over the 21 ms its
+    torque was held; no fault, and the robot stays on its reference."""
+    summary, gw = _stalled_run("cia402", "stall@0.3:0.02")
+    assert not summary.faults, summary.faults
+    assert gw.clock.stats()["lateness_max_us"] >= 19_000 and summary.late["held"] >= 1
+    gaps = summary.extra["controller_gaps"]
+    assert gaps["redone"] >= 1 and gaps["longest_s"] >= 0.02 - 1e-9, gaps
+    assert summary.metrics["peak_error"] < 0.5e-3, summary.metrics
+
+
+def test_a_gateway_stall_beyond_the_budget_is_an_overrun():
+    summary, gw = _stalled_run("cia402", "stall@0.3:0.03")
+    overrun = [f for f in summary.faults if f["fault"] == Fault.OVERRUN.value]
+    assert overrun and "(budget safety.max_late = 25.00 ms)" in overrun[0]["detail"], summary.faults
+    k = overrun[0]["cycle"]
+    assert all(r[10] == 0.0 and r[11] == 0.0 for r in gw.recorder.rows[k:])  # zero torque from the latch on
+
+
+@pytest.mark.parametrize("ms,fault", [(15, None), (35, Fault.FEEDBACK_LOST)])
+def test_a_drive_simulator_stall_holds_the_torque_until_the_feedback_timeout(ms, fault):
+    """The drive process held up (on its plant's time 0.3 s): the gateway hears nothing, holds the last torque and
+    leaves the controller alone, up to 25 cycles (safety.feedback_timeout_cycles from the 50 ms watchdog); a
+    longer silence is feedback_lost. (CiA 402 here; the ODrive's is the slow crossing test below: its estimates,
+    sampled on the drive's own clock, now and then make the estimator diverge near a crossing, see the README.)"""
+    summary, gw = _stalled_run("cia402", f"sim_stall@0.3:{ms / 1e3}")
+    if fault is None:
+        assert not summary.faults, summary.faults
+        assert summary.counters["feedback_held"] >= ms - 3 and summary.extra["controller_gaps"]["longest_s"] >= 0.012
+        assert summary.metrics["peak_error"] < 0.5e-3, summary.metrics
+    else:
+        kinds = [f["fault"] for f in summary.faults]
+        assert kinds[0] == fault.value and "no feedback for 25 cycles" in summary.faults[0]["detail"], summary.faults
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("proto,inject", [("cia402", "stall@0.93:0.02"), ("odrive", "sim_stall@0.93:0.02")])
+def test_a_crossing_rides_through_a_20_ms_stall_at_the_singularity(proto, inject):
+    """The first crossing is planned at t = 0.9365 s: a 20 ms hold of the torque right before it."""
+    summary, gw = _stalled_run(proto, inject, duration=None)
+    assert not summary.faults and summary.crossed, (summary.faults, summary.metrics)
+
+
 @pytest.mark.parametrize("guard", ["sync_watchdog", "heartbeat_consumer"])
 def test_killing_the_gateway_switches_the_simulated_drives_off_by_themselves(tmp_path, guard):
     """The gateway process dies mid-run (SIGKILL: no safe stop). The drives stop producing torque by

@@ -27,7 +27,7 @@ import can
 import logging
 import numpy as np
 
-from controller.gateway import cia402, odrive
+from controller.gateway import cia402, odrive, sim_drives
 from controller.gateway.supervisor import FaultEvent, Fault, fault_text, statusword_text
 
 if TYPE_CHECKING:
@@ -75,7 +75,7 @@ class Axis(ctypes.Structure):
                 ("missed", ctypes.c_int), ("same", ctypes.c_int),
                 ("last_raw", ctypes.c_double), ("last_q", ctypes.c_double), ("q", ctypes.c_double),
                 ("dq", ctypes.c_double), ("tau", ctypes.c_double), ("last_heartbeat", ctypes.c_double),
-                ("implied", ctypes.c_double), ("has_last_raw", ctypes.c_int), ("has_last_q", ctypes.c_int),
+                ("implied", ctypes.c_double), ("last_q_t", ctypes.c_double), ("has_last_raw", ctypes.c_int), ("has_last_q", ctypes.c_int),
                 ("got", ctypes.c_int * 2), ("fresh_state", ctypes.c_int),
                 ("raw_pos", ctypes.c_double), ("raw_vel", ctypes.c_double),
                 ("sw", ctypes.c_long), ("errcode", ctypes.c_long), ("hb_state", ctypes.c_long),
@@ -110,7 +110,7 @@ class Cycle(ctypes.Structure):
                 ("saved", _P), ("ctrl_t", _D), ("ctrl_t_last", _D), ("meas_last", _D * 4), ("t_origin", _D),
                 ("redone", _L), ("stretched", _L), ("fb_held", _L), ("gap_max", _D), ("last_status", _I),
                 ("last_tau_ctrl", _D * 2),
-                ("t_send_fail", _D), ("t_bus_off", _D), ("t_ctrl_fail", _D),
+                ("t_send_fail", _D), ("t_bus_off", _D), ("t_ctrl_fail", _D), ("t_stall", _D), ("stall_s", _D),
                 ("rec", ctypes.POINTER(ctypes.c_double)), ("rec_cap", _L), ("rec_count", _L),
                 ("frames", ctypes.POINTER(Frame)), ("frame_cap", _L), ("frame_count", _L),
                 ("faults", ctypes.POINTER(FaultRec)), ("fault_cap", _L), ("fault_count", _L),
@@ -212,7 +212,7 @@ def describe_axes(gw: "Gateway", c: Cycle) -> None:
             w.q, w.dq = _startup_feedback(gw, i)
         a.missed, a.same, a.implied = w.missed, w.same, w.implied
         a.has_last_raw, a.last_raw = int(w.last_raw is not None), float(w.last_raw or 0.0)
-        a.has_last_q, a.last_q = int(w.last_q is not None), float(w.last_q or 0.0)
+        a.has_last_q, a.last_q, a.last_q_t = int(w.last_q is not None), float(w.last_q or 0.0), w.last_q_t
         a.q, a.dq, a.tau = w.q, w.dq, w.tau
         a.last_heartbeat = w.last_heartbeat if w.last_heartbeat is not None else gw.clock.now()
 
@@ -337,9 +337,12 @@ class Prepared:
         c.ctrl_t = gw.ctrl_t if gw.ctrl_t is not None else math.nan
         c.ctrl_t_last = math.nan  # no step saved yet: a gap before the first step is covered by a longer one
         c.last_status, c.last_tau_ctrl[0], c.last_tau_ctrl[1] = -1, 0.0, 0.0
-        c.t_send_fail = c.t_bus_off = NEVER
+        c.t_send_fail = c.t_bus_off = c.t_stall = NEVER
+        c.stall_s = 0.0
         for inj in gw.injections:
-            if inj.kind == "send_fail":
+            if inj.kind == "stall" and inj.t < c.t_stall:
+                c.t_stall, c.stall_s = inj.t, inj.arg if inj.arg is not None else sim_drives.STALL_DEFAULT
+            elif inj.kind == "send_fail":
                 c.t_send_fail = min(c.t_send_fail, inj.t)
             elif inj.kind == "bus_off":
                 c.t_bus_off = min(c.t_bus_off, inj.t)
@@ -584,6 +587,7 @@ def absorb(gw: "Gateway") -> None:
         w.implied = a.implied
         w.last_raw = a.last_raw if a.has_last_raw else None
         w.last_q = a.last_q if a.has_last_q else None
+        w.last_q_t = a.last_q_t
     errors = arrays["errors"]
     fr = arrays["faults"]
     for j in range(max(0, c.fault_count - len(fr)), c.fault_count):

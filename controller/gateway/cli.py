@@ -17,7 +17,7 @@ from pathlib import Path
 from controller.gateway import config as gwconfig
 from controller.gateway import loop
 from controller.gateway.backends import BackendRefused
-from controller.gateway.sim_drives import FAULTS, Injection
+from controller.gateway.sim_drives import FAULTS, GATEWAY_FAULTS, STALLS, Injection
 from ssp.cli_args import UsageError
 
 
@@ -80,8 +80,10 @@ def run(args: argparse.Namespace) -> int:
     if not args.sim and cfg.clock == "lockstep":
         cfg = cfg.with_(clock="realtime")  # real drives run on the wall clock
     injections = list(args.inject)
-    if injections and not args.sim and any(i.kind not in ("send_fail", "bus_off", "controller_error")
-                                           for i in injections):
+    if any(i.kind in STALLS for i in injections) and cfg.clock != "realtime":
+        raise UsageError("--inject stall/sim_stall: a real-time injection (the lock-step clock has no wall time to "
+                         "lose); add --realtime")
+    if injections and not args.sim and any(i.kind not in GATEWAY_FAULTS for i in injections):
         raise UsageError("drive-side faults can only be injected into simulated drives (--sim)")
     import sys
 

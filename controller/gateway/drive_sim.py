@@ -35,7 +35,7 @@ import numpy as np
 
 from controller.gateway import rt
 from controller.gateway.config import GatewayConfig
-from controller.gateway.sim_drives import Injection, SimWorld
+from controller.gateway.sim_drives import STALL_DEFAULT, Injection, SimWorld
 
 READY = "drive_sim ready"
 STATS = "drive_sim stats "
@@ -82,6 +82,8 @@ def serve(cfg: GatewayConfig, injections: Sequence[Injection], seed: int, truth_
     poll_until = 0.0
     stats = {"handle_max": 0.0, "syncs": 0, "last_sync": 0.0, "sync_gaps": 0, "sync_gap_max": 0.0,
              "tick_pairs": 0, "last_tick": 0.0}
+    # injected: this process held up once (a host that deschedules it), on the plant's time
+    stall = next((i for i in injections if i.kind == "sim_stall"), None)
     gc.collect()
     gc.freeze()
     gc.disable()  # a collection of this heap stalls the drives for tens of ms: reference counting only
@@ -90,6 +92,12 @@ def serve(cfg: GatewayConfig, injections: Sequence[Injection], seed: int, truth_
             now = time.perf_counter() - t0
             due = k * H
             if now >= due:
+                if stall is not None and world.plant_time is not None and world.plant_time >= stall.t - 1e-12:
+                    until = time.perf_counter() + (stall.arg if stall.arg is not None else STALL_DEFAULT)
+                    stall = None
+                    while time.perf_counter() < until:  # deaf and silent meanwhile; the plant catches up after
+                        pass
+                    continue
                 world.on_time(now)  # the plant follows the wall clock; heartbeats, estimates, watchdogs
                 if now - stats["last_tick"] < 0.5 * H:
                     stats["tick_pairs"] += 1  # a tick right after another: this process was held up

@@ -37,7 +37,7 @@ from controller.gateway.drives import DriveProtocol, StartupError, make_protocol
 from controller.gateway import rt
 from controller.gateway.recorder import Recorder
 from controller.gateway.ring import Ring
-from controller.gateway.sim_drives import SIM_FAULTS, Injection, SimWorld
+from controller.gateway.sim_drives import SIM_FAULTS, STALLS, Injection, SimWorld
 from controller.gateway.supervisor import Fault, Supervisor
 
 log = logging.getLogger(__name__)
@@ -129,6 +129,9 @@ class Gateway:
         self.proto.now = self.clock.now
         self.sup.now = self.clock.now
         for inj in self.injections:
+            if inj.kind in STALLS and cfg.clock != "realtime":
+                raise ValueError(f"--inject {inj.kind}: a real-time injection (the lock-step clock has no wall time "
+                                 "to lose); add --realtime")
             if inj.kind == "controller_error":
                 controller = _FailingController(controller, inj.t)
         self.controller = controller

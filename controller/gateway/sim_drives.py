@@ -40,15 +40,19 @@ from controller.gateway.config import Axis, GatewayConfig
 from controller.gateway.ring import Ring
 
 SIM_FAULTS = ("drop", "drop_burst", "frozen", "nan", "range", "drive_fault", "emcy", "heartbeat_loss", "reboot",
-              "malformed", "unknown_id")
-GATEWAY_FAULTS = ("send_fail", "bus_off", "controller_error")
+              "malformed", "unknown_id", "sim_stall")
+GATEWAY_FAULTS = ("send_fail", "bus_off", "controller_error", "stall")
+# a process held up ARG s (default 0.02) at T, as a host that deschedules it: the gateway's cycle (stall) or the
+# drive simulator's process (sim_stall); real time only (the lock-step clock has no wall time to lose)
+STALLS = ("stall", "sim_stall")
+STALL_DEFAULT = 0.02  # s
 FAULTS = SIM_FAULTS + GATEWAY_FAULTS
 
 
 @dataclass(frozen=True)
 class Injection:
     """One injected fault: ``kind`` from FAULTS, from cyclic time ``t`` [s], on ``axis`` (0 or 1), with ``arg``
-    (drop: probability; drop_burst, malformed, unknown_id: number of frames)."""
+    (drop: probability; drop_burst, malformed, unknown_id: number of frames; stall, sim_stall: seconds)."""
 
     kind: str
     t: float = 0.0

@@ -114,6 +114,7 @@ class _AxisWatch:
     implied: float = 0.0  # motion [rad] the reported velocity implies while the raw position stayed the same
     last_raw: int | float | None = None
     last_q: float | None = None
+    last_q_t: float = 0.0  # the cyclic time of last_q
     q: float = 0.0
     dq: float = 0.0
     tau: float = 0.0
@@ -197,7 +198,9 @@ class Supervisor:
                 self.trip(Fault.ENCODER_RANGE, i, fault_text(Fault.ENCODER_RANGE, ax, f.q, f.dq))
                 out.append((w.q, w.dq))
                 continue
-            if w.last_q is not None and abs(f.q - w.last_q) > s.max_joint_speed * self.period * (1 + w.missed):
+            # the time since the last good reading: the cycles without feedback, and the periods a late cycle skipped
+            elapsed = max(self.t - w.last_q_t, self.period * (1 + w.missed))
+            if w.last_q is not None and abs(f.q - w.last_q) > s.max_joint_speed * elapsed:
                 self.trip(Fault.ENCODER_JUMP, i, fault_text(Fault.ENCODER_JUMP, ax, f.q - w.last_q))
                 out.append((w.q, w.dq))
                 continue
@@ -213,6 +216,7 @@ class Supervisor:
             if w.same >= s.frozen_cycles and abs(w.implied) > 2 * count:
                 self.trip(Fault.FROZEN_ENCODER, i, fault_text(Fault.FROZEN_ENCODER, ax, w.same, f.dq))
             w.last_raw, w.last_q, w.q, w.dq = f.raw_position, f.q, f.q, f.dq
+            w.last_q_t = self.t
             out.append((f.q, f.dq))
         for i, (ax, w) in enumerate(zip(self.axes, self.watch)):
             silence = self.now() - w.last_heartbeat if w.last_heartbeat is not None else 0.0

@@ -353,7 +353,7 @@ static void check_feedback(GwCycle *g, const int fresh[2], double meas[4])
     int i;
     for (i = 0; i < 2; i++) {
         GwAxis *a = &g->axis[i];
-        double q, dq;
+        double q, dq, elapsed;
         meas[i] = a->q;
         meas[2 + i] = a->dq;
         if (!fresh[i]) {
@@ -373,7 +373,10 @@ static void check_feedback(GwCycle *g, const int fresh[2], double meas[4])
             trip(g, GW_ENCODER_RANGE, i, q, 0);
             continue;
         }
-        if (a->has_last_q && fabs(q - a->last_q) > g->max_joint_speed * g->period * (1 + a->missed)) {
+        /* the time since the last good reading: the cycles without feedback, and the periods a late cycle skipped */
+        elapsed = cyc_time(g) - a->last_q_t;
+        if (elapsed < g->period * (1 + a->missed)) elapsed = g->period * (1 + a->missed);
+        if (a->has_last_q && fabs(q - a->last_q) > g->max_joint_speed * elapsed) {
             trip(g, GW_ENCODER_JUMP, i, q - a->last_q, 0);
             continue;
         }
@@ -389,6 +392,7 @@ static void check_feedback(GwCycle *g, const int fresh[2], double meas[4])
         a->last_raw = a->raw_pos;
         a->has_last_raw = 1;
         a->last_q = a->q = q;
+        a->last_q_t = cyc_time(g);
         a->has_last_q = 1;
         a->dq = dq;
         meas[i] = q;
@@ -726,6 +730,12 @@ static void one_cycle(GwCycle *g)
     publish(&g->rec_count, g->rec_count + 1);
     g->cycles++;
     g->k_abs++;
+    if (t >= g->t_stall - 1e-12) { /* injected: held up once, the next deadlines pass meanwhile */
+        const double until = now(g) + g->stall_s;
+        g->t_stall = 1e300;
+        while (now(g) < until) {
+        }
+    }
 }
 
 GW_API int gw_run(GwCycle *g)

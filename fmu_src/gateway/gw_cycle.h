@@ -48,7 +48,7 @@ typedef struct {
                                0: float32 N m at offset 0 (ODrive) */
     /* supervisor state (Python sets it from its Supervisor at the start; gw_run carries it on) */
     int missed, same;
-    double last_raw, last_q, q, dq, tau, last_heartbeat, implied;
+    double last_raw, last_q, q, dq, tau, last_heartbeat, implied, last_q_t; /* last_q_t: last_q's cyclic time */
     int has_last_raw, has_last_q;
     /* this cycle (gw_run's working values) */
     int got[2], fresh_state;
@@ -131,6 +131,7 @@ typedef struct {
     double last_tau_ctrl[2];
     /* injected gateway faults: from this cyclic time on (a large number: never) */
     double t_send_fail, t_bus_off, t_ctrl_fail;
+    double t_stall, stall_s;     /* injected: once, at this cyclic time, the cycle is held up stall_s (a host stall) */
     /* records (Python's arrays) */
     double *rec;                 /* rec_cap x GW_REC_COLS, a ring */
     long rec_cap, rec_count;
