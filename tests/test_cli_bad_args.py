@@ -36,6 +36,7 @@ BAD = [
     (["hil", "--config", "cia402_sim", "--inject", "wobble@1"], "--inject", "'wobble'"),
     (["hil", "--config", "cia402_sim", "--inject", "drop@nan"], "--inject", "drop@nan"),
     (["hil", "--config", "cia402_sim", "--sim", "cia402", "--inject", "stall@0.5"], "--inject", "add --realtime"),
+    (["hil", "--config", "cia402_sim", "--inject", "sim_stall@0.5:-0.01"], "--inject", "ARG > 0 s"),
     # values the gateway's configuration validation accepts but a backend or the FMU refuses
     (["hil", "--config", "{hil_backend}", "--sim", "cia402", "--duration", "0.01", "--out", "{dir}/h"],
      "controller.backend", "'tcp'"),

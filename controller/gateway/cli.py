@@ -44,6 +44,8 @@ def injection_arg(text: str) -> Injection:
         raise BadValue(f"got {text!r}: {msg if 'unknown fault' in msg or 'axis' in msg else 'expected ' + form}")
     if not (math.isfinite(inj.t) and inj.t >= 0) or (inj.arg is not None and not math.isfinite(inj.arg)):
         raise BadValue(f"got {text!r}: the time must be finite and >= 0 s and the argument finite ({form})")
+    if inj.kind in STALLS and inj.arg is not None and not inj.arg > 0:
+        raise BadValue(f"got {text!r}: a stall lasts ARG > 0 s")
     return inj
 
 
