@@ -31,6 +31,32 @@ def make_cfg(proto):
                      safety=dataclasses.replace(cfg.safety, drive_watchdog=0.01))
 
 
+def wrap_controller(monkeypatch, on_step):
+    """Every controller the gateway makes calls ``on_step(t, H)`` before each of its steps (a spy, a stall)."""
+    make = backends.make_controller
+
+    class Wrapped(backends.ControllerAdapter):
+        def __init__(self, inner):
+            self.inner = inner
+
+        def set_measurements(self, *a):
+            self.inner.set_measurements(*a)
+
+        def do_step(self, t, H):
+            on_step(t, H)
+            return self.inner.do_step(t, H)
+
+        def torques(self):
+            return self.inner.torques()
+
+        def restart(self, t):
+            self.inner.restart(t)
+
+        def close(self):
+            self.inner.close()
+    monkeypatch.setattr(backends, "make_controller", lambda spec: Wrapped(make(spec)))
+
+
 def run(proto, inject, duration=0.25, seed=0):
     injections = [Injection.parse(s) for s in ([inject] if isinstance(inject, str) else inject)]
     summary, gw = loop.run(make_cfg(proto), sim=True, duration=duration, injections=injections, seed=seed)
@@ -106,35 +132,15 @@ def test_five_dropped_in_a_row_is_a_fault_four_is_not(proto):
 
 
 @pytest.mark.parametrize("proto", PROTOS)
-def test_cycles_without_feedback_hold_the_torque_and_the_next_step_covers_the_gap(proto):
+def test_cycles_without_feedback_hold_the_torque_and_the_next_step_covers_the_gap(monkeypatch, proto):
     """Four cycles without feedback (within the budget): each holds the last torque and leaves the controller
     alone (a step on a held reading would tell its estimator the robot stood still); the step after them begins
     at the controller's last communication point and lasts 5 periods, so the controller is back on the cycle's
     time at the next cycle (the lock-step cycle's way; the C cycle redoes the step before the gap instead when
     the FMU can set its state)."""
     steps = []
-    make = backends.make_controller
-
-    class Spy(backends.ControllerAdapter):
-        def __init__(self, inner):
-            self.inner = inner
-
-        def set_measurements(self, *a):
-            self.inner.set_measurements(*a)
-
-        def do_step(self, t, H):
-            steps.append((t, H))
-            return self.inner.do_step(t, H)
-
-        def torques(self):
-            return self.inner.torques()
-
-        def restart(self, t):
-            self.inner.restart(t)
-
-    import unittest.mock
-    with unittest.mock.patch.object(backends, "make_controller", lambda spec: Spy(make(spec))):
-        summary, gw = run(proto, f"drop_burst@{T_INJ}:4")
+    wrap_controller(monkeypatch, lambda t, H: steps.append((t, H)))
+    summary, gw = run(proto, f"drop_burst@{T_INJ}:4")
     assert summary.faults == [] and summary.counters["feedback_held"] == 4
     k0 = round(T_INJ / gw.cfg.period)
     rows = gw.recorder.rows

@@ -401,33 +401,14 @@ def test_the_c_lateness_policy_beyond_the_budget_is_an_overrun(lates, why, words
 def _slow_controller(monkeypatch, t_slow, seconds):
     """The controller (the FMU, called back through Python) stalls ``seconds`` in its step at cyclic time
     ``t_slow``: the next cycle starts late by about that much minus one period."""
-    from controller.gateway import backends
+    from test_gateway_faults import wrap_controller
 
-    make = backends.make_controller
-
-    class Slow(backends.ControllerAdapter):
-        def __init__(self, inner):
-            self.inner = inner
-
-        def set_measurements(self, *a):
-            self.inner.set_measurements(*a)
-
-        def do_step(self, t, H):
-            if abs(t - t_slow) < 1e-9:
-                end = time.perf_counter() + seconds
-                while time.perf_counter() < end:
-                    pass
-            return self.inner.do_step(t, H)
-
-        def torques(self):
-            return self.inner.torques()
-
-        def restart(self, t):
-            self.inner.restart(t)
-
-        def close(self):
-            self.inner.close()
-    monkeypatch.setattr(backends, "make_controller", lambda spec: Slow(make(spec)))
+    def stall(t, H):
+        if abs(t - t_slow) < 1e-9:
+            end = time.perf_counter() + seconds
+            while time.perf_counter() < end:
+                pass
+    wrap_controller(monkeypatch, stall)
 
 
 def test_a_late_cycle_within_budget_holds_the_last_torque_in_the_c_cycle(monkeypatch):
