@@ -188,9 +188,11 @@ def host_baseline(runs: int = 10, seconds: float = 4.8, protocol: str = "cia402"
     return res
 
 
-def section_gateway(quick: bool, build: object = None) -> dict[str, Any]:
-    """Both protocols: lock-step cost per cycle, a short real-time 1 kHz run, and real-time crossings."""
-    n, secs, runs = (500, 0.5, 2) if quick else (3000, 2.0, 10)
+def section_gateway(quick: bool, build: object = None, runs: int | None = None) -> dict[str, Any]:
+    """Both protocols: lock-step cost per cycle, a short real-time 1 kHz run, and ``runs`` real-time crossings
+    (default 10, 2 quick)."""
+    n, secs, default_runs = (500, 0.5, 2) if quick else (3000, 2.0, 10)
+    runs = runs or default_runs
     out: dict[str, Any] = {}
     for proto in ("cia402", "odrive"):
         out[proto] = {"lockstep": lockstep_cost(proto, n), "realtime": realtime_run(proto, secs),
@@ -200,8 +202,14 @@ def section_gateway(quick: bool, build: object = None) -> dict[str, Any]:
     return out
 
 
-if __name__ == "__main__":  # python -m controller.gateway.bench [--quick]
+if __name__ == "__main__":  # python -m controller.gateway.bench [--quick] [--runs N]
+    import argparse
     import json
-    import sys
 
-    print(json.dumps(section_gateway("--quick" in sys.argv), indent=2))
+    ap = argparse.ArgumentParser(prog="python -m controller.gateway.bench")
+    ap.add_argument("--quick", action="store_true", help="a smoke run: shorter, 2 crossings per protocol")
+    ap.add_argument("--runs", type=int, default=None, help="real-time crossings per protocol (default 10)")
+    a = ap.parse_args()
+    if a.runs is not None and a.runs < 1:
+        ap.error(f"argument --runs: got {a.runs}, expected an integer >= 1")
+    print(json.dumps(section_gateway(a.quick, runs=a.runs), indent=2))
