@@ -151,9 +151,9 @@ class Gateway:
         self.late_run_max = 0
         self.late_log: collections.deque = collections.deque(maxlen=late_log)  # (cycle, lateness s), the last ones
         self._last_cmd = (0.0, 0.0)
-        # the controller's time: where its next step begins (None before the first); cycles without fresh feedback
-        # of both axes hold the last torque and do not step it, and the step after them covers the gap
-        self.ctrl_t: float | None = 0.0  # the controller starts at cyclic time 0
+        # the controller's time: where its next step begins (it starts at cyclic time 0); cycles without fresh
+        # feedback of both axes hold the last torque and do not step it, and the step after them covers the gap
+        self.ctrl_t: float | None = 0.0
         self._last_ctrl: tuple[tuple[float, float], int] = ((0.0, 0.0), -1)
         self.fb_held = 0  # cycles held for want of feedback
         self.gaps = {"redone": 0, "stretched": 0, "longest_s": 0.0}  # steps that covered such a gap
