@@ -140,8 +140,8 @@ def test_one_second_at_1khz_with_the_drives_out_of_process(proto):
     # the verdict is controller.metrics' (a 1 s run ends mid-crossing: evaluated, not crossed)
     assert summary.metrics is not None and summary.crossed is False
     # on the cyclic time: the plant started when both power stages were on, the cyclic phase once the gateway had
-    # seen it (7-60 ms later here); compared at the same instant, pose and reference agree within 0.5 mm (on the
-    # plant's own time the same run reads 0.7-2.8 mm: the speed times that shift)
+    # seen it (2-93 ms later in the runs measured); compared at the same instant, pose and reference agree within
+    # 0.5 mm (on the plant's own time the same run reads 0.7-2.8 mm: the speed times that shift)
     assert 0.0 <= gw.truth_shift < 2.0
     if not summary.faults:
         assert summary.metrics["peak_error"] < 0.5e-3, (summary.metrics, gw.truth_shift)
@@ -432,7 +432,8 @@ def test_a_late_cycle_within_budget_holds_the_last_torque_in_the_c_cycle(monkeyp
     rows = gw.recorder.rows
     # the cycle after the one that stepped the controller at t = 0.1 (cycle 100 unless the host made an earlier
     # cycle late: cyclic time is the deadline's, so it reaches 0.1 s a cycle sooner per period skipped)
-    after = [k for k, v in late.items() if 0.001 < v < 0.005 and 0 < k < len(rows) and 0.1 - 1e-9 <= rows[k - 1][1] < 0.11]
+    after = [k for k, v in late.items()
+             if 0.001 < v < 0.005 and 0 < k < len(rows) and 0.1 - 1e-9 <= rows[k - 1][1] < 0.11]
     assert len(after) == 1, (late, [rows[k - 1][1] for k in late if 0 < k < len(rows)])
     k = after[0]
     assert (rows[k][10], rows[k][11]) == (rows[k - 1][10], rows[k - 1][11])  # the last command, held
@@ -460,7 +461,7 @@ def test_beyond_the_budget_the_c_cycle_latches_an_overrun_with_quick_stop(monkey
 def test_the_c_cycle_redoes_the_step_before_cycles_without_feedback():
     """Three cycles without the first drive's feedback (its simulator drops them, within the 5-cycle budget):
     they hold the last torque, and the controller FMU (canGetAndSetFMUstate) has its step before them redone over
-    the real gap from the state saved before it; never a step longer than one period instead."""
+    the real gap from the state saved before it; a longer step only for the first one (no state saved yet)."""
     from test_gateway_faults import CONTROLLER, make_cfg
 
     assert CONTROLLER == "fmu"  # the redo is the FMU path's (the Python reference is called back)

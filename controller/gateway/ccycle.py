@@ -335,7 +335,7 @@ class Prepared:
         self.keep = [self.errors]
         c.get_state = c.set_state = c.saved = None
         _controller(gw, c, self.keep)
-        c.ctrl_t = gw.ctrl_t if gw.ctrl_t is not None else math.nan
+        c.ctrl_t = gw.ctrl_t
         c.ctrl_t_last = math.nan  # no step saved yet: a gap before the first step is covered by a longer one
         c.last_status, c.last_tau_ctrl[0], c.last_tau_ctrl[1] = -1, 0.0, 0.0
         c.t_send_fail = c.t_bus_off = c.t_stall = NEVER
@@ -427,7 +427,7 @@ def run(gw: "Gateway", n: int) -> None:
             p.release()
             p.release = None
         c.saved = None
-        gw.ctrl_t = c.ctrl_t if math.isfinite(c.ctrl_t) else None
+        gw.ctrl_t = c.ctrl_t
         gw.k_abs = c.k_abs
         gw.clock.slip = c.slip
         gw.sup.latched = gw.sup.latched or (FaultEvent(int(c.latched_cycle), c.latched_cycle * c.period,
@@ -469,7 +469,8 @@ def fault_detail(gw: "Gateway", r: FaultRec, errors: list[str]) -> str:
         if kind == 5:
             return fault_text(Fault.CONTROLLER_ERROR, ax, b)
         reason = getattr(getattr(getattr(gw.controller, "f", None), "log", None), "reason", lambda: "")()
-        call = {1: "fmi2SetReal", 2: "fmi2DoStep", 6: "fmi2GetReal/fmi2GetInteger"}.get(kind, "an FMI call")
+        call = {1: "fmi2SetReal", 2: "fmi2DoStep", 6: "fmi2GetReal/fmi2GetInteger",
+                7: "fmi2GetFMUstate/fmi2SetFMUstate"}.get(kind, "an FMI call")
         return f"BackendError: controller: {call} at t={r.t:g} failed (status {int(b)}): {reason}"
     if f is Fault.OVERRUN:
         if b > 0:

@@ -17,7 +17,7 @@ from pathlib import Path
 from controller.gateway import config as gwconfig
 from controller.gateway import loop
 from controller.gateway.backends import BackendRefused
-from controller.gateway.sim_drives import FAULTS, GATEWAY_FAULTS, STALLS, Injection
+from controller.gateway.sim_drives import FAULTS, GATEWAY_FAULTS, STALLS, Injection, stall_refused
 from ssp.cli_args import UsageError
 
 
@@ -82,9 +82,8 @@ def run(args: argparse.Namespace) -> int:
     if not args.sim and cfg.clock == "lockstep":
         cfg = cfg.with_(clock="realtime")  # real drives run on the wall clock
     injections = list(args.inject)
-    if any(i.kind in STALLS for i in injections) and cfg.clock != "realtime":
-        raise UsageError("--inject stall/sim_stall: a real-time injection (the lock-step clock has no wall time to "
-                         "lose); add --realtime")
+    if (why := stall_refused(injections, cfg.clock)) is not None:
+        raise UsageError(why)
     if injections and not args.sim and any(i.kind not in GATEWAY_FAULTS for i in injections):
         raise UsageError("drive-side faults can only be injected into simulated drives (--sim)")
     import sys

@@ -37,7 +37,7 @@ from controller.gateway.drives import DriveProtocol, StartupError, make_protocol
 from controller.gateway import rt
 from controller.gateway.recorder import Recorder
 from controller.gateway.ring import Ring
-from controller.gateway.sim_drives import SIM_FAULTS, STALLS, Injection, SimWorld
+from controller.gateway.sim_drives import SIM_FAULTS, Injection, SimWorld, stall_refused
 from controller.gateway.supervisor import Fault, Supervisor
 
 log = logging.getLogger(__name__)
@@ -128,10 +128,9 @@ class Gateway:
         self.proto: DriveProtocol = make_protocol(cfg, self.bus, self.sup)
         self.proto.now = self.clock.now
         self.sup.now = self.clock.now
+        if (why := stall_refused(self.injections, cfg.clock)) is not None:
+            raise ValueError(why)
         for inj in self.injections:
-            if inj.kind in STALLS and cfg.clock != "realtime":
-                raise ValueError(f"--inject {inj.kind}: a real-time injection (the lock-step clock has no wall time "
-                                 "to lose); add --realtime")
             if inj.kind == "controller_error":
                 controller = _FailingController(controller, inj.t)
         self.controller = controller
@@ -153,7 +152,7 @@ class Gateway:
         self._last_cmd = (0.0, 0.0)
         # the controller's time: where its next step begins (it starts at cyclic time 0); cycles without fresh
         # feedback of both axes hold the last torque and do not step it, and the step after them covers the gap
-        self.ctrl_t: float | None = 0.0
+        self.ctrl_t = 0.0
         self._last_ctrl: tuple[tuple[float, float], int] = ((0.0, 0.0), -1)
         self.fb_held = 0  # cycles held for want of feedback
         self.gaps = {"redone": 0, "stretched": 0, "longest_s": 0.0}  # steps that covered such a gap
@@ -282,13 +281,12 @@ class Gateway:
             self.fb_held += 1
             tau_ctrl, status = self._last_ctrl
         elif not sup.faulted:
-            t_step, h = t, cfg.period
-            if self.ctrl_t is not None:  # contiguous communication points: a step after held cycles is longer
-                t_step = self.ctrl_t
-                if t - self.ctrl_t > 0.5 * cfg.period:
-                    h += t - self.ctrl_t
-                    self.gaps["stretched"] += 1
-                    self.gaps["longest_s"] = max(self.gaps["longest_s"], t - self.ctrl_t)
+            # contiguous communication points: a step after held cycles is longer by the gap
+            t_step, h, gap = self.ctrl_t, cfg.period, t - self.ctrl_t
+            if gap > 0.5 * cfg.period:
+                h += gap
+                self.gaps["stretched"] += 1
+                self.gaps["longest_s"] = max(self.gaps["longest_s"], gap)
             self.ctrl_t = t_step + h
             try:
                 self.controller.set_measurements(meas[0][0], meas[1][0], meas[0][1], meas[1][1])

@@ -46,6 +46,15 @@ GATEWAY_FAULTS = ("send_fail", "bus_off", "controller_error", "stall")
 # drive simulator's process (sim_stall); real time only (the lock-step clock has no wall time to lose)
 STALLS = ("stall", "sim_stall")
 STALL_DEFAULT = 0.02  # s
+
+
+def stall_refused(injections: Sequence["Injection"], clock: str) -> str | None:
+    """Why these injections cannot run on this clock (a stall on the lock-step clock), or None."""
+    kinds = sorted({i.kind for i in injections if i.kind in STALLS})
+    if kinds and clock != "realtime":
+        return (f"--inject {'/'.join(kinds)}: a real-time injection (the lock-step clock has no wall time to lose); "
+                "add --realtime")
+    return None
 FAULTS = SIM_FAULTS + GATEWAY_FAULTS
 
 

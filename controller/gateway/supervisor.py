@@ -49,7 +49,7 @@ def fault_text(fault: Fault, ax: Axis | None, a: float = 0.0, b: float = 0.0, pr
     if fault is Fault.ENCODER_RANGE:
         return f"{n}: q = {a:.6g} rad outside [{ax.q_min:.6g}, {ax.q_max:.6g}]"
     if fault is Fault.ENCODER_JUMP:
-        return f"{n}: q jumped {a:.6g} rad in one cycle"
+        return f"{n}: q jumped {a:.6g} rad since the last reading"
     if fault is Fault.FROZEN_ENCODER:
         return f"{n}: position frozen for {int(a)} cycles at dq = {b:.4g} rad/s"
     if fault is Fault.HEARTBEAT_LOST:

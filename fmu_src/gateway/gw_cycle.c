@@ -484,32 +484,29 @@ static int controller_call(GwCycle *g, double t, double h, const double meas[4],
    the same inputs: the same torque) when the FMU can set its state, else by a step longer by the gap. */
 static int controller_step(GwCycle *g, double tc, const double meas[4], double tau[2])
 {
-    double t = tc, h = g->period;
+    const double gap = tc - g->ctrl_t;
+    double t = g->ctrl_t, h = g->period;
     int i;
     if (tc >= g->t_ctrl_fail - 1e-12) {
         trip(g, GW_CONTROLLER_ERROR, -1, 4, tc);
         return GW_CALLBACK_ERROR;
     }
-    if (isfinite(g->ctrl_t)) { /* NAN: the controller's time is the cycle's */
-        const double gap = tc - g->ctrl_t;
-        t = g->ctrl_t;
-        if (gap > 0.5 * g->period) {
-            double redo_tau[2];
-            int st;
-            if (gap > g->gap_max) g->gap_max = gap;
-            if (g->saved && isfinite(g->ctrl_t_last)) {
-                if ((st = g->set_state(g->component, g->saved)) > 1) {
-                    trip(g, GW_CONTROLLER_ERROR, -1, 7, (double)st);
-                    return GW_CALLBACK_ERROR;
-                }
-                st = controller_call(g, g->ctrl_t_last, tc - g->ctrl_t_last, g->meas_last, redo_tau);
-                if (st == GW_CALLBACK_ERROR || (st != 0 && st != 6)) return st;
-                g->redone++;
-                t = tc;
-            } else {
-                h += gap;
-                g->stretched++;
+    if (gap > 0.5 * g->period) {
+        double redo_tau[2];
+        int st;
+        if (gap > g->gap_max) g->gap_max = gap;
+        if (g->saved && isfinite(g->ctrl_t_last)) {
+            if ((st = g->set_state(g->component, g->saved)) > 1) {
+                trip(g, GW_CONTROLLER_ERROR, -1, 7, (double)st);
+                return GW_CALLBACK_ERROR;
             }
+            st = controller_call(g, g->ctrl_t_last, tc - g->ctrl_t_last, g->meas_last, redo_tau);
+            if (st == GW_CALLBACK_ERROR || (st != 0 && st != 6)) return st;
+            g->redone++;
+            t = tc;
+        } else { /* no state saved (not an FMU that can set it, or before the first step): a longer step */
+            h += gap;
+            g->stretched++;
         }
     }
     if (g->saved) {

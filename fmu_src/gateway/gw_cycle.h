@@ -117,8 +117,8 @@ typedef struct {
     GwFmi2GetInteger get_integer;
     unsigned vr_meas[4], vr_tau[2], vr_status;
     GwStepCallback callback;
-    /* the controller's time: its communication points are contiguous (ctrl_t: where its next step begins, NAN
-       before the first). A step after held cycles covers the gap: with get/set_state (canGetAndSetFMUstate) the
+    /* the controller's time: its communication points are contiguous (ctrl_t: where its next step begins; its
+       start time before the first; ctrl_t_last NAN until a state is saved). A step after held cycles covers the gap: with get/set_state (canGetAndSetFMUstate) the
        last step is redone over the time its torque was really held, from the state saved before it; without,
        the step after the gap is longer by the gap (canHandleVariableCommunicationStepSize). */
     GwFmi2GetFMUstate get_state;
