@@ -403,12 +403,18 @@ def test_the_c_lateness_policy_beyond_the_budget_is_an_overrun(lates, why, words
 
 
 def _slow_controller(monkeypatch, t_slow, seconds):
-    """The controller (the FMU, called back through Python) stalls ``seconds`` in its step at cyclic time
-    ``t_slow``: the next cycle starts late by about that much minus one period."""
+    """The controller (the FMU, called back through Python) stalls ``seconds`` once, in the step that covers cyclic
+    time ``t_slow`` (a step after held cycles may begin before it): the next cycle starts late by about that much
+    minus one period."""
     from test_gateway_faults import wrap_controller
 
+    fired = []
+
     def stall(t, H):
-        if abs(t - t_slow) < 1e-9:
+        if t < 1e-12:  # a run's first step: once per run (the tests run again after a host fault)
+            fired.clear()
+        if not fired and t - 1e-9 <= t_slow < t + H - 1e-9:
+            fired.append(t)
             end = time.perf_counter() + seconds
             while time.perf_counter() < end:
                 pass
