@@ -246,14 +246,15 @@ def _stalled_run(proto, inject, duration=1.0):
 
 
 def test_a_gateway_stall_within_the_budget_is_ridden_through():
-    """The gateway's cycle held up 20 ms at t = 0.3 s (as a host that deschedules it): the next cycle starts
-    ~20 ms late, holds the last torque, and the controller's step before the stall is redone over the 21 ms its
-    torque was held; no fault, and the robot stays on its reference."""
-    summary, gw = _stalled_run("cia402", "stall@0.3:0.02")
+    """The gateway's cycle held up 15 ms at t = 0.3 s (as a host that deschedules it): the next cycle starts
+    ~15 ms late, holds the last torque, and the controller's step before the stall is redone over the 16 ms its
+    torque was held; no fault, and the robot stays on its reference. (15 ms, 10 ms inside the 25 ms budget: a host
+    stall on top of a 20 ms one once made it an overrun.)"""
+    summary, gw = _stalled_run("cia402", "stall@0.3:0.015")
     assert not summary.faults, summary.faults
-    assert gw.clock.stats()["lateness_max_us"] >= 19_000 and summary.late["held"] >= 1
+    assert gw.clock.stats()["lateness_max_us"] >= 14_000 and summary.late["held"] >= 1
     gaps = summary.extra["controller_gaps"]
-    assert gaps["redone"] >= 1 and gaps["longest_s"] >= 0.02 - 1e-9, gaps
+    assert gaps["redone"] >= 1 and gaps["longest_s"] >= 0.015 - 1e-9, gaps
     # 0.03-0.09 mm measured, 0.53 mm once (the hold fell in the start's acceleration); the verdict allows 5 mm
     assert summary.metrics["peak_error"] < 1e-3, summary.metrics
 
