@@ -104,6 +104,7 @@ class Measurement:
     z_cam: Vec = (0.0, 0.0)  # (x_cam, y_cam) [m]: the delayed external sensor's latest sample (fused)
     cam_valid: int = 0  # 1: z_cam holds a sample, taken cam_age ago
     cam_age: float = 0.0  # s
+    x_ref: Vec | None = None  # (x_d, y_d) [m]: the reference pose at the sample (the DGM's branch rule in the band)
 
 
 @dataclass(frozen=True)
@@ -258,15 +259,65 @@ def _initial_pose(p: FiveBarParams, meas: Measurement, assembly_mode: int, use_e
         return np.zeros(2), STATUS_NO_ASSEMBLY, str(exc)
 
 
+# The DGM estimator's branch rules in the band |kappa| < est.eps (docs/dgm_near_locus.md; the study
+# controller/dgm_study.py compares them): "reference" the branch nearest the reference pose x_d(t_k);
+# "predicted" nearest x_{k-1} + H v_{k-1}; "plan" the planned mode at t (the sidecar's crossings);
+# "quadfit" the mode flips when the parabola fitted to h^2 of the last FIT_WINDOW readings turns up.
+BRANCH_RULES = ("reference", "predicted", "plan", "quadfit")
+FIT_WINDOW = 15
+# The DGM estimate's velocity: the slope of the parabola through the last VEL_WINDOW poses (10 ms at 1 kHz;
+# 25 ms lags, a 50 Hz filter of the finite difference lags more: docs/dgm_near_locus.md).
+VEL_WINDOW = 10
+
+
+def quadratic_slope(t: list[float], y: list[float]) -> float:
+    """dy/dt at t[-1] of the least-squares parabola y = c0 + c1 u + c2 u^2, u = (t - t[-1]) / (t[-1] - t[0]):
+    the 3x3 normal equations by Cramer's rule, sums from the oldest sample (the C port's order). 0 if singular."""
+    span = t[-1] - t[0]
+    if not span > 0.0:
+        return 0.0
+    S0 = S1 = S2 = S3 = S4 = T0 = T1 = T2 = 0.0
+    for tk, yk in zip(t, y):
+        u = (tk - t[-1]) / span
+        u2 = u * u
+        S0 += 1.0
+        S1 += u
+        S2 += u2
+        S3 += u2 * u
+        S4 += u2 * u2
+        T0 += yk
+        T1 += yk * u
+        T2 += yk * u2
+    det = S0 * (S2 * S4 - S3 * S3) - S1 * (S1 * S4 - S3 * S2) + S2 * (S1 * S3 - S2 * S2)
+    if det == 0.0:
+        return 0.0
+    det1 = S0 * (T1 * S4 - S3 * T2) - T0 * (S1 * S4 - S3 * S2) + S2 * (S1 * T2 - T1 * S2)
+    return det1 / det / span
+
+
 class DGMEstimator(PoseEstimator):
     """est.method = 0: the paper's DGM estimate with branch continuity and filtered finite differences."""
 
     name = "dgm"  # the pose-source names of controller.pose_sources
 
     def __init__(self, p: FiveBarParams, working_modes: tuple[int, int], eps: float = 0.05, fc: float = 50.0,
-                 hysteresis: float = 0.0, log: Callable[[str], None] | None = None, use_external: bool = False):
+                 hysteresis: float = 0.0, log: Callable[[str], None] | None = None, use_external: bool = False,
+                 branch_rule: str = "reference", velocity: str = "fit"):
         super().__init__(p, working_modes, hysteresis, log)
         self.eps, self.fc, self.use_external = eps, fc, use_external
+        if branch_rule not in BRANCH_RULES:
+            raise ValueError(f"branch rule {branch_rule!r}: one of {', '.join(BRANCH_RULES)}")
+        self.branch_rule = branch_rule
+        self.crossings: tuple[tuple[float, int, int], ...] = ()  # (t*, mode before, mode after): rule "plan"
+        if velocity not in ("fit", "filter"):
+            raise ValueError(f"velocity {velocity!r}: 'fit' or 'filter'")
+        self.velocity = velocity
+        self.vel_t: list[float] = []  # the last VEL_WINDOW (t, x) of the estimate (velocity "fit")
+        self.vel_x: list[Vec] = []
+        self.fit_t: list[float] = []  # rule "quadfit": the last FIT_WINDOW (t, h^2) of the DGM circles
+        self.fit_h2: list[float] = []
+        self.fit_slope = 0.0
+        self.fit_flipped = False  # one flip per pass through the band
         if use_external:
             self.name = "external-fd"
         self.x = np.zeros(2)
@@ -281,6 +332,7 @@ class DGMEstimator(PoseEstimator):
             return Estimate(x, np.zeros(2), 0.0, assembly_mode, st, msg)
         self.x, self.v, self.x_pred = x, np.array(v0, dtype=float), x.copy()
         self.mode = assembly_mode
+        self.vel_t, self.vel_x = [t], [x.copy()]
         return self._finish(t)
 
     def _finish(self, t: float) -> Estimate:
@@ -300,20 +352,72 @@ class DGMEstimator(PoseEstimator):
                 xm = kin.dgm(self.p, meas.q, -1).x
             except kin.KinematicsError as exc:
                 return Estimate(self.x, self.v, self.kappa, self.mode, STATUS_NO_ASSEMBLY, str(exc))
-            # branch by continuity; in the band (the paper's precaution) nearest the predicted pose
-            ref = self.x_pred if abs(self.kappa) < self.eps else self.x
-            dp, dm = float(np.sum((xp - ref) ** 2)), float(np.sum((xm - ref) ** 2))
-            new_mode = 1 if dp <= dm else -1
+            new_mode, why = self._branch(t, meas, xp, xm)
             x = xp if new_mode == 1 else xm
             if new_mode != self.mode:
-                self.log(f"t = {t:.4f} s: {self.name}: DGM branch {self.mode:+d} -> {new_mode:+d}")
+                self.log(f"t = {t:.4f} s: {self.name}: DGM branch {self.mode:+d} -> {new_mode:+d} ({why}, "
+                         f"kappa_est = {self.kappa:+.4f})")
                 self.mode = new_mode
+        self._velocity(t, x)
+        self.x = x
+        return self._finish(t)
+
+    def _velocity(self, t: float, x: Vec) -> None:
+        """v_k: the slope now of the least-squares parabola through the last VEL_WINDOW poses (DGM of the
+        encoders, velocity "fit"); before the window is full, and for the external pose or velocity "filter",
+        the first-order low-pass of the finite difference, alpha = 1 - exp(-2 pi est.fc H)."""
+        if not self.use_external and self.velocity == "fit":
+            self.vel_t.append(t)
+            self.vel_x.append(x.copy())
+            del self.vel_t[:-VEL_WINDOW], self.vel_x[:-VEL_WINDOW]
+            if len(self.vel_t) == VEL_WINDOW:
+                self.v = np.array([quadratic_slope(self.vel_t, [p[i] for p in self.vel_x]) for i in (0, 1)])
+                return
         if self.H > 0.0:
             alpha = 1.0 - math.exp(-2.0 * math.pi * self.fc * self.H)
             vraw = (x - self.x) / self.H
             self.v = self.v + alpha * (vraw - self.v)
-        self.x = x
-        return self._finish(t)
+
+    def _branch(self, t: float, meas: Measurement, xp: Vec, xm: Vec) -> tuple[int, str]:
+        """(DGM branch, reason): outside the band the branch nearest the previous estimate; inside it the rule."""
+        def nearest(ref: Vec) -> int:
+            return 1 if float(np.sum((xp - ref) ** 2)) <= float(np.sum((xm - ref) ** 2)) else -1
+        rule = self.branch_rule
+        if rule == "quadfit":
+            self._fit_push(t, meas.q)
+        if abs(self.kappa) >= self.eps:
+            self.fit_flipped = False
+            return nearest(self.x), "nearest the previous estimate"
+        if rule == "reference" and meas.x_ref is not None:
+            return nearest(np.asarray(meas.x_ref, dtype=float)), "nearest the reference pose"
+        if rule == "plan" and self.crossings:
+            tc, before, after = min(self.crossings, key=lambda c: abs(c[0] - t))
+            return (before if t < tc else after), f"planned mode change at t* = {tc:.4f} s"
+        if rule == "quadfit":
+            old = self.fit_slope
+            self.fit_slope = self._fit_slope()
+            if old < 0.0 <= self.fit_slope and not self.fit_flipped:
+                self.fit_flipped = True
+                return -self.mode, "quadratic fit of h^2: the locus passed"
+            return self.mode, "quadratic fit of h^2: the locus not passed"
+        return nearest(self.x_pred), "nearest the predicted pose"
+
+    def _fit_push(self, t: float, q: Vec) -> None:
+        e1, e2 = kin.elbows(self.p, q)
+        l1, l2 = self.p.leg1.ld, self.p.leg2.ld
+        e = float(np.hypot(*(e2 - e1)))
+        a = (l1 * l1 - l2 * l2 + e * e) / (2.0 * e)
+        self.fit_t.append(t)
+        self.fit_h2.append(l1 * l1 - a * a)  # unclamped: the readings' noise makes it negative at the locus
+        del self.fit_t[:-FIT_WINDOW], self.fit_h2[:-FIT_WINDOW]
+
+    def _fit_slope(self) -> float:
+        """d(h^2)/dt now, from the least-squares parabola through the last FIT_WINDOW readings (0 when fewer)."""
+        if len(self.fit_t) < FIT_WINDOW:
+            return 0.0
+        tt = np.asarray(self.fit_t) - self.fit_t[-1]
+        c = np.polyfit(tt, np.asarray(self.fit_h2), 2)
+        return float(c[1])
 
     def predict(self, tau: Vec, H: float) -> None:
         self.H = H

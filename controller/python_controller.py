@@ -444,6 +444,7 @@ class PythonController:
                                np.array([i["x_meas"], i["y_meas"]]), np.array([i["x_cam"], i["y_cam"]]),
                                int(i["cam_valid"]) if math.isfinite(i["cam_valid"]) else -1, i["cam_age"])
         x_d, v_d, a_d = self._reference(t)
+        meas = est.Measurement(meas.q, meas.dq, meas.x_ext, meas.z_cam, meas.cam_valid, meas.cam_age, x_d)
         e_hat = self._start(t, meas, x_d, v_d) if not self.started else self.estimator.update(t, meas)
         if e_hat.status == STATUS_WAITING:
             return self._wait(t, e_hat.message)
