@@ -19,21 +19,47 @@ def shipped_and_fresh(request):
     return crit, tf.load(tf.default_path(crit, name)), pl.default_trajectory(crit, name)
 
 
-def test_shipped_default_equals_a_fresh_plan_within_float_formatting(shipped_and_fresh):
+# Two solves of the same NLP on different CPUs (another libm, FMA or not, MUMPS' own ordering) differ in
+# round-off, and IPOPT then stops at a slightly different iterate: the two agree to its convergence tolerance
+# (planner.IPOPT_OPTIONS["ipopt.tol"] = 1e-9), not to the last bit. 3e-13 m/s^2 was seen between an Intel and an
+# AMD host; 1e-9 (in m, m/s, and relative to the peak acceleration) is what the solver promises.
+PLAN_TOL = 1e-9
+
+
+def test_shipped_default_equals_a_fresh_plan_to_the_solvers_tolerance(shipped_and_fresh):
     crit, table, fresh = shipped_and_fresh
+    assert PLAN_TOL == pl.IPOPT_OPTIONS["ipopt.tol"]
     t, x, v, a = fresh.grid(table.dt)
     assert len(t) == len(table.t)
     assert np.allclose(table.t, t, rtol=0, atol=1e-12)
-    for got, want in ((table.x, x), (table.v, v), (table.a, a)):
-        assert np.allclose(got, want, rtol=1e-13, atol=1e-15), \
-            "shipped trajectory is stale: regenerate it with `fivebar plan --write-defaults`"
+    stale = "shipped trajectory is stale: regenerate it with `fivebar plan --write-defaults`"
+    assert np.abs(table.x - x).max() <= PLAN_TOL, stale
+    assert np.abs(table.v - v).max() <= PLAN_TOL, stale
+    assert np.abs(table.a - a).max() <= PLAN_TOL * np.abs(a).max(), stale
     meta = table.meta
     assert meta["criterion"] == crit
     assert len(meta["crossings"]) == len(fresh.crossings) == 2
     for q, c in zip(meta["crossings"], fresh.crossings):
-        assert q["t"] == pytest.approx(c.t, abs=1e-12)
-        assert [q["x"], q["y"]] == pytest.approx(list(c.x), abs=1e-14)
+        assert q["t"] == pytest.approx(c.t, abs=PLAN_TOL)
+        assert [q["x"], q["y"]] == pytest.approx(list(c.x), abs=PLAN_TOL)
         assert (q["assembly_mode_before"], q["assembly_mode_after"]) == (c.mode_before, c.mode_after)
+
+
+def test_shipped_default_meets_its_criterion_and_its_recorded_torque(shipped_and_fresh):
+    """What matters of a shipped table, judged by the independent checker on the table itself: it crosses where
+    the sidecar says, the criterion holds there to the solver's tolerance (relative to the terms that cancel),
+    and the peak feed-forward torque is the one the sidecar recorded."""
+    from controller import checker
+
+    crit, table, _ = shipped_and_fresh
+    rep = checker.check(table, table.meta["params"])
+    assert [c.planned for c in rep.crossings] == [True, True]
+    for c in rep.crossings:
+        assert abs(c.residual_ts) <= PLAN_TOL * c.scale, (c.residual_ts, c.scale)
+        if crit == "wd":
+            assert c.w_d_norm <= PLAN_TOL * c.scale, (c.w_d_norm, c.scale)
+    ff = table.meta["feedforward"]
+    assert rep.peak_tau_eq9 == pytest.approx(ff["peak_tau_eq9"], rel=PLAN_TOL)
 
 
 def test_shipped_default_is_a_return_trip_crossing_twice_for_its_set(shipped_and_fresh):
