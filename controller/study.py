@@ -81,13 +81,13 @@ SPEED_CASES: dict[str, dict[str, Any]] = {
 }
 
 
-def speed_rows(quick: bool = False, workdir: str | None = None) -> list[Row]:
-    """Paper and classic laws x ours and the paper's DGM on slower and faster planned crossings."""
-    import tempfile
+def speed_rows(workdir: str, quick: bool = False) -> list[Row]:
+    """Paper and classic laws x ours and the paper's DGM on slower and faster planned crossings; the planned
+    trajectories are written to `workdir`, which must outlive the rows' runs."""
     from pathlib import Path
 
     from controller import planner
-    out = Path(workdir or tempfile.mkdtemp(prefix="fivebar-study-"))
+    out = Path(workdir)
     base = cl.Scenario(h_max=5e-4 if quick else 1e-4, settle_time=0.3 if quick else 0.5)
     rows = []
     for i, (cname, opts) in enumerate(SPEED_CASES.items()):
@@ -120,16 +120,14 @@ class _FmuInstance:
     _unzipped: dict[str, str] = {}  # per process: FMU path -> extracted directory
 
     def __init__(self, fmu: str, log: Callable[[str], None] | None = None):
-        import atexit
-        import shutil
         import weakref
 
-        from fmpy import extract, read_model_description
+        from fmpy import read_model_description
         from fmpy.fmi2 import FMU2Slave
 
-        if fmu not in self._unzipped:
-            self._unzipped[fmu] = extract(fmu)
-            atexit.register(shutil.rmtree, self._unzipped[fmu], True)
+        from controller import tempdirs
+        if fmu not in self._unzipped:  # owned by the class: removed when the process ends
+            self._unzipped[fmu] = tempdirs.extract_fmu(_FmuInstance, fmu, "study")
         md = read_model_description(fmu, validate=False)
         self.vars = {v.name: v for v in md.modelVariables}
         self.slave = FMU2Slave(guid=md.guid, unzipDirectory=self._unzipped[fmu],
@@ -278,13 +276,18 @@ def run(args: argparse.Namespace) -> int:
     elif args.which == "robustness":
         rows, keys = robustness_rows(args.quick), ("law", "estimator", "case")
     else:
-        rows, keys = speed_rows(args.quick), ("law", "estimator", "case")
+        rows, keys = None, ("law", "estimator", "case")
     backend = getattr(args, "backend", "python")
     if backend == "fmu":
         from ssp.fmus import ensure_built
         ensure_built()
     cf, pf = BACKENDS[backend]
-    results = run_rows(rows, cf, pf, jobs=args.jobs)
+    if rows is None:  # the speed cases' trajectories live as long as their runs
+        import tempfile
+        with tempfile.TemporaryDirectory(prefix="fivebar-study-") as tmp:
+            results = run_rows(speed_rows(tmp, args.quick), cf, pf, jobs=args.jobs)
+    else:
+        results = run_rows(rows, cf, pf, jobs=args.jobs)
     if args.json:
         print(json.dumps(results, indent=1))
     else:

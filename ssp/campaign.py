@@ -12,6 +12,7 @@ import argparse
 import csv
 import json
 import math
+import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -107,6 +108,19 @@ _CAL_SIM = None  # the calibration runs' CoSimulation of a worker (campaign --ca
 _WORKER_SIM = None  # one engine per worker process (of the kind the runs ask for), reused between runs
 
 
+def release_engines() -> None:
+    """Close this process's reused engines (after a run that raised, after a serial campaign, and on each dask
+    worker before the cluster goes): their FMU instances and unzipped folders go with them."""
+    global _WORKER_SIM, _CAL_SIM
+    for held in (_WORKER_SIM, _CAL_SIM):
+        try:
+            if held is not None:
+                held.close()
+        except Exception:
+            pass
+    _WORKER_SIM = _CAL_SIM = None
+
+
 def run_one(spec: RunSpec) -> dict:
     """Run one campaign member; returns its result row."""
     global _WORKER_SIM, _CAL_SIM
@@ -154,13 +168,7 @@ def run_one(spec: RunSpec) -> dict:
                    final_error_mm=m.final_error * 1e3, peak_tau=m.peak_tau,
                    estimate_peak_error_mm=m.estimate_peak_error * 1e3, error="")
     except Exception as exc:  # a run that raised is an error, counted apart: never judged, never "not crossed"
-        for held in (_WORKER_SIM, _CAL_SIM):  # the instances may be unusable: the next run makes fresh ones
-            try:
-                if held is not None:
-                    held.close()
-            except Exception:
-                pass
-        _WORKER_SIM = _CAL_SIM = None
+        release_engines()  # the instances may be unusable: the next run makes fresh ones
         row.update(crossed=None, modes_ok=None, reason="", peak_error_mm=float("nan"), rms_error_mm=float("nan"),
                    crossing_error_mm=float("nan"), final_error_mm=float("nan"), peak_tau=float("nan"),
                    estimate_peak_error_mm=float("nan"),
@@ -194,15 +202,26 @@ def run_campaign(specs: list[RunSpec], workers: int = 2, scheduler: str | None =
         if progress:
             from tqdm import tqdm
             it = tqdm(specs, unit="run", disable=None)  # None: only on a terminal
-        for s in it:
-            rows.append(run_one(s))
+        try:
+            for s in it:
+                rows.append(run_one(s))
+        finally:
+            release_engines()
         return rows, time.perf_counter() - t0
     from dask.distributed import Client, LocalCluster, as_completed
-    cluster = None
+
+    from controller import tempdirs
+    cluster = scratch = None
     if scheduler:
         client = Client(scheduler)
     else:
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
+        # dask keeps its scratch folder (locks, worker folders) in the temp folder for good: give it one that goes
+        # with the campaign
+        import dask
+        scratch = tempdirs.new_dir("dask")
+        with dask.config.set({"temporary-directory": str(scratch)}):
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                                   local_directory=str(scratch))
         client = Client(cluster)
     try:
         t0 = time.perf_counter()  # throughput excludes the cluster's start-up
@@ -216,9 +235,15 @@ def run_campaign(specs: list[RunSpec], workers: int = 2, scheduler: str | None =
         rows = client.gather(futures)
         wall = time.perf_counter() - t0
     finally:
+        try:
+            client.run(release_engines)  # a scheduler's workers outlive the campaign: leave nothing on them
+        except Exception:  # a worker already gone: its folders went with its process (controller.tempdirs)
+            pass
         client.close()
         if cluster is not None:
             cluster.close()
+        if scratch is not None:
+            shutil.rmtree(scratch, ignore_errors=True)
     return rows, wall
 
 

@@ -14,13 +14,13 @@ import ctypes
 import re
 import shutil
 import sys
-import tempfile
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Iterable, Mapping
 
 import numpy as np
 
+from controller import tempdirs
 from ssp import system
 from ssp.fmu_log import debug_setting
 from ssp.master import (MASTERS, CoSimulation, CoSimulationError, InitializationRefused, ParameterRefused, RunResult,
@@ -28,7 +28,6 @@ from ssp.master import (MASTERS, CoSimulation, CoSimulationError, Initialization
 
 ENGINES = ("c", "fmpy")
 LIB_NAME = "libfivebar_cosim.dylib" if sys.platform == "darwin" else "libfivebar_cosim.so"
-_RAM_DIR = Path("/dev/shm")
 _ECHO = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_char_p)  # FbcEchoFn
 # the engine's last line when an FMU refused its initialization (fmu_src/tools/cosim_driver.c instantiate)
 _INIT_FAILED = re.compile(r"^cosim: (\w+): ((?:enter|exit)InitializationMode) failed$")
@@ -108,7 +107,7 @@ class _Fmu:
         # only what running it needs (its description, this platform's binary, resources/), on a RAM disk when
         # there is one: unzipping and deleting the sources and other platforms' binaries would cost more than
         # the run
-        self.unzip = Path(tempfile.mkdtemp(prefix="fivebar-cengine-", dir=_RAM_DIR if _RAM_DIR.is_dir() else None))
+        self.unzip = tempdirs.owned_dir(self, "cengine", ram=True)
         try:
             with zipfile.ZipFile(self.fmu_path) as zf:
                 names = [n for n in zf.namelist() if n == "modelDescription.xml"
@@ -232,7 +231,7 @@ class CEngine:
         except Exception:
             shutil.rmtree(spec.tmpdir, ignore_errors=True)
             raise
-        eng._tmp = spec.tmpdir
+        eng._tmp, eng._spec = spec.tmpdir, spec  # the spec owns the folder: it lives as long as the engine
         return eng
 
     def reset(self, parameters: Mapping[str, Mapping[str, object]] | None = None) -> None:

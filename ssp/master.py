@@ -20,9 +20,10 @@ from pathlib import Path
 from typing import Callable, Iterable, Mapping
 
 import numpy as np
-from fmpy import extract, read_model_description
+from fmpy import read_model_description
 from fmpy.fmi2 import FMU2Slave
 
+from controller import tempdirs
 from ssp import system
 from ssp.fmu_log import FmuLog
 
@@ -87,7 +88,7 @@ class Component:
                                  f"{'' if self.md.coSimulation else ' without co-simulation'}; the master runs "
                                  "FMI 2.0 co-simulation FMUs")
         self.variables = {v.name: v for v in self.md.modelVariables}
-        self._unzip = extract(str(self.fmu_path))
+        self._unzip = tempdirs.extract_fmu(self, self.fmu_path)
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self._unzip,
                              modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=self.name)
         self.log = FmuLog(self.name, debug=self.debug)
@@ -323,7 +324,7 @@ class CoSimulation:
             for comp, vals in system.split_overrides(dict(overrides)).items():
                 params.setdefault(comp, {}).update(vals)
         sim = cls(spec.fmus[system.PLANT], spec.fmus[system.CONTROLLER], params, spec.connections, master)
-        sim._tmp = spec.tmpdir
+        sim._tmp, sim._spec = spec.tmpdir, spec  # the spec owns the folder: it lives as long as the simulation
         return sim
 
     def _initialize(self, t0: float, t_end: float) -> None:

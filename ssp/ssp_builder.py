@@ -16,7 +16,6 @@ without which OMSimulator cannot import the system.
 from __future__ import annotations
 
 import shutil
-import tempfile
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,6 +23,7 @@ from xml.sax.saxutils import quoteattr
 
 from fmpy import read_model_description
 
+from controller import tempdirs
 from ssp import system
 
 NS = {
@@ -184,7 +184,7 @@ def read_ssp(path: str | Path = system.SSP_PATH) -> SSPSpec:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path} not found (run `fivebar build`)")
-    tmp = tempfile.mkdtemp(prefix="fivebar-ssp-")
+    tmp = str(tempdirs.new_dir("ssp"))
     try:
         with zipfile.ZipFile(path) as zf:
             zf.extractall(tmp)
@@ -209,7 +209,9 @@ def read_ssp(path: str | Path = system.SSP_PATH) -> SSPSpec:
             params[comp.name] = values
         conns = [(c.startElement, c.startConnector, c.endElement, c.endConnector) for c in ssd.system.connections]
         start, stop, step = _default_experiment(Path(tmp) / "SystemStructure.ssd")
-        return SSPSpec(fmus, conns, params, start, stop, step, tmp)
+        spec = SSPSpec(fmus, conns, params, start, stop, step, tmp)
+        tempdirs.own(spec, tmp)  # the folder goes with the spec (or earlier, when a simulation's close() removes it)
+        return spec
     except Exception:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

@@ -207,6 +207,46 @@ def run_plant_fn():
     return run_plant
 
 
+# The suite's own temp folder and RAM disk (TMPDIR and FIVEBAR_RAM_DIR, inherited by every command a test runs):
+# at the end of the session they must be empty, whatever else runs on the machine meanwhile. pytest's tmp_path
+# folders stay in the real temp folder (PYTEST_DEBUG_TEMPROOT), where pytest keeps the last three sessions'.
+def _private_temp_roots() -> tuple[Path, Path]:
+    import os
+    import tempfile
+
+    real = Path(tempfile.gettempdir())
+    os.environ.setdefault("PYTEST_DEBUG_TEMPROOT", str(real))
+    tmp = Path(tempfile.mkdtemp(prefix="pytest-fivebar-tmp-", dir=real))
+    shm_base = Path("/dev/shm") if Path("/dev/shm").is_dir() else real
+    ram = Path(tempfile.mkdtemp(prefix="pytest-fivebar-shm-", dir=shm_base))
+    os.environ["TMPDIR"], os.environ["FIVEBAR_RAM_DIR"] = str(tmp), str(ram)
+    tempfile.tempdir = str(tmp)
+    return tmp, ram
+
+
+_SUITE_TMP, _SUITE_RAM = _private_temp_roots()
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_sessionfinish(session, exitstatus):
+    """Fail the session if the suite's temp folder or RAM disk holds anything the project left that nobody owns
+    (what an owner still holds goes now, as it would at the end of the process); then remove both."""
+    import gc
+    import shutil
+
+    from controller import tempdirs
+    gc.collect()
+    tempdirs.release_all()
+    left = sorted(str(p) for root in (_SUITE_TMP, _SUITE_RAM) for p in root.iterdir())
+    for root in (_SUITE_TMP, _SUITE_RAM):
+        shutil.rmtree(root, ignore_errors=True)
+    if left:
+        msg = f"the suite left {len(left)} file(s) or folder(s) behind: " + ", ".join(left[:10])
+        tr = session.config.pluginmanager.get_plugin("terminalreporter")
+        (tr.write_line(msg, red=True) if tr is not None else print(msg))
+        session.exitstatus = pytest.ExitCode.TESTS_FAILED
+
+
 def pytest_report_header(config):
     """Say up front whether the FMUs' Windows binaries are built (and so checked) on this machine."""
     from build_scripts.build import MINGW_CC, mingw_available
