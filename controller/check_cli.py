@@ -7,6 +7,7 @@ import json
 import sys
 
 from controller import checker
+from plant import exit_codes
 from controller import trajectory as tf
 from controller.plan_cli import parse_working_modes
 
@@ -23,15 +24,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Exit 0 when the trajectory passes, 1 when it does not (or cannot be read)."""
+    """Exit OK when the trajectory passes, CHECK_FAILED when it does not, BAD_INPUT when it cannot be read."""
     try:
         table = tf.load(args.file)
     except tf.TrajectoryFileError as exc:
         print(f"fivebar check: {exc}", file=sys.stderr)
-        return 1
+        return exit_codes.BAD_INPUT
     report = checker.check(table, args.params, args.working_modes)
     if args.json:
         print(json.dumps(report.to_dict(), indent=2))
     else:
         print(checker.format_report(report))
-    return 0 if report.ok else 1
+    return exit_codes.OK if report.ok else exit_codes.CHECK_FAILED

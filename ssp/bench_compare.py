@@ -178,11 +178,13 @@ class _PythonFmuStepper:
     """The pythonfmu3 FMU (FMI 3) through FMPy's FMU3Slave, values moved with raw fmi3SetFloat64/GetFloat64."""
 
     def __init__(self, fmu: Path, params_file: Path, inputs: Sequence[str]):
-        from fmpy import extract, read_model_description
+        from fmpy import read_model_description
         from fmpy.fmi3 import FMU3Slave, fmi3Boolean, fmi3Float64
 
+        from controller import tempdirs
+
         self.md = read_model_description(str(fmu))
-        self._unzip = extract(str(fmu))
+        self._unzip = tempdirs.extract_fmu(self, fmu)
         self.fmu = FMU3Slave(guid=self.md.guid, unzipDirectory=self._unzip,
                              modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName="pythonfmu3")
         v = {x.name: x for x in self.md.modelVariables}

@@ -121,11 +121,18 @@ def release_engines() -> None:
     _WORKER_SIM = _CAL_SIM = None
 
 
+def _unjudged() -> dict:
+    """The measures of a run that did not reach its end."""
+    nan = float("nan")
+    return dict(peak_error_mm=nan, rms_error_mm=nan, crossing_error_mm=nan, final_error_mm=nan, peak_tau=nan,
+                estimate_peak_error_mm=nan, plant_retries=0, plant_discarded=False)
+
+
 def run_one(spec: RunSpec) -> dict:
     """Run one campaign member; returns its result row."""
     global _WORKER_SIM, _CAL_SIM
     from ssp.cengine import CEngine, open_engine
-    from ssp.master import CoSimulation
+    from ssp.master import CoSimulation, PlantDiscarded
     from ssp.run import run_scenario
     fixed = {"plant": {}, "controller": {}}
     for comp, name, value in spec.overrides:
@@ -162,16 +169,20 @@ def run_one(spec: RunSpec) -> dict:
             row["offset_error_urad"] = max(abs(c.values[k] - float(plant.get(k, 0.0))) * 1e6
                                            for k in calibration.OFFSETS)
             sc = sc.with_(controller_overrides={**fixed["controller"], **ctrl})
-        m = run_scenario(sc, _WORKER_SIM).metrics
+        run = run_scenario(sc, _WORKER_SIM)
+        m = run.metrics
         row.update(crossed=m.crossed, modes_ok=m.modes_ok, reason=m.reason, peak_error_mm=m.peak_error * 1e3,
                    rms_error_mm=m.rms_error * 1e3, crossing_error_mm=m.crossing_error * 1e3,
                    final_error_mm=m.final_error * 1e3, peak_tau=m.peak_tau,
-                   estimate_peak_error_mm=m.estimate_peak_error * 1e3, error="")
-    except Exception as exc:  # a run that raised is an error, counted apart: never judged, never "not crossed"
+                   estimate_peak_error_mm=m.estimate_peak_error * 1e3, plant_retries=run.result.plant_retries,
+                   plant_discarded=False, error="")
+    except PlantDiscarded as exc:  # the controller drove the plant where no step integrates: a control failure
+        release_engines()
+        row.update(_unjudged(), crossed=False, modes_ok=False, reason=str(exc).splitlines()[0][:200],
+                   plant_discarded=True, error="")
+    except Exception as exc:  # a run that raised otherwise is an error, counted apart: never "not crossed"
         release_engines()  # the instances may be unusable: the next run makes fresh ones
-        row.update(crossed=None, modes_ok=None, reason="", peak_error_mm=float("nan"), rms_error_mm=float("nan"),
-                   crossing_error_mm=float("nan"), final_error_mm=float("nan"), peak_tau=float("nan"),
-                   estimate_peak_error_mm=float("nan"),
+        row.update(_unjudged(), crossed=None, modes_ok=None, reason="",
                    error=f"{type(exc).__name__}: {str(exc).splitlines()[0][:200] if str(exc) else ''}")
     row["wall_s"] = time.perf_counter() - t0
     row.update(draws)
@@ -276,6 +287,10 @@ def summarize(rows: list[dict]) -> list[dict]:
                     "judged": len(judged),
                     "crossed": k, "rate": k / len(judged) if judged else float("nan"),
                     "ci95_low": lo, "ci95_high": hi,
+                    # over every run, those that raised counted as not crossed: the rate a user gets
+                    "rate_all": k / len(rs) if rs else float("nan"),
+                    "discarded": sum(bool(r.get("plant_discarded")) for r in judged),
+                    "plant_retries": sum(int(r.get("plant_retries") or 0) for r in rs),
                     # assembly modes as planned, whatever the settling: tells a crossing lost from an end pose
                     # biased by calibration errors (the paper's section 4.2)
                     "modes_ok": sum(bool(r.get("modes_ok")) for r in judged),
@@ -324,18 +339,23 @@ def write_outputs(rows: list[dict], summary: list[dict], out: Path) -> dict[str,
 
 
 def format_summary(summary: list[dict], wall: float, n_runs: int) -> str:
-    lines = [f"{'law':<11}{'estimator':<10}{'crossed':>12}{'95% CI':>16}{'modes ok':>10}{'errors':>8}"
-             f"{'err p50':>10}{'err p95':>10}{'tau p50':>9}{'tau p95':>9}",
-             f"{'':<21}{'':>12}{'':>16}{'':>10}{'':>8}{'[mm]':>10}{'[mm]':>10}{'[N m]':>9}{'[N m]':>9}"]
+    lines = [f"{'law':<11}{'estimator':<10}{'crossed':>12}{'95% CI':>16}{'all runs':>15}{'modes ok':>10}"
+             f"{'errors':>8}{'discard':>8}{'err p50':>10}{'err p95':>10}{'tau p50':>9}{'tau p95':>9}",
+             f"{'':<21}{'':>12}{'':>16}{'':>15}{'':>10}{'':>8}{'':>8}{'[mm]':>10}{'[mm]':>10}{'[N m]':>9}"
+             f"{'[N m]':>9}"]
     for s in summary:
         est = s["estimator"] + ("+cal" if s.get("calibrated") else "")
         lines.append(f"{s['law']:<11}{est:<10}{s['crossed']:>5}/{s['judged']:<4}{s['rate'] * 100:>5.1f}%"
-                     f"  [{s['ci95_low'] * 100:5.1f},{s['ci95_high'] * 100:5.1f}]%{s['modes_ok']:>6}/{s['judged']:<4}"
-                     f"{s['errors']:>8}{s['peak_error_mm_p50']:>10.3f}{s['peak_error_mm_p95']:>10.3f}"
+                     f"  [{s['ci95_low'] * 100:5.1f},{s['ci95_high'] * 100:5.1f}]%"
+                     f"{s['crossed']:>6}/{s['runs']:<4}{s['rate_all'] * 100:>4.0f}%"
+                     f"{s['modes_ok']:>6}/{s['judged']:<4}{s['errors']:>8}{s['discarded']:>8}"
+                     f"{s['peak_error_mm_p50']:>10.3f}{s['peak_error_mm_p95']:>10.3f}"
                      f"{s['peak_tau_p50']:>9.3f}{s['peak_tau_p95']:>9.3f}")
     lines.append(f"{n_runs} runs in {wall:.1f} s ({n_runs / wall:.2f} runs/s); crossed = controller.metrics (design "
-                 "section 11) out of the runs judged; errors = runs that raised (not judged, listed in runs.csv); "
-                 "modes ok = assembly modes as planned")
+                 "section 11) out of the runs judged; all runs = crossed out of every run, those that raised "
+                 "counted as not crossed; errors = runs that raised (infrastructure: not judged, listed in runs.csv); "
+                 "discard = runs the plant refused to integrate even after the engine halved the step (a control "
+                 "failure, judged not crossed); modes ok = assembly modes as planned")
     return "\n".join(lines)
 
 

@@ -23,13 +23,14 @@ import numpy as np
 from controller import tempdirs
 from ssp import system
 from ssp.fmu_log import debug_setting
-from ssp.master import (MASTERS, CoSimulation, CoSimulationError, InitializationRefused, ParameterRefused, RunResult,
-                        UnknownVariable, UnsupportedFmu, _units, connection_type)
+from ssp.master import (MASTERS, CoSimulation, CoSimulationError, InitializationRefused, ParameterRefused,
+                        PlantDiscarded, RunResult, UnknownVariable, UnsupportedFmu, _units, connection_type)
 
 ENGINES = ("c", "fmpy")
 LIB_NAME = "libfivebar_cosim.dylib" if sys.platform == "darwin" else "libfivebar_cosim.so"
 _ECHO = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_char_p)  # FbcEchoFn
 # the engine's last line when an FMU refused its initialization (fmu_src/tools/cosim_driver.c instantiate)
+_DISCARDED = re.compile(r"cosim: plant: doStep at t = (\S+) over \S+ s discarded after")  # plant_step
 _INIT_FAILED = re.compile(r"^cosim: (\w+): ((?:enter|exit)InitializationMode) failed$")
 
 
@@ -78,6 +79,8 @@ def _library() -> ctypes.CDLL:
         lib.fbc_failed_param.argtypes = [ctypes.c_void_p]
         lib.fbc_set_debug.restype = None
         lib.fbc_set_debug.argtypes = [ctypes.c_void_p, ctypes.c_int, _ECHO, ctypes.c_void_p]
+        lib.fbc_plant_retries.restype = ctypes.c_long
+        lib.fbc_plant_retries.argtypes = [ctypes.c_void_p]
         lib.fbc_close.restype = None
         lib.fbc_close.argtypes = [ctypes.c_void_p]
         _LIB = lib
@@ -289,6 +292,9 @@ class CEngine:
         rc = self._lib.fbc_run(self._handle, ctypes.byref(sc), _dptr(rec_p), _dptr(rec_c), _dptr(final),
                                _dptr(steps), ctypes.byref(wall))
         self.last_log = (self._lib.fbc_log(self._handle) or b"").decode(errors="replace")
+        if rc == 2:  # the plant discarded a step even at its smallest halving: a control failure
+            t_bad = _DISCARDED.search(self.last_log)
+            raise PlantDiscarded(float(t_bad.group(1)) if t_bad else float("nan"), self._reason(system.PLANT))
         if rc != 0:
             bad = self._lib.fbc_failed_param(self._handle)
             if 0 <= bad < n_params:  # as the FMPy master: the FMU's own reason for the value it refused
@@ -309,7 +315,8 @@ class CEngine:
                         for i, name in enumerate(C.int_outputs)})
         units = {f"{system.PLANT}.{k}": v for k, v in _units(SimpleNamespace(md=P.md)).items()}
         units.update({f"{system.CONTROLLER}.{k}": v for k, v in _units(SimpleNamespace(md=C.md)).items()})
-        return RunResult(t0 + step * np.arange(n), signals, units, wall.value, self.master, step)
+        return RunResult(t0 + step * np.arange(n), signals, units, wall.value, self.master, step,
+                         int(self._lib.fbc_plant_retries(self._handle)))
 
     def _reason(self, comp: str) -> str:
         """The last warning or error message component ``comp`` logged in the last run (ssp.fmu_log's reason)."""

@@ -2,8 +2,9 @@
 ``add_arguments(parser)`` and ``run(args) -> int``; this file only dispatches.
 
 Failures exit non-zero with one clear line on stderr, no traceback unless --debug: a bad argument (checked by
-the ``type=`` validators of ``ssp.cli_args`` before any work) or any error whose class has ``exit_status = 2``
-(a refused FMU parameter, an invalid parameter set or configuration) with status 2, other failures with 1.
+the ``type=`` validators of ``ssp.cli_args`` before any work) or any error whose class has ``exit_status =
+BAD_INPUT`` (a refused FMU parameter, an invalid parameter set or configuration) with status 2, other failures
+with 1; a command's own verdict has its own status (plant.exit_codes: one meaning each).
 With --debug the FMUs of every runner log every category they declare, each message echoed on stderr.
 """
 
@@ -13,6 +14,7 @@ import argparse
 import importlib
 import sys
 
+from plant import exit_codes
 from ssp.cli_args import Parser
 
 # name -> (module, one-line help). A module is imported only when its command runs.
@@ -70,12 +72,12 @@ def main(argv: list[str] | None = None) -> int:
         return int(importlib.import_module(args._module).run(args) or 0)
     except KeyboardInterrupt:
         print("fivebar: interrupted", file=sys.stderr)
-        return 130
+        return exit_codes.INTERRUPTED
     except Exception as exc:  # one clear line, not a traceback, for the user
         if getattr(args, "debug", False):
             raise
         print(f"fivebar {args.command}: {one_line(exc)}", file=sys.stderr)
-        return int(getattr(exc, "exit_status", 1))
+        return int(getattr(exc, "exit_status", exit_codes.FAILURE))
     finally:
         if debug:
             from ssp import fmu_log

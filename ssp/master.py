@@ -21,6 +21,7 @@ from typing import Callable, Iterable, Mapping
 
 import numpy as np
 from fmpy import read_model_description
+from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave
 
 from controller import tempdirs
@@ -32,6 +33,28 @@ MASTERS = ("gauss-seidel", "jacobi")
 
 class CoSimulationError(RuntimeError):
     """An FMU call failed; the message carries the FMU's own log line."""
+
+
+# A plant step the plant discards is redone as two halves with the same inputs, nested at most this many times
+# (step / 64); fmu_src/tools/cosim_driver.h's FBC_MAX_HALVINGS, the C engine's (a test keeps them equal).
+MAX_HALVINGS = 6
+
+
+def _do_step(comp: "Component", t: float, h: float) -> int:
+    """fmi2DoStep's status (FMPy raises above fmi2Warning; the master decides what a status means)."""
+    try:
+        return comp.fmu.fmi2DoStep(comp.fmu.component, t, h, 1)
+    except FMICallException as exc:
+        return exc.status
+
+
+class PlantDiscarded(CoSimulationError):
+    """The plant discarded a step even at step / 2^MAX_HALVINGS: the controller drove it where its DAE cannot be
+    integrated (a singular KKT matrix, a non-finite state). A control failure, not an infrastructure error."""
+
+    def __init__(self, t: float, reason: str):
+        super().__init__(f"plant: doStep at t={t:.9g} discarded after {MAX_HALVINGS} halvings of the step: {reason}")
+        self.t, self.reason = t, reason
 
 
 class UnsupportedFmu(CoSimulationError):
@@ -245,6 +268,7 @@ class RunResult:
     wall_time: float
     master: str
     step: float
+    plant_retries: int = 0  # plant steps the plant discarded and the master redid as two halves
 
     @property
     def real_time_factor(self) -> float:
@@ -327,6 +351,21 @@ class CoSimulation:
         sim._tmp, sim._spec = spec.tmpdir, spec  # the spec owns the folder: it lives as long as the simulation
         return sim
 
+    def _plant_step(self, t: float, h: float, depth: int) -> None:
+        """One plant step with its inputs set; a Discard (the plant keeps its state at t) is redone as two halves
+        with the same inputs, as the C engine does (the torque is held over the communication step either way)."""
+        P = self.plant
+        st = _do_step(P, t, h)
+        if st <= 1:
+            return
+        if st != 2:
+            raise CoSimulationError(f"plant: doStep at t={t:g} failed: {P.last_error()}")
+        if depth >= MAX_HALVINGS:
+            raise PlantDiscarded(t, P.last_error())
+        self._retries += 1
+        self._plant_step(t, 0.5 * h, depth + 1)
+        self._plant_step(t + 0.5 * h, 0.5 * h, depth + 1)
+
     def _initialize(self, t0: float, t_end: float) -> None:
         for name, comp in self._comps.items():
             comp.initialize(self.parameters.get(name, {}), t0, t_end)
@@ -364,26 +403,23 @@ class CoSimulation:
         if progress:
             from tqdm import tqdm
             bar = tqdm(total=n, unit="step", desc="co-simulation", leave=False, disable=None)  # only on a terminal
-        pdo, cdo = P.fmu.fmi2DoStep, C.fmu.fmi2DoStep
-        pc, cc = P.fmu.component, C.fmu.component
+        self._retries = 0
         gauss = self.master == "gauss-seidel"
         start = _time.perf_counter()
         for k in range(n):
             t = t0 + k * step
             rec_p[k] = P.read_outputs()
-            if cdo(cc, t, step, 1) > 1:
+            if _do_step(C, t, step) > 1:
                 raise CoSimulationError(f"controller: doStep at t={t:g} failed: {C.last_error()}")
             rec_c[k] = C.read_outputs()
             if gauss:
                 self.to_plant.read()
                 self.to_plant.write()
-                if pdo(pc, t, step, 1) > 1:
-                    raise CoSimulationError(f"plant: doStep at t={t:g} failed: {P.last_error()}")
+                self._plant_step(t, step, 0)
                 self.to_controller.read()
                 self.to_controller.write()
             else:
-                if pdo(pc, t, step, 1) > 1:
-                    raise CoSimulationError(f"plant: doStep at t={t:g} failed: {P.last_error()}")
+                self._plant_step(t, step, 0)
                 self.to_plant.read()
                 self.to_controller.read()
                 self.to_plant.write()
@@ -399,7 +435,7 @@ class CoSimulation:
                         for i, name in enumerate(C.outputs + C.int_outputs)})
         units = {f"{system.PLANT}.{k}": v for k, v in _units(P).items()}
         units.update({f"{system.CONTROLLER}.{k}": v for k, v in _units(C).items()})
-        return RunResult(t0 + step * np.arange(n), signals, units, wall, self.master, step)
+        return RunResult(t0 + step * np.arange(n), signals, units, wall, self.master, step, self._retries)
 
     def close(self) -> None:
         for comp in self._comps.values():

@@ -8,6 +8,7 @@ import argparse
 import json
 from pathlib import Path
 
+from plant import exit_codes
 from ssp import system
 from ssp.scenario import ESTIMATORS, LAWS, Scenario
 
@@ -48,6 +49,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from ssp.fmus import ensure_built
     from ssp.cengine import open_engine
+    from ssp.master import PlantDiscarded
     from ssp.run import judge
     from ssp.cli_args import UsageError
     overrides = parse_sets(args.set)
@@ -75,6 +77,9 @@ def run(args: argparse.Namespace) -> int:
         sim = open_engine(args.engine, args.plant, args.controller, sc.parameters(), master=args.master)
     try:
         res = sim.run(t_end, args.step, progress=not args.json)
+    except PlantDiscarded as exc:  # the controller drove the plant where no step integrates: a control outcome
+        print(f"{sc.label} ({args.master}, {args.engine} engine): did not cross: {exc}")
+        return exit_codes.NOT_CROSSED
     finally:
         sim.close()
     m = judge(res, sc)
@@ -91,4 +96,4 @@ def run(args: argparse.Namespace) -> int:
               f"peak |tau| {m.peak_tau:.3f} N m, estimate error {m.estimate_peak_error * 1e3:.3f} mm")
         print(f"  {res.time[-1]:.2f} s simulated in {res.wall_time:.2f} s ({res.real_time_factor:.0f}x real time)")
         print(f"  wrote {csv_path}, {npz_path}")
-    return 0 if m.crossed else 2
+    return exit_codes.OK if m.crossed else exit_codes.NOT_CROSSED

@@ -84,7 +84,7 @@ def test_the_campaigns_length_perturbations_are_identified_within_a_hundredth_of
     assert max(abs(robot[k] - NOMINAL[k]) for k in cal.LENGTHS) > 4e-5
 
 
-def test_calibrate_command_writes_a_file_the_controller_takes(recorded, tmp_path, capsys):
+def test_calibrate_command_writes_a_file_the_controller_takes(recorded, tmp_path, capsys, monkeypatch):
     from ssp import cli
     robot, _, npz = recorded
     out = tmp_path / "calibrated.json"
@@ -95,16 +95,24 @@ def test_calibrate_command_writes_a_file_the_controller_takes(recorded, tmp_path
     assert all(abs(ctrl[k] - robot[k]) < 1e-5 for k in cal.LENGTHS)
     assert all(abs(ctrl[k] - robot.get(k, 0.0)) < 1e-4 for k in cal.OFFSETS)
     assert all(printed["identified"][k]["std_error"] > 0 for k in cal.UNKNOWNS)
-    # `fivebar simulate --calibration` gives the controller these lengths (and offsets)
-    from ssp.scenario import Scenario
-    from ssp import simulate
-    import argparse
-    p = argparse.ArgumentParser()
-    simulate.add_arguments(p)
-    args = p.parse_args(["--calibration", str(out), "--t-end", "0.01", "--out", str(tmp_path / "sim"), "--json"])
-    assert simulate.run(args) in (0, 2)
+    # `fivebar simulate --calibration` gives the controller these lengths (and offsets): what the engine received
+    from plant import exit_codes
+    from ssp import cengine
+    received = []
+    real_open = cengine.open_engine
+
+    def recording_open(*a, **kw):
+        sim = real_open(*a, **kw)
+        received.append(sim.parameters)
+        return sim
+
+    monkeypatch.setattr(cengine, "open_engine", recording_open)
+    argv = ["simulate", "--calibration", str(out), "--t-end", "0.01", "--out", str(tmp_path / "sim"), "--json"]
+    assert cli.main(argv) == exit_codes.NOT_CROSSED  # 10 ms: run, judged, not crossed (not bad input)
     capsys.readouterr()
-    assert Scenario(controller_overrides=ctrl).parameters()["controller"]["leg1.lp"] == ctrl["leg1.lp"]
+    assert len(received) == 1
+    assert {k: received[0]["controller"][k] for k in cal.UNKNOWNS} == ctrl
+    assert all(received[0]["plant"].get(k, NOMINAL.get(k)) != ctrl[k] for k in cal.LENGTHS)  # the plant's own
 
 
 def test_a_malformed_calibration_file_or_a_run_without_the_sensor_is_a_clear_error(tmp_path):

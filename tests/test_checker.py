@@ -130,6 +130,7 @@ def test_cli_check_exits_nonzero_on_a_trajectory_without_the_criterion(tmp_path,
     out = tmp_path / "none.csv"
     assert fivebar(["plan", "--criterion", "none", "--no-optimise", "--no-plot", "--out", str(out)]) == 0
     capsys.readouterr()
-    assert fivebar(["check", str(out)]) == 1
+    from plant import exit_codes
+    assert fivebar(["check", str(out)]) == exit_codes.CHECK_FAILED
     text = capsys.readouterr().out
     assert text.startswith("NOT OK") and "criterion none" in text

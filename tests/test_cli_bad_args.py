@@ -322,9 +322,10 @@ def test_debug_logs_every_category_and_echoes_the_fmus_messages(engine, fmu_buil
 
 def test_hil_debug_echoes_the_controller_fmus_messages(fmu_build, tmp_path, capsys):
     argv = ["hil", "--config", "cia402_sim", "--sim", "cia402", "--duration", "0.01", "--out", str(tmp_path / "h")]
-    assert cli.main(argv) == 0
+    from plant import exit_codes
+    assert cli.main(argv) == exit_codes.NOT_CROSSED  # 10 ms: the run ends before the crossing
     assert CTRL_DEBUG not in capsys.readouterr().err
-    assert cli.main(["--debug"] + argv) == 0
+    assert cli.main(["--debug"] + argv) == exit_codes.NOT_CROSSED
     err = capsys.readouterr().err
     assert CTRL_DEBUG in err and "[controller] OK logAll: " in err, err[:2000]
 
@@ -345,3 +346,14 @@ def test_a_value_refused_at_exit_initialization_shows_the_fmus_reason(engine, se
     line = _one_line_error(capsys)
     assert line.startswith(f"fivebar simulate: {reason}"), line
     assert not (tmp_path / "r.csv").exists()
+
+
+def test_each_exit_status_has_one_meaning_and_the_readme_lists_them():
+    import re
+    from pathlib import Path
+    from plant import exit_codes
+    codes = {v for k, v in vars(exit_codes).items() if k.isupper() and isinstance(v, int)}
+    assert codes == set(exit_codes.MEANINGS) and len(codes) == len(exit_codes.MEANINGS)
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    table = {int(m) for m in re.findall(r"^\| (\d+) \| ", readme, re.M)}
+    assert table == codes

@@ -156,11 +156,12 @@ def test_cli_hil_prints_a_json_summary_and_exits_3_on_a_fault(tmp_path, capsys):
 
     args = ["hil", "--config", "odrive_sim", "--sim", "odrive", "--controller", "python", "--plant", "python",
             "--duration", "0.1", "--out", str(tmp_path), "--json"]
-    assert main(args) == 0
+    from plant import exit_codes
+    assert main(args) == exit_codes.NOT_CROSSED  # 0.1 s: the run ends before the planned crossing
     d = json.loads(capsys.readouterr().out)
     assert d["cycles"] == 100 and d["faults"] == [] and d["crossed"] is False and d["protocol"] == "odrive"
     assert (tmp_path / "cycles.csv").is_file() and (tmp_path / "frames.blf").is_file()
-    assert main(args + ["--inject", "controller_error@0.05"]) == 3
+    assert main(args + ["--inject", "controller_error@0.05"]) == exit_codes.SAFE_STOP
     d = json.loads(capsys.readouterr().out)
     assert d["latched"]["fault"] == "controller_error" and math.isclose(d["latched"]["t"], 0.05)
 

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from plant import exit_codes
+
 REPO = Path(__file__).resolve().parents[1]
 
 COMMANDS = {
@@ -42,7 +44,8 @@ def test_a_command_leaves_nothing_in_the_temp_folder_or_ram_disk(name, tmp_path,
     env = {**os.environ, "TMPDIR": str(tmp), "FIVEBAR_RAM_DIR": str(ram)}
     p = subprocess.run([sys.executable, "-m", "ssp.cli", *argv], cwd=tmp_path, env=env, capture_output=True,
                        text=True, timeout=600)
-    assert p.returncode == 0, f"fivebar {' '.join(argv)} exited {p.returncode}:\n{p.stderr[-3000:]}"
+    expected = exit_codes.NOT_CROSSED if name == "hil-sim" else exit_codes.OK  # 0.05 s: before the crossing
+    assert p.returncode == expected, f"fivebar {' '.join(argv)} exited {p.returncode}:\n{p.stderr[-3000:]}"
     left = {"temp folder": _everything(tmp), "RAM disk": _everything(ram)}
     assert left == {"temp folder": [], "RAM disk": []}, f"fivebar {' '.join(argv)} left {left}"
 

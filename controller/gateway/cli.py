@@ -15,6 +15,7 @@ import math
 from pathlib import Path
 
 from controller.gateway import config as gwconfig
+from plant import exit_codes
 from controller.gateway import loop
 from controller.gateway.backends import BackendRefused
 from controller.gateway.sim_drives import FAULTS, GATEWAY_FAULTS, STALLS, Injection, stall_refused
@@ -121,4 +122,6 @@ def run(args: argparse.Namespace) -> int:
             print(f"  assembly modes {d['modes']} (planned {d['planned_modes']}), final error "
                   f"{d['final_error_mm']:.4f} mm: {'crossed' if d['crossed'] else 'NOT crossed'}")
         print(f"  median cycle {d['cycle_cost_us']:.0f} us; logs {d['cycle_log']}, {d['frame_log']}")
-    return 3 if d["latched"] else 0
+    if d["latched"]:
+        return exit_codes.SAFE_STOP
+    return exit_codes.NOT_CROSSED if d["crossed"] is False else exit_codes.OK

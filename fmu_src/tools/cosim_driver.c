@@ -51,6 +51,7 @@ struct FbcEngine {
     int debug;         /* every category on, every message to echo (fbc_set_debug) */
     FbcEchoFn echo;
     void *echo_ctx;
+    long plant_retries; /* plant steps retried as two halves in the last run (fbc_plant_retries) */
 };
 
 /* ------------------------------------------------------------------ log */
@@ -293,6 +294,30 @@ static int instantiate(FbcEngine *e, Fmu *m, const FbcScenario *s, int comp)
     return 0;
 }
 
+/* One plant step with the inputs already set. A step the plant discards (it keeps its state at t, as the plant
+ * FMU documents) is redone as two halves with the same inputs (the controller's torque is held over the whole
+ * communication step either way), down to step / 2^FBC_MAX_HALVINGS: 0 done, 1 an error, 2 still discarded. */
+static int plant_step(FbcEngine *e, Fmu *P, double t, double h, int depth)
+{
+    const fmi2Status st = P->doStep(P->c, t, h, fmi2True);
+    int r;
+    if (st <= fmi2Warning) return 0;
+    if (st != fmi2Discard) {
+        log_printf(e, "cosim: plant: doStep at t = %g failed (%s)", t, status_name(st));
+        return 1;
+    }
+    if (depth >= FBC_MAX_HALVINGS) {
+        log_printf(e, "cosim: plant: doStep at t = %.9g over %g s discarded after %d halvings of the step", t, h,
+                   depth);
+        return 2;
+    }
+    e->plant_retries++;
+    r = plant_step(e, P, t, 0.5 * h, depth + 1);
+    return r ? r : plant_step(e, P, t + 0.5 * h, 0.5 * h, depth + 1);
+}
+
+FBC_API long fbc_plant_retries(const FbcEngine *e) { return e ? e->plant_retries : 0; }
+
 FBC_API int fbc_run(FbcEngine *e, const FbcScenario *s, double *rec_p, double *rec_c, double *final_p,
                     double *step_s, double *wall_s)
 {
@@ -305,6 +330,7 @@ FBC_API int fbc_run(FbcEngine *e, const FbcScenario *s, double *rec_p, double *r
     e->log_len = 0;
     e->log[0] = '\0';
     e->failed_param = -1;
+    e->plant_retries = 0;
     P = &e->fmu[0];
     C = &e->fmu[1];
     P->c = C->c = NULL;
@@ -358,10 +384,10 @@ FBC_API int fbc_run(FbcEngine *e, const FbcScenario *s, double *rec_p, double *r
         }
         if (!s->jacobi && exchange(e, s, 0, buf_cp, ibuf_cp, 1, 1)) goto done;
         if (step_s) b = now_s();
-        st = P->doStep(P->c, t, s->step, fmi2True);
+        f = plant_step(e, P, t, s->step, 0);
         if (step_s) step_s[2 * k + 1] = now_s() - b;
-        if (st > fmi2Warning) {
-            log_printf(e, "cosim: plant: doStep at t = %g failed (%s)", t, status_name(st));
+        if (f) {
+            rc = f;
             goto done;
         }
         if (s->jacobi) { /* both read on the values of t_k + step, then both written */
@@ -384,7 +410,8 @@ done:
     for (f = 0; f < 2; f++) {
         Fmu *m = &e->fmu[f];
         if (m->c) {
-            if (rc == 0) m->terminate(m->c); /* after an error FMI 2 allows only fmi2FreeInstance */
+            /* after an error FMI 2 allows only fmi2FreeInstance; after a Discard fmi2Terminate too */
+            if (rc == 0 || rc == 2) m->terminate(m->c);
             m->freeInstance(m->c);
             m->c = NULL;
         }

@@ -50,9 +50,14 @@ FBC_API FbcEngine *fbc_open(const char *plant_so, const char *plant_guid, const 
 /* Instantiate both FMUs, set the parameters, initialize, step, free. rec_p: n_steps x n_out_p, rec_c:
  * n_steps x n_out_c (row-major), final_p: n_out_p (the plant at t_n); step_s (n_steps x 2: controller and
  * plant doStep wall time [s]) may be NULL; *wall_s (may be NULL): the stepping loop's wall time. Returns 0,
- * or 1 with the reason and the FMUs' messages in fbc_log(). */
+ * 1 with the reason and the FMUs' messages in fbc_log(), or 2 when the plant discarded a step even after
+ * FBC_MAX_HALVINGS halvings (the rows before that step are recorded; the reason in fbc_log()). */
 FBC_API int fbc_run(FbcEngine *e, const FbcScenario *s, double *rec_p, double *rec_c, double *final_p,
                     double *step_s, double *wall_s);
+/* A plant step the plant discards is redone as two halves, at most this many times nested (step / 64). */
+#define FBC_MAX_HALVINGS 6
+/* The plant steps redone as two halves in the last fbc_run. */
+FBC_API long fbc_plant_retries(const FbcEngine *e);
 /* The FMUs' warning and error messages and the engine's own of the last fbc_run ("" when none). */
 FBC_API const char *fbc_log(const FbcEngine *e);
 /* The index into FbcScenario.params of the value an FMU refused in the last fbc_run, or -1. */
