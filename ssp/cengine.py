@@ -14,23 +14,23 @@ import ctypes
 import re
 import shutil
 import sys
-import tempfile
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Iterable, Mapping
 
 import numpy as np
 
+from controller import tempdirs
 from ssp import system
 from ssp.fmu_log import debug_setting
-from ssp.master import (MASTERS, CoSimulation, CoSimulationError, InitializationRefused, ParameterRefused, RunResult,
-                        UnknownVariable, UnsupportedFmu, _units, connection_type)
+from ssp.master import (MASTERS, CoSimulation, CoSimulationError, InitializationRefused, ParameterRefused,
+                        PlantDiscarded, RunResult, UnknownVariable, UnsupportedFmu, _units, connection_type)
 
 ENGINES = ("c", "fmpy")
 LIB_NAME = "libfivebar_cosim.dylib" if sys.platform == "darwin" else "libfivebar_cosim.so"
-_RAM_DIR = Path("/dev/shm")
 _ECHO = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_char_p)  # FbcEchoFn
 # the engine's last line when an FMU refused its initialization (fmu_src/tools/cosim_driver.c instantiate)
+_DISCARDED = re.compile(r"cosim: plant: doStep at t = (\S+) over \S+ s discarded after")  # plant_step
 _INIT_FAILED = re.compile(r"^cosim: (\w+): ((?:enter|exit)InitializationMode) failed$")
 
 
@@ -79,6 +79,8 @@ def _library() -> ctypes.CDLL:
         lib.fbc_failed_param.argtypes = [ctypes.c_void_p]
         lib.fbc_set_debug.restype = None
         lib.fbc_set_debug.argtypes = [ctypes.c_void_p, ctypes.c_int, _ECHO, ctypes.c_void_p]
+        lib.fbc_plant_retries.restype = ctypes.c_long
+        lib.fbc_plant_retries.argtypes = [ctypes.c_void_p]
         lib.fbc_close.restype = None
         lib.fbc_close.argtypes = [ctypes.c_void_p]
         _LIB = lib
@@ -108,7 +110,7 @@ class _Fmu:
         # only what running it needs (its description, this platform's binary, resources/), on a RAM disk when
         # there is one: unzipping and deleting the sources and other platforms' binaries would cost more than
         # the run
-        self.unzip = Path(tempfile.mkdtemp(prefix="fivebar-cengine-", dir=_RAM_DIR if _RAM_DIR.is_dir() else None))
+        self.unzip = tempdirs.owned_dir(self, "cengine", ram=True)
         try:
             with zipfile.ZipFile(self.fmu_path) as zf:
                 names = [n for n in zf.namelist() if n == "modelDescription.xml"
@@ -232,7 +234,7 @@ class CEngine:
         except Exception:
             shutil.rmtree(spec.tmpdir, ignore_errors=True)
             raise
-        eng._tmp = spec.tmpdir
+        eng._tmp, eng._spec = spec.tmpdir, spec  # the spec owns the folder: it lives as long as the engine
         return eng
 
     def reset(self, parameters: Mapping[str, Mapping[str, object]] | None = None) -> None:
@@ -290,6 +292,9 @@ class CEngine:
         rc = self._lib.fbc_run(self._handle, ctypes.byref(sc), _dptr(rec_p), _dptr(rec_c), _dptr(final),
                                _dptr(steps), ctypes.byref(wall))
         self.last_log = (self._lib.fbc_log(self._handle) or b"").decode(errors="replace")
+        if rc == 2:  # the plant discarded a step even at its smallest halving: a control failure
+            t_bad = _DISCARDED.search(self.last_log)
+            raise PlantDiscarded(float(t_bad.group(1)) if t_bad else float("nan"), self._reason(system.PLANT))
         if rc != 0:
             bad = self._lib.fbc_failed_param(self._handle)
             if 0 <= bad < n_params:  # as the FMPy master: the FMU's own reason for the value it refused
@@ -310,7 +315,8 @@ class CEngine:
                         for i, name in enumerate(C.int_outputs)})
         units = {f"{system.PLANT}.{k}": v for k, v in _units(SimpleNamespace(md=P.md)).items()}
         units.update({f"{system.CONTROLLER}.{k}": v for k, v in _units(SimpleNamespace(md=C.md)).items()})
-        return RunResult(t0 + step * np.arange(n), signals, units, wall.value, self.master, step)
+        return RunResult(t0 + step * np.arange(n), signals, units, wall.value, self.master, step,
+                         int(self._lib.fbc_plant_retries(self._handle)))
 
     def _reason(self, comp: str) -> str:
         """The last warning or error message component ``comp`` logged in the last run (ssp.fmu_log's reason)."""
