@@ -330,8 +330,10 @@ def controller_variables(pset: ParameterSet) -> list[Var]:
            "sensor's samples (x_cam, y_cam)", "m", min=0.0),
         pf("est.cam_gate", "fused: Mahalanobis gate; a sensor sample with r^T S^-1 r above it is rejected as an outlier "
            "(counted in cam_rejected, logged)", None, min=0.0, min_exclusive=True),
-        pf("est.fc", "cutoff of the finite-difference velocity filter (est.method = 0)", None, min=0.0),
-        pf("est.eps", "|kappa| band of the paper's DGM precaution (branch nearest the predicted pose)", None,
+        pf("est.fc", "cutoff of the finite-difference velocity filter (est.method = 0: the external pose, and the DGM "
+           "until its 10-pose velocity fit is full)", None, min=0.0),
+        pf("est.eps", "|kappa| band of the DGM's branch rule (the branch nearest the reference pose; "
+           "docs/dgm_near_locus.md)", None,
            min=0.0),
         pf("est.hysteresis", "|kappa| hysteresis of the assembly-mode decision assembly_mode_est", None, min=0.0),
         pf("est.init_tol", "start check: the initial pose must be within this of the reference pose, else zero "

@@ -259,14 +259,9 @@ def _initial_pose(p: FiveBarParams, meas: Measurement, assembly_mode: int, use_e
         return np.zeros(2), STATUS_NO_ASSEMBLY, str(exc)
 
 
-# The DGM estimator's branch rules in the band |kappa| < est.eps (docs/dgm_near_locus.md; the study
-# controller/dgm_study.py compares them): "reference" the branch nearest the reference pose x_d(t_k);
-# "predicted" nearest x_{k-1} + H v_{k-1}; "plan" the planned mode at t (the sidecar's crossings);
-# "quadfit" the mode flips when the parabola fitted to h^2 of the last FIT_WINDOW readings turns up.
-BRANCH_RULES = ("reference", "predicted", "plan", "quadfit")
-FIT_WINDOW = 15
-# The DGM estimate's velocity: the slope of the parabola through the last VEL_WINDOW poses (10 ms at 1 kHz;
-# 25 ms lags, a 50 Hz filter of the finite difference lags more: docs/dgm_near_locus.md).
+# The DGM estimate's velocity: the slope now of the least-squares parabola through the last VEL_WINDOW poses
+# (10 ms at 1 kHz). The 50 Hz low-pass of the finite difference it replaces lags by ~3 ms, which on the slow
+# crossings was enough to lose the crossing (docs/dgm_near_locus.md).
 VEL_WINDOW = 10
 
 
@@ -295,29 +290,37 @@ def quadratic_slope(t: list[float], y: list[float]) -> float:
     return det1 / det / span
 
 
+def dgm_miss_tol(p: FiveBarParams) -> float:
+    """How far the DGM circles may miss and still give a pose (the clamped closest point): the calibration
+    tolerance of joints_inconsistency; beyond it the reading fits no branch (status 3)."""
+    return max(kin.DGM_CLAMP_TOL * min(p.leg1.ld, p.leg2.ld), ASSEMBLY_MISS_TOL)
+
+
 class DGMEstimator(PoseEstimator):
-    """est.method = 0: the paper's DGM estimate with branch continuity and filtered finite differences."""
+    """est.method = 0: the paper's DGM estimate of the encoders, its branch decided near the locus from the plan.
+
+    Outside the band |kappa_{k-1}| >= est.eps the branch is the one nearest the previous estimate (continuity:
+    an assembly-mode change is impossible there). Inside it, the branch nearest the reference pose x_d(t_k)
+    (Measurement.x_ref): the branches are 2h apart (h the half-distance of the DGM circles' intersections), so
+    the choice is right whenever the tracking error is below h, and where it is not (h below the tracking error,
+    at the locus) the two branches are within the tracking error of each other. The reference crosses the locus
+    at the planned t*, so this is the planned assembly-mode change, taken where the robot is. The band is wide
+    (est.eps = 0.2, h ~ 9 mm) because with the controller's lengths 0.1 mm off and the encoders' offsets 1 mrad
+    off the model's |kappa| at the true locus reaches 0.115 (200 campaign draws): the model's circles then never
+    become tangent, or miss; up to dgm_miss_tol they meet at the clamped point. Every change of branch is logged
+    with its time and reason. The velocity: ``quadratic_slope`` over the last VEL_WINDOW poses (the filtered
+    finite difference before the window is full); a change of branch restarts the window and keeps v (the
+    branches' velocities agree at the locus)."""
 
     name = "dgm"  # the pose-source names of controller.pose_sources
 
-    def __init__(self, p: FiveBarParams, working_modes: tuple[int, int], eps: float = 0.05, fc: float = 50.0,
-                 hysteresis: float = 0.0, log: Callable[[str], None] | None = None, use_external: bool = False,
-                 branch_rule: str = "reference", velocity: str = "fit"):
+    def __init__(self, p: FiveBarParams, working_modes: tuple[int, int], eps: float = 0.2, fc: float = 50.0,
+                 hysteresis: float = 0.0, log: Callable[[str], None] | None = None, use_external: bool = False):
         super().__init__(p, working_modes, hysteresis, log)
         self.eps, self.fc, self.use_external = eps, fc, use_external
-        if branch_rule not in BRANCH_RULES:
-            raise ValueError(f"branch rule {branch_rule!r}: one of {', '.join(BRANCH_RULES)}")
-        self.branch_rule = branch_rule
-        self.crossings: tuple[tuple[float, int, int], ...] = ()  # (t*, mode before, mode after): rule "plan"
-        if velocity not in ("fit", "filter"):
-            raise ValueError(f"velocity {velocity!r}: 'fit' or 'filter'")
-        self.velocity = velocity
-        self.vel_t: list[float] = []  # the last VEL_WINDOW (t, x) of the estimate (velocity "fit")
+        self.miss_tol = dgm_miss_tol(p)
+        self.vel_t: list[float] = []  # the last VEL_WINDOW (t, x) of the estimate
         self.vel_x: list[Vec] = []
-        self.fit_t: list[float] = []  # rule "quadfit": the last FIT_WINDOW (t, h^2) of the DGM circles
-        self.fit_h2: list[float] = []
-        self.fit_slope = 0.0
-        self.fit_flipped = False  # one flip per pass through the band
         if use_external:
             self.name = "external-fd"
         self.x = np.zeros(2)
@@ -344,29 +347,32 @@ class DGMEstimator(PoseEstimator):
         return Estimate(self.x.copy(), self.v.copy(), self.kappa, mode)
 
     def update(self, t: float, meas: Measurement) -> Estimate:
+        flipped = False
         if self.use_external:
             x = np.array(meas.x_ext, dtype=float)
         else:
-            try:
-                xp = kin.dgm(self.p, meas.q, 1).x
-                xm = kin.dgm(self.p, meas.q, -1).x
-            except kin.KinematicsError as exc:
-                return Estimate(self.x, self.v, self.kappa, self.mode, STATUS_NO_ASSEMBLY, str(exc))
+            why = joints_inconsistency(self.p, meas.q)
+            if why:
+                return Estimate(self.x, self.v, self.kappa, self.mode, STATUS_NO_ASSEMBLY, f"DGM: {why}")
+            xp = kin.dgm(self.p, meas.q, 1, self.miss_tol).x
+            xm = kin.dgm(self.p, meas.q, -1, self.miss_tol).x
             new_mode, why = self._branch(t, meas, xp, xm)
             x = xp if new_mode == 1 else xm
             if new_mode != self.mode:
                 self.log(f"t = {t:.4f} s: {self.name}: DGM branch {self.mode:+d} -> {new_mode:+d} ({why}, "
                          f"kappa_est = {self.kappa:+.4f})")
-                self.mode = new_mode
-        self._velocity(t, x)
+                self.mode, flipped = new_mode, True
+        self._velocity(t, x, flipped)
         self.x = x
         return self._finish(t)
 
-    def _velocity(self, t: float, x: Vec) -> None:
-        """v_k: the slope now of the least-squares parabola through the last VEL_WINDOW poses (DGM of the
-        encoders, velocity "fit"); before the window is full, and for the external pose or velocity "filter",
-        the first-order low-pass of the finite difference, alpha = 1 - exp(-2 pi est.fc H)."""
-        if not self.use_external and self.velocity == "fit":
+    def _velocity(self, t: float, x: Vec, flipped: bool) -> None:
+        """v_k (see the class); the external pose keeps the first-order low-pass of the finite difference,
+        alpha = 1 - exp(-2 pi est.fc H)."""
+        if flipped:
+            self.vel_t, self.vel_x = [t], [x.copy()]
+            return
+        if not self.use_external:
             self.vel_t.append(t)
             self.vel_x.append(x.copy())
             del self.vel_t[:-VEL_WINDOW], self.vel_x[:-VEL_WINDOW]
@@ -379,49 +385,28 @@ class DGMEstimator(PoseEstimator):
             self.v = self.v + alpha * (vraw - self.v)
 
     def _branch(self, t: float, meas: Measurement, xp: Vec, xm: Vec) -> tuple[int, str]:
-        """(DGM branch, reason): outside the band the branch nearest the previous estimate; inside it the rule."""
-        def nearest(ref: Vec) -> int:
-            return 1 if float(np.sum((xp - ref) ** 2)) <= float(np.sum((xm - ref) ** 2)) else -1
-        rule = self.branch_rule
-        if rule == "quadfit":
-            self._fit_push(t, meas.q)
+        """(DGM branch, reason): outside the band the branch nearest the previous estimate; inside it
+        ``_branch_in_band``."""
         if abs(self.kappa) >= self.eps:
-            self.fit_flipped = False
-            return nearest(self.x), "nearest the previous estimate"
-        if rule == "reference" and meas.x_ref is not None:
-            return nearest(np.asarray(meas.x_ref, dtype=float)), "nearest the reference pose"
-        if rule == "plan" and self.crossings:
-            tc, before, after = min(self.crossings, key=lambda c: abs(c[0] - t))
-            return (before if t < tc else after), f"planned mode change at t* = {tc:.4f} s"
-        if rule == "quadfit":
-            old = self.fit_slope
-            self.fit_slope = self._fit_slope()
-            if old < 0.0 <= self.fit_slope and not self.fit_flipped:
-                self.fit_flipped = True
-                return -self.mode, "quadratic fit of h^2: the locus passed"
-            return self.mode, "quadratic fit of h^2: the locus not passed"
-        return nearest(self.x_pred), "nearest the predicted pose"
+            return _nearest(xp, xm, self.x, self.mode), "nearest the previous estimate"
+        return self._branch_in_band(t, meas, xp, xm)
 
-    def _fit_push(self, t: float, q: Vec) -> None:
-        e1, e2 = kin.elbows(self.p, q)
-        l1, l2 = self.p.leg1.ld, self.p.leg2.ld
-        e = float(np.hypot(*(e2 - e1)))
-        a = (l1 * l1 - l2 * l2 + e * e) / (2.0 * e)
-        self.fit_t.append(t)
-        self.fit_h2.append(l1 * l1 - a * a)  # unclamped: the readings' noise makes it negative at the locus
-        del self.fit_t[:-FIT_WINDOW], self.fit_h2[:-FIT_WINDOW]
-
-    def _fit_slope(self) -> float:
-        """d(h^2)/dt now, from the least-squares parabola through the last FIT_WINDOW readings (0 when fewer)."""
-        if len(self.fit_t) < FIT_WINDOW:
-            return 0.0
-        tt = np.asarray(self.fit_t) - self.fit_t[-1]
-        c = np.polyfit(tt, np.asarray(self.fit_h2), 2)
-        return float(c[1])
+    def _branch_in_band(self, t: float, meas: Measurement, xp: Vec, xm: Vec) -> tuple[int, str]:
+        """The branch nearest the reference pose x_d(t) (continuity when the sample has none)."""
+        if meas.x_ref is None:
+            return _nearest(xp, xm, self.x, self.mode), "nearest the previous estimate (no reference pose)"
+        return _nearest(xp, xm, np.asarray(meas.x_ref, dtype=float), self.mode), "nearest the reference pose"
 
     def predict(self, tau: Vec, H: float) -> None:
         self.H = H
         self.x_pred = self.x + H * self.v
+
+
+def _nearest(xp: Vec, xm: Vec, ref: Vec, current: int) -> int:
+    """The branch (+1: x+, -1: x-) strictly nearer ref; the current one on a tie (the circles clamped to one
+    point, x+ = x-: no reading tells the branches apart, so none changes it)."""
+    dp, dm = float(np.sum((xp - ref) ** 2)), float(np.sum((xm - ref) ** 2))
+    return 1 if dp < dm else -1 if dm < dp else current
 
 
 class EKFEstimator(PoseEstimator):

@@ -117,7 +117,7 @@ CONTROL_DEFAULTS: dict[str, float | str] = {
     "est.cam_std": 2e-5,  # m, the delayed external sensor's noise (fused; the plant's cam.noise_std default)
     "est.cam_gate": 25.0,  # Mahalanobis gate r^T S^-1 r of a sensor sample (fused; chi^2 2 dof: P(> 25) = 4e-6)
     "est.fc": 50.0,  # Hz, cutoff of the finite-difference velocity filter (est.method 0)
-    "est.eps": 0.05,  # |kappa| band of the paper's DGM precaution (branch nearest the predicted pose)
+    "est.eps": 0.2,  # |kappa| band of the DGM's branch rule (nearest the reference pose; docs/dgm_near_locus.md)
     "est.hysteresis": 0.01,  # |kappa| hysteresis of the logged assembly-mode decision
     "est.init_tol": 5e-3,  # m, start check: initial pose within this of the reference pose (else status 6)
     "encoder.counts_per_rev": 131072.0,  # same name as the plant; 0 = ideal

@@ -155,8 +155,11 @@ class DGMResult:
     clamped: bool  # the circles missed by less than DGM_CLAMP_TOL and the discriminant was clamped
 
 
-def dgm(p: FiveBarParams, qa: Vec, assembly_mode: int) -> DGMResult:
-    """Direct geometric model: the intersection of circles (A12, l1d), (A22, l2d) with sign(kappa) = mode."""
+def dgm(p: FiveBarParams, qa: Vec, assembly_mode: int, miss_tol: float | None = None) -> DGMResult:
+    """Direct geometric model: the intersection of circles (A12, l1d), (A22, l2d) with sign(kappa) = mode.
+
+    Circles that miss by up to miss_tol (default DGM_CLAMP_TOL min(l1d, l2d)) meet at their closest point
+    (discriminant clamped at 0); beyond it, UnreachableError."""
     if assembly_mode not in (1, -1):
         raise KinematicsError(f"dgm: assembly mode = {assembly_mode} must be +1 or -1")
     e1, e2 = elbows(p, qa)
@@ -173,7 +176,7 @@ def dgm(p: FiveBarParams, qa: Vec, assembly_mode: int) -> DGMResult:
     if h2 < 0.0:
         # distance by which the circles miss each other
         miss = max(e - (l1 + l2), abs(l1 - l2) - e)
-        if miss > DGM_CLAMP_TOL * min(l1, l2):
+        if miss > (DGM_CLAMP_TOL * min(l1, l2) if miss_tol is None else miss_tol):
             raise UnreachableError(
                 f"dgm: q = ({qa[0]:g}, {qa[1]:g}) puts the elbows {e:g} m apart: the distal links "
                 f"({l1:g}, {l2:g} m) cannot meet")

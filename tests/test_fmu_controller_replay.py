@@ -127,3 +127,34 @@ def test_outputs_after_do_step_t_are_those_of_time_t(controller_fmu, version):
         xd, yd, st = inst.get(["x_des", "y_des", "status"])
         assert (xd, yd) == (x[0], x[1]) and st == 0, k
         t += H
+
+
+@pytest.mark.parametrize("set_name", ["dextar_like", "vertical_like"])
+def test_fmu_equals_the_python_reference_over_the_whole_trajectory_paper_law_dgm(controller_fmu, replay_fmu_fn,
+                                                                                 set_name):
+    """The DGM estimate (issue 22: the branch nearest the reference pose in the band, the 10-pose parabola
+    velocity) on each shipped t_s trajectory, start to rest: both DGM branch changes happen in both layers alike."""
+    rows: list = []
+    got: dict = {}
+
+    def factory(params, log=None):
+        got.update(params)
+        c = _Recorder(params, log=log)
+        c.log_rows = rows
+        c.initialize()
+        return c
+
+    ref = trj.default_path("ts") if set_name == "dextar_like" else trj.default_path("ts").with_name(
+        "vertical_like_crossing.csv")
+    sc = cl.Scenario(law=0, method=0, pose_source=0, h_max=5e-4, settle_time=0.3, ref_file=str(ref),
+                     parameter_set=set_name)
+    run = cl.run(sc, controller_factory=factory)
+    assert run.metrics["crossed"], run.metrics["reason"]
+    t = np.array([r[0] for r in rows])
+    inputs = {k: np.array([r[1][k] for r in rows]) for k in INPUTS}
+    py = replay(got, t, inputs, H=sc.H)
+    for version in (2, 3):
+        diff = _compare(py, replay_fmu_fn(controller_fmu(version), got, t, inputs, sc.H))
+        assert max(diff.values()) <= TOL, (version, {k: v for k, v in diff.items() if v > TOL})
+    flips = np.flatnonzero(np.diff(py["assembly_mode_est"]))
+    assert len(flips) == 2, t[flips + 1]  # the two planned crossings, A -> B -> A

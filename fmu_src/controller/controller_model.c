@@ -415,10 +415,10 @@ FmuStatus model_state_restored(FmuInstance *inst)
 
 /* ------------------------------------------------------------------ the step */
 
-static void est_log(void *ctx, double t, const char *what, int old_mode, int new_mode, double kappa)
+static void est_log(void *ctx, double t, const char *what, int old_mode, int new_mode, double kappa, const char *why)
 {
-    fmu_log((FmuInstance *)ctx, FMU_OK, FMU_LOG_EVENTS, "t = %.4f s: %s %+d -> %+d (kappa_est = %+.4f)", t, what,
-            old_mode, new_mode, kappa);
+    fmu_log((FmuInstance *)ctx, FMU_OK, FMU_LOG_EVENTS, "t = %.4f s: %s %+d -> %+d (%s%skappa_est = %+.4f)", t, what,
+            old_mode, new_mode, why ? why : "", why ? ", " : "", kappa);
 }
 
 /* A fault: zero torque, the code latched, logged once (PythonController._fault); that doStep returns Warning,
@@ -674,6 +674,9 @@ FmuStatus model_do_step(FmuInstance *inst, double t, double H)
     m.cam_age = f[F64_cam_age];
     e.note[0] = '\0';
     reference(inst, t, x_d, v_d, a_d);
+    m.x_ref[0] = x_d[0];
+    m.x_ref[1] = x_d[1];
+    m.has_ref = 1;
     if (!s->started) start(inst, t, &m, x_d, v_d, &e);
     else ctrl_est_update(&s->est, &s->p, t, &m, &e, est_log, inst);
     if (e.note[0]) fmu_log(inst, FMU_OK, FMU_LOG_EVENTS, "%s", e.note);

@@ -99,7 +99,7 @@ static int decide_mode(CtrlEstimator *e, double t, double kappa, CtrlEstLogFn lo
     } else if (kappa * e->mode < -e->hysteresis) {
         const int old = e->mode;
         e->mode = -e->mode;
-        if (log) log(ctx, t, "assembly mode", old, e->mode, kappa);
+        if (log) log(ctx, t, "assembly mode", old, e->mode, kappa, NULL);
     }
     return e->mode;
 }
@@ -121,42 +121,118 @@ static void dgm_finish(CtrlEstimator *e, const FbParams *p, double t, CtrlEstima
     set_est(o, e->x, e->v, e->kappa, mode, CTRL_STATUS_OK);
 }
 
-static void dgm_update(CtrlEstimator *e, const FbParams *p, double t, const CtrlMeasurement *m, CtrlEstimate *o,
-                       CtrlEstLogFn log, void *ctx)
+double ctrl_quadratic_slope(const double *t, const double *y, int n, int stride)
 {
-    double x[2];
-    if (e->use_external) {
-        x[0] = m->x_ext[0];
-        x[1] = m->x_ext[1];
-    } else {
-        double xp[2], xm[2], dp, dm;
-        const double *ref;
-        int new_mode;
-        if (fb_dgm(p, m->q, 1, xp, NULL) != FB_OK || fb_dgm(p, m->q, -1, xm, NULL) != FB_OK) {
-            snprintf(o->message, sizeof o->message, "DGM: q = (%g, %g) fits no assembly", m->q[0], m->q[1]);
-            set_est(o, e->x, e->v, e->kappa, e->mode, CTRL_STATUS_NO_ASSEMBLY);
-            return;
+    const double span = t[n - 1] - t[0];
+    double S0 = 0.0, S1 = 0.0, S2 = 0.0, S3 = 0.0, S4 = 0.0, T0 = 0.0, T1 = 0.0, T2 = 0.0, det, det1;
+    int k;
+    if (!(span > 0.0)) return 0.0;
+    for (k = 0; k < n; k++) {
+        const double u = (t[k] - t[n - 1]) / span, u2 = u * u, yk = y[k * stride];
+        S0 += 1.0;
+        S1 += u;
+        S2 += u2;
+        S3 += u2 * u;
+        S4 += u2 * u2;
+        T0 += yk;
+        T1 += yk * u;
+        T2 += yk * u2;
+    }
+    det = S0 * (S2 * S4 - S3 * S3) - S1 * (S1 * S4 - S3 * S2) + S2 * (S1 * S3 - S2 * S2);
+    if (det == 0.0) return 0.0;
+    det1 = S0 * (T1 * S4 - S3 * T2) - T0 * (S1 * S4 - S3 * S2) + S2 * (S1 * T2 - T1 * S2);
+    return det1 / det / span;
+}
+
+/* The branch strictly nearer ref, the current one on a tie (estimators._nearest) */
+static int nearest(const double xp[2], const double xm[2], const double ref[2], int current)
+{
+    const double dp = (xp[0] - ref[0]) * (xp[0] - ref[0]) + (xp[1] - ref[1]) * (xp[1] - ref[1]);
+    const double dm = (xm[0] - ref[0]) * (xm[0] - ref[0]) + (xm[1] - ref[1]) * (xm[1] - ref[1]);
+    return dp < dm ? 1 : dm < dp ? -1 : current;
+}
+
+/* DGMEstimator._velocity */
+static void dgm_velocity(CtrlEstimator *e, double t, const double x[2], int flipped)
+{
+    int k;
+    if (flipped) {
+        e->vel_n = 1;
+        e->vel_t[0] = t;
+        e->vel_x[0][0] = x[0];
+        e->vel_x[0][1] = x[1];
+        return;
+    }
+    if (!e->use_external) {
+        if (e->vel_n == CTRL_DGM_VEL_WINDOW) {
+            memmove(e->vel_t, e->vel_t + 1, (CTRL_DGM_VEL_WINDOW - 1) * sizeof e->vel_t[0]);
+            memmove(e->vel_x, e->vel_x + 1, (CTRL_DGM_VEL_WINDOW - 1) * sizeof e->vel_x[0]);
+            e->vel_n--;
         }
-        /* branch by continuity; in the band (the paper's precaution) nearest the predicted pose */
-        ref = fabs(e->kappa) < e->eps ? e->x_pred : e->x;
-        dp = (xp[0] - ref[0]) * (xp[0] - ref[0]) + (xp[1] - ref[1]) * (xp[1] - ref[1]);
-        dm = (xm[0] - ref[0]) * (xm[0] - ref[0]) + (xm[1] - ref[1]) * (xm[1] - ref[1]);
-        new_mode = dp <= dm ? 1 : -1;
-        x[0] = new_mode == 1 ? xp[0] : xm[0];
-        x[1] = new_mode == 1 ? xp[1] : xm[1];
-        if (new_mode != e->mode) {
-            if (log) log(ctx, t, "DGM branch", e->mode, new_mode, e->kappa);
-            e->mode = new_mode;
+        e->vel_t[e->vel_n] = t;
+        e->vel_x[e->vel_n][0] = x[0];
+        e->vel_x[e->vel_n][1] = x[1];
+        e->vel_n++;
+        if (e->vel_n == CTRL_DGM_VEL_WINDOW) {
+            for (k = 0; k < 2; k++) e->v[k] = ctrl_quadratic_slope(e->vel_t, &e->vel_x[0][k], e->vel_n, 2);
+            return;
         }
     }
     if (e->H > 0.0) {
         const double alpha = 1.0 - exp(-2.0 * PI * e->fc * e->H);
-        int k;
         for (k = 0; k < 2; k++) {
             const double vraw = (x[k] - e->x[k]) / e->H;
             e->v[k] = e->v[k] + alpha * (vraw - e->v[k]);
         }
     }
+}
+
+static void dgm_update(CtrlEstimator *e, const FbParams *p, double t, const CtrlMeasurement *m, CtrlEstimate *o,
+                       CtrlEstLogFn log, void *ctx)
+{
+    double x[2];
+    int flipped = 0;
+    if (e->use_external) {
+        x[0] = m->x_ext[0];
+        x[1] = m->x_ext[1];
+    } else {
+        double xp[2], xm[2];
+        const char *why;
+        char msg[200];
+        int new_mode;
+        const double lmin = p->leg[0].ld < p->leg[1].ld ? p->leg[0].ld : p->leg[1].ld;
+        const double miss_tol = FB_DGM_CLAMP_TOL * lmin > CTRL_ASSEMBLY_MISS_TOL ? FB_DGM_CLAMP_TOL * lmin
+                                                                                 : CTRL_ASSEMBLY_MISS_TOL;
+        if (ctrl_joints_inconsistent(p, m->q, msg, sizeof msg)) {
+            snprintf(o->message, sizeof o->message, "DGM: %s", msg);
+            set_est(o, e->x, e->v, e->kappa, e->mode, CTRL_STATUS_NO_ASSEMBLY);
+            return;
+        }
+        if (fb_dgm_tol(p, m->q, 1, miss_tol, xp, NULL) != FB_OK || fb_dgm_tol(p, m->q, -1, miss_tol, xm, NULL) != FB_OK) {
+            snprintf(o->message, sizeof o->message, "DGM: q = (%g, %g) fits no assembly", m->q[0], m->q[1]);
+            set_est(o, e->x, e->v, e->kappa, e->mode, CTRL_STATUS_NO_ASSEMBLY);
+            return;
+        }
+        /* DGMEstimator._branch: continuity outside the band; in it the branch nearest the reference pose */
+        if (fabs(e->kappa) >= e->eps) {
+            new_mode = nearest(xp, xm, e->x, e->mode);
+            why = "nearest the previous estimate";
+        } else if (!m->has_ref) {
+            new_mode = nearest(xp, xm, e->x, e->mode);
+            why = "nearest the previous estimate (no reference pose)";
+        } else {
+            new_mode = nearest(xp, xm, m->x_ref, e->mode);
+            why = "nearest the reference pose";
+        }
+        x[0] = new_mode == 1 ? xp[0] : xm[0];
+        x[1] = new_mode == 1 ? xp[1] : xm[1];
+        if (new_mode != e->mode) {
+            if (log) log(ctx, t, "DGM branch", e->mode, new_mode, e->kappa, why);
+            e->mode = new_mode;
+            flipped = 1;
+        }
+    }
+    dgm_velocity(e, t, x, flipped);
     e->x[0] = x[0];
     e->x[1] = x[1];
     dgm_finish(e, p, t, o, log, ctx);
@@ -601,6 +677,9 @@ void ctrl_est_initialize(CtrlEstimator *e, const FbParams *p, double t, const Ct
         e->x[0] = x[0]; e->x[1] = x[1];
         e->v[0] = v0[0]; e->v[1] = v0[1];
         e->x_pred[0] = x[0]; e->x_pred[1] = x[1];
+        e->vel_n = 1;
+        e->vel_t[0] = t;
+        e->vel_x[0][0] = x[0]; e->vel_x[0][1] = x[1];
         dgm_finish(e, p, t, out, log, ctx);
     } else {
         int i;

@@ -5,8 +5,11 @@
  *   ctrl_est_update(meas at t_k)  -> estimate (x, x') at t_k, kappa, assembly mode
  *   ... the law computes tau_k from the estimate ...
  *   ctrl_est_predict(tau_k, H)    -> prior for t_k + H (EKF: the model's forward dynamics)
- * est.method 0: the paper's DGM (both branches, continuity; in |kappa| < est.eps the branch nearest the
- * predicted pose; velocity by a first-order low-pass of the finite difference, alpha = 1 - exp(-2 pi fc H)).
+ * est.method 0: the paper's DGM of the encoders (both branches, continuity; in |kappa| < est.eps the branch
+ * nearest the reference pose x_d(t_k); circles missing by up to max(FB_DGM_CLAMP_TOL l_d, CTRL_ASSEMBLY_MISS_TOL)
+ * meet at their closest point, beyond it status 3; velocity: the slope now of the least-squares parabola through
+ * the last CTRL_DGM_VEL_WINDOW poses, a first-order low-pass of the finite difference (alpha = 1 - exp(-2 pi fc H))
+ * before the window is full and for the external pose; a change of branch restarts the window and keeps v).
  * est.method 1: EKF on X = (x, y, vx, vy); prediction with the model's friction sub-stepped (stable where it
  * is stiff, at rest), F of that discretisation; measurement q = IGM(x) (pose_source 0) or x (pose_source 1),
  * Joseph-form update, divergence after NIS_COUNT innovations r^T S^-1 r > NIS_LIMIT in a row.
@@ -34,6 +37,7 @@
 #define CTRL_CAM_TIME_EPS 1e-9 /* = estimators.CAM_TIME_EPS (s) */
 #define CTRL_FRICTION_SUBSTEP_BOUND 0.5 /* = estimators.FRICTION_SUBSTEP_BOUND */
 #define CTRL_FRICTION_SUBSTEPS_MAX 64   /* = estimators.FRICTION_SUBSTEPS_MAX */
+#define CTRL_DGM_VEL_WINDOW 10 /* = estimators.VEL_WINDOW (poses) */
 
 /* status codes of the controller (python_controller) the estimators return */
 #define CTRL_STATUS_OK 0
@@ -44,8 +48,10 @@
 #define CTRL_STATUS_BAD_TORQUE 5
 #define CTRL_STATUS_WAITING 6
 
-/* An event to log (assembly mode / DGM branch change), reported to the caller instead of logged here. */
-typedef void (*CtrlEstLogFn)(void *ctx, double t, const char *what, int old_mode, int new_mode, double kappa);
+/* An event to log (assembly mode / DGM branch change, why: its reason or NULL), reported to the caller instead of
+ * logged here. */
+typedef void (*CtrlEstLogFn)(void *ctx, double t, const char *what, int old_mode, int new_mode, double kappa,
+                             const char *why);
 
 /* One step of the fused estimator's history: the posterior at t, the reading there, the torque and step after. */
 typedef struct {
@@ -63,6 +69,8 @@ typedef struct {
     /* DGM */
     double eps, fc, H;
     double x[2], v[2], x_pred[2];
+    int32_t vel_n;        /* poses in the velocity window (oldest first) */
+    double vel_t[CTRL_DGM_VEL_WINDOW], vel_x[CTRL_DGM_VEL_WINDOW][2];
     /* EKF */
     double R, accel_std;
     int32_t n;            /* EKF state size: 4, or 6 (fused) */
@@ -83,6 +91,8 @@ typedef struct {
     double z_cam[2]; /* x_cam, y_cam: the delayed external sensor's latest sample (fused) */
     int32_t cam_valid;
     double cam_age;
+    double x_ref[2]; /* the reference pose x_d at the sample (the DGM's branch rule in the band) */
+    int32_t has_ref; /* 0: x_ref unset (the band keeps continuity) */
 } CtrlMeasurement;
 
 typedef struct {
@@ -103,6 +113,8 @@ void ctrl_est_update(CtrlEstimator *e, const FbParams *p, double t, const CtrlMe
                      CtrlEstLogFn log, void *ctx);
 void ctrl_est_predict(CtrlEstimator *e, const FbParams *p, const double tau[2], double H);
 
+/* dy/dt at t[n-1] of the least-squares parabola through (t, y) (estimators.quadratic_slope). */
+double ctrl_quadratic_slope(const double *t, const double *y, int n, int stride);
 /* Angle to (-pi, pi] (estimators._wrap). */
 double ctrl_wrap(double a);
 /* Why the joint readings fit no assembly (estimators.joints_inconsistency); 0 and msg untouched when they do. */

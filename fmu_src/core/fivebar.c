@@ -84,6 +84,12 @@ void fb_passive_angles(const FbParams *p, const double qa[2], const double x[2],
 
 int fb_dgm(const FbParams *p, const double qa[2], int mode, double x[2], int *clamped)
 {
+    const double lmin = p->leg[0].ld < p->leg[1].ld ? p->leg[0].ld : p->leg[1].ld;
+    return fb_dgm_tol(p, qa, mode, FB_DGM_CLAMP_TOL * lmin, x, clamped);
+}
+
+int fb_dgm_tol(const FbParams *p, const double qa[2], int mode, double miss_tol, double x[2], int *clamped)
+{
     double e1[2], e2[2], de[2], eh[2], e, a, h2;
     const double l1 = p->leg[0].ld, l2 = p->leg[1].ld;
     const double lmin = l1 < l2 ? l1 : l2;
@@ -98,7 +104,7 @@ int fb_dgm(const FbParams *p, const double qa[2], int mode, double x[2], int *cl
     if (h2 < 0.0) {
         const double miss1 = e - (l1 + l2), miss2 = fabs(l1 - l2) - e;
         const double miss = miss1 > miss2 ? miss1 : miss2;
-        if (miss > FB_DGM_CLAMP_TOL * lmin) return FB_ERR_UNREACHABLE;
+        if (miss > miss_tol) return FB_ERR_UNREACHABLE;
         h2 = 0.0;
         if (clamped) *clamped = 1;
     }
