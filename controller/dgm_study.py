@@ -125,14 +125,35 @@ def estimated_peak_mm(S: dict[str, np.ndarray]) -> float:
 
 
 def campaign_mismatch(seed: int, index: int) -> dict[str, Any]:
-    """The controller-side draws of campaign run `index` (lengths, masses), and the plant's payload and start."""
-    from ssp.campaign import draw
+    """The draws of campaign run `index` with every perturbation (ssp.campaign.draw): the controller's lengths and
+    masses, the plant's payload, start, encoder offsets and noise seed, and the one-step delay."""
+    from ssp.campaign import ENCODER_NOISE, PERTURBATIONS, draw
     from ssp.scenario import Scenario as SspScenario
-    draws, plant, ctrl, _ = draw(seed, index, ("inertia", "lengths", "payload", "offset"),
-                                 SspScenario(law="paper", estimator="dgm"))
+    draws, plant, ctrl, master = draw(seed, index, PERTURBATIONS, SspScenario(law="paper", estimator="dgm"))
     ctrl = {k: v for k, v in ctrl.items() if k != "est.model_std"}
     return {"mismatch": ctrl, "payload": float(draws.get("payload", 0.0)),
-            "init_offset": (float(draws.get("offset_x", 0.0)), float(draws.get("offset_y", 0.0)))}
+            "init_offset": (float(draws.get("offset_x", 0.0)), float(draws.get("offset_y", 0.0))),
+            "encoder_offset": (float(plant.get("encoder.offset1", 0.0)), float(plant.get("encoder.offset2", 0.0))),
+            "noise_std": ENCODER_NOISE if "noise_seed" in draws else 0.0, "noise_seed": int(draws.get("noise_seed", 0)),
+            "delay": 1 if master == "jacobi" else 0}
+
+
+class _SensorPlant:
+    """plant.simulation.Plant with the campaign's encoder faults: offsets added to the readings, then Gaussian
+    noise (the co-simulation plant's encoder.offset1/2, encoder.noise_std; this noise is not bit-equal to it)."""
+
+    def __init__(self, plant, offsets, noise_std, seed):
+        self.plant, self.offsets, self.noise_std = plant, offsets, noise_std
+        self.rng = np.random.default_rng(seed)
+
+    def outputs(self):
+        y = dict(self.plant.outputs())
+        for key, off in zip(("q11", "q21"), self.offsets):
+            y[key] = y[key] + off + (self.rng.normal(0.0, self.noise_std) if self.noise_std else 0.0)
+        return y
+
+    def step(self, tau, H):
+        self.plant.step(tau, H)
 
 
 def run_case(case: dict[str, Any]) -> dict[str, Any]:
@@ -141,10 +162,15 @@ def run_case(case: dict[str, Any]) -> dict[str, Any]:
                      h_max=case.get("h_max", 1e-4), settle_time=case.get("settle_time", 0.5),
                      mismatch=case.get("mismatch", {}), payload=case.get("payload", 0.0),
                      init_offset=tuple(case.get("init_offset", (0.0, 0.0))),
-                     controller_params={"est.eps": case["eps"]})
+                     controller_params={"est.eps": case["eps"]}, delay=case.get("delay", 0))
     crossings = crossings_of(ref)
-    log: list[str] = []
-    res = cl.run(sc, controller_factory=lambda params, log=None: _factory(params, case["rule"], case["velocity"], crossings, log))
+
+    def plant_factory(*args):
+        return _SensorPlant(cl.python_plant_factory(*args), case.get("encoder_offset", (0.0, 0.0)),
+                            case.get("noise_std", 0.0), case.get("noise_seed", 0))
+
+    res = cl.run(sc, controller_factory=lambda params, log=None: _factory(params, case["rule"], case["velocity"],
+                                                                         crossings, log), plant_factory=plant_factory)
     m = res.metrics
     return {"rule": case["rule"], "velocity": case["velocity"], "eps": case["eps"], "trajectory": case["trajectory"], "run": case.get("run", ""),
             "crossed": bool(m["crossed"]), "modes_ok": bool(m["modes_as_planned"]), "reason": m["reason"],
@@ -207,8 +233,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{'yes' if r['crossed'] else 'NO':8} {r['peak_error_mm']:16.3f} {r['peak_est_error_mm']:20.3f}  "
               f"{_modes(r)} {'' if r['crossed'] else r['reason'][:80]}")
     if a.campaign:
-        print(f"campaign (dextar_like, seed {a.seed}, {a.campaign} runs: lengths +-0.1 mm, masses +-10 %, payload, "
-              "initial offset):")
+        print(f"campaign (dextar_like, seed {a.seed}, {a.campaign} runs, every perturbation):")
         for k in variants(list(a.rules), list(a.velocity), eps):
             rr = [r for r in rows if all(r[n] == k[n] for n in k) and r["run"] != ""]
             print(f"  {k['rule']:10} {k['velocity']:8} eps {k['eps']:.2f}: crossed {sum(r['crossed'] for r in rr)}/"

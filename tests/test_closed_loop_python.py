@@ -60,18 +60,17 @@ def test_multimodel_pays_a_tracking_penalty_on_the_ts_trajectory_and_crosses_on_
     assert mwd["crossed"] and mwd["peak_error_mm"] < 1.0
 
 
-def test_paper_dgm_estimator_at_2_17_counts_errs_along_t_s_and_breaks_under_mass_mismatch():
+def test_paper_dgm_estimator_at_2_17_counts_errs_along_t_s_and_crosses_under_mass_mismatch():
     ours = run(law=0, method=1).metrics
     dgm = run(law=0, method=0).metrics
-    # nominal: still crosses here, but its estimate errs ~9x ours near kappa = 0
-    assert dgm["peak_est_error_mm"] > 5 * ours["peak_est_error_mm"]
-    # with every mass 10 % off in the controller it ends in the wrong assembly mode, ~0.1 m off;
-    # ours crosses the same run
+    # nominal: crosses, but its estimate errs ~9x ours near kappa = 0 (the DGM amplifies one count there)
+    assert dgm["crossed"] and dgm["peak_est_error_mm"] > 5 * ours["peak_est_error_mm"]
+    # with every mass 10 % off in the controller it crosses too (issue 22: the branch nearest the reference pose
+    # in the band; with the old rule, nearest the predicted pose, it ended ~0.1 m off in the wrong assembly mode:
+    # tests/test_dgm_study.py); the model's masses do not enter the DGM estimate
     mm = study.mass_mismatch(1.1)
-    bad = run(law=0, method=0, mismatch=mm, h_max=5e-4).metrics
-    assert not bad["crossed"] and bad["actual_modes"] != bad["planned_modes"] and bad["final_error_mm"] > 10
-    good = run(law=0, method=1, mismatch=mm, h_max=5e-4).metrics
-    assert good["crossed"]
+    m = run(law=0, method=0, mismatch=mm, h_max=5e-4).metrics
+    assert m["crossed"] and m["actual_modes"] == m["planned_modes"], m["reason"]
 
 
 def test_our_estimator_crosses_with_mismatch_delay_payload_and_offset_together():

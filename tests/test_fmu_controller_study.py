@@ -11,14 +11,11 @@ from controller import study
 
 @pytest.fixture(scope="module")
 def rows():
-    picked = {("paper", "ekf", "ts"), ("multimodel", "ekf", "wd")}
-    rows = [r for r in study.estimator_rows(quick=True)
-            if (r.label["law"], r.label["estimator"], r.label["trajectory"]) in picked]
-    # a row that fails, so that the backends are shown to agree on a failure too: the paper's DGM with every
-    # mass 10 % off in the controller ends in the wrong assembly mode (test_closed_loop_python)
-    rows.insert(1, next(r for r in study.robustness_rows(quick=True)
-                        if r.label["estimator"] == "dgm" and r.label["case"] == "masses +10 %"))
-    return rows
+    # the middle row fails, so that the backends are shown to agree on a failure too: the classic law with the
+    # DGM estimate holds the torque at its limit for 10 ms at the crossing
+    picked = [("paper", "ekf", "ts"), ("classic", "dgm", "ts"), ("multimodel", "ekf", "wd")]
+    by = {(r.label["law"], r.label["estimator"], r.label["trajectory"]): r for r in study.estimator_rows(quick=True)}
+    return [by[k] for k in picked]
 
 
 def test_fmu_backend_gives_the_python_backends_verdicts_and_numbers(fmu_build, rows):
@@ -30,7 +27,7 @@ def test_fmu_backend_gives_the_python_backends_verdicts_and_numbers(fmu_build, r
         assert a["crossed"] == b["crossed"] and a["modes"] == b["modes"], (a, b)
         for k in ("peak_error_mm", "final_error_mm", "peak_tau", "peak_est_error_mm"):
             assert b[k] == pytest.approx(a[k], rel=1e-3, abs=1e-3), (k, a, b)
-    assert [r["crossed"] for r in fmu] == [True, False, True]  # the paper's DGM with masses 10 % off fails
+    assert [r["crossed"] for r in fmu] == [True, False, True]  # the classic law with the DGM fails
 
 
 def test_study_command_runs_on_the_fmus(fmu_build, monkeypatch, capsys, rows):
