@@ -25,13 +25,35 @@ def demo_scenarios(base: Scenario | None = None) -> list[Scenario]:
             base.with_(law="paper", estimator="ekf", trajectory=VERTICAL_TRAJECTORY, set_name="vertical_like")]
 
 
+# The DGM's limit, shown in words under the table: the controller's distal lengths 0.1 mm long (uncalibrated)
+BIAS_LENGTH = 1e-4  # m
+
+
+def bias_scenario(base: Scenario | None = None) -> Scenario:
+    """The paper's DGM row with the controller's distal lengths BIAS_LENGTH long: it crosses as planned and
+    settles off the goal (the DGM of a wrong model, no model to average the bias away)."""
+    base = (base or Scenario()).with_(law="paper", estimator="dgm")
+    ctrl = base.parameters()["controller"]
+    return base.with_(controller_overrides={**dict(base.controller_overrides),
+                                            **{k: float(ctrl[k]) + BIAS_LENGTH for k in ("leg1.ld", "leg2.ld")}})
+
+
+def bias_sentence(run: ScenarioRun) -> str:
+    m = run.metrics
+    modes = "as planned" if m.modes_ok else f"NOT as planned {list(m.mode_sequence)}"
+    return (f"paper / dgm with the controller's distal lengths {BIAS_LENGTH * 1e3:.1f} mm long (uncalibrated): "
+            f"assembly modes {modes}, settles {m.final_error * 1e3:.3f} mm from the goal: the DGM's bias from "
+            "uncalibrated lengths (the estimate is the wrong model's geometry of the encoders; `fivebar campaign "
+            "--calibrate` identifies the lengths first)")
+
+
 def row_label(sc: Scenario) -> str:
     traj = "w_d=0 traj" if Path(sc.trajectory).stem.endswith("_wd") else "t_s traj"
     robot = "" if sc.set_name == "dextar_like" else f" ({sc.set_name})"
     return f"{sc.law} / {sc.estimator} / {traj}{robot}"
 
 
-def format_table(runs: list[ScenarioRun]) -> str:
+def format_table(runs: list[ScenarioRun], bias: ScenarioRun | None = None) -> str:
     head = (f"{'law / pose estimate / trajectory':<52}{'crossed':>8}{'peak err':>10}{'RMS err':>9}{'peak|tau|':>10}"
             f"{'est err':>9}{'wall':>7}{'RT x':>7}")
     units = f"{'':<52}{'':>8}{'[mm]':>10}{'[mm]':>9}{'[N m]':>10}{'[mm]':>9}{'[s]':>7}{'':>7}"
@@ -44,6 +66,8 @@ def format_table(runs: list[ScenarioRun]) -> str:
     for r in runs:
         if not r.metrics.crossed:
             lines.append(f"  {row_label(r.scenario)}: {r.metrics.reason}")
+    if bias is not None:
+        lines.append(f"  {bias_sentence(bias)}")
     lines.append("crossed = controller.metrics (design section 11): modes as planned, no controller fault, |tau| not "
                  "at the limit > 5 ms, error < 5 mm around each crossing, settled within 0.1 mm; errors vs the true "
                  "plant pose")
@@ -75,11 +99,14 @@ def run(args: argparse.Namespace) -> int:
         print(summary.format_summary(summary.model_summary(base.set_name)))
         print()
     runs = [run_scenario(sc) for sc in demo_scenarios(base)]
-    table = format_table(runs)
+    bias = run_scenario(bias_scenario(base))
+    table = format_table(runs, bias)
     (out / "demo_table.txt").write_text(table + "\n")
     if args.json:
         print(json.dumps([{"run": row_label(r.scenario), **r.metrics.as_dict(), "wall_s": r.result.wall_time,
-                           "real_time_factor": r.result.real_time_factor} for r in runs], indent=2))
+                           "real_time_factor": r.result.real_time_factor} for r in runs]
+                         + [{"run": "paper / dgm / distal lengths 0.1 mm long", **bias.metrics.as_dict(),
+                             "note": bias_sentence(bias)}], indent=2))
     else:
         print(table)
     for r in runs:
@@ -93,6 +120,7 @@ def run(args: argparse.Namespace) -> int:
         figs.append(report.plot_paths(runs[:5], out))  # the dextar_like runs (one workspace)
         figs.append(report.plot_fig4(runs[:3], out))
         figs.append(report.plot_fig4(runs[3:5], out, name="fig4_estimator_and_wd"))
+        figs.append(report.plot_fig4(runs[3:4], out, name="fig4_dgm"))  # the paper's own experiment (its Fig. 4)
         figs.append(report.animate_crossing(runs[0], out))
         page = report.write_html(table, figs, out)
         if not args.json:

@@ -63,7 +63,9 @@ def plot_paths(runs: Sequence[ScenarioRun], out: Path) -> Path:
 
 
 def plot_fig4(runs: Sequence[ScenarioRun], out: Path, name: str = "fig4_all_laws") -> Path:
-    """The paper's Fig. 4 (b) for every law: torques and tracking/estimation errors, crossings as lines."""
+    """The paper's Fig. 4 (b) for every run: torques; the true tracking error |x - x_d|, the estimated one
+    |x_est - x_d| (what the paper plots: its controller knew only its estimate) and the estimate's own error;
+    kappa; the planned crossings t* as dotted lines."""
     plt = _plt()
     fig, axes = plt.subplots(3, len(runs), figsize=(4.2 * len(runs), 8), sharex=True, squeeze=False)
     for j, r in enumerate(runs):
@@ -76,8 +78,10 @@ def plot_fig4(runs: Sequence[ScenarioRun], out: Path, name: str = "fig4_all_laws
         a0.set_title(f"{_label(r)}: {'crossed' if r.metrics.crossed else 'FAILED'}", fontsize=10)
         err = np.hypot(s["plant.x"] - s["controller.x_des"], s["plant.y"] - s["controller.y_des"])
         est = np.hypot(s["plant.x"] - s["controller.x_est"], s["plant.y"] - s["controller.y_est"])
-        a1.semilogy(t, np.maximum(err * 1e3, 1e-6), label="tracking |x - x_d|")
-        a1.semilogy(t, np.maximum(est * 1e3, 1e-6), label="estimate |x_est - x|", alpha=0.8)
+        err_est = np.hypot(s["controller.x_est"] - s["controller.x_des"], s["controller.y_est"] - s["controller.y_des"])
+        a1.semilogy(t, np.maximum(err * 1e3, 1e-6), label="tracking |x - x_d| (true)")
+        a1.semilogy(t, np.maximum(err_est * 1e3, 1e-6), label="tracking |x_est - x_d| (estimated)", alpha=0.8)
+        a1.semilogy(t, np.maximum(est * 1e3, 1e-6), label="estimate |x_est - x|", alpha=0.6)
         a1.set_ylabel("error [mm]")
         a2.plot(t, s["plant.kappa"], label="kappa (plant)")
         if "controller.kappa_est" in s:

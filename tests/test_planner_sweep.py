@@ -5,8 +5,9 @@ Each returned trajectory is judged by what does not reuse the planner: its CSV +
 checker (controller.checker: quintic Hermite between the CSV rows, the numeric model) for the criterion
 residual at each crossing (< 1e-6 of the wrench scale) and the eq. (9) torque on the CSV's 0.5 ms rows (at
 least ten times finer than the planner's nodes), and the co-simulation of the plant and controller FMUs given
-that robot's parameters (paper law, EKF), which must cross as planned. A few robots run by default; the
-whole sweep (controller.plan_bench.SWEEP_SIZE robots) is marked slow and prints the fractions planned and crossed.
+that robot's parameters (paper law, EKF), which must cross as planned, and the same with the DGM estimate of the
+encoders (issue 22: >= 95 % of the robots). A few robots run by default; the whole sweep
+(controller.plan_bench.SWEEP_SIZE robots) is marked slow and prints the fractions planned and crossed.
 """
 
 from __future__ import annotations
@@ -35,6 +36,8 @@ class Outcome:
     planned: bool
     crossed: bool | None = None
     why: str = ""
+    dgm_crossed: bool | None = None  # the paper law with the DGM estimate (est.method 0)
+    dgm_why: str = ""
 
 
 def evaluate(robot: Robot, tmp: Path) -> Outcome:
@@ -59,7 +62,8 @@ def evaluate(robot: Robot, tmp: Path) -> Outcome:
     model = robot.p.to_dict()
     sc = Scenario(trajectory=csv, plant_overrides=model, controller_overrides=model)
     m = run_scenario(sc).metrics
-    return Outcome(robot, True, bool(m.crossed), m.reason)
+    d = run_scenario(sc.with_(estimator="dgm")).metrics
+    return Outcome(robot, True, bool(m.crossed), m.reason, bool(d.crossed), d.reason)
 
 
 @pytest.fixture(scope="module")
@@ -89,6 +93,7 @@ def test_a_few_sweep_robots_plan_check_and_cross_with_both_fmus(i, fmus, tmp_pat
     out = evaluate(sweep()[i], tmp_path)
     assert out.planned, out.why
     assert out.crossed, out.why
+    assert out.dgm_crossed, out.dgm_why
 
 
 @pytest.mark.slow
@@ -96,15 +101,19 @@ def test_whole_sweep_planned_and_crossed(fmus, tmp_path, capsys):
     outs = [evaluate(r, tmp_path) for r in sweep()]
     planned = [o for o in outs if o.planned]
     crossed = [o for o in planned if o.crossed]
+    dgm = [o for o in planned if o.dgm_crossed]
     with capsys.disabled():
         print(f"\nplanner sweep: {len(planned)}/{len(outs)} planned, {len(crossed)}/{len(planned)} of them "
-              "crossed in the FMU co-simulation")
+              f"crossed in the FMU co-simulation (EKF), {len(dgm)}/{len(planned)} with the DGM estimate")
         for o in outs:
             if not o.planned or not o.crossed:
                 print(f"  robot {o.robot.index} (g = {o.robot.gravity:g}): "
                       f"{'not planned' if not o.planned else 'did not cross'}: {o.why}")
+            elif not o.dgm_crossed:
+                print(f"  robot {o.robot.index} (g = {o.robot.gravity:g}): DGM did not cross: {o.dgm_why}")
     assert len(planned) >= 0.95 * len(outs)
     assert len(crossed) == len(planned)
+    assert len(dgm) >= 0.95 * len(planned)
 
 
 def test_vertical_like_default_crossing_crosses_in_the_demo_with_both_fmus(fmus):
