@@ -117,3 +117,92 @@ def test_ekf_flags_joint_readings_that_fit_no_assembly_at_once():
     ekf.predict(np.zeros(2), H)
     e = ekf.update(H, est.Measurement(np.array([math.pi, 0.0]), np.zeros(2), np.zeros(2)))
     assert e.status == est.STATUS_NO_ASSEMBLY and "cannot meet" in e.message
+
+
+# ---- the DGM estimate near the locus (issue 22, docs/dgm_near_locus.md)
+
+def _locus_pose(p) -> np.ndarray:
+    """A pose on the Type 2 locus of p: bisection between the default trajectory's start and its turning point."""
+    from controller.reference_player import ReferencePlayer
+    from controller import trajectory as trj
+    pl = ReferencePlayer(trj.default_path("ts"))
+    a, b = pl.first()[0], pl.sample(pl.meta["crossings"][0]["t"] + 0.5)[0]
+    ka = est.pose_kappa(p, a, (-1, 1))[1]
+    assert ka * est.pose_kappa(p, b, (-1, 1))[1] < 0
+    for _ in range(60):
+        m = 0.5 * (a + b)
+        if est.pose_kappa(p, m, (-1, 1))[1] * ka > 0:
+            a = m
+        else:
+            b = m
+    return 0.5 * (a + b)
+
+
+def _pose_at_kappa(p, target: float) -> np.ndarray:
+    """A pose near the locus with kappa ~ target (moving from the locus pose towards the trajectory's start)."""
+    from controller.reference_player import ReferencePlayer
+    from controller import trajectory as trj
+    xs, x0 = _locus_pose(p), ReferencePlayer(trj.default_path("ts")).first()[0]
+    lo, hi = 0.0, 1.0
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if est.pose_kappa(p, xs + mid * (x0 - xs), (-1, 1))[1] < target else (lo, mid)
+    return xs + lo * (x0 - xs)
+
+
+def test_dgm_branch_in_the_band_is_the_one_nearest_the_reference_pose_and_logged():
+    from plant import kinematics as kin
+    x = _pose_at_kappa(P, 0.1)  # inside the band est.eps = 0.2
+    q = kin.igm(P, x, (-1, 1))
+    xp, xm = kin.dgm(P, q, 1).x, kin.dgm(P, q, -1).x
+    assert np.allclose(xp, x, atol=1e-12) and np.hypot(*(xp - xm)) > 1e-3
+    for x_ref, want in ((xm, -1), (xp, +1), (None, +1)):
+        logs: list[str] = []
+        dgm = est.DGMEstimator(P, (-1, 1), eps=0.2, log=logs.append)
+        assert dgm.initialize(0.0, est.Measurement(q, np.zeros(2), np.zeros(2)), np.zeros(2), 1).kappa < 0.2
+        dgm.predict(np.zeros(2), H)
+        e = dgm.update(H, est.Measurement(q, np.zeros(2), np.zeros(2), x_ref=x_ref))
+        assert e.status == 0 and e.assembly_mode == want
+        assert np.allclose(e.x, xp if want == 1 else xm)
+        if want == -1:
+            assert logs == [f"t = 0.0010 s: dgm: DGM branch +1 -> -1 (nearest the reference pose, "
+                            f"kappa_est = {est.pose_kappa(P, xp, (-1, 1))[1]:+.4f})"]
+        else:
+            assert logs == []
+    # outside the band the reference pose decides nothing: continuity (no assembly-mode change is possible there)
+    x = _pose_at_kappa(P, 0.5)
+    q = kin.igm(P, x, (-1, 1))
+    dgm = est.DGMEstimator(P, (-1, 1), eps=0.2)
+    dgm.initialize(0.0, est.Measurement(q, np.zeros(2), np.zeros(2)), np.zeros(2), 1)
+    e = dgm.update(H, est.Measurement(q, np.zeros(2), np.zeros(2), x_ref=kin.dgm(P, q, -1).x))
+    assert e.assembly_mode == 1 and np.allclose(e.x, x)
+
+
+@pytest.mark.parametrize("dl,status", [(1.5e-4, est.STATUS_OK), (1e-3, est.STATUS_NO_ASSEMBLY)])
+def test_dgm_circles_that_miss_within_the_calibration_tolerance_keep_the_branch_beyond_it_status_3(dl, status):
+    """Readings of a robot whose distal links are dl longer than the controller's model, at its locus: the model's
+    circles miss by 2 dl. Up to ASSEMBLY_MISS_TOL (1 mm) the estimate is their closest point (x+ = x-: the
+    current branch stays, whatever the reference), beyond it status 3 (a reading that fits no branch)."""
+    from plant import kinematics as kin
+    long = P.replace(**{"leg1.ld": P.leg1.ld + dl, "leg2.ld": P.leg2.ld + dl})
+    xs = _locus_pose(long)
+    q = kin.igm(long, xs, (-1, 1))
+    x0 = _pose_at_kappa(P, 0.1)
+    q0 = kin.igm(P, x0, (-1, 1))
+    dgm = est.DGMEstimator(P, (-1, 1), eps=0.2)
+    dgm.initialize(0.0, est.Measurement(q0, np.zeros(2), np.zeros(2)), np.zeros(2), -1)
+    e = dgm.update(H, est.Measurement(q, np.zeros(2), np.zeros(2), x_ref=kin.dgm(P, q0, 1).x))
+    assert e.status == status, e.message
+    if status == est.STATUS_OK:
+        xp, xm = kin.dgm(P, q, 1, est.ASSEMBLY_MISS_TOL), kin.dgm(P, q, -1, est.ASSEMBLY_MISS_TOL)
+        assert xp.clamped and np.array_equal(xp.x, xm.x)  # one point: the readings tell no branch apart
+        assert e.assembly_mode == -1 and np.array_equal(e.x, xm.x) and abs(e.kappa) < 0.01
+    else:
+        assert "cannot meet" in e.message and e.message.startswith("DGM: ")
+
+
+def test_quadratic_slope_is_exact_on_a_parabola_and_the_dgm_velocity_uses_it():
+    t = [k * 1e-3 for k in range(est.VEL_WINDOW)]
+    y = [3.0 + 2.0 * tk - 5.0 * tk * tk for tk in t]
+    assert est.quadratic_slope(t, y) == pytest.approx(2.0 - 10.0 * t[-1], abs=1e-9)
+    assert est.quadratic_slope([1.0], [2.0]) == 0.0  # one sample: no slope
