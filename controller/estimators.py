@@ -319,6 +319,7 @@ class DGMEstimator(PoseEstimator):
         super().__init__(p, working_modes, hysteresis, log)
         self.eps, self.fc, self.use_external = eps, fc, use_external
         self.miss_tol = dgm_miss_tol(p)
+        self.h2_min = math.inf  # the least DGM discriminant since the estimate entered the band (_h2_shift)
         self.vel_t: list[float] = []  # the last VEL_WINDOW (t, x) of the estimate
         self.vel_x: list[Vec] = []
         if use_external:
@@ -354,8 +355,9 @@ class DGMEstimator(PoseEstimator):
             why = joints_inconsistency(self.p, meas.q)
             if why:
                 return Estimate(self.x, self.v, self.kappa, self.mode, STATUS_NO_ASSEMBLY, f"DGM: {why}")
-            xp = kin.dgm(self.p, meas.q, 1, self.miss_tol).x
-            xm = kin.dgm(self.p, meas.q, -1, self.miss_tol).x
+            shift = self._h2_shift(kin.dgm(self.p, meas.q, 1, self.miss_tol).h2)
+            xp = kin.dgm(self.p, meas.q, 1, self.miss_tol, shift).x
+            xm = kin.dgm(self.p, meas.q, -1, self.miss_tol, shift).x
             new_mode, why = self._branch(t, meas, xp, xm)
             x = xp if new_mode == 1 else xm
             if new_mode != self.mode:
@@ -365,6 +367,16 @@ class DGMEstimator(PoseEstimator):
         self._velocity(t, x, flipped)
         self.x = x
         return self._finish(t)
+
+    def _h2_shift(self, h2: float) -> float:
+        """The DGM circles' miss, learnt in the band: h2_min, the least discriminant h^2 of the readings since the
+        estimate entered it, when negative (a model whose circles missed), weighted by 1 - |kappa_{k-1}| / est.eps
+        (0 at the band's edge: the estimate stays continuous there); 0 outside the band."""
+        if abs(self.kappa) >= self.eps:
+            self.h2_min = math.inf
+            return 0.0
+        self.h2_min = min(self.h2_min, h2)
+        return self.h2_min * (1.0 - abs(self.kappa) / self.eps) if self.h2_min < 0.0 else 0.0
 
     def _velocity(self, t: float, x: Vec, flipped: bool) -> None:
         """v_k (see the class); the external pose keeps the first-order low-pass of the finite difference,

@@ -153,13 +153,16 @@ def passive_angles(p: FiveBarParams, qa: Vec, x: Vec) -> tuple[float, float]:
 class DGMResult:
     x: Vec
     clamped: bool  # the circles missed by less than DGM_CLAMP_TOL and the discriminant was clamped
+    h2: float = 0.0  # the discriminant h^2 = l1d^2 - a^2 before the clamp (negative where the circles miss) [m^2]
 
 
-def dgm(p: FiveBarParams, qa: Vec, assembly_mode: int, miss_tol: float | None = None) -> DGMResult:
+def dgm(p: FiveBarParams, qa: Vec, assembly_mode: int, miss_tol: float | None = None,
+        h2_shift: float = 0.0) -> DGMResult:
     """Direct geometric model: the intersection of circles (A12, l1d), (A22, l2d) with sign(kappa) = mode.
 
     Circles that miss by up to miss_tol (default DGM_CLAMP_TOL min(l1d, l2d)) meet at their closest point
-    (discriminant clamped at 0); beyond it, UnreachableError."""
+    (discriminant clamped at 0); beyond it, UnreachableError. h2_shift is subtracted from the discriminant
+    before the clamp (the DGM estimator's correction of a model whose circles missed: 0 is the plain DGM)."""
     if assembly_mode not in (1, -1):
         raise KinematicsError(f"dgm: assembly mode = {assembly_mode} must be +1 or -1")
     e1, e2 = elbows(p, qa)
@@ -171,20 +174,22 @@ def dgm(p: FiveBarParams, qa: Vec, assembly_mode: int, miss_tol: float | None = 
             f"dgm: elbows coincide at ({e1[0]:g}, {e1[1]:g}) for q = ({qa[0]:g}, {qa[1]:g}): "
             "the end effector can be anywhere on a circle")
     a = (l1 * l1 - l2 * l2 + e * e) / (2.0 * e)
-    h2 = l1 * l1 - a * a
+    h2_raw = l1 * l1 - a * a
+    h2 = h2_raw - h2_shift
     clamped = False
-    if h2 < 0.0:
+    if h2_raw < 0.0:
         # distance by which the circles miss each other
         miss = max(e - (l1 + l2), abs(l1 - l2) - e)
         if miss > (DGM_CLAMP_TOL * min(l1, l2) if miss_tol is None else miss_tol):
             raise UnreachableError(
                 f"dgm: q = ({qa[0]:g}, {qa[1]:g}) puts the elbows {e:g} m apart: the distal links "
                 f"({l1:g}, {l2:g} m) cannot meet")
-        h2, clamped = 0.0, True
+        clamped = True
+    h2 = max(h2, 0.0)
     eh = de / e
     # kappa = sin(p2 - p1) has the sign of cross(x - A12, x - A22) = s h e: x = M + mode h e_perp.
     x = e1 + a * eh + assembly_mode * math.sqrt(h2) * np.array([-eh[1], eh[0]])
-    return DGMResult(x, clamped)
+    return DGMResult(x, clamped, h2_raw)
 
 
 def A_r(p: FiveBarParams, qa: Vec, x: Vec) -> Vec:

@@ -79,6 +79,7 @@ void ctrl_est_configure(CtrlEstimator *e, int method, int pose_source, const int
     e->hysteresis = hysteresis;
     e->eps = eps;
     e->fc = fc;
+    e->h2_min = INFINITY;
     e->accel_std = accel_std;
     if (e->use_external) {
         const double ps = pose_std > 1e-9 ? pose_std : 1e-9;
@@ -200,6 +201,7 @@ static void dgm_update(CtrlEstimator *e, const FbParams *p, double t, const Ctrl
         const char *why;
         char msg[200];
         int new_mode;
+        double h2 = 0.0, shift = 0.0;
         const double lmin = p->leg[0].ld < p->leg[1].ld ? p->leg[0].ld : p->leg[1].ld;
         const double miss_tol = FB_DGM_CLAMP_TOL * lmin > CTRL_ASSEMBLY_MISS_TOL ? FB_DGM_CLAMP_TOL * lmin
                                                                                  : CTRL_ASSEMBLY_MISS_TOL;
@@ -208,7 +210,20 @@ static void dgm_update(CtrlEstimator *e, const FbParams *p, double t, const Ctrl
             set_est(o, e->x, e->v, e->kappa, e->mode, CTRL_STATUS_NO_ASSEMBLY);
             return;
         }
-        if (fb_dgm_tol(p, m->q, 1, miss_tol, xp, NULL) != FB_OK || fb_dgm_tol(p, m->q, -1, miss_tol, xm, NULL) != FB_OK) {
+        if (fb_dgm_tol(p, m->q, 1, miss_tol, 0.0, xp, NULL, &h2) != FB_OK) {
+            snprintf(o->message, sizeof o->message, "DGM: q = (%g, %g) fits no assembly", m->q[0], m->q[1]);
+            set_est(o, e->x, e->v, e->kappa, e->mode, CTRL_STATUS_NO_ASSEMBLY);
+            return;
+        }
+        /* DGMEstimator._h2_shift */
+        if (fabs(e->kappa) >= e->eps) {
+            e->h2_min = INFINITY;
+        } else {
+            if (h2 < e->h2_min) e->h2_min = h2;
+            if (e->h2_min < 0.0) shift = e->h2_min * (1.0 - fabs(e->kappa) / e->eps);
+        }
+        if (fb_dgm_tol(p, m->q, 1, miss_tol, shift, xp, NULL, NULL) != FB_OK ||
+            fb_dgm_tol(p, m->q, -1, miss_tol, shift, xm, NULL, NULL) != FB_OK) {
             snprintf(o->message, sizeof o->message, "DGM: q = (%g, %g) fits no assembly", m->q[0], m->q[1]);
             set_est(o, e->x, e->v, e->kappa, e->mode, CTRL_STATUS_NO_ASSEMBLY);
             return;

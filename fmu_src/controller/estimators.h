@@ -7,7 +7,8 @@
  *   ctrl_est_predict(tau_k, H)    -> prior for t_k + H (EKF: the model's forward dynamics)
  * est.method 0: the paper's DGM of the encoders (both branches, continuity; in |kappa| < est.eps the branch
  * nearest the reference pose x_d(t_k); circles missing by up to max(FB_DGM_CLAMP_TOL l_d, CTRL_ASSEMBLY_MISS_TOL)
- * meet at their closest point, beyond it status 3; velocity: the slope now of the least-squares parabola through
+ * meet at their closest point, beyond it status 3; in the band the discriminant is corrected by the least one
+ * seen since entering it when negative, weighted by 1 - |kappa|/est.eps (DGMEstimator._h2_shift); velocity: the slope now of the least-squares parabola through
  * the last CTRL_DGM_VEL_WINDOW poses, a first-order low-pass of the finite difference (alpha = 1 - exp(-2 pi fc H))
  * before the window is full and for the external pose; a change of branch restarts the window and keeps v).
  * est.method 1: EKF on X = (x, y, vx, vy); prediction with the model's friction sub-stepped (stable where it
@@ -69,6 +70,7 @@ typedef struct {
     /* DGM */
     double eps, fc, H;
     double x[2], v[2], x_pred[2];
+    double h2_min;        /* the least DGM discriminant since the estimate entered the band (INFINITY: none) */
     int32_t vel_n;        /* poses in the velocity window (oldest first) */
     double vel_t[CTRL_DGM_VEL_WINDOW], vel_x[CTRL_DGM_VEL_WINDOW][2];
     /* EKF */

@@ -85,12 +85,13 @@ void fb_passive_angles(const FbParams *p, const double qa[2], const double x[2],
 int fb_dgm(const FbParams *p, const double qa[2], int mode, double x[2], int *clamped)
 {
     const double lmin = p->leg[0].ld < p->leg[1].ld ? p->leg[0].ld : p->leg[1].ld;
-    return fb_dgm_tol(p, qa, mode, FB_DGM_CLAMP_TOL * lmin, x, clamped);
+    return fb_dgm_tol(p, qa, mode, FB_DGM_CLAMP_TOL * lmin, 0.0, x, clamped, NULL);
 }
 
-int fb_dgm_tol(const FbParams *p, const double qa[2], int mode, double miss_tol, double x[2], int *clamped)
+int fb_dgm_tol(const FbParams *p, const double qa[2], int mode, double miss_tol, double h2_shift, double x[2],
+               int *clamped, double *h2_raw)
 {
-    double e1[2], e2[2], de[2], eh[2], e, a, h2;
+    double e1[2], e2[2], de[2], eh[2], e, a, h2r, h2;
     const double l1 = p->leg[0].ld, l2 = p->leg[1].ld;
     const double lmin = l1 < l2 ? l1 : l2;
     if (clamped) *clamped = 0;
@@ -100,14 +101,16 @@ int fb_dgm_tol(const FbParams *p, const double qa[2], int mode, double miss_tol,
     e = hypot(de[0], de[1]);
     if (e < FB_DEGENERATE_TOL * lmin) return FB_ERR_DEGENERATE;
     a = (l1 * l1 - l2 * l2 + e * e) / (2.0 * e);
-    h2 = l1 * l1 - a * a;
-    if (h2 < 0.0) {
+    h2r = l1 * l1 - a * a;
+    h2 = h2r - h2_shift;
+    if (h2r < 0.0) {
         const double miss1 = e - (l1 + l2), miss2 = fabs(l1 - l2) - e;
         const double miss = miss1 > miss2 ? miss1 : miss2;
         if (miss > miss_tol) return FB_ERR_UNREACHABLE;
-        h2 = 0.0;
         if (clamped) *clamped = 1;
     }
+    if (h2 < 0.0) h2 = 0.0;
+    if (h2_raw) *h2_raw = h2r;
     eh[0] = de[0] / e; eh[1] = de[1] / e;
     /* kappa has the sign of cross(x - A12, x - A22): x = M + mode h e_perp */
     x[0] = e1[0] + a * eh[0] + mode * sqrt(h2) * (-eh[1]);

@@ -73,8 +73,11 @@ FB_API int fb_igm(const FbParams *p, const double x[2], const int wm[2], double 
 FB_API void fb_passive_angles(const FbParams *p, const double qa[2], const double x[2], double pa[2]);
 /* DGM: intersection of circles (A12, l1d), (A22, l2d) with sign(kappa) = mode; discriminant clamp. */
 FB_API int fb_dgm(const FbParams *p, const double qa[2], int mode, double x[2], int *clamped);
-/* The same, circles missing by up to miss_tol [m] meet at their closest point (fb_dgm: FB_DGM_CLAMP_TOL l_min). */
-FB_API int fb_dgm_tol(const FbParams *p, const double qa[2], int mode, double miss_tol, double x[2], int *clamped);
+/* The same (kinematics.dgm with miss_tol, h2_shift): circles missing by up to miss_tol [m] meet at their closest
+ * point (fb_dgm: FB_DGM_CLAMP_TOL l_min); h2_shift is subtracted from the discriminant h^2 before the clamp;
+ * *h2_raw (if not NULL) is the discriminant before either. */
+FB_API int fb_dgm_tol(const FbParams *p, const double qa[2], int mode, double miss_tol, double h2_shift, double x[2],
+                      int *clamped, double *h2_raw);
 FB_API void fb_A_r(const FbParams *p, const double qa[2], const double x[2], double Ar[4]);
 /* B = -diag(l1p (x-A12).n(q11), l2p (x-A22).n(q21)): the two diagonal entries. */
 FB_API void fb_B(const FbParams *p, const double qa[2], const double x[2], double B[2]);
