@@ -114,3 +114,72 @@ def test_work_precision_study_prints_error_and_cost_rows(fmu_build, monkeypatch)
     assert all(e["plant_us_mean"] > 0 for e in res["table"])
     text = ba.format_study(res)
     assert "replay err" in text and "dp54" in text and len(text.splitlines()) == 2 + 3 + 1
+
+
+def _do_step(inst, t: float, h: float) -> int:
+    """fmi2DoStep's status (FMPy raises above Warning)."""
+    from fmpy.fmi1 import FMICallException
+    f = inst.fmu
+    try:
+        return f.fmi2DoStep(f.component, t, h, 1)
+    except FMICallException as exc:
+        return exc.status
+
+
+def _state_bytes(inst) -> bytes:
+    f = inst.fmu
+    s = f.getFMUstate()
+    try:
+        return bytes(f.serializeFMUstate(s))
+    finally:
+        f.freeFMUstate(s)
+
+
+def test_a_discarded_dp54_step_leaves_the_whole_state_as_it_was_carried_step_and_sensor_included(plant_fmu):
+    """With the external sensor at 10 kHz a 1 ms step integrates in ten pieces, each carrying DP54's step to the
+    next; at solver.tol = 1e-13 (the least the plant takes) 1e9 N m drives the step below its minimum in a later
+    piece: a Discard naming it. The serialized state (q, dq, the carried step, the sensor's queue and draws)
+    then equals the state before the step, byte for byte, and the run goes on with sane torques."""
+    inst = plant_fmu(2, logging_on=True)
+    inst.initialize({"solver.tol": 1e-13, "cam.enabled": 1, "cam.rate": 1e4})
+    for _ in range(20):  # 200 samples taken: the queue of 64 has wrapped (a free slot held an older sample)
+        inst.step(1e-3)
+    inst.set(tau1=1e9, tau2=-1e9)
+    before = _state_bytes(inst)
+    assert _do_step(inst, inst.t, 1e-3) == 2  # Discard
+    discards = [m for s, _, m in inst.messages if s == 2]
+    assert len(discards) == 1 and "Dormand-Prince step below 1e-12 s: solver.tol cannot be met" in discards[0]
+    assert _state_bytes(inst) == before
+    inst.set(tau1=0.01, tau2=-0.01)
+    assert _do_step(inst, inst.t, 1e-3) == 0
+
+
+def test_the_minimum_step_bounds_the_cores_rejections_and_leaves_its_arguments(fivebar_core):
+    """fb_integrate_dp54 at tol 1e-13 under 1e9 N m (the FMU case above): FB_ERR_MIN_STEP (7), with q, dq and
+    the carried step untouched."""
+    p = params.load().model
+    cp = c_params(p)
+    sc = Scenario()
+    pp = sc.parameters()[system.PLANT]
+    q0, dq0 = Plant(p, pp["init.x"], pp["init.y"], (pp["init.working_mode1"], pp["init.working_mode2"])).state
+    q, dq = (D * 4)(*q0), (D * 4)(*dq0)
+    h_next, n = D(2.5e-4), C.c_long(0)
+    st = fivebar_core.fb_integrate_dp54(C.byref(cp), q, dq, (D * 2)(1e9, -1e9), D(1e-3), D(1e-4), D(1e-13),
+                                        C.byref(h_next), C.byref(n))
+    assert st == 7
+    assert list(q) == list(q0) and list(dq) == list(dq0) and h_next.value == 2.5e-4
+def test_a_sample_lost_to_a_full_sensor_queue_is_counted_and_warned_at_1_10_100(plant_fmu):
+    """0.3 s of latency at 200 Hz keeps 60 samples in flight (the initialization allows up to 62); a 50 ms
+    communication step takes 10 more before any is delivered: the queue of 64 overflows every step."""
+    inst = plant_fmu(2, logging_on=True)
+    inst.initialize({"cam.enabled": 1, "cam.rate": 200.0, "cam.latency": 0.3})
+    status = [_do_step(inst, k * 0.05, 0.05) for k in range(30)]
+    assert max(status) == 1 and status[0] == 0  # Warning once the queue is full, never worse
+    warned = [m for s, _, m in inst.messages if s == 1 and "external-sensor queue full" in m]
+    import re
+    counts = [int(re.search(r"\): (\d+) samples? lost so far", m).group(1)) for m in warned]
+    assert counts[:2] == [1, 10] and all(c in (1, 10, 100) for c in counts), warned
+    ok = plant_fmu(2, logging_on=True)  # the same sensor at the 1 ms step loses nothing
+    ok.initialize({"cam.enabled": 1, "cam.rate": 200.0, "cam.latency": 0.3})
+    assert max(_do_step(ok, k * 1e-3, 1e-3) for k in range(600)) == 0
+    assert not [m for s, _, m in ok.messages if "queue full" in m]

@@ -633,7 +633,6 @@ int fb_integrate_dp54(const FbParams *p, double q[4], double dq[4], const double
         } else {
             rejects++;
             fresh = 1; /* k[0] still holds f(y) */
-            if (rejects > 1000000L) return FB_ERR_NONFINITE;
         }
         /* next step (Hairer & Wanner's DOPRI5 controller): accepted, h err^-0.17 errold^0.04 / 0.9 (PI: no
          * see-saw where the friction's stiffness bounds the step); rejected, h err^-0.17 / 0.9, never larger;
@@ -649,6 +648,9 @@ int fb_integrate_dp54(const FbParams *p, double q[4], double dq[4], const double
                 if (r > 1.0) r = 1.0;
             }
             r = r < 0.2 ? 0.2 : (r > 10.0 ? 10.0 : r);
+            /* a rejection below the minimum step: the error control cannot meet tol here (a stiff or
+             * discontinuous right-hand side); fail rather than creep (each rejection shrinks by >= 0.9) */
+            if (err > 1.0 && hs * r < FB_DP54_H_MIN) return FB_ERR_MIN_STEP;
             if (!last || err > 1.0) h = hs * r;
             else if (hs * r < h) h = hs * r; /* a short final piece does not shrink the step carried over */
             if (h > h_max) h = h_max;

@@ -58,7 +58,8 @@ typedef enum {
     FB_ERR_UNREACHABLE = 3,  /* pose out of a leg's reach / DGM circles do not meet */
     FB_ERR_DEGENERATE = 4,   /* elbows coincide */
     FB_ERR_SINGULAR = 5,     /* a matrix to invert is singular */
-    FB_ERR_NONFINITE = 6     /* the integration produced NaN or Inf */
+    FB_ERR_NONFINITE = 6,    /* the integration produced NaN or Inf */
+    FB_ERR_MIN_STEP = 7      /* Dormand-Prince: a rejected step would fall below FB_DP54_H_MIN */
 } FbStatus;
 
 typedef enum {
@@ -112,7 +113,10 @@ FB_API int fb_integrate(const FbParams *p, double q[4], double dq[4], const doub
 /* One communication step of size H by Dormand-Prince 5(4) with error control: steps of at most h_max,
  * accepted when the embedded error is <= tol (1 + |y_i|) in every component of y = (q, dq), each followed
  * by fb_project. *h_next (in/out, may be NULL; <= 0: start at h_max) carries the step size over to the next
- * call; *n_steps (may be NULL) receives the number of steps tried, rejected ones included. */
+ * call; *n_steps (may be NULL) receives the number of steps tried, rejected ones included. A step rejected
+ * below FB_DP54_H_MIN fails with FB_ERR_MIN_STEP (the state, q, dq and *h_next, untouched: a caller may retry
+ * over a shorter span); *h_next is written only on success. */
+#define FB_DP54_H_MIN 1e-12
 FB_API int fb_integrate_dp54(const FbParams *p, double q[4], double dq[4], const double tau[2], double H,
                              double h_max, double tol, double *h_next, long *n_steps);
 

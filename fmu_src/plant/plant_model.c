@@ -38,6 +38,7 @@ struct ModelState {
     CamSample cam_out;           /* the latest delivered sample */
     int32_t cam_have;            /* cam_out is valid */
     int32_t cam_reserved;
+    int64_t cam_overflow;        /* samples dropped because the queue was full (a long communication step) */
 };
 
 size_t model_state_size(void) { return sizeof(ModelState); }
@@ -121,23 +122,37 @@ static double cam_sample_time(const ModelState *s, int64_t j)
 }
 
 /* Take sample cam_j of the pose of q at time t: noise and the dropout draw (always both, so the
- * sequence of draws does not depend on the dropout probability), queued unless dropped. */
-static void cam_take(ModelState *s, const double q[4], double t)
+ * sequence of draws does not depend on the dropout probability), queued unless dropped; 1 when the queue was
+ * full (the initialization check bounds latency x rate; a communication step longer than the queue's free
+ * part still fills it) and the sample is lost. */
+static int cam_take(ModelState *s, const double q[4], double t)
 {
     double x[2], n[2];
     double u;
     gauss_pair(&s->cam_rng, n);
     u = (double)(splitmix64(&s->cam_rng) >> 11) * (1.0 / 9007199254740992.0); /* [0, 1) */
     s->cam_j++;
-    if (u < s->f64[F64_cam_dropout]) return;
+    if (u < s->f64[F64_cam_dropout]) return 0;
     fb_end_effector(&s->p, q, x);
-    if (s->cam_n < CAM_QUEUE) { /* the initialization check keeps the queue from filling */
+    if (s->cam_n >= CAM_QUEUE) {
+        s->cam_overflow++;
+        return 1;
+    }
+    {
         CamSample *c = &s->cam_q[(s->cam_head + s->cam_n) % CAM_QUEUE];
         c->t = t;
         c->x = x[0] + s->f64[F64_cam_noise_std] * n[0];
         c->y = x[1] + s->f64[F64_cam_noise_std] * n[1];
         s->cam_n++;
     }
+    return 0;
+}
+
+/* 1, 10, 100, ...: the counts at which a lost sample is reported (the log stays short over a long run) */
+static int is_power_of_ten(int64_t n)
+{
+    while (n >= 10 && n % 10 == 0) n /= 10;
+    return n == 1;
 }
 
 /* Deliver every queued sample whose latency has passed by time t, then write the outputs of time t. */
@@ -146,6 +161,7 @@ static void cam_outputs(ModelState *s, double t)
     const double eps = 1e-9 / s->f64[F64_cam_rate];
     while (s->cam_n > 0 && s->cam_q[s->cam_head].t + s->f64[F64_cam_latency] <= t + eps) {
         s->cam_out = s->cam_q[s->cam_head];
+        memset(&s->cam_q[s->cam_head], 0, sizeof(CamSample)); /* a free slot is all zero (doStep's Discard) */
         s->cam_have = 1;
         s->cam_head = (s->cam_head + 1) % CAM_QUEUE;
         s->cam_n--;
@@ -162,9 +178,11 @@ static void cam_start(ModelState *s, double t0)
     s->cam_t0 = t0;
     s->cam_j = 0;
     s->cam_head = s->cam_n = 0;
+    memset(s->cam_q, 0, sizeof s->cam_q);
     s->cam_have = 0;
+    s->cam_overflow = 0;
     memset(&s->cam_out, 0, sizeof s->cam_out);
-    if (s->i32[I32_cam_enabled]) cam_take(s, s->q, t0);
+    if (s->i32[I32_cam_enabled]) (void)cam_take(s, s->q, t0);
     cam_outputs(s, t0);
 }
 
@@ -378,8 +396,8 @@ FmuStatus model_do_step(FmuInstance *inst, double t, double h)
     ModelState *s = inst->model;
     const double h_max = s->f64[F64_solver_h_max];
     const double tau[2] = {s->f64[F64_tau1], s->f64[F64_tau2]};
-    double q[4], dq[4];
-    int st;
+    double q[4], dq[4], h_next0;
+    int st, lost = 0;
     if (!s->initialized) {
         fmu_error(inst, "no valid state to step from");
         return FMU_ERROR;
@@ -391,6 +409,7 @@ FmuStatus model_do_step(FmuInstance *inst, double t, double h)
     }
     memcpy(q, s->q, sizeof q);
     memcpy(dq, s->dq, sizeof dq);
+    h_next0 = s->h_next; /* a piece integrated before a later one fails has moved it: restored on Discard */
     if (s->i32[I32_cam_enabled]) {
         /* integrate piecewise to each sample time inside the step (none when the samples fall on the
          * communication points, so the sensor does not change the trajectory's numerics there) */
@@ -398,6 +417,7 @@ FmuStatus model_do_step(FmuInstance *inst, double t, double h)
         const uint64_t rng0 = s->cam_rng;
         const int64_t j0 = s->cam_j;
         const int32_t n0 = s->cam_n; /* samples are only appended: restoring cam_n forgets the new ones */
+        const int64_t lost0 = s->cam_overflow;
         double done = 0.0, ts;       /* offsets from t: a sample at the step's end integrates exactly h */
         st = FB_OK;
         while ((ts = cam_sample_time(s, s->cam_j)) - t <= h + eps) {
@@ -407,27 +427,45 @@ FmuStatus model_do_step(FmuInstance *inst, double t, double h)
                 if (st != FB_OK) break;
                 done = to;
             }
-            cam_take(s, q, ts);
+            (void)cam_take(s, q, ts);
         }
         if (st == FB_OK && h > done + eps) st = integrate(s, q, dq, tau, h - done, h_max);
         if (st != FB_OK) { /* the sensor back at t too: a retried step draws the same samples */
+            int32_t i;
+            for (i = n0; i < s->cam_n; i++) /* the slots it filled, free again (zero): byte for byte t's state */
+                memset(&s->cam_q[(s->cam_head + i) % CAM_QUEUE], 0, sizeof(CamSample));
             s->cam_rng = rng0;
             s->cam_j = j0;
             s->cam_n = n0;
+            s->cam_overflow = lost0;
+        } else if (s->cam_overflow > lost0) {
+            int64_t k;
+            lost = 1;
+            for (k = lost0 + 1; k <= s->cam_overflow; k++)
+                if (is_power_of_ten(k)) {
+                    fmu_warning(inst, "t = %g: external-sensor queue full (%d samples in flight): %lld sample%s "
+                                "lost so far (a communication step of %g s at cam.rate = %g Hz and cam.latency = %g s)",
+                                t, CAM_QUEUE, (long long)k, k == 1 ? "" : "s", h, s->f64[F64_cam_rate],
+                                s->f64[F64_cam_latency]);
+                    break;
+                }
         }
     } else {
         st = integrate(s, q, dq, tau, h, h_max);
     }
     if (st != FB_OK) {
         /* the state stays at t: the master may retry with a smaller step or stop */
+        s->h_next = h_next0;
         fmu_log(inst, FMU_DISCARD, FMU_LOG_DISCARD,
                 "integration from t = %g over %g s failed (%s); state kept at t, retry with a smaller step",
-                t, h, st == FB_ERR_SINGULAR ? "singular KKT matrix" : "non-finite state");
+                t, h, st == FB_ERR_SINGULAR ? "singular KKT matrix"
+                      : st == FB_ERR_MIN_STEP ? "Dormand-Prince step below 1e-12 s: solver.tol cannot be met"
+                                              : "non-finite state");
         return FMU_DISCARD;
     }
     memcpy(s->q, q, sizeof q);
     memcpy(s->dq, dq, sizeof dq);
     update_outputs(s);
     cam_outputs(s, t + h);
-    return FMU_OK;
+    return lost ? FMU_WARNING : FMU_OK;
 }
