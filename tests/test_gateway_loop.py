@@ -53,7 +53,7 @@ def cosim():
 
 # The bound (controller.gateway.resolution) is torque payload + one encoder count per joint: below one count the
 # controllers of both runs read the same counts and do not pull the runs together (the ODrive run's deviation,
-# ~1e-9 m, is far above its float32 torque term alone, 3e-10 m, and far below one count).
+# 3e-9 m, is far above its float32 torque term alone, 3e-10 m, and far below one count, 159 um).
 PROTOS = ["cia402", "odrive"]
 
 
@@ -71,10 +71,15 @@ def test_crossing_through_simulated_drives_matches_the_plain_cosimulation(proto,
     assert len(tr) >= len(xs_ref)
     tr = tr[: len(xs_ref)]
     n = len(tr)
-    dev = float(np.max(np.hypot(tr[:, 1] - xs_ref[:n, 0], tr[:, 2] - xs_ref[:n, 1])))
+    # judged where the bound claims something: out of the singular band (|kappa| >= ctrl.eps_sing)
+    out = np.abs(xs_ref[:n, 2]) >= resolution.eps_sing()
+    assert 0.9 * n < np.count_nonzero(out) < n  # both crossings' bands left out, nothing else
+    dev = float(np.max(np.hypot(tr[out, 1] - xs_ref[:n][out, 0], tr[out, 2] - xs_ref[:n][out, 1])))
     tau_peak = float(np.max(np.abs(tau_ref)))
-    bound = resolution.deviation_bound(cfg, tau_peak=tau_peak)
-    assert dev <= bound, (dev, bound)
+    terms = resolution.terms(cfg, tau_peak=tau_peak)
+    bound = terms["bound_m"]
+    print(f"{proto}: deviation {dev * 1e6:.3g} um, {resolution.format_terms(terms)}")
+    assert dev <= bound, (dev, resolution.format_terms(terms))
     if proto == "cia402":
         # the torque payload is what separates the runs: 1 mN m per-mille steps leave a visible trace
         torque = resolution.torque_bound(cfg, tau_peak=tau_peak)
@@ -83,6 +88,23 @@ def test_crossing_through_simulated_drives_matches_the_plain_cosimulation(proto,
     else:
         # float32 torques alone would not explain it: the encoder cell term is what holds
         assert dev > resolution.torque_bound(cfg, tau_peak=tau_peak), dev
+
+
+def test_the_encoder_cell_term_is_what_one_count_does(cosim):
+    """The bound's cell term is tight: the same co-simulation with one joint's encoder one count off (a run on
+    the other side of a count edge, held there) drifts, out of the band, by at most the term and by more than half
+    of it (the torque term's tightness is the CiA 402 check above)."""
+    xs_ref, _ = cosim
+    cfg = cfg_for("cia402", "cosim")
+    n = round(cfg.duration / cfg.period)
+    cell = resolution.cell_bound()
+    out = np.abs(xs_ref[:, 2]) >= resolution.eps_sing()
+    devs = []
+    for j in (1, 2):
+        xs, _ = plain_cosim(cfg.with_(plant={"backend": PLANT, "params": {f"encoder.offset{j}": resolution.encoder_cell()}}), n)
+        devs.append(float(np.max(np.hypot(*(xs[out, :2] - xs_ref[out, :2]).T))))
+    print(f"one count off: {devs[0] * 1e6:.3g} um (q11), {devs[1] * 1e6:.3g} um (q21); cell term {cell * 1e6:.3g} um")
+    assert max(devs) <= cell and max(devs) > 0.5 * cell, (devs, cell)
 
 
 def _run_to(tmp_path, proto, name, frame_log="frames.blf", duration=0.3, inject=("drop:0.1",)):
@@ -219,7 +241,9 @@ def test_crossing_with_both_fmus_matches_the_project_fmpy_master(proto):
     x_ref, y_ref = ref["plant.x"], ref["plant.y"]  # row k: the plant at t_k (t_0 .. t_n-1; older masters: t_n too)
     n = min(len(tr), len(x_ref))
     assert n >= len(tr) - 1
-    dev = float(np.max(np.hypot(tr[:n, 1] - x_ref[:n], tr[:n, 2] - y_ref[:n])))
+    out = np.abs(ref["plant.kappa"][:n]) >= resolution.eps_sing()  # where the bound claims something
+    assert 0.9 * n < np.count_nonzero(out) < n
+    dev = float(np.max(np.hypot(tr[:n, 1][out] - x_ref[:n][out], tr[:n, 2][out] - y_ref[:n][out])))
     tau_peak = float(np.max(np.abs(np.column_stack((ref["controller.tau1"], ref["controller.tau2"])))))
-    bound = resolution.deviation_bound(cfg, tau_peak=tau_peak, ref_file=params["controller"]["ref.file"])
-    assert dev <= bound, (dev, bound)
+    terms = resolution.terms(cfg, tau_peak=tau_peak, ref_file=params["controller"]["ref.file"])
+    assert dev <= terms["bound_m"], (dev, resolution.format_terms(terms))

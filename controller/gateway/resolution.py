@@ -97,9 +97,8 @@ def max_pose_gain(ref_file: str | None = None, parameter_set: str = "dextar_like
     from plant import kinematics as kin
     from plant.params import load
 
-    pset = load(parameter_set)
-    p = pset.model
-    eps = float(pset.control.get("ctrl.eps_sing", 0.05))
+    p = load(parameter_set).model
+    eps = eps_sing(parameter_set)
     poses, wm = _path_poses(ref_file, dt)
     j = 0.0
     for x in poses:
@@ -126,6 +125,24 @@ def torque_bound(cfg: GatewayConfig, tau_peak: float, Kp: float = 900.0, ref_fil
 def cell_bound(ref_file: str | None = None) -> float:
     """Term 2 [m]: j_max sqrt(2) Dq, one encoder count per joint through the pose's gain out of the band."""
     return max_pose_gain(ref_file) * math.sqrt(2.0) * encoder_cell()
+
+
+def eps_sing(parameter_set: str = "dextar_like") -> float:
+    """The controller's singular band half-width |kappa| < ctrl.eps_sing, inside which the bound claims nothing."""
+    from plant.params import load
+
+    return float(load(parameter_set).control.get("ctrl.eps_sing", 0.05))
+
+
+def terms(cfg: GatewayConfig, tau_peak: float, Kp: float = 900.0, ref_file: str | None = None) -> dict[str, float]:
+    """The bound's two terms and their sum [m], for a report (``format_terms``)."""
+    t1, t2 = torque_bound(cfg, tau_peak, Kp, ref_file), cell_bound(ref_file)
+    return {"torque_payload_m": t1, "encoder_cell_m": t2, "bound_m": t1 + t2}
+
+
+def format_terms(t: dict[str, float]) -> str:
+    return (f"bound {t['bound_m'] * 1e6:.3g} um out of the singular band = torque payload "
+            f"{t['torque_payload_m'] * 1e6:.3g} um + encoder cell {t['encoder_cell_m'] * 1e6:.3g} um")
 
 
 def deviation_bound(cfg: GatewayConfig, tau_peak: float, Kp: float = 900.0, ref_file: str | None = None) -> float:
