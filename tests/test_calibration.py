@@ -73,13 +73,17 @@ def recorded(fmu_build, tmp_path_factory):
     return robot, res, npz
 
 
-def test_the_campaigns_length_perturbations_are_identified_within_a_hundredth_of_a_mm(recorded):
+def test_the_campaigns_length_perturbations_are_identified_within_four_standard_errors(recorded):
     robot, res, _ = recorded
     assert res["controller.status"].max() == 0  # the excitation ran unfaulted
     q, z = cal.samples_from_result(res)
     c = cal.identify(q, z, P)
-    for k in cal.LENGTHS:
-        assert abs(c.values[k] - robot[k]) < 1e-5, (k, (c.values[k] - robot[k]) * 1e6)
+    # each within four of its standard errors (the fit's own noise floor: measured 0.1-1.0 of one), and the
+    # lengths' standard errors under a hundredth of a mm (what the campaign's --calibrate needs; 1-3 um here)
+    for k in cal.UNKNOWNS:
+        err = c.values[k] - robot.get(k, 0.0)
+        assert abs(err) < 4 * c.std_errors[k], (k, err * 1e6, c.std_errors[k] * 1e6)
+    assert max(c.std_errors[k] for k in cal.LENGTHS) < 1e-5
     # the draw is a real perturbation (uniform in +-0.1 mm): the nominal model would be off by more than 0.01 mm
     assert max(abs(robot[k] - NOMINAL[k]) for k in cal.LENGTHS) > 4e-5
 
@@ -92,8 +96,7 @@ def test_calibrate_command_writes_a_file_the_controller_takes(recorded, tmp_path
     printed = json.loads(capsys.readouterr().out)
     ctrl = cal.load_overrides(out)
     assert set(ctrl) == set(cal.UNKNOWNS) and ctrl == printed["controller"]  # lengths and encoder offsets
-    assert all(abs(ctrl[k] - robot[k]) < 1e-5 for k in cal.LENGTHS)
-    assert all(abs(ctrl[k] - robot.get(k, 0.0)) < 1e-4 for k in cal.OFFSETS)
+    assert all(abs(ctrl[k] - robot.get(k, 0.0)) < 4 * printed["identified"][k]["std_error"] for k in cal.UNKNOWNS)
     assert all(printed["identified"][k]["std_error"] > 0 for k in cal.UNKNOWNS)
     # `fivebar simulate --calibration` gives the controller these lengths (and offsets): what the engine received
     from plant import exit_codes

@@ -47,13 +47,11 @@ def test_classic_law_crosses_but_needs_over_five_times_the_paper_torque_near_the
     assert classic["peak_tau_raw_near_crossing"] >= 5 * paper["peak_tau_raw_near_crossing"]
 
 
-def test_multimodel_pays_a_tracking_penalty_on_the_ts_trajectory_and_crosses_on_the_wd_one():
-    paper = run(law=0, method=1).metrics
+def test_multimodel_crosses_on_the_ts_trajectory_and_on_the_wd_one():
+    # its tracking penalty on the t_s trajectory (a few per cent of the RMS) is judged against the noise floor
+    # of paired seeds in tests/test_multimodel_penalty.py, not from one run
     mm = run(law=2, method=1).metrics
     assert mm["crossed"]
-    # measured on the optimiser's t_s trajectory: RMS 0.0036 vs 0.0034 mm (w_d = 0 imposed near t* drops the
-    # part of w_d the trajectory asks for); its peak error is not larger there (0.012 vs 0.014 mm)
-    assert mm["rms_error_mm"] > 1.03 * paper["rms_error_mm"]
     wd = trj.default_path("wd")
     assert wd.is_file(), f"{wd} must ship with the project"
     mwd = run(law=2, method=1, ref_file=str(wd)).metrics
