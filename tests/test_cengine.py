@@ -14,7 +14,7 @@ from ssp.cengine import CEngine, open_engine
 from ssp.master import CoSimulation, CoSimulationError
 from ssp.scenario import Scenario
 
-TOL = 1e-12  # m (the bound; the two engines call the same binaries in the same order)
+TOL = 0.0  # the two engines call the same binaries with the same inputs in the same order: equal to the last bit
 
 
 def _max_diff(a, b) -> float:
