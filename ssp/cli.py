@@ -36,8 +36,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
-    """The parser; only `command`'s module is imported (all of them when None), so `fivebar build` does not
-    pay for pinocchio or dask."""
+    """The parser; only `command`'s module is imported (none when None: `fivebar --help` lists the commands
+    from COMMANDS alone), so `fivebar build` does not pay for pinocchio or dask and `fivebar --help` for
+    nothing."""
     parser = Parser(prog="fivebar", description="fivebar-fmi: five-bar Type 2 crossing, "
                                      "FMUs, co-simulation and HIL")
     parser.add_argument("--debug", action="store_true",
@@ -46,7 +47,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     for name, (module, helptext) in COMMANDS.items():
         sp = sub.add_parser(name, help=helptext, description=helptext)
         sp.set_defaults(_module=module)
-        if command is None or name == command:
+        if name == command:
             importlib.import_module(module).add_arguments(sp)
     return parser
 

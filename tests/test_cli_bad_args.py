@@ -357,3 +357,17 @@ def test_each_exit_status_has_one_meaning_and_the_readme_lists_them():
     readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
     table = {int(m) for m in re.findall(r"^\| (\d+) \| ", readme, re.M)}
     assert table == codes
+
+
+def test_fivebar_help_imports_no_command_module_and_no_heavy_dependency():
+    """`fivebar --help` lists the commands from ssp.cli.COMMANDS alone (issue 27: the command line starts at
+    once); a fresh interpreter, so what the suite imported does not count."""
+    import subprocess
+    import sys
+    code = ("import sys; from ssp.cli import main, COMMANDS; rc = main(['--help']); "
+            "mods = [m for m, _ in COMMANDS.values()] + ['numpy', 'scipy', 'matplotlib', 'casadi', 'fmpy', 'can', "
+            "'dask', 'pinocchio']; print(rc, [m for m in mods if m in sys.modules])")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.strip().splitlines()[-1] == "0 []", p.stdout[-2000:]
+    assert "simulate" in p.stdout and "campaign" in p.stdout  # the commands are listed
