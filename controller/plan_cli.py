@@ -73,8 +73,7 @@ def feedforward(pset: ParameterSet, traj: pl.Trajectory, dt: float) -> tuple[np.
     """t and the feed-forward torques of eq. (9) and eq. (4) on the grid."""
     t, x, v, a = traj.grid(dt)
     eps = pset.control.get("ctrl.eps_sing", 0.05)
-    tau9 = pl.feedforward_eq9(pset.model, x, v, a, traj.working_modes, eps)
-    tau4 = pl.feedforward_eq4(pset.model, x, v, a, traj.working_modes)
+    tau9, tau4 = pl.feedforward(pset.model, x, v, a, traj.working_modes, eps)
     return t, tau9, tau4
 
 

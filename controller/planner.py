@@ -267,6 +267,29 @@ def feedforward_eq4(p: FiveBarParams, x: Vec, v: Vec, a: Vec, working_modes: tup
     return out
 
 
+def feedforward(p: FiveBarParams, x: Vec, v: Vec, a: Vec, working_modes: tuple[int, int],
+                eps_sing: float) -> tuple[Vec, Vec]:
+    """(eq. 9, eq. 4) feed-forward torques along sampled x, x', x'', shape (N, 2) each: feedforward_eq9 and
+    feedforward_eq4's numbers (tests: to round-off) at the NLP's speed. The model is node_function (plant.dynamics
+    run on symbols), mapped over the samples: at lambda = 0 it gives w_b (tau) and -w_d (dyn), at lambda = e_j
+    the columns of A_r^T and -B^T, since both are affine in lambda; the small 2x2 solves are plant.dynamics'."""
+    N = len(x)
+    F = node_function(p, tuple(working_modes)).map(N)
+    X, V, A = (np.ascontiguousarray(np.asarray(m, dtype=float).T) for m in (x, v, a))
+    outs = [dict(zip(NODE_OUTPUTS, (np.asarray(o) for o in F(X, V, A, np.array(lam).reshape(2, 1)))))
+            for lam in ((0.0, 0.0), (1.0, 0.0), (0.0, 1.0))]
+    wb, wd, kappa = outs[0]["tau"].T, -outs[0]["dyn"].T, outs[0]["kappa"].ravel()
+    ArT = np.stack([outs[j]["dyn"].T + wd for j in (1, 2)], axis=2)  # (N, 2, 2): column j of A_r^T
+    Bd = np.stack([wb[:, j] - outs[j + 1]["tau"].T[:, j] for j in (0, 1)], axis=1)  # B's diagonal
+    tau9, tau4 = np.empty((N, 2)), np.full((N, 2), np.nan)
+    for i in range(N):
+        Ar, Bm = ArT[i].T, np.diag(Bd[i])
+        tau9[i] = dyn.solve_eq9(Ar, Bm, wb[i], wd[i], float(kappa[i]), eps_sing).tau
+        if abs(kappa[i]) >= 1e-9:  # as feedforward_eq4: rounding noise over rounding noise below
+            tau4[i] = wb[i] - Bd[i] * np.linalg.solve(ArT[i], wd[i])
+    return tau9, tau4
+
+
 def path_measures(p: FiveBarParams, x: Vec, working_modes: tuple[int, int]) -> tuple[Vec, Vec, Vec]:
     """kappa, Type 1 measure and degenerate measure at each sampled pose (nan where unreachable)."""
     k, t1, dg = (np.full(len(x), np.nan) for _ in range(3))
@@ -1008,6 +1031,6 @@ def default_trajectory(criterion: str = "ts", set_name: str = "dextar_like") -> 
 
 
 __all__ = ["PlanningError", "PlanOptions", "Crossing", "Trajectory", "plan", "default_trajectory",
-           "default_request", "node_function", "feedforward_eq9", "feedforward_eq4", "path_measures",
+           "default_request", "node_function", "feedforward_eq9", "feedforward_eq4", "feedforward", "path_measures",
            "pose_kappa", "pose_margins", "locus_normal", "project_to_locus", "crossings_on_segment",
            "sign_changes", "DEFAULT_WORKING_MODES", "DEFAULT_START", "DEFAULT_GOAL", "CRITERIA", "OBJECTIVES"]

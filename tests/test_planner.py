@@ -275,3 +275,21 @@ def test_torque_limit_too_low_names_the_constraint_and_the_numbers():
 
 def test_durations_off_the_grid_are_refused():
     assert "move_time = 1.2003 s must be a non-negative multiple of the grid step" in _err(move_time=1.2003)
+
+
+@pytest.mark.parametrize("criterion,set_name", [("ts", "dextar_like"), ("wd", "dextar_like"), ("ts", "vertical_like")])
+def test_the_mapped_feedforward_equals_the_numeric_one_to_round_off(criterion, set_name):
+    """planner.feedforward (node_function mapped, what `fivebar plan` prints) against feedforward_eq9/eq4 (the
+    numeric model, sample by sample) on every 5th row of a shipped trajectory, the crossings' bands included."""
+    from controller import trajectory as trj
+    from plant.params import load
+    pset = load(set_name)
+    table = trj.load(trj.default_path(criterion, set_name))
+    wm = tuple(table.meta["working_modes"])
+    eps = pset.control.get("ctrl.eps_sing", 0.05)
+    x, v, a = table.x[::5], table.v[::5], table.a[::5]
+    tau9, tau4 = pl.feedforward(pset.model, x, v, a, wm, eps)
+    assert np.max(np.abs(tau9 - pl.feedforward_eq9(pset.model, x, v, a, wm, eps))) <= 1e-12
+    ref4 = pl.feedforward_eq4(pset.model, x, v, a, wm)
+    assert np.array_equal(np.isnan(tau4), np.isnan(ref4))
+    assert np.nanmax(np.abs(tau4 - ref4)) <= 1e-12 * max(1.0, float(np.nanmax(np.abs(ref4))))
