@@ -37,7 +37,8 @@ def test_simulate_writes_csv_and_npz_with_units_and_applies_overrides(fmu_build,
     stem = tmp_path / "run"
     rc = cli.main(["simulate", "--json", "--out", str(stem), "--set", "plant.ee.m=0.08", "--t-end", "1.5"])
     res = json.loads(capsys.readouterr().out)
-    assert rc in (0, 2)  # 1.5 s does not reach the goal: not "crossed", but the run itself succeeded
+    from plant import exit_codes
+    assert rc == exit_codes.NOT_CROSSED and res["crossed"] is False  # 1.5 s does not reach the goal: run, judged
     data = np.load(stem.with_suffix(".npz"))
     units = dict(data["units"])
     assert units["plant.x"] == "m" and units["controller.tau1"] == "N.m"
