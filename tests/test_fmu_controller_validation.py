@@ -183,3 +183,34 @@ def test_source_fmu_without_binaries_compiles_with_fmpy_compile_and_gives_the_sa
     assert np.abs(outs[0]["tau1"]).max() > 1e-3  # it pulls the 0.5 mm offset back
     for k in OUTPUTS:
         assert np.array_equal(outs[0][k], outs[1][k]), k
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_a_reset_instance_reuses_the_parsed_table_while_the_file_is_unchanged(controller_fmu, version, tmp_path):
+    """The trajectory table (parsed at the first initialization: ~60k numbers, most of a campaign run's start)
+    is kept across fmi2Reset while ref.file's bytes stay the same; a file rewritten between runs (same size,
+    other numbers) is parsed again, and the new numbers are what the controller plays."""
+    import shutil
+    from controller import trajectory as trj
+    ref = tmp_path / "traj.csv"
+    shutil.copy(trj.default_path("ts"), ref)
+    inst = controller_fmu(version, logging_on=True)
+
+    def init_and_x_des() -> tuple[int, float]:
+        n0 = len(inst.messages)
+        inst.initialize({"ref.file": str(ref)})
+        loads = sum("ref.file: " in m and " rows, dt = " in m for _, _, m in inst.messages[n0:])
+        return loads, inst.get(["x_des"])[0]
+
+    first = init_and_x_des()
+    inst.fmu.reset()
+    again = init_and_x_des()
+    assert first[0] == 1 and again == (0, first[1])  # not parsed again, the same reference
+    text = ref.read_text().splitlines()
+    row = text[1].split(",")
+    assert row[1] == "0.05"
+    row[1] = "0.06"  # the same size, x_d(0) 10 mm over
+    ref.write_text("\n".join([text[0], ",".join(row)] + text[2:]) + "\n")
+    inst.fmu.reset()
+    changed = init_and_x_des()
+    assert changed[0] == 1 and changed[1] == pytest.approx(first[1] + 0.01, abs=1e-12)

@@ -259,6 +259,18 @@ static FmuStatus resolve_ref_path(FmuInstance *inst, char out[CTRL_PATH_MAX])
     return FMU_OK;
 }
 
+/* The table in memory is the file's content now (compared once per initialization). */
+static int table_current(FmuInstance *inst)
+{
+    CtrlTable *tb = table_of(inst);
+    uint64_t digest;
+    long bytes;
+    if (!tb) return 0;
+    if (!tb->verified)
+        tb->verified = ctrl_file_digest(tb->path, &digest, &bytes) && digest == tb->digest && bytes == tb->bytes;
+    return tb->verified;
+}
+
 static FmuStatus load_table(FmuInstance *inst, const char *path)
 {
     char err[FMU_MESSAGE_SIZE - 64];
@@ -289,8 +301,11 @@ static void reset_controller(ModelState *s)
 
 FmuStatus model_enter_initialization(FmuInstance *inst)
 {
+    CtrlTable *tb = table_of(inst);
     inst->model->initialized = 0;
-    model_free_data(inst); /* each initialization reads ref.file once, at its first need (prepare) */
+    /* each initialization reads ref.file once, at its first need (prepare); the table of the last one is parsed
+     * again only if the file's bytes changed (a campaign resets and re-initializes one instance per run) */
+    if (tb) tb->verified = 0;
     return FMU_OK;
 }
 
@@ -375,7 +390,8 @@ static FmuStatus prepare(FmuInstance *inst)
     if (s->i32[I32_ref_source] == 0) {
         st = resolve_ref_path(inst, s->ref_path);
         tb = table_of(inst);
-        if (st == FMU_OK && !(tb && strcmp(tb->path, s->ref_path) == 0)) st = load_table(inst, s->ref_path);
+        if (st == FMU_OK && !(tb && strcmp(tb->path, s->ref_path) == 0 && table_current(inst)))
+            st = load_table(inst, s->ref_path);
         if (st != FMU_OK) {
             s->ref_path[0] = '\0';
             return st;

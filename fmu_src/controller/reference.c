@@ -73,6 +73,27 @@ static void strip(char *s)
     if (i) memmove(s, s + i, len - i + 1);
 }
 
+int ctrl_file_digest(const char *path, uint64_t *digest, long *bytes)
+{
+    unsigned char buf[8192];
+    uint64_t h = 14695981039346656037ull;
+    long total = 0;
+    size_t n, i;
+    FILE *f = fopen(path, "rb");
+    if (!f) return 0;
+    while ((n = fread(buf, 1, sizeof buf, f)) > 0) {
+        for (i = 0; i < n; i++) {
+            h ^= buf[i];
+            h *= 1099511628211ull;
+        }
+        total += (long)n;
+    }
+    fclose(f);
+    *digest = h;
+    *bytes = total;
+    return 1;
+}
+
 CtrlTable *ctrl_table_load(const char *path, CtrlCallocFn alloc, CtrlFreeFn free_fn, void *ctx, char *err,
                            size_t err_size)
 {
@@ -200,6 +221,12 @@ CtrlTable *ctrl_table_load(const char *path, CtrlCallocFn alloc, CtrlFreeFn free
     tb->t0 = 0.0;
     tb->dt = dt;
     fclose(f);
+    if (!ctrl_file_digest(path, &tb->digest, &tb->bytes)) {
+        snprintf(err, err_size, "%s: could not be read again", path);
+        ctrl_table_free(tb, free_fn, ctx);
+        return NULL;
+    }
+    tb->verified = 1;
     return tb;
 fail:
     fclose(f);

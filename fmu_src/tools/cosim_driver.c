@@ -40,6 +40,7 @@ typedef struct {
     fmi2GetIntegerTYPE *getInteger;
     fmi2TerminateTYPE *terminate;
     fmi2FreeInstanceTYPE *freeInstance;
+    fmi2ResetTYPE *reset;
 } Fmu;
 
 struct FbcEngine {
@@ -139,7 +140,7 @@ static int open_fmu(FbcEngine *e, Fmu *f, const char *name, const char *path, co
         | LOAD(f, setReal, "fmi2SetReal") | LOAD(f, setInteger, "fmi2SetInteger")
         | LOAD(f, setBoolean, "fmi2SetBoolean") | LOAD(f, setString, "fmi2SetString")
         | LOAD(f, getReal, "fmi2GetReal") | LOAD(f, getInteger, "fmi2GetInteger") | LOAD(f, terminate, "fmi2Terminate")
-        | LOAD(f, freeInstance, "fmi2FreeInstance");
+        | LOAD(f, freeInstance, "fmi2FreeInstance") | LOAD(f, reset, "fmi2Reset");
 }
 
 FBC_API const char *fbc_log(const FbcEngine *e) { return e ? e->log : ""; }
@@ -158,8 +159,10 @@ FBC_API void fbc_close(FbcEngine *e)
 {
     int f;
     if (!e) return;
-    for (f = 0; f < 2; f++)
+    for (f = 0; f < 2; f++) {
+        if (e->fmu[f].c) e->fmu[f].freeInstance(e->fmu[f].c);
         if (e->fmu[f].lib) dlclose(e->fmu[f].lib);
+    }
     free(e);
 }
 
@@ -262,8 +265,10 @@ static int instantiate(FbcEngine *e, Fmu *m, const FbcScenario *s, int comp)
 {
     static const fmi2String categories[] = {"logStatusWarning"};
     size_t i;
-    m->c = m->instantiate(m->name, fmi2CoSimulation, m->guid, m->resources, &e->cb, fmi2False,
-                          e->debug ? fmi2True : fmi2False);
+    /* the instance of the last run, reset (fmi2Reset: the state after fmi2Instantiate), or a new one */
+    if (!m->c)
+        m->c = m->instantiate(m->name, fmi2CoSimulation, m->guid, m->resources, &e->cb, fmi2False,
+                              e->debug ? fmi2True : fmi2False);
     if (!m->c) {
         log_printf(e, "cosim: %s: fmi2Instantiate failed", m->name);
         return 1;
@@ -333,7 +338,6 @@ FBC_API int fbc_run(FbcEngine *e, const FbcScenario *s, double *rec_p, double *r
     e->plant_retries = 0;
     P = &e->fmu[0];
     C = &e->fmu[1];
-    P->c = C->c = NULL;
     if (!s || !(s->step > 0.0) || s->n_steps < 1 || !rec_p || !rec_c || !final_p || !isfinite(s->t0)) {
         log_printf(e, "cosim: need step > 0, n_steps >= 1 and the record arrays");
         return 1;
@@ -410,8 +414,11 @@ done:
     for (f = 0; f < 2; f++) {
         Fmu *m = &e->fmu[f];
         if (m->c) {
-            /* after an error FMI 2 allows only fmi2FreeInstance; after a Discard fmi2Terminate too */
-            if (rc == 0 || rc == 2) m->terminate(m->c);
+            /* after an error FMI 2 allows only fmi2FreeInstance; after a Discard fmi2Terminate too, then
+             * fmi2Reset: the next run starts from the state after instantiation without paying for it again (the
+             * controller keeps its parsed trajectory while the file is unchanged) */
+            if ((rc == 0 || rc == 2) && m->terminate(m->c) <= fmi2Warning && m->reset(m->c) <= fmi2Warning)
+                continue;
             m->freeInstance(m->c);
             m->c = NULL;
         }

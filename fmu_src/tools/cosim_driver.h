@@ -47,7 +47,8 @@ typedef struct {
 FBC_API FbcEngine *fbc_open(const char *plant_so, const char *plant_guid, const char *plant_resources,
                             const char *ctrl_so, const char *ctrl_guid, const char *ctrl_resources, char *err,
                             size_t err_size);
-/* Instantiate both FMUs, set the parameters, initialize, step, free. rec_p: n_steps x n_out_p, rec_c:
+/* Instantiate both FMUs (the first run; later runs reset the last run's instances with fmi2Reset, a failed
+ * run's are freed), set the parameters, initialize, step, terminate. rec_p: n_steps x n_out_p, rec_c:
  * n_steps x n_out_c (row-major), final_p: n_out_p (the plant at t_n); step_s (n_steps x 2: controller and
  * plant doStep wall time [s]) may be NULL; *wall_s (may be NULL): the stepping loop's wall time. Returns 0,
  * 1 with the reason and the FMUs' messages in fbc_log(), or 2 when the plant discarded a step even after
