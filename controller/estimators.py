@@ -8,15 +8,19 @@ Every estimator works in three calls per communication step, in this order (desi
 
 Implementations
 ---------------
-``DGMEstimator`` (est.method = 0, est.pose_source = 0) -- the paper's section 4.2:
-    both DGM branches x+, x- = dgm(q_meas, +-1) (circle intersection, discriminant clamped at 0);
+``DGMEstimator`` (est.method = 0, est.pose_source = 0) -- the paper's section 4.2, with its "precautions" near
+    the locus (issue 22, docs/dgm_near_locus.md):
+    both DGM branches x+, x- = dgm(q_meas, +-1) (circle intersection; circles that miss by up to the calibration
+    tolerance meet at their closest point, beyond it status 3);
     branch: outside the band (|kappa_prev| >= est.eps) the branch nearest the previous estimate x_{k-1};
-    inside it (the paper's "precaution") the branch nearest the predicted pose x_{k-1} + H v_{k-1};
-    velocity: v_k = v_{k-1} + alpha ((x_k - x_{k-1}) / H - v_{k-1}), alpha = 1 - exp(-2 pi est.fc H)
-    (first-order low-pass of the finite difference of the DGM pose; the joint rates are not used, because
-    x' = J_inv^-1 qa' is exactly what is singular at kappa = 0). At 2^17 counts/rev the DGM pose itself is
-    the problem near kappa = 0: h = sqrt(l_d^2 - a^2) turns a joint error dq into a pose error
-    ~ sqrt(l_d l_p dq) along t_s (0.6 mm for one count), which no filter on x repairs.
+    inside it the branch nearest the reference pose x_d(t_k) (the current one on a tie), the circles' miss
+    learnt there (the least discriminant since entering the band, weighted to 0 at its edge); every change of
+    branch logged with its reason;
+    velocity: the slope now of the least-squares parabola through the last VEL_WINDOW = 10 poses (before the
+    window is full: v_k = v_{k-1} + alpha ((x_k - x_{k-1}) / H - v_{k-1}), alpha = 1 - exp(-2 pi est.fc H));
+    the joint rates are not used, because x' = J_inv^-1 qa' is exactly what is singular at kappa = 0. At 2^17
+    counts/rev the DGM pose itself errs near kappa = 0: h = sqrt(l_d^2 - a^2) turns a joint error dq into a
+    pose error ~ sqrt(l_d l_p dq) along t_s (0.6 mm for one count), which no filter on x repairs.
 
 ``EKFEstimator`` (est.method = 1) -- ours: an extended Kalman filter on X = (x, y, vx, vy):
     init:     X = (DGM(q_meas, mode0) [or x_meas], v_ref(t0)), P = diag(1e-4^2, 1e-4^2, 1e-3^2, 1e-3^2)
@@ -59,7 +63,7 @@ Implementations
     logged); between samples, through dropouts and through the crossing the encoders carry the pose (see the
     class).
 ``DGMEstimator(use_external=True)`` (est.method = 0, est.pose_source = 1, "external-fd"): x = x_meas;
-    velocity by the same filtered finite difference; assembly mode = sign(kappa(x_meas)) with hysteresis.
+    velocity by the filtered finite difference; assembly mode = sign(kappa(x_meas)) with hysteresis.
 ``EKFEstimator(use_external=True)`` (est.method = 1, est.pose_source = 1, "external"): the EKF above with
     the pose as its measurement (model-based velocity).
 
@@ -307,7 +311,9 @@ class DGMEstimator(PoseEstimator):
     at the planned t*, so this is the planned assembly-mode change, taken where the robot is. The band is wide
     (est.eps = 0.2, h ~ 9 mm) because with the controller's lengths 0.1 mm off and the encoders' offsets 1 mrad
     off the model's |kappa| at the true locus reaches 0.115 (200 campaign draws): the model's circles then never
-    become tangent, or miss; up to dgm_miss_tol they meet at the clamped point. Every change of branch is logged
+    become tangent, or miss; up to dgm_miss_tol they meet at the clamped point, and in the band the miss is learnt
+    (``_h2_shift``) so that the estimate leaves that point when the robot has passed the true locus. Every change
+    of branch is logged
     with its time and reason. The velocity: ``quadratic_slope`` over the last VEL_WINDOW poses (the filtered
     finite difference before the window is full); a change of branch restarts the window and keeps v (the
     branches' velocities agree at the locus)."""
