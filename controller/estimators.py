@@ -313,8 +313,7 @@ class DGMEstimator(PoseEstimator):
     off the model's |kappa| at the true locus reaches 0.115 (200 campaign draws): the model's circles then never
     become tangent, or miss; up to dgm_miss_tol they meet at the clamped point, and in the band the miss is learnt
     (``_h2_shift``) so that the estimate leaves that point when the robot has passed the true locus. Every change
-    of branch is logged
-    with its time and reason. The velocity: ``quadratic_slope`` over the last VEL_WINDOW poses (the filtered
+    of branch is logged with its time and reason. The velocity: ``quadratic_slope`` over the last VEL_WINDOW poses (the filtered
     finite difference before the window is full); a change of branch restarts the window and keeps v (the
     branches' velocities agree at the locus)."""
 

@@ -154,6 +154,16 @@ def test_a_small_dgm_campaign_with_every_perturbation_keeps_the_planned_modes(fm
     assert all(r["modes_ok"] for r in rows), [(r["run"], r["reason"]) for r in rows if not r["modes_ok"]]
 
 
+def test_a_run_whose_model_circles_miss_for_long_keeps_the_planned_modes(fmu_build):
+    """Campaign seed 7, run 7: the controller's lengths and encoder zeros put the model's circles apart while the
+    true |kappa| < 0.11 around the first crossing; the plain clamped DGM sat at one point for 2.5 s and the robot
+    crossed back and forth ([1, -1, 1, -1, 1]). With the miss learnt in the band it keeps the planned modes."""
+    spec = campaign.RunSpec(index=7, seed=7, law="paper", estimator="dgm", perturb=campaign.PERTURBATIONS,
+                            trajectory=str(Scenario().trajectory))
+    rows, _ = campaign.run_campaign([spec], serial=True)
+    assert rows[0]["modes_ok"] is True, rows[0]["reason"]
+
+
 @pytest.mark.slow
 def test_two_hundred_dgm_runs_keep_the_planned_modes_995_per_mille(fmu_build):
     specs = campaign.make_specs(200, 7, ["paper"], ["dgm"], campaign.PERTURBATIONS, str(Scenario().trajectory))
