@@ -184,3 +184,12 @@ def test_two_hundred_calibrated_dgm_runs_cross_995_per_mille(fmu_build):
     print(campaign.format_summary([s], wall, 200))
     assert s["errors"] == 0 and s["judged"] == 200
     assert s["rate"] >= 0.995, [(r["run"], r["reason"]) for r in rows if not r["crossed"]]
+
+
+def test_a_few_calibrated_dgm_runs_with_every_perturbation_cross(fmu_build):
+    """The --calibrate path of the slow study above, at small size."""
+    specs = campaign.make_specs(3, 2204, ["paper"], ["dgm"], campaign.PERTURBATIONS, str(Scenario().trajectory),
+                                calibrated=True)
+    rows, _ = campaign.run_campaign(specs, serial=True)
+    assert [r["error"] for r in rows] == [""] * 3
+    assert all(r["crossed"] for r in rows), [(r["run"], r["reason"]) for r in rows if not r["crossed"]]
