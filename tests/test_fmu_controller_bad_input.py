@@ -214,3 +214,30 @@ def test_table_with_crlf_and_blanks_around_numbers_is_read_like_the_python_playe
     c = replay_fmu_fn(controller_fmu(version), prm, t, inputs, 1e-3)
     assert np.array_equal(py["x_des"], c["x_des"]) and py["x_des"][10] == pytest.approx(0.05 + 1e-4 * 20)
     assert np.abs(py["tau1"] - c["tau1"]).max() <= 1e-12
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_a_dgm_reading_that_fits_no_branch_is_status_3_in_both_layers(controller_fmu, version):
+    """est.method 0 (the DGM): readings whose circles miss by more than the calibration tolerance (1 mm) fit no
+    branch: status 3, zero torque, logged once, never a silent jump (issue 22)."""
+    params_ = {"est.method": 0}
+    inst = controller_fmu(version, logging_on=True)
+    inst.initialize(params_)
+    py = PythonController(params_)
+    py.initialize()
+    for k in range(3):
+        inst.set_values(_good_inputs())
+        inst.step(1e-3)
+        py.set_inputs(**_good_inputs())
+        py.do_step(k * 1e-3, 1e-3)
+    assert inst.get(["status"])[0] == 0
+    bad = {**_good_inputs(), "q11_meas": math.pi, "q21_meas": 0.0}  # elbows 0.298 m apart, links 0.18 m
+    inst.set_values(bad)
+    inst.step(1e-3)
+    py.set_inputs(**bad)
+    assert py.do_step(3e-3, 1e-3) == 3
+    tau1, tau2, status, _ = inst.get(OUT)
+    assert (tau1, tau2, status) == (0.0, 0.0, 3.0)
+    faults = [m for s, _, m in inst.messages if "status 3 (" in m]
+    assert len(faults) == 1 and "DGM: " in faults[0] and "cannot meet" in faults[0], faults
+    assert sum("status 3 (" in m and "cannot meet" in m for m in py.log_messages) == 1
