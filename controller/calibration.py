@@ -109,7 +109,8 @@ def excitation(path: str | Path, set_name: str = "dextar_like", start: tuple[flo
     trj.write_csv(path, t, x, v, acc)
     mode = 1 if kap[0] > 0 else -1
     meta = {"format": trj.FORMAT, "version": trj.VERSION, "csv": path.name, "columns": list(trj.COLUMNS),
-            "units": trj.UNITS, "params": set_name, "working_modes": list(working_modes), "criterion": "none",
+            "units": trj.UNITS, "params": load(set_name).model.name,
+            "robot": trj.robot_meta(set_name), "working_modes": list(working_modes), "criterion": "none",
             "duration": float(t[-1]), "dt": dt, "rows": len(t), "start": [float(v) for v in start],
             "goal": [float(v) for v in start], "return_trip": True, "initial_assembly_mode": mode,
             "final_assembly_mode": mode, "crossings": [], "purpose": "calibration excitation (fivebar calibrate)"}

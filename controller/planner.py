@@ -45,6 +45,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Iterable, Sequence
 
 import numpy as np
@@ -52,7 +53,7 @@ from scipy import interpolate, optimize
 
 from plant import dynamics as dyn
 from plant import kinematics as kin
-from plant.params import FiveBarParams, ParameterSet, load
+from plant.params import FiveBarParams, ParameterSet, load, resolve
 
 Vec = np.ndarray
 
@@ -216,6 +217,7 @@ class Trajectory:
     return_trip: bool = False
     objective: str = "jerk"
     nodes: Vec | None = None  # the optimiser's node times (the knots inside the moves)
+    robot: ParameterSet | None = None  # the parameter set it was planned for (its model values go in the sidecar)
 
     @property
     def duration(self) -> float:
@@ -400,7 +402,7 @@ def limit_function(p: FiveBarParams, working_modes: tuple[int, int]):
 # ---------------------------------------------------------------------------------------------- requests
 
 def _resolve(pset: ParameterSet | FiveBarParams | str, opts: PlanOptions) -> tuple[FiveBarParams, float, float, str]:
-    if isinstance(pset, str):
+    if isinstance(pset, (str, Path)):
         pset = load(pset)
     if isinstance(pset, ParameterSet):
         p = pset.model
@@ -915,6 +917,7 @@ def plan(pset: ParameterSet | FiveBarParams | str, start: Sequence[float], goal:
     if opts.move_time <= 0:
         raise PlanningError(f"move_time = {opts.move_time:g} s must be positive")
     p, tau_max, eps, name = _resolve(pset, opts)
+    robot = resolve(pset)  # what the sidecar records (a bare model gets the shipped set's other settings)
     wm = tuple(int(w) for w in working_modes)
     if any(w not in (1, -1) for w in wm):
         raise PlanningError(f"working modes {wm} must be +1 or -1 each")
@@ -992,7 +995,7 @@ def plan(pset: ParameterSet | FiveBarParams | str, start: Sequence[float], goal:
     kn = np.where(np.abs(kn / opts.grid_dt - np.round(kn / opts.grid_dt)) < 1e-6,
                   np.round(kn / opts.grid_dt) * opts.grid_dt, kn)
     return Trajectory(kn, np.vstack(X), np.vstack(V), np.vstack(A), np.vstack(Jk), tuple(crossings), name, wm,
-                      opts.criterion, a, b, mode_a, return_trip, opts.objective, np.concatenate(nodes))
+                      opts.criterion, a, b, mode_a, return_trip, opts.objective, np.concatenate(nodes), robot)
 
 
 def default_request(set_name: str) -> tuple[tuple[float, float], tuple[float, float]]:

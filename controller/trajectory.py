@@ -8,13 +8,21 @@ the robot stays there afterwards.
 ``<name>.json`` (the sidecar, same stem): what the plan promises, for the controller and the checker::
 
     {"format": "fivebar-trajectory", "version": 1, "csv": "<name>.csv", "columns": [...], "units": {...},
-     "params": "dextar_like", "working_modes": [-1, 1], "criterion": "ts" | "wd" | "none",
+     "params": "dextar_like",
+     "robot": {"name": "dextar_like", "source": "shipped", "path": null, "model": {"base.d": 0.118, ...}},
+     "working_modes": [-1, 1], "criterion": "ts" | "wd" | "none",
      "objective": "jerk" | "effort" | "time" (what the planner minimised),
      "duration": s, "dt": s, "rows": N, "start": [x, y], "goal": [x, y], "return_trip": bool,
      "initial_assembly_mode": +1 | -1, "final_assembly_mode": +1 | -1,
      "crossings": [{"t", "x", "y", "vx", "vy", "speed", "speed_along_ts", "t_s": [..],
                     "direction_normal": [..], "assembly_mode_before", "assembly_mode_after"}],
      "feedforward": {"peak_tau_eq9": N m, "peak_tau_eq4": N m, "eps_sing": ..}}
+
+``robot`` binds the trajectory to the robot it was planned for (version 2): the set's name, where it comes from
+(``source``: "shipped", a set of plant/data found by its name; "file", the TOML at ``path``; "values", a bare
+model given to the planner, rebuilt from the values here) and every model value (plant.params.MODEL_KEYS). A
+run on a robot whose model values differ is refused (``check_robot``) unless the user asks for a mismatch
+study. Version 1 sidecars (no ``robot``) are bound by the name in ``params`` alone.
 
 ``direction_normal`` is the unit normal of the Type 2 locus at the crossing point (grad kappa, pointing to
 assembly mode +1); ``t_s`` the unit kernel direction of A_r there (kinematics.t_s sign convention).
@@ -29,11 +37,13 @@ from pathlib import Path
 
 import numpy as np
 
+from plant import params
+
 COLUMNS = ("t", "x", "y", "vx", "vy", "ax", "ay")
 HEADER = ",".join(COLUMNS)
 UNITS = {"t": "s", "x": "m", "y": "m", "vx": "m/s", "vy": "m/s", "ax": "m/s^2", "ay": "m/s^2"}
 FORMAT = "fivebar-trajectory"
-VERSION = 1
+VERSION = 2  # 2: the "robot" block (name, path, model values); 1: bound by the set's name alone
 DEFAULT_DT = 5e-4
 FLOAT_FMT = "%.15g"
 DATA_DIR = Path(__file__).resolve().parent / "data"
@@ -43,6 +53,13 @@ class TrajectoryFileError(ValueError):
     """A trajectory file that cannot be played back; the message names the file and the line."""
 
     exit_status = 2  # bad input: `fivebar` exits with status 2 and this message
+
+
+class RobotMismatch(ValueError):
+    """A run whose robot is not the one its trajectory was planned for; the message names both and the first
+    differing value."""
+
+    exit_status = 2
 
 
 @dataclass
@@ -97,9 +114,18 @@ def save(traj, path: str | Path, dt: float = DEFAULT_DT, feedforward: dict | Non
     return path, side
 
 
+def robot_meta(robot) -> dict:
+    """The sidecar's "robot" block of a parameter set (anything plant.params.resolve takes)."""
+    pset = params.resolve(robot)
+    source = "shipped" if params.is_shipped(pset) else "values" if pset.path is None else "file"
+    path = str(pset.path) if source == "file" else None
+    return {"name": pset.model.name, "source": source, "path": path, "model": pset.model.to_dict()}
+
+
 def metadata(traj, dt: float, csv_name: str, rows: int) -> dict:
     """The sidecar's dictionary for a planner.Trajectory."""
     final = traj.initial_mode * (-1) ** len(traj.crossings)
+    robot = traj.robot if getattr(traj, "robot", None) is not None else traj.params_name
     return {
         "format": FORMAT,
         "version": VERSION,
@@ -107,6 +133,7 @@ def metadata(traj, dt: float, csv_name: str, rows: int) -> dict:
         "columns": list(COLUMNS),
         "units": UNITS,
         "params": traj.params_name,
+        "robot": robot_meta(robot),
         "working_modes": list(traj.working_modes),
         "criterion": traj.criterion,
         "objective": getattr(traj, "objective", None),
@@ -198,7 +225,70 @@ def load_meta(path: str | Path) -> dict:
         for key in ("t", "x", "y", "assembly_mode_before", "assembly_mode_after"):
             if key not in c:
                 raise TrajectoryFileError(f"{path}: crossings[{i}] has no '{key}'")
+    if meta["version"] >= 2:
+        robot = meta.get("robot")
+        if not isinstance(robot, dict) or not isinstance(robot.get("name"), str) \
+                or not isinstance(robot.get("model"), dict) or not isinstance(robot.get("path"), (str, type(None))):
+            raise TrajectoryFileError(f"{path}: 'robot' = {robot!r} must be {{\"name\": str, \"path\": str or null, "
+                                      "\"model\": {...}} (version 2)")
+        if robot.get("source", "file" if robot["path"] else "shipped") not in ("shipped", "file", "values") \
+                or (robot.get("source") == "file" and not robot["path"]):
+            raise TrajectoryFileError(f"{path}: robot.source = {robot.get('source')!r} must be 'shipped', 'file' "
+                                      "(with robot.path) or 'values'")
+        missing = [k for k in params.MODEL_KEYS if k not in robot["model"]]
+        if missing:
+            raise TrajectoryFileError(f"{path}: robot.model has no '{missing[0]}'")
     return meta
+
+
+# ---------------------------------------------------------------------------------------------- the robot
+
+def planned_robot(meta: dict, side: str | Path) -> "params.ParameterSet":
+    """The parameter set the trajectory was planned for, from where the sidecar says: its TOML (``robot.path``),
+    a shipped set by its name, or (a robot planned from a bare model, no file) the model values it carries, with
+    the shipped set's sensor, control and solver settings. TrajectoryFileError naming the sidecar, the key and
+    the value when that set no longer exists."""
+    robot = meta.get("robot") or {"name": meta["params"], "path": None, "source": "shipped"}
+    source = robot.get("source") or ("file" if robot["path"] else "shipped")
+    gone = "the parameter set this trajectory was planned for no longer exists (give the robot with --params)"
+    if source == "values":
+        model = params.FiveBarParams.from_dict(robot["model"], robot["name"], where=f"{side} robot.model")
+        return params.resolve(model)
+    where, key = (robot["path"], "robot.path") if source == "file" else (robot["name"], "robot.name"
+                                                                          if "robot" in meta else "params")
+    if source == "file" and not Path(where).is_file():
+        raise TrajectoryFileError(f"{side}: {key} = '{where}': {gone}")
+    try:
+        return params.load(where)
+    except params.ParameterError as exc:
+        missing = source == "shipped" and "not found" in str(exc)
+        raise TrajectoryFileError(f"{side}: {key} = '{where}': " + (gone if missing else " ".join(str(exc).split()))
+                                  ) from None
+
+
+def check_robot(meta: dict, side: str | Path, robot) -> None:
+    """RobotMismatch unless `robot`'s model values are those the trajectory was planned with (round-off apart);
+    a version 1 sidecar (no values) is checked by the set's name."""
+    pset = params.resolve(robot)
+    planned = meta.get("robot")
+    csv = Path(side).with_suffix(".csv").name
+    if planned is None:
+        if pset.model.name != meta["params"]:
+            raise RobotMismatch(f"robot {params.label(pset)} is not the robot {meta['params']} that {csv} was "
+                                f"planned for (its sidecar, version 1, names the set only); give --params "
+                                f"{meta['params']}, or --allow-other-robot for a mismatch study")
+        return
+    diff = params.first_difference(pset.model.to_dict(), planned["model"])
+    if diff is None:
+        return
+    k, here, there = diff
+    who = planned["name"] + (f" ({planned['path']})" if planned["path"] else "")
+    edited = (planned["path"] is not None and pset.path is not None and str(pset.path) == planned["path"])
+    why = " (the file was edited after planning)" if edited else ""
+    raise RobotMismatch(f"robot {params.label(pset)} is not the robot {who} that {csv} was planned for{why}: "
+                        f"{k} = {here:.12g} here, {there:.12g} in {Path(side).name}; give the trajectory's robot "
+                        "with --params, plan one for this robot (fivebar plan --params), or --allow-other-robot "
+                        "for a mismatch study")
 
 
 def load(path: str | Path) -> TrajectoryTable:
@@ -222,4 +312,5 @@ def default_path(criterion: str = "ts", set_name: str = "dextar_like") -> Path:
 
 
 __all__ = ["COLUMNS", "HEADER", "TrajectoryTable", "TrajectoryFileError", "save", "load", "load_csv",
-           "load_meta", "write_csv", "metadata", "sidecar_path", "default_path", "DEFAULT_DT", "DATA_DIR"]
+           "load_meta", "write_csv", "metadata", "sidecar_path", "default_path", "DEFAULT_DT", "DATA_DIR",
+           "RobotMismatch", "robot_meta", "planned_robot", "check_robot"]

@@ -84,18 +84,20 @@ class FiveBarParams:
         return out
 
     @classmethod
-    def from_dict(cls, values: Mapping[str, float], name: str = "custom") -> "FiveBarParams":
-        """Build and validate from a flat mapping with the FMU parameter names."""
+    def from_dict(cls, values: Mapping[str, float], name: str = "custom", where: str | None = None) -> "FiveBarParams":
+        """Build and validate from a flat mapping with the FMU parameter names; errors name `where` (the file
+        and table, e.g. ``my.toml [model]``) or else the set."""
+        where = where or f"parameter set '{name}'"
         missing = [k for k in MODEL_KEYS if k not in values]
         if missing:
-            raise ParameterError(f"parameter set '{name}': missing {', '.join(missing)}")
+            raise ParameterError(f"{where}: missing {', '.join(missing)}")
         unknown = [k for k in values if k not in MODEL_KEYS]
         if unknown:
-            raise ParameterError(f"parameter set '{name}': unknown parameter {', '.join(unknown)}")
-        vals = {k: _as_float(name, k, values[k]) for k in MODEL_KEYS}
+            raise ParameterError(f"{where}: unknown parameter {', '.join(unknown)}")
+        vals = {k: _as_float(where, k, values[k]) for k in MODEL_KEYS}
         legs = [Leg(**{f: vals[f"leg{i}.{k}"] for k, f in _LEG_KEYS.items()}) for i in (1, 2)]
         p = cls(vals["base.d"], legs[0], legs[1], vals["ee.m"], vals["gravity.x"], vals["gravity.y"], name)
-        validate(p)
+        validate(p, where)
         return p
 
     def replace(self, **overrides: float) -> "FiveBarParams":
@@ -123,19 +125,21 @@ class ParameterSet:
         return {**self.model.to_dict(), **self.sensors, **self.control, **self.solver}
 
 
-def _as_float(setname: str, key: str, value: object) -> float:
+def _as_float(where: str, key: str, value: object) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ParameterError(f"parameter set '{setname}': {key} = {value!r} is not a number")
+        raise ParameterError(f"{where}: {key} = {value!r} is not a number")
     v = float(value)
     if not math.isfinite(v):
-        raise ParameterError(f"parameter set '{setname}': {key} = {v} is not finite")
+        raise ParameterError(f"{where}: {key} = {v} is not finite")
     return v
 
 
-def validate(p: FiveBarParams) -> None:
+def validate(p: FiveBarParams, where: str | None = None) -> None:
     """Raise ParameterError naming the first value that cannot describe a working five-bar."""
+    where = where or f"parameter set '{p.name}'"
+
     def bad(key: str, value: float, why: str) -> ParameterError:
-        return ParameterError(f"parameter set '{p.name}': {key} = {value:g} {why}")
+        return ParameterError(f"{where}: {key} = {value:g} {why}")
 
     if not p.d > 0:
         raise bad("base.d", p.d, "must be > 0")
@@ -178,20 +182,71 @@ def load(name_or_path: str | Path = DEFAULT_SET) -> ParameterSet:
     name = str(raw.get("name", path.stem))
     if "model" not in raw:
         raise ParameterError(f"{path}: no [model] table")
-    model = FiveBarParams.from_dict(raw["model"], name)
+    model = FiveBarParams.from_dict(raw["model"], name, where=f"{path} [model]")
     sections = {}
     for section in ("sensors", "control", "solver"):
         table = raw.get(section, {})
-        sections[section] = {k: _as_float(name, k, v) for k, v in table.items()}
+        sections[section] = {k: _as_float(f"{path} [{section}]", k, v) for k, v in table.items()}
     sensors, control, solver = sections["sensors"], sections["control"], sections["solver"]
     if sensors.get("encoder.counts_per_rev", 0) < 0:
-        raise ParameterError(f"parameter set '{name}': encoder.counts_per_rev = "
+        raise ParameterError(f"{path} [sensors]: encoder.counts_per_rev = "
                              f"{sensors['encoder.counts_per_rev']:g} must be >= 0 (0 = ideal)")
-    for key in ("ctrl.tau_max", "ctrl.period", "solver.h_max"):
+    for section, key in (("control", "ctrl.tau_max"), ("control", "ctrl.period"), ("solver", "solver.h_max")):
         v = {**control, **solver}.get(key)
         if v is not None and not v > 0:
-            raise ParameterError(f"parameter set '{name}': {key} = {v:g} must be > 0")
-    return ParameterSet(model, sensors, control, solver, path)
+            raise ParameterError(f"{path} [{section}]: {key} = {v:g} must be > 0")
+    return ParameterSet(model, sensors, control, solver, path.resolve())
+
+
+def resolve(robot: "str | Path | ParameterSet | FiveBarParams" = DEFAULT_SET) -> ParameterSet:
+    """A robot given as a set name, a TOML path, a ParameterSet or a bare model (FiveBarParams: its sensor,
+    control and solver settings are the shipped set's) -> its ParameterSet, validated."""
+    if isinstance(robot, ParameterSet):
+        return robot
+    if isinstance(robot, FiveBarParams):
+        validate(robot)
+        shipped = load(DEFAULT_SET)
+        return ParameterSet(robot, shipped.sensors, shipped.control, shipped.solver, None)
+    return load(robot)
+
+
+def is_shipped(pset: ParameterSet) -> bool:
+    """True for a set of plant/data (named by its name alone in sidecars: no path on the user's disk)."""
+    return pset.path is not None and pset.path.parent == DATA_DIR.resolve() and pset.path.stem == pset.model.name
+
+
+def label(pset: ParameterSet) -> str:
+    """'dextar_like' for a shipped set, 'name (path)' for a user's file, 'name (no file)' for a bare model."""
+    if is_shipped(pset):
+        return pset.model.name
+    return f"{pset.model.name} ({pset.path if pset.path is not None else 'no file'})"
+
+
+# relative tolerance of a model value: equal values read from TOML and JSON agree to the bit; this allows a
+# value written by another program with a few digits of round-off, and nothing a robot could differ by
+MODEL_RTOL = 1e-12
+
+
+def first_difference(a: Mapping[str, float], b: Mapping[str, float]) -> tuple[str, float, float] | None:
+    """The first model parameter (MODEL_KEYS order) whose values differ beyond round-off: (key, a, b)."""
+    for k in MODEL_KEYS:
+        va, vb = a.get(k), b.get(k)
+        if va is None or vb is None:
+            return (k, float("nan") if va is None else float(va), float("nan") if vb is None else float(vb))
+        if not math.isclose(float(va), float(vb), rel_tol=MODEL_RTOL, abs_tol=1e-300):
+            return (k, float(va), float(vb))
+    return None
+
+
+def to_toml(pset: ParameterSet) -> str:
+    """The set as a data file that load() reads back to the same values."""
+    def fmt(v: float) -> str:
+        return repr(float(v))  # the shortest text that reads back to the same double
+    lines = [f'name = "{pset.model.name}"', "", "[model]"]
+    lines += [f'"{k}" = {fmt(v)}' for k, v in pset.model.to_dict().items()]
+    for section, table in (("sensors", pset.sensors), ("control", pset.control), ("solver", pset.solver)):
+        lines += ["", f"[{section}]"] + [f'"{k}" = {fmt(v)}' for k, v in table.items()]
+    return "\n".join(lines) + "\n"
 
 
 def dextar_like() -> FiveBarParams:
@@ -200,4 +255,4 @@ def dextar_like() -> FiveBarParams:
 
 
 __all__ = ["Leg", "FiveBarParams", "ParameterSet", "ParameterError", "load", "dextar_like", "validate",
-           "MODEL_KEYS"]
+           "MODEL_KEYS", "resolve", "is_shipped", "label", "first_difference", "to_toml"]

@@ -22,7 +22,7 @@ def demo_scenarios(base: Scenario | None = None) -> list[Scenario]:
             base.with_(law="multimodel", estimator="ekf"),
             base.with_(law="paper", estimator="dgm"),
             base.with_(law="multimodel", estimator="ekf", trajectory=WD_TRAJECTORY),
-            base.with_(law="paper", estimator="ekf", trajectory=VERTICAL_TRAJECTORY, set_name="vertical_like")]
+            base.with_(law="paper", estimator="ekf", trajectory=VERTICAL_TRAJECTORY, params="vertical_like")]
 
 
 def row_label(sc: Scenario) -> str:

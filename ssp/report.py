@@ -31,7 +31,7 @@ def plot_paths(runs: Sequence[ScenarioRun], out: Path) -> Path:
     plt = _plt()
     from plant import params as parameters
     meta = runs[0].scenario.meta
-    p = parameters.load(runs[0].scenario.set_name).model
+    p = runs[0].scenario.robot.model
     wm = tuple(int(w) for w in meta["working_modes"])
     fig, ax = plt.subplots(figsize=(7, 6))
     try:
@@ -122,7 +122,7 @@ def animate_crossing(run: ScenarioRun, out: Path, frames: int = 90, name: str = 
     from plant import kinematics as kin
     from plant import params as parameters
     from plant import workspace as ws
-    p = parameters.load(run.scenario.set_name).model
+    p = run.scenario.robot.model
     wm = tuple(int(w) for w in run.scenario.meta["working_modes"])
     s, t = run.result.signals, run.result.time
     a11, a21 = kin.base_points(p)

@@ -1,5 +1,12 @@
 """A closed-loop scenario: a planned trajectory, a parameter set, a law and a pose source, turned into each
-component's parameters and into what `controller.metrics` needs to judge the run."""
+component's parameters and into what `controller.metrics` needs to judge the run.
+
+The robot (``params``) is a set name, a TOML path or a parameter-set object (plant.params.resolve); by default
+the set the trajectory was planned for (its sidecar's ``robot``). A robot whose model values differ from the
+trajectory's is refused (controller.trajectory.RobotMismatch) unless ``allow_other_robot``; the per-run
+overrides (``plant_overrides``, ``controller_overrides``: a campaign's perturbations, ``--set``) are mismatch
+studies the caller names value by value, applied on top.
+"""
 
 from __future__ import annotations
 
@@ -10,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from controller import metrics, pose_sources
+from controller import trajectory as trajectory_file
 from plant import params as parameters
 from ssp import system
 
@@ -25,7 +33,8 @@ VERTICAL_TRAJECTORY = DEFAULT_TRAJECTORY.with_name("vertical_like_crossing.csv")
 @dataclass(frozen=True)
 class Scenario:
     trajectory: Path = DEFAULT_TRAJECTORY
-    set_name: str = parameters.DEFAULT_SET
+    # the robot: a set name, a TOML path, a ParameterSet or a FiveBarParams; None = the trajectory's own
+    params: object = None
     law: str = "paper"
     estimator: str = "ekf"  # a pose-source name (controller.pose_sources)
     counts_per_rev: int | None = None  # None: the parameter set's encoder
@@ -34,6 +43,7 @@ class Scenario:
     plant_overrides: dict = field(default_factory=dict)
     controller_overrides: dict = field(default_factory=dict)
     master: str = "gauss-seidel"
+    allow_other_robot: bool = False  # run the trajectory on a robot it was not planned for (a mismatch study)
 
     def __post_init__(self) -> None:
         if self.law not in LAWS:
@@ -44,11 +54,33 @@ class Scenario:
         return replace(self, **changes)
 
     @property
+    def sidecar(self) -> Path:
+        return Path(self.trajectory).with_suffix(".json")
+
+    @property
     def meta(self) -> dict:
-        path = Path(self.trajectory).with_suffix(".json")
+        path = self.sidecar
         if not path.is_file():
             raise FileNotFoundError(f"trajectory sidecar {path} not found")
         return json.loads(path.read_text())
+
+    @property
+    def robot(self) -> parameters.ParameterSet:
+        """The robot's parameter set: `params`, or the set the trajectory was planned for."""
+        if self.params is None:
+            return trajectory_file.planned_robot(trajectory_file.load_meta(self.sidecar), self.sidecar)
+        return parameters.resolve(self.params)
+
+    @property
+    def set_name(self) -> str:
+        return self.robot.model.name
+
+    def check_robot(self) -> parameters.ParameterSet:
+        """The robot, refused (RobotMismatch) if it is not the trajectory's, unless allow_other_robot."""
+        robot = self.robot
+        if not self.allow_other_robot:
+            trajectory_file.check_robot(trajectory_file.load_meta(self.sidecar), self.sidecar, robot)
+        return robot
 
     @property
     def label(self) -> str:
@@ -79,7 +111,7 @@ class Scenario:
     def parameters(self) -> dict[str, dict[str, object]]:
         """Per-component parameters: the set's values, the scenario's initial pose, law and estimator (``fused``
         also switches the plant's external sensor on: cam.enabled = 1)."""
-        ps = parameters.load(self.set_name)
+        ps = self.check_robot()
         m = self.meta
         model = ps.model.to_dict()
         wm = [int(w) for w in m["working_modes"]]
@@ -100,3 +132,16 @@ class Scenario:
         plant.update(self.plant_overrides)
         ctrl.update(self.controller_overrides)
         return {system.PLANT: plant, system.CONTROLLER: ctrl}
+
+
+def default_trajectory(robot: object = None) -> Path:
+    """The trajectory a command runs when none is given: the robot's shipped crossing when it has one planned
+    for it (vertical_like), else the default (planned for dextar_like; another robot is then refused, naming
+    both)."""
+    if robot is not None:
+        pset = parameters.resolve(robot)
+        if parameters.is_shipped(pset):
+            own = trajectory_file.default_path("ts", pset.model.name)
+            if own.is_file():
+                return own
+    return DEFAULT_TRAJECTORY

@@ -66,11 +66,12 @@ def _fmt(value: object, vtype: str) -> str:
     return str(value)
 
 
-def system_parameters(set_name: str = "dextar_like", scenario: dict[str, object] | None = None) -> dict[str, object]:
-    """Every parameter the system sets: the parameter set's model, sensor, control and solver values plus the
-    scenario (initial pose and working modes of the default trajectory)."""
+def system_parameters(robot: object = "dextar_like", scenario: dict[str, object] | None = None) -> dict[str, object]:
+    """Every parameter the system sets: the parameter set's (a name, a TOML path or a set: plant.params.resolve)
+    model, sensor, control and solver values plus the scenario (initial pose and working modes of the
+    trajectory)."""
     from plant import params as parameters
-    ps = parameters.load(set_name)
+    ps = parameters.resolve(robot)
     values: dict[str, object] = dict(ps.flat())
     values.pop("ctrl.period", None)  # the communication step, not an FMU parameter
     values.update(scenario or {})
