@@ -47,6 +47,8 @@ class RunSpec:
     # fixed overrides of every run before its draws, ((component, name, value), ...), e.g. the plant's integrator
     overrides: tuple[tuple[str, str, object], ...] = ()
     calibrated: bool = False  # the controller is first calibrated from its own excitation run (fivebar calibrate)
+    params: object = None  # the robot (ssp.scenario.for_robot): a set name, a TOML path, a ParameterSet; None: the trajectory's
+    allow_other_robot: bool = False  # the robot need not be the trajectory's (the draws are mismatches anyway)
 
 
 def draw(seed: int, index: int, perturb: Sequence[str], base: Scenario) -> tuple[dict, dict, dict, str]:
@@ -131,7 +133,8 @@ def run_one(spec: RunSpec) -> dict:
     for comp, name, value in spec.overrides:
         fixed[comp][name] = value
     base = Scenario(trajectory=Path(spec.trajectory), law=spec.law, estimator=spec.estimator,
-                    plant_overrides=fixed["plant"], controller_overrides=fixed["controller"])
+                    plant_overrides=fixed["plant"], controller_overrides=fixed["controller"], params=spec.params,
+                    allow_other_robot=spec.allow_other_robot)
     draws, plant, ctrl, master = draw(spec.seed, spec.index, spec.perturb, base)
     sc = base.with_(plant_overrides={**fixed["plant"], **plant},
                     controller_overrides={**fixed["controller"], **ctrl}, master=master)
@@ -180,15 +183,18 @@ def run_one(spec: RunSpec) -> dict:
 
 def make_specs(n: int, seed: int, laws: Iterable[str], estimators: Iterable[str], perturb: Sequence[str],
                trajectory: str | Path, engine: str = "c",
-               overrides: dict[str, dict[str, object]] | None = None, calibrated: bool = False) -> list[RunSpec]:
+               overrides: dict[str, dict[str, object]] | None = None, calibrated: bool = False,
+               params: object = None, allow_other_robot: bool = False) -> list[RunSpec]:
     """n runs per law x estimator; run i of every group shares its draws (paired comparison). overrides:
-    {"plant": {...}, "controller": {...}} applied to every run before its draws (``--set``)."""
+    {"plant": {...}, "controller": {...}} applied to every run before its draws (``--set``); params: the robot
+    (default: the trajectory's own)."""
     fixed = tuple((comp, k, v) for comp, vals in (overrides or {}).items() for k, v in sorted(vals.items()))
     specs = []
     for law in laws:
         for est in estimators:
             for i in range(n):
-                specs.append(RunSpec(i, seed, law, est, tuple(perturb), str(trajectory), engine, fixed, calibrated))
+                specs.append(RunSpec(i, seed, law, est, tuple(perturb), str(trajectory), engine, fixed, calibrated,
+                                     params, allow_other_robot))
     return specs
 
 
@@ -360,7 +366,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"comma list of pose sources: {', '.join(ESTIMATORS)}")
     p.add_argument("--perturb", type=parse_perturb, default="all",
                    help=f"'all', 'none' or a comma list of {', '.join(PERTURBATIONS)}")
-    p.add_argument("--trajectory", type=ca.TRAJECTORY, default=str(Scenario().trajectory))
+    ca.add_robot_arguments(p)  # --params, --allow-other-robot, --trajectory
     p.add_argument("--workers", type=ca.WORKERS, default=2, help="LocalCluster workers (default 2)")
     p.add_argument("--scheduler", type=ca.address, default=None,
                    help="address of an existing dask scheduler (tcp://HOST:PORT)")
@@ -388,9 +394,12 @@ def parse_perturb(text: str) -> tuple[str, ...]:
 def run(args: argparse.Namespace) -> int:
     from ssp.fmus import ensure_built
     ensure_built()
+    from ssp.scenario import for_robot
     from ssp.simulate import parse_sets
-    specs = make_specs(args.runs, args.seed, args.laws, args.estimators, args.perturb, args.trajectory, args.engine,
-                       parse_sets(args.set), calibrated=getattr(args, "calibrate", False))
+    sc = for_robot(args.params, args.trajectory, args.allow_other_robot)  # refused here, not in every run
+    specs = make_specs(args.runs, args.seed, args.laws, args.estimators, args.perturb, sc.trajectory, args.engine,
+                       parse_sets(args.set), calibrated=getattr(args, "calibrate", False), params=args.params,
+                       allow_other_robot=args.allow_other_robot)
     rows, wall = run_campaign(specs, args.workers, args.scheduler, args.serial, progress=not args.json)
     summary = summarize(rows)
     files = write_outputs(rows, summary, Path(args.out))

@@ -26,6 +26,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
                   "run with the external pose sensor (calibrated parameter file)"),
     "check": ("controller.check_cli", "check a trajectory: crossings, criterion residual, Type 1 margin, feed-forward torque"),
     "demo": ("ssp.demo", "the main job: build, co-simulate the crossing with every law, table, plots"),
+    "ssp": ("ssp.ssp_cli", "a self-contained .ssp of a robot and its trajectory (--params, --trajectory) for "
+            "system tools"),
     "simulate": ("ssp.simulate", "one co-simulation through the FMPy master (CSV + NPZ results)"),
     "campaign": ("ssp.campaign", "Monte-Carlo campaign of randomized co-simulations on dask"),
     "study": ("controller.study", "compare control laws x pose estimators on the closed loop (table)"),

@@ -216,6 +216,22 @@ def param_set(text: str) -> str:
 PARAM_SET = param_set
 
 
+def add_robot_arguments(p: argparse.ArgumentParser, trajectory: bool = True) -> None:
+    """--params NAME|TOML and --allow-other-robot (and --trajectory): the one way every command names its robot
+    and trajectory; ssp.scenario.for_robot resolves them (default: the trajectory's own robot, else the shipped
+    dextar_like, with its shipped crossing)."""
+    p.add_argument("--params", type=PARAM_SET, default=None, metavar="NAME|TOML",
+                   help="the robot: a parameter-set name or a TOML file (default: the set the trajectory was "
+                        "planned for, else dextar_like)")
+    p.add_argument("--allow-other-robot", action="store_true",
+                   help="run the trajectory on a robot whose model values differ from those it was planned for "
+                        "(a mismatch study; refused otherwise)")
+    if trajectory:
+        p.add_argument("--trajectory", type=TRAJECTORY, default=None,
+                       help="trajectory CSV with its .json sidecar (default: the robot's shipped crossing, else "
+                            "controller/data/default_crossing.csv)")
+
+
 def address(text: str) -> str:
     """A network address [SCHEME://]HOST:PORT (e.g. a dask scheduler's tcp://127.0.0.1:8786)."""
     rest = str(text)
@@ -335,4 +351,4 @@ ASSIGNMENT = assignment
 
 __all__ = ["BadValue", "UnknownName", "UsageError", "Parser", "closest", "integer", "real", "COUNT", "SEED",
            "WORKERS", "TIME", "input_file", "output_file", "output_dir", "output_stem", "TRAJECTORY",
-           "PARAM_SET", "address", "one_of", "names", "ASSIGNMENT", "variable_table"]
+           "PARAM_SET", "add_robot_arguments", "address", "one_of", "names", "ASSIGNMENT", "variable_table"]

@@ -12,11 +12,15 @@ from ssp.run import ScenarioRun, run_scenario
 from ssp.scenario import VERTICAL_TRAJECTORY, WD_TRAJECTORY, Scenario
 
 
-def demo_scenarios(base: Scenario | None = None) -> list[Scenario]:
+def demo_scenarios(base: Scenario | None = None, own_robot: bool = False) -> list[Scenario]:
     """The demo's runs: the three laws with our estimator, the paper's own DGM estimator, and the multimodel
     law on the trajectory planned for it (w_d = 0); last, vertical_like (dextar_like standing, gravity -y) on
-    its own crossing with the paper's law and our estimator."""
+    its own crossing with the paper's law and our estimator. `own_robot` (``--params``/``--trajectory``): the
+    first four only, on the base's robot and trajectory (a w_d = 0 trajectory is planned per robot)."""
     base = base or Scenario()
+    if own_robot:
+        return [base.with_(law=law, estimator=est) for law, est in
+                (("paper", "ekf"), ("classic", "ekf"), ("multimodel", "ekf"), ("paper", "dgm"))]
     return [base.with_(law="paper", estimator="ekf"),
             base.with_(law="classic", estimator="ekf"),
             base.with_(law="multimodel", estimator="ekf"),
@@ -56,6 +60,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="folder for the table, plots and HTML (default results/)")
     p.add_argument("--set", type=ca.ASSIGNMENT, action="append", default=[], metavar="COMPONENT.NAME=VALUE",
                    help="parameter override for every run, e.g. plant.ee.m=0.08 (repeatable)")
+    ca.add_robot_arguments(p)  # --params, --allow-other-robot, --trajectory: the table runs that robot
     p.add_argument("--json", action="store_true", help="print the metrics as JSON instead of the table")
     p.add_argument("--no-plots", action="store_true")
 
@@ -66,15 +71,18 @@ def run(args: argparse.Namespace) -> int:
     ensure_built()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    base = Scenario()
+    from ssp.scenario import for_robot
+    own = args.params is not None or args.trajectory is not None
+    base = for_robot(args.params, args.trajectory, args.allow_other_robot) if own else Scenario()
+    own = own and Path(base.trajectory).resolve() != Path(Scenario().trajectory).resolve()
     overrides = parse_sets(args.set)
     if overrides:
         base = base.with_(plant_overrides=overrides["plant"], controller_overrides=overrides["controller"])
     if not args.json:
         from plant import summary
-        print(summary.format_summary(summary.model_summary(base.set_name)))
+        print(summary.format_summary(summary.model_summary(base.robot)))
         print()
-    runs = [run_scenario(sc) for sc in demo_scenarios(base)]
+    runs = [run_scenario(sc) for sc in demo_scenarios(base, own)]
     table = format_table(runs)
     (out / "demo_table.txt").write_text(table + "\n")
     if args.json:
@@ -88,9 +96,9 @@ def run(args: argparse.Namespace) -> int:
     if not args.no_plots:
         from ssp import report
         from plant import plots
-        figs = [plots.write_workspace_plot(out / "workspace.png", base.set_name,
+        figs = [plots.write_workspace_plot(out / "workspace.png", base.robot.model,
                                            tuple(base.meta["working_modes"]))]
-        figs.append(report.plot_paths(runs[:5], out))  # the dextar_like runs (one workspace)
+        figs.append(report.plot_paths(runs[:5], out))  # the base robot's runs (one workspace)
         figs.append(report.plot_fig4(runs[:3], out))
         figs.append(report.plot_fig4(runs[3:5], out, name="fig4_estimator_and_wd"))
         figs.append(report.animate_crossing(runs[0], out))

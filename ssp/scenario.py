@@ -134,6 +134,19 @@ class Scenario:
         return {system.PLANT: plant, system.CONTROLLER: ctrl}
 
 
+def for_robot(params: object = None, trajectory: str | Path | None = None, allow_other_robot: bool = False,
+              **changes) -> Scenario:
+    """The scenario of a command or of the API given a robot and a trajectory, either or both omitted: the
+    trajectory defaults to the robot's shipped crossing (default_trajectory), the robot to the trajectory's own
+    (its sidecar). Checked now (before any work): a sidecar naming a set that no longer exists is a
+    TrajectoryFileError, a robot that is not the trajectory's a RobotMismatch (unless allow_other_robot), both
+    with exit status 2."""
+    traj = Path(trajectory) if trajectory is not None else default_trajectory(params)
+    sc = Scenario(trajectory=traj, params=params, allow_other_robot=allow_other_robot, **changes)
+    sc.check_robot()
+    return sc
+
+
 def default_trajectory(robot: object = None) -> Path:
     """The trajectory a command runs when none is given: the robot's shipped crossing when it has one planned
     for it (vertical_like), else the default (planned for dextar_like; another robot is then refused, naming

@@ -9,7 +9,7 @@ import json
 from pathlib import Path
 
 from ssp import system
-from ssp.scenario import ESTIMATORS, LAWS, Scenario
+from ssp.scenario import ESTIMATORS, LAWS, Scenario, for_robot
 
 
 def parse_sets(items: list) -> dict[str, dict[str, object]]:
@@ -26,8 +26,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--plant", type=ca.input_file(".fmu", what="FMU"), default=None, help="plant FMU (FMI 2.0)")
     p.add_argument("--controller", type=ca.input_file(".fmu", what="FMU"), default=None,
                    help="controller FMU (FMI 2.0)")
-    p.add_argument("--trajectory", type=ca.TRAJECTORY, default=str(Scenario().trajectory),
-                   help="trajectory CSV (with its .json)")
+    ca.add_robot_arguments(p)  # --params, --allow-other-robot, --trajectory (with --ssp: the .ssp's own)
     p.add_argument("--law", default="paper", choices=list(LAWS))
     p.add_argument("--estimator", default="ekf", choices=list(ESTIMATORS), help="pose source")
     p.add_argument("--master", default="gauss-seidel", choices=["gauss-seidel", "jacobi"])
@@ -54,9 +53,19 @@ def run(args: argparse.Namespace) -> int:
     if getattr(args, "calibration", None):
         from controller.calibration import load_overrides
         overrides[system.CONTROLLER] = {**load_overrides(args.calibration), **overrides[system.CONTROLLER]}
-    sc = Scenario(trajectory=Path(args.trajectory), law=args.law, estimator=args.estimator,
-                  plant_overrides=overrides[system.PLANT], controller_overrides=overrides[system.CONTROLLER],
-                  master=args.master, step=args.step)
+    packed = None
+    params, trajectory = args.params, args.trajectory
+    if args.ssp:
+        # the .ssp carries its robot (the plant's parameter set) and, when built by `fivebar ssp`, its trajectory
+        from ssp.ssp_builder import ssp_robot
+        if args.params:
+            raise UsageError("--params with --ssp: the .ssp carries its robot (its parameter sets); build an .ssp "
+                             "of another robot with `fivebar ssp --params`")
+        params, packed = ssp_robot(args.ssp)
+        trajectory = trajectory or packed
+    sc = for_robot(params, trajectory, args.allow_other_robot, law=args.law, estimator=args.estimator,
+                   plant_overrides=overrides[system.PLANT], controller_overrides=overrides[system.CONTROLLER],
+                   master=args.master, step=args.step)
     t_end = args.t_end or sc.t_end
     if args.step > t_end:
         raise UsageError(f"--step {args.step:g} s is longer than the stop time {t_end:g} s"
@@ -66,8 +75,8 @@ def run(args: argparse.Namespace) -> int:
         # the scenario's law, estimator and overrides on top of the SSV's values
         for comp, values in sc.parameters().items():
             extra = {k: v for k, v in values.items()
-                     if k in overrides[comp] or k in ("ctrl.law", "est.method", "est.pose_source", "ref.file",
-                                                      "cam.enabled")}
+                     if k in overrides[comp] or k in ("ctrl.law", "est.method", "est.pose_source", "cam.enabled")
+                     or (k == "ref.file" and args.trajectory is not None)}  # else the .ssp's own trajectory
             sim.parameters.setdefault(comp, {}).update(extra)
     else:
         if not (args.plant and args.controller):

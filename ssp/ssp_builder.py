@@ -238,3 +238,81 @@ def _parse(text: str, vtype: str) -> object:
     if vtype == "Boolean":
         return text.strip().lower() in ("true", "1")
     return text
+
+
+# ------------------------------------------------------------------------------------- a user's robot (issue 21)
+
+def _controller_with_trajectory(fmu: Path, csv: Path, into: Path) -> Path:
+    """A copy of the controller FMU in `into` whose resources/ also hold the trajectory CSV and its sidecar
+    (ref.file names it relative to resources/, so the .ssp carries it: no path on the user's disk)."""
+    side = csv.with_suffix(".json")
+    added = {f"resources/{csv.name}": csv, f"resources/{side.name}": side}
+    out = into / fmu.name
+    with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as dst:
+        for info in src.infolist():
+            if info.filename not in added:  # a trajectory of the same name as a shipped one replaces it
+                dst.writestr(info, src.read(info.filename))
+        for name, path in added.items():
+            info = zipfile.ZipInfo(name, date_time=(2020, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED
+            dst.writestr(info, path.read_bytes())
+    return out
+
+
+def build_robot_ssp(out: str | Path, params: object = None, trajectory: str | Path | None = None,
+                    allow_other_robot: bool = False) -> Path:
+    """A self-contained .ssp of a robot (a set name, a TOML, a ParameterSet: ssp.scenario.for_robot's rules) and
+    a trajectory: both FMUs, the set's values in each component's SSV, the trajectory packed in the controller
+    FMU's resources/ (ref.file = its name), the default experiment the trajectory's duration + settling. The
+    robot is checked against the trajectory's sidecar first; nothing is written when it is refused."""
+    from ssp.scenario import for_robot
+    sc = for_robot(params, trajectory, allow_other_robot)
+    meta = sc.meta
+    csv = Path(sc.trajectory).resolve()
+    scenario_values = {"init.x": float(meta["start"][0]), "init.y": float(meta["start"][1]),
+                       "init.working_mode1": int(meta["working_modes"][0]),
+                       "init.working_mode2": int(meta["working_modes"][1]), "ref.file": csv.name}
+    values = system_parameters(sc.robot, scenario_values)
+    holder = _Holder()
+    work = tempdirs.owned_dir(holder, "ssp-build")
+    try:
+        ctrl = _controller_with_trajectory(system.fmu_path(system.CONTROLLER), csv, work)
+        return build_ssp(out, controller_fmu=ctrl, values=values, stop_time=sc.t_end, step=sc.step)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+class _Holder:
+    """The owner of a temporary folder (controller.tempdirs) for as long as a caller keeps it."""
+
+
+def ssp_robot(path: str | Path) -> tuple[object, Path | None]:
+    """What an .ssp runs: its robot (a ParameterSet of the plant's SSV model values, encoder and solver settings
+    and the controller's gains, its path the .ssp) and its trajectory (the CSV and sidecar packed in the
+    controller FMU's resources/, extracted to a folder that lives as long as the robot object; None when the
+    .ssp names a trajectory without its sidecar)."""
+    from plant import params as parameters
+    spec = read_ssp(path)
+    try:
+        plant, ctrl = spec.parameters.get(system.PLANT, {}), spec.parameters.get(system.CONTROLLER, {})
+        model = parameters.FiveBarParams.from_dict({k: v for k, v in plant.items() if k in parameters.MODEL_KEYS},
+                                                   Path(path).stem, where=f"{path} {ssv_name(system.PLANT)}")
+        robot = parameters.ParameterSet(model, {k: v for k, v in plant.items() if k.startswith("encoder.")},
+                                        {k: v for k, v in ctrl.items() if k.startswith("ctrl.")},
+                                        {k: v for k, v in plant.items() if k.startswith("solver.")},
+                                        Path(path).resolve())
+        ref = str(ctrl.get("ref.file", "")) or "default_crossing.csv"
+        if Path(ref).is_absolute():
+            traj = Path(ref) if Path(ref).with_suffix(".json").is_file() else None
+        else:
+            traj = None
+            names = {f"resources/{ref}", f"resources/{Path(ref).with_suffix('.json')}"}
+            with zipfile.ZipFile(spec.fmus[system.CONTROLLER]) as zf:
+                if names <= set(zf.namelist()):
+                    where = tempdirs.owned_dir(robot, "ssp-trajectory")
+                    for n in names:
+                        (where / Path(n).name).write_bytes(zf.read(n))
+                    traj = where / Path(ref).name
+        return robot, traj
+    finally:
+        shutil.rmtree(spec.tmpdir, ignore_errors=True)

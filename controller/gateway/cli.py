@@ -66,6 +66,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="directory of the cycle CSV and the frame log")
     parser.add_argument("--seed", type=ca.SEED, default=0, help="seed of the random fault injections")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
+    ca.add_robot_arguments(parser)  # --params, --allow-other-robot, --trajectory (over the config's own)
+
+
+def with_robot(cfg: gwconfig.GatewayConfig, params: str | None, trajectory: Path | None,
+               allow_other_robot: bool = False) -> tuple[gwconfig.GatewayConfig, float | None]:
+    """The configuration with its robot's values and trajectory (the command line's over the config's) given to
+    both backends under the values the config sets itself, and the run's length (trajectory + settling); the
+    robot refused if it is not the trajectory's (ssp.scenario.for_robot). Unchanged when neither is named."""
+    params, trajectory = params or cfg.robot, trajectory or cfg.trajectory
+    if params is None and trajectory is None:
+        return cfg, None
+    from ssp.scenario import for_robot
+    sc = for_robot(params, trajectory, allow_other_robot)
+    values = sc.parameters()
+    own = lambda table: {**values[table], **table_params(cfg, table)}
+    return cfg.with_(controller={**cfg.controller, "params": own("controller")},
+                     plant={**cfg.plant, "params": own("plant")}), sc.t_end
+
+
+def table_params(cfg: gwconfig.GatewayConfig, table: str) -> dict:
+    return dict(getattr(cfg, table).get("params", {}))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -77,6 +98,7 @@ def run(args: argparse.Namespace) -> int:
         cfg = cfg.with_(controller={**cfg.controller, "backend": args.controller})
     if args.plant:
         cfg = cfg.with_(plant={**cfg.plant, "backend": args.plant})
+    cfg, t_end = with_robot(cfg, args.params, args.trajectory, args.allow_other_robot)
     if args.realtime:
         cfg = cfg.with_(clock="realtime")
     if not args.sim and cfg.clock == "lockstep":
@@ -90,7 +112,7 @@ def run(args: argparse.Namespace) -> int:
 
     announce = (lambda line: print(line, file=sys.stderr)) if args.json else print
     try:
-        summary, _ = loop.run(cfg, sim=bool(args.sim), duration=args.duration, injections=injections,
+        summary, _ = loop.run(cfg, sim=bool(args.sim), duration=args.duration or t_end, injections=injections,
                               out_dir=Path(args.out), seed=args.seed, keep_in_memory=False, announce=announce)
     except BackendRefused as exc:  # a value of the configuration that the backend refused: bad input (status 2)
         raise gwconfig.ConfigError(f"argument --config: {cfg.path}: {exc}") from exc

@@ -126,6 +126,11 @@ class GatewayConfig:
     frame_log: str = "frames.blf"
     cycle_log: str = "cycles.csv"
     path: Path | None = None
+    # the robot and its trajectory (top-level ``params = "NAME|TOML"``, ``trajectory = "CSV"``, relative to this
+    # file): `fivebar hil` gives both backends that robot's values and the trajectory, as every command does
+    # (ssp.scenario.for_robot); None: the FMUs' own start values (dextar_like) and shipped trajectory
+    robot: str | None = None
+    trajectory: Path | None = None
 
     def with_(self, **changes: Any) -> "GatewayConfig":
         return replace(self, **changes)
@@ -200,10 +205,41 @@ def _axis(where: str, raw: dict[str, Any], protocol: str) -> Axis:
     return ax
 
 
+TOP_KEYS = ("params", "trajectory")  # the robot and its trajectory, before the first table
+
+
+def _robot(where: str, raw: dict[str, Any], path: Path | None) -> dict[str, Any]:
+    """params (a set name or TOML, relative to the config file) and trajectory (a CSV with its sidecar)."""
+    from plant import params as parameters
+    out: dict[str, Any] = {}
+    for key in TOP_KEYS:
+        if key in raw and not isinstance(raw[key], str):
+            raise ConfigError(f"{where}: {key} = {raw[key]!r} must be a string (a file or set name)")
+    if "params" in raw:
+        text = raw["params"]
+        rel = Path(text)
+        if path is not None and not rel.is_absolute() and (path.parent / rel).is_file():
+            text = str(path.parent / rel)
+        try:
+            parameters.load(text)
+        except parameters.ParameterError as exc:
+            raise ConfigError(f"{where}: params = {raw['params']!r}: {' '.join(str(exc).split())}") from None
+        out["robot"] = text
+    if "trajectory" in raw:
+        t = Path(raw["trajectory"])
+        if path is not None and not t.is_absolute():
+            t = path.parent / t
+        if t.suffix != ".csv" or not t.is_file() or not t.with_suffix(".json").is_file():
+            raise ConfigError(f"{where}: trajectory = {raw['trajectory']!r}: no such trajectory CSV with its "
+                              f".json sidecar ({t})")
+        out["trajectory"] = t
+    return out
+
+
 def from_dict(raw: dict[str, Any], path: Path | None = None) -> GatewayConfig:
     """Build and validate a configuration from the parsed TOML tables."""
     where = str(path) if path else "gateway config"
-    check_keys(where, "", raw, tuple(TABLES))
+    check_keys(where, "", raw, tuple(TABLES) + TOP_KEYS)
     for table, valid in TABLES.items():
         if table != "axis":
             t = raw.get(table, {})
@@ -223,7 +259,7 @@ def from_dict(raw: dict[str, Any], path: Path | None = None) -> GatewayConfig:
         raise ConfigError(f"{where}: both axes have node_id {axes[0].node_id}")
     bus = raw.get("bus", {})
     loop = raw.get("loop", {})
-    kw: dict[str, Any] = {"protocol": proto, "axes": axes, "path": path}
+    kw: dict[str, Any] = {"protocol": proto, "axes": axes, "path": path, **_robot(where, raw, path)}
     if "interface" in bus:
         kw["interface"] = str(bus["interface"])
     if "channel" in bus:
