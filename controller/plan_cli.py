@@ -196,11 +196,12 @@ def run(args: argparse.Namespace) -> int:
         traj = pl.plan(pset, start, goal, args.working_modes, via=args.via, return_trip=args.return_trip,
                        via_back=args.via_back, criterion=args.criterion, objective=args.objective,
                        move_time=args.move_time, optimise=not args.no_optimise, grid_dt=args.dt)
-    except pl.PlanningError as exc:
+    except pl.PlanningError as exc:  # a request this robot cannot fly (bad input: status 2), nothing written
         if args.debug:
             raise
-        print(f"fivebar plan: {exc}", file=sys.stderr)
-        return 1
+        from plant.params import label
+        print(f"fivebar plan: robot {label(pset)}: {' '.join(str(exc).split())}", file=sys.stderr)
+        return 2
     out = args.out if args.out.suffix == ".csv" else args.out.with_suffix(".csv")
     _print([write(traj, pset, out, args.dt, plot=not args.no_plot)], args.json)
     return 0

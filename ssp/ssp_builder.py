@@ -243,10 +243,10 @@ def _parse(text: str, vtype: str) -> object:
 # ------------------------------------------------------------------------------------- a user's robot (issue 21)
 
 def _controller_with_trajectory(fmu: Path, csv: Path, into: Path) -> Path:
-    """A copy of the controller FMU in `into` whose resources/ also hold the trajectory CSV and its sidecar
-    (ref.file names it relative to resources/, so the .ssp carries it: no path on the user's disk)."""
-    side = csv.with_suffix(".json")
-    added = {f"resources/{csv.name}": csv, f"resources/{side.name}": side}
+    """A copy of the controller FMU in `into` whose default trajectory (resources/default_crossing.csv and its
+    sidecar, what ref.file = "" plays) is `csv`: the .ssp carries it, no path on the user's disk. Not a ref.file
+    in the SSV: OMSimulator v3 refuses String parameters in a parameter set ("Unknown ParameterBinding-type")."""
+    added = {"resources/default_crossing.csv": csv, "resources/default_crossing.json": csv.with_suffix(".json")}
     out = into / fmu.name
     with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as dst:
         for info in src.infolist():
@@ -263,7 +263,7 @@ def build_robot_ssp(out: str | Path, params: object = None, trajectory: str | Pa
                     allow_other_robot: bool = False) -> Path:
     """A self-contained .ssp of a robot (a set name, a TOML, a ParameterSet: ssp.scenario.for_robot's rules) and
     a trajectory: both FMUs, the set's values in each component's SSV, the trajectory packed in the controller
-    FMU's resources/ (ref.file = its name), the default experiment the trajectory's duration + settling. The
+    FMU's resources/ as its default one, the default experiment the trajectory's duration + settling. The
     robot is checked against the trajectory's sidecar first; nothing is written when it is refused."""
     from ssp.scenario import for_robot
     sc = for_robot(params, trajectory, allow_other_robot)
@@ -271,7 +271,7 @@ def build_robot_ssp(out: str | Path, params: object = None, trajectory: str | Pa
     csv = Path(sc.trajectory).resolve()
     scenario_values = {"init.x": float(meta["start"][0]), "init.y": float(meta["start"][1]),
                        "init.working_mode1": int(meta["working_modes"][0]),
-                       "init.working_mode2": int(meta["working_modes"][1]), "ref.file": csv.name}
+                       "init.working_mode2": int(meta["working_modes"][1])}
     values = system_parameters(sc.robot, scenario_values)
     holder = _Holder()
     work = tempdirs.owned_dir(holder, "ssp-build")

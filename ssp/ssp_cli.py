@@ -36,6 +36,6 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(info, indent=2))
     else:
-        print(f"wrote {out}: robot {info['robot']}, trajectory {sc.trajectory.name} (packed), "
+        print(f"wrote {out}: robot {info['robot']}, trajectory {sc.trajectory.name} (packed as the controller's default), "
               f"default experiment 0-{sc.t_end:g} s, step {sc.step:g} s")
     return 0

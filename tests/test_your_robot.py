@@ -1,0 +1,299 @@
+"""Your robot, end to end (issue 21): seeded random robots of the planner sweep (controller.plan_bench), each
+written as a user's TOML, through the command line: plan -> simulate (C engine and FMPy) -> campaign (a few
+runs) -> ssp -> OMSimulator and simulate --ssp, each crossing as planned on that robot; a trajectory run on
+another robot is refused in one line; bad input answered in one line naming the file, the key and the value,
+with nothing written.
+
+One plan per robot (a module-scoped cache) serves every check of that robot. The torque checks tell the robot
+that ran: its torque history is nearer the feed-forward (eq. 9) of the robot the trajectory was planned for
+than that of the shipped dextar_like on the same path (and the other way round for a run on dextar_like), and
+its peak is the planner's feed-forward peak within TAU_MARGIN.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from controller import planner as pl
+from controller import trajectory as tf
+from controller.plan_bench import Robot, sweep
+from plant import params as parameters
+from ssp import cli
+
+DEFAULT_ROBOTS = 5  # sweep robots in the default run
+SLOW_ROBOTS = 20  # in the slow run
+# The run's peak |tau| against the planner's feed-forward peak: the feedback adds what the tracking errors and
+# the estimator's quantisation noise ask for (one 2^17 encoder count through Kd reaches ~0.06 N m near the
+# locus on these robots); a quarter of the peak keeps a robot-sized difference (half the sweep's have gravity)
+# outside while allowing that. The history check below is the one that separates horizontal robots.
+TAU_MARGIN = 0.25
+
+
+def run_cli(*argv: str) -> tuple[int, str, str]:
+    """`fivebar ARGV` in this process: (status, stdout, stderr)."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        rc = cli.main([str(a) for a in argv])
+    return rc, out.getvalue(), err.getvalue()
+
+
+def point(x) -> str:
+    return f"{float(x[0])!r},{float(x[1])!r}"
+
+
+@dataclass
+class Planned:
+    robot: Robot
+    toml: Path
+    csv: Path
+    meta: dict
+    pset: parameters.ParameterSet
+
+
+@pytest.fixture(scope="module")
+def fmus():
+    from ssp.fmus import ensure_built
+    ensure_built()
+
+
+@pytest.fixture(scope="module")
+def planned(tmp_path_factory, fmus):
+    """i -> the sweep robot i as a TOML and its trajectory, planned by `fivebar plan` once for the module."""
+    cache: dict[int, Planned] = {}
+    robots = sweep(SLOW_ROBOTS)
+
+    def get(i: int) -> Planned:
+        if i not in cache:
+            r = robots[i]
+            d = tmp_path_factory.mktemp(f"robot{i}")
+            toml = d / f"robot{i}.toml"
+            toml.write_text(parameters.to_toml(parameters.resolve(r.p)))
+            csv = d / "traj.csv"
+            rc, out, err = run_cli("plan", "--params", toml, "--start", point(r.start), "--goal", point(r.goal),
+                                   "--out", csv, "--no-plot", "--json")
+            assert rc == 0, err
+            meta = json.loads(csv.with_suffix(".json").read_text())
+            assert meta["robot"]["path"] == str(toml.resolve()) and meta["robot"]["source"] == "file"
+            cache[i] = Planned(r, toml, csv, meta, parameters.load(toml))
+        return cache[i]
+    return get
+
+
+def torque_history_check(pl_: Planned, npz: Path | dict, ran_on: parameters.ParameterSet) -> None:
+    """The run's torques are nearer the feed-forward of `ran_on` than of the other robot (the trajectory's or
+    dextar_like, whichever `ran_on` is not), on the trajectory's rows."""
+    d = np.load(npz) if isinstance(npz, Path) else npz
+    tab = tf.load(pl_.csv)
+    wm = tuple(tab.meta["working_modes"])
+    t = d["time"]
+    run = np.column_stack([np.interp(tab.t, t, d[f"controller.tau{k}"]) for k in (1, 2)])
+    shipped = parameters.load("dextar_like")
+    other = shipped if ran_on.model.to_dict() == pl_.pset.model.to_dict() else pl_.pset
+    rms = {}
+    for name, ps in (("ran", ran_on), ("other", other)):
+        ff = pl.feedforward_eq9(ps.model, tab.x, tab.v, tab.a, wm, ps.control.get("ctrl.eps_sing", 0.05))
+        ok = np.all(np.isfinite(ff), axis=1)  # the other robot may not reach every pose of this path
+        rms[name] = math.sqrt(np.mean((run[ok] - ff[ok]) ** 2)) if ok.any() else math.inf
+    assert rms["ran"] < rms["other"], (pl_.robot.index, rms)
+
+
+def peak_check(pl_: Planned, peak_tau: float) -> None:
+    ff = pl_.meta["feedforward"]["peak_tau_eq9"]
+    assert abs(peak_tau - ff) <= TAU_MARGIN * ff, (pl_.robot.index, peak_tau, ff)
+
+
+def end_to_end(pl_: Planned, tmp: Path, check_oms) -> None:
+    """simulate (both engines), campaign, ssp, OMSimulator, simulate --ssp: each crosses on this robot."""
+    n_cross = len(pl_.meta["crossings"])
+    for engine in ("c", "fmpy"):
+        # no --params: the robot is the trajectory's own (its sidecar names the TOML)
+        rc, out, err = run_cli("simulate", "--trajectory", pl_.csv, "--engine", engine, "--out", tmp / engine,
+                               "--json")
+        assert rc == 0, (engine, err, out)
+        m = json.loads(out)
+        assert m["crossed"] and len(m["flip_times"]) == n_cross, (engine, m["reason"])
+        peak_check(pl_, m["peak_tau"])
+        torque_history_check(pl_, tmp / f"{engine}.npz", pl_.pset)
+    # the same with the robot named: the TOML the trajectory was planned for
+    rc, out, err = run_cli("campaign", "--params", pl_.toml, "--trajectory", pl_.csv, "--runs", "2", "--serial",
+                           "--perturb", "encoder", "--out", tmp / "campaign", "--json")
+    assert rc == 0, err
+    s = json.loads(out)["summary"][0]
+    assert s["errors"] == 0 and s["crossed"] == s["judged"] == 2, s
+    ssp = tmp / "robot.ssp"
+    rc, out, err = run_cli("ssp", "--params", pl_.toml, "--trajectory", pl_.csv, "--out", ssp)
+    assert rc == 0 and ssp.is_file(), err
+    rc, out, err = run_cli("simulate", "--ssp", ssp, "--out", tmp / "from_ssp", "--json")
+    assert rc == 0, err
+    m = json.loads(out)
+    assert m["crossed"], m["reason"]
+    peak_check(pl_, m["peak_tau"])
+    check_oms(pl_, ssp, tmp)
+
+
+@pytest.fixture
+def check_oms(foreign_tool_fn):
+    """OMSimulator runs the .ssp unchanged (its default experiment, from a folder without the trajectory) and
+    the run crosses as planned on the robot."""
+    import subprocess
+    from ssp.master import RunResult
+    from ssp.run import judge
+    from ssp.scenario import Scenario
+    exe = foreign_tool_fn("OMSimulator")
+
+    def check(pl_: Planned, ssp: Path, tmp: Path) -> None:
+        res = tmp / "oms.csv"
+        stop = float(pl_.meta["duration"]) + 0.5
+        r = subprocess.run([str(exe), f"--stopTime={stop!r}", f"--resultFile={res}", str(ssp)], cwd=tmp,
+                           capture_output=True, text=True, timeout=600)
+        log = r.stdout + r.stderr
+        assert r.returncode == 0, log[-2000:]
+        assert [ln for ln in log.splitlines() if ln.lstrip().lower().startswith(("error", "warning"))] == [], log
+        import csv as csvmod
+        with res.open() as f:
+            rows = list(csvmod.reader(f))
+        prefix = "FiveBarCrossing.FiveBarCrossing."
+        names = [c.removeprefix(prefix) for c in rows[0]]
+        data = np.array(rows[1:], dtype=float)
+        _, keep = np.unique(data[::-1, 0], return_index=True)  # a repeated time: the last row
+        data = data[::-1][keep]
+        signals = {n: data[:, j] for j, n in enumerate(names) if n != "time"}
+        t = data[:, 0]
+        sc = Scenario(trajectory=pl_.csv, master="jacobi")  # the trajectory's own robot
+        m = judge(RunResult(t, signals, {}, 0.0, "OMSimulator", float(np.median(np.diff(t)))), sc)
+        assert m.crossed, m.reason
+        assert m.mode_sequence == sc.planned_modes
+        peak_check(pl_, m.peak_tau)
+        torque_history_check(pl_, {"time": t, "controller.tau1": signals["controller.tau1"],
+                                   "controller.tau2": signals["controller.tau2"]}, pl_.pset)
+    return check
+
+
+@pytest.mark.parametrize("i", range(DEFAULT_ROBOTS))
+def test_a_random_robot_planned_from_its_toml_crosses_in_every_command(i, planned, tmp_path, check_oms):
+    end_to_end(planned(i), tmp_path, check_oms)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("i", range(DEFAULT_ROBOTS, SLOW_ROBOTS))
+def test_every_sweep_robot_planned_from_its_toml_crosses_in_every_command(i, planned, tmp_path, check_oms):
+    end_to_end(planned(i), tmp_path, check_oms)
+
+
+# ---------------------------------------------------------------------------------------------- the silent case
+
+def test_a_trajectory_of_one_robot_run_on_another_is_refused_naming_both(planned, tmp_path):
+    p = planned(0)
+    out = tmp_path / "wrong"
+    rc, so, err = run_cli("simulate", "--trajectory", p.csv, "--params", "dextar_like", "--out", out)
+    assert rc == 2 and so == ""
+    line, = err.strip().splitlines()
+    k, here, there = parameters.first_difference(parameters.load("dextar_like").model.to_dict(),
+                                                 p.pset.model.to_dict())
+    assert "robot dextar_like is not the robot sweep0" in line and str(p.toml.resolve()) in line, line
+    assert f"{k} = {here:.12g} here, {there:.12g} in traj.json" in line, line
+    assert not out.with_suffix(".csv").exists() and not out.with_suffix(".npz").exists()
+    # the other way: the shipped trajectory on this robot, and the .ssp of it
+    rc, so, err = run_cli("ssp", "--params", p.toml, "--out", tmp_path / "x.ssp")
+    assert rc == 2 and "that default_crossing.csv was planned for" in err and not (tmp_path / "x.ssp").exists()
+
+
+def test_a_mismatch_study_runs_when_asked_and_its_torques_are_the_other_robots(planned, tmp_path):
+    p = planned(0)
+    rc, out, err = run_cli("simulate", "--trajectory", p.csv, "--params", "dextar_like", "--allow-other-robot",
+                           "--out", tmp_path / "other", "--json")
+    assert rc in (0, 2) and json.loads(out)["engine"] == "c", err  # it ran (crossed or not)
+    torque_history_check(p, tmp_path / "other.npz", parameters.load("dextar_like"))
+
+
+def test_an_edited_toml_after_planning_is_refused_as_edited(planned, tmp_path):
+    p = planned(1)
+    edited = tmp_path / "robot.toml"
+    traj = tmp_path / "traj.csv"
+    edited.write_text(p.toml.read_text())
+    for suffix in (".csv", ".json"):
+        text = p.csv.with_suffix(suffix).read_text()
+        traj.with_suffix(suffix).write_text(text.replace(str(p.toml.resolve()), str(edited.resolve())))
+    rc, _, err = run_cli("simulate", "--trajectory", traj, "--out", tmp_path / "ok", "--t-end", "0.01")
+    assert rc in (0, 2) and "not the robot" not in err  # the same values: runs
+    edited.write_text(edited.read_text().replace('"ee.m" = ', '"ee.m" = 0.01 + '))
+    assert parameters.load(edited).model.m_e != p.pset.model.m_e
+    rc, _, err = run_cli("simulate", "--trajectory", traj, "--out", tmp_path / "no")
+    assert rc == 2 and "(the file was edited after planning): ee.m = " in err, err
+
+
+# ---------------------------------------------------------------------------------------------- bad input
+
+def test_the_api_takes_a_name_a_toml_or_a_set_by_the_same_rules(planned):
+    from ssp.scenario import Scenario, for_robot
+    p = planned(0)
+    for robot in (None, str(p.toml), p.toml, p.pset):
+        sc = for_robot(robot, p.csv)
+        assert sc.robot.model.to_dict() == p.pset.model.to_dict()
+    with pytest.raises(tf.RobotMismatch):
+        Scenario(trajectory=p.csv, params="dextar_like").parameters()
+    assert Scenario(trajectory=p.csv, params="dextar_like", allow_other_robot=True).parameters()
+    assert for_robot("vertical_like").trajectory.name == "vertical_like_crossing.csv"
+
+
+def _model_lines(text: str, key: str, value: str | None) -> str:
+    out = []
+    for line in text.splitlines():
+        if line.startswith(f'"{key}" ='):
+            if value is None:
+                continue
+            line = f'"{key}" = {value}'
+        out.append(line)
+    return "\n".join(out) + "\n"
+
+
+@pytest.mark.parametrize("case", ["missing key", "negative length", "unreachable start", "no locus",
+                                  "set gone"])
+def test_bad_input_is_one_line_naming_file_key_and_value_and_nothing_is_written(case, planned, tmp_path):
+    p = planned(0)
+    r = p.robot
+    toml = tmp_path / "bad.toml"
+    out = tmp_path / "out.csv"
+    text = p.toml.read_text()
+    args = ["plan", "--params", toml, "--start", point(r.start), "--goal", point(r.goal), "--out", out, "--no-plot"]
+    if case == "missing key":
+        toml.write_text(_model_lines(text, "leg1.fc", None))
+        expect = [str(toml), "[model]", "missing leg1.fc"]
+    elif case == "negative length":
+        toml.write_text(_model_lines(text, "leg2.ld", "-0.09"))
+        expect = [str(toml), "leg2.ld = -0.09"]
+    elif case == "unreachable start":
+        toml.write_text(text)
+        args[4] = "0.5,0.5"
+        expect = [str(toml.resolve()), "start (0.5, 0.5) is unreachable"]
+    elif case == "no locus":
+        # both ends in the same assembly mode: no Type 2 locus crossed between them
+        toml.write_text(text)
+        args[6] = args[4]
+        args[4] = point(np.asarray(r.start) + 1e-3)
+        expect = [str(toml.resolve()), "no crossing possible between", "start"]
+    else:  # the sidecar names a TOML that was deleted after planning
+        toml.write_text(text)
+        traj = tmp_path / "traj.csv"
+        for suffix in (".csv", ".json"):
+            traj.with_suffix(suffix).write_text(
+                p.csv.with_suffix(suffix).read_text().replace(str(p.toml.resolve()), str(toml.resolve())))
+        toml.unlink()
+        args = ["simulate", "--trajectory", traj, "--out", tmp_path / "out"]
+        expect = [str(traj.with_suffix(".json")), "robot.path", str(toml.resolve()), "no longer exists"]
+    before = sorted(tmp_path.iterdir())
+    rc, so, err = run_cli(*args)
+    assert rc == 2, (rc, err)
+    line, = err.strip().splitlines()
+    assert "Traceback" not in err
+    for fragment in expect:
+        assert fragment in line, (fragment, line)
+    assert sorted(tmp_path.iterdir()) == before  # nothing written
