@@ -21,8 +21,11 @@ def build_system_ssp(out: Path = system.SSP_PATH) -> Path:
 
 def ensure_built(quiet: bool = True) -> dict[str, Path]:
     """Build what is missing or stale (incremental: a no-op when nothing changed), the .ssp included."""
+    import contextlib
+    import sys
     from build_scripts.build import build
-    res = build(quiet=quiet)
+    with contextlib.redirect_stdout(sys.stderr):  # what was rebuilt is a diagnostic: stdout stays the command's (--json)
+        res = build(quiet=quiet)
     fmus = dict(res.fmus)
     if system.fmu_path(system.CONTROLLER).is_file():
         fmus["ssp"] = build_system_ssp()

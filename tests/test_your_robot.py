@@ -4,10 +4,10 @@ runs) -> ssp -> OMSimulator and simulate --ssp, each crossing as planned on that
 another robot is refused in one line; bad input answered in one line naming the file, the key and the value,
 with nothing written.
 
-One plan per robot (a module-scoped cache) serves every check of that robot. The torque checks tell the robot
-that ran: its torque history is nearer the feed-forward (eq. 9) of the robot the trajectory was planned for
-than that of the shipped dextar_like on the same path (and the other way round for a run on dextar_like), and
-its peak is the planner's feed-forward peak within TAU_MARGIN.
+One plan per robot (a module-scoped cache) serves every check of that robot. The torque check tells the robot
+that ran: every recorded torque is the paper's law (eq. 9) of the trajectory's robot evaluated on the run's own
+signals, to round-off (another robot's model misses by 1e-2 N m), and the run's peak is the planner's
+feed-forward peak within the tracking margin that law adds (law_margin).
 """
 
 from __future__ import annotations
@@ -15,7 +15,6 @@ from __future__ import annotations
 import contextlib
 import io
 import json
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -30,11 +29,6 @@ from ssp import cli
 
 DEFAULT_ROBOTS = 5  # sweep robots in the default run
 SLOW_ROBOTS = 20  # in the slow run
-# The run's peak |tau| against the planner's feed-forward peak: the feedback adds what the tracking errors and
-# the estimator's quantisation noise ask for (one 2^17 encoder count through Kd reaches ~0.06 N m near the
-# locus on these robots); a quarter of the peak keeps a robot-sized difference (half the sweep's have gravity)
-# outside while allowing that. The history check below is the one that separates horizontal robots.
-TAU_MARGIN = 0.25
 
 
 def run_cli(*argv: str) -> tuple[int, str, str]:
@@ -77,8 +71,8 @@ def planned(tmp_path_factory, fmus):
             toml = d / f"robot{i}.toml"
             toml.write_text(parameters.to_toml(parameters.resolve(r.p)))
             csv = d / "traj.csv"
-            rc, out, err = run_cli("plan", "--params", toml, "--start", point(r.start), "--goal", point(r.goal),
-                                   "--out", csv, "--no-plot", "--json")
+            rc, out, err = run_cli("plan", "--params", toml, f"--start={point(r.start)}",
+                                   f"--goal={point(r.goal)}", "--out", csv, "--no-plot", "--json")
             assert rc == 0, err
             meta = json.loads(csv.with_suffix(".json").read_text())
             assert meta["robot"]["path"] == str(toml.resolve()) and meta["robot"]["source"] == "file"
@@ -87,27 +81,53 @@ def planned(tmp_path_factory, fmus):
     return get
 
 
-def torque_history_check(pl_: Planned, npz: Path | dict, ran_on: parameters.ParameterSet) -> None:
-    """The run's torques are nearer the feed-forward of `ran_on` than of the other robot (the trajectory's or
-    dextar_like, whichever `ran_on` is not), on the trajectory's rows."""
-    d = np.load(npz) if isinstance(npz, Path) else npz
+LAW_TOL = 1e-9  # N m: the eq. (9) law recomputed from the run's own signals, in doubles (measured 6e-15)
+# OMSimulator's CSV prints 12 significant digits: the law recomputed from them carries that rounding, amplified
+# by the near-singular A_r^T solve of eq. (9)
+LAW_TOL_CSV = 1e-8  # (measured 1.3e-11)
+
+
+def law_margin(pl_: Planned, t: np.ndarray, s: dict, robot: parameters.ParameterSet, tol: float = LAW_TOL) -> float:
+    """The torque the run's tracking adds to the planner's feed-forward: each recorded torque is the paper's law
+    (eq. 9 with the band of ctrl.eps_sing) of `robot` at the controller's estimate, asked for the reference's
+    acceleration plus Kp e + Kd e' (checked to `tol`: a controller running another robot's model fails); the
+    margin is how far that law is from the feed-forward along the reference, max over the trajectory."""
     tab = tf.load(pl_.csv)
     wm = tuple(tab.meta["working_modes"])
-    t = d["time"]
-    run = np.column_stack([np.interp(tab.t, t, d[f"controller.tau{k}"]) for k in (1, 2)])
-    shipped = parameters.load("dextar_like")
-    other = shipped if ran_on.model.to_dict() == pl_.pset.model.to_dict() else pl_.pset
-    rms = {}
-    for name, ps in (("ran", ran_on), ("other", other)):
-        ff = pl.feedforward_eq9(ps.model, tab.x, tab.v, tab.a, wm, ps.control.get("ctrl.eps_sing", 0.05))
-        ok = np.all(np.isfinite(ff), axis=1)  # the other robot may not reach every pose of this path
-        rms[name] = math.sqrt(np.mean((run[ok] - ff[ok]) ** 2)) if ok.any() else math.inf
-    assert rms["ran"] < rms["other"], (pl_.robot.index, rms)
+    c = robot.control
+    eps = c.get("ctrl.eps_sing", 0.05)
+    # the time of the reference each row's controller outputs were computed for: the row's own (our engines) or
+    # the communication point before (OMSimulator records the outputs of the step that ends at the row's time)
+    h = float(np.median(np.diff(t)))
+    x_des = np.column_stack([np.asarray(s["controller.x_des"]), np.asarray(s["controller.y_des"])])
+    shift = next((sh for sh in (0.0, -h) if np.max(np.abs(x_des - np.column_stack(
+        [np.interp(t + sh, tab.t, tab.x[:, j]) for j in (0, 1)]))) <= 1e-9), None)
+    assert shift is not None, "the recorded x_des is the reference neither at the row's time nor one step before"
+    sel = (t + shift >= 0.0) & (t + shift <= tab.t[-1] + 1e-12)  # OMSimulator's t = 0 row: before any step
+    t = t[sel] + shift
+    g = lambda k: np.asarray(s[k], dtype=float)[sel]
+    ref = lambda arr: np.column_stack([np.interp(t, tab.t, arr[:, j]) for j in (0, 1)])
+    xd, vd, ad = ref(tab.x), ref(tab.v), ref(tab.a)
+    xe = np.column_stack([g("controller.x_est"), g("controller.y_est")])
+    ve = np.column_stack([g("controller.vx_est"), g("controller.vy_est")])
+    tau = np.column_stack([g("controller.tau1"), g("controller.tau2")])
+    law = pl.feedforward_eq9(robot.model, xe, ve, ad + c["ctrl.Kp"] * (xd - xe) + c["ctrl.Kd"] * (vd - ve), wm, eps)
+    resid = float(np.max(np.abs(tau - law)))
+    assert resid <= tol, (pl_.robot.index, robot.model.name, resid)
+    ff = pl.feedforward_eq9(robot.model, xd, vd, ad, wm, eps)
+    return float(np.max(np.abs(law - ff)))
 
 
-def peak_check(pl_: Planned, peak_tau: float) -> None:
+def torque_check(pl_: Planned, t: np.ndarray, s: dict, peak_tau: float, tol: float = LAW_TOL) -> None:
+    """The run's peak |tau| is the planner's feed-forward peak (the sidecar's) within the tracking margin."""
+    margin = law_margin(pl_, t, s, pl_.pset, tol)
     ff = pl_.meta["feedforward"]["peak_tau_eq9"]
-    assert abs(peak_tau - ff) <= TAU_MARGIN * ff, (pl_.robot.index, peak_tau, ff)
+    assert ff - margin - tol <= peak_tau <= ff + margin + tol, (pl_.robot.index, peak_tau, ff, margin)
+
+
+def npz_signals(path: Path) -> tuple[np.ndarray, dict]:
+    d = np.load(path)
+    return d["time"], {k: d[k] for k in d.files}
 
 
 def end_to_end(pl_: Planned, tmp: Path, check_oms) -> None:
@@ -120,8 +140,7 @@ def end_to_end(pl_: Planned, tmp: Path, check_oms) -> None:
         assert rc == 0, (engine, err, out)
         m = json.loads(out)
         assert m["crossed"] and len(m["flip_times"]) == n_cross, (engine, m["reason"])
-        peak_check(pl_, m["peak_tau"])
-        torque_history_check(pl_, tmp / f"{engine}.npz", pl_.pset)
+        torque_check(pl_, *npz_signals(tmp / f"{engine}.npz"), m["peak_tau"])
     # the same with the robot named: the TOML the trajectory was planned for
     rc, out, err = run_cli("campaign", "--params", pl_.toml, "--trajectory", pl_.csv, "--runs", "2", "--serial",
                            "--perturb", "encoder", "--out", tmp / "campaign", "--json")
@@ -135,7 +154,7 @@ def end_to_end(pl_: Planned, tmp: Path, check_oms) -> None:
     assert rc == 0, err
     m = json.loads(out)
     assert m["crossed"], m["reason"]
-    peak_check(pl_, m["peak_tau"])
+    torque_check(pl_, *npz_signals(tmp / "from_ssp.npz"), m["peak_tau"])
     check_oms(pl_, ssp, tmp)
 
 
@@ -171,9 +190,7 @@ def check_oms(foreign_tool_fn):
         m = judge(RunResult(t, signals, {}, 0.0, "OMSimulator", float(np.median(np.diff(t)))), sc)
         assert m.crossed, m.reason
         assert m.mode_sequence == sc.planned_modes
-        peak_check(pl_, m.peak_tau)
-        torque_history_check(pl_, {"time": t, "controller.tau1": signals["controller.tau1"],
-                                   "controller.tau2": signals["controller.tau2"]}, pl_.pset)
+        torque_check(pl_, t, signals, m.peak_tau, LAW_TOL_CSV)
     return check
 
 
@@ -211,7 +228,10 @@ def test_a_mismatch_study_runs_when_asked_and_its_torques_are_the_other_robots(p
     rc, out, err = run_cli("simulate", "--trajectory", p.csv, "--params", "dextar_like", "--allow-other-robot",
                            "--out", tmp_path / "other", "--json")
     assert rc in (0, 2) and json.loads(out)["engine"] == "c", err  # it ran (crossed or not)
-    torque_history_check(p, tmp_path / "other.npz", parameters.load("dextar_like"))
+    t, s = npz_signals(tmp_path / "other.npz")
+    law_margin(p, t, s, parameters.load("dextar_like"))  # the controller ran dextar_like's model ...
+    with pytest.raises(AssertionError):
+        law_margin(p, t, s, p.pset)  # ... not the trajectory's robot: the check that tells them apart
 
 
 def test_an_edited_toml_after_planning_is_refused_as_edited(planned, tmp_path):
@@ -224,7 +244,7 @@ def test_an_edited_toml_after_planning_is_refused_as_edited(planned, tmp_path):
         traj.with_suffix(suffix).write_text(text.replace(str(p.toml.resolve()), str(edited.resolve())))
     rc, _, err = run_cli("simulate", "--trajectory", traj, "--out", tmp_path / "ok", "--t-end", "0.01")
     assert rc in (0, 2) and "not the robot" not in err  # the same values: runs
-    edited.write_text(edited.read_text().replace('"ee.m" = ', '"ee.m" = 0.01 + '))
+    edited.write_text(_model_lines(edited.read_text(), "ee.m", repr(p.pset.model.m_e + 0.01)))
     assert parameters.load(edited).model.m_e != p.pset.model.m_e
     rc, _, err = run_cli("simulate", "--trajectory", traj, "--out", tmp_path / "no")
     assert rc == 2 and "(the file was edited after planning): ee.m = " in err, err
@@ -263,7 +283,8 @@ def test_bad_input_is_one_line_naming_file_key_and_value_and_nothing_is_written(
     toml = tmp_path / "bad.toml"
     out = tmp_path / "out.csv"
     text = p.toml.read_text()
-    args = ["plan", "--params", toml, "--start", point(r.start), "--goal", point(r.goal), "--out", out, "--no-plot"]
+    args = ["plan", "--params", toml, f"--start={point(r.start)}", f"--goal={point(r.goal)}", "--out", out,
+            "--no-plot"]
     if case == "missing key":
         toml.write_text(_model_lines(text, "leg1.fc", None))
         expect = [str(toml), "[model]", "missing leg1.fc"]
@@ -272,13 +293,13 @@ def test_bad_input_is_one_line_naming_file_key_and_value_and_nothing_is_written(
         expect = [str(toml), "leg2.ld = -0.09"]
     elif case == "unreachable start":
         toml.write_text(text)
-        args[4] = "0.5,0.5"
+        args[3] = "--start=0.5,0.5"
         expect = [str(toml.resolve()), "start (0.5, 0.5) is unreachable"]
     elif case == "no locus":
         # both ends in the same assembly mode: no Type 2 locus crossed between them
         toml.write_text(text)
-        args[6] = args[4]
-        args[4] = point(np.asarray(r.start) + 1e-3)
+        args[4] = args[3].replace("--start=", "--goal=")
+        args[3] = f"--start={point(np.asarray(r.start) + 1e-3)}"
         expect = [str(toml.resolve()), "no crossing possible between", "start"]
     else:  # the sidecar names a TOML that was deleted after planning
         toml.write_text(text)
