@@ -397,6 +397,10 @@ def run(args: argparse.Namespace) -> int:
     from ssp.scenario import for_robot
     from ssp.simulate import parse_sets
     sc = for_robot(args.params, args.trajectory, args.allow_other_robot)  # refused here, not in every run
+    if getattr(args, "calibrate", False) and sc.robot.model.to_dict() != for_robot("dextar_like").robot.model.to_dict():
+        from ssp.cli_args import UsageError
+        raise UsageError(f"--calibrate identifies from dextar_like's excitation (controller.calibration); robot "
+                         f"{sc.robot.model.name} has none yet: run the campaign without --calibrate")
     specs = make_specs(args.runs, args.seed, args.laws, args.estimators, args.perturb, sc.trajectory, args.engine,
                        parse_sets(args.set), calibrated=getattr(args, "calibrate", False), params=args.params,
                        allow_other_robot=args.allow_other_robot)

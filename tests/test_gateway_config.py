@@ -126,3 +126,35 @@ def test_the_realtime_loop_options_are_checked():
     r["safety"] = {"max_consecutive_late": 1.5}
     with pytest.raises(ConfigError, match="max_consecutive_late = 1.5 must be an integer"):
         config.from_dict(r)
+
+
+def _with_top(tmp_path, top: str):
+    """The shipped cia402 example with top-level keys `top` (before its first table), written beside a robot."""
+    text = (config.EXAMPLES_DIR / "cia402_sim.toml").read_text()
+    path = tmp_path / "hil.toml"
+    path.write_text(top + "\n" + text)
+    return path
+
+
+def test_the_config_names_its_robot_and_trajectory_relative_to_itself(tmp_path):
+    from plant import params
+    from ssp.scenario import DEFAULT_TRAJECTORY
+    (tmp_path / "r.toml").write_text(params.to_toml(params.load("vertical_like")))
+    for suffix in (".csv", ".json"):
+        (tmp_path / f"t{suffix}").write_bytes(DEFAULT_TRAJECTORY.with_suffix(suffix).read_bytes())
+    cfg = config.load(_with_top(tmp_path, 'params = "r.toml"\ntrajectory = "t.csv"'))
+    assert cfg.robot == str(tmp_path / "r.toml") and cfg.trajectory == tmp_path / "t.csv"
+    assert config.load("cia402_sim").robot is None and config.load("cia402_sim").trajectory is None
+
+
+@pytest.mark.parametrize("top,words", [
+    ('params = "no_such_set"', ["params = 'no_such_set'", "no_such_set"]),
+    ('params = 3', ["params = 3", "must be a string"]),
+    ('trajectory = "gone.csv"', ["trajectory = 'gone.csv'", "no such trajectory CSV"]),
+])
+def test_a_bad_robot_or_trajectory_in_the_config_names_the_file_key_and_value(tmp_path, top, words):
+    path = _with_top(tmp_path, top)
+    with pytest.raises(ConfigError) as exc:
+        config.load(path)
+    for w in [str(path)] + words:
+        assert w in str(exc.value), (w, str(exc.value))

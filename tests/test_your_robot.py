@@ -318,3 +318,64 @@ def test_bad_input_is_one_line_naming_file_key_and_value_and_nothing_is_written(
     for fragment in expect:
         assert fragment in line, (fragment, line)
     assert sorted(tmp_path.iterdir()) == before  # nothing written
+
+
+# ---------------------------------------------------------------------------------------------- hil, demo, ssp
+
+def test_hil_runs_the_robot_and_trajectory_its_config_names(planned, tmp_path):
+    from controller.gateway import config as gwconfig
+    p = planned(0)
+    cfg = tmp_path / "my_hil.toml"
+    cfg.write_text(f'params = "{p.toml}"\ntrajectory = "{p.csv}"\n'
+                   + (gwconfig.EXAMPLES_DIR / "cia402_sim.toml").read_text())
+    rc, out, err = run_cli("hil", "--config", cfg, "--sim", "cia402", "--out", tmp_path / "hil", "--json")
+    assert rc == 0, err
+    d = json.loads(out)
+    assert d["crossed"], d
+    assert d["planned_modes"] == [p.meta["initial_assembly_mode"], -p.meta["initial_assembly_mode"]]
+    # the cycles: the trajectory's length + 0.5 s at 1 kHz (not the example's 4.8 s)
+    assert d["cycles"] == round((p.meta["duration"] + 0.5) / 1e-3)
+    # the config's trajectory on the shipped robot: refused naming the config, both robots and the value
+    bad = tmp_path / "bad_hil.toml"
+    bad.write_text(f'params = "dextar_like"\ntrajectory = "{p.csv}"\n'
+                   + (gwconfig.EXAMPLES_DIR / "cia402_sim.toml").read_text())
+    rc, out, err = run_cli("hil", "--config", bad, "--sim", "cia402", "--out", tmp_path / "hil2")
+    line, = err.strip().splitlines()
+    assert rc == 2 and str(bad) in line and "robot dextar_like is not the robot sweep0" in line, line
+    assert not (tmp_path / "hil2").exists()
+
+
+def test_demo_runs_the_users_robot_on_its_trajectory(planned, tmp_path):
+    p = planned(0)
+    rc, out, err = run_cli("demo", "--trajectory", p.csv, "--out", tmp_path / "demo", "--json", "--no-plots")
+    assert rc == 0, err
+    rows = json.loads(out)
+    assert [r["run"] for r in rows] == [f"{law} / {est} / t_s traj (sweep0)" for law, est in
+                                        (("paper", "ekf"), ("classic", "ekf"), ("multimodel", "ekf"),
+                                         ("paper", "dgm"))]
+    assert rows[0]["crossed"], rows[0]["reason"]
+
+
+def test_the_ssp_carries_its_robot_and_trajectory_and_refuses_params(planned, tmp_path):
+    from ssp.ssp_builder import read_ssp, ssp_robot
+    import shutil
+    p = planned(2)
+    ssp = tmp_path / "r.ssp"
+    assert run_cli("ssp", "--params", p.toml, "--trajectory", p.csv, "--out", ssp)[0] == 0
+    robot, traj = ssp_robot(ssp)
+    assert parameters.first_difference(robot.model.to_dict(), p.pset.model.to_dict()) is None
+    assert traj.read_bytes() == p.csv.read_bytes()
+    assert traj.with_suffix(".json").read_bytes() == p.csv.with_suffix(".json").read_bytes()
+    spec = read_ssp(ssp)
+    try:
+        assert spec.stop_time == pytest.approx(p.meta["duration"] + 0.5)
+        assert "ref.file" not in spec.parameters["controller"]  # the packed default: no path on the disk
+    finally:
+        shutil.rmtree(spec.tmpdir, ignore_errors=True)
+    rc, out, err = run_cli("simulate", "--ssp", ssp, "--params", p.toml, "--out", tmp_path / "s")
+    assert rc == 2 and "the .ssp carries its robot" in err
+    # the shipped .ssp still holds the shipped robot and trajectory
+    from ssp import system
+    robot, traj = ssp_robot(system.SSP_PATH)
+    assert robot.model.to_dict() == parameters.load("dextar_like").model.to_dict()
+    assert traj.read_bytes() == (tf.DATA_DIR / "default_crossing.csv").read_bytes()

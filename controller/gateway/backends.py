@@ -37,8 +37,10 @@ class _Fmu2:
     """A thin FMU2Slave wrapper: variables by name, parameters before initialization."""
 
     def __init__(self, path: str | Path, instance: str, start: Mapping[str, Any], t0: float = 0.0) -> None:
-        from fmpy import extract, read_model_description
+        from fmpy import read_model_description
         from fmpy.fmi2 import FMU2Slave
+
+        from controller import tempdirs
 
         path = Path(path)
         if not path.is_file():
@@ -46,7 +48,8 @@ class _Fmu2:
         self.md = read_model_description(str(path))
         self.vars = {v.name: v for v in self.md.modelVariables}
         self.can_get_and_set_state = bool(self.md.coSimulation.canGetAndSetFMUstate)
-        self.unzipdir = extract(str(path))
+        # owned (controller.tempdirs): removed also when a refused parameter stops __init__ before close() exists
+        self.unzipdir = tempdirs.extract_fmu(self, path, "gateway")
         self.instance, self.start = instance, dict(start)
         self._slave = FMU2Slave
         self.fmu = None

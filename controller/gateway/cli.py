@@ -74,11 +74,18 @@ def with_robot(cfg: gwconfig.GatewayConfig, params: str | None, trajectory: Path
     """The configuration with its robot's values and trajectory (the command line's over the config's) given to
     both backends under the values the config sets itself, and the run's length (trajectory + settling); the
     robot refused if it is not the trajectory's (ssp.scenario.for_robot). Unchanged when neither is named."""
+    from_config = (params is None and cfg.robot is not None) or (trajectory is None and cfg.trajectory is not None)
     params, trajectory = params or cfg.robot, trajectory or cfg.trajectory
     if params is None and trajectory is None:
         return cfg, None
+    from controller.trajectory import RobotMismatch, TrajectoryFileError
     from ssp.scenario import for_robot
-    sc = for_robot(params, trajectory, allow_other_robot)
+    try:
+        sc = for_robot(params, trajectory, allow_other_robot)
+    except (RobotMismatch, TrajectoryFileError) as exc:
+        if not from_config:
+            raise
+        raise gwconfig.ConfigError(f"{cfg.path}: {' '.join(str(exc).split())}") from None
     values = sc.parameters()
     own = lambda table: {**values[table], **table_params(cfg, table)}
     return cfg.with_(controller={**cfg.controller, "params": own("controller")},
