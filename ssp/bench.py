@@ -227,15 +227,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", action="store_true", help="fewer steps (a smoke run, noisier numbers)")
     parser.add_argument("--section", action="append", choices=sorted(SECTIONS), default=None,
                         help="run only this section (repeatable; default: all)")
+    # the robot of the sections that co-simulate a scenario (controller_step, plant_step, campaign, fmu_log);
+    # closed_loop compares the tools on the shipped .ssp
+    ca.add_robot_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
     from build_scripts.build import build
 
+    import inspect
+
     b = build()
     results = {"machine": _machine(), "quick": bool(args.quick)}
+    sc = None
+    if args.params is not None or args.trajectory is not None:
+        from ssp.scenario import for_robot
+        sc = for_robot(args.params, args.trajectory, args.allow_other_robot)
+        results["scenario"] = {"robot": sc.robot.model.name, "trajectory": str(sc.trajectory)}
     for name in args.section or list(SECTIONS):
-        results[name] = SECTIONS[name](bool(args.quick), b)
+        takes = "scenario" in inspect.signature(SECTIONS[name]).parameters
+        results[name] = SECTIONS[name](bool(args.quick), b, **({"scenario": sc} if takes and sc else {}))
     plant = results.get("plant")
     if plant:
         print(f"plant doStep (1 ms, h_max 1e-4 s): FMPy median {plant['fmpy']['median_us']:.1f} us"

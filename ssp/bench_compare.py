@@ -36,7 +36,6 @@ import shutil
 import subprocess
 import tempfile
 import time
-from functools import lru_cache
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
@@ -110,13 +109,23 @@ def _final_pose(sim, res) -> tuple[float, float, float]:
     return (float(fin["x"]), float(fin["y"]), float(fin["kappa"]))
 
 
-@lru_cache(maxsize=1)
-def reference_run() -> dict[str, Any]:
-    """One FMPy run of the demo scenario: the controller's inputs and the plant's torques at each step."""
-    from ssp.master import CoSimulation
+def reference_run(scenario=None) -> dict[str, Any]:
+    """One FMPy run of the demo scenario (or `scenario`: `fivebar bench --params/--trajectory`): the controller's
+    inputs and the plant's torques at each step."""
     from ssp.scenario import Scenario
+    sc = scenario or Scenario()
+    key = repr(sc)  # a Scenario holds dicts (not hashable): its repr names every field
+    if not _REFERENCE or _REFERENCE[0][0] != key:
+        _REFERENCE[:] = [(key, _reference_run(sc))]
+    return _REFERENCE[0][1]
 
-    sc = Scenario()
+
+_REFERENCE: list = []  # [(key, reference run)]: the last one, as lru_cache(maxsize=1) kept it
+
+
+def _reference_run(sc) -> dict[str, Any]:
+    from ssp.master import CoSimulation
+
     with CoSimulation(parameters=sc.parameters(), master=sc.master) as sim:
         res = sim.run(sc.t_end, sc.step)
         final = _final_pose(sim, res)
@@ -267,9 +276,9 @@ def _alternate(steppers: dict[str, Any], inputs: np.ndarray, times: np.ndarray, 
 
 
 # ----------------------------------------------------------------------------------------------- sections
-def section_controller_step(quick: bool, build) -> dict:
+def section_controller_step(quick: bool, build, scenario=None) -> dict:
     """One controller step: our C FMU (FMPy), the Python reference direct, the pythonfmu3 FMU (FMPy)."""
-    ref = reference_run()
+    ref = reference_run(scenario)
     sc = ref["scenario"]
     params = sc.parameters()[system.CONTROLLER]
     n = min(len(ref["t"]), 1500 if quick else len(ref["t"]))
@@ -352,9 +361,9 @@ class _PinocchioStepper:
         pass
 
 
-def section_plant_step(quick: bool, build) -> dict:
+def section_plant_step(quick: bool, build, scenario=None) -> dict:
     """One 1 ms plant step (h_max = 1e-4 s): the plant FMU through FMPy and the pinocchio plant in Python."""
-    ref = reference_run()
+    ref = reference_run(scenario)
     params = dict(ref["scenario"].parameters()[system.PLANT])
     h_max = float(params["solver.h_max"])
     n, warmup = (250, 20) if quick else (1500, 20)
@@ -636,14 +645,14 @@ def section_closed_loop(quick: bool, build, t_end: float | None = None) -> dict:
     return out
 
 
-def section_campaign(quick: bool, build) -> dict:
+def section_campaign(quick: bool, build, scenario=None) -> dict:
     """ssp.campaign throughput on dask LocalClusters of 1 and 2 workers with the C engine (the default), and on 2
     workers with the FMPy master (what campaigns ran on before): runs/s once the workers are warm."""
     from dask.distributed import LocalCluster
 
     from ssp.campaign import PERTURBATIONS, make_specs, run_campaign
 
-    sc = reference_run()["scenario"]
+    sc = reference_run(scenario)["scenario"]
     runs, reps = (4, 2) if quick else (8, 3)
     fmpy_runs = 2 if quick else 4  # per worker: the FMPy master is several times slower
     tput: dict[str, list[float]] = {"c1": [], "c2": [], "fmpy2": [], "c2_dp54": []}
@@ -658,12 +667,13 @@ def section_campaign(quick: bool, build) -> dict:
             ("c2_dp54", 2, "c", runs, dp54))
     try:
         for _, w, engine, _, over in plan:  # warm-up: imports and each worker's engine
-            run_campaign(make_specs(2 * w, 99, ["paper"], ["ekf"], PERTURBATIONS, sc.trajectory, engine, over),
+            run_campaign(make_specs(2 * w, 99, ["paper"], ["ekf"], PERTURBATIONS, sc.trajectory, engine, over,
+                                    params=sc.params, allow_other_robot=sc.allow_other_robot),
                          scheduler=clusters[w].scheduler_address)
         for rep in range(reps):  # alternated, the same draws (seed) in each
             for key, w, engine, per, over in plan:
                 specs = make_specs(per * w, 1 + rep, ["paper"], ["ekf"], PERTURBATIONS, sc.trajectory, engine,
-                                   over)
+                                   over, params=sc.params, allow_other_robot=sc.allow_other_robot)
                 rows, wall = run_campaign(specs, scheduler=clusters[w].scheduler_address)
                 bad = [r["error"] for r in rows if r["error"]]
                 if bad:
@@ -808,13 +818,13 @@ def table_rows(results: dict) -> list[dict[str, str]]:
     return rows
 
 
-def section_fmu_log(quick: bool, build) -> dict:
+def section_fmu_log(quick: bool, build, scenario=None) -> dict:
     """The FMPy master's closed loop with the FMUs' warning/error log categories only (ssp.fmu_log, the default)
     against every category on (debug; what the master did before: a logger callback on every FMI call)."""
     from ssp.master import CoSimulation
     from ssp.scenario import Scenario
 
-    sc, t_end, reps = Scenario(), (0.5 if quick else 2.0), (3 if quick else 9)
+    sc, t_end, reps = scenario or Scenario(), (0.5 if quick else 2.0), (3 if quick else 9)
     sims = {d: CoSimulation(parameters=sc.parameters(), debug=d) for d in (False, True)}
     walls: dict[bool, list[float]] = {False: [], True: []}
     try:

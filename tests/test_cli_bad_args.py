@@ -62,6 +62,8 @@ BAD = [
     # a robot the trajectory was not planned for: both sets and the first differing value (issue 21)
     (["ssp", "--params", "vertical_like", "--trajectory", TRAJ, "--out", "{dir}/robot.ssp"], "vertical_like",
      "gravity.y = -9.81 here, 0 in default_crossing.json"),
+    (["bench", "--params", "vertical_like", "--trajectory", TRAJ, "--section", "fmu_log"], "vertical_like",
+     "gravity.y = -9.81 here"),
     (["simulate", "--params", "vertical_like", "--trajectory", TRAJ, "--out", "{dir}/s"], "dextar_like",
      "gravity.y = -9.81 here"),
     (["demo", "--set", "plant.ee.mm=1"], "--set", "plant.ee.mm=1"),

@@ -379,3 +379,13 @@ def test_the_ssp_carries_its_robot_and_trajectory_and_refuses_params(planned, tm
     robot, traj = ssp_robot(system.SSP_PATH)
     assert robot.model.to_dict() == parameters.load("dextar_like").model.to_dict()
     assert traj.read_bytes() == (tf.DATA_DIR / "default_crossing.csv").read_bytes()
+
+
+def test_bench_sections_that_simulate_run_the_users_robot(planned):
+    from ssp import bench_compare as bc
+    from ssp.scenario import for_robot
+    p = planned(0)
+    ref = bc.reference_run(for_robot(p.toml, p.csv))
+    assert ref["scenario"].parameters()["plant"]["base.d"] == p.pset.model.d != parameters.load("dextar_like").model.d
+    assert ref["t_end"] == pytest.approx(p.meta["duration"] + 0.5)
+    assert bc.reference_run()["scenario"].robot.model.name == "dextar_like"  # the default is still the demo's
