@@ -90,11 +90,13 @@ LAW_TOL_CSV = 1e-8  # (measured 1.3e-11)
 def law_margin(pl_: Planned, t: np.ndarray, s: dict, robot: parameters.ParameterSet, tol: float = LAW_TOL) -> float:
     """The torque the run's tracking adds to the planner's feed-forward: each recorded torque is the paper's law
     (eq. 9 with the band of ctrl.eps_sing) of `robot` at the controller's estimate, asked for the reference's
-    acceleration plus Kp e + Kd e' (checked to `tol`: a controller running another robot's model fails); the
+    acceleration plus Kp e + Kd e' (Ki = 0 in these sets), each torque clipped to ctrl.tau_max (checked to
+    `tol`: a controller running another robot's model fails); the
     margin is how far that law is from the feed-forward along the reference, max over the trajectory."""
     tab = tf.load(pl_.csv)
     wm = tuple(tab.meta["working_modes"])
     c = robot.control
+    assert c.get("ctrl.Ki", 0.0) == 0.0  # no integral term to replay
     eps = c.get("ctrl.eps_sing", 0.05)
     # the time of the reference each row's controller outputs were computed for: the row's own (our engines) or
     # the communication point before (OMSimulator records the outputs of the step that ends at the row's time)
@@ -112,6 +114,7 @@ def law_margin(pl_: Planned, t: np.ndarray, s: dict, robot: parameters.Parameter
     ve = np.column_stack([g("controller.vx_est"), g("controller.vy_est")])
     tau = np.column_stack([g("controller.tau1"), g("controller.tau2")])
     law = pl.feedforward_eq9(robot.model, xe, ve, ad + c["ctrl.Kp"] * (xd - xe) + c["ctrl.Kd"] * (vd - ve), wm, eps)
+    law = np.clip(law, -c["ctrl.tau_max"], c["ctrl.tau_max"])  # each torque at its limit (ctrl_saturate)
     resid = float(np.max(np.abs(tau - law)))
     assert resid <= tol, (pl_.robot.index, robot.model.name, resid)
     ff = pl.feedforward_eq9(robot.model, xd, vd, ad, wm, eps)
