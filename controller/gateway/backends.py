@@ -48,8 +48,7 @@ class _Fmu2:
         self.md = read_model_description(str(path))
         self.vars = {v.name: v for v in self.md.modelVariables}
         self.can_get_and_set_state = bool(self.md.coSimulation.canGetAndSetFMUstate)
-        # owned (controller.tempdirs): removed also when a refused parameter stops __init__ before close() exists
-        self.unzipdir = tempdirs.extract_fmu(self, path, "gateway")
+        self.unzipdir = tempdirs.extract_fmu(self, path)  # goes with this object even when instantiate raises
         self.instance, self.start = instance, dict(start)
         self._slave = FMU2Slave
         self.fmu = None
