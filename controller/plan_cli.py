@@ -198,9 +198,10 @@ def run(args: argparse.Namespace) -> int:
     except pl.PlanningError as exc:  # a request this robot cannot fly (bad input: status 2), nothing written
         if args.debug:
             raise
+        from plant import exit_codes
         from plant.params import label
         print(f"fivebar plan: robot {label(pset)}: {' '.join(str(exc).split())}", file=sys.stderr)
-        return 2
+        return exit_codes.BAD_INPUT
     out = args.out if args.out.suffix == ".csv" else args.out.with_suffix(".csv")
     _print([write(traj, pset, out, args.dt, plot=not args.no_plot)], args.json)
     return 0

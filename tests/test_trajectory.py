@@ -149,7 +149,8 @@ def test_cli_plan_writes_csv_sidecar_png_and_check_passes(tmp_path, capsys):
 
 
 def test_cli_plan_bad_request_fails_with_one_line(tmp_path, capsys):
-    assert fivebar(["plan", "--start", "0.3,0.3", "--out", str(tmp_path / "x.csv")]) == 1
+    # a request the robot cannot fly is bad input (issue 21: one line naming the robot's file, status 2)
+    assert fivebar(["plan", "--start", "0.3,0.3", "--out", str(tmp_path / "x.csv")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "start (0.3, 0.3) is unreachable" in err[0]
     assert fivebar(["check", str(tmp_path / "missing.csv")]) == 2  # a bad argument: status 2 (issue 16)

@@ -24,6 +24,7 @@ import pytest
 from controller import planner as pl
 from controller import trajectory as tf
 from controller.plan_bench import Robot, sweep
+from plant import exit_codes
 from plant import params as parameters
 from ssp import cli
 
@@ -214,7 +215,7 @@ def test_a_trajectory_of_one_robot_run_on_another_is_refused_naming_both(planned
     p = planned(0)
     out = tmp_path / "wrong"
     rc, so, err = run_cli("simulate", "--trajectory", p.csv, "--params", "dextar_like", "--out", out)
-    assert rc == 2 and so == ""
+    assert rc == exit_codes.BAD_INPUT and so == ""
     line, = err.strip().splitlines()
     k, here, there = parameters.first_difference(parameters.load("dextar_like").model.to_dict(),
                                                  p.pset.model.to_dict())
@@ -223,14 +224,14 @@ def test_a_trajectory_of_one_robot_run_on_another_is_refused_naming_both(planned
     assert not out.with_suffix(".csv").exists() and not out.with_suffix(".npz").exists()
     # the other way: the shipped trajectory on this robot, and the .ssp of it
     rc, so, err = run_cli("ssp", "--params", p.toml, "--out", tmp_path / "x.ssp")
-    assert rc == 2 and "that default_crossing.csv was planned for" in err and not (tmp_path / "x.ssp").exists()
+    assert rc == exit_codes.BAD_INPUT and "that default_crossing.csv was planned for" in err and not (tmp_path / "x.ssp").exists()
 
 
 def test_a_mismatch_study_runs_when_asked_and_its_torques_are_the_other_robots(planned, tmp_path):
     p = planned(0)
     rc, out, err = run_cli("simulate", "--trajectory", p.csv, "--params", "dextar_like", "--allow-other-robot",
                            "--out", tmp_path / "other", "--json")
-    assert rc in (0, 2) and json.loads(out)["engine"] == "c", err  # it ran (crossed or not)
+    assert rc in (exit_codes.OK, exit_codes.NOT_CROSSED) and json.loads(out)["engine"] == "c", err  # it ran
     t, s = npz_signals(tmp_path / "other.npz")
     law_margin(p, t, s, parameters.load("dextar_like"))  # the controller ran dextar_like's model ...
     with pytest.raises(AssertionError):
@@ -246,11 +247,11 @@ def test_an_edited_toml_after_planning_is_refused_as_edited(planned, tmp_path):
         text = p.csv.with_suffix(suffix).read_text()
         traj.with_suffix(suffix).write_text(text.replace(str(p.toml.resolve()), str(edited.resolve())))
     rc, _, err = run_cli("simulate", "--trajectory", traj, "--out", tmp_path / "ok", "--t-end", "0.01")
-    assert rc in (0, 2) and "not the robot" not in err  # the same values: runs
+    assert rc == exit_codes.NOT_CROSSED and "not the robot" not in err  # the same values: it ran (0.01 s)
     edited.write_text(_model_lines(edited.read_text(), "ee.m", repr(p.pset.model.m_e + 0.01)))
     assert parameters.load(edited).model.m_e != p.pset.model.m_e
     rc, _, err = run_cli("simulate", "--trajectory", traj, "--out", tmp_path / "no")
-    assert rc == 2 and "(the file was edited after planning): ee.m = " in err, err
+    assert rc == exit_codes.BAD_INPUT and "(the file was edited after planning): ee.m = " in err, err
 
 
 # ---------------------------------------------------------------------------------------------- bad input
@@ -315,7 +316,7 @@ def test_bad_input_is_one_line_naming_file_key_and_value_and_nothing_is_written(
         expect = [str(traj.with_suffix(".json")), "robot.path", str(toml.resolve()), "no longer exists"]
     before = sorted(tmp_path.iterdir())
     rc, so, err = run_cli(*args)
-    assert rc == 2, (rc, err)
+    assert rc == exit_codes.BAD_INPUT, (rc, err)
     line, = err.strip().splitlines()
     assert "Traceback" not in err
     for fragment in expect:
@@ -344,7 +345,7 @@ def test_hil_runs_the_robot_and_trajectory_its_config_names(planned, tmp_path):
                    + (gwconfig.EXAMPLES_DIR / "cia402_sim.toml").read_text())
     rc, out, err = run_cli("hil", "--config", bad, "--sim", "cia402", "--out", tmp_path / "hil2")
     line, = err.strip().splitlines()
-    assert rc == 2 and str(bad) in line and "robot dextar_like is not the robot sweep0" in line, line
+    assert rc == exit_codes.BAD_INPUT and str(bad) in line and "robot dextar_like is not the robot sweep0" in line, line
     assert not (tmp_path / "hil2").exists()
 
 
@@ -376,7 +377,7 @@ def test_the_ssp_carries_its_robot_and_trajectory_and_refuses_params(planned, tm
     finally:
         shutil.rmtree(spec.tmpdir, ignore_errors=True)
     rc, out, err = run_cli("simulate", "--ssp", ssp, "--params", p.toml, "--out", tmp_path / "s")
-    assert rc == 2 and "the .ssp carries its robot" in err
+    assert rc == exit_codes.BAD_INPUT and "the .ssp carries its robot" in err
     # the shipped .ssp still holds the shipped robot and trajectory
     from ssp import system
     robot, traj = ssp_robot(system.SSP_PATH)
@@ -392,3 +393,24 @@ def test_bench_sections_that_simulate_run_the_users_robot(planned):
     assert ref["scenario"].parameters()["plant"]["base.d"] == p.pset.model.d != parameters.load("dextar_like").model.d
     assert ref["t_end"] == pytest.approx(p.meta["duration"] + 0.5)
     assert bc.reference_run()["scenario"].robot.model.name == "dextar_like"  # the default is still the demo's
+
+
+@pytest.mark.parametrize("i", (0, 1))
+def test_libcosim_runs_the_robots_ssp_unchanged_as_our_jacobi_master_does(i, planned, tmp_path):
+    """libcosim (libcosimpy) on the .ssp of `fivebar ssp`: the plant's path at every step equals our C engine's
+    Jacobi run of the same file (the master libcosim is) to 1e-9 m, and that run crosses as planned."""
+    from ssp import bench_compare as bc
+    from ssp.cengine import CEngine
+    from ssp.run import judge
+    from ssp.scenario import Scenario
+    p = planned(i)
+    ssp = tmp_path / "r.ssp"
+    assert run_cli("ssp", "--params", p.toml, "--trajectory", p.csv, "--out", ssp)[0] == 0
+    sc = Scenario(trajectory=p.csv, master="jacobi")
+    with CEngine.from_ssp(ssp, master="jacobi") as sim:
+        ours = sim.run(sc.t_end, sc.step)
+    m = judge(ours, sc)
+    assert m.crossed and m.mode_sequence == sc.planned_modes, m.reason
+    _, _, xy = bc._run_libcosim(ssp, sc.t_end, sc.step)
+    dev, instants = bc.max_deviation(xy, np.column_stack((ours["plant.x"], ours["plant.y"])))
+    assert dev <= 1e-9 and instants >= 0.98 * len(xy), (dev, instants, len(xy))  # as `fivebar bench` compares
