@@ -280,7 +280,7 @@ def _model_lines(text: str, key: str, value: str | None) -> str:
 
 
 @pytest.mark.parametrize("case", ["missing key", "negative length", "unreachable start", "no locus",
-                                  "set gone"])
+                                  "set gone", "shipped set gone"])
 def test_bad_input_is_one_line_naming_file_key_and_value_and_nothing_is_written(case, planned, tmp_path):
     p = planned(0)
     r = p.robot
@@ -305,6 +305,14 @@ def test_bad_input_is_one_line_naming_file_key_and_value_and_nothing_is_written(
         args[4] = args[3].replace("--start=", "--goal=")
         args[3] = f"--start={point(np.asarray(r.start) + 1e-3)}"
         expect = [str(toml.resolve()), "no crossing possible between", "start"]
+    elif case == "shipped set gone":  # the sidecar names a set of plant/data that is no longer shipped
+        traj = tmp_path / "traj.csv"
+        traj.write_text(p.csv.read_text())
+        meta = dict(p.meta)
+        meta["robot"] = {**meta["robot"], "name": "retired_set", "source": "shipped", "path": None}
+        traj.with_suffix(".json").write_text(json.dumps(meta))
+        args = ["simulate", "--trajectory", traj, "--out", tmp_path / "out"]
+        expect = [str(traj.with_suffix(".json")), "robot.name = 'retired_set'", "no longer exists"]
     else:  # the sidecar names a TOML that was deleted after planning
         toml.write_text(text)
         traj = tmp_path / "traj.csv"
