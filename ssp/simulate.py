@@ -55,7 +55,6 @@ def run(args: argparse.Namespace) -> int:
     if getattr(args, "calibration", None):
         from controller.calibration import load_overrides
         overrides[system.CONTROLLER] = {**load_overrides(args.calibration), **overrides[system.CONTROLLER]}
-    packed = None
     params, trajectory = args.params, args.trajectory
     if args.ssp:
         # the .ssp carries its robot (the plant's parameter set) and, when built by `fivebar ssp`, its trajectory
