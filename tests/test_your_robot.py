@@ -164,32 +164,20 @@ def end_to_end(pl_: Planned, tmp: Path, check_oms) -> None:
 
 @pytest.fixture
 def check_oms(foreign_tool_fn):
-    """OMSimulator runs the .ssp unchanged (its default experiment, from a folder without the trajectory) and
-    the run crosses as planned on the robot."""
-    import subprocess
+    """OMSimulator runs the .ssp unchanged (from a folder without the trajectory) and the run crosses as planned
+    on the robot."""
     from ssp.master import RunResult
     from ssp.run import judge
     from ssp.scenario import Scenario
     exe = foreign_tool_fn("OMSimulator")
 
     def check(pl_: Planned, ssp: Path, tmp: Path) -> None:
+        # run and read as the tools' tests do: exit 0, no error or warning line, no algebraic loop
+        from test_foreign_tools import _oms_prefix, _omsimulator, _read_csv
         res = tmp / "oms.csv"
-        stop = float(pl_.meta["duration"]) + 0.5
-        r = subprocess.run([str(exe), f"--stopTime={stop!r}", f"--resultFile={res}", str(ssp)], cwd=tmp,
-                           capture_output=True, text=True, timeout=600)
-        log = r.stdout + r.stderr
-        assert r.returncode == 0, log[-2000:]
-        assert [ln for ln in log.splitlines() if ln.lstrip().lower().startswith(("error", "warning"))] == [], log
-        import csv as csvmod
-        with res.open() as f:
-            rows = list(csvmod.reader(f))
-        prefix = "FiveBarCrossing.FiveBarCrossing."
-        names = [c.removeprefix(prefix) for c in rows[0]]
-        data = np.array(rows[1:], dtype=float)
-        _, keep = np.unique(data[::-1, 0], return_index=True)  # a repeated time: the last row
-        data = data[::-1][keep]
-        signals = {n: data[:, j] for j, n in enumerate(names) if n != "time"}
-        t = data[:, 0]
+        _omsimulator(exe, ssp, res, float(pl_.meta["duration"]) + 0.5)
+        signals = _read_csv(res, _oms_prefix())
+        t = signals.pop("time")
         sc = Scenario(trajectory=pl_.csv, master="jacobi")  # the trajectory's own robot
         m = judge(RunResult(t, signals, {}, 0.0, "OMSimulator", float(np.median(np.diff(t)))), sc)
         assert m.crossed, m.reason
