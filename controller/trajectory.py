@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from plant import params
+from plant import exit_codes, params
 
 COLUMNS = ("t", "x", "y", "vx", "vy", "ax", "ay")
 HEADER = ",".join(COLUMNS)
@@ -52,14 +52,14 @@ DATA_DIR = Path(__file__).resolve().parent / "data"
 class TrajectoryFileError(ValueError):
     """A trajectory file that cannot be played back; the message names the file and the line."""
 
-    exit_status = 2  # bad input: `fivebar` exits with status 2 and this message
+    exit_status = exit_codes.BAD_INPUT
 
 
 class RobotMismatch(ValueError):
     """A run whose robot is not the one its trajectory was planned for; the message names both and the first
     differing value."""
 
-    exit_status = 2
+    exit_status = exit_codes.BAD_INPUT
 
 
 @dataclass

@@ -12,6 +12,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping
 
+from plant import exit_codes
+
 DATA_DIR = Path(__file__).resolve().parent / "data"
 DEFAULT_SET = "dextar_like"
 
@@ -19,7 +21,7 @@ DEFAULT_SET = "dextar_like"
 class ParameterError(ValueError):
     """A parameter set that cannot describe a five-bar robot; the message names the value."""
 
-    exit_status = 2  # bad input: `fivebar` exits with status 2 and this message
+    exit_status = exit_codes.BAD_INPUT
 
 
 @dataclass(frozen=True)

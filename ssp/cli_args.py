@@ -13,7 +13,7 @@ is allowed (``fivebar campaign: argument --runs: got '0', expected an integer >=
   reported in the FMU's own words (ssp.master.ParameterRefused).
 
 Errors found later, when the arguments are combined, raise ``UsageError``; ``ssp.cli.main`` turns every exception
-whose class has ``exit_status = 2`` into that status and one line.
+whose class has ``exit_status = exit_codes.BAD_INPUT`` (2) into that status and one line.
 """
 
 from __future__ import annotations
@@ -25,11 +25,13 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Callable, Iterable, Sequence
 
+from plant import exit_codes
+
 
 class BadValue(argparse.ArgumentTypeError, ValueError):
     """A value an argument does not accept (argparse adds 'argument --NAME: ')."""
 
-    exit_status = 2
+    exit_status = exit_codes.BAD_INPUT
 
 
 class UnknownName(BadValue, KeyError):
@@ -42,7 +44,7 @@ class UnknownName(BadValue, KeyError):
 class UsageError(ValueError):
     """Arguments that are each valid but not together; exits with status 2."""
 
-    exit_status = 2
+    exit_status = exit_codes.BAD_INPUT
 
 
 class Parser(argparse.ArgumentParser):

@@ -25,6 +25,7 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave
 
 from controller import tempdirs
+from plant import exit_codes
 from ssp import system
 from ssp.fmu_log import FmuLog
 
@@ -60,13 +61,13 @@ class PlantDiscarded(CoSimulationError):
 class UnsupportedFmu(CoSimulationError):
     """An FMU the master cannot run (not FMI 2.0 co-simulation)."""
 
-    exit_status = 2  # bad input for `fivebar`
+    exit_status = exit_codes.BAD_INPUT
 
 
 class ParameterRefused(CoSimulationError):
     """The FMU refused a value set by name; ``reason`` is the FMU's own message."""
 
-    exit_status = 2  # bad input for `fivebar`
+    exit_status = exit_codes.BAD_INPUT
 
     def __init__(self, component: str, name: str, value: object, reason: str):
         super().__init__(f"{component}.{name}={value}: the FMU refused it: {reason}")
@@ -77,7 +78,7 @@ class InitializationRefused(CoSimulationError):
     """An FMU refused its parameters at enterInitializationMode or exitInitializationMode (a value each setter
     accepted but the set does not: the FMU's own message names it)."""
 
-    exit_status = 2  # bad input for `fivebar`
+    exit_status = exit_codes.BAD_INPUT
 
     def __init__(self, component: str, call: str, reason: str):
         super().__init__(f"{component}: {call} failed: {reason}")
@@ -87,7 +88,7 @@ class InitializationRefused(CoSimulationError):
 class UnknownVariable(CoSimulationError, KeyError):
     """A variable name the FMU does not have; the message suggests the closest names."""
 
-    exit_status = 2
+    exit_status = exit_codes.BAD_INPUT
 
     def __str__(self) -> str:  # KeyError would quote the message
         return str(self.args[0]) if self.args else ""

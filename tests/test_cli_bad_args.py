@@ -381,3 +381,15 @@ def test_fivebar_help_imports_no_command_module_and_no_heavy_dependency():
     assert p.returncode == 0, p.stderr
     assert p.stdout.strip().splitlines()[-1] == "0 []", p.stdout[-2000:]
     assert "simulate" in p.stdout and "campaign" in p.stdout  # the commands are listed
+
+
+def test_every_error_class_takes_its_exit_status_from_exit_codes():
+    """No exit status written as a number outside plant/exit_codes.py (one meaning each, one place)."""
+    import re
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    literal = re.compile(r"exit_status\s*=\s*\d")
+    hits = [f"{p.relative_to(root)}:{i}" for pkg in ("plant", "controller", "ssp", "build_scripts")
+            for p in (root / pkg).rglob("*.py") for i, line in enumerate(p.read_text().splitlines(), 1)
+            if literal.search(line)]
+    assert hits == []

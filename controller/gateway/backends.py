@@ -15,6 +15,8 @@ from abc import ABC, abstractmethod
 from pathlib import Path
 from typing import Any, Mapping
 
+from plant import exit_codes
+
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT_PLANT_FMU = REPO / "build" / "fmu" / "FiveBarPlant.fmu"
 DEFAULT_CONTROLLER_FMU = REPO / "build" / "fmu" / "FiveBarController.fmu"
@@ -29,7 +31,7 @@ class BackendRefused(BackendError):
     FMU refused (when set, or at initialization); the message names the key and the value. Bad input: `fivebar
     hil` exits 2."""
 
-    exit_status = 2
+    exit_status = exit_codes.BAD_INPUT
 
 
 # --- FMI 2.0 co-simulation through fmpy --------------------------------------------------------------------

@@ -15,6 +15,8 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from plant import exit_codes
+
 DATA_DIR = Path(__file__).resolve().parent / "data"
 EXAMPLES_DIR = DATA_DIR  # shipped with the package (pyproject package-data: gateway/data/*)
 DEFAULT_EDS = DATA_DIR / "fivebar_cst_drive.eds"
@@ -24,7 +26,7 @@ PROTOCOLS = ("cia402", "odrive")
 class ConfigError(ValueError):
     """A configuration that cannot run; the message names the key and the value."""
 
-    exit_status = 2  # bad input: `fivebar` exits with status 2 and this message
+    exit_status = exit_codes.BAD_INPUT
 
 
 @dataclass(frozen=True)
