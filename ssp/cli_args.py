@@ -13,7 +13,7 @@ is allowed (``fivebar campaign: argument --runs: got '0', expected an integer >=
   reported in the FMU's own words (ssp.master.ParameterRefused).
 
 Errors found later, when the arguments are combined, raise ``UsageError``; ``ssp.cli.main`` turns every exception
-whose class has ``exit_status = 2`` into that status and one line.
+whose class has ``exit_status = exit_codes.BAD_INPUT`` (2) into that status and one line.
 """
 
 from __future__ import annotations
@@ -25,11 +25,13 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Callable, Iterable, Sequence
 
+from plant import exit_codes
+
 
 class BadValue(argparse.ArgumentTypeError, ValueError):
     """A value an argument does not accept (argparse adds 'argument --NAME: ')."""
 
-    exit_status = 2
+    exit_status = exit_codes.BAD_INPUT
 
 
 class UnknownName(BadValue, KeyError):
@@ -42,7 +44,7 @@ class UnknownName(BadValue, KeyError):
 class UsageError(ValueError):
     """Arguments that are each valid but not together; exits with status 2."""
 
-    exit_status = 2
+    exit_status = exit_codes.BAD_INPUT
 
 
 class Parser(argparse.ArgumentParser):
@@ -216,6 +218,22 @@ def param_set(text: str) -> str:
 PARAM_SET = param_set
 
 
+def add_robot_arguments(p: argparse.ArgumentParser, trajectory: bool = True) -> None:
+    """--params NAME|TOML and --allow-other-robot (and --trajectory): the one way every command names its robot
+    and trajectory; ssp.scenario.for_robot resolves them (default: the trajectory's own robot, else the shipped
+    dextar_like, with its shipped crossing)."""
+    p.add_argument("--params", type=PARAM_SET, default=None, metavar="NAME|TOML",
+                   help="the robot: a parameter-set name or a TOML file (default: the set the trajectory was "
+                        "planned for, else dextar_like)")
+    p.add_argument("--allow-other-robot", action="store_true",
+                   help="run the trajectory on a robot whose model values differ from those it was planned for "
+                        "(a mismatch study; refused otherwise)")
+    if trajectory:
+        p.add_argument("--trajectory", type=TRAJECTORY, default=None,
+                       help="trajectory CSV with its .json sidecar (default: the robot's shipped crossing, else "
+                            "controller/data/default_crossing.csv)")
+
+
 def address(text: str) -> str:
     """A network address [SCHEME://]HOST:PORT (e.g. a dask scheduler's tcp://127.0.0.1:8786)."""
     rest = str(text)
@@ -335,4 +353,4 @@ ASSIGNMENT = assignment
 
 __all__ = ["BadValue", "UnknownName", "UsageError", "Parser", "closest", "integer", "real", "COUNT", "SEED",
            "WORKERS", "TIME", "input_file", "output_file", "output_dir", "output_stem", "TRAJECTORY",
-           "PARAM_SET", "address", "one_of", "names", "ASSIGNMENT", "variable_table"]
+           "PARAM_SET", "add_robot_arguments", "address", "one_of", "names", "ASSIGNMENT", "variable_table"]

@@ -56,6 +56,16 @@ BAD = [
     (["check", "{file}"], "file", "{file}"),
     (["check", TRAJ, "--working-modes", "3,3"], "--working-modes", "'3,3'"),
     (["check", TRAJ, "--params", "no_such_set"], "--params", "no_such_set"),
+    (["ssp", "--out", "{dir}/robot.txt"], "--out", "robot.txt"),
+    (["ssp", "--params", "no_such_set", "--out", "{dir}/robot.ssp"], "--params", "no_such_set"),
+    (["ssp", "--trajectory", "{missing}.csv", "--out", "{dir}/robot.ssp"], "--trajectory", "{missing}.csv"),
+    # a robot the trajectory was not planned for: both sets and the first differing value (issue 21)
+    (["ssp", "--params", "vertical_like", "--trajectory", TRAJ, "--out", "{dir}/robot.ssp"], "vertical_like",
+     "gravity.y = -9.81 here, 0 in default_crossing.json"),
+    (["bench", "--params", "vertical_like", "--trajectory", TRAJ, "--section", "fmu_log"], "vertical_like",
+     "gravity.y = -9.81 here"),
+    (["simulate", "--params", "vertical_like", "--trajectory", TRAJ, "--out", "{dir}/s"], "dextar_like",
+     "gravity.y = -9.81 here"),
     (["demo", "--set", "plant.ee.mm=1"], "--set", "plant.ee.mm=1"),
     (["demo", "--set", "plant.ee.m=abc"], "--set", "'abc'"),
     (["demo", "--set", "noequals"], "--set", "'noequals'"),
@@ -371,3 +381,15 @@ def test_fivebar_help_imports_no_command_module_and_no_heavy_dependency():
     assert p.returncode == 0, p.stderr
     assert p.stdout.strip().splitlines()[-1] == "0 []", p.stdout[-2000:]
     assert "simulate" in p.stdout and "campaign" in p.stdout  # the commands are listed
+
+
+def test_every_error_class_takes_its_exit_status_from_exit_codes():
+    """No exit status written as a number outside plant/exit_codes.py (one meaning each, one place)."""
+    import re
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    literal = re.compile(r"exit_status\s*=\s*\d")
+    hits = [f"{p.relative_to(root)}:{i}" for pkg in ("plant", "controller", "ssp", "build_scripts")
+            for p in (root / pkg).rglob("*.py") for i, line in enumerate(p.read_text().splitlines(), 1)
+            if literal.search(line)]
+    assert hits == []
