@@ -25,7 +25,8 @@ PEAK_MM = {"dextar_like": 0.2, "vertical_like": 1.0}  # the issue's targets
 
 def _scenario(set_name: str, **kw) -> Scenario:
     traj = {"trajectory": VERTICAL_TRAJECTORY} if set_name == "vertical_like" else {}
-    return Scenario(law="paper", estimator="dgm", params=None if set_name == "dextar_like" else set_name, **traj, **kw)
+    robot = {} if set_name == "dextar_like" else {"params": set_name}
+    return Scenario(law="paper", estimator="dgm", **robot, **traj, **kw)
 
 
 @pytest.fixture(scope="module")
