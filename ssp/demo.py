@@ -111,10 +111,12 @@ def run(args: argparse.Namespace) -> int:
     table = format_table(runs, bias)
     (out / "demo_table.txt").write_text(table + "\n")
     if args.json:
+        def extra(r: ScenarioRun) -> dict:  # the DGM row carries what the table says under it, in words
+            dgm = r.scenario.law == "paper" and r.scenario.estimator == "dgm"
+            return {"uncalibrated_lengths": bias_sentence(bias)} if dgm else {}
+
         print(json.dumps([{"run": row_label(r.scenario), **r.metrics.as_dict(), "wall_s": r.result.wall_time,
-                           "real_time_factor": r.result.real_time_factor} for r in runs]
-                         + [{"run": "paper / dgm / distal lengths 0.1 mm long", **bias.metrics.as_dict(),
-                             "note": bias_sentence(bias)}], indent=2))
+                           "real_time_factor": r.result.real_time_factor, **extra(r)} for r in runs], indent=2))
     else:
         print(table)
     for r in runs:
