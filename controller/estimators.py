@@ -8,15 +8,19 @@ Every estimator works in three calls per communication step, in this order (desi
 
 Implementations
 ---------------
-``DGMEstimator`` (est.method = 0, est.pose_source = 0) -- the paper's section 4.2:
-    both DGM branches x+, x- = dgm(q_meas, +-1) (circle intersection, discriminant clamped at 0);
+``DGMEstimator`` (est.method = 0, est.pose_source = 0) -- the paper's section 4.2, with its "precautions" near
+    the locus (issue 22, docs/dgm_near_locus.md):
+    both DGM branches x+, x- = dgm(q_meas, +-1) (circle intersection; circles that miss by up to the calibration
+    tolerance meet at their closest point, beyond it status 3);
     branch: outside the band (|kappa_prev| >= est.eps) the branch nearest the previous estimate x_{k-1};
-    inside it (the paper's "precaution") the branch nearest the predicted pose x_{k-1} + H v_{k-1};
-    velocity: v_k = v_{k-1} + alpha ((x_k - x_{k-1}) / H - v_{k-1}), alpha = 1 - exp(-2 pi est.fc H)
-    (first-order low-pass of the finite difference of the DGM pose; the joint rates are not used, because
-    x' = J_inv^-1 qa' is exactly what is singular at kappa = 0). At 2^17 counts/rev the DGM pose itself is
-    the problem near kappa = 0: h = sqrt(l_d^2 - a^2) turns a joint error dq into a pose error
-    ~ sqrt(l_d l_p dq) along t_s (0.6 mm for one count), which no filter on x repairs.
+    inside it the branch nearest the reference pose x_d(t_k) (the current one on a tie), the circles' miss
+    learnt there (the least discriminant since entering the band, weighted to 0 at its edge); every change of
+    branch logged with its reason;
+    velocity: the slope now of the least-squares parabola through the last VEL_WINDOW = 10 poses (before the
+    window is full: v_k = v_{k-1} + alpha ((x_k - x_{k-1}) / H - v_{k-1}), alpha = 1 - exp(-2 pi est.fc H));
+    the joint rates are not used, because x' = J_inv^-1 qa' is exactly what is singular at kappa = 0. At 2^17
+    counts/rev the DGM pose itself errs near kappa = 0: h = sqrt(l_d^2 - a^2) turns a joint error dq into a
+    pose error ~ sqrt(l_d l_p dq) along t_s (0.6 mm for one count), which no filter on x repairs.
 
 ``EKFEstimator`` (est.method = 1) -- ours: an extended Kalman filter on X = (x, y, vx, vy):
     init:     X = (DGM(q_meas, mode0) [or x_meas], v_ref(t0)), P = diag(1e-4^2, 1e-4^2, 1e-3^2, 1e-3^2)
@@ -59,7 +63,7 @@ Implementations
     logged); between samples, through dropouts and through the crossing the encoders carry the pose (see the
     class).
 ``DGMEstimator(use_external=True)`` (est.method = 0, est.pose_source = 1, "external-fd"): x = x_meas;
-    velocity by the same filtered finite difference; assembly mode = sign(kappa(x_meas)) with hysteresis.
+    velocity by the filtered finite difference; assembly mode = sign(kappa(x_meas)) with hysteresis.
 ``EKFEstimator(use_external=True)`` (est.method = 1, est.pose_source = 1, "external"): the EKF above with
     the pose as its measurement (model-based velocity).
 
@@ -104,6 +108,7 @@ class Measurement:
     z_cam: Vec = (0.0, 0.0)  # (x_cam, y_cam) [m]: the delayed external sensor's latest sample (fused)
     cam_valid: int = 0  # 1: z_cam holds a sample, taken cam_age ago
     cam_age: float = 0.0  # s
+    x_ref: Vec | None = None  # (x_d, y_d) [m]: the reference pose at the sample (the DGM's branch rule in the band)
 
 
 @dataclass(frozen=True)
@@ -258,15 +263,70 @@ def _initial_pose(p: FiveBarParams, meas: Measurement, assembly_mode: int, use_e
         return np.zeros(2), STATUS_NO_ASSEMBLY, str(exc)
 
 
+# The DGM estimate's velocity: the slope now of the least-squares parabola through the last VEL_WINDOW poses
+# (10 ms at 1 kHz). The 50 Hz low-pass of the finite difference it replaces lags by ~3 ms, which on the slow
+# crossings was enough to lose the crossing (docs/dgm_near_locus.md).
+VEL_WINDOW = 10
+
+
+def quadratic_slope(t: list[float], y: list[float]) -> float:
+    """dy/dt at t[-1] of the least-squares parabola y = c0 + c1 u + c2 u^2, u = (t - t[-1]) / (t[-1] - t[0]):
+    the 3x3 normal equations by Cramer's rule, sums from the oldest sample (the C port's order). 0 if singular."""
+    span = t[-1] - t[0]
+    if not span > 0.0:
+        return 0.0
+    S0 = S1 = S2 = S3 = S4 = T0 = T1 = T2 = 0.0
+    for tk, yk in zip(t, y):
+        u = (tk - t[-1]) / span
+        u2 = u * u
+        S0 += 1.0
+        S1 += u
+        S2 += u2
+        S3 += u2 * u
+        S4 += u2 * u2
+        T0 += yk
+        T1 += yk * u
+        T2 += yk * u2
+    det = S0 * (S2 * S4 - S3 * S3) - S1 * (S1 * S4 - S3 * S2) + S2 * (S1 * S3 - S2 * S2)
+    if det == 0.0:
+        return 0.0
+    det1 = S0 * (T1 * S4 - S3 * T2) - T0 * (S1 * S4 - S3 * S2) + S2 * (S1 * T2 - T1 * S2)
+    return det1 / det / span
+
+
+def dgm_miss_tol(p: FiveBarParams) -> float:
+    """How far the DGM circles may miss and still give a pose (the clamped closest point): the calibration
+    tolerance of joints_inconsistency; beyond it the reading fits no branch (status 3)."""
+    return max(kin.DGM_CLAMP_TOL * min(p.leg1.ld, p.leg2.ld), ASSEMBLY_MISS_TOL)
+
+
 class DGMEstimator(PoseEstimator):
-    """est.method = 0: the paper's DGM estimate with branch continuity and filtered finite differences."""
+    """est.method = 0: the paper's DGM estimate of the encoders, its branch decided near the locus from the plan.
+
+    Outside the band |kappa_{k-1}| >= est.eps the branch is the one nearest the previous estimate (continuity:
+    an assembly-mode change is impossible there). Inside it, the branch nearest the reference pose x_d(t_k)
+    (Measurement.x_ref): the branches are 2h apart (h the half-distance of the DGM circles' intersections), so
+    the choice is right whenever the tracking error is below h, and where it is not (h below the tracking error,
+    at the locus) the two branches are within the tracking error of each other. The reference crosses the locus
+    at the planned t*, so this is the planned assembly-mode change, taken where the robot is. The band is wide
+    (est.eps = 0.2, h ~ 9 mm) because with the controller's lengths 0.1 mm off and the encoders' offsets 1 mrad
+    off the model's |kappa| at the true locus reaches 0.115 (200 campaign draws): the model's circles then never
+    become tangent, or miss; up to dgm_miss_tol they meet at the clamped point, and in the band the miss is learnt
+    (``_h2_shift``) so that the estimate leaves that point when the robot has passed the true locus. Every change
+    of branch is logged with its time and reason. The velocity: ``quadratic_slope`` over the last VEL_WINDOW poses (the filtered
+    finite difference before the window is full); a change of branch restarts the window and keeps v (the
+    branches' velocities agree at the locus)."""
 
     name = "dgm"  # the pose-source names of controller.pose_sources
 
-    def __init__(self, p: FiveBarParams, working_modes: tuple[int, int], eps: float = 0.05, fc: float = 50.0,
+    def __init__(self, p: FiveBarParams, working_modes: tuple[int, int], eps: float = 0.2, fc: float = 50.0,
                  hysteresis: float = 0.0, log: Callable[[str], None] | None = None, use_external: bool = False):
         super().__init__(p, working_modes, hysteresis, log)
         self.eps, self.fc, self.use_external = eps, fc, use_external
+        self.miss_tol = dgm_miss_tol(p)
+        self.h2_min = math.inf  # the least DGM discriminant since the estimate entered the band (_h2_shift)
+        self.vel_t: list[float] = []  # the last VEL_WINDOW (t, x) of the estimate
+        self.vel_x: list[Vec] = []
         if use_external:
             self.name = "external-fd"
         self.x = np.zeros(2)
@@ -281,6 +341,7 @@ class DGMEstimator(PoseEstimator):
             return Estimate(x, np.zeros(2), 0.0, assembly_mode, st, msg)
         self.x, self.v, self.x_pred = x, np.array(v0, dtype=float), x.copy()
         self.mode = assembly_mode
+        self.vel_t, self.vel_x = [t], [x.copy()]
         return self._finish(t)
 
     def _finish(self, t: float) -> Estimate:
@@ -292,32 +353,77 @@ class DGMEstimator(PoseEstimator):
         return Estimate(self.x.copy(), self.v.copy(), self.kappa, mode)
 
     def update(self, t: float, meas: Measurement) -> Estimate:
+        flipped = False
         if self.use_external:
             x = np.array(meas.x_ext, dtype=float)
         else:
-            try:
-                xp = kin.dgm(self.p, meas.q, 1).x
-                xm = kin.dgm(self.p, meas.q, -1).x
-            except kin.KinematicsError as exc:
-                return Estimate(self.x, self.v, self.kappa, self.mode, STATUS_NO_ASSEMBLY, str(exc))
-            # branch by continuity; in the band (the paper's precaution) nearest the predicted pose
-            ref = self.x_pred if abs(self.kappa) < self.eps else self.x
-            dp, dm = float(np.sum((xp - ref) ** 2)), float(np.sum((xm - ref) ** 2))
-            new_mode = 1 if dp <= dm else -1
+            why = joints_inconsistency(self.p, meas.q)
+            if why:
+                return Estimate(self.x, self.v, self.kappa, self.mode, STATUS_NO_ASSEMBLY, f"DGM: {why}")
+            shift = self._h2_shift(kin.dgm(self.p, meas.q, 1, self.miss_tol).h2)
+            xp = kin.dgm(self.p, meas.q, 1, self.miss_tol, shift).x
+            xm = kin.dgm(self.p, meas.q, -1, self.miss_tol, shift).x
+            new_mode, why = self._branch(t, meas, xp, xm)
             x = xp if new_mode == 1 else xm
             if new_mode != self.mode:
-                self.log(f"t = {t:.4f} s: {self.name}: DGM branch {self.mode:+d} -> {new_mode:+d}")
-                self.mode = new_mode
+                self.log(f"t = {t:.4f} s: {self.name}: DGM branch {self.mode:+d} -> {new_mode:+d} ({why}, "
+                         f"kappa_est = {self.kappa:+.4f})")
+                self.mode, flipped = new_mode, True
+        self._velocity(t, x, flipped)
+        self.x = x
+        return self._finish(t)
+
+    def _h2_shift(self, h2: float) -> float:
+        """The DGM circles' miss, learnt in the band: h2_min, the least discriminant h^2 of the readings since the
+        estimate entered it, when negative (a model whose circles missed), weighted by 1 - |kappa_{k-1}| / est.eps
+        (0 at the band's edge: the estimate stays continuous there); 0 outside the band."""
+        if abs(self.kappa) >= self.eps:
+            self.h2_min = math.inf
+            return 0.0
+        self.h2_min = min(self.h2_min, h2)
+        return self.h2_min * (1.0 - abs(self.kappa) / self.eps) if self.h2_min < 0.0 else 0.0
+
+    def _velocity(self, t: float, x: Vec, flipped: bool) -> None:
+        """v_k (see the class); the external pose keeps the first-order low-pass of the finite difference,
+        alpha = 1 - exp(-2 pi est.fc H)."""
+        if flipped:
+            self.vel_t, self.vel_x = [t], [x.copy()]
+            return
+        if not self.use_external:
+            self.vel_t.append(t)
+            self.vel_x.append(x.copy())
+            del self.vel_t[:-VEL_WINDOW], self.vel_x[:-VEL_WINDOW]
+            if len(self.vel_t) == VEL_WINDOW:
+                self.v = np.array([quadratic_slope(self.vel_t, [p[i] for p in self.vel_x]) for i in (0, 1)])
+                return
         if self.H > 0.0:
             alpha = 1.0 - math.exp(-2.0 * math.pi * self.fc * self.H)
             vraw = (x - self.x) / self.H
             self.v = self.v + alpha * (vraw - self.v)
-        self.x = x
-        return self._finish(t)
+
+    def _branch(self, t: float, meas: Measurement, xp: Vec, xm: Vec) -> tuple[int, str]:
+        """(DGM branch, reason): outside the band the branch nearest the previous estimate; inside it
+        ``_branch_in_band``."""
+        if abs(self.kappa) >= self.eps:
+            return _nearest(xp, xm, self.x, self.mode), "nearest the previous estimate"
+        return self._branch_in_band(t, meas, xp, xm)
+
+    def _branch_in_band(self, t: float, meas: Measurement, xp: Vec, xm: Vec) -> tuple[int, str]:
+        """The branch nearest the reference pose x_d(t) (continuity when the sample has none)."""
+        if meas.x_ref is None:
+            return _nearest(xp, xm, self.x, self.mode), "nearest the previous estimate (no reference pose)"
+        return _nearest(xp, xm, np.asarray(meas.x_ref, dtype=float), self.mode), "nearest the reference pose"
 
     def predict(self, tau: Vec, H: float) -> None:
         self.H = H
         self.x_pred = self.x + H * self.v
+
+
+def _nearest(xp: Vec, xm: Vec, ref: Vec, current: int) -> int:
+    """The branch (+1: x+, -1: x-) strictly nearer ref; the current one on a tie (the circles clamped to one
+    point, x+ = x-: no reading tells the branches apart, so none changes it)."""
+    dp, dm = float(np.sum((xp - ref) ** 2)), float(np.sum((xm - ref) ** 2))
+    return 1 if dp < dm else -1 if dm < dp else current
 
 
 class EKFEstimator(PoseEstimator):
