@@ -42,10 +42,9 @@ CALLBACK_ERROR = -1000
 # field types of gw_cycle.h by canopen data type
 _I8, _U8, _I16, _U16, _I32, _U32, _F32 = range(7)
 _CANOPEN_TYPES = {0x2: _I8, 0x5: _U8, 0x3: _I16, 0x6: _U16, 0x4: _I32, 0x7: _U32, 0x8: _F32}
-# the fault codes of gw_cycle.h, in its order
-FAULTS = [None, Fault.FEEDBACK_LOST, Fault.FROZEN_ENCODER, Fault.ENCODER_NAN, Fault.ENCODER_RANGE,
-          Fault.ENCODER_JUMP, Fault.DRIVE_FAULT, Fault.EMCY, Fault.DRIVE_STATE, Fault.HEARTBEAT_LOST,
-          Fault.DRIVE_REBOOT, Fault.SEND_FAILED, Fault.BUS_OFF, Fault.CONTROLLER_ERROR, Fault.OVERRUN]
+# the fault codes of gw_cycle.h (its GW_FAULT_TABLE, the one list of codes): FAULTS[code], None for 0; filled from
+# gw_fault_name when the library is loaded, which checks that every supervisor.Fault has a code
+FAULTS: list[Fault | None] = []
 REC_COLS = ("k", "t", "q1", "q2", "dq1", "dq2", "fresh1", "fresh2", "tau_ctrl1", "tau_ctrl2", "tau_cmd1", "tau_cmd2",
             "payload1", "payload2", "state1", "state2", "status", "faulted", "fault", "late", "total", "ctrl",
             "wait", "held")
@@ -93,8 +92,21 @@ class FaultRec(ctypes.Structure):
                 ("a", ctypes.c_double), ("b", ctypes.c_double)]
 
 
+class LogEntry(ctypes.Structure):
+    _fields_ = [("status", ctypes.c_int), ("category", ctypes.c_char * 28), ("text", ctypes.c_char * 240)]
+
+
+LOG_FORWARD = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_char_p)
+
+
+class Log(ctypes.Structure):
+    _fields_ = [("in_cycle", ctypes.c_int), ("forward", LOG_FORWARD), ("forward_env", ctypes.c_void_p),
+                ("entries", ctypes.POINTER(LogEntry)), ("cap", ctypes.c_long), ("count", ctypes.c_long)]
+
+
 STEP_CALLBACK = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_double, ctypes.c_double, ctypes.POINTER(ctypes.c_double),
                                  ctypes.POINTER(ctypes.c_double))
+STATE_CALLBACK = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_int)
 _L, _D, _I, _P = ctypes.c_long, ctypes.c_double, ctypes.c_int, ctypes.c_void_p
 
 
@@ -107,7 +119,8 @@ class Cycle(ctypes.Structure):
                 ("feedback_timeout_cycles", _I), ("frozen_cycles", _I), ("heartbeat_timeout", _D),
                 ("max_joint_speed", _D), ("component", _P), ("do_step", _P), ("set_real", _P), ("get_real", _P),
                 ("get_integer", _P), ("vr_meas", ctypes.c_uint * 4), ("vr_tau", ctypes.c_uint * 2),
-                ("vr_status", ctypes.c_uint), ("callback", STEP_CALLBACK), ("get_state", _P), ("set_state", _P),
+                ("vr_status", ctypes.c_uint), ("callback", STEP_CALLBACK), ("state_cb", STATE_CALLBACK),
+                ("log", ctypes.POINTER(Log)), ("get_state", _P), ("set_state", _P),
                 ("saved", _P), ("ctrl_t", _D), ("ctrl_t_last", _D), ("meas_last", _D * 4), ("t_origin", _D),
                 ("redone", _L), ("stretched", _L), ("fb_held", _L), ("gap_max", _D), ("last_status", _I),
                 ("last_tau_ctrl", _D * 2),
@@ -118,7 +131,12 @@ class Cycle(ctypes.Structure):
                 ("latched", _I), ("was_faulted", _I), ("late_run", _I), ("late_run_max", _I), ("stop_fd", _I),
                 ("latched_cycle", _L), ("late_held", _L), ("late_count", _L), ("dropped_feedback", _L),
                 ("malformed", _L), ("unknown", _L), ("emcy_frames", _L), ("waiting", _L), ("tx_errors", _L),
-                ("cycles", _L), ("late_max", _D), ("last_cmd", _D * 2)]
+                ("cycles", _L), ("late_max", _D), ("last_cmd", _D * 2), ("drain_capped", _L),
+                ("error", ctypes.c_char * 192)]
+
+# the ctypes mirror of each structure of gw_cycle.h, compared with the library's gw_layout field by field
+MIRRORS = {"GwField": Field, "GwAxis": Axis, "GwFrame": Frame, "GwFaultEvent": FaultRec, "GwLogEntry": LogEntry,
+           "GwLog": Log, "GwCycle": Cycle}
 
 
 def library_path() -> Path:
@@ -126,6 +144,43 @@ def library_path() -> Path:
 
 
 _LIB = None
+
+
+def layout_mismatches(layout: dict[str, dict[str | None, tuple[int, int]]],
+                      mirrors: dict[str, type[ctypes.Structure]]) -> list[str]:
+    """Where ctypes mirrors differ from a C library's layout ({structure: {field or None (its size): (offset,
+    size)}}): a field missing on either side, at another offset, of another size; a structure of another size."""
+    out = []
+    for name, cls in mirrors.items():
+        c_fields = layout.get(name)
+        if c_fields is None:
+            out.append(f"{name}: not in the library's layout")
+            continue
+        py = {f[0]: (getattr(cls, f[0]).offset, getattr(cls, f[0]).size) for f in cls._fields_}
+        py[None] = (0, ctypes.sizeof(cls))
+        for field in sorted(set(c_fields) | set(py), key=lambda f: (f is not None, f or "")):
+            what = f"{name}.{field}" if field else f"sizeof({name})"
+            if field not in py:
+                out.append(f"{what} is in C, not in the ctypes mirror")
+            elif field not in c_fields:
+                out.append(f"{what} is in the ctypes mirror, not in C")
+            elif c_fields[field] != py[field]:
+                (co, cs), (po, ps) = c_fields[field], py[field]
+                out.append(f"{what}: C offset {co} size {cs}, ctypes offset {po} size {ps}" if field else
+                           f"{what}: C {cs} bytes, ctypes {ps}")
+    return out
+
+
+def read_layout(fn) -> dict[str, dict[str | None, tuple[int, int]]]:
+    """A library's ABI table: fn(i, &structure, &field, &offset, &size) for i = 0, 1, ... until it returns 0."""
+    out: dict[str, dict[str | None, tuple[int, int]]] = {}
+    st, fd = ctypes.c_char_p(), ctypes.c_char_p()
+    off, size = ctypes.c_long(), ctypes.c_long()
+    i = 0
+    while fn(i, ctypes.byref(st), ctypes.byref(fd), ctypes.byref(off), ctypes.byref(size)):
+        out.setdefault(st.value.decode(), {})[fd.value.decode() if fd.value else None] = (off.value, size.value)
+        i += 1
+    return out
 
 
 def library() -> ctypes.CDLL:
@@ -137,17 +192,39 @@ def library() -> ctypes.CDLL:
         lib = ctypes.CDLL(str(path))
         lib.gw_run.argtypes = [ctypes.POINTER(Cycle)]
         lib.gw_run.restype = ctypes.c_int
+        lib.gw_validate.argtypes = [ctypes.POINTER(Cycle)]
+        lib.gw_validate.restype = ctypes.c_int
         lib.gw_late_policy.argtypes = [ctypes.POINTER(Cycle), ctypes.c_double, ctypes.POINTER(ctypes.c_int)]
         lib.gw_late_policy.restype = ctypes.c_int
-        lib.gw_struct_size.restype = ctypes.c_int
         lib.gw_probe.argtypes = [ctypes.c_double, ctypes.c_double, ctypes.c_double, ctypes.POINTER(ctypes.c_double),
                                  ctypes.c_long]
         lib.gw_probe.restype = ctypes.c_long
-        if lib.gw_struct_size() != ctypes.sizeof(Cycle):
-            raise CycleError(f"{path}: GwCycle is {lib.gw_struct_size()} bytes, ccycle.Cycle "
-                             f"{ctypes.sizeof(Cycle)}: rebuild (`fivebar build`)")
+        lib.gw_fault_name.argtypes = [ctypes.c_int]
+        lib.gw_fault_name.restype = ctypes.c_char_p
+        cp, lp = ctypes.POINTER(ctypes.c_char_p), ctypes.POINTER(ctypes.c_long)
+        lib.gw_layout.argtypes = [ctypes.c_int, cp, cp, lp, lp]
+        lib.gw_layout.restype = ctypes.c_int
+        bad = layout_mismatches(read_layout(lib.gw_layout), MIRRORS)
+        if bad:
+            raise CycleError(f"{path} does not match controller/gateway/ccycle.py ({'; '.join(bad[:4])}): rebuild "
+                             "(`fivebar build`) or update the mirror")
+        FAULTS[:] = [None] + fault_table(lib.gw_fault_name)
         _LIB = lib
     return _LIB
+
+
+def fault_table(name_of) -> list[Fault]:
+    """The faults by code 1, 2, ... of a library's fault table (name_of(code): its name, None beyond); every
+    supervisor.Fault must have a code, and every code must be a Fault."""
+    names = []
+    while (n := name_of(len(names) + 1)) is not None:
+        names.append(n.decode())
+    unknown = [n for n in names if n not in {f.value for f in Fault}]
+    missing = [f.value for f in Fault if f.value not in names]
+    if unknown or missing:
+        raise CycleError(f"the C cycle's fault table (gw_cycle.h GW_FAULT_TABLE) and supervisor.Fault differ: "
+                         f"{', '.join(unknown) or 'none'} only in C, {', '.join(missing) or 'none'} only in Python")
+    return [Fault(n) for n in names]
 
 
 def _fn(cfunc) -> int:
@@ -411,7 +488,7 @@ def run(gw: "Gateway", n: int) -> None:
     c.t_origin = gw.slip_origin
     try:
         if lib.gw_run(ctypes.byref(c)) != 0:
-            raise CycleError("gw_run refused its arguments (no socket or no controller)")
+            raise CycleError(c.error.decode() or "gw_run refused its arguments")
     finally:
         if drainer is not None:
             drainer.done.set()

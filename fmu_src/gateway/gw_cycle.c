@@ -11,6 +11,9 @@
 #include <errno.h>
 #include <math.h>
 #include <netinet/in.h>
+#include <stdarg.h>
+#include <stddef.h>
+#include <stdio.h>
 #include <arpa/inet.h>
 #include <stdint.h>
 #include <string.h>
@@ -330,10 +333,16 @@ static void dispatch(GwCycle *g, const Frame *f)
     }
 }
 
+/* what arrived, at most GW_DRAIN_MAX frames (the rest waits for the next cycle: counted) */
 static void drain(GwCycle *g)
 {
     Frame f;
-    while (recv_frame(g, &f)) dispatch(g, &f);
+    int n;
+    for (n = 0; n < GW_DRAIN_MAX; n++) {
+        if (!recv_frame(g, &f)) return;
+        dispatch(g, &f);
+    }
+    g->drain_capped++;
 }
 
 static int feedback_complete(const GwCycle *g)
@@ -477,11 +486,38 @@ static int controller_call(GwCycle *g, double t, double h, const double meas[4],
     }
 }
 
+/* 1 when the controller's state can be saved and restored: an FMU with fmi2Get/SetFMUstate, or a callback's */
+static int has_state(const GwCycle *g)
+{
+    return g->callback ? g->state_cb != NULL : (g->saved && g->get_state && g->set_state);
+}
+
+/* op 0: save the controller's state, 1: restore the saved one; 0, or GW_CALLBACK_ERROR (tripped) */
+static int controller_state(GwCycle *g, int op)
+{
+    int st;
+    if (g->callback) {
+        if (g->state_cb(op) != 0) {
+            trip(g, GW_CONTROLLER_ERROR, -1, 3, cyc_time(g)); /* the callback's words in ccycle's errors */
+            return GW_CALLBACK_ERROR;
+        }
+        return 0;
+    }
+    st = op ? g->set_state(g->component, g->saved) : g->get_state(g->component, &g->saved);
+    if (st > 1) {
+        trip(g, GW_CONTROLLER_ERROR, -1, 7, (double)st);
+        return GW_CALLBACK_ERROR;
+    }
+    return 0;
+}
+
 /* The controller's step for the cycle at cyclic time tc. Its communication points are contiguous (ctrl_t), the
    cycle's are not after held cycles (late, or without feedback: the drives held the last torque through them).
-   Such a gap is covered, so that the controller's time, its reference and its estimator's prediction stay on the
-   plant's clock: by redoing the last step over the time its torque was really held (the state saved before it,
-   the same inputs: the same torque) when the FMU can set its state, else by a step longer by the gap. */
+   Such a gap is covered so that the step at tc begins at tc with the measurement taken at tc (the controller's
+   time, its reference and its estimator's prediction stay on the plant's clock): the last step is redone over the
+   time its torque was really held, from the state saved before it with the same inputs (the same torque). A
+   controller whose state cannot be saved is refused in real time (ccycle.py); before the first step (nothing
+   saved yet) the first step is longer by the gap (stretched). */
 static int controller_step(GwCycle *g, double tc, const double meas[4], double tau[2])
 {
     const double gap = tc - g->ctrl_t;
@@ -495,26 +531,19 @@ static int controller_step(GwCycle *g, double tc, const double meas[4], double t
         double redo_tau[2];
         int st;
         if (gap > g->gap_max) g->gap_max = gap;
-        if (g->saved && isfinite(g->ctrl_t_last)) {
-            if ((st = g->set_state(g->component, g->saved)) > 1) {
-                trip(g, GW_CONTROLLER_ERROR, -1, 7, (double)st);
-                return GW_CALLBACK_ERROR;
-            }
+        if (has_state(g) && isfinite(g->ctrl_t_last)) {
+            if (controller_state(g, 1) == GW_CALLBACK_ERROR) return GW_CALLBACK_ERROR;
             st = controller_call(g, g->ctrl_t_last, tc - g->ctrl_t_last, g->meas_last, redo_tau);
             if (st == GW_CALLBACK_ERROR || (st != 0 && st != 6)) return st;
             g->redone++;
             t = tc;
-        } else { /* no state saved (not an FMU that can set it, or before the first step): a longer step */
+        } else { /* nothing saved (before the first step, or a controller without state): a longer step */
             h += gap;
             g->stretched++;
         }
     }
-    if (g->saved) {
-        int st;
-        if ((st = g->get_state(g->component, &g->saved)) > 1) {
-            trip(g, GW_CONTROLLER_ERROR, -1, 7, (double)st);
-            return GW_CALLBACK_ERROR;
-        }
+    if (has_state(g)) {
+        if (controller_state(g, 0) == GW_CALLBACK_ERROR) return GW_CALLBACK_ERROR;
         g->ctrl_t_last = t;
         for (i = 0; i < 4; i++) g->meas_last[i] = meas[i];
     }
@@ -636,9 +665,10 @@ static void one_cycle(GwCycle *g)
     {
         const double until = target + g->feedback_window;
         Frame f;
-        while (!feedback_complete(g)) {
+        while (!feedback_complete(g)) { /* the window bounds it: frames that keep coming cannot hold the cycle */
             if (recv_frame(g, &f)) {
                 dispatch(g, &f);
+                if (now(g) >= until) break;
                 continue;
             }
             if (now(g) >= until) break;
@@ -735,20 +765,215 @@ static void one_cycle(GwCycle *g)
     }
 }
 
-GW_API int gw_run(GwCycle *g)
+/* one sentence into g->error; -1 */
+static int refuse(GwCycle *g, const char *fmt, ...)
 {
-    long n;
-    if (!g || !(g->period > 0) || !g->rec || g->rec_cap < 1 || g->fault_cap < 1 || !g->faults || g->fd < 0
-        || (!g->callback && (!g->component || !g->do_step || !g->set_real || !g->get_real || !g->get_integer)))
-        return -1;
-    for (n = 0; n < g->n_cycles; n++) {
-        one_cycle(g);
-        if (stop_requested(g)) break;
+    va_list ap;
+    va_start(ap, fmt);
+    (void)vsnprintf(g->error, sizeof g->error, fmt, ap);
+    va_end(ap);
+    return -1;
+}
+
+static int field_size(int type)
+{
+    switch (type) {
+    case GW_F_I8: case GW_F_U8: return 1;
+    case GW_F_I16: case GW_F_U16: return 2;
+    case GW_F_I32: case GW_F_U32: case GW_F_F32: return 4;
+    default: return 0;
+    }
+}
+
+/* a field of axis i read from frame `frame`: a known type, inside the frame's length, a finite scale */
+static int check_field(GwCycle *g, int i, const char *name, const GwField *d, int frame)
+{
+    const int len = g->axis[i].fb_len[frame];
+    if (!field_size(d->type))
+        return refuse(g, "gw_run: axis[%d].%s.type = %d is not a field type of gw_cycle.h", i, name, d->type);
+    if (d->offset < 0 || d->offset + field_size(d->type) > len)
+        return refuse(g, "gw_run: axis[%d].%s.offset = %d does not fit its %d bytes in frame %d of %d bytes", i,
+                      name, d->offset, field_size(d->type), frame, len);
+    if (!isfinite(d->mul) || !isfinite(d->post) || !isfinite(d->div) || d->div == 0)
+        return refuse(g, "gw_run: axis[%d].%s scale (mul %g, div %g, post %g) must be finite with div != 0", i, name,
+                      d->mul, d->div, d->post);
+    return 0;
+}
+
+GW_API int gw_validate(GwCycle *g)
+{
+    int i, j;
+    if (!g) return -1;
+    g->error[0] = '\0';
+    if (!(g->period > 0) || !isfinite(g->period)) return refuse(g, "gw_run: period = %g s must be > 0", g->period);
+    if (!(g->spin >= 0) || !(g->feedback_window >= 0))
+        return refuse(g, "gw_run: spin = %g s and feedback_window = %g s must be >= 0", g->spin, g->feedback_window);
+    if (!(g->max_late > 0)) return refuse(g, "gw_run: max_late = %g s must be > 0", g->max_late);
+    if (g->max_consecutive_late < 0)
+        return refuse(g, "gw_run: max_consecutive_late = %d must be >= 0", g->max_consecutive_late);
+    if (g->feedback_timeout_cycles < 1 || g->frozen_cycles < 1)
+        return refuse(g, "gw_run: feedback_timeout_cycles = %d and frozen_cycles = %d must be >= 1",
+                      g->feedback_timeout_cycles, g->frozen_cycles);
+    if (!g->rec || g->rec_cap < 1) return refuse(g, "gw_run: rec_cap = %ld (the cycle record) must be >= 1", g->rec_cap);
+    if (!g->faults || g->fault_cap < 1) return refuse(g, "gw_run: fault_cap = %ld must be >= 1", g->fault_cap);
+    if (g->frames && g->frame_cap < 1) return refuse(g, "gw_run: frame_cap = %ld must be >= 1", g->frame_cap);
+    if (g->log && (!g->log->entries || g->log->cap < 1))
+        return refuse(g, "gw_run: log.cap = %ld (the FMU's message ring) must be >= 1", g->log->cap);
+    if (g->fd < 0) return refuse(g, "gw_run: fd = %d: no socket", g->fd);
+    if (g->transport != GW_UDP && g->transport != GW_SOCKETCAN)
+        return refuse(g, "gw_run: transport = %d must be %d (udp_loopback) or %d (socketcan)", g->transport, GW_UDP,
+                      GW_SOCKETCAN);
+    if (g->n_peers < 0 || g->n_peers > 8) return refuse(g, "gw_run: n_peers = %d must be within 0..8", g->n_peers);
+    if (g->protocol != GW_CIA402 && g->protocol != GW_ODRIVE)
+        return refuse(g, "gw_run: protocol = %d must be %d (CiA 402) or %d (ODrive)", g->protocol, GW_CIA402,
+                      GW_ODRIVE);
+    if (g->callback == NULL && (!g->component || !g->do_step || !g->set_real || !g->get_real || !g->get_integer))
+        return refuse(g, "gw_run: no controller (neither a callback nor an FMU instance with its fmi2 functions)");
+    if (!g->callback && (g->saved || g->get_state || g->set_state) && !(g->saved && g->get_state && g->set_state))
+        return refuse(g, "gw_run: the FMU state needs saved, get_state and set_state together");
+    if (g->latched < 0 || g->latched >= GW_N_FAULTS)
+        return refuse(g, "gw_run: latched = %d is not a fault code", g->latched);
+    for (i = 0; i < 2; i++) {
+        const GwAxis *a = &g->axis[i];
+        if (a->own_step < 1) return refuse(g, "gw_run: axis[%d].own_step = %u must be >= 1", i, a->own_step);
+        if (a->own_lo > a->own_hi)
+            return refuse(g, "gw_run: axis[%d].own_lo = 0x%X must be <= own_hi = 0x%X", i, a->own_lo, a->own_hi);
+        for (j = 0; j < 2; j++)
+            if (a->fb_len[j] < 0 || a->fb_len[j] > 8)
+                return refuse(g, "gw_run: axis[%d].fb_len[%d] = %d must be within 0..8", i, j, a->fb_len[j]);
+        if (a->fb_len[0] < 1) return refuse(g, "gw_run: axis[%d].fb_len[0] = %d: no feedback frame", i, a->fb_len[0]);
+        if (a->vel_frame != 0 && a->vel_frame != 1)
+            return refuse(g, "gw_run: axis[%d].vel_frame = %d must be 0 or 1", i, a->vel_frame);
+        if (a->fb_len[a->vel_frame] < 1)
+            return refuse(g, "gw_run: axis[%d].vel_frame = %d names a frame of length 0", i, a->vel_frame);
+        if (check_field(g, i, "pos", &a->pos, 0) || check_field(g, i, "vel", &a->vel, a->vel_frame)) return -1;
+        if (g->protocol == GW_CIA402
+            && (check_field(g, i, "status", &a->status, 0) || check_field(g, i, "err", &a->err, a->vel_frame)))
+            return -1;
+        if (a->sign != 1.0 && a->sign != -1.0) return refuse(g, "gw_run: axis[%d].sign = %g must be +1 or -1", i, a->sign);
+        if (!(a->gear > 0) || !isfinite(a->gear)) return refuse(g, "gw_run: axis[%d].gear = %g must be > 0", i, a->gear);
+        if (!isfinite(a->offset)) return refuse(g, "gw_run: axis[%d].offset = %g must be finite", i, a->offset);
+        if (!(a->q_min < a->q_max))
+            return refuse(g, "gw_run: axis[%d].q_min = %g must be < q_max = %g", i, a->q_min, a->q_max);
+        if (!(a->tau_max > 0) || !(a->tau_rate_max > 0))
+            return refuse(g, "gw_run: axis[%d].tau_max = %g and tau_rate_max = %g must be > 0", i, a->tau_max,
+                          a->tau_rate_max);
+        if (a->torque_permille && !(a->rated_torque > 0))
+            return refuse(g, "gw_run: axis[%d].rated_torque = %g must be > 0", i, a->rated_torque);
+        if (!(a->count_rad > 0)) return refuse(g, "gw_run: axis[%d].count_rad = %g must be > 0", i, a->count_rad);
+        if (a->cmd_len != 4) return refuse(g, "gw_run: axis[%d].cmd_len = %d must be 4", i, a->cmd_len);
     }
     return 0;
 }
 
-GW_API int gw_struct_size(void) { return (int)sizeof(GwCycle); }
+GW_API int gw_run(GwCycle *g)
+{
+    long n;
+    if (!g || gw_validate(g) != 0) return -1;
+    if (g->log) g->log->in_cycle = 1;
+    for (n = 0; n < g->n_cycles; n++) {
+        one_cycle(g);
+        if (stop_requested(g)) break;
+    }
+    if (g->log) g->log->in_cycle = 0;
+    return 0;
+}
+
+GW_API const char *gw_fault_name(int code)
+{
+#define GW_FAULT_NAME_(c, name) name,
+    static const char *const names[] = {"", GW_FAULT_TABLE(GW_FAULT_NAME_)};
+#undef GW_FAULT_NAME_
+    return code >= 1 && code < GW_N_FAULTS ? names[code] : NULL;
+}
+
+GW_API void gw_fmu_log(void *env, const char *instance, int status, const char *category, const char *message, ...)
+{
+    GwLog *log = (GwLog *)env;
+    char text[GW_LOG_TEXT];
+    va_list ap;
+    (void)instance;
+    if (!log || !message) return;
+    va_start(ap, message);
+    (void)vsnprintf(text, sizeof text, message, ap); /* the FMI 2 logger's message is a printf format */
+    va_end(ap);
+    if (log->in_cycle) {
+        GwLogEntry *e;
+        if (!log->entries || log->cap < 1) return;
+        e = &log->entries[log->count % log->cap];
+        e->status = status;
+        (void)snprintf(e->category, sizeof e->category, "%s", category ? category : "");
+        memcpy(e->text, text, sizeof text);
+        publish(&log->count, log->count + 1);
+    } else if (log->forward) {
+        log->forward(log->forward_env, status, category ? category : "", text);
+    }
+}
+
+/* the ABI, field by field (gw_layout) */
+typedef struct {
+    const char *structure, *field;
+    long offset, size;
+} GwLayout;
+#define GW_F_(S, m) {#S, #m, (long)offsetof(S, m), (long)sizeof(((S *)0)->m)}
+#define GW_S_(S) {#S, NULL, 0, (long)sizeof(S)}
+static const GwLayout GW_LAYOUT[] = {
+    GW_S_(GwField), GW_F_(GwField, offset), GW_F_(GwField, type), GW_F_(GwField, mul), GW_F_(GwField, div),
+    GW_F_(GwField, post),
+    GW_S_(GwAxis), GW_F_(GwAxis, fb_id), GW_F_(GwAxis, fb_len), GW_F_(GwAxis, hb_id), GW_F_(GwAxis, emcy_id),
+    GW_F_(GwAxis, cmd_id), GW_F_(GwAxis, state_cmd_id), GW_F_(GwAxis, hb_len), GW_F_(GwAxis, emcy_len),
+    GW_F_(GwAxis, cmd_len), GW_F_(GwAxis, own_lo), GW_F_(GwAxis, own_hi), GW_F_(GwAxis, own_step),
+    GW_F_(GwAxis, extra_id), GW_F_(GwAxis, extra_len), GW_F_(GwAxis, pos), GW_F_(GwAxis, vel),
+    GW_F_(GwAxis, status), GW_F_(GwAxis, err), GW_F_(GwAxis, vel_frame), GW_F_(GwAxis, sign), GW_F_(GwAxis, gear),
+    GW_F_(GwAxis, offset), GW_F_(GwAxis, q_min), GW_F_(GwAxis, q_max), GW_F_(GwAxis, tau_max),
+    GW_F_(GwAxis, tau_rate_max), GW_F_(GwAxis, rated_torque), GW_F_(GwAxis, count_rad),
+    GW_F_(GwAxis, torque_permille), GW_F_(GwAxis, missed), GW_F_(GwAxis, same), GW_F_(GwAxis, last_raw),
+    GW_F_(GwAxis, last_q), GW_F_(GwAxis, q), GW_F_(GwAxis, dq), GW_F_(GwAxis, tau), GW_F_(GwAxis, last_heartbeat),
+    GW_F_(GwAxis, implied), GW_F_(GwAxis, last_q_t), GW_F_(GwAxis, has_last_raw), GW_F_(GwAxis, has_last_q),
+    GW_F_(GwAxis, got), GW_F_(GwAxis, fresh_state), GW_F_(GwAxis, raw_pos), GW_F_(GwAxis, raw_vel),
+    GW_F_(GwAxis, sw), GW_F_(GwAxis, errcode), GW_F_(GwAxis, hb_state), GW_F_(GwAxis, hb_error),
+    GW_S_(GwFrame), GW_F_(GwFrame, t), GW_F_(GwFrame, id), GW_F_(GwFrame, dlc), GW_F_(GwFrame, rx),
+    GW_F_(GwFrame, pad), GW_F_(GwFrame, data),
+    GW_S_(GwFaultEvent), GW_F_(GwFaultEvent, cycle), GW_F_(GwFaultEvent, t), GW_F_(GwFaultEvent, fault),
+    GW_F_(GwFaultEvent, axis), GW_F_(GwFaultEvent, a), GW_F_(GwFaultEvent, b),
+    GW_S_(GwLogEntry), GW_F_(GwLogEntry, status), GW_F_(GwLogEntry, category), GW_F_(GwLogEntry, text),
+    GW_S_(GwLog), GW_F_(GwLog, in_cycle), GW_F_(GwLog, forward), GW_F_(GwLog, forward_env), GW_F_(GwLog, entries),
+    GW_F_(GwLog, cap), GW_F_(GwLog, count),
+    GW_S_(GwCycle), GW_F_(GwCycle, transport), GW_F_(GwCycle, fd), GW_F_(GwCycle, n_peers),
+    GW_F_(GwCycle, peer_port), GW_F_(GwCycle, busy_poll), GW_F_(GwCycle, protocol), GW_F_(GwCycle, sync_id),
+    GW_F_(GwCycle, master_hb_id), GW_F_(GwCycle, hb_period), GW_F_(GwCycle, next_hb), GW_F_(GwCycle, axis),
+    GW_F_(GwCycle, t0), GW_F_(GwCycle, period), GW_F_(GwCycle, spin), GW_F_(GwCycle, feedback_window),
+    GW_F_(GwCycle, slip), GW_F_(GwCycle, k_abs), GW_F_(GwCycle, k0), GW_F_(GwCycle, n_cycles),
+    GW_F_(GwCycle, max_late), GW_F_(GwCycle, max_consecutive_late), GW_F_(GwCycle, feedback_timeout_cycles),
+    GW_F_(GwCycle, frozen_cycles), GW_F_(GwCycle, heartbeat_timeout), GW_F_(GwCycle, max_joint_speed),
+    GW_F_(GwCycle, component), GW_F_(GwCycle, do_step), GW_F_(GwCycle, set_real), GW_F_(GwCycle, get_real),
+    GW_F_(GwCycle, get_integer), GW_F_(GwCycle, vr_meas), GW_F_(GwCycle, vr_tau), GW_F_(GwCycle, vr_status),
+    GW_F_(GwCycle, callback), GW_F_(GwCycle, state_cb), GW_F_(GwCycle, log), GW_F_(GwCycle, get_state),
+    GW_F_(GwCycle, set_state), GW_F_(GwCycle, saved), GW_F_(GwCycle, ctrl_t), GW_F_(GwCycle, ctrl_t_last),
+    GW_F_(GwCycle, meas_last), GW_F_(GwCycle, t_origin), GW_F_(GwCycle, redone), GW_F_(GwCycle, stretched),
+    GW_F_(GwCycle, fb_held), GW_F_(GwCycle, gap_max), GW_F_(GwCycle, last_status), GW_F_(GwCycle, last_tau_ctrl),
+    GW_F_(GwCycle, t_send_fail), GW_F_(GwCycle, t_bus_off), GW_F_(GwCycle, t_ctrl_fail), GW_F_(GwCycle, t_stall),
+    GW_F_(GwCycle, stall_s), GW_F_(GwCycle, rec), GW_F_(GwCycle, rec_cap), GW_F_(GwCycle, rec_count),
+    GW_F_(GwCycle, frames), GW_F_(GwCycle, frame_cap), GW_F_(GwCycle, frame_count), GW_F_(GwCycle, faults),
+    GW_F_(GwCycle, fault_cap), GW_F_(GwCycle, fault_count), GW_F_(GwCycle, latched), GW_F_(GwCycle, was_faulted),
+    GW_F_(GwCycle, late_run), GW_F_(GwCycle, late_run_max), GW_F_(GwCycle, stop_fd), GW_F_(GwCycle, latched_cycle),
+    GW_F_(GwCycle, late_held), GW_F_(GwCycle, late_count), GW_F_(GwCycle, dropped_feedback),
+    GW_F_(GwCycle, malformed), GW_F_(GwCycle, unknown), GW_F_(GwCycle, emcy_frames), GW_F_(GwCycle, waiting),
+    GW_F_(GwCycle, tx_errors), GW_F_(GwCycle, cycles), GW_F_(GwCycle, late_max), GW_F_(GwCycle, last_cmd),
+    GW_F_(GwCycle, drain_capped), GW_F_(GwCycle, error),
+};
+#undef GW_F_
+#undef GW_S_
+
+GW_API int gw_layout(int i, const char **structure, const char **field, long *offset, long *size)
+{
+    if (i < 0 || i >= (int)(sizeof GW_LAYOUT / sizeof GW_LAYOUT[0])) return 0;
+    *structure = GW_LAYOUT[i].structure;
+    *field = GW_LAYOUT[i].field;
+    *offset = GW_LAYOUT[i].offset;
+    *size = GW_LAYOUT[i].size;
+    return 1;
+}
 
 /* The host alone: the cycle's clock (sleep to `spin` before each deadline, spin to it, skip whole missed
    periods) with no bus and no work, for `seconds`; the lateness of every cycle into late[k % cap]. What this

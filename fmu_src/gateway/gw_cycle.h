@@ -17,12 +17,22 @@ enum { GW_UDP = 0, GW_SOCKETCAN = 1 };                 /* transport */
 enum { GW_CIA402 = 0, GW_ODRIVE = 1 };                 /* protocol */
 enum { GW_F_I8, GW_F_U8, GW_F_I16, GW_F_U16, GW_F_I32, GW_F_U32, GW_F_F32 }; /* field types */
 
-/* Faults, in the order of controller.gateway.supervisor.Fault (ccycle.py maps them by name). */
-enum {
-    GW_FEEDBACK_LOST = 1, GW_FROZEN_ENCODER, GW_ENCODER_NAN, GW_ENCODER_RANGE, GW_ENCODER_JUMP, GW_DRIVE_FAULT,
-    GW_EMCY, GW_DRIVE_STATE, GW_HEARTBEAT_LOST, GW_DRIVE_REBOOT, GW_SEND_FAILED, GW_BUS_OFF, GW_CONTROLLER_ERROR,
-    GW_OVERRUN
-};
+/* The fault table: the one list of the C cycle's fault codes (1, 2, ... in this order) and their names, the
+ * values of controller.gateway.supervisor.Fault; ccycle.py reads it through gw_fault_name and checks at load time
+ * that every Fault has a code here. */
+#define GW_FAULT_TABLE(X) \
+    X(GW_FEEDBACK_LOST, "feedback_lost") X(GW_FROZEN_ENCODER, "frozen_encoder") X(GW_ENCODER_NAN, "encoder_nan") \
+    X(GW_ENCODER_RANGE, "encoder_range") X(GW_ENCODER_JUMP, "encoder_jump") X(GW_DRIVE_FAULT, "drive_fault") \
+    X(GW_EMCY, "emcy") X(GW_DRIVE_STATE, "drive_state") X(GW_HEARTBEAT_LOST, "heartbeat_lost") \
+    X(GW_DRIVE_REBOOT, "drive_reboot") X(GW_SEND_FAILED, "send_failed") X(GW_BUS_OFF, "bus_off") \
+    X(GW_CONTROLLER_ERROR, "controller_error") X(GW_OVERRUN, "overrun")
+#define GW_FAULT_ENUM_(code, name) code,
+enum { GW_NO_FAULT = 0, GW_FAULT_TABLE(GW_FAULT_ENUM_) GW_N_FAULTS };
+#undef GW_FAULT_ENUM_
+
+/* At most this many frames are read from the socket in one drain (the dispatch before SYNC): a babbling node
+ * cannot hold the cycle (the rest waits for the next cycle; such cycles are counted in drain_capped). */
+#define GW_DRAIN_MAX 64
 
 /* One field of a received frame: where it is and how raw units become motor units (raw * mul / div * post). */
 typedef struct {
@@ -66,6 +76,27 @@ typedef int (*GwFmi2SetFMUstate)(void *c, void *state);
  * GW_CALLBACK_ERROR when it raised. */
 typedef int (*GwStepCallback)(double t, double h, const double *meas, double *tau);
 #define GW_CALLBACK_ERROR (-1000)
+/* Its state (the redo of a step after held cycles, as fmi2Get/SetFMUstate): op 0 save, 1 restore the saved one;
+ * 0, or non-zero when it failed. */
+typedef int (*GwStateCallback)(int op);
+
+/* The controller FMU's messages. Its logger is gw_fmu_log (fmi2CallbackLogger) with a GwLog as its environment:
+ * outside the cycle each message is formatted and forwarded (Python's FmuLog); while gw_run runs (in_cycle) it is
+ * formatted into a fixed-size ring that the drainer thread reads (no Python in the real-time thread). */
+#define GW_LOG_TEXT 240
+typedef struct {
+    int status;
+    char category[28];
+    char text[GW_LOG_TEXT];
+} GwLogEntry;
+typedef void (*GwLogForward)(void *env, int status, const char *category, const char *message);
+typedef struct {
+    int in_cycle;            /* set and cleared by gw_run */
+    GwLogForward forward;    /* outside the cycle (may be NULL: dropped) */
+    void *forward_env;
+    GwLogEntry *entries;     /* the ring (cap entries), count published with a release store */
+    long cap, count;
+} GwLog;
 
 #define GW_REC_COLS 24
 /* cycle record columns */
@@ -117,10 +148,14 @@ typedef struct {
     GwFmi2GetInteger get_integer;
     unsigned vr_meas[4], vr_tau[2], vr_status;
     GwStepCallback callback;
+    GwStateCallback state_cb;    /* the callback controller's state (NULL: none) */
+    GwLog *log;                  /* the controller FMU's messages (NULL: its logger is not gw_fmu_log) */
     /* the controller's time: its communication points are contiguous (ctrl_t: where its next step begins; its
-       start time before the first; ctrl_t_last NAN until a state is saved). A step after held cycles covers the gap: with get/set_state (canGetAndSetFMUstate) the
-       last step is redone over the time its torque was really held, from the state saved before it; without,
-       the step after the gap is longer by the gap (canHandleVariableCommunicationStepSize). */
+       start time before the first; ctrl_t_last NAN until a state is saved). A step after held cycles covers the
+       gap by redoing the last step over the time its torque was really held, from the state saved before it
+       (get/set_state of an FMU with canGetAndSetFMUstate, or state_cb), so that the step at the cycle's time
+       gets the measurement taken then; without a saved state (before the first step) the step is longer by the
+       gap (stretched). ccycle.py refuses a controller whose state cannot be saved. */
     GwFmi2GetFMUstate get_state;
     GwFmi2SetFMUstate set_state;
     void *saved;                 /* the FMU state before the last step (allocated by the FMU before the run) */
@@ -144,11 +179,29 @@ typedef struct {
     long latched_cycle, late_held, late_count, dropped_feedback, malformed, unknown, emcy_frames, waiting,
         tx_errors, cycles;
     double late_max, last_cmd[2];
+    long drain_capped;           /* cycles whose drain stopped at GW_DRAIN_MAX frames */
+    char error[192];             /* gw_run's refusal in words (gw_validate) */
 } GwCycle;
 
 /* The cyclic phase: n_cycles cycles from k_abs (cyclic cycle k = k_abs - k0). Returns 0, or -1 on bad
-   arguments. A byte on stop_fd (signal.set_wakeup_fd: Ctrl-C) ends it after the current cycle. */
+   arguments (gw_validate's sentence in g->error). A byte on stop_fd (signal.set_wakeup_fd: Ctrl-C) ends it after
+   the current cycle. */
 GW_API int gw_run(GwCycle *g);
+
+/* 0 when the structure can run: the descriptor table, the clock, the records, the controller; else -1 and one
+   sentence in g->error naming the field and its value ("gw_run: axis[0].own_step = 0 must be >= 1"). */
+GW_API int gw_validate(GwCycle *g);
+
+/* The name of fault code `code` (GW_FAULT_TABLE), NULL beyond the table. */
+GW_API const char *gw_fault_name(int code);
+
+/* The ABI of this header, field by field: entry i (0, 1, ...) gives the structure's name, the field's name (NULL:
+   the structure's size), its offset and size in bytes; 0 beyond the last entry. ccycle.py compares its ctypes
+   mirrors with it at load time. */
+GW_API int gw_layout(int i, const char **structure, const char **field, long *offset, long *size);
+
+/* fmi2CallbackLogger for the controller FMU, env a GwLog (see GwLog). */
+GW_API void gw_fmu_log(void *env, const char *instance, int status, const char *category, const char *message, ...);
 
 /* The lateness policy alone (gw_run applies it every cycle): 0 on time, 1 late within budget (hold the last
    torque), 2 beyond budget (overrun: *why 1 = later than max_late, 2 = too many in a row). */
@@ -157,6 +210,5 @@ GW_API int gw_late_policy(GwCycle *g, double late, int *why);
 /* The cycle's clock alone, no bus, no work: the host's own lateness (the benchmark's baseline); cycles run. */
 GW_API long gw_probe(double seconds, double period, double spin, double *late, long cap);
 
-GW_API int gw_struct_size(void);
 
 #endif
