@@ -37,6 +37,7 @@ log = logging.getLogger(__name__)
 LIB_NAME = "libfivebar_gwcycle.dylib" if sys.platform == "darwin" else "libfivebar_gwcycle.so"
 REPO = Path(__file__).resolve().parents[2]
 TRANSPORTS = {"udp_loopback": 0, "socketcan": 1}
+HOOK = 2  # gw_cycle.h GW_HOOK: frames through two callbacks (the simulated clock's drives in this process)
 NEVER = 1e300
 CALLBACK_ERROR = -1000
 # field types of gw_cycle.h by canopen data type
@@ -104,6 +105,9 @@ class Log(ctypes.Structure):
                 ("entries", ctypes.POINTER(LogEntry)), ("cap", ctypes.c_long), ("count", ctypes.c_long)]
 
 
+SEND_HOOK = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_uint, ctypes.POINTER(ctypes.c_ubyte), ctypes.c_int)
+RECV_HOOK = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.POINTER(ctypes.c_uint), ctypes.POINTER(ctypes.c_ubyte),
+                             ctypes.POINTER(ctypes.c_int))
 STEP_CALLBACK = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_double, ctypes.c_double, ctypes.POINTER(ctypes.c_double),
                                  ctypes.POINTER(ctypes.c_double))
 STATE_CALLBACK = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_int)
@@ -112,10 +116,10 @@ _L, _D, _I, _P = ctypes.c_long, ctypes.c_double, ctypes.c_int, ctypes.c_void_p
 
 class Cycle(ctypes.Structure):
     _fields_ = [("transport", _I), ("fd", _I), ("n_peers", _I), ("peer_port", ctypes.c_ushort * 8),
-                ("busy_poll", _I), ("protocol", _I), ("sync_id", ctypes.c_uint), ("master_hb_id", ctypes.c_uint),
+                ("busy_poll", _I), ("send_hook", SEND_HOOK), ("recv_hook", RECV_HOOK), ("protocol", _I), ("sync_id", ctypes.c_uint), ("master_hb_id", ctypes.c_uint),
                 ("hb_period", _D), ("next_hb", _D), ("axis", Axis * 2),
                 ("t0", _D), ("period", _D), ("spin", _D), ("feedback_window", _D), ("slip", _D),
-                ("k_abs", _L), ("k0", _L), ("n_cycles", _L), ("max_late", _D), ("max_consecutive_late", _I),
+                ("k_abs", _L), ("k0", _L), ("n_cycles", _L), ("sim", _I), ("sim_now", _D), ("max_late", _D), ("max_consecutive_late", _I),
                 ("feedback_timeout_cycles", _I), ("frozen_cycles", _I), ("heartbeat_timeout", _D),
                 ("max_joint_speed", _D), ("component", _P), ("do_step", _P), ("set_real", _P), ("get_real", _P),
                 ("get_integer", _P), ("vr_meas", ctypes.c_uint * 4), ("vr_tau", ctypes.c_uint * 2),
@@ -304,8 +308,76 @@ def _startup_feedback(gw: "Gateway", i: int) -> tuple[float, float]:
     return ax.joint_angle(p.pos[i] * 2 * math.pi), ax.joint_velocity(p.vel[i] * 2 * math.pi)
 
 
+class _SimBus:
+    """The simulated clock's bus (transport GW_HOOK): the C cycle's frames to the drives simulated in this process
+    (``SimWorld``, which answers at once) and theirs back, the world advanced to the simulated time first. A drive
+    simulator stall (``sim_stall@T:S``) is the world held up: from T (plant time) for S it handles nothing and its
+    plant waits; then it catches up, handling what queued meanwhile late, as the process held up by its host."""
+
+    def __init__(self, gw: "Gateway", c: Cycle) -> None:
+        self.gw, self.c = gw, c
+        self.queued: list[can.Message] = []
+        self.stall = next(((i.t, i.arg if i.arg is not None else sim_drives.STALL_DEFAULT)
+                           for i in gw.injections if i.kind == "sim_stall"), None)
+        self.send = SEND_HOOK(self._send)
+        self.recv = RECV_HOOK(self._recv)
+
+    def _held_up(self) -> bool:
+        w = self.gw.world
+        if self.stall is None or w.k_start is None:
+            return False
+        t0 = w.k_start * w.H + self.stall[0]
+        if self.c.sim_now < t0 - 1e-12:
+            return False
+        if self.c.sim_now < t0 + self.stall[1] - 1e-12:
+            return True
+        self.stall = None  # over: what queued is handled now
+        return False
+
+    def _advance(self) -> bool:
+        if self._held_up():
+            return False
+        w = self.gw.world
+        w.advance_to(self.c.sim_now)
+        for msg in self.queued:
+            self.gw.bus.inner.send(msg)
+        self.queued.clear()
+        w.pump()
+        return True
+
+    def _send(self, cob, data, n):
+        try:
+            msg = can.Message(arbitration_id=cob, data=bytes(data[:n]), is_extended_id=False, check=False)
+            if self._advance():
+                self.gw.bus.inner.send(msg)
+                self.gw.world.pump()
+            else:
+                self.queued.append(msg)
+            return 0
+        except Exception as exc:  # noqa: BLE001 - a refused send, in words in the log
+            log.warning("simulated bus: send 0x%X: %s", cob, exc)
+            return 1
+
+    def _recv(self, cob, data, n):
+        self._advance()
+        msg = self.gw.bus.inner.recv(0.0)
+        if msg is None:
+            return 0
+        cob[0] = msg.arbitration_id
+        n[0] = min(8, len(msg.data))
+        for j in range(n[0]):
+            data[j] = msg.data[j]
+        return 1
+
+
 def _transport(gw: "Gateway", c: Cycle) -> None:
     cfg = gw.cfg
+    if cfg.clock == "simulated":
+        hooks = _SimBus(gw, c)
+        gw.c_cycle.keep.append(hooks)
+        c.transport, c.fd, c.n_peers = HOOK, -1, 0
+        c.send_hook, c.recv_hook = hooks.send, hooks.recv
+        return
     if cfg.interface not in TRANSPORTS:
         raise CycleError(f"the real-time cycle speaks {' and '.join(TRANSPORTS)}, not bus.interface = "
                          f"{cfg.interface!r}")
@@ -394,6 +466,7 @@ class Prepared:
     def fill(self, gw: "Gateway", n: int) -> Cycle:
         """This run's state: the descriptor table, the clock, the supervisor's state, the controller."""
         cfg, clock, c = gw.cfg, gw.clock, self.c
+        self.keep = [self.errors]
         _transport(gw, c)
         c.protocol = 0 if cfg.protocol == "cia402" else 1
         c.sync_id, c.master_hb_id = cfg.sync_id, 0x700 + cia402.MASTER_NODE_ID
@@ -409,7 +482,6 @@ class Prepared:
         c.feedback_timeout_cycles, c.frozen_cycles = s.feedback_timeout(cfg.period), s.frozen_cycles
         c.heartbeat_timeout, c.max_joint_speed = s.heartbeat_timeout, s.max_joint_speed
         c.busy_poll = int(cfg.busy_poll)
-        self.keep = [self.errors]
         c.get_state = c.set_state = c.saved = None
         _controller(gw, c, self.keep)
         c.ctrl_t = gw.ctrl_t
@@ -467,9 +539,14 @@ def run(gw: "Gateway", n: int) -> None:
         os.set_blocking(wfd, False)
         old_fd = signal.set_wakeup_fd(wfd, warn_on_full_buffer=False)
         c.stop_fd = rfd
+    simulated = gw.cfg.clock == "simulated"
+    c.sim = int(simulated)
+    if simulated:  # the clock's time is the C cycle's while it runs
+        c.sim_now = gw.clock.sim
+        gw.clock.cycle = c
     # the records are read while the cycle runs, unless the controller is called back (it needs the GIL that the
     # drainer would hold): then after the run, the rings sized for 65536 cycles and 2^18 frames
-    drainer = Drainer(gw) if not c.callback else None
+    drainer = Drainer(gw) if not c.callback and not simulated else None
     if drainer is not None:
         drainer.start()
     # cycle 0's deadline was set when the enable sequence ended; if the hand-over (the drainer's start included)
@@ -500,6 +577,9 @@ def run(gw: "Gateway", n: int) -> None:
             os.close(rfd)
             os.close(wfd)
         c.stop_fd = -1
+        if simulated:
+            gw.clock.cycle = None
+            gw.clock.sim = c.sim_now
         if p.release is not None:
             p.release()
             p.release = None

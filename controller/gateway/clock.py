@@ -74,15 +74,19 @@ class RealTimeClock:
         """The wall time (on ``now``'s scale) at which cycle time t is due."""
         return t + self.slip
 
-    def wait_until(self, t: float) -> None:
-        target = t + self.slip
+    def _arrive(self, target: float) -> float:
+        """Sleep, then spin, to ``target``; the time it arrived."""
         remaining = target - self.now()
         if remaining > self.spin:
             time.sleep(remaining - self.spin)
         now = self.now()
         while now < target:
             now = self.now()
-        late = now - target
+        return now
+
+    def wait_until(self, t: float) -> None:
+        target = t + self.slip
+        late = self._arrive(target) - target
         self.last_late = late
         if self.cyclic:
             self.lateness.append(late)
@@ -99,7 +103,10 @@ class RealTimeClock:
             self.slip += math.floor(late / self.period) * self.period
         self.t = t
         if self.advance is not None:
-            self.advance(t)
+            self.advance(self._world_time(t))
+
+    def _world_time(self, t: float) -> float:
+        return t
 
     @property
     def overruns(self) -> int:
@@ -115,3 +122,38 @@ class RealTimeClock:
                 "lateness_max_us": float(max(self.lateness.max[0], 0.0) * 1e6) if n else 0.0,
                 "startup_cycles": self.startup_cycles, "startup_late": self.startup_late,
                 "startup_lateness_max_us": self.startup_max * 1e6}
+
+
+class SimulatedClock(RealTimeClock):
+    """The real-time clock's policy (deadlines, lateness, slip by whole periods) on simulated time: the tests of the
+    real-time cycle's logic, which the host's timing cannot change. A wait sets the time to its deadline (never
+    back), ``delay`` moves it on (the cost of a slow step, a stall: injected); while the C cycle runs, the time is
+    its ``sim_now`` (``cycle``). The simulated world advances to the time itself (slip included: the plant does not
+    wait for a late gateway)."""
+
+    def __init__(self, period: float, spin: float = 0.0003, advance: Callable[[float], None] | None = None,
+                 capacity: int = 1 << 16) -> None:
+        super().__init__(period, spin, advance, capacity)
+        self.t0 = 0.0
+        self.sim = 0.0
+        self.cycle = None  # the C cycle's structure while it runs on this clock (ccycle.run)
+
+    def now(self) -> float:
+        return self.cycle.sim_now if self.cycle is not None else self.sim
+
+    def delay(self, seconds: float) -> None:
+        """The time moves on by ``seconds`` (whoever runs now took that long)."""
+        if self.cycle is not None:
+            self.cycle.sim_now += seconds
+        else:
+            self.sim += seconds
+
+    def _arrive(self, target: float) -> float:
+        self.sim = max(self.sim, target)
+        return self.sim
+
+    def _world_time(self, t: float) -> float:
+        return self.sim
+
+    def stats(self) -> dict[str, float]:
+        return {**super().stats(), "clock": "simulated"}

@@ -111,7 +111,9 @@ class GatewayConfig:
     bitrate: int = 1_000_000
     period: float = 0.001
     duration: float = 5.0
-    clock: str = "lockstep"  # "lockstep" (simulation) or "realtime" (hardware)
+    # "lockstep" (simulation), "realtime" (hardware), "simulated" (the real-time C cycle on simulated time with the
+    # drives in process: its logic tested whatever the host does)
+    clock: str = "lockstep"
     spin: float = 0.0003  # realtime: busy-wait this long before each deadline, sleep before that
     feedback_window: float = 0.0007  # realtime: wait at most this long after the cycle start for the feedback
     rt_priority: int = 50  # realtime: SCHED_FIFO priority asked for (0: do not ask)
@@ -247,8 +249,8 @@ def from_dict(raw: dict[str, Any], path: Path | None = None) -> GatewayConfig:
                 raise ConfigError(f"{where}: loop.{key} = {loop[key]!r} must be true or false")
             kw[key] = loop[key]
     if "clock" in loop:
-        if loop["clock"] not in ("lockstep", "realtime"):
-            raise ConfigError(f"{where}: loop.clock = {loop['clock']!r} must be lockstep or realtime")
+        if loop["clock"] not in ("lockstep", "realtime", "simulated"):
+            raise ConfigError(f"{where}: loop.clock = {loop['clock']!r} must be lockstep, realtime or simulated")
         kw["clock"] = loop["clock"]
     p = raw.get("protocol", {})
     if "eds" in p:

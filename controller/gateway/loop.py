@@ -31,7 +31,7 @@ import numpy as np
 from controller import metrics
 from controller.gateway import backends, ccycle
 from controller.gateway.bus import GatewayBus, open_bus
-from controller.gateway.clock import LockStepClock, RealTimeClock
+from controller.gateway.clock import LockStepClock, RealTimeClock, SimulatedClock
 from controller.gateway.config import GatewayConfig
 from controller.gateway.drives import DriveProtocol, StartupError, make_protocol
 from controller.gateway import rt
@@ -114,10 +114,14 @@ class Gateway:
             if world is None:
                 raise ValueError("a lock-step clock needs simulated drives (--sim)")
             self.clock: LockStepClock | RealTimeClock = LockStepClock(H, advance)
+        elif cfg.clock == "simulated":
+            if world is None:
+                raise ValueError("the simulated clock needs simulated drives (--sim)")
+            self.clock = SimulatedClock(H, cfg.spin, advance, capacity=stats_capacity)
         else:
             self.clock = RealTimeClock(H, cfg.spin, advance, capacity=stats_capacity)
         inner = inner_bus or open_bus(cfg.interface, cfg.channel, cfg.bitrate)
-        self.bus = GatewayBus(inner, self.clock.now if cfg.clock == "lockstep" else None)
+        self.bus = GatewayBus(inner, self.clock.now if cfg.clock != "realtime" else None)
         if world is not None:  # simulated drives answer inside each send (one thread, in order)
             self.bus.after_send = self._pump
         self.recorder = Recorder(out_dir / cfg.cycle_log if out_dir else None,
@@ -169,7 +173,9 @@ class Gateway:
         self.truth_shift = 0.0
         self.judged = Ring(stats_capacity, 4)  # (t, tau_ctrl1, tau_ctrl2, status) per cycle: what the verdict needs
         # real time: the C cycle and its records, allocated now (not between the enable sequence and cycle 0)
-        self.c_cycle = ccycle.Prepared(self, stats_capacity) if cfg.clock == "realtime" and world is None else None
+        # (the simulated clock: the same C cycle on simulated time, its bus the drives in this process)
+        self.c_cycle = (ccycle.Prepared(self, stats_capacity)
+                        if (cfg.clock == "realtime" and world is None) or cfg.clock == "simulated" else None)
 
     # -- lock-step plumbing ---------------------------------------------------------------------------------
     def _pump(self) -> None:
@@ -492,7 +498,7 @@ def build(cfg: GatewayConfig, sim: bool, injections: Sequence[Injection] = (), o
     real ones, or ``drive_sim.DriveSimProcess``)."""
     controller = backends.make_controller(cfg.controller)
     world = None
-    if sim and cfg.clock == "lockstep":
+    if sim and cfg.clock in ("lockstep", "simulated"):
         if cfg.interface != "virtual":
             cfg = cfg.with_(interface="virtual")
         plant = backends.make_plant({**cfg.plant, "ref_file": cfg.controller.get("params", {}).get("ref.file")})

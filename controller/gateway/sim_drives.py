@@ -51,7 +51,7 @@ STALL_DEFAULT = 0.02  # s
 def stall_refused(injections: Sequence["Injection"], clock: str) -> str | None:
     """Why these injections cannot run on this clock (a stall on the lock-step clock), or None."""
     kinds = sorted({i.kind for i in injections if i.kind in STALLS})
-    if kinds and clock != "realtime":
+    if kinds and clock == "lockstep":
         return (f"--inject {'/'.join(kinds)}: a real-time injection (the lock-step clock has no wall time to lose); "
                 "add --realtime")
     return None

@@ -58,7 +58,19 @@ static double wall(void)
     return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
 }
 
-static double now(const GwCycle *g) { return mono() - g->t0; }
+static double now(const GwCycle *g) { return g->sim ? g->sim_now : mono() - g->t0; }
+
+/* held up `s` seconds in the cycle (an injected stall): a spin, or the simulated clock moved on */
+static void hold_up(GwCycle *g, double s)
+{
+    const double until = now(g) + s;
+    if (g->sim) {
+        g->sim_now = until;
+        return;
+    }
+    while (now(g) < until) {
+    }
+}
 
 /* the cyclic time of the current cycle: its deadline on the cyclic phase's clock (whole missed periods included:
    the plant and the reference went on meanwhile) */
@@ -74,7 +86,7 @@ static void log_frame(GwCycle *g, const Frame *f, int rx)
     int n = f->len > 8 ? 8 : f->len;
     if (!g->frames || g->frame_cap <= 0) return;
     r = &g->frames[g->frame_count % g->frame_cap];
-    r->t = wall();
+    r->t = g->sim ? g->sim_now : wall(); /* the simulated clock's frames on its time (GatewayBus's in Python) */
     r->id = f->id | (f->ext ? CAN_EFF_FLAG_ : 0) | (f->rtr ? CAN_RTR_FLAG_ : 0);
     r->dlc = (unsigned char)f->len;
     r->rx = (unsigned char)rx;
@@ -129,7 +141,12 @@ static int send_frame(GwCycle *g, unsigned id, const unsigned char *data, int le
     f.id = id;
     f.len = len;
     if (len) memcpy(f.data, data, (size_t)len);
-    if (g->transport == GW_UDP) {
+    if (g->transport == GW_HOOK) {
+        if (g->send_hook(id, data, len) != 0) {
+            *why = 3;
+            return 1;
+        }
+    } else if (g->transport == GW_UDP) {
         unsigned char buf[6 + 8];
         buf[0] = (unsigned char)(id & 0xFF);
         buf[1] = (unsigned char)((id >> 8) & 0xFF);
@@ -177,7 +194,14 @@ static int recv_frame(GwCycle *g, Frame *f)
 {
     for (;;) {
         memset(f, 0, sizeof *f);
-        if (g->transport == GW_UDP) {
+        if (g->transport == GW_HOOK) {
+            unsigned id = 0;
+            int len = 0;
+            if (!g->recv_hook(&id, f->data, &len)) return 0;
+            if (len < 0 || len > 8) continue;
+            f->id = id & 0x1FFFFFFFU;
+            f->len = len;
+        } else if (g->transport == GW_UDP) {
             unsigned char buf[128];
             ssize_t n = recv(g->fd, buf, sizeof buf, MSG_DONTWAIT);
             unsigned flags;
@@ -215,6 +239,10 @@ static void wait_readable(GwCycle *g, double until)
     fd_set rd;
     struct timeval tv;
     double dt = until - now(g);
+    if (g->sim) { /* what the hook had, it gave: nothing more comes before the window closes */
+        if (dt > 0) g->sim_now = until;
+        return;
+    }
     if (g->busy_poll || dt <= 0 || g->fd >= FD_SETSIZE) return; /* beyond select's set: poll instead */
     FD_ZERO(&rd);
     FD_SET(g->fd, &rd);
@@ -608,10 +636,14 @@ static int send_command(GwCycle *g, const double tau[2], double pay[2])
 
 /* ------------------------------------------------------------------ the cycle */
 
-static void sleep_until(const GwCycle *g, double target)
+static void sleep_until(GwCycle *g, double target)
 {
     const double t = g->t0 + target;
     struct timespec ts;
+    if (g->sim) {
+        if (g->sim_now < target) g->sim_now = target;
+        return;
+    }
     ts.tv_sec = (time_t)t;
     ts.tv_nsec = (long)((t - (double)ts.tv_sec) * 1e9);
     if (ts.tv_nsec >= 1000000000L) {
@@ -636,6 +668,7 @@ static void one_cycle(GwCycle *g)
     double *row;
     int i, hold, why, status = -1, fresh[2], failed;
     /* 1. the deadline */
+    if (g->sim) sleep_until(g, target);
     if (target - now(g) > g->spin) sleep_until(g, target - g->spin);
     while (now(g) < target) {
     }
@@ -758,10 +791,8 @@ static void one_cycle(GwCycle *g)
     g->cycles++;
     g->k_abs++;
     if (t >= g->t_stall - 1e-12) { /* injected: held up once, the next deadlines pass meanwhile */
-        const double until = now(g) + g->stall_s;
         g->t_stall = 1e300;
-        while (now(g) < until) {
-        }
+        hold_up(g, g->stall_s);
     }
 }
 
@@ -819,10 +850,14 @@ GW_API int gw_validate(GwCycle *g)
     if (g->frames && g->frame_cap < 1) return refuse(g, "gw_run: frame_cap = %ld must be >= 1", g->frame_cap);
     if (g->log && (!g->log->entries || g->log->cap < 1))
         return refuse(g, "gw_run: log.cap = %ld (the FMU's message ring) must be >= 1", g->log->cap);
-    if (g->fd < 0) return refuse(g, "gw_run: fd = %d: no socket", g->fd);
-    if (g->transport != GW_UDP && g->transport != GW_SOCKETCAN)
-        return refuse(g, "gw_run: transport = %d must be %d (udp_loopback) or %d (socketcan)", g->transport, GW_UDP,
-                      GW_SOCKETCAN);
+    if (g->transport != GW_UDP && g->transport != GW_SOCKETCAN && g->transport != GW_HOOK)
+        return refuse(g, "gw_run: transport = %d must be %d (udp_loopback), %d (socketcan) or %d (hooks)",
+                      g->transport, GW_UDP, GW_SOCKETCAN, GW_HOOK);
+    if (g->transport == GW_HOOK ? !g->send_hook || !g->recv_hook : g->fd < 0)
+        return refuse(g, g->transport == GW_HOOK ? "gw_run: transport %d without its send_hook and recv_hook"
+                                                 : "gw_run: fd = %d: no socket", g->transport == GW_HOOK ? GW_HOOK : g->fd);
+    if (g->sim != 0 && g->sim != 1) return refuse(g, "gw_run: sim = %d must be 0 or 1", g->sim);
+    if (g->sim && !isfinite(g->sim_now)) return refuse(g, "gw_run: sim_now = %g must be finite", g->sim_now);
     if (g->n_peers < 0 || g->n_peers > 8) return refuse(g, "gw_run: n_peers = %d must be within 0..8", g->n_peers);
     if (g->protocol != GW_CIA402 && g->protocol != GW_ODRIVE)
         return refuse(g, "gw_run: protocol = %d must be %d (CiA 402) or %d (ODrive)", g->protocol, GW_CIA402,
@@ -940,10 +975,10 @@ static const GwLayout GW_LAYOUT[] = {
     GW_S_(GwLog), GW_F_(GwLog, in_cycle), GW_F_(GwLog, forward), GW_F_(GwLog, forward_env), GW_F_(GwLog, entries),
     GW_F_(GwLog, cap), GW_F_(GwLog, count),
     GW_S_(GwCycle), GW_F_(GwCycle, transport), GW_F_(GwCycle, fd), GW_F_(GwCycle, n_peers),
-    GW_F_(GwCycle, peer_port), GW_F_(GwCycle, busy_poll), GW_F_(GwCycle, protocol), GW_F_(GwCycle, sync_id),
+    GW_F_(GwCycle, peer_port), GW_F_(GwCycle, busy_poll), GW_F_(GwCycle, send_hook), GW_F_(GwCycle, recv_hook), GW_F_(GwCycle, protocol), GW_F_(GwCycle, sync_id),
     GW_F_(GwCycle, master_hb_id), GW_F_(GwCycle, hb_period), GW_F_(GwCycle, next_hb), GW_F_(GwCycle, axis),
     GW_F_(GwCycle, t0), GW_F_(GwCycle, period), GW_F_(GwCycle, spin), GW_F_(GwCycle, feedback_window),
-    GW_F_(GwCycle, slip), GW_F_(GwCycle, k_abs), GW_F_(GwCycle, k0), GW_F_(GwCycle, n_cycles),
+    GW_F_(GwCycle, slip), GW_F_(GwCycle, k_abs), GW_F_(GwCycle, k0), GW_F_(GwCycle, n_cycles), GW_F_(GwCycle, sim), GW_F_(GwCycle, sim_now),
     GW_F_(GwCycle, max_late), GW_F_(GwCycle, max_consecutive_late), GW_F_(GwCycle, feedback_timeout_cycles),
     GW_F_(GwCycle, frozen_cycles), GW_F_(GwCycle, heartbeat_timeout), GW_F_(GwCycle, max_joint_speed),
     GW_F_(GwCycle, component), GW_F_(GwCycle, do_step), GW_F_(GwCycle, set_real), GW_F_(GwCycle, get_real),

@@ -13,7 +13,7 @@
 
 #define GW_API __attribute__((visibility("default")))
 
-enum { GW_UDP = 0, GW_SOCKETCAN = 1 };                 /* transport */
+enum { GW_UDP = 0, GW_SOCKETCAN = 1, GW_HOOK = 2 };   /* transport (GW_HOOK: send_hook/recv_hook, tests) */
 enum { GW_CIA402 = 0, GW_ODRIVE = 1 };                 /* protocol */
 enum { GW_F_I8, GW_F_U8, GW_F_I16, GW_F_U16, GW_F_I32, GW_F_U32, GW_F_F32 }; /* field types */
 
@@ -80,6 +80,11 @@ typedef int (*GwStepCallback)(double t, double h, const double *meas, double *ta
  * 0, or non-zero when it failed. */
 typedef int (*GwStateCallback)(int op);
 
+/* A bus in the caller's hands (transport GW_HOOK, the simulated clock's tests: frames to and from drives simulated
+ * in the same process): send 0 sent, non-zero refused; recv 1 a frame (id, data, *len), 0 nothing waiting. */
+typedef int (*GwSendHook)(unsigned id, const unsigned char *data, int len);
+typedef int (*GwRecvHook)(unsigned *id, unsigned char *data, int *len);
+
 /* The controller FMU's messages. Its logger is gw_fmu_log (fmi2CallbackLogger) with a GwLog as its environment:
  * outside the cycle each message is formatted and forwarded (Python's FmuLog); while gw_run runs (in_cycle) it is
  * formatted into a fixed-size ring that the drainer thread reads (no Python in the real-time thread). */
@@ -126,6 +131,8 @@ typedef struct {
     int transport, fd, n_peers;
     unsigned short peer_port[8]; /* udp_loopback: the other endpoints on 127.0.0.1 */
     int busy_poll;               /* 1: poll the socket for the feedback instead of sleeping in poll() */
+    GwSendHook send_hook;        /* transport GW_HOOK */
+    GwRecvHook recv_hook;
     /* protocol */
     int protocol;
     unsigned sync_id, master_hb_id;
@@ -135,6 +142,12 @@ typedef struct {
        k_abs period + slip */
     double t0, period, spin, feedback_window, slip;
     long k_abs, k0, n_cycles;
+    /* the simulated clock (sim 1: the cycle's logic without the host's timing, for tests): now = sim_now, which a
+       sleep or spin to a deadline sets to it, a feedback window that closes without the frames sets to its end,
+       an injected stall moves on by its length, and whoever runs in the cycle (a callback) may move on to
+       simulate its own cost; nothing else takes time */
+    int sim;
+    double sim_now;
     double max_late;
     int max_consecutive_late;
     /* safety */
