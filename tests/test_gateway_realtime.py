@@ -574,3 +574,127 @@ def test_the_real_time_cycle_refuses_a_transport_it_does_not_speak():
             gw.c_cycle.fill(gw, 1)
     finally:
         gw.close()
+
+
+# --- the C cycle's records: read while written ---------------------------------------------------------------
+def test_a_ring_entry_the_producer_reused_while_it_was_copied_is_lost_not_read():
+    """read_ring: a ring of 4 written up to count 6 (entries 2..5 held); the producer publishes up to 9 while the
+    copy is made: entries 2..5 may each have been overwritten meanwhile (entry j + 4 reuses j's slot), so none is
+    returned and all 6 are counted lost. The entry a whole ring behind is never read: its slot is the next one
+    written."""
+    from controller.gateway import ccycle
+
+    buf = np.arange(4.0)  # slot j % 4
+    counts = iter([6, 9])
+    new, done, lost = ccycle.read_ring(buf, 0, lambda: next(counts))
+    assert (len(new), done, lost) == (0, 6, 6)
+    counts = iter([6, 6])
+    buf[:] = [4.0, 5.0, 2.0, 3.0]  # entries 2..5
+    new, done, lost = ccycle.read_ring(buf, 3, lambda: next(counts))
+    assert list(new) == [3.0, 4.0, 5.0] and (done, lost) == (6, 0)  # less than a ring behind: all of it
+    counts = iter([6, 6])
+    new, done, lost = ccycle.read_ring(buf, 1, lambda: next(counts))
+    # entry 1 was overwritten before the read, and entry 2's slot is the one entry 6 is written into next (it may
+    # be under way: unpublished): both lost
+    assert list(new) == [3.0, 4.0, 5.0] and (done, lost) == (6, 2)
+    counts = iter([7, 8])  # entry 7 written meanwhile into entry 3's slot, entry 8 perhaps under way into 4's
+    new, done, lost = ccycle.read_ring(np.array([4.0, 5.0, 6.0, 3.0]), 3, lambda: next(counts))
+    assert list(new) == [5.0, 6.0] and (done, lost) == (7, 2)
+
+
+def _sim_cfg(proto="cia402", **kw):
+    """The shipped configuration on the simulated clock: the C cycle's logic, whatever the host does."""
+    return config.load(f"{proto}_sim").with_(clock="simulated", **kw)
+
+
+def test_a_run_whose_records_overflowed_has_no_verdict():
+    """The C record holds 64 rows (nothing drains it on the simulated clock until the end): 236 of the 300 rows
+    were overwritten, the summary counts them and the run has no verdict."""
+    summary, gw = loop.run(_sim_cfg(), sim=True, duration=0.3, stats_capacity=64)
+    assert summary.cycles == 300 and summary.counters["rows_lost"] == 300 - 64
+    assert summary.crossed is None and "236 cycle rows" in summary.extra["crossed_unknown"], summary.extra
+    assert [r[0] for r in gw.recorder.rows] == list(range(236, 300))  # the last 64, once each
+
+
+def test_the_drainer_never_hands_a_row_on_twice_when_handing_on_fails(monkeypatch):
+    """A row or frame is marked read before it is handed on: a recorder that raises on one row loses that row (its
+    error is reported by the drainer), and the next drain goes on after it instead of appending the rows before
+    it again."""
+    from controller.gateway import ccycle
+
+    summary, gw = loop.run(_sim_cfg(), sim=True, duration=0.1)
+    p = gw.c_cycle
+    assert len(gw.recorder.rows) == 100
+    gw.recorder.rows.clear()
+    p.rows_done = 0
+    real = gw.recorder.cycle
+    calls = []
+
+    def flaky(row):
+        calls.append(row[0])
+        if len(calls) == 10:
+            raise OSError("disk full")
+        real(row)
+    monkeypatch.setattr(gw.recorder, "cycle", flaky)
+    with pytest.raises(OSError):
+        ccycle.drain(gw, running=False)
+    ccycle.drain(gw, running=False)
+    assert [r[0] for r in gw.recorder.rows] == [k for k in range(100) if k != 9]
+    assert calls == list(range(100))
+
+
+def test_the_controller_fmus_messages_in_the_cycle_go_to_a_c_ring(tmp_path):
+    """gw_fmu_log, the controller FMU's logger in the C cycle: while gw_run runs (in_cycle) a message is formatted
+    into the ring (no Python called); the drainer copies it into the FMU's FmuLog; outside the cycle a message is
+    forwarded at once. The gateway's controller FMU is instantiated with it."""
+    from controller.gateway import ccycle
+    from ssp.fmu_log import FmuLog
+
+    lib = ccycle.library()
+    sink = FmuLog("controller")
+    ring = ccycle.RingLog(lambda: sink)
+    log_fn = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p,
+                              ctypes.c_char_p, ctypes.c_double)(ctypes.cast(lib.gw_fmu_log, ctypes.c_void_p).value)
+    env = ctypes.addressof(ring.s)
+    ring.s.in_cycle = 1
+    log_fn(env, b"controller", 1, b"logStatusWarning", b"t = %.4f s: in the cycle", 0.25)
+    assert ring.s.count == 1 and not sink.messages  # in the ring, not yet in Python
+    ring.drain(running=False)
+    assert list(sink.messages) == [("Warning", "logStatusWarning", "t = 0.2500 s: in the cycle")], sink.messages
+    ring.s.in_cycle = 0
+    log_fn(env, b"controller", 3, b"logStatusError", b"outside: %g", 2.0)
+    assert ring.s.count == 1 and list(sink.messages)[-1] == ("Error", "logStatusError", "outside: 2")
+    for _ in range(ccycle.LOG_CAPACITY + 3):  # a full ring: the oldest are overwritten and counted
+        ring.s.in_cycle = 1
+        log_fn(env, b"controller", 1, b"logStatusWarning", b"again %g", 1.0)
+    ring.drain(running=False)
+    assert ring.lost == 3 and len(sink.messages) == min(sink.messages.maxlen, 2 + ccycle.LOG_CAPACITY)
+    # the gateway's controller FMU logs through the C logger (it was instantiated again with it)
+    summary, gw = loop.run(_sim_cfg(), sim=True, duration=0.05)
+    f = gw.controller.f
+    assert gw.c_cycle.ring_log is not None and f.c_logger == (ctypes.cast(lib.gw_fmu_log, ctypes.c_void_p).value,
+                                                              ctypes.addressof(gw.c_cycle.ring_log.s))
+    assert summary.counters["fmu_messages_lost"] == 0
+
+
+def test_a_descriptor_that_would_trap_is_refused_with_one_sentence():
+    """gw_validate: a descriptor with own_step = 0 (a modulo by zero in the dispatch) is refused by name before
+    any cycle runs, as is a field beyond its frame."""
+    from controller.gateway import ccycle
+
+    cfg = _sim_cfg()
+    gw = loop.build(cfg, sim=True)
+    try:
+        gw.start()
+        c = gw.c_cycle.fill(gw, 1)
+        lib = ccycle.library()
+        assert lib.gw_validate(ctypes.byref(c)) == 0, c.error
+        c.axis[1].own_step = 0
+        assert lib.gw_validate(ctypes.byref(c)) == -1
+        assert c.error.decode() == "gw_run: axis[1].own_step = 0 must be >= 1"
+        c.axis[1].own_step = 0x80
+        c.axis[0].pos.offset = 6  # its 4 bytes beyond the 6-byte TPDO1
+        assert lib.gw_validate(ctypes.byref(c)) == -1 and "axis[0].pos.offset = 6" in c.error.decode(), c.error
+    finally:
+        gw.safe_stop()
+        gw.close()

@@ -9,6 +9,7 @@ Both FMU adapters speak the names of design section 6 only, so any FMU with that
 
 from __future__ import annotations
 
+import ctypes
 import math
 import shutil
 from abc import ABC, abstractmethod
@@ -50,6 +51,9 @@ class _Fmu2:
         self.instance, self.start = instance, dict(start)
         self._slave = FMU2Slave
         self.fmu = None
+        # (fmi2CallbackLogger address, its environment): a logger in C instead of the FmuLog's Python one (the
+        # real-time cycle's ring, ccycle.use_ring_logger); the FmuLog still receives every message
+        self.c_logger: tuple[int, int] | None = None
         self.instantiate(t0)
 
     def instantiate(self, t0: float) -> None:
@@ -61,7 +65,13 @@ class _Fmu2:
         self.fmu = self._slave(guid=self.md.guid, unzipDirectory=self.unzipdir,
                                modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=self.instance)
         self.log = FmuLog(self.instance)  # the FMU's warnings and errors, for the fault detail
-        self.call("fmi2Instantiate", self.fmu.instantiate, callbacks=self.log.fmi2_callbacks(), loggingOn=True)
+        callbacks = self.log.fmi2_callbacks()
+        if self.c_logger is not None:
+            from fmpy.fmi2 import fmi2CallbackLoggerTYPE
+
+            callbacks.logger = ctypes.cast(self.c_logger[0], fmi2CallbackLoggerTYPE)
+            callbacks.componentEnvironment = self.c_logger[1]
+        self.call("fmi2Instantiate", self.fmu.instantiate, callbacks=callbacks, loggingOn=True)
         self.log.filter_categories(self.fmu, self.md)
         for name, value in self.start.items():  # parameters are "fixed": set them before initialization
             self.set(name, value)

@@ -437,6 +437,76 @@ def _controller(gw: "Gateway", c: Cycle, keep: list) -> None:
     c.callback = cb
 
 
+def read_ring(buf: np.ndarray, done: int, count, running: bool = True) -> tuple[np.ndarray, int, int]:
+    """The entries of a C ring (one producer: it writes entry j into slot j % cap, then publishes count = j + 1 with
+    a release store) that are new since ``done``: (a copy of them, the new ``done``, how many were lost). Lost: the
+    entries overwritten before they were read, and those the producer may have been overwriting while they were
+    copied (entry j's slot is reused by entry j + cap, written before count passes j + cap: j <= count - cap is
+    suspect once the copy is made; ``running`` False: the producer has returned, nothing is suspect). ``count()``
+    reads the published count."""
+    cap = len(buf)
+    n = int(count())
+    first = max(done, n - cap)
+    copy = buf[np.arange(first, n) % cap].copy() if n > first else buf[:0].copy()
+    # read again after the copy: what was (or may be being) reused meanwhile is dropped
+    safe = max(first, int(count()) - cap + 1) if running else first
+    safe = min(safe, n)
+    return copy[safe - first:], n, safe - done
+
+
+LOG_CAPACITY = 256  # the FMU's messages held in the cycle (a message per fault, not per cycle)
+
+
+class RingLog:
+    """The controller FMU's logger in C (gw_fmu_log, gw_cycle.h GwLog): while the cycle runs its messages go into a
+    fixed-size ring that the drainer thread copies into the FMU's FmuLog (no Python in the real-time thread); outside
+    the cycle each one is forwarded at once."""
+
+    def __init__(self, sink) -> None:
+        self.sink = sink  # () -> the FmuLog of the controller's current instance
+        self.entries = (LogEntry * LOG_CAPACITY)()
+        self.array = np.ctypeslib.as_array(self.entries)
+        self.s = Log()
+        self.s.entries, self.s.cap = ctypes.cast(self.entries, ctypes.POINTER(LogEntry)), LOG_CAPACITY
+        self.forward = LOG_FORWARD(self._forward)
+        self.s.forward = self.forward
+        self.done = 0
+        self.lost = 0
+
+    def _forward(self, _env, status, category, message) -> None:
+        try:
+            self.sink().record(int(status), (category or b"").decode(errors="replace"),
+                               (message or b"").decode(errors="replace"))
+        except Exception:  # noqa: BLE001 - never raise into the FMU
+            pass
+
+    def drain(self, running: bool = True) -> None:
+        new, self.done, lost = read_ring(self.array, self.done, lambda: self.s.count, running)
+        self.lost += lost
+        log_ = self.sink()
+        for e in new:
+            log_.record(int(e["status"]), _c_text(e["category"]), _c_text(e["text"]))
+
+
+def _c_text(field) -> str:
+    """A C string of a copied ring entry (a fixed-size char array): up to its terminating NUL."""
+    return bytes(field).split(b"\0", 1)[0].decode(errors="replace")
+
+
+def use_ring_logger(ctrl) -> "RingLog | None":
+    """The controller FMU's messages through the C logger (the FMU instantiated again with it), or None for a
+    controller that is not an FMU (the Python reference logs nothing through FMI)."""
+    from controller.gateway import backends
+
+    f = getattr(ctrl, "f", None)
+    if not isinstance(ctrl, backends.FmuController) or f is None:
+        return None
+    ring = RingLog(lambda: f.log)
+    f.c_logger = (ctypes.cast(library().gw_fmu_log, ctypes.c_void_p).value, ctypes.addressof(ring.s))
+    f.instantiate(0.0)
+    return ring
+
+
 FRAME_CAPACITY = 1 << 18  # frames held (~30 s of a CiA 402 session); beyond, the oldest are dropped and counted
 
 
@@ -457,7 +527,13 @@ class Prepared:
         self.absorbed = True
         self.rows_done = self.frames_done = 0
         self.last_row: tuple[int, float] | None = None
+        self.frame_array = np.ctypeslib.as_array(self.frames)
         c = self.c
+        from controller.gateway.loop import _FailingController
+
+        ctrl = gw.controller.inner if isinstance(gw.controller, _FailingController) else gw.controller
+        self.ring_log = use_ring_logger(ctrl)
+        c.log = ctypes.pointer(self.ring_log.s) if self.ring_log is not None else None
         c.rec, c.rec_cap = self.rec.ctypes.data_as(ctypes.POINTER(ctypes.c_double)), capacity
         c.frames, c.frame_cap = ctypes.cast(self.frames, ctypes.POINTER(Frame)), frame_capacity
         c.faults, c.fault_cap = ctypes.cast(self.faults, ctypes.POINTER(FaultRec)), len(self.faults)
@@ -638,33 +714,36 @@ def fault_detail(gw: "Gateway", r: FaultRec, errors: list[str]) -> str:
     return f"fault {r.fault}"
 
 
-def drain(gw: "Gateway") -> None:
-    """The rows and frames the C cycle has published so far into the gateway's rings, recorder rows and frame log
-    (from the drainer thread while the cycle runs, and once more after the safe stop). What the C rings overwrote
-    before it was read (a drainer more than the ring's length behind) is counted, never silently skipped."""
+def drain(gw: "Gateway", running: bool = True) -> None:
+    """The rows, frames and FMU messages the C cycle has published so far into the gateway's rings, recorder rows,
+    frame log and the FMU's log (from the drainer thread while the cycle runs, and once more after the safe stop).
+    Each ring is copied, then checked (``read_ring``): what the C rings overwrote before it was read, or while it
+    was copied, is counted in gw.rows_lost / gw.frames_lost (the run then has no verdict), never read half-written.
+    A row or frame is marked done before it is handed on: an error while handing it on never appends it twice.
+    ``running`` False: after gw_run returned (nothing is being written)."""
     p = gw.c_cycle
     c = p.c
     clock, proto = gw.clock, gw.cfg.protocol
-    frames, fcap = p.frames, len(p.frames)
-    nf = c.frame_count  # published with a release store after the frame was written
-    first = max(p.frames_done, nf - fcap)
-    gw.frames_lost += first - p.frames_done
-    for j in range(first, nf):
-        fr = frames[j % fcap]
-        ext, rtr = bool(fr.id & 0x80000000), bool(fr.id & 0x40000000)
-        msg = can.Message(timestamp=fr.t, arbitration_id=fr.id & 0x1FFFFFFF, is_extended_id=ext,
-                          is_remote_frame=rtr, dlc=fr.dlc, data=None if rtr else bytes(fr.data[:min(8, fr.dlc)]),
-                          is_rx=bool(fr.rx), check=False)
+    if p.ring_log is not None:
+        p.ring_log.drain(running)
+    new, end, lost = read_ring(p.frame_array, p.frames_done, lambda: c.frame_count, running)
+    gw.frames_lost += lost
+    p.frames_done = end - len(new)
+    for fr in new:
+        p.frames_done += 1
+        fid = int(fr["id"])
+        ext, rtr, dlc = bool(fid & 0x80000000), bool(fid & 0x40000000), int(fr["dlc"])
+        msg = can.Message(timestamp=float(fr["t"]), arbitration_id=fid & 0x1FFFFFFF, is_extended_id=ext,
+                          is_remote_frame=rtr, dlc=dlc, data=None if rtr else bytes(fr["data"][:min(8, dlc)]),
+                          is_rx=bool(fr["rx"]), check=False)
         gw.recorder.on_frame(msg)
-    p.frames_done = nf
-    rec, cap = p.rec, len(p.rec)
-    n_rows = c.rec_count
-    first = max(p.rows_done, n_rows - cap)
-    if first > p.rows_done:  # overwritten before read: counted (the lateness ring's count, the lost rows)
-        clock.lateness.count += first - p.rows_done
-        gw.rows_lost += first - p.rows_done
-    for j in range(first, n_rows):
-        r = rec[j % cap]
+    new, end, lost = read_ring(p.rec, p.rows_done, lambda: c.rec_count, running)
+    if lost:  # counted: the lateness ring's count, the lost rows
+        clock.lateness.count += lost
+        gw.rows_lost += lost
+    p.rows_done = end - len(new)
+    for r in new:
+        p.rows_done += 1
         late = float(r[R["late"]])
         k = int(r[R["k"]])
         clock.lateness.append(late)
@@ -682,7 +761,6 @@ def drain(gw: "Gateway") -> None:
                            _state_text(proto, r[R["state1"]]), _state_text(proto, r[R["state2"]]),
                            int(r[R["status"]]), int(r[R["faulted"]]), fault.value if fault else ""))
         p.last_row = (k, float(r[R["t"]]))
-    p.rows_done = n_rows
 
 
 class Drainer(threading.Thread):
@@ -720,7 +798,7 @@ def absorb(gw: "Gateway") -> None:
     if provisional is not None:
         gw.sup.latched = None  # the worded event below replaces the one handed over for the safe stop
     clock, sup = gw.clock, gw.sup
-    drain(gw)
+    drain(gw, running=False)
     n_rows = c.rec_count
     if n_rows:
         clock.lateness.max[0] = max(clock.lateness.max[0], c.late_max)

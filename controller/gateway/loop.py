@@ -424,6 +424,10 @@ class Gateway:
                          frame_log=str(self.recorder.frame_log) if self.recorder.frame_log else None,
                          cycle_log=str(self.recorder.cycle_log) if self.recorder.cycle_log else None)
         out.counters["feedback_held"] = self.fb_held
+        if self.c_cycle is not None:  # the C records: what their rings overwrote before it was read
+            out.counters["rows_lost"], out.counters["frames_lost"] = self.rows_lost, self.frames_lost
+            if self.c_cycle.ring_log is not None:
+                out.counters["fmu_messages_lost"] = self.c_cycle.ring_log.lost
         out.extra["controller_gaps"] = dict(self.gaps)
         out.late = self.late_stats() if self.clock.realtime else {}
         out.realtime = dict(self.granted)
@@ -431,7 +435,10 @@ class Gateway:
         if truth is None and self.world is not None:
             truth = self.world.truth.values()
             self.truth_dropped = self.world.truth.dropped
-        if self.truth_dropped:
+        if self.rows_lost:
+            out.extra["crossed_unknown"] = (f"{self.rows_lost} cycle rows of the C cycle's record were overwritten "
+                                            "before they were read: no verdict")
+        elif self.truth_dropped:
             out.extra["crossed_unknown"] = (f"the plant's record kept the last {len(truth)} steps of the run, "
                                             f"{self.truth_dropped} were dropped: no verdict")
         elif truth is not None and len(truth):

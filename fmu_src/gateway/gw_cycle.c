@@ -938,7 +938,7 @@ GW_API void gw_fmu_log(void *env, const char *instance, int status, const char *
         e = &log->entries[log->count % log->cap];
         e->status = status;
         (void)snprintf(e->category, sizeof e->category, "%s", category ? category : "");
-        memcpy(e->text, text, sizeof text);
+        (void)snprintf(e->text, sizeof e->text, "%s", text);
         publish(&log->count, log->count + 1);
     } else if (log->forward) {
         log->forward(log->forward_env, status, category ? category : "", text);
