@@ -52,6 +52,16 @@ def wrap_controller(monkeypatch, on_step):
         def restart(self, t):
             self.inner.restart(t)
 
+        @property
+        def can_save_state(self):  # the real-time cycle redoes the step before held cycles from it
+            return self.inner.can_save_state
+
+        def save_state(self):
+            self.inner.save_state()
+
+        def restore_state(self):
+            self.inner.restore_state()
+
         def close(self):
             self.inner.close()
     monkeypatch.setattr(backends, "make_controller", lambda spec: Wrapped(make(spec)))
@@ -134,10 +144,10 @@ def test_five_dropped_in_a_row_is_a_fault_four_is_not(proto):
 @pytest.mark.parametrize("proto", PROTOS)
 def test_cycles_without_feedback_hold_the_torque_and_the_next_step_covers_the_gap(monkeypatch, proto):
     """Four cycles without feedback (within the budget): each holds the last torque and leaves the controller
-    alone (a step on a held reading would tell its estimator the robot stood still); the step after them begins
-    at the controller's last communication point and lasts 5 periods, so the controller is back on the cycle's
-    time at the next cycle (the lock-step cycle's way; the C cycle redoes the step before the gap instead when
-    the FMU can set its state)."""
+    alone (a step on a held reading would tell its estimator the robot stood still); then the step before them is
+    redone over the 5 periods its torque was really held, from the state saved before it (the C cycle's rule,
+    gw_cycle.c controller_step), so the step after them begins at its own time with the measurement taken then.
+    A controller that cannot save its state (the Python reference, lock-step only) has that step lengthened."""
     steps = []
     wrap_controller(monkeypatch, lambda t, H: steps.append((t, H)))
     summary, gw = run(proto, f"drop_burst@{T_INJ}:4")
@@ -149,11 +159,21 @@ def test_cycles_without_feedback_hold_the_torque_and_the_next_step_covers_the_ga
         assert (rows[k][10], rows[k][11]) == (rows[k0 - 1][10], rows[k0 - 1][11])  # the last command, held
     assert (rows[k0 + 4][10], rows[k0 + 4][11]) != (rows[k0 - 1][10], rows[k0 - 1][11])  # stepped again
     H = gw.cfg.period
-    assert len(steps) == summary.cycles - 4
-    assert all(abs(t1 - (t0 + h0)) < 1e-12 for (t0, h0), (t1, _) in zip(steps, steps[1:]))  # contiguous
-    long = [(t, h) for t, h in steps if h > 1.5 * H]
-    assert len(long) == 1 and long[0][0] == pytest.approx(k0 * H) and long[0][1] == pytest.approx(5 * H)
-    assert summary.extra["controller_gaps"]["stretched"] == 1
+    contiguous = lambda seq: all(abs(t1 - (t0 + h0)) < 1e-12 for (t0, h0), (t1, _) in zip(seq, seq[1:]))  # noqa
+    if CONTROLLER == "fmu":
+        assert len(steps) == summary.cycles - 4 + 1  # one step again
+        redo = [j for j in range(1, len(steps)) if steps[j][0] == steps[j - 1][0]]
+        assert len(redo) == 1, redo
+        j = redo[0]
+        assert steps[j - 1] == pytest.approx(((k0 - 1) * H, H)) and steps[j] == pytest.approx(((k0 - 1) * H, 5 * H))
+        assert steps[j + 1] == pytest.approx(((k0 + 4) * H, H)) and rows[k0 + 4][1] == pytest.approx((k0 + 4) * H)
+        assert contiguous(steps[:j - 1] + steps[j:])  # the redone step replaces the one it redoes
+        assert summary.extra["controller_gaps"] == {"redone": 1, "stretched": 0, "longest_s": pytest.approx(4 * H)}
+    else:
+        assert len(steps) == summary.cycles - 4 and contiguous(steps)
+        long = [(t, h) for t, h in steps if h > 1.5 * H]
+        assert len(long) == 1 and long[0][0] == pytest.approx(k0 * H) and long[0][1] == pytest.approx(5 * H)
+        assert summary.extra["controller_gaps"]["stretched"] == 1
 
 
 @pytest.mark.parametrize("proto", PROTOS)

@@ -309,9 +309,14 @@ def test_killing_the_gateway_switches_the_simulated_drives_off_by_themselves(tmp
     """))
     cfg = config.load("cia402_sim").with_(clock="realtime", interface="udp_loopback", channel=chan,
                                           safety=config.Safety(drive_watchdog=wd))
+    # a killed process cannot remove its temporary folders (the FMUs it unpacked): they go into one the test removes
+    gw_tmp = tmp_path / "gateway-tmp"
+    gw_tmp.mkdir()
+    env = {**os.environ, "TMPDIR": str(gw_tmp)}
+
     def one_run():
         with drive_sim.DriveSimProcess(cfg) as sim:
-            gwp = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
+            gwp = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True, env=env)
             try:
                 assert gwp.stdout.readline().startswith("real-time: ")
                 time.sleep(1.2)  # configuration, enable sequence, then cyclic
@@ -698,3 +703,78 @@ def test_a_descriptor_that_would_trap_is_refused_with_one_sentence():
     finally:
         gw.safe_stop()
         gw.close()
+
+
+# --- the gap after held cycles, and what the gateway refuses ---------------------------------------------------
+def _spy_steps(monkeypatch):
+    """Every controller step (t, H) and the measurement it was given, in call order."""
+    from test_gateway_faults import wrap_controller
+
+    calls = []
+    wrap_controller(monkeypatch, lambda t, H: calls.append((t, H)))
+    return calls
+
+
+def test_after_a_stall_the_step_begins_at_its_own_time_with_the_measurement_taken_then(monkeypatch):
+    """The C cycle held up 15 ms at t = 0.3 s (simulated clock: exactly that long): the cycle after it holds the
+    last torque (14 ms late, within the 25 ms budget), then the step before the stall is redone from the state saved
+    before it over the 15 ms its torque was really held, and the next step begins at that cycle's own time, the
+    measurement taken then: the controller's communication points stay on the plant's clock."""
+    calls = _spy_steps(monkeypatch)
+    summary, gw = loop.run(_sim_cfg(), sim=True, duration=0.5, injections=[Injection.parse("stall@0.3:0.015")])
+    assert summary.faults == [] and summary.late["held"] == 1 and summary.late["last"] == [(301, pytest.approx(0.014))]
+    assert summary.extra["controller_gaps"] == {"redone": 1, "stretched": 0, "longest_s": pytest.approx(0.015)}
+    H = gw.cfg.period
+    redo = [j for j in range(1, len(calls)) if calls[j][0] == calls[j - 1][0]]
+    assert len(redo) == 1
+    j = redo[0]
+    assert calls[j - 1] == pytest.approx((0.3, H)) and calls[j] == pytest.approx((0.3, 0.016))
+    assert calls[j + 1] == pytest.approx((0.316, H))
+    rows = gw.recorder.rows
+    after = next(r for r in rows if r[1] > 0.3 + 1e-9 and r[16] == 0 and r[0] > 301)
+    assert after[1] == pytest.approx(0.316)  # the cycle that stepped at 0.316 s had its own fresh feedback
+    assert after[6] == 1 and after[7] == 1
+    assert summary.metrics["peak_error"] < 1e-3, summary.metrics
+
+
+def test_a_controller_that_cannot_save_its_state_is_refused_in_real_time():
+    """The Python reference cannot save its state (a copy costs more than a cycle): stepped after a stall it would
+    begin at the gap's start with a measurement from its end (6 mm at 0.3 m/s over 20 ms). The real-time cycle
+    refuses it with one sentence, on the simulated clock as on the wall clock; lock-step runs it (no stall there)."""
+    from controller.gateway.backends import BackendRefused
+
+    cfg = _sim_cfg(controller={"backend": "python"})
+    with pytest.raises(BackendRefused, match=r"^the PythonReferenceController cannot save its state: the real-time "
+                                             r"cycle redoes the step before held cycles"):
+        loop.run(cfg, sim=True, duration=0.1, injections=[Injection.parse("stall@0.05:0.015")])
+    summary, _ = loop.run(cfg.with_(clock="lockstep"), sim=True, duration=0.05)
+    assert summary.cycles == 50 and summary.faults == []
+
+
+@pytest.mark.parametrize("code", [1, 2])
+def test_the_gateway_refuses_a_pose_source_it_does_not_wire(code):
+    """est.pose_source = 1 (external) or 2 (fused) makes the controller estimate from an external pose or a camera;
+    the gateway feeds it the encoders only, so it refuses the configuration with one sentence, on any clock."""
+    from controller.gateway.backends import BackendRefused
+
+    cfg = _sim_cfg(controller={"backend": "fmu", "params": {"est.method": 1, "est.pose_source": code}})
+    for clock in ("lockstep", "simulated"):
+        with pytest.raises(BackendRefused, match=rf"^controller.params: est.pose_source = {code} estimates from .*"
+                                                 r"which the gateway does not wire"):
+            loop.build(cfg.with_(clock=clock), sim=True)
+
+
+def test_the_cli_refuses_what_the_gateway_cannot_run_with_status_2(tmp_path):
+    """`fivebar hil`: the fused pose source, and the Python controller in real time: exit status 2, one line."""
+    base = (config.EXAMPLES_DIR / "cia402_sim.toml").read_text()
+    fused = tmp_path / "fused.toml"
+    fused.write_text(base.replace('[controller.params]', '[controller.params]\n"est.method" = 1\n'
+                                  '"est.pose_source" = 2\n', 1))
+    for args, words in [(["--config", str(fused)], "est.pose_source = 2"),
+                        (["--config", "cia402_sim", "--controller", "python", "--realtime"],
+                         "cannot save its state")]:
+        p = subprocess.run([sys.executable, "-m", "ssp.cli", "hil", "--sim", "cia402", "--duration", "0.05",
+                            "--out", str(tmp_path / "out"), *args], capture_output=True, text=True, timeout=120)
+        assert p.returncode == 2, (p.returncode, p.stdout, p.stderr)
+        err = p.stderr.strip().splitlines()
+        assert len(err) == 1 and words in err[0], p.stderr

@@ -167,11 +167,25 @@ class ControllerAdapter(ABC):
     def close(self) -> None:
         pass
 
+    # the step before held cycles is redone over the time its torque was really held, from the state saved
+    # before it (loop.py, gw_cycle.c controller_step): a controller that cannot save its state is refused in real
+    # time (the Python reference: a copy of its state costs more than a cycle)
+    can_save_state = False
+
+    def save_state(self) -> None:
+        """Save the state (one slot, overwritten by the next save)."""
+        raise NotImplementedError(f"{type(self).__name__} cannot save its state")
+
+    def restore_state(self) -> None:
+        """Back to the state of the last save_state."""
+        raise NotImplementedError(f"{type(self).__name__} cannot restore its state")
+
 
 class FmuController(ControllerAdapter):
     OUT = ("tau1", "tau2", "status", "x_est", "y_est", "kappa_est")
 
     def __init__(self, path: str | Path = DEFAULT_CONTROLLER_FMU, params: Mapping[str, Any] | None = None) -> None:
+        self._state = None
         self.f = _Fmu2(path, "controller", params or {})
         self._in = [self.f.vr(n) for n in ("q11_meas", "q21_meas", "dq11_meas", "dq21_meas")]
         self._out: dict[str, float] = {}
@@ -192,10 +206,31 @@ class FmuController(ControllerAdapter):
         return dict(self._out)
 
     def restart(self, t: float) -> None:
+        self._drop_state()
         self.f.instantiate(t)
         self._out = {}
 
+    @property
+    def can_save_state(self) -> bool:
+        return self.f.can_get_and_set_state
+
+    def save_state(self) -> None:
+        self._drop_state()
+        self._state = self.f.call("fmi2GetFMUstate", self.f.fmu.getFMUstate)
+
+    def restore_state(self) -> None:
+        self.f.call("fmi2SetFMUstate", self.f.fmu.setFMUstate, self._state)
+
+    def _drop_state(self) -> None:
+        state, self._state = getattr(self, "_state", None), None
+        if state is not None:
+            try:
+                self.f.fmu.freeFMUstate(state)
+            except Exception:  # an instance in the error state: it goes with the instance
+                pass
+
     def close(self) -> None:
+        self._drop_state()
         self.f.close()
 
 

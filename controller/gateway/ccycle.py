@@ -396,6 +396,24 @@ def _transport(gw: "Gateway", c: Cycle) -> None:
         c.fd = inner.socket.fileno()
 
 
+def stateless_refused(ctrl) -> str | None:
+    """Why the real-time cycle cannot run this controller, or None: the step before held cycles is redone over the
+    time its torque was really held, from the controller's state saved before it (gw_cycle.c controller_step), so
+    that the step after them begins at its own time with the measurement taken then; a controller that cannot
+    save its state would be stepped from the gap's start with a measurement from its end."""
+    from controller.gateway import backends
+    from controller.gateway.loop import _FailingController
+
+    inner = ctrl.inner if isinstance(ctrl, _FailingController) else ctrl
+    if getattr(inner, "can_save_state", False):
+        return None
+    if isinstance(inner, backends.FmuController):
+        return (f"controller FMU {inner.f.md.modelName} does not declare canGetAndSetFMUstate: the real-time "
+                "cycle redoes the step before held cycles from the saved FMU state; run it on the lock-step clock")
+    return (f"the {type(inner).__name__} cannot save its state: the real-time cycle redoes the step before held "
+            "cycles from the saved state (controller.backend = fmu can; python only on the lock-step clock)")
+
+
 def _controller(gw: "Gateway", c: Cycle, keep: list) -> None:
     """The controller FMU's own functions and instance, or a callback into the Python controller."""
     from controller.gateway import backends
@@ -415,13 +433,24 @@ def _controller(gw: "Gateway", c: Cycle, keep: list) -> None:
             c.vr_meas[j] = vr
         c.vr_tau[0], c.vr_tau[1] = ctrl.f.vr("tau1"), ctrl.f.vr("tau2")
         c.vr_status = ctrl.f.vr("status")
-        if ctrl.f.can_get_and_set_state:  # the step after held cycles is redone over the real gap (gw_cycle.h)
-            c.get_state, c.set_state = _fn(fmu.dll.fmi2GetFMUstate), _fn(fmu.dll.fmi2SetFMUstate)
-            state = fmu.getFMUstate()  # allocated here, reused by every step of the cycle, freed after it
-            c.saved = state.value
-            gw.c_cycle.release = lambda: fmu.freeFMUstate(state)
+        # the step after held cycles is redone over the real gap (gw_cycle.h; stateless controllers: refused)
+        c.get_state, c.set_state = _fn(fmu.dll.fmi2GetFMUstate), _fn(fmu.dll.fmi2SetFMUstate)
+        state = fmu.getFMUstate()  # allocated here, reused by every step of the cycle, freed after it
+        c.saved = state.value
+        gw.c_cycle.release = lambda: fmu.freeFMUstate(state)
         return
     errors = keep[0]
+
+    def save_restore(op):
+        try:
+            ctrl.restore_state() if op else ctrl.save_state()
+            return 0
+        except Exception as exc:  # noqa: BLE001 - worded as the step's errors are
+            errors.append(f"{type(exc).__name__}: {exc}")
+            return 1
+    scb = STATE_CALLBACK(save_restore)
+    keep.append(scb)
+    c.state_cb = scb
 
     def step(t, h, meas, tau):
         try:
@@ -515,7 +544,11 @@ class Prepared:
     hand-over that allocates would leave the drives without SYNC past their watchdog)."""
 
     def __init__(self, gw: "Gateway", capacity: int, frame_capacity: int | None = None) -> None:
+        from controller.gateway.backends import BackendRefused
+
         library()
+        if (why := stateless_refused(gw.controller)) is not None:
+            raise BackendRefused(why)
         frame_capacity = frame_capacity or FRAME_CAPACITY
         self.c = Cycle()
         self.rec = np.zeros((capacity, len(REC_COLS)))

@@ -74,6 +74,23 @@ class RunSummary:
         return dict(self.__dict__)
 
 
+def pose_source_refused(cfg: GatewayConfig) -> str | None:
+    """Why the gateway cannot run the controller's est.pose_source, or None: it feeds the controller the encoders
+    (q11_meas, q21_meas, dq11_meas, dq21_meas) and wires no external pose and no camera, so a controller told to
+    estimate from them (1 external, 2 fused) would run on inputs nobody sets."""
+    from controller.pose_sources import FROM_ENCODERS, POSE_SOURCE_CODES
+
+    v = cfg.controller.get("params", {}).get("est.pose_source", FROM_ENCODERS)
+    try:
+        code = int(v)
+    except (TypeError, ValueError):
+        return None  # not a number: the controller refuses it in its own words
+    if code == FROM_ENCODERS or code not in POSE_SOURCE_CODES:
+        return None
+    return (f"controller.params: est.pose_source = {code} estimates from {POSE_SOURCE_CODES[code]}, which the "
+            f"gateway does not wire (it feeds the encoders only): use est.pose_source = {FROM_ENCODERS}")
+
+
 class _FailingController(backends.ControllerAdapter):
     """Injected: the wrapped controller raises from time t on, as an FMU returning fmi2Error does."""
 
@@ -93,6 +110,16 @@ class _FailingController(backends.ControllerAdapter):
 
     def restart(self, t: float) -> None:
         self.inner.restart(t)
+
+    @property
+    def can_save_state(self) -> bool:
+        return self.inner.can_save_state
+
+    def save_state(self) -> None:
+        self.inner.save_state()
+
+    def restore_state(self) -> None:
+        self.inner.restore_state()
 
     def close(self) -> None:
         self.inner.close()
@@ -157,6 +184,7 @@ class Gateway:
         # the controller's time: where its next step begins (it starts at cyclic time 0); cycles without fresh
         # feedback of both axes hold the last torque and do not step it, and the step after them covers the gap
         self.ctrl_t = 0.0
+        self._saved: tuple[float, tuple[float, ...]] | None = None  # lock-step: (t, inputs) of the saved state's step
         self._last_ctrl: tuple[tuple[float, float], int] = ((0.0, 0.0), -1)
         self.fb_held = 0  # cycles held for want of feedback
         self.gaps = {"redone": 0, "stretched": 0, "longest_s": 0.0}  # steps that covered such a gap
@@ -174,8 +202,14 @@ class Gateway:
         self.judged = Ring(stats_capacity, 4)  # (t, tau_ctrl1, tau_ctrl2, status) per cycle: what the verdict needs
         # real time: the C cycle and its records, allocated now (not between the enable sequence and cycle 0)
         # (the simulated clock: the same C cycle on simulated time, its bus the drives in this process)
-        self.c_cycle = (ccycle.Prepared(self, stats_capacity)
-                        if (cfg.clock == "realtime" and world is None) or cfg.clock == "simulated" else None)
+        try:
+            if (why := pose_source_refused(cfg)) is not None:
+                raise backends.BackendRefused(why)
+            self.c_cycle = (ccycle.Prepared(self, stats_capacity)
+                            if (cfg.clock == "realtime" and world is None) or cfg.clock == "simulated" else None)
+        except BaseException:
+            self.close()  # the bus, the recorder, the controller and the world made so far
+            raise
 
     # -- lock-step plumbing ---------------------------------------------------------------------------------
     def _pump(self) -> None:
@@ -287,17 +321,33 @@ class Gateway:
             self.fb_held += 1
             tau_ctrl, status = self._last_ctrl
         elif not sup.faulted:
-            # contiguous communication points: a step after held cycles is longer by the gap
+            # contiguous communication points; after held cycles the gap is covered as gw_cycle.c's
+            # controller_step covers it: the last step redone over the time its torque was held, from the state
+            # saved before it, so that this step begins at t with the measurement taken at t; without a saved
+            # state (before the first step, a controller that cannot save it: lock-step only) a longer step
             t_step, h, gap = self.ctrl_t, cfg.period, t - self.ctrl_t
-            if gap > 0.5 * cfg.period:
-                h += gap
-                self.gaps["stretched"] += 1
-                self.gaps["longest_s"] = max(self.gaps["longest_s"], gap)
-            self.ctrl_t = t_step + h
+            m = (meas[0][0], meas[1][0], meas[0][1], meas[1][1])
             try:
-                self.controller.set_measurements(meas[0][0], meas[1][0], meas[0][1], meas[1][1])
                 s0 = time.perf_counter()
-                status = self.controller.do_step(t_step, h)
+                status = 0
+                if gap > 0.5 * cfg.period:
+                    self.gaps["longest_s"] = max(self.gaps["longest_s"], gap)
+                    if self._saved is not None:
+                        self.controller.restore_state()
+                        self.controller.set_measurements(*self._saved[1])
+                        status = self.controller.do_step(self._saved[0], t - self._saved[0])
+                        self.gaps["redone"] += 1
+                        t_step = t
+                    else:
+                        h += gap
+                        self.gaps["stretched"] += 1
+                if status in (0, CONTROLLER_WAITING):
+                    if self.controller.can_save_state:
+                        self.controller.save_state()
+                        self._saved = (t_step, m)
+                    self.ctrl_t = t_step + h
+                    self.controller.set_measurements(*m)
+                    status = self.controller.do_step(t_step, h)
                 ctrl_time = time.perf_counter() - s0
                 tau_ctrl = self.controller.torques()
                 if status == CONTROLLER_WAITING:
@@ -358,6 +408,7 @@ class Gateway:
                     self.sup.heartbeat(i, self.clock.now())
                 self.controller.restart((self.k_abs - self.k0) * self.cfg.period)
                 self.ctrl_t = (self.k_abs - self.k0) * self.cfg.period
+                self._saved = None
                 return n + 1
         raise StartupError("drives did not re-enable after the fault reset")
 
