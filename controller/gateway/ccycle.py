@@ -317,6 +317,7 @@ class _SimBus:
     def __init__(self, gw: "Gateway", c: Cycle) -> None:
         self.gw, self.c = gw, c
         self.queued: list[can.Message] = []
+        self.tick: int | None = None  # the drives' last clock tick
         self.stall = next(((i.t, i.arg if i.arg is not None else sim_drives.STALL_DEFAULT)
                            for i in gw.injections if i.kind == "sim_stall"), None)
         self.send = SEND_HOOK(self._send)
@@ -338,7 +339,15 @@ class _SimBus:
         if self._held_up():
             return False
         w = self.gw.world
-        w.advance_to(self.c.sim_now)
+        # the drives' clock ticks once a period (lock-step's SimWorld: a tick moves the plant one period and lets
+        # each drive send what is due then): every tick passed since the last call, one by one
+        now = math.floor(self.c.sim_now / w.H + 1e-9)
+        if self.tick is None:  # where the start-up's clock left the world (RealTimeClock.advance)
+            t_abs = getattr(w, "t_abs", None)
+            self.tick = round(t_abs / w.H) if t_abs is not None else now - 1
+        while self.tick < now:
+            self.tick += 1
+            w.advance_to(self.tick * w.H)
         for msg in self.queued:
             self.gw.bus.inner.send(msg)
         self.queued.clear()
