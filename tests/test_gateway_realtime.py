@@ -1,8 +1,13 @@
-"""The hardware code path: real-time clock, drives out of process (``drive_sim``) behind a bus that crosses
-processes (``udp_loopback``, or vcan where the kernel has it), one thread owning the bus.
+"""The hardware code path: the real-time C cycle (controller/gateway/ccycle.py, fmu_src/gateway/gw_cycle.c).
 
-No timing is asserted (a loaded host may make any cycle late): the runs must complete, and the supervisor's
-verdicts must agree with its own lateness statistics. The full 4.8 s crossings are marked slow.
+Two clocks. On the simulated clock (loop.clock = "simulated": the same C cycle on simulated time, its bus two
+hooks to the drives simulated in this process) the logic of lateness, stalls, held cycles and faults is tested
+deterministically: an injected stall lasts exactly its length, a late cycle is exactly that late, whatever the host
+does. On the wall clock (drives out of process behind ``udp_loopback``) a test asserts what holds whatever the host
+does: the verdict agrees with the raw record (recomputed here from the C cycle's rows, not from its counters), a
+latched fault is followed by zero torque and the quick stop, an injection is seen or the run shows why not (a
+fault the host caused latched first: the faults a host stall can cause are named in HOST_FAULTS, the attempts are
+reported, and every retry loop ends in pytest.fail). Crossings on the wall clock are the slow tests'.
 """
 
 import ctypes
@@ -18,37 +23,128 @@ import can
 import numpy as np
 import pytest
 
-from controller.gateway import cia402, config, drive_sim, loop, odrive, rt
+from controller.gateway import ccycle, cia402, config, drive_sim, loop, odrive, rt
 from controller.gateway.sim_drives import Injection
 from controller.gateway.supervisor import Fault
+
+# what a host stall on the wall clock can latch (a late cycle beyond the budget; a drive process held up past the
+# feedback or heartbeat timeout): a run that latched one of them before the moment under test is run again
+HOST_FAULTS = frozenset({Fault.OVERRUN.value, Fault.FEEDBACK_LOST.value, Fault.HEARTBEAT_LOST.value})
+
+
+def injected_at(inj):
+    """(summary, gw) -> True when the latched fault came before the injection: on the plant's time for a fault
+    the drive process injects (the plant starts before the cyclic phase: gw.truth_shift), else on cyclic time."""
+    from controller.gateway.sim_drives import SIM_FAULTS
+
+    def before(summary, gw):
+        t = summary.latched["t"] + (gw.truth_shift if inj.kind in SIM_FAULTS else 0.0)
+        return t < inj.t - 1e-9
+    return before
 
 
 def rt_cfg(proto, **kw):
     return config.load(f"{proto}_sim").with_(clock="realtime", **kw)
 
 
-def assert_verdict_agrees_with_lateness(summary, gw):
-    """An overrun fault latched if and only if the lateness statistics exceed the budget."""
-    st = gw.clock.stats()
-    max_late, max_run = gw.cfg.safety.late_budget(gw.cfg.period)
-    beyond = st["lateness_max_us"] > max_late * 1e6 or summary.late["longest_run"] > max_run
+def _sim_cfg(proto="cia402", **kw):
+    """The shipped configuration on the simulated clock: the C cycle's logic, whatever the host does."""
+    return config.load(f"{proto}_sim").with_(clock="simulated", **kw)
+
+
+def raw_record(gw):
+    """The C cycle's own rows of the run (ccycle.REC_COLS), every one of them (the ring did not wrap)."""
+    p = gw.c_cycle
+    n = p.c.rec_count
+    assert n <= len(p.rec) and gw.rows_lost == 0, (n, len(p.rec), gw.rows_lost)
+    return p.rec[:n].copy()
+
+
+def lateness_policy(lates, period, max_late, max_run):
+    """The lateness rule, written again from its definition (not the C code): a cycle later than one period is
+    late; late within max_late and at most max_run in a row, it is held; beyond either, an overrun. The held cycles
+    and the first overrun cycle (or None)."""
+    held, first_overrun, run = [], None, 0
+    for k, late in enumerate(lates):
+        if late <= period:
+            run = 0
+            continue
+        run += 1
+        if late > max_late or run > max_run:
+            if first_overrun is None:
+                first_overrun = k
+        else:
+            held.append(k)
+    return held, first_overrun
+
+
+def assert_verdict_agrees_with_record(summary, gw):
+    """The summary's lateness verdict, recomputed from the raw record: the cycles held for lateness, the overrun
+    (latched exactly at the first cycle beyond the budget, or not at all), the lateness statistics; every held
+    cycle (late, or without the feedback of both axes) sent the last command again; then the stop after a latch."""
+    R = ccycle.R
+    rec = raw_record(gw)
+    assert summary.cycles == len(rec) and list(rec[:, R["k"]]) == list(range(len(rec)))
+    period = gw.cfg.period
+    max_late, max_run = gw.cfg.safety.late_budget(period)
+    held, first_overrun = lateness_policy(rec[:, R["late"]], period, max_late, max_run)
+    assert list(np.nonzero(rec[:, R["held"]] == 1)[0]) == held, "the cycles held for lateness"
+    assert summary.late["held"] == len(held)
     overrun = [f for f in summary.faults if f["fault"] == Fault.OVERRUN.value]
-    assert bool(overrun) == beyond, ("the overrun verdict disagrees with the lateness statistics", st, summary.late,
-                                     overrun)
-    # every late cycle is held (within budget) or beyond it (then the overrun latched)
-    assert summary.late["held"] <= st["overruns"]
-    if not overrun:
-        assert summary.late["held"] == st["overruns"]
-    assert st["cycles"] == summary.cycles  # start-up and safe-stop ticks are counted apart
-    # a late cycle within the budget sent the last command again (the drive held it meanwhile)
-    rows = gw.recorder.rows
-    for k, late in gw.late_log:
-        if 0 < k < len(rows) and late <= max_late and not rows[k][17]:
-            assert (rows[k][10], rows[k][11]) == (rows[k - 1][10], rows[k - 1][11]), (k, late)
-    # and so did a cycle without the feedback of both axes (the controller is not stepped on a held reading)
-    for k in range(1, len(rows)):
-        if not rows[k][17] and not (rows[k][6] and rows[k][7]):
-            assert (rows[k][10], rows[k][11]) == (rows[k - 1][10], rows[k - 1][11]), (k, rows[k])
+    assert [f["cycle"] for f in overrun] == ([first_overrun] if first_overrun is not None else []), (overrun, held)
+    st = gw.clock.stats()
+    assert st["cycles"] == len(rec) and st["overruns"] == int(np.sum(rec[:, R["late"]] > period))
+    assert st["lateness_max_us"] == pytest.approx(max(0.0, rec[:, R["late"]].max()) * 1e6) if len(rec) else True
+    tau = rec[:, [R["tau_cmd1"], R["tau_cmd2"]]]
+    for k in range(1, len(rec)):
+        if rec[k, R["held"]] and not rec[k, R["faulted"]]:
+            assert tuple(tau[k]) == tuple(tau[k - 1]), (k, rec[k])
+    if summary.faults:
+        assert summary.crossed in (False, None)
+    assert_stopped_after_latch(summary, gw)
+
+
+def assert_stopped_after_latch(summary, gw):
+    """A latched fault is followed by zero torque in every cycle from the latch on, in the record and on the bus
+    (CiA 402: controlword 0x0002 quick stop and 0 per mille in each command; ODrive: 0 N m and the IDLE request;
+    bus-off or a failed send: nothing sent at all)."""
+    if summary.latched is None:
+        assert not summary.faults
+        return
+    R = ccycle.R
+    rec = raw_record(gw)
+    k = summary.latched["cycle"]
+    after = rec[k:]  # empty when the latch was the safe stop's (after the cyclic phase)
+    assert np.all(after[:, [R["tau_cmd1"], R["tau_cmd2"]]] == 0.0), k
+    assert np.all(after[:, R["faulted"]] == 1), k
+    if summary.latched["fault"] in (Fault.BUS_OFF.value, Fault.SEND_FAILED.value):  # nothing reaches the bus
+        assert np.all(np.isnan(after[:, [R["payload1"], R["payload2"]]])), k
+        return
+    assert np.all(after[:, [R["payload1"], R["payload2"]]] == 0.0), k
+    sent = [(cid, bytes(d)) for _, cid, d, rx in gw.recorder.frames if not rx]
+    for ax in gw.cfg.axes:
+        if gw.cfg.protocol == "cia402":
+            qs = [d for cid, d in sent if cid == 0x200 + ax.node_id and d[:2] == b"\x02\x00"]
+            assert qs and all(d[2:4] == b"\x00\x00" for d in qs), (ax.name, qs[:3])
+        else:
+            idle = odrive.arbitration_id(ax.node_id, odrive.Cmd.SET_AXIS_STATE)
+            assert any(cid == idle and d[0] == 1 for cid, d in sent), ax.name
+
+
+def judged_run(attempts, what, run, before=None, check=assert_verdict_agrees_with_record):
+    """``run()`` -> (summary, gw) up to ``attempts`` times: a run that latched one of HOST_FAULTS (before the moment
+    under test, when ``before`` is given: ``injected_at(injection)``) is a run the host spoiled: again. Every run is checked first (``check``: its verdict
+    against its record). Any other fault is the test's to judge: returned. After the attempts, pytest.fail naming them."""
+    seen = []
+    for _ in range(attempts):
+        summary, gw = run()
+        if check is not None:
+            check(summary, gw)
+        f = summary.latched
+        if f is None or f["fault"] not in HOST_FAULTS or (before is not None and not before(summary, gw)):
+            return summary, gw
+        seen.append(f"{f['fault']} at t = {f['t']:.3f} s ({f['detail']})")
+    pytest.fail(f"{what}: {attempts} attempts, each latched a fault the host caused first: " + "; ".join(seen))
 
 
 # --- the cross-process bus ------------------------------------------------------------------------------------
@@ -119,32 +215,26 @@ def test_a_stray_datagram_is_not_a_frame(tmp_path):
 # --- the real-time run at small size, drives out of process -------------------------------------------------
 @pytest.mark.parametrize("proto", ["cia402", "odrive"])
 def test_one_second_at_1khz_with_the_drives_out_of_process(proto):
-    # A host stall may latch a fault (overrun, feedback lost) before any torque: run again. The start-up timeout
-    # (not under test here) is relaxed for the same reason.
-    for _ in range(5):
-        lines = []
-        summary, gw = loop.run(rt_cfg(proto, safety=config.Safety(startup_timeout=2.0)), sim=True, duration=1.0,
-                               announce=lines.append)
-        assert_verdict_agrees_with_lateness(summary, gw)
-        if np.abs(gw.truth[:, 5:7]).max() > 0:
-            break
+    """One second on the wall clock, the drives in their own process. Whatever the host does: 1000 cycles, the
+    verdict agrees with the record, the C cycle decodes and encodes as the Python codecs. On a run the host did
+    not spoil (judged_run): torque reached the plant, and pose and reference agree within 0.5 mm at the same
+    instant (0.03-0.09 mm measured on the simulated clock's runs: the cycle is the same)."""
+    lines = []
+    cfg = rt_cfg(proto, safety=config.Safety(startup_timeout=2.0))  # the start-up is not under test here
+    summary, gw = judged_run(3, "1 s out of process", lambda: loop.run(cfg, sim=True, duration=1.0,
+                                                                       announce=lines.append))
+    assert summary.faults == [], summary.faults  # none but the host's, and those were run again
     assert summary.cycles == 1000 and "out of process" in summary.drives
     assert gw.world is None and gw.truth is not None and len(gw.truth) > 900  # the plant ran in the other process
     assert any(line.startswith("real-time: SCHED_FIFO") for line in lines)
     assert set(summary.realtime) == {"SCHED_FIFO", "affinity", "mlockall"}
-    assert_verdict_agrees_with_lateness(summary, gw)
     # the controller commanded torque through the other process: the plant's applied torques are not all zero
-    assert np.abs(gw.truth[:, 5:7]).max() > 0, ("5 runs, no torque reached the plant: each latched a fault first "
-                                                "(the last run's faults and the drive simulator's view)",
-                                                summary.faults, summary.extra.get("drive_sim"))
-    # the verdict is controller.metrics' (a 1 s run ends mid-crossing: evaluated, not crossed)
+    assert np.abs(gw.truth[:, 5:7]).max() > 0, summary.extra.get("drive_sim")
+    # the verdict is controller.metrics' (a 1 s run ends mid-crossing: evaluated, not crossed), on the cyclic
+    # time: the plant started when both power stages were on, the cyclic phase once the gateway had seen it
     assert summary.metrics is not None and summary.crossed is False
-    # on the cyclic time: the plant started when both power stages were on, the cyclic phase once the gateway had
-    # seen it (2-93 ms later in the runs measured); compared at the same instant, pose and reference agree within
-    # 0.5 mm (on the plant's own time the same run reads 0.7-2.8 mm: the speed times that shift)
-    assert 0.0 <= gw.truth_shift < 2.0
-    if not summary.faults:
-        assert summary.metrics["peak_error"] < 0.5e-3, (summary.metrics, gw.truth_shift)
+    assert 0.0 <= gw.truth_shift < 1.0  # the shift is inside the run (2-93 ms measured)
+    assert summary.metrics["peak_error"] < 0.5e-3, (summary.metrics, gw.truth_shift)
     # the C cycle decodes by the descriptor table exactly as the Python codec does (every fresh position it fed
     # the controller is the Python decoding of a frame on the bus) and encodes the torque as the Python codec does
     ax = gw.cfg.axes
@@ -168,16 +258,17 @@ def test_one_second_at_1khz_with_the_drives_out_of_process(proto):
 
 def test_a_session_longer_than_the_c_records_is_logged_whole_by_the_drainer(monkeypatch):
     """The C cycle's rings hold 256 rows and 2048 frames here, the 1 s run has 1000 rows and ~7000 frames: the
-    drainer thread reads them while the cycle runs, so every row and every frame reaches the recorder, in time
-    order (the safe stop's frames after the cycle's), and nothing is counted lost."""
-    from controller.gateway import ccycle
-
+    drainer thread reads them while the cycle runs, so every row and every frame reaches the recorder, once, in
+    time order (the safe stop's frames after the cycle's), and nothing is counted lost."""
     monkeypatch.setattr(ccycle, "FRAME_CAPACITY", 2048)
     before = threading.active_count()
-    summary, gw = loop.run(rt_cfg("cia402"), sim=True, duration=1.0, stats_capacity=256)
+    summary, gw = judged_run(3, "the drainer's run", lambda: loop.run(rt_cfg("cia402"), sim=True, duration=1.0,
+                                                                      stats_capacity=256), check=None)
+    assert summary.faults == [], summary.faults
     assert threading.active_count() == before  # the drainer was joined
     assert gw.c_cycle.c.frame_count > 2048 and gw.c_cycle.c.rec_count == 1000
     assert gw.rows_lost == 0 and gw.frames_lost == 0
+    assert summary.counters["rows_lost"] == 0 and summary.counters["frames_lost"] == 0
     assert [r[0] for r in gw.recorder.rows] == list(range(1000))
     t = [f[0] for f in gw.recorder.frames]
     assert all(a <= b for a, b in zip(t, t[1:])), "frames out of time order"
@@ -202,9 +293,11 @@ def test_one_thread_owns_the_bus_in_real_time(monkeypatch):
     summary, gw = loop.run(rt_cfg("cia402"), sim=True, duration=0.2)
     assert idents == {threading.get_ident()} and threading.active_count() == before
     assert summary.cycles == 200
+    assert_verdict_agrees_with_record(summary, gw)
+    assert {f["fault"] for f in summary.faults} <= HOST_FAULTS, summary.faults
 
 
-@pytest.mark.parametrize("proto,inject,fault", [
+INJECTIONS = [
     ("cia402", "emcy@0.15", Fault.EMCY),
     ("odrive", "drop_burst@0.15:8", Fault.FEEDBACK_LOST),
     ("cia402", "frozen@0.15", Fault.FROZEN_ENCODER),
@@ -212,83 +305,167 @@ def test_one_thread_owns_the_bus_in_real_time(monkeypatch):
     ("cia402", "bus_off@0.15", Fault.BUS_OFF),
     ("cia402", "range@0.15/1", Fault.ENCODER_RANGE),
     ("odrive", "controller_error@0.15", Fault.CONTROLLER_ERROR),
-])
+]
+
+
+@pytest.mark.parametrize("proto,inject,fault", [(p, "drop_burst@0.15:30" if i.startswith("drop_burst") else i, f)
+                                                 for p, i, f in INJECTIONS])
 def test_fault_injection_works_out_of_process(proto, inject, fault):
+    """The injection travels to the drive process (or the C cycle) and is seen; a run where a fault the host
+    caused latched before the injection could not see it: again (judged_run, the attempts named). The shipped
+    budgets of this kind of host (50 ms watchdog: 25 cycles without feedback, so 30 dropped here): the 5-cycle
+    budget of a bench is what a shared host's stalls reach by themselves (feedback_lost before the injection)."""
+    import dataclasses
+
     from test_gateway_faults import make_cfg  # the plant 1 mm off the reference start: it moves at once
 
-    cfg = make_cfg(proto).with_(clock="realtime")
+    cfg = make_cfg(proto)
+    cfg = cfg.with_(clock="realtime", safety=dataclasses.replace(cfg.safety, drive_watchdog=0.05))
     inj = Injection.parse(inject)
-    for _ in range(3):  # a host stall may latch another fault before the injection: that run judges nothing
-        summary, gw = loop.run(cfg, sim=True, duration=0.8, injections=[inj])
-        if not (summary.latched and summary.latched["t"] < inj.t and summary.latched["fault"] != fault.value):
-            break
+    summary, gw = judged_run(3, inject, lambda: loop.run(cfg, sim=True, duration=0.8, injections=[inj]),
+                             before=injected_at(inj))
     kinds = [f["fault"] for f in summary.faults]
     assert fault.value in kinds, (kinds, summary.faults, summary.extra.get("drive_sim"))
     assert summary.latched is not None and summary.crossed is False
-    k = next(f["cycle"] for f in summary.faults if f["fault"] == fault.value)
-    # from the latch on, zero torque is commanded
-    assert all(r[10] == 0.0 and r[11] == 0.0 for r in gw.recorder.rows[max(k, summary.latched["cycle"]):])
+    assert_stopped_after_latch(summary, gw)
 
 
-def _stalled_run(proto, inject, duration=1.0):
-    """A real-time run of the shipped configuration (budgets 25 ms, 25 cycles) with one injected stall; again when
-    the host latched a fault before it, or when the estimator's rare divergence check tripped well after the stall
-    was over (README: the failures left): such a run judges nothing about the stall."""
+@pytest.mark.parametrize("proto,inject,fault", INJECTIONS)
+def test_fault_injection_on_the_simulated_clock_latches_at_its_time(proto, inject, fault):
+    """The same injections with the drives in this process on the simulated clock: seen, latched within a few
+    cycles of the injection (the detection's own count: 8 cycles without feedback are not yet the 5-cycle budget
+    before the fifth), no other fault first, then zero torque and the quick stop."""
+    from test_gateway_faults import make_cfg
+
     inj = Injection.parse(inject)
-    after = inj.t + (inj.arg or 0.0) + 0.05
-    for _ in range(3):
-        summary, gw = loop.run(rt_cfg(proto), sim=True, duration=duration, injections=[inj])
-        assert_verdict_agrees_with_lateness(summary, gw)
-        f = summary.latched
-        if not (f and (f["t"] < inj.t or (f["fault"] == Fault.CONTROLLER_ERROR.value and f["t"] > after))):
-            break
-    return summary, gw
+    summary, gw = loop.run(make_cfg(proto).with_(clock="simulated"), sim=True, duration=0.6, injections=[inj])
+    assert_verdict_agrees_with_record(summary, gw)
+    assert summary.latched is not None and summary.latched["fault"] == fault.value, summary.faults
+    assert inj.t - 1e-9 <= summary.latched["t"] <= inj.t + 0.4, summary.latched  # heartbeat: its 0.35 s timeout
+    assert summary.crossed is False and gw.clock.stats()["lateness_max_us"] == 0.0
+
+
+# --- stalls and late cycles: the C cycle on the simulated clock -------------------------------------------------
+def test_the_simulated_clock_runs_the_c_cycle_on_time():
+    """Nothing is late on simulated time: every cycle on its deadline, every feedback fresh, no fault."""
+    summary, gw = loop.run(_sim_cfg(), sim=True, duration=0.3)
+    assert_verdict_agrees_with_record(summary, gw)
+    R = ccycle.R
+    rec = raw_record(gw)
+    assert summary.faults == [] and gw.clock.stats()["clock"] == "simulated"
+    assert np.all(rec[:, R["late"]] == 0.0) and np.all(rec[:, [R["fresh1"], R["fresh2"]]] == 1)
+    assert list(rec[:, R["t"]]) == pytest.approx([k * 1e-3 for k in range(300)])
 
 
 def test_a_gateway_stall_within_the_budget_is_ridden_through():
-    """The gateway's cycle held up 15 ms at t = 0.3 s (as a host that deschedules it): the next cycle starts
-    ~15 ms late, holds the last torque, and the controller's step before the stall is redone over the 16 ms its
-    torque was held; no fault, and the robot stays on its reference. (15 ms, 10 ms inside the 25 ms budget: a host
-    stall on top of a 20 ms one once made it an overrun.)"""
-    summary, gw = _stalled_run("cia402", "stall@0.3:0.015")
-    assert not summary.faults, summary.faults
-    assert gw.clock.stats()["lateness_max_us"] >= 14_000 and summary.late["held"] >= 1
-    gaps = summary.extra["controller_gaps"]
-    assert gaps["redone"] >= 1 and gaps["longest_s"] >= 0.015 - 1e-9, gaps
-    # 0.03-0.09 mm measured, 0.53 mm once (the hold fell in the start's acceleration); the verdict allows 5 mm
-    assert summary.metrics["peak_error"] < 1e-3, summary.metrics
+    """The gateway's cycle held up 15 ms at t = 0.3 s: the next cycle starts exactly 14 ms late, holds the last
+    torque, the step before the stall is redone over the 16 ms its torque was held; no fault, and the robot stays
+    on its reference."""
+    summary, gw = loop.run(_sim_cfg(), sim=True, duration=1.0, injections=[Injection.parse("stall@0.3:0.015")])
+    assert_verdict_agrees_with_record(summary, gw)
+    assert summary.faults == [] and summary.late["held"] == 1 and summary.late["last"] == [(301, pytest.approx(0.014))]
+    assert summary.extra["controller_gaps"] == {"redone": 1, "stretched": 0, "longest_s": pytest.approx(0.015)}
+    assert summary.metrics["peak_error"] < 1e-4, summary.metrics  # 0.026 mm
 
 
 def test_a_gateway_stall_beyond_the_budget_is_an_overrun():
-    summary, gw = _stalled_run("cia402", "stall@0.3:0.03")
+    summary, gw = loop.run(_sim_cfg(), sim=True, duration=0.5, injections=[Injection.parse("stall@0.3:0.03")])
+    assert_verdict_agrees_with_record(summary, gw)
     overrun = [f for f in summary.faults if f["fault"] == Fault.OVERRUN.value]
-    assert overrun and "(budget safety.max_late = 25.00 ms)" in overrun[0]["detail"], summary.faults
-    k = overrun[0]["cycle"]
-    assert all(r[10] == 0.0 and r[11] == 0.0 for r in gw.recorder.rows[k:])  # zero torque from the latch on
+    assert [f["cycle"] for f in overrun] == [301] and overrun[0]["detail"] == (
+        "cycle 301 started 29.00 ms late (budget safety.max_late = 25.00 ms)"), summary.faults
+    assert summary.latched["cycle"] == 301
 
 
 @pytest.mark.parametrize("ms,fault", [(15, None), (35, Fault.FEEDBACK_LOST)])
 def test_a_drive_simulator_stall_holds_the_torque_until_the_feedback_timeout(ms, fault):
-    """The drive process held up (on its plant's time 0.3 s): the gateway hears nothing, holds the last torque and
+    """The drives held up (on their plant's time 0.3 s): the gateway hears nothing, holds the last torque and
     leaves the controller alone, up to 25 cycles (safety.feedback_timeout_cycles from the 50 ms watchdog); a
-    longer silence is feedback_lost. (CiA 402 here; the ODrive's is the slow crossing test below: its estimates,
-    sampled on the drive's own clock, now and then make the estimator diverge near a crossing, see the README.)"""
-    summary, gw = _stalled_run("cia402", f"sim_stall@0.3:{ms / 1e3}")
+    longer silence is feedback_lost."""
+    summary, gw = loop.run(_sim_cfg(), sim=True, duration=0.6, injections=[Injection.parse(f"sim_stall@0.3:{ms / 1e3}")])
+    assert_verdict_agrees_with_record(summary, gw)
     if fault is None:
-        assert not summary.faults, summary.faults
-        assert summary.counters["feedback_held"] >= ms - 3 and summary.extra["controller_gaps"]["longest_s"] >= 0.012
-        assert summary.metrics["peak_error"] < 1e-3, summary.metrics  # as the gateway stall's above
+        assert summary.faults == [], summary.faults
+        assert summary.counters["feedback_held"] == ms and summary.extra["controller_gaps"]["redone"] == 1
+        assert summary.metrics["peak_error"] < 1e-4, summary.metrics
     else:
-        kinds = [f["fault"] for f in summary.faults]
-        assert kinds[0] == fault.value and "no feedback for 25 cycles" in summary.faults[0]["detail"], summary.faults
+        assert summary.faults[0]["fault"] == fault.value, summary.faults
+        assert "no feedback for 25 cycles" in summary.faults[0]["detail"], summary.faults
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("proto,inject", [("cia402", "stall@0.93:0.02"), ("odrive", "sim_stall@0.93:0.02")])
 def test_a_crossing_rides_through_a_20_ms_stall_at_the_singularity(proto, inject):
-    """The first crossing is planned at t = 0.9365 s: a 20 ms hold of the torque right before it."""
-    summary, gw = _stalled_run(proto, inject, duration=None)
-    assert not summary.faults and summary.crossed, (summary.faults, summary.metrics)
+    """The first crossing is planned at t = 0.9365 s: a 20 ms hold of the torque right before it (the gateway's
+    cycle held up, or the drives'), on the simulated clock: the whole crossing, crossed, no fault."""
+    summary, gw = loop.run(_sim_cfg(proto), sim=True, injections=[Injection.parse(inject)])
+    assert_verdict_agrees_with_record(summary, gw)
+    assert summary.faults == [] and summary.crossed is True, (summary.faults, summary.metrics)
+    assert summary.extra["controller_gaps"]["redone"] == 1
+
+
+def _slow_controller(monkeypatch, t_slow, seconds):
+    """The controller takes ``seconds`` once, in the step at cyclic time ``t_slow`` (the simulated clock moves on
+    by that much while it runs): the next cycle starts late by that much minus one period."""
+    from controller.gateway import clock as gwclock
+    from test_gateway_faults import wrap_controller
+
+    clocks = []
+    init = gwclock.SimulatedClock.__init__
+
+    def remember(self, *a, **k):
+        init(self, *a, **k)
+        clocks.append(self)
+    monkeypatch.setattr(gwclock.SimulatedClock, "__init__", remember)
+
+    fired = []
+
+    def stall(t, H):
+        if abs(t - t_slow) < 1e-9 and not fired:  # once: not again in the step's redo after the late cycle
+            fired.append(t)
+            clocks[-1].delay(seconds)
+    wrap_controller(monkeypatch, stall)
+
+
+def test_a_late_cycle_within_budget_holds_the_last_torque_in_the_c_cycle(monkeypatch):
+    """A 2.5 ms step at t = 0.1 s: the next cycle starts exactly 1.5 ms late, within the 5 ms budget: the gateway
+    sends the last torque again, counts and logs it, and no overrun latches."""
+    from test_gateway_faults import make_cfg
+
+    _slow_controller(monkeypatch, 0.1, 0.0025)
+    summary, gw = loop.run(make_cfg("cia402").with_(clock="simulated"), sim=True, duration=0.3)
+    assert_verdict_agrees_with_record(summary, gw)
+    assert summary.faults == [] and summary.late["held"] == 1
+    assert summary.late["last"] == [(101, pytest.approx(0.0015))]
+    rows = gw.recorder.rows
+    assert (rows[101][10], rows[101][11]) == (rows[100][10], rows[100][11])  # the last command, held
+    assert (rows[102][10], rows[102][11]) != (rows[100][10], rows[100][11])  # stepped again
+
+
+def test_beyond_the_budget_the_c_cycle_latches_an_overrun_with_quick_stop(monkeypatch):
+    from test_gateway_faults import make_cfg
+
+    _slow_controller(monkeypatch, 0.1, 0.008)
+    summary, gw = loop.run(make_cfg("cia402").with_(clock="simulated"), sim=True, duration=0.3)
+    assert_verdict_agrees_with_record(summary, gw)  # zero torque and the quick stop from the latch on
+    overrun = [f for f in summary.faults if f["fault"] == Fault.OVERRUN.value]
+    assert [f["cycle"] for f in overrun] == [101] and summary.latched["cycle"] == 101
+    assert overrun[0]["detail"] == "cycle 101 started 7.00 ms late (budget safety.max_late = 5.00 ms)"
+    # the cycle after the slow step, on the cyclic clock: the 8 ms the step took are in its time
+    assert gw.recorder.rows[101][1] == pytest.approx(0.1 + 0.008)
+
+
+def test_the_c_cycle_redoes_the_step_before_cycles_without_feedback():
+    """Three cycles without the first drive's feedback (its simulator drops them, within the 5-cycle budget):
+    they hold the last torque, and the controller FMU (canGetAndSetFMUstate) has its step before them redone over
+    the real gap from the state saved before it."""
+    from test_gateway_faults import make_cfg
+
+    summary, gw = loop.run(make_cfg("cia402").with_(clock="simulated"), sim=True, duration=0.3,
+                           injections=[Injection.parse("drop_burst@0.15:3")])
+    assert_verdict_agrees_with_record(summary, gw)  # held cycles repeat the command
+    assert summary.faults == [] and summary.counters["feedback_held"] == 3
+    assert summary.extra["controller_gaps"] == {"redone": 1, "stretched": 0, "longest_s": pytest.approx(0.003)}
+    assert [r[0] for r in gw.recorder.rows if not r[6]] == [150, 151, 152]
 
 
 @pytest.mark.parametrize("guard", ["sync_watchdog", "heartbeat_consumer"])
@@ -330,21 +507,26 @@ def test_killing_the_gateway_switches_the_simulated_drives_off_by_themselves(tmp
         return truth, sim.stats
 
     # A host stall can make the gateway latch a fault and switch the drives off itself before the kill (its
-    # torque then stops before its last SYNC): that run says nothing about the drives' own guard, run again.
-    # The gateway's own start-up and feedback timeouts are relaxed for the same reason: they are not under test.
+    # torque then stops before its last SYNC), or hold the enable sequence past the kill: such a run says nothing
+    # about the drives' own guard, run again (the attempts named). The gateway's own start-up and feedback timeouts
+    # are relaxed for the same reason: they are not under test.
+    attempts = []
     for _ in range(5):
         truth, st = one_run()
         tau = np.abs(truth[:, 5:7]).max(axis=1)
         on = np.nonzero(tau > 0)[0]
-        if len(on) <= 50:  # a loaded host: the enable sequence had not finished by the kill
+        if len(on) <= 50:
+            attempts.append(f"{len(on)} plant steps with torque before the kill (the enable sequence unfinished)")
             continue
         # the last SYNC on the plant's time scale; torque off within the guard's time after it
         t_last_sync = st["last_sync_tick"] * cfg.period - st["plant_start_t"]
         t_off = truth[on[-1], 0] - t_last_sync
-        if t_off >= 0:
-            break
-    assert len(on) > 50, ("5 runs: the gateway never produced torque before the kill (the drive simulator's view)",
-                          st)  # it produced torque under the gateway's control
+        if t_off < 0:
+            attempts.append(f"torque off {-t_off * 1e3:.1f} ms before the last SYNC (the gateway stopped it)")
+            continue
+        break
+    else:
+        pytest.fail(f"5 attempts, none judged the drives' own guard: {'; '.join(attempts)}")
     assert truth[-1, 0] - truth[on[-1], 0] > 0.1, st  # and stayed off
     assert st["faults"] == ["0x8130", "0x8130"], st  # both drives: EMCY 0x8130, communication lost
     if guard == "sync_watchdog":
@@ -406,91 +588,6 @@ def test_the_c_lateness_policy_beyond_the_budget_is_an_overrun(lates, why, words
         cfg = config.load("cia402_sim")
         controller = None
     assert words in ccycle.fault_detail(_Gw, c.faults[0], [])
-
-
-def _slow_controller(monkeypatch, t_slow, seconds):
-    """The controller (the FMU, called back through Python) stalls ``seconds`` once, in the step that covers cyclic
-    time ``t_slow`` (a step after held cycles may begin before it): the next cycle starts late by about that much
-    minus one period."""
-    from test_gateway_faults import wrap_controller
-
-    fired = []
-
-    def stall(t, H):
-        if t < 1e-12:  # a run's first step: once per run (the tests run again after a host fault)
-            fired.clear()
-        if not fired and t - 1e-9 <= t_slow < t + H - 1e-9:
-            fired.append(t)
-            end = time.perf_counter() + seconds
-            while time.perf_counter() < end:
-                pass
-    wrap_controller(monkeypatch, stall)
-
-
-def test_a_late_cycle_within_budget_holds_the_last_torque_in_the_c_cycle(monkeypatch):
-    """A 2.5 ms stall of the controller at t = 0.1 s: the next cycle starts about 1.5 ms late, within the 5 ms budget:
-    the gateway sends the last torque again, counts and logs it, and no overrun latches (unless the host added
-    more than the budget: then the run says nothing about holding and is run again)."""
-    from test_gateway_faults import make_cfg
-
-    _slow_controller(monkeypatch, 0.1, 0.0025)
-    for _ in range(4):
-        summary, gw = loop.run(make_cfg("cia402").with_(clock="realtime"), sim=True, duration=0.3)
-        assert_verdict_agrees_with_lateness(summary, gw)
-        if not summary.faults:
-            break
-    assert not summary.faults, (summary.faults, summary.extra.get("drive_sim"))
-    late = dict(gw.late_log)
-    rows = gw.recorder.rows
-    # the cycle after the one that stepped the controller at t = 0.1 (cycle 100 unless the host made an earlier
-    # cycle late: cyclic time is the deadline's, so it reaches 0.1 s a cycle sooner per period skipped)
-    after = [k for k, v in late.items()
-             if 0.001 < v < 0.005 and 0 < k < len(rows) and 0.1 - 1e-9 <= rows[k - 1][1] < 0.11]
-    assert len(after) == 1, (late, [rows[k - 1][1] for k in late if 0 < k < len(rows)])
-    k = after[0]
-    assert (rows[k][10], rows[k][11]) == (rows[k - 1][10], rows[k - 1][11])  # the last command, held
-    assert summary.late["held"] >= 1
-
-
-def test_beyond_the_budget_the_c_cycle_latches_an_overrun_with_quick_stop(monkeypatch):
-    from test_gateway_faults import make_cfg
-
-    _slow_controller(monkeypatch, 0.1, 0.008)
-    for _ in range(4):  # a host stall that latched another fault before t = 0.1 s stops the controller: again
-        summary, gw = loop.run(make_cfg("cia402").with_(clock="realtime"), sim=True, duration=0.3)
-        assert_verdict_agrees_with_lateness(summary, gw)
-        if not (summary.latched and summary.latched["t"] < 0.1):
-            break
-    overrun = [f for f in summary.faults if f["fault"] == Fault.OVERRUN.value]
-    assert overrun and "ms late (budget safety.max_late = 5.00 ms)" in overrun[0]["detail"], summary.faults
-    k = overrun[0]["cycle"]
-    # the cycle after the stalled step, on the cyclic clock: the 8 ms the stall took are in its time
-    assert 0.1 + 0.005 < gw.recorder.rows[k][1] <= 0.1 + 0.008 + 0.003, (k, gw.recorder.rows[k][1])
-    for row in gw.recorder.rows[k:]:
-        assert row[10] == 0.0 and row[11] == 0.0 and row[12] == 0  # zero torque, quick stop (per-mille 0)
-
-
-def test_the_c_cycle_redoes_the_step_before_cycles_without_feedback():
-    """Three cycles without the first drive's feedback (its simulator drops them, within the 5-cycle budget):
-    they hold the last torque, and the controller FMU (canGetAndSetFMUstate) has its step before them redone over
-    the real gap from the state saved before it; a longer step only for the first one (no state saved yet)."""
-    from test_gateway_faults import CONTROLLER, make_cfg
-
-    assert CONTROLLER == "fmu"  # the redo is the FMU path's (the Python reference is called back)
-    inj = Injection.parse("drop_burst@0.15:3")
-    for _ in range(3):  # a host stall may latch a fault first: that run judges nothing
-        summary, gw = loop.run(make_cfg("cia402").with_(clock="realtime"), sim=True, duration=0.3,
-                               injections=[inj])
-        if not summary.faults:
-            break
-    assert not summary.faults, (summary.faults, summary.extra.get("drive_sim"))
-    assert_verdict_agrees_with_lateness(summary, gw)  # held cycles repeat the command
-    gaps = summary.extra["controller_gaps"]
-    # lengthened: at most the first step (a gap before it, when cycle 0 was held: no step to redo yet)
-    assert gaps["redone"] >= 1 and gaps["stretched"] <= 1 and gaps["longest_s"] >= 0.003 - 1e-9, gaps
-    assert summary.counters["feedback_held"] >= 3
-    missing = [r[0] for r in gw.recorder.rows if not r[6]]
-    assert any(missing[j:j + 3] == list(range(missing[j], missing[j] + 3)) for j in range(len(missing))), missing
 
 
 def test_a_redone_step_is_the_step_the_gap_would_have_been():
@@ -558,15 +655,18 @@ def test_realtime_grants_are_reported_and_given_back():
     assert (os.sched_getscheduler(0), os.sched_getaffinity(0)) == was
 
 
-# --- full crossings on the wall clock ------------------------------------------------------------------------
+# --- crossings on the wall clock: the slow tests ---------------------------------------------------------------
 @pytest.mark.slow
-@pytest.mark.parametrize("proto", ["cia402", "odrive"])
-def test_full_realtime_crossing_out_of_process(proto):
-    summary, gw = loop.run(rt_cfg(proto), sim=True)
+@pytest.mark.parametrize("proto,inject", [("cia402", None), ("odrive", None), ("cia402", "stall@0.93:0.02"),
+                                          ("odrive", "sim_stall@0.93:0.02")])
+def test_full_realtime_crossing_out_of_process(proto, inject):
+    """The whole crossing on the wall clock, the drives out of process (with a 20 ms stall right before the first
+    crossing, at 0.9365 s): crossed, no fault; runs the host spoiled (judged_run) are named in the failure."""
+    inj = [Injection.parse(inject)] if inject else []
+    summary, gw = judged_run(3, f"{proto} crossing {inject or ''}", lambda: loop.run(rt_cfg(proto), sim=True,
+                                                                                    injections=inj))
     assert summary.cycles == 4800
-    assert_verdict_agrees_with_lateness(summary, gw)
-    if not summary.faults:
-        assert summary.crossed, summary.metrics["reason"]
+    assert summary.faults == [] and summary.crossed, (summary.faults, summary.metrics)
 
 
 def test_the_real_time_cycle_refuses_a_transport_it_does_not_speak():
@@ -605,11 +705,6 @@ def test_a_ring_entry_the_producer_reused_while_it_was_copied_is_lost_not_read()
     counts = iter([7, 8])  # entry 7 written meanwhile into entry 3's slot, entry 8 perhaps under way into 4's
     new, done, lost = ccycle.read_ring(np.array([4.0, 5.0, 6.0, 3.0]), 3, lambda: next(counts))
     assert list(new) == [5.0, 6.0] and (done, lost) == (7, 2)
-
-
-def _sim_cfg(proto="cia402", **kw):
-    """The shipped configuration on the simulated clock: the C cycle's logic, whatever the host does."""
-    return config.load(f"{proto}_sim").with_(clock="simulated", **kw)
 
 
 def test_a_run_whose_records_overflowed_has_no_verdict():

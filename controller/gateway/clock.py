@@ -100,7 +100,7 @@ class RealTimeClock:
                 self.startup_late += 1
             # skip the missed deadlines, whole periods only: the grid keeps its phase (the SYNC stays regular,
             # drives that send on their own clock keep landing at the same point of the cycle)
-            self.slip += math.floor(late / self.period) * self.period
+            self.slip += math.floor(late / self.period + 1e-9) * self.period  # as gw_cycle.c
         self.t = t
         if self.advance is not None:
             self.advance(self._world_time(t))

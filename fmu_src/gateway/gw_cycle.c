@@ -677,7 +677,8 @@ static void one_cycle(GwCycle *g)
     if (late > g->late_max) g->late_max = late;
     if (late > g->period) {
         g->late_count++;
-        g->slip += floor(late / g->period) * g->period; /* skip whole missed periods: the grid keeps its phase */
+        g->slip += floor(late / g->period + 1e-9) * g->period; /* skip whole missed periods: the grid keeps its phase
+                                                                  (1e-9: a whole number of periods late is that number) */
     }
     t = cyc_time(g);
     if (t >= g->t_bus_off - 1e-12) trip(g, GW_BUS_OFF, -1, 0, 0);
