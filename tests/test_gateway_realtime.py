@@ -403,6 +403,14 @@ def test_a_crossing_rides_through_a_20_ms_stall_at_the_singularity(proto, inject
     assert summary.extra["controller_gaps"]["redone"] == 1
 
 
+def test_a_fault_of_the_safe_stop_is_stamped_after_the_last_cycle():
+    """An EMCY that arrives during the safe stop after the C cycle's 300 cycles (Python handles it) is stamped with
+    the cycle after the last one and its time, not with a stale cycle (it was cycle 0, ahead of every C fault)."""
+    summary, gw = loop.run(_sim_cfg(), sim=True, duration=0.3, injections=[Injection.parse("emcy@0.3")])
+    assert [(f["fault"], f["cycle"], f["t"]) for f in summary.faults] == [("emcy", 300, pytest.approx(0.3))]
+    assert_verdict_agrees_with_record(summary, gw)  # no cycle of the record after the latch: nothing to stop there
+
+
 def _slow_controller(monkeypatch, t_slow, seconds):
     """The controller takes ``seconds`` once, in the step at cyclic time ``t_slow`` (the simulated clock moves on
     by that much while it runs): the next cycle starts late by that much minus one period."""
@@ -833,8 +841,8 @@ def test_after_a_stall_the_step_begins_at_its_own_time_with_the_measurement_take
 
 
 def test_a_controller_that_cannot_save_its_state_is_refused_in_real_time():
-    """The Python reference cannot save its state (a copy costs more than a cycle): stepped after a stall it would
-    begin at the gap's start with a measurement from its end (6 mm at 0.3 m/s over 20 ms). The real-time cycle
+    """The Python reference cannot save its state: stepped after a stall it would begin at the gap's start with a
+    measurement from its end (off by the robot's speed times the gap). The real-time cycle
     refuses it with one sentence, on the simulated clock as on the wall clock; lock-step runs it (no stall there)."""
     from controller.gateway.backends import BackendRefused
 

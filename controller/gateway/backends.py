@@ -169,7 +169,7 @@ class ControllerAdapter(ABC):
 
     # the step before held cycles is redone over the time its torque was really held, from the state saved
     # before it (loop.py, gw_cycle.c controller_step): a controller that cannot save its state is refused in real
-    # time (the Python reference: a copy of its state costs more than a cycle)
+    # time (the Python reference has none: a deep copy of it took 200 us here, longer than its step)
     can_save_state = False
 
     def save_state(self) -> None:

@@ -702,6 +702,8 @@ def run(gw: "Gateway", n: int) -> None:
             p.release()
             p.release = None
         c.saved = None
+        # the safe stop's faults (Python, before absorb) belong to the cycle after the cyclic phase's last one
+        gw.sup.begin(int(c.k_abs - c.k0), (c.k_abs - c.k0) * c.period + c.slip - c.t_origin)
         gw.ctrl_t = c.ctrl_t
         gw.k_abs = c.k_abs
         gw.clock.slip = c.slip
