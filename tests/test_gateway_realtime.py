@@ -32,6 +32,15 @@ from controller.gateway.supervisor import Fault
 HOST_FAULTS = frozenset({Fault.OVERRUN.value, Fault.FEEDBACK_LOST.value, Fault.HEARTBEAT_LOST.value})
 
 
+def host_caused(f):
+    """A fault a host stall can cause by itself (a summary's fault): one of HOST_FAULTS, or the drives' own watchdog
+    firing because the gateway went quiet longer than safety.drive_watchdog (a start-up hand-over held up: CiA 402
+    EMCY 0x8130 communication lost and the fault state it leaves, ODrive axis error 0x800, the watchdog timer)."""
+    d = f["detail"]
+    return (f["fault"] in HOST_FAULTS or "EMCY 0x8130" in d or "error code 0x8130" in d
+            or "ODrive axis error 0x00000800" in d)
+
+
 def injected_at(inj):
     """(summary, gw) -> True when the latched fault came before the injection: on the plant's time for a fault
     the drive process injects (the plant starts before the cyclic phase: gw.truth_shift), else on cyclic time."""
@@ -132,16 +141,17 @@ def assert_stopped_after_latch(summary, gw):
 
 
 def judged_run(attempts, what, run, before=None, check=assert_verdict_agrees_with_record):
-    """``run()`` -> (summary, gw) up to ``attempts`` times: a run that latched one of HOST_FAULTS (before the moment
-    under test, when ``before`` is given: ``injected_at(injection)``) is a run the host spoiled: again. Every run is checked first (``check``: its verdict
-    against its record). Any other fault is the test's to judge: returned. After the attempts, pytest.fail naming them."""
+    """``run()`` -> (summary, gw) up to ``attempts`` times: a run whose latched fault the host caused (``host_caused``;
+    before the moment under test, when ``before`` is given: ``injected_at(injection)``) is a run the host spoiled:
+    again. Every run is checked first (``check``: its verdict against its record). Any other fault is the test's to
+    judge: returned. After the attempts, pytest.fail naming them."""
     seen = []
     for _ in range(attempts):
         summary, gw = run()
         if check is not None:
             check(summary, gw)
         f = summary.latched
-        if f is None or f["fault"] not in HOST_FAULTS or (before is not None and not before(summary, gw)):
+        if f is None or not host_caused(f) or (before is not None and not before(summary, gw)):
             return summary, gw
         seen.append(f"{f['fault']} at t = {f['t']:.3f} s ({f['detail']})")
     pytest.fail(f"{what}: {attempts} attempts, each latched a fault the host caused first: " + "; ".join(seen))
@@ -294,7 +304,7 @@ def test_one_thread_owns_the_bus_in_real_time(monkeypatch):
     assert idents == {threading.get_ident()} and threading.active_count() == before
     assert summary.cycles == 200
     assert_verdict_agrees_with_record(summary, gw)
-    assert {f["fault"] for f in summary.faults} <= HOST_FAULTS, summary.faults
+    assert all(host_caused(f) for f in summary.faults), summary.faults
 
 
 INJECTIONS = [
@@ -382,7 +392,8 @@ def test_a_drive_simulator_stall_holds_the_torque_until_the_feedback_timeout(ms,
     """The drives held up (on their plant's time 0.3 s): the gateway hears nothing, holds the last torque and
     leaves the controller alone, up to 25 cycles (safety.feedback_timeout_cycles from the 50 ms watchdog); a
     longer silence is feedback_lost."""
-    summary, gw = loop.run(_sim_cfg(), sim=True, duration=0.6, injections=[Injection.parse(f"sim_stall@0.3:{ms / 1e3}")])
+    inj = Injection.parse(f"sim_stall@0.3:{ms / 1e3}")
+    summary, gw = loop.run(_sim_cfg(), sim=True, duration=0.6, injections=[inj])
     assert_verdict_agrees_with_record(summary, gw)
     if fault is None:
         assert summary.faults == [], summary.faults

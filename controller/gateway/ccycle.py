@@ -116,10 +116,12 @@ _L, _D, _I, _P = ctypes.c_long, ctypes.c_double, ctypes.c_int, ctypes.c_void_p
 
 class Cycle(ctypes.Structure):
     _fields_ = [("transport", _I), ("fd", _I), ("n_peers", _I), ("peer_port", ctypes.c_ushort * 8),
-                ("busy_poll", _I), ("send_hook", SEND_HOOK), ("recv_hook", RECV_HOOK), ("protocol", _I), ("sync_id", ctypes.c_uint), ("master_hb_id", ctypes.c_uint),
+                ("busy_poll", _I), ("send_hook", SEND_HOOK), ("recv_hook", RECV_HOOK), ("protocol", _I),
+                ("sync_id", ctypes.c_uint), ("master_hb_id", ctypes.c_uint),
                 ("hb_period", _D), ("next_hb", _D), ("axis", Axis * 2),
                 ("t0", _D), ("period", _D), ("spin", _D), ("feedback_window", _D), ("slip", _D),
-                ("k_abs", _L), ("k0", _L), ("n_cycles", _L), ("sim", _I), ("sim_now", _D), ("max_late", _D), ("max_consecutive_late", _I),
+                ("k_abs", _L), ("k0", _L), ("n_cycles", _L), ("sim", _I), ("sim_now", _D), ("max_late", _D),
+                ("max_consecutive_late", _I),
                 ("feedback_timeout_cycles", _I), ("frozen_cycles", _I), ("heartbeat_timeout", _D),
                 ("max_joint_speed", _D), ("component", _P), ("do_step", _P), ("set_real", _P), ("get_real", _P),
                 ("get_integer", _P), ("vr_meas", ctypes.c_uint * 4), ("vr_tau", ctypes.c_uint * 2),

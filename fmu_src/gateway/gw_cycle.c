@@ -677,8 +677,8 @@ static void one_cycle(GwCycle *g)
     if (late > g->late_max) g->late_max = late;
     if (late > g->period) {
         g->late_count++;
-        g->slip += floor(late / g->period + 1e-9) * g->period; /* skip whole missed periods: the grid keeps its phase
-                                                                  (1e-9: a whole number of periods late is that number) */
+        /* skip whole missed periods: the grid keeps its phase (1e-9: a whole number of periods late is that number) */
+        g->slip += floor(late / g->period + 1e-9) * g->period;
     }
     t = cyc_time(g);
     if (t >= g->t_bus_off - 1e-12) trip(g, GW_BUS_OFF, -1, 0, 0);
@@ -854,9 +854,9 @@ GW_API int gw_validate(GwCycle *g)
     if (g->transport != GW_UDP && g->transport != GW_SOCKETCAN && g->transport != GW_HOOK)
         return refuse(g, "gw_run: transport = %d must be %d (udp_loopback), %d (socketcan) or %d (hooks)",
                       g->transport, GW_UDP, GW_SOCKETCAN, GW_HOOK);
-    if (g->transport == GW_HOOK ? !g->send_hook || !g->recv_hook : g->fd < 0)
-        return refuse(g, g->transport == GW_HOOK ? "gw_run: transport %d without its send_hook and recv_hook"
-                                                 : "gw_run: fd = %d: no socket", g->transport == GW_HOOK ? GW_HOOK : g->fd);
+    if (g->transport == GW_HOOK && (!g->send_hook || !g->recv_hook))
+        return refuse(g, "gw_run: transport %d without its send_hook and recv_hook", GW_HOOK);
+    if (g->transport != GW_HOOK && g->fd < 0) return refuse(g, "gw_run: fd = %d: no socket", g->fd);
     if (g->sim != 0 && g->sim != 1) return refuse(g, "gw_run: sim = %d must be 0 or 1", g->sim);
     if (g->sim && !isfinite(g->sim_now)) return refuse(g, "gw_run: sim_now = %g must be finite", g->sim_now);
     if (g->n_peers < 0 || g->n_peers > 8) return refuse(g, "gw_run: n_peers = %d must be within 0..8", g->n_peers);
@@ -976,10 +976,12 @@ static const GwLayout GW_LAYOUT[] = {
     GW_S_(GwLog), GW_F_(GwLog, in_cycle), GW_F_(GwLog, forward), GW_F_(GwLog, forward_env), GW_F_(GwLog, entries),
     GW_F_(GwLog, cap), GW_F_(GwLog, count),
     GW_S_(GwCycle), GW_F_(GwCycle, transport), GW_F_(GwCycle, fd), GW_F_(GwCycle, n_peers),
-    GW_F_(GwCycle, peer_port), GW_F_(GwCycle, busy_poll), GW_F_(GwCycle, send_hook), GW_F_(GwCycle, recv_hook), GW_F_(GwCycle, protocol), GW_F_(GwCycle, sync_id),
+    GW_F_(GwCycle, peer_port), GW_F_(GwCycle, busy_poll), GW_F_(GwCycle, send_hook), GW_F_(GwCycle, recv_hook),
+    GW_F_(GwCycle, protocol), GW_F_(GwCycle, sync_id),
     GW_F_(GwCycle, master_hb_id), GW_F_(GwCycle, hb_period), GW_F_(GwCycle, next_hb), GW_F_(GwCycle, axis),
     GW_F_(GwCycle, t0), GW_F_(GwCycle, period), GW_F_(GwCycle, spin), GW_F_(GwCycle, feedback_window),
-    GW_F_(GwCycle, slip), GW_F_(GwCycle, k_abs), GW_F_(GwCycle, k0), GW_F_(GwCycle, n_cycles), GW_F_(GwCycle, sim), GW_F_(GwCycle, sim_now),
+    GW_F_(GwCycle, slip), GW_F_(GwCycle, k_abs), GW_F_(GwCycle, k0), GW_F_(GwCycle, n_cycles), GW_F_(GwCycle, sim),
+    GW_F_(GwCycle, sim_now),
     GW_F_(GwCycle, max_late), GW_F_(GwCycle, max_consecutive_late), GW_F_(GwCycle, feedback_timeout_cycles),
     GW_F_(GwCycle, frozen_cycles), GW_F_(GwCycle, heartbeat_timeout), GW_F_(GwCycle, max_joint_speed),
     GW_F_(GwCycle, component), GW_F_(GwCycle, do_step), GW_F_(GwCycle, set_real), GW_F_(GwCycle, get_real),
