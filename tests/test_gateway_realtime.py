@@ -18,6 +18,7 @@ import sys
 import textwrap
 import threading
 import time
+import warnings
 
 import can
 import numpy as np
@@ -140,6 +141,10 @@ def assert_stopped_after_latch(summary, gw):
             assert any(cid == idle and d[0] == 1 for cid, d in sent), ax.name
 
 
+class HostSpoiledRun(UserWarning):
+    """A wall-clock run that a fault the host caused spoiled, run again (reported in pytest's warnings summary)."""
+
+
 def judged_run(attempts, what, run, before=None, check=assert_verdict_agrees_with_record):
     """``run()`` -> (summary, gw) up to ``attempts`` times: a run whose latched fault the host caused (``host_caused``;
     before the moment under test, when ``before`` is given: ``injected_at(injection)``) is a run the host spoiled:
@@ -154,6 +159,7 @@ def judged_run(attempts, what, run, before=None, check=assert_verdict_agrees_wit
         if f is None or not host_caused(f) or (before is not None and not before(summary, gw)):
             return summary, gw
         seen.append(f"{f['fault']} at t = {f['t']:.3f} s ({f['detail']})")
+        warnings.warn(HostSpoiledRun(f"{what}: attempt {len(seen)} of {attempts} run again: {seen[-1]}"))
     pytest.fail(f"{what}: {attempts} attempts, each latched a fault the host caused first: " + "; ".join(seen))
 
 
@@ -229,8 +235,11 @@ def test_one_second_at_1khz_with_the_drives_out_of_process(proto):
     verdict agrees with the record, the C cycle decodes and encodes as the Python codecs. On a run the host did
     not spoil (judged_run): torque reached the plant, and pose and reference agree within 0.5 mm at the same
     instant (0.03-0.09 mm measured on the simulated clock's runs: the cycle is the same)."""
+    import dataclasses
+
     lines = []
-    cfg = rt_cfg(proto, safety=config.Safety(startup_timeout=2.0))  # the start-up is not under test here
+    cfg = rt_cfg(proto)  # the shipped budgets (50 ms watchdog); the start-up is not under test here
+    cfg = cfg.with_(safety=dataclasses.replace(cfg.safety, startup_timeout=2.0))
     summary, gw = judged_run(3, "1 s out of process", lambda: loop.run(cfg, sim=True, duration=1.0,
                                                                        announce=lines.append))
     assert summary.faults == [], summary.faults  # none but the host's, and those were run again
