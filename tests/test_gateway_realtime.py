@@ -552,6 +552,13 @@ def test_killing_the_gateway_switches_the_simulated_drives_off_by_themselves(tmp
         if t_off < 0:
             attempts.append(f"torque off {-t_off * 1e3:.1f} ms before the last SYNC (the gateway stopped it)")
             continue
+        t_sync = st["last_sync_tick"] * cfg.period  # on the drives' clock (t_abs)
+        if any(t is not None and t < t_sync for t in st["quick_stop_started"]):
+            # the gateway latched a fault and quick-stopped the drives before the kill (a braking ramp can end
+            # after the last SYNC): the drives' own guard was not what stopped them
+            attempts.append(f"the gateway quick-stopped the drives before the kill ({st['quick_stop_started']}, "
+                            f"last SYNC {t_sync:.3f} s)")
+            continue
         break
     else:
         pytest.fail(f"5 attempts, none judged the drives' own guard: {'; '.join(attempts)}")
