@@ -127,10 +127,13 @@ def assert_stopped_after_latch(summary, gw):
     after = rec[k:]  # empty when the latch was the safe stop's (after the cyclic phase)
     assert np.all(after[:, [R["tau_cmd1"], R["tau_cmd2"]]] == 0.0), k
     assert np.all(after[:, R["faulted"]] == 1), k
-    if summary.latched["fault"] in (Fault.BUS_OFF.value, Fault.SEND_FAILED.value):  # nothing reaches the bus
-        assert np.all(np.isnan(after[:, [R["payload1"], R["payload2"]]])), k
+    # each cycle's command went out as zero, or could not go out at all (NaN: a failed send, bus-off)
+    pay = after[:, [R["payload1"], R["payload2"]]]
+    assert np.all((pay == 0.0) | np.isnan(pay)), k
+    if np.isnan(pay).any():
+        assert {Fault.BUS_OFF.value, Fault.SEND_FAILED.value} & {f["fault"] for f in summary.faults}, summary.faults
+    if not (pay == 0.0).any() and len(after):  # nothing reached the bus from the latch on
         return
-    assert np.all(after[:, [R["payload1"], R["payload2"]]] == 0.0), k
     sent = [(cid, bytes(d)) for _, cid, d, rx in gw.recorder.frames if not rx]
     for ax in gw.cfg.axes:
         if gw.cfg.protocol == "cia402":
@@ -362,6 +365,20 @@ def test_fault_injection_on_the_simulated_clock_latches_at_its_time(proto, injec
     assert summary.latched is not None and summary.latched["fault"] == fault.value, summary.faults
     assert inj.t - 1e-9 <= summary.latched["t"] <= inj.t + 0.4, summary.latched  # heartbeat: its 0.35 s timeout
     assert summary.crossed is False and gw.clock.stats()["lateness_max_us"] == 0.0
+
+
+def test_a_bus_off_after_another_fault_leaves_nothing_on_the_bus():
+    """An EMCY latches at 0.1 s (zero torque, quick stop), the bus goes off at 0.15 s: from then on no command goes
+    out (payload NaN: not sent) and the record still shows zero torque."""
+    from test_gateway_faults import make_cfg
+
+    summary, gw = loop.run(make_cfg("cia402").with_(clock="simulated"), sim=True, duration=0.3,
+                           injections=[Injection.parse("emcy@0.1"), Injection.parse("bus_off@0.15")])
+    assert_verdict_agrees_with_record(summary, gw)
+    assert [f["fault"] for f in summary.faults][:1] == ["emcy"] and "bus_off" in [f["fault"] for f in summary.faults]
+    R = ccycle.R
+    rec = raw_record(gw)
+    assert np.all(np.isnan(rec[150:, R["payload1"]])) and np.all(rec[100:150, R["payload1"]] == 0.0)
 
 
 # --- stalls and late cycles: the C cycle on the simulated clock -------------------------------------------------
