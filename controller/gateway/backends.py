@@ -9,6 +9,7 @@ Both FMU adapters speak the names of design section 6 only, so any FMU with that
 
 from __future__ import annotations
 
+import ctypes
 import math
 import shutil
 from abc import ABC, abstractmethod
@@ -54,6 +55,9 @@ class _Fmu2:
         self.instance, self.start = instance, dict(start)
         self._slave = FMU2Slave
         self.fmu = None
+        # (fmi2CallbackLogger address, its environment): a logger in C instead of the FmuLog's Python one (the
+        # real-time cycle's ring, ccycle.use_ring_logger); the FmuLog still receives every message
+        self.c_logger: tuple[int, int] | None = None
         self.instantiate(t0)
 
     def instantiate(self, t0: float) -> None:
@@ -65,7 +69,13 @@ class _Fmu2:
         self.fmu = self._slave(guid=self.md.guid, unzipDirectory=self.unzipdir,
                                modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=self.instance)
         self.log = FmuLog(self.instance)  # the FMU's warnings and errors, for the fault detail
-        self.call("fmi2Instantiate", self.fmu.instantiate, callbacks=self.log.fmi2_callbacks(), loggingOn=True)
+        callbacks = self.log.fmi2_callbacks()
+        if self.c_logger is not None:
+            from fmpy.fmi2 import fmi2CallbackLoggerTYPE
+
+            callbacks.logger = ctypes.cast(self.c_logger[0], fmi2CallbackLoggerTYPE)
+            callbacks.componentEnvironment = self.c_logger[1]
+        self.call("fmi2Instantiate", self.fmu.instantiate, callbacks=callbacks, loggingOn=True)
         self.log.filter_categories(self.fmu, self.md)
         for name, value in self.start.items():  # parameters are "fixed": set them before initialization
             self.set(name, value)
@@ -161,11 +171,25 @@ class ControllerAdapter(ABC):
     def close(self) -> None:
         pass
 
+    # the step before held cycles is redone over the time its torque was really held, from the state saved
+    # before it (loop.py, gw_cycle.c controller_step): a controller that cannot save its state is refused in real
+    # time (the Python reference has none: a deep copy of it took 200 us here, longer than its step)
+    can_save_state = False
+
+    def save_state(self) -> None:
+        """Save the state (one slot, overwritten by the next save)."""
+        raise NotImplementedError(f"{type(self).__name__} cannot save its state")
+
+    def restore_state(self) -> None:
+        """Back to the state of the last save_state."""
+        raise NotImplementedError(f"{type(self).__name__} cannot restore its state")
+
 
 class FmuController(ControllerAdapter):
     OUT = ("tau1", "tau2", "status", "x_est", "y_est", "kappa_est")
 
     def __init__(self, path: str | Path = DEFAULT_CONTROLLER_FMU, params: Mapping[str, Any] | None = None) -> None:
+        self._state = None
         self.f = _Fmu2(path, "controller", params or {})
         self._in = [self.f.vr(n) for n in ("q11_meas", "q21_meas", "dq11_meas", "dq21_meas")]
         self._out: dict[str, float] = {}
@@ -186,10 +210,31 @@ class FmuController(ControllerAdapter):
         return dict(self._out)
 
     def restart(self, t: float) -> None:
+        self._drop_state()
         self.f.instantiate(t)
         self._out = {}
 
+    @property
+    def can_save_state(self) -> bool:
+        return self.f.can_get_and_set_state
+
+    def save_state(self) -> None:
+        self._drop_state()
+        self._state = self.f.call("fmi2GetFMUstate", self.f.fmu.getFMUstate)
+
+    def restore_state(self) -> None:
+        self.f.call("fmi2SetFMUstate", self.f.fmu.setFMUstate, self._state)
+
+    def _drop_state(self) -> None:
+        state, self._state = getattr(self, "_state", None), None
+        if state is not None:
+            try:
+                self.f.fmu.freeFMUstate(state)
+            except Exception:  # an instance in the error state: it goes with the instance
+                pass
+
     def close(self) -> None:
+        self._drop_state()
         self.f.close()
 
 

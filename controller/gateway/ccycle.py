@@ -37,15 +37,15 @@ log = logging.getLogger(__name__)
 LIB_NAME = "libfivebar_gwcycle.dylib" if sys.platform == "darwin" else "libfivebar_gwcycle.so"
 REPO = Path(__file__).resolve().parents[2]
 TRANSPORTS = {"udp_loopback": 0, "socketcan": 1}
+HOOK = 2  # gw_cycle.h GW_HOOK: frames through two callbacks (the simulated clock's drives in this process)
 NEVER = 1e300
 CALLBACK_ERROR = -1000
 # field types of gw_cycle.h by canopen data type
 _I8, _U8, _I16, _U16, _I32, _U32, _F32 = range(7)
 _CANOPEN_TYPES = {0x2: _I8, 0x5: _U8, 0x3: _I16, 0x6: _U16, 0x4: _I32, 0x7: _U32, 0x8: _F32}
-# the fault codes of gw_cycle.h, in its order
-FAULTS = [None, Fault.FEEDBACK_LOST, Fault.FROZEN_ENCODER, Fault.ENCODER_NAN, Fault.ENCODER_RANGE,
-          Fault.ENCODER_JUMP, Fault.DRIVE_FAULT, Fault.EMCY, Fault.DRIVE_STATE, Fault.HEARTBEAT_LOST,
-          Fault.DRIVE_REBOOT, Fault.SEND_FAILED, Fault.BUS_OFF, Fault.CONTROLLER_ERROR, Fault.OVERRUN]
+# the fault codes of gw_cycle.h (its GW_FAULT_TABLE, the one list of codes): FAULTS[code], None for 0; filled from
+# gw_fault_name when the library is loaded, which checks that every supervisor.Fault has a code
+FAULTS: list[Fault | None] = []
 REC_COLS = ("k", "t", "q1", "q2", "dq1", "dq2", "fresh1", "fresh2", "tau_ctrl1", "tau_ctrl2", "tau_cmd1", "tau_cmd2",
             "payload1", "payload2", "state1", "state2", "status", "faulted", "fault", "late", "total", "ctrl",
             "wait", "held")
@@ -93,21 +93,40 @@ class FaultRec(ctypes.Structure):
                 ("a", ctypes.c_double), ("b", ctypes.c_double)]
 
 
+class LogEntry(ctypes.Structure):
+    _fields_ = [("status", ctypes.c_int), ("category", ctypes.c_char * 28), ("text", ctypes.c_char * 240)]
+
+
+LOG_FORWARD = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_char_p)
+
+
+class Log(ctypes.Structure):
+    _fields_ = [("in_cycle", ctypes.c_int), ("forward", LOG_FORWARD), ("forward_env", ctypes.c_void_p),
+                ("entries", ctypes.POINTER(LogEntry)), ("cap", ctypes.c_long), ("count", ctypes.c_long)]
+
+
+SEND_HOOK = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_uint, ctypes.POINTER(ctypes.c_ubyte), ctypes.c_int)
+RECV_HOOK = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.POINTER(ctypes.c_uint), ctypes.POINTER(ctypes.c_ubyte),
+                             ctypes.POINTER(ctypes.c_int))
 STEP_CALLBACK = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_double, ctypes.c_double, ctypes.POINTER(ctypes.c_double),
                                  ctypes.POINTER(ctypes.c_double))
+STATE_CALLBACK = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_int)
 _L, _D, _I, _P = ctypes.c_long, ctypes.c_double, ctypes.c_int, ctypes.c_void_p
 
 
 class Cycle(ctypes.Structure):
     _fields_ = [("transport", _I), ("fd", _I), ("n_peers", _I), ("peer_port", ctypes.c_ushort * 8),
-                ("busy_poll", _I), ("protocol", _I), ("sync_id", ctypes.c_uint), ("master_hb_id", ctypes.c_uint),
+                ("busy_poll", _I), ("send_hook", SEND_HOOK), ("recv_hook", RECV_HOOK), ("protocol", _I),
+                ("sync_id", ctypes.c_uint), ("master_hb_id", ctypes.c_uint),
                 ("hb_period", _D), ("next_hb", _D), ("axis", Axis * 2),
                 ("t0", _D), ("period", _D), ("spin", _D), ("feedback_window", _D), ("slip", _D),
-                ("k_abs", _L), ("k0", _L), ("n_cycles", _L), ("max_late", _D), ("max_consecutive_late", _I),
+                ("k_abs", _L), ("k0", _L), ("n_cycles", _L), ("sim", _I), ("sim_now", _D), ("max_late", _D),
+                ("max_consecutive_late", _I),
                 ("feedback_timeout_cycles", _I), ("frozen_cycles", _I), ("heartbeat_timeout", _D),
                 ("max_joint_speed", _D), ("component", _P), ("do_step", _P), ("set_real", _P), ("get_real", _P),
                 ("get_integer", _P), ("vr_meas", ctypes.c_uint * 4), ("vr_tau", ctypes.c_uint * 2),
-                ("vr_status", ctypes.c_uint), ("callback", STEP_CALLBACK), ("get_state", _P), ("set_state", _P),
+                ("vr_status", ctypes.c_uint), ("callback", STEP_CALLBACK), ("state_cb", STATE_CALLBACK),
+                ("log", ctypes.POINTER(Log)), ("get_state", _P), ("set_state", _P),
                 ("saved", _P), ("ctrl_t", _D), ("ctrl_t_last", _D), ("meas_last", _D * 4), ("t_origin", _D),
                 ("redone", _L), ("stretched", _L), ("fb_held", _L), ("gap_max", _D), ("last_status", _I),
                 ("last_tau_ctrl", _D * 2),
@@ -118,7 +137,12 @@ class Cycle(ctypes.Structure):
                 ("latched", _I), ("was_faulted", _I), ("late_run", _I), ("late_run_max", _I), ("stop_fd", _I),
                 ("latched_cycle", _L), ("late_held", _L), ("late_count", _L), ("dropped_feedback", _L),
                 ("malformed", _L), ("unknown", _L), ("emcy_frames", _L), ("waiting", _L), ("tx_errors", _L),
-                ("cycles", _L), ("late_max", _D), ("last_cmd", _D * 2)]
+                ("cycles", _L), ("late_max", _D), ("last_cmd", _D * 2), ("drain_capped", _L),
+                ("error", ctypes.c_char * 192)]
+
+# the ctypes mirror of each structure of gw_cycle.h, compared with the library's gw_layout field by field
+MIRRORS = {"GwField": Field, "GwAxis": Axis, "GwFrame": Frame, "GwFaultEvent": FaultRec, "GwLogEntry": LogEntry,
+           "GwLog": Log, "GwCycle": Cycle}
 
 
 def library_path() -> Path:
@@ -126,6 +150,43 @@ def library_path() -> Path:
 
 
 _LIB = None
+
+
+def layout_mismatches(layout: dict[str, dict[str | None, tuple[int, int]]],
+                      mirrors: dict[str, type[ctypes.Structure]]) -> list[str]:
+    """Where ctypes mirrors differ from a C library's layout ({structure: {field or None (its size): (offset,
+    size)}}): a field missing on either side, at another offset, of another size; a structure of another size."""
+    out = []
+    for name, cls in mirrors.items():
+        c_fields = layout.get(name)
+        if c_fields is None:
+            out.append(f"{name}: not in the library's layout")
+            continue
+        py = {f[0]: (getattr(cls, f[0]).offset, getattr(cls, f[0]).size) for f in cls._fields_}
+        py[None] = (0, ctypes.sizeof(cls))
+        for field in sorted(set(c_fields) | set(py), key=lambda f: (f is not None, f or "")):
+            what = f"{name}.{field}" if field else f"sizeof({name})"
+            if field not in py:
+                out.append(f"{what} is in C, not in the ctypes mirror")
+            elif field not in c_fields:
+                out.append(f"{what} is in the ctypes mirror, not in C")
+            elif c_fields[field] != py[field]:
+                (co, cs), (po, ps) = c_fields[field], py[field]
+                out.append(f"{what}: C offset {co} size {cs}, ctypes offset {po} size {ps}" if field else
+                           f"{what}: C {cs} bytes, ctypes {ps}")
+    return out
+
+
+def read_layout(fn) -> dict[str, dict[str | None, tuple[int, int]]]:
+    """A library's ABI table: fn(i, &structure, &field, &offset, &size) for i = 0, 1, ... until it returns 0."""
+    out: dict[str, dict[str | None, tuple[int, int]]] = {}
+    st, fd = ctypes.c_char_p(), ctypes.c_char_p()
+    off, size = ctypes.c_long(), ctypes.c_long()
+    i = 0
+    while fn(i, ctypes.byref(st), ctypes.byref(fd), ctypes.byref(off), ctypes.byref(size)):
+        out.setdefault(st.value.decode(), {})[fd.value.decode() if fd.value else None] = (off.value, size.value)
+        i += 1
+    return out
 
 
 def library() -> ctypes.CDLL:
@@ -137,17 +198,39 @@ def library() -> ctypes.CDLL:
         lib = ctypes.CDLL(str(path))
         lib.gw_run.argtypes = [ctypes.POINTER(Cycle)]
         lib.gw_run.restype = ctypes.c_int
+        lib.gw_validate.argtypes = [ctypes.POINTER(Cycle)]
+        lib.gw_validate.restype = ctypes.c_int
         lib.gw_late_policy.argtypes = [ctypes.POINTER(Cycle), ctypes.c_double, ctypes.POINTER(ctypes.c_int)]
         lib.gw_late_policy.restype = ctypes.c_int
-        lib.gw_struct_size.restype = ctypes.c_int
         lib.gw_probe.argtypes = [ctypes.c_double, ctypes.c_double, ctypes.c_double, ctypes.POINTER(ctypes.c_double),
                                  ctypes.c_long]
         lib.gw_probe.restype = ctypes.c_long
-        if lib.gw_struct_size() != ctypes.sizeof(Cycle):
-            raise CycleError(f"{path}: GwCycle is {lib.gw_struct_size()} bytes, ccycle.Cycle "
-                             f"{ctypes.sizeof(Cycle)}: rebuild (`fivebar build`)")
+        lib.gw_fault_name.argtypes = [ctypes.c_int]
+        lib.gw_fault_name.restype = ctypes.c_char_p
+        cp, lp = ctypes.POINTER(ctypes.c_char_p), ctypes.POINTER(ctypes.c_long)
+        lib.gw_layout.argtypes = [ctypes.c_int, cp, cp, lp, lp]
+        lib.gw_layout.restype = ctypes.c_int
+        bad = layout_mismatches(read_layout(lib.gw_layout), MIRRORS)
+        if bad:
+            raise CycleError(f"{path} does not match controller/gateway/ccycle.py ({'; '.join(bad[:4])}): rebuild "
+                             "(`fivebar build`) or update the mirror")
+        FAULTS[:] = [None] + fault_table(lib.gw_fault_name)
         _LIB = lib
     return _LIB
+
+
+def fault_table(name_of) -> list[Fault]:
+    """The faults by code 1, 2, ... of a library's fault table (name_of(code): its name, None beyond); every
+    supervisor.Fault must have a code, and every code must be a Fault."""
+    names = []
+    while (n := name_of(len(names) + 1)) is not None:
+        names.append(n.decode())
+    unknown = [n for n in names if n not in {f.value for f in Fault}]
+    missing = [f.value for f in Fault if f.value not in names]
+    if unknown or missing:
+        raise CycleError(f"the C cycle's fault table (gw_cycle.h GW_FAULT_TABLE) and supervisor.Fault differ: "
+                         f"{', '.join(unknown) or 'none'} only in C, {', '.join(missing) or 'none'} only in Python")
+    return [Fault(n) for n in names]
 
 
 def _fn(cfunc) -> int:
@@ -227,8 +310,85 @@ def _startup_feedback(gw: "Gateway", i: int) -> tuple[float, float]:
     return ax.joint_angle(p.pos[i] * 2 * math.pi), ax.joint_velocity(p.vel[i] * 2 * math.pi)
 
 
+class _SimBus:
+    """The simulated clock's bus (transport GW_HOOK): the C cycle's frames to the drives simulated in this process
+    (``SimWorld``, which answers at once) and theirs back, the world advanced to the simulated time first. A drive
+    simulator stall (``sim_stall@T:S``) is the world held up: from T (plant time) for S it handles nothing and its
+    plant waits; then it catches up, handling what queued meanwhile late, as the process held up by its host."""
+
+    def __init__(self, gw: "Gateway", c: Cycle) -> None:
+        self.gw, self.c = gw, c
+        self.queued: list[can.Message] = []
+        self.tick: int | None = None  # the drives' last clock tick
+        self.stall = next(((i.t, i.arg if i.arg is not None else sim_drives.STALL_DEFAULT)
+                           for i in gw.injections if i.kind == "sim_stall"), None)
+        self.send = SEND_HOOK(self._send)
+        self.recv = RECV_HOOK(self._recv)
+
+    def _held_up(self) -> bool:
+        w = self.gw.world
+        if self.stall is None or w.k_start is None:
+            return False
+        t0 = w.k_start * w.H + self.stall[0]
+        if self.c.sim_now < t0 - 1e-12:
+            return False
+        if self.c.sim_now < t0 + self.stall[1] - 1e-12:
+            return True
+        self.stall = None  # over: what queued is handled now
+        return False
+
+    def _advance(self) -> bool:
+        if self._held_up():
+            return False
+        w = self.gw.world
+        # the drives' clock ticks once a period (lock-step's SimWorld: a tick moves the plant one period and lets
+        # each drive send what is due then): every tick passed since the last call, one by one
+        now = math.floor(self.c.sim_now / w.H + 1e-9)
+        if self.tick is None:  # where the start-up's clock left the world (RealTimeClock.advance)
+            t_abs = getattr(w, "t_abs", None)
+            self.tick = round(t_abs / w.H) if t_abs is not None else now - 1
+        while self.tick < now:
+            self.tick += 1
+            w.advance_to(self.tick * w.H)
+        for msg in self.queued:
+            self.gw.bus.inner.send(msg)
+        self.queued.clear()
+        w.pump()
+        return True
+
+    def _send(self, cob, data, n):
+        try:
+            msg = can.Message(arbitration_id=cob, data=bytes(data[:n]), is_extended_id=False, check=False)
+            if self._advance():
+                self.gw.bus.inner.send(msg)
+                self.gw.world.pump()
+            else:
+                self.queued.append(msg)
+            return 0
+        except Exception as exc:  # noqa: BLE001 - a refused send, in words in the log
+            log.warning("simulated bus: send 0x%X: %s", cob, exc)
+            return 1
+
+    def _recv(self, cob, data, n):
+        self._advance()
+        msg = self.gw.bus.inner.recv(0.0)
+        if msg is None:
+            return 0
+        cob[0] = msg.arbitration_id
+        n[0] = min(8, len(msg.data))
+        for j in range(n[0]):
+            data[j] = msg.data[j]
+        return 1
+
+
 def _transport(gw: "Gateway", c: Cycle) -> None:
     cfg = gw.cfg
+    if cfg.clock == "simulated":
+        hooks = _SimBus(gw, c)
+        gw.c_cycle.keep.append(hooks)
+        c.transport, c.fd, c.n_peers = HOOK, -1, 0
+        c.send_hook, c.recv_hook = hooks.send, hooks.recv
+        return
     if cfg.interface not in TRANSPORTS:
         raise CycleError(f"the real-time cycle speaks {' and '.join(TRANSPORTS)}, not bus.interface = "
                          f"{cfg.interface!r}")
@@ -245,6 +405,24 @@ def _transport(gw: "Gateway", c: Cycle) -> None:
             c.peer_port[j] = port
     else:
         c.fd = inner.socket.fileno()
+
+
+def stateless_refused(ctrl) -> str | None:
+    """Why the real-time cycle cannot run this controller, or None: the step before held cycles is redone over the
+    time its torque was really held, from the controller's state saved before it (gw_cycle.c controller_step), so
+    that the step after them begins at its own time with the measurement taken then; a controller that cannot
+    save its state would be stepped from the gap's start with a measurement from its end."""
+    from controller.gateway import backends
+    from controller.gateway.loop import _FailingController
+
+    inner = ctrl.inner if isinstance(ctrl, _FailingController) else ctrl
+    if getattr(inner, "can_save_state", False):
+        return None
+    if isinstance(inner, backends.FmuController):
+        return (f"controller FMU {inner.f.md.modelName} does not declare canGetAndSetFMUstate: the real-time "
+                "cycle redoes the step before held cycles from the saved FMU state; run it on the lock-step clock")
+    return (f"the {type(inner).__name__} cannot save its state: the real-time cycle redoes the step before held "
+            "cycles from the saved state (controller.backend = fmu can; python only on the lock-step clock)")
 
 
 def _controller(gw: "Gateway", c: Cycle, keep: list) -> None:
@@ -266,13 +444,24 @@ def _controller(gw: "Gateway", c: Cycle, keep: list) -> None:
             c.vr_meas[j] = vr
         c.vr_tau[0], c.vr_tau[1] = ctrl.f.vr("tau1"), ctrl.f.vr("tau2")
         c.vr_status = ctrl.f.vr("status")
-        if ctrl.f.can_get_and_set_state:  # the step after held cycles is redone over the real gap (gw_cycle.h)
-            c.get_state, c.set_state = _fn(fmu.dll.fmi2GetFMUstate), _fn(fmu.dll.fmi2SetFMUstate)
-            state = fmu.getFMUstate()  # allocated here, reused by every step of the cycle, freed after it
-            c.saved = state.value
-            gw.c_cycle.release = lambda: fmu.freeFMUstate(state)
+        # the step after held cycles is redone over the real gap (gw_cycle.h; stateless controllers: refused)
+        c.get_state, c.set_state = _fn(fmu.dll.fmi2GetFMUstate), _fn(fmu.dll.fmi2SetFMUstate)
+        state = fmu.getFMUstate()  # allocated here, reused by every step of the cycle, freed after it
+        c.saved = state.value
+        gw.c_cycle.release = lambda: fmu.freeFMUstate(state)
         return
     errors = keep[0]
+
+    def save_restore(op):
+        try:
+            ctrl.restore_state() if op else ctrl.save_state()
+            return 0
+        except Exception as exc:  # noqa: BLE001 - worded as the step's errors are
+            errors.append(f"{type(exc).__name__}: {exc}")
+            return 1
+    scb = STATE_CALLBACK(save_restore)
+    keep.append(scb)
+    c.state_cb = scb
 
     def step(t, h, meas, tau):
         try:
@@ -288,6 +477,76 @@ def _controller(gw: "Gateway", c: Cycle, keep: list) -> None:
     c.callback = cb
 
 
+def read_ring(buf: np.ndarray, done: int, count, running: bool = True) -> tuple[np.ndarray, int, int]:
+    """The entries of a C ring (one producer: it writes entry j into slot j % cap, then publishes count = j + 1 with
+    a release store) that are new since ``done``: (a copy of them, the new ``done``, how many were lost). Lost: the
+    entries overwritten before they were read, and those the producer may have been overwriting while they were
+    copied (entry j's slot is reused by entry j + cap, written before count passes j + cap: j <= count - cap is
+    suspect once the copy is made; ``running`` False: the producer has returned, nothing is suspect). ``count()``
+    reads the published count."""
+    cap = len(buf)
+    n = int(count())
+    first = max(done, n - cap)
+    copy = buf[np.arange(first, n) % cap].copy() if n > first else buf[:0].copy()
+    # read again after the copy: what was (or may be being) reused meanwhile is dropped
+    safe = max(first, int(count()) - cap + 1) if running else first
+    safe = min(safe, n)
+    return copy[safe - first:], n, safe - done
+
+
+LOG_CAPACITY = 256  # the FMU's messages held in the cycle (a message per fault, not per cycle)
+
+
+class RingLog:
+    """The controller FMU's logger in C (gw_fmu_log, gw_cycle.h GwLog): while the cycle runs its messages go into a
+    fixed-size ring that the drainer thread copies into the FMU's FmuLog (no Python in the real-time thread); outside
+    the cycle each one is forwarded at once."""
+
+    def __init__(self, sink) -> None:
+        self.sink = sink  # () -> the FmuLog of the controller's current instance
+        self.entries = (LogEntry * LOG_CAPACITY)()
+        self.array = np.ctypeslib.as_array(self.entries)
+        self.s = Log()
+        self.s.entries, self.s.cap = ctypes.cast(self.entries, ctypes.POINTER(LogEntry)), LOG_CAPACITY
+        self.forward = LOG_FORWARD(self._forward)
+        self.s.forward = self.forward
+        self.done = 0
+        self.lost = 0
+
+    def _forward(self, _env, status, category, message) -> None:
+        try:
+            self.sink().record(int(status), (category or b"").decode(errors="replace"),
+                               (message or b"").decode(errors="replace"))
+        except Exception:  # noqa: BLE001 - never raise into the FMU
+            pass
+
+    def drain(self, running: bool = True) -> None:
+        new, self.done, lost = read_ring(self.array, self.done, lambda: self.s.count, running)
+        self.lost += lost
+        log_ = self.sink()
+        for e in new:
+            log_.record(int(e["status"]), _c_text(e["category"]), _c_text(e["text"]))
+
+
+def _c_text(field) -> str:
+    """A C string of a copied ring entry (a fixed-size char array): up to its terminating NUL."""
+    return bytes(field).split(b"\0", 1)[0].decode(errors="replace")
+
+
+def use_ring_logger(ctrl) -> "RingLog | None":
+    """The controller FMU's messages through the C logger (the FMU instantiated again with it), or None for a
+    controller that is not an FMU (the Python reference logs nothing through FMI)."""
+    from controller.gateway import backends
+
+    f = getattr(ctrl, "f", None)
+    if not isinstance(ctrl, backends.FmuController) or f is None:
+        return None
+    ring = RingLog(lambda: f.log)
+    f.c_logger = (ctypes.cast(library().gw_fmu_log, ctypes.c_void_p).value, ctypes.addressof(ring.s))
+    f.instantiate(0.0)
+    return ring
+
+
 FRAME_CAPACITY = 1 << 18  # frames held (~30 s of a CiA 402 session); beyond, the oldest are dropped and counted
 
 
@@ -296,7 +555,11 @@ class Prepared:
     hand-over that allocates would leave the drives without SYNC past their watchdog)."""
 
     def __init__(self, gw: "Gateway", capacity: int, frame_capacity: int | None = None) -> None:
+        from controller.gateway.backends import BackendRefused
+
         library()
+        if (why := stateless_refused(gw.controller)) is not None:
+            raise BackendRefused(why)
         frame_capacity = frame_capacity or FRAME_CAPACITY
         self.c = Cycle()
         self.rec = np.zeros((capacity, len(REC_COLS)))
@@ -308,7 +571,13 @@ class Prepared:
         self.absorbed = True
         self.rows_done = self.frames_done = 0
         self.last_row: tuple[int, float] | None = None
+        self.frame_array = np.ctypeslib.as_array(self.frames)
         c = self.c
+        from controller.gateway.loop import _FailingController
+
+        ctrl = gw.controller.inner if isinstance(gw.controller, _FailingController) else gw.controller
+        self.ring_log = use_ring_logger(ctrl)
+        c.log = ctypes.pointer(self.ring_log.s) if self.ring_log is not None else None
         c.rec, c.rec_cap = self.rec.ctypes.data_as(ctypes.POINTER(ctypes.c_double)), capacity
         c.frames, c.frame_cap = ctypes.cast(self.frames, ctypes.POINTER(Frame)), frame_capacity
         c.faults, c.fault_cap = ctypes.cast(self.faults, ctypes.POINTER(FaultRec)), len(self.faults)
@@ -317,6 +586,7 @@ class Prepared:
     def fill(self, gw: "Gateway", n: int) -> Cycle:
         """This run's state: the descriptor table, the clock, the supervisor's state, the controller."""
         cfg, clock, c = gw.cfg, gw.clock, self.c
+        self.keep = [self.errors]
         _transport(gw, c)
         c.protocol = 0 if cfg.protocol == "cia402" else 1
         c.sync_id, c.master_hb_id = cfg.sync_id, 0x700 + cia402.MASTER_NODE_ID
@@ -332,7 +602,6 @@ class Prepared:
         c.feedback_timeout_cycles, c.frozen_cycles = s.feedback_timeout(cfg.period), s.frozen_cycles
         c.heartbeat_timeout, c.max_joint_speed = s.heartbeat_timeout, s.max_joint_speed
         c.busy_poll = int(cfg.busy_poll)
-        self.keep = [self.errors]
         c.get_state = c.set_state = c.saved = None
         _controller(gw, c, self.keep)
         c.ctrl_t = gw.ctrl_t
@@ -390,9 +659,14 @@ def run(gw: "Gateway", n: int) -> None:
         os.set_blocking(wfd, False)
         old_fd = signal.set_wakeup_fd(wfd, warn_on_full_buffer=False)
         c.stop_fd = rfd
+    simulated = gw.cfg.clock == "simulated"
+    c.sim = int(simulated)
+    if simulated:  # the clock's time is the C cycle's while it runs
+        c.sim_now = gw.clock.sim
+        gw.clock.cycle = c
     # the records are read while the cycle runs, unless the controller is called back (it needs the GIL that the
     # drainer would hold): then after the run, the rings sized for 65536 cycles and 2^18 frames
-    drainer = Drainer(gw) if not c.callback else None
+    drainer = Drainer(gw) if not c.callback and not simulated else None
     if drainer is not None:
         drainer.start()
     # cycle 0's deadline was set when the enable sequence ended; if the hand-over (the drainer's start included)
@@ -411,7 +685,7 @@ def run(gw: "Gateway", n: int) -> None:
     c.t_origin = gw.slip_origin
     try:
         if lib.gw_run(ctypes.byref(c)) != 0:
-            raise CycleError("gw_run refused its arguments (no socket or no controller)")
+            raise CycleError(c.error.decode() or "gw_run refused its arguments")
     finally:
         if drainer is not None:
             drainer.done.set()
@@ -423,10 +697,15 @@ def run(gw: "Gateway", n: int) -> None:
             os.close(rfd)
             os.close(wfd)
         c.stop_fd = -1
+        if simulated:
+            gw.clock.cycle = None
+            gw.clock.sim = c.sim_now
         if p.release is not None:
             p.release()
             p.release = None
         c.saved = None
+        # the safe stop's faults (Python, before absorb) belong to the cycle after the cyclic phase's last one
+        gw.sup.begin(int(c.k_abs - c.k0), (c.k_abs - c.k0) * c.period + c.slip - c.t_origin)
         gw.ctrl_t = c.ctrl_t
         gw.k_abs = c.k_abs
         gw.clock.slip = c.slip
@@ -481,33 +760,36 @@ def fault_detail(gw: "Gateway", r: FaultRec, errors: list[str]) -> str:
     return f"fault {r.fault}"
 
 
-def drain(gw: "Gateway") -> None:
-    """The rows and frames the C cycle has published so far into the gateway's rings, recorder rows and frame log
-    (from the drainer thread while the cycle runs, and once more after the safe stop). What the C rings overwrote
-    before it was read (a drainer more than the ring's length behind) is counted, never silently skipped."""
+def drain(gw: "Gateway", running: bool = True) -> None:
+    """The rows, frames and FMU messages the C cycle has published so far into the gateway's rings, recorder rows,
+    frame log and the FMU's log (from the drainer thread while the cycle runs, and once more after the safe stop).
+    Each ring is copied, then checked (``read_ring``): what the C rings overwrote before it was read, or while it
+    was copied, is counted in gw.rows_lost / gw.frames_lost (the run then has no verdict), never read half-written.
+    A row or frame is marked done before it is handed on: an error while handing it on never appends it twice.
+    ``running`` False: after gw_run returned (nothing is being written)."""
     p = gw.c_cycle
     c = p.c
     clock, proto = gw.clock, gw.cfg.protocol
-    frames, fcap = p.frames, len(p.frames)
-    nf = c.frame_count  # published with a release store after the frame was written
-    first = max(p.frames_done, nf - fcap)
-    gw.frames_lost += first - p.frames_done
-    for j in range(first, nf):
-        fr = frames[j % fcap]
-        ext, rtr = bool(fr.id & 0x80000000), bool(fr.id & 0x40000000)
-        msg = can.Message(timestamp=fr.t, arbitration_id=fr.id & 0x1FFFFFFF, is_extended_id=ext,
-                          is_remote_frame=rtr, dlc=fr.dlc, data=None if rtr else bytes(fr.data[:min(8, fr.dlc)]),
-                          is_rx=bool(fr.rx), check=False)
+    if p.ring_log is not None:
+        p.ring_log.drain(running)
+    new, end, lost = read_ring(p.frame_array, p.frames_done, lambda: c.frame_count, running)
+    gw.frames_lost += lost
+    p.frames_done = end - len(new)
+    for fr in new:
+        p.frames_done += 1
+        fid = int(fr["id"])
+        ext, rtr, dlc = bool(fid & 0x80000000), bool(fid & 0x40000000), int(fr["dlc"])
+        msg = can.Message(timestamp=float(fr["t"]), arbitration_id=fid & 0x1FFFFFFF, is_extended_id=ext,
+                          is_remote_frame=rtr, dlc=dlc, data=None if rtr else bytes(fr["data"][:min(8, dlc)]),
+                          is_rx=bool(fr["rx"]), check=False)
         gw.recorder.on_frame(msg)
-    p.frames_done = nf
-    rec, cap = p.rec, len(p.rec)
-    n_rows = c.rec_count
-    first = max(p.rows_done, n_rows - cap)
-    if first > p.rows_done:  # overwritten before read: counted (the lateness ring's count, the lost rows)
-        clock.lateness.count += first - p.rows_done
-        gw.rows_lost += first - p.rows_done
-    for j in range(first, n_rows):
-        r = rec[j % cap]
+    new, end, lost = read_ring(p.rec, p.rows_done, lambda: c.rec_count, running)
+    if lost:  # counted: the lateness ring's count, the lost rows
+        clock.lateness.count += lost
+        gw.rows_lost += lost
+    p.rows_done = end - len(new)
+    for r in new:
+        p.rows_done += 1
         late = float(r[R["late"]])
         k = int(r[R["k"]])
         clock.lateness.append(late)
@@ -525,7 +807,6 @@ def drain(gw: "Gateway") -> None:
                            _state_text(proto, r[R["state1"]]), _state_text(proto, r[R["state2"]]),
                            int(r[R["status"]]), int(r[R["faulted"]]), fault.value if fault else ""))
         p.last_row = (k, float(r[R["t"]]))
-    p.rows_done = n_rows
 
 
 class Drainer(threading.Thread):
@@ -563,7 +844,7 @@ def absorb(gw: "Gateway") -> None:
     if provisional is not None:
         gw.sup.latched = None  # the worded event below replaces the one handed over for the safe stop
     clock, sup = gw.clock, gw.sup
-    drain(gw)
+    drain(gw, running=False)
     n_rows = c.rec_count
     if n_rows:
         clock.lateness.max[0] = max(clock.lateness.max[0], c.late_max)

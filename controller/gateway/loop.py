@@ -31,7 +31,7 @@ import numpy as np
 from controller import metrics
 from controller.gateway import backends, ccycle
 from controller.gateway.bus import GatewayBus, open_bus
-from controller.gateway.clock import LockStepClock, RealTimeClock
+from controller.gateway.clock import LockStepClock, RealTimeClock, SimulatedClock
 from controller.gateway.config import GatewayConfig
 from controller.gateway.drives import DriveProtocol, StartupError, make_protocol
 from controller.gateway import rt
@@ -74,6 +74,23 @@ class RunSummary:
         return dict(self.__dict__)
 
 
+def pose_source_refused(cfg: GatewayConfig) -> str | None:
+    """Why the gateway cannot run the controller's est.pose_source, or None: it feeds the controller the encoders
+    (q11_meas, q21_meas, dq11_meas, dq21_meas) and wires no external pose and no camera, so a controller told to
+    estimate from them (1 external, 2 fused) would run on inputs nobody sets."""
+    from controller.pose_sources import FROM_ENCODERS, POSE_SOURCE_CODES
+
+    v = cfg.controller.get("params", {}).get("est.pose_source", FROM_ENCODERS)
+    try:
+        code = int(v)
+    except (TypeError, ValueError):
+        return None  # not a number: the controller refuses it in its own words
+    if code == FROM_ENCODERS or code not in POSE_SOURCE_CODES:
+        return None
+    return (f"controller.params: est.pose_source = {code} estimates from {POSE_SOURCE_CODES[code]}, which the "
+            f"gateway does not wire (it feeds the encoders only): use est.pose_source = {FROM_ENCODERS}")
+
+
 class _FailingController(backends.ControllerAdapter):
     """Injected: the wrapped controller raises from time t on, as an FMU returning fmi2Error does."""
 
@@ -93,6 +110,16 @@ class _FailingController(backends.ControllerAdapter):
 
     def restart(self, t: float) -> None:
         self.inner.restart(t)
+
+    @property
+    def can_save_state(self) -> bool:
+        return self.inner.can_save_state
+
+    def save_state(self) -> None:
+        self.inner.save_state()
+
+    def restore_state(self) -> None:
+        self.inner.restore_state()
 
     def close(self) -> None:
         self.inner.close()
@@ -114,10 +141,14 @@ class Gateway:
             if world is None:
                 raise ValueError("a lock-step clock needs simulated drives (--sim)")
             self.clock: LockStepClock | RealTimeClock = LockStepClock(H, advance)
+        elif cfg.clock == "simulated":
+            if world is None:
+                raise ValueError("the simulated clock needs simulated drives (--sim)")
+            self.clock = SimulatedClock(H, cfg.spin, advance, capacity=stats_capacity)
         else:
             self.clock = RealTimeClock(H, cfg.spin, advance, capacity=stats_capacity)
         inner = inner_bus or open_bus(cfg.interface, cfg.channel, cfg.bitrate)
-        self.bus = GatewayBus(inner, self.clock.now if cfg.clock == "lockstep" else None)
+        self.bus = GatewayBus(inner, self.clock.now if cfg.clock != "realtime" else None)
         if world is not None:  # simulated drives answer inside each send (one thread, in order)
             self.bus.after_send = self._pump
         self.recorder = Recorder(out_dir / cfg.cycle_log if out_dir else None,
@@ -153,6 +184,7 @@ class Gateway:
         # the controller's time: where its next step begins (it starts at cyclic time 0); cycles without fresh
         # feedback of both axes hold the last torque and do not step it, and the step after them covers the gap
         self.ctrl_t = 0.0
+        self._saved: tuple[float, tuple[float, ...]] | None = None  # lock-step: (t, inputs) of the saved state's step
         self._last_ctrl: tuple[tuple[float, float], int] = ((0.0, 0.0), -1)
         self.fb_held = 0  # cycles held for want of feedback
         self.gaps = {"redone": 0, "stretched": 0, "longest_s": 0.0}  # steps that covered such a gap
@@ -169,7 +201,15 @@ class Gateway:
         self.truth_shift = 0.0
         self.judged = Ring(stats_capacity, 4)  # (t, tau_ctrl1, tau_ctrl2, status) per cycle: what the verdict needs
         # real time: the C cycle and its records, allocated now (not between the enable sequence and cycle 0)
-        self.c_cycle = ccycle.Prepared(self, stats_capacity) if cfg.clock == "realtime" and world is None else None
+        # (the simulated clock: the same C cycle on simulated time, its bus the drives in this process)
+        try:
+            if (why := pose_source_refused(cfg)) is not None:
+                raise backends.BackendRefused(why)
+            self.c_cycle = (ccycle.Prepared(self, stats_capacity)
+                            if (cfg.clock == "realtime" and world is None) or cfg.clock == "simulated" else None)
+        except BaseException:
+            self.close()  # the bus, the recorder, the controller and the world made so far
+            raise
 
     # -- lock-step plumbing ---------------------------------------------------------------------------------
     def _pump(self) -> None:
@@ -281,17 +321,33 @@ class Gateway:
             self.fb_held += 1
             tau_ctrl, status = self._last_ctrl
         elif not sup.faulted:
-            # contiguous communication points: a step after held cycles is longer by the gap
+            # contiguous communication points; after held cycles the gap is covered as gw_cycle.c's
+            # controller_step covers it: the last step redone over the time its torque was held, from the state
+            # saved before it, so that this step begins at t with the measurement taken at t; without a saved
+            # state (before the first step, a controller that cannot save it: lock-step only) a longer step
             t_step, h, gap = self.ctrl_t, cfg.period, t - self.ctrl_t
-            if gap > 0.5 * cfg.period:
-                h += gap
-                self.gaps["stretched"] += 1
-                self.gaps["longest_s"] = max(self.gaps["longest_s"], gap)
-            self.ctrl_t = t_step + h
+            m = (meas[0][0], meas[1][0], meas[0][1], meas[1][1])
             try:
-                self.controller.set_measurements(meas[0][0], meas[1][0], meas[0][1], meas[1][1])
                 s0 = time.perf_counter()
-                status = self.controller.do_step(t_step, h)
+                status = 0
+                if gap > 0.5 * cfg.period:
+                    self.gaps["longest_s"] = max(self.gaps["longest_s"], gap)
+                    if self._saved is not None:
+                        self.controller.restore_state()
+                        self.controller.set_measurements(*self._saved[1])
+                        status = self.controller.do_step(self._saved[0], t - self._saved[0])
+                        self.gaps["redone"] += 1
+                        t_step = t
+                    else:
+                        h += gap
+                        self.gaps["stretched"] += 1
+                if status in (0, CONTROLLER_WAITING):
+                    if self.controller.can_save_state:
+                        self.controller.save_state()
+                        self._saved = (t_step, m)
+                    self.ctrl_t = t_step + h
+                    self.controller.set_measurements(*m)
+                    status = self.controller.do_step(t_step, h)
                 ctrl_time = time.perf_counter() - s0
                 tau_ctrl = self.controller.torques()
                 if status == CONTROLLER_WAITING:
@@ -352,6 +408,7 @@ class Gateway:
                     self.sup.heartbeat(i, self.clock.now())
                 self.controller.restart((self.k_abs - self.k0) * self.cfg.period)
                 self.ctrl_t = (self.k_abs - self.k0) * self.cfg.period
+                self._saved = None
                 return n + 1
         raise StartupError("drives did not re-enable after the fault reset")
 
@@ -418,6 +475,10 @@ class Gateway:
                          frame_log=str(self.recorder.frame_log) if self.recorder.frame_log else None,
                          cycle_log=str(self.recorder.cycle_log) if self.recorder.cycle_log else None)
         out.counters["feedback_held"] = self.fb_held
+        if self.c_cycle is not None:  # the C records: what their rings overwrote before it was read
+            out.counters["rows_lost"], out.counters["frames_lost"] = self.rows_lost, self.frames_lost
+            if self.c_cycle.ring_log is not None:
+                out.counters["fmu_messages_lost"] = self.c_cycle.ring_log.lost
         out.extra["controller_gaps"] = dict(self.gaps)
         out.late = self.late_stats() if self.clock.realtime else {}
         out.realtime = dict(self.granted)
@@ -425,7 +486,10 @@ class Gateway:
         if truth is None and self.world is not None:
             truth = self.world.truth.values()
             self.truth_dropped = self.world.truth.dropped
-        if self.truth_dropped:
+        if self.rows_lost:
+            out.extra["crossed_unknown"] = (f"{self.rows_lost} cycle rows of the C cycle's record were overwritten "
+                                            "before they were read: no verdict")
+        elif self.truth_dropped:
             out.extra["crossed_unknown"] = (f"the plant's record kept the last {len(truth)} steps of the run, "
                                             f"{self.truth_dropped} were dropped: no verdict")
         elif truth is not None and len(truth):
@@ -492,7 +556,7 @@ def build(cfg: GatewayConfig, sim: bool, injections: Sequence[Injection] = (), o
     real ones, or ``drive_sim.DriveSimProcess``)."""
     controller = backends.make_controller(cfg.controller)
     world = None
-    if sim and cfg.clock == "lockstep":
+    if sim and cfg.clock in ("lockstep", "simulated"):
         if cfg.interface != "virtual":
             cfg = cfg.with_(interface="virtual")
         plant = backends.make_plant({**cfg.plant, "ref_file": cfg.controller.get("params", {}).get("ref.file")})
