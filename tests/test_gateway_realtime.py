@@ -238,8 +238,11 @@ def test_one_second_at_1khz_with_the_drives_out_of_process(proto):
     singularity on the wall clock is the slow tests'; an ODrive run through it tripped the estimator's divergence
     check at 0.939 s in 1 of 20 runs, the README's known failure), the drives in their own process. Whatever the host does: 900 cycles, the
     verdict agrees with the record, the C cycle decodes and encodes as the Python codecs. On a run the host did
-    not spoil (judged_run): torque reached the plant, and pose and reference agree within 0.5 mm at the same
-    instant (0.03-0.09 mm measured on the simulated clock's runs: the cycle is the same)."""
+    not spoil (judged_run): torque reached the plant, and (CiA 402) pose and reference agree within 0.5 mm at the
+    same instant (0.03-0.09 mm measured on the simulated clock's runs: the cycle is the same). The ODrive's
+    accuracy on the wall clock is the slow test below's: its encoder estimates are sampled on the drive's own
+    clock, up to a period before the cycle that takes them as of its own time (issue 23, item 4), and 2 of 30
+    runs on a loaded host peaked at 0.98-1.5 mm."""
     import dataclasses
 
     lines = []
@@ -258,7 +261,8 @@ def test_one_second_at_1khz_with_the_drives_out_of_process(proto):
     # time: the plant started when both power stages were on, the cyclic phase once the gateway had seen it
     assert summary.metrics is not None and summary.crossed is False
     assert 0.0 <= gw.truth_shift < 1.0  # the shift is inside the run (2-93 ms measured)
-    assert summary.metrics["peak_error"] < 0.5e-3, (summary.metrics, gw.truth_shift)
+    if proto == "cia402":
+        assert summary.metrics["peak_error"] < 0.5e-3, (summary.metrics, gw.truth_shift)
     # the C cycle decodes by the descriptor table exactly as the Python codec does (every fresh position it fed
     # the controller is the Python decoding of a frame on the bus) and encodes the torque as the Python codec does
     ax = gw.cfg.axes
@@ -278,6 +282,23 @@ def test_one_second_at_1khz_with_the_drives_out_of_process(proto):
     for r in gw.recorder.rows:
         if not r[17] and r[12] != "":
             assert (r[12], r[13]) == (encode(0, r[10]), encode(1, r[11])), r
+
+
+@pytest.mark.slow
+def test_odrive_out_of_process_accuracy_on_the_wall_clock_over_ten_runs():
+    """The ODrive's wall-clock accuracy, counted: 10 runs of 0.9 s (drives out of process, the host's spoiled
+    runs run again), each run's peak error against 0.5 mm; every count reported, none allowed over (the
+    known failure, issue 23 item 4: the drive's estimates are taken as of the cycle's time)."""
+    import dataclasses
+    cfg = rt_cfg("odrive")
+    cfg = cfg.with_(safety=dataclasses.replace(cfg.safety, startup_timeout=2.0))
+    peaks = []
+    for k in range(10):
+        summary, gw = judged_run(3, f"ODrive accuracy run {k}", lambda: loop.run(cfg, sim=True, duration=0.9))
+        assert summary.faults == [], summary.faults
+        peaks.append((summary.metrics["peak_error"], gw.truth_shift))
+    over = [p for p in peaks if p[0] >= 0.5e-3]
+    assert not over, f"{len(over)} of {len(peaks)} runs over 0.5 mm (peak, truth_shift): {over}"
 
 
 def test_a_session_longer_than_the_c_records_is_logged_whole_by_the_drainer(monkeypatch):
