@@ -229,13 +229,17 @@ def _closed_loop_losing_the_sensor(sc: Scenario, t_lost: float):
     frozen from t_lost on as a total dropout leaves them (the sample held, its age growing)."""
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
+
+    from controller import tempdirs
     par = sc.parameters()
     comps = {}
     for name in (system.PLANT, system.CONTROLLER):
         path = str(system.fmu_path(name))
         md = read_model_description(path)
-        fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(path), modelIdentifier=md.coSimulation.modelIdentifier,
+        unzip = extract(path, str(tempdirs.new_dir("test")))
+        fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier=md.coSimulation.modelIdentifier,
                         instanceName=name)
+        tempdirs.own(fmu, unzip)  # the folder goes with the instance
         fmu.instantiate()
         vr = {v.name: (v.valueReference, v.type) for v in md.modelVariables}
         fmu.setupExperiment(startTime=0.0)
