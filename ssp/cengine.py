@@ -20,7 +20,7 @@ from typing import Iterable, Mapping
 
 import numpy as np
 
-from controller import tempdirs
+from controller import c_abi, tempdirs
 from ssp import system
 from ssp.fmu_log import debug_setting
 from ssp.master import (MASTERS, CoSimulation, CoSimulationError, InitializationRefused, ParameterRefused,
@@ -53,6 +53,10 @@ class _Scenario(ctypes.Structure):
                 ("c2p_isrc", _P), ("c2p_idst", _P), ("n_c2pi", ctypes.c_size_t)]
 
 
+# the ctypes mirror of each structure of cosim_driver.h, compared with the library's fbc_layout field by field
+MIRRORS = {"FbcParam": _Param, "FbcScenario": _Scenario}
+
+
 def library_path() -> Path:
     return system.BUILD / "lib" / LIB_NAME
 
@@ -81,6 +85,13 @@ def _library() -> ctypes.CDLL:
         lib.fbc_set_debug.argtypes = [ctypes.c_void_p, ctypes.c_int, _ECHO, ctypes.c_void_p]
         lib.fbc_plant_retries.restype = ctypes.c_long
         lib.fbc_plant_retries.argtypes = [ctypes.c_void_p]
+        cp, lp = ctypes.POINTER(ctypes.c_char_p), ctypes.POINTER(ctypes.c_long)
+        lib.fbc_layout.argtypes = [ctypes.c_int, cp, cp, lp, lp]
+        lib.fbc_layout.restype = ctypes.c_int
+        bad = c_abi.layout_mismatches(c_abi.read_layout(lib.fbc_layout), MIRRORS)
+        if bad:
+            raise CoSimulationError(f"{path} does not match ssp/cengine.py ({'; '.join(bad[:4])}): rebuild "
+                                    "(`fivebar build`) or update the mirror")
         lib.fbc_close.restype = None
         lib.fbc_close.argtypes = [ctypes.c_void_p]
         _LIB = lib

@@ -11,6 +11,7 @@
 #include <dlfcn.h>
 #include <math.h>
 #include <stdarg.h>
+#include <stddef.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -186,6 +187,37 @@ FBC_API FbcEngine *fbc_open(const char *plant_so, const char *plant_guid, const 
     e->cb.freeMemory = free;
     e->cb.componentEnvironment = e;
     return e;
+}
+
+/* ------------------------------------------------------------------ the ABI, field by field */
+
+typedef struct {
+    const char *structure, *field;
+    long offset, size;
+} FbcLayout;
+#define FBC_F_(S, m) {#S, #m, (long)offsetof(S, m), (long)sizeof(((S *)0)->m)}
+#define FBC_S_(S) {#S, NULL, 0, (long)sizeof(S)}
+static const FbcLayout FBC_LAYOUT[] = {
+    FBC_S_(FbcParam), FBC_F_(FbcParam, comp), FBC_F_(FbcParam, type), FBC_F_(FbcParam, vr), FBC_F_(FbcParam, real),
+    FBC_F_(FbcParam, integer), FBC_F_(FbcParam, string),
+    FBC_S_(FbcScenario), FBC_F_(FbcScenario, params), FBC_F_(FbcScenario, n_params), FBC_F_(FbcScenario, p2c_src),
+    FBC_F_(FbcScenario, p2c_dst), FBC_F_(FbcScenario, n_p2c), FBC_F_(FbcScenario, c2p_src),
+    FBC_F_(FbcScenario, c2p_dst), FBC_F_(FbcScenario, n_c2p), FBC_F_(FbcScenario, out_p), FBC_F_(FbcScenario, out_c),
+    FBC_F_(FbcScenario, n_out_p), FBC_F_(FbcScenario, n_out_c), FBC_F_(FbcScenario, t0), FBC_F_(FbcScenario, step),
+    FBC_F_(FbcScenario, n_steps), FBC_F_(FbcScenario, jacobi), FBC_F_(FbcScenario, out_pi),
+    FBC_F_(FbcScenario, out_ci), FBC_F_(FbcScenario, n_out_pi), FBC_F_(FbcScenario, n_out_ci),
+    FBC_F_(FbcScenario, rec_pi), FBC_F_(FbcScenario, rec_ci), FBC_F_(FbcScenario, p2c_isrc),
+    FBC_F_(FbcScenario, p2c_idst), FBC_F_(FbcScenario, n_p2ci), FBC_F_(FbcScenario, c2p_isrc),
+    FBC_F_(FbcScenario, c2p_idst), FBC_F_(FbcScenario, n_c2pi)};
+
+FBC_API int fbc_layout(int i, const char **structure, const char **field, long *offset, long *size)
+{
+    if (i < 0 || i >= (int)(sizeof FBC_LAYOUT / sizeof FBC_LAYOUT[0])) return 0;
+    *structure = FBC_LAYOUT[i].structure;
+    *field = FBC_LAYOUT[i].field;
+    *offset = FBC_LAYOUT[i].offset;
+    *size = FBC_LAYOUT[i].size;
+    return 1;
 }
 
 /* ------------------------------------------------------------------ running */

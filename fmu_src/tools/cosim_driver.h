@@ -43,6 +43,11 @@ typedef struct {
     size_t n_c2pi;
 } FbcScenario;
 
+/* Row i of the ABI table of FbcParam and FbcScenario (structure, field or NULL for its size, offset, size in
+ * bytes): 1, or 0 past the last row. ssp/cengine.py compares its ctypes mirrors with it at load
+ * (controller/c_abi.py). */
+FBC_API int fbc_layout(int i, const char **structure, const char **field, long *offset, long *size);
+
 /* Load both binaries; NULL on failure with the reason in err (err_size bytes). */
 FBC_API FbcEngine *fbc_open(const char *plant_so, const char *plant_guid, const char *plant_resources,
                             const char *ctrl_so, const char *ctrl_guid, const char *ctrl_resources, char *err,
