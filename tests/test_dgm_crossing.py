@@ -9,13 +9,11 @@ A small campaign with every perturbation runs the campaign path (the 200-run stu
 
 from __future__ import annotations
 
-import tempfile
-import zipfile
 
 import numpy as np
 import pytest
 
-from ssp import campaign, system
+from ssp import campaign
 from ssp.cengine import open_engine
 from ssp.run import run_scenario
 from ssp.scenario import VERTICAL_TRAJECTORY, Scenario
@@ -101,11 +99,7 @@ def test_the_fmu_logs_each_branch_decision_with_time_and_reason(fmu_build):
 
 
 def test_libcosim_runs_the_ssp_with_the_dgm_like_our_jacobi_master(fmu_build, tmp_path_factory):
-    from libcosimpy.CosimEnums import CosimVariableType
-    from libcosimpy.CosimExecution import CosimExecution
-    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
-    from libcosimpy.CosimObserver import CosimObserver
-
+    from libcosim_run import assert_pose_agrees
     from ssp.fmus import build_system_ssp
     from ssp.master import CoSimulation
     from ssp.run import judge
@@ -118,27 +112,7 @@ def test_libcosim_runs_the_ssp_with_the_dgm_like_our_jacobi_master(fmu_build, tm
         ours_sim.close()
     m = judge(ours, sc)
     assert m.crossed and m.peak_error * 1e3 <= PEAK_MM["dextar_like"], (m.reason, m.peak_error)
-    log_output_level(CosimLogLevel.ERROR)
-    with tempfile.TemporaryDirectory() as d:
-        zipfile.ZipFile(ssp_file).extractall(d)
-        ex = CosimExecution.from_ssp_file(ssp_path=d)
-        idx = {i.name.decode(): i.index for i in ex.slave_infos()}
-        cvr = {v.name.decode(): v.reference for v in ex.slave_variables(idx[system.CONTROLLER])}
-        ex.integer_initial_value(idx[system.CONTROLLER], cvr["est.method"], 0)
-        vrs = {v.name.decode(): v.reference for v in ex.slave_variables(idx[system.PLANT])}
-        obs = CosimObserver.create_time_series()
-        ex.add_observer(observer=obs)
-        for name in ("x", "y"):
-            obs.start_time_series(idx[system.PLANT], vrs[name], CosimVariableType.REAL)
-        n = len(ours.time)
-        assert ex.simulate_until(target_time=int(round(sc.t_end * 1e9)))
-        for name in ("x", "y"):
-            times, _, values = obs.time_series_real_samples(idx[system.PLANT], vrs[name], from_step=0,
-                                                            sample_count=n + 1)
-            values, k = np.asarray(values), np.rint(np.asarray(times) * 1e-9 / 1e-3).astype(int)
-            sel = k < n
-            assert sel.sum() > n - 5
-            assert np.abs(values[sel] - ours[f"plant.{name}"][k[sel]]).max() < 1e-9, name
+    assert_pose_agrees(ssp_file, sc.t_end, ours, controller_integers={"est.method": 0})
 
 
 # The campaign with every perturbation (lengths +-0.1 mm, masses +-10 %, payload, encoder noise and offsets,

@@ -11,7 +11,6 @@ exchange initial outputs, so it must agree to round-off (1e-9 m).
 
 from __future__ import annotations
 
-import tempfile
 import zipfile
 from pathlib import Path
 
@@ -144,30 +143,9 @@ def test_fmpy_simulate_ssp_runs_it_unchanged_and_agrees_with_our_jacobi_master(s
 
 
 def test_libcosim_runs_it_unchanged_and_agrees_with_our_jacobi_master(ssp_file, jacobi_run, capfd):
-    from libcosimpy.CosimEnums import CosimVariableType
-    from libcosimpy.CosimExecution import CosimExecution
-    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
-    from libcosimpy.CosimObserver import CosimObserver
-    log_output_level(CosimLogLevel.WARNING)
-    with tempfile.TemporaryDirectory() as d:
-        zipfile.ZipFile(ssp_file).extractall(d)
-        ex = CosimExecution.from_ssp_file(ssp_path=d)  # step size from the SSD's default experiment
-        out, err = capfd.readouterr()  # each set names only its component's parameters: nothing to warn about
+    from libcosim_run import assert_pose_agrees
+
+    def no_complaint():  # each set names only its component's parameters: nothing to warn about
+        out, err = capfd.readouterr()
         assert "[warning]" not in out + err and "[error]" not in out + err, out + err
-        log_output_level(CosimLogLevel.ERROR)
-        idx = {i.name.decode(): i.index for i in ex.slave_infos()}
-        vrs = {v.name.decode(): v.reference for v in ex.slave_variables(idx[system.PLANT])}
-        obs = CosimObserver.create_time_series()
-        ex.add_observer(observer=obs)
-        for name in ("x", "y"):
-            obs.start_time_series(idx[system.PLANT], vrs[name], CosimVariableType.REAL)
-        n = len(jacobi_run.time)
-        assert ex.simulate_until(target_time=int(round(T_END * 1e9)))
-        for name in ("x", "y"):
-            times, steps, values = obs.time_series_real_samples(idx[system.PLANT], vrs[name], from_step=0,
-                                                                sample_count=n + 1)
-            values, times = np.asarray(values), np.asarray(times) * 1e-9
-            k = np.rint(times / 1e-3).astype(int)
-            sel = k < n
-            assert sel.sum() > n - 5
-            assert np.abs(values[sel] - jacobi_run[f"plant.{name}"][k[sel]]).max() < 1e-9, name
+    assert_pose_agrees(ssp_file, T_END, jacobi_run, on_load=no_complaint)
