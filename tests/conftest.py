@@ -210,15 +210,35 @@ def run_plant_fn():
 # The suite's own temp folder and RAM disk (TMPDIR and FIVEBAR_RAM_DIR, inherited by every command a test runs):
 # at the end of the session they must be empty, whatever else runs on the machine meanwhile. pytest's tmp_path
 # folders stay in the real temp folder (PYTEST_DEBUG_TEMPROOT), where pytest keeps the last three sessions'.
+def _remove_those_of_ended_sessions(*bases: Path) -> None:
+    """A session killed before its end (SIGKILL, a CI timeout) cannot remove its folders: they carry its pid,
+    and the next session removes those whose process is gone."""
+    import os
+    import re
+    import shutil
+    for base in bases:
+        for p in base.glob("pytest-fivebar-*-*-*"):
+            m = re.fullmatch(r"pytest-fivebar-(?:tmp|shm)-(\d+)-.+", p.name)
+            if not m:
+                continue
+            try:
+                os.kill(int(m.group(1)), 0)
+            except ProcessLookupError:
+                shutil.rmtree(p, ignore_errors=True)
+            except PermissionError:  # alive, another user's
+                pass
+
+
 def _private_temp_roots() -> tuple[Path, Path]:
     import os
     import tempfile
 
     real = Path(tempfile.gettempdir())
     os.environ.setdefault("PYTEST_DEBUG_TEMPROOT", str(real))
-    tmp = Path(tempfile.mkdtemp(prefix="pytest-fivebar-tmp-", dir=real))
     shm_base = Path("/dev/shm") if Path("/dev/shm").is_dir() else real
-    ram = Path(tempfile.mkdtemp(prefix="pytest-fivebar-shm-", dir=shm_base))
+    _remove_those_of_ended_sessions(real, shm_base)
+    tmp = Path(tempfile.mkdtemp(prefix=f"pytest-fivebar-tmp-{os.getpid()}-", dir=real))
+    ram = Path(tempfile.mkdtemp(prefix=f"pytest-fivebar-shm-{os.getpid()}-", dir=shm_base))
     os.environ["TMPDIR"], os.environ["FIVEBAR_RAM_DIR"] = str(tmp), str(ram)
     tempfile.tempdir = str(tmp)
     return tmp, ram
