@@ -16,6 +16,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import hashlib
+import math
 import uuid
 from dataclasses import dataclass, field, replace
 from typing import Callable
@@ -222,6 +223,7 @@ def plant_variables(pset: ParameterSet) -> list[Var]:
     ]
     v += external_sensor_variables()
     v += encoder_offset_variables("plant")
+    v += camera_mount_variables()
     return v
 
 
@@ -274,6 +276,31 @@ def external_sensor_variables() -> list[Var]:
         Var("cam_age", F, "output", "discrete",
             "age of the sample in x_cam, y_cam: t - t_j (>= cam.latency; grows through dropouts; 0 when "
             "cam_valid = 0)", "s"),
+    ]
+
+
+# The camera as mounted (issue 23), appended after the encoder offsets so every value reference before keeps its.
+# The frame: the camera's origin at (cam.offset_x, cam.offset_y) in the base frame, its axes turned by
+# cam.rotation; the sample is the pose in that frame, R(-cam.rotation) (x - offset), plus the noise.
+CAM_MOUNT = ("cam.offset_x", "cam.offset_y", "cam.rotation")
+
+
+def camera_mount_variables() -> list[Var]:
+    """The plant camera's registration and its timestamp errors (all 0: the ideal camera of before)."""
+    F = "Float64"
+    return [
+        Var("cam.offset_x", F, "parameter", "fixed", "external sensor frame: x of its origin in the base frame",
+            "m", 0.0, min=-1.0, max=1.0),
+        Var("cam.offset_y", F, "parameter", "fixed", "external sensor frame: y of its origin in the base frame",
+            "m", 0.0, min=-1.0, max=1.0),
+        Var("cam.rotation", F, "parameter", "fixed", "external sensor frame: angle of its axes from the base "
+            "frame's; x_cam, y_cam = R(-cam.rotation) (x - offset) + noise", "rad", 0.0, min=-math.pi,
+            max=math.pi),
+        Var("cam.age_jitter", F, "parameter", "fixed", "external sensor: standard deviation of each sample's "
+            "timestamp error (Gaussian, its own generator): cam_age is the age the sensor reports, not the truth",
+            "s", 0.0, min=0.0),
+        Var("cam.age_bias", F, "parameter", "fixed", "external sensor: constant error of the reported age "
+            "(cam_age = true age + cam.age_bias + the jitter)", "s", 0.0, min=-1.0, max=1.0),
     ]
 
 
@@ -405,6 +432,26 @@ def controller_variables(pset: ParameterSet) -> list[Var]:
             "sources)"),
         Var("cam_rejected", I, out, "discrete", "fused: external sensor samples rejected so far (Mahalanobis gate "
             "est.cam_gate, or malformed); each is logged (the first 20)"),
+    ]
+    # The camera as mounted (issue 23), appended so every value reference before keeps its.
+    from controller.estimators import CAM_MAX_AGE_LIMIT
+    v += [
+        pf("est.cam_offset_x", "fused: x of the external sensor frame's origin in the base frame, as the controller "
+           "knows it (the plant's cam.offset_x; `fivebar calibrate` identifies it)", "m", min=-1.0, max=1.0),
+        pf("est.cam_offset_y", "fused: y of the external sensor frame's origin (the plant's cam.offset_y)", "m",
+           min=-1.0, max=1.0),
+        pf("est.cam_rotation", "fused: angle of the external sensor frame's axes from the base frame's (the plant's "
+           "cam.rotation): a sample is h = R(-est.cam_rotation) (x - offset)", "rad", min=-math.pi, max=math.pi),
+        pf("est.cam_max_age", "fused: oldest sample the history takes (its sample time t - cam_age); an older one "
+           f"is dropped (cam_dropped, logged); at most {CAM_MAX_AGE_LIMIT:g} s (the history's capacity at 1 kHz)",
+           "s", min=0.0, min_exclusive=True, max=CAM_MAX_AGE_LIMIT),
+        pf("est.cam_adapt", "fused: window, in samples, of the innovation-based estimate of the sensor's noise "
+           "(the variance used is the larger of est.cam_std^2 and that estimate); 0: est.cam_std as told", None,
+           min=0.0),
+        Var("cam_dropped", I, out, "discrete", "fused: external sensor samples dropped for their age (older than "
+            "est.cam_max_age or the history, or than the last sample used); each is logged (the first 20)"),
+        Var("cam_std_est", F, out, "discrete", "fused: the noise std of the external sensor the filter uses "
+            "(est.cam_std, or the innovation-based estimate when larger, est.cam_adapt > 0)", "m"),
     ]
     # After exitInitializationMode (controller_model.c, initial_outputs): x_des, y_des are the reference at the
     # start time (the *_ref inputs when ref.source = 1); the pose, kappa and assembly mode come from the

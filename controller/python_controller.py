@@ -99,7 +99,7 @@ INPUTS: tuple[str, ...] = ("q11_meas", "q21_meas", "dq11_meas", "dq21_meas", "x_
                            "x_cam", "y_cam", "cam_valid", "cam_age")  # the delayed external sensor (fused)
 OUTPUTS: tuple[str, ...] = ("tau1", "tau2", "x_est", "y_est", "vx_est", "vy_est", "x_des", "y_des", "err",
                             "kappa_est", "assembly_mode_est", "criterion", "projecting", "saturated", "status",
-                            "cam_used", "cam_rejected")
+                            "cam_used", "cam_rejected", "cam_dropped", "cam_std_est")
 
 # Controller parameters beyond the model (defaults; the data file's [control]/[sensors] override these).
 CONTROL_DEFAULTS: dict[str, float | str] = {
@@ -116,6 +116,11 @@ CONTROL_DEFAULTS: dict[str, float | str] = {
     "est.pose_std": 1e-6,  # m, external pose sensor noise (EKF measurement noise)
     "est.cam_std": 2e-5,  # m, the delayed external sensor's noise (fused; the plant's cam.noise_std default)
     "est.cam_gate": 25.0,  # Mahalanobis gate r^T S^-1 r of a sensor sample (fused; chi^2 2 dof: P(> 25) = 4e-6)
+    "est.cam_offset_x": 0.0,  # m, the sensor frame's origin in the base frame, as the controller knows it (fused)
+    "est.cam_offset_y": 0.0,  # m
+    "est.cam_rotation": 0.0,  # rad, the sensor frame's axes from the base frame's
+    "est.cam_max_age": 0.25,  # s, oldest sample the history takes (a vision pipeline's 150 ms with margin)
+    "est.cam_adapt": 50.0,  # samples: window of the innovation-based noise estimate (0: est.cam_std as told)
     "est.fc": 50.0,  # Hz, cutoff of the finite-difference velocity filter (est.method 0)
     "est.eps": 0.2,  # |kappa| band of the DGM's branch rule (nearest the reference pose; docs/dgm_near_locus.md)
     "est.hysteresis": 0.01,  # |kappa| hysteresis of the logged assembly-mode decision
@@ -241,6 +246,16 @@ class PythonController:
                 raise ControllerError(f"{k} = {num[k]:g} must be within +-0.1 rad")
         if not num["est.cam_gate"] > 0:
             raise ControllerError(f"est.cam_gate = {num['est.cam_gate']:g} must be > 0")
+        if not 0 < num["est.cam_max_age"] <= est.CAM_MAX_AGE_LIMIT:
+            raise ControllerError(f"est.cam_max_age = {num['est.cam_max_age']:g} s must be > 0 and <= "
+                                  f"{est.CAM_MAX_AGE_LIMIT:g} s (what the history holds at 1 kHz)")
+        if not abs(num["est.cam_rotation"]) <= math.pi:
+            raise ControllerError(f"est.cam_rotation = {num['est.cam_rotation']:g} must be within +-pi")
+        for k in ("est.cam_offset_x", "est.cam_offset_y"):
+            if not abs(num[k]) <= 1.0:
+                raise ControllerError(f"{k} = {num[k]:g} must be within +-1 m")
+        if num["est.cam_adapt"] < 0:
+            raise ControllerError(f"est.cam_adapt = {num['est.cam_adapt']:g} must be >= 0")
         if not num["ctrl.tau_max"] > 0:
             raise ControllerError(f"ctrl.tau_max = {num['ctrl.tau_max']:g} must be > 0")
         if not num["ctrl.eps_sing"] < 1:
@@ -474,6 +489,8 @@ class PythonController:
             "saturated": float(sat), "status": float(STATUS_OK),
             "cam_used": float(getattr(self.estimator, "cam_used", 0)),
             "cam_rejected": float(getattr(self.estimator, "cam_rejected", 0)),
+            "cam_dropped": float(getattr(self.estimator, "cam_dropped", 0)),
+            "cam_std_est": math.sqrt(self.estimator.cam_variance()) if hasattr(self.estimator, "cam_variance") else 0.0,
         }
         return STATUS_OK
 

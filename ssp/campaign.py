@@ -21,11 +21,15 @@ from typing import Iterable, Sequence
 import numpy as np
 
 from controller import pose_sources
+from controller.python_controller import CONTROL_DEFAULTS
 from ssp.scenario import ESTIMATORS, LAWS, Scenario
 
 # "offset" is the initial pose offset; "encoder_offset" a constant offset on each encoder (its zero off the
 # kinematic zero), which `fivebar calibrate` identifies
-PERTURBATIONS = ("inertia", "lengths", "payload", "encoder", "offset", "delay", "encoder_offset")
+# "camera": the external sensor as mounted by hand and timestamped by a vision pipeline (issue 23): its frame off
+# the base frame, its latency, a noise the filter is not told, the errors of the age it reports (fused runs only:
+# the other pose sources leave the camera off; `--calibrate` registers it)
+PERTURBATIONS = ("inertia", "lengths", "payload", "encoder", "offset", "delay", "encoder_offset", "camera")
 INERTIA_KEYS = tuple(f"leg{i}.{k}" for i in (1, 2) for k in ("prox.m", "prox.Izz", "dist.m", "dist.Izz", "Ia")) + ("ee.m",)
 LENGTH_KEYS = ("base.d", "leg1.lp", "leg1.ld", "leg2.lp", "leg2.ld")
 LENGTH_TOL = 1e-4  # m, the +- range of the length perturbation
@@ -33,6 +37,12 @@ ENCODER_COUNTS = 2 ** 17
 ENCODER_NOISE = 0.5 * 2 * math.pi / ENCODER_COUNTS  # rad: half a count, one sigma
 ENCODER_OFFSET_TOL = 1e-3  # rad, the +- range of the encoder offsets (0.09 mm at the end of a 90 mm link)
 OFFSET_KEYS = ("encoder.offset1", "encoder.offset2")
+CAM_OFFSET_TOL = 1e-3  # m, radius of the camera frame's origin off the base frame's (mounted by hand)
+CAM_ROTATION_TOL = 5e-3  # rad, the +- range of its axes' angle
+CAM_LATENCY_RANGE = (5e-3, 0.15)  # s: motion capture (5-20 ms) to a 30 Hz vision pipeline (50-150 ms)
+CAM_NOISE_FACTOR = 5.0  # the camera's noise up to this times what the filter is told (est.cam_std)
+CAM_AGE_BIAS_TOL = 2e-3  # s, the +- range of the error of the reported age
+CAM_AGE_JITTER_MAX = 1e-3  # s, the timestamp jitter's std up to this
 
 
 @dataclass(frozen=True)
@@ -68,6 +78,14 @@ def draw(seed: int, index: int, perturb: Sequence[str], base: Scenario) -> tuple
     # drawn after the others, so adding them changed none of the draws before
     cam_seed = int(rng.integers(1, 2 ** 31 - 1))
     enc_offsets = rng.uniform(-ENCODER_OFFSET_TOL, ENCODER_OFFSET_TOL, 2)
+    cam_r, cam_phi = CAM_OFFSET_TOL * math.sqrt(rng.uniform()), rng.uniform(0, 2 * math.pi)
+    cam = {"cam.offset_x": cam_r * math.cos(cam_phi), "cam.offset_y": cam_r * math.sin(cam_phi),
+           "cam.rotation": rng.uniform(-CAM_ROTATION_TOL, CAM_ROTATION_TOL),
+           "cam.latency": rng.uniform(*CAM_LATENCY_RANGE),
+           "cam.noise_std": float(ctrl0.get("est.cam_std", CONTROL_DEFAULTS["est.cam_std"]))
+                            * rng.uniform(1.0, CAM_NOISE_FACTOR),
+           "cam.age_bias": rng.uniform(-CAM_AGE_BIAS_TOL, CAM_AGE_BIAS_TOL),
+           "cam.age_jitter": rng.uniform(0.0, CAM_AGE_JITTER_MAX)}
     model_std2 = 0.0  # the controller's est.model_std^2: the tolerances it is told (not the errors)
     if "inertia" in perturb:
         for k, f in zip(INERTIA_KEYS, inertia):
@@ -99,6 +117,10 @@ def draw(seed: int, index: int, perturb: Sequence[str], base: Scenario) -> tuple
             plant[k] = float(o)
             draws[k] = float(o)
         model_std2 += ENCODER_OFFSET_TOL ** 2  # the controller is told the tolerance, not the offsets
+    if "camera" in perturb:  # the plant's camera; the controller keeps what it was told (or its calibration's)
+        for k, val in cam.items():
+            plant[k] = float(val)
+            draws[k] = float(val)
     if model_std2 > 0.0:
         ctrl["est.model_std"] = math.sqrt(model_std2)
     master = "jacobi" if "delay" in perturb else "gauss-seidel"

@@ -150,34 +150,41 @@ def test_the_delay_is_handled_a_latency_ignored_gives_a_much_worse_estimate(logg
     assert rms(ekf) > 5 * rms(handled)
 
 
-def test_a_sample_older_than_the_history_or_out_of_order_is_dropped_and_counted(logged, controller_fmu,
-                                                                                 replay_fmu_fn):
-    from controller.estimators import FUSED_HISTORY
+def test_a_sample_older_than_est_cam_max_age_or_out_of_order_is_dropped_and_counted(logged, controller_fmu,
+                                                                                    replay_fmu_fn):
     sc, run, t, inputs = logged
-    params = sc.parameters()[system.CONTROLLER]
+    params = {**sc.parameters()[system.CONTROLLER], "est.cam_max_age": 0.05}
     late = {k: v.copy() for k, v in inputs.items()}
     late["cam_valid"][400:520] = 0  # no sample for 120 ms, then one 70 ms old: newer than the last used,
-    late["cam_age"][520] = 0.07  # older than the 64 steps kept
-    assert 0.07 > FUSED_HISTORY * sc.step
+    late["cam_age"][520] = 0.07  # older than est.cam_max_age
     late["cam_age"][700] = 0.2  # older than the last sample used: out of order
     c = PythonController(params)
     c.initialize(float(t[0]))
     for k in range(len(t)):
         c.set_inputs(**{n: float(late[n][k]) for n in late})
         c.do_step(float(t[k]), sc.step)
-    assert c.estimator.cam_stale == 2 and c.estimator.cam_rejected == 0 and c.get("status") == 0
-    assert any("older than the history" in m for m in c.log_messages)
+    assert c.get("cam_dropped") == 2 and c.estimator.cam_rejected == 0 and c.get("status") == 0
+    assert any("older than est.cam_max_age" in m for m in c.log_messages)
     assert any("out of order" in m for m in c.log_messages)
     inst = controller_fmu(2, logging_on=True)
     py, fmu = replay(params, t, late, sc.step), replay_fmu_fn(inst, params, t, late, sc.step)
     assert max(float(np.max(np.abs(py[k] - fmu[k]))) for k in py) <= 1e-9
+    assert fmu["cam_dropped"][-1] == 2
     log = " ".join(m[2] for m in inst.messages)
-    assert "older than the history" in log and "out of order" in log
+    assert "older than est.cam_max_age" in log and "out of order" in log
+    # at the default est.cam_max_age (0.25 s) the 70 ms old sample reaches the gate (the history reaches back that
+    # far); its value is that of a newer sample, so the gate rejects it
+    dflt = replay(sc.parameters()[system.CONTROLLER], t, {**late, "cam_age": np.where(np.arange(len(t)) == 700,
+                                                                                        inputs["cam_age"], late["cam_age"])},
+                  sc.step)
+    assert dflt["cam_dropped"][-1] == 0
+    assert dflt["cam_used"][-1] + dflt["cam_rejected"][-1] == py["cam_used"][-1] + py["cam_rejected"][-1] + 1
 
 
 def test_an_injected_jump_is_rejected_counted_and_logged_and_changes_nothing(logged, controller_fmu, replay_fmu_fn):
     sc, run, t, inputs = logged
-    params = sc.parameters()[system.CONTROLLER]
+    # without the noise estimate (est.cam_adapt = 0): with it a rejected sample still feeds that estimate, clipped
+    params = {**sc.parameters()[system.CONTROLLER], "est.cam_adapt": 0.0}
     base = replay(params, t, inputs, sc.step)
     ts = t - inputs["cam_age"]
     held = (inputs["cam_valid"] == 1) & (np.abs(ts - ts[700]) < 1e-9)  # every row holding the sample of row 700
@@ -353,9 +360,10 @@ def test_fused_needs_the_ekf_a_clear_error_in_python_and_in_the_fmu(fmu_build):
             eng.run(0.01, 1e-3)
 
 
-def test_a_small_fused_campaign_with_every_perturbation_crosses():
-    """Campaign (b) at small size (the 200 runs: tests/test_campaign_study.py, slow)."""
-    specs = campaign.make_specs(6, 7, ["paper"], ["fused"], campaign.PERTURBATIONS, Scenario().trajectory)
+def test_a_small_fused_campaign_with_every_perturbation_but_the_camera_crosses():
+    """Campaign (b) at small size (the 200 runs: tests/test_campaign_study.py, slow): the camera ideal."""
+    ideal = tuple(k for k in campaign.PERTURBATIONS if k != "camera")
+    specs = campaign.make_specs(6, 7, ["paper"], ["fused"], ideal, Scenario().trajectory)
     rows, _ = campaign.run_campaign(specs, serial=True)
     summary = campaign.summarize(rows)[0]
     assert summary["errors"] == 0 and summary["crossed"] == 6, [r["reason"] for r in rows]

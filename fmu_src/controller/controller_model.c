@@ -93,6 +93,8 @@ static void zero_outputs(ModelState *s)
     s->i32[I32_status] = 0;
     s->i32[I32_cam_used] = 0;
     s->i32[I32_cam_rejected] = 0;
+    s->i32[I32_cam_dropped] = 0;
+    s->f64[F64_cam_std_est] = 0.0;
     s->b[BOOL_projecting] = 0;
     s->b[BOOL_saturated] = 0;
 }
@@ -653,6 +655,11 @@ static void start(FmuInstance *inst, double t, const CtrlMeasurement *m, const d
                        f[F64_est_fc], f[F64_est_hysteresis], (double)s->i32[I32_encoder_counts_per_rev],
                        f[F64_encoder_noise_std], f[F64_est_accel_std], f[F64_est_pose_std], f[F64_est_model_std],
                        f[F64_est_cam_std], f[F64_est_cam_gate]);
+    {
+        const double offset[2] = {f[F64_est_cam_offset_x], f[F64_est_cam_offset_y]};
+        ctrl_est_configure_camera(&s->est, offset, f[F64_est_cam_rotation], f[F64_est_cam_max_age],
+                                  f[F64_est_cam_adapt]);
+    }
     fmu_log(inst, FMU_OK, FMU_LOG_EVENTS, "t = %.4f s: estimator %s, law %s", t,
             /* the pose-source names of controller/pose_sources.py (tests/test_pose_sources.py checks them) */
             ctrl_pose_source_name(s->i32[I32_est_method], s->i32[I32_est_pose_source]),
@@ -740,5 +747,7 @@ FmuStatus model_do_step(FmuInstance *inst, double t, double H)
     s->i32[I32_status] = CTRL_STATUS_OK;
     s->i32[I32_cam_used] = s->est.cam_used;
     s->i32[I32_cam_rejected] = s->est.cam_rejected;
+    s->i32[I32_cam_dropped] = s->est.cam_dropped;
+    f[F64_cam_std_est] = s->est.fused ? sqrt(ctrl_est_cam_variance(&s->est)) : 0.0;
     return FMU_OK;
 }

@@ -74,6 +74,9 @@ void ctrl_est_configure(CtrlEstimator *e, int method, int pose_source, const int
         e->R_cam = cs * cs;
     }
     e->gate = cam_gate;
+    e->R_hat = e->R_cam;
+    e->cam_C[0] = e->cam_C[3] = 1.0;
+    e->cam_max_age = CTRL_CAM_MAX_AGE_LIMIT;
     e->wm[0] = wm[0];
     e->wm[1] = wm[1];
     e->hysteresis = hysteresis;
@@ -556,6 +559,24 @@ static void ekf_propagate(const CtrlEstimator *e, const FbParams *p, const doubl
 
 /* ------------------------------------------------------------------ fused (est.pose_source 2) */
 
+void ctrl_est_configure_camera(CtrlEstimator *e, const double offset[2], double rotation, double max_age,
+                               double adapt)
+{
+    const double c = cos(rotation), sn = sin(rotation);
+    e->cam_offset[0] = offset[0];
+    e->cam_offset[1] = offset[1];
+    e->cam_C[0] = c; e->cam_C[1] = sn; /* R(-rotation): base frame -> the sensor's */
+    e->cam_C[2] = -sn; e->cam_C[3] = c;
+    e->cam_max_age = max_age;
+    e->cam_adapt = adapt;
+}
+
+double ctrl_est_cam_variance(const CtrlEstimator *e)
+{
+    if (e->cam_adapt > 0.0) return e->R_hat > e->R_cam ? e->R_hat : e->R_cam;
+    return e->R_cam;
+}
+
 static void fused_push(CtrlEstimator *e, double t, const double q[2])
 {
     CtrlHistEntry *h;
@@ -598,7 +619,8 @@ static void fused_camera(CtrlEstimator *e, const FbParams *p, double t, const Ct
     const int valid = m->cam_valid;
     const double *z = m->z_cam, age = m->cam_age;
     enum { N = CTRL_EKF_NMAX };
-    double t_m, dt, X[N], P[N * N], Hm[2 * N] = {0.0}, r[2], Sinv[4], PHt[2 * N], nis;
+    const double *C = e->cam_C;
+    double t_m, dt, X[N], P[N * N], Hm[2 * N] = {0.0}, r[2], Sinv[4], PHt[2 * N], nis, R, w[2];
     int back = 0, j, mm;
     if (valid == 0) return;
     if (valid != 1 || !(isfinite(z[0]) && isfinite(z[1]) && isfinite(age)) || age < 0.0) {
@@ -610,15 +632,21 @@ static void fused_camera(CtrlEstimator *e, const FbParams *p, double t, const Ct
     t_m = t - age;
     if (fabs(t_m - e->cam_t_last) <= CTRL_CAM_TIME_EPS) return; /* the sample already used, held by the sensor */
     if (t_m < e->cam_t_last) {
-        e->cam_stale++;
+        e->cam_dropped++;
         fused_note(e, t, o, "external sample of t = %.4f s is older than the last one used (t = %.4f s): out of "
                    "order, dropped", t_m, e->cam_t_last);
         return;
     }
     e->cam_t_last = t_m;
+    if (age > e->cam_max_age) {
+        e->cam_dropped++;
+        fused_note(e, t, o, "external sample of t = %.4f s is %.1f ms old, older than est.cam_max_age = %g ms: dropped",
+                   t_m, age * 1e3, e->cam_max_age * 1e3);
+        return;
+    }
     while (back < e->h_count && e->hist[hist_index(e, back)].t > t_m + CTRL_CAM_TIME_EPS) back++;
     if (back == e->h_count) {
-        e->cam_stale++;
+        e->cam_dropped++;
         fused_note(e, t, o, "external sample of t = %.4f s is older than the history (%d steps): dropped", t_m,
                    (int)e->h_count);
         return;
@@ -628,11 +656,30 @@ static void fused_camera(CtrlEstimator *e, const FbParams *p, double t, const Ct
     if (dt < 0.0) dt = 0.0;
     memcpy(X, e->hist[j].X, sizeof X);
     memcpy(P, e->hist[j].P, sizeof P);
-    Hm[0] = 1.0; Hm[2] = dt;         /* h = x + dt v: row 0 */
-    Hm[N + 1] = 1.0; Hm[N + 3] = dt; /* row 1 (stride 6: the fused state) */
-    r[0] = z[0] - (X[0] + dt * X[2]);
-    r[1] = z[1] - (X[1] + dt * X[3]);
-    nis = ekf_nis(N, P, r, Hm, e->R_cam, Sinv, PHt);
+    /* h = C (x + dt v - offset), the pose at t_m in the sensor's frame; Hm = C [I, dt I, 0] (stride 6) */
+    Hm[0] = C[0]; Hm[1] = C[1]; Hm[2] = dt * C[0]; Hm[3] = dt * C[1];
+    Hm[N + 0] = C[2]; Hm[N + 1] = C[3]; Hm[N + 2] = dt * C[2]; Hm[N + 3] = dt * C[3];
+    w[0] = X[0] + dt * X[2] - e->cam_offset[0];
+    w[1] = X[1] + dt * X[3] - e->cam_offset[1];
+    r[0] = z[0] - (C[0] * w[0] + C[1] * w[1]);
+    r[1] = z[1] - (C[2] * w[0] + C[3] * w[1]);
+    if (e->cam_adapt > 0.0) {
+        /* innovation-based noise estimate (covariance matching): E|r|^2 = tr(Hm P Hm^T) + 2 R */
+        double tr = 0.0, d;
+        int a, b, k;
+        for (a = 0; a < 2; a++)
+            for (b = 0; b < N; b++) {
+                double acc = 0.0;
+                for (k = 0; k < N; k++) acc += P[b * N + k] * Hm[a * N + k];
+                tr += Hm[a * N + b] * acc;
+            }
+        d = 0.5 * ((r[0] * r[0] + r[1] * r[1]) - tr);
+        if (d < 0.0) d = 0.0;
+        if (d > CTRL_CAM_ADAPT_CLIP * e->R_hat) d = CTRL_CAM_ADAPT_CLIP * e->R_hat;
+        e->R_hat += (d - e->R_hat) / e->cam_adapt;
+    }
+    R = ctrl_est_cam_variance(e);
+    nis = ekf_nis(N, P, r, Hm, R, Sinv, PHt);
     e->cam_nis = nis;
     if (nis > e->gate) {
         e->cam_rejected++;
@@ -640,7 +687,7 @@ static void fused_camera(CtrlEstimator *e, const FbParams *p, double t, const Ct
                    "(|r| = %.3f mm)", t_m, nis, e->gate, hypot(r[0], r[1]) * 1e3);
         return;
     }
-    ekf_correct(N, X, P, r, Hm, e->R_cam);
+    ekf_correct(N, X, P, r, Hm, R);
     memcpy(e->hist[j].X, X, sizeof X);
     memcpy(e->hist[j].P, P, sizeof P);
     e->cam_used++;

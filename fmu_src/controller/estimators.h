@@ -18,7 +18,9 @@
  * sensor: a ring of the last CTRL_FUSED_HISTORY steps (posterior X, P, reading q, torque tau, step H); a new
  * sample taken at t_m = t - cam_age corrects the entry with the latest t_j <= t_m (h = x_j + (t_m - t_j) v_j),
  * then the steps since are propagated again with their stored torques and readings; a Mahalanobis gate
- * (est.cam_gate) rejects outliers (counted, logged).
+ * (est.cam_gate) rejects outliers (counted, logged). The sample is the pose in the sensor's frame (est.cam_offset_x/y,
+ * est.cam_rotation: h = R(-rotation) (x - offset)); one older than est.cam_max_age or the history is dropped
+ * (cam_dropped); est.cam_adapt > 0: the noise variance used is max(est.cam_std^2, the innovation-based estimate).
  * The struct is plain values (part of the FMU state); the history lives in it: nothing is allocated. */
 #ifndef CTRL_ESTIMATORS_H
 #define CTRL_ESTIMATORS_H
@@ -33,7 +35,9 @@
 #define CTRL_EKF_P0_VEL 1e-3 /* m/s, initial velocity std */
 #define CTRL_EKF_NMAX 6         /* state size: 4 (x, y, vx, vy), 6 fused (+ the joint-space model bias b1, b2) */
 #define CTRL_FUSED_BIAS_TIME 1.0 /* = estimators.FUSED_BIAS_TIME (s) */
-#define CTRL_FUSED_HISTORY 64 /* = estimators.FUSED_HISTORY (steps) */
+#define CTRL_FUSED_HISTORY 512 /* = estimators.FUSED_HISTORY (steps): fixed, part of the FMU state */
+#define CTRL_CAM_MAX_AGE_LIMIT 0.5 /* = estimators.CAM_MAX_AGE_LIMIT (s): est.cam_max_age at most */
+#define CTRL_CAM_ADAPT_CLIP 9.0    /* = estimators.CAM_ADAPT_CLIP */
 #define CTRL_CAM_LOG_MAX 20   /* = estimators.CAM_LOG_MAX */
 #define CTRL_CAM_TIME_EPS 1e-9 /* = estimators.CAM_TIME_EPS (s) */
 #define CTRL_FRICTION_SUBSTEP_BOUND 0.5 /* = estimators.FRICTION_SUBSTEP_BOUND */
@@ -82,8 +86,10 @@ typedef struct {
     /* fused (est.pose_source 2) */
     int32_t fused;
     int32_t h_newest, h_count;
-    int32_t cam_used, cam_rejected, cam_stale, cam_logged;
+    int32_t cam_used, cam_rejected, cam_dropped, cam_logged;
     double R_cam, gate, cam_t_last, cam_nis;
+    double cam_offset[2], cam_C[4]; /* the sensor frame: origin, R(-est.cam_rotation) row-major */
+    double cam_max_age, cam_adapt, R_hat;
     CtrlHistEntry hist[CTRL_FUSED_HISTORY];
 } CtrlEstimator;
 
@@ -109,6 +115,12 @@ typedef struct {
 void ctrl_est_configure(CtrlEstimator *e, int method, int pose_source, const int wm[2], double eps, double fc,
                         double hysteresis, double counts_per_rev, double noise_std, double accel_std,
                         double pose_std, double model_std, double cam_std, double cam_gate);
+/* The fused estimator's sensor (after ctrl_est_configure): its frame, the oldest sample taken, the window of the
+ * innovation-based noise estimate (0: off). */
+void ctrl_est_configure_camera(CtrlEstimator *e, const double offset[2], double rotation, double max_age,
+                               double adapt);
+/* The sensor noise variance the fused filter uses (FusedEstimator.cam_variance). */
+double ctrl_est_cam_variance(const CtrlEstimator *e);
 void ctrl_est_initialize(CtrlEstimator *e, const FbParams *p, double t, const CtrlMeasurement *m, const double v0[2],
                          int assembly_mode, CtrlEstimate *out, CtrlEstLogFn log, void *ctx);
 void ctrl_est_update(CtrlEstimator *e, const FbParams *p, double t, const CtrlMeasurement *m, CtrlEstimate *out,

@@ -15,9 +15,10 @@
 #define MIN_TOL 1e-13           /* solver.tol below this (and > 0) cannot be met in double precision */
 #define CAM_QUEUE 64             /* external-sensor samples in flight (build_scripts/variables.py CAM_QUEUE) */
 
-/* One external-sensor sample: taken at t (the true pose plus noise), output from t + cam.latency. */
+/* One external-sensor sample: taken at t (the true pose in the camera's frame plus noise), output from
+ * t + cam.latency; t_rep the time the sensor reports for it (t - cam.age_bias - its jitter: cam_age = now - t_rep). */
 typedef struct {
-    double t, x, y;
+    double t, x, y, t_rep;
 } CamSample;
 
 struct ModelState {
@@ -39,6 +40,8 @@ struct ModelState {
     int32_t cam_have;            /* cam_out is valid */
     int32_t cam_reserved;
     int64_t cam_overflow;        /* samples dropped because the queue was full (a long communication step) */
+    uint64_t cam_jit_rng;        /* splitmix64 state of the timestamp jitter: its own, so the noise and dropout
+                                  * draws are those of before whatever cam.age_jitter is */
 };
 
 size_t model_state_size(void) { return sizeof(ModelState); }
@@ -127,9 +130,10 @@ static double cam_sample_time(const ModelState *s, int64_t j)
  * part still fills it) and the sample is lost. */
 static int cam_take(ModelState *s, const double q[4], double t)
 {
-    double x[2], n[2];
+    double x[2], n[2], jit[2];
     double u;
     gauss_pair(&s->cam_rng, n);
+    gauss_pair(&s->cam_jit_rng, jit);
     u = (double)(splitmix64(&s->cam_rng) >> 11) * (1.0 / 9007199254740992.0); /* [0, 1) */
     s->cam_j++;
     if (u < s->f64[F64_cam_dropout]) return 0;
@@ -140,9 +144,13 @@ static int cam_take(ModelState *s, const double q[4], double t)
     }
     {
         CamSample *c = &s->cam_q[(s->cam_head + s->cam_n) % CAM_QUEUE];
+        /* the pose in the camera's frame: R(-cam.rotation) (x - offset) */
+        const double th = s->f64[F64_cam_rotation], ct = cos(th), st = sin(th);
+        const double dx = x[0] - s->f64[F64_cam_offset_x], dy = x[1] - s->f64[F64_cam_offset_y];
         c->t = t;
-        c->x = x[0] + s->f64[F64_cam_noise_std] * n[0];
-        c->y = x[1] + s->f64[F64_cam_noise_std] * n[1];
+        c->x = ct * dx + st * dy + s->f64[F64_cam_noise_std] * n[0];
+        c->y = -st * dx + ct * dy + s->f64[F64_cam_noise_std] * n[1];
+        c->t_rep = t - s->f64[F64_cam_age_bias] - s->f64[F64_cam_age_jitter] * jit[0];
         s->cam_n++;
     }
     return 0;
@@ -168,13 +176,14 @@ static void cam_outputs(ModelState *s, double t)
     }
     s->f64[F64_x_cam] = s->cam_have ? s->cam_out.x : 0.0;
     s->f64[F64_y_cam] = s->cam_have ? s->cam_out.y : 0.0;
-    s->f64[F64_cam_age] = s->cam_have ? t - s->cam_out.t : 0.0;
+    s->f64[F64_cam_age] = s->cam_have ? t - s->cam_out.t_rep : 0.0; /* what the sensor reports */
     s->i32[I32_cam_valid] = s->cam_have;
 }
 
 static void cam_start(ModelState *s, double t0)
 {
     s->cam_rng = (uint64_t)(int64_t)s->i32[I32_cam_seed] ^ 0xCA3E5A3E5ull; /* not the encoders' sequence */
+    s->cam_jit_rng = (uint64_t)(int64_t)s->i32[I32_cam_seed] ^ 0x7135E7A3Bull;
     s->cam_t0 = t0;
     s->cam_j = 0;
     s->cam_head = s->cam_n = 0;
@@ -414,7 +423,7 @@ FmuStatus model_do_step(FmuInstance *inst, double t, double h)
         /* integrate piecewise to each sample time inside the step (none when the samples fall on the
          * communication points, so the sensor does not change the trajectory's numerics there) */
         const double eps = 1e-9 * h;
-        const uint64_t rng0 = s->cam_rng;
+        const uint64_t rng0 = s->cam_rng, jit0 = s->cam_jit_rng;
         const int64_t j0 = s->cam_j;
         const int32_t n0 = s->cam_n; /* samples are only appended: restoring cam_n forgets the new ones */
         const int64_t lost0 = s->cam_overflow;
@@ -435,6 +444,7 @@ FmuStatus model_do_step(FmuInstance *inst, double t, double h)
             for (i = n0; i < s->cam_n; i++) /* the slots it filled, free again (zero): byte for byte t's state */
                 memset(&s->cam_q[(s->cam_head + i) % CAM_QUEUE], 0, sizeof(CamSample));
             s->cam_rng = rng0;
+            s->cam_jit_rng = jit0;
             s->cam_j = j0;
             s->cam_n = n0;
             s->cam_overflow = lost0;
