@@ -241,7 +241,8 @@ def encoder_offset_variables(side: str) -> list[Var]:
 # The external pose sensor (a camera or a laser tracker), appended so the value references before it keep theirs.
 CAM_DEFAULTS = {"cam.enabled": 0, "cam.rate": 200.0, "cam.latency": 5e-3, "cam.noise_std": 2e-5,
                 "cam.dropout": 0.0, "cam.seed": 2}
-CAM_QUEUE = 64  # measurements in flight (taken, not yet delivered): cam.latency * cam.rate must stay below it
+CAM_QUEUE = 512  # measurements in flight (taken, not yet delivered): cam.latency * cam.rate must stay below it
+# (the calibration samples at 1 kHz: a 150 ms vision pipeline keeps 150 in flight)
 
 
 def external_sensor_variables() -> list[Var]:

@@ -1,4 +1,5 @@
-"""``fivebar calibrate``: identify base.d, the link lengths and the encoder offsets from an excitation run.
+"""``fivebar calibrate``: identify base.d, the link lengths, the encoder offsets and the external sensor's
+registration (and its age error) from an excitation run.
 
     fivebar calibrate [--run RUN.npz] [--set plant.leg1.lp=0.0901 ...] [--out calibrated.json] [--json]
     fivebar calibrate --excitation PATH.csv        write the excitation trajectory (CSV + sidecar) and stop
@@ -38,8 +39,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def format_table(c: cal.Calibration) -> str:
     lines = [f"{'parameter':<18}{'nominal':>14}{'identified':>14}{'std error':>12}{'change':>12}",
-             f"{'':<18}{'[m | rad]':>14}{'[m | rad]':>14}{'[um | urad]':>12}{'[um | urad]':>12}"]
-    for k in cal.UNKNOWNS:
+             f"{'':<18}{'[m|rad|s]':>14}{'[m|rad|s]':>14}{'[um|urad|us]':>12}{'[um|urad|us]':>12}"]
+    for k in cal.FITTED:
         lines.append(f"{k:<18}{c.nominal[k]:>14.7f}{c.values[k]:>14.7f}{c.std_errors[k] * 1e6:>12.2f}"
                      f"{(c.values[k] - c.nominal[k]) * 1e6:>12.2f}")
     lines.append(f"{c.samples} sensor samples, residual RMS {c.residual_rms * 1e6:.2f} um")
@@ -57,19 +58,20 @@ def run(args: argparse.Namespace) -> int:
             from ssp.cli_args import UsageError
             raise UsageError("--set changes the simulated robot: it has no effect with --run")
         with np.load(args.run) as data:
-            q, z = cal.samples_from_result({k: data[k] for k in data.files if k != "units"})
+            smp = cal.samples_from_result({k: data[k] for k in data.files if k != "units"})
     else:
         from ssp.fmus import ensure_built
         from ssp.simulate import parse_sets
         ensure_built()
         sets = parse_sets(args.set)
         res = cal.record(plant_overrides=sets["plant"], controller_overrides=sets["controller"])
-        q, z = cal.samples_from_result(res)
-    c = cal.identify(q, z, load(args.params).model)
+        smp = cal.samples_from_result(res)
+    c = cal.identify(smp.q, smp.z, load(args.params).model, dq=smp.dq)
     path = cal.write(c, args.out)
     if args.json:
         print(json.dumps({**c.as_dict(), "file": str(path)}, indent=2))
     else:
         print(format_table(c))
-        print(f"wrote {path} (the controller's base.d, link lengths and encoder offsets)")
+        print(f"wrote {path} (the controller's base.d, link lengths, encoder offsets and the sensor's "
+              "registration est.cam_offset_x/y, est.cam_rotation; cam.age_bias is reported, not written)")
     return 0

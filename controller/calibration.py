@@ -1,16 +1,23 @@
-"""Kinematic calibration (``fivebar calibrate``): the robot's base distance, link lengths and encoder offsets
-identified from a recorded excitation run, the joint readings beside an external pose sensor's samples.
+"""Kinematic calibration (``fivebar calibrate``): the robot's base distance, link lengths and encoder offsets,
+and the external pose sensor's registration (its frame in the base frame) and the error of the age it reports,
+identified from a recorded excitation run, the joint readings beside the sensor's samples.
 
 The model (design section 3): A11 = (-d/2, 0), A21 = (d/2, 0), elbow A_i2 = A_i1 + lp_i u(q_i1 - o_i), and
 the loop closure |A13 - A_i2| = ld_i, where q_i1 is the encoder reading and o_i its offset (reading minus true
-angle). For every sensor sample z (the measured A13, in the base frame) and the encoder readings q at the
-sample's instant, the residuals are
+angle). Every sensor sample z is A13 in the sensor's frame (origin c, axes turned by phi: the plant's
+cam.offset_x/y, cam.rotation), x = R(phi) z + c in the base frame, taken at the instant the sensor reports
+(t - cam_age) plus its age error delta (the plant's cam.age_bias): the encoder readings there are
+q + delta q' (q, q' interpolated at the reported instant; first order: delta q'' / 2 is ~1e-5 rad for 2 ms).
+The residuals
 
-    r_i(theta) = |z - A_i2(q, theta)| - ld_i,   i = 1, 2,   theta = (d, l1p, l1d, l2p, l2d, o1, o2),
+    r_i(theta) = |R(phi) z + c - A_i2(q + delta q', theta)| - ld_i,   i = 1, 2,
+    theta = (d, l1p, l1d, l2p, l2d, o1, o2, c_x, c_y, phi, delta),
 
-which need no branch choice (no DGM). scipy.optimize.least_squares minimises sum r^2; the standard errors
-are sqrt(diag((J^T J)^-1) s^2), s^2 = sum r^2 / (m - 7) at the solution. The external sensor's frame is taken
-to be the robot's base frame (registered beforehand, as a laser tracker is).
+need no branch choice (no DGM). scipy.optimize.least_squares minimises sum r^2; the standard errors are
+sqrt(diag((J^T J)^-1) s^2), s^2 = sum r^2 / (m - 11) at the solution. All eleven are identifiable from one
+excitation: the base joints A11, A21 on the x axis fix the base frame (no rigid motion of the sensor's frame
+leaves every residual unchanged), the joints' sweep separates lp_i from o_i, and the speed's changes over the
+loops separate delta from the geometry (at rest delta has no effect). The timestamp jitter is noise to the fit.
 
 The excitation (``excitation``) loops about the start pose of the default trajectory, at rest at both ends, kept away from Type 2 (|kappa| >= KAPPA_MIN) and Type 1 singularities so that every sample is well
 conditioned and the joints sweep a wide range (which separates lp_i from o_i).
@@ -27,7 +34,7 @@ import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Mapping
+from typing import Mapping, NamedTuple
 
 import numpy as np
 
@@ -36,7 +43,13 @@ from plant.params import FiveBarParams, load
 
 LENGTHS = ("base.d", "leg1.lp", "leg1.ld", "leg2.lp", "leg2.ld")
 OFFSETS = ("encoder.offset1", "encoder.offset2")  # rad: reading minus true angle
-UNKNOWNS = LENGTHS + OFFSETS
+# the sensor's registration under the controller's names; the plant's are CAMERA_PLANT
+CAMERA = ("est.cam_offset_x", "est.cam_offset_y", "est.cam_rotation")
+CAMERA_PLANT = dict(zip(CAMERA, ("cam.offset_x", "cam.offset_y", "cam.rotation")))
+UNKNOWNS = LENGTHS + OFFSETS + CAMERA  # what the calibrated parameter file gives the controller
+# identified too (so it biases nothing else) and reported, not given to the controller (no such parameter)
+AGE_BIAS = "cam.age_bias"
+FITTED = UNKNOWNS + (AGE_BIAS,)
 KAPPA_MIN = 0.3  # the excitation keeps |kappa| above this (away from Type 2)
 TYPE1_MIN = 0.2  # and |sin(p_i - q_i1)| above this (away from Type 1)
 # The calibration run samples the sensor at 1 kHz (a laser tracker's rate; latency and noise at the defaults,
@@ -46,21 +59,24 @@ CAM_SETTINGS = {"cam.enabled": 1, "cam.rate": 1000.0}
 
 @dataclass(frozen=True)
 class Calibration:
-    values: dict[str, float]  # UNKNOWNS -> identified value (m, rad)
+    values: dict[str, float]  # FITTED -> identified value (m, rad, s)
     std_errors: dict[str, float]
     nominal: dict[str, float]  # the starting point (the model the controller had)
     residual_rms: float  # m
     samples: int
+    sensor_noise: float = 0.0  # m: the sensor's noise std the weighted fit found (sigma_z)
+    jitter: float = 0.0  # s: its timestamp jitter std (sigma_t)
 
     def controller_parameters(self) -> dict[str, float]:
-        """The identified lengths and encoder offsets under the controller FMU's names."""
+        """The identified lengths, encoder offsets and sensor registration under the controller FMU's names."""
         return {k: self.values[k] for k in UNKNOWNS}
 
     def as_dict(self) -> dict:
         return {"controller": self.controller_parameters(),
                 "identified": {k: {"value": self.values[k], "std_error": self.std_errors[k],
-                                   "nominal": self.nominal[k]} for k in UNKNOWNS},
-                "residual_rms_m": self.residual_rms, "samples": self.samples}
+                                   "nominal": self.nominal[k]} for k in FITTED},
+                "residual_rms_m": self.residual_rms, "samples": self.samples,
+                "sensor_noise_std_m": self.sensor_noise, "timestamp_jitter_std_s": self.jitter}
 
 
 # ---------------------------------------------------------------------------------------------- excitation
@@ -121,13 +137,19 @@ def excitation(path: str | Path, set_name: str = "dextar_like", start: tuple[flo
 
 # ---------------------------------------------------------------------------------------------- samples
 
-def samples(time: np.ndarray, q: np.ndarray, z: np.ndarray, valid: np.ndarray, age: np.ndarray
-            ) -> tuple[np.ndarray, np.ndarray]:
-    """(q at each sensor sample's instant, the sample) from a run's series: one pair per delivered sample.
+class Samples(NamedTuple):
+    q: np.ndarray  # (m, 2) encoder readings at each sample's reported instant [rad]
+    z: np.ndarray  # (m, 2) the sensor's samples, in its frame [m]
+    dq: np.ndarray  # (m, 2) the readings' rate there [rad/s] (the age error's effect, delta q')
+
+
+def samples(time: np.ndarray, q: np.ndarray, z: np.ndarray, valid: np.ndarray, age: np.ndarray) -> Samples:
+    """(q at each sensor sample's instant, the sample, q') from a run's series: one per delivered sample.
 
     time (N,), q (N, 2) encoder readings at the communication points; z (N, 2), valid (N,), age (N,) the
     sensor's outputs. The readings at the sample instant t - age are interpolated linearly between the
-    communication points (exact when the sample falls on one, as at 200 Hz with a 1 ms step).
+    communication points (exact when the sample falls on one, as at 200 Hz with a 1 ms step); their rate is
+    the central difference of the readings, interpolated the same way.
     """
     time, q, z = np.asarray(time, float), np.asarray(q, float), np.asarray(z, float)
     ok = np.asarray(valid) > 0.5
@@ -138,11 +160,13 @@ def samples(time: np.ndarray, q: np.ndarray, z: np.ndarray, valid: np.ndarray, a
     inside = (ts >= time[0]) & (ts <= time[-1])
     ts, zs = ts[inside], zs[inside]
     qs = np.column_stack([np.interp(ts, time, q[:, i]) for i in (0, 1)])
-    return qs, zs
+    dq = np.gradient(q, time, axis=0) if len(time) > 1 else np.zeros_like(q)
+    dqs = np.column_stack([np.interp(ts, time, dq[:, i]) for i in (0, 1)])
+    return Samples(qs, zs, dqs)
 
 
-def samples_from_result(result) -> tuple[np.ndarray, np.ndarray]:
-    """The (q, z) pairs of an ssp.master.RunResult (or a mapping with the same 'plant.*' series)."""
+def samples_from_result(result) -> Samples:
+    """The (q, z, q') samples of an ssp.master.RunResult (or a mapping with the same 'plant.*' series)."""
     s = result.signals if hasattr(result, "signals") else result
     time = result.time if hasattr(result, "time") else s["time"]
     missing = [n for n in ("plant.q11", "plant.q21", "plant.x_cam", "plant.y_cam", "plant.cam_valid",
@@ -156,37 +180,83 @@ def samples_from_result(result) -> tuple[np.ndarray, np.ndarray]:
 
 # ---------------------------------------------------------------------------------------------- identification
 
-def residuals(theta: np.ndarray, q: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """Loop-closure residuals |z - A_i2| - ld_i of every sample, legs stacked: (2 m,) [m]."""
-    d, l1p, l1d, l2p, l2d, o1, o2 = theta
+def residuals(theta: np.ndarray, q: np.ndarray, z: np.ndarray, dq: np.ndarray | None = None) -> np.ndarray:
+    """Loop-closure residuals |x - A_i2| - ld_i of every sample, legs stacked: (2 m,) [m]; theta = FITTED (the
+    first 7 alone: the sensor in the base frame, its age exact)."""
+    d, l1p, l1d, l2p, l2d, o1, o2 = theta[:7]
+    if len(theta) > 7:
+        cx, cy, phi, delta = theta[7:]
+        c, s = math.cos(phi), math.sin(phi)
+        z = np.column_stack((c * z[:, 0] - s * z[:, 1] + cx, s * z[:, 0] + c * z[:, 1] + cy))
+        if dq is not None:
+            q = q + delta * dq
     e1 = np.column_stack((-0.5 * d + l1p * np.cos(q[:, 0] - o1), l1p * np.sin(q[:, 0] - o1)))
     e2 = np.column_stack((0.5 * d + l2p * np.cos(q[:, 1] - o2), l2p * np.sin(q[:, 1] - o2)))
     return np.concatenate((np.hypot(*(z - e1).T) - l1d, np.hypot(*(z - e2).T) - l2d))
 
 
-def identify(q: np.ndarray, z: np.ndarray, model: FiveBarParams) -> Calibration:
-    """Least-squares identification of UNKNOWNS from the (q, z) pairs, starting from `model`."""
+def identify(q: np.ndarray, z: np.ndarray, model: FiveBarParams, dq: np.ndarray | None = None) -> Calibration:
+    """Least-squares identification of FITTED from the samples, starting from `model` (registration and age
+    error 0); without the rates dq the age error is not identified (held at 0, its standard error 0)."""
     from scipy.optimize import least_squares
     q, z = np.asarray(q, float), np.asarray(z, float)
     if len(q) < 20 or not (np.all(np.isfinite(q)) and np.all(np.isfinite(z))):
         raise ValueError(f"calibration needs at least 20 finite samples (got {len(q)})")
     m = model.to_dict()
-    x0 = np.array([float(m[k]) for k in LENGTHS] + [0.0, 0.0])
-    scale = np.array([1e-3] * 5 + [1e-3] * 2)  # m, rad: the size of what is sought
-    sol = least_squares(residuals, x0, args=(q, z), x_scale=scale, method="lm", xtol=1e-14, ftol=1e-14)
-    if not sol.success:
-        raise RuntimeError(f"least squares did not converge: {sol.message}")
-    r = sol.fun
-    dof = len(r) - len(x0)
-    s2 = float(r @ r) / dof
+    x0 = np.array([float(m[k]) for k in LENGTHS] + [0.0] * 2 + [0.0] * 3 + [0.0])
+    scale = np.array([1e-3] * 5 + [1e-3] * 2 + [1e-3] * 3 + [1e-3])  # m, rad, s: the size of what is sought
+    free = np.ones(len(x0), bool)
+    if dq is None:
+        free[-1] = False
+    else:
+        dq = np.asarray(dq, float)
+
+    w = np.ones(2 * len(q))
+
+    def fun(th: np.ndarray, w: np.ndarray) -> np.ndarray:
+        full = x0.copy()
+        full[free] = th
+        return residuals(full, q, z, dq) * w
+
+    # Weighted least squares: the timestamp jitter moves each sample by sigma_t times its speed, so a residual's
+    # variance is sigma_z^2 + sigma_t^2 g^2, g = dr/d(delta) (the age-error column of the Jacobian). Both are
+    # fitted to the unweighted residuals (non-negative least squares on r^2) and the fit is repeated with the
+    # weights; once more refines them (measured: a second reweighting changes the values by < 1e-3 of their
+    # standard errors).
+    noise = (math.sqrt(float(np.mean(residuals(x0, q, z, dq) ** 2))), 0.0)
+    th = x0[free]
+    for _ in range(3 if dq is not None else 1):
+        sol = least_squares(fun, th, args=(w,), x_scale=scale[free], method="lm", xtol=1e-14, ftol=1e-14)
+        if not sol.success:
+            raise RuntimeError(f"least squares did not converge: {sol.message}")
+        th = sol.x
+        r = sol.fun / w
+        if dq is None:
+            noise = (math.sqrt(float(np.mean(r ** 2))), 0.0)
+            break
+        from scipy.optimize import nnls
+        g2 = (sol.jac[:, -1] / w) ** 2
+        coef, _ = nnls(np.column_stack((np.ones_like(g2), g2)), r ** 2)
+        coef[0] = max(coef[0], 1e-24)  # a floor: weights stay finite with an ideal sensor
+        noise = (math.sqrt(coef[0]), math.sqrt(coef[1]))
+        w = 1.0 / np.sqrt(coef[0] + coef[1] * g2)
+    sol = least_squares(fun, th, args=(w,), x_scale=scale[free], method="lm", xtol=1e-14, ftol=1e-14) \
+        if dq is not None else sol
+    rw = sol.fun
+    dof = len(rw) - int(free.sum())
+    s2 = float(rw @ rw) / dof
     J = sol.jac
     try:
         cov = np.linalg.inv(J.T @ J) * s2
     except np.linalg.LinAlgError as exc:
         raise RuntimeError("the excitation does not identify every parameter (J^T J is singular)") from exc
-    se = np.sqrt(np.clip(np.diag(cov), 0.0, None))
-    return Calibration(dict(zip(UNKNOWNS, map(float, sol.x))), dict(zip(UNKNOWNS, map(float, se))),
-                       dict(zip(UNKNOWNS, map(float, x0))), float(np.sqrt(np.mean(r ** 2))), len(q))
+    values, se = x0.copy(), np.zeros(len(x0))
+    values[free] = sol.x
+    se[free] = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    r = sol.fun / w
+    return Calibration(dict(zip(FITTED, map(float, values))), dict(zip(FITTED, map(float, se))),
+                       dict(zip(FITTED, map(float, x0))), float(np.sqrt(np.mean(r ** 2))), len(q),
+                       sensor_noise=noise[0], jitter=noise[1])
 
 
 def write(cal: Calibration, path: str | Path) -> Path:
@@ -201,15 +271,18 @@ def load_overrides(path: str | Path) -> dict[str, float]:
     """The controller parameters of a calibrated parameter file (names as in the controller FMU)."""
     data = json.loads(Path(path).read_text())
     ctrl = data.get("controller")
-    # a file of the lengths alone (before the controller took encoder offsets) is still read
+    # a file of the lengths alone (before the controller took encoder offsets, the sensor's registration) is read
     if not isinstance(ctrl, Mapping) or not set(LENGTHS) <= set(ctrl) <= set(UNKNOWNS):
         raise ValueError(f"{path}: not a calibrated parameter file (needs a 'controller' table of "
-                         f"{', '.join(LENGTHS)} and optionally {', '.join(OFFSETS)})")
+                         f"{', '.join(LENGTHS)} and optionally {', '.join(OFFSETS + CAMERA)})")
     out = {k: float(v) for k, v in ctrl.items()}
     bad = [k for k in LENGTHS if not (math.isfinite(out[k]) and out[k] > 0)]
     bad += [k for k in OFFSETS if k in out and not (math.isfinite(out[k]) and abs(out[k]) <= 0.1)]
+    bad += [k for k in CAMERA if k in out and not (math.isfinite(out[k])
+                                                   and abs(out[k]) <= (math.pi if k == "est.cam_rotation" else 1.0))]
     if bad:
-        raise ValueError(f"{path}: {', '.join(bad)} must be finite, > 0 (lengths) or within +-0.1 rad (offsets)")
+        raise ValueError(f"{path}: {', '.join(bad)} must be finite, > 0 (lengths), within +-0.1 rad (offsets), "
+                         "+-1 m or +-pi rad (the sensor's registration)")
     return out
 
 
@@ -247,13 +320,13 @@ def calibrate(plant_overrides: Mapping[str, object] | None = None,
               set_name: str = "dextar_like") -> Calibration:
     """Record the excitation and identify, starting from the controller's own model."""
     res = record(plant_overrides, controller_overrides, sim=sim, master=master)
-    q, z = samples_from_result(res)
+    s = samples_from_result(res)
     model = load(set_name).model
     ctrl_lengths = {k: float(v) for k, v in (controller_overrides or {}).items() if k in LENGTHS}
     if ctrl_lengths:
         model = model.replace(**ctrl_lengths)
-    return identify(q, z, model)
+    return identify(s.q, s.z, model, dq=s.dq)
 
 
-__all__ = ["Calibration", "LENGTHS", "OFFSETS", "UNKNOWNS", "excitation", "samples", "samples_from_result",
+__all__ = ["Calibration", "LENGTHS", "OFFSETS", "CAMERA", "CAMERA_PLANT", "AGE_BIAS", "FITTED", "UNKNOWNS", "Samples", "excitation", "samples", "samples_from_result",
            "residuals", "identify", "write", "load_overrides", "record", "calibrate", "KAPPA_MIN", "TYPE1_MIN"]

@@ -193,6 +193,11 @@ def run_one(spec: RunSpec) -> dict:
                                               for k in calibration.LENGTHS)
             row["offset_error_urad"] = max(abs(c.values[k] - float(plant.get(k, 0.0))) * 1e6
                                            for k in calibration.OFFSETS)
+            cam = calibration.CAMERA_PLANT
+            row["registration_error_um"] = max(abs(c.values[k] - float(plant.get(cam[k], 0.0))) * 1e6
+                                               for k in ("est.cam_offset_x", "est.cam_offset_y"))
+            row["rotation_error_urad"] = abs(c.values["est.cam_rotation"]
+                                             - float(plant.get(cam["est.cam_rotation"], 0.0))) * 1e6
             sc = sc.with_(controller_overrides={**fixed["controller"], **ctrl})
         run = run_scenario(sc, _WORKER_SIM)
         m = run.metrics

@@ -36,8 +36,10 @@ def test_least_squares_recovers_lengths_and_encoder_offsets_within_their_standar
     theta.update({"encoder.offset1": 4e-4, "encoder.offset2": -3e-4})
     q, z = _synthetic(theta, tmp_path)
     c = cal.identify(q, z, P)
+    theta.update({k: 0.0 for k in cal.CAMERA})  # the sensor in the base frame
     for k in cal.UNKNOWNS:
         assert abs(c.values[k] - theta[k]) < 4 * c.std_errors[k], (k, c.values[k] - theta[k], c.std_errors[k])
+    assert c.std_errors[cal.AGE_BIAS] == 0.0 and c.values[cal.AGE_BIAS] == 0.0  # no rates: not identified
     assert max(c.std_errors[k] for k in cal.LENGTHS) < 1e-5 and max(c.std_errors[k] for k in cal.OFFSETS) < 1e-4
     assert c.residual_rms == pytest.approx(2e-5, rel=0.15)  # the sensor's noise: the model fits
     # without the offsets in the model the lengths would absorb them: the fit is worse
@@ -76,8 +78,8 @@ def recorded(fmu_build, tmp_path_factory):
 def test_the_campaigns_length_perturbations_are_identified_within_four_standard_errors(recorded):
     robot, res, _ = recorded
     assert res["controller.status"].max() == 0  # the excitation ran unfaulted
-    q, z = cal.samples_from_result(res)
-    c = cal.identify(q, z, P)
+    smp = cal.samples_from_result(res)
+    c = cal.identify(smp.q, smp.z, P, dq=smp.dq)
     # each within four of its standard errors (the fit's own noise floor: measured 0.1-1.0 of one), and the
     # lengths' standard errors under a hundredth of a mm (what the campaign's --calibrate needs; 1-3 um here)
     for k in cal.UNKNOWNS:

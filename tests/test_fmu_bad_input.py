@@ -46,6 +46,10 @@ def _logged(inst, *fragments):
     ("encoder.noise_std", -1e-3, "encoder.noise_std = -0.001 must be >= 0"),
     ("encoder.counts_per_rev", -1, "encoder.counts_per_rev = -1 must be >= 0"),
     ("init.working_mode1", 0, "init.working_mode1 = 0 must be +1 or -1"),
+    ("cam.rate", -200.0, "cam.rate = -200 must be > 0"),  # the camera as mounted (issue 23)
+    ("cam.rotation", 4.0, "cam.rotation = 4 must be <= 3.14159"),
+    ("cam.age_jitter", -1e-3, "cam.age_jitter = -0.001 must be >= 0"),
+    ("cam.offset_x", math.nan, "cam.offset_x = nan is not finite"),
 ])
 def test_invalid_parameter_is_an_error_naming_variable_and_value(plant_fmu, version, name, value, fragment):
     inst = plant_fmu(version)

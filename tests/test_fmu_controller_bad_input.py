@@ -51,6 +51,9 @@ def _logged(inst, *fragments):
     ("init.assembly_mode", 2, "init.assembly_mode = 2 must be <= 1"),
     ("leg1.lp", -0.09, "leg1.lp = -0.09 must be > 0"),
     ("encoder.counts_per_rev", -1, "encoder.counts_per_rev = -1 must be >= 0"),
+    ("est.cam_rotation", -4.0, "est.cam_rotation = -4 must be >= -3.14159"),  # the camera as mounted (issue 23)
+    ("est.cam_max_age", 1.0, "est.cam_max_age = 1 must be <= 0.5"),  # beyond what the history holds at 1 kHz
+    ("est.cam_adapt", -1.0, "est.cam_adapt = -1 must be >= 0"),
 ])
 def test_invalid_parameter_is_an_fmi_error_naming_it_and_the_python_reference_refuses_it_too(
         controller_fmu, version, name, value, fragment):

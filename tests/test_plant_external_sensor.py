@@ -106,6 +106,38 @@ def test_a_latency_beyond_the_queue_is_refused_at_initialization(fmu_build):
     # (the master does not yet pass the FMU's log line on: issue 16; the message names cam.latency and cam.rate)
     _run(fmu_build, **{"cam.enabled": 1, "cam.latency": 0.25})  # 50 samples in flight: fine
     with pytest.raises(CoSimulationError, match="exitInitializationMode"):
-        _run(fmu_build, **{"cam.enabled": 1, "cam.latency": 1.0})  # 200 in flight: more than the queue holds
+        _run(fmu_build, **{"cam.enabled": 1, "cam.latency": 3.0})  # 600 in flight: more than the queue holds
     with pytest.raises(CoSimulationError, match="cam.dropout"):
         _run(fmu_build, **{"cam.enabled": 1, "cam.dropout": 1.5})
+
+
+def test_a_mounted_camera_reports_the_pose_in_its_own_frame(fmu_build, exact):
+    """cam.offset_x/y, cam.rotation: x_cam = R(-rotation) (x - offset), sample for sample (noise 0)."""
+    o, th = np.array([0.8e-3, -0.5e-3]), 4e-3
+    mounted = _run(fmu_build, **{"cam.enabled": 1, "cam.noise_std": 0.0, "cam.offset_x": o[0], "cam.offset_y": o[1],
+                                 "cam.rotation": th})
+    valid = exact["plant.cam_valid"] == 1
+    k, _ = _sample_index(exact)
+    x = np.column_stack((exact["plant.x"][k[valid]], exact["plant.y"][k[valid]])) - o
+    c, s = np.cos(th), np.sin(th)
+    expect = np.column_stack((c * x[:, 0] + s * x[:, 1], -s * x[:, 0] + c * x[:, 1]))
+    got = np.column_stack((mounted["plant.x_cam"][valid], mounted["plant.y_cam"][valid]))
+    assert np.max(np.abs(got - expect)) < 1e-15  # round-off of one rotation
+    assert np.max(np.abs(got - (x + o))) > 0.4e-3  # and the frame matters: ~0.5 mm at this pose
+    assert np.array_equal(mounted["plant.cam_age"], exact["plant.cam_age"])
+    assert np.array_equal(mounted["plant.x"], exact["plant.x"])  # the robot does not notice
+
+
+def test_the_reported_age_carries_its_bias_and_jitter_and_the_samples_stay_the_same(fmu_build, exact):
+    bias, jitter = 1.5e-3, 0.5e-3
+    late = _run(fmu_build, **{"cam.enabled": 1, "cam.noise_std": 0.0, "cam.age_bias": bias})
+    valid = exact["plant.cam_valid"] == 1
+    assert np.max(np.abs(late["plant.cam_age"][valid] - exact["plant.cam_age"][valid] - bias)) < 1e-12
+    jit = _run(fmu_build, **{"cam.enabled": 1, "cam.noise_std": 0.0, "cam.age_jitter": jitter})
+    e = (jit["plant.cam_age"] - exact["plant.cam_age"])[valid]
+    ts = (exact.time - exact["plant.cam_age"])[valid]
+    e = e[np.r_[True, np.abs(np.diff(ts)) > 1e-9]]  # one error per sample (a held sample keeps its own)
+    # the sample std within its 95 % chi^2 interval for ~300 samples (+-8 %)
+    assert len(e) > 250 and abs(np.std(e) / jitter - 1.0) < 0.1 and abs(np.mean(e)) < 3 * jitter / np.sqrt(len(e))
+    # its own generator: the samples (noise, dropouts) are those of the camera without jitter
+    assert np.array_equal(jit["plant.x_cam"], exact["plant.x_cam"])

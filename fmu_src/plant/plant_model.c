@@ -13,7 +13,7 @@
 #define TWO_PI 6.283185307179586476925286766559
 #define MAX_SUBSTEPS 10000000.0 /* per communication step: beyond this a step is refused */
 #define MIN_TOL 1e-13           /* solver.tol below this (and > 0) cannot be met in double precision */
-#define CAM_QUEUE 64             /* external-sensor samples in flight (build_scripts/variables.py CAM_QUEUE) */
+#define CAM_QUEUE 512            /* external-sensor samples in flight (build_scripts/variables.py CAM_QUEUE) */
 
 /* One external-sensor sample: taken at t (the true pose in the camera's frame plus noise), output from
  * t + cam.latency; t_rep the time the sensor reports for it (t - cam.age_bias - its jitter: cam_age = now - t_rep). */
