@@ -191,6 +191,7 @@ def run_one(spec: RunSpec) -> dict:
             model = base.parameters()["plant"]
             row["calibration_error_um"] = max(abs(c.values[k] - float(plant.get(k, model[k]))) * 1e6
                                               for k in calibration.LENGTHS)
+            row["calibration_se_um"] = max(c.std_errors[k] for k in calibration.LENGTHS) * 1e6
             row["offset_error_urad"] = max(abs(c.values[k] - float(plant.get(k, 0.0))) * 1e6
                                            for k in calibration.OFFSETS)
             cam = calibration.CAMERA_PLANT

@@ -40,7 +40,10 @@ def test_least_squares_recovers_lengths_and_encoder_offsets_within_their_standar
     for k in cal.UNKNOWNS:
         assert abs(c.values[k] - theta[k]) < 4 * c.std_errors[k], (k, c.values[k] - theta[k], c.std_errors[k])
     assert c.std_errors[cal.AGE_BIAS] == 0.0 and c.values[cal.AGE_BIAS] == 0.0  # no rates: not identified
-    assert max(c.std_errors[k] for k in cal.LENGTHS) < 1e-5 and max(c.std_errors[k] for k in cal.OFFSETS) < 1e-4
+    # the sensor's registration, identified with them, shares the information of the joints' arcs: the lengths'
+    # standard errors are 10-17 um here (1-3 um with the sensor in the base frame known), the offsets' ~0.1 mrad
+    assert max(c.std_errors[k] for k in cal.LENGTHS) < 2e-5 and max(c.std_errors[k] for k in cal.OFFSETS) < 2e-4
+    assert c.std_errors["est.cam_rotation"] < 2e-4 and max(c.std_errors[k] for k in cal.CAMERA[:2]) < 1e-5
     assert c.residual_rms == pytest.approx(2e-5, rel=0.15)  # the sensor's noise: the model fits
     # without the offsets in the model the lengths would absorb them: the fit is worse
     assert np.sqrt(np.mean(cal.residuals(np.r_[[theta[k] for k in cal.LENGTHS], 0.0, 0.0], q, z) ** 2)) > \
@@ -68,8 +71,12 @@ def recorded(fmu_build, tmp_path_factory):
     campaign's encoders (2^17, half a count of noise)."""
     draws, _, ctrl, _ = campaign.draw(7, 0, ("lengths", "encoder"), campaign.Scenario())
     robot = {k: NOMINAL[k] + draws[f"ctrl_dl.{k}"] for k in cal.LENGTHS}
-    plant = {**robot, "encoder.counts_per_rev": campaign.ENCODER_COUNTS, "encoder.noise_std": campaign.ENCODER_NOISE,
-             "seed": 3}
+    # the camera mounted by hand (within the campaign's 1 mm and 5 mrad), its reported age 1.5 ms off
+    robot.update({"est.cam_offset_x": 0.8e-3, "est.cam_offset_y": -0.5e-3, "est.cam_rotation": 4e-3,
+                  cal.AGE_BIAS: 1.5e-3})
+    plant = {**{k: v for k, v in robot.items() if k in cal.LENGTHS}, cal.AGE_BIAS: robot[cal.AGE_BIAS],
+             **{cal.CAMERA_PLANT[k]: robot[k] for k in cal.CAMERA},
+             "encoder.counts_per_rev": campaign.ENCODER_COUNTS, "encoder.noise_std": campaign.ENCODER_NOISE, "seed": 3}
     res = cal.record(plant_overrides=plant)
     npz = res.save_npz(tmp_path_factory.mktemp("cal") / "excitation.npz")
     return robot, res, npz
@@ -90,6 +97,24 @@ def test_the_campaigns_length_perturbations_are_identified_within_four_standard_
     assert max(abs(robot[k] - NOMINAL[k]) for k in cal.LENGTHS) > 4e-5
 
 
+def test_the_camera_registration_is_identified_within_the_issues_bounds_from_the_default_excitation(recorded):
+    """Issue 23: the camera's offset within 0.05 mm and its rotation within 0.5 mrad of the plant's, identified
+    together with the lengths and encoder offsets; the lengths' standard errors stay under 0.01 mm (the
+    registration's three unknowns raise them from 1-3 um to 6-8 um; measured errors up to 9 um)."""
+    robot, res, _ = recorded
+    smp = cal.samples_from_result(res)
+    c = cal.identify(smp.q, smp.z, P, dq=smp.dq)
+    assert max(abs(c.values[k] - robot[k]) for k in cal.CAMERA[:2]) < 0.05e-3
+    assert abs(c.values["est.cam_rotation"] - robot["est.cam_rotation"]) < 0.5e-3
+    for k in cal.FITTED:
+        assert abs(c.values[k] - robot.get(k, 0.0)) < 4 * c.std_errors[k], (k, c.values[k] - robot.get(k, 0.0))
+    assert max(c.std_errors[k] for k in cal.LENGTHS) < 1e-5
+    # the registration matters: the same fit with the sensor taken as the base frame misses by far more
+    naive = cal.residuals(np.r_[[c.values[k] for k in cal.LENGTHS + cal.OFFSETS], 0, 0, 0, c.values[cal.AGE_BIAS]],
+                          smp.q, smp.z, smp.dq)
+    assert np.sqrt(np.mean(naive ** 2)) > 5 * c.residual_rms
+
+
 def test_calibrate_command_writes_a_file_the_controller_takes(recorded, tmp_path, capsys, monkeypatch):
     from ssp import cli
     robot, _, npz = recorded
@@ -99,7 +124,7 @@ def test_calibrate_command_writes_a_file_the_controller_takes(recorded, tmp_path
     ctrl = cal.load_overrides(out)
     assert set(ctrl) == set(cal.UNKNOWNS) and ctrl == printed["controller"]  # lengths and encoder offsets
     assert all(abs(ctrl[k] - robot.get(k, 0.0)) < 4 * printed["identified"][k]["std_error"] for k in cal.UNKNOWNS)
-    assert all(printed["identified"][k]["std_error"] > 0 for k in cal.UNKNOWNS)
+    assert all(printed["identified"][k]["std_error"] > 0 for k in cal.FITTED)  # the age error reported too
     # `fivebar simulate --calibration` gives the controller these lengths (and offsets): what the engine received
     from plant import exit_codes
     from ssp import cengine

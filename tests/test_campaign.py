@@ -77,7 +77,9 @@ def test_calibrated_runs_identify_the_plant_then_cross(fmu_build):
     rows, _ = campaign.run_campaign(specs, serial=True)
     r = rows[0]
     assert not r["error"] and r["calibrated"] is True
-    assert r["calibration_error_um"] < 10.0  # every identified length within 0.01 mm of the plant's
+    # every identified length within four of its standard errors (the camera perturbation's noise and jitter set
+    # them: 7-8 um with the default camera, up to ~45 um with 5x its noise and 1 ms of jitter)
+    assert r["calibration_error_um"] < 4 * r["calibration_se_um"]
     assert r["crossed"], r["reason"]
     assert campaign.summarize(rows)[0]["calibrated"] is True
 

@@ -21,7 +21,7 @@ def test_two_hundred_calibrated_runs_cross_at_least_995_per_mille(fmu_build):
     print(campaign.format_summary([raw_s, cal_s], wall, 400))
     assert cal_s["errors"] == 0 and cal_s["judged"] == 200
     assert cal_s["rate"] >= 0.995, [r["reason"] for r in cal_rows if not r["crossed"]]
-    assert max(r["calibration_error_um"] for r in cal_rows) < 10.0
+    assert all(r["calibration_error_um"] < 4 * r["calibration_se_um"] for r in cal_rows)
     assert raw_s["rate"] < cal_s["rate"]  # the calibration, not luck, removes the failures
 
 
