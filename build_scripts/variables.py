@@ -472,8 +472,11 @@ interpolation on its grid, last row held; or the <code>*_ref</code> inputs); the
 (<code>est.method</code> 0: the paper's DGM with branch continuity and filtered finite differences; 1: an EKF on
 (x, x') driven by the model's forward dynamics with the torque actually commanded; with
 <code>est.pose_source</code> = 2, "fused", that EKF also takes the delayed external sensor x_cam, y_cam, cam_valid,
-cam_age at the time each sample was taken, from a history of the last 64 steps re-propagated to now, with a
-Mahalanobis gate <code>est.cam_gate</code> and the kinematic model's joint-space bias in its state); the outer loop
+cam_age at the time each sample was taken, seen in the sensor's frame (<code>est.cam_offset_x</code>,
+<code>est.cam_offset_y</code>, <code>est.cam_rotation</code>), from a history of 512 steps re-propagated to now
+(samples older than <code>est.cam_max_age</code> dropped, counted in cam_dropped), with a Mahalanobis gate
+<code>est.cam_gate</code>, an innovation-based estimate of the sensor's noise (<code>est.cam_adapt</code>,
+cam_std_est) and the kinematic model's joint-space bias in its state); the outer loop
 u = x_d'' + Kd (x_d' - x') + Kp (x_d - x) + Ki int e; the law (<code>ctrl.law</code> 0: eq. 9 with the projection
 of w_u into Im(A_r^T) blended over |kappa| &lt; ctrl.eps_sing; 1: eq. 4; 2: w_d = 0 near the singularity); each
 torque clipped to +-ctrl.tau_max; the estimator's prediction for the next step.</p>

@@ -38,11 +38,12 @@ def test_interface_names_are_the_design_contract():
                          "x_cam", "y_cam", "cam_valid", "cam_age")  # issue 14: the fused pose source's sensor
     assert pc.OUTPUTS == ("tau1", "tau2", "x_est", "y_est", "vx_est", "vy_est", "x_des", "y_des", "err",
                           "kappa_est", "assembly_mode_est", "criterion", "projecting", "saturated", "status",
-                          "cam_used", "cam_rejected")
+                          "cam_used", "cam_rejected", "cam_dropped", "cam_std_est")  # issue 23: the camera as it is
     c = pc.PythonController()
     for name in ("leg1.lp", "base.d", "ee.m", "ctrl.law", "ctrl.Kp", "ctrl.Kd", "ctrl.Ki", "ctrl.tau_max",
                  "ctrl.eps_sing", "est.method", "est.pose_source", "ref.source", "ref.file",
-                 "init.working_mode1", "init.working_mode2", "init.assembly_mode", "encoder.counts_per_rev"):
+                 "init.working_mode1", "init.working_mode2", "init.assembly_mode", "encoder.counts_per_rev",
+                 "est.cam_offset_x", "est.cam_offset_y", "est.cam_rotation", "est.cam_max_age", "est.cam_adapt"):
         c.get(name)
     with pytest.raises(pc.ControllerError, match="unknown variable ctrl.kp"):
         c.set("ctrl.kp", 1.0)
