@@ -30,6 +30,7 @@ from ssp.scenario import ESTIMATORS, LAWS, Scenario
 # the base frame, its latency, a noise the filter is not told, the errors of the age it reports (fused runs only:
 # the other pose sources leave the camera off; `--calibrate` registers it)
 PERTURBATIONS = ("inertia", "lengths", "payload", "encoder", "offset", "delay", "encoder_offset", "camera")
+IDEAL_CAMERA = PERTURBATIONS[:-1]  # every perturbation but the camera's (the campaigns before issue 23)
 INERTIA_KEYS = tuple(f"leg{i}.{k}" for i in (1, 2) for k in ("prox.m", "prox.Izz", "dist.m", "dist.Izz", "Ia")) + ("ee.m",)
 LENGTH_KEYS = ("base.d", "leg1.lp", "leg1.ld", "leg2.lp", "leg2.ld")
 LENGTH_TOL = 1e-4  # m, the +- range of the length perturbation

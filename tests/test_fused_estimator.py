@@ -368,3 +368,18 @@ def test_a_small_fused_campaign_with_every_perturbation_but_the_camera_crosses()
     summary = campaign.summarize(rows)[0]
     assert summary["errors"] == 0 and summary["crossed"] == 6, [r["reason"] for r in rows]
     assert max(r["final_error_mm"] for r in rows) < 0.05
+
+
+def test_a_small_calibrated_fused_campaign_with_the_camera_as_mounted_crosses():
+    """The slow study of issue 23 (tests/test_campaign_study.py) at small size: every perturbation including
+    the camera's, the controller calibrated first (lengths, encoder offsets, the camera's registration)."""
+    specs = campaign.make_specs(3, 7, ["paper"], ["fused"], campaign.PERTURBATIONS, Scenario().trajectory,
+                                calibrated=True)
+    rows, _ = campaign.run_campaign(specs, serial=True)
+    assert [r["error"] for r in rows] == [""] * 3
+    assert all(r["crossed"] for r in rows), [(r["run"], r["reason"]) for r in rows if not r["crossed"]]
+    # the camera was off the base frame (0.28-0.79 mm, 1.3-4.6 mrad on these draws) and the calibration found
+    # where: each run's registration error under a quarter of its misregistration
+    for r in rows:
+        assert r["registration_error_um"] < 0.25e6 * max(abs(r["cam.offset_x"]), abs(r["cam.offset_y"])), r
+        assert r["rotation_error_urad"] < 0.25e6 * abs(r["cam.rotation"]), r
