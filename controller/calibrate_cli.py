@@ -38,11 +38,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def format_table(c: cal.Calibration) -> str:
-    lines = [f"{'parameter':<18}{'nominal':>14}{'identified':>14}{'std error':>12}{'change':>12}",
-             f"{'':<18}{'[m|rad|s]':>14}{'[m|rad|s]':>14}{'[um|urad|us]':>12}{'[um|urad|us]':>12}"]
+    lines = [f"{'parameter':<18}{'nominal':>14}{'identified':>14}{'std error':>14}{'change':>14}",
+             f"{'':<18}{'[m|rad|s]':>14}{'[m|rad|s]':>14}{'[um|urad|us]':>14}{'[um|urad|us]':>14}"]
     for k in cal.FITTED:
-        lines.append(f"{k:<18}{c.nominal[k]:>14.7f}{c.values[k]:>14.7f}{c.std_errors[k] * 1e6:>12.2f}"
-                     f"{(c.values[k] - c.nominal[k]) * 1e6:>12.2f}")
+        lines.append(f"{k:<18}{c.nominal[k]:>14.7f}{c.values[k]:>14.7f}{c.std_errors[k] * 1e6:>14.2f}"
+                     f"{(c.values[k] - c.nominal[k]) * 1e6:>14.2f}")
     lines.append(f"{c.samples} sensor samples, residual RMS {c.residual_rms * 1e6:.2f} um")
     return "\n".join(lines)
 
