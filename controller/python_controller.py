@@ -256,6 +256,8 @@ class PythonController:
                 raise ControllerError(f"{k} = {num[k]:g} must be within +-1 m")
         if num["est.cam_adapt"] < 0:
             raise ControllerError(f"est.cam_adapt = {num['est.cam_adapt']:g} must be >= 0")
+        if 0 < num["est.cam_adapt"] < 1:
+            raise ControllerError(f"est.cam_adapt = {num['est.cam_adapt']:g} must be 0 (off) or >= 1 (samples)")
         if not num["ctrl.tau_max"] > 0:
             raise ControllerError(f"ctrl.tau_max = {num['ctrl.tau_max']:g} must be > 0")
         if not num["ctrl.eps_sing"] < 1:

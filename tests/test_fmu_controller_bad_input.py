@@ -73,6 +73,7 @@ def test_invalid_parameter_is_an_fmi_error_naming_it_and_the_python_reference_re
     ({"ctrl.eps_sing": 1.5}, "ctrl.eps_sing = 1.5 must be < 1"),
     ({"leg1.prox.c": 0.2}, "leg1.prox.c = 0.2 must lie on the link"),
     ({"base.d": 0.5}, "base.d = 0.5 is too wide"),
+    ({"est.cam_adapt": 0.5}, "est.cam_adapt = 0.5 must be 0 (off) or >= 1"),
 ])
 def test_inconsistent_parameters_are_refused_at_exit_initialization(controller_fmu, version, values, fragment):
     inst = controller_fmu(version)

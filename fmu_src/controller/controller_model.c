@@ -216,6 +216,11 @@ static FmuStatus validate(FmuInstance *inst)
         fmu_error(inst, "ctrl.eps_sing = %g must be < 1 (a band in |kappa|)", s->f64[F64_ctrl_eps_sing]);
         return FMU_ERROR;
     }
+    if (s->f64[F64_est_cam_adapt] > 0.0 && s->f64[F64_est_cam_adapt] < 1.0) {
+        /* a running mean over fewer than one sample would overshoot (R_hat += (d - R_hat) / N) */
+        fmu_error(inst, "est.cam_adapt = %g must be 0 (off) or >= 1 (samples)", s->f64[F64_est_cam_adapt]);
+        return FMU_ERROR;
+    }
     return FMU_OK;
 }
 
