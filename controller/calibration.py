@@ -55,12 +55,14 @@ TYPE1_MIN = 0.2  # and |sin(p_i - q_i1)| above this (away from Type 1)
 # The calibration run samples the sensor at 1 kHz (a laser tracker's rate; latency and noise at the defaults,
 # 5 ms and 0.02 mm).
 CAM_SETTINGS = {"cam.enabled": 1, "cam.rate": 1000.0}
-# The excitation's 8 loops take 48 s: slow enough that a vision pipeline's timestamp jitter (1 ms at 0.1 m/s is
-# 0.1 mm) costs little. Measured on the campaign's camera draws (up to 5x the noise, 1 ms jitter): in 16 s the
-# rotation of the camera's frame came out 0.44-0.72 mrad off in 7 of 40 runs, each then settling 0.10-0.17 mm off
-# the goal (the base frame turned by that angle about its origin, 0.13 m away); in 48 s the same 7 came within
-# 0.21 mrad and settled within 0.04 mm. With the camera's default noise the lengths' standard errors are 7-8 um.
+# The excitation: 16 loops in 48 s (8 in 16 s before issue 23). Slow, so that a vision pipeline's timestamp
+# jitter (1 ms at 0.1 m/s is 0.1 mm) costs little; many loops, so that the path visits many heights. Measured on
+# the campaign's camera draws (up to 5x the noise, 1 ms jitter), seed 7, the 4 runs that came worst: the camera
+# frame's rotation identified 0.32-0.52 mrad off with 8 loops in 48 s (2 of 200 then settled 0.10-0.12 mm off
+# the goal: the base frame turned by that angle about its origin, 0.13 m away), 0.06-0.29 mrad with 16 loops
+# (each within 0.06 mm); 8 loops in 16 s: 0.44-0.72 mrad in 7 of 40 runs of seed 11.
 EXCITATION_DURATION = 48.0  # s
+EXCITATION_LOOPS = 16
 
 
 @dataclass(frozen=True)
@@ -88,7 +90,7 @@ class Calibration:
 # ---------------------------------------------------------------------------------------------- excitation
 
 def excitation(path: str | Path, set_name: str = "dextar_like", start: tuple[float, float] = (0.05, 0.125),
-               working_modes: tuple[int, int] = (-1, 1), loops: int = 8, duration: float = EXCITATION_DURATION,
+               working_modes: tuple[int, int] = (-1, 1), loops: int = EXCITATION_LOOPS, duration: float = EXCITATION_DURATION,
                half_width: float = 0.05, a: float = 0.016, b: float = 0.009, ratio: float = 2.5,
                dt: float = 5e-4) -> tuple[Path, Path]:
     """Write the excitation trajectory (CSV + sidecar): loops through `start`, at rest at both ends.

@@ -99,8 +99,9 @@ def test_the_campaigns_length_perturbations_are_identified_within_four_standard_
 
 def test_the_camera_registration_is_identified_within_the_issues_bounds_from_the_default_excitation(recorded):
     """Issue 23: the camera's offset within 0.05 mm and its rotation within 0.5 mrad of the plant's, identified
-    together with the lengths and encoder offsets; the lengths' standard errors stay under 0.01 mm (the
-    registration's three unknowns raise them from 1-3 um to 6-8 um; measured errors up to 9 um)."""
+    together with the lengths and encoder offsets; every unknown within four of its standard errors, the
+    lengths' under 0.01 mm (the registration's three unknowns raise them from 1-3 um to 6-8.5 um; the errors
+    themselves reach 2.3 of them, 19 um, on the README's example: the issue's 0.01 mm is not met)."""
     robot, res, _ = recorded
     smp = cal.samples_from_result(res)
     c = cal.identify(smp.q, smp.z, P, dq=smp.dq)
