@@ -87,40 +87,54 @@ class Metrics:
         return asdict(self)
 
 
+def _mode_changes(kappa: np.ndarray, deadband: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per row of kappa (runs x samples): sign(kappa) (1 / -1), the first sample that counts, and the samples
+    where the mode differs from the last sample that counted; |kappa| < deadband (or NaN) does not count."""
+    valid = np.abs(kappa) >= deadband
+    sign = np.where(kappa > 0, 1, -1)
+    n = kappa.shape[1]
+    last = np.maximum.accumulate(np.where(valid, np.arange(n), -1), axis=1)  # last sample that counted, up to here
+    prev = np.concatenate((np.full((len(kappa), 1), -1), last[:, :-1]), axis=1)
+    prev_sign = np.take_along_axis(sign, np.maximum(prev, 0), axis=1)
+    return sign, valid & (prev < 0), valid & (prev >= 0) & (sign != prev_sign)
+
+
 def mode_sequence(kappa: np.ndarray, time: np.ndarray | None = None, deadband: float = MODE_DEADBAND
                   ) -> tuple[tuple[int, ...], tuple[float, ...]]:
     """The assembly modes sign(kappa) visited, in order, and the times the mode changed; samples with
     |kappa| < deadband (the singularity itself, where noise flips the sign) do not count."""
     kappa = np.asarray(kappa, dtype=float)
     time = np.arange(len(kappa), dtype=float) if time is None else np.asarray(time, dtype=float)
-    seq: list[int] = []
-    flips: list[float] = []
-    for t, k in zip(time, kappa):
-        if not abs(k) >= deadband:
-            continue
-        m = 1 if k > 0 else -1
-        if not seq:
-            seq.append(int(m))
-        elif m != seq[-1]:
-            seq.append(int(m))
-            flips.append(float(t))
-    return tuple(seq), tuple(flips)
+    sign, first, change = _mode_changes(kappa[None, :], deadband)
+    return _modes_of(sign[0], first[0], change[0], time)
+
+
+def _modes_of(sign: np.ndarray, first: np.ndarray, change: np.ndarray, time: np.ndarray
+              ) -> tuple[tuple[int, ...], tuple[float, ...]]:
+    at = np.flatnonzero(first | change)
+    return tuple(int(m) for m in sign[at]), tuple(float(t) for t in time[change])
+
+
+def _longest_runs(mask: np.ndarray) -> np.ndarray:
+    """Per row: the length (samples) of the longest run of True."""
+    c = np.cumsum(mask, axis=1)
+    since = c - np.maximum.accumulate(np.where(mask, 0, c), axis=1)  # True samples since the last False
+    return since.max(axis=1) if mask.shape[1] else np.zeros(len(mask), dtype=int)
 
 
 def longest_run(mask: np.ndarray, dt: float) -> float:
     """Duration of the longest run of True samples."""
-    best = cur = 0
-    for v in mask:
-        cur = cur + 1 if v else 0
-        best = max(best, cur)
-    return best * dt
+    return float(_longest_runs(np.asarray(mask, dtype=bool)[None, :])[0]) * dt
 
 
 def settled(time: np.ndarray, x: np.ndarray, goal: np.ndarray) -> bool:
     """Within SETTLE_TOL of the goal over the last SETTLE_WINDOW of the run."""
-    time = np.asarray(time, dtype=float)
-    goal_err = np.hypot(*(np.asarray(x, dtype=float) - np.asarray(goal, dtype=float)).T)
-    return bool(np.all(goal_err[time >= time[-1] - SETTLE_WINDOW] < SETTLE_TOL))
+    return bool(_settled(np.asarray(time, dtype=float), np.asarray(x, dtype=float)[None], goal)[0])
+
+
+def _settled(time: np.ndarray, x: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    goal_err = np.hypot(*np.moveaxis(x - np.asarray(goal, dtype=float), -1, 0))
+    return np.all(goal_err[:, time >= time[-1] - SETTLE_WINDOW] < SETTLE_TOL, axis=1)
 
 
 def crossing_mask(time: np.ndarray, crossing_times: Sequence[float]) -> np.ndarray:
@@ -139,51 +153,79 @@ def evaluate(time: np.ndarray, x: np.ndarray, x_des: np.ndarray, tau: np.ndarray
     time: (N,) [s]; x, x_des, x_est: (N, 2) [m]; tau: (N, 2) commanded torque [N m]; kappa: the plant's true
     kappa; status: the controller's status output per sample.
     """
-    time = np.asarray(time, dtype=float)
-    x, x_des, tau = (np.asarray(a, dtype=float) for a in (x, x_des, tau))
-    status = np.asarray(status, dtype=float)
+    one = lambda a: None if a is None else np.asarray(a, dtype=float)[None]  # noqa: E731
     if not (len(time) == len(x) == len(x_des) == len(tau) == len(kappa) == len(status)) or len(time) == 0:
         raise ValueError("evaluate: time, x, x_des, tau, kappa and status must be non-empty and of one length")
+    return evaluate_batch(time, one(x), one(x_des), one(tau), one(kappa), plan, tau_max, one(status), one(x_est))[0]
+
+
+def evaluate_batch(time: np.ndarray, x: np.ndarray, x_des: np.ndarray, tau: np.ndarray, kappa: np.ndarray,
+                   plan: Plan, tau_max: float | np.ndarray, status: np.ndarray, x_est: np.ndarray | None = None
+                   ) -> list[Metrics]:
+    """``evaluate`` for R runs on one time grid at once (a campaign's chunk): x, x_des, tau, x_est (R, N, 2),
+    kappa and status (R, N), tau_max a number or one per run. The verdict's one definition: ``evaluate`` is
+    this with R = 1."""
+    time = np.asarray(time, dtype=float)
+    x, x_des, tau, kappa, status = (np.asarray(a, dtype=float) for a in (x, x_des, tau, kappa, status))
+    runs, n = kappa.shape if kappa.ndim == 2 else (0, 0)
+    if (n == 0 or len(time) != n or x.shape != (runs, n, 2) or x_des.shape != x.shape or tau.shape != x.shape
+            or status.shape != kappa.shape or (x_est is not None and np.shape(x_est) != x.shape)):
+        raise ValueError("evaluate: time, x, x_des, tau, kappa and status must be non-empty and of one length "
+                         "(x, x_des, tau, x_est: runs x N x 2; kappa, status: runs x N)")
     dt = float(np.median(np.diff(time))) if len(time) > 1 else 0.0
-    err = np.hypot(*(x - x_des).T)
-    seq, flips = mode_sequence(kappa, time)
-    modes_ok = seq == tuple(int(m) for m in plan.modes)
-    faulted = np.isin(np.rint(np.nan_to_num(status, nan=1.0)).astype(int), FAULT_STATUSES)
-    controller_ok = not bool(faulted.any())
-    first_fault = int(np.rint(np.nan_to_num(status[faulted][0], nan=1.0))) if not controller_ok else 0
-    first_fault_time = float(time[faulted][0]) if not controller_ok else float("nan")
-    at_limit = ~(np.abs(tau).max(axis=1) < tau_max * (1.0 - 1e-9))  # NaN torque counts as at the limit
-    sat = longest_run(at_limit, dt)
-    torque_ok = sat <= SATURATION_WINDOW + 1e-12
+    hyp = lambda d: np.hypot(d[..., 0], d[..., 1])  # noqa: E731
+    err = hyp(x - x_des)
+    sign, first, change = _mode_changes(kappa, MODE_DEADBAND)
+    code = np.rint(np.nan_to_num(status, nan=1.0)).astype(int)
+    faulted = np.isin(code, FAULT_STATUSES)
+    fault_at = np.argmax(faulted, axis=1)
+    limit = np.broadcast_to(np.asarray(tau_max, dtype=float), (runs,))[:, None]
+    at_limit = ~(np.abs(tau).max(axis=2) < limit * (1.0 - 1e-9))  # NaN torque counts as at the limit
+    sat = _longest_runs(at_limit) * dt
     near = crossing_mask(time, plan.crossing_times)
-    cross_err = float(np.max(np.where(np.isfinite(err[near]), err[near], np.inf))) if near.any() else float("nan")
-    crossing_ok = not near.any() or cross_err < CROSSING_ERROR_MAX
-    goal_err = np.hypot(*(x - np.asarray(plan.goal, dtype=float)).T)
-    is_settled = settled(time, x, np.asarray(plan.goal, dtype=float))
-    est = float("nan")
-    if x_est is not None:
-        est = float(np.hypot(*(np.asarray(x_est, dtype=float) - x).T).max())
-    finite = bool(np.all(np.isfinite(x)))
-    ok = modes_ok and controller_ok and torque_ok and crossing_ok and is_settled and finite
-    reason = ""
-    if not modes_ok:
-        reason = f"assembly modes {list(seq)} instead of the planned {list(plan.modes)}"
-    elif not controller_ok:
-        reason = f"controller fault: status {first_fault} at t = {first_fault_time:.3f} s"
-    elif not torque_ok:
-        reason = f"torque at the limit for {sat * 1e3:.1f} ms in a row (> {SATURATION_WINDOW * 1e3:.0f} ms)"
-    elif not crossing_ok:
-        reason = (f"tracking error {cross_err * 1e3:.3f} mm within {CROSSING_WINDOW * 1e3:.0f} ms of a crossing "
-                  f"(> {CROSSING_ERROR_MAX * 1e3:.1f} mm)")
-    elif not is_settled:
-        reason = f"ends {goal_err[-1] * 1e3:.3f} mm from the goal (> {SETTLE_TOL * 1e3:.1f} mm)"
-    elif not finite:
-        reason = "non-finite end-effector position"
-    return Metrics(ok, modes_ok, controller_ok, torque_ok, crossing_ok, is_settled, seq, flips, first_fault,
-                   first_fault_time, float(np.nanmax(err)), float(np.sqrt(np.nanmean(err ** 2))), cross_err,
-                   float(goal_err[-1]), float(np.nanmax(np.abs(tau))), sat, est, reason)
+    if near.any():
+        cross_err = np.max(np.where(np.isfinite(err[:, near]), err[:, near], np.inf), axis=1)
+    else:
+        cross_err = np.full(runs, np.nan)
+    goal = np.asarray(plan.goal, dtype=float)
+    goal_err = hyp(x - goal)
+    is_settled = _settled(time, x, goal)
+    est = hyp(np.asarray(x_est, dtype=float) - x).max(axis=1) if x_est is not None else np.full(runs, np.nan)
+    finite = np.all(np.isfinite(x), axis=(1, 2))
+    peak_err = np.nanmax(err, axis=1)
+    rms = np.sqrt(np.nanmean(err ** 2, axis=1))
+    peak_tau = np.nanmax(np.abs(tau), axis=(1, 2))
+    planned = tuple(int(m) for m in plan.modes)
+    out = []
+    for r in range(runs):
+        seq, flips = _modes_of(sign[r], first[r], change[r], time)
+        modes_ok = seq == planned
+        controller_ok = not bool(faulted[r, fault_at[r]])
+        first_fault = 0 if controller_ok else int(code[r, fault_at[r]])
+        first_fault_time = float("nan") if controller_ok else float(time[fault_at[r]])
+        torque_ok = bool(sat[r] <= SATURATION_WINDOW + 1e-12)
+        crossing_ok = bool(not near.any() or cross_err[r] < CROSSING_ERROR_MAX)
+        ok = modes_ok and controller_ok and torque_ok and crossing_ok and bool(is_settled[r]) and bool(finite[r])
+        reason = ""
+        if not modes_ok:
+            reason = f"assembly modes {list(seq)} instead of the planned {list(plan.modes)}"
+        elif not controller_ok:
+            reason = f"controller fault: status {first_fault} at t = {first_fault_time:.3f} s"
+        elif not torque_ok:
+            reason = f"torque at the limit for {sat[r] * 1e3:.1f} ms in a row (> {SATURATION_WINDOW * 1e3:.0f} ms)"
+        elif not crossing_ok:
+            reason = (f"tracking error {cross_err[r] * 1e3:.3f} mm within {CROSSING_WINDOW * 1e3:.0f} ms of a "
+                      f"crossing (> {CROSSING_ERROR_MAX * 1e3:.1f} mm)")
+        elif not is_settled[r]:
+            reason = f"ends {goal_err[r, -1] * 1e3:.3f} mm from the goal (> {SETTLE_TOL * 1e3:.1f} mm)"
+        elif not finite[r]:
+            reason = "non-finite end-effector position"
+        out.append(Metrics(ok, modes_ok, controller_ok, torque_ok, crossing_ok, bool(is_settled[r]), seq, flips,
+                           first_fault, first_fault_time, float(peak_err[r]), float(rms[r]), float(cross_err[r]),
+                           float(goal_err[r, -1]), float(peak_tau[r]), float(sat[r]), float(est[r]), reason))
+    return out
 
 
-__all__ = ["Plan", "Metrics", "evaluate", "mode_sequence", "longest_run", "settled", "crossing_mask",
+__all__ = ["Plan", "Metrics", "evaluate", "evaluate_batch", "mode_sequence", "longest_run", "settled", "crossing_mask",
            "SATURATION_WINDOW", "SETTLE_TOL", "SETTLE_WINDOW", "MODE_DEADBAND", "CROSSING_WINDOW",
            "CROSSING_ERROR_MAX", "FAULT_STATUSES"]

@@ -51,10 +51,12 @@ class RunSpec:
     allow_other_robot: bool = False  # the robot need not be the trajectory's (the draws are mismatches anyway)
 
 
-def draw(seed: int, index: int, perturb: Sequence[str], base: Scenario) -> tuple[dict, dict, dict, str]:
-    """(draws, plant overrides, controller overrides, master) for run `index` of a campaign seeded `seed`."""
+def draw(seed: int, index: int, perturb: Sequence[str], base: Scenario, model: dict | None = None
+         ) -> tuple[dict, dict, dict, str]:
+    """(draws, plant overrides, controller overrides, master) for run `index` of a campaign seeded `seed`;
+    model: base.parameters() when the caller has it already (a chunk reads the robot's files once)."""
     rng = np.random.default_rng([seed, index])
-    model = base.parameters()
+    model = base.parameters() if model is None else model
     plant0, ctrl0 = model["plant"], model["controller"]
     draws: dict[str, float] = {}
     plant: dict[str, object] = {}
@@ -130,18 +132,133 @@ def _unjudged() -> dict:
                 estimate_peak_error_mm=nan, plant_retries=0, plant_discarded=False)
 
 
+def _judged(m, plant_retries: int) -> dict:
+    """The measures of a run judged by controller.metrics."""
+    return dict(crossed=m.crossed, modes_ok=m.modes_ok, reason=m.reason, peak_error_mm=m.peak_error * 1e3,
+                rms_error_mm=m.rms_error * 1e3, crossing_error_mm=m.crossing_error * 1e3,
+                final_error_mm=m.final_error * 1e3, peak_tau=m.peak_tau,
+                estimate_peak_error_mm=m.estimate_peak_error * 1e3, plant_retries=int(plant_retries),
+                plant_discarded=False, error="")
+
+
+def _failed(exc: Exception) -> dict:
+    """The row of a run that raised: a discarded plant step is a control failure (judged not crossed), anything
+    else an error, counted apart (never "not crossed")."""
+    from ssp.master import PlantDiscarded
+    if isinstance(exc, PlantDiscarded):
+        return dict(_unjudged(), crossed=False, modes_ok=False, reason=str(exc).splitlines()[0][:200],
+                    plant_discarded=True, error="")
+    return dict(_unjudged(), crossed=None, modes_ok=None, reason="",
+                error=f"{type(exc).__name__}: {str(exc).splitlines()[0][:200] if str(exc) else ''}")
+
+
+def _base(spec: RunSpec) -> tuple[dict[str, dict], Scenario]:
+    """The fixed overrides of a run ({"plant": ..., "controller": ...}) and its scenario before its draws."""
+    fixed: dict[str, dict] = {"plant": {}, "controller": {}}
+    for comp, name, value in spec.overrides:
+        fixed[comp][name] = value
+    return fixed, Scenario(trajectory=Path(spec.trajectory), law=spec.law, estimator=spec.estimator,
+                           plant_overrides=fixed["plant"], controller_overrides=fixed["controller"],
+                           params=spec.params, allow_other_robot=spec.allow_other_robot)
+
+
+def _worker_engine(engine: str, parameters: dict, master: str):
+    """This worker's engine of that kind (one per process, reused between runs and chunks)."""
+    global _WORKER_SIM
+    from ssp.cengine import CEngine
+    from ssp.master import CoSimulation
+    kind = CEngine if engine == "c" else CoSimulation
+    if not isinstance(_WORKER_SIM, kind):
+        if _WORKER_SIM is not None:
+            _WORKER_SIM.close()
+        _WORKER_SIM = None
+        from ssp.cengine import open_engine
+        _WORKER_SIM = open_engine(engine, parameters=parameters, master=master)
+    return _WORKER_SIM
+
+
+def _group(spec: RunSpec) -> tuple:
+    """What the runs of one chunk share: everything but their index and seed."""
+    return (spec.law, spec.estimator, spec.perturb, spec.trajectory, spec.engine, spec.overrides, spec.calibrated,
+            repr(spec.params), spec.allow_other_robot)
+
+
+def run_chunk(specs: Sequence[RunSpec]) -> list[dict]:
+    """Run campaign members that share everything but their index and seed (``_group``) in as few calls of the C
+    engine as their draws allow (ssp.cengine.CEngine.run_batch: the worker's FMU instances reset between runs,
+    the parameters that vary passed as arrays), judged at once (controller.metrics.evaluate_batch); the rows are
+    run_one's, run for run. Runs on the FMPy master, or calibrated first, go through run_one."""
+    from ssp.run import RECORDED, judge_batch
+    specs = list(specs)
+    if not specs:
+        return []
+    if len({_group(s) for s in specs}) != 1:
+        raise ValueError("run_chunk: the runs of a chunk must share law, estimator, perturbations, trajectory, "
+                         "engine, overrides and robot (campaign._group)")
+    if specs[0].engine != "c" or specs[0].calibrated:
+        return [run_one(s) for s in specs]
+    t0 = time.perf_counter()
+    fixed, base = _base(specs[0])
+    try:
+        model = base.parameters()
+        plan, sidecar_t_end = base.plan, base.t_end
+    except Exception:  # the robot or its files refused: each run's row says why, as run_one's
+        return [run_one(s) for s in specs]
+    drawn = [draw(s.seed, s.index, s.perturb, base, model) for s in specs]
+    # one engine call per stretch of runs that set the same parameters on the same master
+    key = lambda d: (d[3], tuple(sorted(d[1])), tuple(sorted(d[2])))  # noqa: E731
+    rows: list[dict] = []
+    start = 0
+    while start < len(specs):
+        stop = start + 1
+        while stop < len(specs) and key(drawn[stop]) == key(drawn[start]):
+            stop += 1
+        rows += _run_stretch(specs[start:stop], drawn[start:stop], fixed, base, model, plan, sidecar_t_end,
+                             RECORDED, judge_batch)
+        start = stop
+    share = (time.perf_counter() - t0 - sum(r["wall_s"] for r in rows)) / len(rows)
+    for r in rows:  # the Python around the engine, shared out over the chunk's runs
+        r["wall_s"] += max(0.0, share)
+    return rows
+
+
+def _run_stretch(specs, drawn, fixed, base, model, plan, t_end, recorded, judge_batch) -> list[dict]:
+    """Runs that set the same parameters on the same master: one CEngine.run_batch, one judge_batch."""
+    master = drawn[0][3]
+    vary = [("plant", k) for k in sorted(drawn[0][1])] + [("controller", k) for k in sorted(drawn[0][2])]
+    try:
+        values = np.array([[float(d[1][k]) for k in sorted(d[1])] + [float(d[2][k]) for k in sorted(d[2])]
+                           for d in drawn], dtype=float).reshape(len(drawn), len(vary))
+        params = {c: {**model[c]} for c in model}
+        engine = _worker_engine("c", params, master)
+        engine.reset(params)
+        engine.master = master
+        batch = engine.run_batch(t_end, vary, values, recorded, step=base.step)
+        limit = base.tau_max  # the torque limit each run's controller was given (a draw may set it)
+        tau_max = np.array([float(d[2].get("ctrl.tau_max", limit)) for d in drawn])
+        verdicts = judge_batch(batch, plan, tau_max)
+    except Exception:  # a stretch that cannot be batched (a refused name, a value that is no number): each run's
+        release_engines()  # row says why, in run_one's words
+        return [run_one(s) for s in specs]
+    rows = []
+    for i, (spec, d) in enumerate(zip(specs, drawn)):
+        row = {"run": spec.index, "seed": spec.seed, "law": spec.law, "estimator": spec.estimator,
+               "calibrated": spec.calibrated}
+        err = batch.errors[i]
+        row.update(_judged(verdicts[i], batch.plant_retries[i]) if err is None else _failed(err))
+        row["wall_s"] = float(batch.wall_s[i])
+        row.update(d[0])
+        rows.append(row)
+    return rows
+
+
 def run_one(spec: RunSpec) -> dict:
     """Run one campaign member; returns its result row."""
     global _WORKER_SIM, _CAL_SIM
     from ssp.cengine import CEngine, open_engine
     from ssp.master import CoSimulation, PlantDiscarded
     from ssp.run import run_scenario
-    fixed = {"plant": {}, "controller": {}}
-    for comp, name, value in spec.overrides:
-        fixed[comp][name] = value
-    base = Scenario(trajectory=Path(spec.trajectory), law=spec.law, estimator=spec.estimator,
-                    plant_overrides=fixed["plant"], controller_overrides=fixed["controller"], params=spec.params,
-                    allow_other_robot=spec.allow_other_robot)
+    fixed, base = _base(spec)
     draws, plant, ctrl, master = draw(spec.seed, spec.index, spec.perturb, base)
     sc = base.with_(plant_overrides={**fixed["plant"], **plant},
                     controller_overrides={**fixed["controller"], **ctrl}, master=master)
@@ -150,11 +267,7 @@ def run_one(spec: RunSpec) -> dict:
            "calibrated": spec.calibrated}
     try:
         kind = CEngine if spec.engine == "c" else CoSimulation
-        if not isinstance(_WORKER_SIM, kind):
-            if _WORKER_SIM is not None:
-                _WORKER_SIM.close()
-            _WORKER_SIM = None
-            _WORKER_SIM = open_engine(spec.engine, parameters=sc.parameters(), master=master)
+        _worker_engine(spec.engine, sc.parameters(), master)
         if spec.calibrated:
             # the controller's model (lengths, encoder offsets) is replaced by what its calibration run identifies
             # on this very plant (the run's engine records the plant's sensor outputs; one instance per worker)
@@ -173,20 +286,13 @@ def run_one(spec: RunSpec) -> dict:
                                            for k in calibration.OFFSETS)
             sc = sc.with_(controller_overrides={**fixed["controller"], **ctrl})
         run = run_scenario(sc, _WORKER_SIM)
-        m = run.metrics
-        row.update(crossed=m.crossed, modes_ok=m.modes_ok, reason=m.reason, peak_error_mm=m.peak_error * 1e3,
-                   rms_error_mm=m.rms_error * 1e3, crossing_error_mm=m.crossing_error * 1e3,
-                   final_error_mm=m.final_error * 1e3, peak_tau=m.peak_tau,
-                   estimate_peak_error_mm=m.estimate_peak_error * 1e3, plant_retries=run.result.plant_retries,
-                   plant_discarded=False, error="")
+        row.update(_judged(run.metrics, run.result.plant_retries))
     except PlantDiscarded as exc:  # the controller drove the plant where no step integrates: a control failure
         release_engines()
-        row.update(_unjudged(), crossed=False, modes_ok=False, reason=str(exc).splitlines()[0][:200],
-                   plant_discarded=True, error="")
+        row.update(_failed(exc))
     except Exception as exc:  # a run that raised otherwise is an error, counted apart: never "not crossed"
         release_engines()  # the instances may be unusable: the next run makes fresh ones
-        row.update(_unjudged(), crossed=None, modes_ok=None, reason="",
-                   error=f"{type(exc).__name__}: {str(exc).splitlines()[0][:200] if str(exc) else ''}")
+        row.update(_failed(exc))
     row["wall_s"] = time.perf_counter() - t0
     row.update(draws)
     return row
@@ -209,22 +315,67 @@ def make_specs(n: int, seed: int, laws: Iterable[str], estimators: Iterable[str]
     return specs
 
 
+CHUNK_MAX = 32  # runs per dask task: scheduling (~ms) is <1 % of a chunk, its recorded series ~12 MB
+TASKS_PER_WORKER = 4  # chunks per worker at least, so the last ones do not leave a worker idle for long
+
+
+def chunks(specs: Sequence[RunSpec], workers: int | None = None) -> list[list[RunSpec]]:
+    """The specs in order, cut into chunks of runs that share everything but index and seed (run_chunk), of at
+    most CHUNK_MAX, and for `workers` at least TASKS_PER_WORKER per worker when there are enough runs."""
+    size = CHUNK_MAX if workers is None else math.ceil(len(specs) / (TASKS_PER_WORKER * max(1, workers)))
+    size = max(1, min(CHUNK_MAX, size))
+    out: list[list[RunSpec]] = []
+    for s in specs:
+        if out and len(out[-1]) < size and _group(out[-1][0]) == _group(s):
+            out[-1].append(s)
+        else:
+            out.append([s])
+    return out
+
+
+# what summarize, write_outputs and the command's report read from a row (what a streamed campaign keeps)
+SUMMARY_KEYS = ("run", "law", "estimator", "calibrated", "crossed", "modes_ok", "plant_discarded", "plant_retries",
+                "peak_error_mm", "peak_tau", "error")
+
+
 def run_campaign(specs: list[RunSpec], workers: int = 2, scheduler: str | None = None,
-                 serial: bool = False, progress: bool = False) -> tuple[list[dict], float]:
-    """Run all specs; returns rows (in spec order) and the wall time."""
+                 serial: bool = False, progress: bool = False, on_rows=None,
+                 keep: Sequence[str] | None = None) -> tuple[list[dict], float]:
+    """Run all specs in chunks (run_chunk); returns rows (in spec order) and the wall time. on_rows(rows) is
+    called with each chunk's rows in spec order as they come (the command streams them to runs.csv); keep: only
+    these keys of each row are returned (None: all), so a long campaign holds no more than its summary needs."""
+    parts = chunks(specs, None if serial else workers)
+    kept: list[dict] = []
+
+    def take(rows: list[dict]) -> None:
+        if on_rows is not None:
+            on_rows(rows)
+        kept.extend(rows if keep is None else [{k: r.get(k) for k in keep} for r in rows])
+
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=len(specs), unit="run", disable=None)  # None: only on a terminal
     t0 = time.perf_counter()
-    if serial:
-        rows = []
-        it = specs
-        if progress:
-            from tqdm import tqdm
-            it = tqdm(specs, unit="run", disable=None)  # None: only on a terminal
-        try:
-            for s in it:
-                rows.append(run_one(s))
-        finally:
-            release_engines()
-        return rows, time.perf_counter() - t0
+    try:
+        if serial:
+            try:
+                for part in parts:
+                    take(run_chunk(part))
+                    if bar is not None:
+                        bar.update(len(part))
+            finally:
+                release_engines()
+            return kept, time.perf_counter() - t0
+        return kept, _on_dask(parts, workers, scheduler, take, bar)
+    finally:
+        if bar is not None:
+            bar.close()
+
+
+def _on_dask(parts: list[list[RunSpec]], workers: int, scheduler: str | None, take, bar) -> float:
+    """The chunks on dask workers, taken in order as they finish (the later ones held until the earlier have
+    come); returns the wall time without the cluster's start-up."""
     from dask.distributed import Client, LocalCluster, as_completed
 
     from controller import tempdirs
@@ -242,15 +393,19 @@ def run_campaign(specs: list[RunSpec], workers: int = 2, scheduler: str | None =
         client = Client(cluster)
     try:
         t0 = time.perf_counter()  # throughput excludes the cluster's start-up
-        futures = client.map(run_one, specs, pure=False)
-        it = as_completed(futures)
-        if progress:
-            from tqdm import tqdm
-            it = tqdm(it, total=len(futures), unit="run", disable=None)  # only on a terminal
-        for _ in it:
-            pass
-        rows = client.gather(futures)
-        wall = time.perf_counter() - t0
+        futures = client.map(run_chunk, parts, pure=False)
+        index = {f.key: i for i, f in enumerate(futures)}
+        done: dict[int, list[dict]] = {}
+        nxt = 0
+        for fut in as_completed(futures):
+            done[index[fut.key]] = fut.result()
+            fut.release()  # the worker's copy goes as soon as the rows are here
+            if bar is not None:
+                bar.update(len(parts[index[fut.key]]))
+            while nxt in done:
+                take(done.pop(nxt))
+                nxt += 1
+        return time.perf_counter() - t0
     finally:
         try:
             client.run(release_engines)  # a scheduler's workers outlive the campaign: leave nothing on them
@@ -261,7 +416,6 @@ def run_campaign(specs: list[RunSpec], workers: int = 2, scheduler: str | None =
             cluster.close()
         if scratch is not None:
             shutil.rmtree(scratch, ignore_errors=True)
-    return rows, wall
 
 
 def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
@@ -305,16 +459,51 @@ def summarize(rows: list[dict]) -> list[dict]:
     return out
 
 
-def write_outputs(rows: list[dict], summary: list[dict], out: Path) -> dict[str, Path]:
+class RunsCsv:
+    """runs.csv written as the rows come (run_campaign's on_rows): its columns are those of the first chunk's rows
+    (every run of a campaign has the same: make_specs); a later row with another column is an error, never a
+    column dropped."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = self.path.open("w", newline="")
+        self._writer: csv.DictWriter | None = None
+
+    def __call__(self, rows: list[dict]) -> None:
+        if self._writer is None and rows:
+            keys: list[str] = []
+            for r in rows:
+                keys += [k for k in r if k not in keys]
+            self._writer = csv.DictWriter(self._file, fieldnames=keys, restval="")
+            self._writer.writeheader()
+        for r in rows:
+            extra = [k for k in r if k not in self._writer.fieldnames]
+            if extra:
+                raise ValueError(f"{self.path}: run {r.get('run')} has columns {extra} the first runs had not")
+            self._writer.writerow(r)
+        self._file.flush()
+
+    def close(self) -> None:
+        self._file.close()
+
+    def __enter__(self) -> "RunsCsv":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def write_outputs(rows: list[dict], summary: list[dict], out: Path, runs_written: Path | None = None
+                  ) -> dict[str, Path]:
+    """runs.csv (unless runs_written: already streamed there), summary.csv and the histogram."""
     out.mkdir(parents=True, exist_ok=True)
-    keys: list[str] = []
-    for r in rows:
-        keys += [k for k in r if k not in keys]
-    runs_csv = out / "runs.csv"
-    with runs_csv.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=keys)
-        w.writeheader()
-        w.writerows(rows)
+    if runs_written is None:
+        with RunsCsv(out / "runs.csv") as runs:
+            runs(rows)
+        runs_csv = out / "runs.csv"
+    else:
+        runs_csv = Path(runs_written)
     summary_csv = out / "summary.csv"
     with summary_csv.open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(summary[0]))
@@ -424,9 +613,12 @@ def run(args: argparse.Namespace) -> int:
     specs = make_specs(args.runs, args.seed, args.laws, args.estimators, args.perturb, sc.trajectory, args.engine,
                        parse_sets(args.set), calibrated=getattr(args, "calibrate", False), params=args.params,
                        allow_other_robot=args.allow_other_robot)
-    rows, wall = run_campaign(specs, args.workers, args.scheduler, args.serial, progress=not args.json)
+    # the rows go to runs.csv as they come; only what the summary needs stays in memory (flat over 10^4 runs)
+    with RunsCsv(Path(args.out) / "runs.csv") as runs:
+        rows, wall = run_campaign(specs, args.workers, args.scheduler, args.serial, progress=not args.json,
+                                  on_rows=runs, keep=SUMMARY_KEYS)
     summary = summarize(rows)
-    files = write_outputs(rows, summary, Path(args.out))
+    files = write_outputs(rows, summary, Path(args.out), runs_written=runs.path)
     if args.json:
         print(json.dumps({"summary": summary, "wall_s": wall, "files": {k: str(v) for k, v in files.items()}},
                          indent=2))

@@ -14,9 +14,10 @@ import ctypes
 import re
 import shutil
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 from types import SimpleNamespace
-from typing import Iterable, Mapping
+from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -53,8 +54,15 @@ class _Scenario(ctypes.Structure):
                 ("c2p_isrc", _P), ("c2p_idst", _P), ("n_c2pi", ctypes.c_size_t)]
 
 
+class _Batch(ctypes.Structure):
+    _D, _I = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_int)
+    _fields_ = [("vary", ctypes.POINTER(_Param)), ("n_vary", ctypes.c_size_t), ("n_runs", ctypes.c_long),
+                ("values", _D), ("rec_p", _D), ("rec_c", _D), ("final_p", _D), ("rec_pi", _I), ("rec_ci", _I),
+                ("status", _I), ("plant_retries", ctypes.POINTER(ctypes.c_long)), ("wall_s", _D)]
+
+
 # the ctypes mirror of each structure of cosim_driver.h, compared with the library's fbc_layout field by field
-MIRRORS = {"FbcParam": _Param, "FbcScenario": _Scenario}
+MIRRORS = {"FbcParam": _Param, "FbcScenario": _Scenario, "FbcBatch": _Batch}
 
 
 def library_path() -> Path:
@@ -77,6 +85,8 @@ def _library() -> ctypes.CDLL:
         dp = ctypes.POINTER(ctypes.c_double)
         lib.fbc_run.restype = ctypes.c_int
         lib.fbc_run.argtypes = [ctypes.c_void_p, ctypes.POINTER(_Scenario), dp, dp, dp, dp, dp]
+        lib.fbc_run_batch.restype = ctypes.c_long
+        lib.fbc_run_batch.argtypes = [ctypes.c_void_p, ctypes.POINTER(_Scenario), ctypes.POINTER(_Batch)]
         lib.fbc_log.restype = ctypes.c_char_p
         lib.fbc_log.argtypes = [ctypes.c_void_p]
         lib.fbc_failed_param.restype = ctypes.c_long
@@ -170,6 +180,20 @@ class _Fmu:
         return p
 
 
+@dataclass
+class BatchResult:
+    """The runs of one ``CEngine.run_batch``: each recorded output as a (runs x steps) array (a failed run's
+    rows after its failure are unspecified), the exception of each run that failed (None: it ran to its end)."""
+
+    time: np.ndarray
+    signals: dict[str, np.ndarray]
+    errors: list
+    plant_retries: np.ndarray  # per run
+    wall_s: np.ndarray  # per run: from its parameters to its last step, in C
+    master: str
+    step: float
+
+
 class CEngine:
     """Plant + controller stepped by the C engine; the interface of ``ssp.master.CoSimulation``."""
 
@@ -261,12 +285,7 @@ class CEngine:
                 names.append((fmu.name, name, value))
         return (_Param * max(1, len(items)))(*items), names
 
-    def run(self, t_end: float, step: float = 1e-3, t0: float = 0.0, progress: bool = False,
-            timing: bool = False) -> RunResult:
-        """Co-simulate from t0 to t_end with a fixed communication step; record every real output.
-
-        timing: also record each FMU's doStep wall time per step in ``self.step_times`` (n x 2, s)."""
-        del progress  # the C loop takes milliseconds; nothing to show
+    def _grid(self, t_end: float, step: float, t0: float) -> int:
         if self._handle is None:
             raise CoSimulationError("the C engine is closed")
         if not (step > 0 and t_end > t0):
@@ -274,25 +293,64 @@ class CEngine:
         n = int(round((t_end - t0) / step))
         if n < 1:
             raise ValueError(f"t_end - t0 = {t_end - t0:g} s is shorter than one step of {step:g} s")
+        return n
+
+    def _scenario(self, n: int, step: float, t0: float, params: ctypes.Array, n_params: int,
+                  record: tuple[list[str], list[str], list[str], list[str]]) -> tuple[_Scenario, list]:
+        """The FbcScenario of a run recording `record` (plant Reals, controller Reals, plant Integers, controller
+        Integers); the second item holds what the structure points to."""
         P, C = self.plant, self.controller
-        keep: list = []
-        params, names = self._params(keep)
-        n_params = len(names)
         L = self._links
+        rp, rc, rpi, rci = record
+        arrays = [_uints(P.variables[x].valueReference for x in rp), _uints(C.variables[x].valueReference for x in rc),
+                  _uints(P.variables[x].valueReference for x in rpi),
+                  _uints(C.variables[x].valueReference for x in rci)]
         sc = _Scenario(params=params, n_params=n_params, p2c_src=L["p2c", "Real"][0], p2c_dst=L["p2c", "Real"][1],
                        n_p2c=L["p2c", "Real"][2], c2p_src=L["c2p", "Real"][0], c2p_dst=L["c2p", "Real"][1],
                        n_c2p=L["c2p", "Real"][2], p2c_isrc=L["p2c", "Integer"][0], p2c_idst=L["p2c", "Integer"][1],
                        n_p2ci=L["p2c", "Integer"][2], c2p_isrc=L["c2p", "Integer"][0],
                        c2p_idst=L["c2p", "Integer"][1], n_c2pi=L["c2p", "Integer"][2],
-                       out_p=self._out[0], out_c=self._out[1], n_out_p=len(P.outputs),
-                       n_out_c=len(C.outputs), t0=float(t0), step=float(step), n_steps=n,
-                       jacobi=int(self.master == "jacobi"))
+                       out_p=arrays[0], out_c=arrays[1], n_out_p=len(rp), n_out_c=len(rc), t0=float(t0),
+                       step=float(step), n_steps=n, jacobi=int(self.master == "jacobi"),
+                       out_pi=arrays[2], n_out_pi=len(rpi), out_ci=arrays[3], n_out_ci=len(rci))
+        return sc, arrays
+
+    def _failure(self, rc: int, names: list[tuple[str, str, object]]) -> Exception:
+        """The exception of a run that returned rc != 0 (the FMPy master's kinds and messages)."""
+        if rc == 2:  # the plant discarded a step even at its smallest halving: a control failure
+            t_bad = _DISCARDED.search(self.last_log)
+            return PlantDiscarded(float(t_bad.group(1)) if t_bad else float("nan"), self._reason(system.PLANT))
+        bad = self._lib.fbc_failed_param(self._handle)
+        if 0 <= bad < len(names):  # as the FMPy master: the FMU's own reason for the value it refused
+            comp, name, value = names[bad]
+            return ParameterRefused(comp, name, value, self._reason(comp))
+        lines = self.last_log.strip().splitlines()
+        init = _INIT_FAILED.match(lines[-1]) if lines else None
+        if init:  # as the FMPy master: the component, the call and the FMU's own reason
+            comp, call = init.groups()
+            return InitializationRefused(comp, call, self._reason(comp))
+        return CoSimulationError(self.last_log.strip() or "the C engine failed (no message)")
+
+    def _units(self) -> dict[str, str]:
+        units = {f"{system.PLANT}.{k}": v for k, v in _units(SimpleNamespace(md=self.plant.md)).items()}
+        units.update({f"{system.CONTROLLER}.{k}": v for k, v in _units(SimpleNamespace(md=self.controller.md)).items()})
+        return units
+
+    def run(self, t_end: float, step: float = 1e-3, t0: float = 0.0, progress: bool = False,
+            timing: bool = False) -> RunResult:
+        """Co-simulate from t0 to t_end with a fixed communication step; record every real output.
+
+        timing: also record each FMU's doStep wall time per step in ``self.step_times`` (n x 2, s)."""
+        del progress  # the C loop takes milliseconds; nothing to show
+        n = self._grid(t_end, step, t0)
+        P, C = self.plant, self.controller
+        keep: list = []
+        params, names = self._params(keep)
         # the Integer outputs too (the controller's status, the assembly modes, the sensor's cam_valid)
+        sc, _arrays = self._scenario(n, step, t0, params, len(names), (P.outputs, C.outputs, P.int_outputs,
+                                                                         C.int_outputs))
         rec_pi = np.zeros((n, len(P.int_outputs)), dtype=np.int32)
         rec_ci = np.zeros((n, len(C.int_outputs)), dtype=np.int32)
-        out_pi = _uints(P.variables[x].valueReference for x in P.int_outputs)
-        out_ci = _uints(C.variables[x].valueReference for x in C.int_outputs)
-        sc.out_pi, sc.n_out_pi, sc.out_ci, sc.n_out_ci = out_pi, len(P.int_outputs), out_ci, len(C.int_outputs)
         as_int = lambda a: a.ctypes.data_as(ctypes.POINTER(ctypes.c_int)) if a.shape[1] else None  # noqa: E731
         sc.rec_pi, sc.rec_ci = as_int(rec_pi), as_int(rec_ci)
         rec_p = np.empty((n, len(P.outputs)))
@@ -303,20 +361,8 @@ class CEngine:
         rc = self._lib.fbc_run(self._handle, ctypes.byref(sc), _dptr(rec_p), _dptr(rec_c), _dptr(final),
                                _dptr(steps), ctypes.byref(wall))
         self.last_log = (self._lib.fbc_log(self._handle) or b"").decode(errors="replace")
-        if rc == 2:  # the plant discarded a step even at its smallest halving: a control failure
-            t_bad = _DISCARDED.search(self.last_log)
-            raise PlantDiscarded(float(t_bad.group(1)) if t_bad else float("nan"), self._reason(system.PLANT))
         if rc != 0:
-            bad = self._lib.fbc_failed_param(self._handle)
-            if 0 <= bad < n_params:  # as the FMPy master: the FMU's own reason for the value it refused
-                comp, name, value = names[bad]
-                raise ParameterRefused(comp, name, value, self._reason(comp))
-            lines = self.last_log.strip().splitlines()
-            init = _INIT_FAILED.match(lines[-1]) if lines else None
-            if init:  # as the FMPy master: the component, the call and the FMU's own reason
-                comp, call = init.groups()
-                raise InitializationRefused(comp, call, self._reason(comp))
-            raise CoSimulationError(self.last_log.strip() or "the C engine failed (no message)")
+            raise self._failure(rc, names)
         self.step_times = steps
         self.final_plant_outputs = dict(zip(P.outputs, final.tolist()))  # the state at t_n
         signals = {f"{system.PLANT}.{name}": rec_p[:, i] for i, name in enumerate(P.outputs)}
@@ -324,10 +370,80 @@ class CEngine:
         signals.update({f"{system.CONTROLLER}.{name}": rec_c[:, i] for i, name in enumerate(C.outputs)})
         signals.update({f"{system.CONTROLLER}.{name}": rec_ci[:, i].astype(float)
                         for i, name in enumerate(C.int_outputs)})
-        units = {f"{system.PLANT}.{k}": v for k, v in _units(SimpleNamespace(md=P.md)).items()}
-        units.update({f"{system.CONTROLLER}.{k}": v for k, v in _units(SimpleNamespace(md=C.md)).items()})
-        return RunResult(t0 + step * np.arange(n), signals, units, wall.value, self.master, step,
+        return RunResult(t0 + step * np.arange(n), signals, self._units(), wall.value, self.master, step,
                          int(self._lib.fbc_plant_retries(self._handle)))
+
+    def run_batch(self, t_end: float, vary: Sequence[tuple[str, str]], values: np.ndarray,
+                  record: Iterable[str], step: float = 1e-3, t0: float = 0.0) -> "BatchResult":
+        """Many runs in one call of the C engine (campaigns): run r sets the engine's parameters, then each
+        (component, name) of ``vary`` to ``values[r]``; only the ``record`` outputs ("plant.x", ...) are kept, as
+        (runs x steps) arrays. A run that fails is reported in ``BatchResult.errors`` (the exception ``run``
+        would raise) and the batch goes on with the next."""
+        n = self._grid(t_end, step, t0)
+        values = np.ascontiguousarray(values, dtype=float)
+        vary = [tuple(v) for v in vary]
+        if values.ndim != 2 or values.shape[1] != len(vary):
+            raise ValueError(f"values must be runs x {len(vary)} (one column per varying parameter), "
+                             f"got shape {values.shape}")
+        by_comp = {0: self.plant, 1: self.controller}
+        comp_of = {system.PLANT: 0, system.CONTROLLER: 1}
+        keep: list = []
+        params, names = self._params(keep)
+        vparams = []
+        for comp, name in vary:
+            if comp not in comp_of:
+                raise ValueError(f"varying parameter {comp}.{name}: the component must be {system.PLANT} or "
+                                 f"{system.CONTROLLER}")
+            f = by_comp[comp_of[comp]]
+            p = f.param(comp_of[comp], name, 0, keep)
+            if chr(p.type) == "S":
+                raise ParameterRefused(comp, name, "", "a String parameter cannot vary per run (only numbers do)")
+            vparams.append(p)
+        split: dict[str, tuple[list[str], list[str]]] = {system.PLANT: ([], []), system.CONTROLLER: ([], [])}
+        record = list(record)
+        for key in record:
+            comp, _, name = key.partition(".")
+            f = {system.PLANT: self.plant, system.CONTROLLER: self.controller}.get(comp)
+            if f is None or (name not in f.outputs and name not in f.int_outputs):
+                raise UnknownVariable(f"record: '{key}' is not a Real or Integer output of the plant or the "
+                                      "controller")
+            split[comp][0 if name in f.outputs else 1].append(name)
+        (rp, rpi), (rc_, rci) = split[system.PLANT], split[system.CONTROLLER]
+        runs = len(values)
+        vp = (_Param * max(1, len(vparams)))(*vparams)
+        sc, _arrays = self._scenario(n, step, t0, params, len(names), (rp, rc_, rpi, rci))
+        rec_p, rec_c = np.empty((runs, n, len(rp))), np.empty((runs, n, len(rc_)))
+        rec_pi = np.zeros((runs, n, len(rpi)), dtype=np.int32)
+        rec_ci = np.zeros((runs, n, len(rci)), dtype=np.int32)
+        final = np.empty((runs, len(rp)))
+        status = np.zeros(runs, dtype=np.int32)
+        retries = np.zeros(runs, dtype=np.int_)
+        walls = np.zeros(runs)
+        errors: list[Exception | None] = [None] * runs
+        ip = lambda a, r: a[r:].ctypes.data_as(ctypes.POINTER(ctypes.c_int)) if a.shape[2] else None  # noqa: E731
+        r = 0
+        while r < runs:  # the engine stops after a failed run: its messages are read, then the rest is run
+            b = _Batch(vary=vp, n_vary=len(vparams), n_runs=runs - r,
+                       values=_dptr(values[r:]) if len(vparams) else None,
+                       rec_p=_dptr(rec_p[r:]), rec_c=_dptr(rec_c[r:]), final_p=_dptr(final[r:]),
+                       rec_pi=ip(rec_pi, r), rec_ci=ip(rec_ci, r),
+                       status=status[r:].ctypes.data_as(ctypes.POINTER(ctypes.c_int)),
+                       plant_retries=retries[r:].ctypes.data_as(ctypes.POINTER(ctypes.c_long)),
+                       wall_s=_dptr(walls[r:]))
+            done = self._lib.fbc_run_batch(self._handle, ctypes.byref(sc), ctypes.byref(b))
+            self.last_log = (self._lib.fbc_log(self._handle) or b"").decode(errors="replace")
+            if done < 1:
+                raise CoSimulationError(self.last_log.strip() or "the C engine's batch failed (no message)")
+            r += int(done)
+            if status[r - 1] != 0:
+                row_names = names + [(c, nm, float(values[r - 1, j])) for j, (c, nm) in enumerate(vary)]
+                errors[r - 1] = self._failure(int(status[r - 1]), row_names)
+        signals = {f"{system.PLANT}.{x}": rec_p[:, :, i] for i, x in enumerate(rp)}
+        signals.update({f"{system.PLANT}.{x}": rec_pi[:, :, i] for i, x in enumerate(rpi)})
+        signals.update({f"{system.CONTROLLER}.{x}": rec_c[:, :, i] for i, x in enumerate(rc_)})
+        signals.update({f"{system.CONTROLLER}.{x}": rec_ci[:, :, i] for i, x in enumerate(rci)})
+        return BatchResult(t0 + step * np.arange(n), {k: signals[k] for k in record}, errors, retries, walls,
+                           self.master, step)
 
     def _reason(self, comp: str) -> str:
         """The last warning or error message component ``comp`` logged in the last run (ssp.fmu_log's reason)."""
@@ -364,4 +480,4 @@ def open_engine(engine: str = "c", plant_fmu: str | Path | None = None, controll
     return cls(plant_fmu, controller_fmu, parameters, master=master)
 
 
-__all__ = ["CEngine", "ENGINES", "open_engine", "library_path"]
+__all__ = ["BatchResult", "CEngine", "ENGINES", "open_engine", "library_path"]

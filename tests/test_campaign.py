@@ -50,17 +50,15 @@ def test_summary_and_files(fmu_build, specs, tmp_path):
 
 
 def test_a_run_that_raises_is_an_error_counted_apart_never_a_failed_crossing(fmu_build, specs, monkeypatch):
-    import ssp.run
-    real = ssp.run.run_scenario
-    calls = []
+    from ssp.cengine import CEngine
+    real = CEngine.run_batch
 
-    def flaky(sc, sim=None, progress=False):
-        calls.append(1)
-        if len(calls) == 2:
-            raise RuntimeError("worker lost its FMU")
-        return real(sc, sim, progress)
+    def flaky(self, *args, **kwargs):  # the engine reports its second run as raised (as a lost FMU would)
+        out = real(self, *args, **kwargs)
+        out.errors[1] = RuntimeError("worker lost its FMU")
+        return out
 
-    monkeypatch.setattr(ssp.run, "run_scenario", flaky)
+    monkeypatch.setattr(CEngine, "run_batch", flaky)
     rows, wall = campaign.run_campaign(specs[:3], serial=True)
     assert [bool(r["error"]) for r in rows] == [False, True, False]
     assert rows[1]["crossed"] is None and "worker lost its FMU" in rows[1]["error"]

@@ -208,7 +208,11 @@ static const FbcLayout FBC_LAYOUT[] = {
     FBC_F_(FbcScenario, out_ci), FBC_F_(FbcScenario, n_out_pi), FBC_F_(FbcScenario, n_out_ci),
     FBC_F_(FbcScenario, rec_pi), FBC_F_(FbcScenario, rec_ci), FBC_F_(FbcScenario, p2c_isrc),
     FBC_F_(FbcScenario, p2c_idst), FBC_F_(FbcScenario, n_p2ci), FBC_F_(FbcScenario, c2p_isrc),
-    FBC_F_(FbcScenario, c2p_idst), FBC_F_(FbcScenario, n_c2pi)};
+    FBC_F_(FbcScenario, c2p_idst), FBC_F_(FbcScenario, n_c2pi),
+    FBC_S_(FbcBatch), FBC_F_(FbcBatch, vary), FBC_F_(FbcBatch, n_vary), FBC_F_(FbcBatch, n_runs),
+    FBC_F_(FbcBatch, values), FBC_F_(FbcBatch, rec_p), FBC_F_(FbcBatch, rec_c), FBC_F_(FbcBatch, final_p),
+    FBC_F_(FbcBatch, rec_pi), FBC_F_(FbcBatch, rec_ci), FBC_F_(FbcBatch, status), FBC_F_(FbcBatch, plant_retries),
+    FBC_F_(FbcBatch, wall_s)};
 
 FBC_API int fbc_layout(int i, const char **structure, const char **field, long *offset, long *size)
 {
@@ -460,4 +464,62 @@ done:
     free(ibuf_pc);
     free(ibuf_cp);
     return rc;
+}
+
+FBC_API long fbc_run_batch(FbcEngine *e, const FbcScenario *s, const FbcBatch *b)
+{
+    FbcScenario one;
+    FbcParam *params;
+    size_t j;
+    long r;
+    if (!e) return -1;
+    if (!s || !b || b->n_runs < 0 || (b->n_vary && (!b->vary || !b->values)) || !b->rec_p || !b->rec_c
+        || !b->final_p || !b->status || !b->plant_retries || !b->wall_s || (s->n_out_pi && !b->rec_pi)
+        || (s->n_out_ci && !b->rec_ci) || s->n_steps < 1) {
+        e->log_len = 0;
+        log_printf(e, "cosim: fbc_run_batch needs the scenario, n_runs >= 0, the varying parameters' values and "
+                      "every result array");
+        return -1;
+    }
+    for (j = 0; j < b->n_vary; j++)
+        if (b->vary[j].type != 'R' && b->vary[j].type != 'I' && b->vary[j].type != 'B') {
+            e->log_len = 0;
+            log_printf(e, "cosim: fbc_run_batch: varying parameter %zu (vr %u) is of type '%c'; only R, I and B "
+                          "vary per run", j, b->vary[j].vr, b->vary[j].type);
+            return -1;
+        }
+    /* the scenario's parameters, then the varying ones: set in this order, so a varying one overrides its base */
+    params = (FbcParam *)malloc((s->n_params + b->n_vary + 1) * sizeof(FbcParam));
+    if (!params) {
+        e->log_len = 0;
+        log_printf(e, "cosim: out of memory");
+        return -1;
+    }
+    if (s->n_params) memcpy(params, s->params, s->n_params * sizeof(FbcParam));
+    memcpy(params + s->n_params, b->vary, b->n_vary * sizeof(FbcParam));
+    one = *s;
+    one.params = params;
+    one.n_params = s->n_params + b->n_vary;
+    for (r = 0; r < b->n_runs; r++) {
+        const size_t n = (size_t)s->n_steps;
+        const double start = now_s();
+        for (j = 0; j < b->n_vary; j++) {
+            const double v = b->values[(size_t)r * b->n_vary + j];
+            FbcParam *p = &params[s->n_params + j];
+            if (p->type == 'R') p->real = v;
+            else p->integer = p->type == 'B' ? v != 0.0 : (int)lround(v);
+        }
+        one.rec_pi = s->n_out_pi ? b->rec_pi + (size_t)r * n * s->n_out_pi : NULL;
+        one.rec_ci = s->n_out_ci ? b->rec_ci + (size_t)r * n * s->n_out_ci : NULL;
+        b->status[r] = fbc_run(e, &one, b->rec_p + (size_t)r * n * s->n_out_p, b->rec_c + (size_t)r * n * s->n_out_c,
+                               b->final_p + (size_t)r * s->n_out_p, NULL, NULL);
+        b->plant_retries[r] = e->plant_retries;
+        b->wall_s[r] = now_s() - start;
+        if (b->status[r] != 0) {
+            r++;
+            break;
+        }
+    }
+    free(params);
+    return r;
 }

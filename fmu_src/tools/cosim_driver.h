@@ -43,7 +43,26 @@ typedef struct {
     size_t n_c2pi;
 } FbcScenario;
 
-/* Row i of the ABI table of FbcParam and FbcScenario (structure, field or NULL for its size, offset, size in
+/* Many runs of one scenario in one call (campaigns): run r sets the scenario's parameters, then the n_vary
+ * parameters vary[j] (comp, type and vr; their value fields unused) to values[r * n_vary + j] ('R' as is, 'I'
+ * rounded, 'B' != 0), and records into row block r of the arrays: rec_p n_runs x n_steps x n_out_p, rec_c
+ * n_runs x n_steps x n_out_c, rec_pi / rec_ci n_runs x n_steps x n_out_pi / n_out_ci (NULL when that count is
+ * 0), final_p n_runs x n_out_p; status[r] is fbc_run's return of run r, plant_retries[r] its retried steps,
+ * wall_s[r] its wall time from the parameters to the last step. The scenario's own rec_pi / rec_ci are not
+ * used. Names and values of any parameter kind are the caller's: the engine knows no parameter by name. */
+typedef struct {
+    const FbcParam *vary;
+    size_t n_vary;
+    long n_runs;
+    const double *values;
+    double *rec_p, *rec_c, *final_p;
+    int *rec_pi, *rec_ci;
+    int *status;
+    long *plant_retries;
+    double *wall_s;
+} FbcBatch;
+
+/* Row i of the ABI table of FbcParam, FbcScenario and FbcBatch (structure, field or NULL for its size, offset, size in
  * bytes): 1, or 0 past the last row. ssp/cengine.py compares its ctypes mirrors with it at load
  * (controller/c_abi.py). */
 FBC_API int fbc_layout(int i, const char **structure, const char **field, long *offset, long *size);
@@ -60,6 +79,11 @@ FBC_API FbcEngine *fbc_open(const char *plant_so, const char *plant_guid, const 
  * FBC_MAX_HALVINGS halvings (the rows before that step are recorded; the reason in fbc_log()). */
 FBC_API int fbc_run(FbcEngine *e, const FbcScenario *s, double *rec_p, double *rec_c, double *final_p,
                     double *step_s, double *wall_s);
+/* Runs b->n_runs runs (FbcBatch) and returns how many it ran: all of them, or up to and including the first
+ * whose status is not 0, whose messages are then in fbc_log() and fbc_failed_param() (an index into the
+ * scenario's params, or n_params + j for vary[j]): the caller reports that run and calls again for the rest.
+ * -1 when the arguments are unusable (the reason in fbc_log()). */
+FBC_API long fbc_run_batch(FbcEngine *e, const FbcScenario *s, const FbcBatch *b);
 /* A plant step the plant discards is redone as two halves, at most this many times nested (step / 64). */
 #define FBC_MAX_HALVINGS 6
 /* The plant steps redone as two halves in the last fbc_run. */
