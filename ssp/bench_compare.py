@@ -51,7 +51,6 @@ LOOP_RTF_TARGET = 20.0  # ... and at least 20x faster than real time
 C_DRIVER_RTF_TARGET = 500.0
 # the plant setting of the work-precision study (ssp/bench_accuracy.py): <= 1e-9 m over the scenario
 DP54_SETTINGS = {"solver.tol": 1e-8, "solver.h_max": 1e-3}
-CAMPAIGN_VS_FMPY_TARGET = 5.0  # campaign runs/s per worker: the C engine at least 5x the FMPy master
 C_VS_LIBCOSIM_TARGET = 5.0  # one scenario on the shipped .ssp: our C engine at least 5x faster than libcosim
 PYTHONFMU_TARGET = 10.0  # the pythonfmu3 controller step at least 10x slower than ours
 # the Real inputs (the steppers move Float64 values; the Integer cam_valid stays at its start, 0: sensor off)
@@ -647,36 +646,42 @@ def section_closed_loop(quick: bool, build, t_end: float | None = None) -> dict:
     return out
 
 
+CAMPAIGN_RUNS_TARGET = 80.0  # issue 27: campaign runs/s on 2 workers, every perturbation, ekf and fused
+
+
 def section_campaign(quick: bool, build, scenario=None) -> dict:
-    """ssp.campaign throughput on dask LocalClusters of 1 and 2 workers with the C engine (the default), and on 2
-    workers with the FMPy master (what campaigns ran on before): runs/s once the workers are warm."""
+    """ssp.campaign throughput (every perturbation) on warm dask LocalClusters: the C engine in chunks (the
+    default) with ekf and fused, with the shipped RK4 plant and the Dormand-Prince setting of the accuracy study,
+    on 1 and 2 workers, against the FMPy master on 2: runs/s, alternated campaign by campaign."""
     from dask.distributed import LocalCluster
 
     from ssp.campaign import PERTURBATIONS, make_specs, run_campaign
 
     sc = reference_run(scenario)["scenario"]
-    runs, reps = (4, 2) if quick else (8, 3)
+    runs, reps = (8, 2) if quick else (24, 3)
     fmpy_runs = 2 if quick else 4  # per worker: the FMPy master is several times slower
-    tput: dict[str, list[float]] = {"c1": [], "c2": [], "fmpy2": [], "c2_dp54": []}
-    run_walls: dict[str, list[float]] = {k: [] for k in tput}
+    dp54 = {"plant": dict(DP54_SETTINGS)}
+    # key: (workers, engine, runs per worker, overrides, estimator)
+    plan = {"c1": (1, "c", runs, None, "ekf"), "c2": (2, "c", runs, None, "ekf"),
+            "c2_fused": (2, "c", runs, None, "fused"), "c2_dp54": (2, "c", runs, dp54, "ekf"),
+            "c2_dp54_fused": (2, "c", runs, dp54, "fused"), "fmpy2": (2, "fmpy", fmpy_runs, None, "ekf")}
+    tput: dict[str, list[float]] = {k: [] for k in plan}
+    run_walls: dict[str, list[float]] = {k: [] for k in plan}
     quiet = logging.getLogger("distributed")
     level = quiet.level
     quiet.setLevel(logging.WARNING)  # the scheduler's and nannies' INFO lines would bury the table
     clusters = {w: LocalCluster(n_workers=w, threads_per_worker=1, processes=True, dashboard_address=":0",
                                 silence_logs=logging.WARNING) for w in (1, 2)}
-    dp54 = {"plant": dict(DP54_SETTINGS)}
-    plan = (("c1", 1, "c", runs, None), ("c2", 2, "c", runs, None), ("fmpy2", 2, "fmpy", fmpy_runs, None),
-            ("c2_dp54", 2, "c", runs, dp54))
+    specs_of = lambda seed, w, engine, per, over, est: make_specs(  # noqa: E731
+        per * w, seed, ["paper"], [est], PERTURBATIONS, sc.trajectory, engine, over, params=sc.params,
+        allow_other_robot=sc.allow_other_robot)
     try:
-        for _, w, engine, _, over in plan:  # warm-up: imports and each worker's engine
-            run_campaign(make_specs(2 * w, 99, ["paper"], ["ekf"], PERTURBATIONS, sc.trajectory, engine, over,
-                                    params=sc.params, allow_other_robot=sc.allow_other_robot),
-                         scheduler=clusters[w].scheduler_address)
+        for w, engine, _, over, est in plan.values():  # warm-up: imports and each worker's engine
+            run_campaign(specs_of(99, w, engine, 2, over, est), scheduler=clusters[w].scheduler_address)
         for rep in range(reps):  # alternated, the same draws (seed) in each
-            for key, w, engine, per, over in plan:
-                specs = make_specs(per * w, 1 + rep, ["paper"], ["ekf"], PERTURBATIONS, sc.trajectory, engine,
-                                   over, params=sc.params, allow_other_robot=sc.allow_other_robot)
-                rows, wall = run_campaign(specs, scheduler=clusters[w].scheduler_address)
+            for key, (w, engine, per, over, est) in plan.items():
+                rows, wall = run_campaign(specs_of(1 + rep, w, engine, per, over, est),
+                                          scheduler=clusters[w].scheduler_address)
                 bad = [r["error"] for r in rows if r["error"]]
                 if bad:
                     raise RuntimeError(f"campaign ({engine}) run failed: {bad[0]}")
@@ -687,30 +692,31 @@ def section_campaign(quick: bool, build, scenario=None) -> dict:
             cl.close()
         quiet.setLevel(level)
     out = {"runs_per_worker": runs, "fmpy_runs_per_worker": fmpy_runs, "repetitions": reps,
-           "perturb": list(PERTURBATIONS),
-           "what": "demo scenario with every perturbation, workers warm, cluster start-up excluded",
-           "runs_per_s_1": stats(tput["c1"]), "runs_per_s_2": stats(tput["c2"]),
-           "runs_per_s_2_fmpy": stats(tput["fmpy2"]),
-           "run_wall_s_1": stats(run_walls["c1"]), "run_wall_s_2": stats(run_walls["c2"]),
-           "run_wall_s_2_fmpy": stats(run_walls["fmpy2"]),
-           "speedup_2_vs_1": paired_ratio(tput["c2"], tput["c1"]),
-           "c_vs_fmpy_2": paired_ratio(tput["c2"], tput["fmpy2"]),
-           "runs_per_s_2_dp54": stats(tput["c2_dp54"]), "dp54_settings": dict(DP54_SETTINGS),
-           "c_dp54_vs_fmpy_2": paired_ratio(tput["c2_dp54"], tput["fmpy2"]), "cores": os.cpu_count()}
+           "perturb": list(PERTURBATIONS), "dp54_settings": dict(DP54_SETTINGS), "cores": os.cpu_count(),
+           "what": "demo scenario with every perturbation, workers warm, cluster start-up excluded"}
+    for key in plan:
+        out[f"runs_per_s_{key}"] = stats(tput[key])
+        out[f"run_wall_s_{key}"] = stats(run_walls[key])
+    out["speedup_2_vs_1"] = paired_ratio(tput["c2"], tput["c1"])
+    out["c_vs_fmpy_2"] = paired_ratio(tput["c2"], tput["fmpy2"])
+    out["c_dp54_vs_fmpy_2"] = paired_ratio(tput["c2_dp54"], tput["fmpy2"])
     out["cpu_parallel_speedup"] = cpu_parallel_speedup(3 if quick else 5)
-    out["rows"] = [row("campaign throughput, C engine, 2 workers (alt: 1) [runs/s]", _fmt(out["runs_per_s_2"], "/s"),
-                       _fmt(out["runs_per_s_1"], "/s"), _fmt(out["speedup_2_vs_1"], "x")),
-                   row("campaign throughput, 2 workers: C engine (alt: FMPy master) [runs/s]",
-                       _fmt(out["runs_per_s_2"], "/s"), _fmt(out["runs_per_s_2_fmpy"], "/s"),
-                       _fmt(out["c_vs_fmpy_2"], "x"), ">= 5x per worker",
-                       out["c_vs_fmpy_2"]["median"] >= CAMPAIGN_VS_FMPY_TARGET),
-                   row("campaign throughput, 2 workers: C engine + plant Dormand-Prince setting (alt: FMPy master, "
-                       "as shipped) [runs/s]", _fmt(out["runs_per_s_2_dp54"], "/s"),
-                       _fmt(out["runs_per_s_2_fmpy"], "/s"),
-                       _fmt(out["c_dp54_vs_fmpy_2"], "x"), ">= 5x per worker",
-                       out["c_dp54_vs_fmpy_2"]["median"] >= CAMPAIGN_VS_FMPY_TARGET),
-                   row("machine: 2 CPU-bound processes vs 1 (what 2 workers can give)", "-", "-",
-                       _fmt(out["cpu_parallel_speedup"], "x"))]
+    rk4 = f"plant RK4 h_max {sc.parameters()[system.PLANT].get('solver.h_max', 1e-4):g} s"
+    dp = "plant DP54 " + ", ".join(f"{k.split('.')[1]} {v:g}" for k, v in DP54_SETTINGS.items())
+    rows = [row("campaign throughput, C engine, ekf, 2 workers (alt: 1) [runs/s]", _fmt(out["runs_per_s_c2"], "/s"),
+                _fmt(out["runs_per_s_c1"], "/s"), _fmt(out["speedup_2_vs_1"], "x"))]
+    for key, est, solver in (("c2", "ekf", rk4), ("c2_fused", "fused", rk4), ("c2_dp54", "ekf", dp),
+                             ("c2_dp54_fused", "fused", dp)):
+        alt, ratio = ("-", "-")
+        if key in ("c2", "c2_dp54"):
+            alt = _fmt(out["runs_per_s_fmpy2"], "/s")
+            ratio = _fmt(out["c_vs_fmpy_2" if key == "c2" else "c_dp54_vs_fmpy_2"], "x")
+        rows.append(row(f"campaign, 2 workers, {est}, {solver} (alt: FMPy master, ekf, RK4) [runs/s]",
+                        _fmt(out[f"runs_per_s_{key}"], "/s"), alt, ratio, f">= {CAMPAIGN_RUNS_TARGET:g} runs/s",
+                        out[f"runs_per_s_{key}"]["median"] >= CAMPAIGN_RUNS_TARGET))
+    rows.append(row("machine: 2 CPU-bound processes vs 1 (what 2 workers can give)", "-", "-",
+                    _fmt(out["cpu_parallel_speedup"], "x")))
+    out["rows"] = rows
     return out
 
 
