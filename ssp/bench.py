@@ -24,7 +24,7 @@ from ssp import bench_accuracy as _accuracy
 from ssp import bench_compare as _compare  # issue 8: the side-by-side sections and the table
 
 PLANT_TARGET_US = 20.0  # issue 4: at most 20 us per 1 ms step in C
-CONTROLLER_TARGET_US = 5.0  # the controller's doStep in C (paper law + EKF)
+CONTROLLER_TARGET_US = 1.0  # the controller's doStep in C (paper law + EKF; issue 27, was 5 us)
 
 
 def _machine() -> dict[str, str | int]:
@@ -220,6 +220,15 @@ def section_planner(quick: bool, build) -> dict:
 SECTIONS["planner"] = section_planner
 
 
+def section_commands(quick: bool, build) -> dict:
+    """`fivebar --help` and the default `fivebar plan`, each a whole process (issue 27; ssp.bench_commands)."""
+    from ssp import bench_commands
+    return bench_commands.section_commands(quick, build)
+
+
+SECTIONS["commands"] = section_commands
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from ssp import cli_args as ca
     parser.add_argument("--json", type=ca.output_file(".json"), default=None,
@@ -257,7 +266,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"controller doStep (paper law, EKF, 2^17): FMPy median {ctrl['fmpy']['median_us']:.1f} us"
               + (f", C median {ctrl['c']['median_us']:.2f} us (target <= {CONTROLLER_TARGET_US:g} us)"
                  if "c" in ctrl else ", C driver not built"))
-    rows = _compare.table_rows(results) + results.get("planner", {}).get("rows", [])
+    rows = _compare.table_rows(results) + [r for name in ("planner", "commands")
+                                           for r in results.get(name, {}).get("rows", [])]
     if rows:
         print(_compare.format_table(rows))
     print(f"machine: {results['machine']['cpu']} ({results['machine']['cores']} cores)")

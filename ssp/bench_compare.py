@@ -44,14 +44,16 @@ import numpy as np
 from ssp import system
 
 BENCH_EXTRA = "pip install '.[bench]'"
-CONTROLLER_C_TARGET_US = 5.0
+CONTROLLER_C_TARGET_US = 1.0  # issue 27: the controller's doStep in C, paper law + EKF ...
+CONTROLLER_FUSED_TARGET_US = 1.5  # ... and with the fused estimator
 PLANT_C_TARGET_US = 20.0
 LOOP_VS_PYTHON_TARGET = 10.0  # our FMPy closed loop at least 10x faster than the pure-Python (numpy plant) loop
 LOOP_RTF_TARGET = 20.0  # ... and at least 20x faster than real time
 C_DRIVER_RTF_TARGET = 500.0
 # the plant setting of the work-precision study (ssp/bench_accuracy.py): <= 1e-9 m over the scenario
 DP54_SETTINGS = {"solver.tol": 1e-8, "solver.h_max": 1e-3}
-C_VS_LIBCOSIM_TARGET = 5.0  # one scenario on the shipped .ssp: our C engine at least 5x faster than libcosim
+C_VS_LIBCOSIM_TARGET = 10.0  # one scenario on the shipped .ssp: our C engine at least 10x faster than libcosim
+C_VS_ECOS_TARGET = 2.0  # ... and at least 2x Ecos: our whole run (file to results) against Ecos's stepping alone
 PYTHONFMU_TARGET = 10.0  # the pythonfmu3 controller step at least 10x slower than ours
 # the Real inputs (the steppers move Float64 values; the Integer cam_valid stays at its start, 0: sensor off)
 CONTROLLER_LINKS = tuple((a, b) for _, a, d, b in system.CONNECTIONS if d == system.CONTROLLER and b != "cam_valid")
@@ -440,6 +442,49 @@ def _run_libcosim(ssp: Path, t_end: float, step: float) -> tuple[float, float, n
     return wall, run, xy
 
 
+def _ecos():
+    """ecospy (the bench extra), or RuntimeError saying what is missing."""
+    try:
+        import ecospy
+    except ImportError:
+        raise RuntimeError("not installed: pip install '.[bench]' (ecospy)") from None
+    except OSError as exc:  # its native library is there, one it needs is not
+        need = " (apt install libtbb12)" if "tbb" in str(exc) else ""
+        raise RuntimeError(f"ecospy cannot load its native library{need}: {exc}") from None
+    return ecospy
+
+
+def _run_ecos(ssp: Path, t_end: float, step: float) -> tuple[float, float, np.ndarray]:
+    """Ecos (ecospy) on the .ssp unchanged: (wall from the file to the last step, its stepping alone, x/y). Its
+    steps are taken in one call (no observer per step), so the pose is read once, at t_(n-1): the deviation
+    is that instant's, and the stepping covers n - 1 of the n steps."""
+    ecospy = _ecos()
+    n = int(round(t_end / step))
+    old = os.environ.get("TMPDIR")
+    with tempfile.TemporaryDirectory(prefix="fivebar-ecos-") as d:
+        os.environ["TMPDIR"] = d  # Ecos unzips the .ssp into the temp folder and leaves it there: ours goes
+        try:
+            t0 = time.perf_counter()
+            sim = ecospy.EcosSimulation(step_size=step, ssp_path=str(ssp))
+            try:
+                sim.init()
+                t1 = time.perf_counter()
+                sim.step(n - 1)
+                run = time.perf_counter() - t1
+                xy = _xy_grid(n)
+                xy[n - 1] = (sim.get_real(f"{system.PLANT}::x"), sim.get_real(f"{system.PLANT}::y"))
+                sim.terminate()
+            finally:
+                sim.free()
+            wall = time.perf_counter() - t0
+        finally:
+            if old is None:
+                os.environ.pop("TMPDIR", None)
+            else:
+                os.environ["TMPDIR"] = old
+    return wall, run, xy
+
+
 def _run_fmpy_ssp(ssp: Path, t_end: float, step: float) -> tuple[float, float, np.ndarray]:
     """fmpy.ssp.simulate_ssp on the .ssp; its row i holds the plant after the step from t_i, i.e. at t_(i+1)."""
     from fmpy.ssp.simulation import simulate_ssp
@@ -514,6 +559,7 @@ TOOLS: dict[str, tuple[str, Callable]] = {
     "libcosim": ("libcosim (libcosimpy, from the unzipped .ssp)", _run_libcosim),
     "fmpy_ssp": ("fmpy.ssp.simulate_ssp", _run_fmpy_ssp),
     "omsimulator": ("OMSimulator (../shared/tools/bin)", _run_omsimulator),
+    "ecos": ("Ecos (ecospy, NTNU)", _run_ecos),
 }
 
 
@@ -604,6 +650,14 @@ def section_closed_loop(quick: bool, build, t_end: float | None = None) -> dict:
         rows.append(row("one .ssp scenario: C engine with the plant's Dormand-Prince setting vs libcosim (as shipped)",
                         _fmt(stats(walls["c_engine_dp54"]), " s"), _fmt(lib["wall_s"], " s"), _fmt(lib_dp, "x"),
                         f">= {C_VS_LIBCOSIM_TARGET:g}x faster", lib_dp["median"] >= C_VS_LIBCOSIM_TARGET))
+    ecos = out["tools"].get("ecos", {})
+    if "wall_s" in ecos:
+        ratio = paired_ratio(loops["ecos"], walls["c_engine"])
+        ecos["stepping_s"] = stats(loops["ecos"])
+        ecos["stepping_vs_c_engine_wall"] = ratio
+        rows.append(row("one .ssp scenario: C engine, whole run (alt: Ecos, its stepping alone)",
+                        _fmt(stats(walls["c_engine"]), " s"), _fmt(ecos["stepping_s"], " s"), _fmt(ratio, "x"),
+                        f">= {C_VS_ECOS_TARGET:g}x faster", ratio["median"] >= C_VS_ECOS_TARGET))
     c_rtf = out["tools"]["c_engine"]["loop_rtf"]
     rows.append(row("closed loop RTF, C engine stepping loop (alt: FMPy master)", _fmt(c_rtf, "x"),
                     _fmt(out["tools"]["fmpy_master"]["loop_rtf"], "x"),
@@ -637,9 +691,13 @@ def section_closed_loop(quick: bool, build, t_end: float | None = None) -> dict:
                     f"{py_m} instants", "-", "same scenario (< 1e-6 m)", py_dev < 1e-6))
     steps = c_engine_step_costs(Scenario(), 2 if quick else 5)  # the default (Gauss-Seidel) scenario
     out["c_engine_steps"] = steps
-    cs, ps = steps["controller_step_us"], steps["plant_step_us"]
-    rows.append(row("controller doStep in C (in the C engine's loop) [us]", _fmt(cs, " us"), "-", "-",
+    fused = c_engine_step_costs(Scenario(estimator="fused"), 2 if quick else 5)
+    out["c_engine_steps_fused"] = fused
+    cs, ps, fs = steps["controller_step_us"], steps["plant_step_us"], fused["controller_step_us"]
+    rows.append(row("controller doStep in C, ekf (in the C engine's loop) [us]", _fmt(cs, " us"), "-", "-",
                     f"<= {CONTROLLER_C_TARGET_US:g} us", cs["median"] <= CONTROLLER_C_TARGET_US))
+    rows.append(row("controller doStep in C, fused (in the C engine's loop) [us]", _fmt(fs, " us"), "-", "-",
+                    f"<= {CONTROLLER_FUSED_TARGET_US:g} us", fs["median"] <= CONTROLLER_FUSED_TARGET_US))
     rows.append(row("plant doStep 1 ms in C (in the C engine's loop) [us]", _fmt(ps, " us"), "-", "-",
                     f"<= {PLANT_C_TARGET_US:g} us", ps["median"] <= PLANT_C_TARGET_US))
     out["rows"] = rows

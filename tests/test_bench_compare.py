@@ -53,7 +53,21 @@ def test_closed_loop_section_runs_every_tool_on_the_ssp_and_reports_a_failing_on
     assert out["pure_python"]["plant"].startswith("plant.simulation")
     assert out["c_engine_steps"]["plant_step_us"]["median"] > 0
     assert any("skipped: RuntimeError" in r["alternative"] for r in out["rows"])
-    assert any(r["target"] == ">= 5x faster" and "libcosim" in r["figure"] for r in out["rows"])
+    assert any(r["target"] == f">= {bc.C_VS_LIBCOSIM_TARGET:g}x faster" and "libcosim" in r["figure"]
+               for r in out["rows"])
+    ecos = tools["ecos"]
+    if "skipped" in ecos:  # ecospy is an optional bench dependency: its row says why it did not run
+        assert "ecospy" in ecos["skipped"] or "libtbb" in ecos["skipped"], ecos
+    else:  # read once, at the last instant (its steps in one call): our scenario, not merely a run
+        assert ecos["instants_compared"] == 1 and ecos["max_deviation_m"] < 1e-9, ecos
+        assert any(r["target"] == f">= {bc.C_VS_ECOS_TARGET:g}x faster" for r in out["rows"])
+
+
+def test_the_ecos_row_says_how_to_install_it_when_ecospy_is_missing(monkeypatch):
+    import sys
+    monkeypatch.setitem(sys.modules, "ecospy", None)  # import ecospy raises ImportError
+    with pytest.raises(RuntimeError, match=r"not installed: pip install '\.\[bench\]' \(ecospy\)"):
+        bc._ecos()
 
 
 def test_pythonfmu3_controller_gives_the_python_reference_torques(fmu_build, tmp_path):

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 
+from ssp import bench
 from ssp.cli import main
 
 
@@ -14,5 +15,5 @@ def test_bench_quick_writes_controller_step_costs(fmu_build, tmp_path, capsys):
     assert main(["bench", "--quick", "--section", "controller", "--json", str(out)]) == 0
     ctrl = json.loads(out.read_text())["controller"]
     assert ctrl["fmpy"]["median_us"] > 0 and ctrl["fmpy"]["final_status"] == 0
-    assert ctrl["c"]["median_us"] > 0 and ctrl["c"]["n_steps"] > 4000 and ctrl["c"]["target_us"] == 5.0
+    assert ctrl["c"]["median_us"] > 0 and ctrl["c"]["n_steps"] > 4000 and ctrl["c"]["target_us"] == bench.CONTROLLER_TARGET_US
     assert "controller doStep" in capsys.readouterr().out
