@@ -147,7 +147,8 @@ def plot_plan(pset: ParameterSet, traj: pl.Trajectory, t: np.ndarray, tau9: np.n
     a1.set_ylabel("feed-forward torque [N m]")
     a1.legend(fontsize=7, ncol=2, loc="upper right")
     a2 = fig.add_subplot(gs[1, 1], sharex=a1)
-    k, _, _ = pl.path_measures(p, x, traj.working_modes)
+    from plant import workspace
+    k = workspace.kappa_grid(p, x[:, 0], x[:, 1], traj.working_modes)  # vectorised: ~300x path_measures' loop
     a2.plot(t, k, "k", label="kappa")
     a2.plot(t, 10 * np.hypot(*traj.sample(t)[1].T), "C2", label="speed x 10 [m/s]")
     a2.axhline(0, color="0.6", lw=0.6)
