@@ -758,6 +758,7 @@ def section_campaign(quick: bool, build, scenario=None) -> dict:
     out["speedup_2_vs_1"] = paired_ratio(tput["c2"], tput["c1"])
     out["c_vs_fmpy_2"] = paired_ratio(tput["c2"], tput["fmpy2"])
     out["c_dp54_vs_fmpy_2"] = paired_ratio(tput["c2_dp54"], tput["fmpy2"])
+    out["per_run_vs_chunk"] = _per_run_vs_chunk(sc, 4 if quick else 12, reps)
     out["cpu_parallel_speedup"] = cpu_parallel_speedup(3 if quick else 5)
     rk4 = f"plant RK4 h_max {sc.parameters()[system.PLANT].get('solver.h_max', 1e-4):g} s"
     dp = "plant DP54 " + ", ".join(f"{k.split('.')[1]} {v:g}" for k, v in DP54_SETTINGS.items())
@@ -772,10 +773,38 @@ def section_campaign(quick: bool, build, scenario=None) -> dict:
         rows.append(row(f"campaign, 2 workers, {est}, {solver} (alt: FMPy master, ekf, RK4) [runs/s]",
                         _fmt(out[f"runs_per_s_{key}"], "/s"), alt, ratio, f">= {CAMPAIGN_RUNS_TARGET:g} runs/s",
                         out[f"runs_per_s_{key}"]["median"] >= CAMPAIGN_RUNS_TARGET))
+    pc = out["per_run_vs_chunk"]
+    rows.append(row("campaign, one process, fused: a chunk (alt: run by run, as before) [ms per run]",
+                    _fmt(pc["chunk_ms"], " ms"), _fmt(pc["per_run_ms"], " ms"), _fmt(pc["per_run_vs_chunk"], "x")))
     rows.append(row("machine: 2 CPU-bound processes vs 1 (what 2 workers can give)", "-", "-",
                     _fmt(out["cpu_parallel_speedup"], "x")))
     out["rows"] = rows
     return out
+
+
+def _per_run_vs_chunk(sc, n: int, reps: int) -> dict:
+    """One process, the fused estimator, every perturbation: ms per run of ssp.campaign.run_chunk (one engine call
+    for the chunk, the verdict at once) against run_one (each run its own engine call and verdict: the campaign
+    before chunks), alternated on the same draws."""
+    from ssp import campaign
+    specs = lambda seed: campaign.make_specs(n, seed, ["paper"], ["fused"], campaign.PERTURBATIONS,  # noqa: E731
+                                             sc.trajectory, params=sc.params, allow_other_robot=sc.allow_other_robot)
+    per_run, chunk = [], []
+    try:
+        campaign.run_chunk(specs(99)[:2])  # warm-up: this process's engine
+        for rep in range(reps):
+            s = specs(1 + rep)
+            t0 = time.perf_counter()
+            campaign.run_chunk(s)
+            chunk.append((time.perf_counter() - t0) / n * 1e3)
+            t0 = time.perf_counter()
+            for x in s:
+                campaign.run_one(x)
+            per_run.append((time.perf_counter() - t0) / n * 1e3)
+    finally:
+        campaign.release_engines()
+    return {"runs": n, "chunk_ms": stats(chunk), "per_run_ms": stats(per_run),
+            "per_run_vs_chunk": paired_ratio(per_run, chunk)}
 
 
 _SPIN = "import time\nt=time.perf_counter()\ns=0\nfor i in range(3_000_000): s+=i*i\nprint(time.perf_counter()-t)"
