@@ -229,6 +229,15 @@ def section_commands(quick: bool, build) -> dict:
 SECTIONS["commands"] = section_commands
 
 
+def section_step_counts(quick: bool, build) -> dict:
+    """Operations per FMU step (valgrind) against the measured step (issue 27; ssp.bench_counts)."""
+    from ssp import bench_counts
+    return bench_counts.section_step_counts(quick, build)
+
+
+SECTIONS["step-counts"] = section_step_counts
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from ssp import cli_args as ca
     parser.add_argument("--json", type=ca.output_file(".json"), default=None,
@@ -266,7 +275,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"controller doStep (paper law, EKF, 2^17): FMPy median {ctrl['fmpy']['median_us']:.1f} us"
               + (f", C median {ctrl['c']['median_us']:.2f} us (target <= {CONTROLLER_TARGET_US:g} us)"
                  if "c" in ctrl else ", C driver not built"))
-    rows = _compare.table_rows(results) + [r for name in ("planner", "commands")
+    rows = _compare.table_rows(results) + [r for name in ("planner", "commands", "step-counts")
                                            for r in results.get(name, {}).get("rows", [])]
     if rows:
         print(_compare.format_table(rows))

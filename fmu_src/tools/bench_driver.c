@@ -4,7 +4,8 @@
  * FIVEBAR_BENCH_VRS="vr_in1,vr_in2,vr_hmax": the two inputs set before each step (the plant's torques) and
  * solver.h_max (set when h_max > 0). For the controller: FIVEBAR_BENCH_INPUTS names a text file of rows
  * "in1 in2" (the encoder readings; step k uses row k mod rows) and FIVEBAR_BENCH_RESOURCES the file:// URI of
- * the unzipped FMU's resources/ (its default trajectory). */
+ * the unzipped FMU's resources/ (its default trajectory). FIVEBAR_BENCH_SET="vr=value,vr=value": more Real
+ * parameters set before initialization (the plant's solver.tol). */
 #include <dlfcn.h>
 #include <math.h>
 #include <stdio.h>
@@ -52,6 +53,7 @@ int main(int argc, char **argv)
     long n, k;
     fmi2ValueReference vr_tau[2] = {0, 0}, vr_hmax = 0;
     const char *vr_env, *in_env = getenv("FIVEBAR_BENCH_INPUTS"), *res_env = getenv("FIVEBAR_BENCH_RESOURCES");
+    const char *set_env = getenv("FIVEBAR_BENCH_SET");
     double *in_rows = NULL;
     long n_in = 0;
     if (argc < 5) {
@@ -104,6 +106,25 @@ int main(int argc, char **argv)
         c = fmi2Instantiate("bench", fmi2CoSimulation, argv[2], res_env ? res_env : "", &cb, fmi2False, fmi2False);
         if (!c) return 3;
         if (h_max > 0.0 && fmi2SetReal(c, &vr_hmax, 1, &h_max) != fmi2OK) return 3;
+        if (set_env) {
+            const char *s = set_env;
+            unsigned vr;
+            double v;
+            int used = 0;
+            while (sscanf(s, "%u=%lf%n", &vr, &v, &used) == 2) {
+                if (fmi2SetReal(c, &vr, 1, &v) != fmi2OK) {
+                    fprintf(stderr, "bench_driver: FIVEBAR_BENCH_SET: vr %u = %g refused\n", vr, v);
+                    return 3;
+                }
+                s += used;
+                if (*s != ',') break;
+                s++;
+            }
+            if (*s) {
+                fprintf(stderr, "bench_driver: FIVEBAR_BENCH_SET: cannot read '%s' (vr=value,...)\n", s);
+                return 2;
+            }
+        }
         if (fmi2SetupExperiment(c, fmi2False, 0.0, 0.0, fmi2False, 0.0) != fmi2OK) return 3;
         if (fmi2EnterInitializationMode(c) != fmi2OK || fmi2ExitInitializationMode(c) != fmi2OK) return 3;
         dt = (double *)malloc((size_t)n * sizeof(double));
