@@ -130,8 +130,9 @@ def section_step_counts(quick: bool, build) -> dict:
             out["cases"].append(entry)
             out["rows"].append(row(f"{c['name']}: fp ops (upper bound on flops) / instructions per step, valgrind",
                                    f"{per['fp_ops']:.3g} / {per['instructions']:.3g}",
-                                   f"mean {mean_us:.3g} us; floor {floor_us:.3g} us at {fpc:g} "
-                                   f"flops/cycle, {mhz or 0:.0f} MHz", f"{entry['ratio_to_floor']:.3g}x floor"))
+                                   f"mean {mean_us:.3g} us, median {entry['median_us']:.3g} us; floor "
+                                   f"{floor_us:.3g} us at {fpc:g} flops/cycle, {mhz or 0:.0f} MHz",
+                                   f"{entry['ratio_to_floor']:.3g}x (median {entry['median_us'] / floor_us:.3g}x)"))
             print(f"step-counts: {c['name']}: {per['fp_ops']:.0f} fp ops, {per['instructions']:.0f} instructions "
                   f"per step; mean {mean_us:.3g} us (median {entry['median_us']:.3g}); floor {floor_us:.3g} us; "
                   f"{entry['ratio_to_floor']:.3g}x")
