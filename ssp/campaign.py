@@ -460,9 +460,9 @@ def summarize(rows: list[dict]) -> list[dict]:
 
 
 class RunsCsv:
-    """runs.csv written as the rows come (run_campaign's on_rows): its columns are those of the first chunk's rows
-    (every run of a campaign has the same: make_specs); a later row with another column is an error, never a
-    column dropped."""
+    """runs.csv written as the rows come (run_campaign's on_rows): its columns are those of the rows so far, in
+    order of appearance; a row with a new column (a calibrated run after runs whose calibration raised) makes it
+    rewrite what it wrote under the wider header, never drop the column."""
 
     def __init__(self, path: Path):
         self.path = Path(path)
@@ -471,18 +471,24 @@ class RunsCsv:
         self._writer: csv.DictWriter | None = None
 
     def __call__(self, rows: list[dict]) -> None:
-        if self._writer is None and rows:
-            keys: list[str] = []
-            for r in rows:
-                keys += [k for k in r if k not in keys]
-            self._writer = csv.DictWriter(self._file, fieldnames=keys, restval="")
-            self._writer.writeheader()
+        keys = list(self._writer.fieldnames) if self._writer else []
         for r in rows:
-            extra = [k for k in r if k not in self._writer.fieldnames]
-            if extra:
-                raise ValueError(f"{self.path}: run {r.get('run')} has columns {extra} the first runs had not")
-            self._writer.writerow(r)
+            keys += [k for k in r if k not in keys]
+        if self._writer is None or len(keys) > len(self._writer.fieldnames):
+            self._widen(keys)
+        self._writer.writerows(rows)
         self._file.flush()
+
+    def _widen(self, keys: list[str]) -> None:
+        old: list[dict] = []
+        if self._writer is not None:
+            self._file.close()
+            with self.path.open(newline="") as f:
+                old = list(csv.DictReader(f))
+            self._file = self.path.open("w", newline="")
+        self._writer = csv.DictWriter(self._file, fieldnames=keys, restval="")
+        self._writer.writeheader()
+        self._writer.writerows(old)
 
     def close(self) -> None:
         self._file.close()

@@ -122,3 +122,14 @@ def test_rows_stream_to_runs_csv_in_order_and_memory_stays_at_one_chunk(fmu_buil
     print(f"peak traced memory: {peaks}, one chunk records {chunk_bytes} bytes")
     assert peaks[8] - peaks[2] < 0.5 * chunk_bytes, peaks
     assert peaks[2] > chunk_bytes  # the measure sees the chunk's series (it would pass vacuously otherwise)
+
+
+def test_runs_csv_takes_a_later_column_without_dropping_it(tmp_path):
+    path = tmp_path / "runs.csv"
+    with campaign.RunsCsv(path) as sink:
+        sink([{"run": 0, "error": "calibration raised"}])
+        sink([{"run": 1, "error": "", "calibration_error_um": 1.5}])
+    with path.open() as f:
+        back = list(csv.DictReader(f))
+    assert back == [{"run": "0", "error": "calibration raised", "calibration_error_um": ""},
+                    {"run": "1", "error": "", "calibration_error_um": "1.5"}]
