@@ -16,6 +16,7 @@ import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Iterable, Sequence
 
 import numpy as np
@@ -188,7 +189,6 @@ def run_chunk(specs: Sequence[RunSpec]) -> list[dict]:
     engine as their draws allow (ssp.cengine.CEngine.run_batch: the worker's FMU instances reset between runs,
     the parameters that vary passed as arrays), judged at once (controller.metrics.evaluate_batch); the rows are
     run_one's, run for run. Runs on the FMPy master, or calibrated first, go through run_one."""
-    from ssp.run import RECORDED, judge_batch
     specs = list(specs)
     if not specs:
         return []
@@ -198,10 +198,10 @@ def run_chunk(specs: Sequence[RunSpec]) -> list[dict]:
     if specs[0].engine != "c" or specs[0].calibrated:
         return [run_one(s) for s in specs]
     t0 = time.perf_counter()
-    fixed, base = _base(specs[0])
+    _, base = _base(specs[0])
     try:
         model = base.parameters()
-        plan, sidecar_t_end = base.plan, base.t_end
+        plan, t_end = base.plan, base.t_end
     except Exception:  # the robot or its files refused: each run's row says why, as run_one's
         return [run_one(s) for s in specs]
     drawn = [draw(s.seed, s.index, s.perturb, base, model) for s in specs]
@@ -213,8 +213,7 @@ def run_chunk(specs: Sequence[RunSpec]) -> list[dict]:
         stop = start + 1
         while stop < len(specs) and key(drawn[stop]) == key(drawn[start]):
             stop += 1
-        rows += _run_stretch(specs[start:stop], drawn[start:stop], fixed, base, model, plan, sidecar_t_end,
-                             RECORDED, judge_batch)
+        rows += _run_stretch(specs[start:stop], drawn[start:stop], base, model, plan, t_end)
         start = stop
     share = (time.perf_counter() - t0 - sum(r["wall_s"] for r in rows)) / len(rows)
     for r in rows:  # the Python around the engine, shared out over the chunk's runs
@@ -222,8 +221,11 @@ def run_chunk(specs: Sequence[RunSpec]) -> list[dict]:
     return rows
 
 
-def _run_stretch(specs, drawn, fixed, base, model, plan, t_end, recorded, judge_batch) -> list[dict]:
-    """Runs that set the same parameters on the same master: one CEngine.run_batch, one judge_batch."""
+def _run_stretch(specs: list[RunSpec], drawn: list[tuple], base: Scenario, model: dict, plan, t_end: float
+                 ) -> list[dict]:
+    """Runs that set the same parameters on the same master: one CEngine.run_batch, one judge_batch over the runs
+    that reached their end."""
+    from ssp.run import RECORDED, judge_batch
     master = drawn[0][3]
     vary = [("plant", k) for k in sorted(drawn[0][1])] + [("controller", k) for k in sorted(drawn[0][2])]
     try:
@@ -233,10 +235,12 @@ def _run_stretch(specs, drawn, fixed, base, model, plan, t_end, recorded, judge_
         engine = _worker_engine("c", params, master)
         engine.reset(params)
         engine.master = master
-        batch = engine.run_batch(t_end, vary, values, recorded, step=base.step)
+        batch = engine.run_batch(t_end, vary, values, RECORDED, step=base.step)
+        done = [i for i, e in enumerate(batch.errors) if e is None]
         limit = base.tau_max  # the torque limit each run's controller was given (a draw may set it)
-        tau_max = np.array([float(d[2].get("ctrl.tau_max", limit)) for d in drawn])
-        verdicts = judge_batch(batch, plan, tau_max)
+        tau_max = np.array([float(drawn[i][2].get("ctrl.tau_max", limit)) for i in done])
+        ended = SimpleNamespace(time=batch.time, signals={k: v[done] for k, v in batch.signals.items()})
+        verdicts = dict(zip(done, judge_batch(ended, plan, tau_max))) if done else {}
     except Exception:  # a stretch that cannot be batched (a refused name, a value that is no number): each run's
         release_engines()  # row says why, in run_one's words
         return [run_one(s) for s in specs]

@@ -183,7 +183,7 @@ class _Fmu:
 @dataclass
 class BatchResult:
     """The runs of one ``CEngine.run_batch``: each recorded output as a (runs x steps) array (a failed run's
-    rows after its failure are unspecified), the exception of each run that failed (None: it ran to its end)."""
+    Reals NaN from its failure on), the exception of each run that failed (None: it ran to its end)."""
 
     time: np.ndarray
     signals: dict[str, np.ndarray]
@@ -412,7 +412,8 @@ class CEngine:
         runs = len(values)
         vp = (_Param * max(1, len(vparams)))(*vparams)
         sc, _arrays = self._scenario(n, step, t0, params, len(names), (rp, rc_, rpi, rci))
-        rec_p, rec_c = np.empty((runs, n, len(rp))), np.empty((runs, n, len(rc_)))
+        # NaN where a failed run recorded nothing
+        rec_p, rec_c = np.full((runs, n, len(rp)), np.nan), np.full((runs, n, len(rc_)), np.nan)
         rec_pi = np.zeros((runs, n, len(rpi)), dtype=np.int32)
         rec_ci = np.zeros((runs, n, len(rci)), dtype=np.int32)
         final = np.empty((runs, len(rp)))
