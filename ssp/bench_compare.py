@@ -37,6 +37,7 @@ import subprocess
 import tempfile
 import time
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any, Callable, Sequence
 
 import numpy as np
@@ -759,6 +760,7 @@ def section_campaign(quick: bool, build, scenario=None) -> dict:
     out["c_vs_fmpy_2"] = paired_ratio(tput["c2"], tput["fmpy2"])
     out["c_dp54_vs_fmpy_2"] = paired_ratio(tput["c2_dp54"], tput["fmpy2"])
     out["per_run_vs_chunk"] = _per_run_vs_chunk(sc, 4 if quick else 12, reps)
+    out["c_vs_libcosim"] = _c_vs_libcosim(sc, 4 if quick else 12, reps)
     out["cpu_parallel_speedup"] = cpu_parallel_speedup(3 if quick else 5)
     rk4 = f"plant RK4 h_max {sc.parameters()[system.PLANT].get('solver.h_max', 1e-4):g} s"
     dp = "plant DP54 " + ", ".join(f"{k.split('.')[1]} {v:g}" for k, v in DP54_SETTINGS.items())
@@ -776,10 +778,48 @@ def section_campaign(quick: bool, build, scenario=None) -> dict:
     pc = out["per_run_vs_chunk"]
     rows.append(row("campaign, one process, fused: a chunk (alt: run by run, as before) [ms per run]",
                     _fmt(pc["chunk_ms"], " ms"), _fmt(pc["per_run_ms"], " ms"), _fmt(pc["per_run_vs_chunk"], "x")))
+    lc = out["c_vs_libcosim"]
+    if "skipped" in lc:
+        rows.append(row("campaign, one process, ekf: C engine chunk (alt: libcosim, same runs) [ms per run]", "-",
+                        f"skipped: {lc['skipped']}"))
+    else:
+        rows.append(row(f"campaign, one process, ekf: C engine chunk (alt: libcosim, same runs; verdicts equal "
+                        f"{lc['same_verdicts']}/{lc['runs']}) [ms per run]", _fmt(lc["c_ms"], " ms"),
+                        _fmt(lc["libcosim_ms"], " ms"), _fmt(lc["libcosim_vs_c"], "x")))
     rows.append(row("machine: 2 CPU-bound processes vs 1 (what 2 workers can give)", "-", "-",
                     _fmt(out["cpu_parallel_speedup"], "x")))
     out["rows"] = rows
     return out
+
+
+def _c_vs_libcosim(sc, n: int, reps: int) -> dict:
+    """The same campaign runs (ekf, every perturbation: Jacobi) in one process: our C engine in a chunk against
+    libcosim (libcosim_campaign, the shipped .ssp), ms per run, alternated, and how many verdicts agree."""
+    from ssp import campaign
+    from ssp.fmus import build_system_ssp
+    from ssp.scenario import Scenario
+    if sc.params is not None or Path(sc.trajectory) != Path(Scenario().trajectory):
+        return {"skipped": "the shipped .ssp is the default robot and trajectory's"}
+    try:
+        import libcosimpy  # noqa: F401
+    except ImportError:
+        return {"skipped": "libcosimpy not installed: pip install '.[test]'"}
+    ssp = build_system_ssp()
+    c_ms, lib_ms, same, total = [], [], 0, 0
+    try:
+        for rep in range(reps):
+            specs = campaign.make_specs(n, 1 + rep, ["paper"], ["ekf"], campaign.PERTURBATIONS, sc.trajectory)
+            t0 = time.perf_counter()
+            ours = campaign.run_chunk(specs)
+            c_ms.append((time.perf_counter() - t0) / n * 1e3)
+            theirs, wall = libcosim_campaign(specs, ssp)
+            lib_ms.append(wall / n * 1e3)
+            same += sum(a["crossed"] == m.crossed and a["reason"] == m.reason for a, m in zip(ours, theirs))
+            total += n
+    finally:
+        campaign.release_engines()
+    return {"runs": total, "same_verdicts": same, "c_ms": stats(c_ms), "libcosim_ms": stats(lib_ms),
+            "libcosim_vs_c": paired_ratio(lib_ms, c_ms)}
 
 
 def _per_run_vs_chunk(sc, n: int, reps: int) -> dict:
@@ -950,3 +990,72 @@ __all__ = ["SECTIONS", "table_rows", "stats", "paired_ratio", "row", "format_tab
            "max_deviation", "c_engine_step_costs", "TOOLS", "section_controller_step", "section_plant_step",
            "section_closed_loop", "section_campaign",
            "section_gateway"]
+
+
+def libcosim_campaign(specs: list, ssp: Path) -> tuple[list, float]:
+    """The campaign's runs (ssp.campaign specs, every perturbation, so Jacobi as libcosim steps) in libcosim, from
+    the unzipped .ssp: each run a fresh execution with its draws as initial values, the signals the verdict reads
+    observed at every step and judged by controller.metrics; (each run's Metrics, wall s of the runs)."""
+    import zipfile
+
+    from fmpy import read_model_description
+    from libcosimpy.CosimEnums import CosimVariableType
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimObserver import CosimObserver
+
+    from ssp import campaign
+    from ssp.run import RECORDED, judge_batch
+
+    log_output_level(CosimLogLevel.ERROR)
+    types = {c: {v.name: v.type for v in read_model_description(str(system.fmu_path(c))).modelVariables}
+             for c in (system.PLANT, system.CONTROLLER)}
+    _, base = campaign._base(specs[0])
+    model, plan, t_end = base.parameters(), base.plan, base.t_end
+    n = int(round(t_end / base.step))
+    grid = base.step * np.arange(n)
+    out = []
+    with tempfile.TemporaryDirectory(prefix="fivebar-libcosim-campaign-") as d:
+        zipfile.ZipFile(ssp).extractall(d)
+        t0 = time.perf_counter()
+        for s in specs:
+            _, plant, ctrl, master = campaign.draw(s.seed, s.index, s.perturb, base, model)
+            if master != "jacobi":
+                raise ValueError("libcosim steps Jacobi: the campaign needs the delay perturbation")
+            ex = CosimExecution.from_ssp_file(ssp_path=d)
+            idx = {i.name.decode(): i.index for i in ex.slave_infos()}
+            vrs = {c: {v.name.decode(): v.reference for v in ex.slave_variables(idx[c])} for c in idx}
+            for comp, vals in ((system.PLANT, plant), (system.CONTROLLER, ctrl)):
+                for k, v in vals.items():
+                    kind = types[comp][k]
+                    if kind == "Real":
+                        ex.real_initial_value(idx[comp], vrs[comp][k], float(v))
+                    elif kind == "Boolean":
+                        ex.boolean_initial_value(idx[comp], vrs[comp][k], bool(v))
+                    else:
+                        ex.integer_initial_value(idx[comp], vrs[comp][k], int(v))
+            obs = CosimObserver.create_time_series(buffer_size=n + 2)
+            ex.add_observer(observer=obs)
+            kinds = {}
+            for key in RECORDED:
+                comp, name = key.split(".", 1)
+                kinds[key] = CosimVariableType.REAL if types[comp][name] == "Real" else CosimVariableType.INTEGER
+                obs.start_time_series(idx[comp], vrs[comp][name], kinds[key])
+            # one step more: a controller output computed at t_k is observed at t_(k+1)
+            if not ex.simulate_until(target_time=int(round((n + 1) * base.step * 1e9))):
+                raise RuntimeError("libcosim: simulate_until failed")
+            signals = {}
+            for key in RECORDED:
+                comp, name = key.split(".", 1)
+                get = (obs.time_series_real_samples if kinds[key] == CosimVariableType.REAL
+                       else obs.time_series_integer_samples)
+                times, _, values = get(idx[comp], vrs[comp][name], from_step=0, sample_count=n + 2)
+                k = np.rint(np.asarray(times) * 1e-9 / base.step).astype(int) - (comp == system.CONTROLLER)
+                row = np.full(n, np.nan)
+                sel = (k >= 0) & (k < n)
+                row[k[sel]] = np.asarray(values, dtype=float)[sel]
+                signals[key] = row[None]
+            limit = float(ctrl.get("ctrl.tau_max", base.tau_max))
+            out.append(judge_batch(SimpleNamespace(time=grid, signals=signals), plan, limit)[0])
+        wall = time.perf_counter() - t0
+    return out, wall

@@ -120,3 +120,24 @@ def test_bench_cli_quick_plant_step_writes_rows_to_json(fmu_build, tmp_path, cap
     assert sec["h_max"] == 1e-4 and sec["pinocchio_vs_c"]["n"] == sec["n_steps"] - sec["warmup_steps"]
     text = capsys.readouterr().out
     assert "pinocchio" in text and "met?" in text
+
+
+def test_the_libcosim_campaign_gives_our_verdicts_run_for_run(fmu_build):
+    """The bench's campaign on libcosim (the shipped .ssp, each run's draws as initial values) judges the same
+    runs as ours: an importer we did not write agrees with the C engine's chunk, verdict and numbers."""
+    from ssp import campaign
+    from ssp.fmus import build_system_ssp
+    from ssp.scenario import Scenario
+    specs = campaign.make_specs(3, 3, ["paper"], ["ekf"], campaign.PERTURBATIONS, Scenario().trajectory)
+    try:
+        ours = campaign.run_chunk(specs)
+    finally:
+        campaign.release_engines()
+    theirs, wall = bc.libcosim_campaign(specs, build_system_ssp())
+    assert wall > 0 and len(theirs) == 3
+    for a, m in zip(ours, theirs):
+        assert (a["crossed"], a["reason"]) == (m.crossed, m.reason)
+        assert abs(a["peak_error_mm"] - m.peak_error * 1e3) < 1e-6  # mm: the two engines' runs, not two copies
+    with pytest.raises(ValueError, match="Jacobi"):
+        bc.libcosim_campaign(campaign.make_specs(1, 3, ["paper"], ["ekf"], ("payload",), Scenario().trajectory),
+                             build_system_ssp())
