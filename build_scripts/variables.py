@@ -290,7 +290,7 @@ def controller_variables(pset: ParameterSet) -> list[Var]:
     Start values of the controller parameters: controller.python_controller.CONTROL_DEFAULTS, overridden by the
     data file's [sensors] and [control] (exactly as the Python reference builds its defaults).
     """
-    from controller import pose_sources
+    from controller import laws, pose_sources
     from controller.python_controller import CONTROL_DEFAULTS
 
     d = dict(CONTROL_DEFAULTS)
@@ -310,7 +310,11 @@ def controller_variables(pset: ParameterSet) -> list[Var]:
     v += model_parameters(pset)
     v += [
         pi("ctrl.law", "control law: 0 the paper's (eq. 9 with the projection of w_u into Im(A_r^T)), "
-           "1 classic (eq. 4 everywhere), 2 multimodel (w_d = 0 near the singularity)", 0, 2),
+           "1 classic (eq. 4 everywhere), 2 multimodel (w_d = 0 near the singularity), 3 joint (feedback on the "
+           "actuated-joint errors through the pseudo-inverse of J_inv, then the paper's eq. 9)", 0,
+           max(laws.LAW_NAMES)),
+        pi("ctrl.joint_model", "law 3 (joint): where the model is evaluated: 0 along the reference, 1 at the "
+           "estimate", 0, 1),
         pf("ctrl.Kp", "outer-loop position gain of u = x_d'' + Kd e' + Kp e + Ki int e", None, min=0.0),
         pf("ctrl.Kd", "outer-loop velocity gain", None, min=0.0),
         pf("ctrl.Ki", "outer-loop integral gain (anti-windup: not integrated while saturated or along t_s)", None,

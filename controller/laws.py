@@ -1,6 +1,7 @@
-"""Cartesian computed-torque laws of the controller FMU (Six et al. 2016, section 3), chosen by ``ctrl.law``.
+"""Computed-torque laws of the controller FMU (Six et al. 2016, section 3), chosen by ``ctrl.law``.
 
-All three laws share the outer loop and the model; they differ only in how eq. (1) is solved for tau:
+All laws share the outer loop and the model; 0-2 differ only in how eq. (1) is solved for tau, 3 in where its
+feedback comes from:
 
     u   = x_d'' + Kd (x_d' - x') + Kp (x_d - x) + Ki xi                       (CTC outer loop, Fig. 2)
     w_b = Wb u + wb0,   w_u = w_d(u) = Wd u + wd0                              (eq. 10 with eq. 12 substituted,
@@ -12,6 +13,11 @@ All three laws share the outer loop and the model; they differ only in how eq. (
     1 classic    tau = w_b - B^T A_r^-T w_u  (eq. 4 everywhere; det(A_r) guarded so tau is huge, never NaN)
     2 multimodel tau as the paper's with w_u replaced by (1 - s) w_u  (Pagis et al. 2015: w_d = 0 imposed
                  near the singularity; plant.dynamics.idm_multimodel)
+    3 joint      the paper's torque (0) for u = x_d'' + J_inv^+ (Kd e_q' + Kp e_q) + Ki xi: feedback on the
+                 actuated-joint errors e_q = q_d - q (encoders, no forward kinematics), e_q' = J_inv (x_d' - x'),
+                 mapped into Cartesian
+                 space through the filtered pseudo-inverse of J_inv (``joint_errors``; docs/joint_space_ctc.md),
+                 the model evaluated along the reference (ctrl.joint_model = 0) or at the estimate (1)
 
 then the torque limit: each component clipped to [-tau_max, tau_max] (see ``saturate``).
 
@@ -28,14 +34,20 @@ from typing import Callable
 
 import numpy as np
 
+from controller.estimators import _wrap  # the estimators' angle wrap: encoders count turns, the IGM does not
 from plant import dynamics as dyn
+from plant import kinematics as kin
 from plant.dynamics import singular_weight
 from plant.params import FiveBarParams
 
 Vec = np.ndarray
 
-LAW_PAPER, LAW_CLASSIC, LAW_MULTIMODEL = 0, 1, 2
-LAW_NAMES = {LAW_PAPER: "paper", LAW_CLASSIC: "classic", LAW_MULTIMODEL: "multimodel"}
+LAW_PAPER, LAW_CLASSIC, LAW_MULTIMODEL, LAW_JOINT = 0, 1, 2, 3
+# The one table of law names: every command, table and parameter check reads it.
+LAW_NAMES = {LAW_PAPER: "paper", LAW_CLASSIC: "classic", LAW_MULTIMODEL: "multimodel", LAW_JOINT: "joint"}
+# ctrl.joint_model: where law 3 evaluates the model (docs/joint_space_ctc.md: both measured; the estimate is the
+# default, it halved vertical_like's peak error)
+JOINT_MODEL_REFERENCE, JOINT_MODEL_ESTIMATE = 0, 1
 
 # Classic law guard: |det(A_r)| is floored at DET_MIN_REL * l1d * l2d (i.e. |kappa| >= 1e-12), keeping its
 # sign (+ at exactly 0). The torque is then ~1e12 times the criterion: huge but finite; saturation clips it.
@@ -70,18 +82,66 @@ def law_multimodel(Ar: Vec, Bm: Vec, w_b: Vec, w_d: Vec, kappa: float, eps_sing:
     return LawResult(r.tau, r.lam, r.criterion, s, r.t_s, kappa)
 
 
+# law 3 solves eq. (9) with the projection exactly as law 0: it differs in its feedback (joint_errors), not here
 LAWS: dict[int, Callable[..., LawResult]] = {LAW_PAPER: law_paper, LAW_CLASSIC: law_classic,
-                                             LAW_MULTIMODEL: law_multimodel}
+                                             LAW_MULTIMODEL: law_multimodel, LAW_JOINT: law_paper}
 
 
 def law_by_name(name: str | int) -> int:
-    """The ctrl.law code of a law name ('paper', 'classic', 'multimodel') or code."""
+    """The ctrl.law code of a law name (LAW_NAMES: 'paper', 'classic', ...) or code."""
     if isinstance(name, (int, np.integer)) and int(name) in LAW_NAMES:
         return int(name)
     for code, nm in LAW_NAMES.items():
         if nm == name:
             return code
     raise ValueError(f"ctrl.law = {name!r}: must be one of {', '.join(f'{k} ({v})' for k, v in LAW_NAMES.items())}")
+
+
+def describe() -> str:
+    """'0 (paper), 1 (classic), ...': the allowed values of ctrl.law, for error messages."""
+    return ", ".join(f"{k} ({v})" for k, v in LAW_NAMES.items())
+
+
+# ----------------------------------------------------------------------------------------- law 3: joint feedback
+
+def pinv_filtered(J: Vec, kappa: float, eps_sing: float, w: Vec) -> Vec:
+    """dx with J dx = w, the component along J's weakest right singular vector v2 (-> t_s at the locus)
+    removed with the projection's weight s(kappa): J^-1 w outside the band, the truncated pseudo-inverse
+    v1 (u1^T w) / sigma1 inside it (|kappa| <= eps/2), a C1 blend between (continuous at both edges)."""
+    a = J[0, 0] * J[0, 0] + J[1, 0] * J[1, 0]
+    b = J[0, 0] * J[0, 1] + J[1, 0] * J[1, 1]
+    c = J[0, 1] * J[0, 1] + J[1, 1] * J[1, 1]
+    lmax, _, v2 = dyn._sym2_eig(a, b, c)  # eigen-pairs of J^T J: sigma_i^2 and the right singular vectors
+    s = singular_weight(kappa, eps_sing)
+    det = J[0, 0] * J[1, 1] - J[0, 1] * J[1, 0]
+    if s < 1.0 and det != 0.0:
+        y = np.array([(J[1, 1] * w[0] - J[0, 1] * w[1]) / det, (-J[1, 0] * w[0] + J[0, 0] * w[1]) / det])
+        k = s * (v2[0] * y[0] + v2[1] * y[1])
+        return np.array([y[0] - k * v2[0], y[1] - k * v2[1]])
+    # J^+ truncated = v1 sigma1^-1 u1^T with u1 = J v1 / sigma1: v1 (v1^T J^T w) / sigma1^2
+    v1 = np.array([-v2[1], v2[0]])
+    g = np.array([J[0, 0] * w[0] + J[1, 0] * w[1], J[0, 1] * w[0] + J[1, 1] * w[1]])
+    k = (v1[0] * g[0] + v1[1] * g[1]) / lmax
+    return np.array([k * v1[0], k * v1[1]])
+
+
+def joint_errors(p: FiveBarParams, ref: dyn.State, q: Vec, v: Vec, model: dyn.State,
+                 eps_sing: float) -> tuple[Vec, Vec]:
+    """Law 3's feedback: the joint errors e_q = q_d - q and e_q' = J_inv (x_d' - x') mapped into Cartesian
+    space through J_inv's filtered pseudo-inverse, J_inv at the model state; returns (J^+ e_q, J^+ e_q').
+
+    ref: the reference as a state (q_d = IGM(x_d) in the planned working modes); q: the encoder angles
+    (offsets removed): the position feedback needs no forward kinematics; v: the estimate's velocity (the
+    encoders give none). Both rates go through the one J_inv: the difference of two Jacobians'
+    products, q_d' - J_inv(x) x', carries a term ~ (dJ_inv/dx e) x' / kappa near the locus that doubled the
+    peak error on vertical_like (docs/joint_space_ctc.md)."""
+    e_q = np.array([_wrap(ref.qa[0] - q[0]), _wrap(ref.qa[1] - q[1])])
+    J = kin.J_inv(p, model.qa, model.x)
+    dv = np.array([ref.dx[0] - v[0], ref.dx[1] - v[1]])
+    de_q = np.array([J[0, 0] * dv[0] + J[0, 1] * dv[1], J[1, 0] * dv[0] + J[1, 1] * dv[1]])
+    Ar = kin.A_r(p, model.qa, model.x)
+    kappa = (Ar[0, 0] * Ar[1, 1] - Ar[0, 1] * Ar[1, 0]) / (p.leg1.ld * p.leg2.ld)
+    return pinv_filtered(J, kappa, eps_sing, e_q), pinv_filtered(J, kappa, eps_sing, de_q)
 
 
 # ----------------------------------------------------------------------------------------- outer loop, limits
@@ -130,6 +190,7 @@ def computed_torque(p: FiveBarParams, law: int, s: dyn.State, u: Vec, eps_sing: 
     return LAWS[law](a.Ar, a.B, w_b, w_u, kappa, eps_sing)
 
 
-__all__ = ["LawResult", "LAW_PAPER", "LAW_CLASSIC", "LAW_MULTIMODEL", "LAW_NAMES", "LAWS", "law_by_name",
-           "law_paper", "law_classic", "law_multimodel",
+__all__ = ["LawResult", "LAW_PAPER", "LAW_CLASSIC", "LAW_MULTIMODEL", "LAW_JOINT", "LAW_NAMES", "LAWS",
+           "JOINT_MODEL_REFERENCE", "JOINT_MODEL_ESTIMATE", "law_by_name", "describe",
+           "law_paper", "law_classic", "law_multimodel", "pinv_filtered", "joint_errors",
            "auxiliary_control", "integrate_error", "saturate", "computed_torque"]

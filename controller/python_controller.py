@@ -19,6 +19,11 @@ The C port mirrors ``PythonController.do_step`` line by line. One step, at commu
   6. law ctrl.law (controller.laws): w_b = Wb u + wb0, w_u = Wd u + wd0 (wbd_affine, eq. 10 + 12), then
      0 paper (eq. 9 with the blended projection of w_u into Im(A_r^T)), 1 classic (eq. 4, guarded),
      2 multimodel (w_d = 0 in the band). criterion = t_s^T w_u before projection; projecting = s(kappa) > 0.
+     3 joint: steps 5-6 with the joint errors instead: q_d, q_d' from the reference (State.from_pose in the
+     working modes; out of reach -> status 2), e_q = wrap(q_d - q) on the encoders (offsets removed),
+     e_q' = J_inv (x_d' - v_est), mapped by laws.joint_errors at the model state (the reference for
+     ctrl.joint_model = 0, the estimate for 1, the default); u = x_d'' + Kd J^+ e_q' + Kp J^+ e_q + Ki xi (xi integrates
+     J^+ e_q); then law 0's torque at the model state. err stays |x_d - x_est|, kappa_est the estimate's.
   7. non-finite tau -> status 5 (latched, tau = 0).
   8. limit: each component clipped to [-ctrl.tau_max, ctrl.tau_max]; saturated = any clipped.
   9. anti-windup: xi += H (e - s (t_s^T e) t_s) unless saturated (laws.integrate_error).
@@ -103,7 +108,8 @@ OUTPUTS: tuple[str, ...] = ("tau1", "tau2", "x_est", "y_est", "vx_est", "vy_est"
 
 # Controller parameters beyond the model (defaults; the data file's [control]/[sensors] override these).
 CONTROL_DEFAULTS: dict[str, float | str] = {
-    "ctrl.law": 0,  # 0 paper, 1 classic, 2 multimodel
+    "ctrl.law": 0,  # controller.laws.LAW_NAMES: 0 paper, 1 classic, 2 multimodel, 3 joint
+    "ctrl.joint_model": 1,  # law 3's model state: 0 along the reference, 1 at the estimate (laws.JOINT_MODEL_*)
     "ctrl.Kp": 900.0,  # 1/s^2
     "ctrl.Kd": 60.0,  # 1/s
     "ctrl.Ki": 0.0,  # 1/s^3
@@ -130,7 +136,7 @@ CONTROL_DEFAULTS: dict[str, float | str] = {
     "init.working_mode2": 0,
     "init.assembly_mode": 0,  # +-1, or 0: the DGM branch nearest the first reference pose
 }
-_INT_PARAMS = ("ctrl.law", "est.method", "est.pose_source", "ref.source", "init.working_mode1",
+_INT_PARAMS = ("ctrl.law", "ctrl.joint_model", "est.method", "est.pose_source", "ref.source", "init.working_mode1",
                "init.working_mode2", "init.assembly_mode")
 
 
@@ -246,8 +252,9 @@ class PythonController:
         if not num["ctrl.eps_sing"] < 1:
             raise ControllerError(f"ctrl.eps_sing = {num['ctrl.eps_sing']:g} must be < 1 (a band in |kappa|)")
         if P["ctrl.law"] not in laws.LAW_NAMES:
-            raise ControllerError(f"ctrl.law = {P['ctrl.law']} must be 0 (paper), 1 (classic) or 2 (multimodel)")
-        checks = (("est.method", (0, 1)), ("est.pose_source", (0, 1, 2)), ("ref.source", (0, 1)),
+            raise ControllerError(f"ctrl.law = {P['ctrl.law']} must be one of {laws.describe()}")
+        checks = (("ctrl.joint_model", (laws.JOINT_MODEL_REFERENCE, laws.JOINT_MODEL_ESTIMATE)),
+                  ("est.method", (0, 1)), ("est.pose_source", (0, 1, 2)), ("ref.source", (0, 1)),
                   ("init.working_mode1", (-1, 0, 1)), ("init.working_mode2", (-1, 0, 1)),
                   ("init.assembly_mode", (-1, 0, 1)))
         for k, allowed in checks:
@@ -455,9 +462,24 @@ class PythonController:
             s = dyn.State.from_pose(p, e_hat.x, e_hat.v, self.wm)
         except kin.KinematicsError as exc:
             return self._fault(t, STATUS_DIVERGED, f"estimate out of the workspace: {exc}")
-        u, e, _ = laws.auxiliary_control(x_d, v_d, a_d, e_hat.x, e_hat.v, self.xi, n["ctrl.Kp"], n["ctrl.Kd"],
-                                         n["ctrl.Ki"])
-        res = laws.computed_torque(p, self.law, s, u, n["ctrl.eps_sing"])
+        kappa_est = None
+        if self.law == laws.LAW_JOINT:
+            try:
+                ref = dyn.State.from_pose(p, x_d, v_d, self.wm)
+            except kin.KinematicsError as exc:
+                return self._fault(t, STATUS_OUT_OF_RANGE, f"reference pose out of reach: {exc}")
+            model = ref if self.parameters["ctrl.joint_model"] == laws.JOINT_MODEL_REFERENCE else s
+            e_x, de_x = laws.joint_errors(p, ref, meas.q, e_hat.v, model, n["ctrl.eps_sing"])
+            # the Cartesian outer loop on the mapped errors: u = x_d'' + Kd J^+ e_q' + Kp J^+ e_q + Ki xi
+            u, e, _ = laws.auxiliary_control(e_x, de_x, a_d, np.zeros(2), np.zeros(2), self.xi, n["ctrl.Kp"],
+                                             n["ctrl.Kd"], n["ctrl.Ki"])
+            if model is not s:  # kappa_est stays the estimate's
+                kappa_est = float(kin.kappa(p, s.qa, s.x))
+        else:
+            model = s
+            u, e, _ = laws.auxiliary_control(x_d, v_d, a_d, e_hat.x, e_hat.v, self.xi, n["ctrl.Kp"], n["ctrl.Kd"],
+                                             n["ctrl.Ki"])
+        res = laws.computed_torque(p, self.law, model, u, n["ctrl.eps_sing"])
         if not (math.isfinite(res.tau[0]) and math.isfinite(res.tau[1])):
             return self._fault(t, STATUS_BAD_TORQUE, f"tau = ({res.tau[0]}, {res.tau[1]})")
         tau, sat = laws.saturate(res.tau, n["ctrl.tau_max"])
@@ -468,8 +490,10 @@ class PythonController:
             "tau1": float(tau[0]), "tau2": float(tau[1]),
             "x_est": float(e_hat.x[0]), "y_est": float(e_hat.x[1]),
             "vx_est": float(e_hat.v[0]), "vy_est": float(e_hat.v[1]),
-            "x_des": float(x_d[0]), "y_des": float(x_d[1]), "err": float(math.hypot(e[0], e[1])),
-            "kappa_est": float(res.kappa), "assembly_mode_est": float(e_hat.assembly_mode),
+            "x_des": float(x_d[0]), "y_des": float(x_d[1]),
+            "err": float(math.hypot(x_d[0] - e_hat.x[0], x_d[1] - e_hat.x[1])),
+            "kappa_est": float(res.kappa) if kappa_est is None else kappa_est,
+            "assembly_mode_est": float(e_hat.assembly_mode),
             "criterion": float(res.criterion), "projecting": float(res.weight > 0.0),
             "saturated": float(sat), "status": float(STATUS_OK),
             "cam_used": float(getattr(self.estimator, "cam_used", 0)),

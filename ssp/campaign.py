@@ -381,7 +381,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     from ssp import cli_args as ca
     p.add_argument("--runs", type=ca.COUNT, default=20, help="runs per law x estimator (default 20)")
     p.add_argument("--seed", type=ca.SEED, default=1)
-    p.add_argument("--laws", type=ca.names(LAWS, "laws"), default="paper", help=f"comma list of {', '.join(LAWS)}")
+    p.add_argument("--laws", type=ca.law_names, default=("paper",),
+                   help=f"comma list of laws by name or number: {', '.join(LAWS)} (ctrl.law {', '.join(map(str, LAWS.values()))})")
     p.add_argument("--estimators", type=_pose_source_list(ca.names(ESTIMATORS, "estimators")), default="ekf",
                    help=f"comma list of pose sources: {', '.join(ESTIMATORS)}")
     p.add_argument("--perturb", type=parse_perturb, default="all",

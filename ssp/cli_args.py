@@ -281,6 +281,33 @@ def names(choices: Iterable[str], what: str = "names", special: Iterable[str] = 
     return parse
 
 
+def law_names(text: str) -> tuple[str, ...]:
+    """A comma list of laws, each by name or ctrl.law number (controller.laws.LAW_NAMES): their names."""
+    from controller import laws
+    out = []
+    for t in (t.strip() for t in str(text).split(",")):
+        try:
+            out.append(laws.LAW_NAMES[laws.law_by_name(int(t) if t.isdigit() else t)])
+        except ValueError:
+            raise UnknownName(f"{_got(text)}: unknown law {t!r}, expected a comma list of "
+                              f"{laws.describe()}{closest(t, laws.LAW_NAMES.values())}") from None
+    return tuple(out)
+
+
+law_names.__name__ = "laws"
+
+
+def law_name(text: str) -> str:
+    """One law by name or ctrl.law number: its name."""
+    got = law_names(text)
+    if len(got) != 1:
+        raise BadValue(f"{_got(text)}: one law expected")
+    return got[0]
+
+
+law_name.__name__ = "law"
+
+
 # --- --set COMPONENT.NAME=VALUE --------------------------------------------------------------------------------
 SETTABLE = ("parameter", "input")
 

@@ -16,12 +16,13 @@ from pathlib import Path
 
 import numpy as np
 
-from controller import metrics, pose_sources
+from controller import laws, metrics, pose_sources
 from controller import trajectory as trajectory_file
 from plant import params as parameters
 from ssp import system
 
-LAWS = {"paper": 0, "classic": 1, "multimodel": 2}
+# law name -> ctrl.law: the one table (controller.laws.LAW_NAMES), read by every command
+LAWS = {name: code for code, name in laws.LAW_NAMES.items()}
 # pose-source name -> (est.method, est.pose_source): the one vocabulary (controller.pose_sources)
 ESTIMATORS = {name: pose_sources.codes(name) for name in pose_sources.NAMES}
 SETTLE_TIME = 0.5  # s simulated after the trajectory ends, for the settling check

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from plant import exit_codes
 from ssp import system
-from ssp.scenario import ESTIMATORS, LAWS, Scenario, for_robot
+from ssp.scenario import ESTIMATORS, Scenario, for_robot
 
 
 def parse_sets(items: list) -> dict[str, dict[str, object]]:
@@ -21,6 +21,7 @@ def parse_sets(items: list) -> dict[str, dict[str, object]]:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from controller import laws
     from ssp import cli_args as ca
     p.add_argument("--ssp", type=ca.input_file(".ssp", what="SSP file"), default=None,
                    help="run this .ssp (default: the two FMUs in build/fmu)")
@@ -28,7 +29,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--controller", type=ca.input_file(".fmu", what="FMU"), default=None,
                    help="controller FMU (FMI 2.0)")
     ca.add_robot_arguments(p)  # --params, --allow-other-robot, --trajectory (with --ssp: the .ssp's own)
-    p.add_argument("--law", default="paper", choices=list(LAWS))
+    p.add_argument("--law", default="paper", type=ca.law_name, metavar="LAW",
+                   help=f"control law by name or ctrl.law number: {laws.describe()} (default paper)")
     p.add_argument("--estimator", default="ekf", choices=list(ESTIMATORS), help="pose source")
     p.add_argument("--master", default="gauss-seidel", choices=["gauss-seidel", "jacobi"])
     p.add_argument("--engine", default="c", choices=["c", "fmpy"],

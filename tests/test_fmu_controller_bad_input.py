@@ -12,6 +12,7 @@ import pytest
 from fmpy.fmi1 import FMICallException
 
 from controller import trajectory as trj
+from controller.laws import LAW_NAMES
 from controller.python_controller import ControllerError, PythonController
 from controller.trajectory import TrajectoryFileError
 from plant import kinematics as kin
@@ -42,7 +43,9 @@ def _logged(inst, *fragments):
     ("ctrl.Kd", math.nan, "ctrl.Kd = nan is not finite"),
     ("ctrl.Ki", math.inf, "ctrl.Ki = inf is not finite"),
     ("ctrl.tau_max", 0.0, "ctrl.tau_max = 0 must be > 0"),
-    ("ctrl.law", 3, "ctrl.law = 3 must be <= 2"),
+    # one past the last law of the one table (controller.laws.LAW_NAMES)
+    ("ctrl.law", max(LAW_NAMES) + 1, f"ctrl.law = {max(LAW_NAMES) + 1} must be <= {max(LAW_NAMES)}"),
+    ("ctrl.joint_model", 2, "ctrl.joint_model = 2 must be <= 1"),
     ("ctrl.law", -1, "ctrl.law = -1 must be >= 0"),
     ("est.method", 2, "est.method = 2 must be <= 1"),
     ("est.pose_source", 5, "est.pose_source = 5 must be <= 2"),  # 2: fused (issue 14)

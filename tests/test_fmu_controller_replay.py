@@ -12,14 +12,16 @@ import numpy as np
 import pytest
 
 from controller import closed_loop as cl
+from controller import laws
 from controller import trajectory as trj
 from controller.study import LOOP_ESTIMATORS as ESTIMATORS  # the pose sources the Python loop runs (fused, which
 # needs the plant's external sensor, is replayed from a co-simulation: tests/test_fused_estimator.py)
 from controller.python_controller import INPUTS, OUTPUTS, PythonController, replay
 from controller.reference_player import ReferencePlayer
+from plant.params import load
 
 TOL = 1e-9
-LAWS = {"paper": 0, "classic": 1, "multimodel": 2}
+LAWS = {name: code for code, name in laws.LAW_NAMES.items()}  # every law of the one table
 
 
 class _Recorder(PythonController):
@@ -32,7 +34,8 @@ class _Recorder(PythonController):
         return super().do_step(t, H)
 
 
-def _logged_run(law: int, method: int, source: int, t_end: float | None, ref_file: str | None = None):
+def _logged_run(law: int, method: int, source: int, t_end: float | None, ref_file: str | None = None,
+                extra: dict | None = None, parameter_set: str = "dextar_like"):
     rows: list = []
 
     def factory(params, log=None):
@@ -42,12 +45,15 @@ def _logged_run(law: int, method: int, source: int, t_end: float | None, ref_fil
         return c
 
     sc = cl.Scenario(law=law, method=method, pose_source=source, h_max=5e-4, t_end=t_end, settle_time=0.3,
+                     controller_params=dict(extra or {}), parameter_set=parameter_set,
                      **({"ref_file": ref_file} if ref_file else {}))
     res = cl.run(sc, controller_factory=factory)
     t = np.array([r[0] for r in rows])
     inputs = {k: np.array([r[1][k] for r in rows]) for k in INPUTS}
     params = {"ctrl.law": law, "est.method": method, "est.pose_source": source, "ref.file": str(sc.ref_file),
-              "encoder.counts_per_rev": int(sc.counts_per_rev)}
+              "encoder.counts_per_rev": int(sc.counts_per_rev), **dict(extra or {})}
+    if parameter_set != "dextar_like":
+        params = {**load(parameter_set).model.to_dict(), **params}
     return t, inputs, params, sc.H, res
 
 
@@ -70,7 +76,7 @@ def test_fmu_outputs_equal_the_python_reference_from_the_start_through_the_first
         assert max(diff.values()) <= TOL, (version, {k: v for k, v in diff.items() if v > TOL})
     # the window is not trivial: the controller ran (ok or a fault, identically) and the robot got to t*
     assert np.abs(py["tau1"]).max() > 0 or py["status"].max() > 0
-    if lname == "paper" and ename != "dgm":
+    if lname in ("paper", "joint") and ename != "dgm":
         assert py["status"].max() == 0 and py["projecting"].max() == 1.0  # it went through the singular band
         assert run.metrics["actual_modes"][:2] == [1, -1]
 
@@ -85,6 +91,25 @@ def test_fmu_equals_the_python_reference_over_the_whole_default_trajectory_paper
         assert max(diff.values()) <= TOL, (version, diff)
     assert np.unique(py["assembly_mode_est"]).tolist() == [-1.0, 1.0]
     assert len(t) > 4500
+
+
+@pytest.mark.parametrize("set_name,joint_model", [("dextar_like", laws.JOINT_MODEL_REFERENCE),
+                                                  ("dextar_like", laws.JOINT_MODEL_ESTIMATE),
+                                                  ("vertical_like", laws.JOINT_MODEL_ESTIMATE)])
+def test_fmu_equals_the_python_reference_over_the_whole_trajectory_joint_law_ekf(controller_fmu, replay_fmu_fn,
+                                                                                 set_name, joint_model):
+    """Law 3 start to rest, with its model along the reference and at the estimate: the joint errors, the
+    filtered pseudo-inverse's band and both crossings alike in both layers."""
+    ref = trj.default_path("ts") if set_name == "dextar_like" else trj.default_path("ts").with_name(
+        "vertical_like_crossing.csv")
+    t, inputs, params, H, run = _logged_run(laws.LAW_JOINT, 1, 0, t_end=None, ref_file=str(ref),
+                                            extra={"ctrl.joint_model": joint_model}, parameter_set=set_name)
+    assert run.metrics["crossed"], run.metrics["reason"]
+    py = replay(params, t, inputs, H)
+    for version in (2, 3):
+        diff = _compare(py, replay_fmu_fn(controller_fmu(version), params, t, inputs, H))
+        assert max(diff.values()) <= TOL, (version, {k: v for k, v in diff.items() if v > TOL})
+    assert py["projecting"].max() == 1.0 and np.unique(py["assembly_mode_est"]).tolist() == [-1.0, 1.0]
 
 
 def test_reference_inputs_mode_equals_the_python_reference(controller_fmu, replay_fmu_fn):

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from controller import laws
 from controller import python_controller as pc
 from controller.reference_player import ReferencePlayer, TrajectoryFileError
 from plant import kinematics as kin
@@ -107,8 +108,11 @@ def test_negative_gain_is_an_error_naming_the_gain(gain):
 
 
 def test_bad_law_and_bad_model_parameter_are_errors_naming_them():
-    with pytest.raises(pc.ControllerError, match="ctrl.law = 3"):
-        pc.PythonController({"ctrl.law": 3}).initialize()
+    bad = max(laws.LAW_NAMES) + 1  # one past the last law of the one table
+    with pytest.raises(pc.ControllerError, match=rf"ctrl.law = {bad} must be one of 0 \(paper\)"):
+        pc.PythonController({"ctrl.law": bad}).initialize()
+    with pytest.raises(pc.ControllerError, match="ctrl.joint_model = 2"):
+        pc.PythonController({"ctrl.joint_model": 2}).initialize()
     with pytest.raises(pc.ControllerError, match="leg1.lp"):
         pc.PythonController({"leg1.lp": -0.09}).initialize()
     with pytest.raises(pc.ControllerError, match="ctrl.tau_max = 0"):

@@ -367,6 +367,13 @@ def make_controller(spec: Mapping[str, Any]) -> ControllerAdapter:
     if name not in CONTROLLERS:
         raise BackendRefused(f"controller.backend = {name!r} unknown (known: {', '.join(CONTROLLERS)})")
     params = dict(spec.get("params", {}))
+    if isinstance(params.get("ctrl.law"), str):  # a law by name (controller.laws.LAW_NAMES) or by number
+        from controller.laws import law_by_name
+        text = params["ctrl.law"]
+        try:
+            params["ctrl.law"] = law_by_name(int(text) if text.strip().isdigit() else text.strip())
+        except ValueError as exc:
+            raise BackendRefused(f"controller.params: {exc}") from None
     if name == "fmu":
         return FmuController(spec.get("fmu", DEFAULT_CONTROLLER_FMU), params)
     return PythonReferenceController(params)

@@ -546,6 +546,13 @@ static const char *ctrl_pose_source_name(int method, int pose_source)
     return method >= 0 && method <= 1 && pose_source >= 0 && pose_source <= 2 ? NAMES[method][pose_source] : "?";
 }
 
+/* The law names of controller/laws.py LAW_NAMES (tests/test_laws.py checks them against the FMU's log). */
+static const char *ctrl_law_name(int law)
+{
+    static const char *const NAMES[] = {"paper", "classic", "multimodel", "joint"};
+    return law >= 0 && law < (int)(sizeof NAMES / sizeof NAMES[0]) ? NAMES[law] : "?";
+}
+
 /* The first step (PythonController._start): working modes, assembly mode, start check, estimator. */
 static void start(FmuInstance *inst, double t, const CtrlMeasurement *m, const double x_d[2], const double v_d[2],
                   CtrlEstimate *out)
@@ -656,7 +663,7 @@ static void start(FmuInstance *inst, double t, const CtrlMeasurement *m, const d
     fmu_log(inst, FMU_OK, FMU_LOG_EVENTS, "t = %.4f s: estimator %s, law %s", t,
             /* the pose-source names of controller/pose_sources.py (tests/test_pose_sources.py checks them) */
             ctrl_pose_source_name(s->i32[I32_est_method], s->i32[I32_est_pose_source]),
-            s->i32[I32_ctrl_law] == 0 ? "paper" : (s->i32[I32_ctrl_law] == 1 ? "classic" : "multimodel"));
+            ctrl_law_name(s->i32[I32_ctrl_law]));
     s->started = 1;
     ctrl_est_initialize(&s->est, p, t, m, v_d, mode, out, est_log, inst);
 }
@@ -669,7 +676,8 @@ FmuStatus model_do_step(FmuInstance *inst, double t, double H)
     CtrlMeasurement m;
     CtrlEstimate e;
     CtrlLawResult res;
-    FbZState z;
+    FbZState z, zr;
+    const FbZState *zm;
     double x_d[2], v_d[2], a_d[2], u[2], err[2], Ji[4], tau[2];
     int code, sat, leg;
     if (!s->initialized || (s->i32[I32_ref_source] == 0 && !table_of(inst))) {
@@ -711,8 +719,34 @@ FmuStatus model_do_step(FmuInstance *inst, double t, double H)
     z.dx[0] = e.v[0]; z.dx[1] = e.v[1];
     z.dqa[0] = Ji[0] * e.v[0] + Ji[1] * e.v[1];
     z.dqa[1] = Ji[2] * e.v[0] + Ji[3] * e.v[1];
-    ctrl_auxiliary_control(x_d, v_d, a_d, e.x, e.v, s->xi, f[F64_ctrl_Kp], f[F64_ctrl_Kd], f[F64_ctrl_Ki], u, err);
-    if (ctrl_computed_torque(&s->p, s->i32[I32_ctrl_law], &z, u, f[F64_ctrl_eps_sing], &res) != FB_OK) {
+    zm = &z;
+    if (s->i32[I32_ctrl_law] == CTRL_LAW_JOINT) {
+        /* law 3 (PythonController.do_step): the reference as a state, the joint errors mapped at the model state */
+        const int wm[2] = {s->wm[0], s->wm[1]};
+        double e_x[2], de_x[2];
+        const double zero[2] = {0.0, 0.0};
+        if (fb_igm(&s->p, x_d, wm, zr.qa, &leg) != FB_OK || fb_J_inv(&s->p, zr.qa, x_d, Ji) != FB_OK) {
+            snprintf(msg, sizeof msg, "reference pose out of reach: (%g, %g) out of reach of leg %d", x_d[0], x_d[1],
+                     leg);
+            return fault(inst, t, CTRL_STATUS_OUT_OF_RANGE, msg);
+        }
+        zr.x[0] = x_d[0]; zr.x[1] = x_d[1];
+        zr.dx[0] = v_d[0]; zr.dx[1] = v_d[1];
+        zr.dqa[0] = Ji[0] * v_d[0] + Ji[1] * v_d[1];
+        zr.dqa[1] = Ji[2] * v_d[0] + Ji[3] * v_d[1];
+        if (s->i32[I32_ctrl_joint_model] == CTRL_JOINT_MODEL_REFERENCE) zm = &zr;
+        if (ctrl_joint_errors(&s->p, &zr, m.q, e.v, zm, f[F64_ctrl_eps_sing], e_x, de_x) != FB_OK) {
+            snprintf(msg, sizeof msg, "B is singular at the model state (%g, %g) (Type 1)", zm->x[0], zm->x[1]);
+            return fault(inst, t, CTRL_STATUS_BAD_TORQUE, msg);
+        }
+        /* the Cartesian outer loop on the mapped errors: u = x_d'' + Kd J^+ e_q' + Kp J^+ e_q + Ki xi */
+        ctrl_auxiliary_control(e_x, de_x, a_d, zero, zero, s->xi, f[F64_ctrl_Kp], f[F64_ctrl_Kd], f[F64_ctrl_Ki], u,
+                               err);
+    } else {
+        ctrl_auxiliary_control(x_d, v_d, a_d, e.x, e.v, s->xi, f[F64_ctrl_Kp], f[F64_ctrl_Kd], f[F64_ctrl_Ki], u,
+                               err);
+    }
+    if (ctrl_computed_torque(&s->p, s->i32[I32_ctrl_law], zm, u, f[F64_ctrl_eps_sing], &res) != FB_OK) {
         snprintf(msg, sizeof msg, "B is singular at the estimate (%g, %g) (Type 1)", e.x[0], e.x[1]);
         return fault(inst, t, CTRL_STATUS_BAD_TORQUE, msg);
     }
@@ -731,8 +765,8 @@ FmuStatus model_do_step(FmuInstance *inst, double t, double H)
     f[F64_vy_est] = e.v[1];
     f[F64_x_des] = x_d[0];
     f[F64_y_des] = x_d[1];
-    f[F64_err] = hypot(err[0], err[1]);
-    f[F64_kappa_est] = res.kappa;
+    f[F64_err] = hypot(x_d[0] - e.x[0], x_d[1] - e.x[1]);
+    f[F64_kappa_est] = zm == &z ? res.kappa : fb_kappa(&s->p, z.qa, z.x);
     s->i32[I32_assembly_mode_est] = e.assembly_mode;
     f[F64_criterion] = res.criterion;
     s->b[BOOL_projecting] = res.weight > 0.0;

@@ -5,6 +5,8 @@
 #include <math.h>
 #include <stddef.h>
 
+#include "controller/estimators.h" /* ctrl_wrap: encoders count turns, the IGM does not */
+
 /* Eigenvalues (lmax, lmin) of [[a, b], [b, c]] and the unit eigenvector of lmin (laws._sym2_eig). */
 static void sym2_eig(double a, double b, double c, double *lmax, double *lmin, double v[2])
 {
@@ -98,6 +100,49 @@ static void law_multimodel(const double Ar[4], const double B[2], const double w
     r->weight = s;
 }
 
+void ctrl_pinv_filtered(const double J[4], double kappa, double eps_sing, const double w[2], double dx[2])
+{
+    /* eigen-pairs of J^T J: sigma_i^2 and the right singular vectors (v2 -> t_s at the locus) */
+    const double a = J[0] * J[0] + J[2] * J[2];
+    const double b = J[0] * J[1] + J[2] * J[3];
+    const double c = J[1] * J[1] + J[3] * J[3];
+    const double s = fb_singular_weight(kappa, eps_sing);
+    const double det = J[0] * J[3] - J[1] * J[2];
+    double lmax, lmin, v2[2];
+    sym2_eig(a, b, c, &lmax, &lmin, v2);
+    if (s < 1.0 && det != 0.0) {
+        const double y[2] = {(J[3] * w[0] - J[1] * w[1]) / det, (-J[2] * w[0] + J[0] * w[1]) / det};
+        const double k = s * (v2[0] * y[0] + v2[1] * y[1]);
+        dx[0] = y[0] - k * v2[0];
+        dx[1] = y[1] - k * v2[1];
+    } else {
+        /* J^+ truncated = v1 sigma1^-1 u1^T with u1 = J v1 / sigma1: v1 (v1^T J^T w) / sigma1^2 */
+        const double v1[2] = {-v2[1], v2[0]};
+        const double g[2] = {J[0] * w[0] + J[2] * w[1], J[1] * w[0] + J[3] * w[1]};
+        const double k = (v1[0] * g[0] + v1[1] * g[1]) / lmax;
+        dx[0] = k * v1[0];
+        dx[1] = k * v1[1];
+    }
+}
+
+int ctrl_joint_errors(const FbParams *p, const FbZState *ref, const double q[2], const double v[2],
+                      const FbZState *model, double eps_sing, double e_x[2], double de_x[2])
+{
+    const double e_q[2] = {ctrl_wrap(ref->qa[0] - q[0]), ctrl_wrap(ref->qa[1] - q[1])};
+    const double dv[2] = {ref->dx[0] - v[0], ref->dx[1] - v[1]};
+    double J[4], de_q[2], Ar[4], kappa;
+    const int st = fb_J_inv(p, model->qa, model->x, J);
+    if (st != FB_OK) return st;
+    /* both rates through the one J_inv (laws.joint_errors says why) */
+    de_q[0] = J[0] * dv[0] + J[1] * dv[1];
+    de_q[1] = J[2] * dv[0] + J[3] * dv[1];
+    fb_A_r(p, model->qa, model->x, Ar);
+    kappa = (Ar[0] * Ar[3] - Ar[1] * Ar[2]) / (p->leg[0].ld * p->leg[1].ld);
+    ctrl_pinv_filtered(J, kappa, eps_sing, e_q, e_x);
+    ctrl_pinv_filtered(J, kappa, eps_sing, de_q, de_x);
+    return FB_OK;
+}
+
 void ctrl_auxiliary_control(const double x_d[2], const double v_d[2], const double a_d[2], const double x[2],
                             const double v[2], const double xi[2], double Kp, double Kd, double Ki, double u[2],
                             double e[2])
@@ -123,7 +168,7 @@ int ctrl_computed_torque(const FbParams *p, int law, const FbZState *s, const do
     /* B is diagonal: B^T lambda = (B0 lam0, B1 lam1) */
     if (law == CTRL_LAW_CLASSIC) law_classic(Ar, B, w_b, w_u, kappa, r);
     else if (law == CTRL_LAW_MULTIMODEL) law_multimodel(Ar, B, w_b, w_u, kappa, eps_sing, r);
-    else ctrl_solve_projected(Ar, B, w_b, w_u, kappa, eps_sing, NULL, r);
+    else ctrl_solve_projected(Ar, B, w_b, w_u, kappa, eps_sing, NULL, r); /* paper and joint (law 3) */
     return FB_OK;
 }
 

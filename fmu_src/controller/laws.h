@@ -5,7 +5,9 @@
  *   w_b = Wb u + wb0,  w_u = Wd u + wd0                                       (eq. 10 with eq. 12)
  *   0 paper      tau = w_b - B^T lambda, A_r^T lambda = w_u - s(kappa) (t_s^T w_u) t_s   (eq. 6, 9, 14)
  *   1 classic    tau = w_b - B^T A_r^-T w_u  (eq. 4; |det A_r| floored at 1e-12 l1d l2d: huge, never NaN)
- *   2 multimodel the paper's with w_u -> (1 - s) w_u  (Pagis et al. 2015: w_d = 0 near the singularity) */
+ *   2 multimodel the paper's with w_u -> (1 - s) w_u  (Pagis et al. 2015: w_d = 0 near the singularity)
+ *   3 joint      the paper's torque for u = x_d'' + J_inv^+ (Kd e_q' + Kp e_q) + Ki xi: the actuated-joint errors
+ *                mapped through J_inv's filtered pseudo-inverse (ctrl_joint_errors; docs/joint_space_ctc.md) */
 #ifndef CTRL_LAWS_H
 #define CTRL_LAWS_H
 
@@ -14,6 +16,9 @@
 #define CTRL_LAW_PAPER 0
 #define CTRL_LAW_CLASSIC 1
 #define CTRL_LAW_MULTIMODEL 2
+#define CTRL_LAW_JOINT 3
+#define CTRL_JOINT_MODEL_REFERENCE 0 /* ctrl.joint_model: law 3's model along the reference */
+#define CTRL_JOINT_MODEL_ESTIMATE 1  /* ... at the estimate */
 #define CTRL_DET_MIN_REL 1e-12 /* = laws.DET_MIN_REL */
 
 typedef struct {
@@ -30,6 +35,13 @@ void ctrl_t_s_closed_form(const double Ar[4], double ts[2], double *sig1sq);
 /* Eq. (9) with w_d projected into Im(A_r^T) over the band; criterion of crit_of (NULL: of w_d). */
 void ctrl_solve_projected(const double Ar[4], const double B[2], const double w_b[2], const double w_d[2],
                           double kappa, double eps_sing, const double *crit_of, CtrlLawResult *r);
+/* dx with J dx = w, the component along J's weakest right singular vector removed with weight s(kappa): J^-1 w
+ * outside the band, the truncated pseudo-inverse inside (laws.pinv_filtered). J row-major. */
+void ctrl_pinv_filtered(const double J[4], double kappa, double eps_sing, const double w[2], double dx[2]);
+/* Law 3's feedback (laws.joint_errors): e_q = wrap(q_d - q) with q_d = ref->qa, e_q' = J_inv (x_d' - v), both
+ * mapped by ctrl_pinv_filtered with J_inv at the model state; returns an FbStatus of fb_J_inv. */
+int ctrl_joint_errors(const FbParams *p, const FbZState *ref, const double q[2], const double v[2],
+                      const FbZState *model, double eps_sing, double e_x[2], double de_x[2]);
 /* u, e, e' of the outer loop. */
 void ctrl_auxiliary_control(const double x_d[2], const double v_d[2], const double a_d[2], const double x[2],
                             const double v[2], const double xi[2], double Kp, double Kd, double Ki, double u[2],
