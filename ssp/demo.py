@@ -1,6 +1,7 @@
 """`fivebar demo`, the main job: build what is missing, co-simulate the default A -> B -> A crossing with the
 paper's law, the classic law and the multimodel law (and the standing robot vertical_like's own crossing with
-the paper's law), print one table, and write the plots and an HTML page to results/."""
+the paper's law), print one table and the comparison of every law (ssp.law_comparison), and write the plots and
+an HTML page to results/."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import argparse
 import json
 from pathlib import Path
 
+from ssp import law_comparison
 from ssp.run import ScenarioRun, run_scenario
 from ssp.scenario import VERTICAL_TRAJECTORY, WD_TRAJECTORY, Scenario
 
@@ -109,14 +111,21 @@ def run(args: argparse.Namespace) -> int:
     runs = [run_scenario(sc) for sc in demo_scenarios(base, own)]
     bias = run_scenario(bias_scenario(base))
     table = format_table(runs, bias)
+    # every law of the one table on both shipped crossings, same pose source (on the shipped robots only: a
+    # --params/--trajectory robot has no vertical twin)
+    comparison = None if own else law_comparison.compare_laws()
+    if comparison is not None:
+        table += "\n\nevery law, same pose source (ssp.law_comparison):\n" + law_comparison.format_comparison(comparison)
     (out / "demo_table.txt").write_text(table + "\n")
     if args.json:
         def extra(r: ScenarioRun) -> dict:  # the DGM row carries what the table says under it, in words
             dgm = r.scenario.law == "paper" and r.scenario.estimator == "dgm"
             return {"uncalibrated_lengths": bias_sentence(bias)} if dgm else {}
 
-        print(json.dumps([{"run": row_label(r.scenario), **r.metrics.as_dict(), "wall_s": r.result.wall_time,
-                           "real_time_factor": r.result.real_time_factor, **extra(r)} for r in runs], indent=2))
+        rows = [{"run": row_label(r.scenario), **r.metrics.as_dict(), "wall_s": r.result.wall_time,
+                 "real_time_factor": r.result.real_time_factor, **extra(r)} for r in runs]
+        rows += [{"run": f"comparison: {c.law} / {c.robot}", **c.as_dict()} for c in comparison or []]
+        print(json.dumps(rows, indent=2))
     else:
         print(table)
     for r in runs:
