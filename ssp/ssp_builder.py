@@ -260,11 +260,12 @@ def _controller_with_trajectory(fmu: Path, csv: Path, into: Path) -> Path:
 
 
 def build_robot_ssp(out: str | Path, params: object = None, trajectory: str | Path | None = None,
-                    allow_other_robot: bool = False) -> Path:
+                    allow_other_robot: bool = False, overrides: dict[str, object] | None = None) -> Path:
     """A self-contained .ssp of a robot (a set name, a TOML, a ParameterSet: ssp.scenario.for_robot's rules) and
     a trajectory: both FMUs, the set's values in each component's SSV, the trajectory packed in the controller
     FMU's resources/ as its default one, the default experiment the trajectory's duration + settling. The
-    robot is checked against the trajectory's sidecar first; nothing is written when it is refused."""
+    robot is checked against the trajectory's sidecar first; nothing is written when it is refused. overrides:
+    parameter values on top of the set's (e.g. {"ctrl.law": 3}), each in the components that have it."""
     from ssp.scenario import for_robot
     sc = for_robot(params, trajectory, allow_other_robot)
     meta = sc.meta
@@ -272,7 +273,7 @@ def build_robot_ssp(out: str | Path, params: object = None, trajectory: str | Pa
     scenario_values = {"init.x": float(meta["start"][0]), "init.y": float(meta["start"][1]),
                        "init.working_mode1": int(meta["working_modes"][0]),
                        "init.working_mode2": int(meta["working_modes"][1])}
-    values = system_parameters(sc.robot, scenario_values)
+    values = system_parameters(sc.robot, {**scenario_values, **dict(overrides or {})})
     holder = _Holder()
     work = tempdirs.owned_dir(holder, "ssp-build")
     try:

@@ -178,3 +178,91 @@ def test_unknown_law_name_is_an_error_naming_the_choices():
     assert laws.law_by_name("multimodel") == 2 and laws.law_by_name(1) == 1
     with pytest.raises(ValueError, match="ctrl.law.*paper"):
         laws.law_by_name("fancy")
+
+
+# ----------------------------------------------------------------------------------------- law 3: joint feedback
+
+def _J_at(offset: float) -> tuple[np.ndarray, float, dyn.State]:
+    s = dyn.State.from_pose(P, _locus_point() + np.array([0.0, offset]), np.zeros(2), WM)
+    return kin.J_inv(P, s.qa, s.x), kin.kappa(P, s.qa, s.x), s
+
+
+def _pinv_svd(J: np.ndarray, w: np.ndarray, keep_weak: bool) -> np.ndarray:
+    """numpy's SVD of J, the weak singular value kept or truncated: the oracle of laws.pinv_filtered."""
+    U, S, Vt = np.linalg.svd(J)
+    inv = np.array([1.0 / S[0], 1.0 / S[1] if keep_weak else 0.0])
+    return Vt.T @ (inv * (U.T @ w))
+
+
+def test_filtered_pseudo_inverse_is_J_inv_inverse_outside_the_band_and_truncated_inside():
+    rng = np.random.default_rng(3)
+    for off in (-0.006, -0.003, 0.004, 0.008):  # |kappa| beyond eps on both sides of the locus
+        J, k, _ = _J_at(off)
+        assert abs(k) > EPS
+        w = rng.normal(0.0, 1e-3, 2)
+        assert np.allclose(laws.pinv_filtered(J, k, EPS, w), _pinv_svd(J, w, True), rtol=1e-10, atol=0.0)
+    for off in (0.0, 1e-4, -1e-4):  # the inner band, the locus itself included
+        J, k, _ = _J_at(off)
+        assert abs(k) <= EPS / 2
+        w = rng.normal(0.0, 1e-3, 2)
+        got = laws.pinv_filtered(J, k, EPS, w)
+        assert np.all(np.isfinite(got))
+        assert np.allclose(got, _pinv_svd(J, w, False), rtol=1e-9, atol=1e-15)
+
+
+def test_filtered_pseudo_inverse_is_regular_at_the_locus_with_no_t_s_component():
+    """At kappa = 0, ker(J_inv) = ker(A_r) = t_s: the mapped error has no component along t_s and is bounded by
+    |w| / sigma1 (the strong singular value), whatever w."""
+    J, k, s = _J_at(0.0)
+    ts = kin.t_s(kin.A_r(P, s.qa, s.x))
+    sig1 = np.linalg.svd(J, compute_uv=False)[0]
+    for w in (np.array([1e-3, 0.0]), np.array([0.0, 1e-3]), np.array([1e-3, -1e-3])):
+        dx = laws.pinv_filtered(J, k, EPS, w)
+        assert abs(float(ts @ dx)) < 1e-12 * np.linalg.norm(dx) + 1e-18
+        assert np.linalg.norm(dx) <= np.linalg.norm(w) / sig1 * (1 + 1e-12)
+
+
+@pytest.mark.parametrize("edge", [EPS, EPS / 2])
+def test_filtered_pseudo_inverse_is_continuous_across_the_band_edges(edge):
+    """The blend with the projection's weight: no jump where it starts (|kappa| = eps) or where the truncated
+    pseudo-inverse takes over (eps/2); a hard switch at eps/2 would jump by the weak direction's share."""
+    w = np.array([3e-4, -7e-4])
+    lo, hi = 0.0, 0.01
+    for _ in range(80):  # the offset where |kappa| = edge
+        m = 0.5 * (lo + hi)
+        lo, hi = (m, hi) if abs(_J_at(m)[1]) < edge else (lo, m)
+    d = 1e-9
+    (Ji, ki, _), (Jo, ko, _) = _J_at(lo - d), _J_at(hi + d)
+    assert abs(ki) < edge < abs(ko)
+    jump = np.linalg.norm(laws.pinv_filtered(Jo, ko, EPS, w) - laws.pinv_filtered(Ji, ki, EPS, w))
+    hard = np.linalg.norm(_pinv_svd(Jo, w, True) - _pinv_svd(Ji, w, False))
+    assert hard > 1e-4 and jump < 1e-4 * hard
+
+
+def test_joint_errors_map_back_to_the_cartesian_error_away_from_the_locus_and_drop_t_s_at_it():
+    """e_q = IGM(x_d) - IGM(x) = J_inv e + O(e^2): J_inv^-1 e_q is the Cartesian error to second order outside the
+    band; in the inner band its t_s part is gone (the encoders cannot see it there)."""
+    v = np.array([0.01, -0.02])
+    for off, inner in ((0.008, False), (0.0, True)):
+        ref = dyn.State.from_pose(P, _locus_point() + np.array([0.0, off]), np.array([0.0, 0.08]), WM)
+        e = np.array([2e-7, -1e-7])
+        x = ref.x - e
+        q = kin.igm(P, x, WM)
+        e_x, de_x = laws.joint_errors(P, ref, q, ref.dx - v, ref, EPS)
+        ts = kin.t_s(kin.A_r(P, ref.qa, ref.x))
+        if not inner:
+            assert np.allclose(e_x, e, rtol=0.0, atol=1e-3 * np.linalg.norm(e))
+            assert np.allclose(de_x, v, rtol=1e-12, atol=0.0)  # both rates through one J_inv: exactly v
+        else:
+            keep = e - float(ts @ e) * ts
+            assert abs(float(ts @ e_x)) < 1e-9 * np.linalg.norm(e)
+            assert np.allclose(e_x, keep, rtol=0.0, atol=1e-2 * np.linalg.norm(e))
+            assert np.allclose(de_x, v - float(ts @ v) * ts, rtol=1e-9, atol=1e-15)
+
+
+def test_every_law_of_the_table_has_an_implementation_and_a_name_the_fmu_logs():
+    assert set(laws.LAWS) == set(laws.LAW_NAMES) and laws.LAW_NAMES[laws.LAW_JOINT] == "joint"
+    src = (__import__("pathlib").Path(laws.__file__).resolve().parent.parent / "fmu_src" / "controller" /
+           "controller_model.c").read_text()
+    names = src[src.index("ctrl_law_name(int law)"):].split("};")[0]
+    assert all(f'"{n}"' in names for n in laws.LAW_NAMES.values())
