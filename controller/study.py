@@ -4,6 +4,9 @@
     fivebar study robustness [--json] [--quick]              our estimator under mismatch, delay, payload, offset
     fivebar study speeds [--json] [--quick]                  slow (0.025 m/s) and fast (0.25 m/s) crossings,
                                                              planned on the fly (about 40 s of planning)
+    fivebar study joint [--json] [--quick]                   law 3 with its model along the reference and at the
+                                                             estimate vs the paper law, both robots, with and
+                                                             without a step of delay (docs/joint_space_ctc.md)
     ... --backend fmu                                        the same table on the FMUs (FiveBarController +
                                                              FiveBarPlant, FMI 2, through FMPy; `fivebar build`)
 
@@ -99,6 +102,33 @@ def speed_rows(workdir: str, quick: bool = False) -> list[Row]:
                 m, ps = ESTIMATORS[ename]
                 rows.append(Row({"law": laws.LAW_NAMES[law], "estimator": ename, "case": cname},
                                 base.with_(law=law, method=m, pose_source=ps, ref_file=str(csv))))
+    return rows
+
+
+# law 3's two model states, against the paper's law (docs/joint_space_ctc.md)
+JOINT_CASES: dict[str, tuple[int, dict[str, Any]]] = {
+    "paper": (laws.LAW_PAPER, {}),
+    "joint, model along the reference": (laws.LAW_JOINT, {"ctrl.joint_model": laws.JOINT_MODEL_REFERENCE}),
+    "joint, model at the estimate": (laws.LAW_JOINT, {"ctrl.joint_model": laws.JOINT_MODEL_ESTIMATE}),
+}
+
+
+def joint_rows(quick: bool = False, robots: tuple[str, ...] = ("dextar_like", "vertical_like"),
+               estimators: tuple[str, ...] = ("ekf", "dgm"), delays: tuple[int, ...] = (0, 1)) -> list[Row]:
+    """JOINT_CASES x pose source x robot (each on its shipped crossing) x delay (0 Gauss-Seidel, 1 a step of
+    feedback delay, as a Jacobi master)."""
+    base = cl.Scenario(h_max=5e-4 if quick else 1e-4, settle_time=0.3 if quick else 0.5)
+    rows = []
+    for robot in robots:
+        ref = trj.default_path("ts", robot)
+        for ename in estimators:
+            m, ps = ESTIMATORS[ename]
+            for delay in delays:
+                for cname, (law, extra) in JOINT_CASES.items():
+                    rows.append(Row({"law": cname, "estimator": ename,
+                                     "case": robot + (", one-step delay" if delay else "")},
+                                    base.with_(law=law, method=m, pose_source=ps, ref_file=str(ref), delay=delay,
+                                               parameter_set=robot, controller_params=extra)))
     return rows
 
 
@@ -261,7 +291,8 @@ def format_table(results: list[dict[str, Any]], keys: tuple[str, ...]) -> str:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("which", choices=("estimators", "robustness", "speeds"), help="which comparison to run")
+    parser.add_argument("which", choices=("estimators", "robustness", "speeds", "joint"),
+                        help="which comparison to run")
     parser.add_argument("--json", action="store_true", help="print the rows as JSON")
     parser.add_argument("--quick", action="store_true", help="plant at h_max = 5e-4 s, shorter settling")
     from ssp import cli_args as ca
@@ -275,6 +306,8 @@ def run(args: argparse.Namespace) -> int:
         rows, keys = estimator_rows(args.quick), ("law", "estimator", "trajectory")
     elif args.which == "robustness":
         rows, keys = robustness_rows(args.quick), ("law", "estimator", "case")
+    elif args.which == "joint":
+        rows, keys = joint_rows(args.quick), ("law", "estimator", "case")
     else:
         rows, keys = None, ("law", "estimator", "case")
     backend = getattr(args, "backend", "python")
@@ -294,10 +327,11 @@ def run(args: argparse.Namespace) -> int:
         print(format_table(results, keys))
         print("crossed = controller.metrics (design section 11): assembly modes as planned, no controller fault, "
               "torque at the limit <= 5 ms in a row, tracking error < 5 mm within 50 ms of each crossing, settled "
-              f"within 0.1 mm; 2^17 counts/rev, 1 kHz, dextar_like; backend: {backend}.")
+              f"within 0.1 mm; 2^17 counts/rev, 1 kHz, "
+              f"{'the case robot' if args.which == 'joint' else 'dextar_like'}; backend: {backend}.")
     return 0
 
 
 __all__ = ["ESTIMATORS", "LOOP_ESTIMATORS", "SPEED_CASES", "Row", "BACKENDS", "FmuController", "FmuPlant", "fmu_controller_factory",
            "fmu_plant_factory", "estimator_rows", "robustness_rows", "speed_rows", "run_rows", "format_table",
-           "add_arguments", "run", "mass_mismatch"]
+           "add_arguments", "run", "mass_mismatch", "JOINT_CASES", "joint_rows"]

@@ -113,3 +113,19 @@ def test_two_hundred_calibrated_joint_law_runs_cross_at_least_995_per_mille(fmu_
     s, rows = _calibrated_campaign(200, 7)
     assert s["errors"] == 0 and s["judged"] == 200
     assert s["rate"] >= 0.995, [r["reason"] for r in rows if not r["crossed"]]
+
+
+def test_model_at_the_estimate_is_the_default_because_along_the_reference_a_delayed_loop_loses_vertical_like():
+    """Why ctrl.joint_model defaults to 1 (`fivebar study joint`, docs/joint_space_ctc.md): with a step of feedback
+    delay (a Jacobi master's) on vertical_like, the model along the reference leaves the robot in the other
+    assembly mode (its model, t_s and projection band are the plan's, not the robot's), the model at the
+    estimate crosses."""
+    from controller import laws, study
+    from controller.python_controller import CONTROL_DEFAULTS
+    assert CONTROL_DEFAULTS["ctrl.joint_model"] == laws.JOINT_MODEL_ESTIMATE
+    rows = [r for r in study.joint_rows(quick=True, robots=("vertical_like",), estimators=("ekf",), delays=(1,))
+            if r.label["law"].startswith("joint")]
+    res = {r["law"]: r for r in study.run_rows(rows, *study.BACKENDS["python"], jobs=1)}
+    ref, est = res["joint, model along the reference"], res["joint, model at the estimate"]
+    assert not ref["crossed"] and ref["modes"] != ref["planned"]
+    assert est["crossed"], est["reason"]
