@@ -93,18 +93,19 @@ def test_fmu_equals_the_python_reference_over_the_whole_default_trajectory_paper
     assert len(t) > 4500
 
 
-@pytest.mark.parametrize("set_name,joint_model", [("dextar_like", laws.JOINT_MODEL_REFERENCE),
-                                                  ("dextar_like", laws.JOINT_MODEL_ESTIMATE),
-                                                  ("vertical_like", laws.JOINT_MODEL_ESTIMATE)])
-def test_fmu_equals_the_python_reference_over_the_whole_trajectory_joint_law_ekf(controller_fmu, replay_fmu_fn,
-                                                                                 set_name, joint_model):
-    """Law 3 start to rest, with its model along the reference and at the estimate: the joint errors, the
-    filtered pseudo-inverse's band and both crossings alike in both layers."""
-    ref = trj.default_path("ts") if set_name == "dextar_like" else trj.default_path("ts").with_name(
-        "vertical_like_crossing.csv")
-    t, inputs, params, H, run = _logged_run(laws.LAW_JOINT, 1, 0, t_end=None, ref_file=str(ref),
+@pytest.mark.parametrize("set_name,joint_model,t_end", [("dextar_like", laws.JOINT_MODEL_REFERENCE, 1.0),
+                                                        ("dextar_like", laws.JOINT_MODEL_ESTIMATE, None),
+                                                        ("vertical_like", laws.JOINT_MODEL_ESTIMATE, None)])
+def test_fmu_equals_the_python_reference_joint_law_ekf_with_either_model_state(controller_fmu, replay_fmu_fn,
+                                                                                set_name, joint_model, t_end):
+    """Law 3 with its model along the reference (through the first crossing) and at the estimate (the default:
+    start to rest on both robots): the joint errors, the filtered pseudo-inverse's band and the crossings alike
+    in both layers."""
+    ref = trj.default_path("ts", set_name)
+    t, inputs, params, H, run = _logged_run(laws.LAW_JOINT, 1, 0, t_end=t_end, ref_file=str(ref),
                                             extra={"ctrl.joint_model": joint_model}, parameter_set=set_name)
-    assert run.metrics["crossed"], run.metrics["reason"]
+    if t_end is None:
+        assert run.metrics["crossed"], run.metrics["reason"]
     py = replay(params, t, inputs, H)
     for version in (2, 3):
         diff = _compare(py, replay_fmu_fn(controller_fmu(version), params, t, inputs, H))

@@ -158,3 +158,15 @@ def test_a_bad_robot_or_trajectory_in_the_config_names_the_file_key_and_value(tm
         config.load(path)
     for w in [str(path)] + words:
         assert w in str(exc.value), (w, str(exc.value))
+
+
+@pytest.mark.parametrize("law", ["joint", "3", 3])
+def test_the_controllers_law_is_taken_by_name_or_number_from_the_one_table(law):
+    """`"ctrl.law" = "joint"` in [controller.params] means ctrl.law = 3 (controller.laws.LAW_NAMES); an unknown
+    name is refused naming the laws."""
+    from controller.gateway import backends
+    from controller.laws import LAW_JOINT
+    c = backends.make_controller({"backend": "python", "params": {"ctrl.law": law}})
+    assert c.c.parameters["ctrl.law"] == LAW_JOINT
+    with pytest.raises(backends.BackendRefused, match=r"ctrl.law = 'jiont'.*3 \(joint\)"):
+        backends.make_controller({"backend": "python", "params": {"ctrl.law": "jiont"}})
