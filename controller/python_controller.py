@@ -22,8 +22,9 @@ The C port mirrors ``PythonController.do_step`` line by line. One step, at commu
      3 joint: steps 5-6 with the joint errors instead: q_d, q_d' from the reference (State.from_pose in the
      working modes; out of reach -> status 2), e_q = wrap(q_d - q) on the encoders (offsets removed),
      e_q' = J_inv (x_d' - v_est), mapped by laws.joint_errors at the model state (the reference for
-     ctrl.joint_model = 0, the estimate for 1, the default); u = x_d'' + Kd J^+ e_q' + Kp J^+ e_q + Ki xi (xi integrates
-     J^+ e_q); then law 0's torque at the model state. err stays |x_d - x_est|, kappa_est the estimate's.
+     ctrl.joint_model = 0, the estimate for 1, the default; B singular there -> status 5);
+     u = x_d'' + Kd J^+ e_q' + Kp J^+ e_q + Ki xi (xi integrates J^+ e_q); then law 0's torque at the model
+     state. err stays |x_d - x_est|, kappa_est the estimate's.
   7. non-finite tau -> status 5 (latched, tau = 0).
   8. limit: each component clipped to [-ctrl.tau_max, ctrl.tau_max]; saturated = any clipped.
   9. anti-windup: xi += H (e - s (t_s^T e) t_s) unless saturated (laws.integrate_error).
@@ -466,10 +467,14 @@ class PythonController:
         if self.law == laws.LAW_JOINT:
             try:
                 ref = dyn.State.from_pose(p, x_d, v_d, self.wm)
-            except kin.KinematicsError as exc:
+            except (kin.KinematicsError, np.linalg.LinAlgError) as exc:  # unreachable, or on Type 1 (B singular)
                 return self._fault(t, STATUS_OUT_OF_RANGE, f"reference pose out of reach: {exc}")
             model = ref if self.parameters["ctrl.joint_model"] == laws.JOINT_MODEL_REFERENCE else s
-            e_x, de_x = laws.joint_errors(p, ref, meas.q, e_hat.v, model, n["ctrl.eps_sing"])
+            try:
+                e_x, de_x = laws.joint_errors(p, ref, meas.q, e_hat.v, model, n["ctrl.eps_sing"])
+            except np.linalg.LinAlgError:
+                return self._fault(t, STATUS_BAD_TORQUE, f"B is singular at the model state ({model.x[0]:g}, "
+                                                         f"{model.x[1]:g}) (Type 1)")
             # the Cartesian outer loop on the mapped errors: u = x_d'' + Kd J^+ e_q' + Kp J^+ e_q + Ki xi
             u, e, _ = laws.auxiliary_control(e_x, de_x, a_d, np.zeros(2), np.zeros(2), self.xi, n["ctrl.Kp"],
                                              n["ctrl.Kd"], n["ctrl.Ki"])

@@ -21,7 +21,7 @@ from typing import Iterable, Sequence
 import numpy as np
 
 from controller import pose_sources
-from ssp.scenario import ESTIMATORS, LAWS, Scenario
+from ssp.scenario import ESTIMATORS, Scenario
 
 # "offset" is the initial pose offset; "encoder_offset" a constant offset on each encoder (its zero off the
 # kinematic zero), which `fivebar calibrate` identifies
@@ -381,8 +381,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     from ssp import cli_args as ca
     p.add_argument("--runs", type=ca.COUNT, default=20, help="runs per law x estimator (default 20)")
     p.add_argument("--seed", type=ca.SEED, default=1)
+    from controller.laws import describe
     p.add_argument("--laws", type=ca.law_names, default=("paper",),
-                   help=f"comma list of laws by name or number: {', '.join(LAWS)} (ctrl.law {', '.join(map(str, LAWS.values()))})")
+                   help=f"comma list of laws by name or ctrl.law number: {describe()}")
     p.add_argument("--estimators", type=_pose_source_list(ca.names(ESTIMATORS, "estimators")), default="ekf",
                    help=f"comma list of pose sources: {', '.join(ESTIMATORS)}")
     p.add_argument("--perturb", type=parse_perturb, default="all",

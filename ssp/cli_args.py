@@ -281,17 +281,21 @@ def names(choices: Iterable[str], what: str = "names", special: Iterable[str] = 
     return parse
 
 
-def law_names(text: str) -> tuple[str, ...]:
-    """A comma list of laws, each by name or ctrl.law number (controller.laws.LAW_NAMES): their names."""
+def _laws(text: str, expected: str) -> tuple[str, ...]:
     from controller import laws
     out = []
     for t in (t.strip() for t in str(text).split(",")):
         try:
             out.append(laws.LAW_NAMES[laws.law_by_name(int(t) if t.isdigit() else t)])
         except ValueError:
-            raise UnknownName(f"{_got(text)}: unknown law {t!r}, expected a comma list of "
+            raise UnknownName(f"{_got(text)}: unknown law {t!r}, expected {expected} "
                               f"{laws.describe()}{closest(t, laws.LAW_NAMES.values())}") from None
     return tuple(out)
+
+
+def law_names(text: str) -> tuple[str, ...]:
+    """A comma list of laws, each by name or ctrl.law number (controller.laws.LAW_NAMES): their names."""
+    return _laws(text, "a comma list of")
 
 
 law_names.__name__ = "laws"
@@ -299,10 +303,9 @@ law_names.__name__ = "laws"
 
 def law_name(text: str) -> str:
     """One law by name or ctrl.law number: its name."""
-    got = law_names(text)
-    if len(got) != 1:
+    if "," in str(text):
         raise BadValue(f"{_got(text)}: one law expected")
-    return got[0]
+    return _laws(text, "one of")[0]
 
 
 law_name.__name__ = "law"

@@ -87,6 +87,8 @@ BAD = [
     (["campaign", "--workers", "0"], "--workers", "'0'"),
     (["campaign", "--seed", "-1"], "--seed", "'-1'"),
     (["campaign", "--laws", "paperx"], "--laws", "'paperx'"),
+    (["simulate", "--law", "jiont"], "--law", "'jiont'"),
+    (["simulate", "--law", "9"], "--law", "'9'"),
     (["campaign", "--perturb", "payload,wobble"], "--perturb", "'wobble'"),
     (["campaign", "--scheduler", "localhost"], "--scheduler", "'localhost'"),
     (["campaign", "--trajectory", "{missing}.csv"], "--trajectory", "{missing}.csv"),

@@ -266,3 +266,13 @@ def test_every_law_of_the_table_has_an_implementation_and_a_name_the_fmu_logs():
            "controller_model.c").read_text()
     names = src[src.index("ctrl_law_name(int law)"):].split("};")[0]
     assert all(f'"{n}"' in names for n in laws.LAW_NAMES.values())
+
+
+def test_commands_take_a_law_by_name_or_number_from_the_one_table():
+    from ssp import cli_args as ca
+    from ssp.scenario import LAWS
+    assert LAWS == {name: code for code, name in laws.LAW_NAMES.items()}
+    assert ca.law_name("3") == ca.law_name("joint") == "joint"
+    assert ca.law_names("0,joint,1") == ("paper", "joint", "classic")
+    with pytest.raises(ca.BadValue, match="one law"):
+        ca.law_name("paper,joint")
