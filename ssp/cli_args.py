@@ -374,6 +374,10 @@ def assignment(text: str) -> tuple[str, object]:
         if v.causality not in SETTABLE:
             raise BadValue(f"{_got(text)}: {comp}.{name} is an {v.causality}; only parameters and inputs "
                            "can be set")
+        if name == "ctrl.law" and not raw.strip().lstrip("+-").isdigit():
+            from controller import laws  # a law by name: the one table's number
+            value = laws.law_by_name(law_name(raw.strip()))
+            continue
         value = _typed(key, v, raw.strip())
     return key, value
 
@@ -383,4 +387,5 @@ ASSIGNMENT = assignment
 
 __all__ = ["BadValue", "UnknownName", "UsageError", "Parser", "closest", "integer", "real", "COUNT", "SEED",
            "WORKERS", "TIME", "input_file", "output_file", "output_dir", "output_stem", "TRAJECTORY",
-           "PARAM_SET", "add_robot_arguments", "address", "one_of", "names", "ASSIGNMENT", "variable_table"]
+           "PARAM_SET", "add_robot_arguments", "address", "one_of", "names", "ASSIGNMENT", "variable_table",
+           "law_name", "law_names"]

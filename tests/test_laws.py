@@ -276,3 +276,8 @@ def test_commands_take_a_law_by_name_or_number_from_the_one_table():
     assert ca.law_names("0,joint,1") == ("paper", "joint", "classic")
     with pytest.raises(ca.BadValue, match="one law"):
         ca.law_name("paper,joint")
+    # --set controller.ctrl.law=joint (simulate, demo, hil, campaign): the FMU's Integer from the name
+    assert ca.assignment("controller.ctrl.law=joint") == ca.assignment("controller.ctrl.law=3") == (
+        "controller.ctrl.law", laws.LAW_JOINT)
+    with pytest.raises(ca.UnknownName, match="did you mean joint"):
+        ca.assignment("controller.ctrl.law=jiont")
