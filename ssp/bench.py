@@ -229,6 +229,15 @@ def section_commands(quick: bool, build) -> dict:
 SECTIONS["commands"] = section_commands
 
 
+def section_campaign_memory(quick: bool, build) -> dict:
+    """A campaign's peak memory at n and 10 n runs (issue 27: flat; ssp.bench_commands)."""
+    from ssp import bench_commands
+    return bench_commands.section_campaign_memory(quick, build)
+
+
+SECTIONS["campaign-memory"] = section_campaign_memory
+
+
 def section_step_counts(quick: bool, build) -> dict:
     """Operations per FMU step (valgrind) against the measured step (issue 27; ssp.bench_counts)."""
     from ssp import bench_counts
@@ -275,7 +284,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"controller doStep (paper law, EKF, 2^17): FMPy median {ctrl['fmpy']['median_us']:.1f} us"
               + (f", C median {ctrl['c']['median_us']:.2f} us (target <= {CONTROLLER_TARGET_US:g} us)"
                  if "c" in ctrl else ", C driver not built"))
-    rows = _compare.table_rows(results) + [r for name in ("planner", "commands", "step-counts")
+    rows = _compare.table_rows(results) + [r for name in ("planner", "commands", "campaign-memory", "step-counts")
                                            for r in results.get(name, {}).get("rows", [])]
     if rows:
         print(_compare.format_table(rows))

@@ -1,6 +1,6 @@
-"""`fivebar bench --section commands`: what a user waits for at the command line, each command whole in a fresh
-process (interpreter start, imports, work, output): `fivebar --help` and the default `fivebar plan` (issue 27's
-targets: 0.3 s and 2 s)."""
+"""`fivebar bench --section commands` and `--section campaign-memory`: what a user waits for at the command line,
+each command whole in a fresh process (interpreter start, imports, work, output): `fivebar --help` and the
+default `fivebar plan` (issue 27's targets: 0.3 s and 2 s), and a campaign's peak memory at n and 10 n runs."""
 
 from __future__ import annotations
 
@@ -60,4 +60,47 @@ def section_commands(quick: bool, build=None) -> dict:
     return out
 
 
-__all__ = ["section_commands", "time_command", "HELP_TARGET_S", "PLAN_TARGET_S"]
+def peak_rss_mb(args: list[str], cwd: Path | None = None) -> tuple[float, float]:
+    """(peak resident memory [MB], wall [s]) of one `fivebar ARGS` process (its own rusage, os.wait4)."""
+    t0 = time.perf_counter()
+    with tempfile.TemporaryFile() as err:  # a file, not a pipe: a chatty child cannot block on a full pipe
+        p = subprocess.Popen(_fivebar() + args, stdout=subprocess.DEVNULL, stderr=err, cwd=cwd)
+        _, status, usage = os.wait4(p.pid, 0)
+        p.returncode = os.waitstatus_to_exitcode(status)
+        if p.returncode != 0:
+            err.seek(0)
+            text = err.read().decode(errors="replace").strip()
+            raise RuntimeError(f"fivebar {' '.join(args)} exited {p.returncode}: {text[-300:]}")
+    return usage.ru_maxrss / 1024.0, time.perf_counter() - t0  # ru_maxrss: KB on Linux
+
+
+MEMORY_FLAT = 1.1  # peak RSS of 10x the runs within 10 % (a held row is ~1 KB: 10^4 runs would add ~10 MB)
+
+
+def section_campaign_memory(quick: bool, build=None) -> dict:
+    """`fivebar campaign --serial` (ekf, every perturbation, the plant's DP54 setting) at n and 10 n runs: the peak
+    resident memory of the process, which streams its rows to runs.csv and holds one chunk's series at a time."""
+    from ssp.bench_compare import row
+    n = 20 if quick else 200
+    d = Path(tempfile.mkdtemp(prefix="fivebar-bench-memory-"))
+    out: dict = {}
+    try:
+        for runs in (n, 10 * n):
+            mb, wall = peak_rss_mb(["campaign", "--serial", "--runs", str(runs), "--estimators", "ekf", "--json",
+                                    "--set", "plant.solver.tol=1e-8", "--set", "plant.solver.h_max=1e-3",
+                                    "--out", str(d / f"c{runs}")], cwd=d)
+            out[runs] = {"peak_rss_mb": mb, "wall_s": wall}
+    finally:
+        shutil.rmtree(d, ignore_errors=True)
+    ratio = out[10 * n]["peak_rss_mb"] / out[n]["peak_rss_mb"]
+    res = {"runs": [n, 10 * n], "peak_rss_mb": [out[n]["peak_rss_mb"], out[10 * n]["peak_rss_mb"]], "ratio": ratio}
+    res["rows"] = [row(f"campaign memory: peak RSS of {10 * n} runs (alt: {n}), one process [MB]",
+                       f"{out[10 * n]['peak_rss_mb']:.0f} MB", f"{out[n]['peak_rss_mb']:.0f} MB", f"{ratio:.3g}x",
+                       f"flat (<= {MEMORY_FLAT:g}x)", ratio <= MEMORY_FLAT)]
+    print(f"campaign-memory: {n} runs {out[n]['peak_rss_mb']:.0f} MB, {10 * n} runs "
+          f"{out[10 * n]['peak_rss_mb']:.0f} MB ({ratio:.3g}x)")
+    return res
+
+
+__all__ = ["section_commands", "section_campaign_memory", "time_command", "peak_rss_mb", "HELP_TARGET_S",
+           "PLAN_TARGET_S", "MEMORY_FLAT"]
