@@ -281,7 +281,9 @@ def external_sensor_variables() -> list[Var]:
 
 # Trajectories shipped in the controller FMU's resources/ (ref.file = "" plays the first).
 CONTROLLER_RESOURCES = ("controller/data/default_crossing.csv", "controller/data/default_crossing.json",
-                        "controller/data/default_crossing_wd.csv", "controller/data/default_crossing_wd.json")
+                        "controller/data/default_crossing.lqr.csv",
+                        "controller/data/default_crossing_wd.csv", "controller/data/default_crossing_wd.json",
+                        "controller/data/default_crossing_wd.lqr.csv")
 
 
 def controller_variables(pset: ParameterSet) -> list[Var]:
@@ -310,7 +312,8 @@ def controller_variables(pset: ParameterSet) -> list[Var]:
     v += model_parameters(pset)
     v += [
         pi("ctrl.law", "control law: 0 the paper's (eq. 9 with the projection of w_u into Im(A_r^T)), "
-           "1 classic (eq. 4 everywhere), 2 multimodel (w_d = 0 near the singularity)", 0, 2),
+           "1 classic (eq. 4 everywhere), 2 multimodel (w_d = 0 near the singularity), 4 lqr (time-varying LQR: "
+           "eq. 9 feed-forward along the reference minus the gain schedule <ref.file stem>.lqr.csv)", 0, 4),
         pf("ctrl.Kp", "outer-loop position gain of u = x_d'' + Kd e' + Kp e + Ki int e", None, min=0.0),
         pf("ctrl.Kd", "outer-loop velocity gain", None, min=0.0),
         pf("ctrl.Ki", "outer-loop integral gain (anti-windup: not integrated while saturated or along t_s)", None,
@@ -427,7 +430,10 @@ interpolation on its grid, last row held; or the <code>*_ref</code> inputs); the
 cam_age at the time each sample was taken, from a history of the last 64 steps re-propagated to now, with a
 Mahalanobis gate <code>est.cam_gate</code> and the kinematic model's joint-space bias in its state); the outer loop
 u = x_d'' + Kd (x_d' - x') + Kp (x_d - x) + Ki int e; the law (<code>ctrl.law</code> 0: eq. 9 with the projection
-of w_u into Im(A_r^T) blended over |kappa| &lt; ctrl.eps_sing; 1: eq. 4; 2: w_d = 0 near the singularity); each
+of w_u into Im(A_r^T) blended over |kappa| &lt; ctrl.eps_sing; 1: eq. 4; 2: w_d = 0 near the singularity; 4: the
+time-varying LQR, eq. 9 at the reference state minus K(t) (x_est - x_d, v_est - v_d), K(t) the gain schedule
+<code>&lt;ref.file stem&gt;.lqr.csv</code> beside the trajectory, read at exitInitializationMode and refused with the
+reason when its rows, dt or trajectory fingerprint do not match the table or a gain is not finite); each
 torque clipped to +-ctrl.tau_max; the estimator's prediction for the next step.</p>
 <p>Initialization (first step): working modes <code>init.working_mode1/2</code>, or (0) the pair whose IGM of the
 reference pose is nearest the encoders; assembly mode <code>init.assembly_mode</code>, or (0) the DGM branch
@@ -474,8 +480,8 @@ FMUS: dict[str, FmuSpec] = {
         "controller/controller_model.c",
         controller_variables,
         _default_experiment(),
-        extra_sources=("controller/reference.c", "controller/estimators.c", "controller/laws.c"),
-        extra_headers=("controller/reference.h", "controller/estimators.h", "controller/laws.h"),
+        extra_sources=("controller/reference.c", "controller/estimators.c", "controller/laws.c", "controller/lqr.c"),
+        extra_headers=("controller/reference.h", "controller/estimators.h", "controller/laws.h", "controller/lqr.h"),
         resources=CONTROLLER_RESOURCES,
         doc_html=CONTROLLER_DOC,
     ),

@@ -12,6 +12,9 @@ All three laws share the outer loop and the model; they differ only in how eq. (
     1 classic    tau = w_b - B^T A_r^-T w_u  (eq. 4 everywhere; det(A_r) guarded so tau is huge, never NaN)
     2 multimodel tau as the paper's with w_u replaced by (1 - s) w_u  (Pagis et al. 2015: w_d = 0 imposed
                  near the singularity; plant.dynamics.idm_multimodel)
+    4 lqr        tau = tau_ff - K(t) (x - x_d, x' - x_d'): tau_ff the paper's eq. (9) at the reference state with
+                 u = x_d'' (no outer loop), K(t) the time-varying LQR gain schedule played beside the trajectory
+                 (controller.lqr, docs/lqr_through_type2.md); Kp, Kd, Ki are not used
 
 then the torque limit: each component clipped to [-tau_max, tau_max] (see ``saturate``).
 
@@ -35,7 +38,8 @@ from plant.params import FiveBarParams
 Vec = np.ndarray
 
 LAW_PAPER, LAW_CLASSIC, LAW_MULTIMODEL = 0, 1, 2
-LAW_NAMES = {LAW_PAPER: "paper", LAW_CLASSIC: "classic", LAW_MULTIMODEL: "multimodel"}
+LAW_LQR = 4
+LAW_NAMES = {LAW_PAPER: "paper", LAW_CLASSIC: "classic", LAW_MULTIMODEL: "multimodel", LAW_LQR: "lqr"}
 
 # Classic law guard: |det(A_r)| is floored at DET_MIN_REL * l1d * l2d (i.e. |kappa| >= 1e-12), keeping its
 # sign (+ at exactly 0). The torque is then ~1e12 times the criterion: huge but finite; saturation clips it.
@@ -121,6 +125,17 @@ def saturate(tau: Vec, tau_max: float) -> tuple[Vec, bool]:
     return np.array([t0, t1]), bool(t0 != tau[0] or t1 != tau[1])
 
 
+def lqr_torque(p: FiveBarParams, s_ref: dyn.State, a_d: Vec, x: Vec, v: Vec, K: Vec, kappa: float,
+               eps_sing: float) -> LawResult:
+    """ctrl.law = 4: tau = tau_ff - K (x - x_d, x' - x_d'), tau_ff = eq. (9) at the reference state s_ref with
+    u = x_d''; K (8,) row-major 2x4 from the schedule; kappa that of the estimate (reported, not used)."""
+    ff = computed_torque(p, LAW_PAPER, s_ref, a_d, eps_sing)
+    d = (x[0] - s_ref.x[0], x[1] - s_ref.x[1], v[0] - s_ref.dx[0], v[1] - s_ref.dx[1])
+    fb0 = ((K[0] * d[0] + K[1] * d[1]) + K[2] * d[2]) + K[3] * d[3]
+    fb1 = ((K[4] * d[0] + K[5] * d[1]) + K[6] * d[2]) + K[7] * d[3]
+    return LawResult(np.array([ff.tau[0] - fb0, ff.tau[1] - fb1]), ff.lam, ff.criterion, ff.weight, ff.t_s, kappa)
+
+
 def computed_torque(p: FiveBarParams, law: int, s: dyn.State, u: Vec, eps_sing: float) -> LawResult:
     """tau of law ``law`` for the auxiliary acceleration u at the (estimated) state s, before saturation."""
     a = dyn.wbd_affine(p, s)
@@ -130,6 +145,6 @@ def computed_torque(p: FiveBarParams, law: int, s: dyn.State, u: Vec, eps_sing: 
     return LAWS[law](a.Ar, a.B, w_b, w_u, kappa, eps_sing)
 
 
-__all__ = ["LawResult", "LAW_PAPER", "LAW_CLASSIC", "LAW_MULTIMODEL", "LAW_NAMES", "LAWS", "law_by_name",
-           "law_paper", "law_classic", "law_multimodel",
+__all__ = ["LawResult", "LAW_PAPER", "LAW_CLASSIC", "LAW_MULTIMODEL", "LAW_LQR", "LAW_NAMES", "LAWS", "law_by_name",
+           "law_paper", "law_classic", "law_multimodel", "lqr_torque",
            "auxiliary_control", "integrate_error", "saturate", "computed_torque"]

@@ -19,6 +19,9 @@ The C port mirrors ``PythonController.do_step`` line by line. One step, at commu
   6. law ctrl.law (controller.laws): w_b = Wb u + wb0, w_u = Wd u + wd0 (wbd_affine, eq. 10 + 12), then
      0 paper (eq. 9 with the blended projection of w_u into Im(A_r^T)), 1 classic (eq. 4, guarded),
      2 multimodel (w_d = 0 in the band). criterion = t_s^T w_u before projection; projecting = s(kappa) > 0.
+     4 lqr: tau = tau_ff - K(t) (x_est - x_d, v_est - v_d), tau_ff eq. (9) at the reference state
+     (qa_d = IGM(x_d)) with u = x_d'', K(t) the gain schedule beside ref.file (controller.lqr, played as the
+     table: grid_sample); criterion and projecting those of tau_ff, kappa_est that of the estimate.
   7. non-finite tau -> status 5 (latched, tau = 0).
   8. limit: each component clipped to [-ctrl.tau_max, ctrl.tau_max]; saturated = any clipped.
   9. anti-windup: xi += H (e - s (t_s^T e) t_s) unless saturated (laws.integrate_error).
@@ -57,6 +60,10 @@ first step's decision, or sign(kappa_est); err = |x_des - x_est|; torque, veloci
 ``ref.file`` empty means the shipped default trajectory (data/default_crossing.csv; in the FMU the copy in its
 resources/).
 
+ctrl.law = 4 (lqr) reads the gain schedule ``<ref.file stem>.lqr.csv`` at ``initialize()`` and checks it against
+the trajectory (rows, dt, the trajectory's bytes, the robot of the sidecar: controller.lqr.check); a schedule
+that does not match, or holds a non-finite gain, raises ControllerError with the reason. It needs ref.source = 0.
+
 Parameter errors (negative gain, unknown law, ...) raise ControllerError at ``initialize()`` naming the
 parameter and value, like the FMU's fmi2ExitInitializationMode.
 """
@@ -70,8 +77,8 @@ from typing import Callable, Mapping
 import numpy as np
 
 from controller import estimators as est
-from controller import laws
-from controller.reference_player import ReferencePlayer
+from controller import laws, lqr
+from controller.reference_player import ReferencePlayer, grid_sample
 from plant import dynamics as dyn
 from plant import kinematics as kin
 from plant.params import MODEL_KEYS, FiveBarParams, ParameterError, load
@@ -103,7 +110,7 @@ OUTPUTS: tuple[str, ...] = ("tau1", "tau2", "x_est", "y_est", "vx_est", "vy_est"
 
 # Controller parameters beyond the model (defaults; the data file's [control]/[sensors] override these).
 CONTROL_DEFAULTS: dict[str, float | str] = {
-    "ctrl.law": 0,  # 0 paper, 1 classic, 2 multimodel
+    "ctrl.law": 0,  # 0 paper, 1 classic, 2 multimodel, 4 lqr
     "ctrl.Kp": 900.0,  # 1/s^2
     "ctrl.Kd": 60.0,  # 1/s
     "ctrl.Ki": 0.0,  # 1/s^3
@@ -246,7 +253,8 @@ class PythonController:
         if not num["ctrl.eps_sing"] < 1:
             raise ControllerError(f"ctrl.eps_sing = {num['ctrl.eps_sing']:g} must be < 1 (a band in |kappa|)")
         if P["ctrl.law"] not in laws.LAW_NAMES:
-            raise ControllerError(f"ctrl.law = {P['ctrl.law']} must be 0 (paper), 1 (classic) or 2 (multimodel)")
+            raise ControllerError(f"ctrl.law = {P['ctrl.law']} must be one of "
+                                  f"{', '.join(f'{k} ({v})' for k, v in laws.LAW_NAMES.items())}")
         checks = (("est.method", (0, 1)), ("est.pose_source", (0, 1, 2)), ("ref.source", (0, 1)),
                   ("init.working_mode1", (-1, 0, 1)), ("init.working_mode2", (-1, 0, 1)),
                   ("init.assembly_mode", (-1, 0, 1)))
@@ -259,6 +267,16 @@ class PythonController:
         self.law = int(P["ctrl.law"])
         ref_file = str(P["ref.file"]) or DEFAULT_REF_FILE
         self.player = ReferencePlayer(ref_file) if P["ref.source"] == 0 else None
+        self.gains = None
+        if self.law == laws.LAW_LQR:
+            if self.player is None:
+                raise ControllerError("ctrl.law = 4 (lqr) needs ref.source = 0: its gain schedule is computed "
+                                      "along the trajectory table")
+            robot = (self.player.meta.get("robot") or {}).get("name") or self.player.meta.get("params")
+            try:
+                self.gains = lqr.load_for(ref_file, self.player.n, self.player.dt, robot)
+            except lqr.GainScheduleError as exc:
+                raise ControllerError(f"ctrl.law = 4 (lqr): {exc}") from None
         self.reset()
 
     def reset(self) -> None:
@@ -457,7 +475,17 @@ class PythonController:
             return self._fault(t, STATUS_DIVERGED, f"estimate out of the workspace: {exc}")
         u, e, _ = laws.auxiliary_control(x_d, v_d, a_d, e_hat.x, e_hat.v, self.xi, n["ctrl.Kp"], n["ctrl.Kd"],
                                          n["ctrl.Ki"])
-        res = laws.computed_torque(p, self.law, s, u, n["ctrl.eps_sing"])
+        if self.law == laws.LAW_LQR:
+            try:
+                s_ref = dyn.State.from_pose(p, x_d, v_d, self.wm)
+            except kin.KinematicsError as exc:
+                return self._fault(t, STATUS_OUT_OF_RANGE, f"reference out of the model's reach: {exc}")
+            K = grid_sample(self.gains.rows, 0.0, self.player.dt, t)
+            Ar = kin.A_r(p, s.qa, s.x)  # kappa of the estimate, closed form as laws.computed_torque's
+            kappa = (Ar[0, 0] * Ar[1, 1] - Ar[0, 1] * Ar[1, 0]) / (p.leg1.ld * p.leg2.ld)
+            res = laws.lqr_torque(p, s_ref, a_d, e_hat.x, e_hat.v, K, kappa, n["ctrl.eps_sing"])
+        else:
+            res = laws.computed_torque(p, self.law, s, u, n["ctrl.eps_sing"])
         if not (math.isfinite(res.tau[0]) and math.isfinite(res.tau[1])):
             return self._fault(t, STATUS_BAD_TORQUE, f"tau = ({res.tau[0]}, {res.tau[1]})")
         tau, sat = laws.saturate(res.tau, n["ctrl.tau_max"])

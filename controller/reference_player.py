@@ -26,6 +26,21 @@ from controller.trajectory import TrajectoryFileError
 Vec = np.ndarray
 
 
+def grid_sample(rows: np.ndarray, t0: float, dt: float, t: float) -> Vec:
+    """Row of a table on the grid t_k = t0 + k dt at time t: linear interpolation, the first row before t0, the
+    last held after the end (the trajectory and the LQR gain schedule; C: ctrl_grid_sample)."""
+    n = len(rows)
+    s = (t - t0) / dt
+    i = int(math.floor(s))
+    if i < 0:
+        i, w = 0, 0.0
+    elif i > n - 2:
+        i, w = n - 2, 1.0
+    else:
+        w = min(max(s - i, 0.0), 1.0)
+    return (1.0 - w) * rows[i] + w * rows[i + 1]
+
+
 class ReferencePlayer:
     """Plays a trajectory table (t, x, x', x'') at any time t by linear interpolation on its grid."""
 
@@ -45,15 +60,7 @@ class ReferencePlayer:
 
     def sample(self, t: float) -> tuple[Vec, Vec, Vec]:
         """(x_d, x_d', x_d'') at time t: linear interpolation, the last row held after the end."""
-        s = (t - self.t0) / self.dt
-        i = int(math.floor(s))
-        if i < 0:
-            i, w = 0, 0.0
-        elif i > self.n - 2:
-            i, w = self.n - 2, 1.0
-        else:
-            w = min(max(s - i, 0.0), 1.0)
-        r = (1.0 - w) * self.rows[i] + w * self.rows[i + 1]
+        r = grid_sample(self.rows, self.t0, self.dt, t)
         return r[0:2].copy(), r[2:4].copy(), r[4:6].copy()
 
     def first(self) -> tuple[Vec, Vec, Vec]:
@@ -63,4 +70,4 @@ class ReferencePlayer:
         return self.sample(self.duration)
 
 
-__all__ = ["ReferencePlayer", "TrajectoryFileError"]
+__all__ = ["ReferencePlayer", "TrajectoryFileError", "grid_sample"]

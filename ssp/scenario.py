@@ -21,7 +21,7 @@ from controller import trajectory as trajectory_file
 from plant import params as parameters
 from ssp import system
 
-LAWS = {"paper": 0, "classic": 1, "multimodel": 2}
+LAWS = {"paper": 0, "classic": 1, "multimodel": 2, "lqr": 4}
 # pose-source name -> (est.method, est.pose_source): the one vocabulary (controller.pose_sources)
 ESTIMATORS = {name: pose_sources.codes(name) for name in pose_sources.NAMES}
 SETTLE_TIME = 0.5  # s simulated after the trajectory ends, for the settling check

@@ -38,6 +38,7 @@
 
 #include "controller/estimators.h"
 #include "controller/laws.h"
+#include "controller/lqr.h"
 #include "controller/reference.h"
 #include "core/fivebar.h"
 #include "fmi/instance.h"
@@ -71,16 +72,52 @@ struct ModelState {
 
 size_t model_state_size(void) { return sizeof(ModelState); }
 
-static CtrlTable *table_of(FmuInstance *inst) { return (CtrlTable *)inst->model_data; }
+/* What the instance reads from files (inst->model_data): the trajectory table and, for ctrl.law = 4, its gain
+ * schedule. Allocated at the first initialization that needs a file, freed with the instance. */
+typedef struct {
+    CtrlTable *table;
+    CtrlGains *gains;
+} CtrlFiles;
+
+static CtrlFiles *files_of(FmuInstance *inst) { return (CtrlFiles *)inst->model_data; }
+
+static CtrlTable *table_of(FmuInstance *inst) { return files_of(inst) ? files_of(inst)->table : NULL; }
+
+static CtrlGains *gains_of(FmuInstance *inst) { return files_of(inst) ? files_of(inst)->gains : NULL; }
 
 static void *table_alloc(void *ctx, size_t n, size_t size) { return fmu_calloc((FmuInstance *)ctx, n, size); }
 
 static void table_free(void *ctx, void *ptr) { fmu_free((FmuInstance *)ctx, ptr); }
 
+static void free_table(FmuInstance *inst)
+{
+    if (!files_of(inst)) return;
+    ctrl_table_free(files_of(inst)->table, table_free, inst);
+    files_of(inst)->table = NULL;
+}
+
+static void free_gains(FmuInstance *inst)
+{
+    if (!files_of(inst)) return;
+    ctrl_gains_free(files_of(inst)->gains, table_free, inst);
+    files_of(inst)->gains = NULL;
+}
+
 void model_free_data(FmuInstance *inst)
 {
-    ctrl_table_free(table_of(inst), table_free, inst);
+    free_table(inst);
+    free_gains(inst);
+    if (inst->model_data) fmu_free(inst, inst->model_data);
     inst->model_data = NULL;
+}
+
+static FmuStatus ensure_files(FmuInstance *inst)
+{
+    if (inst->model_data) return FMU_OK;
+    inst->model_data = fmu_calloc(inst, 1, sizeof(CtrlFiles));
+    if (inst->model_data) return FMU_OK;
+    fmu_error(inst, "out of memory for the trajectory table");
+    return FMU_ERROR;
 }
 
 static void zero_outputs(ModelState *s)
@@ -210,6 +247,15 @@ static FmuStatus validate(FmuInstance *inst)
                   (int)s->i32[I32_est_method]);
         return FMU_ERROR;
     }
+    if (!ctrl_law_name(s->i32[I32_ctrl_law])) {
+        fmu_error(inst, "ctrl.law = %d is no law of this FMU", (int)s->i32[I32_ctrl_law]);
+        return FMU_ERROR;
+    }
+    if (s->i32[I32_ctrl_law] == CTRL_LAW_LQR && s->i32[I32_ref_source] != 0) {
+        fmu_error(inst, "ctrl.law = 4 (lqr) needs ref.source = 0: its gain schedule is computed along the "
+                        "trajectory table");
+        return FMU_ERROR;
+    }
     if (!(s->f64[F64_ctrl_eps_sing] < 1.0)) {
         fmu_error(inst, "ctrl.eps_sing = %g must be < 1 (a band in |kappa|)", s->f64[F64_ctrl_eps_sing]);
         return FMU_ERROR;
@@ -275,15 +321,53 @@ static FmuStatus load_table(FmuInstance *inst, const char *path)
 {
     char err[FMU_MESSAGE_SIZE - 64];
     CtrlTable *tb;
-    model_free_data(inst);
+    if (ensure_files(inst) != FMU_OK) return FMU_ERROR;
+    free_table(inst);
     tb = ctrl_table_load(path, table_alloc, table_free, inst, err, sizeof err);
     if (!tb) {
         fmu_error(inst, "ref.file: %s", err);
         return FMU_ERROR;
     }
-    inst->model_data = tb;
+    files_of(inst)->table = tb;
     fmu_log(inst, FMU_OK, FMU_LOG_EVENTS, "ref.file: %s: %ld rows, dt = %g s, %g s long", path, (long)tb->n, tb->dt,
             tb->dt * (tb->n - 1));
+    return FMU_OK;
+}
+
+/* ctrl.law = 4: the gain schedule beside the table, read (again only when its bytes changed) and checked against
+ * the table (controller.lqr.check: rows, dt, the trajectory's bytes); an error names the file and the reason. */
+static FmuStatus load_gains(FmuInstance *inst)
+{
+    char path[CTRL_PATH_MAX], err[FMU_MESSAGE_SIZE - 64];
+    const CtrlTable *tb = table_of(inst);
+    CtrlGains *g = gains_of(inst);
+    uint64_t digest;
+    long bytes;
+    if (!tb) {
+        fmu_error(inst, "ctrl.law = 4 (lqr) needs ref.source = 0: its gain schedule is computed along the "
+                        "trajectory table");
+        return FMU_ERROR;
+    }
+    if (!ctrl_gains_path(tb->path, path)) {
+        fmu_error(inst, "ctrl.law = 4 (lqr): the gain schedule's path beside %.200s is too long", tb->path);
+        return FMU_ERROR;
+    }
+    if (!(g && strcmp(g->path, path) == 0 && ctrl_file_digest(path, &digest, &bytes) && digest == g->digest
+          && bytes == g->bytes)) {
+        free_gains(inst);
+        g = ctrl_gains_load(path, table_alloc, table_free, inst, err, sizeof err);
+        if (!g) {
+            fmu_error(inst, "ctrl.law = 4 (lqr): %s", err);
+            return FMU_ERROR;
+        }
+        files_of(inst)->gains = g;
+        fmu_log(inst, FMU_OK, FMU_LOG_EVENTS, "ctrl.law = 4 (lqr): %s: %ld rows, robot %s", path, (long)g->n,
+                g->robot);
+    }
+    if (ctrl_gains_check(g, tb, err, sizeof err)) {
+        fmu_error(inst, "ctrl.law = 4 (lqr): %s", err);
+        return FMU_ERROR;
+    }
     return FMU_OK;
 }
 
@@ -392,6 +476,7 @@ static FmuStatus prepare(FmuInstance *inst)
         tb = table_of(inst);
         if (st == FMU_OK && !(tb && strcmp(tb->path, s->ref_path) == 0 && table_current(inst)))
             st = load_table(inst, s->ref_path);
+        if (st == FMU_OK && s->i32[I32_ctrl_law] == CTRL_LAW_LQR) st = load_gains(inst);
         if (st != FMU_OK) {
             s->ref_path[0] = '\0';
             return st;
@@ -414,19 +499,22 @@ FmuStatus model_state_restored(FmuInstance *inst)
     ModelState *s = inst->model;
     const CtrlTable *tb = table_of(inst);
     char path[CTRL_PATH_MAX];
+    FmuStatus st;
     if (!s->initialized || s->i32[I32_ref_source] != 0) return FMU_OK;
-    if (tb && strcmp(tb->path, s->ref_path) == 0) return FMU_OK;
+    if (tb && strcmp(tb->path, s->ref_path) == 0)
+        return s->i32[I32_ctrl_law] == CTRL_LAW_LQR ? load_gains(inst) : FMU_OK;
     /* a fresh instance, or one that plays another table: read the state's table (not in doStep); a state saved
      * by an instance unzipped elsewhere names that instance's resources/: ref.file is resolved here again */
-    if (file_readable(s->ref_path)) return load_table(inst, s->ref_path);
-    if (resolve_ref_path(inst, path) != FMU_OK) return FMU_ERROR;
-    if (tb && strcmp(tb->path, path) == 0) {
+    if (file_readable(s->ref_path)) st = load_table(inst, s->ref_path);
+    else if (resolve_ref_path(inst, path) != FMU_OK) return FMU_ERROR;
+    else if (tb && strcmp(tb->path, path) == 0) {
         strcpy(s->ref_path, path);
-        return FMU_OK;
+        st = FMU_OK;
+    } else {
+        st = load_table(inst, path);
+        if (st == FMU_OK) strcpy(s->ref_path, path);
     }
-    if (load_table(inst, path) != FMU_OK) return FMU_ERROR;
-    strcpy(s->ref_path, path);
-    return FMU_OK;
+    return st == FMU_OK && s->i32[I32_ctrl_law] == CTRL_LAW_LQR ? load_gains(inst) : st;
 }
 
 /* ------------------------------------------------------------------ the step */
@@ -656,7 +744,7 @@ static void start(FmuInstance *inst, double t, const CtrlMeasurement *m, const d
     fmu_log(inst, FMU_OK, FMU_LOG_EVENTS, "t = %.4f s: estimator %s, law %s", t,
             /* the pose-source names of controller/pose_sources.py (tests/test_pose_sources.py checks them) */
             ctrl_pose_source_name(s->i32[I32_est_method], s->i32[I32_est_pose_source]),
-            s->i32[I32_ctrl_law] == 0 ? "paper" : (s->i32[I32_ctrl_law] == 1 ? "classic" : "multimodel"));
+            ctrl_law_name(s->i32[I32_ctrl_law]));
     s->started = 1;
     ctrl_est_initialize(&s->est, p, t, m, v_d, mode, out, est_log, inst);
 }
@@ -712,7 +800,25 @@ FmuStatus model_do_step(FmuInstance *inst, double t, double H)
     z.dqa[0] = Ji[0] * e.v[0] + Ji[1] * e.v[1];
     z.dqa[1] = Ji[2] * e.v[0] + Ji[3] * e.v[1];
     ctrl_auxiliary_control(x_d, v_d, a_d, e.x, e.v, s->xi, f[F64_ctrl_Kp], f[F64_ctrl_Kd], f[F64_ctrl_Ki], u, err);
-    if (ctrl_computed_torque(&s->p, s->i32[I32_ctrl_law], &z, u, f[F64_ctrl_eps_sing], &res) != FB_OK) {
+    if (s->i32[I32_ctrl_law] == CTRL_LAW_LQR) {
+        /* the reference state (qa_d = IGM(x_d), qa_d' = J_inv x_d') and K(t) of the schedule (laws.lqr_torque) */
+        FbZState zr;
+        double K[CTRL_LQR_COLS];
+        const int wm[2] = {s->wm[0], s->wm[1]};
+        if (fb_igm(&s->p, x_d, wm, zr.qa, &leg) != FB_OK || fb_J_inv(&s->p, zr.qa, x_d, Ji) != FB_OK) {
+            snprintf(msg, sizeof msg, "reference out of the model's reach: (%g, %g) out of reach of leg %d", x_d[0],
+                     x_d[1], leg);
+            return fault(inst, t, CTRL_STATUS_OUT_OF_RANGE, msg);
+        }
+        zr.x[0] = x_d[0]; zr.x[1] = x_d[1];
+        zr.dx[0] = v_d[0]; zr.dx[1] = v_d[1];
+        zr.dqa[0] = Ji[0] * v_d[0] + Ji[1] * v_d[1];
+        zr.dqa[1] = Ji[2] * v_d[0] + Ji[3] * v_d[1];
+        ctrl_gains_sample(gains_of(inst), t, K);
+        code = ctrl_lqr_torque(&s->p, &zr, a_d, e.x, e.v, K, fb_kappa(&s->p, z.qa, z.x), f[F64_ctrl_eps_sing], &res);
+    } else
+        code = ctrl_computed_torque(&s->p, s->i32[I32_ctrl_law], &z, u, f[F64_ctrl_eps_sing], &res);
+    if (code != FB_OK) {
         snprintf(msg, sizeof msg, "B is singular at the estimate (%g, %g) (Type 1)", e.x[0], e.x[1]);
         return fault(inst, t, CTRL_STATUS_BAD_TORQUE, msg);
     }

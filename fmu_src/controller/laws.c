@@ -127,6 +127,27 @@ int ctrl_computed_torque(const FbParams *p, int law, const FbZState *s, const do
     return FB_OK;
 }
 
+int ctrl_lqr_torque(const FbParams *p, const FbZState *z_ref, const double a_d[2], const double x[2],
+                    const double v[2], const double K[8], double kappa, double eps_sing, CtrlLawResult *r)
+{
+    const double d[4] = {x[0] - z_ref->x[0], x[1] - z_ref->x[1], v[0] - z_ref->dx[0], v[1] - z_ref->dx[1]};
+    double fb0, fb1;
+    const int st = ctrl_computed_torque(p, CTRL_LAW_PAPER, z_ref, a_d, eps_sing, r);
+    if (st != FB_OK) return st;
+    fb0 = ((K[0] * d[0] + K[1] * d[1]) + K[2] * d[2]) + K[3] * d[3];
+    fb1 = ((K[4] * d[0] + K[5] * d[1]) + K[6] * d[2]) + K[7] * d[3];
+    r->tau[0] = r->tau[0] - fb0;
+    r->tau[1] = r->tau[1] - fb1;
+    r->kappa = kappa;
+    return FB_OK;
+}
+
+const char *ctrl_law_name(int law)
+{
+    static const char *const NAMES[] = {"paper", "classic", "multimodel", NULL, "lqr"};
+    return law >= 0 && law < (int)(sizeof NAMES / sizeof NAMES[0]) ? NAMES[law] : NULL;
+}
+
 int ctrl_saturate(const double tau[2], double tau_max, double out[2])
 {
     int k;

@@ -5,7 +5,9 @@
  *   w_b = Wb u + wb0,  w_u = Wd u + wd0                                       (eq. 10 with eq. 12)
  *   0 paper      tau = w_b - B^T lambda, A_r^T lambda = w_u - s(kappa) (t_s^T w_u) t_s   (eq. 6, 9, 14)
  *   1 classic    tau = w_b - B^T A_r^-T w_u  (eq. 4; |det A_r| floored at 1e-12 l1d l2d: huge, never NaN)
- *   2 multimodel the paper's with w_u -> (1 - s) w_u  (Pagis et al. 2015: w_d = 0 near the singularity) */
+ *   2 multimodel the paper's with w_u -> (1 - s) w_u  (Pagis et al. 2015: w_d = 0 near the singularity)
+ *   4 lqr        tau = tau_ff - K(t) (x - x_d, x' - x_d'), tau_ff the paper's eq. (9) at the reference state with
+ *                u = x_d'', K(t) the gain schedule (lqr.h; controller/lqr.py, docs/lqr_through_type2.md) */
 #ifndef CTRL_LAWS_H
 #define CTRL_LAWS_H
 
@@ -14,6 +16,7 @@
 #define CTRL_LAW_PAPER 0
 #define CTRL_LAW_CLASSIC 1
 #define CTRL_LAW_MULTIMODEL 2
+#define CTRL_LAW_LQR 4
 #define CTRL_DET_MIN_REL 1e-12 /* = laws.DET_MIN_REL */
 
 typedef struct {
@@ -37,6 +40,12 @@ void ctrl_auxiliary_control(const double x_d[2], const double v_d[2], const doub
 /* tau of law `law` for u at the state s, before saturation; returns an FbStatus of fb_wbd_affine. */
 int ctrl_computed_torque(const FbParams *p, int law, const FbZState *s, const double u[2], double eps_sing,
                          CtrlLawResult *r);
+/* ctrl.law = 4: tau_ff of eq. (9) at the reference state z_ref with u = a_d, minus K (x - x_d, v - v_d), K the
+ * schedule's row-major 2 x 4 at t; kappa (of the estimate) is reported. Returns an FbStatus of fb_wbd_affine. */
+int ctrl_lqr_torque(const FbParams *p, const FbZState *z_ref, const double a_d[2], const double x[2],
+                    const double v[2], const double K[8], double kappa, double eps_sing, CtrlLawResult *r);
+/* The name of a law code (controller.laws.LAW_NAMES), NULL for a code no law has. */
+const char *ctrl_law_name(int law);
 /* Clip each component to [-tau_max, tau_max]; returns 1 when any was clipped. */
 int ctrl_saturate(const double tau[2], double tau_max, double out[2]);
 /* Anti-windup: xi += H (e - s (t_s^T e) t_s) unless saturated. */

@@ -17,7 +17,7 @@
 static const char *const COLUMNS[N_COLUMNS] = {"t", "x", "y", "vx", "vy", "ax", "ay"};
 
 /* fgets with the line ending removed; 0 at end of file, -1 when the line does not fit. */
-static int read_line(FILE *f, char *buf, size_t size)
+int ctrl_csv_read_line(FILE *f, char *buf, size_t size)
 {
     size_t len;
     if (!fgets(buf, (int)size, f)) return 0;
@@ -37,7 +37,7 @@ static int blank(const char *s)
 }
 
 /* Split a line at commas in place; returns the number of cells (up to max, then max + 1 = too many). */
-static int split(char *line, char *cells[], int max)
+int ctrl_csv_split(char *line, char *cells[], int max)
 {
     int n = 0;
     char *c = line;
@@ -53,7 +53,7 @@ static int split(char *line, char *cells[], int max)
 }
 
 /* A whole cell as a number (surrounding blanks allowed, as Python's float()). */
-static int parse_number(const char *cell, double *out)
+int ctrl_csv_number(const char *cell, double *out)
 {
     char *end;
     errno = 0;
@@ -114,7 +114,7 @@ CtrlTable *ctrl_table_load(const char *path, CtrlCallocFn alloc, CtrlFreeFn free
         return NULL;
     }
     /* pass 1: header and the number of rows */
-    r = read_line(f, line, sizeof line);
+    r = ctrl_csv_read_line(f, line, sizeof line);
     if (r == 0) {
         snprintf(err, err_size, "%s: empty file", path);
         goto fail;
@@ -124,7 +124,7 @@ CtrlTable *ctrl_table_load(const char *path, CtrlCallocFn alloc, CtrlFreeFn free
         goto fail;
     }
     memcpy(copy, line, sizeof line);
-    n = split(copy, cells, N_COLUMNS);
+    n = ctrl_csv_split(copy, cells, N_COLUMNS);
     for (k = 0; k < n && n == N_COLUMNS; k++) {
         strip(cells[k]);
         if (strcmp(cells[k], COLUMNS[k]) != 0) break;
@@ -133,7 +133,7 @@ CtrlTable *ctrl_table_load(const char *path, CtrlCallocFn alloc, CtrlFreeFn free
         snprintf(err, err_size, "%s:1: header is '%.200s', expected 't,x,y,vx,vy,ax,ay'", path, line);
         goto fail;
     }
-    for (lineno = 2; (r = read_line(f, line, sizeof line)) != 0; lineno++) {
+    for (lineno = 2; (r = ctrl_csv_read_line(f, line, sizeof line)) != 0; lineno++) {
         if (r < 0) {
             snprintf(err, err_size, "%s:%ld: line longer than %d characters", path, lineno, LINE_MAX_CHARS - 2);
             goto fail;
@@ -162,11 +162,11 @@ CtrlTable *ctrl_table_load(const char *path, CtrlCallocFn alloc, CtrlFreeFn free
     tb->n = (int32_t)rows;
     /* pass 2: the numbers */
     rewind(f);
-    (void)read_line(f, line, sizeof line);
+    (void)ctrl_csv_read_line(f, line, sizeof line);
     for (lineno = 2; lineno < rows + 2; lineno++) {
         double vals[N_COLUMNS], t_expected, off;
         const long i = lineno - 2;
-        if (read_line(f, line, sizeof line) <= 0) {
+        if (ctrl_csv_read_line(f, line, sizeof line) <= 0) {
             snprintf(err, err_size, "%s:%ld: the file changed while it was read", path, lineno);
             goto fail;
         }
@@ -175,7 +175,7 @@ CtrlTable *ctrl_table_load(const char *path, CtrlCallocFn alloc, CtrlFreeFn free
             goto fail;
         }
         memcpy(copy, line, sizeof line);
-        n = split(copy, cells, N_COLUMNS);
+        n = ctrl_csv_split(copy, cells, N_COLUMNS);
         if (n != N_COLUMNS) {
             if (n > N_COLUMNS) snprintf(err, err_size, "%s:%ld: more than 7 values, expected 7 (t,x,y,vx,vy,ax,ay)",
                                         path, lineno);
@@ -183,7 +183,7 @@ CtrlTable *ctrl_table_load(const char *path, CtrlCallocFn alloc, CtrlFreeFn free
             goto fail;
         }
         for (k = 0; k < N_COLUMNS; k++)
-            if (!parse_number(cells[k], &vals[k])) {
+            if (!ctrl_csv_number(cells[k], &vals[k])) {
                 snprintf(err, err_size, "%s:%ld: not a number in '%.200s'", path, lineno, line);
                 goto fail;
             }
@@ -241,28 +241,34 @@ void ctrl_table_free(CtrlTable *tb, CtrlFreeFn free_fn, void *ctx)
     free_fn(ctx, tb);
 }
 
-void ctrl_table_sample(const CtrlTable *tb, double t, double x[2], double v[2], double a[2])
+void ctrl_grid_sample(const double *rows, int32_t n, int cols, double t0, double dt, double t, double *out)
 {
-    const double s = (t - tb->t0) / tb->dt;
+    const double s = (t - t0) / dt;
     const double fl = floor(s);
     const double *r0, *r1;
-    double w, out[CTRL_REF_COLS];
+    double w;
     int32_t i;
     int k;
     if (fl < 0.0) {
         i = 0;
         w = 0.0;
-    } else if (fl > (double)(tb->n - 2)) {
-        i = tb->n - 2;
+    } else if (fl > (double)(n - 2)) {
+        i = n - 2;
         w = 1.0;
     } else {
         i = (int32_t)fl;
         w = s - (double)i;
         w = w < 0.0 ? 0.0 : (w > 1.0 ? 1.0 : w);
     }
-    r0 = tb->rows + (size_t)i * CTRL_REF_COLS;
-    r1 = r0 + CTRL_REF_COLS;
-    for (k = 0; k < CTRL_REF_COLS; k++) out[k] = (1.0 - w) * r0[k] + w * r1[k];
+    r0 = rows + (size_t)i * (size_t)cols;
+    r1 = r0 + cols;
+    for (k = 0; k < cols; k++) out[k] = (1.0 - w) * r0[k] + w * r1[k];
+}
+
+void ctrl_table_sample(const CtrlTable *tb, double t, double x[2], double v[2], double a[2])
+{
+    double out[CTRL_REF_COLS];
+    ctrl_grid_sample(tb->rows, tb->n, CTRL_REF_COLS, tb->t0, tb->dt, t, out);
     x[0] = out[0]; x[1] = out[1];
     v[0] = out[2]; v[1] = out[3];
     a[0] = out[4]; a[1] = out[5];

@@ -9,6 +9,7 @@
 
 #include <stddef.h>
 #include <stdint.h>
+#include <stdio.h>
 
 #define CTRL_PATH_MAX 2048 /* ref.file and resolved paths, with the terminating NUL */
 #define CTRL_REF_COLS 6    /* x, y, vx, vy, ax, ay */
@@ -37,5 +38,14 @@ void ctrl_table_free(CtrlTable *tb, CtrlFreeFn free_fn, void *ctx);
 
 /* (x_d, x_d', x_d'') at t: linear interpolation on the grid, the first row before t0, the last held after. */
 void ctrl_table_sample(const CtrlTable *tb, double t, double x[2], double v[2], double a[2]);
+
+/* Row at t of any table on the grid t_k = t0 + k dt (n rows of cols, row-major): the interpolation of
+ * ctrl_table_sample (reference_player.grid_sample), shared with the LQR gain schedule. cols <= 8. */
+void ctrl_grid_sample(const double *rows, int32_t n, int cols, double t0, double dt, double t, double *out);
+
+/* The CSV helpers of the table parser, shared with the gain schedule's (controller/lqr.c). */
+int ctrl_csv_read_line(FILE *f, char *buf, size_t size); /* 1, 0 at end of file, -1 when the line does not fit */
+int ctrl_csv_split(char *line, char *cells[], int max);  /* cells (max + 1: too many) */
+int ctrl_csv_number(const char *cell, double *out);      /* a whole cell as a number */
 
 #endif /* CTRL_REFERENCE_H */

@@ -1,0 +1,274 @@
+"""The time-varying LQR of ctrl.law = 4 (docs/lqr_through_type2.md): its gain schedule, computed offline along a
+planned trajectory, written beside it, read back and checked against it.
+
+Parametrisation: the end-effector coordinates x on the loop-closure manifold (a chart of its tangent space,
+regular wherever the Type 1 measure is not zero, so through kappa = 0). Eliminating lambda from eq. (1) with
+eq. (8) gives the reduced dynamics
+
+    M_r(x) x'' + c_r(x, x') = J_inv^T tau,   M_r = J_inv^T W_b + W_d,   c_r = J_inv^T w_b0 + w_d0
+
+(plant.dynamics.wbd_affine's W_b x'' + w_b0 = w_b, W_d x'' + w_d0 = w_d). M_r is the mass matrix of the chart
+and stays positive definite at Type 2; only the input matrix J_inv^T loses rank there (t_s, the uncontrolled
+direction, is its kernel's transpose image). With the state s = (x, x') the linearisation along the reference
+(x_d, x_d', tau_ff(t)), tau_ff of eq. (9), is
+
+    ds' = A(t) ds + B(t) dtau,   A = [[0, I], [df/dx, df/dx']],   B = [[0], [M_r^-1 J_inv^T]]
+
+with f = M_r^-1 (J_inv^T tau - c_r), differentiated exactly by CasADi on plant.dynamics run on symbols (the one
+model, as the planner's NLP). The Riccati recursion runs backwards on the trajectory's grid (zero-order hold
+over dt, cost Q dt, R dt: the continuous problem's discretisation), from the infinite-horizon solution at the
+final rest pose; the law is tau = tau_ff - K(t) (s - s_d), K = (R + B_d^T P B_d)^-1 B_d^T P A_d.
+
+Schedule file ``<trajectory stem>.lqr.csv`` (beside the trajectory CSV, in the FMU's resources/ beside the
+default one): line 1 ``# fivebar-lqr 1 key=value ...`` (robot, trajectory, fnv1a64 of the trajectory CSV's
+bytes, rows, dt, q_pos, q_vel, r_tau), line 2 the header ``t,k11,k12,k13,k14,k21,k22,k23,k24``, then one row per
+trajectory row: t_k = k dt and K(t_k) row-major, acting on (x - x_d, y - y_d, vx - vx_d, vy - vy_d).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from controller import trajectory as trj
+from plant import dynamics as dyn
+from plant import exit_codes
+from plant.params import FiveBarParams
+
+FORMAT = "fivebar-lqr"
+VERSION = 1
+SUFFIX = ".lqr.csv"
+COLUMNS = ("t", "k11", "k12", "k13", "k14", "k21", "k22", "k23", "k24")
+HEADER = ",".join(COLUMNS)
+META_KEYS = ("robot", "trajectory", "fnv1a64", "rows", "dt", "q_pos", "q_vel", "r_tau")
+
+# Cost weights (Bryson's rule: the inverse squares of what is acceptable): 0.1 mm of position error, 10 mm/s of
+# velocity error and 0.1 N m of torque cost the same. Away from the locus this gives about the CTC's bandwidth.
+Q_POS = 1.0 / 1e-4 ** 2
+Q_VEL = 1.0 / 1e-2 ** 2
+R_TAU = 1.0 / 0.1 ** 2
+EPS_SING = 0.05  # the band of eq. (9)'s feed-forward at the linearisation point (the controller's default)
+
+
+class GainScheduleError(ValueError):
+    """A gain schedule that cannot be played with its trajectory; the message names the file and the fault."""
+
+    exit_status = exit_codes.BAD_INPUT
+
+
+@dataclass
+class GainSchedule:
+    """K(t_k) (N, 2, 4) on the trajectory's grid and the file's line-1 metadata."""
+
+    t: np.ndarray
+    K: np.ndarray
+    meta: dict = field(default_factory=dict)
+    path: Path | None = None
+
+    @property
+    def rows(self) -> np.ndarray:
+        """(N, 8): K row-major, as in the file (what the player interpolates)."""
+        return self.K.reshape(len(self.t), 8)
+
+
+def schedule_path(trajectory_csv: str | Path) -> Path:
+    """Where the gain schedule of a trajectory lives: beside it, ``<stem>.lqr.csv``."""
+    p = Path(trajectory_csv)
+    stem = p.name[:-4] if p.name.endswith(".csv") else p.name
+    return p.with_name(stem + SUFFIX)
+
+
+def fnv1a64(data: bytes) -> int:
+    """FNV-1a 64 of bytes (fmu_src/controller/reference.c ctrl_file_digest: the trajectory's fingerprint)."""
+    h = 14695981039346656037
+    for b in data:
+        h = ((h ^ b) * 1099511628211) & 0xFFFFFFFFFFFFFFFF
+    return h
+
+
+# ------------------------------------------------------------------------------------------ the model
+
+def _reduced_function(p: FiveBarParams, working_modes: tuple[int, int]):
+    """CasADi (x, v, tau) -> (f = x'' of the reduced dynamics, df/d(x, x'), df/dtau): plant.dynamics on symbols."""
+    from controller.planner import _casadi, _Sym  # the planner's symbolic bridge (the one model on symbols)
+    ca = _casadi()
+    X, V, T = (ca.SX.sym(n, 2) for n in ("x", "v", "tau"))
+
+    def w(S):
+        return np.array([_Sym(S[0]), _Sym(S[1])], dtype=object)
+
+    s = dyn.State.from_pose(p, w(X), w(V), working_modes)
+    aff = dyn.wbd_affine(p, s)
+    from plant import kinematics as kin
+    Ji = kin.J_inv(p, s.qa, s.x)
+    M = Ji.T @ aff.Wb + aff.Wd
+    c = Ji.T @ aff.wb0 + aff.wd0
+    g = Ji.T @ w(T) - c
+    m = [[_Sym.v(M[i, j]) for j in range(2)] for i in range(2)]
+    gg = [_Sym.v(g[0]), _Sym.v(g[1])]
+    det = m[0][0] * m[1][1] - m[0][1] * m[1][0]
+    f = ca.vertcat((m[1][1] * gg[0] - m[0][1] * gg[1]) / det, (-m[1][0] * gg[0] + m[0][0] * gg[1]) / det)
+    z = ca.vertcat(X, V)
+    return ca.Function("fivebar_reduced", [X, V, T], [f, ca.jacobian(f, z), ca.jacobian(f, T)],
+                       ["x", "v", "tau"], ["f", "df_dz", "df_dtau"])
+
+
+def linearise(p: FiveBarParams, working_modes: tuple[int, int], x: np.ndarray, v: np.ndarray,
+              tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(f, A, B) at each sample (N, 2), (N, 4, 4), (N, 4, 2) of the reduced dynamics in s = (x, x')."""
+    N = len(x)
+    F = _reduced_function(p, tuple(working_modes)).map(N)
+    f, dz, dt_ = (np.asarray(o) for o in F(*(np.ascontiguousarray(np.asarray(m, float).T) for m in (x, v, tau))))
+    A = np.zeros((N, 4, 4))
+    A[:, 0, 2] = A[:, 1, 3] = 1.0
+    A[:, 2:, :] = dz.T.reshape(N, 4, 2).transpose(0, 2, 1)
+    B = np.zeros((N, 4, 2))
+    B[:, 2:, :] = dt_.T.reshape(N, 2, 2).transpose(0, 2, 1)
+    return f.T, A, B
+
+
+def riccati(A: np.ndarray, B: np.ndarray, dt: float, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """K (N, 2, 4) of the finite-horizon LQR along (A_k, B_k), backwards from the infinite-horizon P at the end."""
+    from scipy.linalg import expm, solve_discrete_are
+    N = len(A)
+    Qd, Rd = Q * dt, R * dt
+
+    def zoh(k):
+        E = np.zeros((6, 6))
+        E[:4, :4], E[:4, 4:] = A[k] * dt, B[k] * dt
+        Ed = expm(E)
+        return Ed[:4, :4], Ed[:4, 4:]
+
+    Ad, Bd = zoh(N - 1)
+    P = solve_discrete_are(Ad, Bd, Qd, Rd)
+    K = np.empty((N, 2, 4))
+    for k in range(N - 1, -1, -1):
+        Ad, Bd = zoh(k)
+        BtP = Bd.T @ P
+        Kk = np.linalg.solve(Rd + BtP @ Bd, BtP @ Ad)
+        K[k] = Kk
+        P = Qd + Ad.T @ P @ (Ad - Bd @ Kk)
+        P = 0.5 * (P + P.T)
+    return K
+
+
+def compute(table: trj.TrajectoryTable, model: FiveBarParams, working_modes: tuple[int, int],
+            q_pos: float = Q_POS, q_vel: float = Q_VEL, r_tau: float = R_TAU) -> GainSchedule:
+    """The gain schedule of a trajectory (its table, with the robot it was planned for)."""
+    from controller.planner import feedforward
+    tau_ff = feedforward(model, table.x, table.v, table.a, working_modes, EPS_SING)[0]
+    _, A, B = linearise(model, working_modes, table.x, table.v, tau_ff)
+    Q = np.diag([q_pos, q_pos, q_vel, q_vel])
+    R = np.diag([r_tau, r_tau])
+    K = riccati(A, B, table.dt, Q, R)
+    csv = Path(table.path)
+    meta = {"robot": model.name, "trajectory": csv.name, "fnv1a64": f"{fnv1a64(csv.read_bytes()):016x}",
+            "rows": len(table.t), "dt": table.dt, "q_pos": q_pos, "q_vel": q_vel, "r_tau": r_tau}
+    return GainSchedule(table.t.copy(), K, meta)
+
+
+def write(schedule: GainSchedule, path: str | Path) -> Path:
+    """Write the schedule file of the format above."""
+    path = Path(path)
+    m = schedule.meta
+    line1 = f"# {FORMAT} {VERSION} " + " ".join(
+        f"{k}={m[k]:.15g}" if isinstance(m[k], float) else f"{k}={m[k]}" for k in META_KEYS)
+    data = np.column_stack((schedule.t, schedule.rows))
+    np.savetxt(path, data, fmt=trj.FLOAT_FMT, delimiter=",", header=line1 + "\n" + HEADER, comments="")
+    schedule.path = path
+    return path
+
+
+def write_for(trajectory_csv: str | Path, robot=None) -> Path:
+    """Compute and write the schedule of a trajectory CSV beside it (the robot: its sidecar's, unless given)."""
+    table = trj.load(trajectory_csv)
+    side = trj.sidecar_path(trajectory_csv)
+    pset = trj.planned_robot(table.meta, side) if robot is None else robot
+    model = getattr(pset, "model", pset)
+    return write(compute(table, model, tuple(table.meta["working_modes"])), schedule_path(trajectory_csv))
+
+
+# ------------------------------------------------------------------------------------------ reading, checking
+
+def load(path: str | Path) -> GainSchedule:
+    """Read and validate a schedule file on its own (checks against its trajectory: ``check``)."""
+    path = Path(path)
+    if not path.is_file():
+        raise GainScheduleError(f"{path}: no such file (the gain schedule of ctrl.law = 4; write it with "
+                                "fivebar plan)")
+    lines = path.read_text().splitlines()
+    if len(lines) < 4:
+        raise GainScheduleError(f"{path}: {max(len(lines) - 2, 0)} data row(s); at least 2 are needed")
+    words = lines[0].split()
+    if len(words) < 3 or words[0] != "#" or words[1] != FORMAT or words[2] != str(VERSION):
+        raise GainScheduleError(f"{path}:1: '{lines[0][:80]}' is not '# {FORMAT} {VERSION} ...'")
+    meta: dict = {}
+    for wd in words[3:]:
+        k, _, v = wd.partition("=")
+        meta[k] = v
+    for k in META_KEYS:
+        if k not in meta:
+            raise GainScheduleError(f"{path}:1: no '{k}='")
+    try:
+        meta["rows"] = int(meta["rows"])
+        for k in ("dt", "q_pos", "q_vel", "r_tau"):
+            meta[k] = float(meta[k])
+        int(meta["fnv1a64"], 16)
+    except ValueError:
+        raise GainScheduleError(f"{path}:1: a value of '{lines[0][:120]}' is not a number") from None
+    if [h.strip() for h in lines[1].split(",")] != list(COLUMNS):
+        raise GainScheduleError(f"{path}:2: header is '{lines[1][:80]}', expected '{HEADER}'")
+    rows = []
+    for i, line in enumerate(lines[2:], start=3):
+        cells = line.split(",")
+        if len(cells) != len(COLUMNS):
+            raise GainScheduleError(f"{path}:{i}: {len(cells)} values, expected {len(COLUMNS)} ({HEADER})")
+        try:
+            vals = [float(c) for c in cells]
+        except ValueError:
+            raise GainScheduleError(f"{path}:{i}: not a number in '{line[:80]}'") from None
+        bad = [COLUMNS[j] for j, v in enumerate(vals) if not math.isfinite(v)]
+        if bad:
+            raise GainScheduleError(f"{path}:{i}: {bad[0]} = {vals[COLUMNS.index(bad[0])]} is not finite")
+        rows.append(vals)
+    data = np.array(rows)
+    if len(data) != meta["rows"]:
+        raise GainScheduleError(f"{path}: {len(data)} data rows, line 1 says rows={meta['rows']}")
+    return GainSchedule(data[:, 0], data[:, 1:].reshape(-1, 2, 4), meta, path)
+
+
+def check(schedule: GainSchedule, trajectory_csv: str | Path, n_rows: int, dt: float,
+          robot_name: str | None = None) -> None:
+    """GainScheduleError unless the schedule is the one of this trajectory: its length, its duration (dt), the
+    trajectory's bytes (fnv1a64) and, when known, its robot (the sidecar's name). Same order and words as the
+    C FMU's (fmu_src/controller/lqr.c)."""
+    path, m, csv = schedule.path, schedule.meta, Path(trajectory_csv)
+    n = len(schedule.t)
+    if n != n_rows:
+        raise GainScheduleError(f"{path}: {n} rows, but the trajectory {csv.name} has {n_rows}: not its schedule "
+                                "(rewrite it with fivebar plan)")
+    if abs(m["dt"] - dt) > 1e-12 or np.any(np.abs(schedule.t - np.arange(n) * dt) > 1e-9 + 1e-12 * schedule.t):
+        raise GainScheduleError(f"{path}: dt = {m['dt']:g} s ({(n - 1) * m['dt']:g} s long), but the trajectory "
+                                f"{csv.name} has dt = {dt:g} s ({(n_rows - 1) * dt:g} s long)")
+    if robot_name is not None and m["robot"] != robot_name:
+        raise GainScheduleError(f"{path}: computed for robot {m['robot']}, but the trajectory {csv.name} was "
+                                f"planned for {robot_name}")
+    digest = f"{fnv1a64(csv.read_bytes()):016x}"
+    if m["fnv1a64"] != digest:
+        raise GainScheduleError(f"{path}: computed for trajectory {m['trajectory']} of robot {m['robot']} "
+                                f"(fnv1a64 {m['fnv1a64']}), but {csv} has fnv1a64 {digest}: not its schedule "
+                                "(rewrite it with fivebar plan)")
+
+
+def load_for(trajectory_csv: str | Path, n_rows: int, dt: float, robot_name: str | None = None) -> GainSchedule:
+    """The schedule beside a trajectory, read and checked against it."""
+    s = load(schedule_path(trajectory_csv))
+    check(s, trajectory_csv, n_rows, dt, robot_name)
+    return s
+
+
+__all__ = ["GainSchedule", "GainScheduleError", "schedule_path", "compute", "write", "write_for", "load", "check",
+           "load_for", "linearise", "riccati", "fnv1a64", "SUFFIX", "Q_POS", "Q_VEL", "R_TAU"]
