@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from controller import checker
+from controller import checker, lqr
 from plant import exit_codes
 from controller import trajectory as tf
 from controller.plan_cli import parse_working_modes
@@ -31,8 +31,13 @@ def run(args: argparse.Namespace) -> int:
         print(f"fivebar check: {exc}", file=sys.stderr)
         return exit_codes.BAD_INPUT
     report = checker.check(table, args.params, args.working_modes)
+    gains = lqr.status_beside(args.file, table)  # ctrl.law = 4's schedule, when the trajectory has one
     if args.json:
-        print(json.dumps(report.to_dict(), indent=2))
+        print(json.dumps({**report.to_dict(), "gain_schedule": gains}, indent=2))
     else:
         print(checker.format_report(report))
-    return exit_codes.OK if report.ok else exit_codes.CHECK_FAILED
+        if gains is not None:
+            print(f"gain schedule {gains['path']}: " + (f"the trajectory's ({gains['rows']} rows, robot {gains['robot']})"
+                                                       if gains["ok"] else f"REFUSED: {gains['problem']}"))
+    ok = report.ok and (gains is None or gains["ok"])
+    return exit_codes.OK if ok else exit_codes.CHECK_FAILED

@@ -135,22 +135,17 @@ def riccati(A: np.ndarray, B: np.ndarray, dt: float, Q: np.ndarray, R: np.ndarra
     from scipy.linalg import expm, solve_discrete_are
     N = len(A)
     Qd, Rd = Q * dt, R * dt
-
-    def zoh(k):
-        E = np.zeros((6, 6))
-        E[:4, :4], E[:4, 4:] = A[k] * dt, B[k] * dt
-        Ed = expm(E)
-        return Ed[:4, :4], Ed[:4, 4:]
-
-    Ad, Bd = zoh(N - 1)
-    P = solve_discrete_are(Ad, Bd, Qd, Rd)
+    E = np.zeros((N, 6, 6))
+    E[:, :4, :4], E[:, :4, 4:] = A * dt, B * dt
+    Ed = expm(E)  # zero-order hold of every step at once
+    Ad, Bd = Ed[:, :4, :4], Ed[:, :4, 4:]
+    P = solve_discrete_are(Ad[-1], Bd[-1], Qd, Rd)
     K = np.empty((N, 2, 4))
     for k in range(N - 1, -1, -1):
-        Ad, Bd = zoh(k)
-        BtP = Bd.T @ P
-        Kk = np.linalg.solve(Rd + BtP @ Bd, BtP @ Ad)
+        BtP = Bd[k].T @ P
+        Kk = np.linalg.solve(Rd + BtP @ Bd[k], BtP @ Ad[k])
         K[k] = Kk
-        P = Qd + Ad.T @ P @ (Ad - Bd @ Kk)
+        P = Qd + Ad[k].T @ P @ (Ad[k] - Bd[k] @ Kk)
         P = 0.5 * (P + P.T)
     return K
 
@@ -235,6 +230,11 @@ def load(path: str | Path) -> GainSchedule:
             raise GainScheduleError(f"{path}:{i}: {bad[0]} = {vals[COLUMNS.index(bad[0])]} is not finite")
         rows.append(vals)
     data = np.array(rows)
+    off = np.abs(data[:, 0] - np.arange(len(data)) * meta["dt"])
+    j = int(np.argmax(off))
+    if off[j] > 1e-9 + 1e-12 * abs(data[j, 0]):
+        raise GainScheduleError(f"{path}:{j + 3}: t = {data[j, 0]:.12g} is off its grid k dt = {j * meta['dt']:.12g} "
+                                f"(dt = {meta['dt']:g} s, line 1)")
     if len(data) != meta["rows"]:
         raise GainScheduleError(f"{path}: {len(data)} data rows, line 1 says rows={meta['rows']}")
     return GainSchedule(data[:, 0], data[:, 1:].reshape(-1, 2, 4), meta, path)
@@ -250,7 +250,7 @@ def check(schedule: GainSchedule, trajectory_csv: str | Path, n_rows: int, dt: f
     if n != n_rows:
         raise GainScheduleError(f"{path}: {n} rows, but the trajectory {csv.name} has {n_rows}: not its schedule "
                                 "(rewrite it with fivebar plan)")
-    if abs(m["dt"] - dt) > 1e-12 or np.any(np.abs(schedule.t - np.arange(n) * dt) > 1e-9 + 1e-12 * schedule.t):
+    if abs(m["dt"] - dt) > 1e-12:
         raise GainScheduleError(f"{path}: dt = {m['dt']:g} s ({(n - 1) * m['dt']:g} s long), but the trajectory "
                                 f"{csv.name} has dt = {dt:g} s ({(n_rows - 1) * dt:g} s long)")
     if robot_name is not None and m["robot"] != robot_name:
@@ -270,5 +270,19 @@ def load_for(trajectory_csv: str | Path, n_rows: int, dt: float, robot_name: str
     return s
 
 
+def status_beside(trajectory_csv: str | Path, table: trj.TrajectoryTable) -> dict | None:
+    """`fivebar check`'s verdict on the schedule beside a trajectory: None when there is none, else its path,
+    whether it is the trajectory's (load_for) and the reason when it is not."""
+    path = schedule_path(trajectory_csv)
+    if not path.is_file():
+        return None
+    robot = (table.meta.get("robot") or {}).get("name") or table.meta.get("params")
+    try:
+        s = load_for(trajectory_csv, len(table.t), table.dt, robot)
+    except GainScheduleError as exc:
+        return {"path": str(path), "ok": False, "problem": str(exc)}
+    return {"path": str(path), "ok": True, "problem": None, "rows": len(s.t), "robot": s.meta["robot"]}
+
+
 __all__ = ["GainSchedule", "GainScheduleError", "schedule_path", "compute", "write", "write_for", "load", "check",
-           "load_for", "linearise", "riccati", "fnv1a64", "SUFFIX", "Q_POS", "Q_VEL", "R_TAU"]
+           "load_for", "status_beside", "linearise", "riccati", "fnv1a64", "SUFFIX", "Q_POS", "Q_VEL", "R_TAU"]

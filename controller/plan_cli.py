@@ -4,7 +4,8 @@ and the feed-forward torques with vertical lines at the planned crossings (the p
 
 Without --start/--goal it plans the default A -> B of the parameter set's shipped demonstration;
 ``--write-defaults`` regenerates the shipped files (``controller/data/default_crossing{,_wd}.{csv,json}`` for
-dextar_like, ``vertical_like_crossing.{csv,json}`` for vertical_like).
+dextar_like, ``vertical_like_crossing.{csv,json}`` for vertical_like). Beside each trajectory it writes the
+gain schedule of ctrl.law = 4 (``<stem>.lqr.csv``, controller.lqr).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from controller import lqr
 from controller import planner as pl
 from controller import trajectory as tf
 from plant.params import ParameterSet, load
@@ -85,8 +87,9 @@ def write(traj: pl.Trajectory, pset: ParameterSet, out: Path, dt: float = tf.DEF
           "eps_sing": float(pset.control.get("ctrl.eps_sing", 0.05)),
           "tau_max": float(pset.control.get("ctrl.tau_max", 4.0))}
     csv, side = tf.save(traj, out, dt, feedforward=ff)
+    gains = lqr.write_for(csv, pset)  # ctrl.law = 4's gain schedule along this trajectory
     summary = json.loads(side.read_text())
-    summary["files"] = [str(csv), str(side)]
+    summary["files"] = [str(csv), str(side), str(gains)]
     if plot:
         png = csv.with_suffix(".png")
         plot_plan(pset, traj, t, tau9, tau4, png)

@@ -23,7 +23,7 @@ from xml.sax.saxutils import quoteattr
 
 from fmpy import read_model_description
 
-from controller import tempdirs
+from controller import lqr, tempdirs
 from ssp import system
 
 NS = {
@@ -247,10 +247,14 @@ def _controller_with_trajectory(fmu: Path, csv: Path, into: Path) -> Path:
     sidecar, what ref.file = "" plays) is `csv`: the .ssp carries it, no path on the user's disk. Not a ref.file
     in the SSV: OMSimulator v3 refuses String parameters in a parameter set ("Unknown ParameterBinding-type")."""
     added = {"resources/default_crossing.csv": csv, "resources/default_crossing.json": csv.with_suffix(".json")}
+    gains = lqr.schedule_path(csv)  # ctrl.law = 4's schedule goes with its trajectory
+    dropped = {"resources/default_crossing.lqr.csv"}  # the shipped one is not this trajectory's
+    if gains.is_file():
+        added["resources/default_crossing.lqr.csv"] = gains
     out = into / fmu.name
     with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as dst:
         for info in src.infolist():
-            if info.filename not in added:  # a trajectory of the same name as a shipped one replaces it
+            if info.filename not in added and info.filename not in dropped:  # a trajectory named as a shipped one replaces it
                 dst.writestr(info, src.read(info.filename))
         for name, path in added.items():
             info = zipfile.ZipInfo(name, date_time=(2020, 1, 1, 0, 0, 0))
@@ -310,7 +314,8 @@ def ssp_robot(path: str | Path) -> tuple[object, Path | None]:
             with zipfile.ZipFile(spec.fmus[system.CONTROLLER]) as zf:
                 if names <= set(zf.namelist()):
                     where = tempdirs.owned_dir(robot, "ssp-trajectory")
-                    for n in names:
+                    gains = f"resources/{lqr.schedule_path(ref).name}"
+                    for n in names | ({gains} & set(zf.namelist())):
                         (where / Path(n).name).write_bytes(zf.read(n))
                     traj = where / Path(ref).name
         return robot, traj
