@@ -48,3 +48,41 @@ def assert_pose_agrees(ssp_file: str | Path, t_end: float, ours, tol: float = 1e
             sel = k < n
             assert sel.sum() > n - 5
             assert np.abs(values[sel] - ours[f"plant.{name}"][k[sel]]).max() < tol, name
+
+
+def signals(ssp_file: str | Path, t_end: float, controller_integers: dict[str, int] | None = None,
+            step: float = 1e-3) -> dict[str, np.ndarray]:
+    """libcosim runs `ssp_file` to t_end; what controller.metrics.evaluate judges, on its 1 ms grid: "time",
+    "plant.x", "plant.y", "plant.kappa", "controller.x_des", ... (the names of our RunResult's signals)."""
+    from libcosimpy.CosimEnums import CosimVariableType
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimObserver import CosimObserver
+    real = {system.PLANT: ("x", "y", "kappa"),
+            system.CONTROLLER: ("x_des", "y_des", "tau1", "tau2", "x_est", "y_est")}
+    log_output_level(CosimLogLevel.ERROR)
+    with tempfile.TemporaryDirectory() as d:
+        zipfile.ZipFile(ssp_file).extractall(d)
+        ex = CosimExecution.from_ssp_file(ssp_path=d)
+        idx = {i.name.decode(): i.index for i in ex.slave_infos()}
+        vr = {c: {v.name.decode(): v.reference for v in ex.slave_variables(idx[c])} for c in real}
+        for name, value in (controller_integers or {}).items():
+            ex.integer_initial_value(idx[system.CONTROLLER], vr[system.CONTROLLER][name], value)
+        obs = CosimObserver.create_time_series()
+        ex.add_observer(observer=obs)
+        for c, names in real.items():
+            for name in names:
+                obs.start_time_series(idx[c], vr[c][name], CosimVariableType.REAL)
+        obs.start_time_series(idx[system.CONTROLLER], vr[system.CONTROLLER]["status"], CosimVariableType.INTEGER)
+        assert ex.simulate_until(target_time=int(round(t_end * 1e9)))
+        n = int(round(t_end / step)) + 1
+        out: dict[str, np.ndarray] = {}
+        for c, names in real.items():
+            for name in names:
+                times, _, values = obs.time_series_real_samples(idx[c], vr[c][name], from_step=0, sample_count=n)
+                out[f"{c}.{name}"] = np.asarray(values, dtype=float)
+        _, _, st = obs.time_series_integer_samples(idx[system.CONTROLLER], vr[system.CONTROLLER]["status"],
+                                                   from_step=0, sample_count=n)
+        out["controller.status"] = np.asarray(st, dtype=float)
+        out["time"] = np.asarray(times, dtype=float) * 1e-9
+    return out

@@ -1,0 +1,108 @@
+"""ctrl.law = 4 (lqr) through Type 2: the C FMU replays the Python reference, and the law crosses the shipped
+trajectories with the EKF at 2^17 counts/rev in both engines and in a foreign master (libcosim) within the
+issue's targets (peak error <= 0.5 mm; settled within 0.1 mm is part of controller.metrics' verdict)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from controller import closed_loop as cl
+from controller import metrics
+from controller import trajectory as trj
+from controller.laws import LAW_LQR
+from controller.python_controller import INPUTS, OUTPUTS, PythonController, replay
+from ssp import system
+from ssp.cengine import open_engine
+from ssp.run import judge
+from ssp.scenario import Scenario, VERTICAL_TRAJECTORY
+
+TOL = 1e-9  # as tests/test_fmu_controller_replay.py: round-off of the closed forms, C against numpy
+PEAK_MM = 0.5  # the issue's target
+SETS = {"dextar_like": trj.default_path("ts"), "vertical_like": VERTICAL_TRAJECTORY}
+
+
+class _Recorder(PythonController):
+    log_rows: list
+
+    def do_step(self, t: float, H: float) -> int:
+        self.log_rows.append((t, dict(self.inputs)))
+        return super().do_step(t, H)
+
+
+@pytest.mark.parametrize("set_name,t_end", [("dextar_like", None), ("vertical_like", 1.7)])
+def test_the_fmu_plays_the_gain_schedule_as_the_python_reference(controller_fmu, replay_fmu_fn, set_name, t_end):
+    """Logged inputs of a Python closed loop (EKF, 2^17), fed to the reference and to the FMU (FMI 2 and 3): every
+    output within 1e-9. dextar_like start to rest; vertical_like through its first crossing (t* = 1.40 s)."""
+    rows: list = []
+    got: dict = {}
+
+    def factory(params, log=None):
+        got.update(params)
+        c = _Recorder(params, log=log)
+        c.log_rows = rows
+        c.initialize()
+        return c
+
+    sc = cl.Scenario(law=LAW_LQR, method=1, pose_source=0, h_max=5e-4, settle_time=0.3, t_end=t_end,
+                     ref_file=str(SETS[set_name]), parameter_set=set_name)
+    run = cl.run(sc, controller_factory=factory)
+    if t_end is None:
+        assert run.metrics["crossed"], run.metrics["reason"]
+    t = np.array([r[0] for r in rows])
+    inputs = {k: np.array([r[1][k] for r in rows]) for k in INPUTS}
+    py = replay(got, t, inputs, H=sc.H)
+    assert py["status"].max() == 0 and py["projecting"].max() == 1.0  # ran, and through the singular band
+    assert np.unique(py["assembly_mode_est"]).tolist() == [-1.0, 1.0]
+    for version in (2, 3):
+        diff = {k: float(np.max(np.abs(py[k] - v))) for k, v in
+                replay_fmu_fn(controller_fmu(version), got, t, inputs, sc.H).items() if k in OUTPUTS}
+        assert max(diff.values()) <= TOL, (version, {k: v for k, v in diff.items() if v > TOL})
+
+
+def _run(sc: Scenario, engine: str, master: str = "gauss-seidel"):
+    sim = open_engine(engine, parameters=sc.parameters(), master=master)
+    try:
+        res = sim.run(sc.t_end, sc.step)
+    finally:
+        sim.close()
+    return res, judge(res, sc)
+
+
+@pytest.mark.parametrize("set_name", list(SETS))
+@pytest.mark.parametrize("engine", ["c", "fmpy"])
+def test_the_lqr_crosses_the_shipped_trajectory_with_the_ekf(fmu_build, set_name, engine):
+    sc = Scenario(trajectory=SETS[set_name], law="lqr", estimator="ekf", counts_per_rev=2 ** 17)
+    _, m = _run(sc, engine)
+    assert m.crossed, m.reason
+    assert m.peak_error * 1e3 <= PEAK_MM and m.final_error <= 1e-4, (m.peak_error, m.final_error)
+
+
+@pytest.mark.parametrize("set_name", list(SETS))
+def test_libcosim_crosses_with_the_lqr_as_our_jacobi_master(fmu_build, tmp_path_factory, set_name):
+    """A foreign master: libcosim on the .ssp of the robot and its trajectory (`fivebar ssp`: the trajectory and its
+    gain schedule packed in the controller's resources/), ctrl.law = 4 set on the controller. Its run crosses
+    within the targets, judged by controller.metrics on libcosim's own signals; the plant's pose equals our Jacobi
+    master's within 1e-9 m up to the first planned crossing (after it, on vertical_like, round-off that the locus
+    amplifies along t_s reaches 1e-6 m: measured for the paper's law as well)."""
+    from libcosim_run import signals
+    from ssp.ssp_builder import build_robot_ssp
+    ssp_file = build_robot_ssp(tmp_path_factory.mktemp("ssp") / f"{set_name}.ssp", set_name, SETS[set_name])
+    sc = Scenario(trajectory=SETS[set_name], law="lqr", estimator="ekf", master="jacobi")
+    sim = open_engine("c", master="jacobi", ssp=ssp_file)
+    sim.parameters.setdefault(system.CONTROLLER, {}).update({"ctrl.law": LAW_LQR})
+    try:
+        ours = sim.run(sc.t_end, sc.step)
+    finally:
+        sim.close()
+    assert judge(ours, sc).crossed
+    s = signals(ssp_file, sc.t_end, controller_integers={"ctrl.law": LAW_LQR})
+    col = lambda a, b: np.column_stack((s[a], s[b]))  # noqa: E731
+    m = metrics.evaluate(s["time"], col("plant.x", "plant.y"), col("controller.x_des", "controller.y_des"),
+                         col("controller.tau1", "controller.tau2"), s["plant.kappa"], sc.plan, sc.tau_max,
+                         s["controller.status"], col("controller.x_est", "controller.y_est"))
+    assert m.crossed and m.peak_error * 1e3 <= PEAK_MM, (m.reason, m.peak_error)
+    k = np.rint(s["time"] / sc.step).astype(int)
+    before = (s["time"] < sc.plan.crossing_times[0]) & (k < len(ours.time))
+    for name in ("x", "y"):
+        assert np.abs(s[f"plant.{name}"][before] - ours[f"plant.{name}"][k[before]]).max() < 1e-9, name
