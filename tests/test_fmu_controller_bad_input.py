@@ -42,7 +42,7 @@ def _logged(inst, *fragments):
     ("ctrl.Kd", math.nan, "ctrl.Kd = nan is not finite"),
     ("ctrl.Ki", math.inf, "ctrl.Ki = inf is not finite"),
     ("ctrl.tau_max", 0.0, "ctrl.tau_max = 0 must be > 0"),
-    ("ctrl.law", 3, "ctrl.law = 3 must be <= 2"),
+    ("ctrl.law", 5, "ctrl.law = 5 must be <= 4"),
     ("ctrl.law", -1, "ctrl.law = -1 must be >= 0"),
     ("est.method", 2, "est.method = 2 must be <= 1"),
     ("est.pose_source", 5, "est.pose_source = 5 must be <= 2"),  # 2: fused (issue 14)

@@ -106,3 +106,33 @@ def test_libcosim_crosses_with_the_lqr_as_our_jacobi_master(fmu_build, tmp_path_
     before = (s["time"] < sc.plan.crossing_times[0]) & (k < len(ours.time))
     for name in ("x", "y"):
         assert np.abs(s[f"plant.{name}"][before] - ours[f"plant.{name}"][k[before]]).max() < 1e-9, name
+
+
+# Every perturbation at once (masses, lengths, payload, encoder noise, initial offset, delay, encoder offsets), the
+# controller calibrated first from its own excitation run (fivebar campaign --calibrate): the issue's target is
+# >= 99.5 % of 200 runs (the slow test); the default run draws a few of the same kind.
+SMALL = 3
+
+
+def _calibrated_campaign(n: int, seed: int):
+    from ssp import campaign
+    specs = campaign.make_specs(n, seed, ["lqr"], ["ekf"], campaign.PERTURBATIONS, str(Scenario().trajectory),
+                                calibrated=True)
+    rows, wall = campaign.run_campaign(specs, serial=True)
+    s = campaign.summarize(rows)[0]
+    print(campaign.format_summary([s], wall, n))
+    return rows, s
+
+
+def test_a_small_calibrated_campaign_with_every_perturbation_crosses_with_the_lqr(fmu_build):
+    rows, s = _calibrated_campaign(SMALL, 2404)
+    assert s["errors"] == 0 and s["judged"] == SMALL
+    assert s["crossed"] == SMALL, [r["reason"] for r in rows if not r["crossed"]]
+
+
+@pytest.mark.slow
+def test_two_hundred_calibrated_runs_with_every_perturbation_cross_with_the_lqr_at_least_995_per_mille(fmu_build):
+    """`fivebar campaign --runs 200 --seed 7 --laws lqr --estimators ekf --perturb all --calibrate`."""
+    rows, s = _calibrated_campaign(200, 7)
+    assert s["errors"] == 0 and s["judged"] == 200
+    assert s["rate"] >= 0.995, [r["reason"] for r in rows if not r["crossed"]]
