@@ -184,3 +184,49 @@ def test_fivebar_check_fails_a_trajectory_whose_schedule_is_not_its_own(tmp_path
     exe = Path(__file__).resolve().parents[1] / ".venv" / "bin" / "fivebar"
     r = subprocess.run([str(exe), "check", str(csv)], capture_output=True, text=True, timeout=120)
     assert r.returncode == 4 and "REFUSED" in r.stdout and why in r.stdout, (r.returncode, r.stdout[-500:])
+
+
+def test_an_lqr_state_restores_in_a_fresh_instance_which_reads_the_schedule_again(controller_fmu):
+    """setFMUstate of a serialized ctrl.law = 4 state into an instance that was only instantiated: it reads the
+    state's table and its schedule (not in doStep) and steps on bit-identically, through the first crossing."""
+    from controller import closed_loop as cl
+    from controller.python_controller import INPUTS
+    rows: list = []
+
+    class Rec(PythonController):
+        def do_step(self, t, H):
+            rows.append(dict(self.inputs))
+            return super().do_step(t, H)
+
+    def factory(params, log=None):
+        c = Rec(params, log=log)
+        c.initialize()
+        return c
+
+    cl.run(cl.Scenario(law=4, h_max=5e-4, t_end=1.0), controller_factory=factory)
+    out = ("tau1", "tau2", "x_est", "y_est", "criterion", "projecting", "status")
+
+    def steps(inst, k0, k1):
+        res = []
+        for k in range(k0, k1):
+            inst.set_values({n: float(rows[k][n]) for n in INPUTS})
+            inst.step(1e-3)
+            res.append(inst.get(out))
+        return np.array(res)
+
+    inst = controller_fmu(2, name="first")
+    inst.initialize({"ctrl.law": 4})
+    steps(inst, 0, 600)
+    state = inst.fmu.getFMUstate()
+    blob = bytes(inst.fmu.serializeFMUstate(state))
+    inst.fmu.freeFMUstate(state)
+    t0 = inst.t
+    a = steps(inst, 600, 1000)
+    fresh = controller_fmu(2, name="second")
+    st2 = fresh.fmu.deSerializeFMUstate(blob)
+    fresh.fmu.setFMUstate(st2)
+    fresh.fmu.freeFMUstate(st2)
+    fresh.t = t0
+    b = steps(fresh, 600, 1000)
+    assert np.array_equal(a, b)
+    assert a[:, 5].max() == 1.0 and a[:, 6].max() == 0.0  # through the band, no fault
