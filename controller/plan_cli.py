@@ -5,7 +5,9 @@ and the feed-forward torques with vertical lines at the planned crossings (the p
 Without --start/--goal it plans the default A -> B of the parameter set's shipped demonstration;
 ``--write-defaults`` regenerates the shipped files (``controller/data/default_crossing{,_wd}.{csv,json}`` for
 dextar_like, ``vertical_like_crossing.{csv,json}`` for vertical_like). Beside each trajectory it writes the
-gain schedule of ctrl.law = 4 (``<stem>.lqr.csv``, controller.lqr).
+gain schedule of ctrl.law = 4 (``<stem>.lqr.csv``, controller.lqr); ``--gains-for TRAJ.csv`` writes only that, for
+an existing trajectory (the shipped schedules: the planner is reproducible to round-off only, so regenerating a
+shipped trajectory changes its bytes and thereby the schedule it needs).
 """
 
 from __future__ import annotations
@@ -67,6 +69,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-plot", action="store_true", help="do not write the PNG")
     parser.add_argument("--write-defaults", action="store_true",
                         help="regenerate the shipped default trajectories in controller/data/")
+    parser.add_argument("--gains-for", type=ca.input_file(".csv", what="trajectory CSV"), metavar="TRAJ.csv",
+                        help="write only the LQR gain schedule (ctrl.law = 4) beside an existing trajectory, for the "
+                             "robot of its sidecar (the shipped ones: controller/data/*.csv)")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     parser.add_argument("--debug", action="store_true", help="show tracebacks")
 
@@ -183,6 +188,14 @@ def _draw_kappa(ax, p, wm) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.gains_for:
+        try:
+            path = lqr.write_for(args.gains_for)
+        except tf.TrajectoryFileError as exc:
+            print(f"fivebar plan: {exc}", file=sys.stderr)
+            return exc.exit_status
+        print(f"wrote {path}")
+        return 0
     if args.write_defaults:
         sums = write_defaults(plot=not args.no_plot)
         _print(sums, args.json)

@@ -89,11 +89,14 @@ def test_each_shipped_schedule_is_its_trajectorys(name, robot):
 
 
 def test_the_shipped_schedule_is_what_plan_writes(tmp_path):
-    """fivebar plan --write-defaults writes the schedule with lqr.write_for: computed again it is the file."""
+    """`fivebar plan --gains-for` (what regenerated the shipped schedules; plan and --write-defaults call the same
+    lqr.write_for) on a copy of the shipped trajectory writes the shipped schedule."""
+    from ssp import cli
     csv = tmp_path / "default_crossing.csv"
     shutil.copy(DATA / "default_crossing.csv", csv)
     shutil.copy(DATA / "default_crossing.json", tmp_path / "default_crossing.json")
-    new = lqr.load(lqr.write_for(csv))
+    assert cli.main(["plan", "--gains-for", str(csv)]) == 0
+    new = lqr.load(lqr.schedule_path(csv))
     old = lqr.load(DATA / "default_crossing.lqr.csv")
     assert new.meta == old.meta
     # the file's 15 significant digits
