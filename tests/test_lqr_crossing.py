@@ -136,3 +136,18 @@ def test_two_hundred_calibrated_runs_with_every_perturbation_cross_with_the_lqr_
     rows, s = _calibrated_campaign(200, 7)
     assert s["errors"] == 0 and s["judged"] == 200
     assert s["rate"] >= 0.995, [r["reason"] for r in rows if not r["crossed"]]
+
+
+@pytest.mark.parametrize("set_name", list(SETS))
+def test_the_dgm_cannot_carry_the_lqr_its_velocity_gains_peak_just_before_the_second_crossing(fmu_build, set_name):
+    """What docs/lqr_through_type2.md says of the DGM: the nominal run with the paper's DGM stays at the torque limit
+    (the paper's law crosses it: tests/test_dgm_crossing.py), and the schedule's velocity gains peak within 20 ms
+    before the second planned crossing at more than four times their median."""
+    from controller import lqr
+    sc = Scenario(trajectory=SETS[set_name], law="lqr", estimator="dgm", counts_per_rev=2 ** 17)
+    _, m = _run(sc, "c")
+    assert not m.crossed and m.longest_saturation > metrics.SATURATION_WINDOW, (m.reason, m.longest_saturation)
+    s = lqr.load(lqr.schedule_path(SETS[set_name]))
+    kv = np.abs(s.K[:, :, 2:]).max(axis=(1, 2))
+    t2 = sc.plan.crossing_times[1]
+    assert t2 - 0.02 <= s.t[int(np.argmax(kv))] < t2 and kv.max() > 4 * np.median(kv)
