@@ -44,11 +44,11 @@ def _compile(cc: str, sources: list[Path], out: Path, gen_dir: Path | None = Non
     assert res.returncode == 0, res.stderr
 
 
-@pytest.fixture(scope="module", params=["FiveBarPlant", "FiveBarController"])
+@pytest.fixture(scope="module", params=["FiveBarPlant", "FiveBarController", "FiveBarController-lqr"])
 def harness(fmu_build, tmp_path_factory, request) -> list[str]:
-    """The harness binary of one FMU and its extra arguments."""
+    """The harness binary of one FMU and its extra arguments (-lqr: ctrl.law = 4, its gain schedule read too)."""
     cc = _cc()
-    model = request.param
+    model, _, law = request.param.partition("-")
     gen_dir = fmu_build.build_dir / "gen" / model
     spec = FMUS[model]
     srcs = [HERE / "c" / "fuzz_fmi.c", FMU_SRC / "fmi" / "fmi2.c", FMU_SRC / "fmi" / "fmi3.c"]
@@ -62,6 +62,13 @@ def harness(fmu_build, tmp_path_factory, request) -> list[str]:
         csv = out.parent / "short.csv"
         csv.write_text("t,x,y,vx,vy,ax,ay\n" + "".join(f"{k * 5e-4:g},0.05,0.125,0,0,0,0\n" for k in range(21)))
         extra = [str(csv)]
+        if law == "lqr":
+            from controller import lqr
+            rows = "".join(f"{k * 5e-4:g},-800,-570,-0.5,-0.7,-580,780,-0.7,1.3\n" for k in range(21))
+            lqr.schedule_path(csv).write_text(
+                f"# fivebar-lqr 1 robot=dextar_like trajectory={csv.name} fnv1a64={lqr.fnv1a64(csv.read_bytes()):016x} "
+                f"rows=21 dt=0.0005 q_pos=1e8 q_vel=1e4 r_tau=100\n{lqr.HEADER}\n{rows}")
+            extra.append("4")
     return [str(out), *extra]
 
 

@@ -2,7 +2,8 @@
  * sequences (fixed seed), then runs instantiate/free cycles; built with AddressSanitizer and
  * UndefinedBehaviorSanitizer by tests/test_fmu_sanitizers.py (LeakSanitizer reports leaks at exit).
  * The FMU sources are linked in statically: fmi2.c and fmi3.c together, one model.
- * usage: fuzz_fmi <n_random_calls> <n_cycles> <seed> [<ref.file>]; prints "calls=<n> cycles=<n> messages=<n>".
+ * usage: fuzz_fmi <n_random_calls> <n_cycles> <seed> [<ref.file> [<ctrl.law>]]; prints "calls=<n> cycles=<n>
+ * messages=<n>" (ctrl.law 4: the LQR, which also reads the gain schedule beside ref.file).
  * Built with -DFUZZ_CONTROLLER for FiveBarController: the progressing calls set ref.file (argv[4]) after
  * entering initialization and feed encoder readings near the default trajectory's start (sometimes NaN or
  * (0, 0): the run-time faults and the start check), instead of the plant's torques. */
@@ -34,6 +35,7 @@ static unsigned pick(unsigned n) { return (unsigned)(next_u64() % n); }
 
 #ifdef FUZZ_CONTROLLER
 static const char *fuzz_ref_file = "";
+static int fuzz_law = -1; /* ctrl.law set with ref.file when >= 0 */
 /* q11, q21 at the default trajectory's start (0.05, 0.125) m, working modes (-1, +1) */
 #define STEP_VR0 VR_q11_meas
 #define STEP_VR1 VR_q21_meas
@@ -59,9 +61,14 @@ static void step_values(double v[2])
 static void setup2(fmi2Component c)
 {
 #ifdef FUZZ_CONTROLLER
-    const fmi2ValueReference vr = VR_ref_file;
+    const fmi2ValueReference vr = VR_ref_file, vl = VR_ctrl_law;
+    const fmi2Integer law = fuzz_law;
     fmi2SetString(c, &vr, 1, &fuzz_ref_file);
     n_calls++;
+    if (fuzz_law >= 0) {
+        fmi2SetInteger(c, &vl, 1, &law);
+        n_calls++;
+    }
 #else
     (void)c;
 #endif
@@ -70,9 +77,14 @@ static void setup2(fmi2Component c)
 static void setup3(fmi3Instance c)
 {
 #ifdef FUZZ_CONTROLLER
-    const fmi3ValueReference vr = VR_ref_file;
+    const fmi3ValueReference vr = VR_ref_file, vl = VR_ctrl_law;
+    const fmi3Int32 law = fuzz_law;
     fmi3SetString(c, &vr, 1, &fuzz_ref_file, 1);
     n_calls++;
+    if (fuzz_law >= 0) {
+        fmi3SetInt32(c, &vl, 1, &law, 1);
+        n_calls++;
+    }
 #else
     (void)c;
 #endif
@@ -481,6 +493,7 @@ int main(int argc, char **argv)
     rng_state = argc > 3 ? strtoull(argv[3], NULL, 10) : 1;
 #ifdef FUZZ_CONTROLLER
     if (argc > 4) fuzz_ref_file = argv[4];
+    if (argc > 5) fuzz_law = atoi(argv[5]);
 #endif
     for (i = 0; n_calls < (unsigned long)n; i++) {
         const unsigned slot = pick(SLOTS);
