@@ -151,3 +151,19 @@ def test_the_dgm_cannot_carry_the_lqr_its_velocity_gains_peak_just_before_the_se
     kv = np.abs(s.K[:, :, 2:]).max(axis=(1, 2))
     t2 = sc.plan.crossing_times[1]
     assert t2 - 0.02 <= s.t[int(np.argmax(kv))] < t2 and kv.max() > 4 * np.median(kv)
+
+
+def test_the_gateway_crosses_with_the_lqr_through_simulated_cia402_drives(fmu_build):
+    """ctrl.law = 4 by number in the gateway's [controller.params] (lock-step, the virtual bus, the controller FMU):
+    crossed as planned, no fault, and its peak torque is the LQR's of the C engine on the same scenario (within the
+    CAN payload's and the drives' differences, 10 %), not the paper law's (the LQR's is 40 % higher here)."""
+    from controller.gateway import config, loop
+    base = config.load("cia402_sim")
+    ctrl = {**base.controller, "backend": "fmu", "params": {**base.controller.get("params", {}), "ctrl.law": LAW_LQR}}
+    cfg = base.with_(controller=ctrl, plant={**base.plant, "backend": "python"}, channel="lqr-gateway")
+    summary, _ = loop.run(cfg, sim=True)
+    assert summary.faults == [] and summary.crossed, summary.to_dict()
+    assert summary.modes == summary.planned_modes == [1, -1, 1]
+    peak = {law: _run(Scenario(law=law, estimator="ekf"), "c")[1].peak_tau for law in ("lqr", "paper")}
+    assert abs(summary.metrics["peak_tau"] - peak["lqr"]) < 0.1 * peak["lqr"], (summary.metrics["peak_tau"], peak)
+    assert peak["lqr"] > 1.2 * peak["paper"], peak
