@@ -8,8 +8,8 @@ eq. (8) gives the reduced dynamics
     M_r(x) x'' + c_r(x, x') = J_inv^T tau,   M_r = J_inv^T W_b + W_d,   c_r = J_inv^T w_b0 + w_d0
 
 (plant.dynamics.wbd_affine's W_b x'' + w_b0 = w_b, W_d x'' + w_d0 = w_d). M_r is the mass matrix of the chart
-and stays positive definite at Type 2; only the input matrix J_inv^T loses rank there (t_s, the uncontrolled
-direction, is its kernel's transpose image). With the state s = (x, x') the linearisation along the reference
+and stays positive definite at Type 2; only the input matrix J_inv^T loses rank there (J_inv t_s = 0: no torque
+acts along t_s, the uncontrolled direction). With the state s = (x, x') the linearisation along the reference
 (x_d, x_d', tau_ff(t)), tau_ff of eq. (9), is
 
     ds' = A(t) ds + B(t) dtau,   A = [[0, I], [df/dx, df/dx']],   B = [[0], [M_r^-1 J_inv^T]]
@@ -17,7 +17,7 @@ direction, is its kernel's transpose image). With the state s = (x, x') the line
 with f = M_r^-1 (J_inv^T tau - c_r), differentiated exactly by CasADi on plant.dynamics run on symbols (the one
 model, as the planner's NLP). The Riccati recursion runs backwards on the trajectory's grid (zero-order hold
 over dt, cost Q dt, R dt: the continuous problem's discretisation), from the infinite-horizon solution at the
-final rest pose; the law is tau = tau_ff - K(t) (s - s_d), K = (R + B_d^T P B_d)^-1 B_d^T P A_d.
+final rest pose; the law is tau = tau_ff - K(t) (s - s_d), K = (R dt + B_d^T P B_d)^-1 B_d^T P A_d.
 
 Schedule file ``<trajectory stem>.lqr.csv`` (beside the trajectory CSV, in the FMU's resources/ beside the
 default one): line 1 ``# fivebar-lqr 1 key=value ...`` (robot, trajectory, fnv1a64 of the trajectory CSV's

@@ -44,6 +44,14 @@ def test_the_linearisation_is_the_reduced_dynamics_and_its_derivative_at_the_cro
     f, A, B = lqr.linearise(p, wm, tab.x[i], tab.v[i], tau)
     s = dyn.State.from_pose(p, tab.x[k], tab.v[k], wm)
     assert abs(kin.kappa(p, s.qa, s.x)) < 1e-4
+    # the chart's mass matrix at the locus: symmetric positive definite, no worse conditioned than the robot's
+    # links make it (far from 1/kappa)
+    a = dyn.wbd_affine(p, s)
+    Ji = kin.J_inv(p, s.qa, s.x)
+    Mr = Ji.T @ a.Wb + a.Wd
+    ev = np.linalg.eigvalsh(0.5 * (Mr + Mr.T))
+    assert np.allclose(Mr, Mr.T, rtol=1e-9, atol=1e-12 * np.abs(Mr).max()) and ev.min() > 0
+    assert ev.max() / ev.min() < 1e3
     for j, n in enumerate(i):
         assert np.allclose(f[j], _reduced_accel(p, wm, tab.x[n], tab.v[n], tau[j]), rtol=1e-9, atol=1e-9)
         h = 1e-7
