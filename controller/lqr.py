@@ -46,7 +46,7 @@ HEADER = ",".join(COLUMNS)
 META_KEYS = ("robot", "trajectory", "fnv1a64", "rows", "dt", "q_pos", "q_vel", "r_tau")
 
 # Cost weights (Bryson's rule: the inverse squares of what is acceptable): 0.1 mm of position error, 10 mm/s of
-# velocity error and 0.1 N m of torque cost the same. Away from the locus this gives about the CTC's bandwidth.
+# velocity error and 0.1 N m of torque cost the same.
 Q_POS = 1.0 / 1e-4 ** 2
 Q_VEL = 1.0 / 1e-2 ** 2
 R_TAU = 1.0 / 0.1 ** 2
