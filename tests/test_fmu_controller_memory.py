@@ -15,10 +15,12 @@ from controller.python_controller import INPUTS, PythonController
 REAL_INPUTS = tuple(n for n in INPUTS if n != "cam_valid")  # cam_valid is an Integer
 
 
-@pytest.mark.parametrize("pose_source", [0, 2])
-def test_do_step_allocates_nothing_and_every_allocation_is_freed(controller_fmu2, controller_unzipdirs, pose_source):
+@pytest.mark.parametrize("pose_source,law", [(0, 0), (2, 0), (0, 4)])
+def test_do_step_allocates_nothing_and_every_allocation_is_freed(controller_fmu2, controller_unzipdirs, pose_source,
+                                                                 law):
     """pose_source 2 (fused): the camera inputs are the true pose of 5 steps before, a new sample every 5 steps,
-    so the history is written and re-propagated every 5 steps."""
+    so the history is written and re-propagated every 5 steps. law 4 (lqr): its gain schedule is read at
+    exitInitializationMode too, and played in doStep without allocating."""
     from fmpy import read_model_description
     from fmpy.fmi1 import calloc, free
     from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
@@ -63,6 +65,7 @@ def test_do_step_allocates_nothing_and_every_allocation_is_freed(controller_fmu2
     fmu.instantiate(callbacks=cb)
     fmu.setupExperiment(startTime=0.0)
     fmu.setInteger([vr["est.pose_source"]], [pose_source])
+    fmu.setInteger([vr["ctrl.law"]], [law])
     fmu.enterInitializationMode()
     fmu.exitInitializationMode()
     if pose_source == 2:
@@ -70,7 +73,7 @@ def test_do_step_allocates_nothing_and_every_allocation_is_freed(controller_fmu2
             j = max(0, (k // 5) * 5 - 5)  # the sample of t_j, 5 ms old at least
             r.update(x_cam=rows[j]["x_meas"], y_cam=rows[j]["y_meas"], cam_valid=1, cam_age=(k - j) * 1e-3)
     after_init = counts["alloc"]
-    assert after_init >= 5  # instance, name, message, model state, table (+ rows)
+    assert after_init >= (5 if law == 0 else 8)  # instance, name, message, model state, table (+ rows) (+ schedule)
     in_vr = [vr[n] for n in REAL_INPUTS]
     buf = (ctypes.c_double * len(REAL_INPUTS))()
     vr_arr = (ctypes.c_uint * len(REAL_INPUTS))(*in_vr)
