@@ -70,12 +70,16 @@ def _run(sc: Scenario, engine: str, master: str = "gauss-seidel"):
 
 
 @pytest.mark.parametrize("set_name", list(SETS))
-@pytest.mark.parametrize("engine", ["c", "fmpy"])
-def test_the_lqr_crosses_the_shipped_trajectory_with_the_ekf(fmu_build, set_name, engine):
+def test_the_lqr_crosses_the_shipped_trajectory_with_the_ekf_in_both_engines_alike(fmu_build, set_name):
+    """The C engine and the FMPy master: crossed, peak error <= 0.5 mm, settled within 0.1 mm, the same run to the
+    last bit (same binaries, same inputs)."""
     sc = Scenario(trajectory=SETS[set_name], law="lqr", estimator="ekf", counts_per_rev=2 ** 17)
-    _, m = _run(sc, engine)
-    assert m.crossed, m.reason
-    assert m.peak_error * 1e3 <= PEAK_MM and m.final_error <= 1e-4, (m.peak_error, m.final_error)
+    runs = {engine: _run(sc, engine) for engine in ("c", "fmpy")}
+    for engine, (_, m) in runs.items():
+        assert m.crossed, (engine, m.reason)
+        assert m.peak_error * 1e3 <= PEAK_MM and m.final_error <= 1e-4, (engine, m.peak_error, m.final_error)
+    for name in ("plant.x", "plant.y", "controller.tau1", "controller.tau2"):
+        assert np.array_equal(runs["c"][0][name], runs["fmpy"][0][name]), name
 
 
 @pytest.mark.parametrize("set_name", list(SETS))
