@@ -143,18 +143,18 @@ def test_two_hundred_calibrated_runs_with_every_perturbation_cross_with_the_lqr_
 
 
 @pytest.mark.parametrize("set_name", list(SETS))
-def test_the_dgm_cannot_carry_the_lqr_its_velocity_gains_peak_just_before_the_second_crossing(fmu_build, set_name):
+def test_the_dgm_cannot_carry_the_lqr_and_it_fails_far_from_the_locus(fmu_build, set_name):
     """What docs/lqr_through_type2.md says of the DGM: the nominal run with the paper's DGM stays at the torque limit
-    (the paper's law crosses it: tests/test_dgm_crossing.py), and the schedule's velocity gains peak within 20 ms
-    before the second planned crossing at more than four times their median."""
-    from controller import lqr
+    (the paper's law crosses it: tests/test_dgm_crossing.py), and it first reaches the limit before the first
+    crossing, far from the locus (|kappa| > 0.5): the fast LQR loop with the DGM's lagging velocity, not the
+    singularity."""
     sc = Scenario(trajectory=SETS[set_name], law="lqr", estimator="dgm", counts_per_rev=2 ** 17)
-    _, m = _run(sc, "c")
+    res, m = _run(sc, "c")
     assert not m.crossed and m.longest_saturation > metrics.SATURATION_WINDOW, (m.reason, m.longest_saturation)
-    s = lqr.load(lqr.schedule_path(SETS[set_name]))
-    kv = np.abs(s.K[:, :, 2:]).max(axis=(1, 2))
-    t2 = sc.plan.crossing_times[1]
-    assert t2 - 0.02 <= s.t[int(np.argmax(kv))] < t2 and kv.max() > 4 * np.median(kv)
+    tau = np.maximum(np.abs(res["controller.tau1"]), np.abs(res["controller.tau2"]))
+    k = int(np.argmax(tau >= sc.tau_max * (1 - 1e-9)))
+    assert res.time[k] < sc.plan.crossing_times[0] and abs(res["plant.kappa"][k]) > 0.5, (res.time[k],
+                                                                                         res["plant.kappa"][k])
 
 
 def test_the_gateway_crosses_with_the_lqr_through_simulated_cia402_drives(fmu_build):
