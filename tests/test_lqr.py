@@ -241,3 +241,18 @@ def test_an_lqr_state_restores_in_a_fresh_instance_which_reads_the_schedule_agai
     b = steps(fresh, 600, 1000)
     assert np.array_equal(a, b)
     assert a[:, 5].max() == 1.0 and a[:, 6].max() == 0.0  # through the band, no fault
+
+
+def test_during_the_motion_the_lqr_loop_is_fast_its_frozen_poles_beyond_100_per_second():
+    """docs/lqr_through_type2.md: the schedule's frozen-time closed loop A - B K has its poles at -100 to -540 1/s
+    in the motion (samples 0.5 s and 2.5 s on dextar_like), against the paper CTC's double pole at -30 1/s."""
+    tab = trj.load(DATA / "default_crossing.csv")
+    p = load("dextar_like").model
+    wm = tuple(tab.meta["working_modes"])
+    s = lqr.load(DATA / "default_crossing.lqr.csv")
+    i = np.array([int(round(0.5 / tab.dt)), int(round(2.5 / tab.dt))])
+    tau = feedforward(p, tab.x[i], tab.v[i], tab.a[i], wm, lqr.EPS_SING)[0]
+    _, A, B = lqr.linearise(p, wm, tab.x[i], tab.v[i], tau)
+    for j, k in enumerate(i):
+        re = np.linalg.eigvals(A[j] - B[j] @ s.K[k]).real
+        assert -550 < re.min() and re.max() < -100, (tab.t[k], re)
