@@ -80,6 +80,9 @@ def test_the_lqr_crosses_the_shipped_trajectory_with_the_ekf_in_both_engines_ali
         assert m.peak_error * 1e3 <= PEAK_MM and m.final_error <= 1e-4, (engine, m.peak_error, m.final_error)
     for name in ("plant.x", "plant.y", "controller.tau1", "controller.tau2"):
         assert np.array_equal(runs["c"][0][name], runs["fmpy"][0][name]), name
+    if set_name == "vertical_like":  # docs: a fifth of the paper law's peak error on the standing robot
+        paper = _run(sc.with_(law="paper"), "c")[1]
+        assert runs["c"][1].peak_error < 0.3 * paper.peak_error, (runs["c"][1].peak_error, paper.peak_error)
 
 
 @pytest.mark.parametrize("set_name", list(SETS))
@@ -155,6 +158,12 @@ def test_the_dgm_cannot_carry_the_lqr_and_it_fails_far_from_the_locus(fmu_build,
     k = int(np.argmax(tau >= sc.tau_max * (1 - 1e-9)))
     assert res.time[k] < sc.plan.crossing_times[0] and abs(res["plant.kappa"][k]) > 0.5, (res.time[k],
                                                                                          res["plant.kappa"][k])
+    # by then the DGM's velocity is off by more than 20 times the EKF's (measured 36 against 0.33 mm/s)
+    ekf, _ = _run(sc.with_(estimator="ekf"), "c")
+    win = (res.time > 0.2) & (res.time < res.time[k])
+    dv = {n: np.hypot(r["controller.vx_est"] - r["plant.vx"], r["controller.vy_est"] - r["plant.vy"])[win].max()
+          for n, r in (("dgm", res), ("ekf", ekf))}
+    assert dv["dgm"] > 20 * dv["ekf"], dv
 
 
 def test_the_gateway_crosses_with_the_lqr_through_simulated_cia402_drives(fmu_build):
