@@ -281,6 +281,36 @@ def names(choices: Iterable[str], what: str = "names", special: Iterable[str] = 
     return parse
 
 
+def _laws(text: str, expected: str) -> tuple[str, ...]:
+    from controller import laws
+    out = []
+    for t in (t.strip() for t in str(text).split(",")):
+        try:
+            out.append(laws.LAW_NAMES[laws.law_by_name(int(t) if t.isdigit() else t)])
+        except ValueError:
+            raise UnknownName(f"{_got(text)}: unknown law {t!r}, expected {expected} "
+                              f"{laws.describe()}{closest(t, laws.LAW_NAMES.values())}") from None
+    return tuple(out)
+
+
+def law_names(text: str) -> tuple[str, ...]:
+    """A comma list of laws, each by name or ctrl.law number (controller.laws.LAW_NAMES): their names."""
+    return _laws(text, "a comma list of")
+
+
+law_names.__name__ = "laws"
+
+
+def law_name(text: str) -> str:
+    """One law by name or ctrl.law number: its name."""
+    if "," in str(text):
+        raise BadValue(f"{_got(text)}: one law expected")
+    return _laws(text, "one of")[0]
+
+
+law_name.__name__ = "law"
+
+
 # --- --set COMPONENT.NAME=VALUE --------------------------------------------------------------------------------
 SETTABLE = ("parameter", "input")
 
@@ -344,6 +374,10 @@ def assignment(text: str) -> tuple[str, object]:
         if v.causality not in SETTABLE:
             raise BadValue(f"{_got(text)}: {comp}.{name} is an {v.causality}; only parameters and inputs "
                            "can be set")
+        if name == "ctrl.law" and not raw.strip().lstrip("+-").isdigit():
+            from controller import laws  # a law by name: the one table's number
+            value = laws.law_by_name(law_name(raw.strip()))
+            continue
         value = _typed(key, v, raw.strip())
     return key, value
 
@@ -353,4 +387,5 @@ ASSIGNMENT = assignment
 
 __all__ = ["BadValue", "UnknownName", "UsageError", "Parser", "closest", "integer", "real", "COUNT", "SEED",
            "WORKERS", "TIME", "input_file", "output_file", "output_dir", "output_stem", "TRAJECTORY",
-           "PARAM_SET", "add_robot_arguments", "address", "one_of", "names", "ASSIGNMENT", "variable_table"]
+           "PARAM_SET", "add_robot_arguments", "address", "one_of", "names", "ASSIGNMENT", "variable_table",
+           "law_name", "law_names"]
