@@ -263,7 +263,7 @@ def test_joint_errors_map_back_to_the_cartesian_error_away_from_the_locus_and_dr
 def test_every_law_of_the_table_has_an_implementation_and_a_name_the_fmu_logs():
     assert set(laws.LAWS) == set(laws.LAW_NAMES) and laws.LAW_NAMES[laws.LAW_JOINT] == "joint"
     src = (__import__("pathlib").Path(laws.__file__).resolve().parent.parent / "fmu_src" / "controller" /
-           "controller_model.c").read_text()
+           "laws.c").read_text()
     names = src[src.index("ctrl_law_name(int law)"):].split("};")[0]
     assert all(f'"{n}"' in names for n in laws.LAW_NAMES.values())
 
