@@ -18,6 +18,9 @@ feedback comes from:
                  mapped into Cartesian
                  space through the filtered pseudo-inverse of J_inv (``joint_errors``; docs/joint_space_ctc.md),
                  the model evaluated along the reference (ctrl.joint_model = 0) or at the estimate (1)
+    4 lqr        tau = tau_ff - K(t) (x - x_d, x' - x_d'): tau_ff the paper's eq. (9) at the reference state with
+                 u = x_d'' (no outer loop), K(t) the time-varying LQR gain schedule played beside the trajectory
+                 (controller.lqr, docs/lqr_through_type2.md); Kp, Kd, Ki are not used
 
 then the torque limit: each component clipped to [-tau_max, tau_max] (see ``saturate``).
 
@@ -42,9 +45,10 @@ from plant.params import FiveBarParams
 
 Vec = np.ndarray
 
-LAW_PAPER, LAW_CLASSIC, LAW_MULTIMODEL, LAW_JOINT = 0, 1, 2, 3
+LAW_PAPER, LAW_CLASSIC, LAW_MULTIMODEL, LAW_JOINT, LAW_LQR = 0, 1, 2, 3, 4
 # The one table of law names: every command, table and parameter check reads it.
-LAW_NAMES = {LAW_PAPER: "paper", LAW_CLASSIC: "classic", LAW_MULTIMODEL: "multimodel", LAW_JOINT: "joint"}
+LAW_NAMES = {LAW_PAPER: "paper", LAW_CLASSIC: "classic", LAW_MULTIMODEL: "multimodel", LAW_JOINT: "joint",
+             LAW_LQR: "lqr"}
 # ctrl.joint_model: where law 3 evaluates the model (docs/joint_space_ctc.md: both measured; the estimate is the
 # default, it halved vertical_like's peak error)
 JOINT_MODEL_REFERENCE, JOINT_MODEL_ESTIMATE = 0, 1
@@ -82,9 +86,10 @@ def law_multimodel(Ar: Vec, Bm: Vec, w_b: Vec, w_d: Vec, kappa: float, eps_sing:
     return LawResult(r.tau, r.lam, r.criterion, s, r.t_s, kappa)
 
 
-# law 3 solves eq. (9) with the projection exactly as law 0: it differs in its feedback (joint_errors), not here
+# laws 3 and 4 solve eq. (9) with the projection exactly as law 0: they differ in their feedback (joint_errors;
+# lqr_torque, which solves it for the feed-forward), not here
 LAWS: dict[int, Callable[..., LawResult]] = {LAW_PAPER: law_paper, LAW_CLASSIC: law_classic,
-                                             LAW_MULTIMODEL: law_multimodel, LAW_JOINT: law_paper}
+                                             LAW_MULTIMODEL: law_multimodel, LAW_JOINT: law_paper, LAW_LQR: law_paper}
 
 
 def law_by_name(name: str | int) -> int:
@@ -181,6 +186,17 @@ def saturate(tau: Vec, tau_max: float) -> tuple[Vec, bool]:
     return np.array([t0, t1]), bool(t0 != tau[0] or t1 != tau[1])
 
 
+def lqr_torque(p: FiveBarParams, s_ref: dyn.State, a_d: Vec, x: Vec, v: Vec, K: Vec, kappa: float,
+               eps_sing: float) -> LawResult:
+    """ctrl.law = 4: tau = tau_ff - K (x - x_d, x' - x_d'), tau_ff = eq. (9) at the reference state s_ref with
+    u = x_d''; K (8,) row-major 2x4 from the schedule; kappa that of the estimate (reported, not used)."""
+    ff = computed_torque(p, LAW_PAPER, s_ref, a_d, eps_sing)
+    d = (x[0] - s_ref.x[0], x[1] - s_ref.x[1], v[0] - s_ref.dx[0], v[1] - s_ref.dx[1])
+    fb0 = ((K[0] * d[0] + K[1] * d[1]) + K[2] * d[2]) + K[3] * d[3]
+    fb1 = ((K[4] * d[0] + K[5] * d[1]) + K[6] * d[2]) + K[7] * d[3]
+    return LawResult(np.array([ff.tau[0] - fb0, ff.tau[1] - fb1]), ff.lam, ff.criterion, ff.weight, ff.t_s, kappa)
+
+
 def computed_torque(p: FiveBarParams, law: int, s: dyn.State, u: Vec, eps_sing: float) -> LawResult:
     """tau of law ``law`` for the auxiliary acceleration u at the (estimated) state s, before saturation."""
     a = dyn.wbd_affine(p, s)
@@ -190,7 +206,7 @@ def computed_torque(p: FiveBarParams, law: int, s: dyn.State, u: Vec, eps_sing: 
     return LAWS[law](a.Ar, a.B, w_b, w_u, kappa, eps_sing)
 
 
-__all__ = ["LawResult", "LAW_PAPER", "LAW_CLASSIC", "LAW_MULTIMODEL", "LAW_JOINT", "LAW_NAMES", "LAWS",
+__all__ = ["LawResult", "LAW_PAPER", "LAW_CLASSIC", "LAW_MULTIMODEL", "LAW_JOINT", "LAW_LQR", "LAW_NAMES", "LAWS",
            "JOINT_MODEL_REFERENCE", "JOINT_MODEL_ESTIMATE", "law_by_name", "describe",
-           "law_paper", "law_classic", "law_multimodel", "pinv_filtered", "joint_errors",
+           "law_paper", "law_classic", "law_multimodel", "pinv_filtered", "joint_errors", "lqr_torque",
            "auxiliary_control", "integrate_error", "saturate", "computed_torque"]
