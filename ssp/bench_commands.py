@@ -60,18 +60,27 @@ def section_commands(quick: bool, build=None) -> dict:
     return out
 
 
+# Linux keeps a process's peak RSS across execve: forked from a large process (the bench, pytest) the command
+# would report its parent's size. A small interpreter forks it instead and reports its own child's rusage.
+_LAUNCH = ("import os, subprocess, sys\n"
+           "p = subprocess.Popen(sys.argv[1:], stdout=subprocess.DEVNULL)\n"
+           "_, status, usage = os.wait4(p.pid, 0)\n"
+           "print(os.waitstatus_to_exitcode(status), usage.ru_maxrss)")
+
+
 def peak_rss_mb(args: list[str], cwd: Path | None = None) -> tuple[float, float]:
-    """(peak resident memory [MB], wall [s]) of one `fivebar ARGS` process (its own rusage, os.wait4)."""
+    """(peak resident memory [MB], wall [s]) of one `fivebar ARGS` process (its own rusage)."""
     t0 = time.perf_counter()
-    with tempfile.TemporaryFile() as err:  # a file, not a pipe: a chatty child cannot block on a full pipe
-        p = subprocess.Popen(_fivebar() + args, stdout=subprocess.DEVNULL, stderr=err, cwd=cwd)
-        _, status, usage = os.wait4(p.pid, 0)
-        p.returncode = os.waitstatus_to_exitcode(status)
-        if p.returncode != 0:
-            err.seek(0)
-            text = err.read().decode(errors="replace").strip()
-            raise RuntimeError(f"fivebar {' '.join(args)} exited {p.returncode}: {text[-300:]}")
-    return usage.ru_maxrss / 1024.0, time.perf_counter() - t0  # ru_maxrss: KB on Linux
+    res = subprocess.run([sys.executable, "-c", _LAUNCH, *_fivebar(), *args], capture_output=True, text=True,
+                         cwd=cwd, timeout=3600)
+    wall = time.perf_counter() - t0
+    try:
+        rc, kb = (int(v) for v in res.stdout.strip().splitlines()[-1].split())
+    except (IndexError, ValueError):
+        raise RuntimeError(f"fivebar {' '.join(args)}: no rusage ({res.stderr.strip()[-300:]})") from None
+    if rc != 0:
+        raise RuntimeError(f"fivebar {' '.join(args)} exited {rc}: {res.stderr.strip()[-300:]}")
+    return kb / 1024.0, wall  # ru_maxrss: KB on Linux
 
 
 MEMORY_FLAT = 1.1  # peak RSS of 10x the runs within 10 % (a held row is ~1 KB: 10^4 runs would add ~10 MB)
