@@ -309,7 +309,9 @@ def camera_mount_variables() -> list[Var]:
 
 # Trajectories shipped in the controller FMU's resources/ (ref.file = "" plays the first).
 CONTROLLER_RESOURCES = ("controller/data/default_crossing.csv", "controller/data/default_crossing.json",
-                        "controller/data/default_crossing_wd.csv", "controller/data/default_crossing_wd.json")
+                        "controller/data/default_crossing.lqr.csv",
+                        "controller/data/default_crossing_wd.csv", "controller/data/default_crossing_wd.json",
+                        "controller/data/default_crossing_wd.lqr.csv")
 
 
 def controller_variables(pset: ParameterSet) -> list[Var]:
@@ -318,7 +320,7 @@ def controller_variables(pset: ParameterSet) -> list[Var]:
     Start values of the controller parameters: controller.python_controller.CONTROL_DEFAULTS, overridden by the
     data file's [sensors] and [control] (exactly as the Python reference builds its defaults).
     """
-    from controller import pose_sources
+    from controller import laws, pose_sources
     from controller.python_controller import CONTROL_DEFAULTS
 
     d = dict(CONTROL_DEFAULTS)
@@ -338,7 +340,12 @@ def controller_variables(pset: ParameterSet) -> list[Var]:
     v += model_parameters(pset)
     v += [
         pi("ctrl.law", "control law: 0 the paper's (eq. 9 with the projection of w_u into Im(A_r^T)), "
-           "1 classic (eq. 4 everywhere), 2 multimodel (w_d = 0 near the singularity)", 0, 2),
+           "1 classic (eq. 4 everywhere), 2 multimodel (w_d = 0 near the singularity), 3 joint (feedback on the "
+           "actuated-joint errors through the pseudo-inverse of J_inv, then the paper's eq. 9), 4 lqr (time-varying "
+           "LQR: eq. 9 feed-forward along the reference minus the gain schedule <ref.file stem>.lqr.csv)", 0,
+           max(laws.LAW_NAMES)),
+        pi("ctrl.joint_model", "law 3 (joint): where the model is evaluated: 0 along the reference, 1 at the "
+           "estimate", 0, 1),
         pf("ctrl.Kp", "outer-loop position gain of u = x_d'' + Kd e' + Kp e + Ki int e", None, min=0.0),
         pf("ctrl.Kd", "outer-loop velocity gain", None, min=0.0),
         pf("ctrl.Ki", "outer-loop integral gain (anti-windup: not integrated while saturated or along t_s)", None,
@@ -478,7 +485,10 @@ cam_age at the time each sample was taken, seen in the sensor's frame (<code>est
 <code>est.cam_gate</code>, an innovation-based estimate of the sensor's noise (<code>est.cam_adapt</code>,
 cam_std_est) and the kinematic model's joint-space bias in its state); the outer loop
 u = x_d'' + Kd (x_d' - x') + Kp (x_d - x) + Ki int e; the law (<code>ctrl.law</code> 0: eq. 9 with the projection
-of w_u into Im(A_r^T) blended over |kappa| &lt; ctrl.eps_sing; 1: eq. 4; 2: w_d = 0 near the singularity); each
+of w_u into Im(A_r^T) blended over |kappa| &lt; ctrl.eps_sing; 1: eq. 4; 2: w_d = 0 near the singularity; 4: the
+time-varying LQR, eq. 9 at the reference state minus K(t) (x_est - x_d, v_est - v_d), K(t) the gain schedule
+<code>&lt;ref.file stem&gt;.lqr.csv</code> beside the trajectory, read at exitInitializationMode and refused with the
+reason when its rows, dt or trajectory fingerprint do not match the table or a gain is not finite); each
 torque clipped to +-ctrl.tau_max; the estimator's prediction for the next step.</p>
 <p>Initialization (first step): working modes <code>init.working_mode1/2</code>, or (0) the pair whose IGM of the
 reference pose is nearest the encoders; assembly mode <code>init.assembly_mode</code>, or (0) the DGM branch
@@ -525,8 +535,8 @@ FMUS: dict[str, FmuSpec] = {
         "controller/controller_model.c",
         controller_variables,
         _default_experiment(),
-        extra_sources=("controller/reference.c", "controller/estimators.c", "controller/laws.c"),
-        extra_headers=("controller/reference.h", "controller/estimators.h", "controller/laws.h"),
+        extra_sources=("controller/reference.c", "controller/estimators.c", "controller/laws.c", "controller/lqr.c"),
+        extra_headers=("controller/reference.h", "controller/estimators.h", "controller/laws.h", "controller/lqr.h"),
         resources=CONTROLLER_RESOURCES,
         doc_html=CONTROLLER_DOC,
     ),

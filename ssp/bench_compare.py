@@ -37,6 +37,7 @@ import subprocess
 import tempfile
 import time
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any, Callable, Sequence
 
 import numpy as np
@@ -44,15 +45,16 @@ import numpy as np
 from ssp import system
 
 BENCH_EXTRA = "pip install '.[bench]'"
-CONTROLLER_C_TARGET_US = 5.0
+CONTROLLER_C_TARGET_US = 1.0  # issue 27: the controller's doStep in C, paper law + EKF ...
+CONTROLLER_FUSED_TARGET_US = 1.5  # ... and with the fused estimator
 PLANT_C_TARGET_US = 20.0
 LOOP_VS_PYTHON_TARGET = 10.0  # our FMPy closed loop at least 10x faster than the pure-Python (numpy plant) loop
 LOOP_RTF_TARGET = 20.0  # ... and at least 20x faster than real time
 C_DRIVER_RTF_TARGET = 500.0
 # the plant setting of the work-precision study (ssp/bench_accuracy.py): <= 1e-9 m over the scenario
 DP54_SETTINGS = {"solver.tol": 1e-8, "solver.h_max": 1e-3}
-CAMPAIGN_VS_FMPY_TARGET = 5.0  # campaign runs/s per worker: the C engine at least 5x the FMPy master
-C_VS_LIBCOSIM_TARGET = 5.0  # one scenario on the shipped .ssp: our C engine at least 5x faster than libcosim
+C_VS_LIBCOSIM_TARGET = 10.0  # one scenario on the shipped .ssp: our C engine at least 10x faster than libcosim
+C_VS_ECOS_TARGET = 2.0  # ... and at least 2x Ecos: our whole run (file to results) against Ecos's stepping alone
 PYTHONFMU_TARGET = 10.0  # the pythonfmu3 controller step at least 10x slower than ours
 # the Real inputs (the steppers move Float64 values; the Integer cam_valid stays at its start, 0: sensor off)
 CONTROLLER_LINKS = tuple((a, b) for _, a, d, b in system.CONNECTIONS if d == system.CONTROLLER and b != "cam_valid")
@@ -441,6 +443,49 @@ def _run_libcosim(ssp: Path, t_end: float, step: float) -> tuple[float, float, n
     return wall, run, xy
 
 
+def _ecos():
+    """ecospy (the bench extra), or RuntimeError saying what is missing."""
+    try:
+        import ecospy
+    except ImportError:
+        raise RuntimeError("not installed: pip install '.[bench]' (ecospy)") from None
+    except OSError as exc:  # its native library is there, one it needs is not
+        need = " (apt install libtbb12)" if "tbb" in str(exc) else ""
+        raise RuntimeError(f"ecospy cannot load its native library{need}: {exc}") from None
+    return ecospy
+
+
+def _run_ecos(ssp: Path, t_end: float, step: float) -> tuple[float, float, np.ndarray]:
+    """Ecos (ecospy) on the .ssp unchanged: (wall from the file to the last step, its stepping alone, x/y). Its
+    steps are taken in one call (no observer per step), so the pose is read once, at t_(n-1): the deviation
+    is that instant's, and the stepping covers n - 1 of the n steps."""
+    ecospy = _ecos()
+    n = int(round(t_end / step))
+    old = os.environ.get("TMPDIR")
+    with tempfile.TemporaryDirectory(prefix="fivebar-ecos-") as d:
+        os.environ["TMPDIR"] = d  # Ecos unzips the .ssp into the temp folder and leaves it there: ours goes
+        try:
+            t0 = time.perf_counter()
+            sim = ecospy.EcosSimulation(step_size=step, ssp_path=str(ssp))
+            try:
+                sim.init()
+                t1 = time.perf_counter()
+                sim.step(n - 1)
+                run = time.perf_counter() - t1
+                xy = _xy_grid(n)
+                xy[n - 1] = (sim.get_real(f"{system.PLANT}::x"), sim.get_real(f"{system.PLANT}::y"))
+                sim.terminate()
+            finally:
+                sim.free()
+            wall = time.perf_counter() - t0
+        finally:
+            if old is None:
+                os.environ.pop("TMPDIR", None)
+            else:
+                os.environ["TMPDIR"] = old
+    return wall, run, xy
+
+
 def _run_fmpy_ssp(ssp: Path, t_end: float, step: float) -> tuple[float, float, np.ndarray]:
     """fmpy.ssp.simulate_ssp on the .ssp; its row i holds the plant after the step from t_i, i.e. at t_(i+1)."""
     from fmpy.ssp.simulation import simulate_ssp
@@ -515,6 +560,7 @@ TOOLS: dict[str, tuple[str, Callable]] = {
     "libcosim": ("libcosim (libcosimpy, from the unzipped .ssp)", _run_libcosim),
     "fmpy_ssp": ("fmpy.ssp.simulate_ssp", _run_fmpy_ssp),
     "omsimulator": ("OMSimulator (../shared/tools/bin)", _run_omsimulator),
+    "ecos": ("Ecos (ecospy, NTNU)", _run_ecos),
 }
 
 
@@ -605,6 +651,14 @@ def section_closed_loop(quick: bool, build, t_end: float | None = None) -> dict:
         rows.append(row("one .ssp scenario: C engine with the plant's Dormand-Prince setting vs libcosim (as shipped)",
                         _fmt(stats(walls["c_engine_dp54"]), " s"), _fmt(lib["wall_s"], " s"), _fmt(lib_dp, "x"),
                         f">= {C_VS_LIBCOSIM_TARGET:g}x faster", lib_dp["median"] >= C_VS_LIBCOSIM_TARGET))
+    ecos = out["tools"].get("ecos", {})
+    if "wall_s" in ecos:
+        ratio = paired_ratio(loops["ecos"], walls["c_engine"])
+        ecos["stepping_s"] = stats(loops["ecos"])
+        ecos["stepping_vs_c_engine_wall"] = ratio
+        rows.append(row("one .ssp scenario: C engine, whole run (alt: Ecos, its stepping alone)",
+                        _fmt(stats(walls["c_engine"]), " s"), _fmt(ecos["stepping_s"], " s"), _fmt(ratio, "x"),
+                        f">= {C_VS_ECOS_TARGET:g}x faster", ratio["median"] >= C_VS_ECOS_TARGET))
     c_rtf = out["tools"]["c_engine"]["loop_rtf"]
     rows.append(row("closed loop RTF, C engine stepping loop (alt: FMPy master)", _fmt(c_rtf, "x"),
                     _fmt(out["tools"]["fmpy_master"]["loop_rtf"], "x"),
@@ -638,45 +692,55 @@ def section_closed_loop(quick: bool, build, t_end: float | None = None) -> dict:
                     f"{py_m} instants", "-", "same scenario (< 1e-6 m)", py_dev < 1e-6))
     steps = c_engine_step_costs(Scenario(), 2 if quick else 5)  # the default (Gauss-Seidel) scenario
     out["c_engine_steps"] = steps
-    cs, ps = steps["controller_step_us"], steps["plant_step_us"]
-    rows.append(row("controller doStep in C (in the C engine's loop) [us]", _fmt(cs, " us"), "-", "-",
+    fused = c_engine_step_costs(Scenario(estimator="fused"), 2 if quick else 5)
+    out["c_engine_steps_fused"] = fused
+    cs, ps, fs = steps["controller_step_us"], steps["plant_step_us"], fused["controller_step_us"]
+    rows.append(row("controller doStep in C, ekf (in the C engine's loop) [us]", _fmt(cs, " us"), "-", "-",
                     f"<= {CONTROLLER_C_TARGET_US:g} us", cs["median"] <= CONTROLLER_C_TARGET_US))
+    rows.append(row("controller doStep in C, fused (in the C engine's loop) [us]", _fmt(fs, " us"), "-", "-",
+                    f"<= {CONTROLLER_FUSED_TARGET_US:g} us", fs["median"] <= CONTROLLER_FUSED_TARGET_US))
     rows.append(row("plant doStep 1 ms in C (in the C engine's loop) [us]", _fmt(ps, " us"), "-", "-",
                     f"<= {PLANT_C_TARGET_US:g} us", ps["median"] <= PLANT_C_TARGET_US))
     out["rows"] = rows
     return out
 
 
+CAMPAIGN_RUNS_TARGET = 80.0  # issue 27: campaign runs/s on 2 workers, every perturbation, ekf and fused
+
+
 def section_campaign(quick: bool, build, scenario=None) -> dict:
-    """ssp.campaign throughput on dask LocalClusters of 1 and 2 workers with the C engine (the default), and on 2
-    workers with the FMPy master (what campaigns ran on before): runs/s once the workers are warm."""
+    """ssp.campaign throughput (every perturbation) on warm dask LocalClusters: the C engine in chunks (the
+    default) with ekf and fused, with the shipped RK4 plant and the Dormand-Prince setting of the accuracy study,
+    on 1 and 2 workers, against the FMPy master on 2: runs/s, alternated campaign by campaign."""
     from dask.distributed import LocalCluster
 
     from ssp.campaign import PERTURBATIONS, make_specs, run_campaign
 
     sc = reference_run(scenario)["scenario"]
-    runs, reps = (4, 2) if quick else (8, 3)
+    runs, reps = (8, 2) if quick else (24, 3)
     fmpy_runs = 2 if quick else 4  # per worker: the FMPy master is several times slower
-    tput: dict[str, list[float]] = {"c1": [], "c2": [], "fmpy2": [], "c2_dp54": []}
-    run_walls: dict[str, list[float]] = {k: [] for k in tput}
+    dp54 = {"plant": dict(DP54_SETTINGS)}
+    # key: (workers, engine, runs per worker, overrides, estimator)
+    plan = {"c1": (1, "c", runs, None, "ekf"), "c2": (2, "c", runs, None, "ekf"),
+            "c2_fused": (2, "c", runs, None, "fused"), "c2_dp54": (2, "c", runs, dp54, "ekf"),
+            "c2_dp54_fused": (2, "c", runs, dp54, "fused"), "fmpy2": (2, "fmpy", fmpy_runs, None, "ekf")}
+    tput: dict[str, list[float]] = {k: [] for k in plan}
+    run_walls: dict[str, list[float]] = {k: [] for k in plan}
     quiet = logging.getLogger("distributed")
     level = quiet.level
     quiet.setLevel(logging.WARNING)  # the scheduler's and nannies' INFO lines would bury the table
     clusters = {w: LocalCluster(n_workers=w, threads_per_worker=1, processes=True, dashboard_address=":0",
                                 silence_logs=logging.WARNING) for w in (1, 2)}
-    dp54 = {"plant": dict(DP54_SETTINGS)}
-    plan = (("c1", 1, "c", runs, None), ("c2", 2, "c", runs, None), ("fmpy2", 2, "fmpy", fmpy_runs, None),
-            ("c2_dp54", 2, "c", runs, dp54))
+    specs_of = lambda seed, w, engine, per, over, est: make_specs(  # noqa: E731
+        per * w, seed, ["paper"], [est], PERTURBATIONS, sc.trajectory, engine, over, params=sc.params,
+        allow_other_robot=sc.allow_other_robot)
     try:
-        for _, w, engine, _, over in plan:  # warm-up: imports and each worker's engine
-            run_campaign(make_specs(2 * w, 99, ["paper"], ["ekf"], PERTURBATIONS, sc.trajectory, engine, over,
-                                    params=sc.params, allow_other_robot=sc.allow_other_robot),
-                         scheduler=clusters[w].scheduler_address)
+        for w, engine, _, over, est in plan.values():  # warm-up: imports and each worker's engine
+            run_campaign(specs_of(99, w, engine, 2, over, est), scheduler=clusters[w].scheduler_address)
         for rep in range(reps):  # alternated, the same draws (seed) in each
-            for key, w, engine, per, over in plan:
-                specs = make_specs(per * w, 1 + rep, ["paper"], ["ekf"], PERTURBATIONS, sc.trajectory, engine,
-                                   over, params=sc.params, allow_other_robot=sc.allow_other_robot)
-                rows, wall = run_campaign(specs, scheduler=clusters[w].scheduler_address)
+            for key, (w, engine, per, over, est) in plan.items():
+                rows, wall = run_campaign(specs_of(1 + rep, w, engine, per, over, est),
+                                          scheduler=clusters[w].scheduler_address)
                 bad = [r["error"] for r in rows if r["error"]]
                 if bad:
                     raise RuntimeError(f"campaign ({engine}) run failed: {bad[0]}")
@@ -687,31 +751,100 @@ def section_campaign(quick: bool, build, scenario=None) -> dict:
             cl.close()
         quiet.setLevel(level)
     out = {"runs_per_worker": runs, "fmpy_runs_per_worker": fmpy_runs, "repetitions": reps,
-           "perturb": list(PERTURBATIONS),
-           "what": "demo scenario with every perturbation, workers warm, cluster start-up excluded",
-           "runs_per_s_1": stats(tput["c1"]), "runs_per_s_2": stats(tput["c2"]),
-           "runs_per_s_2_fmpy": stats(tput["fmpy2"]),
-           "run_wall_s_1": stats(run_walls["c1"]), "run_wall_s_2": stats(run_walls["c2"]),
-           "run_wall_s_2_fmpy": stats(run_walls["fmpy2"]),
-           "speedup_2_vs_1": paired_ratio(tput["c2"], tput["c1"]),
-           "c_vs_fmpy_2": paired_ratio(tput["c2"], tput["fmpy2"]),
-           "runs_per_s_2_dp54": stats(tput["c2_dp54"]), "dp54_settings": dict(DP54_SETTINGS),
-           "c_dp54_vs_fmpy_2": paired_ratio(tput["c2_dp54"], tput["fmpy2"]), "cores": os.cpu_count()}
+           "perturb": list(PERTURBATIONS), "dp54_settings": dict(DP54_SETTINGS), "cores": os.cpu_count(),
+           "what": "demo scenario with every perturbation, workers warm, cluster start-up excluded"}
+    for key in plan:
+        out[f"runs_per_s_{key}"] = stats(tput[key])
+        out[f"run_wall_s_{key}"] = stats(run_walls[key])
+    out["speedup_2_vs_1"] = paired_ratio(tput["c2"], tput["c1"])
+    out["c_vs_fmpy_2"] = paired_ratio(tput["c2"], tput["fmpy2"])
+    out["c_dp54_vs_fmpy_2"] = paired_ratio(tput["c2_dp54"], tput["fmpy2"])
+    out["per_run_vs_chunk"] = _per_run_vs_chunk(sc, 4 if quick else 12, reps)
+    out["c_vs_libcosim"] = _c_vs_libcosim(sc, 4 if quick else 12, reps)
     out["cpu_parallel_speedup"] = cpu_parallel_speedup(3 if quick else 5)
-    out["rows"] = [row("campaign throughput, C engine, 2 workers (alt: 1) [runs/s]", _fmt(out["runs_per_s_2"], "/s"),
-                       _fmt(out["runs_per_s_1"], "/s"), _fmt(out["speedup_2_vs_1"], "x")),
-                   row("campaign throughput, 2 workers: C engine (alt: FMPy master) [runs/s]",
-                       _fmt(out["runs_per_s_2"], "/s"), _fmt(out["runs_per_s_2_fmpy"], "/s"),
-                       _fmt(out["c_vs_fmpy_2"], "x"), ">= 5x per worker",
-                       out["c_vs_fmpy_2"]["median"] >= CAMPAIGN_VS_FMPY_TARGET),
-                   row("campaign throughput, 2 workers: C engine + plant Dormand-Prince setting (alt: FMPy master, "
-                       "as shipped) [runs/s]", _fmt(out["runs_per_s_2_dp54"], "/s"),
-                       _fmt(out["runs_per_s_2_fmpy"], "/s"),
-                       _fmt(out["c_dp54_vs_fmpy_2"], "x"), ">= 5x per worker",
-                       out["c_dp54_vs_fmpy_2"]["median"] >= CAMPAIGN_VS_FMPY_TARGET),
-                   row("machine: 2 CPU-bound processes vs 1 (what 2 workers can give)", "-", "-",
-                       _fmt(out["cpu_parallel_speedup"], "x"))]
+    rk4 = f"plant RK4 h_max {sc.parameters()[system.PLANT].get('solver.h_max', 1e-4):g} s"
+    dp = "plant DP54 " + ", ".join(f"{k.split('.')[1]} {v:g}" for k, v in DP54_SETTINGS.items())
+    rows = [row("campaign throughput, C engine, ekf, 2 workers (alt: 1) [runs/s]", _fmt(out["runs_per_s_c2"], "/s"),
+                _fmt(out["runs_per_s_c1"], "/s"), _fmt(out["speedup_2_vs_1"], "x"))]
+    for key, est, solver in (("c2", "ekf", rk4), ("c2_fused", "fused", rk4), ("c2_dp54", "ekf", dp),
+                             ("c2_dp54_fused", "fused", dp)):
+        alt, ratio = ("-", "-")
+        if key in ("c2", "c2_dp54"):
+            alt = _fmt(out["runs_per_s_fmpy2"], "/s")
+            ratio = _fmt(out["c_vs_fmpy_2" if key == "c2" else "c_dp54_vs_fmpy_2"], "x")
+        rows.append(row(f"campaign, 2 workers, {est}, {solver} (alt: FMPy master, ekf, RK4) [runs/s]",
+                        _fmt(out[f"runs_per_s_{key}"], "/s"), alt, ratio, f">= {CAMPAIGN_RUNS_TARGET:g} runs/s",
+                        out[f"runs_per_s_{key}"]["median"] >= CAMPAIGN_RUNS_TARGET))
+    pc = out["per_run_vs_chunk"]
+    rows.append(row("campaign, one process, fused: a chunk (alt: run by run, as before) [ms per run]",
+                    _fmt(pc["chunk_ms"], " ms"), _fmt(pc["per_run_ms"], " ms"), _fmt(pc["per_run_vs_chunk"], "x")))
+    lc = out["c_vs_libcosim"]
+    if "skipped" in lc:
+        rows.append(row("campaign, one process, ekf: C engine chunk (alt: libcosim, same runs) [ms per run]", "-",
+                        f"skipped: {lc['skipped']}"))
+    else:
+        rows.append(row(f"campaign, one process, ekf: C engine chunk (alt: libcosim, same runs; verdicts equal "
+                        f"{lc['same_verdicts']}/{lc['runs']}) [ms per run]", _fmt(lc["c_ms"], " ms"),
+                        _fmt(lc["libcosim_ms"], " ms"), _fmt(lc["libcosim_vs_c"], "x")))
+    rows.append(row("machine: 2 CPU-bound processes vs 1 (what 2 workers can give)", "-", "-",
+                    _fmt(out["cpu_parallel_speedup"], "x")))
+    out["rows"] = rows
     return out
+
+
+def _c_vs_libcosim(sc, n: int, reps: int) -> dict:
+    """The same campaign runs (ekf, every perturbation: Jacobi) in one process: our C engine in a chunk against
+    libcosim (libcosim_campaign, the shipped .ssp), ms per run, alternated, and how many verdicts agree."""
+    from ssp import campaign
+    from ssp.fmus import build_system_ssp
+    from ssp.scenario import Scenario
+    if sc.params is not None or Path(sc.trajectory) != Path(Scenario().trajectory):
+        return {"skipped": "the shipped .ssp is the default robot and trajectory's"}
+    try:
+        import libcosimpy  # noqa: F401
+    except ImportError:
+        return {"skipped": "libcosimpy not installed: pip install '.[test]'"}
+    ssp = build_system_ssp()
+    c_ms, lib_ms, same, total = [], [], 0, 0
+    try:
+        for rep in range(reps):
+            specs = campaign.make_specs(n, 1 + rep, ["paper"], ["ekf"], campaign.PERTURBATIONS, sc.trajectory)
+            t0 = time.perf_counter()
+            ours = campaign.run_chunk(specs)
+            c_ms.append((time.perf_counter() - t0) / n * 1e3)
+            theirs, wall = libcosim_campaign(specs, ssp)
+            lib_ms.append(wall / n * 1e3)
+            same += sum(a["crossed"] == m.crossed and a["reason"] == m.reason for a, m in zip(ours, theirs))
+            total += n
+    finally:
+        campaign.release_engines()
+    return {"runs": total, "same_verdicts": same, "c_ms": stats(c_ms), "libcosim_ms": stats(lib_ms),
+            "libcosim_vs_c": paired_ratio(lib_ms, c_ms)}
+
+
+def _per_run_vs_chunk(sc, n: int, reps: int) -> dict:
+    """One process, the fused estimator, every perturbation: ms per run of ssp.campaign.run_chunk (one engine call
+    for the chunk, the verdict at once) against run_one (each run its own engine call and verdict: the campaign
+    before chunks), alternated on the same draws."""
+    from ssp import campaign
+    specs = lambda seed: campaign.make_specs(n, seed, ["paper"], ["fused"], campaign.PERTURBATIONS,  # noqa: E731
+                                             sc.trajectory, params=sc.params, allow_other_robot=sc.allow_other_robot)
+    per_run, chunk = [], []
+    try:
+        campaign.run_chunk(specs(99)[:2])  # warm-up: this process's engine
+        for rep in range(reps):
+            s = specs(1 + rep)
+            t0 = time.perf_counter()
+            campaign.run_chunk(s)
+            chunk.append((time.perf_counter() - t0) / n * 1e3)
+            t0 = time.perf_counter()
+            for x in s:
+                campaign.run_one(x)
+            per_run.append((time.perf_counter() - t0) / n * 1e3)
+    finally:
+        campaign.release_engines()
+    return {"runs": n, "chunk_ms": stats(chunk), "per_run_ms": stats(per_run),
+            "per_run_vs_chunk": paired_ratio(per_run, chunk)}
 
 
 _SPIN = "import time\nt=time.perf_counter()\ns=0\nfor i in range(3_000_000): s+=i*i\nprint(time.perf_counter()-t)"
@@ -857,3 +990,72 @@ __all__ = ["SECTIONS", "table_rows", "stats", "paired_ratio", "row", "format_tab
            "max_deviation", "c_engine_step_costs", "TOOLS", "section_controller_step", "section_plant_step",
            "section_closed_loop", "section_campaign",
            "section_gateway"]
+
+
+def libcosim_campaign(specs: list, ssp: Path) -> tuple[list, float]:
+    """The campaign's runs (ssp.campaign specs, every perturbation, so Jacobi as libcosim steps) in libcosim, from
+    the unzipped .ssp: each run a fresh execution with its draws as initial values, the signals the verdict reads
+    observed at every step and judged by controller.metrics; (each run's Metrics, wall s of the runs)."""
+    import zipfile
+
+    from fmpy import read_model_description
+    from libcosimpy.CosimEnums import CosimVariableType
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimObserver import CosimObserver
+
+    from ssp import campaign
+    from ssp.run import RECORDED, judge_batch
+
+    log_output_level(CosimLogLevel.ERROR)
+    types = {c: {v.name: v.type for v in read_model_description(str(system.fmu_path(c))).modelVariables}
+             for c in (system.PLANT, system.CONTROLLER)}
+    _, base = campaign._base(specs[0])
+    model, plan, t_end = base.parameters(), base.plan, base.t_end
+    n = int(round(t_end / base.step))
+    grid = base.step * np.arange(n)
+    out = []
+    with tempfile.TemporaryDirectory(prefix="fivebar-libcosim-campaign-") as d:
+        zipfile.ZipFile(ssp).extractall(d)
+        t0 = time.perf_counter()
+        for s in specs:
+            _, plant, ctrl, master = campaign.draw(s.seed, s.index, s.perturb, base, model)
+            if master != "jacobi":
+                raise ValueError("libcosim steps Jacobi: the campaign needs the delay perturbation")
+            ex = CosimExecution.from_ssp_file(ssp_path=d)
+            idx = {i.name.decode(): i.index for i in ex.slave_infos()}
+            vrs = {c: {v.name.decode(): v.reference for v in ex.slave_variables(idx[c])} for c in idx}
+            for comp, vals in ((system.PLANT, plant), (system.CONTROLLER, ctrl)):
+                for k, v in vals.items():
+                    kind = types[comp][k]
+                    if kind == "Real":
+                        ex.real_initial_value(idx[comp], vrs[comp][k], float(v))
+                    elif kind == "Boolean":
+                        ex.boolean_initial_value(idx[comp], vrs[comp][k], bool(v))
+                    else:
+                        ex.integer_initial_value(idx[comp], vrs[comp][k], int(v))
+            obs = CosimObserver.create_time_series(buffer_size=n + 2)
+            ex.add_observer(observer=obs)
+            kinds = {}
+            for key in RECORDED:
+                comp, name = key.split(".", 1)
+                kinds[key] = CosimVariableType.REAL if types[comp][name] == "Real" else CosimVariableType.INTEGER
+                obs.start_time_series(idx[comp], vrs[comp][name], kinds[key])
+            # one step more: a controller output computed at t_k is observed at t_(k+1)
+            if not ex.simulate_until(target_time=int(round((n + 1) * base.step * 1e9))):
+                raise RuntimeError("libcosim: simulate_until failed")
+            signals = {}
+            for key in RECORDED:
+                comp, name = key.split(".", 1)
+                get = (obs.time_series_real_samples if kinds[key] == CosimVariableType.REAL
+                       else obs.time_series_integer_samples)
+                times, _, values = get(idx[comp], vrs[comp][name], from_step=0, sample_count=n + 2)
+                k = np.rint(np.asarray(times) * 1e-9 / base.step).astype(int) - (comp == system.CONTROLLER)
+                row = np.full(n, np.nan)
+                sel = (k >= 0) & (k < n)
+                row[k[sel]] = np.asarray(values, dtype=float)[sel]
+                signals[key] = row[None]
+            limit = float(ctrl.get("ctrl.tau_max", base.tau_max))
+            out.append(judge_batch(SimpleNamespace(time=grid, signals=signals), plan, limit)[0])
+        wall = time.perf_counter() - t0
+    return out, wall

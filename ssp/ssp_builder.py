@@ -23,7 +23,7 @@ from xml.sax.saxutils import quoteattr
 
 from fmpy import read_model_description
 
-from controller import tempdirs
+from controller import lqr, tempdirs
 from ssp import system
 
 NS = {
@@ -247,10 +247,14 @@ def _controller_with_trajectory(fmu: Path, csv: Path, into: Path) -> Path:
     sidecar, what ref.file = "" plays) is `csv`: the .ssp carries it, no path on the user's disk. Not a ref.file
     in the SSV: OMSimulator v3 refuses String parameters in a parameter set ("Unknown ParameterBinding-type")."""
     added = {"resources/default_crossing.csv": csv, "resources/default_crossing.json": csv.with_suffix(".json")}
+    gains = lqr.schedule_path(csv)  # ctrl.law = 4's schedule goes with its trajectory
+    dropped = {"resources/default_crossing.lqr.csv"}  # the shipped one is not this trajectory's
+    if gains.is_file():
+        added["resources/default_crossing.lqr.csv"] = gains
     out = into / fmu.name
     with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as dst:
         for info in src.infolist():
-            if info.filename not in added:  # a trajectory of the same name as a shipped one replaces it
+            if info.filename not in added and info.filename not in dropped:  # a trajectory named as a shipped one replaces it
                 dst.writestr(info, src.read(info.filename))
         for name, path in added.items():
             info = zipfile.ZipInfo(name, date_time=(2020, 1, 1, 0, 0, 0))
@@ -260,11 +264,12 @@ def _controller_with_trajectory(fmu: Path, csv: Path, into: Path) -> Path:
 
 
 def build_robot_ssp(out: str | Path, params: object = None, trajectory: str | Path | None = None,
-                    allow_other_robot: bool = False) -> Path:
+                    allow_other_robot: bool = False, overrides: dict[str, object] | None = None) -> Path:
     """A self-contained .ssp of a robot (a set name, a TOML, a ParameterSet: ssp.scenario.for_robot's rules) and
     a trajectory: both FMUs, the set's values in each component's SSV, the trajectory packed in the controller
     FMU's resources/ as its default one, the default experiment the trajectory's duration + settling. The
-    robot is checked against the trajectory's sidecar first; nothing is written when it is refused."""
+    robot is checked against the trajectory's sidecar first; nothing is written when it is refused. overrides:
+    parameter values on top of the set's (e.g. {"ctrl.law": 3}), each in the components that have it."""
     from ssp.scenario import for_robot
     sc = for_robot(params, trajectory, allow_other_robot)
     meta = sc.meta
@@ -272,7 +277,7 @@ def build_robot_ssp(out: str | Path, params: object = None, trajectory: str | Pa
     scenario_values = {"init.x": float(meta["start"][0]), "init.y": float(meta["start"][1]),
                        "init.working_mode1": int(meta["working_modes"][0]),
                        "init.working_mode2": int(meta["working_modes"][1])}
-    values = system_parameters(sc.robot, scenario_values)
+    values = system_parameters(sc.robot, {**scenario_values, **dict(overrides or {})})
     holder = _Holder()
     work = tempdirs.owned_dir(holder, "ssp-build")
     try:
@@ -310,7 +315,8 @@ def ssp_robot(path: str | Path) -> tuple[object, Path | None]:
             with zipfile.ZipFile(spec.fmus[system.CONTROLLER]) as zf:
                 if names <= set(zf.namelist()):
                     where = tempdirs.owned_dir(robot, "ssp-trajectory")
-                    for n in names:
+                    gains = f"resources/{lqr.schedule_path(ref).name}"
+                    for n in names | ({gains} & set(zf.namelist())):
                         (where / Path(n).name).write_bytes(zf.read(n))
                     traj = where / Path(ref).name
         return robot, traj
