@@ -23,8 +23,8 @@ LOG_CATEGORIES = [
 ]
 
 # C sources of every FMU, relative to fmu_src/ (and to sources/ in the .fmu); the model file is added.
-COMMON_SOURCES = ["fmi/instance.c", "core/fivebar.c"]
-HEADERS = ["fmi/instance.h", "fmi/model.h", "fmi/variable.h", "core/fivebar.h", "core/fivebar_model_params.h"]
+COMMON_SOURCES = ["fmi/instance.c", "core/fivebar_kinematics.c", "core/fivebar_dynamics.c", "core/fivebar_zmodel.c"]
+HEADERS = ["fmi/instance.h", "fmi/model.h", "fmi/variable.h", "core/fivebar.h", "core/fivebar_inline.h", "core/fivebar_model_params.h"]
 GENERATED_SOURCES = ["model_variables.c"]
 GENERATED_HEADERS = ["model_variables.h"]
 

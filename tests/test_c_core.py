@@ -1,4 +1,4 @@
-"""The C five-bar core (fmu_src/core/fivebar.c, built as build/lib/libfivebar_core.so) agrees with the Python
+"""The C five-bar core (fmu_src/core/fivebar_*.c, built as build/lib/libfivebar_core.so) agrees with the Python
 reference (plant.kinematics, plant.dynamics, plant.simulation) at random states, to rounding."""
 
 from __future__ import annotations

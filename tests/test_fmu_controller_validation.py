@@ -79,7 +79,7 @@ def test_archive_has_binary_sources_resources_and_documentation(request, which, 
         assert f"binaries/{plat}/FiveBarController.so" in names
         for rel in ["sources/controller/controller_model.c", "sources/controller/estimators.c",
                     "sources/controller/laws.c", "sources/controller/reference.c", "sources/controller/laws.h",
-                    "sources/core/fivebar.c", "sources/model_variables.c"]:
+                    "sources/core/fivebar_kinematics.c", "sources/core/fivebar_zmodel.c", "sources/model_variables.c"]:
             assert rel in names, rel
         repo = Path(__file__).resolve().parent.parent / "controller" / "data"
         for f in ("default_crossing.csv", "default_crossing.json", "default_crossing_wd.csv"):

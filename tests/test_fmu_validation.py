@@ -83,7 +83,8 @@ def test_archive_has_binary_sources_and_documentation_of_every_variable(request,
     with zipfile.ZipFile(path) as zf:
         names = set(zf.namelist())
         assert f"binaries/{plat}/FiveBarPlant.so" in names
-        for rel in ["sources/model_variables.c", "sources/model_variables.h", "sources/core/fivebar.c",
+        for rel in ["sources/model_variables.c", "sources/model_variables.h", "sources/core/fivebar_kinematics.c",
+                    "sources/core/fivebar_dynamics.c", "sources/core/fivebar_zmodel.c",
                     "sources/plant/plant_model.c", "sources/fmi/instance.c", *extra]:
             assert rel in names, rel
         doc = zf.read("documentation/index.html").decode()

@@ -1,5 +1,5 @@
 /* plant_model.c - the FiveBarPlant model: the five-bar's full-coordinate DAE stepped with fixed RK4
- * substeps and projection, or error-controlled Dormand-Prince 5(4) when solver.tol > 0 (core/fivebar.c),
+ * substeps and projection, or error-controlled Dormand-Prince 5(4) when solver.tol > 0 (core/fivebar_dynamics.c),
  * encoder quantization and seeded noise, an external pose sensor (sampled, delayed, noisy, with dropouts),
  * initial pose from the IGM. Layer: model (plugs into the FMI layer through fmi/model.h). */
 #include <math.h>
