@@ -23,15 +23,17 @@ LOG_CATEGORIES = [
 ]
 
 # C sources of every FMU, relative to fmu_src/ (and to sources/ in the .fmu); the model file is added.
-COMMON_SOURCES = ["fmi/instance.c", "core/fivebar_kinematics.c", "core/fivebar_dynamics.c", "core/fivebar_zmodel.c"]
-HEADERS = ["fmi/instance.h", "fmi/model.h", "fmi/variable.h", "core/fivebar.h", "core/fivebar_inline.h", "core/fivebar_model_params.h"]
+COMMON_SOURCES = ["fmi/instance.c", "fmi/fmu_state.c", "core/fivebar_kinematics.c", "core/fivebar_dynamics.c", "core/fivebar_zmodel.c"]
+HEADERS = ["fmi/instance.h", "fmi/model.h", "fmi/variable.h", "fmi/fmi3_entry.h", "core/fivebar.h", "core/fivebar_inline.h", "core/fivebar_model_params.h"]
+# the entry points of each FMI version (FMI 3 keeps the functions a co-simulation FMU does not provide apart)
+FMI_SOURCES = {2: ["fmi/fmi2.c"], 3: ["fmi/fmi3.c", "fmi/fmi3_not_provided.c"]}
 GENERATED_SOURCES = ["model_variables.c"]
 GENERATED_HEADERS = ["model_variables.h"]
 
 
 def sources(spec: FmuSpec, fmi_version: int) -> list[str]:
     """The C files to compile for one FMU and FMI version, relative to sources/."""
-    return [f"fmi/fmi{fmi_version}.c", *COMMON_SOURCES, spec.model_source, *spec.extra_sources, *GENERATED_SOURCES]
+    return [*FMI_SOURCES[fmi_version], *COMMON_SOURCES, spec.model_source, *spec.extra_sources, *GENERATED_SOURCES]
 
 
 def _fmt(x: float) -> str:
@@ -334,4 +336,4 @@ def generate(model_identifier: str, out_dir: Path, pset: ParameterSet | None = N
     return out_dir
 
 
-__all__ = ["generate", "sources", "HEADERS", "COMMON_SOURCES", "GENERATED_SOURCES", "GENERATED_HEADERS"]
+__all__ = ["generate", "sources", "HEADERS", "COMMON_SOURCES", "FMI_SOURCES", "GENERATED_SOURCES", "GENERATED_HEADERS"]

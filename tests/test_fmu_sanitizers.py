@@ -51,7 +51,7 @@ def harness(fmu_build, tmp_path_factory, request) -> list[str]:
     model, _, law = request.param.partition("-")
     gen_dir = fmu_build.build_dir / "gen" / model
     spec = FMUS[model]
-    srcs = [HERE / "c" / "fuzz_fmi.c", FMU_SRC / "fmi" / "fmi2.c", FMU_SRC / "fmi" / "fmi3.c"]
+    srcs = [HERE / "c" / "fuzz_fmi.c", *(FMU_SRC / s for s in [*gen.FMI_SOURCES[2], *gen.FMI_SOURCES[3]])]
     srcs += [FMU_SRC / s for s in [*gen.COMMON_SOURCES, spec.model_source, *spec.extra_sources]]
     srcs += [gen_dir / s for s in gen.GENERATED_SOURCES]
     out = tmp_path_factory.mktemp("asan") / f"fuzz_{model}"
