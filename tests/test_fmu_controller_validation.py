@@ -78,6 +78,7 @@ def test_archive_has_binary_sources_resources_and_documentation(request, which, 
         names = set(zf.namelist())
         assert f"binaries/{plat}/FiveBarController.so" in names
         for rel in ["sources/controller/controller_model.c", "sources/controller/estimators.c",
+                    "sources/controller/estimator_ekf.c", "sources/controller/estimator_fused.c",
                     "sources/controller/laws.c", "sources/controller/reference.c", "sources/controller/laws.h",
                     "sources/core/fivebar_kinematics.c", "sources/core/fivebar_zmodel.c", "sources/model_variables.c"]:
             assert rel in names, rel

@@ -2,7 +2,7 @@
  * estimator, Cartesian computed-torque law, torque limit; a line-by-line port of
  * controller/python_controller.py (PythonController.do_step; its module docstring is the specification:
  * step algorithm, initialization decisions, start check, status codes). Layer: model (plugs into the FMI
- * layer through fmi/model.h); estimators.c, laws.c and reference.c are its parts.
+ * layer through fmi/model.h); estimators.c (+ estimator_ekf.c, estimator_fused.c), laws.c, lqr.c and reference.c are its parts.
  *
  * Timing (design section 7): doStep(t, H) samples the inputs set before it, computes tau_k and holds it over
  * [t, t + H): the outputs after doStep(t, H) are those of time t.

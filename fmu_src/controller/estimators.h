@@ -29,6 +29,8 @@
 
 #include "core/fivebar.h"
 
+#include <stddef.h>
+
 #define CTRL_NIS_LIMIT 100.0 /* = estimators.NIS_LIMIT */
 #define CTRL_NIS_COUNT 20    /* = estimators.NIS_COUNT */
 #define CTRL_EKF_P0_POS 1e-4 /* m, initial position std */

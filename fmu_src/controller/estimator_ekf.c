@@ -1,0 +1,319 @@
+/* estimator_ekf.c - our EKF on the encoders (est.method 1): the innovation, the correction, the propagation of
+ * state and covariance through the model. A line-by-line port of controller/estimators.py. Layer: model. */
+#include "controller/estimators_internal.h"
+
+#include <math.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <string.h>
+
+/* ------------------------------------------------------------------ our EKF (est.method 1) */
+
+static void ekf_est(CtrlEstimator *e, const FbParams *p, int status, CtrlEstimate *o, CtrlEstLogFn log, void *ctx)
+{
+    const double x[2] = {e->X[0], e->X[1]};
+    const double v[2] = {e->X[2], e->X[3]};
+    int mode;
+    if (status == CTRL_STATUS_OK) {
+        double k;
+        if (ctrl_est_pose_kappa(p, x, e->wm, &k) != FB_OK) {
+            status = CTRL_STATUS_DIVERGED;
+            snprintf(o->message, sizeof o->message, "estimate left the workspace: (%g, %g) out of reach", x[0], x[1]);
+        } else {
+            e->kappa = k;
+        }
+    }
+    mode = status == CTRL_STATUS_OK ? ctrl_est_decide_mode(e, e->t, e->kappa, log, ctx) : e->mode;
+    ctrl_est_set(o, x, v, e->kappa, mode, status);
+}
+
+/* (r^T S^-1 r, S^-1, P Hm^T) with S = Hm P Hm^T + R I (estimators.innovation_nis). */
+/* n: the state size; P n x n, Hm 2 x n, PHt n x 2, all row-major. */
+double ctrl_ekf_nis(int n, const double *P, const double r[2], const double *Hm, double R, double Sinv[4],
+                      double *PHt)
+{
+    double S[4], det;
+    int i, j, k;
+    /* PHt = P Hm^T (n x 2); S = Hm PHt + R I (2x2) */
+    for (i = 0; i < n; i++)
+        for (j = 0; j < 2; j++) {
+            double acc = 0.0;
+            for (k = 0; k < n; k++) acc += P[i * n + k] * Hm[j * n + k];
+            PHt[i * 2 + j] = acc;
+        }
+    for (i = 0; i < 2; i++)
+        for (j = 0; j < 2; j++) {
+            double acc = 0.0;
+            for (k = 0; k < n; k++) acc += Hm[i * n + k] * PHt[k * 2 + j];
+            S[i * 2 + j] = acc;
+        }
+    S[0] += R;
+    S[3] += R;
+    det = S[0] * S[3] - S[1] * S[2];
+    Sinv[0] = S[3] / det; Sinv[1] = -S[1] / det;
+    Sinv[2] = -S[2] / det; Sinv[3] = S[0] / det;
+    return (r[0] * Sinv[0] + r[1] * Sinv[2]) * r[0] + (r[0] * Sinv[1] + r[1] * Sinv[3]) * r[1];
+}
+
+/* The EKF correction of (X, P) by r = z - h(X), Hm = dh/dX, noise R I, Joseph form, symmetrised
+ * (estimators.correct); returns r^T S^-1 r before the correction. */
+double ctrl_ekf_correct(int n, double *X, double *P, const double r[2], const double *Hm, double R)
+{
+    enum { N = CTRL_EKF_NMAX };
+    double PHt[2 * N], Sinv[4], K[2 * N], IKH[N * N], T1[N * N], Pn[N * N];
+    const double nis = ctrl_ekf_nis(n, P, r, Hm, R, Sinv, PHt);
+    int i, j, k;
+    /* K = PHt Sinv (n x 2); X += K r */
+    for (i = 0; i < n; i++) {
+        K[i * 2 + 0] = PHt[i * 2 + 0] * Sinv[0] + PHt[i * 2 + 1] * Sinv[2];
+        K[i * 2 + 1] = PHt[i * 2 + 0] * Sinv[1] + PHt[i * 2 + 1] * Sinv[3];
+    }
+    for (i = 0; i < n; i++) X[i] = X[i] + (K[i * 2 + 0] * r[0] + K[i * 2 + 1] * r[1]);
+    /* Joseph form: P = (I - K Hm) P (I - K Hm)^T + R K K^T, then symmetrised */
+    for (i = 0; i < n; i++)
+        for (j = 0; j < n; j++)
+            IKH[i * n + j] = (i == j ? 1.0 : 0.0) - (K[i * 2 + 0] * Hm[j] + K[i * 2 + 1] * Hm[n + j]);
+    for (i = 0; i < n; i++)
+        for (j = 0; j < n; j++) {
+            double acc = 0.0;
+            for (k = 0; k < n; k++) acc += IKH[i * n + k] * P[k * n + j];
+            T1[i * n + j] = acc;
+        }
+    for (i = 0; i < n; i++)
+        for (j = 0; j < n; j++) {
+            double acc = 0.0;
+            for (k = 0; k < n; k++) acc += T1[i * n + k] * IKH[j * n + k];
+            Pn[i * n + j] = acc + R * (K[i * 2 + 0] * K[j * 2 + 0] + K[i * 2 + 1] * K[j * 2 + 1]);
+        }
+    for (i = 0; i < n; i++)
+        for (j = 0; j < n; j++) P[i * n + j] = 0.5 * (Pn[i * n + j] + Pn[j * n + i]);
+    return nis;
+}
+
+/* (r, Hm) of the sample at X (EKFEstimator._innovation): the external pose, or q = IGM(x), Hm = [J_inv, 0];
+ * CTRL_STATUS_DIVERGED with the reason in msg when x is out of reach or on a Type 1 singularity. */
+int ctrl_ekf_innovation(const CtrlEstimator *e, const FbParams *p, const double *X, const double q[2],
+                          const double x_ext[2], double r[2], double *Hm, char *msg, size_t size)
+{
+    const double x[2] = {X[0], X[1]};
+    const int n = e->n;
+    int i;
+    for (i = 0; i < 2 * n; i++) Hm[i] = 0.0;
+    if (e->use_external) {
+        r[0] = x_ext[0] - x[0];
+        r[1] = x_ext[1] - x[1];
+        Hm[0] = 1.0;
+        Hm[n + 1] = 1.0;
+    } else {
+        double qa[2], Ji[4];
+        int leg;
+        const int wm[2] = {e->wm[0], e->wm[1]};
+        if (fb_igm(p, x, wm, qa, &leg) != FB_OK) {
+            if (msg) snprintf(msg, size, "estimate left the workspace: (%g, %g) out of reach of leg %d", x[0], x[1], leg);
+            return CTRL_STATUS_DIVERGED;
+        }
+        if (n == 6) { /* fused: q = IGM(x) + b */
+            r[0] = ctrl_wrap(q[0] - qa[0] - X[4]);
+            r[1] = ctrl_wrap(q[1] - qa[1] - X[5]);
+            Hm[4] = 1.0;
+            Hm[n + 5] = 1.0;
+        } else {
+            r[0] = ctrl_wrap(q[0] - qa[0]);
+            r[1] = ctrl_wrap(q[1] - qa[1]);
+        }
+        if (fb_J_inv(p, qa, x, Ji) != FB_OK) { /* B singular: the estimate sits on a Type 1 singularity */
+            if (msg) snprintf(msg, size, "estimate (%g, %g) at a Type 1 singularity (B singular)", x[0], x[1]);
+            return CTRL_STATUS_DIVERGED;
+        }
+        Hm[0] = Ji[0]; Hm[1] = Ji[1];
+        Hm[n] = Ji[2]; Hm[n + 1] = Ji[3];
+    }
+    return CTRL_STATUS_OK;
+}
+
+/* The correction with the sample at t (EKFEstimator._encoder_step); the status, the reason in o->message. */
+static int ekf_encoder_step(CtrlEstimator *e, const FbParams *p, double t, const CtrlMeasurement *m, CtrlEstimate *o)
+{
+    double Hm[2 * CTRL_EKF_NMAX], r[2];
+    int st;
+    if (!e->use_external && ctrl_joints_inconsistent(p, m->q, o->message, sizeof o->message))
+        return CTRL_STATUS_NO_ASSEMBLY;
+    st = ctrl_ekf_innovation(e, p, e->X, m->q, m->x_ext, r, Hm, o->message, sizeof o->message);
+    if (st != CTRL_STATUS_OK) return st;
+    e->nis = ctrl_ekf_correct(e->n, e->X, e->P, r, Hm, e->R);
+    e->nis_run = e->nis > CTRL_NIS_LIMIT ? e->nis_run + 1 : 0;
+    e->t = t;
+    if (e->nis_run >= CTRL_NIS_COUNT) {
+        snprintf(o->message, sizeof o->message, "innovation r^T S^-1 r = %.3g > %g for %d steps", e->nis,
+                 CTRL_NIS_LIMIT, CTRL_NIS_COUNT);
+        return CTRL_STATUS_DIVERGED;
+    }
+    return CTRL_STATUS_OK;
+}
+
+
+void ctrl_ekf_update(CtrlEstimator *e, const FbParams *p, double t, const CtrlMeasurement *m, CtrlEstimate *o,
+                       CtrlEstLogFn log, void *ctx)
+{
+    const int st = ekf_encoder_step(e, p, t, m, o);
+    o->note[0] = '\0';
+    if (st == CTRL_STATUS_OK && e->fused) {
+        ctrl_fused_push(e, t, m->q);
+        ctrl_fused_camera(e, p, t, m, o);
+    }
+    ekf_est(e, p, st, o, log, ctx);
+}
+
+/* x'' of the model from (x, x') and tau, G = d x''/d tau and J_inv at x (estimators.accel_and_torque_gain):
+ * full coordinates by IGM and the passive map, q'' from the index-1 DAE,
+ * x'' = l1p (n(q11) q11'' - u(q11) q11'^2) + l1d (n(p1) p1'' - ...); x'' is affine in tau, so each column of G
+ * is x''(tau + e_i) - x''(tau). G, Ji row-major 2x2. */
+static int accel_and_torque_gain(const FbParams *p, const double x[2], const double v[2], const double tau[2],
+                                 const int32_t wm32[2], double a[2], double G[4], double Ji[4])
+{
+    const int wm[2] = {wm32[0], wm32[1]};
+    FbZState s;
+    double q[4], dq[4], Jz[16], vp[4], dz[4], ddq[4], mu[2], tip[3][2];
+    int leg, i, k;
+    if (fb_igm(p, x, wm, s.qa, &leg) != FB_OK) return FB_ERR_UNREACHABLE;
+    if (fb_J_inv(p, s.qa, x, Ji) != FB_OK) return FB_ERR_SINGULAR;
+    s.x[0] = x[0]; s.x[1] = x[1];
+    s.dx[0] = v[0]; s.dx[1] = v[1];
+    s.dqa[0] = Ji[0] * v[0] + Ji[1] * v[1];
+    s.dqa[1] = Ji[2] * v[0] + Ji[3] * v[1];
+    fb_full_coordinates(p, s.qa, s.x, q);
+    fb_passive_map(p, &s, Jz, vp);
+    dz[0] = s.dqa[0]; dz[1] = s.dqa[1]; dz[2] = s.dx[0]; dz[3] = s.dx[1];
+    for (i = 0; i < 4; i++) {
+        double acc = 0.0;
+        for (k = 0; k < 4; k++) acc += Jz[i * 4 + k] * dz[k];
+        dq[i] = acc;
+    }
+    for (k = 0; k < 3; k++) { /* tau, tau + e_1, tau + e_2 */
+        const double tk[2] = {tau[0] + (k == 1 ? 1.0 : 0.0), tau[1] + (k == 2 ? 1.0 : 0.0)};
+        const double l1p = p->leg[0].lp, l1d = p->leg[0].ld, qa = q[0], pb = q[1];
+        const double da2 = dq[0] * dq[0], db2 = dq[1] * dq[1];
+        if (fb_forward_dynamics(p, q, dq, k == 0 ? tau : tk, 1, ddq, mu) != FB_OK) return FB_ERR_SINGULAR;
+        tip[k][0] = l1p * (-sin(qa) * ddq[0] - cos(qa) * da2) + l1d * (-sin(pb) * ddq[1] - cos(pb) * db2);
+        tip[k][1] = l1p * (cos(qa) * ddq[0] - sin(qa) * da2) + l1d * (cos(pb) * ddq[1] - sin(pb) * db2);
+    }
+    a[0] = tip[0][0];
+    a[1] = tip[0][1];
+    G[0] = tip[1][0] - a[0]; G[1] = tip[2][0] - a[0];
+    G[2] = tip[1][1] - a[1]; G[3] = tip[2][1] - a[1];
+    return FB_OK;
+}
+
+/* (G diag(d0, d1) J_inv)[i][k] */
+static double fric_rate(const double G[4], const double Ji[4], double d0, double d1, int i, int k)
+{
+    return G[i * 2 + 0] * d0 * Ji[0 * 2 + k] + G[i * 2 + 1] * d1 * Ji[1 * 2 + k];
+}
+
+/* f(J_inv v) = -fv w - fc tanh(w / V) at w = J_inv v, and its slope f'(w), per actuated joint. */
+static void fric_at(const FbParams *p, const double Ji[4], const double v[2], double f[2], double d[2])
+{
+    int k;
+    for (k = 0; k < 2; k++) {
+        const double w = Ji[k * 2 + 0] * v[0] + Ji[k * 2 + 1] * v[1];
+        const double th = tanh(w / FB_FRICTION_V_EPS);
+        f[k] = -p->leg[k].fv * w - p->leg[k].fc * th;
+        d[k] = -(p->leg[k].fv + p->leg[k].fc / FB_FRICTION_V_EPS * (1.0 - th * th));
+    }
+}
+
+/* The prior for t + H from (X, P) at t and the torque tau held over the step, in place
+ * (EKFEstimator._propagate): x'' = b + G f(J_inv x'), b = x''(x, v, tau) - G f(J_inv v), b, G, J_inv frozen;
+ * the friction f is stiff at rest, so N explicit velocity sub-steps h = H / N, N = ceil(|H A_max| /
+ * CTRL_FRICTION_SUBSTEP_BOUND) (at most CTRL_FRICTION_SUBSTEPS_MAX), the position by the trapezoid rule, and F
+ * the sub-steps' product: Phi_(j+1) = (I + h A_f(v_j)) Phi_j, dx+/dv = sum h/2 (Phi_j + Phi_(j+1)). */
+void ctrl_ekf_propagate(const CtrlEstimator *e, const FbParams *p, const double tau[2], double H, double *X,
+                          double *P)
+{
+    enum { N = CTRL_EKF_NMAX };
+    const double x[2] = {X[0], X[1]}, v[2] = {X[2], X[3]};
+    const int n = e->n;
+    double a[2], G[4], Ji[4], F[N * N] = {0.0}, T1[N * N], q, Q[N * N] = {0.0};
+    double f[2], d[2], b[2], vj[2], xj[2], Phi[4] = {1.0, 0.0, 0.0, 1.0}, Sx[4] = {0.0, 0.0, 0.0, 0.0};
+    double bound = 0.0, h;
+    int i, j, k, ns, sub;
+    if (accel_and_torque_gain(p, x, v, tau, e->wm, a, G, Ji) != FB_OK) { /* the next update reports it */
+        for (i = 0; i < 4; i++) G[i] = Ji[i] = 0.0;
+        a[0] = a[1] = 0.0;
+    }
+    {
+        const double dm0 = -(p->leg[0].fv + p->leg[0].fc / FB_FRICTION_V_EPS);
+        const double dm1 = -(p->leg[1].fv + p->leg[1].fc / FB_FRICTION_V_EPS);
+        for (i = 0; i < 2; i++) {
+            const double r = fabs(H * fric_rate(G, Ji, dm0, dm1, i, 0)) + fabs(H * fric_rate(G, Ji, dm0, dm1, i, 1));
+            if (r > bound) bound = r;
+        }
+        {
+            const double c = ceil(bound / CTRL_FRICTION_SUBSTEP_BOUND);
+            ns = c < 1.0 ? 1 : (c > CTRL_FRICTION_SUBSTEPS_MAX ? CTRL_FRICTION_SUBSTEPS_MAX : (int)c);
+        }
+    }
+    h = H / ns;
+    fric_at(p, Ji, v, f, d);
+    b[0] = a[0] - (G[0] * f[0] + G[1] * f[1]);
+    b[1] = a[1] - (G[2] * f[0] + G[3] * f[1]);
+    vj[0] = v[0]; vj[1] = v[1];
+    xj[0] = x[0]; xj[1] = x[1];
+    for (sub = 0; sub < ns; sub++) {
+        double vn[2], B[4], Pn[4];
+        fric_at(p, Ji, vj, f, d);
+        for (i = 0; i < 2; i++) vn[i] = vj[i] + h * (b[i] + (G[i * 2 + 0] * f[0] + G[i * 2 + 1] * f[1]));
+        for (i = 0; i < 2; i++)
+            for (k = 0; k < 2; k++) B[i * 2 + k] = h * fric_rate(G, Ji, d[0], d[1], i, k);
+        for (i = 0; i < 2; i++)
+            for (j = 0; j < 2; j++) Pn[i * 2 + j] = Phi[i * 2 + j] + (B[i * 2 + 0] * Phi[j] + B[i * 2 + 1] * Phi[2 + j]);
+        for (i = 0; i < 2; i++) {
+            xj[i] = xj[i] + 0.5 * h * (vj[i] + vn[i]);
+            for (j = 0; j < 2; j++) Sx[i * 2 + j] = Sx[i * 2 + j] + 0.5 * h * (Phi[i * 2 + j] + Pn[i * 2 + j]);
+        }
+        vj[0] = vn[0]; vj[1] = vn[1];
+        memcpy(Phi, Pn, sizeof Phi);
+    }
+    for (i = 0; i < 2; i++) {
+        X[i] = xj[i];
+        X[i + 2] = vj[i];
+    }
+    for (i = 0; i < n; i++) F[i * n + i] = 1.0;
+    for (i = 0; i < 2; i++)
+        for (j = 0; j < 2; j++) {
+            F[i * n + j + 2] = Sx[i * 2 + j];
+            F[(i + 2) * n + j + 2] = Phi[i * 2 + j];
+        }
+    q = e->accel_std * e->accel_std;
+    for (i = 0; i < 2; i++) {
+        Q[i * n + i] = q * pow(H, 4) / 4.0;
+        Q[i * n + i + 2] = Q[(i + 2) * n + i] = q * pow(H, 3) / 2.0;
+        Q[(i + 2) * n + i + 2] = q * H * H;
+    }
+    if (n == 6) /* the bias drifts: a random walk of est.model_std per sqrt(CTRL_FUSED_BIAS_TIME) */
+        Q[4 * n + 4] = Q[5 * n + 5] = e->model_std * e->model_std / CTRL_FUSED_BIAS_TIME * H;
+    for (i = 0; i < n; i++)
+        for (j = 0; j < n; j++) {
+            double acc = 0.0;
+            for (k = 0; k < n; k++) acc += F[i * n + k] * P[k * n + j];
+            T1[i * n + j] = acc;
+        }
+    for (i = 0; i < n; i++)
+        for (j = 0; j < n; j++) {
+            double acc = 0.0;
+            for (k = 0; k < n; k++) acc += T1[i * n + k] * F[j * n + k];
+            P[i * n + j] = acc + Q[i * n + j];
+        }
+}
+
+void ctrl_ekf_predict(CtrlEstimator *e, const FbParams *p, const double tau[2], double H)
+{
+    if (e->fused && e->h_count) {
+        CtrlHistEntry *h = &e->hist[e->h_newest];
+        h->tau[0] = tau[0];
+        h->tau[1] = tau[1];
+        h->H = H;
+    }
+    ctrl_ekf_propagate(e, p, tau, H, e->X, e->P);
+}
+
