@@ -41,7 +41,11 @@ def test_a_seeded_chunk_gives_the_per_run_rows_run_for_run(fmu_build, monkeypatc
         return draws, plant, ctrl, master
 
     monkeypatch.setattr(campaign, "draw", draw)
-    specs = campaign.make_specs(6, 11, ["paper"], [estimator], campaign.PERTURBATIONS, TRAJ)
+    # every perturbation; the fused estimator's without the camera's: an uncalibrated mounted camera settles the
+    # fused runs where its frame says (README, "The camera as it is"), and this test needs verdicts of both kinds.
+    # The EKF's runs still carry the camera's draws to both FMUs, so its parameter names go through the batch.
+    perturb = campaign.IDEAL_CAMERA if estimator == "fused" else campaign.PERTURBATIONS
+    specs = campaign.make_specs(6, 11, ["paper"], [estimator], perturb, TRAJ)
     try:
         per_run = [campaign.run_one(s) for s in specs]
         chunk = campaign.run_chunk(specs)
