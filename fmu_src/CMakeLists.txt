@@ -92,7 +92,7 @@ if(FMU_BUILD_TOOLS)
     target_link_libraries(fivebar_cosim PRIVATE ${CMAKE_DL_LIBS} m)
     set_target_properties(fivebar_cosim PROPERTIES LIBRARY_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/lib)
     # the gateway's real-time cycle (controller/gateway/ccycle.py): the cyclic phase of `fivebar hil --realtime`
-    add_library(fivebar_gwcycle SHARED ${SRC}/gateway/gw_cycle.c)
+    add_library(fivebar_gwcycle SHARED ${SRC}/gateway/gw_cycle.c ${SRC}/gateway/gw_bus.c ${SRC}/gateway/gw_supervise.c)
     target_include_directories(fivebar_gwcycle PRIVATE ${SRC})
     target_compile_options(fivebar_gwcycle PRIVATE ${FMU_WARN})
     target_compile_definitions(fivebar_gwcycle PRIVATE _POSIX_C_SOURCE=200809L)

@@ -17,9 +17,9 @@ def _engine_layout():
 
 
 def _cycle_layout():
-    from controller.gateway import ccycle
-    lib = ccycle.library()
-    return c_abi.read_layout(lib.gw_layout), ccycle.MIRRORS
+    from controller.gateway import ccycle_lib
+    lib = ccycle_lib.library()
+    return c_abi.read_layout(lib.gw_layout), ccycle_lib.MIRRORS
 
 
 @pytest.mark.parametrize("which", [_engine_layout, _cycle_layout], ids=["cosim_driver", "gw_cycle"])

@@ -14,7 +14,8 @@ import pytest
 
 from controller.gateway import backends, cia402, config
 from controller.gateway.cia402 import State
-from controller.gateway.sim_drives import Injection, SimWorld
+from controller.gateway.injection import Injection
+from controller.gateway.sim_drives import SimWorld
 
 _channel = itertools.count()
 PERIOD = 0.01  # s: the client's SYNC and RPDO period

@@ -75,7 +75,7 @@ def test_missing_file_and_bad_toml(tmp_path):
 
 
 def test_fault_injection_spec_parses_kind_time_argument_and_axis():
-    from controller.gateway.sim_drives import Injection
+    from controller.gateway.injection import Injection
 
     assert Injection.parse("drop:0.1") == Injection("drop", 0.0, 0, 0.1)
     assert Injection.parse("drop_burst@1.5:5/2") == Injection("drop_burst", 1.5, 1, 5.0)

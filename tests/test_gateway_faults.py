@@ -8,8 +8,8 @@ import pytest
 
 from controller.gateway import backends, config, loop
 from controller.gateway.backends import scenario_defaults
-from controller.gateway.sim_drives import Injection
-from controller.gateway.supervisor import Fault
+from controller.gateway.injection import Injection
+from controller.gateway.faults import Fault
 
 _channel = itertools.count()
 START = scenario_defaults()

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from controller.gateway import backends, cia402, config, loop, odrive, resolution
-from controller.gateway.sim_drives import Injection
+from controller.gateway.injection import Injection
 
 CONTROLLER = "fmu" if backends.DEFAULT_CONTROLLER_FMU.is_file() else "python"
 PLANT = "fmu" if backends.DEFAULT_PLANT_FMU.is_file() else "python"

@@ -24,9 +24,9 @@ import can
 import numpy as np
 import pytest
 
-from controller.gateway import ccycle, cia402, config, drive_sim, loop, odrive, rt
-from controller.gateway.sim_drives import Injection
-from controller.gateway.supervisor import Fault
+from controller.gateway import ccycle, ccycle_lib, ccycle_records, cia402, config, drive_sim, loop, odrive, rt
+from controller.gateway.injection import Injection
+from controller.gateway.faults import Fault
 
 # what a host stall on the wall clock can latch (a late cycle beyond the budget; a drive process held up past the
 # feedback or heartbeat timeout): a run that latched one of them before the moment under test is run again
@@ -45,7 +45,7 @@ def host_caused(f):
 def injected_at(inj):
     """(summary, gw) -> True when the latched fault came before the injection: on the plant's time for a fault
     the drive process injects (the plant starts before the cyclic phase: gw.truth_shift), else on cyclic time."""
-    from controller.gateway.sim_drives import SIM_FAULTS
+    from controller.gateway.injection import SIM_FAULTS
 
     def before(summary, gw):
         t = summary.latched["t"] + (gw.truth_shift if inj.kind in SIM_FAULTS else 0.0)
@@ -63,7 +63,7 @@ def _sim_cfg(proto="cia402", **kw):
 
 
 def raw_record(gw):
-    """The C cycle's own rows of the run (ccycle.REC_COLS), every one of them (the ring did not wrap)."""
+    """The C cycle's own rows of the run (ccycle_lib.REC_COLS), every one of them (the ring did not wrap)."""
     p = gw.c_cycle
     n = p.c.rec_count
     assert n <= len(p.rec) and gw.rows_lost == 0, (n, len(p.rec), gw.rows_lost)
@@ -92,7 +92,7 @@ def assert_verdict_agrees_with_record(summary, gw):
     """The summary's lateness verdict, recomputed from the raw record: the cycles held for lateness, the overrun
     (latched exactly at the first cycle beyond the budget, or not at all), the lateness statistics; every held
     cycle (late, or without the feedback of both axes) sent the last command again; then the stop after a latch."""
-    R = ccycle.R
+    R = ccycle_lib.R
     rec = raw_record(gw)
     assert summary.cycles == len(rec) and list(rec[:, R["k"]]) == list(range(len(rec)))
     period = gw.cfg.period
@@ -121,7 +121,7 @@ def assert_stopped_after_latch(summary, gw):
     if summary.latched is None:
         assert not summary.faults
         return
-    R = ccycle.R
+    R = ccycle_lib.R
     rec = raw_record(gw)
     k = summary.latched["cycle"]
     after = rec[k:]  # empty when the latch was the safe stop's (after the cyclic phase)
@@ -399,7 +399,7 @@ def test_a_bus_off_after_another_fault_leaves_nothing_on_the_bus():
                            injections=[Injection.parse("emcy@0.1"), Injection.parse("bus_off@0.15")])
     assert_verdict_agrees_with_record(summary, gw)
     assert [f["fault"] for f in summary.faults][:1] == ["emcy"] and "bus_off" in [f["fault"] for f in summary.faults]
-    R = ccycle.R
+    R = ccycle_lib.R
     rec = raw_record(gw)
     assert np.all(np.isnan(rec[150:, R["payload1"]])) and np.all(rec[100:150, R["payload1"]] == 0.0)
 
@@ -409,7 +409,7 @@ def test_the_simulated_clock_runs_the_c_cycle_on_time():
     """Nothing is late on simulated time: every cycle on its deadline, every feedback fresh, no fault."""
     summary, gw = loop.run(_sim_cfg(), sim=True, duration=0.3)
     assert_verdict_agrees_with_record(summary, gw)
-    R = ccycle.R
+    R = ccycle_lib.R
     rec = raw_record(gw)
     assert summary.faults == [] and gw.clock.stats()["clock"] == "simulated"
     assert np.all(rec[:, R["late"]] == 0.0) and np.all(rec[:, [R["fresh1"], R["fresh2"]]] == 1)
@@ -628,18 +628,14 @@ def test_lateness_budget_defaults_derive_from_the_drive_watchdog():
 
 def _policy(period=0.001, **safety):
     """A C cycle structure with the lateness budget of these safety settings (the policy alone, no bus)."""
-    from controller.gateway import ccycle
-
-    c = ccycle.Cycle()
+    c = ccycle_lib.Cycle()
     c.period = period
     c.max_late, c.max_consecutive_late = config.Safety(**safety).late_budget(period)
-    c.faults, c.fault_cap = ctypes.cast((ccycle.FaultRec * 8)(), ctypes.POINTER(ccycle.FaultRec)), 8
+    c.faults, c.fault_cap = ctypes.cast((ccycle_lib.FaultRec * 8)(), ctypes.POINTER(ccycle_lib.FaultRec)), 8
     return c
 
 
 def test_the_c_lateness_policy_holds_within_budget_and_counts():
-    from controller.gateway import ccycle
-
     c = _policy()
     assert ccycle.late_policy(c, 0.0004) == (0, 0) and c.late_held == 0
     assert ccycle.late_policy(c, 0.003) == (1, 0)  # 3 ms late: within max_late = 5 ms, held
@@ -652,17 +648,15 @@ def test_the_c_lateness_policy_holds_within_budget_and_counts():
     ([0.002] * 6, 2, "6 late cycles in a row (budget safety.max_consecutive_late = 5)"),
 ])
 def test_the_c_lateness_policy_beyond_the_budget_is_an_overrun(lates, why, words):
-    from controller.gateway import ccycle
-
     c = _policy()
     out = [ccycle.late_policy(c, late) for late in lates]
     assert out[-1] == (2, why) and all(o == (1, 0) for o in out[:-1])
-    assert ccycle.FAULTS[c.latched] is Fault.OVERRUN and c.fault_count == 1
+    assert ccycle_lib.FAULTS[c.latched] is Fault.OVERRUN and c.fault_count == 1
 
     class _Gw:  # what fault_detail reads
         cfg = config.load("cia402_sim")
         controller = None
-    assert words in ccycle.fault_detail(_Gw, c.faults[0], [])
+    assert words in ccycle_records.fault_detail(_Gw, c.faults[0], [])
 
 
 def test_a_redone_step_is_the_step_the_gap_would_have_been():
@@ -745,12 +739,10 @@ def test_full_realtime_crossing_out_of_process(proto, inject):
 
 
 def test_the_real_time_cycle_refuses_a_transport_it_does_not_speak():
-    from controller.gateway import ccycle
-
     cfg = config.load("cia402_sim").with_(clock="realtime", interface="virtual", channel="rt-refused")
     gw = loop.build(cfg, sim=False)
     try:
-        with pytest.raises(ccycle.CycleError, match="speaks udp_loopback and socketcan, not bus.interface = 'virtual'"):
+        with pytest.raises(ccycle_lib.CycleError, match="speaks udp_loopback and socketcan, not bus.interface = 'virtual'"):
             gw.c_cycle.fill(gw, 1)
     finally:
         gw.close()
@@ -762,23 +754,21 @@ def test_a_ring_entry_the_producer_reused_while_it_was_copied_is_lost_not_read()
     copy is made: entries 2..5 may each have been overwritten meanwhile (entry j + 4 reuses j's slot), so none is
     returned and all 6 are counted lost. The entry a whole ring behind is never read: its slot is the next one
     written."""
-    from controller.gateway import ccycle
-
     buf = np.arange(4.0)  # slot j % 4
     counts = iter([6, 9])
-    new, done, lost = ccycle.read_ring(buf, 0, lambda: next(counts))
+    new, done, lost = ccycle_records.read_ring(buf, 0, lambda: next(counts))
     assert (len(new), done, lost) == (0, 6, 6)
     counts = iter([6, 6])
     buf[:] = [4.0, 5.0, 2.0, 3.0]  # entries 2..5
-    new, done, lost = ccycle.read_ring(buf, 3, lambda: next(counts))
+    new, done, lost = ccycle_records.read_ring(buf, 3, lambda: next(counts))
     assert list(new) == [3.0, 4.0, 5.0] and (done, lost) == (6, 0)  # less than a ring behind: all of it
     counts = iter([6, 6])
-    new, done, lost = ccycle.read_ring(buf, 1, lambda: next(counts))
+    new, done, lost = ccycle_records.read_ring(buf, 1, lambda: next(counts))
     # entry 1 was overwritten before the read, and entry 2's slot is the one entry 6 is written into next (it may
     # be under way: unpublished): both lost
     assert list(new) == [3.0, 4.0, 5.0] and (done, lost) == (6, 2)
     counts = iter([7, 8])  # entry 7 written meanwhile into entry 3's slot, entry 8 perhaps under way into 4's
-    new, done, lost = ccycle.read_ring(np.array([4.0, 5.0, 6.0, 3.0]), 3, lambda: next(counts))
+    new, done, lost = ccycle_records.read_ring(np.array([4.0, 5.0, 6.0, 3.0]), 3, lambda: next(counts))
     assert list(new) == [5.0, 6.0] and (done, lost) == (7, 2)
 
 
@@ -795,8 +785,6 @@ def test_the_drainer_never_hands_a_row_on_twice_when_handing_on_fails(monkeypatc
     """A row or frame is marked read before it is handed on: a recorder that raises on one row loses that row (its
     error is reported by the drainer), and the next drain goes on after it instead of appending the rows before
     it again."""
-    from controller.gateway import ccycle
-
     summary, gw = loop.run(_sim_cfg(), sim=True, duration=0.1)
     p = gw.c_cycle
     assert len(gw.recorder.rows) == 100
@@ -812,8 +800,8 @@ def test_the_drainer_never_hands_a_row_on_twice_when_handing_on_fails(monkeypatc
         real(row)
     monkeypatch.setattr(gw.recorder, "cycle", flaky)
     with pytest.raises(OSError):
-        ccycle.drain(gw, running=False)
-    ccycle.drain(gw, running=False)
+        ccycle_records.drain(gw, running=False)
+    ccycle_records.drain(gw, running=False)
     assert [r[0] for r in gw.recorder.rows] == [k for k in range(100) if k != 9]
     assert calls == list(range(100))
 
@@ -822,12 +810,11 @@ def test_the_controller_fmus_messages_in_the_cycle_go_to_a_c_ring(tmp_path):
     """gw_fmu_log, the controller FMU's logger in the C cycle: while gw_run runs (in_cycle) a message is formatted
     into the ring (no Python called); the drainer copies it into the FMU's FmuLog; outside the cycle a message is
     forwarded at once. The gateway's controller FMU is instantiated with it."""
-    from controller.gateway import ccycle
     from ssp.fmu_log import FmuLog
 
-    lib = ccycle.library()
+    lib = ccycle_lib.library()
     sink = FmuLog("controller")
-    ring = ccycle.RingLog(lambda: sink)
+    ring = ccycle_records.RingLog(lambda: sink)
     log_fn = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p,
                               ctypes.c_char_p, ctypes.c_double)(ctypes.cast(lib.gw_fmu_log, ctypes.c_void_p).value)
     env = ctypes.addressof(ring.s)
@@ -839,11 +826,11 @@ def test_the_controller_fmus_messages_in_the_cycle_go_to_a_c_ring(tmp_path):
     ring.s.in_cycle = 0
     log_fn(env, b"controller", 3, b"logStatusError", b"outside: %g", 2.0)
     assert ring.s.count == 1 and list(sink.messages)[-1] == ("Error", "logStatusError", "outside: 2")
-    for _ in range(ccycle.LOG_CAPACITY + 3):  # a full ring: the oldest are overwritten and counted
+    for _ in range(ccycle_records.LOG_CAPACITY + 3):  # a full ring: the oldest are overwritten and counted
         ring.s.in_cycle = 1
         log_fn(env, b"controller", 1, b"logStatusWarning", b"again %g", 1.0)
     ring.drain(running=False)
-    assert ring.lost == 3 and len(sink.messages) == min(sink.messages.maxlen, 2 + ccycle.LOG_CAPACITY)
+    assert ring.lost == 3 and len(sink.messages) == min(sink.messages.maxlen, 2 + ccycle_records.LOG_CAPACITY)
     # the gateway's controller FMU logs through the C logger (it was instantiated again with it)
     summary, gw = loop.run(_sim_cfg(), sim=True, duration=0.05)
     f = gw.controller.f
@@ -855,14 +842,12 @@ def test_the_controller_fmus_messages_in_the_cycle_go_to_a_c_ring(tmp_path):
 def test_a_descriptor_that_would_trap_is_refused_with_one_sentence():
     """gw_validate: a descriptor with own_step = 0 (a modulo by zero in the dispatch) is refused by name before
     any cycle runs, as is a field beyond its frame."""
-    from controller.gateway import ccycle
-
     cfg = _sim_cfg()
     gw = loop.build(cfg, sim=True)
     try:
         gw.start()
         c = gw.c_cycle.fill(gw, 1)
-        lib = ccycle.library()
+        lib = ccycle_lib.library()
         assert lib.gw_validate(ctypes.byref(c)) == 0, c.error
         c.axis[1].own_step = 0
         assert lib.gw_validate(ctypes.byref(c)) == -1

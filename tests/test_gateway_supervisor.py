@@ -5,7 +5,8 @@ import math
 
 from controller.gateway.clock import LockStepClock, RealTimeClock
 from controller.gateway.config import Axis, Safety
-from controller.gateway.supervisor import AxisFeedback, Fault, Supervisor
+from controller.gateway.faults import Fault
+from controller.gateway.supervisor import AxisFeedback, Supervisor
 
 AXES = (Axis("q11", 1, tau_max=1.0, tau_rate_max=100.0, q_min=-1.0, q_max=2.0),
         Axis("q21", 2, tau_max=1.0, tau_rate_max=100.0, q_min=-1.0, q_max=2.0))

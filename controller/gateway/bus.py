@@ -10,6 +10,8 @@ from typing import Callable, Iterator
 
 import can
 
+from controller.gateway.faults import SEND_BUS_OFF, SEND_INJECTED
+
 FrameListener = Callable[[can.Message], None]
 
 
@@ -31,9 +33,9 @@ class GatewayBus(can.BusABC):
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         if self.bus_off:
-            raise can.CanOperationError("bus-off: the CAN controller does not transmit")
+            raise can.CanOperationError(SEND_BUS_OFF)
         if self.fail_sends:
-            raise can.CanOperationError("send failed (injected)")
+            raise can.CanOperationError(SEND_INJECTED)
         msg.timestamp = self.time_source() if self.time_source is not None else time.time()
         msg.is_rx = False
         self.inner.send(msg, timeout)

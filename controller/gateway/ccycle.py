@@ -18,187 +18,22 @@ import ctypes
 import math
 import os
 import signal
-import sys
 import threading
-from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import Any
 
 import can
 import logging
 import numpy as np
 
-from controller.c_abi import layout_mismatches, read_layout
-from controller.gateway import cia402, odrive, sim_drives
-from controller.gateway.supervisor import FaultEvent, Fault, fault_text, statusword_text
-
-if TYPE_CHECKING:
-    from controller.gateway.loop import Gateway
+from controller.gateway import backends, cia402, injection, odrive
+from controller.gateway.ccycle_lib import (CALLBACK_ERROR, FAULTS, HOOK, NEVER, REC_COLS, STATE_CALLBACK,
+                                           STEP_CALLBACK, TRANSPORTS, _CANOPEN_TYPES, Cycle, CycleError, FaultRec,
+                                           Field, Frame, _F32, _fn, library, RECV_HOOK, SEND_HOOK)
+from controller.gateway.ccycle_records import Drainer, use_ring_logger
+from controller.gateway.failing_controller import FailingController
+from controller.gateway.faults import FaultEvent
 
 log = logging.getLogger(__name__)
-LIB_NAME = "libfivebar_gwcycle.dylib" if sys.platform == "darwin" else "libfivebar_gwcycle.so"
-REPO = Path(__file__).resolve().parents[2]
-TRANSPORTS = {"udp_loopback": 0, "socketcan": 1}
-HOOK = 2  # gw_cycle.h GW_HOOK: frames through two callbacks (the simulated clock's drives in this process)
-NEVER = 1e300
-CALLBACK_ERROR = -1000
-# field types of gw_cycle.h by canopen data type
-_I8, _U8, _I16, _U16, _I32, _U32, _F32 = range(7)
-_CANOPEN_TYPES = {0x2: _I8, 0x5: _U8, 0x3: _I16, 0x6: _U16, 0x4: _I32, 0x7: _U32, 0x8: _F32}
-# the fault codes of gw_cycle.h (its GW_FAULT_TABLE, the one list of codes): FAULTS[code], None for 0; filled from
-# gw_fault_name when the library is loaded, which checks that every supervisor.Fault has a code
-FAULTS: list[Fault | None] = []
-REC_COLS = ("k", "t", "q1", "q2", "dq1", "dq2", "fresh1", "fresh2", "tau_ctrl1", "tau_ctrl2", "tau_cmd1", "tau_cmd2",
-            "payload1", "payload2", "state1", "state2", "status", "faulted", "fault", "late", "total", "ctrl",
-            "wait", "held")
-R = {name: i for i, name in enumerate(REC_COLS)}
-
-
-class CycleError(RuntimeError):
-    """The C cycle cannot run this configuration (transport, library); the message says why."""
-
-
-class Field(ctypes.Structure):
-    _fields_ = [("offset", ctypes.c_int), ("type", ctypes.c_int), ("mul", ctypes.c_double),
-                ("div", ctypes.c_double), ("post", ctypes.c_double)]
-
-
-class Axis(ctypes.Structure):
-    _fields_ = [("fb_id", ctypes.c_uint * 2), ("fb_len", ctypes.c_int * 2), ("hb_id", ctypes.c_uint),
-                ("emcy_id", ctypes.c_uint), ("cmd_id", ctypes.c_uint), ("state_cmd_id", ctypes.c_uint),
-                ("hb_len", ctypes.c_int), ("emcy_len", ctypes.c_int), ("cmd_len", ctypes.c_int),
-                ("own_lo", ctypes.c_uint), ("own_hi", ctypes.c_uint), ("own_step", ctypes.c_uint),
-                ("extra_id", ctypes.c_uint * 4), ("extra_len", ctypes.c_int * 4),
-                ("pos", Field), ("vel", Field), ("status", Field), ("err", Field), ("vel_frame", ctypes.c_int),
-                ("sign", ctypes.c_double), ("gear", ctypes.c_double), ("offset", ctypes.c_double),
-                ("q_min", ctypes.c_double), ("q_max", ctypes.c_double), ("tau_max", ctypes.c_double),
-                ("tau_rate_max", ctypes.c_double), ("rated_torque", ctypes.c_double),
-                ("count_rad", ctypes.c_double), ("torque_permille", ctypes.c_int),
-                ("missed", ctypes.c_int), ("same", ctypes.c_int),
-                ("last_raw", ctypes.c_double), ("last_q", ctypes.c_double), ("q", ctypes.c_double),
-                ("dq", ctypes.c_double), ("tau", ctypes.c_double), ("last_heartbeat", ctypes.c_double),
-                ("implied", ctypes.c_double), ("last_q_t", ctypes.c_double), ("has_last_raw", ctypes.c_int),
-                ("has_last_q", ctypes.c_int),
-                ("got", ctypes.c_int * 2), ("fresh_state", ctypes.c_int),
-                ("raw_pos", ctypes.c_double), ("raw_vel", ctypes.c_double),
-                ("sw", ctypes.c_long), ("errcode", ctypes.c_long), ("hb_state", ctypes.c_long),
-                ("hb_error", ctypes.c_long)]
-
-
-class Frame(ctypes.Structure):
-    _fields_ = [("t", ctypes.c_double), ("id", ctypes.c_uint), ("dlc", ctypes.c_ubyte), ("rx", ctypes.c_ubyte),
-                ("pad", ctypes.c_ubyte * 2), ("data", ctypes.c_ubyte * 8)]
-
-
-class FaultRec(ctypes.Structure):
-    _fields_ = [("cycle", ctypes.c_long), ("t", ctypes.c_double), ("fault", ctypes.c_int), ("axis", ctypes.c_int),
-                ("a", ctypes.c_double), ("b", ctypes.c_double)]
-
-
-class LogEntry(ctypes.Structure):
-    _fields_ = [("status", ctypes.c_int), ("category", ctypes.c_char * 28), ("text", ctypes.c_char * 240)]
-
-
-LOG_FORWARD = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_char_p)
-
-
-class Log(ctypes.Structure):
-    _fields_ = [("in_cycle", ctypes.c_int), ("forward", LOG_FORWARD), ("forward_env", ctypes.c_void_p),
-                ("entries", ctypes.POINTER(LogEntry)), ("cap", ctypes.c_long), ("count", ctypes.c_long)]
-
-
-SEND_HOOK = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_uint, ctypes.POINTER(ctypes.c_ubyte), ctypes.c_int)
-RECV_HOOK = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.POINTER(ctypes.c_uint), ctypes.POINTER(ctypes.c_ubyte),
-                             ctypes.POINTER(ctypes.c_int))
-STEP_CALLBACK = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_double, ctypes.c_double, ctypes.POINTER(ctypes.c_double),
-                                 ctypes.POINTER(ctypes.c_double))
-STATE_CALLBACK = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_int)
-_L, _D, _I, _P = ctypes.c_long, ctypes.c_double, ctypes.c_int, ctypes.c_void_p
-
-
-class Cycle(ctypes.Structure):
-    _fields_ = [("transport", _I), ("fd", _I), ("n_peers", _I), ("peer_port", ctypes.c_ushort * 8),
-                ("busy_poll", _I), ("send_hook", SEND_HOOK), ("recv_hook", RECV_HOOK), ("protocol", _I),
-                ("sync_id", ctypes.c_uint), ("master_hb_id", ctypes.c_uint),
-                ("hb_period", _D), ("next_hb", _D), ("axis", Axis * 2),
-                ("t0", _D), ("period", _D), ("spin", _D), ("feedback_window", _D), ("slip", _D),
-                ("k_abs", _L), ("k0", _L), ("n_cycles", _L), ("sim", _I), ("sim_now", _D), ("max_late", _D),
-                ("max_consecutive_late", _I),
-                ("feedback_timeout_cycles", _I), ("frozen_cycles", _I), ("heartbeat_timeout", _D),
-                ("max_joint_speed", _D), ("component", _P), ("do_step", _P), ("set_real", _P), ("get_real", _P),
-                ("get_integer", _P), ("vr_meas", ctypes.c_uint * 4), ("vr_tau", ctypes.c_uint * 2),
-                ("vr_status", ctypes.c_uint), ("callback", STEP_CALLBACK), ("state_cb", STATE_CALLBACK),
-                ("log", ctypes.POINTER(Log)), ("get_state", _P), ("set_state", _P),
-                ("saved", _P), ("ctrl_t", _D), ("ctrl_t_last", _D), ("meas_last", _D * 4), ("t_origin", _D),
-                ("redone", _L), ("stretched", _L), ("fb_held", _L), ("gap_max", _D), ("last_status", _I),
-                ("last_tau_ctrl", _D * 2),
-                ("t_send_fail", _D), ("t_bus_off", _D), ("t_ctrl_fail", _D), ("t_stall", _D), ("stall_s", _D),
-                ("rec", ctypes.POINTER(ctypes.c_double)), ("rec_cap", _L), ("rec_count", _L),
-                ("frames", ctypes.POINTER(Frame)), ("frame_cap", _L), ("frame_count", _L),
-                ("faults", ctypes.POINTER(FaultRec)), ("fault_cap", _L), ("fault_count", _L),
-                ("latched", _I), ("was_faulted", _I), ("late_run", _I), ("late_run_max", _I), ("stop_fd", _I),
-                ("latched_cycle", _L), ("late_held", _L), ("late_count", _L), ("dropped_feedback", _L),
-                ("malformed", _L), ("unknown", _L), ("emcy_frames", _L), ("waiting", _L), ("tx_errors", _L),
-                ("cycles", _L), ("late_max", _D), ("last_cmd", _D * 2), ("drain_capped", _L),
-                ("error", ctypes.c_char * 192)]
-
-# the ctypes mirror of each structure of gw_cycle.h, compared with the library's gw_layout field by field
-MIRRORS = {"GwField": Field, "GwAxis": Axis, "GwFrame": Frame, "GwFaultEvent": FaultRec, "GwLogEntry": LogEntry,
-           "GwLog": Log, "GwCycle": Cycle}
-
-
-def library_path() -> Path:
-    return REPO / "build" / "lib" / LIB_NAME
-
-
-_LIB = None
-
-
-def library() -> ctypes.CDLL:
-    global _LIB
-    if _LIB is None:
-        path = library_path()
-        if not path.is_file():
-            raise CycleError(f"the gateway's C cycle {path} is not built (run `fivebar build`; POSIX only)")
-        lib = ctypes.CDLL(str(path))
-        lib.gw_run.argtypes = [ctypes.POINTER(Cycle)]
-        lib.gw_run.restype = ctypes.c_int
-        lib.gw_validate.argtypes = [ctypes.POINTER(Cycle)]
-        lib.gw_validate.restype = ctypes.c_int
-        lib.gw_late_policy.argtypes = [ctypes.POINTER(Cycle), ctypes.c_double, ctypes.POINTER(ctypes.c_int)]
-        lib.gw_late_policy.restype = ctypes.c_int
-        lib.gw_probe.argtypes = [ctypes.c_double, ctypes.c_double, ctypes.c_double, ctypes.POINTER(ctypes.c_double),
-                                 ctypes.c_long]
-        lib.gw_probe.restype = ctypes.c_long
-        lib.gw_fault_name.argtypes = [ctypes.c_int]
-        lib.gw_fault_name.restype = ctypes.c_char_p
-        cp, lp = ctypes.POINTER(ctypes.c_char_p), ctypes.POINTER(ctypes.c_long)
-        lib.gw_layout.argtypes = [ctypes.c_int, cp, cp, lp, lp]
-        lib.gw_layout.restype = ctypes.c_int
-        bad = layout_mismatches(read_layout(lib.gw_layout), MIRRORS)
-        if bad:
-            raise CycleError(f"{path} does not match controller/gateway/ccycle.py ({'; '.join(bad[:4])}): rebuild "
-                             "(`fivebar build`) or update the mirror")
-        FAULTS[:] = [None] + fault_table(lib.gw_fault_name)
-        _LIB = lib
-    return _LIB
-
-
-def fault_table(name_of) -> list[Fault]:
-    """The faults by code 1, 2, ... of a library's fault table (name_of(code): its name, None beyond); every
-    supervisor.Fault must have a code, and every code must be a Fault."""
-    names = []
-    while (n := name_of(len(names) + 1)) is not None:
-        names.append(n.decode())
-    unknown = [n for n in names if n not in {f.value for f in Fault}]
-    missing = [f.value for f in Fault if f.value not in names]
-    if unknown or missing:
-        raise CycleError(f"the C cycle's fault table (gw_cycle.h GW_FAULT_TABLE) and supervisor.Fault differ: "
-                         f"{', '.join(unknown) or 'none'} only in C, {', '.join(missing) or 'none'} only in Python")
-    return [Fault(n) for n in names]
-
-
-def _fn(cfunc) -> int:
-    return ctypes.cast(cfunc, ctypes.c_void_p).value
 
 
 # --- the descriptor table -----------------------------------------------------------------------------------
@@ -212,7 +47,7 @@ def _pdo_fields(pdo) -> dict[int, tuple[int, int]]:
     return out
 
 
-def describe_axes(gw: "Gateway", c: Cycle) -> None:
+def describe_axes(gw: Any, c: Cycle) -> None:
     """Fill both axes' descriptors from the configuration and (CiA 402) the PDO mapping the master wrote."""
     cfg, proto = gw.cfg, gw.proto
     two_pi = 2.0 * math.pi
@@ -265,7 +100,7 @@ def describe_axes(gw: "Gateway", c: Cycle) -> None:
         a.last_heartbeat = w.last_heartbeat if w.last_heartbeat is not None else gw.clock.now()
 
 
-def _startup_feedback(gw: "Gateway", i: int) -> tuple[float, float]:
+def _startup_feedback(gw: Any, i: int) -> tuple[float, float]:
     """The joint (q, dq) of axis i in the drive's last feedback of the enable sequence."""
     ax, p = gw.cfg.axes[i], gw.proto
     if gw.cfg.protocol == "cia402":
@@ -280,11 +115,11 @@ class _SimBus:
     simulator stall (``sim_stall@T:S``) is the world held up: from T (plant time) for S it handles nothing and its
     plant waits; then it catches up, handling what queued meanwhile late, as the process held up by its host."""
 
-    def __init__(self, gw: "Gateway", c: Cycle) -> None:
+    def __init__(self, gw: Any, c: Cycle) -> None:
         self.gw, self.c = gw, c
         self.queued: list[can.Message] = []
         self.tick: int | None = None  # the drives' last clock tick
-        self.stall = next(((i.t, i.arg if i.arg is not None else sim_drives.STALL_DEFAULT)
+        self.stall = next(((i.t, i.arg if i.arg is not None else injection.STALL_DEFAULT)
                            for i in gw.injections if i.kind == "sim_stall"), None)
         self.send = SEND_HOOK(self._send)
         self.recv = RECV_HOOK(self._recv)
@@ -345,7 +180,7 @@ class _SimBus:
         return 1
 
 
-def _transport(gw: "Gateway", c: Cycle) -> None:
+def _transport(gw: Any, c: Cycle) -> None:
     cfg = gw.cfg
     if cfg.clock == "simulated":
         hooks = _SimBus(gw, c)
@@ -376,10 +211,7 @@ def stateless_refused(ctrl) -> str | None:
     time its torque was really held, from the controller's state saved before it (gw_cycle.c controller_step), so
     that the step after them begins at its own time with the measurement taken then; a controller that cannot
     save its state would be stepped from the gap's start with a measurement from its end."""
-    from controller.gateway import backends
-    from controller.gateway.loop import _FailingController
-
-    inner = ctrl.inner if isinstance(ctrl, _FailingController) else ctrl
+    inner = ctrl.inner if isinstance(ctrl, FailingController) else ctrl
     if getattr(inner, "can_save_state", False):
         return None
     if isinstance(inner, backends.FmuController):
@@ -389,14 +221,11 @@ def stateless_refused(ctrl) -> str | None:
             "cycles from the saved state (controller.backend = fmu can; python only on the lock-step clock)")
 
 
-def _controller(gw: "Gateway", c: Cycle, keep: list) -> None:
+def _controller(gw: Any, c: Cycle, keep: list) -> None:
     """The controller FMU's own functions and instance, or a callback into the Python controller."""
-    from controller.gateway import backends
-    from controller.gateway.loop import _FailingController
-
     ctrl = gw.controller
     c.t_ctrl_fail = NEVER
-    if isinstance(ctrl, _FailingController):
+    if isinstance(ctrl, FailingController):
         c.t_ctrl_fail = ctrl.t_fail
         ctrl = ctrl.inner
     if isinstance(ctrl, backends.FmuController):
@@ -441,76 +270,6 @@ def _controller(gw: "Gateway", c: Cycle, keep: list) -> None:
     c.callback = cb
 
 
-def read_ring(buf: np.ndarray, done: int, count, running: bool = True) -> tuple[np.ndarray, int, int]:
-    """The entries of a C ring (one producer: it writes entry j into slot j % cap, then publishes count = j + 1 with
-    a release store) that are new since ``done``: (a copy of them, the new ``done``, how many were lost). Lost: the
-    entries overwritten before they were read, and those the producer may have been overwriting while they were
-    copied (entry j's slot is reused by entry j + cap, written before count passes j + cap: j <= count - cap is
-    suspect once the copy is made; ``running`` False: the producer has returned, nothing is suspect). ``count()``
-    reads the published count."""
-    cap = len(buf)
-    n = int(count())
-    first = max(done, n - cap)
-    copy = buf[np.arange(first, n) % cap].copy() if n > first else buf[:0].copy()
-    # read again after the copy: what was (or may be being) reused meanwhile is dropped
-    safe = max(first, int(count()) - cap + 1) if running else first
-    safe = min(safe, n)
-    return copy[safe - first:], n, safe - done
-
-
-LOG_CAPACITY = 256  # the FMU's messages held in the cycle (a message per fault, not per cycle)
-
-
-class RingLog:
-    """The controller FMU's logger in C (gw_fmu_log, gw_cycle.h GwLog): while the cycle runs its messages go into a
-    fixed-size ring that the drainer thread copies into the FMU's FmuLog (no Python in the real-time thread); outside
-    the cycle each one is forwarded at once."""
-
-    def __init__(self, sink) -> None:
-        self.sink = sink  # () -> the FmuLog of the controller's current instance
-        self.entries = (LogEntry * LOG_CAPACITY)()
-        self.array = np.ctypeslib.as_array(self.entries)
-        self.s = Log()
-        self.s.entries, self.s.cap = ctypes.cast(self.entries, ctypes.POINTER(LogEntry)), LOG_CAPACITY
-        self.forward = LOG_FORWARD(self._forward)
-        self.s.forward = self.forward
-        self.done = 0
-        self.lost = 0
-
-    def _forward(self, _env, status, category, message) -> None:
-        try:
-            self.sink().record(int(status), (category or b"").decode(errors="replace"),
-                               (message or b"").decode(errors="replace"))
-        except Exception:  # noqa: BLE001 - never raise into the FMU
-            pass
-
-    def drain(self, running: bool = True) -> None:
-        new, self.done, lost = read_ring(self.array, self.done, lambda: self.s.count, running)
-        self.lost += lost
-        log_ = self.sink()
-        for e in new:
-            log_.record(int(e["status"]), _c_text(e["category"]), _c_text(e["text"]))
-
-
-def _c_text(field) -> str:
-    """A C string of a copied ring entry (a fixed-size char array): up to its terminating NUL."""
-    return bytes(field).split(b"\0", 1)[0].decode(errors="replace")
-
-
-def use_ring_logger(ctrl) -> "RingLog | None":
-    """The controller FMU's messages through the C logger (the FMU instantiated again with it), or None for a
-    controller that is not an FMU (the Python reference logs nothing through FMI)."""
-    from controller.gateway import backends
-
-    f = getattr(ctrl, "f", None)
-    if not isinstance(ctrl, backends.FmuController) or f is None:
-        return None
-    ring = RingLog(lambda: f.log)
-    f.c_logger = (ctypes.cast(library().gw_fmu_log, ctypes.c_void_p).value, ctypes.addressof(ring.s))
-    f.instantiate(0.0)
-    return ring
-
-
 FRAME_CAPACITY = 1 << 18  # frames held (~30 s of a CiA 402 session); beyond, the oldest are dropped and counted
 
 
@@ -518,12 +277,10 @@ class Prepared:
     """The C cycle's structure and its fixed-size records, allocated once before the enable sequence ends (a
     hand-over that allocates would leave the drives without SYNC past their watchdog)."""
 
-    def __init__(self, gw: "Gateway", capacity: int, frame_capacity: int | None = None) -> None:
-        from controller.gateway.backends import BackendRefused
-
+    def __init__(self, gw: Any, capacity: int, frame_capacity: int | None = None) -> None:
         library()
         if (why := stateless_refused(gw.controller)) is not None:
-            raise BackendRefused(why)
+            raise backends.BackendRefused(why)
         frame_capacity = frame_capacity or FRAME_CAPACITY
         self.c = Cycle()
         self.rec = np.zeros((capacity, len(REC_COLS)))
@@ -537,9 +294,8 @@ class Prepared:
         self.last_row: tuple[int, float] | None = None
         self.frame_array = np.ctypeslib.as_array(self.frames)
         c = self.c
-        from controller.gateway.loop import _FailingController
-
-        ctrl = gw.controller.inner if isinstance(gw.controller, _FailingController) else gw.controller
+    
+        ctrl = gw.controller.inner if isinstance(gw.controller, FailingController) else gw.controller
         self.ring_log = use_ring_logger(ctrl)
         c.log = ctypes.pointer(self.ring_log.s) if self.ring_log is not None else None
         c.rec, c.rec_cap = self.rec.ctypes.data_as(ctypes.POINTER(ctypes.c_double)), capacity
@@ -547,7 +303,7 @@ class Prepared:
         c.faults, c.fault_cap = ctypes.cast(self.faults, ctypes.POINTER(FaultRec)), len(self.faults)
         c.stop_fd = -1
 
-    def fill(self, gw: "Gateway", n: int) -> Cycle:
+    def fill(self, gw: Any, n: int) -> Cycle:
         """This run's state: the descriptor table, the clock, the supervisor's state, the controller."""
         cfg, clock, c = gw.cfg, gw.clock, self.c
         self.keep = [self.errors]
@@ -575,7 +331,7 @@ class Prepared:
         c.stall_s = 0.0
         for inj in gw.injections:
             if inj.kind == "stall" and inj.t < c.t_stall:
-                c.t_stall, c.stall_s = inj.t, inj.arg if inj.arg is not None else sim_drives.STALL_DEFAULT
+                c.t_stall, c.stall_s = inj.t, inj.arg if inj.arg is not None else injection.STALL_DEFAULT
             elif inj.kind == "send_fail":
                 c.t_send_fail = min(c.t_send_fail, inj.t)
             elif inj.kind == "bus_off":
@@ -608,7 +364,7 @@ def late_policy(c: Cycle, late: float) -> tuple[int, int]:
     return library().gw_late_policy(ctypes.byref(c), late, ctypes.byref(why)), why.value
 
 
-def run(gw: "Gateway", n: int) -> None:
+def run(gw: Any, n: int) -> None:
     """``n`` cyclic cycles in C. On the way out the clock and the cycle count are handed back at once (the safe
     stop follows from the next tick); the records are read by ``absorb`` after the safe stop."""
     lib = library()
@@ -677,173 +433,3 @@ def run(gw: "Gateway", n: int) -> None:
                                                        FAULTS[c.latched], None, "") if c.latched else None)
         if hasattr(gw.proto, "_next_hb"):
             gw.proto._next_hb = c.next_hb
-
-
-def _state_text(proto: str, v: float) -> str:
-    if v < 0:
-        return ""
-    return str(int(v)) if proto == "odrive" else statusword_text(v)
-
-
-def fault_detail(gw: "Gateway", r: FaultRec, errors: list[str]) -> str:
-    """The words of a fault the C cycle reported as numbers (supervisor.fault_text's words, the Python cycle's)."""
-    f = FAULTS[r.fault]
-    ax = gw.cfg.axes[r.axis] if r.axis >= 0 else None
-    name = ax.name if ax is not None else ""
-    a, b = r.a, r.b
-    if f in (Fault.FEEDBACK_LOST, Fault.ENCODER_NAN, Fault.ENCODER_RANGE, Fault.ENCODER_JUMP, Fault.FROZEN_ENCODER,
-             Fault.HEARTBEAT_LOST, Fault.DRIVE_FAULT, Fault.DRIVE_STATE, Fault.DRIVE_REBOOT, Fault.EMCY):
-        return fault_text(f, ax, a, b, gw.cfg.protocol)
-    if f is Fault.SEND_FAILED:
-        what = "SYNC" if a == 1 else "torque command"
-        why = {1: "send failed (injected)", 2: "bus-off: the CAN controller does not transmit"}.get(
-            int(b), "the operating system refused the frame")
-        return f"{what}: {why}"
-    if f is Fault.BUS_OFF:
-        return "CAN controller is bus-off"
-    if f is Fault.CONTROLLER_ERROR:
-        kind = int(a)
-        if kind == 0:
-            return f"controller status {int(b)}"
-        if kind == 3:
-            return errors.pop(0) if errors else "the controller raised"
-        if kind == 4:
-            return f"RuntimeError: fmi2DoStep returned fmi2Error at t = {b:g} (injected)"
-        if kind == 5:
-            return fault_text(Fault.CONTROLLER_ERROR, ax, b)
-        reason = getattr(getattr(getattr(gw.controller, "f", None), "log", None), "reason", lambda: "")()
-        call = {1: "fmi2SetReal", 2: "fmi2DoStep", 6: "fmi2GetReal/fmi2GetInteger",
-                7: "fmi2GetFMUstate/fmi2SetFMUstate"}.get(kind, "an FMI call")
-        return f"BackendError: controller: {call} at t={r.t:g} failed (status {int(b)}): {reason}"
-    if f is Fault.OVERRUN:
-        if b > 0:
-            return (f"cycle {r.cycle} started {a * 1e3:.2f} ms late (budget safety.max_late = "
-                    f"{b * 1e3:.2f} ms)")
-        return (f"cycle {r.cycle}: {int(a)} late cycles in a row (budget safety.max_consecutive_late = "
-                f"{int(-b)})")
-    return f"fault {r.fault}"
-
-
-def drain(gw: "Gateway", running: bool = True) -> None:
-    """The rows, frames and FMU messages the C cycle has published so far into the gateway's rings, recorder rows,
-    frame log and the FMU's log (from the drainer thread while the cycle runs, and once more after the safe stop).
-    Each ring is copied, then checked (``read_ring``): what the C rings overwrote before it was read, or while it
-    was copied, is counted in gw.rows_lost / gw.frames_lost (the run then has no verdict), never read half-written.
-    A row or frame is marked done before it is handed on: an error while handing it on never appends it twice.
-    ``running`` False: after gw_run returned (nothing is being written)."""
-    p = gw.c_cycle
-    c = p.c
-    clock, proto = gw.clock, gw.cfg.protocol
-    if p.ring_log is not None:
-        p.ring_log.drain(running)
-    new, end, lost = read_ring(p.frame_array, p.frames_done, lambda: c.frame_count, running)
-    gw.frames_lost += lost
-    p.frames_done = end - len(new)
-    for fr in new:
-        p.frames_done += 1
-        fid = int(fr["id"])
-        ext, rtr, dlc = bool(fid & 0x80000000), bool(fid & 0x40000000), int(fr["dlc"])
-        msg = can.Message(timestamp=float(fr["t"]), arbitration_id=fid & 0x1FFFFFFF, is_extended_id=ext,
-                          is_remote_frame=rtr, dlc=dlc, data=None if rtr else bytes(fr["data"][:min(8, dlc)]),
-                          is_rx=bool(fr["rx"]), check=False)
-        gw.recorder.on_frame(msg)
-    new, end, lost = read_ring(p.rec, p.rows_done, lambda: c.rec_count, running)
-    if lost:  # counted: the lateness ring's count, the lost rows
-        clock.lateness.count += lost
-        gw.rows_lost += lost
-    p.rows_done = end - len(new)
-    for r in new:
-        p.rows_done += 1
-        late = float(r[R["late"]])
-        k = int(r[R["k"]])
-        clock.lateness.append(late)
-        clock.last_late = late
-        if late > gw.cfg.period:
-            gw.late_log.append((k, late))
-        gw.cost.append(float(r[R["total"]]), float(r[R["ctrl"]]), 0.0, 0.0, float(r[R["wait"]]))
-        gw.judged.append(float(r[R["t"]]), float(r[R["tau_ctrl1"]]), float(r[R["tau_ctrl2"]]), float(r[R["status"]]))
-        pay = [("" if math.isnan(v) else (int(v) if proto == "cia402" else float(v)))
-               for v in (r[R["payload1"]], r[R["payload2"]])]
-        fault = FAULTS[int(r[R["fault"]])]
-        gw.recorder.cycle((k, float(r[R["t"]]), float(r[R["q1"]]), float(r[R["q2"]]), float(r[R["dq1"]]),
-                           float(r[R["dq2"]]), int(r[R["fresh1"]]), int(r[R["fresh2"]]), float(r[R["tau_ctrl1"]]),
-                           float(r[R["tau_ctrl2"]]), float(r[R["tau_cmd1"]]), float(r[R["tau_cmd2"]]), pay[0], pay[1],
-                           _state_text(proto, r[R["state1"]]), _state_text(proto, r[R["state2"]]),
-                           int(r[R["status"]]), int(r[R["faulted"]]), fault.value if fault else ""))
-        p.last_row = (k, float(r[R["t"]]))
-
-
-class Drainer(threading.Thread):
-    """Reads the C cycle's records while it runs (long sessions: the CSV and the frame log are written as they go,
-    the C rings never overflow). The normal scheduler on every CPU: the real-time thread preempts it at once."""
-
-    def __init__(self, gw: "Gateway", every: float = 0.05) -> None:
-        super().__init__(name="gateway-records", daemon=True)
-        self.gw, self.every = gw, every
-        self.done = threading.Event()
-        self.error: BaseException | None = None
-
-    def run(self) -> None:
-        try:  # this thread inherited the loop's SCHED_FIFO and CPU: give both back (Linux: per thread)
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-            os.sched_setaffinity(0, range(os.cpu_count() or 1))
-        except (OSError, AttributeError):
-            pass
-        try:
-            while not self.done.wait(self.every):
-                drain(self.gw)
-        except BaseException as exc:  # noqa: BLE001 - reported by the loop after the run
-            self.error = exc
-
-
-def absorb(gw: "Gateway") -> None:
-    """The rest of the C run's records (``drain``), then its totals: clock, late cycles, counters, faults."""
-    p = gw.c_cycle
-    if p is None or p.absorbed:
-        return
-    p.absorbed = True
-    c = p.c
-    arrays = {"faults": p.faults, "errors": p.errors}
-    provisional = gw.sup.latched if gw.sup.latched is not None and gw.sup.latched.detail == "" else None
-    if provisional is not None:
-        gw.sup.latched = None  # the worded event below replaces the one handed over for the safe stop
-    clock, sup = gw.clock, gw.sup
-    drain(gw, running=False)
-    n_rows = c.rec_count
-    if n_rows:
-        clock.lateness.max[0] = max(clock.lateness.max[0], c.late_max)
-    clock.late += c.late_count
-    gw.cycles += c.cycles
-    gw.late_held += c.late_held
-    gw.fb_held += c.fb_held
-    gw.gaps = {"redone": gw.gaps["redone"] + c.redone, "stretched": gw.gaps["stretched"] + c.stretched,
-               "longest_s": max(gw.gaps["longest_s"], c.gap_max)}
-    gw.late_run, gw.late_run_max = c.late_run, max(gw.late_run_max, c.late_run_max)
-    gw._last_cmd = (c.last_cmd[0], c.last_cmd[1])
-    gw._was_faulted = bool(c.latched)
-    cnt = sup.counters
-    cnt.dropped_feedback += c.dropped_feedback
-    cnt.malformed_frames += c.malformed
-    cnt.unknown_frames += c.unknown
-    cnt.emcy_frames += c.emcy_frames
-    cnt.controller_waiting += c.waiting
-    gw.tx_errors += c.tx_errors
-    for i in range(2):
-        a, w = c.axis[i], sup.watch[i]
-        w.missed, w.same, w.q, w.dq, w.tau, w.last_heartbeat = a.missed, a.same, a.q, a.dq, a.tau, a.last_heartbeat
-        w.implied = a.implied
-        w.last_raw = a.last_raw if a.has_last_raw else None
-        w.last_q = a.last_q if a.has_last_q else None
-        w.last_q_t = a.last_q_t
-    errors = arrays["errors"]
-    fr = arrays["faults"]
-    for j in range(max(0, c.fault_count - len(fr)), c.fault_count):
-        r = fr[j % len(fr)]
-        ev = FaultEvent(int(r.cycle), float(r.t), FAULTS[r.fault], r.axis if r.axis >= 0 else None,
-                        fault_detail(gw, r, errors))
-        sup.faults.append(ev)
-        if sup.latched is None:
-            sup.latched = ev
-    sup.faults.sort(key=lambda ev: ev.cycle)  # a fault of the safe stop (Python) after the cycle's (C)
-    if p.last_row is not None:
-        sup.cycle, sup.t = p.last_row

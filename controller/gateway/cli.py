@@ -18,7 +18,7 @@ from controller.gateway import config as gwconfig
 from plant import exit_codes
 from controller.gateway import loop
 from controller.gateway.backends import BackendRefused
-from controller.gateway.sim_drives import FAULTS, GATEWAY_FAULTS, STALLS, Injection, stall_refused
+from controller.gateway.injection import FAULTS, GATEWAY_FAULTS, STALLS, Injection, stall_refused
 from ssp.cli_args import UsageError
 
 

@@ -35,7 +35,8 @@ import numpy as np
 
 from controller.gateway import rt
 from controller.gateway.config import GatewayConfig
-from controller.gateway.sim_drives import STALL_DEFAULT, Injection, SimWorld
+from controller.gateway.injection import STALL_DEFAULT, Injection
+from controller.gateway.sim_drives import SimWorld
 
 READY = "drive_sim ready"
 STATS = "drive_sim stats "

@@ -28,7 +28,8 @@ from controller.gateway import cia402, odrive
 from controller.gateway.bus import GatewayBus
 from controller.gateway.cia402 import State
 from controller.gateway.config import GatewayConfig
-from controller.gateway.supervisor import AxisFeedback, Fault, Supervisor, fault_text
+from controller.gateway.faults import Fault, fault_text
+from controller.gateway.supervisor import AxisFeedback, Supervisor
 
 log = logging.getLogger(__name__)
 

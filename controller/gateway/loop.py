@@ -21,15 +21,13 @@ import logging
 import math
 import os
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
 import can
 import numpy as np
 
-from controller import metrics
-from controller.gateway import backends, ccycle
+from controller.gateway import backends, ccycle, ccycle_records
 from controller.gateway.bus import GatewayBus, open_bus
 from controller.gateway.clock import LockStepClock, RealTimeClock, SimulatedClock
 from controller.gateway.config import GatewayConfig
@@ -37,41 +35,19 @@ from controller.gateway.drives import DriveProtocol, StartupError, make_protocol
 from controller.gateway import rt
 from controller.gateway.recorder import Recorder
 from controller.gateway.ring import Ring
-from controller.gateway.sim_drives import SIM_FAULTS, Injection, SimWorld, stall_refused
-from controller.gateway.supervisor import Fault, Supervisor
+from controller.gateway.injection import SIM_FAULTS, Injection, stall_refused
+from controller.gateway.sim_drives import SimWorld
+from controller.gateway import faults
+from controller.gateway.failing_controller import FailingController
+from controller.gateway.faults import Fault
+from controller.gateway.summary import RunSummary, summarize
+from controller.gateway.supervisor import Supervisor
 
 log = logging.getLogger(__name__)
 
 # The controller's status 6: "waiting for a measurement consistent with the reference start" (zero torque, not
 # latched, retried each step; controller.python_controller.STATUS_WAITING). Every other non-zero status is a fault.
 CONTROLLER_WAITING = 6
-
-
-@dataclass
-class RunSummary:
-    protocol: str
-    clock: dict[str, Any]
-    cycles: int
-    startup_cycles: int
-    faults: list[dict]
-    latched: dict | None
-    counters: dict[str, int]
-    crossed: bool | None = None  # only with simulated drives (the plant's truth is known)
-    modes: list[int] | None = None
-    planned_modes: list[int] | None = None
-    final_error_mm: float | None = None
-    wall_time_s: float = 0.0
-    cycle_cost_us: float | None = None  # median wall time of a cycle: gateway + controller + simulated world
-    metrics: dict | None = None  # controller.metrics.evaluate of the plant's truth (simulated drives only)
-    late: dict[str, Any] = field(default_factory=dict)  # real time: late cycles held, budget, longest run
-    realtime: dict[str, str] = field(default_factory=dict)  # what the OS granted (SCHED_FIFO, affinity, mlockall)
-    drives: str = ""  # "in process (lock-step)", "out of process over udp_loopback ...", "real"
-    frame_log: str | None = None
-    cycle_log: str | None = None
-    extra: dict[str, Any] = field(default_factory=dict)
-
-    def to_dict(self) -> dict[str, Any]:
-        return dict(self.__dict__)
 
 
 def pose_source_refused(cfg: GatewayConfig) -> str | None:
@@ -89,40 +65,6 @@ def pose_source_refused(cfg: GatewayConfig) -> str | None:
         return None
     return (f"controller.params: est.pose_source = {code} estimates from {POSE_SOURCE_CODES[code]}, which the "
             f"gateway does not wire (it feeds the encoders only): use est.pose_source = {FROM_ENCODERS}")
-
-
-class _FailingController(backends.ControllerAdapter):
-    """Injected: the wrapped controller raises from time t on, as an FMU returning fmi2Error does."""
-
-    def __init__(self, inner: backends.ControllerAdapter, t_fail: float) -> None:
-        self.inner, self.t_fail = inner, t_fail
-
-    def set_measurements(self, *a: float) -> None:
-        self.inner.set_measurements(*a)
-
-    def do_step(self, t: float, H: float) -> int:
-        if t >= self.t_fail - 1e-12:
-            raise RuntimeError(f"fmi2DoStep returned fmi2Error at t = {t:g} (injected)")
-        return self.inner.do_step(t, H)
-
-    def torques(self) -> tuple[float, float]:
-        return self.inner.torques()
-
-    def restart(self, t: float) -> None:
-        self.inner.restart(t)
-
-    @property
-    def can_save_state(self) -> bool:
-        return self.inner.can_save_state
-
-    def save_state(self) -> None:
-        self.inner.save_state()
-
-    def restore_state(self) -> None:
-        self.inner.restore_state()
-
-    def close(self) -> None:
-        self.inner.close()
 
 
 class Gateway:
@@ -163,7 +105,7 @@ class Gateway:
             raise ValueError(why)
         for inj in self.injections:
             if inj.kind == "controller_error":
-                controller = _FailingController(controller, inj.t)
+                controller = FailingController(controller, inj.t)
         self.controller = controller
         self.k_abs = 0  # clock cycles since start (startup included)
         self.k0: int | None = None  # clock cycle of cyclic time 0
@@ -306,12 +248,12 @@ class Gateway:
                 elif inj.kind == "bus_off":
                     self.bus.bus_off = True
         if self.bus.state == can.BusState.ERROR:
-            sup.trip(Fault.BUS_OFF, None, "CAN controller is bus-off")
+            sup.trip(Fault.BUS_OFF, None, faults.BUS_OFF_TEXT)
         try:
             self.proto.begin_cycle()
             self._collect(self.k_abs * cfg.period)
         except can.CanError as exc:
-            sup.trip(Fault.SEND_FAILED, None, f"SYNC: {exc}")
+            sup.trip(Fault.SEND_FAILED, None, faults.send_failed_text("SYNC", str(exc)))
         fb = self.proto.take_feedback()
         meas = sup.check_feedback(fb)
         tau_ctrl, status = (0.0, 0.0), -1
@@ -353,7 +295,7 @@ class Gateway:
                 if status == CONTROLLER_WAITING:
                     sup.counters.controller_waiting += 1  # not started yet: zero torque, not a fault
                 elif status != 0:
-                    sup.trip(Fault.CONTROLLER_ERROR, None, f"controller status {status}")
+                    sup.trip(Fault.CONTROLLER_ERROR, None, faults.controller_status_text(status))
             except Exception as exc:  # an FMU error must not end the loop: it is a fault like any other
                 sup.trip(Fault.CONTROLLER_ERROR, None, f"{type(exc).__name__}: {exc}")
             self._last_ctrl = (tau_ctrl, status)
@@ -366,7 +308,7 @@ class Gateway:
             else:
                 payload = self.proto.send_torques(tau_cmd)
         except can.CanError as exc:
-            sup.trip(Fault.SEND_FAILED, None, f"torque command: {exc}")
+            sup.trip(Fault.SEND_FAILED, None, faults.send_failed_text("torque command", str(exc)))
             tau_cmd = sup.limit(tau_cmd)
         self._was_faulted = sup.faulted
         self._last_cmd = tau_cmd
@@ -428,7 +370,7 @@ class Gateway:
                 self.recorder.hold()  # the safe stop's frames go to the log after the cycle's last ones
             self.safe_stop()
             held = self.recorder.release()
-            ccycle.absorb(self)  # the rest of the C records into rings, recorder and faults: after the stop
+            ccycle_records.absorb(self)  # the rest of the C records into rings, recorder and faults: after the stop
             for msg in held:
                 self.recorder.on_frame(msg)
 
@@ -466,87 +408,8 @@ class Gateway:
                 self.world.close()
 
     def summary(self, wall: float = 0.0) -> RunSummary:
-        s = self.sup.summary()
-        out = RunSummary(protocol=self.cfg.protocol, clock=self.clock.stats(), cycles=self.cycles,
-                         startup_cycles=self.k0 or 0, faults=s["faults"], latched=s["latched"],
-                         counters={k: s[k] for k in ("dropped_feedback", "malformed_frames", "unknown_frames",
-                                                      "emcy_frames", "controller_waiting")},
-                         wall_time_s=wall, cycle_cost_us=float(np.median(self.cost.column(0)) * 1e6) if len(self.cost) else None,
-                         frame_log=str(self.recorder.frame_log) if self.recorder.frame_log else None,
-                         cycle_log=str(self.recorder.cycle_log) if self.recorder.cycle_log else None)
-        out.counters["feedback_held"] = self.fb_held
-        if self.c_cycle is not None:  # the C records: what their rings overwrote before it was read
-            out.counters["rows_lost"], out.counters["frames_lost"] = self.rows_lost, self.frames_lost
-            if self.c_cycle.ring_log is not None:
-                out.counters["fmu_messages_lost"] = self.c_cycle.ring_log.lost
-        out.extra["controller_gaps"] = dict(self.gaps)
-        out.late = self.late_stats() if self.clock.realtime else {}
-        out.realtime = dict(self.granted)
-        truth = self.truth
-        if truth is None and self.world is not None:
-            truth = self.world.truth.values()
-            self.truth_dropped = self.world.truth.dropped
-        if self.rows_lost:
-            out.extra["crossed_unknown"] = (f"{self.rows_lost} cycle rows of the C cycle's record were overwritten "
-                                            "before they were read: no verdict")
-        elif self.truth_dropped:
-            out.extra["crossed_unknown"] = (f"the plant's record kept the last {len(truth)} steps of the run, "
-                                            f"{self.truth_dropped} were dropped: no verdict")
-        elif truth is not None and len(truth):
-            truth = np.array(truth, dtype=float)
-            truth[:, 0] -= self.truth_shift
-            # the run's own span, on cyclic time: before it the controller had not started; after the safe stop
-            # the drives are off and the plant coasts
-            end = self.cycles * self.cfg.period + (self.clock.slip - self.slip_origin if self.slip_origin is not None
-                                                   else 0.0)
-            truth = truth[(truth[:, 0] >= -1e-9) & (truth[:, 0] <= end + 1e-9)]
-            out.modes = assembly_modes(truth[:, 3])
-            ref = self.cfg.controller.get("params", {}).get("ref.file")
-            try:
-                from controller.python_controller import DEFAULT_REF_FILE
-                from controller.reference_player import ReferencePlayer
-
-                player = ReferencePlayer(ref or DEFAULT_REF_FILE)
-                goal, _, _ = player.last()
-                out.final_error_mm = float(np.hypot(truth[-1, 1] - goal[0], truth[-1, 2] - goal[1]) * 1e3)
-                m = self.judge(truth, ref)
-                out.planned_modes = list(self._plan.modes)
-                out.metrics = m.as_dict()
-                # the run's verdict: the project's one definition (controller.metrics) and no gateway fault
-                out.crossed = bool(m.crossed and not self.sup.faults)
-            except (KeyError, FileNotFoundError, ValueError) as exc:
-                out.extra["crossed_unknown"] = str(exc)
-        return out
-
-    def judge(self, truth: np.ndarray, ref_file: str | None = None) -> metrics.Metrics:
-        """controller.metrics' verdict on a simulated-drive run: the plant's truth (pose, kappa) at every plant step,
-        the controller's commanded torque and status of the cycle at that time, the reference pose x_d(t)."""
-        from controller.python_controller import CONTROL_DEFAULTS, DEFAULT_REF_FILE
-        from controller.reference_player import ReferencePlayer
-
-        player = ReferencePlayer(ref_file or DEFAULT_REF_FILE)
-        self._plan = metrics.Plan.from_meta(player.meta)
-        tr = np.asarray(truth, dtype=float)
-        H = self.cfg.period
-        if self.judged.count > self.judged.capacity:
-            raise ValueError(f"the verdict needs every cycle's status: the run is longer than the "
-                             f"{self.judged.capacity} cycles kept")
-        rows = {int(round(r[0] / H)): r for r in self.judged.values()}  # cycle at t = k H
-        tau = np.zeros((len(tr), 2))
-        status = np.zeros(len(tr))
-        for j, t in enumerate(tr[:, 0]):
-            r = rows.get(int(round(t / H)))
-            if r is not None:
-                tau[j] = (r[1], r[2])
-                status[j] = r[3]
-        x_des = np.array([player.sample(float(t))[0] for t in tr[:, 0]])
-        tau_max = float(self.cfg.controller.get("params", {}).get("ctrl.tau_max", CONTROL_DEFAULTS["ctrl.tau_max"]))
-        return metrics.evaluate(tr[:, 0], tr[:, 1:3], x_des, tau, tr[:, 3], self._plan, tau_max, status)
-
-
-def assembly_modes(kappa: Sequence[float]) -> list[int]:
-    """The sequence of assembly modes sign(kappa) visited (controller.metrics.mode_sequence)."""
-    return list(metrics.mode_sequence(np.asarray(kappa, dtype=float))[0])
+        """The run's summary: counts, faults, lateness and, with simulated drives, its verdict (``summary``)."""
+        return summarize(self, wall)
 
 
 def build(cfg: GatewayConfig, sim: bool, injections: Sequence[Injection] = (), out_dir: Path | None = None,
