@@ -1,4 +1,6 @@
-"""Numbers for ``fivebar bench``: the gateway's cost per lock-step cycle and a short real-time 1 kHz run.
+"""The gateway bench, the one measuring library of ``fivebar bench --section gateway`` (ssp.bench_compare words its
+rows) and of ``python -m controller.gateway.bench``: the cost per lock-step cycle, against the Python backends too,
+real-time 1 kHz runs and crossings, the host alone.
 
 The lock-step cost uses simulated drives in this process on the virtual bus, so its "gateway" includes the
 simulated drives' work. The real-time rows run the drives out of process (``drive_sim``, over ``udp_loopback``:
@@ -188,17 +190,48 @@ def host_baseline(runs: int = 10, seconds: float = 4.8, protocol: str = "cia402"
     return res
 
 
+def backends_compare(protocol: str = "cia402", cycles: int = 2000, reps: int = 3) -> dict[str, Any]:
+    """The lock-step cycle with our FMUs against the Python reference backends, alternated ``reps`` times (the
+    host's drift falls on both): each run's median cycle [us], and the last FMU run's split."""
+    fmu, py = [], []
+    for _ in range(reps):
+        a = lockstep_cost(protocol, cycles, controller="fmu", plant="fmu")
+        b = lockstep_cost(protocol, cycles, controller="python", plant="python")
+        fmu.append(a["median_cycle_us"])
+        py.append(b["median_cycle_us"])
+    return {"protocol": protocol, "cycles": cycles, "repetitions": reps, "fmu_cycle_us": fmu,
+            "python_cycle_us": py, "last_fmu_split": a}
+
+
+def _measured(f, *args: Any) -> dict[str, Any]:
+    """f(*args), or {"error": its words}: one measurement that fails does not take the others with it."""
+    try:
+        return f(*args)
+    except Exception as exc:  # noqa: BLE001 - reported in the section's rows
+        return {"error": f"{type(exc).__name__}: {exc}"}
+
+
 def section_gateway(quick: bool, build: object = None, runs: int | None = None) -> dict[str, Any]:
-    """Both protocols: lock-step cost per cycle, a short real-time 1 kHz run, and ``runs`` real-time crossings
-    (default 10, 2 quick)."""
-    n, secs, default_runs = (500, 0.5, 2) if quick else (3000, 2.0, 10)
+    """Every number of ``fivebar bench --section gateway`` (ssp.bench_compare words its rows): the lock-step cycle
+    with our FMUs against the Python backends (CiA 402), the lock-step split of both protocols, a short real-time
+    1 kHz run and ``runs`` real-time crossings per protocol (default 10, 2 quick; none when the real-time run
+    failed), and the host alone. A measurement that raised is {"error": ...}."""
+    cycles, reps, secs, default_runs = (400, 2, 0.5, 2) if quick else (2000, 3, 2.0, 10)
     runs = runs or default_runs
-    out: dict[str, Any] = {}
+    out: dict[str, Any] = {"quick": quick, "runs": runs,
+                           "backends": _measured(backends_compare, "cia402", cycles, reps)}
     for proto in ("cia402", "odrive"):
-        out[proto] = {"lockstep": lockstep_cost(proto, n), "realtime": realtime_run(proto, secs),
-                      "crossings": realtime_crossings(proto, runs)}
-    out["host"] = host_baseline(runs)
-    out["median_cycle_us"] = statistics.median(out[p]["lockstep"]["median_cycle_us"] for p in ("cia402", "odrive"))
+        b = out["backends"]
+        # CiA 402's split is the comparison's last FMU run (the same measurement, not taken twice)
+        lock = (b["last_fmu_split"] if proto == "cia402" and "error" not in b
+                else _measured(lockstep_cost, proto, cycles))
+        rt_ = _measured(realtime_run, proto, secs)
+        cr = (_measured(realtime_crossings, proto, runs) if "error" not in rt_
+              else {"error": f"not measured: the real-time run failed ({rt_['error']})"})
+        out[proto] = {"lockstep": lock, "realtime": rt_, "crossings": cr}
+    out["host"] = _measured(host_baseline, runs)
+    medians = [out[p]["lockstep"]["median_cycle_us"] for p in ("cia402", "odrive") if "error" not in out[p]["lockstep"]]
+    out["median_cycle_us"] = statistics.median(medians) if medians else None
     return out
 
 
