@@ -868,40 +868,33 @@ def cpu_parallel_speedup(pairs: int) -> dict[str, float]:
 
 
 def section_gateway(quick: bool, build) -> dict:
-    """The CAN gateway's lock-step cycle (simulated drives, virtual bus): our FMUs vs the Python backends."""
+    """The CAN gateway's rows: controller.gateway.bench measures (``section_gateway``: the lock-step cycle, our FMUs
+    vs the Python backends; the real-time work and crossings with the drives out of process; the host alone), this
+    section words them. The machine is shared: the load average is reported."""
     try:
         from controller.gateway import bench as gw
     except Exception as exc:  # the gateway is optional for the benchmark
         return {"available": False, "reason": f"{type(exc).__name__}: {exc}",
                 "rows": [row("gateway lock-step cycle", "not available")]}
-    cycles, reps = (400, 2) if quick else (2000, 3)
-    fmu, py = [], []
-    try:
-        for _ in range(reps):
-            a = gw.lockstep_cost("cia402", cycles, controller="fmu", plant="fmu")
-            b = gw.lockstep_cost("cia402", cycles, controller="python", plant="python")
-            fmu.append(a["median_cycle_us"])
-            py.append(b["median_cycle_us"])
-    except Exception as exc:
-        return {"available": False, "reason": f"{type(exc).__name__}: {exc}",
-                "rows": [row("gateway lock-step cycle", "not available")]}
-    out = {"available": True, "protocol": "cia402", "cycles": cycles, "repetitions": reps,
+    m = gw.section_gateway(quick)
+    b, runs = m["backends"], m["runs"]
+    if "error" in b:
+        return {"available": False, "reason": b["error"], "rows": [row("gateway lock-step cycle", "not available")]}
+    fmu, py = b["fmu_cycle_us"], b["python_cycle_us"]
+    out = {"available": True, "protocol": b["protocol"], "cycles": b["cycles"], "repetitions": b["repetitions"],
            "fmu_cycle_us": stats(fmu), "python_cycle_us": stats(py), "python_vs_fmu": paired_ratio(py, fmu),
-           "last_fmu_split": a, "target_us": gw.TARGET_US}
+           "last_fmu_split": b["last_fmu_split"], "target_us": gw.TARGET_US,
+           "lockstep": {p: m[p]["lockstep"] for p in ("cia402", "odrive")}}
     out["rows"] = [row("gateway lock-step cycle, CiA 402 (alt: Python backends) [us]",
                        _fmt(out["fmu_cycle_us"], " us"), _fmt(out["python_cycle_us"], " us"),
                        _fmt(out["python_vs_fmu"], "x"), f"<= {gw.TARGET_US:g} us",
                        out["fmu_cycle_us"]["median"] <= gw.TARGET_US)]
-    # Against the wall clock (1 kHz), the drives in their own process (drive_sim over udp_loopback): the gateway's
-    # own work per cycle, and N real-time 4.8 s crossings. The machine is shared: the load average is reported.
-    seconds, runs = (0.5, 2) if quick else (2.0, 10)
     out["realtime"], out["crossings"] = {}, {}
     for proto in ("cia402", "odrive"):
-        try:
-            rt = gw.realtime_run(proto, seconds)
-            cr = gw.realtime_crossings(proto, runs)
-        except Exception as exc:
-            out["rows"].append(row(f"gateway real-time 1 kHz, {proto}", f"not available: {exc}"))
+        rt, cr = m[proto]["realtime"], m[proto]["crossings"]
+        if "error" in rt or "error" in cr:
+            why = rt.get("error") or cr["error"]
+            out["rows"].append(row(f"gateway real-time 1 kHz, {proto}", f"not available: {why}"))
             continue
         out["realtime"][proto], out["crossings"][proto] = rt, cr
         load = cr["load_average"][0][0]
@@ -916,10 +909,9 @@ def section_gateway(quick: bool, build) -> dict:
                                f"{cr['lateness_max_us']:.4g} us, load {load:g}",
                                target=f">= {gw.CROSSINGS_TARGET} of 10",
                                met=cr["crossed"] >= gw.CROSSINGS_TARGET * runs / 10))
-    try:  # the host alone (a C loop of the same clock, no bus, no work): the bound of the crossings rows
-        hb = gw.host_baseline(runs)
-    except Exception as exc:
-        out["rows"].append(row("host alone, the cycle's clock in C", f"not available: {exc}"))
+    hb = m["host"]  # the host alone (a C loop of the same clock, no bus, no work): the bound of the crossings rows
+    if "error" in hb:
+        out["rows"].append(row("host alone, the cycle's clock in C", f"not available: {hb['error']}"))
         return out
     out["host_baseline"] = hb
     cpus = " / ".join(f"{k}: max {v['lateness_max_us']:.4g} us, {v['stalls_beyond_budget']} beyond"
