@@ -14,6 +14,21 @@ def test_lockstep_cost_splits_the_cycle_into_its_parts():
     assert parts > 0 and r["target_us"] == 300.0 and isinstance(r["within_target"], bool)
 
 
+def test_backends_compare_alternates_our_fmus_and_the_python_backends():
+    r = bench.backends_compare("odrive", cycles=30, reps=2)
+    assert r["repetitions"] == 2 and len(r["fmu_cycle_us"]) == len(r["python_cycle_us"]) == 2
+    assert all(v > 0 for v in r["fmu_cycle_us"] + r["python_cycle_us"])
+    split = r["last_fmu_split"]
+    assert (split["controller"], split["plant"], split["cycles"]) == ("fmu", "fmu", 30)
+
+
+def test_a_measurement_that_raises_is_reported_not_lost():
+    def broken():
+        raise OSError("no such interface")
+    assert bench._measured(broken) == {"error": "OSError: no such interface"}
+    assert bench._measured(lambda x: {"v": x}, 3) == {"v": 3}
+
+
 def test_realtime_rows_report_the_gateways_own_work_and_the_crossings():
     r = bench.realtime_run("odrive", seconds=0.3)
     assert r["cycles"] == 300 and "out of process" in r["drives"]
@@ -37,3 +52,27 @@ def test_realtime_crossings_row_counts_runs_and_pools_the_lateness():
     r = bench.realtime_crossings("cia402", runs=1)
     assert r["runs"] == 1 and r["crossed"] + len(r["failures"]) == 1
     assert r["lateness_p50_us"] <= r["lateness_p99_us"] <= r["lateness_max_us"]
+
+
+def test_fivebar_bench_words_the_gateway_measurements_as_rows(monkeypatch):
+    """ssp.bench_compare's gateway section only words what controller.gateway.bench measured (one bench)."""
+    from ssp import bench_compare as bc
+
+    split = {"median_cycle_us": 150.0}
+    rt = {"work_median_us": 40.0, "work_p99_us": 90.0, "controller_median_us": 8.0}
+    cr = {"crossed": 2, "lateness_p50_us": 0.05, "lateness_p99_us": 100.0, "lateness_max_us": 900.0,
+          "load_average": [[1.0, 1.0, 1.0], [1.0, 1.0, 1.0]]}
+    measured = {"quick": True, "runs": 2,
+                "backends": {"protocol": "cia402", "cycles": 400, "repetitions": 2, "fmu_cycle_us": [150.0, 160.0],
+                             "python_cycle_us": [300.0, 320.0], "last_fmu_split": split},
+                "cia402": {"lockstep": split, "realtime": rt, "crossings": cr},
+                "odrive": {"lockstep": split, "realtime": {"error": "OSError: no bus"},
+                           "crossings": {"error": "not measured"}},
+                "host": {"error": "PermissionError: no SCHED_FIFO"}}
+    monkeypatch.setattr(bench, "section_gateway", lambda quick: measured)
+    out = bc.section_gateway(True, None)
+    assert out["available"] and out["python_vs_fmu"]["median"] == pytest.approx(2.0)
+    figures = [r["figure"] for r in out["rows"]]
+    assert len(figures) == 5 and "cia402" in figures[1] and "cia402" in figures[2]
+    assert "not available: OSError: no bus" in str(out["rows"][3]) and "no SCHED_FIFO" in str(out["rows"][4])
+    assert set(out["crossings"]) == {"cia402"} and "host_baseline" not in out
