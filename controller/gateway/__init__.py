@@ -4,8 +4,11 @@ drives on python-can's virtual bus, in lock-step (simulation) or in real time (b
 Modules, one concept each:
 ``config`` (TOML configuration), ``cia402`` and ``odrive`` (wire codecs, no I/O), ``bus`` (the recorded,
 fault-injectable bus wrapper), ``drives`` (the master side of both protocols behind one interface),
-``sim_drives`` (simulated drives that answer as the real protocols do), ``backends`` (plant and controller
-adapters chosen by name), ``supervisor`` (safety), ``clock`` (lock-step and real-time), ``recorder`` (cycle
-CSV + frame log), ``loop`` (the cycle), ``cli`` (``fivebar hil``), ``resolution`` (the payload-resolution
+``injection`` (the fault-injection vocabulary), ``sim_cia402`` and ``sim_odrive`` (simulated drives that answer as
+the real protocols do), ``sim_drives`` (the simulated world: plant and drives), ``backends`` (plant and controller
+adapters chosen by name), ``faults`` (the faults and their words), ``supervisor`` (safety), ``clock`` (lock-step
+and real-time), ``recorder`` (cycle CSV + frame log), ``loop`` (start-up, the lock-step cycle, safe stop),
+``summary`` (a run's summary and verdict), ``ccycle`` (the real-time cycle in C; its library mirror
+``ccycle_lib`` and records ``ccycle_records``), ``cli`` (``fivebar hil``), ``resolution`` (the payload-resolution
 bound), ``bench`` (numbers for ``fivebar bench``). See README.md.
 """
