@@ -112,7 +112,7 @@ def fault_detail(gw: Any, r: FaultRec, errors: list[str]) -> str:
         if kind == 0:
             return faults.controller_status_text(int(b))
         if kind == 3:
-            return errors.pop(0) if errors else "the controller raised"
+            return errors.pop(0) if errors else faults.CONTROLLER_RAISED
         if kind == 4:
             return faults.injected_step_error(b)
         if kind == 5:
@@ -123,7 +123,7 @@ def fault_detail(gw: Any, r: FaultRec, errors: list[str]) -> str:
         return faults.fmi_call_failed_text(call, r.t, int(b), reason)
     if f is Fault.OVERRUN:
         return faults.overrun_text(r.cycle, a, b)
-    return f"fault {r.fault}"
+    return faults.unknown_fault_text(r.fault)
 
 
 def drain(gw: Any, running: bool = True) -> None:

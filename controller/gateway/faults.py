@@ -99,6 +99,14 @@ SEND_BUS_OFF = "bus-off: the CAN controller does not transmit"  # why = 2
 SEND_OS = "the operating system refused the frame"  # why = 3
 
 
+CONTROLLER_RAISED = "the controller raised"  # a callback's exception whose words were lost
+
+
+def unknown_fault_text(code: int) -> str:
+    """A fault code the C cycle reported that has no name (a library newer than this module)."""
+    return f"fault {code}"
+
+
 def send_failed_text(what: str, why: str) -> str:
     """SEND_FAILED: what could not be sent ("SYNC", "torque command") and why."""
     return f"{what}: {why}"
