@@ -3,6 +3,8 @@ latch cleared only by an explicit reset; the real-time clock's overrun accountin
 
 import math
 
+import pytest
+
 from controller.gateway.clock import LockStepClock, RealTimeClock
 from controller.gateway.config import Axis, Safety
 from controller.gateway.faults import Fault
@@ -126,3 +128,104 @@ def test_realtime_clock_counts_a_deadline_missed_by_more_than_a_period_as_an_ove
     assert st["overruns"] == 1 and st["cycles"] == 1 and c.lateness[0] >= 0.01
     # the schedule slipped: the next deadline is one period after the late cycle, not ten periods ago
     assert c.slip >= 0.01 and c.deadline(1.0) == 1.0 + c.slip
+
+
+
+class _CChecks:
+    """The C cycle's supervision alone (gw_check_feedback, gw_limit) on the same axes and safety settings; the
+    position arrives as the Python side's raw value (1e-5 rad per count: ``fb``), the velocity in rad/s."""
+
+    def __init__(self, axes, safety, period):
+        import ctypes
+
+        from controller.gateway import ccycle_lib
+
+        self.lib, self.ct = ccycle_lib.library(), ctypes
+        c = self.c = ccycle_lib.Cycle()
+        c.period, c.sim = period, 1
+        c.feedback_timeout_cycles, c.frozen_cycles = safety.feedback_timeout(period), safety.frozen_cycles
+        c.heartbeat_timeout, c.max_joint_speed = safety.heartbeat_timeout, safety.max_joint_speed
+        self.records = (ccycle_lib.FaultRec * 256)()
+        c.faults, c.fault_cap = ctypes.cast(self.records, ctypes.POINTER(ccycle_lib.FaultRec)), 256
+        for a, ax in zip(c.axis, axes):
+            for f in (a.pos, a.vel):
+                f.mul = f.div = f.post = 1.0
+            a.pos.div = 1e5
+            a.sign, a.gear, a.offset = 1.0, 1.0, 0.0
+            a.q_min, a.q_max, a.tau_max, a.tau_rate_max = ax.q_min, ax.q_max, ax.tau_max, ax.tau_rate_max
+            a.count_rad = 2 * math.pi / (ax.counts_per_rev * ax.gear_ratio)
+
+    def check_feedback(self, k, now, fbs):
+        c, ct = self.c, self.ct
+        c.k_abs, c.sim_now = k, now
+        for a, f in zip(c.axis, fbs):
+            a.raw_pos, a.raw_vel = f.raw_position, f.dq
+        meas = (ct.c_double * 4)()
+        self.lib.gw_check_feedback(ct.byref(c), (ct.c_int * 2)(int(fbs[0].fresh), int(fbs[1].fresh)), meas)
+        return [(meas[0], meas[2]), (meas[1], meas[3])]
+
+    def limit(self, tau):
+        ct = self.ct
+        out = (ct.c_double * 2)()
+        self.lib.gw_limit(ct.byref(self.c), (ct.c_double * 2)(*tau), out)
+        return out[0], out[1]
+
+    def faults(self):
+        from controller.gateway.ccycle_lib import FAULTS
+
+        return [(FAULTS[r.fault], r.axis if r.axis >= 0 else None, int(r.cycle))
+                for r in self.records[:self.c.fault_count]]
+
+
+def _reading(q, dq):
+    raw = round(q * 1e5) if math.isfinite(q) else q
+    return fb(raw / 1e5 if math.isfinite(q) else q, dq, raw=raw)
+
+
+def test_the_c_cycles_checks_and_the_python_supervisor_agree_cycle_by_cycle():
+    """The same feedback, heartbeats and torques, 400 cycles of a fixed seed with every kind of bad reading mixed
+    in (missing, NaN, out of range, a jump, a frozen position while the velocity says it moves, a silent drive, a
+    non-finite torque): the C cycle's checks and the Python supervisor give the same measurements, the same torques
+    and the same faults in the same cycles (the two copies are cross-checked, not kept equal by hand)."""
+    import random
+
+    rng = random.Random(25)
+    seen = set()
+    for trial in range(12):
+        py, c = sup(), _CChecks(AXES, Safety(), H)
+        clock = [0.0]
+        py.now = lambda: clock[0]
+        q = [0.5, 0.7]
+        for k in range(400):
+            clock[0] = now = k * H
+            py.begin(k, now)
+            if k % 100 == 0 and not (trial % 5 == 4 and k > 0):  # trials 4, 9: drives that fall silent
+                for i in range(2):
+                    py.heartbeat(i, now)
+                    c.c.axis[i].last_heartbeat = now
+            fbs = []
+            for i in range(2):
+                dq = rng.uniform(-3.0, 3.0)
+                q[i] += dq * H
+                f, r = _reading(q[i], dq), rng.random()
+                if trial % 3 == 2 and i == 0 and k < 60:
+                    f = _reading(0.5, 1.0)  # frozen while the velocity says it moves
+                elif (trial % 4 == 1 and i == 1 and 200 <= k < 206) or r < 0.02 * (trial % 4):
+                    f = fb(fresh=False)
+                elif r < 0.003 * trial:
+                    f = _reading(math.nan, dq)
+                elif r < 0.004 * trial:
+                    f = _reading(2.5, dq)
+                elif r < 0.005 * trial:
+                    f = _reading(q[i] + 0.2, dq)
+                fbs.append(f)
+            assert c.check_feedback(k, now, fbs) == py.check_feedback(fbs), (trial, k)
+            tau = (rng.uniform(-2, 2), math.nan if trial == 7 and k == 300 else rng.uniform(-2, 2))
+            assert c.limit(tau) == py.limit(tau), (trial, k)
+            assert py.faulted == bool(c.c.latched), (trial, k, py.latched)
+        want = [(f.fault, f.axis, f.cycle) for f in py.faults]
+        assert c.faults() == want, trial
+        seen |= {f for f, _, _ in want}
+    # not vacuous: every per-cycle check of the supervisor fired in some trial
+    assert seen >= {Fault.FEEDBACK_LOST, Fault.ENCODER_NAN, Fault.ENCODER_RANGE, Fault.ENCODER_JUMP,
+                    Fault.FROZEN_ENCODER, Fault.HEARTBEAT_LOST, Fault.CONTROLLER_ERROR}, seen

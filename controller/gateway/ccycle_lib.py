@@ -142,6 +142,9 @@ def library() -> ctypes.CDLL:
         lib.gw_validate.restype = ctypes.c_int
         lib.gw_late_policy.argtypes = [ctypes.POINTER(Cycle), ctypes.c_double, ctypes.POINTER(ctypes.c_int)]
         lib.gw_late_policy.restype = ctypes.c_int
+        cyc, ints, dbl = ctypes.POINTER(Cycle), ctypes.POINTER(ctypes.c_int), ctypes.POINTER(ctypes.c_double)
+        lib.gw_check_feedback.argtypes, lib.gw_check_feedback.restype = [cyc, ints, dbl], None
+        lib.gw_limit.argtypes, lib.gw_limit.restype = [cyc, dbl, dbl], None
         lib.gw_probe.argtypes = [ctypes.c_double, ctypes.c_double, ctypes.c_double, ctypes.POINTER(ctypes.c_double),
                                  ctypes.c_long]
         lib.gw_probe.restype = ctypes.c_long

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 import struct
-from typing import TYPE_CHECKING
+from typing import Any
 
 import can
 import canopen
@@ -25,9 +25,6 @@ from controller.gateway import cia402
 from controller.gateway.cia402 import State
 from controller.gateway.config import Axis, GatewayConfig
 from controller.gateway.injection import DriveFaults
-
-if TYPE_CHECKING:
-    from controller.gateway.sim_drives import SimWorld
 
 
 class _LockStepNmtSlave(NmtSlave):
@@ -46,7 +43,8 @@ class _LockStepNmtSlave(NmtSlave):
 class SimCia402Drive:
     """A CiA 402 servo drive in cyclic synchronous torque, as a canopen.LocalNode on the virtual bus."""
 
-    def __init__(self, axis: Axis, index: int, cfg: GatewayConfig, world: "SimWorld", faults: DriveFaults) -> None:
+    def __init__(self, axis: Axis, index: int, cfg: GatewayConfig, world: Any, faults: DriveFaults) -> None:
+        # world: the sim_drives.SimWorld that owns this drive (not imported: it imports this module)
         self.axis, self.index, self.cfg, self.world, self.faults = axis, index, cfg, world, faults
         # the drive's SYNC watchdog (safety.drive_watchdog): no SYNC for this many periods in Operation Enabled:
         # fault reaction, torque off

@@ -5,16 +5,13 @@ cycle) and heartbeats (every 100 ms), RTR requests, Clear_Errors, Estop, Reboot.
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from typing import Any
 
 import can
 
 from controller.gateway import odrive
 from controller.gateway.config import Axis, GatewayConfig
 from controller.gateway.injection import DriveFaults
-
-if TYPE_CHECKING:
-    from controller.gateway.sim_drives import SimWorld
 
 
 class SimOdrive:
@@ -24,7 +21,8 @@ class SimOdrive:
     ERROR_DRV_FAULT = 0x20  # ODriveError.DRV_FAULT (0.6)
     ERROR_ESTOP = 0x4000  # AxisError ESTOP_REQUESTED
     ERROR_WATCHDOG = odrive.AXIS_ERROR_WATCHDOG_TIMER_EXPIRED
-    def __init__(self, axis: Axis, index: int, cfg: GatewayConfig, world: "SimWorld", faults: DriveFaults) -> None:
+    def __init__(self, axis: Axis, index: int, cfg: GatewayConfig, world: Any, faults: DriveFaults) -> None:
+        # world: the sim_drives.SimWorld that owns this drive (not imported: it imports this module)
         self.axis, self.index, self.cfg, self.world, self.faults = axis, index, cfg, world, faults
         # axis.config.watchdog_timeout (safety.drive_watchdog), fed by every command frame to the axis
         self.watchdog_timeout = cfg.safety.drive_watchdog

@@ -39,13 +39,15 @@ class RunSummary:
 
 
 def summarize(gw: Any, wall: float = 0.0) -> RunSummary:
-    """The summary of a gateway's run (``gw``: a ``loop.Gateway``, not imported: the loop imports this module); with simulated drives, its verdict."""
+    """The summary of a gateway's run; with simulated drives, its verdict. ``gw``: a ``loop.Gateway`` (not
+    imported: the loop imports this module)."""
     s = gw.sup.summary()
     out = RunSummary(protocol=gw.cfg.protocol, clock=gw.clock.stats(), cycles=gw.cycles,
                      startup_cycles=gw.k0 or 0, faults=s["faults"], latched=s["latched"],
                      counters={k: s[k] for k in ("dropped_feedback", "malformed_frames", "unknown_frames",
                                                   "emcy_frames", "controller_waiting")},
-                     wall_time_s=wall, cycle_cost_us=float(np.median(gw.cost.column(0)) * 1e6) if len(gw.cost) else None,
+                     wall_time_s=wall,
+                     cycle_cost_us=float(np.median(gw.cost.column(0)) * 1e6) if len(gw.cost) else None,
                      frame_log=str(gw.recorder.frame_log) if gw.recorder.frame_log else None,
                      cycle_log=str(gw.recorder.cycle_log) if gw.recorder.cycle_log else None)
     out.counters["feedback_held"] = gw.fb_held

@@ -220,6 +220,11 @@ GW_API void gw_fmu_log(void *env, const char *instance, int status, const char *
    torque), 2 beyond budget (overrun: *why 1 = later than max_late, 2 = too many in a row). */
 GW_API int gw_late_policy(GwCycle *g, double late, int *why);
 
+/* The cycle's supervision alone, on one cycle's feedback (fresh[i], the axis's raw_pos / raw_vel) and torques: the
+   same functions the cycle calls (step 4 and 6), for the cross-check with controller/gateway/supervisor.py */
+GW_API void gw_check_feedback(GwCycle *g, const int fresh[2], double meas[4]);
+GW_API void gw_limit(GwCycle *g, const double in[2], double out[2]);
+
 /* The cycle's clock alone, no bus, no work: the host's own lateness (the benchmark's baseline); cycles run. */
 GW_API long gw_probe(double seconds, double period, double spin, double *late, long cap);
 

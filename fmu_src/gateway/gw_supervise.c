@@ -84,6 +84,10 @@ void limit(GwCycle *g, const double in[2], double out[2])
     }
 }
 
+GW_API void gw_check_feedback(GwCycle *g, const int fresh[2], double meas[4]) { check_feedback(g, fresh, meas); }
+
+GW_API void gw_limit(GwCycle *g, const double in[2], double out[2]) { limit(g, in, out); }
+
 GW_API int gw_late_policy(GwCycle *g, double late, int *why)
 {
     *why = 0;
