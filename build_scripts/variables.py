@@ -16,6 +16,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import hashlib
+import math
 import uuid
 from dataclasses import dataclass, field, replace
 from typing import Callable
@@ -222,6 +223,7 @@ def plant_variables(pset: ParameterSet) -> list[Var]:
     ]
     v += external_sensor_variables()
     v += encoder_offset_variables("plant")
+    v += camera_mount_variables()
     return v
 
 
@@ -239,7 +241,8 @@ def encoder_offset_variables(side: str) -> list[Var]:
 # The external pose sensor (a camera or a laser tracker), appended so the value references before it keep theirs.
 CAM_DEFAULTS = {"cam.enabled": 0, "cam.rate": 200.0, "cam.latency": 5e-3, "cam.noise_std": 2e-5,
                 "cam.dropout": 0.0, "cam.seed": 2}
-CAM_QUEUE = 64  # measurements in flight (taken, not yet delivered): cam.latency * cam.rate must stay below it
+CAM_QUEUE = 512  # measurements in flight (taken, not yet delivered): cam.latency * cam.rate must stay below it
+# (the calibration samples at 1 kHz: a 150 ms vision pipeline keeps 150 in flight)
 
 
 def external_sensor_variables() -> list[Var]:
@@ -274,6 +277,31 @@ def external_sensor_variables() -> list[Var]:
         Var("cam_age", F, "output", "discrete",
             "age of the sample in x_cam, y_cam: t - t_j (>= cam.latency; grows through dropouts; 0 when "
             "cam_valid = 0)", "s"),
+    ]
+
+
+# The camera as mounted (issue 23), appended after the encoder offsets so every value reference before keeps its.
+# The frame: the camera's origin at (cam.offset_x, cam.offset_y) in the base frame, its axes turned by
+# cam.rotation; the sample is the pose in that frame, R(-cam.rotation) (x - offset), plus the noise.
+CAM_MOUNT = ("cam.offset_x", "cam.offset_y", "cam.rotation")
+
+
+def camera_mount_variables() -> list[Var]:
+    """The plant camera's registration and its timestamp errors (all 0: the ideal camera of before)."""
+    F = "Float64"
+    return [
+        Var("cam.offset_x", F, "parameter", "fixed", "external sensor frame: x of its origin in the base frame",
+            "m", 0.0, min=-1.0, max=1.0),
+        Var("cam.offset_y", F, "parameter", "fixed", "external sensor frame: y of its origin in the base frame",
+            "m", 0.0, min=-1.0, max=1.0),
+        Var("cam.rotation", F, "parameter", "fixed", "external sensor frame: angle of its axes from the base "
+            "frame's; x_cam, y_cam = R(-cam.rotation) (x - offset) + noise", "rad", 0.0, min=-math.pi,
+            max=math.pi),
+        Var("cam.age_jitter", F, "parameter", "fixed", "external sensor: standard deviation of each sample's "
+            "timestamp error (Gaussian, its own generator): cam_age is the age the sensor reports, not the truth",
+            "s", 0.0, min=0.0),
+        Var("cam.age_bias", F, "parameter", "fixed", "external sensor: constant error of the reported age "
+            "(cam_age = true age + cam.age_bias + the jitter)", "s", 0.0, min=-1.0, max=1.0),
     ]
 
 
@@ -413,6 +441,26 @@ def controller_variables(pset: ParameterSet) -> list[Var]:
         Var("cam_rejected", I, out, "discrete", "fused: external sensor samples rejected so far (Mahalanobis gate "
             "est.cam_gate, or malformed); each is logged (the first 20)"),
     ]
+    # The camera as mounted (issue 23), appended so every value reference before keeps its.
+    from controller.estimators import CAM_MAX_AGE_LIMIT
+    v += [
+        pf("est.cam_offset_x", "fused: x of the external sensor frame's origin in the base frame, as the controller "
+           "knows it (the plant's cam.offset_x; `fivebar calibrate` identifies it)", "m", min=-1.0, max=1.0),
+        pf("est.cam_offset_y", "fused: y of the external sensor frame's origin (the plant's cam.offset_y)", "m",
+           min=-1.0, max=1.0),
+        pf("est.cam_rotation", "fused: angle of the external sensor frame's axes from the base frame's (the plant's "
+           "cam.rotation): a sample is h = R(-est.cam_rotation) (x - offset)", "rad", min=-math.pi, max=math.pi),
+        pf("est.cam_max_age", "fused: oldest sample the history takes (its sample time t - cam_age); an older one "
+           f"is dropped (cam_dropped, logged); at most {CAM_MAX_AGE_LIMIT:g} s (the history's capacity at 1 kHz)",
+           "s", min=0.0, min_exclusive=True, max=CAM_MAX_AGE_LIMIT),
+        pf("est.cam_adapt", "fused: window, in samples, of the innovation-based estimate of the sensor's noise "
+           "(the variance used is the larger of est.cam_std^2 and that estimate); 0: est.cam_std as told", None,
+           min=0.0),
+        Var("cam_dropped", I, out, "discrete", "fused: external sensor samples dropped for their age (older than "
+            "est.cam_max_age or the history, or than the last sample used); each is logged (the first 20)"),
+        Var("cam_std_est", F, out, "discrete", "fused: the noise std of the external sensor the filter uses "
+            "(est.cam_std, or the innovation-based estimate when larger, est.cam_adapt > 0)", "m"),
+    ]
     # After exitInitializationMode (controller_model.c, initial_outputs): x_des, y_des are the reference at the
     # start time (the *_ref inputs when ref.source = 1); the pose, kappa and assembly mode come from the
     # measurement inputs and are compared with that reference; the rest is 0 until the first doStep.
@@ -431,8 +479,11 @@ interpolation on its grid, last row held; or the <code>*_ref</code> inputs); the
 (<code>est.method</code> 0: the paper's DGM with branch continuity and filtered finite differences; 1: an EKF on
 (x, x') driven by the model's forward dynamics with the torque actually commanded; with
 <code>est.pose_source</code> = 2, "fused", that EKF also takes the delayed external sensor x_cam, y_cam, cam_valid,
-cam_age at the time each sample was taken, from a history of the last 64 steps re-propagated to now, with a
-Mahalanobis gate <code>est.cam_gate</code> and the kinematic model's joint-space bias in its state); the outer loop
+cam_age at the time each sample was taken, seen in the sensor's frame (<code>est.cam_offset_x</code>,
+<code>est.cam_offset_y</code>, <code>est.cam_rotation</code>), from a history of 512 steps re-propagated to now
+(samples older than <code>est.cam_max_age</code> dropped, counted in cam_dropped), with a Mahalanobis gate
+<code>est.cam_gate</code>, an innovation-based estimate of the sensor's noise (<code>est.cam_adapt</code>,
+cam_std_est) and the kinematic model's joint-space bias in its state); the outer loop
 u = x_d'' + Kd (x_d' - x') + Kp (x_d - x) + Ki int e; the law (<code>ctrl.law</code> 0: eq. 9 with the projection
 of w_u into Im(A_r^T) blended over |kappa| &lt; ctrl.eps_sing; 1: eq. 4; 2: w_d = 0 near the singularity; 4: the
 time-varying LQR, eq. 9 at the reference state minus K(t) (x_est - x_d, v_est - v_d), K(t) the gain schedule
