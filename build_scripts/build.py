@@ -21,10 +21,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from build_scripts import generate as gen
+from build_scripts import locations
 from build_scripts.variables import FMUS
 
-ROOT = Path(__file__).resolve().parent.parent
-FMU_SRC = ROOT / "fmu_src"
+ROOT = locations.ROOT
+FMU_SRC = locations.FMU_SRC
 MINGW_CC = "x86_64-w64-mingw32-gcc"
 
 
@@ -146,7 +147,8 @@ def package(model: str, fmi_version: int, gen_dir: Path, linux_bin: Path, window
 def build(build_dir: Path | None = None, windows: bool | None = None, jobs: int | None = None,
           quiet: bool = True, models: list[str] | None = None) -> BuildResult:
     """Generate, compile and package every FMU; returns the artifact paths."""
-    build_dir = Path(build_dir or ROOT / "build")
+    locations.require_sources()  # an installed fivebar ships its FMUs and has nothing to compile
+    build_dir = Path(build_dir or locations.CHECKOUT_BUILD)
     cmake = cmake_executable()
     jobs = jobs or os.cpu_count() or 2
     windows = mingw_available() if windows is None else windows

@@ -11,8 +11,7 @@ from pathlib import Path
 from build_scripts.variables import FMUS, UNITS, FmuSpec, Var
 from plant.params import ParameterSet, load
 
-GENERATION_TOOL = "fivebar-fmi build_scripts/generate.py"
-VERSION = "0.1.0"
+from build_scripts.version import GENERATION_TOOL, VERSION  # noqa: F401 (the modelDescription's; one version)
 LOG_CATEGORIES = [
     ("logEvents", "initialization, termination, instance life cycle"),
     ("logStatusWarning", "calls that returned a warning"),

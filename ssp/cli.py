@@ -14,6 +14,7 @@ import argparse
 import importlib
 import sys
 
+from build_scripts.version import VERSION
 from plant import exit_codes
 from ssp.cli_args import Parser
 
@@ -43,6 +44,8 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     nothing."""
     parser = Parser(prog="fivebar", description="fivebar-fmi: five-bar Type 2 crossing, "
                                      "FMUs, co-simulation and HIL")
+    parser.add_argument("--version", action="version", version=f"fivebar {VERSION}",
+                        help="print the version (the package's, the FMUs' and the .ssp's) and exit")
     parser.add_argument("--debug", action="store_true",
                         help="show tracebacks; the FMUs log every category, their messages echoed on stderr")
     sub = parser.add_subparsers(dest="command", required=True)

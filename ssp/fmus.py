@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from build_scripts import locations
 from ssp import system
 
 
@@ -19,8 +20,23 @@ def build_system_ssp(out: Path = system.SSP_PATH) -> Path:
                      step=sc.step)
 
 
+def shipped() -> dict[str, Path]:
+    """The FMUs and the .ssp an installed wheel carries (built with the wheel); an error names a missing one."""
+    found = {f"{'fmi3/' if v == 3 else ''}{system.COMPONENTS[c]}": system.fmu_path(c, v)
+             for c in (system.PLANT, system.CONTROLLER) for v in (2, 3)}
+    found["ssp"] = system.SSP_PATH
+    for path in found.values():
+        if not path.is_file():
+            raise FileNotFoundError(f"this installed fivebar has no {path}: its wheel was built without it; "
+                                    "reinstall fivebar-fmi")
+    return found
+
+
 def ensure_built(quiet: bool = True) -> dict[str, Path]:
-    """Build what is missing or stale (incremental: a no-op when nothing changed), the .ssp included."""
+    """Build what is missing or stale (incremental: a no-op when nothing changed), the .ssp included; in an
+    installed package, the FMUs it ships (nothing is compiled at run time)."""
+    if not locations.source_checkout():
+        return shipped()
     import contextlib
     import sys
     from build_scripts.build import build

@@ -23,6 +23,7 @@ from xml.sax.saxutils import quoteattr
 
 from fmpy import read_model_description
 
+from build_scripts.version import GENERATION_TOOL, VERSION
 from controller import lqr, tempdirs
 from ssp import system
 
@@ -118,7 +119,8 @@ def build_ssp(out: str | Path = system.SSP_PATH, plant_fmu: str | Path | None = 
 
     ssd = ['<?xml version="1.0" encoding="UTF-8"?>',
            f'<ssd:SystemStructureDescription xmlns:ssc="{NS["ssc"]}" xmlns:ssd="{NS["ssd"]}" '
-           f'xmlns:osp="{NS["osp"]}" xmlns:oms="{NS["oms"]}" version="1.0" name="FiveBarCrossing">',
+           f'xmlns:osp="{NS["osp"]}" xmlns:oms="{NS["oms"]}" version="1.0" name="FiveBarCrossing" '
+           f'fileversion="{VERSION}" generationTool="{GENERATION_TOOL}">',  # SSP 1.0's top-level metadata
            '  <ssd:System name="FiveBarCrossing" description="Five-bar plant and Cartesian CTC crossing a Type 2 '
            'singularity">',
            "    <ssd:Elements>"]

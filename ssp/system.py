@@ -7,10 +7,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from build_scripts import locations
 from plant import params as parameters
 
-ROOT = Path(__file__).resolve().parent.parent
-BUILD = ROOT / "build"
+ROOT = locations.ROOT
+BUILD = locations.artifacts_dir()  # build/ of a checkout, or the FMUs an installed wheel ships
 FMU_DIR = BUILD / "fmu"
 SSP_PATH = BUILD / "ssp" / "FiveBarCrossing.ssp"
 

@@ -16,11 +16,11 @@ from abc import ABC, abstractmethod
 from pathlib import Path
 from typing import Any, Mapping
 
+from build_scripts import locations
 from plant import exit_codes
 
-REPO = Path(__file__).resolve().parents[2]
-DEFAULT_PLANT_FMU = REPO / "build" / "fmu" / "FiveBarPlant.fmu"
-DEFAULT_CONTROLLER_FMU = REPO / "build" / "fmu" / "FiveBarController.fmu"
+DEFAULT_PLANT_FMU = locations.artifacts_dir() / "fmu" / "FiveBarPlant.fmu"
+DEFAULT_CONTROLLER_FMU = locations.artifacts_dir() / "fmu" / "FiveBarController.fmu"
 
 
 class BackendError(RuntimeError):

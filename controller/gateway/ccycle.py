@@ -27,6 +27,7 @@ import can
 import logging
 import numpy as np
 
+from build_scripts import locations
 from controller.c_abi import layout_mismatches, read_layout
 from controller.gateway import cia402, odrive, sim_drives
 from controller.gateway.supervisor import FaultEvent, Fault, fault_text, statusword_text
@@ -36,7 +37,6 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 LIB_NAME = "libfivebar_gwcycle.dylib" if sys.platform == "darwin" else "libfivebar_gwcycle.so"
-REPO = Path(__file__).resolve().parents[2]
 TRANSPORTS = {"udp_loopback": 0, "socketcan": 1}
 HOOK = 2  # gw_cycle.h GW_HOOK: frames through two callbacks (the simulated clock's drives in this process)
 NEVER = 1e300
@@ -147,7 +147,7 @@ MIRRORS = {"GwField": Field, "GwAxis": Axis, "GwFrame": Frame, "GwFaultEvent": F
 
 
 def library_path() -> Path:
-    return REPO / "build" / "lib" / LIB_NAME
+    return locations.artifacts_dir() / "lib" / LIB_NAME
 
 
 _LIB = None

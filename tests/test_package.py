@@ -1,0 +1,210 @@
+"""The installable package (issue 28): one version everywhere, a wheel that carries the FMUs, the .ssp, the C
+libraries and every data file, and (slow) that wheel installed offline into a fresh venv runs `fivebar` from an
+empty folder without writing into site-packages.
+
+The wheel is built from this checkout without build isolation (the backend and the FMU build's requirements
+are in the test environment: the `test` extra), so no index is needed; its FMU build is `fivebar build`'s,
+incremental on build/.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+import zipfile
+from importlib import metadata
+from pathlib import Path
+
+import pytest
+
+from build_scripts import locations
+from build_scripts.version import GENERATION_TOOL, VERSION
+
+REPO = Path(__file__).resolve().parents[1]
+PACKAGES = ("plant", "controller", "ssp", "build_scripts")
+FMUS = ("FiveBarPlant", "FiveBarController")
+ARTIFACTS = "build_scripts/artifacts"  # where setup.py puts them in the wheel; build_scripts.locations.SHIPPED
+
+
+def _python_build(out: Path, *what: str) -> Path:
+    """`python -m build <what> --no-isolation` of this checkout into `out`; the one artifact it wrote."""
+    res = subprocess.run([sys.executable, "-m", "build", *what, "--no-isolation", "--outdir", str(out), str(REPO)],
+                         capture_output=True, text=True, timeout=1800)
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    (made,) = out.iterdir()
+    return made
+
+
+@pytest.fixture(scope="module")
+def wheel(tmp_path_factory) -> Path:
+    return _python_build(tmp_path_factory.mktemp("wheel"), "--wheel")
+
+
+@pytest.fixture(scope="module")
+def sdist(tmp_path_factory) -> Path:
+    return _python_build(tmp_path_factory.mktemp("sdist"), "--sdist")
+
+
+def _ssd_root(ssp: Path) -> ET.Element:
+    with zipfile.ZipFile(ssp) as z:
+        return ET.fromstring(z.read("SystemStructure.ssd"))
+
+
+# ---------------------------------------------------------------------------------------------- one version
+
+def test_the_package_metadata_the_fmus_the_ssp_and_the_cli_carry_one_version(fmu_build, tmp_path):
+    """build_scripts/version.py is the only place the number is written: the installed metadata, both FMUs'
+    modelDescription (FMI 2 and 3: version, generationTool), the .ssp's SSD (fileversion, generationTool) and
+    `fivebar --version` all say it."""
+    from fmpy import read_model_description
+
+    from ssp.fmus import build_system_ssp
+    assert metadata.version("fivebar-fmi") == VERSION
+    assert VERSION in GENERATION_TOOL
+    for key, path in fmu_build.fmus.items():
+        md = read_model_description(str(path), validate=False)
+        assert (md.version, md.generationTool) == (VERSION, GENERATION_TOOL), key
+    ssd = _ssd_root(build_system_ssp(tmp_path / "system.ssp"))
+    assert (ssd.get("fileversion"), ssd.get("generationTool")) == (VERSION, GENERATION_TOOL)
+    res = subprocess.run([sys.executable, "-m", "ssp.cli", "--version"], capture_output=True, text=True, timeout=120)
+    assert (res.returncode, res.stdout.strip()) == (0, f"fivebar {VERSION}"), res.stderr
+
+
+def test_the_version_is_written_in_one_place():
+    """pyproject.toml reads the version from build_scripts/version.py; no other file of the project spells it."""
+    pyproject = (REPO / "pyproject.toml").read_text()
+    assert 'dynamic = ["version"]' in pyproject and 'attr = "build_scripts.version.VERSION"' in pyproject
+    literal = re.compile(r"""\bVERSION\s*=\s*["']\d""")
+    hits = [str(p.relative_to(REPO)) for pkg in PACKAGES for p in (REPO / pkg).rglob("*.py")
+            if literal.search(p.read_text())]
+    assert hits == ["build_scripts/version.py"]
+
+
+# ---------------------------------------------------------------------------------------------- the wheel
+
+def test_the_wheel_is_tagged_for_this_platform_and_any_python3(wheel):
+    """Native code inside (FMU binaries, the C engine), no Python extension: py3-none-<platform>."""
+    assert re.fullmatch(rf"fivebar_fmi-{re.escape(VERSION)}-py3-none-linux_x86_64\.whl", wheel.name), wheel.name
+
+
+def test_the_wheel_carries_both_fmus_in_fmi2_and_fmi3_and_fmpy_validates_them(wheel, tmp_path):
+    """Each FMU of the wheel validates with fmpy, has the Linux binary, and the Windows one when MinGW-w64 is
+    here (the wheel build cross-compiles it as `fivebar build` does)."""
+    from fmpy.validation import validate_fmu
+
+    from build_scripts.build import mingw_available
+    with zipfile.ZipFile(wheel) as z:
+        names = set(z.namelist())
+        for model in FMUS:
+            for sub, linux, win in (("", "linux64", "win64"), ("fmi3/", "x86_64-linux", "x86_64-windows")):
+                member = f"{ARTIFACTS}/fmu/{sub}{model}.fmu"
+                assert member in names
+                fmu = tmp_path / sub.strip("/") / f"{model}.fmu"
+                fmu.parent.mkdir(exist_ok=True)
+                fmu.write_bytes(z.read(member))
+                assert validate_fmu(str(fmu)) == [], member
+                with zipfile.ZipFile(fmu) as f:
+                    inside = set(f.namelist())
+                assert f"binaries/{linux}/{model}.so" in inside
+                assert (f"binaries/{win}/{model}.dll" in inside) == mingw_available(), member
+
+
+def test_the_wheel_carries_the_ssp_and_the_c_libraries(wheel):
+    """The .ssp (its two FMUs inside) and the C libraries the commands load (the C engine, the gateway's
+    cycle): a command of the installed package compiles nothing."""
+    with zipfile.ZipFile(wheel) as z:
+        names = set(z.namelist())
+        ssp = z.read(f"{ARTIFACTS}/ssp/FiveBarCrossing.ssp")
+    assert {f"{ARTIFACTS}/lib/libfivebar_core.so", f"{ARTIFACTS}/lib/libfivebar_cosim.so",
+            f"{ARTIFACTS}/lib/libfivebar_gwcycle.so"} <= names
+    import io
+    with zipfile.ZipFile(io.BytesIO(ssp)) as s:
+        assert {"SystemStructure.ssd", "resources/FiveBarPlant.fmu", "resources/FiveBarController.fmu"} <= set(
+            s.namelist())
+
+
+def test_the_wheel_carries_every_data_file_of_the_packages(wheel):
+    """Every file git tracks under a package that is not Python source (parameter sets, trajectories, gateway
+    configurations, templates) is in the wheel at the same place."""
+    tracked = subprocess.run(["git", "ls-files", *PACKAGES], cwd=REPO, capture_output=True, text=True,
+                             check=True).stdout.split()
+    data = {p for p in tracked if not p.endswith(".py")}
+    assert data, "no data file found: the check would pass on nothing"
+    with zipfile.ZipFile(wheel) as z:
+        names = set(z.namelist())
+    assert sorted(data - names) == []
+
+
+def test_the_wheel_holds_the_packages_and_no_sources_tests_or_build_tree(wheel):
+    """Top level: the four packages and the metadata (the namespace step of issue 28 renames them); no C sources,
+    tests or build/ (the FMUs carry their own sources/)."""
+    with zipfile.ZipFile(wheel) as z:
+        tops = {n.split("/")[0] for n in z.namelist()}
+    assert tops == {*PACKAGES, f"fivebar_fmi-{VERSION}.dist-info"}
+
+
+def test_the_sdist_carries_the_c_sources_and_the_build_step(sdist):
+    """pip builds the wheel from the sdist: it needs fmu_src/ (CMake, the C layers, the MinGW toolchain file)
+    and setup.py."""
+    import tarfile
+    with tarfile.open(sdist) as t:
+        names = {n.split("/", 1)[1] for n in t.getnames() if "/" in n}
+    tracked = subprocess.run(["git", "ls-files", "fmu_src"], cwd=REPO, capture_output=True, text=True,
+                             check=True).stdout.split()
+    assert tracked and sorted(set(tracked) - names) == []
+    assert {"setup.py", "pyproject.toml", "build_scripts/version.py"} <= names
+
+
+def test_an_installed_fivebar_refuses_to_compile_with_the_reason(monkeypatch, tmp_path):
+    """Without fmu_src/ beside the packages (site-packages), `fivebar build` says where the shipped FMUs are
+    instead of failing in CMake (the error of issue 28)."""
+    from build_scripts import build
+    monkeypatch.setattr(locations, "FMU_SRC", tmp_path / "fmu_src")
+    with pytest.raises(locations.NoSources, match="ships its FMUs prebuilt in"):
+        build.build(tmp_path / "build")
+    assert not (tmp_path / "build").exists()
+
+
+# ---------------------------------------------------------------------------------------------- installed
+
+def _tree(root: Path) -> dict[str, tuple[int, int]]:
+    return {str(p.relative_to(root)): (p.stat().st_size, p.stat().st_mtime_ns)
+            for p in root.rglob("*") if p.is_file()}
+
+
+@pytest.mark.slow
+def test_the_wheel_installed_offline_in_a_fresh_venv_crosses_from_an_empty_folder(wheel, tmp_path):
+    """The wheel and its dependencies from a wheelhouse (pip download of the versions installed here: pip's
+    cache), into a fresh venv with --no-index; `fivebar simulate --json` in an empty folder crosses, its results
+    are in that folder, and site-packages is byte for byte what pip installed."""
+    pins = tmp_path / "constraints.txt"
+    pins.write_text(subprocess.run([sys.executable, "-m", "pip", "freeze", "--exclude-editable"],
+                                   capture_output=True, text=True, check=True).stdout)
+    house = tmp_path / "wheelhouse"
+    subprocess.run([sys.executable, "-m", "pip", "download", "-q", "-d", str(house), "-c", str(pins),
+                    "--only-binary=:all:", str(wheel)], check=True, timeout=1800)
+    venv = tmp_path / "venv"
+    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=600)
+    py, fivebar = venv / "bin" / "python", venv / "bin" / "fivebar"
+    subprocess.run([str(py), "-m", "pip", "install", "-q", "--no-index", "--find-links", str(house), str(wheel)],
+                   check=True, timeout=1800)
+    site = Path(subprocess.run([str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                               capture_output=True, text=True, check=True).stdout.strip())
+    before = _tree(site)
+    work = tmp_path / "empty"
+    work.mkdir()
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
+    res = subprocess.run([str(fivebar), "simulate", "--json"], cwd=work, env=env, capture_output=True, text=True,
+                         timeout=1800)
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+    assert json.loads(res.stdout.strip().splitlines()[-1])["crossed"] is True
+    assert {p.name for p in (work / "results").iterdir()} >= {"simulate.csv", "simulate.npz"}
+    version = subprocess.run([str(fivebar), "--version"], cwd=work, env=env, capture_output=True, text=True)
+    assert version.stdout.strip() == f"fivebar {VERSION}"
+    assert _tree(site) == before
+    # NAMESPACE STEP (issue 28 item 1, the lead's rename to fivebar.*): here, assert that
+    # `python -c "import plant"` (and controller, ssp, build_scripts) fails in this venv.
