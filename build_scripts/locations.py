@@ -37,14 +37,15 @@ def artifacts_dir() -> Path:
 
 
 class NoSources(FileNotFoundError):
-    """An installed fivebar asked to compile: it carries no C sources."""
+    """An installed fivebar asked to compile or to rewrite its own files: it carries no C sources, and
+    site-packages is not written."""
 
 
-def require_sources() -> None:
-    """Raise NoSources, with what to do, when there is no fmu_src/ to build from."""
+def require_sources(what: str = "fivebar build compiles fmu_src/") -> None:
+    """Raise NoSources, with what to do, outside a source checkout; `what` says what needed one."""
     if not source_checkout():
-        raise NoSources(f"fivebar build compiles fmu_src/ of a source checkout (or of the sdist); this installed "
-                        f"fivebar has none: it ships its FMUs prebuilt in {SHIPPED}")
+        raise NoSources(f"{what} of a source checkout (or of the sdist); this installed fivebar has none: it "
+                        f"ships its FMUs prebuilt in {SHIPPED} and writes nothing into {ROOT}")
 
 
 __all__ = ["ROOT", "FMU_SRC", "CHECKOUT_BUILD", "SHIPPED", "source_checkout", "artifacts_dir", "require_sources",

@@ -198,6 +198,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"wrote {path}")
         return 0
     if args.write_defaults:
+        from build_scripts import locations
+        locations.require_sources("--write-defaults rewrites controller/data/")  # never site-packages
         sums = write_defaults(plot=not args.no_plot)
         _print(sums, args.json)
         return 0

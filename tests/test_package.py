@@ -164,9 +164,26 @@ def test_an_installed_fivebar_refuses_to_compile_with_the_reason(monkeypatch, tm
     instead of failing in CMake (the error of issue 28)."""
     from build_scripts import build
     monkeypatch.setattr(locations, "FMU_SRC", tmp_path / "fmu_src")
-    with pytest.raises(locations.NoSources, match="ships its FMUs prebuilt in"):
+    with pytest.raises(locations.NoSources, match="fmu_src/ of a source checkout.*ships its FMUs prebuilt in"):
         build.build(tmp_path / "build")
     assert not (tmp_path / "build").exists()
+
+
+def test_an_installed_fivebar_refuses_to_rewrite_its_shipped_trajectories(monkeypatch, tmp_path):
+    """`fivebar plan --write-defaults` rewrites controller/data/: in site-packages it refuses, writing nothing."""
+    from controller import plan_cli
+    monkeypatch.setattr(locations, "FMU_SRC", tmp_path / "fmu_src")
+    monkeypatch.setattr(plan_cli, "write_defaults", lambda plot=False: pytest.fail("it wrote the defaults"))
+    args = plan_cli_args(plan_cli, ["--write-defaults", "--no-plot"])
+    with pytest.raises(locations.NoSources, match="--write-defaults rewrites controller/data/"):
+        plan_cli.run(args)
+
+
+def plan_cli_args(plan_cli, argv: list[str]):
+    import argparse
+    parser = argparse.ArgumentParser()
+    plan_cli.add_arguments(parser)
+    return parser.parse_args(argv)
 
 
 # ---------------------------------------------------------------------------------------------- installed
@@ -179,8 +196,9 @@ def _tree(root: Path) -> dict[str, tuple[int, int]]:
 @pytest.mark.slow
 def test_the_wheel_installed_offline_in_a_fresh_venv_crosses_from_an_empty_folder(wheel, tmp_path):
     """The wheel and its dependencies from a wheelhouse (pip download of the versions installed here: pip's
-    cache), into a fresh venv with --no-index; `fivebar simulate --json` in an empty folder crosses, its results
-    are in that folder, and site-packages is byte for byte what pip installed."""
+    cache), into a fresh venv with --no-index; from an empty folder `fivebar simulate --json` crosses, and
+    campaign, plan, hil --sim and demo pass, their results in that folder; site-packages stays byte for byte
+    what pip installed. PATH holds the venv's bin/ alone: no compiler or CMake is within reach."""
     pins = tmp_path / "constraints.txt"
     pins.write_text(subprocess.run([sys.executable, "-m", "pip", "freeze", "--exclude-editable"],
                                    capture_output=True, text=True, check=True).stdout)
@@ -198,13 +216,25 @@ def test_the_wheel_installed_offline_in_a_fresh_venv_crosses_from_an_empty_folde
     work = tmp_path / "empty"
     work.mkdir()
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
-    res = subprocess.run([str(fivebar), "simulate", "--json"], cwd=work, env=env, capture_output=True, text=True,
-                         timeout=1800)
-    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
-    assert json.loads(res.stdout.strip().splitlines()[-1])["crossed"] is True
-    assert {p.name for p in (work / "results").iterdir()} >= {"simulate.csv", "simulate.npz"}
-    version = subprocess.run([str(fivebar), "--version"], cwd=work, env=env, capture_output=True, text=True)
-    assert version.stdout.strip() == f"fivebar {VERSION}"
+    env["PATH"] = str(venv / "bin")
+
+
+    def fivebar_in_work(*argv: str) -> str:
+        res = subprocess.run([str(fivebar), *argv], cwd=work, env=env, capture_output=True, text=True, timeout=1800)
+        assert res.returncode == 0, (argv, res.stdout[-2000:] + res.stderr[-2000:])
+        return res.stdout
+
+    assert json.loads(fivebar_in_work("simulate", "--json"))["crossed"] is True
+    assert {"simulate.csv", "simulate.npz"} <= {p.name for p in (work / "results").iterdir()}
+    assert fivebar_in_work("--version").strip() == f"fivebar {VERSION}"
+    # the other commands of issue 28 at a small size, each writing into the folder it runs in
+    fivebar_in_work("campaign", "--runs", "2", "--serial", "--json")
+    assert (work / "results" / "campaign" / "runs.csv").is_file()
+    fivebar_in_work("plan", "--no-plot", "--out", "plan.csv", "--json")
+    assert (work / "plan.csv").is_file()
+    assert json.loads(fivebar_in_work("hil", "--config", "cia402_sim", "--sim", "cia402", "--json"))["faults"] == []
+    fivebar_in_work("demo")
+    assert (work / "results" / "index.html").is_file()
     assert _tree(site) == before
     # NAMESPACE STEP (issue 28 item 1, the lead's rename to fivebar.*): here, assert that
     # `python -c "import plant"` (and controller, ssp, build_scripts) fails in this venv.
