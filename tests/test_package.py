@@ -17,6 +17,7 @@ import sys
 import xml.etree.ElementTree as ET
 import zipfile
 from importlib import metadata
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -193,48 +194,89 @@ def _tree(root: Path) -> dict[str, tuple[int, int]]:
             for p in root.rglob("*") if p.is_file()}
 
 
-@pytest.mark.slow
-def test_the_wheel_installed_offline_in_a_fresh_venv_crosses_from_an_empty_folder(wheel, tmp_path):
-    """The wheel and its dependencies from a wheelhouse (pip download of the versions installed here: pip's
-    cache), into a fresh venv with --no-index; from an empty folder `fivebar simulate --json` crosses, and
-    campaign, plan, hil --sim and demo pass, their results in that folder; site-packages stays byte for byte
-    what pip installed. PATH holds the venv's bin/ alone: no compiler or CMake is within reach."""
-    pins = tmp_path / "constraints.txt"
-    pins.write_text(subprocess.run([sys.executable, "-m", "pip", "freeze", "--exclude-editable"],
-                                   capture_output=True, text=True, check=True).stdout)
-    house = tmp_path / "wheelhouse"
-    subprocess.run([sys.executable, "-m", "pip", "download", "-q", "-d", str(house), "-c", str(pins),
-                    "--only-binary=:all:", str(wheel)], check=True, timeout=1800)
-    venv = tmp_path / "venv"
-    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=600)
-    py, fivebar = venv / "bin" / "python", venv / "bin" / "fivebar"
-    subprocess.run([str(py), "-m", "pip", "install", "-q", "--no-index", "--find-links", str(house), str(wheel)],
-                   check=True, timeout=1800)
-    site = Path(subprocess.run([str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
-                               capture_output=True, text=True, check=True).stdout.strip())
-    before = _tree(site)
-    work = tmp_path / "empty"
-    work.mkdir()
-    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
-    env["PATH"] = str(venv / "bin")
+@dataclass
+class FreshVenv:
+    """A venv made for this module: its python, fivebar, site-packages, and the wheelhouse it installs from."""
 
+    python: Path
+    fivebar: Path
+    site: Path
+    house: Path
 
-    def fivebar_in_work(*argv: str) -> str:
-        res = subprocess.run([str(fivebar), *argv], cwd=work, env=env, capture_output=True, text=True, timeout=1800)
+    def pip_install(self, *argv: str) -> None:
+        subprocess.run([str(self.python), "-m", "pip", "install", "-q", "--no-index", "--find-links",
+                        str(self.house), *argv], check=True, timeout=1800)
+
+    def run_in(self, work: Path, *argv: str) -> str:
+        """`fivebar argv` in `work` with PATH = the venv's bin/ alone (no compiler or CMake within reach)."""
+        env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
+        env["PATH"] = str(self.fivebar.parent)
+        res = subprocess.run([str(self.fivebar), *argv], cwd=work, env=env, capture_output=True, text=True,
+                             timeout=1800)
         assert res.returncode == 0, (argv, res.stdout[-2000:] + res.stderr[-2000:])
         return res.stdout
 
-    assert json.loads(fivebar_in_work("simulate", "--json"))["crossed"] is True
+
+@pytest.fixture(scope="module")
+def fresh_venv(wheel, tmp_path_factory):
+    """A venv with the wheel installed offline: its dependencies from a wheelhouse that pip download fills with
+    the versions installed here (pip's cache), then --no-index. Removed at the end: it is over 1 GB."""
+    import shutil
+    root = tmp_path_factory.mktemp("fresh")
+    try:
+        pins = root / "constraints.txt"
+        pins.write_text(subprocess.run([sys.executable, "-m", "pip", "freeze", "--exclude-editable"],
+                                       capture_output=True, text=True, check=True).stdout)
+        house = root / "wheelhouse"
+        # setuptools too: the sdist's test builds the wheel in this venv, without isolation
+        subprocess.run([sys.executable, "-m", "pip", "download", "-q", "-d", str(house), "-c", str(pins),
+                        "--only-binary=:all:", str(wheel), "setuptools>=70.1"], check=True, timeout=1800)
+        subprocess.run([sys.executable, "-m", "venv", str(root / "venv")], check=True, timeout=600)
+        py = root / "venv" / "bin" / "python"
+        site = Path(subprocess.run([str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                                   capture_output=True, text=True, check=True).stdout.strip())
+        venv = FreshVenv(py, root / "venv" / "bin" / "fivebar", site, house)
+        venv.pip_install(str(wheel))
+        yield venv
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+
+
+@pytest.mark.slow
+def test_the_wheel_installed_offline_in_a_fresh_venv_runs_every_command_from_an_empty_folder(fresh_venv, tmp_path):
+    """From an empty folder `fivebar simulate --json` crosses, and campaign, plan, hil --sim and demo pass,
+    their results in that folder; site-packages stays byte for byte what pip installed."""
+    before = _tree(fresh_venv.site)
+    work = tmp_path / "empty"
+    work.mkdir()
+    assert json.loads(fresh_venv.run_in(work, "simulate", "--json"))["crossed"] is True
     assert {"simulate.csv", "simulate.npz"} <= {p.name for p in (work / "results").iterdir()}
-    assert fivebar_in_work("--version").strip() == f"fivebar {VERSION}"
+    assert fresh_venv.run_in(work, "--version").strip() == f"fivebar {VERSION}"
     # the other commands of issue 28 at a small size, each writing into the folder it runs in
-    fivebar_in_work("campaign", "--runs", "2", "--serial", "--json")
+    fresh_venv.run_in(work, "campaign", "--runs", "2", "--serial", "--json")
     assert (work / "results" / "campaign" / "runs.csv").is_file()
-    fivebar_in_work("plan", "--no-plot", "--out", "plan.csv", "--json")
+    fresh_venv.run_in(work, "plan", "--no-plot", "--out", "plan.csv", "--json")
     assert (work / "plan.csv").is_file()
-    assert json.loads(fivebar_in_work("hil", "--config", "cia402_sim", "--sim", "cia402", "--json"))["faults"] == []
-    fivebar_in_work("demo")
+    assert json.loads(fresh_venv.run_in(work, "hil", "--config", "cia402_sim", "--sim", "cia402", "--json"))[
+        "faults"] == []
+    fresh_venv.run_in(work, "demo")
     assert (work / "results" / "index.html").is_file()
-    assert _tree(site) == before
+    assert _tree(fresh_venv.site) == before
     # NAMESPACE STEP (issue 28 item 1, the lead's rename to fivebar.*): here, assert that
     # `python -c "import plant"` (and controller, ssp, build_scripts) fails in this venv.
+
+
+@pytest.mark.slow
+def test_the_sdist_installed_offline_builds_its_fmus_and_crosses_from_an_empty_folder(fresh_venv, sdist, tmp_path):
+    """pip turns the sdist into a wheel (fmu_src/ compiled from scratch, a compiler on the builder's PATH),
+    replacing the installed one; that fivebar crosses from an empty folder without touching site-packages."""
+    fresh_venv.pip_install("setuptools>=70.1")  # the backend, from the wheelhouse (venv's own is older)
+    fresh_venv.pip_install("--force-reinstall", "--no-deps", "--no-build-isolation", str(sdist))
+    md = subprocess.run([str(fresh_venv.python), "-c", "from build_scripts import locations as l; "
+                         "print(l.source_checkout(), l.artifacts_dir())"], capture_output=True, text=True, check=True)
+    assert md.stdout.split() == ["False", str(fresh_venv.site / "build_scripts" / "artifacts")]
+    before = _tree(fresh_venv.site)
+    work = tmp_path / "empty"
+    work.mkdir()
+    assert json.loads(fresh_venv.run_in(work, "simulate", "--json"))["crossed"] is True
+    assert _tree(fresh_venv.site) == before
