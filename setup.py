@@ -28,7 +28,7 @@ HERE = Path(__file__).resolve().parent
 # In a fresh interpreter (the project's modules import numpy, fmpy, ...; setuptools' process stays clean):
 # build every FMU, then the .ssp from the FMI 2.0 ones; stdout is the build log.
 _BUILD = ("from build_scripts.build import build; from ssp.fmus import build_system_ssp; "
-          "res = build(quiet=False); print(build_system_ssp())")
+          "build(quiet=False); print(build_system_ssp())")
 
 
 def build_artifacts(dest: Path) -> None:
