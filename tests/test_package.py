@@ -273,7 +273,8 @@ def test_the_sdist_installed_offline_builds_its_fmus_and_crosses_from_an_empty_f
     fresh_venv.pip_install("setuptools>=70.1")  # the backend, from the wheelhouse (venv's own is older)
     fresh_venv.pip_install("--force-reinstall", "--no-deps", "--no-build-isolation", str(sdist))
     md = subprocess.run([str(fresh_venv.python), "-c", "from build_scripts import locations as l; "
-                         "print(l.source_checkout(), l.artifacts_dir())"], capture_output=True, text=True, check=True)
+                         "print(l.source_checkout(), l.artifacts_dir())"], cwd=tmp_path, capture_output=True,
+                        text=True, check=True)  # not from the checkout: python -c imports from its folder first
     assert md.stdout.split() == ["False", str(fresh_venv.site / "build_scripts" / "artifacts")]
     before = _tree(fresh_venv.site)
     work = tmp_path / "empty"
