@@ -145,62 +145,38 @@ def _run_one(args: tuple[Row, Callable[..., Any], Callable[..., Any]]) -> dict[s
 
 
 class _FmuInstance:
-    """One FMI 2 co-simulation instance through FMPy, variables by name; freed when garbage collected."""
+    """One FMI 2 co-simulation instance (controller.fmu_instance), variables by name; freed when garbage collected."""
 
-    _unzipped: dict[str, str] = {}  # per process: FMU path -> extracted directory
+    _unpacked: dict[str, Any] = {}  # per process: FMU path -> its Unpacked folder, shared by the study's instances
 
     def __init__(self, fmu: str, log: Callable[[str], None] | None = None):
         import weakref
 
-        from fmpy import read_model_description
-        from fmpy.fmi2 import FMU2Slave
-
-        from controller import tempdirs
-        if fmu not in self._unzipped:  # owned by the class: removed when the process ends
-            self._unzipped[fmu] = tempdirs.extract_fmu(_FmuInstance, fmu, "study")
-        md = read_model_description(fmu, validate=False)
-        self.vars = {v.name: v for v in md.modelVariables}
-        self.slave = FMU2Slave(guid=md.guid, unzipDirectory=self._unzipped[fmu],
-                               modelIdentifier=md.coSimulation.modelIdentifier, instanceName="study")
-        from ssp.fmu_log import FmuLog
-        self.log = FmuLog("study")  # the FMU's warnings and errors, for the exception's message
-        self.slave.instantiate(callbacks=self.log.fmi2_callbacks(), loggingOn=True)
-        self.log.filter_categories(self.slave, md)
-        self._fin = weakref.finalize(self, self.slave.freeInstance)
+        from controller.fmu_instance import FmuInstance, Unpacked
+        if fmu not in self._unpacked:  # kept by the class: removed when the process ends
+            self._unpacked[fmu] = Unpacked(fmu, "study")
+        self.inst = FmuInstance(fmu, "study", unpacked=self._unpacked[fmu])
+        self.vars, self.slave, self.log = self.inst.variables, self.inst.fmu, self.inst.log
+        self._fin = weakref.finalize(self, self.inst.free)
         self.t = 0.0
 
     def set(self, values: dict[str, Any]) -> None:
-        s = self.slave
         for name, value in values.items():
-            v = self.vars[name]
+            if name not in self.vars:
+                raise KeyError(name)
             try:
-                if v.type == "Real":
-                    s.setReal([v.valueReference], [float(value)])
-                elif v.type == "Integer":
-                    s.setInteger([v.valueReference], [int(value)])
-                elif v.type == "Boolean":
-                    s.setBoolean([v.valueReference], [bool(value)])
-                else:
-                    s.setString([v.valueReference], [str(value)])
+                self.inst.set({name: value})
             except Exception as exc:
                 raise RuntimeError(f"set {name}={value} failed: {self.log.reason()}") from exc
 
     def initialize(self, values: dict[str, Any]) -> None:
         self.slave.setupExperiment(startTime=0.0)
         self.slave.enterInitializationMode()
-        self.set(values)
+        self.set(values)  # the study's values go in initialization mode (the start values of its inputs too)
         self.slave.exitInitializationMode()
 
     def get_all(self, names: tuple[str, ...]) -> dict[str, float]:
-        s, out = self.slave, {}
-        by = {"Real": [], "Integer": [], "Boolean": []}
-        for n in names:
-            by[self.vars[n].type].append(n)
-        for ty, getter in (("Real", s.getReal), ("Integer", s.getInteger), ("Boolean", s.getBoolean)):
-            if by[ty]:
-                for n, val in zip(by[ty], getter([self.vars[n].valueReference for n in by[ty]])):
-                    out[n] = float(val)
-        return out
+        return {n: float(v) for n, v in self.inst.get_many(names).items()}
 
 
 _CTRL_OUT = ("tau1", "tau2", "x_est", "y_est", "vx_est", "vy_est", "x_des", "y_des", "err", "kappa_est",

@@ -1,9 +1,9 @@
 """Temporary folders that belong to an object: gone when it closes, when it is collected, or when the process
 ends, whichever comes first.
 
-Every folder the project makes for its own use (unzipped FMUs, an extracted .ssp, a study's work files) is
-named ``fivebar-<kind>-*`` and made here, so that nothing is left in the temp folder or /dev/shm by a run whose
-owner was never closed (a campaign worker's reused engine, a script that forgot ``close()``). ``close()`` may
+Every folder the project makes for its own use (unzipped FMUs, through controller.fmu_instance.Unpacked; an
+extracted .ssp, a study's work files) is named ``fivebar-<kind>-*`` and made here, so that nothing is left in the
+temp folder or /dev/shm by a run whose owner was never closed (a campaign worker's reused engine, a script that forgot ``close()``). ``close()`` may
 still remove the folder early; the finalizer then finds nothing to do.
 """
 from __future__ import annotations
@@ -58,16 +58,4 @@ def release_all() -> None:
         _OWNED.pop()()  # a Finalize already run (its owner collected) does nothing
 
 
-def extract_fmu(owner: object, fmu: str | Path, kind: str = "fmu", ram: bool = False) -> str:
-    """`fmu` unzipped (fmpy.extract) into an owned_dir of `owner`; the folder, as FMPy's FMU2Slave takes it."""
-    from fmpy import extract
-    path = owned_dir(owner, kind, ram)
-    try:
-        extract(str(fmu), unzipdir=str(path))
-    except Exception:
-        shutil.rmtree(path, ignore_errors=True)
-        raise
-    return str(path)
-
-
-__all__ = ["owned_dir", "new_dir", "own", "release_all", "extract_fmu", "PREFIX", "ram_dir"]
+__all__ = ["owned_dir", "new_dir", "own", "release_all", "PREFIX", "ram_dir"]

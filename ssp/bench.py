@@ -40,31 +40,16 @@ def _machine() -> dict[str, str | int]:
             "python": platform.python_version()}
 
 
-def _plant_vrs(fmu: Path) -> dict[str, int]:
-    from fmpy import read_model_description
-
-    return {v.name: v.valueReference for v in read_model_description(str(fmu)).modelVariables}
-
-
 def plant_fmpy(fmu: Path, n_steps: int, step: float = 1e-3, h_max: float = 1e-4) -> dict[str, float]:
     """Median wall time of fmi2DoStep through FMPy's FMU2Slave (ctypes call overhead included)."""
-    from fmpy import extract, read_model_description
-    from fmpy.fmi2 import FMU2Slave
     import math
-    import shutil
 
-    md = read_model_description(str(fmu))
-    unzip = extract(str(fmu))
-    vrs = {v.name: v.valueReference for v in md.modelVariables}
-    slave = FMU2Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier=md.coSimulation.modelIdentifier,
-                      instanceName="bench")
-    try:
-        slave.instantiate()
-        slave.setupExperiment(startTime=0.0)
-        slave.setReal([vrs["solver.h_max"]], [h_max])
-        slave.enterInitializationMode()
-        slave.exitInitializationMode()
-        tau_vr = [vrs["tau1"], vrs["tau2"]]
+    from controller.fmu_instance import FmuInstance
+
+    with FmuInstance(fmu, "bench", kind="bench") as inst:
+        inst.initialize(0.0, None, {"solver.h_max": h_max})
+        slave = inst.fmu
+        tau_vr = [inst.vr("tau1"), inst.vr("tau2")]
         dts = []
         t = 0.0
         for _ in range(n_steps):
@@ -73,10 +58,6 @@ def plant_fmpy(fmu: Path, n_steps: int, step: float = 1e-3, h_max: float = 1e-4)
             slave.doStep(t, step)
             dts.append(time.perf_counter_ns() - t0)
             t += step
-        slave.terminate()
-        slave.freeInstance()
-    finally:
-        shutil.rmtree(unzip, ignore_errors=True)
     return {"median_us": statistics.median(dts) / 1e3, "mean_us": statistics.fmean(dts) / 1e3,
             "n_steps": n_steps, "step": step, "h_max": h_max}
 
@@ -94,19 +75,18 @@ def plant_c(driver: Path, fmu_so: Path, guid: str, vrs: dict[str, int], n_steps:
 
 def section_plant(quick: bool, build) -> dict:
     """One 1 ms plant doStep with h_max = 1e-4 s: FMPy and C."""
-    import zipfile
-    from fmpy import read_model_description
+    from controller.fmu_instance import Unpacked
 
     fmu = build.fmus["FiveBarPlant"]
     n_py, n_c = (300, 2000) if quick else (3000, 20000)
-    md = read_model_description(str(fmu))
-    so = build.build_dir / "bench" / "FiveBarPlant.so"
-    so.parent.mkdir(parents=True, exist_ok=True)
-    with zipfile.ZipFile(fmu) as zf:
-        so.write_bytes(zf.read("binaries/linux64/FiveBarPlant.so"))
     out = {"fmpy": plant_fmpy(fmu, n_py)}
     if build.bench_driver is not None:
-        out["c"] = plant_c(build.bench_driver, so, md.guid, _plant_vrs(fmu), n_c)
+        u = Unpacked(fmu, "bench")  # the binary the C driver loads, as FmuInstance unpacks it
+        try:
+            vrs = {n: v.valueReference for n, v in u.variables.items()}
+            out["c"] = plant_c(build.bench_driver, u.binary, u.md.guid, vrs, n_c)
+        finally:
+            u.close()
         out["c"]["target_us"] = PLANT_TARGET_US
         out["c"]["within_target"] = out["c"]["median_us"] <= PLANT_TARGET_US
     return out
@@ -138,24 +118,15 @@ def controller_inputs(path: Path, counts_per_rev: int = 2 ** 17, H: float = 1e-3
 
 def controller_fmpy(fmu: Path, inputs: Path, n_steps: int, step: float = 1e-3) -> dict[str, float]:
     """Median wall time of the controller's fmi2DoStep through FMPy's FMU2Slave (inputs set outside the timing)."""
-    import shutil
-
     import numpy as np
-    from fmpy import extract, read_model_description
-    from fmpy.fmi2 import FMU2Slave
 
-    md = read_model_description(str(fmu))
-    unzip = extract(str(fmu))
-    vrs = {v.name: v.valueReference for v in md.modelVariables}
+    from controller.fmu_instance import FmuInstance
+
     q = np.loadtxt(inputs)
-    slave = FMU2Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier=md.coSimulation.modelIdentifier,
-                      instanceName="bench")
-    try:
-        slave.instantiate()
-        slave.setupExperiment(startTime=0.0)
-        slave.enterInitializationMode()
-        slave.exitInitializationMode()
-        vr_q = [vrs["q11_meas"], vrs["q21_meas"]]
+    with FmuInstance(fmu, "bench", kind="bench") as inst:
+        inst.initialize(0.0, None)
+        slave = inst.fmu
+        vr_q = [inst.vr("q11_meas"), inst.vr("q21_meas")]
         dts = []
         t = 0.0
         for k in range(min(n_steps, len(q))):
@@ -164,40 +135,32 @@ def controller_fmpy(fmu: Path, inputs: Path, n_steps: int, step: float = 1e-3) -
             slave.doStep(t, step)
             dts.append(time.perf_counter_ns() - t0)
             t += step
-        status = slave.getInteger([vrs["status"]])[0]
-        slave.terminate()
-        slave.freeInstance()
-    finally:
-        shutil.rmtree(unzip, ignore_errors=True)
+        status = inst.get("status")
     return {"median_us": statistics.median(dts) / 1e3, "mean_us": statistics.fmean(dts) / 1e3,
             "n_steps": len(dts), "step": step, "final_status": int(status)}
 
 
 def section_controller(quick: bool, build) -> dict:
     """One controller doStep (paper law, EKF on 2^17 encoders, default trajectory): FMPy and C."""
-    import shutil
-
-    from fmpy import extract, read_model_description
+    from controller.fmu_instance import Unpacked
 
     fmu = build.fmus["FiveBarController"]
     inputs = build.build_dir / "bench" / "controller_inputs.txt"
     n_rows = controller_inputs(inputs)
     out = {"fmpy": controller_fmpy(fmu, inputs, 1000 if quick else n_rows), "law": "paper", "estimator": "ekf"}
     if build.bench_driver is not None:
-        md = read_model_description(str(fmu))
-        vrs = {v.name: v.valueReference for v in md.modelVariables}
-        unzip = Path(extract(str(fmu)))
+        u = Unpacked(fmu, "bench")  # the binary and resources the C driver loads, as FmuInstance unpacks them
         try:
-            so = unzip / "binaries" / "linux64" / "FiveBarController.so"
+            vrs = {n: v.valueReference for n, v in u.variables.items()}
             env = {**os.environ, "FIVEBAR_BENCH_VRS": f"{vrs['q11_meas']},{vrs['q21_meas']},0",
-                   "FIVEBAR_BENCH_INPUTS": str(inputs), "FIVEBAR_BENCH_RESOURCES": (unzip / "resources").as_uri()}
-            res = subprocess.run([str(build.bench_driver), str(so), md.guid, "0.001", str(n_rows)],
+                   "FIVEBAR_BENCH_INPUTS": str(inputs), "FIVEBAR_BENCH_RESOURCES": u.resources}
+            res = subprocess.run([str(build.bench_driver), str(u.binary), u.md.guid, "0.001", str(n_rows)],
                                  capture_output=True, text=True, env=env, timeout=600)
             if res.returncode != 0:
                 raise RuntimeError(f"bench_driver (controller) failed ({res.returncode}): {res.stderr.strip()}")
             out["c"] = json.loads(res.stdout)
         finally:
-            shutil.rmtree(unzip, ignore_errors=True)
+            u.close()
         out["c"]["target_us"] = CONTROLLER_TARGET_US
         out["c"]["within_target"] = out["c"]["median_us"] <= CONTROLLER_TARGET_US
     return out

@@ -32,7 +32,6 @@ import json
 import logging
 import math
 import os
-import shutil
 import subprocess
 import tempfile
 import time
@@ -186,21 +185,17 @@ def pythonfmu_fmu(out_dir: Path) -> Path:
 
 
 class _PythonFmuStepper:
-    """The pythonfmu3 FMU (FMI 3) through FMPy's FMU3Slave, values moved with raw fmi3SetFloat64/GetFloat64."""
+    """The pythonfmu3 FMU (FMI 3) through the wrapper's FMU3Slave, values moved with raw fmi3SetFloat64/GetFloat64."""
 
     def __init__(self, fmu: Path, params_file: Path, inputs: Sequence[str]):
-        from fmpy import read_model_description
-        from fmpy.fmi3 import FMU3Slave, fmi3Boolean, fmi3Float64
+        from fmpy.fmi3 import fmi3Boolean, fmi3Float64
 
-        from controller import tempdirs
+        from controller.fmu_instance import FmuInstance
 
-        self.md = read_model_description(str(fmu))
-        self._unzip = tempdirs.extract_fmu(self, fmu)
-        self.fmu = FMU3Slave(guid=self.md.guid, unzipDirectory=self._unzip,
-                             modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName="pythonfmu3")
-        v = {x.name: x for x in self.md.modelVariables}
-        self.fmu.instantiate()
-        self.fmu.setString([v["params_file"].valueReference], [str(params_file)])
+        self.inst = FmuInstance(fmu, "pythonfmu3", versions=("3.0",), runner="the bench")
+        self.md, self.fmu = self.inst.md, self.inst.fmu
+        v = self.inst.variables
+        self.inst.set({"params_file": str(params_file)})
         self.fmu.enterInitializationMode()
         self.fmu.exitInitializationMode()
         outs = [x.valueReference for x in self.md.modelVariables if x.causality == "output"]
@@ -226,11 +221,7 @@ class _PythonFmuStepper:
         return max(st, self._get(self._c, self.out_vr, self.n_out, self.out_val, self.n_out))
 
     def close(self) -> None:
-        try:
-            self.fmu.terminate()
-            self.fmu.freeInstance()
-        finally:
-            shutil.rmtree(self._unzip, ignore_errors=True)
+        self.inst.close()
 
 
 class _PythonControllerStepper:
@@ -954,7 +945,7 @@ def table_rows(results: dict) -> list[dict[str, str]]:
 
 
 def section_fmu_log(quick: bool, build, scenario=None) -> dict:
-    """The FMPy master's closed loop with the FMUs' warning/error log categories only (ssp.fmu_log, the default)
+    """The FMPy master's closed loop with the FMUs' warning/error log categories only (controller.fmu_log, the default)
     against every category on (debug; what the master did before: a logger callback on every FMI call)."""
     from ssp.master import CoSimulation
     from ssp.scenario import Scenario

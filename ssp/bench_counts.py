@@ -63,8 +63,9 @@ def lackey_counts(cmd: list[str], env: dict) -> dict[str, int]:
 
 
 def _cases(build, d: Path) -> list[dict]:
-    """(name, binary, guid, env, n steps) of each case; the inputs written into d."""
-    from fmpy import extract, read_model_description
+    """(name, binary, guid, env, n steps) of each case; the inputs written into d, each FMU unpacked as
+    FmuInstance unpacks it, its folder held by the case ("unpacked": removed with the case, or by its close())."""
+    from controller.fmu_instance import Unpacked
 
     from ssp import bench
     from ssp.bench_compare import DP54_SETTINGS
@@ -80,25 +81,26 @@ def _cases(build, d: Path) -> list[dict]:
     n_ctrl = bench.controller_inputs(ctrl_inputs)
     cases = []
     for name, fmu in (("plant", build.fmus["FiveBarPlant"]), ("controller", build.fmus["FiveBarController"])):
-        md = read_model_description(str(fmu))
-        vrs = {v.name: v.valueReference for v in md.modelVariables}
-        unzip = Path(extract(str(fmu), unzipdir=str(d / name)))
-        so = unzip / "binaries" / "linux64" / f"{md.coSimulation.modelIdentifier}.so"
-        base = {**os.environ, "FIVEBAR_BENCH_RESOURCES": (unzip / "resources").as_uri()}
+        u = Unpacked(fmu, "bench-counts")
+        md, so = u.md, u.binary
+        vrs = {n: v.valueReference for n, v in u.variables.items()}
+        base = {**os.environ, "FIVEBAR_BENCH_RESOURCES": u.resources}
         if name == "plant":
             base.update(FIVEBAR_BENCH_VRS=f"{vrs['tau1']},{vrs['tau2']},{vrs['solver.h_max']}",
                         FIVEBAR_BENCH_INPUTS=str(tau))
             tol = f"{vrs['solver.tol']}="
             cases.append({"name": "plant RK4 h_max 1e-4 s (the default)", "args": [str(so), md.guid, "0.001"],
-                          "h_max": "1e-4", "env": {**base, "FIVEBAR_BENCH_SET": ""}, "n": len(r.time)})
+                          "h_max": "1e-4", "env": {**base, "FIVEBAR_BENCH_SET": ""}, "n": len(r.time),
+                          "unpacked": u})
             for t in (1e-7, DP54_SETTINGS["solver.tol"]):
                 cases.append({"name": f"plant DP54 tol {t:g}, h_max 1e-3 s", "args": [str(so), md.guid, "0.001"],
-                              "h_max": "1e-3", "env": {**base, "FIVEBAR_BENCH_SET": f"{tol}{t!r}"}, "n": len(r.time)})
+                              "h_max": "1e-3", "env": {**base, "FIVEBAR_BENCH_SET": f"{tol}{t!r}"}, "n": len(r.time),
+                              "unpacked": u})
         else:
             base.update(FIVEBAR_BENCH_VRS=f"{vrs['q11_meas']},{vrs['q21_meas']},0",
                         FIVEBAR_BENCH_INPUTS=str(ctrl_inputs))
             cases.append({"name": "controller, paper law + EKF", "args": [str(so), md.guid, "0.001"],
-                          "h_max": "0", "env": base, "n": n_ctrl})
+                          "h_max": "0", "env": base, "n": n_ctrl, "unpacked": u})
     return cases
 
 
@@ -112,8 +114,10 @@ def section_step_counts(quick: bool, build) -> dict:
     mhz, fpc = nominal_mhz(), flops_per_cycle()
     out: dict = {"nominal_mhz": mhz, "flops_per_cycle": fpc, "cases": [], "rows": []}
     d = Path(tempfile.mkdtemp(prefix="fivebar-bench-counts-"))
+    cases: list = []
     try:
-        for c in _cases(build, d):
+        cases = _cases(build, d)
+        for c in cases:
             n = min(c["n"], 600) if quick else c["n"]
             cmd = [str(build.bench_driver), *c["args"]]
             one = lackey_counts([*cmd, "1", c["h_max"]], c["env"])
@@ -137,6 +141,8 @@ def section_step_counts(quick: bool, build) -> dict:
                   f"per step; mean {mean_us:.3g} us (median {entry['median_us']:.3g}); floor {floor_us:.3g} us; "
                   f"{entry['ratio_to_floor']:.3g}x")
     finally:
+        for c in cases:
+            c["unpacked"].close()
         shutil.rmtree(d, ignore_errors=True)
     return out
 

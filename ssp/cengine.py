@@ -21,9 +21,10 @@ from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
-from controller import c_abi, tempdirs
+from controller import c_abi
 from ssp import system
-from ssp.fmu_log import debug_setting
+from controller.fmu_instance import Unpacked
+from controller.fmu_log import debug_setting
 from ssp.master import (MASTERS, CoSimulation, CoSimulationError, InitializationRefused, ParameterRefused,
                         PlantDiscarded, RunResult, UnknownVariable, UnsupportedFmu, _units, connection_type)
 
@@ -121,40 +122,22 @@ class _Fmu:
     """One FMU unzipped, with its model description and variables by name."""
 
     def __init__(self, name: str, fmu_path: Path):
-        import zipfile
-
-        from fmpy import platform, read_model_description, sharedLibraryExtension
-
         self.name, self.fmu_path = name, Path(fmu_path)
         if not self.fmu_path.is_file():
             raise FileNotFoundError(f"{name}: FMU {self.fmu_path} not found (run `fivebar build`)")
-        # only what running it needs (its description, this platform's binary, resources/), on a RAM disk when
-        # there is one: unzipping and deleting the sources and other platforms' binaries would cost more than
-        # the run
-        self.unzip = tempdirs.owned_dir(self, "cengine", ram=True)
+        # unpacked as FmuInstance unpacks (controller.fmu_instance), only what running it needs, on a RAM disk
+        self.unpacked = Unpacked(self.fmu_path, "cengine", minimal=True)
         try:
-            with zipfile.ZipFile(self.fmu_path) as zf:
-                names = [n for n in zf.namelist() if n == "modelDescription.xml"
-                         or n.startswith((f"binaries/{platform}/", "resources/"))]
-                zf.extractall(self.unzip, names)
-            self.md = read_model_description(str(self.unzip / "modelDescription.xml"), validate=False)
-            if self.md.fmiVersion != "2.0" or self.md.coSimulation is None:
-                raise UnsupportedFmu(f"{self.fmu_path}: FMI {self.md.fmiVersion}"
-                                     f"{'' if self.md.coSimulation else ' without co-simulation'}; the C engine "
-                                     "runs FMI 2.0 co-simulation FMUs")
-            ident = self.md.coSimulation.modelIdentifier
-            self.binary = self.unzip / "binaries" / platform / (ident + sharedLibraryExtension)
-            if not self.binary.is_file():
-                raise CoSimulationError(f"{self.fmu_path} has no binary for {platform}")
+            self.unpacked.require_cs(("2.0",), "the C engine")
         except Exception:
-            shutil.rmtree(self.unzip, ignore_errors=True)
+            self.unpacked.close()
             raise
-        self.variables = {v.name: v for v in self.md.modelVariables}
+        self.unzip, self.md, self.binary = self.unpacked.dir, self.unpacked.md, self.unpacked.binary
+        self.variables = self.unpacked.variables
         self.outputs = [v.name for v in self.md.modelVariables if v.causality == "output" and v.type == "Real"]
         self.int_outputs = [v.name for v in self.md.modelVariables
                             if v.causality == "output" and v.type in ("Integer", "Enumeration")]
-        (self.unzip / "resources").mkdir(exist_ok=True)
-        self.resources = (self.unzip / "resources").as_uri()  # as FMPy's FMU2Slave passes it
+        self.resources = self.unpacked.resources  # as FMPy's FMU2Slave passes it
 
     def param(self, comp: int, name: str, value: object, keep: list) -> _Param:
         """The parameter for the C side; the errors of ssp.master.Component.set (same names, same messages)."""
@@ -205,14 +188,14 @@ class CEngine:
             raise ValueError(f"master '{master}' must be one of {', '.join(MASTERS)}")
         self.master = master
         self.parameters = {k: dict(v) for k, v in (parameters or {}).items()}
-        self.debug, echo = debug_setting(debug)  # None: the process's (`fivebar --debug`), as ssp.fmu_log
+        self.debug, echo = debug_setting(debug)  # None: the process's (`fivebar --debug`), as controller.fmu_log
         self._lib = lib = _library()
         self._handle = None
         self.plant = _Fmu(system.PLANT, Path(plant_fmu or system.fmu_path(system.PLANT)))
         try:
             self.controller = _Fmu(system.CONTROLLER, Path(controller_fmu or system.fmu_path(system.CONTROLLER)))
         except Exception:
-            shutil.rmtree(self.plant.unzip, ignore_errors=True)
+            self.plant.unpacked.close()
             raise
         try:
             conns = list(connections)
@@ -447,7 +430,7 @@ class CEngine:
                            self.master, step)
 
     def _reason(self, comp: str) -> str:
-        """The last warning or error message component ``comp`` logged in the last run (ssp.fmu_log's reason)."""
+        """The last warning or error message component ``comp`` logged in the last run (controller.fmu_log's reason)."""
         fmu_lines = [ln for ln in self.last_log.splitlines() if ln.startswith(f"[{comp}]")]
         return fmu_lines[-1].split(": ", 1)[-1] if fmu_lines else "(the FMU logged nothing)"
 
@@ -457,7 +440,7 @@ class CEngine:
             self._handle = None
         for f in (getattr(self, "plant", None), getattr(self, "controller", None)):
             if f is not None:
-                shutil.rmtree(f.unzip, ignore_errors=True)
+                f.unpacked.close()
         tmp = getattr(self, "_tmp", None)
         if tmp:
             shutil.rmtree(tmp, ignore_errors=True)

@@ -68,8 +68,8 @@ def main(argv: list[str] | None = None) -> int:
     except SystemExit as exc:  # argparse: --help (0) or a refused argument (2, its line already printed)
         return exc.code if isinstance(exc.code, int) else 2
     debug = bool(getattr(args, "debug", False))
-    if debug:  # every FMU this command runs logs every category, each message echoed on stderr (ssp.fmu_log)
-        from ssp import fmu_log
+    if debug:  # every FMU this command runs logs every category, each message echoed on stderr (controller.fmu_log)
+        from controller import fmu_log
         fmu_log.set_debug(True, lambda line: print(line, file=sys.stderr, flush=True))
     try:
         return int(importlib.import_module(args._module).run(args) or 0)
@@ -83,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
         return int(getattr(exc, "exit_status", exit_codes.FAILURE))
     finally:
         if debug:
-            from ssp import fmu_log
+            from controller import fmu_log
             fmu_log.set_debug(False)
 
 

@@ -20,20 +20,18 @@ from pathlib import Path
 from typing import Callable, Iterable, Mapping
 
 import numpy as np
-from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import FMU2Slave
 
-from controller import tempdirs
-from plant import exit_codes
+from controller.fmu_instance import (FmuError, FmuInstance, InitializationRefused, UnknownVariable,  # noqa: F401
+                                     UnsupportedFmu, ValueRefused)
 from ssp import system
-from ssp.fmu_log import FmuLog
 
 MASTERS = ("gauss-seidel", "jacobi")
 
 
-class CoSimulationError(RuntimeError):
-    """An FMU call failed; the message carries the FMU's own log line."""
+# The wrapper's errors under the names the master documents: one error type per failure, wherever the FMU runs.
+CoSimulationError = FmuError
+ParameterRefused = ValueRefused
 
 
 # A plant step the plant discards is redone as two halves with the same inputs, nested at most this many times
@@ -58,45 +56,9 @@ class PlantDiscarded(CoSimulationError):
         self.t, self.reason = t, reason
 
 
-class UnsupportedFmu(CoSimulationError):
-    """An FMU the master cannot run (not FMI 2.0 co-simulation)."""
-
-    exit_status = exit_codes.BAD_INPUT
-
-
-class ParameterRefused(CoSimulationError):
-    """The FMU refused a value set by name; ``reason`` is the FMU's own message."""
-
-    exit_status = exit_codes.BAD_INPUT
-
-    def __init__(self, component: str, name: str, value: object, reason: str):
-        super().__init__(f"{component}.{name}={value}: the FMU refused it: {reason}")
-        self.component, self.name, self.value, self.reason = component, name, value, reason
-
-
-class InitializationRefused(CoSimulationError):
-    """An FMU refused its parameters at enterInitializationMode or exitInitializationMode (a value each setter
-    accepted but the set does not: the FMU's own message names it)."""
-
-    exit_status = exit_codes.BAD_INPUT
-
-    def __init__(self, component: str, call: str, reason: str):
-        super().__init__(f"{component}: {call} failed: {reason}")
-        self.component, self.call, self.reason = component, call, reason
-
-
-class UnknownVariable(CoSimulationError, KeyError):
-    """A variable name the FMU does not have; the message suggests the closest names."""
-
-    exit_status = exit_codes.BAD_INPUT
-
-    def __str__(self) -> str:  # KeyError would quote the message
-        return str(self.args[0]) if self.args else ""
-
-
 @dataclass
 class Component:
-    """One FMU instance with its variables by name and the FMU's error and warning messages (``ssp.fmu_log``)."""
+    """One FMU instance (``controller.fmu_instance``) with the master's output buffers for its raw calls."""
 
     name: str
     fmu_path: Path
@@ -104,24 +66,9 @@ class Component:
 
     def __post_init__(self) -> None:
         self.fmu_path = Path(self.fmu_path)
-        if not self.fmu_path.is_file():
-            raise FileNotFoundError(f"{self.name}: FMU {self.fmu_path} not found (run `fivebar build`)")
-        self.md = read_model_description(str(self.fmu_path), validate=False)
-        if self.md.fmiVersion != "2.0" or self.md.coSimulation is None:
-            raise UnsupportedFmu(f"{self.fmu_path}: FMI {self.md.fmiVersion}"
-                                 f"{'' if self.md.coSimulation else ' without co-simulation'}; the master runs "
-                                 "FMI 2.0 co-simulation FMUs")
-        self.variables = {v.name: v for v in self.md.modelVariables}
-        self._unzip = tempdirs.extract_fmu(self, self.fmu_path)
-        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self._unzip,
-                             modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=self.name)
-        self.log = FmuLog(self.name, debug=self.debug)
-        try:
-            self.fmu.instantiate(callbacks=self.log.fmi2_callbacks(), loggingOn=True)
-        except Exception as exc:
-            shutil.rmtree(self._unzip, ignore_errors=True)
-            raise CoSimulationError(f"{self.name}: fmi2Instantiate failed: {self.log.reason()}") from exc
-        self.log.filter_categories(self.fmu, self.md)
+        self.instance = FmuInstance(self.fmu_path, self.name, debug=self.debug, runner="the master")
+        self.md, self.variables, self.fmu = self.instance.md, self.instance.variables, self.instance.fmu
+        self._unzip = self.instance.unzipdir
         self.outputs = [v.name for v in self.md.modelVariables
                         if v.causality == "output" and v.type == "Real"]
         self._out_vr = (ctypes.c_uint * len(self.outputs))(*[self.variables[n].valueReference for n in self.outputs])
@@ -133,56 +80,29 @@ class Component:
             *[self.variables[n].valueReference for n in self.int_outputs])
         self._iout_val = (ctypes.c_int * len(self.int_outputs))()
 
+    @property
+    def log(self):
+        return self.instance.log
+
     def last_error(self) -> str:
         return self.log.reason()
 
     def variable(self, name: str):
         """The model variable called ``name``; UnknownVariable names the closest ones."""
-        v = self.variables.get(name)
-        if v is None:
-            from ssp.cli_args import closest
-            raise UnknownVariable(f"{self.name} ({self.fmu_path.name}) has no variable '{name}'"
-                                  f"{closest(name, self.variables)}")
-        return v
+        return self.instance.variable(name)
 
     def call(self, what: str, fn: Callable, *args):
-        try:
-            return fn(*args)
-        except Exception as exc:
-            raise CoSimulationError(f"{self.name}: {what} failed: {self.last_error()}") from exc
+        return self.instance.call(what, fn, *args)
 
     def set(self, values: Mapping[str, object]) -> None:
         """Set variables by name, each with the setter of its type."""
-        for name, value in values.items():
-            v = self.variable(name)
-            vr = [v.valueReference]
-            setter, conv = {"Real": (self.fmu.setReal, float), "Integer": (self.fmu.setInteger, int),
-                            "Enumeration": (self.fmu.setInteger, int), "Boolean": (self.fmu.setBoolean, bool)
-                            }.get(v.type, (self.fmu.setString, str))
-            try:
-                converted = conv(value)
-            except (TypeError, ValueError):
-                raise ParameterRefused(self.name, name, value, f"not a {v.type} value") from None
-            try:
-                setter(vr, [converted])
-            except Exception as exc:
-                raise ParameterRefused(self.name, name, value, self.log.reason()) from exc
+        self.instance.set(values)
 
     def get(self, name: str):
-        v = self.variable(name)
-        getter = {"Real": self.fmu.getReal, "Integer": self.fmu.getInteger, "Enumeration": self.fmu.getInteger,
-                  "Boolean": self.fmu.getBoolean, "String": self.fmu.getString}[v.type]
-        return self.call(f"get {name}", getter, [v.valueReference])[0]
+        return self.instance.get(name)
 
     def initialize(self, parameters: Mapping[str, object], start: float, stop: float | None) -> None:
-        self.call("setupExperiment", self.fmu.setupExperiment, None, start, stop)
-        self.set(parameters)
-        for what, fn in (("enterInitializationMode", self.fmu.enterInitializationMode),
-                         ("exitInitializationMode", self.fmu.exitInitializationMode)):
-            try:
-                fn()
-            except Exception as exc:
-                raise InitializationRefused(self.name, what, self.last_error()) from exc
+        self.instance.initialize(start, stop, parameters)
 
     def read_outputs(self) -> np.ndarray:
         st = self.fmu.fmi2GetReal(self.fmu.component, self._out_vr, len(self.outputs), self._out_val)
@@ -197,18 +117,10 @@ class Component:
         return vals
 
     def reset(self) -> None:
-        self.call("reset", self.fmu.reset)
-        self.log.clear()
+        self.instance.reset()
 
     def close(self) -> None:
-        try:
-            self.fmu.terminate()
-        except Exception:
-            pass
-        try:
-            self.fmu.freeInstance()
-        finally:
-            shutil.rmtree(self._unzip, ignore_errors=True)
+        self.instance.close()
 
 
 _LINK_TYPES = {"Real": "Real", "Integer": "Integer", "Enumeration": "Integer"}

@@ -214,7 +214,7 @@ def test_master_files_each_message_under_its_own_instance(fmu_build):
 
 
 def test_log_keeps_warnings_and_errors_bounded_and_the_rest_only_in_debug():
-    from ssp.fmu_log import FmuLog
+    from controller.fmu_log import FmuLog
 
     log = FmuLog("x", maxlen=3)
     assert log.reason() == "(the FMU logged nothing)"
@@ -314,7 +314,7 @@ CTRL_DEBUG = "[controller] OK logEvents: fmi2ExitInitializationMode: ref.file: "
 def test_debug_logs_every_category_and_echoes_the_fmus_messages(engine, fmu_build, tmp_path, capsys):
     import json
 
-    from ssp.fmu_log import FmuLog
+    from controller.fmu_log import FmuLog
 
     argv = ["simulate", "--engine", engine, "--t-end", "0.01", "--json", "--out", str(tmp_path / "r")]
     for debug in (False, True):

@@ -78,7 +78,7 @@ def test_estimated_tracking_error_rises_at_each_crossing_like_the_papers_fig4(ru
 
 
 def test_the_fmu_logs_each_branch_decision_with_time_and_reason(fmu_build):
-    from ssp import fmu_log
+    from controller import fmu_log
     sc = _scenario("dextar_like")
     echoed: list[str] = []
     fmu_log.set_debug(True, echo=echoed.append)  # every message of every category, to echoed

@@ -823,7 +823,7 @@ def test_the_controller_fmus_messages_in_the_cycle_go_to_a_c_ring(tmp_path):
     into the ring (no Python called); the drainer copies it into the FMU's FmuLog; outside the cycle a message is
     forwarded at once. The gateway's controller FMU is instantiated with it."""
     from controller.gateway import ccycle
-    from ssp.fmu_log import FmuLog
+    from controller.fmu_log import FmuLog
 
     lib = ccycle.library()
     sink = FmuLog("controller")

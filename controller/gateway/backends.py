@@ -1,7 +1,7 @@
 """What sits behind the bus: the controller the gateway steps (``ControllerAdapter``) and the plant the simulated
 drives move (``PlantBackend``), each chosen by name.
 
-Controllers: ``fmu`` (FiveBarController.fmu through fmpy's FMU2Slave), ``python`` (the Python reference,
+Controllers: ``fmu`` (FiveBarController.fmu through controller.fmu_instance), ``python`` (the Python reference,
 ``controller.python_controller.PythonController``, same variable names). Plants: ``fmu`` (FiveBarPlant.fmu),
 ``python`` (``plant.simulation.Plant``, the plant FMU's behaviour in Python).
 Both FMU adapters speak the names of design section 6 only, so any FMU with that interface plugs in.
@@ -9,13 +9,12 @@ Both FMU adapters speak the names of design section 6 only, so any FMU with that
 
 from __future__ import annotations
 
-import ctypes
 import math
-import shutil
 from abc import ABC, abstractmethod
 from pathlib import Path
 from typing import Any, Mapping
 
+from controller.fmu_instance import FmuError, FmuInstance, ValueRefused
 from plant import exit_codes
 
 REPO = Path(__file__).resolve().parents[2]
@@ -35,50 +34,34 @@ class BackendRefused(BackendError):
     exit_status = exit_codes.BAD_INPUT
 
 
-# --- FMI 2.0 co-simulation through fmpy --------------------------------------------------------------------
-class _Fmu2:
-    """A thin FMU2Slave wrapper: variables by name, parameters before initialization."""
+# --- FMI 2.0 co-simulation through the project's FMU wrapper ------------------------------------------------
+class _Fmu2(FmuInstance):
+    """The wrapper (controller.fmu_instance) with the configuration's parameters set before initialization at
+    t0, its errors as BackendError / BackendRefused naming the configuration key (``<instance>.params``)."""
 
     def __init__(self, path: str | Path, instance: str, start: Mapping[str, Any], t0: float = 0.0) -> None:
-        from fmpy import read_model_description
-        from fmpy.fmi2 import FMU2Slave
-
-        from controller import tempdirs
-
         path = Path(path)
         if not path.is_file():
             raise BackendError(f"{instance}: FMU {path} not found (build it with `fivebar build`)")
-        self.md = read_model_description(str(path))
-        self.vars = {v.name: v for v in self.md.modelVariables}
-        self.can_get_and_set_state = bool(self.md.coSimulation.canGetAndSetFMUstate)
-        self.unzipdir = tempdirs.extract_fmu(self, path)  # goes with this object even when instantiate raises
         self.instance, self.start = instance, dict(start)
-        self._slave = FMU2Slave
-        self.fmu = None
-        # (fmi2CallbackLogger address, its environment): a logger in C instead of the FmuLog's Python one (the
-        # real-time cycle's ring, ccycle.use_ring_logger); the FmuLog still receives every message
-        self.c_logger: tuple[int, int] | None = None
-        self.instantiate(t0)
+        # the unpacked folder goes with this object even when instantiate raises
+        super().__init__(path, instance, instantiate=False, runner="the gateway")
+        self.vars = self.variables
+        self.can_get_and_set_state = bool(self.md.coSimulation.canGetAndSetFMUstate)
+        try:
+            self.instantiate(t0)
+        except Exception:
+            self.close()
+            raise
 
-    def instantiate(self, t0: float) -> None:
-        """A fresh instance from the extracted FMU, parameters set, initialized at t0 (also after an error)."""
-        if self.fmu is not None:
-            self._free()
-        from ssp.fmu_log import FmuLog
-
-        self.fmu = self._slave(guid=self.md.guid, unzipDirectory=self.unzipdir,
-                               modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=self.instance)
-        self.log = FmuLog(self.instance)  # the FMU's warnings and errors, for the fault detail
-        callbacks = self.log.fmi2_callbacks()
-        if self.c_logger is not None:
-            from fmpy.fmi2 import fmi2CallbackLoggerTYPE
-
-            callbacks.logger = ctypes.cast(self.c_logger[0], fmi2CallbackLoggerTYPE)
-            callbacks.componentEnvironment = self.c_logger[1]
-        self.call("fmi2Instantiate", self.fmu.instantiate, callbacks=callbacks, loggingOn=True)
-        self.log.filter_categories(self.fmu, self.md)
+    def instantiate(self, t0: float = 0.0) -> None:  # type: ignore[override]
+        """A fresh instance from the unpacked FMU, parameters set, initialized at t0 (also after an error)."""
+        try:
+            super().instantiate()
+        except FmuError as exc:
+            raise BackendError(str(exc)) from exc
         for name, value in self.start.items():  # parameters are "fixed": set them before initialization
-            self.set(name, value)
+            self.set_param(name, value)
         self.call("fmi2SetupExperiment", self.fmu.setupExperiment, startTime=t0)
         for what, fn in (("fmi2EnterInitializationMode", self.fmu.enterInitializationMode),
                          ("fmi2ExitInitializationMode", self.fmu.exitInitializationMode)):
@@ -90,20 +73,7 @@ class _Fmu2:
 
     def call(self, what: str, fn, *args, error: type[BackendError] = BackendError, **kwargs):
         """fn(*args), an FMI error raised as ``error`` in the FMU's own words."""
-        try:
-            return fn(*args, **kwargs)
-        except Exception as exc:
-            raise error(f"{self.instance}: {what} failed: {self.log.reason()}") from exc
-
-    def _free(self) -> None:
-        try:
-            self.fmu.terminate()
-        except Exception:  # an instance in the error state may refuse fmi2Terminate; free it anyway
-            pass
-        try:
-            self.fmu.freeInstance()
-        except Exception:
-            pass
+        return super().call(what, fn, *args, error=error, **kwargs)
 
     def vr(self, name: str) -> int:
         try:
@@ -111,26 +81,20 @@ class _Fmu2:
         except KeyError:
             raise BackendError(f"{self.md.modelName}: no variable {name}") from None
 
-    def set(self, name: str, value: Any) -> None:
+    def set_param(self, name: str, value: Any) -> None:
         """A parameter of the configuration (``<instance>.params``): an unknown name, a value of the wrong type
         or one the FMU refuses is a BackendRefused naming it."""
-        v = self.vars.get(name)
-        if v is None:
+        if name not in self.vars:
             from ssp.cli_args import closest
             raise BackendRefused(f"{self.instance}.params: {self.md.modelName} has no variable {name!r}"
                                  f"{closest(name, self.vars)}")
         where = f"{self.instance}.params: {name} = {value!r}"
-        setter, conv = {"Real": (self.fmu.setReal, float), "Integer": (self.fmu.setInteger, int),
-                        "Enumeration": (self.fmu.setInteger, int), "Boolean": (self.fmu.setBoolean, bool)
-                        }.get(v.type, (self.fmu.setString, str))  # fmpy encodes strings to UTF-8
         try:
-            converted = conv(value)
-        except (TypeError, ValueError):
-            raise BackendRefused(f"{where} is not a {v.type} value") from None
-        try:
-            setter([v.valueReference], [converted])
-        except Exception as exc:
-            raise BackendRefused(f"{where} refused by the FMU: {self.log.reason()}") from exc
+            self.set({name: value})
+        except ValueRefused as exc:
+            if not exc.by_fmu:
+                raise BackendRefused(f"{where} is not a {self.vars[name].type} value") from None
+            raise BackendRefused(f"{where} refused by the FMU: {exc.reason}") from exc
 
     def get_reals(self, names: tuple[str, ...]) -> list[float]:
         reals = [n for n in names if self.vars[n].type == "Real"]
@@ -139,12 +103,6 @@ class _Fmu2:
             if n not in vals:
                 vals[n] = float(self.fmu.getInteger([self.vr(n)])[0])
         return [vals[n] for n in names]
-
-    def close(self) -> None:
-        try:
-            self._free()
-        finally:
-            shutil.rmtree(self.unzipdir, ignore_errors=True)
 
 
 # --- controllers -------------------------------------------------------------------------------------------
