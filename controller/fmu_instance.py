@@ -266,14 +266,13 @@ class FmuInstance:
         return self.variable(name).valueReference
 
     def _accessors(self, v) -> tuple[Callable, Callable]:
-        f, ty = self.fmu, fmi2_type(v)
-        if self.fmi3:
-            table = {"Real": (f.setFloat64, f.getFloat64), "Integer": (f.setInt32, f.getInt32),
-                     "Enumeration": (f.setInt64, f.getInt64), "Boolean": (f.setBoolean, f.getBoolean)}
-        else:
-            table = {"Real": (f.setReal, f.getReal), "Integer": (f.setInteger, f.getInteger),
-                     "Enumeration": (f.setInteger, f.getInteger), "Boolean": (f.setBoolean, f.getBoolean)}
-        return table.get(ty, (f.setString, f.getString))  # fmpy encodes strings to UTF-8
+        f = self.fmu
+        if self.fmi3:  # FMI 3 has one setter per type name (setFloat64, setInt32, ...); enumerations are Int64
+            t = "Int64" if v.type == "Enumeration" else v.type
+            return getattr(f, f"set{t}"), getattr(f, f"get{t}")
+        table = {"Real": (f.setReal, f.getReal), "Integer": (f.setInteger, f.getInteger),
+                 "Enumeration": (f.setInteger, f.getInteger), "Boolean": (f.setBoolean, f.getBoolean)}
+        return table.get(v.type, (f.setString, f.getString))  # fmpy encodes strings to UTF-8
 
     def set(self, values: Mapping[str, object]) -> None:
         """Set variables by name, each with the setter of its type: an unknown name is an UnknownVariable, a value

@@ -1,4 +1,4 @@
-"""`fivebar bench`'s side-by-side sections (ssp.bench_compare): the statistics, the C closed-loop driver, the
+"""`fivebar bench`'s side-by-side sections (ssp.bench): the statistics, the C closed-loop driver, the
 pythonfmu3 baseline and the table. Smoke tests only: no timing asserts (speed belongs to the benchmark)."""
 
 from __future__ import annotations
@@ -7,22 +7,23 @@ import json
 import numpy as np
 import pytest
 
-from ssp import bench_compare as bc
+from ssp.bench import closed_loop, controller_step, reference, steppers, table
+from ssp.bench import tools as tool_runners
 
 
 def test_paired_ratio_is_the_median_of_per_pair_ratios_not_the_ratio_of_medians():
     num = [10.0, 10.0, 1000.0]
     den = [1.0, 2.0, 10.0]  # per pair: 10, 5, 100
-    r = bc.paired_ratio(num, den)
+    r = table.paired_ratio(num, den)
     assert r["median"] == 10.0 and r["n"] == 3
     assert r["median"] != np.median(num) / np.median(den)
-    s = bc.stats([1e-6, 2e-6, 3e-6], 1e6)
+    s = table.stats([1e-6, 2e-6, 3e-6], 1e6)
     assert s["median"] == pytest.approx(2.0) and s["p10"] < s["median"] < s["p90"]
 
 
 def test_table_has_the_issue_columns_and_one_line_per_row():
-    rows = [bc.row("a", "1 us", met=True), bc.row("bb", "2 us", "3 us", "1.5x", ">= 10x", False)]
-    text = bc.format_table(rows)
+    rows = [table.row("a", "1 us", met=True), table.row("bb", "2 us", "3 us", "1.5x", ">= 10x", False)]
+    text = table.format_table(rows)
     lines = text.splitlines()
     assert lines[0].split(" | ") [:6] == ["figure", "ours", "alternative", "ratio", "target", "met?"]
     assert len(lines) == 2 + len(rows)
@@ -34,15 +35,15 @@ def test_max_deviation_is_over_every_common_instant_not_the_last_sample():
     xy = np.zeros((5, 2))
     xy[2] = (3e-6, 4e-6)  # a deviation in the middle of the run, both ends equal
     xy[0] = np.nan  # an instant the tool does not have
-    assert bc.max_deviation(xy, ref) == (pytest.approx(5e-6), 4)
+    assert tool_runners.max_deviation(xy, ref) == (pytest.approx(5e-6), 4)
 
 
 def test_closed_loop_section_runs_every_tool_on_the_ssp_and_reports_a_failing_one(fmu_build, monkeypatch):
     def broken(*_):
         raise RuntimeError("error: cannot load this")
 
-    monkeypatch.setitem(bc.TOOLS, "omsimulator", ("a tool that fails", broken))
-    out = bc.section_closed_loop(True, fmu_build, t_end=0.3)
+    monkeypatch.setitem(tool_runners.TOOLS, "omsimulator", ("a tool that fails", broken))
+    out = closed_loop.section_closed_loop(True, fmu_build, t_end=0.3)
     tools = out["tools"]
     assert tools["omsimulator"] == {"skipped": "RuntimeError: error: cannot load this"}
     assert tools["c_engine"]["max_deviation_m"] == 0.0 and tools["c_engine"]["instants_compared"] == 300
@@ -53,32 +54,32 @@ def test_closed_loop_section_runs_every_tool_on_the_ssp_and_reports_a_failing_on
     assert out["pure_python"]["plant"].startswith("plant.simulation")
     assert out["c_engine_steps"]["plant_step_us"]["median"] > 0
     assert any("skipped: RuntimeError" in r["alternative"] for r in out["rows"])
-    assert any(r["target"] == f">= {bc.C_VS_LIBCOSIM_TARGET:g}x faster" and "libcosim" in r["figure"]
+    assert any(r["target"] == f">= {closed_loop.C_VS_LIBCOSIM_TARGET:g}x faster" and "libcosim" in r["figure"]
                for r in out["rows"])
     ecos = tools["ecos"]
     if "skipped" in ecos:  # ecospy is an optional bench dependency: its row says why it did not run
         assert "ecospy" in ecos["skipped"] or "libtbb" in ecos["skipped"], ecos
     else:  # read once, at the last instant (its steps in one call): our scenario, not merely a run
         assert ecos["instants_compared"] == 1 and ecos["max_deviation_m"] < 1e-9, ecos
-        assert any(r["target"] == f">= {bc.C_VS_ECOS_TARGET:g}x faster" for r in out["rows"])
+        assert any(r["target"] == f">= {closed_loop.C_VS_ECOS_TARGET:g}x faster" for r in out["rows"])
 
 
 def test_the_ecos_row_says_how_to_install_it_when_ecospy_is_missing(monkeypatch):
     import sys
     monkeypatch.setitem(sys.modules, "ecospy", None)  # import ecospy raises ImportError
     with pytest.raises(RuntimeError, match=r"not installed: pip install '\.\[bench\]' \(ecospy\)"):
-        bc._ecos()
+        tool_runners._ecos()
 
 
 def test_pythonfmu3_controller_gives_the_python_reference_torques(fmu_build, tmp_path):
     import pythonfmu3  # noqa: F401  (a test dependency: fail, do not skip, when it is missing)
-    ref = bc.reference_run()
+    ref = reference.reference_run()
     params = ref["scenario"].parameters()["controller"]
     pfile = tmp_path / "params.json"
     pfile.write_text(json.dumps(params))
-    fmu = bc.pythonfmu_fmu(tmp_path / "pf3")
-    a = bc._PythonFmuStepper(fmu, pfile, bc.CONTROLLER_INPUTS)
-    b = bc._PythonControllerStepper(params, bc.CONTROLLER_INPUTS)
+    fmu = steppers.pythonfmu_fmu(tmp_path / "pf3")
+    a = steppers._PythonFmuStepper(fmu, pfile, reference.CONTROLLER_INPUTS)
+    b = steppers._PythonControllerStepper(params, reference.CONTROLLER_INPUTS)
     try:
         tau_names = [v.valueReference for v in a.md.modelVariables if v.name in ("tau1", "tau2")]
         outs = [v.valueReference for v in a.md.modelVariables if v.causality == "output"]
@@ -102,8 +103,8 @@ def test_bench_without_pythonfmu3_says_how_to_install_it(fmu_build, monkeypatch)
     def missing(*_):
         raise ImportError("No module named 'pythonfmu3'")
 
-    monkeypatch.setattr(bc, "pythonfmu_fmu", missing)
-    out = bc.section_controller_step(True, fmu_build)
+    monkeypatch.setattr(controller_step, "pythonfmu_fmu", missing)  # the name the section calls
+    out = controller_step.section_controller_step(True, fmu_build)
     assert out["pythonfmu3"] == "not installed: pip install '.[bench]'"
     row = [r for r in out["rows"] if "pythonfmu3" in r["figure"]][0]
     assert row["alternative"] == out["pythonfmu3"] and row["met"] == "-"
@@ -133,11 +134,11 @@ def test_the_libcosim_campaign_gives_our_verdicts_run_for_run(fmu_build):
         ours = campaign.run_chunk(specs)
     finally:
         campaign.release_engines()
-    theirs, wall = bc.libcosim_campaign(specs, build_system_ssp())
+    theirs, wall = tool_runners.libcosim_campaign(specs, build_system_ssp())
     assert wall > 0 and len(theirs) == 3
     for a, m in zip(ours, theirs):
         assert (a["crossed"], a["reason"]) == (m.crossed, m.reason)
         assert abs(a["peak_error_mm"] - m.peak_error * 1e3) < 1e-6  # mm: the two engines' runs, not two copies
+    payload_only = campaign.make_specs(1, 3, ["paper"], ["ekf"], ("payload",), Scenario().trajectory)
     with pytest.raises(ValueError, match="Jacobi"):
-        bc.libcosim_campaign(campaign.make_specs(1, 3, ["paper"], ["ekf"], ("payload",), Scenario().trajectory),
-                             build_system_ssp())
+        tool_runners.libcosim_campaign(payload_only, build_system_ssp())

@@ -290,9 +290,9 @@ def test_campaign_worker_row_carries_the_fmus_reason_and_the_worker_goes_on(fmu_
 
 
 def test_bench_fmu_log_section_compares_the_filtered_and_the_full_log(fmu_build):
-    from ssp import bench_compare as bc
+    from ssp.bench import fmu_log
 
-    out = bc.section_fmu_log(True, fmu_build)
+    out = fmu_log.section_fmu_log(True, fmu_build)
     assert out["filtered_ms_per_s"]["n"] == out["all_ms_per_s"]["n"] == 3
     assert out["ratio"]["median"] > 0 and "warnings/errors only" in out["rows"][0]["figure"]
 

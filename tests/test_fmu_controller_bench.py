@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import json
 
-from ssp import bench
+from ssp.bench import fmu_step as bench
 from ssp.cli import main
 
 

@@ -7,7 +7,7 @@ residual at each crossing (< 1e-6 of the wrench scale) and the eq. (9) torque on
 least ten times finer than the planner's nodes), and the co-simulation of the plant and controller FMUs given
 that robot's parameters (paper law, EKF), which must cross as planned, and the same with the DGM estimate of the
 encoders (issue 22: >= 95 % of the robots). A few robots run by default; the whole sweep
-(controller.plan_bench.SWEEP_SIZE robots) is marked slow and prints the fractions planned and crossed.
+(ssp.bench.planner.SWEEP_SIZE robots) is marked slow and prints the fractions planned and crossed.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ import pytest
 
 from controller import checker
 from controller import planner as pl
-from controller.plan_bench import Robot, sweep
+from ssp.bench.planner import Robot, sweep
 from controller import trajectory as tf
 from plant.params import load
 

@@ -1,5 +1,5 @@
 """The plant's error-controlled Dormand-Prince 5(4) (solver.tol > 0, fb_integrate_dp54) and the work-precision
-study of `fivebar bench --section plant-accuracy` (ssp/bench_accuracy.py), at small size."""
+study of `fivebar bench --section plant-accuracy` (ssp/bench/accuracy.py), at small size."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ import pytest
 
 from plant import params
 from plant.simulation import Plant
-from ssp import bench_accuracy as ba
-from ssp import bench_compare as bc
+from ssp.bench import accuracy as ba
+from ssp.bench import reference
 from ssp import system
 from ssp.scenario import Scenario
 from test_c_core import c_params  # the core's ctypes structures (tests/ is on sys.path)
@@ -22,7 +22,7 @@ D = C.c_double
 
 @pytest.fixture(scope="module")
 def scenario_torques(fmu_build):
-    ref = bc.reference_run()  # one closed-loop run of the default scenario: the torque of every step
+    ref = reference.reference_run()  # one closed-loop run of the default scenario: the torque of every step
     return ref["tau"], ref["t"]
 
 

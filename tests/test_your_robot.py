@@ -1,4 +1,4 @@
-"""Your robot, end to end (issue 21): seeded random robots of the planner sweep (controller.plan_bench), each
+"""Your robot, end to end (issue 21): seeded random robots of the planner sweep (ssp.bench.planner), each
 written as a user's TOML, through the command line: plan -> simulate (C engine and FMPy) -> campaign (a few
 runs) -> ssp -> OMSimulator and simulate --ssp, each crossing as planned on that robot; a trajectory run on
 another robot is refused in one line; bad input answered in one line naming the file, the key and the value,
@@ -23,7 +23,7 @@ import pytest
 
 from controller import planner as pl
 from controller import trajectory as tf
-from controller.plan_bench import Robot, sweep
+from ssp.bench.planner import Robot, sweep
 from plant import exit_codes
 from plant import params as parameters
 from ssp import cli
@@ -382,13 +382,13 @@ def test_the_ssp_carries_its_robot_and_trajectory_and_refuses_params(planned, tm
 
 
 def test_bench_sections_that_simulate_run_the_users_robot(planned):
-    from ssp import bench_compare as bc
+    from ssp.bench import reference
     from ssp.scenario import for_robot
     p = planned(0)
-    ref = bc.reference_run(for_robot(p.toml, p.csv))
+    ref = reference.reference_run(for_robot(p.toml, p.csv))
     assert ref["scenario"].parameters()["plant"]["base.d"] == p.pset.model.d != parameters.load("dextar_like").model.d
     assert ref["t_end"] == pytest.approx(p.meta["duration"] + 0.5)
-    assert bc.reference_run()["scenario"].robot.model.name == "dextar_like"  # the default is still the demo's
+    assert reference.reference_run()["scenario"].robot.model.name == "dextar_like"  # the default is still the demo's
 
 
 @pytest.mark.parametrize("i", (0, 1))

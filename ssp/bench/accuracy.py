@@ -34,7 +34,8 @@ DP54_H_MAX = 1e-3
 
 def _replay(sc, settings: dict, tau: np.ndarray, t: np.ndarray) -> np.ndarray:
     """x, y of the plant FMU after each step of the torque sequence."""
-    from ssp.bench_compare import PLANT_INPUTS, _Fmi2Stepper
+    from ssp.bench.reference import PLANT_INPUTS
+    from ssp.bench.steppers import _Fmi2Stepper
 
     params = {**sc.parameters()[system.PLANT], **settings}
     s = _Fmi2Stepper(system.PLANT, system.fmu_path(system.PLANT), params, PLANT_INPUTS, sc.t_end)
@@ -129,7 +130,8 @@ def format_study(res: dict[str, Any]) -> str:
 
 def section_plant_accuracy(quick: bool, build) -> dict:
     """The bench section: the study, printed, with its best settings as table rows."""
-    from ssp.bench_compare import DP54_SETTINGS, row
+    from ssp.bench.table import row
+    from ssp.bench.tools import DP54_SETTINGS
 
     res = study(quick)
     print(format_study(res))

@@ -1,43 +1,20 @@
-"""`fivebar bench`: what one step costs. Each section measures one component and returns a dict; the plant
+"""`fivebar bench --section plant` and `--section controller`: what one doStep of each FMU costs. The plant
 section times one 1 ms plant doStep (solver.h_max = 1e-4 s, 10 RK4 substeps + projection) through FMPy and
-through a small C driver (fmu_src/tools/bench_driver.c, built by `fivebar build`), and reports the median.
-
-Every section registers in SECTIONS with the same signature: ``section(quick: bool, build: BuildResult) -> dict``.
-The side-by-side sections (issue 8: our FMUs against pythonfmu3, the Python reference, pinocchio, the C floor,
-campaigns, the gateway) live in ``ssp.bench_compare``; a section's ``rows`` go into the one table printed at the
-end (docs/performance.md explains each figure).
-"""
+through a small C driver (fmu_src/tools/bench_driver.c, built by `fivebar build`); the controller section one
+controller doStep (paper law, EKF on 2^17 encoders, default trajectory) the same two ways; each reports the
+median."""
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
-import platform
 import statistics
 import subprocess
 import time
 from pathlib import Path
-from typing import Callable
-
-from ssp import bench_accuracy as _accuracy
-from ssp import bench_compare as _compare  # issue 8: the side-by-side sections and the table
 
 PLANT_TARGET_US = 20.0  # issue 4: at most 20 us per 1 ms step in C
 CONTROLLER_TARGET_US = 1.0  # the controller's doStep in C (paper law + EKF; issue 27, was 5 us)
-
-
-def _machine() -> dict[str, str | int]:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {"cpu": cpu, "cores": os.cpu_count() or 0, "system": platform.platform(),
-            "python": platform.python_version()}
 
 
 def plant_fmpy(fmu: Path, n_steps: int, step: float = 1e-3, h_max: float = 1e-4) -> dict[str, float]:
@@ -166,97 +143,5 @@ def section_controller(quick: bool, build) -> dict:
     return out
 
 
-SECTIONS: dict[str, Callable[[bool, object], dict]] = {
-    "plant": section_plant,
-    "controller": section_controller,
-}
-SECTIONS.update(_compare.SECTIONS)
-SECTIONS["plant-accuracy"] = _accuracy.section_plant_accuracy  # issue 15: the plant's work-precision study
-
-
-def section_planner(quick: bool, build) -> dict:
-    """Planning time, default request and sweep robots (issue 11; controller.plan_bench)."""
-    from controller import plan_bench
-    return plan_bench.section_planner(quick, build)
-
-
-SECTIONS["planner"] = section_planner
-
-
-def section_commands(quick: bool, build) -> dict:
-    """`fivebar --help` and the default `fivebar plan`, each a whole process (issue 27; ssp.bench_commands)."""
-    from ssp import bench_commands
-    return bench_commands.section_commands(quick, build)
-
-
-SECTIONS["commands"] = section_commands
-
-
-def section_campaign_memory(quick: bool, build) -> dict:
-    """A campaign's peak memory at n and 10 n runs (issue 27: flat; ssp.bench_commands)."""
-    from ssp import bench_commands
-    return bench_commands.section_campaign_memory(quick, build)
-
-
-SECTIONS["campaign-memory"] = section_campaign_memory
-
-
-def section_step_counts(quick: bool, build) -> dict:
-    """Operations per FMU step (valgrind) against the measured step (issue 27; ssp.bench_counts)."""
-    from ssp import bench_counts
-    return bench_counts.section_step_counts(quick, build)
-
-
-SECTIONS["step-counts"] = section_step_counts
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from ssp import cli_args as ca
-    parser.add_argument("--json", type=ca.output_file(".json"), default=None,
-                        help="also write the results to this JSON file")
-    parser.add_argument("--quick", action="store_true", help="fewer steps (a smoke run, noisier numbers)")
-    parser.add_argument("--section", action="append", choices=sorted(SECTIONS), default=None,
-                        help="run only this section (repeatable; default: all)")
-    # the robot of the sections that co-simulate a scenario (controller_step, plant_step, campaign, fmu_log);
-    # closed_loop compares the tools on the shipped .ssp
-    ca.add_robot_arguments(parser)
-
-
-def run(args: argparse.Namespace) -> int:
-    from build_scripts.build import build
-
-    import inspect
-
-    b = build()
-    results = {"machine": _machine(), "quick": bool(args.quick)}
-    sc = None
-    if args.params is not None or args.trajectory is not None:
-        from ssp.scenario import for_robot
-        sc = for_robot(args.params, args.trajectory, args.allow_other_robot)
-        results["scenario"] = {"robot": sc.robot.model.name, "trajectory": str(sc.trajectory)}
-    for name in args.section or list(SECTIONS):
-        takes = "scenario" in inspect.signature(SECTIONS[name]).parameters
-        results[name] = SECTIONS[name](bool(args.quick), b, **({"scenario": sc} if takes and sc else {}))
-    plant = results.get("plant")
-    if plant:
-        print(f"plant doStep (1 ms, h_max 1e-4 s): FMPy median {plant['fmpy']['median_us']:.1f} us"
-              + (f", C median {plant['c']['median_us']:.2f} us (target <= {PLANT_TARGET_US:g} us)"
-                 if "c" in plant else ", C driver not built"))
-    ctrl = results.get("controller")
-    if ctrl:
-        print(f"controller doStep (paper law, EKF, 2^17): FMPy median {ctrl['fmpy']['median_us']:.1f} us"
-              + (f", C median {ctrl['c']['median_us']:.2f} us (target <= {CONTROLLER_TARGET_US:g} us)"
-                 if "c" in ctrl else ", C driver not built"))
-    rows = _compare.table_rows(results) + [r for name in ("planner", "commands", "campaign-memory", "step-counts")
-                                           for r in results.get(name, {}).get("rows", [])]
-    if rows:
-        print(_compare.format_table(rows))
-    print(f"machine: {results['machine']['cpu']} ({results['machine']['cores']} cores)")
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(results, indent=2) + "\n")
-    return 0
-
-
-__all__ = ["SECTIONS", "section_plant", "section_controller", "plant_fmpy", "plant_c", "controller_fmpy",
-           "controller_inputs", "add_arguments", "run"]
+__all__ = ["section_plant", "section_controller", "plant_fmpy", "plant_c", "controller_fmpy", "controller_inputs",
+           "PLANT_TARGET_US", "CONTROLLER_TARGET_US"]

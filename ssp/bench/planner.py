@@ -113,7 +113,7 @@ def time_plan(request: dict) -> dict:
 def section_planner(quick: bool, build=None) -> dict:
     """Median planning time of the default request and each sweep robot's time, with the load average (the
     machine may be shared: the numbers are only comparable at a similar load)."""
-    from ssp.bench_compare import row, stats
+    from ssp.bench.table import row, stats
     load0 = os.getloadavg()
     start, goal = pl.default_request("dextar_like")
     default = [time_plan({"name": "dextar_like", "start": list(start), "goal": list(goal), "return_trip": True})

@@ -67,8 +67,8 @@ def _cases(build, d: Path) -> list[dict]:
     FmuInstance unpacks it, its folder held by the case ("unpacked": removed with the case, or by its close())."""
     from controller.fmu_instance import Unpacked
 
-    from ssp import bench
-    from ssp.bench_compare import DP54_SETTINGS
+    from ssp.bench import fmu_step
+    from ssp.bench.tools import DP54_SETTINGS
     from ssp.cengine import CEngine
     from ssp.scenario import Scenario
 
@@ -78,7 +78,7 @@ def _cases(build, d: Path) -> list[dict]:
     tau = d / "plant_tau.txt"
     np.savetxt(tau, np.column_stack((r["controller.tau1"], r["controller.tau2"])), fmt="%.17g")
     ctrl_inputs = d / "controller_inputs.txt"
-    n_ctrl = bench.controller_inputs(ctrl_inputs)
+    n_ctrl = fmu_step.controller_inputs(ctrl_inputs)
     cases = []
     for name, fmu in (("plant", build.fmus["FiveBarPlant"]), ("controller", build.fmus["FiveBarController"])):
         u = Unpacked(fmu, "bench-counts")
@@ -106,7 +106,7 @@ def _cases(build, d: Path) -> list[dict]:
 
 def section_step_counts(quick: bool, build) -> dict:
     """Instructions and floating-point operations per FMU step (valgrind lackey) beside the measured step."""
-    from ssp.bench_compare import row
+    from ssp.bench.table import row
     if build.bench_driver is None or shutil.which("valgrind") is None:
         why = "valgrind not installed" if shutil.which("valgrind") is None else "no C driver (POSIX only)"
         return {"skipped": why, "rows": [row("FMU step: operations per step (valgrind lackey)", "-",
