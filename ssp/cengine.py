@@ -159,7 +159,7 @@ class _Fmu:
                 keep.append(s)
                 p.type, p.string = ord("S"), s
         except (TypeError, ValueError):
-            raise ParameterRefused(self.name, name, value, f"not a {v.type} value") from None
+            raise ParameterRefused(self.name, name, value, f"not a {v.type} value", by_fmu=False) from None
         return p
 
 
