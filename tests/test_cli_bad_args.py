@@ -214,7 +214,7 @@ def test_master_files_each_message_under_its_own_instance(fmu_build):
 
 
 def test_log_keeps_warnings_and_errors_bounded_and_the_rest_only_in_debug():
-    from ssp.fmu_log import FmuLog
+    from controller.fmu_log import FmuLog
 
     log = FmuLog("x", maxlen=3)
     assert log.reason() == "(the FMU logged nothing)"
@@ -290,9 +290,9 @@ def test_campaign_worker_row_carries_the_fmus_reason_and_the_worker_goes_on(fmu_
 
 
 def test_bench_fmu_log_section_compares_the_filtered_and_the_full_log(fmu_build):
-    from ssp import bench_compare as bc
+    from ssp.bench import fmu_log
 
-    out = bc.section_fmu_log(True, fmu_build)
+    out = fmu_log.section_fmu_log(True, fmu_build)
     assert out["filtered_ms_per_s"]["n"] == out["all_ms_per_s"]["n"] == 3
     assert out["ratio"]["median"] > 0 and "warnings/errors only" in out["rows"][0]["figure"]
 
@@ -314,7 +314,7 @@ CTRL_DEBUG = "[controller] OK logEvents: fmi2ExitInitializationMode: ref.file: "
 def test_debug_logs_every_category_and_echoes_the_fmus_messages(engine, fmu_build, tmp_path, capsys):
     import json
 
-    from ssp.fmu_log import FmuLog
+    from controller.fmu_log import FmuLog
 
     argv = ["simulate", "--engine", engine, "--t-end", "0.01", "--json", "--out", str(tmp_path / "r")]
     for debug in (False, True):

@@ -55,8 +55,9 @@ def test_realtime_crossings_row_counts_runs_and_pools_the_lateness():
 
 
 def test_fivebar_bench_words_the_gateway_measurements_as_rows(monkeypatch):
-    """ssp.bench_compare's gateway section only words what controller.gateway.bench measured (one bench)."""
-    from ssp import bench_compare as bc
+    """ssp.bench.gateway, the gateway section of fivebar bench, only words what controller.gateway.bench measured
+    (one bench)."""
+    from ssp.bench import gateway as bc
 
     split = {"median_cycle_us": 150.0}
     rt = {"work_median_us": 40.0, "work_p99_us": 90.0, "controller_median_us": 8.0}

@@ -810,7 +810,7 @@ def test_the_controller_fmus_messages_in_the_cycle_go_to_a_c_ring(tmp_path):
     """gw_fmu_log, the controller FMU's logger in the C cycle: while gw_run runs (in_cycle) a message is formatted
     into the ring (no Python called); the drainer copies it into the FMU's FmuLog; outside the cycle a message is
     forwarded at once. The gateway's controller FMU is instantiated with it."""
-    from ssp.fmu_log import FmuLog
+    from controller.fmu_log import FmuLog
 
     lib = ccycle_lib.library()
     sink = FmuLog("controller")

@@ -1,4 +1,4 @@
-"""The gateway bench, the one measuring library of ``fivebar bench --section gateway`` (ssp.bench_compare words its
+"""The gateway bench, the one measuring library of ``fivebar bench --section gateway`` (ssp.bench.gateway words its
 rows) and of ``python -m controller.gateway.bench``: the cost per lock-step cycle, against the Python backends too,
 real-time 1 kHz runs and crossings, the host alone.
 
@@ -212,7 +212,7 @@ def _measured(f, *args: Any) -> dict[str, Any]:
 
 
 def section_gateway(quick: bool, build: object = None, runs: int | None = None) -> dict[str, Any]:
-    """Every number of ``fivebar bench --section gateway`` (ssp.bench_compare words its rows): the lock-step cycle
+    """Every number of ``fivebar bench --section gateway`` (ssp.bench.gateway words its rows): the lock-step cycle
     with our FMUs against the Python backends (CiA 402), the lock-step split of both protocols, a short real-time
     1 kHz run and ``runs`` real-time crossings per protocol (default 10, 2 quick; none when the real-time run
     failed), and the host alone. A measurement that raised is {"error": ...}."""
