@@ -163,13 +163,13 @@ def test_the_sdist_carries_the_c_sources_and_the_build_step(sdist):
 def test_a_checkout_builds_into_and_reads_from_its_build_folder(fmu_build):
     """The editable developer install (make demo / make test) keeps build/ at the checkout's root: where
     `fivebar build` writes is where every runner reads (ssp.system, the C engine, the gateway)."""
-    from controller.gateway import backends, ccycle
+    from controller.gateway import backends, ccycle_lib
     from ssp import cengine, system
     assert locations.source_checkout() and locations.artifacts_dir() == REPO / "build"
     assert fmu_build.build_dir == REPO / "build"  # build() with no folder given, as `fivebar build`
     assert system.FMU_DIR == REPO / "build" / "fmu" and system.SSP_PATH.parent == REPO / "build" / "ssp"
     assert backends.DEFAULT_PLANT_FMU.parent == system.FMU_DIR
-    assert cengine.library_path().parent == ccycle.library_path().parent == REPO / "build" / "lib"
+    assert cengine.library_path().parent == ccycle_lib.library_path().parent == REPO / "build" / "lib"
 
 
 def test_an_installed_fivebar_refuses_to_compile_with_the_reason(monkeypatch, tmp_path):
