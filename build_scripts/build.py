@@ -9,8 +9,6 @@ and ``documentation/index.html``. Incremental: unchanged inputs rebuild nothing 
 
 from __future__ import annotations
 
-import argparse
-import hashlib
 import io
 import os
 import shutil
@@ -186,31 +184,5 @@ def build(build_dir: Path | None = None, windows: bool | None = None, jobs: int 
                        lib_dir / cosim.name if cosim.is_file() else None, windows, build_dir)
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from ssp import cli_args as ca
-    parser.add_argument("--build-dir", type=ca.output_dir, default=None, help="build tree (default: build/)")
-    win = parser.add_mutually_exclusive_group()
-    win.add_argument("--windows", dest="windows", action="store_true", default=None,
-                     help=f"require the Windows binaries ({MINGW_CC}); default: build them when it is present")
-    win.add_argument("--no-windows", dest="windows", action="store_false", help="skip the Windows binaries")
-    parser.add_argument("-j", "--jobs", type=ca.WORKERS, default=None, help="parallel compile jobs")
-    parser.add_argument("-v", "--verbose", action="store_true", help="show the CMake output")
-    parser.add_argument("--debug", action="store_true", help="show a traceback on failure")
-
-
-def run(args: argparse.Namespace) -> int:
-    res = build(args.build_dir, args.windows, args.jobs, quiet=not args.verbose)
-    if not res.windows:
-        print(f"note: {MINGW_CC} not found; the FMUs carry no Windows binary", file=sys.stderr)
-    artifacts = dict(res.fmus)
-    if "FiveBarController" in res.fmus and args.build_dir is None:
-        from ssp.fmus import build_system_ssp  # the system file needs both FMI 2.0 FMUs
-        artifacts["ssp"] = build_system_ssp()
-    for name, path in artifacts.items():
-        digest = hashlib.sha256(path.read_bytes()).hexdigest()[:12]
-        print(f"{name}: {path} ({path.stat().st_size // 1024} KiB, sha256 {digest})")
-    return 0
-
-
 __all__ = ["build", "BuildResult", "package", "cmake_executable", "fmi_include_dir", "mingw_available",
-           "add_arguments", "run"]
+           "add_arguments"]

@@ -158,11 +158,11 @@ PLANT_INIT = _default_init()
 
 
 def _default_experiment() -> dict[str, float]:
-    """Both FMUs' DefaultExperiment: the default scenario's (ssp.scenario.Scenario: the shipped trajectory plus
-    the settling time, its communication step), so a tool that runs an FMU alone runs the scenario's span."""
-    from ssp.scenario import Scenario
-    sc = Scenario()
-    return {"startTime": 0.0, "stopTime": sc.t_end, "stepSize": sc.step}
+    """Both FMUs' DefaultExperiment: the default experiment's (controller.experiment: the shipped trajectory plus
+    the settling time, the communication step, which ssp.scenario.Scenario defaults to as well), so a tool that
+    runs an FMU alone runs the scenario's span."""
+    from controller import experiment
+    return {"startTime": 0.0, "stopTime": experiment.stop_time(), "stepSize": experiment.STEP}
 
 
 def plant_variables(pset: ParameterSet) -> list[Var]:

@@ -213,47 +213,5 @@ def load_overrides(path: str | Path) -> dict[str, float]:
     return out
 
 
-# ---------------------------------------------------------------------------------------------- recording
-
-def record(plant_overrides: Mapping[str, object] | None = None, controller_overrides: Mapping[str, object] | None = None,
-           workdir: str | Path | None = None, sim=None, master: str = "gauss-seidel"):
-    """Co-simulate the excitation with the plant's sensor on: the run ``identify`` needs (an ssp RunResult).
-
-    `sim`: an ssp.master.CoSimulation to reuse (reset between runs), as the campaign workers do.
-    """
-    import tempfile
-
-    from ssp.scenario import Scenario
-    from ssp.master import CoSimulation
-    with tempfile.TemporaryDirectory(prefix="fivebar-calibrate-") as tmp:
-        csv, _ = excitation(Path(workdir or tmp) / "excitation.csv")  # read once, at initialization
-        sc = Scenario(trajectory=csv, plant_overrides={**(plant_overrides or {}), **CAM_SETTINGS},
-                      controller_overrides=dict(controller_overrides or {}), settle=0.1, master=master)
-        own = sim is None
-        if own:
-            sim = CoSimulation(parameters=sc.parameters(), master=master)
-        else:
-            sim.reset(sc.parameters())
-            sim.master = master
-        try:
-            return sim.run(sc.t_end, sc.step)
-        finally:
-            if own:
-                sim.close()
-
-
-def calibrate(plant_overrides: Mapping[str, object] | None = None,
-              controller_overrides: Mapping[str, object] | None = None, sim=None, master: str = "gauss-seidel",
-              set_name: str = "dextar_like") -> Calibration:
-    """Record the excitation and identify, starting from the controller's own model."""
-    res = record(plant_overrides, controller_overrides, sim=sim, master=master)
-    q, z = samples_from_result(res)
-    model = load(set_name).model
-    ctrl_lengths = {k: float(v) for k, v in (controller_overrides or {}).items() if k in LENGTHS}
-    if ctrl_lengths:
-        model = model.replace(**ctrl_lengths)
-    return identify(q, z, model)
-
-
 __all__ = ["Calibration", "LENGTHS", "OFFSETS", "UNKNOWNS", "excitation", "samples", "samples_from_result",
-           "residuals", "identify", "write", "load_overrides", "record", "calibrate", "KAPPA_MIN", "TYPE1_MIN"]
+           "residuals", "identify", "write", "load_overrides", "KAPPA_MIN", "TYPE1_MIN"]

@@ -2,7 +2,7 @@
 
 A pose source is a pair of the controller FMU's integer parameters (design section 6, public API, kept as they
 are): ``est.method`` (how the pose is estimated) and ``est.pose_source`` (what it is estimated from). Their
-names are defined here and nowhere else; every other layer (ssp.scenario, controller.study, the variable
+names are defined here and nowhere else; every other layer (ssp.scenario, ssp.study, the variable
 table's descriptions, the estimators' log lines) reads this table.
 
     name          est.method  est.pose_source  what

@@ -142,30 +142,4 @@ def write_workspace_plot(out: Path | str, params: FiveBarParams | str = params_m
     return plot_workspace(p, tuple(working_modes) if working_modes is not None else None, Path(out))
 
 
-# ---------------------------------------------------------------------------------------------- CLI
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from ssp import cli_args as ca
-    parser.add_argument("what", choices=["workspace"], help="what to plot")
-    parser.add_argument("--params", type=ca.PARAM_SET, default=params_mod.DEFAULT_SET,
-                        help="parameter set name or TOML path")
-    parser.add_argument("--working-modes", type=parse_working_modes, default=None,
-                        help="working modes of legs 1,2, e.g. +1,-1 or --working-modes=-1,+1 (default: all four)")
-    parser.add_argument("--out", type=ca.output_file(".png"), default=Path("results/workspace.png"),
-                        help="PNG to write")
-    parser.add_argument("--json", action="store_true", help="print what was written as JSON")
-
-
-def run(args: argparse.Namespace) -> int:
-    p = params_mod.load(args.params).model
-    out = plot_workspace(p, args.working_modes, args.out)
-    if getattr(args, "json", False):
-        import json
-        print(json.dumps({"written": str(out), "params": p.name,
-                          "working_modes": list(args.working_modes) if args.working_modes else "all"}))
-    else:
-        print(f"wrote {out}")
-    return 0
-
-
-__all__ = ["draw_workspace", "plot_workspace", "write_workspace_plot", "parse_working_modes", "add_arguments", "run"]
+__all__ = ["draw_workspace", "plot_workspace", "write_workspace_plot", "parse_working_modes"]

@@ -3,8 +3,6 @@ a sample configuration's kappa and mass-matrix condition)."""
 
 from __future__ import annotations
 
-import argparse
-import json
 
 import numpy as np
 
@@ -130,25 +128,4 @@ def model_summary(name_or_set: str | params_mod.ParameterSet = params_mod.DEFAUL
 format_summary = format_text
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from plant.plots import parse_working_modes
-    from ssp import cli_args as ca
-    parser.add_argument("--params", type=ca.PARAM_SET, default=params_mod.DEFAULT_SET,
-                        help="parameter set name or TOML path")
-    parser.add_argument("--working-modes", type=parse_working_modes, default=(-1, 1),
-                        help="working modes of the sample configuration, e.g. --working-modes=+1,+1 "
-                             "(default -1,+1: elbows out)")
-    parser.add_argument("--json", action="store_true", help="print the summary as JSON")
-
-
-def run(args: argparse.Namespace) -> int:
-    pset = params_mod.load(args.params)
-    s = summarize(pset, args.working_modes)
-    if args.json:
-        print(json.dumps(s, indent=2))
-    else:
-        print(format_text(s))
-    return 0
-
-
-__all__ = ["summarize", "model_summary", "format_text", "format_summary", "unit_of", "add_arguments", "run"]
+__all__ = ["summarize", "model_summary", "format_text", "format_summary", "unit_of"]

@@ -16,7 +16,7 @@ import numpy as np
 
 from controller import metrics
 from controller import planner as pl
-from controller.plan_cli import write as write_plan
+from controller.plan_files import write as write_plan
 from plant.params import load
 from ssp.cengine import open_engine
 from ssp.run import judge

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from controller import laws, metrics, pose_sources
+from controller import experiment, laws, metrics, pose_sources
 from controller import trajectory as trajectory_file
 from plant import params as parameters
 from ssp import system
@@ -25,10 +25,10 @@ from ssp import system
 LAWS = {name: code for code, name in laws.LAW_NAMES.items()}
 # pose-source name -> (est.method, est.pose_source): the one vocabulary (controller.pose_sources)
 ESTIMATORS = {name: pose_sources.codes(name) for name in pose_sources.NAMES}
-SETTLE_TIME = 0.5  # s simulated after the trajectory ends, for the settling check
-DEFAULT_TRAJECTORY = Path(__file__).resolve().parent.parent / "controller" / "data" / "default_crossing.csv"
-WD_TRAJECTORY = DEFAULT_TRAJECTORY.with_name("default_crossing_wd.csv")
-VERTICAL_TRAJECTORY = DEFAULT_TRAJECTORY.with_name("vertical_like_crossing.csv")  # for the vertical_like set
+# the default experiment (trajectories, settling time, step): controller.experiment, which the FMUs' variable
+# table reads too
+SETTLE_TIME, DEFAULT_TRAJECTORY = experiment.SETTLE_TIME, experiment.DEFAULT_TRAJECTORY
+WD_TRAJECTORY, VERTICAL_TRAJECTORY = experiment.WD_TRAJECTORY, experiment.VERTICAL_TRAJECTORY
 
 
 @dataclass(frozen=True)
@@ -39,7 +39,7 @@ class Scenario:
     law: str = "paper"
     estimator: str = "ekf"  # a pose-source name (controller.pose_sources)
     counts_per_rev: int | None = None  # None: the parameter set's encoder
-    step: float = 1e-3
+    step: float = experiment.STEP
     settle: float = SETTLE_TIME
     plant_overrides: dict = field(default_factory=dict)
     controller_overrides: dict = field(default_factory=dict)
@@ -89,7 +89,7 @@ class Scenario:
 
     @property
     def t_end(self) -> float:
-        return float(self.meta["duration"]) + self.settle
+        return experiment.stop_time(self.trajectory, self.settle)
 
     @property
     def plan(self) -> metrics.Plan:

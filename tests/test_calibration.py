@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from controller import calibration as cal
+from ssp import calibration_run
 from plant import kinematics as kin
 from plant.params import load
 from ssp import campaign
@@ -68,7 +69,7 @@ def recorded(fmu_build, tmp_path_factory):
     robot = {k: NOMINAL[k] + draws[f"ctrl_dl.{k}"] for k in cal.LENGTHS}
     plant = {**robot, "encoder.counts_per_rev": campaign.ENCODER_COUNTS, "encoder.noise_std": campaign.ENCODER_NOISE,
              "seed": 3}
-    res = cal.record(plant_overrides=plant)
+    res = calibration_run.record(plant_overrides=plant)
     npz = res.save_npz(tmp_path_factory.mktemp("cal") / "excitation.npz")
     return robot, res, npz
 

@@ -169,7 +169,7 @@ def test_a_misspelled_variable_gets_the_closest_names(capsys):
 
 
 def test_set_values_get_their_variables_types():
-    from ssp.simulate import parse_sets
+    from ssp.cli_args import parse_sets
 
     o = parse_sets(["plant.ee.m=0.08", "plant.seed=7", "controller.ref.file=x.csv", "base.d=0.1"])
     assert o["plant"] == {"ee.m": 0.08, "seed": 7, "base.d": 0.1}

@@ -10,7 +10,8 @@ from __future__ import annotations
 
 
 from controller import closed_loop as cl
-from controller import laws, study
+from controller import laws
+from ssp import study
 from controller import trajectory as trj
 
 _cache: dict = {}
@@ -95,4 +96,4 @@ def test_study_runner_is_pluggable_and_prints_one_row_per_scenario():
 
 def test_cli_registers_the_study_command():
     from ssp import cli
-    assert cli.COMMANDS["study"][0] == "controller.study"
+    assert cli.COMMANDS["study"][0] == "ssp.cli.study"

@@ -49,6 +49,6 @@ def test_simulate_writes_csv_and_npz_with_units_and_applies_overrides(fmu_build,
 
 def test_simulate_rejects_an_override_without_a_component():
     import pytest
-    from ssp.simulate import parse_sets
+    from ssp.cli_args import parse_sets
     with pytest.raises(KeyError, match="prefix"):
         parse_sets(["ctrl.Kp=3"])

@@ -1,4 +1,4 @@
-"""controller.dgm_study (issue 22): the DGM's branch rules in the band compared on the closed loop.
+"""ssp.dgm_study (issue 22): the DGM's branch rules in the band compared on the closed loop.
 
 The design's rule (nearest the reference pose) crosses the shipped dextar_like trajectory in the study's loop;
 the study's command line refuses bad input in one line (exit status 2)."""
@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import pytest
 
-from controller import dgm_study as ds
+from ssp import dgm_study as ds
 
 
 def test_the_study_runs_the_designs_rule_and_it_crosses():

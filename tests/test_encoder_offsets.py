@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from controller import calibration
+from ssp import calibration_run
 from controller.python_controller import ControllerError, PythonController, replay
 from ssp import campaign, system
 from ssp.cengine import CEngine, CoSimulationError
@@ -61,7 +62,7 @@ def test_calibration_identifies_the_offsets_and_the_calibrated_controller_remove
     lengths = {"leg1.lp": 0.09 + 6e-5, "leg2.ld": 0.09 - 4e-5}
     plant = {**OFFSETS, **lengths}
     with CEngine(parameters=Scenario().parameters()) as eng:  # the excitation run on the C engine
-        c = calibration.calibrate(plant, {}, sim=eng)
+        c = calibration_run.calibrate(plant, {}, sim=eng)
     for k, v in OFFSETS.items():
         assert abs(c.values[k] - v) < max(3 * c.std_errors[k], 1e-6) + 60e-6, (k, c.values[k], c.std_errors[k])
         assert c.std_errors[k] < 30e-6

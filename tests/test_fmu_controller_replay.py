@@ -14,7 +14,7 @@ import pytest
 from controller import closed_loop as cl
 from controller import laws
 from controller import trajectory as trj
-from controller.study import LOOP_ESTIMATORS as ESTIMATORS  # the pose sources the Python loop runs (fused, which
+from ssp.study import LOOP_ESTIMATORS as ESTIMATORS  # the pose sources the Python loop runs (fused, which
 # needs the plant's external sensor, is replayed from a co-simulation: tests/test_fused_estimator.py)
 from controller.python_controller import INPUTS, OUTPUTS, PythonController, replay
 from controller.reference_player import ReferencePlayer

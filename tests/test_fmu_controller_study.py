@@ -1,4 +1,4 @@
-"""`fivebar study --backend fmu` runs the study's closed loop on the two FMUs (controller.study.fmu_*_factory in
+"""`fivebar study --backend fmu` runs the study's closed loop on the two FMUs (ssp.study.fmu_*_factory in
 controller.closed_loop's loop): the same rows give the same verdicts and numbers as the Python reference
 (controller bit-equivalent, plant FMU vs plant.simulation: the same DAE and integrator)."""
 
@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 
-from controller import study
+from ssp import study
 
 
 @pytest.fixture(scope="module")

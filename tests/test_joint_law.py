@@ -120,7 +120,8 @@ def test_model_at_the_estimate_is_the_default_because_along_the_reference_a_dela
     delay (a Jacobi master's) on vertical_like, the model along the reference leaves the robot in the other
     assembly mode (its model, t_s and projection band are the plan's, not the robot's), the model at the
     estimate crosses."""
-    from controller import laws, study
+    from controller import laws
+    from ssp import study
     from controller.python_controller import CONTROL_DEFAULTS
     assert CONTROL_DEFAULTS["ctrl.joint_model"] == laws.JOINT_MODEL_ESTIMATE
     rows = [r for r in study.joint_rows(quick=True, robots=("vertical_like",), estimators=("ekf",), delays=(1,))

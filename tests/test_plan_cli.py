@@ -1,4 +1,4 @@
-"""`fivebar plan` (controller.plan_cli): --objective reaches the optimiser. Each objective's output, read back
+"""`fivebar plan` (ssp.cli.plan): --objective reaches the optimiser. Each objective's output, read back
 from its CSV alone (not from the planner), passes `fivebar check` and wins on what it minimises under the
 same duration bound (--move-time)."""
 

@@ -31,7 +31,8 @@ def test_a_renamed_name_is_a_clear_error_that_names_its_successor(old, new):
 
 
 def test_every_layer_uses_the_vocabulary():
-    from controller import estimators as est, study
+    from controller import estimators as est
+    from ssp import study
     from plant.params import load
     from ssp import scenario
     assert scenario.ESTIMATORS == study.ESTIMATORS == {n: ps.codes(n) for n in ps.NAMES}

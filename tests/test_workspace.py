@@ -14,6 +14,8 @@ from plant import params
 from plant import plots
 from plant import summary
 from plant import workspace as ws
+from ssp.cli import plot as plot_cmd
+from ssp.cli import summary as summary_cmd
 
 P = params.dextar_like()
 P_UNEQUAL = P.replace(**{"leg1.lp": 0.1, "leg2.ld": 0.07, "leg2.dist.c": 0.035})
@@ -133,11 +135,11 @@ def _parse(module, argv):
 
 def test_plot_workspace_command_writes_a_png(tmp_path):
     out = tmp_path / "sub" / "workspace.png"
-    assert plots.run(_parse(plots, ["workspace", "--working-modes", "+1,-1", "--out", str(out)])) == 0
+    assert plot_cmd.run(_parse(plot_cmd, ["workspace", "--working-modes", "+1,-1", "--out", str(out)])) == 0
     data = out.read_bytes()
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
     out4 = tmp_path / "all.png"
-    assert plots.run(_parse(plots, ["workspace", "--out", str(out4)])) == 0
+    assert plot_cmd.run(_parse(plot_cmd, ["workspace", "--out", str(out4)])) == 0
     assert out4.stat().st_size > len(data)
 
 
@@ -148,7 +150,7 @@ def test_working_modes_argument_is_validated():
 
 
 def test_summary_json_reports_area_locus_and_sample(capsys):
-    assert summary.run(_parse(summary, ["--json"])) == 0
+    assert summary_cmd.run(_parse(summary_cmd, ["--json"])) == 0
     s = json.loads(capsys.readouterr().out)
     assert s["parameters"]["leg1.lp"] == {"value": 0.09, "unit": "m"}
     assert s["parameters"]["leg1.fv"]["unit"] == "N m s/rad"
@@ -157,7 +159,7 @@ def test_summary_json_reports_area_locus_and_sample(capsys):
     assert loc["curves"] == 1 and loc["y_range_m"][1] == pytest.approx(0.0845, abs=1e-4)
     assert s["masses_kg"]["total_moving"] == pytest.approx(0.41)
     assert s["sample"]["configuration"] == "regular" and s["sample"]["cond_M_full"] > 1
-    assert summary.run(_parse(summary, [])) == 0
+    assert summary_cmd.run(_parse(summary_cmd, [])) == 0
     assert "reachable area" in capsys.readouterr().out
 
 

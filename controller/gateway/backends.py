@@ -116,7 +116,7 @@ class _Fmu2:
         or one the FMU refuses is a BackendRefused naming it."""
         v = self.vars.get(name)
         if v is None:
-            from ssp.cli_args import closest
+            from plant.cli_args import closest
             raise BackendRefused(f"{self.instance}.params: {self.md.modelName} has no variable {name!r}"
                                  f"{closest(name, self.vars)}")
         where = f"{self.instance}.params: {name} = {value!r}"

@@ -14,11 +14,11 @@ from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
 
 import numpy as np
 
 from controller import calibration as cal
+from ssp import calibration_run
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -60,10 +60,10 @@ def run(args: argparse.Namespace) -> int:
             q, z = cal.samples_from_result({k: data[k] for k in data.files if k != "units"})
     else:
         from ssp.fmus import ensure_built
-        from ssp.simulate import parse_sets
+        from ssp.cli_args import parse_sets
         ensure_built()
         sets = parse_sets(args.set)
-        res = cal.record(plant_overrides=sets["plant"], controller_overrides=sets["controller"])
+        res = calibration_run.record(plant_overrides=sets["plant"], controller_overrides=sets["controller"])
         q, z = cal.samples_from_result(res)
     c = cal.identify(q, z, load(args.params).model)
     path = cal.write(c, args.out)

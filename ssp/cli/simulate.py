@@ -10,14 +10,8 @@ from pathlib import Path
 
 from plant import exit_codes
 from ssp import system
+from ssp.cli_args import parse_sets
 from ssp.scenario import ESTIMATORS, Scenario, for_robot
-
-
-def parse_sets(items: list) -> dict[str, dict[str, object]]:
-    """['plant.ee.m=0.08', 'controller.ctrl.Kp=400'] (or the (key, value) pairs `--set` parsed) -> per-component
-    dicts, each value of its variable's type (ssp.cli_args.assignment)."""
-    from ssp.cli_args import assignment
-    return system.split_overrides(dict(assignment(i) if isinstance(i, str) else i for i in items))
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

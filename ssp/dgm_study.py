@@ -1,6 +1,6 @@
 """The DGM estimate near the Type 2 locus: branch rules compared on the closed loop (issue 22).
 
-    python -m controller.dgm_study [--campaign N] [--rules reference,predicted,plan,quadfit] [--eps 0.2,0.05]
+    python -m ssp.dgm_study [--campaign N] [--rules reference,predicted,plan,quadfit] [--eps 0.2,0.05]
 
 The paper's law with the pose estimated by the DGM of the encoders (est.method 0, no dynamic model), at
 2^17 counts/rev, on the shipped t_s-criterion trajectories (dextar_like and vertical_like) and on a small

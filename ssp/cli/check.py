@@ -9,7 +9,7 @@ import sys
 from controller import checker, lqr
 from plant import exit_codes
 from controller import trajectory as tf
-from controller.plan_cli import parse_working_modes
+from plant.plots import parse_working_modes
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -1,5 +1,6 @@
-"""The `fivebar` command line: thin. Each command lives in its own module, which exposes
-``add_arguments(parser)`` and ``run(args) -> int``; this file only dispatches.
+"""The `fivebar` command line: thin. Each command lives in its own module of this package (ssp/cli/NAME.py),
+which exposes ``add_arguments(parser)`` and ``run(args) -> int`` and calls library functions that the tests call
+directly; this file only dispatches. The commands sit at the system level because they combine every layer.
 
 Failures exit non-zero with one clear line on stderr, no traceback unless --debug: a bad argument (checked by
 the ``type=`` validators of ``ssp.cli_args`` before any work) or any error whose class has ``exit_status =
@@ -19,21 +20,21 @@ from ssp.cli_args import Parser
 
 # name -> (module, one-line help). A module is imported only when its command runs.
 COMMANDS: dict[str, tuple[str, str]] = {
-    "build": ("build_scripts.build", "build the FMUs (FMI 2.0 and 3.0) into build/fmu/"),
-    "plot": ("plant.plots", "plot the workspace, the Type 1 boundary and the Type 2 locus"),
-    "summary": ("plant.summary", "print the model summary of a parameter set"),
-    "hil": ("controller.gateway.cli", "run the controller through the CAN gateway (real or simulated drives)"),
-    "plan": ("controller.plan_cli", "plan a trajectory crossing the Type 2 locus under the criterion (CSV + JSON + PNG)"),
-    "calibrate": ("controller.calibrate_cli", "identify base.d, link lengths and encoder offsets from an excitation "
+    "build": ("ssp.cli.build", "build the FMUs (FMI 2.0 and 3.0) into build/fmu/"),
+    "plot": ("ssp.cli.plot", "plot the workspace, the Type 1 boundary and the Type 2 locus"),
+    "summary": ("ssp.cli.summary", "print the model summary of a parameter set"),
+    "hil": ("ssp.cli.hil", "run the controller through the CAN gateway (real or simulated drives)"),
+    "plan": ("ssp.cli.plan", "plan a trajectory crossing the Type 2 locus under the criterion (CSV + JSON + PNG)"),
+    "calibrate": ("ssp.cli.calibrate", "identify base.d, link lengths and encoder offsets from an excitation "
                   "run with the external pose sensor (calibrated parameter file)"),
-    "check": ("controller.check_cli", "check a trajectory: crossings, criterion residual, Type 1 margin, feed-forward torque"),
-    "demo": ("ssp.demo", "the main job: build, co-simulate the crossing with every law, table, plots"),
-    "ssp": ("ssp.ssp_cli", "a self-contained .ssp of a robot and its trajectory (--params, --trajectory) for "
+    "check": ("ssp.cli.check", "check a trajectory: crossings, criterion residual, Type 1 margin, feed-forward torque"),
+    "demo": ("ssp.cli.demo", "the main job: build, co-simulate the crossing with every law, table, plots"),
+    "ssp": ("ssp.cli.ssp", "a self-contained .ssp of a robot and its trajectory (--params, --trajectory) for "
             "system tools"),
-    "simulate": ("ssp.simulate", "one co-simulation through the FMPy master (CSV + NPZ results)"),
-    "campaign": ("ssp.campaign", "Monte-Carlo campaign of randomized co-simulations on dask"),
-    "study": ("controller.study", "compare control laws x pose estimators on the closed loop (table)"),
-    "bench": ("ssp.bench", "our FMUs side by side with pythonfmu3, pinocchio, pure Python and C (--json, --quick)"),
+    "simulate": ("ssp.cli.simulate", "one co-simulation through the FMPy master (CSV + NPZ results)"),
+    "campaign": ("ssp.cli.campaign", "Monte-Carlo campaign of randomized co-simulations on dask"),
+    "study": ("ssp.cli.study", "compare control laws x pose estimators on the closed loop (table)"),
+    "bench": ("ssp.cli.bench", "our FMUs side by side with pythonfmu3, pinocchio, pure Python and C (--json, --quick)"),
 }
 
 
@@ -86,6 +87,3 @@ def main(argv: list[str] | None = None) -> int:
             from ssp import fmu_log
             fmu_log.set_debug(False)
 
-
-if __name__ == "__main__":
-    sys.exit(main())

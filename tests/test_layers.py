@@ -1,0 +1,148 @@
+"""The layers only look down (issue 25): plant < controller < build_scripts < ssp. A module imports its own
+layer or lower ones, at module level and inside functions alike (a function-level import that runs upward is
+still upward), and no set of modules imports itself round in a loop. Read from the source (ast), so every
+import counts, the relative ones resolved, whether or not it ever runs."""
+
+from __future__ import annotations
+
+import ast
+from functools import lru_cache
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+# The layers, lowest first: the folders on disk. PREFIX is the import namespace they are installed under;
+# when the project becomes `fivebar.plant`, `fivebar.controller`, ... (issue 28) it becomes "fivebar." and
+# nothing else here changes.
+LAYERS = ("plant", "controller", "build_scripts", "ssp")
+PREFIX = ""
+
+
+def _named(*names: str) -> tuple[str, ...]:
+    return tuple(PREFIX + n for n in names)
+
+
+# Edges other sessions remove (issue 25), each named; the lead deletes these lines when they merge.
+ALLOWED_UPWARD = {
+    # the FMU wrapper and its log capture move down into controller/ (the FMU-wrapper session)
+    _named("controller.gateway.backends", "ssp.fmu_log"),
+    # the planner bench moves into the bench package (the bench session)
+    _named("controller.plan_bench", "ssp.bench_compare"),
+}
+ALLOWED_CYCLES = {
+    # the gateway's Python and C cycles become one (the gateway session)
+    frozenset(_named("controller.gateway.ccycle", "controller.gateway.loop")),
+    # the bench sections become one package (the bench session)
+    frozenset(_named("ssp.bench", "ssp.bench_counts")),
+}
+
+
+def _module_name(path: Path) -> str:
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return PREFIX + ".".join(parts)
+
+
+def modules() -> dict[str, Path]:
+    """Every module of every layer: dotted name -> file."""
+    return {_module_name(p): p for layer in LAYERS for p in sorted((ROOT / layer).rglob("*.py"))}
+
+
+def imports(name: str, path: Path, known: set[str]) -> set[str]:
+    """The project modules `name` imports, anywhere in its file (`from pkg import mod` counts as pkg.mod)."""
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            targets = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:  # relative: from the package, up level - 1
+                base = package.split(".")[: len(package.split(".")) - node.level + 1]
+                module = ".".join(base + ([node.module] if node.module else []))
+            else:
+                module = node.module or ""
+            targets = [module] + [f"{module}.{a.name}" for a in node.names]
+        else:
+            continue
+        for t in targets:
+            while t and t not in known:  # a name inside a module: the module
+                t = t.rpartition(".")[0]
+            if t and t != name:
+                out.add(t)
+    return out
+
+
+def layer_of(name: str) -> int:
+    return LAYERS.index(name[len(PREFIX):].split(".")[0])
+
+
+@lru_cache(maxsize=1)
+def graph() -> dict[str, set[str]]:
+    mods = modules()
+    return {name: imports(name, path, set(mods)) for name, path in mods.items()}
+
+
+def upward_edges(g: dict[str, set[str]]) -> list[tuple[str, str]]:
+    return sorted((a, b) for a, deps in g.items() for b in deps if layer_of(b) > layer_of(a))
+
+
+def cycles(g: dict[str, set[str]]) -> list[set[str]]:
+    """The strongly connected components of more than one module (Tarjan), each an import loop."""
+    index, low, stack, on, out, counter = {}, {}, [], set(), [], [0]
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = counter[0]
+        counter[0] += 1
+        stack.append(v)
+        on.add(v)
+        for w in g.get(v, ()):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = set()
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.add(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(comp)
+
+    for v in sorted(g):
+        if v not in index:
+            visit(v)
+    return out
+
+
+def test_the_walk_sees_every_kind_of_import():
+    """The walk finds module-level, function-level and relative imports (else the contract proves nothing)."""
+    g = graph()
+    assert f"{PREFIX}plant.exit_codes" in g[f"{PREFIX}plant.cli_args"]  # module level
+    assert f"{PREFIX}plant.params" in g[f"{PREFIX}plant.cli_args"]  # inside a function
+    relative = [n for n, p in modules().items() if "from ." in p.read_text()]
+    for name in relative:  # every relative import resolves to a project module
+        path = modules()[name]
+        tree = ast.parse(path.read_text())
+        assert any(isinstance(n, ast.ImportFrom) and n.level for n in ast.walk(tree))
+        assert g[name], name
+
+
+def test_no_module_imports_a_higher_layer():
+    up = [e for e in upward_edges(graph()) if e not in ALLOWED_UPWARD]
+    assert up == [], "upward imports (module -> what it imports):\n" + "\n".join(f"  {a} -> {b}" for a, b in up)
+
+
+def test_no_import_loop():
+    loops = [c for c in cycles(graph()) if frozenset(c) not in ALLOWED_CYCLES]
+    assert loops == [], "import loops:\n" + "\n".join("  " + " <-> ".join(sorted(c)) for c in loops)
+
+
+def test_every_allowed_exception_still_exists():
+    """An exception that no longer happens goes from the list (it would hide a new one otherwise)."""
+    g = graph()
+    assert [e for e in ALLOWED_UPWARD if e not in upward_edges(g)] == []
+    assert [c for c in ALLOWED_CYCLES if c not in {frozenset(x) for x in cycles(g)}] == []
