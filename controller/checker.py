@@ -2,22 +2,24 @@
 residual there (eq. 5, and w_d = 0 of Pagis et al. 2015), the margins to Type 1 and to the degenerate case,
 and the feed-forward torque by eq. (9) and by eq. (4); a verdict in plain words.
 
-The trajectory is either a planner.Trajectory (evaluated exactly) or a trajectory table read from a CSV
+The trajectory is either a planned one (anything with ``sample(t)``, as controller.plan_types.Trajectory;
+evaluated exactly) or a trajectory table read from a CSV
 (between samples, x is the quintic Hermite interpolant of the samples' x, x', x'').
 """
 
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
-from typing import Callable
+from typing import Callable, Protocol
 
 import numpy as np
 from scipy import optimize
 
-from controller import planner as pl
 from controller.trajectory import TrajectoryTable
 from plant import dynamics as dyn
+from plant import feedforward as ff
 from plant import kinematics as kin
+from plant import pose_measures as pm
 from plant.params import FiveBarParams, ParameterSet, load
 
 Vec = np.ndarray
@@ -26,6 +28,19 @@ CRITERION_TOL = 1e-6  # |residual| / scale below this: the criterion holds (CSV 
 TYPE1_MARGIN = 0.05  # min |sin(p_i - q_i1)| for the verdict
 DEGENERATE_MARGIN = 0.05  # min |A12 A22| / l_d for the verdict
 MATCH_TOL = 2e-3  # s, planned vs found crossing time
+
+
+class Sampled(Protocol):
+    """A planned trajectory, evaluated exactly at any time (controller.plan_types.Trajectory): what the checker
+    reads of it, so it shares nothing with the planner but the plant's model."""
+
+    params_name: str
+    working_modes: tuple[int, int]
+    crossings: tuple
+
+    def sample(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
+
+    def grid(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]: ...
 
 
 @dataclass
@@ -113,7 +128,7 @@ def table_evaluator(tab: TrajectoryTable) -> Callable[[float], tuple[Vec, Vec, V
     return f
 
 
-def trajectory_evaluator(traj: pl.Trajectory) -> Callable[[float], tuple[Vec, Vec, Vec]]:
+def trajectory_evaluator(traj: Sampled) -> Callable[[float], tuple[Vec, Vec, Vec]]:
     def f(tq: float):
         x, v, a = traj.sample(np.array([tq]))
         return x[0], v[0], a[0]
@@ -141,11 +156,11 @@ def classify_criterion(residual_ts: float, wd_norm: float, scale: float, tol: fl
 
 # ---------------------------------------------------------------------------------------------- the check
 
-def check(trajectory: pl.Trajectory | TrajectoryTable, pset: ParameterSet | FiveBarParams | str | None = None,
+def check(trajectory: Sampled | TrajectoryTable, pset: ParameterSet | FiveBarParams | str | None = None,
           working_modes: tuple[int, int] | None = None, tau_max: float | None = None,
           eps_sing: float | None = None, dt: float = 5e-4) -> Report:
     """Check a trajectory; parameters and working modes default to the sidecar's (or the plan's)."""
-    if isinstance(trajectory, pl.Trajectory):
+    if not isinstance(trajectory, TrajectoryTable):  # a planned trajectory (controller.plan_types)
         t, x, v, a = trajectory.grid(dt)
         meta = {"params": trajectory.params_name, "working_modes": list(trajectory.working_modes),
                 "crossings": [{"t": c.t, "assembly_mode_before": c.mode_before,
@@ -164,10 +179,10 @@ def check(trajectory: pl.Trajectory | TrajectoryTable, pset: ParameterSet | Five
         p, control = pset, {}
     tau_max = float(tau_max if tau_max is not None else control.get("ctrl.tau_max", 4.0))
     eps = float(eps_sing if eps_sing is not None else control.get("ctrl.eps_sing", 0.05))
-    wm = tuple(working_modes or meta.get("working_modes") or pl.DEFAULT_WORKING_MODES)
+    wm = tuple(working_modes or meta.get("working_modes") or pm.DEFAULT_WORKING_MODES)
     problems: list[str] = []
 
-    k, t1, dg = pl.path_measures(p, x, wm)
+    k, t1, dg = pm.path_measures(p, x, wm)
     reach = np.isfinite(k)
     unreachable = int(np.count_nonzero(~reach))
     if unreachable:
@@ -183,8 +198,8 @@ def check(trajectory: pl.Trajectory | TrajectoryTable, pset: ParameterSet | Five
     tau9 = np.full((len(t), 2), np.nan)
     tau4 = np.full((len(t), 2), np.nan)
     idx = np.flatnonzero(reach)
-    tau9[idx] = pl.feedforward_eq9(p, x[idx], v[idx], a[idx], wm, eps)
-    tau4[idx] = pl.feedforward_eq4(p, x[idx], v[idx], a[idx], wm)
+    tau9[idx] = ff.feedforward_eq9(p, x[idx], v[idx], a[idx], wm, eps)
+    tau4[idx] = ff.feedforward_eq4(p, x[idx], v[idx], a[idx], wm)
     peak9 = float(np.nanmax(np.abs(tau9))) if idx.size else float("nan")
     peak4 = float(np.nanmax(np.abs(tau4))) if idx.size else float("nan")
     step = float(t[1] - t[0])
@@ -231,7 +246,7 @@ def _find_crossings(p, t, k, dg, f, wm, tau4) -> list[CrossingReport]:
 
         def kap(tq: float) -> float:
             xq = f(tq)[0]
-            return pl.pose_kappa(p, xq, wm)
+            return pm.pose_kappa(p, xq, wm)
         try:
             tc = optimize.brentq(kap, t[j0], t[j1], xtol=1e-14, rtol=1e-15)
         except (ValueError, kin.KinematicsError):

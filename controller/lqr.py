@@ -93,12 +93,12 @@ def fnv1a64(data: bytes) -> int:
 
 def _reduced_function(p: FiveBarParams, working_modes: tuple[int, int]):
     """CasADi (x, v, tau) -> (f = x'' of the reduced dynamics, df/d(x, x'), df/dtau): plant.dynamics on symbols."""
-    from controller.planner import _casadi, _Sym  # the planner's symbolic bridge (the one model on symbols)
-    ca = _casadi()
+    from controller.symbolic import Sym, casadi  # the one model on symbols, as the planner's NLP
+    ca = casadi()
     X, V, T = (ca.SX.sym(n, 2) for n in ("x", "v", "tau"))
 
     def w(S):
-        return np.array([_Sym(S[0]), _Sym(S[1])], dtype=object)
+        return np.array([Sym(S[0]), Sym(S[1])], dtype=object)
 
     s = dyn.State.from_pose(p, w(X), w(V), working_modes)
     aff = dyn.wbd_affine(p, s)
@@ -107,8 +107,8 @@ def _reduced_function(p: FiveBarParams, working_modes: tuple[int, int]):
     M = Ji.T @ aff.Wb + aff.Wd
     c = Ji.T @ aff.wb0 + aff.wd0
     g = Ji.T @ w(T) - c
-    m = [[_Sym.v(M[i, j]) for j in range(2)] for i in range(2)]
-    gg = [_Sym.v(g[0]), _Sym.v(g[1])]
+    m = [[Sym.v(M[i, j]) for j in range(2)] for i in range(2)]
+    gg = [Sym.v(g[0]), Sym.v(g[1])]
     det = m[0][0] * m[1][1] - m[0][1] * m[1][0]
     f = ca.vertcat((m[1][1] * gg[0] - m[0][1] * gg[1]) / det, (-m[1][0] * gg[0] + m[0][0] * gg[1]) / det)
     z = ca.vertcat(X, V)

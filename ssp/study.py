@@ -24,9 +24,10 @@ from typing import Any, Callable
 from controller import closed_loop as cl
 from controller import laws, pose_sources
 from controller import trajectory as trj
+from ssp import scenario
 
-# estimator column: the pose-source names (controller.pose_sources) -> (est.method, est.pose_source)
-ESTIMATORS: dict[str, tuple[int, int]] = {name: pose_sources.codes(name) for name in pose_sources.NAMES}
+# estimator column: the pose-source names -> (est.method, est.pose_source), the scenario's one table
+ESTIMATORS = scenario.ESTIMATORS
 # what the Python closed loop can run: its plant (plant.simulation) has no external sensor, so the pose sources
 # that need one (fused) are compared in the co-simulation campaigns (ssp.campaign), not here
 LOOP_ESTIMATORS: dict[str, tuple[int, int]] = {n: c for n, c in ESTIMATORS.items() if n not in pose_sources.CAMERA_ON}

@@ -146,3 +146,22 @@ def test_every_allowed_exception_still_exists():
     g = graph()
     assert [e for e in ALLOWED_UPWARD if e not in upward_edges(g)] == []
     assert [c for c in ALLOWED_CYCLES if c not in {frozenset(x) for x in cycles(g)}] == []
+
+
+def _reach(g: dict[str, set[str]], start: str) -> set[str]:
+    seen, todo = set(), [start]
+    while todo:
+        for m in g.get(todo.pop(), ()):
+            if m not in seen:
+                seen.add(m)
+                todo.append(m)
+    return seen
+
+
+def test_the_checker_shares_only_the_plant_with_the_planner():
+    """controller.checker is the planner's independent judge: what both import (directly or not) is the plant's
+    model alone, never a planner module."""
+    g = graph()
+    checker, planner = f"{PREFIX}controller.checker", f"{PREFIX}controller.planner"
+    shared = (_reach(g, checker) | {checker}) & (_reach(g, planner) | {planner})
+    assert sorted(m for m in shared if layer_of(m) != 0) == []
