@@ -59,7 +59,7 @@ import numpy as np
 # the planner's parts, one concern each; their public names are the planner's API too (pl.pose_kappa, ...)
 from plant.pose_measures import (DEFAULT_WORKING_MODES, crossings_on_segment, locus_normal, path_measures,
                                  pose_kappa, pose_margins, project_to_locus, sign_changes)
-from controller.plan_model import NODE_OUTPUTS, feedforward, node_function
+from controller.plan_model import IPOPT_OPTIONS, NODE_OUTPUTS, feedforward, limit_function, node_function
 from controller.plan_nlp import Move, plan_move
 from controller.plan_types import Crossing, PlanningError, PlanOptions, Trajectory
 from plant import kinematics as kin
@@ -304,4 +304,5 @@ def default_trajectory(criterion: str = "ts", set_name: str = "dextar_like") -> 
 __all__ = ["PlanningError", "PlanOptions", "Crossing", "Trajectory", "plan", "default_trajectory",
            "default_request", "node_function", "feedforward_eq9", "feedforward_eq4", "feedforward", "path_measures",
            "pose_kappa", "pose_margins", "locus_normal", "project_to_locus", "crossings_on_segment",
-           "sign_changes", "DEFAULT_WORKING_MODES", "DEFAULT_START", "DEFAULT_GOAL", "CRITERIA", "OBJECTIVES"]
+           "sign_changes", "DEFAULT_WORKING_MODES", "DEFAULT_START", "DEFAULT_GOAL", "CRITERIA", "OBJECTIVES",
+           "IPOPT_OPTIONS", "limit_function"]
