@@ -86,8 +86,6 @@ def limit_function(p: FiveBarParams, working_modes: tuple[int, int]):
     return ca.Function("fivebar_limit", [X, V, A, Jk, L], [ca.dot(o["t_s"], dres)])
 
 
-
-
 def feedforward(p: FiveBarParams, x: Vec, v: Vec, a: Vec, working_modes: tuple[int, int],
                 eps_sing: float) -> tuple[Vec, Vec]:
     """(eq. 9, eq. 4) feed-forward torques along sampled x, x', x'', shape (N, 2) each: feedforward_eq9 and

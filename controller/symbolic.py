@@ -4,9 +4,8 @@ one model, evaluated numerically by the plant and symbolically by the planner's 
 from __future__ import annotations
 
 
-
-
 def casadi():
+    """The casadi module, imported on first use (importing the planner or the LQR stays cheap)."""
     import casadi as ca
     try:
         ca.GlobalOptions.setNumpyMode(-1)  # numpy on casadi values: the legacy behaviour, silently

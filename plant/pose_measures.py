@@ -92,4 +92,5 @@ def sign_changes(k: Vec) -> int:
     return int(np.count_nonzero(s[1:] != s[:-1]))
 
 
-__all__ = ["DEFAULT_WORKING_MODES", "pose_kappa", "pose_margins", "locus_normal", "project_to_locus", "crossings_on_segment", "path_measures", "sign_changes"]
+__all__ = ["DEFAULT_WORKING_MODES", "pose_kappa", "pose_margins", "locus_normal", "project_to_locus",
+           "crossings_on_segment", "path_measures", "sign_changes"]

@@ -7,10 +7,9 @@ import json
 from pathlib import Path
 
 from ssp import law_comparison
-from ssp.run import ScenarioRun
-from ssp.run import run_scenario
-from ssp.scenario import Scenario
 from ssp.demo import bias_scenario, bias_sentence, demo_scenarios, format_table, row_label
+from ssp.run import ScenarioRun, run_scenario
+from ssp.scenario import Scenario
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
