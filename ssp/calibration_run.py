@@ -43,12 +43,12 @@ def calibrate(plant_overrides: Mapping[str, object] | None = None,
               set_name: str = "dextar_like") -> Calibration:
     """Record the excitation and identify, starting from the controller's own model."""
     res = record(plant_overrides, controller_overrides, sim=sim, master=master)
-    q, z = samples_from_result(res)
+    s = samples_from_result(res)
     model = load(set_name).model
     ctrl_lengths = {k: float(v) for k, v in (controller_overrides or {}).items() if k in LENGTHS}
     if ctrl_lengths:
         model = model.replace(**ctrl_lengths)
-    return identify(q, z, model)
+    return identify(s.q, s.z, model, dq=s.dq)
 
 
 __all__ = ["record", "calibrate"]

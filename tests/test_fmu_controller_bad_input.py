@@ -54,6 +54,9 @@ def _logged(inst, *fragments):
     ("init.assembly_mode", 2, "init.assembly_mode = 2 must be <= 1"),
     ("leg1.lp", -0.09, "leg1.lp = -0.09 must be > 0"),
     ("encoder.counts_per_rev", -1, "encoder.counts_per_rev = -1 must be >= 0"),
+    ("est.cam_rotation", -4.0, "est.cam_rotation = -4 must be >= -3.14159"),  # the camera as mounted (issue 23)
+    ("est.cam_max_age", 1.0, "est.cam_max_age = 1 must be <= 0.5"),  # beyond what the history holds at 1 kHz
+    ("est.cam_adapt", -1.0, "est.cam_adapt = -1 must be >= 0"),
 ])
 def test_invalid_parameter_is_an_fmi_error_naming_it_and_the_python_reference_refuses_it_too(
         controller_fmu, version, name, value, fragment):
@@ -73,6 +76,7 @@ def test_invalid_parameter_is_an_fmi_error_naming_it_and_the_python_reference_re
     ({"ctrl.eps_sing": 1.5}, "ctrl.eps_sing = 1.5 must be < 1"),
     ({"leg1.prox.c": 0.2}, "leg1.prox.c = 0.2 must lie on the link"),
     ({"base.d": 0.5}, "base.d = 0.5 is too wide"),
+    ({"est.cam_adapt": 0.5}, "est.cam_adapt = 0.5 must be 0 (off) or >= 1"),
 ])
 def test_inconsistent_parameters_are_refused_at_exit_initialization(controller_fmu, version, values, fragment):
     inst = controller_fmu(version)
