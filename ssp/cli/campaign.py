@@ -7,8 +7,9 @@ import json
 from pathlib import Path
 
 from controller import pose_sources
-from ssp.campaign import (PERTURBATIONS, SUMMARY_KEYS, RunsCsv, format_summary, make_specs, parse_perturb,
-                          run_campaign, summarize, write_outputs)
+from ssp.campaign import (PERTURBATIONS, SUMMARY_KEYS, format_summary, make_specs, parse_perturb, run_campaign,
+                          summarize)
+from ssp.campaign_files import RunsCsv, write_outputs
 from ssp.scenario import ESTIMATORS
 
 
