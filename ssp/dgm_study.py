@@ -31,10 +31,11 @@ import numpy as np
 
 from controller import closed_loop as cl
 from controller import estimators as est
+from controller import trajectory as trajectory_file
 from controller.python_controller import PythonController
 from plant import kinematics as kin
 
-DATA = Path(__file__).resolve().parent / "data"
+DATA = trajectory_file.DATA_DIR  # the shipped trajectories (controller/data)
 TRAJECTORIES = {"dextar_like": (DATA / "default_crossing.csv", "dextar_like"),
                 "vertical_like": (DATA / "vertical_like_crossing.csv", "vertical_like")}
 RULES = ("reference", "predicted", "plan", "quadfit")
