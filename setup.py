@@ -1,5 +1,5 @@
 """The wheel build step: compile the FMUs with `fivebar build`'s own function (the CMake build of fmu_src/) and
-put them, the .ssp and the C libraries into the wheel under build_scripts/artifacts/ (build_scripts.locations
+put them, the .ssp and the C libraries into the wheel under build_scripts/artifacts/ (controller.locations
 reads them there at run time). Everything else is in pyproject.toml.
 
 setuptools rather than scikit-build-core: the FMU build is Python around CMake (it generates the

@@ -257,7 +257,7 @@ class FmuInstance:
         """The model variable called ``name``; UnknownVariable names the closest ones."""
         v = self.variables.get(name)
         if v is None:
-            from ssp.cli_args import closest  # the layers session moves this helper below controller/
+            from plant.cli_args import closest
             raise UnknownVariable(f"{self.name} ({self.fmu_path.name}) has no variable '{name}'"
                                   f"{closest(name, self.variables)}")
         return v

@@ -8,9 +8,6 @@ the same results) and reuses it between runs.
 
 from __future__ import annotations
 
-import argparse
-import csv
-import json
 import math
 import shutil
 import time
@@ -21,9 +18,9 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from controller import pose_sources
 from controller.python_controller import CONTROL_DEFAULTS
-from ssp.scenario import ESTIMATORS, Scenario
+from ssp.campaign_files import RunsCsv, write_outputs  # a campaign's files, importable from here too
+from ssp.scenario import Scenario
 
 # "offset" is the initial pose offset; "encoder_offset" a constant offset on each encoder (its zero off the
 # kinematic zero), which `fivebar calibrate` identifies
@@ -299,12 +296,13 @@ def run_one(spec: RunSpec) -> dict:
             # the controller's model (lengths, encoder offsets) is replaced by what its calibration run identifies
             # on this very plant (the run's engine records the plant's sensor outputs; one instance per worker)
             from controller import calibration
+            from ssp import calibration_run
             if not isinstance(_CAL_SIM, kind):
                 if _CAL_SIM is not None:
                     _CAL_SIM.close()
                 _CAL_SIM = None
                 _CAL_SIM = open_engine(spec.engine, parameters=base.parameters(), master=master)
-            c = calibration.calibrate(plant, ctrl, sim=_CAL_SIM, master=master)
+            c = calibration_run.calibrate(plant, ctrl, sim=_CAL_SIM, master=master)
             ctrl = {**ctrl, **c.controller_parameters()}
             model = base.parameters()["plant"]
             row["calibration_error_um"] = max(abs(c.values[k] - float(plant.get(k, model[k]))) * 1e6
@@ -492,86 +490,6 @@ def summarize(rows: list[dict]) -> list[dict]:
     return out
 
 
-class RunsCsv:
-    """runs.csv written as the rows come (run_campaign's on_rows): its columns are those of the rows so far, in
-    order of appearance; a row with a new column (a calibrated run after runs whose calibration raised) makes it
-    rewrite what it wrote under the wider header, never drop the column."""
-
-    def __init__(self, path: Path):
-        self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = self.path.open("w", newline="")
-        self._writer: csv.DictWriter | None = None
-
-    def __call__(self, rows: list[dict]) -> None:
-        keys = list(self._writer.fieldnames) if self._writer else []
-        for r in rows:
-            keys += [k for k in r if k not in keys]
-        if self._writer is None or len(keys) > len(self._writer.fieldnames):
-            self._widen(keys)
-        self._writer.writerows(rows)
-        self._file.flush()
-
-    def _widen(self, keys: list[str]) -> None:
-        old: list[dict] = []
-        if self._writer is not None:
-            self._file.close()
-            with self.path.open(newline="") as f:
-                old = list(csv.DictReader(f))
-            self._file = self.path.open("w", newline="")
-        self._writer = csv.DictWriter(self._file, fieldnames=keys, restval="")
-        self._writer.writeheader()
-        self._writer.writerows(old)
-
-    def close(self) -> None:
-        self._file.close()
-
-    def __enter__(self) -> "RunsCsv":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-
-def write_outputs(rows: list[dict], summary: list[dict], out: Path, runs_written: Path | None = None
-                  ) -> dict[str, Path]:
-    """runs.csv (unless runs_written: already streamed there), summary.csv and the histogram."""
-    out.mkdir(parents=True, exist_ok=True)
-    if runs_written is None:
-        with RunsCsv(out / "runs.csv") as runs:
-            runs(rows)
-        runs_csv = out / "runs.csv"
-    else:
-        runs_csv = Path(runs_written)
-    summary_csv = out / "summary.csv"
-    with summary_csv.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(summary[0]))
-        w.writeheader()
-        w.writerows(summary)
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    for s in summary:
-        sel = [r for r in rows if r["law"] == s["law"] and r["estimator"] == s["estimator"]
-               and bool(r.get("calibrated")) == s["calibrated"]]
-        err = np.array([r["peak_error_mm"] for r in sel], dtype=float)
-        tau = np.array([r["peak_tau"] for r in sel], dtype=float)
-        label = f'{s["law"]}/{s["estimator"]}{"+cal" if s["calibrated"] else ""} ({s["crossed"]}/{s["judged"]})'
-        axes[0].hist(err[np.isfinite(err)], bins=30, alpha=0.6, label=label)
-        axes[1].hist(tau[np.isfinite(tau)], bins=30, alpha=0.6, label=label)
-    axes[0].set_xlabel("peak Cartesian tracking error [mm]")
-    axes[1].set_xlabel("peak |tau| [N m]")
-    for ax in axes:
-        ax.set_ylabel("runs")
-        ax.legend(fontsize=8)
-    fig.tight_layout()
-    hist = out / "histogram.png"
-    fig.savefig(hist, dpi=110)
-    plt.close(fig)
-    return {"runs": runs_csv, "summary": summary_csv, "histogram": hist}
-
-
 def format_summary(summary: list[dict], wall: float, n_runs: int) -> str:
     lines = [f"{'law':<11}{'estimator':<10}{'crossed':>12}{'95% CI':>16}{'all runs':>15}{'modes ok':>10}"
              f"{'errors':>8}{'discard':>8}{'err p50':>10}{'err p95':>10}{'tau p50':>9}{'tau p95':>9}",
@@ -593,44 +511,6 @@ def format_summary(summary: list[dict], wall: float, n_runs: int) -> str:
     return "\n".join(lines)
 
 
-def _pose_source_list(parse):
-    """The comma-list parser, with the former names answered by their successors (controller.pose_sources)."""
-    def wrapped(text: str) -> tuple[str, ...]:
-        from ssp import cli_args as ca
-        for t in str(text).split(","):
-            if t.strip() in pose_sources.RENAMED:
-                raise ca.UnknownName(f"'{t.strip()}' is now called '{pose_sources.RENAMED[t.strip()]}'")
-        return parse(text)
-    wrapped.__name__ = parse.__name__
-    return wrapped
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    from ssp import cli_args as ca
-    p.add_argument("--runs", type=ca.COUNT, default=20, help="runs per law x estimator (default 20)")
-    p.add_argument("--seed", type=ca.SEED, default=1)
-    from controller.laws import describe
-    p.add_argument("--laws", type=ca.law_names, default=("paper",),
-                   help=f"comma list of laws by name or ctrl.law number: {describe()}")
-    p.add_argument("--estimators", type=_pose_source_list(ca.names(ESTIMATORS, "estimators")), default="ekf",
-                   help=f"comma list of pose sources: {', '.join(ESTIMATORS)}")
-    p.add_argument("--perturb", type=parse_perturb, default="all",
-                   help=f"'all', 'none' or a comma list of {', '.join(PERTURBATIONS)}")
-    ca.add_robot_arguments(p)  # --params, --allow-other-robot, --trajectory
-    p.add_argument("--workers", type=ca.WORKERS, default=2, help="LocalCluster workers (default 2)")
-    p.add_argument("--scheduler", type=ca.address, default=None,
-                   help="address of an existing dask scheduler (tcp://HOST:PORT)")
-    p.add_argument("--serial", action="store_true", help="run in this process, without dask")
-    p.add_argument("--engine", default="c", choices=["c", "fmpy"],
-                   help="c: the C co-simulation engine (default); fmpy: the FMPy master (same results)")
-    p.add_argument("--set", type=ca.ASSIGNMENT, action="append", default=[], metavar="COMPONENT.NAME=VALUE",
-                   help="override for every run before its draws, e.g. plant.solver.tol=1e-8 (repeatable)")
-    p.add_argument("--out", type=ca.output_dir, default="results/campaign")
-    p.add_argument("--calibrate", action="store_true",
-                   help="calibrate each run's controller first from its own excitation run (fivebar calibrate)")
-    p.add_argument("--json", action="store_true", help="print the summary as JSON")
-
-
 def parse_perturb(text: str) -> tuple[str, ...]:
     """'all', 'none' (or '') or a comma list of PERTURBATIONS."""
     from ssp.cli_args import names
@@ -641,31 +521,3 @@ def parse_perturb(text: str) -> tuple[str, ...]:
     return names(PERTURBATIONS, "perturbations", special=("all", "none"))(text)
 
 
-def run(args: argparse.Namespace) -> int:
-    from ssp.fmus import ensure_built
-    ensure_built()
-    from ssp.scenario import for_robot
-    from ssp.simulate import parse_sets
-    sc = for_robot(args.params, args.trajectory, args.allow_other_robot)  # refused here, not in every run
-    if getattr(args, "calibrate", False) and sc.robot.model.to_dict() != for_robot("dextar_like").robot.model.to_dict():
-        from ssp.cli_args import UsageError
-        raise UsageError(f"--calibrate identifies from dextar_like's excitation (controller.calibration); robot "
-                         f"{sc.robot.model.name} has none yet: run the campaign without --calibrate")
-    specs = make_specs(args.runs, args.seed, args.laws, args.estimators, args.perturb, sc.trajectory, args.engine,
-                       parse_sets(args.set), calibrated=getattr(args, "calibrate", False), params=args.params,
-                       allow_other_robot=args.allow_other_robot)
-    # the rows go to runs.csv as they come; only what the summary needs stays in memory (flat over 10^4 runs)
-    with RunsCsv(Path(args.out) / "runs.csv") as runs:
-        rows, wall = run_campaign(specs, args.workers, args.scheduler, args.serial, progress=not args.json,
-                                  on_rows=runs, keep=SUMMARY_KEYS)
-    summary = summarize(rows)
-    files = write_outputs(rows, summary, Path(args.out), runs_written=runs.path)
-    if args.json:
-        print(json.dumps({"summary": summary, "wall_s": wall, "files": {k: str(v) for k, v in files.items()}},
-                         indent=2))
-    else:
-        print(format_summary(summary, wall, len(rows)))
-        for r in [r for r in rows if r.get("error")][:10]:
-            print(f"error in run {r['run']} ({r['law']}/{r['estimator']}): {r['error']}")
-        print(f"wrote {files['runs']}, {files['summary']}, {files['histogram']}")
-    return 0

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from build_scripts import locations
+from controller import locations
 from plant import params as parameters
 
 ROOT = locations.ROOT

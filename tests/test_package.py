@@ -22,13 +22,13 @@ from pathlib import Path
 
 import pytest
 
-from build_scripts import locations
+from controller import locations
 from build_scripts.version import GENERATION_TOOL, VERSION
 
 REPO = Path(__file__).resolve().parents[1]
 PACKAGES = ("plant", "controller", "ssp", "build_scripts")
 FMUS = ("FiveBarPlant", "FiveBarController")
-ARTIFACTS = "build_scripts/artifacts"  # where setup.py puts them in the wheel; build_scripts.locations.SHIPPED
+ARTIFACTS = "build_scripts/artifacts"  # where setup.py puts them in the wheel; controller.locations.SHIPPED
 
 
 def _python_build(out: Path, *what: str) -> Path:
@@ -284,7 +284,7 @@ def test_the_sdist_installed_offline_builds_its_fmus_and_crosses_from_an_empty_f
     replacing the installed one; that fivebar crosses from an empty folder without touching site-packages."""
     fresh_venv.pip_install("setuptools>=70.1")  # the backend, from the wheelhouse (venv's own is older)
     fresh_venv.pip_install("--force-reinstall", "--no-deps", "--no-build-isolation", str(sdist))
-    md = subprocess.run([str(fresh_venv.python), "-c", "from build_scripts import locations as l; "
+    md = subprocess.run([str(fresh_venv.python), "-c", "from controller import locations as l; "
                          "print(l.source_checkout(), l.artifacts_dir())"], cwd=tmp_path, capture_output=True,
                         text=True, check=True)  # not from the checkout: python -c imports from its folder first
     assert md.stdout.split() == ["False", str(fresh_venv.site / "build_scripts" / "artifacts")]

@@ -14,7 +14,7 @@ from abc import ABC, abstractmethod
 from pathlib import Path
 from typing import Any, Mapping
 
-from build_scripts import locations
+from controller import locations
 from controller.fmu_instance import FmuError, FmuInstance, ValueRefused
 from plant import exit_codes
 
@@ -85,7 +85,7 @@ class _Fmu2(FmuInstance):
         """A parameter of the configuration (``<instance>.params``): an unknown name, a value of the wrong type
         or one the FMU refuses is a BackendRefused naming it."""
         if name not in self.vars:
-            from ssp.cli_args import closest
+            from plant.cli_args import closest
             raise BackendRefused(f"{self.instance}.params: {self.md.modelName} has no variable {name!r}"
                                  f"{closest(name, self.vars)}")
         where = f"{self.instance}.params: {name} = {value!r}"

@@ -8,7 +8,7 @@ import ctypes
 import sys
 from pathlib import Path
 
-from build_scripts import locations
+from controller import locations
 from controller.c_abi import layout_mismatches, read_layout
 from controller.gateway.faults import Fault
 

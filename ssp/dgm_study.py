@@ -1,6 +1,6 @@
 """The DGM estimate near the Type 2 locus: branch rules compared on the closed loop (issue 22).
 
-    python -m controller.dgm_study [--campaign N] [--rules reference,predicted,plan,quadfit] [--eps 0.2,0.05]
+    python -m ssp.dgm_study [--campaign N] [--rules reference,predicted,plan,quadfit] [--eps 0.2,0.05]
 
 The paper's law with the pose estimated by the DGM of the encoders (est.method 0, no dynamic model), at
 2^17 counts/rev, on the shipped t_s-criterion trajectories (dextar_like and vertical_like) and on a small
@@ -31,10 +31,11 @@ import numpy as np
 
 from controller import closed_loop as cl
 from controller import estimators as est
+from controller import trajectory as trajectory_file
 from controller.python_controller import PythonController
 from plant import kinematics as kin
 
-DATA = Path(__file__).resolve().parent / "data"
+DATA = trajectory_file.DATA_DIR  # the shipped trajectories (controller/data)
 TRAJECTORIES = {"dextar_like": (DATA / "default_crossing.csv", "dextar_like"),
                 "vertical_like": (DATA / "vertical_like_crossing.csv", "vertical_like")}
 RULES = ("reference", "predicted", "plan", "quadfit")

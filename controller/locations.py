@@ -10,7 +10,7 @@ Two ways fivebar runs:
   compiled and nothing is written into site-packages. Results go to the current folder (each command's
   ``--out``), unpacked FMUs to ``controller.tempdirs``' folders (a RAM disk or the system's temporary folder).
 
-Standard library only: every layer may import it.
+Standard library only; in controller/, the lowest layer that needs it (the gateway finds its C library here).
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ ROOT = Path(__file__).resolve().parent.parent
 FMU_SRC = ROOT / "fmu_src"
 CHECKOUT_BUILD = ROOT / "build"
 # filled by the wheel build (setup.py); absent from a checkout
-SHIPPED = Path(__file__).resolve().parent / "artifacts"
+SHIPPED = ROOT / "build_scripts" / "artifacts"
 
 
 def source_checkout() -> bool:
