@@ -1,5 +1,5 @@
 """The wheel build step: compile the FMUs with `fivebar build`'s own function (the CMake build of fmu_src/) and
-put them, the .ssp and the C libraries into the wheel under build_scripts/artifacts/ (controller.locations
+put them, the .ssp and the C libraries into the wheel under fivebar/build_scripts/artifacts/ (controller.locations
 reads them there at run time). Everything else is in pyproject.toml.
 
 setuptools rather than scikit-build-core: the FMU build is Python around CMake (it generates the
@@ -13,7 +13,6 @@ build/ incrementally, as before.
 
 from __future__ import annotations
 
-import os
 import shutil
 import subprocess
 import sys
@@ -27,15 +26,18 @@ HERE = Path(__file__).resolve().parent
 
 # In a fresh interpreter (the project's modules import numpy, fmpy, ...; setuptools' process stays clean):
 # build every FMU, then the .ssp from the FMI 2.0 ones; stdout is the build log.
-_BUILD = ("from build_scripts.build import build; from ssp.fmus import build_system_ssp; "
+# The fivebar namespace is mapped onto this tree's folders (pyproject's package-dir): the build's interpreter gets
+# the same mapping by giving the namespace this folder as its path, so fivebar.plant is ./plant, as installed.
+_BUILD = ("import sys, types; ns = types.ModuleType('fivebar'); ns.__path__ = [sys.argv[1]]; "
+          "sys.modules['fivebar'] = ns; "
+          "from fivebar.build_scripts.build import build; from fivebar.ssp.fmus import build_system_ssp; "
           "build(quiet=False); print(build_system_ssp())")
 
 
 def build_artifacts(dest: Path) -> None:
     """`fivebar build` in this tree (a checkout: incremental; an unpacked sdist: from scratch), then its fmu/,
     ssp/ and lib/ copied into `dest` in build/'s layout."""
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(HERE), os.environ.get("PYTHONPATH", "")]))
-    subprocess.run([sys.executable, "-c", _BUILD], cwd=HERE, env=env, check=True)
+    subprocess.run([sys.executable, "-c", _BUILD, str(HERE)], cwd=HERE, check=True)
     if dest.exists():
         shutil.rmtree(dest)
     for name in ("fmu", "ssp"):
@@ -51,7 +53,7 @@ class BuildPyWithFmus(build_py):
     def run(self) -> None:
         super().run()
         if not self.editable_mode:
-            build_artifacts(Path(self.build_lib) / "build_scripts" / "artifacts")
+            build_artifacts(Path(self.build_lib) / "fivebar" / "build_scripts" / "artifacts")
 
 
 class NativeDistribution(Distribution):

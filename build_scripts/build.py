@@ -18,9 +18,9 @@ import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from build_scripts import generate as gen
-from controller import locations
-from build_scripts.variables import FMUS
+from fivebar.build_scripts import generate as gen
+from fivebar.controller import locations
+from fivebar.build_scripts.variables import FMUS
 
 ROOT = locations.ROOT
 FMU_SRC = locations.FMU_SRC

@@ -8,10 +8,10 @@ from __future__ import annotations
 import html
 from pathlib import Path
 
-from build_scripts.variables import FMUS, UNITS, FmuSpec, Var
-from plant.params import ParameterSet, load
+from fivebar.build_scripts.variables import FMUS, UNITS, FmuSpec, Var
+from fivebar.plant.params import ParameterSet, load
 
-from build_scripts.version import GENERATION_TOOL, VERSION  # noqa: F401 (the modelDescription's; one version)
+from fivebar.build_scripts.version import GENERATION_TOOL, VERSION  # noqa: F401 (the modelDescription's; one version)
 LOG_CATEGORIES = [
     ("logEvents", "initialization, termination, instance life cycle"),
     ("logStatusWarning", "calls that returned a warning"),

@@ -21,7 +21,7 @@ import uuid
 from dataclasses import dataclass, field, replace
 from typing import Callable
 
-from plant.params import MODEL_KEYS, ParameterSet, load
+from fivebar.plant.params import MODEL_KEYS, ParameterSet, load
 
 # unit -> SI base-unit exponents (FMI UnitDefinitions)
 UNITS: dict[str, dict[str, int]] = {
@@ -162,7 +162,7 @@ def _default_experiment() -> dict[str, float]:
     """Both FMUs' DefaultExperiment: the default experiment's (controller.experiment: the shipped trajectory plus
     the settling time, the communication step, which ssp.scenario.Scenario defaults to as well), so a tool that
     runs an FMU alone runs the scenario's span."""
-    from controller import experiment
+    from fivebar.controller import experiment
     return {"startTime": 0.0, "stopTime": experiment.stop_time(), "stepSize": experiment.STEP}
 
 
@@ -320,8 +320,8 @@ def controller_variables(pset: ParameterSet) -> list[Var]:
     Start values of the controller parameters: controller.python_controller.CONTROL_DEFAULTS, overridden by the
     data file's [sensors] and [control] (exactly as the Python reference builds its defaults).
     """
-    from controller import laws, pose_sources
-    from controller.python_controller import CONTROL_DEFAULTS
+    from fivebar.controller import laws, pose_sources
+    from fivebar.controller.python_controller import CONTROL_DEFAULTS
 
     d = dict(CONTROL_DEFAULTS)
     for k, val in {**pset.sensors, **pset.control}.items():
@@ -442,7 +442,7 @@ def controller_variables(pset: ParameterSet) -> list[Var]:
             "est.cam_gate, or malformed); each is logged (the first 20)"),
     ]
     # The camera as mounted (issue 23), appended so every value reference before keeps its.
-    from controller.estimators import CAM_MAX_AGE_LIMIT
+    from fivebar.controller.estimators import CAM_MAX_AGE_LIMIT
     v += [
         pf("est.cam_offset_x", "fused: x of the external sensor frame's origin in the base frame, as the controller "
            "knows it (the plant's cam.offset_x; `fivebar calibrate` identifies it)", "m", min=-1.0, max=1.0),

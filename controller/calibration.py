@@ -38,8 +38,8 @@ from typing import Mapping, NamedTuple
 
 import numpy as np
 
-from plant import kinematics as kin
-from plant.params import FiveBarParams, load
+from fivebar.plant import kinematics as kin
+from fivebar.plant.params import FiveBarParams, load
 
 LENGTHS = ("base.d", "leg1.lp", "leg1.ld", "leg2.lp", "leg2.ld")
 OFFSETS = ("encoder.offset1", "encoder.offset2")  # rad: reading minus true angle
@@ -100,7 +100,7 @@ def excitation(path: str | Path, set_name: str = "dextar_like", start: tuple[flo
     ends where it starts, and each loop visits other heights (the joints sweep a band, not a line). Raises
     ValueError if a pose comes within KAPPA_MIN of Type 2 or TYPE1_MIN of Type 1, or is out of reach.
     """
-    from controller import trajectory as trj
+    from fivebar.controller import trajectory as trj
     if abs(ratio * loops - round(ratio * loops)) > 1e-12:
         raise ValueError(f"excitation: ratio * loops = {ratio * loops:g} must be an integer (closed path)")
     p = load(set_name).model

@@ -15,12 +15,12 @@ from typing import Callable, Protocol
 import numpy as np
 from scipy import optimize
 
-from controller.trajectory import TrajectoryTable
-from plant import dynamics as dyn
-from plant import feedforward as ff
-from plant import kinematics as kin
-from plant import pose_measures as pm
-from plant.params import FiveBarParams, ParameterSet, load
+from fivebar.controller.trajectory import TrajectoryTable
+from fivebar.plant import dynamics as dyn
+from fivebar.plant import feedforward as ff
+from fivebar.plant import kinematics as kin
+from fivebar.plant import pose_measures as pm
+from fivebar.plant.params import FiveBarParams, ParameterSet, load
 
 Vec = np.ndarray
 

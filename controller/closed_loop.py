@@ -26,10 +26,10 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from controller import metrics
-from controller.python_controller import CONTROL_DEFAULTS, DEFAULT_REF_FILE, PythonController
-from controller.reference_player import ReferencePlayer
-from plant.params import FiveBarParams, load
+from fivebar.controller import metrics
+from fivebar.controller.python_controller import CONTROL_DEFAULTS, DEFAULT_REF_FILE, PythonController
+from fivebar.controller.reference_player import ReferencePlayer
+from fivebar.plant.params import FiveBarParams, load
 
 Vec = np.ndarray
 
@@ -70,7 +70,7 @@ def python_controller_factory(params: Mapping[str, Any], log: Callable[[str], No
 def python_plant_factory(model: FiveBarParams, x0: Vec, working_modes: tuple[int, int], counts_per_rev: float,
                          h_max: float):
     """plant.simulation.Plant started at rest at x0."""
-    from plant.simulation import Plant
+    from fivebar.plant.simulation import Plant
     return Plant(model, float(x0[0]), float(x0[1]), tuple(working_modes), (0.0, 0.0), h_max, counts_per_rev)
 
 

@@ -83,9 +83,9 @@ from typing import Callable
 
 import numpy as np
 
-from plant import dynamics as dyn
-from plant import kinematics as kin
-from plant.params import FiveBarParams
+from fivebar.plant import dynamics as dyn
+from fivebar.plant import kinematics as kin
+from fivebar.plant.params import FiveBarParams
 
 Vec = np.ndarray
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from controller import trajectory as trajectory_file
+from fivebar.controller import trajectory as trajectory_file
 
 SETTLE_TIME = 0.5  # s simulated after the trajectory ends, for the settling check
 STEP = 1e-3  # s, the communication step: the controller's period (design section 5)

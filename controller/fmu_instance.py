@@ -23,9 +23,9 @@ import zipfile
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping
 
-from controller import tempdirs
-from controller.fmu_log import FmuLog
-from plant import exit_codes
+from fivebar.controller import tempdirs
+from fivebar.controller.fmu_log import FmuLog
+from fivebar.plant import exit_codes
 
 
 class FmuError(RuntimeError):
@@ -257,7 +257,7 @@ class FmuInstance:
         """The model variable called ``name``; UnknownVariable names the closest ones."""
         v = self.variables.get(name)
         if v is None:
-            from plant.cli_args import closest
+            from fivebar.plant.cli_args import closest
             raise UnknownVariable(f"{self.name} ({self.fmu_path.name}) has no variable '{name}'"
                                   f"{closest(name, self.variables)}")
         return v

@@ -37,11 +37,11 @@ from typing import Callable
 
 import numpy as np
 
-from controller.estimators import _wrap  # the estimators' angle wrap: encoders count turns, the IGM does not
-from plant import dynamics as dyn
-from plant import kinematics as kin
-from plant.dynamics import singular_weight
-from plant.params import FiveBarParams
+from fivebar.controller.estimators import _wrap  # the estimators' angle wrap: encoders count turns, the IGM does not
+from fivebar.plant import dynamics as dyn
+from fivebar.plant import kinematics as kin
+from fivebar.plant.dynamics import singular_weight
+from fivebar.plant.params import FiveBarParams
 
 Vec = np.ndarray
 

@@ -33,10 +33,10 @@ from pathlib import Path
 
 import numpy as np
 
-from controller import trajectory as trj
-from plant import dynamics as dyn
-from plant import exit_codes
-from plant.params import FiveBarParams
+from fivebar.controller import trajectory as trj
+from fivebar.plant import dynamics as dyn
+from fivebar.plant import exit_codes
+from fivebar.plant.params import FiveBarParams
 
 FORMAT = "fivebar-lqr"
 VERSION = 1
@@ -93,7 +93,7 @@ def fnv1a64(data: bytes) -> int:
 
 def _reduced_function(p: FiveBarParams, working_modes: tuple[int, int]):
     """CasADi (x, v, tau) -> (f = x'' of the reduced dynamics, df/d(x, x'), df/dtau): plant.dynamics on symbols."""
-    from controller.symbolic import Sym, casadi  # the one model on symbols, as the planner's NLP
+    from fivebar.controller.symbolic import Sym, casadi  # the one model on symbols, as the planner's NLP
     ca = casadi()
     X, V, T = (ca.SX.sym(n, 2) for n in ("x", "v", "tau"))
 
@@ -102,7 +102,7 @@ def _reduced_function(p: FiveBarParams, working_modes: tuple[int, int]):
 
     s = dyn.State.from_pose(p, w(X), w(V), working_modes)
     aff = dyn.wbd_affine(p, s)
-    from plant import kinematics as kin
+    from fivebar.plant import kinematics as kin
     Ji = kin.J_inv(p, s.qa, s.x)
     M = Ji.T @ aff.Wb + aff.Wd
     c = Ji.T @ aff.wb0 + aff.wd0
@@ -153,7 +153,7 @@ def riccati(A: np.ndarray, B: np.ndarray, dt: float, Q: np.ndarray, R: np.ndarra
 def compute(table: trj.TrajectoryTable, model: FiveBarParams, working_modes: tuple[int, int],
             q_pos: float = Q_POS, q_vel: float = Q_VEL, r_tau: float = R_TAU) -> GainSchedule:
     """The gain schedule of a trajectory (its table, with the robot it was planned for)."""
-    from controller.planner import feedforward
+    from fivebar.controller.planner import feedforward
     tau_ff = feedforward(model, table.x, table.v, table.a, working_modes, EPS_SING)[0]
     _, A, B = linearise(model, working_modes, table.x, table.v, tau_ff)
     Q = np.diag([q_pos, q_pos, q_vel, q_vel])

@@ -9,10 +9,10 @@ from pathlib import Path
 
 import numpy as np
 
-from controller import lqr
-from controller import planner as pl
-from controller import trajectory as tf
-from plant.params import ParameterSet, load
+from fivebar.controller import lqr
+from fivebar.controller import planner as pl
+from fivebar.controller import trajectory as tf
+from fivebar.plant.params import ParameterSet, load
 
 
 def feedforward(pset: ParameterSet, traj: pl.Trajectory, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -64,7 +64,7 @@ def plot_plan(pset: ParameterSet, traj: pl.Trajectory, t: np.ndarray, tau9: np.n
     gs = fig.add_gridspec(2, 2, width_ratios=(1.0, 1.25))
     ax = fig.add_subplot(gs[:, 0])
     try:
-        from plant.plots import draw_workspace
+        from fivebar.plant.plots import draw_workspace
         handles = draw_workspace(ax, p, traj.working_modes, grid=250, legend=False, show_robot=False)["handles"]
         ax.legend(handles=handles[:4], loc="upper left", fontsize=7, framealpha=0.9)
     except ImportError:  # plant.plots is optional here: draw kappa's sign ourselves
@@ -94,7 +94,7 @@ def plot_plan(pset: ParameterSet, traj: pl.Trajectory, t: np.ndarray, tau9: np.n
     a1.set_ylabel("feed-forward torque [N m]")
     a1.legend(fontsize=7, ncol=2, loc="upper right")
     a2 = fig.add_subplot(gs[1, 1], sharex=a1)
-    from plant import workspace
+    from fivebar.plant import workspace
     k = workspace.kappa_grid(p, x[:, 0], x[:, 1], traj.working_modes)  # vectorised: ~300x path_measures' loop
     a2.plot(t, k, "k", label="kappa")
     a2.plot(t, 10 * np.hypot(*traj.sample(t)[1].T), "C2", label="speed x 10 [m/s]")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from controller.plan_types import PlanOptions
+from fivebar.controller.plan_types import PlanOptions
 
 Vec = np.ndarray
 

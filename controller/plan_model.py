@@ -9,10 +9,10 @@ import functools
 
 import numpy as np
 
-from controller.symbolic import Sym, casadi
-from plant import dynamics as dyn
-from plant import kinematics as kin
-from plant.params import FiveBarParams
+from fivebar.controller.symbolic import Sym, casadi
+from fivebar.plant import dynamics as dyn
+from fivebar.plant import kinematics as kin
+from fivebar.plant.params import FiveBarParams
 
 Vec = np.ndarray
 

@@ -10,15 +10,15 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy import interpolate, optimize
 
-from plant.pose_measures import path_measures, sign_changes
-from controller.plan_hints import binding, violations
-from controller.plan_model import IPOPT_OPTIONS, NODE_OUTPUTS, SYMBOLS, limit_function, node_function
-from controller.plan_types import PlanningError, PlanOptions, Trajectory
-from controller.symbolic import casadi
-from plant import dynamics as dyn
-from plant import kinematics as kin
-from plant.feedforward import feedforward_eq9
-from plant.params import FiveBarParams
+from fivebar.plant.pose_measures import path_measures, sign_changes
+from fivebar.controller.plan_hints import binding, violations
+from fivebar.controller.plan_model import IPOPT_OPTIONS, NODE_OUTPUTS, SYMBOLS, limit_function, node_function
+from fivebar.controller.plan_types import PlanningError, PlanOptions, Trajectory
+from fivebar.controller.symbolic import casadi
+from fivebar.plant import dynamics as dyn
+from fivebar.plant import kinematics as kin
+from fivebar.plant.feedforward import feedforward_eq9
+from fivebar.plant.params import FiveBarParams
 
 Vec = np.ndarray
 
@@ -354,7 +354,7 @@ def _check_move(p, res: MoveResult, mv: Move, wm, opts: PlanOptions, tau_max: fl
     if not np.all(np.isfinite(k)):
         bad = tt[~np.isfinite(k)][0]
         raise PlanningError(f"{where}: the path leaves the workspace of working modes {wm} at t = {bad:.3f} s")
-    from plant import workspace
+    from fivebar.plant import workspace
     tk = np.linspace(res.t[0], res.t[-1], 50 * (len(res.t) - 1) + 1)  # kappa's sign, 50 per interval
     xk = seg.sample(tk - res.t[0])[0]
     n = sign_changes(workspace.kappa_grid(p, xk[:, 0], xk[:, 1], wm))

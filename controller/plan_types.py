@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from plant.params import ParameterSet
+from fivebar.plant.params import ParameterSet
 
 Vec = np.ndarray
 

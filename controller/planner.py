@@ -57,14 +57,14 @@ from typing import Iterable, Sequence
 import numpy as np
 
 # the planner's parts, one concern each; their public names are the planner's API too (pl.pose_kappa, ...)
-from plant.pose_measures import (DEFAULT_WORKING_MODES, crossings_on_segment, locus_normal, path_measures,
+from fivebar.plant.pose_measures import (DEFAULT_WORKING_MODES, crossings_on_segment, locus_normal, path_measures,
                                  pose_kappa, pose_margins, project_to_locus, sign_changes)
-from controller.plan_model import IPOPT_OPTIONS, NODE_OUTPUTS, feedforward, limit_function, node_function
-from controller.plan_nlp import Move, plan_move
-from controller.plan_types import Crossing, PlanningError, PlanOptions, Trajectory
-from plant import kinematics as kin
-from plant.feedforward import feedforward_eq4, feedforward_eq9
-from plant.params import FiveBarParams, ParameterSet, load, resolve
+from fivebar.controller.plan_model import IPOPT_OPTIONS, NODE_OUTPUTS, feedforward, limit_function, node_function
+from fivebar.controller.plan_nlp import Move, plan_move
+from fivebar.controller.plan_types import Crossing, PlanningError, PlanOptions, Trajectory
+from fivebar.plant import kinematics as kin
+from fivebar.plant.feedforward import feedforward_eq4, feedforward_eq9
+from fivebar.plant.params import FiveBarParams, ParameterSet, load, resolve
 
 Vec = np.ndarray
 
@@ -149,7 +149,7 @@ def _choose_crossing(p: FiveBarParams, a: Vec, b: Vec, wm: tuple[int, int], opts
     locus with twice the margins, those from which the segments to a and b stay in the workspace, each on
     its side of the locus, the one of least detour (|a S| + |S b|) / |a b| + |t_s . g| / 9.81 m/s^2 (with
     gravity the criterion asks for an acceleration ~ t_s . g along t_s: where t_s is level it asks little)."""
-    from plant import workspace
+    from fivebar.plant import workspace
     curves = workspace.type2_locus(p, wm, n=400)
     pts = np.vstack(curves) if curves else np.zeros((0, 2))
     if len(pts) > 400:

@@ -82,12 +82,12 @@ from typing import Callable, Mapping
 
 import numpy as np
 
-from controller import estimators as est
-from controller import laws, lqr
-from controller.reference_player import ReferencePlayer, grid_sample
-from plant import dynamics as dyn
-from plant import kinematics as kin
-from plant.params import MODEL_KEYS, FiveBarParams, ParameterError, load
+from fivebar.controller import estimators as est
+from fivebar.controller import laws, lqr
+from fivebar.controller.reference_player import ReferencePlayer, grid_sample
+from fivebar.plant import dynamics as dyn
+from fivebar.plant import kinematics as kin
+from fivebar.plant.params import MODEL_KEYS, FiveBarParams, ParameterError, load
 
 Vec = np.ndarray
 

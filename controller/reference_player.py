@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from controller import trajectory as trj
-from controller.trajectory import TrajectoryFileError
+from fivebar.controller import trajectory as trj
+from fivebar.controller.trajectory import TrajectoryFileError
 
 Vec = np.ndarray
 

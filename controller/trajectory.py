@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from plant import exit_codes, params
+from fivebar.plant import exit_codes, params
 
 COLUMNS = ("t", "x", "y", "vx", "vy", "ax", "ay")
 HEADER = ",".join(COLUMNS)

@@ -23,7 +23,7 @@ import math
 from pathlib import Path
 from typing import Callable, Iterable, Sequence
 
-from plant import exit_codes
+from fivebar.plant import exit_codes
 
 
 class BadValue(argparse.ArgumentTypeError, ValueError):
@@ -205,7 +205,7 @@ TRAJECTORY = trajectory
 
 def param_set(text: str) -> str:
     """A parameter-set name (plant/data/NAME.toml) or a TOML file, loaded and validated now."""
-    from plant import params
+    from fivebar.plant import params
     try:
         params.load(text)
     except params.ParameterError as exc:

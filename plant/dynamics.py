@@ -19,8 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from plant import kinematics as kin
-from plant.params import FiveBarParams
+from fivebar.plant import kinematics as kin
+from fivebar.plant.params import FiveBarParams
 
 Vec = np.ndarray
 

@@ -12,7 +12,7 @@ from enum import Enum
 
 import numpy as np
 
-from plant.params import FiveBarParams
+from fivebar.plant.params import FiveBarParams
 
 Vec = np.ndarray
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping
 
-from plant import exit_codes
+from fivebar.plant import exit_codes
 
 DATA_DIR = Path(__file__).resolve().parent / "data"
 DEFAULT_SET = "dextar_like"

@@ -27,8 +27,8 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from plant import dynamics as dyn
-from plant.params import FiveBarParams
+from fivebar.plant import dynamics as dyn
+from fivebar.plant.params import FiveBarParams
 
 Vec = np.ndarray
 

@@ -20,9 +20,9 @@ import math
 
 import numpy as np
 
-from plant import pinocchio_model as pm
-from plant.params import FiveBarParams, ParameterSet
-from plant.simulation import PROJECTION_MAX_ITER, PROJECTION_TOL, _round_half_away, as_model, initial_state
+from fivebar.plant import pinocchio_model as pm
+from fivebar.plant.params import FiveBarParams, ParameterSet
+from fivebar.plant.simulation import PROJECTION_MAX_ITER, PROJECTION_TOL, _round_half_away, as_model, initial_state
 
 Vec = np.ndarray
 

@@ -19,9 +19,9 @@ from matplotlib.colors import ListedColormap  # noqa: E402
 from matplotlib.patches import Circle, Patch  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
-from plant import params as params_mod  # noqa: E402
-from plant import workspace as ws  # noqa: E402
-from plant.params import FiveBarParams  # noqa: E402
+from fivebar.plant import params as params_mod  # noqa: E402
+from fivebar.plant import workspace as ws  # noqa: E402
+from fivebar.plant.params import FiveBarParams  # noqa: E402
 
 # One colour per assembly mode (sign kappa), and for the loci.
 COLOR_KAPPA_POS = "#9ecae1"  # assembly mode +1
@@ -97,7 +97,7 @@ def draw_workspace(ax, p: FiveBarParams, working_modes: tuple[int, int] = (1, 1)
 
 def _draw_sample_robot(ax, p: FiveBarParams, working_modes: tuple[int, int], k: float = 1.0) -> None:
     """The robot at a reachable pose well inside the workspace, for scale."""
-    from plant import kinematics as kin
+    from fivebar.plant import kinematics as kin
     (xmin, xmax), (ymin, ymax) = ws.bounding_box(p)
     best = None
     for y in np.linspace(ymin, ymax, 41):

@@ -8,8 +8,8 @@ from __future__ import annotations
 import numpy as np
 from scipy import optimize
 
-from plant import kinematics as kin
-from plant.params import FiveBarParams
+from fivebar.plant import kinematics as kin
+from fivebar.plant.params import FiveBarParams
 
 Vec = np.ndarray
 

@@ -24,8 +24,8 @@ from typing import Callable, Mapping
 
 import numpy as np
 
-from plant import dynamics as dyn
-from plant.params import FiveBarParams, ParameterSet, load
+from fivebar.plant import dynamics as dyn
+from fivebar.plant.params import FiveBarParams, ParameterSet, load
 
 Vec = np.ndarray
 

@@ -6,11 +6,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from plant import dynamics as dyn
-from plant import kinematics as kin
-from plant import params as params_mod
-from plant import workspace as ws
-from plant.params import FiveBarParams
+from fivebar.plant import dynamics as dyn
+from fivebar.plant import kinematics as kin
+from fivebar.plant import params as params_mod
+from fivebar.plant import workspace as ws
+from fivebar.plant.params import FiveBarParams
 
 UNITS: dict[str, str] = {
     "base.d": "m", "lp": "m", "ld": "m", "prox.m": "kg", "prox.c": "m", "prox.Izz": "kg m^2", "dist.m": "kg",

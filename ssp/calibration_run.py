@@ -7,8 +7,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Mapping
 
-from controller.calibration import CAM_SETTINGS, LENGTHS, Calibration, excitation, identify, samples_from_result
-from plant.params import load
+from fivebar.controller.calibration import CAM_SETTINGS, LENGTHS, Calibration, excitation, identify, samples_from_result
+from fivebar.plant.params import load
 
 
 def record(plant_overrides: Mapping[str, object] | None = None, controller_overrides: Mapping[str, object] | None = None,
@@ -19,8 +19,8 @@ def record(plant_overrides: Mapping[str, object] | None = None, controller_overr
     """
     import tempfile
 
-    from ssp.scenario import Scenario
-    from ssp.master import CoSimulation
+    from fivebar.ssp.scenario import Scenario
+    from fivebar.ssp.master import CoSimulation
     with tempfile.TemporaryDirectory(prefix="fivebar-calibrate-") as tmp:
         csv, _ = excitation(Path(workdir or tmp) / "excitation.csv")  # read once, at initialization
         sc = Scenario(trajectory=csv, plant_overrides={**(plant_overrides or {}), **CAM_SETTINGS},

@@ -18,9 +18,9 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from controller.python_controller import CONTROL_DEFAULTS
-from ssp.campaign_files import RunsCsv, write_outputs  # a campaign's files, importable from here too
-from ssp.scenario import Scenario
+from fivebar.controller.python_controller import CONTROL_DEFAULTS
+from fivebar.ssp.campaign_files import RunsCsv, write_outputs  # a campaign's files, importable from here too
+from fivebar.ssp.scenario import Scenario
 
 # "offset" is the initial pose offset; "encoder_offset" a constant offset on each encoder (its zero off the
 # kinematic zero), which `fivebar calibrate` identifies
@@ -165,7 +165,7 @@ def _judged(m, plant_retries: int) -> dict:
 def _failed(exc: Exception) -> dict:
     """The row of a run that raised: a discarded plant step is a control failure (judged not crossed), anything
     else an error, counted apart (never "not crossed")."""
-    from ssp.master import PlantDiscarded
+    from fivebar.ssp.master import PlantDiscarded
     if isinstance(exc, PlantDiscarded):
         return dict(_unjudged(), crossed=False, modes_ok=False, reason=str(exc).splitlines()[0][:200],
                     plant_discarded=True, error="")
@@ -186,14 +186,14 @@ def _base(spec: RunSpec) -> tuple[dict[str, dict], Scenario]:
 def _worker_engine(engine: str, parameters: dict, master: str):
     """This worker's engine of that kind (one per process, reused between runs and chunks)."""
     global _WORKER_SIM
-    from ssp.cengine import CEngine
-    from ssp.master import CoSimulation
+    from fivebar.ssp.cengine import CEngine
+    from fivebar.ssp.master import CoSimulation
     kind = CEngine if engine == "c" else CoSimulation
     if not isinstance(_WORKER_SIM, kind):
         if _WORKER_SIM is not None:
             _WORKER_SIM.close()
         _WORKER_SIM = None
-        from ssp.cengine import open_engine
+        from fivebar.ssp.cengine import open_engine
         _WORKER_SIM = open_engine(engine, parameters=parameters, master=master)
     return _WORKER_SIM
 
@@ -245,7 +245,7 @@ def _run_stretch(specs: list[RunSpec], drawn: list[tuple], base: Scenario, model
                  ) -> list[dict]:
     """Runs that set the same parameters on the same master: one CEngine.run_batch, one judge_batch over the runs
     that reached their end."""
-    from ssp.run import RECORDED, judge_batch
+    from fivebar.ssp.run import RECORDED, judge_batch
     master = drawn[0][3]
     vary = [("plant", k) for k in sorted(drawn[0][1])] + [("controller", k) for k in sorted(drawn[0][2])]
     try:
@@ -279,9 +279,9 @@ def _run_stretch(specs: list[RunSpec], drawn: list[tuple], base: Scenario, model
 def run_one(spec: RunSpec) -> dict:
     """Run one campaign member; returns its result row."""
     global _WORKER_SIM, _CAL_SIM
-    from ssp.cengine import CEngine, open_engine
-    from ssp.master import CoSimulation, PlantDiscarded
-    from ssp.run import run_scenario
+    from fivebar.ssp.cengine import CEngine, open_engine
+    from fivebar.ssp.master import CoSimulation, PlantDiscarded
+    from fivebar.ssp.run import run_scenario
     fixed, base = _base(spec)
     draws, plant, ctrl, master = draw(spec.seed, spec.index, spec.perturb, base)
     sc = base.with_(plant_overrides={**fixed["plant"], **plant},
@@ -295,8 +295,8 @@ def run_one(spec: RunSpec) -> dict:
         if spec.calibrated:
             # the controller's model (lengths, encoder offsets) is replaced by what its calibration run identifies
             # on this very plant (the run's engine records the plant's sensor outputs; one instance per worker)
-            from controller import calibration
-            from ssp import calibration_run
+            from fivebar.controller import calibration
+            from fivebar.ssp import calibration_run
             if not isinstance(_CAL_SIM, kind):
                 if _CAL_SIM is not None:
                     _CAL_SIM.close()
@@ -409,7 +409,7 @@ def _on_dask(parts: list[list[RunSpec]], workers: int, scheduler: str | None, ta
     come); returns the wall time without the cluster's start-up."""
     from dask.distributed import Client, LocalCluster, as_completed
 
-    from controller import tempdirs
+    from fivebar.controller import tempdirs
     cluster = scratch = None
     if scheduler:
         client = Client(scheduler)
@@ -513,7 +513,7 @@ def format_summary(summary: list[dict], wall: float, n_runs: int) -> str:
 
 def parse_perturb(text: str) -> tuple[str, ...]:
     """'all', 'none' (or '') or a comma list of PERTURBATIONS."""
-    from ssp.cli_args import names
+    from fivebar.ssp.cli_args import names
     if text == "all":
         return PERTURBATIONS
     if text in ("", "none"):

@@ -21,11 +21,11 @@ from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
-from controller import c_abi
-from ssp import system
-from controller.fmu_instance import Unpacked
-from controller.fmu_log import debug_setting
-from ssp.master import (MASTERS, CoSimulation, CoSimulationError, InitializationRefused, ParameterRefused,
+from fivebar.controller import c_abi
+from fivebar.ssp import system
+from fivebar.controller.fmu_instance import Unpacked
+from fivebar.controller.fmu_log import debug_setting
+from fivebar.ssp.master import (MASTERS, CoSimulation, CoSimulationError, InitializationRefused, ParameterRefused,
                         PlantDiscarded, RunResult, UnknownVariable, UnsupportedFmu, _units, connection_type)
 
 ENGINES = ("c", "fmpy")
@@ -143,7 +143,7 @@ class _Fmu:
         """The parameter for the C side; the errors of ssp.master.Component.set (same names, same messages)."""
         v = self.variables.get(name)
         if v is None:
-            from ssp.cli_args import closest
+            from fivebar.ssp.cli_args import closest
             raise UnknownVariable(f"{self.name} ({self.fmu_path.name}) has no variable '{name}'"
                                   f"{closest(name, self.variables)}")
         p = _Param(comp=comp, vr=v.valueReference)
@@ -241,7 +241,7 @@ class CEngine:
     def from_ssp(cls, ssp_path: str | Path = system.SSP_PATH, master: str = "gauss-seidel",
                  overrides: Mapping[str, object] | None = None) -> "CEngine":
         """The FMUs, connections and bound parameter set of an .ssp (as ``CoSimulation.from_ssp``)."""
-        from ssp.ssp_builder import read_ssp
+        from fivebar.ssp.ssp_builder import read_ssp
         spec = read_ssp(ssp_path)
         params = spec.parameters
         if overrides:

@@ -16,13 +16,13 @@ from __future__ import annotations
 import math
 from functools import lru_cache
 
-from plant.cli_args import *  # noqa: F401,F403 -- the generic checks, one definition each
-from plant.cli_args import __all__ as _generic
-from plant.cli_args import BadValue, UnknownName, _got, closest
+from fivebar.plant.cli_args import *  # noqa: F401,F403 -- the generic checks, one definition each
+from fivebar.plant.cli_args import __all__ as _generic
+from fivebar.plant.cli_args import BadValue, UnknownName, _got, closest
 
 
 def _laws(text: str, expected: str) -> tuple[str, ...]:
-    from controller import laws
+    from fivebar.controller import laws
     out = []
     for t in (t.strip() for t in str(text).split(",")):
         try:
@@ -58,8 +58,8 @@ SETTABLE = ("parameter", "input")
 @lru_cache(maxsize=1)
 def variable_table() -> dict[str, dict]:
     """component -> {name: Var} of the FMUs (build_scripts/variables.py: the modelDescriptions' source)."""
-    from build_scripts.variables import FMUS
-    from ssp import system
+    from fivebar.build_scripts.variables import FMUS
+    from fivebar.ssp import system
     return {comp: {v.name: v for v in FMUS[ident].variables()} for comp, ident in system.COMPONENTS.items()}
 
 
@@ -89,7 +89,7 @@ def _typed(key: str, var, text: str):
 
 def assignment(text: str) -> tuple[str, object]:
     """'plant.ee.m=0.08' -> ('plant.ee.m', 0.08); a bare model parameter ('ee.m=0.08') goes to both components."""
-    from plant.params import MODEL_KEYS
+    from fivebar.plant.params import MODEL_KEYS
     key, sep, raw = str(text).partition("=")
     key = key.strip()
     if not sep or not key or not raw.strip():
@@ -115,7 +115,7 @@ def assignment(text: str) -> tuple[str, object]:
             raise BadValue(f"{_got(text)}: {comp}.{name} is an {v.causality}; only parameters and inputs "
                            "can be set")
         if name == "ctrl.law" and not raw.strip().lstrip("+-").isdigit():
-            from controller import laws  # a law by name: the one table's number
+            from fivebar.controller import laws  # a law by name: the one table's number
             value = laws.law_by_name(law_name(raw.strip()))
             continue
         value = _typed(key, v, raw.strip())
@@ -128,7 +128,7 @@ ASSIGNMENT = assignment
 def parse_sets(items: list) -> dict[str, dict[str, object]]:
     """['plant.ee.m=0.08', 'controller.ctrl.Kp=400'] (or the (key, value) pairs `--set` parsed) -> per-component
     dicts, each value of its variable's type (ssp.cli_args.assignment)."""
-    from ssp import system
+    from fivebar.ssp import system
     return system.split_overrides(dict(assignment(i) if isinstance(i, str) else i for i in items))
 
 

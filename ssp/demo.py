@@ -7,8 +7,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ssp.run import ScenarioRun
-from ssp.scenario import VERTICAL_TRAJECTORY, WD_TRAJECTORY, Scenario
+from fivebar.ssp.run import ScenarioRun
+from fivebar.ssp.scenario import VERTICAL_TRAJECTORY, WD_TRAJECTORY, Scenario
 
 
 def demo_scenarios(base: Scenario | None = None, own_robot: bool = False) -> list[Scenario]:

@@ -1,6 +1,6 @@
 """The DGM estimate near the Type 2 locus: branch rules compared on the closed loop (issue 22).
 
-    python -m ssp.dgm_study [--campaign N] [--rules reference,predicted,plan,quadfit] [--eps 0.2,0.05]
+    python -m fivebar.ssp.dgm_study [--campaign N] [--rules reference,predicted,plan,quadfit] [--eps 0.2,0.05]
 
 The paper's law with the pose estimated by the DGM of the encoders (est.method 0, no dynamic model), at
 2^17 counts/rev, on the shipped t_s-criterion trajectories (dextar_like and vertical_like) and on a small
@@ -29,11 +29,11 @@ from typing import Any
 
 import numpy as np
 
-from controller import closed_loop as cl
-from controller import estimators as est
-from controller import trajectory as trajectory_file
-from controller.python_controller import PythonController
-from plant import kinematics as kin
+from fivebar.controller import closed_loop as cl
+from fivebar.controller import estimators as est
+from fivebar.controller import trajectory as trajectory_file
+from fivebar.controller.python_controller import PythonController
+from fivebar.plant import kinematics as kin
 
 DATA = trajectory_file.DATA_DIR  # the shipped trajectories (controller/data)
 TRAJECTORIES = {"dextar_like": (DATA / "default_crossing.csv", "dextar_like"),
@@ -128,8 +128,8 @@ def estimated_peak_mm(S: dict[str, np.ndarray]) -> float:
 def campaign_mismatch(seed: int, index: int) -> dict[str, Any]:
     """The draws of campaign run `index` with every perturbation (ssp.campaign.draw): the controller's lengths and
     masses, the plant's payload, start, encoder offsets and noise seed, and the one-step delay."""
-    from ssp.campaign import ENCODER_NOISE, PERTURBATIONS, draw
-    from ssp.scenario import Scenario as SspScenario
+    from fivebar.ssp.campaign import ENCODER_NOISE, PERTURBATIONS, draw
+    from fivebar.ssp.scenario import Scenario as SspScenario
     draws, plant, ctrl, master = draw(seed, index, PERTURBATIONS, SspScenario(law="paper", estimator="dgm"))
     ctrl = {k: v for k, v in ctrl.items() if k != "est.model_std"}
     return {"mismatch": ctrl, "payload": float(draws.get("payload", 0.0)),
@@ -205,7 +205,7 @@ def _modes(r: dict[str, Any]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from ssp.cli_args import names
+    from fivebar.ssp.cli_args import names
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rules", type=names(RULES, "rules"), default=",".join(RULES))
     ap.add_argument("--velocity", type=names(("fit", "filter"), "velocities"), default="fit",

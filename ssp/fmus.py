@@ -4,14 +4,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from controller import locations
-from ssp import system
+from fivebar.controller import locations
+from fivebar.ssp import system
 
 
 def build_system_ssp(out: Path = system.SSP_PATH) -> Path:
     """Write build/ssp/FiveBarCrossing.ssp from the FMI 2.0 FMUs and the default scenario."""
-    from ssp.scenario import Scenario
-    from ssp.ssp_builder import build_ssp, system_parameters
+    from fivebar.ssp.scenario import Scenario
+    from fivebar.ssp.ssp_builder import build_ssp, system_parameters
     sc = Scenario()
     p = sc.parameters()
     scenario_values = {k: p[system.PLANT][k] for k in ("init.x", "init.y", "init.working_mode1",
@@ -39,7 +39,7 @@ def ensure_built(quiet: bool = True) -> dict[str, Path]:
         return shipped()
     import contextlib
     import sys
-    from build_scripts.build import build
+    from fivebar.build_scripts.build import build
     with contextlib.redirect_stdout(sys.stderr):  # what was rebuilt is a diagnostic: stdout stays the command's (--json)
         res = build(quiet=quiet)
     fmus = dict(res.fmus)

@@ -13,9 +13,9 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from controller import laws, metrics
-from ssp.run import ScenarioRun, run_scenario
-from ssp.scenario import DEFAULT_TRAJECTORY, VERTICAL_TRAJECTORY, Scenario
+from fivebar.controller import laws, metrics
+from fivebar.ssp.run import ScenarioRun, run_scenario
+from fivebar.ssp.scenario import DEFAULT_TRAJECTORY, VERTICAL_TRAJECTORY, Scenario
 
 # (trajectory, robot) pairs of the comparison: each shipped crossing on the robot it was planned for
 CROSSINGS: tuple[tuple[object, str], ...] = ((DEFAULT_TRAJECTORY, "dextar_like"),

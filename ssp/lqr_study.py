@@ -1,7 +1,7 @@
 """The time-varying LQR where the crossing criterion is not imposed (issue 24): each robot's default A -> B planned
 with ``--criterion none`` (t_s^T w_d(t*) != 0: no law can follow the reference exactly at t*), then the paper's CTC,
 the classic CTC and the LQR (ctrl.law = 4) on it, EKF at 2^17 counts/rev, C engine; which crosses (controller.metrics)
-and at what torque. ``python -m ssp.lqr_study [--out DIR] [--json]`` prints the table (docs/lqr_through_type2.md).
+and at what torque. ``python -m fivebar.ssp.lqr_study [--out DIR] [--json]`` prints the table (docs/lqr_through_type2.md).
 """
 
 from __future__ import annotations
@@ -14,13 +14,13 @@ from pathlib import Path
 
 import numpy as np
 
-from controller import metrics
-from controller import planner as pl
-from controller.plan_files import write as write_plan
-from plant.params import load
-from ssp.cengine import open_engine
-from ssp.run import judge
-from ssp.scenario import Scenario
+from fivebar.controller import metrics
+from fivebar.controller import planner as pl
+from fivebar.controller.plan_files import write as write_plan
+from fivebar.plant.params import load
+from fivebar.ssp.cengine import open_engine
+from fivebar.ssp.run import judge
+from fivebar.ssp.scenario import Scenario
 
 ROBOTS = ("dextar_like", "vertical_like")
 LAWS = ("paper", "classic", "lqr")
@@ -77,7 +77,7 @@ def format_rows(rows: list[dict]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m ssp.lqr_study", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m fivebar.ssp.lqr_study", description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, help="folder for the planned trajectories (default: a temporary one)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)

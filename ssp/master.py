@@ -22,9 +22,9 @@ from typing import Callable, Iterable, Mapping
 import numpy as np
 from fmpy.fmi1 import FMICallException
 
-from controller.fmu_instance import (FmuError, FmuInstance, InitializationRefused, UnknownVariable,  # noqa: F401
+from fivebar.controller.fmu_instance import (FmuError, FmuInstance, InitializationRefused, UnknownVariable,  # noqa: F401
                                      UnsupportedFmu, ValueRefused)
-from ssp import system
+from fivebar.ssp import system
 
 MASTERS = ("gauss-seidel", "jacobi")
 
@@ -254,7 +254,7 @@ class CoSimulation:
 
         FMPy does not apply SSD parameter bindings; this reads the SSV each component binds and applies it.
         """
-        from ssp.ssp_builder import read_ssp
+        from fivebar.ssp.ssp_builder import read_ssp
         spec = read_ssp(ssp_path)
         params = spec.parameters
         if overrides:

@@ -8,7 +8,7 @@ from typing import Sequence
 
 import numpy as np
 
-from ssp.run import ScenarioRun
+from fivebar.ssp.run import ScenarioRun
 
 
 def _plt():
@@ -29,17 +29,17 @@ def _crossing_times(run: ScenarioRun) -> list[float]:
 def plot_paths(runs: Sequence[ScenarioRun], out: Path) -> Path:
     """The path of every law over the workspace, with the Type 2 locus and the planned crossing points."""
     plt = _plt()
-    from plant import params as parameters
+    from fivebar.plant import params as parameters
     meta = runs[0].scenario.meta
     p = runs[0].scenario.robot.model
     wm = tuple(int(w) for w in meta["working_modes"])
     fig, ax = plt.subplots(figsize=(7, 6))
     try:
-        from plant.plots import draw_workspace
+        from fivebar.plant.plots import draw_workspace
         draw_workspace(ax, p, wm, scale=1e3)
     except ImportError:  # the workspace drawing is optional for the path plot
         pass
-    from controller.trajectory import load as load_traj
+    from fivebar.controller.trajectory import load as load_traj
     ref = load_traj(runs[0].scenario.trajectory)
     ax.plot(ref.x[:, 0] * 1e3, ref.x[:, 1] * 1e3, "k--", lw=1, label="planned")
     for r in runs:
@@ -123,9 +123,9 @@ def animate_crossing(run: ScenarioRun, out: Path, frames: int = 90, name: str = 
     plt = _plt()
     from matplotlib.animation import FuncAnimation, PillowWriter
 
-    from plant import kinematics as kin
-    from plant import params as parameters
-    from plant import workspace as ws
+    from fivebar.plant import kinematics as kin
+    from fivebar.plant import params as parameters
+    from fivebar.plant import workspace as ws
     p = run.scenario.robot.model
     wm = tuple(int(w) for w in run.scenario.meta["working_modes"])
     s, t = run.result.signals, run.result.time

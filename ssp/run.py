@@ -7,9 +7,9 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from controller import metrics as metrics_mod
-from ssp.master import CoSimulation, RunResult
-from ssp.scenario import Scenario
+from fivebar.controller import metrics as metrics_mod
+from fivebar.ssp.master import CoSimulation, RunResult
+from fivebar.ssp.scenario import Scenario
 
 
 @dataclass

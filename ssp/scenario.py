@@ -16,10 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
-from controller import experiment, laws, metrics, pose_sources
-from controller import trajectory as trajectory_file
-from plant import params as parameters
-from ssp import system
+from fivebar.controller import experiment, laws, metrics, pose_sources
+from fivebar.controller import trajectory as trajectory_file
+from fivebar.plant import params as parameters
+from fivebar.ssp import system
 
 # law name -> ctrl.law: the one table (controller.laws.LAW_NAMES), read by every command
 LAWS = {name: code for code, name in laws.LAW_NAMES.items()}

@@ -23,9 +23,9 @@ from xml.sax.saxutils import quoteattr
 
 from fmpy import read_model_description
 
-from build_scripts.version import GENERATION_TOOL, VERSION
-from controller import lqr, tempdirs
-from ssp import system
+from fivebar.build_scripts.version import GENERATION_TOOL, VERSION
+from fivebar.controller import lqr, tempdirs
+from fivebar.ssp import system
 
 NS = {
     "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
@@ -71,7 +71,7 @@ def system_parameters(robot: object = "dextar_like", scenario: dict[str, object]
     """Every parameter the system sets: the parameter set's (a name, a TOML path or a set: plant.params.resolve)
     model, sensor, control and solver values plus the scenario (initial pose and working modes of the
     trajectory)."""
-    from plant import params as parameters
+    from fivebar.plant import params as parameters
     ps = parameters.resolve(robot)
     values: dict[str, object] = dict(ps.flat())
     values.pop("ctrl.period", None)  # the communication step, not an FMU parameter
@@ -272,7 +272,7 @@ def build_robot_ssp(out: str | Path, params: object = None, trajectory: str | Pa
     FMU's resources/ as its default one, the default experiment the trajectory's duration + settling. The
     robot is checked against the trajectory's sidecar first; nothing is written when it is refused. overrides:
     parameter values on top of the set's (e.g. {"ctrl.law": 3}), each in the components that have it."""
-    from ssp.scenario import for_robot
+    from fivebar.ssp.scenario import for_robot
     sc = for_robot(params, trajectory, allow_other_robot)
     meta = sc.meta
     csv = Path(sc.trajectory).resolve()
@@ -298,7 +298,7 @@ def ssp_robot(path: str | Path) -> tuple[object, Path | None]:
     and the controller's gains, its path the .ssp) and its trajectory (the CSV and sidecar packed in the
     controller FMU's resources/, extracted to a folder that lives as long as the robot object; None when the
     .ssp names a trajectory without its sidecar)."""
-    from plant import params as parameters
+    from fivebar.plant import params as parameters
     spec = read_ssp(path)
     try:
         plant, ctrl = spec.parameters.get(system.PLANT, {}), spec.parameters.get(system.CONTROLLER, {})

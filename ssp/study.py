@@ -21,10 +21,10 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from typing import Any, Callable
 
-from controller import closed_loop as cl
-from controller import laws, pose_sources
-from controller import trajectory as trj
-from ssp import scenario
+from fivebar.controller import closed_loop as cl
+from fivebar.controller import laws, pose_sources
+from fivebar.controller import trajectory as trj
+from fivebar.ssp import scenario
 
 # estimator column: the pose-source names -> (est.method, est.pose_source), the scenario's one table
 ESTIMATORS = scenario.ESTIMATORS
@@ -57,7 +57,7 @@ def estimator_rows(quick: bool = False) -> list[Row]:
 
 def mass_mismatch(factor: float = 1.1) -> dict[str, float]:
     """Controller-side model with every mass and inertia scaled by factor (a "masses 10 % off" controller)."""
-    from plant.params import dextar_like
+    from fivebar.plant.params import dextar_like
     return {k: v * factor for k, v in dextar_like().to_dict().items() if k.endswith((".m", ".Izz"))}
 
 
@@ -88,7 +88,7 @@ def speed_rows(workdir: str, quick: bool = False) -> list[Row]:
     trajectories are written to `workdir`, which must outlive the rows' runs."""
     from pathlib import Path
 
-    from controller import planner
+    from fivebar.controller import planner
     out = Path(workdir)
     base = cl.Scenario(h_max=5e-4 if quick else 1e-4, settle_time=0.3 if quick else 0.5)
     rows = []
@@ -151,7 +151,7 @@ class _FmuInstance:
     def __init__(self, fmu: str, log: Callable[[str], None] | None = None):
         import weakref
 
-        from controller.fmu_instance import FmuInstance, Unpacked
+        from fivebar.controller.fmu_instance import FmuInstance, Unpacked
         if fmu not in self._unpacked:  # kept by the class: removed when the process ends
             self._unpacked[fmu] = Unpacked(fmu, "study")
         self.inst = FmuInstance(fmu, "study", unpacked=self._unpacked[fmu])
@@ -187,7 +187,7 @@ class FmuController(_FmuInstance):
     """FiveBarController.fmu with the closed loop's controller interface (set_inputs, do_step, outputs)."""
 
     def __init__(self, params: dict[str, Any], fmu: str | None = None, log: Callable[[str], None] | None = None):
-        from ssp import system
+        from fivebar.ssp import system
         super().__init__(str(fmu or system.fmu_path(system.CONTROLLER)), log)
         self.initialize({k: v for k, v in params.items() if k in self.vars})
 
@@ -207,7 +207,7 @@ class FmuPlant(_FmuInstance):
     """FiveBarPlant.fmu with the closed loop's plant interface (outputs, step)."""
 
     def __init__(self, model, x0, working_modes, counts_per_rev: float, h_max: float, fmu: str | None = None):
-        from ssp import system
+        from fivebar.ssp import system
         super().__init__(str(fmu or system.fmu_path(system.PLANT)))
         self.initialize({**model.to_dict(), "init.x": float(x0[0]), "init.y": float(x0[1]),
                          "init.working_mode1": int(working_modes[0]), "init.working_mode2": int(working_modes[1]),

@@ -7,8 +7,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from controller import locations
-from plant import params as parameters
+from fivebar.controller import locations
+from fivebar.plant import params as parameters
 
 ROOT = locations.ROOT
 BUILD = locations.artifacts_dir()  # build/ of a checkout, or the FMUs an installed wheel ships

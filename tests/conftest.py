@@ -22,7 +22,7 @@ import pytest
 @pytest.fixture(scope="session")
 def fmu_build():
     """Build (incrementally) every FMU, the core library and the bench driver; returns the BuildResult."""
-    from build_scripts.build import build
+    from fivebar.build_scripts.build import build
 
     return build()
 
@@ -254,7 +254,7 @@ def pytest_sessionfinish(session, exitstatus):
     import gc
     import shutil
 
-    from controller import tempdirs
+    from fivebar.controller import tempdirs
     gc.collect()
     tempdirs.release_all()
     left = sorted(str(p) for root in (_SUITE_TMP, _SUITE_RAM) for p in root.iterdir())
@@ -269,7 +269,7 @@ def pytest_sessionfinish(session, exitstatus):
 
 def pytest_report_header(config):
     """Say up front whether the FMUs' Windows binaries are built (and so checked) on this machine."""
-    from build_scripts.build import MINGW_CC, mingw_available
+    from fivebar.build_scripts.build import MINGW_CC, mingw_available
 
     if mingw_available():
         lines = [f"FMU Windows binaries: built with {MINGW_CC}"]
@@ -363,7 +363,7 @@ def controller_fmu(controller_unzipdirs):
 
 
 # the controller's inputs and outputs as the Python reference names them (one list)
-from controller.python_controller import INPUTS as CONTROLLER_INPUTS, OUTPUTS as CONTROLLER_OUTPUTS  # noqa: E402
+from fivebar.controller.python_controller import INPUTS as CONTROLLER_INPUTS, OUTPUTS as CONTROLLER_OUTPUTS  # noqa: E402
 
 
 def replay_fmu(inst: ControllerInstance, params: dict[str, object], t: np.ndarray, inputs: dict[str, np.ndarray],

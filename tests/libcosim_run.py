@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ssp import system
+from fivebar.ssp import system
 
 
 def assert_pose_agrees(ssp_file: str | Path, t_end: float, ours, tol: float = 1e-9, step: float = 1e-3,

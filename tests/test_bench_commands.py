@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from ssp.bench import processes as bench_commands
+from fivebar.ssp.bench import processes as bench_commands
 
 
 def test_a_failing_command_is_an_error_with_its_reason_not_a_time():

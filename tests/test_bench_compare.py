@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from ssp.bench import closed_loop, controller_step, reference, steppers, table
-from ssp.bench import tools as tool_runners
+from fivebar.ssp.bench import closed_loop, controller_step, reference, steppers, table
+from fivebar.ssp.bench import tools as tool_runners
 
 
 def test_paired_ratio_is_the_median_of_per_pair_ratios_not_the_ratio_of_medians():
@@ -51,7 +51,7 @@ def test_closed_loop_section_runs_every_tool_on_the_ssp_and_reports_a_failing_on
     # fmpy.ssp starts one step late (no initial exchange, tests/test_ssp.py): micrometres, not round-off
     assert 0 < tools["fmpy_ssp"]["max_deviation_m"] < 2e-5
     assert out["pure_python"]["max_deviation_m"] < 1e-9 and out["pure_python"]["instants_compared"] == 300
-    assert out["pure_python"]["plant"].startswith("plant.simulation")
+    assert out["pure_python"]["plant"].startswith("fivebar.plant.simulation")
     assert out["c_engine_steps"]["plant_step_us"]["median"] > 0
     assert any("skipped: RuntimeError" in r["alternative"] for r in out["rows"])
     assert any(r["target"] == f">= {closed_loop.C_VS_LIBCOSIM_TARGET:g}x faster" and "libcosim" in r["figure"]
@@ -112,7 +112,7 @@ def test_bench_without_pythonfmu3_says_how_to_install_it(fmu_build, monkeypatch)
 
 
 def test_bench_cli_quick_plant_step_writes_rows_to_json(fmu_build, tmp_path, capsys):
-    from ssp.cli import main
+    from fivebar.ssp.cli import main
 
     out = tmp_path / "bench.json"
     assert main(["bench", "--quick", "--section", "plant_step", "--json", str(out)]) == 0
@@ -126,9 +126,9 @@ def test_bench_cli_quick_plant_step_writes_rows_to_json(fmu_build, tmp_path, cap
 def test_the_libcosim_campaign_gives_our_verdicts_run_for_run(fmu_build):
     """The bench's campaign on libcosim (the shipped .ssp, each run's draws as initial values) judges the same
     runs as ours: an importer we did not write agrees with the C engine's chunk, verdict and numbers."""
-    from ssp import campaign
-    from ssp.fmus import build_system_ssp
-    from ssp.scenario import Scenario
+    from fivebar.ssp import campaign
+    from fivebar.ssp.fmus import build_system_ssp
+    from fivebar.ssp.scenario import Scenario
     specs = campaign.make_specs(3, 3, ["paper"], ["ekf"], campaign.PERTURBATIONS, Scenario().trajectory)
     try:
         ours = campaign.run_chunk(specs)

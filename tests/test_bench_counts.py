@@ -7,7 +7,7 @@ import shutil
 
 import pytest
 
-from ssp.bench import counts as bench_counts
+from fivebar.ssp.bench import counts as bench_counts
 
 
 def test_without_valgrind_the_row_says_why(fmu_build, monkeypatch):

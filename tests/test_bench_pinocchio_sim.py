@@ -7,9 +7,9 @@ import math
 
 import numpy as np
 
-from plant.params import load
-from plant.pinocchio_sim import PinocchioPlant
-from plant.simulation import Plant
+from fivebar.plant.params import load
+from fivebar.plant.pinocchio_sim import PinocchioPlant
+from fivebar.plant.simulation import Plant
 
 
 def test_pinocchio_plant_tracks_reference_simulation_within_1e9_m_under_torque():

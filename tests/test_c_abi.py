@@ -7,17 +7,17 @@ import ctypes
 
 import pytest
 
-from controller import c_abi
+from fivebar.controller import c_abi
 
 
 def _engine_layout():
-    from ssp import cengine
+    from fivebar.ssp import cengine
     lib = cengine._library()  # loads only when every mirror matches
     return c_abi.read_layout(lib.fbc_layout), cengine.MIRRORS
 
 
 def _cycle_layout():
-    from controller.gateway import ccycle_lib
+    from fivebar.controller.gateway import ccycle_lib
     lib = ccycle_lib.library()
     return c_abi.read_layout(lib.gw_layout), ccycle_lib.MIRRORS
 

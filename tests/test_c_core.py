@@ -9,10 +9,10 @@ import math
 import numpy as np
 import pytest
 
-from plant import dynamics as dyn
-from plant import kinematics as kin
-from plant import params
-from plant.simulation import Plant
+from fivebar.plant import dynamics as dyn
+from fivebar.plant import kinematics as kin
+from fivebar.plant import params
+from fivebar.plant.simulation import Plant
 
 D = C.c_double
 DP = C.POINTER(C.c_double)

@@ -9,11 +9,11 @@ import math
 import numpy as np
 import pytest
 
-from controller import calibration as cal
-from ssp import calibration_run
-from plant import kinematics as kin
-from plant.params import load
-from ssp import campaign
+from fivebar.controller import calibration as cal
+from fivebar.ssp import calibration_run
+from fivebar.plant import kinematics as kin
+from fivebar.plant.params import load
+from fivebar.ssp import campaign
 
 P = load().model
 NOMINAL = P.to_dict()
@@ -22,7 +22,7 @@ NOMINAL = P.to_dict()
 def _synthetic(theta: dict, where, n: int = 4000, noise_z: float = 2e-5, noise_q: float = 2.4e-5, seed: int = 0):
     """Poses along the excitation, the joint readings of a robot with `theta` (lengths and offsets)."""
     csv, _ = cal.excitation(where / "excitation.csv")
-    from controller import trajectory as trj
+    from fivebar.controller import trajectory as trj
     x = np.asarray(trj.load_csv(csv).x)[:: max(1, 32001 // n)]
     robot = P.replace(**{k: theta[k] for k in cal.LENGTHS})
     q = np.array([kin.igm(robot, xi, (-1, 1)) for xi in x])
@@ -53,7 +53,7 @@ def test_least_squares_recovers_lengths_and_encoder_offsets_within_their_standar
 
 def test_the_excitation_stays_away_from_singularities_and_starts_and_ends_at_rest(tmp_path):
     csv, side = cal.excitation(tmp_path / "exc.csv")
-    from controller import trajectory as trj
+    from fivebar.controller import trajectory as trj
     tb = trj.load_csv(csv)
     x, v = np.asarray(tb.x), np.asarray(tb.v)
     assert np.allclose(x[0], (0.05, 0.125)) and np.allclose(x[-1], x[0], atol=1e-12)
@@ -118,7 +118,7 @@ def test_the_camera_registration_is_identified_within_the_issues_bounds_from_the
 
 
 def test_calibrate_command_writes_a_file_the_controller_takes(recorded, tmp_path, capsys, monkeypatch):
-    from ssp import cli
+    from fivebar.ssp import cli
     robot, _, npz = recorded
     out = tmp_path / "calibrated.json"
     assert cli.main(["calibrate", "--run", str(npz), "--out", str(out), "--json"]) == 0
@@ -128,8 +128,8 @@ def test_calibrate_command_writes_a_file_the_controller_takes(recorded, tmp_path
     assert all(abs(ctrl[k] - robot.get(k, 0.0)) < 4 * printed["identified"][k]["std_error"] for k in cal.UNKNOWNS)
     assert all(printed["identified"][k]["std_error"] > 0 for k in cal.FITTED)  # the age error reported too
     # `fivebar simulate --calibration` gives the controller these lengths (and offsets): what the engine received
-    from plant import exit_codes
-    from ssp import cengine
+    from fivebar.plant import exit_codes
+    from fivebar.ssp import cengine
     received = []
     real_open = cengine.open_engine
 

@@ -8,11 +8,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controller.python_controller import replay
-from ssp import campaign, system
-from ssp.cengine import CEngine
-from ssp.run import run_scenario
-from ssp.scenario import Scenario
+from fivebar.controller.python_controller import replay
+from fivebar.ssp import campaign, system
+from fivebar.ssp.cengine import CEngine
+from fivebar.ssp.run import run_scenario
+from fivebar.ssp.scenario import Scenario
 
 N_REPLAY = 1300  # steps: the start through the first crossing (t* = 0.90 s) and 0.4 s after
 PLANT_OF_INPUT = {"q11_meas": "q11", "q21_meas": "q21", "dq11_meas": "dq11", "dq21_meas": "dq21", "x_meas": "x",

@@ -7,7 +7,7 @@ import csv
 
 import pytest
 
-from ssp import campaign
+from fivebar.ssp import campaign
 
 RESULT_KEYS = ("crossed", "modes_ok", "reason", "peak_error_mm", "rms_error_mm", "final_error_mm", "peak_tau",
                "estimate_peak_error_mm")
@@ -50,7 +50,7 @@ def test_summary_and_files(fmu_build, specs, tmp_path):
 
 
 def test_a_run_that_raises_is_an_error_counted_apart_never_a_failed_crossing(fmu_build, specs, monkeypatch):
-    from ssp.cengine import CEngine
+    from fivebar.ssp.cengine import CEngine
     real = CEngine.run_batch
 
     def flaky(self, *args, **kwargs):  # the engine reports its second run as raised (as a lost FMU would)

@@ -11,11 +11,11 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from ssp import campaign
-from ssp.cengine import CEngine
-from ssp.master import ParameterRefused, UnknownVariable
-from ssp.run import RECORDED
-from ssp.scenario import Scenario
+from fivebar.ssp import campaign
+from fivebar.ssp.cengine import CEngine
+from fivebar.ssp.master import ParameterRefused, UnknownVariable
+from fivebar.ssp.run import RECORDED
+from fivebar.ssp.scenario import Scenario
 
 TRAJ = Scenario().trajectory
 

@@ -5,8 +5,8 @@ import math
 
 import pytest
 
-from ssp import campaign
-from ssp.scenario import Scenario
+from fivebar.ssp import campaign
+from fivebar.ssp.scenario import Scenario
 
 
 def test_draws_depend_only_on_seed_and_run_index():

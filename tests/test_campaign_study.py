@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import pytest
 
-from ssp import campaign
+from fivebar.ssp import campaign
 
 
 @pytest.mark.slow

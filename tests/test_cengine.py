@@ -9,10 +9,10 @@ import json
 import numpy as np
 import pytest
 
-from ssp import campaign, system
-from ssp.cengine import CEngine, open_engine
-from ssp.master import CoSimulation, CoSimulationError
-from ssp.scenario import Scenario
+from fivebar.ssp import campaign, system
+from fivebar.ssp.cengine import CEngine, open_engine
+from fivebar.ssp.master import CoSimulation, CoSimulationError
+from fivebar.ssp.scenario import Scenario
 
 TOL = 0.0  # the two engines call the same binaries with the same inputs in the same order: equal to the last bit
 
@@ -103,7 +103,7 @@ def test_unknown_parameter_and_bad_arguments_are_clear_errors(fmu_build):
 
 
 def test_engine_from_the_shipped_ssp_equals_the_fmpy_master_from_it(fmu_build):
-    from ssp.fmus import build_system_ssp
+    from fivebar.ssp.fmus import build_system_ssp
     ssp = build_system_ssp()
     with open_engine("c", ssp=ssp, master="jacobi") as c, open_engine("fmpy", ssp=ssp, master="jacobi") as f:
         assert isinstance(c, CEngine) and isinstance(f, CoSimulation)
@@ -123,7 +123,7 @@ def test_campaign_rows_are_the_same_on_both_engines(fmu_build):
 
 
 def test_simulate_engine_option_gives_the_same_files(fmu_build, tmp_path, capsys):
-    from ssp import cli
+    from fivebar.ssp import cli
     out = {}
     for engine in ("c", "fmpy"):
         stem = tmp_path / engine
@@ -152,7 +152,7 @@ def test_campaign_set_overrides_reach_every_run_before_its_draws(fmu_build):
 
 
 def test_a_refused_parameter_is_parameter_refused_in_the_fmus_words_as_in_the_fmpy_master(fmu_build):
-    from ssp.master import ParameterRefused
+    from fivebar.ssp.master import ParameterRefused
     sc = Scenario(plant_overrides={"ee.m": -1.0})
     msgs = {}
     for cls in (CEngine, CoSimulation):

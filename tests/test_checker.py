@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 
-from controller import checker as ck
-from controller import planner as pl
-from controller import trajectory as tf
+from fivebar.controller import checker as ck
+from fivebar.controller import planner as pl
+from fivebar.controller import trajectory as tf
 
 WM = pl.DEFAULT_WORKING_MODES
 
@@ -126,11 +126,11 @@ def test_report_text_lists_every_crossing(three_plans):
 
 
 def test_cli_check_exits_nonzero_on_a_trajectory_without_the_criterion(tmp_path, capsys):
-    from ssp.cli import main as fivebar
+    from fivebar.ssp.cli import main as fivebar
     out = tmp_path / "none.csv"
     assert fivebar(["plan", "--criterion", "none", "--no-optimise", "--no-plot", "--out", str(out)]) == 0
     capsys.readouterr()
-    from plant import exit_codes
+    from fivebar.plant import exit_codes
     assert fivebar(["check", str(out)]) == exit_codes.CHECK_FAILED
     text = capsys.readouterr().out
     assert text.startswith("NOT OK") and "criterion none" in text

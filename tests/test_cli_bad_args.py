@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from ssp import cli
-from ssp.scenario import DEFAULT_TRAJECTORY
+from fivebar.ssp import cli
+from fivebar.ssp.scenario import DEFAULT_TRAJECTORY
 
 REPO = Path(__file__).resolve().parent.parent
 TRAJ = str(DEFAULT_TRAJECTORY)
@@ -169,7 +169,7 @@ def test_a_misspelled_variable_gets_the_closest_names(capsys):
 
 
 def test_set_values_get_their_variables_types():
-    from ssp.cli_args import parse_sets
+    from fivebar.ssp.cli_args import parse_sets
 
     o = parse_sets(["plant.ee.m=0.08", "plant.seed=7", "controller.ref.file=x.csv", "base.d=0.1"])
     assert o["plant"] == {"ee.m": 0.08, "seed": 7, "base.d": 0.1}
@@ -178,7 +178,7 @@ def test_set_values_get_their_variables_types():
 
 
 def test_debug_shows_the_traceback():
-    from ssp.cli_args import UsageError
+    from fivebar.ssp.cli_args import UsageError
 
     with pytest.raises(UsageError, match="--step 0.5"):
         cli.main(["--debug", "simulate", "--step", "0.5", "--t-end", "0.1"])
@@ -194,8 +194,8 @@ def test_refused_fmu_parameter_is_reported_in_the_fmus_words(fmu_build, tmp_path
 
 def test_master_files_each_message_under_its_own_instance(fmu_build):
     """fmpy's global logger proxy filed the plant's error under the controller (the last instantiated)."""
-    from ssp import system
-    from ssp.master import Component, ParameterRefused, UnknownVariable
+    from fivebar.ssp import system
+    from fivebar.ssp.master import Component, ParameterRefused, UnknownVariable
 
     plant = Component(system.PLANT, system.fmu_path(system.PLANT))
     ctrl = Component(system.CONTROLLER, system.fmu_path(system.CONTROLLER))
@@ -214,7 +214,7 @@ def test_master_files_each_message_under_its_own_instance(fmu_build):
 
 
 def test_log_keeps_warnings_and_errors_bounded_and_the_rest_only_in_debug():
-    from controller.fmu_log import FmuLog
+    from fivebar.controller.fmu_log import FmuLog
 
     log = FmuLog("x", maxlen=3)
     assert log.reason() == "(the FMU logged nothing)"
@@ -230,9 +230,9 @@ def test_log_keeps_warnings_and_errors_bounded_and_the_rest_only_in_debug():
 
 def test_only_problem_categories_reach_python_unless_debug(fmu_build):
     """The master enables the warning/error categories only: no callback per call in a normal run."""
-    from ssp import system
-    from ssp.master import CoSimulation
-    from ssp.scenario import Scenario
+    from fivebar.ssp import system
+    from fivebar.ssp.master import CoSimulation
+    from fivebar.ssp.scenario import Scenario
 
     sc = Scenario()
     counts = {}
@@ -247,8 +247,8 @@ def test_only_problem_categories_reach_python_unless_debug(fmu_build):
 
 
 def test_gateway_fmu_controller_reports_the_fmus_reason(fmu_build):
-    from controller.gateway.backends import BackendError, FmuController
-    from ssp import system
+    from fivebar.controller.gateway.backends import BackendError, FmuController
+    from fivebar.ssp import system
 
     with pytest.raises(BackendError, match="ee.m = -2 must be >= 0"):
         FmuController(system.fmu_path(system.CONTROLLER), {"ee.m": -2.0})
@@ -260,7 +260,7 @@ def test_gateway_fmu_controller_reports_the_fmus_reason(fmu_build):
      "ee.m = -1 must be >= 0"),
 ])
 def test_console_prints_one_line_and_exits_2(argv, fragment, places, fmu_build):
-    p = subprocess.run([sys.executable, "-m", "ssp.cli", *_fill(argv, places)], cwd=REPO, capture_output=True,
+    p = subprocess.run([sys.executable, "-m", "fivebar.ssp.cli", *_fill(argv, places)], cwd=REPO, capture_output=True,
                        text=True, timeout=120)
     assert p.returncode == 2, p.stderr
     lines = p.stderr.strip().splitlines()
@@ -268,7 +268,7 @@ def test_console_prints_one_line_and_exits_2(argv, fragment, places, fmu_build):
 
 
 def test_campaign_worker_row_carries_the_fmus_reason_and_the_worker_goes_on(fmu_build, monkeypatch):
-    from ssp import campaign
+    from fivebar.ssp import campaign
 
     real_draw = campaign.draw
 
@@ -290,7 +290,7 @@ def test_campaign_worker_row_carries_the_fmus_reason_and_the_worker_goes_on(fmu_
 
 
 def test_bench_fmu_log_section_compares_the_filtered_and_the_full_log(fmu_build):
-    from ssp.bench import fmu_log
+    from fivebar.ssp.bench import fmu_log
 
     out = fmu_log.section_fmu_log(True, fmu_build)
     assert out["filtered_ms_per_s"]["n"] == out["all_ms_per_s"]["n"] == 3
@@ -314,7 +314,7 @@ CTRL_DEBUG = "[controller] OK logEvents: fmi2ExitInitializationMode: ref.file: "
 def test_debug_logs_every_category_and_echoes_the_fmus_messages(engine, fmu_build, tmp_path, capsys):
     import json
 
-    from controller.fmu_log import FmuLog
+    from fivebar.controller.fmu_log import FmuLog
 
     argv = ["simulate", "--engine", engine, "--t-end", "0.01", "--json", "--out", str(tmp_path / "r")]
     for debug in (False, True):
@@ -334,7 +334,7 @@ def test_debug_logs_every_category_and_echoes_the_fmus_messages(engine, fmu_buil
 
 def test_hil_debug_echoes_the_controller_fmus_messages(fmu_build, tmp_path, capsys):
     argv = ["hil", "--config", "cia402_sim", "--sim", "cia402", "--duration", "0.01", "--out", str(tmp_path / "h")]
-    from plant import exit_codes
+    from fivebar.plant import exit_codes
     assert cli.main(argv) == exit_codes.NOT_CROSSED  # 10 ms: the run ends before the crossing
     assert CTRL_DEBUG not in capsys.readouterr().err
     assert cli.main(["--debug"] + argv) == exit_codes.NOT_CROSSED
@@ -363,7 +363,7 @@ def test_a_value_refused_at_exit_initialization_shows_the_fmus_reason(engine, se
 def test_each_exit_status_has_one_meaning_and_the_readme_lists_them():
     import re
     from pathlib import Path
-    from plant import exit_codes
+    from fivebar.plant import exit_codes
     codes = {v for k, v in vars(exit_codes).items() if k.isupper() and isinstance(v, int)}
     assert codes == set(exit_codes.MEANINGS) and len(codes) == len(exit_codes.MEANINGS)
     readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()

@@ -9,10 +9,10 @@ shows the same verdicts at 1e-4 s.
 from __future__ import annotations
 
 
-from controller import closed_loop as cl
-from controller import laws
-from ssp import study
-from controller import trajectory as trj
+from fivebar.controller import closed_loop as cl
+from fivebar.controller import laws
+from fivebar.ssp import study
+from fivebar.controller import trajectory as trj
 
 _cache: dict = {}
 
@@ -95,5 +95,5 @@ def test_study_runner_is_pluggable_and_prints_one_row_per_scenario():
 
 
 def test_cli_registers_the_study_command():
-    from ssp import cli
-    assert cli.COMMANDS["study"][0] == "ssp.cli.study"
+    from fivebar.ssp import cli
+    assert cli.COMMANDS["study"][0] == "fivebar.ssp.cli.study"

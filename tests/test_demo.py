@@ -6,9 +6,9 @@ import json
 
 import numpy as np
 
-from ssp import cli, demo
-from ssp.run import run_scenario
-from ssp.scenario import Scenario
+from fivebar.ssp import cli, demo
+from fivebar.ssp.run import run_scenario
+from fivebar.ssp.scenario import Scenario
 
 
 def test_demo_table_changes_when_a_parameter_changes(fmu_build):
@@ -37,7 +37,7 @@ def test_simulate_writes_csv_and_npz_with_units_and_applies_overrides(fmu_build,
     stem = tmp_path / "run"
     rc = cli.main(["simulate", "--json", "--out", str(stem), "--set", "plant.ee.m=0.08", "--t-end", "1.5"])
     res = json.loads(capsys.readouterr().out)
-    from plant import exit_codes
+    from fivebar.plant import exit_codes
     assert rc == exit_codes.NOT_CROSSED and res["crossed"] is False  # 1.5 s does not reach the goal: run, judged
     data = np.load(stem.with_suffix(".npz"))
     units = dict(data["units"])
@@ -49,6 +49,6 @@ def test_simulate_writes_csv_and_npz_with_units_and_applies_overrides(fmu_build,
 
 def test_simulate_rejects_an_override_without_a_component():
     import pytest
-    from ssp.cli_args import parse_sets
+    from fivebar.ssp.cli_args import parse_sets
     with pytest.raises(KeyError, match="prefix"):
         parse_sets(["ctrl.Kp=3"])

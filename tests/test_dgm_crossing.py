@@ -13,10 +13,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ssp import campaign
-from ssp.cengine import open_engine
-from ssp.run import run_scenario
-from ssp.scenario import VERTICAL_TRAJECTORY, Scenario
+from fivebar.ssp import campaign
+from fivebar.ssp.cengine import open_engine
+from fivebar.ssp.run import run_scenario
+from fivebar.ssp.scenario import VERTICAL_TRAJECTORY, Scenario
 
 PEAK_MM = {"dextar_like": 0.2, "vertical_like": 1.0}  # the targets
 
@@ -78,7 +78,7 @@ def test_estimated_tracking_error_rises_at_each_crossing_like_the_papers_fig4(ru
 
 
 def test_the_fmu_logs_each_branch_decision_with_time_and_reason(fmu_build):
-    from controller import fmu_log
+    from fivebar.controller import fmu_log
     sc = _scenario("dextar_like")
     echoed: list[str] = []
     fmu_log.set_debug(True, echo=echoed.append)  # every message of every category, to echoed
@@ -100,9 +100,9 @@ def test_the_fmu_logs_each_branch_decision_with_time_and_reason(fmu_build):
 
 def test_libcosim_runs_the_ssp_with_the_dgm_like_our_jacobi_master(fmu_build, tmp_path_factory):
     from libcosim_run import assert_pose_agrees
-    from ssp.fmus import build_system_ssp
-    from ssp.master import CoSimulation
-    from ssp.run import judge
+    from fivebar.ssp.fmus import build_system_ssp
+    from fivebar.ssp.master import CoSimulation
+    from fivebar.ssp.run import judge
     ssp_file = build_system_ssp(tmp_path_factory.mktemp("ssp") / "FiveBarCrossing.ssp")
     sc = Scenario(law="paper", estimator="dgm", master="jacobi")
     ours_sim = CoSimulation.from_ssp(ssp_file, master="jacobi", overrides={"controller.est.method": 0})

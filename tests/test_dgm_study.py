@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import pytest
 
-from ssp import dgm_study as ds
+from fivebar.ssp import dgm_study as ds
 
 
 def test_the_study_runs_the_designs_rule_and_it_crosses():

@@ -9,10 +9,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from plant import dynamics as dyn
-from plant import kinematics as kin
-from plant import params
-from plant import workspace as ws
+from fivebar.plant import dynamics as dyn
+from fivebar.plant import kinematics as kin
+from fivebar.plant import params
+from fivebar.plant import workspace as ws
 
 P = params.dextar_like()
 WM = (-1, 1)

@@ -8,13 +8,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controller import calibration
-from ssp import calibration_run
-from controller.python_controller import ControllerError, PythonController, replay
-from ssp import campaign, system
-from ssp.cengine import CEngine, CoSimulationError
-from ssp.run import run_scenario
-from ssp.scenario import Scenario
+from fivebar.controller import calibration
+from fivebar.ssp import calibration_run
+from fivebar.controller.python_controller import ControllerError, PythonController, replay
+from fivebar.ssp import campaign, system
+from fivebar.ssp.cengine import CEngine, CoSimulationError
+from fivebar.ssp.run import run_scenario
+from fivebar.ssp.scenario import Scenario
 
 OFFSETS = {"encoder.offset1": 1.2e-3, "encoder.offset2": -0.8e-3}  # rad
 

@@ -12,12 +12,12 @@ import math
 import numpy as np
 import pytest
 
-from controller import closed_loop as cl
-from controller import estimators as est
-from controller.reference_player import ReferencePlayer
-from plant import dynamics as dyn
-from plant.params import dextar_like
-from plant.simulation import Plant
+from fivebar.controller import closed_loop as cl
+from fivebar.controller import estimators as est
+from fivebar.controller.reference_player import ReferencePlayer
+from fivebar.plant import dynamics as dyn
+from fivebar.plant.params import dextar_like
+from fivebar.plant.simulation import Plant
 
 P = dextar_like()
 H = 1e-3
@@ -123,8 +123,8 @@ def test_ekf_flags_joint_readings_that_fit_no_assembly_at_once():
 
 def _locus_pose(p) -> np.ndarray:
     """A pose on the Type 2 locus of p: bisection between the default trajectory's start and its turning point."""
-    from controller.reference_player import ReferencePlayer
-    from controller import trajectory as trj
+    from fivebar.controller.reference_player import ReferencePlayer
+    from fivebar.controller import trajectory as trj
     pl = ReferencePlayer(trj.default_path("ts"))
     a, b = pl.first()[0], pl.sample(pl.meta["crossings"][0]["t"] + 0.5)[0]
     ka = est.pose_kappa(p, a, (-1, 1))[1]
@@ -140,8 +140,8 @@ def _locus_pose(p) -> np.ndarray:
 
 def _pose_at_kappa(p, target: float) -> np.ndarray:
     """A pose near the locus with kappa ~ target (moving from the locus pose towards the trajectory's start)."""
-    from controller.reference_player import ReferencePlayer
-    from controller import trajectory as trj
+    from fivebar.controller.reference_player import ReferencePlayer
+    from fivebar.controller import trajectory as trj
     xs, x0 = _locus_pose(p), ReferencePlayer(trj.default_path("ts")).first()[0]
     lo, hi = 0.0, 1.0
     for _ in range(60):
@@ -151,7 +151,7 @@ def _pose_at_kappa(p, target: float) -> np.ndarray:
 
 
 def test_dgm_branch_in_the_band_is_the_one_nearest_the_reference_pose_and_logged():
-    from plant import kinematics as kin
+    from fivebar.plant import kinematics as kin
     x = _pose_at_kappa(P, 0.1)  # inside the band est.eps = 0.2
     q = kin.igm(P, x, (-1, 1))
     xp, xm = kin.dgm(P, q, 1).x, kin.dgm(P, q, -1).x
@@ -183,7 +183,7 @@ def test_dgm_circles_that_miss_within_the_calibration_tolerance_keep_the_branch_
     """Readings of a robot whose distal links are dl longer than the controller's model, at its locus: the model's
     circles miss by 2 dl. Up to ASSEMBLY_MISS_TOL (1 mm) the estimate is their closest point (x+ = x-: the
     current branch stays, whatever the reference), beyond it status 3 (a reading that fits no branch)."""
-    from plant import kinematics as kin
+    from fivebar.plant import kinematics as kin
     long = P.replace(**{"leg1.ld": P.leg1.ld + dl, "leg2.ld": P.leg2.ld + dl})
     xs = _locus_pose(long)
     q = kin.igm(long, xs, (-1, 1))

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from fmpy.fmi1 import FMICallException
 
-from plant import kinematics as kin
-from plant import params
+from fivebar.plant import kinematics as kin
+from fivebar.plant import params
 
 P = params.dextar_like()
 ERROR = 3

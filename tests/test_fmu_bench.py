@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 
-from ssp.cli import main
+from fivebar.ssp.cli import main
 
 
 def test_bench_quick_writes_plant_step_costs(fmu_build, tmp_path, capsys):

@@ -10,9 +10,9 @@ import math
 import pytest
 from fmpy import read_model_description
 
-from plant import kinematics as kin
-from plant import params
-from ssp.scenario import Scenario
+from fivebar.plant import kinematics as kin
+from fivebar.plant import params
+from fivebar.ssp.scenario import Scenario
 
 P = params.dextar_like()
 SC = Scenario()
@@ -115,8 +115,8 @@ def test_a_discarded_step_is_retried_with_a_smaller_step(plant_fmu, version):
 
 @pytest.mark.parametrize("which", ["plant_fmu2", "plant_fmu3", "controller_fmu2", "controller_fmu3"])
 def test_initial_unknowns_declare_the_dependencies_of_the_variable_table(request, which):
-    from build_scripts.generate import initial_dependencies
-    from build_scripts.variables import FMUS
+    from fivebar.build_scripts.generate import initial_dependencies
+    from fivebar.build_scripts.variables import FMUS
     md = read_model_description(str(request.getfixturevalue(which)))
     table = FMUS[md.coSimulation.modelIdentifier].variables()
     by_name = {v.name: v for v in table}
@@ -137,7 +137,7 @@ def test_initial_unknowns_declare_the_dependencies_of_the_variable_table(request
 @pytest.mark.parametrize("version", [2, 3])
 def test_controller_initial_outputs_depend_on_no_input_the_table_leaves_out(controller_fmu, version):
     """Perturb each input before exitInitializationMode: only outputs that declare it may move."""
-    from build_scripts.variables import FMUS
+    from fivebar.build_scripts.variables import FMUS
     table = {v.name: v for v in FMUS["FiveBarController"].variables()}
     outputs = [n for n, v in table.items() if v.causality == "output"]
     base_inputs = {"q11_meas": Q0[0], "q21_meas": Q0[1], "x_meas": START[0], "y_meas": START[1]}

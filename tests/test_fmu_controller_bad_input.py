@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 from fmpy.fmi1 import FMICallException
 
-from controller import trajectory as trj
-from controller.laws import LAW_NAMES
-from controller.python_controller import ControllerError, PythonController
-from controller.trajectory import TrajectoryFileError
-from plant import kinematics as kin
-from plant import params
+from fivebar.controller import trajectory as trj
+from fivebar.controller.laws import LAW_NAMES
+from fivebar.controller.python_controller import ControllerError, PythonController
+from fivebar.controller.trajectory import TrajectoryFileError
+from fivebar.plant import kinematics as kin
+from fivebar.plant import params
 
 P = params.dextar_like()
 WM = (-1, 1)
@@ -206,7 +206,7 @@ def test_bad_measurement_at_run_time_gives_zero_torque_and_a_latched_status_logg
 def test_table_with_crlf_and_blanks_around_numbers_is_read_like_the_python_player(controller_fmu, replay_fmu_fn,
                                                                                     tmp_path, version):
     """What load_csv accepts, the FMU accepts, with the same values: CRLF line ends, spaces around cells."""
-    from controller.python_controller import replay
+    from fivebar.controller.python_controller import replay
 
     rows = ["t, x, y, vx, vy, ax, ay"] + [f"{k * 5e-4:g}, {0.05 + 1e-4 * k:.6f} ,0.125,0.2,0,0,0" for k in range(40)]
     path = tmp_path / "crlf.csv"

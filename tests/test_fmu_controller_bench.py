@@ -6,8 +6,8 @@ from __future__ import annotations
 
 import json
 
-from ssp.bench import fmu_step as bench
-from ssp.cli import main
+from fivebar.ssp.bench import fmu_step as bench
+from fivebar.ssp.cli import main
 
 
 def test_bench_quick_writes_controller_step_costs(fmu_build, tmp_path, capsys):

@@ -11,9 +11,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controller import closed_loop as cl
-from ssp.run import run_scenario
-from ssp.scenario import WD_TRAJECTORY, Scenario
+from fivebar.controller import closed_loop as cl
+from fivebar.ssp.run import run_scenario
+from fivebar.ssp.scenario import WD_TRAJECTORY, Scenario
 
 TAU_MAX = 4.0
 

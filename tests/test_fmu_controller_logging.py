@@ -10,8 +10,8 @@ import math
 import numpy as np
 import pytest
 
-from controller import closed_loop as cl
-from controller.python_controller import INPUTS, PythonController
+from fivebar.controller import closed_loop as cl
+from fivebar.controller.python_controller import INPUTS, PythonController
 
 
 @pytest.fixture(scope="module")

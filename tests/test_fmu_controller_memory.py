@@ -9,8 +9,8 @@ import ctypes
 
 import pytest
 
-from controller import closed_loop as cl
-from controller.python_controller import INPUTS, PythonController
+from fivebar.controller import closed_loop as cl
+from fivebar.controller.python_controller import INPUTS, PythonController
 
 REAL_INPUTS = tuple(n for n in INPUTS if n != "cam_valid")  # cam_valid is an Integer
 

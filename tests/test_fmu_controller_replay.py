@@ -11,14 +11,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controller import closed_loop as cl
-from controller import laws
-from controller import trajectory as trj
-from ssp.study import LOOP_ESTIMATORS as ESTIMATORS  # the pose sources the Python loop runs (fused, which
+from fivebar.controller import closed_loop as cl
+from fivebar.controller import laws
+from fivebar.controller import trajectory as trj
+from fivebar.ssp.study import LOOP_ESTIMATORS as ESTIMATORS  # the pose sources the Python loop runs (fused, which
 # needs the plant's external sensor, is replayed from a co-simulation: tests/test_fused_estimator.py)
-from controller.python_controller import INPUTS, OUTPUTS, PythonController, replay
-from controller.reference_player import ReferencePlayer
-from plant.params import load
+from fivebar.controller.python_controller import INPUTS, OUTPUTS, PythonController, replay
+from fivebar.controller.reference_player import ReferencePlayer
+from fivebar.plant.params import load
 
 TOL = 1e-9
 LAWS = {name: code for code, name in laws.LAW_NAMES.items()}  # every law of the one table

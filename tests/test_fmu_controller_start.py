@@ -9,9 +9,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controller.python_controller import OUTPUTS, PythonController, replay
-from plant import kinematics as kin
-from plant import params
+from fivebar.controller.python_controller import OUTPUTS, PythonController, replay
+from fivebar.plant import kinematics as kin
+from fivebar.plant import params
 
 P = params.dextar_like()
 START = np.array([0.05, 0.125])
@@ -99,9 +99,9 @@ def test_fmpy_simulate_ssp_zero_connectors_first_step_waits_and_the_robot_then_t
     controller's first doStep sees q = (0, 0); with the start check it outputs zero torque once, then tracks."""
     from fmpy.ssp.simulation import simulate_ssp
 
-    from controller import trajectory as trj
-    from controller.reference_player import ReferencePlayer
-    from ssp.fmus import build_system_ssp
+    from fivebar.controller import trajectory as trj
+    from fivebar.controller.reference_player import ReferencePlayer
+    from fivebar.ssp.fmus import build_system_ssp
 
     ssp_path = build_system_ssp(tmp_path / "FiveBarCrossing.ssp")  # from this session's FMUs
     res = simulate_ssp(str(ssp_path), stop_time=0.6, step_size=1e-3)

@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controller import closed_loop as cl
-from controller import trajectory as trj
-from controller.python_controller import INPUTS, PythonController
+from fivebar.controller import closed_loop as cl
+from fivebar.controller import trajectory as trj
+from fivebar.controller.python_controller import INPUTS, PythonController
 
 OUT = ("tau1", "tau2", "x_est", "y_est", "vx_est", "vy_est", "x_des", "y_des", "err", "kappa_est",
        "assembly_mode_est", "criterion", "projecting", "saturated", "status")

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 
-from ssp import study
+from fivebar.ssp import study
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +32,7 @@ def test_fmu_backend_gives_the_python_backends_verdicts_and_numbers(fmu_build, r
 
 def test_study_command_runs_on_the_fmus(fmu_build, monkeypatch, capsys, rows):
     monkeypatch.setattr(study, "estimator_rows", lambda quick=False: rows[:1])
-    from ssp.cli import main
+    from fivebar.ssp.cli import main
 
     assert main(["study", "estimators", "--quick", "--backend", "fmu"]) == 0
     out = capsys.readouterr().out

@@ -19,10 +19,10 @@ import pytest
 from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 
-from build_scripts.build import MINGW_CC, mingw_available
-from build_scripts.variables import FMUS
-from controller.python_controller import CONTROL_DEFAULTS, INPUTS, OUTPUTS
-from plant import params
+from fivebar.build_scripts.build import MINGW_CC, mingw_available
+from fivebar.build_scripts.variables import FMUS
+from fivebar.controller.python_controller import CONTROL_DEFAULTS, INPUTS, OUTPUTS
+from fivebar.plant import params
 
 
 @pytest.mark.parametrize("which", ["controller_fmu2", "controller_fmu3"])
@@ -97,7 +97,7 @@ def test_controller_and_plant_run_together_in_libcosim(controller_fmu2, plant_fm
     from libcosimpy.CosimObserver import CosimObserver
     from libcosimpy.CosimSlave import CosimLocalSlave
 
-    from ssp import system
+    from fivebar.ssp import system
 
     log_output_level(CosimLogLevel.WARNING)
     ex = CosimExecution.from_step_size(step_size=1_000_000)
@@ -153,7 +153,7 @@ def test_source_fmu_without_binaries_compiles_with_fmpy_compile_and_gives_the_sa
         request, which, version, tmp_path, replay_fmu_fn):
     from fmpy import extract
 
-    from build_scripts.build import cmake_executable
+    from fivebar.build_scripts.build import cmake_executable
     from conftest import ControllerFactory
 
     env = dict(os.environ)
@@ -170,7 +170,7 @@ def test_source_fmu_without_binaries_compiles_with_fmpy_compile_and_gives_the_sa
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     assert "warning" not in res.stdout.lower() + res.stderr.lower()
     t = np.arange(200) * 1e-3
-    from plant import kinematics as kin
+    from fivebar.plant import kinematics as kin
     q = kin.igm(params.dextar_like(), np.array([0.0505, 0.125]), (-1, 1))
     inputs = {"q11_meas": np.full(200, q[0]), "q21_meas": np.full(200, q[1])}
     outs = []
@@ -192,7 +192,7 @@ def test_a_reset_instance_reuses_the_parsed_table_while_the_file_is_unchanged(co
     is kept across fmi2Reset while ref.file's bytes stay the same; a file rewritten between runs (same size,
     other numbers) is parsed again, and the new numbers are what the controller plays."""
     import shutil
-    from controller import trajectory as trj
+    from fivebar.controller import trajectory as trj
     ref = tmp_path / "traj.csv"
     shutil.copy(trj.default_path("ts"), ref)
     inst = controller_fmu(version, logging_on=True)

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from controller.fmu_instance import (FmuError, FmuInstance, InitializationRefused, Unpacked, UnknownVariable,
+from fivebar.controller.fmu_instance import (FmuError, FmuInstance, InitializationRefused, Unpacked, UnknownVariable,
                                      UnsupportedFmu, ValueRefused)
 
 

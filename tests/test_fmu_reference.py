@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from plant import params
-from plant.simulation import simulate_open_loop
+from fivebar.plant import params
+from fivebar.plant.simulation import simulate_open_loop
 
 P = params.dextar_like()
 WM = (-1, 1)  # elbows out

@@ -13,9 +13,9 @@ from pathlib import Path
 
 import pytest
 
-from build_scripts import generate as gen
-from build_scripts.build import FMU_SRC, fmi_include_dir
-from build_scripts.variables import FMUS
+from fivebar.build_scripts import generate as gen
+from fivebar.build_scripts.build import FMU_SRC, fmi_include_dir
+from fivebar.build_scripts.variables import FMUS
 
 HERE = Path(__file__).resolve().parent
 SAN = ["-fsanitize=address,undefined", "-fno-sanitize-recover=undefined", "-fno-omit-frame-pointer", "-g", "-O1"]
@@ -63,7 +63,7 @@ def harness(fmu_build, tmp_path_factory, request) -> list[str]:
         csv.write_text("t,x,y,vx,vy,ax,ay\n" + "".join(f"{k * 5e-4:g},0.05,0.125,0,0,0,0\n" for k in range(21)))
         extra = [str(csv)]
         if law == "lqr":
-            from controller import lqr
+            from fivebar.controller import lqr
             rows = "".join(f"{k * 5e-4:g},-800,-570,-0.5,-0.7,-580,780,-0.7,1.3\n" for k in range(21))
             lqr.schedule_path(csv).write_text(
                 f"# fivebar-lqr 1 robot=dextar_like trajectory={csv.name} fnv1a64={lqr.fnv1a64(csv.read_bytes()):016x} "

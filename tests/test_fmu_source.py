@@ -25,7 +25,7 @@ def _simulate(path: Path) -> np.ndarray:
 @pytest.mark.parametrize("which", ["plant_fmu2", "plant_fmu3"])
 def test_source_fmu_without_binaries_compiles_with_fmpy_compile_and_gives_the_same_results(request, which,
                                                                                           tmp_path):
-    from build_scripts.build import cmake_executable
+    from fivebar.build_scripts.build import cmake_executable
 
     env = dict(os.environ)
     if shutil.which("cmake") is None:  # fmpy runs `cmake` from PATH: offer the registry's cmake package

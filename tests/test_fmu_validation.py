@@ -11,8 +11,8 @@ import pytest
 from fmpy import read_model_description, simulate_fmu
 from fmpy.validation import validate_fmu
 
-from build_scripts.variables import FMUS
-from plant import params
+from fivebar.build_scripts.variables import FMUS
+from fivebar.plant import params
 
 
 @pytest.mark.parametrize("which", ["plant_fmu2", "plant_fmu3"])
@@ -94,7 +94,7 @@ def test_archive_has_binary_sources_and_documentation_of_every_variable(request,
 
 
 def test_second_build_rewrites_nothing(fmu_build):
-    from build_scripts.build import build
+    from fivebar.build_scripts.build import build
 
     before = {k: (p.stat().st_mtime_ns, p.read_bytes()) for k, p in fmu_build.fmus.items()}
     again = build()
@@ -104,7 +104,7 @@ def test_second_build_rewrites_nothing(fmu_build):
 
 
 def test_fivebar_build_command_reports_both_fmus(fmu_build, capsys):
-    from ssp.cli import main
+    from fivebar.ssp.cli import main
 
     assert main(["build"]) == 0
     out = capsys.readouterr().out
@@ -113,7 +113,7 @@ def test_fivebar_build_command_reports_both_fmus(fmu_build, capsys):
 
 def test_build_is_reproducible_in_another_directory(fmu_build, tmp_path):
     """Same sources, another build tree: byte-identical archives (stripped binaries, no timestamps)."""
-    from build_scripts.build import build
+    from fivebar.build_scripts.build import build
 
     other = build(build_dir=tmp_path / "build", windows=fmu_build.windows)
     for key, path in fmu_build.fmus.items():

@@ -10,7 +10,7 @@ import zipfile
 
 import pytest
 
-from build_scripts.build import MINGW_CC, fmi_include_dir, mingw_available
+from fivebar.build_scripts.build import MINGW_CC, fmi_include_dir, mingw_available
 
 pytestmark = pytest.mark.skipif(not mingw_available(),
                                 reason=f"{MINGW_CC} not on PATH: no Windows binary to check "
@@ -90,7 +90,7 @@ from pathlib import Path
 
 import numpy as np
 
-from build_scripts.build import FMU_SRC
+from fivebar.build_scripts.build import FMU_SRC
 
 WINE = shutil.which("wine64") or shutil.which("wine")
 N_STEPS, STEP = 1000, 1e-3
@@ -113,7 +113,7 @@ def replay_loaders(tmp_path_factory):
 @pytest.fixture(scope="module")
 def recorded_loop(fmu_build):
     """1000 steps of the shipped closed loop (the FMUs' default parameters) through the C engine."""
-    from ssp.cengine import CEngine
+    from fivebar.ssp.cengine import CEngine
     with CEngine(parameters={}) as c:
         return c.run(N_STEPS * STEP, STEP)
 
@@ -177,7 +177,7 @@ def wine_env(tmp_path_factory):
 def test_the_windows_binary_under_wine_steps_as_the_linux_binary(model, request, replay_loaders, recorded_loop,
                                                                  wine_env, tmp_path):
     from fmpy import read_model_description
-    from ssp import system
+    from fivebar.ssp import system
     fmu = request.getfixturevalue("plant_fmu2" if model == "FiveBarPlant" else "controller_fmu2")
     md = read_model_description(str(fmu))
     reals = {v.name for v in md.modelVariables if v.type == "Real"}

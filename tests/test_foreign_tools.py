@@ -21,10 +21,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from plant import kinematics as kin
-from plant import params
-from ssp import system
-from ssp.scenario import Scenario
+from fivebar.plant import kinematics as kin
+from fivebar.plant import params
+from fivebar.ssp import system
+from fivebar.ssp.scenario import Scenario
 
 SC = Scenario()
 T_END = SC.t_end  # 4.8 s
@@ -130,7 +130,7 @@ def test_fmusim_runs_the_waiting_controller_to_the_end(fmu_build, foreign_tool_f
 @pytest.fixture(scope="module")
 def shipped_ssp(fmu_build) -> Path:
     """build/ssp/FiveBarCrossing.ssp, as `fivebar build` ships it."""
-    from ssp.fmus import build_system_ssp
+    from fivebar.ssp.fmus import build_system_ssp
     return build_system_ssp()
 
 
@@ -160,8 +160,8 @@ def oms_run(shipped_ssp, tmp_path_factory):
 
 
 def test_omsimulator_runs_the_shipped_ssp_and_crosses_as_planned(oms_run):
-    from ssp.master import RunResult
-    from ssp.run import judge
+    from fivebar.ssp.master import RunResult
+    from fivebar.ssp.run import judge
     t = oms_run["time"]
     assert t[-1] == pytest.approx(T_END) and np.allclose(np.diff(t), H)
     result = RunResult(t, {k: v for k, v in oms_run.items() if k != "time"}, {}, 0.0, "OMSimulator", H)
@@ -172,7 +172,7 @@ def test_omsimulator_runs_the_shipped_ssp_and_crosses_as_planned(oms_run):
 
 
 def test_omsimulator_agrees_with_our_jacobi_master(oms_run, shipped_ssp):
-    from ssp.master import CoSimulation
+    from fivebar.ssp.master import CoSimulation
     sim = CoSimulation.from_ssp(shipped_ssp, master="jacobi")
     try:
         ours = sim.run(T_END, H)
@@ -190,7 +190,7 @@ def test_an_edited_parameter_set_reaches_both_components_in_omsimulator(shipped_
     """Edit ee.m (a shared model parameter: it is in both components' sets) and one parameter of each side only;
     every value of both sets must reach its component (OMSimulator used to stop applying a set at the first
     name its component lacked)."""
-    from ssp.ssp_builder import read_ssp, ssv_name
+    from fivebar.ssp.ssp_builder import read_ssp, ssv_name
     exe = foreign_tool_fn("OMSimulator")
     edits = {system.PLANT: {"ee.m": 0.08, "solver.h_max": 5e-5}, system.CONTROLLER: {"ee.m": 0.08, "ctrl.Kp": 800.0}}
     edited = tmp_path / "edited.ssp"

@@ -11,13 +11,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controller import metrics
-from controller.python_controller import ControllerError, PythonController, replay
-from ssp import campaign, system
-from ssp.cengine import CEngine
-from ssp.master import CoSimulation, CoSimulationError
-from ssp.run import judge, run_scenario
-from ssp.scenario import Scenario
+from fivebar.controller import metrics
+from fivebar.controller.python_controller import ControllerError, PythonController, replay
+from fivebar.ssp import campaign, system
+from fivebar.ssp.cengine import CEngine
+from fivebar.ssp.master import CoSimulation, CoSimulationError
+from fivebar.ssp.run import judge, run_scenario
+from fivebar.ssp.scenario import Scenario
 
 N_REPLAY = 1300  # steps replayed: the start through the first crossing (t* = 0.90 s) and 0.4 s after
 PLANT_OF_INPUT = {"q11_meas": "q11", "q21_meas": "q21", "dq11_meas": "dq11", "dq21_meas": "dq21", "x_meas": "x",
@@ -103,8 +103,8 @@ def test_the_prediction_is_stable_in_the_stiff_friction_at_rest_and_f_is_its_jac
     explicit step's factor on a velocity error, 1 + H eig(A_f), beyond -1 at H = 1 ms (a velocity error flips
     sign and grows each step); the sub-stepped prediction lets it decay without a flip, and its F is the
     derivative of its own mean (central differences in x')."""
-    from plant import dynamics as dyn
-    from controller.estimators import EKFEstimator, accel_and_torque_gain
+    from fivebar.plant import dynamics as dyn
+    from fivebar.controller.estimators import EKFEstimator, accel_and_torque_gain
     sc = _perturbed("ekf")
     c = PythonController(sc.parameters()[system.CONTROLLER])
     c.initialize(0.0)
@@ -237,7 +237,7 @@ def _closed_loop_losing_the_sensor(sc: Scenario, t_lost: float):
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
 
-    from controller import tempdirs
+    from fivebar.controller import tempdirs
     par = sc.parameters()
     comps = {}
     for name in (system.PLANT, system.CONTROLLER):
@@ -325,7 +325,7 @@ def test_fused_crosses_through_both_engines_with_the_same_numbers(fmu_build):
 
 @pytest.mark.parametrize("engine", ["c", "fmpy"])
 def test_fused_crosses_from_the_ssp(fmu_build, engine):
-    from ssp.ssp_builder import read_ssp
+    from fivebar.ssp.ssp_builder import read_ssp
     import zipfile
     ssd = zipfile.ZipFile(system.SSP_PATH).read("SystemStructure.ssd").decode()
     assert '<ssd:Connector name="cam_valid" kind="output"><ssc:Integer/>' in ssd
@@ -344,7 +344,7 @@ def test_fused_crosses_from_the_ssp(fmu_build, engine):
 
 
 def test_only_fused_switches_the_plant_sensor_on():
-    from controller import pose_sources
+    from fivebar.controller import pose_sources
     for name in pose_sources.NAMES:
         plant = Scenario(estimator=name).parameters()[system.PLANT]
         assert plant.get("cam.enabled", 0) == (1 if name == "fused" else 0), name

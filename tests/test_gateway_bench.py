@@ -3,7 +3,7 @@ asserted: speed belongs to the benchmark, not to the tests)."""
 
 import pytest
 
-from controller.gateway import bench
+from fivebar.controller.gateway import bench
 
 
 def test_lockstep_cost_splits_the_cycle_into_its_parts():
@@ -57,7 +57,7 @@ def test_realtime_crossings_row_counts_runs_and_pools_the_lateness():
 def test_fivebar_bench_words_the_gateway_measurements_as_rows(monkeypatch):
     """ssp.bench.gateway, the gateway section of fivebar bench, only words what controller.gateway.bench measured
     (one bench)."""
-    from ssp.bench import gateway as bc
+    from fivebar.ssp.bench import gateway as bc
 
     split = {"median_cycle_us": 150.0}
     rt = {"work_median_us": 40.0, "work_p99_us": 90.0, "controller_median_us": 8.0}

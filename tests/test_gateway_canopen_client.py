@@ -12,10 +12,10 @@ import can
 import canopen
 import pytest
 
-from controller.gateway import backends, cia402, config
-from controller.gateway.cia402 import State
-from controller.gateway.injection import Injection
-from controller.gateway.sim_drives import SimWorld
+from fivebar.controller.gateway import backends, cia402, config
+from fivebar.controller.gateway.cia402 import State
+from fivebar.controller.gateway.injection import Injection
+from fivebar.controller.gateway.sim_drives import SimWorld
 
 _channel = itertools.count()
 PERIOD = 0.01  # s: the client's SYNC and RPDO period

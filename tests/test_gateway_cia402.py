@@ -5,8 +5,8 @@ import math
 
 import pytest
 
-from controller.gateway import cia402
-from controller.gateway.cia402 import Command, State
+from fivebar.controller.gateway import cia402
+from fivebar.controller.gateway.cia402 import Command, State
 
 # (state, statusword the standard's table gives with the don't-care bits cleared)
 STATE_BITS = [

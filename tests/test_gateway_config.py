@@ -5,8 +5,8 @@ import math
 
 import pytest
 
-from controller.gateway import config
-from controller.gateway.config import ConfigError
+from fivebar.controller.gateway import config
+from fivebar.controller.gateway.config import ConfigError
 
 
 def raw(proto="cia402"):
@@ -75,7 +75,7 @@ def test_missing_file_and_bad_toml(tmp_path):
 
 
 def test_fault_injection_spec_parses_kind_time_argument_and_axis():
-    from controller.gateway.injection import Injection
+    from fivebar.controller.gateway.injection import Injection
 
     assert Injection.parse("drop:0.1") == Injection("drop", 0.0, 0, 0.1)
     assert Injection.parse("drop_burst@1.5:5/2") == Injection("drop_burst", 1.5, 1, 5.0)
@@ -137,8 +137,8 @@ def _with_top(tmp_path, top: str):
 
 
 def test_the_config_names_its_robot_and_trajectory_relative_to_itself(tmp_path):
-    from plant import params
-    from ssp.scenario import DEFAULT_TRAJECTORY
+    from fivebar.plant import params
+    from fivebar.ssp.scenario import DEFAULT_TRAJECTORY
     (tmp_path / "r.toml").write_text(params.to_toml(params.load("vertical_like")))
     for suffix in (".csv", ".json"):
         (tmp_path / f"t{suffix}").write_bytes(DEFAULT_TRAJECTORY.with_suffix(suffix).read_bytes())
@@ -164,8 +164,8 @@ def test_a_bad_robot_or_trajectory_in_the_config_names_the_file_key_and_value(tm
 def test_the_controllers_law_is_taken_by_name_or_number_from_the_one_table(law):
     """`"ctrl.law" = "joint"` in [controller.params] means ctrl.law = 3 (controller.laws.LAW_NAMES); an unknown
     name is refused naming the laws."""
-    from controller.gateway import backends
-    from controller.laws import LAW_JOINT
+    from fivebar.controller.gateway import backends
+    from fivebar.controller.laws import LAW_JOINT
     c = backends.make_controller({"backend": "python", "params": {"ctrl.law": law}})
     assert c.c.parameters["ctrl.law"] == LAW_JOINT
     with pytest.raises(backends.BackendRefused, match=r"ctrl.law = 'jiont'.*3 \(joint\)"):

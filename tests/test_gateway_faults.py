@@ -6,10 +6,10 @@ import itertools
 
 import pytest
 
-from controller.gateway import backends, config, loop
-from controller.gateway.backends import scenario_defaults
-from controller.gateway.injection import Injection
-from controller.gateway.faults import Fault
+from fivebar.controller.gateway import backends, config, loop
+from fivebar.controller.gateway.backends import scenario_defaults
+from fivebar.controller.gateway.injection import Injection
+from fivebar.controller.gateway.faults import Fault
 
 _channel = itertools.count()
 START = scenario_defaults()
@@ -296,10 +296,10 @@ def test_a_drive_whose_rated_torque_differs_from_the_configuration_is_refused():
     # per-mille torque would be scaled wrongly: the gateway reads 0x6076 back and stops before enabling
     from dataclasses import replace
 
-    from controller.gateway import backends
-    from controller.gateway.drives import StartupError
-    from controller.gateway.loop import Gateway
-    from controller.gateway.sim_drives import SimWorld
+    from fivebar.controller.gateway import backends
+    from fivebar.controller.gateway.drives import StartupError
+    from fivebar.controller.gateway.loop import Gateway
+    from fivebar.controller.gateway.sim_drives import SimWorld
 
     cfg = make_cfg("cia402")
     drive_cfg = cfg.with_(axes=(replace(cfg.axes[0], rated_torque=2.0), cfg.axes[1]))
@@ -344,9 +344,9 @@ def test_an_odrive_that_disarms_on_its_watchdog_during_start_up_is_armed_again_a
     # still at zero torque, arms them again instead of timing out with the drives idle.
     import logging
 
-    from controller.gateway import odrive
-    from controller.gateway.loop import Gateway
-    from controller.gateway.sim_drives import SimWorld
+    from fivebar.controller.gateway import odrive
+    from fivebar.controller.gateway.loop import Gateway
+    from fivebar.controller.gateway.sim_drives import SimWorld
 
     cfg = make_cfg("odrive")
     assert cfg.safety.drive_watchdog <= 0.01
@@ -371,7 +371,7 @@ def test_an_odrive_that_disarms_on_its_watchdog_during_start_up_is_armed_again_a
 
     gw.proto.dispatch = watching_dispatch
     try:
-        with caplog.at_level(logging.WARNING, logger="controller.gateway.drives"):
+        with caplog.at_level(logging.WARNING, logger="fivebar.controller.gateway.drives"):
             n = gw.start()
         assert odrive.AXIS_ERROR_WATCHDOG_TIMER_EXPIRED in seen  # the stall did disarm the drives
         assert gw.proto.rearms >= 1 and "disarmed on its watchdog" in caplog.text

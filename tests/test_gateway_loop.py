@@ -11,8 +11,8 @@ import can
 import numpy as np
 import pytest
 
-from controller.gateway import backends, cia402, config, loop, odrive, resolution
-from controller.gateway.injection import Injection
+from fivebar.controller.gateway import backends, cia402, config, loop, odrive, resolution
+from fivebar.controller.gateway.injection import Injection
 
 CONTROLLER = "fmu" if backends.DEFAULT_CONTROLLER_FMU.is_file() else "python"
 PLANT = "fmu" if backends.DEFAULT_PLANT_FMU.is_file() else "python"
@@ -174,11 +174,11 @@ def test_every_torque_command_is_in_the_frame_log_and_agrees_with_the_cycle_log(
 
 
 def test_cli_hil_prints_a_json_summary_and_exits_3_on_a_fault(tmp_path, capsys):
-    from ssp.cli import main
+    from fivebar.ssp.cli import main
 
     args = ["hil", "--config", "odrive_sim", "--sim", "odrive", "--controller", "python", "--plant", "python",
             "--duration", "0.1", "--out", str(tmp_path), "--json"]
-    from plant import exit_codes
+    from fivebar.plant import exit_codes
     assert main(args) == exit_codes.NOT_CROSSED  # 0.1 s: the run ends before the planned crossing
     d = json.loads(capsys.readouterr().out)
     assert d["cycles"] == 100 and d["faults"] == [] and d["crossed"] is False and d["protocol"] == "odrive"
@@ -189,7 +189,7 @@ def test_cli_hil_prints_a_json_summary_and_exits_3_on_a_fault(tmp_path, capsys):
 
 
 def test_cli_refuses_a_protocol_mismatch_with_one_line(capsys):
-    from ssp.cli import main
+    from fivebar.ssp.cli import main
 
     assert main(["hil", "--config", "cia402_sim", "--sim", "odrive"]) == 2  # bad arguments: status 2 (issue 16)
     err = capsys.readouterr().err.strip().splitlines()
@@ -222,8 +222,8 @@ def test_event_rpdo_applies_the_torque_in_its_cycle_a_sync_rpdo_one_cycle_later(
 @pytest.mark.parametrize("proto", PROTOS)
 def test_crossing_with_both_fmus_matches_the_project_fmpy_master(proto):
     """The same scenario through ssp.master.CoSimulation (Gauss-Seidel) and through the gateway."""
-    from ssp.master import CoSimulation
-    from ssp.scenario import Scenario
+    from fivebar.ssp.master import CoSimulation
+    from fivebar.ssp.scenario import Scenario
 
     sc = Scenario()
     params = sc.parameters()

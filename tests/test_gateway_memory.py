@@ -7,9 +7,9 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from controller.gateway import config, loop
-from controller.gateway.clock import RealTimeClock
-from controller.gateway.ring import Ring
+from fivebar.controller.gateway import config, loop
+from fivebar.controller.gateway.clock import RealTimeClock
+from fivebar.controller.gateway.ring import Ring
 
 
 def test_ring_keeps_the_last_rows_and_the_all_time_maximum():

@@ -6,8 +6,8 @@ import struct
 
 import pytest
 
-from controller.gateway import odrive
-from controller.gateway.config import Axis
+from fivebar.controller.gateway import odrive
+from fivebar.controller.gateway.config import Axis
 
 
 def test_arbitration_id_is_node_shifted_by_five_or_command():

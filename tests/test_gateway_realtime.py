@@ -24,9 +24,9 @@ import can
 import numpy as np
 import pytest
 
-from controller.gateway import ccycle, ccycle_lib, ccycle_records, cia402, config, drive_sim, loop, odrive, rt
-from controller.gateway.injection import Injection
-from controller.gateway.faults import Fault
+from fivebar.controller.gateway import ccycle, ccycle_lib, ccycle_records, cia402, config, drive_sim, loop, odrive, rt
+from fivebar.controller.gateway.injection import Injection
+from fivebar.controller.gateway.faults import Fault
 
 # what a host stall on the wall clock can latch (a late cycle beyond the budget; a drive process held up past the
 # feedback or heartbeat timeout): a run that latched one of them before the moment under test is run again
@@ -45,7 +45,7 @@ def host_caused(f):
 def injected_at(inj):
     """(summary, gw) -> True when the latched fault came before the injection: on the plant's time for a fault
     the drive process injects (the plant starts before the cyclic phase: gw.truth_shift), else on cyclic time."""
-    from controller.gateway.injection import SIM_FAULTS
+    from fivebar.controller.gateway.injection import SIM_FAULTS
 
     def before(summary, gw):
         t = summary.latched["t"] + (gw.truth_shift if inj.kind in SIM_FAULTS else 0.0)
@@ -323,7 +323,7 @@ def test_a_session_longer_than_the_c_records_is_logged_whole_by_the_drainer(monk
 def test_one_thread_owns_the_bus_in_real_time(monkeypatch):
     """Every frame is received and every frame is sent by the thread that runs the loop, and no notifier
     thread exists (canopen's SDO client reads the bus itself while it waits)."""
-    from controller.gateway import bus as gwbus
+    from fivebar.controller.gateway import bus as gwbus
 
     idents = set()
     for name in ("send", "_recv_internal"):
@@ -474,7 +474,7 @@ def test_a_fault_of_the_safe_stop_is_stamped_after_the_last_cycle():
 def _slow_controller(monkeypatch, t_slow, seconds):
     """The controller takes ``seconds`` once, in the step at cyclic time ``t_slow`` (the simulated clock moves on
     by that much while it runs): the next cycle starts late by that much minus one period."""
-    from controller.gateway import clock as gwclock
+    from fivebar.controller.gateway import clock as gwclock
     from test_gateway_faults import wrap_controller
 
     clocks = []
@@ -546,7 +546,7 @@ def test_killing_the_gateway_switches_the_simulated_drives_off_by_themselves(tmp
     wd = 0.01 if guard == "sync_watchdog" else 2.0
     script = tmp_path / "gw.py"
     script.write_text(textwrap.dedent(f"""
-        from controller.gateway import config, loop
+        from fivebar.controller.gateway import config, loop
         cfg = config.load("cia402_sim").with_(clock="realtime", interface="udp_loopback", channel={chan!r},
                                               safety=config.Safety(drive_watchdog={wd!r}, startup_timeout=2.0,
                                                                    feedback_timeout_cycles=50))
@@ -663,7 +663,7 @@ def test_a_redone_step_is_the_step_the_gap_would_have_been():
     """What the C cycle's redo relies on: from the FMU state saved before a step, the same inputs give the same
     torque whatever the step size (the torque is the sample's, the step size only carries the prediction on),
     and the redone step leaves the controller exactly where one step over the whole gap would have."""
-    from controller.gateway import backends
+    from fivebar.controller.gateway import backends
 
     H = 0.001
     a, b = backends.FmuController(), backends.FmuController()
@@ -810,7 +810,7 @@ def test_the_controller_fmus_messages_in_the_cycle_go_to_a_c_ring(tmp_path):
     """gw_fmu_log, the controller FMU's logger in the C cycle: while gw_run runs (in_cycle) a message is formatted
     into the ring (no Python called); the drainer copies it into the FMU's FmuLog; outside the cycle a message is
     forwarded at once. The gateway's controller FMU is instantiated with it."""
-    from controller.fmu_log import FmuLog
+    from fivebar.controller.fmu_log import FmuLog
 
     lib = ccycle_lib.library()
     sink = FmuLog("controller")
@@ -896,7 +896,7 @@ def test_a_controller_that_cannot_save_its_state_is_refused_in_real_time():
     """The Python reference cannot save its state: stepped after a stall it would begin at the gap's start with a
     measurement from its end (off by the robot's speed times the gap). The real-time cycle
     refuses it with one sentence, on the simulated clock as on the wall clock; lock-step runs it (no stall there)."""
-    from controller.gateway.backends import BackendRefused
+    from fivebar.controller.gateway.backends import BackendRefused
 
     cfg = _sim_cfg(controller={"backend": "python"})
     with pytest.raises(BackendRefused, match=r"^the PythonReferenceController cannot save its state: the real-time "
@@ -910,7 +910,7 @@ def test_a_controller_that_cannot_save_its_state_is_refused_in_real_time():
 def test_the_gateway_refuses_a_pose_source_it_does_not_wire(code):
     """est.pose_source = 1 (external) or 2 (fused) makes the controller estimate from an external pose or a camera;
     the gateway feeds it the encoders only, so it refuses the configuration with one sentence, on any clock."""
-    from controller.gateway.backends import BackendRefused
+    from fivebar.controller.gateway.backends import BackendRefused
 
     cfg = _sim_cfg(controller={"backend": "fmu", "params": {"est.method": 1, "est.pose_source": code}})
     for clock in ("lockstep", "simulated"):
@@ -928,7 +928,7 @@ def test_the_cli_refuses_what_the_gateway_cannot_run_with_status_2(tmp_path):
     for args, words in [(["--config", str(fused)], "est.pose_source = 2"),
                         (["--config", "cia402_sim", "--controller", "python", "--realtime"],
                          "cannot save its state")]:
-        p = subprocess.run([sys.executable, "-m", "ssp.cli", "hil", "--sim", "cia402", "--duration", "0.05",
+        p = subprocess.run([sys.executable, "-m", "fivebar.ssp.cli", "hil", "--sim", "cia402", "--duration", "0.05",
                             "--out", str(tmp_path / "out"), *args], capture_output=True, text=True, timeout=120)
         assert p.returncode == 2, (p.returncode, p.stdout, p.stderr)
         err = p.stderr.strip().splitlines()

@@ -9,8 +9,8 @@ import itertools
 import canopen
 import pytest
 
-from controller.gateway import cia402, config, loop, odrive
-from controller.gateway.cia402 import State
+from fivebar.controller.gateway import cia402, config, loop, odrive
+from fivebar.controller.gateway.cia402 import State
 
 _channel = itertools.count()
 

@@ -5,10 +5,10 @@ import math
 
 import pytest
 
-from controller.gateway.clock import LockStepClock, RealTimeClock
-from controller.gateway.config import Axis, Safety
-from controller.gateway.faults import Fault
-from controller.gateway.supervisor import AxisFeedback, Supervisor
+from fivebar.controller.gateway.clock import LockStepClock, RealTimeClock
+from fivebar.controller.gateway.config import Axis, Safety
+from fivebar.controller.gateway.faults import Fault
+from fivebar.controller.gateway.supervisor import AxisFeedback, Supervisor
 
 AXES = (Axis("q11", 1, tau_max=1.0, tau_rate_max=100.0, q_min=-1.0, q_max=2.0),
         Axis("q21", 2, tau_max=1.0, tau_rate_max=100.0, q_min=-1.0, q_max=2.0))
@@ -138,7 +138,7 @@ class _CChecks:
     def __init__(self, axes, safety, period):
         import ctypes
 
-        from controller.gateway import ccycle_lib
+        from fivebar.controller.gateway import ccycle_lib
 
         self.lib, self.ct = ccycle_lib.library(), ctypes
         c = self.c = ccycle_lib.Cycle()
@@ -171,7 +171,7 @@ class _CChecks:
         return out[0], out[1]
 
     def faults(self):
-        from controller.gateway.ccycle_lib import FAULTS
+        from fivebar.controller.gateway.ccycle_lib import FAULTS
 
         return [(FAULTS[r.fault], r.axis if r.axis >= 0 else None, int(r.cycle))
                 for r in self.records[:self.c.fault_count]]

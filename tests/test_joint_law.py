@@ -13,12 +13,12 @@ import subprocess
 import numpy as np
 import pytest
 
-from controller import metrics
-from ssp import campaign
-from ssp.cengine import CEngine
-from ssp.master import CoSimulation, RunResult
-from ssp.run import judge
-from ssp.scenario import DEFAULT_TRAJECTORY, VERTICAL_TRAJECTORY, Scenario
+from fivebar.controller import metrics
+from fivebar.ssp import campaign
+from fivebar.ssp.cengine import CEngine
+from fivebar.ssp.master import CoSimulation, RunResult
+from fivebar.ssp.run import judge
+from fivebar.ssp.scenario import DEFAULT_TRAJECTORY, VERTICAL_TRAJECTORY, Scenario
 from test_foreign_tools import _oms_prefix, _read_csv  # OMSimulator's CSV, as the foreign-tool tests read it
 
 CROSSINGS = {"dextar_like": Scenario(law="joint"),
@@ -56,7 +56,7 @@ def test_joint_law_crosses_each_shipped_trajectory_in_both_engines_alike(fmu_bui
 def test_joint_law_crosses_in_omsimulator_from_the_ssp(fmu_build, foreign_tool_fn, tmp_path, robot):
     """A master we did not write (OMSimulator's Jacobi FixedStepMaster: one step of feedback delay) runs the
     robot's .ssp with ctrl.law = 3 in its controller's parameter set; the project's verdict judges its CSV."""
-    from ssp.ssp_builder import build_robot_ssp, read_ssp
+    from fivebar.ssp.ssp_builder import build_robot_ssp, read_ssp
     exe = foreign_tool_fn("OMSimulator")
     sc = CROSSINGS[robot].with_(master="jacobi")
     ssp = build_robot_ssp(tmp_path / "joint.ssp", robot, sc.trajectory, overrides={"ctrl.law": 3})
@@ -120,9 +120,9 @@ def test_model_at_the_estimate_is_the_default_because_along_the_reference_a_dela
     delay (a Jacobi master's) on vertical_like, the model along the reference leaves the robot in the other
     assembly mode (its model, t_s and projection band are the plan's, not the robot's), the model at the
     estimate crosses."""
-    from controller import laws
-    from ssp import study
-    from controller.python_controller import CONTROL_DEFAULTS
+    from fivebar.controller import laws
+    from fivebar.ssp import study
+    from fivebar.controller.python_controller import CONTROL_DEFAULTS
     assert CONTROL_DEFAULTS["ctrl.joint_model"] == laws.JOINT_MODEL_ESTIMATE
     rows = [r for r in study.joint_rows(quick=True, robots=("vertical_like",), estimators=("ekf",), delays=(1,))
             if r.label["law"].startswith("joint")]

@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from plant import kinematics as kin
-from plant import params
-from plant import workspace as ws
+from fivebar.plant import kinematics as kin
+from fivebar.plant import params
+from fivebar.plant import workspace as ws
 
 P = params.dextar_like()
 # an unequal-length robot: no degenerate configurations, a folded Type 2 branch

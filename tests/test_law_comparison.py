@@ -6,11 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controller import laws
-from ssp import law_comparison as lc
-from ssp.master import RunResult
-from ssp.run import ScenarioRun, judge
-from ssp.scenario import Scenario
+from fivebar.controller import laws
+from fivebar.ssp import law_comparison as lc
+from fivebar.ssp.master import RunResult
+from fivebar.ssp.run import ScenarioRun, judge
+from fivebar.ssp.scenario import Scenario
 
 
 def test_energy_and_torque_near_the_crossing_of_known_signals():

@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from controller import laws
-from plant import dynamics as dyn
-from plant import kinematics as kin
-from plant.params import dextar_like
+from fivebar.controller import laws
+from fivebar.plant import dynamics as dyn
+from fivebar.plant import kinematics as kin
+from fivebar.plant.params import dextar_like
 
 P = dextar_like()
 WM = (-1, 1)  # the default trajectory's working modes (elbows out)
@@ -269,8 +269,8 @@ def test_every_law_of_the_table_has_an_implementation_and_a_name_the_fmu_logs():
 
 
 def test_commands_take_a_law_by_name_or_number_from_the_one_table():
-    from ssp import cli_args as ca
-    from ssp.scenario import LAWS
+    from fivebar.ssp import cli_args as ca
+    from fivebar.ssp.scenario import LAWS
     assert LAWS == {name: code for code, name in laws.LAW_NAMES.items()}
     assert ca.law_name("3") == ca.law_name("joint") == "joint"
     assert ca.law_names("0,joint,1") == ("paper", "joint", "classic")

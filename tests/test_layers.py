@@ -14,7 +14,7 @@ ROOT = Path(__file__).resolve().parents[1]
 # when the project becomes `fivebar.plant`, `fivebar.controller`, ... (issue 28) it becomes "fivebar." and
 # nothing else here changes.
 LAYERS = ("plant", "controller", "build_scripts", "ssp")
-PREFIX = ""
+PREFIX = "fivebar."
 
 
 def _module_name(path: Path) -> str:
@@ -143,3 +143,15 @@ def test_the_checker_shares_only_the_plant_with_the_planner():
     checker, planner = f"{PREFIX}controller.checker", f"{PREFIX}controller.planner"
     shared = (_reach(g, checker) | {checker}) & (_reach(g, planner) | {planner})
     assert sorted(m for m in shared if layer_of(m) != 0) == []
+
+
+def test_every_package_folder_is_installed_under_the_namespace():
+    """pyproject lists the packages by their import names (the package-dir mapping cannot be discovered): every
+    folder of the layers with an __init__.py is there, and nothing else."""
+    import tomllib
+
+    cfg = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    folders = {PREFIX + ".".join(p.parent.relative_to(ROOT).parts)
+               for layer in LAYERS for p in (ROOT / layer).rglob("__init__.py")}
+    assert set(cfg["packages"]) == folders
+    assert cfg["package-dir"] == {PREFIX + layer: layer for layer in LAYERS}

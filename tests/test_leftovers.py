@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from plant import exit_codes
+from fivebar.plant import exit_codes
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -27,7 +27,7 @@ COMMANDS = {
 
 @pytest.fixture(scope="module")
 def ssp_path(fmu_build) -> Path:
-    from ssp.fmus import ensure_built
+    from fivebar.ssp.fmus import ensure_built
     return ensure_built()["ssp"]
 
 
@@ -42,7 +42,7 @@ def test_a_command_leaves_nothing_in_the_temp_folder_or_ram_disk(name, tmp_path,
         d.mkdir()
     argv = [a.format(ssp=ssp_path, out=out) for a in COMMANDS[name]]
     env = {**os.environ, "TMPDIR": str(tmp), "FIVEBAR_RAM_DIR": str(ram)}
-    p = subprocess.run([sys.executable, "-m", "ssp.cli", *argv], cwd=tmp_path, env=env, capture_output=True,
+    p = subprocess.run([sys.executable, "-m", "fivebar.ssp.cli", *argv], cwd=tmp_path, env=env, capture_output=True,
                        text=True, timeout=600)
     expected = exit_codes.NOT_CROSSED if name == "hil-sim" else exit_codes.OK  # 0.05 s: before the crossing
     assert p.returncode == expected, f"fivebar {' '.join(argv)} exited {p.returncode}:\n{p.stderr[-3000:]}"
@@ -54,9 +54,9 @@ def test_an_engine_never_closed_leaves_nothing_once_collected(ssp_path):
     """A script that forgets close(): the unzipped FMUs go with the engine object."""
     import gc
 
-    from controller import tempdirs
-    from ssp.cengine import CEngine
-    from ssp.master import CoSimulation
+    from fivebar.controller import tempdirs
+    from fivebar.ssp.cengine import CEngine
+    from fivebar.ssp.master import CoSimulation
 
     for kind in (CEngine, CoSimulation):
         sim = kind.from_ssp(ssp_path)

@@ -11,13 +11,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controller import lqr
-from controller import trajectory as trj
-from controller.python_controller import ControllerError, PythonController
-from controller.planner import feedforward
-from plant import dynamics as dyn
-from plant import kinematics as kin
-from plant.params import load
+from fivebar.controller import lqr
+from fivebar.controller import trajectory as trj
+from fivebar.controller.python_controller import ControllerError, PythonController
+from fivebar.controller.planner import feedforward
+from fivebar.plant import dynamics as dyn
+from fivebar.plant import kinematics as kin
+from fivebar.plant.params import load
 
 DATA = trj.DATA_DIR
 SHIPPED = [("default_crossing.csv", "dextar_like"), ("default_crossing_wd.csv", "dextar_like"),
@@ -99,7 +99,7 @@ def test_each_shipped_schedule_is_its_trajectorys(name, robot):
 def test_the_shipped_schedule_is_what_plan_writes(tmp_path):
     """`fivebar plan --gains-for` (what regenerated the shipped schedules; plan and --write-defaults call the same
     lqr.write_for) on a copy of the shipped trajectory writes the shipped schedule."""
-    from ssp import cli
+    from fivebar.ssp import cli
     csv = tmp_path / "default_crossing.csv"
     shutil.copy(DATA / "default_crossing.csv", csv)
     shutil.copy(DATA / "default_crossing.json", tmp_path / "default_crossing.json")
@@ -200,8 +200,8 @@ def test_fivebar_check_fails_a_trajectory_whose_schedule_is_not_its_own(tmp_path
 def test_an_lqr_state_restores_in_a_fresh_instance_which_reads_the_schedule_again(controller_fmu):
     """setFMUstate of a serialized ctrl.law = 4 state into an instance that was only instantiated: it reads the
     state's table and its schedule (not in doStep) and steps on bit-identically, through the first crossing."""
-    from controller import closed_loop as cl
-    from controller.python_controller import INPUTS
+    from fivebar.controller import closed_loop as cl
+    from fivebar.controller.python_controller import INPUTS
     rows: list = []
 
     class Rec(PythonController):

@@ -7,15 +7,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controller import closed_loop as cl
-from controller import metrics
-from controller import trajectory as trj
-from controller.laws import LAW_LQR
-from controller.python_controller import INPUTS, OUTPUTS, PythonController, replay
-from ssp import system
-from ssp.cengine import open_engine
-from ssp.run import judge
-from ssp.scenario import Scenario, VERTICAL_TRAJECTORY
+from fivebar.controller import closed_loop as cl
+from fivebar.controller import metrics
+from fivebar.controller import trajectory as trj
+from fivebar.controller.laws import LAW_LQR
+from fivebar.controller.python_controller import INPUTS, OUTPUTS, PythonController, replay
+from fivebar.ssp import system
+from fivebar.ssp.cengine import open_engine
+from fivebar.ssp.run import judge
+from fivebar.ssp.scenario import Scenario, VERTICAL_TRAJECTORY
 
 TOL = 1e-9  # as tests/test_fmu_controller_replay.py: round-off of the closed forms, C against numpy
 PEAK_MM = 0.5  # the issue's target
@@ -93,7 +93,7 @@ def test_libcosim_crosses_with_the_lqr_as_our_jacobi_master(fmu_build, tmp_path_
     master's within 1e-9 m up to the first planned crossing (after it, on vertical_like, round-off that the locus
     amplifies along t_s reaches 1e-6 m: measured for the paper's law as well)."""
     from libcosim_run import signals
-    from ssp.ssp_builder import build_robot_ssp
+    from fivebar.ssp.ssp_builder import build_robot_ssp
     ssp_file = build_robot_ssp(tmp_path_factory.mktemp("ssp") / f"{set_name}.ssp", set_name, SETS[set_name])
     sc = Scenario(trajectory=SETS[set_name], law="lqr", estimator="ekf", master="jacobi")
     sim = open_engine("c", master="jacobi", ssp=ssp_file)
@@ -122,7 +122,7 @@ SMALL = 3
 
 
 def _calibrated_campaign(n: int, seed: int):
-    from ssp import campaign
+    from fivebar.ssp import campaign
     specs = campaign.make_specs(n, seed, ["lqr"], ["ekf"], campaign.PERTURBATIONS, str(Scenario().trajectory),
                                 calibrated=True)
     rows, wall = campaign.run_campaign(specs, serial=True)
@@ -170,7 +170,7 @@ def test_the_gateway_crosses_with_the_lqr_through_simulated_cia402_drives(fmu_bu
     """ctrl.law = 4 by number in the gateway's [controller.params] (lock-step, the virtual bus, the controller FMU):
     crossed as planned, no fault, and its peak torque is the LQR's of the C engine on the same scenario (within the
     CAN payload's and the drives' differences, 10 %), not the paper law's (the LQR's is 40 % higher here)."""
-    from controller.gateway import config, loop
+    from fivebar.controller.gateway import config, loop
     base = config.load("cia402_sim")
     ctrl = {**base.controller, "backend": "fmu", "params": {**base.controller.get("params", {}), "ctrl.law": LAW_LQR}}
     cfg = base.with_(controller=ctrl, plant={**base.plant, "backend": "python"}, channel="lqr-gateway")

@@ -4,9 +4,9 @@ the limit, the classic CTC stays at the limit beyond controller.metrics' 5 ms an
 
 from __future__ import annotations
 
-from controller import metrics
-from controller import trajectory as trj
-from ssp import lqr_study
+from fivebar.controller import metrics
+from fivebar.controller import trajectory as trj
+from fivebar.ssp import lqr_study
 
 
 def test_without_the_criterion_the_lqr_crosses_vertical_like_below_the_torque_limit(fmu_build, tmp_path):

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from controller import metrics
+from fivebar.controller import metrics
 
 T = np.arange(0.0, 2.0 + 1e-9, 1e-3)
 GOAL = np.array([0.01, 0.1])
@@ -84,7 +84,7 @@ def test_the_same_error_away_from_the_crossings_does_not_fail_the_crossing_rule(
 
 
 def test_the_plan_comes_from_the_trajectory_sidecar():
-    from ssp.scenario import DEFAULT_TRAJECTORY
+    from fivebar.ssp.scenario import DEFAULT_TRAJECTORY
     p = metrics.Plan.from_trajectory(DEFAULT_TRAJECTORY)
     assert p.modes == (1, -1, 1) and len(p.crossing_times) == 2 and 0 < p.crossing_times[0] < p.crossing_times[1]
     assert p.goal == (0.05, 0.125)  # a return trip ends at its start

@@ -10,9 +10,9 @@ import math
 
 import numpy as np
 
-from ssp.cengine import CEngine
-from ssp.run import run_scenario
-from ssp.scenario import Scenario
+from fivebar.ssp.cengine import CEngine
+from fivebar.ssp.run import run_scenario
+from fivebar.ssp.scenario import Scenario
 
 SEEDS = 40
 NOISE = 0.5 * 2 * math.pi / 2 ** 17  # rad: half a count of the 2^17 encoders

@@ -22,13 +22,14 @@ from pathlib import Path
 
 import pytest
 
-from controller import locations
-from build_scripts.version import GENERATION_TOOL, VERSION
+from fivebar.controller import locations
+from fivebar.build_scripts.version import GENERATION_TOOL, VERSION
 
 REPO = Path(__file__).resolve().parents[1]
 PACKAGES = ("plant", "controller", "ssp", "build_scripts")
 FMUS = ("FiveBarPlant", "FiveBarController")
-ARTIFACTS = "build_scripts/artifacts"  # where setup.py puts them in the wheel; controller.locations.SHIPPED
+NAMESPACE = "fivebar"  # the one import name the wheel installs (pyproject package-dir: fivebar.plant is plant/)
+ARTIFACTS = f"{NAMESPACE}/build_scripts/artifacts"  # where setup.py puts them; controller.locations.SHIPPED
 
 
 def _python_build(out: Path, *what: str) -> Path:
@@ -63,7 +64,7 @@ def test_the_package_metadata_the_fmus_the_ssp_and_the_cli_carry_one_version(fmu
     `fivebar --version` all say it."""
     from fmpy import read_model_description
 
-    from ssp.fmus import build_system_ssp
+    from fivebar.ssp.fmus import build_system_ssp
     assert metadata.version("fivebar-fmi") == VERSION
     assert VERSION in GENERATION_TOOL
     for key, path in fmu_build.fmus.items():
@@ -71,14 +72,14 @@ def test_the_package_metadata_the_fmus_the_ssp_and_the_cli_carry_one_version(fmu
         assert (md.version, md.generationTool) == (VERSION, GENERATION_TOOL), key
     ssd = _ssd_root(build_system_ssp(tmp_path / "system.ssp"))
     assert (ssd.get("fileversion"), ssd.get("generationTool")) == (VERSION, GENERATION_TOOL)
-    res = subprocess.run([sys.executable, "-m", "ssp.cli", "--version"], capture_output=True, text=True, timeout=120)
+    res = subprocess.run([sys.executable, "-m", "fivebar.ssp.cli", "--version"], capture_output=True, text=True, timeout=120)
     assert (res.returncode, res.stdout.strip()) == (0, f"fivebar {VERSION}"), res.stderr
 
 
 def test_the_version_is_written_in_one_place():
     """pyproject.toml reads the version from build_scripts/version.py; no other file of the project spells it."""
     pyproject = (REPO / "pyproject.toml").read_text()
-    assert 'dynamic = ["version"]' in pyproject and 'attr = "build_scripts.version.VERSION"' in pyproject
+    assert 'dynamic = ["version"]' in pyproject and 'attr = "fivebar.build_scripts.version.VERSION"' in pyproject
     literal = re.compile(r"""\bVERSION\s*=\s*["']\d""")
     hits = [str(p.relative_to(REPO)) for pkg in PACKAGES for p in (REPO / pkg).rglob("*.py")
             if literal.search(p.read_text())]
@@ -97,7 +98,7 @@ def test_the_wheel_carries_both_fmus_in_fmi2_and_fmi3_and_fmpy_validates_them(wh
     here (the wheel build cross-compiles it as `fivebar build` does)."""
     from fmpy.validation import validate_fmu
 
-    from build_scripts.build import mingw_available
+    from fivebar.build_scripts.build import mingw_available
     with zipfile.ZipFile(wheel) as z:
         names = set(z.namelist())
         for model in FMUS:
@@ -137,15 +138,19 @@ def test_the_wheel_carries_every_data_file_of_the_packages(wheel):
     assert data, "no data file found: the check would pass on nothing"
     with zipfile.ZipFile(wheel) as z:
         names = set(z.namelist())
-    assert sorted(data - names) == []
+    assert sorted({f"{NAMESPACE}/{p}" for p in data} - names) == []
 
 
 def test_the_wheel_holds_the_packages_and_no_sources_tests_or_build_tree(wheel):
-    """Top level: the four packages and the metadata (the namespace step of issue 28 renames them); no C sources,
-    tests or build/ (the FMUs carry their own sources/)."""
+    """Top level: the `fivebar` namespace and the metadata, nothing named plant, controller, ssp or build_scripts
+    (PyPI has packages of those names); inside the namespace the four packages and no __init__.py of its own (a
+    PEP 420 namespace); no C sources, tests or build/ (the FMUs carry their own sources/)."""
     with zipfile.ZipFile(wheel) as z:
-        tops = {n.split("/")[0] for n in z.namelist()}
-    assert tops == {*PACKAGES, f"fivebar_fmi-{VERSION}.dist-info"}
+        names = z.namelist()
+    tops = {n.split("/")[0] for n in names}
+    assert tops == {NAMESPACE, f"fivebar_fmi-{VERSION}.dist-info"}
+    assert {n.split("/")[1] for n in names if n.startswith(f"{NAMESPACE}/") and n.count("/") > 1} == set(PACKAGES)
+    assert f"{NAMESPACE}/__init__.py" not in names
 
 
 def test_the_sdist_carries_the_c_sources_and_the_build_step(sdist):
@@ -163,8 +168,8 @@ def test_the_sdist_carries_the_c_sources_and_the_build_step(sdist):
 def test_a_checkout_builds_into_and_reads_from_its_build_folder(fmu_build):
     """The editable developer install (make demo / make test) keeps build/ at the checkout's root: where
     `fivebar build` writes is where every runner reads (ssp.system, the C engine, the gateway)."""
-    from controller.gateway import backends, ccycle_lib
-    from ssp import cengine, system
+    from fivebar.controller.gateway import backends, ccycle_lib
+    from fivebar.ssp import cengine, system
     assert locations.source_checkout() and locations.artifacts_dir() == REPO / "build"
     assert fmu_build.build_dir == REPO / "build"  # build() with no folder given, as `fivebar build`
     assert system.FMU_DIR == REPO / "build" / "fmu" and system.SSP_PATH.parent == REPO / "build" / "ssp"
@@ -175,7 +180,7 @@ def test_a_checkout_builds_into_and_reads_from_its_build_folder(fmu_build):
 def test_an_installed_fivebar_refuses_to_compile_with_the_reason(monkeypatch, tmp_path):
     """Without fmu_src/ beside the packages (site-packages), `fivebar build` says where the shipped FMUs are
     instead of failing in CMake (the error of issue 28)."""
-    from build_scripts import build
+    from fivebar.build_scripts import build
     monkeypatch.setattr(locations, "FMU_SRC", tmp_path / "fmu_src")
     with pytest.raises(locations.NoSources, match="fmu_src/ of a source checkout.*ships its FMUs prebuilt in"):
         build.build(tmp_path / "build")
@@ -184,7 +189,7 @@ def test_an_installed_fivebar_refuses_to_compile_with_the_reason(monkeypatch, tm
 
 def test_an_installed_fivebar_refuses_to_rewrite_its_shipped_trajectories(monkeypatch, tmp_path):
     """`fivebar plan --write-defaults` rewrites controller/data/: in site-packages it refuses, writing nothing."""
-    from controller import plan_cli
+    from fivebar.controller import plan_cli
     monkeypatch.setattr(locations, "FMU_SRC", tmp_path / "fmu_src")
     monkeypatch.setattr(plan_cli, "write_defaults", lambda plot=False: pytest.fail("it wrote the defaults"))
     args = plan_cli_args(plan_cli, ["--write-defaults", "--no-plot"])
@@ -274,8 +279,12 @@ def test_the_wheel_installed_offline_in_a_fresh_venv_runs_every_command_from_an_
     fresh_venv.run_in(work, "demo")
     assert (work / "results" / "index.html").is_file()
     assert _tree(fresh_venv.site) == before
-    # NAMESPACE STEP (issue 28 item 1, the lead's rename to fivebar.*): here, assert that
-    # `python -c "import plant"` (and controller, ssp, build_scripts) fails in this venv.
+    for name in PACKAGES:  # one import namespace: the project's folders are not top-level modules once installed
+        res = subprocess.run([str(fresh_venv.python), "-c", f"import {name}"], cwd=work, capture_output=True, text=True)
+        assert res.returncode != 0 and f"No module named '{name}'" in res.stderr, (name, res.stderr)
+    res = subprocess.run([str(fresh_venv.python), "-c", "import fivebar.plant, fivebar.ssp.cli"], cwd=work,
+                         capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
 
 
 @pytest.mark.slow
@@ -284,10 +293,10 @@ def test_the_sdist_installed_offline_builds_its_fmus_and_crosses_from_an_empty_f
     replacing the installed one; that fivebar crosses from an empty folder without touching site-packages."""
     fresh_venv.pip_install("setuptools>=70.1")  # the backend, from the wheelhouse (venv's own is older)
     fresh_venv.pip_install("--force-reinstall", "--no-deps", "--no-build-isolation", str(sdist))
-    md = subprocess.run([str(fresh_venv.python), "-c", "from controller import locations as l; "
+    md = subprocess.run([str(fresh_venv.python), "-c", "from fivebar.controller import locations as l; "
                          "print(l.source_checkout(), l.artifacts_dir())"], cwd=tmp_path, capture_output=True,
                         text=True, check=True)  # not from the checkout: python -c imports from its folder first
-    assert md.stdout.split() == ["False", str(fresh_venv.site / "build_scripts" / "artifacts")]
+    assert md.stdout.split() == ["False", str(fresh_venv.site / NAMESPACE / "build_scripts" / "artifacts")]
     before = _tree(fresh_venv.site)
     work = tmp_path / "empty"
     work.mkdir()

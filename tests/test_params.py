@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from plant import params
-from plant.params import ParameterError
+from fivebar.plant import params
+from fivebar.plant.params import ParameterError
 
 REFERENCE = params.DATA_DIR / "dextar_like.toml"
 

@@ -10,11 +10,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from plant import dynamics as dyn
-from plant import kinematics as kin
-from plant import params
-from plant import pinocchio_model as pm
-from plant import workspace as ws
+from fivebar.plant import dynamics as dyn
+from fivebar.plant import kinematics as kin
+from fivebar.plant import params
+from fivebar.plant import pinocchio_model as pm
+from fivebar.plant import workspace as ws
 
 N_STATES = 200
 SEEDS = {"dextar_like": 20161, "unequal_gravity": 20162}

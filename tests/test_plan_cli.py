@@ -9,9 +9,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from controller import planner as pl
-from controller import trajectory as tf
-from plant.params import load
+from fivebar.controller import planner as pl
+from fivebar.controller import trajectory as tf
+from fivebar.plant.params import load
 
 PSET = load("dextar_like")
 WM = pl.DEFAULT_WORKING_MODES
@@ -21,7 +21,7 @@ START, GOAL = (-0.04, 0.13), (0.03, 0.03)  # one way, across the locus
 
 @pytest.fixture(scope="module")
 def outputs(tmp_path_factory):
-    from ssp.cli import main as fivebar
+    from fivebar.ssp.cli import main as fivebar
     d = tmp_path_factory.mktemp("objectives")
     out = {}
     for obj in pl.OBJECTIVES:

@@ -8,10 +8,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from controller import planner as pl
-from plant import dynamics as dyn
-from plant import kinematics as kin
-from plant.params import load
+from fivebar.controller import planner as pl
+from fivebar.plant import dynamics as dyn
+from fivebar.plant import kinematics as kin
+from fivebar.plant.params import load
 
 PSET = load("dextar_like")
 P = PSET.model
@@ -281,8 +281,8 @@ def test_durations_off_the_grid_are_refused():
 def test_the_mapped_feedforward_equals_the_numeric_one_to_round_off(criterion, set_name):
     """planner.feedforward (node_function mapped, what `fivebar plan` prints) against feedforward_eq9/eq4 (the
     numeric model, sample by sample) on every 5th row of a shipped trajectory, the crossings' bands included."""
-    from controller import trajectory as trj
-    from plant.params import load
+    from fivebar.controller import trajectory as trj
+    from fivebar.plant.params import load
     pset = load(set_name)
     table = trj.load(trj.default_path(criterion, set_name))
     wm = tuple(table.meta["working_modes"])

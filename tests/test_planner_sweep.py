@@ -19,11 +19,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controller import checker
-from controller import planner as pl
-from ssp.bench.planner import Robot, sweep
-from controller import trajectory as tf
-from plant.params import load
+from fivebar.controller import checker
+from fivebar.controller import planner as pl
+from fivebar.ssp.bench.planner import Robot, sweep
+from fivebar.controller import trajectory as tf
+from fivebar.plant.params import load
 
 BASE = load("dextar_like")
 WM = pl.DEFAULT_WORKING_MODES
@@ -57,8 +57,8 @@ def evaluate(robot: Robot, tmp: Path) -> Outcome:
         assert abs(c.residual_ts) < 1e-6 * c.scale, (robot.index, c.residual_ts, c.scale)
     assert table.dt * 10 <= np.min(np.diff(traj.nodes)) + 1e-12  # the check's grid: >= 10x finer
     assert rep.peak_tau_eq9 <= tau_max
-    from ssp.run import run_scenario
-    from ssp.scenario import Scenario
+    from fivebar.ssp.run import run_scenario
+    from fivebar.ssp.scenario import Scenario
     model = robot.p.to_dict()
     sc = Scenario(trajectory=csv, plant_overrides=model, controller_overrides=model)
     m = run_scenario(sc).metrics
@@ -68,7 +68,7 @@ def evaluate(robot: Robot, tmp: Path) -> Outcome:
 
 @pytest.fixture(scope="module")
 def fmus():
-    from ssp.fmus import ensure_built
+    from fivebar.ssp.fmus import ensure_built
     ensure_built()
 
 
@@ -117,8 +117,8 @@ def test_whole_sweep_planned_and_crossed(fmus, tmp_path, capsys):
 
 
 def test_vertical_like_default_crossing_crosses_in_the_demo_with_both_fmus(fmus):
-    from ssp import demo
-    from ssp.run import run_scenario
+    from fivebar.ssp import demo
+    from fivebar.ssp.run import run_scenario
     sc = demo.demo_scenarios()[-1]
     assert sc.set_name == "vertical_like" and sc.law == "paper" and sc.estimator == "ekf"
     meta = sc.meta

@@ -13,10 +13,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ssp import master
-from ssp.cengine import CEngine
-from ssp.master import CoSimulation, PlantDiscarded
-from ssp.scenario import Scenario
+from fivebar.ssp import master
+from fivebar.ssp.cengine import CEngine
+from fivebar.ssp.master import CoSimulation, PlantDiscarded
+from fivebar.ssp.scenario import Scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -71,7 +71,7 @@ def test_a_step_still_discarded_at_the_smallest_halving_is_a_plant_discard_in_bo
 
 
 def test_a_campaign_counts_a_discarded_run_as_not_crossed_and_reports_the_rate_over_all_runs(fmu_build):
-    from ssp import campaign
+    from fivebar.ssp import campaign
     traj = Scenario().trajectory
     fails = FAILS.parameters()
     overrides = {c: {k: fails[c][k] for k in (FAILS.plant_overrides if c == "plant" else FAILS.controller_overrides)}
@@ -90,8 +90,8 @@ def test_a_campaign_counts_a_discarded_run_as_not_crossed_and_reports_the_rate_o
 
 
 def test_simulate_reports_a_discard_as_not_crossed(fmu_build, tmp_path, capsys):
-    from plant import exit_codes
-    from ssp import cli
+    from fivebar.plant import exit_codes
+    from fivebar.ssp import cli
     sets = [f"--set=plant.{k}={v}" for k, v in FAILS.plant_overrides.items()]
     sets += [f"--set=controller.{k}={v}" for k, v in FAILS.controller_overrides.items()]
     for engine in ("c", "fmpy"):

@@ -9,12 +9,12 @@ import math
 import numpy as np
 import pytest
 
-from plant import params
-from plant.simulation import Plant
-from ssp.bench import accuracy as ba
-from ssp.bench import reference
-from ssp import system
-from ssp.scenario import Scenario
+from fivebar.plant import params
+from fivebar.plant.simulation import Plant
+from fivebar.ssp.bench import accuracy as ba
+from fivebar.ssp.bench import reference
+from fivebar.ssp import system
+from fivebar.ssp.scenario import Scenario
 from test_c_core import c_params  # the core's ctypes structures (tests/ is on sys.path)
 
 D = C.c_double
@@ -92,8 +92,8 @@ def test_plant_fmu_with_solver_tol_follows_the_fine_rk4_reference(fmu_build, sce
     (-1e-3, "solver.tol = -0.001 must be >= 0"),
 ])
 def test_invalid_solver_tol_is_an_error_naming_it(fmu_build, value, fragment):
-    from ssp.cengine import CEngine
-    from ssp.master import CoSimulationError
+    from fivebar.ssp.cengine import CEngine
+    from fivebar.ssp.master import CoSimulationError
 
     sc = Scenario(plant_overrides={"solver.tol": value})
     with CEngine(parameters=sc.parameters()) as e:
@@ -169,17 +169,23 @@ def test_the_minimum_step_bounds_the_cores_rejections_and_leaves_its_arguments(f
     assert st == 7
     assert list(q) == list(q0) and list(dq) == list(dq0) and h_next.value == 2.5e-4
 def test_a_sample_lost_to_a_full_sensor_queue_is_counted_and_warned_at_1_10_100(plant_fmu):
-    """0.3 s of latency at 200 Hz keeps 60 samples in flight (the initialization allows up to 62); a 50 ms
-    communication step takes 10 more before any is delivered: the queue of 64 overflows every step."""
+    """A communication step longer than the queue holds at the sensor's rate: CAM_QUEUE + 6 samples taken in one
+    step before any is delivered (the plant delivers at the step's end), so every step loses samples and says so
+    at the 1st, 10th and 100th lost one, with a Warning, never worse. (A latency alone cannot overflow it: the
+    initialization bounds latency x rate below the queue.)"""
+    from fivebar.build_scripts.variables import CAM_QUEUE
+    rate = 200.0
+    cam = {"cam.enabled": 1, "cam.rate": rate, "cam.latency": 0.1}
+    h = (CAM_QUEUE + 6) / rate
     inst = plant_fmu(2, logging_on=True)
-    inst.initialize({"cam.enabled": 1, "cam.rate": 200.0, "cam.latency": 0.3})
-    status = [_do_step(inst, k * 0.05, 0.05) for k in range(30)]
-    assert max(status) == 1 and status[0] == 0  # Warning once the queue is full, never worse
+    inst.initialize(cam)
+    status = [_do_step(inst, k * h, h) for k in range(20)]
+    assert set(status) == {1}  # a Warning at every step, never worse
     warned = [m for s, _, m in inst.messages if s == 1 and "external-sensor queue full" in m]
     import re
     counts = [int(re.search(r"\): (\d+) samples? lost so far", m).group(1)) for m in warned]
-    assert counts[:2] == [1, 10] and all(c in (1, 10, 100) for c in counts), warned
+    assert counts == [1, 10, 100], warned
     ok = plant_fmu(2, logging_on=True)  # the same sensor at the 1 ms step loses nothing
-    ok.initialize({"cam.enabled": 1, "cam.rate": 200.0, "cam.latency": 0.3})
+    ok.initialize(cam)
     assert max(_do_step(ok, k * 1e-3, 1e-3) for k in range(600)) == 0
     assert not [m for s, _, m in ok.messages if "queue full" in m]

@@ -7,8 +7,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ssp.master import CoSimulation, CoSimulationError
-from ssp.scenario import Scenario
+from fivebar.ssp.master import CoSimulation, CoSimulationError
+from fivebar.ssp.scenario import Scenario
 
 T_END = 1.5  # s: through the first crossing (t* = 0.90 s)
 

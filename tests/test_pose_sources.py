@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from controller import pose_sources as ps
+from fivebar.controller import pose_sources as ps
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -31,10 +31,10 @@ def test_a_renamed_name_is_a_clear_error_that_names_its_successor(old, new):
 
 
 def test_every_layer_uses_the_vocabulary():
-    from controller import estimators as est
-    from ssp import study
-    from plant.params import load
-    from ssp import scenario
+    from fivebar.controller import estimators as est
+    from fivebar.ssp import study
+    from fivebar.plant.params import load
+    from fivebar.ssp import scenario
     assert scenario.ESTIMATORS == study.ESTIMATORS == {n: ps.codes(n) for n in ps.NAMES}
     assert scenario.Scenario().estimator in ps.NAMES
     with pytest.raises(ValueError, match="now called 'ekf'"):
@@ -47,7 +47,7 @@ def test_every_layer_uses_the_vocabulary():
 
 
 def test_the_fmu_documents_the_codes_with_the_names():
-    from build_scripts.variables import FMUS
+    from fivebar.build_scripts.variables import FMUS
     v = {x.name: x for x in FMUS["FiveBarController"].variables()}
     for par in ("est.method", "est.pose_source"):
         d = v[par].description

@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from controller import laws
-from controller import python_controller as pc
-from controller.reference_player import ReferencePlayer, TrajectoryFileError
-from plant import kinematics as kin
-from plant.params import dextar_like
+from fivebar.controller import laws
+from fivebar.controller import python_controller as pc
+from fivebar.controller.reference_player import ReferencePlayer, TrajectoryFileError
+from fivebar.plant import kinematics as kin
+from fivebar.plant.params import dextar_like
 
 P = dextar_like()
 WM = (-1, 1)
@@ -164,7 +164,7 @@ def test_same_inputs_give_bitwise_identical_outputs():
 
 
 def test_replay_of_a_logged_closed_loop_reproduces_its_torques_exactly():
-    from controller import closed_loop as cl
+    from fivebar.controller import closed_loop as cl
     r = cl.run(cl.Scenario(t_end=0.3, h_max=5e-4))
     S = r.series
     inp = {"q11_meas": S["q11_meas"], "q21_meas": S["q21_meas"], "x_meas": S["x"], "y_meas": S["y"]}

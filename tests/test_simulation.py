@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from plant import dynamics as dyn
-from plant import kinematics as kin
-from plant import params
-from plant.simulation import OUTPUT_NAMES, Plant, _Model, simulate_open_loop
+from fivebar.plant import dynamics as dyn
+from fivebar.plant import kinematics as kin
+from fivebar.plant import params
+from fivebar.plant.simulation import OUTPUT_NAMES, Plant, _Model, simulate_open_loop
 
 P = params.dextar_like()
 P_GRAVITY = P.replace(**{"gravity.y": -9.81})

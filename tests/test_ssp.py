@@ -17,17 +17,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ssp import system
-from ssp.master import CoSimulation
-from ssp.run import judge
-from ssp.scenario import Scenario
+from fivebar.ssp import system
+from fivebar.ssp.master import CoSimulation
+from fivebar.ssp.run import judge
+from fivebar.ssp.scenario import Scenario
 
 T_END = Scenario().t_end
 
 
 @pytest.fixture(scope="session")
 def ssp_file(fmu_build, tmp_path_factory) -> Path:
-    from ssp.fmus import build_system_ssp
+    from fivebar.ssp.fmus import build_system_ssp
     return build_system_ssp(tmp_path_factory.mktemp("ssp") / "FiveBarCrossing.ssp")
 
 
@@ -42,7 +42,7 @@ def jacobi_run(ssp_file):
 
 def test_ssd_and_ssv_validate_against_the_ssp_1_0_schemas(ssp_file, tmp_path):
     from fmpy.ssp.ssd import read_ssd, read_ssv
-    from ssp.ssp_builder import ssv_name
+    from fivebar.ssp.ssp_builder import ssv_name
     ssd = read_ssd(str(ssp_file))  # raises on schema violations
     with zipfile.ZipFile(ssp_file) as zf:
         zf.extractall(tmp_path)
@@ -61,8 +61,8 @@ def test_each_parameter_set_holds_only_its_components_parameters_and_together_ev
     """OMSimulator applies a set only up to the first name its component lacks: no set may name one."""
     import xml.etree.ElementTree as ET
     from fmpy import read_model_description
-    from ssp.scenario import Scenario
-    from ssp.ssp_builder import NS, ssv_name, system_parameters
+    from fivebar.ssp.scenario import Scenario
+    from fivebar.ssp.ssp_builder import NS, ssv_name, system_parameters
     zipfile.ZipFile(ssp_file).extractall(tmp_path)
     sc = Scenario()
     expected = system_parameters(sc.set_name, {k: sc.parameters()[system.PLANT][k] for k in (
@@ -81,7 +81,7 @@ def test_each_parameter_set_holds_only_its_components_parameters_and_together_ev
 
 def test_the_openmodelica_annotation_sits_in_the_system(ssp_file):
     import xml.etree.ElementTree as ET
-    from ssp.ssp_builder import NS
+    from fivebar.ssp.ssp_builder import NS
     root = ET.fromstring(zipfile.ZipFile(ssp_file).read("SystemStructure.ssd"))
     sysel = root.find(f"{{{NS['ssd']}}}System")
     ann = sysel.find(f"{{{NS['ssd']}}}Annotations/{{{NS['ssc']}}}Annotation")
@@ -91,11 +91,11 @@ def test_the_openmodelica_annotation_sits_in_the_system(ssp_file):
 
 
 def test_one_parameter_file_feeds_both_components(ssp_file):
-    from ssp.ssp_builder import read_ssp
+    from fivebar.ssp.ssp_builder import read_ssp
     spec = read_ssp(ssp_file)
     try:
         plant, ctrl = spec.parameters[system.PLANT], spec.parameters[system.CONTROLLER]
-        from plant.params import MODEL_KEYS
+        from fivebar.plant.params import MODEL_KEYS
         for k in MODEL_KEYS:  # the shared model, identical on both sides
             assert plant[k] == ctrl[k]
         assert plant["encoder.counts_per_rev"] == 2 ** 17 and "init.x" in plant and "ctrl.Kp" in ctrl
@@ -107,7 +107,7 @@ def test_one_parameter_file_feeds_both_components(ssp_file):
 
 
 def test_read_ssp_refuses_a_set_naming_what_its_component_lacks(ssp_file, tmp_path):
-    from ssp.ssp_builder import read_ssp, ssv_name
+    from fivebar.ssp.ssp_builder import read_ssp, ssv_name
     bad = tmp_path / "bad.ssp"
     with zipfile.ZipFile(ssp_file) as zin, zipfile.ZipFile(bad, "w") as zout:
         for item in zin.infolist():
@@ -134,8 +134,8 @@ def test_fmpy_simulate_ssp_runs_it_unchanged_and_agrees_with_our_jacobi_master(s
         ours = jacobi_run[f"plant.{name}"][1:n + 1]
         theirs = res[f"plant.{name}"][:n]
         assert np.abs(ours - theirs).max() < 2e-5, name
-    from plant import kinematics as kin
-    from plant.params import dextar_like
+    from fivebar.plant import kinematics as kin
+    from fivebar.plant.params import dextar_like
     p = dextar_like()
     kappa = [kin.kappa(p, np.array([r["plant.q11"], r["plant.q21"]]), np.array([r["plant.x"], r["plant.y"]]))
              for r in res]

@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 
-from controller import planner as pl
-from controller import trajectory as tf
-from ssp.cli import main as fivebar
+from fivebar.controller import planner as pl
+from fivebar.controller import trajectory as tf
+from fivebar.ssp.cli import main as fivebar
 
 
 @pytest.fixture(scope="module", params=[("ts", "dextar_like"), ("wd", "dextar_like"), ("ts", "vertical_like")],
@@ -49,7 +49,7 @@ def test_shipped_default_meets_its_criterion_and_its_recorded_torque(shipped_and
     """What matters of a shipped table, judged by the independent checker on the table itself: it crosses where
     the sidecar says, the criterion holds there to the solver's tolerance (relative to the terms that cancel),
     and the peak feed-forward torque is the one the sidecar recorded."""
-    from controller import checker
+    from fivebar.controller import checker
 
     crit, table, _ = shipped_and_fresh
     rep = checker.check(table, table.meta["params"])

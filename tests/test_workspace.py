@@ -9,13 +9,13 @@ import math
 import numpy as np
 import pytest
 
-from plant import kinematics as kin
-from plant import params
-from plant import plots
-from plant import summary
-from plant import workspace as ws
-from ssp.cli import plot as plot_cmd
-from ssp.cli import summary as summary_cmd
+from fivebar.plant import kinematics as kin
+from fivebar.plant import params
+from fivebar.plant import plots
+from fivebar.plant import summary
+from fivebar.plant import workspace as ws
+from fivebar.ssp.cli import plot as plot_cmd
+from fivebar.ssp.cli import summary as summary_cmd
 
 P = params.dextar_like()
 P_UNEQUAL = P.replace(**{"leg1.lp": 0.1, "leg2.ld": 0.07, "leg2.dist.c": 0.035})

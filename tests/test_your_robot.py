@@ -21,12 +21,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controller import planner as pl
-from controller import trajectory as tf
-from ssp.bench.planner import Robot, sweep
-from plant import exit_codes
-from plant import params as parameters
-from ssp import cli
+from fivebar.controller import planner as pl
+from fivebar.controller import trajectory as tf
+from fivebar.ssp.bench.planner import Robot, sweep
+from fivebar.plant import exit_codes
+from fivebar.plant import params as parameters
+from fivebar.ssp import cli
 
 DEFAULT_ROBOTS = 5  # sweep robots in the default run
 SLOW_ROBOTS = 20  # in the slow run
@@ -55,7 +55,7 @@ class Planned:
 
 @pytest.fixture(scope="module")
 def fmus():
-    from ssp.fmus import ensure_built
+    from fivebar.ssp.fmus import ensure_built
     ensure_built()
 
 
@@ -166,9 +166,9 @@ def end_to_end(pl_: Planned, tmp: Path, check_oms) -> None:
 def check_oms(foreign_tool_fn):
     """OMSimulator runs the .ssp unchanged (from a folder without the trajectory) and the run crosses as planned
     on the robot."""
-    from ssp.master import RunResult
-    from ssp.run import judge
-    from ssp.scenario import Scenario
+    from fivebar.ssp.master import RunResult
+    from fivebar.ssp.run import judge
+    from fivebar.ssp.scenario import Scenario
     exe = foreign_tool_fn("OMSimulator")
 
     def check(pl_: Planned, ssp: Path, tmp: Path) -> None:
@@ -245,7 +245,7 @@ def test_an_edited_toml_after_planning_is_refused_as_edited(planned, tmp_path):
 # ---------------------------------------------------------------------------------------------- bad input
 
 def test_the_api_takes_a_name_a_toml_or_a_set_by_the_same_rules(planned):
-    from ssp.scenario import Scenario, for_robot
+    from fivebar.ssp.scenario import Scenario, for_robot
     p = planned(0)
     for robot in (None, str(p.toml), p.toml, p.pset):
         sc = for_robot(robot, p.csv)
@@ -323,7 +323,7 @@ def test_bad_input_is_one_line_naming_file_key_and_value_and_nothing_is_written(
 # ---------------------------------------------------------------------------------------------- hil, demo, ssp
 
 def test_hil_runs_the_robot_and_trajectory_its_config_names(planned, tmp_path):
-    from controller.gateway import config as gwconfig
+    from fivebar.controller.gateway import config as gwconfig
     p = planned(0)
     cfg = tmp_path / "my_hil.toml"
     cfg.write_text(f'params = "{p.toml}"\ntrajectory = "{p.csv}"\n'
@@ -357,7 +357,7 @@ def test_demo_runs_the_users_robot_on_its_trajectory(planned, tmp_path):
 
 
 def test_the_ssp_carries_its_robot_and_trajectory_and_refuses_params(planned, tmp_path):
-    from ssp.ssp_builder import read_ssp, ssp_robot
+    from fivebar.ssp.ssp_builder import read_ssp, ssp_robot
     import shutil
     p = planned(2)
     ssp = tmp_path / "r.ssp"
@@ -375,15 +375,15 @@ def test_the_ssp_carries_its_robot_and_trajectory_and_refuses_params(planned, tm
     rc, out, err = run_cli("simulate", "--ssp", ssp, "--params", p.toml, "--out", tmp_path / "s")
     assert rc == exit_codes.BAD_INPUT and "the .ssp carries its robot" in err
     # the shipped .ssp still holds the shipped robot and trajectory
-    from ssp import system
+    from fivebar.ssp import system
     robot, traj = ssp_robot(system.SSP_PATH)
     assert robot.model.to_dict() == parameters.load("dextar_like").model.to_dict()
     assert traj.read_bytes() == (tf.DATA_DIR / "default_crossing.csv").read_bytes()
 
 
 def test_bench_sections_that_simulate_run_the_users_robot(planned):
-    from ssp.bench import reference
-    from ssp.scenario import for_robot
+    from fivebar.ssp.bench import reference
+    from fivebar.ssp.scenario import for_robot
     p = planned(0)
     ref = reference.reference_run(for_robot(p.toml, p.csv))
     assert ref["scenario"].parameters()["plant"]["base.d"] == p.pset.model.d != parameters.load("dextar_like").model.d
@@ -398,12 +398,12 @@ def test_libcosim_runs_the_robots_ssp_unchanged_and_it_crosses_as_planned(i, pla
     Not compared sample by sample with our Jacobi run: on sweep robot 1 the two first differ by 1e-15 m at
     0.65 s, after the crossing, and the difference grows to 2.8e-6 m (our C engine and FMPy agree to the bit)."""
     import zipfile
-    from controller import metrics
+    from fivebar.controller import metrics
     from libcosimpy.CosimEnums import CosimVariableType
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
     from libcosimpy.CosimObserver import CosimObserver
-    from ssp.scenario import Scenario
+    from fivebar.ssp.scenario import Scenario
     p = planned(i)
     ssp = tmp_path / "r.ssp"
     assert run_cli("ssp", "--params", p.toml, "--trajectory", p.csv, "--out", ssp)[0] == 0

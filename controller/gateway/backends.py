@@ -14,9 +14,9 @@ from abc import ABC, abstractmethod
 from pathlib import Path
 from typing import Any, Mapping
 
-from controller import locations
-from controller.fmu_instance import FmuError, FmuInstance, ValueRefused
-from plant import exit_codes
+from fivebar.controller import locations
+from fivebar.controller.fmu_instance import FmuError, FmuInstance, ValueRefused
+from fivebar.plant import exit_codes
 
 DEFAULT_PLANT_FMU = locations.artifacts_dir() / "fmu" / "FiveBarPlant.fmu"
 DEFAULT_CONTROLLER_FMU = locations.artifacts_dir() / "fmu" / "FiveBarController.fmu"
@@ -85,7 +85,7 @@ class _Fmu2(FmuInstance):
         """A parameter of the configuration (``<instance>.params``): an unknown name, a value of the wrong type
         or one the FMU refuses is a BackendRefused naming it."""
         if name not in self.vars:
-            from plant.cli_args import closest
+            from fivebar.plant.cli_args import closest
             raise BackendRefused(f"{self.instance}.params: {self.md.modelName} has no variable {name!r}"
                                  f"{closest(name, self.vars)}")
         where = f"{self.instance}.params: {name} = {value!r}"
@@ -202,7 +202,7 @@ class PythonReferenceController(ControllerAdapter):
         self.restart(0.0)
 
     def restart(self, t: float) -> None:
-        from controller.python_controller import PythonController
+        from fivebar.controller.python_controller import PythonController
 
         self.c = PythonController(dict(self.params))
         self.c.initialize()
@@ -273,8 +273,8 @@ class FmuPlant(PlantBackend):
 
 class PythonPlant(PlantBackend):
     def __init__(self, params: Mapping[str, Any] | None = None) -> None:
-        from plant.params import load
-        from plant.simulation import Plant
+        from fivebar.plant.params import load
+        from fivebar.plant.simulation import Plant
 
         p = dict(params or {})
         pset = load(str(p.pop("parameter_set", "dextar_like")))
@@ -309,8 +309,8 @@ PLANTS = {"fmu": FmuPlant, "python": PythonPlant}
 def scenario_defaults(ref_file: str | None = None) -> dict[str, Any]:
     """Start pose and working modes of the plant from the controller's reference (its first sample and its
     sidecar), as the plain co-simulation does: the plant starts at rest where the trajectory starts."""
-    from controller.python_controller import DEFAULT_REF_FILE
-    from controller.reference_player import ReferencePlayer
+    from fivebar.controller.python_controller import DEFAULT_REF_FILE
+    from fivebar.controller.reference_player import ReferencePlayer
 
     player = ReferencePlayer(ref_file or DEFAULT_REF_FILE)
     x0, _, _ = player.first()
@@ -326,7 +326,7 @@ def make_controller(spec: Mapping[str, Any]) -> ControllerAdapter:
         raise BackendRefused(f"controller.backend = {name!r} unknown (known: {', '.join(CONTROLLERS)})")
     params = dict(spec.get("params", {}))
     if isinstance(params.get("ctrl.law"), str):  # a law by name (controller.laws.LAW_NAMES) or by number
-        from controller.laws import law_by_name
+        from fivebar.controller.laws import law_by_name
         text = params["ctrl.law"]
         try:
             params["ctrl.law"] = law_by_name(int(text) if text.strip().isdigit() else text.strip())

@@ -1,5 +1,5 @@
 """The gateway bench, the one measuring library of ``fivebar bench --section gateway`` (ssp.bench.gateway words its
-rows) and of ``python -m controller.gateway.bench``: the cost per lock-step cycle, against the Python backends too,
+rows) and of ``python -m fivebar.controller.gateway.bench``: the cost per lock-step cycle, against the Python backends too,
 real-time 1 kHz runs and crossings, the host alone.
 
 The lock-step cost uses simulated drives in this process on the virtual bus, so its "gateway" includes the
@@ -17,8 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from controller.gateway import backends, config, loop
-from controller.gateway.drives import StartupError
+from fivebar.controller.gateway import backends, config, loop
+from fivebar.controller.gateway.drives import StartupError
 
 TARGET_US = 300.0  # per lock-step cycle with both FMUs: 1 kHz fits with room for the OS
 WORK_TARGET_US = 100.0  # the gateway's own work per real-time cycle, drives out of process (issue 13)
@@ -151,7 +151,7 @@ def host_baseline(runs: int = 10, seconds: float = 4.8, protocol: str = "cia402"
     of the crossings row, measured beside it."""
     import threading
 
-    from controller.gateway import ccycle, rt
+    from fivebar.controller.gateway import ccycle, rt
 
     cfg = config.load(f"{protocol}_sim")
     max_late, _ = cfg.safety.late_budget(cfg.period)
@@ -235,11 +235,11 @@ def section_gateway(quick: bool, build: object = None, runs: int | None = None) 
     return out
 
 
-if __name__ == "__main__":  # python -m controller.gateway.bench [--quick] [--runs N]
+if __name__ == "__main__":  # python -m fivebar.controller.gateway.bench [--quick] [--runs N]
     import argparse
     import json
 
-    ap = argparse.ArgumentParser(prog="python -m controller.gateway.bench")
+    ap = argparse.ArgumentParser(prog="python -m fivebar.controller.gateway.bench")
     ap.add_argument("--quick", action="store_true", help="a smoke run: shorter, 2 crossings per protocol")
     ap.add_argument("--runs", type=int, default=None, help="real-time crossings per protocol (default 10)")
     a = ap.parse_args()

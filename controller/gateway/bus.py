@@ -10,7 +10,7 @@ from typing import Callable, Iterator
 
 import can
 
-from controller.gateway.faults import SEND_BUS_OFF, SEND_INJECTED
+from fivebar.controller.gateway.faults import SEND_BUS_OFF, SEND_INJECTED
 
 FrameListener = Callable[[can.Message], None]
 

@@ -25,13 +25,13 @@ import can
 import logging
 import numpy as np
 
-from controller.gateway import backends, cia402, injection, odrive
-from controller.gateway.ccycle_lib import (CALLBACK_ERROR, FAULTS, HOOK, NEVER, REC_COLS, STATE_CALLBACK,
+from fivebar.controller.gateway import backends, cia402, injection, odrive
+from fivebar.controller.gateway.ccycle_lib import (CALLBACK_ERROR, FAULTS, HOOK, NEVER, REC_COLS, STATE_CALLBACK,
                                            STEP_CALLBACK, TRANSPORTS, _CANOPEN_TYPES, Cycle, CycleError, FaultRec,
                                            Field, Frame, _F32, _fn, library, RECV_HOOK, SEND_HOOK)
-from controller.gateway.ccycle_records import Drainer, use_ring_logger
-from controller.gateway.failing_controller import FailingController
-from controller.gateway.faults import FaultEvent
+from fivebar.controller.gateway.ccycle_records import Drainer, use_ring_logger
+from fivebar.controller.gateway.failing_controller import FailingController
+from fivebar.controller.gateway.faults import FaultEvent
 
 log = logging.getLogger(__name__)
 

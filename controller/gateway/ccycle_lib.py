@@ -8,9 +8,9 @@ import ctypes
 import sys
 from pathlib import Path
 
-from controller import locations
-from controller.c_abi import layout_mismatches, read_layout
-from controller.gateway.faults import Fault
+from fivebar.controller import locations
+from fivebar.controller.c_abi import layout_mismatches, read_layout
+from fivebar.controller.gateway.faults import Fault
 
 LIB_NAME = "libfivebar_gwcycle.dylib" if sys.platform == "darwin" else "libfivebar_gwcycle.so"
 TRANSPORTS = {"udp_loopback": 0, "socketcan": 1}

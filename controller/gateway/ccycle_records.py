@@ -15,9 +15,9 @@ from typing import Any
 import can
 import numpy as np
 
-from controller.gateway import backends, faults
-from controller.gateway.ccycle_lib import FAULTS, LOG_FORWARD, R, FaultRec, Log, LogEntry, library
-from controller.gateway.faults import Fault, FaultEvent, fault_text, statusword_text
+from fivebar.controller.gateway import backends, faults
+from fivebar.controller.gateway.ccycle_lib import FAULTS, LOG_FORWARD, R, FaultRec, Log, LogEntry, library
+from fivebar.controller.gateway.faults import Fault, FaultEvent, fault_text, statusword_text
 
 
 def read_ring(buf: np.ndarray, done: int, count, running: bool = True) -> tuple[np.ndarray, int, int]:

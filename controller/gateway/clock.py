@@ -9,7 +9,7 @@ from typing import Callable
 
 import numpy as np
 
-from controller.gateway.ring import Ring
+from fivebar.controller.gateway.ring import Ring
 
 
 class LockStepClock:

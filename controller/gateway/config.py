@@ -15,7 +15,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from plant import exit_codes
+from fivebar.plant import exit_codes
 
 DATA_DIR = Path(__file__).resolve().parent / "data"
 EXAMPLES_DIR = DATA_DIR  # shipped with the package (pyproject package-data: gateway/data/*)
@@ -214,7 +214,7 @@ TOP_KEYS = ("params", "trajectory")  # the robot and its trajectory, before the 
 
 def _robot(where: str, raw: dict[str, Any], path: Path | None) -> dict[str, Any]:
     """params (a set name or TOML, relative to the config file) and trajectory (a CSV with its sidecar)."""
-    from plant import params as parameters
+    from fivebar.plant import params as parameters
     out: dict[str, Any] = {}
     for key in TOP_KEYS:
         if key in raw and not isinstance(raw[key], str):

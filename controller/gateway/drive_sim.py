@@ -33,10 +33,10 @@ from typing import Sequence
 
 import numpy as np
 
-from controller.gateway import rt
-from controller.gateway.config import GatewayConfig
-from controller.gateway.injection import STALL_DEFAULT, Injection
-from controller.gateway.sim_drives import SimWorld
+from fivebar.controller.gateway import rt
+from fivebar.controller.gateway.config import GatewayConfig
+from fivebar.controller.gateway.injection import STALL_DEFAULT, Injection
+from fivebar.controller.gateway.sim_drives import SimWorld
 
 READY = "drive_sim ready"
 STATS = "drive_sim stats "
@@ -59,7 +59,7 @@ def serve(cfg: GatewayConfig, injections: Sequence[Injection], seed: int, truth_
     """The simulator's loop, until SIGTERM (or its parent dies)."""
     import can
 
-    from controller.gateway import backends
+    from fivebar.controller.gateway import backends
 
     stop = False
 
@@ -175,7 +175,7 @@ class DriveSimProcess:
     def start(self) -> "DriveSimProcess":
         spec = Path(self.tmp.name) / "spec.pickle"
         spec.write_bytes(pickle.dumps({"cfg": self.cfg, "injections": self.injections, "seed": self.seed}))
-        cmd = [sys.executable, "-m", "controller.gateway.drive_sim", "--spec", str(spec), "--truth",
+        cmd = [sys.executable, "-m", "fivebar.controller.gateway.drive_sim", "--spec", str(spec), "--truth",
                str(self.truth_path), "--priority", str(self.priority)]
         if self.cpu is not None:
             cmd += ["--cpu", str(self.cpu)]
@@ -229,7 +229,7 @@ class DriveSimProcess:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m controller.gateway.drive_sim", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m fivebar.controller.gateway.drive_sim", description=__doc__.split("\n")[0])
     ap.add_argument("--spec", required=True, help="pickle of {cfg, injections, seed} (written by DriveSimProcess)")
     ap.add_argument("--truth", help="where to write the plant's truth (.npy) on exit")
     ap.add_argument("--cpu", type=int, help="pin to this CPU")

@@ -24,12 +24,12 @@ from abc import ABC, abstractmethod
 import can
 import canopen
 
-from controller.gateway import cia402, odrive
-from controller.gateway.bus import GatewayBus
-from controller.gateway.cia402 import State
-from controller.gateway.config import GatewayConfig
-from controller.gateway.faults import Fault, fault_text
-from controller.gateway.supervisor import AxisFeedback, Supervisor
+from fivebar.controller.gateway import cia402, odrive
+from fivebar.controller.gateway.bus import GatewayBus
+from fivebar.controller.gateway.cia402 import State
+from fivebar.controller.gateway.config import GatewayConfig
+from fivebar.controller.gateway.faults import Fault, fault_text
+from fivebar.controller.gateway.supervisor import AxisFeedback, Supervisor
 
 log = logging.getLogger(__name__)
 

@@ -3,8 +3,8 @@ FMU returning fmi2Error does. The C cycle unwraps it (the inner controller steps
 
 from __future__ import annotations
 
-from controller.gateway import backends
-from controller.gateway.faults import injected_step_message
+from fivebar.controller.gateway import backends
+from fivebar.controller.gateway.faults import injected_step_message
 
 
 class FailingController(backends.ControllerAdapter):

@@ -7,8 +7,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from enum import Enum
 
-from controller.gateway import cia402
-from controller.gateway.config import Axis
+from fivebar.controller.gateway import cia402
+from fivebar.controller.gateway.config import Axis
 
 
 class Fault(str, Enum):

@@ -27,21 +27,21 @@ from typing import Any, Callable, Sequence
 import can
 import numpy as np
 
-from controller.gateway import backends, ccycle, ccycle_records
-from controller.gateway.bus import GatewayBus, open_bus
-from controller.gateway.clock import LockStepClock, RealTimeClock, SimulatedClock
-from controller.gateway.config import GatewayConfig
-from controller.gateway.drives import DriveProtocol, StartupError, make_protocol
-from controller.gateway import rt
-from controller.gateway.recorder import Recorder
-from controller.gateway.ring import Ring
-from controller.gateway.injection import SIM_FAULTS, Injection, stall_refused
-from controller.gateway.sim_drives import SimWorld
-from controller.gateway import faults
-from controller.gateway.failing_controller import FailingController
-from controller.gateway.faults import Fault
-from controller.gateway.summary import RunSummary, summarize
-from controller.gateway.supervisor import Supervisor
+from fivebar.controller.gateway import backends, ccycle, ccycle_records
+from fivebar.controller.gateway.bus import GatewayBus, open_bus
+from fivebar.controller.gateway.clock import LockStepClock, RealTimeClock, SimulatedClock
+from fivebar.controller.gateway.config import GatewayConfig
+from fivebar.controller.gateway.drives import DriveProtocol, StartupError, make_protocol
+from fivebar.controller.gateway import rt
+from fivebar.controller.gateway.recorder import Recorder
+from fivebar.controller.gateway.ring import Ring
+from fivebar.controller.gateway.injection import SIM_FAULTS, Injection, stall_refused
+from fivebar.controller.gateway.sim_drives import SimWorld
+from fivebar.controller.gateway import faults
+from fivebar.controller.gateway.failing_controller import FailingController
+from fivebar.controller.gateway.faults import Fault
+from fivebar.controller.gateway.summary import RunSummary, summarize
+from fivebar.controller.gateway.supervisor import Supervisor
 
 log = logging.getLogger(__name__)
 
@@ -54,7 +54,7 @@ def pose_source_refused(cfg: GatewayConfig) -> str | None:
     """Why the gateway cannot run the controller's est.pose_source, or None: it feeds the controller the encoders
     (q11_meas, q21_meas, dq11_meas, dq21_meas) and wires no external pose and no camera, so a controller told to
     estimate from them (1 external, 2 fused) would run on inputs nobody sets."""
-    from controller.pose_sources import FROM_ENCODERS, POSE_SOURCE_CODES
+    from fivebar.controller.pose_sources import FROM_ENCODERS, POSE_SOURCE_CODES
 
     v = cfg.controller.get("params", {}).get("est.pose_source", FROM_ENCODERS)
     try:
@@ -437,7 +437,7 @@ def run(cfg: GatewayConfig, *, sim: bool, duration: float | None = None, injecti
     Real time with ``sim``: the simulated drives run in their own process (``drive_sim``) behind a bus that
     crosses processes; the gateway asks for SCHED_FIFO, its CPU and mlockall (``loop.rt_priority``, ``loop.cpu``,
     ``loop.lock_memory``; what was granted goes to ``announce`` and into the summary) and gives them back after."""
-    from controller.gateway import drive_sim
+    from fivebar.controller.gateway import drive_sim
 
     sim_proc = None
     chan_dir = None

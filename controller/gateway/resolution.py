@@ -46,7 +46,7 @@ import math
 
 import numpy as np
 
-from controller.gateway.config import GatewayConfig
+from fivebar.controller.gateway.config import GatewayConfig
 
 
 def torque_error(cfg: GatewayConfig, tau_peak: float) -> float:
@@ -58,8 +58,8 @@ def torque_error(cfg: GatewayConfig, tau_peak: float) -> float:
 
 def _path_poses(ref_file: str | None, dt: float):
     """The reference player's poses every dt along the path, and its working modes."""
-    from controller.python_controller import DEFAULT_REF_FILE
-    from controller.reference_player import ReferencePlayer
+    from fivebar.controller.python_controller import DEFAULT_REF_FILE
+    from fivebar.controller.reference_player import ReferencePlayer
 
     player = ReferencePlayer(ref_file or DEFAULT_REF_FILE)
     wm = tuple(player.meta.get("working_modes", (-1, 1)))
@@ -68,8 +68,8 @@ def _path_poses(ref_file: str | None, dt: float):
 
 def max_gain(ref_file: str | None = None, parameter_set: str = "dextar_like", dt: float = 0.01) -> float:
     """g_max = max ||d(x'')/d(tau)||_2 along the reference path [m/s^2 per N m] (plant without friction)."""
-    from plant.params import load
-    from plant.simulation import _Model, initial_state
+    from fivebar.plant.params import load
+    from fivebar.plant.simulation import _Model, initial_state
 
     p = load(parameter_set).model
     m = _Model(p, False)
@@ -94,8 +94,8 @@ def max_gain(ref_file: str | None = None, parameter_set: str = "dextar_like", dt
 def max_pose_gain(ref_file: str | None = None, parameter_set: str = "dextar_like", dt: float = 0.001) -> float:
     """j_max = max ||dx/dq_a||_2 = ||A_r^-1 B||_2 [m/rad] along the reference path, where the planned pose is
     out of the singular band (|kappa| >= ctrl.eps_sing; inside it the DGM's gain is unbounded along t_s)."""
-    from plant import kinematics as kin
-    from plant.params import load
+    from fivebar.plant import kinematics as kin
+    from fivebar.plant.params import load
 
     p = load(parameter_set).model
     eps = eps_sing(parameter_set)
@@ -111,7 +111,7 @@ def max_pose_gain(ref_file: str | None = None, parameter_set: str = "dextar_like
 
 def encoder_cell(parameter_set: str = "dextar_like") -> float:
     """Dq = 2 pi / encoder.counts_per_rev [rad]: one count of the plant's encoders (0 for an ideal encoder)."""
-    from plant.params import load
+    from fivebar.plant.params import load
 
     n = float(load(parameter_set).sensors.get("encoder.counts_per_rev", 0))
     return 2.0 * math.pi / n if n > 0 else 0.0
@@ -129,7 +129,7 @@ def cell_bound(ref_file: str | None = None) -> float:
 
 def eps_sing(parameter_set: str = "dextar_like") -> float:
     """The controller's singular band half-width |kappa| < ctrl.eps_sing, inside which the bound claims nothing."""
-    from plant.params import load
+    from fivebar.plant.params import load
 
     return float(load(parameter_set).control.get("ctrl.eps_sing", 0.05))
 

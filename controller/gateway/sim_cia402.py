@@ -21,10 +21,10 @@ import can
 import canopen
 from canopen.nmt import NmtSlave
 
-from controller.gateway import cia402
-from controller.gateway.cia402 import State
-from controller.gateway.config import Axis, GatewayConfig
-from controller.gateway.injection import DriveFaults
+from fivebar.controller.gateway import cia402
+from fivebar.controller.gateway.cia402 import State
+from fivebar.controller.gateway.config import Axis, GatewayConfig
+from fivebar.controller.gateway.injection import DriveFaults
 
 
 class _LockStepNmtSlave(NmtSlave):

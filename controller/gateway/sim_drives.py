@@ -16,12 +16,12 @@ from typing import Sequence
 
 import can
 
-from controller.gateway.backends import PlantBackend
-from controller.gateway.config import GatewayConfig
-from controller.gateway.injection import DriveFaults, Injection
-from controller.gateway.ring import Ring
-from controller.gateway.sim_cia402 import SimCia402Drive
-from controller.gateway.sim_odrive import SimOdrive
+from fivebar.controller.gateway.backends import PlantBackend
+from fivebar.controller.gateway.config import GatewayConfig
+from fivebar.controller.gateway.injection import DriveFaults, Injection
+from fivebar.controller.gateway.ring import Ring
+from fivebar.controller.gateway.sim_cia402 import SimCia402Drive
+from fivebar.controller.gateway.sim_odrive import SimOdrive
 
 
 class SimWorld:

@@ -9,9 +9,9 @@ from typing import Any
 
 import can
 
-from controller.gateway import odrive
-from controller.gateway.config import Axis, GatewayConfig
-from controller.gateway.injection import DriveFaults
+from fivebar.controller.gateway import odrive
+from fivebar.controller.gateway.config import Axis, GatewayConfig
+from fivebar.controller.gateway.injection import DriveFaults
 
 
 class SimOdrive:

@@ -8,7 +8,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from controller import metrics
+from fivebar.controller import metrics
 
 
 @dataclass
@@ -79,8 +79,8 @@ def summarize(gw: Any, wall: float = 0.0) -> RunSummary:
         out.modes = assembly_modes(truth[:, 3])
         ref = gw.cfg.controller.get("params", {}).get("ref.file")
         try:
-            from controller.python_controller import DEFAULT_REF_FILE
-            from controller.reference_player import ReferencePlayer
+            from fivebar.controller.python_controller import DEFAULT_REF_FILE
+            from fivebar.controller.reference_player import ReferencePlayer
 
             player = ReferencePlayer(ref or DEFAULT_REF_FILE)
             goal, _, _ = player.last()
@@ -96,10 +96,10 @@ def summarize(gw: Any, wall: float = 0.0) -> RunSummary:
 
 
 def judge(gw: Any, truth: np.ndarray, ref_file: str | None = None) -> metrics.Metrics:
-    """controller.metrics' verdict on a simulated-drive run: the plant's truth (pose, kappa) at every plant step,
+    """fivebar.controller.metrics' verdict on a simulated-drive run: the plant's truth (pose, kappa) at every plant step,
     the controller's commanded torque and status of the cycle at that time, the reference pose x_d(t)."""
-    from controller.python_controller import CONTROL_DEFAULTS, DEFAULT_REF_FILE
-    from controller.reference_player import ReferencePlayer
+    from fivebar.controller.python_controller import CONTROL_DEFAULTS, DEFAULT_REF_FILE
+    from fivebar.controller.reference_player import ReferencePlayer
 
     player = ReferencePlayer(ref_file or DEFAULT_REF_FILE)
     gw._plan = metrics.Plan.from_meta(player.meta)  # the summary reports its modes

@@ -10,8 +10,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from controller.gateway.config import Axis, Safety
-from controller.gateway.faults import Fault, FaultEvent, fault_text
+from fivebar.controller.gateway.config import Axis, Safety
+from fivebar.controller.gateway.faults import Fault, FaultEvent, fault_text
 
 
 @dataclass

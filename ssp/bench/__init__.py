@@ -4,6 +4,6 @@ statistics and the table; ``reference``: the run the steppers replay; ``steppers
 ``tools``: the tool runners), and ``command``: SECTIONS, the command's options and its run.
 """
 
-from ssp.bench.command import SECTIONS, add_arguments, run
+from fivebar.ssp.bench.command import SECTIONS, add_arguments, run
 
 __all__ = ["SECTIONS", "add_arguments", "run"]

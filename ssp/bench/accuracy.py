@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from ssp import system
+from fivebar.ssp import system
 
 ERROR_TARGET_M = 1e-9
 COST_TARGET_US = 1.5
@@ -34,8 +34,8 @@ DP54_H_MAX = 1e-3
 
 def _replay(sc, settings: dict, tau: np.ndarray, t: np.ndarray) -> np.ndarray:
     """x, y of the plant FMU after each step of the torque sequence."""
-    from ssp.bench.reference import PLANT_INPUTS
-    from ssp.bench.steppers import _Fmi2Stepper
+    from fivebar.ssp.bench.reference import PLANT_INPUTS
+    from fivebar.ssp.bench.steppers import _Fmi2Stepper
 
     params = {**sc.parameters()[system.PLANT], **settings}
     s = _Fmi2Stepper(system.PLANT, system.fmu_path(system.PLANT), params, PLANT_INPUTS, sc.t_end)
@@ -56,7 +56,7 @@ def _closed(sc, settings: dict, repeats: int = 1) -> tuple[np.ndarray, np.ndarra
     """The closed loop on the C engine: x/y, the plant's doStep time of each step [s], the signals. Each step
     does the same work in every repeat, so the step's time is the least over the repeats: what the machine's
     other load added is gone."""
-    from ssp.cengine import CEngine
+    from fivebar.ssp.cengine import CEngine
 
     s = sc.with_(plant_overrides={**sc.plant_overrides, **settings})
     dt = None
@@ -73,7 +73,7 @@ def _dev(a: np.ndarray, b: np.ndarray) -> float:
 
 def study(quick: bool = False) -> dict[str, Any]:
     """The work-precision table (see the module docstring)."""
-    from ssp.scenario import Scenario
+    from fivebar.ssp.scenario import Scenario
 
     sc = Scenario()
     h_ref = 1e-5 if quick else 1e-6
@@ -130,8 +130,8 @@ def format_study(res: dict[str, Any]) -> str:
 
 def section_plant_accuracy(quick: bool, build) -> dict:
     """The bench section: the study, printed, with its best settings as table rows."""
-    from ssp.bench.table import row
-    from ssp.bench.tools import DP54_SETTINGS
+    from fivebar.ssp.bench.table import row
+    from fivebar.ssp.bench.tools import DP54_SETTINGS
 
     res = study(quick)
     print(format_study(res))

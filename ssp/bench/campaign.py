@@ -10,10 +10,10 @@ import subprocess
 import time
 from pathlib import Path
 
-from ssp import system
-from ssp.bench.reference import reference_run
-from ssp.bench.table import _fmt, paired_ratio, row, stats
-from ssp.bench.tools import DP54_SETTINGS, libcosim_campaign
+from fivebar.ssp import system
+from fivebar.ssp.bench.reference import reference_run
+from fivebar.ssp.bench.table import _fmt, paired_ratio, row, stats
+from fivebar.ssp.bench.tools import DP54_SETTINGS, libcosim_campaign
 
 
 CAMPAIGN_RUNS_TARGET = 80.0  # issue 27: campaign runs/s on 2 workers, every perturbation, ekf and fused
@@ -25,7 +25,7 @@ def section_campaign(quick: bool, build, scenario=None) -> dict:
     on 1 and 2 workers, against the FMPy master on 2: runs/s, alternated campaign by campaign."""
     from dask.distributed import LocalCluster
 
-    from ssp.campaign import PERTURBATIONS, make_specs, run_campaign
+    from fivebar.ssp.campaign import PERTURBATIONS, make_specs, run_campaign
 
     sc = reference_run(scenario)["scenario"]
     runs, reps = (8, 2) if quick else (24, 3)
@@ -106,9 +106,9 @@ def section_campaign(quick: bool, build, scenario=None) -> dict:
 def _c_vs_libcosim(sc, n: int, reps: int) -> dict:
     """The same campaign runs (ekf, every perturbation: Jacobi) in one process: our C engine in a chunk against
     libcosim (libcosim_campaign, the shipped .ssp), ms per run, alternated, and how many verdicts agree."""
-    from ssp import campaign
-    from ssp.fmus import build_system_ssp
-    from ssp.scenario import Scenario
+    from fivebar.ssp import campaign
+    from fivebar.ssp.fmus import build_system_ssp
+    from fivebar.ssp.scenario import Scenario
     if sc.params is not None or Path(sc.trajectory) != Path(Scenario().trajectory):
         return {"skipped": "the shipped .ssp is the default robot and trajectory's"}
     try:
@@ -137,7 +137,7 @@ def _per_run_vs_chunk(sc, n: int, reps: int) -> dict:
     """One process, the fused estimator, every perturbation: ms per run of ssp.campaign.run_chunk (one engine call
     for the chunk, the verdict at once) against run_one (each run its own engine call and verdict: the campaign
     before chunks), alternated on the same draws."""
-    from ssp import campaign
+    from fivebar.ssp import campaign
     specs = lambda seed: campaign.make_specs(n, seed, ["paper"], ["fused"], campaign.PERTURBATIONS,  # noqa: E731
                                              sc.trajectory, params=sc.params, allow_other_robot=sc.allow_other_robot)
     per_run, chunk = [], []

@@ -9,10 +9,10 @@ from typing import Any
 
 import numpy as np
 
-from ssp import system
-from ssp.bench.fmu_step import CONTROLLER_TARGET_US, PLANT_TARGET_US
-from ssp.bench.table import _fmt, paired_ratio, row, stats
-from ssp.bench.tools import DP54_SETTINGS, TOOLS, _pure_python_loop, _run_engine, c_engine_step_costs, max_deviation
+from fivebar.ssp import system
+from fivebar.ssp.bench.fmu_step import CONTROLLER_TARGET_US, PLANT_TARGET_US
+from fivebar.ssp.bench.table import _fmt, paired_ratio, row, stats
+from fivebar.ssp.bench.tools import DP54_SETTINGS, TOOLS, _pure_python_loop, _run_engine, c_engine_step_costs, max_deviation
 
 
 CONTROLLER_FUSED_TARGET_US = 1.5  # issue 27: the controller's doStep in C with the fused estimator
@@ -27,10 +27,10 @@ def section_closed_loop(quick: bool, build, t_end: float | None = None) -> dict:
     """The shipped .ssp, one scenario, every tool side by side: wall time from the file to the results, the
     stepping loop's real-time factor, and the largest deviation over the whole run from our FMPy master.
     t_end: a shorter horizon than the scenario's (tests)."""
-    from ssp.cengine import CEngine
-    from ssp.fmus import build_system_ssp
-    from ssp.master import CoSimulation
-    from ssp.scenario import Scenario
+    from fivebar.ssp.cengine import CEngine
+    from fivebar.ssp.fmus import build_system_ssp
+    from fivebar.ssp.master import CoSimulation
+    from fivebar.ssp.scenario import Scenario
 
     ssp = build_system_ssp()
     sc = Scenario(master="jacobi")  # the .ssp's scenario; every tool steps it Jacobi (as libcosim and fmpy.ssp)

@@ -17,15 +17,15 @@ import platform
 from pathlib import Path
 from typing import Callable
 
-from ssp.bench.accuracy import section_plant_accuracy
-from ssp.bench.campaign import section_campaign
-from ssp.bench.closed_loop import section_closed_loop
-from ssp.bench.controller_step import section_controller_step
-from ssp.bench.fmu_log import section_fmu_log
-from ssp.bench.fmu_step import CONTROLLER_TARGET_US, PLANT_TARGET_US, section_controller, section_plant
-from ssp.bench.gateway import section_gateway
-from ssp.bench.plant_step import section_plant_step
-from ssp.bench.table import format_table, row
+from fivebar.ssp.bench.accuracy import section_plant_accuracy
+from fivebar.ssp.bench.campaign import section_campaign
+from fivebar.ssp.bench.closed_loop import section_closed_loop
+from fivebar.ssp.bench.controller_step import section_controller_step
+from fivebar.ssp.bench.fmu_log import section_fmu_log
+from fivebar.ssp.bench.fmu_step import CONTROLLER_TARGET_US, PLANT_TARGET_US, section_controller, section_plant
+from fivebar.ssp.bench.gateway import section_gateway
+from fivebar.ssp.bench.plant_step import section_plant_step
+from fivebar.ssp.bench.table import format_table, row
 
 
 def _machine() -> dict[str, str | int]:
@@ -43,25 +43,25 @@ def _machine() -> dict[str, str | int]:
 
 def section_planner(quick: bool, build) -> dict:
     """Planning time, default request and sweep robots (issue 11; ssp.bench.planner)."""
-    from ssp.bench import planner
+    from fivebar.ssp.bench import planner
     return planner.section_planner(quick, build)
 
 
 def section_commands(quick: bool, build) -> dict:
     """`fivebar --help` and the default `fivebar plan`, each a whole process (issue 27; ssp.bench.processes)."""
-    from ssp.bench import processes
+    from fivebar.ssp.bench import processes
     return processes.section_commands(quick, build)
 
 
 def section_campaign_memory(quick: bool, build) -> dict:
     """A campaign's peak memory at n and 10 n runs (issue 27: flat; ssp.bench.processes)."""
-    from ssp.bench import processes
+    from fivebar.ssp.bench import processes
     return processes.section_campaign_memory(quick, build)
 
 
 def section_step_counts(quick: bool, build) -> dict:
     """Operations per FMU step (valgrind) against the measured step (issue 27; ssp.bench.counts)."""
-    from ssp.bench import counts
+    from fivebar.ssp.bench import counts
     return counts.section_step_counts(quick, build)
 
 
@@ -109,7 +109,7 @@ def table_rows(results: dict) -> list[dict[str, str]]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from ssp import cli_args as ca
+    from fivebar.ssp import cli_args as ca
     parser.add_argument("--json", type=ca.output_file(".json"), default=None,
                         help="also write the results to this JSON file")
     parser.add_argument("--quick", action="store_true", help="fewer steps (a smoke run, noisier numbers)")
@@ -121,7 +121,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from build_scripts.build import build
+    from fivebar.build_scripts.build import build
 
     import inspect
 
@@ -129,7 +129,7 @@ def run(args: argparse.Namespace) -> int:
     results = {"machine": _machine(), "quick": bool(args.quick)}
     sc = None
     if args.params is not None or args.trajectory is not None:
-        from ssp.scenario import for_robot
+        from fivebar.ssp.scenario import for_robot
         sc = for_robot(args.params, args.trajectory, args.allow_other_robot)
         results["scenario"] = {"robot": sc.robot.model.name, "trajectory": str(sc.trajectory)}
     for name in args.section or list(SECTIONS):

@@ -11,10 +11,10 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from ssp import system
-from ssp.bench.reference import CONTROLLER_INPUTS, reference_run
-from ssp.bench.steppers import _Fmi2Stepper, _PythonControllerStepper, _PythonFmuStepper, _alternate, pythonfmu_fmu
-from ssp.bench.table import _fmt, paired_ratio, row, stats
+from fivebar.ssp import system
+from fivebar.ssp.bench.reference import CONTROLLER_INPUTS, reference_run
+from fivebar.ssp.bench.steppers import _Fmi2Stepper, _PythonControllerStepper, _PythonFmuStepper, _alternate, pythonfmu_fmu
+from fivebar.ssp.bench.table import _fmt, paired_ratio, row, stats
 
 
 BENCH_EXTRA = "pip install '.[bench]'"

@@ -65,12 +65,12 @@ def lackey_counts(cmd: list[str], env: dict) -> dict[str, int]:
 def _cases(build, d: Path) -> list[dict]:
     """(name, binary, guid, env, n steps) of each case; the inputs written into d, each FMU unpacked as
     FmuInstance unpacks it, its folder held by the case ("unpacked": removed with the case, or by its close())."""
-    from controller.fmu_instance import Unpacked
+    from fivebar.controller.fmu_instance import Unpacked
 
-    from ssp.bench import fmu_step
-    from ssp.bench.tools import DP54_SETTINGS
-    from ssp.cengine import CEngine
-    from ssp.scenario import Scenario
+    from fivebar.ssp.bench import fmu_step
+    from fivebar.ssp.bench.tools import DP54_SETTINGS
+    from fivebar.ssp.cengine import CEngine
+    from fivebar.ssp.scenario import Scenario
 
     sc = Scenario()
     with CEngine(parameters=sc.parameters()) as e:
@@ -106,7 +106,7 @@ def _cases(build, d: Path) -> list[dict]:
 
 def section_step_counts(quick: bool, build) -> dict:
     """Instructions and floating-point operations per FMU step (valgrind lackey) beside the measured step."""
-    from ssp.bench.table import row
+    from fivebar.ssp.bench.table import row
     if build.bench_driver is None or shutil.which("valgrind") is None:
         why = "valgrind not installed" if shutil.which("valgrind") is None else "no C driver (POSIX only)"
         return {"skipped": why, "rows": [row("FMU step: operations per step (valgrind lackey)", "-",

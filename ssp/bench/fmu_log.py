@@ -3,14 +3,14 @@ only against every category on."""
 
 from __future__ import annotations
 
-from ssp.bench.table import _fmt, paired_ratio, row, stats
+from fivebar.ssp.bench.table import _fmt, paired_ratio, row, stats
 
 
 def section_fmu_log(quick: bool, build, scenario=None) -> dict:
     """The FMPy master's closed loop with the FMUs' warning/error log categories only (controller.fmu_log, the default)
     against every category on (debug; what the master did before: a logger callback on every FMI call)."""
-    from ssp.master import CoSimulation
-    from ssp.scenario import Scenario
+    from fivebar.ssp.master import CoSimulation
+    from fivebar.ssp.scenario import Scenario
 
     sc, t_end, reps = scenario or Scenario(), (0.5 if quick else 2.0), (3 if quick else 9)
     sims = {d: CoSimulation(parameters=sc.parameters(), debug=d) for d in (False, True)}

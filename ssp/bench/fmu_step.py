@@ -21,7 +21,7 @@ def plant_fmpy(fmu: Path, n_steps: int, step: float = 1e-3, h_max: float = 1e-4)
     """Median wall time of fmi2DoStep through FMPy's FMU2Slave (ctypes call overhead included)."""
     import math
 
-    from controller.fmu_instance import FmuInstance
+    from fivebar.controller.fmu_instance import FmuInstance
 
     with FmuInstance(fmu, "bench", kind="bench") as inst:
         inst.initialize(0.0, None, {"solver.h_max": h_max})
@@ -52,7 +52,7 @@ def plant_c(driver: Path, fmu_so: Path, guid: str, vrs: dict[str, int], n_steps:
 
 def section_plant(quick: bool, build) -> dict:
     """One 1 ms plant doStep with h_max = 1e-4 s: FMPy and C."""
-    from controller.fmu_instance import Unpacked
+    from fivebar.controller.fmu_instance import Unpacked
 
     fmu = build.fmus["FiveBarPlant"]
     n_py, n_c = (300, 2000) if quick else (3000, 20000)
@@ -75,10 +75,10 @@ def controller_inputs(path: Path, counts_per_rev: int = 2 ** 17, H: float = 1e-3
 
     import numpy as np
 
-    from controller import trajectory as trj
-    from controller.reference_player import ReferencePlayer
-    from plant import kinematics as kin
-    from plant.params import load
+    from fivebar.controller import trajectory as trj
+    from fivebar.controller.reference_player import ReferencePlayer
+    from fivebar.plant import kinematics as kin
+    from fivebar.plant.params import load
 
     model = load().model
     player = ReferencePlayer(trj.default_path("ts"))
@@ -97,7 +97,7 @@ def controller_fmpy(fmu: Path, inputs: Path, n_steps: int, step: float = 1e-3) -
     """Median wall time of the controller's fmi2DoStep through FMPy's FMU2Slave (inputs set outside the timing)."""
     import numpy as np
 
-    from controller.fmu_instance import FmuInstance
+    from fivebar.controller.fmu_instance import FmuInstance
 
     q = np.loadtxt(inputs)
     with FmuInstance(fmu, "bench", kind="bench") as inst:
@@ -119,7 +119,7 @@ def controller_fmpy(fmu: Path, inputs: Path, n_steps: int, step: float = 1e-3) -
 
 def section_controller(quick: bool, build) -> dict:
     """One controller doStep (paper law, EKF on 2^17 encoders, default trajectory): FMPy and C."""
-    from controller.fmu_instance import Unpacked
+    from fivebar.controller.fmu_instance import Unpacked
 
     fmu = build.fmus["FiveBarController"]
     inputs = build.build_dir / "bench" / "controller_inputs.txt"

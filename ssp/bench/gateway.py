@@ -4,7 +4,7 @@ importable."""
 
 from __future__ import annotations
 
-from ssp.bench.table import _fmt, paired_ratio, row, stats
+from fivebar.ssp.bench.table import _fmt, paired_ratio, row, stats
 
 
 def section_gateway(quick: bool, build) -> dict:
@@ -12,7 +12,7 @@ def section_gateway(quick: bool, build) -> dict:
     vs the Python backends; the real-time work and crossings with the drives out of process; the host alone), this
     section words them. The machine is shared: the load average is reported."""
     try:
-        from controller.gateway import bench as gw
+        from fivebar.controller.gateway import bench as gw
     except Exception as exc:  # the gateway is optional for the benchmark
         return {"available": False, "reason": f"{type(exc).__name__}: {exc}",
                 "rows": [row("gateway lock-step cycle", "not available")]}

@@ -19,8 +19,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from controller import planner as pl
-from plant.params import FiveBarParams, load
+from fivebar.controller import planner as pl
+from fivebar.plant.params import FiveBarParams, load
 
 SWEEP_SEED = 2026
 SWEEP_SIZE = 24
@@ -89,8 +89,8 @@ def sweep(n: int = SWEEP_SIZE, seed: int = SWEEP_SEED) -> list[Robot]:
 
 _CHILD = """
 import json, sys, time
-from controller import planner as pl
-from plant.params import FiveBarParams
+from fivebar.controller import planner as pl
+from fivebar.plant.params import FiveBarParams
 req = json.loads(sys.argv[1])
 p = FiveBarParams.from_dict(req["model"], req["name"]) if req.get("model") else req["name"]
 t = time.perf_counter()
@@ -113,7 +113,7 @@ def time_plan(request: dict) -> dict:
 def section_planner(quick: bool, build=None) -> dict:
     """Median planning time of the default request and each sweep robot's time, with the load average (the
     machine may be shared: the numbers are only comparable at a similar load)."""
-    from ssp.bench.table import row, stats
+    from fivebar.ssp.bench.table import row, stats
     load0 = os.getloadavg()
     start, goal = pl.default_request("dextar_like")
     default = [time_plan({"name": "dextar_like", "start": list(start), "goal": list(goal), "return_trip": True})

@@ -6,10 +6,10 @@ from __future__ import annotations
 
 from typing import Any
 
-from ssp import system
-from ssp.bench.reference import PLANT_INPUTS, reference_run
-from ssp.bench.steppers import _Fmi2Stepper, _PinocchioStepper, _alternate
-from ssp.bench.table import _fmt, paired_ratio, row, stats
+from fivebar.ssp import system
+from fivebar.ssp.bench.reference import PLANT_INPUTS, reference_run
+from fivebar.ssp.bench.steppers import _Fmi2Stepper, _PinocchioStepper, _alternate
+from fivebar.ssp.bench.table import _fmt, paired_ratio, row, stats
 
 
 def section_plant_step(quick: bool, build, scenario=None) -> dict:

@@ -35,7 +35,7 @@ def time_command(args: list[str], cwd: Path | None = None) -> float:
 
 def section_commands(quick: bool, build=None) -> dict:
     """`fivebar --help` and `fivebar plan` (the default request, its CSV, sidecar and PNG), alternated."""
-    from ssp.bench.table import _fmt, row, stats
+    from fivebar.ssp.bench.table import _fmt, row, stats
     reps = 2 if quick else 5
     load0 = os.getloadavg()
     walls: dict[str, list[float]] = {"help": [], "plan": []}
@@ -89,7 +89,7 @@ MEMORY_FLAT = 1.1  # peak RSS of 10x the runs within 10 % (a held row is ~1 KB: 
 def section_campaign_memory(quick: bool, build=None) -> dict:
     """`fivebar campaign --serial` (ekf, every perturbation, the plant's DP54 setting) at n and 10 n runs: the peak
     resident memory of the process, which streams its rows to runs.csv and holds one chunk's series at a time."""
-    from ssp.bench.table import row
+    from fivebar.ssp.bench.table import row
     n = 20 if quick else 200
     d = Path(tempfile.mkdtemp(prefix="fivebar-bench-memory-"))
     out: dict = {}

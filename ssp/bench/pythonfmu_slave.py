@@ -16,7 +16,7 @@ import json
 from pythonfmu3 import Fmi3Causality, Fmi3Variability, Float64, String
 from pythonfmu3.fmi3slave import Fmi3Slave
 
-from controller.python_controller import INPUTS, OUTPUTS, PythonController
+from fivebar.controller.python_controller import INPUTS, OUTPUTS, PythonController
 
 
 class FiveBarControllerPy(Fmi3Slave):

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from ssp import system
+from fivebar.ssp import system
 
 
 # the Real inputs (the steppers move Float64 values; the Integer cam_valid stays at its start, 0: sensor off)
@@ -27,7 +27,7 @@ def _final_pose(sim, res) -> tuple[float, float, float]:
 def reference_run(scenario=None) -> dict[str, Any]:
     """One FMPy run of the demo scenario (or `scenario`: `fivebar bench --params/--trajectory`): the controller's
     inputs and the plant's torques at each step."""
-    from ssp.scenario import Scenario
+    from fivebar.ssp.scenario import Scenario
     sc = scenario or Scenario()
     key = repr(sc)  # a Scenario holds dicts (not hashable): its repr names every field
     if not _REFERENCE or _REFERENCE[0][0] != key:
@@ -39,7 +39,7 @@ _REFERENCE: list = []  # [(key, reference run)]: the last one, as lru_cache(maxs
 
 
 def _reference_run(sc) -> dict[str, Any]:
-    from ssp.master import CoSimulation
+    from fivebar.ssp.master import CoSimulation
 
     with CoSimulation(parameters=sc.parameters(), master=sc.master) as sim:
         res = sim.run(sc.t_end, sc.step)

@@ -16,7 +16,7 @@ class _Fmi2Stepper:
     """One FMI 2 instance through FMPy, values moved with raw fmi2SetReal/fmi2GetReal (as ssp.master does)."""
 
     def __init__(self, name: str, fmu: Path, parameters: dict, inputs: Sequence[str], t_end: float):
-        from ssp.master import Component
+        from fivebar.ssp.master import Component
 
         self.comp = Component(name, fmu)
         self.comp.initialize(parameters, 0.0, t_end)
@@ -61,7 +61,7 @@ class _PythonFmuStepper:
     def __init__(self, fmu: Path, params_file: Path, inputs: Sequence[str]):
         from fmpy.fmi3 import fmi3Boolean, fmi3Float64
 
-        from controller.fmu_instance import FmuInstance
+        from fivebar.controller.fmu_instance import FmuInstance
 
         self.inst = FmuInstance(fmu, "pythonfmu3", versions=("3.0",), runner="the bench")
         self.md, self.fmu = self.inst.md, self.inst.fmu
@@ -99,7 +99,7 @@ class _PythonControllerStepper:
     """The Python reference controller called directly: set_inputs, do_step, outputs()."""
 
     def __init__(self, parameters: dict, inputs: Sequence[str]):
-        from controller.python_controller import PythonController
+        from fivebar.controller.python_controller import PythonController
 
         self.c = PythonController(parameters)
         self.c.initialize()
@@ -143,8 +143,8 @@ def _alternate(steppers: dict[str, Any], inputs: np.ndarray, times: np.ndarray, 
 
 class _PinocchioStepper:
     def __init__(self, plant_params: dict):
-        from plant.params import FiveBarParams, MODEL_KEYS
-        from plant.pinocchio_sim import PinocchioPlant
+        from fivebar.plant.params import FiveBarParams, MODEL_KEYS
+        from fivebar.plant.pinocchio_sim import PinocchioPlant
 
         model = FiveBarParams.from_dict({k: float(plant_params[k]) for k in MODEL_KEYS}, "plant")
         self.p = PinocchioPlant(model, float(plant_params["init.x"]), float(plant_params["init.y"]),

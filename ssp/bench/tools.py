@@ -14,8 +14,8 @@ from typing import Callable
 
 import numpy as np
 
-from ssp import system
-from ssp.bench.table import row, stats
+from fivebar.ssp import system
+from fivebar.ssp.bench.table import row, stats
 
 
 # the plant setting of the work-precision study (ssp/bench/accuracy.py): <= 1e-9 m over the scenario
@@ -168,7 +168,7 @@ def _run_omsimulator(ssp: Path, t_end: float, step: float) -> tuple[float, float
 def _pure_python_loop(sc, t_end: float, delay: int) -> tuple[float, np.ndarray]:
     """The scenario as a pure Python loop on the project's fastest Python plant (plant.simulation.Plant, numpy)
     and the Python controller; (wall s, x/y at t_k)."""
-    from controller import closed_loop
+    from fivebar.controller import closed_loop
 
     ctrl = dict(sc.parameters()[system.CONTROLLER])
     plant = sc.parameters()[system.PLANT]
@@ -199,7 +199,7 @@ TOOLS: dict[str, tuple[str, Callable]] = {
 
 def c_engine_step_costs(sc, repeats: int) -> dict:
     """Each FMU's doStep inside the C engine's loop (median/p10/p90 over `repeats` runs of the scenario)."""
-    from ssp.cengine import CEngine
+    from fivebar.ssp.cengine import CEngine
 
     ctrl, plant = [], []
     with CEngine(parameters=sc.parameters(), master=sc.master) as e:
@@ -223,8 +223,8 @@ def libcosim_campaign(specs: list, ssp: Path) -> tuple[list, float]:
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
     from libcosimpy.CosimObserver import CosimObserver
 
-    from ssp import campaign
-    from ssp.run import RECORDED, judge_batch
+    from fivebar.ssp import campaign
+    from fivebar.ssp.run import RECORDED, judge_batch
 
     log_output_level(CosimLogLevel.ERROR)
     types = {c: {v.name: v.type for v in read_model_description(str(system.fmu_path(c))).modelVariables}

@@ -15,27 +15,27 @@ import argparse
 import importlib
 import sys
 
-from build_scripts.version import VERSION
-from plant import exit_codes
-from ssp.cli_args import Parser
+from fivebar.build_scripts.version import VERSION
+from fivebar.plant import exit_codes
+from fivebar.ssp.cli_args import Parser
 
 # name -> (module, one-line help). A module is imported only when its command runs.
 COMMANDS: dict[str, tuple[str, str]] = {
-    "build": ("ssp.cli.build", "build the FMUs (FMI 2.0 and 3.0) into build/fmu/"),
-    "plot": ("ssp.cli.plot", "plot the workspace, the Type 1 boundary and the Type 2 locus"),
-    "summary": ("ssp.cli.summary", "print the model summary of a parameter set"),
-    "hil": ("ssp.cli.hil", "run the controller through the CAN gateway (real or simulated drives)"),
-    "plan": ("ssp.cli.plan", "plan a trajectory crossing the Type 2 locus under the criterion (CSV + JSON + PNG)"),
-    "calibrate": ("ssp.cli.calibrate", "identify base.d, link lengths and encoder offsets from an excitation "
+    "build": ("fivebar.ssp.cli.build", "build the FMUs (FMI 2.0 and 3.0) into build/fmu/"),
+    "plot": ("fivebar.ssp.cli.plot", "plot the workspace, the Type 1 boundary and the Type 2 locus"),
+    "summary": ("fivebar.ssp.cli.summary", "print the model summary of a parameter set"),
+    "hil": ("fivebar.ssp.cli.hil", "run the controller through the CAN gateway (real or simulated drives)"),
+    "plan": ("fivebar.ssp.cli.plan", "plan a trajectory crossing the Type 2 locus under the criterion (CSV + JSON + PNG)"),
+    "calibrate": ("fivebar.ssp.cli.calibrate", "identify base.d, link lengths and encoder offsets from an excitation "
                   "run with the external pose sensor (calibrated parameter file)"),
-    "check": ("ssp.cli.check", "check a trajectory: crossings, criterion residual, Type 1 margin, feed-forward torque"),
-    "demo": ("ssp.cli.demo", "the main job: build, co-simulate the crossing with every law, table, plots"),
-    "ssp": ("ssp.cli.ssp", "a self-contained .ssp of a robot and its trajectory (--params, --trajectory) for "
+    "check": ("fivebar.ssp.cli.check", "check a trajectory: crossings, criterion residual, Type 1 margin, feed-forward torque"),
+    "demo": ("fivebar.ssp.cli.demo", "the main job: build, co-simulate the crossing with every law, table, plots"),
+    "ssp": ("fivebar.ssp.cli.ssp", "a self-contained .ssp of a robot and its trajectory (--params, --trajectory) for "
             "system tools"),
-    "simulate": ("ssp.cli.simulate", "one co-simulation through the FMPy master (CSV + NPZ results)"),
-    "campaign": ("ssp.cli.campaign", "Monte-Carlo campaign of randomized co-simulations on dask"),
-    "study": ("ssp.cli.study", "compare control laws x pose estimators on the closed loop (table)"),
-    "bench": ("ssp.cli.bench", "our FMUs side by side with pythonfmu3, pinocchio, pure Python and C (--json, --quick)"),
+    "simulate": ("fivebar.ssp.cli.simulate", "one co-simulation through the FMPy master (CSV + NPZ results)"),
+    "campaign": ("fivebar.ssp.cli.campaign", "Monte-Carlo campaign of randomized co-simulations on dask"),
+    "study": ("fivebar.ssp.cli.study", "compare control laws x pose estimators on the closed loop (table)"),
+    "bench": ("fivebar.ssp.cli.bench", "our FMUs side by side with pythonfmu3, pinocchio, pure Python and C (--json, --quick)"),
 }
 
 
@@ -73,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
         return exc.code if isinstance(exc.code, int) else 2
     debug = bool(getattr(args, "debug", False))
     if debug:  # every FMU this command runs logs every category, each message echoed on stderr (controller.fmu_log)
-        from controller import fmu_log
+        from fivebar.controller import fmu_log
         fmu_log.set_debug(True, lambda line: print(line, file=sys.stderr, flush=True))
     try:
         return int(importlib.import_module(args._module).run(args) or 0)
@@ -87,6 +87,6 @@ def main(argv: list[str] | None = None) -> int:
         return int(getattr(exc, "exit_status", exit_codes.FAILURE))
     finally:
         if debug:
-            from controller import fmu_log
+            from fivebar.controller import fmu_log
             fmu_log.set_debug(False)
 

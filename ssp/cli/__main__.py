@@ -1,7 +1,7 @@
-"""`python -m ssp.cli ...`: the same as `fivebar ...`."""
+"""`python -m fivebar.ssp.cli ...`: the same as `fivebar ...`."""
 
 import sys
 
-from ssp.cli import main
+from fivebar.ssp.cli import main
 
 sys.exit(main())

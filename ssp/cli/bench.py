@@ -3,6 +3,6 @@ sections and the command; the bench package of issue 25 moves them, this name st
 
 from __future__ import annotations
 
-from ssp.bench import add_arguments, run
+from fivebar.ssp.bench import add_arguments, run
 
 __all__ = ["add_arguments", "run"]

@@ -7,9 +7,9 @@ import argparse
 import hashlib
 import sys
 
-from build_scripts import build
-from ssp import cli_args as ca
-from ssp import fmus
+from fivebar.build_scripts import build
+from fivebar.ssp import cli_args as ca
+from fivebar.ssp import fmus
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -18,12 +18,12 @@ import json
 
 import numpy as np
 
-from controller import calibration as cal
-from ssp import calibration_run
+from fivebar.controller import calibration as cal
+from fivebar.ssp import calibration_run
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from ssp import cli_args as ca
+    from fivebar.ssp import cli_args as ca
     p.add_argument("--run", type=ca.input_file(".npz", what="recorded run"), default=None,
                    help="a recorded excitation run (NPZ); default: co-simulate one")
     p.add_argument("--set", type=ca.ASSIGNMENT, action="append", default=[], metavar="plant.NAME=VALUE",
@@ -48,20 +48,20 @@ def format_table(c: cal.Calibration) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from plant.params import load
+    from fivebar.plant.params import load
     if args.excitation:
         csv, side = cal.excitation(args.excitation, set_name=args.params)
         print(f"wrote {csv}, {side}")
         return 0
     if args.run:
         if args.set:
-            from ssp.cli_args import UsageError
+            from fivebar.ssp.cli_args import UsageError
             raise UsageError("--set changes the simulated robot: it has no effect with --run")
         with np.load(args.run) as data:
             smp = cal.samples_from_result({k: data[k] for k in data.files if k != "units"})
     else:
-        from ssp.fmus import ensure_built
-        from ssp.cli_args import parse_sets
+        from fivebar.ssp.fmus import ensure_built
+        from fivebar.ssp.cli_args import parse_sets
         ensure_built()
         sets = parse_sets(args.set)
         res = calibration_run.record(plant_overrides=sets["plant"], controller_overrides=sets["controller"])

@@ -6,17 +6,17 @@ import argparse
 import json
 from pathlib import Path
 
-from controller import pose_sources
-from ssp.campaign import (PERTURBATIONS, SUMMARY_KEYS, format_summary, make_specs, parse_perturb, run_campaign,
+from fivebar.controller import pose_sources
+from fivebar.ssp.campaign import (PERTURBATIONS, SUMMARY_KEYS, format_summary, make_specs, parse_perturb, run_campaign,
                           summarize)
-from ssp.campaign_files import RunsCsv, write_outputs
-from ssp.scenario import ESTIMATORS
+from fivebar.ssp.campaign_files import RunsCsv, write_outputs
+from fivebar.ssp.scenario import ESTIMATORS
 
 
 def _pose_source_list(parse):
     """The comma-list parser, with the former names answered by their successors (controller.pose_sources)."""
     def wrapped(text: str) -> tuple[str, ...]:
-        from ssp import cli_args as ca
+        from fivebar.ssp import cli_args as ca
         for t in str(text).split(","):
             if t.strip() in pose_sources.RENAMED:
                 raise ca.UnknownName(f"'{t.strip()}' is now called '{pose_sources.RENAMED[t.strip()]}'")
@@ -26,10 +26,10 @@ def _pose_source_list(parse):
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from ssp import cli_args as ca
+    from fivebar.ssp import cli_args as ca
     p.add_argument("--runs", type=ca.COUNT, default=20, help="runs per law x estimator (default 20)")
     p.add_argument("--seed", type=ca.SEED, default=1)
-    from controller.laws import describe
+    from fivebar.controller.laws import describe
     p.add_argument("--laws", type=ca.law_names, default=("paper",),
                    help=f"comma list of laws by name or ctrl.law number: {describe()}")
     p.add_argument("--estimators", type=_pose_source_list(ca.names(ESTIMATORS, "estimators")), default="ekf",
@@ -52,13 +52,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ssp.fmus import ensure_built
+    from fivebar.ssp.fmus import ensure_built
     ensure_built()
-    from ssp.scenario import for_robot
-    from ssp.cli_args import parse_sets
+    from fivebar.ssp.scenario import for_robot
+    from fivebar.ssp.cli_args import parse_sets
     sc = for_robot(args.params, args.trajectory, args.allow_other_robot)  # refused here, not in every run
     if getattr(args, "calibrate", False) and sc.robot.model.to_dict() != for_robot("dextar_like").robot.model.to_dict():
-        from ssp.cli_args import UsageError
+        from fivebar.ssp.cli_args import UsageError
         raise UsageError(f"--calibrate identifies from dextar_like's excitation (controller.calibration); robot "
                          f"{sc.robot.model.name} has none yet: run the campaign without --calibrate")
     specs = make_specs(args.runs, args.seed, args.laws, args.estimators, args.perturb, sc.trajectory, args.engine,

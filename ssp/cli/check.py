@@ -6,14 +6,14 @@ import argparse
 import json
 import sys
 
-from controller import checker, lqr
-from plant import exit_codes
-from controller import trajectory as tf
-from plant.plots import parse_working_modes
+from fivebar.controller import checker, lqr
+from fivebar.plant import exit_codes
+from fivebar.controller import trajectory as tf
+from fivebar.plant.plots import parse_working_modes
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from ssp import cli_args as ca
+    from fivebar.ssp import cli_args as ca
     parser.add_argument("file", type=ca.input_file(".csv", what="trajectory CSV"),
                         help="trajectory CSV (t,x,y,vx,vy,ax,ay)")
     parser.add_argument("--params", type=ca.PARAM_SET, help="parameter set (default: the sidecar's, else dextar_like)")

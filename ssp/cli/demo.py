@@ -6,14 +6,14 @@ import argparse
 import json
 from pathlib import Path
 
-from ssp import law_comparison
-from ssp.demo import bias_scenario, bias_sentence, demo_scenarios, format_table, row_label
-from ssp.run import ScenarioRun, run_scenario
-from ssp.scenario import Scenario
+from fivebar.ssp import law_comparison
+from fivebar.ssp.demo import bias_scenario, bias_sentence, demo_scenarios, format_table, row_label
+from fivebar.ssp.run import ScenarioRun, run_scenario
+from fivebar.ssp.scenario import Scenario
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from ssp import cli_args as ca
+    from fivebar.ssp import cli_args as ca
     p.add_argument("--out", type=ca.output_dir, default="results",
                    help="folder for the table, plots and HTML (default results/)")
     p.add_argument("--set", type=ca.ASSIGNMENT, action="append", default=[], metavar="COMPONENT.NAME=VALUE",
@@ -24,12 +24,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ssp.fmus import ensure_built
-    from ssp.cli_args import parse_sets
+    from fivebar.ssp.fmus import ensure_built
+    from fivebar.ssp.cli_args import parse_sets
     ensure_built()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    from ssp.scenario import for_robot
+    from fivebar.ssp.scenario import for_robot
     own = args.params is not None or args.trajectory is not None
     base = for_robot(args.params, args.trajectory, args.allow_other_robot) if own else Scenario()
     own = own and Path(base.trajectory).resolve() != Path(Scenario().trajectory).resolve()
@@ -37,7 +37,7 @@ def run(args: argparse.Namespace) -> int:
     if overrides:
         base = base.with_(plant_overrides=overrides["plant"], controller_overrides=overrides["controller"])
     if not args.json:
-        from plant import summary
+        from fivebar.plant import summary
         print(summary.format_summary(summary.model_summary(base.robot)))
         print()
     runs = [run_scenario(sc) for sc in demo_scenarios(base, own)]
@@ -64,8 +64,8 @@ def run(args: argparse.Namespace) -> int:
         stem = row_label(r.scenario).replace(" / ", "_").replace(" ", "_").replace("=", "")
         r.result.save_npz(out / "runs" / f"{stem}.npz")
     if not args.no_plots:
-        from ssp import report
-        from plant import plots
+        from fivebar.ssp import report
+        from fivebar.plant import plots
         figs = [plots.write_workspace_plot(out / "workspace.png", base.robot.model,
                                            tuple(base.meta["working_modes"]))]
         figs.append(report.plot_paths(runs[:5], out))  # the base robot's runs (one workspace)

@@ -14,17 +14,17 @@ import json
 import math
 from pathlib import Path
 
-from controller.gateway import config as gwconfig
-from plant import exit_codes
-from controller.gateway import loop
-from controller.gateway.backends import BackendRefused
-from controller.gateway.injection import FAULTS, GATEWAY_FAULTS, STALLS, Injection, stall_refused
-from ssp.cli_args import UsageError
+from fivebar.controller.gateway import config as gwconfig
+from fivebar.plant import exit_codes
+from fivebar.controller.gateway import loop
+from fivebar.controller.gateway.backends import BackendRefused
+from fivebar.controller.gateway.injection import FAULTS, GATEWAY_FAULTS, STALLS, Injection, stall_refused
+from fivebar.ssp.cli_args import UsageError
 
 
 def config_arg(text: str) -> gwconfig.GatewayConfig:
     """--config: a gateway TOML file or a shipped example name, loaded and validated before the run."""
-    from ssp.cli_args import BadValue, closest
+    from fivebar.ssp.cli_args import BadValue, closest
     try:
         return gwconfig.load(text)
     except gwconfig.ConfigError as exc:
@@ -36,7 +36,7 @@ def config_arg(text: str) -> gwconfig.GatewayConfig:
 
 def injection_arg(text: str) -> Injection:
     """--inject KIND[@T][:ARG][/AXIS], its time and argument finite and the time >= 0."""
-    from ssp.cli_args import BadValue
+    from fivebar.ssp.cli_args import BadValue
     form = "KIND[@T][:ARG][/AXIS], e.g. drop_burst@1.0:5"
     try:
         inj = Injection.parse(text)
@@ -51,7 +51,7 @@ def injection_arg(text: str) -> Injection:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from ssp import cli_args as ca
+    from fivebar.ssp import cli_args as ca
     parser.add_argument("--config", required=True, type=config_arg,
                         help="gateway TOML file, or a shipped example name (cia402_sim, odrive_sim)")
     parser.add_argument("--sim", choices=gwconfig.PROTOCOLS,
@@ -79,8 +79,8 @@ def with_robot(cfg: gwconfig.GatewayConfig, params: str | None, trajectory: Path
     params, trajectory = params or cfg.robot, trajectory or cfg.trajectory
     if params is None and trajectory is None:
         return cfg, None
-    from controller.trajectory import RobotMismatch, TrajectoryFileError
-    from ssp.scenario import for_robot
+    from fivebar.controller.trajectory import RobotMismatch, TrajectoryFileError
+    from fivebar.ssp.scenario import for_robot
     try:
         sc = for_robot(params, trajectory, allow_other_robot)
     except (RobotMismatch, TrajectoryFileError) as exc:

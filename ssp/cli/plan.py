@@ -18,12 +18,12 @@ import sys
 
 import numpy as np
 
-from controller import lqr
-from controller.plan_files import write, write_defaults
-from controller import planner as pl
-from controller import trajectory as tf
-from plant.params import load
-from plant.plots import parse_working_modes  # one parser of "+1,-1" for every command
+from fivebar.controller import lqr
+from fivebar.controller.plan_files import write, write_defaults
+from fivebar.controller import planner as pl
+from fivebar.controller import trajectory as tf
+from fivebar.plant.params import load
+from fivebar.plant.plots import parse_working_modes  # one parser of "+1,-1" for every command
 
 
 def parse_point(text: str) -> tuple[float, float]:
@@ -38,7 +38,7 @@ def parse_point(text: str) -> tuple[float, float]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from ssp import cli_args as ca
+    from fivebar.ssp import cli_args as ca
     parser.add_argument("--start", type=parse_point, help="start A as X,Y [m] (default: the set's demo A)")
     parser.add_argument("--goal", type=parse_point,
                         help="goal B as X,Y [m] (default: the demo's B); write --goal=-0.01,0.035 when X < 0")
@@ -86,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"wrote {path}")
         return 0
     if args.write_defaults:
-        from controller import locations
+        from fivebar.controller import locations
         locations.require_sources("--write-defaults rewrites controller/data/")  # never site-packages
         sums = write_defaults(plot=not args.no_plot)
         _print(sums, args.json)
@@ -105,8 +105,8 @@ def run(args: argparse.Namespace) -> int:
     except pl.PlanningError as exc:  # a request this robot cannot fly (bad input: status 2), nothing written
         if args.debug:
             raise
-        from plant import exit_codes
-        from plant.params import label
+        from fivebar.plant import exit_codes
+        from fivebar.plant.params import label
         print(f"fivebar plan: robot {label(pset)}: {' '.join(str(exc).split())}", file=sys.stderr)
         return exit_codes.BAD_INPUT
     out = args.out if args.out.suffix == ".csv" else args.out.with_suffix(".csv")

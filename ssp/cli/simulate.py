@@ -8,15 +8,15 @@ import argparse
 import json
 from pathlib import Path
 
-from plant import exit_codes
-from ssp import system
-from ssp.cli_args import parse_sets
-from ssp.scenario import ESTIMATORS, Scenario, for_robot
+from fivebar.plant import exit_codes
+from fivebar.ssp import system
+from fivebar.ssp.cli_args import parse_sets
+from fivebar.ssp.scenario import ESTIMATORS, Scenario, for_robot
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from controller import laws
-    from ssp import cli_args as ca
+    from fivebar.controller import laws
+    from fivebar.ssp import cli_args as ca
     p.add_argument("--ssp", type=ca.input_file(".ssp", what="SSP file"), default=None,
                    help="run this .ssp (default: the two FMUs in build/fmu)")
     p.add_argument("--plant", type=ca.input_file(".fmu", what="FMU"), default=None, help="plant FMU (FMI 2.0)")
@@ -42,19 +42,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ssp.fmus import ensure_built
-    from ssp.cengine import open_engine
-    from ssp.master import PlantDiscarded
-    from ssp.run import judge
-    from ssp.cli_args import UsageError
+    from fivebar.ssp.fmus import ensure_built
+    from fivebar.ssp.cengine import open_engine
+    from fivebar.ssp.master import PlantDiscarded
+    from fivebar.ssp.run import judge
+    from fivebar.ssp.cli_args import UsageError
     overrides = parse_sets(args.set)
     if getattr(args, "calibration", None):
-        from controller.calibration import load_overrides
+        from fivebar.controller.calibration import load_overrides
         overrides[system.CONTROLLER] = {**load_overrides(args.calibration), **overrides[system.CONTROLLER]}
     params, trajectory = args.params, args.trajectory
     if args.ssp:
         # the .ssp carries its robot (the plant's parameter set) and, when built by `fivebar ssp`, its trajectory
-        from ssp.ssp_builder import ssp_robot
+        from fivebar.ssp.ssp_builder import ssp_robot
         if args.params:
             raise UsageError("--params with --ssp: the .ssp carries its robot (its parameter sets); build an .ssp "
                              "of another robot with `fivebar ssp --params`")

@@ -17,20 +17,20 @@ import json
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from ssp import cli_args as ca
+    from fivebar.ssp import cli_args as ca
     ca.add_robot_arguments(p)
     p.add_argument("--out", type=ca.output_file(".ssp", what="SSP file"), required=True, help="the .ssp to write")
     p.add_argument("--json", action="store_true", help="print what was written as JSON")
 
 
 def run(args: argparse.Namespace) -> int:
-    from ssp.fmus import ensure_built
-    from ssp.scenario import for_robot
-    from ssp.ssp_builder import build_robot_ssp
+    from fivebar.ssp.fmus import ensure_built
+    from fivebar.ssp.scenario import for_robot
+    from fivebar.ssp.ssp_builder import build_robot_ssp
     sc = for_robot(args.params, args.trajectory, args.allow_other_robot)  # refused before the build
     ensure_built()
     out = build_robot_ssp(args.out, sc.robot, sc.trajectory, args.allow_other_robot)
-    from plant.params import label
+    from fivebar.plant.params import label
     info = {"ssp": str(out), "robot": label(sc.robot), "trajectory": str(sc.trajectory), "stop_time": sc.t_end,
             "step": sc.step}
     if args.json:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from ssp.study import BACKENDS, estimator_rows, format_table, joint_rows, robustness_rows, run_rows, speed_rows
+from fivebar.ssp.study import BACKENDS, estimator_rows, format_table, joint_rows, robustness_rows, run_rows, speed_rows
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -13,7 +13,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="which comparison to run")
     parser.add_argument("--json", action="store_true", help="print the rows as JSON")
     parser.add_argument("--quick", action="store_true", help="plant at h_max = 5e-4 s, shorter settling")
-    from ssp import cli_args as ca
+    from fivebar.ssp import cli_args as ca
     parser.add_argument("--jobs", type=ca.WORKERS, default=1, help="parallel runs (processes)")
     parser.add_argument("--backend", choices=sorted(BACKENDS), default="python",
                         help="python: the reference controller and plant; fmu: the two FMUs (fivebar build)")
@@ -30,7 +30,7 @@ def run(args: argparse.Namespace) -> int:
         rows, keys = None, ("law", "estimator", "case")
     backend = getattr(args, "backend", "python")
     if backend == "fmu":
-        from ssp.fmus import ensure_built
+        from fivebar.ssp.fmus import ensure_built
         ensure_built()
     cf, pf = BACKENDS[backend]
     if rows is None:  # the speed cases' trajectories live as long as their runs

@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 
-from plant import params, plots, summary
-from ssp import cli_args as ca
+from fivebar.plant import params, plots, summary
+from fivebar.ssp import cli_args as ca
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
