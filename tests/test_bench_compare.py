@@ -51,7 +51,7 @@ def test_closed_loop_section_runs_every_tool_on_the_ssp_and_reports_a_failing_on
     # fmpy.ssp starts one step late (no initial exchange, tests/test_ssp.py): micrometres, not round-off
     assert 0 < tools["fmpy_ssp"]["max_deviation_m"] < 2e-5
     assert out["pure_python"]["max_deviation_m"] < 1e-9 and out["pure_python"]["instants_compared"] == 300
-    assert out["pure_python"]["plant"].startswith("fivebar.plant.simulation")
+    assert out["pure_python"]["plant"].startswith("plant.simulation")
     assert out["c_engine_steps"]["plant_step_us"]["median"] > 0
     assert any("skipped: RuntimeError" in r["alternative"] for r in out["rows"])
     assert any(r["target"] == f">= {closed_loop.C_VS_LIBCOSIM_TARGET:g}x faster" and "libcosim" in r["figure"]
