@@ -189,7 +189,7 @@ def test_an_installed_fivebar_refuses_to_compile_with_the_reason(monkeypatch, tm
 
 def test_an_installed_fivebar_refuses_to_rewrite_its_shipped_trajectories(monkeypatch, tmp_path):
     """`fivebar plan --write-defaults` rewrites controller/data/: in site-packages it refuses, writing nothing."""
-    from fivebar.controller import plan_cli
+    from fivebar.ssp.cli import plan as plan_cli
     monkeypatch.setattr(locations, "FMU_SRC", tmp_path / "fmu_src")
     monkeypatch.setattr(plan_cli, "write_defaults", lambda plot=False: pytest.fail("it wrote the defaults"))
     args = plan_cli_args(plan_cli, ["--write-defaults", "--no-plot"])
