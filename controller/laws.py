@@ -37,7 +37,7 @@ from typing import Callable
 
 import numpy as np
 
-from fivebar.controller.estimators import _wrap  # the estimators' angle wrap: encoders count turns, the IGM does not
+from fivebar.controller.estimator_base import wrap_angle  # the estimators' angle wrap: encoders count turns, the IGM does not
 from fivebar.plant import dynamics as dyn
 from fivebar.plant import kinematics as kin
 from fivebar.plant.dynamics import singular_weight
@@ -140,7 +140,7 @@ def joint_errors(p: FiveBarParams, ref: dyn.State, q: Vec, v: Vec, model: dyn.St
     encoders give none). Both rates go through the one J_inv: the difference of two Jacobians'
     products, q_d' - J_inv(x) x', carries a term ~ (dJ_inv/dx e) x' / kappa near the locus that doubled the
     peak error on vertical_like (docs/joint_space_ctc.md)."""
-    e_q = np.array([_wrap(ref.qa[0] - q[0]), _wrap(ref.qa[1] - q[1])])
+    e_q = np.array([wrap_angle(ref.qa[0] - q[0]), wrap_angle(ref.qa[1] - q[1])])
     J = kin.J_inv(p, model.qa, model.x)
     dv = np.array([ref.dx[0] - v[0], ref.dx[1] - v[1]])
     de_q = np.array([J[0, 0] * dv[0] + J[0, 1] * dv[1], J[1, 0] * dv[0] + J[1, 1] * dv[1]])

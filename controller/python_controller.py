@@ -163,7 +163,7 @@ def _nearest_working_modes(p, x_d, q) -> tuple[int, int] | None:
             qa = kin.igm(p, x_d, cand)
         except kin.KinematicsError:
             continue
-        dist = (abs(est._wrap(qa[0] - q[0])) + abs(est._wrap(qa[1] - q[1]))
+        dist = (abs(est.wrap_angle(qa[0] - q[0])) + abs(est.wrap_angle(qa[1] - q[1]))
                 if np.all(np.isfinite(q)) else 0.0)
         if best is None or dist < best[0]:
             best = (dist, cand)
