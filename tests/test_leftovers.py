@@ -72,3 +72,26 @@ def _unzip_dirs(sim) -> list[str]:
     if hasattr(sim, "plant") and hasattr(sim.plant, "unzip"):
         return [str(sim.plant.unzip), str(sim.controller.unzip)]
     return [c._unzip for c in sim._comps.values()]
+
+
+def test_a_command_stopped_by_sigterm_exits_as_interrupted_and_leaves_nothing(tmp_path, ssp_path):
+    """SIGTERM (a CI timeout, kill) while a campaign holds unpacked FMUs: the command ends as Ctrl-C would
+    (exit 130, its folders removed), not killed with them left behind."""
+    import signal
+    import time
+    tmp, ram, out = tmp_path / "tmp", tmp_path / "shm", tmp_path / "out"
+    for d in (tmp, ram):
+        d.mkdir()
+    env = {**os.environ, "TMPDIR": str(tmp), "FIVEBAR_RAM_DIR": str(ram)}
+    p = subprocess.Popen([sys.executable, "-m", "fivebar.ssp.cli", "campaign", "--runs", "400", "--engine", "fmpy",
+                          "--serial", "--out", str(out)], cwd=tmp_path, env=env, stdout=subprocess.DEVNULL,
+                         stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not _everything(ram) + _everything(tmp) and p.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert p.poll() is None and _everything(ram) + _everything(tmp), "the campaign made no folder to leave"
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == exit_codes.INTERRUPTED, err[-3000:]
+    left = {"temp folder": _everything(tmp), "RAM disk": _everything(ram)}
+    assert left == {"temp folder": [], "RAM disk": []}, left

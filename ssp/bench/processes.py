@@ -8,9 +8,10 @@ import os
 import shutil
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
+
+from fivebar.controller import tempdirs
 
 HELP_TARGET_S = 0.3
 PLAN_TARGET_S = 2.0
@@ -39,7 +40,7 @@ def section_commands(quick: bool, build=None) -> dict:
     reps = 2 if quick else 5
     load0 = os.getloadavg()
     walls: dict[str, list[float]] = {"help": [], "plan": []}
-    d = Path(tempfile.mkdtemp(prefix="fivebar-bench-plan-"))
+    d = tempdirs.new_dir("bench-plan")
     try:
         time_command(["--help"])  # warm-up: the page cache
         for _ in range(reps):
@@ -91,7 +92,7 @@ def section_campaign_memory(quick: bool, build=None) -> dict:
     resident memory of the process, which streams its rows to runs.csv and holds one chunk's series at a time."""
     from fivebar.ssp.bench.table import row
     n = 20 if quick else 200
-    d = Path(tempfile.mkdtemp(prefix="fivebar-bench-memory-"))
+    d = tempdirs.new_dir("bench-memory")
     out: dict = {}
     try:
         for runs in (n, 10 * n):

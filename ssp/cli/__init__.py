@@ -13,7 +13,9 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
+import threading
 
 from fivebar.build_scripts.version import VERSION
 from fivebar.plant import exit_codes
@@ -64,8 +66,17 @@ def one_line(exc: BaseException) -> str:
     return " ".join(str(text).split()) or type(exc).__name__
 
 
+def _terminated(signum, frame) -> None:
+    """SIGTERM (a CI timeout, kill, a supervisor) ends a command as Ctrl-C does: as an exception, so its finally
+    blocks and the exit handlers that remove its temporary folders run (the default action kills the process
+    without them, leaving fivebar-* folders in the temp folder and /dev/shm)."""
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
+    if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGTERM) == signal.SIG_DFL:
+        signal.signal(signal.SIGTERM, _terminated)
     command = next((a for a in argv if not a.startswith("-")), None)
     try:
         args = build_parser(command if command in COMMANDS else None).parse_args(argv)
