@@ -461,6 +461,12 @@ def controller_variables(pset: ParameterSet) -> list[Var]:
         Var("cam_std_est", F, out, "discrete", "fused: the noise std of the external sensor the filter uses "
             "(est.cam_std, or the innovation-based estimate when larger, est.cam_adapt > 0)", "m"),
     ]
+    # Law 3's own singular band (issue 24), appended so every value reference before keeps its.
+    v += [
+        pf("ctrl.joint_eps_sing", "law 3 (joint): its singular band in |kappa|, used for its projection and its "
+           "filtered pseudo-inverse instead of ctrl.eps_sing (which the other laws keep; must be < 1)", None,
+           min=0.0),
+    ]
     # After exitInitializationMode (controller_model.c, initial_outputs): x_des, y_des are the reference at the
     # start time (the *_ref inputs when ref.source = 1); the pose, kappa and assembly mode come from the
     # measurement inputs and are compared with that reference; the rest is 0 until the first doStep.
@@ -485,8 +491,9 @@ cam_age at the time each sample was taken, seen in the sensor's frame (<code>est
 <code>est.cam_gate</code>, an innovation-based estimate of the sensor's noise (<code>est.cam_adapt</code>,
 cam_std_est) and the kinematic model's joint-space bias in its state); the outer loop
 u = x_d'' + Kd (x_d' - x') + Kp (x_d - x) + Ki int e; the law (<code>ctrl.law</code> 0: eq. 9 with the projection
-of w_u into Im(A_r^T) blended over |kappa| &lt; ctrl.eps_sing; 1: eq. 4; 2: w_d = 0 near the singularity; 4: the
-time-varying LQR, eq. 9 at the reference state minus K(t) (x_est - x_d, v_est - v_d), K(t) the gain schedule
+of w_u into Im(A_r^T) blended over |kappa| &lt; ctrl.eps_sing; 1: eq. 4; 2: w_d = 0 near the singularity; 3: the
+joint-space CTC, feedback on the encoders' errors, eq. 9 with its own band ctrl.joint_eps_sing; 4: the time-varying
+LQR, eq. 9 at the reference state minus K(t) (x_est - x_d, v_est - v_d), K(t) the gain schedule
 <code>&lt;ref.file stem&gt;.lqr.csv</code> beside the trajectory, read at exitInitializationMode and refused with the
 reason when its rows, dt or trajectory fingerprint do not match the table or a gain is not finite); each
 torque clipped to +-ctrl.tau_max; the estimator's prediction for the next step.</p>

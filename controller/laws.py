@@ -92,6 +92,14 @@ LAWS: dict[int, Callable[..., LawResult]] = {LAW_PAPER: law_paper, LAW_CLASSIC: 
                                              LAW_MULTIMODEL: law_multimodel, LAW_JOINT: law_paper, LAW_LQR: law_paper}
 
 
+def singular_band(law: int, eps_sing: float, joint_eps_sing: float) -> float:
+    """The |kappa| band of law ``law``'s projection (and of law 3's filtered pseudo-inverse): ctrl.joint_eps_sing
+    for law 3, ctrl.eps_sing for the others (the paper law keeps its band). Law 3 has its own because under
+    gravity it must push along t_s nearer the locus: vertical_like's peak error 0.80 mm at 0.05, 0.37 mm at 0.02
+    (docs/joint_space_ctc.md); the C port is ctrl_singular_band."""
+    return joint_eps_sing if law == LAW_JOINT else eps_sing
+
+
 def law_by_name(name: str | int) -> int:
     """The ctrl.law code of a law name (LAW_NAMES: 'paper', 'classic', ...) or code."""
     if isinstance(name, (int, np.integer)) and int(name) in LAW_NAMES:
@@ -207,6 +215,6 @@ def computed_torque(p: FiveBarParams, law: int, s: dyn.State, u: Vec, eps_sing: 
 
 
 __all__ = ["LawResult", "LAW_PAPER", "LAW_CLASSIC", "LAW_MULTIMODEL", "LAW_JOINT", "LAW_LQR", "LAW_NAMES", "LAWS",
-           "JOINT_MODEL_REFERENCE", "JOINT_MODEL_ESTIMATE", "law_by_name", "describe",
+           "JOINT_MODEL_REFERENCE", "JOINT_MODEL_ESTIMATE", "law_by_name", "describe", "singular_band",
            "law_paper", "law_classic", "law_multimodel", "pinv_filtered", "joint_errors", "lqr_torque",
            "auxiliary_control", "integrate_error", "saturate", "computed_torque"]

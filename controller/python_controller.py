@@ -123,6 +123,7 @@ CONTROL_DEFAULTS: dict[str, float | str] = {
     "ctrl.Ki": 0.0,  # 1/s^3
     "ctrl.tau_max": 4.0,  # N m
     "ctrl.eps_sing": 0.05,  # singular band half-width in |kappa|
+    "ctrl.joint_eps_sing": 0.02,  # law 3's own band (laws.singular_band; docs/joint_space_ctc.md: measured)
     "est.method": 1,  # 0 the paper's DGM, 1 ours (EKF)
     "est.pose_source": 0,  # 0 encoders, 1 external pose input
     "est.accel_std": 0.2,  # m/s^2, EKF process noise (model error as white acceleration)
@@ -250,7 +251,8 @@ class PythonController:
             if not math.isfinite(v):
                 raise ControllerError(f"{k} = {v} must be finite")
         for k in ("ctrl.Kp", "ctrl.Kd", "ctrl.Ki", "est.accel_std", "est.model_std", "est.pose_std", "est.cam_std", "est.fc",
-                  "est.eps", "est.hysteresis", "encoder.counts_per_rev", "encoder.noise_std", "ctrl.eps_sing"):
+                  "est.eps", "est.hysteresis", "encoder.counts_per_rev", "encoder.noise_std", "ctrl.eps_sing",
+                  "ctrl.joint_eps_sing"):
             if num[k] < 0:
                 raise ControllerError(f"{k} = {num[k]:g} must be >= 0")
         if not num["est.init_tol"] > 0:
@@ -274,8 +276,9 @@ class PythonController:
             raise ControllerError(f"est.cam_adapt = {num['est.cam_adapt']:g} must be 0 (off) or >= 1 (samples)")
         if not num["ctrl.tau_max"] > 0:
             raise ControllerError(f"ctrl.tau_max = {num['ctrl.tau_max']:g} must be > 0")
-        if not num["ctrl.eps_sing"] < 1:
-            raise ControllerError(f"ctrl.eps_sing = {num['ctrl.eps_sing']:g} must be < 1 (a band in |kappa|)")
+        for k in ("ctrl.eps_sing", "ctrl.joint_eps_sing"):
+            if not num[k] < 1:
+                raise ControllerError(f"{k} = {num[k]:g} must be < 1 (a band in |kappa|)")
         if P["ctrl.law"] not in laws.LAW_NAMES:
             raise ControllerError(f"ctrl.law = {P['ctrl.law']} must be one of {laws.describe()}")
         checks = (("ctrl.joint_model", (laws.JOINT_MODEL_REFERENCE, laws.JOINT_MODEL_ESTIMATE)),
@@ -498,6 +501,7 @@ class PythonController:
         except kin.KinematicsError as exc:
             return self._fault(t, STATUS_DIVERGED, f"estimate out of the workspace: {exc}")
         kappa_est = None
+        band = laws.singular_band(self.law, n["ctrl.eps_sing"], n["ctrl.joint_eps_sing"])
         if self.law == laws.LAW_JOINT:
             try:
                 ref = dyn.State.from_pose(p, x_d, v_d, self.wm)
@@ -505,7 +509,7 @@ class PythonController:
                 return self._fault(t, STATUS_OUT_OF_RANGE, f"reference pose out of reach: {exc}")
             model = ref if self.parameters["ctrl.joint_model"] == laws.JOINT_MODEL_REFERENCE else s
             try:
-                e_x, de_x = laws.joint_errors(p, ref, meas.q, e_hat.v, model, n["ctrl.eps_sing"])
+                e_x, de_x = laws.joint_errors(p, ref, meas.q, e_hat.v, model, band)
             except np.linalg.LinAlgError:
                 return self._fault(t, STATUS_BAD_TORQUE, f"B is singular at the model state ({model.x[0]:g}, "
                                                          f"{model.x[1]:g}) (Type 1)")
@@ -526,9 +530,9 @@ class PythonController:
             K = grid_sample(self.gains.rows, 0.0, self.player.dt, t)
             Ar = kin.A_r(p, s.qa, s.x)  # kappa of the estimate, closed form as laws.computed_torque's
             kappa = (Ar[0, 0] * Ar[1, 1] - Ar[0, 1] * Ar[1, 0]) / (p.leg1.ld * p.leg2.ld)
-            res = laws.lqr_torque(p, s_ref, a_d, e_hat.x, e_hat.v, K, kappa, n["ctrl.eps_sing"])
+            res = laws.lqr_torque(p, s_ref, a_d, e_hat.x, e_hat.v, K, kappa, band)
         else:
-            res = laws.computed_torque(p, self.law, model, u, n["ctrl.eps_sing"])
+            res = laws.computed_torque(p, self.law, model, u, band)
         if not (math.isfinite(res.tau[0]) and math.isfinite(res.tau[1])):
             return self._fault(t, STATUS_BAD_TORQUE, f"tau = ({res.tau[0]}, {res.tau[1]})")
         tau, sat = laws.saturate(res.tau, n["ctrl.tau_max"])

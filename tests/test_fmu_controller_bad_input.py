@@ -46,6 +46,7 @@ def _logged(inst, *fragments):
     # one past the last law of the one table (controller.laws.LAW_NAMES)
     ("ctrl.law", max(LAW_NAMES) + 1, f"ctrl.law = {max(LAW_NAMES) + 1} must be <= {max(LAW_NAMES)}"),
     ("ctrl.joint_model", 2, "ctrl.joint_model = 2 must be <= 1"),
+    ("ctrl.joint_eps_sing", -0.01, "ctrl.joint_eps_sing = -0.01 must be >= 0"),  # law 3's own band (issue 24)
     ("ctrl.law", -1, "ctrl.law = -1 must be >= 0"),
     ("est.method", 2, "est.method = 2 must be <= 1"),
     ("est.pose_source", 5, "est.pose_source = 5 must be <= 2"),  # 2: fused (issue 14)
@@ -74,6 +75,7 @@ def test_invalid_parameter_is_an_fmi_error_naming_it_and_the_python_reference_re
 @pytest.mark.parametrize("version", [2, 3])
 @pytest.mark.parametrize("values,fragment", [
     ({"ctrl.eps_sing": 1.5}, "ctrl.eps_sing = 1.5 must be < 1"),
+    ({"ctrl.joint_eps_sing": 1.0}, "ctrl.joint_eps_sing = 1 must be < 1"),
     ({"leg1.prox.c": 0.2}, "leg1.prox.c = 0.2 must lie on the link"),
     ({"base.d": 0.5}, "base.d = 0.5 is too wide"),
     ({"est.cam_adapt": 0.5}, "est.cam_adapt = 0.5 must be 0 (off) or >= 1"),

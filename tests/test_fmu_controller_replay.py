@@ -113,6 +113,24 @@ def test_fmu_equals_the_python_reference_joint_law_ekf_with_either_model_state(c
     assert py["projecting"].max() == 1.0 and np.unique(py["assembly_mode_est"]).tolist() == [-1.0, 1.0]
 
 
+
+@pytest.mark.parametrize("lname", ["joint", "paper"])
+def test_law_3s_own_singular_band_moves_law_3_only_alike_in_both_layers(controller_fmu, replay_fmu_fn, lname):
+    """ctrl.joint_eps_sing (laws.singular_band, ctrl_singular_band): the same logged inputs through the first
+    crossing replayed with law 3's band at 0.05 (ctrl.eps_sing's) instead of its default 0.02: law 3's torque
+    changes in the band, the paper law's not by a bit; either way the FMU equals the Python reference."""
+    t, inputs, params, H, _ = _logged_run(LAWS[lname], 1, 0, t_end=1.0)
+    wide = {**params, "ctrl.joint_eps_sing": 0.05}
+    py, py_wide = replay(params, t, inputs, H), replay(wide, t, inputs, H)
+    for version in (2, 3):
+        diff = _compare(py_wide, replay_fmu_fn(controller_fmu(version), wide, t, inputs, H))
+        assert max(diff.values()) <= TOL, (version, {k: v for k, v in diff.items() if v > TOL})
+    moved = float(np.abs(py_wide["tau1"] - py["tau1"]).max())
+    if lname == "joint":
+        assert moved > 1e-6 and py["projecting"].max() == 1.0  # far above the 1e-9 replay round-off
+    else:
+        assert moved == 0.0
+
 def test_reference_inputs_mode_equals_the_python_reference(controller_fmu, replay_fmu_fn):
     """ref.source = 1: the reference comes through x_ref ... ay_ref (here: the table, sampled by the player)."""
     t, inputs, params, H, _ = _logged_run(0, 1, 0, t_end=1.0)

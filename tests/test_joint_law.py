@@ -31,8 +31,9 @@ SETTLE_TARGET = metrics.SETTLE_TOL  # m, issue 24's 0.1 mm: the verdict's own se
 def test_joint_law_crosses_each_shipped_trajectory_in_both_engines_alike(fmu_build, robot):
     """EKF at 2^17 counts/rev (the sets' encoder): the C engine and the FMPy master call the same binaries with the
     same inputs in the same order, so every signal is equal to the last bit; the run crosses and settles.
-    Peak error: dextar_like within the target; vertical_like 0.80 mm, the paper law's 0.78 mm within 3 %
-    (gravity along t_s in the singular band, where both laws give up authority along t_s: the doc's table)."""
+    Peak error within the target on both: 0.018 mm and 0.373 mm (vertical_like, with law 3's own band
+    ctrl.joint_eps_sing = 0.02; 0.80 mm at the paper law's 0.05, where gravity along t_s goes unanswered in the
+    band: docs/joint_space_ctc.md), and on vertical_like better than the paper law at its band (0.78 mm)."""
     sc = CROSSINGS[robot]
     assert sc.parameters()["plant"]["encoder.counts_per_rev"] == 2 ** 17
     with CoSimulation(parameters=sc.parameters(), master=sc.master) as f, \
@@ -44,18 +45,20 @@ def test_joint_law_crosses_each_shipped_trajectory_in_both_engines_alike(fmu_bui
           f"{m.final_error * 1e3:.4f} mm, peak |tau| {m.peak_tau:.3f} N m")
     assert m.crossed, m.reason
     assert m.final_error <= SETTLE_TARGET
-    if robot == "dextar_like":
-        assert m.peak_error <= PEAK_TARGET
-    else:
+    assert m.peak_error <= PEAK_TARGET
+    if robot == "vertical_like":
         with CoSimulation(parameters=sc.with_(law="paper").parameters()) as f:
             paper = judge(f.run(sc.t_end, sc.step), sc.with_(law="paper"))
-        assert m.peak_error <= 1.1 * paper.peak_error  # as good as the Cartesian law, not better
+        assert m.peak_error < 0.6 * paper.peak_error  # 0.373 against 0.782 mm: the narrower band's doing
 
 
 @pytest.mark.parametrize("robot", list(CROSSINGS))
 def test_joint_law_crosses_in_omsimulator_from_the_ssp(fmu_build, foreign_tool_fn, tmp_path, robot):
     """A master we did not write (OMSimulator's Jacobi FixedStepMaster: one step of feedback delay) runs the
-    robot's .ssp with ctrl.law = 3 in its controller's parameter set; the project's verdict judges its CSV."""
+    robot's .ssp with ctrl.law = 3 in its controller's parameter set; the project's verdict judges its CSV.
+    It settles within the target on both; its peak error meets the target on dextar_like (0.11 mm), not on
+    vertical_like (0.80 mm, 3.4 mm at the paper law's band): the step of delay, the Jacobi floor our own Jacobi
+    master shows too at any ctrl.joint_eps_sing <= 0.02 (docs/joint_space_ctc.md)."""
     from fivebar.ssp.ssp_builder import build_robot_ssp, read_ssp
     exe = foreign_tool_fn("OMSimulator")
     sc = CROSSINGS[robot].with_(master="jacobi")
@@ -68,6 +71,9 @@ def test_joint_law_crosses_in_omsimulator_from_the_ssp(fmu_build, foreign_tool_f
     m = judge(res, sc)
     print(f"{robot} in OMSimulator: peak {m.peak_error * 1e3:.3f} mm, final {m.final_error * 1e3:.4f} mm")
     assert m.crossed, m.reason
+    assert m.final_error <= SETTLE_TARGET
+    if robot == "dextar_like":
+        assert m.peak_error <= PEAK_TARGET
     # the law that ran is law 3: the .ssp's controller set holds it, and OMSimulator's plant trajectory is our
     # Jacobi master's on the same .ssp, ten times nearer it than the paper law's run (the laws differ by ~0.3 mm
     # on vertical_like; the masters agree to 1e-9 m on dextar_like, to ~2e-6 m on vertical_like, where the

@@ -42,7 +42,7 @@ def test_interface_names_are_the_design_contract():
                           "cam_used", "cam_rejected", "cam_dropped", "cam_std_est")  # issue 23: the camera as it is
     c = pc.PythonController()
     for name in ("leg1.lp", "base.d", "ee.m", "ctrl.law", "ctrl.Kp", "ctrl.Kd", "ctrl.Ki", "ctrl.tau_max",
-                 "ctrl.eps_sing", "est.method", "est.pose_source", "ref.source", "ref.file",
+                 "ctrl.eps_sing", "ctrl.joint_eps_sing", "est.method", "est.pose_source", "ref.source", "ref.file",
                  "init.working_mode1", "init.working_mode2", "init.assembly_mode", "encoder.counts_per_rev",
                  "est.cam_offset_x", "est.cam_offset_y", "est.cam_rotation", "est.cam_max_age", "est.cam_adapt"):
         c.get(name)

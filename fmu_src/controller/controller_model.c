@@ -262,6 +262,10 @@ static FmuStatus validate(FmuInstance *inst)
         fmu_error(inst, "ctrl.eps_sing = %g must be < 1 (a band in |kappa|)", s->f64[F64_ctrl_eps_sing]);
         return FMU_ERROR;
     }
+    if (!(s->f64[F64_ctrl_joint_eps_sing] < 1.0)) {
+        fmu_error(inst, "ctrl.joint_eps_sing = %g must be < 1 (a band in |kappa|)", s->f64[F64_ctrl_joint_eps_sing]);
+        return FMU_ERROR;
+    }
     if (s->f64[F64_est_cam_adapt] > 0.0 && s->f64[F64_est_cam_adapt] < 1.0) {
         /* a running mean over fewer than one sample would overshoot (R_hat += (d - R_hat) / N) */
         fmu_error(inst, "est.cam_adapt = %g must be 0 (off) or >= 1 (samples)", s->f64[F64_est_cam_adapt]);
@@ -772,6 +776,8 @@ FmuStatus model_do_step(FmuInstance *inst, double t, double H)
     FbZState z, zr;
     const FbZState *zm;
     double x_d[2], v_d[2], a_d[2], u[2], err[2], Ji[4], tau[2];
+    /* the law's singular band: law 3 has its own (ctrl.joint_eps_sing, laws.singular_band) */
+    const double band = ctrl_singular_band(s->i32[I32_ctrl_law], f[F64_ctrl_eps_sing], f[F64_ctrl_joint_eps_sing]);
     int code, sat, leg;
     if (!s->initialized || (s->i32[I32_ref_source] == 0 && !table_of(inst))) {
         fmu_error(inst, "the controller is not initialized");
@@ -828,7 +834,7 @@ FmuStatus model_do_step(FmuInstance *inst, double t, double H)
         zr.dqa[0] = Ji[0] * v_d[0] + Ji[1] * v_d[1];
         zr.dqa[1] = Ji[2] * v_d[0] + Ji[3] * v_d[1];
         if (s->i32[I32_ctrl_joint_model] == CTRL_JOINT_MODEL_REFERENCE) zm = &zr;
-        if (ctrl_joint_errors(&s->p, &zr, m.q, e.v, zm, f[F64_ctrl_eps_sing], e_x, de_x) != FB_OK) {
+        if (ctrl_joint_errors(&s->p, &zr, m.q, e.v, zm, band, e_x, de_x) != FB_OK) {
             snprintf(msg, sizeof msg, "B is singular at the model state (%g, %g) (Type 1)", zm->x[0], zm->x[1]);
             return fault(inst, t, CTRL_STATUS_BAD_TORQUE, msg);
         }
@@ -853,9 +859,9 @@ FmuStatus model_do_step(FmuInstance *inst, double t, double H)
         zr.dqa[0] = Ji[0] * v_d[0] + Ji[1] * v_d[1];
         zr.dqa[1] = Ji[2] * v_d[0] + Ji[3] * v_d[1];
         ctrl_gains_sample(gains_of(inst), t, K);
-        code = ctrl_lqr_torque(&s->p, &zr, a_d, e.x, e.v, K, fb_kappa(&s->p, z.qa, z.x), f[F64_ctrl_eps_sing], &res);
+        code = ctrl_lqr_torque(&s->p, &zr, a_d, e.x, e.v, K, fb_kappa(&s->p, z.qa, z.x), band, &res);
     } else
-        code = ctrl_computed_torque(&s->p, s->i32[I32_ctrl_law], zm, u, f[F64_ctrl_eps_sing], &res);
+        code = ctrl_computed_torque(&s->p, s->i32[I32_ctrl_law], zm, u, band, &res);
     if (code != FB_OK) {
         snprintf(msg, sizeof msg, "B is singular at the estimate (%g, %g) (Type 1)", e.x[0], e.x[1]);
         return fault(inst, t, CTRL_STATUS_BAD_TORQUE, msg);

@@ -187,6 +187,11 @@ int ctrl_lqr_torque(const FbParams *p, const FbZState *z_ref, const double a_d[2
     return FB_OK;
 }
 
+double ctrl_singular_band(int law, double eps_sing, double joint_eps_sing)
+{
+    return law == CTRL_LAW_JOINT ? joint_eps_sing : eps_sing;
+}
+
 const char *ctrl_law_name(int law)
 {
     static const char *const NAMES[] = {"paper", "classic", "multimodel", "joint", "lqr"};

@@ -56,6 +56,9 @@ int ctrl_computed_torque(const FbParams *p, int law, const FbZState *s, const do
  * schedule's row-major 2 x 4 at t; kappa (of the estimate) is reported. Returns an FbStatus of fb_wbd_affine. */
 int ctrl_lqr_torque(const FbParams *p, const FbZState *z_ref, const double a_d[2], const double x[2],
                     const double v[2], const double K[8], double kappa, double eps_sing, CtrlLawResult *r);
+/* The |kappa| band of law `law`'s projection (and of law 3's filtered pseudo-inverse): joint_eps_sing
+ * (ctrl.joint_eps_sing) for law 3, eps_sing (ctrl.eps_sing) for the others (laws.singular_band). */
+double ctrl_singular_band(int law, double eps_sing, double joint_eps_sing);
 /* The name of a law code (controller.laws.LAW_NAMES; tests/test_laws.py checks them against the FMU's log), NULL
  * for a code no law has. */
 const char *ctrl_law_name(int law);
