@@ -101,6 +101,33 @@ class PlantInstance:
             self.fmu.freeInstance()
 
 
+def fmi2_callbacks(log: Callable[[int, str, str], None] | None = None, allocate: Callable | None = None,
+                   release: Callable | None = None):
+    """The FMI 2 importer's callbacks (``fmi2CallbackFunctions``) for fmpy's ``FMU2Slave.instantiate``: every
+    message to ``log(status, category, message)`` (dropped without one), memory from ``allocate(n, size)`` and
+    back to ``release(p)`` (fmpy's calloc and free unless given: a test that counts allocations passes its own).
+    Keep the returned struct as long as the instance lives: it holds the ctypes callbacks."""
+    from fmpy.fmi1 import calloc, free
+    from fmpy.fmi2 import (fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions,
+                           fmi2CallbackLoggerTYPE)
+
+    def logger(env, instance, status, category, message):
+        if log is not None:
+            log(status, category.decode(), message.decode())
+
+    cb = fmi2CallbackFunctions()
+    cb.logger = fmi2CallbackLoggerTYPE(logger)
+    cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(allocate or calloc)
+    cb.freeMemory = fmi2CallbackFreeMemoryTYPE(release or free)
+    return cb
+
+
+@pytest.fixture(scope="session")
+def fmi2_callbacks_fn():
+    """``fmi2_callbacks(log=None, allocate=None, release=None) -> fmi2CallbackFunctions`` (see fmi2_callbacks)."""
+    return fmi2_callbacks
+
+
 class PlantFactory:
     """Opens instances of an extracted plant FMU; closes them at teardown."""
 
@@ -116,22 +143,13 @@ class PlantFactory:
         vrs = {v.name: v.valueReference for v in md.modelVariables}
         types = {v.name: ("Float64" if v.type in ("Real", "Float64") else "Int32") for v in md.modelVariables}
         if version == 2:
-            from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                                   fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
-            from fmpy.fmi1 import calloc, free
+            from fmpy.fmi2 import FMU2Slave
 
             fmu = FMU2Slave(guid=md.guid, unzipDirectory=str(self.unzipdirs[2]),
                             modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
             inst = PlantInstance(2, fmu, vrs, types)
-
-            def log2(env, iname, status, category, message):
-                inst.messages.append((status, category.decode(), message.decode()))
-
-            cb = fmi2CallbackFunctions()
-            cb.logger = fmi2CallbackLoggerTYPE(log2)
-            cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-            cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-            inst._keep += [cb, log2]
+            cb = fmi2_callbacks(lambda status, category, message: inst.messages.append((status, category, message)))
+            inst._keep.append(cb)
             fmu.instantiate(callbacks=cb, loggingOn=logging_on)
         else:
             from fmpy.fmi3 import FMU3Slave

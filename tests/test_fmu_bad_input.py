@@ -179,22 +179,17 @@ def test_setting_outputs_fixed_parameters_after_init_or_unknown_references_is_an
 
 
 @pytest.mark.parametrize("version", [2, 3])
-def test_wrong_instantiation_token_is_refused_with_a_message(plant_unzipdirs, version):
+def test_wrong_instantiation_token_is_refused_with_a_message(plant_unzipdirs, fmi2_callbacks_fn, version):
     from fmpy import read_model_description
 
     md = read_model_description(plant_unzipdirs[version])
     msgs = []
     if version == 2:
-        from fmpy.fmi1 import calloc, free
-        from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                               fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+        from fmpy.fmi2 import FMU2Slave
 
         fmu = FMU2Slave(guid="{00000000-0000-0000-0000-000000000000}", unzipDirectory=str(plant_unzipdirs[2]),
                         modelIdentifier=md.coSimulation.modelIdentifier, instanceName="bad")
-        cb = fmi2CallbackFunctions()
-        cb.logger = fmi2CallbackLoggerTYPE(lambda env, n, s, c, m: msgs.append(m.decode()))
-        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        cb = fmi2_callbacks_fn(lambda status, category, message: msgs.append(message))
         with pytest.raises(Exception, match="instantiate"):
             fmu.instantiate(callbacks=cb)
     else:

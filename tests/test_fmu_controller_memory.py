@@ -16,15 +16,14 @@ REAL_INPUTS = tuple(n for n in INPUTS if n != "cam_valid")  # cam_valid is an In
 
 
 @pytest.mark.parametrize("pose_source,law", [(0, 0), (2, 0), (0, 4)])
-def test_do_step_allocates_nothing_and_every_allocation_is_freed(controller_fmu2, controller_unzipdirs, pose_source,
-                                                                 law):
+def test_do_step_allocates_nothing_and_every_allocation_is_freed(controller_fmu2, controller_unzipdirs,
+                                                                 fmi2_callbacks_fn, pose_source, law):
     """pose_source 2 (fused): the camera inputs are the true pose of 5 steps before, a new sample every 5 steps,
     so the history is written and re-propagated every 5 steps. law 4 (lqr): its gain schedule is read at
     exitInitializationMode too, and played in doStep without allocating."""
     from fmpy import read_model_description
     from fmpy.fmi1 import calloc, free
-    from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                           fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+    from fmpy.fmi2 import FMU2Slave
 
     rows = []
 
@@ -56,10 +55,7 @@ def test_do_step_allocates_nothing_and_every_allocation_is_freed(controller_fmu2
 
     md = read_model_description(str(controller_fmu2))
     vr = {v.name: v.valueReference for v in md.modelVariables}
-    cb = fmi2CallbackFunctions()
-    cb.logger = fmi2CallbackLoggerTYPE(lambda *a: None)
-    cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(my_calloc)
-    cb.freeMemory = fmi2CallbackFreeMemoryTYPE(my_free)
+    cb = fmi2_callbacks_fn(allocate=my_calloc, release=my_free)  # the messages dropped
     fmu = FMU2Slave(guid=md.guid, unzipDirectory=str(controller_unzipdirs[2]), modelIdentifier="FiveBarController",
                     instanceName="mem")
     fmu.instantiate(callbacks=cb)
