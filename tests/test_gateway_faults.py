@@ -275,15 +275,13 @@ def test_fault_latches_until_an_explicit_reset_then_torque_resumes(proto):
     gw = loop.build(make_cfg(proto), sim=True, injections=[Injection.parse(f"drop_burst@{T_INJ}:5")])
     try:
         gw.start()
-        for _ in range(200):
-            gw.cycle()
+        gw.advance(200)
         assert gw.sup.faulted
         latched_at = gw.sup.latched.cycle
         # still latched long after the feedback came back
         assert all(r[17] == 1 and r[10] == 0.0 for r in gw.recorder.rows if r[0] >= latched_at)
         gw.reset_faults()
-        for _ in range(50):
-            gw.cycle()
+        gw.advance(50)
         assert not gw.sup.faulted
         tail = gw.recorder.rows[-20:]
         assert all(r[17] == 0 for r in tail) and any(r[10] != 0.0 for r in tail)
@@ -328,8 +326,7 @@ def test_garbage_on_every_drive_id_is_counted_and_never_crashes_the_loop(proto):
             junk = [(nid << 5 | 0x01, b"\x00"), (nid << 5 | 0x09, b"\x00\x00"), (nid << 5 | 0x1E, b"")]
         for cid, data in junk:
             gw.world.bus.send(can.Message(arbitration_id=cid, data=data, is_extended_id=False))
-        for _ in range(20):
-            gw.cycle()
+        gw.advance(20)
     finally:
         gw.safe_stop()
         gw.close()
@@ -376,8 +373,7 @@ def test_an_odrive_that_disarms_on_its_watchdog_during_start_up_is_armed_again_a
         assert odrive.AXIS_ERROR_WATCHDOG_TIMER_EXPIRED in seen  # the stall did disarm the drives
         assert gw.proto.rearms >= 1 and "disarmed on its watchdog" in caplog.text
         assert gw.proto.cyclic and n * cfg.period < cfg.safety.startup_timeout
-        for _ in range(50):
-            gw.cycle()
+        gw.advance(50)
         assert not gw.sup.faulted, gw.sup.latched
     finally:
         gw.safe_stop()

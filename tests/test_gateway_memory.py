@@ -39,18 +39,17 @@ def test_memory_is_flat_over_a_long_lockstep_run(tmp_path):
     gw = loop.build(cfg, sim=True, out_dir=tmp_path, keep_in_memory=False)
     gw.start()
     try:
-        for _ in range(500):  # warm: caches, first-time allocations
-            gw.cycle()
+        gw.advance(500)  # warm: caches, first-time allocations
         gw.world.record = False  # the simulated world's truth (for the verdict) is not the gateway's memory
         tracemalloc.start()
         try:
-            for _ in range(500):
-                gw.cycle()
+            for _ in range(10):
+                gw.advance(50)
             gc.collect()  # cyclic garbage (python-can's deepcopy of every frame) waits for a collection: not growth
             first = tracemalloc.take_snapshot()
             w, blf_peak = gw.recorder._writer, 0
-            for _ in range(2500):
-                gw.cycle()
+            for _ in range(50):  # the C cycle in parts of 50 cycles, the recorder fed after each
+                gw.advance(50)
                 blf_peak = max(blf_peak, w._buffer_size)
             gc.collect()
             second = tracemalloc.take_snapshot()

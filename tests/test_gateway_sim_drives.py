@@ -143,8 +143,7 @@ def test_drives_switch_their_torque_off_when_the_gateway_goes_silent(proto):
     gw = gateway(proto)
     try:
         gw.start()
-        for _ in range(50):
-            gw.cycle()
+        gw.advance(50)
         if proto == "cia402":
             assert all(d.state is State.OPERATION_ENABLED for d in gw.world.drives)
             for d in gw.world.drives:
@@ -169,8 +168,7 @@ def test_master_supervision_is_configured_and_fed_on_every_drive():
     gw = gateway("cia402")
     try:
         gw.start()
-        for _ in range(250):
-            gw.cycle()
+        gw.advance(250)
         for node in gw.proto.nodes:
             assert node.sdo[cia402.CONSUMER_HEARTBEAT][1].raw == (cia402.MASTER_NODE_ID << 16) | 350
             assert node.sdo[cia402.ABORT_CONNECTION].raw == 3
@@ -193,8 +191,7 @@ def test_a_drive_whose_master_heartbeat_stops_quick_stops_with_emcy_8130():
     gw = loop.build(cfg, sim=True)
     try:
         gw.start()
-        for _ in range(50):
-            gw.cycle()
+        gw.advance(50)
         for d in gw.world.drives:
             d.target = 100
         assert all(d.applied_joint_torque() != 0.0 for d in gw.world.drives)

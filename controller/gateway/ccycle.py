@@ -121,8 +121,33 @@ class _SimBus:
         self.tick: int | None = None  # the drives' last clock tick
         self.stall = next(((i.t, i.arg if i.arg is not None else injection.STALL_DEFAULT)
                            for i in gw.injections if i.kind == "sim_stall"), None)
-        self.send = SEND_HOOK(self._send)
-        self.recv = RECV_HOOK(self._recv)
+        self.cost = gw.c_cycle.world_cost  # per record row: the plant's and the drives' wall time in the hooks
+        self.row = -1
+        self.send = SEND_HOOK(self._send_timed)
+        self.recv = RECV_HOOK(self._recv_timed)
+
+    def _timed(self, fn, *args):
+        """``fn(*args)``, the world's work in it (plant steps, drives: ``SimWorld.step_time``, ``sim_time``) added
+        to the cost of the cycle row being made (the C cycle's ``rec_count``): the cost ring's plant and drives
+        columns, per cycle."""
+        w = self.gw.world
+        p0, d0 = w.step_time, w.sim_time
+        try:
+            return fn(*args)
+        finally:
+            j = self.c.rec_count
+            slot = self.cost[j % len(self.cost)]
+            if j != self.row:  # the first call of a new row: its slot is reused from cap rows ago
+                self.row = j
+                slot[:] = 0.0
+            slot[0] += w.step_time - p0
+            slot[1] += w.sim_time - d0
+
+    def _send_timed(self, cob, data, n):
+        return self._timed(self._send, cob, data, n)
+
+    def _recv_timed(self, cob, data, n):
+        return self._timed(self._recv, cob, data, n)
 
     def _held_up(self) -> bool:
         w = self.gw.world
@@ -182,7 +207,7 @@ class _SimBus:
 
 def _transport(gw: Any, c: Cycle) -> None:
     cfg = gw.cfg
-    if cfg.clock == "simulated":
+    if gw.world is not None:  # the simulated clocks: the drives in this process
         hooks = _SimBus(gw, c)
         gw.c_cycle.keep.append(hooks)
         c.transport, c.fd, c.n_peers = HOOK, -1, 0
@@ -206,13 +231,14 @@ def _transport(gw: Any, c: Cycle) -> None:
         c.fd = inner.socket.fileno()
 
 
-def stateless_refused(ctrl) -> str | None:
-    """Why the real-time cycle cannot run this controller, or None: the step before held cycles is redone over the
-    time its torque was really held, from the controller's state saved before it (gw_cycle.c controller_step), so
-    that the step after them begins at its own time with the measurement taken then; a controller that cannot
-    save its state would be stepped from the gap's start with a measurement from its end."""
+def stateless_refused(ctrl, clock: str) -> str | None:
+    """Why the cycle cannot run this controller on this clock, or None: the step before held cycles is redone over
+    the time its torque was really held, from the controller's state saved before it (gw_cycle.c controller_step),
+    so that the step after them begins at its own time with the measurement taken then; a controller that cannot
+    save its state would be stepped from the gap's start with a measurement from its end. Lock-step runs it (no
+    stall there: a gap is feedback lost for a cycle, the step after it longer by the gap, ``stretched``)."""
     inner = ctrl.inner if isinstance(ctrl, FailingController) else ctrl
-    if getattr(inner, "can_save_state", False):
+    if getattr(inner, "can_save_state", False) or clock == "lockstep":
         return None
     if isinstance(inner, backends.FmuController):
         return (f"controller FMU {inner.f.md.modelName} does not declare canGetAndSetFMUstate: the real-time "
@@ -238,10 +264,11 @@ def _controller(gw: Any, c: Cycle, keep: list) -> None:
         c.vr_tau[0], c.vr_tau[1] = ctrl.f.vr("tau1"), ctrl.f.vr("tau2")
         c.vr_status = ctrl.f.vr("status")
         # the step after held cycles is redone over the real gap (gw_cycle.h; stateless controllers: refused)
-        c.get_state, c.set_state = _fn(fmu.dll.fmi2GetFMUstate), _fn(fmu.dll.fmi2SetFMUstate)
-        state = fmu.getFMUstate()  # allocated here, reused by every step of the cycle, freed after it
-        c.saved = state.value
-        gw.c_cycle.release = lambda: fmu.freeFMUstate(state)
+        if ctrl.can_save_state:  # lock-step only without (stateless_refused): a gap then stretches the step
+            c.get_state, c.set_state = _fn(fmu.dll.fmi2GetFMUstate), _fn(fmu.dll.fmi2SetFMUstate)
+            state = fmu.getFMUstate()  # allocated here, reused by every step of the cycle, freed after it
+            c.saved = state.value
+            gw.c_cycle.release = lambda: fmu.freeFMUstate(state)
         return
     errors = keep[0]
 
@@ -252,7 +279,7 @@ def _controller(gw: Any, c: Cycle, keep: list) -> None:
         except Exception as exc:  # noqa: BLE001 - worded as the step's errors are
             errors.append(f"{type(exc).__name__}: {exc}")
             return 1
-    scb = STATE_CALLBACK(save_restore)
+    scb = STATE_CALLBACK(save_restore) if ctrl.can_save_state else STATE_CALLBACK()  # NULL: no state, stretched
     keep.append(scb)
     c.state_cb = scb
 
@@ -279,11 +306,12 @@ class Prepared:
 
     def __init__(self, gw: Any, capacity: int, frame_capacity: int | None = None) -> None:
         library()
-        if (why := stateless_refused(gw.controller)) is not None:
+        if (why := stateless_refused(gw.controller, gw.cfg.clock)) is not None:
             raise backends.BackendRefused(why)
         frame_capacity = frame_capacity or FRAME_CAPACITY
         self.c = Cycle()
         self.rec = np.zeros((capacity, len(REC_COLS)))
+        self.world_cost = np.zeros((capacity, 2))  # simulated clocks: plant, drives [s] per row (_SimBus)
         self.frames = (Frame * frame_capacity)()
         self.faults = (FaultRec * 256)()
         self.keep: list = []
@@ -379,7 +407,7 @@ def run(gw: Any, n: int) -> None:
         os.set_blocking(wfd, False)
         old_fd = signal.set_wakeup_fd(wfd, warn_on_full_buffer=False)
         c.stop_fd = rfd
-    simulated = gw.cfg.clock == "simulated"
+    simulated = gw.world is not None  # the simulated clock (lockstep, simulated): the drives in this process
     c.sim = int(simulated)
     if simulated:  # the clock's time is the C cycle's while it runs
         c.sim_now = gw.clock.sim

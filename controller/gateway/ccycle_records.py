@@ -162,7 +162,8 @@ def drain(gw: Any, running: bool = True) -> None:
         clock.last_late = late
         if late > gw.cfg.period:
             gw.late_log.append((k, late))
-        gw.cost.append(float(r[R["total"]]), float(r[R["ctrl"]]), 0.0, 0.0, float(r[R["wait"]]))
+        plant, drives = p.world_cost[(p.rows_done - 1) % len(p.world_cost)]  # 0 unless drives in process
+        gw.cost.append(float(r[R["total"]]), float(r[R["ctrl"]]), float(plant), float(drives), float(r[R["wait"]]))
         gw.judged.append(float(r[R["t"]]), float(r[R["tau_ctrl1"]]), float(r[R["tau_ctrl2"]]), float(r[R["status"]]))
         pay = [("" if math.isnan(v) else (int(v) if proto == "cia402" else float(v)))
                for v in (r[R["payload1"]], r[R["payload2"]])]

@@ -1,5 +1,7 @@
-"""Clocks of the gateway loop: lock-step for simulation (simulated time, no sleeping, bit-reproducible) and real
-time for hardware (sleep until close to the deadline, then spin; lateness and overrun statistics)."""
+"""Clocks of the gateway: real time for hardware (sleep until close to the deadline, then spin; lateness and
+overrun statistics) and the same policy on simulated time (no sleeping: lock-step, bit-reproducible; injected
+delays move it on). The cyclic phase runs in C on either (``ccycle``); these serve its start-up and safe stop and
+keep its statistics."""
 
 from __future__ import annotations
 
@@ -10,32 +12,6 @@ from typing import Callable
 import numpy as np
 
 from fivebar.controller.gateway.ring import Ring
-
-
-class LockStepClock:
-    """Simulated time: ``wait_until(t)`` sets the time and lets the simulated world advance to it."""
-
-    realtime = False
-
-    def __init__(self, period: float, advance: Callable[[float], None] | None = None) -> None:
-        self.period = period
-        self.advance = advance
-        self.t = 0.0
-        self.overruns = 0
-
-    def now(self) -> float:
-        return self.t
-
-    def deadline(self, t: float) -> float:
-        return t
-
-    def wait_until(self, t: float) -> None:
-        self.t = t
-        if self.advance is not None:
-            self.advance(t)
-
-    def stats(self) -> dict[str, float]:
-        return {"clock": "lockstep", "overruns": 0}
 
 
 class RealTimeClock:
@@ -125,15 +101,17 @@ class RealTimeClock:
 
 
 class SimulatedClock(RealTimeClock):
-    """The real-time clock's policy (deadlines, lateness, slip by whole periods) on simulated time: the tests of the
-    real-time cycle's logic, which the host's timing cannot change. A wait sets the time to its deadline (never
-    back), ``delay`` moves it on (the cost of a slow step, a stall: injected); while the C cycle runs, the time is
-    its ``sim_now`` (``cycle``). The simulated world advances to the time itself (slip included: the plant does not
-    wait for a late gateway)."""
+    """The real-time clock's policy (deadlines, lateness, slip by whole periods) on simulated time: lock-step
+    simulation, and the tests of the real-time cycle's logic, which the host's timing cannot change. A wait sets
+    the time to its deadline (never back): with nothing injected every wait arrives at its deadline (lock-step);
+    ``delay`` moves it on (the cost of a slow step, a stall: injected); while the C cycle runs, the time is its
+    ``sim_now`` (``cycle``). The simulated world advances to the time itself (slip included: the plant does not
+    wait for a late gateway). ``name``: the configured clock its statistics report (lockstep, simulated)."""
 
     def __init__(self, period: float, spin: float = 0.0003, advance: Callable[[float], None] | None = None,
-                 capacity: int = 1 << 16) -> None:
+                 capacity: int = 1 << 16, name: str = "simulated") -> None:
         super().__init__(period, spin, advance, capacity)
+        self.name = name
         self.t0 = 0.0
         self.sim = 0.0
         self.cycle = None  # the C cycle's structure while it runs on this clock (ccycle.run)
@@ -156,4 +134,4 @@ class SimulatedClock(RealTimeClock):
         return self.sim
 
     def stats(self) -> dict[str, float]:
-        return {**super().stats(), "clock": "simulated"}
+        return {**super().stats(), "clock": self.name}

@@ -113,8 +113,10 @@ class GatewayConfig:
     bitrate: int = 1_000_000
     period: float = 0.001
     duration: float = 5.0
-    # "lockstep" (simulation), "realtime" (hardware), "simulated" (the real-time C cycle on simulated time with the
-    # drives in process: its logic tested whatever the host does)
+    # the one cycle (the C cycle) on one of three clocks: "lockstep" (simulation: the simulated clock, drives in
+    # process, nothing injected moves the time on, bit-reproducible), "simulated" (the same clock taking injected
+    # stalls: the real-time logic tested whatever the host does), "realtime" (the wall clock: hardware, or drives
+    # out of process)
     clock: str = "lockstep"
     spin: float = 0.0003  # realtime: busy-wait this long before each deadline, sleep before that
     feedback_window: float = 0.0007  # realtime: wait at most this long after the cycle start for the feedback

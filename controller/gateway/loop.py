@@ -1,16 +1,22 @@
-"""The gateway cycle: read the joint encoders from the drives, step the controller, send the torques back.
+"""The gateway: configuration, start-up, the cyclic phase in C, the safe stop.
 
-One cycle k at t_k = k H (``Gateway.cycle``):
-  1. clock.wait_until(t_k): lock-step: the simulated world moves the plant over [t_k-1, t_k) with the torque
-     the drives apply; real time: sleep then spin to the deadline.
-  2. protocol.begin_cycle(): CiA 402 sends SYNC; the drives answer with their TPDOs (ODrive: its estimates
-     are already on the bus). Every frame that has arrived is dispatched (callbacks, never a blocking wait).
-  3. supervisor checks the feedback (missing, NaN, range, jump, frozen, heartbeat, drive state).
-  4. controller.do_step(t_k, H) with the measurements at t_k (an exception or a non-zero status is a fault).
-  5. torque clamp + slew limit; zero on any fault; protocol.send_torques() or, while faulted, quick_stop().
-  6. the recorder writes the cycle row; every frame was recorded as it crossed the bus.
+Python keeps what is not periodic: the bus, the protocol master's SDO/NMT configuration and enable sequence
+(``Gateway.start``), the safe stop, the words of every fault and the summary. The cyclic phase is one cycle on
+every clock, the C cycle (fmu_src/gateway/gw_cycle.c through ``ccycle``); one cycle k at t_k = k H:
+  1. wait for the deadline (real time: sleep then spin; simulated clocks: the time is set to it, and the drives
+     simulated in this process move the plant over [t_k-1, t_k) with the torque they apply, inside the C cycle's
+     bus hooks);
+  2. dispatch what arrived; CiA 402 sends SYNC, the drives answer with their TPDOs (ODrive: its estimates are
+     already on the bus);
+  3. the supervisor's checks (missing, NaN, range, jump, frozen, heartbeat, drive state);
+  4. the controller's step at t_k with the measurements at t_k (a non-zero status other than 6 "waiting" is a
+     fault); cycles without fresh feedback of both axes hold the last torque, the step after them covers the gap;
+  5. torque clamp + slew limit, zero on any fault; the torques or, while faulted, the quick stop;
+  6. one record row; every frame in the frame log.
 The controller's tau_k is on the bus before t_k+1, so it drives the plant over [t_k, t_k+1): the timing of the
-project's Gauss-Seidel co-simulation (design section 7).
+project's Gauss-Seidel co-simulation (design section 7). Clocks: "lockstep" and "simulated" are the simulated
+clock (lock-step: no injected delay, bit-reproducible; "simulated" takes injected stalls), "realtime" the wall
+clock with the drives elsewhere (real ones, or ``drive_sim``'s process).
 """
 
 from __future__ import annotations
@@ -29,7 +35,7 @@ import numpy as np
 
 from fivebar.controller.gateway import backends, ccycle, ccycle_records
 from fivebar.controller.gateway.bus import GatewayBus, open_bus
-from fivebar.controller.gateway.clock import LockStepClock, RealTimeClock, SimulatedClock
+from fivebar.controller.gateway.clock import RealTimeClock, SimulatedClock
 from fivebar.controller.gateway.config import GatewayConfig
 from fivebar.controller.gateway.drives import DriveProtocol, StartupError, make_protocol
 from fivebar.controller.gateway import rt
@@ -37,17 +43,11 @@ from fivebar.controller.gateway.recorder import Recorder
 from fivebar.controller.gateway.ring import Ring
 from fivebar.controller.gateway.injection import SIM_FAULTS, Injection, stall_refused
 from fivebar.controller.gateway.sim_drives import SimWorld
-from fivebar.controller.gateway import faults
 from fivebar.controller.gateway.failing_controller import FailingController
-from fivebar.controller.gateway.faults import Fault
 from fivebar.controller.gateway.summary import RunSummary, summarize
 from fivebar.controller.gateway.supervisor import Supervisor
 
 log = logging.getLogger(__name__)
-
-# The controller's status 6: "waiting for a measurement consistent with the reference start" (zero torque, not
-# latched, retried each step; controller.python_controller.STATUS_WAITING). Every other non-zero status is a fault.
-CONTROLLER_WAITING = 6
 
 
 def pose_source_refused(cfg: GatewayConfig) -> str | None:
@@ -79,18 +79,19 @@ class Gateway:
         self.injections = list(injections)
         H = cfg.period
         advance = world.advance_to if world is not None else None
-        if cfg.clock == "lockstep":
+        if cfg.clock in ("lockstep", "simulated"):
+            # the C cycle on simulated time, the drives in this process; lock-step: nothing injected moves the
+            # time on (every wait arrives at its deadline: a run is bit-reproducible)
             if world is None:
-                raise ValueError("a lock-step clock needs simulated drives (--sim)")
-            self.clock: LockStepClock | RealTimeClock = LockStepClock(H, advance)
-        elif cfg.clock == "simulated":
-            if world is None:
-                raise ValueError("the simulated clock needs simulated drives (--sim)")
-            self.clock = SimulatedClock(H, cfg.spin, advance, capacity=stats_capacity)
+                raise ValueError(f"the {cfg.clock} clock needs simulated drives (--sim)")
+            self.clock: RealTimeClock = SimulatedClock(H, cfg.spin, advance, capacity=stats_capacity,
+                                                       name=cfg.clock)
+        elif world is not None:
+            raise ValueError("on the real-time clock the simulated drives run out of process (loop.run)")
         else:
             self.clock = RealTimeClock(H, cfg.spin, advance, capacity=stats_capacity)
         inner = inner_bus or open_bus(cfg.interface, cfg.channel, cfg.bitrate)
-        self.bus = GatewayBus(inner, self.clock.now if cfg.clock != "realtime" else None)
+        self.bus = GatewayBus(inner, self.clock.now if world is not None else None)
         if world is not None:  # simulated drives answer inside each send (one thread, in order)
             self.bus.after_send = self._pump
         self.recorder = Recorder(out_dir / cfg.cycle_log if out_dir else None,
@@ -111,11 +112,10 @@ class Gateway:
         self.k0: int | None = None  # clock cycle of cyclic time 0
         self.cycles = 0
         self._was_faulted = False
-        self._pumping = False
+        self._pumping = False  # the start-up's and the safe stop's sends (Python) pump the simulated drives
         self._stopped = False
         # per cycle: wall total, controller, plant, simulated drives, waiting for feedback [s]; a fixed-size ring
         self.cost = Ring(stats_capacity, 5)
-        self._wait = 0.0
         # the lateness policy (real time, cyclic phase): held late cycles, the current and longest run of them
         self.max_late, self.max_consecutive_late = cfg.safety.late_budget(H)
         self.late_held = 0
@@ -125,9 +125,8 @@ class Gateway:
         self._last_cmd = (0.0, 0.0)
         # the controller's time: where its next step begins (it starts at cyclic time 0); cycles without fresh
         # feedback of both axes hold the last torque and do not step it, and the step after them covers the gap
+        # (gw_cycle.c controller_step)
         self.ctrl_t = 0.0
-        self._saved: tuple[float, tuple[float, ...]] | None = None  # lock-step: (t, inputs) of the saved state's step
-        self._last_ctrl: tuple[tuple[float, float], int] = ((0.0, 0.0), -1)
         self.fb_held = 0  # cycles held for want of feedback
         self.gaps = {"redone": 0, "stretched": 0, "longest_s": 0.0}  # steps that covered such a gap
         self.slip_origin: float | None = None  # real time: the clock's slip when the cyclic phase began
@@ -142,13 +141,12 @@ class Gateway:
         # heartbeat period later); the verdict compares pose and reference at the same instant
         self.truth_shift = 0.0
         self.judged = Ring(stats_capacity, 4)  # (t, tau_ctrl1, tau_ctrl2, status) per cycle: what the verdict needs
-        # real time: the C cycle and its records, allocated now (not between the enable sequence and cycle 0)
-        # (the simulated clock: the same C cycle on simulated time, its bus the drives in this process)
+        # the C cycle and its records, allocated now (not between the enable sequence and cycle 0); on the
+        # simulated clocks its bus is the drives in this process (ccycle's hooks)
         try:
             if (why := pose_source_refused(cfg)) is not None:
                 raise backends.BackendRefused(why)
-            self.c_cycle = (ccycle.Prepared(self, stats_capacity)
-                            if (cfg.clock == "realtime" and world is None) or cfg.clock == "simulated" else None)
+            self.c_cycle = ccycle.Prepared(self, stats_capacity)
         except BaseException:
             self.close()  # the bus, the recorder, the controller and the world made so far
             raise
@@ -170,25 +168,22 @@ class Gateway:
             self.proto.dispatch(msg)
 
     def _collect(self, t_cycle: float) -> None:
-        """Dispatch what has arrived; in real time, wait for the rest of this cycle's feedback until the window
-        closes (lock-step: the simulated drives have already answered)."""
+        """Dispatch what has arrived; with the drives elsewhere, wait for the rest of this cycle's feedback until
+        the window closes (simulated drives in this process have already answered). Start-up and safe stop only:
+        the cyclic phase is the C cycle's."""
         self._drain()
-        if not self.clock.realtime or self.world is not None:
+        if self.world is not None:
             return
         deadline = self.clock.deadline(t_cycle) + self.cfg.feedback_window
-        w0 = time.perf_counter()
-        try:
-            # block (select, microseconds), do not spin: a loop that spins most of its period gets throttled by
-            # the kernel (sched_rt_runtime_us: SCHED_FIFO may take 95 % of a CPU), a stall of tens of ms
-            while not self.proto.feedback_complete():
-                remaining = deadline - self.clock.now()
-                if remaining <= 0:
-                    return
-                msg = self.bus.recv(remaining)
-                if msg is not None:
-                    self.proto.dispatch(msg)
-        finally:
-            self._wait += time.perf_counter() - w0
+        # block (select, microseconds), do not spin: a loop that spins most of its period gets throttled by
+        # the kernel (sched_rt_runtime_us: SCHED_FIFO may take 95 % of a CPU), a stall of tens of ms
+        while not self.proto.feedback_complete():
+            remaining = deadline - self.clock.now()
+            if remaining <= 0:
+                return
+            msg = self.bus.recv(remaining)
+            if msg is not None:
+                self.proto.dispatch(msg)
 
     def _tick(self) -> float:
         t = self.k_abs * self.cfg.period
@@ -227,103 +222,11 @@ class Gateway:
         raise StartupError(f"{self.cfg.protocol}: drives not in torque mode after "
                            f"{self.cfg.safety.startup_timeout:g} s" + (f" ({state})" if state else ""))
 
-    def cycle(self) -> None:
-        """One lock-step control cycle at cyclic time t = (k_abs - k0) H (the real-time cyclic phase is the C
-        cycle's: ``ccycle``, same steps, same checks)."""
-        cfg, sup = self.cfg, self.sup
-        if self.clock.realtime:
-            raise RuntimeError("Gateway.cycle is the lock-step cycle; the real-time one runs in C (Gateway.run)")
-        k = self.k_abs - self.k0
-        t = k * cfg.period
-        sup.begin(k, t)  # before the clock tick: frames drained in it belong to this cycle
-        c0 = time.perf_counter()
-        self._wait = 0.0
-        p0 = self.world.step_time if self.world is not None else 0.0
-        d0 = self.world.sim_time if self.world is not None else 0.0
-        self._tick()  # the tick moves the simulated world, which is part of the cycle's cost
-        for inj in self.injections:
-            if t >= inj.t - 1e-12:
-                if inj.kind == "send_fail":
-                    self.bus.fail_sends = True
-                elif inj.kind == "bus_off":
-                    self.bus.bus_off = True
-        if self.bus.state == can.BusState.ERROR:
-            sup.trip(Fault.BUS_OFF, None, faults.BUS_OFF_TEXT)
-        try:
-            self.proto.begin_cycle()
-            self._collect(self.k_abs * cfg.period)
-        except can.CanError as exc:
-            sup.trip(Fault.SEND_FAILED, None, faults.send_failed_text("SYNC", str(exc)))
-        fb = self.proto.take_feedback()
-        meas = sup.check_feedback(fb)
-        tau_ctrl, status = (0.0, 0.0), -1
-        ctrl_time = 0.0
-        hold = not sup.faulted and not (fb[0].fresh and fb[1].fresh)
-        if hold:  # the C cycle's rule (gw_cycle.c, step 5): never a step on a held reading
-            self.fb_held += 1
-            tau_ctrl, status = self._last_ctrl
-        elif not sup.faulted:
-            # contiguous communication points; after held cycles the gap is covered as gw_cycle.c's
-            # controller_step covers it: the last step redone over the time its torque was held, from the state
-            # saved before it, so that this step begins at t with the measurement taken at t; without a saved
-            # state (before the first step, a controller that cannot save it: lock-step only) a longer step
-            t_step, h, gap = self.ctrl_t, cfg.period, t - self.ctrl_t
-            m = (meas[0][0], meas[1][0], meas[0][1], meas[1][1])
-            try:
-                s0 = time.perf_counter()
-                status = 0
-                if gap > 0.5 * cfg.period:
-                    self.gaps["longest_s"] = max(self.gaps["longest_s"], gap)
-                    if self._saved is not None:
-                        self.controller.restore_state()
-                        self.controller.set_measurements(*self._saved[1])
-                        status = self.controller.do_step(self._saved[0], t - self._saved[0])
-                        self.gaps["redone"] += 1
-                        t_step = t
-                    else:
-                        h += gap
-                        self.gaps["stretched"] += 1
-                if status in (0, CONTROLLER_WAITING):
-                    if self.controller.can_save_state:
-                        self.controller.save_state()
-                        self._saved = (t_step, m)
-                    self.ctrl_t = t_step + h
-                    self.controller.set_measurements(*m)
-                    status = self.controller.do_step(t_step, h)
-                ctrl_time = time.perf_counter() - s0
-                tau_ctrl = self.controller.torques()
-                if status == CONTROLLER_WAITING:
-                    sup.counters.controller_waiting += 1  # not started yet: zero torque, not a fault
-                elif status != 0:
-                    sup.trip(Fault.CONTROLLER_ERROR, None, faults.controller_status_text(status))
-            except Exception as exc:  # an FMU error must not end the loop: it is a fault like any other
-                sup.trip(Fault.CONTROLLER_ERROR, None, f"{type(exc).__name__}: {exc}")
-            self._last_ctrl = (tau_ctrl, status)
-        tau_cmd = sup.limit(self._last_cmd if hold else tau_ctrl)
-        payload: tuple = ("", "")
-        try:
-            if sup.faulted:
-                self.proto.quick_stop(first=not self._was_faulted)
-                payload = (0, 0)
-            else:
-                payload = self.proto.send_torques(tau_cmd)
-        except can.CanError as exc:
-            sup.trip(Fault.SEND_FAILED, None, faults.send_failed_text("torque command", str(exc)))
-            tau_cmd = sup.limit(tau_cmd)
-        self._was_faulted = sup.faulted
-        self._last_cmd = tau_cmd
-        lf = sup.latched
-        self.recorder.cycle((k, t, meas[0][0], meas[1][0], meas[0][1], meas[1][1], int(fb[0].fresh),
-                             int(fb[1].fresh), float(tau_ctrl[0]), float(tau_ctrl[1]), tau_cmd[0], tau_cmd[1],
-                             payload[0], payload[1], fb[0].state, fb[1].state, status, int(sup.faulted),
-                             lf.fault.value if lf else ""))
-        self.judged.append(t, float(tau_ctrl[0]), float(tau_ctrl[1]), float(status))
-        total = time.perf_counter() - c0
-        plant_time = (self.world.step_time - p0) if self.world is not None else 0.0
-        sim_time = (self.world.sim_time - d0) if self.world is not None else 0.0
-        self.cost.append(total, ctrl_time, plant_time, sim_time, self._wait)
-        self.cycles += 1
-        self.k_abs += 1
+    def advance(self, n: int) -> None:
+        """``n`` cyclic cycles of the C cycle, no safe stop after them (the session goes on: more cycles, a
+        reset): a part of a session, its records read into the rings, the recorder and the supervisor at once."""
+        ccycle.run(self, n)
+        ccycle_records.absorb(self)
 
     def late_stats(self) -> dict[str, Any]:
         return {"held": self.late_held, "longest_run": self.late_run_max, "max_late_s": self.max_late,
@@ -358,16 +261,12 @@ class Gateway:
         """Cycles until ``duration`` of cyclic time; a safe stop on the way out, whatever happens."""
         n = int(round(duration / self.cfg.period))
         try:
-            if self.c_cycle is not None:
-                # the cyclic phase in C: deadlines, SYNC, feedback, supervision, the controller FMU, torques, the
-                # lateness budget (a late cycle within it holds the last torque, beyond it the overrun latches)
-                ccycle.run(self, n)
-            else:
-                for _ in range(n):
-                    self.cycle()
+            # the cyclic phase in C on every clock: deadlines, SYNC, feedback, supervision, the controller,
+            # torques, the lateness budget (a late cycle within it holds the last torque, beyond it the overrun
+            # latches)
+            ccycle.run(self, n)
         finally:
-            if self.c_cycle is not None:
-                self.recorder.hold()  # the safe stop's frames go to the log after the cycle's last ones
+            self.recorder.hold()  # the safe stop's frames go to the log after the cycle's last ones
             self.safe_stop()
             held = self.recorder.release()
             ccycle_records.absorb(self)  # the rest of the C records into rings, recorder and faults: after the stop

@@ -6,8 +6,9 @@
  *   5. the controller's step (the FMU's fmi2DoStep through its own binary, or a callback)
  *   6. clamp + slew, zero on any fault; encode and send (quick stop while faulted)
  *   7. one row of the record, every frame in the frame log
- * The same checks, in the same order, as the Python lock-step cycle (controller/gateway/loop.py,
- * supervisor.py, drives.py): the faults are reported as numbers and worded by ccycle_records.py. No global state.
+ * The gateway's one cycle, on every clock: the wall clock (hardware, drives out of process) and the simulated
+ * clock (lock-step: every wait arrives at its deadline; the drives simulated in the caller's process behind the
+ * GW_HOOK transport). The faults are reported as numbers and worded by ccycle_records.py. No global state.
  * The steps live in gw_bus.c (frames, decoding, the fault record) and gw_supervise.c (checks, limits, controller,
  * commands); this file is the cycle, the checks of its descriptor table and the library's entry points. */
 #include "gateway/gw_internal.h"
@@ -51,7 +52,7 @@ static void one_cycle(GwCycle *g)
     while (now(g) < target) {
     }
     late = now(g) - target;
-    c0 = now(g);
+    c0 = mono(); /* the cycle's cost (total, controller, wait) is the host's time on any clock */
     if (late > g->late_max) g->late_max = late;
     if (late > g->period) {
         g->late_count++;
@@ -73,7 +74,7 @@ static void one_cycle(GwCycle *g)
         }
     }
     /* 3. the feedback, until complete or the window closes */
-    w0 = now(g);
+    w0 = mono();
     {
         const double until = target + g->feedback_window;
         Frame f;
@@ -87,7 +88,7 @@ static void one_cycle(GwCycle *g)
             wait_readable(g, until);
         }
     }
-    wait = now(g) - w0;
+    wait = mono() - w0;
     /* 4. supervision */
     for (i = 0; i < 2; i++) {
         GwAxis *a = &g->axis[i];
@@ -114,9 +115,9 @@ static void one_cycle(GwCycle *g)
         g->fb_held++;
     }
     if (!g->latched && !hold) {
-        const double s0 = now(g);
+        const double s0 = mono();
         status = controller_step(g, t, meas, tau_ctrl);
-        ctrl = now(g) - s0;
+        ctrl = mono() - s0;
         if (status == GW_CALLBACK_ERROR) {
             tau_ctrl[0] = tau_ctrl[1] = 0.0;
         } else if (status == 6) {
@@ -165,7 +166,7 @@ static void one_cycle(GwCycle *g)
     row[GW_R_CTRL] = ctrl;
     row[GW_R_WAIT] = wait;
     row[GW_R_HELD] = hold;
-    row[GW_R_TOTAL] = now(g) - c0;
+    row[GW_R_TOTAL] = mono() - c0;
     publish(&g->rec_count, g->rec_count + 1);
     g->cycles++;
     g->k_abs++;

@@ -104,7 +104,8 @@ typedef struct {
 } GwLog;
 
 #define GW_REC_COLS 24
-/* cycle record columns */
+/* cycle record columns; GW_R_LATE is on the cycle's clock (simulated: 0 unless a delay was injected), GW_R_TOTAL,
+   GW_R_CTRL and GW_R_WAIT are the host's time on any clock (CLOCK_MONOTONIC: what the cycle cost) */
 enum {
     GW_R_K, GW_R_T, GW_R_Q1, GW_R_Q2, GW_R_DQ1, GW_R_DQ2, GW_R_FRESH1, GW_R_FRESH2, GW_R_TAUC1, GW_R_TAUC2,
     GW_R_TAU1, GW_R_TAU2, GW_R_PAY1, GW_R_PAY2, GW_R_STATE1, GW_R_STATE2, GW_R_STATUS, GW_R_FAULTED, GW_R_FAULT,
@@ -221,7 +222,8 @@ GW_API void gw_fmu_log(void *env, const char *instance, int status, const char *
 GW_API int gw_late_policy(GwCycle *g, double late, int *why);
 
 /* The cycle's supervision alone, on one cycle's feedback (fresh[i], the axis's raw_pos / raw_vel) and torques: the
-   same functions the cycle calls (step 4 and 6), for the cross-check with controller/gateway/supervisor.py */
+   same functions the cycle calls (step 4 and 6), the gateway's one supervisor, for its unit tests
+   (tests/test_gateway_supervisor.py) */
 GW_API void gw_check_feedback(GwCycle *g, const int fresh[2], double meas[4]);
 GW_API void gw_limit(GwCycle *g, const double in[2], double out[2]);
 

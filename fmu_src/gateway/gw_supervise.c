@@ -1,11 +1,12 @@
-/* gw_supervise.c - the gateway cycle's supervision (the checks of controller/gateway/supervisor.py, same order),
+/* gw_supervise.c - the gateway cycle's supervision (its one supervisor: controller/gateway/supervisor.py keeps
+ * only the latch's record, the heartbeat stamps of the start-up and the counters handed on between runs),
  * the torque clamp and slew, the controller's step (its FMU's own fmi2 functions or a callback; the step after held
  * cycles redone from the saved state) and the torque or quick-stop commands. No global state. */
 #include "gateway/gw_internal.h"
 
 /* ------------------------------------------------------------------ supervision */
 
-/* the feedback checks of supervisor.check_feedback; meas receives q1 q2 dq1 dq2 (held where not fresh) */
+/* the feedback checks; meas receives q1 q2 dq1 dq2 (held where not fresh) */
 void check_feedback(GwCycle *g, const int fresh[2], double meas[4])
 {
     int i;
@@ -62,7 +63,7 @@ void check_feedback(GwCycle *g, const int fresh[2], double meas[4])
     }
 }
 
-/* supervisor.limit: zero when faulted, else clamp and slew */
+/* the torque limit: zero when faulted, else clamp and slew */
 void limit(GwCycle *g, const double in[2], double out[2])
 {
     int i;
