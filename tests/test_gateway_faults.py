@@ -2,6 +2,7 @@
 torque and the protocol's quick stop in the cycle it is detected; what is only counted keeps running."""
 
 import dataclasses
+import math
 import itertools
 
 import pytest
@@ -77,10 +78,11 @@ def torque_frames(gw, proto, cycle):
     """The torque commands on the bus in a cycle: {node: (payload, controlword or None)}."""
     import struct
 
-    t = (gw.k0 + cycle) * gw.cfg.period
+    H = gw.cfg.period
     out = {}
     for ts, cid, data, is_rx in gw.recorder.frames:
-        if ts != t or is_rx:
+        # the cycle's frames: from its deadline to the next (sent once its feedback is in, or its window closed)
+        if math.floor(ts / H + 1e-9) != gw.k0 + cycle or is_rx:
             continue
         for ax in gw.cfg.axes:
             if proto == "cia402" and cid == 0x200 + ax.node_id:
