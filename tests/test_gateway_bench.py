@@ -77,3 +77,32 @@ def test_fivebar_bench_words_the_gateway_measurements_as_rows(monkeypatch):
     assert len(figures) == 5 and "cia402" in figures[1] and "cia402" in figures[2]
     assert "not available: OSError: no bus" in str(out["rows"][3]) and "no SCHED_FIFO" in str(out["rows"][4])
     assert set(out["crossings"]) == {"cia402"} and "host_baseline" not in out
+
+
+def test_the_lockstep_cost_split_is_timed_in_the_c_cycles_bus_hooks():
+    """On the lock-step clock the world (plant, simulated drives) works inside the C cycle's bus hooks: each
+    cycle's row of the cost ring carries the world's time spent in that cycle's hook calls, and over the cyclic
+    phase those rows add up to the world's own totals (nothing lost, nothing counted twice); the host's total of
+    each cycle holds its parts."""
+    import numpy as np
+
+    from fivebar.controller.gateway import config, loop
+
+    cfg = config.load("odrive_sim").with_(controller={"backend": "python"}, plant={"backend": "python"},
+                                          channel="bench-hooks")
+    gw = loop.build(cfg, sim=True)
+    try:
+        gw.start()
+        p0, d0 = gw.world.step_time, gw.world.sim_time
+        gw.advance(60)
+        p1, d1 = gw.world.step_time, gw.world.sim_time
+    finally:
+        gw.safe_stop()
+        gw.close()
+    c = gw.cost.values()
+    assert len(c) == 60 and gw.clock.stats()["clock"] == "lockstep"
+    total, ctrl, plant, drives = c[:, 0], c[:, 1], c[:, 2], c[:, 3]
+    # the plant moves over [t_k-1, t_k) in cycle k's hooks: from cycle 1 on, once a cycle (at cycle 0 it starts)
+    assert plant[0] == 0.0 and np.all(plant[1:] > 0) and np.all(drives > 0) and np.all(ctrl > 0)
+    assert plant.sum() == pytest.approx(p1 - p0, rel=1e-9) and drives.sum() == pytest.approx(d1 - d0, rel=1e-9)
+    assert np.all(ctrl + plant + drives <= total)

@@ -179,6 +179,60 @@ def test_cycles_without_feedback_hold_the_torque_and_the_next_step_covers_the_ga
 
 
 @pytest.mark.parametrize("proto", PROTOS)
+def test_a_controller_that_cannot_save_its_state_has_the_step_after_the_gap_lengthened(monkeypatch, proto):
+    """The Python reference cannot save its state: on the lock-step clock the C cycle runs it (no state callback),
+    and the step after four cycles without feedback begins where the last one ended and is longer by the gap
+    (stretched), the communication points contiguous."""
+    steps = []
+    wrap_controller(monkeypatch, lambda t, H: steps.append((t, H)))
+    cfg = make_cfg(proto).with_(controller={"backend": "python"})
+    summary, gw = loop.run(cfg, sim=True, duration=0.25, injections=[Injection.parse(f"drop_burst@{T_INJ}:4")])
+    assert gw.clock.stats()["clock"] == "lockstep"
+    assert summary.faults == [] and summary.counters["feedback_held"] == 4
+    H, k0 = gw.cfg.period, round(T_INJ / gw.cfg.period)
+    assert len(steps) == summary.cycles - 4
+    assert all(abs(t1 - (t0 + h0)) < 1e-12 for (t0, h0), (t1, _) in zip(steps, steps[1:]))
+    long = [(t, h) for t, h in steps if h > 1.5 * H]
+    assert long == [(pytest.approx(k0 * H), pytest.approx(5 * H))]
+    assert summary.extra["controller_gaps"] == {"redone": 0, "stretched": 1, "longest_s": pytest.approx(4 * H)}
+
+
+@pytest.mark.parametrize("proto", PROTOS)
+def test_a_waiting_controller_commands_zero_torque_without_a_fault(monkeypatch, proto):
+    """Status 6 ("waiting for a measurement consistent with the reference start"): the cycle counts it, commands
+    what the controller gives (zero) and latches nothing; from the first step with status 0 on, torque flows."""
+    make = backends.make_controller
+
+    class Waiting(backends.ControllerAdapter):
+        def __init__(self, inner):
+            self.inner, self.status = inner, 0
+
+        def set_measurements(self, *a):
+            self.inner.set_measurements(*a)
+
+        def do_step(self, t, H):
+            st = self.inner.do_step(t, H)
+            self.status = 6 if t < 0.05 - 1e-9 else st
+            return self.status
+
+        def torques(self):
+            return (0.0, 0.0) if self.status == 6 else self.inner.torques()
+
+        def restart(self, t):
+            self.inner.restart(t)
+
+        def close(self):
+            self.inner.close()
+    monkeypatch.setattr(backends, "make_controller", lambda spec: Waiting(make(spec)))
+    cfg = make_cfg(proto).with_(controller={"backend": "python"})
+    summary, gw = loop.run(cfg, sim=True, duration=0.1)
+    assert summary.faults == [] and summary.counters["controller_waiting"] == 50
+    rows = gw.recorder.rows
+    assert all(r[16] == 6 and r[10] == r[11] == 0.0 and r[17] == 0 for r in rows[:50])
+    assert all(r[16] == 0 for r in rows[50:]) and any(r[10] != 0.0 for r in rows[50:])
+
+
+@pytest.mark.parametrize("proto", PROTOS)
 def test_frozen_encoder_is_a_fault(proto):
     summary, gw = run(proto, f"frozen@{T_INJ}")
     assert summary.latched["fault"] == Fault.FROZEN_ENCODER.value
