@@ -4,23 +4,33 @@ plausibility; the latch's record and its explicit reset (Python: supervisor.Supe
 clocks' accounting."""
 
 import math
+from typing import NamedTuple
 
 import pytest
 
 from fivebar.controller.gateway.clock import RealTimeClock, SimulatedClock
 from fivebar.controller.gateway.config import Axis, Safety
 from fivebar.controller.gateway.faults import Fault
-from fivebar.controller.gateway.supervisor import AxisFeedback, Supervisor
+from fivebar.controller.gateway.supervisor import Supervisor
 
 AXES = (Axis("q11", 1, tau_max=1.0, tau_rate_max=100.0, q_min=-1.0, q_max=2.0),
         Axis("q21", 2, tau_max=1.0, tau_rate_max=100.0, q_min=-1.0, q_max=2.0))
 H = 0.001
 
 
+class Feedback(NamedTuple):
+    """One drive's reading in one cycle as the C cycle decodes it: fresh, the raw position, the velocity."""
+
+    fresh: bool
+    q: float
+    dq: float
+    raw_position: float
+
+
 def fb(q=0.5, dq=0.0, raw=None, fresh=True):
     if raw is None:
         raw = round(q * 1e5) if math.isfinite(q) else q
-    return AxisFeedback(fresh=fresh, q=q, dq=dq, raw_position=raw)
+    return Feedback(fresh, q, dq, raw)
 
 
 class _CChecks:

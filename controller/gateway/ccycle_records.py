@@ -95,7 +95,7 @@ def _state_text(proto: str, v: float) -> str:
 
 
 def fault_detail(gw: Any, r: FaultRec, errors: list[str]) -> str:
-    """The words of a fault the C cycle reported as numbers (faults' words, the Python cycle's)."""
+    """The words of a fault the C cycle reported as numbers (``faults``' words, the start-up's and the safe stop's)."""
     f = FAULTS[r.fault]
     ax = gw.cfg.axes[r.axis] if r.axis >= 0 else None
     a, b = r.a, r.b

@@ -8,7 +8,8 @@ from the gateway every cycle, heartbeat and EMCY consumers, quick stop and fault
 ``odrive``: the ODrive CAN Simple protocol: Clear_Errors, Set_Controller_Mode(torque, passthrough),
 Set_Axis_State(closed loop); Set_Input_Torque every cycle; cyclic encoder estimates and heartbeats from the drive.
 
-Frames are handled by ``dispatch`` as they arrive (the loop drains the bus, never waits on one reply).
+Frames of the start-up and the safe stop are handled by ``dispatch`` as they arrive (the gateway drains the bus,
+never waits on one reply); those of the cyclic phase by the C cycle, with the same checks.
 Malformed frames (wrong length on a known id) and unknown ids in a drive's id range are counted and ignored;
 a drive that keeps sending them trips the feedback watchdog, so persistent garbage ends in a fault.
 """
@@ -16,7 +17,6 @@ a drive that keeps sending them trips the feedback watchdog, so persistent garba
 from __future__ import annotations
 
 import logging
-import math
 import struct
 import time
 from abc import ABC, abstractmethod
@@ -29,7 +29,7 @@ from fivebar.controller.gateway.bus import GatewayBus
 from fivebar.controller.gateway.cia402 import State
 from fivebar.controller.gateway.config import GatewayConfig
 from fivebar.controller.gateway.faults import Fault, fault_text
-from fivebar.controller.gateway.supervisor import AxisFeedback, Supervisor
+from fivebar.controller.gateway.supervisor import Supervisor
 
 log = logging.getLogger(__name__)
 
@@ -39,7 +39,9 @@ class StartupError(RuntimeError):
 
 
 class DriveProtocol(ABC):
-    """One protocol's master: bring the two drives to torque mode, exchange one cycle, stop them safely."""
+    """One protocol's master: configure the two drives and bring them to torque mode, reset them after a fault,
+    stop them safely. The cyclic exchange (feedback, torques, quick stop while faulted) is the C cycle's
+    (fmu_src/gateway/gw_bus.c, gw_supervise.c; ``ccycle`` hands it this master's state)."""
 
     name = ""
 
@@ -72,20 +74,8 @@ class DriveProtocol(ABC):
 
     @abstractmethod
     def feedback_complete(self) -> bool:
-        """Every axis's feedback of this cycle has arrived (the real-time loop waits for it, up to a window)."""
-
-    @abstractmethod
-    def take_feedback(self) -> list[AxisFeedback]:
-        """This cycle's feedback per axis (fresh = arrived since the last call), in joint units; trips the
-        supervisor on drive state, error and reboot conditions."""
-
-    @abstractmethod
-    def send_torques(self, tau: tuple[float, float]) -> tuple[int | float, int | float]:
-        """Command joint torques; return the payload values sent (per-mille or float32 N m)."""
-
-    @abstractmethod
-    def quick_stop(self, first: bool) -> None:
-        """While faulted, every cycle: zero torque and the protocol's quick stop (``first``: the latch cycle)."""
+        """Every axis's feedback of this cycle has arrived (start-up and safe stop with the drives elsewhere wait
+        for it, up to a window)."""
 
     @abstractmethod
     def fault_reset(self) -> None:
@@ -321,48 +311,13 @@ class Cia402Master(DriveProtocol):
         self.cw[i] = cw
         self.network.send_message(0x200 + self.axes[i].node_id, _RPDO1.pack(cw, torque_pm))
 
-    # -- cycle --------------------------------------------------------------------------------------------
     def feedback_complete(self) -> bool:
         return all(self.got1) and all(self.got2)
-
-    def take_feedback(self) -> list[AxisFeedback]:
-        out = []
-        for i, ax in enumerate(self.axes):
-            fresh = self.got1[i] and self.got2[i]
-            f = AxisFeedback(fresh=fresh)
-            if fresh:
-                f.raw_position = self.pos[i]
-                f.q = ax.joint_angle(cia402.counts_to_rad(self.pos[i], ax.counts_per_rev))
-                f.dq = ax.joint_velocity(cia402.counts_to_rad(self.vel[i], ax.counts_per_rev) * ax.velocity_unit)
-                state = self._state(i)
-                f.state = state.value if state else f"0x{self.sw[i]:04X}"
-                if self.cyclic:
-                    if state in (State.FAULT, State.FAULT_REACTION_ACTIVE):
-                        self.sup.trip(Fault.DRIVE_FAULT, i, fault_text(Fault.DRIVE_FAULT, ax, self.sw[i], self.err[i]))
-                    elif state is not State.OPERATION_ENABLED and not self.sup.faulted:
-                        self.sup.trip(Fault.DRIVE_STATE, i, fault_text(Fault.DRIVE_STATE, ax, self.sw[i]))
-            out.append(f)
-        return out
-
-    def send_torques(self, tau: tuple[float, float]) -> tuple[int, int]:
-        pm = tuple(cia402.torque_to_permille(ax.motor_torque(t), ax.rated_torque) for ax, t in zip(self.axes, tau))
-        for i in range(2):
-            self._send_rpdo(i, cia402.CONTROLWORD_OF[cia402.Command.ENABLE_OPERATION], pm[i])
-        return pm
-
-    def quick_stop(self, first: bool) -> None:
-        for i in range(2):
-            self._send_rpdo(i, cia402.CONTROLWORD_OF[cia402.Command.QUICK_STOP], 0)
 
     def fault_reset(self) -> None:
         self.cyclic = False
         for i in range(2):
             self._send_rpdo(i, 0x0000, 0)
-
-    def torque_of_payload(self, i: int, pm: int) -> float:
-        """The joint torque a per-mille payload commands (for the record)."""
-        ax = self.axes[i]
-        return ax.joint_torque(cia402.permille_to_torque(pm, ax.rated_torque))
 
     def safe_stop(self) -> None:
         """Quick stop (controlword 0x0002, zero torque) and nothing else yet: the drive's quick-stop reaction
@@ -482,43 +437,10 @@ class OdriveMaster(DriveProtocol):
     def feedback_complete(self) -> bool:
         return all(self.got)
 
-    def take_feedback(self) -> list[AxisFeedback]:
-        out = []
-        for i, ax in enumerate(self.axes):
-            f = AxisFeedback(fresh=self.got[i])
-            if self.got[i]:
-                f.raw_position = self.pos[i]
-                f.q = ax.joint_angle(self.pos[i] * 2 * math.pi)
-                f.dq = ax.joint_velocity(self.vel[i] * 2 * math.pi)
-                hb = self.hb[i]
-                f.state = str(hb.axis_state) if hb else ""
-            out.append(f)
-        self.got = [False, False]
-        return out
-
-    def send_torques(self, tau: tuple[float, float]) -> tuple[float, float]:
-        vals = []
-        for ax, t in zip(self.axes, tau):
-            tm = odrive.float32(ax.motor_torque(t))
-            self.bus.send(odrive.set_input_torque(ax.node_id, tm))
-            vals.append(tm)
-        return vals[0], vals[1]
-
-    def quick_stop(self, first: bool) -> None:
-        # ODrive has no quick stop ramp over CAN Simple: zero torque every cycle, and on the latch cycle
-        # request IDLE (the power stage disarms; the joint coasts against its friction).
-        for ax in self.axes:
-            self.bus.send(odrive.set_input_torque(ax.node_id, 0.0))
-            if first:
-                self.bus.send(odrive.set_axis_state(ax.node_id, odrive.AxisState.IDLE))
-
     def fault_reset(self) -> None:
         self.cyclic = False
         self._enable_sent = False
         self.hb = [None, None]
-
-    def torque_of_payload(self, i: int, tm: float) -> float:
-        return self.axes[i].joint_torque(tm)
 
     def safe_stop(self) -> None:
         for ax in self.axes:

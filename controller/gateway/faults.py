@@ -1,6 +1,6 @@
 """The gateway's faults: their names (``Fault``, the C cycle's GW_FAULT_TABLE checks against it), the record of
-one (``FaultEvent``) and their words, the one wording of the supervisor, the drive masters, the lock-step cycle
-and the C cycle's numeric fault records (``ccycle.fault_detail``)."""
+one (``FaultEvent``) and their words, the one wording of the start-up, the safe stop and the C cycle's
+numeric fault records (``ccycle_records.fault_detail``)."""
 
 from __future__ import annotations
 

@@ -253,7 +253,6 @@ class Gateway:
                     self.sup.heartbeat(i, self.clock.now())
                 self.controller.restart((self.k_abs - self.k0) * self.cfg.period)
                 self.ctrl_t = (self.k_abs - self.k0) * self.cfg.period
-                self._saved = None
                 return n + 1
         raise StartupError("drives did not re-enable after the fault reset")
 

@@ -17,17 +17,6 @@ from fivebar.controller.gateway.faults import Fault, FaultEvent
 
 
 @dataclass
-class AxisFeedback:
-    """What one drive reported in one cycle, in joint units."""
-
-    fresh: bool = False
-    q: float = 0.0
-    dq: float = 0.0
-    raw_position: int | float = 0  # the payload value (counts or turns), for the log
-    state: str = ""
-
-
-@dataclass
 class _AxisWatch:
     missed: int = 0
     same: int = 0
