@@ -97,6 +97,7 @@ def describe_axes(gw: Any, c: Cycle) -> None:
         a.has_last_raw, a.last_raw = int(w.last_raw is not None), float(w.last_raw or 0.0)
         a.has_last_q, a.last_q, a.last_q_t = int(w.last_q is not None), float(w.last_q or 0.0), w.last_q_t
         a.q, a.dq, a.tau = w.q, w.dq, w.tau
+        a.t_rx = a.t_sample = w.t_sample
         a.last_heartbeat = w.last_heartbeat if w.last_heartbeat is not None else gw.clock.now()
 
 
@@ -146,8 +147,8 @@ class _SimBus:
     def _send_timed(self, cob, data, n):
         return self._timed(self._send, cob, data, n)
 
-    def _recv_timed(self, cob, data, n):
-        return self._timed(self._recv, cob, data, n)
+    def _recv_timed(self, cob, data, n, t):
+        return self._timed(self._recv, cob, data, n, t)
 
     def _held_up(self) -> bool:
         w = self.gw.world
@@ -193,11 +194,12 @@ class _SimBus:
             log.warning("simulated bus: send 0x%X: %s", cob, exc)
             return 1
 
-    def _recv(self, cob, data, n):
+    def _recv(self, cob, data, n, t):
         self._advance()
         msg = self.gw.bus.inner.recv(0.0)
         if msg is None:
             return 0
+        t[0] = msg.timestamp  # when the drive sent it, on the simulated clock (the world's bus keeps the stamps)
         cob[0] = msg.arbitration_id
         n[0] = min(8, len(msg.data))
         for j in range(n[0]):
@@ -369,6 +371,7 @@ class Prepared:
                      "emcy_frames", "waiting", "tx_errors", "cycles", "redone", "stretched", "fb_held"):
             setattr(c, name, 0)
         c.late_max = c.gap_max = 0.0
+        c.t_sync = math.nan
         self.rows_done = self.frames_done = 0
         self.last_row = None
         c.latched = FAULTS.index(gw.sup.latched.fault) if gw.sup.latched else 0

@@ -25,7 +25,7 @@ _CANOPEN_TYPES = {0x2: _I8, 0x5: _U8, 0x3: _I16, 0x6: _U16, 0x4: _I32, 0x7: _U32
 FAULTS: list[Fault | None] = []
 REC_COLS = ("k", "t", "q1", "q2", "dq1", "dq2", "fresh1", "fresh2", "tau_ctrl1", "tau_ctrl2", "tau_cmd1", "tau_cmd2",
             "payload1", "payload2", "state1", "state2", "status", "faulted", "fault", "late", "total", "ctrl",
-            "wait", "held")
+            "wait", "held", "age1", "age2")
 R = {name: i for i, name in enumerate(REC_COLS)}
 
 
@@ -57,7 +57,7 @@ class Axis(ctypes.Structure):
                 ("got", ctypes.c_int * 2), ("fresh_state", ctypes.c_int),
                 ("raw_pos", ctypes.c_double), ("raw_vel", ctypes.c_double),
                 ("sw", ctypes.c_long), ("errcode", ctypes.c_long), ("hb_state", ctypes.c_long),
-                ("hb_error", ctypes.c_long)]
+                ("hb_error", ctypes.c_long), ("t_rx", ctypes.c_double), ("t_sample", ctypes.c_double)]
 
 
 class Frame(ctypes.Structure):
@@ -84,7 +84,7 @@ class Log(ctypes.Structure):
 
 SEND_HOOK = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_uint, ctypes.POINTER(ctypes.c_ubyte), ctypes.c_int)
 RECV_HOOK = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.POINTER(ctypes.c_uint), ctypes.POINTER(ctypes.c_ubyte),
-                             ctypes.POINTER(ctypes.c_int))
+                             ctypes.POINTER(ctypes.c_int), ctypes.POINTER(ctypes.c_double))
 STEP_CALLBACK = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_double, ctypes.c_double, ctypes.POINTER(ctypes.c_double),
                                  ctypes.POINTER(ctypes.c_double))
 STATE_CALLBACK = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_int)
@@ -114,7 +114,7 @@ class Cycle(ctypes.Structure):
                 ("latched", _I), ("was_faulted", _I), ("late_run", _I), ("late_run_max", _I), ("stop_fd", _I),
                 ("latched_cycle", _L), ("late_held", _L), ("late_count", _L), ("dropped_feedback", _L),
                 ("malformed", _L), ("unknown", _L), ("emcy_frames", _L), ("waiting", _L), ("tx_errors", _L),
-                ("cycles", _L), ("late_max", _D), ("last_cmd", _D * 2), ("drain_capped", _L),
+                ("cycles", _L), ("late_max", _D), ("last_cmd", _D * 2), ("drain_capped", _L), ("t_sync", _D),
                 ("error", ctypes.c_char * 192)]
 
 # the ctypes mirror of each structure of gw_cycle.h, compared with the library's gw_layout field by field

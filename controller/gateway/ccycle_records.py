@@ -165,6 +165,7 @@ def drain(gw: Any, running: bool = True) -> None:
         plant, drives = p.world_cost[(p.rows_done - 1) % len(p.world_cost)]  # 0 unless drives in process
         gw.cost.append(float(r[R["total"]]), float(r[R["ctrl"]]), float(plant), float(drives), float(r[R["wait"]]))
         gw.judged.append(float(r[R["t"]]), float(r[R["tau_ctrl1"]]), float(r[R["tau_ctrl2"]]), float(r[R["status"]]))
+        gw.meas_age.append(float(r[R["t"]]), float(r[R["age1"]]), float(r[R["age2"]]))
         pay = [("" if math.isnan(v) else (int(v) if proto == "cia402" else float(v)))
                for v in (r[R["payload1"]], r[R["payload2"]])]
         fault = FAULTS[int(r[R["fault"]])]
@@ -238,6 +239,7 @@ def absorb(gw: Any) -> None:
         w.last_raw = a.last_raw if a.has_last_raw else None
         w.last_q = a.last_q if a.has_last_q else None
         w.last_q_t = a.last_q_t
+        w.t_sample = a.t_sample
     errors = arrays["errors"]
     fr = arrays["faults"]
     for j in range(max(0, c.fault_count - len(fr)), c.fault_count):

@@ -141,6 +141,9 @@ class Gateway:
         # heartbeat period later); the verdict compares pose and reference at the same instant
         self.truth_shift = 0.0
         self.judged = Ring(stats_capacity, 4)  # (t, tau_ctrl1, tau_ctrl2, status) per cycle: what the verdict needs
+        # (t, age1, age2) per cycle: the age [s] of each joint reading at the cycle's time (the C cycle's
+        # GW_R_AGE1/2: its deadline minus when the drive sampled it; NaN before the first reading)
+        self.meas_age = Ring(stats_capacity, 3)
         # the C cycle and its records, allocated now (not between the enable sequence and cycle 0); on the
         # simulated clocks its bus is the drives in this process (ccycle's hooks)
         try:

@@ -88,6 +88,7 @@ class SimCia402Drive:
         self.next_hb: float | None = None
         self.sync_rpdo: list[tuple[int, bytes]] = []
         self.last_sync: int | None = None
+        self.sampled_at: float | None = None  # t_abs of the last SYNC's sample (the TPDOs' data)
         self.sync_count = 0  # SYNCs received in OPERATIONAL (transmission types 1-240: every n-th)
         self.tpdo_sent: dict[int, tuple[bytes, float]] = {}  # TPDO COB-ID -> (last payload, t_abs sent)
         self._pdo_cache: dict | None = None
@@ -391,6 +392,7 @@ class SimCia402Drive:
 
     def _on_sync(self, can_id: int, data: bytearray, ts: float) -> None:
         self.last_sync = self.world.tick()
+        self.sampled_at = self.world.t_abs  # what the TPDOs of this SYNC carry is the plant now
         if self.node.nmt._state != 5:
             return
         pdos = self._pdos()

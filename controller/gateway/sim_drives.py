@@ -122,7 +122,7 @@ class SimWorld:
                     self._hold_torque(tau)  # the torque held over the coming step
                 s0 = time.perf_counter()
                 self.plant.set_torques(tau[0], tau[1])
-                self.plant.do_step(self.k_plant * self.H, self.H)
+                self._step_sampling(self.k_plant * self.H)
                 self.step_time += time.perf_counter() - s0
                 self.k_plant += 1
                 self._joints = self.plant.joints()
@@ -131,6 +131,27 @@ class SimWorld:
         for d in self.drives:
             d.on_time(t_abs)
         self.sim_time += time.perf_counter() - s0
+
+    def _step_sampling(self, t: float) -> None:
+        """One plant step [t, t + H), split where a drive samples its joint on its own clock (``sample_lead`` s
+        before the tick: an ODrive's encoder estimate): the drive keeps the joint as it was then."""
+        end = t + self.H
+        leads = sorted({d.sample_lead for d in self.drives if 0.0 < getattr(d, "sample_lead", 0.0) < self.H},
+                       reverse=True)  # the earliest sampling instant first
+        for lead in leads:
+            h = end - lead - t
+            if h > 0.0:
+                self.plant.do_step(t, h)
+                t += h
+            joints = self.plant.joints()
+            for d in self.drives:
+                if getattr(d, "sample_lead", 0.0) == lead:
+                    d.sample((joints[d.index], joints[2 + d.index]), self.t_abs_of(end - lead))
+        self.plant.do_step(t, end - t)
+
+    def t_abs_of(self, t_plant: float) -> float:
+        """The drives' clock time of a plant time (lock-step: the plant started at tick k_start)."""
+        return self.k_start * self.H + t_plant
 
     def advance_wall(self, t_abs: float) -> None:
         """Out of process, on the wall clock: the plant follows time exactly, from where it is to t_abs with the

@@ -28,6 +28,11 @@ class SimOdrive:
         self.watchdog_timeout = cfg.safety.drive_watchdog
         self.bus = world.bus
         self.frozen: tuple[float, float] | None = None
+        # the drive's own clock: it samples the encoder estimate it sends at a tick this long before the tick (in
+        # lock-step, 0 <= sample_lead < the period; 0: at the tick, the gateway's cycle time)
+        self.sample_lead = 0.0
+        self.sampled: tuple[tuple[float, float], float] | None = None  # ((q, dq), t_abs) of the last sample
+        self.sent_sample_t: float | None = None  # t_abs at which the last estimate sent was sampled
         self._boot()
 
     def _boot(self) -> None:
@@ -40,8 +45,9 @@ class SimOdrive:
         self.silent_until = -1.0
         self.last_fed: int | None = None
 
-    def _send(self, msg: can.Message) -> None:
-        msg.timestamp = self.world.t_abs
+    def _send(self, msg: can.Message, stamped: bool = False) -> None:
+        if not stamped:
+            msg.timestamp = self.world.t_abs
         self.bus.send(msg)
 
     def power_on(self) -> bool:
@@ -92,9 +98,19 @@ class SimOdrive:
         self._boot()
         self.silent_until = self.world.t_abs + 0.05 - 1e-9  # the firmware takes a while to come back
 
-    def _estimates(self) -> can.Message:
+    def sample(self, joint: tuple[float, float], t_abs: float) -> None:
+        """The world's plant as this drive's clock samples it (``sample_lead`` before the tick)."""
+        self.sampled = (joint, t_abs)
+
+    def _estimates(self, cyclic: bool = False) -> can.Message:
+        """The encoder estimates; ``cyclic`` (the frame the drive sends at its tick): sampled ``sample_lead``
+        before it, stamped with that time (its arrival)."""
         ax, t = self.axis, self.world.plant_time
         q, dq = self.world.joint(self.index)
+        t_sample = self.world.t_abs
+        if cyclic and self.sample_lead > 0 and self.sampled is not None and self.world.plant_started:
+            (q, dq), t_sample = self.sampled
+        self.sent_sample_t = t_sample
         pos = ax.motor_angle(q) / (2 * math.pi)
         vel = ax.motor_velocity(dq) / (2 * math.pi)
         if self.faults.active("frozen", t):
@@ -105,7 +121,9 @@ class SimOdrive:
             pos = float("nan")
         if self.faults.active("range", t):
             pos = ax.motor_angle(ax.q_max + 0.1) / (2 * math.pi)
-        return odrive.encoder_estimates(ax.node_id, pos, vel)
+        msg = odrive.encoder_estimates(ax.node_id, pos, vel)
+        msg.timestamp = t_sample
+        return msg
 
     def on_time(self, t_abs: float) -> None:
         t = self.world.plant_time
@@ -125,10 +143,11 @@ class SimOdrive:
         if self.next_hb is None:
             self.next_hb = self.world.tick()
         if self.world.plant_started and not f.drop(t):
-            m = self._estimates()
+            m = self._estimates(cyclic=True)
             if f.budget("malformed", t, 3):
-                m = can.Message(arbitration_id=m.arbitration_id, data=m.data[:5], is_extended_id=False)
-            self._send(m)
+                m = can.Message(arbitration_id=m.arbitration_id, data=m.data[:5], is_extended_id=False,
+                                timestamp=m.timestamp)
+            self._send(m, stamped=True)
         elif not self.world.plant_started:
             self._send(self._estimates())
         if f.budget("unknown_id", t, 3):

@@ -10,6 +10,7 @@ zero torque + IDLE) in the same cycle it is detected.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from fivebar.controller.gateway.config import Axis, Safety
@@ -24,6 +25,7 @@ class _AxisWatch:
     last_raw: int | float | None = None
     last_q: float | None = None
     last_q_t: float = 0.0  # the cyclic time of last_q
+    t_sample: float = math.nan  # when the reading held in q was sampled, on the clock (the C cycle's t_sample)
     q: float = 0.0
     dq: float = 0.0
     tau: float = 0.0

@@ -114,6 +114,41 @@ int send_frame(GwCycle *g, unsigned id, const unsigned char *data, int len, int 
     return 0;
 }
 
+/* recvmsg of one datagram or frame into buf, the kernel's receive stamp (SO_TIMESTAMPNS, CLOCK_REALTIME) moved
+   onto the cycle's clock into *t (now when the kernel gave none) */
+static ssize_t recv_stamped(GwCycle *g, void *buf, size_t cap, double *t)
+{
+    struct iovec iov;
+    struct msghdr m;
+    struct cmsghdr *c;
+    union {
+        char buf[CMSG_SPACE(sizeof(struct timespec))];
+        struct cmsghdr align;
+    } ctl;
+    ssize_t n;
+    iov.iov_base = buf;
+    iov.iov_len = cap;
+    memset(&m, 0, sizeof m);
+    m.msg_iov = &iov;
+    m.msg_iovlen = 1;
+    m.msg_control = ctl.buf;
+    m.msg_controllen = sizeof ctl.buf;
+    n = recvmsg(g->fd, &m, MSG_DONTWAIT);
+    *t = now(g);
+    if (n < 0) return n;
+    for (c = CMSG_FIRSTHDR(&m); c; c = CMSG_NXTHDR(&m, c))
+        if (c->cmsg_level == SOL_SOCKET && c->cmsg_type == SCM_TIMESTAMPNS) {
+            struct timespec ts;
+            memcpy(&ts, CMSG_DATA(c), sizeof ts);
+            if (ts.tv_sec > 0 && !g->sim) {
+                const double stamp = (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+                const double at = stamp - wall() + mono() - g->t0; /* realtime -> monotonic -> the clock */
+                if (at < *t) *t = at; /* never after its reading: a clock step cannot make it newer */
+            }
+        }
+    return n;
+}
+
 /* 1 a frame, 0 nothing waiting; datagrams that are not frames are skipped */
 int recv_frame(GwCycle *g, Frame *f)
 {
@@ -122,13 +157,15 @@ int recv_frame(GwCycle *g, Frame *f)
         if (g->transport == GW_HOOK) {
             unsigned id = 0;
             int len = 0;
-            if (!g->recv_hook(&id, f->data, &len)) return 0;
+            double t = NAN;
+            if (!g->recv_hook(&id, f->data, &len, &t)) return 0;
             if (len < 0 || len > 8) continue;
             f->id = id & 0x1FFFFFFFU;
             f->len = len;
+            f->t = isfinite(t) ? t : now(g);
         } else if (g->transport == GW_UDP) {
             unsigned char buf[128];
-            ssize_t n = recv(g->fd, buf, sizeof buf, MSG_DONTWAIT);
+            ssize_t n = recv_stamped(g, buf, sizeof buf, &f->t);
             unsigned flags;
             if (n < 0) return 0;
             if (n < 6) continue;
@@ -143,7 +180,7 @@ int recv_frame(GwCycle *g, Frame *f)
             else memcpy(f->data, buf + 6, (size_t)f->len);
         } else {
             CanFrame cf;
-            ssize_t n = recv(g->fd, &cf, sizeof cf, MSG_DONTWAIT);
+            ssize_t n = recv_stamped(g, &cf, sizeof cf, &f->t);
             if (n < 0) return 0;
             if (n != (ssize_t)sizeof cf) continue;
             f->ext = (cf.can_id & CAN_EFF_FLAG_) != 0;
@@ -231,6 +268,7 @@ void dispatch(GwCycle *g, const Frame *f)
                 }
                 if (j == 0) {
                     a->raw_pos = field(f, &a->pos);
+                    a->t_rx = g->protocol == GW_CIA402 ? g->t_sync : f->t;
                     if (g->protocol == GW_CIA402) a->sw = (long)field(f, &a->status);
                 }
                 if (j == a->vel_frame) {

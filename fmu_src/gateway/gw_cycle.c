@@ -67,6 +67,7 @@ static void one_cycle(GwCycle *g)
     if (g->protocol == GW_CIA402) /* a TPDO that came in since belongs to the previous SYNC: stale */
         for (i = 0; i < 2; i++) g->axis[i].got[0] = g->axis[i].got[1] = 0;
     if (g->protocol == GW_CIA402) {
+        g->t_sync = now(g); /* the drives sample what their TPDOs carry on this SYNC */
         if (!send_checked(g, g->sync_id, NULL, 0, 1) && now(g) >= g->next_hb) {
             const unsigned char op = 0x05;
             g->next_hb = now(g) + g->hb_period - 1e-9;
@@ -158,6 +159,7 @@ static void one_cycle(GwCycle *g)
         row[GW_R_TAU1 + i] = tau_cmd[i];
         row[GW_R_PAY1 + i] = pay[i];
         row[GW_R_STATE1 + i] = g->axis[i].fresh_state;
+        row[GW_R_AGE1 + i] = target - g->axis[i].t_sample;
     }
     row[GW_R_STATUS] = status;
     row[GW_R_FAULTED] = g->latched != 0;
@@ -285,6 +287,10 @@ GW_API int gw_run(GwCycle *g)
 {
     long n;
     if (!g || gw_validate(g) != 0) return -1;
+    if (g->transport != GW_HOOK) { /* the kernel stamps each frame's arrival (recv_frame: the readings' time) */
+        const int on = 1;
+        (void)setsockopt(g->fd, SOL_SOCKET, SO_TIMESTAMPNS, &on, sizeof on);
+    }
     if (g->log) g->log->in_cycle = 1;
     for (n = 0; n < g->n_cycles; n++) {
         one_cycle(g);
@@ -347,6 +353,7 @@ static const GwLayout GW_LAYOUT[] = {
     GW_F_(GwAxis, implied), GW_F_(GwAxis, last_q_t), GW_F_(GwAxis, has_last_raw), GW_F_(GwAxis, has_last_q),
     GW_F_(GwAxis, got), GW_F_(GwAxis, fresh_state), GW_F_(GwAxis, raw_pos), GW_F_(GwAxis, raw_vel),
     GW_F_(GwAxis, sw), GW_F_(GwAxis, errcode), GW_F_(GwAxis, hb_state), GW_F_(GwAxis, hb_error),
+    GW_F_(GwAxis, t_rx), GW_F_(GwAxis, t_sample),
     GW_S_(GwFrame), GW_F_(GwFrame, t), GW_F_(GwFrame, id), GW_F_(GwFrame, dlc), GW_F_(GwFrame, rx),
     GW_F_(GwFrame, pad), GW_F_(GwFrame, data),
     GW_S_(GwFaultEvent), GW_F_(GwFaultEvent, cycle), GW_F_(GwFaultEvent, t), GW_F_(GwFaultEvent, fault),
@@ -377,7 +384,7 @@ static const GwLayout GW_LAYOUT[] = {
     GW_F_(GwCycle, late_held), GW_F_(GwCycle, late_count), GW_F_(GwCycle, dropped_feedback),
     GW_F_(GwCycle, malformed), GW_F_(GwCycle, unknown), GW_F_(GwCycle, emcy_frames), GW_F_(GwCycle, waiting),
     GW_F_(GwCycle, tx_errors), GW_F_(GwCycle, cycles), GW_F_(GwCycle, late_max), GW_F_(GwCycle, last_cmd),
-    GW_F_(GwCycle, drain_capped), GW_F_(GwCycle, error),
+    GW_F_(GwCycle, drain_capped), GW_F_(GwCycle, t_sync), GW_F_(GwCycle, error),
 };
 #undef GW_F_
 #undef GW_S_

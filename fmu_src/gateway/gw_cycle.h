@@ -64,6 +64,10 @@ typedef struct {
     int got[2], fresh_state;
     double raw_pos, raw_vel;
     long sw, errcode, hb_state, hb_error;
+    /* when the reading was sampled, on the cycle's clock: t_rx that of this cycle's frame (ODrive: the arrival of
+       its encoder estimates, the kernel's receive stamp on a socket; CiA 402: the SYNC it answers), t_sample that of
+       the reading the controller gets (the last one accepted; NAN: none yet), carried on between runs */
+    double t_rx, t_sample;
 } GwAxis;
 
 typedef int (*GwFmi2DoStep)(void *c, double t, double h, int no_prior);
@@ -81,9 +85,10 @@ typedef int (*GwStepCallback)(double t, double h, const double *meas, double *ta
 typedef int (*GwStateCallback)(int op);
 
 /* A bus in the caller's hands (transport GW_HOOK, the simulated clock's tests: frames to and from drives simulated
- * in the same process): send 0 sent, non-zero refused; recv 1 a frame (id, data, *len), 0 nothing waiting. */
+ * in the same process): send 0 sent, non-zero refused; recv 1 a frame (id, data, *len, *t: when it arrived on the
+ * cycle's clock, left NAN: now), 0 nothing waiting. */
 typedef int (*GwSendHook)(unsigned id, const unsigned char *data, int len);
-typedef int (*GwRecvHook)(unsigned *id, unsigned char *data, int *len);
+typedef int (*GwRecvHook)(unsigned *id, unsigned char *data, int *len, double *t);
 
 /* The controller FMU's messages. Its logger is gw_fmu_log (fmi2CallbackLogger) with a GwLog as its environment:
  * outside the cycle each message is formatted and forwarded (Python's FmuLog); while gw_run runs (in_cycle) it is
@@ -103,13 +108,15 @@ typedef struct {
     long cap, count;
 } GwLog;
 
-#define GW_REC_COLS 24
+#define GW_REC_COLS 26
 /* cycle record columns; GW_R_LATE is on the cycle's clock (simulated: 0 unless a delay was injected), GW_R_TOTAL,
-   GW_R_CTRL and GW_R_WAIT are the host's time on any clock (CLOCK_MONOTONIC: what the cycle cost) */
+   GW_R_CTRL and GW_R_WAIT are the host's time on any clock (CLOCK_MONOTONIC: what the cycle cost); GW_R_AGE1/2 the
+   age of each joint reading at the cycle's time (its deadline minus the reading's t_sample: > 0 sampled before it,
+   < 0 after it, a late cycle's SYNC; NAN before the first reading) */
 enum {
     GW_R_K, GW_R_T, GW_R_Q1, GW_R_Q2, GW_R_DQ1, GW_R_DQ2, GW_R_FRESH1, GW_R_FRESH2, GW_R_TAUC1, GW_R_TAUC2,
     GW_R_TAU1, GW_R_TAU2, GW_R_PAY1, GW_R_PAY2, GW_R_STATE1, GW_R_STATE2, GW_R_STATUS, GW_R_FAULTED, GW_R_FAULT,
-    GW_R_LATE, GW_R_TOTAL, GW_R_CTRL, GW_R_WAIT, GW_R_HELD
+    GW_R_LATE, GW_R_TOTAL, GW_R_CTRL, GW_R_WAIT, GW_R_HELD, GW_R_AGE1, GW_R_AGE2
 };
 
 /* one frame of the log: wall time (CLOCK_REALTIME), id with flags, length, data, direction */
@@ -194,6 +201,7 @@ typedef struct {
         tx_errors, cycles;
     double late_max, last_cmd[2];
     long drain_capped;           /* cycles whose drain stopped at GW_DRAIN_MAX frames */
+    double t_sync;               /* CiA 402: when this cycle's SYNC went out, on the cycle's clock (NAN: none yet) */
     char error[192];             /* gw_run's refusal in words (gw_validate) */
 } GwCycle;
 

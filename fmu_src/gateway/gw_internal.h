@@ -16,11 +16,16 @@
 #include <string.h>
 #include <sys/select.h>
 #include <sys/socket.h>
+#include <sys/uio.h>
 #include <time.h>
 #include <unistd.h>
 #include "gateway/gw_cycle.h"
 
 #define GW_HIDDEN __attribute__((visibility("hidden")))
+
+#ifndef SCM_TIMESTAMPNS /* the control message of SO_TIMESTAMPNS (asm-generic/socket.h names it so) */
+#define SCM_TIMESTAMPNS SO_TIMESTAMPNS
+#endif
 
 
 #define CAN_EFF_FLAG_ 0x80000000U
@@ -34,6 +39,7 @@ typedef struct {
     unsigned id;
     int ext, rtr, err, len;
     unsigned char data[64];
+    double t; /* received: when it arrived, on the cycle's clock (recv_frame) */
 } Frame;
 
 /* SocketCAN's struct can_frame, spelled out (no kernel header needed to build) */

@@ -52,6 +52,7 @@ void check_feedback(GwCycle *g, const int fresh[2], double meas[4])
         a->has_last_raw = 1;
         a->last_q = a->q = q;
         a->last_q_t = cyc_time(g);
+        a->t_sample = a->t_rx;
         a->has_last_q = 1;
         a->dq = dq;
         meas[i] = q;
