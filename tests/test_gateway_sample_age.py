@@ -110,3 +110,30 @@ def test_before_any_reading_the_age_is_unknown_not_zero(proto):
         gw.safe_stop()
         gw.close()
     assert all(math.isfinite(w.t_sample) for w in gw.sup.watch)
+
+
+@pytest.mark.parametrize("proto", ["cia402", "odrive"])
+def test_on_the_wall_clock_the_age_is_the_kernels_arrival_stamp_or_the_syncs(proto):
+    """Drives out of process on the wall clock: a CiA 402 reading is as old as its SYNC, which goes out after the
+    deadline (age <= 0, no later than the lateness budget allows); an ODrive's estimate, sent on the drive's own
+    clock once a period, is stamped by the kernel as it arrives, also while the cycle sleeps: at most a period
+    old (plus the host's jitter), no younger than the feedback window's end (taken in the window: sampled after
+    the deadline). Measured once, drives' phase as it fell: p5-p95 of 0.57-0.67 ms old, where the time the cycle
+    read the frames (at its start) would have said <= 0."""
+    import dataclasses
+
+    cfg = config.load(f"{proto}_sim").with_(clock="realtime")
+    cfg = cfg.with_(safety=dataclasses.replace(cfg.safety, startup_timeout=2.0))
+    summary, gw = loop.run(cfg, sim=True, duration=0.3)
+    if summary.faults:
+        pytest.skip(f"the host spoiled the run: {summary.faults[0]}")
+    age, rows = gw.meas_age.values(), gw.recorder.rows
+    fresh = np.array([[r[6], r[7]] for r in rows[:len(age)]], dtype=bool)
+    for i in range(2):
+        a = age[fresh[:, i], 1 + i]
+        assert len(a) > 250 and np.all(np.isfinite(a))
+        if proto == "cia402":
+            assert np.all(a <= 0.0) and np.all(a >= -cfg.safety.late_budget(H)[0]), (a.min(), a.max())
+        else:
+            lo, hi = np.percentile(a, [5, 95])
+            assert -cfg.feedback_window <= lo and hi <= H + 2e-4, (lo, hi)
