@@ -461,8 +461,8 @@ def controller_variables(pset: ParameterSet) -> list[Var]:
         Var("cam_std_est", F, out, "discrete", "fused: the noise std of the external sensor the filter uses "
             "(est.cam_std, or the innovation-based estimate when larger, est.cam_adapt > 0)", "m"),
     ]
-    # After exitInitializationMode (controller_model.c, initial_outputs): x_des, y_des are the reference at the
-    # start time (the *_ref inputs when ref.source = 1); the pose, kappa and assembly mode come from the
+    # After exitInitializationMode (controller_start.c, ctrl_model_initial_outputs): x_des, y_des are the reference
+    # at the start time (the *_ref inputs when ref.source = 1); the pose, kappa and assembly mode come from the
     # measurement inputs and are compared with that reference; the rest is 0 until the first doStep.
     ref = ("x_ref", "y_ref")
     pose = ("q11_meas", "q21_meas", "x_meas", "y_meas", "x_ref", "y_ref")
@@ -532,13 +532,16 @@ FMUS: dict[str, FmuSpec] = {
         "FiveBarController",
         "Cartesian computed-torque controller of the five-bar through Type 2 singularities (Six et al. 2016): "
         "pose estimator, control law, trajectory player",
-        "controller/controller_model.c",
+        "controller/controller_step.c",
         controller_variables,
         _default_experiment(),
-        extra_sources=("controller/reference.c", "controller/estimators.c", "controller/estimator_ekf.c",
-                       "controller/estimator_fused.c", "controller/laws.c", "controller/lqr.c"),
-        extra_headers=("controller/reference.h", "controller/estimators.h", "controller/estimators_internal.h",
-                       "controller/laws.h", "controller/lqr.h"),
+        extra_sources=("controller/controller_variables.c", "controller/controller_files.c",
+                       "controller/controller_init.c", "controller/controller_start.c",
+                       "controller/controller_inputs.c", "controller/reference.c", "controller/estimators.c",
+                       "controller/estimator_ekf.c", "controller/estimator_fused.c", "controller/laws.c",
+                       "controller/lqr.c"),
+        extra_headers=("controller/controller_model.h", "controller/reference.h", "controller/estimators.h",
+                       "controller/estimators_internal.h", "controller/laws.h", "controller/lqr.h"),
         resources=CONTROLLER_RESOURCES,
         doc_html=CONTROLLER_DOC,
     ),

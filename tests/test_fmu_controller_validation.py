@@ -77,7 +77,8 @@ def test_archive_has_binary_sources_resources_and_documentation(request, which, 
     with zipfile.ZipFile(request.getfixturevalue(which)) as zf:
         names = set(zf.namelist())
         assert f"binaries/{plat}/FiveBarController.so" in names
-        for rel in ["sources/controller/controller_model.c", "sources/controller/estimators.c",
+        for rel in ["sources/controller/controller_step.c", "sources/controller/controller_model.h",
+                    "sources/controller/controller_start.c", "sources/controller/estimators.c",
                     "sources/controller/estimator_ekf.c", "sources/controller/estimator_fused.c",
                     "sources/controller/laws.c", "sources/controller/reference.c", "sources/controller/laws.h",
                     "sources/core/fivebar_kinematics.c", "sources/core/fivebar_zmodel.c", "sources/model_variables.c"]:

@@ -57,7 +57,7 @@ def test_the_fmu_documents_the_codes_with_the_names():
 
 
 def test_the_c_controller_logs_the_same_names():
-    src = (ROOT / "fmu_src" / "controller" / "controller_model.c").read_text()
+    src = (ROOT / "fmu_src" / "controller" / "controller_start.c").read_text()
     table = re.search(r'NAMES\[2\]\[3\] = \{\{"([^"]+)", "([^"]+)", "\?"\}, \{"([^"]+)", "([^"]+)", "([^"]+)"\}\}', src)
     assert table, "the estimator name table (ctrl_pose_source_name) moved: update this test"
     assert table.groups() == (ps.name_of(0, 0), ps.name_of(0, 1), ps.name_of(1, 0), ps.name_of(1, 1),
