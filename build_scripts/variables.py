@@ -393,8 +393,9 @@ def controller_variables(pset: ParameterSet) -> list[Var]:
             True),
     ]
     for name, desc, unit in (("q11_meas", "encoder reading of q11", "rad"), ("q21_meas", "encoder reading of q21", "rad"),
-                             ("dq11_meas", "rate of q11 (not used by the estimators; range-checked)", "rad/s"),
-                             ("dq21_meas", "rate of q21 (not used by the estimators; range-checked)", "rad/s"),
+                             ("dq11_meas", "rate of q11, sampled with it (range-checked; the DGM estimator "
+                              "brings an aged q11_meas to t with it)", "rad/s"),
+                             ("dq21_meas", "rate of q21, sampled with it (as dq11_meas)", "rad/s"),
                              ("x_meas", "external end-effector pose x (est.pose_source = 1)", "m"),
                              ("y_meas", "external end-effector pose y (est.pose_source = 1)", "m"),
                              ("x_ref", "reference x (ref.source = 1)", "m"), ("y_ref", "reference y (ref.source = 1)", "m"),
@@ -461,6 +462,15 @@ def controller_variables(pset: ParameterSet) -> list[Var]:
         Var("cam_std_est", F, out, "discrete", "fused: the noise std of the external sensor the filter uses "
             "(est.cam_std, or the innovation-based estimate when larger, est.cam_adapt > 0)", "m"),
     ]
+    # Drive feedback at its own time (issue 23 item 4), appended so every value reference before keeps its: the age
+    # of each joint reading at the step's time (a drive samples its encoder on its own clock); every estimator
+    # takes the reading as of t - age. Non-finite: status 1; negative or beyond MEAS_AGE_MAX: status 2.
+    from fivebar.controller.estimators import MEAS_AGE_MAX
+    for q in ("q11", "q21"):
+        v.append(Var(f"{q}_meas_age", F, "input", "discrete",
+                     f"age of {q}_meas (and d{q}_meas) at the step's time t: the reading was sampled at t - "
+                     f"{q}_meas_age; in [0, {MEAS_AGE_MAX:g}] s (else status 2, non-finite status 1); 0 = sampled at t",
+                     "s", 0.0, accept_nonfinite=True))
     # After exitInitializationMode (controller_start.c, ctrl_model_initial_outputs): x_des, y_des are the reference
     # at the start time (the *_ref inputs when ref.source = 1); the pose, kappa and assembly mode come from the
     # measurement inputs and are compared with that reference; the rest is 0 until the first doStep.

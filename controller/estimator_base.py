@@ -33,12 +33,13 @@ class Measurement:
     """The controller's sensor inputs at one sample: encoders (q, q') and the external pose."""
 
     q: Vec  # (q11_meas, q21_meas) [rad]
-    dq: Vec  # (dq11_meas, dq21_meas) [rad/s] (not used by the estimators here, see module doc)
+    dq: Vec  # (dq11_meas, dq21_meas) [rad/s]: only to bring aged readings to t (the DGM's readings_now)
     x_ext: Vec  # (x_meas, y_meas) [m]
     z_cam: Vec = (0.0, 0.0)  # (x_cam, y_cam) [m]: the delayed external sensor's latest sample (fused)
     cam_valid: int = 0  # 1: z_cam holds a sample, taken cam_age ago
     cam_age: float = 0.0  # s
     x_ref: Vec | None = None  # (x_d, y_d) [m]: the reference pose at the sample (the DGM's branch rule in the band)
+    q_age: Vec = (0.0, 0.0)  # (q11_meas_age, q21_meas_age) [s]: each joint reading was sampled this long before t
 
 
 @dataclass(frozen=True)
@@ -51,6 +52,15 @@ class Estimate:
     message: str = ""
 
 
+# The oldest joint reading the estimators take (q11_meas_age, q21_meas_age; older: status 2). They bring a reading
+# to the step's time to first order, q(t) ~ q_meas + age qa' (the EKF's measurement model, the DGM's
+# ``readings_now``); the term left out grows as age^2 / 2 |qa''| (1e-3 rad at 14 ms for 10 rad/s^2). A gateway
+# holds a drive's last feedback for at most drive_watchdog / 2 before its feedback-timeout fault (25 ms in the
+# shipped simulated-drive configs, 5 ms by default): twice that, so the controller never refuses what the gateway
+# still passes on.
+MEAS_AGE_MAX = 0.05  # s
+
+
 def wrap_angle(a: float) -> float:
     """Angle to (-pi, pi]."""
     return a - 2.0 * math.pi * math.floor((a + math.pi) / (2.0 * math.pi))
@@ -60,6 +70,16 @@ def pose_kappa(p: FiveBarParams, x: Vec, wm: tuple[int, int]) -> tuple[Vec, floa
     """(qa, kappa) of pose x in working modes wm (IGM, then kappa = det(A_r)/(l1d l2d))."""
     qa = kin.igm(p, x, wm)
     return qa, kin.kappa(p, qa, x)
+
+
+def readings_now(q: Vec, age: Vec, dq: Vec) -> Vec:
+    """The joint readings q, sampled age = (a1, a2) before now, brought to now with the joint rates dq sampled
+    with them (the drive's own velocity, dq11_meas, dq21_meas): q + a dq, to first order; q itself when both
+    ages are 0."""
+    a0, a1 = float(age[0]), float(age[1])
+    if a0 == 0.0 and a1 == 0.0:
+        return q
+    return np.array([q[0] + a0 * dq[0], q[1] + a1 * dq[1]])
 
 
 def accel_from_torque(p: FiveBarParams, x: Vec, v: Vec, tau: Vec, wm: tuple[int, int]) -> Vec:

@@ -21,6 +21,7 @@ from fivebar.controller.estimator_base import (
     ASSEMBLY_MISS_TOL,
     joints_inconsistency,
     PoseEstimator,
+    readings_now,
     _initial_pose)
 
 
@@ -71,7 +72,11 @@ class DGMEstimator(PoseEstimator):
     off the model's |kappa| at the true locus reaches 0.115 (200 campaign draws): the model's circles then never
     become tangent, or miss; up to dgm_miss_tol they meet at the clamped point, and in the band the miss is learnt
     (``_h2_shift``) so that the estimate leaves that point when the robot has passed the true locus. Every change
-    of branch is logged with its time and reason. The velocity: ``quadratic_slope`` over the last VEL_WINDOW poses (the filtered
+    of branch is logged with its time and reason. Aged readings (Measurement.q_age, the inputs q11_meas_age,
+    q21_meas_age): each is brought to t_k before the DGM with the joint rate sampled with it, q + a dq_meas
+    (``readings_now``: the drive's own velocity). Not with the estimate's own velocity, as the EKF does: that is
+    the quadratic fit's slope of these very poses, and extrapolating with it closes a loop whose gain is about
+    the age times the fit's weight on its newest pose over H (measured: 3 ms of age lost the pose at t = 0.19 s). The velocity: ``quadratic_slope`` over the last VEL_WINDOW poses (the filtered
     finite difference before the window is full); a change of branch restarts the window and keeps v (the
     branches' velocities agree at the locus)."""
 
@@ -97,6 +102,13 @@ class DGMEstimator(PoseEstimator):
         x, st, msg = _initial_pose(self.p, meas, assembly_mode, self.use_external)
         if st:
             return Estimate(x, np.zeros(2), 0.0, assembly_mode, st, msg)
+        if not self.use_external:  # the readings brought to t (readings_now), when they are aged
+            q = readings_now(meas.q, meas.q_age, meas.dq)
+            if q is not meas.q:
+                try:
+                    x = kin.dgm(self.p, q, assembly_mode).x
+                except kin.KinematicsError as exc:
+                    return Estimate(x, np.zeros(2), 0.0, assembly_mode, STATUS_NO_ASSEMBLY, str(exc))
         self.x, self.v, self.x_pred = x, np.array(v0, dtype=float), x.copy()
         self.mode = assembly_mode
         self.vel_t, self.vel_x = [t], [x.copy()]
@@ -115,12 +127,13 @@ class DGMEstimator(PoseEstimator):
         if self.use_external:
             x = np.array(meas.x_ext, dtype=float)
         else:
-            why = joints_inconsistency(self.p, meas.q)
+            q = readings_now(meas.q, meas.q_age, meas.dq)  # each reading brought to t
+            why = joints_inconsistency(self.p, q)
             if why:
                 return Estimate(self.x, self.v, self.kappa, self.mode, STATUS_NO_ASSEMBLY, f"DGM: {why}")
-            shift = self._h2_shift(kin.dgm(self.p, meas.q, 1, self.miss_tol).h2)
-            xp = kin.dgm(self.p, meas.q, 1, self.miss_tol, shift).x
-            xm = kin.dgm(self.p, meas.q, -1, self.miss_tol, shift).x
+            shift = self._h2_shift(kin.dgm(self.p, q, 1, self.miss_tol).h2)
+            xp = kin.dgm(self.p, q, 1, self.miss_tol, shift).x
+            xm = kin.dgm(self.p, q, -1, self.miss_tol, shift).x
             new_mode, why = self._branch(t, meas, xp, xm)
             x = xp if new_mode == 1 else xm
             if new_mode != self.mode:

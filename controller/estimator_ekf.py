@@ -82,21 +82,32 @@ class EKFEstimator(PoseEstimator):
         return self._est(*self._encoder_step(t, meas))
 
     def _innovation(self, X: Vec, meas: Measurement) -> tuple[Vec, np.ndarray]:
-        """(r, Hm) of the sample: z - h(X) and dh/dX (raises kin.KinematicsError when x is out of reach)."""
+        """(r, Hm) of the sample: z - h(X) and dh/dX (raises kin.KinematicsError when x is out of reach).
+
+        The encoders: reading i was sampled a_i = meas.q_age[i] before the state's time, so it is compared with
+        the state brought back to its own time with the filter's velocity, to first order: h_i(X) = IGM_i(x) -
+        a_i (J_inv v)_i (+ b_i, fused), dh_i/dv = -a_i (J_inv)_i (a_i d(J_inv v)/dx left out, second order);
+        with both ages 0 this is q = IGM(x), Hm = [J_inv, 0]."""
         x = X[:2]
         Hm = np.zeros((2, self.n))
         if self.use_external:
             r = np.asarray(meas.x_ext, dtype=float) - x
             Hm[0, 0] = Hm[1, 1] = 1.0
-        elif self.n == 6:  # fused: q = IGM(x) + b
-            qa = kin.igm(self.p, x, self.wm)
+            return r, Hm
+        qa = kin.igm(self.p, x, self.wm)
+        Ji = kin.J_inv(self.p, qa, x)
+        Hm[:, :2] = Ji
+        a0, a1 = float(meas.q_age[0]), float(meas.q_age[1])
+        if a0 != 0.0 or a1 != 0.0:  # h(X) = IGM(x) - a J_inv v: the reading of t - a
+            qa = np.array([qa[0] - a0 * (Ji[0, 0] * X[2] + Ji[0, 1] * X[3]),
+                           qa[1] - a1 * (Ji[1, 0] * X[2] + Ji[1, 1] * X[3])])
+            Hm[0, 2:4] = -a0 * Ji[0]
+            Hm[1, 2:4] = -a1 * Ji[1]
+        if self.n == 6:  # fused: q = IGM(x) + b
             r = np.array([wrap_angle(meas.q[0] - qa[0] - X[4]), wrap_angle(meas.q[1] - qa[1] - X[5])])
-            Hm[:, :2] = kin.J_inv(self.p, qa, x)
             Hm[0, 4] = Hm[1, 5] = 1.0
         else:
-            qa = kin.igm(self.p, x, self.wm)
             r = np.array([wrap_angle(meas.q[0] - qa[0]), wrap_angle(meas.q[1] - qa[1])])
-            Hm[:, :2] = kin.J_inv(self.p, qa, x)
         return r, Hm
 
     def _encoder_step(self, t: float, meas: Measurement) -> tuple[int, str]:

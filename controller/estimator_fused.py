@@ -39,8 +39,8 @@ class FusedEstimator(EKFEstimator):
     est.model_std per sqrt(FUSED_BIAS_TIME); with est.model_std = 0 (an exact model) b stays 0. While the
     sensor delivers, b is learnt; through dropouts the encoders carry the pose with the bias last learnt.
 
-    Every step: the encoder correction at t_k (as ``EKFEstimator``), then the posterior (X_k, P_k), the reading
-    q_k and, at ``predict``, the torque tau_k and step H_k are stored in a ring of FUSED_HISTORY entries. A new
+    Every step: the encoder correction at t_k (as ``EKFEstimator``, each reading at its own time t_k - its age),
+    then the posterior (X_k, P_k), the reading q_k with its ages and, at ``predict``, the torque tau_k and step H_k are stored in a ring of FUSED_HISTORY entries. A new
     sensor sample z = (x_cam, y_cam) (cam_valid = 1 and a sample time t_m = t_k - cam_age not used before) was
     taken at t_m, before now: it corrects the entry j with the latest t_j <= t_m, with the measurement
     h(X_j) = C (x_j + (t_m - t_j) v_j - o) (the pose in the sensor's frame: origin o = (est.cam_offset_x,
@@ -91,6 +91,7 @@ class FusedEstimator(EKFEstimator):
         self.h_X = np.zeros((N, 6))
         self.h_P = np.zeros((N, 6, 6))
         self.h_q = np.zeros((N, 2))
+        self.h_age = np.zeros((N, 2))  # the readings' ages (q11_meas_age, q21_meas_age)
         self.h_tau = np.zeros((N, 2))
         self.h_H = np.zeros(N)
         self.h_newest, self.h_count = -1, 0
@@ -102,7 +103,7 @@ class FusedEstimator(EKFEstimator):
     def update(self, t: float, meas: Measurement) -> Estimate:
         status, msg = self._encoder_step(t, meas)
         if status == STATUS_OK:
-            self._push(t, meas.q)
+            self._push(t, meas.q, meas.q_age)
             self._camera(t, meas)
         return self._est(status, msg)
 
@@ -112,7 +113,7 @@ class FusedEstimator(EKFEstimator):
             self.h_H[self.h_newest] = H
         super().predict(tau, H)
 
-    def _push(self, t: float, q: Vec) -> None:
+    def _push(self, t: float, q: Vec, q_age: Vec = (0.0, 0.0)) -> None:
         self.h_newest = (self.h_newest + 1) % FUSED_HISTORY
         self.h_count = min(self.h_count + 1, FUSED_HISTORY)
         i = self.h_newest
@@ -120,6 +121,7 @@ class FusedEstimator(EKFEstimator):
         self.h_X[i] = self.X
         self.h_P[i] = self.P
         self.h_q[i] = q
+        self.h_age[i] = q_age
 
     def cam_variance(self) -> float:
         """The sensor noise variance the filter uses: est.cam_std^2, or the larger innovation-based estimate."""
@@ -192,7 +194,8 @@ class FusedEstimator(EKFEstimator):
             i, nxt = (self.h_newest - mm) % N, (self.h_newest - mm + 1) % N
             X, P = self._propagate(X, P, self.h_tau[i], self.h_H[i])
             try:
-                r, Hm = self._innovation(X, Measurement(self.h_q[nxt], np.zeros(2), np.zeros(2)))
+                r, Hm = self._innovation(X, Measurement(self.h_q[nxt], np.zeros(2), np.zeros(2),
+                                                        q_age=self.h_age[nxt]))
                 X, P, _ = correct(X, P, r, Hm, self.R)
             except kin.KinematicsError:
                 pass  # out of reach: the prior stands; the next regular update reports it

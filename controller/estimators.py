@@ -67,6 +67,15 @@ Implementations
 ``EKFEstimator(use_external=True)`` (est.method = 1, est.pose_source = 1, "external"): the EKF above with
     the pose as its measurement (model-based velocity).
 
+Joint readings at their own time (issue 23): the inputs q11_meas_age, q21_meas_age (Measurement.q_age, default 0)
+say how long before t_k each reading was sampled (a drive that samples its encoder on its own clock). Every
+estimator uses each reading as of that time, to first order in the age: the EKF (and fused, also when it
+re-propagates its history) compares it with its state brought back with its own velocity, h_i(X) = IGM_i(x) -
+a_i (J_inv v)_i, Hm_i = [J_inv_i, -a_i J_inv_i] (``EKFEstimator._innovation``); the DGM brings the readings
+forward before its geometry with the joint rates sampled with them, q + a dq_meas (``readings_now``; its own
+velocity is a slope of its poses, and extrapolating with it is unstable, see DGMEstimator). An age that is not finite (status 1), negative or above MEAS_AGE_MAX (status 2) is a fault,
+like any measurement input. With both ages 0 every estimator is exactly as before.
+
 The EKF also checks every encoder sample for consistency (``joints_inconsistency``: the DGM circles must
 meet within kinematics.DGM_CLAMP_TOL), so a broken encoder is a fault at once, not after NIS_COUNT steps.
 
@@ -85,6 +94,7 @@ from fivebar.controller.estimator_base import (  # noqa: F401 (the module's name
     Estimate,
     FRICTION_SUBSTEPS_MAX,
     FRICTION_SUBSTEP_BOUND,
+    MEAS_AGE_MAX,
     Measurement,
     NIS_COUNT,
     NIS_LIMIT,
@@ -100,7 +110,8 @@ from fivebar.controller.estimator_base import (  # noqa: F401 (the module's name
     correct,
     innovation_nis,
     joints_inconsistency,
-    pose_kappa)
+    pose_kappa,
+    readings_now)
 from fivebar.controller.estimator_dgm import (  # noqa: F401 (the module's names, as before the split)
     DGMEstimator,
     VEL_WINDOW,
@@ -144,6 +155,6 @@ def make_estimator(method: int, pose_source: int, p: FiveBarParams, working_mode
 
 
 __all__ = ["Measurement", "Estimate", "PoseEstimator", "DGMEstimator", "EKFEstimator", "FusedEstimator", "make_estimator",
-           "correct", "innovation_nis", "FUSED_HISTORY", "CAM_MAX_AGE_LIMIT",
+           "correct", "innovation_nis", "FUSED_HISTORY", "CAM_MAX_AGE_LIMIT", "MEAS_AGE_MAX", "readings_now",
            "accel_from_torque", "accel_and_torque_gain", "pose_kappa", "joints_inconsistency", "STATUS_OK", "STATUS_NONFINITE", "STATUS_OUT_OF_RANGE",
            "STATUS_NO_ASSEMBLY", "STATUS_DIVERGED"]

@@ -5,7 +5,8 @@ The C port mirrors ``PythonController.do_step`` line by line. One step, at commu
 
   0. latched fault (status != 0): tau = 0, nothing else is computed (reset with ``reset()``).
   1. check inputs: any non-finite one used by the configuration -> status 1; |q_i| > Q_MAX, |dq_i| > DQ_MAX,
-     or (est.pose_source = 1) a pose out of the legs' reach -> status 2. Fault: tau = 0, status latched, logged.
+     a joint reading's age q11_meas_age, q21_meas_age outside [0, estimators.MEAS_AGE_MAX], or
+     (est.pose_source = 1) a pose out of the legs' reach -> status 2. Fault: tau = 0, status latched, logged.
      (The fused estimator's sensor inputs x_cam, y_cam, cam_valid, cam_age are no fault: a malformed sample
      is rejected, counted in cam_rejected and logged, and the encoders carry on.) Then the encoder offsets
      encoder.offset1/2 are subtracted from q11_meas, q21_meas.
@@ -109,7 +110,8 @@ DEFAULT_REF_FILE = str(Path(__file__).resolve().parent / "data" / "default_cross
 
 INPUTS: tuple[str, ...] = ("q11_meas", "q21_meas", "dq11_meas", "dq21_meas", "x_meas", "y_meas",
                            "x_ref", "y_ref", "vx_ref", "vy_ref", "ax_ref", "ay_ref",
-                           "x_cam", "y_cam", "cam_valid", "cam_age")  # the delayed external sensor (fused)
+                           "x_cam", "y_cam", "cam_valid", "cam_age",  # the delayed external sensor (fused)
+                           "q11_meas_age", "q21_meas_age")  # s: each joint reading's age at t (issue 23)
 OUTPUTS: tuple[str, ...] = ("tau1", "tau2", "x_est", "y_est", "vx_est", "vy_est", "x_des", "y_des", "err",
                             "kappa_est", "assembly_mode_est", "criterion", "projecting", "saturated", "status",
                             "cam_used", "cam_rejected", "cam_dropped", "cam_std_est")
@@ -452,7 +454,7 @@ class PythonController:
             names += ["x_meas", "y_meas"]
         if self.parameters["ref.source"] == 1:
             names += ["x_ref", "y_ref", "vx_ref", "vy_ref", "ax_ref", "ay_ref"]
-        for k in names:
+        for k in names + ["q11_meas_age", "q21_meas_age"]:
             if not math.isfinite(i[k]):
                 return STATUS_NONFINITE, f"input {k} = {i[k]}"
         for k in ("q11_meas", "q21_meas"):
@@ -461,6 +463,10 @@ class PythonController:
         for k in ("dq11_meas", "dq21_meas"):
             if abs(i[k]) > DQ_MAX:
                 return STATUS_OUT_OF_RANGE, f"input {k} = {i[k]:g} rad/s beyond +-{DQ_MAX:g}"
+        for k in ("q11_meas_age", "q21_meas_age"):
+            if not 0.0 <= i[k] <= est.MEAS_AGE_MAX:
+                return STATUS_OUT_OF_RANGE, (f"input {k} = {i[k]:g} s: a joint reading's age must be in [0, "
+                                             f"{est.MEAS_AGE_MAX:g}] s (the oldest the estimators take)")
         if self.parameters["est.pose_source"] == 1:
             x = np.array([i["x_meas"], i["y_meas"]])
             for j, (a, leg) in enumerate(zip(kin.base_points(self.model), self.model.legs)):
@@ -486,7 +492,8 @@ class PythonController:
                                np.array([i["x_meas"], i["y_meas"]]), np.array([i["x_cam"], i["y_cam"]]),
                                int(i["cam_valid"]) if math.isfinite(i["cam_valid"]) else -1, i["cam_age"])
         x_d, v_d, a_d = self._reference(t)
-        meas = est.Measurement(meas.q, meas.dq, meas.x_ext, meas.z_cam, meas.cam_valid, meas.cam_age, x_d)
+        meas = est.Measurement(meas.q, meas.dq, meas.x_ext, meas.z_cam, meas.cam_valid, meas.cam_age, x_d,
+                               np.array([i["q11_meas_age"], i["q21_meas_age"]]))
         e_hat = self._start(t, meas, x_d, v_d) if not self.started else self.estimator.update(t, meas)
         if e_hat.status == STATUS_WAITING:
             return self._wait(t, e_hat.message)

@@ -171,6 +171,10 @@ OUT = ("tau1", "tau2", "status", "saturated")
     ("q21_meas", 20.0, 2, {}),
     ("dq11_meas", 2e3, 2, {}),
     ("x_meas", 0.5, 2, {"est.pose_source": 1}),
+    # a joint reading's age (issue 23 item 4): not finite, negative, older than the estimators take
+    ("q11_meas_age", math.nan, 1, {}),
+    ("q21_meas_age", -1e-3, 2, {}),
+    ("q11_meas_age", 0.06, 2, {"est.method": 0}),
 ])
 def test_bad_measurement_at_run_time_gives_zero_torque_and_a_latched_status_logged_once(
         controller_fmu, version, name, value, code, params_):

@@ -36,7 +36,8 @@ def _controller(**params) -> pc.PythonController:
 def test_interface_names_are_the_design_contract():
     assert pc.INPUTS == ("q11_meas", "q21_meas", "dq11_meas", "dq21_meas", "x_meas", "y_meas", "x_ref", "y_ref",
                          "vx_ref", "vy_ref", "ax_ref", "ay_ref",
-                         "x_cam", "y_cam", "cam_valid", "cam_age")  # issue 14: the fused pose source's sensor
+                         "x_cam", "y_cam", "cam_valid", "cam_age",  # issue 14: the fused pose source's sensor
+                         "q11_meas_age", "q21_meas_age")  # issue 23: each joint reading at its own time
     assert pc.OUTPUTS == ("tau1", "tau2", "x_est", "y_est", "vx_est", "vy_est", "x_des", "y_des", "err",
                           "kappa_est", "assembly_mode_est", "criterion", "projecting", "saturated", "status",
                           "cam_used", "cam_rejected", "cam_dropped", "cam_std_est")  # issue 23: the camera as it is

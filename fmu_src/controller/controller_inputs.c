@@ -1,5 +1,6 @@
 /* controller_inputs.c - what the FiveBarController's step reads: its inputs checked (non-finite: status 1,
- * out of range: status 2, as PythonController._check_inputs) and the reference sampled (the table or the
+ * out of range: status 2, among them a joint reading's age q11_meas_age, q21_meas_age outside [0,
+ * CTRL_MEAS_AGE_MAX]; as PythonController._check_inputs) and the reference sampled (the table or the
  * *_ref inputs). Layer: model; controller_model.h describes the model. */
 #include <math.h>
 #include <stdio.h>
@@ -18,6 +19,8 @@ int ctrl_model_check_inputs(const ModelState *s, char *msg, size_t size)
     static const char *const xn[] = {"x_meas", "y_meas"};
     static const int names_r[] = {F64_x_ref, F64_y_ref, F64_vx_ref, F64_vy_ref, F64_ax_ref, F64_ay_ref};
     static const char *const rn[] = {"x_ref", "y_ref", "vx_ref", "vy_ref", "ax_ref", "ay_ref"};
+    static const int names_a[] = {F64_q11_meas_age, F64_q21_meas_age};
+    static const char *const an[] = {"q11_meas_age", "q21_meas_age"};
     const double *f = s->f64;
     const int ext = s->i32[I32_est_pose_source] == 1;
     int k;
@@ -37,6 +40,11 @@ int ctrl_model_check_inputs(const ModelState *s, char *msg, size_t size)
             return CTRL_STATUS_NONFINITE;
         }
     for (k = 0; k < 2; k++)
+        if (!isfinite(f[names_a[k]])) {
+            snprintf(msg, size, "input %s = %g", an[k], f[names_a[k]]);
+            return CTRL_STATUS_NONFINITE;
+        }
+    for (k = 0; k < 2; k++)
         if (fabs(f[names_q[k]]) > Q_MAX) {
             snprintf(msg, size, "input %s = %g rad beyond +-%g", qn[k], f[names_q[k]], Q_MAX);
             return CTRL_STATUS_OUT_OF_RANGE;
@@ -44,6 +52,12 @@ int ctrl_model_check_inputs(const ModelState *s, char *msg, size_t size)
     for (k = 2; k < 4; k++)
         if (fabs(f[names_q[k]]) > DQ_MAX) {
             snprintf(msg, size, "input %s = %g rad/s beyond +-%g", qn[k], f[names_q[k]], DQ_MAX);
+            return CTRL_STATUS_OUT_OF_RANGE;
+        }
+    for (k = 0; k < 2; k++)
+        if (!(f[names_a[k]] >= 0.0 && f[names_a[k]] <= CTRL_MEAS_AGE_MAX)) {
+            snprintf(msg, size, "input %s = %g s: a joint reading's age must be in [0, %g] s (the oldest the "
+                     "estimators take)", an[k], f[names_a[k]], CTRL_MEAS_AGE_MAX);
             return CTRL_STATUS_OUT_OF_RANGE;
         }
     if (ext) {

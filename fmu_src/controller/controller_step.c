@@ -75,6 +75,10 @@ FmuStatus model_do_step(FmuInstance *inst, double t, double H)
     /* the encoder offsets the controller knows (a calibration's) come off the readings before anything else */
     m.q[0] = f[F64_q11_meas] - f[F64_encoder_offset1];
     m.q[1] = f[F64_q21_meas] - f[F64_encoder_offset2];
+    m.dq[0] = f[F64_dq11_meas];
+    m.dq[1] = f[F64_dq21_meas];
+    m.q_age[0] = f[F64_q11_meas_age];
+    m.q_age[1] = f[F64_q21_meas_age];
     m.x_ext[0] = f[F64_x_meas];
     m.x_ext[1] = f[F64_y_meas];
     m.z_cam[0] = f[F64_x_cam];

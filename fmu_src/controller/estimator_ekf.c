@@ -91,9 +91,11 @@ double ctrl_ekf_correct(int n, double *X, double *P, const double r[2], const do
 }
 
 /* (r, Hm) of the sample at X (EKFEstimator._innovation): the external pose, or q = IGM(x), Hm = [J_inv, 0];
+ * reading i aged a_i = q_age[i]: h_i = IGM_i(x) - a_i (J_inv v)_i, Hm_i = [J_inv_i, -a_i J_inv_i] (first order);
  * CTRL_STATUS_DIVERGED with the reason in msg when x is out of reach or on a Type 1 singularity. */
 int ctrl_ekf_innovation(const CtrlEstimator *e, const FbParams *p, const double *X, const double q[2],
-                          const double x_ext[2], double r[2], double *Hm, char *msg, size_t size)
+                          const double q_age[2], const double x_ext[2], double r[2], double *Hm, char *msg,
+                          size_t size)
 {
     const double x[2] = {X[0], X[1]};
     const int n = e->n;
@@ -112,6 +114,18 @@ int ctrl_ekf_innovation(const CtrlEstimator *e, const FbParams *p, const double 
             if (msg) snprintf(msg, size, "estimate left the workspace: (%g, %g) out of reach of leg %d", x[0], x[1], leg);
             return CTRL_STATUS_DIVERGED;
         }
+        if (fb_J_inv(p, qa, x, Ji) != FB_OK) { /* B singular: the estimate sits on a Type 1 singularity */
+            if (msg) snprintf(msg, size, "estimate (%g, %g) at a Type 1 singularity (B singular)", x[0], x[1]);
+            return CTRL_STATUS_DIVERGED;
+        }
+        Hm[0] = Ji[0]; Hm[1] = Ji[1];
+        Hm[n] = Ji[2]; Hm[n + 1] = Ji[3];
+        if (q_age[0] != 0.0 || q_age[1] != 0.0) { /* h = IGM(x) - a J_inv v: the reading of t - a */
+            qa[0] = qa[0] - q_age[0] * (Ji[0] * X[2] + Ji[1] * X[3]);
+            qa[1] = qa[1] - q_age[1] * (Ji[2] * X[2] + Ji[3] * X[3]);
+            Hm[2] = -q_age[0] * Ji[0]; Hm[3] = -q_age[0] * Ji[1];
+            Hm[n + 2] = -q_age[1] * Ji[2]; Hm[n + 3] = -q_age[1] * Ji[3];
+        }
         if (n == 6) { /* fused: q = IGM(x) + b */
             r[0] = ctrl_wrap(q[0] - qa[0] - X[4]);
             r[1] = ctrl_wrap(q[1] - qa[1] - X[5]);
@@ -121,12 +135,6 @@ int ctrl_ekf_innovation(const CtrlEstimator *e, const FbParams *p, const double 
             r[0] = ctrl_wrap(q[0] - qa[0]);
             r[1] = ctrl_wrap(q[1] - qa[1]);
         }
-        if (fb_J_inv(p, qa, x, Ji) != FB_OK) { /* B singular: the estimate sits on a Type 1 singularity */
-            if (msg) snprintf(msg, size, "estimate (%g, %g) at a Type 1 singularity (B singular)", x[0], x[1]);
-            return CTRL_STATUS_DIVERGED;
-        }
-        Hm[0] = Ji[0]; Hm[1] = Ji[1];
-        Hm[n] = Ji[2]; Hm[n + 1] = Ji[3];
     }
     return CTRL_STATUS_OK;
 }
@@ -138,7 +146,7 @@ static int ekf_encoder_step(CtrlEstimator *e, const FbParams *p, double t, const
     int st;
     if (!e->use_external && ctrl_joints_inconsistent(p, m->q, o->message, sizeof o->message))
         return CTRL_STATUS_NO_ASSEMBLY;
-    st = ctrl_ekf_innovation(e, p, e->X, m->q, m->x_ext, r, Hm, o->message, sizeof o->message);
+    st = ctrl_ekf_innovation(e, p, e->X, m->q, m->q_age, m->x_ext, r, Hm, o->message, sizeof o->message);
     if (st != CTRL_STATUS_OK) return st;
     e->nis = ctrl_ekf_correct(e->n, e->X, e->P, r, Hm, e->R);
     e->nis_run = e->nis > CTRL_NIS_LIMIT ? e->nis_run + 1 : 0;
@@ -158,7 +166,7 @@ void ctrl_ekf_update(CtrlEstimator *e, const FbParams *p, double t, const CtrlMe
     const int st = ekf_encoder_step(e, p, t, m, o);
     o->note[0] = '\0';
     if (st == CTRL_STATUS_OK && e->fused) {
-        ctrl_fused_push(e, t, m->q);
+        ctrl_fused_push(e, t, m->q, m->q_age);
         ctrl_fused_camera(e, p, t, m, o);
     }
     ekf_est(e, p, st, o, log, ctx);

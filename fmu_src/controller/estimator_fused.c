@@ -27,7 +27,7 @@ double ctrl_est_cam_variance(const CtrlEstimator *e)
     return e->R_cam;
 }
 
-void ctrl_fused_push(CtrlEstimator *e, double t, const double q[2])
+void ctrl_fused_push(CtrlEstimator *e, double t, const double q[2], const double q_age[2])
 {
     CtrlHistEntry *h;
     e->h_newest = (e->h_newest + 1) % CTRL_FUSED_HISTORY;
@@ -38,6 +38,8 @@ void ctrl_fused_push(CtrlEstimator *e, double t, const double q[2])
     memcpy(h->P, e->P, sizeof h->P);
     h->q[0] = q[0];
     h->q[1] = q[1];
+    h->q_age[0] = q_age[0];
+    h->q_age[1] = q_age[1];
 }
 
 static int hist_index(const CtrlEstimator *e, int back)
@@ -141,13 +143,13 @@ void ctrl_fused_camera(CtrlEstimator *e, const FbParams *p, double t, const Ctrl
     memcpy(e->hist[j].X, X, sizeof X);
     memcpy(e->hist[j].P, P, sizeof P);
     e->cam_used++;
-    /* re-propagation j -> now: the stored torques and steps, the stored encoder readings */
+    /* re-propagation j -> now: the stored torques and steps, the stored encoder readings (with their ages) */
     for (mm = back; mm > 0; mm--) {
         const int i = hist_index(e, mm), nxt = hist_index(e, mm - 1);
         static const double none[2] = {0.0, 0.0};
         double Hq[2 * N], rq[2];
         ctrl_ekf_propagate(e, p, e->hist[i].tau, e->hist[i].H, X, P);
-        if (ctrl_ekf_innovation(e, p, X, e->hist[nxt].q, none, rq, Hq, NULL, 0) == CTRL_STATUS_OK)
+        if (ctrl_ekf_innovation(e, p, X, e->hist[nxt].q, e->hist[nxt].q_age, none, rq, Hq, NULL, 0) == CTRL_STATUS_OK)
             ctrl_ekf_correct(N, X, P, rq, Hq, e->R); /* else the prior stands; the next regular update reports it */
         memcpy(e->hist[nxt].X, X, sizeof X);
         memcpy(e->hist[nxt].P, P, sizeof P);

@@ -15,6 +15,16 @@
 
 double ctrl_wrap(double a) { return a - TWO_PI * floor((a + PI) / TWO_PI); }
 
+int ctrl_readings_now(const double q[2], const double age[2], const double dq[2], double out[2])
+{
+    out[0] = q[0];
+    out[1] = q[1];
+    if (age[0] == 0.0 && age[1] == 0.0) return 0;
+    out[0] = q[0] + age[0] * dq[0];
+    out[1] = q[1] + age[1] * dq[1];
+    return 1;
+}
+
 void ctrl_est_set(CtrlEstimate *o, const double x[2], const double v[2], double kappa, int mode, int status)
 {
     o->x[0] = x[0]; o->x[1] = x[1];
@@ -195,8 +205,9 @@ static void dgm_velocity(CtrlEstimator *e, double t, const double x[2], int flip
 static void dgm_update(CtrlEstimator *e, const FbParams *p, double t, const CtrlMeasurement *m, CtrlEstimate *o,
                        CtrlEstLogFn log, void *ctx)
 {
-    double x[2];
+    double x[2], q[2];
     int flipped = 0;
+    ctrl_readings_now(m->q, m->q_age, m->dq, q); /* each reading brought to t (DGMEstimator) */
     if (e->use_external) {
         x[0] = m->x_ext[0];
         x[1] = m->x_ext[1];
@@ -209,13 +220,13 @@ static void dgm_update(CtrlEstimator *e, const FbParams *p, double t, const Ctrl
         const double lmin = p->leg[0].ld < p->leg[1].ld ? p->leg[0].ld : p->leg[1].ld;
         const double miss_tol = FB_DGM_CLAMP_TOL * lmin > CTRL_ASSEMBLY_MISS_TOL ? FB_DGM_CLAMP_TOL * lmin
                                                                                  : CTRL_ASSEMBLY_MISS_TOL;
-        if (ctrl_joints_inconsistent(p, m->q, msg, sizeof msg)) {
+        if (ctrl_joints_inconsistent(p, q, msg, sizeof msg)) {
             snprintf(o->message, sizeof o->message, "DGM: %s", msg);
             ctrl_est_set(o, e->x, e->v, e->kappa, e->mode, CTRL_STATUS_NO_ASSEMBLY);
             return;
         }
-        if (fb_dgm_tol(p, m->q, 1, miss_tol, 0.0, xp, NULL, &h2) != FB_OK) {
-            snprintf(o->message, sizeof o->message, "DGM: q = (%g, %g) fits no assembly", m->q[0], m->q[1]);
+        if (fb_dgm_tol(p, q, 1, miss_tol, 0.0, xp, NULL, &h2) != FB_OK) {
+            snprintf(o->message, sizeof o->message, "DGM: q = (%g, %g) fits no assembly", q[0], q[1]);
             ctrl_est_set(o, e->x, e->v, e->kappa, e->mode, CTRL_STATUS_NO_ASSEMBLY);
             return;
         }
@@ -226,9 +237,9 @@ static void dgm_update(CtrlEstimator *e, const FbParams *p, double t, const Ctrl
             if (h2 < e->h2_min) e->h2_min = h2;
             if (e->h2_min < 0.0) shift = e->h2_min * (1.0 - fabs(e->kappa) / e->eps);
         }
-        if (fb_dgm_tol(p, m->q, 1, miss_tol, shift, xp, NULL, NULL) != FB_OK ||
-            fb_dgm_tol(p, m->q, -1, miss_tol, shift, xm, NULL, NULL) != FB_OK) {
-            snprintf(o->message, sizeof o->message, "DGM: q = (%g, %g) fits no assembly", m->q[0], m->q[1]);
+        if (fb_dgm_tol(p, q, 1, miss_tol, shift, xp, NULL, NULL) != FB_OK ||
+            fb_dgm_tol(p, q, -1, miss_tol, shift, xm, NULL, NULL) != FB_OK) {
+            snprintf(o->message, sizeof o->message, "DGM: q = (%g, %g) fits no assembly", q[0], q[1]);
             ctrl_est_set(o, e->x, e->v, e->kappa, e->mode, CTRL_STATUS_NO_ASSEMBLY);
             return;
         }
@@ -273,6 +284,19 @@ void ctrl_est_initialize(CtrlEstimator *e, const FbParams *p, double t, const Ct
                  assembly_mode);
         ctrl_est_set(out, zero, zero, 0.0, assembly_mode, CTRL_STATUS_NO_ASSEMBLY);
         return;
+    }
+    if (!e->use_external && e->method == 0) { /* the readings brought to t, when they are aged (DGMEstimator) */
+        double q[2], xq[2];
+        if (ctrl_readings_now(m->q, m->q_age, m->dq, q)) {
+            if (fb_dgm(p, q, assembly_mode, xq, NULL) != FB_OK) {
+                snprintf(out->message, sizeof out->message, "DGM: q = (%g, %g) fits no assembly in mode %+d", q[0],
+                         q[1], assembly_mode);
+                ctrl_est_set(out, x, zero, 0.0, assembly_mode, CTRL_STATUS_NO_ASSEMBLY);
+                return;
+            }
+            x[0] = xq[0];
+            x[1] = xq[1];
+        }
     }
     e->mode = assembly_mode;
     if (e->method == 0) {

@@ -14,6 +14,11 @@
  * est.method 1: EKF on X = (x, y, vx, vy); prediction with the model's friction sub-stepped (stable where it
  * is stiff, at rest), F of that discretisation; measurement q = IGM(x) (pose_source 0) or x (pose_source 1),
  * Joseph-form update, divergence after NIS_COUNT innovations r^T S^-1 r > NIS_LIMIT in a row.
+ * Aged joint readings (q11_meas_age, q21_meas_age, CtrlMeasurement.q_age; issue 23): the EKF compares reading i
+ * with its state brought back to the reading's time with its own velocity, h_i = IGM_i(x) - a_i (J_inv v)_i,
+ * Hm_i = [J_inv_i, -a_i J_inv_i] (also when the fused history is re-propagated: the ages are stored with the
+ * readings); the DGM takes q + a dq_meas (ctrl_readings_now: the rates sampled with the readings). Both ages 0:
+ * exactly the estimators without them.
  * est.method 1, est.pose_source 2 (fused, estimators.FusedEstimator): the encoder EKF plus the delayed external
  * sensor: a ring of the last CTRL_FUSED_HISTORY steps (posterior X, P, reading q, torque tau, step H); a new
  * sample taken at t_m = t - cam_age corrects the entry with the latest t_j <= t_m (h = x_j + (t_m - t_j) v_j),
@@ -45,6 +50,7 @@
 #define CTRL_FRICTION_SUBSTEP_BOUND 0.5 /* = estimators.FRICTION_SUBSTEP_BOUND */
 #define CTRL_FRICTION_SUBSTEPS_MAX 64   /* = estimators.FRICTION_SUBSTEPS_MAX */
 #define CTRL_DGM_VEL_WINDOW 10 /* = estimators.VEL_WINDOW (poses) */
+#define CTRL_MEAS_AGE_MAX 0.05 /* = estimators.MEAS_AGE_MAX (s): the oldest joint reading the estimators take */
 
 /* status codes of the controller (python_controller) the estimators return */
 #define CTRL_STATUS_OK 0
@@ -62,7 +68,7 @@ typedef void (*CtrlEstLogFn)(void *ctx, double t, const char *what, int old_mode
 
 /* One step of the fused estimator's history: the posterior at t, the reading there, the torque and step after. */
 typedef struct {
-    double t, X[CTRL_EKF_NMAX], P[CTRL_EKF_NMAX * CTRL_EKF_NMAX], q[2], tau[2], H;
+    double t, X[CTRL_EKF_NMAX], P[CTRL_EKF_NMAX * CTRL_EKF_NMAX], q[2], q_age[2], tau[2], H;
 } CtrlHistEntry;
 
 typedef struct {
@@ -97,6 +103,8 @@ typedef struct {
 
 typedef struct {
     double q[2];     /* q11_meas, q21_meas */
+    double dq[2];    /* dq11_meas, dq21_meas (sampled with q: the DGM brings an aged q to t with them) */
+    double q_age[2]; /* q11_meas_age, q21_meas_age: q[i] was sampled at t - q_age[i] (s) */
     double x_ext[2]; /* x_meas, y_meas */
     double z_cam[2]; /* x_cam, y_cam: the delayed external sensor's latest sample (fused) */
     int32_t cam_valid;
@@ -131,6 +139,9 @@ void ctrl_est_predict(CtrlEstimator *e, const FbParams *p, const double tau[2], 
 
 /* dy/dt at t[n-1] of the least-squares parabola through (t, y) (estimators.quadratic_slope). */
 double ctrl_quadratic_slope(const double *t, const double *y, int n, int stride);
+/* The joint readings q, sampled age = (a1, a2) before now, brought to now with the rates dq sampled with them,
+ * q + a dq, into out (estimators.readings_now); 0 (out = q) when both ages are 0, else 1. */
+int ctrl_readings_now(const double q[2], const double age[2], const double dq[2], double out[2]);
 /* Angle to (-pi, pi] (estimators._wrap). */
 double ctrl_wrap(double a);
 /* Why the joint readings fit no assembly (estimators.joints_inconsistency); 0 and msg untouched when they do. */

@@ -14,13 +14,13 @@ double ctrl_ekf_nis(int n, const double *P, const double r[2], const double *Hm,
     double *PHt);
 double ctrl_ekf_correct(int n, double *X, double *P, const double r[2], const double *Hm, double R);
 int ctrl_ekf_innovation(const CtrlEstimator *e, const FbParams *p, const double *X, const double q[2],
-    const double x_ext[2], double r[2], double *Hm, char *msg, size_t size);
+    const double q_age[2], const double x_ext[2], double r[2], double *Hm, char *msg, size_t size);
 void ctrl_ekf_update(CtrlEstimator *e, const FbParams *p, double t, const CtrlMeasurement *m, CtrlEstimate *o,
     CtrlEstLogFn log, void *ctx);
 void ctrl_ekf_propagate(const CtrlEstimator *e, const FbParams *p, const double tau[2], double H, double *X,
     double *P);
 void ctrl_ekf_predict(CtrlEstimator *e, const FbParams *p, const double tau[2], double H);
-void ctrl_fused_push(CtrlEstimator *e, double t, const double q[2]);
+void ctrl_fused_push(CtrlEstimator *e, double t, const double q[2], const double q_age[2]);
 void ctrl_fused_camera(CtrlEstimator *e, const FbParams *p, double t, const CtrlMeasurement *m, CtrlEstimate *o);
 
 #endif
