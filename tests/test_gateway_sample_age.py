@@ -137,3 +137,64 @@ def test_on_the_wall_clock_the_age_is_the_kernels_arrival_stamp_or_the_syncs(pro
         else:
             lo, hi = np.percentile(a, [5, 95])
             assert -cfg.feedback_window <= lo and hi <= H + 2e-4, (lo, hi)
+
+
+@pytest.mark.parametrize("proto", ["cia402", "odrive"])
+def test_the_controller_fmu_receives_each_readings_true_age(proto):
+    """The C cycle sets the controller FMU's q11_meas_age, q21_meas_age each step (its own fmi2SetReal): what the
+    FMU holds after each cycle is the cycle's time minus when the simulated drive sampled the reading (ODrive: its
+    own clock's lead; CiA 402: the SYNC, 0 in lock-step)."""
+    cfg = config.load(f"{proto}_sim").with_(controller={"backend": "fmu"}, plant={"backend": "python"},
+                                            channel=f"age-fmu-{proto}")
+    gw = loop.build(cfg, sim=True)
+    leads = (0.00035, 0.0008) if proto == "odrive" else (0.0, 0.0)
+    f = gw.controller.f
+    vrs = [f.vr("q11_meas_age"), f.vr("q21_meas_age")]
+    truth, told = [], []
+    try:
+        for d, lead in zip(gw.world.drives, leads):
+            d.sample_lead = lead
+        gw.start()
+        for k in range(30):
+            gw.advance(1)
+            t_k = (gw.k0 + k) * H
+            truth.append([t_k - (d.sent_sample_t if proto == "odrive" else d.sampled_at) for d in gw.world.drives])
+            told.append(f.fmu.getReal(vrs))
+    finally:
+        gw.safe_stop()
+        gw.close()
+    assert gw.sup.faults == [] and gw.c_cycle.c.n_meas == 6
+    assert np.allclose(np.array(told), np.array(truth), rtol=0, atol=ROUND_OFF)
+    assert np.allclose(np.array(told)[1:], leads, rtol=0, atol=ROUND_OFF)
+
+
+def test_the_python_controller_receives_the_ages_through_the_cycles_callback(monkeypatch):
+    """The Python reference (the cycle's callback) gets the same ages: the recorded age, from 0 on."""
+    from fivebar.controller.gateway import backends
+
+    got = []
+    make = backends.make_controller
+
+    def recording(spec):
+        c = make(spec)
+        inner = c.set_measurements
+
+        def set_measurements(*a):
+            got.append(a[4:])
+            inner(*a)
+        c.set_measurements = set_measurements
+        return c
+    monkeypatch.setattr(backends, "make_controller", recording)
+    gw = _gateway("odrive", "age-python")
+    try:
+        for d in gw.world.drives:
+            d.sample_lead = 0.0006
+        gw.start()
+        gw.advance(20)
+    finally:
+        gw.safe_stop()
+        gw.close()
+    age = gw.meas_age.values()
+    assert len(got) == 20 and gw.sup.faults == []
+    assert np.allclose(np.array(got), np.maximum(age[:, 1:], 0.0), rtol=0, atol=ROUND_OFF)
+    assert np.allclose(np.array(got)[1:], 0.0006, rtol=0, atol=ROUND_OFF)

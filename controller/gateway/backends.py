@@ -110,7 +110,9 @@ class ControllerAdapter(ABC):
     """The controller as the gateway sees it: measurements in, one step, torques and status out."""
 
     @abstractmethod
-    def set_measurements(self, q11: float, q21: float, dq11: float, dq21: float) -> None: ...
+    def set_measurements(self, q11: float, q21: float, dq11: float, dq21: float, age1: float = 0.0,
+                         age2: float = 0.0) -> None:
+        """The joint readings and each one's age [s] at the step's time (q11_meas_age, q21_meas_age)."""
 
     @abstractmethod
     def do_step(self, t: float, H: float) -> int:
@@ -149,11 +151,14 @@ class FmuController(ControllerAdapter):
     def __init__(self, path: str | Path = DEFAULT_CONTROLLER_FMU, params: Mapping[str, Any] | None = None) -> None:
         self._state = None
         self.f = _Fmu2(path, "controller", params or {})
-        self._in = [self.f.vr(n) for n in ("q11_meas", "q21_meas", "dq11_meas", "dq21_meas")]
+        # the joints and, in an FMU that has them (issue 23), each reading's age at the step's time
+        self._in = [self.f.vr(n) for n in ("q11_meas", "q21_meas", "dq11_meas", "dq21_meas", "q11_meas_age",
+                                           "q21_meas_age") if n in self.f.vars or not n.endswith("_age")]
         self._out: dict[str, float] = {}
 
-    def set_measurements(self, q11: float, q21: float, dq11: float, dq21: float) -> None:
-        self.f.call("fmi2SetReal", self.f.fmu.setReal, self._in, [q11, q21, dq11, dq21])
+    def set_measurements(self, q11: float, q21: float, dq11: float, dq21: float, age1: float = 0.0,
+                         age2: float = 0.0) -> None:
+        self.f.call("fmi2SetReal", self.f.fmu.setReal, self._in, [q11, q21, dq11, dq21, age1, age2][:len(self._in)])
 
     def do_step(self, t: float, H: float) -> int:
         self.f.call(f"fmi2DoStep at t={t:g}", self.f.fmu.doStep, currentCommunicationPoint=t,
@@ -208,8 +213,10 @@ class PythonReferenceController(ControllerAdapter):
         self.c.initialize()
         self._out: dict[str, float] = {}
 
-    def set_measurements(self, q11: float, q21: float, dq11: float, dq21: float) -> None:
-        self.c.set_inputs(q11_meas=q11, q21_meas=q21, dq11_meas=dq11, dq21_meas=dq21)
+    def set_measurements(self, q11: float, q21: float, dq11: float, dq21: float, age1: float = 0.0,
+                         age2: float = 0.0) -> None:
+        self.c.set_inputs(q11_meas=q11, q21_meas=q21, dq11_meas=dq11, dq21_meas=dq21, q11_meas_age=age1,
+                          q21_meas_age=age2)
 
     def do_step(self, t: float, H: float) -> int:
         status = self.c.do_step(t, H)

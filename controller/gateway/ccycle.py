@@ -261,8 +261,9 @@ def _controller(gw: Any, c: Cycle, keep: list) -> None:
         c.component = fmu.component
         c.do_step, c.set_real = _fn(fmu.dll.fmi2DoStep), _fn(fmu.dll.fmi2SetReal)
         c.get_real, c.get_integer = _fn(fmu.dll.fmi2GetReal), _fn(fmu.dll.fmi2GetInteger)
-        for j, vr in enumerate(ctrl._in):
+        for j, vr in enumerate(ctrl._in):  # the joints and, when the FMU has them, their ages
             c.vr_meas[j] = vr
+        c.n_meas = len(ctrl._in)
         c.vr_tau[0], c.vr_tau[1] = ctrl.f.vr("tau1"), ctrl.f.vr("tau2")
         c.vr_status = ctrl.f.vr("status")
         # the step after held cycles is redone over the real gap (gw_cycle.h; stateless controllers: refused)
@@ -287,7 +288,7 @@ def _controller(gw: Any, c: Cycle, keep: list) -> None:
 
     def step(t, h, meas, tau):
         try:
-            ctrl.set_measurements(meas[0], meas[1], meas[2], meas[3])
+            ctrl.set_measurements(meas[0], meas[1], meas[2], meas[3], meas[4], meas[5])
             st = ctrl.do_step(t, h)
             tau[0], tau[1] = ctrl.torques()
             return int(st)

@@ -43,7 +43,7 @@ static void one_cycle(GwCycle *g)
 {
     const long k = g->k_abs - g->k0;
     const double target = (double)g->k_abs * g->period + g->slip;
-    double t, late, c0, w0, wait = 0.0, ctrl = 0.0, meas[4], tau_ctrl[2] = {0.0, 0.0}, tau_cmd[2], pay[2];
+    double t, late, c0, w0, wait = 0.0, ctrl = 0.0, meas[6], tau_ctrl[2] = {0.0, 0.0}, tau_cmd[2], pay[2];
     double *row;
     int i, hold, why, status = -1, fresh[2], failed;
     /* 1. the deadline */
@@ -106,6 +106,10 @@ static void one_cycle(GwCycle *g)
         }
     }
     check_feedback(g, fresh, meas);
+    for (i = 0; i < 2; i++) { /* each reading's age at the step's time (the deadline): the controller's inputs */
+        const double age = target - g->axis[i].t_sample;
+        meas[4 + i] = age < 0.0 ? 0.0 : age; /* sampled after the deadline (a late SYNC, the window): as of it */
+    }
     if (g->protocol == GW_ODRIVE) /* the drive sends on its own clock: what arrives from now on is the next cycle's */
         for (i = 0; i < 2; i++) g->axis[i].got[0] = g->axis[i].got[1] = 0;
     /* 5. the controller: stepped on fresh feedback of both axes in a cycle on time; otherwise the cycle holds
@@ -159,7 +163,7 @@ static void one_cycle(GwCycle *g)
         row[GW_R_TAU1 + i] = tau_cmd[i];
         row[GW_R_PAY1 + i] = pay[i];
         row[GW_R_STATE1 + i] = g->axis[i].fresh_state;
-        row[GW_R_AGE1 + i] = target - g->axis[i].t_sample;
+        row[GW_R_AGE1 + i] = target - g->axis[i].t_sample; /* signed: the controller gets it from 0 on */
     }
     row[GW_R_STATUS] = status;
     row[GW_R_FAULTED] = g->latched != 0;
@@ -246,6 +250,8 @@ GW_API int gw_validate(GwCycle *g)
                       GW_ODRIVE);
     if (g->callback == NULL && (!g->component || !g->do_step || !g->set_real || !g->get_real || !g->get_integer))
         return refuse(g, "gw_run: no controller (neither a callback nor an FMU instance with its fmi2 functions)");
+    if (g->callback == NULL && g->n_meas != 4 && g->n_meas != 6)
+        return refuse(g, "gw_run: n_meas = %d must be 4 (the joints) or 6 (and their ages)", g->n_meas);
     if (!g->callback && (g->saved || g->get_state || g->set_state) && !(g->saved && g->get_state && g->set_state))
         return refuse(g, "gw_run: the FMU state needs saved, get_state and set_state together");
     if (g->latched < 0 || g->latched >= GW_N_FAULTS)
@@ -372,6 +378,7 @@ static const GwLayout GW_LAYOUT[] = {
     GW_F_(GwCycle, frozen_cycles), GW_F_(GwCycle, heartbeat_timeout), GW_F_(GwCycle, max_joint_speed),
     GW_F_(GwCycle, component), GW_F_(GwCycle, do_step), GW_F_(GwCycle, set_real), GW_F_(GwCycle, get_real),
     GW_F_(GwCycle, get_integer), GW_F_(GwCycle, vr_meas), GW_F_(GwCycle, vr_tau), GW_F_(GwCycle, vr_status),
+    GW_F_(GwCycle, n_meas),
     GW_F_(GwCycle, callback), GW_F_(GwCycle, state_cb), GW_F_(GwCycle, log), GW_F_(GwCycle, get_state),
     GW_F_(GwCycle, set_state), GW_F_(GwCycle, saved), GW_F_(GwCycle, ctrl_t), GW_F_(GwCycle, ctrl_t_last),
     GW_F_(GwCycle, meas_last), GW_F_(GwCycle, t_origin), GW_F_(GwCycle, redone), GW_F_(GwCycle, stretched),

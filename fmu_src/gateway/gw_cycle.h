@@ -76,7 +76,7 @@ typedef int (*GwFmi2GetReal)(void *c, const unsigned *vr, unsigned long n, doubl
 typedef int (*GwFmi2GetInteger)(void *c, const unsigned *vr, unsigned long n, int *v);
 typedef int (*GwFmi2GetFMUstate)(void *c, void **state);
 typedef int (*GwFmi2SetFMUstate)(void *c, void *state);
-/* A controller that is not an FMU (the Python reference): meas q1 q2 dq1 dq2 in, tau out; the status, or
+/* A controller that is not an FMU (the Python reference): meas q1 q2 dq1 dq2 age1 age2 in, tau out; the status, or
  * GW_CALLBACK_ERROR when it raised. */
 typedef int (*GwStepCallback)(double t, double h, const double *meas, double *tau);
 #define GW_CALLBACK_ERROR (-1000)
@@ -167,7 +167,9 @@ typedef struct {
     GwFmi2SetReal set_real;
     GwFmi2GetReal get_real;
     GwFmi2GetInteger get_integer;
-    unsigned vr_meas[4], vr_tau[2], vr_status;
+    unsigned vr_meas[6], vr_tau[2], vr_status; /* vr_meas: q11, q21, dq11, dq21 and their ages q11_meas_age,
+                                                  q21_meas_age (n_meas 6; 4: an FMU without the age inputs) */
+    int n_meas;
     GwStepCallback callback;
     GwStateCallback state_cb;    /* the callback controller's state (NULL: none) */
     GwLog *log;                  /* the controller FMU's messages (NULL: its logger is not gw_fmu_log) */
@@ -180,7 +182,7 @@ typedef struct {
     GwFmi2GetFMUstate get_state;
     GwFmi2SetFMUstate set_state;
     void *saved;                 /* the FMU state before the last step (allocated by the FMU before the run) */
-    double ctrl_t, ctrl_t_last, meas_last[4], t_origin; /* t_origin: the slip when the cyclic phase began */
+    double ctrl_t, ctrl_t_last, meas_last[6], t_origin; /* t_origin: the slip when the cyclic phase began */
     long redone, stretched, fb_held;
     double gap_max;
     int last_status;

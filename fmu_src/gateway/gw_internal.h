@@ -98,7 +98,7 @@ GW_HIDDEN int feedback_complete(const GwCycle *g);
 /* gw_supervise.c */
 GW_HIDDEN void check_feedback(GwCycle *g, const int fresh[2], double meas[4]);
 GW_HIDDEN void limit(GwCycle *g, const double in[2], double out[2]);
-GW_HIDDEN int controller_step(GwCycle *g, double tc, const double meas[4], double tau[2]);
+GW_HIDDEN int controller_step(GwCycle *g, double tc, const double meas[6], double tau[2]);
 GW_HIDDEN int send_checked(GwCycle *g, unsigned id, const unsigned char *data, int len, int what);
 GW_HIDDEN int send_command(GwCycle *g, const double tau[2], double pay[2]);
 

@@ -117,7 +117,7 @@ GW_API int gw_late_policy(GwCycle *g, double late, int *why)
 
 /* one call of the controller at (t, h): the status, or GW_CALLBACK_ERROR after a failed call (a fault is tripped
    with the call's number) */
-static int controller_call(GwCycle *g, double t, double h, const double meas[4], double tau[2])
+static int controller_call(GwCycle *g, double t, double h, const double meas[6], double tau[2])
 {
     if (g->callback) {
         const int st = g->callback(t, h, meas, tau);
@@ -125,7 +125,7 @@ static int controller_call(GwCycle *g, double t, double h, const double meas[4],
         return st;
     } else {
         int status = 0, st;
-        if ((st = g->set_real(g->component, g->vr_meas, 4, meas)) > 1) {
+        if ((st = g->set_real(g->component, g->vr_meas, (unsigned long)g->n_meas, meas)) > 1) {
             trip(g, GW_CONTROLLER_ERROR, -1, 1, (double)st);
             return GW_CALLBACK_ERROR;
         }
@@ -173,7 +173,7 @@ static int controller_state(GwCycle *g, int op)
    time its torque was really held, from the state saved before it with the same inputs (the same torque). A
    controller whose state cannot be saved is refused in real time (ccycle.py); before the first step (nothing
    saved yet) the first step is longer by the gap (stretched). */
-int controller_step(GwCycle *g, double tc, const double meas[4], double tau[2])
+int controller_step(GwCycle *g, double tc, const double meas[6], double tau[2])
 {
     const double gap = tc - g->ctrl_t;
     double t = g->ctrl_t, h = g->period;
@@ -200,7 +200,7 @@ int controller_step(GwCycle *g, double tc, const double meas[4], double tau[2])
     if (has_state(g)) {
         if (controller_state(g, 0) == GW_CALLBACK_ERROR) return GW_CALLBACK_ERROR;
         g->ctrl_t_last = t;
-        for (i = 0; i < 4; i++) g->meas_last[i] = meas[i];
+        for (i = 0; i < 6; i++) g->meas_last[i] = meas[i];
     }
     g->ctrl_t = t + h;
     return controller_call(g, t, h, meas, tau);
