@@ -211,6 +211,49 @@ def _measured(f, *args: Any) -> dict[str, Any]:
         return {"error": f"{type(exc).__name__}: {exc}"}
 
 
+def reading_ages(protocol: str = "odrive", runs: int = 10, told: bool = True) -> dict[str, Any]:
+    """``runs`` real-time 4.8 s crossings, drives out of process: the age of each fresh joint reading at its
+    cycle's time (p5 / p50 / p95 over every run, the C cycle's record), the crossings and each run's peak error.
+    ``told`` False: the controller FMU is not given the ages (the C cycle sets the four joint inputs only, the
+    ages stay at their default 0: the estimator takes each reading as of the cycle's time), the comparison of
+    issue 23 item 4."""
+    from fivebar.controller.gateway import ccycle
+
+    cfg = _rt_cfg(protocol, "fmu", None)
+    inner = ccycle._controller
+
+    def untold(gw: Any, c: Any, keep: list) -> None:
+        inner(gw, c, keep)
+        c.n_meas = 4 if c.n_meas == 6 else c.n_meas
+
+    ages, peaks, crossed, why = [], [], 0, []
+    if not told:
+        ccycle._controller = untold
+    try:
+        for _ in range(runs):
+            try:
+                summary, gw = loop.run(cfg, sim=True)
+            except StartupError as exc:
+                why.append(f"start-up: {exc}")
+                continue
+            a = gw.meas_age.values()
+            rows = gw.recorder.rows[:len(a)]
+            for i in range(2):
+                ages.append(a[[bool(r[6 + i]) for r in rows], 1 + i])
+            crossed += bool(summary.crossed)
+            peaks.append(round((summary.metrics or {}).get("peak_error", float("nan")) * 1e3, 3))
+            if not summary.crossed:
+                why.append(f"{summary.faults[0]['fault']} at {summary.faults[0]['t']:.3f} s: "
+                           f"{summary.faults[0]['detail']}"[:200] if summary.faults
+                           else (summary.metrics or {}).get("reason"))
+    finally:
+        ccycle._controller = inner
+    x = np.concatenate(ages) * 1e6 if ages else np.full(1, np.nan)
+    p5, p50, p95 = (float(v) for v in np.percentile(x, [5, 50, 95]))
+    return {"protocol": protocol, "told": told, "runs": runs, "crossed": crossed, "peak_error_mm": peaks,
+            "why": why, "age_p5_us": p5, "age_p50_us": p50, "age_p95_us": p95, "load": load_average()}
+
+
 def section_gateway(quick: bool, build: object = None, runs: int | None = None) -> dict[str, Any]:
     """Every number of ``fivebar bench --section gateway`` (ssp.bench.gateway words its rows): the lock-step cycle
     with our FMUs against the Python backends (CiA 402), the lock-step split of both protocols, a short real-time
@@ -242,7 +285,12 @@ if __name__ == "__main__":  # python -m fivebar.controller.gateway.bench [--quic
     ap = argparse.ArgumentParser(prog="python -m fivebar.controller.gateway.bench")
     ap.add_argument("--quick", action="store_true", help="a smoke run: shorter, 2 crossings per protocol")
     ap.add_argument("--runs", type=int, default=None, help="real-time crossings per protocol (default 10)")
+    ap.add_argument("--ages", choices=("cia402", "odrive"), default=None,
+                    help="only the readings' ages: --runs crossings of this protocol, told and not told")
     a = ap.parse_args()
     if a.runs is not None and a.runs < 1:
         ap.error(f"argument --runs: got {a.runs}, expected an integer >= 1")
-    print(json.dumps(section_gateway(a.quick, runs=a.runs), indent=2))
+    if a.ages:
+        print(json.dumps([reading_ages(a.ages, a.runs or 10, told) for told in (True, False)], indent=2))
+    else:
+        print(json.dumps(section_gateway(a.quick, runs=a.runs), indent=2))
