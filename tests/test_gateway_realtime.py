@@ -241,8 +241,8 @@ def test_one_second_at_1khz_with_the_drives_out_of_process(proto):
     not spoil (judged_run): torque reached the plant, and (CiA 402) pose and reference agree within 0.5 mm at the
     same instant (0.03-0.09 mm measured on the simulated clock's runs: the cycle is the same). The ODrive's
     accuracy on the wall clock is the slow test below's: its encoder estimates are sampled on the drive's own
-    clock, up to a period before the cycle that takes them as of its own time (issue 23, item 4), and 2 of 30
-    runs on a loaded host peaked at 0.98-1.5 mm."""
+    clock, up to a period before the cycle (their age told to the controller since issue 23 item 4; before, 2 of
+    30 runs on a loaded host peaked at 0.98-1.5 mm)."""
     import dataclasses
 
     lines = []
@@ -288,7 +288,7 @@ def test_one_second_at_1khz_with_the_drives_out_of_process(proto):
 def test_odrive_out_of_process_accuracy_on_the_wall_clock_over_ten_runs():
     """The ODrive's wall-clock accuracy, counted: 10 runs of 0.9 s (drives out of process, the host's spoiled
     runs run again), each run's peak error against 0.5 mm; every count reported, none allowed over (the
-    known failure, issue 23 item 4: the drive's estimates are taken as of the cycle's time)."""
+    failure known before issue 23 item 4, when the drive's estimates were taken as of the cycle's time)."""
     import dataclasses
     cfg = rt_cfg("odrive")
     cfg = cfg.with_(safety=dataclasses.replace(cfg.safety, startup_timeout=2.0))
