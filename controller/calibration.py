@@ -19,13 +19,10 @@ excitation: the base joints A11, A21 on the x axis fix the base frame (no rigid 
 leaves every residual unchanged), the joints' sweep separates lp_i from o_i, and the speed's changes over the
 loops separate delta from the geometry (at rest delta has no effect). The timestamp jitter is noise to the fit.
 
-The excitation (``excitation``) loops about the start pose of the default trajectory, at rest at both ends, kept away from Type 2 (|kappa| >= KAPPA_MIN) and Type 1 singularities so that every sample is well
-conditioned and the joints sweep a wide range (which separates lp_i from o_i).
-
-The calibrated parameter file is JSON: ``{"controller": {"base.d": ..., "leg1.lp": ..., ..., "encoder.offset1":
-..., "encoder.offset2": ...}, ...}`` with the controller FMU's own parameter names (design section 6), applied like
-any override (``load_overrides``): the lengths replace the controller's model, the offsets are subtracted from its
-encoder readings (the plant FMU's encoder.offset1/2 are the same quantity: reading minus true angle).
+The excitation (``excitation``) loops round a closed path through both arms of the assembly mode's region, at
+rest at both ends, kept away from Type 2 (|kappa| >= KAPPA_MIN) and Type 1 singularities so that every sample is
+well conditioned and the joints sweep a wide range (which separates lp_i from o_i, and the lengths from the
+camera's rigid motion).
 """
 
 from __future__ import annotations
@@ -55,14 +52,20 @@ TYPE1_MIN = 0.2  # and |sin(p_i - q_i1)| above this (away from Type 1)
 # The calibration run samples the sensor at 1 kHz (a laser tracker's rate; latency and noise at the defaults,
 # 5 ms and 0.02 mm).
 CAM_SETTINGS = {"cam.enabled": 1, "cam.rate": 1000.0}
-# The excitation: 16 loops in 48 s (8 in 16 s before issue 23). Slow, so that a vision pipeline's timestamp
-# jitter (1 ms at 0.1 m/s is 0.1 mm) costs little; many loops, so that the path visits many heights. Measured on
-# the campaign's camera draws (up to 5x the noise, 1 ms jitter), seed 7, the 4 runs that came worst: the camera
-# frame's rotation identified 0.32-0.52 mrad off with 8 loops in 48 s (2 of 200 then settled 0.10-0.12 mm off
-# the goal: the base frame turned by that angle about its origin, 0.13 m away), 0.06-0.29 mrad with 16 loops
-# (each within 0.06 mm); 8 loops in 16 s: 0.44-0.72 mrad in 7 of 40 runs of seed 11.
+# The excitation: a closed path through WAYPOINTS (a periodic cubic spline, dextar_like's workspace), 8 loops in
+# 48 s. Where the path goes decides what the fit can tell apart: the cap of the workspace above the Type 2 locus
+# alone (the Lissajous loops about (0, 0.125) of issue 23: x within +-0.05 m, y 0.10-0.15 m) leaves the camera's
+# rigid motion nearly confounded with base.d and the distal lengths (their standard errors 6-8.5 um at 0.02 mm of
+# noise, 1 kHz, 48 s); down both arms of the assembly mode's region beside the locus (x ~ +-0.1 m, y down to
+# 0.026 m) the joints sweep 2-3 times wider and the same noise gives 1.0-1.6 um (the Fisher information of the
+# residuals at the nominal robot, tests/test_calibration.py). Slow (0.11 m/s mean), so that a vision pipeline's
+# timestamp jitter (1 ms at 0.1 m/s is 0.1 mm) costs little; the speed's changes identify the age error.
+WAYPOINTS = ((0.0, 0.15), (-0.045, 0.135), (-0.072, 0.11), (-0.09, 0.08), (-0.1, 0.05), (-0.105, 0.026),
+             (-0.09, 0.035), (-0.078, 0.07), (-0.06, 0.097), (-0.03, 0.11), (0.0, 0.113), (0.03, 0.11),
+             (0.06, 0.097), (0.078, 0.07), (0.09, 0.035), (0.105, 0.026), (0.1, 0.05), (0.09, 0.08), (0.072, 0.11),
+             (0.045, 0.135))  # m, the first is the start
 EXCITATION_DURATION = 48.0  # s
-EXCITATION_LOOPS = 16
+EXCITATION_LOOPS = 8
 
 
 @dataclass(frozen=True)
@@ -89,20 +92,29 @@ class Calibration:
 
 # ---------------------------------------------------------------------------------------------- excitation
 
-def excitation(path: str | Path, set_name: str = "dextar_like", start: tuple[float, float] = (0.05, 0.125),
-               working_modes: tuple[int, int] = (-1, 1), loops: int = EXCITATION_LOOPS, duration: float = EXCITATION_DURATION,
-               half_width: float = 0.05, a: float = 0.016, b: float = 0.009, ratio: float = 2.5,
+def excitation(path: str | Path, set_name: str = "dextar_like",
+               waypoints: tuple[tuple[float, float], ...] = WAYPOINTS, working_modes: tuple[int, int] = (-1, 1),
+               loops: int = EXCITATION_LOOPS, duration: float = EXCITATION_DURATION,
                dt: float = 5e-4) -> tuple[Path, Path]:
-    """Write the excitation trajectory (CSV + sidecar): loops through `start`, at rest at both ends.
+    """Write the excitation trajectory (CSV + sidecar): `loops` times round the closed path through `waypoints`,
+    from the first, at rest at both ends.
 
-    x = c + (w cos phi, a sin phi + b sin(ratio phi)), c = start - (w, 0), phi(t) = 2 pi loops s(t / T), s the
-    quintic 0 -> 1 with zero rate and acceleration at both ends; ratio * loops is an integer, so the path
-    ends where it starts, and each loop visits other heights (the joints sweep a band, not a line). Raises
+    The path is the periodic cubic spline through the waypoints (parametrised by chord length u, period L), the
+    time law u(t) = L loops s(t / T), s the quintic 0 -> 1 with zero rate and acceleration at both ends. Raises
     ValueError if a pose comes within KAPPA_MIN of Type 2 or TYPE1_MIN of Type 1, or is out of reach.
     """
+    from scipy.interpolate import CubicSpline
+
     from fivebar.controller import trajectory as trj
-    if abs(ratio * loops - round(ratio * loops)) > 1e-12:
-        raise ValueError(f"excitation: ratio * loops = {ratio * loops:g} must be an integer (closed path)")
+    w = np.asarray(waypoints, dtype=float)
+    if w.ndim != 2 or w.shape[1] != 2 or len(w) < 3 or not np.all(np.isfinite(w)):
+        raise ValueError("excitation: waypoints must be at least 3 finite (x, y) poses")
+    closed = np.vstack((w, w[:1]))
+    knots = np.r_[0.0, np.cumsum(np.hypot(*np.diff(closed, axis=0).T))]
+    if np.any(np.diff(knots) <= 0):
+        raise ValueError("excitation: two consecutive waypoints coincide")
+    spline = CubicSpline(knots, closed, bc_type="periodic")
+    period = knots[-1]
     p = load(set_name).model
     n = int(round(duration / dt))
     t = np.arange(n + 1) * dt
@@ -110,16 +122,13 @@ def excitation(path: str | Path, set_name: str = "dextar_like", start: tuple[flo
     s = 10 * tau ** 3 - 15 * tau ** 4 + 6 * tau ** 5
     ds = (30 * tau ** 2 - 60 * tau ** 3 + 30 * tau ** 4) / duration
     dds = (60 * tau - 180 * tau ** 2 + 120 * tau ** 3) / duration ** 2
-    k = 2 * math.pi * loops
-    phi, dphi, ddphi = k * s, k * ds, k * dds
-    w, r = half_width, ratio
-    c = np.array(start, dtype=float) - np.array([w, 0.0])
-    f = a * np.sin(phi) + b * np.sin(r * phi)
-    df = a * np.cos(phi) + b * r * np.cos(r * phi)
-    ddf = -a * np.sin(phi) - b * r * r * np.sin(r * phi)
-    x = np.column_stack((c[0] + w * np.cos(phi), c[1] + f))
-    v = np.column_stack((-w * np.sin(phi) * dphi, df * dphi))
-    acc = np.column_stack((-w * (np.cos(phi) * dphi ** 2 + np.sin(phi) * ddphi), ddf * dphi ** 2 + df * ddphi))
+    k = period * loops
+    u, du, ddu = np.mod(k * s, period), k * ds, k * dds
+    u[-1] = 0.0  # the path ends where it starts (k s(1) is a whole number of periods)
+    d1 = spline(u, 1)
+    x = spline(u)
+    v = d1 * du[:, None]
+    acc = spline(u, 2) * (du ** 2)[:, None] + d1 * ddu[:, None]
     kap = []
     for xi in x[::10]:
         qa = kin.igm(p, xi, working_modes)  # raises when out of reach
@@ -128,6 +137,7 @@ def excitation(path: str | Path, set_name: str = "dextar_like", start: tuple[flo
         if abs(kap[-1]) < KAPPA_MIN or t1 < TYPE1_MIN:
             raise ValueError(f"excitation: pose ({xi[0]:.4f}, {xi[1]:.4f}) has kappa = {kap[-1]:.3f}, "
                              f"min |sin(p_i - q_i1)| = {t1:.3f} (need |kappa| >= {KAPPA_MIN}, >= {TYPE1_MIN})")
+    start = w[0]
     path = Path(path).with_suffix(".csv")
     path.parent.mkdir(parents=True, exist_ok=True)
     trj.write_csv(path, t, x, v, acc)
@@ -148,16 +158,20 @@ def excitation(path: str | Path, set_name: str = "dextar_like", start: tuple[flo
 class Samples(NamedTuple):
     q: np.ndarray  # (m, 2) encoder readings at each sample's reported instant [rad]
     z: np.ndarray  # (m, 2) the sensor's samples, in its frame [m]
-    dq: np.ndarray  # (m, 2) the readings' rate there [rad/s] (the age error's effect, delta q')
+    dq: np.ndarray  # (m, 2) the readings' rate there [rad/s] (the age error's effect, delta q' + delta^2 q'' / 2)
+    ddq: np.ndarray  # (m, 2) their second derivative there [rad/s^2]
 
 
 def samples(time: np.ndarray, q: np.ndarray, z: np.ndarray, valid: np.ndarray, age: np.ndarray) -> Samples:
-    """(q at each sensor sample's instant, the sample, q') from a run's series: one per delivered sample.
+    """(q at each sensor sample's instant, the sample, q', q'') from a run's series: one per delivered sample.
 
     time (N,), q (N, 2) encoder readings at the communication points; z (N, 2), valid (N,), age (N,) the
     sensor's outputs. The readings at the sample instant t - age are interpolated linearly between the
-    communication points (exact when the sample falls on one, as at 200 Hz with a 1 ms step); their rate is
-    the central difference of the readings, interpolated the same way.
+    communication points (exact when the sample falls on one, as at 200 Hz with a 1 ms step); their rate and its
+    rate are central differences of the readings, interpolated the same way (the second over 2 ms: half a count
+    of encoder noise is ~15 rad/s^2 in it, 2e-5 rad at delta = 1.5 ms, random; the term it carries is not: at the
+    excitation's 6 m/s^2, delta^2 q'' / 2 is ~7e-5 rad, 6 um at the tip, which the first order left as a bias of
+    base.d of 5 of its standard errors).
     """
     time, q, z = np.asarray(time, float), np.asarray(q, float), np.asarray(z, float)
     ok = np.asarray(valid) > 0.5
@@ -169,8 +183,10 @@ def samples(time: np.ndarray, q: np.ndarray, z: np.ndarray, valid: np.ndarray, a
     ts, zs = ts[inside], zs[inside]
     qs = np.column_stack([np.interp(ts, time, q[:, i]) for i in (0, 1)])
     dq = np.gradient(q, time, axis=0) if len(time) > 1 else np.zeros_like(q)
+    ddq = np.gradient(dq, time, axis=0) if len(time) > 1 else np.zeros_like(q)
     dqs = np.column_stack([np.interp(ts, time, dq[:, i]) for i in (0, 1)])
-    return Samples(qs, zs, dqs)
+    ddqs = np.column_stack([np.interp(ts, time, ddq[:, i]) for i in (0, 1)])
+    return Samples(qs, zs, dqs, ddqs)
 
 
 def samples_from_result(result) -> Samples:
@@ -188,22 +204,25 @@ def samples_from_result(result) -> Samples:
 
 # ---------------------------------------------------------------------------------------------- identification
 
-def residuals(theta: np.ndarray, q: np.ndarray, z: np.ndarray, dq: np.ndarray | None = None) -> np.ndarray:
+def residuals(theta: np.ndarray, q: np.ndarray, z: np.ndarray, dq: np.ndarray | None = None,
+              ddq: np.ndarray | None = None) -> np.ndarray:
     """Loop-closure residuals |x - A_i2| - ld_i of every sample, legs stacked: (2 m,) [m]; theta = FITTED (the
-    first 7 alone: the sensor in the base frame, its age exact)."""
+    first 7 alone: the sensor in the base frame, its age exact); the readings taken at the true instant,
+    q + delta q' + delta^2 q'' / 2 (without ddq, first order)."""
     d, l1p, l1d, l2p, l2d, o1, o2 = theta[:7]
     if len(theta) > 7:
         cx, cy, phi, delta = theta[7:]
         c, s = math.cos(phi), math.sin(phi)
         z = np.column_stack((c * z[:, 0] - s * z[:, 1] + cx, s * z[:, 0] + c * z[:, 1] + cy))
         if dq is not None:
-            q = q + delta * dq
+            q = q + delta * dq + (0.5 * delta * delta * ddq if ddq is not None else 0.0)
     e1 = np.column_stack((-0.5 * d + l1p * np.cos(q[:, 0] - o1), l1p * np.sin(q[:, 0] - o1)))
     e2 = np.column_stack((0.5 * d + l2p * np.cos(q[:, 1] - o2), l2p * np.sin(q[:, 1] - o2)))
     return np.concatenate((np.hypot(*(z - e1).T) - l1d, np.hypot(*(z - e2).T) - l2d))
 
 
-def identify(q: np.ndarray, z: np.ndarray, model: FiveBarParams, dq: np.ndarray | None = None) -> Calibration:
+def identify(q: np.ndarray, z: np.ndarray, model: FiveBarParams, dq: np.ndarray | None = None,
+             ddq: np.ndarray | None = None) -> Calibration:
     """Least-squares identification of FITTED from the samples, starting from `model` (registration and age
     error 0); without the rates dq the age error is not identified (held at 0, its standard error 0)."""
     from scipy.optimize import least_squares
@@ -218,20 +237,21 @@ def identify(q: np.ndarray, z: np.ndarray, model: FiveBarParams, dq: np.ndarray 
         free[-1] = False
     else:
         dq = np.asarray(dq, float)
+        ddq = None if ddq is None else np.asarray(ddq, float)
 
     w = np.ones(2 * len(q))
 
     def fun(th: np.ndarray, w: np.ndarray) -> np.ndarray:
         full = x0.copy()
         full[free] = th
-        return residuals(full, q, z, dq) * w
+        return residuals(full, q, z, dq, ddq) * w
 
     # Weighted least squares: the timestamp jitter moves each sample by sigma_t times its speed, so a residual's
     # variance is sigma_z^2 + sigma_t^2 g^2, g = dr/d(delta) (the age-error column of the Jacobian). Both are
     # fitted to the unweighted residuals (non-negative least squares on r^2) and the fit is repeated with the
     # weights; once more refines them (measured: a second reweighting changes the values by < 1e-3 of their
     # standard errors).
-    noise = (math.sqrt(float(np.mean(residuals(x0, q, z, dq) ** 2))), 0.0)
+    noise = (math.sqrt(float(np.mean(residuals(x0, q, z, dq, ddq) ** 2))), 0.0)
     th = x0[free]
     for _ in range(3 if dq is not None else 1):
         sol = least_squares(fun, th, args=(w,), x_scale=scale[free], method="lm", xtol=1e-14, ftol=1e-14)

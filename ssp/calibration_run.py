@@ -48,7 +48,7 @@ def calibrate(plant_overrides: Mapping[str, object] | None = None,
     ctrl_lengths = {k: float(v) for k, v in (controller_overrides or {}).items() if k in LENGTHS}
     if ctrl_lengths:
         model = model.replace(**ctrl_lengths)
-    return identify(s.q, s.z, model, dq=s.dq)
+    return identify(s.q, s.z, model, dq=s.dq, ddq=s.ddq)
 
 
 __all__ = ["record", "calibrate"]

@@ -42,9 +42,11 @@ def test_least_squares_recovers_lengths_and_encoder_offsets_within_their_standar
         assert abs(c.values[k] - theta[k]) < 4 * c.std_errors[k], (k, c.values[k] - theta[k], c.std_errors[k])
     assert c.std_errors[cal.AGE_BIAS] == 0.0 and c.values[cal.AGE_BIAS] == 0.0  # no rates: not identified
     # the sensor's registration, identified with them, shares the information of the joints' arcs: the lengths'
-    # standard errors are 10-17 um here (1-3 um with the sensor in the base frame known), the offsets' ~0.1 mrad
-    assert max(c.std_errors[k] for k in cal.LENGTHS) < 2e-5 and max(c.std_errors[k] for k in cal.OFFSETS) < 2e-4
-    assert c.std_errors["est.cam_rotation"] < 2e-4 and max(c.std_errors[k] for k in cal.CAMERA[:2]) < 1e-5
+    # standard errors are 0.4-3.4 um here (4000 samples; 10-17 um on the Lissajous loops about (0, 0.125) that the
+    # excitation was before it went down both arms of the workspace), the offsets' 21 urad, the registration's
+    # 0.8-1.7 um and 13 urad (standard errors depend on the path and the noise, not on the draw: 1.5x margins)
+    assert max(c.std_errors[k] for k in cal.LENGTHS) < 5e-6 and max(c.std_errors[k] for k in cal.OFFSETS) < 3.2e-5
+    assert c.std_errors["est.cam_rotation"] < 2e-5 and max(c.std_errors[k] for k in cal.CAMERA[:2]) < 2.6e-6
     assert c.residual_rms == pytest.approx(2e-5, rel=0.15)  # the sensor's noise: the model fits
     # without the offsets in the model the lengths would absorb them: the fit is worse
     assert np.sqrt(np.mean(cal.residuals(np.r_[[theta[k] for k in cal.LENGTHS], 0.0, 0.0], q, z) ** 2)) > \
@@ -56,14 +58,14 @@ def test_the_excitation_stays_away_from_singularities_and_starts_and_ends_at_res
     from fivebar.controller import trajectory as trj
     tb = trj.load_csv(csv)
     x, v = np.asarray(tb.x), np.asarray(tb.v)
-    assert np.allclose(x[0], (0.05, 0.125)) and np.allclose(x[-1], x[0], atol=1e-12)
+    assert np.allclose(x[0], cal.WAYPOINTS[0]) and np.allclose(x[-1], x[0], atol=1e-12)
     assert np.abs(v[[0, -1]]).max() < 1e-12
     kap = [kin.kappa(P, kin.igm(P, xi, (-1, 1)), xi) for xi in x[::50]]
     assert min(abs(k) for k in kap) >= cal.KAPPA_MIN
     meta = json.loads(side.read_text())
     assert meta["crossings"] == [] and meta["initial_assembly_mode"] == 1
     with pytest.raises(ValueError, match="kappa"):
-        cal.excitation(tmp_path / "bad.csv", a=0.03)  # reaches down to the Type 2 locus
+        cal.excitation(tmp_path / "bad.csv", waypoints=((0.0, 0.15), (-0.03, 0.08), (0.03, 0.08)))  # reaches the locus
 
 
 @pytest.fixture(scope="module")
@@ -87,33 +89,33 @@ def test_the_campaigns_length_perturbations_are_identified_within_four_standard_
     robot, res, _ = recorded
     assert res["controller.status"].max() == 0  # the excitation ran unfaulted
     smp = cal.samples_from_result(res)
-    c = cal.identify(smp.q, smp.z, P, dq=smp.dq)
+    c = cal.identify(smp.q, smp.z, P, dq=smp.dq, ddq=smp.ddq)
     # each within four of its standard errors (the fit's own noise floor: measured 0.1-1.0 of one), and the
-    # lengths' standard errors under a hundredth of a mm (what the campaign's --calibrate needs; 1-3 um here)
+    # lengths' standard errors well under a hundredth of a mm (1.1-1.7 um here: 1.5x margin)
     for k in cal.UNKNOWNS:
         err = c.values[k] - robot.get(k, 0.0)
         assert abs(err) < 4 * c.std_errors[k], (k, err * 1e6, c.std_errors[k] * 1e6)
-    assert max(c.std_errors[k] for k in cal.LENGTHS) < 1e-5
+    assert max(c.std_errors[k] for k in cal.LENGTHS) < 2.6e-6
     # the draw is a real perturbation (uniform in +-0.1 mm): the nominal model would be off by more than 0.01 mm
     assert max(abs(robot[k] - NOMINAL[k]) for k in cal.LENGTHS) > 4e-5
 
 
 def test_the_camera_registration_is_identified_within_the_issues_bounds_from_the_default_excitation(recorded):
     """Issue 23: the camera's offset within 0.05 mm and its rotation within 0.5 mrad of the plant's, identified
-    together with the lengths and encoder offsets; every unknown within four of its standard errors, the
-    lengths' under 0.01 mm (the registration's three unknowns raise them from 1-3 um to 6-8.5 um; the errors
-    themselves reach 2.3 of them, 19 um, on the README's example: the issue's 0.01 mm is not met)."""
+    together with the lengths and encoder offsets, the lengths within 0.01 mm; every unknown within four of its
+    standard errors."""
     robot, res, _ = recorded
     smp = cal.samples_from_result(res)
-    c = cal.identify(smp.q, smp.z, P, dq=smp.dq)
+    c = cal.identify(smp.q, smp.z, P, dq=smp.dq, ddq=smp.ddq)
     assert max(abs(c.values[k] - robot[k]) for k in cal.CAMERA[:2]) < 0.05e-3
     assert abs(c.values["est.cam_rotation"] - robot["est.cam_rotation"]) < 0.5e-3
+    assert max(abs(c.values[k] - robot[k]) for k in cal.LENGTHS) < 0.01e-3
     for k in cal.FITTED:
         assert abs(c.values[k] - robot.get(k, 0.0)) < 4 * c.std_errors[k], (k, c.values[k] - robot.get(k, 0.0))
-    assert max(c.std_errors[k] for k in cal.LENGTHS) < 1e-5
+    assert max(c.std_errors[k] for k in cal.LENGTHS) < 2.6e-6
     # the registration matters: the same fit with the sensor taken as the base frame misses by far more
     naive = cal.residuals(np.r_[[c.values[k] for k in cal.LENGTHS + cal.OFFSETS], 0, 0, 0, c.values[cal.AGE_BIAS]],
-                          smp.q, smp.z, smp.dq)
+                          smp.q, smp.z, smp.dq, smp.ddq)
     assert np.sqrt(np.mean(naive ** 2)) > 5 * c.residual_rms
 
 

@@ -66,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
         sets = parse_sets(args.set)
         res = calibration_run.record(plant_overrides=sets["plant"], controller_overrides=sets["controller"])
         smp = cal.samples_from_result(res)
-    c = cal.identify(smp.q, smp.z, load(args.params).model, dq=smp.dq)
+    c = cal.identify(smp.q, smp.z, load(args.params).model, dq=smp.dq, ddq=smp.ddq)
     path = cal.write(c, args.out)
     if args.json:
         print(json.dumps({**c.as_dict(), "file": str(path)}, indent=2))
