@@ -117,6 +117,10 @@ def test_the_camera_registration_is_identified_within_the_issues_bounds_from_the
     naive = cal.residuals(np.r_[[c.values[k] for k in cal.LENGTHS + cal.OFFSETS], 0, 0, 0, c.values[cal.AGE_BIAS]],
                           smp.q, smp.z, smp.dq, smp.ddq)
     assert np.sqrt(np.mean(naive ** 2)) > 5 * c.residual_rms
+    # and so does the age's second order: at the excitation's accelerations a first-order age correction biases
+    # base.d by several of its standard errors (measured 9.1 um, 5.3 of them)
+    c1 = cal.identify(smp.q, smp.z, P, dq=smp.dq)
+    assert abs(c1.values["base.d"] - robot["base.d"]) > 3 * c1.std_errors["base.d"]
 
 
 def test_calibrate_command_writes_a_file_the_controller_takes(recorded, tmp_path, capsys, monkeypatch):
