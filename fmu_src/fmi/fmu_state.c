@@ -68,6 +68,20 @@ static int header_valid(const FmuStateHeader *h)
            (unsigned)ms <= (unsigned)FMU_STATE_FATAL && isfinite(h->time);
 }
 
+/* The state to write into: the caller's own (checked) or a new one; NULL (logged) when neither is possible. */
+static FmuSavedState *state_slot(FmuInstance *inst, FmuSavedState *s)
+{
+    if (s && !header_valid(&s->h)) {
+        fmu_error(inst, "*FMUstate is not a state of this FMU (pass NULL to get a new one)");
+        return NULL;
+    }
+    if (!s) {
+        s = (FmuSavedState *)fmu_calloc(inst, 1, saved_state_size());
+        if (!s) fmu_error(inst, "out of memory allocating %lu bytes", (unsigned long)saved_state_size());
+    }
+    return s;
+}
+
 FmuStatus fmu_get_state(FmuInstance *inst, FmuSavedState **state)
 {
     FmuSavedState *s;
@@ -75,18 +89,8 @@ FmuStatus fmu_get_state(FmuInstance *inst, FmuSavedState **state)
         fmu_error(inst, "FMUstate = NULL");
         return FMU_ERROR;
     }
-    s = *state;
-    if (s && !header_valid(&s->h)) {
-        fmu_error(inst, "*FMUstate is not a state of this FMU (pass NULL to get a new one)");
-        return FMU_ERROR;
-    }
-    if (!s) {
-        s = (FmuSavedState *)fmu_calloc(inst, 1, saved_state_size());
-        if (!s) {
-            fmu_error(inst, "out of memory allocating %lu bytes", (unsigned long)saved_state_size());
-            return FMU_ERROR;
-        }
-    }
+    s = state_slot(inst, *state);
+    if (!s) return FMU_ERROR;
     fill_header(inst, &s->h);
     memcpy(s->model, inst->model, model_state_size());
     *state = s;
@@ -171,18 +175,8 @@ FmuStatus fmu_deserialize(FmuInstance *inst, const uint8_t *bytes, size_t size, 
         fmu_error(inst, "serializedState is corrupted (checksum mismatch)");
         return FMU_ERROR;
     }
-    s = *state;
-    if (s && !header_valid(&s->h)) {
-        fmu_error(inst, "*FMUstate is not a state of this FMU (pass NULL to get a new one)");
-        return FMU_ERROR;
-    }
-    if (!s) {
-        s = (FmuSavedState *)fmu_calloc(inst, 1, saved_state_size());
-        if (!s) {
-            fmu_error(inst, "out of memory");
-            return FMU_ERROR;
-        }
-    }
+    s = state_slot(inst, *state);
+    if (!s) return FMU_ERROR;
     s->h = h;
     memcpy(s->model, bytes + sizeof(FmuStateHeader), model_state_size());
     *state = s;
