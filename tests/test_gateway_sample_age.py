@@ -9,6 +9,7 @@ import pytest
 
 from fivebar.controller.gateway import config, loop
 from fivebar.controller.gateway.injection import Injection
+from test_gateway_realtime import judged_run  # a run the host spoiled is run again, then fails (tests/ is on sys.path)
 
 H = 0.001
 ROUND_OFF = 1e-12  # times of about 0.1 s, differences of a few ms: a few ulps
@@ -124,9 +125,8 @@ def test_on_the_wall_clock_the_age_is_the_kernels_arrival_stamp_or_the_syncs(pro
 
     cfg = config.load(f"{proto}_sim").with_(clock="realtime")
     cfg = cfg.with_(safety=dataclasses.replace(cfg.safety, startup_timeout=2.0))
-    summary, gw = loop.run(cfg, sim=True, duration=0.3)
-    if summary.faults:
-        pytest.skip(f"the host spoiled the run: {summary.faults[0]}")
+    summary, gw = judged_run(3, f"{proto} ages on the wall clock", lambda: loop.run(cfg, sim=True, duration=0.3))
+    assert summary.faults == [], summary.faults  # none but the host's, and those were run again
     age, rows = gw.meas_age.values(), gw.recorder.rows
     fresh = np.array([[r[6], r[7]] for r in rows[:len(age)]], dtype=bool)
     for i in range(2):

@@ -1,4 +1,5 @@
-"""The gateway's one cyclic phase, in C, on every clock: ``libfivebar_gwcycle`` (fmu_src/gateway/gw_cycle.c) called through ctypes.
+"""The gateway's one cyclic phase, in C, on every clock: ``libfivebar_gwcycle`` (fmu_src/gateway/gw_cycle.c)
+called through ctypes; on the simulated clocks its bus is two hooks to the drives simulated in this process.
 
 Python keeps what is not periodic: the configuration, the SDO/NMT start-up and the enable sequence (``Gateway.start``),
 the safe stop, and the words of every fault. This module computes the frame descriptor table from the configuration
@@ -8,8 +9,9 @@ instance (its own fmi2 functions, no Python per step; the Python reference contr
 cycles, and turns the C records (one row per cycle, every frame, the faults) into the gateway's rings, recorder rows,
 frame log and supervisor faults afterwards: the frame log (BLF compression) and the CSV are written outside the cycle.
 
-Why C: the Python cycle it replaced measured 145-170 us of work per cycle (target <= 100 us): ~10 us of python-can / canopen
-per frame (7 frames a cycle), 20-40 us for the controller FMU through fmpy, ~25 us of decoding and supervision.
+Why C: the Python cycle it replaced measured 145-170 us of work per cycle (target <= 100 us): ~10 us of python-can /
+canopen per frame (7 frames a cycle), 20-40 us for the controller FMU through fmpy, ~25 us of decoding and
+supervision.
 """
 
 from __future__ import annotations
