@@ -2,6 +2,7 @@
 torque and the protocol's quick stop in the cycle it is detected; what is only counted keeps running."""
 
 import dataclasses
+import math
 import itertools
 
 import pytest
@@ -77,10 +78,11 @@ def torque_frames(gw, proto, cycle):
     """The torque commands on the bus in a cycle: {node: (payload, controlword or None)}."""
     import struct
 
-    t = (gw.k0 + cycle) * gw.cfg.period
+    H = gw.cfg.period
     out = {}
     for ts, cid, data, is_rx in gw.recorder.frames:
-        if ts != t or is_rx:
+        # the cycle's frames: from its deadline to the next (sent once its feedback is in, or its window closed)
+        if math.floor(ts / H + 1e-9) != gw.k0 + cycle or is_rx:
             continue
         for ax in gw.cfg.axes:
             if proto == "cia402" and cid == 0x200 + ax.node_id:
@@ -174,6 +176,60 @@ def test_cycles_without_feedback_hold_the_torque_and_the_next_step_covers_the_ga
         long = [(t, h) for t, h in steps if h > 1.5 * H]
         assert len(long) == 1 and long[0][0] == pytest.approx(k0 * H) and long[0][1] == pytest.approx(5 * H)
         assert summary.extra["controller_gaps"]["stretched"] == 1
+
+
+@pytest.mark.parametrize("proto", PROTOS)
+def test_a_controller_that_cannot_save_its_state_has_the_step_after_the_gap_lengthened(monkeypatch, proto):
+    """The Python reference cannot save its state: on the lock-step clock the C cycle runs it (no state callback),
+    and the step after four cycles without feedback begins where the last one ended and is longer by the gap
+    (stretched), the communication points contiguous."""
+    steps = []
+    wrap_controller(monkeypatch, lambda t, H: steps.append((t, H)))
+    cfg = make_cfg(proto).with_(controller={"backend": "python"})
+    summary, gw = loop.run(cfg, sim=True, duration=0.25, injections=[Injection.parse(f"drop_burst@{T_INJ}:4")])
+    assert gw.clock.stats()["clock"] == "lockstep"
+    assert summary.faults == [] and summary.counters["feedback_held"] == 4
+    H, k0 = gw.cfg.period, round(T_INJ / gw.cfg.period)
+    assert len(steps) == summary.cycles - 4
+    assert all(abs(t1 - (t0 + h0)) < 1e-12 for (t0, h0), (t1, _) in zip(steps, steps[1:]))
+    long = [(t, h) for t, h in steps if h > 1.5 * H]
+    assert long == [(pytest.approx(k0 * H), pytest.approx(5 * H))]
+    assert summary.extra["controller_gaps"] == {"redone": 0, "stretched": 1, "longest_s": pytest.approx(4 * H)}
+
+
+@pytest.mark.parametrize("proto", PROTOS)
+def test_a_waiting_controller_commands_zero_torque_without_a_fault(monkeypatch, proto):
+    """Status 6 ("waiting for a measurement consistent with the reference start"): the cycle counts it, commands
+    what the controller gives (zero) and latches nothing; from the first step with status 0 on, torque flows."""
+    make = backends.make_controller
+
+    class Waiting(backends.ControllerAdapter):
+        def __init__(self, inner):
+            self.inner, self.status = inner, 0
+
+        def set_measurements(self, *a):
+            self.inner.set_measurements(*a)
+
+        def do_step(self, t, H):
+            st = self.inner.do_step(t, H)
+            self.status = 6 if t < 0.05 - 1e-9 else st
+            return self.status
+
+        def torques(self):
+            return (0.0, 0.0) if self.status == 6 else self.inner.torques()
+
+        def restart(self, t):
+            self.inner.restart(t)
+
+        def close(self):
+            self.inner.close()
+    monkeypatch.setattr(backends, "make_controller", lambda spec: Waiting(make(spec)))
+    cfg = make_cfg(proto).with_(controller={"backend": "python"})
+    summary, gw = loop.run(cfg, sim=True, duration=0.1)
+    assert summary.faults == [] and summary.counters["controller_waiting"] == 50
+    rows = gw.recorder.rows
+    assert all(r[16] == 6 and r[10] == r[11] == 0.0 and r[17] == 0 for r in rows[:50])
+    assert all(r[16] == 0 for r in rows[50:]) and any(r[10] != 0.0 for r in rows[50:])
 
 
 @pytest.mark.parametrize("proto", PROTOS)
@@ -275,15 +331,13 @@ def test_fault_latches_until_an_explicit_reset_then_torque_resumes(proto):
     gw = loop.build(make_cfg(proto), sim=True, injections=[Injection.parse(f"drop_burst@{T_INJ}:5")])
     try:
         gw.start()
-        for _ in range(200):
-            gw.cycle()
+        gw.advance(200)
         assert gw.sup.faulted
         latched_at = gw.sup.latched.cycle
         # still latched long after the feedback came back
         assert all(r[17] == 1 and r[10] == 0.0 for r in gw.recorder.rows if r[0] >= latched_at)
         gw.reset_faults()
-        for _ in range(50):
-            gw.cycle()
+        gw.advance(50)
         assert not gw.sup.faulted
         tail = gw.recorder.rows[-20:]
         assert all(r[17] == 0 for r in tail) and any(r[10] != 0.0 for r in tail)
@@ -328,8 +382,7 @@ def test_garbage_on_every_drive_id_is_counted_and_never_crashes_the_loop(proto):
             junk = [(nid << 5 | 0x01, b"\x00"), (nid << 5 | 0x09, b"\x00\x00"), (nid << 5 | 0x1E, b"")]
         for cid, data in junk:
             gw.world.bus.send(can.Message(arbitration_id=cid, data=data, is_extended_id=False))
-        for _ in range(20):
-            gw.cycle()
+        gw.advance(20)
     finally:
         gw.safe_stop()
         gw.close()
@@ -376,8 +429,7 @@ def test_an_odrive_that_disarms_on_its_watchdog_during_start_up_is_armed_again_a
         assert odrive.AXIS_ERROR_WATCHDOG_TIMER_EXPIRED in seen  # the stall did disarm the drives
         assert gw.proto.rearms >= 1 and "disarmed on its watchdog" in caplog.text
         assert gw.proto.cyclic and n * cfg.period < cfg.safety.startup_timeout
-        for _ in range(50):
-            gw.cycle()
+        gw.advance(50)
         assert not gw.sup.faulted, gw.sup.latched
     finally:
         gw.safe_stop()

@@ -6,8 +6,9 @@
  *   5. the controller's step (the FMU's fmi2DoStep through its own binary, or a callback)
  *   6. clamp + slew, zero on any fault; encode and send (quick stop while faulted)
  *   7. one row of the record, every frame in the frame log
- * The same checks, in the same order, as the Python lock-step cycle (controller/gateway/loop.py,
- * supervisor.py, drives.py): the faults are reported as numbers and worded by ccycle_records.py. No global state.
+ * The gateway's one cycle, on every clock: the wall clock (hardware, drives out of process) and the simulated
+ * clock (lock-step: every wait arrives at its deadline; the drives simulated in the caller's process behind the
+ * GW_HOOK transport). The faults are reported as numbers and worded by ccycle_records.py. No global state.
  * The steps live in gw_bus.c (frames, decoding, the fault record) and gw_supervise.c (checks, limits, controller,
  * commands); this file is the cycle, the checks of its descriptor table and the library's entry points. */
 #include "gateway/gw_internal.h"
@@ -42,7 +43,7 @@ static void one_cycle(GwCycle *g)
 {
     const long k = g->k_abs - g->k0;
     const double target = (double)g->k_abs * g->period + g->slip;
-    double t, late, c0, w0, wait = 0.0, ctrl = 0.0, meas[4], tau_ctrl[2] = {0.0, 0.0}, tau_cmd[2], pay[2];
+    double t, late, c0, w0, wait = 0.0, ctrl = 0.0, meas[6], tau_ctrl[2] = {0.0, 0.0}, tau_cmd[2], pay[2];
     double *row;
     int i, hold, why, status = -1, fresh[2], failed;
     /* 1. the deadline */
@@ -51,7 +52,7 @@ static void one_cycle(GwCycle *g)
     while (now(g) < target) {
     }
     late = now(g) - target;
-    c0 = now(g);
+    c0 = mono(); /* the cycle's cost (total, controller, wait) is the host's time on any clock */
     if (late > g->late_max) g->late_max = late;
     if (late > g->period) {
         g->late_count++;
@@ -66,6 +67,7 @@ static void one_cycle(GwCycle *g)
     if (g->protocol == GW_CIA402) /* a TPDO that came in since belongs to the previous SYNC: stale */
         for (i = 0; i < 2; i++) g->axis[i].got[0] = g->axis[i].got[1] = 0;
     if (g->protocol == GW_CIA402) {
+        g->t_sync = now(g); /* the drives sample what their TPDOs carry on this SYNC */
         if (!send_checked(g, g->sync_id, NULL, 0, 1) && now(g) >= g->next_hb) {
             const unsigned char op = 0x05;
             g->next_hb = now(g) + g->hb_period - 1e-9;
@@ -73,7 +75,7 @@ static void one_cycle(GwCycle *g)
         }
     }
     /* 3. the feedback, until complete or the window closes */
-    w0 = now(g);
+    w0 = mono();
     {
         const double until = target + g->feedback_window;
         Frame f;
@@ -87,7 +89,7 @@ static void one_cycle(GwCycle *g)
             wait_readable(g, until);
         }
     }
-    wait = now(g) - w0;
+    wait = mono() - w0;
     /* 4. supervision */
     for (i = 0; i < 2; i++) {
         GwAxis *a = &g->axis[i];
@@ -104,6 +106,10 @@ static void one_cycle(GwCycle *g)
         }
     }
     check_feedback(g, fresh, meas);
+    for (i = 0; i < 2; i++) { /* each reading's age at the step's time (the deadline): the controller's inputs */
+        const double age = target - g->axis[i].t_sample;
+        meas[4 + i] = age < 0.0 ? 0.0 : age; /* sampled after the deadline (a late SYNC, the window): as of it */
+    }
     if (g->protocol == GW_ODRIVE) /* the drive sends on its own clock: what arrives from now on is the next cycle's */
         for (i = 0; i < 2; i++) g->axis[i].got[0] = g->axis[i].got[1] = 0;
     /* 5. the controller: stepped on fresh feedback of both axes in a cycle on time; otherwise the cycle holds
@@ -114,9 +120,9 @@ static void one_cycle(GwCycle *g)
         g->fb_held++;
     }
     if (!g->latched && !hold) {
-        const double s0 = now(g);
+        const double s0 = mono();
         status = controller_step(g, t, meas, tau_ctrl);
-        ctrl = now(g) - s0;
+        ctrl = mono() - s0;
         if (status == GW_CALLBACK_ERROR) {
             tau_ctrl[0] = tau_ctrl[1] = 0.0;
         } else if (status == 6) {
@@ -157,6 +163,7 @@ static void one_cycle(GwCycle *g)
         row[GW_R_TAU1 + i] = tau_cmd[i];
         row[GW_R_PAY1 + i] = pay[i];
         row[GW_R_STATE1 + i] = g->axis[i].fresh_state;
+        row[GW_R_AGE1 + i] = target - g->axis[i].t_sample; /* signed: the controller gets it from 0 on */
     }
     row[GW_R_STATUS] = status;
     row[GW_R_FAULTED] = g->latched != 0;
@@ -165,7 +172,7 @@ static void one_cycle(GwCycle *g)
     row[GW_R_CTRL] = ctrl;
     row[GW_R_WAIT] = wait;
     row[GW_R_HELD] = hold;
-    row[GW_R_TOTAL] = now(g) - c0;
+    row[GW_R_TOTAL] = mono() - c0;
     publish(&g->rec_count, g->rec_count + 1);
     g->cycles++;
     g->k_abs++;
@@ -243,6 +250,8 @@ GW_API int gw_validate(GwCycle *g)
                       GW_ODRIVE);
     if (g->callback == NULL && (!g->component || !g->do_step || !g->set_real || !g->get_real || !g->get_integer))
         return refuse(g, "gw_run: no controller (neither a callback nor an FMU instance with its fmi2 functions)");
+    if (g->callback == NULL && g->n_meas != 4 && g->n_meas != 6)
+        return refuse(g, "gw_run: n_meas = %d must be 4 (the joints) or 6 (and their ages)", g->n_meas);
     if (!g->callback && (g->saved || g->get_state || g->set_state) && !(g->saved && g->get_state && g->set_state))
         return refuse(g, "gw_run: the FMU state needs saved, get_state and set_state together");
     if (g->latched < 0 || g->latched >= GW_N_FAULTS)
@@ -284,6 +293,10 @@ GW_API int gw_run(GwCycle *g)
 {
     long n;
     if (!g || gw_validate(g) != 0) return -1;
+    if (g->transport != GW_HOOK) { /* the kernel stamps each frame's arrival (recv_frame: the readings' time) */
+        const int on = 1;
+        (void)setsockopt(g->fd, SOL_SOCKET, SO_TIMESTAMPNS, &on, sizeof on);
+    }
     if (g->log) g->log->in_cycle = 1;
     for (n = 0; n < g->n_cycles; n++) {
         one_cycle(g);
@@ -346,6 +359,7 @@ static const GwLayout GW_LAYOUT[] = {
     GW_F_(GwAxis, implied), GW_F_(GwAxis, last_q_t), GW_F_(GwAxis, has_last_raw), GW_F_(GwAxis, has_last_q),
     GW_F_(GwAxis, got), GW_F_(GwAxis, fresh_state), GW_F_(GwAxis, raw_pos), GW_F_(GwAxis, raw_vel),
     GW_F_(GwAxis, sw), GW_F_(GwAxis, errcode), GW_F_(GwAxis, hb_state), GW_F_(GwAxis, hb_error),
+    GW_F_(GwAxis, t_rx), GW_F_(GwAxis, t_sample),
     GW_S_(GwFrame), GW_F_(GwFrame, t), GW_F_(GwFrame, id), GW_F_(GwFrame, dlc), GW_F_(GwFrame, rx),
     GW_F_(GwFrame, pad), GW_F_(GwFrame, data),
     GW_S_(GwFaultEvent), GW_F_(GwFaultEvent, cycle), GW_F_(GwFaultEvent, t), GW_F_(GwFaultEvent, fault),
@@ -364,6 +378,7 @@ static const GwLayout GW_LAYOUT[] = {
     GW_F_(GwCycle, frozen_cycles), GW_F_(GwCycle, heartbeat_timeout), GW_F_(GwCycle, max_joint_speed),
     GW_F_(GwCycle, component), GW_F_(GwCycle, do_step), GW_F_(GwCycle, set_real), GW_F_(GwCycle, get_real),
     GW_F_(GwCycle, get_integer), GW_F_(GwCycle, vr_meas), GW_F_(GwCycle, vr_tau), GW_F_(GwCycle, vr_status),
+    GW_F_(GwCycle, n_meas),
     GW_F_(GwCycle, callback), GW_F_(GwCycle, state_cb), GW_F_(GwCycle, log), GW_F_(GwCycle, get_state),
     GW_F_(GwCycle, set_state), GW_F_(GwCycle, saved), GW_F_(GwCycle, ctrl_t), GW_F_(GwCycle, ctrl_t_last),
     GW_F_(GwCycle, meas_last), GW_F_(GwCycle, t_origin), GW_F_(GwCycle, redone), GW_F_(GwCycle, stretched),
@@ -376,7 +391,7 @@ static const GwLayout GW_LAYOUT[] = {
     GW_F_(GwCycle, late_held), GW_F_(GwCycle, late_count), GW_F_(GwCycle, dropped_feedback),
     GW_F_(GwCycle, malformed), GW_F_(GwCycle, unknown), GW_F_(GwCycle, emcy_frames), GW_F_(GwCycle, waiting),
     GW_F_(GwCycle, tx_errors), GW_F_(GwCycle, cycles), GW_F_(GwCycle, late_max), GW_F_(GwCycle, last_cmd),
-    GW_F_(GwCycle, drain_capped), GW_F_(GwCycle, error),
+    GW_F_(GwCycle, drain_capped), GW_F_(GwCycle, t_sync), GW_F_(GwCycle, error),
 };
 #undef GW_F_
 #undef GW_S_

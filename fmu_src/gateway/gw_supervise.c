@@ -1,11 +1,12 @@
-/* gw_supervise.c - the gateway cycle's supervision (the checks of controller/gateway/supervisor.py, same order),
+/* gw_supervise.c - the gateway cycle's supervision (its one supervisor: controller/gateway/supervisor.py keeps
+ * only the latch's record, the heartbeat stamps of the start-up and the counters handed on between runs),
  * the torque clamp and slew, the controller's step (its FMU's own fmi2 functions or a callback; the step after held
  * cycles redone from the saved state) and the torque or quick-stop commands. No global state. */
 #include "gateway/gw_internal.h"
 
 /* ------------------------------------------------------------------ supervision */
 
-/* the feedback checks of supervisor.check_feedback; meas receives q1 q2 dq1 dq2 (held where not fresh) */
+/* the feedback checks; meas receives q1 q2 dq1 dq2 (held where not fresh) */
 void check_feedback(GwCycle *g, const int fresh[2], double meas[4])
 {
     int i;
@@ -51,6 +52,7 @@ void check_feedback(GwCycle *g, const int fresh[2], double meas[4])
         a->has_last_raw = 1;
         a->last_q = a->q = q;
         a->last_q_t = cyc_time(g);
+        a->t_sample = a->t_rx;
         a->has_last_q = 1;
         a->dq = dq;
         meas[i] = q;
@@ -62,7 +64,7 @@ void check_feedback(GwCycle *g, const int fresh[2], double meas[4])
     }
 }
 
-/* supervisor.limit: zero when faulted, else clamp and slew */
+/* the torque limit: zero when faulted, else clamp and slew */
 void limit(GwCycle *g, const double in[2], double out[2])
 {
     int i;
@@ -115,7 +117,7 @@ GW_API int gw_late_policy(GwCycle *g, double late, int *why)
 
 /* one call of the controller at (t, h): the status, or GW_CALLBACK_ERROR after a failed call (a fault is tripped
    with the call's number) */
-static int controller_call(GwCycle *g, double t, double h, const double meas[4], double tau[2])
+static int controller_call(GwCycle *g, double t, double h, const double meas[6], double tau[2])
 {
     if (g->callback) {
         const int st = g->callback(t, h, meas, tau);
@@ -123,7 +125,7 @@ static int controller_call(GwCycle *g, double t, double h, const double meas[4],
         return st;
     } else {
         int status = 0, st;
-        if ((st = g->set_real(g->component, g->vr_meas, 4, meas)) > 1) {
+        if ((st = g->set_real(g->component, g->vr_meas, (unsigned long)g->n_meas, meas)) > 1) {
             trip(g, GW_CONTROLLER_ERROR, -1, 1, (double)st);
             return GW_CALLBACK_ERROR;
         }
@@ -171,7 +173,7 @@ static int controller_state(GwCycle *g, int op)
    time its torque was really held, from the state saved before it with the same inputs (the same torque). A
    controller whose state cannot be saved is refused in real time (ccycle.py); before the first step (nothing
    saved yet) the first step is longer by the gap (stretched). */
-int controller_step(GwCycle *g, double tc, const double meas[4], double tau[2])
+int controller_step(GwCycle *g, double tc, const double meas[6], double tau[2])
 {
     const double gap = tc - g->ctrl_t;
     double t = g->ctrl_t, h = g->period;
@@ -198,7 +200,7 @@ int controller_step(GwCycle *g, double tc, const double meas[4], double tau[2])
     if (has_state(g)) {
         if (controller_state(g, 0) == GW_CALLBACK_ERROR) return GW_CALLBACK_ERROR;
         g->ctrl_t_last = t;
-        for (i = 0; i < 4; i++) g->meas_last[i] = meas[i];
+        for (i = 0; i < 6; i++) g->meas_last[i] = meas[i];
     }
     g->ctrl_t = t + h;
     return controller_call(g, t, h, meas, tau);
