@@ -221,6 +221,42 @@ def residuals(theta: np.ndarray, q: np.ndarray, z: np.ndarray, dq: np.ndarray | 
     return np.concatenate((np.hypot(*(z - e1).T) - l1d, np.hypot(*(z - e2).T) - l2d))
 
 
+def jacobian(theta: np.ndarray, q: np.ndarray, z: np.ndarray, dq: np.ndarray | None = None,
+             ddq: np.ndarray | None = None) -> np.ndarray:
+    """d residuals / d theta, (2 m, len(FITTED)), theta all of FITTED: in closed form, because a finite-difference
+    Jacobian of ~10^5 residuals in 11 unknowns was most of a calibration's time (each residual is a distance
+    |z' - e_i| - ld_i, so its gradient is the unit vector u_i = (z' - e_i) / |z' - e_i| against each point's
+    derivative)."""
+    d, l1p, l1d, l2p, l2d, o1, o2, cx, cy, phi, delta = theta
+    c, s = math.cos(phi), math.sin(phi)
+    zc = np.column_stack((c * z[:, 0] - s * z[:, 1] + cx, s * z[:, 0] + c * z[:, 1] + cy))
+    dz_dphi = np.column_stack((-s * z[:, 0] - c * z[:, 1], c * z[:, 0] - s * z[:, 1]))
+    rate = np.zeros_like(q)
+    if dq is not None:
+        rate = dq + (delta * ddq if ddq is not None else 0.0)
+        q = q + delta * dq + (0.5 * delta * delta * ddq if ddq is not None else 0.0)
+    m = len(q)
+    J = np.zeros((2 * m, len(FITTED)))
+    legs = ((-0.5, l1p, o1, 1, 2, 5), (0.5, l2p, o2, 3, 4, 6))
+    for i, (side, lp, off, ilp, ild, ioff) in enumerate(legs):
+        a = q[:, i] - off
+        ca, sa = np.cos(a), np.sin(a)
+        e = np.column_stack((side * d + lp * ca, lp * sa))
+        u = zc - e
+        u /= np.hypot(u[:, 0], u[:, 1])[:, None]
+        de_dq = np.column_stack((-lp * sa, lp * ca))  # d e / d q_i (= - d e / d offset_i)
+        rows = slice(i * m, (i + 1) * m)
+        J[rows, 0] = -side * u[:, 0]
+        J[rows, ilp] = -(u[:, 0] * ca + u[:, 1] * sa)
+        J[rows, ild] = -1.0
+        J[rows, ioff] = u[:, 0] * de_dq[:, 0] + u[:, 1] * de_dq[:, 1]
+        J[rows, 7] = u[:, 0]
+        J[rows, 8] = u[:, 1]
+        J[rows, 9] = u[:, 0] * dz_dphi[:, 0] + u[:, 1] * dz_dphi[:, 1]
+        J[rows, 10] = -J[rows, ioff] * rate[:, i]
+    return J
+
+
 def identify(q: np.ndarray, z: np.ndarray, model: FiveBarParams, dq: np.ndarray | None = None,
              ddq: np.ndarray | None = None) -> Calibration:
     """Least-squares identification of FITTED from the samples, starting from `model` (registration and age
@@ -246,6 +282,11 @@ def identify(q: np.ndarray, z: np.ndarray, model: FiveBarParams, dq: np.ndarray 
         full[free] = th
         return residuals(full, q, z, dq, ddq) * w
 
+    def jac(th: np.ndarray, w: np.ndarray) -> np.ndarray:
+        full = x0.copy()
+        full[free] = th
+        return jacobian(full, q, z, dq, ddq)[:, free] * w[:, None]
+
     # Weighted least squares: the timestamp jitter moves each sample by sigma_t times its speed, so a residual's
     # variance is sigma_z^2 + sigma_t^2 g^2, g = dr/d(delta) (the age-error column of the Jacobian). Both are
     # fitted to the unweighted residuals (non-negative least squares on r^2) and the fit is repeated with the
@@ -254,7 +295,7 @@ def identify(q: np.ndarray, z: np.ndarray, model: FiveBarParams, dq: np.ndarray 
     noise = (math.sqrt(float(np.mean(residuals(x0, q, z, dq, ddq) ** 2))), 0.0)
     th = x0[free]
     for _ in range(3 if dq is not None else 1):
-        sol = least_squares(fun, th, args=(w,), x_scale=scale[free], method="lm", xtol=1e-14, ftol=1e-14)
+        sol = least_squares(fun, th, jac=jac, args=(w,), x_scale=scale[free], method="lm", xtol=1e-14, ftol=1e-14)
         if not sol.success:
             raise RuntimeError(f"least squares did not converge: {sol.message}")
         th = sol.x
@@ -268,7 +309,7 @@ def identify(q: np.ndarray, z: np.ndarray, model: FiveBarParams, dq: np.ndarray 
         coef[0] = max(coef[0], 1e-24)  # a floor: weights stay finite with an ideal sensor
         noise = (math.sqrt(coef[0]), math.sqrt(coef[1]))
         w = 1.0 / np.sqrt(coef[0] + coef[1] * g2)
-    sol = least_squares(fun, th, args=(w,), x_scale=scale[free], method="lm", xtol=1e-14, ftol=1e-14) \
+    sol = least_squares(fun, th, jac=jac, args=(w,), x_scale=scale[free], method="lm", xtol=1e-14, ftol=1e-14) \
         if dq is not None else sol
     rw = sol.fun
     dof = len(rw) - int(free.sum())

@@ -165,3 +165,23 @@ def test_a_malformed_calibration_file_or_a_run_without_the_sensor_is_a_clear_err
         cal.samples_from_result({"time": np.zeros(3), "plant.q11": np.zeros(3), "plant.q21": np.zeros(3)})
     with pytest.raises(ValueError, match="at least 20"):
         cal.identify(np.zeros((5, 2)), np.zeros((5, 2)), P)
+
+
+def test_the_closed_form_jacobian_is_the_residuals_derivative():
+    """identify's Jacobian in closed form against central differences of residuals, at a registration, age error
+    and rates away from zero (so every column's every term is exercised); the differences' own error at h = 1e-7
+    on residuals of ~1e-2 m is ~1e-9, the agreement measured 4e-10."""
+    rng = np.random.default_rng(3)
+    m = 64
+    q = np.column_stack((rng.uniform(1.2, 2.2, m), rng.uniform(0.9, 1.9, m)))
+    z = np.column_stack((rng.uniform(-0.05, 0.05, m), rng.uniform(0.08, 0.15, m)))
+    dq, ddq = rng.normal(size=(m, 2)), 5 * rng.normal(size=(m, 2))
+    th = np.array([0.118, 0.09, 0.091, 0.089, 0.09, 1e-3, -2e-3, 5e-4, -3e-4, 4e-3, 1.5e-3])
+    J = cal.jacobian(th, q, z, dq, ddq)
+    assert J.shape == (2 * m, len(cal.FITTED))
+    h = 1e-7
+    for k in range(len(th)):
+        e = np.zeros_like(th)
+        e[k] = h
+        fd = (cal.residuals(th + e, q, z, dq, ddq) - cal.residuals(th - e, q, z, dq, ddq)) / (2 * h)
+        assert np.abs(J[:, k] - fd).max() < 5e-9, (cal.FITTED[k], np.abs(J[:, k] - fd).max())
