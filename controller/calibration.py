@@ -189,6 +189,26 @@ def samples(time: np.ndarray, q: np.ndarray, z: np.ndarray, valid: np.ndarray, a
     return Samples(qs, zs, dqs, ddqs)
 
 
+MAX_START_WAIT = 0.5  # [s] a controller waiting longer for a consistent start did not run the excitation
+
+
+def check_tracked(time, status) -> None:
+    """Raise ValueError when the excitation was not run as planned: the controller faulted (status 1-5), or it
+    waited (status 6) more than MAX_START_WAIT for a measurement consistent with the excitation's start. A robot
+    that did not move along the path holds too little information, and the fit would say so only as a failure to
+    converge or as wrong lengths."""
+    status, time = np.asarray(status), np.asarray(time)
+    fault = (status >= 1) & (status <= 5)
+    if fault.any():
+        k = int(np.argmax(fault))
+        raise ValueError(f"the excitation run faulted: controller status {int(status[k])} from t = {time[k]:.3f} s "
+                         f"({int(fault.sum())} of {len(status)} steps); nothing to identify from")
+    wait = status == 6
+    if wait.any() and float(time[wait].max() - time[0]) > MAX_START_WAIT:
+        raise ValueError(f"the excitation run waited {float(time[wait].max() - time[0]):.3f} s for a measurement "
+                         "consistent with its start: the robot was not placed at the excitation's start")
+
+
 def samples_from_result(result) -> Samples:
     """The (q, z, q') samples of an ssp.master.RunResult (or a mapping with the same 'plant.*' series)."""
     s = result.signals if hasattr(result, "signals") else result
@@ -198,6 +218,8 @@ def samples_from_result(result) -> Samples:
     if missing:
         raise KeyError(f"the run has no {', '.join(missing)}: record it with the plant's external sensor on "
                        "(cam.enabled = 1)")
+    if "controller.status" in s:
+        check_tracked(time, s["controller.status"])
     return samples(time, np.column_stack((s["plant.q11"], s["plant.q21"])),
                    np.column_stack((s["plant.x_cam"], s["plant.y_cam"])), s["plant.cam_valid"], s["plant.cam_age"])
 

@@ -23,7 +23,10 @@ def record(plant_overrides: Mapping[str, object] | None = None, controller_overr
     from fivebar.ssp.master import CoSimulation
     with tempfile.TemporaryDirectory(prefix="fivebar-calibrate-") as tmp:
         csv, _ = excitation(Path(workdir or tmp) / "excitation.csv")  # read once, at initialization
-        sc = Scenario(trajectory=csv, plant_overrides={**(plant_overrides or {}), **CAM_SETTINGS},
+        # the robot is placed at the excitation's start (the sidecar's, through the Scenario): a campaign's drawn
+        # initial pose belongs to its crossing trajectory, and from there the controller would wait for ever
+        plant = {k: v for k, v in (plant_overrides or {}).items() if k not in ("init.x", "init.y")}
+        sc = Scenario(trajectory=csv, plant_overrides={**plant, **CAM_SETTINGS},
                       controller_overrides=dict(controller_overrides or {}), settle=0.1, master=master)
         own = sim is None
         if own:

@@ -185,3 +185,22 @@ def test_the_closed_form_jacobian_is_the_residuals_derivative():
         e[k] = h
         fd = (cal.residuals(th + e, q, z, dq, ddq) - cal.residuals(th - e, q, z, dq, ddq)) / (2 * h)
         assert np.abs(J[:, k] - fd).max() < 5e-9, (cal.FITTED[k], np.abs(J[:, k] - fd).max())
+
+
+def test_an_excitation_that_was_not_run_as_planned_is_refused_with_its_reason():
+    """A controller that faulted, or waited for a consistent start for longer than MAX_START_WAIT (the robot not
+    placed at the excitation's start), leaves samples of a robot that did not follow the path: refused before the
+    fit, with the status and time, instead of a fit that fails to converge or finds wrong lengths."""
+    t = np.arange(0.0, 2.0, 1e-3)
+    ok = np.zeros_like(t)
+    cal.check_tracked(t, ok)
+    waited = ok.copy()
+    waited[:100] = 6  # 0.1 s at the start: within the allowance
+    cal.check_tracked(t, waited)
+    waited[:int(0.6 / 1e-3)] = 6
+    with pytest.raises(ValueError, match="waited 0.599 s"):
+        cal.check_tracked(t, waited)
+    diverged = ok.copy()
+    diverged[1200:] = 4
+    with pytest.raises(ValueError, match=r"status 4 from t = 1.200 s \(800 of 2000 steps\)"):
+        cal.check_tracked(t, diverged)
