@@ -167,6 +167,14 @@ def test_full_coordinate_dynamics_match_plant_dynamics(lib):
         ddq_ref, mu_ref = dyn.forward_dynamics(p, q, dq, tau)
         assert np.allclose(np_(ddq), ddq_ref, rtol=1e-10, atol=1e-10)
         assert np.allclose(np_(mu), mu_ref, rtol=1e-10, atol=1e-10)
+        # the Schur solve with its torque response (the EKF's x'' and G): q'' as above, d q''/d tau_i the
+        # difference q''(tau + e_i) - q''(tau) of the Python model (affine in tau)
+        ddq2, resp = arr(None, 4), arr(None, 8)
+        assert lib.fb_accel_torque_response(C.byref(cp), arr(q), arr(dq), arr(tau), ddq2, resp) == 0
+        assert np.allclose(np_(ddq2), ddq_ref, rtol=1e-10, atol=1e-10)
+        for i in (0, 1):
+            d = dyn.forward_dynamics(p, q, dq, tau + np.eye(2)[i])[0] - ddq_ref
+            assert np.allclose(np_(resp).reshape(4, 2)[:, i], d, rtol=1e-9, atol=1e-9), i
         assert lib.fb_energy(C.byref(cp), arr(q), arr(dq)) == pytest.approx(dyn.energy(p, q, dq), rel=1e-13, abs=1e-16)
         assert lib.fb_potential_energy(C.byref(cp), arr(q)) == pytest.approx(dyn.potential_energy(p, q), rel=1e-13,
                                                                               abs=1e-16)

@@ -97,8 +97,7 @@ FmuStatus model_do_step(FmuInstance *inst, double t, double H)
     if (e.status) return fault(inst, t, e.status, e.message);
     /* consistent estimated state: qa = IGM(x_est), qa' = J_inv(x_est) v_est (State.from_pose) */
     {
-        const int wm[2] = {s->wm[0], s->wm[1]};
-        if (fb_igm(&s->p, e.x, wm, z.qa, &leg) != FB_OK || fb_J_inv(&s->p, z.qa, e.x, Ji) != FB_OK) {
+        if (ctrl_est_kinematics(&s->est, &s->p, e.x, z.qa, Ji, &leg) != FB_OK) {
             snprintf(msg, sizeof msg, "estimate out of the workspace: (%g, %g) out of reach of leg %d", e.x[0], e.x[1],
                      leg);
             return fault(inst, t, CTRL_STATUS_DIVERGED, msg);

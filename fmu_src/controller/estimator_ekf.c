@@ -15,12 +15,13 @@ static void ekf_est(CtrlEstimator *e, const FbParams *p, int status, CtrlEstimat
     const double v[2] = {e->X[2], e->X[3]};
     int mode;
     if (status == CTRL_STATUS_OK) {
-        double k;
-        if (ctrl_est_pose_kappa(p, x, e->wm, &k) != FB_OK) {
+        double qa[2], Ji[4];
+        const int st = ctrl_est_kinematics(e, p, x, qa, Ji, NULL);
+        if (st != FB_OK && st != FB_ERR_SINGULAR) {
             status = CTRL_STATUS_DIVERGED;
             snprintf(o->message, sizeof o->message, "estimate left the workspace: (%g, %g) out of reach", x[0], x[1]);
         } else {
-            e->kappa = k;
+            e->kappa = fb_kappa(p, qa, x); /* estimators.pose_kappa */
         }
     }
     mode = status == CTRL_STATUS_OK ? ctrl_est_decide_mode(e, e->t, e->kappa, log, ctx) : e->mode;
@@ -29,10 +30,21 @@ static void ekf_est(CtrlEstimator *e, const FbParams *p, int status, CtrlEstimat
 
 /* (r^T S^-1 r, S^-1, P Hm^T) with S = Hm P Hm^T + R I (estimators.innovation_nis). */
 /* n: the state size; P n x n, Hm 2 x n, PHt n x 2, all row-major. */
+static double nis_and_s(int n, const double *P, const double r[2], const double *Hm, double R, double S[4],
+                        double Sinv[4], double *PHt);
+
 double ctrl_ekf_nis(int n, const double *P, const double r[2], const double *Hm, double R, double Sinv[4],
                       double *PHt)
 {
-    double S[4], det;
+    double S[4];
+    return nis_and_s(n, P, r, Hm, R, S, Sinv, PHt);
+}
+
+/* ctrl_ekf_nis, and S itself */
+static double nis_and_s(int n, const double *P, const double r[2], const double *Hm, double R, double S[4],
+                        double Sinv[4], double *PHt)
+{
+    double det;
     int i, j, k;
     /* PHt = P Hm^T (n x 2); S = Hm PHt + R I (2x2) */
     for (i = 0; i < n; i++)
@@ -55,38 +67,32 @@ double ctrl_ekf_nis(int n, const double *P, const double r[2], const double *Hm,
     return (r[0] * Sinv[0] + r[1] * Sinv[2]) * r[0] + (r[0] * Sinv[1] + r[1] * Sinv[3]) * r[1];
 }
 
-/* The EKF correction of (X, P) by r = z - h(X), Hm = dh/dX, noise R I, Joseph form, symmetrised
- * (estimators.correct); returns r^T S^-1 r before the correction. */
+/* The EKF correction of (X, P) by r = z - h(X), Hm = dh/dX, noise R I, Joseph form, symmetric
+ * (estimators.correct); returns r^T S^-1 r before the correction. The Joseph form expanded,
+ * (I - K Hm) P (I - K Hm)^T + R K K^T = P - K (P Hm^T)^T - (P Hm^T) K^T + K S K^T with S = Hm P Hm^T + R I
+ * (the same matrix for any gain K, so as robust), costs O(n^2) instead of two n x n x n products; each entry
+ * is computed once for i <= j and mirrored. */
 double ctrl_ekf_correct(int n, double *X, double *P, const double r[2], const double *Hm, double R)
 {
     enum { N = CTRL_EKF_NMAX };
-    double PHt[2 * N], Sinv[4], K[2 * N], IKH[N * N], T1[N * N], Pn[N * N];
-    const double nis = ctrl_ekf_nis(n, P, r, Hm, R, Sinv, PHt);
-    int i, j, k;
+    double PHt[2 * N], Sinv[4], K[2 * N], KS[2 * N], S[4];
+    const double nis = nis_and_s(n, P, r, Hm, R, S, Sinv, PHt);
+    int i, j;
     /* K = PHt Sinv (n x 2); X += K r */
     for (i = 0; i < n; i++) {
         K[i * 2 + 0] = PHt[i * 2 + 0] * Sinv[0] + PHt[i * 2 + 1] * Sinv[2];
         K[i * 2 + 1] = PHt[i * 2 + 0] * Sinv[1] + PHt[i * 2 + 1] * Sinv[3];
+        KS[i * 2 + 0] = K[i * 2 + 0] * S[0] + K[i * 2 + 1] * S[2];
+        KS[i * 2 + 1] = K[i * 2 + 0] * S[1] + K[i * 2 + 1] * S[3];
     }
     for (i = 0; i < n; i++) X[i] = X[i] + (K[i * 2 + 0] * r[0] + K[i * 2 + 1] * r[1]);
-    /* Joseph form: P = (I - K Hm) P (I - K Hm)^T + R K K^T, then symmetrised */
     for (i = 0; i < n; i++)
-        for (j = 0; j < n; j++)
-            IKH[i * n + j] = (i == j ? 1.0 : 0.0) - (K[i * 2 + 0] * Hm[j] + K[i * 2 + 1] * Hm[n + j]);
-    for (i = 0; i < n; i++)
-        for (j = 0; j < n; j++) {
-            double acc = 0.0;
-            for (k = 0; k < n; k++) acc += IKH[i * n + k] * P[k * n + j];
-            T1[i * n + j] = acc;
+        for (j = i; j < n; j++) {
+            const double *ki = K + 2 * i, *kj = K + 2 * j, *hi = PHt + 2 * i, *hj = PHt + 2 * j, *si = KS + 2 * i;
+            const double v = P[i * n + j] - (ki[0] * hj[0] + ki[1] * hj[1]) - (hi[0] * kj[0] + hi[1] * kj[1]) +
+                             (si[0] * kj[0] + si[1] * kj[1]);
+            P[i * n + j] = P[j * n + i] = v;
         }
-    for (i = 0; i < n; i++)
-        for (j = 0; j < n; j++) {
-            double acc = 0.0;
-            for (k = 0; k < n; k++) acc += T1[i * n + k] * IKH[j * n + k];
-            Pn[i * n + j] = acc + R * (K[i * 2 + 0] * K[j * 2 + 0] + K[i * 2 + 1] * K[j * 2 + 1]);
-        }
-    for (i = 0; i < n; i++)
-        for (j = 0; j < n; j++) P[i * n + j] = 0.5 * (Pn[i * n + j] + Pn[j * n + i]);
     return nis;
 }
 
@@ -172,43 +178,42 @@ void ctrl_ekf_update(CtrlEstimator *e, const FbParams *p, double t, const CtrlMe
     ekf_est(e, p, st, o, log, ctx);
 }
 
-/* x'' of the model from (x, x') and tau, G = d x''/d tau and J_inv at x (estimators.accel_and_torque_gain):
- * full coordinates by IGM and the passive map, q'' from the index-1 DAE,
- * x'' = l1p (n(q11) q11'' - u(q11) q11'^2) + l1d (n(p1) p1'' - ...); x'' is affine in tau, so each column of G
- * is x''(tau + e_i) - x''(tau). G, Ji row-major 2x2. */
+/* x'' of the model from (x, x') and tau and G = d x''/d tau, at qa = IGM(x) with J_inv there
+ * (estimators.accel_and_torque_gain): full coordinates by the passive map, q'' from the index-1 DAE with its
+ * torque response (fb_accel_torque_response: x'' is affine in tau, the Python reference's G is the difference
+ * x''(tau + e_i) - x''(tau)), x'' = l1p (n(q11) q11'' - u(q11) q11'^2) + l1d (n(p1) p1'' - u(p1) p1'^2),
+ * G the same map of the response without the velocity terms. G, Ji row-major 2x2. */
 static int accel_and_torque_gain(const FbParams *p, const double x[2], const double v[2], const double tau[2],
-                                 const int32_t wm32[2], double a[2], double G[4], double Ji[4])
+                                 const double qa[2], const double Ji[4], double a[2], double G[4])
 {
-    const int wm[2] = {wm32[0], wm32[1]};
     FbZState s;
-    double q[4], dq[4], Jz[16], vp[4], dz[4], ddq[4], mu[2], tip[3][2];
-    int leg, i, k;
-    if (fb_igm(p, x, wm, s.qa, &leg) != FB_OK) return FB_ERR_UNREACHABLE;
-    if (fb_J_inv(p, s.qa, x, Ji) != FB_OK) return FB_ERR_SINGULAR;
+    double q[4], dq[4], Jz[16], vp[4], dz[4], ddq[4], R[8];
+    int i, k;
+    s.qa[0] = qa[0]; s.qa[1] = qa[1];
     s.x[0] = x[0]; s.x[1] = x[1];
     s.dx[0] = v[0]; s.dx[1] = v[1];
     s.dqa[0] = Ji[0] * v[0] + Ji[1] * v[1];
     s.dqa[1] = Ji[2] * v[0] + Ji[3] * v[1];
     fb_full_coordinates(p, s.qa, s.x, q);
-    fb_passive_map(p, &s, Jz, vp);
+    fb_passive_map_q(p, &s, q, Jz, vp);
     dz[0] = s.dqa[0]; dz[1] = s.dqa[1]; dz[2] = s.dx[0]; dz[3] = s.dx[1];
     for (i = 0; i < 4; i++) {
         double acc = 0.0;
         for (k = 0; k < 4; k++) acc += Jz[i * 4 + k] * dz[k];
         dq[i] = acc;
     }
-    for (k = 0; k < 3; k++) { /* tau, tau + e_1, tau + e_2 */
-        const double tk[2] = {tau[0] + (k == 1 ? 1.0 : 0.0), tau[1] + (k == 2 ? 1.0 : 0.0)};
-        const double l1p = p->leg[0].lp, l1d = p->leg[0].ld, qa = q[0], pb = q[1];
+    if (fb_accel_torque_response(p, q, dq, tau, ddq, R) != FB_OK) return FB_ERR_SINGULAR;
+    {
+        const double l1p = p->leg[0].lp, l1d = p->leg[0].ld;
+        const double ca = cos(q[0]), sa = sin(q[0]), cb = cos(q[1]), sb = sin(q[1]);
         const double da2 = dq[0] * dq[0], db2 = dq[1] * dq[1];
-        if (fb_forward_dynamics(p, q, dq, k == 0 ? tau : tk, 1, ddq, mu) != FB_OK) return FB_ERR_SINGULAR;
-        tip[k][0] = l1p * (-sin(qa) * ddq[0] - cos(qa) * da2) + l1d * (-sin(pb) * ddq[1] - cos(pb) * db2);
-        tip[k][1] = l1p * (cos(qa) * ddq[0] - sin(qa) * da2) + l1d * (cos(pb) * ddq[1] - sin(pb) * db2);
+        a[0] = l1p * (-sa * ddq[0] - ca * da2) + l1d * (-sb * ddq[1] - cb * db2);
+        a[1] = l1p * (ca * ddq[0] - sa * da2) + l1d * (cb * ddq[1] - sb * db2);
+        for (k = 0; k < 2; k++) { /* column k: tau_k's response R[2 j + k] of q11'' (j = 0) and p1'' (j = 1) */
+            G[k] = l1p * (-sa * R[k]) + l1d * (-sb * R[2 + k]);
+            G[2 + k] = l1p * (ca * R[k]) + l1d * (cb * R[2 + k]);
+        }
     }
-    a[0] = tip[0][0];
-    a[1] = tip[0][1];
-    G[0] = tip[1][0] - a[0]; G[1] = tip[2][0] - a[0];
-    G[2] = tip[1][1] - a[1]; G[3] = tip[2][1] - a[1];
     return FB_OK;
 }
 
@@ -235,18 +240,18 @@ static void fric_at(const FbParams *p, const double Ji[4], const double v[2], do
  * the friction f is stiff at rest, so N explicit velocity sub-steps h = H / N, N = ceil(|H A_max| /
  * CTRL_FRICTION_SUBSTEP_BOUND) (at most CTRL_FRICTION_SUBSTEPS_MAX), the position by the trapezoid rule, and F
  * the sub-steps' product: Phi_(j+1) = (I + h A_f(v_j)) Phi_j, dx+/dv = sum h/2 (Phi_j + Phi_(j+1)). */
-void ctrl_ekf_propagate(const CtrlEstimator *e, const FbParams *p, const double tau[2], double H, double *X,
+void ctrl_ekf_propagate(CtrlEstimator *e, const FbParams *p, const double tau[2], double H, double *X,
                           double *P)
 {
     enum { N = CTRL_EKF_NMAX };
     const double x[2] = {X[0], X[1]}, v[2] = {X[2], X[3]};
     const int n = e->n;
-    double a[2], G[4], Ji[4], F[N * N] = {0.0}, T1[N * N], q, Q[N * N] = {0.0};
+    double a[2], G[4], Ji[4], T1[N * N], q;
     double f[2], d[2], b[2], vj[2], xj[2], Phi[4] = {1.0, 0.0, 0.0, 1.0}, Sx[4] = {0.0, 0.0, 0.0, 0.0};
-    double bound = 0.0, h;
+    double bound = 0.0, h, qa[2];
     int i, j, k, ns, sub;
-    if (accel_and_torque_gain(p, x, v, tau, e->wm, a, G, Ji) != FB_OK) { /* the next update reports it */
-        for (i = 0; i < 4; i++) G[i] = Ji[i] = 0.0;
+    if (ctrl_est_kinematics(e, p, x, qa, Ji, NULL) != FB_OK || accel_and_torque_gain(p, x, v, tau, qa, Ji, a, G) != FB_OK) {
+        for (i = 0; i < 4; i++) G[i] = Ji[i] = 0.0; /* the next update reports it */
         a[0] = a[1] = 0.0;
     }
     {
@@ -286,32 +291,39 @@ void ctrl_ekf_propagate(const CtrlEstimator *e, const FbParams *p, const double 
         X[i] = xj[i];
         X[i + 2] = vj[i];
     }
-    for (i = 0; i < n; i++) F[i * n + i] = 1.0;
-    for (i = 0; i < 2; i++)
-        for (j = 0; j < 2; j++) {
-            F[i * n + j + 2] = Sx[i * 2 + j];
-            F[(i + 2) * n + j + 2] = Phi[i * 2 + j];
+    /* P <- F P F^T + Q with F = [[I, Sx, 0], [0, Phi, 0], [0, 0, I]] (position, velocity, bias blocks): the
+     * products of the dense F, its zeros and ones skipped (the sums keep their order: the same numbers) */
+    for (j = 0; j < n; j++) {
+        for (i = 0; i < 2; i++) {
+            T1[i * n + j] = P[i * n + j] + Sx[i * 2] * P[2 * n + j] + Sx[i * 2 + 1] * P[3 * n + j];
+            T1[(i + 2) * n + j] = Phi[i * 2] * P[2 * n + j] + Phi[i * 2 + 1] * P[3 * n + j];
         }
-    q = e->accel_std * e->accel_std;
-    for (i = 0; i < 2; i++) {
-        Q[i * n + i] = q * pow(H, 4) / 4.0;
-        Q[i * n + i + 2] = Q[(i + 2) * n + i] = q * pow(H, 3) / 2.0;
-        Q[(i + 2) * n + i + 2] = q * H * H;
+        for (i = 4; i < n; i++) T1[i * n + j] = P[i * n + j];
     }
-    if (n == 6) /* the bias drifts: a random walk of est.model_std per sqrt(CTRL_FUSED_BIAS_TIME) */
-        Q[4 * n + 4] = Q[5 * n + 5] = e->model_std * e->model_std / CTRL_FUSED_BIAS_TIME * H;
-    for (i = 0; i < n; i++)
-        for (j = 0; j < n; j++) {
-            double acc = 0.0;
-            for (k = 0; k < n; k++) acc += F[i * n + k] * P[k * n + j];
-            T1[i * n + j] = acc;
+    q = e->accel_std * e->accel_std;
+    {
+        const double H2 = H * H, q4 = q * (H2 * H2) / 4.0, q3 = q * (H2 * H) / 2.0, q2 = q * H2;
+        const double qb = n == 6 ? e->model_std * e->model_std / CTRL_FUSED_BIAS_TIME * H : 0.0;
+        for (i = 0; i < n; i++) {
+            const double *t = T1 + i * n;
+            for (j = 0; j < 2; j++) {
+                P[i * n + j] = t[j] + t[2] * Sx[j * 2] + t[3] * Sx[j * 2 + 1];
+                P[i * n + j + 2] = t[2] * Phi[j * 2] + t[3] * Phi[j * 2 + 1];
+            }
+            for (j = 4; j < n; j++) P[i * n + j] = t[j];
         }
-    for (i = 0; i < n; i++)
-        for (j = 0; j < n; j++) {
-            double acc = 0.0;
-            for (k = 0; k < n; k++) acc += T1[i * n + k] * F[j * n + k];
-            P[i * n + j] = acc + Q[i * n + j];
+        /* Q = sa^2 [[H^4/4 I, H^3/2 I], [H^3/2 I, H^2 I]] (+ the bias's random walk, fused) */
+        for (i = 0; i < 2; i++) {
+            P[i * n + i] += q4;
+            P[i * n + i + 2] += q3;
+            P[(i + 2) * n + i] += q3;
+            P[(i + 2) * n + i + 2] += q2;
         }
+        if (n == 6) { /* the bias drifts: a random walk of est.model_std per sqrt(CTRL_FUSED_BIAS_TIME) */
+            P[4 * n + 4] += qb;
+            P[5 * n + 5] += qb;
+        }
+    }
 }
 
 void ctrl_ekf_predict(CtrlEstimator *e, const FbParams *p, const double tau[2], double H)

@@ -94,6 +94,7 @@ void ctrl_est_configure(CtrlEstimator *e, int method, int pose_source, const int
     e->eps = eps;
     e->fc = fc;
     e->h2_min = INFINITY;
+    e->kin_x[0] = e->kin_x[1] = NAN;
     e->accel_std = accel_std;
     if (e->use_external) {
         const double ps = pose_std > 1e-9 ? pose_std : 1e-9;
@@ -104,6 +105,23 @@ void ctrl_est_configure(CtrlEstimator *e, int method, int pose_source, const int
         /* + the kinematic model's own uncertainty (calibration), see est.model_std in estimators.py */
         e->R = D * D / 12.0 + noise_std * noise_std + model_std * model_std + 1e-18;
     }
+}
+
+int ctrl_est_kinematics(CtrlEstimator *e, const FbParams *p, const double x[2], double qa[2], double Ji[4], int *leg)
+{
+    if (!(x[0] == e->kin_x[0] && x[1] == e->kin_x[1])) {
+        const int wm[2] = {e->wm[0], e->wm[1]};
+        int l = 0;
+        e->kin_status = fb_igm(p, x, wm, e->kin_qa, &l);
+        e->kin_leg = l;
+        if (e->kin_status == FB_OK) e->kin_status = fb_J_inv(p, e->kin_qa, x, e->kin_Ji);
+        e->kin_x[0] = x[0];
+        e->kin_x[1] = x[1];
+    }
+    qa[0] = e->kin_qa[0]; qa[1] = e->kin_qa[1];
+    memcpy(Ji, e->kin_Ji, sizeof e->kin_Ji);
+    if (leg) *leg = e->kin_leg;
+    return e->kin_status;
 }
 
 /* Assembly-mode decision: sign(kappa_est), changed only once |kappa_est| > hysteresis; logged. */

@@ -17,7 +17,7 @@ int ctrl_ekf_innovation(const CtrlEstimator *e, const FbParams *p, const double 
     const double q_age[2], const double x_ext[2], double r[2], double *Hm, char *msg, size_t size);
 void ctrl_ekf_update(CtrlEstimator *e, const FbParams *p, double t, const CtrlMeasurement *m, CtrlEstimate *o,
     CtrlEstLogFn log, void *ctx);
-void ctrl_ekf_propagate(const CtrlEstimator *e, const FbParams *p, const double tau[2], double H, double *X,
+void ctrl_ekf_propagate(CtrlEstimator *e, const FbParams *p, const double tau[2], double H, double *X,
     double *P);
 void ctrl_ekf_predict(CtrlEstimator *e, const FbParams *p, const double tau[2], double H);
 void ctrl_fused_push(CtrlEstimator *e, double t, const double q[2], const double q_age[2]);

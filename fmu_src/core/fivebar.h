@@ -107,6 +107,10 @@ FB_API void fb_gamma(const FbParams *p, const double q[4], const double dq[4], d
 /* [M -Phi_q^T; Phi_q 0][q''; mu] = [S tau + tau_f - c; gamma] (6x6 LU, partial pivoting). */
 FB_API int fb_forward_dynamics(const FbParams *p, const double q[4], const double dq[4], const double tau[2],
                                int with_friction, double ddq[4], double mu[2]);
+/* q'' of the same DAE with friction, by the Schur complement on the block-diagonal M (fb_integrate's inner
+ * step), and its response to the actuated torques, dddq[2 j + i] = d q''_j / d tau_i (q'' is affine in tau). */
+FB_API int fb_accel_torque_response(const FbParams *p, const double q[4], const double dq[4], const double tau[2],
+                                    double ddq[4], double dddq[8]);
 FB_API double fb_potential_energy(const FbParams *p, const double q[4]);
 FB_API double fb_energy(const FbParams *p, const double q[4], const double dq[4]);
 /* Project (q, dq) onto Phi = 0, Phi_q dq = 0 (Newton, then velocity projection). */
@@ -127,6 +131,8 @@ FB_API int fb_integrate_dp54(const FbParams *p, double q[4], double dq[4], const
 
 /* ---- the paper's z = (qa, x) quantities (plant/dynamics.py) ---- */
 FB_API void fb_passive_map(const FbParams *p, const FbZState *s, double Jz[16], double vp[4]);
+/* The same with the full coordinates q of s (fb_full_coordinates) already computed. */
+FB_API void fb_passive_map_q(const FbParams *p, const FbZState *s, const double q[4], double Jz[16], double vp[4]);
 /* [w_b; w_d] = M_z z'' + c_z (eq. 10 with cross blocks); friction in the w_b rows. */
 FB_API void fb_z_dynamics(const FbParams *p, const FbZState *s, double Mz[16], double cz[4]);
 /* w_b = Wb x'' + wb0, w_d = Wd x'' + wd0 after qa'' = -B^-1 (A_r x'' + b) (eq. 12). */

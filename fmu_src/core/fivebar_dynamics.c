@@ -257,8 +257,25 @@ int fb_project(const FbParams *p, double q[4], double dq[4])
 /* q'' of the index-1 DAE by the Schur complement on the block-diagonal M (each leg's 2x2 block), sharing
  * one sin/cos per angle: the same equations as fb_forward_dynamics (and plant.simulation's inner loop), about
  * four times cheaper. Falls back to the 6x6 solve when a leg block is not positive definite. */
+static int accel_schur(const FbParams *p, const double q[4], const double dq[4], const double tau[2],
+                       double ddq[4], double dddq[8]);
+
 static int accel_fast(const FbParams *p, const double q[4], const double dq[4], const double tau[2],
                       double ddq[4])
+{
+    return accel_schur(p, q, dq, tau, ddq, NULL);
+}
+
+int fb_accel_torque_response(const FbParams *p, const double q[4], const double dq[4], const double tau[2],
+                             double ddq[4], double dddq[8])
+{
+    return accel_schur(p, q, dq, tau, ddq, dddq);
+}
+
+/* accel_fast, and (dddq not NULL) d q''/d tau: q'' is affine in tau (tau_i enters F[2 i] alone), so its response
+ * is u0's, M^-1 e_(2i), plus the multipliers' S^-1 (-Phi_q M^-1 e_(2i)) through Y. */
+static int accel_schur(const FbParams *p, const double q[4], const double dq[4], const double tau[2],
+                       double ddq[4], double dddq[8])
 {
     double cq[4], sq[4], F[4], Minv[2][3], G[4][2], Y[4][2], u0[4], S[4], r[2], mu[2];
     int i, j;
@@ -281,7 +298,16 @@ static int accel_fast(const FbParams *p, const double q[4], const double dq[4], 
         F[b] = fb;
         m12 = k * c;
         det = maa * mbb - m12 * m12;
-        if (!(det > 0.0) || !(maa > 0.0) || !isfinite(det)) return fb_forward_dynamics(p, q, dq, tau, 1, ddq, NULL);
+        if (!(det > 0.0) || !(maa > 0.0) || !isfinite(det)) {
+            int st = fb_forward_dynamics(p, q, dq, tau, 1, ddq, NULL), m;
+            for (m = 0; st == FB_OK && dddq && m < 2; m++) { /* the response by differences, as the model is affine */
+                const double tm[2] = {tau[0] + (m == 0 ? 1.0 : 0.0), tau[1] + (m == 1 ? 1.0 : 0.0)};
+                double d1[4];
+                st = fb_forward_dynamics(p, q, dq, tm, 1, d1, NULL);
+                for (j = 0; j < 4; j++) dddq[j * 2 + m] = d1[j] - ddq[j];
+            }
+            return st;
+        }
         Minv[i][0] = mbb / det;
         Minv[i][1] = -m12 / det;
         Minv[i][2] = maa / det;
@@ -320,6 +346,17 @@ static int accel_fast(const FbParams *p, const double q[4], const double dq[4], 
     }
     if (solve2(S, r, mu) != FB_OK) return FB_ERR_SINGULAR;
     for (j = 0; j < 4; j++) ddq[j] = u0[j] + Y[j][0] * mu[0] + Y[j][1] * mu[1];
+    if (dddq) {
+        for (i = 0; i < 2; i++) { /* tau_i: du0 = M^-1 e_a (leg i's block), S dmu = -Phi_q du0 */
+            const int a = 2 * i, b = 2 * i + 1;
+            const double du_a = Minv[i][0], du_b = Minv[i][1];
+            const double dr[2] = {-(G[a][0] * du_a + G[b][0] * du_b), -(G[a][1] * du_a + G[b][1] * du_b)};
+            double dmu[2];
+            if (solve2(S, dr, dmu) != FB_OK) return FB_ERR_SINGULAR;
+            for (j = 0; j < 4; j++)
+                dddq[j * 2 + i] = (j == a ? du_a : j == b ? du_b : 0.0) + Y[j][0] * dmu[0] + Y[j][1] * dmu[1];
+        }
+    }
     return FB_OK;
 }
 

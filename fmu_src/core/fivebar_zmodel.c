@@ -8,8 +8,13 @@
 void fb_passive_map(const FbParams *p, const FbZState *s, double Jz[16], double vp[4])
 {
     double q[4];
-    int i;
     fb_full_coordinates(p, s->qa, s->x, q);
+    fb_passive_map_q(p, s, q, Jz, vp);
+}
+
+void fb_passive_map_q(const FbParams *p, const FbZState *s, const double q[4], double Jz[16], double vp[4])
+{
+    int i;
     memset(Jz, 0, 16 * sizeof(double));
     memset(vp, 0, 4 * sizeof(double));
     Jz[0 * 4 + 0] = 1.0;
@@ -38,7 +43,7 @@ void fb_z_dynamics(const FbParams *p, const FbZState *s, double Mz[16], double c
     int i, j, k;
     pl.m_e = 0.0; /* in z the end-effector mass sits on x, not on leg 1's tip */
     fb_full_coordinates(p, s->qa, s->x, q);
-    fb_passive_map(p, s, Jz, vp);
+    fb_passive_map_q(p, s, q, Jz, vp);
     dz[0] = s->dqa[0]; dz[1] = s->dqa[1]; dz[2] = s->dx[0]; dz[3] = s->dx[1];
     for (i = 0; i < 4; i++) {
         dq[i] = 0.0;

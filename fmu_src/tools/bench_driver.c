@@ -5,7 +5,8 @@
  * solver.h_max (set when h_max > 0). For the controller: FIVEBAR_BENCH_INPUTS names a text file of rows
  * "in1 in2" (the encoder readings; step k uses row k mod rows) and FIVEBAR_BENCH_RESOURCES the file:// URI of
  * the unzipped FMU's resources/ (its default trajectory). FIVEBAR_BENCH_SET="vr=value,vr=value": more Real
- * parameters set before initialization (the plant's solver.tol). */
+ * parameters set before initialization (the plant's solver.tol); FIVEBAR_BENCH_SET_INT the same for Integer
+ * parameters (the controller's est.pose_source). */
 #include <dlfcn.h>
 #include <math.h>
 #include <stdio.h>
@@ -54,6 +55,7 @@ int main(int argc, char **argv)
     fmi2ValueReference vr_tau[2] = {0, 0}, vr_hmax = 0;
     const char *vr_env, *in_env = getenv("FIVEBAR_BENCH_INPUTS"), *res_env = getenv("FIVEBAR_BENCH_RESOURCES");
     const char *set_env = getenv("FIVEBAR_BENCH_SET");
+    const char *set_int_env = getenv("FIVEBAR_BENCH_SET_INT");
     double *in_rows = NULL;
     long n_in = 0;
     if (argc < 5) {
@@ -97,7 +99,7 @@ int main(int argc, char **argv)
     }
     {
         LOAD(fmi2Instantiate) LOAD(fmi2SetupExperiment) LOAD(fmi2EnterInitializationMode)
-        LOAD(fmi2ExitInitializationMode) LOAD(fmi2DoStep) LOAD(fmi2SetReal) LOAD(fmi2Terminate)
+        LOAD(fmi2ExitInitializationMode) LOAD(fmi2DoStep) LOAD(fmi2SetReal) LOAD(fmi2SetInteger) LOAD(fmi2Terminate)
         LOAD(fmi2FreeInstance)
         memset(&cb, 0, sizeof cb);
         cb.logger = logger;
@@ -122,6 +124,24 @@ int main(int argc, char **argv)
             }
             if (*s) {
                 fprintf(stderr, "bench_driver: FIVEBAR_BENCH_SET: cannot read '%s' (vr=value,...)\n", s);
+                return 2;
+            }
+        }
+        if (set_int_env) {
+            const char *s = set_int_env;
+            unsigned vr;
+            int v, used = 0;
+            while (sscanf(s, "%u=%d%n", &vr, &v, &used) == 2) {
+                if (fmi2SetInteger(c, &vr, 1, &v) != fmi2OK) {
+                    fprintf(stderr, "bench_driver: FIVEBAR_BENCH_SET_INT: vr %u = %d refused\n", vr, v);
+                    return 3;
+                }
+                s += used;
+                if (*s != ',') break;
+                s++;
+            }
+            if (*s) {
+                fprintf(stderr, "bench_driver: FIVEBAR_BENCH_SET_INT: cannot read '%s' (vr=value,...)\n", s);
                 return 2;
             }
         }

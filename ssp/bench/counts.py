@@ -1,8 +1,8 @@
 """`fivebar bench --section step-counts`: what one FMU step costs against what its arithmetic needs.
 
 Each case is the C driver (fmu_src/tools/bench_driver.c) stepping one FMU binary through the default scenario
-(the plant replays the closed loop's torques; the controller, paper law + EKF, the encoder readings of a robot
-on the default trajectory). Counted under valgrind's lackey tool, which counts the guest instructions and the
+(the plant replays the closed loop's torques; the controller, paper law + EKF and + fused (no camera sample: its
+6-state filter on the encoders), the encoder readings of a robot on the default trajectory). Counted under valgrind's lackey tool, which counts the guest instructions and the
 floating-point ALU operations (scalar SSE double arithmetic is VEX's V128 type, the rest F64): an upper bound
 on the flops, since sign flips, compares and conversions count too. Per step = (a run of n steps - a run of 1
 step) / (n - 1), so instantiation and initialization are left out. The floor is those operations at the
@@ -101,6 +101,10 @@ def _cases(build, d: Path) -> list[dict]:
                         FIVEBAR_BENCH_INPUTS=str(ctrl_inputs))
             cases.append({"name": "controller, paper law + EKF", "args": [str(so), md.guid, "0.001"],
                           "h_max": "0", "env": base, "n": n_ctrl, "unpacked": u})
+            # fused (est.pose_source = 2) on the same readings, no camera sample (cam_valid = 0): its 6-state filter
+            cases.append({"name": "controller, paper law + fused", "args": [str(so), md.guid, "0.001"],
+                          "h_max": "0", "env": {**base, "FIVEBAR_BENCH_SET_INT": f"{vrs['est.pose_source']}=2"},
+                          "n": n_ctrl, "unpacked": u})
     return cases
 
 
