@@ -64,6 +64,10 @@ typedef struct {
     int got[2], fresh_state;
     double raw_pos, raw_vel;
     long sw, errcode, hb_state, hb_error;
+    /* when the reading was sampled, on the cycle's clock: t_rx that of this cycle's frame (ODrive: the arrival of
+       its encoder estimates, the kernel's receive stamp on a socket; CiA 402: the SYNC it answers), t_sample that of
+       the reading the controller gets (the last one accepted; NAN: none yet), carried on between runs */
+    double t_rx, t_sample;
 } GwAxis;
 
 typedef int (*GwFmi2DoStep)(void *c, double t, double h, int no_prior);
@@ -72,7 +76,7 @@ typedef int (*GwFmi2GetReal)(void *c, const unsigned *vr, unsigned long n, doubl
 typedef int (*GwFmi2GetInteger)(void *c, const unsigned *vr, unsigned long n, int *v);
 typedef int (*GwFmi2GetFMUstate)(void *c, void **state);
 typedef int (*GwFmi2SetFMUstate)(void *c, void *state);
-/* A controller that is not an FMU (the Python reference): meas q1 q2 dq1 dq2 in, tau out; the status, or
+/* A controller that is not an FMU (the Python reference): meas q1 q2 dq1 dq2 age1 age2 in, tau out; the status, or
  * GW_CALLBACK_ERROR when it raised. */
 typedef int (*GwStepCallback)(double t, double h, const double *meas, double *tau);
 #define GW_CALLBACK_ERROR (-1000)
@@ -81,9 +85,10 @@ typedef int (*GwStepCallback)(double t, double h, const double *meas, double *ta
 typedef int (*GwStateCallback)(int op);
 
 /* A bus in the caller's hands (transport GW_HOOK, the simulated clock's tests: frames to and from drives simulated
- * in the same process): send 0 sent, non-zero refused; recv 1 a frame (id, data, *len), 0 nothing waiting. */
+ * in the same process): send 0 sent, non-zero refused; recv 1 a frame (id, data, *len, *t: when it arrived on the
+ * cycle's clock, left NAN: now), 0 nothing waiting. */
 typedef int (*GwSendHook)(unsigned id, const unsigned char *data, int len);
-typedef int (*GwRecvHook)(unsigned *id, unsigned char *data, int *len);
+typedef int (*GwRecvHook)(unsigned *id, unsigned char *data, int *len, double *t);
 
 /* The controller FMU's messages. Its logger is gw_fmu_log (fmi2CallbackLogger) with a GwLog as its environment:
  * outside the cycle each message is formatted and forwarded (Python's FmuLog); while gw_run runs (in_cycle) it is
@@ -103,12 +108,15 @@ typedef struct {
     long cap, count;
 } GwLog;
 
-#define GW_REC_COLS 24
-/* cycle record columns */
+#define GW_REC_COLS 26
+/* cycle record columns; GW_R_LATE is on the cycle's clock (simulated: 0 unless a delay was injected), GW_R_TOTAL,
+   GW_R_CTRL and GW_R_WAIT are the host's time on any clock (CLOCK_MONOTONIC: what the cycle cost); GW_R_AGE1/2 the
+   age of each joint reading at the cycle's time (its deadline minus the reading's t_sample: > 0 sampled before it,
+   < 0 after it, a late cycle's SYNC; NAN before the first reading) */
 enum {
     GW_R_K, GW_R_T, GW_R_Q1, GW_R_Q2, GW_R_DQ1, GW_R_DQ2, GW_R_FRESH1, GW_R_FRESH2, GW_R_TAUC1, GW_R_TAUC2,
     GW_R_TAU1, GW_R_TAU2, GW_R_PAY1, GW_R_PAY2, GW_R_STATE1, GW_R_STATE2, GW_R_STATUS, GW_R_FAULTED, GW_R_FAULT,
-    GW_R_LATE, GW_R_TOTAL, GW_R_CTRL, GW_R_WAIT, GW_R_HELD
+    GW_R_LATE, GW_R_TOTAL, GW_R_CTRL, GW_R_WAIT, GW_R_HELD, GW_R_AGE1, GW_R_AGE2
 };
 
 /* one frame of the log: wall time (CLOCK_REALTIME), id with flags, length, data, direction */
@@ -159,7 +167,9 @@ typedef struct {
     GwFmi2SetReal set_real;
     GwFmi2GetReal get_real;
     GwFmi2GetInteger get_integer;
-    unsigned vr_meas[4], vr_tau[2], vr_status;
+    unsigned vr_meas[6], vr_tau[2], vr_status; /* vr_meas: q11, q21, dq11, dq21 and their ages q11_meas_age,
+                                                  q21_meas_age (n_meas 6; 4: an FMU without the age inputs) */
+    int n_meas;
     GwStepCallback callback;
     GwStateCallback state_cb;    /* the callback controller's state (NULL: none) */
     GwLog *log;                  /* the controller FMU's messages (NULL: its logger is not gw_fmu_log) */
@@ -172,7 +182,7 @@ typedef struct {
     GwFmi2GetFMUstate get_state;
     GwFmi2SetFMUstate set_state;
     void *saved;                 /* the FMU state before the last step (allocated by the FMU before the run) */
-    double ctrl_t, ctrl_t_last, meas_last[4], t_origin; /* t_origin: the slip when the cyclic phase began */
+    double ctrl_t, ctrl_t_last, meas_last[6], t_origin; /* t_origin: the slip when the cyclic phase began */
     long redone, stretched, fb_held;
     double gap_max;
     int last_status;
@@ -193,6 +203,7 @@ typedef struct {
         tx_errors, cycles;
     double late_max, last_cmd[2];
     long drain_capped;           /* cycles whose drain stopped at GW_DRAIN_MAX frames */
+    double t_sync;               /* CiA 402: when this cycle's SYNC went out, on the cycle's clock (NAN: none yet) */
     char error[192];             /* gw_run's refusal in words (gw_validate) */
 } GwCycle;
 
@@ -221,7 +232,8 @@ GW_API void gw_fmu_log(void *env, const char *instance, int status, const char *
 GW_API int gw_late_policy(GwCycle *g, double late, int *why);
 
 /* The cycle's supervision alone, on one cycle's feedback (fresh[i], the axis's raw_pos / raw_vel) and torques: the
-   same functions the cycle calls (step 4 and 6), for the cross-check with controller/gateway/supervisor.py */
+   same functions the cycle calls (step 4 and 6), the gateway's one supervisor, for its unit tests
+   (tests/test_gateway_supervisor.py) */
 GW_API void gw_check_feedback(GwCycle *g, const int fresh[2], double meas[4]);
 GW_API void gw_limit(GwCycle *g, const double in[2], double out[2]);
 
