@@ -8,7 +8,8 @@ Two ways fivebar runs:
   FMUs and put them, the .ssp and the C libraries under ``build_scripts/artifacts/`` in the same layout as
   ``build/`` (``fmu/``, ``fmu/fmi3/``, ``ssp/``, ``lib/``). They are only read at run time; nothing is
   compiled and nothing is written into site-packages. Results go to the current folder (each command's
-  ``--out``), unpacked FMUs to ``controller.tempdirs``' folders (a RAM disk or the system's temporary folder).
+  ``--out``), unpacked FMUs to ``controller.tempdirs``' folders (a RAM disk or the system's temporary folder), removed
+  when their engine closes; a checkout's C engine keeps them in build/cache/ (``cache_dir``).
 
 Standard library only; in controller/, the lowest layer that needs it (the gateway finds its C library here).
 """
@@ -41,6 +42,13 @@ class NoSources(FileNotFoundError):
     site-packages is not written."""
 
 
+def cache_dir() -> Path | None:
+    """Where the C engine keeps FMUs unpacked between commands (ssp.cengine_cache): build/cache/ of a checkout
+    (it goes with `make clean`); None for an installed fivebar (site-packages is not written: each engine unpacks
+    into a folder of its own, removed when it closes)."""
+    return CHECKOUT_BUILD / "cache" if source_checkout() else None
+
+
 def require_sources(what: str = "fivebar build compiles fmu_src/") -> None:
     """Raise NoSources, with what to do, outside a source checkout; `what` says what needed one."""
     if not source_checkout():
@@ -48,5 +56,5 @@ def require_sources(what: str = "fivebar build compiles fmu_src/") -> None:
                         f"ships its FMUs prebuilt in {SHIPPED} and writes nothing into {ROOT}")
 
 
-__all__ = ["ROOT", "FMU_SRC", "CHECKOUT_BUILD", "SHIPPED", "source_checkout", "artifacts_dir", "require_sources",
-           "NoSources"]
+__all__ = ["ROOT", "FMU_SRC", "CHECKOUT_BUILD", "SHIPPED", "source_checkout", "artifacts_dir", "cache_dir",
+           "require_sources", "NoSources"]

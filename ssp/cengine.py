@@ -22,7 +22,7 @@ from typing import Iterable, Mapping, Sequence
 import numpy as np
 
 from fivebar.controller import c_abi
-from fivebar.ssp import system
+from fivebar.ssp import cengine_cache, system
 from fivebar.controller.fmu_instance import Unpacked
 from fivebar.controller.fmu_log import debug_setting
 from fivebar.ssp.master import (MASTERS, CoSimulation, CoSimulationError, InitializationRefused, ParameterRefused,
@@ -119,14 +119,18 @@ def _dptr(a: np.ndarray | None):
 
 
 class _Fmu:
-    """One FMU unzipped, with its model description and variables by name."""
+    """One FMU unzipped, with its model description and variables by name: in the cache (ssp.cengine_cache,
+    `unpacked` when the caller has it already), else unpacked for this engine alone."""
 
-    def __init__(self, name: str, fmu_path: Path):
+    def __init__(self, name: str, fmu_path: Path, unpacked=None):
         self.name, self.fmu_path = name, Path(fmu_path)
-        if not self.fmu_path.is_file():
-            raise FileNotFoundError(f"{name}: FMU {self.fmu_path} not found (run `fivebar build`)")
-        # unpacked as FmuInstance unpacks (controller.fmu_instance), only what running it needs, on a RAM disk
-        self.unpacked = Unpacked(self.fmu_path, "cengine", minimal=True)
+        if unpacked is None:
+            if not self.fmu_path.is_file():
+                raise FileNotFoundError(f"{name}: FMU {self.fmu_path} not found (run `fivebar build`)")
+            # unpacked as FmuInstance unpacks (controller.fmu_instance), only what running it needs: once into the
+            # cache, or (the cache off) on a RAM disk for this engine
+            unpacked = cengine_cache.unpacked(self.fmu_path) or Unpacked(self.fmu_path, "cengine", minimal=True)
+        self.unpacked = unpacked
         try:
             self.unpacked.require_cs(("2.0",), "the C engine")
         except Exception:
@@ -183,17 +187,20 @@ class CEngine:
     def __init__(self, plant_fmu: str | Path | None = None, controller_fmu: str | Path | None = None,
                  parameters: Mapping[str, Mapping[str, object]] | None = None,
                  connections: Iterable[tuple[str, str, str, str]] = system.CONNECTIONS,
-                 master: str = "gauss-seidel", debug: bool | None = None):
+                 master: str = "gauss-seidel", debug: bool | None = None, unpacked: Mapping[str, object] | None = None):
+        """unpacked: the components' FMUs already unpacked (from_ssp's, from the cache), by component name."""
         if master not in MASTERS:
             raise ValueError(f"master '{master}' must be one of {', '.join(MASTERS)}")
+        unpacked = unpacked or {}
         self.master = master
         self.parameters = {k: dict(v) for k, v in (parameters or {}).items()}
         self.debug, echo = debug_setting(debug)  # None: the process's (`fivebar --debug`), as controller.fmu_log
         self._lib = lib = _library()
         self._handle = None
-        self.plant = _Fmu(system.PLANT, Path(plant_fmu or system.fmu_path(system.PLANT)))
+        self.plant = _Fmu(system.PLANT, Path(plant_fmu or system.fmu_path(system.PLANT)), unpacked.get(system.PLANT))
         try:
-            self.controller = _Fmu(system.CONTROLLER, Path(controller_fmu or system.fmu_path(system.CONTROLLER)))
+            self.controller = _Fmu(system.CONTROLLER, Path(controller_fmu or system.fmu_path(system.CONTROLLER)),
+                                   unpacked.get(system.CONTROLLER))
         except Exception:
             self.plant.unpacked.close()
             raise
@@ -240,7 +247,17 @@ class CEngine:
     @classmethod
     def from_ssp(cls, ssp_path: str | Path = system.SSP_PATH, master: str = "gauss-seidel",
                  overrides: Mapping[str, object] | None = None) -> "CEngine":
-        """The FMUs, connections and bound parameter set of an .ssp (as ``CoSimulation.from_ssp``)."""
+        """The FMUs, connections and bound parameter set of an .ssp (as ``CoSimulation.from_ssp``): read once
+        into the cache (ssp.cengine_cache) and opened from there, or (the cache off) extracted for this engine."""
+        cached = cengine_cache.read_ssp(ssp_path)
+        if cached is not None:
+            params = cached.parameters
+            if overrides:
+                for comp, vals in system.split_overrides(dict(overrides)).items():
+                    params.setdefault(comp, {}).update(vals)
+            fmus = cached.fmus
+            return cls(fmus[system.PLANT].fmu_path, fmus[system.CONTROLLER].fmu_path, params, cached.connections,
+                       master, unpacked=fmus)
         from fivebar.ssp.ssp_builder import read_ssp
         spec = read_ssp(ssp_path)
         params = spec.parameters
@@ -271,6 +288,9 @@ class CEngine:
     def _grid(self, t_end: float, step: float, t0: float) -> int:
         if self._handle is None:
             raise CoSimulationError("the C engine is closed")
+        for f in (self.plant, self.controller):  # in use: the cache keeps the entries (ssp.cengine_cache.prune)
+            if isinstance(f.unpacked, cengine_cache.CachedFmu):
+                cengine_cache.touch(f.unpacked.dir)
         if not (step > 0 and t_end > t0):
             raise ValueError(f"need step > 0 and t_end > t0 (got step={step}, t0={t0}, t_end={t_end})")
         n = int(round((t_end - t0) / step))

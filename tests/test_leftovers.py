@@ -50,14 +50,17 @@ def test_a_command_leaves_nothing_in_the_temp_folder_or_ram_disk(name, tmp_path,
     assert left == {"temp folder": [], "RAM disk": []}, f"fivebar {' '.join(argv)} left {left}"
 
 
-def test_an_engine_never_closed_leaves_nothing_once_collected(ssp_path):
-    """A script that forgets close(): the unzipped FMUs go with the engine object."""
+def test_an_engine_never_closed_leaves_nothing_once_collected(ssp_path, monkeypatch, tmp_path):
+    """A script that forgets close(): the unzipped FMUs go with the engine object (the C engine's with its cache
+    off; with it on, ssp.cengine_cache's, it makes no folder of its own)."""
     import gc
 
     from fivebar.controller import tempdirs
+    from fivebar.ssp import cengine_cache
     from fivebar.ssp.cengine import CEngine
     from fivebar.ssp.master import CoSimulation
 
+    monkeypatch.setenv(cengine_cache.ENV, "off")
     for kind in (CEngine, CoSimulation):
         sim = kind.from_ssp(ssp_path)
         made = {Path(sim._tmp)} | {Path(d) for d in _unzip_dirs(sim)}
@@ -66,6 +69,17 @@ def test_an_engine_never_closed_leaves_nothing_once_collected(ssp_path):
         gc.collect()
         assert not [d for d in made if d.exists()], f"{kind.__name__} left {made} once collected"
     assert tempdirs.PREFIX == "fivebar-"
+    tmp, ram = tmp_path / "tmp", tmp_path / "shm"
+    for d in (tmp, ram):
+        d.mkdir()
+    monkeypatch.setenv(cengine_cache.ENV, str(tmp_path / "cache"))
+    monkeypatch.setenv("FIVEBAR_RAM_DIR", str(ram))
+    monkeypatch.setattr("tempfile.tempdir", str(tmp))
+    sim = CEngine.from_ssp(ssp_path)  # the cache's first entries: made through the temp folder, then moved
+    assert not hasattr(sim, "_tmp") and all(tmp_path / "cache" in Path(d).parents for d in _unzip_dirs(sim))
+    del sim
+    gc.collect()
+    assert _everything(tmp) == [] and _everything(ram) == []
 
 
 def _unzip_dirs(sim) -> list[str]:
