@@ -44,6 +44,25 @@ CAM_AGE_BIAS_TOL = 2e-3  # s, the +- range of the error of the reported age
 CAM_AGE_JITTER_MAX = 1e-3  # s, the timestamp jitter's std up to this
 
 
+# The campaign's plant step (issue 27), by the plant-accuracy study (`fivebar bench --section plant-accuracy`,
+# docs/performance.md: the largest error over the default scenario against a 1e-6 s reference, target 1e-9 m):
+# "dp54", the default: Dormand-Prince 5(4) with error control, tol 1e-8 and steps of at most 1e-3 s (3.3e-11 m, the
+# plant's doStep ~1.5 us); "rk4": the parameter set's fixed RK4 substeps (solver.h_max 1e-4 s: 1.8e-10 m, ~4.4 us;
+# the Python plant, pinocchio and the gateway's backend cross-check the FMU bit for bit on it). ``--set`` keys go
+# on top of either.
+PLANT_SOLVERS: dict[str, dict[str, float]] = {"dp54": {"solver.tol": 1e-8, "solver.h_max": 1e-3},
+                                              "rk4": {"solver.tol": 0.0}}
+PLANT_SOLVER = "dp54"
+
+
+def describe_solver(plant_solver: str) -> str:
+    """The campaign's plant step in words (the command's summary and the bench's rows say it)."""
+    if plant_solver == "rk4":
+        return "plant RK4 at the parameter set's solver.h_max"
+    return "plant Dormand-Prince 5(4) " + ", ".join(f"{k.split('.')[1]} {v:g}" for k, v in
+                                                   PLANT_SOLVERS[plant_solver].items())
+
+
 @dataclass(frozen=True)
 class RunSpec:
     index: int
@@ -332,11 +351,16 @@ def run_one(spec: RunSpec) -> dict:
 def make_specs(n: int, seed: int, laws: Iterable[str], estimators: Iterable[str], perturb: Sequence[str],
                trajectory: str | Path, engine: str = "c",
                overrides: dict[str, dict[str, object]] | None = None, calibrated: bool = False,
-               params: object = None, allow_other_robot: bool = False) -> list[RunSpec]:
+               params: object = None, allow_other_robot: bool = False,
+               plant_solver: str = PLANT_SOLVER) -> list[RunSpec]:
     """n runs per law x estimator; run i of every group shares its draws (paired comparison). overrides:
-    {"plant": {...}, "controller": {...}} applied to every run before its draws (``--set``); params: the robot
-    (default: the trajectory's own)."""
-    fixed = tuple((comp, k, v) for comp, vals in (overrides or {}).items() for k, v in sorted(vals.items()))
+    {"plant": {...}, "controller": {...}} applied to every run before its draws (``--set``), on top of the plant's
+    step `plant_solver` (PLANT_SOLVERS); params: the robot (default: the trajectory's own)."""
+    if plant_solver not in PLANT_SOLVERS:
+        raise ValueError(f"plant_solver '{plant_solver}' must be one of {', '.join(PLANT_SOLVERS)}")
+    overrides = dict(overrides or {})
+    overrides["plant"] = {**PLANT_SOLVERS[plant_solver], **overrides.get("plant", {})}
+    fixed = tuple((comp, k, v) for comp, vals in overrides.items() for k, v in sorted(vals.items()))
     specs = []
     for law in laws:
         for est in estimators:

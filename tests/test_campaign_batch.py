@@ -35,8 +35,8 @@ def test_a_seeded_chunk_gives_the_per_run_rows_run_for_run(fmu_build, monkeypatc
         draws, plant, ctrl, master = real_draw(seed, index, perturb, base, model)
         if index == 1:  # a value the plant refuses, inside a stretch of runs that set the same parameters
             plant["ee.m"] = -3.0
-        if index == 3:  # a controller the plant cannot follow: a discarded step (tests/test_plant_discard.py)
-            plant.update({"solver.h_max": 1e-4, "init.x": 0.053})
+        if index == 3:  # a controller the plant's RK4 cannot follow: a discarded step (tests/test_plant_discard.py)
+            plant.update({"solver.tol": 0.0, "solver.h_max": 1e-4, "init.x": 0.053})
             ctrl.update({"ctrl.tau_max": 1e5, "ctrl.Kp": 1e6, "ctrl.Kd": 2e3, "leg1.Ia": 1.0, "leg2.Ia": 1.0})
         return draws, plant, ctrl, master
 
@@ -137,3 +137,35 @@ def test_runs_csv_takes_a_later_column_without_dropping_it(tmp_path):
         back = list(csv.DictReader(f))
     assert back == [{"run": "0", "error": "calibration raised", "calibration_error_um": ""},
                     {"run": "1", "error": "", "calibration_error_um": "1.5"}]
+
+
+@pytest.mark.parametrize("estimator", ["ekf", "fused"])
+def test_the_default_dp54_plant_gives_the_rk4_campaigns_verdicts_run_for_run(fmu_build, estimator):
+    """The campaign's plant step (campaign.PLANT_SOLVER, Dormand-Prince at the accuracy study's 3.3e-11 m) judges a
+    seeded chunk as the fixed RK4 step before it did, run for run; the runs differ by what an encoder count moved
+    (the plant-accuracy study: ~1e-6 m in the closed loop), not by what a verdict sees."""
+    assert campaign.PLANT_SOLVER == "dp54"
+    perturb = campaign.IDEAL_CAMERA if estimator == "fused" else campaign.PERTURBATIONS
+    make = lambda solver: campaign.make_specs(8, 7, ["paper"], [estimator], perturb, TRAJ,  # noqa: E731
+                                              plant_solver=solver)
+    assert ("plant", "solver.tol", 1e-8) in make("dp54")[0].overrides == campaign.make_specs(
+        1, 7, ["paper"], [estimator], perturb, TRAJ)[0].overrides
+    try:
+        dp54, rk4 = campaign.run_chunk(make("dp54")), campaign.run_chunk(make("rk4"))
+    finally:
+        campaign.release_engines()
+    assert all(not r["error"] for r in dp54 + rk4)
+    verdict = lambda r: (r["run"], r["crossed"], r["modes_ok"], r["reason"], r["plant_discarded"])  # noqa: E731
+    assert [verdict(r) for r in dp54] == [verdict(r) for r in rk4]
+    assert {r["crossed"] for r in dp54} == {True, False} or estimator == "fused"  # the verdicts of both kinds
+    # mm: the two steps' runs differ (rms over the run: the peak may be the initial offset, the same in both), by
+    # less than a micrometre
+    diff = {k: max(abs(a[k] - b[k]) for a, b in zip(dp54, rk4)) for k in ("peak_error_mm", "rms_error_mm")}
+    assert 0 < diff["rms_error_mm"] and max(diff.values()) < 1e-3, diff
+
+
+def test_a_plant_solver_that_is_not_one_is_a_clear_error():
+    with pytest.raises(ValueError, match="dp54, rk4"):
+        campaign.make_specs(1, 1, ["paper"], ["ekf"], (), TRAJ, plant_solver="euler")
+    user = campaign.make_specs(1, 1, ["paper"], ["ekf"], (), TRAJ, overrides={"plant": {"solver.tol": 1e-7}})
+    assert dict(((c, k), v) for c, k, v in user[0].overrides)[("plant", "solver.tol")] == 1e-7  # --set on top

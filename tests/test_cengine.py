@@ -140,11 +140,11 @@ def test_campaign_set_overrides_reach_every_run_before_its_draws(fmu_build):
     traj = Scenario().trajectory
     bad = campaign.make_specs(1, 7, ["paper"], ["ekf"], ("payload",), traj,
                               overrides={"plant": {"solver.tol": 1e-20}, "controller": {}})
-    assert bad[0].overrides == (("plant", "solver.tol", 1e-20),)
+    assert dict(((c, k), v) for c, k, v in bad[0].overrides)[("plant", "solver.tol")] == 1e-20  # on the default
     row = campaign.run_campaign(bad, serial=True)[0][0]
     assert "solver.tol = 1e-20" in row["error"] and row["crossed"] is None  # an error, not judged (issue 14)
     # a valid override (Dormand-Prince) runs, the draws still apply (payload), and the result is close to RK4's
-    specs = {k: campaign.make_specs(1, 7, ["paper"], ["ekf"], ("payload",), traj, overrides=o)
+    specs = {k: campaign.make_specs(1, 7, ["paper"], ["ekf"], ("payload",), traj, overrides=o, plant_solver="rk4")
              for k, o in (("rk4", None), ("dp54", {"plant": {"solver.tol": 1e-8, "solver.h_max": 1e-3}}))}
     rows = {k: campaign.run_campaign(v, serial=True)[0][0] for k, v in specs.items()}
     assert rows["rk4"]["payload"] == rows["dp54"]["payload"] > 0

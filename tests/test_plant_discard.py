@@ -76,8 +76,10 @@ def test_a_campaign_counts_a_discarded_run_as_not_crossed_and_reports_the_rate_o
     fails = FAILS.parameters()
     overrides = {c: {k: fails[c][k] for k in (FAILS.plant_overrides if c == "plant" else FAILS.controller_overrides)}
                  for c in ("plant", "controller")}
-    specs = campaign.make_specs(1, 3, ["paper"], ["ekf"], (), traj, overrides=overrides)
-    specs += campaign.make_specs(1, 3, ["paper"], ["ekf"], (), traj)  # one sane run beside it
+    # FAILS is a fixed-step case (RK4 at 1e-4 s; Dormand-Prince's error control integrates it), beside one sane run
+    # on the campaign's default step
+    specs = campaign.make_specs(1, 3, ["paper"], ["ekf"], (), traj, overrides=overrides, plant_solver="rk4")
+    specs += campaign.make_specs(1, 3, ["paper"], ["ekf"], (), traj)
     rows, _ = campaign.run_campaign(specs, serial=True)
     bad, good = rows
     assert bad["crossed"] is False and bad["plant_discarded"] and bad["error"] == ""

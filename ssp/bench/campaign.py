@@ -25,16 +25,15 @@ def section_campaign(quick: bool, build, scenario=None) -> dict:
     on 1 and 2 workers, against the FMPy master on 2: runs/s, alternated campaign by campaign."""
     from dask.distributed import LocalCluster
 
-    from fivebar.ssp.campaign import PERTURBATIONS, make_specs, run_campaign
+    from fivebar.ssp.campaign import PERTURBATIONS, PLANT_SOLVER, make_specs, run_campaign
 
     sc = reference_run(scenario)["scenario"]
     runs, reps = (8, 2) if quick else (24, 3)
     fmpy_runs = 2 if quick else 4  # per worker: the FMPy master is several times slower
-    dp54 = {"plant": dict(DP54_SETTINGS)}
-    # key: (workers, engine, runs per worker, overrides, estimator)
-    plan = {"c1": (1, "c", runs, None, "ekf"), "c2": (2, "c", runs, None, "ekf"),
-            "c2_fused": (2, "c", runs, None, "fused"), "c2_dp54": (2, "c", runs, dp54, "ekf"),
-            "c2_dp54_fused": (2, "c", runs, dp54, "fused"), "fmpy2": (2, "fmpy", fmpy_runs, None, "ekf")}
+    # key: (workers, engine, runs per worker, the plant's step (ssp.campaign.PLANT_SOLVERS), estimator)
+    plan = {"c1": (1, "c", runs, "rk4", "ekf"), "c2": (2, "c", runs, "rk4", "ekf"),
+            "c2_fused": (2, "c", runs, "rk4", "fused"), "c2_dp54": (2, "c", runs, "dp54", "ekf"),
+            "c2_dp54_fused": (2, "c", runs, "dp54", "fused"), "fmpy2": (2, "fmpy", fmpy_runs, "rk4", "ekf")}
     tput: dict[str, list[float]] = {k: [] for k in plan}
     run_walls: dict[str, list[float]] = {k: [] for k in plan}
     quiet = logging.getLogger("distributed")
@@ -42,15 +41,15 @@ def section_campaign(quick: bool, build, scenario=None) -> dict:
     quiet.setLevel(logging.WARNING)  # the scheduler's and nannies' INFO lines would bury the table
     clusters = {w: LocalCluster(n_workers=w, threads_per_worker=1, processes=True, dashboard_address=":0",
                                 silence_logs=logging.WARNING) for w in (1, 2)}
-    specs_of = lambda seed, w, engine, per, over, est: make_specs(  # noqa: E731
-        per * w, seed, ["paper"], [est], PERTURBATIONS, sc.trajectory, engine, over, params=sc.params,
-        allow_other_robot=sc.allow_other_robot)
+    specs_of = lambda seed, w, engine, per, solver, est: make_specs(  # noqa: E731
+        per * w, seed, ["paper"], [est], PERTURBATIONS, sc.trajectory, engine, params=sc.params,
+        allow_other_robot=sc.allow_other_robot, plant_solver=solver)
     try:
-        for w, engine, _, over, est in plan.values():  # warm-up: imports and each worker's engine
-            run_campaign(specs_of(99, w, engine, 2, over, est), scheduler=clusters[w].scheduler_address)
+        for w, engine, _, solver, est in plan.values():  # warm-up: imports and each worker's engine
+            run_campaign(specs_of(99, w, engine, 2, solver, est), scheduler=clusters[w].scheduler_address)
         for rep in range(reps):  # alternated, the same draws (seed) in each
-            for key, (w, engine, per, over, est) in plan.items():
-                rows, wall = run_campaign(specs_of(1 + rep, w, engine, per, over, est),
+            for key, (w, engine, per, solver, est) in plan.items():
+                rows, wall = run_campaign(specs_of(1 + rep, w, engine, per, solver, est),
                                           scheduler=clusters[w].scheduler_address)
                 bad = [r["error"] for r in rows if r["error"]]
                 if bad:
@@ -75,7 +74,10 @@ def section_campaign(quick: bool, build, scenario=None) -> dict:
     out["cpu_parallel_speedup"] = cpu_parallel_speedup(3 if quick else 5)
     rk4 = f"plant RK4 h_max {sc.parameters()[system.PLANT].get('solver.h_max', 1e-4):g} s"
     dp = "plant DP54 " + ", ".join(f"{k.split('.')[1]} {v:g}" for k, v in DP54_SETTINGS.items())
-    rows = [row("campaign throughput, C engine, ekf, 2 workers (alt: 1) [runs/s]", _fmt(out["runs_per_s_c2"], "/s"),
+    rk4, dp = (x + (" (the campaign's default)" if key == PLANT_SOLVER else "")
+               for x, key in ((rk4, "rk4"), (dp, "dp54")))
+    rows = [row("campaign throughput, C engine, ekf, plant RK4, 2 workers (alt: 1) [runs/s]",
+                _fmt(out["runs_per_s_c2"], "/s"),
                 _fmt(out["runs_per_s_c1"], "/s"), _fmt(out["speedup_2_vs_1"], "x"))]
     for key, est, solver in (("c2", "ekf", rk4), ("c2_fused", "fused", rk4), ("c2_dp54", "ekf", dp),
                              ("c2_dp54_fused", "fused", dp)):
@@ -87,14 +89,17 @@ def section_campaign(quick: bool, build, scenario=None) -> dict:
                         _fmt(out[f"runs_per_s_{key}"], "/s"), alt, ratio, f">= {CAMPAIGN_RUNS_TARGET:g} runs/s",
                         out[f"runs_per_s_{key}"]["median"] >= CAMPAIGN_RUNS_TARGET))
     pc = out["per_run_vs_chunk"]
-    rows.append(row("campaign, one process, fused: a chunk (alt: run by run, as before) [ms per run]",
+    default = f"plant {'DP54' if PLANT_SOLVER == 'dp54' else 'RK4'} (the default)"
+    rows.append(row(f"campaign, one process, fused, {default}: a chunk (alt: run by run, as before) [ms per run]",
                     _fmt(pc["chunk_ms"], " ms"), _fmt(pc["per_run_ms"], " ms"), _fmt(pc["per_run_vs_chunk"], "x")))
     lc = out["c_vs_libcosim"]
     if "skipped" in lc:
-        rows.append(row("campaign, one process, ekf: C engine chunk (alt: libcosim, same runs) [ms per run]", "-",
+        rows.append(row(f"campaign, one process, ekf, {default}: C engine chunk (alt: libcosim, same runs) "
+                        "[ms per run]", "-",
                         f"skipped: {lc['skipped']}"))
     else:
-        rows.append(row(f"campaign, one process, ekf: C engine chunk (alt: libcosim, same runs; verdicts equal "
+        rows.append(row(f"campaign, one process, ekf, {default}: C engine chunk (alt: libcosim, same runs; "
+                        f"verdicts equal "
                         f"{lc['same_verdicts']}/{lc['runs']}) [ms per run]", _fmt(lc["c_ms"], " ms"),
                         _fmt(lc["libcosim_ms"], " ms"), _fmt(lc["libcosim_vs_c"], "x")))
     rows.append(row("machine: 2 CPU-bound processes vs 1 (what 2 workers can give)", "-", "-",

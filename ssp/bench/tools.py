@@ -16,10 +16,12 @@ import numpy as np
 
 from fivebar.ssp import system
 from fivebar.ssp.bench.table import row, stats
+from fivebar.ssp.campaign import PLANT_SOLVERS
 
 
-# the plant setting of the work-precision study (ssp/bench/accuracy.py): <= 1e-9 m over the scenario
-DP54_SETTINGS = {"solver.tol": 1e-8, "solver.h_max": 1e-3}
+# the plant setting of the work-precision study (ssp/bench/accuracy.py): <= 1e-9 m over the scenario; the
+# campaign's default plant step
+DP54_SETTINGS = dict(PLANT_SOLVERS["dp54"])
 
 
 def _tools_bin() -> Path:
@@ -229,7 +231,7 @@ def libcosim_campaign(specs: list, ssp: Path) -> tuple[list, float]:
     log_output_level(CosimLogLevel.ERROR)
     types = {c: {v.name: v.type for v in read_model_description(str(system.fmu_path(c))).modelVariables}
              for c in (system.PLANT, system.CONTROLLER)}
-    _, base = campaign._base(specs[0])
+    fixed, base = campaign._base(specs[0])  # the fixed overrides (the plant's step, --set) as initial values too
     model, plan, t_end = base.parameters(), base.plan, base.t_end
     n = int(round(t_end / base.step))
     grid = base.step * np.arange(n)
@@ -244,7 +246,8 @@ def libcosim_campaign(specs: list, ssp: Path) -> tuple[list, float]:
             ex = CosimExecution.from_ssp_file(ssp_path=d)
             idx = {i.name.decode(): i.index for i in ex.slave_infos()}
             vrs = {c: {v.name.decode(): v.reference for v in ex.slave_variables(idx[c])} for c in idx}
-            for comp, vals in ((system.PLANT, plant), (system.CONTROLLER, ctrl)):
+            for comp, vals in ((system.PLANT, {**fixed[system.PLANT], **plant}),
+                               (system.CONTROLLER, {**fixed[system.CONTROLLER], **ctrl})):
                 for k, v in vals.items():
                     kind = types[comp][k]
                     if kind == "Real":

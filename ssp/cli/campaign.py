@@ -7,8 +7,8 @@ import json
 from pathlib import Path
 
 from fivebar.controller import pose_sources
-from fivebar.ssp.campaign import (PERTURBATIONS, SUMMARY_KEYS, format_summary, make_specs, parse_perturb, run_campaign,
-                          summarize)
+from fivebar.ssp.campaign import (PERTURBATIONS, PLANT_SOLVER, PLANT_SOLVERS, SUMMARY_KEYS, describe_solver,
+                                  format_summary, make_specs, parse_perturb, run_campaign, summarize)
 from fivebar.ssp.campaign_files import RunsCsv, write_outputs
 from fivebar.ssp.scenario import ESTIMATORS
 
@@ -43,6 +43,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--serial", action="store_true", help="run in this process, without dask")
     p.add_argument("--engine", default="c", choices=["c", "fmpy"],
                    help="c: the C co-simulation engine (default); fmpy: the FMPy master (same results)")
+    p.add_argument("--plant-solver", choices=sorted(PLANT_SOLVERS), default=PLANT_SOLVER,
+                   help="the plant's step: dp54, Dormand-Prince 5(4) at tol 1e-8, h_max 1e-3 s (default; the "
+                        "plant-accuracy study's setting, 3.3e-11 m), or rk4, fixed RK4 substeps of the parameter "
+                        "set's solver.h_max (1e-4 s: 1.8e-10 m, ~3x the cost); --set goes on top")
     p.add_argument("--set", type=ca.ASSIGNMENT, action="append", default=[], metavar="COMPONENT.NAME=VALUE",
                    help="override for every run before its draws, e.g. plant.solver.tol=1e-8 (repeatable)")
     p.add_argument("--out", type=ca.output_dir, default="results/campaign")
@@ -63,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
                          f"{sc.robot.model.name} has none yet: run the campaign without --calibrate")
     specs = make_specs(args.runs, args.seed, args.laws, args.estimators, args.perturb, sc.trajectory, args.engine,
                        parse_sets(args.set), calibrated=getattr(args, "calibrate", False), params=args.params,
-                       allow_other_robot=args.allow_other_robot)
+                       allow_other_robot=args.allow_other_robot, plant_solver=args.plant_solver)
     # the rows go to runs.csv as they come; only what the summary needs stays in memory (flat over 10^4 runs)
     with RunsCsv(Path(args.out) / "runs.csv") as runs:
         rows, wall = run_campaign(specs, args.workers, args.scheduler, args.serial, progress=not args.json,
@@ -71,10 +75,12 @@ def run(args: argparse.Namespace) -> int:
     summary = summarize(rows)
     files = write_outputs(rows, summary, Path(args.out), runs_written=runs.path)
     if args.json:
-        print(json.dumps({"summary": summary, "wall_s": wall, "files": {k: str(v) for k, v in files.items()}},
-                         indent=2))
+        print(json.dumps({"summary": summary, "wall_s": wall, "plant_solver": args.plant_solver,
+                          "files": {k: str(v) for k, v in files.items()}}, indent=2))
     else:
         print(format_summary(summary, wall, len(rows)))
+        sets = ", ".join(f"{k}={v}" for k, v in args.set) or "none"
+        print(f"{describe_solver(args.plant_solver)} (--plant-solver); --set: {sets}")
         for r in [r for r in rows if r.get("error")][:10]:
             print(f"error in run {r['run']} ({r['law']}/{r['estimator']}): {r['error']}")
         print(f"wrote {files['runs']}, {files['summary']}, {files['histogram']}")
