@@ -150,6 +150,9 @@ def draw(seed: int, index: int, perturb: Sequence[str], base: Scenario, model: d
 
 _CAL_SIM = None  # the calibration runs' CoSimulation of a worker (campaign --calibrate)
 _WORKER_SIM = None  # one engine per worker process (of the kind the runs ask for), reused between runs
+# per worker process, a chunk group's scenario as read from its files (robot, trajectory, sidecar), until
+# release_engines ends the campaign: the chunks after the first read nothing
+_SCENARIOS: dict[tuple, "_ChunkScenario"] = {}
 
 
 def release_engines() -> None:
@@ -163,6 +166,7 @@ def release_engines() -> None:
         except Exception:
             pass
     _WORKER_SIM = _CAL_SIM = None
+    _SCENARIOS.clear()
 
 
 def _unjudged() -> dict:
@@ -223,6 +227,31 @@ def _group(spec: RunSpec) -> tuple:
             repr(spec.params), spec.allow_other_robot)
 
 
+@dataclass(frozen=True)
+class _ChunkScenario:
+    """What every run of a chunk group shares, read once per worker (campaign._SCENARIOS)."""
+
+    base: Scenario
+    model: dict
+    plan: object
+    t_end: float
+    tau_max: float
+
+
+def _chunk_scenario(spec: RunSpec) -> _ChunkScenario:
+    key = _group(spec)
+    hit = _SCENARIOS.get(key)
+    if hit is None:
+        _, base = _base(spec)
+        model = base.parameters()
+        hit = _ChunkScenario(base, model, base.plan, base.t_end,
+                             float(model["controller"].get("ctrl.tau_max", 4.0)))  # as Scenario.tau_max
+        if len(_SCENARIOS) >= 16:  # a long-lived worker of many campaigns' groups
+            _SCENARIOS.clear()
+        _SCENARIOS[key] = hit
+    return hit
+
+
 def run_chunk(specs: Sequence[RunSpec]) -> list[dict]:
     """Run campaign members that share everything but their index and seed (``_group``) in as few calls of the C
     engine as their draws allow (ssp.cengine.CEngine.run_batch: the worker's FMU instances reset between runs,
@@ -237,12 +266,11 @@ def run_chunk(specs: Sequence[RunSpec]) -> list[dict]:
     if specs[0].engine != "c" or specs[0].calibrated:
         return [run_one(s) for s in specs]
     t0 = time.perf_counter()
-    _, base = _base(specs[0])
     try:
-        model = base.parameters()
-        plan, t_end = base.plan, base.t_end
+        shared = _chunk_scenario(specs[0])
     except Exception:  # the robot or its files refused: each run's row says why, as run_one's
         return [run_one(s) for s in specs]
+    base, model = shared.base, shared.model
     drawn = [draw(s.seed, s.index, s.perturb, base, model) for s in specs]
     # one engine call per stretch of runs that set the same parameters on the same master
     key = lambda d: (d[3], tuple(sorted(d[1])), tuple(sorted(d[2])))  # noqa: E731
@@ -252,7 +280,7 @@ def run_chunk(specs: Sequence[RunSpec]) -> list[dict]:
         stop = start + 1
         while stop < len(specs) and key(drawn[stop]) == key(drawn[start]):
             stop += 1
-        rows += _run_stretch(specs[start:stop], drawn[start:stop], base, model, plan, t_end)
+        rows += _run_stretch(specs[start:stop], drawn[start:stop], shared)
         start = stop
     share = (time.perf_counter() - t0 - sum(r["wall_s"] for r in rows)) / len(rows)
     for r in rows:  # the Python around the engine, shared out over the chunk's runs
@@ -260,11 +288,11 @@ def run_chunk(specs: Sequence[RunSpec]) -> list[dict]:
     return rows
 
 
-def _run_stretch(specs: list[RunSpec], drawn: list[tuple], base: Scenario, model: dict, plan, t_end: float
-                 ) -> list[dict]:
+def _run_stretch(specs: list[RunSpec], drawn: list[tuple], shared: _ChunkScenario) -> list[dict]:
     """Runs that set the same parameters on the same master: one CEngine.run_batch, one judge_batch over the runs
     that reached their end."""
     from fivebar.ssp.run import RECORDED, judge_batch
+    base, model, plan, t_end = shared.base, shared.model, shared.plan, shared.t_end
     master = drawn[0][3]
     vary = [("plant", k) for k in sorted(drawn[0][1])] + [("controller", k) for k in sorted(drawn[0][2])]
     try:
@@ -276,7 +304,7 @@ def _run_stretch(specs: list[RunSpec], drawn: list[tuple], base: Scenario, model
         engine.master = master
         batch = engine.run_batch(t_end, vary, values, RECORDED, step=base.step)
         done = [i for i, e in enumerate(batch.errors) if e is None]
-        limit = base.tau_max  # the torque limit each run's controller was given (a draw may set it)
+        limit = shared.tau_max  # the torque limit each run's controller was given (a draw may set it)
         tau_max = np.array([float(drawn[i][2].get("ctrl.tau_max", limit)) for i in done])
         ended = SimpleNamespace(time=batch.time, signals={k: v[done] for k, v in batch.signals.items()})
         verdicts = dict(zip(done, judge_batch(ended, plan, tau_max))) if done else {}

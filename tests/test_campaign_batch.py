@@ -169,3 +169,19 @@ def test_a_plant_solver_that_is_not_one_is_a_clear_error():
         campaign.make_specs(1, 1, ["paper"], ["ekf"], (), TRAJ, plant_solver="euler")
     user = campaign.make_specs(1, 1, ["paper"], ["ekf"], (), TRAJ, overrides={"plant": {"solver.tol": 1e-7}})
     assert dict(((c, k), v) for c, k, v in user[0].overrides)[("plant", "solver.tol")] == 1e-7  # --set on top
+
+
+def test_a_worker_reads_a_groups_scenario_once_per_campaign(fmu_build, monkeypatch):
+    reads = []
+    real = Scenario.parameters
+    monkeypatch.setattr(Scenario, "parameters", lambda self: reads.append(1) or real(self))
+    specs = campaign.make_specs(4, 3, ["paper"], ["ekf"], ("payload",), TRAJ)
+    try:
+        first = campaign.run_chunk(specs[:2]) + campaign.run_chunk(specs[2:])
+        assert len(reads) == 1  # the robot's files, the trajectory's sidecar: read for the first chunk only
+    finally:
+        campaign.release_engines()  # the campaign's end: the next one reads its files again
+    again = campaign.run_chunk(specs)
+    campaign.release_engines()
+    assert len(reads) == 2 and [(r["crossed"], r["peak_error_mm"]) for r in first] == \
+        [(r["crossed"], r["peak_error_mm"]) for r in again]
