@@ -95,7 +95,7 @@ def _state_text(proto: str, v: float) -> str:
 
 
 def fault_detail(gw: Any, r: FaultRec, errors: list[str]) -> str:
-    """The words of a fault the C cycle reported as numbers (faults' words, the Python cycle's)."""
+    """The words of a fault the C cycle reported as numbers (``faults``' words, the start-up's and the safe stop's)."""
     f = FAULTS[r.fault]
     ax = gw.cfg.axes[r.axis] if r.axis >= 0 else None
     a, b = r.a, r.b
@@ -162,8 +162,10 @@ def drain(gw: Any, running: bool = True) -> None:
         clock.last_late = late
         if late > gw.cfg.period:
             gw.late_log.append((k, late))
-        gw.cost.append(float(r[R["total"]]), float(r[R["ctrl"]]), 0.0, 0.0, float(r[R["wait"]]))
+        plant, drives = p.world_cost[(p.rows_done - 1) % len(p.world_cost)]  # 0 unless drives in process
+        gw.cost.append(float(r[R["total"]]), float(r[R["ctrl"]]), float(plant), float(drives), float(r[R["wait"]]))
         gw.judged.append(float(r[R["t"]]), float(r[R["tau_ctrl1"]]), float(r[R["tau_ctrl2"]]), float(r[R["status"]]))
+        gw.meas_age.append(float(r[R["t"]]), float(r[R["age1"]]), float(r[R["age2"]]))
         pay = [("" if math.isnan(v) else (int(v) if proto == "cia402" else float(v)))
                for v in (r[R["payload1"]], r[R["payload2"]])]
         fault = FAULTS[int(r[R["fault"]])]
@@ -237,6 +239,7 @@ def absorb(gw: Any) -> None:
         w.last_raw = a.last_raw if a.has_last_raw else None
         w.last_q = a.last_q if a.has_last_q else None
         w.last_q_t = a.last_q_t
+        w.t_sample = a.t_sample
     errors = arrays["errors"]
     fr = arrays["faults"]
     for j in range(max(0, c.fault_count - len(fr)), c.fault_count):
