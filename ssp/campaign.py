@@ -44,6 +44,25 @@ CAM_AGE_BIAS_TOL = 2e-3  # s, the +- range of the error of the reported age
 CAM_AGE_JITTER_MAX = 1e-3  # s, the timestamp jitter's std up to this
 
 
+# The campaign's plant step (issue 27), by the plant-accuracy study (`fivebar bench --section plant-accuracy`,
+# docs/performance.md: the largest error over the default scenario against a 1e-6 s reference, target 1e-9 m):
+# "dp54", the default: Dormand-Prince 5(4) with error control, tol 1e-8 and steps of at most 1e-3 s (3.3e-11 m, the
+# plant's doStep ~1.5 us); "rk4": the parameter set's fixed RK4 substeps (solver.h_max 1e-4 s: 1.8e-10 m, ~4.4 us;
+# the Python plant, pinocchio and the gateway's backend cross-check the FMU bit for bit on it). ``--set`` keys go
+# on top of either.
+PLANT_SOLVERS: dict[str, dict[str, float]] = {"dp54": {"solver.tol": 1e-8, "solver.h_max": 1e-3},
+                                              "rk4": {"solver.tol": 0.0}}
+PLANT_SOLVER = "dp54"
+
+
+def describe_solver(plant_solver: str) -> str:
+    """The campaign's plant step in words (the command's summary and the bench's rows say it)."""
+    if plant_solver == "rk4":
+        return "plant RK4 at the parameter set's solver.h_max"
+    return "plant Dormand-Prince 5(4) " + ", ".join(f"{k.split('.')[1]} {v:g}" for k, v in
+                                                   PLANT_SOLVERS[plant_solver].items())
+
+
 @dataclass(frozen=True)
 class RunSpec:
     index: int
@@ -131,6 +150,9 @@ def draw(seed: int, index: int, perturb: Sequence[str], base: Scenario, model: d
 
 _CAL_SIM = None  # the calibration runs' CoSimulation of a worker (campaign --calibrate)
 _WORKER_SIM = None  # one engine per worker process (of the kind the runs ask for), reused between runs
+# per worker process, a chunk group's scenario as read from its files (robot, trajectory, sidecar), until
+# release_engines ends the campaign: the chunks after the first read nothing
+_SCENARIOS: dict[tuple, "_ChunkScenario"] = {}
 
 
 def release_engines() -> None:
@@ -144,6 +166,7 @@ def release_engines() -> None:
         except Exception:
             pass
     _WORKER_SIM = _CAL_SIM = None
+    _SCENARIOS.clear()
 
 
 def _unjudged() -> dict:
@@ -204,6 +227,31 @@ def _group(spec: RunSpec) -> tuple:
             repr(spec.params), spec.allow_other_robot)
 
 
+@dataclass(frozen=True)
+class _ChunkScenario:
+    """What every run of a chunk group shares, read once per worker (campaign._SCENARIOS)."""
+
+    base: Scenario
+    model: dict
+    plan: object
+    t_end: float
+    tau_max: float
+
+
+def _chunk_scenario(spec: RunSpec) -> _ChunkScenario:
+    key = _group(spec)
+    hit = _SCENARIOS.get(key)
+    if hit is None:
+        _, base = _base(spec)
+        model = base.parameters()
+        hit = _ChunkScenario(base, model, base.plan, base.t_end,
+                             float(model["controller"].get("ctrl.tau_max", 4.0)))  # as Scenario.tau_max
+        if len(_SCENARIOS) >= 16:  # a long-lived worker of many campaigns' groups
+            _SCENARIOS.clear()
+        _SCENARIOS[key] = hit
+    return hit
+
+
 def run_chunk(specs: Sequence[RunSpec]) -> list[dict]:
     """Run campaign members that share everything but their index and seed (``_group``) in as few calls of the C
     engine as their draws allow (ssp.cengine.CEngine.run_batch: the worker's FMU instances reset between runs,
@@ -218,12 +266,11 @@ def run_chunk(specs: Sequence[RunSpec]) -> list[dict]:
     if specs[0].engine != "c" or specs[0].calibrated:
         return [run_one(s) for s in specs]
     t0 = time.perf_counter()
-    _, base = _base(specs[0])
     try:
-        model = base.parameters()
-        plan, t_end = base.plan, base.t_end
+        shared = _chunk_scenario(specs[0])
     except Exception:  # the robot or its files refused: each run's row says why, as run_one's
         return [run_one(s) for s in specs]
+    base, model = shared.base, shared.model
     drawn = [draw(s.seed, s.index, s.perturb, base, model) for s in specs]
     # one engine call per stretch of runs that set the same parameters on the same master
     key = lambda d: (d[3], tuple(sorted(d[1])), tuple(sorted(d[2])))  # noqa: E731
@@ -233,7 +280,7 @@ def run_chunk(specs: Sequence[RunSpec]) -> list[dict]:
         stop = start + 1
         while stop < len(specs) and key(drawn[stop]) == key(drawn[start]):
             stop += 1
-        rows += _run_stretch(specs[start:stop], drawn[start:stop], base, model, plan, t_end)
+        rows += _run_stretch(specs[start:stop], drawn[start:stop], shared)
         start = stop
     share = (time.perf_counter() - t0 - sum(r["wall_s"] for r in rows)) / len(rows)
     for r in rows:  # the Python around the engine, shared out over the chunk's runs
@@ -241,11 +288,11 @@ def run_chunk(specs: Sequence[RunSpec]) -> list[dict]:
     return rows
 
 
-def _run_stretch(specs: list[RunSpec], drawn: list[tuple], base: Scenario, model: dict, plan, t_end: float
-                 ) -> list[dict]:
+def _run_stretch(specs: list[RunSpec], drawn: list[tuple], shared: _ChunkScenario) -> list[dict]:
     """Runs that set the same parameters on the same master: one CEngine.run_batch, one judge_batch over the runs
     that reached their end."""
     from fivebar.ssp.run import RECORDED, judge_batch
+    base, model, plan, t_end = shared.base, shared.model, shared.plan, shared.t_end
     master = drawn[0][3]
     vary = [("plant", k) for k in sorted(drawn[0][1])] + [("controller", k) for k in sorted(drawn[0][2])]
     try:
@@ -257,7 +304,7 @@ def _run_stretch(specs: list[RunSpec], drawn: list[tuple], base: Scenario, model
         engine.master = master
         batch = engine.run_batch(t_end, vary, values, RECORDED, step=base.step)
         done = [i for i, e in enumerate(batch.errors) if e is None]
-        limit = base.tau_max  # the torque limit each run's controller was given (a draw may set it)
+        limit = shared.tau_max  # the torque limit each run's controller was given (a draw may set it)
         tau_max = np.array([float(drawn[i][2].get("ctrl.tau_max", limit)) for i in done])
         ended = SimpleNamespace(time=batch.time, signals={k: v[done] for k, v in batch.signals.items()})
         verdicts = dict(zip(done, judge_batch(ended, plan, tau_max))) if done else {}
@@ -332,11 +379,16 @@ def run_one(spec: RunSpec) -> dict:
 def make_specs(n: int, seed: int, laws: Iterable[str], estimators: Iterable[str], perturb: Sequence[str],
                trajectory: str | Path, engine: str = "c",
                overrides: dict[str, dict[str, object]] | None = None, calibrated: bool = False,
-               params: object = None, allow_other_robot: bool = False) -> list[RunSpec]:
+               params: object = None, allow_other_robot: bool = False,
+               plant_solver: str = PLANT_SOLVER) -> list[RunSpec]:
     """n runs per law x estimator; run i of every group shares its draws (paired comparison). overrides:
-    {"plant": {...}, "controller": {...}} applied to every run before its draws (``--set``); params: the robot
-    (default: the trajectory's own)."""
-    fixed = tuple((comp, k, v) for comp, vals in (overrides or {}).items() for k, v in sorted(vals.items()))
+    {"plant": {...}, "controller": {...}} applied to every run before its draws (``--set``), on top of the plant's
+    step `plant_solver` (PLANT_SOLVERS); params: the robot (default: the trajectory's own)."""
+    if plant_solver not in PLANT_SOLVERS:
+        raise ValueError(f"plant_solver '{plant_solver}' must be one of {', '.join(PLANT_SOLVERS)}")
+    overrides = dict(overrides or {})
+    overrides["plant"] = {**PLANT_SOLVERS[plant_solver], **overrides.get("plant", {})}
+    fixed = tuple((comp, k, v) for comp, vals in overrides.items() for k, v in sorted(vals.items()))
     specs = []
     for law in laws:
         for est in estimators:
