@@ -130,14 +130,35 @@ def linearise(p: FiveBarParams, working_modes: tuple[int, int], x: np.ndarray, v
     return f.T, A, B
 
 
+def expm_stack(E: np.ndarray) -> np.ndarray:
+    """exp(E_k) of a stack of square matrices (N, n, n) at once: each scaled by 2^-s_k to a 1-norm <= 1/4,
+    Taylor's polynomial of degree 16 (truncation < 1e-25 relative) in Horner's form, s_k squarings.
+    scipy.linalg.expm's numbers to round-off (tests: a few ulp at the zero-order hold's norms) in numpy's batched
+    products: scipy loops over the stack in Python (4600 matrices, ~0.5 s of `fivebar plan`)."""
+    E = np.asarray(E, dtype=float)
+    if not np.all(np.isfinite(E)):
+        raise ValueError("expm_stack: the matrices have non-finite entries")
+    norm = np.abs(E).sum(axis=-2).max(axis=-1)
+    s = np.where(norm > 0.25, np.ceil(np.log2(np.maximum(norm, 0.25) / 0.25)), 0.0).astype(int)
+    X = E / np.ldexp(1.0, s)[:, None, None]
+    eye = np.eye(E.shape[-1])
+    R = eye + X / 16.0
+    for k in range(15, 0, -1):
+        R = eye + (X @ R) / k
+    for j in range(int(s.max(initial=0))):
+        sq = s > j
+        R[sq] = R[sq] @ R[sq]
+    return R
+
+
 def riccati(A: np.ndarray, B: np.ndarray, dt: float, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
     """K (N, 2, 4) of the finite-horizon LQR along (A_k, B_k), backwards from the infinite-horizon P at the end."""
-    from scipy.linalg import expm, solve_discrete_are
+    from scipy.linalg import solve_discrete_are
     N = len(A)
     Qd, Rd = Q * dt, R * dt
     E = np.zeros((N, 6, 6))
     E[:, :4, :4], E[:, :4, 4:] = A * dt, B * dt
-    Ed = expm(E)  # zero-order hold of every step at once
+    Ed = expm_stack(E)  # zero-order hold of every step at once
     Ad, Bd = Ed[:, :4, :4], Ed[:, :4, 4:]
     P = solve_discrete_are(Ad[-1], Bd[-1], Qd, Rd)
     K = np.empty((N, 2, 4))
@@ -285,4 +306,4 @@ def status_beside(trajectory_csv: str | Path, table: trj.TrajectoryTable) -> dic
 
 
 __all__ = ["GainSchedule", "GainScheduleError", "schedule_path", "compute", "write", "write_for", "load", "check",
-           "load_for", "status_beside", "linearise", "riccati", "fnv1a64", "SUFFIX", "Q_POS", "Q_VEL", "R_TAU"]
+           "load_for", "status_beside", "linearise", "expm_stack", "riccati", "fnv1a64", "SUFFIX", "Q_POS", "Q_VEL", "R_TAU"]

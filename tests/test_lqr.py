@@ -87,6 +87,23 @@ def test_the_riccati_gain_of_a_double_integrator_is_the_textbook_one():
     assert np.allclose(K[0, 1, [1, 3]], (kp, kd), rtol=5e-2)
 
 
+
+def test_the_stacked_exponential_is_scipys():
+    """lqr.expm_stack (the zero-order hold of every step in one batched product) against scipy.linalg.expm, one
+    matrix at a time, on matrices of the zero-order hold's shape with 1-norms from 1e-4 to 5 (the default
+    trajectory's reach ~1.7): within 50 ulp of the largest entry (the two differ by round-off: measured <= 8 ulp)."""
+    from scipy.linalg import expm
+    rng = np.random.default_rng(7)
+    E = np.zeros((40, 6, 6))
+    E[:, :4, :] = rng.normal(size=(40, 4, 6))
+    E *= np.logspace(-4, math.log10(5.0), 40)[:, None, None] / np.abs(E).sum(axis=1).max(axis=-1)[:, None, None]
+    got = lqr.expm_stack(E)
+    for k in range(len(E)):
+        want = expm(E[k])
+        assert np.abs(got[k] - want).max() <= 50 * np.finfo(float).eps * np.abs(want).max(), k
+    with pytest.raises(ValueError, match="non-finite"):
+        lqr.expm_stack(np.full((1, 2, 2), np.nan))
+
 @pytest.mark.parametrize("name,robot", SHIPPED)
 def test_each_shipped_schedule_is_its_trajectorys(name, robot):
     """`fivebar check` passes each shipped schedule: rows, dt, robot and the trajectory's bytes match."""
