@@ -189,6 +189,26 @@ def samples(time: np.ndarray, q: np.ndarray, z: np.ndarray, valid: np.ndarray, a
     return Samples(qs, zs, dqs, ddqs)
 
 
+MAX_START_WAIT = 0.5  # [s] a controller waiting longer for a consistent start did not run the excitation
+
+
+def check_tracked(time, status) -> None:
+    """Raise ValueError when the excitation was not run as planned: the controller faulted (status 1-5), or it
+    waited (status 6) more than MAX_START_WAIT for a measurement consistent with the excitation's start. A robot
+    that did not move along the path holds too little information, and the fit would say so only as a failure to
+    converge or as wrong lengths."""
+    status, time = np.asarray(status), np.asarray(time)
+    fault = (status >= 1) & (status <= 5)
+    if fault.any():
+        k = int(np.argmax(fault))
+        raise ValueError(f"the excitation run faulted: controller status {int(status[k])} from t = {time[k]:.3f} s "
+                         f"({int(fault.sum())} of {len(status)} steps); nothing to identify from")
+    wait = status == 6
+    if wait.any() and float(time[wait].max() - time[0]) > MAX_START_WAIT:
+        raise ValueError(f"the excitation run waited {float(time[wait].max() - time[0]):.3f} s for a measurement "
+                         "consistent with its start: the robot was not placed at the excitation's start")
+
+
 def samples_from_result(result) -> Samples:
     """The (q, z, q') samples of an ssp.master.RunResult (or a mapping with the same 'plant.*' series)."""
     s = result.signals if hasattr(result, "signals") else result
@@ -198,6 +218,8 @@ def samples_from_result(result) -> Samples:
     if missing:
         raise KeyError(f"the run has no {', '.join(missing)}: record it with the plant's external sensor on "
                        "(cam.enabled = 1)")
+    if "controller.status" in s:
+        check_tracked(time, s["controller.status"])
     return samples(time, np.column_stack((s["plant.q11"], s["plant.q21"])),
                    np.column_stack((s["plant.x_cam"], s["plant.y_cam"])), s["plant.cam_valid"], s["plant.cam_age"])
 
@@ -219,6 +241,42 @@ def residuals(theta: np.ndarray, q: np.ndarray, z: np.ndarray, dq: np.ndarray | 
     e1 = np.column_stack((-0.5 * d + l1p * np.cos(q[:, 0] - o1), l1p * np.sin(q[:, 0] - o1)))
     e2 = np.column_stack((0.5 * d + l2p * np.cos(q[:, 1] - o2), l2p * np.sin(q[:, 1] - o2)))
     return np.concatenate((np.hypot(*(z - e1).T) - l1d, np.hypot(*(z - e2).T) - l2d))
+
+
+def jacobian(theta: np.ndarray, q: np.ndarray, z: np.ndarray, dq: np.ndarray | None = None,
+             ddq: np.ndarray | None = None) -> np.ndarray:
+    """d residuals / d theta, (2 m, len(FITTED)), theta all of FITTED: in closed form, because a finite-difference
+    Jacobian of ~10^5 residuals in 11 unknowns was most of a calibration's time (each residual is a distance
+    |z' - e_i| - ld_i, so its gradient is the unit vector u_i = (z' - e_i) / |z' - e_i| against each point's
+    derivative)."""
+    d, l1p, l1d, l2p, l2d, o1, o2, cx, cy, phi, delta = theta
+    c, s = math.cos(phi), math.sin(phi)
+    zc = np.column_stack((c * z[:, 0] - s * z[:, 1] + cx, s * z[:, 0] + c * z[:, 1] + cy))
+    dz_dphi = np.column_stack((-s * z[:, 0] - c * z[:, 1], c * z[:, 0] - s * z[:, 1]))
+    rate = np.zeros_like(q)
+    if dq is not None:
+        rate = dq + (delta * ddq if ddq is not None else 0.0)
+        q = q + delta * dq + (0.5 * delta * delta * ddq if ddq is not None else 0.0)
+    m = len(q)
+    J = np.zeros((2 * m, len(FITTED)))
+    legs = ((-0.5, l1p, o1, 1, 2, 5), (0.5, l2p, o2, 3, 4, 6))
+    for i, (side, lp, off, ilp, ild, ioff) in enumerate(legs):
+        a = q[:, i] - off
+        ca, sa = np.cos(a), np.sin(a)
+        e = np.column_stack((side * d + lp * ca, lp * sa))
+        u = zc - e
+        u /= np.hypot(u[:, 0], u[:, 1])[:, None]
+        de_dq = np.column_stack((-lp * sa, lp * ca))  # d e / d q_i (= - d e / d offset_i)
+        rows = slice(i * m, (i + 1) * m)
+        J[rows, 0] = -side * u[:, 0]
+        J[rows, ilp] = -(u[:, 0] * ca + u[:, 1] * sa)
+        J[rows, ild] = -1.0
+        J[rows, ioff] = u[:, 0] * de_dq[:, 0] + u[:, 1] * de_dq[:, 1]
+        J[rows, 7] = u[:, 0]
+        J[rows, 8] = u[:, 1]
+        J[rows, 9] = u[:, 0] * dz_dphi[:, 0] + u[:, 1] * dz_dphi[:, 1]
+        J[rows, 10] = -J[rows, ioff] * rate[:, i]
+    return J
 
 
 def identify(q: np.ndarray, z: np.ndarray, model: FiveBarParams, dq: np.ndarray | None = None,
@@ -246,6 +304,11 @@ def identify(q: np.ndarray, z: np.ndarray, model: FiveBarParams, dq: np.ndarray 
         full[free] = th
         return residuals(full, q, z, dq, ddq) * w
 
+    def jac(th: np.ndarray, w: np.ndarray) -> np.ndarray:
+        full = x0.copy()
+        full[free] = th
+        return jacobian(full, q, z, dq, ddq)[:, free] * w[:, None]
+
     # Weighted least squares: the timestamp jitter moves each sample by sigma_t times its speed, so a residual's
     # variance is sigma_z^2 + sigma_t^2 g^2, g = dr/d(delta) (the age-error column of the Jacobian). Both are
     # fitted to the unweighted residuals (non-negative least squares on r^2) and the fit is repeated with the
@@ -254,7 +317,7 @@ def identify(q: np.ndarray, z: np.ndarray, model: FiveBarParams, dq: np.ndarray 
     noise = (math.sqrt(float(np.mean(residuals(x0, q, z, dq, ddq) ** 2))), 0.0)
     th = x0[free]
     for _ in range(3 if dq is not None else 1):
-        sol = least_squares(fun, th, args=(w,), x_scale=scale[free], method="lm", xtol=1e-14, ftol=1e-14)
+        sol = least_squares(fun, th, jac=jac, args=(w,), x_scale=scale[free], method="lm", xtol=1e-14, ftol=1e-14)
         if not sol.success:
             raise RuntimeError(f"least squares did not converge: {sol.message}")
         th = sol.x
@@ -268,7 +331,7 @@ def identify(q: np.ndarray, z: np.ndarray, model: FiveBarParams, dq: np.ndarray 
         coef[0] = max(coef[0], 1e-24)  # a floor: weights stay finite with an ideal sensor
         noise = (math.sqrt(coef[0]), math.sqrt(coef[1]))
         w = 1.0 / np.sqrt(coef[0] + coef[1] * g2)
-    sol = least_squares(fun, th, args=(w,), x_scale=scale[free], method="lm", xtol=1e-14, ftol=1e-14) \
+    sol = least_squares(fun, th, jac=jac, args=(w,), x_scale=scale[free], method="lm", xtol=1e-14, ftol=1e-14) \
         if dq is not None else sol
     rw = sol.fun
     dof = len(rw) - int(free.sum())
