@@ -226,6 +226,17 @@ def samples_from_result(result) -> Samples:
 
 # ---------------------------------------------------------------------------------------------- identification
 
+def _in_base_frame_at_true_instant(registration, q, z, dq, ddq):
+    """(z', q'): the samples in the base frame, z' = R(phi) z + (cx, cy), and the readings at the sensor's true
+    instant, q' = q + delta q' + delta^2 q'' / 2 (q unchanged without rates; first order without ddq)."""
+    cx, cy, phi, delta = registration
+    c, s = math.cos(phi), math.sin(phi)
+    z = np.column_stack((c * z[:, 0] - s * z[:, 1] + cx, s * z[:, 0] + c * z[:, 1] + cy))
+    if dq is not None:
+        q = q + delta * dq + (0.5 * delta * delta * ddq if ddq is not None else 0.0)
+    return z, q
+
+
 def residuals(theta: np.ndarray, q: np.ndarray, z: np.ndarray, dq: np.ndarray | None = None,
               ddq: np.ndarray | None = None) -> np.ndarray:
     """Loop-closure residuals |x - A_i2| - ld_i of every sample, legs stacked: (2 m,) [m]; theta = FITTED (the
@@ -233,11 +244,7 @@ def residuals(theta: np.ndarray, q: np.ndarray, z: np.ndarray, dq: np.ndarray | 
     q + delta q' + delta^2 q'' / 2 (without ddq, first order)."""
     d, l1p, l1d, l2p, l2d, o1, o2 = theta[:7]
     if len(theta) > 7:
-        cx, cy, phi, delta = theta[7:]
-        c, s = math.cos(phi), math.sin(phi)
-        z = np.column_stack((c * z[:, 0] - s * z[:, 1] + cx, s * z[:, 0] + c * z[:, 1] + cy))
-        if dq is not None:
-            q = q + delta * dq + (0.5 * delta * delta * ddq if ddq is not None else 0.0)
+        z, q = _in_base_frame_at_true_instant(theta[7:], q, z, dq, ddq)
     e1 = np.column_stack((-0.5 * d + l1p * np.cos(q[:, 0] - o1), l1p * np.sin(q[:, 0] - o1)))
     e2 = np.column_stack((0.5 * d + l2p * np.cos(q[:, 1] - o2), l2p * np.sin(q[:, 1] - o2)))
     return np.concatenate((np.hypot(*(z - e1).T) - l1d, np.hypot(*(z - e2).T) - l2d))
@@ -251,12 +258,9 @@ def jacobian(theta: np.ndarray, q: np.ndarray, z: np.ndarray, dq: np.ndarray | N
     derivative)."""
     d, l1p, l1d, l2p, l2d, o1, o2, cx, cy, phi, delta = theta
     c, s = math.cos(phi), math.sin(phi)
-    zc = np.column_stack((c * z[:, 0] - s * z[:, 1] + cx, s * z[:, 0] + c * z[:, 1] + cy))
     dz_dphi = np.column_stack((-s * z[:, 0] - c * z[:, 1], c * z[:, 0] - s * z[:, 1]))
-    rate = np.zeros_like(q)
-    if dq is not None:
-        rate = dq + (delta * ddq if ddq is not None else 0.0)
-        q = q + delta * dq + (0.5 * delta * delta * ddq if ddq is not None else 0.0)
+    rate = np.zeros_like(q) if dq is None else dq + (delta * ddq if ddq is not None else 0.0)  # d q' / d delta
+    zc, q = _in_base_frame_at_true_instant(theta[7:], q, z, dq, ddq)
     m = len(q)
     J = np.zeros((2 * m, len(FITTED)))
     legs = ((-0.5, l1p, o1, 1, 2, 5), (0.5, l2p, o2, 3, 4, 6))

@@ -45,6 +45,33 @@ static double now_s(void)
         memcpy(&name, &sym_, sizeof name);                                            \
     }
 
+/* FIVEBAR_BENCH_SET / _SET_INT: "vr=value,..." set before initialization (integer: an Integer variable, the value
+ * integral); 0, or the driver's exit code (2: unreadable text, 3: a value the FMU refused). */
+static int apply_sets(fmi2SetRealTYPE *fmi2SetReal, fmi2SetIntegerTYPE *fmi2SetInteger, fmi2Component c,
+                      const char *name, const char *s, int integer)
+{
+    unsigned vr;
+    double v;
+    int used = 0;
+    while (sscanf(s, "%u=%lf%n", &vr, &v, &used) == 2) {
+        const fmi2Integer iv = (fmi2Integer)v;
+        const fmi2Status st = !integer ? fmi2SetReal(c, &vr, 1, &v)
+                              : (double)iv == v ? fmi2SetInteger(c, &vr, 1, &iv) : fmi2Error;
+        if (st != fmi2OK) {
+            fprintf(stderr, "bench_driver: %s: vr %u = %g refused\n", name, vr, v);
+            return 3;
+        }
+        s += used;
+        if (*s != ',') break;
+        s++;
+    }
+    if (*s) {
+        fprintf(stderr, "bench_driver: %s: cannot read '%s' (vr=value,...)\n", name, s);
+        return 2;
+    }
+    return 0;
+}
+
 int main(int argc, char **argv)
 {
     void *lib;
@@ -58,6 +85,7 @@ int main(int argc, char **argv)
     const char *set_int_env = getenv("FIVEBAR_BENCH_SET_INT");
     double *in_rows = NULL;
     long n_in = 0;
+    int rc;
     if (argc < 5) {
         fprintf(stderr, "usage: bench_driver <FMU .so> <guid> <step> <n_steps> [h_max]\n");
         return 2;
@@ -108,43 +136,9 @@ int main(int argc, char **argv)
         c = fmi2Instantiate("bench", fmi2CoSimulation, argv[2], res_env ? res_env : "", &cb, fmi2False, fmi2False);
         if (!c) return 3;
         if (h_max > 0.0 && fmi2SetReal(c, &vr_hmax, 1, &h_max) != fmi2OK) return 3;
-        if (set_env) {
-            const char *s = set_env;
-            unsigned vr;
-            double v;
-            int used = 0;
-            while (sscanf(s, "%u=%lf%n", &vr, &v, &used) == 2) {
-                if (fmi2SetReal(c, &vr, 1, &v) != fmi2OK) {
-                    fprintf(stderr, "bench_driver: FIVEBAR_BENCH_SET: vr %u = %g refused\n", vr, v);
-                    return 3;
-                }
-                s += used;
-                if (*s != ',') break;
-                s++;
-            }
-            if (*s) {
-                fprintf(stderr, "bench_driver: FIVEBAR_BENCH_SET: cannot read '%s' (vr=value,...)\n", s);
-                return 2;
-            }
-        }
-        if (set_int_env) {
-            const char *s = set_int_env;
-            unsigned vr;
-            int v, used = 0;
-            while (sscanf(s, "%u=%d%n", &vr, &v, &used) == 2) {
-                if (fmi2SetInteger(c, &vr, 1, &v) != fmi2OK) {
-                    fprintf(stderr, "bench_driver: FIVEBAR_BENCH_SET_INT: vr %u = %d refused\n", vr, v);
-                    return 3;
-                }
-                s += used;
-                if (*s != ',') break;
-                s++;
-            }
-            if (*s) {
-                fprintf(stderr, "bench_driver: FIVEBAR_BENCH_SET_INT: cannot read '%s' (vr=value,...)\n", s);
-                return 2;
-            }
-        }
+        rc = set_env ? apply_sets(fmi2SetReal, fmi2SetInteger, c, "FIVEBAR_BENCH_SET", set_env, 0) : 0;
+        if (!rc && set_int_env) rc = apply_sets(fmi2SetReal, fmi2SetInteger, c, "FIVEBAR_BENCH_SET_INT", set_int_env, 1);
+        if (rc) return rc;
         if (fmi2SetupExperiment(c, fmi2False, 0.0, 0.0, fmi2False, 0.0) != fmi2OK) return 3;
         if (fmi2EnterInitializationMode(c) != fmi2OK || fmi2ExitInitializationMode(c) != fmi2OK) return 3;
         dt = (double *)malloc((size_t)n * sizeof(double));
