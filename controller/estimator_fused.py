@@ -8,7 +8,6 @@ from typing import Callable
 
 import numpy as np
 
-from fivebar.plant import kinematics as kin
 from fivebar.plant.params import FiveBarParams
 
 from fivebar.controller.estimator_base import Vec, STATUS_OK, Measurement, Estimate, innovation_nis, correct
@@ -40,15 +39,19 @@ class FusedEstimator(EKFEstimator):
     sensor delivers, b is learnt; through dropouts the encoders carry the pose with the bias last learnt.
 
     Every step: the encoder correction at t_k (as ``EKFEstimator``, each reading at its own time t_k - its age),
-    then the posterior (X_k, P_k), the reading q_k with its ages and, at ``predict``, the torque tau_k and step H_k are stored in a ring of FUSED_HISTORY entries. A new
+    then the posterior (X_k, P_k) and the step's transition A_k = (I - K_k Hm_k) F_(k-1) are stored in a ring of
+    FUSED_HISTORY entries: how a change of the posterior at t_(k-1) reaches the posterior at t_k, to first order
+    (F_(k-1) the prediction's Jacobian ``transition``, K_k = P_k^- Hm_k^T S_k^-1 the encoder correction's gain). A new
     sensor sample z = (x_cam, y_cam) (cam_valid = 1 and a sample time t_m = t_k - cam_age not used before) was
     taken at t_m, before now: it corrects the entry j with the latest t_j <= t_m, with the measurement
     h(X_j) = C (x_j + (t_m - t_j) v_j - o) (the pose in the sensor's frame: origin o = (est.cam_offset_x,
-    est.cam_offset_y), C = R(-est.cam_rotation); Hm = C [I, (t_m - t_j) I], R = est.cam_std^2 I), and the steps
-    j -> k are then
-    propagated again (the model's prediction with the stored tau_i, H_i, and the encoder correction with the
-    stored q_(i+1)), each entry overwritten; the result is the estimate at t_k. So a sample 5 ms old moves the
-    pose of 5 ms ago, and the encoders of the 5 ms since carry that correction to now.
+    est.cam_offset_y), C = R(-est.cam_rotation); Hm = C [I, (t_m - t_j) I], R = est.cam_std^2 I), and that
+    correction is carried to now through the stored transitions (the delayed-measurement update of the linearised
+    filter, its gains kept: Larsen et al. 1998): with G_j = P_j Hm^T and S = Hm P_j Hm^T + R I, each entry i = j+1 ..
+    k gets G_i = A_i G_(i-1), X_i += G_i S^-1 r, P_i -= G_i S^-1 G_i^T (exact for the filter with those gains;
+    against the full re-propagation through the model it replaced, docs/performance.md: the estimate within ~1 um
+    of it after the first samples at 5 ms latency, its error no larger at 150 ms, 10-20x less CPU per sample). So a sample 5 ms old moves the pose of 5 ms ago, and the encoders of the 5 ms since carry
+    that correction to now; each entry is overwritten, so the next sample starts from the corrected history.
 
     Mahalanobis gate: a sample with r^T S^-1 r > est.cam_gate (chi^2, 2 dof) is rejected (an outlier: a
     reflection, a wrong marker), counted in ``cam_rejected`` and logged (the first CAM_LOG_MAX). A malformed
@@ -90,10 +93,9 @@ class FusedEstimator(EKFEstimator):
         self.h_t = np.zeros(N)
         self.h_X = np.zeros((N, 6))
         self.h_P = np.zeros((N, 6, 6))
-        self.h_q = np.zeros((N, 2))
-        self.h_age = np.zeros((N, 2))  # the readings' ages (q11_meas_age, q21_meas_age)
-        self.h_tau = np.zeros((N, 2))
-        self.h_H = np.zeros(N)
+        self.h_A = np.zeros((N, 6, 6))  # the transition from the entry before (see the class's text)
+        self._F = np.zeros((6, 6))  # the last prediction's Jacobian (transition)
+        self._A = np.zeros((6, 6))  # the transition of the step being corrected (_before_correction)
         self.h_newest, self.h_count = -1, 0
         self.cam_t_last = -math.inf
         self.cam_used = self.cam_rejected = self.cam_dropped = 0
@@ -103,25 +105,29 @@ class FusedEstimator(EKFEstimator):
     def update(self, t: float, meas: Measurement) -> Estimate:
         status, msg = self._encoder_step(t, meas)
         if status == STATUS_OK:
-            self._push(t, meas.q, meas.q_age)
+            self._push(t)
             self._camera(t, meas)
         return self._est(status, msg)
 
-    def predict(self, tau: Vec, H: float) -> None:
-        if self.h_count:
-            self.h_tau[self.h_newest] = tau
-            self.h_H[self.h_newest] = H
-        super().predict(tau, H)
+    def transition(self, X: Vec, tau: Vec, H: float) -> tuple[Vec, np.ndarray]:
+        Xn, F = super().transition(X, tau, H)
+        self._F = F
+        return Xn, F
 
-    def _push(self, t: float, q: Vec, q_age: Vec = (0.0, 0.0)) -> None:
+    def _before_correction(self, Hm: np.ndarray) -> None:
+        """The step's transition A = (I - K Hm) F = F - K (Hm F), K = P^- Hm^T S^-1 (the gain of the encoder
+        correction about to be made, P^- the prior), F the prediction's Jacobian."""
+        _, Sinv, PHt = innovation_nis(self.P, np.zeros(2), Hm, self.R)
+        self._A = self._F - (PHt @ Sinv) @ (Hm @ self._F)
+
+    def _push(self, t: float) -> None:
         self.h_newest = (self.h_newest + 1) % FUSED_HISTORY
         self.h_count = min(self.h_count + 1, FUSED_HISTORY)
         i = self.h_newest
         self.h_t[i] = t
         self.h_X[i] = self.X
         self.h_P[i] = self.P
-        self.h_q[i] = q
-        self.h_age[i] = q_age
+        self.h_A[i] = self._A
 
     def cam_variance(self) -> float:
         """The sensor noise variance the filter uses: est.cam_std^2, or the larger innovation-based estimate."""
@@ -179,7 +185,7 @@ class FusedEstimator(EKFEstimator):
             d = min(max(d, 0.0), CAM_ADAPT_CLIP * self.R_hat)
             self.R_hat += (d - self.R_hat) / self.cam_adapt
         R = self.cam_variance()
-        nis, _, _ = innovation_nis(P, r, Hm, R)
+        nis, Sinv, G = innovation_nis(P, r, Hm, R)
         self.cam_nis = nis
         if nis > self.gate:
             self.cam_rejected += 1
@@ -189,15 +195,13 @@ class FusedEstimator(EKFEstimator):
         X, P, _ = correct(X, P, r, Hm, R)
         self.h_X[j], self.h_P[j] = X, P
         self.cam_used += 1
-        # re-propagation j -> now: the stored torques and steps, the stored encoder readings
-        for mm in range(m, 0, -1):
-            i, nxt = (self.h_newest - mm) % N, (self.h_newest - mm + 1) % N
-            X, P = self._propagate(X, P, self.h_tau[i], self.h_H[i])
-            try:
-                r, Hm = self._innovation(X, Measurement(self.h_q[nxt], np.zeros(2), np.zeros(2),
-                                                        q_age=self.h_age[nxt]))
-                X, P, _ = correct(X, P, r, Hm, self.R)
-            except kin.KinematicsError:
-                pass  # out of reach: the prior stands; the next regular update reports it
-            self.h_X[nxt], self.h_P[nxt] = X, P
-        self.X, self.P = X.copy(), P.copy()
+        # the correction carried j -> now through the stored transitions: G_i = A_i G_(i-1), X_i += G_i S^-1 r,
+        # P_i -= G_i S^-1 G_i^T
+        w = Sinv @ r
+        for mm in range(m - 1, -1, -1):
+            i = (self.h_newest - mm) % N
+            G = self.h_A[i] @ G
+            Pn = self.h_P[i] - (G @ Sinv) @ G.T
+            self.h_X[i] = self.h_X[i] + G @ w
+            self.h_P[i] = 0.5 * (Pn + Pn.T)
+        self.X, self.P = self.h_X[self.h_newest].copy(), self.h_P[self.h_newest].copy()

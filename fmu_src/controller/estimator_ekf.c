@@ -154,6 +154,7 @@ static int ekf_encoder_step(CtrlEstimator *e, const FbParams *p, double t, const
         return CTRL_STATUS_NO_ASSEMBLY;
     st = ctrl_ekf_innovation(e, p, e->X, m->q, m->q_age, m->x_ext, r, Hm, o->message, sizeof o->message);
     if (st != CTRL_STATUS_OK) return st;
+    if (e->fused) ctrl_fused_gain(e, Hm); /* the step's transition for the history, from the prior */
     e->nis = ctrl_ekf_correct(e->n, e->X, e->P, r, Hm, e->R);
     e->nis_run = e->nis > CTRL_NIS_LIMIT ? e->nis_run + 1 : 0;
     e->t = t;
@@ -172,8 +173,8 @@ void ctrl_ekf_update(CtrlEstimator *e, const FbParams *p, double t, const CtrlMe
     const int st = ekf_encoder_step(e, p, t, m, o);
     o->note[0] = '\0';
     if (st == CTRL_STATUS_OK && e->fused) {
-        ctrl_fused_push(e, t, m->q, m->q_age);
-        ctrl_fused_camera(e, p, t, m, o);
+        ctrl_fused_push(e, t);
+        ctrl_fused_camera(e, t, m, o);
     }
     ekf_est(e, p, st, o, log, ctx);
 }
@@ -291,6 +292,8 @@ void ctrl_ekf_propagate(CtrlEstimator *e, const FbParams *p, const double tau[2]
         X[i] = xj[i];
         X[i + 2] = vj[i];
     }
+    memcpy(e->F_sx, Sx, sizeof Sx); /* F, for the fused history's transitions (ctrl_fused_gain) */
+    memcpy(e->F_phi, Phi, sizeof Phi);
     /* P <- F P F^T + Q with F = [[I, Sx, 0], [0, Phi, 0], [0, 0, I]] (position, velocity, bias blocks): the
      * products of the dense F, its zeros and ones skipped (the sums keep their order: the same numbers) */
     for (j = 0; j < n; j++) {
@@ -328,12 +331,6 @@ void ctrl_ekf_propagate(CtrlEstimator *e, const FbParams *p, const double tau[2]
 
 void ctrl_ekf_predict(CtrlEstimator *e, const FbParams *p, const double tau[2], double H)
 {
-    if (e->fused && e->h_count) {
-        CtrlHistEntry *h = &e->hist[e->h_newest];
-        h->tau[0] = tau[0];
-        h->tau[1] = tau[1];
-        h->H = H;
-    }
     ctrl_ekf_propagate(e, p, tau, H, e->X, e->P);
 }
 

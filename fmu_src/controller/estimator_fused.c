@@ -27,7 +27,36 @@ double ctrl_est_cam_variance(const CtrlEstimator *e)
     return e->R_cam;
 }
 
-void ctrl_fused_push(CtrlEstimator *e, double t, const double q[2], const double q_age[2])
+/* FusedEstimator._before_correction: the step's transition A = F - K (Hm F) into e->A_step, K = P^- Hm^T S^-1 the
+ * gain of the encoder correction about to be made (P^- = e->P, the prior), F the prediction's (e->F_sx, e->F_phi). */
+void ctrl_fused_gain(CtrlEstimator *e, const double *Hm)
+{
+    enum { N = CTRL_EKF_NMAX };
+    static const double zero[2] = {0.0, 0.0};
+    double F[N * N] = {0.0}, HF[2 * N], PHt[2 * N], Sinv[4], K[2 * N];
+    int i, j, k;
+    for (i = 0; i < N; i++) F[i * N + i] = 1.0;
+    for (i = 0; i < 2; i++)
+        for (j = 0; j < 2; j++) {
+            F[i * N + 2 + j] = e->F_sx[i * 2 + j];
+            F[(i + 2) * N + 2 + j] = e->F_phi[i * 2 + j];
+        }
+    ctrl_ekf_nis(N, e->P, zero, Hm, e->R, Sinv, PHt);
+    for (i = 0; i < N; i++) {
+        K[i * 2 + 0] = PHt[i * 2 + 0] * Sinv[0] + PHt[i * 2 + 1] * Sinv[2];
+        K[i * 2 + 1] = PHt[i * 2 + 0] * Sinv[1] + PHt[i * 2 + 1] * Sinv[3];
+    }
+    for (i = 0; i < 2; i++)
+        for (j = 0; j < N; j++) {
+            double acc = 0.0;
+            for (k = 0; k < N; k++) acc += Hm[i * N + k] * F[k * N + j];
+            HF[i * N + j] = acc;
+        }
+    for (i = 0; i < N; i++)
+        for (j = 0; j < N; j++) e->A_step[i * N + j] = F[i * N + j] - (K[i * 2 + 0] * HF[j] + K[i * 2 + 1] * HF[N + j]);
+}
+
+void ctrl_fused_push(CtrlEstimator *e, double t)
 {
     CtrlHistEntry *h;
     e->h_newest = (e->h_newest + 1) % CTRL_FUSED_HISTORY;
@@ -36,10 +65,7 @@ void ctrl_fused_push(CtrlEstimator *e, double t, const double q[2], const double
     h->t = t;
     memcpy(h->X, e->X, sizeof h->X);
     memcpy(h->P, e->P, sizeof h->P);
-    h->q[0] = q[0];
-    h->q[1] = q[1];
-    h->q_age[0] = q_age[0];
-    h->q_age[1] = q_age[1];
+    memcpy(h->A, e->A_step, sizeof h->A);
 }
 
 static int hist_index(const CtrlEstimator *e, int back)
@@ -65,8 +91,9 @@ static void fused_note(CtrlEstimator *e, double t, CtrlEstimate *o, const char *
     if (e->cam_logged == CTRL_CAM_LOG_MAX && n + sizeof more <= sizeof o->note) memcpy(o->note + n, more, sizeof more);
 }
 
-/* FusedEstimator._camera: a new sample corrects the history entry of its time, then re-propagation to now. */
-void ctrl_fused_camera(CtrlEstimator *e, const FbParams *p, double t, const CtrlMeasurement *m, CtrlEstimate *o)
+/* FusedEstimator._camera: a new sample corrects the history entry of its time, the correction carried to now through
+ * the stored transitions. */
+void ctrl_fused_camera(CtrlEstimator *e, double t, const CtrlMeasurement *m, CtrlEstimate *o)
 {
     const int valid = m->cam_valid;
     const double *z = m->z_cam, age = m->cam_age;
@@ -143,18 +170,32 @@ void ctrl_fused_camera(CtrlEstimator *e, const FbParams *p, double t, const Ctrl
     memcpy(e->hist[j].X, X, sizeof X);
     memcpy(e->hist[j].P, P, sizeof P);
     e->cam_used++;
-    /* re-propagation j -> now: the stored torques and steps, the stored encoder readings (with their ages) */
-    for (mm = back; mm > 0; mm--) {
-        const int i = hist_index(e, mm), nxt = hist_index(e, mm - 1);
-        static const double none[2] = {0.0, 0.0};
-        double Hq[2 * N], rq[2];
-        ctrl_ekf_propagate(e, p, e->hist[i].tau, e->hist[i].H, X, P);
-        if (ctrl_ekf_innovation(e, p, X, e->hist[nxt].q, e->hist[nxt].q_age, none, rq, Hq, NULL, 0) == CTRL_STATUS_OK)
-            ctrl_ekf_correct(N, X, P, rq, Hq, e->R); /* else the prior stands; the next regular update reports it */
-        memcpy(e->hist[nxt].X, X, sizeof X);
-        memcpy(e->hist[nxt].P, P, sizeof P);
+    /* the correction carried j -> now through the stored transitions: G_i = A_i G_(i-1) (G_j = P_j Hm^T = PHt),
+     * X_i += G_i S^-1 r, P_i -= G_i S^-1 G_i^T (each entry computed once for a <= b and mirrored) */
+    w[0] = Sinv[0] * r[0] + Sinv[1] * r[1];
+    w[1] = Sinv[2] * r[0] + Sinv[3] * r[1];
+    for (mm = back - 1; mm >= 0; mm--) {
+        CtrlHistEntry *h = &e->hist[hist_index(e, mm)];
+        double G[2 * N], B[2 * N];
+        int a, b, k;
+        for (a = 0; a < N; a++) {
+            double g0 = 0.0, g1 = 0.0;
+            for (k = 0; k < N; k++) {
+                g0 += h->A[a * N + k] * PHt[k * 2 + 0];
+                g1 += h->A[a * N + k] * PHt[k * 2 + 1];
+            }
+            G[a * 2 + 0] = g0;
+            G[a * 2 + 1] = g1;
+            B[a * 2 + 0] = g0 * Sinv[0] + g1 * Sinv[2];
+            B[a * 2 + 1] = g0 * Sinv[1] + g1 * Sinv[3];
+        }
+        for (a = 0; a < N; a++) {
+            h->X[a] += G[a * 2 + 0] * w[0] + G[a * 2 + 1] * w[1];
+            for (b = a; b < N; b++)
+                h->P[a * N + b] = h->P[b * N + a] = h->P[a * N + b] - (B[a * 2 + 0] * G[b * 2 + 0] + B[a * 2 + 1] * G[b * 2 + 1]);
+        }
+        memcpy(PHt, G, sizeof G);
     }
-    memcpy(e->X, X, sizeof X);
-    memcpy(e->P, P, sizeof P);
+    memcpy(e->X, e->hist[e->h_newest].X, sizeof X);
+    memcpy(e->P, e->hist[e->h_newest].P, sizeof P);
 }
-

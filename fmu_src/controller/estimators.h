@@ -16,13 +16,13 @@
  * Joseph-form update, divergence after NIS_COUNT innovations r^T S^-1 r > NIS_LIMIT in a row.
  * Aged joint readings (q11_meas_age, q21_meas_age, CtrlMeasurement.q_age; issue 23): the EKF compares reading i
  * with its state brought back to the reading's time with its own velocity, h_i = IGM_i(x) - a_i (J_inv v)_i,
- * Hm_i = [J_inv_i, -a_i J_inv_i] (also when the fused history is re-propagated: the ages are stored with the
- * readings); the DGM takes q + a dq_meas (ctrl_readings_now: the rates sampled with the readings). Both ages 0:
+ * Hm_i = [J_inv_i, -a_i J_inv_i]; the DGM takes q + a dq_meas (ctrl_readings_now: the rates sampled with the readings). Both ages 0:
  * exactly the estimators without them.
  * est.method 1, est.pose_source 2 (fused, estimators.FusedEstimator): the encoder EKF plus the delayed external
- * sensor: a ring of the last CTRL_FUSED_HISTORY steps (posterior X, P, reading q, torque tau, step H); a new
- * sample taken at t_m = t - cam_age corrects the entry with the latest t_j <= t_m (h = x_j + (t_m - t_j) v_j),
- * then the steps since are propagated again with their stored torques and readings; a Mahalanobis gate
+ * sensor: a ring of the last CTRL_FUSED_HISTORY steps (posterior X, P, the step's transition A = (I - K Hm) F); a
+ * new sample taken at t_m = t - cam_age corrects the entry with the latest t_j <= t_m (h = x_j + (t_m - t_j) v_j),
+ * then that correction is carried to now through the stored transitions (G_i = A_i G_(i-1), X_i += G_i S^-1 r,
+ * P_i -= G_i S^-1 G_i^T, G_j = P_j Hm^T: the delayed-measurement update of the linearised filter); a Mahalanobis gate
  * (est.cam_gate) rejects outliers (counted, logged). The sample is the pose in the sensor's frame (est.cam_offset_x/y,
  * est.cam_rotation: h = R(-rotation) (x - offset)); one older than est.cam_max_age or the history is dropped
  * (cam_dropped); est.cam_adapt > 0: the noise variance used is max(est.cam_std^2, the innovation-based estimate).
@@ -66,9 +66,10 @@
 typedef void (*CtrlEstLogFn)(void *ctx, double t, const char *what, int old_mode, int new_mode, double kappa,
                              const char *why);
 
-/* One step of the fused estimator's history: the posterior at t, the reading there, the torque and step after. */
+/* One step of the fused estimator's history: the posterior at t and the step's transition A = (I - K Hm) F from
+ * the entry before (row-major, stride CTRL_EKF_NMAX): a change of that posterior times A is the change of this one. */
 typedef struct {
-    double t, X[CTRL_EKF_NMAX], P[CTRL_EKF_NMAX * CTRL_EKF_NMAX], q[2], q_age[2], tau[2], H;
+    double t, X[CTRL_EKF_NMAX], P[CTRL_EKF_NMAX * CTRL_EKF_NMAX], A[CTRL_EKF_NMAX * CTRL_EKF_NMAX];
 } CtrlHistEntry;
 
 typedef struct {
@@ -91,6 +92,7 @@ typedef struct {
     double model_std;
     double X[CTRL_EKF_NMAX], P[CTRL_EKF_NMAX * CTRL_EKF_NMAX]; /* P row-major with stride n */
     double nis;
+    double F_sx[4], F_phi[4]; /* the last prediction's F = [[I, F_sx, 0], [0, F_phi, 0], [0, 0, I]] (2x2 blocks) */
     /* IGM and J_inv of the last pose asked (ctrl_est_kinematics): the posterior's, wanted by kappa, the law's
      * state and the prediction alike; kin_x NaN: none */
     double kin_x[2], kin_qa[2], kin_Ji[4];
@@ -102,6 +104,7 @@ typedef struct {
     double R_cam, gate, cam_t_last, cam_nis;
     double cam_offset[2], cam_C[4]; /* the sensor frame: origin, R(-est.cam_rotation) row-major */
     double cam_max_age, cam_adapt, R_hat;
+    double A_step[CTRL_EKF_NMAX * CTRL_EKF_NMAX]; /* the transition of the step being corrected (ctrl_fused_gain) */
     CtrlHistEntry hist[CTRL_FUSED_HISTORY];
 } CtrlEstimator;
 

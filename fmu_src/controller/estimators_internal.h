@@ -20,7 +20,8 @@ void ctrl_ekf_update(CtrlEstimator *e, const FbParams *p, double t, const CtrlMe
 void ctrl_ekf_propagate(CtrlEstimator *e, const FbParams *p, const double tau[2], double H, double *X,
     double *P);
 void ctrl_ekf_predict(CtrlEstimator *e, const FbParams *p, const double tau[2], double H);
-void ctrl_fused_push(CtrlEstimator *e, double t, const double q[2], const double q_age[2]);
-void ctrl_fused_camera(CtrlEstimator *e, const FbParams *p, double t, const CtrlMeasurement *m, CtrlEstimate *o);
+void ctrl_fused_gain(CtrlEstimator *e, const double *Hm);
+void ctrl_fused_push(CtrlEstimator *e, double t);
+void ctrl_fused_camera(CtrlEstimator *e, double t, const CtrlMeasurement *m, CtrlEstimate *o);
 
 #endif
