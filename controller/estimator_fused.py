@@ -14,7 +14,8 @@ from fivebar.controller.estimator_base import Vec, STATUS_OK, Measurement, Estim
 from fivebar.controller.estimator_ekf import EKFEstimator
 
 
-# The fused estimator (est.pose_source = 2): history of the last FUSED_HISTORY steps for re-propagation.
+# The fused estimator (est.pose_source = 2): history of the last FUSED_HISTORY steps, late samples' corrections
+# carried to now through it.
 # Steps kept: a vision pipeline's 150 ms and more at 1 kHz (the plant accepts latencies up to 0.31 s at 200 Hz).
 # The capacity is fixed (a plain array of the FMU state, nothing allocated in doStep); est.cam_max_age chooses the
 # window, at most CAM_MAX_AGE_LIMIT, what the capacity holds at the 1 kHz control period (design section 5).
@@ -50,8 +51,9 @@ class FusedEstimator(EKFEstimator):
     filter, its gains kept: Larsen et al. 1998): with G_j = P_j Hm^T and S = Hm P_j Hm^T + R I, each entry i = j+1 ..
     k gets G_i = A_i G_(i-1), X_i += G_i S^-1 r, P_i -= G_i S^-1 G_i^T (exact for the filter with those gains;
     against the full re-propagation through the model it replaced, docs/performance.md: the estimate within ~1 um
-    of it after the first samples at 5 ms latency, its error no larger at 150 ms, 10-20x less CPU per sample). So a sample 5 ms old moves the pose of 5 ms ago, and the encoders of the 5 ms since carry
-    that correction to now; each entry is overwritten, so the next sample starts from the corrected history.
+    of it after the first samples at 5 ms latency, its error no larger at 150 ms, 10-20x less CPU per sample). So a
+    sample 5 ms old moves the pose of 5 ms ago, and the encoders of the 5 ms since carry that correction to now;
+    each entry is overwritten, so the next sample starts from the corrected history.
 
     Mahalanobis gate: a sample with r^T S^-1 r > est.cam_gate (chi^2, 2 dof) is rejected (an outlier: a
     reflection, a wrong marker), counted in ``cam_rejected`` and logged (the first CAM_LOG_MAX). A malformed

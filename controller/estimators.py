@@ -69,8 +69,7 @@ Implementations
 
 Joint readings at their own time (issue 23): the inputs q11_meas_age, q21_meas_age (Measurement.q_age, default 0)
 say how long before t_k each reading was sampled (a drive that samples its encoder on its own clock). Every
-estimator uses each reading as of that time, to first order in the age: the EKF (and fused, also when it
-re-propagates its history) compares it with its state brought back with its own velocity, h_i(X) = IGM_i(x) -
+estimator uses each reading as of that time, to first order in the age: the EKF (and fused) compares it with its state brought back with its own velocity, h_i(X) = IGM_i(x) -
 a_i (J_inv v)_i, Hm_i = [J_inv_i, -a_i J_inv_i] (``EKFEstimator._innovation``); the DGM brings the readings
 forward before its geometry with the joint rates sampled with them, q + a dq_meas (``readings_now``; its own
 velocity is a slope of its poses, and extrapolating with it is unstable, see DGMEstimator). An age that is not finite (status 1), negative or above MEAS_AGE_MAX (status 2) is a fault,

@@ -13,7 +13,8 @@ table's descriptions, the estimators' log lines) reads this table.
     external-fd   0           1                the external pose input as it is, filtered finite differences
     fused         1           2                the EKF on the encoders that also takes the delayed, low-rate
                                                external sensor (x_cam, y_cam, cam_valid, cam_age) with a
-                                               state history and re-propagation (estimators.FusedEstimator)
+                                               state history each late sample's correction is carried through
+                                               (estimators.FusedEstimator)
 
 In the project's system (ssp.system.CONNECTIONS) the external pose input (x_meas, y_meas) is wired to the plant's
 true pose: an ideal external sensor; the sensor inputs (x_cam, y_cam, cam_valid, cam_age) to the plant's camera,
