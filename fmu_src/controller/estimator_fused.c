@@ -171,13 +171,16 @@ void ctrl_fused_camera(CtrlEstimator *e, double t, const CtrlMeasurement *m, Ctr
     memcpy(e->hist[j].P, P, sizeof P);
     e->cam_used++;
     /* the correction carried j -> now through the stored transitions: G_i = A_i G_(i-1) (G_j = P_j Hm^T = PHt),
-     * X_i += G_i S^-1 r, P_i -= G_i S^-1 G_i^T (each entry computed once for a <= b and mirrored) */
+     * X_i += G_i S^-1 r, P_i -= G_i S^-1 G_i^T (each entry computed once for a <= b and mirrored); the ring walked
+     * forward from j */
     w[0] = Sinv[0] * r[0] + Sinv[1] * r[1];
     w[1] = Sinv[2] * r[0] + Sinv[3] * r[1];
-    for (mm = back - 1; mm >= 0; mm--) {
-        CtrlHistEntry *h = &e->hist[hist_index(e, mm)];
+    for (mm = back; mm > 0; mm--) {
+        CtrlHistEntry *h;
         double G[2 * N], B[2 * N];
         int a, b, k;
+        j = j + 1 == CTRL_FUSED_HISTORY ? 0 : j + 1;
+        h = &e->hist[j];
         for (a = 0; a < N; a++) {
             double g0 = 0.0, g1 = 0.0;
             for (k = 0; k < N; k++) {
