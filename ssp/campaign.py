@@ -306,7 +306,8 @@ def _run_stretch(specs: list[RunSpec], drawn: list[tuple], shared: _ChunkScenari
         done = [i for i, e in enumerate(batch.errors) if e is None]
         limit = shared.tau_max  # the torque limit each run's controller was given (a draw may set it)
         tau_max = np.array([float(drawn[i][2].get("ctrl.tau_max", limit)) for i in done])
-        ended = SimpleNamespace(time=batch.time, signals={k: v[done] for k, v in batch.signals.items()})
+        ended = batch if len(done) == len(drawn) else SimpleNamespace(  # the runs that ended (a copy only then)
+            time=batch.time, signals={k: v[done] for k, v in batch.signals.items()})
         verdicts = dict(zip(done, judge_batch(ended, plan, tau_max))) if done else {}
     except Exception:  # a stretch that cannot be batched (a refused name, a value that is no number): each run's
         release_engines()  # row says why, in run_one's words

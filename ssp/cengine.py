@@ -415,8 +415,8 @@ class CEngine:
         runs = len(values)
         vp = (_Param * max(1, len(vparams)))(*vparams)
         sc, _arrays = self._scenario(n, step, t0, params, len(names), (rp, rc_, rpi, rci))
-        # NaN where a failed run recorded nothing
-        rec_p, rec_c = np.full((runs, n, len(rp)), np.nan), np.full((runs, n, len(rc_)), np.nan)
+        # a failed run's rows not recorded: NaN, written by the engine (fbc_run)
+        rec_p, rec_c = np.empty((runs, n, len(rp))), np.empty((runs, n, len(rc_)))
         rec_pi = np.zeros((runs, n, len(rpi)), dtype=np.int32)
         rec_ci = np.zeros((runs, n, len(rci)), dtype=np.int32)
         final = np.empty((runs, len(rp)))

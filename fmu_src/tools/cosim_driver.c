@@ -365,7 +365,7 @@ FBC_API int fbc_run(FbcEngine *e, const FbcScenario *s, double *rec_p, double *r
     Fmu *P, *C;
     double *buf_pc = NULL, *buf_cp = NULL, t0;
     int *ibuf_pc = NULL, *ibuf_cp = NULL;
-    long k;
+    long k = 0, rows_p = 0, rows_c = 0; /* rows of rec_p and rec_c written */
     int f, rc = 1;
     if (!e) return 1;
     e->log_len = 0;
@@ -401,6 +401,7 @@ FBC_API int fbc_run(FbcEngine *e, const FbcScenario *s, double *rec_p, double *r
             log_printf(e, "cosim: plant: fmi2GetReal of the outputs at t = %g failed", t);
             goto done;
         }
+        rows_p = k + 1;
         if (s->n_out_pi > 0 && (!s->rec_pi || P->getInteger(P->c, s->out_pi, s->n_out_pi,
                                                             s->rec_pi + (size_t)k * s->n_out_pi) > fmi2Warning)) {
             log_printf(e, "cosim: plant: fmi2GetInteger of the outputs at t = %g failed", t);
@@ -417,6 +418,7 @@ FBC_API int fbc_run(FbcEngine *e, const FbcScenario *s, double *rec_p, double *r
             log_printf(e, "cosim: controller: fmi2GetReal of the outputs at t = %g failed", t);
             goto done;
         }
+        rows_c = k + 1;
         if (s->n_out_ci > 0 && (!s->rec_ci || C->getInteger(C->c, s->out_ci, s->n_out_ci,
                                                             s->rec_ci + (size_t)k * s->n_out_ci) > fmi2Warning)) {
             log_printf(e, "cosim: controller: fmi2GetInteger of the outputs at t = %g failed", t);
@@ -447,6 +449,11 @@ FBC_API int fbc_run(FbcEngine *e, const FbcScenario *s, double *rec_p, double *r
     }
     rc = 0;
 done:
+    if (rc != 0 && s && s->n_steps >= 1 && rec_p && rec_c) { /* a failed run's Reals: NaN from its failure on */
+        size_t i;
+        for (i = (size_t)rows_p * s->n_out_p; i < (size_t)s->n_steps * s->n_out_p; i++) rec_p[i] = NAN;
+        for (i = (size_t)rows_c * s->n_out_c; i < (size_t)s->n_steps * s->n_out_c; i++) rec_c[i] = NAN;
+    }
     for (f = 0; f < 2; f++) {
         Fmu *m = &e->fmu[f];
         if (m->c) {

@@ -76,7 +76,8 @@ FBC_API FbcEngine *fbc_open(const char *plant_so, const char *plant_guid, const 
  * n_steps x n_out_c (row-major), final_p: n_out_p (the plant at t_n); step_s (n_steps x 2: controller and
  * plant doStep wall time [s]) may be NULL; *wall_s (may be NULL): the stepping loop's wall time. Returns 0,
  * 1 with the reason and the FMUs' messages in fbc_log(), or 2 when the plant discarded a step even after
- * FBC_MAX_HALVINGS halvings (the rows before that step are recorded; the reason in fbc_log()). */
+ * FBC_MAX_HALVINGS halvings (the rows before that step are recorded; the reason in fbc_log()); after a failure
+ * the rows of rec_p and rec_c not recorded are NaN. */
 FBC_API int fbc_run(FbcEngine *e, const FbcScenario *s, double *rec_p, double *rec_c, double *final_p,
                     double *step_s, double *wall_s);
 /* Runs b->n_runs runs (FbcBatch) and returns how many it ran: all of them, or up to and including the first
