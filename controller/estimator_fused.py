@@ -50,8 +50,9 @@ class FusedEstimator(EKFEstimator):
     correction is carried to now through the stored transitions (the delayed-measurement update of the linearised
     filter, its gains kept: Larsen et al. 1998): with G_j = P_j Hm^T and S = Hm P_j Hm^T + R I, each entry i = j+1 ..
     k gets G_i = A_i G_(i-1), X_i += G_i S^-1 r, P_i -= G_i S^-1 G_i^T (exact for the filter with those gains;
-    against the full re-propagation through the model it replaced, docs/performance.md: the estimate within ~1 um
-    of it after the first samples at 5 ms latency, its error no larger at 150 ms, 10-20x less CPU per sample). So a
+    against the full re-propagation through the model it replaced, on the same inputs (docs/performance.md): within
+    1.3 um of it after 0.2 s at 5 ms latency, up to 34-84 um apart at 50-150 ms with an error against the plant
+    8-14 % smaller (rms), the camera's cost per run 5-20x less). So a
     sample 5 ms old moves the pose of 5 ms ago, and the encoders of the 5 ms since carry that correction to now;
     each entry is overwritten, so the next sample starts from the corrected history.
 
