@@ -477,6 +477,18 @@ def controller_variables(pset: ParameterSet) -> list[Var]:
            "filtered pseudo-inverse instead of ctrl.eps_sing (which the other laws keep; must be < 1)", None,
            min=0.0),
     ]
+    # The master's timing, told (issue 24: law 3 in a Jacobi master), appended so every value reference before keeps
+    # its: the torque of doStep(t) is first applied at t + ctrl.actuation_delay, so the controller computes it for
+    # that time (reference, gains and estimate of t + delay; each reading's age grows by the delay).
+    v += [
+        pf("ctrl.actuation_delay", "time from the step's inputs to the first application of its torque: 0 in a "
+           "Gauss-Seidel master that steps the controller before the plant (this project's engines), one "
+           "communication step in a Jacobi master (OMSimulator, libcosim, fmpy.ssp), the transport time on a bench; "
+           "the controller computes its torque for t + ctrl.actuation_delay: the reference and gains of that time, "
+           "the estimate brought forward by the model, each reading (and camera sample) that much older; needs "
+           f"the encoders (est.pose_source 0 or 2 when > 0); in [0, {MEAS_AGE_MAX:g}] s", "s", min=0.0,
+           max=MEAS_AGE_MAX),
+    ]
     # After exitInitializationMode (controller_start.c, ctrl_model_initial_outputs): x_des, y_des are the reference
     # at the start time (the *_ref inputs when ref.source = 1); the pose, kappa and assembly mode come from the
     # measurement inputs and are compared with that reference; the rest is 0 until the first doStep.

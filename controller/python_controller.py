@@ -126,6 +126,7 @@ CONTROL_DEFAULTS: dict[str, float | str] = {
     "ctrl.tau_max": 4.0,  # N m
     "ctrl.eps_sing": 0.05,  # singular band half-width in |kappa|
     "ctrl.joint_eps_sing": 0.02,  # law 3's own band (laws.singular_band; docs/joint_space_ctc.md: measured)
+    "ctrl.actuation_delay": 0.0,  # s: the torque of step t first acts at t + this (one step in a Jacobi master)
     "est.method": 1,  # 0 the paper's DGM, 1 ours (EKF)
     "est.pose_source": 0,  # 0 encoders, 1 external pose input
     "est.accel_std": 0.2,  # m/s^2, EKF process noise (model error as white acceleration)
@@ -276,6 +277,12 @@ class PythonController:
             raise ControllerError(f"est.cam_adapt = {num['est.cam_adapt']:g} must be >= 0")
         if 0 < num["est.cam_adapt"] < 1:
             raise ControllerError(f"est.cam_adapt = {num['est.cam_adapt']:g} must be 0 (off) or >= 1 (samples)")
+        if not 0.0 <= num["ctrl.actuation_delay"] <= est.MEAS_AGE_MAX:
+            raise ControllerError(f"ctrl.actuation_delay = {num['ctrl.actuation_delay']:g} s must be in [0, "
+                                  f"{est.MEAS_AGE_MAX:g}] s")
+        if num["ctrl.actuation_delay"] > 0 and int(P["est.pose_source"]) == 1:
+            raise ControllerError("ctrl.actuation_delay > 0 needs the encoders (est.pose_source 0 or 2): the external "
+                                  "pose input has no age to bring forward")
         if not num["ctrl.tau_max"] > 0:
             raise ControllerError(f"ctrl.tau_max = {num['ctrl.tau_max']:g} must be > 0")
         for k in ("ctrl.eps_sing", "ctrl.joint_eps_sing"):
@@ -363,12 +370,16 @@ class PythonController:
                 "err": float(math.hypot(x0[0] - x_d[0], x0[1] - x_d[1])), "kappa_est": kappa,
                 "assembly_mode_est": float(mode)}
 
-    def _reference(self, t: float) -> tuple[Vec, Vec, Vec]:
+    def _reference(self, t: float, lead: float = 0.0) -> tuple[Vec, Vec, Vec]:
+        """The reference at t: the table's, or the reference inputs (of t - lead) brought forward by lead."""
         if self.player is not None:
             return self.player.sample(t)
         i = self.inputs
-        return (np.array([i["x_ref"], i["y_ref"]]), np.array([i["vx_ref"], i["vy_ref"]]),
-                np.array([i["ax_ref"], i["ay_ref"]]))
+        x, v, a = (np.array([i["x_ref"], i["y_ref"]]), np.array([i["vx_ref"], i["vy_ref"]]),
+                   np.array([i["ax_ref"], i["ay_ref"]]))
+        if lead == 0.0:
+            return x, v, a
+        return x + lead * v + (0.5 * lead * lead) * a, v + lead * a, a
 
     def _start(self, t: float, meas: est.Measurement, x_d: Vec, v_d: Vec) -> est.Estimate:
         P, p = self.parameters, self.model
@@ -489,15 +500,21 @@ class PythonController:
         if code:
             return self._fault(t, code, msg)
         i = self.inputs
+        # The controller's time tc: its torque first acts at t + ctrl.actuation_delay (one step in a Jacobi master),
+        # so the reference, the gains and the estimate are those of tc, and every reading is d older at tc.
+        d = self.num["ctrl.actuation_delay"]
+        tc = t + d
+        cam_age = i["cam_age"]
+        if math.isfinite(cam_age) and cam_age >= 0.0:  # a malformed sample stays as it came, for its rejection
+            cam_age = cam_age + d
         # the encoder offsets the controller knows (a calibration's) come off the readings before anything else
         q = np.array([i["q11_meas"] - self.num["encoder.offset1"], i["q21_meas"] - self.num["encoder.offset2"]])
+        x_d, v_d, a_d = self._reference(tc, d)
         meas = est.Measurement(q, np.array([i["dq11_meas"], i["dq21_meas"]]),
                                np.array([i["x_meas"], i["y_meas"]]), np.array([i["x_cam"], i["y_cam"]]),
-                               int(i["cam_valid"]) if math.isfinite(i["cam_valid"]) else -1, i["cam_age"])
-        x_d, v_d, a_d = self._reference(t)
-        meas = est.Measurement(meas.q, meas.dq, meas.x_ext, meas.z_cam, meas.cam_valid, meas.cam_age, x_d,
-                               np.array([i["q11_meas_age"], i["q21_meas_age"]]))
-        e_hat = self._start(t, meas, x_d, v_d) if not self.started else self.estimator.update(t, meas)
+                               int(i["cam_valid"]) if math.isfinite(i["cam_valid"]) else -1, cam_age, x_d,
+                               np.array([i["q11_meas_age"] + d, i["q21_meas_age"] + d]))
+        e_hat = self._start(tc, meas, x_d, v_d) if not self.started else self.estimator.update(tc, meas)
         if e_hat.status == STATUS_WAITING:
             return self._wait(t, e_hat.message)
         if e_hat.status:
@@ -516,7 +533,9 @@ class PythonController:
                 return self._fault(t, STATUS_OUT_OF_RANGE, f"reference pose out of reach: {exc}")
             model = ref if self.parameters["ctrl.joint_model"] == laws.JOINT_MODEL_REFERENCE else s
             try:
-                e_x, de_x = laws.joint_errors(p, ref, meas.q, e_hat.v, model, band)
+                # the encoders' errors of tc: each reading brought there as the estimators bring it
+                e_x, de_x = laws.joint_errors(p, ref, est.readings_now(meas.q, meas.q_age, meas.dq), e_hat.v, model,
+                                              band)
             except np.linalg.LinAlgError:
                 return self._fault(t, STATUS_BAD_TORQUE, f"B is singular at the model state ({model.x[0]:g}, "
                                                          f"{model.x[1]:g}) (Type 1)")
@@ -534,7 +553,7 @@ class PythonController:
                 s_ref = dyn.State.from_pose(p, x_d, v_d, self.wm)
             except kin.KinematicsError as exc:
                 return self._fault(t, STATUS_OUT_OF_RANGE, f"reference out of the model's reach: {exc}")
-            K = grid_sample(self.gains.rows, 0.0, self.player.dt, t)
+            K = grid_sample(self.gains.rows, 0.0, self.player.dt, tc)
             Ar = kin.A_r(p, s.qa, s.x)  # kappa of the estimate, closed form as laws.computed_torque's
             kappa = (Ar[0, 0] * Ar[1, 1] - Ar[0, 1] * Ar[1, 0]) / (p.leg1.ld * p.leg2.ld)
             res = laws.lqr_torque(p, s_ref, a_d, e_hat.x, e_hat.v, K, kappa, band)
@@ -546,12 +565,18 @@ class PythonController:
         self.xi = laws.integrate_error(self.xi, e, res, H, sat)
         self.estimator.predict(tau, H)
         self.tau_raw = res.tau
+        # the outputs are of time t (a tool plots them against the plant's): the reference of t, the estimate
+        # brought back from tc along its velocity (kappa_est, criterion: those of the law's state, tc)
+        x_o = e_hat.x
+        if d != 0.0:
+            x_d, _, _ = self._reference(t)
+            x_o = e_hat.x - d * e_hat.v
         self._out = {
             "tau1": float(tau[0]), "tau2": float(tau[1]),
-            "x_est": float(e_hat.x[0]), "y_est": float(e_hat.x[1]),
+            "x_est": float(x_o[0]), "y_est": float(x_o[1]),
             "vx_est": float(e_hat.v[0]), "vy_est": float(e_hat.v[1]),
             "x_des": float(x_d[0]), "y_des": float(x_d[1]),
-            "err": float(math.hypot(x_d[0] - e_hat.x[0], x_d[1] - e_hat.x[1])),
+            "err": float(math.hypot(x_d[0] - x_o[0], x_d[1] - x_o[1])),
             "kappa_est": float(res.kappa) if kappa_est is None else kappa_est,
             "assembly_mode_est": float(e_hat.assembly_mode),
             "criterion": float(res.criterion), "projecting": float(res.weight > 0.0),

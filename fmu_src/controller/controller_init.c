@@ -48,6 +48,11 @@ static FmuStatus validate(FmuInstance *inst)
         fmu_error(inst, "ctrl.joint_eps_sing = %g must be < 1 (a band in |kappa|)", s->f64[F64_ctrl_joint_eps_sing]);
         return FMU_ERROR;
     }
+    if (s->f64[F64_ctrl_actuation_delay] > 0.0 && s->i32[I32_est_pose_source] == 1) {
+        fmu_error(inst, "ctrl.actuation_delay > 0 needs the encoders (est.pose_source 0 or 2): the external pose "
+                        "input has no age to bring forward");
+        return FMU_ERROR;
+    }
     if (s->f64[F64_est_cam_adapt] > 0.0 && s->f64[F64_est_cam_adapt] < 1.0) {
         /* a running mean over fewer than one sample would overshoot (R_hat += (d - R_hat) / N) */
         fmu_error(inst, "est.cam_adapt = %g must be 0 (off) or >= 1 (samples)", s->f64[F64_est_cam_adapt]);

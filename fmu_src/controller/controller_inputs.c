@@ -79,10 +79,11 @@ int ctrl_model_check_inputs(const ModelState *s, char *msg, size_t size)
     return CTRL_STATUS_OK;
 }
 
-void ctrl_model_reference(FmuInstance *inst, double t, double x_d[2], double v_d[2], double a_d[2])
+void ctrl_model_reference(FmuInstance *inst, double t, double lead, double x_d[2], double v_d[2], double a_d[2])
 {
     const ModelState *s = inst->model;
     const double *f = s->f64;
+    int k;
     if (s->i32[I32_ref_source] == 0) {
         ctrl_table_sample(ctrl_model_table(inst), t, x_d, v_d, a_d);
         return;
@@ -90,4 +91,9 @@ void ctrl_model_reference(FmuInstance *inst, double t, double x_d[2], double v_d
     x_d[0] = f[F64_x_ref]; x_d[1] = f[F64_y_ref];
     v_d[0] = f[F64_vx_ref]; v_d[1] = f[F64_vy_ref];
     a_d[0] = f[F64_ax_ref]; a_d[1] = f[F64_ay_ref];
+    if (lead == 0.0) return;
+    for (k = 0; k < 2; k++) { /* the inputs are of t - lead: brought forward (PythonController._reference) */
+        x_d[k] = x_d[k] + lead * v_d[k] + (0.5 * lead * lead) * a_d[k];
+        v_d[k] = v_d[k] + lead * a_d[k];
+    }
 }

@@ -89,8 +89,9 @@ void ctrl_model_start(FmuInstance *inst, double t, const CtrlMeasurement *m, con
 
 /* controller_inputs.c: CTRL_STATUS_OK, or the fault code with the offending input in msg. */
 int ctrl_model_check_inputs(const ModelState *s, char *msg, size_t size);
-/* The reference at t: the table (ref.source = 0) or the inputs x_ref ... ay_ref (1). */
-void ctrl_model_reference(FmuInstance *inst, double t, double x_d[2], double v_d[2], double a_d[2]);
+/* The reference at t: the table (ref.source = 0) or the inputs x_ref ... ay_ref (1), which are of t - lead,
+ * brought forward by lead (to second order). */
+void ctrl_model_reference(FmuInstance *inst, double t, double lead, double x_d[2], double v_d[2], double a_d[2]);
 
 /* controller_step.c: the estimators' log of an assembly-mode change (a CtrlEstLogFn; ctx is the instance). */
 void ctrl_model_est_log(void *ctx, double t, const char *what, int old_mode, int new_mode, double kappa,

@@ -150,7 +150,7 @@ void ctrl_model_initial_outputs(FmuInstance *inst)
     int mode = s->i32[I32_init_assembly_mode], k, leg, have = 0;
     double x_d[2], v_d[2], a_d[2], x0[2], qa[2], best = 0.0;
     char msg[256];
-    ctrl_model_reference(inst, inst->start_time, x_d, v_d, a_d);
+    ctrl_model_reference(inst, inst->start_time, 0.0, x_d, v_d, a_d);
     f[F64_x_des] = x_d[0];
     f[F64_y_des] = x_d[1];
     if (wm[0] == 0 || wm[1] == 0) { /* as the first step: the pair whose IGM of x_d is nearest the encoders */

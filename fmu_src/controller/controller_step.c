@@ -66,6 +66,9 @@ FmuStatus model_do_step(FmuInstance *inst, double t, double H)
     double x_d[2], v_d[2], a_d[2], u[2], err[2], Ji[4], tau[2];
     /* the law's singular band: law 3 has its own (ctrl.joint_eps_sing, laws.singular_band) */
     const double band = ctrl_singular_band(s->i32[I32_ctrl_law], f[F64_ctrl_eps_sing], f[F64_ctrl_joint_eps_sing]);
+    /* the controller's time tc: its torque first acts at t + ctrl.actuation_delay (one step in a Jacobi master), so
+     * the reference, the gains and the estimate are those of tc, and every reading is d older at tc */
+    const double d = f[F64_ctrl_actuation_delay], tc = t + d;
     int code, sat, leg;
     if (!s->initialized || (s->i32[I32_ref_source] == 0 && !ctrl_model_table(inst))) {
         fmu_error(inst, "the controller is not initialized");
@@ -79,21 +82,22 @@ FmuStatus model_do_step(FmuInstance *inst, double t, double H)
     m.q[1] = f[F64_q21_meas] - f[F64_encoder_offset2];
     m.dq[0] = f[F64_dq11_meas];
     m.dq[1] = f[F64_dq21_meas];
-    m.q_age[0] = f[F64_q11_meas_age];
-    m.q_age[1] = f[F64_q21_meas_age];
+    m.q_age[0] = f[F64_q11_meas_age] + d;
+    m.q_age[1] = f[F64_q21_meas_age] + d;
     m.x_ext[0] = f[F64_x_meas];
     m.x_ext[1] = f[F64_y_meas];
     m.z_cam[0] = f[F64_x_cam];
     m.z_cam[1] = f[F64_y_cam];
     m.cam_valid = s->i32[I32_cam_valid];
-    m.cam_age = f[F64_cam_age];
+    /* a malformed sample stays as it came, for its rejection */
+    m.cam_age = isfinite(f[F64_cam_age]) && f[F64_cam_age] >= 0.0 ? f[F64_cam_age] + d : f[F64_cam_age];
     e.note[0] = '\0';
-    ctrl_model_reference(inst, t, x_d, v_d, a_d);
+    ctrl_model_reference(inst, tc, d, x_d, v_d, a_d);
     m.x_ref[0] = x_d[0];
     m.x_ref[1] = x_d[1];
     m.has_ref = 1;
-    if (!s->started) ctrl_model_start(inst, t, &m, x_d, v_d, &e);
-    else ctrl_est_update(&s->est, &s->p, t, &m, &e, ctrl_model_est_log, inst);
+    if (!s->started) ctrl_model_start(inst, tc, &m, x_d, v_d, &e);
+    else ctrl_est_update(&s->est, &s->p, tc, &m, &e, ctrl_model_est_log, inst);
     if (e.note[0]) fmu_log(inst, FMU_OK, FMU_LOG_EVENTS, "%s", e.note);
     if (e.status == CTRL_STATUS_WAITING) return waiting(inst, t, e.message);
     if (e.status) return fault(inst, t, e.status, e.message);
@@ -115,6 +119,7 @@ FmuStatus model_do_step(FmuInstance *inst, double t, double H)
         const int wm[2] = {s->wm[0], s->wm[1]};
         double e_x[2], de_x[2];
         const double zero[2] = {0.0, 0.0};
+        double q_now[2];
         if (fb_igm(&s->p, x_d, wm, zr.qa, &leg) != FB_OK || fb_J_inv(&s->p, zr.qa, x_d, Ji) != FB_OK) {
             snprintf(msg, sizeof msg, "reference pose out of reach: (%g, %g) out of reach of leg %d", x_d[0], x_d[1],
                      leg);
@@ -125,7 +130,8 @@ FmuStatus model_do_step(FmuInstance *inst, double t, double H)
         zr.dqa[0] = Ji[0] * v_d[0] + Ji[1] * v_d[1];
         zr.dqa[1] = Ji[2] * v_d[0] + Ji[3] * v_d[1];
         if (s->i32[I32_ctrl_joint_model] == CTRL_JOINT_MODEL_REFERENCE) zm = &zr;
-        if (ctrl_joint_errors(&s->p, &zr, m.q, e.v, zm, band, e_x, de_x) != FB_OK) {
+        ctrl_readings_now(m.q, m.q_age, m.dq, q_now); /* the encoders' errors of tc, each reading brought there */
+        if (ctrl_joint_errors(&s->p, &zr, q_now, e.v, zm, band, e_x, de_x) != FB_OK) {
             snprintf(msg, sizeof msg, "B is singular at the model state (%g, %g) (Type 1)", zm->x[0], zm->x[1]);
             return fault(inst, t, CTRL_STATUS_BAD_TORQUE, msg);
         }
@@ -149,7 +155,7 @@ FmuStatus model_do_step(FmuInstance *inst, double t, double H)
         zr.dx[0] = v_d[0]; zr.dx[1] = v_d[1];
         zr.dqa[0] = Ji[0] * v_d[0] + Ji[1] * v_d[1];
         zr.dqa[1] = Ji[2] * v_d[0] + Ji[3] * v_d[1];
-        ctrl_gains_sample(ctrl_model_gains(inst), t, K);
+        ctrl_gains_sample(ctrl_model_gains(inst), tc, K);
         code = ctrl_lqr_torque(&s->p, &zr, a_d, e.x, e.v, K, fb_kappa(&s->p, z.qa, z.x), band, &res);
     } else
         code = ctrl_computed_torque(&s->p, s->i32[I32_ctrl_law], zm, u, band, &res);
@@ -166,6 +172,13 @@ FmuStatus model_do_step(FmuInstance *inst, double t, double H)
     ctrl_est_predict(&s->est, &s->p, tau, H);
     f[F64_tau1] = tau[0];
     f[F64_tau2] = tau[1];
+    /* the outputs are of time t (a tool plots them against the plant's): the reference of t, the estimate brought
+     * back from tc along its velocity (kappa_est, criterion: those of the law's state, tc) */
+    if (d != 0.0) {
+        ctrl_model_reference(inst, t, 0.0, x_d, v_d, a_d);
+        e.x[0] = e.x[0] - d * e.v[0];
+        e.x[1] = e.x[1] - d * e.v[1];
+    }
     f[F64_x_est] = e.x[0];
     f[F64_y_est] = e.x[1];
     f[F64_vx_est] = e.v[0];
