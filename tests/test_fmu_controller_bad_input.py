@@ -58,6 +58,9 @@ def _logged(inst, *fragments):
     ("est.cam_rotation", -4.0, "est.cam_rotation = -4 must be >= -3.14159"),  # the camera as mounted (issue 23)
     ("est.cam_max_age", 1.0, "est.cam_max_age = 1 must be <= 0.5"),  # beyond what the history holds at 1 kHz
     ("est.cam_adapt", -1.0, "est.cam_adapt = -1 must be >= 0"),
+    ("ctrl.actuation_delay", -1e-3, "ctrl.actuation_delay = -0.001 must be >= 0"),  # the master's timing (issue 24)
+    ("ctrl.actuation_delay", 0.06, "ctrl.actuation_delay = 0.06 must be <= 0.05"),  # what the ages may be
+    ("ctrl.actuation_delay", math.nan, "ctrl.actuation_delay = nan is not finite"),
 ])
 def test_invalid_parameter_is_an_fmi_error_naming_it_and_the_python_reference_refuses_it_too(
         controller_fmu, version, name, value, fragment):
@@ -79,6 +82,7 @@ def test_invalid_parameter_is_an_fmi_error_naming_it_and_the_python_reference_re
     ({"leg1.prox.c": 0.2}, "leg1.prox.c = 0.2 must lie on the link"),
     ({"base.d": 0.5}, "base.d = 0.5 is too wide"),
     ({"est.cam_adapt": 0.5}, "est.cam_adapt = 0.5 must be 0 (off) or >= 1"),
+    ({"ctrl.actuation_delay": 1e-3, "est.pose_source": 1}, "ctrl.actuation_delay > 0 needs the encoders"),
 ])
 def test_inconsistent_parameters_are_refused_at_exit_initialization(controller_fmu, version, values, fragment):
     inst = controller_fmu(version)

@@ -148,6 +148,16 @@ def _oms_prefix() -> str:
     return "FiveBarCrossing.FiveBarCrossing."
 
 
+def _oms_result(got: dict[str, np.ndarray], step: float):
+    """OMSimulator's CSV columns (``_read_csv``) as a RunResult on our time base: it writes at t_k+1 the
+    controller's outputs of doStep(t_k), which are of time t_k (design section 7), so the controller's columns go
+    one row back and the last row goes (read as written, x_des lags the plant by one step: +0.1 mm at 0.1 m/s)."""
+    from fivebar.ssp.master import RunResult
+    n = len(got["time"]) - 1
+    rows = {k: (v[1:] if k.startswith("controller.") else v[:n]) for k, v in got.items() if k != "time"}
+    return RunResult(got["time"][:n], rows, {}, 0.0, "OMSimulator", step)
+
+
 @pytest.fixture(scope="module")
 def oms_run(shipped_ssp, tmp_path_factory):
     from conftest import foreign_tool
@@ -160,11 +170,10 @@ def oms_run(shipped_ssp, tmp_path_factory):
 
 
 def test_omsimulator_runs_the_shipped_ssp_and_crosses_as_planned(oms_run):
-    from fivebar.ssp.master import RunResult
     from fivebar.ssp.run import judge
     t = oms_run["time"]
     assert t[-1] == pytest.approx(T_END) and np.allclose(np.diff(t), H)
-    result = RunResult(t, {k: v for k, v in oms_run.items() if k != "time"}, {}, 0.0, "OMSimulator", H)
+    result = _oms_result(oms_run, H)
     m = judge(result, SC.with_(master="jacobi"))
     assert m.crossed, m.reason
     assert m.mode_sequence == SC.planned_modes and len(m.flip_times) == len(SC.meta["crossings"])

@@ -16,10 +16,10 @@ import pytest
 from fivebar.controller import metrics
 from fivebar.ssp import campaign
 from fivebar.ssp.cengine import CEngine
-from fivebar.ssp.master import CoSimulation, RunResult
+from fivebar.ssp.master import CoSimulation
 from fivebar.ssp.run import judge
 from fivebar.ssp.scenario import DEFAULT_TRAJECTORY, VERTICAL_TRAJECTORY, Scenario
-from test_foreign_tools import _oms_prefix, _read_csv  # OMSimulator's CSV, as the foreign-tool tests read it
+from test_foreign_tools import _oms_prefix, _oms_result, _read_csv  # OMSimulator's CSV, as the foreign-tool tests read it
 
 CROSSINGS = {"dextar_like": Scenario(law="joint"),
              "vertical_like": Scenario(law="joint", trajectory=VERTICAL_TRAJECTORY, params="vertical_like")}
@@ -55,45 +55,50 @@ def test_joint_law_crosses_each_shipped_trajectory_in_both_engines_alike(fmu_bui
 @pytest.mark.parametrize("robot", list(CROSSINGS))
 def test_joint_law_crosses_in_omsimulator_from_the_ssp(fmu_build, foreign_tool_fn, tmp_path, robot):
     """A master we did not write (OMSimulator's Jacobi FixedStepMaster: one step of feedback delay) runs the
-    robot's .ssp with ctrl.law = 3 in its controller's parameter set; the project's verdict judges its CSV.
-    It settles within the target on both; its peak error meets the target on dextar_like (0.11 mm), not on
-    vertical_like (0.80 mm, 3.4 mm at the paper law's band): the step of delay, the Jacobi floor our own Jacobi
-    master shows too at any ctrl.joint_eps_sing <= 0.02 (docs/joint_space_ctc.md)."""
+    robot's .ssp with ctrl.law = 3 and ctrl.actuation_delay = the step (the master's timing told: the torque of
+    doStep(t) acts from t + H) in its controller's parameter set; the project's verdict judges its CSV.
+    It crosses, settles and peaks within the targets on both. Not told the step, vertical_like peaked at 0.80 mm
+    (the delay, not the band: our Jacobi master gives 0.86 mm at any ctrl.joint_eps_sing <= 0.02; told, 0.43 mm;
+    tests/test_actuation_delay.py)."""
     from fivebar.ssp.ssp_builder import build_robot_ssp, read_ssp
     exe = foreign_tool_fn("OMSimulator")
     sc = CROSSINGS[robot].with_(master="jacobi")
-    ssp = build_robot_ssp(tmp_path / "joint.ssp", robot, sc.trajectory, overrides={"ctrl.law": 3})
+    ssp = build_robot_ssp(tmp_path / "joint.ssp", robot, sc.trajectory,
+                          overrides={"ctrl.law": 3, "ctrl.actuation_delay": sc.step})
     r = subprocess.run([str(exe), f"--stopTime={sc.t_end!r}", f"--resultFile={tmp_path / 'run.csv'}", str(ssp)],
                        cwd=tmp_path, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, (r.stdout + r.stderr)[-3000:]
     got = _read_csv(tmp_path / "run.csv", _oms_prefix())
-    res = RunResult(got["time"], {k: v for k, v in got.items() if k != "time"}, {}, 0.0, "OMSimulator", sc.step)
+    res = _oms_result(got, sc.step)
+    n = len(res.time)
     m = judge(res, sc)
     print(f"{robot} in OMSimulator: peak {m.peak_error * 1e3:.3f} mm, final {m.final_error * 1e3:.4f} mm")
     assert m.crossed, m.reason
     assert m.final_error <= SETTLE_TARGET
-    if robot == "dextar_like":
-        assert m.peak_error <= PEAK_TARGET
-    # the law that ran is law 3: the .ssp's controller set holds it, and OMSimulator's plant trajectory is our
-    # Jacobi master's on the same .ssp, ten times nearer it than the paper law's run (the laws differ by ~0.3 mm
-    # on vertical_like; the masters agree to 1e-9 m on dextar_like, to ~2e-6 m on vertical_like, where the
-    # uncontrolled t_s motion in the band under gravity amplifies the masters' round-off)
+    assert m.peak_error <= PEAK_TARGET
+    # the law that ran is law 3: the .ssp's controller set holds it, and through the first crossing (where the laws
+    # differ most) OMSimulator's torque is our Jacobi master's on the same .ssp, 1e-6 of the paper law's distance
+    # (later a round-off-sized difference grows until the masters' plants read an encoder count apart, ~1.7 s,
+    # and then the paths part by ~1e-6 m)
     spec = read_ssp(ssp)
     try:
         assert int(spec.parameters["controller"]["ctrl.law"]) == 3
+        assert float(spec.parameters["controller"]["ctrl.actuation_delay"]) == sc.step
     finally:
         shutil.rmtree(spec.tmpdir, ignore_errors=True)
     with CoSimulation.from_ssp(ssp, master="jacobi") as ours:
         o = ours.run(sc.t_end, sc.step)
-    with CoSimulation(parameters=sc.with_(law="paper").parameters(), master="jacobi") as f:
+    paper_set = sc.with_(law="paper").parameters()
+    paper_set["controller"]["ctrl.actuation_delay"] = sc.step
+    with CoSimulation(parameters=paper_set, master="jacobi") as f:
         paper = f.run(sc.t_end, sc.step)
-    k = np.rint(got["time"] / sc.step).astype(int)
-    sel = k < len(o.time)
-    assert sel.sum() == len(o.time)
-    masters = np.abs(got["plant.x"][sel] - o["plant.x"][k[sel]]).max()
-    laws_apart = np.abs(paper["plant.x"] - o["plant.x"]).max()
-    print(f"OMSimulator vs ours {masters:.2e} m, joint vs paper law {laws_apart:.2e} m")
-    assert masters < 0.1 * laws_apart
+    assert len(o.time) == n and np.allclose(res.time, o.time, rtol=0, atol=1e-9)
+    upto = res.time <= sc.plan.crossing_times[0] + 0.1
+    masters = np.abs(res["controller.tau1"][upto] - o["controller.tau1"][upto]).max()
+    laws_apart = np.abs(paper["controller.tau1"][upto] - o["controller.tau1"][upto]).max()
+    print(f"through the first crossing: torque OMSimulator vs ours {masters:.2e} N m, joint vs paper law "
+          f"{laws_apart:.2e} N m")
+    assert masters < 1e-6 * laws_apart
 
 
 def _calibrated_campaign(n: int, seed: int) -> tuple[dict, list[dict]]:

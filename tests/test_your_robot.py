@@ -99,15 +99,12 @@ def law_margin(pl_: Planned, t: np.ndarray, s: dict, robot: parameters.Parameter
     c = robot.control
     assert c.get("ctrl.Ki", 0.0) == 0.0  # no integral term to replay
     eps = c.get("ctrl.eps_sing", 0.05)
-    # the time of the reference each row's controller outputs were computed for: the row's own (our engines) or
-    # the communication point before (OMSimulator records the outputs of the step that ends at the row's time)
-    h = float(np.median(np.diff(t)))
+    # each row's controller outputs are of the row's time (OMSimulator's CSV is realigned by _oms_result)
     x_des = np.column_stack([np.asarray(s["controller.x_des"]), np.asarray(s["controller.y_des"])])
-    shift = next((sh for sh in (0.0, -h) if np.max(np.abs(x_des - np.column_stack(
-        [np.interp(t + sh, tab.t, tab.x[:, j]) for j in (0, 1)]))) <= 1e-9), None)
-    assert shift is not None, "the recorded x_des is the reference neither at the row's time nor one step before"
-    sel = (t + shift >= 0.0) & (t + shift <= tab.t[-1] + 1e-12)  # OMSimulator's t = 0 row: before any step
-    t = t[sel] + shift
+    assert np.max(np.abs(x_des - np.column_stack([np.interp(t, tab.t, tab.x[:, j]) for j in (0, 1)]))) <= 1e-9, \
+        "the recorded x_des is not the reference at the row's time"
+    sel = t <= tab.t[-1] + 1e-12
+    t = t[sel]
     g = lambda k: np.asarray(s[k], dtype=float)[sel]
     ref = lambda arr: np.column_stack([np.interp(t, tab.t, arr[:, j]) for j in (0, 1)])
     xd, vd, ad = ref(tab.x), ref(tab.v), ref(tab.a)
@@ -166,23 +163,22 @@ def end_to_end(pl_: Planned, tmp: Path, check_oms) -> None:
 def check_oms(foreign_tool_fn):
     """OMSimulator runs the .ssp unchanged (from a folder without the trajectory) and the run crosses as planned
     on the robot."""
-    from fivebar.ssp.master import RunResult
     from fivebar.ssp.run import judge
     from fivebar.ssp.scenario import Scenario
     exe = foreign_tool_fn("OMSimulator")
 
     def check(pl_: Planned, ssp: Path, tmp: Path) -> None:
         # run and read as the tools' tests do: exit 0, no error or warning line, no algebraic loop
-        from test_foreign_tools import _oms_prefix, _omsimulator, _read_csv
+        from test_foreign_tools import _oms_prefix, _oms_result, _omsimulator, _read_csv
         res = tmp / "oms.csv"
         _omsimulator(exe, ssp, res, float(pl_.meta["duration"]) + 0.5)
-        signals = _read_csv(res, _oms_prefix())
-        t = signals.pop("time")
+        got = _read_csv(res, _oms_prefix())
+        run = _oms_result(got, float(np.median(np.diff(got["time"]))))
         sc = Scenario(trajectory=pl_.csv, master="jacobi")  # the trajectory's own robot
-        m = judge(RunResult(t, signals, {}, 0.0, "OMSimulator", float(np.median(np.diff(t)))), sc)
+        m = judge(run, sc)
         assert m.crossed, m.reason
         assert m.mode_sequence == sc.planned_modes
-        torque_check(pl_, t, signals, m.peak_tau, LAW_TOL_CSV)
+        torque_check(pl_, run.time, run.signals, m.peak_tau, LAW_TOL_CSV)
     return check
 
 
