@@ -12,6 +12,12 @@ The C port mirrors ``PythonController.do_step`` line by line. One step, at commu
      encoder.offset1/2 are subtracted from q11_meas, q21_meas.
   2. reference: ref.source = 0 -> ReferencePlayer.sample(t) (linear interpolation, last row held);
      ref.source = 1 -> the *_ref inputs.
+     With ctrl.actuation_delay = d > 0 (a Jacobi master applies this step's torque from t + H: d = H) steps 2-10
+     run at the controller's time tc = t + d: the reference of tc (the *_ref inputs brought forward, x + d v +
+     d^2/2 a, v + d a), the LQR's gains of tc, the estimator updated at tc with every joint reading's age and the
+     camera sample's (a valid one's) grown by d, law 3's e_q on the readings brought to tc (readings_now). The
+     outputs stay of time t: x_des, y_des the reference of t, x_est, y_est the estimate brought back by -d v_est,
+     err their distance (kappa_est and criterion are the law's, of tc). d = 0 is exactly the step without it.
   3. first step only: working modes and assembly mode (see "Initialization"), the start check (status 6,
      not latched: retried next step), estimator.initialize; otherwise estimator.update(measurements at t)
      (controller.estimators; its fault codes 2/3/4 latch).

@@ -113,3 +113,23 @@ def test_reference_inputs_are_brought_forward_by_the_delay(fmu_build, controller
     off, unshifted = (float(np.max(np.abs(o["tau1"] - table["tau1"]))) for o in (py, held))
     print(f"torque from the inputs vs from the table: {off:.2e} N m brought forward, {unshifted:.2e} N m held")
     assert off < 0.2 * unshifted
+
+
+@pytest.mark.parametrize("master,delay", [("jacobi", 1e-3), ("gauss-seidel", 0.0)])
+def test_fivebar_ssp_for_a_jacobi_master_tells_the_controller_its_step(fmu_build, tmp_path, master, delay):
+    """`fivebar ssp --master jacobi` writes ctrl.actuation_delay = the step into the controller's set (the plant's
+    has no such parameter); the default, this project's Gauss-Seidel timing, 0."""
+    from test_your_robot import run_cli
+    from fivebar.ssp.ssp_builder import read_ssp
+    import shutil
+    out = tmp_path / "r.ssp"
+    args = ["ssp", "--out", out] + (["--master", master] if master == "jacobi" else [])
+    rc, so, se = run_cli(*args)
+    assert rc == 0, se
+    assert f"for a {master} master (ctrl.actuation_delay = {delay:g} s)" in so
+    spec = read_ssp(out)
+    try:
+        assert float(spec.parameters["controller"]["ctrl.actuation_delay"]) == delay
+        assert "ctrl.actuation_delay" not in spec.parameters["plant"]
+    finally:
+        shutil.rmtree(spec.tmpdir, ignore_errors=True)

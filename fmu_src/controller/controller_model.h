@@ -14,7 +14,8 @@
  * and its parts estimators.c (+ estimator_ekf.c, estimator_fused.c), laws.c, lqr.c and reference.c.
  *
  * Timing (design section 7): doStep(t, H) samples the inputs set before it, computes tau_k and holds it over
- * [t, t + H): the outputs after doStep(t, H) are those of time t.
+ * [t, t + H): the outputs after doStep(t, H) are those of time t. ctrl.actuation_delay = d: the torque is computed
+ * for tc = t + d (when a Jacobi master applies it), the outputs stay of t (PythonController's step 2).
  *
  * Status output: 0 ok; faults 1 non-finite measurement, 2 out-of-range measurement, 3 no consistent assembly,
  * 4 estimator divergence, 5 non-finite torque: zero torque, logged once, latched until reset; the doStep where
