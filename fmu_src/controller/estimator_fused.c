@@ -195,7 +195,8 @@ void ctrl_fused_camera(CtrlEstimator *e, double t, const CtrlMeasurement *m, Ctr
         for (a = 0; a < N; a++) {
             h->X[a] += G[a * 2 + 0] * w[0] + G[a * 2 + 1] * w[1];
             for (b = a; b < N; b++)
-                h->P[a * N + b] = h->P[b * N + a] = h->P[a * N + b] - (B[a * 2 + 0] * G[b * 2 + 0] + B[a * 2 + 1] * G[b * 2 + 1]);
+                h->P[a * N + b] = h->P[b * N + a] =
+                    h->P[a * N + b] - (B[a * 2 + 0] * G[b * 2 + 0] + B[a * 2 + 1] * G[b * 2 + 1]);
         }
         memcpy(PHt, G, sizeof G);
     }

@@ -16,8 +16,8 @@
  * Joseph-form update, divergence after NIS_COUNT innovations r^T S^-1 r > NIS_LIMIT in a row.
  * Aged joint readings (q11_meas_age, q21_meas_age, CtrlMeasurement.q_age; issue 23): the EKF compares reading i
  * with its state brought back to the reading's time with its own velocity, h_i = IGM_i(x) - a_i (J_inv v)_i,
- * Hm_i = [J_inv_i, -a_i J_inv_i]; the DGM takes q + a dq_meas (ctrl_readings_now: the rates sampled with the readings). Both ages 0:
- * exactly the estimators without them.
+ * Hm_i = [J_inv_i, -a_i J_inv_i]; the DGM takes q + a dq_meas (ctrl_readings_now: the rates sampled with the
+ * readings). Both ages 0: exactly the estimators without them.
  * est.method 1, est.pose_source 2 (fused, estimators.FusedEstimator): the encoder EKF plus the delayed external
  * sensor: a ring of the last CTRL_FUSED_HISTORY steps (posterior X, P, the step's transition A = (I - K Hm) F); a
  * new sample taken at t_m = t - cam_age corrects the entry with the latest t_j <= t_m (h = x_j + (t_m - t_j) v_j),

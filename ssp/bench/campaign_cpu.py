@@ -89,12 +89,13 @@ def estimate(old_module: Path, latencies_ms: list[float]) -> None:
             err = {k: np.hypot(out[k]["x_est"] - s["plant.x"], out[k]["y_est"] - s["plant.y"])[t > 0.1] for k in out}
             d = np.hypot(out["old"]["x_est"] - out["new"]["x_est"], out["old"]["y_est"] - out["new"]["y_est"])
             rms = lambda a: float(np.sqrt(np.mean(a ** 2))) * 1e6  # noqa: E731
-            print(f"latency {lat:g} ms, run {run_i}: |new - old| max {d.max() * 1e6:.1f} um (at t = {t[np.argmax(d)]:.3f}"
-                  f" s), after 0.2 s max {d[t > 0.2].max() * 1e6:.2f} um, rms {rms(d[t > 0.2]):.2f} um; error against "
-                  f"the plant after 0.1 s: rms old {rms(err['old']):.1f} new {rms(err['new']):.1f} um, max old "
+            print(f"latency {lat:g} ms, run {run_i}: |new - old| max {d.max() * 1e6:.1f} um "
+                  f"(at t = {t[np.argmax(d)]:.3f} s), after 0.2 s max {d[t > 0.2].max() * 1e6:.2f} um, "
+                  f"rms {rms(d[t > 0.2]):.2f} um; error against the plant after 0.1 s: rms old {rms(err['old']):.1f} "
+                  f"new {rms(err['new']):.1f} um, max old "
                   f"{err['old'].max() * 1e6:.1f} new {err['new'].max() * 1e6:.1f} um; tau1 |new - old| max "
-                  f"{np.abs(out['old']['tau1'] - out['new']['tau1']).max():.1e} N m; Python CPU old {cpu['old']:.1f} s, "
-                  f"new {cpu['new']:.1f} s", flush=True)
+                  f"{np.abs(out['old']['tau1'] - out['new']['tau1']).max():.1e} N m; "
+                  f"Python CPU old {cpu['old']:.1f} s, new {cpu['new']:.1f} s", flush=True)
 
 
 def main(argv: list[str]) -> None:
