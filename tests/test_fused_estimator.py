@@ -98,6 +98,40 @@ def test_the_fmu_equals_the_python_reference_over_the_whole_fused_run(fmu_build,
         assert py["cam_used"][-1] > 500
 
 
+def test_a_late_sample_is_carried_through_the_stored_transitions_the_model_runs_once_per_step(
+        fmu_build, controller_fmu, replay_fmu_fn):
+    """A 120 ms camera (each sample 120 history entries behind now): its correction reaches now through the
+    stored transitions (FusedEstimator, the linearised filter's delayed-measurement update), so the model's
+    prediction runs once per step whatever the latency (it ran once per step and entry of the latency window
+    before: 0.9 ms CPU per run per ms of latency); the FMU equals the Python reference within 1e-9 over that long
+    window too. Measured: RMS estimate error 47 um, 486 um with the latency ignored (cam_age = 0)."""
+    from fivebar.controller.estimator_fused import FusedEstimator
+    sc = _perturbed(**{"cam.latency": 0.12})
+    with CEngine(parameters=sc.parameters()) as eng:
+        run = run_scenario(sc, eng)
+    s = run.result.signals
+    inputs = {k: s[f"plant.{v}"][:N_REPLAY].copy() for k, v in PLANT_OF_INPUT.items()}
+    t = run.result.time[:N_REPLAY]
+    params = sc.parameters()[system.CONTROLLER]
+    calls = []
+    real = FusedEstimator.transition
+    FusedEstimator.transition = lambda self, *a: calls.append(1) or real(self, *a)
+    try:
+        py = replay(params, t, inputs, sc.step)
+    finally:
+        FusedEstimator.transition = real
+    assert len(calls) <= len(t)  # one prediction per step, none per history entry
+    assert py["cam_used"][-1] > 0.9 * 200 * (t[-1] - 0.12) and py["cam_dropped"][-1] == 0
+    c = replay_fmu_fn(controller_fmu(2), params, t, inputs, sc.step)
+    diff = {k: float(np.max(np.abs(py[k] - c[k]))) for k in py}
+    assert max(diff.values()) <= 1e-9, {k: v for k, v in diff.items() if v > 1e-9}
+    assert run.metrics.crossed, run.metrics.reason
+    rms = lambda e: float(np.sqrt(np.mean(e[100:] ** 2)))  # noqa: E731
+    ignored = rms(_est_error(replay(params, t, {**inputs, "cam_age": np.zeros(len(t))}, sc.step), run))
+    handled = rms(_est_error(py, run))
+    assert handled < 100e-6 and handled < ignored / 5, (handled, ignored)
+
+
 def test_the_prediction_is_stable_in_the_stiff_friction_at_rest_and_f_is_its_jacobian():
     """EKFEstimator.transition at rest at B (tau = 0): the friction's rate A_f = d x''/d x' = G D J_inv makes one
     explicit step's factor on a velocity error, 1 + H eig(A_f), beyond -1 at H = 1 ms (a velocity error flips
@@ -136,7 +170,7 @@ def test_the_prediction_is_stable_in_the_stiff_friction_at_rest_and_f_is_its_jac
 
 
 def test_the_delay_is_handled_a_latency_ignored_gives_a_much_worse_estimate(logged):
-    """The same samples, once at their time t - cam_age (the history and re-propagation), once as if taken now
+    """The same samples, once at their time t - cam_age (the history), once as if taken now
     (cam_age = 0: what a filter without the history does). Measured: RMS estimate error 15 um against 406 um
     (the pose moves ~0.5 mm in 5 ms at the crossing speed); the encoder-only EKF: 213 um."""
     sc, run, t, inputs = logged
