@@ -109,7 +109,7 @@ static int table_current(FmuInstance *inst)
     long bytes;
     if (!tb) return 0;
     if (!tb->verified)
-        tb->verified = ctrl_file_digest(tb->path, &digest, &bytes) && digest == tb->digest && bytes == tb->bytes;
+        tb->verified = ctrl_file_quick_digest(tb->path, &digest, &bytes) && digest == tb->quick && bytes == tb->bytes;
     return tb->verified;
 }
 

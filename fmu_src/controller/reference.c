@@ -94,6 +94,34 @@ int ctrl_file_digest(const char *path, uint64_t *digest, long *bytes)
     return 1;
 }
 
+int ctrl_file_quick_digest(const char *path, uint64_t *digest, long *bytes)
+{
+    static const uint64_t K = 0x9E3779B97F4A7C15ull; /* odd */
+    unsigned char buf[8192];                          /* a multiple of the 32 bytes of the four lanes */
+    uint64_t lane[4] = {1, 2, 3, 4}, h = 14695981039346656037ull;
+    long total = 0;
+    size_t n, i;
+    int l;
+    FILE *f = fopen(path, "rb");
+    if (!f) return 0;
+    while ((n = fread(buf, 1, sizeof buf, f)) > 0) {
+        const size_t whole = n / 32 * 32;
+        for (i = 0; i < whole; i += 32)
+            for (l = 0; l < 4; l++) {
+                uint64_t w;
+                memcpy(&w, buf + i + 8 * (size_t)l, sizeof w);
+                lane[l] = (lane[l] ^ w) * K;
+            }
+        for (; i < n; i++) h = (h ^ buf[i]) * 1099511628211ull; /* the last read's tail, bytewise */
+        total += (long)n;
+    }
+    fclose(f);
+    for (l = 0; l < 4; l++) h = (h ^ lane[l]) * K;
+    *digest = (h ^ (uint64_t)total) * K;
+    *bytes = total;
+    return 1;
+}
+
 CtrlTable *ctrl_table_load(const char *path, CtrlCallocFn alloc, CtrlFreeFn free_fn, void *ctx, char *err,
                            size_t err_size)
 {
@@ -221,7 +249,7 @@ CtrlTable *ctrl_table_load(const char *path, CtrlCallocFn alloc, CtrlFreeFn free
     tb->t0 = 0.0;
     tb->dt = dt;
     fclose(f);
-    if (!ctrl_file_digest(path, &tb->digest, &tb->bytes)) {
+    if (!ctrl_file_digest(path, &tb->digest, &tb->bytes) || !ctrl_file_quick_digest(path, &tb->quick, &tb->bytes)) {
         snprintf(err, err_size, "%s: could not be read again", path);
         ctrl_table_free(tb, free_fn, ctx);
         return NULL;

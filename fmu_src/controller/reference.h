@@ -22,13 +22,18 @@ typedef struct {
     double t0, dt;
     int32_t n;     /* rows (>= 2) */
     double *rows;  /* n x CTRL_REF_COLS, row-major */
-    uint64_t digest; /* ctrl_file_digest of the file as it was read: a later initialization reuses the table */
+    uint64_t digest; /* ctrl_file_digest of the file as it was read (the LQR schedule's record of its trajectory) */
+    uint64_t quick;  /* ctrl_file_quick_digest of it: a later initialization reuses the table */
     long bytes;      /* only while the file still has these bytes (reading is ~30x cheaper than parsing) */
     int verified;    /* the current initialization has compared them */
 } CtrlTable;
 
 /* FNV-1a 64 of the file's bytes and their count; 0 when it cannot be read. */
 int ctrl_file_digest(const char *path, uint64_t *digest, long *bytes);
+/* A digest that only tells whether the file's bytes changed since it was taken, ~20x cheaper than FNV-1a's multiply
+ * per byte (8-byte words in four independent chains h = (h ^ w) K, K odd: a bijection per word, so any one changed
+ * word changes it); and the bytes' count; 0 when the file cannot be read. */
+int ctrl_file_quick_digest(const char *path, uint64_t *digest, long *bytes);
 
 /* Read and validate path (same checks and tolerances as controller.trajectory.load_csv). On failure returns
  * NULL and writes "<path>:<line>: <what>" (or "<path>: <what>") into err. */
