@@ -58,8 +58,8 @@ Implementations
 ``FusedEstimator`` (est.method = 1, est.pose_source = 2, "fused"): the EKF above on the encoders, its state
     extended by the joint-space bias b of the controller's kinematic model (q = IGM(x) + b), plus the plant's
     delayed, low-rate external sensor (x_cam, y_cam, cam_valid, cam_age): a sample taken at t - cam_age
-    corrects the state of its own time from a fixed history of FUSED_HISTORY steps, then the steps since are
-    propagated again (stored torques, stored encoder readings); a Mahalanobis gate rejects outliers (counted,
+    corrects the state of its own time from a fixed history of FUSED_HISTORY steps, and the correction is carried
+    to now through each step's stored transition (I - K Hm) F; a Mahalanobis gate rejects outliers (counted,
     logged); between samples, through dropouts and through the crossing the encoders carry the pose (see the
     class).
 ``DGMEstimator(use_external=True)`` (est.method = 0, est.pose_source = 1, "external-fd"): x = x_meas;

@@ -19,7 +19,7 @@ REAL_INPUTS = tuple(n for n in INPUTS if n != "cam_valid")  # cam_valid is an In
 def test_do_step_allocates_nothing_and_every_allocation_is_freed(controller_fmu2, controller_unzipdirs,
                                                                  fmi2_callbacks_fn, pose_source, law):
     """pose_source 2 (fused): the camera inputs are the true pose of 5 steps before, a new sample every 5 steps,
-    so the history is written and re-propagated every 5 steps. law 4 (lqr): its gain schedule is read at
+    so the history is written and a correction carried through it every 5 steps. law 4 (lqr): its gain schedule is read at
     exitInitializationMode too, and played in doStep without allocating."""
     from fmpy import read_model_description
     from fmpy.fmi1 import calloc, free

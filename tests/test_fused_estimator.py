@@ -78,7 +78,7 @@ def test_the_fmu_equals_the_python_reference_over_the_whole_fused_run(fmu_build,
     """The whole run (4.8 s, both crossings, the rests at B and at A), with the model's Coulomb friction on and
     off: 1e-9 everywhere. At rest the friction fc tanh(qa' / 0.01 rad/s) is stiff (H times its rate ~ -2 to -3
     in x-space at H = 1 ms): an explicit prediction step amplified each step's last-bit differences of the two
-    languages (measured 4.5e-7 N m in tau at B, with the fused filter's re-propagation after every sample); the
+    languages (measured 4.5e-7 N m in tau at B, with the fused filter's former re-propagation after every sample); the
     prediction takes that term linearly implicit (EKFEstimator._propagate), so they decay (measured 6e-15)."""
     sc = _perturbed()
     with CEngine(parameters=sc.parameters()) as eng:

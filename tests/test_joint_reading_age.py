@@ -96,8 +96,8 @@ def test_the_estimate_that_knows_the_readings_age_is_nearer_the_truth_in_python_
 
 
 def test_fused_takes_the_age_also_when_it_replays_its_history(fmu_build, controller_fmu, replay_fmu_fn):
-    """The fused estimator re-propagates its history at every camera sample with the stored readings: their ages
-    are stored with them. A co-simulation's log (C engine, the camera at its defaults), its encoder readings and
+    """The fused estimator carries each camera sample's correction through its history's stored transitions, whose
+    encoder corrections took each reading at its age. A co-simulation's log (C engine, the camera at its defaults), its encoder readings and
     rates shifted DELAY steps late, replayed told the age and not."""
     from fivebar.ssp import system
     from fivebar.ssp.cengine import CEngine
