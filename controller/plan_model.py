@@ -91,7 +91,8 @@ def feedforward(p: FiveBarParams, x: Vec, v: Vec, a: Vec, working_modes: tuple[i
     """(eq. 9, eq. 4) feed-forward torques along sampled x, x', x'', shape (N, 2) each: feedforward_eq9 and
     feedforward_eq4's numbers (tests: to round-off) at the NLP's speed. The model is node_function (plant.dynamics
     run on symbols), mapped over the samples: at lambda = 0 it gives w_b (tau) and -w_d (dyn), at lambda = e_j
-    the columns of A_r^T and -B^T, since both are affine in lambda; the small 2x2 solves are plant.dynamics'."""
+    the columns of A_r^T and -B^T, since both are affine in lambda; eq. (9)'s closed forms are plant.dynamics'
+    (solve_eq9_stack: solve_eq9 on the whole stack), eq. (4)'s 2x2 solves one batched numpy solve."""
     N = len(x)
     F = node_function(p, tuple(working_modes)).map(N)
     X, V, A = (np.ascontiguousarray(np.asarray(m, dtype=float).T) for m in (x, v, a))
@@ -100,12 +101,11 @@ def feedforward(p: FiveBarParams, x: Vec, v: Vec, a: Vec, working_modes: tuple[i
     wb, wd, kappa = outs[0]["tau"].T, -outs[0]["dyn"].T, outs[0]["kappa"].ravel()
     ArT = np.stack([outs[j]["dyn"].T + wd for j in (1, 2)], axis=2)  # (N, 2, 2): column j of A_r^T
     Bd = np.stack([wb[:, j] - outs[j + 1]["tau"].T[:, j] for j in (0, 1)], axis=1)  # B's diagonal
-    tau9, tau4 = np.empty((N, 2)), np.full((N, 2), np.nan)
-    for i in range(N):
-        Ar, Bm = ArT[i].T, np.diag(Bd[i])
-        tau9[i] = dyn.solve_eq9(Ar, Bm, wb[i], wd[i], float(kappa[i]), eps_sing).tau
-        if abs(kappa[i]) >= 1e-9:  # as feedforward_eq4: rounding noise over rounding noise below
-            tau4[i] = wb[i] - Bd[i] * np.linalg.solve(ArT[i], wd[i])
+    tau9 = dyn.solve_eq9_stack(ArT, Bd, wb, wd, kappa, eps_sing)
+    tau4 = np.full((N, 2), np.nan)
+    ok = np.abs(kappa) >= 1e-9  # as feedforward_eq4: rounding noise over rounding noise below
+    if np.any(ok):
+        tau4[ok] = wb[ok] - Bd[ok] * np.linalg.solve(ArT[ok], wd[ok][..., None])[..., 0]
     return tau9, tau4
 
 

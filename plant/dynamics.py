@@ -496,3 +496,48 @@ def idm_multimodel(p: FiveBarParams, s: State, ddx: Vec, eps_sing: float = 0.05)
     wd = a.w_d(ddx)
     res = solve_eq9(a.Ar, a.B, a.w_b(ddx), (1.0 - w) * wd, k, eps_sing, criterion_of=wd)
     return IDMResult(res.tau, res.lam, res.criterion, w, res.t_s, k)
+
+
+def solve_eq9_stack(ArT: Vec, Bd: Vec, w_b: Vec, w_d: Vec, kappa: Vec, eps_sing: float) -> Vec:
+    """solve_eq9's tau on stacks at once: A_r^T (N, 2, 2), B's diagonal, w_b, w_d (N, 2), kappa (N,) -> tau
+    (N, 2). The same closed forms, elementwise in numpy (the feed-forward along a sampled path: a Python loop of
+    solve_eq9 over 4600 samples was ~0.25 s of `fivebar plan`); tests: solve_eq9's numbers to round-off."""
+    a00, a01, a10, a11 = ArT[:, 0, 0], ArT[:, 1, 0], ArT[:, 0, 1], ArT[:, 1, 1]  # A_r's entries
+    # t_s: eigenvector of G = A_r^T A_r's least eigenvalue (_sym2_eig), oriented along +n(p1)
+    a = a00 * a00 + a10 * a10
+    b = a00 * a01 + a10 * a11
+    c = a01 * a01 + a11 * a11
+    m = 0.5 * (a + c)
+    r = np.hypot(0.5 * (a - c), b)
+    lmax, lmin = m + r, m - r
+    v1x, v1y, v2x, v2y = b, lmin - a, lmin - c, b
+    n1, n2 = np.hypot(v1x, v1y), np.hypot(v2x, v2y)
+    first = (n1 >= n2) & (n1 > 0.0)
+    second = ~first & (n2 > 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tx = np.where(first, v1x / n1, np.where(second, v2x / n2, 0.0))
+        ty = np.where(first, v1y / n1, np.where(second, v2y / n2, 1.0))
+    flip = tx * (-a01) + ty * a00 < 0.0
+    tx, ty = np.where(flip, -tx, tx), np.where(flip, -ty, ty)
+    # singular_weight
+    ak = np.abs(kappa)
+    if eps_sing <= 0.0:
+        s = np.zeros_like(ak)
+    else:
+        rr = (ak - 0.5 * eps_sing) / (0.5 * eps_sing)
+        s = np.where(rr <= 0.0, 1.0, np.where(rr >= 1.0, 0.0, 1.0 - rr * rr * (3.0 - 2.0 * rr)))
+    c_p = tx * w_d[:, 0] + ty * w_d[:, 1]
+    wp0, wp1 = w_d[:, 0] - s * c_p * tx, w_d[:, 1] - s * c_p * ty
+    # s < 1: solve_ArT (Cramer, |det| floored); s = 1: the truncated pseudo-inverse along u1
+    det = a00 * a11 - a01 * a10
+    det_min = DET_MIN_REL * (np.hypot(a00, a01) * np.hypot(a10, a11))
+    det = np.where(np.abs(det) < det_min, np.where(det >= 0.0, det_min, -det_min), det)
+    u0, u1 = -ty, tx
+    with np.errstate(divide="ignore", invalid="ignore"):  # the branch not taken may divide by zero
+        l0 = (a11 * wp0 - a10 * wp1) / det
+        l1 = (-a01 * wp0 + a00 * wp1) / det
+        k = (u0 * wp0 + u1 * wp1) / lmax
+    pinv = s >= 1.0
+    l0 = np.where(pinv, k * (a00 * u0 + a01 * u1), l0)
+    l1 = np.where(pinv, k * (a10 * u0 + a11 * u1), l1)
+    return np.stack((w_b[:, 0] - Bd[:, 0] * l0, w_b[:, 1] - Bd[:, 1] * l1), axis=1)

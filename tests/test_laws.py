@@ -281,3 +281,18 @@ def test_commands_take_a_law_by_name_or_number_from_the_one_table():
         "controller.ctrl.law", laws.LAW_JOINT)
     with pytest.raises(ca.UnknownName, match="did you mean joint"):
         ca.assignment("controller.ctrl.law=jiont")
+
+
+def test_solve_eq9_on_a_stack_is_solve_eq9_sample_by_sample():
+    """dynamics.solve_eq9_stack (the feed-forward along a path) against solve_eq9 on random A_r, w_b, w_d, B, every
+    branch: kappa in the band's core (pseudo-inverse), on its smoothstep, outside it, and at kappa = 0."""
+    rng = np.random.default_rng(27)
+    n, eps = 400, 0.05
+    Ar = rng.normal(size=(n, 2, 2))
+    Bd = rng.uniform(0.5, 2.0, size=(n, 2))
+    wb, wd = rng.normal(size=(n, 2)), rng.normal(size=(n, 2))
+    kappa = np.concatenate((rng.uniform(-eps, eps, n // 2), rng.uniform(-3 * eps, 3 * eps, n // 2 - 1), [0.0]))
+    tau = dyn.solve_eq9_stack(Ar.transpose(0, 2, 1), Bd, wb, wd, kappa, eps)
+    for i in range(n):
+        ref = dyn.solve_eq9(Ar[i], np.diag(Bd[i]), wb[i], wd[i], float(kappa[i]), eps).tau
+        assert np.allclose(tau[i], ref, rtol=1e-12, atol=1e-12 * (1.0 + np.abs(ref).max())), (i, tau[i], ref)
