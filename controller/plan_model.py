@@ -21,7 +21,14 @@ IPOPT_OPTIONS = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
                  "ipopt.constr_viol_tol": 1e-10, "ipopt.acceptable_tol": 1e-7, "ipopt.mu_strategy": "adaptive",
                  "error_on_fail": False, "show_eval_warnings": False}
 
-SYMBOLS = "SX"  # SX: the whole programme expanded (builds in ~1 s, iterations ~5x cheaper than MX)
+# MX: the programme a graph of the node functions mapped over the nodes, each map with only the outputs it uses,
+# so CasADi differentiates the small SX node functions once (nlpsol builds in ~0.1 s) instead of the whole
+# expanded SX programme (~1.3 s: a Hessian of the Lagrangian of 0.8M instructions); an iteration costs ~1.5x
+# SX's, the same plans to round-off (docs/performance.md, issue 27)
+SYMBOLS = "MX"
+# the mapped node functions' derivatives through their full Jacobian (jac_penalty 0) rather than direction by
+# direction: measured ~20 % less CPU per plan on the default request and sweep robots 12 and 15
+JAC_OPTIONS: dict = {"jac_penalty": 0}
 
 NODE_OUTPUTS = ("tau", "dyn", "kappa", "type1", "degenerate", "crit_ts", "w_d", "dyn_along", "lam_null",
                 "grad_kappa", "t_s")
@@ -69,6 +76,22 @@ def node_function(p: FiveBarParams, working_modes: tuple[int, int]):
     return ca.Function("fivebar_node", [X, V, A, L], outs, ["x", "v", "a", "lam"], list(NODE_OUTPUTS))
 
 
+@functools.lru_cache(maxsize=64)
+def node_outputs_function(p: FiveBarParams, working_modes: tuple[int, int], outputs: tuple[str, ...],
+                          pose_only: bool = False):
+    """node_function with only ``outputs`` (names of NODE_OUTPUTS), of (x, v, a, lambda) or, with ``pose_only``,
+    of x alone (v, a, lambda zero: kappa and the margins). The programme maps these over its nodes: CasADi's
+    derivatives of a mapped function carry all of its outputs, so each map gets only the outputs it uses."""
+    ca = casadi()
+    X, V, A, L = (ca.SX.sym(n, 2) for n in "xval")
+    z = ca.SX.zeros(2)
+    o = dict(zip(NODE_OUTPUTS, node_function(p, working_modes)(X, z, z, z) if pose_only
+                 else node_function(p, working_modes)(X, V, A, L)))
+    args, names = ([X], ["x"]) if pose_only else ([X, V, A, L], ["x", "v", "a", "lam"])
+    return ca.Function("fivebar_" + "_".join(outputs), args, [o[k] for k in outputs], names, list(outputs),
+                       JAC_OPTIONS)
+
+
 @functools.lru_cache(maxsize=32)
 def limit_function(p: FiveBarParams, working_modes: tuple[int, int]):
     """CasADi function (x, v, a, jerk, lambda) -> n(p1)^T (d/dt(A_r)^T lambda - d/dt w_d).
@@ -94,9 +117,10 @@ def feedforward(p: FiveBarParams, x: Vec, v: Vec, a: Vec, working_modes: tuple[i
     the columns of A_r^T and -B^T, since both are affine in lambda; eq. (9)'s closed forms are plant.dynamics'
     (solve_eq9_stack: solve_eq9 on the whole stack), eq. (4)'s 2x2 solves one batched numpy solve."""
     N = len(x)
-    F = node_function(p, tuple(working_modes)).map(N)
+    used = ("tau", "dyn", "kappa")
+    F = node_outputs_function(p, tuple(working_modes), used).map(N)
     X, V, A = (np.ascontiguousarray(np.asarray(m, dtype=float).T) for m in (x, v, a))
-    outs = [dict(zip(NODE_OUTPUTS, (np.asarray(o) for o in F(X, V, A, np.array(lam).reshape(2, 1)))))
+    outs = [dict(zip(used, (np.asarray(o) for o in F(X, V, A, np.array(lam).reshape(2, 1)))))
             for lam in ((0.0, 0.0), (1.0, 0.0), (0.0, 1.0))]
     wb, wd, kappa = outs[0]["tau"].T, -outs[0]["dyn"].T, outs[0]["kappa"].ravel()
     ArT = np.stack([outs[j]["dyn"].T + wd for j in (1, 2)], axis=2)  # (N, 2, 2): column j of A_r^T

@@ -12,7 +12,9 @@ from scipy import interpolate, optimize
 
 from fivebar.plant.pose_measures import path_measures, sign_changes
 from fivebar.controller.plan_hints import binding, violations
-from fivebar.controller.plan_model import IPOPT_OPTIONS, NODE_OUTPUTS, SYMBOLS, limit_function, node_function
+from fivebar.controller import plan_model
+from fivebar.controller.plan_model import (IPOPT_OPTIONS, NODE_OUTPUTS, limit_function, node_function,
+                                            node_outputs_function)
 from fivebar.controller.plan_types import PlanningError, PlanOptions, Trajectory
 from fivebar.controller.symbolic import casadi
 from fivebar.plant import dynamics as dyn
@@ -116,7 +118,7 @@ def _programme(p: FiveBarParams, wm: tuple[int, int], m: int, opts: PlanOptions,
     N = opts.nodes_per_phase
     K = P * N + 1
     cross_idx_set = set((j + 1) * N for j in range(m))
-    S = getattr(ca, SYMBOLS)
+    S = getattr(ca, plan_model.SYMBOLS)
     Xs, Vs, As, Ls = (S.sym(n, 2, K) for n in "xval")
     Js = S.sym("j", 2, K - 1)
     Ts = S.sym("T", P)
@@ -136,7 +138,7 @@ def _programme(p: FiveBarParams, wm: tuple[int, int], m: int, opts: PlanOptions,
         ubg.extend(np.broadcast_to(hi, (n_,)).tolist())
         names.extend([name] * n_)
 
-    h = ca.vertcat(*[Ts[j] / N for j in range(P) for _ in range(N)]).T  # 1 x (K-1)
+    h = ca.reshape(ca.repmat(Ts.T / N, N, 1), 1, K - 1)  # 1 x (K-1): each phase's T / N, N times
     hh = ca.repmat(h, 2, 1)
     x0, v0, a0, j0 = Xs[:, :-1], Vs[:, :-1], As[:, :-1], Js
     add(Xs[:, 1:] - (x0 + hh * (v0 + hh * (a0 / 2 + hh * j0 / 6))), 0.0, 0.0, "continuity")
@@ -145,10 +147,13 @@ def _programme(p: FiveBarParams, wm: tuple[int, int], m: int, opts: PlanOptions,
     duration_row = len(lbg)
     add(ca.sum1(Ts), -inf, inf, "duration")  # bounds set per solve
 
-    o = dict(zip(NODE_OUTPUTS, F.map(K)(Xs, Vs, As, Ls)))
+    core = ("tau", "dyn", "kappa", "type1", "degenerate")
+    o = dict(zip(core, node_outputs_function(p, wm, core).map(K)(Xs, Vs, As, Ls)))
     Flim = limit_function(p, wm)
     tau_lim = (1.0 - opts.tau_margin) * tau_max
     cross_idx = [(j + 1) * N for j in range(m)]
+    at = {ci: dict(zip(NODE_OUTPUTS, F(Xs[:, ci], Vs[:, ci], As[:, ci], Ls[:, ci])))  # the crossings' own
+          for ci in cross_idx}
     regular = [k for k in range(K) if k not in cross_idx]
     no_dyn_at_cross = opts.criterion == "none"
     add(o["dyn"][:, regular], 0.0, 0.0, "dynamics")
@@ -162,12 +167,12 @@ def _programme(p: FiveBarParams, wm: tuple[int, int], m: int, opts: PlanOptions,
     # that is the law's singular band (with margin): inside it the paper's law removes the wrench along t_s
     # (eq. 6), its authority there, so a path that lingers in the band (with gravity along t_s) is dropped
     # across the locus by the closed loop; near t* it asks kappa to leave the locus at kappa_rate at least.
-    z2 = ca.DM.zeros(2, K - 1)
+    Fpose = node_outputs_function(p, wm, ("kappa", "type1", "degenerate"), pose_only=True).map(K - 1)
     rate = opts.kappa_rate / band
     for frac in (0.25, 0.5, 0.75):
         hm = hh * frac
         xm = x0 + hm * (v0 + hm * (a0 / 2 + hm * j0 / 6))
-        om = dict(zip(NODE_OUTPUTS, F.map(K - 1)(xm, z2, z2, z2)))
+        om = dict(zip(("kappa", "type1", "degenerate"), Fpose(xm)))
         if frac == 0.5:
             add(om["type1"], opts.type1_margin, inf, "Type 1 margin")
             add(om["degenerate"], opts.degenerate_margin ** 2, inf, "degenerate margin")
@@ -184,18 +189,18 @@ def _programme(p: FiveBarParams, wm: tuple[int, int], m: int, opts: PlanOptions,
         # sides, so the torque of eq. (4)/(9) does not jump at the crossing
         add(Js[:, ci] - Js[:, ci - 1], 0.0, 0.0, "continuity")
         if opts.criterion == "ts":
-            add(o["crit_ts"][ci], 0.0, 0.0, "criterion")
+            add(at[ci]["crit_ts"], 0.0, 0.0, "criterion")
         elif opts.criterion == "wd":
-            add(o["w_d"][:, ci], 0.0, 0.0, "criterion")
+            add(at[ci]["w_d"], 0.0, 0.0, "criterion")
         if not no_dyn_at_cross:
-            add(o["dyn_along"][ci], 0.0, 0.0, "dynamics")
+            add(at[ci]["dyn_along"], 0.0, 0.0, "dynamics")
             add(Flim(Xs[:, ci], Vs[:, ci], As[:, ci], Js[:, ci], Ls[:, ci]), 0.0, 0.0, "dynamics")
         vc = Vs[:, ci]
-        gk = o["grad_kappa"][:, ci]
+        gk = at[ci]["grad_kappa"]
         add(Pcross[j] * ca.dot(gk, vc) / ca.norm_2(gk), -inf, -opts.min_normal_speed, "transversality")
         sp2 = ca.dot(vc, vc)
         add(sp2, opts.speed_bounds[0] ** 2, opts.speed_bounds[1] ** 2, "crossing speed")
-        add(Psgn[j] * ca.dot(o["t_s"][:, ci], vc) - opts.min_ts_cos * ca.sqrt(sp2 + 1e-12), 0.0, inf,
+        add(Psgn[j] * ca.dot(at[ci]["t_s"], vc) - opts.min_ts_cos * ca.sqrt(sp2 + 1e-12), 0.0, inf,
             "speed along t_s")
 
     hk = ca.horzcat(h, 0) + ca.horzcat(0, h)  # trapezoidal node weights
@@ -205,7 +210,7 @@ def _programme(p: FiveBarParams, wm: tuple[int, int], m: int, opts: PlanOptions,
         # whatever the path, and its steep tanh at joint reversals leaves IPOPT crawling for nothing;
         # the torque limits above take the whole torque.
         p0 = replace(p, leg1=replace(p.leg1, fc=0.0), leg2=replace(p.leg2, fc=0.0))
-        tau0 = node_function(p0, wm).map(K)(Xs, Vs, As, Ls)[0]
+        tau0 = node_outputs_function(p0, wm, ("tau",)).map(K)(Xs, Vs, As, Ls)
         wts = np.ones(K)
         if no_dyn_at_cross:
             wts[cross_idx] = 0.0

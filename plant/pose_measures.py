@@ -6,7 +6,6 @@ both sit above, so the checker shares only the plant's model with the planner.""
 from __future__ import annotations
 
 import numpy as np
-from scipy import optimize
 
 from fivebar.plant import kinematics as kin
 from fivebar.plant.params import FiveBarParams
@@ -70,6 +69,7 @@ def crossings_on_segment(p: FiveBarParams, a: Vec, b: Vec, working_modes: tuple[
         if ks[i] == 0.0:
             out.append(a + ss[i] * (b - a))
         elif ks[i] * ks[i + 1] < 0:
+            from scipy import optimize  # here: importing the planner stays free of scipy.optimize
             s = optimize.brentq(k, ss[i], ss[i + 1], xtol=1e-15)
             out.append(a + s * (b - a))
     return out
