@@ -151,16 +151,40 @@ def expm_stack(E: np.ndarray) -> np.ndarray:
     return R
 
 
+def dare(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, tol: float = 1e-15,
+         max_iter: int = 100) -> np.ndarray:
+    """P of the discrete algebraic Riccati equation P = A^T P A - A^T P B (R + B^T P B)^-1 B^T P A + Q, by the
+    structure-preserving doubling algorithm (quadratic convergence: ~10 doublings here): A_k+1 = A_k W A_k,
+    G_k+1 = G_k + A_k W G_k A_k^T, H_k+1 = H_k + A_k^T H_k W A_k, W = (I + G_k H_k)^-1, from G_0 = B R^-1 B^T,
+    H_0 = Q; H_k -> P. scipy.linalg.solve_discrete_are's P within ~1e-13 (its residual is ~6x this one's), without
+    importing scipy.linalg (0.2 s of `fivebar plan`). ValueError if it does not converge (not stabilisable)."""
+    n = A.shape[0]
+    eye = np.eye(n)
+    Ak, Gk, Hk = np.array(A, float), B @ np.linalg.solve(R, B.T), np.array(Q, float)
+    for _ in range(max_iter):
+        W = np.linalg.inv(eye + Gk @ Hk)
+        A1 = Ak @ W @ Ak
+        G1 = Gk + Ak @ W @ Gk @ Ak.T
+        H1 = Hk + Ak.T @ Hk @ W @ Ak
+        G1, H1 = 0.5 * (G1 + G1.T), 0.5 * (H1 + H1.T)
+        if not np.all(np.isfinite(H1)):
+            break
+        done = np.max(np.abs(H1 - Hk)) <= tol * np.max(np.abs(H1))
+        Ak, Gk, Hk = A1, G1, H1
+        if done:
+            return Hk
+    raise ValueError("dare: the doubling did not converge (the pair (A, B) not stabilisable?)")
+
+
 def riccati(A: np.ndarray, B: np.ndarray, dt: float, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
     """K (N, 2, 4) of the finite-horizon LQR along (A_k, B_k), backwards from the infinite-horizon P at the end."""
-    from scipy.linalg import solve_discrete_are
     N = len(A)
     Qd, Rd = Q * dt, R * dt
     E = np.zeros((N, 6, 6))
     E[:, :4, :4], E[:, :4, 4:] = A * dt, B * dt
     Ed = expm_stack(E)  # zero-order hold of every step at once
     Ad, Bd = Ed[:, :4, :4], Ed[:, :4, 4:]
-    P = solve_discrete_are(Ad[-1], Bd[-1], Qd, Rd)
+    P = dare(Ad[-1], Bd[-1], Qd, Rd)
     K = np.empty((N, 2, 4))
     for k in range(N - 1, -1, -1):
         BtP = Bd[k].T @ P
@@ -306,4 +330,4 @@ def status_beside(trajectory_csv: str | Path, table: trj.TrajectoryTable) -> dic
 
 
 __all__ = ["GainSchedule", "GainScheduleError", "schedule_path", "compute", "write", "write_for", "load", "check",
-           "load_for", "status_beside", "linearise", "expm_stack", "riccati", "fnv1a64", "SUFFIX", "Q_POS", "Q_VEL", "R_TAU"]
+           "load_for", "status_beside", "linearise", "expm_stack", "dare", "riccati", "fnv1a64", "SUFFIX", "Q_POS", "Q_VEL", "R_TAU"]

@@ -8,7 +8,6 @@ import functools
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy import interpolate, optimize
 
 from fivebar.plant.pose_measures import path_measures, sign_changes
 from fivebar.controller.plan_hints import binding, violations
@@ -46,16 +45,58 @@ class MoveResult:
     cross_idx: list[int]
 
 
+def _increasing_root(f, y: float) -> float:
+    """u in [0, 1] with f(u) = y, f increasing on [0, 1] with f(0) <= y <= f(1): bisection to the last bit (the
+    initial guess's crossing fractions; scipy.optimize is not imported for it)."""
+    lo, hi = 0.0, 1.0
+    for _ in range(64):
+        mid = 0.5 * (lo + hi)
+        if mid in (lo, hi):
+            break
+        if f(mid) < y:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+def _natural_spline(t: Vec, y: Vec):
+    """The natural cubic spline through (t_i, y_i) (n >= 3 knots, y (n, d)): a function of s (k,) returning its
+    value, first and second derivatives, each (k, d) (scipy's CubicSpline(bc_type="natural") to round-off; tests)."""
+    t, y = np.asarray(t, float), np.asarray(y, float)
+    n = len(t)
+    h = np.diff(t)
+    A = np.zeros((n, n))
+    rhs = np.zeros_like(y)
+    A[0, 0] = A[-1, -1] = 1.0  # natural: y'' = 0 at both ends
+    for i in range(1, n - 1):
+        A[i, i - 1:i + 2] = h[i - 1], 2.0 * (h[i - 1] + h[i]), h[i]
+        rhs[i] = 6.0 * ((y[i + 1] - y[i]) / h[i] - (y[i] - y[i - 1]) / h[i - 1])
+    M = np.linalg.solve(A, rhs)  # second derivatives at the knots
+
+    def ev(s):
+        s = np.asarray(s, float)
+        i = np.clip(np.searchsorted(t, s, side="right") - 1, 0, n - 2)
+        hi = h[i][:, None]
+        a, b = (t[i + 1] - s)[:, None], (s - t[i])[:, None]
+        c0, c1 = y[i] / hi - M[i] * hi / 6.0, y[i + 1] / hi - M[i + 1] * hi / 6.0
+        val = (M[i] * a ** 3 + M[i + 1] * b ** 3) / (6.0 * hi) + c0 * a + c1 * b
+        d1 = (M[i + 1] * b ** 2 - M[i] * a ** 2) / (2.0 * hi) - c0 + c1
+        d2 = (M[i] * a + M[i + 1] * b) / hi
+        return val, d1, d2
+    return ev
+
+
 def _initial_guess(mv: Move, N: int, T: float) -> tuple[Vec, Vec, Vec, Vec, Vec]:
     """Node times, x, x', x'' of a smooth path through the points with a rest-to-rest quintic time law, and
     the phase durations that put the crossings on nodes."""
     pts = np.array([mv.a, *mv.points, mv.b])
     chord = np.concatenate(([0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))))
     L_ = chord[-1]
-    path = interpolate.CubicSpline(chord / L_, pts, bc_type="natural") if len(pts) > 2 else None
+    path = _natural_spline(chord / L_, pts) if len(pts) > 2 else None
     m = len(mv.points)
     law = lambda u: 10 * u**3 - 15 * u**4 + 6 * u**5  # noqa: E731
-    fr = [optimize.brentq(lambda u, f=f: law(u) - f, 0.0, 1.0) for f in chord[1:-1] / L_]
+    fr = [_increasing_root(law, f) for f in chord[1:-1] / L_]
     bounds = np.concatenate(([0.0], fr, [1.0]))
     Tj = np.diff(bounds) * T
     u = np.concatenate([np.linspace(bounds[j], bounds[j + 1], N + 1)[:-1] for j in range(m + 1)] + [[1.0]])
@@ -67,7 +108,7 @@ def _initial_guess(mv: Move, N: int, T: float) -> tuple[Vec, Vec, Vec, Vec, Vec]
         x = pts[0] + s[:, None] * d
         x1, x2 = np.tile(d, (len(u), 1)), np.zeros((len(u), 2))
     else:
-        x, x1, x2 = path(s), path(s, 1), path(s, 2)
+        x, x1, x2 = path(s)
     v = x1 * ds[:, None]
     a = x2 * ds[:, None] ** 2 + x1 * dds[:, None]
     return u * T, x, v, a, Tj

@@ -88,6 +88,33 @@ def test_the_riccati_gain_of_a_double_integrator_is_the_textbook_one():
 
 
 
+def test_the_doubling_dare_is_scipys():
+    """lqr.dare (the final rest pose's infinite-horizon P, without scipy.linalg) against
+    scipy.linalg.solve_discrete_are on the default trajectory's last zero-order hold and on random stabilisable
+    pairs: within 1e-12 of the largest entry (measured <= 1.1e-13 at the rest pose), the equation's residual too."""
+    from scipy.linalg import solve_discrete_are
+    tab = trj.load(DATA / "default_crossing.csv")
+    p = load("dextar_like").model
+    _, A, B = lqr.linearise(p, (-1, 1), tab.x[-1:], tab.v[-1:], np.zeros((1, 2)))
+    dt = tab.dt
+    E = np.zeros((1, 6, 6))
+    E[0, :4, :4], E[0, :4, 4:] = A[0] * dt, B[0] * dt
+    Ed = lqr.expm_stack(E)[0]
+    cases = [(Ed[:4, :4], Ed[:4, 4:], np.diag([lqr.Q_POS] * 2 + [lqr.Q_VEL] * 2) * dt, np.diag([lqr.R_TAU] * 2) * dt)]
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        Ar = np.eye(4) + 0.1 * rng.normal(size=(4, 4))
+        Br = rng.normal(size=(4, 2))
+        cases.append((Ar, Br, np.diag(rng.uniform(0.1, 10.0, 4)), np.diag(rng.uniform(0.1, 10.0, 2))))
+
+    def residual(Am, Bm, Q, R, P):
+        return np.abs(Am.T @ P @ Am - P - Am.T @ P @ Bm @ np.linalg.solve(R + Bm.T @ P @ Bm, Bm.T @ P @ Am) + Q).max()
+    for Am, Bm, Q, R in cases:
+        want, got = solve_discrete_are(Am, Bm, Q, R), lqr.dare(Am, Bm, Q, R)
+        assert np.abs(got - want).max() <= 1e-12 * np.abs(want).max()
+        assert residual(Am, Bm, Q, R, got) <= 1e-12 * np.abs(want).max()  # measured <= 5e-14 (scipy's <= 2e-14)
+
+
 def test_the_stacked_exponential_is_scipys():
     """lqr.expm_stack (the zero-order hold of every step in one batched product) against scipy.linalg.expm, one
     matrix at a time, on matrices of the zero-order hold's shape with 1-norms from 1e-4 to 5 (the default
