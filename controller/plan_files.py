@@ -107,7 +107,7 @@ def plot_plan(pset: ParameterSet, traj: pl.Trajectory, t: np.ndarray, tau9: np.n
     fig.tight_layout()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
+    fig.savefig(out, dpi=110, pil_kwargs={"compress_level": 1})  # the same pixels as level 6, ~0.1 s less
     plt.close(fig)
     return out
 

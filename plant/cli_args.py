@@ -279,6 +279,17 @@ def names(choices: Iterable[str], what: str = "names", special: Iterable[str] = 
     return parse
 
 
+def parse_working_modes(text: str) -> tuple[int, int]:
+    """'+1,-1' -> (1, -1)."""
+    try:
+        parts = tuple(int(v) for v in text.replace(" ", "").split(","))
+    except ValueError:
+        parts = ()
+    if len(parts) != 2 or any(v not in (1, -1) for v in parts):
+        raise BadValue(f"working modes '{text}' must be two of +1/-1, e.g. +1,-1")
+    return parts  # type: ignore[return-value]
+
+
 __all__ = ["BadValue", "UnknownName", "UsageError", "Parser", "closest", "integer", "real", "COUNT", "SEED",
            "WORKERS", "TIME", "input_file", "output_file", "output_dir", "output_stem", "TRAJECTORY",
-           "PARAM_SET", "add_robot_arguments", "address", "one_of", "names"]
+           "PARAM_SET", "add_robot_arguments", "address", "one_of", "names", "parse_working_modes"]

@@ -6,7 +6,6 @@ Regions are shaded by the assembly mode sign(kappa) (one colour per mode) for th
 
 from __future__ import annotations
 
-import argparse
 import math
 from pathlib import Path
 
@@ -20,6 +19,7 @@ from matplotlib.patches import Circle, Patch  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
 from fivebar.plant import params as params_mod  # noqa: E402
+from fivebar.plant.cli_args import parse_working_modes  # noqa: E402,F401  (its home; re-exported)
 from fivebar.plant import workspace as ws  # noqa: E402
 from fivebar.plant.params import FiveBarParams  # noqa: E402
 
@@ -29,17 +29,6 @@ COLOR_KAPPA_NEG = "#fdd0a2"  # assembly mode -1
 COLOR_TYPE1 = "#555555"
 COLOR_TYPE2 = "#d62728"
 COLOR_DEGENERATE = "#6a3d9a"
-
-
-def parse_working_modes(text: str) -> tuple[int, int]:
-    """'+1,-1' -> (1, -1)."""
-    try:
-        parts = tuple(int(v) for v in text.replace(" ", "").split(","))
-    except ValueError:
-        parts = ()
-    if len(parts) != 2 or any(v not in (1, -1) for v in parts):
-        raise argparse.ArgumentTypeError(f"working modes '{text}' must be two of +1/-1, e.g. +1,-1")
-    return parts  # type: ignore[return-value]
 
 
 def draw_workspace(ax, p: FiveBarParams, working_modes: tuple[int, int] = (1, 1), grid: int = 400,

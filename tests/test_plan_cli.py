@@ -68,3 +68,19 @@ def test_cli_objective_effort_gives_less_effort_than_jerk(outputs):
 
 def test_cli_objective_is_written_in_the_sidecar(outputs):
     assert {k: t.meta["objective"] for k, t in outputs.items()} == {k: k for k in pl.OBJECTIVES}
+
+
+def test_fivebar_plan_imports_only_what_it_uses(tmp_path):
+    """Issue 27: `fivebar plan` imports no scipy (the planner's spline and root and the LQR's Riccati equation are
+    numpy), and matplotlib only when it writes the PNG; a fresh interpreter, so what the suite imported does not
+    count (modules, not time: the time is the bench's `commands` row)."""
+    import subprocess
+    import sys
+    code = ("import sys; from fivebar.ssp.cli import main; rc = main(sys.argv[1:]); "
+            "print(rc, [m for m in ('scipy', 'matplotlib') if m in sys.modules])")
+    for extra, want in ((["--no-plot"], "0 []"), ([], "0 ['matplotlib']")):
+        p = subprocess.run([sys.executable, "-c", code, "plan", "--out", str(tmp_path / "p.csv"), *extra],
+                           capture_output=True, text=True, timeout=300, cwd=tmp_path)
+        assert p.returncode == 0, p.stderr[-2000:]
+        assert p.stdout.strip().splitlines()[-1] == want, p.stdout[-2000:]
+    assert (tmp_path / "p.png").is_file()

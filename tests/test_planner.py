@@ -293,3 +293,26 @@ def test_the_mapped_feedforward_equals_the_numeric_one_to_round_off(criterion, s
     ref4 = pl.feedforward_eq4(pset.model, x, v, a, wm)
     assert np.array_equal(np.isnan(tau4), np.isnan(ref4))
     assert np.nanmax(np.abs(tau4 - ref4)) <= 1e-12 * max(1.0, float(np.nanmax(np.abs(ref4))))
+
+
+def test_the_initial_guess_spline_and_law_inverse_are_scipys():
+    """plan_nlp._natural_spline (the initial guess's path through the crossing points, without importing
+    scipy.interpolate) against scipy's CubicSpline(bc_type="natural"), value and two derivatives, for 3 to 5
+    knots; plan_nlp._increasing_root against brentq (to its xtol 2e-12) on the quintic time law."""
+    from scipy.interpolate import CubicSpline
+    from scipy.optimize import brentq
+    from fivebar.controller import plan_nlp
+    rng = np.random.default_rng(1)
+    for n in (3, 4, 5):
+        t = np.sort(np.concatenate(([0.0, 1.0], rng.uniform(0.1, 0.9, n - 2))))
+        y = rng.normal(size=(n, 2))
+        cs = CubicSpline(t, y, bc_type="natural")
+        s = np.linspace(0.0, 1.0, 301)
+        for k, got in enumerate(plan_nlp._natural_spline(t, y)(s)):
+            want = cs(s, k)
+            assert np.abs(got - want).max() <= 1e-11 * (1.0 + np.abs(want).max()), (n, k)
+    law = lambda u: 10 * u**3 - 15 * u**4 + 6 * u**5  # noqa: E731
+    for f in (1e-3, 0.1, 0.37, 0.5, 0.93, 0.999):  # the law is flat at its ends: u ill-conditioned beyond
+        u = plan_nlp._increasing_root(law, f)
+        assert abs(u - brentq(lambda v: law(v) - f, 0.0, 1.0)) <= 4e-12
+        assert abs(law(u) - f) <= 4 * np.finfo(float).eps

@@ -9,7 +9,7 @@ import sys
 from fivebar.controller import checker, lqr
 from fivebar.plant import exit_codes
 from fivebar.controller import trajectory as tf
-from fivebar.plant.plots import parse_working_modes
+from fivebar.plant.cli_args import parse_working_modes
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

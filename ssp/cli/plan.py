@@ -23,7 +23,7 @@ from fivebar.controller.plan_files import write, write_defaults
 from fivebar.controller import planner as pl
 from fivebar.controller import trajectory as tf
 from fivebar.plant.params import load
-from fivebar.plant.plots import parse_working_modes  # one parser of "+1,-1" for every command
+from fivebar.plant.cli_args import parse_working_modes  # one parser of "+1,-1" for every command
 
 
 def parse_point(text: str) -> tuple[float, float]:
