@@ -330,4 +330,5 @@ def status_beside(trajectory_csv: str | Path, table: trj.TrajectoryTable) -> dic
 
 
 __all__ = ["GainSchedule", "GainScheduleError", "schedule_path", "compute", "write", "write_for", "load", "check",
-           "load_for", "status_beside", "linearise", "expm_stack", "dare", "riccati", "fnv1a64", "SUFFIX", "Q_POS", "Q_VEL", "R_TAU"]
+           "load_for", "status_beside", "linearise", "expm_stack", "dare", "riccati", "fnv1a64", "SUFFIX", "Q_POS",
+           "Q_VEL", "R_TAU"]

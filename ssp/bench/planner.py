@@ -30,7 +30,7 @@ SWEEP_SIZE = 24
 # (the issue measured 110 s on an idle machine); on gravity requests it failed.
 OLD_PLANNER_DEFAULT_S = 21.5
 DEFAULT_TARGET_S = 3.0
-SWEEP_TARGET_S = 10.0
+SWEEP_TARGET_S = 4.0  # issue 27: any robot of the seeded sweep within 4 s (was 10 s, issue 11)
 
 
 @dataclass

@@ -25,13 +25,22 @@ def _fivebar() -> list[str]:
 
 def time_command(args: list[str], cwd: Path | None = None) -> float:
     """Wall time of one `fivebar ARGS` in a fresh process; RuntimeError with its last line if it fails."""
+    return time_command_cpu(args, cwd)[0]
+
+
+def time_command_cpu(args: list[str], cwd: Path | None = None) -> tuple[float, float]:
+    """(wall, CPU user + system) [s] of one `fivebar ARGS` in a fresh process (the CPU tells on a shared machine
+    what the wall does not); RuntimeError with its last line if it fails."""
+    import resource
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     res = subprocess.run(_fivebar() + args, capture_output=True, text=True, cwd=cwd, timeout=600)
     wall = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     if res.returncode != 0:
         last = (res.stderr.strip().splitlines() or ["(no message)"])[-1]
         raise RuntimeError(f"fivebar {' '.join(args)} exited {res.returncode}: {last}")
-    return wall
+    return wall, (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
 
 
 def section_commands(quick: bool, build=None) -> dict:
@@ -40,23 +49,29 @@ def section_commands(quick: bool, build=None) -> dict:
     reps = 2 if quick else 5
     load0 = os.getloadavg()
     walls: dict[str, list[float]] = {"help": [], "plan": []}
+    cpus: dict[str, list[float]] = {"help": [], "plan": []}
     d = tempdirs.new_dir("bench-plan")
     try:
         time_command(["--help"])  # warm-up: the page cache
         for _ in range(reps):
-            walls["help"].append(time_command(["--help"]))
-            walls["plan"].append(time_command(["plan", "--out", str(d / "plan.csv")], cwd=d))
+            for k, args in (("help", ["--help"]), ("plan", ["plan", "--out", str(d / "plan.csv")])):
+                w, c = time_command_cpu(args, cwd=d)
+                walls[k].append(w)
+                cpus[k].append(c)
     finally:
         shutil.rmtree(d, ignore_errors=True)
     out = {k: stats(v) for k, v in walls.items()}
+    out["cpu"] = {k: stats(v) for k, v in cpus.items()}
     out["loadavg_before"], out["loadavg_after"] = load0, os.getloadavg()
     out["rows"] = [row("fivebar --help, whole process [s]", _fmt(out["help"], " s"), "-", "-",
                        f"<= {HELP_TARGET_S:g} s", out["help"]["median"] <= HELP_TARGET_S),
                    row("fivebar plan (default request, CSV + sidecar + PNG), whole process [s]",
-                       _fmt(out["plan"], " s"), "-", "-", f"<= {PLAN_TARGET_S:g} s",
+                       f"{_fmt(out['plan'], ' s')} (CPU {out['cpu']['plan']['median']:.2f} s)", "-", "-",
+                       f"<= {PLAN_TARGET_S:g} s",
                        out["plan"]["median"] <= PLAN_TARGET_S)]
     print(f"commands: fivebar --help {out['help']['median']:.3f} s, fivebar plan {out['plan']['median']:.2f} s "
-          f"(medians of {reps}); load average {load0[0]:.2f} before, {out['loadavg_after'][0]:.2f} after "
+          f"(CPU {out['cpu']['plan']['median']:.2f} s; medians of {reps}); load average {load0[0]:.2f} before, "
+          f"{out['loadavg_after'][0]:.2f} after "
           f"({os.cpu_count()} cores)")
     return out
 
@@ -112,5 +127,5 @@ def section_campaign_memory(quick: bool, build=None) -> dict:
     return res
 
 
-__all__ = ["section_commands", "section_campaign_memory", "time_command", "peak_rss_mb", "HELP_TARGET_S",
-           "PLAN_TARGET_S", "MEMORY_FLAT"]
+__all__ = ["section_commands", "section_campaign_memory", "time_command", "time_command_cpu", "peak_rss_mb",
+           "HELP_TARGET_S", "PLAN_TARGET_S", "MEMORY_FLAT"]
