@@ -12,13 +12,12 @@ import numpy as np
 from fivebar.plant.pose_measures import path_measures, sign_changes
 from fivebar.controller.plan_hints import binding, violations
 from fivebar.controller import plan_model
-from fivebar.controller.plan_model import (IPOPT_OPTIONS, NODE_OUTPUTS, limit_function, node_function,
+from fivebar.controller.plan_model import (IPOPT_OPTIONS, NODE_OUTPUTS, feedforward, limit_function, node_function,
                                             node_outputs_function)
 from fivebar.controller.plan_types import PlanningError, PlanOptions, Trajectory
 from fivebar.controller.symbolic import casadi
 from fivebar.plant import dynamics as dyn
 from fivebar.plant import kinematics as kin
-from fivebar.plant.feedforward import feedforward_eq9
 from fivebar.plant.params import FiveBarParams
 
 Vec = np.ndarray
@@ -388,8 +387,9 @@ def plan_move(p, mv: Move, wm, opts: PlanOptions, tau_max: float, eps: float) ->
 
 def _check_move(p, res: MoveResult, mv: Move, wm, opts: PlanOptions, tau_max: float, eps: float,
                 where: str) -> None:
-    """The numeric model's check of the solved move (eq. 9 torque, kappa's sign, margins) on a grid
-    ``check_refine`` times finer than the nodes."""
+    """The check of the solved move (eq. 9 torque, kappa's sign, margins) on a grid ``check_refine`` times finer
+    than the nodes: kappa and the margins by the numeric model, eq. (9) by plan_model.feedforward (the model
+    mapped over the samples: plant.feedforward's numbers to round-off, ~20x faster)."""
     r = opts.check_refine
     tt = np.concatenate([np.linspace(res.t[i], res.t[i + 1], r + 1)[:-1] for i in range(len(res.t) - 1)]
                         + [res.t[-1:]])
@@ -413,7 +413,7 @@ def _check_move(p, res: MoveResult, mv: Move, wm, opts: PlanOptions, tau_max: fl
     if np.min(dg) < 0.9 * opts.degenerate_margin:
         raise PlanningError(f"{where}: degenerate margin between the nodes: elbows {np.min(dg):.3g} l_d apart "
                             f"(margin {opts.degenerate_margin:g})")
-    tau = feedforward_eq9(p, x, v, a, wm, eps)
+    tau = feedforward(p, x, v, a, wm, eps)[0]  # eq. (9) by the mapped model (plant.feedforward's to round-off)
     peak = np.abs(tau).max(axis=1)
     i = int(np.argmax(peak))
     if peak[i] > tau_max:

@@ -31,8 +31,8 @@ duration, bounded by ``move_time``).
 The dynamics are the project's one model (plant.kinematics, plant.dynamics) evaluated on CasADi symbols; IPOPT
 solves the programme with exact derivatives. After the solve the crossing instants are rounded onto the output
 grid (so the CSV has a sample at each t*) and the programme solved again with them fixed; then the trajectory
-is checked with the numeric model (eq. 9 torque on a grid ten times finer than the nodes, the sign of kappa,
-the margins), and a request that cannot be met ends in PlanningError naming the binding constraint and its
+is checked on a grid ten times finer than the nodes (eq. 9 torque by the model mapped over the samples, the
+sign of kappa and the margins by the numeric model), and a request that cannot be met ends in PlanningError naming the binding constraint and its
 numbers.
 
 Working modes: for ``dextar_like`` the default is (-1, +1), "elbows out" (working mode i = sign(sin(p_i -
