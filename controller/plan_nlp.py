@@ -11,6 +11,7 @@ import numpy as np
 
 from fivebar.plant.pose_measures import path_measures, sign_changes
 from fivebar.controller.plan_hints import binding, violations
+from fivebar.controller import plan_model
 from fivebar.controller.plan_model import (IPOPT_OPTIONS, NODE_OUTPUTS, feedforward, limit_function, node_function,
                                             node_outputs_function)
 from fivebar.controller.plan_types import PlanningError, PlanOptions, Trajectory
@@ -148,47 +149,6 @@ class _Programme:
     duration_row: int  # index of the row sum(T)
 
 
-CORE = ("tau", "dyn", "kappa", "type1", "degenerate")  # the node function's outputs g uses on every node
-CORE_ROWS = np.cumsum([0, 2, 2, 1, 2, 1])  # their rows in Ycore
-
-
-def _node_indices(K: int, n: int) -> np.ndarray:
-    """(K, 8): where node k's x, v, a, lambda are in the decision vector [vec X, vec V, vec A, vec J, vec L, T]."""
-    k = np.arange(K)[:, None]
-    two = np.arange(2)[None, :]
-    off_l = 6 * K + 2 * (K - 1)
-    return np.hstack([2 * k + two, 2 * K + 2 * k + two, 4 * K + 2 * k + two, off_l + 2 * k + two])
-
-
-@functools.lru_cache(maxsize=32)
-def _core_hessian(p: FiveBarParams, wm: tuple[int, int]):
-    """SX (z = (x, v, a, lambda), w) -> the Hessian of w . (the node quantities CORE) in z: 8 x 8, built once."""
-    ca = casadi()
-    z, w = ca.SX.sym("z", 8), ca.SX.sym("w", int(CORE_ROWS[-1]))
-    y = ca.vertcat(*node_outputs_function(p, wm, CORE)(z[0:2], z[2:4], z[4:6], z[6:8]))
-    return ca.Function("fivebar_core_hessian", [z, w], [ca.hessian(ca.dot(w, y), z)[0]])
-
-
-def _hessian_of_lagrangian(p, wm, x, pp, f, g_lin, Ycore, Yval, Z, idx):
-    """IPOPT's Hessian of the Lagrangian lam_f f + lam_g . g, g = g_lin(x, Ycore = Yval(x)) with g_lin affine in
-    Ycore: CasADi's Hessian of the rest (Ycore held; the crossings, quarter points, continuity, objective) plus
-    the nodes' part, sum over k of the 8 x 8 Hessian of w_k . y(z_k) (w = the multipliers' weights on Ycore,
-    _core_hessian mapped) placed at each node's variables: the same matrix as CasADi's whole Hessian, without its
-    dense forward directions through the mapped node function (~3x cheaper per iteration)."""
-    ca = casadi()
-    K, n = Z.shape[1], x.numel()
-    lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g_lin.numel())
-    H_rest = ca.hessian(lam_f * f + ca.dot(lam_g, g_lin), x)[0]
-    W = ca.reshape(ca.jtimes(g_lin, ca.vec(Ycore), lam_g, True), Ycore.shape[0], K)
-    blocks = _core_hessian(p, wm).map(K)(Z, W)  # 8 x 8K
-    rows, cols = np.arange(8 * K), idx.ravel()
-    place = ca.DM(ca.Sparsity.triplet(8 * K, n, rows.tolist(), cols.tolist()), 1.0)  # node variable -> x
-    H = H_rest + ca.mtimes([place.T, ca.diagcat(*ca.horzsplit(blocks, 8)), place])
-    H = ca.substitute(H, Ycore, Yval)
-    return ca.Function("nlp_hess_l", [x, pp, lam_f, lam_g], [ca.triu(H)], ["x", "p", "lam_f", "lam_g"],
-                       ["triu_hess_gamma_x_x"])
-
-
 @functools.lru_cache(maxsize=16)
 def _programme(p: FiveBarParams, wm: tuple[int, int], m: int, opts: PlanOptions, tau_max: float,
                band: float) -> _Programme:
@@ -198,7 +158,7 @@ def _programme(p: FiveBarParams, wm: tuple[int, int], m: int, opts: PlanOptions,
     N = opts.nodes_per_phase
     K = P * N + 1
     cross_idx_set = set((j + 1) * N for j in range(m))
-    S = ca.MX
+    S = getattr(ca, plan_model.SYMBOLS)
     Xs, Vs, As, Ls = (S.sym(n, 2, K) for n in "xval")
     Js = S.sym("j", 2, K - 1)
     Ts = S.sym("T", P)
@@ -227,10 +187,8 @@ def _programme(p: FiveBarParams, wm: tuple[int, int], m: int, opts: PlanOptions,
     duration_row = len(lbg)
     add(ca.sum1(Ts), -inf, inf, "duration")  # bounds set per solve
 
-    # the nodes' quantities enter g affinely (coefficients of p alone): g is built on a symbol Ycore for them,
-    # which the mapped node function replaces below, so the Hessian takes their part node by node
-    Ycore = ca.MX.sym("ycore", CORE_ROWS[-1], K)
-    o = {k: Ycore[CORE_ROWS[i]:CORE_ROWS[i + 1], :] for i, k in enumerate(CORE)}
+    core = ("tau", "dyn", "kappa", "type1", "degenerate")
+    o = dict(zip(core, node_outputs_function(p, wm, core).map(K)(Xs, Vs, As, Ls)))
     Flim = limit_function(p, wm)
     tau_lim = (1.0 - opts.tau_margin) * tau_max
     cross_idx = [(j + 1) * N for j in range(m)]
@@ -301,13 +259,8 @@ def _programme(p: FiveBarParams, wm: tuple[int, int], m: int, opts: PlanOptions,
         J = jerk_term
     else:
         J = ca.sum1(Ts) + 1e-7 * jerk_term
-    x, pp, g_lin = ca.vertcat(*w_syms), ca.vertcat(Pmode, Pcross, Psgn), ca.vertcat(*g)
-    Fc = node_outputs_function(p, wm, CORE).map(K)
-    Yval = ca.vertcat(*Fc(Xs, Vs, As, Ls))
-    hess = _hessian_of_lagrangian(p, wm, x, pp, J, g_lin, Ycore, Yval, ca.vertcat(Xs, Vs, As, Ls),
-                                  _node_indices(K, x.numel()))
-    nlp = {"x": x, "p": pp, "f": J, "g": ca.substitute(g_lin, Ycore, Yval)}
-    solver = ca.nlpsol("plan", "ipopt", nlp, {**IPOPT_OPTIONS, "ipopt.max_iter": opts.max_iter, "hess_lag": hess})
+    nlp = {"x": ca.vertcat(*w_syms), "p": ca.vertcat(Pmode, Pcross, Psgn), "f": J, "g": ca.vertcat(*g)}
+    solver = ca.nlpsol("plan", "ipopt", nlp, {**IPOPT_OPTIONS, "ipopt.max_iter": opts.max_iter})
     return _Programme(solver, K, N, P, cross_idx, [s.numel() for s in w_syms], np.array(lbg), np.array(ubg),
                       names, duration_row)
 
