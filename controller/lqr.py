@@ -156,8 +156,9 @@ def dare(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, tol: float 
     """P of the discrete algebraic Riccati equation P = A^T P A - A^T P B (R + B^T P B)^-1 B^T P A + Q, by the
     structure-preserving doubling algorithm (quadratic convergence: ~10 doublings here): A_k+1 = A_k W A_k,
     G_k+1 = G_k + A_k W G_k A_k^T, H_k+1 = H_k + A_k^T H_k W A_k, W = (I + G_k H_k)^-1, from G_0 = B R^-1 B^T,
-    H_0 = Q; H_k -> P. scipy.linalg.solve_discrete_are's P within ~1e-13 (its residual is ~6x this one's), without
-    importing scipy.linalg (0.2 s of `fivebar plan`). ValueError if it does not converge (not stabilisable)."""
+    H_0 = Q; H_k -> P. scipy.linalg.solve_discrete_are's P within ~1e-13 of max |P| (at the final rest pose its
+    residual 2.4e-15 of max |P|, this one's 3.7e-16), without importing scipy.linalg (0.2 s of `fivebar plan`).
+    ValueError if it does not converge (not stabilisable)."""
     n = A.shape[0]
     eye = np.eye(n)
     Ak, Gk, Hk = np.array(A, float), B @ np.linalg.solve(R, B.T), np.array(Q, float)
