@@ -129,5 +129,8 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+__all__ = ["other_tree", "main"]
+
+
 if __name__ == "__main__":
     sys.exit(main())
