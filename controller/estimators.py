@@ -58,8 +58,8 @@ Implementations
 ``FusedEstimator`` (est.method = 1, est.pose_source = 2, "fused"): the EKF above on the encoders, its state
     extended by the joint-space bias b of the controller's kinematic model (q = IGM(x) + b), plus the plant's
     delayed, low-rate external sensor (x_cam, y_cam, cam_valid, cam_age): a sample taken at t - cam_age
-    corrects the state of its own time from a fixed history of FUSED_HISTORY steps, then the steps since are
-    propagated again (stored torques, stored encoder readings); a Mahalanobis gate rejects outliers (counted,
+    corrects the state of its own time from a fixed history of FUSED_HISTORY steps, and the correction is carried
+    to now through each step's stored transition (I - K Hm) F; a Mahalanobis gate rejects outliers (counted,
     logged); between samples, through dropouts and through the crossing the encoders carry the pose (see the
     class).
 ``DGMEstimator(use_external=True)`` (est.method = 0, est.pose_source = 1, "external-fd"): x = x_meas;
@@ -69,8 +69,7 @@ Implementations
 
 Joint readings at their own time (issue 23): the inputs q11_meas_age, q21_meas_age (Measurement.q_age, default 0)
 say how long before t_k each reading was sampled (a drive that samples its encoder on its own clock). Every
-estimator uses each reading as of that time, to first order in the age: the EKF (and fused, also when it
-re-propagates its history) compares it with its state brought back with its own velocity, h_i(X) = IGM_i(x) -
+estimator uses each reading as of that time, to first order in the age: the EKF (and fused) compares it with its state brought back with its own velocity, h_i(X) = IGM_i(x) -
 a_i (J_inv v)_i, Hm_i = [J_inv_i, -a_i J_inv_i] (``EKFEstimator._innovation``); the DGM brings the readings
 forward before its geometry with the joint rates sampled with them, q + a dq_meas (``readings_now``; its own
 velocity is a slope of its poses, and extrapolating with it is unstable, see DGMEstimator). An age that is not finite (status 1), negative or above MEAS_AGE_MAX (status 2) is a fault,
