@@ -64,6 +64,7 @@ FmuStatus model_do_step(FmuInstance *inst, double t, double H)
     FbZState z, zr;
     const FbZState *zm;
     double x_d[2], v_d[2], a_d[2], u[2], err[2], Ji[4], tau[2];
+    FbTrig zt; /* z's pose, shared by the estimator and the law */
     /* the law's singular band: law 3 has its own (ctrl.joint_eps_sing, laws.singular_band) */
     const double band = ctrl_singular_band(s->i32[I32_ctrl_law], f[F64_ctrl_eps_sing], f[F64_ctrl_joint_eps_sing]);
     int code, sat, leg;
@@ -99,7 +100,7 @@ FmuStatus model_do_step(FmuInstance *inst, double t, double H)
     if (e.status) return fault(inst, t, e.status, e.message);
     /* consistent estimated state: qa = IGM(x_est), qa' = J_inv(x_est) v_est (State.from_pose) */
     {
-        if (ctrl_est_kinematics(&s->est, &s->p, e.x, z.qa, Ji, &leg) != FB_OK) {
+        if (ctrl_est_kinematics(&s->est, &s->p, e.x, z.qa, Ji, &zt, &leg) != FB_OK) {
             snprintf(msg, sizeof msg, "estimate out of the workspace: (%g, %g) out of reach of leg %d", e.x[0], e.x[1],
                      leg);
             return fault(inst, t, CTRL_STATUS_DIVERGED, msg);
@@ -152,7 +153,7 @@ FmuStatus model_do_step(FmuInstance *inst, double t, double H)
         ctrl_gains_sample(ctrl_model_gains(inst), t, K);
         code = ctrl_lqr_torque(&s->p, &zr, a_d, e.x, e.v, K, fb_kappa(&s->p, z.qa, z.x), band, &res);
     } else
-        code = ctrl_computed_torque(&s->p, s->i32[I32_ctrl_law], zm, u, band, &res);
+        code = ctrl_computed_torque(&s->p, s->i32[I32_ctrl_law], zm, zm == &z ? &zt : NULL, u, band, &res);
     if (code != FB_OK) {
         snprintf(msg, sizeof msg, "B is singular at the estimate (%g, %g) (Type 1)", e.x[0], e.x[1]);
         return fault(inst, t, CTRL_STATUS_BAD_TORQUE, msg);

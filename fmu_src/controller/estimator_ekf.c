@@ -16,12 +16,13 @@ static void ekf_est(CtrlEstimator *e, const FbParams *p, int status, CtrlEstimat
     int mode;
     if (status == CTRL_STATUS_OK) {
         double qa[2], Ji[4];
-        const int st = ctrl_est_kinematics(e, p, x, qa, Ji, NULL);
+        FbTrig t;
+        const int st = ctrl_est_kinematics(e, p, x, qa, Ji, &t, NULL);
         if (st != FB_OK && st != FB_ERR_SINGULAR) {
             status = CTRL_STATUS_DIVERGED;
             snprintf(o->message, sizeof o->message, "estimate left the workspace: (%g, %g) out of reach", x[0], x[1]);
         } else {
-            e->kappa = fb_kappa(p, qa, x); /* estimators.pose_kappa */
+            e->kappa = fb_kappa_trig(p, &t, x); /* estimators.pose_kappa */
         }
     }
     mode = status == CTRL_STATUS_OK ? ctrl_est_decide_mode(e, e->t, e->kappa, log, ctx) : e->mode;
@@ -114,13 +115,14 @@ int ctrl_ekf_innovation(const CtrlEstimator *e, const FbParams *p, const double 
         Hm[n + 1] = 1.0;
     } else {
         double qa[2], Ji[4];
+        FbTrig t;
         int leg;
         const int wm[2] = {e->wm[0], e->wm[1]};
-        if (fb_igm(p, x, wm, qa, &leg) != FB_OK) {
+        if (fb_igm_trig(p, x, wm, qa, &t, &leg) != FB_OK) {
             if (msg) snprintf(msg, size, "estimate left the workspace: (%g, %g) out of reach of leg %d", x[0], x[1], leg);
             return CTRL_STATUS_DIVERGED;
         }
-        if (fb_J_inv(p, qa, x, Ji) != FB_OK) { /* B singular: the estimate sits on a Type 1 singularity */
+        if (fb_J_inv_trig(p, &t, x, Ji) != FB_OK) { /* B singular: the estimate sits on a Type 1 singularity */
             if (msg) snprintf(msg, size, "estimate (%g, %g) at a Type 1 singularity (B singular)", x[0], x[1]);
             return CTRL_STATUS_DIVERGED;
         }
@@ -182,30 +184,29 @@ void ctrl_ekf_update(CtrlEstimator *e, const FbParams *p, double t, const CtrlMe
  * (estimators.accel_and_torque_gain): full coordinates by the passive map, q'' from the index-1 DAE with its
  * torque response (fb_accel_torque_response: x'' is affine in tau, the Python reference's G is the difference
  * x''(tau + e_i) - x''(tau)), x'' = l1p (n(q11) q11'' - u(q11) q11'^2) + l1d (n(p1) p1'' - u(p1) p1'^2),
- * G the same map of the response without the velocity terms. G, Ji row-major 2x2. */
+ * G the same map of the response without the velocity terms. G, Ji row-major 2x2; t the pose (qa, x)'s FbTrig. */
 static int accel_and_torque_gain(const FbParams *p, const double x[2], const double v[2], const double tau[2],
-                                 const double qa[2], const double Ji[4], double a[2], double G[4])
+                                 const double qa[2], const double Ji[4], const FbTrig *t, double a[2], double G[4])
 {
     FbZState s;
-    double q[4], dq[4], Jz[16], vp[4], dz[4], ddq[4], R[8];
+    double dq[4], Jz[16], vp[4], dz[4], ddq[4], R[8];
     int i, k;
     s.qa[0] = qa[0]; s.qa[1] = qa[1];
     s.x[0] = x[0]; s.x[1] = x[1];
     s.dx[0] = v[0]; s.dx[1] = v[1];
     s.dqa[0] = Ji[0] * v[0] + Ji[1] * v[1];
     s.dqa[1] = Ji[2] * v[0] + Ji[3] * v[1];
-    fb_full_coordinates(p, s.qa, s.x, q);
-    fb_passive_map_q(p, &s, q, Jz, vp);
+    fb_passive_map_trig(p, &s, t, Jz, vp);
     dz[0] = s.dqa[0]; dz[1] = s.dqa[1]; dz[2] = s.dx[0]; dz[3] = s.dx[1];
     for (i = 0; i < 4; i++) {
         double acc = 0.0;
         for (k = 0; k < 4; k++) acc += Jz[i * 4 + k] * dz[k];
         dq[i] = acc;
     }
-    if (fb_accel_torque_response(p, q, dq, tau, ddq, R) != FB_OK) return FB_ERR_SINGULAR;
+    if (fb_accel_torque_response_trig(p, t, dq, tau, ddq, R) != FB_OK) return FB_ERR_SINGULAR;
     {
         const double l1p = p->leg[0].lp, l1d = p->leg[0].ld;
-        const double ca = cos(q[0]), sa = sin(q[0]), cb = cos(q[1]), sb = sin(q[1]);
+        const double ca = t->c[0], sa = t->s[0], cb = t->c[1], sb = t->s[1];
         const double da2 = dq[0] * dq[0], db2 = dq[1] * dq[1];
         a[0] = l1p * (-sa * ddq[0] - ca * da2) + l1d * (-sb * ddq[1] - cb * db2);
         a[1] = l1p * (ca * ddq[0] - sa * da2) + l1d * (cb * ddq[1] - sb * db2);
@@ -249,8 +250,10 @@ void ctrl_ekf_propagate(CtrlEstimator *e, const FbParams *p, const double tau[2]
     double a[2], G[4], Ji[4], T1[N * N], q;
     double f[2], d[2], b[2], vj[2], xj[2], Phi[4] = {1.0, 0.0, 0.0, 1.0}, Sx[4] = {0.0, 0.0, 0.0, 0.0};
     double bound = 0.0, h, qa[2];
+    FbTrig pose;
     int i, j, k, ns, sub;
-    if (ctrl_est_kinematics(e, p, x, qa, Ji, NULL) != FB_OK || accel_and_torque_gain(p, x, v, tau, qa, Ji, a, G) != FB_OK) {
+    if (ctrl_est_kinematics(e, p, x, qa, Ji, &pose, NULL) != FB_OK ||
+        accel_and_torque_gain(p, x, v, tau, qa, Ji, &pose, a, G) != FB_OK) {
         for (i = 0; i < 4; i++) G[i] = Ji[i] = 0.0; /* the next update reports it */
         a[0] = a[1] = 0.0;
     }
@@ -274,7 +277,7 @@ void ctrl_ekf_propagate(CtrlEstimator *e, const FbParams *p, const double tau[2]
     xj[0] = x[0]; xj[1] = x[1];
     for (sub = 0; sub < ns; sub++) {
         double vn[2], B[4], Pn[4];
-        fric_at(p, Ji, vj, f, d);
+        if (sub > 0) fric_at(p, Ji, vj, f, d); /* sub 0: at v, above */
         for (i = 0; i < 2; i++) vn[i] = vj[i] + h * (b[i] + (G[i * 2 + 0] * f[0] + G[i * 2 + 1] * f[1]));
         for (i = 0; i < 2; i++)
             for (k = 0; k < 2; k++) B[i * 2 + k] = h * fric_rate(G, Ji, d[0], d[1], i, k);

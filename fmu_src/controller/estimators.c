@@ -107,19 +107,24 @@ void ctrl_est_configure(CtrlEstimator *e, int method, int pose_source, const int
     }
 }
 
-int ctrl_est_kinematics(CtrlEstimator *e, const FbParams *p, const double x[2], double qa[2], double Ji[4], int *leg)
+int ctrl_est_kinematics(CtrlEstimator *e, const FbParams *p, const double x[2], double qa[2], double Ji[4], FbTrig *t,
+                        int *leg)
 {
     if (!(x[0] == e->kin_x[0] && x[1] == e->kin_x[1])) {
         const int wm[2] = {e->wm[0], e->wm[1]};
         int l = 0;
-        e->kin_status = fb_igm(p, x, wm, e->kin_qa, &l);
+        e->kin_status = fb_igm_trig(p, x, wm, e->kin_qa, &e->kin_trig, &l);
         e->kin_leg = l;
-        if (e->kin_status == FB_OK) e->kin_status = fb_J_inv(p, e->kin_qa, x, e->kin_Ji);
+        if (e->kin_status == FB_OK) {
+            fb_trig_passive(p, x, &e->kin_trig);
+            e->kin_status = fb_J_inv_trig(p, &e->kin_trig, x, e->kin_Ji);
+        }
         e->kin_x[0] = x[0];
         e->kin_x[1] = x[1];
     }
     qa[0] = e->kin_qa[0]; qa[1] = e->kin_qa[1];
     memcpy(Ji, e->kin_Ji, sizeof e->kin_Ji);
+    if (t) *t = e->kin_trig;
     if (leg) *leg = e->kin_leg;
     return e->kin_status;
 }

@@ -91,9 +91,10 @@ typedef struct {
     double model_std;
     double X[CTRL_EKF_NMAX], P[CTRL_EKF_NMAX * CTRL_EKF_NMAX]; /* P row-major with stride n */
     double nis;
-    /* IGM and J_inv of the last pose asked (ctrl_est_kinematics): the posterior's, wanted by kappa, the law's
-     * state and the prediction alike; kin_x NaN: none */
+    /* IGM, its pose's sines and cosines and J_inv of the last pose asked (ctrl_est_kinematics): the posterior's,
+     * wanted by kappa, the law's state and the prediction alike; kin_x NaN: none */
     double kin_x[2], kin_qa[2], kin_Ji[4];
+    FbTrig kin_trig;
     int32_t kin_status, kin_leg;
     /* fused (est.pose_source 2) */
     int32_t fused;
@@ -140,10 +141,11 @@ void ctrl_est_initialize(CtrlEstimator *e, const FbParams *p, double t, const Ct
 void ctrl_est_update(CtrlEstimator *e, const FbParams *p, double t, const CtrlMeasurement *m, CtrlEstimate *out,
                      CtrlEstLogFn log, void *ctx);
 void ctrl_est_predict(CtrlEstimator *e, const FbParams *p, const double tau[2], double H);
-/* qa = IGM(x) in the estimator's working modes and J_inv there, remembered for the same x (the posterior's are
- * asked three times a step): FB_OK; FB_ERR_SINGULAR: qa valid, J_inv not (B singular, Type 1); else fb_igm's
- * status, leg the leg out of reach. */
-int ctrl_est_kinematics(CtrlEstimator *e, const FbParams *p, const double x[2], double qa[2], double Ji[4], int *leg);
+/* qa = IGM(x) in the estimator's working modes, the pose's FbTrig (fb_igm_trig, fb_trig_passive; t may be NULL)
+ * and J_inv there, remembered for the same x (the posterior's are asked three times a step): FB_OK;
+ * FB_ERR_SINGULAR: qa and t valid, J_inv not (B singular, Type 1); else fb_igm's status, leg the leg out of reach. */
+int ctrl_est_kinematics(CtrlEstimator *e, const FbParams *p, const double x[2], double qa[2], double Ji[4], FbTrig *t,
+                        int *leg);
 
 /* dy/dt at t[n-1] of the least-squares parabola through (t, y) (estimators.quadratic_slope). */
 double ctrl_quadratic_slope(const double *t, const double *y, int n, int stride);

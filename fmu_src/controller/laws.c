@@ -154,11 +154,12 @@ void ctrl_auxiliary_control(const double x_d[2], const double v_d[2], const doub
     u[1] = a_d[1] + Kd * de[1] + Kp * e[1] + Ki * xi[1];
 }
 
-int ctrl_computed_torque(const FbParams *p, int law, const FbZState *s, const double u[2], double eps_sing,
-                         CtrlLawResult *r)
+int ctrl_computed_torque(const FbParams *p, int law, const FbZState *s, const FbTrig *t, const double u[2],
+                         double eps_sing, CtrlLawResult *r)
 {
     double Wb[4], wb0[2], Wd[4], wd0[2], Ar[4], B[2], w_b[2], w_u[2], kappa;
-    const int st = fb_wbd_affine(p, s, Wb, wb0, Wd, wd0, Ar, B);
+    const int st = t ? fb_wbd_affine_trig(p, s, t, Wb, wb0, Wd, wd0, Ar, B)
+                     : fb_wbd_affine(p, s, Wb, wb0, Wd, wd0, Ar, B);
     if (st != FB_OK) return st;
     w_b[0] = (Wb[0] * u[0] + Wb[1] * u[1]) + wb0[0];
     w_b[1] = (Wb[2] * u[0] + Wb[3] * u[1]) + wb0[1];
@@ -177,7 +178,7 @@ int ctrl_lqr_torque(const FbParams *p, const FbZState *z_ref, const double a_d[2
 {
     const double d[4] = {x[0] - z_ref->x[0], x[1] - z_ref->x[1], v[0] - z_ref->dx[0], v[1] - z_ref->dx[1]};
     double fb0, fb1;
-    const int st = ctrl_computed_torque(p, CTRL_LAW_PAPER, z_ref, a_d, eps_sing, r);
+    const int st = ctrl_computed_torque(p, CTRL_LAW_PAPER, z_ref, NULL, a_d, eps_sing, r);
     if (st != FB_OK) return st;
     fb0 = ((K[0] * d[0] + K[1] * d[1]) + K[2] * d[2]) + K[3] * d[3];
     fb1 = ((K[4] * d[0] + K[5] * d[1]) + K[6] * d[2]) + K[7] * d[3];

@@ -49,9 +49,10 @@ int ctrl_joint_errors(const FbParams *p, const FbZState *ref, const double q[2],
 void ctrl_auxiliary_control(const double x_d[2], const double v_d[2], const double a_d[2], const double x[2],
                             const double v[2], const double xi[2], double Kp, double Kd, double Ki, double u[2],
                             double e[2]);
-/* tau of law `law` for u at the state s, before saturation; returns an FbStatus of fb_wbd_affine. */
-int ctrl_computed_torque(const FbParams *p, int law, const FbZState *s, const double u[2], double eps_sing,
-                         CtrlLawResult *r);
+/* tau of law `law` for u at the state s, before saturation; t: s's pose (its FbTrig) when the caller has it, else
+ * NULL. Returns an FbStatus of fb_wbd_affine. */
+int ctrl_computed_torque(const FbParams *p, int law, const FbZState *s, const FbTrig *t, const double u[2],
+                         double eps_sing, CtrlLawResult *r);
 /* ctrl.law = 4: tau_ff of eq. (9) at the reference state z_ref with u = a_d, minus K (x - x_d, v - v_d), K the
  * schedule's row-major 2 x 4 at t; kappa (of the estimate) is reported. Returns an FbStatus of fb_wbd_affine. */
 int ctrl_lqr_torque(const FbParams *p, const FbZState *z_ref, const double a_d[2], const double x[2],

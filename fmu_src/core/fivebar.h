@@ -51,6 +51,14 @@ typedef struct {
     double qa[2], x[2], dqa[2], dx[2];
 } FbZState;
 
+/* The cosines and sines of one pose's full coordinates q = (q11, p1, q21, p2), computed once per pose and shared by
+ * the functions of that pose (the *_trig variants, each the function without the suffix on a precomputed pose:
+ * same formulas, no libm call of its own). */
+typedef struct {
+    double q[4];       /* (q11, p1, q21, p2) */
+    double c[4], s[4]; /* cos q_j, sin q_j */
+} FbTrig;
+
 typedef enum {
     FB_OK = 0,
     FB_ERR_WORKING_MODE = 1, /* a working/assembly mode not +1 or -1 */
@@ -72,6 +80,16 @@ FB_API void fb_elbows(const FbParams *p, const double qa[2], double e1[2], doubl
 /* IGM: qa for pose x in working modes wm (sign(sin(p_i - q_i1))). *leg = failing leg (1, 2) or 0. */
 FB_API int fb_igm(const FbParams *p, const double x[2], const int wm[2], double qa[2], int *leg);
 FB_API void fb_passive_angles(const FbParams *p, const double qa[2], const double x[2], double pa[2]);
+/* FbTrig of the pose (qa, x): its actuated entries by libm, then fb_trig_passive. */
+FB_API void fb_trig_z(const FbParams *p, const double qa[2], const double x[2], FbTrig *t);
+/* t's passive entries from its actuated ones and x: p_i = atan2(x - A_i2) (fb_passive_angles), u(p_i) =
+ * (x - A_i2) / |x - A_i2| (their cosine and sine to rounding, without the calls). */
+FB_API void fb_trig_passive(const FbParams *p, const double x[2], FbTrig *t);
+/* fb_igm, and t's actuated entries from the IGM's own triangle: cos and sin of atan2(r) - wm acos(cb) by the
+ * angle-difference formulas (no sin/cos call); fb_trig_passive completes the pose. */
+FB_API int fb_igm_trig(const FbParams *p, const double x[2], const int wm[2], double qa[2], FbTrig *t, int *leg);
+/* FbTrig of full coordinates q (a sin and cos per angle). */
+FB_API void fb_trig_q(const double q[4], FbTrig *t);
 /* DGM: intersection of circles (A12, l1d), (A22, l2d) with sign(kappa) = mode; discriminant clamp. */
 FB_API int fb_dgm(const FbParams *p, const double qa[2], int mode, double x[2], int *clamped);
 /* The same (kinematics.dgm with miss_tol, h2_shift): circles missing by up to miss_tol [m] meet at their closest
@@ -83,6 +101,13 @@ FB_API void fb_A_r(const FbParams *p, const double qa[2], const double x[2], dou
 /* B = -diag(l1p (x-A12).n(q11), l2p (x-A22).n(q21)): the two diagonal entries. */
 FB_API void fb_B(const FbParams *p, const double qa[2], const double x[2], double B[2]);
 FB_API int fb_J_inv(const FbParams *p, const double qa[2], const double x[2], double Ji[4]);
+/* fb_A_r, fb_B, fb_J_inv, fb_b_vec, fb_kappa at a precomputed pose (only t's actuated angles are read). */
+FB_API void fb_A_r_trig(const FbParams *p, const FbTrig *t, const double x[2], double Ar[4]);
+FB_API void fb_B_trig(const FbParams *p, const FbTrig *t, const double x[2], double B[2]);
+FB_API int fb_J_inv_trig(const FbParams *p, const FbTrig *t, const double x[2], double Ji[4]);
+FB_API void fb_b_vec_trig(const FbParams *p, const FbTrig *t, const double x[2], const double dqa[2],
+                          const double dx[2], double b[2]);
+FB_API double fb_kappa_trig(const FbParams *p, const FbTrig *t, const double x[2]);
 /* b = A_r' x' + B' qa' (eq. 11): A_r x'' + B qa'' + b = 0. */
 FB_API void fb_b_vec(const FbParams *p, const double qa[2], const double x[2], const double dqa[2],
                      const double dx[2], double b[2]);
@@ -101,6 +126,9 @@ FB_API void fb_mass_matrix(const FbParams *p, const double q[4], double M[16]);
 FB_API void fb_gravity_force(const FbParams *p, const double q[4], double g[4]);
 FB_API void fb_bias(const FbParams *p, const double q[4], const double dq[4], double c[4]);
 FB_API void fb_friction(const FbParams *p, const double dqa[2], double f[2]);
+/* fb_mass_matrix, fb_bias at a precomputed pose (cos(a - b), sin(a - b) by the angle-difference formulas). */
+FB_API void fb_mass_matrix_trig(const FbParams *p, const FbTrig *t, double M[16]);
+FB_API void fb_bias_trig(const FbParams *p, const FbTrig *t, const double dq[4], double c[4]);
 FB_API void fb_constraint(const FbParams *p, const double q[4], double phi[2]);
 FB_API void fb_constraint_jacobian(const FbParams *p, const double q[4], double Pq[8]);
 FB_API void fb_gamma(const FbParams *p, const double q[4], const double dq[4], double g[2]);
@@ -111,6 +139,8 @@ FB_API int fb_forward_dynamics(const FbParams *p, const double q[4], const doubl
  * step), and its response to the actuated torques, dddq[2 j + i] = d q''_j / d tau_i (q'' is affine in tau). */
 FB_API int fb_accel_torque_response(const FbParams *p, const double q[4], const double dq[4], const double tau[2],
                                     double ddq[4], double dddq[8]);
+FB_API int fb_accel_torque_response_trig(const FbParams *p, const FbTrig *t, const double dq[4],
+                                         const double tau[2], double ddq[4], double dddq[8]);
 FB_API double fb_potential_energy(const FbParams *p, const double q[4]);
 FB_API double fb_energy(const FbParams *p, const double q[4], const double dq[4]);
 /* Project (q, dq) onto Phi = 0, Phi_q dq = 0 (Newton, then velocity projection). */
@@ -131,13 +161,16 @@ FB_API int fb_integrate_dp54(const FbParams *p, double q[4], double dq[4], const
 
 /* ---- the paper's z = (qa, x) quantities (plant/dynamics.py) ---- */
 FB_API void fb_passive_map(const FbParams *p, const FbZState *s, double Jz[16], double vp[4]);
-/* The same with the full coordinates q of s (fb_full_coordinates) already computed. */
-FB_API void fb_passive_map_q(const FbParams *p, const FbZState *s, const double q[4], double Jz[16], double vp[4]);
+/* The same at s's precomputed pose t (fb_trig_z or fb_igm_trig + fb_trig_passive). */
+FB_API void fb_passive_map_trig(const FbParams *p, const FbZState *s, const FbTrig *t, double Jz[16], double vp[4]);
 /* [w_b; w_d] = M_z z'' + c_z (eq. 10 with cross blocks); friction in the w_b rows. */
 FB_API void fb_z_dynamics(const FbParams *p, const FbZState *s, double Mz[16], double cz[4]);
+FB_API void fb_z_dynamics_trig(const FbParams *p, const FbZState *s, const FbTrig *t, double Mz[16], double cz[4]);
 /* w_b = Wb x'' + wb0, w_d = Wd x'' + wd0 after qa'' = -B^-1 (A_r x'' + b) (eq. 12). */
 FB_API int fb_wbd_affine(const FbParams *p, const FbZState *s, double Wb[4], double wb0[2], double Wd[4],
                          double wd0[2], double Ar[4], double B[2]);
+FB_API int fb_wbd_affine_trig(const FbParams *p, const FbZState *s, const FbTrig *t, double Wb[4], double wb0[2],
+                              double Wd[4], double wd0[2], double Ar[4], double B[2]);
 /* Classical IDM eq. (4): tau = w_b - B^T A_r^-T w_d. */
 FB_API int fb_idm_eq4(const FbParams *p, const FbZState *s, const double ddx[2], double tau[2]);
 FB_API double fb_singular_weight(double kappa, double eps_sing);

@@ -16,7 +16,7 @@ static void leg_terms(const FbParams *p, int i, double *maa, double *mbb, double
     *k = L->lp * (L->m_d * L->c_d + me * L->ld);
 }
 
-void fb_mass_matrix(const FbParams *p, const double q[4], double M[16])
+void fb_mass_matrix_trig(const FbParams *p, const FbTrig *t, double M[16])
 {
     int i;
     memset(M, 0, 16 * sizeof(double));
@@ -26,38 +26,58 @@ void fb_mass_matrix(const FbParams *p, const double q[4], double M[16])
         leg_terms(p, i, &maa, &mbb, &k);
         M[j * 4 + j] = maa;
         M[(j + 1) * 4 + j + 1] = mbb;
-        M[j * 4 + j + 1] = M[(j + 1) * 4 + j] = k * cos(q[j] - q[j + 1]);
+        M[j * 4 + j + 1] = M[(j + 1) * 4 + j] = k * (t->c[j] * t->c[j + 1] + t->s[j] * t->s[j + 1]);
     }
 }
 
-void fb_gravity_force(const FbParams *p, const double q[4], double g[4])
+void fb_mass_matrix(const FbParams *p, const double q[4], double M[16])
+{
+    FbTrig t;
+    fb_trig_q(q, &t);
+    fb_mass_matrix_trig(p, &t, M);
+}
+
+static void gravity_trig(const FbParams *p, const FbTrig *t, double g[4])
 {
     int i;
     const double gv[2] = {p->gx, p->gy};
     for (i = 0; i < 2; i++) {
         const FbLeg *L = &p->leg[i];
         const double me = i == 0 ? p->m_e : 0.0;
-        double na[2], nb[2];
-        n_vec(q[2 * i], na);
-        n_vec(q[2 * i + 1], nb);
+        const double na[2] = {-t->s[2 * i], t->c[2 * i]}, nb[2] = {-t->s[2 * i + 1], t->c[2 * i + 1]};
         g[2 * i] = -(L->m_p * L->c_p + (L->m_d + me) * L->lp) * dot2(gv, na);
         g[2 * i + 1] = -(L->m_d * L->c_d + me * L->ld) * dot2(gv, nb);
     }
 }
 
-void fb_bias(const FbParams *p, const double q[4], const double dq[4], double c[4])
+void fb_gravity_force(const FbParams *p, const double q[4], double g[4])
+{
+    FbTrig t;
+    fb_trig_q(q, &t);
+    gravity_trig(p, &t, g);
+}
+
+void fb_bias_trig(const FbParams *p, const FbTrig *t, const double dq[4], double c[4])
 {
     double g[4];
     int i;
-    fb_gravity_force(p, q, g);
+    gravity_trig(p, t, g);
     for (i = 0; i < 2; i++) {
         double maa, mbb, k, s;
-        const double da = dq[2 * i], db = dq[2 * i + 1];
+        const int a = 2 * i, b = 2 * i + 1;
+        const double da = dq[a], db = dq[b];
         leg_terms(p, i, &maa, &mbb, &k);
-        s = sin(q[2 * i] - q[2 * i + 1]);
-        c[2 * i] = k * s * db * db + g[2 * i];
-        c[2 * i + 1] = -k * s * da * da + g[2 * i + 1];
+        s = t->s[a] * t->c[b] - t->c[a] * t->s[b]; /* sin(a - b) */
+        c[a] = k * s * db * db + g[a];
+        c[b] = -k * s * da * da + g[b];
     }
+}
+
+void fb_bias(const FbParams *p, const double q[4], const double dq[4], double c[4])
+{
+    FbTrig t;
+    fb_trig_q(q, &t);
+    fb_bias_trig(p, &t, dq, c);
 }
 
 void fb_friction(const FbParams *p, const double dqa[2], double f[2])
@@ -132,12 +152,20 @@ static int solve_dense(int n, double *K, double *r)
 int fb_forward_dynamics(const FbParams *p, const double q[4], const double dq[4], const double tau[2],
                         int with_friction, double ddq[4], double mu[2])
 {
-    double K[36], r[6], M[16], Pq[8], c[4], g[2], f[2] = {0.0, 0.0};
+    const double len[4] = {p->leg[0].lp, p->leg[0].ld, -p->leg[1].lp, -p->leg[1].ld};
+    double K[36], r[6], M[16], Pq[8], c[4], g[2] = {0.0, 0.0}, f[2] = {0.0, 0.0};
     int i, j, st;
-    fb_mass_matrix(p, q, M);
-    fb_constraint_jacobian(p, q, Pq);
-    fb_bias(p, q, dq, c);
-    fb_gamma(p, q, dq, g);
+    FbTrig t;
+    fb_trig_q(q, &t);
+    fb_mass_matrix_trig(p, &t, M);
+    fb_bias_trig(p, &t, dq, c);
+    for (j = 0; j < 4; j++) { /* Phi_q (fb_constraint_jacobian) and gamma (fb_gamma) */
+        const double w = len[j] * dq[j] * dq[j];
+        Pq[j] = -len[j] * t.s[j];
+        Pq[4 + j] = len[j] * t.c[j];
+        g[0] += w * t.c[j];
+        g[1] += w * t.s[j];
+    }
     if (with_friction) {
         const double dqa[2] = {dq[0], dq[2]};
         fb_friction(p, dqa, f);
@@ -257,29 +285,39 @@ int fb_project(const FbParams *p, double q[4], double dq[4])
 /* q'' of the index-1 DAE by the Schur complement on the block-diagonal M (each leg's 2x2 block), sharing
  * one sin/cos per angle: the same equations as fb_forward_dynamics (and plant.simulation's inner loop), about
  * four times cheaper. Falls back to the 6x6 solve when a leg block is not positive definite. */
-static int accel_schur(const FbParams *p, const double q[4], const double dq[4], const double tau[2],
-                       double ddq[4], double dddq[8]);
+static int accel_schur(const FbParams *p, const FbTrig *t, const double dq[4], const double tau[2], double ddq[4],
+                       double dddq[8]);
 
 static int accel_fast(const FbParams *p, const double q[4], const double dq[4], const double tau[2],
                       double ddq[4])
 {
-    return accel_schur(p, q, dq, tau, ddq, NULL);
+    FbTrig t;
+    fb_trig_q(q, &t);
+    return accel_schur(p, &t, dq, tau, ddq, NULL);
 }
 
 int fb_accel_torque_response(const FbParams *p, const double q[4], const double dq[4], const double tau[2],
                              double ddq[4], double dddq[8])
 {
-    return accel_schur(p, q, dq, tau, ddq, dddq);
+    FbTrig t;
+    fb_trig_q(q, &t);
+    return accel_schur(p, &t, dq, tau, ddq, dddq);
+}
+
+int fb_accel_torque_response_trig(const FbParams *p, const FbTrig *t, const double dq[4], const double tau[2],
+                                  double ddq[4], double dddq[8])
+{
+    return accel_schur(p, t, dq, tau, ddq, dddq);
 }
 
 /* accel_fast, and (dddq not NULL) d q''/d tau: q'' is affine in tau (tau_i enters F[2 i] alone), so its response
  * is u0's, M^-1 e_(2i), plus the multipliers' S^-1 (-Phi_q M^-1 e_(2i)) through Y. */
-static int accel_schur(const FbParams *p, const double q[4], const double dq[4], const double tau[2],
-                       double ddq[4], double dddq[8])
+static int accel_schur(const FbParams *p, const FbTrig *t, const double dq[4], const double tau[2], double ddq[4],
+                       double dddq[8])
 {
-    double cq[4], sq[4], F[4], Minv[2][3], G[4][2], Y[4][2], u0[4], S[4], r[2], mu[2];
+    const double *q = t->q, *cq = t->c, *sq = t->s;
+    double F[4], Minv[2][3], G[4][2], Y[4][2], u0[4], S[4], r[2], mu[2];
     int i, j;
-    for (j = 0; j < 4; j++) { cq[j] = cos(q[j]); sq[j] = sin(q[j]); }
     for (i = 0; i < 2; i++) {
         double maa, mbb, k, det, m12, fa, fb;
         const int a = 2 * i, b = 2 * i + 1;

@@ -35,27 +35,86 @@ void fb_elbows(const FbParams *p, const double qa[2], double e1[2], double e2[2]
     e2[1] = p->leg[1].lp * sin(qa[1]);
 }
 
+/* Leg i's IGM triangle for pose x: r = x - A_i1, rho = |r|, cb = cos of the angle at A_i1 (law of cosines). */
+static int igm_leg(const FbParams *p, int i, const double x[2], int wm, double r[2], double *rho, double *cb)
+{
+    const FbLeg *L = &p->leg[i];
+    r[0] = x[0] - (i == 0 ? -0.5 * p->d : 0.5 * p->d);
+    r[1] = x[1];
+    *rho = hypot(r[0], r[1]);
+    if (wm != 1 && wm != -1) return FB_ERR_WORKING_MODE;
+    if (*rho == 0.0) return FB_ERR_ON_BASE;
+    *cb = (*rho * *rho + L->lp * L->lp - L->ld * L->ld) / (2.0 * L->lp * *rho);
+    if (!(fabs(*cb) <= 1.0)) return FB_ERR_UNREACHABLE;
+    return FB_OK;
+}
+
 int fb_igm(const FbParams *p, const double x[2], const int wm[2], double qa[2], int *leg)
 {
-    double base[2][2];
     int i;
     if (leg) *leg = 0;
-    fb_base_points(p, base[0], base[1]);
     for (i = 0; i < 2; i++) {
-        const FbLeg *L = &p->leg[i];
-        const double r0 = x[0] - base[i][0], r1 = x[1] - base[i][1];
-        const double rho = hypot(r0, r1);
-        double cb;
+        double r[2], rho, cb;
+        const int st = igm_leg(p, i, x, wm[i], r, &rho, &cb);
         if (leg) *leg = i + 1;
-        if (wm[i] != 1 && wm[i] != -1) return FB_ERR_WORKING_MODE;
-        if (rho == 0.0) return FB_ERR_ON_BASE;
-        cb = (rho * rho + L->lp * L->lp - L->ld * L->ld) / (2.0 * L->lp * rho);
-        if (!(fabs(cb) <= 1.0)) return FB_ERR_UNREACHABLE;
+        if (st != FB_OK) return st;
         /* sin(p_i - q_i1) has the sign of cross(u(q), r): q = phi - mode * beta */
-        qa[i] = atan2(r1, r0) - wm[i] * acos(cb);
+        qa[i] = atan2(r[1], r[0]) - wm[i] * acos(cb);
     }
     if (leg) *leg = 0;
     return FB_OK;
+}
+
+int fb_igm_trig(const FbParams *p, const double x[2], const int wm[2], double qa[2], FbTrig *t, int *leg)
+{
+    int i;
+    if (leg) *leg = 0;
+    for (i = 0; i < 2; i++) {
+        double r[2], rho, cb, cphi, sphi, wsb;
+        const int st = igm_leg(p, i, x, wm[i], r, &rho, &cb);
+        if (leg) *leg = i + 1;
+        if (st != FB_OK) return st;
+        qa[i] = atan2(r[1], r[0]) - wm[i] * acos(cb);
+        /* u(phi - wm beta) with u(phi) = r / rho, cos beta = cb, sin beta = sqrt(1 - cb^2) >= 0 */
+        cphi = r[0] / rho;
+        sphi = r[1] / rho;
+        wsb = wm[i] * sqrt((1.0 - cb) * (1.0 + cb));
+        t->q[2 * i] = qa[i];
+        t->c[2 * i] = cphi * cb + sphi * wsb;
+        t->s[2 * i] = sphi * cb - cphi * wsb;
+    }
+    if (leg) *leg = 0;
+    return FB_OK;
+}
+
+void fb_trig_q(const double q[4], FbTrig *t)
+{
+    int j;
+    for (j = 0; j < 4; j++) { /* the angle in a local: one sincos (t may alias q for the compiler) */
+        const double a = q[j];
+        t->q[j] = a;
+        t->c[j] = cos(a);
+        t->s[j] = sin(a);
+    }
+}
+
+void fb_trig_passive(const FbParams *p, const double x[2], FbTrig *t)
+{
+    int i;
+    for (i = 0; i < 2; i++) {
+        const double lp = p->leg[i].lp, a = i == 0 ? -0.5 * p->d : 0.5 * p->d;
+        const double r0 = x[0] - (a + lp * t->c[2 * i]), r1 = x[1] - lp * t->s[2 * i];
+        const double n = sqrt(r0 * r0 + r1 * r1);
+        t->q[2 * i + 1] = atan2(r1, r0);
+        t->c[2 * i + 1] = r0 / n;
+        t->s[2 * i + 1] = r1 / n;
+    }
+}
+
+void fb_trig_z(const FbParams *p, const double qa[2], const double x[2], FbTrig *t)
+{
+    trig_qa(qa, t);
+    fb_trig_passive(p, x, t);
 }
 
 void fb_passive_angles(const FbParams *p, const double qa[2], const double x[2], double pa[2])
@@ -102,58 +161,102 @@ int fb_dgm_tol(const FbParams *p, const double qa[2], int mode, double miss_tol,
     return FB_OK;
 }
 
-void fb_A_r(const FbParams *p, const double qa[2], const double x[2], double Ar[4])
+/* leg i's elbow A_i2 = A_i1 + l_ip u(q_i1) of t */
+static void elbow_trig(const FbParams *p, const FbTrig *t, int i, double e[2])
+{
+    e[0] = (i == 0 ? -0.5 * p->d : 0.5 * p->d) + p->leg[i].lp * t->c[2 * i];
+    e[1] = p->leg[i].lp * t->s[2 * i];
+}
+
+void fb_A_r_trig(const FbParams *p, const FbTrig *t, const double x[2], double Ar[4])
 {
     double e1[2], e2[2];
-    fb_elbows(p, qa, e1, e2);
+    elbow_trig(p, t, 0, e1);
+    elbow_trig(p, t, 1, e2);
     Ar[0] = x[0] - e1[0]; Ar[1] = x[1] - e1[1];
     Ar[2] = x[0] - e2[0]; Ar[3] = x[1] - e2[1];
 }
 
-void fb_B(const FbParams *p, const double qa[2], const double x[2], double B[2])
+void fb_A_r(const FbParams *p, const double qa[2], const double x[2], double Ar[4])
 {
-    double e1[2], e2[2], n1[2], n2[2], r1[2], r2[2];
-    fb_elbows(p, qa, e1, e2);
-    n_vec(qa[0], n1); n_vec(qa[1], n2);
-    r1[0] = x[0] - e1[0]; r1[1] = x[1] - e1[1];
-    r2[0] = x[0] - e2[0]; r2[1] = x[1] - e2[1];
-    B[0] = -p->leg[0].lp * dot2(r1, n1);
-    B[1] = -p->leg[1].lp * dot2(r2, n2);
+    FbTrig t;
+    trig_qa(qa, &t);
+    fb_A_r_trig(p, &t, x, Ar);
 }
 
-int fb_J_inv(const FbParams *p, const double qa[2], const double x[2], double Ji[4])
+void fb_B_trig(const FbParams *p, const FbTrig *t, const double x[2], double B[2])
+{
+    int i;
+    for (i = 0; i < 2; i++) {
+        double e[2], r[2];
+        const double n[2] = {-t->s[2 * i], t->c[2 * i]};
+        elbow_trig(p, t, i, e);
+        r[0] = x[0] - e[0]; r[1] = x[1] - e[1];
+        B[i] = -p->leg[i].lp * dot2(r, n);
+    }
+}
+
+void fb_B(const FbParams *p, const double qa[2], const double x[2], double B[2])
+{
+    FbTrig t;
+    trig_qa(qa, &t);
+    fb_B_trig(p, &t, x, B);
+}
+
+int fb_J_inv_trig(const FbParams *p, const FbTrig *t, const double x[2], double Ji[4])
 {
     double Ar[4], B[2];
-    fb_A_r(p, qa, x, Ar);
-    fb_B(p, qa, x, B);
+    fb_A_r_trig(p, t, x, Ar);
+    fb_B_trig(p, t, x, B);
     if (B[0] == 0.0 || B[1] == 0.0) return FB_ERR_SINGULAR;
     Ji[0] = -Ar[0] / B[0]; Ji[1] = -Ar[1] / B[0];
     Ji[2] = -Ar[2] / B[1]; Ji[3] = -Ar[3] / B[1];
     return FB_OK;
 }
 
-void fb_b_vec(const FbParams *p, const double qa[2], const double x[2], const double dqa[2],
-              const double dx[2], double b[2])
+int fb_J_inv(const FbParams *p, const double qa[2], const double x[2], double Ji[4])
 {
-    double e[2][2];
+    FbTrig t;
+    trig_qa(qa, &t);
+    return fb_J_inv_trig(p, &t, x, Ji);
+}
+
+void fb_b_vec_trig(const FbParams *p, const FbTrig *t, const double x[2], const double dqa[2], const double dx[2],
+                   double b[2])
+{
     int i;
-    fb_elbows(p, qa, e[0], e[1]);
     for (i = 0; i < 2; i++) {
         const double lp = p->leg[i].lp;
-        double ua[2], na[2], r[2], dr[2];
-        u_vec(qa[i], ua); n_vec(qa[i], na);
-        r[0] = x[0] - e[i][0]; r[1] = x[1] - e[i][1];
+        const double ua[2] = {t->c[2 * i], t->s[2 * i]}, na[2] = {-t->s[2 * i], t->c[2 * i]};
+        double e[2], r[2], dr[2];
+        elbow_trig(p, t, i, e);
+        r[0] = x[0] - e[0]; r[1] = x[1] - e[1];
         dr[0] = dx[0] - lp * na[0] * dqa[i];
         dr[1] = dx[1] - lp * na[1] * dqa[i];
         b[i] = lp * dot2(r, ua) * dqa[i] * dqa[i] + dot2(dr, dr);
     }
 }
 
-double fb_kappa(const FbParams *p, const double qa[2], const double x[2])
+void fb_b_vec(const FbParams *p, const double qa[2], const double x[2], const double dqa[2],
+              const double dx[2], double b[2])
+{
+    FbTrig t;
+    trig_qa(qa, &t);
+    fb_b_vec_trig(p, &t, x, dqa, dx, b);
+}
+
+double fb_kappa_trig(const FbParams *p, const FbTrig *t, const double x[2])
 {
     double Ar[4];
-    fb_A_r(p, qa, x, Ar);
+    fb_A_r_trig(p, t, x, Ar);
     return (Ar[0] * Ar[3] - Ar[1] * Ar[2]) / (p->leg[0].ld * p->leg[1].ld);
+}
+
+double fb_kappa(const FbParams *p, const double qa[2], const double x[2])
+{
+    FbTrig t;
+    trig_qa(qa, &t);
+    return fb_kappa_trig(p, &t, x);
 }
 
 void fb_t_s(const double Ar[4], double ts[2])
