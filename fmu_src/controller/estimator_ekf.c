@@ -72,8 +72,8 @@ static double nis_and_s(int n, const double *P, const double r[2], const double 
  * (estimators.correct); returns r^T S^-1 r before the correction. The Joseph form expanded,
  * (I - K Hm) P (I - K Hm)^T + R K K^T = P - K (P Hm^T)^T - (P Hm^T) K^T + K S K^T with S = Hm P Hm^T + R I
  * (the same matrix for any gain K, so as robust), costs O(n^2) instead of two n x n x n products; each entry
- * is computed once for i <= j and mirrored. */
-double ctrl_ekf_correct(int n, double *X, double *P, const double r[2], const double *Hm, double R)
+ * is computed once for i <= j and mirrored. Called with n a constant (ctrl_ekf_correct): its loops unrolled. */
+static double correct_n(const int n, double *X, double *P, const double r[2], const double *Hm, double R)
 {
     enum { N = CTRL_EKF_NMAX };
     double PHt[2 * N], Sinv[4], K[2 * N], KS[2 * N], S[4];
@@ -95,6 +95,11 @@ double ctrl_ekf_correct(int n, double *X, double *P, const double r[2], const do
             P[i * n + j] = P[j * n + i] = v;
         }
     return nis;
+}
+
+double ctrl_ekf_correct(int n, double *X, double *P, const double r[2], const double *Hm, double R)
+{
+    return n == 4 ? correct_n(4, X, P, r, Hm, R) : n == 6 ? correct_n(6, X, P, r, Hm, R) : correct_n(n, X, P, r, Hm, R);
 }
 
 /* (r, Hm) of the sample at X (EKFEstimator._innovation): the external pose, or q = IGM(x), Hm = [J_inv, 0];
@@ -236,6 +241,47 @@ static void fric_at(const FbParams *p, const double Ji[4], const double v[2], do
     }
 }
 
+/* P <- F P F^T + Q of the prediction (ctrl_ekf_propagate), n a constant at each call: its loops unrolled. */
+static void cov_predict(const int n, double *P, const double Sx[4], const double Phi[4], double q, double H,
+                        double model_std)
+{
+    enum { N = CTRL_EKF_NMAX };
+    double T1[N * N];
+    int i, j;
+    /* P <- F P F^T + Q with F = [[I, Sx, 0], [0, Phi, 0], [0, 0, I]] (position, velocity, bias blocks): the
+     * products of the dense F, its zeros and ones skipped (the sums keep their order: the same numbers) */
+    for (j = 0; j < n; j++) {
+        for (i = 0; i < 2; i++) {
+            T1[i * n + j] = P[i * n + j] + Sx[i * 2] * P[2 * n + j] + Sx[i * 2 + 1] * P[3 * n + j];
+            T1[(i + 2) * n + j] = Phi[i * 2] * P[2 * n + j] + Phi[i * 2 + 1] * P[3 * n + j];
+        }
+        for (i = 4; i < n; i++) T1[i * n + j] = P[i * n + j];
+    }
+    {
+        const double H2 = H * H, q4 = q * (H2 * H2) / 4.0, q3 = q * (H2 * H) / 2.0, q2 = q * H2;
+        const double qb = n == 6 ? model_std * model_std / CTRL_FUSED_BIAS_TIME * H : 0.0;
+        for (i = 0; i < n; i++) {
+            const double *t = T1 + i * n;
+            for (j = 0; j < 2; j++) {
+                P[i * n + j] = t[j] + t[2] * Sx[j * 2] + t[3] * Sx[j * 2 + 1];
+                P[i * n + j + 2] = t[2] * Phi[j * 2] + t[3] * Phi[j * 2 + 1];
+            }
+            for (j = 4; j < n; j++) P[i * n + j] = t[j];
+        }
+        /* Q = sa^2 [[H^4/4 I, H^3/2 I], [H^3/2 I, H^2 I]] (+ the bias's random walk, fused) */
+        for (i = 0; i < 2; i++) {
+            P[i * n + i] += q4;
+            P[i * n + i + 2] += q3;
+            P[(i + 2) * n + i] += q3;
+            P[(i + 2) * n + i + 2] += q2;
+        }
+        if (n == 6) { /* the bias drifts: a random walk of est.model_std per sqrt(CTRL_FUSED_BIAS_TIME) */
+            P[4 * n + 4] += qb;
+            P[5 * n + 5] += qb;
+        }
+    }
+}
+
 /* The prior for t + H from (X, P) at t and the torque tau held over the step, in place
  * (EKFEstimator._propagate): x'' = b + G f(J_inv x'), b = x''(x, v, tau) - G f(J_inv v), b, G, J_inv frozen;
  * the friction f is stiff at rest, so N explicit velocity sub-steps h = H / N, N = ceil(|H A_max| /
@@ -247,7 +293,7 @@ void ctrl_ekf_propagate(CtrlEstimator *e, const FbParams *p, const double tau[2]
     enum { N = CTRL_EKF_NMAX };
     const double x[2] = {X[0], X[1]}, v[2] = {X[2], X[3]};
     const int n = e->n;
-    double a[2], G[4], Ji[4], T1[N * N], q;
+    double a[2], G[4], Ji[4], q;
     double f[2], d[2], b[2], vj[2], xj[2], Phi[4] = {1.0, 0.0, 0.0, 1.0}, Sx[4] = {0.0, 0.0, 0.0, 0.0};
     double bound = 0.0, h, qa[2];
     FbTrig pose;
@@ -294,39 +340,10 @@ void ctrl_ekf_propagate(CtrlEstimator *e, const FbParams *p, const double tau[2]
         X[i] = xj[i];
         X[i + 2] = vj[i];
     }
-    /* P <- F P F^T + Q with F = [[I, Sx, 0], [0, Phi, 0], [0, 0, I]] (position, velocity, bias blocks): the
-     * products of the dense F, its zeros and ones skipped (the sums keep their order: the same numbers) */
-    for (j = 0; j < n; j++) {
-        for (i = 0; i < 2; i++) {
-            T1[i * n + j] = P[i * n + j] + Sx[i * 2] * P[2 * n + j] + Sx[i * 2 + 1] * P[3 * n + j];
-            T1[(i + 2) * n + j] = Phi[i * 2] * P[2 * n + j] + Phi[i * 2 + 1] * P[3 * n + j];
-        }
-        for (i = 4; i < n; i++) T1[i * n + j] = P[i * n + j];
-    }
     q = e->accel_std * e->accel_std;
-    {
-        const double H2 = H * H, q4 = q * (H2 * H2) / 4.0, q3 = q * (H2 * H) / 2.0, q2 = q * H2;
-        const double qb = n == 6 ? e->model_std * e->model_std / CTRL_FUSED_BIAS_TIME * H : 0.0;
-        for (i = 0; i < n; i++) {
-            const double *t = T1 + i * n;
-            for (j = 0; j < 2; j++) {
-                P[i * n + j] = t[j] + t[2] * Sx[j * 2] + t[3] * Sx[j * 2 + 1];
-                P[i * n + j + 2] = t[2] * Phi[j * 2] + t[3] * Phi[j * 2 + 1];
-            }
-            for (j = 4; j < n; j++) P[i * n + j] = t[j];
-        }
-        /* Q = sa^2 [[H^4/4 I, H^3/2 I], [H^3/2 I, H^2 I]] (+ the bias's random walk, fused) */
-        for (i = 0; i < 2; i++) {
-            P[i * n + i] += q4;
-            P[i * n + i + 2] += q3;
-            P[(i + 2) * n + i] += q3;
-            P[(i + 2) * n + i + 2] += q2;
-        }
-        if (n == 6) { /* the bias drifts: a random walk of est.model_std per sqrt(CTRL_FUSED_BIAS_TIME) */
-            P[4 * n + 4] += qb;
-            P[5 * n + 5] += qb;
-        }
-    }
+    if (n == 4) cov_predict(4, P, Sx, Phi, q, H, e->model_std);
+    else if (n == 6) cov_predict(6, P, Sx, Phi, q, H, e->model_std);
+    else cov_predict(n, P, Sx, Phi, q, H, e->model_std);
 }
 
 void ctrl_ekf_predict(CtrlEstimator *e, const FbParams *p, const double tau[2], double H)

@@ -53,9 +53,8 @@ typedef struct {
 
 /* The cosines and sines of one pose's full coordinates q = (q11, p1, q21, p2), computed once per pose and shared by
  * the functions of that pose (the *_trig variants, each the function without the suffix on a precomputed pose:
- * same formulas, no libm call of its own). */
+ * same formulas, no libm call of its own). The angles themselves are not needed by any of them. */
 typedef struct {
-    double q[4];       /* (q11, p1, q21, p2) */
     double c[4], s[4]; /* cos q_j, sin q_j */
 } FbTrig;
 
@@ -82,8 +81,8 @@ FB_API int fb_igm(const FbParams *p, const double x[2], const int wm[2], double 
 FB_API void fb_passive_angles(const FbParams *p, const double qa[2], const double x[2], double pa[2]);
 /* FbTrig of the pose (qa, x): its actuated entries by libm, then fb_trig_passive. */
 FB_API void fb_trig_z(const FbParams *p, const double qa[2], const double x[2], FbTrig *t);
-/* t's passive entries from its actuated ones and x: p_i = atan2(x - A_i2) (fb_passive_angles), u(p_i) =
- * (x - A_i2) / |x - A_i2| (their cosine and sine to rounding, without the calls). */
+/* t's passive entries from its actuated ones and x: u(p_i) = (x - A_i2) / |x - A_i2| with p_i = atan2(x - A_i2)
+ * (fb_passive_angles): their cosine and sine to rounding, without the calls. */
 FB_API void fb_trig_passive(const FbParams *p, const double x[2], FbTrig *t);
 /* fb_igm, and t's actuated entries from the IGM's own triangle: cos and sin of atan2(r) - wm acos(cb) by the
  * angle-difference formulas (no sin/cos call); fb_trig_passive completes the pose. */
@@ -120,6 +119,8 @@ FB_API int fb_classify(const FbParams *p, const double qa[2], const double x[2])
 FB_API void fb_full_coordinates(const FbParams *p, const double qa[2], const double x[2], double q[4]);
 FB_API void fb_end_effector(const FbParams *p, const double q[4], double x[2]);
 FB_API void fb_end_effector_velocity(const FbParams *p, const double q[4], const double dq[4], double dx[2]);
+FB_API void fb_end_effector_trig(const FbParams *p, const FbTrig *t, double x[2]);
+FB_API void fb_end_effector_velocity_trig(const FbParams *p, const FbTrig *t, const double dq[4], double dx[2]);
 
 /* ---- full-coordinate dynamics (plant/dynamics.py) ---- */
 FB_API void fb_mass_matrix(const FbParams *p, const double q[4], double M[16]);
@@ -130,6 +131,7 @@ FB_API void fb_friction(const FbParams *p, const double dqa[2], double f[2]);
 FB_API void fb_mass_matrix_trig(const FbParams *p, const FbTrig *t, double M[16]);
 FB_API void fb_bias_trig(const FbParams *p, const FbTrig *t, const double dq[4], double c[4]);
 FB_API void fb_constraint(const FbParams *p, const double q[4], double phi[2]);
+FB_API void fb_constraint_trig(const FbParams *p, const FbTrig *t, double phi[2]);
 FB_API void fb_constraint_jacobian(const FbParams *p, const double q[4], double Pq[8]);
 FB_API void fb_gamma(const FbParams *p, const double q[4], const double dq[4], double g[2]);
 /* [M -Phi_q^T; Phi_q 0][q''; mu] = [S tau + tau_f - c; gamma] (6x6 LU, partial pivoting). */
@@ -143,6 +145,8 @@ FB_API int fb_accel_torque_response_trig(const FbParams *p, const FbTrig *t, con
                                          const double tau[2], double ddq[4], double dddq[8]);
 FB_API double fb_potential_energy(const FbParams *p, const double q[4]);
 FB_API double fb_energy(const FbParams *p, const double q[4], const double dq[4]);
+FB_API double fb_potential_energy_trig(const FbParams *p, const FbTrig *t);
+FB_API double fb_energy_trig(const FbParams *p, const FbTrig *t, const double dq[4]);
 /* Project (q, dq) onto Phi = 0, Phi_q dq = 0 (Newton, then velocity projection). */
 FB_API int fb_project(const FbParams *p, double q[4], double dq[4]);
 /* One communication step of size H: n = ceil(H/h_max - 1e-12) RK4 substeps of H/n, tau held, each

@@ -87,12 +87,18 @@ void fb_friction(const FbParams *p, const double dqa[2], double f[2])
         f[i] = -p->leg[i].fv * dqa[i] - p->leg[i].fc * tanh(dqa[i] / FB_FRICTION_V_EPS);
 }
 
-void fb_constraint(const FbParams *p, const double q[4], double phi[2])
+void fb_constraint_trig(const FbParams *p, const FbTrig *t, double phi[2])
 {
     const FbLeg *L1 = &p->leg[0], *L2 = &p->leg[1];
-    phi[0] = -0.5 * p->d + L1->lp * cos(q[0]) + L1->ld * cos(q[1]) - 0.5 * p->d - L2->lp * cos(q[2])
-             - L2->ld * cos(q[3]);
-    phi[1] = L1->lp * sin(q[0]) + L1->ld * sin(q[1]) - L2->lp * sin(q[2]) - L2->ld * sin(q[3]);
+    phi[0] = -0.5 * p->d + L1->lp * t->c[0] + L1->ld * t->c[1] - 0.5 * p->d - L2->lp * t->c[2] - L2->ld * t->c[3];
+    phi[1] = L1->lp * t->s[0] + L1->ld * t->s[1] - L2->lp * t->s[2] - L2->ld * t->s[3];
+}
+
+void fb_constraint(const FbParams *p, const double q[4], double phi[2])
+{
+    FbTrig t;
+    fb_trig_q(q, &t);
+    fb_constraint_trig(p, &t, phi);
 }
 
 void fb_constraint_jacobian(const FbParams *p, const double q[4], double Pq[8])
@@ -149,22 +155,21 @@ static int solve_dense(int n, double *K, double *r)
     return FB_OK;
 }
 
-int fb_forward_dynamics(const FbParams *p, const double q[4], const double dq[4], const double tau[2],
-                        int with_friction, double ddq[4], double mu[2])
+/* fb_forward_dynamics at a precomputed pose t */
+static int forward_dynamics_trig(const FbParams *p, const FbTrig *t, const double dq[4], const double tau[2],
+                                 int with_friction, double ddq[4], double mu[2])
 {
     const double len[4] = {p->leg[0].lp, p->leg[0].ld, -p->leg[1].lp, -p->leg[1].ld};
     double K[36], r[6], M[16], Pq[8], c[4], g[2] = {0.0, 0.0}, f[2] = {0.0, 0.0};
     int i, j, st;
-    FbTrig t;
-    fb_trig_q(q, &t);
-    fb_mass_matrix_trig(p, &t, M);
-    fb_bias_trig(p, &t, dq, c);
+    fb_mass_matrix_trig(p, t, M);
+    fb_bias_trig(p, t, dq, c);
     for (j = 0; j < 4; j++) { /* Phi_q (fb_constraint_jacobian) and gamma (fb_gamma) */
         const double w = len[j] * dq[j] * dq[j];
-        Pq[j] = -len[j] * t.s[j];
-        Pq[4 + j] = len[j] * t.c[j];
-        g[0] += w * t.c[j];
-        g[1] += w * t.s[j];
+        Pq[j] = -len[j] * t->s[j];
+        Pq[4 + j] = len[j] * t->c[j];
+        g[0] += w * t->c[j];
+        g[1] += w * t->s[j];
     }
     if (with_friction) {
         const double dqa[2] = {dq[0], dq[2]};
@@ -191,7 +196,15 @@ int fb_forward_dynamics(const FbParams *p, const double q[4], const double dq[4]
     return FB_OK;
 }
 
-double fb_potential_energy(const FbParams *p, const double q[4])
+int fb_forward_dynamics(const FbParams *p, const double q[4], const double dq[4], const double tau[2],
+                        int with_friction, double ddq[4], double mu[2])
+{
+    FbTrig t;
+    fb_trig_q(q, &t);
+    return forward_dynamics_trig(p, &t, dq, tau, with_friction, ddq, mu);
+}
+
+double fb_potential_energy_trig(const FbParams *p, const FbTrig *t)
 {
     double base[2][2], V = 0.0;
     const double g[2] = {p->gx, p->gy};
@@ -200,9 +213,8 @@ double fb_potential_energy(const FbParams *p, const double q[4])
     fb_base_points(p, base[0], base[1]);
     for (i = 0; i < 2; i++) {
         const FbLeg *L = &p->leg[i];
-        double ua[2], ub[2], elbow[2], r[2];
-        u_vec(q[2 * i], ua);
-        u_vec(q[2 * i + 1], ub);
+        const double ua[2] = {t->c[2 * i], t->s[2 * i]}, ub[2] = {t->c[2 * i + 1], t->s[2 * i + 1]};
+        double elbow[2], r[2];
         elbow[0] = base[i][0] + L->lp * ua[0];
         elbow[1] = base[i][1] + L->lp * ua[1];
         r[0] = base[i][0] + L->c_p * ua[0]; r[1] = base[i][1] + L->c_p * ua[1];
@@ -217,14 +229,29 @@ double fb_potential_energy(const FbParams *p, const double q[4])
     return V;
 }
 
-double fb_energy(const FbParams *p, const double q[4], const double dq[4])
+double fb_potential_energy(const FbParams *p, const double q[4])
+{
+    FbTrig t;
+    if (p->gx == 0.0 && p->gy == 0.0) return 0.0;
+    fb_trig_q(q, &t);
+    return fb_potential_energy_trig(p, &t);
+}
+
+double fb_energy_trig(const FbParams *p, const FbTrig *t, const double dq[4])
 {
     double M[16], T = 0.0;
     int i, j;
-    fb_mass_matrix(p, q, M);
+    fb_mass_matrix_trig(p, t, M);
     for (i = 0; i < 4; i++)
         for (j = 0; j < 4; j++) T += dq[i] * M[i * 4 + j] * dq[j];
-    return 0.5 * T + fb_potential_energy(p, q);
+    return 0.5 * T + fb_potential_energy_trig(p, t);
+}
+
+double fb_energy(const FbParams *p, const double q[4], const double dq[4])
+{
+    FbTrig t;
+    fb_trig_q(q, &t);
+    return fb_energy_trig(p, &t, dq);
 }
 
 /* y = A A^T for the 2x4 A (row-major). */
@@ -315,7 +342,7 @@ int fb_accel_torque_response_trig(const FbParams *p, const FbTrig *t, const doub
 static int accel_schur(const FbParams *p, const FbTrig *t, const double dq[4], const double tau[2], double ddq[4],
                        double dddq[8])
 {
-    const double *q = t->q, *cq = t->c, *sq = t->s;
+    const double *cq = t->c, *sq = t->s;
     double F[4], Minv[2][3], G[4][2], Y[4][2], u0[4], S[4], r[2], mu[2];
     int i, j;
     for (i = 0; i < 2; i++) {
@@ -337,11 +364,11 @@ static int accel_schur(const FbParams *p, const FbTrig *t, const double dq[4], c
         m12 = k * c;
         det = maa * mbb - m12 * m12;
         if (!(det > 0.0) || !(maa > 0.0) || !isfinite(det)) {
-            int st = fb_forward_dynamics(p, q, dq, tau, 1, ddq, NULL), m;
+            int st = forward_dynamics_trig(p, t, dq, tau, 1, ddq, NULL), m;
             for (m = 0; st == FB_OK && dddq && m < 2; m++) { /* the response by differences, as the model is affine */
                 const double tm[2] = {tau[0] + (m == 0 ? 1.0 : 0.0), tau[1] + (m == 1 ? 1.0 : 0.0)};
                 double d1[4];
-                st = fb_forward_dynamics(p, q, dq, tm, 1, d1, NULL);
+                st = forward_dynamics_trig(p, t, dq, tm, 1, d1, NULL);
                 for (j = 0; j < 4; j++) dddq[j * 2 + m] = d1[j] - ddq[j];
             }
             return st;

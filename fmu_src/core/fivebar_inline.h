@@ -9,12 +9,17 @@
 
 static inline void u_vec(double a, double out[2]) { out[0] = cos(a); out[1] = sin(a); }
 static inline void n_vec(double a, double out[2]) { out[0] = -sin(a); out[1] = cos(a); }
-/* t's actuated entries (q11, q21) from qa, by libm: what the kinematics of (qa, x) read. */
+/* t's entry j from angle a, by libm (a by value: one sincos, whatever t may alias). */
+static inline void trig_set(FbTrig *t, int j, double a)
+{
+    t->c[j] = cos(a);
+    t->s[j] = sin(a);
+}
+/* t's actuated entries (q11, q21) from qa: what the kinematics of (qa, x) read. */
 static inline void trig_qa(const double qa[2], FbTrig *t)
 {
-    const double a = qa[0], b = qa[1]; /* locals: one sincos each (t may alias qa for the compiler) */
-    t->q[0] = a; t->c[0] = cos(a); t->s[0] = sin(a);
-    t->q[2] = b; t->c[2] = cos(b); t->s[2] = sin(b);
+    trig_set(t, 0, qa[0]);
+    trig_set(t, 2, qa[1]);
 }
 static inline double dot2(const double a[2], const double b[2]) { return a[0] * b[0] + a[1] * b[1]; }
 static inline double sgn(double v) { return (v > 0.0) - (v < 0.0); }

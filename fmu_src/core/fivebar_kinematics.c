@@ -29,10 +29,11 @@ void fb_base_points(const FbParams *p, double a11[2], double a21[2])
 
 void fb_elbows(const FbParams *p, const double qa[2], double e1[2], double e2[2])
 {
-    e1[0] = -0.5 * p->d + p->leg[0].lp * cos(qa[0]);
-    e1[1] = p->leg[0].lp * sin(qa[0]);
-    e2[0] = 0.5 * p->d + p->leg[1].lp * cos(qa[1]);
-    e2[1] = p->leg[1].lp * sin(qa[1]);
+    const double a = qa[0], b = qa[1]; /* locals: one sincos each (e1 may alias qa for the compiler) */
+    e1[0] = -0.5 * p->d + p->leg[0].lp * cos(a);
+    e1[1] = p->leg[0].lp * sin(a);
+    e2[0] = 0.5 * p->d + p->leg[1].lp * cos(b);
+    e2[1] = p->leg[1].lp * sin(b);
 }
 
 /* Leg i's IGM triangle for pose x: r = x - A_i1, rho = |r|, cb = cos of the angle at A_i1 (law of cosines). */
@@ -79,7 +80,6 @@ int fb_igm_trig(const FbParams *p, const double x[2], const int wm[2], double qa
         cphi = r[0] / rho;
         sphi = r[1] / rho;
         wsb = wm[i] * sqrt((1.0 - cb) * (1.0 + cb));
-        t->q[2 * i] = qa[i];
         t->c[2 * i] = cphi * cb + sphi * wsb;
         t->s[2 * i] = sphi * cb - cphi * wsb;
     }
@@ -90,12 +90,7 @@ int fb_igm_trig(const FbParams *p, const double x[2], const int wm[2], double qa
 void fb_trig_q(const double q[4], FbTrig *t)
 {
     int j;
-    for (j = 0; j < 4; j++) { /* the angle in a local: one sincos (t may alias q for the compiler) */
-        const double a = q[j];
-        t->q[j] = a;
-        t->c[j] = cos(a);
-        t->s[j] = sin(a);
-    }
+    for (j = 0; j < 4; j++) trig_set(t, j, q[j]);
 }
 
 void fb_trig_passive(const FbParams *p, const double x[2], FbTrig *t)
@@ -105,7 +100,6 @@ void fb_trig_passive(const FbParams *p, const double x[2], FbTrig *t)
         const double lp = p->leg[i].lp, a = i == 0 ? -0.5 * p->d : 0.5 * p->d;
         const double r0 = x[0] - (a + lp * t->c[2 * i]), r1 = x[1] - lp * t->s[2 * i];
         const double n = sqrt(r0 * r0 + r1 * r1);
-        t->q[2 * i + 1] = atan2(r1, r0);
         t->c[2 * i + 1] = r0 / n;
         t->s[2 * i + 1] = r1 / n;
     }
@@ -304,15 +298,30 @@ void fb_full_coordinates(const FbParams *p, const double qa[2], const double x[2
     q[0] = qa[0]; q[1] = pa[0]; q[2] = qa[1]; q[3] = pa[1];
 }
 
+void fb_end_effector_trig(const FbParams *p, const FbTrig *t, double x[2])
+{
+    x[0] = -0.5 * p->d + p->leg[0].lp * t->c[0] + p->leg[0].ld * t->c[1];
+    x[1] = p->leg[0].lp * t->s[0] + p->leg[0].ld * t->s[1];
+}
+
 void fb_end_effector(const FbParams *p, const double q[4], double x[2])
 {
-    x[0] = -0.5 * p->d + p->leg[0].lp * cos(q[0]) + p->leg[0].ld * cos(q[1]);
-    x[1] = p->leg[0].lp * sin(q[0]) + p->leg[0].ld * sin(q[1]);
+    FbTrig t;
+    trig_set(&t, 0, q[0]);
+    trig_set(&t, 1, q[1]);
+    fb_end_effector_trig(p, &t, x);
+}
+
+void fb_end_effector_velocity_trig(const FbParams *p, const FbTrig *t, const double dq[4], double dx[2])
+{
+    dx[0] = -p->leg[0].lp * t->s[0] * dq[0] - p->leg[0].ld * t->s[1] * dq[1];
+    dx[1] = p->leg[0].lp * t->c[0] * dq[0] + p->leg[0].ld * t->c[1] * dq[1];
 }
 
 void fb_end_effector_velocity(const FbParams *p, const double q[4], const double dq[4], double dx[2])
 {
-    dx[0] = -p->leg[0].lp * sin(q[0]) * dq[0] - p->leg[0].ld * sin(q[1]) * dq[1];
-    dx[1] = p->leg[0].lp * cos(q[0]) * dq[0] + p->leg[0].ld * cos(q[1]) * dq[1];
+    FbTrig t;
+    trig_set(&t, 0, q[0]);
+    trig_set(&t, 1, q[1]);
+    fb_end_effector_velocity_trig(p, &t, dq, dx);
 }
-

@@ -96,10 +96,12 @@ static void update_outputs(ModelState *s)
 {
     const FbParams *p = &s->p;
     double noise[2] = {0.0, 0.0}, x[2], dx[2], phi[2];
+    FbTrig t; /* the pose's sines and cosines, once for every output */
     if (s->f64[F64_encoder_noise_std] > 0.0) gauss_pair(&s->rng, noise);
-    fb_end_effector(p, s->q, x);
-    fb_end_effector_velocity(p, s->q, s->dq, dx);
-    fb_constraint(p, s->q, phi);
+    fb_trig_q(s->q, &t);
+    fb_end_effector_trig(p, &t, x);
+    fb_end_effector_velocity_trig(p, &t, s->dq, dx);
+    fb_constraint_trig(p, &t, phi);
     /* a constant offset per joint (the encoder's zero off the kinematic zero: reading minus true angle) */
     s->f64[F64_q11] = encoder(s, s->q[0] + s->f64[F64_encoder_offset1], noise[0]);
     s->f64[F64_q21] = encoder(s, s->q[2] + s->f64[F64_encoder_offset2], noise[1]);
@@ -114,7 +116,7 @@ static void update_outputs(ModelState *s)
     s->f64[F64_kappa] = sin(s->q[3] - s->q[1]);
     s->i32[I32_assembly_mode] = (s->f64[F64_kappa] > 0.0) - (s->f64[F64_kappa] < 0.0);
     s->f64[F64_constraint_error] = hypot(phi[0], phi[1]);
-    s->f64[F64_energy] = fb_energy(p, s->q, s->dq);
+    s->f64[F64_energy] = fb_energy_trig(p, &t, s->dq);
 }
 
 /* ------------------------------------------------------------------ external pose sensor */
