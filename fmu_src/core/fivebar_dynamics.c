@@ -104,22 +104,26 @@ void fb_constraint(const FbParams *p, const double q[4], double phi[2])
 void fb_constraint_jacobian(const FbParams *p, const double q[4], double Pq[8])
 {
     const double len[4] = {p->leg[0].lp, p->leg[0].ld, -p->leg[1].lp, -p->leg[1].ld};
+    FbTrig t;
     int j;
+    fb_trig_q(q, &t);
     for (j = 0; j < 4; j++) {
-        Pq[j] = -len[j] * sin(q[j]);
-        Pq[4 + j] = len[j] * cos(q[j]);
+        Pq[j] = -len[j] * t.s[j];
+        Pq[4 + j] = len[j] * t.c[j];
     }
 }
 
 void fb_gamma(const FbParams *p, const double q[4], const double dq[4], double g[2])
 {
     const double len[4] = {p->leg[0].lp, p->leg[0].ld, -p->leg[1].lp, -p->leg[1].ld};
+    FbTrig t;
     int j;
+    fb_trig_q(q, &t);
     g[0] = 0.0; g[1] = 0.0;
     for (j = 0; j < 4; j++) {
         const double w = len[j] * dq[j] * dq[j];
-        g[0] += w * cos(q[j]);
-        g[1] += w * sin(q[j]);
+        g[0] += w * t.c[j];
+        g[1] += w * t.s[j];
     }
 }
 

@@ -7,9 +7,7 @@
 
 #include <math.h>
 
-static inline void u_vec(double a, double out[2]) { out[0] = cos(a); out[1] = sin(a); }
-static inline void n_vec(double a, double out[2]) { out[0] = -sin(a); out[1] = cos(a); }
-/* t's entry j from angle a, by libm (a by value: one sincos, whatever t may alias). */
+/* t's entry j from angle a, by libm (a by value: GCC merges the two calls into one sincos, whatever t may alias). */
 static inline void trig_set(FbTrig *t, int j, double a)
 {
     t->c[j] = cos(a);
