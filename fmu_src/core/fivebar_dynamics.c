@@ -316,52 +316,73 @@ int fb_project(const FbParams *p, double q[4], double dq[4])
 /* q'' of the index-1 DAE by the Schur complement on the block-diagonal M (each leg's 2x2 block), sharing
  * one sin/cos per angle: the same equations as fb_forward_dynamics (and plant.simulation's inner loop), about
  * four times cheaper. Falls back to the 6x6 solve when a leg block is not positive definite. */
-static int accel_schur(const FbParams *p, const FbTrig *t, const double dq[4], const double tau[2], double ddq[4],
-                       double dddq[8]);
+/* Each leg's constants of the DAE (leg_terms, and the gravity force's coefficients of n(q_i1) and n(p_i)): the same
+ * for every evaluation of one integration, computed once by the integrators. */
+typedef struct {
+    double maa, mbb, k, ga, gb;
+} LegTerms;
 
-static int accel_fast(const FbParams *p, const double q[4], const double dq[4], const double tau[2],
-                      double ddq[4])
+static void legs_terms(const FbParams *p, LegTerms lt[2])
+{
+    int i;
+    for (i = 0; i < 2; i++) {
+        const FbLeg *L = &p->leg[i];
+        const double me = i == 0 ? p->m_e : 0.0;
+        leg_terms(p, i, &lt[i].maa, &lt[i].mbb, &lt[i].k);
+        lt[i].ga = L->m_p * L->c_p + (L->m_d + me) * L->lp;
+        lt[i].gb = L->m_d * L->c_d + me * L->ld;
+    }
+}
+
+static int accel_schur(const FbParams *p, const LegTerms lt[2], const FbTrig *t, const double dq[4],
+                       const double tau[2], double ddq[4], double dddq[8]);
+
+static int accel_fast(const FbParams *p, const LegTerms lt[2], const double q[4], const double dq[4],
+                      const double tau[2], double ddq[4])
 {
     FbTrig t;
     fb_trig_q(q, &t);
-    return accel_schur(p, &t, dq, tau, ddq, NULL);
+    return accel_schur(p, lt, &t, dq, tau, ddq, NULL);
 }
 
 int fb_accel_torque_response(const FbParams *p, const double q[4], const double dq[4], const double tau[2],
                              double ddq[4], double dddq[8])
 {
     FbTrig t;
+    LegTerms lt[2];
     fb_trig_q(q, &t);
-    return accel_schur(p, &t, dq, tau, ddq, dddq);
+    legs_terms(p, lt);
+    return accel_schur(p, lt, &t, dq, tau, ddq, dddq);
 }
 
 int fb_accel_torque_response_trig(const FbParams *p, const FbTrig *t, const double dq[4], const double tau[2],
                                   double ddq[4], double dddq[8])
 {
-    return accel_schur(p, t, dq, tau, ddq, dddq);
+    LegTerms lt[2];
+    legs_terms(p, lt);
+    return accel_schur(p, lt, t, dq, tau, ddq, dddq);
 }
 
 /* accel_fast, and (dddq not NULL) d q''/d tau: q'' is affine in tau (tau_i enters F[2 i] alone), so its response
  * is u0's, M^-1 e_(2i), plus the multipliers' S^-1 (-Phi_q M^-1 e_(2i)) through Y. */
-static int accel_schur(const FbParams *p, const FbTrig *t, const double dq[4], const double tau[2], double ddq[4],
-                       double dddq[8])
+static int accel_schur(const FbParams *p, const LegTerms lt[2], const FbTrig *t, const double dq[4],
+                       const double tau[2], double ddq[4], double dddq[8])
 {
     const double *cq = t->c, *sq = t->s;
     double F[4], Minv[2][3], G[4][2], Y[4][2], u0[4], S[4], r[2], mu[2];
     int i, j;
     for (i = 0; i < 2; i++) {
-        double maa, mbb, k, det, m12, fa, fb;
+        double det, m12, fa, fb;
         const int a = 2 * i, b = 2 * i + 1;
         const double c = cq[a] * cq[b] + sq[a] * sq[b]; /* cos(a - b) */
         const double sn = sq[a] * cq[b] - cq[a] * sq[b]; /* sin(a - b) */
         const FbLeg *L = &p->leg[i];
-        const double me = i == 0 ? p->m_e : 0.0;
-        leg_terms(p, i, &maa, &mbb, &k);
+        const double maa = lt[i].maa, mbb = lt[i].mbb, k = lt[i].k;
         fa = tau[i] - L->fv * dq[a] - L->fc * tanh(dq[a] / FB_FRICTION_V_EPS) - k * sn * dq[b] * dq[b];
         fb = k * sn * dq[a] * dq[a];
         if (p->gx != 0.0 || p->gy != 0.0) {
-            fa -= -(L->m_p * L->c_p + (L->m_d + me) * L->lp) * (-p->gx * sq[a] + p->gy * cq[a]);
-            fb -= -(L->m_d * L->c_d + me * L->ld) * (-p->gx * sq[b] + p->gy * cq[b]);
+            fa -= -lt[i].ga * (-p->gx * sq[a] + p->gy * cq[a]);
+            fb -= -lt[i].gb * (-p->gx * sq[b] + p->gy * cq[b]);
         }
         F[a] = fa;
         F[b] = fb;
@@ -434,17 +455,19 @@ int fb_integrate(const FbParams *p, double q[4], double dq[4], const double tau[
     const long n = (long)ceil(H / h_max - 1e-12);
     const long nsub = n < 1 ? 1 : n;
     const double h = H / (double)nsub;
+    LegTerms lt[2];
     long s;
     int j, st;
+    legs_terms(p, lt);
     for (s = 0; s < nsub; s++) {
         double k1v[4], k2v[4], k3v[4], k4v[4], yq[4], yv2[4], yv3[4], yv4[4];
-        if ((st = accel_fast(p, q, dq, tau, k1v)) != FB_OK) return st;
+        if ((st = accel_fast(p, lt, q, dq, tau, k1v)) != FB_OK) return st;
         for (j = 0; j < 4; j++) { yq[j] = q[j] + 0.5 * h * dq[j]; yv2[j] = dq[j] + 0.5 * h * k1v[j]; }
-        if ((st = accel_fast(p, yq, yv2, tau, k2v)) != FB_OK) return st;
+        if ((st = accel_fast(p, lt, yq, yv2, tau, k2v)) != FB_OK) return st;
         for (j = 0; j < 4; j++) { yq[j] = q[j] + 0.5 * h * yv2[j]; yv3[j] = dq[j] + 0.5 * h * k2v[j]; }
-        if ((st = accel_fast(p, yq, yv3, tau, k3v)) != FB_OK) return st;
+        if ((st = accel_fast(p, lt, yq, yv3, tau, k3v)) != FB_OK) return st;
         for (j = 0; j < 4; j++) { yq[j] = q[j] + h * yv3[j]; yv4[j] = dq[j] + h * k3v[j]; }
-        if ((st = accel_fast(p, yq, yv4, tau, k4v)) != FB_OK) return st;
+        if ((st = accel_fast(p, lt, yq, yv4, tau, k4v)) != FB_OK) return st;
         for (j = 0; j < 4; j++) {
             q[j] += h / 6.0 * (dq[j] + 2.0 * yv2[j] + 2.0 * yv3[j] + yv4[j]);
             dq[j] += h / 6.0 * (k1v[j] + 2.0 * k2v[j] + 2.0 * k3v[j] + k4v[j]);
@@ -457,11 +480,11 @@ int fb_integrate(const FbParams *p, double q[4], double dq[4], const double tau[
 }
 
 /* y' = f(y) for y = (q, dq): (dq, q''). */
-static int deriv8(const FbParams *p, const double y[8], const double tau[2], double k[8])
+static int deriv8(const FbParams *p, const LegTerms lt[2], const double y[8], const double tau[2], double k[8])
 {
     int j;
     for (j = 0; j < 4; j++) k[j] = y[4 + j];
-    return accel_fast(p, y, y + 4, tau, k + 4);
+    return accel_fast(p, lt, y, y + 4, tau, k + 4);
 }
 
 int fb_integrate_dp54(const FbParams *p, double q[4], double dq[4], const double tau[2], double H, double h_max,
@@ -483,7 +506,9 @@ int fb_integrate_dp54(const FbParams *p, double q[4], double dq[4], const double
     int i, j, st, fresh = 0;
     long steps = 0, rejects = 0;
     double err_old = 1e-4;
+    LegTerms lt[2];
     (void)c;
+    legs_terms(p, lt);
     for (j = 0; j < 4; j++) { y[j] = q[j]; y[4 + j] = dq[j]; }
     h = (h_next && *h_next > 0.0) ? *h_next : h_max;
     if (h > h_max) h = h_max;
@@ -491,7 +516,7 @@ int fb_integrate_dp54(const FbParams *p, double q[4], double dq[4], const double
         double err = 0.0, rem = H - t, hs = h;
         const int last = hs >= rem * (1.0 - 1e-12);
         if (last) hs = rem;
-        if (!fresh && (st = deriv8(p, y, tau, k[0])) != FB_OK) return st;
+        if (!fresh && (st = deriv8(p, lt, y, tau, k[0])) != FB_OK) return st;
         for (i = 1; i < 7; i++) {
             for (j = 0; j < 8; j++) {
                 double acc = y[j];
@@ -499,7 +524,7 @@ int fb_integrate_dp54(const FbParams *p, double q[4], double dq[4], const double
                 for (m = 0; m < i; m++) acc += hs * a[i][m] * k[m][j];
                 yt[j] = acc;
             }
-            if ((st = deriv8(p, yt, tau, k[i])) != FB_OK) return st;
+            if ((st = deriv8(p, lt, yt, tau, k[i])) != FB_OK) return st;
         }
         /* yt is the 5th-order solution (row 7 = b); the error is h sum e_i k_i, scaled by tol (1 + |y|) */
         for (j = 0; j < 8; j++) {
