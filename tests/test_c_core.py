@@ -33,6 +33,10 @@ class FbZState(C.Structure):
     _fields_ = [("qa", D * 2), ("x", D * 2), ("dqa", D * 2), ("dx", D * 2)]
 
 
+class FbTrig(C.Structure):
+    _fields_ = [("c", D * 4), ("s", D * 4)]
+
+
 def c_params(p: params.FiveBarParams) -> FbParams:
     cp = FbParams()
     cp.d, cp.m_e, cp.gx, cp.gy = p.d, p.m_e, p.gx, p.gy
@@ -113,6 +117,26 @@ def test_kinematics_match_plant_kinematics(lib):
         lib.fb_passive_angles(C.byref(cp), arr(qa), arr(x), pa)
         assert np.allclose(np_(pa), kin.passive_angles(p, qa, x), atol=1e-14)
         assert lib.fb_classify(C.byref(cp), arr(qa), arr(x)) == 0
+
+
+def test_the_pose_trig_from_the_igm_triangle_is_the_cos_and_sin_of_the_full_coordinates(lib):
+    # fb_igm_trig + fb_trig_passive (the controller's pose, no sin/cos call) against cos, sin of plant.kinematics'
+    # full coordinates; fb_trig_z (libm for qa) the same; both to rounding
+    for p, qa, x, dqa, dx, wm in CASES:
+        cp = c_params(p)
+        q = kin.full_coordinates(p, kin.igm(p, x, wm), x)
+        out, t, tz, leg = arr(None, 2), FbTrig(), FbTrig(), C.c_int()
+        assert lib.fb_igm_trig(C.byref(cp), arr(x), (C.c_int * 2)(*wm), out, C.byref(t), C.byref(leg)) == 0
+        assert np.allclose(np_(out), kin.igm(p, x, wm), rtol=0, atol=1e-13)
+        lib.fb_trig_passive(C.byref(cp), arr(x), C.byref(t))
+        lib.fb_trig_z(C.byref(cp), arr(qa), arr(x), C.byref(tz))
+        for got in (t, tz):
+            assert np.allclose(np_(got.c), np.cos(q), rtol=0, atol=1e-14)
+            assert np.allclose(np_(got.s), np.sin(q), rtol=0, atol=1e-14)
+    bad = c_params(CASES[0][0])
+    leg = C.c_int()
+    assert lib.fb_igm_trig(C.byref(bad), arr([0.0, 1.0]), (C.c_int * 2)(1, 1), arr(None, 2), C.byref(FbTrig()),
+                           C.byref(leg)) == 3 and leg.value == 1  # out of reach, as fb_igm
 
 
 def test_classify_matches_at_type1_type2_and_degenerate_poses(lib):
