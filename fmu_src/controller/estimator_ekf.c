@@ -290,7 +290,6 @@ static void cov_predict(const int n, double *P, const double Sx[4], const double
 void ctrl_ekf_propagate(CtrlEstimator *e, const FbParams *p, const double tau[2], double H, double *X,
                           double *P)
 {
-    enum { N = CTRL_EKF_NMAX };
     const double x[2] = {X[0], X[1]}, v[2] = {X[2], X[3]};
     const int n = e->n;
     double a[2], G[4], Ji[4], q;
