@@ -100,8 +100,8 @@ void fb_trig_passive(const FbParams *p, const double x[2], FbTrig *t)
         const double lp = p->leg[i].lp, a = i == 0 ? -0.5 * p->d : 0.5 * p->d;
         const double r0 = x[0] - (a + lp * t->c[2 * i]), r1 = x[1] - lp * t->s[2 * i];
         const double n = sqrt(r0 * r0 + r1 * r1);
-        t->c[2 * i + 1] = r0 / n;
-        t->s[2 * i + 1] = r1 / n;
+        t->c[2 * i + 1] = n > 0.0 ? r0 / n : 1.0; /* x on the elbow: atan2(0, 0) = 0, as fb_passive_angles */
+        t->s[2 * i + 1] = n > 0.0 ? r1 / n : 0.0;
     }
 }
 
