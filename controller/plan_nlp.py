@@ -8,16 +8,16 @@ import functools
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy import interpolate, optimize
 
 from fivebar.plant.pose_measures import path_measures, sign_changes
 from fivebar.controller.plan_hints import binding, violations
-from fivebar.controller.plan_model import IPOPT_OPTIONS, NODE_OUTPUTS, SYMBOLS, limit_function, node_function
+from fivebar.controller import plan_model
+from fivebar.controller.plan_model import (IPOPT_OPTIONS, NODE_OUTPUTS, feedforward, limit_function, node_function,
+                                            node_outputs_function)
 from fivebar.controller.plan_types import PlanningError, PlanOptions, Trajectory
 from fivebar.controller.symbolic import casadi
 from fivebar.plant import dynamics as dyn
 from fivebar.plant import kinematics as kin
-from fivebar.plant.feedforward import feedforward_eq9
 from fivebar.plant.params import FiveBarParams
 
 Vec = np.ndarray
@@ -44,16 +44,58 @@ class MoveResult:
     cross_idx: list[int]
 
 
+def _increasing_root(f, y: float) -> float:
+    """u in [0, 1] with f(u) = y, f increasing on [0, 1] with f(0) <= y <= f(1): bisection to the last bit (the
+    initial guess's crossing fractions; scipy.optimize is not imported for it)."""
+    lo, hi = 0.0, 1.0
+    for _ in range(64):
+        mid = 0.5 * (lo + hi)
+        if mid in (lo, hi):
+            break
+        if f(mid) < y:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+def _natural_spline(t: Vec, y: Vec):
+    """The natural cubic spline through (t_i, y_i) (n >= 3 knots, y (n, d)): a function of s (k,) returning its
+    value, first and second derivatives, each (k, d) (scipy's CubicSpline(bc_type="natural") to round-off; tests)."""
+    t, y = np.asarray(t, float), np.asarray(y, float)
+    n = len(t)
+    h = np.diff(t)
+    A = np.zeros((n, n))
+    rhs = np.zeros_like(y)
+    A[0, 0] = A[-1, -1] = 1.0  # natural: y'' = 0 at both ends
+    for i in range(1, n - 1):
+        A[i, i - 1:i + 2] = h[i - 1], 2.0 * (h[i - 1] + h[i]), h[i]
+        rhs[i] = 6.0 * ((y[i + 1] - y[i]) / h[i] - (y[i] - y[i - 1]) / h[i - 1])
+    M = np.linalg.solve(A, rhs)  # second derivatives at the knots
+
+    def ev(s):
+        s = np.asarray(s, float)
+        i = np.clip(np.searchsorted(t, s, side="right") - 1, 0, n - 2)
+        hi = h[i][:, None]
+        a, b = (t[i + 1] - s)[:, None], (s - t[i])[:, None]
+        c0, c1 = y[i] / hi - M[i] * hi / 6.0, y[i + 1] / hi - M[i + 1] * hi / 6.0
+        val = (M[i] * a ** 3 + M[i + 1] * b ** 3) / (6.0 * hi) + c0 * a + c1 * b
+        d1 = (M[i + 1] * b ** 2 - M[i] * a ** 2) / (2.0 * hi) - c0 + c1
+        d2 = (M[i] * a + M[i + 1] * b) / hi
+        return val, d1, d2
+    return ev
+
+
 def _initial_guess(mv: Move, N: int, T: float) -> tuple[Vec, Vec, Vec, Vec, Vec]:
     """Node times, x, x', x'' of a smooth path through the points with a rest-to-rest quintic time law, and
     the phase durations that put the crossings on nodes."""
     pts = np.array([mv.a, *mv.points, mv.b])
     chord = np.concatenate(([0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))))
     L_ = chord[-1]
-    path = interpolate.CubicSpline(chord / L_, pts, bc_type="natural") if len(pts) > 2 else None
+    path = _natural_spline(chord / L_, pts) if len(pts) > 2 else None
     m = len(mv.points)
     law = lambda u: 10 * u**3 - 15 * u**4 + 6 * u**5  # noqa: E731
-    fr = [optimize.brentq(lambda u, f=f: law(u) - f, 0.0, 1.0) for f in chord[1:-1] / L_]
+    fr = [_increasing_root(law, f) for f in chord[1:-1] / L_]
     bounds = np.concatenate(([0.0], fr, [1.0]))
     Tj = np.diff(bounds) * T
     u = np.concatenate([np.linspace(bounds[j], bounds[j + 1], N + 1)[:-1] for j in range(m + 1)] + [[1.0]])
@@ -65,7 +107,7 @@ def _initial_guess(mv: Move, N: int, T: float) -> tuple[Vec, Vec, Vec, Vec, Vec]
         x = pts[0] + s[:, None] * d
         x1, x2 = np.tile(d, (len(u), 1)), np.zeros((len(u), 2))
     else:
-        x, x1, x2 = path(s), path(s, 1), path(s, 2)
+        x, x1, x2 = path(s)
     v = x1 * ds[:, None]
     a = x2 * ds[:, None] ** 2 + x1 * dds[:, None]
     return u * T, x, v, a, Tj
@@ -116,7 +158,7 @@ def _programme(p: FiveBarParams, wm: tuple[int, int], m: int, opts: PlanOptions,
     N = opts.nodes_per_phase
     K = P * N + 1
     cross_idx_set = set((j + 1) * N for j in range(m))
-    S = getattr(ca, SYMBOLS)
+    S = getattr(ca, plan_model.SYMBOLS)
     Xs, Vs, As, Ls = (S.sym(n, 2, K) for n in "xval")
     Js = S.sym("j", 2, K - 1)
     Ts = S.sym("T", P)
@@ -136,7 +178,7 @@ def _programme(p: FiveBarParams, wm: tuple[int, int], m: int, opts: PlanOptions,
         ubg.extend(np.broadcast_to(hi, (n_,)).tolist())
         names.extend([name] * n_)
 
-    h = ca.vertcat(*[Ts[j] / N for j in range(P) for _ in range(N)]).T  # 1 x (K-1)
+    h = ca.reshape(ca.repmat(Ts.T / N, N, 1), 1, K - 1)  # 1 x (K-1): each phase's T / N, N times
     hh = ca.repmat(h, 2, 1)
     x0, v0, a0, j0 = Xs[:, :-1], Vs[:, :-1], As[:, :-1], Js
     add(Xs[:, 1:] - (x0 + hh * (v0 + hh * (a0 / 2 + hh * j0 / 6))), 0.0, 0.0, "continuity")
@@ -145,10 +187,13 @@ def _programme(p: FiveBarParams, wm: tuple[int, int], m: int, opts: PlanOptions,
     duration_row = len(lbg)
     add(ca.sum1(Ts), -inf, inf, "duration")  # bounds set per solve
 
-    o = dict(zip(NODE_OUTPUTS, F.map(K)(Xs, Vs, As, Ls)))
+    core = ("tau", "dyn", "kappa", "type1", "degenerate")
+    o = dict(zip(core, node_outputs_function(p, wm, core).map(K)(Xs, Vs, As, Ls)))
     Flim = limit_function(p, wm)
     tau_lim = (1.0 - opts.tau_margin) * tau_max
     cross_idx = [(j + 1) * N for j in range(m)]
+    at = {ci: dict(zip(NODE_OUTPUTS, F(Xs[:, ci], Vs[:, ci], As[:, ci], Ls[:, ci])))  # the crossings' own
+          for ci in cross_idx}
     regular = [k for k in range(K) if k not in cross_idx]
     no_dyn_at_cross = opts.criterion == "none"
     add(o["dyn"][:, regular], 0.0, 0.0, "dynamics")
@@ -162,12 +207,12 @@ def _programme(p: FiveBarParams, wm: tuple[int, int], m: int, opts: PlanOptions,
     # that is the law's singular band (with margin): inside it the paper's law removes the wrench along t_s
     # (eq. 6), its authority there, so a path that lingers in the band (with gravity along t_s) is dropped
     # across the locus by the closed loop; near t* it asks kappa to leave the locus at kappa_rate at least.
-    z2 = ca.DM.zeros(2, K - 1)
+    Fpose = node_outputs_function(p, wm, ("kappa", "type1", "degenerate"), pose_only=True).map(K - 1)
     rate = opts.kappa_rate / band
     for frac in (0.25, 0.5, 0.75):
         hm = hh * frac
         xm = x0 + hm * (v0 + hm * (a0 / 2 + hm * j0 / 6))
-        om = dict(zip(NODE_OUTPUTS, F.map(K - 1)(xm, z2, z2, z2)))
+        om = dict(zip(("kappa", "type1", "degenerate"), Fpose(xm)))
         if frac == 0.5:
             add(om["type1"], opts.type1_margin, inf, "Type 1 margin")
             add(om["degenerate"], opts.degenerate_margin ** 2, inf, "degenerate margin")
@@ -184,18 +229,18 @@ def _programme(p: FiveBarParams, wm: tuple[int, int], m: int, opts: PlanOptions,
         # sides, so the torque of eq. (4)/(9) does not jump at the crossing
         add(Js[:, ci] - Js[:, ci - 1], 0.0, 0.0, "continuity")
         if opts.criterion == "ts":
-            add(o["crit_ts"][ci], 0.0, 0.0, "criterion")
+            add(at[ci]["crit_ts"], 0.0, 0.0, "criterion")
         elif opts.criterion == "wd":
-            add(o["w_d"][:, ci], 0.0, 0.0, "criterion")
+            add(at[ci]["w_d"], 0.0, 0.0, "criterion")
         if not no_dyn_at_cross:
-            add(o["dyn_along"][ci], 0.0, 0.0, "dynamics")
+            add(at[ci]["dyn_along"], 0.0, 0.0, "dynamics")
             add(Flim(Xs[:, ci], Vs[:, ci], As[:, ci], Js[:, ci], Ls[:, ci]), 0.0, 0.0, "dynamics")
         vc = Vs[:, ci]
-        gk = o["grad_kappa"][:, ci]
+        gk = at[ci]["grad_kappa"]
         add(Pcross[j] * ca.dot(gk, vc) / ca.norm_2(gk), -inf, -opts.min_normal_speed, "transversality")
         sp2 = ca.dot(vc, vc)
         add(sp2, opts.speed_bounds[0] ** 2, opts.speed_bounds[1] ** 2, "crossing speed")
-        add(Psgn[j] * ca.dot(o["t_s"][:, ci], vc) - opts.min_ts_cos * ca.sqrt(sp2 + 1e-12), 0.0, inf,
+        add(Psgn[j] * ca.dot(at[ci]["t_s"], vc) - opts.min_ts_cos * ca.sqrt(sp2 + 1e-12), 0.0, inf,
             "speed along t_s")
 
     hk = ca.horzcat(h, 0) + ca.horzcat(0, h)  # trapezoidal node weights
@@ -205,7 +250,7 @@ def _programme(p: FiveBarParams, wm: tuple[int, int], m: int, opts: PlanOptions,
         # whatever the path, and its steep tanh at joint reversals leaves IPOPT crawling for nothing;
         # the torque limits above take the whole torque.
         p0 = replace(p, leg1=replace(p.leg1, fc=0.0), leg2=replace(p.leg2, fc=0.0))
-        tau0 = node_function(p0, wm).map(K)(Xs, Vs, As, Ls)[0]
+        tau0 = node_outputs_function(p0, wm, ("tau",)).map(K)(Xs, Vs, As, Ls)
         wts = np.ones(K)
         if no_dyn_at_cross:
             wts[cross_idx] = 0.0
@@ -342,8 +387,9 @@ def plan_move(p, mv: Move, wm, opts: PlanOptions, tau_max: float, eps: float) ->
 
 def _check_move(p, res: MoveResult, mv: Move, wm, opts: PlanOptions, tau_max: float, eps: float,
                 where: str) -> None:
-    """The numeric model's check of the solved move (eq. 9 torque, kappa's sign, margins) on a grid
-    ``check_refine`` times finer than the nodes."""
+    """The check of the solved move (eq. 9 torque, kappa's sign, margins) on a grid ``check_refine`` times finer
+    than the nodes: kappa and the margins by the numeric model, eq. (9) by plan_model.feedforward (the model
+    mapped over the samples: plant.feedforward's numbers to round-off, ~20x faster)."""
     r = opts.check_refine
     tt = np.concatenate([np.linspace(res.t[i], res.t[i + 1], r + 1)[:-1] for i in range(len(res.t) - 1)]
                         + [res.t[-1:]])
@@ -367,7 +413,7 @@ def _check_move(p, res: MoveResult, mv: Move, wm, opts: PlanOptions, tau_max: fl
     if np.min(dg) < 0.9 * opts.degenerate_margin:
         raise PlanningError(f"{where}: degenerate margin between the nodes: elbows {np.min(dg):.3g} l_d apart "
                             f"(margin {opts.degenerate_margin:g})")
-    tau = feedforward_eq9(p, x, v, a, wm, eps)
+    tau = feedforward(p, x, v, a, wm, eps)[0]  # eq. (9) by the mapped model (plant.feedforward's to round-off)
     peak = np.abs(tau).max(axis=1)
     i = int(np.argmax(peak))
     if peak[i] > tau_max:
