@@ -16,12 +16,13 @@ static void ekf_est(CtrlEstimator *e, const FbParams *p, int status, CtrlEstimat
     int mode;
     if (status == CTRL_STATUS_OK) {
         double qa[2], Ji[4];
-        const int st = ctrl_est_kinematics(e, p, x, qa, Ji, NULL);
+        FbTrig t;
+        const int st = ctrl_est_kinematics(e, p, x, qa, Ji, &t, NULL);
         if (st != FB_OK && st != FB_ERR_SINGULAR) {
             status = CTRL_STATUS_DIVERGED;
             snprintf(o->message, sizeof o->message, "estimate left the workspace: (%g, %g) out of reach", x[0], x[1]);
         } else {
-            e->kappa = fb_kappa(p, qa, x); /* estimators.pose_kappa */
+            e->kappa = fb_kappa_trig(p, &t, x); /* estimators.pose_kappa */
         }
     }
     mode = status == CTRL_STATUS_OK ? ctrl_est_decide_mode(e, e->t, e->kappa, log, ctx) : e->mode;
@@ -71,8 +72,8 @@ static double nis_and_s(int n, const double *P, const double r[2], const double 
  * (estimators.correct); returns r^T S^-1 r before the correction. The Joseph form expanded,
  * (I - K Hm) P (I - K Hm)^T + R K K^T = P - K (P Hm^T)^T - (P Hm^T) K^T + K S K^T with S = Hm P Hm^T + R I
  * (the same matrix for any gain K, so as robust), costs O(n^2) instead of two n x n x n products; each entry
- * is computed once for i <= j and mirrored. */
-double ctrl_ekf_correct(int n, double *X, double *P, const double r[2], const double *Hm, double R)
+ * is computed once for i <= j and mirrored. Called with n a constant (ctrl_ekf_correct): its loops unrolled. */
+static double correct_n(const int n, double *X, double *P, const double r[2], const double *Hm, double R)
 {
     enum { N = CTRL_EKF_NMAX };
     double PHt[2 * N], Sinv[4], K[2 * N], KS[2 * N], S[4];
@@ -96,6 +97,11 @@ double ctrl_ekf_correct(int n, double *X, double *P, const double r[2], const do
     return nis;
 }
 
+double ctrl_ekf_correct(int n, double *X, double *P, const double r[2], const double *Hm, double R)
+{
+    return n == 4 ? correct_n(4, X, P, r, Hm, R) : n == 6 ? correct_n(6, X, P, r, Hm, R) : correct_n(n, X, P, r, Hm, R);
+}
+
 /* (r, Hm) of the sample at X (EKFEstimator._innovation): the external pose, or q = IGM(x), Hm = [J_inv, 0];
  * reading i aged a_i = q_age[i]: h_i = IGM_i(x) - a_i (J_inv v)_i, Hm_i = [J_inv_i, -a_i J_inv_i] (first order);
  * CTRL_STATUS_DIVERGED with the reason in msg when x is out of reach or on a Type 1 singularity. */
@@ -114,13 +120,14 @@ int ctrl_ekf_innovation(const CtrlEstimator *e, const FbParams *p, const double 
         Hm[n + 1] = 1.0;
     } else {
         double qa[2], Ji[4];
+        FbTrig t;
         int leg;
         const int wm[2] = {e->wm[0], e->wm[1]};
-        if (fb_igm(p, x, wm, qa, &leg) != FB_OK) {
+        if (fb_igm_trig(p, x, wm, qa, &t, &leg) != FB_OK) {
             if (msg) snprintf(msg, size, "estimate left the workspace: (%g, %g) out of reach of leg %d", x[0], x[1], leg);
             return CTRL_STATUS_DIVERGED;
         }
-        if (fb_J_inv(p, qa, x, Ji) != FB_OK) { /* B singular: the estimate sits on a Type 1 singularity */
+        if (fb_J_inv_trig(p, &t, x, Ji) != FB_OK) { /* B singular: the estimate sits on a Type 1 singularity */
             if (msg) snprintf(msg, size, "estimate (%g, %g) at a Type 1 singularity (B singular)", x[0], x[1]);
             return CTRL_STATUS_DIVERGED;
         }
@@ -183,30 +190,29 @@ void ctrl_ekf_update(CtrlEstimator *e, const FbParams *p, double t, const CtrlMe
  * (estimators.accel_and_torque_gain): full coordinates by the passive map, q'' from the index-1 DAE with its
  * torque response (fb_accel_torque_response: x'' is affine in tau, the Python reference's G is the difference
  * x''(tau + e_i) - x''(tau)), x'' = l1p (n(q11) q11'' - u(q11) q11'^2) + l1d (n(p1) p1'' - u(p1) p1'^2),
- * G the same map of the response without the velocity terms. G, Ji row-major 2x2. */
+ * G the same map of the response without the velocity terms. G, Ji row-major 2x2; t the pose (qa, x)'s FbTrig. */
 static int accel_and_torque_gain(const FbParams *p, const double x[2], const double v[2], const double tau[2],
-                                 const double qa[2], const double Ji[4], double a[2], double G[4])
+                                 const double qa[2], const double Ji[4], const FbTrig *t, double a[2], double G[4])
 {
     FbZState s;
-    double q[4], dq[4], Jz[16], vp[4], dz[4], ddq[4], R[8];
+    double dq[4], Jz[16], vp[4], dz[4], ddq[4], R[8];
     int i, k;
     s.qa[0] = qa[0]; s.qa[1] = qa[1];
     s.x[0] = x[0]; s.x[1] = x[1];
     s.dx[0] = v[0]; s.dx[1] = v[1];
     s.dqa[0] = Ji[0] * v[0] + Ji[1] * v[1];
     s.dqa[1] = Ji[2] * v[0] + Ji[3] * v[1];
-    fb_full_coordinates(p, s.qa, s.x, q);
-    fb_passive_map_q(p, &s, q, Jz, vp);
+    fb_passive_map_trig(p, &s, t, Jz, vp);
     dz[0] = s.dqa[0]; dz[1] = s.dqa[1]; dz[2] = s.dx[0]; dz[3] = s.dx[1];
     for (i = 0; i < 4; i++) {
         double acc = 0.0;
         for (k = 0; k < 4; k++) acc += Jz[i * 4 + k] * dz[k];
         dq[i] = acc;
     }
-    if (fb_accel_torque_response(p, q, dq, tau, ddq, R) != FB_OK) return FB_ERR_SINGULAR;
+    if (fb_accel_torque_response_trig(p, t, dq, tau, ddq, R) != FB_OK) return FB_ERR_SINGULAR;
     {
         const double l1p = p->leg[0].lp, l1d = p->leg[0].ld;
-        const double ca = cos(q[0]), sa = sin(q[0]), cb = cos(q[1]), sb = sin(q[1]);
+        const double ca = t->c[0], sa = t->s[0], cb = t->c[1], sb = t->s[1];
         const double da2 = dq[0] * dq[0], db2 = dq[1] * dq[1];
         a[0] = l1p * (-sa * ddq[0] - ca * da2) + l1d * (-sb * ddq[1] - cb * db2);
         a[1] = l1p * (ca * ddq[0] - sa * da2) + l1d * (cb * ddq[1] - sb * db2);
@@ -236,6 +242,47 @@ static void fric_at(const FbParams *p, const double Ji[4], const double v[2], do
     }
 }
 
+/* P <- F P F^T + Q of the prediction (ctrl_ekf_propagate), n a constant at each call: its loops unrolled. */
+static void cov_predict(const int n, double *P, const double Sx[4], const double Phi[4], double q, double H,
+                        double model_std)
+{
+    enum { N = CTRL_EKF_NMAX };
+    double T1[N * N];
+    int i, j;
+    /* P <- F P F^T + Q with F = [[I, Sx, 0], [0, Phi, 0], [0, 0, I]] (position, velocity, bias blocks): the
+     * products of the dense F, its zeros and ones skipped (the sums keep their order: the same numbers) */
+    for (j = 0; j < n; j++) {
+        for (i = 0; i < 2; i++) {
+            T1[i * n + j] = P[i * n + j] + Sx[i * 2] * P[2 * n + j] + Sx[i * 2 + 1] * P[3 * n + j];
+            T1[(i + 2) * n + j] = Phi[i * 2] * P[2 * n + j] + Phi[i * 2 + 1] * P[3 * n + j];
+        }
+        for (i = 4; i < n; i++) T1[i * n + j] = P[i * n + j];
+    }
+    {
+        const double H2 = H * H, q4 = q * (H2 * H2) / 4.0, q3 = q * (H2 * H) / 2.0, q2 = q * H2;
+        const double qb = n == 6 ? model_std * model_std / CTRL_FUSED_BIAS_TIME * H : 0.0;
+        for (i = 0; i < n; i++) {
+            const double *t = T1 + i * n;
+            for (j = 0; j < 2; j++) {
+                P[i * n + j] = t[j] + t[2] * Sx[j * 2] + t[3] * Sx[j * 2 + 1];
+                P[i * n + j + 2] = t[2] * Phi[j * 2] + t[3] * Phi[j * 2 + 1];
+            }
+            for (j = 4; j < n; j++) P[i * n + j] = t[j];
+        }
+        /* Q = sa^2 [[H^4/4 I, H^3/2 I], [H^3/2 I, H^2 I]] (+ the bias's random walk, fused) */
+        for (i = 0; i < 2; i++) {
+            P[i * n + i] += q4;
+            P[i * n + i + 2] += q3;
+            P[(i + 2) * n + i] += q3;
+            P[(i + 2) * n + i + 2] += q2;
+        }
+        if (n == 6) { /* the bias drifts: a random walk of est.model_std per sqrt(CTRL_FUSED_BIAS_TIME) */
+            P[4 * n + 4] += qb;
+            P[5 * n + 5] += qb;
+        }
+    }
+}
+
 /* The prior for t + H from (X, P) at t and the torque tau held over the step, in place
  * (EKFEstimator._propagate): x'' = b + G f(J_inv x'), b = x''(x, v, tau) - G f(J_inv v), b, G, J_inv frozen;
  * the friction f is stiff at rest, so N explicit velocity sub-steps h = H / N, N = ceil(|H A_max| /
@@ -244,14 +291,15 @@ static void fric_at(const FbParams *p, const double Ji[4], const double v[2], do
 void ctrl_ekf_propagate(CtrlEstimator *e, const FbParams *p, const double tau[2], double H, double *X,
                           double *P)
 {
-    enum { N = CTRL_EKF_NMAX };
     const double x[2] = {X[0], X[1]}, v[2] = {X[2], X[3]};
     const int n = e->n;
-    double a[2], G[4], Ji[4], T1[N * N], q;
+    double a[2], G[4], Ji[4], q;
     double f[2], d[2], b[2], vj[2], xj[2], Phi[4] = {1.0, 0.0, 0.0, 1.0}, Sx[4] = {0.0, 0.0, 0.0, 0.0};
     double bound = 0.0, h, qa[2];
+    FbTrig pose;
     int i, j, k, ns, sub;
-    if (ctrl_est_kinematics(e, p, x, qa, Ji, NULL) != FB_OK || accel_and_torque_gain(p, x, v, tau, qa, Ji, a, G) != FB_OK) {
+    if (ctrl_est_kinematics(e, p, x, qa, Ji, &pose, NULL) != FB_OK ||
+        accel_and_torque_gain(p, x, v, tau, qa, Ji, &pose, a, G) != FB_OK) {
         for (i = 0; i < 4; i++) G[i] = Ji[i] = 0.0; /* the next update reports it */
         a[0] = a[1] = 0.0;
     }
@@ -275,7 +323,7 @@ void ctrl_ekf_propagate(CtrlEstimator *e, const FbParams *p, const double tau[2]
     xj[0] = x[0]; xj[1] = x[1];
     for (sub = 0; sub < ns; sub++) {
         double vn[2], B[4], Pn[4];
-        fric_at(p, Ji, vj, f, d);
+        if (sub > 0) fric_at(p, Ji, vj, f, d); /* sub 0: at v, above */
         for (i = 0; i < 2; i++) vn[i] = vj[i] + h * (b[i] + (G[i * 2 + 0] * f[0] + G[i * 2 + 1] * f[1]));
         for (i = 0; i < 2; i++)
             for (k = 0; k < 2; k++) B[i * 2 + k] = h * fric_rate(G, Ji, d[0], d[1], i, k);
@@ -294,39 +342,10 @@ void ctrl_ekf_propagate(CtrlEstimator *e, const FbParams *p, const double tau[2]
     }
     memcpy(e->F_sx, Sx, sizeof Sx); /* F, for the fused history's transitions (ctrl_fused_gain) */
     memcpy(e->F_phi, Phi, sizeof Phi);
-    /* P <- F P F^T + Q with F = [[I, Sx, 0], [0, Phi, 0], [0, 0, I]] (position, velocity, bias blocks): the
-     * products of the dense F, its zeros and ones skipped (the sums keep their order: the same numbers) */
-    for (j = 0; j < n; j++) {
-        for (i = 0; i < 2; i++) {
-            T1[i * n + j] = P[i * n + j] + Sx[i * 2] * P[2 * n + j] + Sx[i * 2 + 1] * P[3 * n + j];
-            T1[(i + 2) * n + j] = Phi[i * 2] * P[2 * n + j] + Phi[i * 2 + 1] * P[3 * n + j];
-        }
-        for (i = 4; i < n; i++) T1[i * n + j] = P[i * n + j];
-    }
     q = e->accel_std * e->accel_std;
-    {
-        const double H2 = H * H, q4 = q * (H2 * H2) / 4.0, q3 = q * (H2 * H) / 2.0, q2 = q * H2;
-        const double qb = n == 6 ? e->model_std * e->model_std / CTRL_FUSED_BIAS_TIME * H : 0.0;
-        for (i = 0; i < n; i++) {
-            const double *t = T1 + i * n;
-            for (j = 0; j < 2; j++) {
-                P[i * n + j] = t[j] + t[2] * Sx[j * 2] + t[3] * Sx[j * 2 + 1];
-                P[i * n + j + 2] = t[2] * Phi[j * 2] + t[3] * Phi[j * 2 + 1];
-            }
-            for (j = 4; j < n; j++) P[i * n + j] = t[j];
-        }
-        /* Q = sa^2 [[H^4/4 I, H^3/2 I], [H^3/2 I, H^2 I]] (+ the bias's random walk, fused) */
-        for (i = 0; i < 2; i++) {
-            P[i * n + i] += q4;
-            P[i * n + i + 2] += q3;
-            P[(i + 2) * n + i] += q3;
-            P[(i + 2) * n + i + 2] += q2;
-        }
-        if (n == 6) { /* the bias drifts: a random walk of est.model_std per sqrt(CTRL_FUSED_BIAS_TIME) */
-            P[4 * n + 4] += qb;
-            P[5 * n + 5] += qb;
-        }
-    }
+    if (n == 4) cov_predict(4, P, Sx, Phi, q, H, e->model_std);
+    else if (n == 6) cov_predict(6, P, Sx, Phi, q, H, e->model_std);
+    else cov_predict(n, P, Sx, Phi, q, H, e->model_std);
 }
 
 void ctrl_ekf_predict(CtrlEstimator *e, const FbParams *p, const double tau[2], double H)

@@ -16,7 +16,7 @@ static void leg_terms(const FbParams *p, int i, double *maa, double *mbb, double
     *k = L->lp * (L->m_d * L->c_d + me * L->ld);
 }
 
-void fb_mass_matrix(const FbParams *p, const double q[4], double M[16])
+void fb_mass_matrix_trig(const FbParams *p, const FbTrig *t, double M[16])
 {
     int i;
     memset(M, 0, 16 * sizeof(double));
@@ -26,38 +26,58 @@ void fb_mass_matrix(const FbParams *p, const double q[4], double M[16])
         leg_terms(p, i, &maa, &mbb, &k);
         M[j * 4 + j] = maa;
         M[(j + 1) * 4 + j + 1] = mbb;
-        M[j * 4 + j + 1] = M[(j + 1) * 4 + j] = k * cos(q[j] - q[j + 1]);
+        M[j * 4 + j + 1] = M[(j + 1) * 4 + j] = k * (t->c[j] * t->c[j + 1] + t->s[j] * t->s[j + 1]);
     }
 }
 
-void fb_gravity_force(const FbParams *p, const double q[4], double g[4])
+void fb_mass_matrix(const FbParams *p, const double q[4], double M[16])
+{
+    FbTrig t;
+    fb_trig_q(q, &t);
+    fb_mass_matrix_trig(p, &t, M);
+}
+
+static void gravity_trig(const FbParams *p, const FbTrig *t, double g[4])
 {
     int i;
     const double gv[2] = {p->gx, p->gy};
     for (i = 0; i < 2; i++) {
         const FbLeg *L = &p->leg[i];
         const double me = i == 0 ? p->m_e : 0.0;
-        double na[2], nb[2];
-        n_vec(q[2 * i], na);
-        n_vec(q[2 * i + 1], nb);
+        const double na[2] = {-t->s[2 * i], t->c[2 * i]}, nb[2] = {-t->s[2 * i + 1], t->c[2 * i + 1]};
         g[2 * i] = -(L->m_p * L->c_p + (L->m_d + me) * L->lp) * dot2(gv, na);
         g[2 * i + 1] = -(L->m_d * L->c_d + me * L->ld) * dot2(gv, nb);
     }
 }
 
-void fb_bias(const FbParams *p, const double q[4], const double dq[4], double c[4])
+void fb_gravity_force(const FbParams *p, const double q[4], double g[4])
+{
+    FbTrig t;
+    fb_trig_q(q, &t);
+    gravity_trig(p, &t, g);
+}
+
+void fb_bias_trig(const FbParams *p, const FbTrig *t, const double dq[4], double c[4])
 {
     double g[4];
     int i;
-    fb_gravity_force(p, q, g);
+    gravity_trig(p, t, g);
     for (i = 0; i < 2; i++) {
         double maa, mbb, k, s;
-        const double da = dq[2 * i], db = dq[2 * i + 1];
+        const int a = 2 * i, b = 2 * i + 1;
+        const double da = dq[a], db = dq[b];
         leg_terms(p, i, &maa, &mbb, &k);
-        s = sin(q[2 * i] - q[2 * i + 1]);
-        c[2 * i] = k * s * db * db + g[2 * i];
-        c[2 * i + 1] = -k * s * da * da + g[2 * i + 1];
+        s = t->s[a] * t->c[b] - t->c[a] * t->s[b]; /* sin(a - b) */
+        c[a] = k * s * db * db + g[a];
+        c[b] = -k * s * da * da + g[b];
     }
+}
+
+void fb_bias(const FbParams *p, const double q[4], const double dq[4], double c[4])
+{
+    FbTrig t;
+    fb_trig_q(q, &t);
+    fb_bias_trig(p, &t, dq, c);
 }
 
 void fb_friction(const FbParams *p, const double dqa[2], double f[2])
@@ -67,33 +87,43 @@ void fb_friction(const FbParams *p, const double dqa[2], double f[2])
         f[i] = -p->leg[i].fv * dqa[i] - p->leg[i].fc * tanh(dqa[i] / FB_FRICTION_V_EPS);
 }
 
-void fb_constraint(const FbParams *p, const double q[4], double phi[2])
+void fb_constraint_trig(const FbParams *p, const FbTrig *t, double phi[2])
 {
     const FbLeg *L1 = &p->leg[0], *L2 = &p->leg[1];
-    phi[0] = -0.5 * p->d + L1->lp * cos(q[0]) + L1->ld * cos(q[1]) - 0.5 * p->d - L2->lp * cos(q[2])
-             - L2->ld * cos(q[3]);
-    phi[1] = L1->lp * sin(q[0]) + L1->ld * sin(q[1]) - L2->lp * sin(q[2]) - L2->ld * sin(q[3]);
+    phi[0] = -0.5 * p->d + L1->lp * t->c[0] + L1->ld * t->c[1] - 0.5 * p->d - L2->lp * t->c[2] - L2->ld * t->c[3];
+    phi[1] = L1->lp * t->s[0] + L1->ld * t->s[1] - L2->lp * t->s[2] - L2->ld * t->s[3];
+}
+
+void fb_constraint(const FbParams *p, const double q[4], double phi[2])
+{
+    FbTrig t;
+    fb_trig_q(q, &t);
+    fb_constraint_trig(p, &t, phi);
 }
 
 void fb_constraint_jacobian(const FbParams *p, const double q[4], double Pq[8])
 {
     const double len[4] = {p->leg[0].lp, p->leg[0].ld, -p->leg[1].lp, -p->leg[1].ld};
+    FbTrig t;
     int j;
+    fb_trig_q(q, &t);
     for (j = 0; j < 4; j++) {
-        Pq[j] = -len[j] * sin(q[j]);
-        Pq[4 + j] = len[j] * cos(q[j]);
+        Pq[j] = -len[j] * t.s[j];
+        Pq[4 + j] = len[j] * t.c[j];
     }
 }
 
 void fb_gamma(const FbParams *p, const double q[4], const double dq[4], double g[2])
 {
     const double len[4] = {p->leg[0].lp, p->leg[0].ld, -p->leg[1].lp, -p->leg[1].ld};
+    FbTrig t;
     int j;
+    fb_trig_q(q, &t);
     g[0] = 0.0; g[1] = 0.0;
     for (j = 0; j < 4; j++) {
         const double w = len[j] * dq[j] * dq[j];
-        g[0] += w * cos(q[j]);
-        g[1] += w * sin(q[j]);
+        g[0] += w * t.c[j];
+        g[1] += w * t.s[j];
     }
 }
 
@@ -129,15 +159,22 @@ static int solve_dense(int n, double *K, double *r)
     return FB_OK;
 }
 
-int fb_forward_dynamics(const FbParams *p, const double q[4], const double dq[4], const double tau[2],
-                        int with_friction, double ddq[4], double mu[2])
+/* fb_forward_dynamics at a precomputed pose t */
+static int forward_dynamics_trig(const FbParams *p, const FbTrig *t, const double dq[4], const double tau[2],
+                                 int with_friction, double ddq[4], double mu[2])
 {
-    double K[36], r[6], M[16], Pq[8], c[4], g[2], f[2] = {0.0, 0.0};
+    const double len[4] = {p->leg[0].lp, p->leg[0].ld, -p->leg[1].lp, -p->leg[1].ld};
+    double K[36], r[6], M[16], Pq[8], c[4], g[2] = {0.0, 0.0}, f[2] = {0.0, 0.0};
     int i, j, st;
-    fb_mass_matrix(p, q, M);
-    fb_constraint_jacobian(p, q, Pq);
-    fb_bias(p, q, dq, c);
-    fb_gamma(p, q, dq, g);
+    fb_mass_matrix_trig(p, t, M);
+    fb_bias_trig(p, t, dq, c);
+    for (j = 0; j < 4; j++) { /* Phi_q (fb_constraint_jacobian) and gamma (fb_gamma) */
+        const double w = len[j] * dq[j] * dq[j];
+        Pq[j] = -len[j] * t->s[j];
+        Pq[4 + j] = len[j] * t->c[j];
+        g[0] += w * t->c[j];
+        g[1] += w * t->s[j];
+    }
     if (with_friction) {
         const double dqa[2] = {dq[0], dq[2]};
         fb_friction(p, dqa, f);
@@ -163,7 +200,15 @@ int fb_forward_dynamics(const FbParams *p, const double q[4], const double dq[4]
     return FB_OK;
 }
 
-double fb_potential_energy(const FbParams *p, const double q[4])
+int fb_forward_dynamics(const FbParams *p, const double q[4], const double dq[4], const double tau[2],
+                        int with_friction, double ddq[4], double mu[2])
+{
+    FbTrig t;
+    fb_trig_q(q, &t);
+    return forward_dynamics_trig(p, &t, dq, tau, with_friction, ddq, mu);
+}
+
+double fb_potential_energy_trig(const FbParams *p, const FbTrig *t)
 {
     double base[2][2], V = 0.0;
     const double g[2] = {p->gx, p->gy};
@@ -172,9 +217,8 @@ double fb_potential_energy(const FbParams *p, const double q[4])
     fb_base_points(p, base[0], base[1]);
     for (i = 0; i < 2; i++) {
         const FbLeg *L = &p->leg[i];
-        double ua[2], ub[2], elbow[2], r[2];
-        u_vec(q[2 * i], ua);
-        u_vec(q[2 * i + 1], ub);
+        const double ua[2] = {t->c[2 * i], t->s[2 * i]}, ub[2] = {t->c[2 * i + 1], t->s[2 * i + 1]};
+        double elbow[2], r[2];
         elbow[0] = base[i][0] + L->lp * ua[0];
         elbow[1] = base[i][1] + L->lp * ua[1];
         r[0] = base[i][0] + L->c_p * ua[0]; r[1] = base[i][1] + L->c_p * ua[1];
@@ -189,14 +233,29 @@ double fb_potential_energy(const FbParams *p, const double q[4])
     return V;
 }
 
-double fb_energy(const FbParams *p, const double q[4], const double dq[4])
+double fb_potential_energy(const FbParams *p, const double q[4])
+{
+    FbTrig t;
+    if (p->gx == 0.0 && p->gy == 0.0) return 0.0;
+    fb_trig_q(q, &t);
+    return fb_potential_energy_trig(p, &t);
+}
+
+double fb_energy_trig(const FbParams *p, const FbTrig *t, const double dq[4])
 {
     double M[16], T = 0.0;
     int i, j;
-    fb_mass_matrix(p, q, M);
+    fb_mass_matrix_trig(p, t, M);
     for (i = 0; i < 4; i++)
         for (j = 0; j < 4; j++) T += dq[i] * M[i * 4 + j] * dq[j];
-    return 0.5 * T + fb_potential_energy(p, q);
+    return 0.5 * T + fb_potential_energy_trig(p, t);
+}
+
+double fb_energy(const FbParams *p, const double q[4], const double dq[4])
+{
+    FbTrig t;
+    fb_trig_q(q, &t);
+    return fb_energy_trig(p, &t, dq);
 }
 
 /* y = A A^T for the 2x4 A (row-major). */
@@ -257,53 +316,84 @@ int fb_project(const FbParams *p, double q[4], double dq[4])
 /* q'' of the index-1 DAE by the Schur complement on the block-diagonal M (each leg's 2x2 block), sharing
  * one sin/cos per angle: the same equations as fb_forward_dynamics (and plant.simulation's inner loop), about
  * four times cheaper. Falls back to the 6x6 solve when a leg block is not positive definite. */
-static int accel_schur(const FbParams *p, const double q[4], const double dq[4], const double tau[2],
-                       double ddq[4], double dddq[8]);
+/* Each leg's constants of the DAE (leg_terms, and the gravity force's coefficients of n(q_i1) and n(p_i)): the same
+ * for every evaluation of one integration, computed once by the integrators. */
+typedef struct {
+    double maa, mbb, k, ga, gb;
+} LegTerms;
 
-static int accel_fast(const FbParams *p, const double q[4], const double dq[4], const double tau[2],
-                      double ddq[4])
+static void legs_terms(const FbParams *p, LegTerms lt[2])
 {
-    return accel_schur(p, q, dq, tau, ddq, NULL);
+    int i;
+    for (i = 0; i < 2; i++) {
+        const FbLeg *L = &p->leg[i];
+        const double me = i == 0 ? p->m_e : 0.0;
+        leg_terms(p, i, &lt[i].maa, &lt[i].mbb, &lt[i].k);
+        lt[i].ga = L->m_p * L->c_p + (L->m_d + me) * L->lp;
+        lt[i].gb = L->m_d * L->c_d + me * L->ld;
+    }
+}
+
+static int accel_schur(const FbParams *p, const LegTerms lt[2], const FbTrig *t, const double dq[4],
+                       const double tau[2], double ddq[4], double dddq[8]);
+
+static int accel_fast(const FbParams *p, const LegTerms lt[2], const double q[4], const double dq[4],
+                      const double tau[2], double ddq[4])
+{
+    FbTrig t;
+    fb_trig_q(q, &t);
+    return accel_schur(p, lt, &t, dq, tau, ddq, NULL);
 }
 
 int fb_accel_torque_response(const FbParams *p, const double q[4], const double dq[4], const double tau[2],
                              double ddq[4], double dddq[8])
 {
-    return accel_schur(p, q, dq, tau, ddq, dddq);
+    FbTrig t;
+    LegTerms lt[2];
+    fb_trig_q(q, &t);
+    legs_terms(p, lt);
+    return accel_schur(p, lt, &t, dq, tau, ddq, dddq);
+}
+
+int fb_accel_torque_response_trig(const FbParams *p, const FbTrig *t, const double dq[4], const double tau[2],
+                                  double ddq[4], double dddq[8])
+{
+    LegTerms lt[2];
+    legs_terms(p, lt);
+    return accel_schur(p, lt, t, dq, tau, ddq, dddq);
 }
 
 /* accel_fast, and (dddq not NULL) d q''/d tau: q'' is affine in tau (tau_i enters F[2 i] alone), so its response
  * is u0's, M^-1 e_(2i), plus the multipliers' S^-1 (-Phi_q M^-1 e_(2i)) through Y. */
-static int accel_schur(const FbParams *p, const double q[4], const double dq[4], const double tau[2],
-                       double ddq[4], double dddq[8])
+static int accel_schur(const FbParams *p, const LegTerms lt[2], const FbTrig *t, const double dq[4],
+                       const double tau[2], double ddq[4], double dddq[8])
 {
-    double cq[4], sq[4], F[4], Minv[2][3], G[4][2], Y[4][2], u0[4], S[4], r[2], mu[2];
+    const double *cq = t->c, *sq = t->s;
+    double F[4], Minv[2][3], G[4][2], Y[4][2], u0[4], S[4], r[2], mu[2];
     int i, j;
-    for (j = 0; j < 4; j++) { cq[j] = cos(q[j]); sq[j] = sin(q[j]); }
     for (i = 0; i < 2; i++) {
-        double maa, mbb, k, det, m12, fa, fb;
+        double det, m12, fa, fb;
         const int a = 2 * i, b = 2 * i + 1;
         const double c = cq[a] * cq[b] + sq[a] * sq[b]; /* cos(a - b) */
         const double sn = sq[a] * cq[b] - cq[a] * sq[b]; /* sin(a - b) */
         const FbLeg *L = &p->leg[i];
-        const double me = i == 0 ? p->m_e : 0.0;
-        leg_terms(p, i, &maa, &mbb, &k);
+        const double maa = lt[i].maa, mbb = lt[i].mbb, k = lt[i].k;
         fa = tau[i] - L->fv * dq[a] - L->fc * tanh(dq[a] / FB_FRICTION_V_EPS) - k * sn * dq[b] * dq[b];
         fb = k * sn * dq[a] * dq[a];
         if (p->gx != 0.0 || p->gy != 0.0) {
-            fa -= -(L->m_p * L->c_p + (L->m_d + me) * L->lp) * (-p->gx * sq[a] + p->gy * cq[a]);
-            fb -= -(L->m_d * L->c_d + me * L->ld) * (-p->gx * sq[b] + p->gy * cq[b]);
+            fa -= -lt[i].ga * (-p->gx * sq[a] + p->gy * cq[a]);
+            fb -= -lt[i].gb * (-p->gx * sq[b] + p->gy * cq[b]);
         }
         F[a] = fa;
         F[b] = fb;
         m12 = k * c;
         det = maa * mbb - m12 * m12;
         if (!(det > 0.0) || !(maa > 0.0) || !isfinite(det)) {
-            int st = fb_forward_dynamics(p, q, dq, tau, 1, ddq, NULL), m;
+            int st = forward_dynamics_trig(p, t, dq, tau, 1, ddq, NULL), m;
             for (m = 0; st == FB_OK && dddq && m < 2; m++) { /* the response by differences, as the model is affine */
                 const double tm[2] = {tau[0] + (m == 0 ? 1.0 : 0.0), tau[1] + (m == 1 ? 1.0 : 0.0)};
                 double d1[4];
-                st = fb_forward_dynamics(p, q, dq, tm, 1, d1, NULL);
+                st = forward_dynamics_trig(p, t, dq, tm, 1, d1, NULL);
                 for (j = 0; j < 4; j++) dddq[j * 2 + m] = d1[j] - ddq[j];
             }
             return st;
@@ -365,17 +455,19 @@ int fb_integrate(const FbParams *p, double q[4], double dq[4], const double tau[
     const long n = (long)ceil(H / h_max - 1e-12);
     const long nsub = n < 1 ? 1 : n;
     const double h = H / (double)nsub;
+    LegTerms lt[2];
     long s;
     int j, st;
+    legs_terms(p, lt);
     for (s = 0; s < nsub; s++) {
         double k1v[4], k2v[4], k3v[4], k4v[4], yq[4], yv2[4], yv3[4], yv4[4];
-        if ((st = accel_fast(p, q, dq, tau, k1v)) != FB_OK) return st;
+        if ((st = accel_fast(p, lt, q, dq, tau, k1v)) != FB_OK) return st;
         for (j = 0; j < 4; j++) { yq[j] = q[j] + 0.5 * h * dq[j]; yv2[j] = dq[j] + 0.5 * h * k1v[j]; }
-        if ((st = accel_fast(p, yq, yv2, tau, k2v)) != FB_OK) return st;
+        if ((st = accel_fast(p, lt, yq, yv2, tau, k2v)) != FB_OK) return st;
         for (j = 0; j < 4; j++) { yq[j] = q[j] + 0.5 * h * yv2[j]; yv3[j] = dq[j] + 0.5 * h * k2v[j]; }
-        if ((st = accel_fast(p, yq, yv3, tau, k3v)) != FB_OK) return st;
+        if ((st = accel_fast(p, lt, yq, yv3, tau, k3v)) != FB_OK) return st;
         for (j = 0; j < 4; j++) { yq[j] = q[j] + h * yv3[j]; yv4[j] = dq[j] + h * k3v[j]; }
-        if ((st = accel_fast(p, yq, yv4, tau, k4v)) != FB_OK) return st;
+        if ((st = accel_fast(p, lt, yq, yv4, tau, k4v)) != FB_OK) return st;
         for (j = 0; j < 4; j++) {
             q[j] += h / 6.0 * (dq[j] + 2.0 * yv2[j] + 2.0 * yv3[j] + yv4[j]);
             dq[j] += h / 6.0 * (k1v[j] + 2.0 * k2v[j] + 2.0 * k3v[j] + k4v[j]);
@@ -388,11 +480,11 @@ int fb_integrate(const FbParams *p, double q[4], double dq[4], const double tau[
 }
 
 /* y' = f(y) for y = (q, dq): (dq, q''). */
-static int deriv8(const FbParams *p, const double y[8], const double tau[2], double k[8])
+static int deriv8(const FbParams *p, const LegTerms lt[2], const double y[8], const double tau[2], double k[8])
 {
     int j;
     for (j = 0; j < 4; j++) k[j] = y[4 + j];
-    return accel_fast(p, y, y + 4, tau, k + 4);
+    return accel_fast(p, lt, y, y + 4, tau, k + 4);
 }
 
 int fb_integrate_dp54(const FbParams *p, double q[4], double dq[4], const double tau[2], double H, double h_max,
@@ -414,7 +506,9 @@ int fb_integrate_dp54(const FbParams *p, double q[4], double dq[4], const double
     int i, j, st, fresh = 0;
     long steps = 0, rejects = 0;
     double err_old = 1e-4;
+    LegTerms lt[2];
     (void)c;
+    legs_terms(p, lt);
     for (j = 0; j < 4; j++) { y[j] = q[j]; y[4 + j] = dq[j]; }
     h = (h_next && *h_next > 0.0) ? *h_next : h_max;
     if (h > h_max) h = h_max;
@@ -422,7 +516,7 @@ int fb_integrate_dp54(const FbParams *p, double q[4], double dq[4], const double
         double err = 0.0, rem = H - t, hs = h;
         const int last = hs >= rem * (1.0 - 1e-12);
         if (last) hs = rem;
-        if (!fresh && (st = deriv8(p, y, tau, k[0])) != FB_OK) return st;
+        if (!fresh && (st = deriv8(p, lt, y, tau, k[0])) != FB_OK) return st;
         for (i = 1; i < 7; i++) {
             for (j = 0; j < 8; j++) {
                 double acc = y[j];
@@ -430,7 +524,7 @@ int fb_integrate_dp54(const FbParams *p, double q[4], double dq[4], const double
                 for (m = 0; m < i; m++) acc += hs * a[i][m] * k[m][j];
                 yt[j] = acc;
             }
-            if ((st = deriv8(p, yt, tau, k[i])) != FB_OK) return st;
+            if ((st = deriv8(p, lt, yt, tau, k[i])) != FB_OK) return st;
         }
         /* yt is the 5th-order solution (row 7 = b); the error is h sum e_i k_i, scaled by tol (1 + |y|) */
         for (j = 0; j < 8; j++) {
