@@ -156,15 +156,15 @@ def innovation_nis(P: np.ndarray, r: Vec, Hm: np.ndarray, R: float) -> tuple[flo
     return float(r @ Sinv @ r), Sinv, PHt
 
 
-def correct(X: Vec, P: np.ndarray, r: Vec, Hm: np.ndarray, R: float) -> tuple[Vec, np.ndarray, float]:
+def correct(X: Vec, P: np.ndarray, r: Vec, Hm: np.ndarray, R: float) -> tuple[Vec, np.ndarray, float, np.ndarray]:
     """The EKF correction (Joseph form, symmetrised) of (X, P) by the innovation r = z - h(X), Hm = dh/dX,
-    measurement noise R I; returns (X+, P+, r^T S^-1 r before the correction)."""
+    measurement noise R I; returns (X+, P+, r^T S^-1 r before the correction, the gain K = P Hm^T S^-1)."""
     nis, Sinv, PHt = innovation_nis(P, r, Hm, R)
     K = PHt @ Sinv  # 4x2
     Xn = X + K @ r
     IKH = np.eye(len(X)) - K @ Hm
     Pn = IKH @ P @ IKH.T + R * (K @ K.T)
-    return Xn, 0.5 * (Pn + Pn.T), nis
+    return Xn, 0.5 * (Pn + Pn.T), nis, K
 
 
 class PoseEstimator(ABC):

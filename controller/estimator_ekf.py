@@ -120,17 +120,17 @@ class EKFEstimator(PoseEstimator):
             r, Hm = self._innovation(self.X, meas)
         except kin.KinematicsError as exc:
             return STATUS_DIVERGED, f"estimate left the workspace: {exc}"
-        self._before_correction(Hm)
-        self.X, self.P, self.nis = correct(self.X, self.P, r, Hm, self.R)
+        self.X, self.P, self.nis, K = correct(self.X, self.P, r, Hm, self.R)
+        self._after_correction(K, Hm)
         self.nis_run = self.nis_run + 1 if self.nis > NIS_LIMIT else 0
         self.t = t
         if self.nis_run >= NIS_COUNT:
             return STATUS_DIVERGED, f"innovation r^T S^-1 r = {self.nis:.3g} > {NIS_LIMIT:g} for {NIS_COUNT} steps"
         return STATUS_OK, ""
 
-    def _before_correction(self, Hm: np.ndarray) -> None:
-        """Called with the encoder correction's Hm before it is made (the prior in self.P): nothing here; the
-        fused estimator keeps the step's transition for its history (FusedEstimator._before_correction)."""
+    def _after_correction(self, K: np.ndarray, Hm: np.ndarray) -> None:
+        """Called with the encoder correction's gain K and Hm once it is made: nothing here; the fused estimator
+        keeps the step's transition for its history (FusedEstimator._after_correction)."""
 
     def _est(self, status: int, msg: str) -> Estimate:
         x = self.X[:2].copy()

@@ -98,7 +98,7 @@ class FusedEstimator(EKFEstimator):
         self.h_P = np.zeros((N, 6, 6))
         self.h_A = np.zeros((N, 6, 6))  # the transition from the entry before (see the class's text)
         self._F = np.zeros((6, 6))  # the last prediction's Jacobian (transition)
-        self._A = np.zeros((6, 6))  # the transition of the step being corrected (_before_correction)
+        self._A = np.zeros((6, 6))  # the transition of the step just corrected (_after_correction)
         self.h_newest, self.h_count = -1, 0
         self.cam_t_last = -math.inf
         self.cam_used = self.cam_rejected = self.cam_dropped = 0
@@ -117,11 +117,10 @@ class FusedEstimator(EKFEstimator):
         self._F = F
         return Xn, F
 
-    def _before_correction(self, Hm: np.ndarray) -> None:
-        """The step's transition A = (I - K Hm) F = F - K (Hm F), K = P^- Hm^T S^-1 (the gain of the encoder
-        correction about to be made, P^- the prior), F the prediction's Jacobian."""
-        _, Sinv, PHt = innovation_nis(self.P, np.zeros(2), Hm, self.R)
-        self._A = self._F - (PHt @ Sinv) @ (Hm @ self._F)
+    def _after_correction(self, K: np.ndarray, Hm: np.ndarray) -> None:
+        """The step's transition A = (I - K Hm) F = F - K (Hm F), K = P^- Hm^T S^-1 the encoder correction's
+        gain (from the prior P^-), F the prediction's Jacobian."""
+        self._A = self._F - K @ (Hm @ self._F)
 
     def _push(self, t: float) -> None:
         self.h_newest = (self.h_newest + 1) % FUSED_HISTORY
@@ -195,7 +194,7 @@ class FusedEstimator(EKFEstimator):
             self._log_sample(t, f"external sample of t = {t_m:.4f} s rejected: r^T S^-1 r = {nis:.3g} > est.cam_gate "
                                 f"= {self.gate:g} (|r| = {float(np.hypot(*r)) * 1e3:.3f} mm)")
             return
-        X, P, _ = correct(X, P, r, Hm, R)
+        X, P, _, _ = correct(X, P, r, Hm, R)
         self.h_X[j], self.h_P[j] = X, P
         self.cam_used += 1
         # the correction carried j -> now through the stored transitions: G_i = A_i G_(i-1), X_i += G_i S^-1 r,

@@ -361,16 +361,16 @@ def idm_eq4(p: FiveBarParams, s: State, ddx: Vec) -> Vec:
     return a.w_b(ddx) - a.B.T @ lam
 
 
-def singular_weight(kappa: float, eps_sing: float) -> float:
-    """Projection weight: 1 for |kappa| <= eps/2, 0 for |kappa| >= eps, C1 smoothstep between."""
+def singular_weight(kappa, eps_sing: float):
+    """Projection weight: 1 for |kappa| <= eps/2, 0 for |kappa| >= eps, C1 smoothstep between; kappa a number
+    (a float back) or an array (elementwise, solve_eq9_stack)."""
+    ak = np.abs(kappa)
     if eps_sing <= 0.0:
-        return 0.0
-    r = (abs(kappa) - 0.5 * eps_sing) / (0.5 * eps_sing)
-    if r <= 0.0:
-        return 1.0
-    if r >= 1.0:
-        return 0.0
-    return 1.0 - r * r * (3.0 - 2.0 * r)
+        s = np.zeros_like(ak)
+    else:
+        r = (ak - 0.5 * eps_sing) / (0.5 * eps_sing)
+        s = np.where(r <= 0.0, 1.0, np.where(r >= 1.0, 0.0, 1.0 - r * r * (3.0 - 2.0 * r)))
+    return float(s) if np.ndim(s) == 0 else s
 
 
 @dataclass(frozen=True)
@@ -519,13 +519,7 @@ def solve_eq9_stack(ArT: Vec, Bd: Vec, w_b: Vec, w_d: Vec, kappa: Vec, eps_sing:
         ty = np.where(first, v1y / n1, np.where(second, v2y / n2, 1.0))
     flip = tx * (-a01) + ty * a00 < 0.0
     tx, ty = np.where(flip, -tx, tx), np.where(flip, -ty, ty)
-    # singular_weight
-    ak = np.abs(kappa)
-    if eps_sing <= 0.0:
-        s = np.zeros_like(ak)
-    else:
-        rr = (ak - 0.5 * eps_sing) / (0.5 * eps_sing)
-        s = np.where(rr <= 0.0, 1.0, np.where(rr >= 1.0, 0.0, 1.0 - rr * rr * (3.0 - 2.0 * rr)))
+    s = singular_weight(np.asarray(kappa, dtype=float), eps_sing)
     c_p = tx * w_d[:, 0] + ty * w_d[:, 1]
     wp0, wp1 = w_d[:, 0] - s * c_p * tx, w_d[:, 1] - s * c_p * ty
     # s < 1: solve_ArT (Cramer, |det| floored); s = 1: the truncated pseudo-inverse along u1

@@ -36,6 +36,9 @@ CONNECTIONS: tuple[tuple[str, str, str, str], ...] = (
     (CONTROLLER, "tau1", PLANT, "tau1"),
     (CONTROLLER, "tau2", PLANT, "tau2"),
 )
+# the controller's inputs the plant feeds, {controller input: plant output} (a logged run replayed into a controller)
+PLANT_TO_CONTROLLER = {end: start for comp, start, end_comp, end in CONNECTIONS
+                       if comp == PLANT and end_comp == CONTROLLER}
 
 
 def fmu_path(component: str, fmi_version: int = 2) -> Path:

@@ -30,13 +30,8 @@ def _jacobi_log(sc: Scenario, delay: float, t_end: float = 1.2):
     pr[system.CONTROLLER]["ctrl.actuation_delay"] = delay
     with CEngine(parameters=pr, master="jacobi") as c:
         r = c.run(t_end, sc.step)
-    inputs = {k: r[f"plant.{v}"].copy() for k, v in PLANT_TO_CONTROLLER.items()}
+    inputs = {k: r[f"plant.{v}"].copy() for k, v in system.PLANT_TO_CONTROLLER.items()}
     return r.time, inputs, pr[system.CONTROLLER]
-
-
-PLANT_TO_CONTROLLER = {"q11_meas": "q11", "q21_meas": "q21", "dq11_meas": "dq11", "dq21_meas": "dq21",
-                       "x_meas": "x", "y_meas": "y", "x_cam": "x_cam", "y_cam": "y_cam", "cam_valid": "cam_valid",
-                       "cam_age": "cam_age"}
 
 
 def _run(sc: Scenario, delay: float):
@@ -66,6 +61,8 @@ def test_a_jacobi_master_told_its_step_tracks_as_gauss_seidel_does(fmu_build, la
           f"({'crossed' if m_blind.crossed else 'not crossed'}), told {m_told.peak_error * 1e3:.3f} mm; "
           f"path from GS's: not told {apart(r_blind) * 1e3:.3f} mm, told {apart(r_told) * 1e3:.3f} mm")
     assert m_gs.crossed and m_told.crossed, m_told.reason
+    if law == "classic":  # the README's "the classic law crosses only told": untold, it ends at the torque limit
+        assert not m_blind.crossed
     assert apart(r_told) < (1.0 if law == "lqr" else 1 / 3) * apart(r_blind)
     assert np.array_equal(r_told["controller.x_des"], r_gs["controller.x_des"])
 

@@ -107,9 +107,7 @@ def test_fused_takes_the_age_also_when_it_replays_its_history(fmu_build, control
     with CEngine(parameters=sc.parameters()) as eng:
         run = run_scenario(sc, eng)
     s, n = run.result.signals, int(round(T_END / sc.step))
-    plant = {"q11_meas": "q11", "q21_meas": "q21", "dq11_meas": "dq11", "dq21_meas": "dq21", "x_meas": "x",
-             "y_meas": "y", "x_cam": "x_cam", "y_cam": "y_cam", "cam_valid": "cam_valid", "cam_age": "cam_age"}
-    inputs = {k: s[f"plant.{v}"][:n].copy() for k, v in plant.items()}
+    inputs = {k: s[f"plant.{v}"][:n].copy() for k, v in system.PLANT_TO_CONTROLLER.items()}
     for k in ("q11_meas", "q21_meas", "dq11_meas", "dq21_meas"):
         inputs[k] = np.concatenate((np.full(DELAY, inputs[k][0]), inputs[k][:-DELAY]))
     t, truth = run.result.time[:n], np.column_stack((s["plant.x"][:n], s["plant.y"][:n]))

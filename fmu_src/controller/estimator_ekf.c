@@ -73,7 +73,8 @@ static double nis_and_s(int n, const double *P, const double r[2], const double 
  * (I - K Hm) P (I - K Hm)^T + R K K^T = P - K (P Hm^T)^T - (P Hm^T) K^T + K S K^T with S = Hm P Hm^T + R I
  * (the same matrix for any gain K, so as robust), costs O(n^2) instead of two n x n x n products; each entry
  * is computed once for i <= j and mirrored. Called with n a constant (ctrl_ekf_correct): its loops unrolled. */
-static double correct_n(const int n, double *X, double *P, const double r[2], const double *Hm, double R)
+static double correct_n(const int n, double *X, double *P, const double r[2], const double *Hm, double R,
+                        double *K_out)
 {
     enum { N = CTRL_EKF_NMAX };
     double PHt[2 * N], Sinv[4], K[2 * N], KS[2 * N], S[4];
@@ -94,12 +95,14 @@ static double correct_n(const int n, double *X, double *P, const double r[2], co
                              (si[0] * kj[0] + si[1] * kj[1]);
             P[i * n + j] = P[j * n + i] = v;
         }
+    if (K_out) memcpy(K_out, K, sizeof(double) * 2 * n);
     return nis;
 }
 
-double ctrl_ekf_correct(int n, double *X, double *P, const double r[2], const double *Hm, double R)
+double ctrl_ekf_correct(int n, double *X, double *P, const double r[2], const double *Hm, double R, double *K)
 {
-    return n == 4 ? correct_n(4, X, P, r, Hm, R) : n == 6 ? correct_n(6, X, P, r, Hm, R) : correct_n(n, X, P, r, Hm, R);
+    return n == 4 ? correct_n(4, X, P, r, Hm, R, K)
+                  : n == 6 ? correct_n(6, X, P, r, Hm, R, K) : correct_n(n, X, P, r, Hm, R, K);
 }
 
 /* (r, Hm) of the sample at X (EKFEstimator._innovation): the external pose, or q = IGM(x), Hm = [J_inv, 0];
@@ -155,14 +158,14 @@ int ctrl_ekf_innovation(const CtrlEstimator *e, const FbParams *p, const double 
 /* The correction with the sample at t (EKFEstimator._encoder_step); the status, the reason in o->message. */
 static int ekf_encoder_step(CtrlEstimator *e, const FbParams *p, double t, const CtrlMeasurement *m, CtrlEstimate *o)
 {
-    double Hm[2 * CTRL_EKF_NMAX], r[2];
+    double Hm[2 * CTRL_EKF_NMAX], r[2], K[2 * CTRL_EKF_NMAX];
     int st;
     if (!e->use_external && ctrl_joints_inconsistent(p, m->q, o->message, sizeof o->message))
         return CTRL_STATUS_NO_ASSEMBLY;
     st = ctrl_ekf_innovation(e, p, e->X, m->q, m->q_age, m->x_ext, r, Hm, o->message, sizeof o->message);
     if (st != CTRL_STATUS_OK) return st;
-    if (e->fused) ctrl_fused_gain(e, Hm); /* the step's transition for the history, from the prior */
-    e->nis = ctrl_ekf_correct(e->n, e->X, e->P, r, Hm, e->R);
+    e->nis = ctrl_ekf_correct(e->n, e->X, e->P, r, Hm, e->R, e->fused ? K : NULL);
+    if (e->fused) ctrl_fused_transition(e, K, Hm); /* the step's transition for the history, with its gain */
     e->nis_run = e->nis > CTRL_NIS_LIMIT ? e->nis_run + 1 : 0;
     e->t = t;
     if (e->nis_run >= CTRL_NIS_COUNT) {
@@ -340,7 +343,7 @@ void ctrl_ekf_propagate(CtrlEstimator *e, const FbParams *p, const double tau[2]
         X[i] = xj[i];
         X[i + 2] = vj[i];
     }
-    memcpy(e->F_sx, Sx, sizeof Sx); /* F, for the fused history's transitions (ctrl_fused_gain) */
+    memcpy(e->F_sx, Sx, sizeof Sx); /* F, for the fused history's transitions (ctrl_fused_transition) */
     memcpy(e->F_phi, Phi, sizeof Phi);
     q = e->accel_std * e->accel_std;
     if (n == 4) cov_predict(4, P, Sx, Phi, q, H, e->model_std);

@@ -27,13 +27,12 @@ double ctrl_est_cam_variance(const CtrlEstimator *e)
     return e->R_cam;
 }
 
-/* FusedEstimator._before_correction: the step's transition A = F - K (Hm F) into e->A_step, K = P^- Hm^T S^-1 the
- * gain of the encoder correction about to be made (P^- = e->P, the prior), F the prediction's (e->F_sx, e->F_phi). */
-void ctrl_fused_gain(CtrlEstimator *e, const double *Hm)
+/* FusedEstimator._after_correction: the step's transition A = F - K (Hm F) into e->A_step, K (N x 2) the gain of
+ * the encoder correction just made (from the prior), F the prediction's (e->F_sx, e->F_phi). */
+void ctrl_fused_transition(CtrlEstimator *e, const double *K, const double *Hm)
 {
     enum { N = CTRL_EKF_NMAX };
-    static const double zero[2] = {0.0, 0.0};
-    double F[N * N] = {0.0}, HF[2 * N], PHt[2 * N], Sinv[4], K[2 * N];
+    double F[N * N] = {0.0}, HF[2 * N];
     int i, j, k;
     for (i = 0; i < N; i++) F[i * N + i] = 1.0;
     for (i = 0; i < 2; i++)
@@ -41,11 +40,6 @@ void ctrl_fused_gain(CtrlEstimator *e, const double *Hm)
             F[i * N + 2 + j] = e->F_sx[i * 2 + j];
             F[(i + 2) * N + 2 + j] = e->F_phi[i * 2 + j];
         }
-    ctrl_ekf_nis(N, e->P, zero, Hm, e->R, Sinv, PHt);
-    for (i = 0; i < N; i++) {
-        K[i * 2 + 0] = PHt[i * 2 + 0] * Sinv[0] + PHt[i * 2 + 1] * Sinv[2];
-        K[i * 2 + 1] = PHt[i * 2 + 0] * Sinv[1] + PHt[i * 2 + 1] * Sinv[3];
-    }
     for (i = 0; i < 2; i++)
         for (j = 0; j < N; j++) {
             double acc = 0.0;
@@ -166,7 +160,7 @@ void ctrl_fused_camera(CtrlEstimator *e, double t, const CtrlMeasurement *m, Ctr
                    "(|r| = %.3f mm)", t_m, nis, e->gate, hypot(r[0], r[1]) * 1e3);
         return;
     }
-    ctrl_ekf_correct(N, X, P, r, Hm, R);
+    ctrl_ekf_correct(N, X, P, r, Hm, R, NULL);
     memcpy(e->hist[j].X, X, sizeof X);
     memcpy(e->hist[j].P, P, sizeof P);
     e->cam_used++;

@@ -105,7 +105,7 @@ typedef struct {
     double R_cam, gate, cam_t_last, cam_nis;
     double cam_offset[2], cam_C[4]; /* the sensor frame: origin, R(-est.cam_rotation) row-major */
     double cam_max_age, cam_adapt, R_hat;
-    double A_step[CTRL_EKF_NMAX * CTRL_EKF_NMAX]; /* the transition of the step being corrected (ctrl_fused_gain) */
+    double A_step[CTRL_EKF_NMAX * CTRL_EKF_NMAX]; /* the transition of the step being corrected (ctrl_fused_transition) */
     CtrlHistEntry hist[CTRL_FUSED_HISTORY];
 } CtrlEstimator;
 

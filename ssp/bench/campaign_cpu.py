@@ -25,8 +25,6 @@ import numpy as np
 CASES = {"ekf, every perturbation": ("ekf", "all", None),
          "fused, every perturbation": ("fused", "all", None),
          "fused, camera 150 ms": ("fused", "ideal", {"plant": {"cam.latency": 0.15}})}
-PLANT_OF_INPUT = {"q11_meas": "q11", "q21_meas": "q21", "dq11_meas": "dq11", "dq21_meas": "dq21", "x_meas": "x",
-                  "y_meas": "y", "x_cam": "x_cam", "y_cam": "y_cam", "cam_valid": "cam_valid", "cam_age": "cam_age"}
 
 
 def ab(rounds: int, n: int, dirs: list[Path]) -> None:
@@ -75,7 +73,7 @@ def estimate(old_module: Path, latencies_ms: list[float]) -> None:
             with CEngine(parameters=sc.parameters()) as eng:
                 run = run_scenario(sc, eng)
             s, t = run.result.signals, run.result.time
-            inputs = {k: s[f"plant.{v}"] for k, v in PLANT_OF_INPUT.items()}
+            inputs = {k: s[f"plant.{v}"] for k, v in system.PLANT_TO_CONTROLLER.items()}
             params = sc.parameters()[system.CONTROLLER]
             out, cpu = {}, {}
             try:
